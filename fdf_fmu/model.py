@@ -1,0 +1,298 @@
+"""Linear state-space model files: loading and validation.
+
+A model file is JSON with ``A``, ``B``, ``C``, ``D``, ``states``, ``inputs`` and
+(optionally) ``outputs``; see ``models/fighter_h0.5km_ma0.6.json``.  ``C`` and ``D``
+may be written as the strings ``"identity(n)"`` and ``"zeros(m,k)"``.  Nothing in
+a model file is evaluated as code.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
+           "available_models", "DEFAULT_MODEL"]
+
+DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
+
+
+class ModelError(ValueError):
+    """A model file is missing something or holds an invalid value."""
+
+
+@dataclass(frozen=True)
+class Signal:
+    """One named state, input or output."""
+
+    name: str
+    description: str
+    unit: str
+
+
+@dataclass(frozen=True, eq=False)
+class LinearModel:
+    """``x' = A x + B u``, ``y = C x + D u`` with named, unit-carrying signals.
+
+    Attributes
+    ----------
+    name : str
+    A, B, C, D : ndarray
+        Float arrays of shapes (n, n), (n, m_u), (m_y, n), (m_y, m_u); read-only.
+    states, inputs, outputs : tuple of Signal
+    description : str
+    provenance : dict
+        Where every number comes from, as given in the file.
+    source : str
+        The file (or ``"<dict>"``) the model was read from, for error messages.
+    """
+
+    name: str
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    states: tuple[Signal, ...]
+    inputs: tuple[Signal, ...]
+    outputs: tuple[Signal, ...]
+    description: str = ""
+    provenance: dict = field(default_factory=dict)
+    source: str = "<dict>"
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def n_inputs(self) -> int:
+        return self.B.shape[1]
+
+    @property
+    def n_outputs(self) -> int:
+        return self.C.shape[0]
+
+    @property
+    def state_names(self) -> list[str]:
+        return [s.name for s in self.states]
+
+    @property
+    def input_names(self) -> list[str]:
+        return [s.name for s in self.inputs]
+
+    @property
+    def output_names(self) -> list[str]:
+        return [s.name for s in self.outputs]
+
+    def input_index(self, name: str) -> int:
+        """Index of the input called ``name``; :class:`ModelError` if there is none."""
+        try:
+            return self.input_names.index(name)
+        except ValueError:
+            raise ModelError(
+                f"model {self.name!r} has no input {name!r}; its inputs are "
+                f"{', '.join(self.input_names)}") from None
+
+    def fault_directions(self, names) -> np.ndarray:
+        """Columns of ``B`` for the named inputs: surface-damage directions (seed eq. 17)."""
+        return self.B[:, [self.input_index(nm) for nm in names]]
+
+    def with_matrices(self, A=None, B=None) -> "LinearModel":
+        """A copy with ``A`` and/or ``B`` replaced (e.g. a perturbed plant)."""
+        return _freeze(self.name, A if A is not None else self.A, B if B is not None else self.B,
+                       self.C, self.D, self.states, self.inputs, self.outputs,
+                       self.description, self.provenance, self.source)
+
+    def to_dict(self) -> dict:
+        """The model as a JSON-ready dict that :func:`model_from_dict` reads back exactly."""
+        sig = lambda seq: [{"name": s.name, "description": s.description, "unit": s.unit}
+                           for s in seq]
+        return {"name": self.name, "description": self.description,
+                "states": sig(self.states), "inputs": sig(self.inputs),
+                "outputs": sig(self.outputs), "A": self.A.tolist(), "B": self.B.tolist(),
+                "C": self.C.tolist(), "D": self.D.tolist(), "provenance": self.provenance}
+
+
+def models_dir() -> Path:
+    """Folder of the packaged model files (``models/`` in the wheel or the repository)."""
+    packaged = resources.files("fdf_fmu") / "models"
+    if packaged.is_dir():
+        return Path(str(packaged))
+    return Path(__file__).resolve().parent.parent / "models"
+
+
+def available_models() -> list[str]:
+    """Names of the packaged model files."""
+    return sorted(p.stem for p in models_dir().glob("*.json") if not p.stem.startswith("bank"))
+
+
+def load_model(path_or_name: str | Path = DEFAULT_MODEL) -> LinearModel:
+    """Load and validate a model file.
+
+    Parameters
+    ----------
+    path_or_name : str or Path
+        A path to a JSON model file, or the name of a packaged model
+        (e.g. ``"fighter_h0.5km_ma0.6"``, ``"f16_lateral_502fts"``).
+
+    Returns
+    -------
+    LinearModel
+
+    Raises
+    ------
+    ModelError
+        The file cannot be found or read, or a field is missing, has the wrong shape,
+        holds a non-finite number, or repeats a name.
+    """
+    p = Path(path_or_name)
+    if not p.is_file():
+        candidate = models_dir() / f"{path_or_name}.json"
+        if candidate.is_file():
+            p = candidate
+        else:
+            raise ModelError(
+                f"model {str(path_or_name)!r} is neither a file nor a packaged model "
+                f"(packaged: {', '.join(available_models())})")
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise ModelError(f"{p}: cannot read model file: {exc}") from None
+    return model_from_dict(data, source=str(p))
+
+
+_IDENTITY = re.compile(r"^\s*identity\(\s*(\d+)\s*\)\s*$")
+_ZEROS = re.compile(r"^\s*zeros\(\s*(\d+)\s*,\s*(\d+)\s*\)\s*$")
+
+
+def _matrix(value: Any, field_name: str, shape: tuple[int, int], where: str) -> np.ndarray:
+    if isinstance(value, str):
+        m = _IDENTITY.match(value)
+        if m:
+            k = int(m.group(1))
+            out = np.eye(k)
+        elif (m := _ZEROS.match(value)):
+            out = np.zeros((int(m.group(1)), int(m.group(2))))
+        else:
+            raise ModelError(f"{where}: field {field_name!r} = {value!r} is not a matrix; "
+                             "write a list of rows, 'identity(n)' or 'zeros(m,k)'")
+    else:
+        try:
+            out = np.array(value, dtype=float)
+        except (TypeError, ValueError):
+            raise ModelError(f"{where}: field {field_name!r} is not a numeric matrix "
+                             f"(rows of numbers of equal length): {value!r:.200}") from None
+        if out.ndim == 1 and out.size == 0:
+            out = out.reshape(shape[0], 0)
+        if out.ndim != 2:
+            raise ModelError(f"{where}: field {field_name!r} must be a 2-D list of rows, "
+                             f"got {out.ndim} dimension(s)")
+    if out.shape != shape:
+        raise ModelError(f"{where}: field {field_name!r} has shape {out.shape}, "
+                         f"expected {shape}")
+    bad = np.argwhere(~np.isfinite(out))
+    if bad.size:
+        i, j = bad[0]
+        raise ModelError(f"{where}: field {field_name!r} has a non-finite entry "
+                         f"[{i}][{j}] = {out[i, j]}")
+    return out
+
+
+def _signals(value: Any, field_name: str, where: str) -> tuple[Signal, ...]:
+    if not isinstance(value, list) or not value:
+        raise ModelError(f"{where}: field {field_name!r} must be a non-empty list of "
+                         "{name, description, unit} objects")
+    out = []
+    for k, item in enumerate(value):
+        if not isinstance(item, dict):
+            raise ModelError(f"{where}: {field_name}[{k}] must be an object, got {item!r}")
+        for key in ("name", "unit"):
+            v = item.get(key)
+            if not isinstance(v, str) or not v.strip():
+                raise ModelError(f"{where}: {field_name}[{k}].{key} must be a non-empty "
+                                 f"string, got {v!r}")
+        name = item["name"].strip()
+        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
+            raise ModelError(f"{where}: {field_name}[{k}].name = {name!r} is not an "
+                             "identifier (letters, digits, underscore)")
+        out.append(Signal(name, str(item.get("description", "")), item["unit"].strip()))
+    names = [s.name for s in out]
+    dup = sorted({n for n in names if names.count(n) > 1})
+    if dup:
+        raise ModelError(f"{where}: field {field_name!r} repeats the name(s) {dup}")
+    return tuple(out)
+
+
+def _derived_outputs(C: np.ndarray, states: tuple[Signal, ...]) -> tuple[Signal, ...]:
+    """Output signals for a file that does not list them: a row of C that picks one
+    state takes that state's name and unit, any other row is ``y<k>``."""
+    outs = []
+    for k, row in enumerate(C):
+        nz = np.flatnonzero(row)
+        if nz.size == 1 and row[nz[0]] == 1.0:
+            s = states[nz[0]]
+            outs.append(Signal(s.name, f"measured {s.description}".strip(), s.unit))
+        else:
+            outs.append(Signal(f"y{k + 1}", f"output {k + 1} (row {k} of C)", "1"))
+    return tuple(outs)
+
+
+def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
+    """Validate a parsed model file and build a :class:`LinearModel`.
+
+    See :func:`load_model` for the checks and the errors raised.
+    """
+    if not isinstance(data, dict):
+        raise ModelError(f"{source}: a model file must hold a JSON object, got "
+                         f"{type(data).__name__}")
+    for key in ("A", "B", "C", "states", "inputs"):
+        if key not in data:
+            raise ModelError(f"{source}: missing field {key!r}")
+    states = _signals(data["states"], "states", source)
+    inputs = _signals(data["inputs"], "inputs", source)
+    n, m_u = len(states), len(inputs)
+    A = _matrix(data["A"], "A", (n, n), source)
+    B = _matrix(data["B"], "B", (n, m_u), source)
+    C_raw = data["C"]
+    if isinstance(C_raw, list):
+        C_rows = len(C_raw)
+    elif isinstance(C_raw, str) and _IDENTITY.match(C_raw):
+        C_rows = int(_IDENTITY.match(C_raw).group(1))
+    elif isinstance(C_raw, str) and _ZEROS.match(C_raw):
+        C_rows = int(_ZEROS.match(C_raw).group(1))
+    else:
+        C_rows = -1
+    C = _matrix(C_raw, "C", (C_rows, n), source)
+    if C.shape[0] == 0:
+        raise ModelError(f"{source}: field 'C' has no rows: the model measures nothing")
+    D = _matrix(data.get("D", f"zeros({C.shape[0]},{m_u})"), "D", (C.shape[0], m_u), source)
+    if isinstance(data.get("outputs"), list):
+        outputs = _signals(data["outputs"], "outputs", source)
+        if len(outputs) != C.shape[0]:
+            raise ModelError(f"{source}: field 'outputs' lists {len(outputs)} signals but C "
+                             f"has {C.shape[0]} rows")
+    else:
+        outputs = _derived_outputs(C, states)
+    name = data.get("name", Path(source).stem if source != "<dict>" else "model")
+    if not isinstance(name, str) or not name.strip():
+        raise ModelError(f"{source}: field 'name' must be a non-empty string, got {name!r}")
+    prov = data.get("provenance", {})
+    if not isinstance(prov, dict):
+        raise ModelError(f"{source}: field 'provenance' must be an object, got {prov!r:.100}")
+    return _freeze(name, A, B, C, D, states, inputs, outputs,
+                   str(data.get("description", "")), prov, source)
+
+
+def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, source):
+    arrs = []
+    for M in (A, B, C, D):
+        M = np.array(M, dtype=float)
+        M.setflags(write=False)
+        arrs.append(M)
+    return LinearModel(name, *arrs, states, inputs, outputs, description, dict(provenance),
+                       source)
