@@ -1,0 +1,456 @@
+"""Build the filter FMU (and a bare pass-through FMU) with pythonfmu.
+
+``build_filter_fmu(spec, out_dir)`` stages, in a temporary folder,
+
+* the slave script :mod:`fdf_fmu.fmu.filter_slave` under a content-derived module
+  name (pythonfmu imports the slave by module name; equal names share a module);
+* the runtime package and the ``fdf_fmu`` modules it imports (found by reading the
+  imports, see :func:`collect_bundle`) under a content-derived package name, with
+  absolute ``fdf_fmu`` imports rewritten, so the FMU neither needs nor sees an
+  installed ``fdf_fmu``;
+* ``detector.json`` (the spec), ``fdf_fmu_build.json`` and ``requirements.txt``
+  (``pythonfmu deploy`` installs from it),
+
+runs pythonfmu's ``FmuBuilder`` and rewrites the archive with
+:mod:`fdf_fmu.fmu.packaging` (units, ModelStructure, content GUID, documentation).
+"""
+
+from __future__ import annotations
+
+import ast
+import hashlib
+import importlib.util
+import json
+import re
+import shutil
+import sys
+import tempfile
+from pathlib import Path
+from typing import Iterable
+
+from . import packaging
+from .filter_slave import BUILD_INFO_FILE, NO_ESTIMATE, NOT_DETECTED, SPEC_FILE
+
+__all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError",
+           "ALLOWED_THIRD_PARTY"]
+
+ALLOWED_THIRD_PARTY = frozenset({"numpy", "scipy"})
+"""Third-party packages bundled code may import: the FMU's host must provide them."""
+
+REQUIREMENTS = "numpy>=1.24\nscipy>=1.10\n"
+
+_IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
+_HERE = Path(__file__).resolve().parent
+_PACKAGE_DIR = _HERE.parent  # fdf_fmu/
+
+
+class BundleError(RuntimeError):
+    """The runtime cannot be bundled (e.g. it imports something the host may lack)."""
+
+
+# ----------------------------------------------------------------------- bundling
+
+def _module_file(package_dir: Path, dotted: str) -> Path | None:
+    """File of module ``dotted`` (relative to the package root), or None."""
+    base = package_dir.joinpath(*dotted.split(".")) if dotted else package_dir
+    if (base / "__init__.py").is_file():
+        return base / "__init__.py"
+    if base.with_suffix(".py").is_file():
+        return base.with_suffix(".py")
+    return None
+
+
+def _dotted_of(package_dir: Path, path: Path) -> tuple[str, bool]:
+    """(dotted name relative to the package root, is-a-package) of a module file."""
+    rel = path.relative_to(package_dir).with_suffix("")
+    parts = list(rel.parts)
+    is_package = parts[-1] == "__init__"
+    if is_package:
+        parts.pop()
+    return ".".join(parts), is_package
+
+
+def _module_level_imports(tree: ast.Module):
+    """Import nodes executed when the module is imported (not inside functions).
+
+    Imports guarded by ``try: ... except ImportError`` are optional and skipped.
+    """
+    def walk(nodes, optional):
+        for node in nodes:
+            if isinstance(node, (ast.Import, ast.ImportFrom)):
+                yield node, optional
+            elif isinstance(node, (ast.FunctionDef, ast.AsyncFunctionDef, ast.Lambda)):
+                continue
+            elif isinstance(node, ast.Try):
+                guarded = any(
+                    h.type is None or "ImportError" in ast.unparse(h.type)
+                    or "ModuleNotFoundError" in ast.unparse(h.type) for h in node.handlers)
+                yield from walk(node.body, optional or guarded)
+                for h in node.handlers:
+                    yield from walk(h.body, optional)
+                yield from walk(node.orelse + node.finalbody, optional)
+            else:
+                yield from walk(list(ast.iter_child_nodes(node)), optional)
+    yield from walk(tree.body, False)
+
+
+def collect_bundle(package_dir: Path, entry: str) -> tuple[str, dict[str, bytes]]:
+    """The files to ship for module ``entry`` of the package in ``package_dir``.
+
+    Starting from ``entry`` (all of it, if it is a sub-package), follows every
+    module-level import of a module of the same package (relative, or absolute by
+    the package's name) and checks that all other imports are the standard library
+    or :data:`ALLOWED_THIRD_PARTY`.  The package's own ``__init__.py`` is shipped
+    only if some module imports names from it; otherwise a stub replaces it, so
+    that the package's unrelated heavy imports (plots, CLI) stay out of the FMU.
+
+    Parameters
+    ----------
+    package_dir : Path
+        Folder of the top-level package (e.g. ``.../fdf_fmu``).
+    entry : str
+        Dotted module name relative to the package, e.g. ``'runtime'``.
+
+    Returns
+    -------
+    bundle_name : str
+        ``fdf_fmu_bundle_<12 hex digits>``, a digest of the bundled sources.
+    files : dict of str to bytes
+        Path inside the bundle -> source with absolute imports rewritten.
+
+    Raises
+    ------
+    BundleError
+        On an import the FMU host cannot satisfy.
+    """
+    package_dir = Path(package_dir).resolve()
+    top = package_dir.name
+    entry_file = _module_file(package_dir, entry)
+    if entry_file is None:
+        raise BundleError(f"module {top}.{entry} not found in {package_dir}")
+    todo = [entry_file]
+    if entry_file.name == "__init__.py":
+        todo += sorted(p for p in entry_file.parent.rglob("*.py") if "__pycache__" not in p.parts)
+    seen: set[Path] = set()
+    needs_real_init = False
+    problems: list[str] = []
+    stdlib = sys.stdlib_module_names
+    while todo:
+        path = todo.pop()
+        if path in seen:
+            continue
+        seen.add(path)
+        dotted, is_package = _dotted_of(package_dir, path)
+        tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+        here = dotted.split(".") if dotted else []
+        if not is_package and here:
+            here = here[:-1]
+        for node, optional in _module_level_imports(tree):
+            if isinstance(node, ast.ImportFrom) and node.level:
+                base = here[:len(here) - node.level + 1] if node.level > 1 else here
+                if node.level - 1 > len(here):
+                    problems.append(f"{path}: relative import beyond the package")
+                    continue
+                targets = [".".join(base + ([node.module] if node.module else []))]
+                is_from = True
+            elif isinstance(node, ast.ImportFrom):
+                targets, is_from = [node.module], True
+            else:
+                targets, is_from = [a.name for a in node.names], False
+            level = getattr(node, "level", 0)
+            for target in targets:
+                first = target.split(".")[0] if target else ""
+                if level == 0 and first != top:
+                    if first not in stdlib and first not in ALLOWED_THIRD_PARTY and not optional:
+                        problems.append(f"{path.name} imports {target!r}, which the FMU "
+                                        "host may not have")
+                    continue
+                if level == 0:
+                    if not is_from and not any(a.asname for a in node.names):
+                        problems.append(f"{path.name}: 'import {target}' without 'as' "
+                                        "cannot be rebased; use 'from ... import'")
+                    target = target[len(top) + 1:] if target != top else ""
+                module_file = _module_file(package_dir, target)
+                if module_file is None:
+                    problems.append(f"{path.name} imports {top}.{target}, not found")
+                    continue
+                if target == "":
+                    # 'from fdf_fmu import X' / 'from .. import X': X is a sub-module
+                    # or a name of the package's __init__.
+                    for alias in node.names if is_from else []:
+                        sub = _module_file(package_dir, alias.name)
+                        if sub is not None:
+                            todo.append(sub)
+                        else:
+                            needs_real_init = True
+                    continue
+                todo.append(module_file)
+                if is_from:
+                    for alias in node.names:
+                        sub = _module_file(package_dir, f"{target}.{alias.name}")
+                        if sub is not None:
+                            todo.append(sub)
+                # Importing a.b.c runs the __init__ of a and a.b.
+                parts = target.split(".")
+                for k in range(1, len(parts)):
+                    init = _module_file(package_dir, ".".join(parts[:k]))
+                    if init is not None:
+                        todo.append(init)
+    if problems:
+        raise BundleError("cannot bundle the runtime:\n  " + "\n  ".join(sorted(set(problems))))
+    top_init = package_dir / "__init__.py"
+    files: dict[str, str] = {}
+    for path in sorted(seen):
+        if path == top_init and not needs_real_init:
+            continue
+        files[path.relative_to(package_dir).as_posix()] = path.read_text(encoding="utf-8")
+    if "__init__.py" not in files:
+        files["__init__.py"] = (f'"""Bundled copy of the {top} modules the FMU needs '
+                                '(generated at FMU build)."""\n')
+    digest = hashlib.sha256()
+    for name in sorted(files):
+        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+    bundle_name = f"fdf_fmu_bundle_{digest.hexdigest()[:12]}"
+    absolute = re.compile(rf"^(\s*)(from|import)(\s+){re.escape(top)}(?=[\s.])", re.M)
+    rebased = {name: absolute.sub(rf"\1\2\3{bundle_name}", text).encode("utf-8")
+               for name, text in files.items()}
+    return bundle_name, rebased
+
+
+# ---------------------------------------------------------------------- building
+
+def _write_tree(root: Path, files: dict[str, bytes]) -> None:
+    for name, data in files.items():
+        target = root / name
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.write_bytes(data)
+
+
+def _run_pythonfmu(script: Path, project_files: Iterable[Path], dest: Path,
+                   extra_modules: Iterable[str] = ()) -> Path:
+    """Run FmuBuilder and undo its process side effects (sys.path, sys.modules)."""
+    from pythonfmu import FmuBuilder
+
+    path_before = list(sys.path)
+    try:
+        return FmuBuilder.build_FMU(
+            script, dest=dest, project_files=list(project_files),
+            canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=True,
+            canSerializeFMUstate=True, needsExecutionTool=True)
+    finally:
+        sys.path[:] = path_before
+        for name in [script.stem, *extra_modules]:
+            for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
+                del sys.modules[key]
+
+
+def _load_staged_slave(script: Path, resources: Path, class_name: str):
+    """Instantiate the staged slave in-process to read its interface (build time only)."""
+    spec = importlib.util.spec_from_file_location(script.stem, script)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[script.stem] = module  # dataclasses look their module up there
+    try:
+        spec.loader.exec_module(module)
+        return getattr(module, class_name)(instance_name="build", resources=str(resources))
+    finally:
+        del sys.modules[script.stem]
+
+
+def _version() -> str:
+    try:
+        from .. import __version__
+        return __version__
+    except ImportError:  # pragma: no cover - building from a partial checkout
+        return "0"
+
+
+def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetectionFilter",
+                     kernel_package: Path | str | None = None,
+                     kernel_module: str = "runtime") -> Path:
+    """Build the fault detection filter FMU (FMI 2.0 co-simulation, pythonfmu).
+
+    Parameters
+    ----------
+    spec : dict
+        JSON-ready detector spec (``DetectorKernel.from_spec`` input); shipped as
+        ``resources/detector.json``.
+    out_dir : path-like
+        Folder for ``<model_identifier>.fmu`` (created if missing).
+    model_identifier : str
+        FMI model identifier: the FMU's file and binary name.
+    kernel_package : path-like, optional
+        Folder of the package holding the kernel; default: the ``fdf_fmu`` package.
+        (Tests point it at a stand-in.)
+    kernel_module : str
+        Module of ``kernel_package`` defining ``DetectorKernel`` and
+        ``KernelInputError``.
+
+    Returns
+    -------
+    Path
+        The FMU.  The same inputs give a byte-identical file.
+
+    Raises
+    ------
+    ValueError
+        On an invalid ``model_identifier`` or a spec that is not JSON.
+    BundleError
+        If the kernel imports something the FMU host may not have.
+    """
+    if not _IDENTIFIER.match(model_identifier):
+        raise ValueError(f"model_identifier {model_identifier!r} is not a C identifier")
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    spec_bytes = (json.dumps(spec, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+    package_dir = Path(kernel_package) if kernel_package is not None else _PACKAGE_DIR
+    bundle_name, bundle = collect_bundle(package_dir, kernel_module)
+
+    slave_source = (_HERE / "filter_slave.py").read_bytes()
+    build_id = hashlib.sha256(b"\0".join([
+        slave_source, bundle_name.encode(), spec_bytes, model_identifier.encode(),
+        kernel_module.encode()])).hexdigest()[:16]
+    script_name = f"fdf_filter_slave_{build_id}"
+    info = {
+        "model_identifier": model_identifier,
+        "bundle_package": bundle_name,
+        "kernel_module": kernel_module,
+        "build_id": build_id,
+        "version": _version(),
+        "description": "Beard-Jones fault detection filter bank for aircraft control-surface "
+                       "damage (Hu & Liu 2001): detects, isolates and estimates the damage "
+                       "degree of a surface from surface commands u and measurements y",
+    }
+
+    with tempfile.TemporaryDirectory(prefix="fdf_fmu_build_") as tmp:
+        tmp = Path(tmp)
+        res = tmp / "res"
+        _write_tree(res / bundle_name, bundle)
+        (res / SPEC_FILE).write_bytes(spec_bytes)
+        (res / BUILD_INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
+        (res / "requirements.txt").write_text(REQUIREMENTS)
+        script = tmp / "script" / f"{script_name}.py"
+        script.parent.mkdir()
+        script.write_bytes(slave_source)
+
+        built = _run_pythonfmu(script, sorted(res.iterdir()), tmp / "out" / "raw.fmu",
+                               extra_modules=[bundle_name])
+        try:
+            slave = _load_staged_slave(script, res, "FaultDetectionFilterSlave")
+            variables, kernel = slave.interface, slave._kernel
+        finally:
+            for key in [k for k in sys.modules
+                        if k == bundle_name or k.startswith(bundle_name + ".")]:
+                del sys.modules[key]
+        entries = packaging.read_fmu(built)
+
+    entries["modelDescription.xml"] = packaging.finalize_model_description(
+        entries["modelDescription.xml"], variables)
+    entries["documentation/index.html"] = _filter_documentation(info, kernel, variables)
+    target = out_dir / f"{model_identifier}.fmu"
+    packaging.write_fmu(target, entries)
+    return target
+
+
+def _filter_documentation(info: dict, kernel, variables) -> bytes:
+    esc = __import__("html").escape
+    surfaces = "".join(f"<li>{k}: {esc(s)}</li>" for k, s in enumerate(kernel.surface_names, 1))
+    sections = [
+        ("What it does", f"""<p>Runs a bank of Beard-Jones detection filters (Hu &amp; Liu 2001)
+on the surface commands <code>u</code> and measurements <code>y</code> of the aircraft. Each
+filter's residual grows in a fixed output direction when its surface is damaged; an
+input-dependent threshold decides the alarm (no false alarms in hard manoeuvres), the
+direction isolates the surface, and a reference residual system estimates the damage degree
+Z (0 intact, 1 lost). Monitored surfaces (index used by <code>isolated_surface</code>):</p>
+<ul>{surfaces}</ul>"""),
+        ("Assumptions", f"""<ul>
+<li>Co-simulation with zero-order hold: <code>u</code> and <code>y</code> are held constant
+over each communication step. The filter runs on the exact ZOH discretisation for the step
+size it was designed for (<code>design_step_size</code> = {kernel.step_size:g} s); another
+step size is re-discretised exactly on first use (cached), never mixed.</li>
+<li>Outputs lag one step: <code>doStep(t_k, h)</code> consumes <code>y(t_k)</code> and
+<code>u(t_k)</code> and reports the residual at <code>t_k</code>
+(<code>residual_time</code>).</li>
+<li>Before the first <code>doStep</code> the outputs hold their start values.</li>
+<li>A damaged surface that does not move is invisible: detection is possible only after it
+deflects.</li>
+<li>The FMU is a pythonfmu FMU: the host needs a Python 3 with numpy and scipy
+(<code>resources/requirements.txt</code>; <code>pythonfmu deploy -f FMU</code> installs it).
+The filter code is bundled in <code>resources</code>; no other package is needed.</li>
+</ul>"""),
+        ("Values that are not numbers", f"""<ul>
+<li><code>fault_degree[k]</code> is {NO_ESTIMATE:g} when there is no estimate; read it
+together with <code>fault_degree_status[k]</code>.</li>
+<li><code>detection_time</code> is {NOT_DETECTED:g} before a detection.</li>
+<li>No other output is mapped; a non-finite input is refused (below).</li>
+</ul>"""),
+        ("Errors", """<p>A NaN or infinite input, a step size h &le; 0 or a parameter value the
+filter rejects makes <code>fmi2DoStep</code> return <code>fmi2Discard</code> (a rejected
+parameter: every <code>doStep</code> until it is set to a valid value). The reason is sent
+to the FMI logger with status <code>fmi2Error</code>, category <code>logStatusError</code>
+&mdash; <b>pythonfmu forwards log messages only when the importer instantiated the FMU with
+<code>loggingOn = fmi2True</code> (or called <code>fmi2SetDebugLogging</code>)</b> &mdash;
+and is also available in the String output <code>error_message</code>. Setting an output or
+a fixed parameter after initialisation is logged and ignored.</p>"""),
+        ("FMU state", """<p><code>fmi2GetFMUstate</code>/<code>fmi2SetFMUstate</code> and
+(de)serialisation carry the complete filter state (observer states, threshold and estimator
+memory, detection latch) and every variable value: a rollback continues bit-identically.</p>"""),
+    ]
+    return packaging.documentation_html(
+        f"{info['model_identifier']}: fault detection filter FMU",
+        info["description"] + f". fdf-fmu {info['version']}, build {info['build_id']}.",
+        sections, variables)
+
+
+# -------------------------------------------------------------- pass-through FMU
+
+def build_passthrough_fmu(n_in: int, n_out: int, out_dir, *,
+                          model_identifier: str = "PassThrough") -> Path:
+    """Build a bare pythonfmu FMU copying inputs to outputs: the speed floor.
+
+    It has ``n_in`` Real inputs ``in[i]`` and ``n_out`` Real outputs ``out[j]``
+    (``out[j] = in[(j - 1) mod n_in + 1]``) and uses pythonfmu's own variable
+    machinery, so a benchmark against the filter FMU with the same variable counts
+    measures what the filter adds over pythonfmu itself.
+
+    Parameters
+    ----------
+    n_in, n_out : int
+        Number of inputs (>= 1) and outputs (>= 0).
+    out_dir : path-like
+    model_identifier : str
+
+    Returns
+    -------
+    Path
+    """
+    if n_in < 1 or n_out < 0:
+        raise ValueError("need n_in >= 1 and n_out >= 0")
+    if not _IDENTIFIER.match(model_identifier):
+        raise ValueError(f"model_identifier {model_identifier!r} is not a C identifier")
+    from .passthrough_slave import CONFIG_FILE, passthrough_interface
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    source = (_HERE / "passthrough_slave.py").read_bytes()
+    config = {"n_in": int(n_in), "n_out": int(n_out), "model_identifier": model_identifier}
+    config_bytes = (json.dumps(config, sort_keys=True) + "\n").encode()
+    tag = hashlib.sha256(source + b"\0" + config_bytes).hexdigest()[:16]
+    with tempfile.TemporaryDirectory(prefix="fdf_fmu_build_") as tmp:
+        tmp = Path(tmp)
+        res = tmp / "res"
+        res.mkdir()
+        (res / CONFIG_FILE).write_bytes(config_bytes)
+        script = tmp / "script" / f"fdf_passthrough_slave_{tag}.py"
+        script.parent.mkdir()
+        script.write_bytes(source)
+        built = _run_pythonfmu(script, [res / CONFIG_FILE], tmp / "out" / "raw.fmu")
+        entries = packaging.read_fmu(built)
+    variables = passthrough_interface(n_in, n_out)
+    entries["modelDescription.xml"] = packaging.finalize_model_description(
+        entries["modelDescription.xml"], variables)
+    entries["documentation/index.html"] = packaging.documentation_html(
+        f"{model_identifier}: pass-through FMU", "Bare pythonfmu FMU copying its inputs to "
+        "its outputs at every doStep; a speed reference for the filter FMU.", [], variables)
+    target = out_dir / f"{model_identifier}.fmu"
+    packaging.write_fmu(target, entries)
+    return target
