@@ -1,0 +1,67 @@
+/*
+ * model_interface.h -- the contract between the generic FMI 2.0 glue
+ * (fmi2_linear_plant.c) and the data of one linear plant
+ *
+ *     x' = A x + B_eff(t) u,      y = C x + D u,
+ *
+ * B_eff(t) = B with column i scaled by (1 - Z) from t >= fault_onset_time
+ * (surface damage, seed paper eq. 17: b_i mu_i with mu_i = -Z u_i).
+ *
+ * The generator (fdf_fmu/plant_fmu.py) writes, per model:
+ *   config.h  -- the dimensions, the model identifier and the GUID (macros below);
+ *   model.c   -- the nominal matrices as C data (definitions of the arrays below).
+ * Variable names, descriptions and units live only in modelDescription.xml; the
+ * glue needs nothing but the numbers and the value-reference layout, which is
+ * defined here once and mirrored by the generator (plant_fmu.value_references).
+ */
+#ifndef FDF_MODEL_INTERFACE_H
+#define FDF_MODEL_INTERFACE_H
+
+#include "config.h"
+
+/* config.h must define:
+ *   PLANT_MODEL_IDENTIFIER  string, e.g. "FighterPlant"
+ *   PLANT_GUID              string, the guid attribute of modelDescription.xml
+ *   PLANT_NX, PLANT_NU, PLANT_NY   number of states, inputs, outputs (all >= 1)
+ */
+#if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || !defined(PLANT_GUID)
+#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY and PLANT_GUID"
+#endif
+#if PLANT_NX < 1 || PLANT_NU < 1 || PLANT_NY < 1
+#error "the plant needs at least one state, one input and one output"
+#endif
+
+/* Nominal matrices, row-major: M[i][j] is element i*cols + j.  A and B are the
+ * start values of the parameters A[i,j], B[i,j]; C and D are constants. */
+extern const double plant_A[PLANT_NX * PLANT_NX];
+extern const double plant_B[PLANT_NX * PLANT_NU];
+extern const double plant_C[PLANT_NY * PLANT_NX];
+extern const double plant_D[PLANT_NY * PLANT_NU];
+
+/* Value-reference layout of the fmi2Real variables (contiguous blocks, in the
+ * order of <ModelVariables>, so value reference = variable index - 1):
+ *   u[1..NU]        inputs                         causality input
+ *   y[1..NY]        outputs  y = C x + D u         causality output
+ *   x[1..NX]        states                         local, continuous
+ *   der(x[1..NX])   state derivatives              local, continuous
+ *   x0[1..NX]       initial state                  parameter, fixed
+ *   fault_degree    Z in [0, 1]                    parameter, tunable
+ *   fault_onset_time                               parameter, tunable
+ *   A[1..NX,1..NX]  row-major                      parameter, fixed
+ *   B[1..NX,1..NU]  row-major                      parameter, fixed
+ * and one fmi2Integer:
+ *   fault_surface   0 = none, 1..NU = damaged input  parameter, tunable
+ */
+#define PLANT_VR_U                0u
+#define PLANT_VR_Y                (PLANT_VR_U + PLANT_NU)
+#define PLANT_VR_X                (PLANT_VR_Y + PLANT_NY)
+#define PLANT_VR_DERX             (PLANT_VR_X + PLANT_NX)
+#define PLANT_VR_X0               (PLANT_VR_DERX + PLANT_NX)
+#define PLANT_VR_FAULT_DEGREE     (PLANT_VR_X0 + PLANT_NX)
+#define PLANT_VR_FAULT_ONSET_TIME (PLANT_VR_FAULT_DEGREE + 1u)
+#define PLANT_VR_A                (PLANT_VR_FAULT_ONSET_TIME + 1u)
+#define PLANT_VR_B                (PLANT_VR_A + PLANT_NX * PLANT_NX)
+#define PLANT_VR_REAL_END         (PLANT_VR_B + PLANT_NX * PLANT_NU)
+#define PLANT_VR_FAULT_SURFACE    PLANT_VR_REAL_END
+
+#endif /* FDF_MODEL_INTERFACE_H */
