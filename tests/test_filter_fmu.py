@@ -1,0 +1,539 @@
+"""The filter FMU (pythonfmu) driven by fmpy: interface, packaging, state, errors, hosts.
+
+The FMUs are built once per session.  The detector is the real runtime kernel
+(``fdf_fmu.runtime``) when it can build a spec, else the stand-in of
+``tests/fmu_stand_in.py``; the stand-in FMU is always built as the "second, different
+FMU" in the one-process test.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import struct
+import subprocess
+import sys
+import textwrap
+import uuid
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+from fmpy import extract, read_model_description  # noqa: E402
+from fmpy.fmi1 import FMICallException  # noqa: E402
+from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,  # noqa: E402
+                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
+from fmpy.validation import validate_fmu  # noqa: E402
+
+from fdf_fmu.fmu import build_filter_fmu, build_passthrough_fmu  # noqa: E402
+from fdf_fmu.fmu.filter_slave import NO_ESTIMATE, NOT_DETECTED  # noqa: E402
+
+TESTS = Path(__file__).resolve().parent
+sys.path.insert(0, str(TESTS))
+import fmu_stand_in  # noqa: E402
+
+H = 0.01
+OK, WARNING, DISCARD, ERROR, FATAL = range(5)
+
+
+# ------------------------------------------------------------------- detectors
+
+def _real_spec(h: float):
+    """A spec of the real runtime kernel, or None while the runtime cannot build one."""
+    try:
+        from fdf_fmu.runtime import spec_for_default_bank
+        return json.loads(json.dumps(spec_for_default_bank(h)))
+    except Exception:
+        pass
+    try:
+        from fdf_fmu.bank import paper_bank
+        from fdf_fmu.model import load_model
+        from fdf_fmu.runtime import DetectorSettings, build_spec
+        bank = paper_bank()
+        q = len(bank.surfaces)
+        settings = DetectorSettings(noise_threshold=(2e-4,) * q, input_gain=(2e-3,) * q,
+                                    fixed_threshold=(1e-3,) * q)
+        return json.loads(json.dumps(build_spec(load_model(), bank, settings, h)))
+    except Exception:
+        return None
+
+
+class Detector:
+    """A spec plus the in-process kernel class it is run with."""
+
+    def __init__(self, spec, kernel_cls, build_kwargs):
+        self.spec, self.kernel_cls, self.build_kwargs = spec, kernel_cls, build_kwargs
+
+    def kernel(self):
+        return self.kernel_cls.from_spec(json.loads(json.dumps(self.spec)))
+
+
+def _stand_in_detector(h=H):
+    return Detector(fmu_stand_in.stand_in_spec(h), fmu_stand_in.DetectorKernel,
+                    {"kernel_package": TESTS, "kernel_module": "fmu_stand_in"})
+
+
+@pytest.fixture(scope="session")
+def detector():
+    spec = _real_spec(H)
+    if spec is None:
+        return _stand_in_detector()
+    from fdf_fmu.runtime import DetectorKernel
+    return Detector(spec, DetectorKernel, {})
+
+
+@pytest.fixture(scope="session")
+def fmus(tmp_path_factory, detector):
+    root = tmp_path_factory.mktemp("fmus")
+    paths = {"filter": build_filter_fmu(detector.spec, root / "a", **detector.build_kwargs)}
+    paths["filter_again"] = build_filter_fmu(detector.spec, root / "b", **detector.build_kwargs)
+    stand_in = _stand_in_detector()
+    paths["other"] = build_filter_fmu(stand_in.spec, root / "c", model_identifier="OtherFilter",
+                                      **stand_in.build_kwargs)
+    md = read_model_description(str(paths["filter"]))
+    n_in = sum(v.causality == "input" for v in md.modelVariables)
+    n_out = sum(v.causality == "output" for v in md.modelVariables)
+    paths["passthrough"] = build_passthrough_fmu(n_in, n_out, root / "p")
+    unzipped = {k: Path(extract(str(p), str(root / f"x_{k}"))) for k, p in paths.items()}
+    return paths, unzipped
+
+
+# ----------------------------------------------------------------- fmpy host
+
+class Instance:
+    """One FMU instance in this process, with its log messages collected."""
+
+    def __init__(self, fmu: Path, unzipped: Path, name: str, *, logging_on=True, start=0.0):
+        self.md = read_model_description(str(fmu))
+        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
+        self.var = {v.name: v for v in self.md.modelVariables}
+        self.messages: list[tuple[int, str, str]] = []
+
+        def logger(env, instance, status, category, message):
+            self.messages.append((status, (category or b"").decode(), message.decode()))
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
+        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
+                               modelIdentifier=self.md.coSimulation.modelIdentifier,
+                               instanceName=name)
+        self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        self.slave.setupExperiment(startTime=start)
+        self.slave.enterInitializationMode()
+        self.slave.exitInitializationMode()
+        self.names = [v.name for v in self.md.modelVariables]
+        self.u_vrs = [self.vr[n] for n in self.names if n.startswith("u[")]
+        self.y_vrs = [self.vr[n] for n in self.names if n.startswith("y[")]
+        self.out = {t: [v for v in self.md.modelVariables
+                        if v.causality == "output" and v.type == t]
+                    for t in ("Real", "Integer", "Boolean")}
+
+    def step(self, t, h, u=None, y=None) -> int:
+        if u is not None:
+            self.slave.setReal(self.u_vrs + self.y_vrs, list(u) + list(y))
+        try:
+            self.slave.doStep(t, h)
+            return OK
+        except FMICallException as exc:
+            return exc.status
+
+    def outputs(self) -> dict:
+        res = {}
+        for vtype, getter in (("Real", self.slave.getReal), ("Integer", self.slave.getInteger),
+                              ("Boolean", self.slave.getBoolean)):
+            values = getter([v.valueReference for v in self.out[vtype]]) if self.out[vtype] else []
+            res.update({v.name: x for v, x in zip(self.out[vtype], values)})
+        return res
+
+    def error_message(self) -> str:
+        return self.slave.getString([self.vr["error_message"]])[0].decode()
+
+    def close(self):
+        self.slave.terminate()
+        self.slave.freeInstance()
+
+
+def _bits(outputs: dict) -> bytes:
+    """Outputs as bytes, so that equality is bit equality (NaN included)."""
+    return b"".join(struct.pack("<d", float(outputs[k])) for k in sorted(outputs))
+
+
+def _scenario(kernel, n_steps, seed, h=H, damage=0.2):
+    """Deterministic u/y of the kernel's model with one surface partly lost at step n/4.
+
+    For the stand-in (no model), random u/y.  numpy.random is used here, in the test
+    process, never inside the slave.
+    """
+    rng = np.random.default_rng(seed)
+    m_u, m_y = len(kernel.input_names), len(kernel.output_names)
+    t = np.arange(n_steps) * h
+    u = 0.02 * np.sin(np.outer(t, 2.0 + np.arange(m_u))) + 0.002 * rng.standard_normal((n_steps, m_u))
+    model = getattr(kernel, "model", None)
+    if model is None:
+        return u, 0.01 * rng.standard_normal((n_steps, m_y))
+    from fdf_fmu.bank import zoh
+    Phi, Gam = zoh(model.A, model.B, h)
+    faulty = Gam.copy()
+    faulty[:, 1] *= 1.0 - damage
+    x = np.zeros(model.A.shape[0])
+    y = np.empty((n_steps, m_y))
+    for k in range(n_steps):
+        y[k] = model.C @ x + model.D @ u[k] + 1e-5 * rng.standard_normal(m_y)
+        x = Phi @ x + (Gam if k < n_steps // 4 else faulty) @ u[k]
+    return u, y
+
+
+def _expected(kernel, out, t0=0.0) -> dict:
+    """What the FMU must report for a kernel result (the documented NaN rule)."""
+    q = len(kernel.surface_names)
+    e = {}
+    for k in range(q):
+        e[f"residual_measure[{k + 1}]"] = float(out.residual_measure[k])
+        e[f"threshold[{k + 1}]"] = float(out.threshold[k])
+        e[f"alarm[{k + 1}]"] = bool(out.alarm[k])
+        d = float(out.fault_degree[k])
+        e[f"fault_degree[{k + 1}]"] = NO_ESTIMATE if math.isnan(d) else d
+        e[f"fault_degree_status[{k + 1}]"] = int(out.fault_degree_status[k])
+    e["fault_detected"] = bool(out.fault_detected)
+    e["isolated_surface"] = int(out.isolated_surface)
+    td = float(out.detection_time)
+    e["detection_time"] = NOT_DETECTED if math.isnan(td) else t0 + td
+    e["residual_time"] = t0 + float(out.time)
+    for i, r in enumerate(out.residual):
+        e[f"residual[{i + 1}]"] = float(r)
+    return e
+
+
+def _assert_same(got: dict, want: dict, where=""):
+    assert set(got) == set(want), where
+    for name in want:
+        g, w = got[name], want[name]
+        if isinstance(w, float):
+            assert abs(g - w) <= 1e-12 * max(1.0, abs(w)), f"{where} {name}: {g!r} != {w!r}"
+        else:
+            assert g == w, f"{where} {name}: {g!r} != {w!r}"
+
+
+# --------------------------------------------------------------------- tests
+
+def test_validation_and_fmutool(fmus):
+    paths, _ = fmus
+    for key in ("filter", "other", "passthrough"):
+        assert validate_fmu(str(paths[key])) == [], key
+        run = subprocess.run(["fmutool", "-input", str(paths[key]), "-check"],
+                             capture_output=True, text=True, timeout=60)
+        text = run.stdout + run.stderr
+        assert run.returncode == 0, text
+        assert "No semantic error" in text and "ERROR" not in text, text
+
+
+def test_interface_names_units_descriptions(fmus, detector):
+    paths, _ = fmus
+    kernel = detector.kernel()
+    with zipfile.ZipFile(paths["filter"]) as zf:
+        root = ET.fromstring(zf.read("modelDescription.xml"))
+        names = set(zf.namelist())
+        doc = zf.read("documentation/index.html").decode()
+        assert json.loads(zf.read("resources/detector.json")) == detector.spec
+        assert zf.read("resources/requirements.txt").decode().split() == ["numpy>=1.24",
+                                                                           "scipy>=1.10"]
+    assert "documentation/index.html" in names
+    declared = {u.get("name") for u in root.find("UnitDefinitions")}
+    svs = root.find("ModelVariables").findall("ScalarVariable")
+    by_name = {sv.get("name"): sv for sv in svs}
+    for sv in svs:
+        assert sv.get("description"), sv.get("name")
+        real = sv.find("Real")
+        if real is not None:
+            assert real.get("unit") in declared, sv.get("name")
+        if sv.get("causality") == "output":
+            assert sv.get("initial") == "exact", sv.get("name")
+        assert sv.get("name") in doc
+    q, m_u, m_y = len(kernel.surface_names), len(kernel.input_names), len(kernel.output_names)
+    expected = ([f"u[{i}]" for i in range(1, m_u + 1)] + [f"y[{j}]" for j in range(1, m_y + 1)]
+                + [f"{p}[{k}]" for p in ("residual_measure", "threshold", "alarm", "fault_degree",
+                                         "fault_degree_status") for k in range(1, q + 1)]
+                + ["fault_detected", "isolated_surface", "detection_time", "residual_time"]
+                + [f"residual[{i}]" for i in range(1, len(kernel.residual_names) + 1)]
+                + [p["name"] for p in kernel.parameter_info])
+    assert set(expected) <= set(by_name)
+    for i, (name, unit) in enumerate(zip(kernel.input_names, kernel.input_units), 1):
+        assert name in by_name[f"u[{i}]"].get("description")
+        assert by_name[f"u[{i}]"].find("Real").get("unit") == (unit or "1")
+    for p in kernel.parameter_info:
+        sv = by_name[p["name"]]
+        assert (sv.get("causality"), sv.get("variability")) == ("parameter", "tunable")
+        assert sv.find(p["type"]) is not None
+    assert by_name["alarm[1]"].find("Boolean") is not None
+    assert by_name["fault_degree_status[1]"].find("Integer") is not None
+    assert by_name["detection_time"].find("Real").get("unit") == "s"
+    iso = by_name["isolated_surface"].get("description")
+    assert "0 = none" in iso and all(f"{k} = {s}" in iso
+                                     for k, s in enumerate(kernel.surface_names, 1))
+    assert by_name["design_step_size"].find("Real").get("unit") == "s"
+
+
+def test_stable_guid_and_reproducible_build(fmus, detector, tmp_path):
+    paths, _ = fmus
+    a, b = paths["filter"].read_bytes(), paths["filter_again"].read_bytes()
+    assert a == b  # the whole archive, not only modelDescription.xml
+    md = read_model_description(str(paths["filter"]))
+    assert uuid.UUID(md.guid).version == 5  # content-derived, not pythonfmu's uuid1
+    spec = json.loads(json.dumps(detector.spec))
+    spec["step_size"] = 0.02 if spec["step_size"] != 0.02 else 0.01
+    other = build_filter_fmu(spec, tmp_path, **detector.build_kwargs)
+    assert read_model_description(str(other)).guid != md.guid
+
+
+def test_matches_in_process_kernel_with_step_size_change(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    hs = [H] * 120 + [2 * H] * 40 + [H / 2] * 40 + [H] * 60
+    u, y = _scenario(kernel, len(hs), seed=1)
+    inst = Instance(paths["filter"], unzipped["filter"], "match", start=0.0)
+    t = 0.0
+    try:
+        for k, h in enumerate(hs):
+            assert inst.step(t, h, u[k], y[k]) == OK, inst.messages
+            _assert_same(inst.outputs(), _expected(kernel, kernel.step(u[k], y[k], h)), f"step {k}")
+            t += h
+    finally:
+        inst.close()
+    assert not [m for m in inst.messages if m[0] >= WARNING]
+
+
+def test_start_time_offset(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    u, y = _scenario(kernel, 60, seed=2)
+    inst = Instance(paths["filter"], unzipped["filter"], "offset", start=100.0)
+    try:
+        for k in range(60):
+            assert inst.step(100.0 + k * H, H, u[k], y[k]) == OK
+            _assert_same(inst.outputs(), _expected(kernel, kernel.step(u[k], y[k], H), 100.0))
+        # A master that jumps in time without setFMUstate gets a warning, not an error.
+        assert inst.step(500.0, H, u[0], y[0]) == OK
+        assert any(s == WARNING and "clock" in m for s, _, m in inst.messages)
+    finally:
+        inst.close()
+
+
+def test_state_rollback_is_bit_identical(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    n, k0 = 160, 70
+    u, y = _scenario(kernel, n, seed=3)
+    a = Instance(paths["filter"], unzipped["filter"], "rollback")
+    b = Instance(paths["filter"], unzipped["filter"], "restored")
+    try:
+        for k in range(k0):
+            a.step(k * H, H, u[k], y[k])
+        state = a.slave.getFMUstate()
+        blob = a.slave.serializeFMUstate(state)
+        first = []
+        for k in range(k0, n):
+            assert a.step(k * H, H, u[k], y[k]) == OK
+            first.append(_bits(a.outputs()))
+        a.slave.setFMUstate(state)
+        again = []
+        for k in range(k0, n):
+            a.step(k * H, H, u[k], y[k])
+            again.append(_bits(a.outputs()))
+        assert again == first
+        a.slave.freeFMUstate(state)
+        # Deserialised into another instance, which never saw the first k0 steps.
+        restored = b.slave.deSerializeFMUstate(blob)
+        b.slave.setFMUstate(restored)
+        b.slave.freeFMUstate(restored)
+        third = []
+        for k in range(k0, n):
+            b.step(k * H, H, u[k], y[k])
+            third.append(_bits(b.outputs()))
+        assert third == first
+    finally:
+        a.close()
+        b.close()
+
+
+def test_parameter_change_is_rolled_back(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    real = next(p for p in kernel.parameter_info if p["type"] == "Real")
+    inst = Instance(paths["filter"], unzipped["filter"], "param")
+    try:
+        vr = inst.vr[real["name"]]
+        state = inst.slave.getFMUstate()
+        inst.slave.setReal([vr], [real["value"] * 2 + 0.5])
+        assert inst.slave.getReal([vr]) == [real["value"] * 2 + 0.5]
+        inst.slave.setFMUstate(state)
+        inst.slave.freeFMUstate(state)
+        assert inst.slave.getReal([vr]) == [real["value"]]
+    finally:
+        inst.close()
+
+
+def _errors(inst):
+    return [m for s, c, m in inst.messages if s == ERROR and c == "logStatusError"]
+
+
+def test_error_paths_return_discard_with_logged_message(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    m_u, m_y = len(kernel.input_names), len(kernel.output_names)
+    u0, y0 = [0.01] * m_u, [0.0] * m_y
+    inst = Instance(paths["filter"], unzipped["filter"], "errors")
+    try:
+        assert inst.step(0.0, H, u0, y0) == OK
+        # NaN measurement
+        assert inst.step(H, H, u0, [math.nan] + y0[1:]) == DISCARD
+        assert "refused" in _errors(inst)[-1] and "nan" in _errors(inst)[-1].lower()
+        assert "[errors]" in _errors(inst)[-1]  # the instance is named
+        assert inst.error_message() in _errors(inst)[-1]
+        # infinite command
+        assert inst.step(H, H, [math.inf] + u0[1:], y0) == DISCARD
+        assert "inf" in _errors(inst)[-1].lower()
+        # h <= 0
+        for h in (0.0, -H):
+            assert inst.step(H, h, u0, y0) == DISCARD
+            assert f"h = {h!r}" in _errors(inst)[-1]
+        # a refused step leaves the filter where it was
+        assert inst.step(H, H, u0, y0) == OK
+        assert inst.outputs()["residual_time"] == H
+        # a parameter the kernel rejects: logged at once, every doStep refused until fixed
+        p = next(p for p in kernel.parameter_info if p["type"] == "Real" and p["min"] is not None)
+        vr = inst.vr[p["name"]]
+        inst.slave.setReal([vr], [p["min"] - 1.0])
+        assert p["name"] in _errors(inst)[-1] and "rejected" in _errors(inst)[-1]
+        assert inst.slave.getReal([vr]) == [p["value"]]  # the old value is kept
+        assert inst.step(2 * H, H, u0, y0) == DISCARD
+        assert "refused" in _errors(inst)[-1] and p["name"] in _errors(inst)[-1]
+        inst.slave.setReal([vr], [float(p["value"])])
+        assert inst.step(2 * H, H, u0, y0) == OK
+        # setting an output is logged and ignored
+        inst.slave.setReal([inst.vr["residual_time"]], [9.0])
+        assert "cannot be set" in _errors(inst)[-1]
+        assert inst.outputs()["residual_time"] == 2 * H
+    finally:
+        inst.close()
+
+
+def test_errors_without_logging_still_reach_error_message(fmus, detector):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    m_u, m_y = len(kernel.input_names), len(kernel.output_names)
+    inst = Instance(paths["filter"], unzipped["filter"], "quiet", logging_on=False)
+    try:
+        assert inst.step(0.0, H, [0.0] * m_u, [math.nan] * m_y) == DISCARD
+        assert inst.messages == []  # pythonfmu drops every message when logging is off
+        assert "refused" in inst.error_message()
+    finally:
+        inst.close()
+
+
+def test_two_instances_and_two_fmus_in_one_process(fmus, detector):
+    paths, unzipped = fmus
+    other = _stand_in_detector()
+    ka, kb, ko = detector.kernel(), detector.kernel(), other.kernel()
+    n = 80
+    ua, ya = _scenario(ka, n, seed=4)
+    ub, yb = _scenario(kb, n, seed=5, damage=0.5)
+    uo, yo = _scenario(ko, n, seed=6)
+    a = Instance(paths["filter"], unzipped["filter"], "a")
+    b = Instance(paths["filter_again"], unzipped["filter_again"], "b")
+    o = Instance(paths["other"], unzipped["other"], "o")
+    p = Instance(paths["passthrough"], unzipped["passthrough"], "p")
+    p_in = [v.valueReference for v in p.md.modelVariables if v.causality == "input"]
+    p_out = [v.valueReference for v in p.md.modelVariables if v.causality == "output"]
+    assert len(p_in) == len(a.u_vrs + a.y_vrs) and len(p_out) == sum(map(len, a.out.values())) + 1
+    try:
+        for k in range(n):
+            t = k * H
+            assert a.step(t, H, ua[k], ya[k]) == OK
+            assert b.step(t, H, ub[k], yb[k]) == OK
+            assert o.step(t, H, uo[k], yo[k]) == OK
+            values = [float(k + i) for i in range(len(p_in))]
+            p.slave.setReal(p_in, values)
+            p.slave.doStep(t, H)
+            got = p.slave.getReal(p_out)
+            assert got == [values[j % len(p_in)] for j in range(len(p_out))]
+            _assert_same(a.outputs(), _expected(ka, ka.step(ua[k], ya[k], H)), "a")
+            _assert_same(b.outputs(), _expected(kb, kb.step(ub[k], yb[k], H)), "b")
+            _assert_same(o.outputs(), _expected(ko, ko.step(uo[k], yo[k], H)), "o")
+    finally:
+        for inst in (a, b, o, p):
+            inst.close()
+    slaves = [m for m in sys.modules if m.startswith("fdf_filter_slave_")]
+    assert len(slaves) == 2  # one module per distinct FMU build, shared by its instances
+
+
+_ISOLATED_HOST = textwrap.dedent("""
+    import json, sys
+    from pathlib import Path
+
+    class BlockFdfFmu:
+        # The host must not find fdf_fmu: it may be installed (even editable) here.
+        def find_spec(self, name, path=None, target=None):
+            if name == "fdf_fmu" or name.startswith("fdf_fmu."):
+                raise ModuleNotFoundError(f"{name} is blocked in this host")
+            return None
+
+    sys.meta_path.insert(0, BlockFdfFmu())
+    from fmpy import read_model_description
+    from fmpy.fmi2 import FMU2Slave
+
+    fmu, unzipped, data = sys.argv[1], sys.argv[2], json.loads(Path(sys.argv[3]).read_text())
+    md = read_model_description(fmu)
+    vr = {v.name: v.valueReference for v in md.modelVariables}
+    names = [v.name for v in md.modelVariables]
+    ins = [vr[n] for n in names if n.startswith("u[")] + [vr[n] for n in names if n.startswith("y[")]
+    outs = [v for v in md.modelVariables if v.causality == "output" and v.type == "Real"]
+    s = FMU2Slave(guid=md.guid, unzipDirectory=unzipped,
+                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="isolated")
+    s.instantiate(loggingOn=True)
+    s.setupExperiment(startTime=0.0)
+    s.enterInitializationMode()
+    s.exitInitializationMode()
+    rows, t = [], 0.0
+    for u, y, h in zip(data["u"], data["y"], data["h"]):
+        s.setReal(ins, u + y)
+        s.doStep(t, h)
+        t += h
+        rows.append(dict(zip([v.name for v in outs], s.getReal([v.valueReference for v in outs]))))
+    s.terminate()
+    s.freeInstance()
+    bundled = sorted({m.__file__ for n, m in sys.modules.items()
+                      if n.startswith("fdf_fmu_bundle_") and getattr(m, "__file__", None)})
+    leaked = sorted(n for n in sys.modules if n == "fdf_fmu" or n.startswith("fdf_fmu."))
+    print(json.dumps({"rows": rows, "bundled": bundled, "leaked": leaked}))
+""")
+
+
+def test_runs_in_a_host_without_fdf_fmu(fmus, detector, tmp_path):
+    paths, unzipped = fmus
+    kernel = detector.kernel()
+    n = 50
+    u, y = _scenario(kernel, n, seed=7)
+    hs = [H] * 30 + [2 * H] * 20
+    (tmp_path / "data.json").write_text(json.dumps({"u": u.tolist(), "y": y.tolist(), "h": hs}))
+    (tmp_path / "host.py").write_text(_ISOLATED_HOST)
+    # -I: no PYTHONPATH, no user site, no script/cwd on sys.path; the finder blocks the rest.
+    run = subprocess.run([sys.executable, "-I", str(tmp_path / "host.py"), str(paths["filter"]),
+                          str(unzipped["filter"]), str(tmp_path / "data.json")],
+                         capture_output=True, text=True, cwd=tmp_path, timeout=120)
+    assert run.returncode == 0, run.stderr[-3000:]
+    result = json.loads(run.stdout.strip().splitlines()[-1])
+    assert result["leaked"] == []
+    assert result["bundled"] and all(f.startswith(str(unzipped["filter"] / "resources"))
+                                     for f in result["bundled"])
+    for k, row in enumerate(result["rows"]):
+        want = {k2: v for k2, v in _expected(kernel, kernel.step(u[k], y[k], hs[k])).items()
+                if k2 in row}
+        _assert_same(row, want, f"step {k}")
