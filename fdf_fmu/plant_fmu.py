@@ -55,13 +55,14 @@ from xml.sax.saxutils import escape, quoteattr
 
 import numpy as np
 
-from .model import LinearModel
+from .model import LinearModel, models_dir
 
 __all__ = ["build_plant_fmu", "default_model_identifier", "value_references",
            "PlantFMUBuildError", "PlantValueReferences", "PLANT_SOURCE_DIR"]
 
-#: Folder of the generic C sources (the glue and the glue/model contract).
-PLANT_SOURCE_DIR = Path(__file__).resolve().parent.parent / "models" / "plant_fmu"
+#: Folder of the generic C sources (the glue and the glue/model contract), beside the
+#: packaged model files (``models/`` in the repository, ``fdf_fmu/models`` in a wheel).
+PLANT_SOURCE_DIR = models_dir() / "plant_fmu"
 _GLUE = "fmi2_linear_plant.c"
 _INTERFACE = "model_interface.h"
 _GENERATOR_VERSION = "1"

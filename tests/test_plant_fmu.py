@@ -205,9 +205,9 @@ def test_validate_and_dump(fighter, f16, capsys):
             assert names[f"u[{k + 1}]"].unit == s.unit and s.name in names[f"u[{k + 1}]"].description
             assert names[f"u[{k + 1}]"].valueReference == built.vr.u[k]
         assert names["fault_surface"].type == "Integer"
-        assert names[f"A[{n},{n}]"].start == repr(built.model.A[-1, -1]) or \
-            float(names[f"A[{n},{n}]"].start) == built.model.A[-1, -1]
-    assert "F16LateralPlant" in capsys.readouterr().out or True
+        assert float(names[f"A[{n},{n}]"].start) == built.model.A[-1, -1]
+        assert float(names[f"B[{n},{m}]"].start) == built.model.B[-1, -1]
+    assert "Continuous States" in capsys.readouterr().out
 
 
 def test_archive_layout_and_identifier(fighter, f16):
@@ -238,6 +238,7 @@ def test_deterministic_model_description(fighter, tmp_path):
     again = build_plant_fmu(fighter.model, tmp_path)
     xml = lambda p: zipfile.ZipFile(p).read("modelDescription.xml")
     assert xml(again) == xml(fighter.path)
+    assert again.read_bytes() == fighter.path.read_bytes()  # the whole archive, too
     other = build_plant_fmu(fighter.model, tmp_path / "other", model_identifier="OtherPlant")
     assert read_model_description(str(other)).guid != fighter.md.guid
 
@@ -306,6 +307,20 @@ def test_cs_variable_step_sizes(fighter):
         x = Phi @ x + G @ u
         assert np.allclose(fmu.getReal(fighter.vr.x), x, rtol=1e-12, atol=1e-15)
     fmu.freeInstance()
+
+
+@pytest.mark.parametrize("h", [1e-4, 0.3, 2.5, 40.0])
+def test_cs_long_and_short_steps(f16, h):
+    """Steps that need scaling and squaring (||[A B] h||_1 > 5.4) stay exact."""
+    model = f16.model
+    rng = np.random.default_rng(4)
+    x0, u = rng.normal(0, 0.1, model.n_states), rng.normal(0, 5.0, model.n_inputs)
+    fmu = slave(f16)
+    start(fmu, f16, x0=x0)
+    Y = run_cs(fmu, f16, [u, u], h=h)
+    fmu.freeInstance()
+    Yref = reference_cs(model, [u, u], h=h, x0=x0)
+    assert rel_err(Y, Yref) <= 1e-12, rel_err(Y, Yref)
 
 
 def test_perturbed_plant_through_parameters(fighter):
@@ -437,9 +452,22 @@ def test_me_cvode_matches_exact(fighter):
     keep = np.array([not np.any(np.isclose(t, [1.0, 2.0])) for t in res["time"]])
     Yref = _exact_piecewise(model, breaks, levels, res["time"][keep], **fault)
     err = rel_err(Y[keep], Yref)
-    assert err <= 1e-5, err  # measured ~1e-7 with CVode at rtol 1e-8
+    print(f"ME CVode rtol 1e-8: max relative error {err:.2e}")
+    # measured 1.7e-6 with and without the fault (2e-8 at rtol 1e-10, 8e-5 at 1e-6):
+    # the error is CVode's, the onset event adds none
+    assert err <= 1e-5, err
     intact = _exact_piecewise(model, breaks, levels, res["time"][keep])
     assert rel_err(intact, Yref) > 1e-3
+
+    # fmpy's own co-simulation master on the same input (breaks on its grid): exact
+    res = simulate_fmu(str(fighter.path), fmi_type="CoSimulation", stop_time=4.0,
+                       output_interval=0.05, input=signals,
+                       start_values={"fault_surface": 2, "fault_degree": 0.25,
+                                     "fault_onset_time": 1.5},
+                       output=[f"y[{k + 1}]" for k in range(model.n_outputs)])
+    Y = np.column_stack([res[f"y[{k + 1}]"] for k in range(model.n_outputs)])
+    err_cs = rel_err(Y, _exact_piecewise(model, breaks, levels, res["time"], **fault))
+    assert err_cs <= 1e-12, err_cs
 
 
 def test_me_announces_fault_onset_as_time_event(fighter):
