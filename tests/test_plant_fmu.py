@@ -144,7 +144,7 @@ def reference_cs(model, U, h=H, *, surface=0, degree=0.0, onset=0.0, x0=None, A=
     Y = np.empty((len(U), model.n_outputs))
     for k, u in enumerate(U):
         t0, t1 = k * h, (k + 1) * h
-        if surface and t0 < onset < t1 and not np.isclose(onset, t0) and not np.isclose(onset, t1):
+        if surface and t0 + 1e-12 < onset < t1 - 1e-12:
             P1, G1 = zoh(A, B, onset - t0)
             P2, G2 = zoh(A, Bf, t1 - onset)
             x = P2 @ (P1 @ x + G1 @ u) + G2 @ u
