@@ -537,3 +537,28 @@ def test_runs_in_a_host_without_fdf_fmu(fmus, detector, tmp_path):
         want = {k2: v for k2, v in _expected(kernel, kernel.step(u[k], y[k], hs[k])).items()
                 if k2 in row}
         _assert_same(row, want, f"step {k}")
+
+
+def test_kernel_nan_is_reported_not_leaked_silently(fmus, monkeypatch):
+    # The slave object in-process (as pythonfmu's C layer would create it), with a
+    # kernel whose result carries a NaN residual measure.
+    _, unzipped = fmus
+    resources = unzipped["filter"] / "resources"
+    module_name = (resources / "slavemodule.txt").read_text().strip()
+    monkeypatch.syspath_prepend(str(resources))
+    module = __import__(module_name)
+    slave = module.FaultDetectionFilterSlave(instance_name="nan", resources=str(resources))
+    real_step = slave._kernel.step
+
+    def step_with_nan(u, y, h):
+        out = real_step(u, y, h)
+        measure = np.array(out.residual_measure, dtype=float)
+        measure[0] = math.nan
+        return type(out)(**{**{f: getattr(out, f) for f in out.__dataclass_fields__},
+                            "residual_measure": measure})
+
+    monkeypatch.setattr(slave._kernel, "step", step_with_nan)
+    assert slave.do_step(0.0, H) is False
+    assert "NaN" in slave.log_queue[-1].msg and slave.log_queue[-1].status == ERROR
+    vr = [v.name for v in slave.interface].index("residual_measure[1]")
+    assert math.isnan(slave.get_real([vr])[0])

@@ -381,7 +381,10 @@ The filter code is bundled in <code>resources</code>; no other package is needed
 <li><code>fault_degree[k]</code> is {NO_ESTIMATE:g} when there is no estimate; read it
 together with <code>fault_degree_status[k]</code>.</li>
 <li><code>detection_time</code> is {NOT_DETECTED:g} before a detection.</li>
-<li>No other output is mapped; a non-finite input is refused (below).</li>
+<li>No other output is mapped. A NaN in <code>residual</code>,
+<code>residual_measure</code> or <code>threshold</code> would be a numerical failure of the
+filter: it is published as NaN and <code>fmi2DoStep</code> returns <code>fmi2Discard</code>
+with an error message. A non-finite input is refused (below).</li>
 </ul>"""),
         ("Errors", """<p>A NaN or infinite input, a step size h &le; 0 or a parameter value the
 filter rejects makes <code>fmi2DoStep</code> return <code>fmi2Discard</code> (a rejected
@@ -390,7 +393,9 @@ to the FMI logger with status <code>fmi2Error</code>, category <code>logStatusEr
 &mdash; <b>pythonfmu forwards log messages only when the importer instantiated the FMU with
 <code>loggingOn = fmi2True</code> (or called <code>fmi2SetDebugLogging</code>)</b> &mdash;
 and is also available in the String output <code>error_message</code>. Setting an output or
-a fixed parameter after initialisation is logged and ignored.</p>"""),
+a fixed parameter after initialisation is logged and ignored. An unexpected failure inside
+the filter (a bug, not an input error) returns <code>fmi2Fatal</code> with the Python
+exception in the message, as pythonfmu does for every uncaught exception.</p>"""),
         ("FMU state", """<p><code>fmi2GetFMUstate</code>/<code>fmi2SetFMUstate</code> and
 (de)serialisation carry the complete filter state (observer states, threshold and estimator
 memory, detection latch) and every variable value: a rollback continues bit-identically.</p>"""),

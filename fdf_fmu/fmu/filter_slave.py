@@ -12,7 +12,10 @@ What the wrapper adds to the kernel, and nothing more:
 * FMI variables (inputs ``u[i]``, ``y[j]``; per-surface and overall outputs; the
   kernel's parameters) with a fixed value-reference layout (:func:`filter_interface`);
 * the mapping of values the FMI importer cannot be expected to read (NaN) to
-  documented sentinels (:data:`NO_ESTIMATE`, :data:`NOT_DETECTED`);
+  documented sentinels: ``fault_degree[k]`` = :data:`NO_ESTIMATE` where the kernel has no
+  estimate, ``detection_time`` = :data:`NOT_DETECTED` before detection; a NaN in the
+  residual, residual measure or threshold (a numerical failure, never expected) is
+  published as NaN and the step returns ``fmi2Discard`` with an error message;
 * error reporting: a refused input, parameter or step size makes ``fmi2DoStep``
   return ``fmi2Discard`` with a message through the FMI logger (visible when the
   importer turned logging on) and in the ``error_message`` output;
@@ -393,6 +396,14 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._report(f"doStep(t = {current_time!r}, h = {step_size!r}) refused: {exc}")
             return False
         self._publish(out)
+        a, b = self._vr["residual_measure"], self._vr["threshold"] + self._q
+        r = self._vr["residual"]
+        checksum = sum(values[a:b]) + sum(values[r:r + self._n_residuals])
+        if checksum != checksum:  # NaN somewhere: a numerical failure of the kernel
+            self._report(f"doStep(t = {current_time!r}, h = {step_size!r}): the filter "
+                         "produced NaN in residual, residual_measure or threshold (numerical "
+                         "failure); the outputs show it as NaN")
+            return False
         if not math.isclose(values[self._vr["residual_time"]], current_time,
                             rel_tol=1e-9, abs_tol=1e-9):
             self._report(f"doStep at t = {current_time!r} but the filter's clock is at "
