@@ -128,7 +128,7 @@ def models_dir() -> Path:
 
 def available_models() -> list[str]:
     """Names of the packaged model files."""
-    return sorted(p.stem for p in models_dir().glob("*.json") if not p.stem.startswith("bank"))
+    return sorted(p.stem for p in models_dir().glob("*.json") if not p.name.endswith(".detector.json"))
 
 
 def load_model(path_or_name: str | Path = DEFAULT_MODEL) -> LinearModel:

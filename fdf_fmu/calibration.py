@@ -1,0 +1,91 @@
+"""Threshold calibration from fault-free flights (seed section 3).
+
+The adaptive threshold is ``T_i(t) = T0_i + k_i ū(t)``:
+
+* ``T0_i`` = ``safety`` × the largest residual measure of surface ``i`` over fault-free
+  flights *without input*, with the documented sensor noise: what noise alone produces;
+* ``k_i`` = ``safety`` × the largest ``m_i(t) / ū(t)`` over fault-free, noise-free
+  *manoeuvres* with the documented model uncertainty: how much residual model error
+  produces per unit of excitation (Theorem 1: residual ∝ input).
+
+The moving RMS is a weighted 2-norm over the window, so by Minkowski's inequality the
+measure of noise plus model error never exceeds the sum of the two measures: a threshold
+that covers each term separately covers them together, with no cross term to guess.
+
+The fixed threshold for comparison is ``T0_i``: the most sensitive constant threshold
+that noise alone does not cross, i.e. one tuned to small faults in gentle flight.
+
+Calibration flights use their own seeds (``seeds``), distinct from the ones the tests and
+campaigns evaluate, so the verdicts are not on the training data.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .detector import Detector
+from .simulation import Scenario, run_batch
+
+__all__ = ["calibrate", "CALIBRATION_MANOEUVRES"]
+
+CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_doublet", "hard",
+                          "multisine")
+
+
+def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=range(1000, 1008),
+              manoeuvres=CALIBRATION_MANOEUVRES, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
+              safety=1.25) -> Detector:
+    """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``.
+
+    Parameters
+    ----------
+    detector : Detector
+        Model, bank and the other settings (window, persistence, noise std, …).
+    h : float
+        Communication step.
+    uncertainty, noise : float
+        Model-uncertainty level and noise multiple the thresholds must tolerate.
+    seeds : iterable of int
+        Calibration seeds (noise and perturbation streams).
+    manoeuvres, amplitudes : sequences
+        Fault-free manoeuvres (and amplitude scales) for the input gain.
+    duration : float
+        Seconds per calibration flight.
+    safety : float
+        Margin factor on both terms.
+
+    Returns
+    -------
+    Detector
+        With the calibrated settings and a ``calibration`` record of how they were made.
+    """
+    seeds = list(seeds)
+    q = len(detector.bank.surfaces)
+    open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
+                                      fixed_threshold=(1.0,) * q, threshold_mode=0)
+    quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
+                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
+    T0 = np.zeros(q)
+    for r in run_batch(quiet, open_det, record=True):
+        T0 = np.maximum(T0, r.signals["residual_measure"].max(axis=0))
+    T0 = safety * T0
+    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
+                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
+               for mv in manoeuvres for a in amplitudes for s in seeds]
+    k = np.zeros(q)
+    for r in run_batch(flights, open_det, record=True):
+        m = r.signals["residual_measure"]
+        ub = r.signals["input_measure"]
+        good = ub > 1e-6
+        ratio = m[good] / ub[good, None]
+        if ratio.size:
+            k = np.maximum(k, ratio.max(axis=0))
+    k = safety * k
+    record = {
+        "method": "fdf_fmu.calibration.calibrate",
+        "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
+        "manoeuvres": list(manoeuvres), "amplitudes": list(amplitudes), "duration": duration,
+        "safety": safety,
+    }
+    return detector.with_settings(noise_threshold=tuple(T0.tolist()), input_gain=tuple(k.tolist()),
+                                  fixed_threshold=tuple(T0.tolist()), calibration=record)

@@ -1,0 +1,92 @@
+"""Detector configuration files: a model, its filter bank and the calibrated threshold
+and estimator settings (``models/<model>.detector.json``)."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, replace
+from pathlib import Path
+
+from .analysis import DesignError
+from .bank import FilterBank, bank_from_dict
+from .model import DEFAULT_MODEL, LinearModel, ModelError, load_model, models_dir
+from .runtime.settings import DetectorSettings, KernelInputError
+
+__all__ = ["Detector", "load_detector", "detector_path", "save_detector"]
+
+
+@dataclass(frozen=True, eq=False)
+class Detector:
+    """What the runtime kernel needs besides the step size."""
+
+    model: LinearModel
+    bank: FilterBank
+    settings: DetectorSettings
+
+    def with_settings(self, **changes) -> "Detector":
+        s = replace(self.settings, **changes)
+        s.validate(len(self.bank.surfaces), self.model.n_outputs)
+        return replace(self, settings=s)
+
+    def kernel(self, h: float, batch: int = 1):
+        from .runtime import DetectorKernel
+        return DetectorKernel.design(self.model, self.bank, self.settings, h, batch=batch)
+
+
+def detector_path(model_name: str) -> Path:
+    return models_dir() / f"{model_name}.detector.json"
+
+
+def load_detector(model=None, path=None) -> Detector:
+    """Load a detector configuration.
+
+    Parameters
+    ----------
+    model : str, Path or LinearModel, optional
+        The model (default: the fighter).  Its packaged ``<name>.detector.json`` is used
+        unless ``path`` is given.
+    path : str or Path, optional
+        A detector file ``{"model": name, "bank": {...}, "settings": {...}}``.
+
+    Raises
+    ------
+    ModelError, DesignError, KernelInputError
+        Missing file, unknown model, or invalid bank or settings (the message names it).
+    """
+    if path is None:
+        if isinstance(model, LinearModel):
+            path = detector_path(model.name)
+        elif model is not None and Path(str(model)).is_file():  # models/x.json -> x.detector.json
+            mp = Path(str(model))
+            path = mp.with_name(mp.name.removesuffix(".json") + ".detector.json")
+        else:
+            path = detector_path(str(model or DEFAULT_MODEL))
+    p = Path(path)
+    try:
+        data = json.loads(p.read_text(encoding="utf-8"))
+    except (OSError, ValueError) as exc:
+        raise ModelError(f"{p}: cannot read detector file ({exc}); calibrate one with "
+                         "'fdf-fmu calibrate'") from None
+    if not isinstance(data, dict) or not {"bank", "settings"} <= set(data):
+        raise ModelError(f"{p}: a detector file needs 'bank' and 'settings'")
+    lm = model if isinstance(model, LinearModel) else load_model(data.get("model", model or DEFAULT_MODEL))
+    bank = bank_from_dict(data["bank"], source=str(p))
+    try:
+        settings = DetectorSettings.from_dict(data["settings"])
+        settings.validate(len(bank.surfaces), lm.n_outputs)
+    except KernelInputError as exc:
+        raise KernelInputError(f"{p}: {exc}") from None
+    for s in bank.surfaces:
+        try:
+            lm.input_index(s)
+        except ModelError as exc:
+            raise DesignError(f"{p}: {exc}") from None
+    return Detector(lm, bank, settings)
+
+
+def save_detector(det: Detector, path) -> Path:
+    p = Path(path)
+    p.write_text(json.dumps({"model": det.model.name, "bank": det.bank.to_dict(),
+                             "settings": det.settings.to_dict()}, indent=2) + "\n",
+                 encoding="utf-8")
+    return p
