@@ -39,6 +39,11 @@ class StepResult:
     fault_detected: bool
     isolated_surface: int
     detection_time: float
+    fault_degree_std: np.ndarray
+    fault_degree_paper: np.ndarray
+    purity: np.ndarray
+    input_measure: float
+    isolation_time: float
 
 
 def stand_in_spec(step_size: float = 0.01) -> dict:
@@ -177,7 +182,8 @@ class DetectorKernel:
             status[k] = 2
         self._t = t + h
         return StepResult(t, r, measure, thr, alarm, degree, status, self._detected,
-                          self._isolated, self._t_detect)
+                          self._isolated, self._t_detect, np.full(q, math.nan), degree.copy(),
+                          np.ones(q), float(np.linalg.norm(u)), self._t_detect)
 
     def get_state(self) -> bytes:
         """Complete internal state as bytes (JSON; floats round-trip exactly)."""

@@ -203,6 +203,13 @@ def _expected(kernel, out, t0=0.0) -> dict:
         d = float(out.fault_degree[k])
         e[f"fault_degree[{k + 1}]"] = NO_ESTIMATE if math.isnan(d) else d
         e[f"fault_degree_status[{k + 1}]"] = int(out.fault_degree_status[k])
+        for name in ("fault_degree_std", "fault_degree_paper"):
+            d = float(getattr(out, name)[k])
+            e[f"{name}[{k + 1}]"] = NO_ESTIMATE if math.isnan(d) else d
+        e[f"purity[{k + 1}]"] = float(out.purity[k])
+    e["input_measure"] = float(out.input_measure)
+    ti = float(out.isolation_time)
+    e["isolation_time"] = NOT_DETECTED if math.isnan(ti) else t0 + ti
     e["fault_detected"] = bool(out.fault_detected)
     e["isolated_surface"] = int(out.isolated_surface)
     td = float(out.detection_time)

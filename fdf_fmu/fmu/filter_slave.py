@@ -165,6 +165,23 @@ def filter_interface(kernel) -> list[InterfaceVariable]:
     per_surface("fault_degree_status", "Integer",
                 "Damage estimate status of '{surface}': 0 not estimating, 1 estimating "
                 "(not enough excitation yet), 2 valid, 3 estimate outside [0, 1]", None, 0)
+    per_surface("fault_degree_std", "Real",
+                "Standard error of fault_degree for '{surface}'; "
+                f"{NO_ESTIMATE:g} when there is no estimate", "1", NO_ESTIMATE)
+    per_surface("fault_degree_paper", "Real",
+                "Damage degree of '{surface}' by the seed paper's eq. 20 (kept for comparison; "
+                f"it ignores the free response); {NO_ESTIMATE:g} when undefined", "1", NO_ESTIMATE)
+    per_surface("purity", "Real",
+                "Fraction of its filter's windowed residual energy that the direction of "
+                "'{surface}' explains (1 = exact fit; isolation needs min_purity)", "1", 0.0)
+    v.append(InterfaceVariable(
+        "input_measure", "Real", "output", "discrete", "exact",
+        "Excitation measure the adaptive threshold follows (moving RMS of the inputs and "
+        "weighted measurements)", "1", 0.0))
+    v.append(InterfaceVariable(
+        "isolation_time", "Real", "output", "discrete", "exact",
+        f"Time the damaged surface was isolated and the estimator started; {NOT_DETECTED:g} before",
+        "s", NOT_DETECTED))
     v.append(InterfaceVariable(
         "fault_detected", "Boolean", "output", "discrete", "exact",
         "True when the filter bank has detected a surface fault", None, False))
@@ -280,9 +297,10 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         q = len(self._kernel.surface_names)
         self._q = q
         self._vr = {key: names.index(f"{key}[1]") for key in (
-            "residual_measure", "threshold", "alarm", "fault_degree", "fault_degree_status")}
+            "residual_measure", "threshold", "alarm", "fault_degree", "fault_degree_status",
+            "fault_degree_std", "fault_degree_paper", "purity")}
         for key in ("fault_detected", "isolated_surface", "detection_time", "residual_time",
-                    "error_message"):
+                    "error_message", "input_measure", "isolation_time"):
             self._vr[key] = names.index(key)
         self._vr["residual"] = names.index("residual[1]") if self._kernel.residual_names \
             else len(names)
@@ -425,6 +443,15 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         values[a:a + q] = np.where(np.isnan(degree), NO_ESTIMATE, degree).tolist()
         a = vr["fault_degree_status"]
         values[a:a + q] = [int(x) for x in out.fault_degree_status]
+        for name in ("fault_degree_std", "fault_degree_paper"):
+            arr = np.asarray(getattr(out, name), dtype=float)
+            a = vr[name]
+            values[a:a + q] = np.where(np.isnan(arr), NO_ESTIMATE, arr).tolist()
+        a = vr["purity"]
+        values[a:a + q] = np.asarray(out.purity, dtype=float).tolist()
+        values[vr["input_measure"]] = float(out.input_measure)
+        ti = float(out.isolation_time)
+        values[vr["isolation_time"]] = NOT_DETECTED if math.isnan(ti) else t0 + ti
         values[vr["fault_detected"]] = bool(out.fault_detected)
         values[vr["isolated_surface"]] = int(out.isolated_surface)
         td = float(out.detection_time)

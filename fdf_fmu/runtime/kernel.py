@@ -422,7 +422,7 @@ class DetectorKernel:
         best_score = score[np.arange(self.batch), best]
         cand = np.where(best_score >= s.min_purity, best + 1, 0)
         cand_time = np.where(cand > 0, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
-        new_iso = (st["isolated"] == 0) & (cand > 0) & (cand_time >= s.isolation_time - tol)
+        new_iso = (st["isolated"] == 0) & (cand > 0) & (cand_time >= s.isolation_confirm_time - tol)
         isolated = np.where(new_iso, cand, st["isolated"])
         isolation_time = np.where(new_iso, t, st["isolation_time"])
 

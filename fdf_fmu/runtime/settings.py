@@ -27,7 +27,7 @@ TUNABLE = {
                      "as in the seed)", "", "Real", 0.0, None, False),
     "persistence_time": ("a residual must exceed its threshold this long to raise an alarm",
                          "s", "Real", 0.0, None, False),
-    "isolation_time": ("the same surface must be the best directional fit this long to be "
+    "isolation_confirm_time": ("the same surface must be the best directional fit this long to be "
                        "isolated", "s", "Real", 0.0, None, False),
     "min_purity": ("fraction of the filter's windowed residual energy that the isolated "
                    "surface's direction must explain", "", "Real", 0.0, 1.0, False),
@@ -71,7 +71,7 @@ class DetectorSettings:
     input_time_constant: float = 0.5
     state_weight: float = 1.0
     persistence_time: float = 0.05
-    isolation_time: float = 0.1
+    isolation_confirm_time: float = 0.1
     min_purity: float = 0.9
     degree_std_gate: float = 0.01
     degree_min_time: float = 0.5
