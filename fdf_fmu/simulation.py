@@ -18,6 +18,7 @@ from .manoeuvres import DEG, MANOEUVRES, load_manoeuvre_csv, manoeuvre
 from .model import LinearModel
 
 __all__ = ["Scenario", "SimulationResult", "ScenarioError", "run_scenario", "run_batch",
+           "scenario_setup", "flight_data", "FlightSummary", "RECORDED_SIGNALS",
            "paper_scenario", "perturbed_model", "sensor_noise", "scenario_inputs",
            "simulate_plant", "SIGNIFICANT_DEFLECTION"]
 
@@ -211,7 +212,7 @@ class SimulationResult:
     summary: dict = field(default_factory=dict)
 
 
-_RECORDED = ("residual", "residual_coordinate", "residual_measure", "threshold", "alarm",
+RECORDED_SIGNALS = ("residual", "residual_coordinate", "residual_measure", "threshold", "alarm",
              "purity", "input_measure", "fault_detected", "isolated_surface", "fault_degree",
              "fault_degree_std", "fault_degree_status", "fault_degree_paper")
 
@@ -221,24 +222,32 @@ def run_scenario(sc: Scenario, detector: Detector) -> SimulationResult:
     return run_batch([sc], detector, record=True)[0]
 
 
+def scenario_setup(sc: Scenario, detector: Detector):
+    """What a flight is made of, shared by the in-process and the FMU co-simulation:
+    times ``t`` (N,), commands ``U`` (N, m_u), sensor noise (N, m_y) and the (perturbed)
+    plant model."""
+    model = detector.model
+    sc.validate(model)
+    t, U = scenario_inputs(sc, model)
+    std = np.array(detector.settings.output_noise_std or np.zeros(model.n_outputs))
+    return t, U, sensor_noise(sc, std), perturbed_model(model, sc.uncertainty, sc.seed)
+
+
 def flight_data(scenarios, detector: Detector):
     """Inputs, true states and noisy measurements of flights sharing step and duration:
     ``t`` (N,), ``U`` (B, N, m_u), ``X`` (B, N, n), ``Y`` (B, N, m_y), and the perturbed
     plant models."""
-    model = detector.model
-    for sc in scenarios:
-        sc.validate(model)
     h, N = scenarios[0].step_size, scenarios[0].steps
     if any(s.step_size != h or s.steps != N for s in scenarios):
         raise ScenarioError("a batch must share step_size and duration")
-    plants = [perturbed_model(model, s.uncertainty, s.seed) for s in scenarios]
-    t = np.arange(N) * h
-    U = np.array([scenario_inputs(s, model)[1] for s in scenarios])
+    setups = [scenario_setup(s, detector) for s in scenarios]
+    t = setups[0][0]
+    U = np.array([x[1] for x in setups])
+    noise = np.array([x[2] for x in setups])
+    plants = [x[3] for x in setups]
     faults = [(s.fault_surface, s.fault_degree, s.fault_onset if s.fault_surface else np.inf)
               for s in scenarios]
     X, Yc = _simulate_plants(plants, U, h, faults)
-    std = np.array(detector.settings.output_noise_std or np.zeros(model.n_outputs))
-    noise = np.array([sensor_noise(s, std) for s in scenarios])
     return t, U, X, Yc + noise, plants
 
 
@@ -266,23 +275,23 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
         kernel = detector.kernel(h, batch=B)
     kernel.reset()
     q = len(kernel.surface_names)
-    rec = {k: [] for k in _RECORDED} if record else None
-    acc = _Summary(scenarios, kernel.surface_names, U, t, detector.model.input_names)
+    rec = {k: [] for k in RECORDED_SIGNALS} if record else None
+    acc = FlightSummary(scenarios, kernel.surface_names, U, t, detector.model.input_names)
     for k in range(N):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
         acc.update(k, o)
         if record:
-            for name in _RECORDED:
+            for name in RECORDED_SIGNALS:
                 rec[name].append(getattr(o, name))
     results = []
     for b, sc in enumerate(scenarios):
-        sig = {name: np.array([v[b] for v in rec[name]]) for name in _RECORDED} if record else {}
+        sig = {name: np.array([v[b] for v in rec[name]]) for name in RECORDED_SIGNALS} if record else {}
         results.append(SimulationResult(sc, kernel.surface_names, t, U[b], X[b], Y[b], sig,
                                         acc.summary(b)))
     return results
 
 
-class _Summary:
+class FlightSummary:
     """Per-flight metrics accumulated online (so campaigns need not store signals)."""
 
     def __init__(self, scenarios, surfaces, U, t, input_names):

@@ -184,6 +184,7 @@ class _Discretisation:
                        slice(Nz + R + q, Nz + R + 2 * q))
         self.vmax = max(orders)
         self.orders = np.array(orders)
+        self.mixed_orders = bool(np.any(self.orders != self.vmax))
         self.T = np.zeros((q, n, self.vmax))
         for i, T in enumerate(spaces):
             self.T[i, :, :T.shape[1]] = T
@@ -454,15 +455,19 @@ class DetectorKernel:
         drops the free response ``C G^(k-k_df) e_df``; its eq. 20 is reported beside it.
         """
         s = self.settings
-        surf = st["isolated"][act] - 1
-        fresh = new_iso[act]
+        # whole batch active (always so for the FMU once isolated): work on views in place
+        idx = slice(None) if act.size == self.batch else act
+        surf = st["isolated"][idx] - 1
+        fresh = new_iso[idx]
         jf = d.surface_filter[surf]
         my = d.my
-        rows = jf[:, None] * my + np.arange(my)[None]
-        r_own = r[act[:, None], rows]  # (A, my)
-        e_ref, Q = st["e_ref"][act].copy(), st["Q"][act].copy()
-        H, g, rr = st["H"][act].copy(), st["g"][act].copy(), st["rr"][act].copy()
-        N, r_df, est_time = st["N"][act].copy(), st["r_df"][act].copy(), st["est_time"][act].copy()
+        r_own = r.reshape(r.shape[0], -1, my)[act, jf]  # (A, my)
+        arrays = {k: st[k][idx] if act.size == self.batch else st[k][act]
+                  for k in ("e_ref", "Q", "H", "g", "rr", "N", "r_df", "est_time")}
+        if act.size == self.batch:  # views: copy once so the previous state stays intact
+            arrays = {k: v.copy() for k, v in arrays.items()}
+        e_ref, Q, H, g = arrays["e_ref"], arrays["Q"], arrays["H"], arrays["g"]
+        rr, N, r_df, est_time = arrays["rr"], arrays["N"], arrays["r_df"], arrays["est_time"]
         if fresh.any():
             e_ref[fresh] = 0.0
             Q[fresh] = d.T[surf[fresh]]
@@ -471,42 +476,49 @@ class DetectorKernel:
             est_time[fresh] = 0.0
         w = self._whiten
         C = d.C
-        phi = np.concatenate([np.einsum("mn,anv->amv", C, Q), (e_ref @ C.T)[:, :, None]], axis=2)
-        phi = phi * w[None, :, None]
-        rw = r_own * w[None]
-        H += np.einsum("amp,amq->apq", phi, phi)
-        g += np.einsum("amp,am->ap", phi, rw)
-        rr += np.einsum("am,am->a", rw, rw)
+        ref = e_ref @ C.T  # (A, my)
+        phi = np.concatenate([C @ Q, ref[:, :, None]], axis=2) * w[None, :, None]
+        rw = r_own * w
+        phiT = phi.transpose(0, 2, 1)
+        H += phiT @ phi
+        g += (phiT @ rw[:, :, None])[:, :, 0]
+        rr += (rw * rw).sum(axis=1)
         N += 1
-        # paper eq. 20 (reference residual ‖C e_ref‖, sign irrelevant under the norm)
-        ref_norm = np.linalg.norm(e_ref @ C.T, axis=1)
+        # paper eq. 20 (reference residual ‖C e_ref‖; the sign is lost in the norm)
+        ref_norm = np.sqrt((ref * ref).sum(axis=1))
+        diff = r_own - r_df
         with np.errstate(divide="ignore", invalid="ignore"):
-            zp = np.where(ref_norm > 0, np.linalg.norm(r_own - r_df, axis=1) / ref_norm, np.nan)
+            zp = np.where(ref_norm > 0, np.sqrt((diff * diff).sum(axis=1)) / ref_norm, np.nan)
         # propagate reference and free response to the next step
-        G, gam = d.G[surf], d.gamma[surf]
-        ui = U[act, d.input_index[surf]]
-        e_next = np.einsum("anm,am->an", G, e_ref) - gam * ui[:, None]
-        Q_next = np.einsum("anm,amv->anv", G, Q)
-        # solve the normal equations where they are well posed (orders may differ: padded
-        # columns of Q are zero and get a unit diagonal so they stay at zero)
-        v = d.orders[surf]
-        pad = np.arange(d.vmax)[None] >= v[:, None]
-        Hs = H.copy()
-        idx = np.arange(d.vmax)
-        Hs[:, idx, idx] += pad
-        p_eff = v + 1
+        G = d.G[surf]
+        e_ref[:] = (G @ e_ref[:, :, None])[:, :, 0] - d.gamma[surf] * U[act, d.input_index[surf]][:, None]
+        Q[:] = G @ Q
+        # normal equations; padded columns of Q (lower detection orders) get a unit diagonal
+        Hs = H
+        if d.mixed_orders:
+            Hs = H.copy()
+            pad = np.arange(d.vmax)[None] >= d.orders[surf][:, None]
+            k = np.arange(d.vmax)
+            Hs[:, k, k] += pad
+            p_eff = d.orders[surf] + 1
+        else:
+            p_eff = d.vmax + 1
         dof = N * my - p_eff
-        zhat = np.full(act.size, np.nan)
-        zstd = np.full(act.size, np.nan)
-        ok = (dof > 0) & (np.linalg.cond(Hs) < 1e12)
+        # well posed when the regressors are not collinear: det(H) / Π diag(H) measures it
+        diag = np.diagonal(Hs, axis1=1, axis2=2)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            colin = np.linalg.det(Hs) / np.prod(diag, axis=1)
+        ok = (dof > 0) & (colin > 1e-10)
+        zhat = np.full(surf.size, np.nan)
+        zstd = np.full(surf.size, np.nan)
         if ok.any():
             Hinv = np.linalg.inv(Hs[ok])
-            theta = np.einsum("apq,aq->ap", Hinv, g[ok])
-            sigma2 = np.maximum(rr[ok] - np.einsum("ap,ap->a", theta, g[ok]), 0.0) / dof[ok]
+            theta = (Hinv @ g[ok][:, :, None])[:, :, 0]
+            sigma2 = np.maximum(rr[ok] - (theta * g[ok]).sum(axis=1), 0.0) / dof[ok]
             zhat[ok] = theta[:, -1]
             zstd[ok] = np.sqrt(sigma2 * Hinv[:, -1, -1])
-        est_time = est_time + h
-        stat = np.full(act.size, DEGREE_ESTIMATING)
+        est_time += h
+        stat = np.full(surf.size, DEGREE_ESTIMATING)
         valid = ok & (est_time >= s.degree_min_time - 1e-9 * h) & (zstd <= s.degree_std_gate)
         stat[valid] = np.where((zhat[valid] >= 0) & (zhat[valid] <= 1), DEGREE_VALID,
                                DEGREE_OUT_OF_RANGE)
@@ -514,8 +526,10 @@ class DetectorKernel:
         degree_std[act, surf] = zstd
         status[act, surf] = stat
         paper[act, surf] = zp
-        for k, v_ in (("e_ref", e_next), ("Q", Q_next), ("H", H), ("g", g), ("rr", rr),
-                      ("N", N), ("r_df", r_df), ("est_time", est_time)):
-            arr = st[k].copy()
-            arr[act] = v_
-            st[k] = arr
+        for k, v in arrays.items():
+            if act.size == self.batch:
+                st[k] = v
+            else:
+                full = st[k].copy()
+                full[act] = v
+                st[k] = full
