@@ -238,6 +238,10 @@ def analyse_faults(A, C, faults, *, rtol=DEFAULT_RTOL, require_solvable=True) ->
     """
     A, C, F = check_system(A, C, faults)
     n, q, m = A.shape[0], F.shape[1], C.shape[0]
+    if require_solvable and q > m:
+        raise DesignError(f"{q} faults cannot be isolated with {m} outputs: a Beard-Jones "
+                          "filter needs at least one output per fault; split the faults "
+                          "over several filters or measure more outputs")
     orders, spaces, dirs = [], [], []
     for i in range(q):
         v = detection_order(A, C, F[:, i], rtol=rtol)
@@ -263,10 +267,6 @@ def analyse_faults(A, C, faults, *, rtol=DEFAULT_RTOL, require_solvable=True) ->
                   invariant_zeros(A, np.zeros((n, 0)), C, rtol=rtol) for Fi in sets)
     ok = separable and indep
     if require_solvable and not ok:
-        if q > m:
-            raise DesignError(f"{q} faults cannot be isolated with {m} outputs: a Beard-Jones "
-                              "filter needs at least one output per fault; split the faults "
-                              "over several filters or measure more outputs")
         if not separable:
             raise DesignError(
                 "faults are not output separable: the output directions C A^(v_i-1) f_i are "

@@ -232,7 +232,10 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
     are chosen to make ``V`` as well conditioned as possible, by a Kautsky-Nichols
     (method 0) sweep: each column in turn is replaced by the unit vector of its
     admissible space closest to the orthogonal complement of the other columns, which
-    never decreases ``|det V|``; a complex column and its conjugate are updated together.
+    never decreases ``|det V|``.  A complex pair is updated together in real form
+    (``Re v``, ``Im v``): the admissible ``v`` maximising ``|det|`` is the eigenvector of
+    the largest-magnitude eigenvalue of a small symmetric matrix.  The sweep starts
+    from seeded random admissible vectors, so the design is deterministic.
     Then ``V^T L = -W^T`` (seed step 4, in the convention ``G = A - L C``) is solved in
     real arithmetic (a conjugate pair contributes its real and imaginary parts).
 
@@ -275,61 +278,81 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
             for slot in range(mult):
                 columns.append((i, lam, S, slot))
 
-    # Initial vectors: distinct basis directions for repeated values.
-    V = np.zeros((n, 0), dtype=complex)
-    pairs = []  # (column index, is complex)
+    # Real form: a real eigenvalue owns one column v, a conjugate pair owns two, Re v and
+    # Im v; span{v, v̄} = span{Re v, Im v}, so V (complex) and Vr (real) have the same rank
+    # and |det V| = 2^(pairs) |det Vr|.  Start from seeded random admissible vectors
+    # (generic, hence independent), then sweep.
+    rng = np.random.default_rng(2001)
+    Vr = np.zeros((n, n))
+    slots = []  # (first column, is complex, basis S)
+    c = 0
     for i, lam, S, slot in columns:
-        v = S[:, slot].astype(complex)
-        if lam.imag != 0:
-            pairs.append((V.shape[1], True))
-            V = np.column_stack([V, v, v.conj()])
+        cplx = lam.imag != 0
+        if cplx:
+            z = S @ (rng.normal(size=S.shape[1]) + 1j * rng.normal(size=S.shape[1]))
+            z /= np.linalg.norm(z)
+            Vr[:, c], Vr[:, c + 1] = z.real, z.imag
         else:
-            pairs.append((V.shape[1], False))
-            V = np.column_stack([V, v])
-    if V.shape[1] != n:  # cannot happen after check_spectra; guard the invariant
-        raise DesignError(f"internal: assigned {V.shape[1]} eigenvectors for n = {n}")
+            z = S.real @ rng.normal(size=S.shape[1])
+            Vr[:, c] = z / np.linalg.norm(z)
+        slots.append((c, cplx, S))
+        c += 2 if cplx else 1
+    if c != n:  # cannot happen after check_spectra; guard the invariant
+        raise DesignError(f"internal: assigned {c} eigenvectors for n = {n}")
 
-    # Kautsky-Nichols sweeps for conditioning.
     def logdet(M):
         return float(np.sum(np.log(np.maximum(np.linalg.svd(M, compute_uv=False), 1e-300))))
 
-    best = logdet(V)
+    best = logdet(Vr)
     sweeps = 0
     for sweeps in range(1, max_sweeps + 1):
-        for (j, cplx), (_, _, S, _) in zip(pairs, columns):
+        for j, cplx, S in slots:
+            drop = [j, j + 1] if cplx else [j]
             if S.shape[1] == 1 and not cplx:
                 continue
-            drop = [j, j + 1] if cplx else [j]
-            rest = np.delete(V, drop, axis=1)
-            U = np.linalg.svd(rest, full_matrices=True)[0]
-            Y = U[:, rest.shape[1]:]  # orthonormal complement of the other columns
-            P = Y @ Y.conj().T
-            # unit v = S z maximising ‖P v‖: top eigenvector of S^H P S (real z for real λ)
-            H = S.conj().T @ P @ S
-            z = np.linalg.eigh(H.real if not cplx else H)[1][:, -1]
-            v = S @ z
-            v = v / np.linalg.norm(v)
-            if cplx:
-                V[:, j], V[:, j + 1] = v, v.conj()
-            else:
-                V[:, j] = v.real
-        now = logdet(V)
+            rest = np.delete(Vr, drop, axis=1)
+            Y = np.linalg.svd(rest, full_matrices=True)[0][:, rest.shape[1]:]
+            if not cplx:
+                # |det Vr| ∝ |y^T v|: v = S S^T y, the admissible unit vector closest to y
+                g = S.real.T @ Y[:, 0]
+                if np.linalg.norm(g) > 1e-14:
+                    Vr[:, j] = S.real @ (g / np.linalg.norm(g))
+                continue
+            # |det Vr| ∝ |det(Y^T [Re v, Im v])| = |ζ^T K ζ| for v = S z, ζ = [Re z; Im z]
+            R1 = np.hstack([S.real, -S.imag])
+            R2 = np.hstack([S.imag, S.real])
+            u1, u2 = R1.T @ Y[:, 0], R1.T @ Y[:, 1]
+            w1, w2 = R2.T @ Y[:, 0], R2.T @ Y[:, 1]
+            K = np.outer(u1, w2) - np.outer(u2, w1)
+            ev, evec = np.linalg.eigh((K + K.T) / 2)
+            zeta = evec[:, np.argmax(np.abs(ev))]
+            d_ = S.shape[1]
+            v = S @ (zeta[:d_] + 1j * zeta[d_:])
+            Vr[:, j], Vr[:, j + 1] = v.real, v.imag
+        now = logdet(Vr)
         if now - best < 1e-12:
             best = max(best, now)
             break
         best = now
 
-    # w for every v, then the real system V^T L = -W^T.
-    lam_cols = []
-    for (i, lam, S, slot), (j, cplx) in zip(columns, pairs):
-        lam_cols += [lam, lam.conjugate()] if cplx else [lam]
-    lam_cols = np.array(lam_cols)
+    # Complex eigenvectors (unit norm), their w, and the real system V^T L = -W^T.
+    V = np.zeros((n, n), dtype=complex)
+    lam_cols = np.zeros(n, dtype=complex)
+    for (i, lam, S, slot), (j, cplx, _) in zip(columns, slots):
+        if cplx:
+            v = Vr[:, j] + 1j * Vr[:, j + 1]
+            v = v / np.linalg.norm(v)
+            V[:, j], V[:, j + 1] = v, v.conj()
+            lam_cols[j], lam_cols[j + 1] = lam, lam.conjugate()
+        else:
+            V[:, j] = Vr[:, j] / np.linalg.norm(Vr[:, j])
+            lam_cols[j] = lam
     W = np.zeros((m, n), dtype=complex)
     for k in range(n):
         rhs = -(A.T - lam_cols[k] * np.eye(n)) @ V[:, k]
         W[:, k] = np.linalg.lstsq(C.T.astype(complex), rhs, rcond=None)[0]
     rows_V, rows_W = [], []
-    for j, cplx in pairs:
+    for j, cplx, _ in slots:
         if cplx:
             rows_V += [V[:, j].real, V[:, j].imag]
             rows_W += [W[:, j].real, W[:, j].imag]
@@ -338,8 +361,13 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
             rows_W.append(W[:, j].real)
     Vr, Wr = np.array(rows_V), np.array(rows_W)
     if np.linalg.matrix_rank(Vr) < n:
+        zs = [f"F̂_{i}: {_fmt(z)}" for i, z in enumerate(an.invariant_zeros) if z.size]
+        hint = (f"; (C, A, F̂_i) has invariant zeros ({'; '.join(zs)}), which make the "
+                "admissible spaces of different eigenvalues coincide (they are fixed modes "
+                "of any filter of this structure): drop or regroup faults, or measure more"
+                if zs else "; choose different eigenvalues")
         raise DesignError("the assigned left eigenvectors are linearly dependent: the spectra "
-                          "cannot be assigned together; choose different eigenvalues")
+                          "cannot be assigned together" + hint)
     L = -sla.solve(Vr, Wr)
     G = A - L @ C
     sv = np.linalg.svd(V, compute_uv=False)

@@ -13,7 +13,8 @@ __all__ = ["design_report", "format_design_report"]
 
 def _cplx(z):
     z = complex(z)
-    return z.real if z.imag == 0 else [z.real, z.imag]
+    # round-off imaginary parts of real eigenvalues are noise, not data
+    return z.real if abs(z.imag) <= 1e-9 * max(1.0, abs(z)) else [z.real, z.imag]
 
 
 def design_report(model: LinearModel, bank: FilterBank, designs: list[FilterDesign]) -> dict:
@@ -53,7 +54,7 @@ def _mat(M, names_rows=None, names_cols=None, width=9):
         lines.append(" " * 10 + "".join(f"{c[:width - 1]:>{width}}" for c in names_cols))
     for i, row in enumerate(M):
         lab = f"{names_rows[i][:9]:<10}" if names_rows else " " * 10
-        lines.append(lab + "".join(f"{v:>{width}.4f}" for v in row))
+        lines.append(lab + "".join(f"{round(v, 4) + 0.0:>{width}.4f}" for v in row))
     return "\n".join(lines)
 
 

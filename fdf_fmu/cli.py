@@ -1,0 +1,300 @@
+"""Command line: ``fdf-fmu design | simulate | calibrate | build | cosim | paper | campaign``.
+
+Each sub-command mirrors a library function (:func:`fdf_fmu.bank.design_bank`,
+:func:`fdf_fmu.simulation.run_scenario`, :func:`fdf_fmu.calibration.calibrate`,
+:func:`fdf_fmu.cosim.build_fmus`, :func:`fdf_fmu.cosim.run_cosim`).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import warnings
+from dataclasses import replace
+from pathlib import Path
+
+from .analysis import DesignError
+from .model import DEFAULT_MODEL, ModelError
+
+__all__ = ["main", "parse_spectra"]
+
+
+def parse_spectra(text: str):
+    """``"-2,-3; -3; -3; -3"`` → ``[[-2, -3], [-3], [-3], [-3]]`` (complex as ``-1+2j``;
+    an empty set, for ``Λ_0`` when ``v_0 = 0``, is written as nothing between semicolons)."""
+    sets = []
+    for part in text.split(";"):
+        part = part.strip()
+        vals = []
+        for tok in filter(None, (x.strip() for x in part.split(","))):
+            try:
+                vals.append(complex(tok.replace(" ", "").replace("i", "j")))
+            except ValueError:
+                raise DesignError(f"--spectra: cannot read eigenvalue {tok!r} (write e.g. -2, "
+                                  "-1+2j; sets separated by ';')") from None
+        sets.append(vals)
+    return sets
+
+
+def _bank_from_args(args, model):
+    from .bank import FilterBank, FilterSpec, load_bank, paper_bank
+    if args.bank:
+        return load_bank(args.bank)
+    if args.faults:
+        faults = tuple(f.strip() for f in args.faults.split(",") if f.strip())
+        spectra = parse_spectra(args.spectra) if args.spectra else None
+        return FilterBank((FilterSpec("filter1", faults, spectra),), name="command-line")
+    if args.spectra:
+        raise DesignError("--spectra needs --faults (which faults the spectra are for)")
+    if model.name != DEFAULT_MODEL:
+        raise DesignError(f"model {model.name!r} has no default bank: give --faults (and "
+                          "--spectra) or --bank FILE")
+    return paper_bank()
+
+
+def _cmd_design(args) -> int:
+    from .bank import design_bank
+    from .design_report import design_report, format_design_report
+    from .model import load_model
+    model = load_model(args.model)
+    bank = _bank_from_args(args, model)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        designs = design_bank(model, bank, h=args.step)
+    if args.json:
+        rep = design_report(model, bank, designs)
+        rep["warnings"] = [str(w.message) for w in caught]
+        print(json.dumps(rep, indent=2))
+    else:
+        print(format_design_report(model, bank, designs))
+        for w in caught:
+            print(f"warning: {w.message}", file=sys.stderr)
+    return 0
+
+
+def _scenario_from_args(args, model):
+    from .simulation import Scenario, paper_scenario
+    base = paper_scenario() if args.scenario == "paper" else Scenario(name="custom")
+    changes = {}
+    for arg, field in (("fault", "fault_surface"), ("degree", "fault_degree"), ("at", "fault_onset"),
+                       ("manoeuvre", "manoeuvre"), ("amplitude", "amplitude"),
+                       ("duration", "duration"), ("step", "step_size"), ("noise", "noise"),
+                       ("uncertainty", "uncertainty"), ("seed", "seed")):
+        v = getattr(args, arg)
+        if v is not None:
+            changes[field] = v
+    if changes.get("fault_surface") == "none":
+        changes["fault_surface"] = None
+    sc = replace(base, **changes)
+    sc.validate(model)
+    return sc
+
+
+def _detector_from_args(args):
+    from .detector import load_detector
+    det = load_detector(args.model, path=args.detector)
+    if args.threshold == "fixed":
+        det = det.with_settings(threshold_mode=1)
+    return det
+
+
+def _report_flight(res, args, stem, *, extra_figures=None):
+    from .plots import animate_flight, plot_flight
+    from .results import write_results
+    out = Path(args.out)
+    paths = write_results(res, out, stem)
+    fig = plot_flight(res, out / f"{stem}.png")
+    written = [paths["npz"], paths["csv"], paths["summary"], fig]
+    if getattr(args, "animate", False):
+        written.append(animate_flight(res, out / f"{stem}.gif"))
+    written += extra_figures or []
+    if args.json:
+        print(json.dumps(res.summary, indent=2))
+    else:
+        s = res.summary
+        print(f"scenario {res.scenario.name}: fault {s['fault_surface'] or 'none'} "
+              f"Z = {s['fault_degree']:g}")
+        print(f"  detected: {s['detected']}  delay from onset: {s['detection_delay']}  "
+              f"false alarm: {s['false_alarm']}")
+        print(f"  isolated: {s['isolated_surface']} at {s['isolation_time']}")
+        print(f"  degree (corrected): {s['fault_degree_estimate']} ± {s['fault_degree_std']} "
+              f"(status {s['fault_degree_status']}); paper eq. 20: {s['fault_degree_paper_eq20']}")
+        for p in written:
+            print(f"  wrote {p}")
+    return 0
+
+
+def _cmd_simulate(args) -> int:
+    from .simulation import run_scenario
+    det = _detector_from_args(args)
+    sc = _scenario_from_args(args, det.model)
+    res = run_scenario(sc, det)
+    extra = []
+    if args.compare:
+        from .plots import plot_threshold_comparison
+        adaptive = run_scenario(sc, det.with_settings(threshold_mode=0))
+        fixed = run_scenario(sc, det.with_settings(threshold_mode=1))
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        extra.append(plot_threshold_comparison(
+            adaptive, fixed, Path(args.out) / f"{sc.name}_thresholds.png",
+            title=f"{sc.manoeuvre} ×{sc.amplitude:g}: adaptive (false alarm "
+                  f"{adaptive.summary['false_alarm']}) vs fixed (false alarm "
+                  f"{fixed.summary['false_alarm']})"))
+    return _report_flight(res, args, sc.name, extra_figures=extra)
+
+
+def _cmd_cosim(args) -> int:
+    from .cosim import FMUPaths, build_fmus, run_cosim
+    det = _detector_from_args(args)
+    sc = _scenario_from_args(args, det.model)
+    fmus = build_fmus(det, sc.step_size, args.fmu_dir)
+    res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
+                    plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
+    return _report_flight(res, args, f"{sc.name}_cosim")
+
+
+def _cmd_paper(args) -> int:
+    """Build both FMUs, run the paper's scenario through them with fmpy, compare with the
+    in-process kernel, write the figure and the results."""
+    from .cosim import build_fmus, run_cosim
+    from .simulation import paper_scenario, run_scenario
+    det = _detector_from_args(args)
+    sc = paper_scenario()
+    fmus = build_fmus(det, sc.step_size, args.fmu_dir)
+    print(f"built {fmus.plant} and {fmus.filter}")
+    res = run_cosim(sc, det, fmus=fmus)
+    ref = run_scenario(sc, det)
+    import numpy as np
+    worst = 0.0
+    for k, v in res.signals.items():
+        a, b = np.asarray(v, float), np.asarray(ref.signals[k], float)
+        same_nan = np.isnan(a) & np.isnan(b)
+        scale = max(np.nanmax(np.abs(b)), 1e-300)
+        worst = max(worst, float(np.nanmax(np.where(same_nan, 0.0, np.abs(a - b))) / scale))
+    res.summary["max_relative_difference_fmu_vs_kernel"] = worst
+    if not args.json:
+        print(f"FMU co-simulation vs in-process kernel: largest relative difference {worst:.2e}")
+    return _report_flight(res, args, "paper", extra_figures=None)
+
+
+def _cmd_calibrate(args) -> int:
+    from .calibration import calibrate
+    from .detector import detector_path, load_detector, save_detector
+    det = load_detector(args.model, path=args.detector)
+    cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise)
+    out = Path(args.output) if args.output else detector_path(det.model.name)
+    save_detector(cal, out)
+    s = cal.settings
+    for name, t0, k in zip(cal.bank.surfaces, s.noise_threshold, s.input_gain):
+        print(f"  {name:24s} T0 = {t0:.4e}  k = {k:.4e}")
+    print(f"wrote {out}")
+    return 0
+
+
+def _cmd_build(args) -> int:
+    from .cosim import build_fmus
+    det = _detector_from_args(args)
+    fmus = build_fmus(det, args.step, args.out)
+    print(f"wrote {fmus.plant}\nwrote {fmus.filter}")
+    return 0
+
+
+def _add_common(p, *, out_default="results"):
+    p.add_argument("--model", default=DEFAULT_MODEL, help="model name or JSON file")
+    p.add_argument("--detector", default=None, help="detector file (default: the model's packaged one)")
+    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
+    p.add_argument("--out", default=out_default, help="output folder")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+
+
+def _add_scenario(p):
+    p.add_argument("--scenario", choices=("paper", "custom"), default="paper",
+                   help="start from the paper's scenario (default) or a fault-free hard manoeuvre")
+    p.add_argument("--fault", help="damaged surface (an input name) or 'none'")
+    p.add_argument("--degree", type=float, help="damage degree Z in [0, 1]")
+    p.add_argument("--at", type=float, help="fault onset time (s)")
+    p.add_argument("--manoeuvre", help="manoeuvre name or CSV file")
+    p.add_argument("--amplitude", type=float)
+    p.add_argument("--duration", type=float)
+    p.add_argument("--step", type=float, help="communication step h (s)")
+    p.add_argument("--noise", type=float, help="sensor noise as a multiple of the documented level")
+    p.add_argument("--uncertainty", type=float, help="relative model uncertainty (e.g. 0.005)")
+    p.add_argument("--seed", type=int)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="fdf-fmu", description=__doc__.splitlines()[0])
+    sub = ap.add_subparsers(dest="command", required=True)
+
+    p = sub.add_parser("design", help="design detection filters and print the report")
+    p.add_argument("--model", default=DEFAULT_MODEL)
+    p.add_argument("--faults", help="comma-separated input names isolated by one filter")
+    p.add_argument("--spectra", help="'Λ0; Λ1; …' e.g. \"-2,-3; -3; -3; -3\"")
+    p.add_argument("--bank", help="bank file (JSON or TOML) with several filters")
+    p.add_argument("--step", type=float, default=None,
+                   help="also discretise: the exact sampled-data design for step h")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("simulate", help="run a scenario in process (runtime kernel)")
+    _add_common(p)
+    _add_scenario(p)
+    p.add_argument("--animate", action="store_true", help="also write a GIF animation")
+    p.add_argument("--compare", action="store_true",
+                   help="also plot adaptive vs fixed threshold on the same flight")
+    p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy")
+    _add_common(p)
+    _add_scenario(p)
+    p.add_argument("--plant", choices=("cs", "me"), default="cs",
+                   help="plant FMU interface: co-simulation (exact) or model exchange (CVode)")
+    p.add_argument("--fmu-dir", default="dist", help="where to build the FMUs")
+    p.add_argument("--animate", action="store_true")
+    p.set_defaults(func=_cmd_cosim)
+
+    p = sub.add_parser("paper", help="build the FMUs and run the paper's scenario through them")
+    _add_common(p)
+    p.add_argument("--fmu-dir", default="dist")
+    p.add_argument("--animate", action="store_true")
+    p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights")
+    p.add_argument("--model", default=DEFAULT_MODEL)
+    p.add_argument("--detector", default=None)
+    p.add_argument("--step", type=float, default=0.01)
+    p.add_argument("--uncertainty", type=float, default=0.005)
+    p.add_argument("--noise", type=float, default=1.0)
+    p.add_argument("--output", help="detector file to write (default: the packaged one)")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("build", help="build the plant and filter FMUs")
+    p.add_argument("--model", default=DEFAULT_MODEL)
+    p.add_argument("--detector", default=None)
+    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
+    p.add_argument("--step", type=float, default=0.01)
+    p.add_argument("--out", default="dist")
+    p.set_defaults(func=_cmd_build)
+
+    try:
+        from .campaign.cli import add_parser as add_campaign
+    except ImportError:  # campaigns are optional at import time only
+        add_campaign = None
+    if add_campaign is not None:
+        add_campaign(sub)
+    return ap
+
+
+def main(argv=None) -> int:
+    ap = build_parser()
+    args = ap.parse_args(argv)
+    try:
+        return int(args.func(args) or 0)
+    except (ModelError, DesignError, ValueError, OSError) as exc:
+        print(f"fdf-fmu {args.command}: error: {exc}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

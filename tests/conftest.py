@@ -1,0 +1,27 @@
+"""Shared fixtures: the default model and detector, loaded once."""
+
+import numpy as np
+import pytest
+
+from fdf_fmu.detector import load_detector
+from fdf_fmu.model import load_model
+
+
+@pytest.fixture(scope="session")
+def fighter():
+    return load_model()
+
+
+@pytest.fixture(scope="session")
+def detector():
+    return load_detector()
+
+
+def angle_to_subspace(v, S):
+    """Angle (rad) between vector v and the column space of S."""
+    Q = np.linalg.qr(np.atleast_2d(S.T).T)[0]
+    nv = np.linalg.norm(v)
+    if nv == 0:
+        return 0.0
+    inside = np.linalg.norm(Q.T @ v)
+    return float(np.arctan2(np.linalg.norm(v - Q @ (Q.T @ v)), inside))
