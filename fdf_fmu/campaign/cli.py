@@ -1,0 +1,120 @@
+"""``fdf-fmu campaign [FILE] [--runs N] [--scheduler ADDRESS] [--out DIR] [--fmu-sample K]``.
+
+Runs (or resumes) a campaign on dask, re-flies a sample through the FMUs, searches the
+worst case and writes the report into the output folder.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+__all__ = ["add_parser", "run", "main"]
+
+
+def _configure(p: argparse.ArgumentParser):
+    p.add_argument("file", nargs="?", default=None,
+                   help="campaign file (.toml or .json); default: the packaged default campaign")
+    p.add_argument("--runs", type=int, default=None,
+                   help="scale the campaign to N flights (split over its groups in proportion)")
+    p.add_argument("--scheduler", default=None,
+                   help="address of an existing dask scheduler (tcp://host:port); default: a "
+                        "local cluster")
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the local cluster")
+    p.add_argument("--out", default=None,
+                   help="output folder (default: campaign-<name>); an existing one is resumed")
+    p.add_argument("--fmu-sample", type=int, default=None, metavar="K",
+                   help="re-fly K runs through the FMUs to check the batch engine (default: the "
+                        "campaign file's fmu_sample)")
+    p.add_argument("--chunk-size", type=int, default=None, help="runs per dask task")
+    p.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
+    p.add_argument("--no-report", action="store_true", help="skip the report")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    return p
+
+
+def add_parser(subparsers):
+    """Register the ``campaign`` sub-command on an argparse sub-parser set."""
+    p = subparsers.add_parser("campaign", help="Monte-Carlo evaluation campaign on dask",
+                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    _configure(p)
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    """Run the ``campaign`` command; returns the exit status (0 ok, 2 invalid input)."""
+    from dataclasses import replace
+
+    from .config import CampaignError, load_campaign
+    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
+
+    log = (lambda *a, **k: None) if getattr(args, "quiet", False) else (lambda *a: print(*a, file=sys.stderr))
+    try:
+        campaign = load_campaign(args.file)
+        if args.runs is not None:
+            campaign = campaign.with_runs(args.runs)
+        if args.chunk_size is not None:
+            if args.chunk_size < 1:
+                raise CampaignError(f"--chunk-size must be >= 1, got {args.chunk_size}")
+            campaign = replace(campaign, chunk_size=args.chunk_size,
+                               raw={**campaign.raw, "chunk_size": args.chunk_size})
+        k = campaign.fmu_sample if args.fmu_sample is None else args.fmu_sample
+        if k < 0:
+            raise CampaignError(f"--fmu-sample must be >= 0, got {k}")
+    except CampaignError as exc:
+        print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"campaign-{campaign.name}")
+    log(f"campaign {campaign.name}: {campaign.runs} flights × {len(campaign.thresholds)} threshold "
+        f"modes → {out}")
+    t0 = time.perf_counter()
+    client, cluster = open_client(args.scheduler, args.workers)
+    try:
+        try:
+            info = run_campaign(campaign, out, client=client, progress=not args.quiet, log=log)
+        except CampaignOutputError as exc:
+            print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
+            return 2
+        df = load_runs(out)
+        fmu = fmu_agreement(campaign, k, log=log)
+        (out / "fmu_check.json").write_text(json.dumps(fmu, indent=2, default=str) + "\n", encoding="utf-8")
+        worst = None
+        if campaign.worst_case.get("enabled", True) and not args.no_worst_case:
+            from .worst_case import worst_case_search
+            tw = time.perf_counter()
+            worst = worst_case_search(campaign, client, log=log)
+            worst["seconds"] = time.perf_counter() - tw
+            (out / "worst_case.json").write_text(json.dumps(worst, indent=2) + "\n", encoding="utf-8")
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    info["total_seconds"] = time.perf_counter() - t0
+    (out / "run_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n", encoding="utf-8")
+    if not args.no_report:
+        from .report import write_report
+        surfaces = list(campaign_detector(campaign).bank.surfaces)
+        ops = info.get("operating_points")
+        head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
+        for mode, h in head["modes"].items():
+            log(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
+                f"missed (excited) " + ", ".join(f"Z={z:g}: {v['missed']}/{v['excited']}"
+                                                 for z, v in h["missed_by_degree"].items()))
+        log(f"report: {out / 'report.html'}")
+    log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
+    return 0
+
+
+def main(argv=None) -> int:
+    """Stand-alone entry point: ``python -m fdf_fmu.campaign.cli [FILE] [options]``."""
+    p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=__doc__,
+                                           formatter_class=argparse.RawDescriptionHelpFormatter))
+    return run(p.parse_args(argv))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

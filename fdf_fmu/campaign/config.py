@@ -1,0 +1,559 @@
+"""Campaign files: what a Monte-Carlo evaluation campaign flies, and its validation.
+
+A campaign file (TOML or JSON) names the detector (model, optional detector file and
+settings overrides), the threshold modes to compare, and one or more *groups* of runs.
+Each group draws its scenarios from *factors*:
+
+``fault_surface``
+    A surface name of the model, or ``"none"`` for a fault-free flight.
+``fault_degree``
+    ``Z`` in [0, 1] (ignored, and recorded as 0, for fault-free flights).
+``fault_onset``
+    Seconds.
+``manoeuvre``, ``amplitude``
+    A name from :data:`fdf_fmu.manoeuvres.MANOEUVRES` and its scale.
+``noise``
+    Sensor noise as a multiple of the detector's documented noise.
+``uncertainty``
+    Relative model-uncertainty level on every entry of A and B.
+``duration``, ``step_size``
+    Seconds (discrete values only).
+
+A factor is given as
+
+* a scalar (``noise = 1.0``): every run uses it;
+* a list (``fault_degree = [0.05, 0.1]``): a uniform random choice per run, or a grid
+  axis when the group lists the factor in ``grid``;
+* ``{uniform = [lo, hi]}``: uniform on the interval (continuous factors only);
+* ``{values = [...], weights = [...]}``: a weighted random choice.
+
+Grid axes form a full factorial; run ``j`` of a group flies cell ``j mod n_cells``, so a
+group of any size (and a campaign scaled with ``--runs``) covers the grid evenly.  Random
+factors are drawn with ``numpy.random.default_rng([seed, group index])``.  Run ``k`` of
+the campaign (over all groups) flies with scenario seed ``first_seed + k``; the seeds may
+not overlap the detector's calibration seeds.
+
+Example::
+
+    name = "small"
+    seed = 7
+    first_seed = 50000
+    thresholds = ["adaptive", "fixed"]
+    [defaults]
+    duration = 15.0
+    noise = 1.0
+    uncertainty = 0.005
+    [[group]]
+    name = "fault-free"
+    runs = 20
+    fault_surface = "none"
+    manoeuvre = ["gentle", "hard"]
+    grid = ["manoeuvre"]
+    [[group]]
+    name = "faults"
+    runs = 40
+    fault_surface = ["left_horizontal_tail", "right_aileron"]
+    fault_degree = [0.1, 0.3]
+    fault_onset = {uniform = [3.0, 8.0]}
+    manoeuvre = "hard"
+    grid = ["fault_surface", "fault_degree"]
+"""
+
+from __future__ import annotations
+
+import copy
+import hashlib
+import itertools
+import json
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from ..manoeuvres import MANOEUVRES
+from ..simulation import Scenario
+
+__all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
+           "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT"]
+
+#: Threshold modes a campaign can evaluate, and the kernel's ``threshold_mode`` value.
+THRESHOLD_MODES = {"adaptive": 0, "fixed": 1}
+
+#: The fault-free "surface".
+NO_FAULT = "none"
+
+#: factor name: (kind, scenario default)
+FACTORS = {
+    "fault_surface": ("surface", NO_FAULT),
+    "fault_degree": ("real", 0.0),
+    "fault_onset": ("real", 5.0),
+    "manoeuvre": ("manoeuvre", "hard"),
+    "amplitude": ("real", 1.0),
+    "noise": ("real", 1.0),
+    "uncertainty": ("real", 0.005),
+    "duration": ("discrete", 15.0),
+    "step_size": ("discrete", 0.01),
+}
+
+_TOP_KEYS = {"name", "description", "model", "detector", "settings", "thresholds", "seed",
+             "first_seed", "chunk_size", "defaults", "group", "zero_false_alarm", "reference",
+             "fmu_sample", "worst_case"}
+_GROUP_KEYS = {"name", "runs", "grid", *FACTORS}
+_WORST_KEYS = {"enabled", "manoeuvres", "amplitude", "seeds", "degree_range", "degree_points",
+               "isolation_seeds", "isolation_manoeuvre", "isolation_amplitude", "onset",
+               "refine_steps"}
+
+
+class CampaignError(ValueError):
+    """A campaign file is invalid; the message names the file, the field and the value."""
+
+
+def default_campaign_path() -> Path:
+    """The packaged default campaign, ``models/campaigns/default.toml``."""
+    from ..model import models_dir
+    return models_dir() / "campaigns" / "default.toml"
+
+
+@dataclass(frozen=True)
+class Group:
+    """One group of runs: a size, grid axes and a specification per factor."""
+
+    name: str
+    runs: int
+    grid: tuple
+    factors: dict
+
+
+@dataclass(frozen=True)
+class Campaign:
+    """A validated campaign.
+
+    Attributes
+    ----------
+    name, description : str
+    model : str or None
+        Model name or path (None = the default fighter).
+    detector : str or None
+        Detector file (None = the model's packaged detector).
+    settings : dict
+        Detector settings overrides (:meth:`fdf_fmu.detector.Detector.with_settings`).
+    thresholds : tuple of str
+        Threshold modes evaluated on the same runs (keys of :data:`THRESHOLD_MODES`).
+    seed : int
+        Seed of the factor draws.
+    first_seed : int
+        Scenario seed of run 0; run ``k`` uses ``first_seed + k``.
+    chunk_size : int
+        Runs per dask task (and per result file).
+    groups : tuple of Group
+    zero_false_alarm : bool
+        Also evaluate every threshold mode at its zero-false-alarm operating point.
+    reference : dict
+        ``noise`` and ``uncertainty`` levels that the verdicts (zero false alarms, the
+        operating point) refer to: the documented levels by default.
+    fmu_sample : int
+        Runs re-flown through the FMUs to check agreement with the batch engine.
+    worst_case : dict
+        Settings of the worst-case search (:mod:`fdf_fmu.campaign.worst_case`).
+    source : str
+        Where the campaign came from (for messages).
+    """
+
+    name: str
+    description: str
+    model: str | None
+    detector: str | None
+    settings: dict
+    thresholds: tuple
+    seed: int
+    first_seed: int
+    chunk_size: int
+    groups: tuple
+    zero_false_alarm: bool = True
+    reference: dict = field(default_factory=lambda: {"noise": 1.0, "uncertainty": 0.005})
+    fmu_sample: int = 0
+    worst_case: dict = field(default_factory=dict)
+    source: str = "<dict>"
+    raw: dict = field(default_factory=dict, repr=False, compare=False)
+
+    @property
+    def runs(self) -> int:
+        """Total number of runs (flights); each is evaluated once per threshold mode."""
+        return sum(g.runs for g in self.groups)
+
+    def with_runs(self, runs: int) -> "Campaign":
+        """The same campaign scaled to ``runs`` flights, split over the groups in
+        proportion to their sizes (largest remainder, at least one run per group)."""
+        if isinstance(runs, bool) or not isinstance(runs, int) or runs < len(self.groups):
+            raise CampaignError(f"{self.source}: --runs must be an integer >= the number of "
+                                f"groups ({len(self.groups)}), got {runs!r}")
+        total = self.runs
+        exact = [runs * g.runs / total for g in self.groups]
+        sizes = [max(1, math.floor(x)) for x in exact]
+        order = sorted(range(len(exact)), key=lambda i: exact[i] - math.floor(exact[i]), reverse=True)
+        i = 0
+        while sum(sizes) < runs:
+            sizes[order[i % len(order)]] += 1
+            i += 1
+        while sum(sizes) > runs:  # only when the "at least one" floor overshot
+            j = max(range(len(sizes)), key=lambda k: sizes[k])
+            sizes[j] -= 1
+        groups = tuple(Group(g.name, n, g.grid, g.factors) for g, n in zip(self.groups, sizes))
+        raw = copy.deepcopy(self.raw)
+        for gr, n in zip(raw.get("group", []), sizes):
+            gr["runs"] = n
+        return _replace(self, groups=groups, raw=raw)
+
+    def fingerprint(self) -> str:
+        """A hash of everything that decides the runs and their results."""
+        text = json.dumps(self.raw, sort_keys=True, default=str)
+        return hashlib.sha256(text.encode()).hexdigest()[:16]
+
+    def scenarios(self, model_inputs=None) -> list[tuple[int, str, Scenario]]:
+        """Every run of the campaign: ``(run_id, group name, Scenario)``, run ids 0…N-1."""
+        out = []
+        k = 0
+        for gi, g in enumerate(self.groups):
+            rng = np.random.default_rng([self.seed, gi])
+            grid_axes = [g.factors[a]["values"] for a in g.grid]
+            cells = list(itertools.product(*grid_axes)) if g.grid else [()]
+            drawn = {name: _draw(spec, g.runs, rng) for name, spec in g.factors.items()
+                     if name not in g.grid}
+            for j in range(g.runs):
+                cell = cells[j % len(cells)]
+                values = {name: drawn[name][j] for name in drawn}
+                values.update(dict(zip(g.grid, cell)))
+                surface = values["fault_surface"]
+                faulty = surface != NO_FAULT
+                sc = Scenario(
+                    manoeuvre=str(values["manoeuvre"]), amplitude=float(values["amplitude"]),
+                    duration=float(values["duration"]), step_size=float(values["step_size"]),
+                    fault_surface=str(surface) if faulty else None,
+                    fault_degree=float(values["fault_degree"]) if faulty else 0.0,
+                    fault_onset=float(values["fault_onset"]), noise=float(values["noise"]),
+                    uncertainty=float(values["uncertainty"]), seed=int(self.first_seed + k),
+                    name=f"{self.name}/{g.name}/{k}")
+                out.append((k, g.name, sc))
+                k += 1
+        return out
+
+
+def _replace(c: Campaign, **changes) -> Campaign:
+    from dataclasses import replace
+    return replace(c, **changes)
+
+
+def _draw(spec: dict, n: int, rng) -> list:
+    kind = spec["kind"]
+    if kind == "constant":
+        return [spec["value"]] * n
+    if kind == "uniform":
+        lo, hi = spec["range"]
+        return rng.uniform(lo, hi, n).tolist()
+    vals = spec["values"]
+    idx = rng.choice(len(vals), size=n, p=spec.get("weights"))
+    return [vals[i] for i in idx]
+
+
+# ---------------------------------------------------------------- loading and validation
+def load_campaign(path=None, *, model=None) -> Campaign:
+    """Read and validate a campaign file.
+
+    Parameters
+    ----------
+    path : str or Path, optional
+        A ``.toml`` or ``.json`` file; the packaged default campaign when omitted.
+    model : LinearModel, optional
+        Validate surface names against this model instead of loading the campaign's.
+
+    Raises
+    ------
+    CampaignError
+        Unreadable file, syntax error, or an invalid field (the message names it).
+    """
+    p = Path(path) if path is not None else default_campaign_path()
+    try:
+        text = p.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise CampaignError(f"{p}: cannot read campaign file: {exc.strerror or exc}") from None
+    if p.suffix.lower() == ".json":
+        try:
+            data = json.loads(text)
+        except ValueError as exc:
+            raise CampaignError(f"{p}: not valid JSON: {exc}") from None
+    elif p.suffix.lower() == ".toml":
+        try:
+            data = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise CampaignError(f"{p}: not valid TOML: {exc}") from None
+    else:
+        raise CampaignError(f"{p}: a campaign file must end in .toml or .json, got {p.suffix!r}")
+    base = p.parent
+    if isinstance(data, dict):
+        for key in ("model", "detector"):  # paths relative to the campaign file
+            v = data.get(key)
+            if isinstance(v, str) and (v.endswith(".json")) and not Path(v).is_absolute() \
+                    and (base / v).is_file():
+                data[key] = str((base / v).resolve())
+    return campaign_from_dict(data, source=str(p), model=model)
+
+
+def _err(source, where, msg):
+    raise CampaignError(f"{source}: {where}: {msg}")
+
+
+def _is_number(v):
+    return isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v)
+
+
+def _is_int(v):
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _check_value(source, where, kind, v, surfaces):
+    if kind == "surface":
+        if not isinstance(v, str) or (v != NO_FAULT and v not in surfaces):
+            _err(source, where, f"unknown surface {v!r}; known: {', '.join([NO_FAULT, *surfaces])}")
+        return v
+    if kind == "manoeuvre":
+        if not isinstance(v, str) or v not in MANOEUVRES:
+            _err(source, where, f"unknown manoeuvre {v!r}; known: {', '.join(MANOEUVRES)}")
+        return v
+    if not _is_number(v):
+        _err(source, where, f"must be a finite number, got {v!r}")
+    return float(v)
+
+
+def _factor_spec(source, where, name, raw, surfaces):
+    kind = FACTORS[name][0]
+    if isinstance(raw, list):
+        if not raw:
+            _err(source, where, "an empty list gives nothing to choose from")
+        vals = [_check_value(source, f"{where}[{i}]", kind, v, surfaces) for i, v in enumerate(raw)]
+        spec = {"kind": "choice", "values": vals}
+    elif isinstance(raw, dict):
+        keys = set(raw)
+        if keys == {"uniform"}:
+            if kind != "real":
+                _err(source, where, f"{{uniform = ...}} needs a continuous factor; {name} takes "
+                                    "discrete values (give a list)")
+            r = raw["uniform"]
+            if not (isinstance(r, list) and len(r) == 2 and all(_is_number(x) for x in r)
+                    and r[0] <= r[1]):
+                _err(source, where, f"uniform must be [lo, hi] with finite lo <= hi, got {r!r}")
+            spec = {"kind": "uniform", "range": [float(r[0]), float(r[1])], "values": None}
+        elif keys == {"values", "weights"}:
+            vals, w = raw["values"], raw["weights"]
+            if not isinstance(vals, list) or not vals:
+                _err(source, f"{where}.values", f"must be a non-empty list, got {vals!r}")
+            vals = [_check_value(source, f"{where}.values[{i}]", kind, v, surfaces)
+                    for i, v in enumerate(vals)]
+            if not (isinstance(w, list) and len(w) == len(vals) and all(_is_number(x) and x >= 0 for x in w)
+                    and sum(w) > 0):
+                _err(source, f"{where}.weights", f"must be {len(vals)} numbers >= 0 with a "
+                                                 f"positive sum, got {w!r}")
+            spec = {"kind": "choice", "values": vals, "weights": [x / sum(w) for x in w]}
+        else:
+            _err(source, where, f"a factor table must be {{uniform = [lo, hi]}} or {{values = [...], "
+                                f"weights = [...]}}, got keys {sorted(keys)}")
+    else:
+        v = _check_value(source, where, kind, raw, surfaces)
+        spec = {"kind": "constant", "value": v, "values": [v]}
+    # ranges
+    vals = spec["range"] if spec["kind"] == "uniform" else spec["values"]
+    if kind in ("real", "discrete"):
+        lo, hi = min(vals), max(vals)
+        if name == "fault_degree" and not (0 <= lo and hi <= 1):
+            _err(source, where, f"fault degree Z must lie in [0, 1], got {hi if hi > 1 else lo!r}")
+        if name == "uncertainty" and not (0 <= lo and hi < 1):
+            _err(source, where, f"uncertainty is a relative level in [0, 1), got {hi if hi >= 1 else lo!r}")
+        if name in ("amplitude", "noise", "fault_onset") and lo < 0:
+            _err(source, where, f"must be >= 0, got {lo!r}")
+        if name in ("duration", "step_size") and lo <= 0:
+            _err(source, where, f"must be > 0, got {lo!r}")
+    return spec
+
+
+def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
+    """Validate a campaign given as a dict (the parsed TOML/JSON); see :func:`load_campaign`."""
+    from ..detector import load_detector
+    from ..model import ModelError
+    if not isinstance(data, dict):
+        raise CampaignError(f"{source}: a campaign must be a table/object, got {type(data).__name__}")
+    raw = copy.deepcopy(data)
+    unknown = sorted(set(data) - _TOP_KEYS)
+    if unknown:
+        _err(source, f"field {unknown[0]!r}", f"unknown field; known fields: {', '.join(sorted(_TOP_KEYS))}")
+    name = data.get("name", Path(source).stem if source != "<dict>" else "campaign")
+    if not isinstance(name, str) or not name or any(c in name for c in "/\\"):
+        _err(source, "name", f"must be a non-empty string without slashes, got {name!r}")
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        _err(source, "description", f"must be a string, got {description!r}")
+    model_name = data.get("model")
+    det_path = data.get("detector")
+    for key, v in (("model", model_name), ("detector", det_path)):
+        if v is not None and not isinstance(v, str):
+            _err(source, key, f"must be a string (name or path), got {v!r}")
+    settings = data.get("settings", {})
+    if not isinstance(settings, dict):
+        _err(source, "settings", f"must be a table of detector settings, got {settings!r}")
+    if "threshold_mode" in settings:
+        _err(source, "settings.threshold_mode", "choose threshold modes with 'thresholds' "
+                                                "(e.g. [\"adaptive\", \"fixed\"]), not in settings")
+    try:
+        det = load_detector(model if model is not None else model_name, path=det_path)
+    except (ModelError, ValueError) as exc:
+        _err(source, "model" if det_path is None else "detector", f"cannot load the detector: {exc}")
+    try:
+        det = det.with_settings(**settings)
+    except TypeError as exc:
+        _err(source, "settings", f"unknown detector setting ({exc})")
+    except ValueError as exc:
+        _err(source, "settings", str(exc))
+    surfaces = list(det.model.input_names)
+
+    thresholds = data.get("thresholds", ["adaptive", "fixed"])
+    if isinstance(thresholds, str):
+        thresholds = [thresholds]
+    if not isinstance(thresholds, list) or not thresholds:
+        _err(source, "thresholds", f"must be a non-empty list of {list(THRESHOLD_MODES)}, got {thresholds!r}")
+    for t in thresholds:
+        if t not in THRESHOLD_MODES:
+            _err(source, "thresholds", f"unknown threshold mode {t!r}; known: {', '.join(THRESHOLD_MODES)}")
+    if len(set(thresholds)) != len(thresholds):
+        _err(source, "thresholds", f"lists a mode twice: {thresholds!r}")
+
+    ints = {}
+    for key, default, lo in (("seed", 0, 0), ("first_seed", 100_000, 0), ("chunk_size", 200, 1),
+                             ("fmu_sample", 0, 0)):
+        v = data.get(key, default)
+        if not _is_int(v) or v < lo:
+            _err(source, key, f"must be an integer >= {lo}, got {v!r}")
+        ints[key] = v
+    zfa = data.get("zero_false_alarm", True)
+    if not isinstance(zfa, bool):
+        _err(source, "zero_false_alarm", f"must be true or false, got {zfa!r}")
+
+    cal = det.settings.calibration or {}
+    reference = {"noise": float(cal.get("noise", 1.0)), "uncertainty": float(cal.get("uncertainty", 0.005))}
+    ref_in = data.get("reference", {})
+    if not isinstance(ref_in, dict) or set(ref_in) - {"noise", "uncertainty"}:
+        _err(source, "reference", f"must be a table with 'noise' and/or 'uncertainty', got {ref_in!r}")
+    for k, v in ref_in.items():
+        if not _is_number(v) or v < 0:
+            _err(source, f"reference.{k}", f"must be a number >= 0, got {v!r}")
+        reference[k] = float(v)
+
+    defaults = data.get("defaults", {})
+    if not isinstance(defaults, dict):
+        _err(source, "defaults", f"must be a table of factors, got {defaults!r}")
+    bad = sorted(set(defaults) - set(FACTORS))
+    if bad:
+        _err(source, f"defaults.{bad[0]}", f"unknown factor; factors: {', '.join(FACTORS)}")
+
+    groups_raw = data.get("group")
+    if not isinstance(groups_raw, list) or not groups_raw or not all(isinstance(g, dict) for g in groups_raw):
+        _err(source, "group", "needs at least one [[group]] table (a list of objects in JSON)")
+    groups, names = [], set()
+    for gi, g in enumerate(groups_raw):
+        gname = g.get("name", f"group{gi}")
+        where = f"group {gname!r}"
+        if not isinstance(gname, str) or not gname or gname in names:
+            _err(source, f"group[{gi}].name", f"must be a unique non-empty string, got {gname!r}")
+        names.add(gname)
+        bad = sorted(set(g) - _GROUP_KEYS)
+        if bad:
+            _err(source, f"{where} field {bad[0]!r}", f"unknown field; group fields: "
+                                                    f"name, runs, grid, {', '.join(FACTORS)}")
+        runs = g.get("runs")
+        if not _is_int(runs) or runs < 1:
+            _err(source, f"{where} runs", f"must be an integer >= 1, got {runs!r}")
+        factors = {}
+        for fname, (_, dflt) in FACTORS.items():
+            rawv = g.get(fname, defaults.get(fname, dflt))
+            src = where if fname in g else ("defaults" if fname in defaults else "default")
+            factors[fname] = _factor_spec(source, f"{src} {fname}", fname, rawv, surfaces)
+        grid = g.get("grid", [])
+        if not isinstance(grid, list) or not all(isinstance(a, str) for a in grid):
+            _err(source, f"{where} grid", f"must be a list of factor names, got {grid!r}")
+        for a in grid:
+            if a not in FACTORS:
+                _err(source, f"{where} grid", f"unknown factor {a!r}; factors: {', '.join(FACTORS)}")
+            if factors[a]["kind"] == "uniform":
+                _err(source, f"{where} grid", f"factor {a!r} is {{uniform = ...}}; a grid axis needs "
+                                              "a list of values")
+        if len(set(grid)) != len(grid):
+            _err(source, f"{where} grid", f"lists a factor twice: {grid!r}")
+        # whole number of steps
+        for d in factors["duration"]["values"]:
+            for h in factors["step_size"]["values"]:
+                if abs(d / h - round(d / h)) > 1e-6:
+                    _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
+        onsets = factors["fault_onset"]
+        hi_onset = onsets["range"][1] if onsets["kind"] == "uniform" else max(onsets["values"])
+        if hi_onset >= max(factors["duration"]["values"]) and \
+                any(s != NO_FAULT for s in factors["fault_surface"]["values"]):
+            _err(source, f"{where} fault_onset", f"onset up to {hi_onset} s is not inside the "
+                                                 f"flight ({max(factors['duration']['values'])} s)")
+        groups.append(Group(gname, int(runs), tuple(grid), factors))
+
+    total = sum(g.runs for g in groups)
+    cal_seeds = set(int(s) for s in cal.get("seeds", []))
+    clash = sorted(cal_seeds & set(range(ints["first_seed"], ints["first_seed"] + total)))
+    if clash:
+        _err(source, "first_seed", f"runs would use scenario seeds {ints['first_seed']}…"
+                                   f"{ints['first_seed'] + total - 1}, which include the detector's "
+                                   f"calibration seeds {clash[0]}…{clash[-1]}; evaluate on other seeds")
+
+    wc = data.get("worst_case", {})
+    if not isinstance(wc, dict):
+        _err(source, "worst_case", f"must be a table, got {wc!r}")
+    bad = sorted(set(wc) - _WORST_KEYS)
+    if bad:
+        _err(source, f"worst_case.{bad[0]}", f"unknown field; known: {', '.join(sorted(_WORST_KEYS))}")
+    worst = _worst_case_settings(source, wc, surfaces, cal_seeds)
+
+    return Campaign(name=name, description=description, model=model_name, detector=det_path,
+                    settings=dict(settings), thresholds=tuple(thresholds), seed=ints["seed"],
+                    first_seed=ints["first_seed"], chunk_size=ints["chunk_size"],
+                    groups=tuple(groups), zero_false_alarm=zfa, reference=reference,
+                    fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw)
+
+
+def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
+    out = {"enabled": True, "manoeuvres": list(MANOEUVRES), "amplitude": [0.25, 1.5],
+           "seeds": [900_000, 900_016], "onset": 5.0, "degree_range": [0.002, 0.3],
+           "degree_points": 16, "isolation_seeds": [910_000, 910_008],
+           "isolation_manoeuvre": "hard", "isolation_amplitude": 1.0, "refine_steps": 5}
+    out.update(wc)
+    if not isinstance(out["enabled"], bool):
+        _err(source, "worst_case.enabled", f"must be true or false, got {out['enabled']!r}")
+    for m in out["manoeuvres"] if isinstance(out["manoeuvres"], list) else [None]:
+        if m not in MANOEUVRES:
+            _err(source, "worst_case.manoeuvres", f"unknown manoeuvre {m!r}; known: {', '.join(MANOEUVRES)}")
+    if out["isolation_manoeuvre"] not in MANOEUVRES:
+        _err(source, "worst_case.isolation_manoeuvre",
+             f"unknown manoeuvre {out['isolation_manoeuvre']!r}; known: {', '.join(MANOEUVRES)}")
+    for key in ("amplitude", "degree_range"):
+        r = out[key]
+        if not (isinstance(r, list) and len(r) == 2 and all(_is_number(x) and x >= 0 for x in r) and r[0] < r[1]):
+            _err(source, f"worst_case.{key}", f"must be [lo, hi] with 0 <= lo < hi, got {r!r}")
+    if out["degree_range"][1] > 1:
+        _err(source, "worst_case.degree_range", f"Z must lie in [0, 1], got {out['degree_range']!r}")
+    for key in ("seeds", "isolation_seeds"):
+        r = out[key]
+        if not (isinstance(r, list) and len(r) == 2 and all(_is_int(x) and x >= 0 for x in r) and r[0] < r[1]):
+            _err(source, f"worst_case.{key}", f"must be [first, stop) integer seeds, got {r!r}")
+        clash = cal_seeds & set(range(*r))
+        if clash:
+            _err(source, f"worst_case.{key}", f"seeds {r!r} include calibration seeds {sorted(clash)}")
+    for key, lo in (("degree_points", 2), ("refine_steps", 0)):
+        if not _is_int(out[key]) or out[key] < lo:
+            _err(source, f"worst_case.{key}", f"must be an integer >= {lo}, got {out[key]!r}")
+    for key in ("onset", "isolation_amplitude"):
+        if not _is_number(out[key]) or out[key] < 0:
+            _err(source, f"worst_case.{key}", f"must be a number >= 0, got {out[key]!r}")
+    return out
