@@ -1,0 +1,221 @@
+"""Runtime kernel and in-process simulation: exactness, Theorem 1, the paper's scenario,
+isolation of every surface, adaptive vs fixed threshold, estimator, state, bad input."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+import scipy.linalg as sla
+
+from fdf_fmu.bank import zoh
+from fdf_fmu.runtime import DetectorKernel, KernelInputError, build_spec
+from fdf_fmu.simulation import (Scenario, ScenarioError, flight_data, paper_scenario, run_batch,
+                                run_scenario, simulate_plant)
+
+DOC_UNCERTAINTY = 0.005  # the documented model uncertainty the thresholds are calibrated for
+
+
+def test_zoh_matches_scipy(fighter):
+    from scipy.signal import cont2discrete
+    Phi, Gam = zoh(fighter.A, fighter.B, 0.01)
+    Pd, Gd, *_ = cont2discrete((fighter.A, fighter.B, fighter.C, fighter.D), 0.01, method="zoh")
+    assert np.allclose(Phi, Pd, rtol=0, atol=1e-15) and np.allclose(Gam, Gd, rtol=0, atol=1e-15)
+
+
+def test_fault_free_residual_is_round_off(detector):
+    """Exact sampled data: no O(h) error, residual ≤ 1e-10 × that of a 5 % fault."""
+    clean = run_scenario(Scenario(manoeuvre="hard", amplitude=1.25, noise=0.0), detector)
+    fault = run_scenario(Scenario(manoeuvre="hard", amplitude=1.25, noise=0.0,
+                                  fault_surface="left_horizontal_tail", fault_degree=0.05),
+                         detector)
+    r0 = np.abs(clean.signals["residual"]).max()
+    r5 = np.abs(fault.signals["residual"]).max()
+    assert r5 > 1e-3
+    assert r0 <= 1e-10 * r5, (r0, r5)
+    assert not clean.signals["alarm"].any()
+
+
+def test_plant_simulation_matches_expm(fighter):
+    """The reference plant with a fault onset inside a step, against scipy expm."""
+    h, N = 0.01, 300
+    rng = np.random.default_rng(3)
+    U = rng.normal(size=(N, 5)) * 0.05
+    X, _ = simulate_plant(fighter, U, h, "rudder", 0.3, 1.2345)
+    b = fighter.B.copy()
+    bd = b.copy()
+    bd[:, 4] *= 0.7
+    x = np.zeros(5)
+    for k in range(N - 1):
+        t0, t1 = k * h, (k + 1) * h
+        for a, c, B in ((t0, min(t1, max(t0, 1.2345)), b), (max(t0, 1.2345), t1, bd)):
+            if c > a:
+                E = sla.expm(np.block([[fighter.A, B], [np.zeros((5, 10))]]) * (c - a))
+                x = E[:5, :5] @ x + E[:5, 5:] @ U[k]
+        assert np.allclose(X[k + 1], x, rtol=1e-12, atol=1e-15)
+
+
+@pytest.mark.parametrize("what", ["degree", "input"])
+def test_theorem_1_residual_linear_in_degree_and_input(detector, what):
+    """With e(0) = 0 the residual is proportional to Z and to u (seed Theorem 1)."""
+    base = Scenario(manoeuvre="hard", noise=0.0, fault_surface="right_aileron",
+                    fault_degree=0.1, fault_onset=2.0, duration=8.0)
+    double = replace(base, fault_degree=0.2) if what == "degree" else replace(base, amplitude=2.0)
+    r1 = run_scenario(base, detector).signals["residual"]
+    r2 = run_scenario(double, detector).signals["residual"]
+    assert np.abs(r1).max() > 1e-3
+    assert np.abs(r2 - 2 * r1).max() <= 1e-9 * np.abs(r2).max()
+
+
+def test_paper_scenario(detector):
+    """Left horizontal tail loses 20 % at 5 s: detected within 1 s, isolated, Z ± 0.02 by 3 s."""
+    s = run_scenario(paper_scenario(), detector).summary
+    assert not s["false_alarm"]
+    assert s["detected"] and s["detection_delay"] <= 1.0
+    assert s["isolated_surface"] == "left_horizontal_tail"
+    assert s["fault_degree_status_3s"] == 2
+    assert abs(s["fault_degree_estimate_3s"] - 0.2) <= 0.02
+    assert s["fault_degree_paper_eq20_3s"] is not None  # the baseline is reported beside it
+
+
+def test_corrected_estimator_exact_without_noise_where_eq20_is_not(detector):
+    """Noise-free, model-matched: the corrected estimate is Z to round-off; the seed's
+    eq. 20 (no free response) is not."""
+    for surface, Z in (("left_horizontal_tail", 0.2), ("rudder", 0.35), ("right_aileron", 0.1)):
+        s = run_scenario(paper_scenario(noise=0.0, fault_surface=surface, fault_degree=Z,
+                                        amplitude=1.0), detector).summary
+        assert s["isolated_surface"] == surface
+        assert abs(s["fault_degree_estimate"] - Z) <= 1e-9, (surface, s["fault_degree_estimate"])
+        assert abs(s["fault_degree_paper_eq20"] - Z) > 0.01
+
+
+@pytest.fixture(scope="module")
+def hard_grid(detector):
+    surfaces = detector.bank.surfaces
+    cases = [(s, Z) for s in surfaces for Z in (0.1, 0.2, 0.5)]
+    scs = [Scenario(manoeuvre="hard", fault_surface=s, fault_degree=Z, uncertainty=DOC_UNCERTAINTY,
+                    seed=100 + i, name=f"{s}-{Z}") for i, (s, Z) in enumerate(cases)]
+    free = [Scenario(manoeuvre="hard", uncertainty=DOC_UNCERTAINTY, seed=200 + k, name="free")
+            for k in range(8)]
+    return run_batch(scs + free, detector), len(scs)
+
+
+def test_every_surface_isolated_in_hard_manoeuvre(hard_grid):
+    res, n = hard_grid
+    for r in res[:n]:
+        s = r.summary
+        assert not s["false_alarm"], r.scenario.name
+        assert s["isolated_surface"] == r.scenario.fault_surface, (r.scenario.name, s)
+        assert s["delay_from_excitation"] <= 1.0, r.scenario.name
+
+
+def test_no_false_alarm_fault_free_hard_manoeuvre(hard_grid):
+    res, n = hard_grid
+    for r in res[n:]:
+        assert not r.summary["false_alarm"]
+        assert r.summary["isolated_surface"] is None
+
+
+def test_fixed_threshold_false_alarms_where_adaptive_does_not(detector):
+    """The fixed threshold tuned to small faults in gentle flight (= the noise floor T0)
+    detects Z = 0.1 there, but false-alarms in the fault-free hard manoeuvre."""
+    fixed = detector.with_settings(threshold_mode=1)
+    gentle = [Scenario(manoeuvre="gentle", fault_surface=s, fault_degree=0.1, duration=20.0,
+                       uncertainty=DOC_UNCERTAINTY, seed=300 + i)
+              for i, s in enumerate(["right_horizontal_tail", "left_horizontal_tail",
+                                     "right_aileron", "left_aileron"])]
+    assert all(r.summary["detected"] and not r.summary["false_alarm"]
+               for r in run_batch(gentle, fixed))
+    hard = [Scenario(manoeuvre="hard", uncertainty=DOC_UNCERTAINTY, seed=400 + k) for k in range(6)]
+    fixed_fa = [r.summary["false_alarm"] for r in run_batch(hard, fixed)]
+    adaptive_fa = [r.summary["false_alarm"] for r in run_batch(hard, detector)]
+    assert sum(fixed_fa) >= 2, fixed_fa
+    assert not any(adaptive_fa), adaptive_fa
+
+
+def test_batch_equals_single_runs(detector):
+    scs = [paper_scenario(seed=5), Scenario(manoeuvre="roll_doublet", fault_surface="left_aileron",
+                                            fault_degree=0.3, seed=6, duration=15.0),
+           Scenario(manoeuvre="hard", seed=7)]
+    batch = run_batch(scs, detector, record=True)
+    for sc, b in zip(scs, batch):
+        one = run_scenario(sc, detector)
+        for k, v in one.signals.items():
+            np.testing.assert_allclose(b.signals[k], v, rtol=1e-12, atol=1e-15, err_msg=k)
+        for key, v in one.summary.items():  # batched BLAS may reorder sums: round-off only
+            w = b.summary[key]
+            if isinstance(v, float):
+                assert abs(w - v) <= 1e-10 * max(1.0, abs(v)), key
+            else:
+                assert w == v, key
+
+
+def test_state_save_restore_is_exact(detector):
+    sc = paper_scenario()
+    t, U, X, Y, _ = flight_data([sc], detector)
+    k = detector.kernel(0.01)
+    for i in range(600):
+        k.step(U[0, i], Y[0, i], 0.01)
+    saved = k.get_state()
+    first = [k.step(U[0, i], Y[0, i], 0.01) for i in range(600, 900)]
+    k.set_state(saved)
+    again = [k.step(U[0, i], Y[0, i], 0.01) for i in range(600, 900)]
+    for a, b in zip(first, again):
+        for f in ("residual", "residual_measure", "threshold", "fault_degree", "fault_degree_std"):
+            assert np.array_equal(getattr(a, f), getattr(b, f), equal_nan=True)
+        assert a.isolated_surface == b.isolated_surface
+    with pytest.raises(KernelInputError, match="not a kernel state"):
+        k.set_state(b"garbage")
+
+
+def test_step_size_change_re_discretises_exactly(fighter, detector):
+    """Mixed step sizes, exact ZOH plant: the fault-free residual stays at round-off."""
+    steps = [0.01] * 200 + [0.02] * 100 + [0.005] * 200
+    k = detector.kernel(0.01)
+    x = np.zeros(5)
+    t = 0.0
+    worst = 0.0
+    for h in steps:
+        u = 0.05 * np.sin([t, 1.3 * t, 0.7 * t, 2 * t, 0.4 * t])
+        out = k.step(u, fighter.C @ x, h)
+        worst = max(worst, np.abs(out.residual).max())
+        Phi, Gam = zoh(fighter.A, fighter.B, h)
+        x = Phi @ x + Gam @ u
+        t += h
+    assert worst <= 1e-12
+    assert set(k._cache) == {0.01, 0.02, 0.005}
+
+
+def test_spec_round_trip_is_bit_identical(detector):
+    import json
+    spec = build_spec(detector.model, detector.bank, detector.settings, 0.01)
+    k1 = DetectorKernel.from_spec(json.loads(json.dumps(spec)))
+    k2 = detector.kernel(0.01)
+    assert np.array_equal(k1._cache[0.01].M, k2._cache[0.01].M)
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda k: k.step([0.0] * 4, [0.0] * 5, 0.01), "u has 4 values, expected 5"),
+    (lambda k: k.step([0.0] * 5, [0, 0, np.nan, 0, 0], 0.01), r"y\[3\] \(beta\) is nan"),
+    (lambda k: k.step([0.0, np.inf, 0, 0, 0], [0.0] * 5, 0.01), r"u\[2\] \(left_horizontal_tail\) is inf"),
+    (lambda k: k.step([0.0] * 5, [0.0] * 5, 0.0), "step size h must be a positive finite number, got 0.0"),
+    (lambda k: k.step([0.0] * 5, [0.0] * 5, -1), "got -1"),
+    (lambda k: k.set_parameter("threshold_scale", -2.0), "threshold_scale must be > 0.0, got -2.0"),
+    (lambda k: k.set_parameter("threshold_mode", 2), "threshold_mode must be <= 1, got 2"),
+    (lambda k: k.set_parameter("min_purity", float("nan")), "min_purity must be a finite number"),
+    (lambda k: k.set_parameter("gains", 1.0), "'gains' is not a tunable detector setting"),
+])
+def test_bad_input_messages(detector, call, message):
+    k = detector.kernel(0.01)
+    with pytest.raises(KernelInputError, match=message):
+        call(k)
+
+
+def test_bad_scenarios_and_spec(detector):
+    with pytest.raises(ScenarioError, match=r"fault_degree Z must be in \[0, 1\], got 1.5"):
+        run_scenario(paper_scenario(fault_degree=1.5), detector)
+    with pytest.raises(ScenarioError, match="not a whole number of steps"):
+        run_scenario(paper_scenario(duration=1.005, step_size=0.01), detector)
+    with pytest.raises(ValueError, match="has no input 'elevator'"):
+        run_scenario(paper_scenario(fault_surface="elevator"), detector)
+    with pytest.raises(KernelInputError, match="not a detector spec"):
+        DetectorKernel({"format": "something else"})
