@@ -1,0 +1,368 @@
+"""Tests of the evaluation campaigns: files and their validation, metrics on a table
+computed by hand, a small campaign on a local dask cluster, resume after a kill, batch
+engine vs FMUs, worst-case search."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from fdf_fmu.campaign import CampaignError, load_campaign
+from fdf_fmu.campaign import metrics as M
+from fdf_fmu.campaign.cli import main as campaign_main
+from fdf_fmu.campaign.config import default_campaign_path
+from fdf_fmu.campaign.engine import campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
+from fdf_fmu.simulation import run_batch
+
+SURFACES = ["right_horizontal_tail", "left_horizontal_tail", "rudder", "right_aileron", "left_aileron"]
+
+SMALL = """
+name = "small"
+seed = 3
+first_seed = 70000
+chunk_size = 6
+thresholds = ["adaptive", "fixed"]
+[defaults]
+duration = 10.0
+step_size = 0.01
+noise = 1.0
+uncertainty = 0.005
+fault_onset = {uniform = [2.0, 5.0]}
+amplitude = {uniform = [0.5, 1.0]}
+[[group]]
+name = "fault-free"
+runs = 12
+fault_surface = "none"
+manoeuvre = ["gentle", "hard", "multisine"]
+grid = ["manoeuvre"]
+[[group]]
+name = "faults"
+runs = 24
+fault_surface = ["left_horizontal_tail", "right_aileron", "rudder"]
+fault_degree = [0.1, 0.4]
+manoeuvre = ["hard", "roll_doublet"]
+grid = ["fault_surface", "fault_degree", "manoeuvre"]
+[worst_case]
+manoeuvres = ["gentle", "hard"]
+amplitude = [0.5, 1.5]
+seeds = [900000, 900002]
+isolation_seeds = [910000, 910002]
+degree_range = [0.01, 0.3]
+degree_points = 4
+refine_steps = 1
+"""
+
+
+def _write(tmp_path, text, name="c.toml"):
+    p = tmp_path / name
+    p.write_text(text, encoding="utf-8")
+    return p
+
+
+# ---------------------------------------------------------------- files and validation
+def test_default_campaign_is_packaged_and_large_enough():
+    c = load_campaign(default_campaign_path())
+    assert default_campaign_path().name == "default.toml"
+    assert c.runs >= 2000
+    runs = c.scenarios()
+    free = sum(sc.fault_surface is None for _, _, sc in runs)
+    assert free >= 500  # enough fault-free flights to state a false-alarm rate
+    assert {"adaptive", "fixed"} == set(c.thresholds)
+    assert "hard" in {sc.manoeuvre for _, _, sc in runs}
+    assert {0.05, 0.1, 0.2, 0.3, 0.5} <= {sc.fault_degree for _, _, sc in runs}
+    seeds = [sc.seed for _, _, sc in runs]
+    assert len(set(seeds)) == len(seeds) and not set(range(1000, 1008)) & set(seeds)
+
+
+def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):
+    c = load_campaign(_write(tmp_path, SMALL))
+    runs = c.scenarios()
+    assert [r[0] for r in runs] == list(range(36))
+    faults = [sc for _, g, sc in runs if g == "faults"]
+    cells = pd.Series([(s.fault_surface, s.fault_degree, s.manoeuvre) for s in faults]).value_counts()
+    assert len(cells) == 12 and set(cells) == {2}
+    assert all(2.0 <= s.fault_onset <= 5.0 for s in faults)
+    assert c.scenarios() == runs  # seeded: the same draws every time
+    big = c.with_runs(100)
+    assert big.runs == 100 and [g.runs for g in big.groups] == [33, 67]
+
+
+BAD = [
+    ('fault_surface = "elevator"', "unknown surface 'elevator'"),
+    ("fault_degree = [0.1, 1.5]", "fault degree Z must lie in [0, 1], got 1.5"),
+    ("uncertainty = 1.2", "uncertainty is a relative level in [0, 1), got 1.2"),
+    ('manoeuvre = "loop"', "unknown manoeuvre 'loop'"),
+    ("amplitude = {normal = [1, 2]}", "a factor table must be {uniform = [lo, hi]}"),
+    ("colour = 3", "field 'colour': unknown field"),
+    ('grid = ["fault_onset"]\nfault_onset = {uniform = [1.0, 2.0]}', "a grid axis needs a list of values"),
+]
+
+
+@pytest.mark.parametrize("line,message", BAD)
+def test_bad_group_fields_are_rejected_with_the_field_named(tmp_path, line, message):
+    text = f"""
+name = "bad"
+first_seed = 5000
+[[group]]
+name = "g"
+runs = 4
+{line}
+{'' if line.startswith('fault_surface') else 'fault_surface = "rudder"'}
+"""
+    with pytest.raises(CampaignError) as exc:
+        load_campaign(_write(tmp_path, text))
+    assert message in str(exc.value)
+    assert "group 'g'" in str(exc.value) and "c.toml" in str(exc.value)
+
+
+def test_bad_top_level_values_are_rejected(tmp_path):
+    cases = [
+        ('first_seed = 999\n[[group]]\nruns = 20\n', "include the detector's calibration seeds 1000…1007"),
+        ('thresholds = ["adaptive", "smart"]\n[[group]]\nruns = 2\n', "unknown threshold mode 'smart'"),
+        ('chunk_size = 0\n[[group]]\nruns = 2\n', "chunk_size: must be an integer >= 1, got 0"),
+        ('[settings]\nwindow_time = -1\n[[group]]\nruns = 2\n', "window_time must be > 0"),
+        ('name = "x"\n', "needs at least one [[group]] table"),
+        ('[[group]]\nruns = 0\n', "runs: must be an integer >= 1, got 0"),
+        ('[[group]]\nruns = 2\nduration = 10.005\n', "is not a whole number of steps"),
+        ('[[group]]\nruns = 2\nfault_surface = "rudder"\nfault_onset = 20.0\n', "is not inside the flight"),
+        ("name = [", "not valid TOML"),
+    ]
+    for text, message in cases:
+        with pytest.raises(CampaignError) as exc:
+            load_campaign(_write(tmp_path, text))
+        assert message in str(exc.value), (text, str(exc.value))
+    with pytest.raises(CampaignError, match="must end in .toml or .json"):
+        load_campaign(_write(tmp_path, "{}", "c.yaml"))
+    with pytest.raises(CampaignError, match="cannot read campaign file"):
+        load_campaign(tmp_path / "missing.toml")
+    with pytest.raises(CampaignError, match="not valid JSON"):
+        load_campaign(_write(tmp_path, "{", "c.json"))
+
+
+def test_cli_reports_a_bad_file_and_exits_2(tmp_path, capsys):
+    p = _write(tmp_path, '[[group]]\nruns = 3\nfault_degree = -0.1\nfault_surface = "rudder"\n')
+    assert campaign_main([str(p), "--out", str(tmp_path / "o"), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "fdf-fmu campaign: error:" in err and "fault_degree" in err and "-0.1" in err
+    assert not (tmp_path / "o").exists()
+
+
+# ---------------------------------------------------------------- metrics by hand
+def _row(run_id, mode, surface, z, *, fa=False, det=False, iso="none", exc=1.0, delay=None,
+         est=None, paper=None, noise=1.0, unc=0.005, ratio=0.5):
+    return {"run_id": run_id, "stage": "calibrated", "threshold_mode": mode, "fault_surface": surface,
+            "fault_degree": z, "noise": noise, "uncertainty": unc, "false_alarm": fa, "detected": det,
+            "isolated_surface": iso, "correctly_isolated": surface != "none" and iso == surface,
+            "excitation_time": exc if surface != "none" else np.nan,
+            "detection_delay": delay, "delay_from_excitation": None if delay is None else delay - 0.5,
+            "max_ratio_fault_free": ratio, "fault_degree_estimate": est, "fault_degree_estimate_3s": est,
+            "fault_degree_paper_eq20": paper, "fault_degree_paper_eq20_3s": paper,
+            "manoeuvre": "hard", "fault_input_rms": 0.05}
+
+
+def _hand_table():
+    rows = [
+        # 4 fault-free runs, one false alarm (adaptive); 2 of them alarmed (fixed)
+        _row(0, "adaptive", "none", 0.0), _row(1, "adaptive", "none", 0.0, fa=True, ratio=1.3),
+        _row(2, "adaptive", "none", 0.0), _row(3, "adaptive", "none", 0.0),
+        _row(0, "fixed", "none", 0.0, fa=True), _row(1, "fixed", "none", 0.0, fa=True),
+        _row(2, "fixed", "none", 0.0), _row(3, "fixed", "none", 0.0),
+        # rudder Z=0.2: detected+isolated, detected+wrongly isolated, missed, not excited
+        _row(4, "adaptive", "rudder", 0.2, det=True, iso="rudder", delay=1.0, est=0.25, paper=0.5),
+        _row(5, "adaptive", "rudder", 0.2, det=True, iso="left_aileron", delay=2.0),
+        _row(6, "adaptive", "rudder", 0.2),
+        _row(7, "adaptive", "rudder", 0.2, exc=np.nan),
+        # left aileron Z=0.5: two correct, estimates 0.4 and 0.6 (bias 0)
+        _row(8, "adaptive", "left_aileron", 0.5, det=True, iso="left_aileron", delay=0.5, est=0.4, paper=1.5),
+        _row(9, "adaptive", "left_aileron", 0.5, det=True, iso="left_aileron", delay=0.3, est=0.6, paper=0.5),
+    ]
+    df = pd.DataFrame(rows)
+    df["isolated_surface"] = df["isolated_surface"].astype(object)
+    for k in ("detection_delay", "delay_from_excitation", "fault_degree_estimate", "fault_degree_estimate_3s",
+              "fault_degree_paper_eq20", "fault_degree_paper_eq20_3s"):
+        df[k] = pd.to_numeric(df[k]).astype(float)
+    return df
+
+
+def test_metrics_match_a_table_counted_by_hand():
+    df = _hand_table()
+    fa = M.false_alarm_table(df).set_index("threshold_mode")
+    assert fa.loc["adaptive", "fault_free_runs"] == 4 and fa.loc["adaptive", "false_alarms"] == 1
+    assert fa.loc["adaptive", "false_alarm_rate"] == pytest.approx(0.25)
+    assert fa.loc["fixed", "false_alarm_rate"] == pytest.approx(0.5)
+    assert fa.loc["adaptive", "max_ratio"] == pytest.approx(1.3)
+    # zero events in n trials: the one-sided bound is 1 - 0.05**(1/n)
+    assert M.clopper_pearson_upper(0, 100) == pytest.approx(1 - 0.05 ** (1 / 100))
+
+    det = M.detection_table(df[df.threshold_mode == "adaptive"]).set_index("fault_degree")
+    assert det.loc[0.2, "excited_runs"] == 3 and det.loc[0.2, "missed"] == 1
+    assert det.loc[0.2, "missed_rate"] == pytest.approx(1 / 3) and det.loc[0.2, "not_excited_runs"] == 1
+    assert det.loc[0.5, "missed"] == 0 and det.loc[0.5, "isolation_rate"] == 1.0
+
+    a = df[df.threshold_mode == "adaptive"]
+    cm = M.confusion_matrix(a, SURFACES)
+    assert list(cm.index) == SURFACES + ["none"] and list(cm.columns) == SURFACES + ["none"]
+    assert cm.loc["rudder", "rudder"] == 1 and cm.loc["rudder", "left_aileron"] == 1
+    assert cm.loc["rudder", "none"] == 2 and cm.loc["left_aileron", "left_aileron"] == 2
+    assert cm.loc["none", "none"] == 4
+    counts = a["fault_surface"].value_counts()
+    for s, n in cm.sum(axis=1).items():
+        assert n == counts.get(s, 0)
+
+    acc = M.isolation_accuracy(a, SURFACES).set_index("surface")
+    assert acc.loc["rudder", "runs"] == 3 and acc.loc["rudder", "correct"] == 1
+    assert acc.loc["rudder", "wrong_surface"] == 1 and acc.loc["rudder", "not_isolated"] == 1
+    assert acc.loc["all", "accuracy"] == pytest.approx(3 / 5)
+
+    deg = M.degree_error_table(a, by=("estimator", "when", "fault_degree")).set_index(["estimator", "when", "fault_degree"])
+    c05 = deg.loc[("corrected", "end", 0.5)]
+    assert c05["bias"] == pytest.approx(0.0) and c05["std"] == pytest.approx(np.std([-0.1, 0.1], ddof=1))
+    assert c05["max_abs"] == pytest.approx(0.1)
+    p05 = deg.loc[("paper eq. 20", "end", 0.5)]
+    assert p05["bias"] == pytest.approx(0.5) and p05["within_0.05"] == 0.5  # errors 1.0 and 0.0
+    assert deg.loc[("corrected", "end", 0.2), "bias"] == pytest.approx(0.05)
+
+    dl = M.delay_table(a)
+    on = dl[(dl["from"] == "onset") & (dl.fault_degree == 0.2)].iloc[0]
+    assert on["n"] == 2 and on["median"] == pytest.approx(1.5) and on["max"] == pytest.approx(2.0)
+
+
+# ---------------------------------------------------------------- the engine on dask
+@pytest.fixture(scope="module")
+def client():
+    c, cluster = open_client(None, workers=2)
+    yield c
+    c.close()
+    cluster.close()
+
+
+@pytest.fixture(scope="module")
+def small(tmp_path_factory, client):
+    d = tmp_path_factory.mktemp("campaign")
+    f = d / "small.toml"
+    f.write_text(SMALL, encoding="utf-8")
+    c = load_campaign(f)
+    info = run_campaign(c, d / "out", client=client, progress=False, log=lambda *a: None)
+    return c, f, d / "out", info
+
+
+def test_small_campaign_on_the_local_cluster(small):
+    c, _, out, info = small
+    df = load_runs(out)
+    cal = df[df.stage == "calibrated"]
+    assert len(cal) == c.runs * 2 and not cal.duplicated(["run_id", "threshold_mode"]).any()
+    assert len(list((out / "runs").glob("calibrated-*.parquet"))) == 6
+    # the two modes see the same flights
+    a = cal[cal.threshold_mode == "adaptive"].set_index("run_id")
+    f = cal[cal.threshold_mode == "fixed"].set_index("run_id")
+    for col in ("manoeuvre", "amplitude", "seed", "fault_surface", "fault_degree", "fault_onset",
+                "excitation_time", "fault_input_rms"):
+        pd.testing.assert_series_equal(a[col], f[col])
+    # the rows are what run_batch gives for the same scenarios
+    det = campaign_detector(c)
+    runs = c.scenarios()[:6]
+    direct = run_batch([sc for _, _, sc in runs], det.with_settings(threshold_mode=1))
+    for (rid, _, _), r in zip(runs, direct):
+        row = f.loc[rid]
+        assert bool(row["false_alarm"]) == r.summary["false_alarm"]
+        assert row["max_ratio_fault_free"] == r.summary["max_ratio_fault_free"]
+        assert row["isolated_surface"] == (r.summary["isolated_surface"] or "none")
+    # confusion rows sum to the run counts of each true surface
+    cm = M.confusion_matrix(a.reset_index(), list(det.bank.surfaces))
+    assert cm.to_numpy().sum() == c.runs
+    assert (cm.sum(axis=1) == a["fault_surface"].value_counts().reindex(cm.index, fill_value=0)).all()
+    # zero-false-alarm stage: every fault-free stretch stays below its scaled threshold
+    z = df[df.stage == "zero_fa"]
+    assert set(z.threshold_mode) == {"adaptive", "fixed"} and not z["false_alarm"].any()
+    ops = info["operating_points"]
+    for m in ("adaptive", "fixed"):
+        worst = cal[cal.threshold_mode == m]["max_ratio_fault_free"].max()
+        assert ops[m]["scale"] == pytest.approx(worst * 1.001)
+        assert (z[z.threshold_mode == m]["max_ratio_fault_free"] < 1).all()
+
+
+def test_report_is_written(small, tmp_path):
+    from fdf_fmu.campaign.report import write_report
+    c, _, out, info = small
+    df = load_runs(out)
+    head = write_report(tmp_path, df, c, list(campaign_detector(c).bank.surfaces), info=info,
+                        ops=info["operating_points"])
+    text = (tmp_path / "report.md").read_text(encoding="utf-8")
+    for title in ("False alarms", "Isolation", "paper eq. 20", "zero false alarms"):
+        assert title in text
+    assert (tmp_path / "report.html").stat().st_size > 1000
+    pngs = list((tmp_path / "figures").glob("*.png"))
+    assert len(pngs) >= 6 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
+    assert head["modes"]["adaptive"]["fault_free_runs"] == 12
+
+
+def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
+    c, f, ref_out, _ = small
+    out = tmp_path / "killed"
+    cmd = [sys.executable, "-m", "fdf_fmu.campaign.cli", str(f), "--out", str(out), "--quiet",
+           "--no-worst-case", "--no-report", "--fmu-sample", "0", "--workers", "1"]
+    proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None:
+            if list((out / "runs").glob("calibrated-*.parquet")) if (out / "runs").exists() else []:
+                break
+            time.sleep(0.02)
+        assert proc.poll() is None, f"campaign ended before it could be killed: {proc.stderr.read()!r}"
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait(timeout=10)
+    finally:
+        if proc.poll() is None:
+            os.killpg(proc.pid, signal.SIGKILL)
+    partial = sorted(p.name for p in (out / "runs").glob("*.parquet"))
+    assert 1 <= len(partial) < 6, partial
+    before = {p: (out / "runs" / p).read_bytes() for p in partial}
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert r.returncode == 0, r.stderr
+    # finished chunks were not redone, the result equals the uninterrupted campaign
+    assert all((out / "runs" / p).read_bytes() == b for p, b in before.items())
+    got, want = load_runs(out), load_runs(ref_out)
+    assert not got.duplicated(["stage", "run_id", "threshold_mode"]).any()
+    pd.testing.assert_frame_equal(got, want)
+    # a different campaign may not resume into this folder
+    other = _write(tmp_path, SMALL.replace("seed = 3", "seed = 4"), "other.toml")
+    assert campaign_main([str(other), "--out", str(out), "--quiet", "--no-worst-case", "--no-report",
+                          "--fmu-sample", "0", "--workers", "1"]) == 2
+
+
+def test_batch_engine_agrees_with_the_fmus(small):
+    pytest.importorskip("fdf_fmu.cosim")
+    c, _, _, _ = small
+    res = fmu_agreement(c, 2, log=lambda *a: None)
+    assert res["available"], res.get("reason")
+    assert res["decision_mismatches"] == []
+    assert res["largest_difference"] < 1e-8
+    assert res["max_summary_difference"]["detection_time"] in (0.0,) or \
+        res["max_summary_difference"]["detection_time"] < 1e-9
+
+
+def test_worst_case_search(small, client):
+    from fdf_fmu.campaign.worst_case import worst_case_search
+    c, _, out, _ = small
+    w = worst_case_search(c, client, log=lambda *a: None)
+    for m in ("adaptive", "fixed"):
+        ff = w["fault_free"][m]
+        assert ff["grid_points"] == 2 * 6 * 2
+        assert ff["refined"]["max_ratio"] >= ff["grid_worst"]["max_ratio"]
+        assert 0.5 <= ff["refined"]["amplitude"] <= 1.5
+    for s, r in w["smallest_degree"].items():
+        grid = r["grid"]
+        if r["smallest_z"] is not None:
+            assert 0.01 <= r["smallest_z"] <= 0.3
+            # every grid degree at or above the answer isolates in every seed
+            assert all(g["isolated"] == 1.0 for g in grid if g["z"] >= r["smallest_z"] - 1e-12)
+            if r["largest_failing_z"] is not None:
+                assert r["largest_failing_z"] < r["smallest_z"]
