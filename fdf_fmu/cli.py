@@ -162,7 +162,7 @@ def _cmd_paper(args) -> int:
     det = _detector_from_args(args)
     sc = paper_scenario()
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
-    print(f"built {fmus.plant} and {fmus.filter}")
+    print(f"built {fmus.plant} and {fmus.filter}", file=sys.stderr if args.json else sys.stdout)
     res = run_cosim(sc, det, fmus=fmus)
     ref = run_scenario(sc, det)
     import numpy as np

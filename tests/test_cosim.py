@@ -1,0 +1,74 @@
+"""The delivered FMUs under the fmpy master: agreement with the in-process kernel,
+the paper's verdicts, the model-exchange plant, error reporting."""
+
+import zipfile
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from fdf_fmu.cosim import FMU_SIGNALS, CosimError, build_fmus, run_cosim
+from fdf_fmu.simulation import paper_scenario, run_scenario
+
+
+@pytest.fixture(scope="module")
+def fmus(detector, tmp_path_factory):
+    return build_fmus(detector, 0.01, tmp_path_factory.mktemp("dist"))
+
+
+def _rel_diff(a, b):
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    scale = max(np.nanmax(np.abs(b)), 1e-300)
+    return float(np.nanmax(np.abs(np.where(np.isnan(b), 0, a - b))) / scale)
+
+
+@pytest.mark.parametrize("scenario", [
+    paper_scenario(),
+    paper_scenario(uncertainty=0.005, seed=9, fault_onset=5.004, fault_surface="right_aileron",
+                   duration=10.0),  # onset inside a step, perturbed plant
+])
+def test_fmu_cosim_equals_kernel(detector, fmus, scenario):
+    fmu = run_cosim(scenario, detector, fmus=fmus)
+    ref = run_scenario(scenario, detector)
+    assert _rel_diff(fmu.y, ref.y) <= 1e-9
+    for name in FMU_SIGNALS:
+        assert _rel_diff(fmu.signals[name], ref.signals[name]) <= 1e-9, name
+    assert fmu.summary["isolated_surface"] == ref.summary["isolated_surface"] == scenario.fault_surface
+    assert fmu.summary["detection_time"] == ref.summary["detection_time"]
+
+
+def test_paper_scenario_through_fmus(detector, fmus):
+    s = run_cosim(paper_scenario(), detector, fmus=fmus).summary
+    assert s["detected"] and s["detection_delay"] <= 1.0 and not s["false_alarm"]
+    assert s["isolated_surface"] == "left_horizontal_tail"
+    assert abs(s["fault_degree_estimate_3s"] - 0.2) <= 0.02
+
+
+def test_model_exchange_plant_agrees_to_solver_tolerance(detector, fmus):
+    sc = paper_scenario(noise=0.0, duration=8.0)
+    ref = run_scenario(sc, detector)
+    # measured: 2e-5 at rtol 1e-8 and 2.4e-7 at 1e-10 (CVode restarts at every step's
+    # input switch, so the error is a few hundred times rtol)
+    me = run_cosim(sc, detector, fmus=fmus, plant_interface="ModelExchange", rtol=1e-10)
+    err = _rel_diff(me.y, ref.y)
+    assert err <= 1e-5, err
+    assert me.summary["isolated_surface"] == "left_horizontal_tail"
+    assert abs(me.summary["fault_degree_estimate"] - ref.summary["fault_degree_estimate"]) <= 1e-3
+
+
+def test_rebuild_gives_identical_model_descriptions(detector, fmus, tmp_path):
+    again = build_fmus(detector, 0.01, tmp_path)
+    for a, b in ((fmus.plant, again.plant), (fmus.filter, again.filter)):
+        with zipfile.ZipFile(a) as za, zipfile.ZipFile(b) as zb:
+            assert za.read("modelDescription.xml") == zb.read("modelDescription.xml")
+
+
+def test_plant_error_reaches_the_master_with_its_reason(detector, fmus, monkeypatch):
+    # a degree outside [0, 1] cannot come from a validated Scenario; bypass validation to
+    # check that the FMU itself refuses it and the master reports the FMU's message
+    sc = paper_scenario(duration=1.0)
+    bad = replace(sc, fault_degree=1.5)
+    monkeypatch.setattr(type(bad), "validate", lambda self, model: None)
+    with pytest.raises(CosimError, match="1.5"):
+        run_cosim(bad, detector, fmus=fmus)
