@@ -86,7 +86,7 @@ def run(args) -> int:
         if campaign.worst_case.get("enabled", True) and not args.no_worst_case:
             from .worst_case import worst_case_search
             tw = time.perf_counter()
-            worst = worst_case_search(campaign, client, log=log)
+            worst = worst_case_search(campaign, client, log=log, runs=df)
             worst["seconds"] = time.perf_counter() - tw
             (out / "worst_case.json").write_text(json.dumps(worst, indent=2) + "\n", encoding="utf-8")
     finally:

@@ -275,6 +275,10 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
     d0 = calr[(calr["threshold_mode"] == modes[0])]
     cm_all = M.confusion_matrix(d0[(d0["fault_surface"] == NO_FAULT) | d0["excitation_time"].notna()], surfaces)
     sig = M.isolation_vs_signal(calr)
+    e0 = calr[(calr["threshold_mode"] == modes[0]) & (calr["fault_surface"] != NO_FAULT) &
+              calr["excitation_time"].notna() & (calr["fault_degree"] >= 0.2 - 1e-12)]
+    by_mv = (e0.pivot_table(index="fault_surface", columns="manoeuvre", values="correctly_isolated",
+                            aggfunc="mean").reindex([s for s in surfaces if s in set(e0["fault_surface"])]))
     sections.append(("Isolation", [
         "Isolation accuracy over excited runs with Z ≥ 0.2, per damaged surface. wrong_surface = another "
         "surface isolated; not_isolated = no surface isolated by the end of the flight (detection without a "
@@ -283,8 +287,10 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
         "the run counts). The figure shows Z ≥ 0.2.",
         "Detection and isolation rate against the fault signal Z·RMS(u_i after onset): by Theorem 1 the "
         "fault's residual is proportional to it, so isolation failures concentrate where it is small "
-        "(gentle flight, late onsets)."],
-        [pd.concat(iso_tabs, ignore_index=True), cm_all.reset_index(), sig],
+        "(gentle flight, late onsets).",
+        f"Last table: isolation accuracy for Z ≥ 0.2 per surface and manoeuvre ({modes[0]} threshold; – = the "
+        "manoeuvre does not move that surface)."],
+        [pd.concat(iso_tabs, ignore_index=True), cm_all.reset_index(), sig, by_mv.reset_index()],
         [figs["confusion"], figs["signal"]]))
 
     sections.append(("Detection delay", ["Seconds; detected excited runs at the reference levels."],
@@ -343,7 +349,9 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
         paras.append(f"Fault-free worst case: grid over manoeuvres × {len(st['amplitudes'])} amplitudes in "
                      f"{st['amplitude']} × seeds {st['seeds'][0]}…{st['seeds'][1] - 1} at noise ×{st['noise']:g}, "
                      f"uncertainty {st['uncertainty']:g}, then a bounded Brent search over the amplitude for the "
-                     "worst (manoeuvre, seed). A max ratio below 1 means no alarm.")
+                     "worst (manoeuvre, seed) and from the campaign's fault-free flights closest to an alarm "
+                     "(duration and amplitude range of the search; the campaign's flights may differ). "
+                     "A max ratio below 1 means no alarm.")
         paras.append(f"Smallest Z isolated: {st['isolation_manoeuvre']} manoeuvre ×{st['isolation_amplitude']:g}, onset "
                      f"{st['onset']} s, seeds {st['isolation_seeds'][0]}…{st['isolation_seeds'][1] - 1}, adaptive "
                      f"threshold; {st['degree_points']} log-spaced Z in {st['degree_range']} then "

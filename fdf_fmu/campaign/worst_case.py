@@ -123,8 +123,13 @@ def smallest_isolated_degree(key, surface, manoeuvre, amplitude, onset, seeds, d
     return {"surface": surface, "grid": grid, "smallest_z": hi, "largest_failing_z": lo}
 
 
-def worst_case_search(campaign: Campaign, client, *, log=print) -> dict:
+def worst_case_search(campaign: Campaign, client, *, log=print, runs=None, starts=3) -> dict:
     """Run both searches on the dask client (one task per manoeuvre, mode and surface).
+
+    The amplitude refinement starts from the grid's worst point and, when ``runs`` (the
+    campaign's result rows) is given, also from the ``starts`` fault-free campaign flights
+    at the reference levels closest to an alarm: the seed is a lottery over noise and
+    model perturbation, and the campaign has sampled far more seeds than the grid.
 
     Returns
     -------
@@ -162,10 +167,20 @@ def worst_case_search(campaign: Campaign, client, *, log=print) -> dict:
                 by_mv[p["manoeuvre"]] = p
         per_mode[m] = {"grid_points": len(pts), "grid_worst": worst, "by_manoeuvre": by_mv,
                        "false_alarm_points": int(sum(p["false_alarm"] for p in pts))}
-        refine.append(client.submit(refine_amplitude, key, m, worst["manoeuvre"], worst["seed"],
-                                    cfg["amplitude"], noise, unc, duration, h, worst, pure=False))
-    for m, f in zip(campaign.thresholds, refine):
-        per_mode[m]["refined"] = f.result()
+        cands = [worst]
+        if runs is not None and len(runs):
+            ff = runs[(runs["stage"] == "calibrated") & (runs["threshold_mode"] == m) &
+                      (runs["fault_surface"] == "none") & np.isclose(runs["noise"], noise) &
+                      np.isclose(runs["uncertainty"], unc)]
+            for r in ff.nlargest(starts, "max_ratio_fault_free").itertuples():
+                cands.append({"manoeuvre": r.manoeuvre, "seed": int(r.seed), "amplitude": float(r.amplitude),
+                              "max_ratio": float(r.max_ratio_fault_free), "from": f"campaign run {r.run_id}"})
+        refine.append([client.submit(refine_amplitude, key, m, p["manoeuvre"], p["seed"], cfg["amplitude"],
+                                     noise, unc, duration, h, p, pure=False) for p in cands])
+    for m, fs in zip(campaign.thresholds, refine):
+        results = [f.result() for f in fs]
+        per_mode[m]["refinements"] = results
+        per_mode[m]["refined"] = max(results, key=lambda r: r["max_ratio"])
     smallest = {r["surface"]: r for r in (f.result() for f in dfuts)}
     out = {"settings": {**cfg, "noise": noise, "uncertainty": unc, "duration": duration,
                         "step_size": h, "amplitudes": amps, "degrees": degrees},
