@@ -453,6 +453,7 @@ def test_two_instances_and_two_fmus_in_one_process(fmus, detector):
     paths, unzipped = fmus
     other = _stand_in_detector()
     ka, kb, ko = detector.kernel(), detector.kernel(), other.kernel()
+    before = {m for m in sys.modules if m.startswith("fdf_filter_slave_")}
     n = 80
     ua, ya = _scenario(ka, n, seed=4)
     ub, yb = _scenario(kb, n, seed=5, damage=0.5)
@@ -481,8 +482,14 @@ def test_two_instances_and_two_fmus_in_one_process(fmus, detector):
     finally:
         for inst in (a, b, o, p):
             inst.close()
-    slaves = [m for m in sys.modules if m.startswith("fdf_filter_slave_")]
-    assert len(slaves) == 2  # one module per distinct FMU build, shared by its instances
+    # one slave module per distinct FMU build, shared by its instances (other tests of
+    # the session may have loaded FMUs of their own: look only at these two builds)
+    def module_of(key):
+        info = json.loads((Path(unzipped[key]) / "resources" / "fdf_fmu_build.json").read_text())
+        return f"fdf_filter_slave_{info['build_id']}"
+    mods = {module_of("filter"), module_of("other")}
+    assert len(mods) == 2 and mods <= set(sys.modules)
+    assert len({m for m in sys.modules if m.startswith("fdf_filter_slave_")} - before) <= 2
 
 
 _ISOLATED_HOST = textwrap.dedent("""
