@@ -12,6 +12,9 @@ The moving RMS is a weighted 2-norm over the window, so by Minkowski's inequalit
 measure of noise plus model error never exceeds the sum of the two measures: a threshold
 that covers each term separately covers them together, with no cross term to guess.
 
+The mean noise powers along each direction and in each filter's residual are measured in
+the same noise-only flights; isolation subtracts them from the energies it compares.
+
 The fixed threshold for comparison is ``T0_i``: the most sensitive constant threshold
 that noise alone does not cross, i.e. one tuned to small faults in gentle flight.
 
@@ -66,8 +69,16 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
                       noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
     T0 = np.zeros(q)
+    dirs, surface_filter = open_det.kernel(h).output_directions()
+    nf, my = len(detector.bank.filters), detector.model.n_outputs
+    power_p, power_r, count = np.zeros(q), np.zeros(nf), 0
     for r in run_batch(quiet, open_det, record=True):
         T0 = np.maximum(T0, r.signals["residual_measure"].max(axis=0))
+        res = r.signals["residual"].reshape(-1, nf, my)
+        p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
+        power_p += (p * p).sum(axis=0)
+        power_r += (res * res).sum(axis=(0, 2))
+        count += res.shape[0]
     T0 = safety * T0
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
                         uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
@@ -88,4 +99,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         "safety": safety,
     }
     return detector.with_settings(noise_threshold=tuple(T0.tolist()), input_gain=tuple(k.tolist()),
-                                  fixed_threshold=tuple(T0.tolist()), calibration=record)
+                                  fixed_threshold=tuple(T0.tolist()),
+                                  noise_power_direction=tuple((power_p / count).tolist()),
+                                  noise_power_filter=tuple((power_r / count).tolist()),
+                                  calibration=record)

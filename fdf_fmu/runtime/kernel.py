@@ -144,6 +144,7 @@ class _Discretisation:
         self.gamma = np.zeros((q, n))
         orders = []
         self.input_index = np.array([model.input_index(s) for s in surfaces])
+        self.directions = np.zeros((q, my))  # unit output direction of every surface
         spaces = []
         k = 0
         for j, (spec, Phi, L) in enumerate(zip(bank.filters, Phis, Ls)):
@@ -178,6 +179,7 @@ class _Discretisation:
             k0 = k - len(spec.faults)
             Ma[k0:k] = Pfull[:len(spec.faults)] @ Mr[rs]
             Mp[k0:k] = Dn.T @ Mr[rs]
+            self.directions[k0:k] = Dn.T
         self.M = np.vstack([Mz, Mr, Ma, Mp])
         self.MT = np.ascontiguousarray(self.M.T)
         self.slices = (slice(0, Nz), slice(Nz, Nz + R), slice(Nz + R, Nz + R + q),
@@ -237,6 +239,7 @@ class DetectorKernel:
         self.surface_names = self.bank.surfaces
         self.residual_names = [f"{f.name}.{o}" for f in self.bank.filters for o in m.output_names]
         self.residual_units = [s.unit for _ in self.bank.filters for s in m.outputs]
+        self._surface_filter = self._cache[h].surface_filter
         self._set_arrays()
         self.reset()
 
@@ -263,6 +266,10 @@ class DetectorKernel:
         self._fixed = np.array(s.fixed_threshold, float)
         w = np.array(s.output_noise_std, float) if s.output_noise_std else np.ones(self.model.n_outputs)
         self._whiten = 1.0 / w
+        q, nf = len(self.bank.surfaces), len(self.bank.filters)
+        self._noise_p = np.array(s.noise_power_direction or np.zeros(q), float)
+        npf = np.array(s.noise_power_filter or np.zeros(nf), float)
+        self._noise_r = npf[self._surface_filter]
 
     # ----------------------------------------------------------------- parameters
     @property
@@ -326,6 +333,12 @@ class DetectorKernel:
         self._set_arrays()
 
     # ----------------------------------------------------------------- stepping
+    def output_directions(self, h: float | None = None):
+        """Unit output directions ``d̂_i`` (q, m_y) of the surfaces and the filter of each,
+        for step ``h`` (default: the design step)."""
+        d = self._discretisation(self.step_size if h is None else h)
+        return d.directions.copy(), d.surface_filter.copy()
+
     def _discretisation(self, h: float) -> _Discretisation:
         d = self._cache.get(h)
         if d is None:
@@ -417,7 +430,12 @@ class DetectorKernel:
         new_det = any_alarm & ~st["detected"]
         detected = st["detected"] | any_alarm
         detection_time = np.where(new_det, t, st["detection_time"])
-        purity = Sp / np.maximum(Sr[:, d.surface_filter], 1e-300)
+        # purity: windowed energy along the surface's direction over the filter's energy,
+        # with the sensor-noise share of each removed (noise spreads over all m outputs
+        # and would otherwise hold purity below 1 for a small fault in gentle flight)
+        along = np.maximum(Sp - self._noise_p, 0.0)
+        purity = along / np.maximum(np.maximum(Sr[:, d.surface_filter] - self._noise_r, along),
+                                    1e-300)  # in [0, 1]
         score = np.where(alarm, purity, -1.0)
         best = np.argmax(score, axis=1)
         best_score = score[np.arange(self.batch), best]

@@ -38,6 +38,10 @@ TUNABLE = {
 }
 
 
+_VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
+            "noise_power_direction", "noise_power_filter")
+
+
 @dataclass(frozen=True)
 class DetectorSettings:
     """Residual evaluation, threshold and estimator settings of a detector.
@@ -59,12 +63,17 @@ class DetectorSettings:
     output_noise_std : tuple of float
         Sensor-noise standard deviation per output, used to whiten the estimator's
         least squares (any positive values work; equal values mean no weighting).
+    noise_power_direction, noise_power_filter : tuple of float
+        Mean windowed noise power along each surface's direction and in each filter's
+        residual (calibrated); subtracted in the purity used for isolation.  Empty: none.
     """
 
     noise_threshold: tuple = ()
     input_gain: tuple = ()
     fixed_threshold: tuple = ()
     output_noise_std: tuple = ()
+    noise_power_direction: tuple = ()
+    noise_power_filter: tuple = ()
     threshold_mode: int = 0
     threshold_scale: float = 1.0
     window_time: float = 0.2
@@ -79,7 +88,7 @@ class DetectorSettings:
 
     def to_dict(self) -> dict:
         d = asdict(self)
-        for k in ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std"):
+        for k in _VECTORS:
             d[k] = list(d[k])
         return d
 
@@ -92,7 +101,7 @@ class DetectorSettings:
         if unknown:
             raise KernelInputError(f"unknown detector setting(s) {unknown}; known: {sorted(names)}")
         d = dict(d)
-        for k in ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std"):
+        for k in _VECTORS:
             if k in d:
                 d[k] = tuple(float(x) for x in d[k])
         s = cls(**d)
@@ -134,6 +143,13 @@ class DetectorSettings:
             bad = [v for v in vals if not (math.isfinite(v) and v >= 0)]
             if bad:
                 raise KernelInputError(f"{k} must hold finite values >= 0, got {bad[0]!r}")
+        for k in ("noise_power_direction", "noise_power_filter"):
+            bad = [v for v in getattr(self, k) if not (math.isfinite(v) and v >= 0)]
+            if bad:
+                raise KernelInputError(f"{k} must hold finite values >= 0, got {bad[0]!r}")
+        if n_surfaces is not None and len(self.noise_power_direction) not in (0, n_surfaces):
+            raise KernelInputError(f"noise_power_direction has {len(self.noise_power_direction)} "
+                                   f"values, expected one per monitored surface ({n_surfaces})")
         if n_outputs is not None and len(self.output_noise_std) not in (0, n_outputs):
             raise KernelInputError(f"output_noise_std has {len(self.output_noise_std)} values, "
                                    f"expected {n_outputs}")
