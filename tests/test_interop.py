@@ -1,0 +1,224 @@
+"""Interoperability: the connected system as an SSP simulated by fmpy.ssp, and a second
+importer (libcosim via libcosimpy), both against fmpy's master ``run_cosim``.
+
+What is compared: the filter FMU's outputs step by step (residual, residual measure,
+threshold, degree estimate, input measure, purity, alarms, isolated surface,
+detection flag), after aligning for each master's documented ordering
+(``fdf_fmu.ssp``, ``fdf_fmu.interop`` docstrings).  Independent properties are also
+checked: the paper's fault is isolated, after its onset, with a degree near 0.2, and
+the plant outputs seen inside libcosim equal the exact ZOH simulation of the plant.
+"""
+
+from __future__ import annotations
+
+import zipfile
+
+import numpy as np
+import pytest
+
+pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+from fdf_fmu.cosim import build_fmus, run_cosim  # noqa: E402
+from fdf_fmu.simulation import paper_scenario, scenario_setup, simulate_plant  # noqa: E402
+from fdf_fmu.ssp import SSP_INFO, simulate_ssp_scenario, write_ssp  # noqa: E402
+
+H = 0.01
+REAL = ("residual", "residual_measure", "threshold", "fault_degree", "fault_degree_std",
+        "fault_degree_paper", "input_measure")
+EXACT = ("alarm", "isolated_surface", "fault_detected", "fault_degree_status")
+
+
+@pytest.fixture(scope="module")
+def fmus(detector, tmp_path_factory):
+    return build_fmus(detector, H, tmp_path_factory.mktemp("interop_fmus"))
+
+
+@pytest.fixture(scope="module")
+def scenarios():
+    return {"noisy": paper_scenario(), "clean": paper_scenario(noise=0.0)}
+
+
+@pytest.fixture(scope="module")
+def reference(detector, fmus, scenarios):
+    return {k: run_cosim(sc, detector, fmus=fmus) for k, sc in scenarios.items()}
+
+
+def _rel(a, b):
+    """Max |a - b| / max |b| over entries where both are defined (NaN pattern must agree)."""
+    a, b = np.asarray(a, float), np.asarray(b, float)
+    assert np.array_equal(np.isnan(a), np.isnan(b)), "undefined entries differ"
+    ok = ~np.isnan(b)
+    if not ok.any():
+        return 0.0
+    return float(np.max(np.abs(a[ok] - b[ok])) / max(np.max(np.abs(b[ok])), 1e-300))
+
+
+def _first(mask):
+    idx = np.flatnonzero(mask)
+    return int(idx[0]) if idx.size else None
+
+
+def _check_paper_properties(sig, detector):
+    """The seed's study: left horizontal tail isolated after the 5 s onset, Z near 0.2."""
+    i = list(detector.bank.surfaces).index("left_horizontal_tail")
+    k_det = _first(sig["fault_detected"])
+    assert k_det is not None and k_det * H >= 5.0
+    assert sig["isolated_surface"][-1] == i + 1
+    assert abs(sig["fault_degree"][-1, i] - 0.2) < 0.05
+
+
+# ----------------------------------------------------------------------------- SSP
+
+@pytest.fixture(scope="module")
+def ssp_files(detector, fmus, scenarios, tmp_path_factory):
+    d = tmp_path_factory.mktemp("ssp")
+    return {k: write_ssp(fmus, detector, sc, d / f"paper_{k}.ssp") for k, sc in scenarios.items()}
+
+
+@pytest.fixture(scope="module")
+def ssp_results(ssp_files):
+    return {k: simulate_ssp_scenario(p) for k, p in ssp_files.items()}
+
+
+def test_ssp_package_describes_the_connected_system(ssp_files):
+    from fmpy.ssp.ssd import get_connections, read_ssd
+    from fmpy.validation import validate_fmu
+
+    for kind, path in ssp_files.items():
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            assert "SystemStructure.ssd" in names and SSP_INFO in names
+            fmu_names = {n for n in names if n.startswith("resources/") and n.endswith(".fmu")}
+            assert len(fmu_names) == 3
+            src = zf.extract("resources/ScenarioSource.fmu", path.parent / f"x_{kind}")
+        assert validate_fmu(src) == []
+        ssd = read_ssd(str(path))  # validates against the SSP 1.0 schema
+        pairs = {(a.parent.name + "." + a.name, b.parent.name + "." + b.name)
+                 for a, b in get_connections(ssd.system)}
+        for j in range(1, 6):
+            assert (f"source.u[{j}]", f"plant.u[{j}]") in pairs
+            if kind == "clean":  # plant.y -> filter.y, u to both
+                assert (f"plant.y[{j}]", f"filter.y[{j}]") in pairs
+                assert (f"source.u[{j}]", f"filter.u[{j}]") in pairs
+            else:  # through the noise-adding acquisition stage
+                assert (f"plant.y[{j}]", f"source.y_true[{j}]") in pairs
+                assert (f"source.y[{j}]", f"filter.y[{j}]") in pairs
+                assert (f"source.u_sampled[{j}]", f"filter.u[{j}]") in pairs
+
+
+@pytest.mark.parametrize("kind", ["noisy", "clean"])
+def test_fmpy_ssp_matches_run_cosim(kind, ssp_results, reference, detector):
+    """Aligned for fmpy.ssp's Jacobi master (lag 1 with the noise stage, 0 without),
+    every filter output equals run_cosim's bit for bit (tolerance 1e-12 relative)."""
+    r, c = ssp_results[kind], reference[kind]
+    lag = r["lag_steps"]
+    assert lag == (1 if kind == "noisy" else 0)
+    assert len(r["time"]) == len(c.t)
+    for key in REAL + ("purity",):
+        assert _rel(r[key], c.signals[key]) <= 1e-12, key
+    for key in EXACT:
+        assert np.array_equal(r[key], c.signals[key]), key
+    _check_paper_properties(r, detector)
+    # the filter's own clock shows the lag: it reports run_cosim's times + lag h
+    assert r["detection_time"][-1] == pytest.approx(c.summary["detection_time"] + lag * H, abs=1e-9)
+    assert r["isolation_time"][-1] == pytest.approx(c.summary["isolation_time"] + lag * H, abs=1e-9)
+
+
+def test_fmpy_ssp_raw_rows_show_the_lag(ssp_results, reference):
+    """Unaligned, the first detection comes 1 + lag rows later (rest step + lag)."""
+    for kind, r in ssp_results.items():
+        raw = r["raw"]
+        k_raw = _first(raw["filter.fault_detected"])
+        k_ref = _first(reference[kind].signals["fault_detected"])
+        assert k_raw == k_ref + 1 + r["lag_steps"]
+
+
+# ------------------------------------------------------------------------ libcosim
+
+@pytest.fixture(scope="module")
+def libcosim_results(detector, fmus, scenarios):
+    pytest.importorskip("libcosimpy", reason="libcosimpy (libcosim's Python binding) cannot "
+                                              "be imported here; the second-importer check "
+                                              "needs it")
+    from fdf_fmu.interop import run_libcosim
+    return {k: run_libcosim(sc, detector, fmus) for k, sc in scenarios.items()}
+
+
+LIBCOSIM_STEP_NOTE = (
+    "libcosim hands the FMUs step sizes converted from integer nanoseconds, 1 ulp off 0.01 "
+    "(0.009999999999999998, 0.010000000000000002, ...); the filter FMU's kernel then redesigns "
+    "its bank for that h (runtime/kernel.py _discretisation -> design_bank), and the design at "
+    "h = 0.01 +- 1 ulp has a filter-1 gain L 3.6 % away from the shipped h = 0.01 design "
+    "(the eigenstructure assignment is not continuous in h).  The difference lies in the "
+    "design freedom that only shapes the noise response: measures, thresholds, alarms, "
+    "isolation and degree agree to 1e-13; in the noisy run the raw residual vector differs by "
+    "~0.75 %, the eq. 20 estimate by 7e-6, the degree std by 3e-4 and the first filter's "
+    "purities by up to 0.1 (all built on the raw residual).")
+
+
+@pytest.mark.parametrize("kind", ["noisy", "clean"])
+def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector):
+    """No lag: libcosim propagates the initial outputs, then steps Jacobi, so the filter
+    gets (u_k, y_k) in step k as with run_cosim.  Stated tolerances: 1e-11 relative on
+    residual measures, thresholds, degree estimates and the input measure; alarms,
+    detection step, isolated surface, degree status identical; noise-free: raw
+    residual vector and the paper's eq. 20 estimate 1e-11 relative, degree std 1e-6
+    absolute; with noise (see LIBCOSIM_STEP_NOTE): raw residual 2e-2, eq. 20 estimate
+    1e-4, degree std 1e-3 of its largest value, purity 0.15 absolute on the first
+    filter's surfaces (1e-9 on the second's)."""
+    r, c = libcosim_results[kind], reference[kind]
+    noisy = kind == "noisy"
+    for key in ("residual_measure", "threshold", "fault_degree", "input_measure"):
+        assert _rel(r[key], c.signals[key]) <= 1e-11, key
+    # signals built on the raw residual vector, which the redesigned gain changes with noise
+    assert _rel(r["residual"], c.signals["residual"]) <= (2e-2 if noisy else 1e-11)
+    assert _rel(r["fault_degree_paper"], c.signals["fault_degree_paper"]) <= (1e-4 if noisy else 1e-11)
+    # the estimate's standard deviation (a fraction of the surface, like Z)
+    a, b = r["fault_degree_std"], c.signals["fault_degree_std"]
+    assert np.array_equal(np.isnan(a), np.isnan(b))
+    assert np.nanmax(np.abs(a - b)) <= (1e-3 * np.nanmax(b) if noisy else 1e-6)
+    # purity is a ratio of residual components; meaningless where the residual is
+    # at round-off level (a noise-free run's unexcited channels): compare where it is not
+    big = c.signals["residual_measure"] > 1e-9 * np.max(c.signals["residual_measure"])
+    assert big.any()
+    # with noise the purity of the redesigned filter's surfaces (the first filter's)
+    # moves by up to ~0.1; the other filter's surfaces agree to round-off
+    surfaces = list(detector.bank.surfaces)
+    changed = [surfaces.index(s) for s in detector.bank.filters[0].faults] if noisy else []
+    for i in range(len(surfaces)):
+        pa, pb = r["purity"][big[:, i], i], c.signals["purity"][big[:, i], i]
+        tol = 0.15 if i in changed else 1e-9 * np.maximum(1.0, np.abs(pb))
+        assert np.all(np.abs(pa - pb) <= tol), surfaces[i]
+    for key in EXACT:
+        assert np.array_equal(r[key], c.signals[key]), key
+    assert _first(r["fault_detected"]) == _first(c.signals["fault_detected"])
+    _check_paper_properties(r, detector)
+    assert r["detection_time"][-1] == pytest.approx(c.summary["detection_time"], abs=1e-9)
+
+
+@pytest.mark.xfail(strict=True, reason="kernel redesigns the bank for h = 0.01 +- 1 ulp and "
+                                       "gets a different gain; " + LIBCOSIM_STEP_NOTE)
+def test_libcosim_raw_residual_exact_with_noise(libcosim_results, reference):
+    """What should hold once the kernel reuses its discretisation for a step size equal to
+    a cached one up to round-off (or its redesign is continuous in h)."""
+    assert _rel(libcosim_results["noisy"]["residual"],
+                reference["noisy"].signals["residual"]) <= 1e-11
+
+
+def test_libcosim_plant_is_the_exact_zoh_plant(libcosim_results, scenarios, detector):
+    """The plant FMU's outputs as libcosim's observer saw them equal the in-process
+    exact sampled-data simulation of the damaged plant (scipy expm)."""
+    sc = scenarios["noisy"]
+    t, U, noise, plant_model = scenario_setup(sc, detector)
+    _, Y = simulate_plant(plant_model, U, sc.step_size, sc.fault_surface, sc.fault_degree,
+                          sc.fault_onset)
+    assert _rel(libcosim_results["noisy"]["y"], Y) <= 1e-11
+
+
+def test_libcosim_loads_the_ssp(ssp_files):
+    """libcosim's own SSP loader accepts the package (three slaves)."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy cannot be imported here")
+    from libcosimpy.CosimExecution import CosimExecution
+    ex = CosimExecution.from_ssp_file(str(ssp_files["clean"]), step_size=10_000_000)
+    assert ex.num_slaves() == 3
