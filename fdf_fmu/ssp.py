@@ -74,6 +74,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from .cosim import FMU_SIGNALS, FMUPaths
+from .fmu.build import BundleError, run_pythonfmu_builder
 from .detector import Detector
 from .simulation import Scenario, scenario_setup
 
@@ -209,60 +210,14 @@ def build_source_fmu(t0: float, h: float, U, noise, out_dir) -> Path:
         script = tmp / "script" / f"fdf_scenario_source_{tag}.py"
         script.parent.mkdir()
         script.write_text(source, encoding="utf-8")
-        path_before = list(sys.path)
-        saved = _use_installed_pythonfmu()
         try:
-            from pythonfmu import FmuBuilder
-            built = FmuBuilder.build_FMU(script, dest=tmp / "out",
-                                         project_files=[tmp / "res" / SOURCE_TABLE],
-                                         canHandleVariableCommunicationStepSize=True)
-        finally:  # FmuBuilder imports the script: undo its process side effects
-            sys.path[:] = path_before
-            for key in [k for k in sys.modules if k == script.stem]:
-                del sys.modules[key]
-            _restore_modules(saved)
-        with zipfile.ZipFile(built) as zf:
-            binaries = [n for n in zf.namelist() if n.startswith("binaries/")]
-        if not binaries:
-            raise SSPError(f"pythonfmu built {built.name} without binaries (its package "
-                           "folder has no resources/binaries)")
+            built = run_pythonfmu_builder(script, [tmp / "res" / SOURCE_TABLE], tmp / "out",
+                                          canHandleVariableCommunicationStepSize=True)
+        except BundleError as exc:
+            raise SSPError(str(exc)) from None
         target = out_dir / "ScenarioSource.fmu"
         shutil.copyfile(built, target)
     return target
-
-
-def _pythonfmu_ok(module) -> bool:
-    here = Path(getattr(module, "__file__", "") or "").parent
-    return (here / "resources" / "binaries").is_dir()
-
-
-def _use_installed_pythonfmu() -> dict:
-    """Make ``import pythonfmu`` give the installed package for the build.
-
-    Measured pitfall: when the first ``import pythonfmu`` of a process happens inside
-    a pythonfmu FMU (an fmpy run of the filter FMU before any build), ``pythonfmu``
-    is the copy bundled in that FMU's unzipped ``resources``; once the importer
-    deletes that folder, ``FmuBuilder`` silently writes FMUs without ``binaries/``.
-    The modules found then are set aside (and put back by :func:`_restore_modules`).
-    """
-    mod = sys.modules.get("pythonfmu")
-    if mod is None or _pythonfmu_ok(mod):
-        return {}
-    saved = {k: sys.modules.pop(k) for k in [k for k in sys.modules
-                                             if k == "pythonfmu" or k.startswith("pythonfmu.")]}
-    import importlib
-    fresh = importlib.import_module("pythonfmu")
-    if not _pythonfmu_ok(fresh):
-        _restore_modules(saved)
-        raise SSPError(f"no usable pythonfmu installation (found {fresh.__file__})")
-    return saved
-
-
-def _restore_modules(saved: dict) -> None:
-    if saved:
-        for k in [k for k in sys.modules if k == "pythonfmu" or k.startswith("pythonfmu.")]:
-            del sys.modules[k]
-        sys.modules.update(saved)
 
 
 # ---------------------------------------------------------------- SSD writing

@@ -145,65 +145,40 @@ def libcosim_results(detector, fmus, scenarios):
     return {k: run_libcosim(sc, detector, fmus) for k, sc in scenarios.items()}
 
 
-LIBCOSIM_STEP_NOTE = (
-    "libcosim hands the FMUs step sizes converted from integer nanoseconds, 1 ulp off 0.01 "
-    "(0.009999999999999998, 0.010000000000000002, ...); the filter FMU's kernel then redesigns "
-    "its bank for that h (runtime/kernel.py _discretisation -> design_bank), and the design at "
-    "h = 0.01 +- 1 ulp has a filter-1 gain L 3.6 % away from the shipped h = 0.01 design "
-    "(the eigenstructure assignment is not continuous in h).  The difference lies in the "
-    "design freedom that only shapes the noise response: measures, thresholds, alarms, "
-    "isolation and degree agree to 1e-13; in the noisy run the raw residual vector differs by "
-    "~0.75 %, the eq. 20 estimate by 7e-6, the degree std by 3e-4 and the first filter's "
-    "purities by up to 0.1 (all built on the raw residual).")
+# libcosim hands the FMUs step sizes converted from integer nanoseconds, 1 ulp off 0.01
+# (0.009999999999999998, 0.010000000000000002, ...); the kernel treats a step within 1e-9
+# of a known one as that step, so nothing is redesigned and the runs agree to round-off.
 
 
 @pytest.mark.parametrize("kind", ["noisy", "clean"])
 def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector):
     """No lag: libcosim propagates the initial outputs, then steps Jacobi, so the filter
-    gets (u_k, y_k) in step k as with run_cosim.  Stated tolerances: 1e-11 relative on
-    residual measures, thresholds, degree estimates and the input measure; alarms,
-    detection step, isolated surface, degree status identical; noise-free: raw
-    residual vector and the paper's eq. 20 estimate 1e-11 relative, degree std 1e-6
-    absolute; with noise (see LIBCOSIM_STEP_NOTE): raw residual 2e-2, eq. 20 estimate
-    1e-4, degree std 1e-3 of its largest value, purity 0.15 absolute on the first
-    filter's surfaces (1e-9 on the second's)."""
+    gets (u_k, y_k) in step k as with run_cosim.  Every signal agrees to 1e-11 relative
+    (purity, a ratio, to 1e-9 absolute where the residual is above round-off; the degree's
+    standard error to 1e-9 relative or 1e-7 absolute); alarms,
+    detection step, isolated surface and degree status are identical."""
     r, c = libcosim_results[kind], reference[kind]
-    noisy = kind == "noisy"
-    for key in ("residual_measure", "threshold", "fault_degree", "input_measure"):
+    for key in ("residual", "residual_measure", "threshold", "fault_degree", "input_measure",
+                "fault_degree_paper"):
         assert _rel(r[key], c.signals[key]) <= 1e-11, key
-    # signals built on the raw residual vector, which the redesigned gain changes with noise
-    assert _rel(r["residual"], c.signals["residual"]) <= (2e-2 if noisy else 1e-11)
-    assert _rel(r["fault_degree_paper"], c.signals["fault_degree_paper"]) <= (1e-4 if noisy else 1e-11)
-    # the estimate's standard deviation (a fraction of the surface, like Z)
     a, b = r["fault_degree_std"], c.signals["fault_degree_std"]
     assert np.array_equal(np.isnan(a), np.isnan(b))
-    assert np.nanmax(np.abs(a - b)) <= (1e-3 * np.nanmax(b) if noisy else 1e-6)
-    # purity is a ratio of residual components; meaningless where the residual is
-    # at round-off level (a noise-free run's unexcited channels): compare where it is not
+    # a standard deviation in units of Z: noise-free it is itself round-off (~1e-8), so
+    # the bound is absolute there
+    assert np.nanmax(np.abs(a - b)) <= max(1e-9 * np.nanmax(b), 1e-7)
+    # purity is a ratio of residual energies; meaningless where the residual is at
+    # round-off level (a noise-free run's unexcited channels): compare where it is not
     big = c.signals["residual_measure"] > 1e-9 * np.max(c.signals["residual_measure"])
     assert big.any()
-    # with noise the purity of the redesigned filter's surfaces (the first filter's)
-    # moves by up to ~0.1; the other filter's surfaces agree to round-off
     surfaces = list(detector.bank.surfaces)
-    changed = [surfaces.index(s) for s in detector.bank.filters[0].faults] if noisy else []
     for i in range(len(surfaces)):
         pa, pb = r["purity"][big[:, i], i], c.signals["purity"][big[:, i], i]
-        tol = 0.15 if i in changed else 1e-9 * np.maximum(1.0, np.abs(pb))
-        assert np.all(np.abs(pa - pb) <= tol), surfaces[i]
+        assert np.all(np.abs(pa - pb) <= 1e-9), surfaces[i]
     for key in EXACT:
         assert np.array_equal(r[key], c.signals[key]), key
     assert _first(r["fault_detected"]) == _first(c.signals["fault_detected"])
     _check_paper_properties(r, detector)
     assert r["detection_time"][-1] == pytest.approx(c.summary["detection_time"], abs=1e-9)
-
-
-@pytest.mark.xfail(strict=True, reason="kernel redesigns the bank for h = 0.01 +- 1 ulp and "
-                                       "gets a different gain; " + LIBCOSIM_STEP_NOTE)
-def test_libcosim_raw_residual_exact_with_noise(libcosim_results, reference):
-    """What should hold once the kernel reuses its discretisation for a step size equal to
-    a cached one up to round-off (or its redesign is continuous in h)."""
-    assert _rel(libcosim_results["noisy"]["residual"],
-                reference["noisy"].signals["residual"]) <= 1e-11
 
 
 def test_libcosim_plant_is_the_exact_zoh_plant(libcosim_results, scenarios, detector):

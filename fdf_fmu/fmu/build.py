@@ -19,12 +19,14 @@ from __future__ import annotations
 
 import ast
 import hashlib
+import importlib
 import importlib.util
 import json
 import re
 import shutil
 import sys
 import tempfile
+import zipfile
 from pathlib import Path
 from typing import Iterable
 
@@ -226,22 +228,68 @@ def _write_tree(root: Path, files: dict[str, bytes]) -> None:
         target.write_bytes(data)
 
 
-def _run_pythonfmu(script: Path, project_files: Iterable[Path], dest: Path,
-                   extra_modules: Iterable[str] = ()) -> Path:
-    """Run FmuBuilder and undo its process side effects (sys.path, sys.modules)."""
-    from pythonfmu import FmuBuilder
+def _pythonfmu_ok(module) -> bool:
+    here = Path(getattr(module, "__file__", "") or "").parent
+    return (here / "resources" / "binaries").is_dir()
 
+
+def _installed_pythonfmu() -> dict:
+    """Make ``import pythonfmu`` give the installed package for a build.
+
+    Measured pitfall: when the first ``import pythonfmu`` of a process happens inside
+    a pythonfmu FMU (an fmpy run of a filter FMU before any build), ``pythonfmu`` is
+    the copy bundled in that FMU's unzipped ``resources``; once the importer deletes
+    that folder, ``FmuBuilder`` silently writes FMUs without ``binaries/``.  The modules
+    found then are set aside and returned (to be put back by :func:`_restore_modules`).
+    """
+    mod = sys.modules.get("pythonfmu")
+    if mod is None or _pythonfmu_ok(mod):
+        return {}
+    saved = {k: sys.modules.pop(k) for k in [k for k in sys.modules
+                                             if k == "pythonfmu" or k.startswith("pythonfmu.")]}
+    fresh = importlib.import_module("pythonfmu")
+    if not _pythonfmu_ok(fresh):
+        _restore_modules(saved)
+        raise BundleError(f"no usable pythonfmu installation (found {fresh.__file__}, which "
+                          "has no resources/binaries)")
+    return saved
+
+
+def _restore_modules(saved: dict) -> None:
+    if saved:
+        for k in [k for k in sys.modules if k == "pythonfmu" or k.startswith("pythonfmu.")]:
+            del sys.modules[k]
+        sys.modules.update(saved)
+
+
+def run_pythonfmu_builder(script: Path, project_files: Iterable[Path], dest: Path,
+                          extra_modules: Iterable[str] = (), **capabilities) -> Path:
+    """Run pythonfmu's FmuBuilder with the installed pythonfmu, check that the FMU has
+    binaries, and undo the builder's process side effects (sys.path, sys.modules)."""
     path_before = list(sys.path)
+    saved = _installed_pythonfmu()
     try:
-        return FmuBuilder.build_FMU(
-            script, dest=dest, project_files=list(project_files),
-            canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=True,
-            canSerializeFMUstate=True, needsExecutionTool=True)
+        from pythonfmu import FmuBuilder
+        built = FmuBuilder.build_FMU(script, dest=dest, project_files=list(project_files),
+                                     **capabilities)
     finally:
         sys.path[:] = path_before
         for name in [script.stem, *extra_modules]:
             for key in [k for k in sys.modules if k == name or k.startswith(name + ".")]:
                 del sys.modules[key]
+        _restore_modules(saved)
+    with zipfile.ZipFile(built) as zf:
+        if not any(n.startswith("binaries/") for n in zf.namelist()):
+            raise BundleError(f"pythonfmu built {Path(built).name} without binaries/")
+    return Path(built)
+
+
+def _run_pythonfmu(script: Path, project_files: Iterable[Path], dest: Path,
+                   extra_modules: Iterable[str] = ()) -> Path:
+    return run_pythonfmu_builder(
+        script, project_files, dest, extra_modules,
+        canHandleVariableCommunicationStepSize=True, canGetAndSetFMUstate=True,
+        canSerializeFMUstate=True, needsExecutionTool=True)
 
 
 def _load_staged_slave(script: Path, resources: Path, class_name: str):

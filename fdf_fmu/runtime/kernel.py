@@ -342,6 +342,14 @@ class DetectorKernel:
     def _discretisation(self, h: float) -> _Discretisation:
         d = self._cache.get(h)
         if d is None:
+            # A step within 1e-9 (relative) of a known one is that step: importers that count
+            # time in integer nanoseconds hand over h ± 1 ulp, and using Φ(h) for Φ(h ± δ)
+            # changes the result by ‖A‖ δ, round-off, whereas a fresh design would not
+            # (the left-eigenvector choice of a non-unique design is not continuous in h).
+            for known, dk in self._cache.items():
+                if abs(h - known) <= 1e-9 * known:
+                    self._cache[h] = dk
+                    return dk
             designs = design_bank(self.model, self.bank, h=h)
             d = _Discretisation(self.model, self.bank, h, [x.A for x in designs],
                                 [x.L for x in designs])
