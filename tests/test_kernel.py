@@ -140,7 +140,7 @@ def test_batch_equals_single_runs(detector):
     for sc, b in zip(scs, batch):
         one = run_scenario(sc, detector)
         for k, v in one.signals.items():
-            scale = max(np.nanmax(np.abs(np.asarray(v, float))), 1e-300)
+            scale = max(float(np.max(np.abs(np.nan_to_num(np.asarray(v, float))))), 1e-300)
             # purity subtracts noise powers: cancellation amplifies the reordering round-off
             np.testing.assert_allclose(b.signals[k], v, rtol=0, atol=1e-9 * scale, err_msg=k)
         for key, v in one.summary.items():  # batched BLAS may reorder sums: round-off only
