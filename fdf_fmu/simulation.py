@@ -9,12 +9,13 @@ signal.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, field, replace
+from pathlib import Path
 
 import numpy as np
 
 from .bank import zoh
 from .detector import Detector
-from .manoeuvres import DEG, MANOEUVRES, load_manoeuvre_csv, manoeuvre
+from .manoeuvres import DEG, MANOEUVRES, ManoeuvreError, load_manoeuvre_csv, manoeuvre
 from .model import LinearModel
 
 __all__ = ["Scenario", "SimulationResult", "ScenarioError", "run_scenario", "run_batch",
@@ -116,6 +117,9 @@ def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.nd
     t = np.arange(sc.steps) * sc.step_size
     if sc.manoeuvre in MANOEUVRES:
         U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude)
+    elif not Path(sc.manoeuvre).is_file():
+        raise ManoeuvreError(f"unknown manoeuvre {sc.manoeuvre!r}: neither a name ("
+                             f"{', '.join(MANOEUVRES)}) nor a CSV file")
     else:
         U = sc.amplitude * load_manoeuvre_csv(sc.manoeuvre, t, model.input_names)
     return t, U

@@ -221,3 +221,21 @@ def test_bad_scenarios_and_spec(detector):
         run_scenario(paper_scenario(fault_surface="elevator"), detector)
     with pytest.raises(KernelInputError, match="not a detector spec"):
         DetectorKernel({"format": "something else"})
+
+
+def test_manoeuvre_csv_and_unknown_name(detector, tmp_path):
+    from fdf_fmu.manoeuvres import ManoeuvreError, manoeuvre
+    t = np.arange(0, 10, 0.01)
+    U = manoeuvre("hard", t, detector.model.input_names)
+    p = tmp_path / "m.csv"
+    header = "time," + ",".join(detector.model.input_names)
+    np.savetxt(p, np.column_stack([t, U]), delimiter=",", header=header, comments="")
+    from_csv = run_scenario(Scenario(manoeuvre=str(p), duration=10.0, noise=0.0), detector)
+    named = run_scenario(Scenario(manoeuvre="hard", duration=10.0, noise=0.0), detector)
+    assert np.allclose(from_csv.u, named.u, rtol=0, atol=1e-15)
+    with pytest.raises(ManoeuvreError, match="unknown manoeuvre 'loop'"):
+        run_scenario(Scenario(manoeuvre="loop"), detector)
+    bad = tmp_path / "bad.csv"
+    bad.write_text("time,rudder\n0,0\n1,0\n")
+    with pytest.raises(ManoeuvreError, match="lacks column"):
+        run_scenario(Scenario(manoeuvre=str(bad), duration=1.0), detector)
