@@ -28,6 +28,7 @@ import importlib
 import importlib.util
 import json
 import math
+import operator
 import struct
 import sys
 from dataclasses import dataclass
@@ -231,6 +232,13 @@ def _load_bundled_package(resources: Path, package: str):
     return module
 
 
+def _as_slice(vrs):
+    """``slice(a, b)`` when ``vrs`` is ``a, a+1, ..., b-1`` (non-empty), else None."""
+    if vrs and list(vrs) == list(range(vrs[0], vrs[0] + len(vrs))):
+        return slice(vrs[0], vrs[0] + len(vrs))
+    return None
+
+
 _PYFMU_CAUSALITY = {"input": Fmi2Causality.input, "output": Fmi2Causality.output,
                     "parameter": Fmi2Causality.parameter,
                     "calculatedParameter": Fmi2Causality.calculatedParameter}
@@ -305,6 +313,20 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._vr["residual"] = names.index("residual[1]") if self._kernel.residual_names \
             else len(names)
         self._n_residuals = len(self._kernel.residual_names)
+        # u and y as list slices of the values when their references are consecutive
+        self._u_slice = _as_slice(self._u_vrs)
+        self._y_slice = _as_slice(self._y_vrs)
+        # _publish: the Real outputs it fills from one float vector, as (vr, start, stop)
+        # of that vector, and where the fault-degree triple (NaN -> NO_ESTIMATE) lies in it
+        vr, q, n = self._vr, q, self._n_residuals
+        self._real_groups = [(vr["residual_measure"], 0, q), (vr["threshold"], q, 2 * q),
+                             (vr["fault_degree"], 2 * q, 3 * q),
+                             (vr["fault_degree_std"], 3 * q, 4 * q),
+                             (vr["fault_degree_paper"], 4 * q, 5 * q),
+                             (vr["purity"], 5 * q, 6 * q), (vr["residual"], 6 * q, 6 * q + n)]
+        # value-reference lists already checked by get_*/set_* (the importer repeats them)
+        self._getters: dict = {}
+        self._setters: dict = {}
 
         self._start_time = 0.0
         self._initialized = False
@@ -349,6 +371,20 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._values[vr] = value
 
     def _set_typed(self, vtype: str, vrs, values) -> None:
+        key = (vtype, tuple(vrs))
+        inputs = self._setters.get(key)
+        if inputs is None:
+            # only inputs u, y of the right type: a plain store (the common case)
+            roles = [self.interface[vr].role if 0 <= vr < len(self._types) else None for vr in key[1]]
+            inputs = all(r in ("u", "y") for r in roles) and \
+                all(self._types[vr] == vtype for vr in key[1])
+            if len(self._setters) < 256:
+                self._setters[key] = inputs
+        if inputs:
+            stored = self._values
+            for vr, value in zip(key[1], values):
+                stored[vr] = value
+            return
         types = self._types
         for vr, value in zip(vrs, values):
             if types[vr] != vtype:
@@ -358,11 +394,19 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._set_value(vr, value)
 
     def _get_typed(self, vtype: str, vrs) -> list:
-        types, values = self._types, self._values
-        for vr in vrs:
-            if types[vr] != vtype:
-                raise TypeError(f"Variable with valueReference={vr} is not of type {vtype}!")
-        return [values[vr] for vr in vrs]
+        key = (vtype, tuple(vrs))
+        getter = self._getters.get(key)
+        if getter is None:
+            types = self._types
+            for vr in vrs:
+                if types[vr] != vtype:
+                    raise TypeError(f"Variable with valueReference={vr} is not of type {vtype}!")
+            n = len(key[1])
+            getter = (operator.itemgetter(*key[1]) if n > 1 else
+                      (lambda values, vr=key[1][0]: (values[vr],)) if n else (lambda values: ()))
+            if len(self._getters) < 256:
+                self._getters[key] = getter
+        return list(getter(self._values))
 
     # pythonfmu calls these with lists of value references; overriding them avoids a
     # lambda call per variable and per step.
@@ -406,8 +450,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._report("doStep refused: " + "; ".join(self._rejected.values()))
             return False
         values = self._values
-        u = np.array([values[vr] for vr in self._u_vrs], dtype=float)
-        y = np.array([values[vr] for vr in self._y_vrs], dtype=float)
+        su, sy = self._u_slice, self._y_slice
+        u = values[su] if su is not None else [values[vr] for vr in self._u_vrs]
+        y = values[sy] if sy is not None else [values[vr] for vr in self._y_vrs]
         try:
             out = self._kernel.step(u, y, step_size)
         except self._kernel_error as exc:
@@ -432,33 +477,27 @@ class FaultDetectionFilterSlave(Fmi2Slave):
     def _publish(self, out) -> None:
         """Copy a kernel result into the output variables (NaN rule: module docstring)."""
         values, vr, q, t0 = self._values, self._vr, self._q, self._start_time
-        a = vr["residual_measure"]
-        values[a:a + q] = np.asarray(out.residual_measure, dtype=float).tolist()
-        a = vr["threshold"]
-        values[a:a + q] = np.asarray(out.threshold, dtype=float).tolist()
+        # every per-surface Real and the residuals in one vector, one conversion to floats
+        reals = np.concatenate((out.residual_measure, out.threshold, out.fault_degree,
+                                out.fault_degree_std, out.fault_degree_paper, out.purity,
+                                out.residual), dtype=float)
+        degrees = reals[2 * q:5 * q]
+        degrees[np.isnan(degrees)] = NO_ESTIMATE
+        reals = reals.tolist()
+        for a, i, j in self._real_groups:
+            values[a:a + j - i] = reals[i:j]
         a = vr["alarm"]
-        values[a:a + q] = [bool(x) for x in out.alarm]
-        degree = np.asarray(out.fault_degree, dtype=float)
-        a = vr["fault_degree"]
-        values[a:a + q] = np.where(np.isnan(degree), NO_ESTIMATE, degree).tolist()
+        values[a:a + q] = np.asarray(out.alarm, dtype=bool).tolist()
         a = vr["fault_degree_status"]
-        values[a:a + q] = [int(x) for x in out.fault_degree_status]
-        for name in ("fault_degree_std", "fault_degree_paper"):
-            arr = np.asarray(getattr(out, name), dtype=float)
-            a = vr[name]
-            values[a:a + q] = np.where(np.isnan(arr), NO_ESTIMATE, arr).tolist()
-        a = vr["purity"]
-        values[a:a + q] = np.asarray(out.purity, dtype=float).tolist()
+        values[a:a + q] = np.asarray(out.fault_degree_status, dtype=int).tolist()
         values[vr["input_measure"]] = float(out.input_measure)
         ti = float(out.isolation_time)
-        values[vr["isolation_time"]] = NOT_DETECTED if math.isnan(ti) else t0 + ti
+        values[vr["isolation_time"]] = NOT_DETECTED if ti != ti else t0 + ti
         values[vr["fault_detected"]] = bool(out.fault_detected)
         values[vr["isolated_surface"]] = int(out.isolated_surface)
         td = float(out.detection_time)
-        values[vr["detection_time"]] = NOT_DETECTED if math.isnan(td) else t0 + td
+        values[vr["detection_time"]] = NOT_DETECTED if td != td else t0 + td
         values[vr["residual_time"]] = t0 + float(out.time)
-        a, n = vr["residual"], self._n_residuals
-        values[a:a + n] = np.asarray(out.residual, dtype=float).tolist()
 
     # --------------------------------------------------------------- FMU state
     # pythonfmu's default hooks save only registered variables; the filter's state

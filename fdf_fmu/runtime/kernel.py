@@ -181,7 +181,11 @@ class _Discretisation:
             Mp[k0:k] = Dn.T @ Mr[rs]
             self.directions[k0:k] = Dn.T
         self.M = np.vstack([Mz, Mr, Ma, Mp])
-        self.MT = np.ascontiguousarray(self.M.T)
+        # The step's product also copies u and y out (identity rows), so that one square
+        # of the tail [r, a, p, u, y] feeds every moving mean square (see ``_Fused``).
+        Mx = np.zeros((mu + my, K))
+        Mx[:, Nz:] = np.eye(mu + my)
+        self.MTx = np.ascontiguousarray(np.vstack([self.M, Mx]).T)
         self.slices = (slice(0, Nz), slice(Nz, Nz + R), slice(Nz + R, Nz + R + q),
                        slice(Nz + R + q, Nz + R + 2 * q))
         self.vmax = max(orders)
@@ -192,6 +196,75 @@ class _Discretisation:
             self.T[i, :, :T.shape[1]] = T
         self.C = C
         self.my = my
+        self.n, self.mu, self.R, self.nf, self.q = n, mu, R, nf, q
+        # padded columns of Q (lower detection orders) get a unit diagonal in H
+        v = self.vmax
+        self.pad = np.zeros((q, v + 1, v + 1))
+        for i, o in enumerate(orders):
+            self.pad[i, range(o, v), range(o, v)] = 1.0
+        self.p_eff = self.orders + 1
+
+    def estimator_matrices(self, w):
+        """Per-surface matrix of one estimator step (whitening ``w``), see ``_estimate``.
+
+        The estimator works on ``Z``: rows ``[e (n), u (m_u), r (R), r_df (m_y)]``, columns
+        ``[Q (vmax), e_ref, r, 0]``; the u and r rows are written by the step before the
+        product, ``r_df`` (column ``r``) is kept.  ``Mk[i] @ Z`` stacks the whitened
+        regressors and residual ``[w C Q, w C e_ref, w r_own, 0]`` (m_y rows), the
+        unwhitened ``[., C e_ref, r_own - r_df, .]`` (m_y rows) and the propagated
+        ``Z' = [G Q, G e_ref - γ_i u_i, 0, 0]`` (u and r rows zero, r_df kept)."""
+        n, mu, my, R, q = self.n, self.mu, self.my, self.R, self.q
+        rows = n + mu + R + my
+        df = n + mu + R
+        Mk = np.zeros((q, 2 * my + rows, rows))
+        for i in range(q):
+            j = self.surface_filter[i]
+            own = slice(n + mu + j * my, n + mu + (j + 1) * my)
+            Mk[i, :my, :n] = w[:, None] * self.C
+            Mk[i, :my, own] = np.diag(w)
+            Mk[i, my:2 * my, :n] = self.C
+            Mk[i, my:2 * my, own] = np.eye(my)
+            Mk[i, my:2 * my, df:] = -np.eye(my)
+            Mk[i, 2 * my:2 * my + n, :n] = self.G[i]
+            Mk[i, 2 * my:2 * my + n, n + self.input_index[i]] = -self.gamma[i]
+            Mk[i, 2 * my + df:, df:] = np.eye(my)
+        return Mk
+
+
+class _Fused:
+    """What one step needs for a step size and the current settings, precomputed.
+
+    The moving mean squares ``S = [Sa (q), Su (1), Sp (q), Sr (nf)]`` are updated as
+    ``S' = β S + (sq @ A)`` where ``sq`` is the elementwise square of the tail
+    ``[r, a, p, u, y]`` of the step's product and ``A`` sums and weights it with the
+    factors ``1 - β`` folded in."""
+
+    def __init__(self, kernel, d: _Discretisation, h: float):
+        s = kernel.settings
+        q, nf, mu, my, R = d.q, d.nf, d.mu, d.my, d.R
+        bw = math.exp(-h / s.window_time)
+        bu = math.exp(-h / s.input_time_constant)
+        na = q + 1 + q + nf
+        A = np.zeros((R + 2 * q + mu + my, na))
+        for j in range(nf):  # r^2 -> Sr of its filter
+            A[j * my:(j + 1) * my, 2 * q + 1 + j] = 1 - bw
+        A[R:R + q, :q] = (1 - bw) * np.eye(q)  # a^2 -> Sa
+        A[R + q:R + 2 * q, q + 1:2 * q + 1] = (1 - bw) * np.eye(q)  # p^2 -> Sp
+        A[R + 2 * q:R + 2 * q + mu, q] = 1 - bu  # u^2 -> Su
+        A[R + 2 * q + mu:, q] = (1 - bu) * s.state_weight  # y^2 -> Su
+        self.A = A
+        self.beta = np.array([bw] * q + [bu] + [bw] * (q + nf))
+        # purity: [Sp, Sr of each surface's filter] - noise, floored at [0, 1e-300]
+        self.pidx = np.concatenate([np.arange(q + 1, 2 * q + 1), 2 * q + 1 + d.surface_filter])
+        self.noise = np.concatenate([kernel._noise_p, kernel._noise_r])
+        self.floor = np.array([0.0] * q + [1e-300] * q)
+        tol = 1e-9 * h
+        self.alarm_after = s.persistence_time - tol
+        # a positive candidate has cand_time >= h: comparing with max(., h/2) also says cand > 0
+        self.isolate_after = max(s.isolation_confirm_time - tol, 0.5 * h)
+        self.valid_after = s.degree_min_time - 1e-9 * h
+        self.fixed = (np.broadcast_to(s.threshold_scale * kernel._fixed, (kernel.batch, q))
+                      if s.threshold_mode != 0 else None)
 
 
 _STATE_FIELDS = ("t", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "detected", "detection_time",
@@ -270,6 +343,9 @@ class DetectorKernel:
         self._noise_p = np.array(s.noise_power_direction or np.zeros(q), float)
         npf = np.array(s.noise_power_filter or np.zeros(nf), float)
         self._noise_r = npf[self._surface_filter]
+        # precomputed per step size for these settings (see _Fused, _estimator_matrices)
+        self._fused_cache: dict = {}
+        self._mk_cache: dict = {}
 
     # ----------------------------------------------------------------- parameters
     @property
@@ -290,28 +366,76 @@ class DetectorKernel:
         self._set_arrays()
 
     # ----------------------------------------------------------------- state
+    # Internally the state is packed for the step (fewer numpy calls):
+    #   S    (B, 2q+nf+1)        moving mean squares [Sa, Su, Sp, Sr]
+    #   Z    (B, n+m_u+R+m_y, v+3)  estimator: rows [e, u, r, r_df], columns [Q (v), e_ref, r, 0]
+    #                            (u and r rows are scratch, written before each use)
+    #   Haug (B, v+2, v+3)       [[H, g, e_last], [., rr, 0]]: normal equations augmented with
+    #                            the residual energy, and the unit column solved beside g
+    # get_state / set_state read and write the documented fields (_STATE_FIELDS).
     def reset(self) -> None:
         """Back to ``t = 0`` with zero filter states and no decision."""
         B, q = self.batch, len(self.surface_names)
         d = self._cache[self.step_size]
         n, nf, my = self.model.n_states, len(self.bank.filters), self.model.n_outputs
-        p = d.vmax + 1
+        v = d.vmax
         nan = np.full(B, np.nan)
+        haug = np.zeros((B, v + 2, v + 3))
+        haug[:, v, v + 2] = 1.0
         self._s = {
-            "t": np.zeros(B), "z": np.zeros((B, nf * n)), "Sa": np.zeros((B, q)),
-            "Sp": np.zeros((B, q)), "Sr": np.zeros((B, nf)), "Su": np.zeros(B),
+            "t": np.zeros(B), "z": np.zeros((B, nf * n)), "S": np.zeros((B, 2 * q + nf + 1)),
             "alarm_time": np.zeros((B, q)), "detected": np.zeros(B, bool),
             "detection_time": nan.copy(), "cand": np.zeros(B, int), "cand_time": np.zeros(B),
             "isolated": np.zeros(B, int), "isolation_time": nan.copy(),
-            "e_ref": np.zeros((B, n)), "Q": np.zeros((B, n, d.vmax)), "H": np.zeros((B, p, p)),
-            "g": np.zeros((B, p)), "rr": np.zeros(B), "N": np.zeros(B, int),
-            "r_df": np.zeros((B, my)), "est_time": np.zeros(B),
+            "Z": np.zeros((B, n + d.mu + d.R + my, v + 3)), "Haug": haug, "N": np.zeros(B, int),
+            "est_time": np.zeros(B),
         }
+        self._fixed_out()
+
+    def _fixed_out(self):
+        """Preallocated templates of the estimator outputs (copied every step)."""
+        B, q = self.batch, len(self.surface_names)
+        self._est_template = np.full((3, B, q), np.nan)
+        self._status_template = np.zeros((B, q), dtype=int)
+        self._rows = np.arange(B)
+
+    def _unpacked(self) -> dict:
+        st, q = self._s, len(self.surface_names)
+        v = self._cache[self.step_size].vmax
+        n = self.model.n_states
+        S, Z, Hg = st["S"], st["Z"], st["Haug"]
+        df = n + self.model.n_inputs + len(self.residual_names)
+        out = {k: st[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
+                                  "cand_time", "isolated", "isolation_time", "N", "est_time")}
+        out.update(Sa=S[:, :q], Su=S[:, q], Sp=S[:, q + 1:2 * q + 1], Sr=S[:, 2 * q + 1:],
+                   e_ref=Z[:, :n, v], Q=Z[:, :n, :v], H=Hg[:, :v + 1, :v + 1],
+                   g=Hg[:, :v + 1, v + 1], rr=Hg[:, v + 1, v + 1], r_df=Z[:, df:, v + 1])
+        return {k: np.ascontiguousarray(out[k]) for k in _STATE_FIELDS}
+
+    def _pack(self, f: dict) -> dict:
+        B, q = self.batch, len(self.surface_names)
+        d = self._cache[self.step_size]
+        v, n = d.vmax, self.model.n_states
+        S = np.concatenate([f["Sa"], f["Su"][:, None], f["Sp"], f["Sr"]], axis=1)
+        Z = np.zeros((B, n + d.mu + d.R + self.model.n_outputs, v + 3))
+        Z[:, :n, :v] = f["Q"]
+        Z[:, :n, v] = f["e_ref"]
+        Z[:, n + d.mu + d.R:, v + 1] = f["r_df"]
+        Hg = np.zeros((B, v + 2, v + 3))
+        Hg[:, :v + 1, :v + 1] = f["H"]
+        Hg[:, :v + 1, v + 1] = f["g"]
+        Hg[:, v + 1, :v + 1] = f["g"]  # (never read)
+        Hg[:, v + 1, v + 1] = f["rr"]
+        Hg[:, v, v + 2] = 1.0
+        st = {k: f[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
+                                "cand_time", "isolated", "isolation_time", "N", "est_time")}
+        st.update(S=S, Z=Z, Haug=Hg)
+        return st
 
     def get_state(self) -> bytes:
         """The complete internal state (and tunable settings) as bytes (npz, no pickle)."""
         buf = io.BytesIO()
-        arrays = {k: self._s[k] for k in _STATE_FIELDS}
+        arrays = self._unpacked()
         arrays["settings_json"] = np.frombuffer(json.dumps(self.settings.to_dict()).encode(), np.uint8)
         np.savez(buf, **arrays)
         return buf.getvalue()
@@ -324,11 +448,12 @@ class DetectorKernel:
                 settings = DetectorSettings.from_dict(json.loads(f["settings_json"].tobytes()))
         except Exception as exc:  # any malformed blob is the caller's error
             raise KernelInputError(f"not a kernel state: {exc}") from None
+        current = self._unpacked()
         for k in _STATE_FIELDS:
-            if new[k].shape != self._s[k].shape:
+            if new[k].shape != current[k].shape:
                 raise KernelInputError(f"kernel state field {k!r} has shape {new[k].shape}, this "
-                                       f"kernel needs {self._s[k].shape}")
-        self._s = new
+                                       f"kernel needs {current[k].shape}")
+        self._s = self._pack(new)
         self.settings = settings
         self._set_arrays()
 
@@ -373,103 +498,99 @@ class DetectorKernel:
                                    "use step_batch()")
         u = self._vector(u, self.model.n_inputs, "u", self.input_names)
         y = self._vector(y, self.model.n_outputs, "y", self.output_names)
-        o = self.step_batch(u[None], y[None], h, _checked=True)
-        return StepOutput(*(v[0] for v in (o.time, o.residual, o.residual_coordinate,
-                                           o.residual_measure, o.threshold, o.alarm, o.purity,
-                                           o.input_measure, o.fault_detected, o.detection_time,
-                                           o.isolated_surface, o.isolation_time,
-                                           o.fault_degree, o.fault_degree_std,
-                                           o.fault_degree_status, o.fault_degree_paper)))
+        return _output([v[0] for v in self._advance(u[None], y[None], _step_size(h))])
 
     @staticmethod
     def _vector(v, n, name, names):
         try:
-            a = np.asarray(v, dtype=float).reshape(-1)
+            a = np.asarray(v, dtype=float)
         except (TypeError, ValueError):
             raise KernelInputError(f"{name} must be numeric, got {v!r:.80}") from None
+        if a.ndim != 1:
+            a = a.reshape(-1)
         if a.size != n:
             raise KernelInputError(f"{name} has {a.size} values, expected {n} ({', '.join(names)})")
-        bad = np.flatnonzero(~np.isfinite(a))
-        if bad.size:
-            i = bad[0]
+        finite = np.isfinite(a)
+        if np.count_nonzero(finite) != n:
+            i = np.flatnonzero(~finite)[0]
             raise KernelInputError(f"{name}[{i + 1}] ({names[i]}) is {a[i]}: inputs must be finite")
         return a
 
-    def step_batch(self, U, Y, h, *, _checked=False) -> StepOutput:
+    def step_batch(self, U, Y, h) -> StepOutput:
         """One step of ``batch`` flights: ``U`` (batch, m_u), ``Y`` (batch, m_y)."""
-        if not isinstance(h, (int, float, np.floating)) or isinstance(h, bool) \
-                or not math.isfinite(h) or h <= 0:
-            raise KernelInputError(f"step size h must be a positive finite number, got {h!r}")
-        h = float(h)
-        if not _checked:
-            U = np.asarray(U, float)
-            Y = np.asarray(Y, float)
-            if U.shape != (self.batch, self.model.n_inputs) or Y.shape != (self.batch, self.model.n_outputs):
-                raise KernelInputError(f"U must be {(self.batch, self.model.n_inputs)} and Y "
-                                       f"{(self.batch, self.model.n_outputs)}, got {U.shape}, {Y.shape}")
-            if not (np.all(np.isfinite(U)) and np.all(np.isfinite(Y))):
-                raise KernelInputError("U and Y must be finite (NaN or inf found)")
+        h = _step_size(h)
+        U = np.asarray(U, float)
+        Y = np.asarray(Y, float)
+        if U.shape != (self.batch, self.model.n_inputs) or Y.shape != (self.batch, self.model.n_outputs):
+            raise KernelInputError(f"U must be {(self.batch, self.model.n_inputs)} and Y "
+                                   f"{(self.batch, self.model.n_outputs)}, got {U.shape}, {Y.shape}")
+        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(Y))):
+            raise KernelInputError("U and Y must be finite (NaN or inf found)")
+        return _output(self._advance(U, Y, h))
+
+    def _fused(self, d: _Discretisation, h: float) -> _Fused:
+        f = self._fused_cache.get(h)
+        if f is None:
+            if len(self._fused_cache) >= 64:  # a master varying h every step
+                self._fused_cache.clear()
+            f = self._fused_cache[h] = _Fused(self, d, h)
+        return f
+
+    def _advance(self, U, Y, h) -> tuple:
+        """The step on checked ``U``, ``Y``, ``h``: the StepOutput fields, in order."""
         d = self._discretisation(h)
+        f = self._fused(d, h)
         s, st = self.settings, self._s
-        sz, sr, sa, sp = d.slices
-        out = np.concatenate([st["z"], U, Y], axis=1) @ d.MT
-        r, a, p = out[:, sr], out[:, sa], out[:, sp]
-        bw = math.exp(-h / s.window_time)
-        bu = math.exp(-h / s.input_time_constant)
-        # moving (exponentially weighted) mean squares
-        Sa = bw * st["Sa"] + (1 - bw) * a * a
-        Sp = bw * st["Sp"] + (1 - bw) * p * p
-        Sr = bw * st["Sr"] + (1 - bw) * ((r * r) @ d.r_group)
-        # excitation measure: inputs and (weighted) measured response, which is what
-        # drives the residual of model error (ΔA x + ΔB u)
-        Su = bu * st["Su"] + (1 - bu) * (np.einsum("bi,bi->b", U, U)
-                                         + s.state_weight * np.einsum("bi,bi->b", Y, Y))
-        measure = np.sqrt(Sa)
-        ubar = np.sqrt(Su)
-        if s.threshold_mode == 0:
-            thr = s.threshold_scale * (self._T0 + self._k * ubar[:, None])
+        q = d.q
+        nz = d.slices[0].stop
+        # [z', r, a, p, u, y] = [z, u, y] @ M^T; then every moving mean square at once
+        out = np.concatenate((st["z"], U, Y), axis=1) @ d.MTx
+        r, a = out[:, d.slices[1]], out[:, d.slices[2]]
+        S = st["S"] * f.beta + np.square(out[:, nz:]) @ f.A
+        root = np.sqrt(S[:, :q + 1])
+        measure = root[:, :q]
+        ubar = root[:, q]
+        if f.fixed is None:
+            thr = root[:, q:q + 1] * self._k
+            thr += self._T0
+            if s.threshold_scale != 1.0:
+                thr *= s.threshold_scale
         else:
-            thr = np.broadcast_to(s.threshold_scale * self._fixed, measure.shape)
-        tol = 1e-9 * h
+            thr = f.fixed
         alarm_time = np.where(measure > thr, st["alarm_time"] + h, 0.0)
-        alarm = alarm_time >= s.persistence_time - tol
+        alarm = alarm_time >= f.alarm_after
         t = st["t"]
-        any_alarm = alarm.any(axis=1)
-        new_det = any_alarm & ~st["detected"]
-        detected = st["detected"] | any_alarm
-        detection_time = np.where(new_det, t, st["detection_time"])
+        detected = st["detected"] | np.logical_or.reduce(alarm, axis=1)
+        detection_time = np.where(detected ^ st["detected"], t, st["detection_time"])
         # purity: windowed energy along the surface's direction over the filter's energy,
         # with the sensor-noise share of each removed (noise spreads over all m outputs
-        # and would otherwise hold purity below 1 for a small fault in gentle flight)
-        along = np.maximum(Sp - self._noise_p, 0.0)
-        purity = along / np.maximum(np.maximum(Sr[:, d.surface_filter] - self._noise_r, along),
-                                    1e-300)  # in [0, 1]
+        # and would otherwise hold purity below 1 for a small fault in gentle flight);
+        # along = max(Sp - noise, 0), purity = along / max(Sr - noise, along, 1e-300)
+        ar = np.maximum(S[:, f.pidx] - f.noise, f.floor)
+        along = ar[:, :q]
+        purity = along / np.maximum(ar[:, q:], along)  # in [0, 1]
         score = np.where(alarm, purity, -1.0)
-        best = np.argmax(score, axis=1)
-        best_score = score[np.arange(self.batch), best]
-        cand = np.where(best_score >= s.min_purity, best + 1, 0)
+        best = score.argmax(axis=1)
+        cand = np.where(np.maximum.reduce(score, axis=1) >= s.min_purity, best + 1, 0)
         cand_time = np.where(cand > 0, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
-        new_iso = (st["isolated"] == 0) & (cand > 0) & (cand_time >= s.isolation_confirm_time - tol)
+        new_iso = (cand_time >= f.isolate_after) & (st["isolated"] == 0)
         isolated = np.where(new_iso, cand, st["isolated"])
         isolation_time = np.where(new_iso, t, st["isolation_time"])
 
-        q = len(self.surface_names)
-        degree = np.full((self.batch, q), np.nan)
-        degree_std = np.full((self.batch, q), np.nan)
-        status = np.zeros((self.batch, q), dtype=int)
-        paper = np.full((self.batch, q), np.nan)
+        degree, degree_std, paper = est = self._est_template.copy()
+        status = self._status_template.copy()
         new = dict(st)
-        new.update(t=t + h, z=out[:, sz], Sa=Sa, Sp=Sp, Sr=Sr, Su=Su, alarm_time=alarm_time,
-                   detected=detected, detection_time=detection_time, cand=cand,
-                   cand_time=cand_time, isolated=isolated, isolation_time=isolation_time)
-        active = np.flatnonzero(isolated > 0)
-        if active.size:
-            self._estimate(d, new, active, new_iso, r, U, h, degree, degree_std, status, paper)
+        new.update(t=t + h, z=out[:, :nz], S=S, alarm_time=alarm_time, detected=detected,
+                   detection_time=detection_time, cand=cand, cand_time=cand_time,
+                   isolated=isolated, isolation_time=isolation_time)
+        n_active = np.count_nonzero(isolated)
+        if n_active:
+            self._estimate(d, f, new, n_active, new_iso, r, U, h, est, status)
         self._s = new
-        return StepOutput(t, r, a, measure, thr, alarm, purity, ubar, detected, detection_time,
-                          isolated, isolation_time, degree, degree_std, status, paper)
+        return (t, r, a, measure, thr, alarm, purity, ubar, detected, detection_time,
+                isolated, isolation_time, degree, degree_std, status, paper)
 
-    def _estimate(self, d, st, act, new_iso, r, U, h, degree, degree_std, status, paper):
+    def _estimate(self, d, f, st, n_active, new_iso, r, U, h, est, status):
         """Corrected fault-degree estimator (seed section 4, with the free response).
 
         After isolation at ``t_df`` the error of the isolated surface's filter is
@@ -479,83 +600,109 @@ class DetectorKernel:
         So ``r_k = C G^(k-k_df) T_i a + Z C e_ref,k``: linear in the unknowns ``(a, Z)``,
         solved by whitened least squares over the growing window since ``t_df``.  The seed
         drops the free response ``C G^(k-k_df) e_df``; its eq. 20 is reported beside it.
+
+        Packed state (see ``reset``): one product ``Mk[i] @ Z`` gives the whitened rows
+        ``[φ, w r]`` of the step, the terms of eq. 20 and the propagated ``Z``; the
+        normal equations ``[H, g; ., rr]`` grow by ``[φ, w r]^T [φ, w r]``.
         """
         s = self.settings
-        # whole batch active (always so for the FMU once isolated): work on views in place
-        idx = slice(None) if act.size == self.batch else act
-        surf = st["isolated"][idx] - 1
-        fresh = new_iso[idx]
-        jf = d.surface_filter[surf]
-        my = d.my
-        r_own = r.reshape(r.shape[0], -1, my)[act, jf]  # (A, my)
-        arrays = {k: st[k][idx] if act.size == self.batch else st[k][act]
-                  for k in ("e_ref", "Q", "H", "g", "rr", "N", "r_df", "est_time")}
-        if act.size == self.batch:  # views: copy once so the previous state stays intact
-            arrays = {k: v.copy() for k, v in arrays.items()}
-        e_ref, Q, H, g = arrays["e_ref"], arrays["Q"], arrays["H"], arrays["g"]
-        rr, N, r_df, est_time = arrays["rr"], arrays["N"], arrays["r_df"], arrays["est_time"]
-        if fresh.any():
-            e_ref[fresh] = 0.0
-            Q[fresh] = d.T[surf[fresh]]
-            H[fresh], g[fresh], rr[fresh], N[fresh] = 0.0, 0.0, 0.0, 0
-            r_df[fresh] = r_own[fresh]
-            est_time[fresh] = 0.0
-        w = self._whiten
-        C = d.C
-        ref = e_ref @ C.T  # (A, my)
-        phi = np.concatenate([C @ Q, ref[:, :, None]], axis=2) * w[None, :, None]
-        rw = r_own * w
-        phiT = phi.transpose(0, 2, 1)
-        H += phiT @ phi
-        g += (phiT @ rw[:, :, None])[:, :, 0]
-        rr += (rw * rw).sum(axis=1)
-        N += 1
-        # paper eq. 20 (reference residual ‖C e_ref‖; the sign is lost in the norm)
-        ref_norm = np.sqrt((ref * ref).sum(axis=1))
-        diff = r_own - r_df
-        with np.errstate(divide="ignore", invalid="ignore"):
-            zp = np.where(ref_norm > 0, np.sqrt((diff * diff).sum(axis=1)) / ref_norm, np.nan)
-        # propagate reference and free response to the next step
-        G = d.G[surf]
-        e_ref[:] = (G @ e_ref[:, :, None])[:, :, 0] - d.gamma[surf] * U[act, d.input_index[surf]][:, None]
-        Q[:] = G @ Q
-        # normal equations; padded columns of Q (lower detection orders) get a unit diagonal
-        Hs = H
-        if d.mixed_orders:
-            Hs = H.copy()
-            pad = np.arange(d.vmax)[None] >= d.orders[surf][:, None]
-            k = np.arange(d.vmax)
-            Hs[:, k, k] += pad
-            p_eff = d.orders[surf] + 1
+        v, n, mu, my = d.vmax, d.n, d.mu, d.my
+        whole = n_active == self.batch  # always so for the FMU once isolated
+        act = self._rows if whole else np.flatnonzero(st["isolated"])
+        fields = ("Z", "Haug", "N", "est_time")
+        if whole:  # the step replaces these arrays; only Z's scratch rows are written in place
+            Z, Hg, N, est_time = (st[k] for k in fields)
         else:
-            p_eff = d.vmax + 1
-        dof = N * my - p_eff
+            Z, Hg, N, est_time = (st[k][act] for k in fields)
+        surf = st["isolated"][act] - 1
+        fresh = new_iso[act]
+        if np.count_nonzero(fresh):
+            Hg, N, est_time = Hg.copy(), N.copy(), est_time.copy()
+            sf = surf[fresh]
+            Z[fresh] = 0.0
+            Z[fresh, :n, :v] = d.T[sf]
+            Z[fresh, n + mu + d.R:, v + 1] = r.reshape(r.shape[0], -1, my)[act[fresh],
+                                                                        d.surface_filter[sf]]
+            Hg[fresh] = 0.0
+            Hg[fresh, v, v + 2] = 1.0
+            N[fresh] = 0
+            est_time[fresh] = 0.0
+        Z[:, n:n + mu, v] = U[act]
+        Z[:, n + mu:n + mu + d.R, v + 1] = r[act]
+        P = self._estimator_matrices(d)[surf] @ Z
+        Ph = P[:, :my]
+        Hg = Hg + Ph[:, :, :v + 2].transpose(0, 2, 1) @ Ph
+        N = N + 1
+        est_time = est_time + h
+        # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
+        ref_norm, diff_norm = np.sqrt(np.add.reduce(np.square(P[:, my:2 * my, v:v + 2]), axis=1)).T
+        Hs = Hg[:, :v + 1, :v + 1]
+        if d.mixed_orders:
+            Hs = Hs + d.pad[surf]
+            dof = N * my - d.p_eff[surf]
+        else:
+            dof = N * my - (v + 1)
         # well posed when the regressors are not collinear: det(H) / Π diag(H) measures it
-        diag = np.diagonal(Hs, axis1=1, axis2=2)
         with np.errstate(divide="ignore", invalid="ignore"):
-            colin = np.linalg.det(Hs) / np.prod(diag, axis=1)
+            zp = np.where(ref_norm > 0, diff_norm / ref_norm, np.nan)
+            colin = np.linalg.det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
         ok = (dof > 0) & (colin > 1e-10)
-        zhat = np.full(surf.size, np.nan)
-        zstd = np.full(surf.size, np.nan)
-        if ok.any():
-            Hinv = np.linalg.inv(Hs[ok])
-            theta = (Hinv @ g[ok][:, :, None])[:, :, 0]
-            sigma2 = np.maximum(rr[ok] - (theta * g[ok]).sum(axis=1), 0.0) / dof[ok]
-            zhat[ok] = theta[:, -1]
-            zstd[ok] = np.sqrt(sigma2 * Hinv[:, -1, -1])
-        est_time += h
-        stat = np.full(surf.size, DEGREE_ESTIMATING)
-        valid = ok & (est_time >= s.degree_min_time - 1e-9 * h) & (zstd <= s.degree_std_gate)
-        stat[valid] = np.where((zhat[valid] >= 0) & (zhat[valid] <= 1), DEGREE_VALID,
-                               DEGREE_OUT_OF_RANGE)
-        degree[act, surf] = zhat
-        degree_std[act, surf] = zstd
+        n_ok = np.count_nonzero(ok)
+        # X = H⁻¹ [g, e_last] in one solve (Hg holds [g, e_last] beside H), then
+        # [g, e_last]^T X = [[g·θ, .], [θ_last, (H⁻¹)_last,last]]
+        if n_ok == ok.size:
+            Hs_ok, ge, rr, nu = Hs, Hg[:, :v + 1, v + 1:], Hg[:, v + 1, v + 1], dof
+        else:
+            Hs_ok, ge, rr, nu = Hs[ok], Hg[ok, :v + 1, v + 1:], Hg[ok, v + 1, v + 1], dof[ok]
+        if n_ok:
+            W = ge.transpose(0, 2, 1) @ np.linalg.solve(Hs_ok, ge)
+            sigma2 = np.maximum(rr - W[:, 0, 0], 0.0) / nu
+            theta_last, var_last = W[:, 1, 0], sigma2 * W[:, 1, 1]
+        if n_ok == ok.size:
+            zhat, zstd = theta_last, np.sqrt(var_last)
+        else:
+            zhat = np.full(act.size, np.nan)
+            zstd = np.full(act.size, np.nan)
+            if n_ok:
+                zhat[ok] = theta_last
+                zstd[ok] = np.sqrt(var_last)
+        # zstd is NaN where there is no estimate, so the gate also says ok
+        valid = (zstd <= s.degree_std_gate) & (est_time >= f.valid_after)
+        stat = np.where(valid, np.where((zhat >= 0) & (zhat <= 1), DEGREE_VALID,
+                                        DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
+        est[0, act, surf] = zhat
+        est[1, act, surf] = zstd
+        est[2, act, surf] = zp
         status[act, surf] = stat
-        paper[act, surf] = zp
-        for k, v in arrays.items():
-            if act.size == self.batch:
-                st[k] = v
+        Z = P[:, 2 * my:]
+        for k, val in zip(fields, (Z, Hg, N, est_time)):
+            if whole:
+                st[k] = val
             else:
                 full = st[k].copy()
-                full[act] = v
+                full[act] = val
                 st[k] = full
+
+    def _estimator_matrices(self, d: _Discretisation):
+        Mk = self._mk_cache.get(d)
+        if Mk is None:
+            Mk = self._mk_cache[d] = d.estimator_matrices(self._whiten)
+        return Mk
+
+
+_OUTPUT_FIELDS = tuple(StepOutput.__dataclass_fields__)
+
+
+def _step_size(h) -> float:
+    if not isinstance(h, (int, float, np.floating)) or isinstance(h, bool) \
+            or not math.isfinite(h) or h <= 0:
+        raise KernelInputError(f"step size h must be a positive finite number, got {h!r}")
+    return float(h)
+
+
+def _output(values) -> StepOutput:
+    """A StepOutput from its field values in order (the frozen dataclass's __init__ sets
+    them one by one through object.__setattr__; this is the same object, built faster)."""
+    o = object.__new__(StepOutput)
+    o.__dict__.update(zip(_OUTPUT_FIELDS, values))
+    return o
