@@ -17,10 +17,21 @@ import numpy as np
 import scipy.linalg as sla
 
 __all__ = ["DesignError", "FaultAnalysis", "analyse_faults", "detection_order",
-           "invariant_zeros", "complementary_sets", "DEFAULT_RTOL"]
+           "invariant_zeros", "complementary_sets", "DEFAULT_RTOL", "generic_numbers"]
 
 #: Relative tolerance used for numerical rank decisions.
 DEFAULT_RTOL = 1e-9
+
+
+def generic_numbers(count: int, salt: int = 0) -> np.ndarray:
+    """Deterministic, generic (equidistributed, irrational-step) numbers in (-1, 1).
+
+    Used where an algorithm needs "random" directions only to avoid a non-generic
+    coincidence.  No ``numpy.random``: this code also runs inside the FMU, where numpy
+    random generators crashed host processes at exit (pythonfmu pitfall).
+    """
+    k = np.arange(1, count + 1) + 7919 * salt
+    return 2.0 * np.mod(k * 0.6180339887498949 + np.sqrt(2.0) * salt, 1.0) - 1.0
 
 
 class DesignError(ValueError):
@@ -155,7 +166,7 @@ def invariant_zeros(A, B, C, D=None, *, rtol=DEFAULT_RTOL) -> np.ndarray:
 
     A square pencil is solved directly as a generalized eigenvalue problem
     (:func:`scipy.linalg.eigvals`).  A non-square pencil (more outputs than inputs,
-    or the transpose) is squared down twice with fixed, seeded random combinations of
+    or the transpose) is squared down twice with fixed generic combinations of
     its outputs; a zero of the original system is a zero of every square-down, so the
     common finite eigenvalues are the candidates, and each candidate is confirmed by
     a rank test of the original pencil.
@@ -174,8 +185,8 @@ def invariant_zeros(A, B, C, D=None, *, rtol=DEFAULT_RTOL) -> np.ndarray:
     if m < k:  # zeros are invariant under transposition
         return invariant_zeros(A.T, C.T, B.T, D.T, rtol=rtol)
     M, N, n, k, m = _rosenbrock(A, B, C, D)
-    rng = np.random.default_rng(20010301)
-    probe = complex(rng.normal(), rng.normal())
+    g = generic_numbers(2, salt=1)
+    probe = complex(g[0], g[1])
     normal_rank = np.linalg.matrix_rank(M - probe * N, tol=rtol * np.linalg.norm(M, 2) * 1e3)
 
     def finite_eigs(Ms, Ns):
@@ -188,8 +199,9 @@ def invariant_zeros(A, B, C, D=None, *, rtol=DEFAULT_RTOL) -> np.ndarray:
         other = None
     else:
         sets = []
-        for _ in range(2):
-            R = np.linalg.qr(rng.normal(size=(m, k)))[0].T  # k x m, orthonormal rows
+        for trial in range(2):
+            G0 = generic_numbers(m * k, salt=2 + trial).reshape(m, k)
+            R = np.linalg.qr(G0)[0].T  # k x m, orthonormal rows
             Q = sla.block_diag(np.eye(n), R)
             sets.append(finite_eigs(Q @ M, Q @ N))
         cand, other = sets

@@ -27,7 +27,7 @@ from .design import FilterDesign, design_filter
 from .model import LinearModel, ModelError
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
-           "design_bank", "zoh", "default_spectra"]
+           "design_bank", "zoh", "default_spectra", "parse_eigenvalue"]
 
 
 @dataclass(frozen=True)
@@ -83,7 +83,8 @@ def default_spectra(orders, n):
     return tuple(out)
 
 
-def _parse_value(x, where):
+def parse_eigenvalue(x, where):
+    """One eigenvalue from a number, ``[re, im]`` or a string such as ``'-1+2j'``."""
     if isinstance(x, bool):
         raise DesignError(f"{where}: eigenvalue {x!r} is not a number")
     if isinstance(x, (int, float)):
@@ -123,7 +124,7 @@ def bank_from_dict(data, source="<dict>") -> FilterBank:
         if spectra is not None:
             if not isinstance(spectra, list):
                 raise DesignError(f"{where}.spectra must be a list of eigenvalue lists")
-            spectra = tuple(tuple(_parse_value(x, f"{where}.spectra[{i}]") for x in s)
+            spectra = tuple(tuple(parse_eigenvalue(x, f"{where}.spectra[{i}]") for x in s)
                             for i, s in enumerate(spectra))
         filters.append(FilterSpec(str(f.get("name", f"filter{k + 1}")), tuple(faults), spectra))
     return FilterBank(tuple(filters), name=str(data.get("name", Path(source).stem)))

@@ -27,9 +27,23 @@ from __future__ import annotations
 import numpy as np
 
 from .detector import Detector
+from .manoeuvres import ManoeuvreError, manoeuvre
 from .simulation import Scenario, run_batch
 
-__all__ = ["calibrate", "CALIBRATION_MANOEUVRES"]
+__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std"]
+
+#: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
+NOISE_DEG = 0.05
+_UNIT_FACTOR = {"rad": np.pi / 180, "rad/s": np.pi / 180, "deg": 1.0, "deg/s": 1.0}
+
+
+def default_noise_std(model) -> tuple:
+    """The documented sensor noise in each output's unit (rad, rad/s, deg or deg/s)."""
+    bad = [o.name for o in model.outputs if o.unit not in _UNIT_FACTOR]
+    if bad:
+        raise ValueError(f"no documented sensor noise for outputs {bad} (units "
+                         f"{[o.unit for o in model.outputs if o.name in bad]}): give --noise-std")
+    return tuple(NOISE_DEG * _UNIT_FACTOR[o.unit] for o in model.outputs)
 
 CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_doublet", "hard",
                           "multisine")
@@ -80,9 +94,16 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         power_r += (res * res).sum(axis=(0, 2))
         count += res.shape[0]
     T0 = safety * T0
+    usable = []
+    for mv in manoeuvres:  # the fighter's role-based profiles do not fit other models
+        try:
+            manoeuvre(mv, np.zeros(1), detector.model.input_names)
+            usable.append(mv)
+        except ManoeuvreError:
+            pass
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
                         uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
-               for mv in manoeuvres for a in amplitudes for s in seeds]
+               for mv in usable for a in amplitudes for s in seeds]
     k = np.zeros(q)
     for r in run_batch(flights, open_det, record=True):
         m = r.signals["residual_measure"]
@@ -95,7 +116,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
-        "manoeuvres": list(manoeuvres), "amplitudes": list(amplitudes), "duration": duration,
+        "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
     }
     return detector.with_settings(noise_threshold=tuple(T0.tolist()), input_gain=tuple(k.tolist()),

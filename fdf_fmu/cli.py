@@ -23,18 +23,9 @@ __all__ = ["main", "parse_spectra"]
 def parse_spectra(text: str):
     """``"-2,-3; -3; -3; -3"`` → ``[[-2, -3], [-3], [-3], [-3]]`` (complex as ``-1+2j``;
     an empty set, for ``Λ_0`` when ``v_0 = 0``, is written as nothing between semicolons)."""
-    sets = []
-    for part in text.split(";"):
-        part = part.strip()
-        vals = []
-        for tok in filter(None, (x.strip() for x in part.split(","))):
-            try:
-                vals.append(complex(tok.replace(" ", "").replace("i", "j")))
-            except ValueError:
-                raise DesignError(f"--spectra: cannot read eigenvalue {tok!r} (write e.g. -2, "
-                                  "-1+2j; sets separated by ';')") from None
-        sets.append(vals)
-    return sets
+    from .bank import parse_eigenvalue
+    return [[parse_eigenvalue(tok, "--spectra") for tok in filter(None, (x.strip() for x in part.split(",")))]
+            for part in text.split(";")]
 
 
 def _bank_from_args(args, model):
@@ -179,16 +170,31 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import calibrate
-    from .detector import detector_path, load_detector, save_detector
-    det = load_detector(args.model, path=args.detector)
+    from .calibration import calibrate, default_noise_std
+    from .detector import Detector, load_detector, save_detector
+    from .model import load_model
+    from .runtime import DetectorSettings
+    if args.bank or args.faults:  # a new detector: bank from the options, default settings
+        model = load_model(args.model or DEFAULT_MODEL)
+        bank = _bank_from_args(args, model)
+        std = (tuple(float(x) for x in args.noise_std.split(",")) if args.noise_std
+               else default_noise_std(model))
+        q = len(bank.surfaces)
+        det = Detector(model, bank, DetectorSettings(
+            noise_threshold=(1.0,) * q, input_gain=(0.0,) * q, fixed_threshold=(1.0,) * q,
+            output_noise_std=std))
+        det.settings.validate(q, model.n_outputs)
+    else:
+        det = load_detector(args.model, path=args.detector)
+        if args.noise_std:
+            det = det.with_settings(output_noise_std=tuple(float(x) for x in args.noise_std.split(",")))
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise)
-    out = Path(args.output) if args.output else detector_path(det.model.name)
+    out = Path(args.output) if args.output else Path(f"{det.model.name}.detector.json")
     save_detector(cal, out)
     s = cal.settings
     for name, t0, k in zip(cal.bank.surfaces, s.noise_threshold, s.input_gain):
         print(f"  {name:24s} T0 = {t0:.4e}  k = {k:.4e}")
-    print(f"wrote {out}")
+    print(f"wrote {out} (use it with --detector {out})")
     return 0
 
 
@@ -201,7 +207,8 @@ def _cmd_build(args) -> int:
 
 
 def _add_common(p, *, out_default="results"):
-    p.add_argument("--model", default=DEFAULT_MODEL, help="model name or JSON file")
+    p.add_argument("--model", default=None,
+                   help="model name or JSON file (default: the detector file's, else the fighter)")
     p.add_argument("--detector", default=None, help="detector file (default: the model's packaged one)")
     p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
     p.add_argument("--out", default=out_default, help="output folder")
@@ -261,16 +268,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights")
-    p.add_argument("--model", default=DEFAULT_MODEL)
-    p.add_argument("--detector", default=None)
+    p.add_argument("--model", default=None, help="model name or JSON file (default: the fighter)")
+    p.add_argument("--detector", default=None, help="recalibrate this detector file")
+    p.add_argument("--faults", help="a new detector with one filter isolating these inputs")
+    p.add_argument("--spectra", help="its spectra, as for 'design'")
+    p.add_argument("--bank", help="a new detector with this bank file")
+    p.add_argument("--noise-std", help="sensor-noise std per output, comma-separated, in the "
+                   "outputs' units (default: 0.05 deg and 0.05 deg/s)")
     p.add_argument("--step", type=float, default=0.01)
     p.add_argument("--uncertainty", type=float, default=0.005)
     p.add_argument("--noise", type=float, default=1.0)
-    p.add_argument("--output", help="detector file to write (default: the packaged one)")
+    p.add_argument("--output", help="detector file to write (default: ./<model>.detector.json)")
     p.set_defaults(func=_cmd_calibrate)
 
-    p = sub.add_parser("build", help="build the plant and filter FMUs")
-    p.add_argument("--model", default=DEFAULT_MODEL)
+    p = sub.add_parser("build", help="build the plant and filter FMUs (and the paper SSP)")
+    p.add_argument("--model", default=None)
     p.add_argument("--detector", default=None)
     p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
     p.add_argument("--step", type=float, default=0.01)
@@ -286,9 +298,22 @@ def build_parser() -> argparse.ArgumentParser:
     return ap
 
 
+def _join_negative_values(argv):
+    """``--spectra -2,-3`` → ``--spectra=-2,-3``: argparse would read a value that starts
+    with '-' as an option."""
+    out, it = [], iter(argv)
+    for a in it:
+        if a in ("--spectra",):
+            nxt = next(it, None)
+            out.append(a if nxt is None else f"{a}={nxt}")
+        else:
+            out.append(a)
+    return out
+
+
 def main(argv=None) -> int:
     ap = build_parser()
-    args = ap.parse_args(argv)
+    args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return int(args.func(args) or 0)
     except (ModelError, DesignError, ValueError, OSError) as exc:

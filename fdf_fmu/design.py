@@ -13,7 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.linalg as sla
 
-from .analysis import DEFAULT_RTOL, DesignError, FaultAnalysis, analyse_faults
+from .analysis import DEFAULT_RTOL, DesignError, FaultAnalysis, analyse_faults, generic_numbers
 
 __all__ = ["FilterDesign", "DesignError", "DesignWarning", "design_filter",
            "check_spectra", "invariance_errors"]
@@ -235,7 +235,7 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
     never decreases ``|det V|``.  A complex pair is updated together in real form
     (``Re v``, ``Im v``): the admissible ``v`` maximising ``|det|`` is the eigenvector of
     the largest-magnitude eigenvalue of a small symmetric matrix.  The sweep starts
-    from seeded random admissible vectors, so the design is deterministic.
+    from generic (fixed, deterministic) admissible vectors.
     Then ``V^T L = -W^T`` (seed step 4, in the convention ``G = A - L C``) is solved in
     real arithmetic (a conjugate pair contributes its real and imaginary parts).
 
@@ -280,20 +280,20 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
 
     # Real form: a real eigenvalue owns one column v, a conjugate pair owns two, Re v and
     # Im v; span{v, v̄} = span{Re v, Im v}, so V (complex) and Vr (real) have the same rank
-    # and |det V| = 2^(pairs) |det Vr|.  Start from seeded random admissible vectors
-    # (generic, hence independent), then sweep.
-    rng = np.random.default_rng(2001)
+    # and |det V| = 2^(pairs) |det Vr|.  Start from generic admissible vectors (fixed
+    # irrational-step coefficients: independent, deterministic, no numpy.random), then sweep.
     Vr = np.zeros((n, n))
     slots = []  # (first column, is complex, basis S)
     c = 0
     for i, lam, S, slot in columns:
         cplx = lam.imag != 0
+        coef = generic_numbers(2 * S.shape[1], salt=10 + c)
         if cplx:
-            z = S @ (rng.normal(size=S.shape[1]) + 1j * rng.normal(size=S.shape[1]))
+            z = S @ (coef[:S.shape[1]] + 1j * coef[S.shape[1]:])
             z /= np.linalg.norm(z)
             Vr[:, c], Vr[:, c + 1] = z.real, z.imag
         else:
-            z = S.real @ rng.normal(size=S.shape[1])
+            z = S.real @ coef[:S.shape[1]]
             Vr[:, c] = z / np.linalg.norm(z)
         slots.append((c, cplx, S))
         c += 2 if cplx else 1

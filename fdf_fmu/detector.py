@@ -66,10 +66,14 @@ def load_detector(model=None, path=None) -> Detector:
         data = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ModelError(f"{p}: cannot read detector file ({exc}); calibrate one with "
-                         "'fdf-fmu calibrate'") from None
+                         "'fdf-fmu calibrate --model MODEL --faults a,b --spectra \"…\"' "
+                         "(or --bank FILE) and pass it with --detector") from None
     if not isinstance(data, dict) or not {"bank", "settings"} <= set(data):
         raise ModelError(f"{p}: a detector file needs 'bank' and 'settings'")
-    lm = model if isinstance(model, LinearModel) else load_model(data.get("model", model or DEFAULT_MODEL))
+    if isinstance(model, LinearModel):
+        lm = model
+    else:  # the model the caller names wins over the name recorded in the file
+        lm = load_model(model if model is not None else data.get("model", DEFAULT_MODEL))
     bank = bank_from_dict(data["bank"], source=str(p))
     try:
         settings = DetectorSettings.from_dict(data["settings"])

@@ -95,7 +95,7 @@ MANOEUVRES = {
 }
 
 
-def manoeuvre(name: str, t, input_names, amplitude: float = 1.0) -> np.ndarray:
+def manoeuvre(name: str, t, input_names, amplitude: float = 1.0, input_units=None) -> np.ndarray:
     """Surface commands of a named manoeuvre.
 
     Parameters
@@ -108,17 +108,23 @@ def manoeuvre(name: str, t, input_names, amplitude: float = 1.0) -> np.ndarray:
         The model's input names (profiles act by surface name).
     amplitude : float
         Scale factor (1 = the documented amplitude).
+    input_units : sequence of str, optional
+        The inputs' units: profiles are defined in radians, an input in ``deg`` gets
+        degrees.
 
     Returns
     -------
-    (N, m_u) ndarray, radians.
+    (N, m_u) ndarray, in the inputs' units (radians by default).
     """
     if name not in MANOEUVRES:
         raise ManoeuvreError(f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)}")
     if not (np.isfinite(amplitude) and amplitude >= 0):
         raise ManoeuvreError(f"amplitude must be a finite number >= 0, got {amplitude!r}")
     t = np.asarray(t, float)
-    return amplitude * MANOEUVRES[name][0](t, list(input_names))
+    U = amplitude * MANOEUVRES[name][0](t, list(input_names))
+    if input_units is not None:
+        U = U * np.array([1.0 / DEG if u == "deg" else 1.0 for u in input_units])
+    return U
 
 
 def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:

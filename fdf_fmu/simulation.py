@@ -116,7 +116,8 @@ def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.nd
     """Times ``t_k = k h`` and surface commands ``u_k`` (steps, m_u)."""
     t = np.arange(sc.steps) * sc.step_size
     if sc.manoeuvre in MANOEUVRES:
-        U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude)
+        U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude,
+                      [s.unit for s in model.inputs])
     elif not Path(sc.manoeuvre).is_file():
         raise ManoeuvreError(f"unknown manoeuvre {sc.manoeuvre!r}: neither a name ("
                              f"{', '.join(MANOEUVRES)}) nor a CSV file")

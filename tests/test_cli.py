@@ -29,6 +29,12 @@ def test_design_error_is_a_clear_message(capsys):
     assert "unstable" in capsys.readouterr().err
 
 
+def test_spectra_without_spaces_start_with_minus(capsys):
+    assert main(["design", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
+                 "--spectra", "-2,-2.5;-3;-4"]) == 0
+    assert "Λ0 = {-2, -2.5}" in capsys.readouterr().out
+
+
 def test_parse_spectra():
     assert parse_spectra("-2,-3; -3") == [[-2, -3], [-3]]
     assert parse_spectra("; -1+2j, -1-2j") == [[], [complex(-1, 2), complex(-1, -2)]]
@@ -50,3 +56,23 @@ def test_paper_main_job(tmp_path, capsys):
     assert s["isolated_surface"] == "left_horizontal_tail"
     assert (tmp_path / "dist" / "FaultDetectionFilter.fmu").is_file()
     assert (tmp_path / "results" / "paper.png").is_file()
+
+
+def test_new_model_calibrated_and_flown_end_to_end(tmp_path, capsys):
+    """The F-16 lateral model (3 outputs, bank angle unmeasured, inputs in degrees):
+    calibrate a detector for it, then isolate an aileron fault with it."""
+    det = tmp_path / "f16.detector.json"
+    assert main(["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
+                 "--spectra", "-2,-2.5;-3;-4", "--output", str(det)]) == 0
+    capsys.readouterr()
+    assert main(["simulate", "--detector", str(det), "--scenario", "custom", "--manoeuvre",
+                 "hard", "--fault", "aileron", "--degree", "0.2", "--uncertainty", "0.005",
+                 "--out", str(tmp_path), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["isolated_surface"] == "aileron" and not s["false_alarm"]
+    assert abs(s["fault_degree_estimate"] - 0.2) < 0.02
+
+
+def test_missing_detector_names_the_fix(capsys):
+    assert main(["simulate", "--model", "fighter_h0.5km_ma0.6", "--detector", "nope.json"]) == 2
+    assert "fdf-fmu calibrate --model MODEL" in capsys.readouterr().err
