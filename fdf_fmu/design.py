@@ -16,7 +16,7 @@ import scipy.linalg as sla
 from .analysis import DEFAULT_RTOL, DesignError, FaultAnalysis, analyse_faults, generic_numbers
 
 __all__ = ["FilterDesign", "DesignError", "DesignWarning", "design_filter",
-           "check_spectra", "invariance_errors"]
+           "check_spectra", "invariance_errors", "eigenvalue_error"]
 
 
 class DesignWarning(UserWarning):
@@ -55,6 +55,10 @@ class FilterDesign:
         ``cond(V)``, the sensitivity of the assigned eigenvalues.
     closed_loop_eigenvalues : ndarray
         Eigenvalues of ``G`` actually achieved (sorted).
+    eigenvalue_error : float
+        Largest distance between achieved and requested eigenvalues (matched as
+        multisets), relative to ``max(1, |λ|)``; above 1e-8 a :class:`DesignWarning` is
+        issued, above 1e-6 the design is refused.
     invariance_errors : ndarray, (q,)
         ``‖(I - P_Ti) G T_i‖ / ‖G‖`` for every fault: zero up to round-off.
     analysis : FaultAnalysis
@@ -78,20 +82,27 @@ class FilterDesign:
     singular_values_V: np.ndarray
     condition_number: float
     closed_loop_eigenvalues: np.ndarray
+    eigenvalue_error: float
     invariance_errors: np.ndarray
     analysis: FaultAnalysis
     domain: str
     sweeps: int
 
-    @property
-    def requested_eigenvalues(self) -> np.ndarray:
-        """All requested eigenvalues, ``Λ_0 ∪ Λ_1 ∪ … ∪ Λ_q``, sorted."""
-        return _sorted(np.concatenate(self.spectra))
-
 
 def _sorted(z):
     z = np.asarray(z, dtype=complex)
     return z[np.lexsort((z.imag, z.real))]
+
+
+def eigenvalue_error(achieved, requested) -> float:
+    """Largest ``|achieved - requested| / max(1, |requested|)`` after greedy multiset
+    matching (each requested value takes the nearest unused achieved one)."""
+    left = list(np.asarray(achieved, complex))
+    worst = 0.0
+    for z in np.asarray(requested, complex):
+        k = int(np.argmin([abs(z - w) for w in left]))
+        worst = max(worst, abs(z - left.pop(k)) / max(1.0, abs(z)))
+    return worst
 
 
 def invariance_errors(G, spaces) -> np.ndarray:
@@ -378,12 +389,20 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
                       "model error (move eigenvalues apart or away from the open-loop ones)",
                       DesignWarning, stacklevel=2)
     eig = _sorted(np.linalg.eigvals(G))
+    eig_err = eigenvalue_error(eig, np.concatenate(sets))
+    if eig_err > 1e-6:
+        raise DesignError(f"the achieved eigenvalues miss the requested ones by {eig_err:.2e} "
+                          f"(relative): the assignment is too ill-conditioned (cond(V) = "
+                          f"{cond:.2e}); move eigenvalues apart or away from the open-loop ones")
+    if eig_err > 1e-8:
+        warnings.warn(f"achieved eigenvalues differ from the requested ones by {eig_err:.2e} "
+                      f"(relative; cond(V) = {cond:.2e})", DesignWarning, stacklevel=2)
     L.setflags(write=False)
     return FilterDesign(L=L, G=G, paper_gain=-L, A=A, C=C, faults=F,
                         detection_orders=an.detection_orders,
                         detection_spaces=an.detection_spaces,
                         output_directions=an.output_directions, spectra=sets, V=V, W=W,
                         singular_values_V=sv, condition_number=cond,
-                        closed_loop_eigenvalues=eig,
+                        closed_loop_eigenvalues=eig, eigenvalue_error=eig_err,
                         invariance_errors=invariance_errors(G, an.detection_spaces),
                         analysis=an, domain=domain, sweeps=sweeps)

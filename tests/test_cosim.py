@@ -48,11 +48,11 @@ def test_paper_scenario_through_fmus(detector, fmus):
 def test_model_exchange_plant_agrees_to_solver_tolerance(detector, fmus):
     sc = paper_scenario(noise=0.0, duration=8.0)
     ref = run_scenario(sc, detector)
-    # measured: 2e-5 at rtol 1e-8 and 2.4e-7 at 1e-10 (CVode restarts at every step's
-    # input switch, so the error is a few hundred times rtol)
+    # measured: 2e-5 at rtol 1e-8 and 2.4e-7 at 1e-10: CVode restarts at every step's
+    # input switch (800 events here), so the global error is a few thousand times rtol
     me = run_cosim(sc, detector, fmus=fmus, plant_interface="ModelExchange", rtol=1e-10)
     err = _rel_diff(me.y, ref.y)
-    assert err <= 1e-5, err
+    assert err <= 1e-6, err
     assert me.summary["isolated_surface"] == "left_horizontal_tail"
     assert abs(me.summary["fault_degree_estimate"] - ref.summary["fault_degree_estimate"]) <= 1e-3
 

@@ -46,23 +46,9 @@ OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 # ------------------------------------------------------------------- detectors
 
 def _real_spec(h: float):
-    """A spec of the real runtime kernel, or None while the runtime cannot build one."""
-    try:
-        from fdf_fmu.runtime import spec_for_default_bank
-        return json.loads(json.dumps(spec_for_default_bank(h)))
-    except Exception:
-        pass
-    try:
-        from fdf_fmu.bank import paper_bank
-        from fdf_fmu.model import load_model
-        from fdf_fmu.runtime import DetectorSettings, build_spec
-        bank = paper_bank()
-        q = len(bank.surfaces)
-        settings = DetectorSettings(noise_threshold=(2e-4,) * q, input_gain=(2e-3,) * q,
-                                    fixed_threshold=(1e-3,) * q)
-        return json.loads(json.dumps(build_spec(load_model(), bank, settings, h)))
-    except Exception:
-        return None
+    """The packaged default detector's spec (the real runtime kernel; no fallback)."""
+    from fdf_fmu.runtime import spec_for_default_bank
+    return json.loads(json.dumps(spec_for_default_bank(h)))
 
 
 class Detector:
@@ -82,11 +68,8 @@ def _stand_in_detector(h=H):
 
 @pytest.fixture(scope="session")
 def detector():
-    spec = _real_spec(H)
-    if spec is None:
-        return _stand_in_detector()
     from fdf_fmu.runtime import DetectorKernel
-    return Detector(spec, DetectorKernel, {})
+    return Detector(_real_spec(H), DetectorKernel, {})
 
 
 @pytest.fixture(scope="session")
