@@ -203,6 +203,8 @@ class _Discretisation:
         for i, o in enumerate(orders):
             self.pad[i, range(o, v), range(o, v)] = 1.0
         self.p_eff = self.orders + 1
+        # the estimator's dof = N m_y - p > 0 holds from its first sample on when m_y > p
+        self.dof_positive = bool(my > self.p_eff.max())
 
     def estimator_matrices(self, w):
         """Per-surface matrix of one estimator step (whitening ``w``), see ``_estimate``.
@@ -372,6 +374,7 @@ class DetectorKernel:
     #                            (u and r rows are scratch, written before each use)
     #   Haug (B, v+2, v+3)       [[H, g, e_last], [., rr, 0]]: normal equations augmented with
     #                            the residual energy, and the unit column solved beside g
+    #   cnt  (B, 2)              [N m_y (residual samples), est_time]
     # get_state / set_state read and write the documented fields (_STATE_FIELDS).
     def reset(self) -> None:
         """Back to ``t = 0`` with zero filter states and no decision."""
@@ -387,8 +390,8 @@ class DetectorKernel:
             "alarm_time": np.zeros((B, q)), "detected": np.zeros(B, bool),
             "detection_time": nan.copy(), "cand": np.zeros(B, int), "cand_time": np.zeros(B),
             "isolated": np.zeros(B, int), "isolation_time": nan.copy(),
-            "Z": np.zeros((B, n + d.mu + d.R + my, v + 3)), "Haug": haug, "N": np.zeros(B, int),
-            "est_time": np.zeros(B),
+            "Z": np.zeros((B, n + d.mu + d.R + my, v + 3)), "Haug": haug,
+            "cnt": np.zeros((B, 2)),
         }
         self._fixed_out()
 
@@ -406,7 +409,9 @@ class DetectorKernel:
         S, Z, Hg = st["S"], st["Z"], st["Haug"]
         df = n + self.model.n_inputs + len(self.residual_names)
         out = {k: st[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
-                                  "cand_time", "isolated", "isolation_time", "N", "est_time")}
+                                  "cand_time", "isolated", "isolation_time")}
+        my = self.model.n_outputs
+        out.update(N=(st["cnt"][:, 0] / my).astype(int), est_time=st["cnt"][:, 1])
         out.update(Sa=S[:, :q], Su=S[:, q], Sp=S[:, q + 1:2 * q + 1], Sr=S[:, 2 * q + 1:],
                    e_ref=Z[:, :n, v], Q=Z[:, :n, :v], H=Hg[:, :v + 1, :v + 1],
                    g=Hg[:, :v + 1, v + 1], rr=Hg[:, v + 1, v + 1], r_df=Z[:, df:, v + 1])
@@ -428,8 +433,9 @@ class DetectorKernel:
         Hg[:, v + 1, v + 1] = f["rr"]
         Hg[:, v, v + 2] = 1.0
         st = {k: f[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
-                                "cand_time", "isolated", "isolation_time", "N", "est_time")}
-        st.update(S=S, Z=Z, Haug=Hg)
+                                "cand_time", "isolated", "isolation_time")}
+        cnt = np.stack([f["N"] * float(self.model.n_outputs), f["est_time"]], axis=1)
+        st.update(S=S, Z=Z, Haug=Hg, cnt=cnt)
         return st
 
     def get_state(self) -> bytes:
@@ -571,8 +577,9 @@ class DetectorKernel:
         purity = along / np.maximum(ar[:, q:], along)  # in [0, 1]
         score = np.where(alarm, purity, -1.0)
         best = score.argmax(axis=1)
-        cand = np.where(np.maximum.reduce(score, axis=1) >= s.min_purity, best + 1, 0)
-        cand_time = np.where(cand > 0, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
+        pos = np.maximum.reduce(score, axis=1) >= s.min_purity  # cand > 0
+        cand = np.where(pos, best + 1, 0)
+        cand_time = np.where(pos, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
         new_iso = (cand_time >= f.isolate_after) & (st["isolated"] == 0)
         isolated = np.where(new_iso, cand, st["isolated"])
         isolation_time = np.where(new_iso, t, st["isolation_time"])
@@ -608,45 +615,49 @@ class DetectorKernel:
         s = self.settings
         v, n, mu, my = d.vmax, d.n, d.mu, d.my
         whole = n_active == self.batch  # always so for the FMU once isolated
-        act = self._rows if whole else np.flatnonzero(st["isolated"])
-        fields = ("Z", "Haug", "N", "est_time")
+        fields = ("Z", "Haug", "cnt")
         if whole:  # the step replaces these arrays; only Z's scratch rows are written in place
-            Z, Hg, N, est_time = (st[k] for k in fields)
+            act = self._rows
+            Z, Hg, cnt = st["Z"], st["Haug"], st["cnt"]
+            surf = st["isolated"] - 1
+            fresh, Ua, ra = new_iso, U, r
         else:
-            Z, Hg, N, est_time = (st[k][act] for k in fields)
-        surf = st["isolated"][act] - 1
-        fresh = new_iso[act]
+            act = np.flatnonzero(st["isolated"])
+            Z, Hg, cnt = (st[k][act] for k in fields)
+            surf = st["isolated"][act] - 1
+            fresh, Ua, ra = new_iso[act], U[act], r[act]
         if np.count_nonzero(fresh):
-            Hg, N, est_time = Hg.copy(), N.copy(), est_time.copy()
+            Hg, cnt = Hg.copy(), cnt.copy()
             sf = surf[fresh]
             Z[fresh] = 0.0
             Z[fresh, :n, :v] = d.T[sf]
-            Z[fresh, n + mu + d.R:, v + 1] = r.reshape(r.shape[0], -1, my)[act[fresh],
-                                                                        d.surface_filter[sf]]
+            Z[fresh, n + mu + d.R:, v + 1] = ra.reshape(ra.shape[0], -1, my)[fresh, d.surface_filter[sf]]
             Hg[fresh] = 0.0
             Hg[fresh, v, v + 2] = 1.0
-            N[fresh] = 0
-            est_time[fresh] = 0.0
-        Z[:, n:n + mu, v] = U[act]
-        Z[:, n + mu:n + mu + d.R, v + 1] = r[act]
+            cnt[fresh] = 0.0
+        Z[:, n:n + mu, v] = Ua
+        Z[:, n + mu:n + mu + d.R, v + 1] = ra
         P = self._estimator_matrices(d)[surf] @ Z
-        Ph = P[:, :my]
-        Hg = Hg + Ph[:, :, :v + 2].transpose(0, 2, 1) @ Ph
-        N = N + 1
-        est_time = est_time + h
+        # Gram products of the whitened block (normal equations) and of the unwhitened
+        # one (eq. 20 norms) in one matmul
+        top = P[:, :2 * my].reshape(P.shape[0], 2, my, v + 3)
+        gram = top.transpose(0, 1, 3, 2) @ top
+        Hg = Hg + gram[:, 0, :v + 2]
+        cnt = cnt + (my, h)  # N m_y, est_time
         # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
-        ref_norm, diff_norm = np.sqrt(np.add.reduce(np.square(P[:, my:2 * my, v:v + 2]), axis=1)).T
+        ref_norm, diff_norm = np.sqrt(gram[:, 1].diagonal(axis1=1, axis2=2)[:, v:v + 2]).T
         Hs = Hg[:, :v + 1, :v + 1]
         if d.mixed_orders:
             Hs = Hs + d.pad[surf]
-            dof = N * my - d.p_eff[surf]
+            dof = cnt[:, 0] - d.p_eff[surf]
         else:
-            dof = N * my - (v + 1)
+            dof = cnt[:, 0] - (v + 1)
         # well posed when the regressors are not collinear: det(H) / Π diag(H) measures it
         with np.errstate(divide="ignore", invalid="ignore"):
             zp = np.where(ref_norm > 0, diff_norm / ref_norm, np.nan)
             colin = np.linalg.det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
-        ok = (dof > 0) & (colin > 1e-10)
+        # dof = N m_y - p > 0 holds from the first sample on when m_y > p
+        ok = colin > 1e-10 if d.dof_positive else (dof > 0) & (colin > 1e-10)
         n_ok = np.count_nonzero(ok)
         # X = H⁻¹ [g, e_last] in one solve (Hg holds [g, e_last] beside H), then
         # [g, e_last]^T X = [[g·θ, .], [θ_last, (H⁻¹)_last,last]]
@@ -667,15 +678,13 @@ class DetectorKernel:
                 zhat[ok] = theta_last
                 zstd[ok] = np.sqrt(var_last)
         # zstd is NaN where there is no estimate, so the gate also says ok
-        valid = (zstd <= s.degree_std_gate) & (est_time >= f.valid_after)
+        valid = (zstd <= s.degree_std_gate) & (cnt[:, 1] >= f.valid_after)
         stat = np.where(valid, np.where((zhat >= 0) & (zhat <= 1), DEGREE_VALID,
                                         DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
-        est[0, act, surf] = zhat
-        est[1, act, surf] = zstd
-        est[2, act, surf] = zp
+        est[:, act, surf] = (zhat, zstd, zp)
         status[act, surf] = stat
         Z = P[:, 2 * my:]
-        for k, val in zip(fields, (Z, Hg, N, est_time)):
+        for k, val in zip(fields, (Z, Hg, cnt)):
             if whole:
                 st[k] = val
             else:
