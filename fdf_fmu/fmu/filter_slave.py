@@ -324,6 +324,14 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                              (vr["fault_degree_std"], 3 * q, 4 * q),
                              (vr["fault_degree_paper"], 4 * q, 5 * q),
                              (vr["purity"], 5 * q, 6 * q), (vr["residual"], 6 * q, 6 * q + n)]
+        merged = []  # groups adjacent both in the values and in the vector: one slice each
+        for g in sorted(self._real_groups):
+            if merged and merged[-1][0] + merged[-1][2] - merged[-1][1] == g[0] \
+                    and merged[-1][2] == g[1]:
+                merged[-1] = (merged[-1][0], merged[-1][1], g[2])
+            else:
+                merged.append(g)
+        self._real_groups = merged
         # value-reference lists already checked by get_*/set_* (the importer repeats them)
         self._getters: dict = {}
         self._setters: dict = {}

@@ -214,11 +214,11 @@ class _Discretisation:
         product, ``r_df`` (column ``r``) is kept.  ``Mk[i] @ Z`` stacks the whitened
         regressors and residual ``[w C Q, w C e_ref, w r_own, 0]`` (m_y rows), the
         unwhitened ``[., C e_ref, r_own - r_df, .]`` (m_y rows) and the propagated
-        ``Z' = [G Q, G e_ref - γ_i u_i, 0, 0]`` (u and r rows zero, r_df kept)."""
+        e rows of ``Z``, ``[G Q, G e_ref - γ_i u_i, 0, 0]`` (the other rows stay)."""
         n, mu, my, R, q = self.n, self.mu, self.my, self.R, self.q
         rows = n + mu + R + my
         df = n + mu + R
-        Mk = np.zeros((q, 2 * my + rows, rows))
+        Mk = np.zeros((q, 2 * my + n, rows))
         for i in range(q):
             j = self.surface_filter[i]
             own = slice(n + mu + j * my, n + mu + (j + 1) * my)
@@ -229,7 +229,6 @@ class _Discretisation:
             Mk[i, my:2 * my, df:] = -np.eye(my)
             Mk[i, 2 * my:2 * my + n, :n] = self.G[i]
             Mk[i, 2 * my:2 * my + n, n + self.input_index[i]] = -self.gamma[i]
-            Mk[i, 2 * my + df:, df:] = np.eye(my)
         return Mk
 
 
@@ -577,7 +576,7 @@ class DetectorKernel:
         purity = along / np.maximum(ar[:, q:], along)  # in [0, 1]
         score = np.where(alarm, purity, -1.0)
         best = score.argmax(axis=1)
-        pos = np.maximum.reduce(score, axis=1) >= s.min_purity  # cand > 0
+        pos = score[self._rows, best] >= s.min_purity  # cand > 0
         cand = np.where(pos, best + 1, 0)
         cand_time = np.where(pos, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
         new_iso = (cand_time >= f.isolate_after) & (st["isolated"] == 0)
@@ -616,7 +615,7 @@ class DetectorKernel:
         v, n, mu, my = d.vmax, d.n, d.mu, d.my
         whole = n_active == self.batch  # always so for the FMU once isolated
         fields = ("Z", "Haug", "cnt")
-        if whole:  # the step replaces these arrays; only Z's scratch rows are written in place
+        if whole:  # the step replaces these arrays but Z, which it updates in place
             act = self._rows
             Z, Hg, cnt = st["Z"], st["Haug"], st["cnt"]
             surf = st["isolated"] - 1
@@ -639,13 +638,14 @@ class DetectorKernel:
         Z[:, n + mu:n + mu + d.R, v + 1] = ra
         P = self._estimator_matrices(d)[surf] @ Z
         # Gram products of the whitened block (normal equations) and of the unwhitened
-        # one (eq. 20 norms) in one matmul
-        top = P[:, :2 * my].reshape(P.shape[0], 2, my, v + 3)
-        gram = top.transpose(0, 1, 3, 2) @ top
-        Hg = Hg + gram[:, 0, :v + 2]
+        # one (eq. 20 norms) in one matmul: [Pw, Pu]^T [Pw, Pu] (blocks side by side)
+        c = v + 3
+        top = P[:, :2 * my].reshape(P.shape[0], 2, my, c).transpose(0, 2, 1, 3).reshape(P.shape[0], my, 2 * c)
+        gram = top.transpose(0, 2, 1) @ top
+        Hg = Hg + gram[:, :v + 2, :c]
         cnt = cnt + (my, h)  # N m_y, est_time
         # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
-        ref_norm, diff_norm = np.sqrt(gram[:, 1].diagonal(axis1=1, axis2=2)[:, v:v + 2]).T
+        ref_norm, diff_norm = np.sqrt(gram.diagonal(axis1=1, axis2=2)[:, c + v:c + v + 2]).T
         Hs = Hg[:, :v + 1, :v + 1]
         if d.mixed_orders:
             Hs = Hs + d.pad[surf]
@@ -683,7 +683,7 @@ class DetectorKernel:
                                         DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
         est[:, act, surf] = (zhat, zstd, zp)
         status[act, surf] = stat
-        Z = P[:, 2 * my:]
+        Z[:, :n] = P[:, 2 * my:]  # propagated e rows (u, r scratch and r_df rows stay)
         for k, val in zip(fields, (Z, Hg, cnt)):
             if whole:
                 st[k] = val
