@@ -212,8 +212,8 @@ class _Discretisation:
         The estimator works on ``Z``: rows ``[e (n), u (m_u), r (R), r_df (m_y)]``, columns
         ``[Q (vmax), e_ref, r, 0]``; the u and r rows are written by the step before the
         product, ``r_df`` (column ``r``) is kept.  ``Mk[i] @ Z`` stacks the whitened
-        regressors and residual ``[w C Q, w C e_ref, w r_own, 0]`` (m_y rows), the
-        unwhitened ``[., C e_ref, r_own - r_df, .]`` (m_y rows) and the propagated
+        regressors and residual ``[w C Q, w C e_ref, w r_own, 0]`` (m_y rows, even rows), the
+        unwhitened ``[., C e_ref, r_own - r_df, .]`` (m_y rows, odd rows) and the propagated
         e rows of ``Z``, ``[G Q, G e_ref - γ_i u_i, 0, 0]`` (the other rows stay)."""
         n, mu, my, R, q = self.n, self.mu, self.my, self.R, self.q
         rows = n + mu + R + my
@@ -222,11 +222,13 @@ class _Discretisation:
         for i in range(q):
             j = self.surface_filter[i]
             own = slice(n + mu + j * my, n + mu + (j + 1) * my)
-            Mk[i, :my, :n] = w[:, None] * self.C
-            Mk[i, :my, own] = np.diag(w)
-            Mk[i, my:2 * my, :n] = self.C
-            Mk[i, my:2 * my, own] = np.eye(my)
-            Mk[i, my:2 * my, df:] = -np.eye(my)
+            # whitened and unwhitened rows interleaved: P[:, :2 m_y] read as (m_y, 2 c)
+            # puts the two blocks side by side without a copy
+            Mk[i, 0:2 * my:2, :n] = w[:, None] * self.C
+            Mk[i, 0:2 * my:2, own] = np.diag(w)
+            Mk[i, 1:2 * my:2, :n] = self.C
+            Mk[i, 1:2 * my:2, own] = np.eye(my)
+            Mk[i, 1:2 * my:2, df:] = -np.eye(my)
             Mk[i, 2 * my:2 * my + n, :n] = self.G[i]
             Mk[i, 2 * my:2 * my + n, n + self.input_index[i]] = -self.gamma[i]
         return Mk
@@ -264,6 +266,7 @@ class _Fused:
         # a positive candidate has cand_time >= h: comparing with max(., h/2) also says cand > 0
         self.isolate_after = max(s.isolation_confirm_time - tol, 0.5 * h)
         self.valid_after = s.degree_min_time - 1e-9 * h
+        self.count_step = np.array([float(my), h])
         self.fixed = (np.broadcast_to(s.threshold_scale * kernel._fixed, (kernel.batch, q))
                       if s.threshold_mode != 0 else None)
 
@@ -615,7 +618,7 @@ class DetectorKernel:
         v, n, mu, my = d.vmax, d.n, d.mu, d.my
         whole = n_active == self.batch  # always so for the FMU once isolated
         fields = ("Z", "Haug", "cnt")
-        if whole:  # the step replaces these arrays but Z, which it updates in place
+        if whole:  # Z is updated in place (see the end), Haug and cnt replaced
             act = self._rows
             Z, Hg, cnt = st["Z"], st["Haug"], st["cnt"]
             surf = st["isolated"] - 1
@@ -640,10 +643,10 @@ class DetectorKernel:
         # Gram products of the whitened block (normal equations) and of the unwhitened
         # one (eq. 20 norms) in one matmul: [Pw, Pu]^T [Pw, Pu] (blocks side by side)
         c = v + 3
-        top = P[:, :2 * my].reshape(P.shape[0], 2, my, c).transpose(0, 2, 1, 3).reshape(P.shape[0], my, 2 * c)
+        top = P[:, :2 * my].reshape(P.shape[0], my, 2 * c)
         gram = top.transpose(0, 2, 1) @ top
         Hg = Hg + gram[:, :v + 2, :c]
-        cnt = cnt + (my, h)  # N m_y, est_time
+        cnt = cnt + f.count_step  # [N m_y, est_time] + [m_y, h]
         # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
         ref_norm, diff_norm = np.sqrt(gram.diagonal(axis1=1, axis2=2)[:, c + v:c + v + 2]).T
         Hs = Hg[:, :v + 1, :v + 1]
@@ -683,14 +686,15 @@ class DetectorKernel:
                                         DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
         est[:, act, surf] = (zhat, zstd, zp)
         status[act, surf] = stat
+        # commit (nothing above writes the state but Z's scratch rows and fresh rows, so
+        # a failed step leaves it usable): the estimator arrays are not handed out, the
+        # previous state is dropped, so they are updated in place
         Z[:, :n] = P[:, 2 * my:]  # propagated e rows (u, r scratch and r_df rows stay)
-        for k, val in zip(fields, (Z, Hg, cnt)):
-            if whole:
-                st[k] = val
-            else:
-                full = st[k].copy()
-                full[act] = val
-                st[k] = full
+        if whole:
+            st["Haug"], st["cnt"] = Hg, cnt
+        else:
+            for k, val in zip(fields, (Z, Hg, cnt)):
+                st[k][act] = val
 
     def _estimator_matrices(self, d: _Discretisation):
         Mk = self._mk_cache.get(d)
