@@ -7,7 +7,8 @@ in-process kernel and the C plant FMU, measured side by side in one run.
     getReal / getInteger / getBoolean of every output;
 (b) the bare pythonfmu pass-through FMU with the same numbers of inputs and outputs
     (every output Real, read in one getReal) in the same loop: the floor;
-(c) the in-process kernel, ``DetectorKernel.step(u, y, h)``;
+(c) the in-process kernel, ``DetectorKernel.step(u, y, h)``, and the same split into
+    the steps before isolation and those with the fault-degree estimator running;
 (d) the C plant FMU in the same loop: setReal(u), doStep, getReal(y).
 
 Inputs are the paper scenario's commands and noisy measurements, so the filter does
@@ -106,7 +107,7 @@ def main(argv=None) -> int:
 
         filt_inputs = [list(U[k]) + list(Y[k]) for k in range(n)]
         plant_inputs = [list(U[k]) for k in range(n)]
-        times = {"a": [], "b": [], "c": [], "d": []}
+        times = {"a": [], "b": [], "c": [], "d": [], "c0": [], "c1": []}
         for rep in range(args.repeats):
             s = _Slave(fmus.filter, f"filter{rep}")
             times["a"].append(_loop(s, f_in, filt_inputs, h, f_reals, f_ints, f_bools))
@@ -116,10 +117,19 @@ def main(argv=None) -> int:
             times["b"].append(_loop(s, pin, filt_inputs, h, s.outputs("Real"), [], []))
             s.close()
             kernel = detector.kernel(h)
-            start = time.perf_counter()
+            clock = time.perf_counter
+            split = [0.0, 0.0]  # before isolation, estimator running
+            counts = [0, 0]
+            start = clock()
             for k in range(n):
-                kernel.step(U[k], Y[k], h)
-            times["c"].append(time.perf_counter() - start)
+                t0 = clock()
+                o = kernel.step(U[k], Y[k], h)
+                active = int(o.isolated_surface > 0)
+                split[active] += clock() - t0
+                counts[active] += 1
+            times["c"].append(clock() - start)
+            times["c0"].append(split[0] / max(counts[0], 1))
+            times["c1"].append(split[1] / max(counts[1], 1))
             s = _Slave(fmus.plant, f"plant{rep}")
             pu = [s.vr[f"u[{j + 1}]"] for j in range(m)]
             py = [s.vr[f"y[{k + 1}]"] for k in range(p)]
@@ -128,8 +138,9 @@ def main(argv=None) -> int:
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
 
-    us = {k: 1e6 * statistics.median(v) / n for k, v in times.items()}
-    spread = {k: 1e6 * (max(v) - min(v)) / n for k, v in times.items()}
+    per = {k: (1 if k in ("c0", "c1") else n) for k in times}
+    us = {k: 1e6 * statistics.median(v) / per[k] for k, v in times.items()}
+    spread = {k: 1e6 * (max(v) - min(v)) / per[k] for k, v in times.items()}
     labels = {"a": "filter FMU (pythonfmu) in fmpy loop",
               "b": f"pass-through pythonfmu floor ({m + p} in / {n_out} out)",
               "c": "in-process kernel DetectorKernel.step",
@@ -137,6 +148,9 @@ def main(argv=None) -> int:
     print(f"{n} steps x {args.repeats} interleaved repetitions, median (max - min) per step")
     for k in "abcd":
         print(f"  ({k}) {labels[k]:<46s} {us[k]:8.1f} us  ({spread[k]:.1f})")
+        if k == "c":
+            for j, what in (("c0", "before isolation"), ("c1", "estimator running")):
+                print(f"      {'kernel step, ' + what:<46s} {us[j]:8.1f} us  ({spread[j]:.1f})")
     print(f"  filter FMU / pythonfmu floor       {us['a'] / us['b']:6.2f} x   (goal <= 3 x)")
     print(f"  kernel share of the filter FMU step {100 * us['c'] / us['a']:5.1f} %")
     print(f"  FMU overhead over the kernel        {us['a'] - us['c']:6.1f} us per step")
