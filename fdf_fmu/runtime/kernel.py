@@ -12,6 +12,7 @@ zero-order-hold model.  The outputs therefore refer to ``t_k`` (``StepOutput.tim
 
 from __future__ import annotations
 
+import functools
 import io
 import json
 import math
@@ -658,7 +659,7 @@ class DetectorKernel:
         # well posed when the regressors are not collinear: det(H) / Π diag(H) measures it
         with np.errstate(divide="ignore", invalid="ignore"):
             zp = np.where(ref_norm > 0, diff_norm / ref_norm, np.nan)
-            colin = np.linalg.det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
+            colin = _det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
         # dof = N m_y - p > 0 holds from the first sample on when m_y > p
         ok = colin > 1e-10 if d.dof_positive else (dof > 0) & (colin > 1e-10)
         n_ok = np.count_nonzero(ok)
@@ -669,7 +670,7 @@ class DetectorKernel:
         else:
             Hs_ok, ge, rr, nu = Hs[ok], Hg[ok, :v + 1, v + 1:], Hg[ok, v + 1, v + 1], dof[ok]
         if n_ok:
-            W = ge.transpose(0, 2, 1) @ np.linalg.solve(Hs_ok, ge)
+            W = ge.transpose(0, 2, 1) @ _solve(Hs_ok, ge)
             sigma2 = np.maximum(rr - W[:, 0, 0], 0.0) / nu
             theta_last, var_last = W[:, 1, 0], sigma2 * W[:, 1, 1]
         if n_ok == ok.size:
@@ -704,6 +705,33 @@ class DetectorKernel:
 
 
 _OUTPUT_FIELDS = tuple(StepOutput.__dataclass_fields__)
+
+
+def _linalg_gufuncs():
+    """``np.linalg.det`` and ``np.linalg.solve`` without their Python wrappers.
+
+    For the estimator's 2x2 systems the wrappers (argument checks, type resolution, an
+    error-state context) cost several times the LAPACK call; the gufuncs underneath are
+    the same code, so the numbers are the same.  The estimator only calls them on float64
+    stacks of square matrices it has checked to be nonsingular (``colin > 1e-10``), so
+    the wrappers' checks and LinAlgError have nothing to do there.  If numpy's private
+    module is missing or does not give the public functions' results on a probe, the
+    public functions are used."""
+    try:
+        from numpy.linalg import _umath_linalg as ul
+        det = functools.partial(ul.det, signature="d->d")
+        solve = functools.partial(ul.solve, signature="dd->d")
+        a = np.array([[[2.0, 0.5], [0.5, 3.0]], [[1.0, 2.0], [3.0, 1.0]]])
+        b = np.array([[[1.0, 0.0], [2.0, 1.0]], [[0.5, 0.0], [-1.0, 1.0]]])
+        if np.array_equal(det(a), np.linalg.det(a)) and \
+                np.array_equal(solve(a, b), np.linalg.solve(a, b)):
+            return det, solve
+    except Exception:  # noqa: BLE001 - any trouble: the public API
+        pass
+    return np.linalg.det, np.linalg.solve
+
+
+_det, _solve = _linalg_gufuncs()
 
 
 def _step_size(h) -> float:
