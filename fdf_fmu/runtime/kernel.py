@@ -505,9 +505,19 @@ class DetectorKernel:
         if self.batch != 1:
             raise KernelInputError(f"step() is for batch 1; this kernel has batch {self.batch}, "
                                    "use step_batch()")
-        u = self._vector(u, self.model.n_inputs, "u", self.input_names)
-        y = self._vector(y, self.model.n_outputs, "y", self.output_names)
-        return _output([v[0] for v in self._advance(u[None], y[None], _step_size(h))])
+        nu = self.model.n_inputs
+        u = self._vector(u, nu, "u", self.input_names)
+        try:
+            y = self._vector(y, self.model.n_outputs, "y", self.output_names)
+        except KernelInputError:  # u is checked first, as a whole
+            self._finite(u, "u", self.input_names)
+            raise
+        x = np.concatenate((u, y))[None]
+        finite = np.isfinite(x)
+        if np.count_nonzero(finite) != finite.size:
+            self._finite(u, "u", self.input_names)
+            self._finite(y, "y", self.output_names)
+        return _output([v[0] for v in self._advance(x[:, :nu], x[:, nu:], _step_size(h))])
 
     @staticmethod
     def _vector(v, n, name, names):
@@ -519,11 +529,14 @@ class DetectorKernel:
             a = a.reshape(-1)
         if a.size != n:
             raise KernelInputError(f"{name} has {a.size} values, expected {n} ({', '.join(names)})")
-        finite = np.isfinite(a)
-        if np.count_nonzero(finite) != n:
-            i = np.flatnonzero(~finite)[0]
-            raise KernelInputError(f"{name}[{i + 1}] ({names[i]}) is {a[i]}: inputs must be finite")
         return a
+
+    @staticmethod
+    def _finite(a, name, names):
+        bad = np.flatnonzero(~np.isfinite(a))
+        if bad.size:
+            i = bad[0]
+            raise KernelInputError(f"{name}[{i + 1}] ({names[i]}) is {a[i]}: inputs must be finite")
 
     def step_batch(self, U, Y, h) -> StepOutput:
         """One step of ``batch`` flights: ``U`` (batch, m_u), ``Y`` (batch, m_y)."""
@@ -575,7 +588,7 @@ class DetectorKernel:
         # with the sensor-noise share of each removed (noise spreads over all m outputs
         # and would otherwise hold purity below 1 for a small fault in gentle flight);
         # along = max(Sp - noise, 0), purity = along / max(Sr - noise, along, 1e-300)
-        ar = np.maximum(S[:, f.pidx] - f.noise, f.floor)
+        ar = np.maximum(S.take(f.pidx, axis=1) - f.noise, f.floor)
         along = ar[:, :q]
         purity = along / np.maximum(ar[:, q:], along)  # in [0, 1]
         score = np.where(alarm, purity, -1.0)
@@ -640,7 +653,7 @@ class DetectorKernel:
             cnt[fresh] = 0.0
         Z[:, n:n + mu, v] = Ua
         Z[:, n + mu:n + mu + d.R, v + 1] = ra
-        P = self._estimator_matrices(d)[surf] @ Z
+        P = self._estimator_matrices(d).take(surf, axis=0) @ Z
         # Gram products of the whitened block (normal equations) and of the unwhitened
         # one (eq. 20 norms) in one matmul: [Pw, Pu]^T [Pw, Pu] (blocks side by side)
         c = v + 3
