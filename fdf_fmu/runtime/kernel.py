@@ -139,7 +139,6 @@ class _Discretisation:
         Mr = np.zeros((R, K))
         Ma = np.zeros((q, K))
         Mp = np.zeros((q, K))
-        self.r_group = np.zeros((R, nf))
         self.surface_filter = np.zeros(q, dtype=int)
         self.G = np.zeros((q, n, n))
         self.gamma = np.zeros((q, n))
@@ -157,7 +156,6 @@ class _Discretisation:
             Mz[zs] = L @ Mr[rs]
             Mz[zs, zs] += Phi
             Mz[zs, Nz:Nz + mu] += Gam
-            self.r_group[rs, j] = 1.0
             G = Phi - L @ C
             dirs = []
             for name in spec.faults:
