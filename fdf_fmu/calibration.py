@@ -113,14 +113,45 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         if ratio.size:
             k = np.maximum(k, ratio.max(axis=0))
     k = safety * k
+    thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
+                                        input_gain=tuple(k.tolist()),
+                                        fixed_threshold=tuple(T0.tolist()),
+                                        noise_power_direction=tuple((power_p / count).tolist()),
+                                        noise_power_filter=tuple((power_r / count).tolist()),
+                                        degree_std_inflation=1.0)
+    inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
         "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
+        "degree_std_inflation": "RMS z-score of the degree estimate over faulty flights "
+                                "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
     }
-    return detector.with_settings(noise_threshold=tuple(T0.tolist()), input_gain=tuple(k.tolist()),
-                                  fixed_threshold=tuple(T0.tolist()),
-                                  noise_power_direction=tuple((power_p / count).tolist()),
-                                  noise_power_filter=tuple((power_r / count).tolist()),
-                                  calibration=record)
+    return thresholds.with_settings(degree_std_inflation=inflation, calibration=record)
+
+
+def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:
+    """RMS of the degree's z-scores ``(Ẑ - Z) / σ̂`` over faulty calibration flights.
+
+    The least-squares standard error assumes white residual noise; the filter colours it
+    (and model error adds a bias), so ``σ̂`` is too small.  Scaling it by the RMS z-score
+    of flights with known ``Z`` makes ``±2σ`` cover the truth about 95 % of the time under
+    the calibrated conditions (checked on other seeds in the tests)."""
+    flights = [Scenario(manoeuvre=mv, amplitude=1.0, duration=duration, step_size=h,
+                        noise=noise, uncertainty=uncertainty, seed=sd, fault_surface=surf,
+                        fault_degree=Z, fault_onset=4.0, name="cal-degree")
+               for mv in manoeuvres for surf in det.bank.surfaces for Z in (0.15, 0.3)
+               for sd in seeds[:2]]
+    z = []
+    for r in run_batch(flights, det):
+        s = r.summary
+        if s["correctly_isolated"]:
+            for est, std in (("fault_degree_estimate", "fault_degree_std"),
+                             ("fault_degree_estimate_3s", "fault_degree_std_3s")):
+                if s[est] is not None and s[std]:
+                    z.append((s[est] - r.scenario.fault_degree) / s[std])
+    if len(z) < 10:
+        raise ValueError(f"only {len(z)} faulty calibration flights were isolated; cannot "
+                         "calibrate the degree's standard error")
+    return float(np.sqrt(np.mean(np.square(z))))

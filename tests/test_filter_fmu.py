@@ -264,7 +264,9 @@ def test_interface_names_units_descriptions(fmus, detector):
         assert by_name[f"u[{i}]"].find("Real").get("unit") == (unit or "1")
     for p in kernel.parameter_info:
         sv = by_name[p["name"]]
-        assert (sv.get("causality"), sv.get("variability")) == ("parameter", "tunable")
+        # the settings the thresholds were calibrated for are fixed, the others tunable
+        want = "tunable" if p.get("tunable", True) else "fixed"
+        assert (sv.get("causality"), sv.get("variability")) == ("parameter", want), p["name"]
         assert sv.find(p["type"]) is not None
     assert by_name["alarm[1]"].find("Boolean") is not None
     assert by_name["fault_degree_status[1]"].find("Integer") is not None

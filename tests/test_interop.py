@@ -155,7 +155,7 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
     """No lag: libcosim propagates the initial outputs, then steps Jacobi, so the filter
     gets (u_k, y_k) in step k as with run_cosim.  Every signal agrees to 1e-11 relative
     (purity, a ratio, to 1e-9 absolute where the residual is above round-off; the degree's
-    standard error to 1e-9 relative or 1e-7 absolute); alarms,
+    standard error to 1e-9 relative or 1e-6 absolute); alarms,
     detection step, isolated surface and degree status are identical."""
     r, c = libcosim_results[kind], reference[kind]
     for key in ("residual", "residual_measure", "threshold", "fault_degree", "input_measure",
@@ -165,7 +165,7 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
     assert np.array_equal(np.isnan(a), np.isnan(b))
     # a standard deviation in units of Z: noise-free it is itself round-off (~1e-8), so
     # the bound is absolute there
-    assert np.nanmax(np.abs(a - b)) <= max(1e-9 * np.nanmax(b), 1e-7)
+    assert np.nanmax(np.abs(a - b)) <= max(1e-9 * np.nanmax(b), 1e-6)
     # purity is a ratio of residual energies; meaningless where the residual is at
     # round-off level (a noise-free run's unexcited channels): compare where it is not
     big = c.signals["residual_measure"] > 1e-9 * np.max(c.signals["residual_measure"])

@@ -239,3 +239,49 @@ def test_manoeuvre_csv_and_unknown_name(detector, tmp_path):
     bad.write_text("time,rudder\n0,0\n1,0\n")
     with pytest.raises(ManoeuvreError, match="lacks column"):
         run_scenario(Scenario(manoeuvre=str(bad), duration=1.0), detector)
+
+
+def test_zero_persistence_alarms_only_above_threshold(detector):
+    k = detector.kernel(0.01)
+    k.set_parameter("persistence_time", 0.0)
+    for _ in range(50):
+        out = k.step(np.zeros(5), np.zeros(5), 0.01)
+        assert not out.alarm.any() and not out.fault_detected
+
+
+def test_isolation_not_captured_by_the_other_filters_first_alarm(fighter, detector):
+    """Noise-free, exact model, small sinusoidal commands: a coordinate of the aileron
+    filter alarms before the damaged tail's own measure has persisted; the tail must
+    still be the one isolated (found in review: the first alarm used to be latched)."""
+    h, N = 0.01, 1000
+    t = np.arange(N) * h
+    U = 0.05 * np.sin(np.outer(t, [1.0, 1.3, 0.7, 2.0, 0.4]))
+    _, Y = simulate_plant(fighter, U, h, "left_horizontal_tail", 0.2, 3.0)
+    k = detector.kernel(h)
+    outs = [k.step(U[i], Y[i], h) for i in range(N)]
+    iso = [o.isolated_surface for o in outs]
+    assert max(iso) > 0
+    assert set(iso) - {0} == {detector.bank.surfaces.index("left_horizontal_tail") + 1}
+
+
+def test_unusable_step_size_is_a_kernel_error(detector):
+    k = detector.kernel(0.01)
+    with pytest.raises(KernelInputError, match="cannot re-discretise the filter bank for step size"):
+        k.step(np.zeros(5), np.zeros(5), 1e-17)
+
+
+def test_degree_standard_error_covers_the_truth(detector):
+    """±2σ of the (calibrated) standard error covers Z in about 95 % of flights on seeds
+    the calibration did not see, with the documented noise and model uncertainty."""
+    scs = [paper_scenario(seed=2000 + i, uncertainty=DOC_UNCERTAINTY) for i in range(24)]
+    scs += [Scenario(manoeuvre="hard", fault_surface=s, fault_degree=Z,
+                     uncertainty=DOC_UNCERTAINTY, seed=3000 + 7 * i + j)
+            for i, s in enumerate(detector.bank.surfaces) for j, Z in enumerate((0.1, 0.3))]
+    z = []
+    for r in run_batch(scs, detector):
+        s = r.summary
+        assert s["correctly_isolated"], r.scenario
+        z.append((s["fault_degree_estimate"] - r.scenario.fault_degree) / s["fault_degree_std"])
+    z = np.abs(np.array(z))
+    assert np.mean(z <= 2.0) >= 0.85, z
+    assert np.mean(z <= 0.5) < 0.9  # and the error bar is not absurdly wide either

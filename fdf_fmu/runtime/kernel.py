@@ -20,9 +20,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..analysis import analyse_faults
 from ..bank import FilterBank, bank_from_dict, design_bank
 from ..model import LinearModel, model_from_dict
-from .settings import TUNABLE, DetectorSettings, KernelInputError
+from .settings import CALIBRATED, TUNABLE, DetectorSettings, KernelInputError
 
 __all__ = ["DetectorKernel", "StepOutput", "build_spec", "SPEC_FORMAT",
            "DEGREE_NONE", "DEGREE_ESTIMATING", "DEGREE_VALID", "DEGREE_OUT_OF_RANGE"]
@@ -158,17 +159,16 @@ class _Discretisation:
             Mz[zs, Nz:Nz + mu] += Gam
             G = Phi - L @ C
             dirs = []
-            for name in spec.faults:
-                g = Gam[:, model.input_index(name)]
-                T = [g]
-                while np.linalg.norm(C @ T[-1]) <= 1e-9 * np.linalg.norm(C, 2) * np.linalg.norm(T[-1]) \
-                        and len(T) < n:
-                    T.append(Phi @ T[-1])
-                d = C @ T[-1]
+            cols = [model.input_index(name) for name in spec.faults]
+            # detection spaces and output directions of the sampled fault directions: the
+            # design's own analysis (one place for the detection-order rule)
+            an = analyse_faults(Phi, C, Gam[:, cols], require_solvable=False)
+            for i, col in enumerate(cols):
+                d = an.output_directions[:, i]
                 dirs.append(d / np.linalg.norm(d))
-                spaces.append(np.column_stack(T))
-                orders.append(len(T))
-                self.G[k], self.gamma[k] = G, g
+                spaces.append(an.detection_spaces[i])
+                orders.append(an.detection_orders[i])
+                self.G[k], self.gamma[k] = G, Gam[:, col]
                 self.surface_filter[k] = j
                 k += 1
             Dn = np.column_stack(dirs)
@@ -268,9 +268,12 @@ class _Fused:
         self.count_step = np.array([float(my), h])
         self.fixed = (np.broadcast_to(s.threshold_scale * kernel._fixed, (kernel.batch, q))
                       if s.threshold_mode != 0 else None)
+        # isolation looks at every surface whose measure is above what noise alone gives
+        self.noise_floor = s.threshold_scale * kernel._T0
+        self.std_factor = s.degree_std_inflation
 
 
-_STATE_FIELDS = ("t", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "detected", "detection_time",
+_STATE_FIELDS = ("t", "t_comp", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "detected", "detection_time",
                  "cand", "cand_time", "isolated", "isolation_time", "e_ref", "Q", "H", "g",
                  "rr", "N", "r_df", "est_time")
 
@@ -355,8 +358,13 @@ class DetectorKernel:
     def parameter_info(self) -> list[dict]:
         out = []
         for name, (desc, unit, typ, lo, hi, _) in TUNABLE.items():
+            fixed = name in CALIBRATED
+            if fixed:
+                desc = desc + " (the thresholds were calibrated for its value: change it only " \
+                    "before initialisation and recalibrate)"
             out.append({"name": name, "value": getattr(self.settings, name),
-                        "description": desc, "unit": unit, "type": typ, "min": lo, "max": hi})
+                        "description": desc, "unit": unit, "type": typ, "min": lo, "max": hi,
+                        "tunable": not fixed})
         return out
 
     def set_parameter(self, name: str, value) -> None:
@@ -387,7 +395,7 @@ class DetectorKernel:
         haug = np.zeros((B, v + 2, v + 3))
         haug[:, v, v + 2] = 1.0
         self._s = {
-            "t": np.zeros(B), "z": np.zeros((B, nf * n)), "S": np.zeros((B, 2 * q + nf + 1)),
+            "t": np.zeros(B), "t_comp": np.zeros(B), "z": np.zeros((B, nf * n)), "S": np.zeros((B, 2 * q + nf + 1)),
             "alarm_time": np.zeros((B, q)), "detected": np.zeros(B, bool),
             "detection_time": nan.copy(), "cand": np.zeros(B, int), "cand_time": np.zeros(B),
             "isolated": np.zeros(B, int), "isolation_time": nan.copy(),
@@ -409,7 +417,7 @@ class DetectorKernel:
         n = self.model.n_states
         S, Z, Hg = st["S"], st["Z"], st["Haug"]
         df = n + self.model.n_inputs + len(self.residual_names)
-        out = {k: st[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
+        out = {k: st[k] for k in ("t", "t_comp", "z", "alarm_time", "detected", "detection_time", "cand",
                                   "cand_time", "isolated", "isolation_time")}
         my = self.model.n_outputs
         out.update(N=(st["cnt"][:, 0] / my).astype(int), est_time=st["cnt"][:, 1])
@@ -433,7 +441,7 @@ class DetectorKernel:
         Hg[:, v + 1, :v + 1] = f["g"]  # (never read)
         Hg[:, v + 1, v + 1] = f["rr"]
         Hg[:, v, v + 2] = 1.0
-        st = {k: f[k] for k in ("t", "z", "alarm_time", "detected", "detection_time", "cand",
+        st = {k: f[k] for k in ("t", "t_comp", "z", "alarm_time", "detected", "detection_time", "cand",
                                 "cand_time", "isolated", "isolation_time")}
         cnt = np.stack([f["N"] * float(self.model.n_outputs), f["est_time"]], axis=1)
         st.update(S=S, Z=Z, Haug=Hg, cnt=cnt)
@@ -482,9 +490,13 @@ class DetectorKernel:
                 if abs(h - known) <= 1e-9 * known:
                     self._cache[h] = dk
                     return dk
-            designs = design_bank(self.model, self.bank, h=h)
-            d = _Discretisation(self.model, self.bank, h, [x.A for x in designs],
-                                [x.L for x in designs])
+            try:
+                designs = design_bank(self.model, self.bank, h=h)
+                d = _Discretisation(self.model, self.bank, h, [x.A for x in designs],
+                                    [x.L for x in designs])
+            except (ValueError, np.linalg.LinAlgError) as exc:  # DesignError is a ValueError
+                raise KernelInputError(f"cannot re-discretise the filter bank for step size "
+                                       f"h = {h!r}: {exc}") from None
             if d.vmax != self._cache[self.step_size].vmax:
                 raise KernelInputError(f"step size {h!r} changes the sampled-data detection orders; "
                                        "it cannot continue this run")
@@ -577,8 +589,9 @@ class DetectorKernel:
                 thr *= s.threshold_scale
         else:
             thr = f.fixed
-        alarm_time = np.where(measure > thr, st["alarm_time"] + h, 0.0)
-        alarm = alarm_time >= f.alarm_after
+        above = measure > thr
+        alarm_time = np.where(above, st["alarm_time"] + h, 0.0)
+        alarm = above & (alarm_time >= f.alarm_after)  # `above`: persistence_time may be 0
         t = st["t"]
         detected = st["detected"] | np.logical_or.reduce(alarm, axis=1)
         detection_time = np.where(detected ^ st["detected"], t, st["detection_time"])
@@ -589,7 +602,12 @@ class DetectorKernel:
         ar = np.maximum(S.take(f.pidx, axis=1) - f.noise, f.floor)
         along = ar[:, :q]
         purity = along / np.maximum(ar[:, q:], along)  # in [0, 1]
-        score = np.where(alarm, purity, -1.0)
+        # Once a fault is detected, the candidate is the surface whose direction best
+        # explains its filter's residual, among all surfaces above their noise floor, not
+        # only the alarming ones: a fault outside a filter's subset can make a coordinate
+        # of that filter alarm first, while the true surface, already clearly above noise
+        # and with purity 1 in its own filter, has not yet persisted above its threshold.
+        score = np.where(detected[:, None] & (measure > f.noise_floor), purity, -1.0)
         best = score.argmax(axis=1)
         pos = score[self._rows, best] >= s.min_purity  # cand > 0
         cand = np.where(pos, best + 1, 0)
@@ -601,7 +619,11 @@ class DetectorKernel:
         degree, degree_std, paper = est = self._est_template.copy()
         status = self._status_template.copy()
         new = dict(st)
-        new.update(t=t + h, z=out[:, :nz], S=S, alarm_time=alarm_time, detected=detected,
+        # the clock is a compensated (Kahan) sum of the steps, so t_k = k h stays exact to
+        # round-off instead of drifting by an ulp per step (5.31 not 5.309999999999931)
+        dt = h - st["t_comp"]
+        t_next = t + dt
+        new.update(t=t_next, t_comp=(t_next - t) - dt, z=out[:, :nz], S=S, alarm_time=alarm_time, detected=detected,
                    detection_time=detection_time, cand=cand, cand_time=cand_time,
                    isolated=isolated, isolation_time=isolation_time)
         n_active = np.count_nonzero(isolated)
@@ -684,6 +706,8 @@ class DetectorKernel:
             W = ge.transpose(0, 2, 1) @ _solve(Hs_ok, ge)
             sigma2 = np.maximum(rr - W[:, 0, 0], 0.0) / nu
             theta_last, var_last = W[:, 1, 0], sigma2 * W[:, 1, 1]
+        if n_ok:  # the residual noise is coloured by the filter: calibrated inflation
+            var_last = var_last * (f.std_factor * f.std_factor)
         if n_ok == ok.size:
             zhat, zstd = theta_last, np.sqrt(var_last)
         else:

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
 
-__all__ = ["DetectorSettings", "KernelInputError", "TUNABLE"]
+__all__ = ["DetectorSettings", "KernelInputError", "TUNABLE", "CALIBRATED"]
 
 
 class KernelInputError(ValueError):
@@ -33,6 +33,10 @@ TUNABLE = {
                    "surface's direction must explain", "", "Real", 0.0, 1.0, False),
     "degree_std_gate": ("the fault-degree estimate is reported valid once its standard "
                         "error is below this", "", "Real", 0.0, None, True),
+    "degree_std_inflation": ("factor on the least-squares standard error of the degree (the "
+                             "residual noise is coloured by the filter, so the white-noise "
+                             "formula is too small; calibrated for coverage)", "", "Real", 0.0,
+                             None, True),
     "degree_min_time": ("least estimation time after isolation before the estimate may be "
                         "valid", "s", "Real", 0.0, None, False),
 }
@@ -40,6 +44,11 @@ TUNABLE = {
 
 _VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
             "noise_power_direction", "noise_power_filter")
+
+
+#: Settings the calibrated thresholds depend on: changing them voids the calibration, so
+#: the FMU declares them fixed (settable before initialisation only).
+CALIBRATED = ("window_time", "input_time_constant", "state_weight")
 
 
 @dataclass(frozen=True)
@@ -82,8 +91,9 @@ class DetectorSettings:
     persistence_time: float = 0.05
     isolation_confirm_time: float = 0.1
     min_purity: float = 0.9
-    degree_std_gate: float = 0.01
+    degree_std_gate: float = 0.02
     degree_min_time: float = 0.5
+    degree_std_inflation: float = 1.0
     calibration: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:
