@@ -285,3 +285,16 @@ def test_degree_standard_error_covers_the_truth(detector):
     z = np.abs(np.array(z))
     assert np.mean(z <= 2.0) >= 0.85, z
     assert np.mean(z <= 0.5) < 0.9  # and the error bar is not absurdly wide either
+
+
+@pytest.mark.parametrize("surface, seed", [("left_horizontal_tail", 910002),
+                                           ("right_horizontal_tail", 910007)])
+def test_ambiguous_early_residual_waits_instead_of_guessing(detector, surface, seed):
+    """Cases found by the worst-case search: right after onset, with 0.5 % model error,
+    the aileron filter's best fit (purity 0.94) beat the damaged tail's own (0.93).
+    With the purity margin the filter waits and isolates the tail."""
+    sc = Scenario(manoeuvre="hard", fault_surface=surface, fault_degree=0.1,
+                  uncertainty=DOC_UNCERTAINTY, seed=seed, fault_onset=5.0)
+    assert run_scenario(sc, detector).summary["isolated_surface"] == surface
+    loose = detector.with_settings(purity_margin=0.0)
+    assert run_scenario(sc, loose).summary["isolated_surface"] != surface  # the case is real

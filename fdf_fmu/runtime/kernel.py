@@ -270,6 +270,10 @@ class _Fused:
                       if s.threshold_mode != 0 else None)
         # isolation looks at every surface whose measure is above what noise alone gives
         self.noise_floor = s.threshold_scale * kernel._T0
+        nf = len(kernel.bank.filters)
+        self.filter_groups = ([np.flatnonzero(d.surface_filter == j) for j in range(nf)]
+                              if nf > 1 else None)
+        self.other_filters = ~np.eye(nf, dtype=bool)  # row j: the filters other than j
         self.std_factor = s.degree_std_inflation
 
 
@@ -607,9 +611,21 @@ class DetectorKernel:
         # only the alarming ones: a fault outside a filter's subset can make a coordinate
         # of that filter alarm first, while the true surface, already clearly above noise
         # and with purity 1 in its own filter, has not yet persisted above its threshold.
-        score = np.where(detected[:, None] & (measure > f.noise_floor), purity, -1.0)
+        # Purity saturates at 1 once the noise share is removed, so several surfaces can tie
+        # there; the tie goes to the strongest evidence (measure over its noise floor),
+        # added at a weight (1e-9) far below any meaningful purity difference.
+        strength = measure / f.noise_floor
+        score = np.where(detected[:, None] & (strength > 1.0),
+                         purity + 1e-9 * np.minimum(strength, 1e3), -1.0)
         best = score.argmax(axis=1)
-        pos = score[self._rows, best] >= s.min_purity  # cand > 0
+        pos = purity[self._rows, best] >= s.min_purity
+        pos &= score[self._rows, best] >= 0.0  # cand > 0
+        if f.filter_groups is not None:
+            # ambiguity: another filter's best surface explains its residual nearly as well
+            # (on this airframe a tail's column lies 99.6 % inside the aileron span): wait
+            fbest = np.stack([score[:, g].max(axis=1) for g in f.filter_groups], axis=1)
+            rival = np.where(f.other_filters[d.surface_filter[best]], fbest, -1.0).max(axis=1)
+            pos &= purity[self._rows, best] - rival >= s.purity_margin
         cand = np.where(pos, best + 1, 0)
         cand_time = np.where(pos, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
         new_iso = (cand_time >= f.isolate_after) & (st["isolated"] == 0)

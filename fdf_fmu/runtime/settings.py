@@ -31,6 +31,9 @@ TUNABLE = {
                        "isolated", "s", "Real", 0.0, None, False),
     "min_purity": ("fraction of the filter's windowed residual energy that the isolated "
                    "surface's direction must explain", "", "Real", 0.0, 1.0, False),
+    "purity_margin": ("the isolated surface's purity must exceed the best purity in every "
+                      "other filter by this much (else the residual is ambiguous: wait)", "",
+                      "Real", 0.0, 1.0, False),
     "degree_std_gate": ("the fault-degree estimate is reported valid once its standard "
                         "error is below this", "", "Real", 0.0, None, True),
     "degree_std_inflation": ("factor on the least-squares standard error of the degree (the "
@@ -91,6 +94,7 @@ class DetectorSettings:
     persistence_time: float = 0.05
     isolation_confirm_time: float = 0.1
     min_purity: float = 0.9
+    purity_margin: float = 0.06
     degree_std_gate: float = 0.02
     degree_min_time: float = 0.5
     degree_std_inflation: float = 1.0
