@@ -199,10 +199,34 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_build(args) -> int:
+    """Both FMUs for step h, plus the SSP of the connected system flying the paper's
+    scenario.  A bank monitoring other surfaces than the detector file gets its
+    thresholds calibrated first."""
+    from .calibration import calibrate
     from .cosim import build_fmus
+    from .detector import Detector
+    from .simulation import paper_scenario
+    from .ssp import write_ssp
     det = _detector_from_args(args)
+    if args.bank:
+        from .bank import load_bank
+        bank = load_bank(args.bank)
+        if bank.surfaces == det.bank.surfaces:
+            det = Detector(det.model, bank, det.settings)
+        else:
+            print(f"bank {args.bank} monitors other surfaces than the detector: calibrating "
+                  "its thresholds (fault-free flights, a few seconds)")
+            q = len(bank.surfaces)
+            det = calibrate(Detector(det.model, bank, replace(
+                det.settings, noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
+                fixed_threshold=(1.0,) * q, noise_power_direction=(),
+                noise_power_filter=())), h=args.step)
     fmus = build_fmus(det, args.step, args.out)
-    print(f"wrote {fmus.plant}\nwrote {fmus.filter}")
+    print(f"wrote {fmus.filter}\nwrote {fmus.plant}")
+    sc = paper_scenario(step_size=args.step)
+    if sc.fault_surface in det.model.input_names:
+        ssp = write_ssp(fmus, det, sc, Path(args.out) / f"{det.model.name}_paper.ssp")
+        print(f"wrote {ssp}")
     return 0
 
 
@@ -283,6 +307,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("build", help="build the plant and filter FMUs (and the paper SSP)")
     p.add_argument("--model", default=None)
+    p.add_argument("--bank", help="filter-bank file (default: the detector's bank)")
     p.add_argument("--detector", default=None)
     p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
     p.add_argument("--step", type=float, default=0.01)

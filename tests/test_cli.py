@@ -76,3 +76,16 @@ def test_new_model_calibrated_and_flown_end_to_end(tmp_path, capsys):
 def test_missing_detector_names_the_fix(capsys):
     assert main(["simulate", "--model", "fighter_h0.5km_ma0.6", "--detector", "nope.json"]) == 2
     assert "fdf-fmu calibrate --model MODEL" in capsys.readouterr().err
+
+
+def test_build_writes_both_fmus_and_the_ssp(tmp_path, capsys):
+    import subprocess
+    import sys
+    from pathlib import Path
+    script = Path(__file__).resolve().parent.parent / "build_fmu.py"
+    run = subprocess.run([sys.executable, str(script), "--out", str(tmp_path)],
+                         capture_output=True, text=True, timeout=300)
+    assert run.returncode == 0, run.stderr
+    names = {p.name for p in tmp_path.iterdir()}
+    assert {"FaultDetectionFilter.fmu", "FighterPlant.fmu",
+            "fighter_h0.5km_ma0.6_paper.ssp"} <= names
