@@ -271,7 +271,8 @@ class _Fused:
         # isolation looks at every surface whose measure is above what noise alone gives
         self.noise_floor = s.threshold_scale * kernel._T0
         nf = len(kernel.bank.filters)
-        self.filter_groups = ([np.flatnonzero(d.surface_filter == j) for j in range(nf)]
+        # surfaces are in bank order, filter by filter: each filter's block starts here
+        self.filter_groups = (np.flatnonzero(np.diff(d.surface_filter, prepend=-1))
                               if nf > 1 else None)
         self.other_filters = ~np.eye(nf, dtype=bool)  # row j: the filters other than j
         self.std_factor = s.degree_std_inflation
@@ -623,7 +624,7 @@ class DetectorKernel:
         if f.filter_groups is not None:
             # ambiguity: another filter's best surface explains its residual nearly as well
             # (on this airframe a tail's column lies 99.6 % inside the aileron span): wait
-            fbest = np.stack([score[:, g].max(axis=1) for g in f.filter_groups], axis=1)
+            fbest = np.maximum.reduceat(score, f.filter_groups, axis=1)  # best per filter
             rival = np.where(f.other_filters[d.surface_filter[best]], fbest, -1.0).max(axis=1)
             pos &= purity[self._rows, best] - rival >= s.purity_margin
         cand = np.where(pos, best + 1, 0)
