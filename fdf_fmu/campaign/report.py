@@ -16,6 +16,15 @@ from .config import NO_FAULT, Campaign
 __all__ = ["headline", "write_report"]
 
 
+
+def _save(fig, figs: dict, figdir, key: str, name: str) -> None:
+    """Lay out, write ``figures/<name>`` and record it under ``key``."""
+    import matplotlib.pyplot as plt
+    fig.tight_layout()
+    figs[key] = f"figures/{name}"
+    fig.savefig(figdir / name, dpi=110)
+    plt.close(fig)
+
 def _fmt(v, digits=3):
     if isinstance(v, (bool, np.bool_)):
         return "yes" if v else "no"
@@ -106,10 +115,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("detection probability (excited runs)")
     axes[0].legend()
-    fig.tight_layout()
-    figs["detection"] = "figures/detection_vs_degree.png"
-    fig.savefig(figdir / "detection_vs_degree.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "detection", "detection_vs_degree.png")
 
     # 2. residual-to-threshold ratio of fault-free stretches
     fig, ax = plt.subplots(figsize=(7, 3.8))
@@ -122,10 +128,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_xlabel("max residual / threshold without fault (per run)")
     ax.set_ylabel("runs")
     ax.legend()
-    fig.tight_layout()
-    figs["ratio"] = "figures/fault_free_ratio.png"
-    fig.savefig(figdir / "fault_free_ratio.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "ratio", "fault_free_ratio.png")
 
     # 3. false-alarm rate vs uncertainty and noise
     fa = M.false_alarm_table(cal)
@@ -139,10 +142,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_ylabel("false-alarm rate (fault-free runs)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    figs["false_alarms"] = "figures/false_alarm_rate.png"
-    fig.savefig(figdir / "false_alarm_rate.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "false_alarms", "false_alarm_rate.png")
 
     # 4. delays
     e = calr[(calr["fault_surface"] != NO_FAULT) & calr["detected"] & calr["excitation_time"].notna()]
@@ -158,10 +158,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
         ax.set_title(title)
     axes[0].set_ylabel("runs")
     axes[0].legend()
-    fig.tight_layout()
-    figs["delays"] = "figures/delays.png"
-    fig.savefig(figdir / "delays.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "delays", "delays.png")
 
     # 5. degree errors: corrected vs eq. 20 (adaptive, end and 3 s)
     err = M.degree_errors(calr[calr["threshold_mode"] == modes[0]])
@@ -178,10 +175,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.axhline(0, color="k", lw=0.8)
     ax.set_ylabel("estimate − Z (symlog)")
     ax.set_title(f"degree error, correctly isolated runs ({modes[0]} threshold); whiskers 5–95 %")
-    fig.tight_layout()
-    figs["degree"] = "figures/degree_error.png"
-    fig.savefig(figdir / "degree_error.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "degree", "degree_error.png")
 
     # 6. confusion matrix (first mode, Z >= 0.2, excited)
     d = calr[(calr["threshold_mode"] == modes[0]) & ((calr["fault_surface"] == NO_FAULT) |
@@ -200,10 +194,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_xlabel("isolated")
     ax.set_ylabel("true")
     ax.set_title(f"isolation, Z ≥ 0.2 excited + fault-free ({modes[0]})")
-    fig.tight_layout()
-    figs["confusion"] = "figures/confusion.png"
-    fig.savefig(figdir / "confusion.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "confusion", "confusion.png")
 
     # 7. isolation vs fault signal
     t = M.isolation_vs_signal(calr[calr["threshold_mode"] == modes[0]])
@@ -217,10 +208,7 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_ylabel("rate")
     ax.legend()
     ax.grid(alpha=0.3)
-    fig.tight_layout()
-    figs["signal"] = "figures/isolation_vs_signal.png"
-    fig.savefig(figdir / "isolation_vs_signal.png", dpi=110)
-    plt.close(fig)
+    _save(fig, figs, figdir, "signal", "isolation_vs_signal.png")
     return figs
 
 
