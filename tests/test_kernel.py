@@ -67,13 +67,18 @@ def test_theorem_1_residual_linear_in_degree_and_input(detector, what):
 
 
 def test_paper_scenario(detector):
-    """Left horizontal tail loses 20 % at 5 s: detected within 1 s, isolated, Z ± 0.02 by 3 s."""
-    s = run_scenario(paper_scenario(), detector).summary
+    """Left horizontal tail loses 20 % at 5 s: detected within 1 s, isolated, Z ± 0.02 by
+    3 s after detection (and from then on)."""
+    res = run_scenario(paper_scenario(), detector)
+    s = res.summary
     assert not s["false_alarm"]
     assert s["detected"] and s["detection_delay"] <= 1.0
     assert s["isolated_surface"] == "left_horizontal_tail"
-    assert s["fault_degree_status_3s"] == 2
-    assert abs(s["fault_degree_estimate_3s"] - 0.2) <= 0.02
+    i = detector.bank.surfaces.index("left_horizontal_tail")
+    after = res.t >= s["detection_time"] + 3.0 - 1e-9
+    z = res.signals["fault_degree"][after, i]
+    assert np.all(np.abs(z - 0.2) <= 0.02), np.abs(z - 0.2).max()
+    assert np.all(res.signals["fault_degree_status"][after, i] == 2)
     assert s["fault_degree_paper_eq20_3s"] is not None  # the baseline is reported beside it
 
 

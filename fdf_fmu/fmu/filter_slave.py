@@ -151,12 +151,15 @@ def filter_interface(kernel) -> list[InterfaceVariable]:
                 f"{prefix}[{k}]", vtype, "output", "discrete", "exact",
                 description.format(surface=s), unit, start))
 
+    # the measure is a coordinate along a unit direction in output space, whose outputs
+    # may carry different units (rad, rad/s): no single unit applies, so "1"
     per_surface("residual_measure", "Real",
-                "Residual measure of the filter monitoring '{surface}' at residual_time",
-                _unit(getattr(kernel, "residual_measure_unit", "")), 0.0)
+                "Residual measure (moving RMS of the residual coordinate along the unit "
+                "output direction of '{surface}', in the outputs' mixed units) at residual_time",
+                "1", 0.0)
     per_surface("threshold", "Real",
-                "Adaptive (input-dependent) threshold for '{surface}' at residual_time",
-                _unit(getattr(kernel, "residual_measure_unit", "")), 0.0)
+                "Adaptive (input-dependent) threshold for '{surface}' at residual_time, same "
+                "units as residual_measure", "1", 0.0)
     per_surface("alarm", "Boolean",
                 "True when residual_measure exceeds threshold for '{surface}'", None, False)
     per_surface("fault_degree", "Real",

@@ -338,11 +338,6 @@ class DetectorKernel:
         """Design the sampled-data bank for step ``h`` and build the kernel."""
         return cls(json.loads(json.dumps(build_spec(model, bank, settings, h))), batch)
 
-    def to_spec(self) -> dict:
-        spec = dict(self.spec)
-        spec["settings"] = self.settings.to_dict()
-        return spec
-
     def _set_arrays(self):
         s = self.settings
         self._T0 = np.array(s.noise_threshold, float)
