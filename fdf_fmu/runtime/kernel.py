@@ -410,6 +410,12 @@ class DetectorKernel:
         self._est_template = np.full((3, B, q), np.nan)
         self._status_template = np.zeros((B, q), dtype=int)
         self._rows = np.arange(B)
+        # read-only constants for steps without an isolation search (never written to)
+        self._zero_int = np.zeros(B, dtype=int)
+        self._zero_float = np.zeros(B)
+        self._no_flight = np.zeros(B, dtype=bool)
+        for a in (self._zero_int, self._zero_float, self._no_flight):
+            a.setflags(write=False)
 
     def _unpacked(self) -> dict:
         st, q = self._s, len(self.surface_names)
@@ -610,23 +616,30 @@ class DetectorKernel:
         # Purity saturates at 1 once the noise share is removed, so several surfaces can tie
         # there; the tie goes to the strongest evidence (measure over its noise floor),
         # added at a weight (1e-9) far below any meaningful purity difference.
-        strength = measure / f.noise_floor
-        score = np.where(detected[:, None] & (strength > 1.0),
-                         purity + 1e-9 * np.minimum(strength, 1e3), -1.0)
-        best = score.argmax(axis=1)
-        pos = purity[self._rows, best] >= s.min_purity
-        pos &= score[self._rows, best] >= 0.0  # cand > 0
-        if f.filter_groups is not None:
-            # ambiguity: another filter's best surface explains its residual nearly as well
-            # (on this airframe a tail's column lies 99.6 % inside the aileron span): wait
-            fbest = np.maximum.reduceat(score, f.filter_groups, axis=1)  # best per filter
-            rival = np.where(f.other_filters[d.surface_filter[best]], fbest, -1.0).max(axis=1)
-            pos &= purity[self._rows, best] - rival >= s.purity_margin
-        cand = np.where(pos, best + 1, 0)
-        cand_time = np.where(pos, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
-        new_iso = (cand_time >= f.isolate_after) & (st["isolated"] == 0)
-        isolated = np.where(new_iso, cand, st["isolated"])
-        isolation_time = np.where(new_iso, t, st["isolation_time"])
+        searching = detected & (st["isolated"] == 0)
+        if np.count_nonzero(searching):
+            strength = measure / f.noise_floor
+            score = np.where(searching[:, None] & (strength > 1.0),
+                             purity + 1e-9 * np.minimum(strength, 1e3), -1.0)
+            best = score.argmax(axis=1)
+            best_purity = purity[self._rows, best]
+            pos = (best_purity >= s.min_purity) & (score[self._rows, best] >= 0.0)
+            if f.filter_groups is not None:
+                # ambiguity: another filter's best surface explains its residual nearly as
+                # well (on this airframe a tail's column lies 99.6 % inside the aileron
+                # span): wait
+                fbest = np.maximum.reduceat(score, f.filter_groups, axis=1)  # per filter
+                rival = np.where(f.other_filters[d.surface_filter[best]], fbest, -1.0).max(axis=1)
+                pos &= best_purity - rival >= s.purity_margin
+            cand = np.where(pos, best + 1, 0)
+            cand_time = np.where(pos, np.where(cand == st["cand"], st["cand_time"] + h, h), 0.0)
+            new_iso = (cand_time >= f.isolate_after) & searching
+            isolated = np.where(new_iso, cand, st["isolated"])
+            isolation_time = np.where(new_iso, t, st["isolation_time"])
+        else:  # nothing detected yet, or already isolated (latched): no search
+            cand, cand_time = self._zero_int, self._zero_float
+            new_iso = self._no_flight
+            isolated, isolation_time = st["isolated"], st["isolation_time"]
 
         degree, degree_std, paper = est = self._est_template.copy()
         status = self._status_template.copy()
