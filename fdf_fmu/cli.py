@@ -104,13 +104,18 @@ def _report_flight(res, args, stem, *, extra_figures=None):
         print(json.dumps(res.summary, indent=2))
     else:
         s = res.summary
+        g = lambda v, fmt=".3f": "–" if v is None else format(v, fmt)  # noqa: E731
         print(f"scenario {res.scenario.name}: fault {s['fault_surface'] or 'none'} "
               f"Z = {s['fault_degree']:g}")
-        print(f"  detected: {s['detected']}  delay from onset: {s['detection_delay']}  "
+        print(f"  detected: {s['detected']}  delay from onset: {g(s['detection_delay'])} s  "
               f"false alarm: {s['false_alarm']}")
-        print(f"  isolated: {s['isolated_surface']} at {s['isolation_time']}")
-        print(f"  degree (corrected): {s['fault_degree_estimate']} ± {s['fault_degree_std']} "
-              f"(status {s['fault_degree_status']}); paper eq. 20: {s['fault_degree_paper_eq20']}")
+        print(f"  isolated: {s['isolated_surface'] or 'none'} at {g(s['isolation_time'])} s")
+        print(f"  degree at the end (corrected): {g(s['fault_degree_estimate'], '.4f')} ± "
+              f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
+              f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
+        print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "
+              f"{g(s['fault_degree_std_3s'], '.4f')}; paper eq. 20: "
+              f"{g(s['fault_degree_paper_eq20_3s'], '.4f')}")
         for p in written:
             print(f"  wrote {p}")
     return 0
