@@ -162,12 +162,11 @@ def _cmd_paper(args) -> int:
     res = run_cosim(sc, det, fmus=fmus)
     ref = run_scenario(sc, det)
     import numpy as np
+    from .cosim import signal_differences
     worst = 0.0
-    for k, v in res.signals.items():
-        a, b = np.asarray(v, float), np.asarray(ref.signals[k], float)
-        same_nan = np.isnan(a) & np.isnan(b)
-        scale = max(np.nanmax(np.abs(b)), 1e-300)
-        worst = max(worst, float(np.nanmax(np.where(same_nan, 0.0, np.abs(a - b))) / scale))
+    for k, d in signal_differences(res, ref).items():  # relative to each signal's scale
+        scale = max(float(np.max(np.abs(np.nan_to_num(np.asarray(ref.signals[k], float))))), 1e-300)
+        worst = max(worst, d / scale)
     res.summary["max_relative_difference_fmu_vs_kernel"] = worst
     if not args.json:
         print(f"FMU co-simulation vs in-process kernel: largest relative difference {worst:.2e}")

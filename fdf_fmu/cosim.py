@@ -30,12 +30,26 @@ from .runtime import build_spec
 from .simulation import (FlightSummary, Scenario, SimulationResult,
                          scenario_setup)
 
-__all__ = ["FMUPaths", "build_fmus", "run_cosim", "CosimError", "FMU_SIGNALS"]
+__all__ = ["FMUPaths", "build_fmus", "run_cosim", "CosimError", "FMU_SIGNALS",
+           "signal_differences"]
 
 #: Signals the filter FMU exposes (the others of the kernel stay inside it).
 FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "input_measure",
                "fault_detected", "isolated_surface", "fault_degree", "fault_degree_std",
                "fault_degree_status", "fault_degree_paper")
+
+
+def signal_differences(a: SimulationResult, b: SimulationResult) -> dict:
+    """Largest absolute difference per :data:`FMU_SIGNALS` between two results of the
+    same flight (NaN on both sides counts as equal, on one side only as ``inf``)."""
+    out = {}
+    for name in FMU_SIGNALS:
+        x = np.asarray(a.signals[name], float)
+        y = np.asarray(b.signals[name], float)
+        d = np.where(np.isnan(x) & np.isnan(y), 0.0, np.abs(x - y))
+        d = np.where(np.isnan(d), np.inf, d)
+        out[name] = float(d.max()) if d.size else 0.0
+    return out
 
 
 class CosimError(RuntimeError):
@@ -66,8 +80,10 @@ _BUILT: dict = {}
 
 def _cached_fmus(detector: Detector, h: float) -> FMUPaths:
     """FMUs built once per (detector, h) in a temporary folder of this process."""
-    spec = build_spec(detector.model, detector.bank, detector.settings, h)
-    key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()
+    # the spec is a function of these, so they key the cache without designing twice
+    inputs = {"model": detector.model.to_dict(), "bank": detector.bank.to_dict(),
+              "settings": detector.settings.to_dict(), "h": float(h)}
+    key = hashlib.sha256(json.dumps(inputs, sort_keys=True).encode()).hexdigest()
     if key not in _BUILT or not _BUILT[key].filter.is_file():
         d = Path(tempfile.mkdtemp(prefix="fdf_fmu_cosim_"))
         _BUILT[key] = build_fmus(detector, h, d)

@@ -373,7 +373,7 @@ def fmu_agreement(campaign: Campaign, k: int, *, fmu_dir=None, log=print) -> dic
     if k <= 0:
         return {"available": False, "reason": "no FMU sample requested (--fmu-sample 0)"}
     try:
-        from ..cosim import FMU_SIGNALS, run_cosim
+        from ..cosim import run_cosim, signal_differences
     except ImportError as exc:
         return {"available": False, "reason": f"fdf_fmu.cosim not importable: {exc}"}
     sample = fmu_sample(campaign, k)
@@ -397,13 +397,8 @@ def fmu_agreement(campaign: Campaign, k: int, *, fmu_dir=None, log=print) -> dic
             t_batch += t1 - t0
             t_fmu += t2 - t1
             n += 1
-            for name in FMU_SIGNALS:
-                a = np.asarray(b.signals[name], float)
-                c = np.asarray(f.signals[name], float)
-                both_nan = np.isnan(a) & np.isnan(c)
-                d = np.where(both_nan, 0.0, np.abs(a - c))
-                d = np.where(np.isnan(d), np.inf, d)  # nan on one side only
-                sig_diff[name] = max(sig_diff.get(name, 0.0), float(d.max()) if d.size else 0.0)
+            for name, d in signal_differences(b, f).items():
+                sig_diff[name] = max(sig_diff.get(name, 0.0), d)
             for name in DECISION_FIELDS:
                 if b.summary[name] != f.summary[name]:
                     mismatches.append((int(run_id), mode, name, b.summary[name], f.summary[name]))
