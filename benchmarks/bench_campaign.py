@@ -3,9 +3,9 @@ by side on the same scenarios in one run.
 
     python benchmarks/bench_campaign.py [--runs 200] [--fmu-runs 6]
 
-The batch engine (:func:`fdf_fmu.simulation.run_batch`, one process, no dask) flies
+The batch engine (:func:`fdf_fmu.masters.inprocess.run_batch`, one process, no dask) flies
 ``--runs`` scenarios of the default campaign in one vectorised call; the FMU loop
-(:func:`fdf_fmu.cosim.run_cosim`: plant FMU + pythonfmu filter FMU under fmpy) flies the
+(:func:`fdf_fmu.masters.fmpy_master.run_cosim`: plant FMU + pythonfmu filter FMU under fmpy) flies the
 first ``--fmu-runs`` of the same scenarios one after another (FMU build excluded: it is
 done once before timing).  Both use the adaptive threshold.  The ratio is of runs per
 second, i.e. of the time per flight.
@@ -26,8 +26,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
     from fdf_fmu.campaign import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector
-    from fdf_fmu.cosim import run_cosim
-    from fdf_fmu.simulation import run_batch
+    from fdf_fmu.masters.fmpy_master import run_cosim
+    from fdf_fmu.masters.inprocess import run_batch
 
     c = load_campaign()
     runs = c.scenarios()

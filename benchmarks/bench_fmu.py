@@ -81,10 +81,11 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=7)
     args = ap.parse_args(argv)
 
-    from fdf_fmu.cosim import build_fmus
+    from fdf_fmu.masters.fmpy_master import build_fmus
     from fdf_fmu.detector import load_detector
     from fdf_fmu.fmu import build_passthrough_fmu
-    from fdf_fmu.simulation import paper_scenario, run_scenario
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.inprocess import run_scenario
 
     detector = load_detector()
     sc = paper_scenario()

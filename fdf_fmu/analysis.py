@@ -15,6 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg as sla
+from .errors import DesignError
 
 __all__ = ["DesignError", "FaultAnalysis", "analyse_faults", "detection_order",
            "invariant_zeros", "complementary_sets", "DEFAULT_RTOL", "generic_numbers"]
@@ -33,9 +34,6 @@ def generic_numbers(count: int, salt: int = 0) -> np.ndarray:
     k = np.arange(1, count + 1) + 7919 * salt
     return 2.0 * np.mod(k * 0.6180339887498949 + np.sqrt(2.0) * salt, 1.0) - 1.0
 
-
-class DesignError(ValueError):
-    """The detection-filter problem as posed has no solution; the message says what to change."""
 
 
 @dataclass(frozen=True, eq=False)

@@ -24,7 +24,7 @@ import scipy.linalg as sla
 
 from .analysis import DesignError
 from .design import FilterDesign, design_filter
-from .model import LinearModel, ModelError
+from .model import LinearModel, ModelError, zoh
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
            "design_bank", "zoh", "default_spectra", "parse_eigenvalue"]
@@ -139,20 +139,6 @@ def load_bank(path) -> FilterBank:
     except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise DesignError(f"{p}: cannot read bank file: {exc}") from None
     return bank_from_dict(data, source=str(p))
-
-
-def zoh(A, B, h):
-    """Exact zero-order-hold discretisation: ``Φ = e^{A h}``, ``Γ = ∫_0^h e^{A s} ds B``,
-    from one exponential of the augmented matrix ``[[A, B], [0, 0]] h``."""
-    if not (np.isfinite(h) and h > 0):
-        raise ValueError(f"step size h must be a positive finite number, got {h!r}")
-    A = np.asarray(A, float)
-    B = np.asarray(B, float).reshape(A.shape[0], -1)
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A, B
-    E = sla.expm(M * h)
-    return E[:n, :n], E[:n, n:]
 
 
 def design_bank(model: LinearModel, bank: FilterBank | None = None, *, h: float | None = None,

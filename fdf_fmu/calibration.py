@@ -28,7 +28,8 @@ import numpy as np
 
 from .detector import Detector
 from .manoeuvres import ManoeuvreError, manoeuvre
-from .simulation import Scenario, run_batch
+from .flight import Scenario
+from .masters.inprocess import run_batch
 
 __all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std"]
 

@@ -1,8 +1,8 @@
 """Command line: ``fdf-fmu design | simulate | calibrate | build | cosim | paper | campaign``.
 
 Each sub-command mirrors a library function (:func:`fdf_fmu.bank.design_bank`,
-:func:`fdf_fmu.simulation.run_scenario`, :func:`fdf_fmu.calibration.calibrate`,
-:func:`fdf_fmu.cosim.build_fmus`, :func:`fdf_fmu.cosim.run_cosim`).
+:func:`fdf_fmu.masters.inprocess.run_scenario`, :func:`fdf_fmu.calibration.calibrate`,
+:func:`fdf_fmu.masters.fmpy_master.build_fmus`, :func:`fdf_fmu.masters.fmpy_master.run_cosim`).
 """
 
 from __future__ import annotations
@@ -65,7 +65,7 @@ def _cmd_design(args) -> int:
 
 
 def _scenario_from_args(args, model):
-    from .simulation import Scenario, paper_scenario
+    from .flight import Scenario, paper_scenario
     base = paper_scenario() if args.scenario == "paper" else Scenario(name="custom")
     changes = {}
     for arg, field in (("fault", "fault_surface"), ("degree", "fault_degree"), ("at", "fault_onset"),
@@ -122,7 +122,7 @@ def _report_flight(res, args, stem, *, extra_figures=None):
 
 
 def _cmd_simulate(args) -> int:
-    from .simulation import run_scenario
+    from .masters.inprocess import run_scenario
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
     res = run_scenario(sc, det)
@@ -141,7 +141,7 @@ def _cmd_simulate(args) -> int:
 
 
 def _cmd_cosim(args) -> int:
-    from .cosim import FMUPaths, build_fmus, run_cosim
+    from .masters.fmpy_master import FMUPaths, build_fmus, run_cosim
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
@@ -153,8 +153,9 @@ def _cmd_cosim(args) -> int:
 def _cmd_paper(args) -> int:
     """Build both FMUs, run the paper's scenario through them with fmpy, compare with the
     in-process kernel, write the figure and the results."""
-    from .cosim import build_fmus, run_cosim
-    from .simulation import paper_scenario, run_scenario
+    from .masters.fmpy_master import build_fmus, run_cosim
+    from .flight import paper_scenario
+    from .masters.inprocess import run_scenario
     det = _detector_from_args(args)
     sc = paper_scenario()
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
@@ -162,7 +163,7 @@ def _cmd_paper(args) -> int:
     res = run_cosim(sc, det, fmus=fmus)
     ref = run_scenario(sc, det)
     import numpy as np
-    from .cosim import signal_differences
+    from .masters.fmpy_master import signal_differences
     worst = 0.0
     for k, d in signal_differences(res, ref).items():  # relative to each signal's scale
         scale = max(float(np.max(np.abs(np.nan_to_num(np.asarray(ref.signals[k], float))))), 1e-300)
@@ -207,10 +208,10 @@ def _cmd_build(args) -> int:
     scenario.  A bank monitoring other surfaces than the detector file gets its
     thresholds calibrated first."""
     from .calibration import calibrate
-    from .cosim import build_fmus
+    from .masters.fmpy_master import build_fmus
     from .detector import Detector
-    from .simulation import paper_scenario
-    from .ssp import write_ssp
+    from .flight import paper_scenario
+    from .masters.ssp import write_ssp
     det = _detector_from_args(args)
     if args.bank:
         from .bank import load_bank

@@ -11,14 +11,12 @@ import csv
 from pathlib import Path
 
 import numpy as np
+from .errors import ManoeuvreError
 
 __all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError"]
 
 DEG = np.pi / 180.0
 
-
-class ManoeuvreError(ValueError):
-    """Unknown manoeuvre, bad amplitude, or a CSV that does not fit the model."""
 
 
 def _doublet(t, start, width, period):

@@ -16,15 +16,14 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import scipy.linalg
+from .errors import ModelError
 
 __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
-           "available_models", "DEFAULT_MODEL"]
+           "available_models", "DEFAULT_MODEL", "zoh"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
 
-
-class ModelError(ValueError):
-    """A model file is missing something or holds an invalid value."""
 
 
 @dataclass(frozen=True)
@@ -296,3 +295,17 @@ def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, 
         arrs.append(M)
     return LinearModel(name, *arrs, states, inputs, outputs, description, dict(provenance),
                        source)
+
+
+def zoh(A, B, h):
+    """Exact zero-order-hold discretisation: ``Φ = e^{A h}``, ``Γ = ∫_0^h e^{A s} ds B``,
+    from one exponential of the augmented matrix ``[[A, B], [0, 0]] h``."""
+    if not (np.isfinite(h) and h > 0):
+        raise ValueError(f"step size h must be a positive finite number, got {h!r}")
+    A = np.asarray(A, float)
+    B = np.asarray(B, float).reshape(A.shape[0], -1)
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(M * h)
+    return E[:n, :n], E[:n, n:]

@@ -11,7 +11,7 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from .simulation import SimulationResult  # noqa: E402
+from .flight import FlightResult  # noqa: E402
 
 __all__ = ["plot_flight", "animate_flight", "plot_threshold_comparison"]
 
@@ -23,13 +23,13 @@ def _label(name):
     return _LABEL.get(name, name)
 
 
-def _axes(res: SimulationResult):
+def _axes(res: FlightResult):
     q = len(res.surface_names)
     fig, axes = plt.subplots(q + 2, 1, figsize=(9, 1.6 * (q + 2) + 0.6), sharex=True)
     return fig, axes
 
 
-def _draw(res: SimulationResult, axes, upto=None):
+def _draw(res: FlightResult, axes, upto=None):
     sig, t = res.signals, res.t
     k = len(t) if upto is None else upto
     sc = res.scenario
@@ -72,7 +72,7 @@ def _draw(res: SimulationResult, axes, upto=None):
     ax.set_xlim(t[0], t[-1])
 
 
-def plot_flight(res: SimulationResult, path) -> Path:
+def plot_flight(res: FlightResult, path) -> Path:
     """Residual measures against thresholds per surface, alarms, isolated surface and the
     degree estimates (corrected and the paper's eq. 20) against the true value."""
     fig, axes = _axes(res)
@@ -86,7 +86,7 @@ def plot_flight(res: SimulationResult, path) -> Path:
     return p
 
 
-def animate_flight(res: SimulationResult, path, frames: int = 60, fps: int = 10) -> Path:
+def animate_flight(res: FlightResult, path, frames: int = 60, fps: int = 10) -> Path:
     """GIF animation of :func:`plot_flight` (the seed shows its result as an animation)."""
     from matplotlib.animation import FuncAnimation, PillowWriter
     fig, axes = _axes(res)
@@ -98,7 +98,7 @@ def animate_flight(res: SimulationResult, path, frames: int = 60, fps: int = 10)
     return p
 
 
-def plot_threshold_comparison(adaptive: SimulationResult, fixed: SimulationResult, path,
+def plot_threshold_comparison(adaptive: FlightResult, fixed: FlightResult, path,
                               title="") -> Path:
     """Same flight, adaptive vs fixed threshold: per surface, measure and both thresholds."""
     q = len(adaptive.surface_names)

@@ -8,12 +8,12 @@ from pathlib import Path
 
 import numpy as np
 
-from .simulation import SimulationResult
+from .flight import FlightResult
 
 __all__ = ["write_results", "read_results"]
 
 
-def write_results(res: SimulationResult, out_dir, stem: str) -> dict:
+def write_results(res: FlightResult, out_dir, stem: str) -> dict:
     """Write ``<stem>.npz`` (all signals), ``<stem>.csv`` (time, commands, measurements,
     per-surface measure/threshold/alarm/degree, decision) and ``<stem>_summary.json``.
 

@@ -20,7 +20,7 @@ from fdf_fmu.campaign import metrics as M
 from fdf_fmu.campaign.cli import main as campaign_main
 from fdf_fmu.campaign.config import default_campaign_path
 from fdf_fmu.campaign.engine import campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
-from fdf_fmu.simulation import run_batch
+from fdf_fmu.masters.inprocess import run_batch
 
 SURFACES = ["right_horizontal_tail", "left_horizontal_tail", "rudder", "right_aileron", "left_aileron"]
 
@@ -339,7 +339,7 @@ def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
 
 
 def test_batch_engine_agrees_with_the_fmus(small):
-    pytest.importorskip("fdf_fmu.cosim")
+    pytest.importorskip("fdf_fmu.masters.fmpy_master")
     c, _, _, _ = small
     res = fmu_agreement(c, 2, log=lambda *a: None)
     assert res["available"], res.get("reason")

@@ -7,8 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdf_fmu.cosim import FMU_SIGNALS, CosimError, build_fmus, run_cosim
-from fdf_fmu.simulation import paper_scenario, run_scenario
+from fdf_fmu.masters.fmpy_master import FMU_SIGNALS, CosimError, build_fmus, run_cosim
+from fdf_fmu.flight import paper_scenario
+from fdf_fmu.masters.inprocess import run_scenario
 
 
 @pytest.fixture(scope="module")

@@ -47,8 +47,10 @@ OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
 def _real_spec(h: float):
     """The packaged default detector's spec (the real runtime kernel; no fallback)."""
-    from fdf_fmu.runtime import spec_for_default_bank
-    return json.loads(json.dumps(spec_for_default_bank(h)))
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.runtime import build_spec
+    det = load_detector()
+    return json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, h)))
 
 
 class Detector:
@@ -163,7 +165,7 @@ def _scenario(kernel, n_steps, seed, h=H, damage=0.2):
     model = getattr(kernel, "model", None)
     if model is None:
         return u, 0.01 * rng.standard_normal((n_steps, m_y))
-    from fdf_fmu.bank import zoh
+    from fdf_fmu.model import zoh
     Phi, Gam = zoh(model.A, model.B, h)
     faulty = Gam.copy()
     faulty[:, 1] *= 1.0 - damage

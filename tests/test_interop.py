@@ -4,7 +4,7 @@ importer (libcosim via libcosimpy), both against fmpy's master ``run_cosim``.
 What is compared: the filter FMU's outputs step by step (residual, residual measure,
 threshold, degree estimate, input measure, purity, alarms, isolated surface,
 detection flag), after aligning for each master's documented ordering
-(``fdf_fmu.ssp``, ``fdf_fmu.interop`` docstrings).  Independent properties are also
+(``fdf_fmu.masters.ssp``, ``fdf_fmu.masters.libcosim`` docstrings).  Independent properties are also
 checked: the paper's fault is isolated, after its onset, with a degree near 0.2, and
 the plant outputs seen inside libcosim equal the exact ZOH simulation of the plant.
 """
@@ -19,9 +19,9 @@ import pytest
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
-from fdf_fmu.cosim import build_fmus, run_cosim  # noqa: E402
-from fdf_fmu.simulation import paper_scenario, scenario_setup, simulate_plant  # noqa: E402
-from fdf_fmu.ssp import SSP_INFO, simulate_ssp_scenario, write_ssp  # noqa: E402
+from fdf_fmu.masters.fmpy_master import build_fmus, run_cosim  # noqa: E402
+from fdf_fmu.flight import paper_scenario, scenario_setup, simulate_plant  # noqa: E402
+from fdf_fmu.masters.ssp import SSP_INFO, simulate_ssp_scenario, write_ssp  # noqa: E402
 
 H = 0.01
 REAL = ("residual", "residual_measure", "threshold", "fault_degree", "fault_degree_std",
@@ -141,7 +141,7 @@ def libcosim_results(detector, fmus, scenarios):
     pytest.importorskip("libcosimpy", reason="libcosimpy (libcosim's Python binding) cannot "
                                               "be imported here; the second-importer check "
                                               "needs it")
-    from fdf_fmu.interop import run_libcosim
+    from fdf_fmu.masters.libcosim import run_libcosim
     return {k: run_libcosim(sc, detector, fmus) for k, sc in scenarios.items()}
 
 

@@ -7,10 +7,10 @@ import numpy as np
 import pytest
 import scipy.linalg as sla
 
-from fdf_fmu.bank import zoh
+from fdf_fmu.model import zoh
 from fdf_fmu.runtime import DetectorKernel, KernelInputError, build_spec
-from fdf_fmu.simulation import (Scenario, ScenarioError, flight_data, paper_scenario, run_batch,
-                                run_scenario, simulate_plant)
+from fdf_fmu.flight import Scenario, ScenarioError, flight_data, paper_scenario, simulate_plant
+from fdf_fmu.masters.inprocess import run_batch, run_scenario
 
 DOC_UNCERTAINTY = 0.005  # the documented model uncertainty the thresholds are calibrated for
 

@@ -1,4 +1,4 @@
-"""Tests of the C plant FMU (fdf_fmu.plant_fmu, models/plant_fmu/*.c).
+"""Tests of the C plant FMU (fdf_fmu.fmu.plant, fdf_fmu/fmu/c/*.c).
 
 The FMUs are built once per session; every numeric check compares with a scipy
 reference built from the exponential of the augmented matrix [[A, B], [0, 0]] h.
@@ -26,7 +26,7 @@ from fmpy.fmi2 import (FMU2Model, FMU2Slave, fmi2CallbackAllocateMemoryTYPE,
 from fmpy.validation import validate_fmu
 
 from fdf_fmu.model import load_model
-from fdf_fmu.plant_fmu import PlantFMUBuildError, build_plant_fmu, value_references
+from fdf_fmu.fmu.plant import PlantFMUBuildError, build_plant_fmu, value_references
 
 H = 0.01
 HERE = Path(__file__).resolve().parent

@@ -1,7 +1,7 @@
 """Evaluation campaigns: Monte-Carlo detection statistics of the detector on dask.
 
 * :mod:`.config` — campaign files (TOML/JSON) and their validation;
-* :mod:`.engine` — chunks of runs as dask tasks over :func:`fdf_fmu.simulation.run_batch`,
+* :mod:`.engine` — chunks of runs as dask tasks over :func:`fdf_fmu.masters.inprocess.run_batch`,
   Parquet per chunk, resume, the FMU agreement check;
 * :mod:`.metrics` — false-alarm, missed-detection, isolation, delay and degree statistics;
 * :mod:`.worst_case` — the fault-free flight closest to an alarm, the smallest isolated Z;

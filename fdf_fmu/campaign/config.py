@@ -73,7 +73,8 @@ from pathlib import Path
 import numpy as np
 
 from ..manoeuvres import MANOEUVRES
-from ..simulation import Scenario
+from ..flight import Scenario
+from ..errors import CampaignError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
            "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT"]
@@ -105,9 +106,6 @@ _WORST_KEYS = {"enabled", "manoeuvres", "amplitude", "seeds", "degree_range", "d
                "isolation_seeds", "isolation_manoeuvre", "isolation_amplitude", "onset",
                "refine_steps"}
 
-
-class CampaignError(ValueError):
-    """A campaign file is invalid; the message names the file, the field and the value."""
 
 
 def default_campaign_path() -> Path:

@@ -6,7 +6,7 @@ Stages
 ``calibrated``
     Every run, once per threshold mode, at the detector's threshold scale.  The modes
     see the *same* flights: a scenario's inputs, noise and perturbed plant depend only on
-    its fields and seed, so :func:`fdf_fmu.simulation.run_batch` is called once per mode
+    its fields and seed, so :func:`fdf_fmu.masters.inprocess.run_batch` is called once per mode
     on the same scenario list.
 ``zero_fa``
     The runs at the reference noise and uncertainty again, with each mode's threshold
@@ -38,8 +38,10 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from ..simulation import Scenario, run_batch
+from ..flight import Scenario
+from ..masters.inprocess import run_batch
 from .config import NO_FAULT, THRESHOLD_MODES, Campaign
+from ..errors import CampaignOutputError
 
 __all__ = ["run_campaign", "evaluate_chunk", "load_runs", "campaign_detector", "open_client",
            "chunk_tasks", "scenario_rows", "STAGES", "ZERO_FA_MARGIN", "CampaignOutputError"]
@@ -48,9 +50,6 @@ STAGES = ("calibrated", "zero_fa")
 #: Relative margin above the largest fault-free residual-to-threshold ratio.
 ZERO_FA_MARGIN = 1e-3
 
-
-class CampaignOutputError(RuntimeError):
-    """The output folder holds another campaign's results (or is unusable)."""
 
 
 # ---------------------------------------------------------------- detector on the workers
@@ -358,7 +357,7 @@ def fmu_sample(campaign: Campaign, k: int) -> list:
 
 
 def fmu_agreement(campaign: Campaign, k: int, *, fmu_dir=None, log=print) -> dict:
-    """Re-fly ``k`` runs through the plant and filter FMUs (:func:`fdf_fmu.cosim.run_cosim`)
+    """Re-fly ``k`` runs through the plant and filter FMUs (:func:`fdf_fmu.masters.fmpy_master.run_cosim`)
     for every threshold mode and compare with the batch engine.
 
     Returns
@@ -373,9 +372,9 @@ def fmu_agreement(campaign: Campaign, k: int, *, fmu_dir=None, log=print) -> dic
     if k <= 0:
         return {"available": False, "reason": "no FMU sample requested (--fmu-sample 0)"}
     try:
-        from ..cosim import run_cosim, signal_differences
+        from ..masters.fmpy_master import run_cosim, signal_differences
     except ImportError as exc:
-        return {"available": False, "reason": f"fdf_fmu.cosim not importable: {exc}"}
+        return {"available": False, "reason": f"fdf_fmu.masters.fmpy_master not importable: {exc}"}
     sample = fmu_sample(campaign, k)
     det0 = campaign_detector(campaign)
     sig_diff = {}

@@ -6,7 +6,7 @@ false alarm
     An alarm in a fault-free run, or before the onset in a faulty run.
 excited run
     A faulty run whose damaged surface deflects by at least
-    :data:`fdf_fmu.simulation.SIGNIFICANT_DEFLECTION` after the onset
+    :data:`fdf_fmu.flight.SIGNIFICANT_DEFLECTION` after the onset
     (``excitation_time`` is set).  By Theorem 1 a damaged surface that does not move is
     invisible, so detection and isolation rates are over excited runs; runs that are not
     excited are counted separately.

@@ -309,7 +309,7 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
             sd = pd.DataFrame([{"signal": k, "max |batch − FMU|": v} for k, v in fmu["max_signal_difference"].items()])
             nd = pd.DataFrame([{"summary field": k, "max |batch − FMU|": v} for k, v in fmu["max_summary_difference"].items()])
             paras = [f"Runs {fmu['runs']} re-flown through the plant FMU and the filter FMU with fmpy "
-                     f"(fdf_fmu.cosim) for the modes {fmu['modes']}. Largest signal difference: "
+                     f"(fdf_fmu.masters.fmpy_master) for the modes {fmu['modes']}. Largest signal difference: "
                      f"{_fmt(fmu['largest_difference'])}; decision mismatches: {len(fmu['decision_mismatches'])}"
                      f"{' ' + str(fmu['decision_mismatches']) if fmu['decision_mismatches'] else ''}. "
                      f"Seconds per flight: batch engine (one flight) {fmu['seconds_per_run']['batch_single']:.3f}, "

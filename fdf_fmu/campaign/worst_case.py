@@ -23,7 +23,8 @@ import json
 
 import numpy as np
 
-from ..simulation import Scenario, run_batch
+from ..flight import Scenario
+from ..masters.inprocess import run_batch
 from .config import THRESHOLD_MODES, Campaign
 
 __all__ = ["worst_case_search", "fault_free_grid", "smallest_isolated_degree"]

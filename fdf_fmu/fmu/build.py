@@ -32,6 +32,7 @@ from typing import Iterable
 
 from . import packaging
 from .filter_slave import BUILD_INFO_FILE, NO_ESTIMATE, NOT_DETECTED, SPEC_FILE
+from ..errors import BundleError
 
 __all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError",
            "ALLOWED_THIRD_PARTY"]
@@ -45,9 +46,6 @@ _IDENTIFIER = re.compile(r"^[A-Za-z_][A-Za-z0-9_]*$")
 _HERE = Path(__file__).resolve().parent
 _PACKAGE_DIR = _HERE.parent  # fdf_fmu/
 
-
-class BundleError(RuntimeError):
-    """The runtime cannot be bundled (e.g. it imports something the host may lack)."""
 
 
 # ----------------------------------------------------------------------- bundling

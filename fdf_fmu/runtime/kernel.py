@@ -126,7 +126,7 @@ class _Discretisation:
     ``a``: oblique surface coordinates, ``p``: ``d̂_i^T r``)."""
 
     def __init__(self, model: LinearModel, bank: FilterBank, h: float, Phis, Ls):
-        from ..bank import zoh
+        from ..model import zoh
         n, mu, my = model.n_states, model.n_inputs, model.n_outputs
         C, D = model.C, model.D
         _, Gam = zoh(model.A, model.B, h)

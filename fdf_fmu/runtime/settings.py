@@ -5,12 +5,10 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, field, fields, replace
+from ..errors import KernelInputError
 
 __all__ = ["DetectorSettings", "KernelInputError", "TUNABLE", "CALIBRATED"]
 
-
-class KernelInputError(ValueError):
-    """A value given to the runtime kernel is invalid; the message names it."""
 
 
 # name: (description, unit, type, min, max, min_exclusive)

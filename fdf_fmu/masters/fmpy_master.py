@@ -25,10 +25,10 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .detector import Detector
-from .runtime import build_spec
-from .simulation import (FlightSummary, Scenario, SimulationResult,
-                         scenario_setup)
+from ..detector import Detector
+from ..runtime import build_spec
+from ..flight import FlightSummary, Scenario, FlightResult, scenario_setup
+from ..errors import CosimError
 
 __all__ = ["FMUPaths", "build_fmus", "run_cosim", "CosimError", "FMU_SIGNALS",
            "signal_differences"]
@@ -39,7 +39,7 @@ FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "
                "fault_degree_status", "fault_degree_paper")
 
 
-def signal_differences(a: SimulationResult, b: SimulationResult) -> dict:
+def signal_differences(a: FlightResult, b: FlightResult) -> dict:
     """Largest absolute difference per :data:`FMU_SIGNALS` between two results of the
     same flight (NaN on both sides counts as equal, on one side only as ``inf``)."""
     out = {}
@@ -52,9 +52,6 @@ def signal_differences(a: SimulationResult, b: SimulationResult) -> dict:
     return out
 
 
-class CosimError(RuntimeError):
-    """An FMU refused a call; the message carries the FMU's logged reason."""
-
 
 @dataclass(frozen=True)
 class FMUPaths:
@@ -65,8 +62,8 @@ class FMUPaths:
 def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
                filter_identifier="FaultDetectionFilter") -> FMUPaths:
     """Build the plant FMU (C, ME + CS) and the filter FMU (pythonfmu, CS) for step ``h``."""
-    from .fmu import build_filter_fmu
-    from .plant_fmu import build_plant_fmu
+    from ..fmu import build_filter_fmu
+    from ..fmu.plant import build_plant_fmu
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     spec = build_spec(detector.model, detector.bank, detector.settings, h)
@@ -179,7 +176,7 @@ def _plant_outputs_me(path: Path, sc: Scenario, t, U, plant_model, detector, rto
 
 
 def run_cosim(sc: Scenario, detector: Detector, *, fmu_dir=None, fmus: FMUPaths | None = None,
-              plant_interface: str = "CoSimulation", rtol: float = 1e-8) -> SimulationResult:
+              plant_interface: str = "CoSimulation", rtol: float = 1e-8) -> FlightResult:
     """Run one flight through the plant FMU and the filter FMU with fmpy.
 
     Parameters
@@ -195,8 +192,8 @@ def run_cosim(sc: Scenario, detector: Detector, *, fmu_dir=None, fmus: FMUPaths 
 
     Returns
     -------
-    SimulationResult
-        Same summary keys as :func:`fdf_fmu.simulation.run_scenario`; ``signals`` holds
+    FlightResult
+        Same summary keys as :func:`fdf_fmu.masters.inprocess.run_scenario`; ``signals`` holds
         :data:`FMU_SIGNALS` (what the filter FMU exposes) and ``x`` is NaN (the plant
         state stays inside the plant FMU).
 
@@ -303,5 +300,5 @@ def run_cosim(sc: Scenario, detector: Detector, *, fmu_dir=None, fmus: FMUPaths 
     rec["fault_detected"] = rec["fault_detected"].astype(bool)
     rec["isolated_surface"] = rec["isolated_surface"].astype(int)
     rec["fault_degree_status"] = rec["fault_degree_status"].astype(int)
-    return SimulationResult(sc, detector.bank.surfaces, t, U, np.full((N, model.n_states), np.nan),
+    return FlightResult(sc, detector.bank.surfaces, t, U, np.full((N, model.n_states), np.nan),
                             Y, rec, summ.summary(0))

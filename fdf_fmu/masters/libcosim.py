@@ -10,7 +10,7 @@ slaves stepped on worker threads) with
   through libcosim's override manipulator;
 * with sensor noise, the noisy measurement given to ``filter.y`` by the same override
   manipulator: libcosim's C API has no additive modifier (an override replaces a
-  value), so Python is the sensor, as in :func:`fdf_fmu.cosim.run_cosim`: it reads
+  value), so Python is the sensor, as in :func:`fdf_fmu.masters.fmpy_master.run_cosim`: it reads
   ``plant.y`` with a last-value observer and overrides ``filter.y`` with
   ``y_k + noise_k``; ``plant.y -> filter.y`` is then not connected (an override
   would replace the connected value anyway).
@@ -43,9 +43,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from .cosim import FMU_SIGNALS, FMUPaths
-from .detector import Detector
-from .simulation import Scenario, scenario_setup
+from .fmpy_master import FMU_SIGNALS, FMUPaths
+from ..detector import Detector
+from ..flight import Scenario, scenario_setup
+from ..errors import LibcosimError
 
 __all__ = ["run_libcosim", "libcosim_available", "LibcosimError", "NANOSECONDS"]
 
@@ -54,9 +55,6 @@ NANOSECONDS = 1_000_000_000
 NO_ESTIMATE = -1.0
 NOT_DETECTED = -1.0
 
-
-class LibcosimError(RuntimeError):
-    """libcosim refused a call; the message says which."""
 
 
 def libcosim_available() -> tuple[bool, str]:

@@ -1,0 +1,126 @@
+"""What a flight is: the scenario (manoeuvre, fault, noise, uncertainty, seed) and the
+signals it is made of (commands, sensor noise, the perturbed plant)."""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+
+import numpy as np
+
+from ..errors import ManoeuvreError, ScenarioError
+from ..manoeuvres import DEG, MANOEUVRES, load_manoeuvre_csv, manoeuvre
+from ..model import LinearModel
+
+__all__ = ["Scenario", "ScenarioError", "paper_scenario", "scenario_inputs", "perturbed_model",
+           "sensor_noise", "SIGNIFICANT_DEFLECTION"]
+
+#: A surface deflection counts as "significant" for the excitation-based delay above this.
+SIGNIFICANT_DEFLECTION = 0.25 * DEG
+
+@dataclass(frozen=True)
+class Scenario:
+    """One flight.
+
+    Attributes
+    ----------
+    manoeuvre : str
+        A name from :data:`fdf_fmu.manoeuvres.MANOEUVRES` or a CSV path.
+    amplitude : float
+        Scale of the manoeuvre.
+    duration, step_size : float
+        Seconds; the communication step ``h`` of the sampled-data filter.
+    fault_surface : str or None
+        Damaged surface (an input name), or None for a fault-free flight.
+    fault_degree : float
+        ``Z`` in [0, 1]: the fraction of the surface that is gone.
+    fault_onset : float
+        Seconds.
+    noise : float
+        Sensor noise as a multiple of the detector's documented ``output_noise_std``.
+    uncertainty : float
+        Model uncertainty: every entry of the plant's A and B is multiplied by
+        ``1 + uncertainty·ε``, ``ε`` uniform in [-1, 1] (seeded).
+    seed : int
+        Seeds the noise and the perturbation (independent streams).
+    """
+
+    manoeuvre: str = "hard"
+    amplitude: float = 1.0
+    duration: float = 15.0
+    step_size: float = 0.01
+    fault_surface: str | None = None
+    fault_degree: float = 0.0
+    fault_onset: float = 5.0
+    noise: float = 1.0
+    uncertainty: float = 0.0
+    seed: int = 0
+    name: str = "custom"
+
+    @property
+    def steps(self) -> int:
+        return int(round(self.duration / self.step_size))
+
+    def validate(self, model: LinearModel):
+        for k in ("amplitude", "duration", "step_size", "fault_degree", "fault_onset", "noise",
+                  "uncertainty"):
+            v = getattr(self, k)
+            if not isinstance(v, (int, float)) or isinstance(v, bool) or not np.isfinite(v):
+                raise ScenarioError(f"scenario {k} must be a finite number, got {v!r}")
+        if self.step_size <= 0 or self.duration <= 0:
+            raise ScenarioError(f"duration and step_size must be > 0, got {self.duration!r}, "
+                                f"{self.step_size!r}")
+        if abs(self.duration / self.step_size - self.steps) > 1e-6:
+            raise ScenarioError(f"duration {self.duration} is not a whole number of steps of "
+                                f"{self.step_size}")
+        if not 0.0 <= self.fault_degree <= 1.0:
+            raise ScenarioError(f"fault_degree Z must be in [0, 1], got {self.fault_degree!r}")
+        for k in ("amplitude", "noise", "uncertainty", "fault_onset"):
+            if getattr(self, k) < 0:
+                raise ScenarioError(f"scenario {k} must be >= 0, got {getattr(self, k)!r}")
+        if self.uncertainty >= 1:
+            raise ScenarioError(f"uncertainty must be < 1 (a relative level), got {self.uncertainty!r}")
+        if self.fault_surface is not None:
+            model.input_index(self.fault_surface)
+        if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise ScenarioError(f"seed must be an integer >= 0, got {self.seed!r}")
+
+    def to_dict(self):
+        return asdict(self)
+
+def paper_scenario(**changes) -> Scenario:
+    """The seed's section 5 study: the left horizontal tail loses 20 % at t = 5 s, in a
+    moderate combined manoeuvre (the hard manoeuvre at half amplitude), documented noise,
+    no model uncertainty."""
+    base = Scenario(manoeuvre="hard", amplitude=0.5, duration=15.0, step_size=0.01,
+                    fault_surface="left_horizontal_tail", fault_degree=0.2, fault_onset=5.0,
+                    noise=1.0, uncertainty=0.0, seed=1, name="paper")
+    return replace(base, **changes)
+
+def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.ndarray]:
+    """Times ``t_k = k h`` and surface commands ``u_k`` (steps, m_u)."""
+    t = np.arange(sc.steps) * sc.step_size
+    if sc.manoeuvre in MANOEUVRES:
+        U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude,
+                      [s.unit for s in model.inputs])
+    elif not Path(sc.manoeuvre).is_file():
+        raise ManoeuvreError(f"unknown manoeuvre {sc.manoeuvre!r}: neither a name ("
+                             f"{', '.join(MANOEUVRES)}) nor a CSV file")
+    else:
+        U = sc.amplitude * load_manoeuvre_csv(sc.manoeuvre, t, model.input_names)
+    return t, U
+
+def perturbed_model(model: LinearModel, level: float, seed: int) -> LinearModel:
+    """The model with every entry of A and B scaled by ``1 + level·ε``, ``ε ~ U[-1, 1]``."""
+    if level == 0:
+        return model
+    rng = np.random.default_rng([seed, 2])
+    eA = rng.uniform(-1, 1, model.A.shape)
+    eB = rng.uniform(-1, 1, model.B.shape)
+    return model.with_matrices(A=model.A * (1 + level * eA), B=model.B * (1 + level * eB))
+
+def sensor_noise(sc: Scenario, std) -> np.ndarray:
+    """Seeded Gaussian sensor noise (steps, m_y): ``sc.noise · std`` per output."""
+    std = np.asarray(std, float)
+    rng = np.random.default_rng([sc.seed, 1])
+    return sc.noise * std * rng.standard_normal((sc.steps, std.size))
