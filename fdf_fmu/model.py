@@ -9,6 +9,7 @@ a model file is evaluated as code.
 from __future__ import annotations
 
 import json
+import math
 import re
 from dataclasses import dataclass, field
 from importlib import resources
@@ -20,19 +21,42 @@ import scipy.linalg
 from .errors import ModelError
 
 __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
-           "available_models", "DEFAULT_MODEL", "zoh"]
+           "available_models", "DEFAULT_MODEL", "zoh", "Signal",
+           "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
 
 
 
+#: Default plausible range of a signal by unit (model units).  A sample outside its range
+#: is invalid input, not physics: the runtime refuses it (see :class:`Signal`).
+DEFAULT_RANGES = {
+    "rad": (-math.pi, math.pi), "deg": (-180.0, 180.0),
+    "rad/s": (-10.0, 10.0), "deg/s": (-600.0, 600.0),
+}
+#: Range of a signal whose unit has no entry in :data:`DEFAULT_RANGES`.
+FALLBACK_RANGE = (-1e6, 1e6)
+
+
+def default_range(unit: str) -> tuple[float, float]:
+    """The plausible ``(min, max)`` of a signal in ``unit`` when its file gives none."""
+    return DEFAULT_RANGES.get(unit, FALLBACK_RANGE)
+
+
 @dataclass(frozen=True)
 class Signal:
-    """One named state, input or output."""
+    """One named state, input or output.
+
+    ``min`` and ``max`` bound its plausible values in its unit (file keys ``"min"`` and
+    ``"max"``, default :func:`default_range`); the FMUs declare them in their
+    modelDescription and a measured sample outside them is refused as invalid input.
+    """
 
     name: str
     description: str
     unit: str
+    min: float = -math.inf
+    max: float = math.inf
 
 
 @dataclass(frozen=True, eq=False)
@@ -109,8 +133,8 @@ class LinearModel:
 
     def to_dict(self) -> dict:
         """The model as a JSON-ready dict that :func:`model_from_dict` reads back exactly."""
-        sig = lambda seq: [{"name": s.name, "description": s.description, "unit": s.unit}
-                           for s in seq]
+        sig = lambda seq: [{"name": s.name, "description": s.description, "unit": s.unit,
+                            "min": s.min, "max": s.max} for s in seq]
         return {"name": self.name, "description": self.description,
                 "states": sig(self.states), "inputs": sig(self.inputs),
                 "outputs": sig(self.outputs), "A": self.A.tolist(), "B": self.B.tolist(),
@@ -219,12 +243,27 @@ def _signals(value: Any, field_name: str, where: str) -> tuple[Signal, ...]:
         if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
             raise ModelError(f"{where}: {field_name}[{k}].name = {name!r} is not an "
                              "identifier (letters, digits, underscore)")
-        out.append(Signal(name, str(item.get("description", "")), item["unit"].strip()))
+        unit = item["unit"].strip()
+        out.append(Signal(name, str(item.get("description", "")), unit,
+                          *_signal_range(item, unit, f"{where}: {field_name}[{k}] ({name})")))
     names = [s.name for s in out]
     dup = sorted({n for n in names if names.count(n) > 1})
     if dup:
         raise ModelError(f"{where}: field {field_name!r} repeats the name(s) {dup}")
     return tuple(out)
+
+
+def _signal_range(item: dict, unit: str, where: str) -> tuple[float, float]:
+    lo, hi = default_range(unit)
+    bounds = []
+    for key, default in (("min", lo), ("max", hi)):
+        v = item.get(key, default)
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+            raise ModelError(f"{where}: {key!r} must be a finite number, got {v!r}")
+        bounds.append(float(v))
+    if not bounds[0] < bounds[1]:
+        raise ModelError(f"{where}: 'min' ({bounds[0]!r}) must be below 'max' ({bounds[1]!r})")
+    return bounds[0], bounds[1]
 
 
 def _derived_outputs(C: np.ndarray, states: tuple[Signal, ...]) -> tuple[Signal, ...]:
@@ -235,9 +274,10 @@ def _derived_outputs(C: np.ndarray, states: tuple[Signal, ...]) -> tuple[Signal,
         nz = np.flatnonzero(row)
         if nz.size == 1 and row[nz[0]] == 1.0:
             s = states[nz[0]]
-            outs.append(Signal(s.name, f"measured {s.description}".strip(), s.unit))
+            outs.append(Signal(s.name, f"measured {s.description}".strip(), s.unit, s.min, s.max))
         else:
-            outs.append(Signal(f"y{k + 1}", f"output {k + 1} (row {k} of C)", "1"))
+            outs.append(Signal(f"y{k + 1}", f"output {k + 1} (row {k} of C)", "1",
+                               *default_range("1")))
     return tuple(outs)
 
 
