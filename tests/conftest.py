@@ -17,6 +17,15 @@ def detector():
     return load_detector()
 
 
+@pytest.fixture(scope="session")
+def fmus(detector, tmp_path_factory):
+    """The plant and filter FMUs of the default detector at h = 0.01, built once."""
+    pytest.importorskip("fmpy")
+    pytest.importorskip("pythonfmu")
+    from fdf_fmu.masters.fmpy_master import build_fmus
+    return build_fmus(detector, 0.01, tmp_path_factory.mktemp("dist"))
+
+
 def angle_to_subspace(v, S):
     """Angle (rad) between vector v and the column space of S."""
     Q = np.linalg.qr(np.atleast_2d(S.T).T)[0]

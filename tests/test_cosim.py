@@ -7,14 +7,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from fdf_fmu.masters.fmpy_master import FMU_SIGNALS, CosimError, build_fmus, run_cosim
 from fdf_fmu.flight import paper_scenario
+from fdf_fmu.masters.fmpy_master import FMU_SIGNALS, CosimError, build_fmus, run_cosim
 from fdf_fmu.masters.inprocess import run_scenario
-
-
-@pytest.fixture(scope="module")
-def fmus(detector, tmp_path_factory):
-    return build_fmus(detector, 0.01, tmp_path_factory.mktemp("dist"))
 
 
 def _rel_diff(a, b):

@@ -27,20 +27,17 @@ fmpy = pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
 from fmpy import extract, read_model_description  # noqa: E402
-from fmpy.fmi1 import FMICallException  # noqa: E402
-from fmpy.fmi2 import (FMU2Slave, fmi2CallbackAllocateMemoryTYPE,  # noqa: E402
-                       fmi2CallbackFreeMemoryTYPE, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE)
 from fmpy.validation import validate_fmu  # noqa: E402
 
 from fdf_fmu.fmu import build_filter_fmu, build_passthrough_fmu  # noqa: E402
-from fdf_fmu.fmu.filter_slave import NO_ESTIMATE, NOT_DETECTED  # noqa: E402
+from fdf_fmu.fmu.interface import NO_ESTIMATE, NOT_DETECTED  # noqa: E402
+from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK, WARNING, FmuInstance  # noqa: E402
 
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import fmu_stand_in  # noqa: E402
 
 H = 0.01
-OK, WARNING, DISCARD, ERROR, FATAL = range(5)
 
 
 # ------------------------------------------------------------------- detectors
@@ -92,59 +89,29 @@ def fmus(tmp_path_factory, detector):
 
 # ----------------------------------------------------------------- fmpy host
 
-class Instance:
-    """One FMU instance in this process, with its log messages collected."""
+class Instance(FmuInstance):
+    """The project's fmpy host (``fdf_fmu.masters.fmpy_host``), initialised, with the
+    test's shorthands: ``step`` returns the FMI status, ``outputs`` reads every output."""
 
     def __init__(self, fmu: Path, unzipped: Path, name: str, *, logging_on=True, start=0.0):
-        self.md = read_model_description(str(fmu))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.var = {v.name: v for v in self.md.modelVariables}
-        self.messages: list[tuple[int, str, str]] = []
-
-        def logger(env, instance, status, category, message):
-            self.messages.append((status, (category or b"").decode(), message.decode()))
-
-        self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(fmpy.calloc)
-        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(fmpy.free)
-        self.slave = FMU2Slave(guid=self.md.guid, unzipDirectory=str(unzipped),
-                               modelIdentifier=self.md.coSimulation.modelIdentifier,
-                               instanceName=name)
-        self.slave.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
-        self.slave.setupExperiment(startTime=start)
-        self.slave.enterInitializationMode()
-        self.slave.exitInitializationMode()
-        self.names = [v.name for v in self.md.modelVariables]
-        self.u_vrs = [self.vr[n] for n in self.names if n.startswith("u[")]
-        self.y_vrs = [self.vr[n] for n in self.names if n.startswith("y[")]
-        self.out = {t: [v for v in self.md.modelVariables
-                        if v.causality == "output" and v.type == t]
-                    for t in ("Real", "Integer", "Boolean")}
+        super().__init__(fmu, name, logging_on=logging_on, unzipped=unzipped)
+        self.slave = self.fmu
+        self.initialize(start)
+        names = [v.name for v in self.md.modelVariables]
+        self.u_vrs = [self.vr[n] for n in names if n.startswith("u[")]
+        self.y_vrs = [self.vr[n] for n in names if n.startswith("y[")]
+        self.out = self.outputs_by_type()
 
     def step(self, t, h, u=None, y=None) -> int:
         if u is not None:
             self.slave.setReal(self.u_vrs + self.y_vrs, list(u) + list(y))
-        try:
-            self.slave.doStep(t, h)
-            return OK
-        except FMICallException as exc:
-            return exc.status
+        return self.status("doStep", t, h)
 
     def outputs(self) -> dict:
-        res = {}
-        for vtype, getter in (("Real", self.slave.getReal), ("Integer", self.slave.getInteger),
-                              ("Boolean", self.slave.getBoolean)):
-            values = getter([v.valueReference for v in self.out[vtype]]) if self.out[vtype] else []
-            res.update({v.name: x for v, x in zip(self.out[vtype], values)})
-        return res
+        return self.read(self.out)
 
     def error_message(self) -> str:
-        return self.slave.getString([self.vr["error_message"]])[0].decode()
-
-    def close(self):
-        self.slave.terminate()
-        self.slave.freeInstance()
+        return self.get_string("error_message")
 
 
 def _bits(outputs: dict) -> bytes:
@@ -178,25 +145,28 @@ def _scenario(kernel, n_steps, seed, h=H, damage=0.2):
 
 
 def _expected(kernel, out, t0=0.0) -> dict:
-    """What the FMU must report for a kernel result (the documented NaN rule)."""
-    q = len(kernel.surface_names)
+    """What the FMU must report for a kernel result: the documented sentinels, and the
+    contract's numbering (surface k is the model's input k; the kernel's arrays are in
+    bank order, an input the bank does not monitor keeps its start values)."""
     e = {}
-    for k in range(q):
-        e[f"residual_measure[{k + 1}]"] = float(out.residual_measure[k])
-        e[f"threshold[{k + 1}]"] = float(out.threshold[k])
-        e[f"alarm[{k + 1}]"] = bool(out.alarm[k])
-        d = float(out.fault_degree[k])
-        e[f"fault_degree[{k + 1}]"] = NO_ESTIMATE if math.isnan(d) else d
-        e[f"fault_degree_status[{k + 1}]"] = int(out.fault_degree_status[k])
-        for name in ("fault_degree_std", "fault_degree_paper"):
-            d = float(getattr(out, name)[k])
-            e[f"{name}[{k + 1}]"] = NO_ESTIMATE if math.isnan(d) else d
-        e[f"purity[{k + 1}]"] = float(out.purity[k])
+    bank = list(kernel.surface_names)
+    for k, name in enumerate(kernel.input_names, 1):
+        j = bank.index(name) if name in bank else None
+        get = (lambda a, fill: fill) if j is None else (lambda a, fill: a[j])
+        e[f"residual_measure[{k}]"] = float(get(out.residual_measure, 0.0))
+        e[f"threshold[{k}]"] = float(get(out.threshold, 0.0))
+        e[f"alarm[{k}]"] = bool(get(out.alarm, False))
+        e[f"fault_degree_status[{k}]"] = int(get(out.fault_degree_status, 0))
+        for field in ("fault_degree", "fault_degree_std", "fault_degree_paper"):
+            d = float(get(getattr(out, field), math.nan))
+            e[f"{field}[{k}]"] = NO_ESTIMATE if math.isnan(d) else d
+        e[f"purity[{k}]"] = float(get(out.purity, 0.0))
     e["input_measure"] = float(out.input_measure)
     ti = float(out.isolation_time)
     e["isolation_time"] = NOT_DETECTED if math.isnan(ti) else t0 + ti
     e["fault_detected"] = bool(out.fault_detected)
-    e["isolated_surface"] = int(out.isolated_surface)
+    iso = int(out.isolated_surface)
+    e["isolated_surface"] = kernel.input_names.index(bank[iso - 1]) + 1 if iso else 0
     td = float(out.detection_time)
     e["detection_time"] = NOT_DETECTED if math.isnan(td) else t0 + td
     e["residual_time"] = t0 + float(out.time)
@@ -206,7 +176,7 @@ def _expected(kernel, out, t0=0.0) -> dict:
 
 
 def _assert_same(got: dict, want: dict, where=""):
-    assert set(got) == set(want), where
+    assert set(got) - {"rejected_samples"} == set(want), where
     for name in want:
         g, w = got[name], want[name]
         if isinstance(w, float):
@@ -274,8 +244,15 @@ def test_interface_names_units_descriptions(fmus, detector):
     assert by_name["fault_degree_status[1]"].find("Integer") is not None
     assert by_name["detection_time"].find("Real").get("unit") == "s"
     iso = by_name["isolated_surface"].get("description")
+    # one numbering in both FMUs: surface k is input u[k] of the model
     assert "0 = none" in iso and all(f"{k} = {s}" in iso
-                                     for k, s in enumerate(kernel.surface_names, 1))
+                                     for k, s in enumerate(kernel.input_names, 1))
+    for i, s in enumerate(kernel.input_names, 1):
+        assert f"'{s}'" in by_name[f"residual_measure[{i}]"].get("description")
+    # the plausible ranges of the model's signals are declared
+    for i, sig in enumerate(kernel.model.inputs, 1):
+        real = by_name[f"u[{i}]"].find("Real")
+        assert (float(real.get("min")), float(real.get("max"))) == (sig.min, sig.max)
     assert by_name["design_step_size"].find("Real").get("unit") == "s"
 
 
@@ -317,9 +294,12 @@ def test_start_time_offset(fmus, detector):
         for k in range(60):
             assert inst.step(100.0 + k * H, H, u[k], y[k]) == OK
             _assert_same(inst.outputs(), _expected(kernel, kernel.step(u[k], y[k], H), 100.0))
-        # A master that jumps in time without setFMUstate gets a warning, not an error.
-        assert inst.step(500.0, H, u[0], y[0]) == OK
-        assert any(s == WARNING and "clock" in m for s, _, m in inst.messages)
+        # A master that jumps in time without setFMUstate is refused; the filter stays.
+        before = inst.outputs()
+        assert inst.step(500.0, H, u[0], y[0]) == DISCARD
+        assert "continue from the last step at t = 100.6" in _errors(inst)[-1]
+        assert inst.outputs() == {**before, "rejected_samples": 1}
+        assert inst.step(100.0 + 60 * H, H, u[0], y[0]) == OK
     finally:
         inst.close()
 
@@ -415,10 +395,18 @@ def test_error_paths_return_discard_with_logged_message(fmus, detector):
         assert "refused" in _errors(inst)[-1] and p["name"] in _errors(inst)[-1]
         inst.slave.setReal([vr], [float(p["value"])])
         assert inst.step(2 * H, H, u0, y0) == OK
-        # setting an output is logged and ignored
+        # setting an output is refused: logged, ignored, and the instance is in the FMI
+        # error state (pythonfmu cannot return fmi2Error from setReal): every later
+        # doStep is Discard, naming the failure, until a state is restored
+        state = inst.slave.getFMUstate()
         inst.slave.setReal([inst.vr["residual_time"]], [9.0])
-        assert "cannot be set" in _errors(inst)[-1]
+        assert "cannot be set" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
         assert inst.outputs()["residual_time"] == 2 * H
+        assert inst.step(3 * H, H, u0, y0) == DISCARD
+        assert "error state" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
+        inst.slave.setFMUstate(state)
+        inst.slave.freeFMUstate(state)
+        assert inst.step(3 * H, H, u0, y0) == OK
     finally:
         inst.close()
 
@@ -563,7 +551,10 @@ def test_kernel_nan_is_reported_not_leaked_silently(fmus, monkeypatch):
                             "residual_measure": measure})
 
     monkeypatch.setattr(slave._kernel, "step", step_with_nan)
+    slave.setup_experiment(0.0)
+    slave.enter_initialization_mode()
+    slave.exit_initialization_mode()
     assert slave.do_step(0.0, H) is False
     assert "NaN" in slave.log_queue[-1].msg and slave.log_queue[-1].status == ERROR
-    vr = [v.name for v in slave.interface].index("residual_measure[1]")
+    vr = slave.interface.vr("residual_measure[1]")
     assert math.isnan(slave.get_real([vr])[0])

@@ -19,19 +19,14 @@ import pytest
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
-from fdf_fmu.masters.fmpy_master import build_fmus, run_cosim  # noqa: E402
 from fdf_fmu.flight import paper_scenario, scenario_setup, simulate_plant  # noqa: E402
-from fdf_fmu.masters.ssp import SSP_INFO, simulate_ssp_scenario, write_ssp  # noqa: E402
+from fdf_fmu.masters.fmpy_master import run_cosim  # noqa: E402
+from fdf_fmu.masters.ssp import SSP_INFO, run_ssp, simulate_ssp_scenario, write_ssp  # noqa: E402
 
 H = 0.01
 REAL = ("residual", "residual_measure", "threshold", "fault_degree", "fault_degree_std",
         "fault_degree_paper", "input_measure")
 EXACT = ("alarm", "isolated_surface", "fault_detected", "fault_degree_status")
-
-
-@pytest.fixture(scope="module")
-def fmus(detector, tmp_path_factory):
-    return build_fmus(detector, H, tmp_path_factory.mktemp("interop_fmus"))
 
 
 @pytest.fixture(scope="module")
@@ -60,8 +55,9 @@ def _first(mask):
 
 
 def _check_paper_properties(sig, detector):
-    """The seed's study: left horizontal tail isolated after the 5 s onset, Z near 0.2."""
-    i = list(detector.bank.surfaces).index("left_horizontal_tail")
+    """The seed's study: left horizontal tail isolated after the 5 s onset, Z near 0.2
+    (surfaces numbered as the model's inputs, the contract of both FMUs)."""
+    i = detector.model.input_names.index("left_horizontal_tail")
     k_det = _first(sig["fault_detected"])
     assert k_det is not None and k_det * H >= 5.0
     assert sig["isolated_surface"][-1] == i + 1
@@ -77,8 +73,8 @@ def ssp_files(detector, fmus, scenarios, tmp_path_factory):
 
 
 @pytest.fixture(scope="module")
-def ssp_results(ssp_files):
-    return {k: simulate_ssp_scenario(p) for k, p in ssp_files.items()}
+def ssp_results(ssp_files, detector):
+    return {k: simulate_ssp_scenario(p, detector) for k, p in ssp_files.items()}
 
 
 def test_ssp_package_describes_the_connected_system(ssp_files):
@@ -111,27 +107,29 @@ def test_ssp_package_describes_the_connected_system(ssp_files):
 def test_fmpy_ssp_matches_run_cosim(kind, ssp_results, reference, detector):
     """Aligned for fmpy.ssp's Jacobi master (lag 1 with the noise stage, 0 without),
     every filter output equals run_cosim's bit for bit (tolerance 1e-12 relative)."""
-    r, c = ssp_results[kind], reference[kind]
-    lag = r["lag_steps"]
-    assert lag == (1 if kind == "noisy" else 0)
-    assert len(r["time"]) == len(c.t)
+    res, c = ssp_results[kind], reference[kind]
+    r = res.signals
+    lag = 1 if kind == "noisy" else 0
+    assert len(res.t) == len(c.t)
     for key in REAL + ("purity",):
         assert _rel(r[key], c.signals[key]) <= 1e-12, key
     for key in EXACT:
         assert np.array_equal(r[key], c.signals[key]), key
     _check_paper_properties(r, detector)
     # the filter's own clock shows the lag: it reports run_cosim's times + lag h
-    assert r["detection_time"][-1] == pytest.approx(c.summary["detection_time"] + lag * H, abs=1e-9)
-    assert r["isolation_time"][-1] == pytest.approx(c.summary["isolation_time"] + lag * H, abs=1e-9)
+    assert res.summary["isolation_time"] == pytest.approx(c.summary["isolation_time"] + lag * H,
+                                                          abs=1e-9)
+    assert res.summary["isolated_surface"] == c.summary["isolated_surface"]
 
 
-def test_fmpy_ssp_raw_rows_show_the_lag(ssp_results, reference):
+def test_fmpy_ssp_raw_rows_show_the_lag(ssp_files, reference):
     """Unaligned, the first detection comes 1 + lag rows later (rest step + lag)."""
-    for kind, r in ssp_results.items():
-        raw = r["raw"]
+    for kind, path in ssp_files.items():
+        raw, info = run_ssp(path)
+        assert info["filter_lag_steps"] == (1 if kind == "noisy" else 0)
         k_raw = _first(raw["filter.fault_detected"])
         k_ref = _first(reference[kind].signals["fault_detected"])
-        assert k_raw == k_ref + 1 + r["lag_steps"]
+        assert k_raw == k_ref + 1 + info["filter_lag_steps"]
 
 
 # ------------------------------------------------------------------------ libcosim
@@ -157,7 +155,8 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
     (purity, a ratio, to 1e-9 absolute where the residual is above round-off; the degree's
     standard error to 1e-9 relative or 1e-6 absolute); alarms,
     detection step, isolated surface and degree status are identical."""
-    r, c = libcosim_results[kind], reference[kind]
+    res, c = libcosim_results[kind], reference[kind]
+    r = res.signals
     for key in ("residual", "residual_measure", "threshold", "fault_degree", "input_measure",
                 "fault_degree_paper"):
         assert _rel(r[key], c.signals[key]) <= 1e-11, key
@@ -170,7 +169,7 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
     # round-off level (a noise-free run's unexcited channels): compare where it is not
     big = c.signals["residual_measure"] > 1e-9 * np.max(c.signals["residual_measure"])
     assert big.any()
-    surfaces = list(detector.bank.surfaces)
+    surfaces = detector.model.input_names
     for i in range(len(surfaces)):
         pa, pb = r["purity"][big[:, i], i], c.signals["purity"][big[:, i], i]
         assert np.all(np.abs(pa - pb) <= 1e-9), surfaces[i]
@@ -178,7 +177,14 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
         assert np.array_equal(r[key], c.signals[key]), key
     assert _first(r["fault_detected"]) == _first(c.signals["fault_detected"])
     _check_paper_properties(r, detector)
-    assert r["detection_time"][-1] == pytest.approx(c.summary["detection_time"], abs=1e-9)
+    assert res.summary["detection_time"] == pytest.approx(c.summary["detection_time"], abs=1e-9)
+    assert set(res.summary) == set(c.summary)
+    for key, want in c.summary.items():  # verdicts identical, numbers to round-off
+        if isinstance(want, float):  # a noise-free standard error is itself round-off
+            tol = 1e-6 if "std" in key else 1e-12
+            assert res.summary[key] == pytest.approx(want, rel=1e-9, abs=tol), key
+        else:
+            assert res.summary[key] == want, key
 
 
 def test_libcosim_plant_is_the_exact_zoh_plant(libcosim_results, scenarios, detector):
@@ -188,7 +194,7 @@ def test_libcosim_plant_is_the_exact_zoh_plant(libcosim_results, scenarios, dete
     t, U, noise, plant_model = scenario_setup(sc, detector)
     _, Y = simulate_plant(plant_model, U, sc.step_size, sc.fault_surface, sc.fault_degree,
                           sc.fault_onset)
-    assert _rel(libcosim_results["noisy"]["y"], Y) <= 1e-11
+    assert _rel(libcosim_results["noisy"].y - noise, Y) <= 1e-11
 
 
 def test_libcosim_loads_the_ssp(ssp_files):

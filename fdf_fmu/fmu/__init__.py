@@ -1,12 +1,24 @@
-"""The filter as an FMI 2.0 co-simulation FMU (pythonfmu): slave, packaging, build.
+"""The FMUs: the interface contract, packaging, the pythonfmu filter FMU and the C plant FMU.
 
-``build_filter_fmu(spec, out_dir)`` writes ``FaultDetectionFilter.fmu``;
-``build_passthrough_fmu(n_in, n_out, out_dir)`` a bare pythonfmu FMU with the same
-variable counts, the speed floor for benchmarks.  The slave modules themselves
-(``filter_slave``, ``passthrough_slave``) are shipped inside the FMUs and import only
-pythonfmu, numpy and the bundled runtime.
+* :mod:`.interface` — every filter FMU variable once, the sentinels, ``decode_outputs``;
+* :mod:`.interface_plant` — every plant FMU variable once;
+* :mod:`.packaging` — one zip, GUID, unit table and XML writer for every FMU;
+* :mod:`.build` — ``build_filter_fmu(spec, out_dir)`` (pythonfmu) and the pass-through
+  speed floor; :mod:`.filter_slave` is the slave shipped inside the filter FMU;
+* :mod:`.plant` — ``build_plant_fmu(model, out_dir)`` (C source FMU, glue in ``c/``).
+
+Nothing is imported here, so that bundling :mod:`.interface` into the FMU does not pull
+in pythonfmu or the builders.
 """
 
-from .build import BundleError, build_filter_fmu, build_passthrough_fmu, collect_bundle
+_LAZY = {"build_filter_fmu": "build", "build_passthrough_fmu": "build",
+         "collect_bundle": "build", "BundleError": "build"}
 
-__all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError"]
+__all__ = sorted(_LAZY)
+
+
+def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+        return getattr(importlib.import_module(f"{__name__}.{_LAZY[name]}"), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -31,7 +31,8 @@ from pathlib import Path
 from typing import Iterable
 
 from . import packaging
-from .filter_slave import BUILD_INFO_FILE, NO_ESTIMATE, NOT_DETECTED, SPEC_FILE
+from .filter_slave import BUILD_INFO_FILE, SPEC_FILE
+from .interface import NO_ESTIMATE, NOT_DETECTED
 from ..errors import BundleError
 
 __all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError",
@@ -352,14 +353,17 @@ def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetec
     bundle_name, bundle = collect_bundle(package_dir, kernel_module)
 
     slave_source = (_HERE / "filter_slave.py").read_bytes()
+    interface_source = (_HERE / "interface.py").read_bytes()
+    interface_module = f"fdf_fmu_interface_{hashlib.sha256(interface_source).hexdigest()[:12]}"
     build_id = hashlib.sha256(b"\0".join([
-        slave_source, bundle_name.encode(), spec_bytes, model_identifier.encode(),
-        kernel_module.encode()])).hexdigest()[:16]
+        slave_source, interface_source, bundle_name.encode(), spec_bytes,
+        model_identifier.encode(), kernel_module.encode()])).hexdigest()[:16]
     script_name = f"fdf_filter_slave_{build_id}"
     info = {
         "model_identifier": model_identifier,
         "bundle_package": bundle_name,
         "kernel_module": kernel_module,
+        "interface_module": interface_module,
         "build_id": build_id,
         "version": _version(),
         "description": "Beard-Jones fault detection filter bank for aircraft control-surface "
@@ -372,6 +376,7 @@ def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetec
         res = tmp / "res"
         _write_tree(res / bundle_name, bundle)
         (res / SPEC_FILE).write_bytes(spec_bytes)
+        (res / f"{interface_module}.py").write_bytes(interface_source)
         (res / BUILD_INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
         (res / "requirements.txt").write_text(REQUIREMENTS)
         script = tmp / "script" / f"{script_name}.py"
@@ -379,13 +384,13 @@ def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetec
         script.write_bytes(slave_source)
 
         built = _run_pythonfmu(script, sorted(res.iterdir()), tmp / "out" / "raw.fmu",
-                               extra_modules=[bundle_name])
+                               extra_modules=[bundle_name, interface_module])
         try:
             slave = _load_staged_slave(script, res, "FaultDetectionFilterSlave")
-            variables, kernel = slave.interface, slave._kernel
+            variables, kernel = slave.interface.variables, slave._kernel
         finally:
-            for key in [k for k in sys.modules
-                        if k == bundle_name or k.startswith(bundle_name + ".")]:
+            for key in [k for k in sys.modules if k == interface_module
+                        or k == bundle_name or k.startswith(bundle_name + ".")]:
                 del sys.modules[key]
         entries = packaging.read_fmu(built)
 

@@ -28,9 +28,9 @@ def passthrough_interface(n_in: int, n_out: int) -> list:
 
     Returns
     -------
-    list of fdf_fmu.fmu.filter_slave.InterfaceVariable
+    list of fdf_fmu.fmu.interface.InterfaceVariable
     """
-    from fdf_fmu.fmu.filter_slave import InterfaceVariable
+    from fdf_fmu.fmu.interface import InterfaceVariable
 
     return ([InterfaceVariable(f"in[{i}]", "Real", "input", "continuous", None,
                                f"Input {i}", "1", 0.0, role="u") for i in range(1, n_in + 1)]

@@ -8,13 +8,22 @@ from __future__ import annotations
 import numpy as np
 
 from ..detector import Detector
-from ..flight import FlightResult, FlightSummary, RECORDED_SIGNALS, Scenario, flight_data
+from ..flight import RECORDED_SIGNALS, FlightResult, FlightSummary, Scenario, flight_data
+from ..fmu.interface import SurfaceOrder
 
 __all__ = ["run_scenario", "run_batch"]
 
 def run_scenario(sc: Scenario, detector: Detector) -> FlightResult:
     """Simulate one flight through the runtime kernel; see :func:`run_batch`."""
     return run_batch([sc], detector, record=True)[0]
+
+
+#: Fill value of each recorded per-surface signal for a surface the bank does not
+#: monitor (the contract's start values).
+_FILL = {"residual_coordinate": 0.0, "residual_measure": 0.0, "threshold": 0.0,
+         "alarm": False, "purity": 0.0, "fault_degree": np.nan, "fault_degree_std": np.nan,
+         "fault_degree_status": 0, "fault_degree_paper": np.nan}
+
 
 def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=None):
     """Simulate flights through one batched runtime kernel.
@@ -32,6 +41,8 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
     Returns
     -------
     list of FlightResult
+        Recorded signals in the FMU contract's numbering (surface k = model input k),
+        like every other master's.
     """
     t, U, X, Y, _ = flight_data(scenarios, detector)
     B, N = U.shape[:2]
@@ -39,7 +50,6 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
     if kernel is None:
         kernel = detector.kernel(h, batch=B)
     kernel.reset()
-    q = len(kernel.surface_names)
     rec = {k: [] for k in RECORDED_SIGNALS} if record else None
     acc = FlightSummary(scenarios, kernel.surface_names, U, t, detector.model.input_names)
     for k in range(N):
@@ -48,9 +58,24 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
         if record:
             for name in RECORDED_SIGNALS:
                 rec[name].append(getattr(o, name))
+    signals = _contract_order(rec, kernel, detector.model.input_names) if record else None
     results = []
     for b, sc in enumerate(scenarios):
-        sig = {name: np.array([v[b] for v in rec[name]]) for name in RECORDED_SIGNALS} if record else {}
-        results.append(FlightResult(sc, kernel.surface_names, t, U[b], X[b], Y[b], sig,
-                                        acc.summary(b)))
+        sig = {name: v[:, b] for name, v in signals.items()} if record else {}
+        results.append(FlightResult(sc, list(detector.model.input_names), t, U[b], X[b], Y[b],
+                                    sig, acc.summary(b)))
     return results
+
+
+def _contract_order(rec: dict, kernel, input_names) -> dict:
+    """Recorded kernel signals (N, B, ...) with the surfaces renumbered as the inputs."""
+    order = SurfaceOrder(kernel.surface_names, input_names)
+    out = {}
+    for name, values in rec.items():
+        a = np.array(values)
+        if name in _FILL:
+            a = order.take(a, _FILL[name])
+        elif name == "isolated_surface":
+            a = order.surface_code(a)
+        out[name] = a
+    return out

@@ -73,13 +73,14 @@ from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from .fmpy_master import FMU_SIGNALS, FMUPaths
-from ..errors import SSPError
-from ..fmu.build import BundleError, run_pythonfmu_builder
 from ..detector import Detector
-from ..flight import Scenario, scenario_setup
+from ..errors import BundleError, SSPError
+from ..flight import FlightResult, Scenario, scenario_setup
+from ..fmu.build import run_pythonfmu_builder
+from .fmpy_master import FMUPaths
+from .record import flight_result, plant_start_values
 
-__all__ = ["write_ssp", "simulate_ssp_scenario", "build_source_fmu", "SSPError",
+__all__ = ["write_ssp", "simulate_ssp_scenario", "run_ssp", "build_source_fmu", "SSPError",
            "SOURCE_TABLE", "SSP_INFO"]
 
 SOURCE_TABLE = "scenario_table.json"
@@ -88,8 +89,6 @@ SOURCE_TABLE = "scenario_table.json"
 SSP_INFO = "resources/fdf_fmu_ssp.json"
 """What the SSP was built from and how its result aligns with run_cosim."""
 
-NOT_DETECTED = -1.0
-NO_ESTIMATE = -1.0
 
 _NS = {
     "ssd": "http://ssp-standard.org/SSP1/SystemStructureDescription",
@@ -248,22 +247,6 @@ def _ssv(name: str, params: list[tuple[str, str, object]]) -> str:
             + "\n  </ssv:Parameters>\n</ssv:ParameterSet>\n")
 
 
-def _plant_parameters(sc: Scenario, plant_model, detector: Detector):
-    """(name, type, value) of the plant FMU's parameters for this scenario."""
-    model = detector.model
-    params = []
-    for i in range(model.n_states):
-        for j in range(model.n_states):
-            params.append((f"A[{i + 1},{j + 1}]", "Real", plant_model.A[i, j]))
-        for j in range(model.n_inputs):
-            params.append((f"B[{i + 1},{j + 1}]", "Real", plant_model.B[i, j]))
-    faulty = sc.fault_surface is not None and sc.fault_degree > 0
-    params += [("fault_surface", "Integer", model.input_index(sc.fault_surface) + 1 if faulty else 0),
-               ("fault_degree", "Real", sc.fault_degree if faulty else 0.0),
-               ("fault_onset_time", "Real", sc.fault_onset if faulty else 0.0)]
-    return params
-
-
 def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) -> Path:
     """Write the connected system (source, plant, filter) as an SSP 1.0 package.
 
@@ -303,8 +286,10 @@ def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) 
         raise SSPError("plant and filter FMUs have the same file name")
     entries[plant_name] = Path(fmus.plant).read_bytes()
     entries[filter_name] = Path(fmus.filter).read_bytes()
-    entries["resources/plant.ssv"] = _ssv("plant", _plant_parameters(
-        scenario, plant_model, detector)).encode()
+    reals, integers = plant_start_values(scenario, plant_model, model)
+    params = [(n, "Real", v) for n, v in reals.items()] + \
+        [(n, "Integer", v) for n, v in integers.items()]
+    entries["resources/plant.ssv"] = _ssv("plant", params).encode()
 
     # filter outputs: every Real/Integer/Boolean output becomes a connector (recorded)
     filter_out = [(v.name, v.type) for v in _model_variables(fmus.filter)
@@ -400,26 +385,9 @@ def _bound_parameters(ssd):
     return merged
 
 
-def simulate_ssp_scenario(ssp_path, *, align: bool = True) -> dict:
-    """Simulate an SSP from :func:`write_ssp` with ``fmpy.ssp`` and return the filter's outputs.
-
-    Parameters
-    ----------
-    ssp_path : path-like
-    align : bool
-        Drop the rest step and the layout's lag so that row ``k`` is the filter's
-        output for sample ``t_k = k h`` (what :func:`fdf_fmu.masters.fmpy_master.run_cosim` records
-        in step ``k``).  With False, the raw rows of every fmpy step are returned.
-
-    Returns
-    -------
-    dict
-        ``time`` (the sample times), one array per :data:`FMU_SIGNALS` name that the
-        filter exposes (``fault_degree*`` with -1 mapped to NaN, ``alarm`` and
-        ``fault_detected`` bool), the scalar outputs ``detection_time``,
-        ``isolation_time``, ``residual_time`` (as the filter reports them, on fmpy's
-        clock), ``lag_steps``, ``layout``, and ``raw`` (fmpy's structured array).
-    """
+def run_ssp(ssp_path):
+    """Simulate an SSP from :func:`write_ssp` with plain ``fmpy.ssp``: its raw rows
+    (one per fmpy step, the rest step and the lag included) and the package's info."""
     from fmpy.ssp.simulation import simulate_ssp
     from fmpy.ssp.ssd import read_ssd
 
@@ -428,37 +396,37 @@ def simulate_ssp_scenario(ssp_path, *, align: bool = True) -> dict:
         info = json.loads(zf.read(SSP_INFO))
     h, N, lag, t0 = info["step_size"], info["steps"], info["filter_lag_steps"], info["start_time"]
     ssd = read_ssd(str(ssp_path))  # validates SystemStructure.ssd against SSP 1.0
-    params = _bound_parameters(ssd)
     steps = N + 1 + lag  # the rest step, the N samples, the lag
     raw = simulate_ssp(str(ssp_path), start_time=t0, stop_time=t0 + (steps - 0.5) * h,
-                       step_size=h, parameter_set=params)
+                       step_size=h, parameter_set=_bound_parameters(ssd))
     if len(raw) != steps:
         raise SSPError(f"fmpy.ssp ran {len(raw)} steps, expected {steps}")
-    rows = raw[1 + lag:] if align else raw
-    names = raw.dtype.names
+    return raw, info
 
-    def group(prefix):
-        cols = sorted((n for n in names if n.startswith(f"filter.{prefix}[")),
-                      key=lambda n: int(n[n.index("[") + 1:-1]))
-        return np.column_stack([rows[c] for c in cols]) if cols else None
 
-    out = {"time": (np.arange(len(rows)) if align else np.arange(len(rows)) - 1 - lag) * h,
-           "lag_steps": lag, "layout": info["layout"], "raw": raw}
-    for key in FMU_SIGNALS:
-        if f"filter.{key}" in names:
-            out[key] = np.asarray(rows[f"filter.{key}"])
-        else:
-            arr = group(key)
-            if arr is not None:
-                out[key] = arr
-    for key in ("fault_degree", "fault_degree_std", "fault_degree_paper"):
-        if key in out:
-            out[key] = np.where(out[key] == NO_ESTIMATE, np.nan, out[key].astype(float))
-    for key in ("alarm", "fault_detected"):
-        if key in out:
-            out[key] = out[key].astype(bool)
-    for key in ("detection_time", "isolation_time", "residual_time"):
-        if f"filter.{key}" in names:
-            v = np.asarray(rows[f"filter.{key}"], float)
-            out[key] = np.where(v == NOT_DETECTED, np.nan, v) if key != "residual_time" else v
-    return out
+def simulate_ssp_scenario(ssp_path, detector: Detector) -> FlightResult:
+    """Simulate an SSP from :func:`write_ssp` with ``fmpy.ssp``: the flight's result.
+
+    The rest step and the layout's lag are dropped, so that step ``k`` of the result is
+    the filter's output for sample ``t_k = k h`` (what
+    :func:`fdf_fmu.masters.fmpy_master.run_cosim` records in step ``k``); the times the
+    filter reports are on fmpy's clock (``lag`` steps later in the ``daq`` layout).
+
+    Parameters
+    ----------
+    ssp_path : path-like
+    detector : Detector
+        The detector the SSP's filter FMU was built from.
+
+    Returns
+    -------
+    FlightResult
+    """
+    raw, info = run_ssp(ssp_path)
+    rows = raw[1 + info["filter_lag_steps"]:]
+    values = {name[len("filter."):]: np.asarray(rows[name])
+              for name in raw.dtype.names if name.startswith("filter.")}
+    sc = Scenario(**info["scenario"])
+    t, U, noise, _ = scenario_setup(sc, detector)
+    return flight_result(sc, detector, t, U, np.full((len(t), detector.model.n_outputs), np.nan),
+                         values)

@@ -1,0 +1,100 @@
+"""The one path from FMU outputs to a :class:`~fdf_fmu.flight.FlightResult`, and the one
+place that says what the plant FMU is given for a flight.
+
+Every FMU master (fmpy, SSP, libcosim) records the filter FMU's outputs by name over
+the flight, then calls :func:`flight_result`: the outputs are decoded by the interface
+contract (:func:`~fdf_fmu.fmu.interface.decode_outputs`) and summarised by the same
+:class:`~fdf_fmu.flight.FlightSummary` as the in-process run.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from ..flight import FlightResult, FlightSummary, Scenario
+from ..fmu.interface import FilterOutputs, decode_outputs
+
+__all__ = ["FMU_SIGNALS", "flight_result", "plant_start_values", "signal_differences",
+           "OutputTable"]
+
+#: Signals every master records and the comparisons check.
+FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "input_measure",
+               "fault_detected", "isolated_surface", "fault_degree", "fault_degree_std",
+               "fault_degree_status", "fault_degree_paper")
+
+
+def plant_start_values(sc: Scenario, plant_model, nominal) -> tuple[dict, dict]:
+    """The plant FMU's start values for a flight: ``(reals, integers)`` by name.
+
+    ``fault_surface`` is the 1-based index of the damaged input (0 = none), the one
+    surface numbering of both FMUs; the plant matrices are those of ``plant_model``
+    (the perturbed plant of the scenario), written only where they differ from the
+    FMU's nominal start values (``nominal``).
+    """
+    reals = {}
+    for name, M, M0 in (("A", plant_model.A, nominal.A), ("B", plant_model.B, nominal.B)):
+        for i, j in zip(*np.nonzero(M != M0)):
+            reals[f"{name}[{i + 1},{j + 1}]"] = float(M[i, j])
+    faulty = sc.fault_surface is not None and sc.fault_degree > 0
+    reals["fault_degree"] = float(sc.fault_degree) if faulty else 0.0
+    reals["fault_onset_time"] = float(sc.fault_onset) if faulty else 0.0
+    surface = nominal.input_index(sc.fault_surface) + 1 if faulty else 0
+    return reals, {"fault_surface": surface}
+
+
+class OutputTable:
+    """Rows of named output values, one per step, turned into columns at the end."""
+
+    def __init__(self, names):
+        self.names = list(names)
+        self.rows: list[list] = []
+
+    def append(self, values_by_name: dict) -> None:
+        self.rows.append([values_by_name[n] for n in self.names])
+
+    def columns(self) -> dict:
+        data = np.array(self.rows, dtype=float).reshape(len(self.rows), len(self.names))
+        return {n: data[:, i] for i, n in enumerate(self.names)}
+
+
+def flight_result(sc: Scenario, detector, t, U, Y, values, *, x=None) -> FlightResult:
+    """A flight's result from the filter FMU's outputs recorded by name.
+
+    Parameters
+    ----------
+    sc : Scenario
+    detector : Detector
+    t, U, Y : ndarray
+        Sample times, the commands and the measurements the filter was given.
+    values : mapping of str to ndarray, or FilterOutputs
+        Every recorded filter output over the flight (see :func:`decode_outputs`).
+    x : ndarray, optional
+        True plant states, if the master knows them (else NaN).
+
+    Returns
+    -------
+    FlightResult
+        Surfaces numbered as the model's inputs (the contract).
+    """
+    out = values if isinstance(values, FilterOutputs) else decode_outputs(values)
+    model = detector.model
+    N = len(t)
+    summary = FlightSummary([sc], model.input_names, np.asarray(U)[None], t, model.input_names)
+    for k in range(N):
+        summary.update(k, out.step(k))
+    X = np.full((N, model.n_states), np.nan) if x is None else x
+    return FlightResult(sc, list(model.input_names), t, U, X, Y, out.signals(),
+                        summary.summary(0))
+
+
+def signal_differences(a: FlightResult, b: FlightResult) -> dict:
+    """Largest absolute difference per :data:`FMU_SIGNALS` between two results of the
+    same flight (NaN on both sides counts as equal, on one side only as ``inf``)."""
+    out = {}
+    for name in FMU_SIGNALS:
+        x = np.asarray(a.signals[name], float)
+        y = np.asarray(b.signals[name], float)
+        d = np.where(np.isnan(x) & np.isnan(y), 0.0, np.abs(x - y))
+        d = np.where(np.isnan(d), np.inf, d)
+        out[name] = float(d.max()) if d.size else 0.0
+    return out
