@@ -183,6 +183,10 @@ class FaultDetectionFilterSlave(Fmi2Slave):
     def __init__(self, **kwargs):
         super().__init__(**kwargs)
         resources = Path(self.resources)
+        # pythonfmu puts resources/ first on sys.path at every fmi2Instantiate and never
+        # takes it out: keep one entry per FMU, not one per instance
+        while sys.path.count(str(self.resources)) > 1:
+            sys.path.remove(str(self.resources))
         info = json.loads((resources / BUILD_INFO_FILE).read_text(encoding="utf-8"))
         package = _load_bundled_package(resources, info["bundle_package"])
         runtime = importlib.import_module(f"{package.__name__}.{info['kernel_module']}")
@@ -216,6 +220,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         # value the kernel accepts, so a run never continues on a value nobody chose.
         self._rejected: dict[str, str] = {}
         self._failure = ""  # the first refused call: the FMI error state (module docstring)
+        self._checked: set = set()  # (type, value references) already validated
 
     def _register(self, variables) -> None:
         self._values: list[Any] = []
@@ -262,7 +267,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         """Why ``vr`` is not a valid value reference of type ``vtype`` ('' if it is)."""
         n = self._n_vars
         if not (isinstance(vr, int) and 0 <= vr < n):
-            return f"unknown value reference {vr!r} (this FMU has 0..{n - 1})"
+            shown = vr % (1 << 32) if isinstance(vr, int) else vr  # the importer's unsigned value
+            return f"unknown value reference {shown!r} (this FMU has 0..{n - 1})"
         if self._types[vr] != vtype:
             return (f"value reference {vr} ({self.interface.variables[vr].name}) is a "
                     f"{self._types[vr]}, not a {vtype}")
@@ -294,16 +300,26 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._rejected.pop(var.name, None)
         self._values[vr] = value
 
+    def _valid(self, vtype: str, vrs) -> bool:
+        """Every value reference of ``vrs`` exists and has type ``vtype`` (cached: the
+        importer repeats the same lists every step).  pythonfmu hands references over as
+        C ints, so 4294967216 arrives as -80: a negative one must not index from the end."""
+        key = (vtype, tuple(vrs))
+        if key in self._checked:
+            return True
+        if any(self._bad_vr(vtype, vr) for vr in vrs):
+            return False
+        if len(self._checked) < 256:
+            self._checked.add(key)
+        return True
+
     def _set_typed(self, vtype: str, vrs, values) -> None:
-        roles, stored = self._roles, self._values
-        try:  # the common case: inputs only, a plain store
-            if self._state != TERMINATED and all(
-                    roles[vr] in ("u", "y") and self._types[vr] == vtype for vr in vrs):
-                for vr, value in zip(vrs, values):
+        if self._valid(vtype, vrs):
+            roles, stored = self._roles, self._values
+            if self._state != TERMINATED and all(roles[vr] in ("u", "y") for vr in vrs):
+                for vr, value in zip(vrs, values):  # the common case: inputs, a plain store
                     stored[vr] = value
                 return
-        except (IndexError, TypeError):
-            pass
         for vr, value in zip(vrs, values):
             problem = self._bad_vr(vtype, vr)
             if problem:
@@ -315,11 +331,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
 
     def _get_typed(self, vtype: str, vrs) -> list:
         values = self._values
-        try:
-            if all(self._types[vr] == vtype for vr in vrs):
-                return [values[vr] for vr in vrs]
-        except (IndexError, TypeError):
-            pass
+        if self._valid(vtype, vrs):
+            return [values[vr] for vr in vrs]
         out = []
         for vr in vrs:
             problem = self._bad_vr(vtype, vr)
@@ -450,7 +463,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
     # --------------------------------------------------------------- FMU state
     # pythonfmu's default hooks save only registered variables; the filter's state
     # lives in the kernel.  The state object handed to the C layer is already the
-    # serialised bytes, so serialise/deserialise are the identity.
+    # serialised bytes (pythonfmu serialises through the entry script's class, whose
+    # hooks are the identity: fdf_fmu.fmu.build).
 
     def _get_fmu_state(self) -> bytes:
         header = json.dumps({
@@ -516,11 +530,3 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             if not ok:
                 raise ValueError(f"state value of {self.interface.variables[vr].name} is "
                                  f"{value!r}, not a {vtype}")
-
-    @staticmethod
-    def _fmu_state_to_bytes(state: bytes) -> bytes:
-        return state
-
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> bytes:
-        return bytes(state)
