@@ -30,34 +30,19 @@ from pathlib import Path
 import numpy as np
 
 
-class _Slave:
-    """An initialised fmpy FMU2Slave and its value references by name."""
-
-    def __init__(self, path: Path, name: str):
-        from fmpy import extract, read_model_description
-        from fmpy.fmi2 import FMU2Slave
-        self.md = read_model_description(str(path))
-        self.dir = extract(str(path))
-        self.vr = {v.name: v.valueReference for v in self.md.modelVariables}
-        self.vars = self.md.modelVariables
-        self.fmu = FMU2Slave(guid=self.md.guid, unzipDirectory=self.dir,
-                             modelIdentifier=self.md.coSimulation.modelIdentifier,
-                             instanceName=name)
-        self.fmu.instantiate()
-        self.fmu.setupExperiment(startTime=0.0)
-        self.fmu.enterInitializationMode()
-        self.fmu.exitInitializationMode()
-
-    def outputs(self, vtype):
-        return [v.valueReference for v in self.vars if v.causality == "output" and v.type == vtype]
-
-    def close(self):
-        self.fmu.terminate()
-        self.fmu.freeInstance()
-        shutil.rmtree(self.dir, ignore_errors=True)
+def _slave(path: Path, name: str):
+    """An initialised instance of the project's fmpy host."""
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(path, name, logging_on=False)
+    inst.initialize(0.0)
+    return inst
 
 
-def _loop(slave: _Slave, in_vrs, inputs, h, reals, ints, bools) -> float:
+def _outputs(inst, vtype):
+    return [v.valueReference for v in inst.outputs_by_type()[vtype]]
+
+
+def _loop(slave, in_vrs, inputs, h, reals, ints, bools) -> float:
     """Seconds for len(inputs) steps of set inputs / doStep / get outputs."""
     f = slave.fmu
     t = 0.0
@@ -79,6 +64,9 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--steps", type=int, default=1500, help="steps per repetition (<= 1500)")
     ap.add_argument("--repeats", type=int, default=7)
+    ap.add_argument("--compare-with", type=Path, default=None, metavar="FMU",
+                    help="another filter FMU (e.g. built from an earlier commit) timed in the "
+                         "same loop, interleaved")
     args = ap.parse_args(argv)
 
     from fdf_fmu.masters.fmpy_master import build_fmus
@@ -98,10 +86,11 @@ def main(argv=None) -> int:
     tmp = Path(tempfile.mkdtemp(prefix="fdf_bench_fmu_"))
     try:
         fmus = build_fmus(detector, h, tmp)
-        probe = _Slave(fmus.filter, "probe")
-        f_reals, f_ints, f_bools = (probe.outputs("Real"), probe.outputs("Integer"),
-                                    probe.outputs("Boolean"))
-        f_in = [probe.vr[f"u[{j + 1}]"] for j in range(m)] + [probe.vr[f"y[{k + 1}]"] for k in range(p)]
+        probe = _slave(fmus.filter, "probe")
+        f_reals, f_ints, f_bools = (_outputs(probe, "Real"), _outputs(probe, "Integer"),
+                                    _outputs(probe, "Boolean"))
+        f_in_names = [f"u[{j + 1}]" for j in range(m)] + [f"y[{k + 1}]" for k in range(p)]
+        f_in = [probe.vr[v] for v in f_in_names]
         probe.close()
         n_out = len(f_reals) + len(f_ints) + len(f_bools)
         floor_path = build_passthrough_fmu(m + p, n_out, tmp)
@@ -110,12 +99,18 @@ def main(argv=None) -> int:
         plant_inputs = [list(U[k]) for k in range(n)]
         times = {"a": [], "b": [], "c": [], "d": [], "c0": [], "c1": []}
         for rep in range(args.repeats):
-            s = _Slave(fmus.filter, f"filter{rep}")
+            s = _slave(fmus.filter, f"filter{rep}")
             times["a"].append(_loop(s, f_in, filt_inputs, h, f_reals, f_ints, f_bools))
             s.close()
-            s = _Slave(floor_path, f"floor{rep}")
+            if args.compare_with:
+                s = _slave(args.compare_with, f"other{rep}")
+                times.setdefault("e", []).append(_loop(
+                    s, [s.vr[v] for v in f_in_names], filt_inputs, h, _outputs(s, "Real"),
+                    _outputs(s, "Integer"), _outputs(s, "Boolean")))
+                s.close()
+            s = _slave(floor_path, f"floor{rep}")
             pin = [s.vr[f"in[{i + 1}]"] for i in range(m + p)]
-            times["b"].append(_loop(s, pin, filt_inputs, h, s.outputs("Real"), [], []))
+            times["b"].append(_loop(s, pin, filt_inputs, h, _outputs(s, "Real"), [], []))
             s.close()
             kernel = detector.kernel(h)
             clock = time.perf_counter
@@ -131,7 +126,7 @@ def main(argv=None) -> int:
             times["c"].append(clock() - start)
             times["c0"].append(split[0] / max(counts[0], 1))
             times["c1"].append(split[1] / max(counts[1], 1))
-            s = _Slave(fmus.plant, f"plant{rep}")
+            s = _slave(fmus.plant, f"plant{rep}")
             pu = [s.vr[f"u[{j + 1}]"] for j in range(m)]
             py = [s.vr[f"y[{k + 1}]"] for k in range(p)]
             times["d"].append(_loop(s, pu, plant_inputs, h, py, [], []))
@@ -156,6 +151,9 @@ def main(argv=None) -> int:
     print(f"  kernel share of the filter FMU step {100 * us['c'] / us['a']:5.1f} %")
     print(f"  FMU overhead over the kernel        {us['a'] - us['c']:6.1f} us per step")
     print(f"  filter FMU / C plant FMU           {us['a'] / us['d']:6.2f} x")
+    if "e" in us:
+        print(f"  (e) {str(args.compare_with)[-46:]:<46s} {us['e']:8.1f} us  ({spread['e']:.1f})")
+        print(f"  filter FMU / compared FMU           {us['a'] / us['e']:6.2f} x")
     return 0
 
 
