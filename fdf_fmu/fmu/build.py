@@ -124,98 +124,117 @@ def collect_bundle(package_dir: Path, entry: str) -> tuple[str, dict[str, bytes]
     BundleError
         On an import the FMU host cannot satisfy.
     """
-    package_dir = Path(package_dir).resolve()
-    top = package_dir.name
-    entry_file = _module_file(package_dir, entry)
-    if entry_file is None:
-        raise BundleError(f"module {top}.{entry} not found in {package_dir}")
-    todo = [entry_file]
-    if entry_file.name == "__init__.py":
-        todo += sorted(p for p in entry_file.parent.rglob("*.py") if "__pycache__" not in p.parts)
-    seen: set[Path] = set()
-    needs_real_init = False
-    problems: list[str] = []
-    stdlib = sys.stdlib_module_names
-    while todo:
-        path = todo.pop()
-        if path in seen:
-            continue
-        seen.add(path)
-        dotted, is_package = _dotted_of(package_dir, path)
+    walk = _ImportWalk(Path(package_dir).resolve())
+    walk.run(entry)
+    return walk.bundle()
+
+
+class _ImportWalk:
+    """The module-level imports of a package's modules, followed from an entry module."""
+
+    def __init__(self, package_dir: Path):
+        self.package_dir = package_dir
+        self.top = package_dir.name
+        self.todo: list[Path] = []
+        self.seen: set[Path] = set()
+        self.needs_real_init = False  # some module imports a name of the package's __init__
+        self.problems: list[str] = []
+
+    def run(self, entry: str) -> None:
+        entry_file = _module_file(self.package_dir, entry)
+        if entry_file is None:
+            raise BundleError(f"module {self.top}.{entry} not found in {self.package_dir}")
+        self.todo = [entry_file]
+        if entry_file.name == "__init__.py":
+            self.todo += sorted(p for p in entry_file.parent.rglob("*.py")
+                                if "__pycache__" not in p.parts)
+        while self.todo:
+            path = self.todo.pop()
+            if path not in self.seen:
+                self.seen.add(path)
+                self._visit(path)
+        if self.problems:
+            raise BundleError("cannot bundle the runtime:\n  "
+                              + "\n  ".join(sorted(set(self.problems))))
+
+    def _visit(self, path: Path) -> None:
+        dotted, is_package = _dotted_of(self.package_dir, path)
         tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
         here = dotted.split(".") if dotted else []
         if not is_package and here:
             here = here[:-1]
         for node, optional in _module_level_imports(tree):
-            if isinstance(node, ast.ImportFrom) and node.level:
-                base = here[:len(here) - node.level + 1] if node.level > 1 else here
-                if node.level - 1 > len(here):
-                    problems.append(f"{path}: relative import beyond the package")
-                    continue
-                targets = [".".join(base + ([node.module] if node.module else []))]
-                is_from = True
-            elif isinstance(node, ast.ImportFrom):
-                targets, is_from = [node.module], True
-            else:
-                targets, is_from = [a.name for a in node.names], False
-            level = getattr(node, "level", 0)
-            for target in targets:
-                first = target.split(".")[0] if target else ""
-                if level == 0 and first != top:
-                    if first not in stdlib and first not in ALLOWED_THIRD_PARTY and not optional:
-                        problems.append(f"{path.name} imports {target!r}, which the FMU "
-                                        "host may not have")
-                    continue
-                if level == 0:
-                    if not is_from and not any(a.asname for a in node.names):
-                        problems.append(f"{path.name}: 'import {target}' without 'as' "
-                                        "cannot be rebased; use 'from ... import'")
-                    target = target[len(top) + 1:] if target != top else ""
-                module_file = _module_file(package_dir, target)
-                if module_file is None:
-                    problems.append(f"{path.name} imports {top}.{target}, not found")
-                    continue
-                if target == "":
-                    # 'from fdf_fmu import X' / 'from .. import X': X is a sub-module
-                    # or a name of the package's __init__.
-                    for alias in node.names if is_from else []:
-                        sub = _module_file(package_dir, alias.name)
-                        if sub is not None:
-                            todo.append(sub)
-                        else:
-                            needs_real_init = True
-                    continue
-                todo.append(module_file)
-                if is_from:
-                    for alias in node.names:
-                        sub = _module_file(package_dir, f"{target}.{alias.name}")
-                        if sub is not None:
-                            todo.append(sub)
-                # Importing a.b.c runs the __init__ of a and a.b.
-                parts = target.split(".")
-                for k in range(1, len(parts)):
-                    init = _module_file(package_dir, ".".join(parts[:k]))
-                    if init is not None:
-                        todo.append(init)
-    if problems:
-        raise BundleError("cannot bundle the runtime:\n  " + "\n  ".join(sorted(set(problems))))
-    top_init = package_dir / "__init__.py"
-    files: dict[str, str] = {}
-    for path in sorted(seen):
-        if path == top_init and not needs_real_init:
-            continue
-        files[path.relative_to(package_dir).as_posix()] = path.read_text(encoding="utf-8")
-    if "__init__.py" not in files:
-        files["__init__.py"] = (f'"""Bundled copy of the {top} modules the FMU needs '
-                                '(generated at FMU build)."""\n')
-    digest = hashlib.sha256()
-    for name in sorted(files):
-        digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
-    bundle_name = f"fdf_fmu_bundle_{digest.hexdigest()[:12]}"
-    absolute = re.compile(rf"^(\s*)(from|import)(\s+){re.escape(top)}(?=[\s.])", re.M)
-    rebased = {name: absolute.sub(rf"\1\2\3{bundle_name}", text).encode("utf-8")
-               for name, text in files.items()}
-    return bundle_name, rebased
+            for target, is_from in self._targets(node, here, path):
+                self._follow(node, target, is_from, optional, path)
+
+    def _targets(self, node, here, path):
+        """(dotted target, is a from-import) of an import node; relative ones resolved."""
+        if isinstance(node, ast.ImportFrom) and node.level:
+            if node.level - 1 > len(here):
+                self.problems.append(f"{path}: relative import beyond the package")
+                return []
+            base = here[:len(here) - node.level + 1] if node.level > 1 else here
+            return [(".".join(base + ([node.module] if node.module else [])), True)]
+        if isinstance(node, ast.ImportFrom):
+            return [(node.module, True)]
+        return [(a.name, False) for a in node.names]
+
+    def _follow(self, node, target, is_from, optional, path) -> None:
+        level, top = getattr(node, "level", 0), self.top
+        first = target.split(".")[0] if target else ""
+        if level == 0 and first != top:
+            if first not in sys.stdlib_module_names and first not in ALLOWED_THIRD_PARTY \
+                    and not optional:
+                self.problems.append(f"{path.name} imports {target!r}, which the FMU host "
+                                     "may not have")
+            return
+        if level == 0:
+            if not is_from and not any(a.asname for a in node.names):
+                self.problems.append(f"{path.name}: 'import {target}' without 'as' cannot "
+                                     "be rebased; use 'from ... import'")
+            target = target[len(top) + 1:] if target != top else ""
+        module_file = _module_file(self.package_dir, target)
+        if module_file is None:
+            self.problems.append(f"{path.name} imports {top}.{target}, not found")
+        elif target == "":
+            # 'from fdf_fmu import X' / 'from .. import X': X is a sub-module or a name
+            # of the package's __init__
+            for alias in node.names if is_from else []:
+                sub = _module_file(self.package_dir, alias.name)
+                if sub is not None:
+                    self.todo.append(sub)
+                else:
+                    self.needs_real_init = True
+        else:
+            self.todo.append(module_file)
+            for alias in node.names if is_from else []:
+                sub = _module_file(self.package_dir, f"{target}.{alias.name}")
+                if sub is not None:
+                    self.todo.append(sub)
+            parts = target.split(".")  # importing a.b.c runs the __init__ of a and a.b
+            for k in range(1, len(parts)):
+                init = _module_file(self.package_dir, ".".join(parts[:k]))
+                if init is not None:
+                    self.todo.append(init)
+
+    def bundle(self) -> tuple[str, dict[str, bytes]]:
+        """The bundle's name and its files, absolute imports rebased onto that name."""
+        top, top_init = self.top, self.package_dir / "__init__.py"
+        files: dict[str, str] = {}
+        for path in sorted(self.seen):
+            if path == top_init and not self.needs_real_init:
+                continue
+            files[path.relative_to(self.package_dir).as_posix()] = path.read_text(encoding="utf-8")
+        if "__init__.py" not in files:
+            files["__init__.py"] = (f'"""Bundled copy of the {top} modules the FMU needs '
+                                    '(generated at FMU build)."""\n')
+        digest = hashlib.sha256()
+        for name in sorted(files):
+            digest.update(name.encode() + b"\0" + files[name].encode() + b"\0")
+        bundle_name = f"fdf_fmu_bundle_{digest.hexdigest()[:12]}"
+        absolute = re.compile(rf"^(\s*)(from|import)(\s+){re.escape(top)}(?=[\s.])", re.M)
+        return bundle_name, {name: absolute.sub(rf"\1\2\3{bundle_name}", text).encode("utf-8")
+                             for name, text in files.items()}
 
 
 # ---------------------------------------------------------------------- building
@@ -405,58 +424,72 @@ def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetec
     out_dir.mkdir(parents=True, exist_ok=True)
     spec_bytes = (json.dumps(spec, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
     package_dir = Path(kernel_package) if kernel_package is not None else _PACKAGE_DIR
-    bundle_name, bundle = collect_bundle(package_dir, kernel_module)
-
-    slave_source = (_HERE / "filter_slave.py").read_bytes()
-    slave_module = f"fdf_filter_impl_{hashlib.sha256(slave_source).hexdigest()[:12]}"
-    interface_source = (_HERE / "interface.py").read_bytes()
-    interface_module = f"fdf_fmu_interface_{hashlib.sha256(interface_source).hexdigest()[:12]}"
-    build_id = hashlib.sha256(b"\0".join([
-        slave_source, interface_source, bundle_name.encode(), spec_bytes,
-        model_identifier.encode(), kernel_module.encode()])).hexdigest()[:16]
-    script_name = f"fdf_filter_slave_{build_id}"
-    info = {
-        "model_identifier": model_identifier,
-        "bundle_package": bundle_name,
-        "kernel_module": kernel_module,
-        "interface_module": interface_module,
-        "build_id": build_id,
-        "version": _version(),
-        "description": "Beard-Jones fault detection filter bank for aircraft control-surface "
-                       "damage (Hu & Liu 2001): detects, isolates and estimates the damage "
-                       "degree of a surface from surface commands u and measurements y",
-    }
-
+    staged = _FilterSources(spec_bytes, model_identifier, kernel_module,
+                            *collect_bundle(package_dir, kernel_module))
     with tempfile.TemporaryDirectory(prefix="fdf_fmu_build_") as tmp:
-        tmp = Path(tmp)
-        res = tmp / "res"
-        _write_tree(res / bundle_name, bundle)
-        (res / SPEC_FILE).write_bytes(spec_bytes)
-        (res / f"{interface_module}.py").write_bytes(interface_source)
-        (res / f"{slave_module}.py").write_bytes(slave_source)
-        (res / BUILD_INFO_FILE).write_text(json.dumps(info, indent=1, sort_keys=True) + "\n")
-        (res / "requirements.txt").write_text(REQUIREMENTS)
-        script = tmp / "script" / f"{script_name}.py"
-        script.parent.mkdir()
-        script.write_text(_entry_script(model_identifier, slave_module), encoding="utf-8")
-
-        built = _run_pythonfmu(script, sorted(res.iterdir()), tmp / "out" / "raw.fmu",
-                               extra_modules=[bundle_name, interface_module, slave_module])
-        try:
-            slave = _load_staged_slave(script, res, "FaultDetectionFilterSlave")
-            variables, kernel = slave.interface.variables, slave._kernel
-        finally:
-            for key in [k for k in sys.modules if k in (interface_module, slave_module)
-                        or k == bundle_name or k.startswith(bundle_name + ".")]:
-                del sys.modules[key]
+        built, variables, kernel = staged.build(Path(tmp))
         entries = packaging.read_fmu(built)
-
     entries["modelDescription.xml"] = packaging.finalize_model_description(
         entries["modelDescription.xml"], variables)
-    entries["documentation/index.html"] = _filter_documentation(info, kernel, variables)
+    entries["documentation/index.html"] = _filter_documentation(staged.info, kernel, variables)
     target = out_dir / f"{model_identifier}.fmu"
     packaging.write_fmu(target, entries)
     return target
+
+
+class _FilterSources:
+    """What goes into the filter FMU's resources, with content-derived module names."""
+
+    def __init__(self, spec_bytes: bytes, model_identifier: str, kernel_module: str,
+                 bundle_name: str, bundle: dict):
+        self.spec_bytes, self.bundle_name, self.bundle = spec_bytes, bundle_name, bundle
+        self.model_identifier = model_identifier
+        self.slave_source = (_HERE / "filter_slave.py").read_bytes()
+        self.slave_module = f"fdf_filter_impl_{hashlib.sha256(self.slave_source).hexdigest()[:12]}"
+        self.interface_source = (_HERE / "interface.py").read_bytes()
+        self.interface_module = ("fdf_fmu_interface_"
+                                 f"{hashlib.sha256(self.interface_source).hexdigest()[:12]}")
+        build_id = hashlib.sha256(b"\0".join([
+            self.slave_source, self.interface_source, bundle_name.encode(), spec_bytes,
+            model_identifier.encode(), kernel_module.encode()])).hexdigest()[:16]
+        self.script_name = f"fdf_filter_slave_{build_id}"
+        self.info = {
+            "model_identifier": model_identifier, "bundle_package": bundle_name,
+            "kernel_module": kernel_module, "interface_module": self.interface_module,
+            "build_id": build_id, "version": _version(),
+            "description": "Beard-Jones fault detection filter bank for aircraft control-"
+                           "surface damage (Hu & Liu 2001): detects, isolates and estimates "
+                           "the damage degree of a surface from surface commands u and "
+                           "measurements y",
+        }
+
+    def _stage(self, tmp: Path) -> tuple[Path, Path]:
+        res = tmp / "res"
+        _write_tree(res / self.bundle_name, self.bundle)
+        (res / SPEC_FILE).write_bytes(self.spec_bytes)
+        (res / f"{self.interface_module}.py").write_bytes(self.interface_source)
+        (res / f"{self.slave_module}.py").write_bytes(self.slave_source)
+        (res / BUILD_INFO_FILE).write_text(json.dumps(self.info, indent=1, sort_keys=True) + "\n")
+        (res / "requirements.txt").write_text(REQUIREMENTS)
+        script = tmp / "script" / f"{self.script_name}.py"
+        script.parent.mkdir()
+        script.write_text(_entry_script(self.model_identifier, self.slave_module),
+                          encoding="utf-8")
+        return res, script
+
+    def build(self, tmp: Path):
+        """pythonfmu's archive, and the staged slave's variables and kernel."""
+        res, script = self._stage(tmp)
+        modules = [self.bundle_name, self.interface_module, self.slave_module]
+        built = _run_pythonfmu(script, sorted(res.iterdir()), tmp / "out" / "raw.fmu",
+                               extra_modules=modules)
+        try:
+            slave = _load_staged_slave(script, res, "FaultDetectionFilterSlave")
+            return built, slave.interface.variables, slave._kernel
+        finally:
+            for key in [k for k in sys.modules
+                        if k in modules or k.startswith(self.bundle_name + ".")]:
+                del sys.modules[key]
 
 
 def _filter_documentation(info: dict, kernel, variables) -> bytes:
