@@ -20,6 +20,9 @@ from __future__ import annotations
 import hashlib
 import html
 import io
+import math
+import os
+import re
 import uuid
 import zipfile
 from pathlib import Path
@@ -28,27 +31,178 @@ from xml.dom.minidom import parseString
 from xml.etree import ElementTree as ET
 
 __all__ = ["finalize_model_description", "content_guid", "read_fmu", "write_fmu",
-           "documentation_html", "BASE_UNITS"]
+           "write_zip", "documentation_html", "BASE_UNITS", "UNIT_SYMBOLS", "GUID_PLACEHOLDER",
+           "parse_unit", "format_unit", "ratio_unit", "base_unit", "xml_text"]
 
-# SI base-unit exponents of the units the models use; a unit not listed here is
-# still declared, only without a <BaseUnit> (FMI 2.0 makes BaseUnit optional).
-BASE_UNITS: dict[str, dict[str, str]] = {
-    "1": {},
-    "rad": {"rad": "1"},
-    "deg": {"rad": "1", "factor": "0.017453292519943295"},
-    "s": {"s": "1"},
-    "1/s": {"s": "-1"},
-    "rad/s": {"rad": "1", "s": "-1"},
-    "deg/s": {"rad": "1", "s": "-1", "factor": "0.017453292519943295"},
-    "rad/s2": {"rad": "1", "s": "-2"},
-    "1/rad": {"rad": "-1"},
-    "m": {"m": "1"},
-    "m/s": {"m": "1", "s": "-1"},
-    "ft/s": {"m": "1", "s": "-1", "factor": "0.3048"},
-    "ft": {"m": "1", "factor": "0.3048"},
+# FMI 2.0 BaseUnit (value_SI = factor * value + offset) of the unit symbols we can
+# resolve: symbol -> (SI base-unit exponents, factor).  Compound units ("rad/s2", "1/s",
+# "kg.m2", "rad/(deg.s)") are products of powers of these symbols (:func:`parse_unit`).
+# A unit not resolvable here is still declared, only without a <BaseUnit> (FMI 2.0 makes
+# BaseUnit optional).  This is the project's one unit table: the filter FMU
+# (:func:`finalize_model_description`) and the plant FMU (``fdf_fmu.fmu.plant``) use it.
+UNIT_SYMBOLS: dict[str, tuple[dict[str, int], float]] = {
+    "rad": ({"rad": 1}, 1.0), "deg": ({"rad": 1}, math.pi / 180.0),
+    "s": ({"s": 1}, 1.0), "min": ({"s": 1}, 60.0), "h": ({"s": 1}, 3600.0),
+    "m": ({"m": 1}, 1.0), "km": ({"m": 1}, 1000.0), "ft": ({"m": 1}, 0.3048),
+    "kg": ({"kg": 1}, 1.0), "g": ({"kg": 1}, 1e-3), "N": ({"kg": 1, "m": 1, "s": -2}, 1.0),
+    "K": ({"K": 1}, 1.0), "A": ({"A": 1}, 1.0),
+    "W": ({"kg": 1, "m": 2, "s": -3}, 1.0), "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
 }
+_UNIT_FACTOR = re.compile(r"^([A-Za-z]+)(-?\d+)?$")
 
-_GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
+
+def parse_unit(text: str) -> dict[str, int] | None:
+    """Exponents of the symbols of a unit in the simple Modelica-like form.
+
+    Parameters
+    ----------
+    text : str
+        ``"rad/s"``, ``"m/s2"``, ``"kg.m2"``, ``"rad/(deg.s)"``, ``"1/s"``, ``"1"``.
+
+    Returns
+    -------
+    dict of str to int or None
+        ``{symbol: exponent}`` without zero exponents (``{}`` for ``"1"``); None if
+        the string is not of that form.
+    """
+    parts = text.strip().split("/", 1)
+    out: dict[str, int] = {}
+    for k, part in enumerate(parts):
+        part = part.strip()
+        if part.startswith("(") and part.endswith(")"):
+            part = part[1:-1]
+        sign = 1 if k == 0 else -1
+        if part == "1":
+            continue
+        for factor in re.split(r"[.*]", part):
+            m = _UNIT_FACTOR.match(factor.strip())
+            if not m:
+                return None
+            out[m.group(1)] = out.get(m.group(1), 0) + sign * int(m.group(2) or 1)
+    return {s: e for s, e in out.items() if e != 0}
+
+
+def format_unit(exps: Mapping[str, int]) -> str:
+    """The unit string of symbol exponents: ``{"rad": 1, "s": -2}`` -> ``"rad/s2"``."""
+    num = [(s, e) for s, e in sorted(exps.items()) if e > 0]
+    den = [(s, -e) for s, e in sorted(exps.items()) if e < 0]
+    fmt = lambda items: ".".join(s if e == 1 else f"{s}{e}" for s, e in items)
+    top = fmt(num) or "1"
+    if not den:
+        return top
+    bottom = fmt(den)
+    return f"{top}/({bottom})" if len(den) > 1 else f"{top}/{bottom}"
+
+
+def ratio_unit(numerator: str, denominator: str) -> str:
+    """Unit of ``numerator / (denominator * s)``: of an entry of a state matrix.
+
+    Units that :func:`parse_unit` cannot read are combined textually,
+    ``"(num)/((den).s)"``.
+    """
+    a, b = parse_unit(numerator), parse_unit(denominator)
+    if a is None or b is None:
+        return f"({numerator})/(({denominator}).s)"
+    exps = dict(a)
+    for s, e in b.items():
+        exps[s] = exps.get(s, 0) - e
+    exps["s"] = exps.get("s", 0) - 1
+    return format_unit({s: e for s, e in exps.items() if e != 0})
+
+
+def base_unit(name: str) -> dict[str, str] | None:
+    """Attributes of the ``<BaseUnit>`` of a unit, or None if it cannot be resolved.
+
+    Parameters
+    ----------
+    name : str
+        A unit string (see :func:`parse_unit`).
+
+    Returns
+    -------
+    dict of str to str or None
+        SI exponents (``"rad"``, ``"s"``, ...) and, if not 1, ``"factor"`` as strings,
+        ready for an XML element; ``{}`` for ``"1"``; None for a unit with an unknown
+        symbol or an unreadable form.
+    """
+    exps = parse_unit(name)
+    if exps is None:
+        return None
+    si: dict[str, int] = {}
+    factor = 1.0
+    for sym, e in exps.items():
+        if sym not in UNIT_SYMBOLS:
+            return None
+        base, f = UNIT_SYMBOLS[sym]
+        factor *= f ** e
+        for b, be in base.items():
+            si[b] = si.get(b, 0) + be * e
+    attrs = {b: str(e) for b, e in sorted(si.items()) if e != 0}
+    if factor != 1.0:
+        attrs["factor"] = repr(factor)
+    return attrs
+
+
+#: BaseUnit attributes of the units the packaged models use (kept for importers of the
+#: old table; :func:`base_unit` resolves any unit built from :data:`UNIT_SYMBOLS`).
+BASE_UNITS: dict[str, dict[str, str]] = {
+    name: base_unit(name) for name in (
+        "1", "rad", "deg", "s", "1/s", "rad/s", "deg/s", "rad/s2", "1/rad", "m", "m/s",
+        "ft/s", "ft")}
+
+
+# Characters XML 1.0 can hold (section 2.2, production [2]); anything else (NUL, other
+# C0 controls, lone surrogates, U+FFFE/U+FFFF) makes the document ill-formed whatever
+# escaping is used, so it is refused rather than silently dropped.
+_XML_ILLEGAL = re.compile("[^\u0009\u000A\u000D\u0020-\uD7FF\uE000-\uFFFD"
+                          "\U00010000-\U0010FFFF]")
+_LINE_BREAKS = re.compile(r"[\r\n\t]+")
+
+
+def xml_text(text: str, what: str, *, fold_whitespace: bool = True,
+             error: type[Exception] = ValueError) -> str:
+    """Check that a string can be written into XML/HTML (it is escaped by the writer).
+
+    Parameters
+    ----------
+    text : str
+        Free text from a model file (a name, description or unit).
+    what : str
+        What the text is, for the error message (e.g. ``"states[2].description"``).
+    fold_whitespace : bool, optional
+        Replace runs of tabs and line breaks by one space (FMI descriptions must be
+        one line; fmpy's validation refuses line breaks).  If False, tabs and line
+        breaks are refused like the other control characters.
+    error : type of Exception, optional
+        The exception class to raise.
+
+    Returns
+    -------
+    str
+        The text, folded if asked; escaping is left to the XML or HTML writer.
+
+    Raises
+    ------
+    error
+        ``text`` is not a str or holds a character XML 1.0 cannot hold (or, with
+        ``fold_whitespace=False``, a tab or line break); the message names ``what``,
+        the character and the text.
+    """
+    if not isinstance(text, str):
+        raise error(f"{what} must be a string, got {type(text).__name__} {text!r:.80}")
+    if fold_whitespace:
+        text = _LINE_BREAKS.sub(" ", text)
+    bad = _XML_ILLEGAL.search(text) or (None if fold_whitespace else _LINE_BREAKS.search(text))
+    if bad:
+        raise error(f"{what} = {text!r:.200} holds the character {bad.group(0)!r} "
+                    f"(U+{ord(bad.group(0)[0]):04X}) at position {bad.start()}, which "
+                    "cannot be written into modelDescription.xml or the documentation; "
+                    "remove it from the model file")
+    return text
+
+
+GUID_PLACEHOLDER = "{00000000-0000-0000-0000-000000000000}"
+_GUID_PLACEHOLDER = GUID_PLACEHOLDER
 _ZIP_DATE = (1980, 1, 1, 0, 0, 0)  # the earliest date a zip can hold: no build time leaks
 
 
@@ -107,7 +261,7 @@ def finalize_model_description(xml: bytes, variables: Sequence) -> bytes:
         unit_defs = ET.Element("UnitDefinitions")
         for name in sorted(units):
             unit = ET.SubElement(unit_defs, "Unit", {"name": name})
-            base = BASE_UNITS.get(name)
+            base = base_unit(name)
             if base:
                 ET.SubElement(unit, "BaseUnit", base)
         # FMI 2.0 schema order: ModelExchange?, CoSimulation?, UnitDefinitions?, ...
@@ -176,6 +330,24 @@ def write_fmu(path: Path, entries: Mapping[str, bytes]) -> str:
         raise ValueError("modelDescription.xml has no GUID placeholder")
     guid = content_guid(entries)
     entries["modelDescription.xml"] = md.replace(_GUID_PLACEHOLDER.encode(), guid.encode())
+    write_zip(path, entries)
+    return guid
+
+
+def write_zip(path: Path, entries: Mapping[str, bytes]) -> None:
+    """Write a zip archive reproducibly: sorted members, fixed time stamps, rw-r--r--.
+
+    The archive is written to a temporary file beside ``path`` and moved into place,
+    so a reader never sees a half-written FMU.
+
+    Parameters
+    ----------
+    path : Path
+        Archive to (over)write.
+    entries : mapping of str to bytes
+        Member name -> content.
+    """
+    path = Path(path)
     buffer = io.BytesIO()
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
         for name in sorted(entries):
@@ -184,8 +356,9 @@ def write_fmu(path: Path, entries: Mapping[str, bytes]) -> str:
             # Unix permissions rw-r--r-- (shared libraries need no x bit to be dlopen-ed).
             info.external_attr = 0o644 << 16
             zf.writestr(info, entries[name])
-    Path(path).write_bytes(buffer.getvalue())
-    return guid
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_bytes(buffer.getvalue())
+    os.replace(tmp, path)
 
 
 def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, str]],
@@ -208,7 +381,10 @@ def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, s
     """
     esc = html.escape
     rows = []
-    for vr, v in enumerate(variables):
+    for index, v in enumerate(variables):
+        # Records that carry their own value reference (the plant's) say it; otherwise
+        # the value reference is the position (the pythonfmu FMUs number them so).
+        vr = getattr(v, "value_reference", index)
         bounds = ""
         if v.min is not None or v.max is not None:
             bounds = f"[{'' if v.min is None else v.min}, {'' if v.max is None else v.max}]"

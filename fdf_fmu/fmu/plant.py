@@ -4,8 +4,8 @@
 that runs in any FMI 2.0 tool without Python:
 
 * ``x' = A x + B_eff(t) u``, ``y = C x + D u``; from ``t >= fault_onset_time`` the
-  column ``b_i`` of ``B`` (``i = fault_surface``) is ``(1 - Z) b_i`` with
-  ``Z = fault_degree`` (seed eq. 17, ``mu_i = -Z u_i``);
+  column ``b_i`` of ``B`` (``i = fault_surface``, the model's ``i``-th input ``u[i]``)
+  is ``(1 - Z) b_i`` with ``Z = fault_degree`` (seed eq. 17, ``mu_i = -Z u_i``);
 * co-simulation integrates exactly under a zero-order hold of the inputs
   (``Phi = e^{A h}``, ``Gamma = int_0^h e^{A s} ds B`` from the exponential of the
   augmented matrix, Pade(13) scaling and squaring in C), splitting a step at a
@@ -13,70 +13,79 @@ that runs in any FMI 2.0 tool without Python:
 * the plant matrices ``A[i,j]``, ``B[i,j]`` are parameters (start = model values),
   so a master can run a perturbed plant.
 
-The C code is the generic glue ``fdf_fmu/fmu/c/fmi2_linear_plant.c`` and the
-contract ``model_interface.h``; per model this module writes only ``config.h``
-(dimensions, identifier, GUID) and ``model.c`` (the matrices).  Names,
-descriptions and units are only in ``modelDescription.xml``.
+The variables are defined once, in :mod:`fdf_fmu.fmu.interface_plant`; this module
+writes the modelDescription, the documentation and the value-reference blocks of the
+generated ``config.h`` from those records.
 
-Variables and value references (Real unless noted; value reference = index - 1):
+Honesty of the FMU (what the generated C refuses, each with ``fmi2Error``):
 
-==========================  ==========================================  =============
-name                        meaning                                     causality
-==========================  ==========================================  =============
-``u[1..m_u]``               inputs (surface deflections)                input
-``y[1..m_y]``               outputs ``C x + D u``                       output
-``x[1..n]``                 states                                      local
-``der(x[1..n])``            state derivatives                           local
-``x0[1..n]``                initial state (start 0)                     parameter, fixed
-``fault_degree``            damage degree ``Z`` in [0, 1]               parameter, tunable
-``fault_onset_time``        onset of the damage, s                      parameter, tunable
-``A[i,j]``, ``B[i,j]``      plant matrices, row-major                   parameter, fixed
-``fault_surface`` (Integer) 0 = no fault, ``i`` = input ``u[i]`` damaged  parameter, tunable
-==========================  ==========================================  =============
+* an input outside its declared plausible range (``min``/``max`` of the model's
+  signal, written on ``u[k]`` and ``y[k]`` in the modelDescription), naming the input,
+  the value and the range;
+* a co-simulation step or a model-exchange state whose state is not finite or exceeds
+  :data:`~fdf_fmu.fmu.interface_plant.STATE_BOUND` in magnitude (diverging), naming the
+  time and the state; the rejected step leaves the state where it was;
+* every call outside the FMI 2.0 state machine (standard sections 4.2.4 for
+  co-simulation, 3.2.3 for model exchange), a ``currentCommunicationPoint`` that does
+  not continue from the last step (or from a state restored by ``fmi2SetFMUstate``),
+  an unknown value reference, and setting an output, a local variable or, after
+  initialization, a fixed parameter.
 
-See :func:`value_references` for the numbers.
+Errors are always passed to the logger callback (category ``logStatusError``), also
+when the instance was created with ``loggingOn = fmi2False``: FMI 2.0 says the FMU
+calls the logger on an error, and ``loggingOn`` only controls debug messages.
+
+Security: nothing from the model file is compiled as free text.  The generated C
+(``config.h``, ``model.c``) holds numbers, the validated model identifier, the GUID
+and the signal names, which are validated C identifiers and written as string
+literals with every byte outside ``[A-Za-z0-9_]`` escaped.  Names, descriptions and
+units reach the modelDescription and the documentation only checked to be
+representable in XML 1.0 (a NUL or other control character is refused) and escaped
+by the writer.
+
+The C code is the generic glue ``fdf_fmu/fmu/c/fmi2_linear_plant.c`` and the contract
+``model_interface.h``; per model this module writes only ``config.h`` and ``model.c``.
+See :func:`value_references` for the value references.
 """
 
 from __future__ import annotations
 
-import hashlib
-import math
 import os
 import re
 import shutil
 import subprocess
 import sys
 import tempfile
-import uuid
-import zipfile
 from dataclasses import dataclass
 from pathlib import Path
-from xml.sax.saxutils import escape, quoteattr
+from xml.sax.saxutils import quoteattr
 
 import numpy as np
 
-from ..model import LinearModel
 from ..errors import PlantFMUBuildError
+from ..model import LinearModel
+from . import packaging
+from .interface_plant import (STATE_BOUND, SURFACE_NUMBERING, PlantVariable, plant_layout,
+                              plant_variables)
 
 __all__ = ["build_plant_fmu", "default_model_identifier", "value_references",
            "PlantFMUBuildError", "PlantValueReferences", "PLANT_SOURCE_DIR"]
 
-#: Folder of the generic C sources (the glue and the glue/model contract), beside the
-#: packaged model files (``models/`` in the repository, ``fdf_fmu/models`` in a wheel).
+#: Folder of the generic C sources (the glue and the glue/model contract).
 PLANT_SOURCE_DIR = Path(__file__).resolve().parent / "c"
 _GLUE = "fmi2_linear_plant.c"
 _INTERFACE = "model_interface.h"
-_GENERATOR_VERSION = "1"
-
+_GENERATOR_VERSION = "2"
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
 # --------------------------------------------------------------------------------------
-# Value references: the Python mirror of the layout in model_interface.h
+# Value references: read off the interface records
 # --------------------------------------------------------------------------------------
 
 @dataclass(frozen=True)
 class PlantValueReferences:
-    """Value references of the plant FMU's variables (see ``model_interface.h``).
+    """Value references of the plant FMU's variables (see ``interface_plant``).
 
     Attributes
     ----------
@@ -106,6 +115,21 @@ class PlantValueReferences:
     n_real: int
 
 
+def _references(variables) -> PlantValueReferences:
+    groups: dict[str, list[PlantVariable]] = {}
+    for v in variables:
+        groups.setdefault(v.group, []).append(v)
+    vec = lambda g: [v.value_reference for v in groups[g]]
+    nx, nu = len(groups["x"]), len(groups["u"])
+    return PlantValueReferences(
+        u=vec("u"), y=vec("y"), x=vec("x"), der_x=vec("der_x"), x0=vec("x0"),
+        fault_degree=groups["fault_degree"][0].value_reference,
+        fault_onset_time=groups["fault_onset_time"][0].value_reference,
+        A=np.array(vec("A")).reshape(nx, nx), B=np.array(vec("B")).reshape(nx, nu),
+        fault_surface=groups["fault_surface"][0].value_reference,
+        n_real=sum(v.type == "Real" for v in variables))
+
+
 def value_references(n_states: int, n_inputs: int, n_outputs: int) -> PlantValueReferences:
     """The value-reference layout of a plant FMU with the given dimensions.
 
@@ -117,107 +141,9 @@ def value_references(n_states: int, n_inputs: int, n_outputs: int) -> PlantValue
     Returns
     -------
     PlantValueReferences
+        Read off :func:`fdf_fmu.fmu.interface_plant.plant_layout`.
     """
-    nx, nu, ny = n_states, n_inputs, n_outputs
-    vr_u = 0
-    vr_y = vr_u + nu
-    vr_x = vr_y + ny
-    vr_dx = vr_x + nx
-    vr_x0 = vr_dx + nx
-    vr_z = vr_x0 + nx
-    vr_tf = vr_z + 1
-    vr_a = vr_tf + 1
-    vr_b = vr_a + nx * nx
-    end = vr_b + nx * nu
-    return PlantValueReferences(
-        u=list(range(vr_u, vr_y)), y=list(range(vr_y, vr_x)), x=list(range(vr_x, vr_dx)),
-        der_x=list(range(vr_dx, vr_x0)), x0=list(range(vr_x0, vr_z)), fault_degree=vr_z,
-        fault_onset_time=vr_tf, A=np.arange(vr_a, vr_b).reshape(nx, nx),
-        B=np.arange(vr_b, end).reshape(nx, nu), fault_surface=end, n_real=end)
-
-
-# --------------------------------------------------------------------------------------
-# Units
-# --------------------------------------------------------------------------------------
-
-# SI base-unit exponents and factor of the unit symbols we can resolve (FMI 2.0
-# BaseUnit: value_SI = factor * value + offset).  Others are declared by name only.
-_KNOWN_UNITS = {
-    "1": ({}, 1.0), "rad": ({"rad": 1}, 1.0), "deg": ({"rad": 1}, math.pi / 180.0),
-    "s": ({"s": 1}, 1.0), "min": ({"s": 1}, 60.0), "h": ({"s": 1}, 3600.0),
-    "m": ({"m": 1}, 1.0), "km": ({"m": 1}, 1000.0), "ft": ({"m": 1}, 0.3048),
-    "kg": ({"kg": 1}, 1.0), "N": ({"kg": 1, "m": 1, "s": -2}, 1.0),
-    "K": ({"K": 1}, 1.0), "A": ({"A": 1}, 1.0), "g": ({"kg": 1}, 1e-3),
-    "W": ({"kg": 1, "m": 2, "s": -3}, 1.0), "Pa": ({"kg": 1, "m": -1, "s": -2}, 1.0),
-}
-_FACTOR = re.compile(r"^([A-Za-z]+)(-?\d+)?$")
-
-
-def _parse_unit(text: str) -> dict | None:
-    """``"rad/s"``, ``"m/s2"``, ``"kg.m2"``, ``"rad/(deg.s)"``, ``"1"`` -> {symbol:
-    exponent}; None if the string is not in this simple Modelica-like form."""
-    text = text.strip()
-    parts = text.split("/", 1)
-    out: dict[str, int] = {}
-    for k, part in enumerate(parts):
-        part = part.strip()
-        if part.startswith("(") and part.endswith(")"):
-            part = part[1:-1]
-        sign = 1 if k == 0 else -1
-        if part == "1":
-            continue
-        for factor in re.split(r"[.*]", part):
-            m = _FACTOR.match(factor.strip())
-            if not m:
-                return None
-            out[m.group(1)] = out.get(m.group(1), 0) + sign * int(m.group(2) or 1)
-    return {s: e for s, e in out.items() if e != 0}
-
-
-def _format_unit(exps: dict) -> str:
-    num = [(s, e) for s, e in sorted(exps.items()) if e > 0]
-    den = [(s, -e) for s, e in sorted(exps.items()) if e < 0]
-    fmt = lambda items: ".".join(s if e == 1 else f"{s}{e}" for s, e in items)
-    top = fmt(num) or "1"
-    if not den:
-        return top
-    bottom = fmt(den)
-    return f"{top}/({bottom})" if len(den) > 1 else f"{top}/{bottom}"
-
-
-def _ratio_unit(numerator: str, denominator: str) -> str:
-    """Unit of ``numerator / (denominator * s)``: of an entry of A or B."""
-    a, b = _parse_unit(numerator), _parse_unit(denominator)
-    if a is None or b is None:
-        return f"({numerator})/(({denominator}).s)"
-    exps = dict(a)
-    for s, e in b.items():
-        exps[s] = exps.get(s, 0) - e
-    exps["s"] = exps.get("s", 0) - 1
-    return _format_unit({s: e for s, e in exps.items() if e != 0})
-
-
-def _per_second(unit: str) -> str:
-    return _ratio_unit(unit, "1")
-
-
-def _unit_definition(name: str) -> str:
-    exps = _parse_unit(name)
-    if exps is None:
-        return f'    <Unit name={quoteattr(name)}/>'
-    si: dict[str, int] = {}
-    factor = 1.0
-    for sym, e in exps.items():
-        if sym not in _KNOWN_UNITS:
-            return f'    <Unit name={quoteattr(name)}/>'
-        base, f = _KNOWN_UNITS[sym]
-        factor *= f ** e
-        for b, be in base.items():
-            si[b] = si.get(b, 0) + be * e
-    attrs = "".join(f' {b}="{e}"' for b, e in sorted(si.items()) if e != 0)
-    if factor != 1.0:
-        attrs += f' factor="{factor!r}"'
-    return f'    <Unit name={quoteattr(name)}>\n      <BaseUnit{attrs}/>\n    </Unit>'
+    return _references(plant_layout(n_states, n_inputs, n_outputs))
 
 
 # --------------------------------------------------------------------------------------
@@ -229,9 +155,10 @@ def default_model_identifier(model_name: str) -> str:
 
     The first word of the name and the purely alphabetic words after it, in CamelCase,
     plus ``Plant``: ``fighter_h0.5km_ma0.6`` -> ``FighterPlant``,
-    ``f16_lateral_502fts`` -> ``F16LateralPlant``.
+    ``f16_lateral_502fts`` -> ``F16LateralPlant``.  Only ASCII letters and digits of the
+    name are kept, so the result is always an identifier.
     """
-    words = [w for w in re.split(r"[^A-Za-z0-9]+", model_name) if w]
+    words = [w for w in re.split(r"[^A-Za-z0-9]+", str(model_name)) if w]
     kept = words[:1]
     for w in words[1:]:
         if not w.isalpha():
@@ -244,121 +171,132 @@ def default_model_identifier(model_name: str) -> str:
 
 
 def _c_double(v: float) -> str:
+    v = float(v)
+    if v != v:
+        raise PlantFMUBuildError("a NaN cannot be written into the plant's C data")
+    if v in (float("inf"), float("-inf")):
+        return "HUGE_VAL" if v > 0 else "(-HUGE_VAL)"
     # repr is the shortest string that reads back as the same double.
-    r = repr(float(v))
-    return r if ("." in r or "e" in r or "n" in r) else r + ".0"
+    r = repr(v)
+    return r if ("." in r or "e" in r) else r + ".0"
 
 
-def _c_array(name: str, M: np.ndarray, size_macro: str) -> str:
-    rows = [", ".join(_c_double(v) for v in row) for row in np.atleast_2d(M)]
+def _c_array(name: str, values, size_macro: str) -> str:
+    rows = [", ".join(_c_double(v) for v in row) for row in np.atleast_2d(values)]
     body = ",\n    ".join(rows)
     return f"const double {name}[{size_macro}] = {{\n    {body}\n}};\n"
 
 
-def _model_c(model: LinearModel) -> str:
-    return ("/* Generated by fdf_fmu.fmu.plant from model " + _c_comment(model.name) + ".\n"
-            " * Nominal matrices, row-major (see model_interface.h). */\n"
+def _c_string(text: str) -> str:
+    """A C string literal of ``text``: letters, digits and ``_`` as they are, every other
+    byte (of its UTF-8 encoding) as a three-digit octal escape, so no byte can end the
+    literal, start a comment or splice a line."""
+    out = []
+    for b in text.encode("utf-8"):
+        c = chr(b)
+        out.append(c if (c.isascii() and (c.isalnum() or c == "_")) else f"\\{b:03o}")
+    return '"' + "".join(out) + '"'
+
+
+def _c_names(name: str, names, size_macro: str) -> str:
+    return (f"const char *const {name}[{size_macro}] = {{"
+            + ", ".join(_c_string(n) for n in names) + "};\n")
+
+
+def _model_c(model: LinearModel, variables) -> str:
+    # Only numbers and validated identifiers (as escaped string literals): no text
+    # from the model file reaches the compiler otherwise.
+    inputs = [v for v in variables if v.group == "u"]
+    lo = [-np.inf if v.min is None else v.min for v in inputs]
+    hi = [np.inf if v.max is None else v.max for v in inputs]
+    return ("/* Generated by fdf_fmu.fmu.plant: nominal matrices, row-major, the inputs'\n"
+            " * plausible ranges and start values, the signal names (see model_interface.h). */\n"
+            "#include <math.h>\n"
             '#include "model_interface.h"\n\n'
             + _c_array("plant_A", model.A, "PLANT_NX * PLANT_NX") + "\n"
             + _c_array("plant_B", model.B, "PLANT_NX * PLANT_NU") + "\n"
             + _c_array("plant_C", model.C, "PLANT_NY * PLANT_NX") + "\n"
-            + _c_array("plant_D", model.D, "PLANT_NY * PLANT_NU"))
+            + _c_array("plant_D", model.D, "PLANT_NY * PLANT_NU") + "\n"
+            + _c_array("plant_u_min", [lo], "PLANT_NU") + "\n"
+            + _c_array("plant_u_max", [hi], "PLANT_NU") + "\n"
+            + _c_array("plant_u_start", [[v.start for v in inputs]], "PLANT_NU") + "\n"
+            + _c_names("plant_state_names", model.state_names, "PLANT_NX")
+            + _c_names("plant_input_names", model.input_names, "PLANT_NU"))
 
 
-def _c_comment(text: str) -> str:
-    return text.replace("*/", "* /")
-
-
-def _config_h(model: LinearModel, identifier: str, guid: str) -> str:
-    return ("/* Generated by fdf_fmu.fmu.plant from model " + _c_comment(model.name) + ". */\n"
+def _config_h(model: LinearModel, identifier: str, guid: str, variables) -> str:
+    if not _IDENTIFIER.fullmatch(identifier):  # re-checked: it is pasted into C
+        raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier")
+    if not re.fullmatch(r"\{[0-9a-f-]{36}\}", guid):
+        raise PlantFMUBuildError(f"GUID {guid!r} is not of the form {{8-4-4-4-12 hex}}")
+    first = {}
+    for v in variables:
+        first.setdefault(v.group, v.value_reference)
+    vr_macros = "".join(
+        f"#define PLANT_VR_{macro} {first[group]}u\n" for macro, group in (
+            ("U", "u"), ("Y", "y"), ("X", "x"), ("DERX", "der_x"), ("X0", "x0"),
+            ("FAULT_DEGREE", "fault_degree"), ("FAULT_ONSET_TIME", "fault_onset_time"),
+            ("A", "A"), ("B", "B"), ("FAULT_SURFACE", "fault_surface")))
+    return ("/* Generated by fdf_fmu.fmu.plant: dimensions, identifier, GUID and the first\n"
+            " * value reference of each block (from fdf_fmu.fmu.interface_plant). */\n"
             "#ifndef FDF_PLANT_CONFIG_H\n#define FDF_PLANT_CONFIG_H\n"
             f'#define PLANT_MODEL_IDENTIFIER "{identifier}"\n'
             f'#define PLANT_GUID "{guid}"\n'
             f"#define PLANT_NX {model.n_states}\n"
             f"#define PLANT_NU {model.n_inputs}\n"
             f"#define PLANT_NY {model.n_outputs}\n"
-            "#endif\n")
+            f"#define PLANT_STATE_BOUND {STATE_BOUND!r}\n"
+            + vr_macros + "#endif\n")
 
 
-def _attr(text: str) -> str:
-    # Descriptions must not hold line breaks or tabs (fmpy validation).
-    return quoteattr(re.sub(r"[\r\n\t]+", " ", text))
+def _num(v, type_: str) -> str:
+    return str(int(v)) if type_ == "Integer" else repr(float(v))
 
 
-def _real(name, vr, description, unit, causality, variability, *, initial=None, start=None,
-          derivative=None, minimum=None, maximum=None):
-    attrs = (f'name={_attr(name)} valueReference="{vr}" description={_attr(description)} '
-             f'causality="{causality}" variability="{variability}"')
-    if initial:
-        attrs += f' initial="{initial}"'
-    real = f'unit={_attr(unit)}'
-    if start is not None:
-        real += f' start="{float(start)!r}"'
-    if minimum is not None:
-        real += f' min="{minimum!r}"'
-    if maximum is not None:
-        real += f' max="{maximum!r}"'
-    if derivative is not None:
-        real += f' derivative="{derivative}"'
-    return f"    <ScalarVariable {attrs}>\n      <Real {real}/>\n    </ScalarVariable>"
+def _scalar_variable(v: PlantVariable, derivative_index: int | None) -> str:
+    attrs = (f'name={quoteattr(v.name)} valueReference="{v.value_reference}" '
+             f'description={quoteattr(v.description)} causality="{v.causality}" '
+             f'variability="{v.variability}"')
+    if v.initial:
+        attrs += f' initial="{v.initial}"'
+    typed = f'unit={quoteattr(v.unit)}' if v.unit is not None else ""
+    for key, value in (("start", v.start), ("min", v.min), ("max", v.max)):
+        if value is not None:
+            typed += f' {key}="{_num(value, v.type)}"'
+    if derivative_index is not None:
+        typed += f' derivative="{derivative_index}"'
+    return (f"    <ScalarVariable {attrs}>\n      <{v.type} {typed.strip()}/>\n"
+            "    </ScalarVariable>")
 
 
-def _model_description(model: LinearModel, identifier: str, guid: str,
-                       source_files: list[str]) -> str:
+def _unit_definition(name: str) -> str:
+    base = packaging.base_unit(name)
+    if base is None:
+        return f'    <Unit name={quoteattr(name)}/>'
+    attrs = "".join(f" {k}={quoteattr(v)}" for k, v in base.items())
+    return f'    <Unit name={quoteattr(name)}>\n      <BaseUnit{attrs}/>\n    </Unit>'
+
+
+def _model_description(model: LinearModel, variables, identifier: str, guid: str,
+                       source_files: list[str], model_name: str, description: str) -> str:
     nx, nu, ny = model.n_states, model.n_inputs, model.n_outputs
-    vr = value_references(nx, nu, ny)
-    st, inp, out = model.states, model.inputs, model.outputs
-    variables: list[str] = []
-    units: set[str] = set()
+    index = {v.name: k + 1 for k, v in enumerate(variables)}  # 1-based, <ModelVariables>
+    by_group = lambda g: [v for v in variables if v.group == g]
+    idx_u = [index[v.name] for v in by_group("u")]
+    idx_y = [index[v.name] for v in by_group("y")]
+    idx_x = [index[v.name] for v in by_group("x")]
+    idx_dx = [index[v.name] for v in by_group("der_x")]
+    scalars = [_scalar_variable(v, idx_x[v.index[0]] if v.group == "der_x" else None)
+               for v in variables]
+    units = sorted({v.unit for v in variables if v.unit is not None})
 
-    def add(name, vr_, description, unit, *args, **kw):
-        units.add(unit)
-        variables.append(_real(name, vr_, description, unit, *args, **kw))
-        return len(variables)  # 1-based index in <ModelVariables>
-
-    idx_u = [add(f"u[{k + 1}]", vr.u[k], f"{s.name}: {s.description}".rstrip(": "), s.unit,
-                 "input", "continuous", start=0.0) for k, s in enumerate(inp)]
-    idx_y = [add(f"y[{k + 1}]", vr.y[k], f"{s.name}: {s.description}".rstrip(": "), s.unit,
-                 "output", "continuous", initial="calculated") for k, s in enumerate(out)]
-    idx_x = [add(f"x[{k + 1}]", vr.x[k], f"{s.name}: {s.description}".rstrip(": "), s.unit,
-                 "local", "continuous", initial="calculated") for k, s in enumerate(st)]
-    idx_dx = [add(f"der(x[{k + 1}])", vr.der_x[k], f"time derivative of {s.name}",
-                  _per_second(s.unit), "local", "continuous", initial="calculated",
-                  derivative=idx_x[k]) for k, s in enumerate(st)]
-    for k, s in enumerate(st):
-        add(f"x0[{k + 1}]", vr.x0[k], f"initial value of {s.name}", s.unit, "parameter",
-            "fixed", initial="exact", start=0.0)
-    add("fault_degree", vr.fault_degree, "damage degree Z of the faulty surface: its column "
-        "of B becomes (1 - Z) times the intact one (0 = intact, 1 = surface gone)", "1",
-        "parameter", "tunable", initial="exact", start=0.0, minimum=0.0, maximum=1.0)
-    add("fault_onset_time", vr.fault_onset_time, "time from which the damage acts", "s",
-        "parameter", "tunable", initial="exact", start=0.0)
-    for i in range(nx):
-        for j in range(nx):
-            add(f"A[{i + 1},{j + 1}]", int(vr.A[i, j]),
-                f"plant matrix A: effect of {st[j].name} on der({st[i].name})",
-                _ratio_unit(st[i].unit, st[j].unit), "parameter", "fixed", initial="exact",
-                start=model.A[i, j])
-    for i in range(nx):
-        for j in range(nu):
-            add(f"B[{i + 1},{j + 1}]", int(vr.B[i, j]),
-                f"plant matrix B: effect of {inp[j].name} on der({st[i].name})",
-                _ratio_unit(st[i].unit, inp[j].unit), "parameter", "fixed", initial="exact",
-                start=model.B[i, j])
-    variables.append(
-        f'    <ScalarVariable name="fault_surface" valueReference="{vr.fault_surface}" '
-        f'description={_attr("damaged surface: 0 = no fault, i = input u[i] (" + ", ".join(f"{k + 1} = {s.name}" for k, s in enumerate(inp)) + ")")} '
-        f'causality="parameter" variability="tunable" initial="exact">\n'
-        f'      <Integer start="0" min="0" max="{nu}"/>\n    </ScalarVariable>')
-
-    # Outputs: y = C x + D u, C and D constants, so the sparsity is exact.
-    def deps(indices, kinds=None):
+    def deps(indices):
         if not indices:
             return 'dependencies=""'
-        kind = kinds or "dependent"
         return (f'dependencies="{" ".join(map(str, indices))}" '
-                f'dependenciesKind="{" ".join([kind] * len(indices))}"')
+                f'dependenciesKind="{" ".join(["dependent"] * len(indices))}"')
 
+    # Outputs: y = C x + D u, C and D constants, so the sparsity is exact.
     outputs = []
     for k in range(ny):
         d = [idx_x[j] for j in range(nx) if model.C[k, j] != 0.0]
@@ -366,20 +304,22 @@ def _model_description(model: LinearModel, identifier: str, guid: str,
         outputs.append(f'      <Unknown index="{idx_y[k]}" {deps(sorted(d))}/>')
     # Derivatives: A and B are parameters a master may change, so der(x) may depend
     # on every state and input (and B_eff switches at the fault onset).
-    derivatives = [f'      <Unknown index="{idx_dx[k]}" {deps(idx_x + idx_u)}/>'
-                   for k in range(nx)]
+    derivatives = [f'      <Unknown index="{i}" {deps(idx_x + idx_u)}/>' for i in idx_dx]
     # Initial unknowns: no dependencies attribute = may depend on every known
     # (x0, A, B, the fault parameters, the inputs).
     initial = [f'      <Unknown index="{i}"/>' for i in sorted(idx_y + idx_x + idx_dx)]
 
     files = "".join(f'\n        <File name="{f}"/>' for f in source_files)
     src = f"\n      <SourceFiles>{files}\n      </SourceFiles>\n    "
+    desc = (f"Linear plant with control-surface damage: {description or model_name}. "
+            f"fault_surface: {SURFACE_NUMBERING}.")
+    nl = "\n"
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription
   fmiVersion="2.0"
-  modelName={_attr(model.name)}
+  modelName={quoteattr(model_name)}
   guid="{guid}"
-  description={_attr("Linear plant with control-surface damage: " + (model.description or model.name))}
+  description={quoteattr(desc)}
   generationTool="fdf_fmu.fmu.plant {_GENERATOR_VERSION}"
   variableNamingConvention="structured"
   numberOfEventIndicators="0">
@@ -405,27 +345,27 @@ def _model_description(model: LinearModel, identifier: str, guid: str,
     canSerializeFMUstate="true"
     providesDirectionalDerivative="false">{src}</CoSimulation>
   <UnitDefinitions>
-{chr(10).join(_unit_definition(u) for u in sorted(units))}
+{nl.join(_unit_definition(u) for u in units)}
   </UnitDefinitions>
   <LogCategories>
     <Category name="logEvents" description="fault onset and time events"/>
     <Category name="logStatusWarning" description="calls that return fmi2Warning or fmi2Discard"/>
-    <Category name="logStatusError" description="calls that return fmi2Error (always logged)"/>
+    <Category name="logStatusError" description="calls that return fmi2Error (always logged, whatever loggingOn)"/>
     <Category name="logAll" description="everything, including step-matrix computations"/>
   </LogCategories>
   <DefaultExperiment startTime="0.0" stopTime="10.0" stepSize="0.01"/>
   <ModelVariables>
-{chr(10).join(variables)}
+{nl.join(scalars)}
   </ModelVariables>
   <ModelStructure>
     <Outputs>
-{chr(10).join(outputs)}
+{nl.join(outputs)}
     </Outputs>
     <Derivatives>
-{chr(10).join(derivatives)}
+{nl.join(derivatives)}
     </Derivatives>
     <InitialUnknowns>
-{chr(10).join(initial)}
+{nl.join(initial)}
     </InitialUnknowns>
   </ModelStructure>
 </fmiModelDescription>
@@ -448,35 +388,43 @@ def _build_description(identifier: str, sources: list[str]) -> str:
 """
 
 
-def _documentation(model: LinearModel, identifier: str, vr: PlantValueReferences) -> str:
-    rows = "".join(f"<tr><td>u[{k + 1}]</td><td>{escape(s.name)}</td><td>{escape(s.unit)}</td>"
-                   f"<td>{escape(s.description)}</td></tr>" for k, s in enumerate(model.inputs))
-    rows += "".join(f"<tr><td>y[{k + 1}]</td><td>{escape(s.name)}</td><td>{escape(s.unit)}</td>"
-                    f"<td>{escape(s.description)}</td></tr>" for k, s in enumerate(model.outputs))
-    rows += "".join(f"<tr><td>x[{k + 1}]</td><td>{escape(s.name)}</td><td>{escape(s.unit)}</td>"
-                    f"<td>{escape(s.description)}</td></tr>" for k, s in enumerate(model.states))
-    return f"""<!DOCTYPE html>
-<html><head><meta charset="utf-8"><title>{escape(identifier)}</title></head>
-<body>
-<h1>{escape(identifier)}: linear plant with control-surface damage</h1>
-<p>Model <code>{escape(model.name)}</code>. {escape(model.description)}</p>
-<p><i>x</i>' = <i>A x</i> + <i>B</i><sub>eff</sub>(<i>t</i>) <i>u</i>, <i>y</i> = <i>C x</i> + <i>D u</i>.
-From <code>t &gt;= fault_onset_time</code> the column of <i>B</i> of input
-<code>u[fault_surface]</code> is scaled by (1 - <code>fault_degree</code>)
-(surface damage of degree Z, seed paper eq. 17). <code>fault_surface</code> = 0 means no fault;
-<code>fault_degree</code> outside [0, 1] is rejected with fmi2Error, never clipped.</p>
-<p>Co-simulation: exact zero-order-hold integration, x(t+h) = e<sup>Ah</sup> x + &int;<sub>0</sub><sup>h</sup>e<sup>As</sup>ds B<sub>eff</sub> u,
-from the exponential of [[A, B], [0, 0]] h (Pade(13), scaling and squaring; error at round-off level);
-a step containing the fault onset is split at the onset. Model exchange: the onset is a time event.
-The plant matrices <code>A[i,j]</code>, <code>B[i,j]</code> are parameters (fixed) for perturbed-plant studies;
-<code>x0[k]</code> is the initial state. No noise is added.</p>
-<table border="1"><tr><th>variable</th><th>signal</th><th>unit</th><th>description</th></tr>{rows}</table>
-<p>Real value references: u {vr.u[0]}..{vr.u[-1]}, y {vr.y[0]}..{vr.y[-1]}, x {vr.x[0]}..{vr.x[-1]},
-der(x) {vr.der_x[0]}..{vr.der_x[-1]}, x0 {vr.x0[0]}..{vr.x0[-1]}, fault_degree {vr.fault_degree},
-fault_onset_time {vr.fault_onset_time}, A {vr.A.flat[0]}..{vr.A.flat[-1]} (row-major),
-B {vr.B.flat[0]}..{vr.B.flat[-1]} (row-major); Integer fault_surface {vr.fault_surface}.</p>
-</body></html>
-"""
+def _documentation(model: LinearModel, variables, identifier: str, model_name: str,
+                   description: str) -> bytes:
+    esc = __import__("html").escape
+    vr = _references(variables)
+    surfaces = "".join(f"<li>{k}: <code>u[{k}]</code> = {esc(s.name)}</li>"
+                       for k, s in enumerate(model.inputs, 1))
+    sections = [
+        ("Equations", f"""<p><i>x</i>' = <i>A x</i> + <i>B</i><sub>eff</sub>(<i>t</i>) <i>u</i>,
+<i>y</i> = <i>C x</i> + <i>D u</i>. From <code>t &gt;= fault_onset_time</code> the column of
+<i>B</i> of input <code>u[fault_surface]</code> is scaled by (1 - <code>fault_degree</code>)
+(surface damage of degree Z, seed paper eq. 17). <code>fault_degree</code> outside [0, 1] is
+rejected with fmi2Error, never clipped.</p>
+<p>Surface numbering (<code>fault_surface</code>): {esc(SURFACE_NUMBERING)}.</p>
+<ul>{surfaces}</ul>"""),
+        ("Integration", """<p>Co-simulation: exact zero-order-hold integration,
+x(t+h) = e<sup>Ah</sup> x + &int;<sub>0</sub><sup>h</sup>e<sup>As</sup>ds B<sub>eff</sub> u,
+from the exponential of [[A, B], [0, 0]] h (Pade(13), scaling and squaring); a step containing
+the fault onset is split at the onset. Model exchange: the onset is a time event. The plant
+matrices <code>A[i,j]</code>, <code>B[i,j]</code> are parameters (fixed) for perturbed-plant
+studies; <code>x0[k]</code> is the initial state. No noise is added.</p>"""),
+        ("Errors", f"""<p>Every error returns <code>fmi2Error</code> and is passed to the
+logger (category <code>logStatusError</code>) whatever <code>loggingOn</code>; a rejected call
+changes nothing. Refused: an input outside its [min, max] (the plausible range of the model
+signal); a state that is not finite or exceeds {STATE_BOUND:g} in magnitude (diverging plant:
+the step is rejected, the message names the time and the state); calls outside the FMI 2.0
+state machine; a <code>doStep</code> whose <code>currentCommunicationPoint</code> does not
+continue from the last step or a restored FMU state; unknown value references; setting an
+output, a local variable, or a fixed parameter after initialization.</p>"""),
+        ("Value references", f"""<p>Real: u {vr.u[0]}..{vr.u[-1]}, y {vr.y[0]}..{vr.y[-1]},
+x {vr.x[0]}..{vr.x[-1]}, der(x) {vr.der_x[0]}..{vr.der_x[-1]}, x0 {vr.x0[0]}..{vr.x0[-1]},
+fault_degree {vr.fault_degree}, fault_onset_time {vr.fault_onset_time},
+A {vr.A.flat[0]}..{vr.A.flat[-1]} (row-major), B {vr.B.flat[0]}..{vr.B.flat[-1]} (row-major);
+Integer fault_surface {vr.fault_surface}.</p>"""),
+    ]
+    return packaging.documentation_html(
+        f"{identifier}: linear plant with control-surface damage",
+        f"Model {model_name}. {description}", sections, variables)
 
 
 def _platform_folder() -> tuple[str, str]:
@@ -515,18 +463,6 @@ def _compile(compiler: str, sources: list[Path], include_dirs: list[Path], outpu
                                  f"{proc.stderr.strip()}")
 
 
-def _write_zip(path: Path, files: dict[str, bytes]):
-    # Fixed timestamps and order: the same inputs give a byte-identical archive.
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    with zipfile.ZipFile(tmp, "w", compression=zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(files):
-            info = zipfile.ZipInfo(name, date_time=(1980, 1, 1, 0, 0, 0))
-            info.compress_type = zipfile.ZIP_DEFLATED
-            info.external_attr = 0o644 << 16
-            zf.writestr(info, files[name])
-    os.replace(tmp, path)
-
-
 def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None = None,
                     compiler: str = "gcc") -> Path:
     """Generate, compile and pack the plant FMU of a linear model.
@@ -553,19 +489,26 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     Raises
     ------
     PlantFMUBuildError
-        No compiler, no FMI headers, an unsupported platform, an invalid identifier
-        or a compilation error (with the compiler's message).
+        No compiler, no FMI headers, an unsupported platform, an invalid identifier,
+        a signal name that is not an identifier, a name, description or unit holding a
+        character XML 1.0 cannot hold (the message names the field and the value), or
+        a compilation error (with the compiler's message).
 
     Notes
     -----
-    The GUID is a hash of the generated sources and ``modelDescription.xml``, so the
-    same model and identifier give a byte-identical ``modelDescription.xml`` (and
-    ``.fmu`` archive, given the same compiler).
+    The GUID is :func:`fdf_fmu.fmu.packaging.content_guid` of the generated sources and
+    ``modelDescription.xml`` (with the GUID placeholder), so the same model and
+    identifier give a byte-identical ``modelDescription.xml`` (and ``.fmu`` archive,
+    given the same compiler).
     """
     identifier = model_identifier or default_model_identifier(model.name)
-    if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", identifier):
+    if not isinstance(identifier, str) or not _IDENTIFIER.fullmatch(identifier):
         raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier "
                                  "(letters, digits, underscore, not starting with a digit)")
+    variables = plant_variables(model)
+    model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
+    description = packaging.xml_text(model.description, "model description",
+                                     error=PlantFMUBuildError)
     platform_folder, suffix = _platform_folder()
     headers = _fmi2_headers()
     out_dir = Path(out_dir)
@@ -573,36 +516,34 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
 
     glue = (PLANT_SOURCE_DIR / _GLUE).read_text(encoding="utf-8")
     interface = (PLANT_SOURCE_DIR / _INTERFACE).read_text(encoding="utf-8")
-    model_c = _model_c(model)
     source_files = [_GLUE, "model.c"]
 
-    # GUID = hash of everything that defines the binary and its interface, with the
-    # GUID itself left out.
-    placeholder = "{00000000-0000-0000-0000-000000000000}"
-    digest = hashlib.sha256()
-    for part in (_GENERATOR_VERSION, identifier, glue, interface, model_c,
-                 _config_h(model, identifier, placeholder),
-                 _model_description(model, identifier, placeholder, source_files)):
-        digest.update(part.encode("utf-8"))
-        digest.update(b"\0")
-    guid = "{" + str(uuid.UUID(bytes=digest.digest()[:16], version=5)) + "}"
-    config_h = _config_h(model, identifier, guid)
-    xml = _model_description(model, identifier, guid, source_files)
+    def sources_for(guid: str) -> dict[str, bytes]:
+        text = {_GLUE: glue, _INTERFACE: interface, "model.c": _model_c(model, variables),
+                "config.h": _config_h(model, identifier, guid, variables),
+                "buildDescription.xml": _build_description(identifier, source_files)}
+        files = {f"sources/{name}": t.encode("utf-8") for name, t in text.items()}
+        files["modelDescription.xml"] = _model_description(
+            model, variables, identifier, guid, source_files, model_name,
+            description).encode("utf-8")
+        return files
 
-    sources = {_GLUE: glue, _INTERFACE: interface, "model.c": model_c, "config.h": config_h,
-               "buildDescription.xml": _build_description(identifier, source_files)}
+    # The GUID is compiled into the binary, so it is the hash of everything except the
+    # binary (with the GUID itself left out); generator version and identifier are in it.
+    placeholder = packaging.GUID_PLACEHOLDER
+    guid = packaging.content_guid({**sources_for(placeholder),
+                                   "generator": _GENERATOR_VERSION.encode()})
+    files = sources_for(guid)
     with tempfile.TemporaryDirectory(prefix="plant_fmu_") as tmp:
         tmp = Path(tmp)
-        for name, text in sources.items():
-            (tmp / name).write_text(text, encoding="utf-8")
+        for name, data in files.items():
+            if name.startswith("sources/"):
+                (tmp / name[len("sources/"):]).write_bytes(data)
         binary = tmp / f"{identifier}{suffix}"
         _compile(compiler, [tmp / _GLUE, tmp / "model.c"], [tmp, headers], binary)
-        files = {f"sources/{name}": text.encode("utf-8") for name, text in sources.items()}
-        files["modelDescription.xml"] = xml.encode("utf-8")
         files[f"binaries/{platform_folder}/{identifier}{suffix}"] = binary.read_bytes()
-        files["documentation/index.html"] = _documentation(
-            model, identifier, value_references(model.n_states, model.n_inputs,
-                                                model.n_outputs)).encode("utf-8")
-        fmu_path = out_dir / f"{identifier}.fmu"
-        _write_zip(fmu_path, files)
+    files["documentation/index.html"] = _documentation(model, variables, identifier,
+                                                       model_name, description)
+    fmu_path = out_dir / f"{identifier}.fmu"
+    packaging.write_zip(fmu_path, files)
     return fmu_path

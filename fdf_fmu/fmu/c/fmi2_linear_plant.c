@@ -38,10 +38,21 @@
  * the discontinuity.
  *
  * Errors (bad value reference, non-finite value, Z outside [0, 1],
- * fault_surface out of range, call in the wrong state, h <= 0, ...) return
- * fmi2Error and are always logged through the logger callback with category
- * "logStatusError", whatever the debug-logging setting.  A rejected call
- * changes nothing in the instance; the FMU never aborts the host.
+ * fault_surface out of range, an input outside its plausible range
+ * plant_u_min..plant_u_max, a diverging state, a call in the wrong state of
+ * the FMI 2.0 state machine, h <= 0, a step that does not continue from the
+ * last one, ...) return fmi2Error and are always logged through the logger
+ * callback with category "logStatusError", whatever the debug-logging setting
+ * (FMI 2.0: loggingOn controls debug messages; an error is reported through
+ * the logger).  A rejected call changes nothing in the instance; the FMU never
+ * aborts the host.
+ *
+ * A diverging state is one with a non-finite component or a component larger
+ * than PLANT_STATE_BOUND in magnitude: a co-simulation step that would produce
+ * one is rejected (the state stays at the start of the step), and model
+ * exchange refuses such states in fmi2SetContinuousStates and non-finite
+ * derivatives in fmi2GetDerivatives, so an unstable or overdriven plant is
+ * reported at the time it diverges instead of returning inf and nan as values.
  */
 
 #include <float.h>
@@ -242,6 +253,15 @@ static void effective_inputs(const PlantData *d, int damaged, double *u_eff)
 {
     memcpy(u_eff, d->u, sizeof d->u);
     if (damaged) u_eff[d->fault_surface - 1] *= 1.0 - d->fault_degree;
+}
+
+/* Index of the first diverging component of x (non-finite or beyond the
+ * bound), or -1. */
+static int diverging_state(const double *x)
+{
+    for (int i = 0; i < NX; ++i)
+        if (!isfinite(x[i]) || fabs(x[i]) > PLANT_STATE_BOUND) return i;
+    return -1;
 }
 
 static void compute_outputs(const PlantData *d, double *y)
@@ -458,7 +478,8 @@ static void set_defaults(PlantData *d)
     d->mode = MODE_INSTANTIATED;
     memcpy(d->A, plant_A, sizeof d->A);
     memcpy(d->B, plant_B, sizeof d->B);
-    /* x0 = 0, u = 0, no fault, onset at 0 s, time 0 */
+    memcpy(d->u, plant_u_start, sizeof d->u); /* the start values of modelDescription.xml */
+    /* x0 = 0, no fault, onset at 0 s, time 0 */
 }
 
 /* Structured name of a Real variable, for messages. */
@@ -546,6 +567,20 @@ static fmi2Status check_real(Instance *inst, fmi2ValueReference vr, fmi2Real val
     if (!isfinite(value)) {
         LOG_ERROR(inst, "fmi2SetReal: %s = %g is not a finite number; the value is rejected",
                   name, value);
+        return fmi2Error;
+    }
+    if (is_input && !(value >= plant_u_min[vr - PLANT_VR_U] &&
+                      value <= plant_u_max[vr - PLANT_VR_U])) {
+        unsigned k = vr - PLANT_VR_U;
+        LOG_ERROR(inst, "fmi2SetReal: input %s (%s) = %.16g is outside its plausible range "
+                  "[%.16g, %.16g] (min/max in modelDescription.xml); the value is rejected",
+                  name, plant_input_names[k], value, plant_u_min[k], plant_u_max[k]);
+        return fmi2Error;
+    }
+    if (vr >= PLANT_VR_X0 && vr < PLANT_VR_FAULT_DEGREE && fabs(value) > PLANT_STATE_BOUND) {
+        LOG_ERROR(inst, "fmi2SetReal: %s (initial value of %s) = %.16g exceeds the state bound "
+                  "%g of a non-diverging state; the value is rejected", name,
+                  plant_state_names[vr - PLANT_VR_X0], value, PLANT_STATE_BOUND);
         return fmi2Error;
     }
     if (vr == PLANT_VR_FAULT_DEGREE && !(value >= 0.0 && value <= 1.0)) {
@@ -1098,6 +1133,15 @@ fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n
             return fmi2Error;
         }
     }
+    {
+        int bad = diverging_state(x);
+        if (bad >= 0) {
+            LOG_ERROR(inst, "fmi2SetContinuousStates: the plant diverges: at t = %.16g s the "
+                      "state x[%d] (%s) = %.16g is beyond the bound %g; the state is rejected",
+                      inst->d.time, bad + 1, plant_state_names[bad], x[bad], PLANT_STATE_BOUND);
+            return fmi2Error;
+        }
+    }
     memcpy(inst->d.x, x, sizeof inst->d.x);
     return fmi2OK;
 }
@@ -1114,6 +1158,17 @@ fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx
         return fmi2Error;
     }
     compute_derivatives(&inst->d, derivatives);
+    for (int i = 0; i < NX; ++i) {
+        if (!isfinite(derivatives[i])) {
+            int bad = diverging_state(inst->d.x);
+            int k = bad >= 0 ? bad : i;
+            LOG_ERROR(inst, "fmi2GetDerivatives: the plant diverges: at t = %.16g s der(x[%d]) "
+                      "(of %s) = %g is not finite; the state x[%d] (%s) = %.16g", inst->d.time,
+                      i + 1, plant_state_names[i], derivatives[i], k + 1, plant_state_names[k],
+                      inst->d.x[k]);
+            return fmi2Error;
+        }
+    }
     return fmi2OK;
 }
 
@@ -1224,6 +1279,20 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     } else {
         if (!zoh_substep(inst, h, fault_active(d, t), 1)) {
             memcpy(d->x, x_saved, sizeof x_saved);
+            return fmi2Error;
+        }
+    }
+    {
+        int bad = diverging_state(d->x);
+        if (bad >= 0) {
+            double value = d->x[bad];
+            memcpy(d->x, x_saved, sizeof x_saved);
+            LOG_ERROR(inst, "fmi2DoStep: the plant diverges: over the step from t = %.16g s to "
+                      "t = %.16g s the state x[%d] (%s) would become %.16g (not finite or "
+                      "beyond the bound %g); the step is rejected and the state stays at "
+                      "t = %.16g s (an unstable plant, e.g. a perturbed A, or an input too "
+                      "large)", t, t_end, bad + 1, plant_state_names[bad], value,
+                      PLANT_STATE_BOUND, t);
             return fmi2Error;
         }
     }

@@ -7,12 +7,14 @@
  * B_eff(t) = B with column i scaled by (1 - Z) from t >= fault_onset_time
  * (surface damage, seed paper eq. 17: b_i mu_i with mu_i = -Z u_i).
  *
- * The generator (fdf_fmu/plant_fmu.py) writes, per model:
- *   config.h  -- the dimensions, the model identifier and the GUID (macros below);
- *   model.c   -- the nominal matrices as C data (definitions of the arrays below).
- * Variable names, descriptions and units live only in modelDescription.xml; the
- * glue needs nothing but the numbers and the value-reference layout, which is
- * defined here once and mirrored by the generator (plant_fmu.value_references).
+ * The generator (fdf_fmu/fmu/plant.py) writes, per model:
+ *   config.h  -- the dimensions, the model identifier, the GUID, the divergence
+ *                bound and the first value reference of each block (macros below),
+ *                read off the variable records of fdf_fmu/fmu/interface_plant.py;
+ *   model.c   -- the nominal matrices, the inputs' ranges and start values and the
+ *                signal names as C data (definitions of the arrays below).
+ * Descriptions and units live only in modelDescription.xml.  No free text of the
+ * model file is ever written into C: the signal names are validated identifiers.
  */
 #ifndef FDF_MODEL_INTERFACE_H
 #define FDF_MODEL_INTERFACE_H
@@ -23,9 +25,14 @@
  *   PLANT_MODEL_IDENTIFIER  string, e.g. "FighterPlant"
  *   PLANT_GUID              string, the guid attribute of modelDescription.xml
  *   PLANT_NX, PLANT_NU, PLANT_NY   number of states, inputs, outputs (all >= 1)
+ *   PLANT_STATE_BOUND       |x_i| above it (or x_i not finite) is a diverging state
+ *   PLANT_VR_U, PLANT_VR_Y, PLANT_VR_X, PLANT_VR_DERX, PLANT_VR_X0,
+ *   PLANT_VR_FAULT_DEGREE, PLANT_VR_FAULT_ONSET_TIME, PLANT_VR_A, PLANT_VR_B,
+ *   PLANT_VR_FAULT_SURFACE  first value reference of each block (layout below)
  */
-#if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || !defined(PLANT_GUID)
-#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY and PLANT_GUID"
+#if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || !defined(PLANT_GUID) || \
+    !defined(PLANT_STATE_BOUND) || !defined(PLANT_VR_U) || !defined(PLANT_VR_FAULT_SURFACE)
+#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY, PLANT_GUID, PLANT_STATE_BOUND and the PLANT_VR_* blocks"
 #endif
 #if PLANT_NX < 1 || PLANT_NU < 1 || PLANT_NY < 1
 #error "the plant needs at least one state, one input and one output"
@@ -37,6 +44,14 @@ extern const double plant_A[PLANT_NX * PLANT_NX];
 extern const double plant_B[PLANT_NX * PLANT_NU];
 extern const double plant_C[PLANT_NY * PLANT_NX];
 extern const double plant_D[PLANT_NY * PLANT_NU];
+
+/* Plausible range of each input (modelDescription min/max; +-HUGE_VAL = unbounded)
+ * and its start value; names of the states and inputs (identifiers), for messages. */
+extern const double plant_u_min[PLANT_NU];
+extern const double plant_u_max[PLANT_NU];
+extern const double plant_u_start[PLANT_NU];
+extern const char *const plant_state_names[PLANT_NX];
+extern const char *const plant_input_names[PLANT_NU];
 
 /* Value-reference layout of the fmi2Real variables (contiguous blocks, in the
  * order of <ModelVariables>, so value reference = variable index - 1):
@@ -52,16 +67,16 @@ extern const double plant_D[PLANT_NY * PLANT_NU];
  * and one fmi2Integer:
  *   fault_surface   0 = none, 1..NU = damaged input  parameter, tunable
  */
-#define PLANT_VR_U                0u
-#define PLANT_VR_Y                (PLANT_VR_U + PLANT_NU)
-#define PLANT_VR_X                (PLANT_VR_Y + PLANT_NY)
-#define PLANT_VR_DERX             (PLANT_VR_X + PLANT_NX)
-#define PLANT_VR_X0               (PLANT_VR_DERX + PLANT_NX)
-#define PLANT_VR_FAULT_DEGREE     (PLANT_VR_X0 + PLANT_NX)
-#define PLANT_VR_FAULT_ONSET_TIME (PLANT_VR_FAULT_DEGREE + 1u)
-#define PLANT_VR_A                (PLANT_VR_FAULT_ONSET_TIME + 1u)
-#define PLANT_VR_B                (PLANT_VR_A + PLANT_NX * PLANT_NX)
+/* The glue addresses the blocks by range (vr < PLANT_VR_Y is an input, ...), so the
+ * blocks must be contiguous and in this order: checked at compile time. */
 #define PLANT_VR_REAL_END         (PLANT_VR_B + PLANT_NX * PLANT_NU)
-#define PLANT_VR_FAULT_SURFACE    PLANT_VR_REAL_END
+#if PLANT_VR_U != 0 || PLANT_VR_Y != PLANT_VR_U + PLANT_NU || \
+    PLANT_VR_X != PLANT_VR_Y + PLANT_NY || PLANT_VR_DERX != PLANT_VR_X + PLANT_NX || \
+    PLANT_VR_X0 != PLANT_VR_DERX + PLANT_NX || PLANT_VR_FAULT_DEGREE != PLANT_VR_X0 + PLANT_NX || \
+    PLANT_VR_FAULT_ONSET_TIME != PLANT_VR_FAULT_DEGREE + 1 || \
+    PLANT_VR_A != PLANT_VR_FAULT_ONSET_TIME + 1 || PLANT_VR_B != PLANT_VR_A + PLANT_NX * PLANT_NX || \
+    PLANT_VR_FAULT_SURFACE != PLANT_VR_REAL_END
+#error "config.h: the value-reference blocks are not contiguous in the order of the layout above"
+#endif
 
 #endif /* FDF_MODEL_INTERFACE_H */
