@@ -311,7 +311,7 @@ def _model_description(model: LinearModel, variables, identifier: str, guid: str
 
     files = "".join(f'\n        <File name="{f}"/>' for f in source_files)
     src = f"\n      <SourceFiles>{files}\n      </SourceFiles>\n    "
-    desc = (f"Linear plant with control-surface damage: {description or model_name}. "
+    desc = (f"Linear plant with control-surface damage: {(description or model_name).rstrip('.')}. "
             f"fault_surface: {SURFACE_NUMBERING}.")
     nl = "\n"
     return f"""<?xml version="1.0" encoding="UTF-8"?>
