@@ -122,11 +122,11 @@ def test_injection_through_model_name_runs_nothing(tmp_path, layer, make):
         c_sources = {n: zf.read(n) for n in zf.namelist()
                      if n.startswith("sources/") and n.endswith((".c", ".h"))}
         xml = zf.read("modelDescription.xml")
-    for member, text in c_sources.items():
-        assert b"system" not in text and b"pwn" not in text, member
     for fmi_type in ("CoSimulation", "ModelExchange"):
         simulate_fmu(str(path), fmi_type=fmi_type, stop_time=0.05, output_interval=0.01)
     assert not marker.exists()
+    for member, text in c_sources.items():
+        assert b"system" not in text and b"pwn" not in text, member
     # the name is kept as text (line breaks folded to spaces, FMI descriptions are one line)
     root = ET.fromstring(xml)
     assert root.get("modelName") == " ".join(name.splitlines())
