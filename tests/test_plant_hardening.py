@@ -709,3 +709,109 @@ def test_one_zip_writer_and_guid(fighter, tmp_path):
                n == "modelDescription.xml"}
     sources["generator"] = plant._GENERATOR_VERSION.encode()
     assert packaging.content_guid(sources) == guid
+
+
+# ---- the same paths from a plain C host, and under valgrind -------------------------
+
+def _errors_host(tmp_path):
+    host = tmp_path / "plant_errors_host"
+    inc = Path(os.path.dirname(fmpy.__file__)) / "c-code"
+    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", f"-I{inc}",
+                    str(HERE / "c_host" / "plant_errors_host.c"), "-ldl", "-o", str(host)],
+                   check=True, capture_output=True, text=True)
+    return host
+
+
+def _run_errors_host(built, host, prefix=()):
+    lib = built.unzip_dir / "binaries" / "linux64" / "FighterPlant.so"
+    proc = subprocess.run([*prefix, str(host), str(lib), built.md.guid,
+                           str(built.model.n_inputs), str(int(built.vr.A[0, 0])), "2000",
+                           repr(H)], capture_output=True, text=True, timeout=120)
+    lines = dict(line.split(" ", 1) for line in proc.stdout.splitlines())
+    return proc, lines
+
+
+def _expected_host_statuses(built):
+    A = built.model.A.copy()
+    A[0, 0] = 50.0
+    k_bad = _first_diverging_step(A, built.model.B, np.full(built.model.n_inputs, 0.01), 2000)
+    ok, error = "0", "3"
+    return {
+        "doStep_instantiated": error, "setupExperiment": ok, "enterInitializationMode": ok,
+        "doStep_initialization": error, "setReal_u_out_of_range": error,
+        "setReal_unknown_vr": error, "getReal_unknown_vr": error, "setReal_A11": ok,
+        "exitInitializationMode": ok, "setReal_A11_after_init": error,
+        "setTime_on_cs": error, "setReal_u": ok, "getFMUstate": ok, "serializedSize": ok,
+        "serialize": ok, "deserialize_short": error, "deserialize": ok,
+        "diverged_at": str(k_bad), "doStep_not_continuing": error, "setFMUstate": ok,
+        "doStep_after_restore": ok, "freeFMUstate": ok, "terminate": ok,
+        "doStep_terminated": error, "terminate_twice": error}
+
+
+def test_c_host_error_paths(fighter, tmp_path):
+    """Every error path returns fmi2Error from a plain C host too, with a logged reason
+    (logging off), and the unstable plant stops at the step scipy predicts."""
+    proc, lines = _run_errors_host(fighter, _errors_host(tmp_path))
+    assert proc.returncode == 0, proc.stderr
+    assert lines == _expected_host_statuses(fighter)
+    errors = [line for line in proc.stderr.splitlines() if "(status 3)" in line]
+    assert len(errors) == sum(v == "3" for v in lines.values()) + 1  # + the divergence
+    assert all(line.startswith("[logStatusError]") for line in errors)
+    assert any("diverges" in line and "x[1] (alpha)" in line for line in errors)
+    assert any("u[1] (right_horizontal_tail) = 1e+306" in line for line in errors)
+
+
+def test_valgrind_clean_error_paths(fighter, tmp_path):
+    """The error paths and the FMU-state functions read no uninitialised memory and
+    leak nothing (valgrind memcheck)."""
+    valgrind = shutil.which("valgrind")
+    if valgrind is None:
+        pytest.skip("valgrind is not installed")
+    proc, lines = _run_errors_host(
+        fighter, _errors_host(tmp_path),
+        prefix=(valgrind, "--error-exitcode=99", "--leak-check=full",
+                "--errors-for-leak-kinds=all", "-q"))
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert lines == _expected_host_statuses(fighter)
+
+
+def test_non_finite_output_is_an_error(tmp_path):
+    """A bounded state can still overflow an output through a huge C: the step is an
+    error naming the output (one state, u held at its range limit)."""
+    model = model_from_dict({
+        "name": "tiny", "A": [[-1.0]], "B": [[1.0]], "C": [[1e305]],
+        "states": [{"name": "s", "unit": "1"}], "inputs": [{"name": "v", "unit": "1"}],
+        "outputs": [{"name": "w", "unit": "1", "min": -1e308, "max": 1e308}]})
+    built = Built(model, build_plant_fmu(model, tmp_path, model_identifier="TinyPlant"),
+                  tmp_path)
+    x1 = zoh(model.A, model.B, H)[1][0, 0] * model.inputs[0].max
+    assert abs(x1) < STATE_BOUND and math.isinf(1e305 * float(x1))  # the case under test
+    log = LogCapture()
+    fmu = built.instance(log)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.setReal(built.vr.u, [model.inputs[0].max])
+    expect_error(lambda: fmu.doStep(0.0, H), "output y[1]", "not finite", "x[1] (s)", log=log)
+    assert fmu.getReal(built.vr.x) == [0.0]
+    fmu.freeInstance()
+
+
+def test_deserializing_a_state_with_a_nan_is_refused(fighter):
+    log = LogCapture()
+    fmu = fighter.instance(log)
+    marker = 0.123456789012345
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([fighter.vr.x0[2]], [marker])
+    fmu.exitInitializationMode()
+    state = fmu.getFMUstate()
+    blob = bytes(fmu.serializeFMUstate(state))
+    packed = np.float64(marker).tobytes()
+    assert blob.count(packed) == 2  # x[3] and x0[3]
+    for where in (blob.index(packed), blob.rindex(packed)):
+        bad = blob[:where] + np.float64(np.nan).tobytes() + blob[where + 8:]
+        expect_error(lambda: fmu.deSerializeFMUstate(bad), "corrupt", log=log)
+    fmu.deSerializeFMUstate(blob)  # the intact bytes are accepted
+    fmu.freeFMUstate(state)
+    fmu.freeInstance()

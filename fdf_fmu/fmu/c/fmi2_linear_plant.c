@@ -1012,8 +1012,17 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
                   "(GUID '%s', expected '%s')", header.guid, PLANT_GUID);
         return fmi2Error;
     }
-    if (!(data.mode & MODES_ANY) || data.fault_surface < 0 || data.fault_surface > NU ||
-        !(data.fault_degree >= 0.0 && data.fault_degree <= 1.0)) {
+    int corrupt = !(data.mode & MODES_ANY) || data.fault_surface < 0 || data.fault_surface > NU ||
+                  !(data.fault_degree >= 0.0 && data.fault_degree <= 1.0) ||
+                  !isfinite(data.time) || !isfinite(data.fault_onset_time) ||
+                  diverging_state(data.x) >= 0 || diverging_state(data.x0) >= 0;
+    for (int k = 0; k < NU; ++k)
+        if (!(data.u[k] >= plant_u_min[k] && data.u[k] <= plant_u_max[k])) corrupt = 1;
+    for (int k = 0; k < NX * NX; ++k)
+        if (!isfinite(data.A[k])) corrupt = 1;
+    for (int k = 0; k < NX * NU; ++k)
+        if (!isfinite(data.B[k])) corrupt = 1;
+    if (corrupt) {
         LOG_ERROR(inst, "fmi2DeSerializeFMUstate: the serialized state is corrupt");
         return fmi2Error;
     }
@@ -1294,6 +1303,24 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       "large)", t, t_end, bad + 1, plant_state_names[bad], value,
                       PLANT_STATE_BOUND, t);
             return fmi2Error;
+        }
+    }
+    {
+        /* A bounded state can still give a non-finite output through a huge C or D. */
+        double y[NY];
+        compute_outputs(d, y);
+        for (int i = 0; i < NY; ++i) {
+            if (!isfinite(y[i])) {
+                int k = 0;
+                for (int j = 1; j < NX; ++j)
+                    if (fabs(d->x[j]) > fabs(d->x[k])) k = j;
+                memcpy(d->x, x_saved, sizeof x_saved);
+                LOG_ERROR(inst, "fmi2DoStep: over the step from t = %.16g s to t = %.16g s the "
+                          "output y[%d] would become %g (not finite; largest state x[%d] (%s) = "
+                          "%.16g); the step is rejected and the state stays at t = %.16g s",
+                          t, t_end, i + 1, y[i], k + 1, plant_state_names[k], d->x[k], t);
+                return fmi2Error;
+            }
         }
     }
     d->time = t_end;
