@@ -815,3 +815,27 @@ def test_deserializing_a_state_with_a_nan_is_refused(fighter):
     fmu.deSerializeFMUstate(blob)  # the intact bytes are accepted
     fmu.freeFMUstate(state)
     fmu.freeInstance()
+
+
+def test_input_start_lies_in_a_range_that_excludes_zero(tmp_path):
+    """An input whose plausible range excludes 0 starts at its lower bound, in the
+    modelDescription and in the binary (0 would be an invalid start value)."""
+    model = model_from_dict({
+        "name": "offset", "A": [[-1.0]], "B": [[1.0]], "C": "identity(1)",
+        "states": [{"name": "s", "unit": "1"}],
+        "inputs": [{"name": "throttle", "unit": "1", "min": 0.1, "max": 0.5}]})
+    built = Built(model, build_plant_fmu(model, tmp_path, model_identifier="OffsetPlant"),
+                  tmp_path)
+    assert validate_fmu(str(built.path)) == []
+    u1 = next(v for v in built.md.modelVariables if v.name == "u[1]")
+    assert float(u1.start) == 0.1 and float(u1.min) == 0.1 and float(u1.max) == 0.5
+    log = LogCapture()
+    fmu = built.instance(log)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    assert fmu.getReal(built.vr.u) == [0.1]
+    fmu.doStep(0.0, H)
+    _, G = zoh(model.A, model.B, H)
+    assert fmu.getReal(built.vr.y) == pytest.approx([G[0, 0] * 0.1], rel=1e-14)
+    fmu.freeInstance()

@@ -1,4 +1,9 @@
-"""Post-build fixes to a pythonfmu FMU archive.
+"""FMU archive utilities shared by the filter FMU (pythonfmu) and the plant FMU (C).
+
+One unit table (:data:`UNIT_SYMBOLS`, :func:`parse_unit`, :func:`base_unit`,
+:func:`ratio_unit`), one reproducible zip writer (:func:`write_zip`), one content GUID
+(:func:`content_guid`) and one check that text can be written into XML
+(:func:`xml_text`), for both FMUs.
 
 pythonfmu 0.7.0 writes a modelDescription.xml without units, without
 ``InitialUnknowns`` for calculated parameters, with a random ``uuid1`` GUID and the
