@@ -60,11 +60,22 @@ def test_rebuild_gives_identical_model_descriptions(detector, fmus, tmp_path):
             assert za.read("modelDescription.xml") == zb.read("modelDescription.xml")
 
 
-def test_plant_error_reaches_the_master_with_its_reason(detector, fmus, monkeypatch):
-    # a degree outside [0, 1] cannot come from a validated Scenario; bypass validation to
-    # check that the FMU itself refuses it and the master reports the FMU's message
-    sc = paper_scenario(duration=1.0)
-    bad = replace(sc, fault_degree=1.5)
-    monkeypatch.setattr(type(bad), "validate", lambda self, model: None)
-    with pytest.raises(CosimError, match="1.5"):
-        run_cosim(bad, detector, fmus=fmus)
+def test_plant_error_reaches_the_master_with_its_reason(fmus):
+    # a degree outside [0, 1] cannot come from a validated scenario (plant_start_values
+    # refuses it first); set it directly to check that the FMU itself refuses it and the
+    # master's error quotes the FMU's own message
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    with FmuInstance(fmus.plant, "plant") as plant:
+        with pytest.raises(CosimError, match=r"fmi2Error|status 3") as err:
+            plant.initialize(0.0, {"fault_degree": 1.5}, {"fault_surface": 2})
+        assert "1.5" in str(err.value)
+
+
+def test_filter_refusal_reaches_the_master_with_its_reason(detector, fmus):
+    # commands of 1e300 rad: the filter refuses the sample as outside u's declared range,
+    # and run_cosim's error carries the FMU's reason (fmpy alone says only "status 2")
+    sc = paper_scenario(duration=1.0, amplitude=1e300)
+    with pytest.raises(CosimError) as err:
+        run_cosim(sc, detector, fmus=fmus)
+    text = str(err.value)
+    assert "FMU log" in text and ("u[" in text or "range" in text), text

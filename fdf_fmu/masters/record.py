@@ -13,6 +13,7 @@ import numpy as np
 
 from ..flight import FlightResult, FlightSummary, Scenario
 from ..fmu.interface import FilterOutputs, decode_outputs
+from ..fmu.interface_plant import plant_parameter_values
 
 __all__ = ["FMU_SIGNALS", "flight_result", "plant_start_values", "signal_differences",
            "OutputTable"]
@@ -24,22 +25,16 @@ FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "
 
 
 def plant_start_values(sc: Scenario, plant_model, nominal) -> tuple[dict, dict]:
-    """The plant FMU's start values for a flight: ``(reals, integers)`` by name.
-
-    ``fault_surface`` is the 1-based index of the damaged input (0 = none), the one
-    surface numbering of both FMUs; the plant matrices are those of ``plant_model``
-    (the perturbed plant of the scenario), written only where they differ from the
-    FMU's nominal start values (``nominal``).
-    """
-    reals = {}
-    for name, M, M0 in (("A", plant_model.A, nominal.A), ("B", plant_model.B, nominal.B)):
-        for i, j in zip(*np.nonzero(M != M0)):
-            reals[f"{name}[{i + 1},{j + 1}]"] = float(M[i, j])
+    """The plant FMU's start values for a flight, ``(reals, integers)`` by name, from the
+    plant contract (:func:`~fdf_fmu.fmu.interface_plant.plant_parameter_values`):
+    ``fault_surface`` numbered as the model's inputs, the perturbed matrix entries of
+    ``plant_model`` that differ from ``nominal`` (the FMU's own start values)."""
     faulty = sc.fault_surface is not None and sc.fault_degree > 0
-    reals["fault_degree"] = float(sc.fault_degree) if faulty else 0.0
-    reals["fault_onset_time"] = float(sc.fault_onset) if faulty else 0.0
-    surface = nominal.input_index(sc.fault_surface) + 1 if faulty else 0
-    return reals, {"fault_surface": surface}
+    values = plant_parameter_values(
+        nominal, plant_model, nominal.input_index(sc.fault_surface) + 1 if faulty else 0,
+        sc.fault_degree if faulty else 0.0, sc.fault_onset if faulty else 0.0)
+    surface = values.pop("fault_surface")
+    return values, {"fault_surface": surface}
 
 
 class OutputTable:
