@@ -252,18 +252,7 @@ def analyse_faults(A, C, faults, *, rtol=DEFAULT_RTOL, require_solvable=True) ->
         raise DesignError(f"{q} faults cannot be isolated with {m} outputs: a Beard-Jones "
                           "filter needs at least one output per fault; split the faults "
                           "over several filters or measure more outputs")
-    orders, spaces, dirs = [], [], []
-    for i in range(q):
-        v = detection_order(A, C, F[:, i], rtol=rtol)
-        T = np.empty((n, v))
-        g = F[:, i].copy()
-        for k in range(v):
-            T[:, k] = g
-            g = A @ g
-        orders.append(v)
-        spaces.append(T)
-        dirs.append(C @ T[:, -1])
-    D = np.column_stack(dirs)
+    orders, spaces, D = _detection_spaces(A, C, F, rtol)
     sv = np.linalg.svd(D, compute_uv=False)
     margin = float(sv[-1]) if q <= m else 0.0
     Dn = D / np.linalg.norm(D, axis=0)
@@ -277,14 +266,37 @@ def analyse_faults(A, C, faults, *, rtol=DEFAULT_RTOL, require_solvable=True) ->
                   invariant_zeros(A, np.zeros((n, 0)), C, rtol=rtol) for Fi in sets)
     ok = separable and indep
     if require_solvable and not ok:
-        if not separable:
-            raise DesignError(
-                "faults are not output separable: the output directions C A^(v_i-1) f_i are "
-                f"linearly dependent (normalised σ_min = {margin_n:.3e}); drop or regroup "
-                "faults so that each filter's directions are independent")
-        if v0 < 0:
-            raise DesignError(f"sum of detection orders {sum(orders)} exceeds the state "
-                              f"dimension {n}: the detection spaces cannot fit; use fewer faults")
-        raise DesignError("detection spaces are linearly dependent (rank of [T_1 … T_q] < Σ v_i): "
-                          "the faults are not mutually detectable; regroup them")
+        _raise_unsolvable(separable, margin_n, v0, orders, n)
     return FaultAnalysis(tuple(orders), tuple(spaces), D, margin, margin_n, v0, ok, sets, zeros)
+
+
+def _detection_spaces(A, C, F, rtol):
+    """Detection orders ``v_i``, spaces ``T_i = [f_i … A^(v_i-1) f_i]`` and the output
+    directions ``C A^(v_i-1) f_i`` as the columns of one array."""
+    n = A.shape[0]
+    orders, spaces, dirs = [], [], []
+    for i in range(F.shape[1]):
+        v = detection_order(A, C, F[:, i], rtol=rtol)
+        T = np.empty((n, v))
+        g = F[:, i].copy()
+        for k in range(v):
+            T[:, k] = g
+            g = A @ g
+        orders.append(v)
+        spaces.append(T)
+        dirs.append(C @ T[:, -1])
+    return orders, spaces, np.column_stack(dirs)
+
+
+def _raise_unsolvable(separable, margin_n, v0, orders, n):
+    """The :class:`DesignError` saying which mutual-detectability condition fails."""
+    if not separable:
+        raise DesignError(
+            "faults are not output separable: the output directions C A^(v_i-1) f_i are "
+            f"linearly dependent (normalised σ_min = {margin_n:.3e}); drop or regroup "
+            "faults so that each filter's directions are independent")
+    if v0 < 0:
+        raise DesignError(f"sum of detection orders {sum(orders)} exceeds the state "
+                          f"dimension {n}: the detection spaces cannot fit; use fewer faults")
+    raise DesignError("detection spaces are linearly dependent (rank of [T_1 … T_q] < Σ v_i): "
+                      "the faults are not mutually detectable; regroup them")

@@ -3,6 +3,23 @@
 Convention: the filter is the observer ``xh' = A xh + B u + L (y - C xh)``, so the
 error ``e = x - xh`` obeys ``e' = G e + f_i mu_i`` with ``G = A - L C``.  The paper
 writes the closed loop as ``A + L C``; its printed gain is ``paper_gain = -L``.
+
+Method (:func:`design_filter`)
+------------------------------
+For every ``λ ∈ Λ_i`` the admissible left eigenvectors are the ``v`` of the null
+space of ``[[A^T - λI, C^T], [F̂_i^T, 0]]`` (seed eqs. 9, 10, 15): ``v`` is a left
+eigenvector of ``A - L C`` orthogonal to every other detection space.  Because the
+``n - v_i`` eigenvectors outside ``Λ_i`` all annihilate ``T_i``, ``T_i`` is
+``G``-invariant.  Where an admissible space has more than one dimension the vectors
+are chosen to make ``V`` as well conditioned as possible, by a Kautsky-Nichols
+(method 0) sweep: each column in turn is replaced by the unit vector of its
+admissible space closest to the orthogonal complement of the other columns, which
+never decreases ``|det V|``.  A complex pair is updated together in real form
+(``Re v``, ``Im v``): the admissible ``v`` maximising ``|det|`` is the eigenvector of
+the largest-magnitude eigenvalue of a small symmetric matrix.  The sweep starts
+from generic (fixed, deterministic) admissible vectors.
+Then ``V^T L = -W^T`` (seed step 4, in the convention ``G = A - L C``) is solved in
+real arithmetic (a conjugate pair contributes its real and imaginary parts).
 """
 
 from __future__ import annotations
@@ -207,17 +224,15 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
     faults : (n, q) array_like
         Fault directions ``f_i`` as columns.
     spectra : sequence of q + 1 sequences of complex
-        ``[Λ_0, Λ_1, …, Λ_q]``: ``Λ_i`` (``|Λ_i| = v_i``) is the spectrum of ``G`` on the
-        detection space ``T_i``; ``Λ_0`` (``|Λ_0| = v_0``, may be empty) the rest.
-        Each set is conjugate-closed and strictly stable.  A value may repeat within a
-        set only if its admissible left-eigenvector space has at least that many
-        dimensions (checked), so that ``G`` stays non-defective.
+        ``[Λ_0, …, Λ_q]``: ``Λ_i`` (``|Λ_i| = v_i``) is ``G``'s spectrum on ``T_i``, ``Λ_0``
+        (``v_0`` values, may be empty) the rest; conjugate-closed, strictly stable, a value
+        repeated at most the dimension of its admissible space (``G`` non-defective).
     domain : {"continuous", "discrete"}
         Stability region used to validate the spectra.
     rtol : float
         Relative tolerance of rank decisions.
     max_sweeps : int
-        Maximum conditioning sweeps (see Notes).
+        Maximum conditioning sweeps (module docstring, *Method*).
     warn_condition : float
         Emit :class:`DesignWarning` when ``cond(V)`` exceeds this.
 
@@ -228,44 +243,44 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
     Raises
     ------
     DesignError
-        The faults are not mutually detectable (see
-        :func:`~fdf_fmu.analysis.analyse_faults`), a spectrum is malformed, unstable,
-        not conjugate-closed, holds an invariant zero of ``(C, A, F̂_i)``, or repeats a
-        value beyond the dimension of its admissible space.
-
-    Notes
-    -----
-    For every ``λ ∈ Λ_i`` the admissible left eigenvectors are the ``v`` of the null
-    space of ``[[A^T - λI, C^T], [F̂_i^T, 0]]`` (seed eqs. 9, 10, 15): ``v`` is a left
-    eigenvector of ``A - L C`` orthogonal to every other detection space.  Because the
-    ``n - v_i`` eigenvectors outside ``Λ_i`` all annihilate ``T_i``, ``T_i`` is
-    ``G``-invariant.  Where an admissible space has more than one dimension the vectors
-    are chosen to make ``V`` as well conditioned as possible, by a Kautsky-Nichols
-    (method 0) sweep: each column in turn is replaced by the unit vector of its
-    admissible space closest to the orthogonal complement of the other columns, which
-    never decreases ``|det V|``.  A complex pair is updated together in real form
-    (``Re v``, ``Im v``): the admissible ``v`` maximising ``|det|`` is the eigenvector of
-    the largest-magnitude eigenvalue of a small symmetric matrix.  The sweep starts
-    from generic (fixed, deterministic) admissible vectors.
-    Then ``V^T L = -W^T`` (seed step 4, in the convention ``G = A - L C``) is solved in
-    real arithmetic (a conjugate pair contributes its real and imaginary parts).
+        The faults are not mutually detectable (:func:`~fdf_fmu.analysis.analyse_faults`),
+        a spectrum is malformed, unstable, not conjugate-closed, holds an invariant zero of
+        ``(C, A, F̂_i)``, or repeats a value beyond the dimension of its admissible space.
 
     References
     ----------
-    Hu & Liu (2001), section 2, eqs. 9-15 and steps 1-4; Kautsky, Nichols & Van Dooren
-    (1985), Int. J. Control 41(5).
+    Hu & Liu (2001), section 2, eqs. 9-15, steps 1-4; Kautsky, Nichols & Van Dooren (1985).
     """
     if domain not in ("continuous", "discrete"):
         raise DesignError(f"domain must be 'continuous' or 'discrete', got {domain!r}")
     an = analyse_faults(A, C, faults, rtol=rtol)
-    A = np.asarray(A, float)
-    C = np.asarray(C, float)
+    A, C = np.asarray(A, float), np.asarray(C, float)
     F = np.asarray(faults, float).reshape(A.shape[0], -1)
-    n, m = A.shape[0], C.shape[0]
     scale = max(1.0, np.linalg.norm(A, 2))
     sets = check_spectra(spectra, an.detection_orders, an.v0, domain=domain, scale=scale)
+    columns = _assignment_columns(A, C, an, sets, scale, rtol)
+    Vr, slots = _initial_vectors(columns, A.shape[0])
+    Vr, sweeps = _conditioning_sweeps(Vr, slots, max_sweeps)
+    V, W = _complex_eigenvectors(A, C, Vr, columns, slots)
+    L = _solve_gain(V, W, slots, an)
+    G = A - L @ C
+    sv, cond, eig, eig_err = _check_assignment(G, V, sets, warn_condition)
+    return FilterDesign(L=L, G=G, paper_gain=-L, A=A, C=C, faults=F,
+                        detection_orders=an.detection_orders, detection_spaces=an.detection_spaces,
+                        output_directions=an.output_directions, spectra=sets, V=V, W=W,
+                        singular_values_V=sv, condition_number=cond, closed_loop_eigenvalues=eig,
+                        eigenvalue_error=eig_err, analysis=an, domain=domain, sweeps=sweeps,
+                        invariance_errors=invariance_errors(G, an.detection_spaces))
 
-    # One entry per assigned eigenvalue: (set index, λ, admissible basis, slot within repeats)
+
+# ---------------------------------------------------------------- the steps of design_filter
+
+def _assignment_columns(A, C, an, sets, scale, rtol):
+    """Step 2 (seed eqs. 9, 10, 15): one entry ``(set index, λ, admissible basis, slot)``
+    per assigned eigenvalue; a conjugate pair appears once, under its ``Im λ > 0`` member.
+
+    Raises :class:`DesignError` where ``λ`` is an invariant zero of ``(C, A, F̂_i)`` or is
+    repeated beyond the dimension of its admissible space."""
     columns = []
     for i, lam_set in enumerate(sets):
         Fi = an.complementary_sets[i]
@@ -288,13 +303,19 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
                     f"{i}")
             for slot in range(mult):
                 columns.append((i, lam, S, slot))
+    return columns
 
-    # Real form: a real eigenvalue owns one column v, a conjugate pair owns two, Re v and
-    # Im v; span{v, v̄} = span{Re v, Im v}, so V (complex) and Vr (real) have the same rank
-    # and |det V| = 2^(pairs) |det Vr|.  Start from generic admissible vectors (fixed
-    # irrational-step coefficients: independent, deterministic, no numpy.random), then sweep.
+
+def _initial_vectors(columns, n):
+    """Generic admissible starting vectors in real form, and the slot table
+    ``(first column, is complex, basis S)``.
+
+    A real eigenvalue owns one column v, a conjugate pair owns two, Re v and Im v;
+    span{v, v̄} = span{Re v, Im v}, so V (complex) and Vr (real) have the same rank and
+    |det V| = 2^(pairs) |det Vr|.  The coefficients are fixed irrational-step numbers:
+    independent, deterministic, no numpy.random."""
     Vr = np.zeros((n, n))
-    slots = []  # (first column, is complex, basis S)
+    slots = []
     c = 0
     for i, lam, S, slot in columns:
         cplx = lam.imag != 0
@@ -310,43 +331,63 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
         c += 2 if cplx else 1
     if c != n:  # cannot happen after check_spectra; guard the invariant
         raise DesignError(f"internal: assigned {c} eigenvectors for n = {n}")
+    return Vr, slots
 
-    def logdet(M):
-        return float(np.sum(np.log(np.maximum(np.linalg.svd(M, compute_uv=False), 1e-300))))
 
-    best = logdet(Vr)
+def _logdet(M):
+    return float(np.sum(np.log(np.maximum(np.linalg.svd(M, compute_uv=False), 1e-300))))
+
+
+def _conditioning_sweeps(Vr, slots, max_sweeps):
+    """Kautsky-Nichols method-0 sweeps over the slots until ``log|det Vr|`` stops
+    growing (each update never decreases it).  Updates ``Vr`` in place; returns it and
+    the number of sweeps performed."""
+    best = _logdet(Vr)
     sweeps = 0
     for sweeps in range(1, max_sweeps + 1):
         for j, cplx, S in slots:
-            drop = [j, j + 1] if cplx else [j]
             if S.shape[1] == 1 and not cplx:
                 continue
-            rest = np.delete(Vr, drop, axis=1)
+            rest = np.delete(Vr, [j, j + 1] if cplx else [j], axis=1)
             Y = np.linalg.svd(rest, full_matrices=True)[0][:, rest.shape[1]:]
-            if not cplx:
-                # |det Vr| ∝ |y^T v|: v = S S^T y, the admissible unit vector closest to y
-                g = S.real.T @ Y[:, 0]
-                if np.linalg.norm(g) > 1e-14:
-                    Vr[:, j] = S.real @ (g / np.linalg.norm(g))
-                continue
-            # |det Vr| ∝ |det(Y^T [Re v, Im v])| = |ζ^T K ζ| for v = S z, ζ = [Re z; Im z]
-            R1 = np.hstack([S.real, -S.imag])
-            R2 = np.hstack([S.imag, S.real])
-            u1, u2 = R1.T @ Y[:, 0], R1.T @ Y[:, 1]
-            w1, w2 = R2.T @ Y[:, 0], R2.T @ Y[:, 1]
-            K = np.outer(u1, w2) - np.outer(u2, w1)
-            ev, evec = np.linalg.eigh((K + K.T) / 2)
-            zeta = evec[:, np.argmax(np.abs(ev))]
-            d_ = S.shape[1]
-            v = S @ (zeta[:d_] + 1j * zeta[d_:])
-            Vr[:, j], Vr[:, j + 1] = v.real, v.imag
-        now = logdet(Vr)
+            if cplx:
+                _update_pair(Vr, j, S, Y)
+            else:
+                _update_real(Vr, j, S, Y)
+        now = _logdet(Vr)
         if now - best < 1e-12:
             best = max(best, now)
             break
         best = now
+    return Vr, sweeps
 
-    # Complex eigenvectors (unit norm), their w, and the real system V^T L = -W^T.
+
+def _update_real(Vr, j, S, Y):
+    """|det Vr| ∝ |y^T v|: v = S S^T y, the admissible unit vector closest to y."""
+    g = S.real.T @ Y[:, 0]
+    if np.linalg.norm(g) > 1e-14:
+        Vr[:, j] = S.real @ (g / np.linalg.norm(g))
+
+
+def _update_pair(Vr, j, S, Y):
+    """|det Vr| ∝ |det(Y^T [Re v, Im v])| = |ζ^T K ζ| for v = S z, ζ = [Re z; Im z]:
+    the maximiser is the eigenvector of the largest-magnitude eigenvalue of sym(K)."""
+    R1 = np.hstack([S.real, -S.imag])
+    R2 = np.hstack([S.imag, S.real])
+    u1, u2 = R1.T @ Y[:, 0], R1.T @ Y[:, 1]
+    w1, w2 = R2.T @ Y[:, 0], R2.T @ Y[:, 1]
+    K = np.outer(u1, w2) - np.outer(u2, w1)
+    ev, evec = np.linalg.eigh((K + K.T) / 2)
+    zeta = evec[:, np.argmax(np.abs(ev))]
+    d_ = S.shape[1]
+    v = S @ (zeta[:d_] + 1j * zeta[d_:])
+    Vr[:, j], Vr[:, j + 1] = v.real, v.imag
+
+
+def _complex_eigenvectors(A, C, Vr, columns, slots):
+    """Unit-norm complex left eigenvectors ``V`` and their ``w`` (columns of ``W``) from
+    ``(A^T - λI) v + C^T w = 0``, solved for ``w`` by least squares."""
+    n, m = A.shape[0], C.shape[0]
     V = np.zeros((n, n), dtype=complex)
     lam_cols = np.zeros(n, dtype=complex)
     for (i, lam, S, slot), (j, cplx, _) in zip(columns, slots):
@@ -362,6 +403,13 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
     for k in range(n):
         rhs = -(A.T - lam_cols[k] * np.eye(n)) @ V[:, k]
         W[:, k] = np.linalg.lstsq(C.T.astype(complex), rhs, rcond=None)[0]
+    return V, W
+
+
+def _solve_gain(V, W, slots, an):
+    """Seed step 4 in the convention ``G = A - L C``: ``V^T L = -W^T`` in real arithmetic
+    (a conjugate pair contributes its real and imaginary parts)."""
+    n = V.shape[0]
     rows_V, rows_W = [], []
     for j, cplx, _ in slots:
         if cplx:
@@ -380,14 +428,20 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
         raise DesignError("the assigned left eigenvectors are linearly dependent: the spectra "
                           "cannot be assigned together" + hint)
     L = -sla.solve(Vr, Wr)
-    G = A - L @ C
+    L.setflags(write=False)
+    return L
+
+
+def _check_assignment(G, V, sets, warn_condition):
+    """Conditioning of ``V`` and the achieved eigenvalues: warn above ``warn_condition``
+    or an eigenvalue error of 1e-8, refuse above an eigenvalue error of 1e-6."""
     sv = np.linalg.svd(V, compute_uv=False)
     cond = float(sv[0] / sv[-1])
     if cond > warn_condition:
         warnings.warn(f"detection filter is poorly conditioned: cond(V) = {cond:.3e} > "
                       f"{warn_condition:.0e}; the assigned eigenstructure is sensitive to "
                       "model error (move eigenvalues apart or away from the open-loop ones)",
-                      DesignWarning, stacklevel=2)
+                      DesignWarning, stacklevel=3)
     eig = _sorted(np.linalg.eigvals(G))
     eig_err = eigenvalue_error(eig, np.concatenate(sets))
     if eig_err > 1e-6:
@@ -396,13 +450,5 @@ def design_filter(A, C, faults, spectra, *, domain="continuous", rtol=DEFAULT_RT
                           f"{cond:.2e}); move eigenvalues apart or away from the open-loop ones")
     if eig_err > 1e-8:
         warnings.warn(f"achieved eigenvalues differ from the requested ones by {eig_err:.2e} "
-                      f"(relative; cond(V) = {cond:.2e})", DesignWarning, stacklevel=2)
-    L.setflags(write=False)
-    return FilterDesign(L=L, G=G, paper_gain=-L, A=A, C=C, faults=F,
-                        detection_orders=an.detection_orders,
-                        detection_spaces=an.detection_spaces,
-                        output_directions=an.output_directions, spectra=sets, V=V, W=W,
-                        singular_values_V=sv, condition_number=cond,
-                        closed_loop_eigenvalues=eig, eigenvalue_error=eig_err,
-                        invariance_errors=invariance_errors(G, an.detection_spaces),
-                        analysis=an, domain=domain, sweeps=sweeps)
+                      f"(relative; cond(V) = {cond:.2e})", DesignWarning, stacklevel=3)
+    return sv, cond, eig, eig_err
