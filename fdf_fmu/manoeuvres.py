@@ -3,17 +3,26 @@
 All angles are radians.  The fighter's named profiles act on its surfaces by role
 (tails symmetric = pitch, ailerons antisymmetric = roll, rudder = yaw); ``gentle``,
 ``hard`` and ``multisine`` work for any model (one sine family per input).
+
+:func:`model_manoeuvre` generates flight-test inputs for any model instead: doublets,
+3-2-1-1s and Schroeder-phased orthogonal multisines on a group of surfaces, with signs
+taken from the model's ``B`` and the size from an envelope on the states
+(:func:`default_envelope`).
 """
 
 from __future__ import annotations
 
 import csv
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 from .errors import ManoeuvreError
 
-__all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError"]
+__all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError",
+           "MODEL_MANOEUVRES", "model_manoeuvre", "ManoeuvreInfo", "format_manoeuvre_info",
+           "default_envelope", "resolve_envelope", "pulse_train", "schroeder_multisine",
+           "crest_factor"]
 
 DEG = np.pi / 180.0
 
@@ -152,3 +161,345 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
         if not np.all(np.isfinite(data[c])):
             raise ManoeuvreError(f"{p}: column {c!r} has a non-finite value")
     return np.column_stack([np.interp(t, tt, data[c]) for c in input_names])
+
+
+# ------------------------------------------------------------ manoeuvres from the model
+#
+# Flight-test inputs generated from the model (any aircraft): a doublet, a 3-2-1-1 or an
+# orthogonal multisine on a group of surfaces, scaled so that the linear response stays
+# inside a declared envelope.  See :func:`model_manoeuvre`.
+
+#: Default envelope by state name (angles) and unit; see :func:`default_envelope`.
+DEFAULT_ANGLE_LIMITS_DEG = {"alpha": 5.0, "aoa": 5.0, "beta": 3.0, "sideslip": 3.0}
+DEFAULT_OTHER_ANGLE_DEG = 5.0
+DEFAULT_RATE_DEG_S = 30.0
+_ANGLE_UNITS = {"rad": DEG, "deg": 1.0}
+_RATE_UNITS = {"rad/s": DEG, "deg/s": 1.0}
+MODEL_MANOEUVRES = ("doublet", "3211", "multisine")
+
+
+def default_envelope(model) -> dict:
+    """The default envelope of ``model``'s states, in the states' units.
+
+    A state in ``rad`` or ``deg`` is an angle: ±5° if its name is ``alpha`` or ``aoa``,
+    ±3° if ``beta`` or ``sideslip``, otherwise ±5°.  A state in ``rad/s`` or ``deg/s`` is a
+    rate: ±30°/s.  A state in any other unit has no default limit (it is not constrained
+    unless the envelope names it).
+    """
+    env = {}
+    for s in model.states:
+        if s.unit in _ANGLE_UNITS:
+            env[s.name] = DEFAULT_ANGLE_LIMITS_DEG.get(s.name.lower(), DEFAULT_OTHER_ANGLE_DEG) \
+                * _ANGLE_UNITS[s.unit]
+        elif s.unit in _RATE_UNITS:
+            env[s.name] = DEFAULT_RATE_DEG_S * _RATE_UNITS[s.unit]
+    return env
+
+
+def resolve_envelope(model, envelope=None) -> dict:
+    """:func:`default_envelope` overridden by ``envelope`` (a model file's ``"envelope"``:
+    ``{state name: limit}`` in the state's unit, limit > 0)."""
+    env = default_envelope(model)
+    for name, lim in (envelope or {}).items():
+        if name not in model.state_names:
+            raise ManoeuvreError(f"envelope names {name!r}, which is not a state of model "
+                                 f"{model.name!r} (states: {', '.join(model.state_names)})")
+        if isinstance(lim, bool) or not isinstance(lim, (int, float)) or not (np.isfinite(lim) and lim > 0):
+            raise ManoeuvreError(f"envelope[{name!r}] must be a positive number, got {lim!r}")
+        env[name] = float(lim)
+    if not env:
+        raise ManoeuvreError(f"model {model.name!r} has no state with an angle or rate unit and "
+                             "no envelope was given: nothing bounds the manoeuvre")
+    return env
+
+
+def _uniform_step(t):
+    t = np.asarray(t, float)
+    if t.ndim != 1 or t.size < 3:
+        raise ManoeuvreError("t must be a 1-D array of at least 3 times")
+    h = t[1] - t[0]
+    if not (h > 0 and np.allclose(np.diff(t), h, rtol=1e-9, atol=1e-12)):
+        raise ManoeuvreError("t must be uniformly spaced and increasing (one sample per step)")
+    return t, float(h)
+
+
+def _fastest_mode(A) -> float:
+    """Largest natural frequency |λ| of ``A`` (rad/s), 1 rad/s if there is none."""
+    w = float(np.max(np.abs(np.linalg.eigvals(A))))
+    return w if w > 1e-6 else 1.0
+
+
+def pulse_train(t, start, widths, signs) -> np.ndarray:
+    """Consecutive rectangular pulses from ``start``: pulse ``k`` lasts ``widths[k]`` whole
+    samples at level ``signs[k]``; zero elsewhere."""
+    t, h = _uniform_step(t)
+    out = np.zeros(t.size)
+    k = int(np.ceil((start - t[0]) / h - 1e-9))
+    for w, s in zip(widths, signs):
+        out[max(k, 0):max(k + w, 0)] = s
+        k += w
+    return out
+
+
+def schroeder_multisine(t, harmonics, period, *, phases="schroeder") -> np.ndarray:
+    """``Σ_k cos(2π k t / period + φ_k)`` over the given harmonic numbers, scaled to unit
+    peak.  Schroeder phases (Schroeder 1970, for a flat amplitude spectrum) are
+    ``φ_j = -π j (j - 1) / M`` for the ``j``-th of the ``M`` harmonics; ``phases="zero"``
+    gives the worst case, all cosines in phase at ``t = 0``."""
+    k = np.asarray(harmonics, float)
+    M = k.size
+    j = np.arange(1, M + 1)
+    phi = -np.pi * j * (j - 1) / M if phases == "schroeder" else np.zeros(M)
+    u = np.cos(2 * np.pi * np.outer(np.asarray(t, float), k) / period + phi).sum(axis=1)
+    return u / np.max(np.abs(u))
+
+
+def crest_factor(u) -> float:
+    """``max |u| / rms(u)``."""
+    u = np.asarray(u, float)
+    return float(np.max(np.abs(u)) / np.sqrt(np.mean(u ** 2)))
+
+
+def _measured_states(model):
+    out = []
+    for row in model.C:
+        nz = np.flatnonzero(row)
+        if nz.size == 1:
+            out.append(int(nz[0]))
+    return sorted(set(out)) or list(range(model.n_states))
+
+
+def _step_response_at(model, T):
+    """States at time ``T`` after a unit step of each input from rest: ``∫_0^T e^{As} ds B``."""
+    from .model import zoh
+    return zoh(model.A, model.B, T)[1]
+
+
+def _resolve_group(model, group, target, env, T, sign_conventions):
+    if group is None:
+        surfaces = list(model.input_names)
+    elif isinstance(group, str):
+        surfaces = [group]
+    elif isinstance(group, dict):
+        surfaces = list(group.get("surfaces", ()))
+        target = group.get("target", target)
+    else:
+        surfaces = list(group)
+    if not surfaces:
+        raise ManoeuvreError("the surface group is empty")
+    idx = [model.input_index(s) for s in surfaces]
+    X = _step_response_at(model, T)[:, idx]
+    if target is None:
+        cand = [k for k in _measured_states(model) if model.state_names[k] in env]
+        if not cand:
+            raise ManoeuvreError("no measured state has an envelope limit to aim the group at")
+        weight = [np.sum(np.abs(X[k])) / env[model.state_names[k]] for k in cand]
+        ti = cand[int(np.argmax(weight))]
+    else:
+        if target not in model.state_names:
+            raise ManoeuvreError(f"target {target!r} is not a state of model {model.name!r}")
+        ti = model.state_names.index(target)
+    signs = {}
+    for s, x in zip(surfaces, X[ti]):
+        if sign_conventions and s in sign_conventions:
+            sg = float(sign_conventions[s])
+            if sg not in (-1.0, 1.0):
+                raise ManoeuvreError(f"sign_conventions[{s!r}] must be +1 or -1, got {sg!r}")
+            signs[s] = sg
+        else:
+            # B decides: a positive command of this sign pushes the target state positive
+            signs[s] = 1.0 if x >= 0 else -1.0
+    return surfaces, idx, model.state_names[ti], signs
+
+
+@dataclass(frozen=True)
+class ManoeuvreInfo:
+    """What :func:`model_manoeuvre` generated and why it has that size.
+
+    Attributes
+    ----------
+    kind : str
+    surfaces : tuple of str
+        The group moved.
+    target : str
+        The state the group aims at (positive response).
+    signs : dict
+        Surface -> +1/-1 applied to the unit profile.
+    scale : float
+        Peak command (inputs' units) of the scaled manoeuvre.
+    limiting : str
+        What stopped the scale: a state name (it touches its envelope limit), or
+        ``"input <name> range"``.
+    peaks : dict
+        State -> largest ``|x|`` over the manoeuvre (states' units), after scaling.
+    envelope : dict
+        State -> limit used.
+    pulse_samples : tuple of int
+        Widths of the pulses in samples (doublet, 3211); empty for a multisine.
+    harmonics : dict
+        Surface -> harmonic numbers of the multisine (distinct across surfaces).
+    period : float
+        Multisine base period (s); 0 for pulses.
+    """
+
+    kind: str
+    surfaces: tuple
+    target: str
+    signs: dict
+    scale: float
+    limiting: str
+    peaks: dict
+    envelope: dict
+    pulse_samples: tuple = ()
+    harmonics: dict = field(default_factory=dict)
+    period: float = 0.0
+
+    def to_dict(self):
+        return {"kind": self.kind, "surfaces": list(self.surfaces), "target": self.target,
+                "signs": dict(self.signs), "scale": self.scale, "limiting": self.limiting,
+                "peaks": dict(self.peaks), "envelope": dict(self.envelope),
+                "pulse_samples": list(self.pulse_samples),
+                "harmonics": {k: list(v) for k, v in self.harmonics.items()},
+                "period": self.period}
+
+
+def _pulses(kind, t, h, omega, start, width):
+    if kind == "doublet":
+        base = width if width is not None else 2.3 / omega
+        w = max(2, int(round(base / h)))
+        return (w, w), (1.0, -1.0)
+    base = width if width is not None else 1.1 / omega
+    w = max(1, int(round(base / h)))
+    return (3 * w, 2 * w, w, w), (1.0, -1.0, 1.0, -1.0)
+
+
+def _harmonics(n_surfaces, period, omega, per_surface=None):
+    """Interleaved harmonic numbers covering 0.1 ω … 2 ω: surface ``j`` takes every
+    ``n``-th harmonic from the ``j``-th, so no two surfaces share a frequency (Morelli's
+    orthogonal multisines), at least ``per_surface`` (default 3) each."""
+    f0 = 1.0 / period
+    k_lo = max(1, int(np.ceil(0.1 * omega / (2 * np.pi) / f0)))
+    k_hi = max(k_lo, int(np.floor(2.0 * omega / (2 * np.pi) / f0)))
+    need = (per_surface or 3) * n_surfaces
+    ks = list(range(k_lo, max(k_hi, k_lo + need - 1) + 1))
+    return [tuple(ks[j::n_surfaces]) for j in range(n_surfaces)]
+
+
+def _linear_peaks(model, U, h):
+    from .model import zoh
+    Phi, Gam = zoh(model.A, model.B, h)
+    x = np.zeros(model.n_states)
+    peak = np.zeros(model.n_states)
+    for u in U:
+        peak = np.maximum(peak, np.abs(x))
+        x = Phi @ x + Gam @ u
+    return peak
+
+
+def _scale(model, U1, h, env):
+    """Largest factor keeping every enveloped state (at the samples) and every input's
+    declared range; and what limits it."""
+    peak = _linear_peaks(model, U1, h)
+    best, why = np.inf, ""
+    for k, name in enumerate(model.state_names):
+        if name in env and peak[k] > 0 and env[name] / peak[k] < best:
+            best, why = env[name] / peak[k], name
+    for i, s in enumerate(model.inputs):
+        p = np.max(np.abs(U1[:, i]))
+        lim = min(abs(s.min), abs(s.max))
+        if p > 0 and lim / p < best:
+            best, why = lim / p, f"input {s.name} range"
+    if not np.isfinite(best):
+        raise ManoeuvreError("the manoeuvre moves no enveloped state: cannot scale it")
+    return best, why, peak * best
+
+
+def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
+                    sign_conventions=None, start=1.0, width=None):
+    """A flight-test input for a group of surfaces, generated from the model and scaled
+    to the largest size that keeps the linear states inside the envelope.
+
+    Parameters
+    ----------
+    model : LinearModel
+    kind : {"doublet", "3211", "multisine"}
+        ``doublet``: +1 then -1, each ``T`` long (default ``T = 2.3/ω``); ``3211``: pulses
+        of 3, 2, 1, 1 units of ``Δt`` with alternating sign (default ``Δt = 1.1/ω``);
+        ``multisine``: Schroeder-phased sums of harmonics of ``1/duration``, distinct per
+        surface, covering ``0.1 ω`` to ``2 ω``.  ``ω`` is the model's fastest mode
+        ``max |λ(A)|``; widths are whole samples.
+    t : (N,) array_like
+        Uniform sample times (s); the step is ``t[1] - t[0]``.
+    group : str, sequence of str or dict, optional
+        The surfaces moved together (default: every input); a dict may carry
+        ``{"surfaces": [...], "target": "p"}``.
+    target : str, optional
+        The state the group aims at.  Default: the measured state (a row of ``C`` that
+        picks one state) with an envelope limit whose response at ``T`` to unit steps of
+        the group, relative to its limit, is largest.
+    envelope : dict, optional
+        ``{state: limit}`` in the states' units (a model file's ``"envelope"``); states
+        not named keep :func:`default_envelope`.
+    sign_conventions : dict, optional
+        ``{surface: +1 | -1}`` kept as given.  Otherwise each surface's sign is that of its
+        target-state response at ``T`` to a unit step (from ``B``, through ``A``), so the
+        whole group pushes the target positive.
+    start : float
+        Start of the pulses (s).
+    width : float, optional
+        ``T`` (doublet) or ``Δt`` (3211) in seconds.
+
+    Returns
+    -------
+    U : (N, m_u) ndarray
+        Commands in the inputs' units; zero for surfaces outside the group.
+    info : ManoeuvreInfo
+        Scale, limiting state, peaks, signs, pulse widths or harmonics.
+
+    Notes
+    -----
+    The envelope is met at the sample times of a simulation of the linear model from
+    rest with the exact zero-order hold; one state touches its limit (or a command its
+    declared range).
+    """
+    if kind not in MODEL_MANOEUVRES:
+        raise ManoeuvreError(f"unknown model manoeuvre {kind!r}; known: {', '.join(MODEL_MANOEUVRES)}")
+    t, h = _uniform_step(t)
+    env = resolve_envelope(model, envelope)
+    omega = _fastest_mode(model.A)
+    T_aim = width if width is not None else (2.3 if kind == "doublet" else 1.1) / omega
+    surfaces, idx, tgt, signs = _resolve_group(model, group, target, env, T_aim, sign_conventions)
+    U1 = np.zeros((t.size, model.n_inputs))
+    widths, harmonics, period = (), {}, 0.0
+    if kind == "multisine":
+        period = t.size * h
+        for s, i, ks in zip(surfaces, idx, _harmonics(len(idx), period, omega)):
+            U1[:, i] = signs[s] * schroeder_multisine(t - t[0], ks, period)
+            harmonics[s] = ks
+    else:
+        widths, levels = _pulses(kind, t, h, omega, start, width)
+        if start + sum(widths) * h > t[-1] + 1e-9:
+            raise ManoeuvreError(f"the {kind} ({sum(widths) * h:g} s from {start:g} s) does not "
+                                 f"fit in t (to {t[-1]:g} s): give a longer t or a smaller width")
+        p = pulse_train(t, start, widths, levels)
+        for s, i in zip(surfaces, idx):
+            U1[:, i] = signs[s] * p
+    scale, why, peaks = _scale(model, U1, h, env)
+    info = ManoeuvreInfo(kind, tuple(surfaces), tgt, signs, float(scale), why,
+                         dict(zip(model.state_names, map(float, peaks))), env, tuple(widths),
+                         harmonics, float(period))
+    return scale * U1, info
+
+
+def format_manoeuvre_info(info: ManoeuvreInfo) -> str:
+    """One paragraph: what moves, how much, and which state limits it."""
+    lines = [f"{info.kind} on {', '.join(f'{s} ({info.signs[s]:+g})' for s in info.surfaces)}"
+             f" aimed at {info.target}: peak command {info.scale:.4g}, limited by {info.limiting}"]
+    lines.append("  peaks: " + ", ".join(
+        f"{k} {v:.4g}" + (f"/{info.envelope[k]:.4g}" if k in info.envelope else "")
+        for k, v in info.peaks.items()))
+    if info.pulse_samples:
+        lines.append(f"  pulse widths (samples): {list(info.pulse_samples)}")
+    for s, ks in info.harmonics.items():
+        lines.append(f"  {s}: harmonics {list(ks)} of 1/{info.period:g} s")
+    return "\n".join(lines)
