@@ -235,7 +235,14 @@ class _Scorer:
             self.A, self.F = model.A, model.B
         else:
             self.A, self.F = zoh(model.A, model.B, h)
-        self.cache = {}
+        self.cache, self.margins = {}, {}
+
+    def direction(self, i):
+        """Unit output direction ``C A^(v-1) f_i`` of surface ``i``."""
+        f = self.F[:, i]
+        v = detection_order(self.A, self.model.C, f)
+        d = self.model.C @ np.linalg.matrix_power(self.A, v - 1) @ f
+        return d / np.linalg.norm(d)
 
     def monotone_failure(self, idx) -> str:
         """Why a block fails a test that no superset can pass ('' if none does)."""
@@ -344,9 +351,14 @@ def _beam(scorer, idx, width):
 
 
 def _partial_margin(scorer, block):
-    F = scorer.F[:, list(block)]
-    an = analyse_faults(scorer.A, scorer.model.C, F, require_solvable=False)
-    return an.separability_margin_normalised
+    """σ_min of the block's unit output directions (cached): the margin without the
+    invariant zeros that analyse_faults also computes."""
+    key = tuple(sorted(block))
+    if key not in scorer.margins:
+        D = np.column_stack([scorer.direction(i) for i in key])
+        scorer.margins[key] = float(np.linalg.svd(D, compute_uv=False)[-1]) \
+            if len(key) <= D.shape[0] else 0.0
+    return scorer.margins[key]
 
 
 def _rank(evaluated):

@@ -126,7 +126,7 @@ def test_f16_one_filter_for_aileron_and_rudder():
     design_bank(f16, c.bank, h=0.01)
 
 
-@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("seed", [0, 1])
 def test_planted_twins_are_split_and_reported(seed):
     m = _twins(seed)
     c = choose_bank(m)

@@ -135,3 +135,75 @@ def test_table_and_heat_map(random_case, tmp_path):
     p = plot_isolability(res, tmp_path / "iso.png")
     assert p.is_file() and p.stat().st_size > 5000
     assert res.to_dict()["matrix"][0][1] is None  # the diagonal
+
+
+# ------------------------------------------------------------- flight figures (plots.py)
+
+@pytest.fixture(scope="module")
+def flights():
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.inprocess import run_scenario
+    det = load_detector()
+    faulty = run_scenario(paper_scenario(duration=8.0), det)
+    # fault-free hard manoeuvre with model error: the fixed threshold false-alarms
+    sc = paper_scenario(duration=10.0, fault_surface=None, fault_degree=0.0, amplitude=1.0,
+                        uncertainty=0.005, seed=402, name="custom")
+    adaptive = run_scenario(sc, det.with_settings(threshold_mode=0))
+    fixed = run_scenario(sc, det.with_settings(threshold_mode=1))
+    return faulty, adaptive, fixed
+
+
+def test_flight_figure_labels_legend_and_z_order(flights, tmp_path):
+    import matplotlib.pyplot as plt
+    from fdf_fmu.plots import flight_figure, plot_flight
+    res = flights[0]
+    fig = flight_figure(res)
+    try:
+        axes = fig.axes
+        q = len(res.surface_names)
+        for ax in axes[:q]:
+            assert "residual measure (output units)" in ax.get_ylabel().replace("\n", " ")
+        labels = [t.get_text() for t in axes[0].get_legend().get_texts()]
+        assert "alarm" in labels and "residual measure" in labels
+        z = axes[-1]
+        lines = {ln.get_label(): ln for ln in z.get_lines()}
+        est, truth = lines["Z estimate (corrected)"], lines["true Z"]
+        assert est.get_zorder() > truth.get_zorder()
+        assert truth.get_linestyle() == "--" and est.get_marker() not in (None, "None", "")
+        assert est.get_color() != truth.get_color()
+        assert "degree" in z.get_ylabel() and z.get_xlabel() == "time (s)"
+    finally:
+        plt.close(fig)
+    p = plot_flight(res, tmp_path / "flight.png")
+    assert p.stat().st_size > 10_000
+
+
+def test_comparison_title_states_each_verdict(flights, tmp_path):
+    import matplotlib.pyplot as plt
+    from fdf_fmu.plots import plot_threshold_comparison, threshold_comparison_figure
+    _, adaptive, fixed = flights
+    assert fixed.summary["false_alarm"] and not adaptive.summary["false_alarm"]
+    fig = threshold_comparison_figure(adaptive, fixed, title="hard ×1")
+    try:
+        title = fig._suptitle.get_text()
+        t = fixed.summary["first_false_alarm_time"]
+        assert title == f"hard ×1\nadaptive: no false alarm / fixed: false alarm at t = {t:.2f} s"
+        assert "True" not in title and "False" not in title
+        labels = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]
+        assert "fixed-threshold alarm" in labels
+    finally:
+        plt.close(fig)
+    p = plot_threshold_comparison(adaptive, fixed, tmp_path / "cmp.png")
+    assert p.stat().st_size > 10_000
+
+
+def test_animation_frames_carry_the_time(flights, tmp_path):
+    from PIL import Image
+    from fdf_fmu.plots import animate_flight, frame_title
+    res = flights[0]
+    assert frame_title(res, 301).endswith(f"t = {res.t[300]:.2f} s")
+    assert frame_title(res, 301).startswith("fdf-fmu: scenario 'paper'")
+    p = animate_flight(res, tmp_path / "a.gif", frames=2)
+    with Image.open(p) as im:
+        assert im.n_frames == 2
