@@ -463,7 +463,9 @@ def format_bank_choice(choice: BankChoice, max_alternatives=12) -> str:
     lines = [f"bank {choice.bank.name!r}: {len(choice.filters)} filter(s), score "
              f"{choice.score:.4f} (worst filter's margin / cond(V)); {choice.search} search, "
              f"{len(choice.alternatives)} partition(s), base rate a = {choice.base_rate:g} 1/s"
-             + ("" if choice.h is None else f", assessed at h = {choice.h:g} s")]
+             + ("" if choice.h is None else f", assessed at h = {choice.h:g} s"),
+             "  objective: admissible filters only, then the fewest filters, then the best "
+             "worst filter (margin × σ_min(V)/σ_max(V))"]
     for spec, f in zip(choice.bank.filters, choice.filters):
         spectra = "; ".join("{" + ", ".join(f"{x:g}" for x in s) + "}" for s in f.spectra)
         lines.append(f"  {spec.name}: {', '.join(f.faults)}  margin {f.margin:.4f}  cond(V) "

@@ -102,6 +102,9 @@ def test_fighter_bank_against_the_paper(fighter, fighter_choice):
     assert alt.score < c.score
     text = format_bank_choice(c)
     assert f"score {c.score:.4f}" in text and f"{alt.score:.4f}" in text
+    back = json.loads(json.dumps(c.to_dict()))
+    assert bank_from_dict(back["bank"]).surfaces == c.bank.surfaces
+    assert len(back["alternatives"]) == 52  # Bell(5): every partition was evaluated
 
 
 def test_chosen_bank_designs_and_its_numbers_are_the_designs(fighter, fighter_choice):
