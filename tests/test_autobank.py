@@ -217,3 +217,16 @@ def test_schema_rejects_what_the_loader_rejects(bad):
     with pytest.raises(DesignError):
         bank = bank_from_dict(bad)
         design_bank(load_model(), bank)
+
+
+def test_subset_and_sampled_data_margins(fighter):
+    c = choose_bank(fighter, surfaces=["right_aileron", "left_aileron"])
+    assert c.partition == (("right_aileron", "left_aileron"),)
+    assert c.filters[0].margin == pytest.approx(_margin(fighter.B[:, [2, 3]]), rel=1e-9)
+    # at step h the fault directions are the columns of Γ = ∫_0^h e^{As} ds B (C = I)
+    h = 0.05
+    E = sla.expm(np.block([[fighter.A, fighter.B], [np.zeros((5, 10))]]) * h)
+    Gam = E[:5, 5:]
+    d = choose_bank(fighter, surfaces=["right_aileron", "left_aileron"], h=h)
+    assert d.filters[0].margin == pytest.approx(_margin(Gam[:, [2, 3]]), rel=1e-9)
+    assert d.filters[0].margin != pytest.approx(c.filters[0].margin, rel=1e-6)
