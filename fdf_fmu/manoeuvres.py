@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 from .errors import ManoeuvreError
+from .model import zoh
 
 __all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError",
            "MODEL_MANOEUVRES", "model_manoeuvre", "ManoeuvreInfo", "format_manoeuvre_info",
@@ -271,7 +272,6 @@ def _measured_states(model):
 
 def _step_response_at(model, T):
     """States at time ``T`` after a unit step of each input from rest: ``∫_0^T e^{As} ds B``."""
-    from .model import zoh
     return zoh(model.A, model.B, T)[1]
 
 
@@ -363,7 +363,7 @@ class ManoeuvreInfo:
                 "period": self.period}
 
 
-def _pulses(kind, t, h, omega, start, width):
+def _pulses(kind, h, omega, width):
     if kind == "doublet":
         base = width if width is not None else 2.3 / omega
         w = max(2, int(round(base / h)))
@@ -386,7 +386,6 @@ def _harmonics(n_surfaces, period, omega, per_surface=None):
 
 
 def _linear_peaks(model, U, h):
-    from .model import zoh
     Phi, Gam = zoh(model.A, model.B, h)
     x = np.zeros(model.n_states)
     peak = np.zeros(model.n_states)
@@ -477,7 +476,7 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
             U1[:, i] = signs[s] * schroeder_multisine(t - t[0], ks, period)
             harmonics[s] = ks
     else:
-        widths, levels = _pulses(kind, t, h, omega, start, width)
+        widths, levels = _pulses(kind, h, omega, width)
         if start + sum(widths) * h > t[-1] + 1e-9:
             raise ManoeuvreError(f"the {kind} ({sum(widths) * h:g} s from {start:g} s) does not "
                                  f"fit in t (to {t[-1]:g} s): give a longer t or a smaller width")
