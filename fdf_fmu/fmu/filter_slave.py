@@ -151,20 +151,22 @@ class _PublishPlan:
         self.degrees = slice(2 * q, 5 * q)  # NaN -> no_estimate there
         self.no_estimate = no_estimate
         self.fill = np.array([0.0, -1.0])
-        # the value references a NaN check covers: measures, thresholds, residuals
-        self.checked = [vr for name in ("residual_measure", "threshold", "residual")
-                        for vr in interface.vrs(name)]
+        # what the NaN check covers: measures, thresholds (bank order) and residuals
+        self.checked = np.r_[0:2 * q, len(self.REAL_SOURCES) * q:n_real]
         self.alarm = interface.vr("alarm[1]")
         self.status = interface.vr("fault_degree_status[1]")
         self.order = order
 
-    def reals(self, out) -> list:
+    def reals(self, out) -> tuple[list, bool]:
+        """The Real outputs in value-reference order, and whether a measure, threshold or
+        residual is NaN (a numerical failure the kernel should have refused)."""
         v = np.concatenate((out.residual_measure, out.threshold, out.fault_degree,
                             out.fault_degree_std, out.fault_degree_paper, out.purity,
                             out.residual, self.fill), dtype=float)
+        failed = np.isnan(v[self.checked].sum())
         d = v[self.degrees]
         d[np.isnan(d)] = self.no_estimate
-        return v[self.index].tolist()
+        return v[self.index].tolist(), failed
 
 
 class FaultDetectionFilterSlave(Fmi2Slave):
@@ -404,11 +406,11 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             except self._kernel_error as exc:
                 problem = f"refused: {exc}"
             else:
-                self._publish(out)
                 self._next_time = current_time + step_size
-                problem = self._non_finite()
-                if problem is None:
+                if self._publish(out):
                     return True
+                problem = ("produced NaN in residual, residual_measure or threshold (numerical "
+                           "failure); the outputs show it as NaN")
         self._values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
         return False
@@ -431,19 +433,11 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                     f"at t = {expected!r} (or restore a state with fmi2SetFMUstate first)")
         return None
 
-    def _non_finite(self):
-        """A NaN in the published residuals, measures or thresholds: a numerical failure
-        the kernel should have refused (defence in depth), reported, never silent."""
-        values, plan = self._values, self._plan
-        if sum(values[a] for a in plan.checked) == sum(values[a] for a in plan.checked):
-            return None
-        return ("produced NaN in residual, residual_measure or threshold (numerical "
-                "failure); the outputs show it as NaN")
-
-    def _publish(self, out) -> None:
-        """Copy a kernel result into the output variables (the contract's numbering)."""
+    def _publish(self, out) -> bool:
+        """Copy a kernel result into the output variables (the contract's numbering);
+        False if it holds a NaN where none may be (published as it is)."""
         values, vr, plan, t0 = self._values, self._vr, self._plan, self._start_time
-        reals = plan.reals(out)
+        reals, failed = plan.reals(out)
         for a, i, j in plan.slices:
             values[a:a + j - i] = reals[i:j]
         m = self._m
@@ -459,6 +453,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         td = float(out.detection_time)
         values[vr["detection_time"]] = self._not_detected if td != td else t0 + td
         values[vr["residual_time"]] = t0 + float(out.time)
+        return not failed
 
     # --------------------------------------------------------------- FMU state
     # pythonfmu's default hooks save only registered variables; the filter's state
