@@ -493,54 +493,11 @@ class _FilterSources:
 
 
 def _filter_documentation(info: dict, kernel, variables) -> bytes:
-    esc = __import__("html").escape
-    surfaces = "".join(f"<li>{k}: {esc(s)}</li>" for k, s in enumerate(kernel.surface_names, 1))
-    sections = [
-        ("What it does", f"""<p>Runs a bank of Beard-Jones detection filters (Hu &amp; Liu 2001)
-on the surface commands <code>u</code> and measurements <code>y</code> of the aircraft. Each
-filter's residual grows in a fixed output direction when its surface is damaged; an
-input-dependent threshold decides the alarm (no false alarms in hard manoeuvres), the
-direction isolates the surface, and a reference residual system estimates the damage degree
-Z (0 intact, 1 lost). Monitored surfaces (index used by <code>isolated_surface</code>):</p>
-<ul>{surfaces}</ul>"""),
-        ("Assumptions", f"""<ul>
-<li>Co-simulation with zero-order hold: <code>u</code> and <code>y</code> are held constant
-over each communication step. The filter runs on the exact ZOH discretisation for the step
-size it was designed for (<code>design_step_size</code> = {kernel.step_size:g} s); another
-step size is re-discretised exactly on first use (cached), never mixed.</li>
-<li>Outputs lag one step: <code>doStep(t_k, h)</code> consumes <code>y(t_k)</code> and
-<code>u(t_k)</code> and reports the residual at <code>t_k</code>
-(<code>residual_time</code>).</li>
-<li>Before the first <code>doStep</code> the outputs hold their start values.</li>
-<li>A damaged surface that does not move is invisible: detection is possible only after it
-deflects.</li>
-<li>The FMU is a pythonfmu FMU: the host needs a Python 3 with numpy and scipy
-(<code>resources/requirements.txt</code>; <code>pythonfmu deploy -f FMU</code> installs it).
-The filter code is bundled in <code>resources</code>; no other package is needed.</li>
-</ul>"""),
-        ("Values that are not numbers", f"""<ul>
-<li><code>fault_degree[k]</code> is {NO_ESTIMATE:g} when there is no estimate; read it
-together with <code>fault_degree_status[k]</code>.</li>
-<li><code>detection_time</code> is {NOT_DETECTED:g} before a detection.</li>
-<li>No other output is mapped. A NaN in <code>residual</code>,
-<code>residual_measure</code> or <code>threshold</code> would be a numerical failure of the
-filter: it is published as NaN and <code>fmi2DoStep</code> returns <code>fmi2Discard</code>
-with an error message. A non-finite input is refused (below).</li>
-</ul>"""),
-        ("Errors", """<p>A NaN or infinite input, a step size h &le; 0 or a parameter value the
-filter rejects makes <code>fmi2DoStep</code> return <code>fmi2Discard</code> (a rejected
-parameter: every <code>doStep</code> until it is set to a valid value). The reason is sent
-to the FMI logger with status <code>fmi2Error</code>, category <code>logStatusError</code>
-&mdash; <b>pythonfmu forwards log messages only when the importer instantiated the FMU with
-<code>loggingOn = fmi2True</code> (or called <code>fmi2SetDebugLogging</code>)</b> &mdash;
-and is also available in the String output <code>error_message</code>. Setting an output or
-a fixed parameter after initialisation is logged and ignored. An unexpected failure inside
-the filter (a bug, not an input error) returns <code>fmi2Fatal</code> with the Python
-exception in the message, as pythonfmu does for every uncaught exception.</p>"""),
-        ("FMU state", """<p><code>fmi2GetFMUstate</code>/<code>fmi2SetFMUstate</code> and
-(de)serialisation carry the complete filter state (observer states, threshold and estimator
-memory, detection latch) and every variable value: a rollback continues bit-identically.</p>"""),
-    ]
+    monitored = set(kernel.surface_names)
+    sections = packaging.rendered_sections(
+        "filter_sections.html.j2", step=f"{kernel.step_size:g}",
+        surfaces=[(k, s, s in monitored) for k, s in enumerate(kernel.input_names, 1)],
+        no_estimate=f"{NO_ESTIMATE:g}", not_detected=f"{NOT_DETECTED:g}")
     return packaging.documentation_html(
         f"{info['model_identifier']}: fault detection filter FMU",
         info["description"] + f". fdf-fmu {info['version']}, build {info['build_id']}.",

@@ -23,7 +23,6 @@ rewrite the archive so that
 from __future__ import annotations
 
 import hashlib
-import html
 import io
 import math
 import os
@@ -366,6 +365,26 @@ def write_zip(path: Path, entries: Mapping[str, bytes]) -> None:
     os.replace(tmp, path)
 
 
+def render(template: str, **values) -> str:
+    """Render one of the templates in ``fdf_fmu/fmu/templates`` (jinja2, autoescaped:
+    every value is escaped for HTML/XML; only the template's own markup is markup)."""
+    import jinja2
+    env = jinja2.Environment(loader=jinja2.PackageLoader("fdf_fmu.fmu", "templates"),
+                             autoescape=True, undefined=jinja2.StrictUndefined,
+                             keep_trailing_newline=True)
+    return env.get_template(template).render(**values)
+
+
+def rendered_sections(template: str, **values) -> list[tuple[str, str]]:
+    """A template of ``@@section <heading>`` blocks as (heading, HTML body) pairs."""
+    text = render(template, **values)
+    out = []
+    for block in text.split("@@section ")[1:]:
+        heading, _, body = block.partition("\n")
+        out.append((heading.strip(), body.strip()))
+    return out
+
+
 def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, str]],
                        variables: Sequence) -> bytes:
     """``documentation/index.html``: prose sections and a generated variable table.
@@ -374,9 +393,10 @@ def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, s
     ----------
     title : str
     summary : str
-        First paragraph (plain text).
+        First paragraph (plain text, escaped).
     sections : iterable of (str, str)
-        (heading, HTML body) pairs, written in order before the variable table.
+        (heading, HTML body) pairs, written in order before the variable table; the
+        bodies are HTML already (e.g. from :func:`rendered_sections`), the headings text.
     variables : sequence of InterfaceVariable
 
     Returns
@@ -384,7 +404,7 @@ def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, s
     bytes
         UTF-8 HTML.
     """
-    esc = html.escape
+    from markupsafe import Markup
     rows = []
     for index, v in enumerate(variables):
         # Records that carry their own value reference (the plant's) say it; otherwise
@@ -394,25 +414,8 @@ def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, s
         if v.min is not None or v.max is not None:
             bounds = f"[{'' if v.min is None else v.min}, {'' if v.max is None else v.max}]"
         start = "" if v.start is None else repr(v.start) if v.type == "String" else str(v.start)
-        rows.append(
-            "<tr>" + "".join(f"<td>{esc(str(c))}</td>" for c in (
-                v.name, vr, v.type, v.causality, v.variability, v.unit or "", start, bounds,
-                v.description)) + "</tr>")
-    body = "\n".join(f"<h2>{esc(h)}</h2>\n{b}" for h, b in sections)
-    page = f"""<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{esc(title)}</title>
-<style>body{{font-family:sans-serif;max-width:70em;margin:auto}}
-table{{border-collapse:collapse}}td,th{{border:1px solid #999;padding:2px 6px;font-size:90%}}</style>
-</head><body>
-<h1>{esc(title)}</h1>
-<p>{esc(summary)}</p>
-{body}
-<h2>Variables</h2>
-<table>
-<tr><th>name</th><th>value reference</th><th>type</th><th>causality</th><th>variability</th>
-<th>unit</th><th>start</th><th>[min, max]</th><th>description</th></tr>
-{chr(10).join(rows)}
-</table>
-</body></html>
-"""
+        rows.append([str(c) for c in (v.name, vr, v.type, v.causality, v.variability,
+                                      v.unit or "", start, bounds, v.description)])
+    page = render("documentation.html.j2", title=title, summary=summary, rows=rows,
+                  sections=[(h, Markup(b)) for h, b in sections])
     return page.encode("utf-8")
