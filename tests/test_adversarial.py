@@ -1,0 +1,93 @@
+"""Adversarial inputs against the built filter FMU, each in a separate host process (a crash
+shows as the process dying).  Every case ends in one of two accepted outcomes:
+
+* **clear error** — a non-OK FMI status on the offending call or the next doStep, and a
+  logged message (also in ``error_message``) that names the problem and the value;
+* **handled** — every call OK, every output finite, and the filter's decisions unaffected.
+
+Never a silent wrong answer, never a crash.  The other rooms' adversarial cases live beside
+the code they guard: ``test_runtime_hardening.py`` (kernel), ``test_plant_hardening.py``
+(plant FMU), ``test_files_hardening.py`` (files, CLI, campaign), ``test_fmu_lifecycle.py``
+(the FMI state machine).
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+pytest.importorskip("fmpy")
+pytest.importorskip("pythonfmu")
+
+DRIVER = Path(__file__).resolve().parent / "adversarial_fmu_driver.py"
+OK, DISCARD = 0, 2
+
+#: case -> (outcome, words the first error message must contain)
+CASES = {
+    "nan_y": ("clear error", ["y[1]", "nan"]),
+    "inf_u": ("clear error", ["u[1]", "inf"]),
+    "huge_finite_y": ("clear error", ["y[1]", "1e+154"]),
+    "max_float_u": ("clear error", ["u[1]", "1.79"]),
+    "spike_then_valid": ("clear error", ["y[1]", "1e+100"]),
+    "out_of_range_u": ("clear error", ["u[1]", "4.0"]),
+    "negative_step": ("clear error", ["h = -0.01"]),
+    "zero_step": ("clear error", ["h = 0.0"]),
+    "nan_step": ("clear error", ["finite"]),
+    "tiny_step": ("clear error", ["1e-300"]),
+    "time_jump": ("clear error", ["continue from the last step"]),
+    "repeated_time": ("clear error", ["continue from the last step"]),
+    "bad_vr_get": ("clear error", ["unknown value reference 4294967216"]),
+    "bad_vr_set": ("clear error", ["unknown value reference 4294967216"]),
+    "set_output": ("clear error", ["threshold[1]", "cannot be set"]),
+    "set_string_output": ("clear error", ["error_message", "cannot be set"]),
+    "parameter_nan": ("clear error", ["threshold_scale", "nan"]),
+    "parameter_negative": ("clear error", ["persistence_time", "-1.0"]),
+    "integer_parameter_out_of_range": ("clear error", ["threshold_mode", "7"]),
+    "random_state_bytes": ("clear error", ["fmi2SetFMUstate refused"]),
+    "state_header_length_bomb": ("clear error", ["fmi2SetFMUstate refused", "length"]),
+    "variable_steps": ("handled", []),
+}
+
+
+@pytest.fixture(scope="module")
+def outcomes(fmus):
+    out = {}
+    for case in CASES:
+        run = subprocess.run([sys.executable, str(DRIVER), str(fmus.filter), case],
+                             capture_output=True, text=True, timeout=300)
+        out[case] = (run.returncode, run.stdout, run.stderr)
+    return out
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+def test_adversarial_fmu_case(case, outcomes):
+    code, stdout, stderr = outcomes[case]
+    assert code == 0, f"the host process died ({code}): {stderr[-2000:]}"
+    res = json.loads(stdout.strip().splitlines()[-1])
+    expected, words = CASES[case]
+    statuses = res["statuses"]
+    assert res["finite"], res["outputs"]  # no NaN/inf output, whatever happened
+    if expected == "handled":
+        assert all(s == OK for s in statuses), (statuses, res["messages"])
+        assert res["error_message"] == ""
+        return
+    assert any(s != OK for s in statuses), (statuses, res["messages"])
+    first = next(m for m in res["messages"] if "refused" in m or "cannot" in m or "unknown" in m)
+    for w in words:
+        assert w.lower() in (first + " " + res["error_message"]).lower(), (w, res["messages"])
+    assert res["error_message"], "hosts without logging must see the failure too"
+    # a refused step is counted and is never a detection by itself
+    assert not res["outputs"]["fault_detected"]
+    assert res["outputs"]["rejected_samples"] >= 1
+
+
+def test_refused_samples_do_not_stop_the_filter(outcomes):
+    """After a refused spike, the next valid samples are used (statuses OK again)."""
+    res = json.loads(outcomes["spike_then_valid"][1].strip().splitlines()[-1])
+    st = res["statuses"]
+    assert st[10] == DISCARD and all(s == OK for k, s in enumerate(st) if k != 10)
+    assert res["outputs"]["rejected_samples"] == 1
