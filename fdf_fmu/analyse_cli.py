@@ -1,0 +1,92 @@
+"""``fdf-fmu analyse``: what a model can detect and isolate, before flying it.
+
+* model checks with numbers (:func:`fdf_fmu.model_checks.check_model`): the rank and
+  singular values of B, the collinearity of the surfaces in the output space,
+  observability and stability;
+* the quantitative isolability matrix of a manoeuvre (:func:`fdf_fmu.isolability.isolability`):
+  the Fisher information of the damage degrees from y given u, as the signal-to-noise of
+  each surface against no fault and its distance to every other surface, at a given Z,
+  as a table and a heat map.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["add_parser", "run"]
+
+
+def add_parser(subparsers):
+    """Register the ``analyse`` sub-command on an argparse sub-parser set."""
+    p = subparsers.add_parser(
+        "analyse", help="model checks and the isolability matrix of a manoeuvre",
+        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--model", default=None, help="model name or file (default: the fighter)")
+    p.add_argument("--manoeuvre", default="multisine",
+                   help="a named manoeuvre (gentle, hard, multisine, ...), a model-generated "
+                        "one (doublet, 3211, schroeder: scaled to the envelope), or a CSV")
+    p.add_argument("--amplitude", type=float, default=1.0, help="scale of a named manoeuvre")
+    p.add_argument("--duration", type=float, default=10.0, help="seconds of data after the onset")
+    p.add_argument("--step", type=float, default=0.01, help="sample time h (s)")
+    p.add_argument("--degree", type=float, default=0.05,
+                   help="damage degree Z the distances refer to (default 0.05)")
+    p.add_argument("--noise", type=float, default=1.0,
+                   help="sensor noise as a multiple of the documented 0.05 deg, 0.05 deg/s")
+    p.add_argument("--out", default="results", help="folder for the heat map and the JSON")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.set_defaults(func=run)
+    return p
+
+
+def _commands(model, name: str, t, amplitude: float):
+    """The manoeuvre's commands (N, m_u) and a note of where they come from."""
+    from .manoeuvres import MANOEUVRES, load_manoeuvre_csv, manoeuvre, model_manoeuvre
+    generated = {"doublet": "doublet", "3211": "3211", "schroeder": "multisine"}
+    if name in generated:
+        U, info = model_manoeuvre(model, generated[name], t)
+        return U, f"{name} generated from the model, scaled x{info.scale:.3g} to the envelope"
+    if name in MANOEUVRES:
+        return (manoeuvre(name, t, model.input_names, amplitude, [s.unit for s in model.inputs]),
+                f"{name} x{amplitude:g}")
+    return amplitude * load_manoeuvre_csv(name, t, model.input_names), f"{name} (CSV)"
+
+
+def _noise_std(model, k: float):
+    """Documented sensor noise per output: 0.05 deg for angles, 0.05 deg/s for rates."""
+    from .calibration import default_noise_std
+    return k * np.asarray(default_noise_std(model), float)
+
+
+def run(args) -> int:
+    """Run the ``analyse`` command; 0 on success (errors are FdfError, reported by the CLI)."""
+    from .isolability import format_isolability, isolability, plot_isolability
+    from .model import DEFAULT_MODEL, load_model
+    from .model_checks import check_model, format_model_report
+    model = load_model(args.model or DEFAULT_MODEL)
+    report = check_model(model)
+    n = int(round(args.duration / args.step))
+    t = np.arange(n) * args.step
+    U, where = _commands(model, args.manoeuvre, t, args.amplitude)
+    iso = isolability(model, U, args.step, _noise_std(model, args.noise), Z=args.degree)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    stem = f"isolability_{model.name}_{Path(args.manoeuvre).stem}"
+    figure = plot_isolability(iso, out / f"{stem}.png",
+                              title=f"{model.name}: {where}, Z = {args.degree:g}")
+    (out / f"{stem}.json").write_text(json.dumps(
+        {"model": report.to_dict(), "manoeuvre": where, "isolability": iso.to_dict()},
+        indent=2, default=float) + "\n", encoding="utf-8")
+    if args.json:
+        print(json.dumps({"model": report.to_dict(), "isolability": iso.to_dict(),
+                          "figure": str(figure)}, indent=2, default=float))
+        return 0
+    print(format_model_report(report))
+    print()
+    print(f"Manoeuvre: {where}; {n} samples of h = {args.step:g} s after the onset")
+    print(format_isolability(iso))
+    print(f"heat map: {figure}")
+    return 0
