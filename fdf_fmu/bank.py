@@ -15,6 +15,8 @@ residual at round-off level against an exact ZOH plant, with no ``O(h)`` error.
 from __future__ import annotations
 
 import json
+import math
+import re
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,10 +26,11 @@ import scipy.linalg as sla
 
 from .analysis import DesignError
 from .design import FilterDesign, design_filter
-from .model import LinearModel, ModelError, zoh
+from .model import LinearModel, ModelError, check_keys, zoh
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
-           "design_bank", "zoh", "default_spectra", "parse_eigenvalue"]
+           "design_bank", "zoh", "default_spectra", "parse_eigenvalue", "BANK_KEYS",
+           "FILTER_KEYS"]
 
 
 @dataclass(frozen=True)
@@ -84,27 +87,64 @@ def default_spectra(orders, n):
 
 
 def parse_eigenvalue(x, where):
-    """One eigenvalue from a number, ``[re, im]`` or a string such as ``'-1+2j'``."""
+    """One eigenvalue from a number, ``[re, im]`` or a string such as ``'-1+2j'``
+    (strings are for the command line; :func:`bank_from_dict` refuses them in files)."""
     if isinstance(x, bool):
         raise DesignError(f"{where}: eigenvalue {x!r} is not a number")
     if isinstance(x, (int, float)):
+        if not math.isfinite(x):
+            raise DesignError(f"{where}: eigenvalue {x!r} is not finite")
         return complex(x)
     if isinstance(x, (list, tuple)) and len(x) == 2 and all(
-            isinstance(c, (int, float)) and not isinstance(c, bool) for c in x):
+            isinstance(c, (int, float)) and not isinstance(c, bool) and math.isfinite(c) for c in x):
         return complex(x[0], x[1])
     if isinstance(x, str):
         try:
-            return complex(x.replace(" ", "").replace("i", "j"))
+            z = complex(x.replace(" ", "").replace("i", "j"))
         except ValueError:
             pass
+        else:
+            if math.isfinite(z.real) and math.isfinite(z.imag):
+                return z
     raise DesignError(f"{where}: cannot read eigenvalue {x!r}; write a number, "
                       "[re, im] or a string such as '-2+1j'")
 
 
+#: Keys of a bank file and of one of its filters.
+BANK_KEYS = frozenset({"name", "description", "filters"})
+FILTER_KEYS = frozenset({"name", "faults", "spectra"})
+_IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+_BANK_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+
+
+def _file_eigenvalue(x, where):
+    """An eigenvalue in a bank file: a JSON/TOML number or ``[re, im]``.  A string is
+    refused there (a quoted number is a typo, not a spelling of a number)."""
+    if isinstance(x, str):
+        raise DesignError(f"{where}: eigenvalue {x!r} is a string; write a number, or "
+                          "[re, im] for a complex eigenvalue")
+    return parse_eigenvalue(x, where)
+
+
 def bank_from_dict(data, source="<dict>") -> FilterBank:
     """Build a :class:`FilterBank` from ``{"name": …, "filters": [{"name", "faults",
-    "spectra"}, …]}``; spectra are lists of numbers, ``[re, im]`` pairs or strings."""
-    if not isinstance(data, dict) or not isinstance(data.get("filters"), list) or not data["filters"]:
+    "spectra"}, …]}``.
+
+    Strict: the keys are those of :data:`BANK_KEYS` and :data:`FILTER_KEYS` (others are
+    refused with a "did you mean"); names are strings (the bank name a safe file name,
+    filter names and faults identifiers); ``spectra`` is a list of eigenvalue lists whose
+    entries are finite numbers or ``[re, im]`` pairs (no strings, no booleans).
+
+    Raises
+    ------
+    DesignError
+        Naming the file, the entry and the value.
+    """
+    if not isinstance(data, dict):
+        raise DesignError(f"{source}: a bank must be an object with a list 'filters', got "
+                          f"{type(data).__name__}")
+    check_keys(data, BANK_KEYS, source, error=DesignError, what="field")
+    if not isinstance(data.get("filters"), list) or not data["filters"]:
         raise DesignError(f"{source}: a bank file needs a non-empty list 'filters'")
     filters = []
     seen = set()
@@ -112,9 +152,17 @@ def bank_from_dict(data, source="<dict>") -> FilterBank:
         where = f"{source}: filters[{k}]"
         if not isinstance(f, dict):
             raise DesignError(f"{where} must be an object with 'faults' and 'spectra'")
+        check_keys(f, FILTER_KEYS, where, error=DesignError, what="field")
+        name = f.get("name", f"filter{k + 1}")
+        if not isinstance(name, str) or not _IDENT.fullmatch(name):
+            raise DesignError(f"{where}.name must be an identifier (letters, digits, "
+                              f"underscore), got {name!r:.60}")
         faults = f.get("faults")
         if not isinstance(faults, list) or not faults or not all(isinstance(x, str) for x in faults):
             raise DesignError(f"{where}.faults must be a non-empty list of input names, got {faults!r}")
+        for x in faults:
+            if not _IDENT.fullmatch(x):
+                raise DesignError(f"{where}.faults: {x!r} is not an input name (an identifier)")
         dup = seen.intersection(faults)
         if dup or len(set(faults)) != len(faults):
             raise DesignError(f"{where}.faults: surface(s) {sorted(dup) or faults} monitored twice; "
@@ -122,12 +170,23 @@ def bank_from_dict(data, source="<dict>") -> FilterBank:
         seen.update(faults)
         spectra = f.get("spectra")
         if spectra is not None:
-            if not isinstance(spectra, list):
-                raise DesignError(f"{where}.spectra must be a list of eigenvalue lists")
-            spectra = tuple(tuple(parse_eigenvalue(x, f"{where}.spectra[{i}]") for x in s)
+            if not isinstance(spectra, list) or not all(isinstance(x, list) for x in spectra):
+                raise DesignError(f"{where}.spectra must be a list of eigenvalue lists, got "
+                                  f"{spectra!r:.80}")
+            spectra = tuple(tuple(_file_eigenvalue(x, f"{where}.spectra[{i}]") for x in s)
                             for i, s in enumerate(spectra))
-        filters.append(FilterSpec(str(f.get("name", f"filter{k + 1}")), tuple(faults), spectra))
-    return FilterBank(tuple(filters), name=str(data.get("name", Path(source).stem)))
+        filters.append(FilterSpec(name, tuple(faults), spectra))
+    if "description" in data and not isinstance(data["description"], str):
+        raise DesignError(f"{source}: field 'description' must be a string, got "
+                          f"{data['description']!r:.60}")
+    if "name" in data:
+        bname = data["name"]
+        if not isinstance(bname, str) or not _BANK_NAME.fullmatch(bname):
+            raise DesignError(f"{source}: field 'name' = {bname!r:.60} is not a safe bank name "
+                              "(letters, digits, '_', '.', '-')")
+    else:
+        bname = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(source).stem) if source != "<dict>" else "bank"
+    return FilterBank(tuple(filters), name=bname)
 
 
 def load_bank(path) -> FilterBank:
@@ -136,7 +195,7 @@ def load_bank(path) -> FilterBank:
     try:
         text = p.read_text(encoding="utf-8")
         data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
-    except (OSError, UnicodeDecodeError, ValueError) as exc:
+    except (OSError, UnicodeDecodeError, ValueError) as exc:  # TOMLDecodeError is a ValueError
         raise DesignError(f"{p}: cannot read bank file: {exc}") from None
     return bank_from_dict(data, source=str(p))
 

@@ -27,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from .detector import Detector
+from .errors import ModelError
 from .manoeuvres import ManoeuvreError, manoeuvre
 from .flight import Scenario
 from .masters.inprocess import run_batch
@@ -42,7 +43,7 @@ def default_noise_std(model) -> tuple:
     """The documented sensor noise in each output's unit (rad, rad/s, deg or deg/s)."""
     bad = [o.name for o in model.outputs if o.unit not in _UNIT_FACTOR]
     if bad:
-        raise ValueError(f"no documented sensor noise for outputs {bad} (units "
+        raise ModelError(f"no documented sensor noise for outputs {bad} (units "
                          f"{[o.unit for o in model.outputs if o.name in bad]}): give --noise-std")
     return tuple(NOISE_DEG * _UNIT_FACTOR[o.unit] for o in model.outputs)
 

@@ -3,21 +3,62 @@
 Each sub-command mirrors a library function (:func:`fdf_fmu.bank.design_bank`,
 :func:`fdf_fmu.masters.inprocess.run_scenario`, :func:`fdf_fmu.calibration.calibrate`,
 :func:`fdf_fmu.masters.fmpy_master.build_fmus`, :func:`fdf_fmu.masters.fmpy_master.run_cosim`).
+
+Exit codes: 0 success; 2 invalid input (one line on stderr naming the problem and the
+value, no traceback; set ``FDF_FMU_DEBUG=1`` for the traceback); 3 numerical failure of
+a flight (``simulate``, ``cosim``, ``paper``: the residual or threshold went non-finite
+or samples were refused, so the verdicts mean nothing).
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
+import os
 import sys
 import warnings
 from dataclasses import replace
 from pathlib import Path
 
-from .analysis import DesignError
-from .model import DEFAULT_MODEL, ModelError
+from .errors import DesignError, FdfError, ScenarioError
+from .model import DEFAULT_MODEL
 
-__all__ = ["main", "parse_spectra"]
+__all__ = ["main", "parse_spectra", "EXIT_OK", "EXIT_USER_ERROR", "EXIT_NUMERICAL_FAILURE",
+           "StepSizeWarning"]
+
+#: Exit codes of :func:`main`.
+EXIT_OK = 0
+EXIT_USER_ERROR = 2
+EXIT_NUMERICAL_FAILURE = 3
+
+
+class StepSizeWarning(UserWarning):
+    """The step size differs from the one the detector's thresholds were calibrated for."""
+
+
+def _check_step(det, h, command) -> None:
+    """Warn (Python warning and a printed line) when ``h`` is not the detector's
+    calibration step: the thresholds then do not hold (typically false alarms)."""
+    cal_h = (det.settings.calibration or {}).get("step_size")
+    if isinstance(cal_h, (int, float)) and not isinstance(cal_h, bool) and \
+            not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
+        msg = (f"step size {h:g} s is not the step the detector was calibrated for "
+               f"({cal_h:g} s); its thresholds do not hold at this step (expect false alarms). "
+               f"Recalibrate with 'fdf-fmu calibrate --step {h:g}'")
+        warnings.warn(msg, StepSizeWarning, stacklevel=2)
+        print(f"fdf-fmu {command}: warning: {msg}", file=sys.stderr)
+
+
+def _float_list(text, option):
+    """``"0.1,0.2"`` → ``(0.1, 0.2)``; :class:`ScenarioError` naming the option otherwise."""
+    try:
+        vals = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ScenarioError(f"{option} must be comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(v) and v > 0 for v in vals):
+        raise ScenarioError(f"{option} must be positive finite numbers, got {text!r}")
+    return vals
 
 
 def parse_spectra(text: str):
@@ -79,6 +120,8 @@ def _scenario_from_args(args, model):
         changes["fault_surface"] = None
     sc = replace(base, **changes)
     sc.validate(model)
+    from .flight.scenario import check_flight_memory
+    check_flight_memory(model, sc.steps, 1, record=True, what=f"flight {sc.name!r}")
     return sc
 
 
@@ -100,10 +143,14 @@ def _report_flight(res, args, stem, *, extra_figures=None):
     if getattr(args, "animate", False):
         written.append(animate_flight(res, out / f"{stem}.gif"))
     written += extra_figures or []
+    failed = bool(res.summary.get("numerical_failure"))
     if args.json:
         print(json.dumps(res.summary, indent=2))
     else:
         s = res.summary
+        if failed:
+            print(f"scenario {res.scenario.name}: NUMERICAL FAILURE in "
+                  f"{s['invalid_samples']} step(s): the verdicts below mean nothing")
         g = lambda v, fmt=".3f": "–" if v is None else format(v, fmt)  # noqa: E731
         print(f"scenario {res.scenario.name}: fault {s['fault_surface'] or 'none'} "
               f"Z = {s['fault_degree']:g}")
@@ -118,6 +165,13 @@ def _report_flight(res, args, stem, *, extra_figures=None):
               f"{g(s['fault_degree_paper_eq20_3s'], '.4f')}")
         for p in written:
             print(f"  wrote {p}")
+    if failed:
+        s = res.summary
+        print(f"fdf-fmu {args.command}: numerical failure: the residual or threshold went "
+              f"non-finite or samples were refused in {s['invalid_samples']} of "
+              f"{res.scenario.steps} steps (amplitude {res.scenario.amplitude:g}, noise "
+              f"{res.scenario.noise:g}); no verdict", file=sys.stderr)
+        return EXIT_NUMERICAL_FAILURE
     return 0
 
 
@@ -125,6 +179,7 @@ def _cmd_simulate(args) -> int:
     from .masters.inprocess import run_scenario
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
+    _check_step(det, sc.step_size, "simulate")
     res = run_scenario(sc, det)
     extra = []
     if args.compare:
@@ -144,6 +199,7 @@ def _cmd_cosim(args) -> int:
     from .masters.fmpy_master import FMUPaths, build_fmus, run_cosim
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
+    _check_step(det, sc.step_size, "cosim")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
@@ -182,7 +238,7 @@ def _cmd_calibrate(args) -> int:
     if args.bank or args.faults:  # a new detector: bank from the options, default settings
         model = load_model(args.model or DEFAULT_MODEL)
         bank = _bank_from_args(args, model)
-        std = (tuple(float(x) for x in args.noise_std.split(",")) if args.noise_std
+        std = (_float_list(args.noise_std, "--noise-std") if args.noise_std
                else default_noise_std(model))
         q = len(bank.surfaces)
         det = Detector(model, bank, DetectorSettings(
@@ -192,7 +248,7 @@ def _cmd_calibrate(args) -> int:
     else:
         det = load_detector(args.model, path=args.detector)
         if args.noise_std:
-            det = det.with_settings(output_noise_std=tuple(float(x) for x in args.noise_std.split(",")))
+            det = det.with_settings(output_noise_std=_float_list(args.noise_std, "--noise-std"))
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise)
     out = Path(args.output) if args.output else Path(f"{det.model.name}.detector.json")
     save_detector(cal, out)
@@ -213,6 +269,9 @@ def _cmd_build(args) -> int:
     from .flight import paper_scenario
     from .masters.ssp import write_ssp
     det = _detector_from_args(args)
+    if not (isinstance(args.step, float) and math.isfinite(args.step) and args.step > 0):
+        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    _check_step(det, args.step, "build")
     if args.bank:
         from .bank import load_bank
         bank = load_bank(args.bank)
@@ -259,6 +318,11 @@ def _add_scenario(p):
     p.add_argument("--seed", type=int)
 
 
+_EXIT_HELP = ("exit status: 0 done; 2 invalid input (one line on stderr naming the problem); "
+              "3 numerical failure (the residual or threshold went non-finite or samples were "
+              "refused: no verdict)")
+
+
 def build_parser() -> argparse.ArgumentParser:
     ap = argparse.ArgumentParser(prog="fdf-fmu", description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="command", required=True)
@@ -273,7 +337,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_design)
 
-    p = sub.add_parser("simulate", help="run a scenario in process (runtime kernel)")
+    p = sub.add_parser("simulate", help="run a scenario in process (runtime kernel)",
+                       epilog=_EXIT_HELP)
     _add_common(p)
     _add_scenario(p)
     p.add_argument("--animate", action="store_true", help="also write a GIF animation")
@@ -281,7 +346,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also plot adaptive vs fixed threshold on the same flight")
     p.set_defaults(func=_cmd_simulate)
 
-    p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy")
+    p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy",
+                       epilog=_EXIT_HELP)
     _add_common(p)
     _add_scenario(p)
     p.add_argument("--plant", choices=("cs", "me"), default="cs",
@@ -290,7 +356,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true")
     p.set_defaults(func=_cmd_cosim)
 
-    p = sub.add_parser("paper", help="build the FMUs and run the paper's scenario through them")
+    p = sub.add_parser("paper", help="build the FMUs and run the paper's scenario through them",
+                       epilog=_EXIT_HELP)
     _add_common(p)
     p.add_argument("--fmu-dir", default="dist")
     p.add_argument("--animate", action="store_true")
@@ -341,14 +408,32 @@ def _join_negative_values(argv):
     return out
 
 
+def _one_line(exc: BaseException) -> str:
+    """The error as one line: its message (or its type when it has none), no newlines."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename is not None and str(exc.filename) not in text:
+        text = f"{text}: {exc.filename}"
+    return text
+
+
 def main(argv=None) -> int:
+    """Run the command line; returns the exit code (see the module docstring).
+
+    Every error a user can cause (an :class:`~fdf_fmu.errors.FdfError`, a missing or
+    unreadable file, a bad value) is printed as one line naming the problem and the value
+    on stderr, with exit code 2; ``FDF_FMU_DEBUG=1`` re-raises it with its traceback.
+    """
     ap = build_parser()
     args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
         return int(args.func(args) or 0)
-    except (ModelError, DesignError, ValueError, OSError) as exc:
-        print(f"fdf-fmu {args.command}: error: {exc}", file=sys.stderr)
-        return 2
+    except (FdfError, OSError, ValueError) as exc:
+        # ValueError: numpy/scipy refusing a user value (e.g. a step size) that no check
+        # of ours caught first; FdfError is the project's own root
+        if os.environ.get("FDF_FMU_DEBUG"):
+            raise
+        print(f"fdf-fmu {args.command}: error: {_one_line(exc)}", file=sys.stderr)
+        return EXIT_USER_ERROR
 
 
 if __name__ == "__main__":

@@ -1,5 +1,11 @@
 """Detector configuration files: a model, its filter bank and the calibrated threshold
-and estimator settings (``models/<model>.detector.json``)."""
+and estimator settings (``models/<model>.detector.json``).
+
+A detector file is a JSON object with the keys of :data:`DETECTOR_KEYS`: ``model`` (a
+model name or path, a string), ``bank`` (an object, see :func:`fdf_fmu.bank.bank_from_dict`),
+``settings`` (an object, see :class:`~fdf_fmu.runtime.DetectorSettings`) and an optional
+``description`` (a string).  Any other key is refused with a "did you mean" suggestion.
+"""
 
 from __future__ import annotations
 
@@ -9,10 +15,14 @@ from pathlib import Path
 
 from .analysis import DesignError
 from .bank import FilterBank, bank_from_dict
-from .model import DEFAULT_MODEL, LinearModel, ModelError, load_model, models_dir
+from .model import DEFAULT_MODEL, LinearModel, ModelError, check_keys, load_model, models_dir
 from .runtime.settings import DetectorSettings, KernelInputError
 
-__all__ = ["Detector", "load_detector", "detector_path", "save_detector"]
+__all__ = ["Detector", "load_detector", "detector_path", "save_detector", "DETECTOR_KEYS",
+           "resolve_detector_path"]
+
+#: Top-level keys of a detector file.
+DETECTOR_KEYS = frozenset({"model", "bank", "settings", "description"})
 
 
 @dataclass(frozen=True, eq=False)
@@ -22,6 +32,7 @@ class Detector:
     model: LinearModel
     bank: FilterBank
     settings: DetectorSettings
+    source: str = "<dict>"
 
     def with_settings(self, **changes) -> "Detector":
         s = replace(self.settings, **changes)
@@ -35,6 +46,18 @@ class Detector:
 
 def detector_path(model_name: str) -> Path:
     return models_dir() / f"{model_name}.detector.json"
+
+
+def resolve_detector_path(model=None, path=None) -> Path:
+    """The detector file :func:`load_detector` reads for ``model`` and ``path``."""
+    if path is not None:
+        return Path(path)
+    if isinstance(model, LinearModel):
+        return detector_path(model.name)
+    if model is not None and Path(str(model)).is_file():  # models/x.json -> x.detector.json
+        mp = Path(str(model))
+        return mp.with_name(mp.name.removesuffix(".json") + ".detector.json")
+    return detector_path(str(model or DEFAULT_MODEL))
 
 
 def load_detector(model=None, path=None) -> Detector:
@@ -53,23 +76,30 @@ def load_detector(model=None, path=None) -> Detector:
     ModelError, DesignError, KernelInputError
         Missing file, unknown model, or invalid bank or settings (the message names it).
     """
-    if path is None:
-        if isinstance(model, LinearModel):
-            path = detector_path(model.name)
-        elif model is not None and Path(str(model)).is_file():  # models/x.json -> x.detector.json
-            mp = Path(str(model))
-            path = mp.with_name(mp.name.removesuffix(".json") + ".detector.json")
-        else:
-            path = detector_path(str(model or DEFAULT_MODEL))
-    p = Path(path)
+    p = resolve_detector_path(model, path)
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ModelError(f"{p}: cannot read detector file ({exc}); calibrate one with "
                          "'fdf-fmu calibrate --model MODEL --faults a,b --spectra \"…\"' "
                          "(or --bank FILE) and pass it with --detector") from None
-    if not isinstance(data, dict) or not {"bank", "settings"} <= set(data):
-        raise ModelError(f"{p}: a detector file needs 'bank' and 'settings'")
+    if not isinstance(data, dict):
+        raise ModelError(f"{p}: a detector file must hold a JSON object, got "
+                         f"{type(data).__name__}")
+    check_keys(data, DETECTOR_KEYS, str(p), what="field")
+    missing = [k for k in ("bank", "settings") if k not in data]
+    if missing:
+        raise ModelError(f"{p}: a detector file needs 'bank' and 'settings' (missing: "
+                         f"{', '.join(missing)})")
+    if not isinstance(data["bank"], dict):
+        raise DesignError(f"{p}: field 'bank' must be an object with 'filters', got "
+                          f"{data['bank']!r:.80}")
+    if not isinstance(data["settings"], dict):
+        raise ModelError(f"{p}: field 'settings' must be an object of detector settings, got "
+                         f"{data['settings']!r:.80}")
+    for key in ("model", "description"):
+        if key in data and not isinstance(data[key], str):
+            raise ModelError(f"{p}: field {key!r} must be a string, got {data[key]!r:.80}")
     if isinstance(model, LinearModel):
         lm = model
     else:  # the model the caller names wins over the name recorded in the file
@@ -80,12 +110,14 @@ def load_detector(model=None, path=None) -> Detector:
         settings.validate(len(bank.surfaces), lm.n_outputs)
     except KernelInputError as exc:
         raise KernelInputError(f"{p}: {exc}") from None
+    except (TypeError, ValueError) as exc:  # a value of the wrong type inside 'settings'
+        raise KernelInputError(f"{p}: invalid detector settings: {exc}") from None
     for s in bank.surfaces:
         try:
             lm.input_index(s)
         except ModelError as exc:
             raise DesignError(f"{p}: {exc}") from None
-    return Detector(lm, bank, settings)
+    return Detector(lm, bank, settings, source=str(p))
 
 
 def save_detector(det: Detector, path) -> Path:

@@ -4,10 +4,27 @@ A model file is JSON with ``A``, ``B``, ``C``, ``D``, ``states``, ``inputs`` and
 (optionally) ``outputs``; see ``models/fighter_h0.5km_ma0.6.json``.  ``C`` and ``D``
 may be written as the strings ``"identity(n)"`` and ``"zeros(m,k)"``.  Nothing in
 a model file is evaluated as code.
+
+The reading is strict, because a typo must not silently change a model:
+
+* the top-level keys are those of :data:`MODEL_KEYS`; any other key is refused with a
+  "did you mean" suggestion.  The keys of :data:`RESERVED_MODEL_KEYS` (``envelope``,
+  ``actuators``, ``inputs_are``, ``measurement_delay``, ``sensor_bias_bound``,
+  ``sign_conventions``) belong to coming features: they are accepted and **not
+  interpreted** (the model ignores them today);
+* matrix entries must be JSON numbers: a number written as a string (``"1.5"``) or a
+  ``true``/``false`` is refused, naming the entry;
+* a signal (entry of ``states``, ``inputs``, ``outputs``) holds only ``name``,
+  ``description``, ``unit``, ``min`` and ``max``; names are identifiers;
+* the model ``name`` reaches file names and generated code, so it must match
+  :data:`MODEL_NAME_PATTERN`;
+* ``outputs`` is a list of signals, or a descriptive string (then the outputs are
+  derived from ``C``).
 """
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import re
@@ -22,9 +39,44 @@ from .errors import ModelError
 
 __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
            "available_models", "DEFAULT_MODEL", "zoh", "Signal",
-           "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE"]
+           "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE", "MODEL_KEYS",
+           "RESERVED_MODEL_KEYS", "SIGNAL_KEYS", "MODEL_NAME_PATTERN", "did_you_mean",
+           "check_keys"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
+
+#: Keys of a model file that the loader reads (or keeps as documentation).
+MODEL_KEYS = frozenset({"name", "description", "flight_condition", "axes", "states", "inputs",
+                        "outputs", "A", "B", "C", "D", "provenance", "paper_designs"})
+#: Keys of coming features: accepted in a model file, not interpreted yet.
+RESERVED_MODEL_KEYS = frozenset({"envelope", "actuators", "inputs_are", "measurement_delay",
+                                 "sensor_bias_bound", "sign_conventions"})
+#: Keys of one signal (an entry of ``states``, ``inputs`` or ``outputs``).
+SIGNAL_KEYS = frozenset({"name", "description", "unit", "min", "max"})
+#: What a model name may look like: it becomes part of file names and generated files.
+MODEL_NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+_IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def did_you_mean(word: str, known) -> str:
+    """``"; did you mean 'outputs'?"`` for the closest of ``known``, or ``""``."""
+    close = difflib.get_close_matches(str(word), sorted(known), n=1, cutoff=0.6)
+    return f"; did you mean {close[0]!r}?" if close else ""
+
+
+def check_keys(data: dict, known, where: str, error=None, what="key") -> None:
+    """Refuse the first key of ``data`` not in ``known``, naming it, ``where`` it is and
+    the closest known key.
+
+    Raises
+    ------
+    error (default ModelError)
+    """
+    error = error or ModelError
+    for key in data:
+        if key not in known:
+            raise error(f"{where}: unknown {what} {key!r}{did_you_mean(key, known)} "
+                        f"(known: {', '.join(sorted(known))})")
 
 
 
@@ -205,9 +257,26 @@ def _matrix(value: Any, field_name: str, shape: tuple[int, int], where: str) -> 
             raise ModelError(f"{where}: field {field_name!r} = {value!r} is not a matrix; "
                              "write a list of rows, 'identity(n)' or 'zeros(m,k)'")
     else:
+        if not isinstance(value, list):
+            raise ModelError(f"{where}: field {field_name!r} must be a list of rows, "
+                             f"'identity(n)' or 'zeros(m,k)', got {value!r:.100}")
+        if value and not any(isinstance(row, list) for row in value):
+            raise ModelError(f"{where}: field {field_name!r} must be a 2-D list of rows, "
+                             "got 1 dimension(s)")
+        for i, row in enumerate(value):
+            if not isinstance(row, list):
+                raise ModelError(f"{where}: field {field_name!r} row [{i}] must be a list of "
+                                 f"numbers, got {row!r:.100}")
+            for j, v in enumerate(row):
+                # bool is an int in Python, and float("1.5") would parse: both are refused
+                # so that a quoted number or a stray true/false is seen, not guessed
+                if isinstance(v, bool) or not isinstance(v, (int, float)):
+                    raise ModelError(f"{where}: field {field_name!r} entry [{i}][{j}] = "
+                                     f"{v!r:.60} is not a number (write a JSON number, "
+                                     "without quotes)")
         try:
             out = np.array(value, dtype=float)
-        except (TypeError, ValueError):
+        except (TypeError, ValueError, OverflowError):
             raise ModelError(f"{where}: field {field_name!r} is not a numeric matrix "
                              f"(rows of numbers of equal length): {value!r:.200}") from None
         if out.ndim == 1 and out.size == 0:
@@ -234,17 +303,22 @@ def _signals(value: Any, field_name: str, where: str) -> tuple[Signal, ...]:
     for k, item in enumerate(value):
         if not isinstance(item, dict):
             raise ModelError(f"{where}: {field_name}[{k}] must be an object, got {item!r}")
+        check_keys(item, SIGNAL_KEYS, f"{where}: {field_name}[{k}]")
         for key in ("name", "unit"):
             v = item.get(key)
             if not isinstance(v, str) or not v.strip():
                 raise ModelError(f"{where}: {field_name}[{k}].{key} must be a non-empty "
                                  f"string, got {v!r}")
+        desc = item.get("description", "")
+        if not isinstance(desc, str):
+            raise ModelError(f"{where}: {field_name}[{k}].description must be a string, "
+                             f"got {desc!r:.60}")
         name = item["name"].strip()
-        if not re.fullmatch(r"[A-Za-z_][A-Za-z0-9_]*", name):
+        if not _IDENTIFIER.fullmatch(name):
             raise ModelError(f"{where}: {field_name}[{k}].name = {name!r} is not an "
                              "identifier (letters, digits, underscore)")
         unit = item["unit"].strip()
-        out.append(Signal(name, str(item.get("description", "")), unit,
+        out.append(Signal(name, desc, unit,
                           *_signal_range(item, unit, f"{where}: {field_name}[{k}] ({name})")))
     names = [s.name for s in out]
     dup = sorted({n for n in names if names.count(n) > 1})
@@ -289,6 +363,7 @@ def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
     if not isinstance(data, dict):
         raise ModelError(f"{source}: a model file must hold a JSON object, got "
                          f"{type(data).__name__}")
+    check_keys(data, MODEL_KEYS | RESERVED_MODEL_KEYS, source, what="field")
     for key in ("A", "B", "C", "states", "inputs"):
         if key not in data:
             raise ModelError(f"{source}: missing field {key!r}")
@@ -310,21 +385,36 @@ def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
     if C.shape[0] == 0:
         raise ModelError(f"{source}: field 'C' has no rows: the model measures nothing")
     D = _matrix(data.get("D", f"zeros({C.shape[0]},{m_u})"), "D", (C.shape[0], m_u), source)
-    if isinstance(data.get("outputs"), list):
-        outputs = _signals(data["outputs"], "outputs", source)
+    outputs_raw = data.get("outputs")
+    if isinstance(outputs_raw, list):
+        outputs = _signals(outputs_raw, "outputs", source)
         if len(outputs) != C.shape[0]:
             raise ModelError(f"{source}: field 'outputs' lists {len(outputs)} signals but C "
                              f"has {C.shape[0]} rows")
-    else:
+    elif outputs_raw is None or isinstance(outputs_raw, str):  # a string only describes them
         outputs = _derived_outputs(C, states)
-    name = data.get("name", Path(source).stem if source != "<dict>" else "model")
-    if not isinstance(name, str) or not name.strip():
-        raise ModelError(f"{source}: field 'name' must be a non-empty string, got {name!r}")
+    else:
+        raise ModelError(f"{source}: field 'outputs' must be a list of signals or a "
+                         f"descriptive string, got {outputs_raw!r:.100}")
+    if "name" in data:
+        name = data["name"]
+        if not isinstance(name, str) or not MODEL_NAME_PATTERN.fullmatch(name):
+            raise ModelError(f"{source}: field 'name' = {name!r:.100} is not a safe model name "
+                             "(letters, digits, '_', '.', '-', not starting with '.' or '-'); "
+                             "it becomes part of file names")
+    else:  # the file's stem, made safe: it will name generated files
+        stem = Path(source).stem if source != "<dict>" else "model"
+        name = re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
+        if not MODEL_NAME_PATTERN.fullmatch(name):
+            name = f"_{name}"
+    description = data.get("description", "")
+    if not isinstance(description, str):
+        raise ModelError(f"{source}: field 'description' must be a string, got "
+                         f"{description!r:.100}")
     prov = data.get("provenance", {})
     if not isinstance(prov, dict):
         raise ModelError(f"{source}: field 'provenance' must be an object, got {prov!r:.100}")
-    return _freeze(name, A, B, C, D, states, inputs, outputs,
-                   str(data.get("description", "")), prov, source)
+    return _freeze(name, A, B, C, D, states, inputs, outputs, description, prov, source)
 
 
 def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, source):

@@ -103,17 +103,30 @@ def run(args) -> int:
         for mode, h in head["modes"].items():
             log(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
                 f"missed (excited) " + ", ".join(f"Z={z:g}: {v['missed']}/{v['excited']}"
-                                                 for z, v in h["missed_by_degree"].items()))
+                                                 for z, v in h["missed_by_degree"].items())
+                + f"; numerical failures {h['numerical_failures_all_levels']}/"
+                  f"{h['runs_all_levels']}")
         log(f"report: {out / 'report.html'}")
     log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
     return 0
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry point: ``python -m fdf_fmu.campaign.cli [FILE] [options]``."""
+    """Stand-alone entry point: ``python -m fdf_fmu.campaign.cli [FILE] [options]``;
+    a user error is one line on stderr and exit code 2, as in ``fdf-fmu campaign``."""
+    import os
+
+    from ..errors import FdfError
     p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=__doc__,
                                            formatter_class=argparse.RawDescriptionHelpFormatter))
-    return run(p.parse_args(argv))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (FdfError, OSError) as exc:
+        if os.environ.get("FDF_FMU_DEBUG"):
+            raise
+        print(f"fdf-fmu campaign: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -74,7 +74,8 @@ import numpy as np
 
 from ..manoeuvres import MANOEUVRES
 from ..flight import Scenario
-from ..errors import CampaignError
+from ..flight.scenario import MAX_STEPS, check_flight_memory
+from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
            "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT"]
@@ -175,6 +176,9 @@ class Campaign:
     worst_case: dict = field(default_factory=dict)
     source: str = "<dict>"
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    #: Digests of what the campaign's results depend on besides its own fields: the
+    #: content of the model file and of the detector file, and the package version.
+    inputs: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def runs(self) -> int:
@@ -204,9 +208,20 @@ class Campaign:
             gr["runs"] = n
         return _replace(self, groups=groups, raw=raw)
 
-    def fingerprint(self) -> str:
-        """A hash of everything that decides the runs and their results."""
+    def fingerprint_parts(self) -> dict:
+        """Digests of each thing that decides the runs and their results: ``campaign``
+        (the campaign as run, including ``--runs`` and ``--chunk-size``), ``model`` and
+        ``detector`` (the *content* of their files, not their paths) and ``version``
+        (``fdf_fmu.__version__``)."""
         text = json.dumps(self.raw, sort_keys=True, default=str)
+        return {"campaign": hashlib.sha256(text.encode()).hexdigest()[:16],
+                "model": self.inputs.get("model"), "detector": self.inputs.get("detector"),
+                "version": self.inputs.get("version")}
+
+    def fingerprint(self) -> str:
+        """A hash of everything that decides the runs and their results
+        (:meth:`fingerprint_parts`)."""
+        text = json.dumps(self.fingerprint_parts(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def scenarios(self, model_inputs=None) -> list[tuple[int, str, Scenario]]:
@@ -296,6 +311,32 @@ def load_campaign(path=None, *, model=None) -> Campaign:
                     and (base / v).is_file():
                 data[key] = str((base / v).resolve())
     return campaign_from_dict(data, source=str(p), model=model)
+
+
+def check_campaign_size(groups, chunk_size, model, source="<campaign>") -> None:
+    """Refuse a campaign whose chunk (a batch of up to ``chunk_size`` flights simulated
+    at once) would not fit in :data:`fdf_fmu.flight.scenario.MAX_FLIGHT_MEMORY`.
+
+    Raises
+    ------
+    CampaignError
+        Naming the group, the duration, the step, the batch and the limit.
+    """
+    total = sum(g.runs for g in groups)
+    batch = max(1, min(int(chunk_size), total))
+    for g in groups:
+        for d in g.factors["duration"]["values"]:
+            for h in g.factors["step_size"]["values"]:
+                try:
+                    check_flight_memory(model, int(round(d / h)), batch,
+                                        what=f"a chunk of {batch} runs of {d!r} s at {h!r} s")
+                except ScenarioError as exc:
+                    _err(source, f"group {g.name!r} duration", f"{exc}; or lower chunk_size")
+
+
+def src_of(g, defaults, name, where):
+    """Where a group's factor comes from, for messages."""
+    return where if name in g else ("defaults" if name in defaults else "default")
 
 
 def _err(source, where, msg):
@@ -485,9 +526,24 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
                                               "a list of values")
         if len(set(grid)) != len(grid):
             _err(source, f"{where} grid", f"lists a factor twice: {grid!r}")
-        # whole number of steps
+        # the thresholds were calibrated for one step: another step gives false alarms
+        # (the moving-RMS windows and the discretised filter change), so refuse it here
+        cal_h = (det.settings.calibration or {}).get("step_size")
+        if _is_number(cal_h):
+            for h in factors["step_size"]["values"]:
+                if not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
+                    _err(source, f"{src_of(g, defaults, 'step_size', where)} step_size",
+                         f"{h!r} s is not the step the detector was calibrated for "
+                         f"({cal_h!r} s, settings.calibration.step_size of {det.source}); "
+                         f"use step_size = {cal_h!r} or recalibrate with "
+                         f"'fdf-fmu calibrate --step {h!r}'")
+        # whole number of steps, and a size that fits in memory (checked before any run)
         for d in factors["duration"]["values"]:
             for h in factors["step_size"]["values"]:
+                steps = d / h
+                if steps > MAX_STEPS:
+                    _err(source, f"{where} duration", f"{d!r} s at step {h!r} s is {steps:.3g} "
+                                                      f"steps, over the limit of {MAX_STEPS} steps")
                 if abs(d / h - round(d / h)) > 1e-6:
                     _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
         onsets = factors["fault_onset"]
@@ -499,6 +555,7 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
         groups.append(Group(gname, int(runs), tuple(grid), factors))
 
     total = sum(g.runs for g in groups)
+    check_campaign_size(groups, ints["chunk_size"], det.model, source)
     cal_seeds = set(int(s) for s in cal.get("seeds", []))
     clash = sorted(cal_seeds & set(range(ints["first_seed"], ints["first_seed"] + total)))
     if clash:
@@ -518,7 +575,29 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
                     settings=dict(settings), thresholds=tuple(thresholds), seed=ints["seed"],
                     first_seed=ints["first_seed"], chunk_size=ints["chunk_size"],
                     groups=tuple(groups), zero_false_alarm=zfa, reference=reference,
-                    fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw)
+                    fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw,
+                    inputs=input_digests(det))
+
+
+def _digest_file(path, fallback) -> str:
+    """SHA-256 (16 hex digits) of a file's bytes, or of ``fallback`` (JSON) when the
+    thing was not read from a file."""
+    try:
+        data = Path(path).read_bytes()
+    except (OSError, TypeError, ValueError):
+        data = json.dumps(fallback, sort_keys=True, default=str).encode()
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def input_digests(det) -> dict:
+    """Digests of a detector's model file and detector file contents and the package
+    version: what a campaign's results depend on besides the campaign itself."""
+    from .. import __version__
+    return {"model": _digest_file(det.model.source, det.model.to_dict()),
+            "model_file": det.model.source,
+            "detector": _digest_file(det.source, {"bank": det.bank.to_dict(),
+                                                  "settings": det.settings.to_dict()}),
+            "detector_file": det.source, "version": __version__}
 
 
 def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:

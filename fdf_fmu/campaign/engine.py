@@ -54,7 +54,9 @@ ZERO_FA_MARGIN = 1e-3
 
 # ---------------------------------------------------------------- detector on the workers
 @functools.lru_cache(maxsize=8)
-def _detector_cached(model, detector, settings_json):
+def _detector_cached(model, detector, settings_json, content=None):
+    # `content` (the digests of the model and detector files) is only part of the cache
+    # key: a long-lived worker must not reuse a detector whose file was edited since
     from ..detector import load_detector
     det = load_detector(model, path=detector)
     return det.with_settings(**json.loads(settings_json))
@@ -62,18 +64,19 @@ def _detector_cached(model, detector, settings_json):
 
 def campaign_detector(campaign: Campaign):
     """The campaign's detector (model, detector file and settings overrides)."""
-    return _detector_cached(campaign.model, campaign.detector,
-                            json.dumps(campaign.settings, sort_keys=True))
+    return _detector_cached(*_detector_key(campaign))
 
 
 def _detector_key(campaign: Campaign):
-    return (campaign.model, campaign.detector, json.dumps(campaign.settings, sort_keys=True))
+    parts = campaign.fingerprint_parts()
+    return (campaign.model, campaign.detector, json.dumps(campaign.settings, sort_keys=True),
+            f"{parts['model']}/{parts['detector']}")
 
 
 # ---------------------------------------------------------------- one chunk
 _SCENARIO_COLUMNS = ("manoeuvre", "amplitude", "duration", "step_size", "fault_surface",
                      "fault_degree", "fault_onset", "noise", "uncertainty", "seed")
-_SUMMARY_COLUMNS = ("false_alarm", "first_false_alarm_time", "max_ratio_fault_free", "detected",
+_SUMMARY_COLUMNS = ("numerical_failure", "invalid_samples", "false_alarm", "first_false_alarm_time", "max_ratio_fault_free", "detected",
                     "detection_time", "detection_delay", "excitation_time",
                     "delay_from_excitation", "isolated_surface", "isolation_time",
                     "correctly_isolated", "fault_degree_estimate", "fault_degree_std",
@@ -122,9 +125,9 @@ def _frame(rows) -> pd.DataFrame:
     for k in _FLOATS:
         if k in df:
             df[k] = pd.to_numeric(df[k], errors="coerce").astype("float64")
-    for k in ("false_alarm", "detected", "correctly_isolated"):
+    for k in ("numerical_failure", "false_alarm", "detected", "correctly_isolated"):
         df[k] = df[k].astype(bool)
-    for k in ("run_id", "seed", "fault_degree_status", "fault_degree_status_3s"):
+    for k in ("run_id", "seed", "invalid_samples", "fault_degree_status", "fault_degree_status_3s"):
         df[k] = df[k].astype("int64")
     return df
 
@@ -176,9 +179,18 @@ def _chunk_path(out: Path, stage: str, chunk: int) -> Path:
 
 
 def _write_atomic_parquet(df: pd.DataFrame, path: Path):
+    """Write ``df`` to ``path`` through a temporary file renamed into place, so a chunk
+    file is either complete or absent; the temporary file is removed whatever stops the
+    write (an error, Ctrl-C), so no stray ``.tmp`` stays in the campaign folder."""
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    df.to_parquet(tmp, index=False, engine="pyarrow")
-    os.replace(tmp, path)
+    try:
+        df.to_parquet(tmp, index=False, engine="pyarrow")
+        os.replace(tmp, path)
+    finally:
+        try:
+            tmp.unlink()
+        except FileNotFoundError:  # renamed into place: nothing left behind
+            pass
 
 
 def load_runs(out_dir, stage: str | None = None) -> pd.DataFrame:
@@ -201,21 +213,54 @@ def load_runs(out_dir, stage: str | None = None) -> pd.DataFrame:
     return df.sort_values(["stage", "run_id", "threshold_mode"], kind="stable").reset_index(drop=True)
 
 
+#: What each fingerprint part stands for, in messages.
+_PART_NAMES = {"campaign": "the campaign (file content, --runs, --chunk-size)",
+               "model": "the model file's content", "detector": "the detector file's content",
+               "version": "the fdf-fmu version"}
+
+
 def _prepare_out(campaign: Campaign, out: Path, runs_total: int):
-    out.mkdir(parents=True, exist_ok=True)
-    (out / "runs").mkdir(exist_ok=True)
+    """Create the output folder, or check that the one there holds this campaign: same
+    campaign, same model and detector *content*, same package version.
+
+    Raises
+    ------
+    CampaignOutputError
+        The folder holds results of another campaign, or of this one with another
+        model, detector or version; the message names what changed.
+    """
+    parts = campaign.fingerprint_parts()
     meta = {"name": campaign.name, "fingerprint": campaign.fingerprint(), "runs": runs_total,
-            "source": campaign.source, "campaign": campaign.raw}
+            "source": campaign.source, "fingerprint_parts": parts,
+            "model_file": campaign.inputs.get("model_file"),
+            "detector_file": campaign.inputs.get("detector_file"), "campaign": campaign.raw}
     f = out / "campaign.json"
     if f.exists():
-        old = json.loads(f.read_text(encoding="utf-8"))
+        try:
+            old = json.loads(f.read_text(encoding="utf-8"))
+        except (OSError, ValueError) as exc:
+            raise CampaignOutputError(f"{f}: cannot read the campaign record ({exc}); use "
+                                      "another --out or delete the folder") from None
+        if not isinstance(old, dict):
+            old = {}
         if old.get("fingerprint") != meta["fingerprint"]:
+            old_parts = old.get("fingerprint_parts")
+            if isinstance(old_parts, dict):
+                changed = [f"{_PART_NAMES[k]} ({old_parts.get(k)} -> {v})"
+                           for k, v in parts.items() if old_parts.get(k) != v]
+            else:
+                changed = ["the record predates content fingerprints"]
+            if old.get("name") != campaign.name:
+                what = f"another campaign ({old.get('name')!r}, {old.get('runs')} runs)"
+            else:
+                what = f"campaign {campaign.name!r} run with other inputs"
             raise CampaignOutputError(
-                f"{out} holds results of another campaign ({old.get('name')!r}, {old.get('runs')} "
-                f"runs, fingerprint {old.get('fingerprint')}; this one is {meta['fingerprint']}); "
-                "use another --out or delete the folder")
+                f"{out} holds results of {what}; changed: {'; '.join(changed)}. Resuming would "
+                "mix results of both; use another --out or delete the folder")
     else:
+        out.mkdir(parents=True, exist_ok=True)
         f.write_text(json.dumps(meta, indent=2, default=str) + "\n", encoding="utf-8")
+    (out / "runs").mkdir(exist_ok=True)
 
 
 # ---------------------------------------------------------------- dask
@@ -265,6 +310,8 @@ def operating_points(calibrated: pd.DataFrame, reference: dict, modes) -> dict:
     """Zero-false-alarm threshold scale per mode from the ``calibrated`` stage rows at
     the reference levels: ``(1 + ZERO_FA_MARGIN) · scale · max(max_ratio_fault_free)``."""
     ref = _at_reference(calibrated, reference)
+    if "numerical_failure" in ref:  # a failed flight's ratio says nothing about the threshold
+        ref = ref[~ref["numerical_failure"].astype(bool)]
     out = {}
     for mode in modes:
         r = ref[ref["threshold_mode"] == mode]
@@ -339,7 +386,7 @@ def run_campaign(campaign: Campaign, out_dir, *, scheduler=None, workers=2, prog
 
 # ---------------------------------------------------------------- FMU back end
 #: Summary fields compared exactly between the batch engine and the FMUs.
-DECISION_FIELDS = ("false_alarm", "detected", "isolated_surface", "correctly_isolated",
+DECISION_FIELDS = ("numerical_failure", "false_alarm", "detected", "isolated_surface", "correctly_isolated",
                    "fault_degree_status", "fault_degree_status_3s")
 #: Summary fields compared numerically (times in s, degrees, ratios).
 NUMERIC_FIELDS = ("detection_time", "isolation_time", "max_ratio_fault_free",

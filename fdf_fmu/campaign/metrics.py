@@ -2,6 +2,12 @@
 
 Definitions (the report states them too)
 ----------------------------------------
+numerical failure
+    A run whose residual or threshold went non-finite, or whose samples the kernel
+    refused (``numerical_failure``).  Its verdicts say nothing about the detector, so it
+    is counted in its own column (``numerical_failures``) and left out of every other
+    count and rate: it is neither a false alarm nor a clean run, neither detected nor
+    missed.
 false alarm
     An alarm in a fault-free run, or before the onset in a faulty run.
 excited run
@@ -32,7 +38,7 @@ import pandas as pd
 
 from .config import NO_FAULT
 
-__all__ = ["false_alarm_table", "detection_table", "confusion_matrix", "isolation_accuracy",
+__all__ = ["valid_runs", "numerical_failures", "false_alarm_table", "detection_table", "confusion_matrix", "isolation_accuracy",
            "delay_table", "degree_error_table", "detection_vs_degree", "isolation_vs_signal",
            "at_levels", "clopper_pearson_upper", "ESTIMATORS"]
 
@@ -61,12 +67,29 @@ def at_levels(df: pd.DataFrame, noise=None, uncertainty=None) -> pd.DataFrame:
     return df[m]
 
 
+def _failed_mask(df) -> np.ndarray:
+    """True for the rows that are numerical failures (none in a table without the column)."""
+    if "numerical_failure" not in df:
+        return np.zeros(len(df), bool)
+    return df["numerical_failure"].fillna(False).astype(bool).to_numpy()
+
+
+def valid_runs(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows that are not numerical failures."""
+    return df[~_failed_mask(df)]
+
+
+def numerical_failures(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows that are numerical failures."""
+    return df[_failed_mask(df)]
+
+
 def _faulty(df):
     return df[df["fault_surface"] != NO_FAULT]
 
 
 def _excited(df):
-    f = _faulty(df)
+    f = _faulty(valid_runs(df))
     return f[f["excitation_time"].notna()]
 
 
@@ -76,47 +99,55 @@ def false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:
     Columns: ``fault_free_runs``, ``false_alarms`` (fault-free runs with an alarm),
     ``false_alarm_rate``, ``rate_upper95`` (Clopper-Pearson), ``faulty_runs``,
     ``pre_onset_false_alarms`` (faulty runs alarmed before the onset),
-    ``max_ratio`` (largest residual-to-threshold ratio without a fault).
+    ``max_ratio`` (largest residual-to-threshold ratio without a fault), and
+    ``numerical_failures`` (runs of either kind that failed numerically: not in the
+    other columns).
     """
     keys = ["threshold_mode", "noise", "uncertainty"]
-    ff = df[df["fault_surface"] == NO_FAULT]
-    fa = _faulty(df)
+    ok = valid_runs(df)
+    ff = ok[ok["fault_surface"] == NO_FAULT]
+    fa = _faulty(ok)
     a = ff.groupby(keys).agg(fault_free_runs=("run_id", "size"), false_alarms=("false_alarm", "sum"))
     b = fa.groupby(keys).agg(faulty_runs=("run_id", "size"), pre_onset_false_alarms=("false_alarm", "sum"))
-    c = df.groupby(keys).agg(max_ratio=("max_ratio_fault_free", "max"))
-    t = a.join(b, how="outer").join(c, how="outer")
-    for k in ("fault_free_runs", "false_alarms", "faulty_runs", "pre_onset_false_alarms"):
+    c = ok.groupby(keys).agg(max_ratio=("max_ratio_fault_free", "max"))
+    nf = numerical_failures(df).groupby(keys).size().rename("numerical_failures")
+    t = a.join(b, how="outer").join(c, how="outer").join(nf, how="outer")
+    for k in ("fault_free_runs", "false_alarms", "faulty_runs", "pre_onset_false_alarms",
+              "numerical_failures"):
         t[k] = t[k].fillna(0).astype(int)
     t["false_alarm_rate"] = t["false_alarms"] / t["fault_free_runs"].where(t["fault_free_runs"] > 0)
     t["rate_upper95"] = clopper_pearson_upper(t["false_alarms"], t["fault_free_runs"])
     return t[["fault_free_runs", "false_alarms", "false_alarm_rate", "rate_upper95", "faulty_runs",
-              "pre_onset_false_alarms", "max_ratio"]].reset_index()
+              "pre_onset_false_alarms", "max_ratio", "numerical_failures"]].reset_index()
 
 
 def detection_table(df: pd.DataFrame, by=("threshold_mode", "fault_degree")) -> pd.DataFrame:
     """Detection over excited faulty runs: ``excited_runs``, ``detected``, ``missed``,
     ``missed_rate``, ``missed_upper95``, ``isolated`` (correctly), ``isolation_rate``,
-    and ``not_excited_runs`` (faulty runs whose surface never moved significantly)."""
+    ``not_excited_runs`` (faulty runs whose surface never moved significantly) and
+    ``numerical_failures`` (faulty runs that failed numerically: not in the other columns)."""
     by = list(by)
-    f = _faulty(df)
+    f = _faulty(valid_runs(df))
     e = _excited(df)
     t = e.groupby(by).agg(excited_runs=("run_id", "size"), detected=("detected", "sum"),
                           isolated=("correctly_isolated", "sum"))
     ne = f[f["excitation_time"].isna()].groupby(by).size().rename("not_excited_runs")
-    t = t.join(ne, how="outer").fillna(0).astype(int)
+    nf = _faulty(numerical_failures(df)).groupby(by).size().rename("numerical_failures")
+    t = t.join(ne, how="outer").join(nf, how="outer").fillna(0).astype(int)
     t["missed"] = t["excited_runs"] - t["detected"]
     n = t["excited_runs"].where(t["excited_runs"] > 0)
     t["missed_rate"] = t["missed"] / n
     t["missed_upper95"] = clopper_pearson_upper(t["missed"], t["excited_runs"])
     t["isolation_rate"] = t["isolated"] / n
     return t[["excited_runs", "detected", "missed", "missed_rate", "missed_upper95", "isolated",
-              "isolation_rate", "not_excited_runs"]].reset_index()
+              "isolation_rate", "not_excited_runs", "numerical_failures"]].reset_index()
 
 
 def confusion_matrix(df: pd.DataFrame, surfaces) -> pd.DataFrame:
     """Isolation confusion matrix: rows = true surface (``surfaces`` then ``none``),
     columns = isolated surface (same labels); integer counts of the rows of ``df``
-    (pass one threshold mode and stage)."""
+    (pass one threshold mode and stage); numerical failures are left out."""
+    df = valid_runs(df)
     labels = [*surfaces, NO_FAULT]
     m = pd.crosstab(pd.Categorical(df["fault_surface"], categories=labels),
                     pd.Categorical(df["isolated_surface"], categories=labels), dropna=False)
@@ -163,6 +194,7 @@ def delay_table(df: pd.DataFrame) -> pd.DataFrame:
 def degree_errors(df: pd.DataFrame) -> pd.DataFrame:
     """Long table of degree errors of correctly isolated runs: ``estimator``, ``when``
     (``end`` or ``3 s``), ``error`` (estimate − Z, nan = no estimate)."""
+    df = valid_runs(df)
     c = df[df["correctly_isolated"]]
     parts = []
     for name, (end, at3) in ESTIMATORS.items():

@@ -61,13 +61,22 @@ def headline(df: pd.DataFrame, campaign: Campaign, surfaces, ops=None) -> dict:
     ref = campaign.reference
     cal = M.at_levels(df[df["stage"] == "calibrated"], ref["noise"], ref["uncertainty"])
     out = {"reference": ref, "modes": {}}
+    cal_all = df[df["stage"] == "calibrated"]
     for mode in campaign.thresholds:
-        d = cal[cal["threshold_mode"] == mode]
+        d_all = cal[cal["threshold_mode"] == mode]
+        every = cal_all[cal_all["threshold_mode"] == mode]  # every noise and uncertainty level
+        failed_every = M.numerical_failures(every)
+        failed = M.numerical_failures(d_all)
+        d = M.valid_runs(d_all)  # a numerical failure is neither a false alarm nor a miss
         ff = d[d["fault_surface"] == NO_FAULT]
         det = M.detection_table(d, by=["fault_degree"])
         strong = d[d["fault_degree"] >= 0.2 - 1e-12]
         iso = M.isolation_accuracy(strong, surfaces)
         out["modes"][mode] = {
+            "runs": int(len(d_all)), "numerical_failures": int(len(failed)),
+            "runs_all_levels": int(len(every)),
+            "numerical_failures_all_levels": int(len(failed_every)),
+            "numerical_failure_runs": [int(r) for r in failed_every["run_id"]][:20],
             "fault_free_runs": int(len(ff)), "false_alarms": int(ff["false_alarm"].sum()),
             "false_alarm_rate": float(ff["false_alarm"].mean()) if len(ff) else None,
             "pre_onset_false_alarms": int(d[d["fault_surface"] != NO_FAULT]["false_alarm"].sum()),
@@ -238,6 +247,13 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
              "detection and isolation are over *excited* faulty runs (the damaged surface deflects ≥ 0.25° "
              "after the onset; Theorem 1: an unmoved damaged surface is invisible); delays are given from "
              "the onset and from that first significant deflection."]
+    intro.append("Numerical failures (a residual or threshold that went non-finite, or samples the "
+                 "kernel refused; such a flight is counted neither as missed nor as a false alarm, "
+                 "nor in any rate): " + "; ".join(
+                     f"{m} {h['numerical_failures_all_levels']}/{h['runs_all_levels']} over all "
+                     f"levels, {h['numerical_failures']}/{h['runs']} at the reference levels"
+                     + (f" (runs {h['numerical_failure_runs']})" if h["numerical_failure_runs"] else "")
+                     for m, h in head["modes"].items()) + ".")
     groups = pd.DataFrame([{"group": g.name, "runs": g.runs, "grid": ", ".join(g.grid) or "–"} for g in campaign.groups])
     sections.append(("Campaign", intro, [groups], []))
 

@@ -13,10 +13,54 @@ from ..manoeuvres import DEG, MANOEUVRES, load_manoeuvre_csv, manoeuvre
 from ..model import LinearModel
 
 __all__ = ["Scenario", "ScenarioError", "paper_scenario", "scenario_inputs", "perturbed_model",
-           "sensor_noise", "SIGNIFICANT_DEFLECTION"]
+           "sensor_noise", "SIGNIFICANT_DEFLECTION", "MAX_STEPS", "MAX_FLIGHT_MEMORY",
+           "flight_memory_bytes", "check_flight_memory"]
 
 #: A surface deflection counts as "significant" for the excitation-based delay above this.
 SIGNIFICANT_DEFLECTION = 0.25 * DEG
+
+#: Most steps one flight may have (``duration / step_size``).  Every master keeps the
+#: flight's commands and measurements in memory, so a typo such as ``duration = 1e9``
+#: must be refused before any array is allocated, not end in a MemoryError.
+MAX_STEPS = 10_000_000
+#: Most memory (bytes) the arrays of one simulation call (a batch of flights, or one
+#: recorded flight) may take; see :func:`flight_memory_bytes`.
+MAX_FLIGHT_MEMORY = 2 * 1024 ** 3
+# Python-object cost of one recorded signal value per step (a small numpy array): the
+# recording keeps one per signal and step, which dominates a recorded flight's memory.
+_RECORDED_OBJECT_BYTES = 128
+
+
+def flight_memory_bytes(model: LinearModel, steps: int, batch: int = 1, *,
+                        record: bool = False, n_surfaces: int | None = None) -> int:
+    """An upper estimate of the memory a simulation of ``batch`` flights of ``steps``
+    steps takes: times, commands, states, outputs and noise per flight (float64), and
+    with ``record`` every recorded kernel signal per step."""
+    n, m_u, m_y = model.n_states, model.n_inputs, model.n_outputs
+    per_step = 8 * (1 + 2 * m_u + 2 * n + 3 * m_y)  # t, U (+ copy), X, Y, noise, clean Y
+    if record:
+        q = n_surfaces if n_surfaces is not None else m_u
+        values = 2 * m_y * q + 8 * q + 4  # residuals, per-surface signals, scalars
+        per_step += 13 * _RECORDED_OBJECT_BYTES + 8 * values
+    return int(per_step) * int(steps) * int(batch)
+
+
+def check_flight_memory(model: LinearModel, steps: int, batch: int = 1, *, record=False,
+                        n_surfaces=None, what="flight", limit=None) -> None:
+    """Refuse a simulation whose arrays would exceed :data:`MAX_FLIGHT_MEMORY`.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the number of steps, the batch, the estimate and the limit.
+    """
+    limit = MAX_FLIGHT_MEMORY if limit is None else limit
+    need = flight_memory_bytes(model, steps, batch, record=record, n_surfaces=n_surfaces)
+    if need > limit:
+        raise ScenarioError(
+            f"{what}: {batch} flight(s) × {steps} steps need about {need / 1024 ** 3:.1f} GiB, "
+            f"over the limit of {limit / 1024 ** 3:.1f} GiB (MAX_FLIGHT_MEMORY); "
+            "shorten the flight, use a larger step or a smaller batch")
 
 @dataclass(frozen=True)
 class Scenario:
@@ -70,6 +114,11 @@ class Scenario:
         if self.step_size <= 0 or self.duration <= 0:
             raise ScenarioError(f"duration and step_size must be > 0, got {self.duration!r}, "
                                 f"{self.step_size!r}")
+        ratio = self.duration / self.step_size
+        if not ratio <= MAX_STEPS + 0.5:  # checked before `steps` rounds a huge float
+            raise ScenarioError(f"duration {self.duration!r} s at step {self.step_size!r} s is "
+                                f"{ratio:.3g} steps, over the limit of {MAX_STEPS} steps "
+                                "(MAX_STEPS)")
         if abs(self.duration / self.step_size - self.steps) > 1e-6:
             raise ScenarioError(f"duration {self.duration} is not a whole number of steps of "
                                 f"{self.step_size}")

@@ -29,7 +29,15 @@ RECORDED_SIGNALS = ("residual", "residual_coordinate", "residual_measure", "thre
              "fault_degree_std", "fault_degree_status", "fault_degree_paper")
 
 class FlightSummary:
-    """Per-flight metrics accumulated online (so campaigns need not store signals)."""
+    """Per-flight metrics accumulated online (so campaigns need not store signals).
+
+    A flight is a **numerical failure** when at some step its ``residual_measure`` or
+    ``threshold`` is not finite, or the kernel refused its sample (``StepOutput.rejected``,
+    read when the kernel provides it).  Its verdicts then say nothing about the detector:
+    :meth:`summary` gives ``numerical_failure`` (bool) and ``invalid_samples`` (the number
+    of such steps), and callers must count the flight as neither detected nor missed,
+    neither a false alarm nor a clean run.
+    """
 
     def __init__(self, scenarios, surfaces, U, t, input_names):
         B = len(scenarios)
@@ -52,6 +60,7 @@ class FlightSummary:
         self.z_std_end = np.full(B, np.nan)
         self.zp_end = np.full(B, np.nan)
         self.status_end = np.zeros(B, int)
+        self.invalid = np.zeros(B, np.int64)
         # first significant deflection of the damaged surface after onset (Theorem 1)
         self.excitation = np.full(B, np.nan)
         for b, s in enumerate(scenarios):
@@ -64,7 +73,13 @@ class FlightSummary:
     def update(self, k, o):
         tk = self.t[k]
         pre = tk < self.onset
-        ratio = np.max(o.residual_measure / np.maximum(o.threshold, 1e-300), axis=1)
+        bad = ~(np.isfinite(o.residual_measure).all(axis=1) & np.isfinite(o.threshold).all(axis=1))
+        rejected = getattr(o, "rejected", None)  # a newer kernel's refused-sample flags
+        if rejected is not None:
+            bad |= np.asarray(rejected, bool).reshape(bad.shape)
+        self.invalid += bad
+        with np.errstate(invalid="ignore", over="ignore"):
+            ratio = np.max(o.residual_measure / np.maximum(o.threshold, 1e-300), axis=1)
         self.max_ratio_pre = np.where(pre, np.maximum(self.max_ratio_pre, ratio), self.max_ratio_pre)
         self.max_ratio_post = np.where(~pre, np.maximum(self.max_ratio_post, ratio), self.max_ratio_post)
         al = o.alarm.any(axis=1)
@@ -92,7 +107,10 @@ class FlightSummary:
         iso = int(self.iso[b])
         faulty = s.fault_surface is not None and s.fault_degree > 0
         det_t = self.first_alarm_post[b] if faulty else np.nan
+        invalid = int(self.invalid[b])
         return {
+            "numerical_failure": invalid > 0,
+            "invalid_samples": invalid,
             "scenario": s.name,
             "fault_surface": s.fault_surface if faulty else None,
             "fault_degree": s.fault_degree if faulty else 0.0,

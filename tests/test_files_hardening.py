@@ -1,0 +1,459 @@
+"""Issue 8, hardening of what users hand to fdf-fmu: model, detector, bank and campaign
+files, the resume fingerprint, the calibrated step, numerical failures, bounded sizes,
+one-line errors in the CLI and no stray files after an interrupted write.
+
+Every test feeds a bad (or borderline) input and checks the observable behaviour: the
+error class, the value and the key named in the message, the exit code, the files."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import warnings
+from types import SimpleNamespace
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import fdf_fmu
+from fdf_fmu.bank import bank_from_dict, load_bank
+from fdf_fmu.cli import main
+from fdf_fmu.detector import load_detector
+from fdf_fmu.errors import (CampaignError, CampaignOutputError, DesignError, FdfError, ModelError,
+                            ScenarioError)
+from fdf_fmu.model import load_model, model_from_dict, models_dir
+
+FIGHTER = "fighter_h0.5km_ma0.6"
+
+
+def _model_dict():
+    return json.loads((models_dir() / f"{FIGHTER}.json").read_text(encoding="utf-8"))
+
+
+def _detector_dict():
+    return json.loads((models_dir() / f"{FIGHTER}.detector.json").read_text(encoding="utf-8"))
+
+
+def _write_json(path, data):
+    path.write_text(json.dumps(data), encoding="utf-8")
+    return path
+
+
+# ---------------------------------------------------------------- 1. model files
+@pytest.mark.parametrize("edit, needles", [
+    (lambda d: d["A"][0].__setitem__(0, "1.5"), ["'A'", "[0][0]", "'1.5'", "not a number"]),
+    (lambda d: d["B"][1].__setitem__(2, True), ["'B'", "[1][2]", "True", "not a number"]),
+    (lambda d: d.__setitem__("C", [[1, 0, 0, 0, False]] + [[0] * 5] * 4), ["'C'", "[0][4]", "False"]),
+    (lambda d: d.__setitem__("outpts", []), ["'outpts'", "did you mean 'outputs'"]),
+    (lambda d: d.__setitem__("Provenance", {}), ["'Provenance'", "did you mean 'provenance'"]),
+    (lambda d: d["states"][0].__setitem__("unti", "rad"), ["states[0]", "'unti'", "did you mean 'unit'"]),
+    (lambda d: d["inputs"][2].__setitem__("maximum", 1.0), ["inputs[2]", "'maximum'", "'max'"]),
+    (lambda d: d["states"][1].__setitem__("description", 3), ["states[1].description", "3"]),
+    (lambda d: d.__setitem__("name", "../../etc/evil"), ["'name'", "'../../etc/evil'", "safe model name"]),
+    (lambda d: d.__setitem__("name", "fighter; rm -rf"), ["'fighter; rm -rf'"]),
+    (lambda d: d.__setitem__("name", ".hidden"), ["'.hidden'"]),
+    (lambda d: d.__setitem__("name", 42), ["'name'", "42"]),
+    (lambda d: d.__setitem__("outputs", 5), ["'outputs'", "5"]),
+    (lambda d: d.__setitem__("description", ["a"]), ["'description'", "['a']"]),
+    (lambda d: d.__setitem__("A", [1.0] * 5), ["'A'", "2-D"]),
+])
+def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles):
+    d = _model_dict()
+    edit(d)
+    p = _write_json(tmp_path / "bad.json", d)
+    with pytest.raises(ModelError) as exc:
+        load_model(p)
+    msg = str(exc.value)
+    assert str(p) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
+def test_model_file_reserved_keys_and_descriptive_outputs_are_accepted(tmp_path):
+    d = _model_dict()
+    assert isinstance(d["outputs"], str)  # the packaged file describes its outputs in words
+    for key in ("envelope", "actuators", "inputs_are", "measurement_delay", "sensor_bias_bound",
+                "sign_conventions"):
+        d[key] = {"anything": [1, "two"]}
+    d["name"] = "my-fighter_v2.1"
+    m = load_model(_write_json(tmp_path / "m.json", d))
+    assert m.name == "my-fighter_v2.1"
+    assert m.output_names == m.state_names
+    assert not hasattr(m, "envelope")  # reserved: accepted, not interpreted
+
+
+def test_model_name_from_an_unsafe_file_stem_is_made_safe(tmp_path):
+    d = _model_dict()
+    del d["name"]
+    m = load_model(_write_json(tmp_path / "my model (copy).json", d))
+    assert m.name == "my_model__copy_"
+
+
+def test_signal_range_from_the_file_must_be_a_number():
+    d = _model_dict()
+    d["states"][0]["min"] = "-1"
+    with pytest.raises(ModelError, match=r"'min' must be a finite number, got '-1'"):
+        model_from_dict(d)
+
+
+# ---------------------------------------------------------------- 2. detector and bank files
+@pytest.mark.parametrize("edit, cls, needles", [
+    (lambda d: d.__setitem__("setings", d.pop("settings")), ModelError, ["'setings'", "did you mean 'settings'"]),
+    (lambda d: d.__setitem__("bnk", {}), ModelError, ["'bnk'", "did you mean 'bank'"]),
+    (lambda d: d.__setitem__("bank", ["tail_rudder"]), DesignError, ["'bank'", "object"]),
+    (lambda d: d.__setitem__("settings", "calibrated"), ModelError, ["'settings'", "'calibrated'"]),
+    (lambda d: d.__setitem__("settings", None), ModelError, ["'settings'", "None"]),
+    (lambda d: d.__setitem__("model", 7), ModelError, ["'model'", "7"]),
+    (lambda d: d["settings"].__setitem__("noise_threshold", ["a"] * 5), FdfError, ["settings"]),
+    (lambda d: d["settings"].__setitem__("input_gain", 3.0), FdfError, ["settings"]),
+])
+def test_detector_file_strictness(tmp_path, edit, cls, needles):
+    d = _detector_dict()
+    edit(d)
+    p = _write_json(tmp_path / "bad.detector.json", d)
+    with pytest.raises(cls) as exc:
+        load_detector(path=p)
+    msg = str(exc.value)
+    assert str(p) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
+def _bank():
+    return json.loads(json.dumps(_detector_dict()["bank"]))
+
+
+@pytest.mark.parametrize("edit, needles", [
+    (lambda b: b.__setitem__("filter", b.pop("filters")), ["'filter'", "did you mean 'filters'"]),
+    (lambda b: b["filters"][0].__setitem__("fualts", b["filters"][0].pop("faults")),
+     ["filters[0]", "'fualts'", "did you mean 'faults'"]),
+    (lambda b: b["filters"][1].__setitem__("spectrum", []), ["filters[1]", "'spectrum'", "'spectra'"]),
+    (lambda b: b["filters"][0]["spectra"][1].__setitem__(0, "-3"), ["spectra[1]", "'-3'", "string"]),
+    (lambda b: b["filters"][0]["spectra"][0].__setitem__(1, True), ["spectra[0]", "True"]),
+    (lambda b: b["filters"][0]["spectra"][0].__setitem__(1, float("nan")), ["spectra[0]", "nan"]),
+    (lambda b: b["filters"][0]["spectra"].__setitem__(2, -3.0), ["spectra", "eigenvalue lists"]),
+    (lambda b: b["filters"][0].__setitem__("name", 3), ["filters[0].name", "3"]),
+    (lambda b: b["filters"][0].__setitem__("faults", ["rudder", 5]), ["filters[0].faults", "5"]),
+    (lambda b: b["filters"][0].__setitem__("faults", ["rudder", "left tail"]), ["'left tail'"]),
+    (lambda b: b.__setitem__("name", "../x"), ["'name'", "'../x'"]),
+])
+def test_bank_file_strictness(tmp_path, edit, needles):
+    b = _bank()
+    edit(b)
+    p = _write_json(tmp_path / "bad_bank.json", b)
+    with pytest.raises(DesignError) as exc:
+        load_bank(p)
+    msg = str(exc.value)
+    assert str(p) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
+def test_bank_file_complex_pairs_and_toml_are_still_read(tmp_path):
+    p = tmp_path / "b.toml"
+    p.write_text('name = "pairs"\n[[filters]]\nname = "ail"\nfaults = ["right_aileron", '
+                 '"left_aileron"]\nspectra = [[-3.0, [-2.0, 1.0], [-2.0, -1.0]], [-3], [-3]]\n',
+                 encoding="utf-8")
+    bank = load_bank(p)
+    assert bank.name == "pairs" and bank.filters[0].spectra[0][1] == complex(-2, 1)
+    # the command line still spells complex eigenvalues as strings
+    assert bank_from_dict(_bank()).surfaces[:2] == ["right_horizontal_tail", "left_horizontal_tail"]
+
+
+# ---------------------------------------------------------------- campaigns on a small cluster
+TINY = """
+name = "tiny"
+seed = 1
+first_seed = 60000
+chunk_size = 2
+thresholds = ["adaptive"]
+zero_false_alarm = false
+{extra}
+[defaults]
+duration = 2.0
+step_size = {h}
+noise = {noise}
+uncertainty = 0.0
+fault_onset = 0.5
+manoeuvre = "hard"
+[[group]]
+name = "fault-free"
+runs = 2
+fault_surface = "none"
+[[group]]
+name = "faults"
+runs = 2
+fault_surface = "left_horizontal_tail"
+fault_degree = 0.3
+"""
+
+
+def _tiny(tmp_path, *, h=0.01, noise=1.0, extra="", name="tiny.toml"):
+    p = tmp_path / name
+    p.write_text(TINY.format(h=h, noise=noise, extra=extra), encoding="utf-8")
+    return p
+
+
+@pytest.fixture(scope="module")
+def cluster():
+    from dask.distributed import Client, LocalCluster
+    c = LocalCluster(n_workers=1, threads_per_worker=1, processes=True, dashboard_address=":0",
+                     silence_logs=40)
+    client = Client(c)
+    yield c, client
+    client.close()
+    c.close()
+
+
+def _run(campaign_file, out, client):
+    from fdf_fmu.campaign import load_campaign
+    from fdf_fmu.campaign.engine import run_campaign
+    return run_campaign(load_campaign(campaign_file), out, client=client, progress=False,
+                        log=lambda *a: None)
+
+
+# ---------------------------------------------------------------- 3. resume fingerprint
+def test_resume_refuses_an_edited_detector_model_or_version(tmp_path, cluster, monkeypatch):
+    from fdf_fmu.campaign.engine import load_runs
+    _, client = cluster
+    det_file = tmp_path / "det.json"
+    shutil.copy(models_dir() / f"{FIGHTER}.detector.json", det_file)
+    model_file = tmp_path / "plane.json"
+    shutil.copy(models_dir() / f"{FIGHTER}.json", model_file)
+    f = _tiny(tmp_path, extra=f'model = "{model_file.name}"\ndetector = "{det_file.name}"')
+    out = tmp_path / "out"
+    _run(f, out, client)
+    rows = load_runs(out)
+    assert len(rows) == 4 and set(rows["threshold_scale"]) == {1.0}
+    # an unchanged resume is accepted and computes nothing
+    info = _run(f, out, client)
+    assert info["stages"]["calibrated"]["computed"] == 0
+
+    d = json.loads(det_file.read_text(encoding="utf-8"))
+    d["settings"]["threshold_scale"] = 0.3  # same path, other content
+    det_file.write_text(json.dumps(d), encoding="utf-8")
+    with pytest.raises(CampaignOutputError, match="detector file's content"):
+        _run(f, out, client)
+    shutil.copy(models_dir() / f"{FIGHTER}.detector.json", det_file)
+
+    m = json.loads(model_file.read_text(encoding="utf-8"))
+    m["description"] += " (edited)"
+    model_file.write_text(json.dumps(m), encoding="utf-8")
+    with pytest.raises(CampaignOutputError, match="model file's content") as exc:
+        _run(f, out, client)
+    assert "detector" not in str(exc.value).split("changed:")[1]  # only what changed is named
+    shutil.copy(models_dir() / f"{FIGHTER}.json", model_file)
+
+    monkeypatch.setattr(fdf_fmu, "__version__", "999.0")
+    with pytest.raises(CampaignOutputError, match="fdf-fmu version"):
+        _run(f, out, client)
+    monkeypatch.undo()
+    assert _run(f, out, client)["stages"]["calibrated"]["computed"] == 0
+    assert len(load_runs(out)) == 4  # nothing mixed in
+
+
+# ---------------------------------------------------------------- 4. calibrated step
+def test_campaign_with_an_uncalibrated_step_is_refused(tmp_path):
+    from fdf_fmu.campaign import load_campaign
+    with pytest.raises(CampaignError) as exc:
+        load_campaign(_tiny(tmp_path, h=0.02))
+    msg = str(exc.value)
+    assert "0.02" in msg and "0.01" in msg and "calibrat" in msg
+
+
+def test_simulate_with_an_uncalibrated_step_warns(tmp_path, capsys):
+    from fdf_fmu.cli import StepSizeWarning
+    with pytest.warns(StepSizeWarning, match=r"0\.02 s .*calibrated for \(0\.01 s\)"):
+        rc = main(["simulate", "--step", "0.02", "--duration", "1", "--at", "0.5",
+                   "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "warning" in err and "0.02" in err and "0.01" in err
+
+
+def test_simulate_at_the_calibrated_step_does_not_warn(tmp_path, capsys):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(["simulate", "--duration", "1", "--at", "0.5", "--out", str(tmp_path),
+                     "--json"]) == 0
+    assert "warning" not in capsys.readouterr().err
+
+
+def test_build_and_cosim_with_an_uncalibrated_step_warn(tmp_path, capsys, monkeypatch):
+    from fdf_fmu.cli import StepSizeWarning
+    from fdf_fmu.masters import fmpy_master
+
+    def no_build(*a, **k):  # the warning must come before any FMU is built
+        raise OSError("stopped after the step check")
+    monkeypatch.setattr(fmpy_master, "build_fmus", no_build)
+    for argv in (["build", "--step", "0.05", "--out", str(tmp_path)],
+                 ["cosim", "--step", "0.05", "--duration", "1", "--at", "0.5",
+                  "--out", str(tmp_path), "--fmu-dir", str(tmp_path)]):
+        with pytest.warns(StepSizeWarning, match="0.05"):
+            assert main(argv) == 2
+        assert "0.05" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- 5. numerical failure
+def test_flight_summary_counts_non_finite_and_refused_steps():
+    from fdf_fmu.flight import FlightSummary, Scenario
+    scs = [Scenario(duration=0.03, fault_surface=None), Scenario(duration=0.03, fault_surface=None)]
+    t = np.arange(3) * 0.01
+    U = np.zeros((2, 3, 5))
+    acc = FlightSummary(scs, ["a", "b"], U, t, ["a", "b", "c", "d", "e"])
+
+    def out(measure, thr, rejected=None):
+        o = SimpleNamespace(residual_measure=np.array(measure, float), threshold=np.array(thr, float),
+                            alarm=np.zeros((2, 2), bool), isolated_surface=np.zeros(2, int),
+                            isolation_time=np.full(2, np.nan), detection_time=np.full(2, np.nan),
+                            fault_degree=np.full((2, 2), np.nan), fault_degree_std=np.full((2, 2), np.nan),
+                            fault_degree_paper=np.full((2, 2), np.nan),
+                            fault_degree_status=np.zeros((2, 2), int))
+        if rejected is not None:
+            o.rejected = np.array(rejected)
+        return o
+    acc.update(0, out([[0.1, 0.1], [0.1, 0.1]], [[1, 1], [1, 1]]))                  # old kernel
+    acc.update(1, out([[0.1, np.inf], [0.1, 0.1]], [[1, 1], [1, 1]], [False, True]))
+    acc.update(2, out([[0.1, 0.1], [0.1, 0.1]], [[np.nan, 1], [1, 1]], [False, False]))
+    a, b = acc.summary(0), acc.summary(1)
+    assert a["numerical_failure"] and a["invalid_samples"] == 2
+    assert b["numerical_failure"] and b["invalid_samples"] == 1
+
+
+def test_simulate_numerical_failure_exits_3_with_one_line(tmp_path, capsys):
+    rc = main(["simulate", "--amplitude", "1e300", "--duration", "2", "--at", "1",
+               "--out", str(tmp_path), "--json"])
+    cap = capsys.readouterr()
+    assert rc == 3
+    s = json.loads(cap.out)
+    assert s["numerical_failure"] is True and s["invalid_samples"] > 0
+    lines = cap.err.strip().splitlines()
+    assert len(lines) == 1 and "numerical failure" in lines[0] and "1e+300" in lines[0]
+
+
+def test_simulate_help_states_exit_code_3(capsys):
+    with pytest.raises(SystemExit):
+        main(["simulate", "--help"])
+    assert "3 numerical failure" in " ".join(capsys.readouterr().out.split())
+
+
+def test_campaign_numerical_failures_are_their_own_verdict(tmp_path, cluster, capsys):
+    from fdf_fmu.campaign import load_campaign
+    from fdf_fmu.campaign import metrics as M
+    from fdf_fmu.campaign.cli import main as campaign_main
+    from fdf_fmu.campaign.engine import load_runs
+    c, client = cluster
+    f = _tiny(tmp_path, noise=1e200)
+    out = tmp_path / "out"
+    _run(f, out, client)
+    df = load_runs(out)
+    assert len(df) == 4 and df["numerical_failure"].all() and (df["invalid_samples"] > 0).all()
+    fa = M.false_alarm_table(df).iloc[0]
+    assert fa["numerical_failures"] == 4 and fa["false_alarms"] == 0 and fa["fault_free_runs"] == 0
+    det = M.detection_table(df).iloc[0]
+    assert det["numerical_failures"] == 2 and det["missed"] == 0 and det["excited_runs"] == 0
+    # the command's verdict line and the report name them
+    rc = campaign_main([str(f), "--out", str(out), "--scheduler", c.scheduler_address,
+                        "--no-worst-case", "--fmu-sample", "0"])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "numerical failures 4/4" in err
+    assert "adaptive 4/4 over all levels" in (out / "report.md").read_text(encoding="utf-8")
+    # a sane campaign has none
+    assert load_campaign(_tiny(tmp_path, name="ok.toml")).runs == 4
+
+
+# ---------------------------------------------------------------- 6. bounded sizes
+def test_scenario_refuses_too_many_steps(fighter):
+    from fdf_fmu.flight import Scenario
+    from fdf_fmu.flight.scenario import MAX_STEPS
+    with pytest.raises(ScenarioError, match=str(MAX_STEPS)):
+        Scenario(duration=1e9).validate(fighter)
+    Scenario(duration=100.0).validate(fighter)
+
+
+def test_simulate_refuses_a_flight_too_large_for_memory(tmp_path, capsys):
+    for duration in ("1e9", "1e5"):
+        assert main(["simulate", "--duration", duration, "--out", str(tmp_path)]) == 2
+        err = capsys.readouterr().err.strip()
+        assert len(err.splitlines()) == 1 and "limit" in err and "Traceback" not in err
+    assert not list(tmp_path.iterdir())
+
+
+def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
+    from fdf_fmu.campaign import load_campaign
+    long = tmp_path / "long.toml"
+    long.write_text(TINY.format(h=0.01, noise=1.0, extra="").replace("duration = 2.0", "duration = 1e7"),
+                    encoding="utf-8")
+    with pytest.raises(CampaignError, match="10000000 steps"):
+        load_campaign(long)
+    p = tmp_path / "mem.toml"
+    p.write_text(TINY.format(h=0.01, noise=1.0, extra="").replace("duration = 2.0", "duration = 20000.0")
+                 .replace("chunk_size = 2", "chunk_size = 200").replace("runs = 2", "runs = 100"),
+                 encoding="utf-8")
+    with pytest.raises(CampaignError, match="GiB") as exc:
+        load_campaign(p)
+    assert "chunk_size" in str(exc.value)
+
+
+# ---------------------------------------------------------------- 7. one error root in the CLI
+@pytest.mark.parametrize("argv, needle", [
+    (["simulate", "--model", "no_such_aircraft"], "no_such_aircraft"),
+    (["simulate", "--detector", "/nowhere/d.json"], "/nowhere/d.json"),
+    (["simulate", "--degree", "2", "--duration", "1"], "2"),
+    (["simulate", "--fault", "left_wing", "--duration", "1"], "left_wing"),
+    (["simulate", "--manoeuvre", "/nowhere/m.csv", "--duration", "1"], "/nowhere/m.csv"),
+    (["simulate", "--step", "-0.01", "--duration", "1"], "-0.01"),
+    (["design", "--bank", "/nowhere/bank.toml"], "/nowhere/bank.toml"),
+    (["design", "--faults", "rudder", "--spectra", "-3,abc"], "abc"),
+    (["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
+      "--noise-std", "0.1,x"], "0.1,x"),
+    (["campaign", "/nowhere/c.toml"], "/nowhere/c.toml"),
+    (["build", "--step", "nan"], "nan"),
+])
+def test_cli_user_errors_are_one_line_exit_2(tmp_path, capsys, argv, needle):
+    rc = main(argv + (["--out", str(tmp_path)] if argv[0] in ("simulate", "build", "campaign") else []))
+    err = capsys.readouterr().err
+    assert rc == 2
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert "Traceback" not in err and needle in lines[0] and lines[0].startswith(f"fdf-fmu {argv[0]}")
+
+
+def test_cli_bad_model_file_is_one_line(tmp_path, capsys):
+    d = _model_dict()
+    d["outpts"] = d.pop("outputs")
+    p = _write_json(tmp_path / "typo.json", d)
+    assert main(["design", "--model", str(p)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "'outpts'" in err and "did you mean 'outputs'" in err
+
+
+# ---------------------------------------------------------------- 8. no stray files
+def test_interrupted_chunk_write_leaves_no_tmp_file(tmp_path, monkeypatch):
+    from fdf_fmu.campaign import engine
+
+    def interrupted(self, path, *a, **k):
+        with open(path, "wb") as fh:  # half a file, then Ctrl-C
+            fh.write(b"PAR1 partial")
+        raise KeyboardInterrupt
+    monkeypatch.setattr(pd.DataFrame, "to_parquet", interrupted)
+    target = tmp_path / "calibrated-00000.parquet"
+    with pytest.raises(KeyboardInterrupt):
+        engine._write_atomic_parquet(pd.DataFrame({"a": [1]}), target)
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_cli_runtime_errors_of_the_project_are_one_line_too(tmp_path, capsys, monkeypatch):
+    """An FdfError that is a RuntimeError (a failed FMU build), with a multi-line reason
+    from the compiler, is still one line and exit code 2."""
+    from fdf_fmu.errors import PlantFMUBuildError
+    from fdf_fmu.masters import fmpy_master
+
+    def failing_build(*a, **k):
+        raise PlantFMUBuildError("gcc failed on model.c:\nmodel.c:3: error: expected ';'")
+    monkeypatch.setattr(fmpy_master, "build_fmus", failing_build)
+    assert main(["build", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "gcc failed" in err and "expected ';'" in err
