@@ -125,12 +125,38 @@ def _scenario_from_args(args, model):
     return sc
 
 
+def _info(args, text):
+    """A progress line: on stdout, or on stderr when stdout carries JSON."""
+    print(text, file=sys.stderr if getattr(args, "json", False) else sys.stdout)
+
+
 def _detector_from_args(args):
-    from .detector import load_detector
+    """The detector of ``--detector``, else the first found on
+    :func:`fdf_fmu.detector.detector_search_path` for ``--model``; prints which file
+    and which settings the command runs with."""
+    from .detector import load_detector, settings_line
     det = load_detector(args.model, path=args.detector)
     if args.threshold == "fixed":
         det = det.with_settings(threshold_mode=1)
+    _info(args, settings_line(det))
     return det
+
+
+def _flight_files(args, stem, *, compare=False):
+    """Every file a flight command writes for ``stem`` (refused if present without --force)."""
+    from .results import result_files
+    out = Path(args.out)
+    files = result_files(out, stem) + [out / f"{stem}.png"]
+    if getattr(args, "animate", False):
+        files.append(out / f"{stem}.gif")
+    if compare:
+        files.append(out / f"{stem}_thresholds.png")
+    return files
+
+
+def _claim_outputs(args, stem, *, compare=False):
+    from .results import check_overwrite
+    check_overwrite(_flight_files(args, stem, compare=compare), getattr(args, "force", False))
 
 
 def _report_flight(res, args, stem, *, extra_figures=None):
@@ -177,9 +203,12 @@ def _report_flight(res, args, stem, *, extra_figures=None):
 
 def _cmd_simulate(args) -> int:
     from .masters.inprocess import run_scenario
+    from .results import flight_stem
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
     _check_step(det, sc.step_size, "simulate")
+    stem = flight_stem(sc)
+    _claim_outputs(args, stem, compare=args.compare)
     res = run_scenario(sc, det)
     extra = []
     if args.compare:
@@ -188,22 +217,25 @@ def _cmd_simulate(args) -> int:
         fixed = run_scenario(sc, det.with_settings(threshold_mode=1))
         Path(args.out).mkdir(parents=True, exist_ok=True)
         extra.append(plot_threshold_comparison(
-            adaptive, fixed, Path(args.out) / f"{sc.name}_thresholds.png",
+            adaptive, fixed, Path(args.out) / f"{stem}_thresholds.png",
             title=f"{sc.manoeuvre} ×{sc.amplitude:g}: adaptive (false alarm "
                   f"{adaptive.summary['false_alarm']}) vs fixed (false alarm "
                   f"{fixed.summary['false_alarm']})"))
-    return _report_flight(res, args, sc.name, extra_figures=extra)
+    return _report_flight(res, args, stem, extra_figures=extra)
 
 
 def _cmd_cosim(args) -> int:
     from .masters.fmpy_master import FMUPaths, build_fmus, run_cosim
+    from .results import flight_stem
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
     _check_step(det, sc.step_size, "cosim")
+    stem = f"{flight_stem(sc)}_cosim"
+    _claim_outputs(args, stem)
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
-    return _report_flight(res, args, f"{sc.name}_cosim")
+    return _report_flight(res, args, stem)
 
 
 def _cmd_paper(args) -> int:
@@ -214,6 +246,7 @@ def _cmd_paper(args) -> int:
     from .masters.inprocess import run_scenario
     det = _detector_from_args(args)
     sc = paper_scenario()
+    _claim_outputs(args, "paper")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     print(f"built {fmus.plant} and {fmus.filter}", file=sys.stderr if args.json else sys.stdout)
     res = run_cosim(sc, det, fmus=fmus)
@@ -232,31 +265,41 @@ def _cmd_paper(args) -> int:
 
 def _cmd_calibrate(args) -> int:
     from .calibration import calibrate, default_noise_std
-    from .detector import Detector, load_detector, save_detector
+    from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
-    from .runtime import DetectorSettings
     if args.bank or args.faults:  # a new detector: bank from the options, default settings
         model = load_model(args.model or DEFAULT_MODEL)
         bank = _bank_from_args(args, model)
         std = (_float_list(args.noise_std, "--noise-std") if args.noise_std
                else default_noise_std(model))
-        q = len(bank.surfaces)
-        det = Detector(model, bank, DetectorSettings(
-            noise_threshold=(1.0,) * q, input_gain=(0.0,) * q, fixed_threshold=(1.0,) * q,
-            output_noise_std=std))
-        det.settings.validate(q, model.n_outputs)
+        det = new_detector(model, bank, std)
     else:
         det = load_detector(args.model, path=args.detector)
         if args.noise_std:
             det = det.with_settings(output_noise_std=_float_list(args.noise_std, "--noise-std"))
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    out = Path(args.output) if args.output else detector_write_path(det.model)
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise)
-    out = Path(args.output) if args.output else Path(f"{det.model.name}.detector.json")
     save_detector(cal, out)
+    cal = replace(cal, source=str(out))
     s = cal.settings
     for name, t0, k in zip(cal.bank.surfaces, s.noise_threshold, s.input_gain):
         print(f"  {name:24s} T0 = {t0:.4e}  k = {k:.4e}")
-    print(f"wrote {out} (use it with --detector {out})")
+    print(settings_line(cal))
+    found = args.output is None or _found_without_option(cal.model, out)
+    print(f"wrote {out}" + ("" if found else f" (not on the search path: pass --detector {out})"))
     return 0
+
+
+def _found_without_option(model, out) -> bool:
+    """Whether the commands find ``out`` for ``model`` without ``--detector``."""
+    from .detector import detector_search_path
+    try:
+        return Path(out).resolve() == next(
+            p for p in detector_search_path(model) if p.is_file()).resolve()
+    except StopIteration:
+        return False
 
 
 def _cmd_build(args) -> int:
@@ -294,28 +337,42 @@ def _cmd_build(args) -> int:
     return 0
 
 
+_DETECTOR_HELP = ("detector file (default: the first of: next to the model file, "
+                  "$FDF_FMU_HOME/detectors or ~/.local/share/fdf-fmu/detectors, the packaged one)")
+
+
 def _add_common(p, *, out_default="results"):
     p.add_argument("--model", default=None,
                    help="model name or JSON file (default: the detector file's, else the fighter)")
-    p.add_argument("--detector", default=None, help="detector file (default: the model's packaged one)")
-    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
-    p.add_argument("--out", default=out_default, help="output folder")
-    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.add_argument("--detector", default=None, help=_DETECTOR_HELP)
+    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive",
+                   help="adaptive threshold T0 + k·ū (default) or the fixed one, for comparison")
+    p.add_argument("--out", default=out_default,
+                   help=f"output folder for the results files (default: {out_default})")
+    p.add_argument("--force", action="store_true",
+                   help="overwrite results files of the same name (default: refuse)")
+    p.add_argument("--json", action="store_true",
+                   help="print the summary as JSON on stdout (progress lines go to stderr)")
 
 
 def _add_scenario(p):
     p.add_argument("--scenario", choices=("paper", "custom"), default="paper",
-                   help="start from the paper's scenario (default) or a fault-free hard manoeuvre")
-    p.add_argument("--fault", help="damaged surface (an input name) or 'none'")
-    p.add_argument("--degree", type=float, help="damage degree Z in [0, 1]")
+                   help="start from the paper's scenario (default) or a fault-free hard manoeuvre; "
+                        "the options below change it")
+    p.add_argument("--fault", help="damaged surface (an input name of the model) or 'none'")
+    p.add_argument("--degree", type=float, help="damage degree Z in [0, 1] (fraction of the surface gone)")
     p.add_argument("--at", type=float, help="fault onset time (s)")
-    p.add_argument("--manoeuvre", help="manoeuvre name or CSV file")
-    p.add_argument("--amplitude", type=float)
-    p.add_argument("--duration", type=float)
-    p.add_argument("--step", type=float, help="communication step h (s)")
+    p.add_argument("--manoeuvre", help="manoeuvre name (gentle, pitch_doublet, roll_doublet, "
+                                       "rudder_doublet, hard, multisine) or CSV file")
+    p.add_argument("--amplitude", type=float, help="scale of the manoeuvre (1 = nominal)")
+    p.add_argument("--duration", type=float, help="flight duration (s)")
+    p.add_argument("--step", type=float,
+                   help="communication step h (s); the detector's thresholds hold at its "
+                        "calibration step only (a warning says so)")
     p.add_argument("--noise", type=float, help="sensor noise as a multiple of the documented level")
-    p.add_argument("--uncertainty", type=float, help="relative model uncertainty (e.g. 0.005)")
-    p.add_argument("--seed", type=int)
+    p.add_argument("--uncertainty", type=float,
+                   help="relative model uncertainty on every entry of A and B (e.g. 0.005)")
+    p.add_argument("--seed", type=int, help="seed of the noise and of the model perturbation")
 
 
 _EXIT_HELP = ("exit status: 0 done; 2 invalid input (one line on stderr naming the problem); "
@@ -323,21 +380,34 @@ _EXIT_HELP = ("exit status: 0 done; 2 invalid input (one line on stderr naming t
               "refused: no verdict)")
 
 
+def plain_help(text: str) -> str:
+    """Docstring text for a terminal: RST roles and literals (``:func:`x```, double
+    back-quotes) become plain words."""
+    import re
+    text = re.sub(r":\w+:`~?([^`]+)`", r"\1", text)
+    return text.replace("``", "")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="fdf-fmu", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="fdf-fmu", description=plain_help(__doc__.splitlines()[0]),
+                                 epilog=_EXIT_HELP)
     sub = ap.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("design", help="design detection filters and print the report")
-    p.add_argument("--model", default=DEFAULT_MODEL)
+    p = sub.add_parser("design", help="design detection filters and print the report",
+                       description="Design detection filters (left-eigenvector assignment) and "
+                                   "print the design report.")
+    p.add_argument("--model", default=DEFAULT_MODEL, help="model name or JSON file (default: the fighter)")
     p.add_argument("--faults", help="comma-separated input names isolated by one filter")
-    p.add_argument("--spectra", help="'Λ0; Λ1; …' e.g. \"-2,-3; -3; -3; -3\"")
+    p.add_argument("--spectra", help="'Λ0; Λ1; …' e.g. \"-2,-3; -3; -3; -3\" (complex as -1+2j)")
     p.add_argument("--bank", help="bank file (JSON or TOML) with several filters")
     p.add_argument("--step", type=float, default=None,
-                   help="also discretise: the exact sampled-data design for step h")
-    p.add_argument("--json", action="store_true")
+                   help="also discretise: the exact sampled-data design for step h (s)")
+    p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("simulate", help="run a scenario in process (runtime kernel)",
+                       description="Fly a scenario through the runtime kernel in process and "
+                                   "write results/<flight>.{npz,csv,png} and <flight>_summary.json.",
                        epilog=_EXIT_HELP)
     _add_common(p)
     _add_scenario(p)
@@ -347,43 +417,62 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy",
+                       description="Fly a scenario through the plant and filter FMUs with fmpy.",
                        epilog=_EXIT_HELP)
     _add_common(p)
     _add_scenario(p)
     p.add_argument("--plant", choices=("cs", "me"), default="cs",
                    help="plant FMU interface: co-simulation (exact) or model exchange (CVode)")
-    p.add_argument("--fmu-dir", default="dist", help="where to build the FMUs")
-    p.add_argument("--animate", action="store_true")
+    p.add_argument("--fmu-dir", default="dist", help="where to build the FMUs (default: dist)")
+    p.add_argument("--animate", action="store_true", help="also write a GIF animation")
     p.set_defaults(func=_cmd_cosim)
 
     p = sub.add_parser("paper", help="build the FMUs and run the paper's scenario through them",
+                       description="Build both FMUs, fly the paper's scenario through them, "
+                                   "compare with the in-process kernel, write results/paper.*.",
                        epilog=_EXIT_HELP)
     _add_common(p)
-    p.add_argument("--fmu-dir", default="dist")
-    p.add_argument("--animate", action="store_true")
+    p.add_argument("--fmu-dir", default="dist", help="where to build the FMUs (default: dist)")
+    p.add_argument("--animate", action="store_true", help="also write a GIF animation")
     p.set_defaults(func=_cmd_paper)
 
-    p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights")
+    p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights",
+                       description="Calibrate thresholds, noise powers and the degree's error bar "
+                                   "from flights on calibration seeds. The detector is written "
+                                   "where every command looks for it: next to the model file "
+                                   "(when it is a file in a writable folder), else "
+                                   "$FDF_FMU_HOME/detectors or ~/.local/share/fdf-fmu/detectors.")
     p.add_argument("--model", default=None, help="model name or JSON file (default: the fighter)")
     p.add_argument("--detector", default=None, help="recalibrate this detector file")
-    p.add_argument("--faults", help="a new detector with one filter isolating these inputs")
+    p.add_argument("--faults", help="a new detector with one filter isolating these inputs (comma-separated)")
     p.add_argument("--spectra", help="its spectra, as for 'design'")
-    p.add_argument("--bank", help="a new detector with this bank file")
+    p.add_argument("--bank", help="a new detector with this bank file (JSON or TOML)")
     p.add_argument("--noise-std", help="sensor-noise std per output, comma-separated, in the "
                    "outputs' units (default: 0.05 deg and 0.05 deg/s)")
-    p.add_argument("--step", type=float, default=0.01)
-    p.add_argument("--uncertainty", type=float, default=0.005)
-    p.add_argument("--noise", type=float, default=1.0)
-    p.add_argument("--output", help="detector file to write (default: ./<model>.detector.json)")
+    p.add_argument("--step", type=float, default=0.01,
+                   help="communication step h (s) the thresholds are calibrated for (default: 0.01)")
+    p.add_argument("--uncertainty", type=float, default=0.005,
+                   help="relative model uncertainty of the calibration flights (default: 0.005)")
+    p.add_argument("--noise", type=float, default=1.0,
+                   help="sensor noise of the calibration flights, as a multiple of --noise-std "
+                        "(default: 1)")
+    p.add_argument("--output", help="detector file to write (default: where every command looks, "
+                                    "see above)")
     p.set_defaults(func=_cmd_calibrate)
 
-    p = sub.add_parser("build", help="build the plant and filter FMUs (and the paper SSP)")
-    p.add_argument("--model", default=None)
-    p.add_argument("--bank", help="filter-bank file (default: the detector's bank)")
-    p.add_argument("--detector", default=None)
-    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive")
-    p.add_argument("--step", type=float, default=0.01)
-    p.add_argument("--out", default="dist")
+    p = sub.add_parser("build", help="build the plant and filter FMUs (and the paper SSP)",
+                       description="Build the filter FMU and the plant FMU for step h, and the SSP "
+                                   "of the connected system flying the paper's scenario.")
+    p.add_argument("--model", default=None,
+                   help="model name or JSON file (default: the detector file's, else the fighter)")
+    p.add_argument("--bank", help="filter-bank file (default: the detector's bank); another set of "
+                                  "surfaces is calibrated first")
+    p.add_argument("--detector", default=None, help=_DETECTOR_HELP)
+    p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive",
+                   help="threshold mode the filter FMU starts in (a tunable parameter)")
+    p.add_argument("--step", type=float, default=0.01,
+                   help="communication step h (s) of the FMUs (default: 0.01)")
+    p.add_argument("--out", default="dist", help="output folder (default: dist)")
     p.set_defaults(func=_cmd_build)
 
     try:

@@ -5,11 +5,25 @@ A detector file is a JSON object with the keys of :data:`DETECTOR_KEYS`: ``model
 model name or path, a string), ``bank`` (an object, see :func:`fdf_fmu.bank.bank_from_dict`),
 ``settings`` (an object, see :class:`~fdf_fmu.runtime.DetectorSettings`) and an optional
 ``description`` (a string).  Any other key is refused with a "did you mean" suggestion.
+
+Where detector files are looked for (:func:`detector_search_path`, the same ordered
+places for every command), and where ``fdf-fmu calibrate`` writes one
+(:func:`detector_write_path`):
+
+1. next to the model file, ``<folder>/<stem>.detector.json``, when the model is a file;
+2. the user's detector folder :func:`user_detector_dir`: ``$FDF_FMU_HOME/detectors`` if
+   ``FDF_FMU_HOME`` is set, else ``$XDG_DATA_HOME/fdf-fmu/detectors`` (default
+   ``~/.local/share/fdf-fmu/detectors``), file ``<model name>.detector.json``;
+3. the packaged ``models/<model name>.detector.json``, for a packaged model given by name.
+
+``calibrate`` writes to place 1 when the model is a file in a writable folder, else to
+place 2; so what it writes is what the other commands find, without ``--detector``.
 """
 
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -19,7 +33,13 @@ from .model import DEFAULT_MODEL, LinearModel, ModelError, check_keys, load_mode
 from .runtime.settings import DetectorSettings, KernelInputError
 
 __all__ = ["Detector", "load_detector", "detector_path", "save_detector", "DETECTOR_KEYS",
-           "resolve_detector_path"]
+           "resolve_detector_path", "detector_search_path", "detector_write_path",
+           "user_detector_dir", "NEW_DETECTOR_SETTINGS", "new_detector", "settings_line"]
+
+#: Settings of a newly made detector (``fdf-fmu calibrate --faults/--bank``) that differ
+#: from the :class:`DetectorSettings` defaults, so that a new detector evaluates its
+#: residual as the packaged default detector does (the one place these live).
+NEW_DETECTOR_SETTINGS = {"window_time": 0.4}
 
 #: Top-level keys of a detector file.
 DETECTOR_KEYS = frozenset({"model", "bank", "settings", "description"})
@@ -45,19 +65,114 @@ class Detector:
 
 
 def detector_path(model_name: str) -> Path:
+    """The packaged detector file of a packaged model."""
     return models_dir() / f"{model_name}.detector.json"
 
 
+def user_detector_dir() -> Path:
+    """The user's detector folder: ``$FDF_FMU_HOME/detectors``, else
+    ``$XDG_DATA_HOME/fdf-fmu/detectors`` (default ``~/.local/share/fdf-fmu/detectors``)."""
+    home = os.environ.get("FDF_FMU_HOME")
+    if home:
+        return Path(home).expanduser() / "detectors"
+    data = os.environ.get("XDG_DATA_HOME") or str(Path.home() / ".local" / "share")
+    return Path(data).expanduser() / "fdf-fmu" / "detectors"
+
+
+def _model_file(model) -> Path | None:
+    """The model's file when ``model`` is (or was read from) a file, else None."""
+    if isinstance(model, LinearModel):
+        src = Path(model.source) if model.source != "<dict>" else None
+        if src is None or not src.is_file() or src.parent == models_dir():
+            return None
+        return src
+    if model is not None and Path(str(model)).is_file():
+        p = Path(str(model))
+        return None if p.resolve().parent == models_dir().resolve() else p
+    return None
+
+
+def _model_name(model) -> str:
+    if isinstance(model, LinearModel):
+        return model.name
+    if model is None:
+        return DEFAULT_MODEL
+    if Path(str(model)).is_file():
+        return load_model(model).name
+    return str(model)
+
+
+def detector_search_path(model=None) -> list[Path]:
+    """The ordered places where a detector for ``model`` is looked for (see the module
+    docstring); the first existing file wins.
+
+    Parameters
+    ----------
+    model : str, Path or LinearModel, optional
+        A packaged model name, a model file, or a loaded model (default: the fighter).
+    """
+    mf = _model_file(model)
+    name = _model_name(model)
+    places = []
+    if mf is not None:  # models/x.json -> models/x.detector.json
+        places.append(mf.with_name(mf.name.removesuffix(".json") + ".detector.json"))
+    places.append(user_detector_dir() / f"{name}.detector.json")
+    if mf is None:
+        places.append(detector_path(name))
+    return places
+
+
+def detector_write_path(model=None) -> Path:
+    """Where ``fdf-fmu calibrate`` writes the detector of ``model``: next to the model file
+    when it is a file in a writable folder, else the user's detector folder.  Either is
+    on :func:`detector_search_path`, ahead of the packaged detector."""
+    mf = _model_file(model)
+    if mf is not None and os.access(mf.parent, os.W_OK):
+        return mf.with_name(mf.name.removesuffix(".json") + ".detector.json")
+    return user_detector_dir() / f"{_model_name(model)}.detector.json"
+
+
 def resolve_detector_path(model=None, path=None) -> Path:
-    """The detector file :func:`load_detector` reads for ``model`` and ``path``."""
+    """The detector file :func:`load_detector` reads for ``model`` and ``path``: ``path``
+    if given, else the first existing place of :func:`detector_search_path`.
+
+    Raises
+    ------
+    ModelError
+        No detector in any of the places (they are listed, with the way to make one).
+    """
     if path is not None:
         return Path(path)
-    if isinstance(model, LinearModel):
-        return detector_path(model.name)
-    if model is not None and Path(str(model)).is_file():  # models/x.json -> x.detector.json
-        mp = Path(str(model))
-        return mp.with_name(mp.name.removesuffix(".json") + ".detector.json")
-    return detector_path(str(model or DEFAULT_MODEL))
+    places = detector_search_path(model)
+    for p in places:
+        if p.is_file():
+            return p
+    raise ModelError(f"no detector for model {_model_name(model)!r}: looked in "
+                     f"{', '.join(str(p) for p in places)}; calibrate one with 'fdf-fmu "
+                     "calibrate --model MODEL --faults a,b --spectra \"…\"' (or --bank FILE), "
+                     "which writes it where every command looks, or pass --detector FILE")
+
+
+def new_detector(model: LinearModel, bank: FilterBank, output_noise_std, **settings) -> "Detector":
+    """An uncalibrated detector for ``model`` and ``bank``: placeholder thresholds, the
+    given sensor noise, :data:`NEW_DETECTOR_SETTINGS` and ``settings`` on top."""
+    q = len(bank.surfaces)
+    s = DetectorSettings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
+                         fixed_threshold=(1.0,) * q, output_noise_std=tuple(output_noise_std),
+                         **{**NEW_DETECTOR_SETTINGS, **settings})
+    s.validate(q, model.n_outputs)
+    return Detector(model, bank, s)
+
+
+def settings_line(det: "Detector") -> str:
+    """One line naming the detector file and the settings a command runs with."""
+    s = det.settings
+    cal = (s.calibration or {}).get("step_size")
+    mode = {0: "adaptive", 1: "fixed"}.get(s.threshold_mode, s.threshold_mode)
+    return (f"detector {det.source}: {mode} threshold ×{s.threshold_scale:g}, window_time "
+            f"{s.window_time:g} s, input_time_constant {s.input_time_constant:g} s, "
+            f"persistence_time {s.persistence_time:g} s, min_purity {s.min_purity:g}, "
+            + (f"calibrated at step {cal:g} s" if isinstance(cal, (int, float)) else "not calibrated"))
 
 
 def load_detector(model=None, path=None) -> Detector:
@@ -66,8 +181,8 @@ def load_detector(model=None, path=None) -> Detector:
     Parameters
     ----------
     model : str, Path or LinearModel, optional
-        The model (default: the fighter).  Its packaged ``<name>.detector.json`` is used
-        unless ``path`` is given.
+        The model (default: the fighter).  Unless ``path`` is given, its detector is the
+        first file found on :func:`detector_search_path`.
     path : str or Path, optional
         A detector file ``{"model": name, "bank": {...}, "settings": {...}}``.
 
@@ -76,6 +191,8 @@ def load_detector(model=None, path=None) -> Detector:
     ModelError, DesignError, KernelInputError
         Missing file, unknown model, or invalid bank or settings (the message names it).
     """
+    if path is None and model is not None and not isinstance(model, LinearModel):
+        model = load_model(model)  # an unknown model is named as such, not as a missing detector
     p = resolve_detector_path(model, path)
     try:
         data = json.loads(p.read_text(encoding="utf-8"))
@@ -121,8 +238,13 @@ def load_detector(model=None, path=None) -> Detector:
 
 
 def save_detector(det: Detector, path) -> Path:
+    """Write ``det`` as a detector file (creating the folder); a model read from a file
+    outside the packaged models is recorded by its path, so the file alone finds it."""
     p = Path(path)
-    p.write_text(json.dumps({"model": det.model.name, "bank": det.bank.to_dict(),
+    p.parent.mkdir(parents=True, exist_ok=True)
+    mf = _model_file(det.model)
+    model_ref = str(mf.resolve()) if mf is not None else det.model.name
+    p.write_text(json.dumps({"model": model_ref, "bank": det.bank.to_dict(),
                              "settings": det.settings.to_dict()}, indent=2) + "\n",
                  encoding="utf-8")
     return p

@@ -4,13 +4,60 @@ from __future__ import annotations
 
 import csv
 import json
+import re
 from pathlib import Path
 
 import numpy as np
 
-from .flight import FlightResult
+from .errors import FdfError
+from .flight import FlightResult, Scenario, paper_scenario
 
-__all__ = ["write_results", "read_results"]
+__all__ = ["write_results", "read_results", "flight_stem", "result_files", "check_overwrite",
+           "OutputExistsError"]
+
+
+class OutputExistsError(FdfError, FileExistsError):
+    """A results file of the same name exists and overwriting was not asked for."""
+
+
+def _safe(text: str) -> str:
+    return re.sub(r"[^A-Za-z0-9_.-]", "_", text).strip("._") or "x"
+
+
+def flight_stem(sc: Scenario) -> str:
+    """The file stem of a flight's results: ``paper`` for the paper's scenario exactly,
+    else ``<fault>_Z<degree>_<manoeuvre>_a<amplitude>_seed<k>`` (``nofault`` for a
+    fault-free flight; a CSV manoeuvre by its file name)."""
+    if sc == paper_scenario():
+        return "paper"
+    fault = sc.fault_surface if sc.fault_surface and sc.fault_degree > 0 else None
+    man = Path(sc.manoeuvre).stem if sc.manoeuvre.lower().endswith(".csv") else sc.manoeuvre
+    head = f"{fault}_Z{sc.fault_degree:g}" if fault else "nofault"
+    return _safe(f"{head}_{man}_a{sc.amplitude:g}_seed{sc.seed}")
+
+
+def result_files(out_dir, stem: str) -> list[Path]:
+    """The files :func:`write_results` writes for ``stem``."""
+    out = Path(out_dir)
+    return [out / f"{stem}.npz", out / f"{stem}.csv", out / f"{stem}_summary.json"]
+
+
+def check_overwrite(paths, force: bool) -> None:
+    """Refuse to overwrite existing files unless ``force``.
+
+    Raises
+    ------
+    OutputExistsError
+        Naming the first existing file.
+    """
+    if force:
+        return
+    existing = [Path(p) for p in paths if Path(p).exists()]
+    if existing:
+        raise OutputExistsError(f"{existing[0]} exists (and {len(existing) - 1} more results "
+                                "file(s) of this flight); pass --force to overwrite, or --out DIR"
+                                if len(existing) > 1 else
+                                f"{existing[0]} exists; pass --force to overwrite, or --out DIR")
 
 
 def write_results(res: FlightResult, out_dir, stem: str) -> dict:

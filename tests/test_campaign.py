@@ -366,3 +366,29 @@ def test_worst_case_search(small, client):
             assert all(g["isolated"] == 1.0 for g in grid if g["z"] >= r["smallest_z"] - 1e-12)
             if r["largest_failing_z"] is not None:
                 assert r["largest_failing_z"] < r["smallest_z"]
+
+
+# ---------------------------------------------------------------- issue 10: report and --quiet
+def test_html_report_renders_the_markdown_emphasis(small, tmp_path):
+    from fdf_fmu.campaign.report import md_inline_html, write_report
+    assert md_inline_html("a *false alarm* is **bad** <b>") == \
+        "a <em>false alarm</em> is <strong>bad</strong> &lt;b&gt;"
+    assert md_inline_html("2 * 3 * 4") == "2 * 3 * 4"  # products are not emphasis
+    c, _, out, info = small
+    write_report(tmp_path, load_runs(out), c, list(campaign_detector(c).bank.surfaces), info=info)
+    page = (tmp_path / "report.html").read_text(encoding="utf-8")
+    assert "<em>false alarm</em>" in page and "*false alarm*" not in page
+
+
+def test_quiet_campaign_still_prints_verdicts_and_report_path(small, client, tmp_path, capsys):
+    import shutil
+    c, f, out, _ = small
+    copy = tmp_path / "resumed"
+    shutil.copytree(out, copy)
+    rc = campaign_main([str(f), "--out", str(copy), "--quiet", "--no-worst-case", "--fmu-sample", "0",
+                        "--scheduler", client.scheduler.address])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "adaptive: false alarms" in err and "fixed: false alarms" in err
+    assert f"report: {copy / 'report.html'}" in err
+    assert "calibrated:" not in err  # no progress chatter

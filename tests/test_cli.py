@@ -41,11 +41,14 @@ def test_parse_spectra():
 
 
 def test_simulate_json_summary(tmp_path, capsys):
+    # a flight that differs from the paper's (here: its duration) is named after itself
     assert main(["simulate", "--out", str(tmp_path), "--json", "--duration", "10"]) == 0
     s = json.loads(capsys.readouterr().out)
     assert s["isolated_surface"] == "left_horizontal_tail" and s["detected"]
-    assert (tmp_path / "paper.png").stat().st_size > 10_000
-    assert (tmp_path / "paper.npz").is_file() and (tmp_path / "paper.csv").is_file()
+    stem = "left_horizontal_tail_Z0.2_hard_a0.5_seed1"
+    assert (tmp_path / f"{stem}.png").stat().st_size > 10_000
+    assert (tmp_path / f"{stem}.npz").is_file() and (tmp_path / f"{stem}.csv").is_file()
+    assert not list(tmp_path.glob("paper*"))
 
 
 def test_paper_main_job(tmp_path, capsys):
@@ -89,3 +92,102 @@ def test_build_writes_both_fmus_and_the_ssp(tmp_path, capsys):
     names = {p.name for p in tmp_path.iterdir()}
     assert {"FaultDetectionFilter.fmu", "FighterPlant.fmu",
             "fighter_h0.5km_ma0.6_paper.ssp"} <= names
+
+
+# ---------------------------------------------------------------- issue 10: one path for the detector
+def test_calibrate_writes_where_every_command_looks(tmp_path, capsys, monkeypatch):
+    """calibrate --model FILE writes next to the model file; simulate then finds it
+    without --detector and prints which file and settings it used."""
+    import shutil
+    from fdf_fmu.model import models_dir
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path)
+    plane = tmp_path / "plane" / "f16copy.json"
+    plane.parent.mkdir()
+    shutil.copy(models_dir() / "f16_lateral_502fts.json", plane)
+    assert main(["calibrate", "--model", str(plane), "--faults", "aileron,rudder",
+                 "--spectra", "-2,-2.5;-3;-4"]) == 0
+    out = capsys.readouterr().out
+    written = plane.with_name("f16copy.detector.json")
+    assert written.is_file() and f"wrote {written}" in out
+    assert not list(tmp_path.glob("*.detector.json"))  # nothing in the working directory
+    assert main(["simulate", "--model", str(plane), "--scenario", "custom", "--fault", "aileron",
+                 "--degree", "0.2", "--duration", "8", "--out", str(tmp_path / "r"), "--json"]) == 0
+    cap = capsys.readouterr()
+    assert json.loads(cap.out)["isolated_surface"] == "aileron"
+    assert f"detector {written}" in cap.err and "window_time 0.4 s" in cap.err
+
+
+def test_calibrate_of_a_packaged_model_goes_to_the_user_folder(tmp_path, capsys, monkeypatch):
+    from fdf_fmu.detector import detector_search_path, load_detector
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    monkeypatch.chdir(tmp_path)
+    assert main(["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
+                 "--spectra", "-2,-2.5;-3;-4"]) == 0
+    target = tmp_path / "home" / "detectors" / "f16_lateral_502fts.detector.json"
+    assert target.is_file() and str(target) in capsys.readouterr().out
+    assert detector_search_path("f16_lateral_502fts")[0] == target
+    assert load_detector("f16_lateral_502fts").source == str(target)
+
+
+def test_new_detector_default_window_is_the_packaged_detectors(fighter):
+    """The settings a new detector gets come from one place and match the packaged
+    default detector (the file, read here independently)."""
+    from fdf_fmu.bank import paper_bank
+    from fdf_fmu.detector import new_detector
+    from fdf_fmu.model import models_dir
+    packaged = json.loads((models_dir() / "fighter_h0.5km_ma0.6.detector.json").read_text())
+    det = new_detector(fighter, paper_bank(), (0.001,) * 5)
+    assert det.settings.window_time == packaged["settings"]["window_time"]
+
+
+def test_no_detector_found_lists_the_places(tmp_path, capsys, monkeypatch):
+    import shutil
+    from fdf_fmu.model import models_dir
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    plane = tmp_path / "lonely.json"
+    shutil.copy(models_dir() / "f16_lateral_502fts.json", plane)
+    assert main(["simulate", "--model", str(plane), "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert str(tmp_path / "lonely.detector.json") in err and str(tmp_path / "home") in err
+    assert "fdf-fmu calibrate" in err
+
+
+# ---------------------------------------------------------------- issue 10: results files and help
+def test_results_are_named_after_the_flight_and_not_overwritten(tmp_path, capsys):
+    args = ["simulate", "--scenario", "custom", "--fault", "rudder", "--degree", "0.3",
+            "--manoeuvre", "rudder_doublet", "--seed", "4", "--duration", "2", "--at", "1",
+            "--out", str(tmp_path), "--json"]
+    assert main(args) == 0
+    stem = "rudder_Z0.3_rudder_doublet_a1_seed4"
+    assert {p.name for p in tmp_path.iterdir()} == {f"{stem}.npz", f"{stem}.csv",
+                                                   f"{stem}_summary.json", f"{stem}.png"}
+    capsys.readouterr()
+    before = (tmp_path / f"{stem}.csv").stat().st_mtime_ns
+    assert main(args) == 2
+    err = capsys.readouterr().err
+    assert f"{stem}" in err and "--force" in err
+    assert (tmp_path / f"{stem}.csv").stat().st_mtime_ns == before
+    assert main(args + ["--force"]) == 0
+
+
+def _all_actions(parser):
+    import argparse
+    for a in parser._actions:
+        if isinstance(a, argparse._SubParsersAction):
+            for name, sp in a.choices.items():
+                yield from ((name, b) for b in sp._actions)
+        else:
+            yield "fdf-fmu", a
+
+
+def test_every_option_has_help_without_rst():
+    from fdf_fmu.cli import build_parser
+    ap = build_parser()
+    missing = [(cmd, a.option_strings or a.dest) for cmd, a in _all_actions(ap)
+               if not a.help and a.dest != "help"]
+    assert missing == []
+    texts = [ap.format_help()] + [sp.format_help() for a in ap._actions
+                                  if hasattr(a, "choices") and isinstance(a.choices, dict)
+                                  for sp in a.choices.values()]
+    assert all("``" not in t and ":func:" not in t for t in texts)

@@ -328,7 +328,7 @@ def test_simulate_numerical_failure_exits_3_with_one_line(tmp_path, capsys):
     assert rc == 3
     s = json.loads(cap.out)
     assert s["numerical_failure"] is True and s["invalid_samples"] > 0
-    lines = cap.err.strip().splitlines()
+    lines = [ln for ln in cap.err.strip().splitlines() if not ln.startswith("detector ")]
     assert len(lines) == 1 and "numerical failure" in lines[0] and "1e+300" in lines[0]
 
 

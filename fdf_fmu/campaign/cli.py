@@ -15,6 +15,12 @@ from pathlib import Path
 __all__ = ["add_parser", "run", "main"]
 
 
+def _plain(text: str) -> str:
+    """Docstring text for a terminal: no RST literals or roles."""
+    import re
+    return re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "")
+
+
 def _configure(p: argparse.ArgumentParser):
     p.add_argument("file", nargs="?", default=None,
                    help="campaign file (.toml or .json); default: the packaged default campaign")
@@ -32,14 +38,17 @@ def _configure(p: argparse.ArgumentParser):
     p.add_argument("--chunk-size", type=int, default=None, help="runs per dask task")
     p.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
     p.add_argument("--no-report", action="store_true", help="skip the report")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars or progress messages; the verdict lines and the "
+                        "report path are still printed")
     return p
 
 
 def add_parser(subparsers):
     """Register the ``campaign`` sub-command on an argparse sub-parser set."""
     p = subparsers.add_parser("campaign", help="Monte-Carlo evaluation campaign on dask",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=_plain(__doc__),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     _configure(p)
     p.set_defaults(func=run)
     return p
@@ -52,7 +61,9 @@ def run(args) -> int:
     from .config import CampaignError, load_campaign
     from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
 
-    log = (lambda *a, **k: None) if getattr(args, "quiet", False) else (lambda *a: print(*a, file=sys.stderr))
+    # --quiet drops the progress bars and the chatter, never the verdicts or the report path
+    say = lambda *a: print(*a, file=sys.stderr)  # noqa: E731
+    log = (lambda *a, **k: None) if getattr(args, "quiet", False) else say
     try:
         campaign = load_campaign(args.file)
         if args.runs is not None:
@@ -101,12 +112,12 @@ def run(args) -> int:
         ops = info.get("operating_points")
         head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
         for mode, h in head["modes"].items():
-            log(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
+            say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
                 f"missed (excited) " + ", ".join(f"Z={z:g}: {v['missed']}/{v['excited']}"
                                                  for z, v in h["missed_by_degree"].items())
                 + f"; numerical failures {h['numerical_failures_all_levels']}/"
                   f"{h['runs_all_levels']}")
-        log(f"report: {out / 'report.html'}")
+        say(f"report: {out / 'report.html'}")
     log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
     return 0
 
@@ -117,7 +128,7 @@ def main(argv=None) -> int:
     import os
 
     from ..errors import FdfError
-    p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=__doc__,
+    p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=_plain(__doc__),
                                            formatter_class=argparse.RawDescriptionHelpFormatter))
     args = p.parse_args(argv)
     try:

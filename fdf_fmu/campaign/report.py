@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import html
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -13,7 +14,7 @@ import pandas as pd
 from . import metrics as M
 from .config import NO_FAULT, Campaign
 
-__all__ = ["headline", "write_report"]
+__all__ = ["headline", "write_report", "md_inline_html"]
 
 
 
@@ -37,6 +38,21 @@ def _fmt(v, digits=3):
             return f"{v:.{digits}g}"
         return f"{v:.{digits}f}".rstrip("0").rstrip(".") if "." in f"{v:.{digits}f}" else f"{v:.{digits}f}"
     return str(v)
+
+
+_STRONG = re.compile(r"\*\*(\S(?:.*?\S)?)\*\*")
+_EM = re.compile(r"(?<![\w*])\*(\S(?:.*?\S)?)\*(?![\w*])")
+_CODE = re.compile(r"`([^`]+)`")
+
+
+def md_inline_html(text: str) -> str:
+    """A report paragraph (markdown with ``**strong**``, ``*emphasis*`` and
+    ```code```) as HTML: escaped first, so nothing in the text becomes markup except
+    these three."""
+    out = html.escape(text)
+    out = _CODE.sub(r"<code>\1</code>", out)
+    out = _STRONG.sub(r"<strong>\1</strong>", out)
+    return _EM.sub(r"<em>\1</em>", out)
 
 
 def _md_table(df: pd.DataFrame, index=False) -> str:
@@ -371,7 +387,7 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
         body.append(f"<h2>{html.escape(title)}</h2>")
         for p in paras:
             md += [p, ""]
-            body.append(f"<p>{html.escape(p).replace('**', '')}</p>")
+            body.append(f"<p>{md_inline_html(p)}</p>")
         for t in tabs:
             md += [_md_table(t), ""]
             body.append(_html_table(t))
