@@ -392,3 +392,34 @@ def test_quiet_campaign_still_prints_verdicts_and_report_path(small, client, tmp
     assert "adaptive: false alarms" in err and "fixed: false alarms" in err
     assert f"report: {copy / 'report.html'}" in err
     assert "calibrated:" not in err  # no progress chatter
+
+
+def test_scaled_down_campaign_gives_every_surface_its_share():
+    """--runs 40 on the default campaign: the fault grid's surfaces, degrees and
+    manoeuvres all get runs (the grid is larger than the group)."""
+    c = load_campaign(default_campaign_path()).with_runs(40)
+    faults = [sc for _, g, sc in c.scenarios() if g == "faults"]
+    per_surface = pd.Series([s.fault_surface for s in faults]).value_counts()
+    assert set(per_surface.index) == set(SURFACES)
+    assert per_surface.max() - per_surface.min() <= 1
+    assert {s.fault_degree for s in faults} == {0.05, 0.1, 0.2, 0.3, 0.5}
+    assert len({s.manoeuvre for s in faults}) == 6
+
+
+def test_stratified_cells_is_a_permutation_with_balanced_prefixes():
+    import itertools
+    from fdf_fmu.campaign.config import stratified_cells
+    axes = [list("abcde"), [1, 2, 3, 4, 5], list("uvwxyz")]
+    cells = stratified_cells(axes)
+    assert sorted(cells) == sorted(itertools.product(*axes))
+    for k in range(1, len(cells) + 1):
+        for i, axis in enumerate(axes):
+            counts = pd.Series([c[i] for c in cells[:k]]).value_counts().reindex(axis, fill_value=0)
+            assert counts.max() - counts.min() <= 2, (k, i, counts.to_dict())
+
+
+def test_too_few_runs_warn_about_empty_strata(tmp_path, capsys):
+    from fdf_fmu.campaign.config import CampaignWarning
+    c = load_campaign(_write(tmp_path, SMALL))
+    with pytest.warns(CampaignWarning, match=r"group 'faults' 2 run\(s\).*fault_surface = rudder"):
+        c.with_runs(3)

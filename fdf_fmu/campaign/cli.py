@@ -67,7 +67,15 @@ def run(args) -> int:
     try:
         campaign = load_campaign(args.file)
         if args.runs is not None:
-            campaign = campaign.with_runs(args.runs)
+            import warnings
+
+            from .config import CampaignWarning
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", CampaignWarning)
+                campaign = campaign.with_runs(args.runs)
+            for w in caught:  # shown on the terminal even when Python hides warnings
+                print(f"fdf-fmu campaign: warning: {w.message}", file=sys.stderr)
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         if args.chunk_size is not None:
             if args.chunk_size < 1:
                 raise CampaignError(f"--chunk-size must be >= 1, got {args.chunk_size}")

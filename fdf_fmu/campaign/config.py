@@ -27,8 +27,13 @@ A factor is given as
 * ``{uniform = [lo, hi]}``: uniform on the interval (continuous factors only);
 * ``{values = [...], weights = [...]}``: a weighted random choice.
 
-Grid axes form a full factorial; run ``j`` of a group flies cell ``j mod n_cells``, so a
-group of any size (and a campaign scaled with ``--runs``) covers the grid evenly.  Random
+Grid axes form a full factorial; run ``j`` of a group flies cell ``j mod n_cells`` of a
+*stratified* order of the cells (:func:`stratified_cells`): any run of consecutive cells
+gives every value of every axis its share, so a group smaller than its grid (e.g. a
+campaign scaled down with ``--runs``) still covers every surface, degree and manoeuvre
+as evenly as its size allows, and a group of any size covers the grid evenly.  When a
+group is too small to hold every value of an axis, :meth:`Campaign.with_runs` warns
+(:class:`CampaignWarning`) naming the empty strata.  Random
 factors are drawn with ``numpy.random.default_rng([seed, group index])``.  Run ``k`` of
 the campaign (over all groups) flies with scenario seed ``first_seed + k``; the seeds may
 not overlap the detector's calibration seeds.
@@ -63,7 +68,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import itertools
 import json
 import math
 import tomllib
@@ -78,7 +82,73 @@ from ..flight.scenario import MAX_STEPS, check_flight_memory
 from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
-           "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT"]
+           "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT",
+           "stratified_cells", "empty_strata", "CampaignWarning"]
+
+
+class CampaignWarning(UserWarning):
+    """A campaign runs, but not as its file suggests (e.g. a grid value gets no run)."""
+
+
+#: Above this many cells the greedy order costs too much; a closed-form order is used.
+_GREEDY_CELLS = 5000
+
+
+def stratified_cells(axes) -> list[tuple]:
+    """Every cell of the full factorial of ``axes`` (lists of values), ordered so that
+    any prefix of the order gives each value of each axis about its share.
+
+    Greedy: the next cell is the unused one whose values have been used least (first the
+    largest count over its axes, then their sum, then the factorial order), so in every
+    prefix the counts of an axis's values stay within a small spread.  Large grids use
+    a closed form instead: cell ``j`` with mixed-radix digits ``e_1 = j mod s_1``,
+    ``e_2 = (j // s_1) mod s_2``, … takes value ``(e_1 + … + e_i) mod s_i`` on axis ``i``.
+    Both are permutations of the factorial, and deterministic.
+    """
+    import itertools
+    sizes = [len(a) for a in axes]
+    n = math.prod(sizes) if sizes else 1
+    if not sizes:
+        return [()]
+    if n <= _GREEDY_CELLS:
+        D = np.array(list(itertools.product(*[range(k) for k in sizes])), dtype=np.int64)
+        counts = [np.zeros(k, np.int64) for k in sizes]
+        used = np.zeros(n, bool)
+        order = []
+        for _ in range(n):
+            per_axis = np.stack([counts[i][D[:, i]] for i in range(len(sizes))])
+            score = (per_axis.max(axis=0) * (n * len(sizes) + 1) + per_axis.sum(axis=0)).astype(float)
+            score[used] = np.inf
+            k = int(np.argmin(score))  # argmin takes the first: ties go in factorial order
+            used[k] = True
+            order.append(D[k])
+            for i in range(len(sizes)):
+                counts[i][D[k, i]] += 1
+        return [tuple(a[int(d)] for a, d in zip(axes, row)) for row in order]
+    out = []
+    for j in range(n):
+        digits, rest, acc = [], j, 0
+        for size in sizes:
+            e = rest % size
+            rest //= size
+            acc += e
+            digits.append(acc % size)
+        out.append(tuple(a[d] for a, d in zip(axes, digits)))
+    return out
+
+
+def empty_strata(group: "Group") -> dict:
+    """Grid values of ``group`` that none of its runs flies: ``{axis: [values]}``."""
+    if not group.grid:
+        return {}
+    cells = stratified_cells([group.factors[a]["values"] for a in group.grid])
+    used = cells[:group.runs]
+    out = {}
+    for i, axis in enumerate(group.grid):
+        missing = [v for v in group.factors[axis]["values"] if v not in {c[i] for c in used}]
+        if missing:
+            out[axis] = missing
+    return out
 
 #: Threshold modes a campaign can evaluate, and the kernel's ``threshold_mode`` value.
 THRESHOLD_MODES = {"adaptive": 0, "fixed": 1}
@@ -206,6 +276,15 @@ class Campaign:
         raw = copy.deepcopy(self.raw)
         for gr, n in zip(raw.get("group", []), sizes):
             gr["runs"] = n
+        for g in groups:
+            empty = empty_strata(g)
+            if empty:
+                import warnings
+                warnings.warn(
+                    f"{self.source}: --runs {runs} gives group {g.name!r} {g.runs} run(s), too "
+                    "few for its grid; no run for " + "; ".join(
+                        f"{axis} = {', '.join(map(str, vals))}" for axis, vals in empty.items()),
+                    CampaignWarning, stacklevel=2)
         return _replace(self, groups=groups, raw=raw)
 
     def fingerprint_parts(self) -> dict:
@@ -231,7 +310,7 @@ class Campaign:
         for gi, g in enumerate(self.groups):
             rng = np.random.default_rng([self.seed, gi])
             grid_axes = [g.factors[a]["values"] for a in g.grid]
-            cells = list(itertools.product(*grid_axes)) if g.grid else [()]
+            cells = stratified_cells(grid_axes) if g.grid else [()]
             drawn = {name: _draw(spec, g.runs, rng) for name, spec in g.factors.items()
                      if name not in g.grid}
             for j in range(g.runs):
