@@ -4,6 +4,7 @@ engine vs FMUs, worst-case search."""
 
 from __future__ import annotations
 
+import json
 import os
 import signal
 import subprocess
@@ -349,10 +350,11 @@ def test_batch_engine_agrees_with_the_fmus(small):
         res["max_summary_difference"]["detection_time"] < 1e-9
 
 
-def test_worst_case_search(small, client):
+def test_worst_case_search(small, client, capsys):
     from fdf_fmu.campaign.worst_case import worst_case_search
     c, _, out, _ = small
-    w = worst_case_search(c, client, log=lambda *a: None)
+    w = worst_case_search(c, client, log=lambda *a: None, progress=True)
+    assert "worst case" in capsys.readouterr().err  # the progress bar
     for m in ("adaptive", "fixed"):
         ff = w["fault_free"][m]
         assert ff["grid_points"] == 2 * 6 * 2
@@ -423,3 +425,42 @@ def test_too_few_runs_warn_about_empty_strata(tmp_path, capsys):
     c = load_campaign(_write(tmp_path, SMALL))
     with pytest.warns(CampaignWarning, match=r"group 'faults' 2 run\(s\).*fault_surface = rudder"):
         c.with_runs(3)
+
+
+def test_resuming_a_finished_campaign_is_fast_and_reuses_the_checks(client, tmp_path, capsys):
+    """Second run of a finished campaign: no chunk, FMU sample or worst-case search is
+    redone (their files are untouched) and no cluster is started."""
+    text = SMALL[:SMALL.index("[worst_case]")] + """[worst_case]
+manoeuvres = ["hard"]
+seeds = [900000, 900001]
+isolation_seeds = [910000, 910001]
+degree_points = 2
+refine_steps = 0
+onset = 1.0
+"""
+    text = text.replace("runs = 24", "runs = 12").replace("duration = 10.0", "duration = 3.0")
+    f = _write(tmp_path, text.replace("[2.0, 5.0]", "[1.0, 2.0]"), "quick.toml")
+    copy = tmp_path / "finished"
+    args = [str(f), "--out", str(copy), "--fmu-sample", "1", "--quiet"]
+    assert campaign_main(args + ["--scheduler", client.scheduler.address]) == 0
+    stamps = {n: (copy / n).stat().st_mtime_ns for n in ("fmu_check.json", "worst_case.json")}
+    capsys.readouterr()
+    t0 = time.perf_counter()
+    assert campaign_main(args) == 0  # no --scheduler: a cluster would take seconds to start
+    assert time.perf_counter() - t0 < 5.0
+    assert {n: (copy / n).stat().st_mtime_ns for n in stamps} == stamps
+    err = capsys.readouterr().err
+    assert "report:" in err and "adaptive: false alarms" in err
+    # without the worst case the report differs: it is rewritten, the search is not redone
+    before = (copy / "report.html").read_text(encoding="utf-8")
+    assert campaign_main(args + ["--no-worst-case"]) == 0
+    assert "Worst case" in before and "Worst case" not in (copy / "report.html").read_text(encoding="utf-8")
+    assert (copy / "worst_case.json").stat().st_mtime_ns == stamps["worst_case.json"]
+
+
+def test_scaled_down_campaign_scales_the_worst_case_search():
+    full = load_campaign(default_campaign_path())
+    small_c = full.with_runs(290)
+    n_full = full.worst_case["seeds"][1] - full.worst_case["seeds"][0]
+    n_small = small_c.worst_case["seeds"][1] - small_c.worst_case["seeds"][0]
+    assert 2 <= n_small < n_full

@@ -44,6 +44,58 @@ def _configure(p: argparse.ArgumentParser):
     return p
 
 
+class _LazyClient:
+    """A dask client opened on first use: resuming a finished campaign (every chunk and
+    check on disk) then starts no cluster at all."""
+
+    def __init__(self, scheduler, workers):
+        self._args = (scheduler, workers)
+        self._client = self._cluster = None
+
+    def _get(self):
+        if self._client is None:
+            from .engine import open_client
+            self._client, self._cluster = open_client(*self._args)
+        return self._client
+
+    def __getattr__(self, name):
+        return getattr(self._get(), name)
+
+    def close(self):
+        if self._client is not None:
+            self._client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+
+
+def _cached(path: Path, key: dict, compute, log):
+    """The result stored in ``path`` when it was computed for ``key`` (the campaign's
+    fingerprint and the settings of the step), else ``compute()`` stored with the key."""
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        stored = None
+    if isinstance(stored, dict) and stored.get("cache_key") == key and "result" in stored:
+        log(f"{path.name}: reused (same campaign fingerprint)")
+        return stored["result"]
+    result = compute()
+    path.write_text(json.dumps({"cache_key": key, "result": result}, indent=2, default=str) + "\n",
+                    encoding="utf-8")
+    return json.loads(json.dumps(result, default=str))  # what a resume will read back
+
+
+def _reusable_report(out: Path, key: dict):
+    """The headline of the report in ``out`` if it was written for ``key``, else None."""
+    try:
+        stored = json.loads((out / "report_key.json").read_text(encoding="utf-8"))
+        head = json.loads((out / "headline.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if stored != json.loads(json.dumps(key, default=str)) or not (out / "report.html").is_file():
+        return None
+    return head
+
+
 def add_parser(subparsers):
     """Register the ``campaign`` sub-command on an argparse sub-parser set."""
     p = subparsers.add_parser("campaign", help="Monte-Carlo evaluation campaign on dask",
@@ -59,7 +111,7 @@ def run(args) -> int:
     from dataclasses import replace
 
     from .config import CampaignError, load_campaign
-    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
+    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, run_campaign
 
     # --quiet drops the progress bars and the chatter, never the verdicts or the report path
     say = lambda *a: print(*a, file=sys.stderr)  # noqa: E731
@@ -81,6 +133,9 @@ def run(args) -> int:
                 raise CampaignError(f"--chunk-size must be >= 1, got {args.chunk_size}")
             campaign = replace(campaign, chunk_size=args.chunk_size,
                                raw={**campaign.raw, "chunk_size": args.chunk_size})
+            from .config import check_campaign_size
+            check_campaign_size(campaign.groups, campaign.chunk_size,
+                                campaign_detector(campaign).model, campaign.source)
         k = campaign.fmu_sample if args.fmu_sample is None else args.fmu_sample
         if k < 0:
             raise CampaignError(f"--fmu-sample must be >= 0, got {k}")
@@ -91,7 +146,7 @@ def run(args) -> int:
     log(f"campaign {campaign.name}: {campaign.runs} flights × {len(campaign.thresholds)} threshold "
         f"modes → {out}")
     t0 = time.perf_counter()
-    client, cluster = open_client(args.scheduler, args.workers)
+    client = _LazyClient(args.scheduler, args.workers)  # a finished campaign needs no cluster
     try:
         try:
             info = run_campaign(campaign, out, client=client, progress=not args.quiet, log=log)
@@ -99,29 +154,42 @@ def run(args) -> int:
             print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
             return 2
         df = load_runs(out)
-        fmu = fmu_agreement(campaign, k, log=log)
-        (out / "fmu_check.json").write_text(json.dumps(fmu, indent=2, default=str) + "\n", encoding="utf-8")
-        worst = None
+        fmu_key = {"fingerprint": campaign.fingerprint(), "fmu_sample": k}
+        fmu = _cached(out / "fmu_check.json", fmu_key, lambda: fmu_agreement(campaign, k, log=log), log)
+        worst = worst_key = None
         if campaign.worst_case.get("enabled", True) and not args.no_worst_case:
             from .worst_case import worst_case_search
-            tw = time.perf_counter()
-            worst = worst_case_search(campaign, client, log=log, runs=df)
-            worst["seconds"] = time.perf_counter() - tw
-            (out / "worst_case.json").write_text(json.dumps(worst, indent=2) + "\n", encoding="utf-8")
+
+            def search():
+                tw = time.perf_counter()
+                w = worst_case_search(campaign, client, log=log, runs=df, progress=not args.quiet)
+                w["seconds"] = time.perf_counter() - tw
+                return w
+            worst_key = {"fingerprint": campaign.fingerprint(),
+                         "worst_case": json.loads(json.dumps(campaign.worst_case, default=str))}
+            worst = _cached(out / "worst_case.json", worst_key, search, log)
     finally:
         client.close()
-        if cluster is not None:
-            cluster.close()
     info["total_seconds"] = time.perf_counter() - t0
     (out / "run_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n", encoding="utf-8")
     if not args.no_report:
-        from .report import write_report
-        surfaces = list(campaign_detector(campaign).bank.surfaces)
-        ops = info.get("operating_points")
-        head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
+        # a report made from the same results and checks is reused: nothing it shows changed
+        computed = sum(st.get("computed", 0) for st in info.get("stages", {}).values())
+        report_key = {"fingerprint": campaign.fingerprint(), "fmu": fmu_key,
+                      "worst": worst_key if worst is not None else None}
+        head = _reusable_report(out, report_key) if computed == 0 else None
+        if head is None:
+            from .report import write_report
+            surfaces = list(campaign_detector(campaign).bank.surfaces)
+            ops = info.get("operating_points")
+            head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
+            (out / "report_key.json").write_text(json.dumps(report_key, default=str) + "\n",
+                                                 encoding="utf-8")
+        else:
+            log("report: reused (same results and checks)")
         for mode, h in head["modes"].items():
             say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
-                f"missed (excited) " + ", ".join(f"Z={z:g}: {v['missed']}/{v['excited']}"
+                f"missed (excited) " + ", ".join(f"Z={float(z):g}: {v['missed']}/{v['excited']}"
                                                  for z, v in h["missed_by_degree"].items())
                 + f"; numerical failures {h['numerical_failures_all_levels']}/"
                   f"{h['runs_all_levels']}")

@@ -257,7 +257,10 @@ class Campaign:
 
     def with_runs(self, runs: int) -> "Campaign":
         """The same campaign scaled to ``runs`` flights, split over the groups in
-        proportion to their sizes (largest remainder, at least one run per group)."""
+        proportion to their sizes (largest remainder, at least one run per group).
+
+        Scaled down, the worst-case search is scaled with it: its ``seeds`` and
+        ``isolation_seeds`` ranges shrink in the same proportion (at least 2 seeds)."""
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < len(self.groups):
             raise CampaignError(f"{self.source}: --runs must be an integer >= the number of "
                                 f"groups ({len(self.groups)}), got {runs!r}")
@@ -276,6 +279,14 @@ class Campaign:
         raw = copy.deepcopy(self.raw)
         for gr, n in zip(raw.get("group", []), sizes):
             gr["runs"] = n
+        worst = dict(self.worst_case)
+        if runs < total:  # the search is sized to the campaign: fewer seeds when scaled down
+            for key in ("seeds", "isolation_seeds"):
+                if key in worst:
+                    first, stop = worst[key]
+                    n = max(2, math.ceil((stop - first) * runs / total))
+                    worst[key] = [first, min(stop, first + n)]
+            worst["scaled_to_runs"] = runs
         for g in groups:
             empty = empty_strata(g)
             if empty:
@@ -285,7 +296,7 @@ class Campaign:
                     "few for its grid; no run for " + "; ".join(
                         f"{axis} = {', '.join(map(str, vals))}" for axis, vals in empty.items()),
                     CampaignWarning, stacklevel=2)
-        return _replace(self, groups=groups, raw=raw)
+        return _replace(self, groups=groups, raw=raw, worst_case=worst)
 
     def fingerprint_parts(self) -> dict:
         """Digests of each thing that decides the runs and their results: ``campaign``

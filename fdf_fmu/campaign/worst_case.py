@@ -124,8 +124,19 @@ def smallest_isolated_degree(key, surface, manoeuvre, amplitude, onset, seeds, d
     return {"surface": surface, "grid": grid, "smallest_z": hi, "largest_failing_z": lo}
 
 
-def worst_case_search(campaign: Campaign, client, *, log=print, runs=None, starts=3) -> dict:
-    """Run both searches on the dask client (one task per manoeuvre, mode and surface).
+def _wait(futures, bar):
+    """Results of ``futures`` in order, advancing ``bar`` (or None) as each completes."""
+    if bar is not None:
+        from dask.distributed import as_completed
+        for _ in as_completed(futures):
+            bar.update(1)
+    return [f.result() for f in futures]
+
+
+def worst_case_search(campaign: Campaign, client, *, log=print, runs=None, starts=3,
+                      progress=False) -> dict:
+    """Run both searches on the dask client (one task per manoeuvre, mode and surface),
+    with a tqdm progress bar over the tasks when ``progress``.
 
     The amplitude refinement starts from the grid's worst point and, when ``runs`` (the
     campaign's result rows) is given, also from the ``starts`` fault-free campaign flights
@@ -156,7 +167,23 @@ def worst_case_search(campaign: Campaign, client, *, log=print, runs=None, start
     dfuts = [client.submit(smallest_isolated_degree, key, s, cfg["isolation_manoeuvre"],
                            cfg["isolation_amplitude"], cfg["onset"], iso_seeds, degrees,
                            cfg["refine_steps"], noise, unc, duration, h, pure=False) for s in surfaces]
-    grid = [p for f in futs for p in f.result()]
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        n_refine = len(campaign.thresholds) * (1 + (starts if runs is not None and len(runs) else 0))
+        bar = tqdm(total=len(futs) + len(dfuts) + n_refine, unit="task", desc="worst case",
+                   mininterval=0.5, leave=True)
+    try:
+        return _collect(campaign, client, cfg, key, futs, dfuts, runs, starts, noise, unc,
+                        duration, h, amps, degrees, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+
+
+def _collect(campaign, client, cfg, key, futs, dfuts, runs, starts, noise, unc, duration, h,
+             amps, degrees, bar):
+    grid = [p for r in _wait(futs, bar) for p in r]
     per_mode = {}
     refine = []
     for m in campaign.thresholds:
@@ -178,11 +205,17 @@ def worst_case_search(campaign: Campaign, client, *, log=print, runs=None, start
                               "max_ratio": float(r.max_ratio_fault_free), "from": f"campaign run {r.run_id}"})
         refine.append([client.submit(refine_amplitude, key, m, p["manoeuvre"], p["seed"], cfg["amplitude"],
                                      noise, unc, duration, h, p, pure=False) for p in cands])
+    if bar is not None:  # the number of starting points is known only now
+        bar.total = len(futs) + len(dfuts) + sum(len(fs) for fs in refine)
+        bar.refresh()
+    refined = _wait([f for fs in refine for f in fs], bar)
+    pos = 0
     for m, fs in zip(campaign.thresholds, refine):
-        results = [f.result() for f in fs]
+        results = refined[pos:pos + len(fs)]
+        pos += len(fs)
         per_mode[m]["refinements"] = results
         per_mode[m]["refined"] = max(results, key=lambda r: r["max_ratio"])
-    smallest = {r["surface"]: r for r in (f.result() for f in dfuts)}
+    smallest = {r["surface"]: r for r in _wait(dfuts, bar)}
     out = {"settings": {**cfg, "noise": noise, "uncertainty": unc, "duration": duration,
                         "step_size": h, "amplitudes": amps, "degrees": degrees},
            "fault_free": per_mode, "smallest_degree": smallest}
