@@ -201,6 +201,20 @@ def _report_flight(res, args, stem, *, extra_figures=None):
     return 0
 
 
+def _fly(run, sc, det, args, **kw):
+    """``run(sc, det)``; None (and one line on stderr) when the kernel refuses a sample
+    of the validated flight: its numbers broke during the flight (e.g. the plant
+    overflowed), a numerical failure rather than a user error."""
+    from .errors import KernelInputError
+    try:
+        return run(sc, det, **kw)
+    except KernelInputError as exc:
+        print(f"fdf-fmu {args.command}: numerical failure: the kernel refused a sample of the "
+              f"flight ({' '.join(str(exc).split())}; amplitude {sc.amplitude:g}, noise "
+              f"{sc.noise:g}); no verdict", file=sys.stderr)
+        return None
+
+
 def _cmd_simulate(args) -> int:
     from .masters.inprocess import run_scenario
     from .results import flight_stem
@@ -209,7 +223,9 @@ def _cmd_simulate(args) -> int:
     _check_step(det, sc.step_size, "simulate")
     stem = flight_stem(sc)
     _claim_outputs(args, stem, compare=args.compare)
-    res = run_scenario(sc, det)
+    res = _fly(run_scenario, sc, det, args)
+    if res is None:
+        return EXIT_NUMERICAL_FAILURE
     extra = []
     if args.compare:
         from .plots import plot_threshold_comparison

@@ -82,14 +82,14 @@ def user_detector_dir() -> Path:
 def _model_file(model) -> Path | None:
     """The model's file when ``model`` is (or was read from) a file, else None."""
     if isinstance(model, LinearModel):
-        src = Path(model.source) if model.source != "<dict>" else None
-        if src is None or not src.is_file() or src.parent == models_dir():
-            return None
-        return src
-    if model is not None and Path(str(model)).is_file():
+        p = Path(model.source) if model.source != "<dict>" else None
+    elif model is not None:
         p = Path(str(model))
-        return None if p.resolve().parent == models_dir().resolve() else p
-    return None
+    else:
+        return None
+    if p is None or not p.is_file() or p.resolve().parent == models_dir().resolve():
+        return None  # a packaged model is looked up by its name
+    return p
 
 
 def _model_name(model) -> str:

@@ -457,3 +457,36 @@ def test_cli_runtime_errors_of_the_project_are_one_line_too(tmp_path, capsys, mo
     assert main(["build", "--out", str(tmp_path)]) == 2
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "gcc failed" in err and "expected ';'" in err
+
+
+def test_a_flight_the_kernel_refuses_is_a_numerical_failure_row(monkeypatch, tmp_path):
+    """A batch whose kernel refuses a sample (here: forced for one seed) does not end the
+    chunk: that flight becomes a numerical-failure row, the others keep their verdicts."""
+    from fdf_fmu.campaign import engine, load_campaign
+    from fdf_fmu.errors import KernelInputError
+    c = load_campaign(_tiny(tmp_path))
+    runs = c.scenarios()
+    bad_seed = runs[1][2].seed
+    real = engine.run_batch
+
+    def refusing(scs, det, **k):
+        if any(s.seed == bad_seed for s in scs):
+            raise KernelInputError("U and Y must be finite (NaN or inf found)")
+        return real(scs, det, **k)
+    monkeypatch.setattr(engine, "run_batch", refusing)
+    task = engine.chunk_tasks(c, "calibrated", {"adaptive": 1.0}, runs)[0]
+    df = engine.evaluate_chunk(task).set_index("seed")
+    assert bool(df.loc[bad_seed, "numerical_failure"]) and df.loc[bad_seed, "invalid_samples"] == 200
+    assert not df.drop(bad_seed)["numerical_failure"].any()
+
+
+def test_simulate_kernel_refusal_exits_3(tmp_path, capsys, monkeypatch):
+    from fdf_fmu.errors import KernelInputError
+    from fdf_fmu.masters import inprocess
+
+    def refusing(sc, det):
+        raise KernelInputError("U and Y must be finite (NaN or inf found)")
+    monkeypatch.setattr(inprocess, "run_scenario", refusing)
+    assert main(["simulate", "--duration", "1", "--at", "0.5", "--out", str(tmp_path)]) == 3
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "numerical failure" in err and "must be finite" in err

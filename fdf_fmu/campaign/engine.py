@@ -18,11 +18,22 @@ Stages
 
 Files in the output folder
 --------------------------
-``campaign.json``     the campaign as run and its fingerprint (a resume must match it);
+``campaign.json``     the campaign as run and its fingerprint (a resume must match it):
+                      digests of the campaign, of the model and detector file *contents*
+                      and the package version, so that a resume after an edit of any of
+                      them is refused, naming what changed;
 ``runs/<stage>-<chunk>.parquet``  one file per finished chunk, written atomically by the
                       client as the task completes, so an interruption loses at most the
                       chunks in flight and a rerun skips the files present;
-``operating_points.json``  the zero-false-alarm scales.
+``operating_points.json``  the zero-false-alarm scales;
+``fmu_check.json``, ``worst_case.json``  the FMU agreement check and the worst-case
+                      search as ``{"cache_key", "result"}``: reused by a resume with the
+                      same fingerprint and settings (written by :mod:`.cli`);
+``report_key.json``   what the report in the folder was made from, so a resume that
+                      changes nothing does not redraw it.
+
+A flight the kernel refuses (its numbers broke) becomes a row with
+``numerical_failure`` true instead of ending its chunk.
 """
 
 from __future__ import annotations
@@ -155,10 +166,38 @@ def evaluate_chunk(task: dict) -> pd.DataFrame:
     for mode, scale in task["modes"].items():
         d = det.with_settings(threshold_mode=THRESHOLD_MODES[mode], threshold_scale=float(scale))
         for batch in by_timing.values():
-            results = run_batch([r[2] for r in batch], d)
+            results = _run_batch_or_fail(batch, d)
             rows += scenario_rows(task["stage"], mode, scale, batch, results, det.model.input_names)
     df = _frame(rows)
     return df.sort_values(["run_id", "threshold_mode"], kind="stable").reset_index(drop=True)
+
+
+def _run_batch_or_fail(batch, det):
+    """:func:`run_batch` on the batch's scenarios; when the kernel refuses the batch (a
+    flight's numbers broke, e.g. a plant that overflowed), each flight is flown alone and
+    the ones the kernel refuses become numerical-failure results instead of ending the
+    campaign."""
+    from ..errors import KernelInputError
+    scs = [r[2] for r in batch]
+    try:
+        return run_batch(scs, det)
+    except KernelInputError:
+        if len(scs) == 1:
+            return [_failed_result(scs[0], det)]
+    return [_run_batch_or_fail([r], det)[0] for r in batch]
+
+
+def _failed_result(sc, det):
+    """The result of a flight the kernel refused: a numerical failure over all its steps,
+    with no verdict."""
+    from ..flight import FlightResult, scenario_inputs
+    t, U = scenario_inputs(sc, det.model)
+    summary = {k: None for k in _SUMMARY_COLUMNS}
+    summary.update(numerical_failure=True, invalid_samples=int(sc.steps), false_alarm=False,
+                   detected=False, correctly_isolated=False, fault_degree_status=0,
+                   fault_degree_status_3s=0, max_ratio_fault_free=float("nan"))
+    empty = np.empty((len(t), 0))
+    return FlightResult(sc, list(det.bank.surfaces), t, U, empty, empty, {}, summary)
 
 
 def chunk_tasks(campaign: Campaign, stage: str, modes: dict, runs) -> list[dict]:
