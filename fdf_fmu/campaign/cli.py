@@ -1,7 +1,12 @@
 """``fdf-fmu campaign [FILE] [--runs N] [--scheduler ADDRESS] [--out DIR] [--fmu-sample K]``.
 
 Runs (or resumes) a campaign on dask, re-flies a sample through the FMUs, searches the
-worst case and writes the report into the output folder.
+worst case and writes the report into the output folder.  A resume reuses every chunk,
+the FMU check, the worst-case search and the report already in the folder for the same
+campaign fingerprint (campaign, model and detector file contents, version), and refuses
+a folder holding results made with other inputs.
+
+Exit status: 0 done; 2 invalid input or an unusable output folder (one line on stderr).
 """
 
 from __future__ import annotations
@@ -25,7 +30,9 @@ def _configure(p: argparse.ArgumentParser):
     p.add_argument("file", nargs="?", default=None,
                    help="campaign file (.toml or .json); default: the packaged default campaign")
     p.add_argument("--runs", type=int, default=None,
-                   help="scale the campaign to N flights (split over its groups in proportion)")
+                   help="scale the campaign to N flights (split over its groups in proportion, "
+                        "each group's grid stratified; warns about grid values left without "
+                        "a run); the worst-case search is scaled with it")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing dask scheduler (tcp://host:port); default: a "
                         "local cluster")
@@ -36,8 +43,10 @@ def _configure(p: argparse.ArgumentParser):
                    help="re-fly K runs through the FMUs to check the batch engine (default: the "
                         "campaign file's fmu_sample)")
     p.add_argument("--chunk-size", type=int, default=None, help="runs per dask task")
-    p.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
-    p.add_argument("--no-report", action="store_true", help="skip the report")
+    p.add_argument("--no-worst-case", action="store_true",
+                   help="skip the worst-case search (default: run it, or reuse the folder's)")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the report (and the verdict lines printed from it)")
     p.add_argument("--quiet", action="store_true",
                    help="no progress bars or progress messages; the verdict lines and the "
                         "report path are still printed")
@@ -145,6 +154,9 @@ def run(args) -> int:
     out = Path(args.out or f"campaign-{campaign.name}")
     log(f"campaign {campaign.name}: {campaign.runs} flights × {len(campaign.thresholds)} threshold "
         f"modes → {out}")
+    from ..detector import settings_line
+    log(settings_line(campaign_detector(campaign))
+        + (f"; campaign overrides {campaign.settings}" if campaign.settings else ""))
     t0 = time.perf_counter()
     client = _LazyClient(args.scheduler, args.workers)  # a finished campaign needs no cluster
     try:
