@@ -1,7 +1,12 @@
 """``fdf-fmu campaign [FILE] [--runs N] [--scheduler ADDRESS] [--out DIR] [--fmu-sample K]``.
 
 Runs (or resumes) a campaign on dask, re-flies a sample through the FMUs, searches the
-worst case and writes the report into the output folder.
+worst case and writes the report into the output folder.  A resume reuses every chunk,
+the FMU check, the worst-case search and the report already in the folder for the same
+campaign fingerprint (campaign, model and detector file contents, version), and refuses
+a folder holding results made with other inputs.
+
+Exit status: 0 done; 2 invalid input or an unusable output folder (one line on stderr).
 """
 
 from __future__ import annotations
@@ -15,11 +20,19 @@ from pathlib import Path
 __all__ = ["add_parser", "run", "main"]
 
 
+def _plain(text: str) -> str:
+    """Docstring text for a terminal: no RST literals or roles."""
+    import re
+    return re.sub(r":\w+:`~?([^`]+)`", r"\1", text).replace("``", "")
+
+
 def _configure(p: argparse.ArgumentParser):
     p.add_argument("file", nargs="?", default=None,
                    help="campaign file (.toml or .json); default: the packaged default campaign")
     p.add_argument("--runs", type=int, default=None,
-                   help="scale the campaign to N flights (split over its groups in proportion)")
+                   help="scale the campaign to N flights (split over its groups in proportion, "
+                        "each group's grid stratified; warns about grid values left without "
+                        "a run); the worst-case search is scaled with it")
     p.add_argument("--scheduler", default=None,
                    help="address of an existing dask scheduler (tcp://host:port); default: a "
                         "local cluster")
@@ -30,16 +43,73 @@ def _configure(p: argparse.ArgumentParser):
                    help="re-fly K runs through the FMUs to check the batch engine (default: the "
                         "campaign file's fmu_sample)")
     p.add_argument("--chunk-size", type=int, default=None, help="runs per dask task")
-    p.add_argument("--no-worst-case", action="store_true", help="skip the worst-case search")
-    p.add_argument("--no-report", action="store_true", help="skip the report")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--no-worst-case", action="store_true",
+                   help="skip the worst-case search (default: run it, or reuse the folder's)")
+    p.add_argument("--no-report", action="store_true",
+                   help="skip the report (and the verdict lines printed from it)")
+    p.add_argument("--quiet", action="store_true",
+                   help="no progress bars or progress messages; the verdict lines and the "
+                        "report path are still printed")
     return p
+
+
+class _LazyClient:
+    """A dask client opened on first use: resuming a finished campaign (every chunk and
+    check on disk) then starts no cluster at all."""
+
+    def __init__(self, scheduler, workers):
+        self._args = (scheduler, workers)
+        self._client = self._cluster = None
+
+    def _get(self):
+        if self._client is None:
+            from .engine import open_client
+            self._client, self._cluster = open_client(*self._args)
+        return self._client
+
+    def __getattr__(self, name):
+        return getattr(self._get(), name)
+
+    def close(self):
+        if self._client is not None:
+            self._client.close()
+            if self._cluster is not None:
+                self._cluster.close()
+
+
+def _cached(path: Path, key: dict, compute, log):
+    """The result stored in ``path`` when it was computed for ``key`` (the campaign's
+    fingerprint and the settings of the step), else ``compute()`` stored with the key."""
+    try:
+        stored = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        stored = None
+    if isinstance(stored, dict) and stored.get("cache_key") == key and "result" in stored:
+        log(f"{path.name}: reused (same campaign fingerprint)")
+        return stored["result"]
+    result = compute()
+    path.write_text(json.dumps({"cache_key": key, "result": result}, indent=2, default=str) + "\n",
+                    encoding="utf-8")
+    return json.loads(json.dumps(result, default=str))  # what a resume will read back
+
+
+def _reusable_report(out: Path, key: dict):
+    """The headline of the report in ``out`` if it was written for ``key``, else None."""
+    try:
+        stored = json.loads((out / "report_key.json").read_text(encoding="utf-8"))
+        head = json.loads((out / "headline.json").read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if stored != json.loads(json.dumps(key, default=str)) or not (out / "report.html").is_file():
+        return None
+    return head
 
 
 def add_parser(subparsers):
     """Register the ``campaign`` sub-command on an argparse sub-parser set."""
     p = subparsers.add_parser("campaign", help="Monte-Carlo evaluation campaign on dask",
-                              description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+                              description=_plain(__doc__),
+                              formatter_class=argparse.RawDescriptionHelpFormatter)
     _configure(p)
     p.set_defaults(func=run)
     return p
@@ -50,18 +120,31 @@ def run(args) -> int:
     from dataclasses import replace
 
     from .config import CampaignError, load_campaign
-    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, open_client, run_campaign
+    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, run_campaign
 
-    log = (lambda *a, **k: None) if getattr(args, "quiet", False) else (lambda *a: print(*a, file=sys.stderr))
+    # --quiet drops the progress bars and the chatter, never the verdicts or the report path
+    say = lambda *a: print(*a, file=sys.stderr)  # noqa: E731
+    log = (lambda *a, **k: None) if getattr(args, "quiet", False) else say
     try:
         campaign = load_campaign(args.file)
         if args.runs is not None:
-            campaign = campaign.with_runs(args.runs)
+            import warnings
+
+            from .config import CampaignWarning
+            with warnings.catch_warnings(record=True) as caught:
+                warnings.simplefilter("always", CampaignWarning)
+                campaign = campaign.with_runs(args.runs)
+            for w in caught:  # shown on the terminal even when Python hides warnings
+                print(f"fdf-fmu campaign: warning: {w.message}", file=sys.stderr)
+                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
         if args.chunk_size is not None:
             if args.chunk_size < 1:
                 raise CampaignError(f"--chunk-size must be >= 1, got {args.chunk_size}")
             campaign = replace(campaign, chunk_size=args.chunk_size,
                                raw={**campaign.raw, "chunk_size": args.chunk_size})
+            from .config import check_campaign_size
+            check_campaign_size(campaign.groups, campaign.chunk_size,
+                                campaign_detector(campaign).model, campaign.source)
         k = campaign.fmu_sample if args.fmu_sample is None else args.fmu_sample
         if k < 0:
             raise CampaignError(f"--fmu-sample must be >= 0, got {k}")
@@ -71,8 +154,11 @@ def run(args) -> int:
     out = Path(args.out or f"campaign-{campaign.name}")
     log(f"campaign {campaign.name}: {campaign.runs} flights × {len(campaign.thresholds)} threshold "
         f"modes → {out}")
+    from ..detector import settings_line
+    log(settings_line(campaign_detector(campaign))
+        + (f"; campaign overrides {campaign.settings}" if campaign.settings else ""))
     t0 = time.perf_counter()
-    client, cluster = open_client(args.scheduler, args.workers)
+    client = _LazyClient(args.scheduler, args.workers)  # a finished campaign needs no cluster
     try:
         try:
             info = run_campaign(campaign, out, client=client, progress=not args.quiet, log=log)
@@ -80,40 +166,66 @@ def run(args) -> int:
             print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
             return 2
         df = load_runs(out)
-        fmu = fmu_agreement(campaign, k, log=log)
-        (out / "fmu_check.json").write_text(json.dumps(fmu, indent=2, default=str) + "\n", encoding="utf-8")
-        worst = None
+        fmu_key = {"fingerprint": campaign.fingerprint(), "fmu_sample": k}
+        fmu = _cached(out / "fmu_check.json", fmu_key, lambda: fmu_agreement(campaign, k, log=log), log)
+        worst = worst_key = None
         if campaign.worst_case.get("enabled", True) and not args.no_worst_case:
             from .worst_case import worst_case_search
-            tw = time.perf_counter()
-            worst = worst_case_search(campaign, client, log=log, runs=df)
-            worst["seconds"] = time.perf_counter() - tw
-            (out / "worst_case.json").write_text(json.dumps(worst, indent=2) + "\n", encoding="utf-8")
+
+            def search():
+                tw = time.perf_counter()
+                w = worst_case_search(campaign, client, log=log, runs=df, progress=not args.quiet)
+                w["seconds"] = time.perf_counter() - tw
+                return w
+            worst_key = {"fingerprint": campaign.fingerprint(),
+                         "worst_case": json.loads(json.dumps(campaign.worst_case, default=str))}
+            worst = _cached(out / "worst_case.json", worst_key, search, log)
     finally:
         client.close()
-        if cluster is not None:
-            cluster.close()
     info["total_seconds"] = time.perf_counter() - t0
     (out / "run_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n", encoding="utf-8")
     if not args.no_report:
-        from .report import write_report
-        surfaces = list(campaign_detector(campaign).bank.surfaces)
-        ops = info.get("operating_points")
-        head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
+        # a report made from the same results and checks is reused: nothing it shows changed
+        computed = sum(st.get("computed", 0) for st in info.get("stages", {}).values())
+        report_key = {"fingerprint": campaign.fingerprint(), "fmu": fmu_key,
+                      "worst": worst_key if worst is not None else None}
+        head = _reusable_report(out, report_key) if computed == 0 else None
+        if head is None:
+            from .report import write_report
+            surfaces = list(campaign_detector(campaign).bank.surfaces)
+            ops = info.get("operating_points")
+            head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
+            (out / "report_key.json").write_text(json.dumps(report_key, default=str) + "\n",
+                                                 encoding="utf-8")
+        else:
+            log("report: reused (same results and checks)")
         for mode, h in head["modes"].items():
-            log(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
-                f"missed (excited) " + ", ".join(f"Z={z:g}: {v['missed']}/{v['excited']}"
-                                                 for z, v in h["missed_by_degree"].items()))
-        log(f"report: {out / 'report.html'}")
+            say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
+                f"missed (excited) " + ", ".join(f"Z={float(z):g}: {v['missed']}/{v['excited']}"
+                                                 for z, v in h["missed_by_degree"].items())
+                + f"; numerical failures {h['numerical_failures_all_levels']}/"
+                  f"{h['runs_all_levels']}")
+        say(f"report: {out / 'report.html'}")
     log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
     return 0
 
 
 def main(argv=None) -> int:
-    """Stand-alone entry point: ``python -m fdf_fmu.campaign.cli [FILE] [options]``."""
-    p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=__doc__,
+    """Stand-alone entry point: ``python -m fdf_fmu.campaign.cli [FILE] [options]``;
+    a user error is one line on stderr and exit code 2, as in ``fdf-fmu campaign``."""
+    import os
+
+    from ..errors import FdfError
+    p = _configure(argparse.ArgumentParser(prog="fdf-fmu campaign", description=_plain(__doc__),
                                            formatter_class=argparse.RawDescriptionHelpFormatter))
-    return run(p.parse_args(argv))
+    args = p.parse_args(argv)
+    try:
+        return run(args)
+    except (FdfError, OSError) as exc:
+        if os.environ.get("FDF_FMU_DEBUG"):
+            raise
+        print(f"fdf-fmu campaign: error: {' '.join(str(exc).split())}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":

@@ -27,8 +27,13 @@ A factor is given as
 * ``{uniform = [lo, hi]}``: uniform on the interval (continuous factors only);
 * ``{values = [...], weights = [...]}``: a weighted random choice.
 
-Grid axes form a full factorial; run ``j`` of a group flies cell ``j mod n_cells``, so a
-group of any size (and a campaign scaled with ``--runs``) covers the grid evenly.  Random
+Grid axes form a full factorial; run ``j`` of a group flies cell ``j mod n_cells`` of a
+*stratified* order of the cells (:func:`stratified_cells`): any run of consecutive cells
+gives every value of every axis its share, so a group smaller than its grid (e.g. a
+campaign scaled down with ``--runs``) still covers every surface, degree and manoeuvre
+as evenly as its size allows, and a group of any size covers the grid evenly.  When a
+group is too small to hold every value of an axis, :meth:`Campaign.with_runs` warns
+(:class:`CampaignWarning`) naming the empty strata.  Random
 factors are drawn with ``numpy.random.default_rng([seed, group index])``.  Run ``k`` of
 the campaign (over all groups) flies with scenario seed ``first_seed + k``; the seeds may
 not overlap the detector's calibration seeds.
@@ -63,7 +68,6 @@ from __future__ import annotations
 
 import copy
 import hashlib
-import itertools
 import json
 import math
 import tomllib
@@ -74,10 +78,77 @@ import numpy as np
 
 from ..manoeuvres import MANOEUVRES
 from ..flight import Scenario
-from ..errors import CampaignError
+from ..flight.scenario import MAX_STEPS, check_flight_memory
+from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
-           "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT"]
+           "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT",
+           "stratified_cells", "empty_strata", "CampaignWarning"]
+
+
+class CampaignWarning(UserWarning):
+    """A campaign runs, but not as its file suggests (e.g. a grid value gets no run)."""
+
+
+#: Above this many cells the greedy order costs too much; a closed-form order is used.
+_GREEDY_CELLS = 5000
+
+
+def stratified_cells(axes) -> list[tuple]:
+    """Every cell of the full factorial of ``axes`` (lists of values), ordered so that
+    any prefix of the order gives each value of each axis about its share.
+
+    Greedy: the next cell is the unused one whose values have been used least (first the
+    largest count over its axes, then their sum, then the factorial order), so in every
+    prefix the counts of an axis's values stay within a small spread.  Large grids use
+    a closed form instead: cell ``j`` with mixed-radix digits ``e_1 = j mod s_1``,
+    ``e_2 = (j // s_1) mod s_2``, … takes value ``(e_1 + … + e_i) mod s_i`` on axis ``i``.
+    Both are permutations of the factorial, and deterministic.
+    """
+    import itertools
+    sizes = [len(a) for a in axes]
+    n = math.prod(sizes) if sizes else 1
+    if not sizes:
+        return [()]
+    if n <= _GREEDY_CELLS:
+        D = np.array(list(itertools.product(*[range(k) for k in sizes])), dtype=np.int64)
+        counts = [np.zeros(k, np.int64) for k in sizes]
+        used = np.zeros(n, bool)
+        order = []
+        for _ in range(n):
+            per_axis = np.stack([counts[i][D[:, i]] for i in range(len(sizes))])
+            score = (per_axis.max(axis=0) * (n * len(sizes) + 1) + per_axis.sum(axis=0)).astype(float)
+            score[used] = np.inf
+            k = int(np.argmin(score))  # argmin takes the first: ties go in factorial order
+            used[k] = True
+            order.append(D[k])
+            for i in range(len(sizes)):
+                counts[i][D[k, i]] += 1
+        return [tuple(a[int(d)] for a, d in zip(axes, row)) for row in order]
+    out = []
+    for j in range(n):
+        digits, rest, acc = [], j, 0
+        for size in sizes:
+            e = rest % size
+            rest //= size
+            acc += e
+            digits.append(acc % size)
+        out.append(tuple(a[d] for a, d in zip(axes, digits)))
+    return out
+
+
+def empty_strata(group: "Group") -> dict:
+    """Grid values of ``group`` that none of its runs flies: ``{axis: [values]}``."""
+    if not group.grid:
+        return {}
+    cells = stratified_cells([group.factors[a]["values"] for a in group.grid])
+    used = cells[:group.runs]
+    out = {}
+    for i, axis in enumerate(group.grid):
+        missing = [v for v in group.factors[axis]["values"] if v not in {c[i] for c in used}]
+        if missing:
+            out[axis] = missing
+    return out
 
 #: Threshold modes a campaign can evaluate, and the kernel's ``threshold_mode`` value.
 THRESHOLD_MODES = {"adaptive": 0, "fixed": 1}
@@ -175,6 +246,9 @@ class Campaign:
     worst_case: dict = field(default_factory=dict)
     source: str = "<dict>"
     raw: dict = field(default_factory=dict, repr=False, compare=False)
+    #: Digests of what the campaign's results depend on besides its own fields: the
+    #: content of the model file and of the detector file, and the package version.
+    inputs: dict = field(default_factory=dict, repr=False, compare=False)
 
     @property
     def runs(self) -> int:
@@ -183,7 +257,10 @@ class Campaign:
 
     def with_runs(self, runs: int) -> "Campaign":
         """The same campaign scaled to ``runs`` flights, split over the groups in
-        proportion to their sizes (largest remainder, at least one run per group)."""
+        proportion to their sizes (largest remainder, at least one run per group).
+
+        Scaled down, the worst-case search is scaled with it: its ``seeds`` and
+        ``isolation_seeds`` ranges shrink in the same proportion (at least 2 seeds)."""
         if isinstance(runs, bool) or not isinstance(runs, int) or runs < len(self.groups):
             raise CampaignError(f"{self.source}: --runs must be an integer >= the number of "
                                 f"groups ({len(self.groups)}), got {runs!r}")
@@ -202,11 +279,39 @@ class Campaign:
         raw = copy.deepcopy(self.raw)
         for gr, n in zip(raw.get("group", []), sizes):
             gr["runs"] = n
-        return _replace(self, groups=groups, raw=raw)
+        worst = dict(self.worst_case)
+        if runs < total:  # the search is sized to the campaign: fewer seeds when scaled down
+            for key in ("seeds", "isolation_seeds"):
+                if key in worst:
+                    first, stop = worst[key]
+                    n = max(2, math.ceil((stop - first) * runs / total))
+                    worst[key] = [first, min(stop, first + n)]
+            worst["scaled_to_runs"] = runs
+        for g in groups:
+            empty = empty_strata(g)
+            if empty:
+                import warnings
+                warnings.warn(
+                    f"{self.source}: --runs {runs} gives group {g.name!r} {g.runs} run(s), too "
+                    "few for its grid; no run for " + "; ".join(
+                        f"{axis} = {', '.join(map(str, vals))}" for axis, vals in empty.items()),
+                    CampaignWarning, stacklevel=2)
+        return _replace(self, groups=groups, raw=raw, worst_case=worst)
+
+    def fingerprint_parts(self) -> dict:
+        """Digests of each thing that decides the runs and their results: ``campaign``
+        (the campaign as run, including ``--runs`` and ``--chunk-size``), ``model`` and
+        ``detector`` (the *content* of their files, not their paths) and ``version``
+        (``fdf_fmu.__version__``)."""
+        text = json.dumps(self.raw, sort_keys=True, default=str)
+        return {"campaign": hashlib.sha256(text.encode()).hexdigest()[:16],
+                "model": self.inputs.get("model"), "detector": self.inputs.get("detector"),
+                "version": self.inputs.get("version")}
 
     def fingerprint(self) -> str:
-        """A hash of everything that decides the runs and their results."""
-        text = json.dumps(self.raw, sort_keys=True, default=str)
+        """A hash of everything that decides the runs and their results
+        (:meth:`fingerprint_parts`)."""
+        text = json.dumps(self.fingerprint_parts(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
     def scenarios(self, model_inputs=None) -> list[tuple[int, str, Scenario]]:
@@ -216,7 +321,7 @@ class Campaign:
         for gi, g in enumerate(self.groups):
             rng = np.random.default_rng([self.seed, gi])
             grid_axes = [g.factors[a]["values"] for a in g.grid]
-            cells = list(itertools.product(*grid_axes)) if g.grid else [()]
+            cells = stratified_cells(grid_axes) if g.grid else [()]
             drawn = {name: _draw(spec, g.runs, rng) for name, spec in g.factors.items()
                      if name not in g.grid}
             for j in range(g.runs):
@@ -296,6 +401,32 @@ def load_campaign(path=None, *, model=None) -> Campaign:
                     and (base / v).is_file():
                 data[key] = str((base / v).resolve())
     return campaign_from_dict(data, source=str(p), model=model)
+
+
+def check_campaign_size(groups, chunk_size, model, source="<campaign>") -> None:
+    """Refuse a campaign whose chunk (a batch of up to ``chunk_size`` flights simulated
+    at once) would not fit in :data:`fdf_fmu.flight.scenario.MAX_FLIGHT_MEMORY`.
+
+    Raises
+    ------
+    CampaignError
+        Naming the group, the duration, the step, the batch and the limit.
+    """
+    total = sum(g.runs for g in groups)
+    batch = max(1, min(int(chunk_size), total))
+    for g in groups:
+        for d in g.factors["duration"]["values"]:
+            for h in g.factors["step_size"]["values"]:
+                try:
+                    check_flight_memory(model, int(round(d / h)), batch,
+                                        what=f"a chunk of {batch} runs of {d!r} s at {h!r} s")
+                except ScenarioError as exc:
+                    _err(source, f"group {g.name!r} duration", f"{exc}; or lower chunk_size")
+
+
+def src_of(g, defaults, name, where):
+    """Where a group's factor comes from, for messages."""
+    return where if name in g else ("defaults" if name in defaults else "default")
 
 
 def _err(source, where, msg):
@@ -485,9 +616,24 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
                                               "a list of values")
         if len(set(grid)) != len(grid):
             _err(source, f"{where} grid", f"lists a factor twice: {grid!r}")
-        # whole number of steps
+        # the thresholds were calibrated for one step: another step gives false alarms
+        # (the moving-RMS windows and the discretised filter change), so refuse it here
+        cal_h = (det.settings.calibration or {}).get("step_size")
+        if _is_number(cal_h):
+            for h in factors["step_size"]["values"]:
+                if not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
+                    _err(source, f"{src_of(g, defaults, 'step_size', where)} step_size",
+                         f"{h!r} s is not the step the detector was calibrated for "
+                         f"({cal_h!r} s, settings.calibration.step_size of {det.source}); "
+                         f"use step_size = {cal_h!r} or recalibrate with "
+                         f"'fdf-fmu calibrate --step {h!r}'")
+        # whole number of steps, and a size that fits in memory (checked before any run)
         for d in factors["duration"]["values"]:
             for h in factors["step_size"]["values"]:
+                steps = d / h
+                if steps > MAX_STEPS:
+                    _err(source, f"{where} duration", f"{d!r} s at step {h!r} s is {steps:.3g} "
+                                                      f"steps, over the limit of {MAX_STEPS} steps")
                 if abs(d / h - round(d / h)) > 1e-6:
                     _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
         onsets = factors["fault_onset"]
@@ -499,6 +645,7 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
         groups.append(Group(gname, int(runs), tuple(grid), factors))
 
     total = sum(g.runs for g in groups)
+    check_campaign_size(groups, ints["chunk_size"], det.model, source)
     cal_seeds = set(int(s) for s in cal.get("seeds", []))
     clash = sorted(cal_seeds & set(range(ints["first_seed"], ints["first_seed"] + total)))
     if clash:
@@ -518,7 +665,29 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
                     settings=dict(settings), thresholds=tuple(thresholds), seed=ints["seed"],
                     first_seed=ints["first_seed"], chunk_size=ints["chunk_size"],
                     groups=tuple(groups), zero_false_alarm=zfa, reference=reference,
-                    fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw)
+                    fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw,
+                    inputs=input_digests(det))
+
+
+def _digest_file(path, fallback) -> str:
+    """SHA-256 (16 hex digits) of a file's bytes, or of ``fallback`` (JSON) when the
+    thing was not read from a file."""
+    try:
+        data = Path(path).read_bytes()
+    except (OSError, TypeError, ValueError):
+        data = json.dumps(fallback, sort_keys=True, default=str).encode()
+    return hashlib.sha256(data).hexdigest()[:16]
+
+
+def input_digests(det) -> dict:
+    """Digests of a detector's model file and detector file contents and the package
+    version: what a campaign's results depend on besides the campaign itself."""
+    from .. import __version__
+    return {"model": _digest_file(det.model.source, det.model.to_dict()),
+            "model_file": det.model.source,
+            "detector": _digest_file(det.source, {"bank": det.bank.to_dict(),
+                                                  "settings": det.settings.to_dict()}),
+            "detector_file": det.source, "version": __version__}
 
 
 def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
