@@ -36,7 +36,7 @@ from fdf_fmu.fmu import packaging, plant
 from fdf_fmu.fmu.interface_plant import (STATE_BOUND, PlantVariable, plant_layout,
                                          plant_parameter_values, plant_variables)
 from fdf_fmu.fmu.plant import build_plant_fmu, value_references
-from fdf_fmu.model import LinearModel, Signal, load_model, model_from_dict
+from fdf_fmu.model import ModelError, LinearModel, Signal, load_model, model_from_dict
 
 from test_plant_fmu import LogCapture, expect_error
 
@@ -111,11 +111,14 @@ def test_injection_through_model_name_runs_nothing(tmp_path, layer, make):
     marker = tmp_path / "pwned"
     name = make(marker)
     if layer == "model_from_dict":
+        # the file layer refuses the name outright (it is not a safe model name) ...
         data = fighter_dict()
         data["name"] = name
-        model = model_from_dict(data)
-    else:
-        model = dataclasses.replace(load_model("fighter_h0.5km_ma0.6"), name=name)
+        with pytest.raises(ModelError, match="name"):
+            model_from_dict(data)
+    # ... and the generator, reached by a LinearModel built directly, writes no model
+    # text into C (defence in depth)
+    model = dataclasses.replace(load_model("fighter_h0.5km_ma0.6"), name=name)
     assert model.name == name
     path = build_plant_fmu(model, tmp_path / "out", model_identifier="InjectedPlant")
     with zipfile.ZipFile(path) as zf:
@@ -139,12 +142,13 @@ def test_payload_text_round_trips_through_xml_and_html(tmp_path):
     """Names, descriptions and units with C/XML/HTML metacharacters and non-ASCII text
     are escaped: the XML parses, holds the text exactly, the HTML shows it escaped."""
     data = fighter_dict()
-    data["name"] = "model " + PAYLOAD_TEXT
     data["description"] = "description " + PAYLOAD_TEXT
     data["inputs"][0]["description"] = "input " + PAYLOAD_TEXT
     data["inputs"][0]["unit"] = "unit<&\">°"
     data["states"][1]["description"] = "state " + PAYLOAD_TEXT
-    model = model_from_dict(data)
+    # a model file may not name itself so (safe names only); a LinearModel built
+    # directly can, and its name is escaped like every other text
+    model = dataclasses.replace(model_from_dict(data), name="model " + PAYLOAD_TEXT)
     path = build_plant_fmu(model, tmp_path, model_identifier="PayloadPlant")
     assert validate_fmu(str(path)) == []
     with zipfile.ZipFile(path) as zf:
@@ -177,7 +181,8 @@ def test_characters_xml_cannot_hold_are_refused(tmp_path, field, char):
     data = fighter_dict()
     text = f"bad{char}text"
     if field == "name":
-        data["name"] = text
+        with pytest.raises(ModelError, match="name"):  # the file layer refuses it first
+            model_from_dict({**data, "name": text})
     elif field == "description":
         data["description"] = text
     elif field == "input description":
@@ -186,7 +191,9 @@ def test_characters_xml_cannot_hold_are_refused(tmp_path, field, char):
         data["states"][0]["unit"] = text
     else:
         data["outputs"][4]["unit"] = text
-    model = model_from_dict(data)  # the model layer accepts any string
+    model = model_from_dict(data)  # descriptions and units may hold any string
+    if field == "name":
+        model = dataclasses.replace(model, name=text)
     with pytest.raises(PlantFMUBuildError) as info:
         build_plant_fmu(model, tmp_path, model_identifier="BadTextPlant")
     message = str(info.value)
