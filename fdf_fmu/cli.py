@@ -79,10 +79,17 @@ def _bank_from_args(args, model):
         return FilterBank((FilterSpec("filter1", faults, spectra),), name="command-line")
     if args.spectra:
         raise DesignError("--spectra needs --faults (which faults the spectra are for)")
-    if model.name != DEFAULT_MODEL:
-        raise DesignError(f"model {model.name!r} has no default bank: give --faults (and "
-                          "--spectra) or --bank FILE")
-    return paper_bank()
+    if model.name == DEFAULT_MODEL and not getattr(args, "auto_bank", False):
+        return paper_bank()
+    return _chosen_bank(model, args)
+
+
+def _chosen_bank(model, args):
+    """The automatic bank (:func:`fdf_fmu.autobank.choose_bank`), with why it was chosen."""
+    from .autobank import choose_bank, format_bank_choice
+    choice = choose_bank(model, h=getattr(args, "step", None))
+    _info(args, format_bank_choice(choice))
+    return choice.bank
 
 
 def _cmd_design(args) -> int:
@@ -234,9 +241,7 @@ def _cmd_simulate(args) -> int:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         extra.append(plot_threshold_comparison(
             adaptive, fixed, Path(args.out) / f"{stem}_thresholds.png",
-            title=f"{sc.manoeuvre} ×{sc.amplitude:g}: adaptive (false alarm "
-                  f"{adaptive.summary['false_alarm']}) vs fixed (false alarm "
-                  f"{fixed.summary['false_alarm']})"))
+            title=f"{sc.manoeuvre} ×{sc.amplitude:g}"))  # the verdicts are added below it
     return _report_flight(res, args, stem, extra_figures=extra)
 
 
@@ -283,7 +288,8 @@ def _cmd_calibrate(args) -> int:
     from .calibration import calibrate, default_noise_std
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
-    if args.bank or args.faults:  # a new detector: bank from the options, default settings
+    if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
+        # a new detector: bank from the options (or chosen automatically), default settings
         model = load_model(args.model or DEFAULT_MODEL)
         bank = _bank_from_args(args, model)
         std = (_float_list(args.noise_std, "--noise-std") if args.noise_std
@@ -306,6 +312,17 @@ def _cmd_calibrate(args) -> int:
     found = args.output is None or _found_without_option(cal.model, out)
     print(f"wrote {out}" + ("" if found else f" (not on the search path: pass --detector {out})"))
     return 0
+
+
+def _needs_new_detector(args) -> bool:
+    """A model with no detector anywhere on the search path gets a new one (automatic
+    bank) instead of an error."""
+    from .detector import detector_search_path
+    from .model import load_model
+    if args.detector:
+        return False
+    model = load_model(args.model or DEFAULT_MODEL)
+    return not any(p.is_file() for p in detector_search_path(model))
 
 
 def _found_without_option(model, out) -> bool:
@@ -416,6 +433,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--faults", help="comma-separated input names isolated by one filter")
     p.add_argument("--spectra", help="'Λ0; Λ1; …' e.g. \"-2,-3; -3; -3; -3\" (complex as -1+2j)")
     p.add_argument("--bank", help="bank file (JSON or TOML) with several filters")
+    p.add_argument("--auto-bank", action="store_true",
+                   help="choose the bank automatically (the default for a model other than "
+                        "the fighter when no --faults or --bank is given): prints why")
     p.add_argument("--step", type=float, default=None,
                    help="also discretise: the exact sampled-data design for step h (s)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
@@ -463,6 +483,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--faults", help="a new detector with one filter isolating these inputs (comma-separated)")
     p.add_argument("--spectra", help="its spectra, as for 'design'")
     p.add_argument("--bank", help="a new detector with this bank file (JSON or TOML)")
+    p.add_argument("--auto-bank", action="store_true",
+                   help="a new detector with the automatic bank (also used when the model has "
+                        "no detector yet)")
     p.add_argument("--noise-std", help="sensor-noise std per output, comma-separated, in the "
                    "outputs' units (default: 0.05 deg and 0.05 deg/s)")
     p.add_argument("--step", type=float, default=0.01,
@@ -490,6 +513,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="communication step h (s) of the FMUs (default: 0.01)")
     p.add_argument("--out", default="dist", help="output folder (default: dist)")
     p.set_defaults(func=_cmd_build)
+
+    from .analyse_cli import add_parser as add_analyse
+    add_analyse(sub)
 
     try:
         from .campaign.cli import add_parser as add_campaign

@@ -8,10 +8,11 @@ a model file is evaluated as code.
 The reading is strict, because a typo must not silently change a model:
 
 * the top-level keys are those of :data:`MODEL_KEYS`; any other key is refused with a
-  "did you mean" suggestion.  The keys of :data:`RESERVED_MODEL_KEYS` (``envelope``,
-  ``actuators``, ``inputs_are``, ``measurement_delay``, ``sensor_bias_bound``,
-  ``sign_conventions``) belong to coming features: they are accepted and **not
-  interpreted** (the model ignores them today);
+  "did you mean" suggestion.  ``envelope`` (``{state: limit}``) bounds the manoeuvres
+  generated from the model.  The keys of :data:`RESERVED_MODEL_KEYS` (``actuators``,
+  ``inputs_are``, ``measurement_delay``, ``sensor_bias_bound``, ``sign_conventions``)
+  belong to coming features: they are accepted and **not interpreted** (the model
+  ignores them today);
 * matrix entries must be JSON numbers: a number written as a string (``"1.5"``) or a
   ``true``/``false`` is refused, naming the entry;
 * a signal (entry of ``states``, ``inputs``, ``outputs``) holds only ``name``,
@@ -47,9 +48,10 @@ DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
 
 #: Keys of a model file that the loader reads (or keeps as documentation).
 MODEL_KEYS = frozenset({"name", "description", "flight_condition", "axes", "states", "inputs",
-                        "outputs", "A", "B", "C", "D", "provenance", "paper_designs"})
+                        "outputs", "A", "B", "C", "D", "provenance", "paper_designs",
+                        "envelope"})
 #: Keys of coming features: accepted in a model file, not interpreted yet.
-RESERVED_MODEL_KEYS = frozenset({"envelope", "actuators", "inputs_are", "measurement_delay",
+RESERVED_MODEL_KEYS = frozenset({"actuators", "inputs_are", "measurement_delay",
                                  "sensor_bias_bound", "sign_conventions"})
 #: Keys of one signal (an entry of ``states``, ``inputs`` or ``outputs``).
 SIGNAL_KEYS = frozenset({"name", "description", "unit", "min", "max"})
@@ -126,6 +128,10 @@ class LinearModel:
         Where every number comes from, as given in the file.
     source : str
         The file (or ``"<dict>"``) the model was read from, for error messages.
+    envelope : dict
+        File key ``"envelope"``: ``{state name: limit}`` (states' units) that generated
+        manoeuvres keep ``|x|`` below (:func:`fdf_fmu.manoeuvres.model_manoeuvre`); empty
+        for the defaults there.
     """
 
     name: str
@@ -139,6 +145,7 @@ class LinearModel:
     description: str = ""
     provenance: dict = field(default_factory=dict)
     source: str = "<dict>"
+    envelope: dict = field(default_factory=dict)
 
     @property
     def n_states(self) -> int:
@@ -181,7 +188,7 @@ class LinearModel:
         """A copy with ``A`` and/or ``B`` replaced (e.g. a perturbed plant)."""
         return _freeze(self.name, A if A is not None else self.A, B if B is not None else self.B,
                        self.C, self.D, self.states, self.inputs, self.outputs,
-                       self.description, self.provenance, self.source)
+                       self.description, self.provenance, self.source, self.envelope)
 
     def to_dict(self) -> dict:
         """The model as a JSON-ready dict that :func:`model_from_dict` reads back exactly."""
@@ -190,7 +197,8 @@ class LinearModel:
         return {"name": self.name, "description": self.description,
                 "states": sig(self.states), "inputs": sig(self.inputs),
                 "outputs": sig(self.outputs), "A": self.A.tolist(), "B": self.B.tolist(),
-                "C": self.C.tolist(), "D": self.D.tolist(), "provenance": self.provenance}
+                "C": self.C.tolist(), "D": self.D.tolist(), "provenance": self.provenance,
+                **({"envelope": dict(self.envelope)} if self.envelope else {})}
 
 
 def models_dir() -> Path:
@@ -414,17 +422,39 @@ def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
     prov = data.get("provenance", {})
     if not isinstance(prov, dict):
         raise ModelError(f"{source}: field 'provenance' must be an object, got {prov!r:.100}")
-    return _freeze(name, A, B, C, D, states, inputs, outputs, description, prov, source)
+    envelope = _envelope(data.get("envelope", {}), states, source)
+    return _freeze(name, A, B, C, D, states, inputs, outputs, description, prov, source,
+                   envelope)
 
 
-def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, source):
+def _envelope(value, states, source) -> dict:
+    """The ``envelope`` key: state names to positive finite limits."""
+    if not isinstance(value, dict):
+        raise ModelError(f"{source}: field 'envelope' must be an object {{state: limit}}, "
+                         f"got {value!r:.100}")
+    names = [s.name for s in states]
+    out = {}
+    for key, limit in value.items():
+        if key not in names:
+            raise ModelError(f"{source}: envelope names {key!r}, which is not a state"
+                             f"{did_you_mean(key, names)}; states: {', '.join(names)}")
+        if isinstance(limit, bool) or not isinstance(limit, (int, float)) \
+                or not (math.isfinite(limit) and limit > 0):
+            raise ModelError(f"{source}: envelope[{key!r}] must be a positive finite number "
+                             f"in the state's unit, got {limit!r}")
+        out[key] = float(limit)
+    return out
+
+
+def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, source,
+            envelope=None):
     arrs = []
     for M in (A, B, C, D):
         M = np.array(M, dtype=float)
         M.setflags(write=False)
         arrs.append(M)
     return LinearModel(name, *arrs, states, inputs, outputs, description, dict(provenance),
-                       source)
+                       source, dict(envelope or {}))
 
 
 def zoh(A, B, h):

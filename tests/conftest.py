@@ -7,6 +7,20 @@ from fdf_fmu.detector import load_detector
 from fdf_fmu.model import load_model
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _isolated_user_detectors(tmp_path_factory):
+    """Detectors a developer calibrated into the user folder must not replace the packaged
+    ones in the tests: the user folder is a fresh temporary one."""
+    import os
+    old = os.environ.get("FDF_FMU_HOME")
+    os.environ["FDF_FMU_HOME"] = str(tmp_path_factory.mktemp("fdf_fmu_home"))
+    yield
+    if old is None:
+        os.environ.pop("FDF_FMU_HOME", None)
+    else:
+        os.environ["FDF_FMU_HOME"] = old
+
+
 @pytest.fixture(scope="session")
 def fighter():
     return load_model()

@@ -2,6 +2,8 @@
 
 import json
 
+import numpy as np
+
 import pytest
 
 from fdf_fmu.cli import main, parse_spectra
@@ -191,3 +193,76 @@ def test_every_option_has_help_without_rst():
                                   if hasattr(a, "choices") and isinstance(a.choices, dict)
                                   for sp in a.choices.values()]
     assert all("``" not in t and ":func:" not in t for t in texts)
+
+
+# ------------------------------------------------------------ a new aircraft (issue 10)
+
+def _lateral_model_file(folder):
+    """A model the project has never seen: the fighter's lateral axes (beta, p, r) with
+    its two ailerons and the rudder."""
+    import json
+    from fdf_fmu.model import models_dir
+    m = json.loads((models_dir() / "fighter_h0.5km_ma0.6.json").read_text())
+    st, inp = [2, 3, 4], [2, 3, 4]
+    new = {"name": "lateral_test", "description": "lateral axes of the fighter",
+           "states": [m["states"][i] for i in st], "inputs": [m["inputs"][i] for i in inp],
+           "A": [[m["A"][i][j] for j in st] for i in st],
+           "B": [[m["B"][i][j] for j in inp] for i in st], "C": "identity(3)",
+           "envelope": {"beta": 0.05, "p": 0.5, "r": 0.3}}
+    path = folder / "lateral_test.json"
+    path.write_text(json.dumps(new), encoding="utf-8")
+    return path
+
+
+def test_new_model_from_design_to_cosim_without_bank_or_detector(tmp_path, monkeypatch, capsys):
+    monkeypatch.chdir(tmp_path)
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    model = str(_lateral_model_file(tmp_path))
+    assert main(["design", "--model", model]) == 0
+    out = capsys.readouterr().out
+    assert "bank 'auto'" in out and "alternatives" in out  # it says why it chose the bank
+    assert main(["calibrate", "--model", model]) == 0
+    assert (tmp_path / "lateral_test.detector.json").is_file()  # next to the model file
+    capsys.readouterr()
+    flight = ["--model", model, "--scenario", "custom", "--fault", "rudder", "--degree", "0.3",
+              "--manoeuvre", "schroeder", "--at", "2", "--duration", "8"]
+    assert main(["simulate", *flight, "--json"]) == 0
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["isolated_surface"] == "rudder" and not summary["false_alarm"]
+    assert abs(summary["fault_degree_estimate"] - 0.3) < 0.03
+    assert main(["build", "--model", model, "--out", "dist"]) == 0
+    assert sorted(p.name for p in (tmp_path / "dist").glob("*.fmu")) == [
+        "FaultDetectionFilter.fmu", "LateralTestPlant.fmu"]
+    capsys.readouterr()
+    assert main(["cosim", *flight, "--json", "--fmu-dir", "dist"]) == 0
+    fmu = json.loads(capsys.readouterr().out)
+    assert fmu["isolated_surface"] == "rudder"
+    assert fmu["fault_degree_estimate"] == pytest.approx(summary["fault_degree_estimate"],
+                                                         rel=1e-9)
+
+
+def test_generated_manoeuvres_stay_inside_the_model_envelope(tmp_path):
+    from fdf_fmu.flight import Scenario, scenario_inputs, simulate_plant
+    from fdf_fmu.model import load_model
+    model = load_model(_lateral_model_file(tmp_path))
+    for name in ("doublet", "3211", "schroeder", "doublet:right_aileron+left_aileron"):
+        sc = Scenario(manoeuvre=name, duration=10.0)
+        t, U = scenario_inputs(sc, model)
+        X, _ = simulate_plant(model, U, sc.step_size)
+        peak = np.abs(X).max(axis=0)
+        limits = np.array([model.envelope[s] for s in model.state_names])
+        assert np.all(peak <= limits * (1 + 1e-9)), (name, peak, limits)
+        assert np.max(peak / limits) > 0.9, name  # scaled up to the envelope, not timid
+
+
+def test_analyse_gives_checks_and_the_isolability_matrix(tmp_path, capsys):
+    assert main(["analyse", "--manoeuvre", "hard", "--degree", "0.05", "--out",
+                 str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "singular values" in out and "isolability at Z = 0.05" in out
+    assert "CRB std(Z)" in out
+    assert list(tmp_path.glob("isolability_*.png")) and list(tmp_path.glob("isolability_*.json"))
+    assert main(["analyse", "--json", "--manoeuvre", "schroeder", "--out", str(tmp_path)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    snr = np.array(data["isolability"]["snr"])
+    assert snr.shape == (5,) and np.all(snr > 0)

@@ -73,14 +73,30 @@ def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles)
 def test_model_file_reserved_keys_and_descriptive_outputs_are_accepted(tmp_path):
     d = _model_dict()
     assert isinstance(d["outputs"], str)  # the packaged file describes its outputs in words
-    for key in ("envelope", "actuators", "inputs_are", "measurement_delay", "sensor_bias_bound",
+    for key in ("actuators", "inputs_are", "measurement_delay", "sensor_bias_bound",
                 "sign_conventions"):
         d[key] = {"anything": [1, "two"]}
     d["name"] = "my-fighter_v2.1"
     m = load_model(_write_json(tmp_path / "m.json", d))
     assert m.name == "my-fighter_v2.1"
     assert m.output_names == m.state_names
-    assert not hasattr(m, "envelope")  # reserved: accepted, not interpreted
+    assert not hasattr(m, "actuators")  # reserved: accepted, not interpreted
+
+
+def test_model_envelope_is_read_and_checked(tmp_path):
+    d = _model_dict()
+    d["envelope"] = {"alpha": 0.05, "p": 0.4}
+    m = load_model(_write_json(tmp_path / "m.json", d))
+    assert m.envelope == {"alpha": 0.05, "p": 0.4}
+    assert load_model(_write_json(tmp_path / "m2.json", m.to_dict())).envelope == m.envelope
+    for bad, words in (({"alpah": 0.05}, ["alpah", "did you mean 'alpha'"]),
+                       ({"alpha": -1.0}, ["alpha", "-1.0"]), ({"alpha": "5"}, ["'5'"]),
+                       ([0.05], ["envelope", "[0.05]"])):
+        d["envelope"] = bad
+        with pytest.raises(ModelError) as info:
+            load_model(_write_json(tmp_path / "bad.json", d))
+        for w in words:
+            assert w in str(info.value), (w, str(info.value))
 
 
 def test_model_name_from_an_unsafe_file_stem_is_made_safe(tmp_path):

@@ -146,15 +146,33 @@ def paper_scenario(**changes) -> Scenario:
                     noise=1.0, uncertainty=0.0, seed=1, name="paper")
     return replace(base, **changes)
 
+#: Manoeuvres generated from the model (:func:`fdf_fmu.manoeuvres.model_manoeuvre`),
+#: scaled to the model's envelope: ``name`` or ``name:surface+surface`` for one group.
+GENERATED_MANOEUVRES = {"doublet": "doublet", "3211": "3211", "schroeder": "multisine"}
+
+
 def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.ndarray]:
-    """Times ``t_k = k h`` and surface commands ``u_k`` (steps, m_u)."""
+    """Times ``t_k = k h`` and surface commands ``u_k`` (steps, m_u).
+
+    ``sc.manoeuvre`` is a fighter manoeuvre of :data:`~fdf_fmu.manoeuvres.MANOEUVRES`, a
+    generated one of :data:`GENERATED_MANOEUVRES` (amplitude 1 = the largest that keeps
+    the linear states inside the model's envelope), or a CSV file.
+    """
     t = np.arange(sc.steps) * sc.step_size
+    kind, _, group = sc.manoeuvre.partition(":")
     if sc.manoeuvre in MANOEUVRES:
         U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude,
                       [s.unit for s in model.inputs])
+    elif kind in GENERATED_MANOEUVRES:
+        from ..manoeuvres import model_manoeuvre
+        U, _ = model_manoeuvre(model, GENERATED_MANOEUVRES[kind], t,
+                               group=group.split("+") if group else None,
+                               envelope=model.envelope or None)
+        U = sc.amplitude * U
     elif not Path(sc.manoeuvre).is_file():
         raise ManoeuvreError(f"unknown manoeuvre {sc.manoeuvre!r}: neither a name ("
-                             f"{', '.join(MANOEUVRES)}) nor a CSV file")
+                             f"{', '.join([*MANOEUVRES, *GENERATED_MANOEUVRES])}, the generated "
+                             "ones optionally as name:surface+surface) nor a CSV file")
     else:
         U = sc.amplitude * load_manoeuvre_csv(sc.manoeuvre, t, model.input_names)
     return t, U
