@@ -3,53 +3,125 @@ estimator, with their validation.  Pure data: the kernel interprets them."""
 
 from __future__ import annotations
 
+import difflib
 import math
+import numbers
 from dataclasses import asdict, dataclass, field, fields, replace
 from ..errors import KernelInputError
 
-__all__ = ["DetectorSettings", "KernelInputError", "TUNABLE", "CALIBRATED"]
+__all__ = ["DetectorSettings", "KernelInputError", "Parameter", "TUNABLE", "CALIBRATED"]
 
 
 
-# name: (description, unit, type, min, max, min_exclusive)
-TUNABLE = {
-    "threshold_mode": ("0 = adaptive threshold T0 + k·ū (seed section 3), 1 = fixed threshold",
-                       "", "Integer", 0, 1, False),
-    "threshold_scale": ("multiplier applied to every threshold (1 = as calibrated)", "",
-                        "Real", 0.0, None, True),
-    "window_time": ("time constant of the exponential moving-RMS residual evaluation", "s",
-                    "Real", 0.0, None, True),
-    "input_time_constant": ("time constant of the moving-RMS input measure ū of the adaptive "
-                            "threshold", "s", "Real", 0.0, None, True),
-    "state_weight": ("weight of the measured outputs beside the inputs in ū (0 = inputs only, "
-                     "as in the seed)", "", "Real", 0.0, None, False),
-    "persistence_time": ("a residual must exceed its threshold this long to raise an alarm",
-                         "s", "Real", 0.0, None, False),
-    "isolation_confirm_time": ("the same surface must be the best directional fit this long to be "
-                       "isolated", "s", "Real", 0.0, None, False),
-    "min_purity": ("fraction of the filter's windowed residual energy that the isolated "
-                   "surface's direction must explain", "", "Real", 0.0, 1.0, False),
-    "purity_margin": ("the isolated surface's purity must exceed the best purity in every "
-                      "other filter by this much (else the residual is ambiguous: wait)", "",
-                      "Real", 0.0, 1.0, False),
-    "degree_std_gate": ("the fault-degree estimate is reported valid once its standard "
-                        "error is below this", "", "Real", 0.0, None, True),
-    "degree_std_inflation": ("factor on the least-squares standard error of the degree (the "
-                             "residual noise is coloured by the filter, so the white-noise "
-                             "formula is too small; calibrated for coverage)", "", "Real", 0.0,
-                             None, True),
-    "degree_min_time": ("least estimation time after isolation before the estimate may be "
-                        "valid", "s", "Real", 0.0, None, False),
-}
+@dataclass(frozen=True)
+class Parameter:
+    """One scalar detector setting as the FMU exposes it.
+
+    Attributes
+    ----------
+    name : str
+        The :class:`DetectorSettings` field.
+    description, unit : str
+    type : {"Real", "Integer"}
+        FMI type; an Integer setting must hold an integral value.
+    min, max : float or None
+        Bounds (None: unbounded); ``min`` is excluded when ``min_exclusive``.
+    min_exclusive : bool
+    calibrated : bool
+        The calibrated thresholds depend on it: the FMU declares it fixed (settable before
+        initialisation only), and changing it voids the calibration.
+    """
+
+    name: str
+    description: str
+    unit: str
+    type: str
+    min: float | None
+    max: float | None
+    min_exclusive: bool = False
+    calibrated: bool = False
+
+    @property
+    def tunable(self) -> bool:
+        """Settable during the simulation (not ``calibrated``)."""
+        return not self.calibrated
+
+    def check(self, value):
+        """``value`` as this parameter's Python type, or :class:`KernelInputError` naming
+        the parameter and the value (wrong type, not integral, not finite, out of bounds)."""
+        if isinstance(value, (bool, str, bytes)) or not isinstance(value, numbers.Real):
+            raise KernelInputError(f"{self.name} must be a number, got {value!r:.80}")
+        if not math.isfinite(value):
+            raise KernelInputError(f"{self.name} must be a finite number, got {value!r}")
+        if self.type == "Integer":
+            if not float(value).is_integer():
+                raise KernelInputError(f"{self.name} must be an integer, got {value!r}")
+            value = int(value)
+        else:
+            value = float(value)
+        lo, hi = self.min, self.max
+        if lo is not None and (value < lo or (self.min_exclusive and value == lo)):
+            rel = ">" if self.min_exclusive else ">="
+            raise KernelInputError(f"{self.name} must be {rel} {lo}, got {value!r}")
+        if hi is not None and value > hi:
+            raise KernelInputError(f"{self.name} must be <= {hi}, got {value!r}")
+        return value
 
 
+def _parameters(*items: Parameter) -> dict:
+    return {p.name: p for p in items}
+
+
+#: Every scalar setting, by name (the FMU's parameters, in this order).  The name is kept
+#: from when it held the tunable settings only: see :attr:`Parameter.calibrated`.
+TUNABLE = _parameters(
+    Parameter("threshold_mode", "0 = adaptive threshold T0 + k·ū (seed section 3), 1 = fixed "
+              "threshold", "", "Integer", 0, 1),
+    Parameter("threshold_scale", "multiplier applied to every threshold (1 = as calibrated)", "",
+              "Real", 0.0, None, min_exclusive=True),
+    Parameter("window_time", "time constant of the exponential moving-RMS residual evaluation",
+              "s", "Real", 0.0, None, min_exclusive=True, calibrated=True),
+    Parameter("input_time_constant", "time constant of the moving-RMS input measure ū of the "
+              "adaptive threshold", "s", "Real", 0.0, None, min_exclusive=True, calibrated=True),
+    Parameter("state_weight", "weight of the measured outputs beside the inputs in ū (0 = inputs "
+              "only, as in the seed)", "", "Real", 0.0, None, calibrated=True),
+    Parameter("persistence_time", "a residual must exceed its threshold this long to raise an "
+              "alarm", "s", "Real", 0.0, None),
+    Parameter("isolation_confirm_time", "the same surface must be the best directional fit this "
+              "long to be isolated", "s", "Real", 0.0, None),
+    Parameter("min_purity", "fraction of the filter's windowed residual energy that the isolated "
+              "surface's direction must explain", "", "Real", 0.0, 1.0),
+    Parameter("purity_margin", "the isolated surface's purity must exceed the best purity in "
+              "every other filter by this much (else the residual is ambiguous: wait)", "",
+              "Real", 0.0, 1.0),
+    Parameter("degree_std_gate", "the fault-degree estimate is reported valid once its standard "
+              "error is below this", "", "Real", 0.0, None, min_exclusive=True),
+    Parameter("degree_std_inflation", "factor on the least-squares standard error of the degree "
+              "(the residual noise is coloured by the filter, so the white-noise formula is too "
+              "small; calibrated for coverage)", "", "Real", 0.0, None, min_exclusive=True),
+    Parameter("degree_min_time", "least estimation time after isolation before the estimate may "
+              "be valid", "s", "Real", 0.0, None),
+)
+
+#: Settings the calibrated thresholds depend on: changing them voids the calibration, so
+#: the FMU declares them fixed (settable before initialisation only).
+CALIBRATED = tuple(name for name, p in TUNABLE.items() if p.calibrated)
+
+#: Settings that hold one real number per surface, output or filter (lengths: ``validate``).
 _VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
             "noise_power_direction", "noise_power_filter")
 
 
-#: Settings the calibrated thresholds depend on: changing them voids the calibration, so
-#: the FMU declares them fixed (settable before initialisation only).
-CALIBRATED = ("window_time", "input_time_constant", "state_weight")
+def _real_vector(name: str, value) -> tuple:
+    """``value`` (a list or tuple of real numbers) as a tuple of floats, or
+    :class:`KernelInputError` naming the setting: a string is refused rather than read one
+    character per value, a scalar rather than failing later with a TypeError."""
+    if not isinstance(value, (list, tuple)):
+        raise KernelInputError(f"{name} must be a list of numbers, got {value!r:.80}")
+    for i, x in enumerate(value):
+        if isinstance(x, (bool, str, bytes)) or not isinstance(x, numbers.Real):
+            raise KernelInputError(f"{name}[{i}] must be a number, got {x!r:.80}")
+    return tuple(float(x) for x in value)
 
 
 @dataclass(frozen=True)
@@ -106,47 +178,53 @@ class DetectorSettings:
 
     @classmethod
     def from_dict(cls, d: dict) -> "DetectorSettings":
+        """Settings from a JSON-ready dict (:meth:`to_dict`), strictly typed.
+
+        Raises
+        ------
+        KernelInputError
+            ``d`` is not a dict, a key is unknown (the message suggests the closest known
+            one), a vector is not a list of real numbers, a scalar is not a number of its
+            type, or a value is out of range; the message names the key and the value.
+        """
         if not isinstance(d, dict):
             raise KernelInputError(f"detector settings must be an object, got {d!r:.80}")
-        names = {f.name for f in fields(cls)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise KernelInputError(f"unknown detector setting(s) {unknown}; known: {sorted(names)}")
+        names = [f.name for f in fields(cls)]
+        for key in d:
+            if key not in names:
+                near = difflib.get_close_matches(str(key), names, n=1)
+                hint = f"; did you mean {near[0]!r}?" if near else f"; known: {sorted(names)}"
+                raise KernelInputError(f"unknown detector setting {key!r}{hint}")
         d = dict(d)
         for k in _VECTORS:
             if k in d:
-                d[k] = tuple(float(x) for x in d[k])
+                d[k] = _real_vector(k, d[k])
+        for k in TUNABLE:
+            if k in d:
+                d[k] = TUNABLE[k].check(d[k])
+        if "calibration" in d and not isinstance(d["calibration"], dict):
+            raise KernelInputError(f"calibration must be an object, got {d['calibration']!r:.80}")
         s = cls(**d)
         s.validate()
         return s
 
     def with_value(self, name: str, value) -> "DetectorSettings":
-        """A copy with one tunable setting changed (validated)."""
+        """A copy with one scalar setting (:data:`TUNABLE`) changed, validated."""
         if name not in TUNABLE:
             raise KernelInputError(f"{name!r} is not a tunable detector setting; tunable: "
                                    f"{sorted(TUNABLE)}")
-        typ = TUNABLE[name][2]
-        if typ == "Integer":
-            if isinstance(value, bool) or not float(value).is_integer():
-                raise KernelInputError(f"{name} must be an integer, got {value!r}")
-            value = int(value)
-        else:
-            value = float(value)
-        s = replace(self, **{name: value})
+        s = replace(self, **{name: TUNABLE[name].check(value)})
         s.validate()
         return s
 
     def validate(self, n_surfaces: int | None = None, n_outputs: int | None = None):
         """Raise :class:`KernelInputError` naming the first invalid setting."""
-        for name, (_, _, typ, lo, hi, lo_excl) in TUNABLE.items():
-            v = getattr(self, name)
-            if not isinstance(v, (int, float)) or isinstance(v, bool) or not math.isfinite(v):
-                raise KernelInputError(f"{name} must be a finite number, got {v!r}")
-            if lo is not None and (v < lo or (lo_excl and v == lo)):
-                rel = ">" if lo_excl else ">="
-                raise KernelInputError(f"{name} must be {rel} {lo}, got {v!r}")
-            if hi is not None and v > hi:
-                raise KernelInputError(f"{name} must be <= {hi}, got {v!r}")
+        for name, p in TUNABLE.items():
+            p.check(getattr(self, name))
+        for k in _VECTORS:
+            _real_vector(k, getattr(self, k))
+        if not isinstance(self.calibration, dict):
+            raise KernelInputError(f"calibration must be an object, got {self.calibration!r:.80}")
         for k in ("noise_threshold", "input_gain", "fixed_threshold"):
             vals = getattr(self, k)
             if n_surfaces is not None and len(vals) != n_surfaces:
