@@ -164,6 +164,8 @@ class Estimate:
     ----------
     act : slice or ndarray of int
         The flights estimated (all: ``slice(None)``).
+    surf : ndarray of int, (len(act),)
+        Their isolated surfaces (0-based).
     state : EstimatorState
         The new state of the whole batch (rows outside ``act`` unchanged).
     checksum : ndarray, (len(act),)
@@ -173,14 +175,14 @@ class Estimate:
     status : ndarray of int, (len(act),)
     """
 
-    __slots__ = ("act", "state", "checksum", "degree", "std", "paper", "status")
+    __slots__ = ("act", "surf", "state", "checksum", "degree", "std", "paper", "status")
 
-    def __init__(self, act, state, checksum, degree, std, paper, status):
-        self.act, self.state, self.checksum = act, state, checksum
+    def __init__(self, act, surf, state, checksum, degree, std, paper, status):
+        self.act, self.surf, self.state, self.checksum = act, surf, state, checksum
         self.degree, self.std, self.paper, self.status = degree, std, paper, status
 
 
-def estimate(ctx, prev: EstimatorState, isolated, new_iso, r, U) -> Estimate:
+def estimate(ctx, prev: EstimatorState, isolated, n_isolated: int, new_iso, r, U) -> Estimate:
     """One estimator step for every isolated flight.
 
     Parameters
@@ -191,14 +193,16 @@ def estimate(ctx, prev: EstimatorState, isolated, new_iso, r, U) -> Estimate:
     prev : EstimatorState
     isolated : ndarray of int, (B,)
         Isolated surface of every flight (1-based, 0 = none), including this step's.
+    n_isolated : int
+        How many flights are isolated (> 0).
     new_iso : ndarray of bool, (B,)
         Isolated at this step: the estimator starts.
     r, U : ndarray
         The step's residuals (B, R) and inputs (B, m_u).
     """
-    act = np.flatnonzero(isolated)
-    if act.size == isolated.size:
-        act = slice(None)  # always so for the FMU once isolated: views, no gather
+    lay = ctx.lay
+    # all flights isolated (always so for the FMU once isolated): views, no gather
+    act = slice(None) if n_isolated == isolated.size else np.flatnonzero(isolated)
     surf = isolated[act] - 1
     Z = prev.Z[act].copy()
     Hg, cnt = prev.Haug[act], prev.cnt[act]
@@ -207,19 +211,23 @@ def estimate(ctx, prev: EstimatorState, isolated, new_iso, r, U) -> Estimate:
     if np.count_nonzero(fresh):
         Hg, cnt = _start(ctx, Z, Hg, cnt, fresh, surf, ra)
     P, Hg, cnt, ref_norm, diff_norm = _accumulate(ctx, Z, Hg, cnt, surf, U[act], ra)
-    zhat, zstd = _solve(ctx, Hg, cnt, surf)
+    with np.errstate(divide="ignore", invalid="ignore"):  # 0/0 where not yet defined
+        zhat, zstd = _solve(ctx, Hg, cnt, surf)
+        # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
+        paper = np.where(ref_norm > 0, diff_norm / ref_norm, np.nan)
     ev = ctx.ev
     # zstd is NaN where there is no estimate, so the gate also says well posed
-    valid = (zstd <= ev.settings.degree_std_gate) & (cnt[:, ctx.lay.time] >= ev.valid_after)
+    valid = (zstd <= ev.settings.degree_std_gate) & (cnt[:, lay.time] >= ev.valid_after)
     status = np.where(valid, np.where((zhat >= 0) & (zhat <= 1), DEGREE_VALID,
                                       DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
-    # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        paper = np.where(ref_norm > 0, diff_norm / ref_norm, np.nan)
-    Z[:, ctx.lay.e] = P[:, ctx.lay.p_e]  # propagated e rows (u, r scratch and r_df stay)
-    checksum = np.add.reduce(P.reshape(P.shape[0], -1), axis=1)
-    checksum += np.add.reduce(Hg.reshape(Hg.shape[0], -1), axis=1)
-    return Estimate(act, _merged(prev, act, Z, Hg, cnt), checksum, zhat, zstd, paper, status)
+    Z[:, lay.e] = P[:, lay.p_e]  # propagated e rows (u, r scratch and r_df stay)
+    # finite iff the new state is: the propagated e rows, and Hg (it holds the Gram of
+    # the other rows of P)
+    k = P.shape[0]
+    checksum = np.add.reduce(P[:, lay.p_e].reshape(k, -1), axis=1)
+    checksum += np.add.reduce(Hg.reshape(k, -1), axis=1)
+    return Estimate(act, surf, _merged(prev, act, Z, Hg, cnt), checksum, zhat, zstd, paper,
+                    status)
 
 
 def _start(ctx, Z, Hg, cnt, fresh, surf, ra):
@@ -269,8 +277,8 @@ def _solve(ctx, Hg, cnt, surf):
     else:
         dof = cnt[:, lay.count] - (lay.v + 1)
     # well posed when the regressors are not collinear: det(H) / Π diag(H) measures it
-    with np.errstate(divide="ignore", invalid="ignore"):
-        colin = _det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
+    # (the caller ignores 0/0: nan, not well posed)
+    colin = _det(Hs) / np.multiply.reduce(Hs.diagonal(axis1=1, axis2=2), axis=1)
     ok = colin > 1e-10 if d.dof_positive else (dof > 0) & (colin > 1e-10)
     n_ok = np.count_nonzero(ok)
     if n_ok == 0:

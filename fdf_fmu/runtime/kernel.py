@@ -50,9 +50,10 @@ CACHE_SIZE = 8
 SNAP_TOLERANCE = 1e-9
 
 
-@dataclass(frozen=True, eq=False)
+@dataclass(eq=False, slots=True)
 class StepOutput:
-    """Everything the kernel decides at one step.
+    """Everything the kernel decides at one step (a new object every step; the kernel
+    never reads one back, so changing it changes nothing in the kernel).
 
     In :meth:`DetectorKernel.step_batch` every field has a leading batch axis (``(B,)``
     for the per-flight scalars); in :meth:`DetectorKernel.step` there is none and the
@@ -164,10 +165,11 @@ _STATE_FIELDS = ("t", "t_comp", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "dete
 class _Context:
     """Constants of a step for one step size and the current settings."""
 
-    __slots__ = ("d", "lay", "ev", "_Mk", "_whiten")
+    __slots__ = ("h", "d", "lay", "ev", "_Mk", "_whiten")
 
-    def __init__(self, d: Discretisation, lay: EstimatorLayout, ev: evl.Evaluation, whiten):
-        self.d, self.lay, self.ev, self._Mk, self._whiten = d, lay, ev, None, whiten
+    def __init__(self, h: float, d: Discretisation, lay: EstimatorLayout, ev: evl.Evaluation,
+                 whiten):
+        self.h, self.d, self.lay, self.ev, self._Mk, self._whiten = h, d, lay, ev, None, whiten
 
     @property
     def Mk(self):
@@ -209,18 +211,17 @@ class _Step:
         self.state, self.checksum, self.t, self.r, self.a = state, checksum, t, r, a
         self.m, self.det, self.iso, self.degree, self.status = m, det, iso, degree, status
 
-    def output(self, b=None, rejected=False) -> StepOutput:
-        """The :class:`StepOutput` of flight ``b`` (``None``: the whole batch)."""
+    def output(self, b=..., rejected=False) -> StepOutput:
+        """The :class:`StepOutput` of flight ``b`` (``...``: the whole batch)."""
         m, det, iso, (degree, std, paper) = self.m, self.det, self.iso, self.degree
-        at = (lambda a: a) if b is None else (lambda a: a[b])
         return StepOutput(
-            time=at(self.t), residual=at(self.r), residual_coordinate=at(self.a),
-            residual_measure=at(m.measure), threshold=at(m.threshold), alarm=at(m.alarm),
-            purity=at(m.purity), input_measure=at(m.input_measure),
-            fault_detected=at(det.detected), detection_time=at(det.detection_time),
-            isolated_surface=at(iso.isolated), isolation_time=at(iso.isolation_time),
-            fault_degree=at(degree), fault_degree_std=at(std),
-            fault_degree_status=at(self.status), fault_degree_paper=at(paper),
+            time=self.t[b], residual=self.r[b], residual_coordinate=self.a[b],
+            residual_measure=m.measure[b], threshold=m.threshold[b], alarm=m.alarm[b],
+            purity=m.purity[b], input_measure=m.input_measure[b],
+            fault_detected=det.detected[b], detection_time=det.detection_time[b],
+            isolated_surface=iso.isolated[b], isolation_time=iso.isolation_time[b],
+            fault_degree=degree[b], fault_degree_std=std[b],
+            fault_degree_status=self.status[b], fault_degree_paper=paper[b],
             rejected=rejected)
 
 
@@ -296,6 +297,7 @@ class DetectorKernel:
         self._arrays = evl.SettingsArrays(self.settings, self._surface_filter,
                                           len(self.bank.filters), m.n_outputs)
         self._contexts = _LRU(CACHE_SIZE)  # step size -> _Context
+        self._last_context = None
 
     # ----------------------------------------------------------------- parameters
     @property
@@ -405,11 +407,17 @@ class DetectorKernel:
         return d
 
     def _context(self, h: float) -> _Context:
+        """The step constants for ``h`` (the last one used is kept at hand: a master with
+        a fixed step asks for the same every step)."""
+        last = self._last_context
+        if last is not None and last.h == h:
+            return last
         ctx = self._contexts.get(h)
         if ctx is None:
             d = self._discretisation(h)
             ev = evl.Evaluation(self.settings, self._arrays, d, h, self.batch)
-            ctx = self._contexts[h] = _Context(d, self._layout, ev, self._arrays.whiten)
+            ctx = self._contexts[h] = _Context(h, d, self._layout, ev, self._arrays.whiten)
+        self._last_context = ctx
         return ctx
 
     # ----------------------------------------------------------------- stepping
@@ -442,6 +450,12 @@ class DetectorKernel:
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
         then within range (the message names the first bad element)."""
         nu = self.model.n_inputs
+        if type(u) is list and type(y) is list and len(u) == nu:  # what the FMU passes
+            x = np.array(u + y)
+            if x.dtype == np.float64 and x.shape == self._lo.shape:
+                inside = (x >= self._lo) & (x <= self._hi)  # False for nan
+                if np.count_nonzero(inside) == inside.size:
+                    return x[None]
         u = _vector(u, nu, "u", self.input_names)
         try:
             y = _vector(y, self.model.n_outputs, "y", self.output_names)
@@ -463,8 +477,9 @@ class DetectorKernel:
             name, k = ("u", i) if i < nu else ("y", i - nu)
             names = self.input_names if i < nu else self.output_names
             raise KernelInputError(
-                f"{name}[{k + 1}] ({names[k]}) is {x[i]!r}, outside its plausible range "
-                f"[{self._lo[i]!r}, {self._hi[i]!r}]: the sample is refused, the state is "
+                f"{name}[{k + 1}] ({names[k]}) is {float(x[i])!r}, outside its plausible "
+                f"range [{float(self._lo[i])!r}, {float(self._hi[i])!r}]: the sample is "
+                "refused, the state is "
                 "unchanged")
 
     def step_batch(self, U, Y, h) -> StepOutput:
@@ -522,14 +537,18 @@ class DetectorKernel:
         checksum = np.add.reduce(out, axis=1)  # finite iff z', r, a, p and S are
         checksum += np.add.reduce(m.S, axis=1)
         degree, status, est = self._nan_degree, self._zero_status, st.est
-        if np.count_nonzero(iso.isolated):
-            e = estimate(ctx, st.est, iso.isolated, iso.new, r, U)
-            rows = self._rows if isinstance(e.act, slice) else e.act
-            surf = iso.isolated[rows] - 1
+        n_isolated = np.count_nonzero(iso.isolated)
+        if n_isolated:
+            e = estimate(ctx, st.est, iso.isolated, n_isolated, iso.new, r, U)
             degree, status = degree.copy(), status.copy()
-            degree[:, rows, surf] = (e.degree, e.std, e.paper)
-            status[rows, surf] = e.status
-            checksum[rows] += e.checksum
+            if isinstance(e.act, slice):  # every flight
+                rows = self._rows
+                checksum += e.checksum
+            else:
+                rows = e.act
+                checksum[rows] += e.checksum
+            degree[:, rows, e.surf] = (e.degree, e.std, e.paper)
+            status[rows, e.surf] = e.status
             est = e.state
         # the clock is a compensated (Kahan) sum of the steps, so t_k = k h stays exact to
         # round-off instead of drifting by an ulp per step (5.31 not 5.309999999999931)
@@ -575,8 +594,9 @@ def _rejected_output(res: _Step, prev: KernelState, rejected) -> StepOutput:
 
 def _check_fields(f: dict, q: int) -> None:
     """Refuse a state whose values no step could have produced (named field and value)."""
-    def bad(name, values, what):
-        raise KernelInputError(f"kernel state field {name!r} holds {values!r}: {what}")
+    def bad(name, value, what):
+        value = value.item() if isinstance(value, np.generic) else value
+        raise KernelInputError(f"kernel state field {name!r} holds {value!r}: {what}")
     for k in ("t_comp", "z", "e_ref", "Q", "H", "g", "r_df"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
