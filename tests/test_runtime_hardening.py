@@ -286,8 +286,10 @@ def test_compressed_bomb_state_is_refused_before_decompressing(detector, isolate
                 header, {"descr": "<f8", "fortran_order": False, "shape": (1, big)})
             out.write(header.getvalue())
             chunk = bytes(1 << 20)
-            for _ in range(big * 8 // len(chunk)):
+            n_chunks, rest = divmod(big * 8, len(chunk))
+            for _ in range(n_chunks):
                 out.write(chunk)
+            out.write(bytes(rest))
     blob = buf.getvalue()
     assert len(blob) < 2_000_000
     k = detector.kernel(H)

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from ..analysis import analyse_faults
+from ..analysis import detection_order
 from ..bank import FilterBank, design_bank
 from ..errors import KernelInputError
 from ..model import LinearModel, zoh
@@ -99,6 +99,21 @@ class ProductLayout:
     tail: slice
 
 
+def _fault_geometry(Phi, C, f):
+    """Detection order ``v`` (the design's rule, :func:`~fdf_fmu.analysis.detection_order`),
+    detection space ``T = [f, Φ f, ..., Φ^(v-1) f]`` and output direction ``C Φ^(v-1) f``
+    of a sampled fault direction ``f``: what :func:`~fdf_fmu.analysis.analyse_faults`
+    builds, without the invariant zeros it also computes, which the kernel does not need
+    and which cost most of a re-discretisation."""
+    v = detection_order(Phi, C, f)
+    T = np.empty((Phi.shape[0], v))
+    g = f.copy()
+    for k in range(v):
+        T[:, k] = g
+        g = Phi @ g
+    return v, T, C @ T[:, -1]
+
+
 class Discretisation:
     """Everything the kernel needs for one step size, precomputed.
 
@@ -157,14 +172,11 @@ class Discretisation:
         G = Phi - L @ C
         dirs = []
         cols = [model.input_index(name) for name in faults]
-        # detection spaces and output directions of the sampled fault directions: the
-        # design's own analysis (one place for the detection-order rule)
-        an = analyse_faults(Phi, C, Gam[:, cols], require_solvable=False)
-        for i, col in enumerate(cols):
-            d = an.output_directions[:, i]
+        for col in cols:
+            order, T, d = _fault_geometry(Phi, C, Gam[:, col])
             dirs.append(d / np.linalg.norm(d))
-            spaces.append(an.detection_spaces[i])
-            orders.append(an.detection_orders[i])
+            spaces.append(T)
+            orders.append(order)
             self.G[k], self.gamma[k] = G, Gam[:, col]
             self.surface_filter[k] = j
             k += 1
