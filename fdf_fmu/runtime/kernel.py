@@ -260,6 +260,8 @@ class DetectorKernel:
         signals = list(m.inputs) + list(m.outputs)
         self._lo = np.array([s.min for s in signals], float)  # plausible range of [u, y]
         self._hi = np.array([s.max for s in signals], float)
+        self._lo_uy = np.split(self._lo, [m.n_inputs])
+        self._hi_uy = np.split(self._hi, [m.n_inputs])
         self._surface_filter = d.surface_filter
         self._layout = EstimatorLayout(m.n_states, m.n_inputs, d.R, m.n_outputs, d.vmax)
         self._constants()
@@ -500,12 +502,16 @@ class DetectorKernel:
         if U.shape != (self.batch, self.model.n_inputs) or Y.shape != (self.batch, self.model.n_outputs):
             raise KernelInputError(f"U must be {(self.batch, self.model.n_inputs)} and Y "
                                    f"{(self.batch, self.model.n_outputs)}, got {U.shape}, {Y.shape}")
-        if not (np.all(np.isfinite(U)) and np.all(np.isfinite(Y))):
-            raise KernelInputError("U and Y must be finite (NaN or inf found)")
-        nu = self.model.n_inputs
-        outside = (np.logical_or.reduce((U < self._lo[:nu]) | (U > self._hi[:nu]), axis=1)
-                   | np.logical_or.reduce((Y < self._lo[nu:]) | (Y > self._hi[nu:]), axis=1))
-        if outside.any():  # never used: zeros keep the step's arithmetic finite
+        (lo_u, lo_y), (hi_u, hi_y) = self._lo_uy, self._hi_uy
+        inside_u = (U >= lo_u) & (U <= hi_u)  # False for nan and inf
+        inside_y = (Y >= lo_y) & (Y <= hi_y)
+        outside = self._no_flight
+        if np.count_nonzero(inside_u) + np.count_nonzero(inside_y) != U.size + Y.size:
+            if not (np.all(np.isfinite(U)) and np.all(np.isfinite(Y))):
+                raise KernelInputError("U and Y must be finite (NaN or inf found)")
+            outside = ~(np.logical_and.reduce(inside_u, axis=1)
+                        & np.logical_and.reduce(inside_y, axis=1))
+            # never used: zeros keep the step's arithmetic finite
             U = np.where(outside[:, None], 0.0, U)
             Y = np.where(outside[:, None], 0.0, Y)
         res = self._advance(U, Y, h)
