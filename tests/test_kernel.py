@@ -303,3 +303,19 @@ def test_ambiguous_early_residual_waits_instead_of_guessing(detector, surface, s
     assert run_scenario(sc, detector).summary["isolated_surface"] == surface
     loose = detector.with_settings(purity_margin=0.0)
     assert run_scenario(sc, loose).summary["isolated_surface"] != surface  # the case is real
+
+
+def test_parameter_info_declares_every_scalar_setting(detector):
+    """The FMU builds its parameters from parameter_info: one dict per scalar setting,
+    the calibrated ones not tunable, each value valid under its own declared bounds."""
+    from fdf_fmu.runtime.settings import CALIBRATED, TUNABLE
+    k = detector.kernel(0.01)
+    info = k.parameter_info
+    assert [p["name"] for p in info] == list(TUNABLE)
+    assert {p["name"] for p in info if not p["tunable"]} == set(CALIBRATED) != set()
+    for p in info:
+        assert set(p) == {"name", "value", "description", "unit", "type", "min", "max", "tunable"}
+        assert p["type"] in ("Real", "Integer")
+        v = p["value"]
+        assert (p["min"] is None or v >= p["min"]) and (p["max"] is None or v <= p["max"])
+        k.set_parameter(p["name"], v)  # its own value is accepted back

@@ -14,8 +14,26 @@ import numpy as np
 from .settings import DetectorSettings
 from .spec import Discretisation
 
-__all__ = ["SettingsArrays", "Evaluation", "Measures", "Detection", "Isolation",
+__all__ = ["MeanSquareLayout", "SettingsArrays", "Evaluation", "Measures", "Detection", "Isolation",
            "measures", "detect", "isolate"]
+
+
+class MeanSquareLayout:
+    """Columns of the moving mean squares ``S = [Sa (q), Su (1), Sp (q), Sr (nf)]``.
+
+    ``Sa``: each surface's coordinate ``a``; ``Su``: the input measure's ``‖u‖²`` (and
+    weighted ``‖y‖²``); ``Sp``: ``d̂_i^T r``; ``Sr``: each filter's ``‖r‖²``.  ``Sa`` and
+    ``Su`` are adjacent so that one square root gives the measures and ``ū``
+    (``root``).
+    """
+
+    def __init__(self, q: int, nf: int):
+        self.Sa = slice(0, q)
+        self.Su = q
+        self.Sp = slice(q + 1, 2 * q + 1)
+        self.Sr = slice(2 * q + 1, 2 * q + 1 + nf)
+        self.root = slice(0, q + 1)
+        self.width = 2 * q + 1 + nf
 
 
 class SettingsArrays:
@@ -53,11 +71,12 @@ class Evaluation:
     def __init__(self, s: DetectorSettings, arrays: SettingsArrays, d: Discretisation,
                  h: float, batch: int):
         self.settings, self.arrays = s, arrays
-        self.q = d.q
+        self.q = q = d.q
+        self.S = S = MeanSquareLayout(q, d.nf)
         self._set_mean_squares(s, d, h)
         # purity: [Sp, Sr of each surface's filter] - noise, floored at [0, 1e-300]
-        q = d.q
-        self.pidx = np.concatenate([np.arange(q + 1, 2 * q + 1), 2 * q + 1 + d.surface_filter])
+        self.pidx = np.concatenate([np.arange(S.Sp.start, S.Sp.stop),
+                                    S.Sr.start + d.surface_filter])
         self.noise = np.concatenate([arrays.noise_p, arrays.noise_r])
         self.floor = np.array([0.0] * q + [1e-300] * q)
         tol = 1e-9 * h
@@ -79,16 +98,17 @@ class Evaluation:
         self.rows = np.arange(batch)
 
     def _set_mean_squares(self, s: DetectorSettings, d: Discretisation, h: float):
-        q, nf, mu, my, R = d.q, d.nf, d.mu, d.my, d.R
+        q, nf, mu, my, R, S = d.q, d.nf, d.mu, d.my, d.R, self.S
         bw = math.exp(-h / s.window_time)
         bu = math.exp(-h / s.input_time_constant)
-        A = np.zeros((R + 2 * q + mu + my, q + 1 + q + nf))
+        # rows: the squared tail [r (R), a (q), p (q), u (mu), y (my)] of the product
+        A = np.zeros((R + 2 * q + mu + my, S.width))
         for j in range(nf):  # r^2 -> Sr of its filter
-            A[j * my:(j + 1) * my, 2 * q + 1 + j] = 1 - bw
-        A[R:R + q, :q] = (1 - bw) * np.eye(q)  # a^2 -> Sa
-        A[R + q:R + 2 * q, q + 1:2 * q + 1] = (1 - bw) * np.eye(q)  # p^2 -> Sp
-        A[R + 2 * q:R + 2 * q + mu, q] = 1 - bu  # u^2 -> Su
-        A[R + 2 * q + mu:, q] = (1 - bu) * s.state_weight  # y^2 -> Su
+            A[j * my:(j + 1) * my, S.Sr.start + j] = 1 - bw
+        A[R:R + q, S.Sa] = (1 - bw) * np.eye(q)  # a^2 -> Sa
+        A[R + q:R + 2 * q, S.Sp] = (1 - bw) * np.eye(q)  # p^2 -> Sp
+        A[R + 2 * q:R + 2 * q + mu, S.Su] = 1 - bu  # u^2 -> Su
+        A[R + 2 * q + mu:, S.Su] = (1 - bu) * s.state_weight  # y^2 -> Su
         self.A = A
         self.beta = np.array([bw] * q + [bu] + [bw] * (q + nf))
 
@@ -122,7 +142,7 @@ def measures(ev: Evaluation, S_prev, tail, alarm_time_prev, h: float) -> Measure
     step's product."""
     q, s, c = ev.q, ev.settings, ev.arrays
     S = S_prev * ev.beta + np.square(tail) @ ev.A
-    root = np.sqrt(S[:, :q + 1])
+    root = np.sqrt(S[:, ev.S.root])  # [measures, ū]
     measure = root[:, :q]
     if ev.fixed is None:  # adaptive: s (T0 + k ū)
         thr = root[:, q:q + 1] * c.k

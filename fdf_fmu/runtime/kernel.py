@@ -264,6 +264,7 @@ class DetectorKernel:
         self._hi_uy = np.split(self._hi, [m.n_inputs])
         self._surface_filter = d.surface_filter
         self._layout = EstimatorLayout(m.n_states, m.n_inputs, d.R, m.n_outputs, d.vmax)
+        self._S = evl.MeanSquareLayout(d.q, d.nf)
         self._constants()
         self._set_arrays()
         self.reset()
@@ -330,17 +331,17 @@ class DetectorKernel:
         nan = np.full(B, np.nan)
         self._state = KernelState(
             t=np.zeros(B), t_comp=np.zeros(B), z=np.zeros((B, d.nf * d.n)),
-            S=np.zeros((B, 2 * q + d.nf + 1)), alarm_time=np.zeros((B, q)),
+            S=np.zeros((B, self._S.width)), alarm_time=np.zeros((B, q)),
             detected=np.zeros(B, bool), detection_time=nan.copy(), cand=np.zeros(B, int),
             cand_time=np.zeros(B), isolated=np.zeros(B, int), isolation_time=nan.copy(),
             est=EstimatorState.zeros(B, self._layout))
 
     def _fields(self) -> dict:
         """The documented state fields (contiguous copies)."""
-        st, q = self._state, len(self.surface_names)
+        st, lay = self._state, self._S
         out = {k: getattr(st, k) for k in _PLAIN_FIELDS}
         S = st.S
-        out.update(Sa=S[:, :q], Su=S[:, q], Sp=S[:, q + 1:2 * q + 1], Sr=S[:, 2 * q + 1:])
+        out.update(Sa=S[:, lay.Sa], Su=S[:, lay.Su], Sp=S[:, lay.Sp], Sr=S[:, lay.Sr])
         out.update(st.est.fields(self._layout, self.model.n_outputs))
         return {k: np.array(out[k], order="C") for k in _STATE_FIELDS}
 
@@ -365,8 +366,10 @@ class DetectorKernel:
         settings = DetectorSettings.from_dict(settings)
         settings.validate(len(self.surface_names), self.model.n_outputs)
         _check_fields(fields, len(self.surface_names))
-        S = np.concatenate([fields["Sa"], fields["Su"][:, None], fields["Sp"], fields["Sr"]],
-                           axis=1)
+        S = np.zeros((self.batch, self._S.width))
+        lay = self._S
+        S[:, lay.Sa], S[:, lay.Su], S[:, lay.Sp], S[:, lay.Sr] = (
+            fields["Sa"], fields["Su"], fields["Sp"], fields["Sr"])
         self._state = KernelState(S=S, est=EstimatorState.from_fields(
             fields, self._layout, self.model.n_outputs), **{k: fields[k] for k in _PLAIN_FIELDS})
         self.settings = settings
