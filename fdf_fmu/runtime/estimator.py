@@ -201,16 +201,20 @@ def estimate(ctx, prev: EstimatorState, isolated, n_isolated: int, new_iso, r, U
         The step's residuals (B, R) and inputs (B, m_u).
     """
     lay = ctx.lay
-    # all flights isolated (always so for the FMU once isolated): views, no gather
-    act = slice(None) if n_isolated == isolated.size else np.flatnonzero(isolated)
-    surf = isolated[act] - 1
-    Z = prev.Z[act].copy()
-    Hg, cnt = prev.Haug[act], prev.cnt[act]
-    fresh = new_iso[act]
-    ra = r[act]
+    # all flights isolated (always so for the FMU once isolated): no gather; Z is the
+    # step's own copy either way (it is written), the others are replaced, not written
+    if n_isolated == isolated.size:
+        act = slice(None)
+        Z, Hg, cnt = prev.Z.copy(), prev.Haug, prev.cnt
+        fresh, ra, Ua, iso = new_iso, r, U, isolated
+    else:
+        act = np.flatnonzero(isolated)
+        Z, Hg, cnt, fresh, ra, Ua, iso = (a[act] for a in (prev.Z, prev.Haug, prev.cnt, new_iso,
+                                                            r, U, isolated))
+    surf = iso - 1
     if np.count_nonzero(fresh):
         Hg, cnt = _start(ctx, Z, Hg, cnt, fresh, surf, ra)
-    P, Hg, cnt, ref_norm, diff_norm = _accumulate(ctx, Z, Hg, cnt, surf, U[act], ra)
+    P, Hg, cnt, ref_norm, diff_norm = _accumulate(ctx, Z, Hg, cnt, surf, Ua, ra)
     with np.errstate(divide="ignore", invalid="ignore"):  # 0/0 where not yet defined
         zhat, zstd = _solve(ctx, Hg, cnt, surf)
         # paper eq. 20: ‖r(t) - r(t_df)‖ / ‖C e_ref‖ (the sign is lost in the norm)

@@ -502,9 +502,9 @@ class DetectorKernel:
         h = _step_size(h)
         U = np.asarray(U, float)
         Y = np.asarray(Y, float)
-        if U.shape != (self.batch, self.model.n_inputs) or Y.shape != (self.batch, self.model.n_outputs):
-            raise KernelInputError(f"U must be {(self.batch, self.model.n_inputs)} and Y "
-                                   f"{(self.batch, self.model.n_outputs)}, got {U.shape}, {Y.shape}")
+        want_u, want_y = (self.batch, self.model.n_inputs), (self.batch, self.model.n_outputs)
+        if U.shape != want_u or Y.shape != want_y:
+            raise KernelInputError(f"U must be {want_u} and Y {want_y}, got {U.shape}, {Y.shape}")
         (lo_u, lo_y), (hi_u, hi_y) = self._lo_uy, self._hi_uy
         inside_u = (U >= lo_u) & (U <= hi_u)  # False for nan and inf
         inside_y = (Y >= lo_y) & (Y <= hi_y)
@@ -574,7 +574,8 @@ def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
     def pick(a, b):
         k = keep.reshape((-1,) + (1,) * (a.ndim - 1))
         return np.where(k, a, b)
-    fields = {k: pick(getattr(prev, k), getattr(new, k)) for k in KernelState.__slots__[:-1]}
+    fields = {k: pick(getattr(prev, k), getattr(new, k))
+              for k in KernelState.__slots__ if k != "est"}
     pe, ne = prev.est, new.est
     est = EstimatorState(pick(pe.Z, ne.Z), pick(pe.Haug, ne.Haug), pick(pe.cnt, ne.cnt))
     return KernelState(est=est, **fields)
