@@ -169,7 +169,9 @@ class Estimate:
     state : EstimatorState
         The new state of the whole batch (rows outside ``act`` unchanged).
     checksum : ndarray, (len(act),)
-        Sum of every new state value of each estimated flight: finite iff they all are.
+        Per estimated flight, the sum of its new propagated ``e`` rows and normal
+        equations (``Haug`` holds the Gram of the other rows): finite iff they all are, or
+        so large that the sum overflows, which the kernel treats as a failure too.
     degree, std, paper : ndarray, (len(act),)
         ``Z`` (nan until well posed), its standard error and the seed's eq. 20.
     status : ndarray of int, (len(act),)

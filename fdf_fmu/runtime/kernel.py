@@ -203,7 +203,8 @@ class _LRU(OrderedDict):
 
 class _Step:
     """A step's result before it is committed: the new state, one finiteness checksum
-    per flight, and the values of :class:`StepOutput`."""
+    per flight (the sum of its new state values: not finite means a numerical failure),
+    and the values of :class:`StepOutput`."""
 
     __slots__ = ("state", "checksum", "t", "r", "a", "m", "det", "iso", "degree", "status")
 
@@ -543,7 +544,8 @@ class DetectorKernel:
         else:  # nothing detected yet, or already isolated (latched): no search
             iso = evl.Isolation(self._zero_int, self._zero_float, st.isolated,
                                 st.isolation_time, self._no_flight)
-        checksum = np.add.reduce(out, axis=1)  # finite iff z', r, a, p and S are
+        # finite iff z', r, a, p and S are (a sum that overflows counts as a failure too)
+        checksum = np.add.reduce(out, axis=1)
         checksum += np.add.reduce(m.S, axis=1)
         degree, status, est = self._nan_degree, self._zero_status, st.est
         n_isolated = np.count_nonzero(iso.isolated)
