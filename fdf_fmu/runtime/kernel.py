@@ -456,12 +456,18 @@ class DetectorKernel:
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
         then within range (the message names the first bad element)."""
         nu = self.model.n_inputs
-        if type(u) is list and type(y) is list and len(u) == nu:  # what the FMU passes
+        # fast paths for what the FMU (lists) and the simulations (float arrays) pass
+        if type(u) is list and type(y) is list and len(u) == nu:
             x = np.array(u + y)
-            if x.dtype == np.float64 and x.shape == self._lo.shape:
-                inside = (x >= self._lo) & (x <= self._hi)  # False for nan
-                if np.count_nonzero(inside) == inside.size:
-                    return x[None]
+        elif type(u) is np.ndarray and type(y) is np.ndarray and u.shape == (nu,) \
+                and u.dtype == y.dtype == np.float64:
+            x = np.concatenate((u, y))
+        else:
+            x = None
+        if x is not None and x.dtype == np.float64 and x.shape == self._lo.shape:
+            inside = (x >= self._lo) & (x <= self._hi)  # False for nan
+            if np.count_nonzero(inside) == inside.size:
+                return x[None]
         u = _vector(u, nu, "u", self.input_names)
         try:
             y = _vector(y, self.model.n_outputs, "y", self.output_names)
