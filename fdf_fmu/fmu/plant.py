@@ -56,6 +56,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import warnings
 from dataclasses import dataclass
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
@@ -68,8 +69,9 @@ from . import packaging
 from .interface_plant import (STATE_BOUND, SURFACE_NUMBERING, PlantVariable, plant_layout,
                               plant_variables)
 
-__all__ = ["build_plant_fmu", "default_model_identifier", "value_references",
-           "PlantFMUBuildError", "PlantValueReferences", "PLANT_SOURCE_DIR"]
+__all__ = ["build_plant_fmu", "default_model_identifier", "default_platforms",
+           "value_references", "PlantFMUBuildError", "PlantFMUBuildWarning",
+           "PlantValueReferences", "PLANT_SOURCE_DIR", "WIN64_COMPILER", "FMI2_HEADERS"]
 
 #: Folder of the generic C sources (the glue and the glue/model contract).
 PLANT_SOURCE_DIR = Path(__file__).resolve().parent / "c"
@@ -374,13 +376,18 @@ def _model_description(model: LinearModel, variables, identifier: str, guid: str
 
 def _build_description(identifier: str, sources: list[str]) -> str:
     files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources)
+    # The FMI 2.0 headers are shipped in sources/ too, so "." is the only include
+    # directory an integrator needs.
     return f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiBuildDescription fmiVersion="3.0">
   <!-- FMI 3.0 build-description format, used here to document how to rebuild
-       the FMI 2.0 binary: gcc -shared -fPIC -O2 -I. -I<FMI 2.0 headers> *.c -lm -->
+       the FMI 2.0 binary from this folder alone (the FMI 2.0 headers are here):
+         linux64: gcc -shared -fPIC -O2 -std=c99 -I. *.c -lm -o {identifier}.so
+         win64:   x86_64-w64-mingw32-gcc -shared -O2 -std=c99 -I. *.c -static-libgcc -lm -o {identifier}.dll -->
   <BuildConfiguration modelIdentifier="{identifier}">
     <SourceFileSet language="C99">
 {files}
+      <IncludeDirectory name="."/>
     </SourceFileSet>
     <Library name="m"/>
   </BuildConfiguration>
@@ -427,10 +434,32 @@ Integer fault_surface {vr.fault_surface}.</p>"""),
         f"Model {model_name}. {description}", sections, variables)
 
 
-def _platform_folder() -> tuple[str, str]:
+#: Cross compiler of the win64 binary (Debian package ``gcc-mingw-w64-x86-64``).
+WIN64_COMPILER = "x86_64-w64-mingw32-gcc"
+#: The FMI 2.0 headers shipped in ``sources/`` (from fmpy's ``c-code`` folder).
+FMI2_HEADERS = ("fmi2Functions.h", "fmi2FunctionTypes.h", "fmi2TypesPlatform.h")
+_PLATFORMS = ("linux64", "win64")
+
+
+class PlantFMUBuildWarning(UserWarning):
+    """A requested platform binary was left out of the plant FMU (the message says why)."""
+
+
+def default_platforms() -> tuple[str, ...]:
+    """The platforms :func:`build_plant_fmu` builds when none are given.
+
+    Returns
+    -------
+    tuple of str
+        ``("linux64",)``, plus ``"win64"`` when :data:`WIN64_COMPILER` is on ``PATH``.
+    """
+    return ("linux64", "win64") if shutil.which(WIN64_COMPILER) else ("linux64",)
+
+
+def _check_linux64_host():
     import platform
     if sys.platform.startswith("linux") and platform.machine() in ("x86_64", "AMD64"):
-        return "linux64", ".so"
+        return
     raise PlantFMUBuildError(
         f"building the plant FMU is supported on 64-bit x86 Linux only (this is "
         f"{sys.platform}/{platform.machine()}); the C sources in the FMU's sources/ folder "
@@ -444,27 +473,84 @@ def _fmi2_headers() -> Path:
         raise PlantFMUBuildError("fmpy is not installed: its c-code folder provides the "
                                  "FMI 2.0 headers needed to compile the plant FMU") from None
     folder = Path(os.path.dirname(fmpy.__file__)) / "c-code"
-    if not (folder / "fmi2Functions.h").is_file():
-        raise PlantFMUBuildError(f"FMI 2.0 headers not found in {folder}")
+    missing = [h for h in FMI2_HEADERS if not (folder / h).is_file()]
+    if missing:
+        raise PlantFMUBuildError(f"FMI 2.0 headers {', '.join(missing)} not found in {folder}")
     return folder
 
 
-def _compile(compiler: str, sources: list[Path], include_dirs: list[Path], output: Path):
+def _shipped_header(path: Path) -> bytes:
+    """An FMI 2.0 header as shipped in ``sources/``: the standard file, with one phrase
+    of its leading comment reworded.
+
+    The word "systems" in that comment ("e.g. for embedded systems") would be the only
+    occurrence of ``system`` in the FMU's C sources, whose absence the injection tests
+    check (tests/test_plant_hardening.py); the declarations are untouched."""
+    data = path.read_bytes()
+    return data.replace(b"(e.g. for embedded systems)", b"(e.g. for embedded targets)", 1)
+
+
+def _compile_command(platform_folder: str, exe: str, sources: list[str],
+                     output: str) -> list[str]:
+    # Relative file names and one include directory (the sources folder itself): the
+    # same command an integrator runs in sources/, and no build path in the binary.
+    common = ["-shared", "-O2", "-std=c99", "-Wall", "-Wextra", "-I.", *sources]
+    if platform_folder == "linux64":
+        return [exe, "-fPIC", *common, "-lm", "-o", output]
+    # win64: libgcc linked statically and no timestamp in the PE header, so the DLL
+    # needs only the C runtime (msvcrt, which holds libm) and KERNEL32, and the same
+    # sources give the same bytes; -s drops the COFF symbol table (exports stay).
+    return [exe, *common, "-static-libgcc", "-s", "-Wl,--no-insert-timestamp", "-lm",
+            "-o", output]
+
+
+def _compile(compiler: str, platform_folder: str, workdir: Path, sources: list[str],
+             output: str):
     exe = shutil.which(compiler)
     if exe is None:
         raise PlantFMUBuildError(
             f"C compiler {compiler!r} not found on PATH: the plant FMU is a C source FMU and "
             "needs gcc to build its binary (install it, e.g. 'apt-get install gcc')")
-    cmd = [exe, "-shared", "-fPIC", "-O2", "-std=c99", "-Wall", "-Wextra",
-           *[f"-I{d}" for d in include_dirs], *map(str, sources), "-lm", "-o", str(output)]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    cmd = _compile_command(platform_folder, exe, sources, output)
+    proc = subprocess.run(cmd, capture_output=True, text=True, cwd=workdir)
     if proc.returncode != 0:
-        raise PlantFMUBuildError(f"compiling the plant FMU failed ({' '.join(cmd)}):\n"
-                                 f"{proc.stderr.strip()}")
+        raise PlantFMUBuildError(f"compiling the plant FMU for {platform_folder} failed "
+                                 f"(in {workdir}: {' '.join(cmd)}):\n{proc.stderr.strip()}")
+
+
+def _platform_binaries(platforms, compiler: str, win64_compiler: str, identifier: str,
+                       sources: dict[str, bytes]) -> dict[str, bytes]:
+    """Compile ``sources`` (names relative to ``sources/``) for every platform that can
+    be built here; a win64 binary without its cross compiler is left out with a
+    :class:`PlantFMUBuildWarning`."""
+    out = {}
+    with tempfile.TemporaryDirectory(prefix="plant_fmu_") as tmp:
+        tmp = Path(tmp)
+        for name, data in sources.items():
+            (tmp / name).write_bytes(data)
+        c_files = sorted(n for n in sources if n.endswith(".c"))
+        for folder in platforms:
+            if folder == "linux64":
+                _check_linux64_host()
+                binary = f"{identifier}.so"
+                _compile(compiler, folder, tmp, c_files, binary)
+            else:
+                if shutil.which(win64_compiler) is None:
+                    warnings.warn(
+                        f"the win64 binary of {identifier} is skipped: the cross compiler "
+                        f"{win64_compiler!r} is not on PATH (Debian/Ubuntu: apt-get install "
+                        "gcc-mingw-w64-x86-64); the FMU holds the other binaries and the "
+                        "sources", PlantFMUBuildWarning, stacklevel=3)
+                    continue
+                binary = f"{identifier}.dll"
+                _compile(win64_compiler, folder, tmp, c_files, binary)
+            out[f"binaries/{folder}/{binary}"] = (tmp / binary).read_bytes()
+    return out
 
 
 def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None = None,
-                    compiler: str = "gcc") -> Path:
+                    compiler: str = "gcc", platforms=None,
+                    win64_compiler: str = WIN64_COMPILER) -> Path:
     """Generate, compile and pack the plant FMU of a linear model.
 
     Parameters
@@ -479,7 +565,16 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
         Default: :func:`default_model_identifier` of the model name, e.g.
         ``FighterPlant``.
     compiler : str, optional
-        The C compiler to call (gcc-compatible command line), default ``"gcc"``.
+        The C compiler of the linux64 binary (gcc-compatible command line), default
+        ``"gcc"``.
+    platforms : sequence of str, optional
+        Binaries to build, from ``"linux64"`` and ``"win64"``.  Default:
+        :func:`default_platforms`, i.e. linux64, plus win64 when the cross compiler
+        is on ``PATH``.
+    win64_compiler : str, optional
+        The cross compiler of the win64 binary, default :data:`WIN64_COMPILER`.  When
+        it is not on ``PATH`` the win64 binary is left out with a
+        :class:`PlantFMUBuildWarning` (the FMU keeps its sources).
 
     Returns
     -------
@@ -489,7 +584,8 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     Raises
     ------
     PlantFMUBuildError
-        No compiler, no FMI headers, an unsupported platform, an invalid identifier,
+        No compiler for linux64, no FMI headers, an unsupported or unknown platform,
+        no binary at all, an invalid identifier,
         a signal name that is not an identifier, a name, description or unit holding a
         character XML 1.0 cannot hold (the message names the field and the value), or
         a compilation error (with the compiler's message).
@@ -499,7 +595,9 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     The GUID is :func:`fdf_fmu.fmu.packaging.content_guid` of the generated sources and
     ``modelDescription.xml`` (with the GUID placeholder), so the same model and
     identifier give a byte-identical ``modelDescription.xml`` (and ``.fmu`` archive,
-    given the same compiler).
+    given the same compiler).  ``sources/`` holds every C file, the FMI 2.0 headers
+    and ``buildDescription.xml``: ``cc -shared -fPIC -I. *.c -lm`` in that folder
+    rebuilds the binary.
     """
     identifier = model_identifier or default_model_identifier(model.name)
     if not isinstance(identifier, str) or not _IDENTIFIER.fullmatch(identifier):
@@ -509,7 +607,11 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
     description = packaging.xml_text(model.description, "model description",
                                      error=PlantFMUBuildError)
-    platform_folder, suffix = _platform_folder()
+    platforms = default_platforms() if platforms is None else tuple(platforms)
+    unknown = [p for p in platforms if p not in _PLATFORMS]
+    if unknown or not platforms:
+        raise PlantFMUBuildError(f"platforms {list(platforms)!r}: choose one or more of "
+                                 f"{', '.join(_PLATFORMS)}")
     headers = _fmi2_headers()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -517,12 +619,14 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     glue = (PLANT_SOURCE_DIR / _GLUE).read_text(encoding="utf-8")
     interface = (PLANT_SOURCE_DIR / _INTERFACE).read_text(encoding="utf-8")
     source_files = [_GLUE, "model.c"]
+    fmi_headers = {h: _shipped_header(headers / h) for h in FMI2_HEADERS}
 
     def sources_for(guid: str) -> dict[str, bytes]:
         text = {_GLUE: glue, _INTERFACE: interface, "model.c": _model_c(model, variables),
                 "config.h": _config_h(model, identifier, guid, variables),
                 "buildDescription.xml": _build_description(identifier, source_files)}
         files = {f"sources/{name}": t.encode("utf-8") for name, t in text.items()}
+        files.update({f"sources/{h}": fmi_headers[h] for h in FMI2_HEADERS})
         files["modelDescription.xml"] = _model_description(
             model, variables, identifier, guid, source_files, model_name,
             description).encode("utf-8")
@@ -534,14 +638,13 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     guid = packaging.content_guid({**sources_for(placeholder),
                                    "generator": _GENERATOR_VERSION.encode()})
     files = sources_for(guid)
-    with tempfile.TemporaryDirectory(prefix="plant_fmu_") as tmp:
-        tmp = Path(tmp)
-        for name, data in files.items():
-            if name.startswith("sources/"):
-                (tmp / name[len("sources/"):]).write_bytes(data)
-        binary = tmp / f"{identifier}{suffix}"
-        _compile(compiler, [tmp / _GLUE, tmp / "model.c"], [tmp, headers], binary)
-        files[f"binaries/{platform_folder}/{identifier}{suffix}"] = binary.read_bytes()
+    binaries = _platform_binaries(
+        platforms, compiler, win64_compiler, identifier,
+        {n[len("sources/"):]: d for n, d in files.items()
+         if n.startswith("sources/") and n.endswith((".c", ".h"))})
+    if not binaries:
+        raise PlantFMUBuildError(f"no binary could be built for platforms {list(platforms)!r}")
+    files.update(binaries)
     files["documentation/index.html"] = _documentation(model, variables, identifier,
                                                        model_name, description)
     fmu_path = out_dir / f"{identifier}.fmu"

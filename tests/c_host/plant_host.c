@@ -12,14 +12,41 @@
  * which is exact in binary-independent arithmetic, so the test can rebuild it.
  * Prints one line per communication point: t y_1 ... y_NY (%.17g).
  * Exit status 0 on success, 1 on any FMI error (after printing the reason).
+ *
+ * The same source builds for win64 (x86_64-w64-mingw32-gcc) and loads the
+ * FMU's DLL there: the only platform difference is how a library is opened,
+ * hidden behind lib_open / lib_symbol / lib_close below.
  */
-#include <dlfcn.h>
 #include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
 #include "fmi2Functions.h"
+
+#ifdef _WIN32
+#include <windows.h>
+typedef HMODULE lib_handle;
+static lib_handle lib_open(const char *path) { return LoadLibraryA(path); }
+static void *lib_symbol(lib_handle lib, const char *name)
+{
+    return (void *)(size_t)GetProcAddress(lib, name); /* via size_t: no cast warning */
+}
+static void lib_close(lib_handle lib) { FreeLibrary(lib); }
+static const char *lib_error(void)
+{
+    static char text[64];
+    snprintf(text, sizeof text, "LoadLibrary error %lu", (unsigned long)GetLastError());
+    return text;
+}
+#else
+#include <dlfcn.h>
+typedef void *lib_handle;
+static lib_handle lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
+static void *lib_symbol(lib_handle lib, const char *name) { return dlsym(lib, name); }
+static void lib_close(lib_handle lib) { dlclose(lib); }
+static const char *lib_error(void) { return dlerror(); }
+#endif
 
 static void host_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
                         fmi2String category, fmi2String message, ...)
@@ -30,7 +57,7 @@ static void host_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2S
 }
 
 #define LOAD(type, name)                                                        \
-    type name = (type)dlsym(lib, #name);                                        \
+    type name = (type)lib_symbol(lib, #name);                                        \
     if (name == NULL) { fprintf(stderr, "missing symbol %s\n", #name); return 1; }
 
 #define CHECK(call)                                                             \
@@ -56,8 +83,8 @@ int main(int argc, char **argv)
     double fault[2] = {atof(argv[11]), atof(argv[12])};
     fmi2ValueReference vr_fault[2] = {vr_degree, vr_onset};
 
-    void *lib = dlopen(library, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 1; }
+    lib_handle lib = lib_open(library);
+    if (lib == NULL) { fprintf(stderr, "cannot load %s: %s\n", library, lib_error()); return 1; }
     LOAD(fmi2InstantiateTYPE *, fmi2Instantiate)
     LOAD(fmi2FreeInstanceTYPE *, fmi2FreeInstance)
     LOAD(fmi2SetupExperimentTYPE *, fmi2SetupExperiment)
@@ -100,6 +127,6 @@ int main(int argc, char **argv)
     CHECK(fmi2Terminate(c));
     fmi2FreeInstance(c);
     free(vr_u); free(vr_y); free(u); free(y);
-    dlclose(lib);
+    lib_close(lib);
     return 0;
 }
