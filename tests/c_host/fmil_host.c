@@ -13,15 +13,20 @@
  * differences of the time column.  NAME=VALUE sets the start value of a Real or
  * Integer variable (by name, in initialization mode).
  *
+ * UNZIP_DIR is created when missing (FMIL's unzip gives up silently otherwise).
+ *
  * Prints CSV to stdout: a header "time,<output name>,..." with every variable
  * of causality output in the order of the model description, then one row per
  * communication point t_0 .. t_N (%.17g, the outputs at t_0 after
  * initialization with row 0's inputs).  Exit status 0 on success, 1 on an
  * FMIL or FMI error (the reason on stderr), 2 on a usage error.
  */
+#define _POSIX_C_SOURCE 200809L /* mkdir, stat */
+#include <errno.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/stat.h>
 
 #include <fmilib.h>
 
@@ -85,6 +90,11 @@ int main(int argc, char **argv)
     if (argc < 4) {
         fprintf(stderr, "usage: %s FMU UNZIP_DIR INPUT_CSV [NAME=VALUE ...]\n", argv[0]);
         return 2;
+    }
+
+    if (mkdir(argv[2], 0700) != 0 && errno != EEXIST) {
+        fprintf(stderr, "cannot create %s: %s\n", argv[2], strerror(errno));
+        return 1;
     }
 
     /* The API sequence of the FMIL documentation. */
