@@ -45,6 +45,16 @@ by the writer.
 
 The C code is the generic glue ``fdf_fmu/fmu/c/fmi2_linear_plant.c`` and the contract
 ``model_interface.h``; per model this module writes only ``config.h`` and ``model.c``.
+
+Binaries and sources: ``binaries/linux64/<id>.so`` is compiled with the system's gcc,
+``binaries/win64/<id>.dll`` with the mingw-w64 cross compiler
+(:data:`WIN64_COMPILER`, ``-static-libgcc``, so the DLL needs only ``msvcrt.dll`` and
+``KERNEL32.dll``; no timestamp in its header, so a rebuild gives the same bytes).  By
+default (:func:`default_platforms`) the win64 binary is built when the cross compiler
+is on ``PATH``; a requested win64 binary without it is left out with a
+:class:`PlantFMUBuildWarning`.  ``sources/`` holds every C file, the FMI 2.0 headers and
+``buildDescription.xml``, so ``cc -shared -fPIC -I. *.c -lm`` inside it rebuilds the
+binary with no other include path.
 See :func:`value_references` for the value references.
 """
 
