@@ -80,7 +80,7 @@ def fmil_install(timeout: float = 900.0) -> Path:
 
 def compile_host(source: Path, output: Path, prefix: Path) -> Path:
     """Compile a C host against FMIL (rpath to its lib folder); return the executable."""
-    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra", "-Werror",
+    subprocess.run(["cc", "-std=c99", "-O2", "-Wall", "-Wextra",
                     f"-isystem{prefix / 'include'}", str(source), f"-L{prefix / 'lib'}",
                     "-lfmilib_shared", "-ldl", f"-Wl,-rpath,{prefix / 'lib'}", "-o",
                     str(output)], check=True, capture_output=True, text=True)

@@ -344,12 +344,21 @@ def test_fmil_host_equals_fmpy_and_scipy(plant, fmil_prefix, tmp_path):
 
 @pytest.fixture(scope="session")
 def wine_env(tmp_path_factory):
+    """Environment for wine with one prefix per session (creating the prefix is the
+    expensive part of wine's first start); skips unless wine runs a win64 program."""
     _need("wine", WIN64_COMPILER)
-    # One prefix per session: creating it is the expensive part of wine's first start.
-    prefix = tmp_path_factory.mktemp("wineprefix")
-    return {**os.environ, "WINEPREFIX": str(prefix), "WINEDEBUG": "-all",
-            # no Mono/Gecko install prompts while the prefix is created
-            "WINEDLLOVERRIDES": "mscoree=;mshtml="}
+    tmp = tmp_path_factory.mktemp("wine")
+    env = {**os.environ, "WINEPREFIX": str(tmp / "prefix"), "WINEDEBUG": "-all",
+           # no Mono/Gecko install prompts while the prefix is created
+           "WINEDLLOVERRIDES": "mscoree=;mshtml="}
+    probe = tmp / "probe.exe"
+    subprocess.run([WIN64_COMPILER, "-O0", str(C_HOST / "memcheck_canary.c"), "-o",
+                    str(probe)], check=True, capture_output=True, text=True)
+    proc = subprocess.run(["wine", str(probe), "none"], capture_output=True, text=True,
+                          timeout=300, env=env)
+    if proc.returncode != 0:  # e.g. a 32-bit-only wine
+        pytest.skip(f"wine cannot run a win64 program here: {proc.stderr.strip()[-500:]}")
+    return env
 
 
 def _windows_path(path: Path) -> str:
