@@ -66,12 +66,29 @@ class Plant:
         return self.unzip_dir / "binaries" / platform / f"{self.identifier}{suffix}"
 
 
-@pytest.fixture(scope="module")
-def plant(tmp_path_factory):
+def _build(model_name: str, tmp_path_factory) -> Plant:
     tmp = tmp_path_factory.mktemp("importers")
-    model = load_model("fighter_h0.5km_ma0.6")
+    model = load_model(model_name)
     path = build_plant_fmu(model, tmp)
     return Plant(model, path, Path(extract(str(path), str(tmp / "unzipped"))))
+
+
+@pytest.fixture(scope="module")
+def plant(tmp_path_factory):
+    """The fighter (five states, inputs and outputs)."""
+    return _build("fighter_h0.5km_ma0.6", tmp_path_factory)
+
+
+@pytest.fixture(scope="module")
+def f16(tmp_path_factory):
+    """The F-16 lateral model: four states, two inputs, three outputs (other sizes than
+    the fighter's, so nothing in the hosts assumes five of each)."""
+    return _build("f16_lateral_502fts", tmp_path_factory)
+
+
+@pytest.fixture(params=["fighter", "f16"])
+def any_plant(request):
+    return request.getfixturevalue("plant" if request.param == "fighter" else "f16")
 
 
 def _flight(model):
@@ -255,7 +272,8 @@ def test_win64_build_is_reproducible(plant, tmp_path):
 # 2. sources/ rebuilds the binary
 # --------------------------------------------------------------------------------------
 
-def test_sources_alone_rebuild_a_binary_with_the_same_outputs(plant, tmp_path):
+def test_sources_alone_rebuild_a_binary_with_the_same_outputs(any_plant, tmp_path):
+    plant = any_plant
     src = plant.unzip_dir / "sources"
     for h in FMI2_HEADERS:
         assert (src / h).is_file(), h
@@ -267,7 +285,7 @@ def test_sources_alone_rebuild_a_binary_with_the_same_outputs(plant, tmp_path):
 
     # a fresh copy of the FMU with the binary compiled from sources/ alone
     rebuilt = Path(extract(str(plant.path), str(tmp_path / "rebuilt")))
-    so = rebuilt / "binaries" / "linux64" / "FighterPlant.so"
+    so = rebuilt / "binaries" / "linux64" / f"{plant.identifier}.so"
     so.unlink()
     cmd = ["gcc", "-shared", "-fPIC", "-O2", "-Isources", *sorted(
         str(p.relative_to(rebuilt)) for p in (rebuilt / "sources").glob("*.c")), "-lm",
@@ -309,7 +327,8 @@ def _write_inputs_csv(path: Path, model, U, h=H):
             f.write(",".join([repr(k * h)] + [repr(float(v)) for v in u]) + "\n")
 
 
-def test_fmil_host_equals_fmpy_and_scipy(plant, fmil_prefix, tmp_path):
+def test_fmil_host_equals_fmpy_and_scipy(any_plant, fmil_prefix, tmp_path):
+    plant = any_plant
     host = fmil.compile_host(C_HOST / "fmil_host.c", tmp_path / "fmil_host", fmil_prefix)
     model = plant.model
     A, B, x0, U, fault = _flight(model)
@@ -365,7 +384,8 @@ def _windows_path(path: Path) -> str:
     return "Z:" + str(path).replace("/", "\\")  # wine maps Z: to /
 
 
-def test_win64_dll_under_wine_equals_linux64(plant, wine_env, tmp_path):
+def test_win64_dll_under_wine_equals_linux64(any_plant, wine_env, tmp_path):
+    plant = any_plant
     model = plant.model
     n_steps, fault = 200, dict(surface=2, degree=0.2, onset=0.905)
     exe = tmp_path / "plant_host.exe"

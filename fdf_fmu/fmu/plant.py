@@ -55,6 +55,7 @@ is on ``PATH``; a requested win64 binary without it is left out with a
 :class:`PlantFMUBuildWarning`.  ``sources/`` holds every C file, the FMI 2.0 headers and
 ``buildDescription.xml``, so ``cc -shared -fPIC -I. *.c -lm`` inside it rebuilds the
 binary with no other include path.
+
 See :func:`value_references` for the value references.
 """
 
@@ -577,7 +578,7 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     compiler : str, optional
         The C compiler of the linux64 binary (gcc-compatible command line), default
         ``"gcc"``.
-    platforms : sequence of str, optional
+    platforms : str or sequence of str, optional
         Binaries to build, from ``"linux64"`` and ``"win64"``.  Default:
         :func:`default_platforms`, i.e. linux64, plus win64 when the cross compiler
         is on ``PATH``.
@@ -617,6 +618,8 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
     description = packaging.xml_text(model.description, "model description",
                                      error=PlantFMUBuildError)
+    if isinstance(platforms, str):
+        platforms = (platforms,)
     platforms = default_platforms() if platforms is None else tuple(platforms)
     unknown = [p for p in platforms if p not in _PLATFORMS]
     if unknown or not platforms:
