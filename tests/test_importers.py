@@ -172,7 +172,7 @@ def rel_err(Y, Yref):
     return float(np.max(np.abs(np.asarray(Y) - Yref)) / np.max(np.abs(Yref)))
 
 
-def _guid_args(plant: Plant, n_steps: int, fault: dict):
+def _host_args(plant: Plant, n_steps: int, fault: dict):
     """The command line of plant_host.c / the tail of cycles_host.c's."""
     vr = plant.vr
     return [plant.md.guid, str(plant.model.n_inputs), str(plant.model.n_outputs),
@@ -350,6 +350,9 @@ def test_fmil_host_equals_fmpy_and_scipy(any_plant, fmil_prefix, tmp_path):
     ref = scipy_reference(model, U, A=A, B=B, x0=x0, **fault)
     print(f"FMIL vs fmpy FMU2Slave: {rel_err(Y_fmil, Y_fmpy):.3g}, FMIL vs scipy: "
           f"{rel_err(Y_fmil, ref):.3g}")
+    # Not bit-identical: the host's step sizes are differences of the CSV's times,
+    # (k + 1) h - k h, which differ from h by ulps, so the FMU recomputes its step
+    # matrices; what remains is round-off.
     assert rel_err(Y_fmil, Y_fmpy) <= 1e-13
     assert rel_err(Y_fmil, ref) <= 1e-12
     # the start values reached the FMU: without the perturbation the answer differs
@@ -396,7 +399,7 @@ def test_win64_dll_under_wine_equals_linux64(any_plant, wine_env, tmp_path):
     subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", f"-I{FMPY_C}",
                     str(C_HOST / "plant_host.c"), "-ldl", "-o", str(linux)],
                    check=True, capture_output=True, text=True)
-    args = _guid_args(plant, n_steps, fault)
+    args = _host_args(plant, n_steps, fault)
     win = subprocess.run(["wine", str(exe), _windows_path(plant.binary("win64")), *args],
                          capture_output=True, text=True, timeout=300, env=wine_env)
     assert win.returncode == 0, win.stderr[-3000:]
@@ -445,7 +448,7 @@ def _check_cycles(plant, stdout: str):
 
 
 def _cycles_args(plant, lib: Path):
-    guid, nu, ny, _, h, *rest = _guid_args(plant, CYCLE_STEPS, CYCLE_FAULT)
+    guid, nu, ny, _, h, *rest = _host_args(plant, CYCLE_STEPS, CYCLE_FAULT)
     return [str(lib), guid, nu, ny, str(N_CYCLES), str(CYCLE_STEPS), h, *rest]
 
 
