@@ -122,8 +122,11 @@ def test_injection_through_model_name_runs_nothing(tmp_path, layer, make):
     assert model.name == name
     path = build_plant_fmu(model, tmp_path / "out", model_identifier="InjectedPlant")
     with zipfile.ZipFile(path) as zf:
+        # the sources fdf-fmu writes (the FMI headers ship exactly as the standard
+        # publishes them, whose comments mention "embedded systems")
         c_sources = {n: zf.read(n) for n in zf.namelist()
-                     if n.startswith("sources/") and n.endswith((".c", ".h"))}
+                     if n.startswith("sources/") and n.endswith((".c", ".h"))
+                     and not n.startswith("sources/fmi2")}
         xml = zf.read("modelDescription.xml")
     for fmi_type in ("CoSimulation", "ModelExchange"):
         simulate_fmu(str(path), fmi_type=fmi_type, stop_time=0.05, output_interval=0.01)

@@ -490,17 +490,6 @@ def _fmi2_headers() -> Path:
     return folder
 
 
-def _shipped_header(path: Path) -> bytes:
-    """An FMI 2.0 header as shipped in ``sources/``: the standard file, with one phrase
-    of its leading comment reworded.
-
-    The word "systems" in that comment ("e.g. for embedded systems") would be the only
-    occurrence of ``system`` in the FMU's C sources, whose absence the injection tests
-    check (tests/test_plant_hardening.py); the declarations are untouched."""
-    data = path.read_bytes()
-    return data.replace(b"(e.g. for embedded systems)", b"(e.g. for embedded targets)", 1)
-
-
 def _compile_command(platform_folder: str, exe: str, sources: list[str],
                      output: str) -> list[str]:
     # Relative file names and one include directory (the sources folder itself): the
@@ -632,7 +621,7 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     glue = (PLANT_SOURCE_DIR / _GLUE).read_text(encoding="utf-8")
     interface = (PLANT_SOURCE_DIR / _INTERFACE).read_text(encoding="utf-8")
     source_files = [_GLUE, "model.c"]
-    fmi_headers = {h: _shipped_header(headers / h) for h in FMI2_HEADERS}
+    fmi_headers = {h: (headers / h).read_bytes() for h in FMI2_HEADERS}  # as published
 
     def sources_for(guid: str) -> dict[str, bytes]:
         text = {_GLUE: glue, _INTERFACE: interface, "model.c": _model_c(model, variables),
