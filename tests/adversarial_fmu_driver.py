@@ -35,7 +35,7 @@ def _flight(inst, samples, h=H):
     return [_step(inst, k * h, u, y, h) for k, (u, y) in enumerate(samples)]
 
 
-def _quiet(n, m=5, p=5, u=0.01):
+def _quiet(n, m=5, p=5, u=0.0):  # at rest: y = 0 is what the plant gives
     return [([u] * m, [0.0] * p) for _ in range(n)]
 
 

@@ -91,3 +91,41 @@ def test_refused_samples_do_not_stop_the_filter(outcomes):
     st = res["statuses"]
     assert st[10] == DISCARD and all(s == OK for k, s in enumerate(st) if k != 10)
     assert res["outputs"]["rejected_samples"] == 1
+
+
+def test_spikes_in_the_paper_flight_change_no_decision(fmus, detector):
+    """The paper's flight through the filter FMU with invalid samples injected (a y spike
+    of 1e100 at 3.04 s, before the onset, and later ones): each is refused and skipped,
+    nothing is detected before the onset, and the real fault is detected, isolated and
+    estimated as in the clean flight."""
+    from fdf_fmu.flight import flight_data, paper_scenario
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    sc = paper_scenario()
+    t, U, _, Y, _ = flight_data([sc], detector)
+    U, Y = U[0], Y[0]
+    bad = {304, 700, 903, 1201}
+
+    def fly(spikes):
+        with FmuInstance(fmus.filter, "spikes") as inst:
+            inst.initialize(0.0)
+            io = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+            outs = inst.outputs_by_type()
+            statuses, first_detection = [], None
+            for k in range(len(t)):
+                y = list(Y[k])
+                if k in spikes:
+                    y[0] = 1e100
+                inst.call("setReal", io, list(U[k]) + y)
+                statuses.append(inst.status("doStep", k * sc.step_size, sc.step_size))
+                o = inst.read(outs)
+                if first_detection is None and o["fault_detected"]:
+                    first_detection = o["detection_time"]
+            return statuses, first_detection, o
+
+    clean, spiky = fly(set()), fly(bad)
+    assert all(s == 0 for s in clean[0])
+    assert [k for k, s in enumerate(spiky[0]) if s != 0] == sorted(bad)
+    assert spiky[1] is not None and spiky[1] >= sc.fault_onset  # no detection before onset
+    assert spiky[2]["isolated_surface"] == clean[2]["isolated_surface"] == 2  # left tail
+    assert spiky[2]["rejected_samples"] == len(bad)
+    assert abs(spiky[2]["fault_degree[2]"] - 0.2) < 0.02

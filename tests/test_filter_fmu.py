@@ -370,43 +370,45 @@ def test_error_paths_return_discard_with_logged_message(fmus, detector):
     inst = Instance(paths["filter"], unzipped["filter"], "errors")
     try:
         assert inst.step(0.0, H, u0, y0) == OK
-        # NaN measurement
+        # NaN measurement: refused, not used; the filter predicts over the step and the
+        # master goes on with the next sample
         assert inst.step(H, H, u0, [math.nan] + y0[1:]) == DISCARD
         assert "refused" in _errors(inst)[-1] and "nan" in _errors(inst)[-1].lower()
+        assert "not used" in _errors(inst)[-1]
         assert "[errors]" in _errors(inst)[-1]  # the instance is named
         assert inst.error_message() in _errors(inst)[-1]
-        # infinite command
-        assert inst.step(H, H, [math.inf] + u0[1:], y0) == DISCARD
-        assert "inf" in _errors(inst)[-1].lower()
-        # h <= 0
+        # infinite command: predicted with the last valid commands
+        assert inst.step(2 * H, H, [math.inf] + u0[1:], y0) == DISCARD
+        assert "inf" in _errors(inst)[-1].lower() and "last valid" in _errors(inst)[-1]
+        # h <= 0: nothing to predict over; the communication point stays
         for h in (0.0, -H):
-            assert inst.step(H, h, u0, y0) == DISCARD
+            assert inst.step(3 * H, h, u0, y0) == DISCARD
             assert f"h = {h!r}" in _errors(inst)[-1]
-        # a refused step leaves the filter where it was
-        assert inst.step(H, H, u0, y0) == OK
-        assert inst.outputs()["residual_time"] == H
+        assert inst.step(3 * H, H, u0, y0) == OK
+        assert inst.outputs()["residual_time"] == 3 * H
+        assert inst.outputs()["rejected_samples"] == 4
         # a parameter the kernel rejects: logged at once, every doStep refused until fixed
         p = next(p for p in kernel.parameter_info if p["type"] == "Real" and p["min"] is not None)
         vr = inst.vr[p["name"]]
         inst.slave.setReal([vr], [p["min"] - 1.0])
         assert p["name"] in _errors(inst)[-1] and "rejected" in _errors(inst)[-1]
         assert inst.slave.getReal([vr]) == [p["value"]]  # the old value is kept
-        assert inst.step(2 * H, H, u0, y0) == DISCARD
+        assert inst.step(4 * H, H, u0, y0) == DISCARD
         assert "refused" in _errors(inst)[-1] and p["name"] in _errors(inst)[-1]
         inst.slave.setReal([vr], [float(p["value"])])
-        assert inst.step(2 * H, H, u0, y0) == OK
+        assert inst.step(4 * H, H, u0, y0) == OK
         # setting an output is refused: logged, ignored, and the instance is in the FMI
         # error state (pythonfmu cannot return fmi2Error from setReal): every later
         # doStep is Discard, naming the failure, until a state is restored
         state = inst.slave.getFMUstate()
         inst.slave.setReal([inst.vr["residual_time"]], [9.0])
         assert "cannot be set" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
-        assert inst.outputs()["residual_time"] == 2 * H
-        assert inst.step(3 * H, H, u0, y0) == DISCARD
+        assert inst.outputs()["residual_time"] == 4 * H
+        assert inst.step(5 * H, H, u0, y0) == DISCARD
         assert "error state" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
         inst.slave.setFMUstate(state)
         inst.slave.freeFMUstate(state)
-        assert inst.step(3 * H, H, u0, y0) == OK
+        assert inst.step(5 * H, H, u0, y0) == OK
     finally:
         inst.close()
 

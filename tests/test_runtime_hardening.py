@@ -342,3 +342,59 @@ def test_set_parameter_refuses_strings(detector):
     k = detector.kernel(H)
     with pytest.raises(KernelInputError, match="persistence_time must be a number"):
         k.set_parameter("persistence_time", "0.1")
+
+
+# --------------------------------------------------------------- skipping a sample
+
+def _flight(detector, **kw):
+    from fdf_fmu.flight import Scenario, flight_data
+    sc = Scenario(manoeuvre="hard", amplitude=1.0, duration=10.0, noise=0.0, **kw)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    return U[0], Y[0]
+
+
+def test_skipped_samples_keep_the_filter_exactly_on_the_plant(detector):
+    """A refused sample skipped with :meth:`skip` (prediction without the measurement)
+    leaves a fault-free, noise-free residual at round-off: the filter is where the plant
+    is.  Holding the state instead (the step not taken) shifts it by h ẋ."""
+    U, Y = _flight(detector)
+    h = 0.01
+    skipped = set(range(150, 900, 37))
+    k_skip, k_hold = detector.kernel(h), detector.kernel(h)
+    worst_skip = worst_hold = 0.0
+    for k in range(len(U)):
+        if k in skipped:
+            k_skip.skip(U[k], h)
+            continue  # k_hold: the step is simply not taken
+        worst_skip = max(worst_skip, float(np.abs(k_skip.step(U[k], Y[k], h).residual).max()))
+        worst_hold = max(worst_hold, float(np.abs(k_hold.step(U[k], Y[k], h).residual).max()))
+    assert worst_skip <= 1e-10, worst_skip
+    assert worst_hold > 1e-4, worst_hold  # the alternative is visibly wrong
+
+
+def test_skipped_samples_keep_the_degree_estimate_exact(detector):
+    """After isolation the estimator's regression model stays exact across skipped
+    samples: noise-free, the corrected estimate is the true Z to round-off."""
+    U, Y = _flight(detector, fault_surface="rudder", fault_degree=0.3, fault_onset=2.0)
+    h, kern = 0.01, detector.kernel(0.01)
+    out, skipped = None, 0
+    for k in range(len(U)):
+        if out is not None and out.isolated_surface and k % 23 == 0:
+            kern.skip(U[k], h)
+            skipped += 1
+            continue
+        out = kern.step(U[k], Y[k], h)
+    i = out.isolated_surface - 1
+    assert skipped > 10 and kern.surface_names[i] == "rudder"
+    assert abs(out.fault_degree[i] - 0.3) <= 1e-8, out.fault_degree[i]
+
+
+def test_skip_refuses_bad_commands_and_steps_and_changes_nothing(detector):
+    kern = detector.kernel(0.01)
+    kern.step(np.full(5, 0.01), np.zeros(5), 0.01)
+    before = kern.get_state()
+    for u, h, words in ((np.full(5, np.nan), 0.01, "u[1]"), (np.full(5, 9.0), 0.01, "u[1]"),
+                        (np.zeros(5), -0.01, "step size"), (np.zeros(4), 0.01, "u has 4")):
+        with pytest.raises(KernelInputError, match=words.replace("[", r"\[")):
+            kern.skip(u, h)
+        assert kern.get_state() == before

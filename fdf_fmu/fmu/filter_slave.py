@@ -222,6 +222,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         # value the kernel accepts, so a run never continues on a value nobody chose.
         self._rejected: dict[str, str] = {}
         self._failure = ""  # the first refused call: the FMI error state (module docstring)
+        self._last_u = [0.0] * len(iface.vrs("u"))  # the commands of the last used sample
         self._checked: set = set()  # (type, value references) already validated
 
     def _register(self, variables) -> None:
@@ -400,13 +401,14 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         problem = self._step_problem(current_time, step_size)
         if problem is None:
             values = self._values
-            su, sy = self._u_slice, self._y_slice
+            u, y = values[self._u_slice], values[self._y_slice]
             try:
-                out = self._kernel.step(values[su], values[sy], step_size)
+                out = self._kernel.step(u, y, step_size)
             except self._kernel_error as exc:
-                problem = f"refused: {exc}"
+                problem = f"refused: {exc}" + self._skip(current_time, u, step_size)
             else:
                 self._next_time = current_time + step_size
+                self._last_u = u
                 if self._publish(out):
                     return True
                 problem = ("produced NaN in residual, residual_measure or threshold (numerical "
@@ -414,6 +416,22 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
         return False
+
+    def _skip(self, current_time, u, step_size) -> str:
+        """After a refused sample: predict over the step without it (the kernel's
+        ``skip``) with this step's commands, else the last used ones, so that the next
+        sample continues the flight; what happened, for the message."""
+        for commands in (u, self._last_u):
+            try:
+                self._kernel.skip(commands, step_size)
+            except self._kernel_error as exc:
+                reason = str(exc)
+                continue
+            self._next_time = current_time + step_size
+            held = "" if commands is u else " with the last valid commands"
+            return (f"; the sample is not used: the filter predicted over the step{held} and "
+                    "goes on with the next one")
+        return f"; the step cannot be skipped either ({reason}): the filter stays where it was"
 
     def _step_problem(self, current_time, step_size):
         """Why this doStep cannot run now, or None."""
@@ -466,7 +484,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             "build_id": self._build_id, "values": self._values,
             "start_time": self._start_time, "state": self._state,
             "next_time": self._next_time, "rejected": self._rejected,
-            "failure": self._failure},
+            "failure": self._failure, "last_u": self._last_u},
             allow_nan=True).encode("utf-8")
         return STATE_MAGIC + struct.pack("<Q", len(header)) + header + self._kernel.get_state()
 
@@ -479,6 +497,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             return
         self._values = header["values"]
         self._failure = header["failure"]
+        self._last_u = header["last_u"]
         self._start_time = header["start_time"]
         self._state = header["state"]
         self._next_time = header["next_time"]
@@ -495,7 +514,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         header = json.loads(state[n + 8:n + 8 + length].decode("utf-8"))
         if not isinstance(header, dict) or set(header) != {
                 "build_id", "values", "start_time", "state", "next_time", "rejected",
-                "failure"}:
+                "failure", "last_u"}:
             raise ValueError("state header has the wrong fields")
         if header["build_id"] != self._build_id:
             raise ValueError("the state comes from a different filter FMU build "
@@ -510,6 +529,11 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             raise ValueError(f"state next_time {nt!r} is not finite")
         if not isinstance(header["failure"], str):
             raise ValueError("state 'failure' must be a message")
+        last = header["last_u"]
+        if not (isinstance(last, list) and len(last) == len(self._last_u) and all(
+                isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)
+                for x in last)):
+            raise ValueError(f"state 'last_u' must be {len(self._last_u)} finite numbers")
         rej = header["rejected"]
         if not (isinstance(rej, dict) and all(isinstance(k, str) and isinstance(v, str)
                                               for k, v in rej.items())):

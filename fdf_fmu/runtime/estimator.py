@@ -22,7 +22,8 @@ import numpy as np
 from .spec import Discretisation
 
 __all__ = ["DEGREE_NONE", "DEGREE_ESTIMATING", "DEGREE_VALID", "DEGREE_OUT_OF_RANGE",
-           "EstimatorLayout", "EstimatorState", "Estimate", "step_matrices", "estimate"]
+           "EstimatorLayout", "EstimatorState", "Estimate", "step_matrices", "estimate",
+           "predict_regressors"]
 
 #: ``fault_degree_status`` values.
 DEGREE_NONE, DEGREE_ESTIMATING, DEGREE_VALID, DEGREE_OUT_OF_RANGE = 0, 1, 2, 3
@@ -234,6 +235,20 @@ def estimate(ctx, prev: EstimatorState, isolated, n_isolated: int, new_iso, r, U
     checksum += np.add.reduce(Hg.reshape(k, -1), axis=1)
     return Estimate(act, surf, _merged(prev, act, Z, Hg, cnt), checksum, zhat, zstd, paper,
                     status)
+
+
+def predict_regressors(ctx, prev: EstimatorState, surf: int, u) -> EstimatorState:
+    """The estimator over a step whose sample is not used (batch of one, surface ``surf``
+    isolated): the error of the isolated filter then takes the open-loop step
+    ``e' = Φ e - γ_i Z u_i`` (no innovation), so the regressors do too, ``Q' = Φ Q`` and
+    ``e_ref' = Φ e_ref - γ_i u_i``; no residual sample is added, the estimation time goes
+    on."""
+    d, lay = ctx.d, ctx.lay
+    Z, cnt = prev.Z.copy(), prev.cnt.copy()
+    Z[0, lay.e] = d.Phi @ Z[0, lay.e]
+    Z[0, lay.e, lay.ref] -= d.gamma[surf] * u[d.input_index[surf]]
+    cnt[0, lay.time] += ctx.h
+    return EstimatorState(Z, prev.Haug, cnt)
 
 
 def _start(ctx, Z, Hg, cnt, fresh, surf, ra):

@@ -32,7 +32,7 @@ from ..errors import KernelInputError
 from ..model import LinearModel, model_from_dict
 from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
-                        EstimatorLayout, EstimatorState, estimate, step_matrices)
+                        EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
 from .settings import TUNABLE, DetectorSettings
 from .spec import SPEC_FORMAT, SPEC_VERSION, Discretisation, build_spec, read_spec
 from .state import FieldSpec, dump_state, load_state
@@ -451,6 +451,49 @@ class DetectorKernel:
                                    "within range); the state is unchanged")
         self._state = res.state
         return res.output(0)
+
+    def skip(self, u, h) -> None:
+        """Advance over a step whose sample is not used (e.g. refused by :meth:`step`).
+
+        The filters predict over the step without the measurement (zero innovation:
+        ``xh' = Φ xh + Γ u``), the estimator's regressors take the same open-loop step
+        (``e' = Φ e - γ_i Z u_i`` holds exactly for the error then), and the moving
+        measures, alarm timers and decisions hold.  The next used sample therefore meets
+        filters that are exactly where the plant is, as if the sample had never been
+        taken, and the clock goes on with the master's.
+
+        Parameters
+        ----------
+        u : array_like, (m_u,)
+            The commands held over the step (finite, within their ranges): the caller's
+            best knowledge, e.g. the last valid ones when the step's own are not.
+        h : float
+
+        Raises
+        ------
+        KernelInputError
+            ``u`` or ``h`` is invalid, or the prediction would not be finite; nothing changes.
+        """
+        if self.batch != 1:
+            raise KernelInputError("skip() is for batch 1")
+        u = _vector(u, self.model.n_inputs, "u", self.input_names)
+        _check_finite(u, "u", self.input_names)
+        self._check_range(np.concatenate((u, self._lo[u.size:])))  # u's ranges only
+        ctx = self._context(_step_size(h))
+        d, st = ctx.d, self._state
+        z = st.z.reshape(d.nf, d.n) @ d.Phi.T + u @ d.Gam.T
+        est = st.est
+        if st.isolated[0]:
+            est = predict_regressors(ctx, est, int(st.isolated[0]) - 1, u)
+        if not (np.all(np.isfinite(z)) and np.all(np.isfinite(est.Z))):
+            raise KernelInputError(f"numerical failure at t = {float(st.t[0])!r}: the "
+                                   "prediction over the step is not finite; the state is "
+                                   "unchanged")
+        dt = h - st.t_comp
+        t_next = st.t + dt
+        self._state = KernelState(t_next, (t_next - st.t) - dt, z.reshape(1, -1), st.S,
+                                  st.alarm_time, st.detected, st.detection_time, st.cand,
+                                  st.cand_time, st.isolated, st.isolation_time, est)
 
     def _sample(self, u, y):
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,

@@ -142,7 +142,9 @@ class Discretisation:
         self.G = np.zeros((q, n, n))  # closed loop Phi - L C of each surface's filter
         self.gamma = np.zeros((q, n))  # sampled fault direction of each surface
         self.directions = np.zeros((q, my))  # unit output direction of every surface
-        _, Gam = zoh(model.A, model.B, h)
+        Phi0, Gam = zoh(model.A, model.B, h)
+        # the open-loop step of every filter (a step whose measurement is not used)
+        self.Phi, self.Gam = Phi0, Gam
         Nz = nf * n
         K = Nz + mu + my
         blocks = {"z": np.zeros((Nz, K)), "r": np.zeros((self.R, K)),
