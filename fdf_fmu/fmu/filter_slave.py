@@ -152,10 +152,16 @@ class _PublishPlan:
         self.no_estimate = no_estimate
         self.fill = np.array([0.0, -1.0])
         # what the NaN check covers: measures, thresholds (bank order) and residuals
-        self.checked = np.r_[0:2 * q, len(self.REAL_SOURCES) * q:n_real]
+        self.checked = (slice(0, 2 * q), slice(len(self.REAL_SOURCES) * q, n_real))
         self.alarm = interface.vr("alarm[1]")
         self.status = interface.vr("fault_degree_status[1]")
         self.order = order
+
+    def surface_values(self, a, fill) -> list:
+        """A per-surface kernel array (bank order) as the contract's list (input order)."""
+        if self.order.complete:
+            return a.take(self.order.columns).tolist()
+        return self.order.take(a, fill).tolist()
 
     def reals(self, out) -> tuple[list, bool]:
         """The Real outputs in value-reference order, and whether a measure, threshold or
@@ -163,7 +169,8 @@ class _PublishPlan:
         v = np.concatenate((out.residual_measure, out.threshold, out.fault_degree,
                             out.fault_degree_std, out.fault_degree_paper, out.purity,
                             out.residual, self.fill), dtype=float)
-        failed = np.isnan(v[self.checked].sum())
+        a, b = self.checked
+        failed = np.isnan(v[a].sum() + v[b].sum())
         d = v[self.degrees]
         d[np.isnan(d)] = self.no_estimate
         return v[self.index].tolist(), failed
@@ -460,9 +467,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             values[a:a + j - i] = reals[i:j]
         m = self._m
         a = plan.alarm
-        values[a:a + m] = plan.order.take(np.asarray(out.alarm, dtype=bool), False).tolist()
+        values[a:a + m] = plan.surface_values(out.alarm, False)
         a = plan.status
-        values[a:a + m] = plan.order.take(np.asarray(out.fault_degree_status, dtype=int), 0).tolist()
+        values[a:a + m] = plan.surface_values(out.fault_degree_status, 0)
         values[vr["input_measure"]] = float(out.input_measure)
         ti = float(out.isolation_time)
         values[vr["isolation_time"]] = self._not_detected if ti != ti else t0 + ti
