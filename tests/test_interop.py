@@ -116,10 +116,25 @@ def test_fmpy_ssp_matches_run_cosim(kind, ssp_results, reference, detector):
     for key in EXACT:
         assert np.array_equal(r[key], c.signals[key]), key
     _check_paper_properties(r, detector)
-    # the filter's own clock shows the lag: it reports run_cosim's times + lag h
-    assert res.summary["isolation_time"] == pytest.approx(c.summary["isolation_time"] + lag * H,
-                                                          abs=1e-9)
+    # the filter's own clock shows the rest step and the lag: run_cosim's times + (1 + lag) h
+    assert res.summary["isolation_time"] == pytest.approx(
+        c.summary["isolation_time"] + (1 + lag) * H, abs=1e-9)
     assert res.summary["isolated_surface"] == c.summary["isolated_surface"]
+
+
+@pytest.mark.parametrize("kind", ["noisy", "clean"])
+def test_plain_fmpy_ssp_gives_the_right_answer(kind, ssp_files, detector):
+    """``fmpy.ssp.simulate_ssp(ssp, stop_time=15, step_size=0.01)`` and nothing else: no
+    parameter set, no start time.  The fault is detected after its onset, the left
+    horizontal tail isolated and Z estimated near 0.2; nothing alarms before the onset."""
+    from fmpy.ssp.simulation import simulate_ssp
+    rows = simulate_ssp(str(ssp_files[kind]), stop_time=15.0, step_size=H)
+    detected = np.asarray(rows["filter.fault_detected"], bool)
+    k = _first(detected)
+    assert k is not None and rows["time"][k] >= 5.0
+    lht = detector.model.input_names.index("left_horizontal_tail") + 1
+    assert rows["filter.isolated_surface"][-1] == lht
+    assert abs(rows[f"filter.fault_degree[{lht}]"][-1] - 0.2) < 0.02
 
 
 def test_fmpy_ssp_raw_rows_show_the_lag(ssp_files, reference):

@@ -116,8 +116,10 @@ def _input_start(s: Signal) -> float:
 
 
 def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequence[Signal],
-             outputs: Sequence[Signal], A: np.ndarray, B: np.ndarray) -> tuple[PlantVariable, ...]:
+             outputs: Sequence[Signal], A: np.ndarray, B: np.ndarray,
+             fault=(0, 0.0, 0.0)) -> tuple[PlantVariable, ...]:
     out: list[PlantVariable] = []
+    surface, degree, onset = fault
 
     def add(name, group, index, description, unit, causality, variability, *, initial=None,
             start=None, minimum=None, maximum=None, signal=None, type_="Real"):
@@ -145,9 +147,9 @@ def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequen
             "fixed", initial="exact", start=0.0, signal=s.name)
     add("fault_degree", "fault_degree", (), "damage degree Z of the faulty surface: its column "
         "of B becomes (1 - Z) times the intact one (0 = intact, 1 = surface gone)", "1",
-        "parameter", "tunable", initial="exact", start=0.0, minimum=0.0, maximum=1.0)
+        "parameter", "tunable", initial="exact", start=degree, minimum=0.0, maximum=1.0)
     add("fault_onset_time", "fault_onset_time", (), "time from which the damage acts", "s",
-        "parameter", "tunable", initial="exact", start=0.0)
+        "parameter", "tunable", initial="exact", start=onset)
     for i in range(nx):
         for j in range(nx):
             add(f"A[{i + 1},{j + 1}]", "A", (i, j),
@@ -162,7 +164,7 @@ def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequen
                 initial="exact", start=float(B[i, j]))
     names = ", ".join(f"{k + 1} = {s.name}" for k, s in enumerate(inputs))
     add("fault_surface", "fault_surface", (), f"damaged surface: {SURFACE_NUMBERING}: {names}",
-        None, "parameter", "tunable", initial="exact", start=0, minimum=0, maximum=nu,
+        None, "parameter", "tunable", initial="exact", start=surface, minimum=0, maximum=nu,
         type_="Integer")
     return tuple(out)
 
@@ -193,12 +195,16 @@ def _checked_signals(seq: Sequence[Signal], field: str) -> tuple[Signal, ...]:
     return tuple(out)
 
 
-def plant_variables(model: LinearModel) -> tuple[PlantVariable, ...]:
+def plant_variables(model: LinearModel, fault_start=None) -> tuple[PlantVariable, ...]:
     """The plant FMU's variables for a model, in value-reference order.
 
     Parameters
     ----------
     model : LinearModel
+    fault_start : dict, optional
+        Start values of ``fault_surface``, ``fault_degree``, ``fault_onset_time`` (as
+        :func:`plant_parameter_values` gives them; default: no fault), for an FMU that
+        flies one scenario without a master setting parameters (the SSP's plant).
 
     Returns
     -------
@@ -216,8 +222,14 @@ def plant_variables(model: LinearModel) -> tuple[PlantVariable, ...]:
     states = _checked_signals(model.states, "states")
     inputs = _checked_signals(model.inputs, "inputs")
     outputs = _checked_signals(model.outputs, "outputs")
+    fault = (0, 0.0, 0.0)
+    if fault_start:
+        v = plant_parameter_values(model, model, fault_start.get("fault_surface", 0),
+                                   fault_start.get("fault_degree", 0.0),
+                                   fault_start.get("fault_onset_time", 0.0))
+        fault = (v["fault_surface"], v["fault_degree"], v["fault_onset_time"])
     return _records(model.n_states, model.n_inputs, model.n_outputs, states, inputs, outputs,
-                    model.A, model.B)
+                    model.A, model.B, fault)
 
 
 def plant_layout(n_states: int, n_inputs: int, n_outputs: int) -> tuple[PlantVariable, ...]:

@@ -338,7 +338,7 @@ def write_fmu(path: Path, entries: Mapping[str, bytes]) -> str:
     return guid
 
 
-def write_zip(path: Path, entries: Mapping[str, bytes]) -> None:
+def write_zip(path: Path, entries: Mapping[str, bytes], first: str | None = None) -> None:
     """Write a zip archive reproducibly: sorted members, fixed time stamps, rw-r--r--.
 
     The archive is written to a temporary file beside ``path`` and moved into place,
@@ -350,11 +350,14 @@ def write_zip(path: Path, entries: Mapping[str, bytes]) -> None:
         Archive to (over)write.
     entries : mapping of str to bytes
         Member name -> content.
+    first : str, optional
+        A member written before the sorted others (an SSP's SystemStructure.ssd).
     """
     path = Path(path)
     buffer = io.BytesIO()
+    order = sorted(entries, key=lambda n: (n != first, n))
     with zipfile.ZipFile(buffer, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name in sorted(entries):
+        for name in order:
             info = zipfile.ZipInfo(name, date_time=_ZIP_DATE)
             info.compress_type = zipfile.ZIP_DEFLATED
             # Unix permissions rw-r--r-- (shared libraries need no x bit to be dlopen-ed).

@@ -233,8 +233,18 @@ def _model_c(model: LinearModel, variables) -> str:
             + _c_array("plant_u_min", [lo], "PLANT_NU") + "\n"
             + _c_array("plant_u_max", [hi], "PLANT_NU") + "\n"
             + _c_array("plant_u_start", [[v.start for v in inputs]], "PLANT_NU") + "\n"
+            + _fault_start_c(variables)
             + _c_names("plant_state_names", model.state_names, "PLANT_NX")
             + _c_names("plant_input_names", model.input_names, "PLANT_NU"))
+
+
+def _fault_start_c(variables) -> str:
+    """The fault parameters' start values, from the same records as modelDescription.xml."""
+    start = {v.name: v.start for v in variables
+             if v.name in ("fault_surface", "fault_degree", "fault_onset_time")}
+    return (f"const int plant_fault_surface_start = {int(start['fault_surface'])};\n"
+            f"const double plant_fault_degree_start = {_c_double(start['fault_degree'])};\n"
+            f"const double plant_fault_onset_start = {_c_double(start['fault_onset_time'])};\n\n")
 
 
 def _config_h(model: LinearModel, identifier: str, guid: str, variables) -> str:
@@ -550,7 +560,7 @@ def _platform_binaries(platforms, compiler: str, win64_compiler: str, identifier
 
 def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None = None,
                     compiler: str = "gcc", platforms=None,
-                    win64_compiler: str = WIN64_COMPILER) -> Path:
+                    win64_compiler: str = WIN64_COMPILER, fault_start=None) -> Path:
     """Generate, compile and pack the plant FMU of a linear model.
 
     Parameters
@@ -575,6 +585,10 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
         The cross compiler of the win64 binary, default :data:`WIN64_COMPILER`.  When
         it is not on ``PATH`` the win64 binary is left out with a
         :class:`PlantFMUBuildWarning` (the FMU keeps its sources).
+    fault_start : dict, optional
+        Start values of the fault parameters (``fault_surface``, ``fault_degree``,
+        ``fault_onset_time``), compiled in and declared: an FMU that flies one scenario
+        with no master setting its parameters (default: no fault).
 
     Returns
     -------
@@ -603,7 +617,7 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     if not isinstance(identifier, str) or not _IDENTIFIER.fullmatch(identifier):
         raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier "
                                  "(letters, digits, underscore, not starting with a digit)")
-    variables = plant_variables(model)
+    variables = plant_variables(model, fault_start)
     model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
     description = packaging.xml_text(model.description, "model description",
                                      error=PlantFMUBuildError)

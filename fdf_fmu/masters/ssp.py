@@ -1,63 +1,53 @@
-"""The connected system as an SSP 1.0 package, simulated by ``fmpy.ssp``.
+"""The connected system as an SSP 1.0 package that plain ``fmpy.ssp`` simulates right.
 
 ``write_ssp(fmus, detector, scenario, out_path)`` writes ``<name>.ssp``: a zip with
-``SystemStructure.ssd``, the plant FMU, the filter FMU and a third, tiny pythonfmu
-FMU ``ScenarioSource`` in ``resources/``, plus the plant's parameter values
-(``resources/plant.ssv``: fault, perturbed A and B) and ``resources/fdf_fmu_ssp.json``
+``SystemStructure.ssd``, the scenario's plant FMU, the filter FMU and a third, tiny
+pythonfmu FMU ``ScenarioSource`` in ``resources/``, and ``resources/fdf_fmu_ssp.json``
 (what the SSP was made from, and how its result lines up with :func:`run_cosim`).
+``fmpy.ssp.simulate_ssp(ssp, stop_time=T, step_size=h)`` with nothing else gives the
+right detection, isolation and degree; :func:`simulate_ssp_scenario` aligns its rows
+with :func:`~fdf_fmu.masters.fmpy_master.run_cosim` and returns a FlightResult.
 
-Why a source FMU.  ``fmpy.ssp.simulation.simulate_ssp`` (fmpy 0.3.32, read from its
-source) has no tables or signal generators: its ``input=`` argument only feeds
-*top-level system* connectors from Python functions, and a sensor-noise sum needs a
-block anyway.  So the commands and the noise come from ``ScenarioSource``, which
-replays the scenario's ``u_k`` and ``noise_k`` from a JSON table in its resources:
+What fmpy's SSP master does (fmpy 0.3.32, read from ``fmpy/ssp/simulation.py``), and how
+the package is made for it:
 
-* ``u[j]`` — the command on the FMI clock: after ``doStep(t, h)`` the value at
-  ``t + h`` (at initialisation the value at the start time; zero before the table,
-  the last row after it).
-* ``u_sampled[j]``, ``y[k]`` — a data-acquisition stage: at ``doStep(t, h)`` it
-  samples its input ``y_true[k]`` (wired to ``plant.y[k]``), adds ``noise(t)`` and
-  publishes ``y = y_true + noise`` together with the command ``u(t)`` of the same
-  instant.  It is only wired in when the scenario has noise.
+1. **SSD parameter bindings are parsed but not applied.**  So the scenario's fault and
+   perturbed plant are not parameters of the package: its plant FMU is generated for
+   the scenario, with the perturbed ``A``, ``B`` as its matrices and the fault
+   compiled in as the start values of ``fault_surface``, ``fault_degree`` and
+   ``fault_onset_time`` (:func:`fdf_fmu.fmu.plant.build_plant_fmu` ``fault_start``).
+2. **Every connector starts at 0.0 and the FMUs' initial outputs are never read**, and
+   **it is a Jacobi scheme**: what a component receives in a step is what its source
+   published at the end of the previous one.  So the scenario is replayed one step
+   late: the source's table starts at ``t = h`` (zero before it) and the plant's onset
+   is one step late too.  Step 0 (``t = 0``) is a rest step (commands zero, plant at
+   rest); from then on the source's ``u`` published at the end of a step is the
+   command the plant must hold over the next one, and the plant's output at the end of
+   a step is the measurement at the next sample time.
+3. **Time advances by repeated** ``time += step_size``: the plant's onset is compared
+   with that accumulated time, which can differ from ``k h`` by a few ulps; an onset on
+   a grid point then falls a few femtoseconds inside a step and the plant FMU splits
+   that step exactly (a round-off change only, ~1e-14 relative).
 
-fmpy's SSP master, read from ``fmpy/ssp/simulation.py``, and what it implies:
+``ScenarioSource`` (no tables or signal generators in fmpy's SSP master) replays the
+commands and the noise from a JSON table in its resources:
 
-1. every connector starts at 0.0 and the FMUs' initial outputs are never read;
-2. each step it sets every component's inputs from the connector values, calls
-   ``doStep`` on every component, reads their outputs, and only then copies outputs
-   to inputs along the connections — a Jacobi scheme: what a component receives in a
-   step is what its source published at the end of the previous one;
-3. parameter bindings in the SSD are parsed but not applied; only the
-   ``parameter_set=`` argument is (by ``"<component>.<variable>"`` name), so
-   :func:`simulate_ssp_scenario` collects the SSD's bindings and passes them;
-4. time advances by repeated ``time += step_size``.
+* ``u[j]`` — the command on the FMI clock: after ``doStep(t, h)`` the value at ``t + h``;
+* ``u_sampled[j]``, ``y[k]`` — a data-acquisition stage: at ``doStep(t, h)`` it samples
+  its input ``y_true[k]`` (wired to ``plant.y[k]``), adds ``noise(t)`` and publishes
+  ``y = y_true + noise`` with the command ``u(t)`` of the same instant (only wired in
+  when the scenario has noise).
 
-Because of (1) the system starts one step early, at ``t = -h``: that step is a rest
-step (commands zero, plant at rest), after which the source's ``u`` at the end of
-each step is exactly the command the plant must hold over the next one, and the
-plant's output at the end of a step is the measurement at the next sample time
-(a plant FMU output after ``doStep`` to ``t_{k+1}`` is ``y(t_{k+1})``).  So:
+Layouts:
 
-* **noise-free scenario** (layout ``"direct"``): ``plant.y -> filter.y`` and
-  ``source.u -> plant.u, filter.u``.  In the step at ``t_k`` the filter gets
-  ``(u_k, y_k)``, exactly what :func:`fdf_fmu.masters.fmpy_master.run_cosim` gives it; it has seen
-  one extra all-zero sample at ``t = -h`` first (the kernel starts from zero, so a
-  zero sample leaves it at zero) and reports times on the master's clock, so its
-  outputs at ``t_k`` are run_cosim's outputs at ``t_k``.  No lag.
-* **noisy scenario** (layout ``"daq"``): ``plant.y -> source.y_true``,
-  ``source.y -> filter.y``, ``source.u_sampled -> filter.u``, ``source.u ->
-  plant.u``.  The noise sum is a block between the plant and the filter, and under
-  a Jacobi master every block in a path adds one communication step: the filter
-  processes sample ``k`` in the step at ``t_{k+1}``.  Its outputs after that step
-  equal run_cosim's outputs of step ``k``, and the times it reports (detection,
-  isolation, residual time) are run_cosim's plus ``h``.  A Gauss-Seidel master
-  stepping source, plant and filter in that order would not have this lag; fmpy's
-  has it for any component order.
-
-The plant's fault onset is compared with fmpy's accumulated time (4), which can
-differ from ``k h`` by a few ulps; an onset on a grid point then falls a few
-femtoseconds inside a step and the plant FMU splits that step exactly, which
-changes the result at round-off level (~1e-14 relative) only.
+* **noise-free** (``"direct"``): ``plant.y -> filter.y``, ``source.u -> plant.u,
+  filter.u``.  The filter's step ``1 + k`` gets ``(u_k, y_k)``: its outputs then are
+  run_cosim's outputs of step ``k``, and the times it reports are run_cosim's + ``h``.
+* **noisy** (``"daq"``): ``plant.y -> source.y_true``, ``source.y -> filter.y``,
+  ``source.u_sampled -> filter.u``, ``source.u -> plant.u``.  The noise sum is a block
+  between the plant and the filter, and under a Jacobi master every block in a path
+  adds one step: run_cosim's step ``k`` is the filter's step ``2 + k``, its times
+  run_cosim's + ``2 h``.
 """
 
 from __future__ import annotations
@@ -68,6 +58,7 @@ import shutil
 import sys
 import tempfile
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 from xml.sax.saxutils import quoteattr
 
@@ -76,6 +67,7 @@ import numpy as np
 from ..detector import Detector
 from ..errors import BundleError, SSPError
 from ..flight import FlightResult, Scenario, scenario_setup
+from ..fmu import packaging
 from ..fmu.build import run_pythonfmu_builder
 from .fmpy_master import FMUPaths
 from .record import flight_result, plant_start_values
@@ -229,35 +221,26 @@ def _connector(name: str, kind: str, vtype: str) -> str:
             f'<ssc:{vtype}/></ssd:Connector>')
 
 
-def _component(name: str, source: str, connectors: list[str], bindings: str = "") -> str:
+def _component(name: str, source: str, connectors: list[str]) -> str:
     return (f'    <ssd:Component name="{name}" type="application/x-fmu-sharedlibrary" '
             f'source="{source}">\n      <ssd:Connectors>\n' + "\n".join(connectors)
-            + "\n      </ssd:Connectors>\n" + bindings + "    </ssd:Component>")
-
-
-def _ssv(name: str, params: list[tuple[str, str, object]]) -> str:
-    lines = []
-    for pname, ptype, value in params:
-        text = repr(float(value)) if ptype == "Real" else str(int(value))
-        lines.append(f'    <ssv:Parameter name={quoteattr(pname)}><ssv:{ptype} value="{text}"/>'
-                     f'</ssv:Parameter>')
-    return ('<?xml version="1.0" encoding="UTF-8"?>\n'
-            f'<ssv:ParameterSet xmlns:ssv="{_NS["ssv"]}" xmlns:ssc="{_NS["ssc"]}" '
-            f'version="1.0" name="{name}">\n  <ssv:Parameters>\n' + "\n".join(lines)
-            + "\n  </ssv:Parameters>\n</ssv:ParameterSet>\n")
+            + "\n      </ssd:Connectors>\n    </ssd:Component>")
 
 
 def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) -> Path:
-    """Write the connected system (source, plant, filter) as an SSP 1.0 package.
+    """Write the connected system (source, plant, filter) as an SSP 1.0 package that
+    plain ``fmpy.ssp.simulate_ssp(ssp, stop_time=T, step_size=h)`` simulates right.
 
     Parameters
     ----------
     fmus : FMUPaths
-        The plant and filter FMUs, built for ``scenario.step_size`` from ``detector``.
+        The filter FMU (built for ``scenario.step_size`` from ``detector``) and the plant
+        FMU (its file name names the plant in the package).
     detector : Detector
     scenario : Scenario
-        Its commands and noise are replayed by the source FMU; its fault and model
-        perturbation become the plant's parameter values.
+        Its commands and noise are replayed by the source FMU; its fault and perturbed
+        plant are compiled into the package's plant FMU as start values (fmpy applies
+        no SSD parameter bindings).
     out_path : path-like
         The ``.ssp`` file (parent folders are created).
 
@@ -270,30 +253,58 @@ def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) 
     h = scenario.step_size
     t, U, noise, plant_model = scenario_setup(scenario, detector)
     model = detector.model
-    m, p, N = model.n_inputs, model.n_outputs, len(t)
     noisy = bool(np.any(noise != 0))
-    layout = "daq" if noisy else "direct"
-    lag = 1 if noisy else 0
+    layout, lag = ("daq", 1) if noisy else ("direct", 0)
     out_path = Path(out_path)
     out_path.parent.mkdir(parents=True, exist_ok=True)
-
-    with tempfile.TemporaryDirectory(prefix="fdf_fmu_ssp_") as tmp:
-        source_fmu = build_source_fmu(0.0, h, U, noise, tmp)
-        entries = {"resources/ScenarioSource.fmu": source_fmu.read_bytes()}
     plant_name = f"resources/{Path(fmus.plant).name}"
     filter_name = f"resources/{Path(fmus.filter).name}"
     if plant_name == filter_name:
         raise SSPError("plant and filter FMUs have the same file name")
-    entries[plant_name] = Path(fmus.plant).read_bytes()
+    entries = _fmus_of(scenario, detector, plant_model, U, noise, Path(fmus.plant).stem)
+    entries[plant_name] = entries.pop("plant")
     entries[filter_name] = Path(fmus.filter).read_bytes()
-    reals, integers = plant_start_values(scenario, plant_model, model)
-    params = [(n, "Real", v) for n, v in reals.items()] + \
-        [(n, "Integer", v) for n, v in integers.items()]
-    entries["resources/plant.ssv"] = _ssv("plant", params).encode()
-
-    # filter outputs: every Real/Integer/Boolean output becomes a connector (recorded)
     filter_out = [(v.name, v.type) for v in _model_variables(fmus.filter)
                   if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")]
+    desc = (f"Beard-Jones fault detection filter on the {model.name} plant, scenario "
+            f"{scenario.name!r}: commands and sensor noise replayed by ScenarioSource one "
+            f"step late (t = 0 is a rest step); layout {layout!r}; see {SSP_INFO}.")
+    entries["SystemStructure.ssd"] = _ssd(out_path.stem, desc, plant_name, filter_name,
+                                          model, noisy, filter_out, (len(t) + 1 + lag) * h)
+    info = {"scenario": scenario.to_dict(), "model": model.name, "step_size": h,
+            "steps": len(t), "start_time": 0.0, "layout": layout, "filter_lag_steps": lag,
+            "filter_outputs": [n for n, _ in filter_out],
+            "surfaces": list(model.input_names),
+            "note": "fmpy.ssp step k (t = k h) is the rest step for k = 0; the filter outputs "
+                    "after step 1 + lag + k are run_cosim's outputs of step k; times the "
+                    "filter reports are run_cosim's + (1 + lag) h"}
+    entries[SSP_INFO] = (json.dumps(info, indent=1) + "\n").encode()
+    packaging.write_zip(out_path, entries, first="SystemStructure.ssd")
+    return out_path
+
+
+def _fmus_of(scenario, detector, plant_model, U, noise, plant_stem) -> dict:
+    """The source FMU (the scenario one step late: its table starts at t = h) and the
+    scenario's plant FMU: the perturbed matrices and the fault, its onset one step late,
+    compiled in as start values."""
+    from ..fmu.plant import build_plant_fmu
+    h = scenario.step_size
+    reals, integers = plant_start_values(scenario, plant_model, plant_model)
+    start = {**integers, "fault_degree": reals["fault_degree"],
+             "fault_onset_time": reals["fault_onset_time"] + h if integers["fault_surface"]
+             else 0.0}
+    with tempfile.TemporaryDirectory(prefix="fdf_fmu_ssp_") as tmp:
+        source = build_source_fmu(h, h, U, noise, Path(tmp) / "source")
+        plant = build_plant_fmu(replace(plant_model, name=detector.model.name),
+                                Path(tmp) / "plant", model_identifier=plant_stem,
+                                fault_start=start)
+        return {"resources/ScenarioSource.fmu": source.read_bytes(),
+                "plant": plant.read_bytes()}
+
+
+def _ssd(name, desc, plant_name, filter_name, model, noisy, filter_out, stop) -> bytes:
+    """SystemStructure.ssd: the three components and their connections."""
+    m, p = model.n_inputs, model.n_outputs
     src, plant_c, filt_c, conns = [], [], [], []
 
     def connect(a, ca, b, cb):
@@ -321,69 +332,22 @@ def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) 
         else:
             connect("plant", f"y[{i}]", "filter", f"y[{i}]")
     filt_c += [_connector(n, "output", vt) for n, vt in filter_out]
-
-    bindings = ('      <ssd:ParameterBindings>\n        <ssd:ParameterBinding '
-                'source="resources/plant.ssv"/>\n      </ssd:ParameterBindings>\n')
-    desc = (f"Beard-Jones fault detection filter on the {model.name} plant, scenario "
-            f"{scenario.name!r}: commands and sensor noise replayed by ScenarioSource; "
-            f"layout {layout!r}. Starts one rest step early (t = -h), see "
-            f"{SSP_INFO}.")
     ssd = ('<?xml version="1.0" encoding="UTF-8"?>\n'
            f'<ssd:SystemStructureDescription xmlns:ssd="{_NS["ssd"]}" xmlns:ssc="{_NS["ssc"]}" '
-           f'xmlns:ssv="{_NS["ssv"]}" version="1.0" name={quoteattr(out_path.stem)}>\n'
+           f'xmlns:ssv="{_NS["ssv"]}" version="1.0" name={quoteattr(name)}>\n'
            f'  <ssd:System name="FaultDetectionLoop" description={quoteattr(desc)}>\n'
            '   <ssd:Elements>\n'
            + _component("source", "resources/ScenarioSource.fmu", src) + "\n"
-           + _component("plant", plant_name, plant_c, bindings) + "\n"
+           + _component("plant", plant_name, plant_c) + "\n"
            + _component("filter", filter_name, filt_c) + "\n"
            + '   </ssd:Elements>\n   <ssd:Connections>\n' + "\n".join(conns)
            + '\n   </ssd:Connections>\n  </ssd:System>\n'
-           f'  <ssd:DefaultExperiment startTime="{-h!r}" stopTime="{(N + lag) * h!r}"/>\n'
+           f'  <ssd:DefaultExperiment startTime="0.0" stopTime="{stop!r}"/>\n'
            '</ssd:SystemStructureDescription>\n')
-    entries["SystemStructure.ssd"] = ssd.encode()
-    info = {"scenario": scenario.to_dict(), "model": model.name, "step_size": h, "steps": N,
-            "start_time": -h, "layout": layout, "filter_lag_steps": lag,
-            "filter_outputs": [n for n, _ in filter_out],
-            "surfaces": list(detector.bank.surfaces),
-            "note": "filter outputs after the fmpy.ssp step at t_(k+lag) are run_cosim's "
-                    "outputs of step k; times the filter reports are run_cosim's + lag*h"}
-    entries[SSP_INFO] = (json.dumps(info, indent=1) + "\n").encode()
-
-    with zipfile.ZipFile(out_path, "w", zipfile.ZIP_DEFLATED) as zf:
-        for name in ["SystemStructure.ssd"] + sorted(k for k in entries if k != "SystemStructure.ssd"):
-            zi = zipfile.ZipInfo(name, date_time=(2000, 1, 1, 0, 0, 0))
-            zi.compress_type = zipfile.ZIP_DEFLATED
-            zf.writestr(zi, entries[name])
-    return out_path
+    return ssd.encode()
 
 
 # ---------------------------------------------------------------- simulation
-
-def _bound_parameters(ssd):
-    """The SSD's parameter bindings as one fmpy ParameterSet with full names."""
-    from fmpy.ssp.ssd import Component, ParameterSet, System
-
-    merged = ParameterSet(name="bindings")
-
-    def walk(element, path):
-        for child in element.elements:
-            name = path + child.name
-            for binding in child.parameterBindings:
-                prefix = binding.prefix or ""
-                for pset in binding.parameterValues:
-                    for par in pset.parameters:
-                        if not par.name.startswith(prefix):
-                            continue  # SSP: names without the binding's prefix are ignored
-                        par.name = f"{name}.{par.name[len(prefix):]}"
-                        merged.parameters.append(par)
-            if isinstance(child, System):
-                walk(child, name + ".")
-            elif not isinstance(child, Component):
-                continue
-
-    walk(ssd.system, "")
-    return merged
-
 
 def run_ssp(ssp_path):
     """Simulate an SSP from :func:`write_ssp` with plain ``fmpy.ssp``: its raw rows
@@ -395,10 +359,11 @@ def run_ssp(ssp_path):
     with zipfile.ZipFile(ssp_path) as zf:
         info = json.loads(zf.read(SSP_INFO))
     h, N, lag, t0 = info["step_size"], info["steps"], info["filter_lag_steps"], info["start_time"]
-    ssd = read_ssd(str(ssp_path))  # validates SystemStructure.ssd against SSP 1.0
+    read_ssd(str(ssp_path))  # validates SystemStructure.ssd against SSP 1.0
     steps = N + 1 + lag  # the rest step, the N samples, the lag
+    # plain fmpy: no parameter set (the package's plant carries the scenario's values)
     raw = simulate_ssp(str(ssp_path), start_time=t0, stop_time=t0 + (steps - 0.5) * h,
-                       step_size=h, parameter_set=_bound_parameters(ssd))
+                       step_size=h)
     if len(raw) != steps:
         raise SSPError(f"fmpy.ssp ran {len(raw)} steps, expected {steps}")
     return raw, info
@@ -410,7 +375,7 @@ def simulate_ssp_scenario(ssp_path, detector: Detector) -> FlightResult:
     The rest step and the layout's lag are dropped, so that step ``k`` of the result is
     the filter's output for sample ``t_k = k h`` (what
     :func:`fdf_fmu.masters.fmpy_master.run_cosim` records in step ``k``); the times the
-    filter reports are on fmpy's clock (``lag`` steps later in the ``daq`` layout).
+    filter reports are on fmpy's clock: ``(1 + lag) h`` later (module docstring).
 
     Parameters
     ----------

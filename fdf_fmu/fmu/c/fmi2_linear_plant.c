@@ -479,7 +479,10 @@ static void set_defaults(PlantData *d)
     memcpy(d->A, plant_A, sizeof d->A);
     memcpy(d->B, plant_B, sizeof d->B);
     memcpy(d->u, plant_u_start, sizeof d->u); /* the start values of modelDescription.xml */
-    /* x0 = 0, no fault, onset at 0 s, time 0 */
+    d->fault_surface = plant_fault_surface_start;
+    d->fault_degree = plant_fault_degree_start;
+    d->fault_onset_time = plant_fault_onset_start;
+    /* x0 = 0, time 0 */
 }
 
 /* Structured name of a Real variable, for messages. */

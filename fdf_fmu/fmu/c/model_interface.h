@@ -50,6 +50,12 @@ extern const double plant_D[PLANT_NY * PLANT_NU];
 extern const double plant_u_min[PLANT_NU];
 extern const double plant_u_max[PLANT_NU];
 extern const double plant_u_start[PLANT_NU];
+
+/* Start values of the fault parameters (modelDescription.xml): no fault unless the FMU
+ * was generated to fly one scenario. */
+extern const int plant_fault_surface_start;
+extern const double plant_fault_degree_start;
+extern const double plant_fault_onset_start;
 extern const char *const plant_state_names[PLANT_NX];
 extern const char *const plant_input_names[PLANT_NU];
 
