@@ -19,12 +19,21 @@ import numpy as np
 
 __all__ = ["add_parser", "run"]
 
+_DESCRIPTION = """What a model can detect and isolate, before flying it:
+
+* model checks with numbers: the rank and singular values of B, the collinearity of the
+  surfaces in the output space, observability and stability;
+* the isolability matrix of a manoeuvre: from the Fisher information of the damage
+  degrees from y given u, the signal-to-noise of each surface against no fault, its
+  distance to every other surface at a given Z, and the Cramer-Rao bound on std(Z);
+  as a table, a heat map and JSON."""
+
 
 def add_parser(subparsers):
     """Register the ``analyse`` sub-command on an argparse sub-parser set."""
     p = subparsers.add_parser(
         "analyse", help="model checks and the isolability matrix of a manoeuvre",
-        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+        description=_DESCRIPTION, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--model", default=None, help="model name or file (default: the fighter)")
     p.add_argument("--manoeuvre", default="multisine",
                    help="a named manoeuvre (gentle, hard, multisine, ...), a model-generated "

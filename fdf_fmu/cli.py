@@ -50,6 +50,33 @@ def _check_step(det, h, command) -> None:
         print(f"fdf-fmu {command}: warning: {msg}", file=sys.stderr)
 
 
+class EnvelopeWarning(UserWarning):
+    """The flight leaves the model's envelope, or uses a manoeuvre made for another model."""
+
+
+def _check_flight(det, sc, command, res) -> None:
+    """Warn (Python warning and a printed line) when a flight's linear states left the
+    model's envelope, or a manoeuvre written for the fighter flew another model.  A
+    numerical failure has said all there is to say: nothing more then."""
+    from .flight import envelope_excess
+    from .manoeuvres import MANOEUVRES
+    if res is None or res.summary.get("numerical_failure"):
+        return
+    problems = []
+    if sc.manoeuvre in MANOEUVRES and det.model.name != DEFAULT_MODEL:
+        problems.append(f"manoeuvre {sc.manoeuvre!r} is the fighter's (its amplitudes and "
+                        "sign conventions); use doublet, 3211 or schroeder[:surfaces], "
+                        "generated from this model and scaled to its envelope")
+    excess = envelope_excess(sc, det)
+    if excess:
+        problems.append("the linear states leave the model's envelope (" + "; ".join(excess)
+                        + "): the linearisation says nothing about such a flight")
+    for text in problems:
+        msg = f"flight {sc.name!r}: {text}"
+        warnings.warn(msg, EnvelopeWarning, stacklevel=2)
+        print(f"fdf-fmu {command}: warning: {msg}", file=sys.stderr)
+
+
 def _float_list(text, option):
     """``"0.1,0.2"`` → ``(0.1, 0.2)``; :class:`ScenarioError` naming the option otherwise."""
     try:
@@ -101,14 +128,16 @@ def _cmd_design(args) -> int:
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
         designs = design_bank(model, bank, h=args.step)
+    from .model_checks import check_model
+    model_warnings = [f.message for f in check_model(model).warnings]
     if args.json:
         rep = design_report(model, bank, designs)
-        rep["warnings"] = [str(w.message) for w in caught]
+        rep["warnings"] = model_warnings + [str(w.message) for w in caught]
         print(json.dumps(rep, indent=2))
     else:
         print(format_design_report(model, bank, designs))
-        for w in caught:
-            print(f"warning: {w.message}", file=sys.stderr)
+        for text in model_warnings + [str(w.message) for w in caught]:
+            print(f"warning: {text}", file=sys.stderr)
     return 0
 
 
@@ -233,6 +262,7 @@ def _cmd_simulate(args) -> int:
     res = _fly(run_scenario, sc, det, args)
     if res is None:
         return EXIT_NUMERICAL_FAILURE
+    _check_flight(det, sc, "simulate", res)
     extra = []
     if args.compare:
         from .plots import plot_threshold_comparison
@@ -253,9 +283,11 @@ def _cmd_cosim(args) -> int:
     _check_step(det, sc.step_size, "cosim")
     stem = f"{flight_stem(sc)}_cosim"
     _claim_outputs(args, stem)
+    _info(args, f"building the plant and filter FMUs into {args.fmu_dir}/")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
+    _check_flight(det, sc, "cosim", res)
     return _report_flight(res, args, stem)
 
 
@@ -557,6 +589,10 @@ def main(argv=None) -> int:
     ap = build_parser()
     args = ap.parse_args(_join_negative_values(sys.argv[1:] if argv is None else list(argv)))
     try:
+        if __name__ == "__main__" or argv is None:
+            # a user at the command line: each warning is printed once, as our own line
+            warnings.filterwarnings("ignore", category=StepSizeWarning)
+            warnings.filterwarnings("ignore", category=EnvelopeWarning)
         return int(args.func(args) or 0)
     except (FdfError, OSError, ValueError) as exc:
         # ValueError: numpy/scipy refusing a user value (e.g. a step size) that no check

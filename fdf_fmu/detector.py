@@ -226,7 +226,7 @@ def load_detector(model=None, path=None) -> Detector:
         settings = DetectorSettings.from_dict(data["settings"])
         settings.validate(len(bank.surfaces), lm.n_outputs)
     except KernelInputError as exc:
-        raise KernelInputError(f"{p}: {exc}") from None
+        raise KernelInputError(f"{p}: settings: {exc}") from None
     except (TypeError, ValueError) as exc:  # a value of the wrong type inside 'settings'
         raise KernelInputError(f"{p}: invalid detector settings: {exc}") from None
     for s in bank.surfaces:

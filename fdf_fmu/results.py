@@ -12,7 +12,7 @@ import numpy as np
 from .errors import FdfError
 from .flight import FlightResult, Scenario, paper_scenario
 
-__all__ = ["write_results", "read_results", "flight_stem", "result_files", "check_overwrite",
+__all__ = ["write_results", "flight_stem", "result_files", "check_overwrite",
            "OutputExistsError"]
 
 
@@ -100,7 +100,3 @@ def write_results(res: FlightResult, out_dir, stem: str) -> dict:
     return {"npz": npz, "csv": cs, "summary": js}
 
 
-def read_results(npz_path) -> dict:
-    """Arrays of a results file written by :func:`write_results`."""
-    with np.load(npz_path, allow_pickle=False) as f:
-        return {k: f[k] for k in f.files}

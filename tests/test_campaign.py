@@ -13,8 +13,10 @@ import time
 from pathlib import Path
 
 import numpy as np
-import pandas as pd
 import pytest
+
+pd = pytest.importorskip("pandas")
+pytest.importorskip("distributed", reason="dask.distributed is not installed")
 
 from fdf_fmu.campaign import CampaignError, load_campaign
 from fdf_fmu.campaign import metrics as M

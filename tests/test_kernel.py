@@ -192,12 +192,21 @@ def test_step_size_change_re_discretises_exactly(fighter, detector):
     assert set(k._cache) == {0.01, 0.02, 0.005}
 
 
-def test_spec_round_trip_is_bit_identical(detector):
+def test_spec_carries_the_design_exactly(detector):
+    """The spec (the design as data, through JSON) holds the sampled-data design bit for
+    bit: its gains equal those of an independent design_bank call, and a kernel read from
+    it runs a fault-free, noise-free flight at round-off."""
     import json
-    spec = build_spec(detector.model, detector.bank, detector.settings, 0.01)
-    k1 = DetectorKernel.from_spec(json.loads(json.dumps(spec)))
-    k2 = detector.kernel(0.01)
-    assert np.array_equal(k1._cache[0.01].M, k2._cache[0.01].M)
+    from fdf_fmu.bank import design_bank
+    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings,
+                                            0.01)))
+    designs = design_bank(detector.model, detector.bank, h=0.01)
+    for f, d in zip(spec["discretisation"]["filters"], designs):
+        assert np.array_equal(np.array(f["L"]), d.L) and np.array_equal(np.array(f["Phi"]), d.A)
+    kernel = DetectorKernel.from_spec(spec)
+    _, U, _, Y, _ = flight_data([Scenario(manoeuvre="hard", noise=0.0, duration=5.0)], detector)
+    worst = max(np.abs(kernel.step(U[0, k], Y[0, k], 0.01).residual).max() for k in range(500))
+    assert worst <= 1e-12, worst
 
 
 @pytest.mark.parametrize("call, message", [
@@ -247,11 +256,19 @@ def test_manoeuvre_csv_and_unknown_name(detector, tmp_path):
 
 
 def test_zero_persistence_alarms_only_above_threshold(detector):
+    """With persistence_time 0 the alarm is exactly "measure above threshold", step by
+    step, through a flight whose fault takes the measures across their thresholds."""
     k = detector.kernel(0.01)
     k.set_parameter("persistence_time", 0.0)
-    for _ in range(50):
-        out = k.step(np.zeros(5), np.zeros(5), 0.01)
-        assert not out.alarm.any() and not out.fault_detected
+    _, U, _, Y, _ = flight_data([paper_scenario()], detector)
+    above_seen = below_seen = False
+    for i in range(U.shape[1]):
+        out = k.step(U[0, i], Y[0, i], 0.01)
+        above = out.residual_measure > out.threshold
+        assert np.array_equal(out.alarm, above), i
+        above_seen |= bool(above.any())
+        below_seen |= bool((~above).any())
+    assert above_seen and below_seen
 
 
 def test_isolation_not_captured_by_the_other_filters_first_alarm(fighter, detector):

@@ -9,7 +9,8 @@ from ..errors import ScenarioError
 from ..model import LinearModel, zoh
 from .scenario import Scenario, perturbed_model, scenario_inputs, sensor_noise
 
-__all__ = ["simulate_plant", "simulate_plants", "scenario_setup", "flight_data"]
+__all__ = ["simulate_plant", "simulate_plants", "scenario_setup", "flight_data",
+           "envelope_excess"]
 
 def simulate_plant(model: LinearModel, U, h, fault_surface=None, fault_degree=0.0,
                    fault_onset=np.inf, x0=None):
@@ -94,3 +95,21 @@ def flight_data(scenarios, detector):
               for s in scenarios]
     X, Yc = simulate_plants(plants, U, h, faults)
     return t, U, X, Yc + noise, plants
+
+
+def envelope_excess(sc: Scenario, detector) -> list[str]:
+    """Where the flight's linear states leave the model's envelope (its file key
+    ``"envelope"``, else the defaults of :func:`fdf_fmu.manoeuvres.default_envelope`):
+    one line per state, with its peak and limit.  A linear model far outside its
+    envelope says nothing about the aircraft."""
+    from ..manoeuvres import resolve_envelope
+    model = detector.model
+    try:
+        env = resolve_envelope(model, model.envelope or None)
+    except ValueError:  # no angle or rate state: nothing bounds the flight
+        return []
+    _, _, X, _, _ = flight_data([sc], detector)
+    peak = np.abs(X[0]).max(axis=0)
+    return [f"{name}: peak {peak[i]:.4g} > {env[name]:.4g} ({model.states[i].unit})"
+            for i, name in enumerate(model.state_names)
+            if name in env and peak[i] > env[name] * (1 + 1e-9)]

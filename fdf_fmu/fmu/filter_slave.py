@@ -64,6 +64,23 @@ STATE_HEADER_LIMIT = 1 << 20
 """Largest JSON header of a serialised FMU state accepted (bytes)."""
 
 
+_BUILD_NAMES = {"bundle_package": r"fdf_fmu_bundle_[0-9a-f]{12}",
+                "interface_module": r"fdf_fmu_interface_[0-9a-f]{12}",
+                "kernel_module": r"[A-Za-z_][A-Za-z0-9_]*(\.[A-Za-z_][A-Za-z0-9_]*)*"}
+
+
+def _build_info(resources: Path) -> dict:
+    """The build information, its module names checked: they become imports and paths,
+    so nothing else than what the build writes is accepted."""
+    import re
+    info = json.loads((resources / BUILD_INFO_FILE).read_text(encoding="utf-8"))
+    for key, pattern in _BUILD_NAMES.items():
+        if not (isinstance(info.get(key), str) and re.fullmatch(pattern, info[key])):
+            raise ImportError(f"{BUILD_INFO_FILE}: {key} = {info.get(key)!r} is not a module "
+                              "name this FMU's build writes")
+    return info
+
+
 def _load_bundled_package(resources: Path, package: str):
     """Import the runtime package bundled in ``resources/<package>`` by file path.
 
@@ -196,7 +213,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         # takes it out: keep one entry per FMU, not one per instance
         while sys.path.count(str(self.resources)) > 1:
             sys.path.remove(str(self.resources))
-        info = json.loads((resources / BUILD_INFO_FILE).read_text(encoding="utf-8"))
+        info = _build_info(resources)
         package = _load_bundled_package(resources, info["bundle_package"])
         runtime = importlib.import_module(f"{package.__name__}.{info['kernel_module']}")
         contract = _load_by_path(info["interface_module"],
