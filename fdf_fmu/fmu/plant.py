@@ -300,99 +300,89 @@ def _unit_definition(name: str) -> str:
     return f'    <Unit name={quoteattr(name)}>\n      <BaseUnit{attrs}/>\n    </Unit>'
 
 
+def _xml_attr(text: str):
+    """``text`` as a quoted XML attribute value (:func:`xml.sax.saxutils.quoteattr`),
+    marked safe for the autoescaping template."""
+    from markupsafe import Markup
+    return Markup(quoteattr(text))
+
+
+def _lines(lines):
+    """Lines of XML this module escaped itself, one block for the template."""
+    from markupsafe import Markup
+    return Markup("\n".join(lines))
+
+
+def _group_indices(variables) -> dict[str, list[int]]:
+    """The 1-based ``<ModelVariables>`` indices of the variables, by group, in model order."""
+    out: dict[str, list[int]] = {}
+    for k, v in enumerate(variables, 1):
+        out.setdefault(v.group, []).append(k)
+    return out
+
+
+def _dependencies(indices) -> str:
+    if not indices:
+        return 'dependencies=""'
+    return (f'dependencies="{" ".join(map(str, indices))}" '
+            f'dependenciesKind="{" ".join(["dependent"] * len(indices))}"')
+
+
+def _output_unknowns(model: LinearModel, idx: dict[str, list[int]]) -> list[str]:
+    # y = C x + D u, C and D constants, so the sparsity is exact.
+    out = []
+    for k in range(model.n_outputs):
+        d = [idx["x"][j] for j in range(model.n_states) if model.C[k, j] != 0.0]
+        d += [idx["u"][j] for j in range(model.n_inputs) if model.D[k, j] != 0.0]
+        out.append(f'      <Unknown index="{idx["y"][k]}" {_dependencies(sorted(d))}/>')
+    return out
+
+
+def _derivative_unknowns(idx: dict[str, list[int]]) -> list[str]:
+    # A and B are parameters a master may change, so der(x) may depend on every state
+    # and input (and B_eff switches at the fault onset).
+    deps = _dependencies(idx["x"] + idx["u"])
+    return [f'      <Unknown index="{i}" {deps}/>' for i in idx["der_x"]]
+
+
+def _initial_unknowns(idx: dict[str, list[int]]) -> list[str]:
+    # No dependencies attribute = may depend on every known (x0, A, B, the fault
+    # parameters, the inputs).
+    return [f'      <Unknown index="{i}"/>' for i in sorted(idx["y"] + idx["x"] + idx["der_x"])]
+
+
+def _scalar_variables(variables, idx: dict[str, list[int]]) -> list[str]:
+    """Every ``<ScalarVariable>``; ``der(x[k])`` names the index of ``x[k]``."""
+    return [_scalar_variable(v, idx["x"][v.index[0]] if v.group == "der_x" else None)
+            for v in variables]
+
+
+def _unit_definitions(variables) -> list[str]:
+    return [_unit_definition(u) for u in sorted({v.unit for v in variables
+                                                 if v.unit is not None})]
+
+
+def _fmu_description(model_name: str, description: str) -> str:
+    return (f"Linear plant with control-surface damage: "
+            f"{(description or model_name).rstrip('.')}. "
+            f"fault_surface: {SURFACE_NUMBERING}.")
+
+
 def _model_description(model: LinearModel, variables, identifier: str, guid: str,
                        source_files: list[str], model_name: str, description: str) -> str:
-    nx, nu, ny = model.n_states, model.n_inputs, model.n_outputs
-    index = {v.name: k + 1 for k, v in enumerate(variables)}  # 1-based, <ModelVariables>
-    by_group = lambda g: [v for v in variables if v.group == g]
-    idx_u = [index[v.name] for v in by_group("u")]
-    idx_y = [index[v.name] for v in by_group("y")]
-    idx_x = [index[v.name] for v in by_group("x")]
-    idx_dx = [index[v.name] for v in by_group("der_x")]
-    scalars = [_scalar_variable(v, idx_x[v.index[0]] if v.group == "der_x" else None)
-               for v in variables]
-    units = sorted({v.unit for v in variables if v.unit is not None})
-
-    def deps(indices):
-        if not indices:
-            return 'dependencies=""'
-        return (f'dependencies="{" ".join(map(str, indices))}" '
-                f'dependenciesKind="{" ".join(["dependent"] * len(indices))}"')
-
-    # Outputs: y = C x + D u, C and D constants, so the sparsity is exact.
-    outputs = []
-    for k in range(ny):
-        d = [idx_x[j] for j in range(nx) if model.C[k, j] != 0.0]
-        d += [idx_u[j] for j in range(nu) if model.D[k, j] != 0.0]
-        outputs.append(f'      <Unknown index="{idx_y[k]}" {deps(sorted(d))}/>')
-    # Derivatives: A and B are parameters a master may change, so der(x) may depend
-    # on every state and input (and B_eff switches at the fault onset).
-    derivatives = [f'      <Unknown index="{i}" {deps(idx_x + idx_u)}/>' for i in idx_dx]
-    # Initial unknowns: no dependencies attribute = may depend on every known
-    # (x0, A, B, the fault parameters, the inputs).
-    initial = [f'      <Unknown index="{i}"/>' for i in sorted(idx_y + idx_x + idx_dx)]
-
-    files = "".join(f'\n        <File name="{f}"/>' for f in source_files)
-    src = f"\n      <SourceFiles>{files}\n      </SourceFiles>\n    "
-    desc = (f"Linear plant with control-surface damage: {(description or model_name).rstrip('.')}. "
-            f"fault_surface: {SURFACE_NUMBERING}.")
-    nl = "\n"
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiModelDescription
-  fmiVersion="2.0"
-  modelName={quoteattr(model_name)}
-  guid="{guid}"
-  description={quoteattr(desc)}
-  generationTool="fdf_fmu.fmu.plant {_GENERATOR_VERSION}"
-  variableNamingConvention="structured"
-  numberOfEventIndicators="0">
-  <ModelExchange
-    modelIdentifier="{identifier}"
-    needsExecutionTool="false"
-    completedIntegratorStepNotNeeded="true"
-    canBeInstantiatedOnlyOncePerProcess="false"
-    canNotUseMemoryManagementFunctions="false"
-    canGetAndSetFMUstate="true"
-    canSerializeFMUstate="true"
-    providesDirectionalDerivative="false">{src}</ModelExchange>
-  <CoSimulation
-    modelIdentifier="{identifier}"
-    needsExecutionTool="false"
-    canHandleVariableCommunicationStepSize="true"
-    canInterpolateInputs="false"
-    maxOutputDerivativeOrder="0"
-    canRunAsynchronuously="false"
-    canBeInstantiatedOnlyOncePerProcess="false"
-    canNotUseMemoryManagementFunctions="false"
-    canGetAndSetFMUstate="true"
-    canSerializeFMUstate="true"
-    providesDirectionalDerivative="false">{src}</CoSimulation>
-  <UnitDefinitions>
-{nl.join(_unit_definition(u) for u in units)}
-  </UnitDefinitions>
-  <LogCategories>
-    <Category name="logEvents" description="fault onset and time events"/>
-    <Category name="logStatusWarning" description="calls that return fmi2Warning or fmi2Discard"/>
-    <Category name="logStatusError" description="calls that return fmi2Error (always logged, whatever loggingOn)"/>
-    <Category name="logAll" description="everything, including step-matrix computations"/>
-  </LogCategories>
-  <DefaultExperiment startTime="0.0" stopTime="10.0" stepSize="0.01"/>
-  <ModelVariables>
-{nl.join(scalars)}
-  </ModelVariables>
-  <ModelStructure>
-    <Outputs>
-{nl.join(outputs)}
-    </Outputs>
-    <Derivatives>
-{nl.join(derivatives)}
-    </Derivatives>
-    <InitialUnknowns>
-{nl.join(initial)}
-    </InitialUnknowns>
-  </ModelStructure>
-</fmiModelDescription>
-"""
+    """``modelDescription.xml``: the template ``plant_model_description.xml.j2`` with
+    the blocks generated from the variable records (escaped here, by ``quoteattr``)."""
+    idx = _group_indices(variables)
+    return packaging.render(
+        "plant_model_description.xml.j2", attr=_xml_attr, model_name=model_name,
+        guid=guid, description=_fmu_description(model_name, description),
+        generator_version=_GENERATOR_VERSION, identifier=identifier,
+        source_files=source_files,
+        unit_definitions=_lines(_unit_definitions(variables)),
+        scalar_variables=_lines(_scalar_variables(variables, idx)),
+        outputs=_lines(_output_unknowns(model, idx)),
+        derivatives=_lines(_derivative_unknowns(idx)),
+        initial_unknowns=_lines(_initial_unknowns(idx)))
 
 
 def _build_description(identifier: str, sources: list[str]) -> str:
@@ -558,6 +548,86 @@ def _platform_binaries(platforms, compiler: str, win64_compiler: str, identifier
     return out
 
 
+def _checked_identifier(identifier) -> str:
+    if not isinstance(identifier, str) or not _IDENTIFIER.fullmatch(identifier):
+        raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier "
+                                 "(letters, digits, underscore, not starting with a digit)")
+    return identifier
+
+
+def _xml_names(model: LinearModel) -> tuple[str, str]:
+    """The model's name and description, checked to be representable in XML 1.0."""
+    model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
+    description = packaging.xml_text(model.description, "model description",
+                                     error=PlantFMUBuildError)
+    return model_name, description
+
+
+def _checked_platforms(platforms) -> tuple[str, ...]:
+    """``platforms`` as a tuple (a string is one platform; default
+    :func:`default_platforms`), refused when empty or naming an unknown platform."""
+    if isinstance(platforms, str):
+        platforms = (platforms,)
+    platforms = default_platforms() if platforms is None else tuple(platforms)
+    unknown = [p for p in platforms if p not in _PLATFORMS]
+    if unknown or not platforms:
+        raise PlantFMUBuildError(f"platforms {list(platforms)!r}: choose one or more of "
+                                 f"{', '.join(_PLATFORMS)}")
+    return platforms
+
+
+def _generic_sources(headers: Path) -> tuple[str, str, dict[str, bytes]]:
+    """The glue, the glue/model contract (text) and the FMI 2.0 headers (as published)."""
+    glue = (PLANT_SOURCE_DIR / _GLUE).read_text(encoding="utf-8")
+    interface = (PLANT_SOURCE_DIR / _INTERFACE).read_text(encoding="utf-8")
+    fmi_headers = {h: (headers / h).read_bytes() for h in FMI2_HEADERS}
+    return glue, interface, fmi_headers
+
+
+@dataclass(frozen=True)
+class _GeneratedSources:
+    """What the generated archive members (all but the binaries and the documentation)
+    are made of; :meth:`members` writes them for one GUID."""
+
+    model: LinearModel
+    variables: list
+    identifier: str
+    model_name: str
+    description: str
+    glue: str
+    interface: str
+    fmi_headers: dict
+
+    def members(self, guid: str) -> dict[str, bytes]:
+        """``sources/*`` and ``modelDescription.xml`` with ``guid``."""
+        source_files = [_GLUE, "model.c"]
+        text = {_GLUE: self.glue, _INTERFACE: self.interface,
+                "model.c": _model_c(self.model, self.variables),
+                "config.h": _config_h(self.model, self.identifier, guid, self.variables),
+                "buildDescription.xml": _build_description(self.identifier, source_files)}
+        files = {f"sources/{name}": t.encode("utf-8") for name, t in text.items()}
+        files.update({f"sources/{h}": self.fmi_headers[h] for h in FMI2_HEADERS})
+        files["modelDescription.xml"] = _model_description(
+            self.model, self.variables, self.identifier, guid, source_files,
+            self.model_name, self.description).encode("utf-8")
+        return files
+
+
+def _members_with_guid(generated: _GeneratedSources) -> dict[str, bytes]:
+    # The GUID is compiled into the binary, so it is the hash of everything except the
+    # binary (with the GUID itself left out); generator version and identifier are in it.
+    placeholder = packaging.GUID_PLACEHOLDER
+    guid = packaging.content_guid({**generated.members(placeholder),
+                                   "generator": _GENERATOR_VERSION.encode()})
+    return generated.members(guid)
+
+
+def _compiled_sources(files: dict[str, bytes]) -> dict[str, bytes]:
+    """The C files and headers of ``sources/``, named relative to it."""
+    return {n[len("sources/"):]: d for n, d in files.items()
+            if n.startswith("sources/") and n.endswith((".c", ".h"))}
+
+
 def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None = None,
                     compiler: str = "gcc", platforms=None,
                     win64_compiler: str = WIN64_COMPILER, fault_start=None) -> Path:
@@ -613,51 +683,19 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     and ``buildDescription.xml``: ``cc -shared -fPIC -I. *.c -lm`` in that folder
     rebuilds the binary.
     """
-    identifier = model_identifier or default_model_identifier(model.name)
-    if not isinstance(identifier, str) or not _IDENTIFIER.fullmatch(identifier):
-        raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier "
-                                 "(letters, digits, underscore, not starting with a digit)")
+    identifier = _checked_identifier(model_identifier or default_model_identifier(model.name))
     variables = plant_variables(model, fault_start)
-    model_name = packaging.xml_text(model.name, "model name", error=PlantFMUBuildError)
-    description = packaging.xml_text(model.description, "model description",
-                                     error=PlantFMUBuildError)
-    if isinstance(platforms, str):
-        platforms = (platforms,)
-    platforms = default_platforms() if platforms is None else tuple(platforms)
-    unknown = [p for p in platforms if p not in _PLATFORMS]
-    if unknown or not platforms:
-        raise PlantFMUBuildError(f"platforms {list(platforms)!r}: choose one or more of "
-                                 f"{', '.join(_PLATFORMS)}")
+    model_name, description = _xml_names(model)
+    platforms = _checked_platforms(platforms)
     headers = _fmi2_headers()
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
 
-    glue = (PLANT_SOURCE_DIR / _GLUE).read_text(encoding="utf-8")
-    interface = (PLANT_SOURCE_DIR / _INTERFACE).read_text(encoding="utf-8")
-    source_files = [_GLUE, "model.c"]
-    fmi_headers = {h: (headers / h).read_bytes() for h in FMI2_HEADERS}  # as published
-
-    def sources_for(guid: str) -> dict[str, bytes]:
-        text = {_GLUE: glue, _INTERFACE: interface, "model.c": _model_c(model, variables),
-                "config.h": _config_h(model, identifier, guid, variables),
-                "buildDescription.xml": _build_description(identifier, source_files)}
-        files = {f"sources/{name}": t.encode("utf-8") for name, t in text.items()}
-        files.update({f"sources/{h}": fmi_headers[h] for h in FMI2_HEADERS})
-        files["modelDescription.xml"] = _model_description(
-            model, variables, identifier, guid, source_files, model_name,
-            description).encode("utf-8")
-        return files
-
-    # The GUID is compiled into the binary, so it is the hash of everything except the
-    # binary (with the GUID itself left out); generator version and identifier are in it.
-    placeholder = packaging.GUID_PLACEHOLDER
-    guid = packaging.content_guid({**sources_for(placeholder),
-                                   "generator": _GENERATOR_VERSION.encode()})
-    files = sources_for(guid)
-    binaries = _platform_binaries(
-        platforms, compiler, win64_compiler, identifier,
-        {n[len("sources/"):]: d for n, d in files.items()
-         if n.startswith("sources/") and n.endswith((".c", ".h"))})
+    generated = _GeneratedSources(model, variables, identifier, model_name, description,
+                                  *_generic_sources(headers))
+    files = _members_with_guid(generated)
+    binaries = _platform_binaries(platforms, compiler, win64_compiler, identifier,
+                                  _compiled_sources(files))
     if not binaries:
         raise PlantFMUBuildError(f"no binary could be built for platforms {list(platforms)!r}")
     files.update(binaries)
