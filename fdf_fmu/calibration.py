@@ -88,8 +88,11 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     dirs, surface_filter = open_det.kernel(h).output_directions()
     nf, my = len(detector.bank.filters), detector.model.n_outputs
     power_p, power_r, count = np.zeros(q), np.zeros(nf), 0
+    # the recorded signals number the surfaces as the model's inputs; the settings hold
+    # one value per surface of the bank, in its order
+    bank_cols = [detector.model.input_index(s) for s in detector.bank.surfaces]
     for r in run_batch(quiet, open_det, record=True):
-        T0 = np.maximum(T0, r.signals["residual_measure"].max(axis=0))
+        T0 = np.maximum(T0, r.signals["residual_measure"][:, bank_cols].max(axis=0))
         res = r.signals["residual"].reshape(-1, nf, my)
         p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
         power_p += (p * p).sum(axis=0)
@@ -108,7 +111,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                for mv in usable for a in amplitudes for s in seeds]
     k = np.zeros(q)
     for r in run_batch(flights, open_det, record=True):
-        m = r.signals["residual_measure"]
+        m = r.signals["residual_measure"][:, bank_cols]
         ub = r.signals["input_measure"]
         good = ub > 1e-6
         ratio = m[good] / ub[good, None]

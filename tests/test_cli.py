@@ -266,3 +266,20 @@ def test_analyse_gives_checks_and_the_isolability_matrix(tmp_path, capsys):
     data = json.loads(capsys.readouterr().out)
     snr = np.array(data["isolability"]["snr"])
     assert snr.shape == (5,) and np.all(snr > 0)
+
+
+def test_recalibrating_the_fighter_reproduces_its_packaged_thresholds(tmp_path, capsys):
+    """The fighter's bank lists the surfaces in another order than its inputs (the paper's
+    filters: tails and rudder, then ailerons), so a calibration that mixed the two
+    numberings would give one surface another's thresholds.  Recalibrated on the same seeds
+    it must reproduce the packaged detector's T0 and k, surface by surface."""
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.model import models_dir
+    packaged = load_detector()
+    assert list(packaged.bank.surfaces) != packaged.model.input_names
+    out = tmp_path / "recal.detector.json"
+    assert main(["calibrate", "--model", str(models_dir() / "fighter_h0.5km_ma0.6.json"),
+                 "--output", str(out)]) == 0
+    again = json.loads(out.read_text())["settings"]
+    for key in ("noise_threshold", "input_gain", "fixed_threshold"):
+        assert np.allclose(again[key], getattr(packaged.settings, key), rtol=1e-9, atol=0), key
