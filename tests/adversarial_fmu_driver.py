@@ -24,10 +24,15 @@ def _io(inst):
             [inst.vr[n] for n in names if n.startswith("y[")])
 
 
+MESSAGES: list = []  # error_message after every doStep (what a host without logging sees)
+
+
 def _step(inst, t, u, y, h=H):
     uv, yv = _io(inst)
     inst.call("setReal", uv + yv, list(u) + list(y))
-    return inst.status("doStep", t, h)
+    status = inst.status("doStep", t, h)
+    MESSAGES.append(inst.get_string("error_message"))
+    return status
 
 
 def _flight(inst, samples, h=H):
@@ -174,6 +179,7 @@ def main() -> int:
     outputs = inst.read(inst.outputs_by_type())
     result = {"statuses": statuses, "messages": [m for _, _, m in inst.messages[-6:]],
               "error_message": inst.get_string("error_message"),
+              "step_messages": MESSAGES,
               "outputs": {k: (None if isinstance(v, float) and not math.isfinite(v) else v)
                           for k, v in outputs.items()},
               "finite": all(math.isfinite(v) for v in outputs.values()

@@ -73,13 +73,16 @@ def test_adversarial_fmu_case(case, outcomes):
     assert res["finite"], res["outputs"]  # no NaN/inf output, whatever happened
     if expected == "handled":
         assert all(s == OK for s in statuses), (statuses, res["messages"])
-        assert res["error_message"] == ""
+        assert res["error_message"] == "" and not any(res["step_messages"])
         return
     assert any(s != OK for s in statuses), (statuses, res["messages"])
     first = next(m for m in res["messages"] if "refused" in m or "cannot" in m or "unknown" in m)
+    seen = res["step_messages"][-len(statuses):]  # the case's own steps (the last ones)
+    refused = [seen[k] for k, s in enumerate(statuses) if s != OK]
     for w in words:
-        assert w.lower() in (first + " " + res["error_message"]).lower(), (w, res["messages"])
-    assert res["error_message"], "hosts without logging must see the failure too"
+        assert w.lower() in (first + " " + refused[0]).lower(), (w, res["messages"], refused)
+    # hosts without logging see every refusal in error_message, right after the call
+    assert all(refused), "hosts without logging must see the failure too"
     # a refused step is counted and is never a detection by itself
     assert not res["outputs"]["fault_detected"]
     assert res["outputs"]["rejected_samples"] >= 1

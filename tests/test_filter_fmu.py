@@ -395,20 +395,22 @@ def test_error_paths_return_discard_with_logged_message(fmus, detector):
         assert inst.slave.getReal([vr]) == [p["value"]]  # the old value is kept
         assert inst.step(4 * H, H, u0, y0) == DISCARD
         assert "refused" in _errors(inst)[-1] and p["name"] in _errors(inst)[-1]
+        assert "not used" in _errors(inst)[-1]  # predicted over: the master goes on
         inst.slave.setReal([vr], [float(p["value"])])
-        assert inst.step(4 * H, H, u0, y0) == OK
+        assert inst.step(5 * H, H, u0, y0) == OK
+        assert inst.error_message() == ""  # emptied by the step that went through
         # setting an output is refused: logged, ignored, and the instance is in the FMI
         # error state (pythonfmu cannot return fmi2Error from setReal): every later
         # doStep is Discard, naming the failure, until a state is restored
         state = inst.slave.getFMUstate()
         inst.slave.setReal([inst.vr["residual_time"]], [9.0])
         assert "cannot be set" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
-        assert inst.outputs()["residual_time"] == 4 * H
-        assert inst.step(5 * H, H, u0, y0) == DISCARD
+        assert inst.outputs()["residual_time"] == 5 * H
+        assert inst.step(6 * H, H, u0, y0) == DISCARD
         assert "error state" in _errors(inst)[-1] and "residual_time" in _errors(inst)[-1]
         inst.slave.setFMUstate(state)
         inst.slave.freeFMUstate(state)
-        assert inst.step(5 * H, H, u0, y0) == OK
+        assert inst.step(6 * H, H, u0, y0) == OK
     finally:
         inst.close()
 

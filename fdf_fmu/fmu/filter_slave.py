@@ -26,7 +26,9 @@ method that returns normally gives ``fmi2OK``, ``do_step`` returning False gives
 and raising is not safe: measured here, a second Python exception in one instance
 (e.g. an unknown value reference after a refused ``setReal``) made the host segfault at
 the next call.  So the slave never raises.  A refused ``doStep`` returns
-``fmi2Discard`` (the step is not used; the instance goes on with the next one).  Any
+``fmi2Discard``: the sample is not used, the filter predicts over the step without it,
+and the instance goes on with the next one (a step that cannot even be predicted over,
+e.g. h <= 0, leaves the communication point where it was).  Any
 other refused call is logged (status ``fmi2Error``, category ``logStatusError``),
 written to ``error_message``, and puts the instance in the error state that FMI 2.0
 prescribes after ``fmi2Error``: every later ``doStep`` returns ``fmi2Discard`` naming
@@ -423,9 +425,14 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         """Run one kernel step; False (``fmi2Discard``) when the step is refused."""
         where = f"doStep(t = {current_time!r}, h = {step_size!r})"
         problem = self._step_problem(current_time, step_size)
-        if problem is None:
-            values = self._values
-            u, y = values[self._u_slice], values[self._y_slice]
+        values = self._values
+        u, y = values[self._u_slice], values[self._y_slice]
+        if problem is None and self._rejected:
+            # a parameter nobody chose: the sample is not used, the filter predicts over
+            # the step so that the master can go on once the parameter is valid
+            problem = ("refused: " + "; ".join(self._rejected.values())
+                       + self._skip(current_time, u, step_size))
+        elif problem is None:
             try:
                 out = self._kernel.step(u, y, step_size)
             except self._kernel_error as exc:
@@ -434,10 +441,13 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._next_time = current_time + step_size
                 self._last_u = u
                 if self._publish(out):
+                    values[self._vr["error_message"]] = ""  # the last step went through
                     return True
-                problem = ("produced NaN in residual, residual_measure or threshold (numerical "
-                           "failure); the outputs show it as NaN")
-        self._values[self._vr["rejected_samples"]] += 1
+                problem = ("produced NaN in residual, residual_measure or threshold (a "
+                           "numerical failure the kernel should have refused); the outputs "
+                           "show it as NaN")
+                self._failure = self._failure or problem  # the state is not to be trusted
+        values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
         return False
 
@@ -465,8 +475,6 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         if self._failure:
             return (f"refused: the instance is in the error state since: {self._failure} "
                     "(restore a state with fmi2SetFMUstate, or fmi2Reset)")
-        if self._rejected:
-            return "refused: " + "; ".join(self._rejected.values())
         expected = self._next_time
         if not (math.isfinite(current_time) and math.isfinite(step_size)):
             return "refused: the communication point and step must be finite"
