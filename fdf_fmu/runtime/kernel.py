@@ -29,7 +29,7 @@ import numpy as np
 
 from ..bank import FilterBank, bank_from_dict, design_bank
 from ..errors import KernelInputError
-from ..model import LinearModel, model_from_dict
+from ..model import zoh, LinearModel, model_from_dict
 from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
@@ -48,6 +48,9 @@ CACHE_SIZE = 8
 #: A step within this relative distance of a known one is that step (see
 #: :meth:`DetectorKernel._discretisation`).
 SNAP_TOLERANCE = 1e-9
+#: A new step within this relative distance of a designed one keeps that design's gains
+#: over the exact model of the new step (see ``DetectorKernel._discretisation``).
+REUSE_TOLERANCE = 0.02
 
 
 @dataclass(eq=False, slots=True)
@@ -384,25 +387,39 @@ class DetectorKernel:
         return d.directions.copy(), d.surface_filter.copy()
 
     def _discretisation(self, h: float) -> Discretisation:
-        """The matrices for step ``h``: cached (:data:`CACHE_SIZE`), else designed.
+        """The matrices for step ``h``: cached (:data:`CACHE_SIZE`), else built.
 
         A step within :data:`SNAP_TOLERANCE` (relative) of a known one is that step:
         importers that count time in integer nanoseconds hand over ``h ± 1 ulp``, and
         using ``Φ(h)`` for ``Φ(h ± δ)`` changes the result by ``‖A‖ δ``, round-off,
         whereas a fresh design would not (the left-eigenvector choice of a non-unique
-        design is not continuous in ``h``).  Any other new step is designed exactly.
+        design is not continuous in ``h``).  A step within :data:`REUSE_TOLERANCE` of a
+        designed one keeps its gains ``L`` over the exact discretisation ``Φ(h), Γ(h)``
+        of the new step: the filters are still exact observers of the sampled plant
+        (a fault-free residual stays at round-off), only their eigenstructure moves by
+        O(Δh), and it costs a matrix exponential instead of a design.  Any other new
+        step is designed exactly.
         """
         d = self._cache.get(h)
         if d is not None:
             return d
-        for known, dk in list(self._cache.items()):
-            if abs(h - known) <= SNAP_TOLERANCE * known:
+        known = list(self._cache.items())
+        for hk, dk in known:
+            if abs(h - hk) <= SNAP_TOLERANCE * hk:
                 self._cache[h] = dk
                 return dk
+        # the nearest step whose gains were designed for it (reused gains are never
+        # reused again from the step that borrowed them: no drift along a chain)
+        near = min((dk for _, dk in known), key=lambda dk: abs(h - dk.design_h))
         try:
-            designs = design_bank(self.model, self.bank, h=h)
-            d = Discretisation(self.model, self.bank, h, [x.A for x in designs],
-                               [x.L for x in designs])
+            if abs(h - near.design_h) <= REUSE_TOLERANCE * near.design_h:
+                Phi = zoh(self.model.A, self.model.B, h)[0]
+                d = Discretisation(self.model, self.bank, h, [Phi] * len(near.Ls), near.Ls)
+                d.design_h = near.design_h
+            else:
+                designs = design_bank(self.model, self.bank, h=h)
+                d = Discretisation(self.model, self.bank, h, [x.A for x in designs],
+                                   [x.L for x in designs])
         except (ValueError, np.linalg.LinAlgError) as exc:  # DesignError is a ValueError
             raise KernelInputError(f"cannot re-discretise the filter bank for step size "
                                    f"h = {h!r}: {exc}") from None

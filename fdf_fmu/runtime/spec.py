@@ -145,6 +145,8 @@ class Discretisation:
         Phi0, Gam = zoh(model.A, model.B, h)
         # the open-loop step of every filter (a step whose measurement is not used)
         self.Phi, self.Gam = Phi0, Gam
+        self.Ls = [np.asarray(L, float) for L in Ls]  # the gains, for a nearby step
+        self.design_h = h  # the step the gains were designed for (the kernel may reuse them)
         Nz = nf * n
         K = Nz + mu + my
         blocks = {"z": np.zeros((Nz, K)), "r": np.zeros((self.R, K)),
