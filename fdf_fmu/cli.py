@@ -421,11 +421,8 @@ def plain_help(text: str) -> str:
     return text.replace("``", "")
 
 
-def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="fdf-fmu", description=plain_help(__doc__.splitlines()[0]),
-                                 epilog=_EXIT_HELP)
-    sub = ap.add_subparsers(dest="command", required=True)
-
+def _add_design_parser(sub) -> None:
+    """The ``design`` sub-command: design filters and print the report."""
     p = sub.add_parser("design", help="design detection filters and print the report",
                        description="Design detection filters (left-eigenvector assignment) and "
                                    "print the design report.")
@@ -441,6 +438,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=_cmd_design)
 
+
+def _add_simulate_parser(sub) -> None:
+    """The ``simulate`` sub-command: a scenario through the runtime kernel in process."""
     p = sub.add_parser("simulate", help="run a scenario in process (runtime kernel)",
                        description="Fly a scenario through the runtime kernel in process and "
                                    "write results/<flight>.{npz,csv,png} and <flight>_summary.json.",
@@ -452,6 +452,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="also plot adaptive vs fixed threshold on the same flight")
     p.set_defaults(func=_cmd_simulate)
 
+
+def _add_cosim_parser(sub) -> None:
+    """The ``cosim`` sub-command: a scenario through the FMUs with fmpy."""
     p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy",
                        description="Fly a scenario through the plant and filter FMUs with fmpy.",
                        epilog=_EXIT_HELP)
@@ -463,6 +466,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write a GIF animation")
     p.set_defaults(func=_cmd_cosim)
 
+
+def _add_paper_parser(sub) -> None:
+    """The ``paper`` sub-command: build the FMUs and fly the paper's scenario."""
     p = sub.add_parser("paper", help="build the FMUs and run the paper's scenario through them",
                        description="Build both FMUs, fly the paper's scenario through them, "
                                    "compare with the in-process kernel, write results/paper.*.",
@@ -472,6 +478,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--animate", action="store_true", help="also write a GIF animation")
     p.set_defaults(func=_cmd_paper)
 
+
+def _add_calibrate_parser(sub) -> None:
+    """The ``calibrate`` sub-command: thresholds from fault-free flights."""
     p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights",
                        description="Calibrate thresholds, noise powers and the degree's error bar "
                                    "from flights on calibration seeds. The detector is written "
@@ -499,6 +508,9 @@ def build_parser() -> argparse.ArgumentParser:
                                     "see above)")
     p.set_defaults(func=_cmd_calibrate)
 
+
+def _add_build_parser(sub) -> None:
+    """The ``build`` sub-command: the plant and filter FMUs and the paper SSP."""
     p = sub.add_parser("build", help="build the plant and filter FMUs (and the paper SSP)",
                        description="Build the filter FMU and the plant FMU for step h, and the SSP "
                                    "of the connected system flying the paper's scenario.")
@@ -514,15 +526,39 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="dist", help="output folder (default: dist)")
     p.set_defaults(func=_cmd_build)
 
-    from .analyse_cli import add_parser as add_analyse
-    add_analyse(sub)
 
+def _add_campaign_parser(sub) -> None:
+    """The ``campaign`` sub-command, when the campaign package imports."""
     try:
         from .campaign.cli import add_parser as add_campaign
     except ImportError:  # campaigns are optional at import time only
         add_campaign = None
     if add_campaign is not None:
         add_campaign(sub)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The ``fdf-fmu`` argument parser with every sub-command.
+
+    Returns
+    -------
+    argparse.ArgumentParser
+        ``design``, ``simulate``, ``cosim``, ``paper``, ``calibrate``, ``build``,
+        ``analyse`` and (when its dependencies import) ``campaign``; each sets ``func``.
+    """
+    ap = argparse.ArgumentParser(prog="fdf-fmu", description=plain_help(__doc__.splitlines()[0]),
+                                 epilog=_EXIT_HELP)
+    sub = ap.add_subparsers(dest="command", required=True)
+    _add_design_parser(sub)
+    _add_simulate_parser(sub)
+    _add_cosim_parser(sub)
+    _add_paper_parser(sub)
+    _add_calibrate_parser(sub)
+    _add_build_parser(sub)
+
+    from .analyse_cli import add_parser as add_analyse
+    add_analyse(sub)
+    _add_campaign_parser(sub)
     return ap
 
 

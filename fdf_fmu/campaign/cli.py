@@ -15,7 +15,9 @@ import argparse
 import json
 import sys
 import time
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 __all__ = ["add_parser", "run", "main"]
 
@@ -115,98 +117,213 @@ def add_parser(subparsers):
     return p
 
 
-def run(args) -> int:
-    """Run the ``campaign`` command; returns the exit status (0 ok, 2 invalid input)."""
-    from dataclasses import replace
+@dataclass(frozen=True)
+class _Console:
+    """Where the command writes: ``say`` always (verdicts, report path, errors),
+    ``log`` for progress chatter (silent under --quiet)."""
 
-    from .config import CampaignError, load_campaign
-    from .engine import CampaignOutputError, campaign_detector, fmu_agreement, load_runs, run_campaign
+    say: Callable
+    log: Callable
 
+
+@dataclass(frozen=True)
+class _Cached:
+    """A step's result as stored in (or read back from) its cache file, and the key it
+    was stored under; both None for a step that was not run."""
+
+    result: dict | None
+    key: dict | None
+
+
+@dataclass(frozen=True)
+class _Checks:
+    """The stored results of a campaign and the checks made on them."""
+
+    info: dict
+    runs: object  # the runs table (pandas DataFrame)
+    fmu: _Cached
+    worst: _Cached
+
+
+def _console(args) -> _Console:
     # --quiet drops the progress bars and the chatter, never the verdicts or the report path
     say = lambda *a: print(*a, file=sys.stderr)  # noqa: E731
     log = (lambda *a, **k: None) if getattr(args, "quiet", False) else say
-    try:
-        campaign = load_campaign(args.file)
-        if args.runs is not None:
-            import warnings
+    return _Console(say=say, log=log)
 
-            from .config import CampaignWarning
-            with warnings.catch_warnings(record=True) as caught:
-                warnings.simplefilter("always", CampaignWarning)
-                campaign = campaign.with_runs(args.runs)
-            for w in caught:  # shown on the terminal even when Python hides warnings
-                print(f"fdf-fmu campaign: warning: {w.message}", file=sys.stderr)
-                warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
-        if args.chunk_size is not None:
-            if args.chunk_size < 1:
-                raise CampaignError(f"--chunk-size must be >= 1, got {args.chunk_size}")
-            campaign = replace(campaign, chunk_size=args.chunk_size,
-                               raw={**campaign.raw, "chunk_size": args.chunk_size})
-            from .config import check_campaign_size
-            check_campaign_size(campaign.groups, campaign.chunk_size,
-                                campaign_detector(campaign).model, campaign.source)
-        k = campaign.fmu_sample if args.fmu_sample is None else args.fmu_sample
-        if k < 0:
-            raise CampaignError(f"--fmu-sample must be >= 0, got {k}")
-    except CampaignError as exc:
-        print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
-        return 2
-    out = Path(args.out or f"campaign-{campaign.name}")
+
+def _scaled(campaign, runs: int):
+    """``campaign.with_runs(runs)``, its warnings also printed on the terminal."""
+    import warnings
+
+    from .config import CampaignWarning
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", CampaignWarning)
+        campaign = campaign.with_runs(runs)
+    for w in caught:  # shown on the terminal even when Python hides warnings
+        print(f"fdf-fmu campaign: warning: {w.message}", file=sys.stderr)
+        warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
+    return campaign
+
+
+def _with_chunk_size(campaign, chunk_size: int):
+    """The campaign with ``--chunk-size`` (checked, and the campaign's size re-checked)."""
+    from dataclasses import replace
+
+    from .config import CampaignError, check_campaign_size
+    from .engine import campaign_detector
+    if chunk_size < 1:
+        raise CampaignError(f"--chunk-size must be >= 1, got {chunk_size}")
+    campaign = replace(campaign, chunk_size=chunk_size,
+                       raw={**campaign.raw, "chunk_size": chunk_size})
+    check_campaign_size(campaign.groups, campaign.chunk_size,
+                        campaign_detector(campaign).model, campaign.source)
+    return campaign
+
+
+def _campaign_of(args):
+    """The campaign of the command line: the file, scaled by --runs, with --chunk-size."""
+    from .config import load_campaign
+    campaign = load_campaign(args.file)
+    if args.runs is not None:
+        campaign = _scaled(campaign, args.runs)
+    if args.chunk_size is not None:
+        campaign = _with_chunk_size(campaign, args.chunk_size)
+    return campaign
+
+
+def _fmu_sample(campaign, args) -> int:
+    """Runs to re-fly through the FMUs: --fmu-sample, else the campaign file's."""
+    from .config import CampaignError
+    k = campaign.fmu_sample if args.fmu_sample is None else args.fmu_sample
+    if k < 0:
+        raise CampaignError(f"--fmu-sample must be >= 0, got {k}")
+    return k
+
+
+def _announce(campaign, out: Path, log) -> None:
+    """The campaign's size, output folder and detector settings."""
+    from ..detector import settings_line
+    from .engine import campaign_detector
     log(f"campaign {campaign.name}: {campaign.runs} flights × {len(campaign.thresholds)} threshold "
         f"modes → {out}")
-    from ..detector import settings_line
     log(settings_line(campaign_detector(campaign))
         + (f"; campaign overrides {campaign.settings}" if campaign.settings else ""))
-    t0 = time.perf_counter()
+
+
+def _fmu_check(campaign, k: int, out: Path, log) -> _Cached:
+    """The batch-engine-vs-FMU check of ``k`` runs, cached in ``fmu_check.json``."""
+    from .engine import fmu_agreement
+    key = {"fingerprint": campaign.fingerprint(), "fmu_sample": k}
+    return _Cached(_cached(out / "fmu_check.json", key, lambda: fmu_agreement(campaign, k, log=log), log),
+                   key)
+
+
+def _worst_case(campaign, client, df, out: Path, args, log) -> _Cached:
+    """The worst-case search, cached in ``worst_case.json`` (nothing when disabled)."""
+    if not (campaign.worst_case.get("enabled", True) and not args.no_worst_case):
+        return _Cached(None, None)
+    from .worst_case import worst_case_search
+
+    def search():
+        tw = time.perf_counter()
+        w = worst_case_search(campaign, client, log=log, runs=df, progress=not args.quiet)
+        w["seconds"] = time.perf_counter() - tw
+        return w
+    key = {"fingerprint": campaign.fingerprint(),
+           "worst_case": json.loads(json.dumps(campaign.worst_case, default=str))}
+    return _Cached(_cached(out / "worst_case.json", key, search, log), key)
+
+
+def _run_and_check(campaign, k: int, out: Path, args, log) -> _Checks | None:
+    """Run (or resume) the batch stages, then the FMU check and the worst-case search;
+    None (and one line on stderr) when ``out`` is not usable for this campaign."""
+    from .engine import CampaignOutputError, load_runs, run_campaign
     client = _LazyClient(args.scheduler, args.workers)  # a finished campaign needs no cluster
     try:
         try:
             info = run_campaign(campaign, out, client=client, progress=not args.quiet, log=log)
         except CampaignOutputError as exc:
             print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
-            return 2
+            return None
         df = load_runs(out)
-        fmu_key = {"fingerprint": campaign.fingerprint(), "fmu_sample": k}
-        fmu = _cached(out / "fmu_check.json", fmu_key, lambda: fmu_agreement(campaign, k, log=log), log)
-        worst = worst_key = None
-        if campaign.worst_case.get("enabled", True) and not args.no_worst_case:
-            from .worst_case import worst_case_search
-
-            def search():
-                tw = time.perf_counter()
-                w = worst_case_search(campaign, client, log=log, runs=df, progress=not args.quiet)
-                w["seconds"] = time.perf_counter() - tw
-                return w
-            worst_key = {"fingerprint": campaign.fingerprint(),
-                         "worst_case": json.loads(json.dumps(campaign.worst_case, default=str))}
-            worst = _cached(out / "worst_case.json", worst_key, search, log)
+        fmu = _fmu_check(campaign, k, out, log)
+        worst = _worst_case(campaign, client, df, out, args, log)
     finally:
         client.close()
+    return _Checks(info=info, runs=df, fmu=fmu, worst=worst)
+
+
+def _report_head(campaign, checks: _Checks, out: Path, log) -> dict:
+    """The report's headline: the report in ``out`` when nothing it shows changed,
+    else a new report (and its key) written."""
+    from .engine import campaign_detector
+    info = checks.info
+    # a report made from the same results and checks is reused: nothing it shows changed
+    computed = sum(st.get("computed", 0) for st in info.get("stages", {}).values())
+    report_key = {"fingerprint": campaign.fingerprint(), "fmu": checks.fmu.key,
+                  "worst": checks.worst.key if checks.worst.result is not None else None}
+    head = _reusable_report(out, report_key) if computed == 0 else None
+    if head is None:
+        from .report import write_report
+        surfaces = list(campaign_detector(campaign).bank.surfaces)
+        ops = info.get("operating_points")
+        head = write_report(out, checks.runs, campaign, surfaces, info=info, fmu=checks.fmu.result,
+                            worst=checks.worst.result, ops=ops)
+        (out / "report_key.json").write_text(json.dumps(report_key, default=str) + "\n",
+                                             encoding="utf-8")
+    else:
+        log("report: reused (same results and checks)")
+    return head
+
+
+def _say_verdicts(head: dict, out: Path, say) -> None:
+    """One verdict line per threshold mode, then the report's path."""
+    for mode, h in head["modes"].items():
+        say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
+            f"missed (excited) " + ", ".join(f"Z={float(z):g}: {v['missed']}/{v['excited']}"
+                                             for z, v in h["missed_by_degree"].items())
+            + f"; numerical failures {h['numerical_failures_all_levels']}/"
+              f"{h['runs_all_levels']}")
+    say(f"report: {out / 'report.html'}")
+
+
+def run(args) -> int:
+    """Run the ``campaign`` command; returns the exit status (0 ok, 2 invalid input).
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        The options of :func:`add_parser` (file, runs, scheduler, workers, out,
+        fmu_sample, chunk_size, no_worst_case, no_report, quiet).
+
+    Returns
+    -------
+    int
+        0 when done; 2 for an invalid campaign or option, or an unusable output folder
+        (one line on stderr).
+    """
+    from .config import CampaignError
+
+    console = _console(args)
+    try:
+        campaign = _campaign_of(args)
+        k = _fmu_sample(campaign, args)
+    except CampaignError as exc:
+        print(f"fdf-fmu campaign: error: {exc}", file=sys.stderr)
+        return 2
+    out = Path(args.out or f"campaign-{campaign.name}")
+    _announce(campaign, out, console.log)
+    t0 = time.perf_counter()
+    checks = _run_and_check(campaign, k, out, args, console.log)
+    if checks is None:
+        return 2
+    info = checks.info
     info["total_seconds"] = time.perf_counter() - t0
     (out / "run_info.json").write_text(json.dumps(info, indent=2, default=str) + "\n", encoding="utf-8")
     if not args.no_report:
-        # a report made from the same results and checks is reused: nothing it shows changed
-        computed = sum(st.get("computed", 0) for st in info.get("stages", {}).values())
-        report_key = {"fingerprint": campaign.fingerprint(), "fmu": fmu_key,
-                      "worst": worst_key if worst is not None else None}
-        head = _reusable_report(out, report_key) if computed == 0 else None
-        if head is None:
-            from .report import write_report
-            surfaces = list(campaign_detector(campaign).bank.surfaces)
-            ops = info.get("operating_points")
-            head = write_report(out, df, campaign, surfaces, info=info, fmu=fmu, worst=worst, ops=ops)
-            (out / "report_key.json").write_text(json.dumps(report_key, default=str) + "\n",
-                                                 encoding="utf-8")
-        else:
-            log("report: reused (same results and checks)")
-        for mode, h in head["modes"].items():
-            say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
-                f"missed (excited) " + ", ".join(f"Z={float(z):g}: {v['missed']}/{v['excited']}"
-                                                 for z, v in h["missed_by_degree"].items())
-                + f"; numerical failures {h['numerical_failures_all_levels']}/"
-                  f"{h['runs_all_levels']}")
-        say(f"report: {out / 'report.html'}")
-    log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
+        _say_verdicts(_report_head(campaign, checks, out, console.log), out, console.say)
+    console.log(f"done in {info['total_seconds']:.1f} s ({info['wall_seconds']:.1f} s batch stages)")
     return 0
 
 

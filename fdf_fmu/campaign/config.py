@@ -505,13 +505,19 @@ def _factor_spec(source, where, name, raw, surfaces):
     return spec
 
 
-def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
-    """Validate a campaign given as a dict (the parsed TOML/JSON); see :func:`load_campaign`."""
-    from ..detector import load_detector
-    from ..model import ModelError
-    if not isinstance(data, dict):
-        raise CampaignError(f"{source}: a campaign must be a table/object, got {type(data).__name__}")
-    raw = copy.deepcopy(data)
+@dataclass(frozen=True)
+class _Header:
+    """The campaign's top-level identity: name, description, model, detector and
+    detector-settings overrides, as checked."""
+
+    name: str
+    description: str
+    model: str | None
+    detector: str | None
+    settings: dict
+
+
+def _header(data: dict, source: str) -> _Header:
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         _err(source, f"field {unknown[0]!r}", f"unknown field; known fields: {', '.join(sorted(_TOP_KEYS))}")
@@ -532,18 +538,26 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
     if "threshold_mode" in settings:
         _err(source, "settings.threshold_mode", "choose threshold modes with 'thresholds' "
                                                 "(e.g. [\"adaptive\", \"fixed\"]), not in settings")
+    return _Header(name, description, model_name, det_path, settings)
+
+
+def _header_detector(head: _Header, source: str, model):
+    """The detector the campaign evaluates, with its settings overrides applied."""
+    from ..detector import load_detector
+    from ..model import ModelError
     try:
-        det = load_detector(model if model is not None else model_name, path=det_path)
+        det = load_detector(model if model is not None else head.model, path=head.detector)
     except (ModelError, ValueError) as exc:
-        _err(source, "model" if det_path is None else "detector", f"cannot load the detector: {exc}")
+        _err(source, "model" if head.detector is None else "detector", f"cannot load the detector: {exc}")
     try:
-        det = det.with_settings(**settings)
+        return det.with_settings(**head.settings)
     except TypeError as exc:
         _err(source, "settings", f"unknown detector setting ({exc})")
     except ValueError as exc:
         _err(source, "settings", str(exc))
-    surfaces = list(det.model.input_names)
 
+
+def _thresholds(data: dict, source: str) -> list:
     thresholds = data.get("thresholds", ["adaptive", "fixed"])
     if isinstance(thresholds, str):
         thresholds = [thresholds]
@@ -554,7 +568,11 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
             _err(source, "thresholds", f"unknown threshold mode {t!r}; known: {', '.join(THRESHOLD_MODES)}")
     if len(set(thresholds)) != len(thresholds):
         _err(source, "thresholds", f"lists a mode twice: {thresholds!r}")
+    return thresholds
 
+
+def _integers(data: dict, source: str) -> dict:
+    """``seed``, ``first_seed``, ``chunk_size`` and ``fmu_sample``, by name."""
     ints = {}
     for key, default, lo in (("seed", 0, 0), ("first_seed", 100_000, 0), ("chunk_size", 200, 1),
                              ("fmu_sample", 0, 0)):
@@ -562,11 +580,18 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
         if not _is_int(v) or v < lo:
             _err(source, key, f"must be an integer >= {lo}, got {v!r}")
         ints[key] = v
+    return ints
+
+
+def _zero_false_alarm(data: dict, source: str) -> bool:
     zfa = data.get("zero_false_alarm", True)
     if not isinstance(zfa, bool):
         _err(source, "zero_false_alarm", f"must be true or false, got {zfa!r}")
+    return zfa
 
-    cal = det.settings.calibration or {}
+
+def _reference(data: dict, source: str, cal: dict) -> dict:
+    """The reference levels: the detector's calibration levels, overridden by the file."""
     reference = {"noise": float(cal.get("noise", 1.0)), "uncertainty": float(cal.get("uncertainty", 0.005))}
     ref_in = data.get("reference", {})
     if not isinstance(ref_in, dict) or set(ref_in) - {"noise", "uncertainty"}:
@@ -575,94 +600,165 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
         if not _is_number(v) or v < 0:
             _err(source, f"reference.{k}", f"must be a number >= 0, got {v!r}")
         reference[k] = float(v)
+    return reference
 
+
+def _factor_defaults(data: dict, source: str) -> dict:
     defaults = data.get("defaults", {})
     if not isinstance(defaults, dict):
         _err(source, "defaults", f"must be a table of factors, got {defaults!r}")
     bad = sorted(set(defaults) - set(FACTORS))
     if bad:
         _err(source, f"defaults.{bad[0]}", f"unknown factor; factors: {', '.join(FACTORS)}")
+    return defaults
 
+
+def _group_factors(source, where, g: dict, defaults: dict, surfaces) -> dict:
+    """Every factor's specification: the group's, else the defaults', else the built-in."""
+    factors = {}
+    for fname, (_, dflt) in FACTORS.items():
+        rawv = g.get(fname, defaults.get(fname, dflt))
+        src = where if fname in g else ("defaults" if fname in defaults else "default")
+        factors[fname] = _factor_spec(source, f"{src} {fname}", fname, rawv, surfaces)
+    return factors
+
+
+def _group_grid(source, where, g: dict, factors: dict) -> list:
+    grid = g.get("grid", [])
+    if not isinstance(grid, list) or not all(isinstance(a, str) for a in grid):
+        _err(source, f"{where} grid", f"must be a list of factor names, got {grid!r}")
+    for a in grid:
+        if a not in FACTORS:
+            _err(source, f"{where} grid", f"unknown factor {a!r}; factors: {', '.join(FACTORS)}")
+        if factors[a]["kind"] == "uniform":
+            _err(source, f"{where} grid", f"factor {a!r} is {{uniform = ...}}; a grid axis needs "
+                                          "a list of values")
+    if len(set(grid)) != len(grid):
+        _err(source, f"{where} grid", f"lists a factor twice: {grid!r}")
+    return grid
+
+
+def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, det) -> None:
+    """The group's step sizes, durations and onsets fit the detector and the flight."""
+    # the thresholds were calibrated for one step: another step gives false alarms
+    # (the moving-RMS windows and the discretised filter change), so refuse it here
+    cal_h = (det.settings.calibration or {}).get("step_size")
+    if _is_number(cal_h):
+        for h in factors["step_size"]["values"]:
+            if not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
+                _err(source, f"{src_of(g, defaults, 'step_size', where)} step_size",
+                     f"{h!r} s is not the step the detector was calibrated for "
+                     f"({cal_h!r} s, settings.calibration.step_size of {det.source}); "
+                     f"use step_size = {cal_h!r} or recalibrate with "
+                     f"'fdf-fmu calibrate --step {h!r}'")
+    # whole number of steps, and a size that fits in memory (checked before any run)
+    for d in factors["duration"]["values"]:
+        for h in factors["step_size"]["values"]:
+            steps = d / h
+            if steps > MAX_STEPS:
+                _err(source, f"{where} duration", f"{d!r} s at step {h!r} s is {steps:.3g} "
+                                                  f"steps, over the limit of {MAX_STEPS} steps")
+            if abs(d / h - round(d / h)) > 1e-6:
+                _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
+    onsets = factors["fault_onset"]
+    hi_onset = onsets["range"][1] if onsets["kind"] == "uniform" else max(onsets["values"])
+    if hi_onset >= max(factors["duration"]["values"]) and \
+            any(s != NO_FAULT for s in factors["fault_surface"]["values"]):
+        _err(source, f"{where} fault_onset", f"onset up to {hi_onset} s is not inside the "
+                                             f"flight ({max(factors['duration']['values'])} s)")
+
+
+def _group(source, gi: int, g: dict, names: set, defaults: dict, det, surfaces) -> Group:
+    """Group ``gi`` of the file, checked; its name is added to ``names``."""
+    gname = g.get("name", f"group{gi}")
+    where = f"group {gname!r}"
+    if not isinstance(gname, str) or not gname or gname in names:
+        _err(source, f"group[{gi}].name", f"must be a unique non-empty string, got {gname!r}")
+    names.add(gname)
+    bad = sorted(set(g) - _GROUP_KEYS)
+    if bad:
+        _err(source, f"{where} field {bad[0]!r}", f"unknown field; group fields: "
+                                                f"name, runs, grid, {', '.join(FACTORS)}")
+    runs = g.get("runs")
+    if not _is_int(runs) or runs < 1:
+        _err(source, f"{where} runs", f"must be an integer >= 1, got {runs!r}")
+    factors = _group_factors(source, where, g, defaults, surfaces)
+    grid = _group_grid(source, where, g, factors)
+    _check_group_flight(source, where, g, defaults, factors, det)
+    return Group(gname, int(runs), tuple(grid), factors)
+
+
+def _groups(data: dict, source: str, defaults: dict, det, surfaces) -> list:
     groups_raw = data.get("group")
     if not isinstance(groups_raw, list) or not groups_raw or not all(isinstance(g, dict) for g in groups_raw):
         _err(source, "group", "needs at least one [[group]] table (a list of objects in JSON)")
-    groups, names = [], set()
-    for gi, g in enumerate(groups_raw):
-        gname = g.get("name", f"group{gi}")
-        where = f"group {gname!r}"
-        if not isinstance(gname, str) or not gname or gname in names:
-            _err(source, f"group[{gi}].name", f"must be a unique non-empty string, got {gname!r}")
-        names.add(gname)
-        bad = sorted(set(g) - _GROUP_KEYS)
-        if bad:
-            _err(source, f"{where} field {bad[0]!r}", f"unknown field; group fields: "
-                                                    f"name, runs, grid, {', '.join(FACTORS)}")
-        runs = g.get("runs")
-        if not _is_int(runs) or runs < 1:
-            _err(source, f"{where} runs", f"must be an integer >= 1, got {runs!r}")
-        factors = {}
-        for fname, (_, dflt) in FACTORS.items():
-            rawv = g.get(fname, defaults.get(fname, dflt))
-            src = where if fname in g else ("defaults" if fname in defaults else "default")
-            factors[fname] = _factor_spec(source, f"{src} {fname}", fname, rawv, surfaces)
-        grid = g.get("grid", [])
-        if not isinstance(grid, list) or not all(isinstance(a, str) for a in grid):
-            _err(source, f"{where} grid", f"must be a list of factor names, got {grid!r}")
-        for a in grid:
-            if a not in FACTORS:
-                _err(source, f"{where} grid", f"unknown factor {a!r}; factors: {', '.join(FACTORS)}")
-            if factors[a]["kind"] == "uniform":
-                _err(source, f"{where} grid", f"factor {a!r} is {{uniform = ...}}; a grid axis needs "
-                                              "a list of values")
-        if len(set(grid)) != len(grid):
-            _err(source, f"{where} grid", f"lists a factor twice: {grid!r}")
-        # the thresholds were calibrated for one step: another step gives false alarms
-        # (the moving-RMS windows and the discretised filter change), so refuse it here
-        cal_h = (det.settings.calibration or {}).get("step_size")
-        if _is_number(cal_h):
-            for h in factors["step_size"]["values"]:
-                if not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
-                    _err(source, f"{src_of(g, defaults, 'step_size', where)} step_size",
-                         f"{h!r} s is not the step the detector was calibrated for "
-                         f"({cal_h!r} s, settings.calibration.step_size of {det.source}); "
-                         f"use step_size = {cal_h!r} or recalibrate with "
-                         f"'fdf-fmu calibrate --step {h!r}'")
-        # whole number of steps, and a size that fits in memory (checked before any run)
-        for d in factors["duration"]["values"]:
-            for h in factors["step_size"]["values"]:
-                steps = d / h
-                if steps > MAX_STEPS:
-                    _err(source, f"{where} duration", f"{d!r} s at step {h!r} s is {steps:.3g} "
-                                                      f"steps, over the limit of {MAX_STEPS} steps")
-                if abs(d / h - round(d / h)) > 1e-6:
-                    _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
-        onsets = factors["fault_onset"]
-        hi_onset = onsets["range"][1] if onsets["kind"] == "uniform" else max(onsets["values"])
-        if hi_onset >= max(factors["duration"]["values"]) and \
-                any(s != NO_FAULT for s in factors["fault_surface"]["values"]):
-            _err(source, f"{where} fault_onset", f"onset up to {hi_onset} s is not inside the "
-                                                 f"flight ({max(factors['duration']['values'])} s)")
-        groups.append(Group(gname, int(runs), tuple(grid), factors))
+    names = set()
+    return [_group(source, gi, g, names, defaults, det, surfaces) for gi, g in enumerate(groups_raw)]
 
-    total = sum(g.runs for g in groups)
-    check_campaign_size(groups, ints["chunk_size"], det.model, source)
-    cal_seeds = set(int(s) for s in cal.get("seeds", []))
+
+def _check_seed_clash(source, ints: dict, total: int, cal_seeds: set) -> None:
+    """The runs' scenario seeds stay clear of the detector's calibration seeds."""
     clash = sorted(cal_seeds & set(range(ints["first_seed"], ints["first_seed"] + total)))
     if clash:
         _err(source, "first_seed", f"runs would use scenario seeds {ints['first_seed']}…"
                                    f"{ints['first_seed'] + total - 1}, which include the detector's "
                                    f"calibration seeds {clash[0]}…{clash[-1]}; evaluate on other seeds")
 
+
+def _worst_case_of(data: dict, source: str, surfaces, cal_seeds: set) -> dict:
     wc = data.get("worst_case", {})
     if not isinstance(wc, dict):
         _err(source, "worst_case", f"must be a table, got {wc!r}")
     bad = sorted(set(wc) - _WORST_KEYS)
     if bad:
         _err(source, f"worst_case.{bad[0]}", f"unknown field; known: {', '.join(sorted(_WORST_KEYS))}")
-    worst = _worst_case_settings(source, wc, surfaces, cal_seeds)
+    return _worst_case_settings(source, wc, surfaces, cal_seeds)
 
-    return Campaign(name=name, description=description, model=model_name, detector=det_path,
-                    settings=dict(settings), thresholds=tuple(thresholds), seed=ints["seed"],
+
+def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
+    """Validate a campaign given as a dict (the parsed TOML/JSON); see :func:`load_campaign`.
+
+    Parameters
+    ----------
+    data : dict
+        The parsed campaign file.
+    source : str
+        Where it came from (named in every message; its stem is the default name).
+    model : str, optional
+        Model name or file overriding the file's ``model``.
+
+    Returns
+    -------
+    Campaign
+
+    Raises
+    ------
+    CampaignError
+        Naming the source, the field and the value, on the first problem found.
+    """
+    if not isinstance(data, dict):
+        raise CampaignError(f"{source}: a campaign must be a table/object, got {type(data).__name__}")
+    raw = copy.deepcopy(data)
+    head = _header(data, source)
+    det = _header_detector(head, source, model)
+    surfaces = list(det.model.input_names)
+    thresholds = _thresholds(data, source)
+    ints = _integers(data, source)
+    zfa = _zero_false_alarm(data, source)
+    cal = det.settings.calibration or {}
+    reference = _reference(data, source, cal)
+    defaults = _factor_defaults(data, source)
+    groups = _groups(data, source, defaults, det, surfaces)
+
+    total = sum(g.runs for g in groups)
+    check_campaign_size(groups, ints["chunk_size"], det.model, source)
+    cal_seeds = set(int(s) for s in cal.get("seeds", []))
+    _check_seed_clash(source, ints, total, cal_seeds)
+    worst = _worst_case_of(data, source, surfaces, cal_seeds)
+
+    return Campaign(name=head.name, description=head.description, model=head.model,
+                    detector=head.detector, settings=dict(head.settings),
+                    thresholds=tuple(thresholds), seed=ints["seed"],
                     first_seed=ints["first_seed"], chunk_size=ints["chunk_size"],
                     groups=tuple(groups), zero_false_alarm=zfa, reference=reference,
                     fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw,

@@ -6,6 +6,7 @@ from __future__ import annotations
 import html
 import json
 import re
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -112,81 +113,101 @@ def headline(df: pd.DataFrame, campaign: Campaign, surfaces, ops=None) -> dict:
 
 
 # ---------------------------------------------------------------- figures
-def _figures(df, campaign, surfaces, figdir: Path) -> dict:
-    import matplotlib
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    figdir.mkdir(parents=True, exist_ok=True)
+_COLORS = {"adaptive": "tab:blue", "fixed": "tab:orange"}
+
+
+@dataclass(frozen=True)
+class _Views:
+    """The slices of the runs table that the figures and the sections show."""
+
+    cal: pd.DataFrame  # calibrated thresholds, every noise and uncertainty level
+    calr: pd.DataFrame  # calibrated thresholds at the reference levels
+    zfa: pd.DataFrame  # zero-false-alarm operating points at the reference levels
+    modes: list  # threshold modes, the campaign's order
+
+
+def _views(df, campaign) -> _Views:
     ref = campaign.reference
     cal = df[df["stage"] == "calibrated"]
-    calr = M.at_levels(cal, ref["noise"], ref["uncertainty"])
-    zfa = M.at_levels(df[df["stage"] == "zero_fa"], ref["noise"], ref["uncertainty"])
-    modes = list(campaign.thresholds)
-    colors = {"adaptive": "tab:blue", "fixed": "tab:orange"}
-    figs = {}
+    return _Views(cal=cal, calr=M.at_levels(cal, ref["noise"], ref["uncertainty"]),
+                  zfa=M.at_levels(df[df["stage"] == "zero_fa"], ref["noise"], ref["uncertainty"]),
+                  modes=list(campaign.thresholds))
 
-    # 1. detection probability vs Z: calibrated and zero-false-alarm points
+
+def _fig_detection(v: _Views, plt):
+    """Detection probability vs Z: calibrated and zero-false-alarm points."""
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), sharey=True)
-    for ax, (label, d) in zip(axes, (("calibrated thresholds", calr), ("at zero false alarms", zfa))):
+    for ax, (label, d) in zip(axes, (("calibrated thresholds", v.calr), ("at zero false alarms", v.zfa))):
         if len(d):
             dv = M.detection_vs_degree(d)
-            for m in modes:
+            for m in v.modes:
                 r = dv[dv["threshold_mode"] == m]
                 ax.errorbar(r["fault_degree"], r["detection_probability"],
                             yerr=[r["detection_probability"] - r["low95"], r["high95"] - r["detection_probability"]],
-                            marker="o", capsize=3, label=m, color=colors.get(m))
+                            marker="o", capsize=3, label=m, color=_COLORS.get(m))
         ax.set_xlabel("damage degree Z")
         ax.set_title(label)
         ax.grid(alpha=0.3)
     axes[0].set_ylabel("detection probability (excited runs)")
     axes[0].legend()
-    _save(fig, figs, figdir, "detection", "detection_vs_degree.png")
+    return fig
 
-    # 2. residual-to-threshold ratio of fault-free stretches
+
+def _fig_ratio(v: _Views, plt):
+    """Residual-to-threshold ratio of fault-free stretches."""
+    calr = v.calr
     fig, ax = plt.subplots(figsize=(7, 3.8))
     bins = np.geomspace(max(1e-2, calr["max_ratio_fault_free"].min()), max(2, calr["max_ratio_fault_free"].max()), 50)
-    for m in modes:
+    for m in v.modes:
         ax.hist(calr[calr["threshold_mode"] == m]["max_ratio_fault_free"], bins=bins, alpha=0.6,
-                label=m, color=colors.get(m))
+                label=m, color=_COLORS.get(m))
     ax.axvline(1.0, color="k", ls="--", lw=1, label="threshold")
     ax.set_xscale("log")
     ax.set_xlabel("max residual / threshold without fault (per run)")
     ax.set_ylabel("runs")
     ax.legend()
-    _save(fig, figs, figdir, "ratio", "fault_free_ratio.png")
+    return fig
 
-    # 3. false-alarm rate vs uncertainty and noise
-    fa = M.false_alarm_table(cal)
+
+def _fig_false_alarms(v: _Views, plt):
+    """False-alarm rate vs uncertainty and noise."""
+    fa = M.false_alarm_table(v.cal)
     fig, ax = plt.subplots(figsize=(7, 3.8))
-    for m in modes:
+    for m in v.modes:
         for nz, ls in zip(sorted(fa["noise"].unique()), ("-", "--", ":", "-.")):
             r = fa[(fa["threshold_mode"] == m) & np.isclose(fa["noise"], nz) & (fa["fault_free_runs"] > 0)]
-            ax.plot(r["uncertainty"], r["false_alarm_rate"], marker="o", ls=ls, color=colors.get(m),
+            ax.plot(r["uncertainty"], r["false_alarm_rate"], marker="o", ls=ls, color=_COLORS.get(m),
                     label=f"{m}, noise ×{nz:g}")
     ax.set_xlabel("model uncertainty level")
     ax.set_ylabel("false-alarm rate (fault-free runs)")
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
-    _save(fig, figs, figdir, "false_alarms", "false_alarm_rate.png")
+    return fig
 
-    # 4. delays
+
+def _fig_delays(v: _Views, plt):
+    """Detection delays, from the onset and from the first significant deflection."""
+    calr = v.calr
     e = calr[(calr["fault_surface"] != NO_FAULT) & calr["detected"] & calr["excitation_time"].notna()]
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
     for ax, col, title in ((axes[0], "detection_delay", "from onset"),
                            (axes[1], "delay_from_excitation", "from first significant deflection")):
         hi = max(0.5, float(e[col].quantile(0.99))) if len(e) else 1.0
         bins = np.linspace(0, hi, 40)
-        for m in modes:
+        for m in v.modes:
             ax.hist(e[e["threshold_mode"] == m][col].clip(upper=hi), bins=bins, alpha=0.6, label=m,
-                    color=colors.get(m))
+                    color=_COLORS.get(m))
         ax.set_xlabel(f"detection delay {title} (s)")
         ax.set_title(title)
     axes[0].set_ylabel("runs")
     axes[0].legend()
-    _save(fig, figs, figdir, "delays", "delays.png")
+    return fig
 
-    # 5. degree errors: corrected vs eq. 20 (adaptive, end and 3 s)
-    err = M.degree_errors(calr[calr["threshold_mode"] == modes[0]])
+
+def _fig_degree(v: _Views, plt):
+    """Degree errors: corrected vs eq. 20 (first mode, end and 3 s)."""
+    calr, first = v.calr, v.modes[0]
+    err = M.degree_errors(calr[calr["threshold_mode"] == first])
     fig, ax = plt.subplots(figsize=(8, 4))
     labels, data = [], []
     for est in M.ESTIMATORS:
@@ -199,12 +220,15 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_yscale("symlog", linthresh=0.05)
     ax.axhline(0, color="k", lw=0.8)
     ax.set_ylabel("estimate − Z (symlog)")
-    ax.set_title(f"degree error, correctly isolated runs ({modes[0]} threshold); whiskers 5–95 %")
-    _save(fig, figs, figdir, "degree", "degree_error.png")
+    ax.set_title(f"degree error, correctly isolated runs ({first} threshold); whiskers 5–95 %")
+    return fig
 
-    # 6. confusion matrix (first mode, Z >= 0.2, excited)
-    d = calr[(calr["threshold_mode"] == modes[0]) & ((calr["fault_surface"] == NO_FAULT) |
-                                                    ((calr["fault_degree"] >= 0.2 - 1e-12) & calr["excitation_time"].notna()))]
+
+def _fig_confusion(v: _Views, surfaces, plt):
+    """Confusion matrix (first mode, Z >= 0.2, excited, and fault-free runs)."""
+    calr, first = v.calr, v.modes[0]
+    d = calr[(calr["threshold_mode"] == first) & ((calr["fault_surface"] == NO_FAULT) |
+                                                 ((calr["fault_degree"] >= 0.2 - 1e-12) & calr["excitation_time"].notna()))]
     cm = M.confusion_matrix(d, surfaces)
     fig, ax = plt.subplots(figsize=(6.5, 5.5))
     frac = cm.to_numpy() / np.maximum(cm.to_numpy().sum(axis=1, keepdims=True), 1)
@@ -218,11 +242,13 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_yticks(range(len(short)), short)
     ax.set_xlabel("isolated")
     ax.set_ylabel("true")
-    ax.set_title(f"isolation, Z ≥ 0.2 excited + fault-free ({modes[0]})")
-    _save(fig, figs, figdir, "confusion", "confusion.png")
+    ax.set_title(f"isolation, Z ≥ 0.2 excited + fault-free ({first})")
+    return fig
 
-    # 7. isolation vs fault signal
-    t = M.isolation_vs_signal(calr[calr["threshold_mode"] == modes[0]])
+
+def _fig_signal(v: _Views, plt):
+    """Detection and isolation rate vs the fault signal (first mode)."""
+    t = M.isolation_vs_signal(v.calr[v.calr["threshold_mode"] == v.modes[0]])
     fig, ax = plt.subplots(figsize=(7, 3.8))
     x = np.arange(len(t))
     ax.plot(x, t["detection_rate"], marker="o", label="detected")
@@ -233,24 +259,40 @@ def _figures(df, campaign, surfaces, figdir: Path) -> dict:
     ax.set_ylabel("rate")
     ax.legend()
     ax.grid(alpha=0.3)
-    _save(fig, figs, figdir, "signal", "isolation_vs_signal.png")
+    return fig
+
+
+def _figures(df, campaign, surfaces, figdir: Path) -> dict:
+    """Draw every figure into ``figdir``; returns ``{key: "figures/<name>.png"}``."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    figdir.mkdir(parents=True, exist_ok=True)
+    v = _views(df, campaign)
+    figs = {}
+    _save(_fig_detection(v, plt), figs, figdir, "detection", "detection_vs_degree.png")
+    _save(_fig_ratio(v, plt), figs, figdir, "ratio", "fault_free_ratio.png")
+    _save(_fig_false_alarms(v, plt), figs, figdir, "false_alarms", "false_alarm_rate.png")
+    _save(_fig_delays(v, plt), figs, figdir, "delays", "delays.png")
+    _save(_fig_degree(v, plt), figs, figdir, "degree", "degree_error.png")
+    _save(_fig_confusion(v, surfaces, plt), figs, figdir, "confusion", "confusion.png")
+    _save(_fig_signal(v, plt), figs, figdir, "signal", "isolation_vs_signal.png")
     return figs
 
 
 # ---------------------------------------------------------------- document
-def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, info=None, fmu=None,
-                 worst=None, ops=None) -> dict:
-    """Write ``report.md``, ``report.html`` and ``figures/*.png``; return the headline."""
-    out = Path(out_dir)
-    ref = campaign.reference
-    cal = df[df["stage"] == "calibrated"]
-    calr = M.at_levels(cal, ref["noise"], ref["uncertainty"])
-    zfa = M.at_levels(df[df["stage"] == "zero_fa"], ref["noise"], ref["uncertainty"])
-    modes = list(campaign.thresholds)
-    figs = _figures(df, campaign, surfaces, out / "figures")
-    head = headline(df, campaign, surfaces, ops)
-    sections = []  # (title, paragraphs, [tables], [figures])
+@dataclass(frozen=True)
+class _Section:
+    """One section of the report: a title, paragraphs, tables and figures, in this order."""
 
+    title: str
+    paras: list
+    tables: list = field(default_factory=list)
+    figures: list = field(default_factory=list)
+
+
+def _campaign_section(df, campaign, head: dict, modes: list, info) -> _Section:
+    ref = campaign.reference
     runs = int(df[df["stage"] == "calibrated"]["run_id"].nunique())
     wall = f"{info['wall_seconds']:.1f} s" if info and "wall_seconds" in info else "–"
     intro = [f"Campaign **{campaign.name}** ({campaign.source}): {runs} flights, each evaluated with "
@@ -271,21 +313,30 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
                      + (f" (runs {h['numerical_failure_runs']})" if h["numerical_failure_runs"] else "")
                      for m, h in head["modes"].items()) + ".")
     groups = pd.DataFrame([{"group": g.name, "runs": g.runs, "grid": ", ".join(g.grid) or "–"} for g in campaign.groups])
-    sections.append(("Campaign", intro, [groups], []))
+    return _Section("Campaign", intro, [groups], [])
 
-    fa_all = M.false_alarm_table(cal)
-    sections.append(("False alarms", [
-        "Fault-free runs with an alarm, per threshold mode, noise and uncertainty level "
-        "(rate_upper95: one-sided 95 % Clopper-Pearson bound; max_ratio: the largest residual-to-threshold "
-        "ratio of any fault-free stretch)."], [fa_all], [figs["false_alarms"], figs["ratio"]]))
 
+def _detection_sections(v: _Views, figs: dict) -> list:
+    """False alarms, missed detections per Z, and detection by manoeuvre."""
+    calr = v.calr
+    fa_all = M.false_alarm_table(v.cal)
     det = M.detection_table(calr)
-    sections.append(("Detection (missed-detection rate per Z)", [
-        "Excited faulty runs at the reference levels; not_excited_runs are faulty runs whose damaged "
-        "surface never deflected significantly after the onset (not counted as missed)."], [det], []))
     man = M.detection_table(calr[calr["fault_degree"] >= 0.2 - 1e-12], by=["threshold_mode", "manoeuvre"])
-    sections.append(("Detection and isolation for Z ≥ 0.2 by manoeuvre", [], [man], []))
+    return [
+        _Section("False alarms", [
+            "Fault-free runs with an alarm, per threshold mode, noise and uncertainty level "
+            "(rate_upper95: one-sided 95 % Clopper-Pearson bound; max_ratio: the largest residual-to-threshold "
+            "ratio of any fault-free stretch)."], [fa_all], [figs["false_alarms"], figs["ratio"]]),
+        _Section("Detection (missed-detection rate per Z)", [
+            "Excited faulty runs at the reference levels; not_excited_runs are faulty runs whose damaged "
+            "surface never deflected significantly after the onset (not counted as missed)."], [det], []),
+        _Section("Detection and isolation for Z ≥ 0.2 by manoeuvre", [], [man], []),
+    ]
 
+
+def _isolation_tables(v: _Views, surfaces) -> list:
+    """Accuracy per mode and surface, confusion matrix, rate vs signal, accuracy by manoeuvre."""
+    calr, modes = v.calr, v.modes
     iso_tabs = []
     for m in modes:
         strong = calr[(calr["threshold_mode"] == m) & (calr["fault_degree"] >= 0.2 - 1e-12)]
@@ -299,107 +350,163 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
               calr["excitation_time"].notna() & (calr["fault_degree"] >= 0.2 - 1e-12)]
     by_mv = (e0.pivot_table(index="fault_surface", columns="manoeuvre", values="correctly_isolated",
                             aggfunc="mean").reindex([s for s in surfaces if s in set(e0["fault_surface"])]))
-    sections.append(("Isolation", [
+    return [pd.concat(iso_tabs, ignore_index=True), cm_all.reset_index(), sig, by_mv.reset_index()]
+
+
+def _isolation_section(v: _Views, surfaces, figs: dict) -> _Section:
+    first = v.modes[0]
+    return _Section("Isolation", [
         "Isolation accuracy over excited runs with Z ≥ 0.2, per damaged surface. wrong_surface = another "
         "surface isolated; not_isolated = no surface isolated by the end of the flight (detection without a "
         "confident direction: purity below min_purity).",
-        f"Confusion matrix ({modes[0]} threshold, all Z, excited faulty runs and fault-free runs; rows sum to "
+        f"Confusion matrix ({first} threshold, all Z, excited faulty runs and fault-free runs; rows sum to "
         "the run counts). The figure shows Z ≥ 0.2.",
         "Detection and isolation rate against the fault signal Z·RMS(u_i after onset): by Theorem 1 the "
         "fault's residual is proportional to it, so isolation failures concentrate where it is small "
         "(gentle flight, late onsets).",
-        f"Last table: isolation accuracy for Z ≥ 0.2 per surface and manoeuvre ({modes[0]} threshold; – = the "
+        f"Last table: isolation accuracy for Z ≥ 0.2 per surface and manoeuvre ({first} threshold; – = the "
         "manoeuvre does not move that surface)."],
-        [pd.concat(iso_tabs, ignore_index=True), cm_all.reset_index(), sig, by_mv.reset_index()],
-        [figs["confusion"], figs["signal"]]))
+        _isolation_tables(v, surfaces), [figs["confusion"], figs["signal"]])
 
-    sections.append(("Detection delay", ["Seconds; detected excited runs at the reference levels."],
-                     [M.delay_table(calr)], [figs["delays"]]))
 
-    deg = M.degree_error_table(calr[calr["threshold_mode"] == modes[0]])
-    deg_all = M.degree_error_table(calr[calr["threshold_mode"] == modes[0]], by=("estimator", "when"))
-    sections.append(("Fault-degree error: corrected estimator vs paper eq. 20", [
-        f"Estimate − Z over correctly isolated runs ({modes[0]} threshold, reference levels), at the end of the "
-        "flight and 3 s after isolation. 'estimated' counts runs with an estimate at that time."],
-        [deg_all, deg], [figs["degree"]]))
+def _delay_and_degree_sections(v: _Views, figs: dict) -> list:
+    calr, first = v.calr, v.modes[0]
+    deg = M.degree_error_table(calr[calr["threshold_mode"] == first])
+    deg_all = M.degree_error_table(calr[calr["threshold_mode"] == first], by=("estimator", "when"))
+    return [
+        _Section("Detection delay", ["Seconds; detected excited runs at the reference levels."],
+                 [M.delay_table(calr)], [figs["delays"]]),
+        _Section("Fault-degree error: corrected estimator vs paper eq. 20", [
+            f"Estimate − Z over correctly isolated runs ({first} threshold, reference levels), at the end of the "
+            "flight and 3 s after isolation. 'estimated' counts runs with an estimate at that time."],
+            [deg_all, deg], [figs["degree"]]),
+    ]
 
-    if ops:
-        opt = pd.DataFrame([{"threshold_mode": m, **v} for m, v in ops.items()])
-        paras = ["Each threshold scaled to the smallest level at which no fault-free stretch of this campaign "
-                 "(fault-free runs and faulty runs before the onset, reference levels) reaches it: "
-                 "scale = (1 + 1e-3) · max ratio. The point is fitted on these runs (in-sample). Detection "
-                 "probability against Z at that point is the ROC-style comparison: at equal (zero) false "
-                 "alarms, the mode that detects more is better."]
-        tabs = [opt]
-        if len(zfa):
-            tabs.append(M.false_alarm_table(zfa))
-            tabs.append(M.detection_vs_degree(zfa))
-        sections.append(("Adaptive vs fixed threshold at zero false alarms", paras, tabs, [figs["detection"]]))
 
-    if fmu is not None:
-        if fmu.get("available"):
-            sd = pd.DataFrame([{"signal": k, "max |batch − FMU|": v} for k, v in fmu["max_signal_difference"].items()])
-            nd = pd.DataFrame([{"summary field": k, "max |batch − FMU|": v} for k, v in fmu["max_summary_difference"].items()])
-            paras = [f"Runs {fmu['runs']} re-flown through the plant FMU and the filter FMU with fmpy "
-                     f"(fdf_fmu.masters.fmpy_master) for the modes {fmu['modes']}. Largest signal difference: "
-                     f"{_fmt(fmu['largest_difference'])}; decision mismatches: {len(fmu['decision_mismatches'])}"
-                     f"{' ' + str(fmu['decision_mismatches']) if fmu['decision_mismatches'] else ''}. "
-                     f"Seconds per flight: batch engine (one flight) {fmu['seconds_per_run']['batch_single']:.3f}, "
-                     f"FMU loop {fmu['seconds_per_run']['fmu']:.3f}."]
-            sections.append(("Batch engine vs FMUs", paras, [sd, nd], []))
-        else:
-            sections.append(("Batch engine vs FMUs", [f"Not run: {fmu.get('reason')}"], [], []))
+def _zero_false_alarm_section(v: _Views, ops: dict, figs: dict) -> _Section:
+    opt = pd.DataFrame([{"threshold_mode": m, **o} for m, o in ops.items()])
+    paras = ["Each threshold scaled to the smallest level at which no fault-free stretch of this campaign "
+             "(fault-free runs and faulty runs before the onset, reference levels) reaches it: "
+             "scale = (1 + 1e-3) · max ratio. The point is fitted on these runs (in-sample). Detection "
+             "probability against Z at that point is the ROC-style comparison: at equal (zero) false "
+             "alarms, the mode that detects more is better."]
+    tabs = [opt]
+    if len(v.zfa):
+        tabs.append(M.false_alarm_table(v.zfa))
+        tabs.append(M.detection_vs_degree(v.zfa))
+    return _Section("Adaptive vs fixed threshold at zero false alarms", paras, tabs, [figs["detection"]])
 
-    if worst is not None:
-        paras, tabs = [], []
-        rows = []
-        for m, w in worst["fault_free"].items():
-            r = w["refined"]
-            rows.append({"threshold_mode": m, "grid points": w["grid_points"], "grid points alarmed": w["false_alarm_points"],
-                         "worst manoeuvre": r["manoeuvre"], "amplitude": r["amplitude"], "seed": r["seed"],
-                         "max ratio": r["max_ratio"], "false alarm": r["false_alarm"]})
-        tabs.append(pd.DataFrame(rows))
-        bym = pd.DataFrame([{"threshold_mode": m, **p} for m, w in worst["fault_free"].items()
-                            for p in w["by_manoeuvre"].values()])
-        tabs.append(bym)
-        sm = pd.DataFrame([{"surface": s, "smallest Z isolated in every seed": r["smallest_z"],
-                            "largest Z failing": r["largest_failing_z"]} for s, r in worst["smallest_degree"].items()])
-        tabs.append(sm)
-        st = worst["settings"]
-        paras.append(f"Fault-free worst case: grid over manoeuvres × {len(st['amplitudes'])} amplitudes in "
-                     f"{st['amplitude']} × seeds {st['seeds'][0]}…{st['seeds'][1] - 1} at noise ×{st['noise']:g}, "
-                     f"uncertainty {st['uncertainty']:g}, then a bounded Brent search over the amplitude for the "
-                     "worst (manoeuvre, seed) and from the campaign's fault-free flights closest to an alarm "
-                     "(duration and amplitude range of the search; the campaign's flights may differ). "
-                     "A max ratio below 1 means no alarm.")
-        paras.append(f"Smallest Z isolated: {st['isolation_manoeuvre']} manoeuvre ×{st['isolation_amplitude']:g}, onset "
-                     f"{st['onset']} s, seeds {st['isolation_seeds'][0]}…{st['isolation_seeds'][1] - 1}, adaptive "
-                     f"threshold; {st['degree_points']} log-spaced Z in {st['degree_range']} then "
-                     f"{st['refine_steps']} bisection steps. The value is the smallest Z from which on every larger "
-                     "grid Z is isolated correctly in every seed.")
-        sections.append(("Worst case", paras, tabs, []))
 
-    # render
-    md = [f"# Campaign report: {campaign.name}", ""]
-    body = []
-    for title, paras, tabs, fs in sections:
-        md += [f"## {title}", ""]
-        body.append(f"<h2>{html.escape(title)}</h2>")
-        for p in paras:
+def _fmu_section(fmu: dict) -> _Section:
+    if not fmu.get("available"):
+        return _Section("Batch engine vs FMUs", [f"Not run: {fmu.get('reason')}"], [], [])
+    sd = pd.DataFrame([{"signal": k, "max |batch − FMU|": v} for k, v in fmu["max_signal_difference"].items()])
+    nd = pd.DataFrame([{"summary field": k, "max |batch − FMU|": v} for k, v in fmu["max_summary_difference"].items()])
+    paras = [f"Runs {fmu['runs']} re-flown through the plant FMU and the filter FMU with fmpy "
+             f"(fdf_fmu.masters.fmpy_master) for the modes {fmu['modes']}. Largest signal difference: "
+             f"{_fmt(fmu['largest_difference'])}; decision mismatches: {len(fmu['decision_mismatches'])}"
+             f"{' ' + str(fmu['decision_mismatches']) if fmu['decision_mismatches'] else ''}. "
+             f"Seconds per flight: batch engine (one flight) {fmu['seconds_per_run']['batch_single']:.3f}, "
+             f"FMU loop {fmu['seconds_per_run']['fmu']:.3f}."]
+    return _Section("Batch engine vs FMUs", paras, [sd, nd], [])
+
+
+def _worst_case_tables(worst: dict) -> list:
+    """Fault-free worst case per mode, its grid by manoeuvre, smallest Z isolated."""
+    rows = []
+    for m, w in worst["fault_free"].items():
+        r = w["refined"]
+        rows.append({"threshold_mode": m, "grid points": w["grid_points"], "grid points alarmed": w["false_alarm_points"],
+                     "worst manoeuvre": r["manoeuvre"], "amplitude": r["amplitude"], "seed": r["seed"],
+                     "max ratio": r["max_ratio"], "false alarm": r["false_alarm"]})
+    bym = pd.DataFrame([{"threshold_mode": m, **p} for m, w in worst["fault_free"].items()
+                        for p in w["by_manoeuvre"].values()])
+    sm = pd.DataFrame([{"surface": s, "smallest Z isolated in every seed": r["smallest_z"],
+                        "largest Z failing": r["largest_failing_z"]} for s, r in worst["smallest_degree"].items()])
+    return [pd.DataFrame(rows), bym, sm]
+
+
+def _worst_case_section(worst: dict) -> _Section:
+    st = worst["settings"]
+    paras = [
+        f"Fault-free worst case: grid over manoeuvres × {len(st['amplitudes'])} amplitudes in "
+        f"{st['amplitude']} × seeds {st['seeds'][0]}…{st['seeds'][1] - 1} at noise ×{st['noise']:g}, "
+        f"uncertainty {st['uncertainty']:g}, then a bounded Brent search over the amplitude for the "
+        "worst (manoeuvre, seed) and from the campaign's fault-free flights closest to an alarm "
+        "(duration and amplitude range of the search; the campaign's flights may differ). "
+        "A max ratio below 1 means no alarm.",
+        f"Smallest Z isolated: {st['isolation_manoeuvre']} manoeuvre ×{st['isolation_amplitude']:g}, onset "
+        f"{st['onset']} s, seeds {st['isolation_seeds'][0]}…{st['isolation_seeds'][1] - 1}, adaptive "
+        f"threshold; {st['degree_points']} log-spaced Z in {st['degree_range']} then "
+        f"{st['refine_steps']} bisection steps. The value is the smallest Z from which on every larger "
+        "grid Z is isolated correctly in every seed."]
+    return _Section("Worst case", paras, _worst_case_tables(worst), [])
+
+
+def _render_md(name: str, sections: list) -> str:
+    md = [f"# Campaign report: {name}", ""]
+    for sec in sections:
+        md += [f"## {sec.title}", ""]
+        for p in sec.paras:
             md += [p, ""]
-            body.append(f"<p>{md_inline_html(p)}</p>")
-        for t in tabs:
+        for t in sec.tables:
             md += [_md_table(t), ""]
-            body.append(_html_table(t))
-        for f in fs:
+        for f in sec.figures:
             md += [f"![{Path(f).stem}]({f})", ""]
-            body.append(f'<img src="{html.escape(f)}" alt="{html.escape(Path(f).stem)}">')
-    (out / "report.md").write_text("\n".join(md), encoding="utf-8")
-    page = ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>Campaign report: "
-            f"{html.escape(campaign.name)}</title><style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}"
+    return "\n".join(md)
+
+
+def _render_html(name: str, sections: list) -> str:
+    body = []
+    for sec in sections:
+        body.append(f"<h2>{html.escape(sec.title)}</h2>")
+        body.extend(f"<p>{md_inline_html(p)}</p>" for p in sec.paras)
+        body.extend(_html_table(t) for t in sec.tables)
+        body.extend(f'<img src="{html.escape(f)}" alt="{html.escape(Path(f).stem)}">' for f in sec.figures)
+    return ("<!DOCTYPE html><html><head><meta charset='utf-8'><title>Campaign report: "
+            f"{html.escape(name)}</title><style>body{{font-family:sans-serif;max-width:1100px;margin:auto}}"
             "table{border-collapse:collapse;margin:8px 0;font-size:13px}td,th{border:1px solid #bbb;padding:2px 6px;"
             "text-align:right}img{max-width:100%}</style></head><body>"
-            f"<h1>Campaign report: {html.escape(campaign.name)}</h1>" + "".join(body) + "</body></html>")
-    (out / "report.html").write_text(page, encoding="utf-8")
+            f"<h1>Campaign report: {html.escape(name)}</h1>" + "".join(body) + "</body></html>")
+
+
+def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, info=None, fmu=None,
+                 worst=None, ops=None) -> dict:
+    """Write ``report.md``, ``report.html`` and ``figures/*.png``; return the headline.
+
+    Parameters
+    ----------
+    out_dir : path
+        The campaign's output folder.
+    df : pandas.DataFrame
+        The runs table (:func:`fdf_fmu.campaign.engine.load_runs`).
+    campaign : Campaign
+    surfaces : list of str
+        The bank's surfaces, in the order of the tables.
+    info, fmu, worst, ops : dict, optional
+        Run info (wall time), FMU check, worst-case search and zero-false-alarm
+        operating points; a section is left out when its input is None.
+
+    Returns
+    -------
+    dict
+        The headline (:func:`headline`), also written to ``headline.json``.
+    """
+    out = Path(out_dir)
+    v = _views(df, campaign)
+    figs = _figures(df, campaign, surfaces, out / "figures")
+    head = headline(df, campaign, surfaces, ops)
+    sections = [_campaign_section(df, campaign, head, v.modes, info),
+                *_detection_sections(v, figs),
+                _isolation_section(v, surfaces, figs),
+                *_delay_and_degree_sections(v, figs)]
+    if ops:
+        sections.append(_zero_false_alarm_section(v, ops, figs))
+    if fmu is not None:
+        sections.append(_fmu_section(fmu))
+    if worst is not None:
+        sections.append(_worst_case_section(worst))
+    (out / "report.md").write_text(_render_md(campaign.name, sections), encoding="utf-8")
+    (out / "report.html").write_text(_render_html(campaign.name, sections), encoding="utf-8")
     (out / "headline.json").write_text(json.dumps(head, indent=2, default=str) + "\n", encoding="utf-8")
     return head
