@@ -82,22 +82,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     q = len(detector.bank.surfaces)
     open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
-    quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
-                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
-    T0 = np.zeros(q)
-    dirs, surface_filter = open_det.kernel(h).output_directions()
-    nf, my = len(detector.bank.filters), detector.model.n_outputs
-    power_p, power_r, count = np.zeros(q), np.zeros(nf), 0
-    # the recorded signals number the surfaces as the model's inputs; the settings hold
-    # one value per surface of the bank, in its order
-    bank_cols = [detector.model.input_index(s) for s in detector.bank.surfaces]
-    for r in run_batch(quiet, open_det, record=True):
-        T0 = np.maximum(T0, r.signals["residual_measure"][:, bank_cols].max(axis=0))
-        res = r.signals["residual"].reshape(-1, nf, my)
-        p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
-        power_p += (p * p).sum(axis=0)
-        power_r += (res * res).sum(axis=(0, 2))
-        count += res.shape[0]
+    T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
     usable = []
     for mv in manoeuvres:  # the fighter's role-based profiles do not fit other models
@@ -106,23 +91,12 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
             usable.append(mv)
         except ManoeuvreError:
             pass
-    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
-                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
-               for mv in usable for a in amplitudes for s in seeds]
-    k = np.zeros(q)
-    for r in run_batch(flights, open_det, record=True):
-        m = r.signals["residual_measure"][:, bank_cols]
-        ub = r.signals["input_measure"]
-        good = ub > 1e-6
-        ratio = m[good] / ub[good, None]
-        if ratio.size:
-            k = np.maximum(k, ratio.max(axis=0))
-    k = safety * k
+    k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
                                         fixed_threshold=tuple(T0.tolist()),
-                                        noise_power_direction=tuple((power_p / count).tolist()),
-                                        noise_power_filter=tuple((power_r / count).tolist()),
+                                        noise_power_direction=tuple(power_p.tolist()),
+                                        noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
     inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
     record = {
@@ -134,6 +108,49 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                 "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
     }
     return thresholds.with_settings(degree_std_inflation=inflation, calibration=record)
+
+
+def _bank_columns(det) -> list[int]:
+    """The recorded signals number the surfaces as the model's inputs; the settings hold
+    one value per surface of the bank, in its order: these columns, in bank order."""
+    return [det.model.input_index(s) for s in det.bank.surfaces]
+
+
+def _noise_floor(open_det, h, noise, seeds, duration):
+    """Largest residual measure of noise-only flights per surface (bank order), and the
+    mean windowed noise powers along each direction and in each filter."""
+    q, nf, my = len(open_det.bank.surfaces), len(open_det.bank.filters), open_det.model.n_outputs
+    quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
+                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
+    dirs, surface_filter = open_det.kernel(h).output_directions()
+    cols = _bank_columns(open_det)
+    T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
+    for r in run_batch(quiet, open_det, record=True):
+        T0 = np.maximum(T0, r.signals["residual_measure"][:, cols].max(axis=0))
+        res = r.signals["residual"].reshape(-1, nf, my)
+        p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
+        power_p += (p * p).sum(axis=0)
+        power_r += (res * res).sum(axis=(0, 2))
+        count += res.shape[0]
+    return T0, power_p / count, power_r / count
+
+
+def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
+    """Largest residual measure per unit input measure of noise-free fault-free flights
+    with model uncertainty, per surface (bank order)."""
+    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
+                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
+               for mv in usable for a in amplitudes for s in seeds]
+    cols = _bank_columns(open_det)
+    k = np.zeros(len(cols))
+    for r in run_batch(flights, open_det, record=True):
+        m = r.signals["residual_measure"][:, cols]
+        ub = r.signals["input_measure"]
+        good = ub > 1e-6
+        ratio = m[good] / ub[good, None]
+        if ratio.size:
+            k = np.maximum(k, ratio.max(axis=0))
+    return k
 
 
 def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:

@@ -398,3 +398,41 @@ def test_skip_refuses_bad_commands_and_steps_and_changes_nothing(detector):
         with pytest.raises(KernelInputError, match=words.replace("[", r"\[")):
             kern.skip(u, h)
         assert kern.get_state() == before
+
+
+def test_variable_steps_near_the_design_reuse_its_gains_and_stay_exact(detector, monkeypatch):
+    """h uniform in [0.0099, 0.0101] every step: no new design (the gains of the 0.01 s
+    design over the exact model of each step), the fault-free residual stays at round-off,
+    and a 20 % left-tail fault is detected, isolated and estimated as at a fixed step."""
+    import fdf_fmu.runtime.kernel as kmod
+    from fdf_fmu.model import zoh
+    calls = []
+    real = kmod.design_bank
+    monkeypatch.setattr(kmod, "design_bank", lambda *a, **k: calls.append(k) or real(*a, **k))
+    rng = np.random.default_rng(3)
+    N = 1200
+    hs = rng.uniform(0.0099, 0.0101, N)
+    t = np.concatenate([[0.0], np.cumsum(hs)[:-1]])
+    from fdf_fmu.manoeuvres import manoeuvre
+    model = detector.model
+    U = manoeuvre("hard", t, model.input_names, 0.5, [s.unit for s in model.inputs])
+    x, Y = np.zeros(model.n_states), np.zeros((N, model.n_outputs))
+    for k in range(N):  # the exact sampled plant at each step, the fault from 5 s
+        Y[k] = model.C @ x
+        B = model.B.copy()
+        if t[k] >= 5.0:
+            B[:, model.input_index("left_horizontal_tail")] *= 0.8
+        Phi, Gam = zoh(model.A, B, hs[k])
+        x = Phi @ x + Gam @ U[k]
+    kern = detector.kernel(0.01)
+    calls.clear()
+    worst = 0.0
+    for k in range(N):
+        out = kern.step(U[k], Y[k], hs[k])
+        if t[k] < 5.0:
+            worst = max(worst, float(np.abs(out.residual).max()))
+    assert calls == []  # no design after the first: the cost per step is predictable
+    assert worst <= 1e-12, worst
+    i = list(kern.surface_names).index("left_horizontal_tail")
+    assert out.isolated_surface == i + 1 and 5.0 <= out.detection_time <= 5.3
+    assert abs(out.fault_degree[i] - 0.2) <= 1e-6  # noise-free: exact to the model
