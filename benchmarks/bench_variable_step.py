@@ -5,8 +5,8 @@ memory of many kernel instances, measured in one run.
 
 (a) ``DetectorKernel.step`` with a fixed ``h = 0.01`` for ``--steps`` steps;
 (b) the same steps with ``h`` drawn uniformly in [0.0099, 0.0101] (seeded): every step
-    is a new step size, so the kernel designs the bank for it (its caches keep at most
-    ``CACHE_SIZE`` step sizes);
+    is a new step size, discretised exactly with the gains of the 0.01 s design (within
+    ``REUSE_TOLERANCE``); the caches keep at most ``CACHE_SIZE`` step sizes;
 (c) ``--instances`` kernels created from the spec, stepped 10 times and freed, one after
     the other.
 
@@ -96,7 +96,7 @@ def main(argv=None) -> int:
     print(f"{n} steps of DetectorKernel.step, one run")
     print(f"  (a) fixed h = {h0}                      {1e6 * t_fixed / n:10.1f} us per step")
     print(f"  (b) h uniform in [0.0099, 0.0101]        {1e6 * t_var / n:10.1f} us per step "
-          f"({t_var / t_fixed:.0f} x (a): one bank design per new h)")
+          f"({t_var / t_fixed:.0f} x (a): an exact discretisation per new h)")
     print(f"      RSS {rss0:.1f} -> {rss1:.1f} MB: growth {rss1 - rss0:+.1f} MB "
           f"(goal < {GOAL_MB:g} MB; {cached} step sizes cached, CACHE_SIZE = {CACHE_SIZE})")
     print(f"  (c) {args.instances} kernels created, stepped 10 times and freed")
