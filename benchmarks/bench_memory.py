@@ -13,6 +13,7 @@ from __future__ import annotations
 import argparse
 import gc
 import os
+import shutil
 import sys
 import tempfile
 from pathlib import Path
@@ -27,7 +28,7 @@ def growth(path: Path, n: int) -> tuple[float, int]:
     from fmpy import extract
 
     from fdf_fmu.masters.fmpy_host import FmuInstance
-    unzipped = extract(str(path))
+    unzipped = extract(str(path), tempfile.mkdtemp(prefix="fdf_bench_memory_"))
 
     def cycle(name):
         inst = FmuInstance(path, name, unzipped=unzipped)
@@ -41,6 +42,7 @@ def growth(path: Path, n: int) -> tuple[float, int]:
     for k in range(n):
         cycle(f"i{k}")
     gc.collect()
+    shutil.rmtree(unzipped, ignore_errors=True)
     return rss_mb() - r0, len(sys.path) - p0
 
 

@@ -79,3 +79,23 @@ def test_filter_refusal_reaches_the_master_with_its_reason(detector, fmus):
         run_cosim(sc, detector, fmus=fmus)
     text = str(err.value)
     assert "FMU log" in text and ("u[" in text or "range" in text), text
+
+
+def test_a_cosim_process_leaves_no_temporary_files(tmp_path):
+    """run_cosim builds its FMUs in a temporary folder and extracts each instance into
+    another: after the process, nothing of it is left in the temporary directory."""
+    import os
+    import subprocess
+    import sys
+    scratch = tmp_path / "tmp"
+    scratch.mkdir()
+    code = ("from fdf_fmu.detector import load_detector\n"
+            "from fdf_fmu.flight import paper_scenario\n"
+            "from fdf_fmu.masters.fmpy_master import run_cosim\n"
+            "r = run_cosim(paper_scenario(duration=1.0), load_detector())\n"
+            "print(r.summary['false_alarm'])\n")
+    run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                         timeout=300, env={**os.environ, "TMPDIR": str(scratch)}, cwd=tmp_path)
+    assert run.returncode == 0, run.stderr[-2000:]
+    assert run.stdout.strip() == "False"
+    assert sorted(p.name for p in scratch.iterdir()) == []

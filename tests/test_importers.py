@@ -372,7 +372,9 @@ def wine_env(tmp_path_factory):
     tmp = tmp_path_factory.mktemp("wine")
     env = {**os.environ, "WINEPREFIX": str(tmp / "prefix"), "WINEDEBUG": "-all",
            # no Mono/Gecko install prompts while the prefix is created
-           "WINEDLLOVERRIDES": "mscoree=;mshtml="}
+           "WINEDLLOVERRIDES": "mscoree=;mshtml=",
+           # wine's own temporary folders go under the session's tmp, not /tmp
+           "TMPDIR": str(tmp)}
     probe = tmp / "probe.exe"
     subprocess.run([WIN64_COMPILER, "-O0", str(C_HOST / "memcheck_canary.c"), "-o",
                     str(probe)], check=True, capture_output=True, text=True)
@@ -380,7 +382,9 @@ def wine_env(tmp_path_factory):
                           timeout=300, env=env)
     if proc.returncode != 0:  # e.g. a 32-bit-only wine
         pytest.skip(f"wine cannot run a win64 program here: {proc.stderr.strip()[-500:]}")
-    return env
+    yield env
+    if shutil.which("wineserver"):  # the session's wine server goes with the session
+        subprocess.run(["wineserver", "-k"], env=env, capture_output=True, timeout=60)
 
 
 def _windows_path(path: Path) -> str:
