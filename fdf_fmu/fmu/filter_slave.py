@@ -43,6 +43,7 @@ import importlib
 import importlib.util
 import json
 import math
+import operator
 import struct
 import sys
 from pathlib import Path
@@ -170,8 +171,7 @@ class _PublishPlan:
         self.degrees = slice(2 * q, 5 * q)  # NaN -> no_estimate there
         self.no_estimate = no_estimate
         self.fill = np.array([0.0, -1.0])
-        # what the NaN check covers: measures, thresholds (bank order) and residuals
-        self.checked = (slice(0, 2 * q), slice(len(self.REAL_SOURCES) * q, n_real))
+        self.codes = order.codes.tolist()  # kernel isolated_surface -> the contract's
         self.alarm = interface.vr("alarm[1]")
         self.status = interface.vr("fault_degree_status[1]")
         self.order = order
@@ -188,11 +188,12 @@ class _PublishPlan:
         v = np.concatenate((out.residual_measure, out.threshold, out.fault_degree,
                             out.fault_degree_std, out.fault_degree_paper, out.purity,
                             out.residual, self.fill), dtype=float)
-        a, b = self.checked
-        failed = np.isnan(v[a].sum() + v[b].sum())
         d = v[self.degrees]
         d[np.isnan(d)] = self.no_estimate
-        return v[self.index].tolist(), failed
+        reals = v[self.index].tolist()
+        # with the degrees' NaN mapped, every value is finite unless the kernel failed
+        total = sum(reals)
+        return reals, total != total
 
 
 class FaultDetectionFilterSlave(Fmi2Slave):
@@ -249,7 +250,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._rejected: dict[str, str] = {}
         self._failure = ""  # the first refused call: the FMI error state (module docstring)
         self._last_u = [0.0] * len(iface.vrs("u"))  # the commands of the last used sample
-        self._checked: set = set()  # (type, value references) already validated
+        self._checked: dict = {}  # (type, value references) validated -> (getter, inputs)
 
     def _register(self, variables) -> None:
         self._values: list[Any] = []
@@ -329,26 +330,31 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._rejected.pop(var.name, None)
         self._values[vr] = value
 
-    def _valid(self, vtype: str, vrs) -> bool:
-        """Every value reference of ``vrs`` exists and has type ``vtype`` (cached: the
-        importer repeats the same lists every step).  pythonfmu hands references over as
-        C ints, so 4294967216 arrives as -80: a negative one must not index from the end."""
+    def _valid(self, vtype: str, vrs):
+        """``(getter, inputs_only)`` for ``vrs`` if every value reference exists and has
+        type ``vtype``, else None; cached, since the importer repeats the same lists
+        every step.  pythonfmu hands references over as C ints, so 4294967216 arrives as
+        -80: a negative one must not index from the end."""
         key = (vtype, tuple(vrs))
-        if key in self._checked:
-            return True
-        if any(self._bad_vr(vtype, vr) for vr in vrs):
-            return False
-        if len(self._checked) < 256:
-            self._checked.add(key)
-        return True
+        entry = self._checked.get(key)
+        if entry is None:
+            if any(self._bad_vr(vtype, vr) for vr in key[1]):
+                return None
+            n = len(key[1])
+            getter = (operator.itemgetter(*key[1]) if n > 1 else
+                      (lambda values, vr=key[1][0]: (values[vr],)) if n else (lambda values: ()))
+            entry = (getter, all(self._roles[vr] in ("u", "y") for vr in key[1]))
+            if len(self._checked) < 256:
+                self._checked[key] = entry
+        return entry
 
     def _set_typed(self, vtype: str, vrs, values) -> None:
-        if self._valid(vtype, vrs):
-            roles, stored = self._roles, self._values
-            if self._state != TERMINATED and all(roles[vr] in ("u", "y") for vr in vrs):
-                for vr, value in zip(vrs, values):  # the common case: inputs, a plain store
-                    stored[vr] = value
-                return
+        entry = self._valid(vtype, vrs)
+        if entry is not None and entry[1] and self._state != TERMINATED:
+            stored = self._values
+            for vr, value in zip(vrs, values):  # the common case: inputs, a plain store
+                stored[vr] = value
+            return
         for vr, value in zip(vrs, values):
             problem = self._bad_vr(vtype, vr)
             if problem:
@@ -360,8 +366,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
 
     def _get_typed(self, vtype: str, vrs) -> list:
         values = self._values
-        if self._valid(vtype, vrs):
-            return [values[vr] for vr in vrs]
+        entry = self._valid(vtype, vrs)
+        if entry is not None:
+            return list(entry[0](values))
         out = []
         for vr in vrs:
             problem = self._bad_vr(vtype, vr)
@@ -499,7 +506,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         ti = float(out.isolation_time)
         values[vr["isolation_time"]] = self._not_detected if ti != ti else t0 + ti
         values[vr["fault_detected"]] = bool(out.fault_detected)
-        values[vr["isolated_surface"]] = int(plan.order.surface_code(out.isolated_surface))
+        values[vr["isolated_surface"]] = plan.codes[int(out.isolated_surface)]
         td = float(out.detection_time)
         values[vr["detection_time"]] = self._not_detected if td != td else t0 + td
         values[vr["residual_time"]] = t0 + float(out.time)
