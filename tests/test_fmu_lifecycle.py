@@ -142,6 +142,13 @@ def test_fixed_parameter_before_initialisation_is_accepted(inst):
     assert _step(inst, 0.0) == OK and not _errors(inst)
 
 
+_VRS: dict = {}
+
+
+def _vr_of(blob, name):
+    return _VRS[name]
+
+
 def _forged(blob: bytes, change) -> bytes:
     """The serialised state with its JSON header changed by ``change(header)``."""
     magic = blob[:14]
@@ -162,8 +169,11 @@ def _forged(blob: bytes, change) -> bytes:
     lambda b: _forged(b, lambda h: h["values"].__setitem__(0, "x")),     # a string for u[1]
     lambda b: _forged(b, lambda h: h.update(extra=1)),                   # unknown field
     lambda b: b[:-40],                                                   # truncated kernel
+    # a parameter in the header that is not the one the kernel bytes run with
+    lambda b: _forged(b, lambda h: h["values"].__setitem__(_vr_of(b, "threshold_scale"), 0.5)),
 ])
 def test_forged_state_is_refused_and_nothing_changes(inst, forge):
+    _VRS.update(inst.vr)
     _initialised(inst)
     assert _step(inst, 0.0) == OK
     state = inst.call("getFMUstate")

@@ -528,10 +528,13 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         return STATE_MAGIC + struct.pack("<Q", len(header)) + header + self._kernel.get_state()
 
     def _set_fmu_state(self, state: bytes) -> None:
+        before = self._kernel.get_state()
         try:
             header, kernel_bytes = self._parse_state(bytes(state))
             self._kernel.set_state(kernel_bytes)
+            self._check_parameters(header["values"])
         except (ValueError, TypeError, KeyError, self._kernel_error) as exc:
+            self._kernel.set_state(before)  # a refused state changes nothing
             self._refuse(f"fmi2SetFMUstate refused: {exc}")
             return
         self._values = header["values"]
@@ -541,6 +544,15 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._state = header["state"]
         self._next_time = header["next_time"]
         self._rejected = header["rejected"]
+
+    def _check_parameters(self, values) -> None:
+        """The parameter values of a state's header must be those its kernel bytes run
+        with: a forged header could otherwise show settings the filter does not use."""
+        actual = {p["name"]: p["value"] for p in self._kernel.parameter_info}
+        for vr, var in enumerate(self.interface.variables):
+            if var.role == "parameter" and values[vr] != actual[var.name]:
+                raise ValueError(f"the state's {var.name} = {values[vr]!r} is not the value "
+                                 f"its filter state runs with ({actual[var.name]!r})")
 
     def _parse_state(self, state: bytes):
         """(header, kernel bytes) of a serialised state, every field checked."""
