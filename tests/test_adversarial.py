@@ -132,3 +132,35 @@ def test_spikes_in_the_paper_flight_change_no_decision(fmus, detector):
     assert spiky[2]["isolated_surface"] == clean[2]["isolated_surface"] == 2  # left tail
     assert spiky[2]["rejected_samples"] == len(bad)
     assert abs(spiky[2]["fault_degree[2]"] - 0.2) < 0.02
+
+
+@pytest.mark.parametrize("shift, words", [(1, "one step early"), (-1, "one step late"),
+                                          (0, None)])
+@pytest.mark.parametrize("fault", [None, "left_horizontal_tail"])
+def test_a_one_step_skew_of_y_against_u_is_reported_as_model_mismatch(fmus, detector, shift,
+                                                                      words, fault):
+    """A master that hands over y(t_k+1) (or y(t_k-1)) with u_k: the filter says, in the
+    log and in error_message, that the pairing is off by one step and which way; an
+    aligned flight, with or without a fault, never gets that message."""
+    from fdf_fmu.flight import flight_data, paper_scenario
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    sc = paper_scenario(fault_surface=fault, duration=8.0)
+    t, U, _, Y, _ = flight_data([sc], detector)
+    U, Y = U[0], Y[0]
+    with FmuInstance(fmus.filter, "skew") as inst:
+        inst.initialize(0.0)
+        io = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        seen = []
+        for k in range(len(t)):
+            j = min(max(k + shift, 0), len(t) - 1)
+            inst.call("setReal", io, list(U[k]) + list(Y[j]))
+            inst.call("doStep", k * sc.step_size, sc.step_size)
+            seen.append(inst.get_string("error_message"))
+        logged = [m for s, _, m in inst.messages if s == 1]  # fmi2Warning
+    if words is None:
+        assert not any("model mismatch" in m for m in seen + logged)
+        return
+    first = next(k for k, m in enumerate(seen) if m)
+    assert "model mismatch" in seen[first] and words in seen[first]
+    assert first * sc.step_size < 2.0  # within 2 s of the first motion
+    assert any(words in m for m in logged)

@@ -224,6 +224,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         spec_text = (resources / SPEC_FILE).read_text(encoding="utf-8")
         self._kernel = runtime.DetectorKernel.from_spec(json.loads(spec_text))
         self._kernel_error = runtime.KernelInputError
+        self._align = self._alignment_monitor(package.__name__)
         self._build_id = info["build_id"]
         self.modelName = info["model_identifier"]
         self.description = info["description"]
@@ -448,7 +449,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._next_time = current_time + step_size
                 self._last_u = u
                 if self._publish(out):
-                    values[self._vr["error_message"]] = ""  # the last step went through
+                    self._check_alignment(where, u, y, step_size)
                     return True
                 problem = ("produced NaN in residual, residual_measure or threshold (a "
                            "numerical failure the kernel should have refused); the outputs "
@@ -457,6 +458,34 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
         return False
+
+    def _alignment_monitor(self, package: str):
+        """The u/y pairing check of the bundled runtime (None for a kernel without it,
+        such as the tests' stand-in)."""
+        try:
+            alignment = importlib.import_module(f"{package}.runtime.alignment")
+        except ImportError:
+            return None
+        model = self._kernel.model
+        self._skew_text = alignment.SKEW_TEXT
+        return alignment.AlignmentMonitor(model.C, model.D, self._kernel.output_whitening,
+                                          self._kernel.settings.window_time)
+
+    def _check_alignment(self, where, u, y, step_size) -> None:
+        """The u/y pairing check (runtime.alignment): a skew is model mismatch, reported
+        in the log when it appears and kept in ``error_message`` while it lasts; else the
+        message is emptied (the last step went through)."""
+        if self._align is None:
+            self._values[self._vr["error_message"]] = ""
+            return
+        before = self._align.skew
+        skew = self._align.step(u, y, step_size, *self._kernel.observer_matrices(step_size))
+        text = ""
+        if skew:
+            text = f"model mismatch: {self._skew_text[skew]}"
+            if skew != before:
+                self._report(f"{where}: {text}", Fmi2Status.warning)
+        self._values[self._vr["error_message"]] = text
 
     def _skip(self, current_time, u, step_size) -> str:
         """After a refused sample: predict over the step without it (the kernel's
@@ -523,7 +552,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             "build_id": self._build_id, "values": self._values,
             "start_time": self._start_time, "state": self._state,
             "next_time": self._next_time, "rejected": self._rejected,
-            "failure": self._failure, "last_u": self._last_u},
+            "failure": self._failure, "last_u": self._last_u,
+            "alignment": self._align.get_state() if self._align else {}},
             allow_nan=True).encode("utf-8")
         return STATE_MAGIC + struct.pack("<Q", len(header)) + header + self._kernel.get_state()
 
@@ -537,6 +567,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._kernel.set_state(before)  # a refused state changes nothing
             self._refuse(f"fmi2SetFMUstate refused: {exc}")
             return
+        if self._align is not None:
+            self._align.set_state(header["alignment"])  # checked in _parse_state
         self._values = header["values"]
         self._failure = header["failure"]
         self._last_u = header["last_u"]
@@ -565,7 +597,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         header = json.loads(state[n + 8:n + 8 + length].decode("utf-8"))
         if not isinstance(header, dict) or set(header) != {
                 "build_id", "values", "start_time", "state", "next_time", "rejected",
-                "failure", "last_u"}:
+                "failure", "last_u", "alignment"}:
             raise ValueError("state header has the wrong fields")
         if header["build_id"] != self._build_id:
             raise ValueError("the state comes from a different filter FMU build "
@@ -580,6 +612,15 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             raise ValueError(f"state next_time {nt!r} is not finite")
         if not isinstance(header["failure"], str):
             raise ValueError("state 'failure' must be a message")
+        if not isinstance(header["alignment"], dict):
+            raise ValueError("state 'alignment' must be an object")
+        if self._align is not None:  # checked on a copy: nothing changes if refused
+            probe = type(self._align)(self._align.C, self._align.D, self._align.whiten,
+                                      self._align.window_time)
+            try:
+                probe.set_state(header["alignment"])
+            except (KeyError, TypeError) as exc:
+                raise ValueError(f"state 'alignment' is not one ({exc})") from None
         last = header["last_u"]
         if not (isinstance(last, list) and len(last) == len(self._last_u) and all(
                 isinstance(x, (int, float)) and not isinstance(x, bool) and math.isfinite(x)

@@ -380,6 +380,18 @@ class DetectorKernel:
         self._set_arrays()
 
     # ----------------------------------------------------------------- step sizes
+    def observer_matrices(self, h: float):
+        """``(Φ, Γ, L)`` for step ``h``: the sampled model and the first filter's gain
+        (a stable observer of the plant, for checks beside the bank such as
+        :class:`~fdf_fmu.runtime.alignment.AlignmentMonitor`)."""
+        d = self._context(_step_size(h)).d
+        return d.Phi, d.Gam, d.Ls[0]
+
+    @property
+    def output_whitening(self):
+        """``1 / noise std`` per output (ones when the settings give no noise)."""
+        return self._arrays.whiten.copy()
+
     def output_directions(self, h: float | None = None):
         """Unit output directions ``d̂_i`` (q, m_y) of the surfaces and the filter of each,
         for step ``h`` (default: the design step)."""

@@ -1,0 +1,114 @@
+"""Is ``y`` one step off ``u``?  A check of the pairing a co-simulation master delivers.
+
+The filter needs, at ``doStep(t_k, h)``, the command held over ``[t_k, t_k + h)`` with the
+measurement at ``t_k``.  A master that steps the plant before the filter hands over
+``y(t_k+1)`` with ``u_k`` instead (``y`` one step early); one that delays the measurements
+hands over ``y(t_k-1)`` (one step late).  Either is model mismatch, not damage, and shows
+as a false alarm.
+
+Three observers of the sampled plant run side by side on the pairings ``(u_k, y_k)``,
+``(u_k, y_{k-1})`` (what the truth is if ``y`` comes one step early) and
+``(u_{k-1}, y_k)`` (one step late), with the gain of the bank's first filter.  Each
+whitened residual feeds a moving mean square with the filter's window.  When the aligned
+pairing's residual is well above the noise and a shifted pairing explains the data far
+better (its mean square at least :data:`RATIO` times smaller) for :data:`HOLD` seconds,
+:meth:`AlignmentMonitor.step` reports the skew.  A real fault does not: it is in the data
+whatever the pairing, and a shifted pairing adds its own error on top.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["AlignmentMonitor", "RATIO", "FLOOR", "HOLD", "SKEW_TEXT"]
+
+#: How much better (in mean square) a shifted pairing must explain the residual.
+RATIO = 3.0
+#: The aligned whitened mean square must exceed this many times m_y (the whitened noise
+#: gives about 1.2 m_y through the observer) before a skew can be told from noise.
+FLOOR = 3.0
+#: How long (s) the shifted pairing must stay better before the skew is reported.
+HOLD = 0.2
+
+#: What a skew means, by its sign (+1: y one step early, -1: one step late).
+SKEW_TEXT = {
+    1: "the measurements arrive one step early: the residual fits y(t_k+1) paired with "
+       "u_k far better than y(t_k) (a master that steps the plant before the filter); "
+       "feed y(t_k) with the u held over [t_k, t_k + h)",
+    -1: "the measurements arrive one step late: the residual fits y(t_k-1) paired with u_k "
+        "far better than y(t_k) (an undeclared latency of one step); align u and y",
+}
+
+
+class AlignmentMonitor:
+    """Shadow observers of the three pairings, for one flight.
+
+    Parameters
+    ----------
+    C, D : ndarray
+        Output matrices of the model.
+    whiten : ndarray, (m_y,)
+        ``1 / noise std`` per output.
+    window_time : float
+        Time constant of the moving mean squares (the filter's ``window_time``).
+    """
+
+    def __init__(self, C, D, whiten, window_time: float):
+        self.C, self.D = np.asarray(C, float), np.asarray(D, float)
+        self.whiten = np.asarray(whiten, float)
+        self.window_time = float(window_time)
+        n, (my, mu) = self.C.shape[1], self.D.shape
+        self.z = np.zeros((3, n))
+        self.E = np.zeros(3)
+        self.u_prev, self.y_prev = np.zeros(mu), np.zeros(my)
+        self.held = 0.0  # how long the current candidate has held
+        self.candidate = 0
+        self.skew = 0  # reported: 0, +1 early, -1 late
+
+    def step(self, u, y, h: float, Phi, Gam, L) -> int:
+        """One used sample (``u`` held over the step, ``y`` at its start) with the
+        sampled model ``Phi, Gam`` and the gain ``L`` for ``h``; the skew reported now."""
+        u, y = np.asarray(u, float), np.asarray(y, float)
+        U = np.stack((u, u, self.u_prev))
+        Y = np.stack((y, self.y_prev, y))
+        r = Y - self.z @ self.C.T - U @ self.D.T
+        self.z = self.z @ Phi.T + U @ Gam.T + r @ L.T
+        beta = math.exp(-h / self.window_time)
+        w = r * self.whiten
+        self.E = beta * self.E + (1.0 - beta) * np.einsum("ij,ij->i", w, w)
+        self.u_prev, self.y_prev = u, y
+        e_aligned, e_early, e_late = self.E
+        cand = 0
+        if e_aligned > FLOOR * len(y):
+            if e_early * RATIO < e_aligned:
+                cand = 1
+            elif e_late * RATIO < e_aligned:
+                cand = -1
+        self.held = self.held + h if cand and cand == self.candidate else (h if cand else 0.0)
+        self.candidate = cand
+        self.skew = cand if self.held >= HOLD - 1e-9 * h else 0
+        return self.skew
+
+    def get_state(self) -> dict:
+        """The monitor's state as JSON-ready lists (exact: floats round-trip in JSON)."""
+        return {"z": self.z.tolist(), "E": self.E.tolist(), "u_prev": self.u_prev.tolist(),
+                "y_prev": self.y_prev.tolist(), "held": self.held,
+                "candidate": self.candidate, "skew": self.skew}
+
+    def set_state(self, state: dict) -> None:
+        """Restore :meth:`get_state`; ``ValueError`` naming the field if it does not fit."""
+        def arr(key, shape):
+            a = np.asarray(state[key], float)
+            if a.shape != shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"alignment state {key!r} must be {shape} finite numbers")
+            return a
+        z, E = arr("z", self.z.shape), arr("E", self.E.shape)
+        u_prev, y_prev = arr("u_prev", self.u_prev.shape), arr("y_prev", self.y_prev.shape)
+        held, cand, skew = state["held"], state["candidate"], state["skew"]
+        if not (isinstance(held, (int, float)) and math.isfinite(held) and held >= 0) or \
+                cand not in (-1, 0, 1) or skew not in (-1, 0, 1) or np.any(E < 0):
+            raise ValueError("alignment state out of range")
+        self.z, self.E, self.u_prev, self.y_prev = z, E, u_prev, y_prev
+        self.held, self.candidate, self.skew = float(held), int(cand), int(skew)
