@@ -479,7 +479,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._values[self._vr["error_message"]] = ""
             return
         before = self._align.skew
-        skew = self._align.step(u, y, step_size, *self._kernel.observer_matrices(step_size))
+        skew = self._align.step(u, y, step_size, self._kernel.observer_matrices)
         text = ""
         if skew:
             text = f"model mismatch: {self._skew_text[skew]}"

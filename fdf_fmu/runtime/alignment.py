@@ -45,6 +45,10 @@ SKEW_TEXT = {
 class AlignmentMonitor:
     """Shadow observers of the three pairings, for one flight.
 
+    The three observer states and the previous sample are one vector
+    ``s = [z_aligned, z_early, z_late, u_prev, y_prev]``; a step is one product
+    ``[s'; r] = K(h) [s; u; y]`` (``K`` cached per step size), ``r`` the three residuals.
+
     Parameters
     ----------
     C, D : ndarray
@@ -60,28 +64,57 @@ class AlignmentMonitor:
         self.whiten = np.asarray(whiten, float)
         self.window_time = float(window_time)
         n, (my, mu) = self.C.shape[1], self.D.shape
-        self.z = np.zeros((3, n))
+        self.n, self.mu, self.my = n, mu, my
+        self.s = np.zeros(3 * n + mu + my)
         self.E = np.zeros(3)
-        self.u_prev, self.y_prev = np.zeros(mu), np.zeros(my)
         self.held = 0.0  # how long the current candidate has held
         self.candidate = 0
         self.skew = 0  # reported: 0, +1 early, -1 late
+        self._K: dict = {}
+        self._w2 = np.tile(self.whiten ** 2, 3)
 
-    def step(self, u, y, h: float, Phi, Gam, L) -> int:
-        """One used sample (``u`` held over the step, ``y`` at its start) with the
-        sampled model ``Phi, Gam`` and the gain ``L`` for ``h``; the skew reported now."""
-        u, y = np.asarray(u, float), np.asarray(y, float)
-        U = np.stack((u, u, self.u_prev))
-        Y = np.stack((y, self.y_prev, y))
-        r = Y - self.z @ self.C.T - U @ self.D.T
-        self.z = self.z @ Phi.T + U @ Gam.T + r @ L.T
-        beta = math.exp(-h / self.window_time)
-        w = r * self.whiten
-        self.E = beta * self.E + (1.0 - beta) * np.einsum("ij,ij->i", w, w)
-        self.u_prev, self.y_prev = u, y
-        e_aligned, e_early, e_late = self.E
+    def _product(self, h, matrices):
+        """``K(h)`` and the window factor for step ``h`` (``matrices(h)`` gives
+        ``Φ, Γ, L``; called only when ``h`` is new)."""
+        K = self._K.get(h)
+        if K is not None:
+            return K
+        Phi, Gam, L = matrices(h)
+        n, mu, my, C, D = self.n, self.mu, self.my, self.C, self.D
+        S = 3 * n + mu + my
+        z = [slice(k * n, (k + 1) * n) for k in range(3)]
+        up, yp = slice(3 * n, 3 * n + mu), slice(3 * n + mu, S)
+        xu, xy = slice(S, S + mu), slice(S + mu, S + mu + my)
+        R = np.zeros((3 * my, S + mu + my))  # the residuals of the three pairings
+        for k, (us, ys) in enumerate(((xu, xy), (xu, yp), (up, xy))):
+            rows = slice(k * my, (k + 1) * my)
+            R[rows, z[k]] = -C
+            R[rows, us] = -D
+            R[rows, ys] += np.eye(my)
+        M = np.zeros((S, S + mu + my))  # the new state
+        for k, us in enumerate((xu, xu, up)):
+            M[z[k], z[k]] = Phi
+            M[z[k], us] += Gam
+            M[z[k]] += L @ R[k * my:(k + 1) * my]
+        M[up, xu] = np.eye(mu)
+        M[yp, xy] = np.eye(my)
+        K = (np.vstack((M, R)), math.exp(-h / self.window_time), S)
+        if len(self._K) < 8:
+            self._K[h] = K
+        return K
+
+    def step(self, u, y, h: float, matrices) -> int:
+        """One used sample (``u`` held over the step, ``y`` at its start); ``matrices(h)``
+        gives the sampled model ``Φ, Γ`` and an observer gain ``L`` for ``h``
+        (:meth:`fdf_fmu.runtime.DetectorKernel.observer_matrices`).  The skew now."""
+        K, beta, S = self._product(h, matrices)
+        v = K @ np.concatenate((self.s, u, y))
+        self.s = v[:S]
+        r2 = (v[S:] ** 2 * self._w2).reshape(3, -1).sum(axis=1)
+        self.E = beta * self.E + (1.0 - beta) * r2
+        e_aligned, e_early, e_late = self.E.tolist()
         cand = 0
-        if e_aligned > FLOOR * len(y):
+        if e_aligned > FLOOR * self.my:
             if e_early * RATIO < e_aligned:
                 cand = 1
             elif e_late * RATIO < e_aligned:
@@ -93,8 +126,7 @@ class AlignmentMonitor:
 
     def get_state(self) -> dict:
         """The monitor's state as JSON-ready lists (exact: floats round-trip in JSON)."""
-        return {"z": self.z.tolist(), "E": self.E.tolist(), "u_prev": self.u_prev.tolist(),
-                "y_prev": self.y_prev.tolist(), "held": self.held,
+        return {"s": self.s.tolist(), "E": self.E.tolist(), "held": self.held,
                 "candidate": self.candidate, "skew": self.skew}
 
     def set_state(self, state: dict) -> None:
@@ -104,11 +136,10 @@ class AlignmentMonitor:
             if a.shape != shape or not np.all(np.isfinite(a)):
                 raise ValueError(f"alignment state {key!r} must be {shape} finite numbers")
             return a
-        z, E = arr("z", self.z.shape), arr("E", self.E.shape)
-        u_prev, y_prev = arr("u_prev", self.u_prev.shape), arr("y_prev", self.y_prev.shape)
+        s, E = arr("s", self.s.shape), arr("E", self.E.shape)
         held, cand, skew = state["held"], state["candidate"], state["skew"]
         if not (isinstance(held, (int, float)) and math.isfinite(held) and held >= 0) or \
                 cand not in (-1, 0, 1) or skew not in (-1, 0, 1) or np.any(E < 0):
             raise ValueError("alignment state out of range")
-        self.z, self.E, self.u_prev, self.y_prev = z, E, u_prev, y_prev
+        self.s, self.E = s, E
         self.held, self.candidate, self.skew = float(held), int(cand), int(skew)
