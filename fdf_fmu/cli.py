@@ -1,13 +1,16 @@
-"""Command line: ``fdf-fmu design | simulate | calibrate | build | cosim | paper | campaign``.
+"""Command line: ``fdf-fmu design | simulate | calibrate | build | cosim | paper | campaign
+| analyse | verify``.
 
 Each sub-command mirrors a library function (:func:`fdf_fmu.bank.design_bank`,
 :func:`fdf_fmu.masters.inprocess.run_scenario`, :func:`fdf_fmu.calibration.calibrate`,
-:func:`fdf_fmu.masters.fmpy_master.build_fmus`, :func:`fdf_fmu.masters.fmpy_master.run_cosim`).
+:func:`fdf_fmu.masters.fmpy_master.build_fmus`, :func:`fdf_fmu.masters.fmpy_master.run_cosim`,
+:func:`fdf_fmu.fmu.crosscheck.verify`).
 
 Exit codes: 0 success; 2 invalid input (one line on stderr naming the problem and the
 value, no traceback; set ``FDF_FMU_DEBUG=1`` for the traceback); 3 numerical failure of
 a flight (``simulate``, ``cosim``, ``paper``: the residual or threshold went non-finite
-or samples were refused, so the verdicts mean nothing).
+or samples were refused, so the verdicts mean nothing); 1 for ``verify`` when the replay
+differs from the reference (the columns are printed).
 """
 
 from __future__ import annotations
@@ -24,11 +27,12 @@ from pathlib import Path
 from .errors import DesignError, FdfError, ScenarioError
 from .model import DEFAULT_MODEL
 
-__all__ = ["main", "parse_spectra", "EXIT_OK", "EXIT_USER_ERROR", "EXIT_NUMERICAL_FAILURE",
-           "StepSizeWarning"]
+__all__ = ["main", "parse_spectra", "EXIT_OK", "EXIT_MISMATCH", "EXIT_USER_ERROR",
+           "EXIT_NUMERICAL_FAILURE", "StepSizeWarning"]
 
 #: Exit codes of :func:`main`.
 EXIT_OK = 0
+EXIT_MISMATCH = 1
 EXIT_USER_ERROR = 2
 EXIT_NUMERICAL_FAILURE = 3
 
@@ -402,6 +406,30 @@ def _cmd_build(args) -> int:
     return 0
 
 
+def _cmd_verify(args) -> int:
+    """Replay a cross-check folder through an FMU (default: the one in the folder) and
+    compare with its reference, column by column."""
+    from .fmu.crosscheck import CrossCheckError, verify
+    folder = Path(args.folder)
+    if not folder.is_dir():
+        raise CrossCheckError(f"cross-check folder {str(folder)!r} does not exist")
+    fmu = Path(args.fmu) if args.fmu else None
+    if fmu is None:
+        found = sorted(folder.glob("*.fmu"))
+        if len(found) != 1:
+            raise CrossCheckError(f"{folder}: expected one .fmu to verify, found "
+                                  f"{len(found)}; pass --fmu")
+        fmu = found[0]
+    if not fmu.is_file():
+        raise CrossCheckError(f"FMU {str(fmu)!r} does not exist")
+    if args.tolerance is not None and not (math.isfinite(args.tolerance)
+                                           and args.tolerance >= 0):
+        raise CrossCheckError(f"--tolerance must be a finite number >= 0, got {args.tolerance!r}")
+    result = verify(fmu, folder, name=args.name, tolerance=args.tolerance)
+    print(f"{fmu.name} against {folder}: {result}")
+    return EXIT_OK if result.passed else EXIT_MISMATCH
+
+
 _DETECTOR_HELP = ("detector file (default: the first of: next to the model file, "
                   "$FDF_FMU_HOME/detectors or ~/.local/share/fdf-fmu/detectors, the packaged one)")
 
@@ -559,6 +587,27 @@ def _add_build_parser(sub) -> None:
     p.set_defaults(func=_cmd_build)
 
 
+def _add_verify_parser(sub) -> None:
+    """``fdf-fmu verify``."""
+    p = sub.add_parser(
+        "verify", help="replay a cross-check folder through an FMU and compare",
+        description=plain_help(
+            "Replay <name>_in.csv of a cross-check folder (as written by "
+            ":func:`fdf_fmu.fmu.crosscheck.write_cross_check`) through an FMU with fmpy and "
+            "compare every output column with <name>_ref.csv: max |y - ref| / max |ref| "
+            "against RelTol of <name>_ref.opt."),
+        epilog="exit status: 0 every column agrees; 1 a column differs (printed); "
+               "2 invalid input (a missing file or folder)")
+    p.add_argument("folder", help="the cross-check folder")
+    p.add_argument("--fmu", default=None,
+                   help="FMU to replay (default: the only .fmu in the folder)")
+    p.add_argument("--name", default=None,
+                   help="base name of the files (default: the only *_ref.csv)")
+    p.add_argument("--tolerance", type=float, default=None,
+                   help="largest relative difference per column (default: RelTol of the .opt)")
+    p.set_defaults(func=_cmd_verify)
+
+
 def _add_campaign_parser(sub) -> None:
     """The ``campaign`` sub-command, when the campaign package imports."""
     try:
@@ -576,7 +625,8 @@ def build_parser() -> argparse.ArgumentParser:
     -------
     argparse.ArgumentParser
         ``design``, ``simulate``, ``cosim``, ``paper``, ``calibrate``, ``build``,
-        ``analyse`` and (when its dependencies import) ``campaign``; each sets ``func``.
+        ``analyse``, ``verify`` and (when its dependencies import) ``campaign``; each
+        sets ``func``.
     """
     ap = argparse.ArgumentParser(prog="fdf-fmu", description=plain_help(__doc__.splitlines()[0]),
                                  epilog=_EXIT_HELP)
@@ -590,6 +640,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     from .analyse_cli import add_parser as add_analyse
     add_analyse(sub)
+    _add_verify_parser(sub)
     _add_campaign_parser(sub)
     return ap
 

@@ -604,3 +604,30 @@ def test_cross_check_errors(plant, cross_check, tmp_path):
     shutil.copy(folder / f"{folder.name}_ref.csv", partial)
     with pytest.raises(CrossCheckError, match="_in.csv is missing"):
         verify(plant.path, partial)
+
+
+def test_verify_command_exit_codes(plant, cross_check, tmp_path, capsys):
+    """``fdf-fmu verify``: 0 on the reference folder, 1 naming the column when a value was
+    tampered with, 2 with one line when the folder is missing."""
+    from fdf_fmu.cli import EXIT_MISMATCH, EXIT_OK, EXIT_USER_ERROR, main
+    folder, _ = cross_check
+    assert main(["verify", str(folder)]) == EXIT_OK
+    assert "passed" in capsys.readouterr().out
+
+    tampered = tmp_path / folder.name
+    shutil.copytree(folder, tampered)
+    ref_csv = tampered / f"{folder.name}_ref.csv"
+    lines = ref_csv.read_text().splitlines()
+    row = lines[40].split(",")
+    row[1] = repr(float(row[1]) + 1e-3)  # y[1] at one time
+    lines[40] = ",".join(row)
+    ref_csv.write_text("\n".join(lines) + "\n")
+    assert main(["verify", str(tampered), "--fmu", str(plant.path)]) == EXIT_MISMATCH
+    out = capsys.readouterr().out
+    assert "y[1]" in out and "failed" in out
+
+    assert main(["verify", str(tmp_path / "absent")]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "absent" in err[0] and "does not exist" in err[0]
+    assert main(["verify", str(folder), "--tolerance", "-1"]) == EXIT_USER_ERROR
+    assert "--tolerance" in capsys.readouterr().err
