@@ -24,10 +24,8 @@ import warnings
 import zipfile
 from pathlib import Path
 
-import fmpy
 import numpy as np
 import pytest
-import scipy.linalg
 from fmpy import extract, read_model_description
 from fmpy.fmi2 import FMU2Slave
 from fmpy.model_description import read_build_description
@@ -38,11 +36,10 @@ from fdf_fmu.fmu.plant import (FMI2_HEADERS, WIN64_COMPILER, PlantFMUBuildWarnin
 from fdf_fmu.model import load_model
 
 import fmil
+from c_hosts import C_HOST, FMPY_C, compile_c_host
+from test_plant_fmu import zoh
 
 H = 0.01
-HERE = Path(__file__).resolve().parent
-C_HOST = HERE / "c_host"
-FMPY_C = Path(os.path.dirname(fmpy.__file__)) / "c-code"
 OBJDUMP = "x86_64-w64-mingw32-objdump"
 N_STEPS = 300
 
@@ -113,28 +110,20 @@ def _start_values(model, A, B, x0, fault) -> dict:
     return starts
 
 
-def _zoh(A, B, h):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A * h, B * h
-    E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
-
-
 def scipy_reference(model, U, h=H, *, A, B, x0, surface, degree, onset):
     """y at t_0 .. t_N for inputs U[k] held over [t_k, t_k+1] (D u with U[k] at t_k),
     exact ZOH from scipy's expm, the step holding the onset split there."""
     Bf = B.copy()
     Bf[:, surface - 1] *= 1.0 - degree
-    Phi, G = _zoh(A, B, h)
-    _, Gf = _zoh(A, Bf, h)
+    Phi, G = zoh(A, B, h)
+    _, Gf = zoh(A, Bf, h)
     x = np.array(x0, float)
     Y = [model.C @ x + model.D @ U[0]]
     for k in range(len(U) - 1):
         t0, t1 = k * h, (k + 1) * h
         if t0 < onset < t1:
-            P1, G1 = _zoh(A, B, onset - t0)
-            P2, G2 = _zoh(A, Bf, t1 - onset)
+            P1, G1 = zoh(A, B, onset - t0)
+            P2, G2 = zoh(A, Bf, t1 - onset)
             x = P2 @ (P1 @ x + G1 @ U[k]) + G2 @ U[k]
         else:
             x = Phi @ x + (Gf if t0 >= onset else G) @ U[k]
@@ -376,8 +365,7 @@ def wine_env(tmp_path_factory):
            # wine's own temporary folders go under the session's tmp, not /tmp
            "TMPDIR": str(tmp)}
     probe = tmp / "probe.exe"
-    subprocess.run([WIN64_COMPILER, "-O0", str(C_HOST / "memcheck_canary.c"), "-o",
-                    str(probe)], check=True, capture_output=True, text=True)
+    compile_c_host("memcheck_canary.c", probe, ("-O0",), win64=True)
     proc = subprocess.run(["wine", str(probe), "none"], capture_output=True, text=True,
                           timeout=300, env=env)
     if proc.returncode != 0:  # e.g. a 32-bit-only wine
@@ -396,13 +384,9 @@ def test_win64_dll_under_wine_equals_linux64(any_plant, wine_env, tmp_path):
     model = plant.model
     n_steps, fault = 200, dict(surface=2, degree=0.2, onset=0.905)
     exe = tmp_path / "plant_host.exe"
-    subprocess.run([WIN64_COMPILER, "-std=c99", "-O2", "-Wall", f"-I{FMPY_C}",
-                    str(C_HOST / "plant_host.c"), "-static-libgcc", "-o", str(exe)],
-                   check=True, capture_output=True, text=True)
+    compile_c_host("plant_host.c", exe, win64=True)
     linux = tmp_path / "plant_host"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", f"-I{FMPY_C}",
-                    str(C_HOST / "plant_host.c"), "-ldl", "-o", str(linux)],
-                   check=True, capture_output=True, text=True)
+    compile_c_host("plant_host.c", linux)
     args = _host_args(plant, n_steps, fault)
     win = subprocess.run(["wine", str(exe), _windows_path(plant.binary("win64")), *args],
                          capture_output=True, text=True, timeout=300, env=wine_env)
@@ -434,13 +418,6 @@ SANITIZER_ENV = {"ASAN_OPTIONS": "detect_leaks=1:abort_on_error=0",
                  "UBSAN_OPTIONS": "halt_on_error=1:print_stacktrace=1"}
 
 
-def _compile_host(name: str, out: Path, extra=()):
-    subprocess.run(["gcc", "-std=c99", "-Wall", f"-I{FMPY_C}", *extra,
-                    str(C_HOST / name), "-ldl", "-o", str(out)],
-                   check=True, capture_output=True, text=True)
-    return out
-
-
 def _check_cycles(plant, stdout: str):
     lines = stdout.splitlines()
     assert len(lines) == N_CYCLES, stdout
@@ -458,7 +435,7 @@ def _cycles_args(plant, lib: Path):
 
 def test_valgrind_catches_a_leak_with_these_options(tmp_path):
     _need("valgrind")
-    canary = _compile_host("memcheck_canary.c", tmp_path / "canary", ["-O0", "-g"])
+    canary = compile_c_host("memcheck_canary.c", tmp_path / "canary", ["-O0", "-g"])
     proc = subprocess.run(["valgrind", *VALGRIND, str(canary), "leak"], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == 99 and "definitely lost: 64 bytes" in proc.stderr, proc.stderr
@@ -466,7 +443,7 @@ def test_valgrind_catches_a_leak_with_these_options(tmp_path):
 
 def test_valgrind_cycles_clean(plant, tmp_path):
     _need("valgrind")
-    host = _compile_host("cycles_host.c", tmp_path / "cycles_host", ["-O1", "-g"])
+    host = compile_c_host("cycles_host.c", tmp_path / "cycles_host", ["-O1", "-g"])
     proc = subprocess.run(["valgrind", *VALGRIND, str(host),
                            *_cycles_args(plant, plant.binary("linux64"))],
                           capture_output=True, text=True, timeout=300)
@@ -485,7 +462,7 @@ def sanitizers(tmp_path_factory):
     """Skip unless gcc builds and runs an ASan + UBSan program here."""
     tmp = tmp_path_factory.mktemp("sanitizers")
     try:
-        canary = _compile_host("memcheck_canary.c", tmp / "canary", SANITIZE)
+        canary = compile_c_host("memcheck_canary.c", tmp / "canary", SANITIZE)
     except subprocess.CalledProcessError as exc:
         pytest.skip(f"gcc cannot build with -fsanitize=address,undefined: {exc.stderr[-500:]}")
     env = {**os.environ, **SANITIZER_ENV}
@@ -514,7 +491,7 @@ def test_asan_ubsan_cycles_clean(plant, sanitizers, tmp_path):
     subprocess.run(["gcc", "-shared", "-fPIC", "-std=c99", *SANITIZE, "-Isources",
                     *sorted(p.name for p in src.glob("*.c")), "-lm", "-o", str(lib)],
                    cwd=src, check=True, capture_output=True, text=True)
-    host = _compile_host("cycles_host.c", tmp_path / "cycles_asan", SANITIZE)
+    host = compile_c_host("cycles_host.c", tmp_path / "cycles_asan", SANITIZE)
     proc = subprocess.run([str(host), *_cycles_args(plant, lib)], capture_output=True,
                           text=True, timeout=300, env=env)
     assert proc.returncode == 0, proc.stderr[-3000:]

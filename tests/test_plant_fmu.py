@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import ctypes
 import os
-import shutil
 import subprocess
 import sys
 import zipfile
@@ -28,8 +27,9 @@ from fmpy.validation import validate_fmu
 from fdf_fmu.model import load_model
 from fdf_fmu.fmu.plant import PlantFMUBuildError, build_plant_fmu, value_references
 
+from c_hosts import compile_c_host
+
 H = 0.01
-HERE = Path(__file__).resolve().parent
 
 
 # --------------------------------------------------------------------------------------
@@ -602,11 +602,7 @@ def test_debug_logging_events(fighter):
 # --------------------------------------------------------------------------------------
 
 def test_plain_c_host(fighter, tmp_path):
-    host = tmp_path / "plant_host"
-    inc = Path(os.path.dirname(fmpy.__file__)) / "c-code"
-    subprocess.run(["gcc", "-std=c99", "-O2", "-Wall", f"-I{inc}",
-                    str(HERE / "c_host" / "plant_host.c"), "-ldl", "-o", str(host)],
-                   check=True, capture_output=True, text=True)
+    host = compile_c_host("plant_host.c", tmp_path / "plant_host")
     model, vr = fighter.model, fighter.vr
     n_steps, fault = 200, dict(surface=2, degree=0.2, onset=0.905)
     lib = fighter.unzip_dir / "binaries" / "linux64" / "FighterPlant.so"

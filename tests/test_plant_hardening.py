@@ -15,19 +15,15 @@ from __future__ import annotations
 import ctypes
 import dataclasses
 import math
-import os
 import shutil
 import subprocess
 import zipfile
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
-import fmpy
 import numpy as np
 import pytest
-import scipy.linalg
 from fmpy import extract, read_model_description, simulate_fmu
-from fmpy.fmi1 import FMICallException
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.validation import validate_fmu
 
@@ -36,20 +32,12 @@ from fdf_fmu.fmu import packaging, plant
 from fdf_fmu.fmu.interface_plant import (STATE_BOUND, PlantVariable, plant_layout,
                                          plant_parameter_values, plant_variables)
 from fdf_fmu.fmu.plant import build_plant_fmu, value_references
-from fdf_fmu.model import ModelError, LinearModel, Signal, load_model, model_from_dict
+from fdf_fmu.model import ModelError, load_model, model_from_dict
 
-from test_plant_fmu import LogCapture, expect_error
+from c_hosts import compile_c_host
+from test_plant_fmu import LogCapture, expect_error, zoh
 
 H = 0.01
-HERE = Path(__file__).resolve().parent
-
-
-def zoh(A, B, h):
-    n, m = B.shape
-    M = np.zeros((n + m, n + m))
-    M[:n, :n], M[:n, n:] = A * h, B * h
-    E = scipy.linalg.expm(M)
-    return E[:n, :n], E[:n, n:]
 
 
 class Built:
@@ -513,11 +501,7 @@ def test_valgrind_clean_host_run(fighter, tmp_path):
     valgrind = shutil.which("valgrind")
     if valgrind is None:
         pytest.skip("valgrind is not installed")
-    host = tmp_path / "plant_host"
-    inc = Path(os.path.dirname(fmpy.__file__)) / "c-code"
-    subprocess.run(["gcc", "-std=c99", "-O1", "-g", f"-I{inc}",
-                    str(HERE / "c_host" / "plant_host.c"), "-ldl", "-o", str(host)],
-                   check=True, capture_output=True, text=True)
+    host = compile_c_host("plant_host.c", tmp_path / "plant_host", ("-O1", "-g"))
     vr = fighter.vr
     lib = fighter.unzip_dir / "binaries" / "linux64" / "FighterPlant.so"
     proc = subprocess.run(
@@ -724,12 +708,7 @@ def test_one_zip_writer_and_guid(fighter, tmp_path):
 # ---- the same paths from a plain C host, and under valgrind -------------------------
 
 def _errors_host(tmp_path):
-    host = tmp_path / "plant_errors_host"
-    inc = Path(os.path.dirname(fmpy.__file__)) / "c-code"
-    subprocess.run(["gcc", "-std=c99", "-O1", "-g", "-Wall", f"-I{inc}",
-                    str(HERE / "c_host" / "plant_errors_host.c"), "-ldl", "-o", str(host)],
-                   check=True, capture_output=True, text=True)
-    return host
+    return compile_c_host("plant_errors_host.c", tmp_path / "plant_errors_host", ("-O1", "-g"))
 
 
 def _run_errors_host(built, host, prefix=()):

@@ -21,29 +21,11 @@
  * from the restored state reproduced the first run's outputs bit for bit.
  * Exit status 0 on success, 1 on any FMI error (the reason on stderr).
  */
-#include <dlfcn.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "fmi2Functions.h"
-
-static void host_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
-                        fmi2String category, fmi2String message, ...)
-{
-    (void)env;
-    fprintf(stderr, "[%s] %s (status %d): %s\n", category, instance, (int)status, message);
-}
-
-#define LOAD(type, name)                                                        \
-    type name = (type)dlsym(lib, #name);                                        \
-    if (name == NULL) { fprintf(stderr, "missing symbol %s\n", #name); return 1; }
-
-#define CHECK(call)                                                             \
-    do {                                                                        \
-        fmi2Status s_ = (call);                                                 \
-        if (s_ > fmi2Warning) { fprintf(stderr, "%s failed (%d)\n", #call, (int)s_); return 1; } \
-    } while (0)
+#include "host_common.h"
 
 int main(int argc, char **argv)
 {
@@ -62,8 +44,8 @@ int main(int argc, char **argv)
     double fault[2] = {atof(argv[12]), atof(argv[13])};
     int half = nsteps / 2;
 
-    void *lib = dlopen(library, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 1; }
+    lib_handle lib = lib_open(library);
+    if (lib == NULL) { fprintf(stderr, "cannot load %s: %s\n", library, lib_error()); return 1; }
     LOAD(fmi2InstantiateTYPE *, fmi2Instantiate)
     LOAD(fmi2FreeInstanceTYPE *, fmi2FreeInstance)
     LOAD(fmi2SetupExperimentTYPE *, fmi2SetupExperiment)
@@ -138,6 +120,6 @@ int main(int argc, char **argv)
         printf("\n");
     }
     free(vr_u); free(vr_y); free(u); free(first); free(replay);
-    dlclose(lib);
+    lib_close(lib);
     return 0;
 }

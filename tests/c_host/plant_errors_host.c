@@ -12,23 +12,11 @@
  * that does not return fmi2OK, or "diverged_at none".  Log messages go to
  * stderr verbatim.  Exit status 0 unless the host itself fails.
  */
-#include <dlfcn.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "fmi2Functions.h"
-
-static void host_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
-                        fmi2String category, fmi2String message, ...)
-{
-    (void)env;
-    fprintf(stderr, "[%s] %s (status %d): %s\n", category, instance, (int)status, message);
-}
-
-#define LOAD(type, name)                                                        \
-    type name = (type)dlsym(lib, #name);                                        \
-    if (name == NULL) { fprintf(stderr, "missing symbol %s\n", #name); return 1; }
+#include "host_common.h"
 
 #define SHOW(label, call) printf("%s %d\n", label, (int)(call))
 
@@ -43,8 +31,8 @@ int main(int argc, char **argv)
     fmi2ValueReference vr_a11 = (fmi2ValueReference)atoi(argv[4]);
     double h = atof(argv[6]);
 
-    void *lib = dlopen(library, RTLD_NOW | RTLD_LOCAL);
-    if (lib == NULL) { fprintf(stderr, "dlopen: %s\n", dlerror()); return 1; }
+    lib_handle lib = lib_open(library);
+    if (lib == NULL) { fprintf(stderr, "cannot load %s: %s\n", library, lib_error()); return 1; }
     LOAD(fmi2InstantiateTYPE *, fmi2Instantiate)
     LOAD(fmi2FreeInstanceTYPE *, fmi2FreeInstance)
     LOAD(fmi2SetupExperimentTYPE *, fmi2SetupExperiment)
@@ -110,6 +98,6 @@ int main(int argc, char **argv)
     SHOW("terminate_twice", fmi2Terminate(c));
     fmi2FreeInstance(c);
     free(blob); free(vr_u); free(u);
-    dlclose(lib);
+    lib_close(lib);
     return 0;
 }

@@ -15,56 +15,13 @@
  *
  * The same source builds for win64 (x86_64-w64-mingw32-gcc) and loads the
  * FMU's DLL there: the only platform difference is how a library is opened,
- * hidden behind lib_open / lib_symbol / lib_close below.
+ * hidden behind lib_open / lib_symbol / lib_close of host_common.h.
  */
-#include <stdarg.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
 
-#include "fmi2Functions.h"
-
-#ifdef _WIN32
-#include <windows.h>
-typedef HMODULE lib_handle;
-static lib_handle lib_open(const char *path) { return LoadLibraryA(path); }
-static void *lib_symbol(lib_handle lib, const char *name)
-{
-    return (void *)(size_t)GetProcAddress(lib, name); /* via size_t: no cast warning */
-}
-static void lib_close(lib_handle lib) { FreeLibrary(lib); }
-static const char *lib_error(void)
-{
-    static char text[64];
-    snprintf(text, sizeof text, "LoadLibrary error %lu", (unsigned long)GetLastError());
-    return text;
-}
-#else
-#include <dlfcn.h>
-typedef void *lib_handle;
-static lib_handle lib_open(const char *path) { return dlopen(path, RTLD_NOW | RTLD_LOCAL); }
-static void *lib_symbol(lib_handle lib, const char *name) { return dlsym(lib, name); }
-static void lib_close(lib_handle lib) { dlclose(lib); }
-static const char *lib_error(void) { return dlerror(); }
-#endif
-
-static void host_logger(fmi2ComponentEnvironment env, fmi2String instance, fmi2Status status,
-                        fmi2String category, fmi2String message, ...)
-{
-    (void)env;
-    /* The plant formats its messages itself; print them verbatim. */
-    fprintf(stderr, "[%s] %s (status %d): %s\n", category, instance, (int)status, message);
-}
-
-#define LOAD(type, name)                                                        \
-    type name = (type)lib_symbol(lib, #name);                                        \
-    if (name == NULL) { fprintf(stderr, "missing symbol %s\n", #name); return 1; }
-
-#define CHECK(call)                                                             \
-    do {                                                                        \
-        fmi2Status s_ = (call);                                                 \
-        if (s_ > fmi2Warning) { fprintf(stderr, "%s failed (%d)\n", #call, (int)s_); return 1; } \
-    } while (0)
+#include "host_common.h"
 
 int main(int argc, char **argv)
 {
