@@ -27,8 +27,6 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
 
 def _slave(path: Path, name: str):
     """An initialised instance of the project's fmpy host."""

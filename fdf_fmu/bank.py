@@ -22,11 +22,10 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import scipy.linalg as sla
 
 from .analysis import DesignError
 from .design import FilterDesign, design_filter
-from .model import LinearModel, ModelError, check_keys, zoh
+from .model import MODEL_NAME_PATTERN, LinearModel, ModelError, check_keys, name_from_stem, zoh
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
            "design_bank", "zoh", "default_spectra", "parse_eigenvalue", "BANK_KEYS",
@@ -114,7 +113,8 @@ def parse_eigenvalue(x, where):
 BANK_KEYS = frozenset({"name", "description", "filters"})
 FILTER_KEYS = frozenset({"name", "faults", "spectra"})
 _IDENT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-_BANK_NAME = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
+#: A bank's name obeys the model-name rule: it becomes part of file names.
+_BANK_NAME = MODEL_NAME_PATTERN
 
 
 def _file_eigenvalue(x, where):
@@ -185,7 +185,7 @@ def bank_from_dict(data, source="<dict>") -> FilterBank:
             raise DesignError(f"{source}: field 'name' = {bname!r:.60} is not a safe bank name "
                               "(letters, digits, '_', '.', '-')")
     else:
-        bname = re.sub(r"[^A-Za-z0-9_.-]", "_", Path(source).stem) if source != "<dict>" else "bank"
+        bname = name_from_stem(Path(source).stem) if source != "<dict>" else "bank"
     return FilterBank(tuple(filters), name=bname)
 
 

@@ -41,7 +41,8 @@ from .errors import ModelError
 __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
            "available_models", "DEFAULT_MODEL", "zoh", "Signal",
            "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE", "MODEL_KEYS",
-           "RESERVED_MODEL_KEYS", "SIGNAL_KEYS", "MODEL_NAME_PATTERN", "did_you_mean",
+           "RESERVED_MODEL_KEYS", "SIGNAL_KEYS", "MODEL_NAME_PATTERN", "name_from_stem",
+           "did_you_mean",
            "check_keys"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
@@ -58,6 +59,13 @@ SIGNAL_KEYS = frozenset({"name", "description", "unit", "min", "max"})
 #: What a model name may look like: it becomes part of file names and generated files.
 MODEL_NAME_PATTERN = re.compile(r"[A-Za-z0-9_][A-Za-z0-9_.-]*")
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def name_from_stem(stem: str) -> str:
+    """A file stem made into a name that :data:`MODEL_NAME_PATTERN` accepts: every other
+    character becomes ``_``, and a leading ``.`` or ``-`` gets a ``_`` before it."""
+    name = re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
+    return name if MODEL_NAME_PATTERN.fullmatch(name) else f"_{name}"
 
 
 def did_you_mean(word: str, known) -> str:
@@ -411,10 +419,7 @@ def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
                              "(letters, digits, '_', '.', '-', not starting with '.' or '-'); "
                              "it becomes part of file names")
     else:  # the file's stem, made safe: it will name generated files
-        stem = Path(source).stem if source != "<dict>" else "model"
-        name = re.sub(r"[^A-Za-z0-9_.-]", "_", stem)
-        if not MODEL_NAME_PATTERN.fullmatch(name):
-            name = f"_{name}"
+        name = name_from_stem(Path(source).stem) if source != "<dict>" else "model"
     description = data.get("description", "")
     if not isinstance(description, str):
         raise ModelError(f"{source}: field 'description' must be a string, got "

@@ -272,7 +272,7 @@ def format_model_report(report: ModelReport) -> str:
     lines = [f"model {r.model_name}: {len(r.input_names)} surfaces, {r.eigenvalues.size} states",
              f"  B: rank {r.rank_B}, singular values {_g(r.singular_values_B)}, "
              f"σ_min/σ_max = {r.B_ratio:.3g}",
-             f"  detection orders: " + ", ".join(f"{n} {v if v else '-'}"
+             "  detection orders: " + ", ".join(f"{n} {v if v else '-'}"
                                                 for n, v in zip(r.input_names, r.detection_orders)),
              f"  observability: rank {r.observability_rank}, cond {r.observability_condition:.3g}"
              " (scale-free)",

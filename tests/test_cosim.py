@@ -2,7 +2,6 @@
 the paper's verdicts, the model-exchange plant, error reporting."""
 
 import zipfile
-from dataclasses import replace
 
 import numpy as np
 import pytest

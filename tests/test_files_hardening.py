@@ -106,6 +106,16 @@ def test_model_name_from_an_unsafe_file_stem_is_made_safe(tmp_path):
     assert m.name == "my_model__copy_"
 
 
+def test_model_and_bank_names_from_a_stem_follow_one_rule(tmp_path):
+    """A stem that starts with '-' (or '.') gets a '_' in front, for a model and a bank
+    alike, so the derived name passes the same pattern a name field must."""
+    d = _model_dict()
+    del d["name"]
+    assert load_model(_write_json(tmp_path / "-lateral v2.json", d)).name == "_-lateral_v2"
+    bank = {"filters": [{"name": "f0", "faults": ["left_horizontal_tail"]}]}
+    assert load_bank(_write_json(tmp_path / "-my bank.json", bank)).name == "_-my_bank"
+
+
 def test_signal_range_from_the_file_must_be_a_number():
     d = _model_dict()
     d["states"][0]["min"] = "-1"

@@ -75,6 +75,7 @@ def test_signs_come_from_B_and_aim_at_the_target(fighter, f16):
     assert info.target == "p"
     i, j = fighter.input_index("right_aileron"), fighter.input_index("left_aileron")
     assert np.sign(fighter.B[3, i]) == info.signs["right_aileron"] == -info.signs["left_aileron"]
+    assert np.sign(fighter.B[3, j]) == info.signs["left_aileron"]
     X, _ = simulate_plant(fighter, U, 0.01)
     assert X[100 + info.pulse_samples[0], 3] > 0
     # pitch group with an explicit target: symmetric tails, positive pitch rate

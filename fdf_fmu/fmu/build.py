@@ -23,7 +23,6 @@ import importlib
 import importlib.util
 import json
 import re
-import shutil
 import sys
 import tempfile
 import zipfile

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import shutil
 import tempfile
-from pathlib import Path
 
 from ..errors import CosimError
 

@@ -34,7 +34,7 @@ from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
 from .settings import TUNABLE, DetectorSettings
-from .spec import SPEC_FORMAT, SPEC_VERSION, Discretisation, build_spec, read_spec
+from .spec import SPEC_FORMAT, Discretisation, build_spec, read_spec
 from .state import FieldSpec, dump_state, load_state
 
 __all__ = ["DetectorKernel", "StepOutput", "build_spec", "SPEC_FORMAT", "CACHE_SIZE",
