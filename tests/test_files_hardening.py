@@ -40,6 +40,16 @@ def _write_json(path, data):
     return path
 
 
+def _assert_refused(load, path, error, needles):
+    """Loading ``path`` raises ``error`` whose message names the file and every needle."""
+    with pytest.raises(error) as exc:
+        load(path)
+    msg = str(exc.value)
+    assert str(path) in msg
+    for n in needles:
+        assert n in msg, (n, msg)
+
+
 # ---------------------------------------------------------------- 1. model files
 @pytest.mark.parametrize("edit, needles", [
     (lambda d: d["A"][0].__setitem__(0, "1.5"), ["'A'", "[0][0]", "'1.5'", "not a number"]),
@@ -61,13 +71,7 @@ def _write_json(path, data):
 def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles):
     d = _model_dict()
     edit(d)
-    p = _write_json(tmp_path / "bad.json", d)
-    with pytest.raises(ModelError) as exc:
-        load_model(p)
-    msg = str(exc.value)
-    assert str(p) in msg
-    for n in needles:
-        assert n in msg, (n, msg)
+    _assert_refused(load_model, _write_json(tmp_path / "bad.json", d), ModelError, needles)
 
 
 def test_model_file_reserved_keys_and_descriptive_outputs_are_accepted(tmp_path):
@@ -137,13 +141,8 @@ def test_signal_range_from_the_file_must_be_a_number():
 def test_detector_file_strictness(tmp_path, edit, cls, needles):
     d = _detector_dict()
     edit(d)
-    p = _write_json(tmp_path / "bad.detector.json", d)
-    with pytest.raises(cls) as exc:
-        load_detector(path=p)
-    msg = str(exc.value)
-    assert str(p) in msg
-    for n in needles:
-        assert n in msg, (n, msg)
+    _assert_refused(lambda p: load_detector(path=p),
+                    _write_json(tmp_path / "bad.detector.json", d), cls, needles)
 
 
 def _bank():
@@ -167,13 +166,7 @@ def _bank():
 def test_bank_file_strictness(tmp_path, edit, needles):
     b = _bank()
     edit(b)
-    p = _write_json(tmp_path / "bad_bank.json", b)
-    with pytest.raises(DesignError) as exc:
-        load_bank(p)
-    msg = str(exc.value)
-    assert str(p) in msg
-    for n in needles:
-        assert n in msg, (n, msg)
+    _assert_refused(load_bank, _write_json(tmp_path / "bad_bank.json", b), DesignError, needles)
 
 
 def test_bank_file_complex_pairs_and_toml_are_still_read(tmp_path):
