@@ -301,10 +301,6 @@ class FilterInterface:
             object.__setattr__(self, "_by_name", idx)
         return idx
 
-    def recorded_outputs(self) -> list[InterfaceVariable]:
-        """The outputs a master records each step (all but ``error_message``)."""
-        return [v for v in self.variables if v.causality == "output" and v.type != "String"]
-
 
 def filter_interface(kernel) -> FilterInterface:
     """The filter FMU's variables for a kernel, in value-reference order.

@@ -12,6 +12,7 @@ import shutil
 import tempfile
 
 from ..errors import CosimError
+from .record import recorded_outputs
 
 __all__ = ["FmuInstance", "OK", "WARNING", "DISCARD", "ERROR", "FATAL"]
 
@@ -102,11 +103,7 @@ class FmuInstance:
 
     def outputs_by_type(self):
         """The output variables grouped by type: ``{"Real": [...], ...}`` (no Strings)."""
-        out = {"Real": [], "Integer": [], "Boolean": []}
-        for v in self.md.modelVariables:
-            if v.causality == "output" and v.type in out:
-                out[v.type].append(v)
-        return out
+        return recorded_outputs(self.md.modelVariables)
 
     def read(self, variables_by_type) -> dict:
         """Current values of the given variables, by name."""

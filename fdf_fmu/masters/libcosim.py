@@ -39,7 +39,7 @@ from ..detector import Detector
 from ..errors import LibcosimError
 from ..flight import FlightResult, Scenario, scenario_setup
 from .fmpy_master import FMUPaths
-from .record import OutputTable, flight_result, plant_start_values
+from .record import OutputTable, flight_result, plant_start_values, recorded_outputs
 
 __all__ = ["run_libcosim", "LibcosimError", "NANOSECONDS"]
 
@@ -148,8 +148,7 @@ class _Execution:
         p = model.n_outputs
         pu, py = self._vrs(self.pvr, "u", m), self._vrs(self.pvr, "y", p)
         fu, fy = self._vrs(self.fvr, "u", m), self._vrs(self.fvr, "y", p)
-        outputs = {t: [v for v in self.fvars if v.causality == "output" and v.type == t]
-                   for t in ("Real", "Integer", "Boolean")}
+        outputs = recorded_outputs(self.fvars)
         table = OutputTable([v.name for vs in outputs.values() for v in vs])
         Y = np.empty((N, p))
         for k in range(N):

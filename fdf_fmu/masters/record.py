@@ -15,13 +15,28 @@ from ..flight import FlightResult, FlightSummary, Scenario
 from ..fmu.interface import FilterOutputs, decode_outputs
 from ..fmu.interface_plant import plant_parameter_values
 
-__all__ = ["FMU_SIGNALS", "flight_result", "plant_start_values", "signal_differences",
-           "OutputTable"]
+__all__ = ["FMU_SIGNALS", "RECORDED_TYPES", "recorded_outputs", "flight_result",
+           "plant_start_values", "signal_differences", "OutputTable"]
 
 #: Signals every master records and the comparisons check.
 FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "input_measure",
                "fault_detected", "isolated_surface", "fault_degree", "fault_degree_std",
                "fault_degree_status", "fault_degree_paper")
+
+
+#: The output types a master records every step; ``error_message`` (a String) is read
+#: when a step fails.
+RECORDED_TYPES = ("Real", "Integer", "Boolean")
+
+
+def recorded_outputs(model_variables) -> dict[str, list]:
+    """The output variables a master records, grouped by type in :data:`RECORDED_TYPES`
+    order, each group in file order: ``{"Real": [...], "Integer": [...], "Boolean": [...]}``."""
+    out = {t: [] for t in RECORDED_TYPES}
+    for v in model_variables:
+        if v.causality == "output" and v.type in out:
+            out[v.type].append(v)
+    return out
 
 
 def plant_start_values(sc: Scenario, plant_model, nominal) -> tuple[dict, dict]:

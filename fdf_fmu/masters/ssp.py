@@ -69,7 +69,7 @@ from ..flight import FlightResult, Scenario, scenario_setup
 from ..fmu import packaging
 from ..fmu.build import run_pythonfmu_builder
 from .fmpy_master import FMUPaths
-from .record import flight_result, plant_start_values
+from .record import RECORDED_TYPES, flight_result, plant_start_values
 
 __all__ = ["write_ssp", "simulate_ssp_scenario", "run_ssp", "build_source_fmu", "SSPError",
            "SOURCE_TABLE", "SSP_INFO"]
@@ -264,7 +264,7 @@ def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) 
     entries[plant_name] = entries.pop("plant")
     entries[filter_name] = Path(fmus.filter).read_bytes()
     filter_out = [(v.name, v.type) for v in _model_variables(fmus.filter)
-                  if v.causality == "output" and v.type in ("Real", "Integer", "Boolean")]
+                  if v.causality == "output" and v.type in RECORDED_TYPES]
     desc = (f"Beard-Jones fault detection filter on the {model.name} plant, scenario "
             f"{scenario.name!r}: commands and sensor noise replayed by ScenarioSource one "
             f"step late (t = 0 is a rest step); layout {layout!r}; see {SSP_INFO}.")
