@@ -43,8 +43,10 @@ def add_parser(subparsers):
     p.add_argument("--step", type=float, default=0.01, help="sample time h (s)")
     p.add_argument("--degree", type=float, default=0.05,
                    help="damage degree Z the distances refer to (default 0.05)")
+    p.add_argument("--noise-std", help="sensor-noise std per output, comma-separated, in the "
+                   "outputs' units (default: 0.05 deg and 0.05 deg/s)")
     p.add_argument("--noise", type=float, default=1.0,
-                   help="sensor noise as a multiple of the documented 0.05 deg, 0.05 deg/s")
+                   help="sensor noise as a multiple of --noise-std (default: 1)")
     p.add_argument("--out", default="results", help="folder for the heat map and the JSON")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=run)
@@ -64,10 +66,11 @@ def _commands(model, name: str, t, amplitude: float):
     return amplitude * load_manoeuvre_csv(name, t, model.input_names), f"{name} (CSV)"
 
 
-def _noise_std(model, k: float):
-    """Documented sensor noise per output: 0.05 deg for angles, 0.05 deg/s for rates."""
-    from .calibration import default_noise_std
-    return k * np.asarray(default_noise_std(model), float)
+def _noise_std(model, text: str | None, k: float):
+    """Sensor noise per output: ``--noise-std`` when given, else the documented 0.05 deg
+    for angles and 0.05 deg/s for rates; times ``k``."""
+    from .calibration import noise_std_option
+    return k * np.asarray(noise_std_option(model, text), float)
 
 
 def run(args) -> int:
@@ -80,7 +83,7 @@ def run(args) -> int:
     n = int(round(args.duration / args.step))
     t = np.arange(n) * args.step
     U, where = _commands(model, args.manoeuvre, t, args.amplitude)
-    iso = isolability(model, U, args.step, _noise_std(model, args.noise), Z=args.degree)
+    iso = isolability(model, U, args.step, _noise_std(model, args.noise_std, args.noise), Z=args.degree)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"isolability_{model.name}_{Path(args.manoeuvre).stem}"

@@ -24,15 +24,17 @@ campaigns evaluate, so the verdicts are not on the training data.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from .detector import Detector
-from .errors import ModelError
+from .errors import ModelError, ScenarioError
 from .manoeuvres import ManoeuvreError, manoeuvre
 from .flight import Scenario
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std"]
+__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std", "noise_std_option"]
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
@@ -46,6 +48,30 @@ def default_noise_std(model) -> tuple:
         raise ModelError(f"no documented sensor noise for outputs {bad} (units "
                          f"{[o.unit for o in model.outputs if o.name in bad]}): give --noise-std")
     return tuple(NOISE_DEG * _UNIT_FACTOR[o.unit] for o in model.outputs)
+
+
+def noise_std_option(model, text: str | None) -> tuple:
+    """The sensor-noise std per output from a ``--noise-std`` text (comma-separated, in the
+    outputs' units), or the documented noise (:func:`default_noise_std`) when it is empty.
+
+    Raises
+    ------
+    ScenarioError
+        A value is not a positive finite number, or there is not one per output.
+    """
+    if not text:
+        return default_noise_std(model)
+    try:
+        std = tuple(float(x) for x in text.split(","))
+    except ValueError:
+        raise ScenarioError(f"--noise-std must be comma-separated numbers, got {text!r}") from None
+    if not all(math.isfinite(v) and v > 0 for v in std):
+        raise ScenarioError(f"--noise-std must be positive finite numbers, got {text!r}")
+    if len(std) != model.n_outputs:
+        raise ScenarioError(f"--noise-std has {len(std)} value(s) but model {model.name!r} has "
+                            f"{model.n_outputs} outputs ({', '.join(model.output_names)})")
+    return std
+
 
 CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_doublet", "hard",
                           "multisine")

@@ -81,17 +81,6 @@ def _check_flight(det, sc, command, res) -> None:
         print(f"fdf-fmu {command}: warning: {msg}", file=sys.stderr)
 
 
-def _float_list(text, option):
-    """``"0.1,0.2"`` → ``(0.1, 0.2)``; :class:`ScenarioError` naming the option otherwise."""
-    try:
-        vals = tuple(float(x) for x in text.split(","))
-    except ValueError:
-        raise ScenarioError(f"{option} must be comma-separated numbers, got {text!r}") from None
-    if not all(math.isfinite(v) and v > 0 for v in vals):
-        raise ScenarioError(f"{option} must be positive finite numbers, got {text!r}")
-    return vals
-
-
 def parse_spectra(text: str):
     """``"-2,-3; -3; -3; -3"`` → ``[[-2, -3], [-3], [-3], [-3]]`` (complex as ``-1+2j``;
     an empty set, for ``Λ_0`` when ``v_0 = 0``, is written as nothing between semicolons)."""
@@ -159,6 +148,8 @@ def _scenario_from_args(args, model):
     if changes.get("fault_surface") == "none":
         changes["fault_surface"] = None
     sc = replace(base, **changes)
+    if sc != base:  # a changed paper scenario is no longer the paper's: say so in every label
+        sc = replace(sc, name="custom")
     sc.validate(model)
     from .flight.scenario import check_flight_memory
     check_flight_memory(model, sc.steps, 1, record=True, what=f"flight {sc.name!r}")
@@ -222,6 +213,11 @@ def _report_flight(res, args, stem, *, extra_figures=None):
               f"Z = {s['fault_degree']:g}")
         print(f"  detected: {s['detected']}  delay from onset: {g(s['detection_delay'])} s  "
               f"false alarm: {s['false_alarm']}")
+        if s["fault_surface"] and s["fault_degree"] > 0 and s["excitation_time"] is None:
+            from .flight.scenario import DEG, SIGNIFICANT_DEFLECTION
+            print(f"  note: {s['fault_surface']} never moved by {SIGNIFICANT_DEFLECTION / DEG:g} "
+                  "deg or more after the onset: its damage scales a command that was not "
+                  "given, so y carries no trace of it; fly a manoeuvre that moves it")
         print(f"  isolated: {s['isolated_surface'] or 'none'} at {g(s['isolation_time'])} s")
         print(f"  degree at the end (corrected): {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
@@ -321,20 +317,19 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import calibrate, default_noise_std
+    from .calibration import calibrate, noise_std_option
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
         # a new detector: bank from the options (or chosen automatically), default settings
         model = load_model(args.model or DEFAULT_MODEL)
         bank = _bank_from_args(args, model)
-        std = (_float_list(args.noise_std, "--noise-std") if args.noise_std
-               else default_noise_std(model))
-        det = new_detector(model, bank, std)
+        det = new_detector(model, bank, noise_std_option(model, args.noise_std))
     else:
         det = load_detector(args.model, path=args.detector)
         if args.noise_std:
-            det = det.with_settings(output_noise_std=_float_list(args.noise_std, "--noise-std"))
+            det = det.with_settings(output_noise_std=noise_std_option(det.model,
+                                                                      args.noise_std))
     if not (math.isfinite(args.step) and args.step > 0):
         raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
     out = Path(args.output) if args.output else detector_write_path(det.model)

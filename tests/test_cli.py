@@ -283,3 +283,57 @@ def test_recalibrating_the_fighter_reproduces_its_packaged_thresholds(tmp_path, 
     again = json.loads(out.read_text())["settings"]
     for key in ("noise_threshold", "input_gain", "fixed_threshold"):
         assert np.allclose(again[key], getattr(packaged.settings, key), rtol=1e-9, atol=0), key
+
+
+def test_a_changed_paper_scenario_is_not_labelled_paper(tmp_path, capsys):
+    """Changing any field of the default (paper) scenario gives a 'custom' flight in the
+    report, the summary file and the figure's title; the paper's own stays 'paper'."""
+    assert main(["simulate", "--fault", "rudder", "--degree", "0.3", "--manoeuvre",
+                 "rudder_doublet", "--duration", "2", "--at", "1", "--out", str(tmp_path)]) == 0
+    out = capsys.readouterr().out
+    assert "scenario custom:" in out and "scenario paper" not in out
+    (summary_file,) = tmp_path.glob("rudder_Z0.3_rudder_doublet_a*_summary.json")
+    summary = json.loads(summary_file.read_text())
+    assert summary["scenario"]["name"] == "custom" and summary["summary"]["scenario"] == "custom"
+    from fdf_fmu.cli import _scenario_from_args, build_parser
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.model import load_model
+    # an option that repeats the paper's own value changes nothing
+    same = build_parser().parse_args(["simulate", "--fault", "left_horizontal_tail"])
+    assert _scenario_from_args(same, load_model()) == paper_scenario()
+
+
+def test_analyse_takes_the_sensor_noise_per_output(tmp_path, capsys):
+    """``--noise-std`` sets the noise the isolability matrix refers to: the distances are
+    in noise standard deviations, so twice the noise halves every SNR; a list of the wrong
+    length is refused, naming the outputs."""
+    from fdf_fmu.calibration import default_noise_std
+    from fdf_fmu.model import load_model
+    base = ["analyse", "--json", "--manoeuvre", "schroeder", "--duration", "4",
+            "--out", str(tmp_path)]
+    assert main(base) == 0
+    snr = np.array(json.loads(capsys.readouterr().out)["isolability"]["snr"])
+    doubled = ",".join(repr(2 * s) for s in default_noise_std(load_model()))
+    assert main(base + ["--noise-std", doubled]) == 0
+    snr2 = np.array(json.loads(capsys.readouterr().out)["isolability"]["snr"])
+    assert np.allclose(snr2, snr / 2, rtol=1e-9)
+    assert main(base + ["--noise-std", "0.001,0.001"]) == 2
+    err = capsys.readouterr().err
+    assert "--noise-std has 2 value(s)" in err and "5 outputs" in err
+
+
+def test_a_fault_on_a_surface_that_never_moves_is_explained(tmp_path, capsys):
+    """Damage scales the surface's command (B_i u_i), so a flight that never moves the
+    damaged surface cannot show it: the report says so instead of a bare 'not detected'."""
+    args = ["simulate", "--scenario", "custom", "--fault", "rudder", "--degree", "0.5",
+            "--manoeuvre", "pitch_doublet", "--duration", "4", "--at", "1", "--out",
+            str(tmp_path)]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "detected: False" in out
+    assert "note: rudder never moved by 0.25 deg or more after the onset" in out
+    (summary_file,) = tmp_path.glob("*_summary.json")
+    assert json.loads(summary_file.read_text())["summary"]["excitation_time"] is None
+    # a flight that moves it carries no such note
+    assert main(args[:8] + ["rudder_doublet"] + args[9:] + ["--force"]) == 0
+    assert "never moved" not in capsys.readouterr().out
