@@ -159,8 +159,11 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
     if np.any(np.diff(tt) <= 0) or not np.all(np.isfinite(tt)):
         raise ManoeuvreError(f"{p}: the 'time' column must be finite and strictly increasing")
     for c in input_names:
-        if not np.all(np.isfinite(data[c])):
-            raise ManoeuvreError(f"{p}: column {c!r} has a non-finite value")
+        bad = np.flatnonzero(~np.isfinite(data[c]))
+        if bad.size:
+            k = int(bad[0])
+            raise ManoeuvreError(f"{p}: column {c!r} has a non-finite value {float(data[c][k])!r} at "
+                                 f"time {float(tt[k])!r} (data row {k + 1}; {bad.size} such row(s))")
     return np.column_stack([np.interp(t, tt, data[c]) for c in input_names])
 
 

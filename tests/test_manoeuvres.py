@@ -135,3 +135,15 @@ def test_declared_envelope_and_errors(f16):
         model_manoeuvre(f16, "sweep", T)
     with pytest.raises(ManoeuvreError, match="uniformly"):
         model_manoeuvre(f16, "doublet", T ** 1.1)
+
+
+def test_a_recorded_flight_with_a_non_finite_command_names_the_value_and_its_time(tmp_path):
+    from fdf_fmu.manoeuvres import load_manoeuvre_csv
+    p = tmp_path / "flight.csv"
+    rows = ["time,a,b"] + [f"{0.1 * k:.1f},0.0,{'inf' if k in (3, 7) else 0.01}"
+                           for k in range(10)]
+    p.write_text("\n".join(rows) + "\n")
+    with pytest.raises(ManoeuvreError) as info:
+        load_manoeuvre_csv(p, np.arange(0, 1, 0.01), ["a", "b"])
+    msg = str(info.value)
+    assert "column 'b'" in msg and "inf at time 0.3" in msg and "2 such row(s)" in msg
