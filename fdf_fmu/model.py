@@ -9,10 +9,26 @@ The reading is strict, because a typo must not silently change a model:
 
 * the top-level keys are those of :data:`MODEL_KEYS`; any other key is refused with a
   "did you mean" suggestion.  ``envelope`` (``{state: limit}``) bounds the manoeuvres
-  generated from the model.  The keys of :data:`RESERVED_MODEL_KEYS` (``actuators``,
-  ``inputs_are``, ``measurement_delay``, ``sensor_bias_bound``, ``sign_conventions``)
-  belong to coming features: they are accepted and **not interpreted** (the model
-  ignores them today);
+  generated from the model.  The keys of :data:`RESERVED_MODEL_KEYS`
+  (``sign_conventions``) belong to coming features: they are accepted and **not
+  interpreted**;
+* ``inputs_are`` is ``"positions"`` (default: ``u`` is the measured surface position)
+  or ``"commands"``.  ``actuators`` maps an input name, or ``"default"``, to an actuator
+  (:mod:`fdf_fmu.actuators`).  With ``"commands"`` the model read is the **augmented**
+  model: its states are the airframe's states followed by the actuator states
+  (``<input>_actuator1``, ...), its inputs the commands (same names, units and ranges),
+  its outputs unchanged, so the exact ZOH of its ``(A, B, C, D)`` is the sampled cascade.
+  Surface ``i``'s damage ``Z`` scales the command entering its actuator, which (the
+  actuator being linear and upstream of the airframe) is ``(1 - Z) b_i δ_i`` on the
+  airframe for a fault present from rest; an actuated input must have a zero column of
+  ``D``.  With ``"positions"`` declared actuators are **recorded only** (written back by
+  :meth:`LinearModel.to_dict`) and not used by the filter or the plant;
+* ``measurement_delay`` maps an output name, or ``"default"``, to a latency in seconds
+  (>= 0; a multiple of the step, see :meth:`LinearModel.measurement_delay_steps`);
+* ``sensor_bias_bound`` maps an output name, or ``"default"``, to the largest constant
+  sensor bias the diagnosis must tolerate, in the output's unit.  Without an entry:
+  0.5 deg for an output in ``rad`` or ``deg``, 0.5 deg/s in ``rad/s`` or ``deg/s``, and
+  0 for any other unit (give it explicitly there);
 * matrix entries must be JSON numbers: a number written as a string (``"1.5"``) or a
   ``true``/``false`` is refused, naming the entry;
 * a signal (entry of ``states``, ``inputs``, ``outputs``) holds only ``name``,
@@ -29,31 +45,39 @@ import difflib
 import json
 import math
 import re
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import scipy.linalg
+from .actuators import Actuator, actuator_from_spec
 from .errors import ModelError
 
 __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models_dir",
            "available_models", "DEFAULT_MODEL", "zoh", "Signal",
            "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE", "MODEL_KEYS",
            "RESERVED_MODEL_KEYS", "SIGNAL_KEYS", "MODEL_NAME_PATTERN", "name_from_stem",
-           "did_you_mean",
-           "check_keys"]
+           "did_you_mean", "check_keys", "INPUTS_ARE", "default_sensor_bias_bound",
+           "Actuator"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
 
 #: Keys of a model file that the loader reads (or keeps as documentation).
 MODEL_KEYS = frozenset({"name", "description", "flight_condition", "axes", "states", "inputs",
                         "outputs", "A", "B", "C", "D", "provenance", "paper_designs",
-                        "envelope"})
+                        "envelope", "actuators", "inputs_are", "measurement_delay",
+                        "sensor_bias_bound"})
 #: Keys of coming features: accepted in a model file, not interpreted yet.
-RESERVED_MODEL_KEYS = frozenset({"actuators", "inputs_are", "measurement_delay",
-                                 "sensor_bias_bound", "sign_conventions"})
+RESERVED_MODEL_KEYS = frozenset({"sign_conventions"})
+#: What the values of ``u`` are: ``"positions"`` (measured surface positions) or
+#: ``"commands"`` (the actuator models turn them into positions).
+INPUTS_ARE = ("positions", "commands")
+# Default sensor-bias bound by output unit (file key "sensor_bias_bound"): 0.5 deg for
+# an angle, 0.5 deg/s for a rate, in the output's unit.
+_BIAS_BOUND_DEFAULTS = {"rad": math.radians(0.5), "deg": 0.5,
+                        "rad/s": math.radians(0.5), "deg/s": 0.5}
 #: Keys of one signal (an entry of ``states``, ``inputs`` or ``outputs``).
 SIGNAL_KEYS = frozenset({"name", "description", "unit", "min", "max"})
 #: What a model name may look like: it becomes part of file names and generated files.
@@ -140,6 +164,19 @@ class LinearModel:
         File key ``"envelope"``: ``{state name: limit}`` (states' units) that generated
         manoeuvres keep ``|x|`` below (:func:`fdf_fmu.manoeuvres.model_manoeuvre`); empty
         for the defaults there.
+    inputs_are : str
+        File key ``"inputs_are"``: ``"positions"`` or ``"commands"`` (then the model is
+        the augmented airframe + actuators, see :meth:`aircraft_model`).
+    actuators : tuple
+        Per input, None or its :class:`~fdf_fmu.actuators.Actuator`; empty when the file
+        declares none.  With ``inputs_are == "positions"`` they are recorded only.
+    measurement_delay : tuple of float
+        Per output, its latency in seconds; empty = none (see :attr:`measurement_delays`).
+    sensor_bias_bound : tuple of float
+        Per output, the largest sensor bias to tolerate, in the output's unit; when not
+        given, :func:`default_sensor_bias_bound` of each output's unit.
+    airframe : LinearModel or None
+        The un-augmented model of an augmented one (use :meth:`aircraft_model`).
     """
 
     name: str
@@ -154,6 +191,78 @@ class LinearModel:
     provenance: dict = field(default_factory=dict)
     source: str = "<dict>"
     envelope: dict = field(default_factory=dict)
+    inputs_are: str = "positions"
+    actuators: tuple = ()
+    measurement_delay: tuple = ()
+    sensor_bias_bound: tuple = ()
+    airframe: "LinearModel | None" = field(default=None, repr=False)
+
+    def __post_init__(self):
+        # Direct constructions get the same defaults as a model file.
+        if not self.sensor_bias_bound:
+            object.__setattr__(self, "sensor_bias_bound", tuple(
+                default_sensor_bias_bound(s.unit) for s in self.outputs))
+        for key, seq, size in (("actuators", self.actuators, len(self.inputs)),
+                               ("measurement_delay", self.measurement_delay, len(self.outputs)),
+                               ("sensor_bias_bound", self.sensor_bias_bound, len(self.outputs))):
+            if seq and len(seq) != size:
+                raise ModelError(f"model {self.name!r}: {key} has {len(seq)} entries for "
+                                 f"{size} signals")
+        if self.inputs_are not in INPUTS_ARE:
+            raise ModelError(f"model {self.name!r}: inputs_are = {self.inputs_are!r}; choose "
+                             f"one of {', '.join(INPUTS_ARE)}")
+
+    @property
+    def measurement_delays(self) -> tuple[float, ...]:
+        """Per output, its measurement delay in seconds (0 when none is declared)."""
+        return tuple(self.measurement_delay) or (0.0,) * len(self.outputs)
+
+    def measurement_delay_steps(self, h: float) -> tuple[int, ...]:
+        """Per output, its measurement delay in steps of ``h``.
+
+        Raises
+        ------
+        ModelError
+            A delay is not a whole number of steps (relative tolerance 1e-9), naming
+            the output, the delay and the step.
+        """
+        if not (isinstance(h, (int, float)) and math.isfinite(h) and h > 0):
+            raise ModelError(f"model {self.name!r}: the step h must be a positive finite "
+                             f"number, got {h!r}")
+        out = []
+        for s, d in zip(self.outputs, self.measurement_delays):
+            k = int(round(d / h))
+            if abs(d - k * h) > 1e-9 * max(d, h):
+                raise ModelError(f"model {self.name!r}: measurement_delay of output {s.name!r} "
+                                 f"= {d!r} s is not a multiple of the step h = {h!r} s "
+                                 f"({d / h:.6g} steps)")
+            out.append(k)
+        return tuple(out)
+
+    def aircraft_model(self) -> "LinearModel":
+        """The un-augmented airframe model, whose inputs are surface positions.
+
+        For ``inputs_are == "positions"`` this is the model itself; for ``"commands"``
+        the airframe the actuators feed (it keeps the keys, with inputs_are
+        ``"positions"``: the actuators there are recorded only).
+        """
+        return self if self.airframe is None else self.airframe
+
+    def with_aircraft(self, aircraft: "LinearModel") -> "LinearModel":
+        """The model with its airframe replaced (e.g. a perturbed one) and the same keys:
+        re-augmented with the same actuators when the inputs are commands."""
+        base = aircraft.aircraft_model()
+        if self.inputs_are == "positions":
+            return base
+        return _augment(base, base.actuators)
+
+    def with_actuators(self, actuators) -> "LinearModel":
+        """The model with other actuators (per input: None or an Actuator) on the same
+        airframe; only for ``inputs_are == "commands"``."""
+        if self.inputs_are != "commands":
+            raise ModelError(f"model {self.name!r}: its inputs are positions; there are no "
+                             "actuators to replace")
+        return _augment(self.aircraft_model(), tuple(actuators))
 
     @property
     def n_states(self) -> int:
@@ -193,20 +302,59 @@ class LinearModel:
         return self.B[:, [self.input_index(nm) for nm in names]]
 
     def with_matrices(self, A=None, B=None) -> "LinearModel":
-        """A copy with ``A`` and/or ``B`` replaced (e.g. a perturbed plant)."""
+        """A copy with ``A`` and/or ``B`` replaced (e.g. a perturbed plant).
+
+        Raises
+        ------
+        ModelError
+            On an augmented model (inputs are commands): perturb its airframe,
+            ``m.with_aircraft(m.aircraft_model().with_matrices(...))``.
+        """
+        if self.airframe is not None:
+            raise ModelError(f"model {self.name!r} is augmented with actuators: replace the "
+                             "airframe's matrices (with_aircraft(aircraft_model()."
+                             "with_matrices(...))), not the augmented ones")
         return _freeze(self.name, A if A is not None else self.A, B if B is not None else self.B,
                        self.C, self.D, self.states, self.inputs, self.outputs,
-                       self.description, self.provenance, self.source, self.envelope)
+                       self.description, self.provenance, self.source, self.envelope,
+                       keys=self._keys())
+
+    def _keys(self) -> dict:
+        return {"inputs_are": self.inputs_are, "actuators": self.actuators,
+                "measurement_delay": self.measurement_delay,
+                "sensor_bias_bound": self.sensor_bias_bound}
 
     def to_dict(self) -> dict:
-        """The model as a JSON-ready dict that :func:`model_from_dict` reads back exactly."""
+        """The model as a JSON-ready dict that :func:`model_from_dict` reads back exactly:
+        the airframe's matrices and signals plus the keys (``inputs_are``,
+        ``actuators``, ``measurement_delay``, ``sensor_bias_bound``) that differ from
+        their defaults."""
+        base = self.aircraft_model()
         sig = lambda seq: [{"name": s.name, "description": s.description, "unit": s.unit,
                             "min": s.min, "max": s.max} for s in seq]
-        return {"name": self.name, "description": self.description,
-                "states": sig(self.states), "inputs": sig(self.inputs),
-                "outputs": sig(self.outputs), "A": self.A.tolist(), "B": self.B.tolist(),
-                "C": self.C.tolist(), "D": self.D.tolist(), "provenance": self.provenance,
-                **({"envelope": dict(self.envelope)} if self.envelope else {})}
+        out = {"name": base.name, "description": base.description,
+               "states": sig(base.states), "inputs": sig(base.inputs),
+               "outputs": sig(base.outputs), "A": base.A.tolist(), "B": base.B.tolist(),
+               "C": base.C.tolist(), "D": base.D.tolist(), "provenance": base.provenance,
+               **({"envelope": dict(base.envelope)} if base.envelope else {})}
+        return {**out, **self._keys_dict()}
+
+    def _keys_dict(self) -> dict:
+        """The file keys of the actuators, latency and bias bound, where not default."""
+        out = {}
+        if self.inputs_are != "positions" or any(self.actuators):
+            out["inputs_are"] = self.inputs_are
+        if any(self.actuators):
+            out["actuators"] = {s.name: json.loads(json.dumps(a.given))
+                                for s, a in zip(self.inputs, self.actuators) if a is not None}
+        if self.measurement_delay:
+            out["measurement_delay"] = {s.name: float(d) for s, d in
+                                        zip(self.outputs, self.measurement_delay)}
+        defaults = tuple(default_sensor_bias_bound(s.unit) for s in self.outputs)
+        if tuple(self.sensor_bias_bound) != defaults:
+            out["sensor_bias_bound"] = {s.name: float(b) for s, b in
+                                        zip(self.outputs, self.sensor_bias_bound)}
+        return out
 
 
 def models_dir() -> Path:
@@ -428,8 +576,56 @@ def model_from_dict(data: Any, source: str = "<dict>") -> LinearModel:
     if not isinstance(prov, dict):
         raise ModelError(f"{source}: field 'provenance' must be an object, got {prov!r:.100}")
     envelope = _envelope(data.get("envelope", {}), states, source)
-    return _freeze(name, A, B, C, D, states, inputs, outputs, description, prov, source,
-                   envelope)
+    keys = _model_keys(data, inputs, outputs, source)
+    aircraft = _freeze(name, A, B, C, D, states, inputs, outputs, description, prov, source,
+                       envelope, keys={**keys, "inputs_are": "positions"})
+    if keys["inputs_are"] == "positions":
+        return replace(aircraft, inputs_are="positions")
+    return _augment(aircraft, keys["actuators"])
+
+
+def _model_keys(data: dict, inputs, outputs, source) -> dict:
+    """The keys ``inputs_are``, ``actuators``, ``measurement_delay`` and
+    ``sensor_bias_bound``, validated, as :class:`LinearModel` fields."""
+    inputs_are = data.get("inputs_are", "positions")
+    if inputs_are not in INPUTS_ARE:
+        raise ModelError(f"{source}: field 'inputs_are' = {inputs_are!r:.100} must be one of "
+                         f"{', '.join(repr(v) for v in INPUTS_ARE)}")
+    actuators = _per_signal(data, "actuators", inputs, source, "input", None,
+                            lambda v, where: actuator_from_spec(v, where))
+    if inputs_are == "commands" and not any(actuators):
+        raise ModelError(f"{source}: field 'inputs_are' is 'commands' but no input has an "
+                         "actuator: give 'actuators' ({input or 'default': ...})")
+    delay = _per_signal(data, "measurement_delay", outputs, source, "output", 0.0,
+                        lambda v, where: _non_negative(v, where, "s"))
+    bounds = _per_signal(data, "sensor_bias_bound", outputs, source, "output", None,
+                         lambda v, where: _non_negative(v, where, "the output's unit"))
+    bounds = tuple(default_sensor_bias_bound(s.unit) if b is None else b
+                   for s, b in zip(outputs, bounds))
+    return {"inputs_are": inputs_are, "actuators": actuators if any(actuators) else (),
+            "measurement_delay": delay if "measurement_delay" in data else (),
+            "sensor_bias_bound": bounds}
+
+
+def _non_negative(v, where: str, unit: str) -> float:
+    if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v < 0:
+        raise ModelError(f"{where} must be a finite number >= 0 ({unit}), got {v!r:.60}")
+    return float(v)
+
+
+def _per_signal(data, key, signals, source, what, missing, read) -> tuple:
+    """A key mapping signal names or ``"default"`` to values: one value per signal
+    (its own entry, else ``"default"``, else ``missing``)."""
+    value = data.get(key, {})
+    if not isinstance(value, dict):
+        raise ModelError(f"{source}: field {key!r} must be an object {{{what} name or "
+                         f"'default': value}}, got {value!r:.100}")
+    names = [s.name for s in signals]
+    check_keys(value, [*names, "default"], f"{source}: field {key!r}", what=what)
+    default = (read(value["default"], f"{source}: {key}['default']")
+               if "default" in value else missing)
+    return tuple(read(value[nm], f"{source}: {key}[{nm!r}] ({what} {nm})") if nm in value
+                 else default for nm in names)
 
 
 def _envelope(value, states, source) -> dict:
@@ -452,14 +648,77 @@ def _envelope(value, states, source) -> dict:
 
 
 def _freeze(name, A, B, C, D, states, inputs, outputs, description, provenance, source,
-            envelope=None):
+            envelope=None, keys=None, airframe=None):
     arrs = []
     for M in (A, B, C, D):
         M = np.array(M, dtype=float)
         M.setflags(write=False)
         arrs.append(M)
     return LinearModel(name, *arrs, states, inputs, outputs, description, dict(provenance),
-                       source, dict(envelope or {}))
+                       source, dict(envelope or {}), **(keys or {}), airframe=airframe)
+
+
+def default_sensor_bias_bound(unit: str) -> float:
+    """The sensor-bias bound of an output in ``unit`` when its file gives none: 0.5 deg
+    for ``rad``/``deg``, 0.5 deg/s for ``rad/s``/``deg/s`` (in that unit), else 0."""
+    return _BIAS_BOUND_DEFAULTS.get(unit, 0.0)
+
+
+def _actuator_state_unit(unit: str, k: int) -> str:
+    # x_1 is the position (input's unit); the observable canonical form's x_k carries
+    # the (k-1)-th derivative's unit.
+    return unit if k == 1 else f"{unit}/s" if k == 2 else f"{unit}/s^{k - 1}"
+
+
+def _augment(aircraft: LinearModel, actuators: tuple) -> LinearModel:
+    """The airframe with the actuators stacked under it: commands in, outputs unchanged.
+
+    Airframe rows: ``x' = A x + sum_i b_i (c_i z_i + d_i u_i)`` (+ ``b_j u_j`` for an
+    input without actuator); actuator rows: ``z_i' = A_i z_i + b_i' u_i``.
+    """
+    A0, B0, n = aircraft.A, aircraft.B, aircraft.n_states
+    blocks, states = [], list(aircraft.states)
+    names = set(aircraft.state_names)
+    for i, (s, act) in enumerate(zip(aircraft.inputs, actuators)):
+        if act is None:
+            continue
+        if np.any(aircraft.D[:, i] != 0):
+            raise ModelError(f"{aircraft.source}: input {s.name!r} has an actuator and inputs "
+                             f"are commands, but its column of D is not zero "
+                             f"({aircraft.D[:, i].tolist()}): the damage convention (the "
+                             "command into the actuator is scaled) needs no feedthrough of "
+                             "the surface position to the outputs")
+        blocks.append((i, *act.realisation()))
+        for k in range(1, act.order + 1):
+            nm = f"{s.name}_actuator{k}"
+            if nm in names:
+                raise ModelError(f"{aircraft.source}: actuator state {nm!r} of input "
+                                 f"{s.name!r} repeats a state name")
+            names.add(nm)
+            states.append(Signal(nm, f"state {k} of the actuator of {s.name}"
+                                 + (" (its position)" if k == 1 and act.num and
+                                    len(act.num) < len(act.den) else ""),
+                                 _actuator_state_unit(s.unit, k),
+                                 *default_range(_actuator_state_unit(s.unit, k))))
+    N = len(states)
+    A = np.zeros((N, N))
+    B = np.zeros((N, aircraft.n_inputs))
+    A[:n, :n] = A0
+    B[:n] = B0
+    row = n
+    for i, Aa, ba, ca, da in blocks:
+        k = Aa.shape[0]
+        A[:n, row:row + k] = np.outer(B0[:, i], ca[0])
+        B[:n, i] = B0[:, i] * da[0, 0]
+        A[row:row + k, row:row + k] = Aa
+        B[row:row + k, i] = ba[:, 0]
+        row += k
+    C = np.hstack([aircraft.C, np.zeros((aircraft.n_outputs, N - n))])
+    keys = {**aircraft._keys(), "inputs_are": "commands", "actuators": tuple(actuators)}
+    airframe = replace(aircraft, inputs_are="positions", actuators=tuple(actuators))
+    return _freeze(aircraft.name, A, B, C, aircraft.D, tuple(states), aircraft.inputs,
+                   aircraft.outputs, aircraft.description, aircraft.provenance,
+                   aircraft.source, aircraft.envelope, keys=keys, airframe=airframe)
 
 
 def zoh(A, B, h):
