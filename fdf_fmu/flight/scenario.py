@@ -178,13 +178,16 @@ def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.nd
     return t, U
 
 def perturbed_model(model: LinearModel, level: float, seed: int) -> LinearModel:
-    """The model with every entry of A and B scaled by ``1 + level·ε``, ``ε ~ U[-1, 1]``."""
+    """The model with every entry of the airframe's A and B scaled by ``1 + level·ε``,
+    ``ε ~ U[-1, 1]``; the actuators of a model whose inputs are commands are kept."""
     if level == 0:
         return model
+    air = model.aircraft_model()
     rng = np.random.default_rng([seed, 2])
-    eA = rng.uniform(-1, 1, model.A.shape)
-    eB = rng.uniform(-1, 1, model.B.shape)
-    return model.with_matrices(A=model.A * (1 + level * eA), B=model.B * (1 + level * eB))
+    eA = rng.uniform(-1, 1, air.A.shape)
+    eB = rng.uniform(-1, 1, air.B.shape)
+    return model.with_aircraft(air.with_matrices(A=air.A * (1 + level * eA),
+                                                 B=air.B * (1 + level * eB)))
 
 def sensor_noise(sc: Scenario, std) -> np.ndarray:
     """Seeded Gaussian sensor noise (steps, m_y): ``sc.noise · std`` per output."""
