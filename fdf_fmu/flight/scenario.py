@@ -14,7 +14,8 @@ from ..model import LinearModel
 
 __all__ = ["Scenario", "ScenarioError", "paper_scenario", "scenario_inputs", "perturbed_model",
            "sensor_noise", "SIGNIFICANT_DEFLECTION", "MAX_STEPS", "MAX_FLIGHT_MEMORY",
-           "flight_memory_bytes", "check_flight_memory"]
+           "flight_memory_bytes", "check_flight_memory", "turbulence_states",
+           "truth_plant"]
 
 #: A surface deflection counts as "significant" for the excitation-based delay above this.
 SIGNIFICANT_DEFLECTION = 0.25 * DEG
@@ -86,7 +87,25 @@ class Scenario:
         Model uncertainty: every entry of the plant's A and B is multiplied by
         ``1 + uncertainty·ε``, ``ε`` uniform in [-1, 1] (seeded).
     seed : int
-        Seeds the noise and the perturbation (independent streams).
+        Seeds the noise, the perturbation and the turbulence (independent streams).
+    extra_faults : tuple of (str, float, float)
+        More damaged surfaces ``(surface, degree, onset)`` (double faults); every
+        surface damaged at most once.
+    actuator_lag : float
+        An unmodelled first-order lag ``τ`` (s) between the recorded ``u`` and the
+        plant (0 = none).
+    actuator_scale : float
+        Truth actuators slower (> 1) or faster (< 1) than modelled: time constants
+        times it, natural frequencies divided by it (models whose inputs are commands).
+    measurement_delay : float or tuple of float
+        Per output (or one for all), seconds, a multiple of the step:
+        ``y_k = y(t_k - d_j)``, the output at rest (0) before ``t = 0``.
+    sensor_bias : float or tuple of float
+        Per output (or one for all), in the output's unit, added to the measured ``y``.
+    turbulence_rms, turbulence_time : float
+        A first-order Gauss-Markov disturbance of stationary rms ``turbulence_rms``
+        (rad/s) and correlation time ``turbulence_time`` (s) added to the derivatives
+        of the states named alpha and beta (0 = none).
     """
 
     manoeuvre: str = "hard"
@@ -100,6 +119,13 @@ class Scenario:
     uncertainty: float = 0.0
     seed: int = 0
     name: str = "custom"
+    extra_faults: tuple = ()
+    actuator_lag: float = 0.0
+    actuator_scale: float = 1.0
+    measurement_delay: float | tuple = 0.0
+    sensor_bias: float | tuple = 0.0
+    turbulence_rms: float = 0.0
+    turbulence_time: float = 0.5
 
     @property
     def steps(self) -> int:
@@ -133,6 +159,98 @@ class Scenario:
             model.input_index(self.fault_surface)
         if not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise ScenarioError(f"seed must be an integer >= 0, got {self.seed!r}")
+        self._validate_effects(model)
+
+    def _validate_effects(self, model: LinearModel):
+        """The truth-plant effects (all off by default)."""
+        self.faults(model)
+        for k, lo, strict in (("actuator_lag", 0.0, False), ("actuator_scale", 0.0, True),
+                              ("turbulence_rms", 0.0, False), ("turbulence_time", 0.0, True)):
+            v = getattr(self, k)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) \
+                    or v < lo or (strict and v == lo):
+                raise ScenarioError(f"scenario {k} must be a finite number "
+                                    f"{'>' if strict else '>='} {lo}, got {v!r}")
+        if self.actuator_scale != 1.0 and model.inputs_are != "commands":
+            raise ScenarioError(f"scenario actuator_scale = {self.actuator_scale!r} needs a model "
+                                f"whose inputs are commands through actuators; model "
+                                f"{model.name!r} has inputs_are = {model.inputs_are!r}")
+        self.delay_steps(model)
+        self.biases(model)
+        if self.turbulence_rms > 0:
+            turbulence_states(model)
+
+    def faults(self, model: LinearModel) -> list[tuple]:
+        """Every damaged surface of the flight, ``[(surface, degree, onset), ...]``
+        (the main fault first); surfaces with ``degree == 0`` are left out."""
+        main = [(self.fault_surface, self.fault_degree, self.fault_onset)] \
+            if self.fault_surface is not None else []
+        if not isinstance(self.extra_faults, (tuple, list)):
+            raise ScenarioError(f"scenario extra_faults must be a tuple of (surface, degree, "
+                                f"onset), got {self.extra_faults!r:.100}")
+        out, seen = [], set()
+        for k, f in enumerate([*main, *self.extra_faults]):
+            where = "fault" if k < len(main) else f"extra_faults[{k - len(main)}]"
+            if not isinstance(f, (tuple, list)) or len(f) != 3:
+                raise ScenarioError(f"scenario {where} must be (surface, degree, onset), got {f!r:.100}")
+            surface, degree, onset = f
+            try:
+                model.input_index(surface)
+            except ValueError as exc:
+                raise ScenarioError(f"scenario {where}: {exc}") from None
+            for nm, v in (("degree", degree), ("onset", onset)):
+                if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
+                    raise ScenarioError(f"scenario {where} {nm} must be a finite number, got {v!r}")
+            if not 0.0 <= degree <= 1.0 or onset < 0:
+                raise ScenarioError(f"scenario {where} on {surface!r}: degree {degree!r} must be "
+                                    f"in [0, 1] and onset {onset!r} >= 0")
+            if surface in seen:
+                raise ScenarioError(f"scenario {where}: surface {surface!r} is damaged twice; "
+                                    "each surface has one fault")
+            seen.add(surface)
+            if degree > 0:
+                out.append((surface, float(degree), float(onset)))
+        return out
+
+    def _per_output(self, key: str, model: LinearModel) -> np.ndarray:
+        v = getattr(self, key)
+        vals = np.full(model.n_outputs, v, float) if isinstance(v, (int, float)) and \
+            not isinstance(v, bool) else None
+        if vals is None:
+            if not isinstance(v, (tuple, list)) or len(v) != model.n_outputs or \
+                    any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+                raise ScenarioError(f"scenario {key} must be one number or one per output "
+                                    f"({model.n_outputs}: {', '.join(model.output_names)}), "
+                                    f"got {v!r:.100}")
+            vals = np.array(v, float)
+        bad = np.flatnonzero(~np.isfinite(vals))
+        if bad.size:
+            raise ScenarioError(f"scenario {key} of output {model.output_names[bad[0]]!r} must be "
+                                f"finite, got {float(vals[bad[0]])!r}")
+        return vals
+
+    def biases(self, model: LinearModel) -> np.ndarray:
+        """The sensor bias per output (output's unit)."""
+        return self._per_output("sensor_bias", model)
+
+    def delay_steps(self, model: LinearModel) -> np.ndarray:
+        """The measurement delay per output, in steps.
+
+        Raises
+        ------
+        ScenarioError
+            A delay is negative or not a multiple of the step (relative tolerance
+            1e-9), naming the output, the delay and the step.
+        """
+        d = self._per_output("measurement_delay", model)
+        h = self.step_size
+        steps = np.rint(d / h).astype(int)
+        for j, (dj, kj) in enumerate(zip(d, steps)):
+            if dj < 0 or abs(dj - kj * h) > 1e-9 * max(dj, h):
+                raise ScenarioError(f"scenario measurement_delay of output "
+                                    f"{model.output_names[j]!r} = {float(dj)!r} s must be >= 0 and a "
+                                    f"multiple of the step {h!r} s")
+        return steps
 
     def to_dict(self):
         return asdict(self)
@@ -188,6 +306,30 @@ def perturbed_model(model: LinearModel, level: float, seed: int) -> LinearModel:
     eB = rng.uniform(-1, 1, air.B.shape)
     return model.with_aircraft(air.with_matrices(A=air.A * (1 + level * eA),
                                                  B=air.B * (1 + level * eB)))
+
+def turbulence_states(model: LinearModel) -> list[int]:
+    """Indices of the states named alpha and beta (case-insensitive), which turbulence
+    drives; :class:`ScenarioError` if there is neither or one is not an angle."""
+    idx = [i for i, s in enumerate(model.states) if s.name.lower() in ("alpha", "beta")]
+    if not idx:
+        raise ScenarioError(f"scenario turbulence_rms needs a state named alpha or beta; model "
+                            f"{model.name!r} has {', '.join(model.state_names)}")
+    for i in idx:
+        if model.states[i].unit not in ("rad", "deg"):
+            raise ScenarioError(f"scenario turbulence: state {model.states[i].name!r} has unit "
+                                f"{model.states[i].unit!r}, not rad or deg")
+    return idx
+
+
+def truth_plant(model: LinearModel, sc: Scenario) -> LinearModel:
+    """The plant a flight flies: the perturbed model, its actuators time-scaled by
+    ``sc.actuator_scale`` (same states as the model)."""
+    plant = perturbed_model(model, sc.uncertainty, sc.seed)
+    if sc.actuator_scale != 1.0:
+        plant = plant.with_actuators([None if a is None else a.time_scaled(sc.actuator_scale)
+                                      for a in plant.actuators])
+    return plant
+
 
 def sensor_noise(sc: Scenario, std) -> np.ndarray:
     """Seeded Gaussian sensor noise (steps, m_y): ``sc.noise · std`` per output."""
