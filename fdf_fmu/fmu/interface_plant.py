@@ -24,8 +24,19 @@ name                        meaning                                     causalit
 ``fault_degree``            damage degree ``Z`` in [0, 1]               parameter, tunable
 ``fault_onset_time``        onset of the damage, s                      parameter, tunable
 ``A[i,j]``, ``B[i,j]``      plant matrices, row-major                   parameter, fixed
+``sensor_bias[1..m_y]``     constant added to each output               parameter, fixed
+``fault2_degree``           damage degree of a second surface           parameter, tunable
+``fault2_onset_time``       its onset, s                                parameter, tunable
 ``fault_surface`` (Integer) 0 = no fault, ``i`` = input ``u[i]`` damaged  parameter, tunable
+``fault2_surface`` (Int.)   the second damaged surface (0 = none)       parameter, tunable
+``measurement_delay_steps   per output, its delay in communication      parameter, fixed
+[1..m_y]`` (Integer)        steps (co-simulation only; at most
+                            :data:`MAX_DELAY_STEPS`)
 ==========================  ==========================================  =================
+
+The measured output is ``y_j(t_k) = (C x + D u)_j`` of the communication point
+``t_{k - s_j}`` (``s_j = measurement_delay_steps[j]``; 0 before the first point: the
+plant at rest) plus ``sensor_bias[j]``.
 """
 
 from __future__ import annotations
@@ -42,7 +53,10 @@ from ..model import LinearModel, Signal
 from .packaging import ratio_unit, xml_text
 
 __all__ = ["PlantVariable", "plant_variables", "plant_layout", "plant_parameter_values",
-           "SURFACE_NUMBERING", "STATE_BOUND"]
+           "SURFACE_NUMBERING", "STATE_BOUND", "MAX_DELAY_STEPS"]
+
+#: Largest ``measurement_delay_steps[j]`` of the plant FMU (its ring buffer's length).
+MAX_DELAY_STEPS = 100
 
 #: How ``fault_surface`` numbers the surfaces; written into both modelDescriptions.
 SURFACE_NUMBERING = "0 = no fault, i = input u[i] (the i-th input of the model)"
@@ -162,10 +176,27 @@ def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequen
                 f"plant matrix B: effect of {inputs[j].name} on der({states[i].name})",
                 ratio_unit(states[i].unit, inputs[j].unit), "parameter", "fixed",
                 initial="exact", start=float(B[i, j]))
+    for k, s in enumerate(outputs):
+        add(f"sensor_bias[{k + 1}]", "sensor_bias", (k,), f"constant bias added to the "
+            f"measured {s.name}", s.unit, "parameter", "fixed", initial="exact", start=0.0,
+            signal=s.name)
+    add("fault2_degree", "fault2_degree", (), "damage degree Z of the second faulty surface "
+        "(fault2_surface), as fault_degree", "1", "parameter", "tunable", initial="exact",
+        start=0.0, minimum=0.0, maximum=1.0)
+    add("fault2_onset_time", "fault2_onset_time", (), "time from which the second damage acts",
+        "s", "parameter", "tunable", initial="exact", start=0.0)
     names = ", ".join(f"{k + 1} = {s.name}" for k, s in enumerate(inputs))
     add("fault_surface", "fault_surface", (), f"damaged surface: {SURFACE_NUMBERING}: {names}",
         None, "parameter", "tunable", initial="exact", start=surface, minimum=0, maximum=nu,
         type_="Integer")
+    add("fault2_surface", "fault2_surface", (), "a second damaged surface (double fault), "
+        "not fault_surface: same numbering", None, "parameter", "tunable", initial="exact",
+        start=0, minimum=0, maximum=nu, type_="Integer")
+    for k, s in enumerate(outputs):
+        add(f"measurement_delay_steps[{k + 1}]", "measurement_delay_steps", (k,),
+            f"delay of the measured {s.name} in communication steps (co-simulation)", None,
+            "parameter", "fixed", initial="exact", start=0, minimum=0, maximum=MAX_DELAY_STEPS,
+            signal=s.name, type_="Integer")
     return tuple(out)
 
 
@@ -249,7 +280,9 @@ def plant_layout(n_states: int, n_inputs: int, n_outputs: int) -> tuple[PlantVar
 
 
 def plant_parameter_values(nominal: LinearModel, plant: LinearModel, fault_surface: int,
-                           fault_degree: float, fault_onset: float) -> dict[str, float | int]:
+                           fault_degree: float, fault_onset: float, *, second_fault=None,
+                           measurement_delay_steps=None,
+                           sensor_bias=None) -> dict[str, float | int]:
     """The start values a master sets on the plant FMU for one flight.
 
     Parameters
@@ -267,6 +300,14 @@ def plant_parameter_values(nominal: LinearModel, plant: LinearModel, fault_surfa
         Damage degree Z in [0, 1].
     fault_onset : float
         Time from which the damage acts, s (finite).
+    second_fault : tuple, optional
+        ``(surface, degree, onset)`` of a second damaged surface (1-based index, not
+        ``fault_surface``): sets ``fault2_surface``, ``fault2_degree``,
+        ``fault2_onset_time``.
+    measurement_delay_steps : sequence of int, optional
+        Per output, ``measurement_delay_steps[j]`` (0..:data:`MAX_DELAY_STEPS`).
+    sensor_bias : sequence of float, optional
+        Per output, ``sensor_bias[j]`` (output's unit).
 
     Returns
     -------
@@ -313,4 +354,36 @@ def plant_parameter_values(nominal: LinearModel, plant: LinearModel, fault_surfa
         # Exact comparison on purpose: any difference is a different plant.
         for i, j in zip(*np.nonzero(np.asarray(P) != np.asarray(N))):
             values[f"{label}[{i + 1},{j + 1}]"] = float(P[i, j])
+    values.update(_effect_values(nominal, values, second_fault, measurement_delay_steps,
+                                 sensor_bias))
     return values
+
+
+def _effect_values(nominal, values, second_fault, delay_steps, bias) -> dict:
+    """The second fault, the delays and the biases as FMU start values (only those set)."""
+    out: dict[str, float | int] = {}
+    if second_fault is not None:
+        s2 = plant_parameter_values(nominal, nominal, *second_fault)
+        if s2["fault_surface"] and s2["fault_surface"] == values["fault_surface"]:
+            raise ScenarioError(f"second_fault surface {s2['fault_surface']} is fault_surface: "
+                                "a double fault needs two surfaces")
+        out.update({"fault2_surface": s2["fault_surface"], "fault2_degree": s2["fault_degree"],
+                    "fault2_onset_time": s2["fault_onset_time"]})
+    ny = nominal.n_outputs
+    for key, seq, ok in (("measurement_delay_steps", delay_steps,
+                          lambda v: isinstance(v, (int, np.integer)) and not isinstance(v, bool)
+                          and 0 <= v <= MAX_DELAY_STEPS),
+                         ("sensor_bias", bias,
+                          lambda v: isinstance(v, (int, float, np.floating)) and
+                          not isinstance(v, bool) and math.isfinite(v))):
+        if seq is None:
+            continue
+        if len(seq) != ny:
+            raise ScenarioError(f"{key} has {len(seq)} values for {ny} outputs")
+        for j, v in enumerate(seq):
+            if not ok(v):
+                raise ScenarioError(f"{key}[{j + 1}] = {v!r} must be "
+                                    + (f"an integer in 0..{MAX_DELAY_STEPS}" if key[0] == "m"
+                                       else "a finite number"))
+            out[f"{key}[{j + 1}]"] = int(v) if key[0] == "m" else float(v)
+    return out

@@ -103,7 +103,18 @@ typedef struct {
     int fault_surface;       /* 0 = no fault, 1..NU = damaged input */
     double fault_degree;     /* Z in [0, 1] */
     double fault_onset_time; /* s */
+    int fault2_surface;      /* a second damaged input (double fault), 0 = none */
+    double fault2_degree;
+    double fault2_onset_time;
+    double sensor_bias[NY];  /* added to the measured outputs */
+    int delay_steps[NY];     /* measurement delay of each output, communication steps */
+    long long steps_done;    /* communication steps since initialization */
+    /* the undelayed outputs at the start of the last RING steps: slot k % RING holds
+     * the output of communication point k */
+    double y_hist[(PLANT_MAX_DELAY_STEPS + 1) * NY];
 } PlantData;
+
+#define RING (PLANT_MAX_DELAY_STEPS + 1)
 
 /* Zero-order-hold step matrices for one step size, with the A and B they were
  * computed from: the cache is valid exactly when h, A and B are unchanged. */
@@ -135,9 +146,11 @@ typedef struct {
     ExpmWork work;
 } Instance;
 
+static int *integer_slot(PlantData *d, fmi2ValueReference vr);
+
 /* Header of a serialized FMU state: identifies the model and the layout. */
 #define STATE_MAGIC 0x46444650u /* "FDFP" */
-#define STATE_VERSION 1u
+#define STATE_VERSION 2u
 typedef struct {
     unsigned magic;
     unsigned version;
@@ -236,23 +249,38 @@ static double time_tolerance(double t, double t_other)
     return 64.0 * DBL_EPSILON * scale;
 }
 
-static int fault_defined(const PlantData *d)
+/* Fault f = 0 is (fault_surface, fault_degree, fault_onset_time), f = 1 the second. */
+static int surface_of(const PlantData *d, int f) { return f ? d->fault2_surface : d->fault_surface; }
+static double degree_of(const PlantData *d, int f) { return f ? d->fault2_degree : d->fault_degree; }
+static double onset_of(const PlantData *d, int f)
 {
-    return d->fault_surface > 0 && d->fault_degree != 0.0;
+    return f ? d->fault2_onset_time : d->fault_onset_time;
 }
 
-/* Is the damage acting at time t? */
-static int fault_active(const PlantData *d, double t)
+static int fault_defined(const PlantData *d, int f)
 {
-    return fault_defined(d) && t >= d->fault_onset_time - time_tolerance(t, d->fault_onset_time);
+    return surface_of(d, f) > 0 && degree_of(d, f) != 0.0;
 }
 
-/* Inputs as seen by the dynamics at time t: input i scaled by (1 - Z) once the
+/* Is damage f acting at time t? */
+static int fault_active(const PlantData *d, int f, double t)
+{
+    return fault_defined(d, f) && t >= onset_of(d, f) - time_tolerance(t, onset_of(d, f));
+}
+
+/* The faults acting at time t, as bits (1 = the first, 2 = the second). */
+static int active_faults(const PlantData *d, double t)
+{
+    return fault_active(d, 0, t) | (fault_active(d, 1, t) << 1);
+}
+
+/* Inputs as seen by the dynamics: each damaged input i scaled by (1 - Z) once its
  * damage acts (B_eff u = B u_eff). */
 static void effective_inputs(const PlantData *d, int damaged, double *u_eff)
 {
     memcpy(u_eff, d->u, sizeof d->u);
-    if (damaged) u_eff[d->fault_surface - 1] *= 1.0 - d->fault_degree;
+    for (int f = 0; f < 2; ++f)
+        if (damaged & (1 << f)) u_eff[surface_of(d, f) - 1] *= 1.0 - degree_of(d, f);
 }
 
 /* Index of the first diverging component of x (non-finite or beyond the
@@ -265,7 +293,7 @@ static int diverging_state(const double *x)
 }
 
 static void compute_outputs(const PlantData *d, double *y)
-{
+{ /* undelayed, unbiased: C x + D u */
     for (int i = 0; i < NY; ++i) {
         double s = 0.0;
         for (int j = 0; j < NX; ++j) s += plant_C[i * NX + j] * d->x[j];
@@ -274,10 +302,24 @@ static void compute_outputs(const PlantData *d, double *y)
     }
 }
 
+/* The measured outputs: output j of the communication point delay_steps[j] back (0
+ * before the first: the plant at rest), plus its bias. */
+static void measured_outputs(const PlantData *d, double *y)
+{
+    compute_outputs(d, y);
+    for (int j = 0; j < NY; ++j) {
+        if (d->delay_steps[j] > 0) {
+            long long k = d->steps_done - d->delay_steps[j];
+            y[j] = k < 0 ? 0.0 : d->y_hist[(k % RING) * NY + j];
+        }
+        y[j] += d->sensor_bias[j];
+    }
+}
+
 static void compute_derivatives(const PlantData *d, double *dx)
 {
     double u_eff[NU];
-    effective_inputs(d, fault_active(d, d->time), u_eff);
+    effective_inputs(d, active_faults(d, d->time), u_eff);
     for (int i = 0; i < NX; ++i) {
         double s = 0.0;
         for (int j = 0; j < NX; ++j) s += d->A[i * NX + j] * d->x[j];
@@ -498,10 +540,14 @@ static void real_name(fmi2ValueReference vr, char *buf, size_t size)
     else if (vr < PLANT_VR_B) {
         unsigned k = vr - PLANT_VR_A;
         snprintf(buf, size, "A[%u,%u]", k / NX + 1, k % NX + 1);
-    } else if (vr < PLANT_VR_REAL_END) {
+    } else if (vr < PLANT_VR_SENSOR_BIAS) {
         unsigned k = vr - PLANT_VR_B;
         snprintf(buf, size, "B[%u,%u]", k / NU + 1, k % NU + 1);
-    } else snprintf(buf, size, "(none)");
+    } else if (vr < PLANT_VR_FAULT2_DEGREE)
+        snprintf(buf, size, "sensor_bias[%u]", vr - PLANT_VR_SENSOR_BIAS + 1);
+    else if (vr == PLANT_VR_FAULT2_DEGREE) snprintf(buf, size, "fault2_degree");
+    else if (vr == PLANT_VR_FAULT2_ONSET_TIME) snprintf(buf, size, "fault2_onset_time");
+    else snprintf(buf, size, "(none)");
 }
 
 static fmi2Status get_real(Instance *inst, fmi2ValueReference vr, fmi2Real *value)
@@ -510,7 +556,7 @@ static fmi2Status get_real(Instance *inst, fmi2ValueReference vr, fmi2Real *valu
     if (vr < PLANT_VR_Y) *value = d->u[vr - PLANT_VR_U];
     else if (vr < PLANT_VR_X) {
         double y[NY];
-        compute_outputs(d, y);
+        measured_outputs(d, y);
         *value = y[vr - PLANT_VR_Y];
     } else if (vr < PLANT_VR_DERX) *value = d->x[vr - PLANT_VR_X];
     else if (vr < PLANT_VR_X0) {
@@ -521,7 +567,10 @@ static fmi2Status get_real(Instance *inst, fmi2ValueReference vr, fmi2Real *valu
     else if (vr == PLANT_VR_FAULT_DEGREE) *value = d->fault_degree;
     else if (vr == PLANT_VR_FAULT_ONSET_TIME) *value = d->fault_onset_time;
     else if (vr < PLANT_VR_B) *value = d->A[vr - PLANT_VR_A];
-    else if (vr < PLANT_VR_REAL_END) *value = d->B[vr - PLANT_VR_B];
+    else if (vr < PLANT_VR_SENSOR_BIAS) *value = d->B[vr - PLANT_VR_B];
+    else if (vr < PLANT_VR_FAULT2_DEGREE) *value = d->sensor_bias[vr - PLANT_VR_SENSOR_BIAS];
+    else if (vr == PLANT_VR_FAULT2_DEGREE) *value = d->fault2_degree;
+    else if (vr == PLANT_VR_FAULT2_ONSET_TIME) *value = d->fault2_onset_time;
     else {
         LOG_ERROR(inst, "fmi2GetReal: there is no Real variable with value reference %u "
                   "(Real value references are 0..%u)", vr, PLANT_VR_REAL_END - 1);
@@ -538,8 +587,9 @@ static fmi2Status check_real(Instance *inst, fmi2ValueReference vr, fmi2Real val
     int mode = inst->d.mode;
     int is_input = vr < PLANT_VR_Y;
     int is_fixed = (vr >= PLANT_VR_X0 && vr < PLANT_VR_FAULT_DEGREE) ||
-                   (vr >= PLANT_VR_A && vr < PLANT_VR_REAL_END);
-    int is_tunable = vr == PLANT_VR_FAULT_DEGREE || vr == PLANT_VR_FAULT_ONSET_TIME;
+                   (vr >= PLANT_VR_A && vr < PLANT_VR_FAULT2_DEGREE);
+    int is_tunable = vr == PLANT_VR_FAULT_DEGREE || vr == PLANT_VR_FAULT_ONSET_TIME ||
+                     vr == PLANT_VR_FAULT2_DEGREE || vr == PLANT_VR_FAULT2_ONSET_TIME;
 
     if (vr >= PLANT_VR_REAL_END) {
         LOG_ERROR(inst, "fmi2SetReal: there is no Real variable with value reference %u "
@@ -586,10 +636,11 @@ static fmi2Status check_real(Instance *inst, fmi2ValueReference vr, fmi2Real val
                   plant_state_names[vr - PLANT_VR_X0], value, PLANT_STATE_BOUND);
         return fmi2Error;
     }
-    if (vr == PLANT_VR_FAULT_DEGREE && !(value >= 0.0 && value <= 1.0)) {
-        LOG_ERROR(inst, "fmi2SetReal: fault_degree = %.16g is outside [0, 1] (the fraction of "
+    if ((vr == PLANT_VR_FAULT_DEGREE || vr == PLANT_VR_FAULT2_DEGREE) &&
+        !(value >= 0.0 && value <= 1.0)) {
+        LOG_ERROR(inst, "fmi2SetReal: %s = %.16g is outside [0, 1] (the fraction of "
                   "the surface lost: 0 = intact, 1 = surface gone); the value is rejected, "
-                  "not clipped", value);
+                  "not clipped", name, value);
         return fmi2Error;
     }
     return fmi2OK;
@@ -605,7 +656,11 @@ static void set_real(PlantData *d, fmi2ValueReference vr, fmi2Real value)
     } else if (vr == PLANT_VR_FAULT_DEGREE) d->fault_degree = value;
     else if (vr == PLANT_VR_FAULT_ONSET_TIME) d->fault_onset_time = value;
     else if (vr >= PLANT_VR_A && vr < PLANT_VR_B) d->A[vr - PLANT_VR_A] = value;
-    else if (vr >= PLANT_VR_B && vr < PLANT_VR_REAL_END) d->B[vr - PLANT_VR_B] = value;
+    else if (vr >= PLANT_VR_B && vr < PLANT_VR_SENSOR_BIAS) d->B[vr - PLANT_VR_B] = value;
+    else if (vr >= PLANT_VR_SENSOR_BIAS && vr < PLANT_VR_FAULT2_DEGREE)
+        d->sensor_bias[vr - PLANT_VR_SENSOR_BIAS] = value;
+    else if (vr == PLANT_VR_FAULT2_DEGREE) d->fault2_degree = value;
+    else if (vr == PLANT_VR_FAULT2_ONSET_TIME) d->fault2_onset_time = value;
 }
 
 /* ------------------------------------------------------------------------ */
@@ -786,12 +841,14 @@ fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
         return fmi2Error;
     }
     for (size_t k = 0; k < nvr; ++k) {
-        if (vr[k] != PLANT_VR_FAULT_SURFACE) {
+        int *slot = integer_slot(&inst->d, vr[k]);
+        if (slot == NULL) {
             LOG_ERROR(inst, "fmi2GetInteger: there is no Integer variable with value reference "
-                      "%u (fault_surface is %u)", vr[k], PLANT_VR_FAULT_SURFACE);
+                      "%u (Integer value references are %u..%u)", vr[k], PLANT_VR_FAULT_SURFACE,
+                      PLANT_VR_INTEGER_END - 1);
             return fmi2Error;
         }
-        value[k] = inst->d.fault_surface;
+        value[k] = *slot;
     }
     return fmi2OK;
 }
@@ -837,6 +894,64 @@ fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nv
     return fmi2OK;
 }
 
+/* The Integer variable of a value reference, or NULL. */
+static int *integer_slot(PlantData *d, fmi2ValueReference vr)
+{
+    if (vr == PLANT_VR_FAULT_SURFACE) return &d->fault_surface;
+    if (vr == PLANT_VR_FAULT2_SURFACE) return &d->fault2_surface;
+    if (vr >= PLANT_VR_DELAY_STEPS && vr < PLANT_VR_INTEGER_END)
+        return &d->delay_steps[vr - PLANT_VR_DELAY_STEPS];
+    return NULL;
+}
+
+static fmi2Status check_integer(Instance *inst, fmi2ValueReference vr, fmi2Integer value)
+{
+    int mode = inst->d.mode;
+    if (integer_slot(&inst->d, vr) == NULL) {
+        LOG_ERROR(inst, "fmi2SetInteger: there is no Integer variable with value reference %u "
+                  "(Integer value references are %u..%u)", vr, PLANT_VR_FAULT_SURFACE,
+                  PLANT_VR_INTEGER_END - 1);
+        return fmi2Error;
+    }
+    if (vr >= PLANT_VR_DELAY_STEPS) {
+        unsigned j = vr - PLANT_VR_DELAY_STEPS;
+        if (!(mode & MODES_BEFORE_INIT_DONE)) {
+            LOG_ERROR(inst, "fmi2SetInteger: measurement_delay_steps[%u] is a fixed parameter "
+                      "and can only be set before fmi2ExitInitializationMode (the instance is "
+                      "in %s)", j + 1, mode_name(mode));
+            return fmi2Error;
+        }
+        if (value < 0 || value > PLANT_MAX_DELAY_STEPS) {
+            LOG_ERROR(inst, "fmi2SetInteger: measurement_delay_steps[%u] = %d is out of range "
+                      "0..%d (communication steps); the value is rejected", j + 1, (int)value,
+                      PLANT_MAX_DELAY_STEPS);
+            return fmi2Error;
+        }
+        if (value != 0 && inst->type == fmi2ModelExchange) {
+            LOG_ERROR(inst, "fmi2SetInteger: measurement_delay_steps[%u] = %d: a delay in "
+                      "communication steps needs co-simulation; model exchange has no "
+                      "communication step", j + 1, (int)value);
+            return fmi2Error;
+        }
+        return fmi2OK;
+    }
+    {
+        const char *name = vr == PLANT_VR_FAULT_SURFACE ? "fault_surface" : "fault2_surface";
+        if (!(mode & (MODES_BEFORE_INIT_DONE | MODE_EVENT | MODE_STEP_COMPLETE))) {
+            LOG_ERROR(inst, "fmi2SetInteger: %s is a tunable parameter and cannot be "
+                      "set in %s (model exchange: only in event mode)", name, mode_name(mode));
+            return fmi2Error;
+        }
+        if (value < 0 || value > NU) {
+            LOG_ERROR(inst, "fmi2SetInteger: %s = %d is out of range: 0 (no fault) "
+                      "or 1..%d (the index of the damaged input u[i]); the value is rejected",
+                      name, (int)value, NU);
+            return fmi2Error;
+        }
+    }
+    return fmi2OK;
+}
+
 fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                           const fmi2Integer value[])
 {
@@ -846,25 +961,20 @@ fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t
         LOG_ERROR(inst, "fmi2SetInteger: vr or value is NULL");
         return fmi2Error;
     }
-    for (size_t k = 0; k < nvr; ++k) {
-        if (vr[k] != PLANT_VR_FAULT_SURFACE) {
-            LOG_ERROR(inst, "fmi2SetInteger: there is no Integer variable with value reference "
-                      "%u (fault_surface is %u)", vr[k], PLANT_VR_FAULT_SURFACE);
+    {
+        /* checked on a copy, stored only when every value is valid */
+        PlantData next = inst->d;
+        for (size_t k = 0; k < nvr; ++k) {
+            if (check_integer(inst, vr[k], value[k]) != fmi2OK) return fmi2Error;
+            *integer_slot(&next, vr[k]) = value[k];
+        }
+        if (next.fault_surface > 0 && next.fault_surface == next.fault2_surface) {
+            LOG_ERROR(inst, "fmi2SetInteger: fault_surface = fault2_surface = %d: a double fault "
+                      "needs two different surfaces; the values are rejected", next.fault_surface);
             return fmi2Error;
         }
-        if (!(inst->d.mode & (MODES_BEFORE_INIT_DONE | MODE_EVENT | MODE_STEP_COMPLETE))) {
-            LOG_ERROR(inst, "fmi2SetInteger: fault_surface is a tunable parameter and cannot be "
-                      "set in %s (model exchange: only in event mode)", mode_name(inst->d.mode));
-            return fmi2Error;
-        }
-        if (value[k] < 0 || value[k] > NU) {
-            LOG_ERROR(inst, "fmi2SetInteger: fault_surface = %d is out of range: 0 (no fault) "
-                      "or 1..%d (the index of the damaged input u[i]); the value is rejected",
-                      (int)value[k], NU);
-            return fmi2Error;
-        }
+        inst->d = next;
     }
-    for (size_t k = 0; k < nvr; ++k) inst->d.fault_surface = value[k];
     return fmi2OK;
 }
 
@@ -1018,7 +1128,16 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedSta
     int corrupt = !(data.mode & MODES_ANY) || data.fault_surface < 0 || data.fault_surface > NU ||
                   !(data.fault_degree >= 0.0 && data.fault_degree <= 1.0) ||
                   !isfinite(data.time) || !isfinite(data.fault_onset_time) ||
+                  data.fault2_surface < 0 || data.fault2_surface > NU ||
+                  (data.fault2_surface > 0 && data.fault2_surface == data.fault_surface) ||
+                  !(data.fault2_degree >= 0.0 && data.fault2_degree <= 1.0) ||
+                  !isfinite(data.fault2_onset_time) || data.steps_done < 0 ||
                   diverging_state(data.x) >= 0 || diverging_state(data.x0) >= 0;
+    for (int j = 0; j < NY; ++j)
+        if (!isfinite(data.sensor_bias[j]) || data.delay_steps[j] < 0 ||
+            data.delay_steps[j] > PLANT_MAX_DELAY_STEPS) corrupt = 1;
+    for (int k = 0; k < RING * NY; ++k)
+        if (!isfinite(data.y_hist[k])) corrupt = 1;
     for (int k = 0; k < NU; ++k)
         if (!(data.u[k] >= plant_u_min[k] && data.u[k] <= plant_u_max[k])) corrupt = 1;
     for (int k = 0; k < NX * NX; ++k)
@@ -1082,15 +1201,18 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
     eventInfo->valuesOfContinuousStatesChanged = fmi2False; /* x is continuous at the onset */
     eventInfo->nextEventTimeDefined = fmi2False;
     eventInfo->nextEventTime = 0.0;
-    /* The onset makes der(x) jump: announce it while it lies ahead. */
-    if (fault_defined(d) && !fault_active(d, d->time)) {
-        eventInfo->nextEventTimeDefined = fmi2True;
-        eventInfo->nextEventTime = d->fault_onset_time;
+    /* An onset makes der(x) jump: announce the next one while it lies ahead. */
+    for (int f = 0; f < 2; ++f) {
+        if (fault_defined(d, f) && !fault_active(d, f, d->time) &&
+            (!eventInfo->nextEventTimeDefined || onset_of(d, f) < eventInfo->nextEventTime)) {
+            eventInfo->nextEventTimeDefined = fmi2True;
+            eventInfo->nextEventTime = onset_of(d, f);
+        }
+        if (fault_active(d, f, d->time))
+            log_message(inst, fmi2OK, "logEvents", "t = %.16g s: damage of degree %g acts on "
+                        "input u[%d] (onset %.16g s)", d->time, degree_of(d, f), surface_of(d, f),
+                        onset_of(d, f));
     }
-    if (fault_defined(d) && fault_active(d, d->time))
-        log_message(inst, fmi2OK, "logEvents", "t = %.16g s: damage of degree %g acts on input "
-                    "u[%d] (onset %.16g s)", d->time, d->fault_degree, d->fault_surface,
-                    d->fault_onset_time);
     return fmi2OK;
 }
 
@@ -1251,6 +1373,37 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
     return fmi2Error;
 }
 
+/* x from t to t_end exactly: one cached step, or sub-steps split at the fault onsets
+ * strictly inside the step (not cached: one-off lengths).  Returns 0 on failure. */
+static int integrate_step(Instance *inst, double t, double t_end, double h)
+{
+    PlantData *d = &inst->d;
+    double cuts[3];
+    int nc = 0;
+    for (int f = 0; f < 2; ++f) {
+        double on = onset_of(d, f);
+        if (fault_defined(d, f) && !fault_active(d, f, t) &&
+            on < t_end - time_tolerance(t_end, on)) {
+            int k = nc++;
+            while (k > 0 && cuts[k - 1] > on) { cuts[k] = cuts[k - 1]; --k; } /* sorted */
+            cuts[k] = on;
+        }
+    }
+    if (nc == 0) return zoh_substep(inst, h, active_faults(d, t), 1);
+    cuts[nc] = t_end;
+    {
+        double from = t;
+        for (int k = 0; k <= nc; ++k) {
+            if (cuts[k] <= from) continue; /* two onsets at the same time */
+            log_message(inst, fmi2OK, "logEvents", "t = %.16g s: sub-step of %.16g s up to "
+                        "%.16g s (fault onset inside the step)", from, cuts[k] - from, cuts[k]);
+            if (!zoh_substep(inst, cuts[k] - from, active_faults(d, from), 0)) return 0;
+            from = cuts[k];
+        }
+    }
+    return 1;
+}
+
 fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
                       fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
 {
@@ -1276,23 +1429,16 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     }
     t_end = t + h;
     memcpy(x_saved, d->x, sizeof x_saved);
-
-    if (fault_defined(d) && !fault_active(d, t) &&
-        d->fault_onset_time < t_end - time_tolerance(t_end, d->fault_onset_time)) {
-        /* The onset lies strictly inside the step: two exact sub-steps, intact
-         * up to the onset and damaged after it (not cached: one-off lengths). */
-        double h1 = d->fault_onset_time - t, h2 = t_end - d->fault_onset_time;
-        log_message(inst, fmi2OK, "logEvents", "t = %.16g s: fault onset inside the step, split "
-                    "into %.16g s + %.16g s", t, h1, h2);
-        if (!zoh_substep(inst, h1, 0, 0) || !zoh_substep(inst, h2, 1, 0)) {
-            memcpy(d->x, x_saved, sizeof x_saved);
-            return fmi2Error;
-        }
-    } else {
-        if (!zoh_substep(inst, h, fault_active(d, t), 1)) {
-            memcpy(d->x, x_saved, sizeof x_saved);
-            return fmi2Error;
-        }
+    {
+        /* the output of this communication point, for the delayed measurements; the
+         * slot it takes held an output older than the longest delay */
+        double y_now[NY];
+        compute_outputs(d, y_now);
+        memcpy(&d->y_hist[(d->steps_done % RING) * NY], y_now, sizeof y_now);
+    }
+    if (!integrate_step(inst, t, t_end, h)) {
+        memcpy(d->x, x_saved, sizeof x_saved);
+        return fmi2Error;
     }
     {
         int bad = diverging_state(d->x);
@@ -1327,6 +1473,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         }
     }
     d->time = t_end;
+    d->steps_done += 1;
     return fmi2OK;
 }
 

@@ -28,7 +28,10 @@
  *   PLANT_STATE_BOUND       |x_i| above it (or x_i not finite) is a diverging state
  *   PLANT_VR_U, PLANT_VR_Y, PLANT_VR_X, PLANT_VR_DERX, PLANT_VR_X0,
  *   PLANT_VR_FAULT_DEGREE, PLANT_VR_FAULT_ONSET_TIME, PLANT_VR_A, PLANT_VR_B,
- *   PLANT_VR_FAULT_SURFACE  first value reference of each block (layout below)
+ *   PLANT_VR_SENSOR_BIAS, PLANT_VR_FAULT2_DEGREE, PLANT_VR_FAULT2_ONSET_TIME,
+ *   PLANT_VR_FAULT_SURFACE, PLANT_VR_FAULT2_SURFACE, PLANT_VR_DELAY_STEPS
+ *                           first value reference of each block (layout below)
+ *   PLANT_MAX_DELAY_STEPS   largest measurement_delay_steps[j]
  */
 #if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || !defined(PLANT_GUID) || \
     !defined(PLANT_STATE_BOUND) || !defined(PLANT_VR_U) || !defined(PLANT_VR_FAULT_SURFACE)
@@ -70,18 +73,27 @@ extern const char *const plant_input_names[PLANT_NU];
  *   fault_onset_time                               parameter, tunable
  *   A[1..NX,1..NX]  row-major                      parameter, fixed
  *   B[1..NX,1..NU]  row-major                      parameter, fixed
- * and one fmi2Integer:
+ *   sensor_bias[1..NY]  added to the outputs       parameter, fixed
+ *   fault2_degree, fault2_onset_time  second fault parameter, tunable
+ * and the fmi2Integers:
  *   fault_surface   0 = none, 1..NU = damaged input  parameter, tunable
+ *   fault2_surface  second damaged input (0 = none)  parameter, tunable
+ *   measurement_delay_steps[1..NY]  output delays   parameter, fixed
  */
 /* The glue addresses the blocks by range (vr < PLANT_VR_Y is an input, ...), so the
  * blocks must be contiguous and in this order: checked at compile time. */
-#define PLANT_VR_REAL_END         (PLANT_VR_B + PLANT_NX * PLANT_NU)
+#define PLANT_VR_REAL_END         (PLANT_VR_FAULT2_ONSET_TIME + 1)
+#define PLANT_VR_INTEGER_END      (PLANT_VR_DELAY_STEPS + PLANT_NY)
 #if PLANT_VR_U != 0 || PLANT_VR_Y != PLANT_VR_U + PLANT_NU || \
     PLANT_VR_X != PLANT_VR_Y + PLANT_NY || PLANT_VR_DERX != PLANT_VR_X + PLANT_NX || \
     PLANT_VR_X0 != PLANT_VR_DERX + PLANT_NX || PLANT_VR_FAULT_DEGREE != PLANT_VR_X0 + PLANT_NX || \
     PLANT_VR_FAULT_ONSET_TIME != PLANT_VR_FAULT_DEGREE + 1 || \
     PLANT_VR_A != PLANT_VR_FAULT_ONSET_TIME + 1 || PLANT_VR_B != PLANT_VR_A + PLANT_NX * PLANT_NX || \
-    PLANT_VR_FAULT_SURFACE != PLANT_VR_REAL_END
+    PLANT_VR_SENSOR_BIAS != PLANT_VR_B + PLANT_NX * PLANT_NU || \
+    PLANT_VR_FAULT2_DEGREE != PLANT_VR_SENSOR_BIAS + PLANT_NY || \
+    PLANT_VR_FAULT2_ONSET_TIME != PLANT_VR_FAULT2_DEGREE + 1 || \
+    PLANT_VR_FAULT_SURFACE != PLANT_VR_REAL_END || PLANT_VR_FAULT2_SURFACE != PLANT_VR_FAULT_SURFACE + 1 || \
+    PLANT_VR_DELAY_STEPS != PLANT_VR_FAULT2_SURFACE + 1 || PLANT_MAX_DELAY_STEPS < 1
 #error "config.h: the value-reference blocks are not contiguous in the order of the layout above"
 #endif
 
