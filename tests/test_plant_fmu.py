@@ -620,3 +620,113 @@ def test_plain_c_host(fighter, tmp_path):
     Yref = reference_cs(model, U, **fault)
     assert np.allclose(printed[:, 0], (k + 1) * H, rtol=0, atol=1e-12)
     assert rel_err(printed[:, 1:], Yref) <= 1e-12
+
+
+# --------------------------------------------------------------------------------------
+# Measurement effects and double faults: the C plant equals fdf_fmu.flight
+# --------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="session")
+def actuated(build_dir):
+    from fdf_fmu.model import model_from_dict
+    d = {**load_model().to_dict(), "inputs_are": "commands",
+         "actuators": {"default": {"time_constant": 0.04},
+                       "rudder": {"natural_frequency": 40.0, "damping": 0.7}}}
+    model = model_from_dict(d)
+    path = build_plant_fmu(model, build_dir / "actuated", model_identifier="ActuatedPlant")
+    return Built(model, path, Path(extract(str(path), str(build_dir / "actuated_unzipped"))))
+
+
+def _fly_effects(built, U, delays, bias, faults):
+    """CS loop reading y at each communication point before setting u_k (y_k)."""
+    vr = built.vr
+    fmu = slave(built, "effects")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    (s1, z1, t1), (s2, z2, t2) = faults
+    fmu.setInteger([vr.fault_surface, vr.fault2_surface, *vr.measurement_delay_steps],
+                   [s1, s2, *delays])
+    fmu.setReal([vr.fault_degree, vr.fault_onset_time, vr.fault2_degree, vr.fault2_onset_time,
+                 *vr.sensor_bias], [z1, t1, z2, t2, *bias])
+    fmu.exitInitializationMode()
+    Y = np.empty((len(U), built.model.n_outputs))
+    for k, u in enumerate(U):
+        fmu.setReal(vr.u, list(u))
+        Y[k] = fmu.getReal(vr.y)
+        fmu.doStep(currentCommunicationPoint=k * H, communicationStepSize=H)
+    fmu.terminate()
+    fmu.freeInstance()
+    return Y
+
+
+@pytest.mark.parametrize("which", ["fighter", "actuated"])
+def test_cs_effects_equal_the_flight_plant(request, which):
+    from fdf_fmu.flight.plant import delayed_outputs, simulate_plant
+    built = request.getfixturevalue(which)
+    m = built.model
+    U = inputs(m, 600)
+    delays = [0, 1, 3, 0, 4]
+    bias = [0.001, -0.002, 0.0, 0.003, 0.01]
+    names = m.input_names
+    faults = [(2, 0.3, 2.005), (3, 0.4, 3.0)]
+    Y = _fly_effects(built, U, delays, bias, faults)
+    _, Yref = simulate_plant(m, U, H, names[1], 0.3, 2.005, extra_faults=[(names[2], 0.4, 3.0)])
+    Yref = delayed_outputs(Yref, delays) + np.array(bias)
+    assert rel_err(Y, Yref) < 1e-12
+    # the effects act: without them the outputs differ
+    _, Yplain = simulate_plant(m, U, H, names[1], 0.3, 2.005)
+    assert rel_err(Yplain, Yref) > 1e-3
+
+
+def test_effect_parameters_are_refused_with_a_message(fighter):
+    vr = fighter.vr
+    log = LogCapture()
+    fmu = slave(fighter, "bad", log=log)
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    expect_error(lambda: fmu.setInteger([vr.measurement_delay_steps[2]], [101]),
+                 "measurement_delay_steps[3] = 101 is out of range", log=log)
+    expect_error(lambda: fmu.setInteger([vr.fault_surface, vr.fault2_surface], [2, 2]),
+                 "fault_surface = fault2_surface = 2", log=log)
+    expect_error(lambda: fmu.setReal([vr.fault2_degree], [1.5]), "fault2_degree = 1.5", log=log)
+    expect_error(lambda: fmu.setReal([vr.sensor_bias[0]], [float("nan")]),
+                 "sensor_bias[1] = nan", log=log)
+    fmu.exitInitializationMode()
+    expect_error(lambda: fmu.setInteger([vr.measurement_delay_steps[0]], [1]),
+                 "measurement_delay_steps[1] is a fixed parameter", log=log)
+    fmu.terminate()
+    fmu.freeInstance()
+    me = slave(fighter, "me", log=log, cls=FMU2Model)
+    me.setupExperiment(startTime=0.0)
+    me.enterInitializationMode()
+    expect_error(lambda: me.setInteger([vr.measurement_delay_steps[0]], [2]),
+                 "needs co-simulation", log=log)
+    me.freeInstance()
+
+
+def test_delay_line_is_part_of_the_fmu_state(fighter):
+    vr = fighter.vr
+    U = inputs(fighter.model, 60)
+    fmu = slave(fighter, "ring")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setInteger(vr.measurement_delay_steps, [5, 0, 7, 0, 2])
+    fmu.exitInitializationMode()
+    for k in range(30):
+        fmu.setReal(vr.u, list(U[k]))
+        fmu.doStep(k * H, H)
+    state = fmu.serializeFMUstate(fmu.getFMUstate())
+    first = []
+    for k in range(30, 60):
+        fmu.setReal(vr.u, list(U[k]))
+        fmu.doStep(k * H, H)
+        first.append(fmu.getReal(vr.y))
+    fmu.setFMUstate(fmu.deSerializeFMUstate(state))
+    again = []
+    for k in range(30, 60):
+        fmu.setReal(vr.u, list(U[k]))
+        fmu.doStep(k * H, H)
+        again.append(fmu.getReal(vr.y))
+    fmu.terminate()
+    fmu.freeInstance()
+    assert np.array_equal(np.array(first), np.array(again))

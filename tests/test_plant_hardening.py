@@ -389,7 +389,8 @@ def _cs_cases(built):
         "getReal unknown value reference": (
             "stepped", lambda f: f.getReal([vr.n_real]), ("no Real variable", str(vr.n_real))),
         "setInteger unknown value reference": (
-            "stepped", lambda f: f.setInteger([vr.n_real + 1], [0]), ("no Integer variable",)),
+            "stepped", lambda f: f.setInteger([vr.measurement_delay_steps[-1] + 1], [0]),
+            ("no Integer variable",)),
         "getInteger unknown value reference": (
             "stepped", lambda f: f.getInteger([0]), ("no Integer variable",)),
         "setBoolean (there are none)": (
@@ -560,7 +561,10 @@ def test_value_references_match_the_model_description(fighter):
     layout = plant_layout(3, 2, 4)
     assert [r.name for r in layout][:9] == ["u[1]", "u[2]", "y[1]", "y[2]", "y[3]", "y[4]",
                                            "x[1]", "x[2]", "x[3]"]
-    assert layout[-1].name == "fault_surface" and layout[-1].type == "Integer"
+    ints = [r for r in layout if r.type == "Integer"]
+    assert [r.name for r in ints] == ["fault_surface", "fault2_surface", *[
+        f"measurement_delay_steps[{k}]" for k in range(1, 5)]]
+    assert ints[0].value_reference == sum(r.type == "Real" for r in layout)
     assert isinstance(layout[0], PlantVariable)
     with pytest.raises(dataclasses.FrozenInstanceError):
         layout[0].name = "other"

@@ -1395,7 +1395,7 @@ static int integrate_step(Instance *inst, double t, double t_end, double h)
         double from = t;
         for (int k = 0; k <= nc; ++k) {
             if (cuts[k] <= from) continue; /* two onsets at the same time */
-            log_message(inst, fmi2OK, "logEvents", "t = %.16g s: sub-step of %.16g s up to "
+            log_message(inst, fmi2OK, "logEvents", "t = %.16g s: fault onset inside the step, split: sub-step of %.16g s up to "
                         "%.16g s (fault onset inside the step)", from, cuts[k] - from, cuts[k]);
             if (!zoh_substep(inst, cuts[k] - from, active_faults(d, from), 0)) return 0;
             from = cuts[k];
