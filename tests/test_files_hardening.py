@@ -77,14 +77,12 @@ def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles)
 def test_model_file_reserved_keys_and_descriptive_outputs_are_accepted(tmp_path):
     d = _model_dict()
     assert isinstance(d["outputs"], str)  # the packaged file describes its outputs in words
-    for key in ("actuators", "inputs_are", "measurement_delay", "sensor_bias_bound",
-                "sign_conventions"):
-        d[key] = {"anything": [1, "two"]}
+    d["sign_conventions"] = {"anything": [1, "two"]}  # the one key still reserved
     d["name"] = "my-fighter_v2.1"
     m = load_model(_write_json(tmp_path / "m.json", d))
     assert m.name == "my-fighter_v2.1"
     assert m.output_names == m.state_names
-    assert not hasattr(m, "actuators")  # reserved: accepted, not interpreted
+    assert m.to_dict() == load_model(_write_json(tmp_path / "m2.json", m.to_dict())).to_dict()
 
 
 def test_model_envelope_is_read_and_checked(tmp_path):
