@@ -1,0 +1,440 @@
+"""The physical limit of the fault-degree estimate: the exact Fisher information of the
+damage degrees, and its inverse, the Cramér-Rao bound.
+
+Plant, sampled exactly with a zero-order hold (:func:`~fdf_fmu.model.zoh`), as the truth
+simulation :func:`~fdf_fmu.flight.plant.simulate_plants` flies it:
+``x_{k+1} = Φ x_k + Γ u_k``, ``y_k = C x_k + D u_k + n_k``, ``n_k ~ N(0, R)`` white,
+``R = diag(noise_std²)``.  Damage ``Z_j`` on surface ``i_j`` from its onset ``τ_j`` makes
+the column ``γ_i`` into ``(1 - Z_j) γ_i``; an onset inside a step splits that step, so the
+damaged part of the step is the hold over ``[τ_j, t_{k+1})``.  The feedthrough ``D u`` is
+not damaged (as in the plant FMU).  So ``y`` is *linear* in ``Z``,
+``y_k = y_k(0) + Σ_j Z_j s_{j,k}``, with the open-loop sensitivities
+
+``s_{j,k} = C S_{j,k}``,  ``S_{j,k+1} = Φ S_{j,k} - γ_i u_{i,k}`` from ``S_j = 0`` at the
+onset (plus ``-Γ_{h-σ} e_i u_{i,k}`` over a split step, ``σ`` the part before the onset).
+
+The Fisher information of ``Z`` from ``y`` given ``u`` over the samples of a window
+``t_start <= t_k <= t_end`` is then exact, not a linearisation:
+``F = Σ_k s_kᵀ R⁻¹ s_k``, and ``√(F⁻¹)_jj`` bounds the standard deviation of any unbiased
+estimate of ``Z_j`` from those samples.
+
+Nuisance parameters unknown too enter linearly as well:
+
+- ``"initial_state"``: the state at the window's first sample ``k0`` (a free response
+  ``C Φ^{k-k0} x_{k0}``; it also absorbs what the damage did before the window);
+- ``"sensor_bias"``: a constant bias on each output.
+
+The bound is then the inverse of the Schur complement of the augmented information,
+``F_ZZ - F_Zν F_νν⁻¹ F_νZ``: the information that remains once the nuisances are fitted.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..errors import ScenarioError
+from ..model import LinearModel, zoh
+from .scenario import Scenario, scenario_inputs
+
+__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
+           "free_response", "fault_degree_bound", "scenario_degree_bound",
+           "smallest_detectable_degree"]
+
+#: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
+NUISANCES = ("initial_state", "sensor_bias")
+
+# Relative size below which an eigenvalue of the information counts as zero: a direction
+# of Z the data do not see (a surface that never moves) has an infinite bound, not 1e16.
+_NULL_TOL = 1e-12
+
+
+@dataclass(frozen=True, eq=False)
+class DegreeBound:
+    """The Cramér-Rao bound on the damage degrees over one data window.
+
+    Attributes
+    ----------
+    surfaces : tuple of str
+        The damaged surfaces (the order of ``std`` and ``information``).
+    onsets : tuple of float
+        Each surface's damage onset (s).
+    t_start, t_end : float
+        The window: the samples ``t_start <= t_k <= t_end`` are the data.
+    n_samples : int
+        Samples in the window.
+    noise_std : ndarray, (m_y,)
+        Sensor noise standard deviation per output (output units).
+    nuisances : tuple of str
+        The unknowns besides ``Z`` (names from :data:`NUISANCES`).
+    information : ndarray, (q, q)
+        Fisher information of ``Z`` (per unit degree squared); with nuisances, the Schur
+        complement of the augmented information.
+    std : ndarray, (q,)
+        Cramér-Rao bound on ``std(Ẑ_j)``; ``inf`` for a surface the window cannot see.
+    """
+
+    surfaces: tuple
+    onsets: tuple
+    t_start: float
+    t_end: float
+    n_samples: int
+    noise_std: np.ndarray
+    nuisances: tuple
+    information: np.ndarray
+    std: np.ndarray
+
+    def smallest_detectable(self, snr: float = 4.0) -> np.ndarray:
+        """``Z_min = snr · std``: the degree whose estimate stands ``snr`` bound standard
+        deviations clear of zero, per surface."""
+        return _snr(snr) * self.std
+
+
+@dataclass(frozen=True, eq=False)
+class DetectableDegree:
+    """The smallest damage degree of each surface detectable at a signal-to-noise ratio
+    within a time after the onset (each surface alone against no damage).
+
+    Attributes
+    ----------
+    surfaces : tuple of str
+    snr : float
+        Required ``Z / std(Ẑ)``.
+    onset, within : float
+        The data are the samples from the onset to ``onset + within`` (s).
+    nuisances : tuple of str
+    z_min : ndarray, (q,)
+        ``snr`` × the bound of each surface's own single-fault window (``inf`` if unseen).
+    """
+
+    surfaces: tuple
+    snr: float
+    onset: float
+    within: float
+    nuisances: tuple
+    z_min: np.ndarray
+
+
+def _snr(snr):
+    if isinstance(snr, bool) or not isinstance(snr, (int, float)) or not (np.isfinite(snr)
+                                                                          and snr > 0):
+        raise ScenarioError(f"the signal-to-noise ratio must be a positive number, got {snr!r}")
+    return float(snr)
+
+
+def _faults(model: LinearModel, faults, duration: float):
+    """``((input index, onset), ...)`` from a mapping or pairs ``surface -> onset``."""
+    pairs = list(faults.items()) if isinstance(faults, Mapping) else list(faults)
+    if not pairs:
+        raise ScenarioError("no damaged surface given: name at least one (surface, onset)")
+    out, seen = [], set()
+    for item in pairs:
+        if not (isinstance(item, (tuple, list)) and len(item) == 2):
+            raise ScenarioError(f"a fault is a (surface, onset) pair, got {item!r}")
+        surface, onset = item
+        i = model.input_index(surface)  # ModelError naming the surface and the inputs
+        if i in seen:
+            raise ScenarioError(f"surface {surface!r} is given twice")
+        seen.add(i)
+        if isinstance(onset, bool) or not isinstance(onset, (int, float)) \
+                or not 0 <= onset <= duration:
+            raise ScenarioError(f"the onset of {surface!r} must be a time within the flight "
+                                f"[0, {duration:g}] s, got {onset!r}")
+        out.append((i, float(onset)))
+    return out
+
+
+def _onset_step(onset: float, h: float):
+    """``(k_full, split)``: the first fully damaged step, and the undamaged part of the
+    step before it when the onset falls strictly inside that step (else None).  The same
+    comparisons as :func:`fdf_fmu.flight.plant.simulate_plants` and the plant FMU."""
+    k = int(np.floor(onset / h))
+    if k * h >= onset:
+        return k, None
+    if (k + 1) * h <= onset:
+        return k + 1, None
+    return k + 1, onset - k * h
+
+
+def _commands(model: LinearModel, U, h):
+    if not (isinstance(h, (int, float)) and not isinstance(h, bool) and np.isfinite(h)
+            and h > 0):
+        raise ScenarioError(f"step size h must be a positive number of seconds, got {h!r}")
+    U = np.asarray(U, float)
+    if U.ndim != 2 or U.shape[1] != model.n_inputs or U.shape[0] < 1:
+        raise ScenarioError(f"U must have shape (steps, {model.n_inputs}) for model "
+                            f"{model.name!r}, got {U.shape}")
+    bad = np.argwhere(~np.isfinite(U))
+    if bad.size:
+        k, i = bad[0]
+        raise ScenarioError(f"command {model.input_names[i]!r} is {U[k, i]!r} at step {k}")
+    return U
+
+
+def damage_sensitivities(model: LinearModel, U, h: float, faults) -> np.ndarray:
+    """``s_{j,k} = ∂y_k/∂Z_j``: the open-loop output sensitivities to each damage degree.
+
+    Parameters
+    ----------
+    model : LinearModel
+    U : (N, m_u) array_like
+        Surface commands, held over each step ``[t_k, t_k + h)``.
+    h : float
+        Step (s).
+    faults : mapping or sequence of (str, float)
+        Damaged surface (an input name) -> its onset (s, within ``[0, N h]``).
+
+    Returns
+    -------
+    (N, m_y, q) ndarray
+        Exact (the outputs are linear in ``Z``); zero up to each onset.
+
+    Raises
+    ------
+    ModelError
+        An unknown surface (the message lists the model's inputs).
+    ScenarioError
+        A repeated surface, an onset outside the flight, a bad step or bad commands.
+    """
+    U = _commands(model, U, h)
+    N = U.shape[0]
+    fl = _faults(model, faults, N * h)
+    idx = np.array([i for i, _ in fl])
+    Phi, Gam = zoh(model.A, model.B, h)
+    steps = [_onset_step(onset, h) for _, onset in fl]
+    k_full = np.array([k for k, _ in steps])
+    # damaged part of a split step: the hold over [onset, t_k + h) only
+    G_split = np.zeros((model.n_states, len(fl)))
+    for j, ((i, _), (_, split)) in enumerate(zip(fl, steps)):
+        if split is not None:
+            G_split[:, j] = zoh(model.A, model.B, h - split)[1][:, i]
+    split_step = np.array([k - 1 if s is not None else -1 for k, s in steps])
+    S = np.zeros((model.n_states, len(fl)))
+    out = np.zeros((N, model.n_outputs, len(fl)))
+    for k in range(N):
+        out[k] = model.C @ S
+        u = U[k, idx]
+        S = Phi @ S - Gam[:, idx] * (u * (k >= k_full)) - G_split * (u * (k == split_step))
+    return out
+
+
+def free_response(model: LinearModel, h: float, n: int) -> np.ndarray:
+    """``C Φ^j`` for ``j = 0 .. n-1``, (n, m_y, n_states): the outputs' sensitivity to the
+    state at the first sample."""
+    Phi, _ = zoh(model.A, model.B, h)
+    out = np.zeros((n, model.n_outputs, model.n_states))
+    P = np.eye(model.n_states)
+    for j in range(n):
+        out[j] = model.C @ P
+        P = Phi @ P
+    return out
+
+
+def _noise_std(model: LinearModel, noise_std) -> np.ndarray:
+    s = np.asarray(noise_std, float)
+    if s.ndim == 0:
+        s = np.full(model.n_outputs, float(s))
+    if s.shape != (model.n_outputs,):
+        raise ScenarioError(f"noise_std needs one value per output ({model.n_outputs}: "
+                            f"{', '.join(model.output_names)}), got {np.asarray(noise_std)!r}")
+    bad = [(name, v) for name, v in zip(model.output_names, s) if not (np.isfinite(v) and v > 0)]
+    if bad:
+        raise ScenarioError(f"the sensor noise std of output {bad[0][0]!r} must be a positive "
+                            f"number, got {bad[0][1]!r}")
+    return s
+
+
+def _window(t_start, t_end, default_start, h, N):
+    """First and one-past-last sample of the window, checked against the flight."""
+    duration = N * h
+    t0 = default_start if t_start is None else t_start
+    t1 = (N - 1) * h if t_end is None else t_end
+    for name, v in (("t_start", t0), ("t_end", t1)):
+        if isinstance(v, bool) or not isinstance(v, (int, float)) or not 0 <= v <= duration:
+            raise ScenarioError(f"window {name} must be a time within the flight "
+                                f"[0, {duration:g}] s, got {v!r}")
+    # a sample time that equals a window edge up to round-off belongs to the window
+    k0 = int(np.ceil(t0 / h - 1e-9))
+    k1 = min(int(np.floor(t1 / h + 1e-9)) + 1, N)
+    if k1 <= k0:
+        raise ScenarioError(f"the window [{t0!r}, {t1!r}] s holds no sample of the flight "
+                            f"(step {h:g} s)")
+    return float(t0), float(t1), k0, k1
+
+
+def _nuisance_regressors(model, h, nuisances, n):
+    """Sensitivities of the window's outputs to each nuisance, (n, m_y, p)."""
+    unknown = [x for x in nuisances if x not in NUISANCES]
+    if unknown:
+        raise ScenarioError(f"unknown nuisance {unknown[0]!r}; the nuisances are "
+                            f"{', '.join(NUISANCES)}")
+    if len(set(nuisances)) != len(nuisances):
+        raise ScenarioError(f"a nuisance is named twice in {tuple(nuisances)!r}")
+    cols = [np.zeros((n, model.n_outputs, 0))]
+    if "initial_state" in nuisances:
+        cols.append(free_response(model, h, n))
+    if "sensor_bias" in nuisances:
+        cols.append(np.broadcast_to(np.eye(model.n_outputs), (n, model.n_outputs,
+                                                              model.n_outputs)))
+    return np.concatenate(cols, axis=2)
+
+
+def _bound_std(F: np.ndarray) -> np.ndarray:
+    """``√(F⁻¹)_jj``; ``inf`` where ``e_j`` is not in the range of ``F`` (unseen)."""
+    w, V = np.linalg.eigh(F)
+    null = w <= _NULL_TOL * max(w.max(initial=0.0), 0.0)
+    if not null.any():
+        return np.sqrt(np.diag(V @ np.diag(1 / w) @ V.T))
+    inv = V[:, ~null] @ np.diag(1 / w[~null]) @ V[:, ~null].T
+    seen = np.linalg.norm(V[:, null], axis=1) < 1e-6
+    return np.where(seen, np.sqrt(np.maximum(np.diag(inv), 0.0)), np.inf)
+
+
+def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_start=None,
+                       t_end=None, nuisances=()) -> DegreeBound:
+    """The Cramér-Rao bound on the damage degrees from the samples of a window.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The plant (matched: the bound is for data from this very model).
+    U : (N, m_u) array_like
+        Surface commands per step (the inputs' units).
+    h : float
+        Step (s).
+    faults : mapping or sequence of (str, float)
+        Damaged surface -> onset (s); one entry per degree ``Z_j``.
+    noise_std : float or (m_y,) array_like
+        White sensor noise standard deviation per output and sample (> 0).
+    t_start, t_end : float, optional
+        The window (s); default from the earliest onset to the last sample.
+    nuisances : sequence of str
+        Unknowns besides ``Z``, from :data:`NUISANCES`.
+
+    Returns
+    -------
+    DegreeBound
+
+    Raises
+    ------
+    ModelError
+        An unknown surface.
+    ScenarioError
+        A window, onset or noise outside its domain, or an unknown nuisance (each named
+        with its value).
+    """
+    U = _commands(model, U, h)
+    N = U.shape[0]
+    std = _noise_std(model, noise_std)
+    s = damage_sensitivities(model, U, h, faults)
+    onsets = tuple(float(o) for _, o in _faults(model, faults, N * h))
+    t0, t1, k0, k1 = _window(t_start, t_end, min(onsets), h, N)
+    nuisances = tuple(nuisances)
+    nu = _nuisance_regressors(model, h, nuisances, k1 - k0)
+    # whitened and stacked over samples and outputs: R^{-1/2} s
+    Sw = (s[k0:k1] / std[None, :, None]).reshape(-1, s.shape[2])
+    Nw = (nu / std[None, :, None]).reshape(Sw.shape[0], nu.shape[2])
+    if Nw.shape[1]:
+        # The Schur complement F_ZZ - F_Zν F_νν⁻¹ F_νZ is the information left in the part
+        # of s orthogonal to the nuisance regressors.  Projecting (an SVD of the regressors)
+        # keeps it accurate where the normal equations would square their conditioning
+        # (a slow mode's free response is nearly a constant bias).
+        Q, sv, _ = np.linalg.svd(Nw, full_matrices=False)
+        Q = Q[:, sv > sv[0] * max(Nw.shape) * np.finfo(float).eps]
+        Sw = Sw - Q @ (Q.T @ Sw)
+    F = Sw.T @ Sw
+    names = tuple(model.input_names[i] for i, _ in _faults(model, faults, N * h))
+    return DegreeBound(names, onsets, t0, t1, k1 - k0, std, nuisances, F, _bound_std(F))
+
+
+def _scenario_noise(sc: Scenario, detector) -> np.ndarray:
+    doc = detector.settings.output_noise_std
+    if not doc:
+        raise ScenarioError("the detector documents no output_noise_std, so the sensor "
+                            "noise of the scenario is unknown; set it in the detector's "
+                            "settings")
+    if sc.noise <= 0:
+        raise ScenarioError(f"scenario noise must be > 0 for a noise-limited bound, got "
+                            f"{sc.noise!r} (noise-free data determine Z exactly)")
+    return sc.noise * np.asarray(doc, float)
+
+
+def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None, t_end=None,
+                          nuisances=()) -> DegreeBound:
+    """:func:`fault_degree_bound` for a scenario's flight.
+
+    The commands are the scenario's (:func:`~fdf_fmu.flight.scenario.scenario_inputs`),
+    the noise ``sc.noise`` × the detector's ``settings.output_noise_std``, the model the
+    detector's own (matched: the scenario's model uncertainty is a bias, not noise, and
+    is not in the bound).
+
+    Parameters
+    ----------
+    sc : Scenario
+    detector : Detector
+    surfaces : sequence of str, optional
+        Damaged surfaces, each from ``sc.fault_onset``; default the scenario's fault.
+    t_start, t_end, nuisances
+        As in :func:`fault_degree_bound`.
+
+    Returns
+    -------
+    DegreeBound
+
+    Raises
+    ------
+    ScenarioError
+        An invalid scenario, no surface, no documented noise, or a bad window.
+    """
+    model = detector.model
+    sc.validate(model)
+    if surfaces is None:
+        if sc.fault_surface is None:
+            raise ScenarioError("the scenario has no damaged surface: name the surfaces "
+                                "whose bound you want")
+        surfaces = (sc.fault_surface,)
+    if isinstance(surfaces, str):
+        surfaces = (surfaces,)
+    std = _scenario_noise(sc, detector)
+    _, U = scenario_inputs(sc, model)
+    return fault_degree_bound(model, U, sc.step_size, [(s, sc.fault_onset) for s in surfaces],
+                              std, t_start=t_start, t_end=t_end, nuisances=nuisances)
+
+
+def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,
+                               within: float = 3.0, surfaces=None,
+                               nuisances=()) -> DetectableDegree:
+    """The smallest ``Z`` of each surface detectable at ``snr`` from the samples within
+    ``within`` seconds of the scenario's onset: ``Z_min = snr`` × the bound of that
+    surface damaged alone (the others known intact).
+
+    Parameters
+    ----------
+    sc : Scenario
+        Its commands, onset and noise (its own fault surface and degree do not matter).
+    detector : Detector
+    snr : float
+        Required ratio of ``Z`` to the bound on ``std(Ẑ)`` (> 0).
+    within : float
+        Seconds of data after the onset (> 0, inside the flight).
+    surfaces : sequence of str, optional
+        Default every input of the model.
+    nuisances : sequence of str
+        As in :func:`fault_degree_bound`.
+
+    Returns
+    -------
+    DetectableDegree
+    """
+    snr = _snr(snr)
+    if isinstance(within, bool) or not isinstance(within, (int, float)) or not (
+            np.isfinite(within) and within > 0):
+        raise ScenarioError(f"within must be a positive number of seconds, got {within!r}")
+    names = tuple(detector.model.input_names if surfaces is None else surfaces)
+    bounds = [scenario_degree_bound(sc, detector, surfaces=(s,), t_start=sc.fault_onset,
+                                    t_end=sc.fault_onset + within, nuisances=nuisances)
+              for s in names]
+    return DetectableDegree(names, snr, float(sc.fault_onset), float(within), tuple(nuisances),
+                            np.array([snr * b.std[0] for b in bounds]))
