@@ -1,0 +1,689 @@
+/*
+ * fmi2_glue.c -- generic FMI 2.0 co-simulation glue over one model (fmi2_glue.h).
+ *
+ * Nothing here is model specific: the variables come from glue_variables[] (generated
+ * from the interface contract), the GUID and identifier from glue_config.h, the
+ * behaviour from the glue_model_* functions.
+ *
+ * Errors: every refused call returns fmi2Error, is passed to the logger callback
+ * (category logStatusError) whatever loggingOn says (FMI 2.0: loggingOn controls
+ * debug messages, an error is always reported), changes nothing, and puts the instance
+ * in the error state FMI 2.0 prescribes after fmi2Error: every later fmi2DoStep is
+ * refused, naming the first failure, until fmi2SetFMUstate restores a state or
+ * fmi2Reset starts over.  The FMU never aborts the host.
+ */
+
+#include <math.h>
+#include <stdarg.h>
+#include <stdio.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "fmi2_glue.h"
+
+/* FMI 2.0 co-simulation states (standard, section 4.2.4). */
+enum { MODE_INSTANTIATED = 1, MODE_INITIALIZATION = 2, MODE_STEP_COMPLETE = 4,
+       MODE_TERMINATED = 8 };
+
+/* What the glue keeps of the simulation: plain data, part of every FMU state. */
+typedef struct {
+    int mode;
+    int has_next;          /* next_time is defined (after initialisation) */
+    double next_time;      /* the communication point the next doStep must start at */
+    char failure[GLUE_MESSAGE_SIZE]; /* the first refused call: the error state */
+} GlueState;
+
+struct GlueInstance {
+    GlueState s;
+    GlueModel *model;
+    char name[256];
+    fmi2CallbackFunctions cb;  /* a copy: the host's struct need not outlive the call */
+    int logging_on;
+};
+
+#define STATE_MAGIC 0x46444653u /* "FDFS" */
+#define STATE_VERSION 1u
+typedef struct {
+    unsigned magic, version;
+    unsigned long long size;   /* bytes after the header */
+    char guid[64];
+} StateHeader;
+
+/* ------------------------------------------------------------------ logging */
+
+static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_list ap)
+{
+    char text[GLUE_MESSAGE_SIZE];
+    const char *category = status == fmi2Error ? "logStatusError"
+                         : status == fmi2Warning ? "logStatusWarning"
+                         : status == fmi2Discard ? "logStatusDiscard" : "logEvents";
+    vsnprintf(text, sizeof text, format, ap);
+    if (status >= fmi2Warning)
+        glue_model_set_message(inst->model, text);
+    if (inst->cb.logger == NULL || (status < fmi2Warning && !inst->logging_on))
+        return;
+    /* the logger's message is a printf format: pass the text as an argument */
+    inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, category, "%s", text);
+}
+
+void glue_log(GlueInstance *inst, fmi2Status status, const char *format, ...)
+{
+    va_list ap;
+    va_start(ap, format);
+    vlog(inst, status, format, ap);
+    va_end(ap);
+}
+
+/* Log a refused call, enter the error state, return fmi2Error. */
+static fmi2Status refuse(GlueInstance *inst, const char *format, ...)
+{
+    char text[GLUE_MESSAGE_SIZE];
+    va_list ap;
+    va_start(ap, format);
+    vsnprintf(text, sizeof text, format, ap);
+    va_end(ap);
+    glue_log(inst, fmi2Error, "%s", text);
+    if (inst->s.failure[0] == '\0')
+        snprintf(inst->s.failure, sizeof inst->s.failure, "%s", text);
+    return fmi2Error;
+}
+
+static const char *mode_name(int mode)
+{
+    switch (mode) {
+    case MODE_INSTANTIATED: return "instantiated";
+    case MODE_INITIALIZATION: return "initializationMode";
+    case MODE_STEP_COMPLETE: return "stepComplete";
+    case MODE_TERMINATED: return "terminated";
+    default: return "unknown";
+    }
+}
+
+static const char *mode_list(int allowed)
+{
+    switch (allowed) {
+    case MODE_INSTANTIATED: return "instantiated";
+    case MODE_INITIALIZATION: return "initializationMode";
+    case MODE_STEP_COMPLETE: return "stepComplete";
+    default: return "instantiated, initializationMode, stepComplete or terminated";
+    }
+}
+
+/* The instance if it may make this call now, else NULL (refused and logged). */
+static GlueInstance *allowed(fmi2Component c, const char *call, int modes)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    if (inst == NULL)
+        return NULL;
+    if (!(inst->s.mode & modes)) {
+        refuse(inst, "%s is not allowed in state %s (FMI 2.0 allows it in %s); ignored", call,
+               mode_name(inst->s.mode), mode_list(modes));
+        return NULL;
+    }
+    return inst;
+}
+
+#define ANY_MODE (MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_STEP_COMPLETE | MODE_TERMINATED)
+
+/* ------------------------------------------------------------ life cycle */
+
+const char *fmi2GetTypesPlatform(void) { return fmi2TypesPlatform; }
+const char *fmi2GetVersion(void) { return fmi2Version; }
+
+fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nCategories,
+                               const fmi2String categories[])
+{
+    GlueInstance *inst = allowed(c, "fmi2SetDebugLogging", ANY_MODE);
+    (void)categories;
+    if (inst == NULL)
+        return fmi2Error;
+    if (nCategories > 0 && categories == NULL)
+        return refuse(inst, "fmi2SetDebugLogging: %zu categories but no array", nCategories);
+    inst->logging_on = loggingOn != fmi2False;
+    return fmi2OK;
+}
+
+static void start_over(GlueInstance *inst)
+{
+    memset(&inst->s, 0, sizeof inst->s);
+    inst->s.mode = MODE_INSTANTIATED;
+    glue_model_reset(inst->model);
+}
+
+fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2String fmuGUID,
+                              fmi2String fmuResourceLocation,
+                              const fmi2CallbackFunctions *functions, fmi2Boolean visible,
+                              fmi2Boolean loggingOn)
+{
+    GlueInstance *inst;
+    const char *name = instanceName ? instanceName : "";
+    (void)fmuResourceLocation;
+    (void)visible;
+    if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL)
+        return NULL; /* nothing to allocate with, nor (maybe) to log through */
+#define EARLY_ERROR(...) do { if (functions->logger) functions->logger( \
+        functions->componentEnvironment, name, fmi2Error, "logStatusError", __VA_ARGS__); \
+        return NULL; } while (0)
+    if (fmuType != fmi2CoSimulation)
+        EARLY_ERROR("fmi2Instantiate: %s is a co-simulation FMU only", GLUE_MODEL_IDENTIFIER);
+    if (fmuGUID == NULL || strcmp(fmuGUID, GLUE_GUID) != 0)
+        EARLY_ERROR("fmi2Instantiate: GUID %s does not match this binary's %s",
+                    fmuGUID ? fmuGUID : "(null)", GLUE_GUID);
+    inst = (GlueInstance *)functions->allocateMemory(1, sizeof *inst);
+    if (inst == NULL)
+        EARLY_ERROR("fmi2Instantiate: out of memory");
+    inst->model = (GlueModel *)functions->allocateMemory(1, glue_model_size());
+    if (inst->model == NULL) {
+        functions->freeMemory(inst);
+        EARLY_ERROR("fmi2Instantiate: out of memory");
+    }
+#undef EARLY_ERROR
+    inst->cb = *functions;
+    inst->logging_on = loggingOn != fmi2False;
+    snprintf(inst->name, sizeof inst->name, "%s", name);
+    start_over(inst);
+    return inst;
+}
+
+void fmi2FreeInstance(fmi2Component c)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    if (inst == NULL)
+        return;
+    inst->cb.freeMemory(inst->model);
+    inst->cb.freeMemory(inst);
+}
+
+fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fmi2Real tolerance,
+                               fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
+{
+    GlueInstance *inst = allowed(c, "fmi2SetupExperiment", MODE_INSTANTIATED);
+    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    if (inst == NULL)
+        return fmi2Error;
+    if (!isfinite(startTime))
+        return refuse(inst, "fmi2SetupExperiment: startTime %.17g is not finite; ignored",
+                      startTime);
+    glue_model_start(inst->model, startTime);
+    inst->s.next_time = startTime;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterInitializationMode(fmi2Component c)
+{
+    GlueInstance *inst = allowed(c, "fmi2EnterInitializationMode", MODE_INSTANTIATED);
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = MODE_INITIALIZATION;
+    return fmi2OK;
+}
+
+fmi2Status fmi2ExitInitializationMode(fmi2Component c)
+{
+    GlueInstance *inst = allowed(c, "fmi2ExitInitializationMode", MODE_INITIALIZATION);
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = MODE_STEP_COMPLETE;
+    inst->s.has_next = 1;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Terminate(fmi2Component c)
+{
+    GlueInstance *inst = allowed(c, "fmi2Terminate", MODE_STEP_COMPLETE);
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = MODE_TERMINATED;
+    return fmi2OK;
+}
+
+fmi2Status fmi2Reset(fmi2Component c)
+{
+    GlueInstance *inst = allowed(c, "fmi2Reset", ANY_MODE);
+    if (inst == NULL)
+        return fmi2Error;
+    start_over(inst);
+    return fmi2OK;
+}
+
+/* -------------------------------------------------------------- variables */
+
+/* Why vr is not a variable of this type ("" if it is). */
+static int bad_reference(GlueInstance *inst, const char *call, fmi2ValueReference vr,
+                         GlueType type)
+{
+    static const char *const names[] = {"Real", "Integer", "Boolean", "String"};
+    if (vr >= GLUE_N_VARIABLES) {
+        refuse(inst, "%s: unknown value reference %u (this FMU has 0..%d)", call, (unsigned)vr,
+               GLUE_N_VARIABLES - 1);
+        return 1;
+    }
+    if (glue_variables[vr].type != type) {
+        refuse(inst, "%s: value reference %u (%s) is a %s, not a %s", call, (unsigned)vr,
+               glue_variables[vr].name, names[glue_variables[vr].type], names[type]);
+        return 1;
+    }
+    return 0;
+}
+
+static int bad_arrays(GlueInstance *inst, const char *call, const void *vr, size_t nvr,
+                      const void *values)
+{
+    if (nvr > 0 && (vr == NULL || values == NULL)) {
+        refuse(inst, "%s: %zu value references but a NULL array", call, nvr);
+        return 1;
+    }
+    return 0;
+}
+
+#define GET_MODES (MODE_INITIALIZATION | MODE_STEP_COMPLETE | MODE_TERMINATED)
+
+static fmi2Status get_numbers(fmi2Component c, const char *call, const fmi2ValueReference vr[],
+                              size_t nvr, GlueType type, void *values)
+{
+    GlueInstance *inst = allowed(c, call, GET_MODES);
+    size_t i;
+    if (inst == NULL || bad_arrays(inst, call, vr, nvr, values))
+        return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        if (bad_reference(inst, call, vr[i], type))
+            return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        double v = glue_model_get(inst->model, vr[i]);
+        if (type == GLUE_REAL)
+            ((fmi2Real *)values)[i] = v;
+        else if (type == GLUE_INTEGER)
+            ((fmi2Integer *)values)[i] = (fmi2Integer)v;
+        else
+            ((fmi2Boolean *)values)[i] = v != 0.0 ? fmi2True : fmi2False;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr, fmi2Real value[])
+{
+    return get_numbers(c, "fmi2GetReal", vr, nvr, GLUE_REAL, value);
+}
+
+fmi2Status fmi2GetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Integer value[])
+{
+    return get_numbers(c, "fmi2GetInteger", vr, nvr, GLUE_INTEGER, value);
+}
+
+fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          fmi2Boolean value[])
+{
+    return get_numbers(c, "fmi2GetBoolean", vr, nvr, GLUE_BOOLEAN, value);
+}
+
+fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         fmi2String value[])
+{
+    GlueInstance *inst = allowed(c, "fmi2GetString", GET_MODES);
+    size_t i;
+    if (inst == NULL || bad_arrays(inst, "fmi2GetString", vr, nvr, value))
+        return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        if (bad_reference(inst, "fmi2GetString", vr[i], GLUE_STRING))
+            return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        value[i] = glue_model_get_string(inst->model, vr[i]);
+    return fmi2OK;
+}
+
+/* Whether variable vr may be set now (refused and logged if not). */
+static int settable(GlueInstance *inst, const char *call, fmi2ValueReference vr)
+{
+    const GlueVariable *v = &glue_variables[vr];
+    if (inst->s.mode == MODE_TERMINATED) {
+        refuse(inst, "%s: %s cannot be set after fmi2Terminate; ignored", call, v->name);
+        return 0;
+    }
+    if (v->causality == GLUE_INPUT)
+        return 1;
+    if (v->causality != GLUE_PARAMETER) {
+        refuse(inst, "%s: variable %s (%s) cannot be set; ignored", call, v->name,
+               v->causality == GLUE_OUTPUT ? "output" : "calculatedParameter");
+        return 0;
+    }
+    if (v->fixed && inst->s.mode == MODE_STEP_COMPLETE) {
+        refuse(inst, "%s: parameter %s is fixed and cannot be changed after initialisation; "
+               "ignored", call, v->name);
+        return 0;
+    }
+    return 1;
+}
+
+static fmi2Status set_numbers(fmi2Component c, const char *call, const fmi2ValueReference vr[],
+                              size_t nvr, GlueType type, const void *values)
+{
+    GlueInstance *inst = allowed(c, call, ANY_MODE);
+    fmi2Status status = fmi2OK;
+    size_t i;
+    if (inst == NULL || bad_arrays(inst, call, vr, nvr, values))
+        return fmi2Error;
+    for (i = 0; i < nvr; i++)  /* every reference checked first: a refused call sets nothing */
+        if (bad_reference(inst, call, vr[i], type) || !settable(inst, call, vr[i]))
+            return fmi2Error;
+    for (i = 0; i < nvr; i++) {
+        double v = type == GLUE_REAL ? ((const fmi2Real *)values)[i]
+                 : type == GLUE_INTEGER ? (double)((const fmi2Integer *)values)[i]
+                 : (double)(((const fmi2Boolean *)values)[i] != fmi2False);
+        if (glue_variables[vr[i]].causality == GLUE_INPUT)
+            glue_model_set_input(inst->model, vr[i], v);
+        else if (glue_model_set_parameter(inst->model, inst, vr[i], v) != fmi2OK)
+            status = fmi2Error;
+    }
+    return status;
+}
+
+fmi2Status fmi2SetReal(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                       const fmi2Real value[])
+{
+    return set_numbers(c, "fmi2SetReal", vr, nvr, GLUE_REAL, value);
+}
+
+fmi2Status fmi2SetInteger(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Integer value[])
+{
+    return set_numbers(c, "fmi2SetInteger", vr, nvr, GLUE_INTEGER, value);
+}
+
+fmi2Status fmi2SetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                          const fmi2Boolean value[])
+{
+    return set_numbers(c, "fmi2SetBoolean", vr, nvr, GLUE_BOOLEAN, value);
+}
+
+fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                         const fmi2String value[])
+{
+    GlueInstance *inst = allowed(c, "fmi2SetString", ANY_MODE);
+    size_t i;
+    if (inst == NULL || bad_arrays(inst, "fmi2SetString", vr, nvr, value))
+        return fmi2Error;
+    for (i = 0; i < nvr; i++)
+        if (bad_reference(inst, "fmi2SetString", vr[i], GLUE_STRING) ||
+            !settable(inst, "fmi2SetString", vr[i]))
+            return fmi2Error;
+    return nvr ? refuse(inst, "fmi2SetString: this FMU has no settable String") : fmi2OK;
+}
+
+/* ------------------------------------------------------------- FMU state */
+
+static size_t state_size(void) { return sizeof(GlueState) + glue_model_size(); }
+
+static void save(const GlueInstance *inst, unsigned char *to)
+{
+    memcpy(to, &inst->s, sizeof inst->s);
+    memcpy(to + sizeof inst->s, inst->model, glue_model_size());
+}
+
+/* Restore from bytes after every field was checked (nothing changes if refused). */
+static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned char *from)
+{
+    char why[GLUE_MESSAGE_SIZE];
+    GlueState s;
+    GlueModel *probe = (GlueModel *)inst->cb.allocateMemory(1, glue_model_size());
+    int bad;
+    if (probe == NULL)
+        return refuse(inst, "%s: out of memory", call);
+    memcpy(&s, from, sizeof s);
+    memcpy(probe, from + sizeof s, glue_model_size());
+    why[0] = '\0';
+    if (s.mode != MODE_INSTANTIATED && s.mode != MODE_INITIALIZATION &&
+        s.mode != MODE_STEP_COMPLETE && s.mode != MODE_TERMINATED)
+        snprintf(why, sizeof why, "mode %d is not an FMI state", s.mode);
+    else if ((s.has_next != 0 && s.has_next != 1) || !isfinite(s.next_time))
+        snprintf(why, sizeof why, "the next communication point is not a finite time");
+    else if (memchr(s.failure, '\0', sizeof s.failure) == NULL)
+        snprintf(why, sizeof why, "the failure message is not terminated");
+    bad = why[0] != '\0' || glue_model_check(probe, why, sizeof why);
+    if (!bad) {
+        inst->s = s;
+        memcpy(inst->model, probe, glue_model_size());
+    }
+    inst->cb.freeMemory(probe);
+    return bad ? refuse(inst, "%s refused: %s", call, why) : fmi2OK;
+}
+
+fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    GlueInstance *inst = allowed(c, "fmi2GetFMUstate", ANY_MODE);
+    unsigned char *copy;
+    if (inst == NULL)
+        return fmi2Error;
+    if (FMUstate == NULL)
+        return refuse(inst, "fmi2GetFMUstate: NULL state pointer");
+    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, state_size()));
+    if (copy == NULL)
+        return refuse(inst, "fmi2GetFMUstate: out of memory");
+    save(inst, copy);
+    *FMUstate = copy;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
+{
+    GlueInstance *inst = allowed(c, "fmi2SetFMUstate", ANY_MODE);
+    if (inst == NULL)
+        return fmi2Error;
+    if (FMUstate == NULL)
+        return refuse(inst, "fmi2SetFMUstate: NULL state");
+    return restore(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate);
+}
+
+fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
+{
+    GlueInstance *inst = allowed(c, "fmi2FreeFMUstate", ANY_MODE);
+    if (inst == NULL)
+        return fmi2Error;
+    if (FMUstate != NULL && *FMUstate != NULL) {
+        inst->cb.freeMemory(*FMUstate);
+        *FMUstate = NULL;
+    }
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, size_t *size)
+{
+    GlueInstance *inst = allowed(c, "fmi2SerializedFMUstateSize", ANY_MODE);
+    if (inst == NULL)
+        return fmi2Error;
+    if (FMUstate == NULL || size == NULL)
+        return refuse(inst, "fmi2SerializedFMUstateSize: NULL argument");
+    *size = sizeof(StateHeader) + state_size();
+    return fmi2OK;
+}
+
+fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byte bytes[],
+                                 size_t size)
+{
+    GlueInstance *inst = allowed(c, "fmi2SerializeFMUstate", ANY_MODE);
+    StateHeader h;
+    if (inst == NULL)
+        return fmi2Error;
+    if (FMUstate == NULL || bytes == NULL)
+        return refuse(inst, "fmi2SerializeFMUstate: NULL argument");
+    if (size < sizeof h + state_size())
+        return refuse(inst, "fmi2SerializeFMUstate: %zu bytes given, %zu needed", size,
+                      sizeof h + state_size());
+    memset(&h, 0, sizeof h);
+    h.magic = STATE_MAGIC;
+    h.version = STATE_VERSION;
+    h.size = state_size();
+    snprintf(h.guid, sizeof h.guid, "%s", GLUE_GUID);
+    memcpy(bytes, &h, sizeof h);
+    memcpy(bytes + sizeof h, FMUstate, state_size());
+    return fmi2OK;
+}
+
+fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size_t size,
+                                   fmi2FMUstate *FMUstate)
+{
+    GlueInstance *inst = allowed(c, "fmi2DeSerializeFMUstate", ANY_MODE);
+    StateHeader h;
+    GlueInstance probe;
+    unsigned char *copy;
+    if (inst == NULL)
+        return fmi2Error;
+    if (bytes == NULL || FMUstate == NULL)
+        return refuse(inst, "fmi2DeSerializeFMUstate: NULL argument");
+    if (size != sizeof h + state_size())
+        return refuse(inst, "fmi2DeSerializeFMUstate refused: %zu bytes, a state of this FMU "
+                      "has %zu", size, sizeof h + state_size());
+    memcpy(&h, bytes, sizeof h);
+    if (h.magic != STATE_MAGIC || h.version != STATE_VERSION || h.size != state_size())
+        return refuse(inst, "fmi2DeSerializeFMUstate refused: not a state of this FMU version "
+                      "(bad header)");
+    if (memchr(h.guid, '\0', sizeof h.guid) == NULL || strcmp(h.guid, GLUE_GUID) != 0)
+        return refuse(inst, "fmi2DeSerializeFMUstate refused: the state comes from another "
+                      "build (GUID is not %s)", GLUE_GUID);
+    /* checked now, on a probe instance, so a bad state is refused here, not at SetFMUstate */
+    probe = *inst;
+    probe.model = (GlueModel *)inst->cb.allocateMemory(1, glue_model_size());
+    if (probe.model == NULL)
+        return refuse(inst, "fmi2DeSerializeFMUstate: out of memory");
+    memcpy(probe.model, inst->model, glue_model_size());
+    if (restore(&probe, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes + sizeof h)
+            != fmi2OK) {
+        inst->cb.freeMemory(probe.model);
+        if (inst->s.failure[0] == '\0')
+            snprintf(inst->s.failure, sizeof inst->s.failure, "%s", probe.s.failure);
+        return fmi2Error;
+    }
+    inst->cb.freeMemory(probe.model);
+    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, state_size()));
+    if (copy == NULL)
+        return refuse(inst, "fmi2DeSerializeFMUstate: out of memory");
+    memcpy(copy, bytes + sizeof h, state_size());
+    *FMUstate = copy;
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDirectionalDerivative(fmi2Component c, const fmi2ValueReference vUnknown_ref[],
+                                        size_t nUnknown, const fmi2ValueReference vKnown_ref[],
+                                        size_t nKnown, const fmi2Real dvKnown[],
+                                        fmi2Real dvUnknown[])
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    (void)vUnknown_ref; (void)nUnknown; (void)vKnown_ref; (void)nKnown; (void)dvKnown;
+    (void)dvUnknown;
+    return inst ? refuse(inst, "fmi2GetDirectionalDerivative is not provided "
+                         "(providesDirectionalDerivative is false)") : fmi2Error;
+}
+
+/* --------------------------------------------------------- co-simulation */
+
+fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
+                                       const fmi2Integer order[], const fmi2Real value[])
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return inst ? refuse(inst, "fmi2SetRealInputDerivatives: canInterpolateInputs is false")
+                : fmi2Error;
+}
+
+fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReference vr[],
+                                        size_t nvr, const fmi2Integer order[], fmi2Real value[])
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    (void)vr; (void)nvr; (void)order; (void)value;
+    return inst ? refuse(inst, "fmi2GetRealOutputDerivatives: maxOutputDerivativeOrder is 0")
+                : fmi2Error;
+}
+
+/* The glue's reasons to refuse this doStep ("" if none). */
+static void step_problem(GlueInstance *inst, double t, double h, char *why, size_t size)
+{
+    double expected = inst->s.next_time;
+    why[0] = '\0';
+    if (inst->s.mode != MODE_STEP_COMPLETE)
+        snprintf(why, size, "doStep is not allowed in state %s (only after "
+                 "fmi2ExitInitializationMode and before fmi2Terminate)", mode_name(inst->s.mode));
+    else if (inst->s.failure[0] != '\0')
+        snprintf(why, size, "the instance is in the error state since: %s (restore a state "
+                 "with fmi2SetFMUstate, or fmi2Reset)", inst->s.failure);
+    else if (!isfinite(t) || !isfinite(h))
+        snprintf(why, size, "the communication point and step must be finite");
+    else if (fabs(t - expected) > 1e-9 * fmax(1.0, fabs(expected)) + 1e-6 * fabs(h))
+        snprintf(why, size, "the communication point must continue from the last step at "
+                 "t = %.17g (or restore a state with fmi2SetFMUstate first)", expected);
+    else
+        glue_model_step_allowed(inst->model, h, why, size);
+}
+
+fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
+                      fmi2Real communicationStepSize, fmi2Boolean noSetFMUStatePriorToCurrentPoint)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    char why[GLUE_MESSAGE_SIZE];
+    fmi2Status status;
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (inst == NULL)
+        return fmi2Error;
+    step_problem(inst, currentCommunicationPoint, communicationStepSize, why, sizeof why);
+    if (why[0] != '\0') {
+        glue_model_step_refused(inst->model);
+        return refuse(inst, "doStep(t = %.17g, h = %.17g) refused: %s",
+                      currentCommunicationPoint, communicationStepSize, why);
+    }
+    status = glue_model_do_step(inst->model, inst, currentCommunicationPoint,
+                                communicationStepSize);
+    if (status == fmi2Error) {
+        if (inst->s.failure[0] == '\0')
+            snprintf(inst->s.failure, sizeof inst->s.failure, "%s",
+                     glue_model_get_string(inst->model, GLUE_VR_MESSAGE));
+        return fmi2Error;
+    }
+    inst->s.next_time = currentCommunicationPoint + communicationStepSize;
+    return status;
+}
+
+fmi2Status fmi2CancelStep(fmi2Component c)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    return inst ? refuse(inst, "fmi2CancelStep: doStep never returns fmi2Pending") : fmi2Error;
+}
+
+static fmi2Status no_status(fmi2Component c, const char *call)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    return inst ? refuse(inst, "%s: doStep is synchronous, there is no status to ask for",
+                         call) : fmi2Error;
+}
+
+fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
+{
+    (void)s; (void)value;
+    return no_status(c, "fmi2GetStatus");
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    if (inst != NULL && s == fmi2LastSuccessfulTime && value != NULL) {
+        *value = inst->s.next_time;
+        return fmi2OK;
+    }
+    return no_status(c, "fmi2GetRealStatus");
+}
+
+fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
+{
+    (void)s; (void)value;
+    return no_status(c, "fmi2GetIntegerStatus");
+}
+
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
+{
+    (void)s; (void)value;
+    return no_status(c, "fmi2GetBooleanStatus");
+}
+
+fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
+{
+    (void)s; (void)value;
+    return no_status(c, "fmi2GetStringStatus");
+}
