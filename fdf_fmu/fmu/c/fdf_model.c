@@ -102,11 +102,12 @@ int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size
     (void)m;
     if (design_of(h) >= 0)
         return 1;
-    used = (size_t)snprintf(why, size, "step size h = %.17g is not one this FMU was built for "
+    /* 15 digits: the steps as they were given (0.015, not 0.014999999999999999) */
+    used = (size_t)snprintf(why, size, "step size h = %.15g is not one this FMU was built for "
                             "(canHandleVariableCommunicationStepSize lists no others); allowed:",
                             h);
     for (s = 0; s < FDF_NSTEPS && used < size; s++)
-        used += (size_t)snprintf(why + used, size - used, "%s %.17g", s ? "," : "", fdf_steps[s]);
+        used += (size_t)snprintf(why + used, size - used, "%s %.15g", s ? "," : "", fdf_steps[s]);
     if (used < size)
         snprintf(why + used, size - used, " (rebuild with fdf-fmu build --step to add one)");
     return 0;

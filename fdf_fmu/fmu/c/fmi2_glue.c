@@ -62,8 +62,19 @@ static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_l
         glue_model_set_message(inst->model, text);
     if (inst->cb.logger == NULL || (status < fmi2Warning && !inst->logging_on))
         return;
-    /* the logger's message is a printf format: pass the text as an argument */
-    inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, category, "%s", text);
+    /* the logger's message is a printf format that many importers print as it is: the
+     * text itself, every % doubled */
+    {
+        char escaped[2 * GLUE_MESSAGE_SIZE];
+        size_t i, j = 0;
+        for (i = 0; text[i] != '\0' && j + 2 < sizeof escaped; i++) {
+            if (text[i] == '%')
+                escaped[j++] = '%';
+            escaped[j++] = text[i];
+        }
+        escaped[j] = '\0';
+        inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, category, escaped);
+    }
 }
 
 void glue_log(GlueInstance *inst, fmi2Status status, const char *format, ...)

@@ -1,0 +1,315 @@
+"""The native (generated C) filter FMU, back to back against the runtime kernel.
+
+The kernel is the model, the C the generated code: same inputs, every output compared
+(relative to the signal's scale), every decision identical.  Importers: fmpy (FMU2Slave
+through the co-simulation master, simulate_fmu, validate), the plain C host
+``tests/c_host/native_host.c`` (linux64, and win64 under wine), valgrind and an
+ASan/UBSan build of host and FMU.
+"""
+
+import json
+import shutil
+import struct
+import subprocess
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+fmpy = pytest.importorskip("fmpy")
+
+from fdf_fmu.fmu.interface import decode_outputs, output_variable_names  # noqa: E402
+from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
+from fdf_fmu.runtime import build_spec  # noqa: E402
+
+from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
+
+H = 0.01
+TOL = 1e-9
+DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status")
+
+
+@pytest.fixture(scope="module")
+def native(detector, tmp_path_factory):
+    """The native FMU (designs for 0.01 and 0.02 s), unpacked, with its GUID."""
+    out = tmp_path_factory.mktemp("native")
+    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
+    fmu = build_native_fmu(spec, out, steps=[H, 2 * H])
+    unpacked = out / "unpacked"
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(unpacked)
+    md = fmpy.read_model_description(str(fmu))
+    return {"fmu": fmu, "dir": unpacked, "md": md, "guid": md.guid, "out": out}
+
+
+@pytest.fixture(scope="module")
+def host(native):
+    return compile_c_host("native_host.c", native["out"] / "native_host")
+
+
+def _vrs(md):
+    by_name = {v.name: v for v in md.modelVariables}
+    inputs = [v.valueReference for v in md.modelVariables if v.causality == "input"]
+    outs = [by_name[n] for n in output_variable_names(
+        sum(1 for v in md.modelVariables if v.name.startswith("alarm[")),
+        sum(1 for v in md.modelVariables if v.name.startswith("residual[")))]
+    groups = {t: [v for v in outs if v.type == t] for t in ("Real", "Integer", "Boolean")}
+    return inputs, groups
+
+
+def _replay(host, native, U, Y, h=H, library=None, runner=()):
+    """Fly every flight (U, Y: (B, N, m)) through the C host; decoded outputs per flight."""
+    inputs, groups = _vrs(native["md"])
+    B, N = U.shape[:2]
+    work = native["out"]
+    blob = struct.pack("<6id", B, N, len(inputs), *(len(groups[t]) for t in
+                                                   ("Real", "Integer", "Boolean")), h)
+    for vrs in [inputs] + [[v.valueReference for v in groups[t]]
+                           for t in ("Real", "Integer", "Boolean")]:
+        blob += struct.pack(f"<{len(vrs)}I", *vrs)
+    blob += np.ascontiguousarray(np.concatenate((U, Y), axis=2), "<f8").tobytes()
+    (work / "flights.bin").write_bytes(blob)
+    lib = library or native["dir"] / "binaries/linux64/FaultDetectionFilterNative.so"
+    proc = subprocess.run([*runner, str(host), "replay", str(lib), native["guid"],
+                           str(work / "flights.bin"), str(work / "out.bin")],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    names = [v.name for t in ("Real", "Integer", "Boolean") for v in groups[t]]
+    raw = np.fromfile(work / "out.bin", "<f8").reshape(B, N, 1 + len(names))
+    assert np.all(raw[:, :, 0] == 0), "a doStep did not return fmi2OK"
+    return [decode_outputs({n: raw[b, :, 1 + i] for i, n in enumerate(names)})
+            for b in range(B)], proc.stdout
+
+
+def _worst(ref: dict, got, names=None) -> dict:
+    """Largest difference of every signal relative to its scale; decisions exactly."""
+    out = {}
+    for k in names or ref:
+        r, g = np.asarray(ref[k], float), np.asarray(getattr(got, k), float)
+        assert r.shape == g.shape, k
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(np.isnan(r), 0.0, np.abs(r - g))
+        scale = max(float(np.nanmax(np.abs(r))) if np.any(np.isfinite(r)) else 0.0, 1e-300)
+        out[k] = float(d.max()) / scale if d.size else 0.0
+    return out
+
+
+def _flights(detector, scenarios):
+    from fdf_fmu.flight.plant import flight_data
+    from fdf_fmu.masters.inprocess import run_batch
+    _, U, _, Y, _ = flight_data(scenarios, detector)
+    return U, Y, run_batch(scenarios, detector, record=True)
+
+
+def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.fmu.plant import build_plant_fmu
+    from fdf_fmu.masters.fmpy_master import FMUPaths, run_cosim
+    from fdf_fmu.masters.inprocess import run_scenario
+    sc = paper_scenario()
+    plant = build_plant_fmu(detector.model, native["out"])
+    res = run_cosim(sc, detector, fmus=FMUPaths(plant, native["fmu"]))
+    ref = run_scenario(sc, detector)
+    worst = {}
+    for k in res.signals:
+        if k in ref.signals:
+            r, g = np.asarray(ref.signals[k], float), np.asarray(res.signals[k], float)
+            assert np.array_equal(np.isnan(r), np.isnan(g)), k
+            if k in DECISIONS:
+                assert np.array_equal(r, g), f"decision {k} differs"
+            d = np.where(np.isnan(r), 0, np.abs(r - g))
+            worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
+    print("paper flight, worst relative difference per signal:", worst)
+    assert max(worst.values()) <= TOL, worst
+    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
+        assert res.summary[key] == ref.summary[key], key
+    assert res.summary["isolated_surface"] == "left_horizontal_tail"
+
+
+def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
+    from fdf_fmu.campaign.config import load_campaign
+    from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
+    campaign = load_campaign()
+    runs = fmu_sample(campaign, 120)
+    det = campaign_detector(campaign)
+    scenarios = [sc for _, _, sc in runs]
+    assert len(scenarios) >= 100 and len({sc.fault_surface for sc in scenarios}) == 6
+    U, Y, refs = _flights(det, scenarios)
+    got, _ = _replay(host, native, U, Y)
+    worst, mismatches = {}, 0
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            mismatches += int(not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)))
+        for k, v in _worst(ref.signals, g, [k for k in ref.signals if hasattr(g, k)]).items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}")
+    assert mismatches == 0
+    assert max(worst.values()) <= TOL, worst
+    # the flights are not trivial: some detect and isolate, some never alarm
+    isolated = [int(np.asarray(r.signals["isolated_surface"])[-1]) for r in refs]
+    assert 0 in isolated and len(set(isolated)) >= 4
+
+
+def test_fmpy_validates_and_simulates_it(native):
+    from fmpy.validation import validate_fmu
+    assert validate_fmu(str(native["fmu"])) == []
+    res = fmpy.simulate_fmu(str(native["fmu"]), stop_time=0.5, output_interval=H,
+                            output=["residual_time", "fault_detected", "rejected_samples"])
+    assert np.allclose(res["residual_time"][1:], np.arange(len(res) - 1) * H)
+    assert not res["fault_detected"].any() and not res["rejected_samples"].any()
+
+
+def test_same_contract_as_the_pythonfmu_filter(native, fmus):
+    py = fmpy.read_model_description(str(fmus.filter))
+    nat = native["md"]
+    fields = ("name", "valueReference", "type", "causality", "variability", "unit",
+              "description")
+    assert [tuple(getattr(v, f) for f in fields) for v in nat.modelVariables] == \
+        [tuple(getattr(v, f) for f in fields) for v in py.modelVariables]
+    assert nat.coSimulation.canHandleVariableCommunicationStepSize  # two steps shipped
+
+
+def _instance(native):
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(native["fmu"], "native")
+    inst.initialize(0.0)
+    return inst
+
+
+def test_other_step_sizes_are_refused_naming_the_allowed_ones(native):
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        assert inst.status("doStep", 0.0, 2 * H) == OK  # the second shipped design
+        assert inst.status("doStep", 2 * H, 0.015) == ERROR
+        text = inst.log_text()
+        assert "0.015" in text and "0.01" in text and "0.02" in text
+        # the FMI error state: nothing steps until a reset
+        assert inst.status("doStep", 2 * H, H) == ERROR
+        assert "error state" in inst.log_text()
+    finally:
+        inst.close()
+
+
+def test_bad_samples_are_discarded_and_bad_parameters_refused(native):
+    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK
+    inst = _instance(native)
+    try:
+        u = [inst.vr[f"u[{j}]"] for j in range(1, 6)]
+        y = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", u + y, [0.0] * 9 + [float("nan")])
+        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert "y[5]" in inst.log_text() and "finite" in inst.log_text()
+        inst.call("setReal", u + y, [4.0] + [0.0] * 9)  # u[1] outside [-pi, pi]
+        assert inst.status("doStep", H, H) == DISCARD
+        assert "plausible range" in inst.log_text()
+        assert inst.read({"Integer": [v for v in inst.md.modelVariables
+                                      if v.name == "rejected_samples"]}) == {"rejected_samples": 2}
+        assert inst.status("setReal", [inst.vr["min_purity"]], [1.5]) == ERROR
+        assert "min_purity" in inst.log_text() and "1.5" in inst.log_text()
+        inst.call("setReal", u + y, [0.0] * 10)
+        assert inst.status("doStep", 2 * H, H) == DISCARD  # refused until set validly
+        inst.call("setReal", [inst.vr["min_purity"]], [0.9])
+        assert inst.status("doStep", 3 * H, H) == OK
+        assert inst.status("setReal", [inst.vr["window_time"]], [1.0]) == ERROR  # fixed
+        assert inst.status("setReal", [inst.vr["residual_time"]], [1.0]) == ERROR  # output
+    finally:
+        inst.close()
+
+
+def test_forged_state_is_refused(native):
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        state = inst.call("getFMUstate")
+        blob = bytearray(inst.call("serializeFMUstate", state))
+        assert inst.status("deSerializeFMUstate", bytes(blob[:-8])) == ERROR
+        # a header whose parameter value is not the one its filter state runs with
+        at = bytes(blob).find(struct.pack("<d", 0.9))  # min_purity, first in the values
+        assert at > 0
+        forged = blob[:at] + struct.pack("<d", 0.95) + blob[at + 8:]
+        assert inst.status("deSerializeFMUstate", bytes(forged)) == ERROR
+        assert "min_purity" in inst.log_text() and "runs with" in inst.log_text()
+        assert inst.status("deSerializeFMUstate", b"XXXX" + bytes(blob[4:])) == ERROR
+        assert "bad header" in inst.log_text()
+        restored = inst.call("deSerializeFMUstate", bytes(blob))
+        assert inst.status("setFMUstate", restored) == OK
+    finally:
+        inst.close()
+
+
+def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
+    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
+    with pytest.raises(NativeBuildError, match="not distinct"):
+        build_native_fmu(spec, tmp_path, steps=[H, H])
+    with pytest.raises(NativeBuildError, match="C identifier"):
+        build_native_fmu(spec, tmp_path, model_identifier="bad name")
+
+
+def test_valgrind_ten_cycles_clean(native, host, detector):
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed (Debian: apt-get install valgrind)")
+    from fdf_fmu.flight import paper_scenario
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    _replay(host, native, U[:, :200], Y[:, :200])  # writes flights.bin
+    proc = subprocess.run(
+        ["valgrind", "--error-exitcode=3", "--leak-check=full", "--errors-for-leak-kinds=definite",
+         str(host), "cycles", str(native["dir"] / "binaries/linux64/FaultDetectionFilterNative.so"),
+         native["guid"], str(native["out"] / "flights.bin"), "10", "100"],
+        capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr
+    assert "definitely lost: 0 bytes" in proc.stderr or "no leaks are possible" in proc.stderr
+    assert proc.stdout.count("identical 1") == 10
+
+
+def test_asan_ubsan_build_runs_the_cycles_clean(native, detector, tmp_path):
+    from fdf_fmu.flight import paper_scenario
+    src = native["dir"] / "sources"
+    san = ["-fsanitize=address,undefined", "-fno-sanitize-recover=all", "-g"]
+    lib = tmp_path / "native_asan.so"
+    subprocess.run(["gcc", "-std=c99", "-shared", "-fPIC", *san, f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))), "-lm", "-o", str(lib)], check=True)
+    exe = compile_c_host("native_host.c", tmp_path / "host_asan", flags=("-O1", *san))
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    host = compile_c_host("native_host.c", tmp_path / "host")
+    _replay(host, native, U[:, :200], Y[:, :200])
+    proc = subprocess.run([str(exe), "cycles", str(lib), native["guid"],
+                           str(native["out"] / "flights.bin"), "10", "100"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    assert proc.stdout.count("identical 1") == 10 and "runtime error" not in proc.stderr
+
+
+def test_win64_build_under_wine_agrees_with_the_kernel(native, detector, tmp_path):
+    from fdf_fmu.fmu.plant import WIN64_COMPILER
+    dll = native["dir"] / "binaries/win64/FaultDetectionFilterNative.dll"
+    if shutil.which(WIN64_COMPILER) is None or not dll.is_file():
+        pytest.skip(f"{WIN64_COMPILER} is not installed (Debian: gcc-mingw-w64-x86-64)")
+    wine = shutil.which("wine") or shutil.which("wine64")
+    if wine is None:
+        pytest.skip("wine is not installed (Debian: apt-get install wine)")
+    from fdf_fmu.flight import paper_scenario
+    exe = compile_c_host("native_host.c", tmp_path / "native_host.exe", win64=True)
+    U, Y, refs = _flights(detector, [paper_scenario()])
+    env_runner = ("env", f"WINEPREFIX={tmp_path / 'wine'}", "WINEDEBUG=-all", wine)
+    got, _ = _replay(exe, native, U, Y, library=dll, runner=env_runner)
+    subprocess.run(["env", f"WINEPREFIX={tmp_path / 'wine'}", "wineserver", "-k"],
+                   capture_output=True)
+    for k in DECISIONS:
+        assert np.array_equal(np.asarray(refs[0].signals[k]), getattr(got[0], k)), k
+    worst = _worst(refs[0].signals, got[0], [k for k in refs[0].signals if hasattr(got[0], k)])
+    print("win64 under wine, paper flight:", worst)
+    assert max(worst.values()) <= TOL
+
+
+def test_sources_rebuild_the_binary_with_the_documented_command(native, tmp_path):
+    src = native["dir"] / "sources"
+    assert (src / "buildDescription.xml").is_file() and (src / "fmi2Functions.h").is_file()
+    out = tmp_path / "rebuilt.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O2", "-std=c99", "-I.",
+                    *sorted(p.name for p in src.glob("*.c")), "-lm", "-o", str(out)],
+                   cwd=src, check=True)
+    assert out.stat().st_size > 0
+    assert FMPY_C.is_dir() and C_HOST.is_dir()
