@@ -285,10 +285,33 @@ def _cmd_cosim(args) -> int:
     _claim_outputs(args, stem)
     _info(args, f"building the plant and filter FMUs into {args.fmu_dir}/")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
+    if args.filter == "native":
+        fmus = FMUPaths(fmus.plant, _native_fmu(det, sc.step_size, args.fmu_dir))
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
     _check_flight(det, sc, "cosim", res)
     return _report_flight(res, args, stem)
+
+
+def _native_fmu(det, steps, out):
+    """The native filter FMU of ``det`` with the designs of ``steps`` (one or a list)."""
+    import json
+    from .fmu.build import build_native_filter_fmu
+    from .runtime import build_spec
+    steps = [steps] if isinstance(steps, float) else list(steps)
+    spec = json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, steps[0])))
+    return build_native_filter_fmu(spec, out, steps)
+
+
+def _relative_difference(res, ref) -> float:
+    """Largest difference of any recorded signal relative to that signal's scale."""
+    import numpy as np
+    from .masters.fmpy_master import signal_differences
+    worst = 0.0
+    for k, d in signal_differences(res, ref).items():
+        scale = max(float(np.max(np.abs(np.nan_to_num(np.asarray(ref.signals[k], float))))), 1e-300)
+        worst = max(worst, d / scale)
+    return worst
 
 
 def _cmd_paper(args) -> int:
@@ -302,17 +325,25 @@ def _cmd_paper(args) -> int:
     _claim_outputs(args, "paper")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     print(f"built {fmus.plant} and {fmus.filter}", file=sys.stderr if args.json else sys.stdout)
+    from .masters.fmpy_master import FMUPaths
+    native = _native_fmu(det, sc.step_size, args.fmu_dir)
+    print(f"built {native}", file=sys.stderr if args.json else sys.stdout)
     res = run_cosim(sc, det, fmus=fmus)
+    res_native = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, native))
     ref = run_scenario(sc, det)
-    import numpy as np
-    from .masters.fmpy_master import signal_differences
-    worst = 0.0
-    for k, d in signal_differences(res, ref).items():  # relative to each signal's scale
-        scale = max(float(np.max(np.abs(np.nan_to_num(np.asarray(ref.signals[k], float))))), 1e-300)
-        worst = max(worst, d / scale)
+    worst = _relative_difference(res, ref)
+    worst_native = _relative_difference(res_native, ref)
+    between = _relative_difference(res_native, res)
+    keys = ("detection_time", "isolated_surface", "isolation_time", "fault_degree_status")
+    same = all(res.summary[k] == res_native.summary[k] for k in keys)
     res.summary["max_relative_difference_fmu_vs_kernel"] = worst
+    res.summary["max_relative_difference_native_vs_kernel"] = worst_native
+    res.summary["max_relative_difference_native_vs_pythonfmu"] = between
+    res.summary["native_decisions_identical"] = same
     if not args.json:
         print(f"FMU co-simulation vs in-process kernel: largest relative difference {worst:.2e}")
+        print(f"native FMU vs in-process kernel: {worst_native:.2e}; native vs pythonfmu FMU: "
+              f"{between:.2e}; decisions {'identical' if same else 'DIFFER'}")
     return _report_flight(res, args, "paper", extra_figures=None)
 
 
@@ -376,8 +407,8 @@ def _cmd_build(args) -> int:
     from .flight import paper_scenario
     from .masters.ssp import write_ssp
     det = _detector_from_args(args)
-    if not (isinstance(args.step, float) and math.isfinite(args.step) and args.step > 0):
-        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    steps = _step_list(args.step)
+    args.step = steps[0]
     _check_step(det, args.step, "build")
     if args.bank:
         from .bank import load_bank
@@ -394,11 +425,37 @@ def _cmd_build(args) -> int:
                 noise_power_filter=())), h=args.step)
     fmus = build_fmus(det, args.step, args.out)
     print(f"wrote {fmus.filter}\nwrote {fmus.plant}")
+    native = _native_fmu(det, steps, args.out)
+    print(f"wrote {native} (designs for h = {', '.join(f'{h:g}' for h in steps)} s)")
     sc = paper_scenario(step_size=args.step)
+    if sc.fault_surface in det.model.input_names:
+        from .fmu.build import write_native_cross_check
+        from .masters.inprocess import run_scenario
+        flight = run_scenario(sc, det)
+        for fmu in (native, fmus.filter):
+            folder = write_native_cross_check(fmu, args.out, flight.t, flight.u, flight.y,
+                                              description="the paper's flight")
+            print(f"wrote {folder}/")
     if sc.fault_surface in det.model.input_names:
         ssp = write_ssp(fmus, det, sc, Path(args.out) / f"{det.model.name}_paper.ssp")
         print(f"wrote {ssp}")
     return 0
+
+
+def _step_list(text) -> list:
+    """``--step`` of build: one step or a comma-separated list (s), each positive, finite
+    and distinct."""
+    try:
+        steps = [float(x) for x in str(text).split(",")]
+    except ValueError:
+        raise ScenarioError(f"--step must be step sizes in seconds separated by commas, got "
+                            f"{text!r}") from None
+    for h in steps:
+        if not (math.isfinite(h) and h > 0):
+            raise ScenarioError(f"--step must be positive finite numbers of seconds, got {h!r}")
+    if len(set(steps)) != len(steps):
+        raise ScenarioError(f"--step lists a step twice: {text!r}")
+    return steps
 
 
 def _cmd_verify(args) -> int:
@@ -518,6 +575,8 @@ def _add_cosim_parser(sub) -> None:
     p.add_argument("--plant", choices=("cs", "me"), default="cs",
                    help="plant FMU interface: co-simulation (exact) or model exchange (CVode)")
     p.add_argument("--fmu-dir", default="dist", help="where to build the FMUs (default: dist)")
+    p.add_argument("--filter", choices=("python", "native"), default="python",
+                   help="filter FMU: the pythonfmu one (default) or the native C one")
     p.add_argument("--animate", action="store_true", help="also write a GIF animation")
     p.set_defaults(func=_cmd_cosim)
 
@@ -576,8 +635,10 @@ def _add_build_parser(sub) -> None:
     p.add_argument("--detector", default=None, help=_DETECTOR_HELP)
     p.add_argument("--threshold", choices=("adaptive", "fixed"), default="adaptive",
                    help="threshold mode the filter FMU starts in (a tunable parameter)")
-    p.add_argument("--step", type=float, default=0.01,
-                   help="communication step h (s) of the FMUs (default: 0.01)")
+    p.add_argument("--step", default="0.01",
+                   help="communication step h (s) of the FMUs (default: 0.01); a comma-separated "
+                        "list ships the native filter FMU with a design for each (the first is "
+                        "the pythonfmu FMU's)")
     p.add_argument("--out", default="dist", help="output folder (default: dist)")
     p.set_defaults(func=_cmd_build)
 

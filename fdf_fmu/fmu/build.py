@@ -35,7 +35,7 @@ from .interface import NO_ESTIMATE, NOT_DETECTED
 from ..errors import BundleError
 
 __all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError",
-           "ALLOWED_THIRD_PARTY"]
+           "ALLOWED_THIRD_PARTY", "build_native_filter_fmu", "write_native_cross_check"]
 
 ALLOWED_THIRD_PARTY = frozenset({"numpy", "scipy"})
 """Third-party packages bundled code may import: the FMU's host must provide them."""
@@ -556,3 +556,30 @@ def build_passthrough_fmu(n_in: int, n_out: int, out_dir, *,
     target = out_dir / f"{model_identifier}.fmu"
     packaging.write_fmu(target, entries)
     return target
+
+
+# ------------------------------------------------------------------ native FMU
+
+def build_native_filter_fmu(spec: dict, out_dir, steps=None) -> Path:
+    """``<out_dir>/FaultDetectionFilterNative.fmu``, the generated-C filter FMU with the
+    designs of ``steps`` (default: the spec's step); see :mod:`fdf_fmu.fmu.native`."""
+    from .native import build_native_fmu
+    return build_native_fmu(spec, out_dir, steps=steps)
+
+
+def write_native_cross_check(fmu_path, out_dir, t, U, Y, *, description: str = "") -> Path:
+    """The FMI cross-check artefacts of a flight through an FMU, in
+    ``<out_dir>/cross-check/<FMU>/`` (:func:`fdf_fmu.fmu.crosscheck.write_cross_check`):
+    ``U`` and ``Y`` (N, m) are the filter's inputs ``u[k]``, ``y[k]`` at the times ``t``."""
+    import numpy as np
+    from .crosscheck import write_cross_check
+    names = [f"u[{j + 1}]" for j in range(U.shape[1])] + [f"y[{j + 1}]" for j in range(Y.shape[1])]
+    rows = np.zeros(len(t), dtype=[("time", float)] + [(n, float) for n in names])
+    rows["time"] = t
+    for j, n in enumerate(names):
+        rows[n] = U[:, j] if j < U.shape[1] else Y[:, j - U.shape[1]]
+    from fmpy import read_model_description
+    outputs = [v.name for v in read_model_description(str(fmu_path)).modelVariables
+               if v.causality == "output" and v.type != "String"]  # error_message is text
+    return write_cross_check(fmu_path, Path(out_dir) / "cross-check", rows, outputs=outputs,
+                             description=description)
