@@ -11,7 +11,6 @@ Run: ``PYTHONPATH=$PWD python benchmarks/bench_native.py``.
 """
 
 import json
-import subprocess
 import sys
 import tempfile
 import time
