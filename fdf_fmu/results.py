@@ -84,11 +84,12 @@ def write_results(res: FlightResult, out_dir, stem: str) -> dict:
     cols = ["time"] + [f"u{j + 1}" for j in range(res.u.shape[1])] + \
         [f"y{j + 1}" for j in range(res.y.shape[1])]
     blocks = [res.t[:, None], res.u, res.y]
-    for name in ("residual_measure", "threshold", "alarm", "fault_degree"):
+    for name in ("residual_measure", "threshold", "alarm", "fault_degree", "damaged",
+                 "candidate"):
         if name in sig:
             cols += [f"{name}[{s}]" for s in res.surface_names]
             blocks.append(np.asarray(sig[name], float))
-    for name in ("fault_detected", "isolated_surface"):
+    for name in ("fault_detected", "isolated_surface", "diagnosis"):
         if name in sig:
             cols.append(name)
             blocks.append(np.asarray(sig[name], float)[:, None])

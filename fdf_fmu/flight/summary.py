@@ -26,10 +26,30 @@ class FlightResult:
 
 RECORDED_SIGNALS = ("residual", "residual_coordinate", "residual_measure", "threshold", "alarm",
              "purity", "input_measure", "fault_detected", "isolated_surface", "fault_degree",
-             "fault_degree_std", "fault_degree_status", "fault_degree_paper")
+             "fault_degree_std", "fault_degree_status", "fault_degree_paper", "diagnosis",
+             "damaged", "candidate")
+
+#: A fault named: single, double or ambiguous (``diagnosis`` 1-3); 4 is model mismatch.
+_NAMED = (1, 2, 3)
+
+
+def true_damage(s: Scenario) -> dict:
+    """``{surface: (degree, onset)}`` of every fault of a scenario with a degree > 0."""
+    out = {}
+    if s.fault_surface is not None and s.fault_degree > 0:
+        out[s.fault_surface] = (s.fault_degree, s.fault_onset)
+    for surface, degree, onset in getattr(s, "extra_faults", ()):
+        if degree > 0:
+            out[surface] = (degree, onset)
+    return out
 
 class FlightSummary:
     """Per-flight metrics accumulated online (so campaigns need not store signals).
+
+    The verdicts come from the diagnosis (``diagnosis``, ``damaged``, ``candidate``): a
+    false alarm is a fault named (diagnosis 1-3) before the first onset or in a fault-free
+    flight, a false mismatch is model mismatch (4) there; the detection is the first fault
+    named after the onset.  The seed's alarm statistics stay as ``seed_*`` diagnostics.
 
     A flight is a **numerical failure** when at some step its ``residual_measure`` or
     ``threshold`` is not finite, or the kernel refused its sample (``StepOutput.rejected``,
@@ -42,9 +62,20 @@ class FlightSummary:
     def __init__(self, scenarios, surfaces, U, t, input_names):
         B = len(scenarios)
         self.sc, self.surfaces, self.t = scenarios, surfaces, t
-        self.onset = np.array([s.fault_onset if s.fault_surface else np.inf for s in scenarios])
-        self.true = np.array([surfaces.index(s.fault_surface) + 1 if s.fault_surface in surfaces
-                              else 0 for s in scenarios])
+        self.damage = [true_damage(s) for s in scenarios]
+        self.onset = np.array([min([o for _, o in d.values()], default=np.inf)
+                               for d in self.damage])
+        self.named_pre = np.full(B, np.nan)
+        self.named_post = np.full(B, np.nan)
+        self.mismatch_pre = np.full(B, np.nan)
+        self.mismatch_post = np.full(B, np.nan)
+        self.code = np.zeros(B, int)
+        self.damaged = np.zeros((B, len(surfaces)), bool)
+        self.candidate = np.zeros((B, len(surfaces)), bool)
+        self.degrees = np.full((B, len(surfaces)), np.nan)
+        self.degree_stds = np.full((B, len(surfaces)), np.nan)
+        self.statuses = np.zeros((B, len(surfaces)), int)
+        self.wrong_valid_ever = np.zeros(B, bool)
         self.first_alarm_pre = np.full(B, np.nan)
         self.first_alarm_post = np.full(B, np.nan)
         self.max_ratio_pre = np.zeros(B)
@@ -63,16 +94,33 @@ class FlightSummary:
         self.invalid = np.zeros(B, np.int64)
         # first significant deflection of the damaged surface after onset (Theorem 1)
         self.excitation = np.full(B, np.nan)
+        self.wrong = np.array([[nm not in d for nm in surfaces] for d in self.damage], bool)
         for b, s in enumerate(scenarios):
-            if s.fault_surface in surfaces:
+            if s.fault_surface in surfaces and s.fault_surface in self.damage[b]:
                 col = U[b][:, input_names.index(s.fault_surface)]
                 idx = np.flatnonzero((t >= s.fault_onset - 1e-12) & (np.abs(col) >= SIGNIFICANT_DEFLECTION))
                 if idx.size:
                     self.excitation[b] = t[idx[0]]
 
+    def _update_diagnosis(self, tk, pre, o):
+        """The diagnosis verdicts of the step."""
+        code = np.asarray(o.diagnosis)
+        named, mismatch = np.isin(code, _NAMED), code == 4
+        first = lambda prev, now: np.where(now & np.isnan(prev), tk, prev)
+        self.named_pre = np.where(pre, first(self.named_pre, named), self.named_pre)
+        self.named_post = np.where(~pre, first(self.named_post, named), self.named_post)
+        self.mismatch_pre = np.where(pre, first(self.mismatch_pre, mismatch), self.mismatch_pre)
+        self.mismatch_post = np.where(~pre, first(self.mismatch_post, mismatch),
+                                      self.mismatch_post)
+        self.code, self.damaged, self.candidate = code, o.damaged, o.candidate
+        self.degrees, self.degree_stds = o.fault_degree, o.fault_degree_std
+        self.statuses = o.fault_degree_status
+        self.wrong_valid_ever |= (o.damaged & self.wrong & (o.fault_degree_status == 2)).any(axis=1)
+
     def update(self, k, o):
         tk = self.t[k]
         pre = tk < self.onset
+        self._update_diagnosis(tk, pre, o)
         bad = ~(np.isfinite(o.residual_measure).all(axis=1) & np.isfinite(o.threshold).all(axis=1))
         rejected = getattr(o, "rejected", None)  # a newer kernel's refused-sample flags
         if rejected is not None:
@@ -105,31 +153,56 @@ class FlightSummary:
         s = self.sc[b]
         f = lambda v: None if not np.isfinite(v) else float(v)
         iso = int(self.iso[b])
-        faulty = s.fault_surface is not None and s.fault_degree > 0
-        det_t = self.first_alarm_post[b] if faulty else np.nan
+        damage = self.damage[b]
+        faulty = bool(damage)
+        det_t = self.named_post[b] if faulty else np.nan
         invalid = int(self.invalid[b])
-        return {
+        named_free = self.named_pre[b] if faulty else np.nanmin(
+            [self.named_pre[b], self.named_post[b]])
+        mismatch_free = self.mismatch_pre[b] if faulty else np.nanmin(
+            [self.mismatch_pre[b], self.mismatch_post[b]])
+        seed_pre, seed_post = self.first_alarm_pre[b], self.first_alarm_post[b]
+        seed_false = bool(np.isfinite(seed_pre) or (not faulty and np.isfinite(seed_post)))
+        names = lambda mask: [self.surfaces[i] for i in np.flatnonzero(mask)]
+        damaged = names(self.damaged[b])
+        out = {
             "numerical_failure": invalid > 0,
             "invalid_samples": invalid,
             "scenario": s.name,
             "fault_surface": s.fault_surface if faulty else None,
             "fault_degree": s.fault_degree if faulty else 0.0,
             "fault_onset": s.fault_onset if faulty else None,
-            "false_alarm": bool(np.isfinite(self.first_alarm_pre[b]) or
-                                (not faulty and np.isfinite(self.first_alarm_post[b]))),
-            "first_false_alarm_time": f(self.first_alarm_pre[b]) if faulty else
-            f(np.nanmin([self.first_alarm_pre[b], self.first_alarm_post[b]])
-              if np.isfinite([self.first_alarm_pre[b], self.first_alarm_post[b]]).any() else np.nan),
+            "true_damage": {k: v[0] for k, v in damage.items()},
+            "false_alarm": bool(np.isfinite(named_free)),
+            "first_false_alarm_time": f(named_free),
+            "false_mismatch": bool(np.isfinite(mismatch_free)),
+            "seed_false_alarm": seed_false,
             "max_ratio_fault_free": float(self.max_ratio_pre[b] if faulty
                                           else max(self.max_ratio_pre[b], self.max_ratio_post[b])),
             "detected": bool(faulty and np.isfinite(det_t)),
             "detection_time": f(det_t),
-            "detection_delay": f(det_t - s.fault_onset) if faulty else None,
+            "detection_delay": f(det_t - self.onset[b]) if faulty else None,
             "excitation_time": f(self.excitation[b]),
             "delay_from_excitation": f(det_t - self.excitation[b]) if faulty else None,
+            "diagnosis": int(self.code[b]),
+            "damaged": damaged,
+            "candidates": names(self.candidate[b]),
+            "degrees": {nm: f(self.degrees[b, self.surfaces.index(nm)]) for nm in damaged},
+            "degree_stds": {nm: f(self.degree_stds[b, self.surfaces.index(nm)]) for nm in damaged},
+            "degree_statuses": {nm: int(self.statuses[b, self.surfaces.index(nm)])
+                                for nm in damaged},
+            "all_damage_named": bool(faulty and set(damaged) == set(damage)),
+            "wrong_surface_valid": bool(self.wrong_valid_ever[b]),
             "isolated_surface": self.surfaces[iso - 1] if iso else None,
             "isolation_time": f(self.iso_time[b]),
             "correctly_isolated": bool(faulty and iso and self.surfaces[iso - 1] == s.fault_surface),
+        }
+        out.update(self._degree_summary(b))
+        return out
+
+    def _degree_summary(self, b) -> dict:
+        f = lambda v: None if not np.isfinite(v) else float(v)
+        return {
             "fault_degree_estimate": f(self.z_end[b]),
             "fault_degree_std": f(self.z_std_end[b]),
             "fault_degree_status": int(self.status_end[b]),

@@ -173,6 +173,8 @@ class _PublishPlan:
         self.fill = np.array([0.0, -1.0])
         self.codes = order.codes.tolist()  # kernel isolated_surface -> the contract's
         self.alarm = interface.vr("alarm[1]")
+        self.damaged = interface.vr("damaged[1]")
+        self.candidate = interface.vr("candidate[1]")
         self.status = interface.vr("fault_degree_status[1]")
         self.order = order
 
@@ -236,7 +238,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         iface = self.interface
         self._vr = {name: iface.vr(name) for name in (
             "fault_detected", "isolated_surface", "detection_time", "residual_time",
-            "error_message", "input_measure", "isolation_time", "rejected_samples")}
+            "error_message", "input_measure", "isolation_time", "rejected_samples",
+            "diagnosis")}
         self._u_slice = _as_slice(iface.vrs("u"))
         self._y_slice = _as_slice(iface.vrs("y"))
         self._plan = _PublishPlan(iface, len(self._kernel.surface_names),
@@ -531,6 +534,11 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         values[a:a + m] = plan.surface_values(out.alarm, False)
         a = plan.status
         values[a:a + m] = plan.surface_values(out.fault_degree_status, 0)
+        a = plan.damaged
+        values[a:a + m] = plan.surface_values(out.damaged, False)
+        a = plan.candidate
+        values[a:a + m] = plan.surface_values(out.candidate, False)
+        values[vr["diagnosis"]] = int(out.diagnosis)
         values[vr["input_measure"]] = float(out.input_measure)
         ti = float(out.isolation_time)
         values[vr["isolation_time"]] = self._not_detected if ti != ti else t0 + ti

@@ -93,21 +93,31 @@ SURFACE_OUTPUTS = (
     ("alarm", "Boolean", False, None,
      "True when residual_measure exceeds threshold for '{surface}' for persistence_time"),
     ("fault_degree", "Real", NO_ESTIMATE, "1",
-     "Estimated damage degree Z of '{surface}' (0 intact, 1 surface lost); "
-     f"{NO_ESTIMATE:g} when there is no estimate (see fault_degree_status)"),
+     "Estimated damage degree Z of '{surface}' while the diagnosis names it damaged (0 "
+     f"intact, 1 surface lost); {NO_ESTIMATE:g} otherwise (see fault_degree_status)"),
     ("fault_degree_status", "Integer", 0, None,
      "Damage estimate status of '{surface}': 0 not estimating, 1 estimating (not enough "
-     "excitation yet), 2 valid, 3 estimate outside [0, 1]"),
+     "data yet), 2 valid, 3 estimate outside [0, 1]"),
     ("fault_degree_std", "Real", NO_ESTIMATE, "1",
-     "Standard error of fault_degree for '{surface}'; "
+     "Standard error of fault_degree for '{surface}' from the known noise model; "
      f"{NO_ESTIMATE:g} when there is no estimate"),
     ("fault_degree_paper", "Real", NO_ESTIMATE, "1",
-     "Damage degree of '{surface}' by the seed paper's eq. 20 (kept for comparison; it "
-     f"ignores the free response); {NO_ESTIMATE:g} when undefined"),
+     "Damage degree of '{surface}' by the seed paper's eq. 20 after the seed's own "
+     "isolation (kept for comparison; it ignores the free response); "
+     f"{NO_ESTIMATE:g} when undefined"),
     ("purity", "Real", 0.0, "1",
      "Fraction of its filter's windowed residual energy that the direction of "
-     "'{surface}' explains (1 = exact fit; isolation needs min_purity)"),
+     "'{surface}' explains (1 = exact fit; a diagnostic of the seed's isolation)"),
+    ("damaged", "Boolean", False, None,
+     "True while the diagnosis names '{surface}' damaged (diagnosis 1 or 2)"),
+    ("candidate", "Boolean", False, None,
+     "True while '{surface}' is among the surfaces an ambiguous diagnosis (3) cannot "
+     "tell apart"),
 )
+
+#: ``diagnosis`` values.
+DIAGNOSIS_MEANING = ("nominal", "single fault", "double fault", "ambiguous",
+                     "model mismatch")
 
 #: Outputs whose sentinel is mapped to NaN by :func:`decode_outputs`.
 SENTINEL_OUTPUTS = {"fault_degree": NO_ESTIMATE, "fault_degree_std": NO_ESTIMATE,
@@ -116,7 +126,7 @@ SENTINEL_OUTPUTS = {"fault_degree": NO_ESTIMATE, "fault_degree_std": NO_ESTIMATE
 
 #: Scalar outputs recorded by the masters (``error_message`` is not recorded).
 SCALAR_OUTPUTS = ("input_measure", "isolation_time", "fault_detected", "isolated_surface",
-                  "detection_time", "residual_time", "rejected_samples")
+                  "detection_time", "residual_time", "rejected_samples", "diagnosis")
 
 
 def _unit(unit: str) -> str:
@@ -190,19 +200,23 @@ def _output_variables(kernel, surfaces: Sequence[str], monitored: set) -> list[I
     scalars = [
         ("input_measure", "Real", "1", 0.0, "Excitation measure the adaptive threshold "
          "follows (moving RMS of the inputs and weighted measurements)"),
-        ("isolation_time", "Real", "s", NOT_DETECTED, "Time the damaged surface was "
-         f"isolated and the estimator started; {NOT_DETECTED:g} before"),
+        ("isolation_time", "Real", "s", NOT_DETECTED, "Time the standing single-fault "
+         f"diagnosis was adopted; {NOT_DETECTED:g} while diagnosis is not 1"),
         ("fault_detected", "Boolean", None, False,
-         "True when the filter bank has detected a surface fault"),
-        ("isolated_surface", "Integer", None, 0, "Isolated damaged surface, numbered as the "
-         f"inputs u[k] (and the plant's fault_surface): 0 = none, {meaning}"),
-        ("detection_time", "Real", "s", NOT_DETECTED, "Time at which the fault was "
-         f"detected; {NOT_DETECTED:g} before detection"),
+         "True once the diagnosis has named a fault (diagnosis 1, 2 or 3; latched)"),
+        ("isolated_surface", "Integer", None, 0, "The damaged surface while diagnosis is 1 "
+         "(single fault), numbered as the inputs u[k] (and the plant's fault_surface): "
+         f"0 = none, {meaning}"),
+        ("detection_time", "Real", "s", NOT_DETECTED, "Time at which a fault was first "
+         f"named; {NOT_DETECTED:g} before"),
+        ("diagnosis", "Integer", None, 0, "Hypothesis-tested diagnosis: " + ", ".join(
+            f"{k} {m}" for k, m in enumerate(DIAGNOSIS_MEANING))),
         ("residual_time", "Real", "s", 0.0, "Time the outputs refer to: the start t_k of "
          "the last completed step (outputs lag one communication step)"),
     ]
     for name, vtype, unit, start, text in scalars:
-        bounds = (0, len(surfaces)) if name == "isolated_surface" else (None, None)
+        bounds = {"isolated_surface": (0, len(surfaces)),
+                  "diagnosis": (0, len(DIAGNOSIS_MEANING) - 1)}.get(name, (None, None))
         v.append(InterfaceVariable(name, vtype, "output", "discrete", "exact", text, unit,
                                    start, *bounds))
     for i, (name, unit) in enumerate(zip(kernel.residual_names, kernel.residual_units), 1):
@@ -360,6 +374,9 @@ class FilterOutputs:
     fault_degree_std: np.ndarray
     fault_degree_status: np.ndarray
     fault_degree_paper: np.ndarray
+    damaged: np.ndarray
+    candidate: np.ndarray
+    diagnosis: np.ndarray
     rejected_samples: np.ndarray
 
     def step(self, k: int) -> "FilterOutputs":
@@ -372,7 +389,8 @@ class FilterOutputs:
 
 
 _TYPES = {"alarm": bool, "fault_detected": bool, "isolated_surface": int,
-          "fault_degree_status": int, "rejected_samples": int}
+          "fault_degree_status": int, "rejected_samples": int, "damaged": bool,
+          "candidate": bool, "diagnosis": int}
 
 
 def decode_outputs(values: Mapping[str, Any]) -> FilterOutputs:

@@ -33,6 +33,8 @@ from ..model import zoh, LinearModel, model_from_dict
 from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
+from . import diagnosis as dgn
+from .latency import DelayLine
 from .settings import TUNABLE, DetectorSettings
 from .spec import SPEC_FORMAT, Discretisation, build_spec, read_spec
 from .state import FieldSpec, dump_state, load_state
@@ -82,22 +84,35 @@ class StepOutput:
     input_measure : float
         ``ū``, the moving RMS of ``‖u‖`` that the adaptive threshold follows.
     fault_detected : bool
+        The diagnosis has named a fault (single, double or ambiguous) at least once
+        (latched).
     detection_time : float
-        First alarm; nan before.
+        When it first did; nan before.
     isolated_surface : int
-        0 = none, ``k`` = ``surface_names[k-1]``.
+        0 = none, ``k`` = ``surface_names[k-1]``: the damaged surface while ``diagnosis``
+        is a single fault, else 0.
     isolation_time : float
-        ``t_df``: when isolation was declared and the estimator started; nan before.
+        When the standing diagnosis was adopted, while it is a single fault; nan otherwise.
+    diagnosis : int
+        0 nominal, 1 single fault, 2 double fault, 3 ambiguous, 4 model mismatch
+        (:mod:`.diagnosis`).
+    damaged : ndarray of bool, (q,)
+        The surfaces of a single or double fault.
+    candidate : ndarray of bool, (q,)
+        The surfaces of the hypotheses that an ambiguous diagnosis cannot tell apart.
     fault_degree : ndarray, (q,)
-        Corrected least-squares estimate of ``Z`` for the isolated surface (nan elsewhere
-        and before enough data); never clipped.
+        Generalised least-squares estimate of ``Z`` for every damaged surface (nan
+        elsewhere); never clipped.
     fault_degree_std : ndarray, (q,)
-        Its standard error.
+        Its standard error from the known noise model.
     fault_degree_status : ndarray of int, (q,)
-        0 not estimating, 1 estimating (not enough excitation yet), 2 valid, 3 valid
+        0 not estimating, 1 estimating (not enough data yet), 2 valid, 3 valid
         but outside [0, 1] (the data contradict the damage model).
     fault_degree_paper : ndarray, (q,)
-        The seed's eq. 20, ``‖r(t) - r(t_df)‖ / ‖r_ref(t)‖``, for comparison.
+        The seed's eq. 20, ``‖r(t) - r(t_df)‖ / ‖r_ref(t)‖``, for the surface the seed's
+        latched isolation chose (see ``seed_isolated_surface``), for comparison.
+    seed_isolated_surface : int
+        The seed's latch-once isolation by residual direction and purity (diagnostic).
     rejected : bool
         :meth:`DetectorKernel.step_batch` only: the flight's sample was out of its
         plausible range or its step would have made the state non-finite, so its state
@@ -123,6 +138,10 @@ class StepOutput:
     fault_degree_std: np.ndarray
     fault_degree_status: np.ndarray
     fault_degree_paper: np.ndarray
+    diagnosis: int | np.ndarray = 0
+    damaged: np.ndarray | None = None
+    candidate: np.ndarray | None = None
+    seed_isolated_surface: int | np.ndarray = 0
     rejected: bool | np.ndarray = False
 
 
@@ -143,36 +162,42 @@ class KernelState:
     cand, isolated : ndarray of int, (B,)
     cand_time, isolation_time : ndarray, (B,)
     est : EstimatorState
+    dg : DiagnosisState
+    delay : ndarray, (B, L, m_u + m_y)
+        The delay line aligning ``u`` and ``y`` (:class:`~.latency.DelayLine`).
     """
 
     __slots__ = ("t", "t_comp", "z", "S", "alarm_time", "detected", "detection_time", "cand",
-                 "cand_time", "isolated", "isolation_time", "est")
+                 "cand_time", "isolated", "isolation_time", "est", "dg", "delay")
 
     def __init__(self, t, t_comp, z, S, alarm_time, detected, detection_time, cand,
-                 cand_time, isolated, isolation_time, est):
+                 cand_time, isolated, isolation_time, est, dg, delay):
         self.t, self.t_comp, self.z, self.S = t, t_comp, z, S
         self.alarm_time, self.detected, self.detection_time = alarm_time, detected, detection_time
         self.cand, self.cand_time = cand, cand_time
         self.isolated, self.isolation_time, self.est = isolated, isolation_time, est
+        self.dg, self.delay = dg, delay
 
 
 #: State fields of :meth:`DetectorKernel.get_state` kept as they are in :class:`KernelState`.
 _PLAIN_FIELDS = ("t", "t_comp", "z", "alarm_time", "detected", "detection_time", "cand",
-                 "cand_time", "isolated", "isolation_time")
+                 "cand_time", "isolated", "isolation_time", "delay")
 #: Every documented state field, in the order of the state bytes.
 _STATE_FIELDS = ("t", "t_comp", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "detected",
                  "detection_time", "cand", "cand_time", "isolated", "isolation_time", "e_ref",
-                 "Q", "H", "g", "rr", "N", "r_df", "est_time")
+                 "Q", "H", "g", "rr", "N", "r_df", "est_time", "delay") + tuple(
+                     f"dg_{k}" for k in dgn.DiagnosisState.__slots__)
 
 
 class _Context:
     """Constants of a step for one step size and the current settings."""
 
-    __slots__ = ("h", "d", "lay", "ev", "_Mk", "_whiten")
+    __slots__ = ("h", "d", "lay", "ev", "dm", "_Mk", "_whiten")
 
     def __init__(self, h: float, d: Discretisation, lay: EstimatorLayout, ev: evl.Evaluation,
-                 whiten):
+                 whiten, dm: dgn.DiagnosisModel):
         self.h, self.d, self.lay, self.ev, self._Mk, self._whiten = h, d, lay, ev, None, whiten
+        self.dm = dm
 
     @property
     def Mk(self):
@@ -209,24 +234,41 @@ class _Step:
     per flight (the sum of its new state values: not finite means a numerical failure),
     and the values of :class:`StepOutput`."""
 
-    __slots__ = ("state", "checksum", "t", "r", "a", "m", "det", "iso", "degree", "status")
+    __slots__ = ("state", "checksum", "t", "r", "a", "m", "det", "iso", "degree", "status",
+                 "dg", "settings")
 
-    def __init__(self, state, checksum, t, r, a, m, det, iso, degree, status):
+    def __init__(self, state, checksum, t, r, a, m, det, iso, degree, status, dg, settings):
         self.state, self.checksum, self.t, self.r, self.a = state, checksum, t, r, a
         self.m, self.det, self.iso, self.degree, self.status = m, det, iso, degree, status
+        self.dg, self.settings = dg, settings
 
     def output(self, b=..., rejected=False) -> StepOutput:
         """The :class:`StepOutput` of flight ``b`` (``...``: the whole batch)."""
-        m, det, iso, (degree, std, paper) = self.m, self.det, self.iso, self.degree
+        m, iso, paper, g = self.m, self.iso, self.degree[2], self.dg
+        st = g.state
+        single = g.code == dgn.DIAGNOSIS_SINGLE
+        isolated = np.where(single, st.hyp, 0)  # hypotheses 1..q are the single surfaces
         return StepOutput(
             time=self.t[b], residual=self.r[b], residual_coordinate=self.a[b],
             residual_measure=m.measure[b], threshold=m.threshold[b], alarm=m.alarm[b],
             purity=m.purity[b], input_measure=m.input_measure[b],
-            fault_detected=det.detected[b], detection_time=det.detection_time[b],
-            isolated_surface=iso.isolated[b], isolation_time=iso.isolation_time[b],
-            fault_degree=degree[b], fault_degree_std=std[b],
-            fault_degree_status=self.status[b], fault_degree_paper=paper[b],
+            fault_detected=st.detected[b], detection_time=st.detection_time[b],
+            isolated_surface=isolated[b],
+            isolation_time=np.where(single, st.decided_time, np.nan)[b],
+            fault_degree=g.degree[b], fault_degree_std=g.std[b],
+            fault_degree_status=_degree_status(g, self.settings)[b],
+            fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
+            candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
             rejected=rejected)
+
+
+def _degree_status(g, s):
+    """``fault_degree_status`` of every surface from the diagnosis step ``g``."""
+    valid = (g.std <= s.degree_std_gate) & (g.est_time >= s.degree_min_time)[:, None]
+    inside = (g.degree >= 0) & (g.degree <= 1)
+    status = np.where(valid, np.where(inside, DEGREE_VALID, DEGREE_OUT_OF_RANGE),
+                      DEGREE_ESTIMATING)
+    return np.where(g.damaged, status, DEGREE_NONE)
 
 
 class DetectorKernel:
@@ -268,6 +310,7 @@ class DetectorKernel:
         self._hi_uy = np.split(self._hi, [m.n_inputs])
         self._surface_filter = d.surface_filter
         self._layout = EstimatorLayout(m.n_states, m.n_inputs, d.R, m.n_outputs, d.vmax)
+        self._delay = DelayLine(_delay_steps(m, h), m.n_inputs)
         self._S = evl.MeanSquareLayout(d.q, d.nf)
         self._constants()
         self._set_arrays()
@@ -338,7 +381,9 @@ class DetectorKernel:
             S=np.zeros((B, self._S.width)), alarm_time=np.zeros((B, q)),
             detected=np.zeros(B, bool), detection_time=nan.copy(), cand=np.zeros(B, int),
             cand_time=np.zeros(B), isolated=np.zeros(B, int), isolation_time=nan.copy(),
-            est=EstimatorState.zeros(B, self._layout))
+            est=EstimatorState.zeros(B, self._layout),
+            dg=dgn.DiagnosisState.zeros(B, self._context(self.step_size).dm),
+            delay=self._delay.zeros(B, self.model.n_inputs + self.model.n_outputs))
 
     def _fields(self) -> dict:
         """The documented state fields (contiguous copies)."""
@@ -347,6 +392,7 @@ class DetectorKernel:
         S = st.S
         out.update(Sa=S[:, lay.Sa], Su=S[:, lay.Su], Sp=S[:, lay.Sp], Sr=S[:, lay.Sr])
         out.update(st.est.fields(self._layout, self.model.n_outputs))
+        out.update(st.dg.fields())
         return {k: np.array(out[k], order="C") for k in _STATE_FIELDS}
 
     def _field_specs(self) -> dict:
@@ -375,7 +421,8 @@ class DetectorKernel:
         S[:, lay.Sa], S[:, lay.Su], S[:, lay.Sp], S[:, lay.Sr] = (
             fields["Sa"], fields["Su"], fields["Sp"], fields["Sr"])
         self._state = KernelState(S=S, est=EstimatorState.from_fields(
-            fields, self._layout, self.model.n_outputs), **{k: fields[k] for k in _PLAIN_FIELDS})
+            fields, self._layout, self.model.n_outputs), dg=dgn.DiagnosisState.from_fields(fields),
+            **{k: fields[k] for k in _PLAIN_FIELDS})
         self.settings = settings
         self._set_arrays()
 
@@ -451,9 +498,26 @@ class DetectorKernel:
         if ctx is None:
             d = self._discretisation(h)
             ev = evl.Evaluation(self.settings, self._arrays, d, h, self.batch)
-            ctx = self._contexts[h] = _Context(h, d, self._layout, ev, self._arrays.whiten)
+            ctx = self._contexts[h] = _Context(h, d, self._layout, ev, self._arrays.whiten,
+                                               self._diagnosis_model(h))
         self._last_context = ctx
         return ctx
+
+    def _diagnosis_model(self, h: float) -> dgn.DiagnosisModel:
+        """The diagnosis constants for step ``h``.  Its windows are counted in steps of
+        the design step (the state's shape must not change with ``h``)."""
+        s, h0 = self.settings, self.step_size
+        steps = lambda x: max(1, int(round(x / h0)))
+        idx = [self.model.input_index(nm) for nm in self.surface_names]
+        try:
+            return dgn.DiagnosisModel(self.model, idx, h, 1.0 / self._arrays.whiten,
+                                      s.turbulence_rms, s.turbulence_time,
+                                      steps(s.diagnosis_window),
+                                      steps(s.diagnosis_window_spacing),
+                                      steps(s.diagnosis_min_window))
+        except (ValueError, np.linalg.LinAlgError) as exc:
+            raise KernelInputError(f"cannot build the diagnosis observer for step size "
+                                   f"h = {h!r}: {exc}") from None
 
     # ----------------------------------------------------------------- stepping
     def step(self, u, y, h) -> StepOutput:
@@ -505,6 +569,10 @@ class DetectorKernel:
         """
         if self.batch != 1:
             raise KernelInputError("skip() is for batch 1")
+        if self._delay.active:
+            raise KernelInputError("a sample cannot be skipped with a declared measurement "
+                                   "delay (the delay line would lose its alignment); the state "
+                                   "is unchanged")
         u = _vector(u, self.model.n_inputs, "u", self.input_names)
         _check_finite(u, "u", self.input_names)
         self._check_range(np.concatenate((u, self._lo[u.size:])))  # u's ranges only
@@ -522,7 +590,8 @@ class DetectorKernel:
         t_next = st.t + dt
         self._state = KernelState(t_next, (t_next - st.t) - dt, z.reshape(1, -1), st.S,
                                   st.alarm_time, st.detected, st.detection_time, st.cand,
-                                  st.cand_time, st.isolated, st.isolation_time, est)
+                                  st.cand_time, st.isolated, st.isolation_time, est,
+                                  dgn.predict(ctx.dm, st.dg, u[None]), st.delay)
 
     def _sample(self, u, y):
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
@@ -603,12 +672,16 @@ class DetectorKernel:
             return res.output(rejected=rejected)
         prev = self._state
         self._state = _kept(prev, res.state, rejected)
-        return _rejected_output(res, prev, rejected)
+        return _rejected_output(res, prev, rejected, self._context(h).dm.members)
 
     def _advance(self, U, Y, h) -> _Step:
         """The step on checked ``U``, ``Y``, ``h``; nothing is committed."""
         ctx = self._context(h)
         d, ev, st = ctx.d, ctx.ev, self._state
+        delay = st.delay
+        if self._delay.active:
+            x, delay = self._delay.push(st.delay, np.concatenate((U, Y), axis=1))
+            U, Y = x[:, :self.model.n_inputs], x[:, self.model.n_inputs:]
         lay = d.layout
         # [z', r, a, p, u, y] = [z, u, y] @ M^T; then every moving mean square at once
         out = np.concatenate((st.z, U, Y), axis=1) @ d.MTx
@@ -639,14 +712,17 @@ class DetectorKernel:
             degree[:, rows, e.surf] = (e.degree, e.std, e.paper)
             status[rows, e.surf] = e.status
             est = e.state
+        dg = dgn.diagnose(ctx.dm, self.settings, st.dg, U, Y, t)
+        checksum += dg.checksum
         # the clock is a compensated (Kahan) sum of the steps, so t_k = k h stays exact to
         # round-off instead of drifting by an ulp per step (5.31 not 5.309999999999931)
         dt = h - st.t_comp
         t_next = t + dt
         new = KernelState(t_next, (t_next - t) - dt, out[:, lay.z], m.S, m.alarm_time,
                           det.detected, det.detection_time, iso.cand, iso.cand_time,
-                          iso.isolated, iso.isolation_time, est)
-        return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status)
+                          iso.isolated, iso.isolation_time, est, dg.state, delay)
+        return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status, dg,
+                     self.settings)
 
 
 def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
@@ -655,17 +731,21 @@ def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
         k = keep.reshape((-1,) + (1,) * (a.ndim - 1))
         return np.where(k, a, b)
     fields = {k: pick(getattr(prev, k), getattr(new, k))
-              for k in KernelState.__slots__ if k != "est"}
+              for k in KernelState.__slots__ if k not in ("est", "dg")}
     pe, ne = prev.est, new.est
     est = EstimatorState(pick(pe.Z, ne.Z), pick(pe.Haug, ne.Haug), pick(pe.cnt, ne.cnt))
-    return KernelState(est=est, **fields)
+    return KernelState(est=est, dg=prev.dg.kept(new.dg, keep), **fields)
 
 
-def _rejected_output(res: _Step, prev: KernelState, rejected) -> StepOutput:
+def _rejected_output(res: _Step, prev: KernelState, rejected, members) -> StepOutput:
     """The batch's output with the rejected flights' evaluated signals nan, alarms off,
     and their decisions as before the step."""
     o = res.output(rejected=rejected)
     col = rejected[:, None]
+    pd = prev.dg
+    prev_single = pd.code == dgn.DIAGNOSIS_SINGLE
+    fault = (pd.code == dgn.DIAGNOSIS_SINGLE) | (pd.code == dgn.DIAGNOSIS_DOUBLE)
+    pd_damaged = members[pd.hyp] & fault[:, None]
     nan_rows = lambda a: np.where(col if a.ndim == 2 else rejected, np.nan, a)
     return StepOutput(
         time=o.time, residual=nan_rows(o.residual),
@@ -673,13 +753,20 @@ def _rejected_output(res: _Step, prev: KernelState, rejected) -> StepOutput:
         residual_measure=nan_rows(o.residual_measure), threshold=nan_rows(o.threshold),
         alarm=o.alarm & ~col, purity=nan_rows(o.purity),
         input_measure=nan_rows(o.input_measure),
-        fault_detected=np.where(rejected, prev.detected, o.fault_detected),
-        detection_time=np.where(rejected, prev.detection_time, o.detection_time),
-        isolated_surface=np.where(rejected, prev.isolated, o.isolated_surface),
-        isolation_time=np.where(rejected, prev.isolation_time, o.isolation_time),
+        fault_detected=np.where(rejected, pd.detected, o.fault_detected),
+        detection_time=np.where(rejected, pd.detection_time, o.detection_time),
+        isolated_surface=np.where(rejected, np.where(prev_single, pd.hyp, 0),
+                                  o.isolated_surface),
+        isolation_time=np.where(rejected, np.where(prev_single, pd.decided_time, np.nan),
+                                o.isolation_time),
         fault_degree=nan_rows(o.fault_degree), fault_degree_std=nan_rows(o.fault_degree_std),
         fault_degree_status=np.where(col, DEGREE_NONE, o.fault_degree_status),
-        fault_degree_paper=nan_rows(o.fault_degree_paper), rejected=rejected)
+        fault_degree_paper=nan_rows(o.fault_degree_paper),
+        diagnosis=np.where(rejected, pd.code, o.diagnosis),
+        damaged=np.where(col, pd_damaged, o.damaged),
+        candidate=np.where(col, pd.candidate, o.candidate),
+        seed_isolated_surface=np.where(rejected, prev.isolated, o.seed_isolated_surface),
+        rejected=rejected)
 
 
 def _check_fields(f: dict, q: int) -> None:
@@ -699,6 +786,7 @@ def _check_fields(f: dict, q: int) -> None:
         ok = (f[k] >= 0) & (f[k] <= q)
         if not np.all(ok):
             bad(k, int(f[k][~ok][0]), f"must be a surface number in 0..{q}")
+    _check_diagnosis_fields(f, q, bad)
     if np.any(f["N"] < 0):
         bad("N", int(f["N"][f["N"] < 0][0]), "must be >= 0")
     for k, latched in (("detection_time", f["detected"]), ("isolation_time", f["isolated"] > 0)):
@@ -710,6 +798,26 @@ def _check_fields(f: dict, q: int) -> None:
     if np.any((f["isolated"] > 0) & ~f["detected"]):
         bad("isolated", int(f["isolated"][(f["isolated"] > 0) & ~f["detected"]][0]),
             "a surface can only be isolated after detection")
+
+
+def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
+    """The diagnosis part of :func:`_check_fields`."""
+    for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "delay"):
+        if not np.all(np.isfinite(f[k])):
+            bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
+    n_hyp = 1 + q + q * (q - 1) // 2
+    for k, hi in (("dg_hyp", n_hyp - 1), ("dg_pend_hyp", n_hyp - 1), ("dg_code", 4),
+                  ("dg_pend_code", 4)):
+        ok = (f[k] >= 0) & (f[k] <= hi)
+        if not np.all(ok):
+            bad(k, int(f[k][~ok][0]), f"must be in 0..{hi}")
+    if np.any(f["dg_est_age"] < 0):
+        bad("dg_est_age", int(f["dg_est_age"][f["dg_est_age"] < 0][0]), "must be >= 0")
+    for k in ("dg_decided_time", "dg_pend_time", "dg_detection_time"):
+        a = f[k]
+        ok = np.isnan(a) | (np.isfinite(a) & (a >= 0))
+        if not np.all(ok):
+            bad(k, float(a[~ok][0]), "must be nan or finite and >= 0")
 
 
 def _vector(v, n, name, names):
@@ -729,6 +837,13 @@ def _check_finite(a, name, names):
     if bad.size:
         i = bad[0]
         raise KernelInputError(f"{name}[{i + 1}] ({names[i]}) is {a[i]}: inputs must be finite")
+
+
+def _delay_steps(model: LinearModel, h: float):
+    """The declared latency of every output in steps of ``h`` (the model's key
+    ``measurement_delay``; a delay that is not a multiple of ``h`` is a ModelError)."""
+    steps = getattr(model, "measurement_delay_steps", None)
+    return steps(h) if steps is not None else [0] * model.n_outputs
 
 
 def _step_size(h) -> float:

@@ -99,6 +99,32 @@ TUNABLE = _parameters(
     Parameter("degree_std_inflation", "factor on the least-squares standard error of the degree "
               "(the residual noise is coloured by the filter, so the white-noise formula is too "
               "small; calibrated for coverage)", "", "Real", 0.0, None, min_exclusive=True),
+    Parameter("diagnosis_threshold", "score (twice the log-likelihood ratio against no fault, "
+              "less the pair penalty) above which a fault hypothesis is declared", "", "Real",
+              0.0, None, min_exclusive=True),
+    Parameter("diagnosis_penalty", "extra score a double-fault hypothesis needs per added "
+              "surface", "", "Real", 0.0, None),
+    Parameter("pair_relative_penalty", "a double-fault hypothesis must also explain this "
+              "fraction of the best single fault's likelihood ratio more", "", "Real", 0.0, 1.0),
+    Parameter("diagnosis_margin", "two hypotheses scoring within this of each other are "
+              "ambiguous; a standing diagnosis is revised by one that beats it by this", "",
+              "Real", 0.0, None),
+    Parameter("degree_floor", "smallest damage degree a fault hypothesis may hold (smaller "
+              "cannot be told from the model uncertainty)", "", "Real", 0.0, 1.0),
+    Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
+              "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
+              "Real", 0.0, None),
+    Parameter("diagnosis_window", "life of a diagnosis window", "s", "Real", 0.0, None,
+              min_exclusive=True, calibrated=True),
+    Parameter("diagnosis_window_spacing", "time between diagnosis window starts", "s", "Real",
+              0.0, None, min_exclusive=True, calibrated=True),
+    Parameter("diagnosis_min_window", "least length of a diagnosis window before it is "
+              "evaluated", "s", "Real", 0.0, None, calibrated=True),
+    Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
+              "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
+              0.0, None, calibrated=True),
+    Parameter("turbulence_time", "correlation time of that turbulence", "s", "Real", 0.0, None,
+              min_exclusive=True, calibrated=True),
     Parameter("degree_min_time", "least estimation time after isolation before the estimate may "
               "be valid", "s", "Real", 0.0, None),
 )
@@ -168,6 +194,17 @@ class DetectorSettings:
     degree_std_gate: float = 0.02
     degree_min_time: float = 0.5
     degree_std_inflation: float = 1.0
+    diagnosis_threshold: float = 30.0
+    diagnosis_penalty: float = 10.0
+    pair_relative_penalty: float = 0.05
+    diagnosis_margin: float = 8.0
+    degree_floor: float = 0.03
+    consistency_budget: float = 1.0
+    diagnosis_window: float = 2.0
+    diagnosis_window_spacing: float = 0.1
+    diagnosis_min_window: float = 0.3
+    turbulence_rms: float = 0.0
+    turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)
 
     def to_dict(self) -> dict:

@@ -1,0 +1,520 @@
+"""Hypothesis-tested diagnosis: which surfaces are damaged, by how much, or that the data
+fit no fault (Willsky & Jones 1976; Basseville & Nikiforov 1993, ch. 7), vectorised
+over a batch of flights.
+
+By Theorem 1 every surface's effect on a residual is computable from its input, so the
+innovation of one observer is a linear regression (``docs/theory.md``)::
+
+    ε_k = Σ_i Z_i s_i,k + C G^(k-k0) e_k0 + Σ_j β_j b_j,k + w_k
+
+- the observer is the steady-state Kalman predictor of the sampled model (optionally with
+  first-order Gauss-Markov turbulence states), so ``w`` is white with the *known*
+  covariance ``S = C P Cᵀ + R`` and whitening by ``S^(-1/2)`` makes least squares the
+  generalised (GLS) one, with no empirical factor;
+- ``s_i`` (signature of surface ``i``): the response of the error ``e = x - x̂`` to
+  ``-γ_i u_i``, exact in sampled data; ``b_j``: to a unit constant bias on output ``j``;
+  ``C G^(k-k0)``: the free response from the window start ``k0``, which also absorbs
+  whatever happened before ``k0`` (the signatures are run from ``t = 0``);
+- windows start every ``diagnosis_window_spacing`` and live ``diagnosis_window``; each
+  holds the Gram matrix of ``[free, bias, signatures, ε]``.  The nuisances (free response
+  and biases) are eliminated by a Schur complement, then every hypothesis (none, each
+  surface, each pair) is a 1x1 or 2x2 solve.
+
+Decision (per window, then the window with the best score: the GLR over onset times):
+the log-likelihood ratio of hypothesis ``h`` against none is ``Λ_h / 2`` with
+``Λ_h = RSS_0 - RSS_h`` (χ²_|h| under no fault); its score is ``Λ_h`` for a single
+surface and ``Λ_h - penalty - ρ Λ_1`` for a pair, ``Λ_1`` the best single's (a misfit of a
+large signal, from model error or an onset inside the window, grows with the signal).
+A hypothesis is admissible when every degree in it is at least ``degree_floor`` (a
+smaller damage cannot be told from model uncertainty) and at most 1 (to 3 σ).  The best
+admissible score above ``diagnosis_threshold`` is a fault; it is *ambiguous* when another
+admissible hypothesis scores within ``diagnosis_margin``, and *model mismatch* when its
+normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
+``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
+An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
+revised only by a hypothesis that beats it by the margin in the deciding window.
+
+After adoption the degrees come from an estimation window anchored at the deciding
+window's start that grows while the diagnosis stands: GLS with the nuisances, standard
+error from the known noise model.
+"""
+
+from __future__ import annotations
+
+import itertools
+import math
+
+import numpy as np
+import scipy.linalg
+
+from ..model import LinearModel, zoh
+
+__all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
+           "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
+           "DiagnosisStep", "diagnose", "predict", "hypotheses", "turbulence_states"]
+
+#: ``diagnosis`` output values.
+DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
+    DIAGNOSIS_MISMATCH = 0, 1, 2, 3, 4
+DIAGNOSIS_NAMES = ("nominal", "single fault", "double fault", "ambiguous", "model mismatch")
+
+#: z-score of the χ² consistency bound (beyond the budget): ``RSS/dof <= 1 + budget +
+#: CONSISTENCY_Z sqrt(2/dof)``.
+CONSISTENCY_Z = 5.0
+#: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
+PAIR_COLLINEARITY = 1e-6
+#: Relative ridge on the nuisance block of a Gram matrix: keeps the elimination defined
+#: while a young window cannot yet separate the free response from the biases.
+NUISANCE_RIDGE = 1e-10
+
+_TURBULENCE_NAMES = ("alpha", "beta")
+
+
+def hypotheses(q: int) -> list[tuple[int, ...]]:
+    """None, each surface, each pair (0-based surfaces, bank order)."""
+    return [()] + [(i,) for i in range(q)] + list(itertools.combinations(range(q), 2))
+
+
+def turbulence_states(model: LinearModel) -> list[int]:
+    """Indices of the states whose derivatives carry the turbulence model (the states
+    named alpha and beta, whichever exist)."""
+    low = [s.lower() for s in model.state_names]
+    return [low.index(n) for n in _TURBULENCE_NAMES if n in low]
+
+
+class DiagnosisModel:
+    """The constant matrices of the diagnosis for one step size.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The (possibly actuator-augmented) model the filter was designed on.
+    input_index : ndarray of int, (q,)
+        Input of every monitored surface (bank order).
+    h : float
+    noise_std : ndarray, (m_y,)
+        Sensor-noise standard deviation per output (the documented noise model).
+    turbulence_rms, turbulence_time : float
+        Gauss-Markov turbulence on the derivatives of :func:`turbulence_states` (rad/s,
+        s); 0 rms: none.
+    window_steps, spacing_steps, min_steps : int
+        Window life, spacing of window starts, least window length evaluated (steps).
+    """
+
+    def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
+                 turbulence_time, window_steps: int, spacing_steps: int, min_steps: int):
+        Phi, Gam, C = _sampled_model(model, h, turbulence_rms, turbulence_time)
+        Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
+        R = np.diag(np.asarray(noise_std, float) ** 2)
+        P = scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd, R)
+        S = C @ P @ C.T + R
+        K = Phi @ P @ C.T @ np.linalg.inv(S)  # predictor gain: x̂' = Φ x̂ + Γ u + K ε
+        self.h = h
+        self.Phi, self.Gam, self.C, self.D = Phi, Gam, C, model.D
+        self.K, self.G = K, Phi - K @ C
+        self.W = np.linalg.inv(np.linalg.cholesky(S))  # W S Wᵀ = I
+        na, my = Phi.shape[0], C.shape[0]
+        q = len(input_index)
+        self.na, self.my, self.q = na, my, q
+        self.input_index = np.asarray(input_index, int)
+        # signature drives: biases (-K e_j, constant) then surfaces (-γ_i u_i per step)
+        self.bias_drive = -K
+        self.surface_gamma = -Gam[:, self.input_index]
+        self.direct = np.hstack([np.eye(my), np.zeros((my, q))])  # bias enters y directly
+        self.hyps = hypotheses(q)
+        self.pairs = np.array([h for h in self.hyps if len(h) == 2], int).reshape(-1, 2)
+        self.members = np.zeros((len(self.hyps), q), bool)  # surfaces of every hypothesis
+        self.slots = np.full((len(self.hyps), 2), -1)  # the same by slot (-1: none)
+        for k, hyp in enumerate(self.hyps):
+            self.members[k, list(hyp)] = True
+            self.slots[k, :len(hyp)] = hyp
+        self.size = self.members[1:].sum(axis=1)  # surfaces per hypothesis after none
+        self.n_nuisance = na + my
+        self.width = na + my + q + 1
+        self.window_steps, self.spacing_steps, self.min_steps = (
+            window_steps, spacing_steps, min_steps)
+        self.n_windows = max(1, int(math.ceil(window_steps / spacing_steps)))
+
+
+def _sampled_model(model, h, rms, tau):
+    """``(Φ, Γ, C)`` of the model with the turbulence states appended (when modelled)."""
+    Phi, Gam = zoh(model.A, model.B, h)
+    idx = turbulence_states(model) if rms > 0 else []
+    if not idx:
+        return Phi, Gam, model.C
+    A, B, n, nt = model.A, model.B, model.n_states, len(idx)
+    Aa = np.zeros((n + nt, n + nt))
+    Aa[:n, :n] = A
+    Aa[idx, n + np.arange(nt)] = 1.0
+    Aa[n:, n:] = -np.eye(nt) / tau
+    Phi, Gam = zoh(Aa, np.vstack([B, np.zeros((nt, B.shape[1]))]), h)
+    return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))])
+
+
+def _turbulence_covariance(model, h, rms, tau):
+    """Exact sampled process-noise covariance of the turbulence (Van Loan), zero without."""
+    idx = turbulence_states(model) if rms > 0 else []
+    n, nt = model.n_states, len(idx)
+    N = n + nt
+    if not idx:
+        return np.zeros((n, n))
+    Aa = np.zeros((N, N))
+    Aa[:n, :n] = model.A
+    Aa[idx, n + np.arange(nt)] = 1.0
+    Aa[n:, n:] = -np.eye(nt) / tau
+    Qc = np.zeros((N, N))
+    Qc[n:, n:] = np.eye(nt) * (2.0 * rms * rms / tau)  # stationary variance rms²
+    M = np.block([[-Aa, Qc], [np.zeros((N, N)), Aa.T]]) * h
+    E = scipy.linalg.expm(M)
+    Phi = E[N:, N:].T
+    Qd = Phi @ E[:N, N:]
+    return 0.5 * (Qd + Qd.T)
+
+
+class DiagnosisState:
+    """The diagnosis state of a batch (never written in place once built).
+
+    Attributes
+    ----------
+    xh : (B, na)  observer state
+    sig : (B, na, m_y + q)  bias and surface signature states
+    psi : (B, M, na, na)  free-response states of the windows
+    gram : (B, M, p+1, p+1)  Gram matrices of the windows
+    age : (B, M) int  samples in each window (< 0: not started)
+    est_gram, est_psi, est_age : the estimation window
+    hyp : (B,) int  adopted hypothesis (index in :func:`hypotheses`; 0 none)
+    code : (B,) int  adopted diagnosis
+    candidate : (B, q) bool
+    decided_time : (B,)  when the adopted diagnosis was adopted (nan: never)
+    pend_hyp, pend_code : (B,) int  the outcome waiting for confirmation
+    pend_time : (B,)  since when
+    detected : (B,) bool  a fault (single, double or ambiguous) was adopted at least once
+    detection_time : (B,)  when first (nan before)
+    """
+
+    __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
+                 "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
+                 "detected", "detection_time")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+    @classmethod
+    def zeros(cls, batch: int, dm: DiagnosisModel) -> "DiagnosisState":
+        B, M, na, P1 = batch, dm.n_windows, dm.na, dm.width
+        age = -(np.arange(M) * dm.spacing_steps)
+        return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.my + dm.q)),
+                   psi=np.broadcast_to(np.eye(na), (B, M, na, na)).copy(),
+                   gram=np.zeros((B, M, P1, P1)), age=np.tile(age, (B, 1)),
+                   est_gram=np.zeros((B, P1, P1)), est_psi=np.broadcast_to(
+                       np.eye(na), (B, na, na)).copy(), est_age=np.zeros(B, int),
+                   hyp=np.zeros(B, int), code=np.zeros(B, int),
+                   candidate=np.zeros((B, dm.q), bool), decided_time=np.full(B, np.nan),
+                   pend_hyp=np.zeros(B, int), pend_code=np.zeros(B, int),
+                   pend_time=np.full(B, np.nan), detected=np.zeros(B, bool),
+                   detection_time=np.full(B, np.nan))
+
+    def fields(self) -> dict:
+        return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
+
+    @classmethod
+    def from_fields(cls, f: dict) -> "DiagnosisState":
+        return cls(**{k: np.array(f[f"dg_{k}"]) for k in cls.__slots__})
+
+    def kept(self, new: "DiagnosisState", keep) -> "DiagnosisState":
+        """``new`` with the flights ``keep`` back at this state."""
+        def pick(a, b):
+            return np.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+        return DiagnosisState(**{k: pick(getattr(self, k), getattr(new, k))
+                                 for k in self.__slots__})
+
+
+class DiagnosisStep:
+    """One step's diagnosis: the new state and the outputs (bank order).
+
+    Attributes
+    ----------
+    state : DiagnosisState
+    code : (B,) int
+    damaged, candidate : (B, q) bool
+    degree, std : (B, q)  degrees of the damaged surfaces (nan elsewhere)
+    est_time : (B,)  length of the estimation window (s)
+    score : (B,)  best score of the step's deciding window (diagnostic)
+    checksum : (B,)  finite iff the new state is
+    """
+
+    __slots__ = ("state", "code", "damaged", "candidate", "degree", "std", "est_time",
+                 "score", "checksum")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+
+def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisStep:
+    """One diagnosis step of a batch on checked ``U`` (B, m_u), ``Y`` (B, m_y) at ``t``.
+
+    ``s`` holds the settings (:class:`~.settings.DetectorSettings`).
+    """
+    age = prev.age
+    fresh = age == 0  # a window of age 0 (re)starts now
+    psi = np.where(fresh[..., None, None], np.eye(dm.na), prev.psi)
+    gram = np.where(fresh[..., None, None], 0.0, prev.gram)
+    eps = Y - prev.xh @ dm.C.T - U @ dm.D.T  # innovation (the D term: positions' feedthrough)
+    rows_x = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
+    active = age >= 0
+    gram = gram + active[..., None, None] * _gram_update(dm, psi, rows_x)
+    est_gram = prev.est_gram + _gram_update(dm, prev.est_psi[:, None], rows_x)[:, 0]
+    new_age = age + 1
+    n_age = np.where(new_age >= dm.window_steps, 0, new_age)
+    outcome = _windows_outcome(dm, s, gram, new_age)
+    st = _adopt(dm, s, prev, outcome, gram, psi, new_age, est_gram, t)
+    # propagate to t_{k+1}
+    xh = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
+    sig = dm.G @ prev.sig
+    sig[:, :, :dm.my] += dm.bias_drive
+    sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
+    new = DiagnosisState(
+        xh=xh, sig=sig, psi=np.where(active[..., None, None], dm.G @ psi, psi), gram=gram,
+        age=n_age, est_gram=st["est_gram"], est_psi=dm.G @ st["est_psi"],
+        est_age=st["est_age"] + 1, hyp=st["hyp"], code=st["code"],
+        candidate=st["candidate"], decided_time=st["decided_time"], pend_hyp=st["pend_hyp"],
+        pend_code=st["pend_code"], pend_time=st["pend_time"], detected=st["detected"],
+        detection_time=st["detection_time"])
+    if np.count_nonzero(new.hyp):
+        degree, std = _degrees(dm, new.est_gram, new.hyp)
+        new = _withdrawn(dm, s, new, degree, std)
+    else:
+        degree = std = np.full((len(xh), dm.q), np.nan)
+    damaged = dm.members[new.hyp] & ((new.code == DIAGNOSIS_SINGLE)
+                                       | (new.code == DIAGNOSIS_DOUBLE))[:, None]
+    degree = np.where(damaged, degree, np.nan)
+    std = np.where(damaged, std, np.nan)
+    checksum = (np.add.reduce(xh, axis=1) + np.add.reduce(sig.reshape(len(xh), -1), axis=1)
+                + np.add.reduce(gram.reshape(len(xh), -1), axis=1)
+                + np.add.reduce(new.est_gram.reshape(len(xh), -1), axis=1))
+    return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
+                         degree=degree, std=std, est_time=st["est_age"] * dm.h,
+                         score=outcome["score"], checksum=checksum)
+
+
+def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
+    """Over a step whose sample is not used: the observer and the signatures take the
+    open-loop step (no innovation, so ``Φ`` instead of ``G`` and no bias drive), the
+    windows gain no sample, the decisions hold."""
+    sig = dm.Phi @ prev.sig
+    sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
+    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
+    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ prev.psi,
+              est_psi=dm.Phi @ prev.est_psi)
+    return DiagnosisState(**kw)
+
+
+def _shared_rows(dm, sig, eps):
+    """Whitened regressor rows shared by every window: ``W [C sig + direct, ε]``."""
+    X = dm.C @ sig + dm.direct  # (B, m_y, m_y + q)
+    X = np.concatenate([X, eps[:, :, None]], axis=2)
+    return dm.W @ X
+
+
+def _gram_update(dm, psi, rows_x):
+    """``Φᵀ Φ`` for ``Φ = [W C ψ, rows_x]`` of every window: (B, M, p+1, p+1)."""
+    F = dm.W @ dm.C @ psi  # (B, M, m_y, na)
+    X = np.broadcast_to(rows_x[:, None], F.shape[:2] + rows_x.shape[1:])
+    Phi = np.concatenate([F, X], axis=3)
+    return np.swapaxes(Phi, -1, -2) @ Phi
+
+
+def _eliminate(dm, gram):
+    """Nuisances eliminated (Schur complement): ``(M_s, m_s, RSS_0)`` of the signatures."""
+    nn = dm.n_nuisance
+    Gnn = gram[..., :nn, :nn]
+    scale = np.trace(Gnn, axis1=-2, axis2=-1)[..., None, None] / nn
+    Gnn = Gnn + (NUISANCE_RIDGE * scale + 1e-300) * np.eye(nn)
+    rhs = gram[..., :nn, nn:]
+    X = np.linalg.solve(Gnn, rhs)
+    Sch = gram[..., nn:, nn:] - np.swapaxes(rhs, -1, -2) @ X
+    q = dm.q
+    return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
+
+
+def _hypothesis_fits(dm, Ms, ms):
+    """Per hypothesis (after none): ``Λ`` (..., H-1), degrees and variances (..., H-1, 2)
+    (the second column unused for singles)."""
+    dM = np.diagonal(Ms, axis1=-2, axis2=-1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        z1 = ms / dM
+        lam1 = ms * z1
+        v1 = 1.0 / dM
+        i, j = dm.pairs[:, 0], dm.pairs[:, 1]
+        a, b, c = dM[..., i], dM[..., j], Ms[..., i, j]
+        det = a * b - c * c
+        mi, mj = ms[..., i], ms[..., j]
+        zi, zj = (b * mi - c * mj) / det, (a * mj - c * mi) / det
+        lam2 = mi * zi + mj * zj
+        identifiable = det > PAIR_COLLINEARITY * a * b
+        lam2 = np.where(identifiable, lam2, -np.inf)
+        H1 = dm.size.size
+        Z = np.empty(lam1.shape[:-1] + (H1, 2))
+        V = np.empty_like(Z)
+        q = dm.q
+        Z[..., :q, 0] = Z[..., :q, 1] = z1
+        V[..., :q, 0] = V[..., :q, 1] = v1
+        Z[..., q:, 0], Z[..., q:, 1] = zi, zj
+        V[..., q:, 0], V[..., q:, 1] = b / det, a / det
+    return np.concatenate([lam1, lam2], axis=-1), Z, V
+
+
+def _windows_outcome(dm, s, gram, age) -> dict:
+    """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
+    ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
+    B, q = gram.shape[0], dm.q
+    Ms, ms, rss0 = _eliminate(dm, gram)
+    lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
+    size = dm.size
+    tol = 3.0 * np.sqrt(np.maximum(V, 0.0))
+    ok = (Z >= s.degree_floor) & (Z <= 1.0 + tol)
+    ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
+    # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
+    # a misfit of a large signal (model error, an onset inside the window) grows with it
+    lam1 = np.max(np.where(ok & (size == 1), lam, 0.0), axis=-1, keepdims=True)
+    extra = (s.diagnosis_penalty + s.pair_relative_penalty * lam1) * (size - 1)
+    score = np.where(ok, lam - extra, -np.inf)
+    eligible = age >= dm.min_steps
+    score = np.where(eligible[..., None], score, -np.inf)
+    dof = np.maximum(age[..., None] * dm.my - dm.n_nuisance - size, 1)
+    ratio = (rss0[..., None] - lam) / dof
+    consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
+    best = np.argmax(score, axis=2)  # (B, M)
+    best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
+    w = np.argmax(best_score, axis=1)  # deciding window: the GLR over onsets
+    r = np.arange(B)
+    sc, hb = score[r, w], best[r, w]
+    top = best_score[r, w]
+    fault = top > s.diagnosis_threshold
+    close = (sc >= (top - s.diagnosis_margin)[:, None]) & np.isfinite(sc)
+    candidate = (close[..., None] & dm.members[None, 1:]).any(axis=1) & fault[:, None]
+    hb = _parsimonious(dm, close, hb)
+    ambiguous = (close.sum(axis=1) > 1) & (hb < 0)
+    hb = np.where(hb < 0, best[r, w], hb)
+    cons = consistent[r, w, hb]
+    code = np.where(size[hb] == 2, DIAGNOSIS_DOUBLE, DIAGNOSIS_SINGLE)
+    code = np.where(ambiguous, DIAGNOSIS_AMBIGUOUS, code)
+    code = np.where(cons, code, DIAGNOSIS_MISMATCH)
+    # no fault: nominal if the longest evaluated window fits no fault within the bound
+    oldest = np.argmax(np.where(eligible, age, -1), axis=1)
+    dof0 = np.maximum(age[r, oldest] * dm.my - dm.n_nuisance, 1)
+    nominal_ok = (rss0[r, oldest] / dof0 <= 1.0 + s.consistency_budget
+                  + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]
+    code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
+    hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
+    rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
+    return {"code": code, "hyp": hyp, "score": np.where(fault, top, 0.0), "window": w,
+            "ratio": rss / dof,
+            "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
+
+
+def _parsimonious(dm, close, best):
+    """Among hypotheses that score within the margin (``close``, (B, H-1)): the one
+    that every other contains, if it is among them (a single surface that a pair only
+    extends is that single fault: the second surface is not supported); else -1
+    (ambiguous).  A lone close hypothesis is itself."""
+    members = dm.members[1:]  # (H-1, q)
+    common = np.logical_and.reduce(np.where(close[..., None], members[None], True), axis=1)
+    match = close & np.all(members[None] == common[:, None], axis=2)
+    return np.where(match.any(axis=1), np.argmax(match, axis=1), -1)
+
+
+def _adopt(dm, s, prev, out, gram, psi, age, est_gram, t) -> dict:
+    """Confirmation and revision: the adopted diagnosis after this step."""
+    code, hyp = out["code"], out["hyp"]
+    same = (code == prev.pend_code) & (hyp == prev.pend_hyp)
+    pend_time = np.where(same, prev.pend_time, t)
+    confirmed = (t - pend_time) >= s.isolation_confirm_time - 1e-9 * max(dm.h, 1.0)
+    standing_fault = (prev.code == DIAGNOSIS_SINGLE) | (prev.code == DIAGNOSIS_DOUBLE)
+    # a standing fault gives way only to a hypothesis that beats it by the margin in the
+    # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it
+    r = np.arange(len(code))
+    cur = np.maximum(prev.hyp - 1, 0)
+    cur_score = np.where(prev.hyp > 0, out["scores"][r, cur], -np.inf)
+    beats = out["score"] >= cur_score + s.diagnosis_margin
+    allowed = np.where(standing_fault,
+                       ((code == DIAGNOSIS_SINGLE) | (code == DIAGNOSIS_DOUBLE)) & beats
+                       | (code == DIAGNOSIS_MISMATCH), True)
+    changed = (code != prev.code) | (hyp != prev.hyp) | (
+        (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
+    adopt = confirmed & allowed & changed
+    anchor = adopt & (hyp > 0)
+    w = np.where(anchor, _anchor_window(out, hyp, dof_of(dm, age)), out["window"])
+    est_gram = np.where(anchor[:, None, None], gram[r, w], est_gram)
+    est_psi_src = np.where(anchor[:, None, None], psi[r, w], prev.est_psi)
+    # the estimation window's ψ is propagated with the windows' (it started with its window)
+    est_age = np.where(anchor, age[r, w] - 1, prev.est_age)
+    fault = adopt & (code >= DIAGNOSIS_SINGLE) & (code <= DIAGNOSIS_AMBIGUOUS)
+    first = fault & ~prev.detected
+    return {"detected": prev.detected | fault,
+            "detection_time": np.where(first, t, prev.detection_time),
+            "est_gram": est_gram, "est_psi": est_psi_src, "est_age": est_age,
+            "hyp": np.where(adopt, hyp, prev.hyp), "code": np.where(adopt, code, prev.code),
+            "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
+            "decided_time": np.where(adopt, t, prev.decided_time),
+            "pend_hyp": hyp, "pend_code": code, "pend_time": pend_time}
+
+
+def _withdrawn(dm, s, new: DiagnosisState, degree, std) -> DiagnosisState:
+    """A standing fault whose estimation window, once long enough, contradicts it (a
+    degree below the floor or above 1 by more than 3 σ) becomes model mismatch: the data
+    fitted the fault over a short window only.  Never a confident wrong answer."""
+    long_enough = new.est_age * dm.h >= s.degree_min_time
+    with np.errstate(invalid="ignore"):
+        bad = (degree + 3 * std < s.degree_floor) | (degree - 3 * std > 1.0)
+    wrong = long_enough & np.any(bad & dm.members[new.hyp], axis=1) & (new.hyp > 0)
+    if not wrong.any():
+        return new
+    kw = {k: getattr(new, k) for k in DiagnosisState.__slots__}
+    kw.update(code=np.where(wrong, DIAGNOSIS_MISMATCH, new.code),
+              hyp=np.where(wrong, 0, new.hyp))
+    return DiagnosisState(**kw)
+
+
+def dof_of(dm, age):
+    """Degrees of freedom of a single-fault fit in windows of ``age`` samples."""
+    return np.maximum(age * dm.my - dm.n_nuisance - 1, 1)
+
+
+def _anchor_window(out, hyp, dof):
+    """Where the estimation window of a newly adopted fault starts: the oldest window
+    whose fit of the hypothesis is statistically as good as the best window's (a window
+    that began before the onset misfits its older samples; younger ones lose data)."""
+    B = len(hyp)
+    r = np.arange(B)
+    ratio = out["ratio"][r, :, np.maximum(hyp - 1, 0)]  # (B, M), nan where not evaluated
+    finite = np.isfinite(ratio)
+    best = np.min(np.where(finite, ratio, np.inf), axis=1, keepdims=True)
+    ok = finite & (ratio <= best + 2.0 * np.sqrt(2.0 / dof))
+    fallback = out["window"]
+    w = np.argmax(np.where(ok, dof, -1), axis=1)
+    return np.where(ok.any(axis=1), w, fallback)
+
+
+def _degrees(dm, est_gram, hyp):
+    """Degrees and standard errors (B, q) of the adopted hypothesis from the estimation
+    window (nan where none)."""
+    B, q = est_gram.shape[0], dm.q
+    Ms, ms, _ = _eliminate(dm, est_gram)
+    _, Z, V = _hypothesis_fits(dm, Ms, ms)
+    r = np.arange(B)
+    k = np.maximum(hyp - 1, 0)
+    Zb, Vb = Z[r, k], V[r, k]  # (B, 2)
+    slots = dm.slots[hyp]  # (B, 2) surface of each slot, -1: none
+    deg = np.full((B, q + 1), np.nan)  # column q collects the unused slots
+    std = np.full((B, q + 1), np.nan)
+    with np.errstate(invalid="ignore"):
+        sd = np.where(Vb >= 0, np.sqrt(np.abs(Vb)), np.nan)
+    for slot in (0, 1):
+        col = np.where(slots[:, slot] >= 0, slots[:, slot], q)
+        deg[r, col] = Zb[:, slot]
+        std[r, col] = sd[:, slot]
+    return deg[:, :q], std[:, :q]
+
