@@ -31,7 +31,7 @@ import numpy as np
 from .detector import Detector
 from .errors import ModelError, ScenarioError
 from .manoeuvres import ManoeuvreError, manoeuvre
-from .flight import Scenario
+from .flight import Scenario, flight_data
 from .masters.inprocess import run_batch
 
 __all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std", "noise_std_option"]
@@ -125,15 +125,49 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
     inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
+    thresholds = thresholds.with_settings(degree_std_inflation=inflation)
+    score, fit = _diagnosis_budget(thresholds, h, noise, uncertainty, seeds, usable, amplitudes,
+                                   duration)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
         "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
-        "degree_std_inflation": "RMS z-score of the degree estimate over faulty flights "
+        "degree_std_inflation": "RMS z-score of the seed estimator's degree over faulty flights "
                                 "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
+        "diagnosis_threshold": "safety x the largest diagnosis score of the fault-free "
+                               "manoeuvres with the noise and the model uncertainty",
+        "consistency_budget": "safety x the largest excess of the normalised residual over 1 "
+                              "in the same flights",
     }
-    return thresholds.with_settings(degree_std_inflation=inflation, calibration=record)
+    return thresholds.with_settings(diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+                                    consistency_budget=safety * max(fit - 1.0, 0.0),
+                                    calibration=record)
+
+
+#: The diagnosis threshold never goes below this (chi-square, 1 dof, far tail), whatever
+#: the calibration flights gave.
+MIN_DIAGNOSIS_THRESHOLD = 25.0
+
+
+def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration):
+    """Largest diagnosis score and normalised residual over fault-free flights with the
+    noise and the model uncertainty (the thresholds set very high, so nothing is adopted
+    that would change what is measured)."""
+    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
+    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
+                        uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
+               for mv in usable for a in amplitudes for s in seeds]
+    kernel = open_det.kernel(h, batch=len(flights))
+    t, U, X, Y, _ = flight_data(flights, open_det)
+    score, fit = 0.0, 1.0
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            score = max(score, float(np.nanmax(o.diagnosis_score)))
+        if np.isfinite(o.diagnosis_fit).any():
+            fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
+    return score, fit
 
 
 def _bank_columns(det) -> list[int]:

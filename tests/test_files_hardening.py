@@ -328,7 +328,8 @@ def test_flight_summary_counts_non_finite_and_refused_steps():
                             isolation_time=np.full(2, np.nan), detection_time=np.full(2, np.nan),
                             fault_degree=np.full((2, 2), np.nan), fault_degree_std=np.full((2, 2), np.nan),
                             fault_degree_paper=np.full((2, 2), np.nan),
-                            fault_degree_status=np.zeros((2, 2), int))
+                            fault_degree_status=np.zeros((2, 2), int), diagnosis=np.zeros(2, int),
+                            damaged=np.zeros((2, 2), bool), candidate=np.zeros((2, 2), bool))
         if rejected is not None:
             o.rejected = np.array(rejected)
         return o

@@ -48,6 +48,7 @@ import numpy as np
 import scipy.linalg
 
 from ..model import LinearModel, zoh
+from .estimator import solve_stack
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
@@ -99,10 +100,14 @@ class DiagnosisModel:
         s); 0 rms: none.
     window_steps, spacing_steps, min_steps : int
         Window life, spacing of window starts, least window length evaluated (steps).
+    interval_steps : int
+        The windows are evaluated (and a diagnosis adopted) every this many steps; they
+        take every sample.
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
-                 turbulence_time, window_steps: int, spacing_steps: int, min_steps: int):
+                 turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
+                 interval_steps: int = 1):
         Phi, Gam, C = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -134,6 +139,7 @@ class DiagnosisModel:
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
         self.n_windows = max(1, int(math.ceil(window_steps / spacing_steps)))
+        self.interval_steps = max(1, int(interval_steps))
 
 
 def _sampled_model(model, h, rms, tau):
@@ -190,11 +196,12 @@ class DiagnosisState:
     pend_time : (B,)  since when
     detected : (B,) bool  a fault (single, double or ambiguous) was adopted at least once
     detection_time : (B,)  when first (nan before)
+    tick : (B,) int  steps to the next evaluation of the windows, modulo the interval
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
-                 "detected", "detection_time")
+                 "detected", "detection_time", "tick")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -213,7 +220,7 @@ class DiagnosisState:
                    candidate=np.zeros((B, dm.q), bool), decided_time=np.full(B, np.nan),
                    pend_hyp=np.zeros(B, int), pend_code=np.zeros(B, int),
                    pend_time=np.full(B, np.nan), detected=np.zeros(B, bool),
-                   detection_time=np.full(B, np.nan))
+                   detection_time=np.full(B, np.nan), tick=np.zeros(B, int))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -240,12 +247,18 @@ class DiagnosisStep:
     damaged, candidate : (B, q) bool
     degree, std : (B, q)  degrees of the damaged surfaces (nan elsewhere)
     est_time : (B,)  length of the estimation window (s)
-    score : (B,)  best score of the step's deciding window (diagnostic)
+    score : (B,) or None
+        Best admissible score of the deciding window (0 if none), at an evaluation step;
+        None between evaluations.
+    fit : (B,) or None
+        Normalised residual ``RSS/dof`` of the outcome's hypothesis in its window (the
+        oldest window's for no fault; nan before a window is long enough); None between
+        evaluations.
     checksum : (B,)  finite iff the new state is
     """
 
     __slots__ = ("state", "code", "damaged", "candidate", "degree", "std", "est_time",
-                 "score", "checksum")
+                 "score", "fit", "checksum")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -258,32 +271,49 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     ``s`` holds the settings (:class:`~.settings.DetectorSettings`).
     """
     age = prev.age
+    psi, gram = prev.psi, prev.gram
     fresh = age == 0  # a window of age 0 (re)starts now
-    psi = np.where(fresh[..., None, None], np.eye(dm.na), prev.psi)
-    gram = np.where(fresh[..., None, None], 0.0, prev.gram)
+    if fresh.any():
+        psi = np.where(fresh[..., None, None], np.eye(dm.na), psi)
+        gram = np.where(fresh[..., None, None], 0.0, gram)
     eps = Y - prev.xh @ dm.C.T - U @ dm.D.T  # innovation (the D term: positions' feedthrough)
     rows_x = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
     active = age >= 0
-    gram = gram + active[..., None, None] * _gram_update(dm, psi, rows_x)
-    est_gram = prev.est_gram + _gram_update(dm, prev.est_psi[:, None], rows_x)[:, 0]
+    # the windows and the estimation window in one product
+    update = _gram_update(dm, np.concatenate([psi, prev.est_psi[:, None]], axis=1), rows_x)
+    est_gram = prev.est_gram + update[:, -1]
+    if active.all():
+        gram = gram + update[:, :-1]
+    else:
+        gram = gram + active[..., None, None] * update[:, :-1]
     new_age = age + 1
     n_age = np.where(new_age >= dm.window_steps, 0, new_age)
-    outcome = _windows_outcome(dm, s, gram, new_age)
-    st = _adopt(dm, s, prev, outcome, gram, psi, new_age, est_gram, t)
+    evaluate = prev.tick == 0
+    if evaluate.any():
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            outcome = _windows_outcome(dm, s, gram, new_age)
+            st = _adopt(dm, s, prev, outcome, gram, psi, new_age, est_gram, t)
+        if not evaluate.all():
+            st = _held(prev, est_gram, st, evaluate)
+        score, fit = outcome["score"], outcome["fit"]
+    else:
+        st, score, fit = _held(prev, est_gram), None, None
     # propagate to t_{k+1}
     xh = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
     sig = dm.G @ prev.sig
     sig[:, :, :dm.my] += dm.bias_drive
     sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
     new = DiagnosisState(
-        xh=xh, sig=sig, psi=np.where(active[..., None, None], dm.G @ psi, psi), gram=gram,
+        xh=xh, sig=sig, psi=dm.G @ psi if active.all() else
+        np.where(active[..., None, None], dm.G @ psi, psi), gram=gram,
         age=n_age, est_gram=st["est_gram"], est_psi=dm.G @ st["est_psi"],
         est_age=st["est_age"] + 1, hyp=st["hyp"], code=st["code"],
         candidate=st["candidate"], decided_time=st["decided_time"], pend_hyp=st["pend_hyp"],
         pend_code=st["pend_code"], pend_time=st["pend_time"], detected=st["detected"],
-        detection_time=st["detection_time"])
+        detection_time=st["detection_time"], tick=(prev.tick + 1) % dm.interval_steps)
     if np.count_nonzero(new.hyp):
-        degree, std = _degrees(dm, new.est_gram, new.hyp)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            degree, std = _degrees(dm, new.est_gram, new.hyp)
         new = _withdrawn(dm, s, new, degree, std)
     else:
         degree = std = np.full((len(xh), dm.q), np.nan)
@@ -296,7 +326,7 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
                 + np.add.reduce(new.est_gram.reshape(len(xh), -1), axis=1))
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=st["est_age"] * dm.h,
-                         score=outcome["score"], checksum=checksum)
+                         score=score, fit=fit, checksum=checksum)
 
 
 def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
@@ -309,6 +339,21 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ prev.psi,
               est_psi=dm.Phi @ prev.est_psi)
     return DiagnosisState(**kw)
+
+
+def _held(prev: DiagnosisState, est_gram, st=None, evaluate=None) -> dict:
+    """The decision fields of a step without evaluation: as before (or, where
+    ``evaluate`` is False, ``prev``'s instead of ``st``'s)."""
+    held = {k: getattr(prev, k) for k in _DECISION_FIELDS}
+    held.update(est_gram=est_gram, est_psi=prev.est_psi, est_age=prev.est_age)
+    if st is None:
+        return held
+    return {k: np.where(evaluate.reshape((-1,) + (1,) * (np.ndim(st[k]) - 1)), st[k], held[k])
+            for k in held}
+
+
+_DECISION_FIELDS = ("hyp", "code", "candidate", "decided_time", "pend_hyp", "pend_code",
+                    "pend_time", "detected", "detection_time")
 
 
 def _shared_rows(dm, sig, eps):
@@ -333,7 +378,7 @@ def _eliminate(dm, gram):
     scale = np.trace(Gnn, axis1=-2, axis2=-1)[..., None, None] / nn
     Gnn = Gnn + (NUISANCE_RIDGE * scale + 1e-300) * np.eye(nn)
     rhs = gram[..., :nn, nn:]
-    X = np.linalg.solve(Gnn, rhs)
+    X = solve_stack(Gnn, rhs)
     Sch = gram[..., nn:, nn:] - np.swapaxes(rhs, -1, -2) @ X
     q = dm.q
     return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
@@ -343,26 +388,26 @@ def _hypothesis_fits(dm, Ms, ms):
     """Per hypothesis (after none): ``Λ`` (..., H-1), degrees and variances (..., H-1, 2)
     (the second column unused for singles)."""
     dM = np.diagonal(Ms, axis1=-2, axis2=-1)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        z1 = ms / dM
-        lam1 = ms * z1
-        v1 = 1.0 / dM
-        i, j = dm.pairs[:, 0], dm.pairs[:, 1]
-        a, b, c = dM[..., i], dM[..., j], Ms[..., i, j]
-        det = a * b - c * c
-        mi, mj = ms[..., i], ms[..., j]
-        zi, zj = (b * mi - c * mj) / det, (a * mj - c * mi) / det
-        lam2 = mi * zi + mj * zj
-        identifiable = det > PAIR_COLLINEARITY * a * b
-        lam2 = np.where(identifiable, lam2, -np.inf)
-        H1 = dm.size.size
-        Z = np.empty(lam1.shape[:-1] + (H1, 2))
-        V = np.empty_like(Z)
-        q = dm.q
-        Z[..., :q, 0] = Z[..., :q, 1] = z1
-        V[..., :q, 0] = V[..., :q, 1] = v1
-        Z[..., q:, 0], Z[..., q:, 1] = zi, zj
-        V[..., q:, 0], V[..., q:, 1] = b / det, a / det
+    # the caller ignores 0/0 (a surface not excited in a window)
+    z1 = ms / dM
+    lam1 = ms * z1
+    v1 = 1.0 / dM
+    i, j = dm.pairs[:, 0], dm.pairs[:, 1]
+    a, b, c = dM[..., i], dM[..., j], Ms[..., i, j]
+    det = a * b - c * c
+    mi, mj = ms[..., i], ms[..., j]
+    zi, zj = (b * mi - c * mj) / det, (a * mj - c * mi) / det
+    lam2 = mi * zi + mj * zj
+    identifiable = det > PAIR_COLLINEARITY * a * b
+    lam2 = np.where(identifiable, lam2, -np.inf)
+    H1 = dm.size.size
+    Z = np.empty(lam1.shape[:-1] + (H1, 2))
+    V = np.empty_like(Z)
+    q = dm.q
+    Z[..., :q, 0] = Z[..., :q, 1] = z1
+    V[..., :q, 0] = V[..., :q, 1] = v1
+    Z[..., q:, 0], Z[..., q:, 1] = zi, zj
+    V[..., q:, 0], V[..., q:, 1] = b / det, a / det
     return np.concatenate([lam1, lam2], axis=-1), Z, V
 
 
@@ -410,7 +455,9 @@ def _windows_outcome(dm, s, gram, age) -> dict:
     code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
     rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
-    return {"code": code, "hyp": hyp, "score": np.where(fault, top, 0.0), "window": w,
+    ratio = np.where(fault, rss[r, w, hb] / dof[r, w, hb], rss0[r, oldest] / dof0)
+    return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
+            "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "ratio": rss / dof,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
 
@@ -446,7 +493,9 @@ def _adopt(dm, s, prev, out, gram, psi, age, est_gram, t) -> dict:
         (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
     adopt = confirmed & allowed & changed
     anchor = adopt & (hyp > 0)
-    w = np.where(anchor, _anchor_window(out, hyp, dof_of(dm, age)), out["window"])
+    w = out["window"]
+    if anchor.any():
+        w = np.where(anchor, _anchor_window(out, hyp, dof_of(dm, age)), w)
     est_gram = np.where(anchor[:, None, None], gram[r, w], est_gram)
     est_psi_src = np.where(anchor[:, None, None], psi[r, w], prev.est_psi)
     # the estimation window's ψ is propagated with the windows' (it started with its window)
@@ -503,18 +552,22 @@ def _degrees(dm, est_gram, hyp):
     window (nan where none)."""
     B, q = est_gram.shape[0], dm.q
     Ms, ms, _ = _eliminate(dm, est_gram)
-    _, Z, V = _hypothesis_fits(dm, Ms, ms)
     r = np.arange(B)
-    k = np.maximum(hyp - 1, 0)
-    Zb, Vb = Z[r, k], V[r, k]  # (B, 2)
     slots = dm.slots[hyp]  # (B, 2) surface of each slot, -1: none
+    i, j = np.maximum(slots[:, 0], 0), np.maximum(slots[:, 1], 0)
+    a, b, c = Ms[r, i, i], Ms[r, j, j], Ms[r, i, j]
+    mi, mj = ms[r, i], ms[r, j]
+    pair = slots[:, 1] >= 0
+    det = np.where(pair, a * b - c * c, a)
+    zi = np.where(pair, (b * mi - c * mj) / det, mi / a)
+    zj = (a * mj - c * mi) / det
+    vi = np.where(pair, b / det, 1.0 / a)
+    vj = a / det
     deg = np.full((B, q + 1), np.nan)  # column q collects the unused slots
     std = np.full((B, q + 1), np.nan)
-    with np.errstate(invalid="ignore"):
-        sd = np.where(Vb >= 0, np.sqrt(np.abs(Vb)), np.nan)
-    for slot in (0, 1):
+    for slot, (z, v) in enumerate(((zi, vi), (zj, vj))):
         col = np.where(slots[:, slot] >= 0, slots[:, slot], q)
-        deg[r, col] = Zb[:, slot]
-        std[r, col] = sd[:, slot]
+        deg[r, col] = z
+        std[r, col] = np.sqrt(np.where(v >= 0, v, np.nan))
+    deg[:, q] = std[:, q] = np.nan
     return deg[:, :q], std[:, :q]
-

@@ -310,7 +310,7 @@ def _solve(ctx, Hg, cnt, surf):
     # X = H⁻¹ [g, e_last] in one solve (Hg holds [g, e_last] beside H), then
     # [g, e_last]^T X = [[g·θ, .], [θ_last, (H⁻¹)_last,last]]
     ge = Hg[sel, lay.theta, lay.rhs]
-    W = ge.transpose(0, 2, 1) @ _solve_stack(Hs[sel], ge)
+    W = ge.transpose(0, 2, 1) @ solve_stack(Hs[sel], ge)
     sigma2 = np.maximum(Hg[sel, lay.g_row, lay.g] - W[:, 0, 0], 0.0) / dof[sel]
     # the residual noise is coloured by the filter: calibrated inflation
     f = ctx.ev.std_factor
@@ -357,4 +357,4 @@ def _linalg_gufuncs():
     return np.linalg.det, np.linalg.solve
 
 
-_det, _solve_stack = _linalg_gufuncs()
+_det, solve_stack = _linalg_gufuncs()

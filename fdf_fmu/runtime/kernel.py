@@ -113,6 +113,10 @@ class StepOutput:
         latched isolation chose (see ``seed_isolated_surface``), for comparison.
     seed_isolated_surface : int
         The seed's latch-once isolation by residual direction and purity (diagnostic).
+    diagnosis_score, diagnosis_fit : float
+        The diagnosis's best admissible score and the normalised residual of its outcome
+        at a step that evaluates the windows (nan at the others): what the thresholds
+        ``diagnosis_threshold`` and ``consistency_budget`` are compared with.
     rejected : bool
         :meth:`DetectorKernel.step_batch` only: the flight's sample was out of its
         plausible range or its step would have made the state non-finite, so its state
@@ -142,6 +146,8 @@ class StepOutput:
     damaged: np.ndarray | None = None
     candidate: np.ndarray | None = None
     seed_isolated_surface: int | np.ndarray = 0
+    diagnosis_score: float | np.ndarray = np.nan
+    diagnosis_fit: float | np.ndarray = np.nan
     rejected: bool | np.ndarray = False
 
 
@@ -259,7 +265,12 @@ class _Step:
             fault_degree_status=_degree_status(g, self.settings)[b],
             fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
             candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
+            diagnosis_score=_or_nan(g.score, g.code)[b], diagnosis_fit=_or_nan(g.fit, g.code)[b],
             rejected=rejected)
+
+
+def _or_nan(a, like):
+    return np.full(like.shape, np.nan) if a is None else a
 
 
 def _degree_status(g, s):
@@ -514,7 +525,8 @@ class DetectorKernel:
                                       s.turbulence_rms, s.turbulence_time,
                                       steps(s.diagnosis_window),
                                       steps(s.diagnosis_window_spacing),
-                                      steps(s.diagnosis_min_window))
+                                      steps(s.diagnosis_min_window),
+                                      steps(s.diagnosis_interval))
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None

@@ -120,6 +120,9 @@ TUNABLE = _parameters(
               0.0, None, min_exclusive=True, calibrated=True),
     Parameter("diagnosis_min_window", "least length of a diagnosis window before it is "
               "evaluated", "s", "Real", 0.0, None, calibrated=True),
+    Parameter("diagnosis_interval", "the diagnosis windows are evaluated this often (they "
+              "take every sample)", "s", "Real", 0.0, None, min_exclusive=True,
+              calibrated=True),
     Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
               "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
               0.0, None, calibrated=True),
@@ -203,6 +206,7 @@ class DetectorSettings:
     diagnosis_window: float = 2.0
     diagnosis_window_spacing: float = 0.1
     diagnosis_min_window: float = 0.3
+    diagnosis_interval: float = 0.05
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)

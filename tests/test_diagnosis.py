@@ -1,0 +1,166 @@
+"""The hypothesis-tested diagnosis (fdf_fmu.runtime.diagnosis): the regression is exact,
+the nuisances are exact, the whitening matches the known noise model, and the decisions
+name the right hypothesis."""
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+from fdf_fmu.detector import load_detector
+from fdf_fmu.flight.plant import flight_data
+from fdf_fmu.flight.scenario import Scenario
+from fdf_fmu.runtime import diagnosis as dg
+from fdf_fmu.runtime.latency import DelayLine
+
+
+@pytest.fixture(scope="module")
+def detector():
+    return load_detector()
+
+
+def _fly(detector, sc, bias=None, seconds=None):
+    """The kernel's last output over a flight (Y plus an optional constant bias)."""
+    t, U, X, Y, _ = flight_data([sc], detector)
+    if bias is not None:
+        Y = Y + np.asarray(bias)
+    k = detector.kernel(sc.step_size, batch=1)
+    n = len(t) if seconds is None else int(round(seconds / sc.step_size))
+    for i in range(n):
+        o = k.step(U[0, i], Y[0, i], sc.step_size)
+    return o
+
+
+def _surface(detector, name):
+    return detector.bank.surfaces.index(name)
+
+
+@pytest.mark.parametrize("surface,Z", [("rudder", 0.3), ("left_aileron", 0.12)])
+def test_noiseless_single_fault_degree_is_exact(detector, surface, Z):
+    # fault from t = 0 and no noise: every window's regression holds exactly
+    sc = Scenario(manoeuvre="hard", fault_surface=surface, fault_degree=Z, fault_onset=0.0,
+                  noise=0.0, duration=6.0)
+    o = _fly(detector, sc)
+    i = _surface(detector, surface)
+    assert o.diagnosis == dg.DIAGNOSIS_SINGLE
+    assert np.flatnonzero(o.damaged).tolist() == [i]
+    assert o.fault_degree[i] == pytest.approx(Z, abs=1e-6)
+
+
+def test_constant_sensor_bias_is_a_nuisance_exactly(detector):
+    # the bias columns absorb a constant bias on every output: same degree to round-off
+    sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.25, fault_onset=0.0,
+                  noise=0.0, duration=6.0)
+    bias = np.deg2rad([0.4, -0.3, 0.5, 0.2, -0.45])
+    a, b = _fly(detector, sc), _fly(detector, sc, bias=bias)
+    i = _surface(detector, "rudder")
+    assert b.diagnosis == dg.DIAGNOSIS_SINGLE and b.damaged[i]
+    assert b.fault_degree[i] == pytest.approx(a.fault_degree[i], abs=1e-6)
+    assert b.fault_degree[i] == pytest.approx(0.25, abs=1e-6)
+
+
+def test_fault_free_biased_flight_is_nominal(detector):
+    sc = Scenario(manoeuvre="hard", noise=1.0, duration=8.0, seed=3)
+    o = _fly(detector, sc, bias=np.deg2rad([0.5, 0.5, 0.5, 0.5, 0.5]))
+    assert o.diagnosis == dg.DIAGNOSIS_NOMINAL and not o.fault_detected
+    assert not o.damaged.any()
+
+
+def test_noiseless_double_fault_both_degrees_exact(detector):
+    sc = Scenario(manoeuvre="hard", fault_surface="left_horizontal_tail", fault_degree=0.3,
+                  fault_onset=0.0, noise=0.0, duration=6.0)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    # the second fault by linearity: y(Z1, Z2) = y(Z1) + y(Z2) - y(0), exact for a linear plant
+    sc2 = Scenario(manoeuvre="hard", fault_surface="right_aileron", fault_degree=0.3,
+                   fault_onset=0.0, noise=0.0, duration=6.0)
+    sc0 = Scenario(manoeuvre="hard", noise=0.0, duration=6.0)
+    Y2 = flight_data([sc2], detector)[3]
+    Y0 = flight_data([sc0], detector)[3]
+    Y = Y + Y2 - Y0
+    k = detector.kernel(sc.step_size, batch=1)
+    for i in range(len(t)):
+        o = k.step(U[0, i], Y[0, i], sc.step_size)
+    a, b = _surface(detector, "left_horizontal_tail"), _surface(detector, "right_aileron")
+    assert o.diagnosis == dg.DIAGNOSIS_DOUBLE
+    assert sorted(np.flatnonzero(o.damaged).tolist()) == sorted([a, b])
+    assert o.fault_degree[a] == pytest.approx(0.3, abs=1e-6)
+    assert o.fault_degree[b] == pytest.approx(0.3, abs=1e-6)
+
+
+def test_whitened_innovations_have_the_known_covariance(detector):
+    # with sensor noise only, W ε is white with unit covariance (the GLS premise)
+    m, s = detector.model, detector.settings
+    h = 0.01
+    idx = [m.input_index(nm) for nm in detector.bank.surfaces]
+    std = np.array(s.output_noise_std)
+    dm = dg.DiagnosisModel(m, idx, h, std, 0.0, 0.5, 200, 20, 30)
+    sc = Scenario(manoeuvre="hard", noise=1.0, duration=15.0, seed=11)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    xh = np.zeros(m.n_states)
+    E = []
+    for k in range(len(t)):
+        eps = Y[0, k] - dm.C @ xh - dm.D @ U[0, k]
+        E.append(dm.W @ eps)
+        xh = dm.Phi @ xh + dm.Gam @ U[0, k] + dm.K @ eps
+    E = np.array(E[100:])
+    cov = E.T @ E / len(E)
+    # a sample covariance of N = 1400 white samples: entries within 5/sqrt(N)
+    assert np.abs(cov - np.eye(m.n_outputs)).max() < 5 / np.sqrt(len(E))
+    lag1 = E[1:].T @ E[:-1] / len(E)
+    assert np.abs(lag1).max() < 5 / np.sqrt(len(E))
+
+
+def test_kalman_gain_solves_the_riccati_equation(detector):
+    m = detector.model
+    dm = dg.DiagnosisModel(m, [0, 1], 0.01, np.full(m.n_outputs, 1e-3), 0.03, 0.5, 200, 20, 30)
+    # with turbulence the observer has two Gauss-Markov states more, and its gain is the
+    # steady-state Kalman predictor's: P = Φ P Φᵀ - Φ P Cᵀ S⁻¹ C P Φᵀ + Q
+    assert dm.na == m.n_states + 2
+    R = np.eye(m.n_outputs) * 1e-6
+    Q = dg._turbulence_covariance(m, 0.01, 0.03, 0.5)
+    P = scipy.linalg.solve_discrete_are(dm.Phi.T, dm.C.T, Q, R)
+    S = dm.C @ P @ dm.C.T + R
+    assert np.allclose(dm.K, dm.Phi @ P @ dm.C.T @ np.linalg.inv(S), rtol=1e-9, atol=1e-12)
+    assert np.allclose(dm.W @ S @ dm.W.T, np.eye(m.n_outputs), atol=1e-9)
+    assert np.max(np.abs(np.linalg.eigvals(dm.G))) < 1
+
+
+def test_turbulence_covariance_matches_a_fine_quadrature(detector):
+    # Van Loan against a direct quadrature of ∫ e^{Aτ} Qc e^{Aᵀτ} dτ
+    m = detector.model
+    h, rms, tau = 0.05, 0.04, 0.5
+    Q = dg._turbulence_covariance(m, h, rms, tau)
+    idx = dg.turbulence_states(m)
+    n, nt = m.n_states, len(idx)
+    A = np.zeros((n + nt, n + nt))
+    A[:n, :n] = m.A
+    A[idx, n + np.arange(nt)] = 1.0
+    A[n:, n:] = -np.eye(nt) / tau
+    Qc = np.zeros_like(A)
+    Qc[n:, n:] = np.eye(nt) * 2 * rms ** 2 / tau
+    taus = np.linspace(0, h, 2001)
+    vals = np.array([scipy.linalg.expm(A * s) @ Qc @ scipy.linalg.expm(A * s).T for s in taus])
+    ref = np.trapezoid(vals, taus, axis=0)
+    assert np.allclose(Q, ref, rtol=1e-5, atol=1e-14)
+
+
+def test_hypotheses_are_none_singles_pairs():
+    assert dg.hypotheses(3) == [(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2)]
+
+
+def test_delay_line_aligns_every_column_exactly():
+    line = DelayLine([0, 2, 1], n_inputs=2)
+    assert line.D == 2 and line.lag.tolist() == [2, 2, 2, 0, 1]
+    rng = np.random.default_rng(0)
+    # outputs arrive late by their delay: y_j,k = truth_j[k - d_j]
+    truth = rng.normal(size=(30, 5))
+    arrived = truth.copy()
+    for j, d in zip((2, 3, 4), (0, 2, 1)):
+        arrived[:, j] = np.concatenate([np.zeros(d), truth[:30 - d, j]])
+    buf = line.zeros(1, 5)
+    aligned = []
+    for k in range(30):
+        x, buf = line.push(buf, arrived[k][None])
+        aligned.append(x[0])
+    aligned = np.array(aligned)
+    # every column is the truth at t_(k-D)
+    assert np.array_equal(aligned[2:], truth[:28])
