@@ -495,7 +495,7 @@ def _adopt(dm, s, prev, out, gram, psi, age, est_gram, t) -> dict:
     anchor = adopt & (hyp > 0)
     w = out["window"]
     if anchor.any():
-        w = np.where(anchor, _anchor_window(out, hyp, dof_of(dm, age)), w)
+        w = np.where(anchor, _anchor_window(dm, age, t, pend_time, w), w)
     est_gram = np.where(anchor[:, None, None], gram[r, w], est_gram)
     est_psi_src = np.where(anchor[:, None, None], psi[r, w], prev.est_psi)
     # the estimation window's ψ is propagated with the windows' (it started with its window)
@@ -527,23 +527,17 @@ def _withdrawn(dm, s, new: DiagnosisState, degree, std) -> DiagnosisState:
     return DiagnosisState(**kw)
 
 
-def dof_of(dm, age):
-    """Degrees of freedom of a single-fault fit in windows of ``age`` samples."""
-    return np.maximum(age * dm.my - dm.n_nuisance - 1, 1)
 
-
-def _anchor_window(out, hyp, dof):
-    """Where the estimation window of a newly adopted fault starts: the oldest window
-    whose fit of the hypothesis is statistically as good as the best window's (a window
-    that began before the onset misfits its older samples; younger ones lose data)."""
-    B = len(hyp)
-    r = np.arange(B)
-    ratio = out["ratio"][r, :, np.maximum(hyp - 1, 0)]  # (B, M), nan where not evaluated
-    finite = np.isfinite(ratio)
-    best = np.min(np.where(finite, ratio, np.inf), axis=1, keepdims=True)
-    ok = finite & (ratio <= best + 2.0 * np.sqrt(2.0 / dof))
-    fallback = out["window"]
-    w = np.argmax(np.where(ok, dof, -1), axis=1)
+def _anchor_window(dm, age, t, evidence_time, fallback):
+    """Where the estimation window of a newly adopted fault starts: the youngest window
+    that started no later than the first evidence of the outcome (``evidence_time``).
+    The fault began before that evidence; a window that began before the onset would
+    misfit its older samples with a constant degree and bias the estimate, so the
+    window nearest the evidence is the safe one (it gives up the data between the onset
+    and the evidence, which the standard error then reflects)."""
+    start = np.reshape(t, (-1, 1)) - (age - 1) * dm.h  # (B, M): first sample of each window
+    ok = (age > 0) & (start <= evidence_time[:, None] + 1e-9 * max(dm.h, 1.0))
+    w = np.argmin(np.where(ok, age, np.iinfo(np.int64).max), axis=1)
     return np.where(ok.any(axis=1), w, fallback)
 
 
