@@ -138,8 +138,20 @@ class DiagnosisModel:
         self.width = na + my + q + 1
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
-        self.n_windows = max(1, int(math.ceil(window_steps / spacing_steps)))
-        self.interval_steps = max(1, int(interval_steps))
+        # samples are summed in blocks of L steps and the windows updated once per block
+        # (exact: within a block a window's free-response regressor is W C G^j ψ_start);
+        # window starts and lives are whole blocks
+        L = self.interval_steps = max(1, int(interval_steps))
+        self.spacing_steps = L * max(1, int(round(spacing_steps / L)))
+        self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
+        self.n_windows = self.window_steps // self.spacing_steps
+        G = self.G
+        powers = [np.eye(na)]
+        for _ in range(L):
+            powers.append(G @ powers[-1])
+        self.G_power = np.array(powers)  # G^0 .. G^L
+        self.free_rows = self.W @ C @ self.G_power[:L]  # (L, m_y, na): W C G^j
+        self.free_gram = np.einsum("jmn,jmk->jnk", self.free_rows, self.free_rows).cumsum(axis=0)
 
 
 def _sampled_model(model, h, rms, tau):
@@ -196,12 +208,16 @@ class DiagnosisState:
     pend_time : (B,)  since when
     detected : (B,) bool  a fault (single, double or ambiguous) was adopted at least once
     detection_time : (B,)  when first (nan before)
-    tick : (B,) int  steps to the next evaluation of the windows, modulo the interval
+    tick : (B,) int  samples in the current block (the windows are updated and
+        evaluated when it completes)
+    blk_fx, blk_xx : the current block's sums ``Σ_j (W C G^j)ᵀ X_j`` and ``Σ_j X_jᵀ X_j``
+        of the shared regressor rows ``X_j`` (:func:`_shared_rows`)
+    degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
-                 "detected", "detection_time", "tick")
+                 "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -220,7 +236,9 @@ class DiagnosisState:
                    candidate=np.zeros((B, dm.q), bool), decided_time=np.full(B, np.nan),
                    pend_hyp=np.zeros(B, int), pend_code=np.zeros(B, int),
                    pend_time=np.full(B, np.nan), detected=np.zeros(B, bool),
-                   detection_time=np.full(B, np.nan), tick=np.zeros(B, int))
+                   detection_time=np.full(B, np.nan), tick=np.zeros(B, int),
+                   blk_fx=np.zeros((B, na, P1 - na)), blk_xx=np.zeros((B, P1 - na, P1 - na)),
+                   degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -268,92 +286,109 @@ class DiagnosisStep:
 def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisStep:
     """One diagnosis step of a batch on checked ``U`` (B, m_u), ``Y`` (B, m_y) at ``t``.
 
-    ``s`` holds the settings (:class:`~.settings.DetectorSettings`).
+    ``s`` holds the settings (:class:`~.settings.DetectorSettings`).  The sample joins
+    the current block; when the block completes, the windows take it and are evaluated.
     """
-    age = prev.age
-    psi, gram = prev.psi, prev.gram
-    fresh = age == 0  # a window of age 0 (re)starts now
-    if fresh.any():
-        psi = np.where(fresh[..., None, None], np.eye(dm.na), psi)
-        gram = np.where(fresh[..., None, None], 0.0, gram)
     eps = Y - prev.xh @ dm.C.T - U @ dm.D.T  # innovation (the D term: positions' feedthrough)
-    rows_x = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
-    active = age >= 0
-    # the windows and the estimation window in one product
-    update = _gram_update(dm, np.concatenate([psi, prev.est_psi[:, None]], axis=1), rows_x)
-    est_gram = prev.est_gram + update[:, -1]
-    if active.all():
-        gram = gram + update[:, :-1]
-    else:
-        gram = gram + active[..., None, None] * update[:, :-1]
-    new_age = age + 1
-    n_age = np.where(new_age >= dm.window_steps, 0, new_age)
-    evaluate = prev.tick == 0
-    if evaluate.any():
-        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-            outcome = _windows_outcome(dm, s, gram, new_age)
-            st = _adopt(dm, s, prev, outcome, gram, psi, new_age, est_gram, t)
-        if not evaluate.all():
-            st = _held(prev, est_gram, st, evaluate)
-        score, fit = outcome["score"], outcome["fit"]
-    else:
-        st, score, fit = _held(prev, est_gram), None, None
+    X = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
+    j = prev.tick
+    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
+    kw.update(blk_fx=prev.blk_fx + np.swapaxes(dm.free_rows[j], -1, -2) @ X,
+              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=j + 1)
     # propagate to t_{k+1}
-    xh = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
+    kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
     sig = dm.G @ prev.sig
     sig[:, :, :dm.my] += dm.bias_drive
     sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
-    new = DiagnosisState(
-        xh=xh, sig=sig, psi=dm.G @ psi if active.all() else
-        np.where(active[..., None, None], dm.G @ psi, psi), gram=gram,
-        age=n_age, est_gram=st["est_gram"], est_psi=dm.G @ st["est_psi"],
-        est_age=st["est_age"] + 1, hyp=st["hyp"], code=st["code"],
-        candidate=st["candidate"], decided_time=st["decided_time"], pend_hyp=st["pend_hyp"],
-        pend_code=st["pend_code"], pend_time=st["pend_time"], detected=st["detected"],
-        detection_time=st["detection_time"], tick=(prev.tick + 1) % dm.interval_steps)
-    if np.count_nonzero(new.hyp):
-        with np.errstate(divide="ignore", invalid="ignore"):
-            degree, std = _degrees(dm, new.est_gram, new.hyp)
-        new = _withdrawn(dm, s, new, degree, std)
-    else:
-        degree = std = np.full((len(xh), dm.q), np.nan)
+    kw["sig"] = sig
+    new = DiagnosisState(**kw)
+    score = fit = None
+    complete = new.tick == dm.interval_steps
+    if complete.any():
+        new, score, fit = _evaluate(dm, s, new, complete, t)
     damaged = dm.members[new.hyp] & ((new.code == DIAGNOSIS_SINGLE)
-                                       | (new.code == DIAGNOSIS_DOUBLE))[:, None]
-    degree = np.where(damaged, degree, np.nan)
-    std = np.where(damaged, std, np.nan)
-    checksum = (np.add.reduce(xh, axis=1) + np.add.reduce(sig.reshape(len(xh), -1), axis=1)
-                + np.add.reduce(gram.reshape(len(xh), -1), axis=1)
-                + np.add.reduce(new.est_gram.reshape(len(xh), -1), axis=1))
+                                     | (new.code == DIAGNOSIS_DOUBLE))[:, None]
+    degree = np.where(damaged, new.degree, np.nan)
+    std = np.where(damaged, new.std, np.nan)
+    B = len(eps)
+    checksum = (np.add.reduce(new.xh, axis=1) + np.add.reduce(sig.reshape(B, -1), axis=1)
+                + np.add.reduce(new.blk_fx.reshape(B, -1), axis=1)
+                + np.add.reduce(new.gram.reshape(B, -1), axis=1)
+                + np.add.reduce(new.est_gram.reshape(B, -1), axis=1))
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
-                         degree=degree, std=std, est_time=st["est_age"] * dm.h,
+                         degree=degree, std=std, est_time=new.est_age * dm.h,
                          score=score, fit=fit, checksum=checksum)
 
 
+def _flush(dm, st: DiagnosisState) -> dict:
+    """The current block added to every window and to the estimation window: the new
+    ``gram, psi, age, est_gram, est_psi, est_age`` (windows not started stay empty)."""
+    n = st.tick  # (B,) samples in the block
+    fx, xx = st.blk_fx, st.blk_xx
+    psi = np.concatenate([st.psi, st.est_psi[:, None]], axis=1)  # (B, M+1, na, na)
+    ff = dm.free_gram[np.maximum(n - 1, 0)]  # (B, na, na): Σ_j (W C G^j)ᵀ (W C G^j)
+    FF = np.swapaxes(psi, -1, -2) @ ff[:, None] @ psi
+    FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
+    top = np.concatenate([FF, FX], axis=3)
+    bottom = np.concatenate([np.swapaxes(FX, -1, -2),
+                             np.broadcast_to(xx[:, None], FX.shape[:2] + xx.shape[1:])], axis=3)
+    update = np.concatenate([top, bottom], axis=2) * (n > 0)[:, None, None, None]
+    active = (st.age >= 0)[..., None, None]
+    gram = st.gram + np.where(active, update[:, :-1], 0.0)
+    Gn = dm.G_power[n][:, None]  # (B, 1, na, na)
+    new_psi = Gn @ psi
+    return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
+            "age": st.age + n[:, None], "est_gram": st.est_gram + update[:, -1],
+            "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
+            "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n)}
+
+
+def _restart_expired(dm, kw: dict) -> dict:
+    """Windows that have lived ``window_steps`` start afresh (after their evaluation)."""
+    expired = kw["age"] >= dm.window_steps
+    if expired.any():
+        kw["age"] = np.where(expired, 0, kw["age"])
+        kw["gram"] = np.where(expired[..., None, None], 0.0, kw["gram"])
+        kw["psi"] = np.where(expired[..., None, None], np.eye(dm.na), kw["psi"])
+    return kw
+
+
+def _evaluate(dm, s, st: DiagnosisState, complete, t):
+    """The flights whose block is ``complete``: windows updated, evaluated, the outcome
+    confirmed or revised, the degrees re-estimated.  Returns ``(state, score, fit)``."""
+    kw = {k: getattr(st, k) for k in DiagnosisState.__slots__}
+    flushed = _flush(dm, st)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"])
+        dec = _adopt(dm, s, st, outcome, flushed["gram"], flushed["psi"], flushed["age"],
+                     flushed["est_gram"], flushed["est_psi"], flushed["est_age"], t)
+    new = dict(kw)
+    new.update(flushed)
+    new.update(dec)
+    new = _restart_expired(dm, new)
+    if np.count_nonzero(new["hyp"]):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new["degree"], new["std"] = _degrees(dm, new["est_gram"], new["hyp"])
+        new = _withdrawn(dm, s, new)
+    if not complete.all():
+        c = complete
+        new = {k: np.where(c.reshape((-1,) + (1,) * (np.ndim(v) - 1)), v, kw[k])
+               for k, v in new.items()}
+    return DiagnosisState(**new), outcome["score"], outcome["fit"]
+
+
 def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
-    """Over a step whose sample is not used: the observer and the signatures take the
-    open-loop step (no innovation, so ``Φ`` instead of ``G`` and no bias drive), the
-    windows gain no sample, the decisions hold."""
+    """Over a step whose sample is not used: the current block goes to the windows
+    first, then the observer, the signatures and every free-response state take the
+    open-loop step (no innovation: ``Φ`` instead of ``G``, no bias drive); the windows
+    gain no sample, the decisions hold."""
+    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
+    kw.update(_restart_expired(dm, _flush(dm, prev)))
     sig = dm.Phi @ prev.sig
     sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
-    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
-    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ prev.psi,
-              est_psi=dm.Phi @ prev.est_psi)
+    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ kw["psi"],
+              est_psi=dm.Phi @ kw["est_psi"])
     return DiagnosisState(**kw)
-
-
-def _held(prev: DiagnosisState, est_gram, st=None, evaluate=None) -> dict:
-    """The decision fields of a step without evaluation: as before (or, where
-    ``evaluate`` is False, ``prev``'s instead of ``st``'s)."""
-    held = {k: getattr(prev, k) for k in _DECISION_FIELDS}
-    held.update(est_gram=est_gram, est_psi=prev.est_psi, est_age=prev.est_age)
-    if st is None:
-        return held
-    return {k: np.where(evaluate.reshape((-1,) + (1,) * (np.ndim(st[k]) - 1)), st[k], held[k])
-            for k in held}
-
-
-_DECISION_FIELDS = ("hyp", "code", "candidate", "decided_time", "pend_hyp", "pend_code",
-                    "pend_time", "detected", "detection_time")
 
 
 def _shared_rows(dm, sig, eps):
@@ -361,14 +396,6 @@ def _shared_rows(dm, sig, eps):
     X = dm.C @ sig + dm.direct  # (B, m_y, m_y + q)
     X = np.concatenate([X, eps[:, :, None]], axis=2)
     return dm.W @ X
-
-
-def _gram_update(dm, psi, rows_x):
-    """``Φᵀ Φ`` for ``Φ = [W C ψ, rows_x]`` of every window: (B, M, p+1, p+1)."""
-    F = dm.W @ dm.C @ psi  # (B, M, m_y, na)
-    X = np.broadcast_to(rows_x[:, None], F.shape[:2] + rows_x.shape[1:])
-    Phi = np.concatenate([F, X], axis=3)
-    return np.swapaxes(Phi, -1, -2) @ Phi
 
 
 def _eliminate(dm, gram):
@@ -473,8 +500,9 @@ def _parsimonious(dm, close, best):
     return np.where(match.any(axis=1), np.argmax(match, axis=1), -1)
 
 
-def _adopt(dm, s, prev, out, gram, psi, age, est_gram, t) -> dict:
-    """Confirmation and revision: the adopted diagnosis after this step."""
+def _adopt(dm, s, prev, out, gram, psi, age, est_gram, est_psi, est_age, t) -> dict:
+    """Confirmation and revision: the adopted diagnosis after this evaluation (the
+    windows and the estimation window as updated by this block)."""
     code, hyp = out["code"], out["hyp"]
     same = (code == prev.pend_code) & (hyp == prev.pend_hyp)
     pend_time = np.where(same, prev.pend_time, t)
@@ -497,34 +525,32 @@ def _adopt(dm, s, prev, out, gram, psi, age, est_gram, t) -> dict:
     if anchor.any():
         w = np.where(anchor, _anchor_window(dm, age, t, pend_time, w), w)
     est_gram = np.where(anchor[:, None, None], gram[r, w], est_gram)
-    est_psi_src = np.where(anchor[:, None, None], psi[r, w], prev.est_psi)
-    # the estimation window's ψ is propagated with the windows' (it started with its window)
-    est_age = np.where(anchor, age[r, w] - 1, prev.est_age)
+    est_psi = np.where(anchor[:, None, None], psi[r, w], est_psi)
+    est_age = np.where(anchor, age[r, w], est_age)
     fault = adopt & (code >= DIAGNOSIS_SINGLE) & (code <= DIAGNOSIS_AMBIGUOUS)
     first = fault & ~prev.detected
     return {"detected": prev.detected | fault,
             "detection_time": np.where(first, t, prev.detection_time),
-            "est_gram": est_gram, "est_psi": est_psi_src, "est_age": est_age,
+            "est_gram": est_gram, "est_psi": est_psi, "est_age": est_age,
             "hyp": np.where(adopt, hyp, prev.hyp), "code": np.where(adopt, code, prev.code),
             "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
             "decided_time": np.where(adopt, t, prev.decided_time),
             "pend_hyp": hyp, "pend_code": code, "pend_time": pend_time}
 
 
-def _withdrawn(dm, s, new: DiagnosisState, degree, std) -> DiagnosisState:
+def _withdrawn(dm, s, new: dict) -> dict:
     """A standing fault whose estimation window, once long enough, contradicts it (a
     degree below the floor or above 1 by more than 3 σ) becomes model mismatch: the data
     fitted the fault over a short window only.  Never a confident wrong answer."""
-    long_enough = new.est_age * dm.h >= s.degree_min_time
+    long_enough = new["est_age"] * dm.h >= s.degree_min_time
+    degree, std, hyp = new["degree"], new["std"], new["hyp"]
     with np.errstate(invalid="ignore"):
         bad = (degree + 3 * std < s.degree_floor) | (degree - 3 * std > 1.0)
-    wrong = long_enough & np.any(bad & dm.members[new.hyp], axis=1) & (new.hyp > 0)
-    if not wrong.any():
-        return new
-    kw = {k: getattr(new, k) for k in DiagnosisState.__slots__}
-    kw.update(code=np.where(wrong, DIAGNOSIS_MISMATCH, new.code),
-              hyp=np.where(wrong, 0, new.hyp))
-    return DiagnosisState(**kw)
+    wrong = long_enough & np.any(bad & dm.members[hyp], axis=1) & (hyp > 0)
+    if wrong.any():
+        new = dict(new, code=np.where(wrong, DIAGNOSIS_MISMATCH, new["code"]),
+                   hyp=np.where(wrong, 0, hyp))
+    return new
 
 
 

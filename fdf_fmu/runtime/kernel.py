@@ -34,7 +34,7 @@ from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
 from . import diagnosis as dgn
-from .latency import DelayLine
+from .latency import ActuatorLine, DelayLine
 from .settings import TUNABLE, DetectorSettings
 from .spec import SPEC_FORMAT, Discretisation, build_spec, read_spec
 from .state import FieldSpec, dump_state, load_state
@@ -171,39 +171,41 @@ class KernelState:
     dg : DiagnosisState
     delay : ndarray, (B, L, m_u + m_y)
         The delay line aligning ``u`` and ``y`` (:class:`~.latency.DelayLine`).
+    act : ndarray, (B, n_a)
+        The actuators' states when the inputs are commands (:class:`~.latency.ActuatorLine`).
     """
 
     __slots__ = ("t", "t_comp", "z", "S", "alarm_time", "detected", "detection_time", "cand",
-                 "cand_time", "isolated", "isolation_time", "est", "dg", "delay")
+                 "cand_time", "isolated", "isolation_time", "est", "dg", "delay", "act")
 
     def __init__(self, t, t_comp, z, S, alarm_time, detected, detection_time, cand,
-                 cand_time, isolated, isolation_time, est, dg, delay):
+                 cand_time, isolated, isolation_time, est, dg, delay, act):
         self.t, self.t_comp, self.z, self.S = t, t_comp, z, S
         self.alarm_time, self.detected, self.detection_time = alarm_time, detected, detection_time
         self.cand, self.cand_time = cand, cand_time
         self.isolated, self.isolation_time, self.est = isolated, isolation_time, est
-        self.dg, self.delay = dg, delay
+        self.dg, self.delay, self.act = dg, delay, act
 
 
 #: State fields of :meth:`DetectorKernel.get_state` kept as they are in :class:`KernelState`.
 _PLAIN_FIELDS = ("t", "t_comp", "z", "alarm_time", "detected", "detection_time", "cand",
-                 "cand_time", "isolated", "isolation_time", "delay")
+                 "cand_time", "isolated", "isolation_time", "delay", "act")
 #: Every documented state field, in the order of the state bytes.
 _STATE_FIELDS = ("t", "t_comp", "z", "Sa", "Sp", "Sr", "Su", "alarm_time", "detected",
                  "detection_time", "cand", "cand_time", "isolated", "isolation_time", "e_ref",
-                 "Q", "H", "g", "rr", "N", "r_df", "est_time", "delay") + tuple(
+                 "Q", "H", "g", "rr", "N", "r_df", "est_time", "delay", "act") + tuple(
                      f"dg_{k}" for k in dgn.DiagnosisState.__slots__)
 
 
 class _Context:
     """Constants of a step for one step size and the current settings."""
 
-    __slots__ = ("h", "d", "lay", "ev", "dm", "_Mk", "_whiten")
+    __slots__ = ("h", "d", "lay", "ev", "dm", "act", "_Mk", "_whiten")
 
     def __init__(self, h: float, d: Discretisation, lay: EstimatorLayout, ev: evl.Evaluation,
-                 whiten, dm: dgn.DiagnosisModel):
+                 whiten, dm: dgn.DiagnosisModel, act: ActuatorLine | None):
         self.h, self.d, self.lay, self.ev, self._Mk, self._whiten = h, d, lay, ev, None, whiten
-        self.dm = dm
+        self.dm, self.act = dm, act
 
     @property
     def Mk(self):
@@ -302,12 +304,15 @@ class DetectorKernel:
         self.bank = bank_from_dict(spec["bank"])
         self.settings = DetectorSettings.from_dict(spec["settings"])
         self.settings.validate(len(self.bank.surfaces), self.model.n_outputs)
+        # the bank is designed on the airframe; with commands the actuators run open loop
+        self._bank_model = self.model.aircraft_model()
+        self._actuated = self._bank_model is not self.model
         if not (isinstance(batch, int) and not isinstance(batch, bool) and batch >= 1):
             raise KernelInputError(f"batch must be a positive integer, got {batch!r}")
         self.batch = batch
         self.step_size = h
         self._cache = _LRU(CACHE_SIZE, pinned=h)  # step size -> Discretisation
-        self._cache[h] = d = Discretisation(self.model, self.bank, h, Phis, Ls)
+        self._cache[h] = d = Discretisation(self._bank_model, self.bank, h, Phis, Ls)
         m = self.model
         self.input_names, self.input_units = m.input_names, [s.unit for s in m.inputs]
         self.output_names, self.output_units = m.output_names, [s.unit for s in m.outputs]
@@ -320,7 +325,8 @@ class DetectorKernel:
         self._lo_uy = np.split(self._lo, [m.n_inputs])
         self._hi_uy = np.split(self._hi, [m.n_inputs])
         self._surface_filter = d.surface_filter
-        self._layout = EstimatorLayout(m.n_states, m.n_inputs, d.R, m.n_outputs, d.vmax)
+        self._layout = EstimatorLayout(self._bank_model.n_states, m.n_inputs, d.R, m.n_outputs,
+                                       d.vmax)
         self._delay = DelayLine(_delay_steps(m, h), m.n_inputs)
         self._S = evl.MeanSquareLayout(d.q, d.nf)
         self._constants()
@@ -394,7 +400,8 @@ class DetectorKernel:
             cand_time=np.zeros(B), isolated=np.zeros(B, int), isolation_time=nan.copy(),
             est=EstimatorState.zeros(B, self._layout),
             dg=dgn.DiagnosisState.zeros(B, self._context(self.step_size).dm),
-            delay=self._delay.zeros(B, self.model.n_inputs + self.model.n_outputs))
+            delay=self._delay.zeros(B, self.model.n_inputs + self.model.n_outputs),
+            act=np.zeros((B, self.model.n_states - self._bank_model.n_states)))
 
     def _fields(self) -> dict:
         """The documented state fields (contiguous copies)."""
@@ -483,12 +490,13 @@ class DetectorKernel:
         near = min((dk for _, dk in known), key=lambda dk: abs(h - dk.design_h))
         try:
             if abs(h - near.design_h) <= REUSE_TOLERANCE * near.design_h:
-                Phi = zoh(self.model.A, self.model.B, h)[0]
-                d = Discretisation(self.model, self.bank, h, [Phi] * len(near.Ls), near.Ls)
+                bm = self._bank_model
+                Phi = zoh(bm.A, bm.B, h)[0]
+                d = Discretisation(bm, self.bank, h, [Phi] * len(near.Ls), near.Ls)
                 d.design_h = near.design_h
             else:
-                designs = design_bank(self.model, self.bank, h=h)
-                d = Discretisation(self.model, self.bank, h, [x.A for x in designs],
+                designs = design_bank(self._bank_model, self.bank, h=h)
+                d = Discretisation(self._bank_model, self.bank, h, [x.A for x in designs],
                                    [x.L for x in designs])
         except (ValueError, np.linalg.LinAlgError) as exc:  # DesignError is a ValueError
             raise KernelInputError(f"cannot re-discretise the filter bank for step size "
@@ -509,8 +517,9 @@ class DetectorKernel:
         if ctx is None:
             d = self._discretisation(h)
             ev = evl.Evaluation(self.settings, self._arrays, d, h, self.batch)
+            act = ActuatorLine(self.model, h) if self._actuated else None
             ctx = self._contexts[h] = _Context(h, d, self._layout, ev, self._arrays.whiten,
-                                               self._diagnosis_model(h))
+                                               self._diagnosis_model(h), act)
         self._last_context = ctx
         return ctx
 
@@ -590,10 +599,11 @@ class DetectorKernel:
         self._check_range(np.concatenate((u, self._lo[u.size:])))  # u's ranges only
         ctx = self._context(_step_size(h))
         d, st = ctx.d, self._state
-        z = st.z.reshape(d.nf, d.n) @ d.Phi.T + u @ d.Gam.T
+        ub = u if ctx.act is None else ctx.act.positions(st.act, u[None])[0][0]
+        z = st.z.reshape(d.nf, d.n) @ d.Phi.T + ub @ d.Gam.T
         est = st.est
         if st.isolated[0]:
-            est = predict_regressors(ctx, est, int(st.isolated[0]) - 1, u)
+            est = predict_regressors(ctx, est, int(st.isolated[0]) - 1, ub)
         if not (np.all(np.isfinite(z)) and np.all(np.isfinite(est.Z))):
             raise KernelInputError(f"numerical failure at t = {float(st.t[0])!r}: the "
                                    "prediction over the step is not finite; the state is "
@@ -603,7 +613,8 @@ class DetectorKernel:
         self._state = KernelState(t_next, (t_next - st.t) - dt, z.reshape(1, -1), st.S,
                                   st.alarm_time, st.detected, st.detection_time, st.cand,
                                   st.cand_time, st.isolated, st.isolation_time, est,
-                                  dgn.predict(ctx.dm, st.dg, u[None]), st.delay)
+                                  dgn.predict(ctx.dm, st.dg, u[None]), st.delay,
+                                  st.act if ctx.act is None else ctx.act.positions(st.act, u[None])[1])
 
     def _sample(self, u, y):
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
@@ -694,9 +705,12 @@ class DetectorKernel:
         if self._delay.active:
             x, delay = self._delay.push(st.delay, np.concatenate((U, Y), axis=1))
             U, Y = x[:, :self.model.n_inputs], x[:, self.model.n_inputs:]
+        Ub, act = U, st.act  # the bank's inputs: positions
+        if ctx.act is not None:
+            Ub, act = ctx.act.positions(st.act, U)
         lay = d.layout
         # [z', r, a, p, u, y] = [z, u, y] @ M^T; then every moving mean square at once
-        out = np.concatenate((st.z, U, Y), axis=1) @ d.MTx
+        out = np.concatenate((st.z, Ub, Y), axis=1) @ d.MTx
         r = out[:, lay.r]
         m = evl.measures(ev, st.S, out[:, lay.tail], st.alarm_time, h)
         t = st.t
@@ -713,7 +727,7 @@ class DetectorKernel:
         degree, status, est = self._nan_degree, self._zero_status, st.est
         n_isolated = np.count_nonzero(iso.isolated)
         if n_isolated:
-            e = estimate(ctx, st.est, iso.isolated, n_isolated, iso.new, r, U)
+            e = estimate(ctx, st.est, iso.isolated, n_isolated, iso.new, r, Ub)
             degree, status = degree.copy(), status.copy()
             if isinstance(e.act, slice):  # every flight
                 rows = self._rows
@@ -732,7 +746,7 @@ class DetectorKernel:
         t_next = t + dt
         new = KernelState(t_next, (t_next - t) - dt, out[:, lay.z], m.S, m.alarm_time,
                           det.detected, det.detection_time, iso.cand, iso.cand_time,
-                          iso.isolated, iso.isolation_time, est, dg.state, delay)
+                          iso.isolated, iso.isolation_time, est, dg.state, delay, act)
         return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status, dg,
                      self.settings)
 
@@ -814,7 +828,9 @@ def _check_fields(f: dict, q: int) -> None:
 
 def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
     """The diagnosis part of :func:`_check_fields`."""
-    for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "delay"):
+    for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "dg_blk_fx",
+              "dg_blk_xx", "delay",
+              "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
     n_hyp = 1 + q + q * (q - 1) // 2
@@ -854,8 +870,7 @@ def _check_finite(a, name, names):
 def _delay_steps(model: LinearModel, h: float):
     """The declared latency of every output in steps of ``h`` (the model's key
     ``measurement_delay``; a delay that is not a multiple of ``h`` is a ModelError)."""
-    steps = getattr(model, "measurement_delay_steps", None)
-    return steps(h) if steps is not None else [0] * model.n_outputs
+    return model.measurement_delay_steps(h)
 
 
 def _step_size(h) -> float:

@@ -1,4 +1,7 @@
-"""Declared measurement latency, handled exactly by alignment.
+"""What the kernel does to the samples before the filters: the declared measurement
+latency (:class:`DelayLine`) and the modelled actuators (:class:`ActuatorLine`).
+
+Declared measurement latency is handled exactly by alignment.
 
 Output ``j`` arrives ``d_j`` steps late: the sample taken at ``t_k`` is ``y_j(t_k - d_j h)``.
 With ``D = max_j d_j``, the kernel evaluates the instant ``t_k - D h``: it pairs the
@@ -11,8 +14,11 @@ filters' zero initial state.
 from __future__ import annotations
 
 import numpy as np
+import scipy.linalg
 
-__all__ = ["DelayLine"]
+from ..model import zoh
+
+__all__ = ["DelayLine", "ActuatorLine"]
 
 
 class DelayLine:
@@ -50,3 +56,48 @@ class DelayLine:
         new = np.concatenate([x[:, None], line[:, :-1]], axis=1)
         cols = np.arange(x.shape[1])
         return new[:, self.lag, cols], new
+
+
+class ActuatorLine:
+    """The modelled surface positions of a model whose inputs are commands.
+
+    The filter bank is designed on the airframe (inputs: positions); the actuators run
+    open loop on the commands beside it, exactly under the zero-order hold:
+    ``x_a' = Φ_a x_a + Γ_a u``, ``δ = C_a x_a + D_a u``.  Over a step the airframe sees
+    the continuous position, the bank its sample ``δ_k`` (the seed's residuals are then
+    exact to ``O(h δ̇)``); the diagnosis runs on the augmented model and is exact.
+
+    Parameters
+    ----------
+    model : LinearModel
+        ``model.inputs_are == "commands"``.
+    h : float
+    """
+
+    def __init__(self, model, h: float):
+        blocks = []
+        for act in model.actuators or (None,) * model.n_inputs:
+            if act is None:
+                blocks.append((np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)),
+                               np.ones((1, 1))))
+            else:
+                blocks.append(act.realisation())
+        A = scipy.linalg.block_diag(*[b[0] for b in blocks]) if blocks else np.zeros((0, 0))
+        nu = len(blocks)
+        B = np.zeros((A.shape[0], nu))
+        C = np.zeros((nu, A.shape[0]))
+        D = np.zeros((nu, nu))
+        k = 0
+        for i, (_, b, c, d) in enumerate(blocks):
+            n = b.shape[0]
+            B[k:k + n, i] = b[:, 0]
+            C[i, k:k + n] = c[0]
+            D[i, i] = d[0, 0]
+            k += n
+        self.Phi, self.Gam = zoh(A, B, h)
+        self.C, self.D = C, D
+        self.n = A.shape[0]
+
+    def positions(self, xa, U):
+        """``(δ, x_a')``: the positions held over the step and the next actuator state."""
+        return xa @ self.C.T + U @ self.D.T, xa @ self.Phi.T + U @ self.Gam.T

@@ -32,7 +32,8 @@ def build_spec(model: LinearModel, bank: FilterBank, settings: DetectorSettings,
     :meth:`~fdf_fmu.runtime.DetectorKernel.from_spec` reads it back; a JSON round trip
     keeps every float exactly.
     """
-    designs = design_bank(model, bank, h=h)
+    # the bank is designed on the airframe (inputs: positions); actuators run open loop
+    designs = design_bank(model.aircraft_model(), bank, h=h)
     filters = []
     for spec, d in zip(bank.filters, designs):
         filters.append({
