@@ -126,8 +126,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         degree_std_inflation=1.0)
     inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
     thresholds = thresholds.with_settings(degree_std_inflation=inflation)
-    score, fit = _diagnosis_budget(thresholds, h, noise, uncertainty, seeds, usable, amplitudes,
-                                   duration)
+    level, score, fit = _diagnosis_budget(thresholds, h, noise, uncertainty, seeds, usable,
+                                          DIAGNOSIS_AMPLITUDES, duration, safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
@@ -135,105 +135,60 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         "safety": safety,
         "degree_std_inflation": "RMS z-score of the seed estimator's degree over faulty flights "
                                 "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
-        "diagnosis_threshold": "safety x the largest diagnosis score of the fault-free "
-                               "manoeuvres with the noise and the model uncertainty",
+        "model_error_level": "safety x the smallest level that keeps every admissible "
+                             "single-surface evidence of the fault-free manoeuvres (noise and "
+                             "model uncertainty, amplitudes %s) at or below %g"
+                             % (list(DIAGNOSIS_AMPLITUDES), MIN_DIAGNOSIS_THRESHOLD),
+        "diagnosis_threshold": "the larger of %g and safety x the largest diagnosis score of "
+                               "the same flights with the level declared" % MIN_DIAGNOSIS_THRESHOLD,
         "consistency_budget": "safety x the largest excess of the normalised residual over 1 "
                               "in the same flights",
     }
-    return thresholds.with_settings(diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+    return thresholds.with_settings(model_error_level=level,
+                                    diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
                                     consistency_budget=safety * max(fit - 1.0, 0.0),
                                     calibration=record)
 
+
+#: Amplitudes of the diagnosis's calibration flights: the whole range the campaigns fly.
+DIAGNOSIS_AMPLITUDES = (0.25, 0.75, 1.5)
 
 #: The diagnosis threshold never goes below this (chi-square, 1 dof, far tail), whatever
 #: the calibration flights gave.
 MIN_DIAGNOSIS_THRESHOLD = 25.0
 
 
-def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration):
-    """Largest diagnosis score and normalised residual over fault-free flights with the
-    noise and the model uncertainty (the thresholds set very high, so nothing is adopted
-    that would change what is measured)."""
+def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
+                      safety):
+    """``(model_error_level, score, fit)`` from fault-free flights with the noise and the
+    model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
+    single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
+    :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
+    largest score and normalised residual.  The thresholds are out of reach meanwhile,
+    so nothing is adopted that would change what is measured."""
     open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
                         uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
                for mv in usable for a in amplitudes for s in seeds]
-    kernel = open_det.kernel(h, batch=len(flights))
     t, U, X, Y, _ = flight_data(flights, open_det)
+    kernel = open_det.with_settings(model_error_level=0.0).kernel(h, batch=len(flights))
+    need = 0.0
+    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            Z, lam, E, evaluated = kernel.diagnosis_windows()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k2 = (lam / lam0 - 1.0) / E[..., None]
+            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
+            need = max(need, float(np.max(np.where(admissible, k2, 0.0))))
+    level = safety * math.sqrt(need)
+    kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
     score, fit = 0.0, 1.0
     for k in range(len(t)):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
         if np.isfinite(o.diagnosis_score).any():
             score = max(score, float(np.nanmax(o.diagnosis_score)))
-        if np.isfinite(o.diagnosis_fit).any():
-            fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
-    return score, fit
-
-
-def _bank_columns(det) -> list[int]:
-    """The recorded signals number the surfaces as the model's inputs; the settings hold
-    one value per surface of the bank, in its order: these columns, in bank order."""
-    return [det.model.input_index(s) for s in det.bank.surfaces]
-
-
-def _noise_floor(open_det, h, noise, seeds, duration):
-    """Largest residual measure of noise-only flights per surface (bank order), and the
-    mean windowed noise powers along each direction and in each filter."""
-    q, nf, my = len(open_det.bank.surfaces), len(open_det.bank.filters), open_det.model.n_outputs
-    quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
-                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
-    dirs, surface_filter = open_det.kernel(h).output_directions()
-    cols = _bank_columns(open_det)
-    T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
-    for r in run_batch(quiet, open_det, record=True):
-        T0 = np.maximum(T0, r.signals["residual_measure"][:, cols].max(axis=0))
-        res = r.signals["residual"].reshape(-1, nf, my)
-        p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
-        power_p += (p * p).sum(axis=0)
-        power_r += (res * res).sum(axis=(0, 2))
-        count += res.shape[0]
-    return T0, power_p / count, power_r / count
-
-
-def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
-    """Largest residual measure per unit input measure of noise-free fault-free flights
-    with model uncertainty, per surface (bank order)."""
-    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
-                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
-               for mv in usable for a in amplitudes for s in seeds]
-    cols = _bank_columns(open_det)
-    k = np.zeros(len(cols))
-    for r in run_batch(flights, open_det, record=True):
-        m = r.signals["residual_measure"][:, cols]
-        ub = r.signals["input_measure"]
-        good = ub > 1e-6
-        ratio = m[good] / ub[good, None]
-        if ratio.size:
-            k = np.maximum(k, ratio.max(axis=0))
-    return k
-
-
-def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:
-    """RMS of the degree's z-scores ``(Ẑ - Z) / σ̂`` over faulty calibration flights.
-
-    The least-squares standard error assumes white residual noise; the filter colours it
-    (and model error adds a bias), so ``σ̂`` is too small.  Scaling it by the RMS z-score
-    of flights with known ``Z`` makes ``±2σ`` cover the truth about 95 % of the time under
-    the calibrated conditions (checked on other seeds in the tests)."""
-    flights = [Scenario(manoeuvre=mv, amplitude=1.0, duration=duration, step_size=h,
-                        noise=noise, uncertainty=uncertainty, seed=sd, fault_surface=surf,
-                        fault_degree=Z, fault_onset=4.0, name="cal-degree")
-               for mv in manoeuvres for surf in det.bank.surfaces for Z in (0.15, 0.3)
-               for sd in seeds[:2]]
-    z = []
-    for r in run_batch(flights, det):
-        s = r.summary
-        if s["correctly_isolated"]:
-            for est, std in (("fault_degree_estimate", "fault_degree_std"),
-                             ("fault_degree_estimate_3s", "fault_degree_std_3s")):
-                if s[est] is not None and s[std]:
-                    z.append((s[est] - r.scenario.fault_degree) / s[std])
-    if len(z) < 10:
-        raise ValueError(f"only {len(z)} faulty calibration flights were isolated; cannot "
-                         "calibrate the degree's standard error")
-    return float(np.sqrt(np.mean(np.square(z))))
+            if np.isfinite(o.diagnosis_fit).any():
+                fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
+    return level, score, fit

@@ -164,3 +164,46 @@ def test_delay_line_aligns_every_column_exactly():
     aligned = np.array(aligned)
     # every column is the truth at t_(k-D)
     assert np.array_equal(aligned[2:], truth[:28])
+
+
+def _variant(detector, **keys):
+    """The detector on its model with extra model-file keys (actuators, latency)."""
+    from fdf_fmu.detector import Detector
+    from fdf_fmu.model import model_from_dict
+    d = detector.model.to_dict()
+    d.update(keys)
+    return Detector(model_from_dict(d), detector.bank, detector.settings)
+
+
+def test_modelled_actuators_keep_the_degree_exact(detector):
+    # commands through a 40 ms actuator: the diagnosis runs on the augmented model, exact
+    det = _variant(detector, actuators={"default": {"time_constant": 0.04}}, inputs_are="commands")
+    assert det.model.n_states == detector.model.n_states + 5
+    sc = Scenario(manoeuvre="hard", fault_surface="left_aileron", fault_degree=0.2,
+                  fault_onset=0.0, noise=0.0, duration=6.0)
+    o = _fly(det, sc)
+    i = _surface(det, "left_aileron")
+    assert o.diagnosis == dg.DIAGNOSIS_SINGLE and np.flatnonzero(o.damaged).tolist() == [i]
+    assert o.fault_degree[i] == pytest.approx(0.2, abs=1e-6)
+
+
+def test_declared_latency_is_aligned_exactly(detector):
+    # alpha and beta arrive 3 steps late in the truth and in the model: exact again; the
+    # same flight with the latency left undeclared is not
+    det = _variant(detector, measurement_delay={"alpha": 0.03, "beta": 0.03})
+    sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.3, fault_onset=0.0,
+                  noise=0.0, duration=6.0, measurement_delay=(0.03, 0.0, 0.03, 0.0, 0.0))
+    o = _fly(det, sc)
+    i = _surface(det, "rudder")
+    assert o.diagnosis == dg.DIAGNOSIS_SINGLE and o.damaged[i]
+    assert o.fault_degree[i] == pytest.approx(0.3, abs=1e-6)
+    undeclared = _fly(detector, sc)
+    assert not (undeclared.diagnosis == dg.DIAGNOSIS_SINGLE
+                and undeclared.fault_degree[i] == pytest.approx(0.3, abs=1e-6))
+
+
+def test_a_latency_off_the_step_grid_is_refused(detector):
+    from fdf_fmu.errors import FdfError
+    det = _variant(detector, measurement_delay={"alpha": 0.015})
+    with pytest.raises(FdfError, match="alpha"):
+        det.kernel(0.01)

@@ -52,7 +52,8 @@ from .estimator import solve_stack
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
-           "DiagnosisStep", "diagnose", "predict", "hypotheses", "turbulence_states"]
+           "DiagnosisStep", "diagnose", "predict", "hypotheses", "turbulence_states",
+           "window_degrees"]
 
 #: ``diagnosis`` output values.
 DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
@@ -213,11 +214,14 @@ class DiagnosisState:
     blk_fx, blk_xx : the current block's sums ``Σ_j (W C G^j)ᵀ X_j`` and ``Σ_j X_jᵀ X_j``
         of the shared regressor rows ``X_j`` (:func:`_shared_rows`)
     degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
+    energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
+        outputs in every window, the estimation window and the current block
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
-                 "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std")
+                 "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
+                 "energy", "est_energy", "blk_energy")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -238,7 +242,8 @@ class DiagnosisState:
                    pend_time=np.full(B, np.nan), detected=np.zeros(B, bool),
                    detection_time=np.full(B, np.nan), tick=np.zeros(B, int),
                    blk_fx=np.zeros((B, na, P1 - na)), blk_xx=np.zeros((B, P1 - na, P1 - na)),
-                   degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan))
+                   degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
+                   energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -289,12 +294,15 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     ``s`` holds the settings (:class:`~.settings.DetectorSettings`).  The sample joins
     the current block; when the block completes, the windows take it and are evaluated.
     """
-    eps = Y - prev.xh @ dm.C.T - U @ dm.D.T  # innovation (the D term: positions' feedthrough)
+    predicted = prev.xh @ dm.C.T + U @ dm.D.T
+    eps = Y - predicted  # innovation
     X = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
+    wy = predicted @ dm.W.T
     j = prev.tick
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
     kw.update(blk_fx=prev.blk_fx + np.swapaxes(dm.free_rows[j], -1, -2) @ X,
-              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=j + 1)
+              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=j + 1,
+              blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
     # propagate to t_{k+1}
     kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
     sig = dm.G @ prev.sig
@@ -337,9 +345,12 @@ def _flush(dm, st: DiagnosisState) -> dict:
     gram = st.gram + np.where(active, update[:, :-1], 0.0)
     Gn = dm.G_power[n][:, None]  # (B, 1, na, na)
     new_psi = Gn @ psi
+    e = st.blk_energy
     return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
             "age": st.age + n[:, None], "est_gram": st.est_gram + update[:, -1],
             "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
+            "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
+            "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
             "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n)}
 
 
@@ -349,6 +360,7 @@ def _restart_expired(dm, kw: dict) -> dict:
     if expired.any():
         kw["age"] = np.where(expired, 0, kw["age"])
         kw["gram"] = np.where(expired[..., None, None], 0.0, kw["gram"])
+        kw["energy"] = np.where(expired, 0.0, kw["energy"])
         kw["psi"] = np.where(expired[..., None, None], np.eye(dm.na), kw["psi"])
     return kw
 
@@ -359,16 +371,17 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     kw = {k: getattr(st, k) for k in DiagnosisState.__slots__}
     flushed = _flush(dm, st)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"])
-        dec = _adopt(dm, s, st, outcome, flushed["gram"], flushed["psi"], flushed["age"],
-                     flushed["est_gram"], flushed["est_psi"], flushed["est_age"], t)
+        outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"], flushed["energy"])
+        dec = _adopt(dm, s, st, outcome, flushed, t)
     new = dict(kw)
     new.update(flushed)
     new.update(dec)
     new = _restart_expired(dm, new)
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
-            new["degree"], new["std"] = _degrees(dm, new["est_gram"], new["hyp"])
+            new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
+        # the noise's standard error, widened by the declared model error
+        new["std"] = std * np.sqrt(_model_error_scale(s, new["est_energy"]))[:, None]
         new = _withdrawn(dm, s, new)
     if not complete.all():
         c = complete
@@ -389,6 +402,17 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ kw["psi"],
               est_psi=dm.Phi @ kw["est_psi"])
     return DiagnosisState(**kw)
+
+
+def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
+    """Every window's single-surface degrees and likelihood ratios, its output energy
+    and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
+    (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _ = _eliminate(dm, st.gram)
+        lam, Z, _ = _hypothesis_fits(dm, Ms, ms)
+    q = dm.q
+    return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
 
 
 def _shared_rows(dm, sig, eps):
@@ -438,25 +462,39 @@ def _hypothesis_fits(dm, Ms, ms):
     return np.concatenate([lam1, lam2], axis=-1), Z, V
 
 
-def _windows_outcome(dm, s, gram, age) -> dict:
+def _model_error_scale(s, energy):
+    """``1 + κ² E`` per window: how much the declared model error inflates the residual
+    beside the noise.  ``E`` is the whitened energy of the predicted outputs in the window
+    and ``κ`` (``model_error_level``) the relative model error: by Cauchy-Schwarz the
+    apparent degree it produces on surface ``i`` is at most ``κ √(E / M_ii)``, so its
+    variance is ``κ² E`` times the noise variance ``1 / M_ii`` of the degree."""
+    k = s.model_error_level
+    return 1.0 + k * k * energy
+
+
+def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
     B, q = gram.shape[0], dm.q
     Ms, ms, rss0 = _eliminate(dm, gram)
     lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
     size = dm.size
-    tol = 3.0 * np.sqrt(np.maximum(V, 0.0))
+    inflate = _model_error_scale(s, energy)  # (B, M)
+    evidence = lam / inflate[..., None]
+    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[..., None, None])
     ok = (Z >= s.degree_floor) & (Z <= 1.0 + tol)
     ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
     # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
     # a misfit of a large signal (model error, an onset inside the window) grows with it
-    lam1 = np.max(np.where(ok & (size == 1), lam, 0.0), axis=-1, keepdims=True)
+    lam1 = np.max(np.where(ok & (size == 1), evidence, 0.0), axis=-1, keepdims=True)
     extra = (s.diagnosis_penalty + s.pair_relative_penalty * lam1) * (size - 1)
-    score = np.where(ok, lam - extra, -np.inf)
+    score = np.where(ok, evidence - extra, -np.inf)
     eligible = age >= dm.min_steps
     score = np.where(eligible[..., None], score, -np.inf)
     dof = np.maximum(age[..., None] * dm.my - dm.n_nuisance - size, 1)
-    ratio = (rss0[..., None] - lam) / dof
+    # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
+    expected = dof + (inflate - 1.0)[..., None]
+    ratio = (rss0[..., None] - lam) / expected
     consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
@@ -477,15 +515,15 @@ def _windows_outcome(dm, s, gram, age) -> dict:
     # no fault: nominal if the longest evaluated window fits no fault within the bound
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
     dof0 = np.maximum(age[r, oldest] * dm.my - dm.n_nuisance, 1)
-    nominal_ok = (rss0[r, oldest] / dof0 <= 1.0 + s.consistency_budget
+    expected0 = dof0 + inflate[r, oldest] - 1.0
+    nominal_ok = (rss0[r, oldest] / expected0 <= 1.0 + s.consistency_budget
                   + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]
     code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
     rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
-    ratio = np.where(fault, rss[r, w, hb] / dof[r, w, hb], rss0[r, oldest] / dof0)
+    ratio = np.where(fault, rss[r, w, hb] / expected[r, w, hb], rss0[r, oldest] / expected0)
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
-            "ratio": rss / dof,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
 
 
@@ -500,9 +538,10 @@ def _parsimonious(dm, close, best):
     return np.where(match.any(axis=1), np.argmax(match, axis=1), -1)
 
 
-def _adopt(dm, s, prev, out, gram, psi, age, est_gram, est_psi, est_age, t) -> dict:
+def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     """Confirmation and revision: the adopted diagnosis after this evaluation (the
-    windows and the estimation window as updated by this block)."""
+    windows and the estimation window as updated by this block, ``flushed``)."""
+    gram, psi, age = flushed["gram"], flushed["psi"], flushed["age"]
     code, hyp = out["code"], out["hyp"]
     same = (code == prev.pend_code) & (hyp == prev.pend_hyp)
     pend_time = np.where(same, prev.pend_time, t)
@@ -524,14 +563,16 @@ def _adopt(dm, s, prev, out, gram, psi, age, est_gram, est_psi, est_age, t) -> d
     w = out["window"]
     if anchor.any():
         w = np.where(anchor, _anchor_window(dm, age, t, pend_time, w), w)
-    est_gram = np.where(anchor[:, None, None], gram[r, w], est_gram)
-    est_psi = np.where(anchor[:, None, None], psi[r, w], est_psi)
-    est_age = np.where(anchor, age[r, w], est_age)
+    est_gram = np.where(anchor[:, None, None], gram[r, w], flushed["est_gram"])
+    est_psi = np.where(anchor[:, None, None], psi[r, w], flushed["est_psi"])
+    est_age = np.where(anchor, age[r, w], flushed["est_age"])
+    est_energy = np.where(anchor, flushed["energy"][r, w], flushed["est_energy"])
     fault = adopt & (code >= DIAGNOSIS_SINGLE) & (code <= DIAGNOSIS_AMBIGUOUS)
     first = fault & ~prev.detected
     return {"detected": prev.detected | fault,
             "detection_time": np.where(first, t, prev.detection_time),
             "est_gram": est_gram, "est_psi": est_psi, "est_age": est_age,
+            "est_energy": est_energy,
             "hyp": np.where(adopt, hyp, prev.hyp), "code": np.where(adopt, code, prev.code),
             "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
             "decided_time": np.where(adopt, t, prev.decided_time),

@@ -452,6 +452,12 @@ class DetectorKernel:
         d = self._context(_step_size(h)).d
         return d.Phi, d.Gam, d.Ls[0]
 
+    def diagnosis_windows(self):
+        """The diagnosis windows' single-surface degrees and likelihood ratios, output
+        energies and which windows are evaluated (:func:`~.diagnosis.window_degrees`,
+        bank order; for calibration)."""
+        return dgn.window_degrees(self._context(self.step_size).dm, self._state.dg)
+
     @property
     def output_whitening(self):
         """``1 / noise std`` per output (ones when the settings give no noise)."""

@@ -111,6 +111,9 @@ TUNABLE = _parameters(
               "Real", 0.0, None),
     Parameter("degree_floor", "smallest damage degree a fault hypothesis may hold (smaller "
               "cannot be told from the model uncertainty)", "", "Real", 0.0, 1.0),
+    Parameter("model_error_level", "relative model error the diagnosis allows for: a window's "
+              "evidence is divided by 1 + level² × the whitened energy of its predicted "
+              "outputs (calibrated)", "", "Real", 0.0, None),
     Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
               "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
               "Real", 0.0, None),
@@ -177,6 +180,7 @@ class DetectorSettings:
     noise_power_direction, noise_power_filter : tuple of float
         Mean windowed noise power along each surface's direction and in each filter's
         residual (calibrated); subtracted in the purity used for isolation.  Empty: none.
+
     """
 
     noise_threshold: tuple = ()
@@ -202,6 +206,7 @@ class DetectorSettings:
     pair_relative_penalty: float = 0.05
     diagnosis_margin: float = 8.0
     degree_floor: float = 0.03
+    model_error_level: float = 0.0
     consistency_budget: float = 1.0
     diagnosis_window: float = 2.0
     diagnosis_window_spacing: float = 0.1
