@@ -19,6 +19,26 @@ Each group draws its scenarios from *factors*:
 ``duration``, ``step_size``
     Seconds (discrete values only).
 
+Realism effects (all off by default, so a campaign that does not name them flies the
+same flights as before they existed):
+
+``second_fault_surface``, ``second_fault_degree``, ``second_fault_onset``
+    A second damaged surface (a double fault): a surface name, ``"none"`` or
+    ``"any_other"`` (a seeded uniform choice among the surfaces other than the first);
+    its ``Z``; its onset in seconds or ``"same"`` (the first fault's, the default).
+``actuator_lag``
+    An unmodelled first-order lag (s) between the recorded command and the plant.
+``actuator_scale``
+    Truth actuators slower (> 1) than the model's (models whose inputs are commands).
+``measurement_delay``
+    Seconds (every output), ``{output = seconds, ...}`` (the others 0) or
+    ``"declared"`` (the model's declared latency); multiples of the step.
+``sensor_bias``
+    A fraction of the model's ``sensor_bias_bound``, with a seeded random sign per
+    output (``numpy.random.default_rng([scenario seed, 11])``).
+``turbulence_rms``
+    Gauss-Markov turbulence on the derivatives of alpha and beta, rad/s rms.
+
 A factor is given as
 
 * a scalar (``noise = 1.0``): every run uses it;
@@ -83,7 +103,8 @@ from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
            "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT",
-           "stratified_cells", "empty_strata", "CampaignWarning"]
+           "stratified_cells", "empty_strata", "CampaignWarning", "ANY_OTHER", "SAME_ONSET",
+           "DECLARED", "ModelFacts"]
 
 
 class CampaignWarning(UserWarning):
@@ -155,6 +176,12 @@ THRESHOLD_MODES = {"adaptive": 0, "fixed": 1}
 
 #: The fault-free "surface".
 NO_FAULT = "none"
+#: ``second_fault_surface``: a seeded choice among the surfaces other than the first.
+ANY_OTHER = "any_other"
+#: ``second_fault_onset``: the first fault's onset.
+SAME_ONSET = "same"
+#: ``measurement_delay``: the latency the model file declares.
+DECLARED = "declared"
 
 #: factor name: (kind, scenario default)
 FACTORS = {
@@ -167,6 +194,16 @@ FACTORS = {
     "uncertainty": ("real", 0.005),
     "duration": ("discrete", 15.0),
     "step_size": ("discrete", 0.01),
+    # the realism effects; appended, constant by default: they draw nothing from the
+    # group's generator, so files that do not name them give the same flights
+    "second_fault_surface": ("second_surface", NO_FAULT),
+    "second_fault_degree": ("real", 0.0),
+    "second_fault_onset": ("onset", SAME_ONSET),
+    "actuator_lag": ("real", 0.0),
+    "actuator_scale": ("real", 1.0),
+    "measurement_delay": ("delay", 0.0),
+    "sensor_bias": ("real", 0.0),
+    "turbulence_rms": ("real", 0.0),
 }
 
 _TOP_KEYS = {"name", "description", "model", "detector", "settings", "thresholds", "seed",
@@ -183,6 +220,32 @@ def default_campaign_path() -> Path:
     """The packaged default campaign, ``models/campaigns/default.toml``."""
     from ..model import models_dir
     return models_dir() / "campaigns" / "default.toml"
+
+
+@dataclass(frozen=True)
+class ModelFacts:
+    """What the scenarios of a campaign need to know of its model.
+
+    Attributes
+    ----------
+    surfaces, outputs : tuple of str
+        Input and output names.
+    bias_bound : tuple of float
+        The model's ``sensor_bias_bound`` per output (output's unit).
+    declared_delay : tuple of float
+        The model's declared measurement delay per output (s).
+    """
+
+    surfaces: tuple
+    outputs: tuple
+    bias_bound: tuple
+    declared_delay: tuple
+
+    @classmethod
+    def of(cls, model) -> "ModelFacts":
+        return cls(tuple(model.input_names), tuple(model.output_names),
+                   tuple(float(b) for b in model.sensor_bias_bound),
+                   tuple(float(d) for d in model.measurement_delays))
 
 
 @dataclass(frozen=True)
@@ -249,6 +312,9 @@ class Campaign:
     #: Digests of what the campaign's results depend on besides its own fields: the
     #: content of the model file and of the detector file, and the package version.
     inputs: dict = field(default_factory=dict, repr=False, compare=False)
+    #: The model's names, bias bounds and declared delays (None: no realism factor
+    #: can be resolved, as for a campaign built by hand without a model).
+    facts: ModelFacts | None = field(default=None, repr=False, compare=False)
 
     @property
     def runs(self) -> int:
@@ -320,6 +386,8 @@ class Campaign:
         k = 0
         for gi, g in enumerate(self.groups):
             rng = np.random.default_rng([self.seed, gi])
+            # its own stream, so that drawing second surfaces changes no other draw
+            other_rng = np.random.default_rng([self.seed, gi, 1])
             grid_axes = [g.factors[a]["values"] for a in g.grid]
             cells = stratified_cells(grid_axes) if g.grid else [()]
             drawn = {name: _draw(spec, g.runs, rng) for name, spec in g.factors.items()
@@ -330,6 +398,7 @@ class Campaign:
                 values.update(dict(zip(g.grid, cell)))
                 surface = values["fault_surface"]
                 faulty = surface != NO_FAULT
+                effects = _effects(values, self.facts, int(self.first_seed + k), other_rng)
                 sc = Scenario(
                     manoeuvre=str(values["manoeuvre"]), amplitude=float(values["amplitude"]),
                     duration=float(values["duration"]), step_size=float(values["step_size"]),
@@ -337,10 +406,43 @@ class Campaign:
                     fault_degree=float(values["fault_degree"]) if faulty else 0.0,
                     fault_onset=float(values["fault_onset"]), noise=float(values["noise"]),
                     uncertainty=float(values["uncertainty"]), seed=int(self.first_seed + k),
-                    name=f"{self.name}/{g.name}/{k}")
+                    name=f"{self.name}/{g.name}/{k}", **effects)
                 out.append((k, g.name, sc))
                 k += 1
         return out
+
+
+def _effects(values: dict, facts: ModelFacts | None, seed: int, other_rng) -> dict:
+    """The realism fields of one run's :class:`Scenario` (only those that are on)."""
+    out = {}
+    first = values["fault_surface"]
+    second = values["second_fault_surface"]
+    if second == ANY_OTHER:
+        others = [s for s in facts.surfaces if s != first]
+        second = others[int(other_rng.integers(len(others)))]
+    if first != NO_FAULT and second != NO_FAULT and values["second_fault_degree"] > 0:
+        onset = values["second_fault_onset"]
+        onset = float(values["fault_onset"]) if onset == SAME_ONSET else float(onset)
+        out["extra_faults"] = ((str(second), float(values["second_fault_degree"]), onset),)
+    for name in ("actuator_lag", "turbulence_rms"):
+        if values[name] > 0:
+            out[name] = float(values[name])
+    if values["actuator_scale"] != 1.0:
+        out["actuator_scale"] = float(values["actuator_scale"])
+    delay = values["measurement_delay"]
+    if delay == DECLARED:
+        delay = facts.declared_delay
+    if isinstance(delay, tuple) and len(set(delay)) == 1:
+        delay = delay[0]
+    if delay != 0:
+        out["measurement_delay"] = delay if isinstance(delay, float) else tuple(delay)
+    if values["sensor_bias"] > 0:
+        # a seeded sign per output: the bias's direction matters (the filter amplifies
+        # some directions more), so flights see many of them
+        sign = np.random.default_rng([seed, 11]).choice([-1.0, 1.0], len(facts.outputs))
+        out["sensor_bias"] = tuple(float(values["sensor_bias"] * b * g)
+                                   for b, g in zip(facts.bias_bound, sign))
+    return out
 
 
 def _replace(c: Campaign, **changes) -> Campaign:
@@ -441,31 +543,65 @@ def _is_int(v):
     return isinstance(v, int) and not isinstance(v, bool)
 
 
-def _check_value(source, where, kind, v, surfaces):
+def _check_value(source, where, kind, v, facts: ModelFacts):
+    surfaces = facts.surfaces
     if kind == "surface":
         if not isinstance(v, str) or (v != NO_FAULT and v not in surfaces):
             _err(source, where, f"unknown surface {v!r}; known: {', '.join([NO_FAULT, *surfaces])}")
+        return v
+    if kind == "second_surface":
+        if not isinstance(v, str) or (v not in (NO_FAULT, ANY_OTHER) and v not in surfaces):
+            _err(source, where, f"unknown surface {v!r}; known: "
+                                f"{', '.join([NO_FAULT, ANY_OTHER, *surfaces])}")
         return v
     if kind == "manoeuvre":
         if not isinstance(v, str) or v not in MANOEUVRES:
             _err(source, where, f"unknown manoeuvre {v!r}; known: {', '.join(MANOEUVRES)}")
         return v
+    if kind == "onset" and v == SAME_ONSET:
+        return v
+    if kind == "delay":
+        return _check_delay(source, where, v, facts)
     if not _is_number(v):
-        _err(source, where, f"must be a finite number, got {v!r}")
+        what = f"a finite number or {SAME_ONSET!r}" if kind == "onset" else "a finite number"
+        _err(source, where, f"must be {what}, got {v!r}")
     return float(v)
 
 
-def _factor_spec(source, where, name, raw, surfaces):
+def _check_delay(source, where, v, facts: ModelFacts):
+    """A ``measurement_delay`` value: seconds, ``"declared"`` or ``{output = seconds}``,
+    as a float, ``"declared"`` or a tuple per output (hashable, for grid cells)."""
+    if v == DECLARED:
+        return v
+    if isinstance(v, dict):
+        bad = sorted(set(v) - set(facts.outputs))
+        if bad:
+            _err(source, where, f"unknown output {bad[0]!r}; outputs: {', '.join(facts.outputs)}")
+        for name, d in v.items():
+            if not _is_number(d) or d < 0:
+                _err(source, f"{where}.{name}", f"must be a number of seconds >= 0, got {d!r}")
+        return tuple(float(v.get(name, 0.0)) for name in facts.outputs)
+    if not _is_number(v) or v < 0:
+        _err(source, where, f"must be seconds >= 0, {DECLARED!r} or a table {{output = "
+                            f"seconds}}, got {v!r}")
+    return float(v)
+
+
+def _factor_spec(source, where, name, raw, facts: ModelFacts):
     kind = FACTORS[name][0]
+    if kind == "delay" and isinstance(raw, dict) and set(raw) - {"uniform", "values", "weights"}:
+        raw = [raw]  # a per-output table is one value, not a factor table
+        v = _check_value(source, where, kind, raw[0], facts)
+        return {"kind": "constant", "value": v, "values": [v]}
     if isinstance(raw, list):
         if not raw:
             _err(source, where, "an empty list gives nothing to choose from")
-        vals = [_check_value(source, f"{where}[{i}]", kind, v, surfaces) for i, v in enumerate(raw)]
+        vals = [_check_value(source, f"{where}[{i}]", kind, v, facts) for i, v in enumerate(raw)]
         spec = {"kind": "choice", "values": vals}
     elif isinstance(raw, dict):
         keys = set(raw)
         if keys == {"uniform"}:
-            if kind != "real":
+            if kind not in ("real", "onset"):
                 _err(source, where, f"{{uniform = ...}} needs a continuous factor; {name} takes "
                                     "discrete values (give a list)")
             r = raw["uniform"]
@@ -477,7 +613,7 @@ def _factor_spec(source, where, name, raw, surfaces):
             vals, w = raw["values"], raw["weights"]
             if not isinstance(vals, list) or not vals:
                 _err(source, f"{where}.values", f"must be a non-empty list, got {vals!r}")
-            vals = [_check_value(source, f"{where}.values[{i}]", kind, v, surfaces)
+            vals = [_check_value(source, f"{where}.values[{i}]", kind, v, facts)
                     for i, v in enumerate(vals)]
             if not (isinstance(w, list) and len(w) == len(vals) and all(_is_number(x) and x >= 0 for x in w)
                     and sum(w) > 0):
@@ -488,18 +624,22 @@ def _factor_spec(source, where, name, raw, surfaces):
             _err(source, where, f"a factor table must be {{uniform = [lo, hi]}} or {{values = [...], "
                                 f"weights = [...]}}, got keys {sorted(keys)}")
     else:
-        v = _check_value(source, where, kind, raw, surfaces)
+        v = _check_value(source, where, kind, raw, facts)
         spec = {"kind": "constant", "value": v, "values": [v]}
     # ranges
     vals = spec["range"] if spec["kind"] == "uniform" else spec["values"]
-    if kind in ("real", "discrete"):
+    vals = [v for v in vals if not isinstance(v, str)]  # "same"
+    if kind in ("real", "discrete", "onset") and vals:
         lo, hi = min(vals), max(vals)
-        if name == "fault_degree" and not (0 <= lo and hi <= 1):
+        if name in ("fault_degree", "second_fault_degree") and not (0 <= lo and hi <= 1):
             _err(source, where, f"fault degree Z must lie in [0, 1], got {hi if hi > 1 else lo!r}")
         if name == "uncertainty" and not (0 <= lo and hi < 1):
             _err(source, where, f"uncertainty is a relative level in [0, 1), got {hi if hi >= 1 else lo!r}")
-        if name in ("amplitude", "noise", "fault_onset") and lo < 0:
+        if name in ("amplitude", "noise", "fault_onset", "second_fault_onset", "actuator_lag",
+                    "sensor_bias", "turbulence_rms") and lo < 0:
             _err(source, where, f"must be >= 0, got {lo!r}")
+        if name == "actuator_scale" and lo <= 0:
+            _err(source, where, f"must be > 0 (1 = the modelled actuators), got {lo!r}")
         if name in ("duration", "step_size") and lo <= 0:
             _err(source, where, f"must be > 0, got {lo!r}")
     return spec
@@ -613,13 +753,13 @@ def _factor_defaults(data: dict, source: str) -> dict:
     return defaults
 
 
-def _group_factors(source, where, g: dict, defaults: dict, surfaces) -> dict:
+def _group_factors(source, where, g: dict, defaults: dict, facts: ModelFacts) -> dict:
     """Every factor's specification: the group's, else the defaults', else the built-in."""
     factors = {}
     for fname, (_, dflt) in FACTORS.items():
         rawv = g.get(fname, defaults.get(fname, dflt))
         src = where if fname in g else ("defaults" if fname in defaults else "default")
-        factors[fname] = _factor_spec(source, f"{src} {fname}", fname, rawv, surfaces)
+        factors[fname] = _factor_spec(source, f"{src} {fname}", fname, rawv, facts)
     return factors
 
 
@@ -668,7 +808,55 @@ def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, d
                                              f"flight ({max(factors['duration']['values'])} s)")
 
 
-def _group(source, gi: int, g: dict, names: set, defaults: dict, det, surfaces) -> Group:
+def _check_group_effects(source, where, factors: dict, det) -> None:
+    """The realism factors fit each other, the first fault and the model."""
+    from ..flight.scenario import turbulence_states
+    model = det.model
+    firsts = factors["fault_surface"]["values"]
+    seconds = [s for s in factors["second_fault_surface"]["values"] if s != NO_FAULT]
+    if seconds and NO_FAULT in firsts:
+        _err(source, f"{where} second_fault_surface", f"{seconds[0]!r} needs a first fault, but "
+                                                      "fault_surface includes 'none'")
+    if seconds and not any(v > 0 for v in _spec_numbers(factors["second_fault_degree"])):
+        _err(source, f"{where} second_fault_degree", f"second_fault_surface {seconds[0]!r} is "
+                                                     "damaged by nothing: give a degree > 0")
+    both = sorted(set(seconds) & set(firsts))
+    if both:
+        _err(source, f"{where} second_fault_surface", f"{both[0]!r} can also be the first fault "
+                                                      f"(fault_surface); use {ANY_OTHER!r} or "
+                                                      "disjoint lists")
+    onsets = factors["second_fault_onset"]
+    hi = onsets["range"][1] if onsets["kind"] == "uniform" else max(
+        [v for v in onsets["values"] if v != SAME_ONSET], default=-1.0)
+    if seconds and hi >= max(factors["duration"]["values"]):
+        _err(source, f"{where} second_fault_onset", f"onset up to {hi} s is not inside the "
+                                                    f"flight ({max(factors['duration']['values'])} s)")
+    if any(v != 1.0 for v in _spec_numbers(factors["actuator_scale"])) and \
+            model.inputs_are != "commands":
+        _err(source, f"{where} actuator_scale", f"needs a model whose inputs are commands through "
+                                                f"actuators; model {model.name!r} has inputs_are = "
+                                                f"{model.inputs_are!r}")
+    if any(v > 0 for v in _spec_numbers(factors["turbulence_rms"])):
+        try:
+            turbulence_states(model)
+        except ScenarioError as exc:
+            _err(source, f"{where} turbulence_rms", str(exc))
+    for d in factors["measurement_delay"]["values"]:
+        per = model.measurement_delays if d == DECLARED else (d if isinstance(d, tuple) else (d,))
+        for h in factors["step_size"]["values"]:
+            for j, dj in enumerate(per):
+                if abs(dj / h - round(dj / h)) > 1e-9 * max(dj / h, 1.0):
+                    out = model.output_names[j] if len(per) > 1 else "every output"
+                    _err(source, f"{where} measurement_delay", f"{dj!r} s ({out}) is not a "
+                                                               f"multiple of the step {h!r} s")
+
+
+def _spec_numbers(spec: dict) -> list:
+    """The numbers a factor specification can give (both ends of a uniform range)."""
+    return list(spec["range"]) if spec["kind"] == "uniform" else list(spec["values"])
+
+
+def _group(source, gi: int, g: dict, names: set, defaults: dict, det, facts) -> Group:
     """Group ``gi`` of the file, checked; its name is added to ``names``."""
     gname = g.get("name", f"group{gi}")
     where = f"group {gname!r}"
@@ -682,18 +870,19 @@ def _group(source, gi: int, g: dict, names: set, defaults: dict, det, surfaces) 
     runs = g.get("runs")
     if not _is_int(runs) or runs < 1:
         _err(source, f"{where} runs", f"must be an integer >= 1, got {runs!r}")
-    factors = _group_factors(source, where, g, defaults, surfaces)
+    factors = _group_factors(source, where, g, defaults, facts)
     grid = _group_grid(source, where, g, factors)
     _check_group_flight(source, where, g, defaults, factors, det)
+    _check_group_effects(source, where, factors, det)
     return Group(gname, int(runs), tuple(grid), factors)
 
 
-def _groups(data: dict, source: str, defaults: dict, det, surfaces) -> list:
+def _groups(data: dict, source: str, defaults: dict, det, facts) -> list:
     groups_raw = data.get("group")
     if not isinstance(groups_raw, list) or not groups_raw or not all(isinstance(g, dict) for g in groups_raw):
         _err(source, "group", "needs at least one [[group]] table (a list of objects in JSON)")
     names = set()
-    return [_group(source, gi, g, names, defaults, det, surfaces) for gi, g in enumerate(groups_raw)]
+    return [_group(source, gi, g, names, defaults, det, facts) for gi, g in enumerate(groups_raw)]
 
 
 def _check_seed_clash(source, ints: dict, total: int, cal_seeds: set) -> None:
@@ -748,7 +937,8 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
     cal = det.settings.calibration or {}
     reference = _reference(data, source, cal)
     defaults = _factor_defaults(data, source)
-    groups = _groups(data, source, defaults, det, surfaces)
+    facts = ModelFacts.of(det.model)
+    groups = _groups(data, source, defaults, det, facts)
 
     total = sum(g.runs for g in groups)
     check_campaign_size(groups, ints["chunk_size"], det.model, source)
@@ -762,7 +952,7 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
                     first_seed=ints["first_seed"], chunk_size=ints["chunk_size"],
                     groups=tuple(groups), zero_false_alarm=zfa, reference=reference,
                     fmu_sample=ints["fmu_sample"], worst_case=worst, source=source, raw=raw,
-                    inputs=input_digests(det))
+                    inputs=input_digests(det), facts=facts)
 
 
 def _digest_file(path, fallback) -> str:
