@@ -98,10 +98,13 @@ _FLOATS = ("amplitude", "duration", "step_size", "fault_degree", "fault_onset", 
            "detection_delay", "excitation_time", "delay_from_excitation", "isolation_time",
            "fault_degree_estimate", "fault_degree_std", "fault_degree_paper_eq20",
            "fault_degree_estimate_3s", "fault_degree_std_3s", "fault_degree_paper_eq20_3s",
-           "threshold_scale", "fault_input_rms")
+           "threshold_scale", "fault_input_rms", "second_fault_degree", "second_fault_onset",
+           "actuator_lag", "actuator_scale", "turbulence_rms", "measurement_delay_max",
+           "sensor_bias_fraction", "degree_1", "degree_std_1", "degree_2", "degree_std_2",
+           "second_excitation_time")
 
 
-def scenario_rows(stage, mode, scale, runs, results, input_names) -> list[dict]:
+def scenario_rows(stage, mode, scale, runs, results, input_names, model=None) -> list[dict]:
     """Result rows (one per run) from :func:`run_batch` results.
 
     Besides the scenario fields and the summary, each row holds
@@ -127,8 +130,53 @@ def scenario_rows(stage, mode, scale, runs, results, input_names) -> list[dict]:
             after = res.t >= sc.fault_onset - 1e-12
             rms = float(np.sqrt(np.mean(col[after] ** 2))) if after.any() else 0.0
         row["fault_input_rms"] = rms
+        row.update(_realism_columns(sc, res, input_names, model))
         rows.append(row)
     return rows
+
+
+#: Diagnosis columns of a row, from :meth:`fdf_fmu.flight.FlightSummary.summary`.
+_DIAGNOSIS_COLUMNS = ("diagnosis", "false_mismatch", "all_damage_named", "wrong_surface_valid")
+
+
+def _realism_columns(sc, res, input_names, model) -> dict:
+    """The realism effects of a flight and its diagnosis, one column each.
+
+    ``second_*``: the second fault (``"none"``, 0, nan when there is none);
+    ``measurement_delay_max`` (s) and ``sensor_bias_fraction`` (the largest
+    ``|bias_j| / sensor_bias_bound_j``); ``damaged`` and ``candidates``: the diagnosed
+    surfaces at the end, joined by ``+`` (``"none"``); ``degree_1``, ``degree_std_1``,
+    ``degree_status_1`` (and ``_2``): the estimate of the first (second) *true* damaged
+    surface when the diagnosis names it at the end (nan, 0 otherwise);
+    ``second_excitation_time``: the second surface's first significant deflection after
+    its onset (nan: never, or no second fault)."""
+    from ..flight import SIGNIFICANT_DEFLECTION
+    s = res.summary
+    second = sc.extra_faults[0] if sc.extra_faults else (NO_FAULT, 0.0, float("nan"))
+    out = {"second_fault_surface": second[0], "second_fault_degree": float(second[1]),
+           "second_fault_onset": float(second[2]), "actuator_lag": float(sc.actuator_lag),
+           "actuator_scale": float(sc.actuator_scale), "turbulence_rms": float(sc.turbulence_rms)}
+    delay = np.atleast_1d(np.asarray(sc.measurement_delay, float))
+    out["measurement_delay_max"] = float(delay.max())
+    bias = np.atleast_1d(np.asarray(sc.sensor_bias, float))
+    bound = np.asarray(model.sensor_bias_bound, float) if model is not None else np.ones(1)
+    out["sensor_bias_fraction"] = float(np.max(np.abs(bias) / bound)) if bias.any() else 0.0
+    for k in _DIAGNOSIS_COLUMNS:
+        out[k] = s.get(k)
+    out["damaged"] = "+".join(s.get("damaged") or []) or NO_FAULT
+    out["candidates"] = "+".join(s.get("candidates") or []) or NO_FAULT
+    degrees, stds, status = (s.get(k) or {} for k in ("degrees", "degree_stds", "degree_statuses"))
+    for j, surface in (("1", sc.fault_surface), ("2", second[0])):
+        out[f"degree_{j}"] = degrees.get(surface)
+        out[f"degree_std_{j}"] = stds.get(surface)
+        out[f"degree_status_{j}"] = int(status.get(surface, 0))
+    out["second_excitation_time"] = float("nan")
+    if second[0] != NO_FAULT and len(res.u):
+        col = res.u[:, list(input_names).index(second[0])]
+        idx = np.flatnonzero((res.t >= second[2] - 1e-12) & (np.abs(col) >= SIGNIFICANT_DEFLECTION))
+        if idx.size:
+            out["second_excitation_time"] = float(res.t[idx[0]])
+    return out
 
 
 def _frame(rows) -> pd.DataFrame:
@@ -136,10 +184,13 @@ def _frame(rows) -> pd.DataFrame:
     for k in _FLOATS:
         if k in df:
             df[k] = pd.to_numeric(df[k], errors="coerce").astype("float64")
-    for k in ("numerical_failure", "false_alarm", "detected", "correctly_isolated"):
-        df[k] = df[k].astype(bool)
-    for k in ("run_id", "seed", "invalid_samples", "fault_degree_status", "fault_degree_status_3s"):
+    for k in ("numerical_failure", "false_alarm", "detected", "correctly_isolated",
+              "false_mismatch", "all_damage_named", "wrong_surface_valid"):
+        df[k] = df[k].fillna(False).astype(bool)
+    for k in ("run_id", "seed", "invalid_samples", "fault_degree_status", "fault_degree_status_3s",
+              "degree_status_1", "degree_status_2"):
         df[k] = df[k].astype("int64")
+    df["diagnosis"] = pd.to_numeric(df["diagnosis"], errors="coerce").fillna(-1).astype("int64")
     return df
 
 
@@ -167,7 +218,8 @@ def evaluate_chunk(task: dict) -> pd.DataFrame:
         d = det.with_settings(threshold_mode=THRESHOLD_MODES[mode], threshold_scale=float(scale))
         for batch in by_timing.values():
             results = _run_batch_or_fail(batch, d)
-            rows += scenario_rows(task["stage"], mode, scale, batch, results, det.model.input_names)
+            rows += scenario_rows(task["stage"], mode, scale, batch, results, det.model.input_names,
+                                  det.model)
     df = _frame(rows)
     return df.sort_values(["run_id", "threshold_mode"], kind="stable").reset_index(drop=True)
 
