@@ -464,3 +464,210 @@ def test_scaled_down_campaign_scales_the_worst_case_search():
     n_full = full.worst_case["seeds"][1] - full.worst_case["seeds"][0]
     n_small = small_c.worst_case["seeds"][1] - small_c.worst_case["seeds"][0]
     assert 2 <= n_small < n_full
+
+
+# ---------------------------------------------------------------- realism factors (issue 11)
+from fdf_fmu.campaign.config import campaign_from_dict  # noqa: E402
+
+_BASE = {"name": "r", "seed": 5, "first_seed": 60000, "thresholds": ["adaptive"],
+         "defaults": {"duration": 10.0}}
+
+
+def _camp(**group):
+    return campaign_from_dict({**_BASE, "group": [{"name": "g", "runs": 30, **group}]})
+
+
+def test_realism_factors_left_off_fly_the_same_scenarios():
+    plain = {"fault_surface": SURFACES, "fault_degree": [0.1, 0.3], "amplitude": {"uniform": [0.5, 1.0]},
+             "manoeuvre": ["hard", "gentle"], "grid": ["fault_surface"]}
+    off = {**plain, "second_fault_surface": "none", "second_fault_degree": 0.0,
+           "second_fault_onset": "same", "actuator_lag": 0.0, "actuator_scale": 1.0,
+           "measurement_delay": 0.0, "sensor_bias": 0.0, "turbulence_rms": 0.0}
+    a, b = _camp(**plain).scenarios(), _camp(**off).scenarios()
+    assert a == b
+    from fdf_fmu.flight import Scenario
+    dflt = Scenario()
+    for _, _, sc in a:  # every effect at the Scenario's own "off" value
+        for k in ("extra_faults", "actuator_lag", "actuator_scale", "measurement_delay",
+                  "sensor_bias", "turbulence_rms"):
+            assert getattr(sc, k) == getattr(dflt, k)
+
+
+def test_second_fault_any_other_is_another_surface_with_the_same_onset():
+    c = _camp(fault_surface=SURFACES, fault_degree=0.3, second_fault_surface="any_other",
+              second_fault_degree={"uniform": [0.2, 0.5]}, grid=["fault_surface"])
+    seconds = set()
+    for _, _, sc in c.scenarios():
+        (s2, z2, t2), = sc.extra_faults
+        assert s2 in SURFACES and s2 != sc.fault_surface
+        assert 0.2 <= z2 <= 0.5 and t2 == sc.fault_onset
+        seconds.add((sc.fault_surface, s2))
+    assert len(seconds) >= 10  # many pairs, not one
+    own = _camp(fault_surface="rudder", fault_degree=0.3, second_fault_surface="right_aileron",
+                second_fault_degree=0.2, second_fault_onset=7.5)
+    assert all(sc.extra_faults == (("right_aileron", 0.2, 7.5),) for _, _, sc in own.scenarios())
+
+
+def test_sensor_bias_is_a_fraction_of_the_bound_with_seeded_signs():
+    c = _camp(fault_surface="none", sensor_bias=0.5)
+    model = campaign_detector(c).model
+    bound = np.asarray(model.sensor_bias_bound)
+    signs = []
+    for _, _, sc in c.scenarios():
+        b = np.asarray(sc.sensor_bias)
+        np.testing.assert_allclose(np.abs(b), 0.5 * bound, rtol=0, atol=0)
+        signs.append(np.sign(b))
+    signs = np.array(signs)
+    assert (signs == 1).any() and (signs == -1).any()  # both signs on every output over runs
+    assert ((signs == 1).any(axis=0) & (signs == -1).any(axis=0)).all()
+    again = [sc.sensor_bias for _, _, sc in _camp(fault_surface="none", sensor_bias=0.5).scenarios()]
+    assert again == [sc.sensor_bias for _, _, sc in c.scenarios()]
+
+
+def test_measurement_delay_per_output_and_effects_reach_the_scenario():
+    c = _camp(fault_surface="none", measurement_delay={"alpha": 0.02, "beta": 0.01},
+              actuator_lag=0.005, turbulence_rms=0.01)
+    model = campaign_detector(c).model
+    sc = c.scenarios()[0][2]
+    expect = tuple(0.02 if n == "alpha" else 0.01 if n == "beta" else 0.0 for n in model.output_names)
+    assert sc.measurement_delay == expect
+    assert (sc.actuator_lag, sc.turbulence_rms) == (0.005, 0.01)
+    one = _camp(fault_surface="none", measurement_delay=0.01).scenarios()[0][2]
+    assert one.measurement_delay == 0.01
+    declared = _camp(fault_surface="none", measurement_delay="declared").scenarios()[0][2]
+    assert declared.measurement_delay == 0.0  # the packaged fighter declares no latency
+
+
+@pytest.mark.parametrize("group, message", [
+    ({"fault_surface": "rudder", "fault_degree": 0.2, "second_fault_surface": "rudder",
+      "second_fault_degree": 0.2}, "can also be the first fault"),
+    ({"fault_surface": "none", "second_fault_surface": "rudder", "second_fault_degree": 0.2},
+     "needs a first fault"),
+    ({"fault_surface": "rudder", "fault_degree": 0.2, "second_fault_surface": "right_aileron"},
+     "damaged by nothing"),
+    ({"fault_surface": "rudder", "fault_degree": 0.2, "second_fault_surface": "flap",
+      "second_fault_degree": 0.2}, "unknown surface 'flap'"),
+    ({"fault_surface": "rudder", "fault_degree": 0.2, "second_fault_surface": "right_aileron",
+      "second_fault_degree": 1.5}, "must lie in [0, 1]"),
+    ({"fault_surface": "rudder", "fault_degree": 0.2, "second_fault_surface": "right_aileron",
+      "second_fault_degree": 0.2, "second_fault_onset": 12.0}, "not inside the flight"),
+    ({"measurement_delay": 0.015}, "not a multiple of the step"),
+    ({"measurement_delay": {"gamma": 0.01}}, "unknown output 'gamma'"),
+    ({"measurement_delay": -0.01}, "must be seconds >= 0"),
+    ({"actuator_scale": 1.2}, "inputs_are"),
+    ({"actuator_scale": 0.0}, "must be > 0"),
+    ({"sensor_bias": -0.5}, "must be >= 0"),
+    ({"actuator_lag": "fast"}, "must be a finite number"),
+    ({"second_fault_onset": "later", "fault_surface": "rudder", "fault_degree": 0.2},
+     "or 'same'"),
+])
+def test_bad_realism_factors_are_rejected_naming_factor_and_value(group, message):
+    with pytest.raises(CampaignError) as exc:
+        _camp(**group)
+    assert message in str(exc.value)
+
+
+def test_packaged_realism_campaigns_load():
+    for name in ("realism", "turbulence"):
+        c = load_campaign(default_campaign_path().parent / f"{name}.toml")
+        assert c.runs >= 200
+    t = load_campaign(default_campaign_path().parent / "turbulence.toml")
+    assert campaign_detector(t).settings.turbulence_rms > 0
+
+
+def _realism_rows():
+    """Hand-made rows: two groups, with every case the tables count."""
+    base = dict(stage="calibrated", threshold_mode="adaptive", numerical_failure=False,
+                second_fault_surface="none", second_fault_degree=0.0, excitation_time=5.0,
+                second_excitation_time=np.nan, false_alarm=False, false_mismatch=False,
+                detected=True, correctly_isolated=True, all_damage_named=False,
+                wrong_surface_valid=False, diagnosis=1, degree_1=np.nan, degree_std_1=np.nan,
+                degree_status_1=0, degree_2=np.nan, degree_std_2=np.nan, degree_status_2=0,
+                uncertainty=0.005, manoeuvre="hard", amplitude=1.0, fault_onset=5.0,
+                duration=10.0, noise=1.0, isolation_time=5.3, actuator_lag=0.0,
+                turbulence_rms=0.0, measurement_delay_max=0.0, sensor_bias_fraction=0.0)
+    rows = [
+        # group a: 2 fault-free (1 named, 1 mismatch), singles, a double
+        dict(group="a", fault_surface="none", fault_degree=0.0, false_alarm=True, diagnosis=1,
+             wrong_surface_valid=True, detected=False, correctly_isolated=False),
+        dict(group="a", fault_surface="none", fault_degree=0.0, false_mismatch=True, diagnosis=4,
+             detected=False, correctly_isolated=False),
+        dict(group="a", fault_surface="rudder", fault_degree=0.2, degree_1=0.21, degree_std_1=0.004,
+             degree_status_1=2),                                   # not covered: 0.01 > 2σ
+        dict(group="a", fault_surface="rudder", fault_degree=0.3, degree_1=0.305, degree_std_1=0.004,
+             degree_status_1=2),                                   # covered: 0.005 <= 2σ
+        dict(group="a", fault_surface="rudder", fault_degree=0.3, detected=False,
+             correctly_isolated=False, diagnosis=0),               # missed at 0.3
+        dict(group="a", fault_surface="rudder", fault_degree=0.05, detected=True,
+             correctly_isolated=False, diagnosis=3),
+        dict(group="a", fault_surface="rudder", fault_degree=0.05, detected=False,
+             correctly_isolated=False, diagnosis=0),
+        dict(group="a", fault_surface="rudder", fault_degree=0.1, excitation_time=np.nan,
+             detected=False, correctly_isolated=False, diagnosis=0),  # not excited
+        dict(group="a", fault_surface="left_aileron", fault_degree=0.3, second_fault_surface="rudder",
+             second_fault_degree=0.4, second_excitation_time=5.1, all_damage_named=True, diagnosis=2,
+             correctly_isolated=False, degree_1=0.32, degree_std_1=0.01, degree_status_1=2,
+             degree_2=0.46, degree_std_2=0.01, degree_status_2=2),  # both named, 2nd off by 0.06
+        dict(group="a", fault_surface="left_aileron", fault_degree=0.3, second_fault_surface="rudder",
+             second_fault_degree=0.4, second_excitation_time=5.1, all_damage_named=True, diagnosis=2,
+             correctly_isolated=False, degree_1=0.28, degree_std_1=0.01, degree_status_1=1,
+             degree_2=0.39, degree_std_2=0.01, degree_status_2=2),  # both named, both within
+        dict(group="a", fault_surface="left_aileron", fault_degree=0.3, second_fault_surface="rudder",
+             second_fault_degree=0.4, second_excitation_time=np.nan, diagnosis=1),  # 2nd not excited
+        # group b: matched flights of one cell (uncertainty 0), estimates known
+        *[dict(group="b", fault_surface="left_horizontal_tail", fault_degree=0.2, uncertainty=0.0,
+               degree_1=z, degree_std_1=0.001, degree_status_1=2) for z in (0.199, 0.2, 0.201, 0.2, 0.2)],
+        dict(group="b", fault_surface="none", fault_degree=0.0, diagnosis=0, detected=False,
+             correctly_isolated=False),
+    ]
+    return pd.DataFrame([{**base, **r, "run_id": i} for i, r in enumerate(rows)])
+
+
+def test_group_tables_match_counts_by_hand():
+    df = _realism_rows()
+    fa = M.group_false_alarm_table(df).set_index("group")
+    assert fa.loc["a", ["fault_free_runs", "named", "mismatch"]].tolist() == [2, 1, 1]
+    assert fa.loc["b", ["fault_free_runs", "named", "mismatch"]].tolist() == [1, 0, 0]
+    single = M.group_single_fault_table(df).set_index("group")
+    # a: excited singles with Z >= 0.2: 0.2, 0.3, 0.3 (one missed, not isolated)
+    assert single.loc["a", ["runs_z_ge_0.2", "isolated", "runs_z_ge_0.3", "missed",
+                            "not_excited"]].tolist() == [3, 2, 2, 1, 1]
+    dbl = M.double_fault_table(df).set_index("group")
+    assert dbl.loc["a", ["runs", "both_named", "degrees_within", "not_excited"]].tolist() == [2, 2, 1, 1]
+    out = M.outcome_table(df).set_index("group")
+    assert out.loc["a", ["runs", "wrong_surface_valid", "nominal", "single", "double", "ambiguous",
+                         "mismatch"]].tolist() == [11, 1, 3, 4, 2, 1, 1]
+    cov = M.coverage_table(df).set_index(["group", "surface"])
+    # rudder in a: valid estimates 0.21 (|err| 0.01 > 0.008: not covered), 0.305 (covered),
+    # 0.46 as a second fault (0.06 > 0.02: not), 0.39 (covered)
+    assert cov.loc[("a", "rudder"), ["valid", "covered"]].tolist() == [4, 2]
+    assert cov.loc[("a", "left_aileron"), ["estimates", "valid", "covered"]].tolist() == [2, 1, 0]
+    cells = M.matched_cells(df)
+    assert len(cells) == 1 and cells["runs"].iloc[0] == 5
+    np.testing.assert_allclose(cells["empirical_std"].iloc[0], np.std([0.199, 0.2, 0.201, 0.2, 0.2], ddof=1))
+    small = M.small_fault_table(df).set_index("group")
+    assert small.loc["a", ["runs", "detected", "isolated", "false_alarms"]].tolist() == [2, 1, 0, 1]
+    smallest = M.smallest_isolated_table(df).set_index(["group", "surface"])
+    # rudder in a: 0.3 fails -> nothing from the top down is all isolated
+    assert np.isnan(smallest.loc[("a", "rudder"), "smallest_z_isolated_in_all_seeds"])
+    assert smallest.loc[("a", "rudder"), "largest_z_failing"] == 0.3
+    assert smallest.loc[("b", "left_horizontal_tail"), "smallest_z_isolated_in_all_seeds"] == 0.2
+
+
+def test_plant_fmu_start_values_carry_the_second_fault_and_delay_and_refuse_a_lag():
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.errors import ScenarioError
+    from fdf_fmu.flight import Scenario
+    from fdf_fmu.masters.record import plant_start_values
+    model = load_detector(None).model
+    sc = Scenario(fault_surface="rudder", fault_degree=0.3, fault_onset=4.0,
+                  extra_faults=(("right_aileron", 0.2, 6.0),), measurement_delay=0.02)
+    reals, ints = plant_start_values(sc, model, model)
+    assert ints["fault_surface"] == model.input_index("rudder") + 1
+    assert ints["fault2_surface"] == model.input_index("right_aileron") + 1
+    assert (reals["fault2_degree"], reals["fault2_onset_time"]) == (0.2, 6.0)
+    delays = [v for k, v in ints.items() if "delay" in k]
+    assert delays == [2] * model.n_outputs
+    for effect in ({"actuator_lag": 0.005}, {"turbulence_rms": 0.01}):
+        with pytest.raises(ScenarioError, match=next(iter(effect))):
+            plant_start_values(Scenario(**effect), model, model)

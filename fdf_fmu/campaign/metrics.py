@@ -40,7 +40,10 @@ from .config import NO_FAULT
 
 __all__ = ["valid_runs", "numerical_failures", "false_alarm_table", "detection_table", "confusion_matrix", "isolation_accuracy",
            "delay_table", "degree_error_table", "detection_vs_degree", "isolation_vs_signal",
-           "at_levels", "clopper_pearson_upper", "ESTIMATORS"]
+           "at_levels", "clopper_pearson_upper", "ESTIMATORS", "DIAGNOSIS_LABELS",
+           "group_false_alarm_table", "group_single_fault_table", "double_fault_table",
+           "outcome_table", "degree_estimates", "coverage_table", "matched_cells",
+           "small_fault_table", "smallest_isolated_table"]
 
 #: estimator label: (column at the end of the flight, column 3 s after isolation)
 ESTIMATORS = {"corrected": ("fault_degree_estimate", "fault_degree_estimate_3s"),
@@ -248,3 +251,198 @@ def isolation_vs_signal(df: pd.DataFrame, edges_deg=(0, 0.1, 0.2, 0.3, 0.5, 0.75
     g = e.assign(signal_bin=b).groupby(["threshold_mode", "signal_bin"], observed=True)
     t = g.agg(runs=("run_id", "size"), detected=("detected", "mean"), isolated=("correctly_isolated", "mean"))
     return t.reset_index().rename(columns={"detected": "detection_rate", "isolated": "isolation_rate"})
+
+
+# ---------------------------------------------------------------- per-group tables (issue 11)
+#: ``diagnosis`` codes by name (:mod:`fdf_fmu.runtime.diagnosis`), for the outcome table.
+DIAGNOSIS_LABELS = ("nominal", "single", "double", "ambiguous", "mismatch")
+#: Degree tolerance of the double-fault target (each Z within ±0.05).
+DOUBLE_DEGREE_TOLERANCE = 0.05
+
+
+def _single(df):
+    """Faulty rows with one damaged surface (no second fault)."""
+    f = _faulty(valid_runs(df))
+    return f[f["second_fault_surface"] == NO_FAULT] if "second_fault_surface" in f else f
+
+
+def _double(df):
+    """Valid rows with a second fault."""
+    ok = valid_runs(df)
+    return ok[ok["second_fault_surface"] != NO_FAULT]
+
+
+def group_false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group: ``fault_free_runs``, ``named`` (a fault named: single, double or
+    ambiguous), ``mismatch`` (model mismatch reported), ``named_upper95``
+    (Clopper-Pearson), ``faulty_runs`` and ``pre_onset_named`` (faulty runs that named a
+    fault before the onset), ``numerical_failures``."""
+    rows = []
+    for g, d in df.groupby("group", sort=False):
+        ok = valid_runs(d)
+        ff, fa = ok[ok["fault_surface"] == NO_FAULT], _faulty(ok)
+        named = int(ff["false_alarm"].sum())
+        rows.append({"group": g, "fault_free_runs": len(ff), "named": named,
+                     "mismatch": int(ff["false_mismatch"].sum()),
+                     "named_upper95": float(clopper_pearson_upper(named, len(ff))) if len(ff) else np.nan,
+                     "faulty_runs": len(fa), "pre_onset_named": int(fa["false_alarm"].sum()),
+                     "numerical_failures": int(len(numerical_failures(d)))})
+    return pd.DataFrame(rows)
+
+
+def group_single_fault_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group, single faults on excited runs: ``runs_z_ge_0.2``, ``isolated`` (the
+    damaged surface alone named), ``isolation_rate``; ``runs_z_ge_0.3``, ``missed`` (no
+    fault named after the onset); ``not_excited`` (faulty runs never excited)."""
+    rows = []
+    for g, d in df.groupby("group", sort=False):
+        s = _single(d)
+        if not len(s):
+            continue
+        e = s[s["excitation_time"].notna()]
+        z2, z3 = e[e["fault_degree"] >= 0.2 - 1e-12], e[e["fault_degree"] >= 0.3 - 1e-12]
+        iso = int(z2["correctly_isolated"].sum())
+        rows.append({"group": g, "runs_z_ge_0.2": len(z2), "isolated": iso,
+                     "isolation_rate": iso / len(z2) if len(z2) else np.nan,
+                     "runs_z_ge_0.3": len(z3), "missed": int((~z3["detected"]).sum()),
+                     "not_excited": int(s["excitation_time"].isna().sum())})
+    return pd.DataFrame(rows)
+
+
+def _within(est, true, tol):
+    return (est - true).abs() <= tol + 1e-12
+
+
+def double_fault_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group, double faults with both surfaces excited: ``runs``, ``both_named``
+    (the diagnosis names exactly the two), ``both_named_rate``, ``degrees_within``
+    (of those, each ``Z`` within ±:data:`DOUBLE_DEGREE_TOLERANCE`) and its rate."""
+    rows = []
+    for g, d in _double(df).groupby("group", sort=False):
+        e = d[d["excitation_time"].notna() & d["second_excitation_time"].notna()]
+        both = e[e["all_damage_named"]]
+        ok = int((_within(both["degree_1"], both["fault_degree"], DOUBLE_DEGREE_TOLERANCE) &
+                  _within(both["degree_2"], both["second_fault_degree"],
+                          DOUBLE_DEGREE_TOLERANCE)).sum())
+        rows.append({"group": g, "runs": len(e), "both_named": len(both),
+                     "both_named_rate": len(both) / len(e) if len(e) else np.nan,
+                     "degrees_within": ok, "degrees_within_rate": ok / len(both) if len(both) else np.nan,
+                     "not_excited": int(len(d) - len(e))})
+    return pd.DataFrame(rows)
+
+
+def outcome_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group: ``runs``, ``wrong_surface_valid`` (at some step an undamaged surface
+    was named with a "valid" degree: a confident wrong answer), its rate and upper 95 %
+    bound, and the final diagnosis counts (:data:`DIAGNOSIS_LABELS`)."""
+    rows = []
+    for g, d in df.groupby("group", sort=False):
+        ok = valid_runs(d)
+        wrong = int(ok["wrong_surface_valid"].sum())
+        row = {"group": g, "runs": len(ok), "wrong_surface_valid": wrong,
+               "wrong_rate": wrong / len(ok) if len(ok) else np.nan,
+               "wrong_upper95": float(clopper_pearson_upper(wrong, len(ok))) if len(ok) else np.nan}
+        for code, label in enumerate(DIAGNOSIS_LABELS):
+            row[label] = int((ok["diagnosis"] == code).sum())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def degree_estimates(df: pd.DataFrame) -> pd.DataFrame:
+    """Long table of the end-of-flight estimates of every *true* damaged surface that
+    the diagnosis names: ``group``, ``surface``, ``true``, ``estimate``, ``std``,
+    ``status`` (first and second faults alike)."""
+    ok = valid_runs(df)
+    parts = []
+    for j, surf, true in (("1", "fault_surface", "fault_degree"),
+                          ("2", "second_fault_surface", "second_fault_degree")):
+        d = ok[(ok[surf] != NO_FAULT) & ok[f"degree_{j}"].notna()]
+        parts.append(pd.DataFrame({"group": d["group"].to_numpy(), "surface": d[surf].to_numpy(),
+                                   "true": d[true].to_numpy(), "estimate": d[f"degree_{j}"].to_numpy(),
+                                   "std": d[f"degree_std_{j}"].to_numpy(),
+                                   "status": d[f"degree_status_{j}"].to_numpy()}))
+    return pd.concat(parts, ignore_index=True)
+
+
+def coverage_table(df: pd.DataFrame, valid_status: int = 2) -> pd.DataFrame:
+    """±2σ coverage per group and surface: over estimates with status ``valid``
+    (``valid``), ``covered`` (``|Ẑ - Z| <= 2σ``), ``coverage``, the median ``|Ẑ - Z| / σ``
+    (``median_abs_z_score``) and ``estimates`` of any status."""
+    e = degree_estimates(df)
+    rows = []
+    for (g, s), d in e.groupby(["group", "surface"], sort=False):
+        v = d[d["status"] == valid_status]
+        cov = (v["estimate"] - v["true"]).abs() <= 2 * v["std"]
+        rows.append({"group": g, "surface": s, "estimates": len(d), "valid": len(v),
+                     "covered": int(cov.sum()), "coverage": cov.mean() if len(v) else np.nan,
+                     "median_abs_z_score": float(((v["estimate"] - v["true"]).abs() / v["std"]).median())
+                     if len(v) else np.nan})
+    return pd.DataFrame(rows)
+
+
+#: Columns that make flights identical except for their noise (and seed).
+_SAME_FLIGHT = ("group", "fault_surface", "fault_degree", "manoeuvre", "amplitude", "fault_onset",
+                "duration", "noise")
+
+
+def matched_cells(df: pd.DataFrame, min_runs: int = 5) -> pd.DataFrame:
+    """Single-fault cells of matched-model flights (no uncertainty, no effect), identical
+    except for the noise, with at least ``min_runs`` correctly isolated runs: ``runs``,
+    ``mean``, ``empirical_std`` of Ẑ (end of flight), ``mean_reported_std``, ``run_id``
+    (one run of the cell, to compute its bound) and ``isolation_time`` (median)."""
+    s = _single(df)
+    effects = [c for c in ("actuator_lag", "turbulence_rms", "measurement_delay_max",
+                           "sensor_bias_fraction") if c in s]
+    m = s[(s["uncertainty"] == 0) & s["correctly_isolated"] & s["degree_1"].notna()]
+    for c in effects:
+        m = m[m[c] == 0]
+    rows = []
+    for key, d in m.groupby(list(_SAME_FLIGHT), sort=False):
+        if len(d) < min_runs:
+            continue
+        rows.append({**dict(zip(_SAME_FLIGHT, key)), "runs": len(d), "mean": d["degree_1"].mean(),
+                     "empirical_std": d["degree_1"].std(ddof=1),
+                     "mean_reported_std": d["degree_std_1"].mean(),
+                     "run_id": int(d["run_id"].iloc[0]),
+                     "isolation_time": float(d["isolation_time"].median())})
+    return pd.DataFrame(rows)
+
+
+def small_fault_table(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
+    """Per group, excited single faults of ``Z = degree``: ``runs``, ``detected``, P_D
+    (``detection_probability``), ``isolated`` and its rate, beside the group's fault
+    names without a fault (fault-free runs and before the onset, ``false_alarms``): P_D
+    is at zero false alarms when that count is 0."""
+    rows = []
+    for g, d in df.groupby("group", sort=False):
+        s = _single(d)
+        e = s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
+        if not len(e):
+            continue
+        rows.append({"group": g, "fault_degree": degree, "runs": len(e),
+                     "detected": int(e["detected"].sum()),
+                     "detection_probability": e["detected"].mean(),
+                     "isolated": int(e["correctly_isolated"].sum()),
+                     "isolation_rate": e["correctly_isolated"].mean(),
+                     "false_alarms": int(valid_runs(d)["false_alarm"].sum())})
+    return pd.DataFrame(rows)
+
+
+def smallest_isolated_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group and surface, over the single-fault ``Z`` values flown: the smallest
+    ``Z`` from which every excited run, at that and every larger ``Z``, is isolated
+    correctly (nan: not even the largest), and the largest ``Z`` with a failure."""
+    rows = []
+    s = _single(df)
+    e = s[s["excitation_time"].notna()]
+    for (g, surf), d in e.groupby(["group", "fault_surface"], sort=False):
+        ok = d.groupby("fault_degree")["correctly_isolated"].all().sort_index()
+        smallest, failing = np.nan, np.nan
+        for z, good in ok[::-1].items():
+            if not good:
+                failing = z
+                break
+            smallest = z
+        rows.append({"group": g, "surface": surf, "degrees": len(ok), "runs": len(d),
+                     "smallest_z_isolated_in_all_seeds": smallest, "largest_z_failing": failing})
+    return pd.DataFrame(rows)

@@ -443,6 +443,79 @@ def _worst_case_section(worst: dict) -> _Section:
     return _Section("Worst case", paras, _worst_case_tables(worst), [])
 
 
+def efficiency_table(df: pd.DataFrame, campaign: Campaign) -> pd.DataFrame:
+    """:func:`metrics.matched_cells` with the Cramér-Rao bound of each cell's flight
+    (:func:`fdf_fmu.flight.information.scenario_degree_bound`, the detector's model and
+    documented noise): from the onset to the end (``bound``), and from the median
+    isolation time with the state there unknown (``bound_from_isolation``, the data the
+    estimator has), and ``std / bound`` for both."""
+    cells = M.matched_cells(df)
+    if not len(cells):
+        return cells
+    from ..flight.information import scenario_degree_bound
+    from .engine import campaign_detector
+    det = campaign_detector(campaign)
+    by_id = {rid: sc for rid, _, sc in campaign.scenarios()}
+    b_all, b_iso = [], []
+    for r in cells.itertuples():
+        sc = by_id[r.run_id]
+        b_all.append(float(scenario_degree_bound(sc, det).std[0]))
+        b_iso.append(float(scenario_degree_bound(sc, det, t_start=r.isolation_time,
+                                                 nuisances=("initial_state",)).std[0])
+                     if np.isfinite(r.isolation_time) else np.nan)
+    cells = cells.drop(columns=["run_id"]).assign(bound=b_all, bound_from_isolation=b_iso)
+    cells["std_over_bound"] = cells["empirical_std"] / cells["bound"]
+    cells["std_over_bound_from_isolation"] = cells["empirical_std"] / cells["bound_from_isolation"]
+    return cells
+
+
+def group_tables(df: pd.DataFrame, campaign: Campaign) -> dict:
+    """The per-group tables of the issue-11 targets (calibrated stage, the first
+    threshold mode): ``false_alarms``, ``single_faults``, ``double_faults``,
+    ``outcomes``, ``coverage``, ``efficiency``, ``small_faults``, ``smallest_isolated``."""
+    d = df[(df["stage"] == "calibrated") & (df["threshold_mode"] == campaign.thresholds[0])]
+    if "diagnosis" not in d:
+        return {}
+    return {"false_alarms": M.group_false_alarm_table(d),
+            "single_faults": M.group_single_fault_table(d),
+            "double_faults": M.double_fault_table(d), "outcomes": M.outcome_table(d),
+            "coverage": M.coverage_table(d), "efficiency": efficiency_table(d, campaign),
+            "small_faults": M.small_fault_table(d),
+            "smallest_isolated": M.smallest_isolated_table(d)}
+
+
+#: What each group table shows, and the target it answers.
+_GROUP_TABLE_TEXT = {
+    "false_alarms": "False alarms per group: a fault named (single, double or ambiguous) in a "
+                    "fault-free run, and model mismatch reported there (target: 0 named).",
+    "single_faults": "Single faults on excited runs: isolation at Z ≥ 0.2 (target ≥ 99 %) and "
+                     "missed detections (no fault named after the onset) at Z ≥ 0.3 (target 0).",
+    "double_faults": "Double faults with both surfaces excited: both named (target ≥ 90 %), and of "
+                     "those each Z within ±0.05 (target ≥ 90 %).",
+    "outcomes": "A wrong surface named with a \"valid\" degree at any step (target ≤ 1 % in the "
+                "unmodelled groups), and the final diagnosis of every run.",
+    "coverage": "Error bar: ±2σ covers the true Z (estimates with status valid at the end, every "
+                "true damaged surface the diagnosis names; target 92-98 %).",
+    "efficiency": "Efficiency on matched-model flights (no uncertainty, no effect; runs identical "
+                  "but for the noise): empirical std of Ẑ at the end against the Cramér-Rao bound "
+                  "(target ≤ 1.5×).",
+    "small_faults": "P_D for Z = 0.05 (excited single faults), beside the group's false alarms: "
+                    "at zero false alarms when that count is 0 (target ≥ 0.95).",
+    "smallest_isolated": "The smallest Z from which every flown Z is isolated in all seeds "
+                         "(target ≤ 0.02; only the flown grid values can be found).",
+}
+
+
+def _groups_section(tables: dict) -> _Section:
+    paras, tabs = [], []
+    for key, text in _GROUP_TABLE_TEXT.items():
+        t = tables.get(key)
+        if t is not None and len(t):
+            paras.append(f"Table {len(tabs) + 1}: {text}")
+            tabs.append(t)
+    return _Section("Groups (realism effects and the diagnosis)", paras, tabs, [])
+
+
 def _render_md(name: str, sections: list) -> str:
     md = [f"# Campaign report: {name}", ""]
     for sec in sections:
@@ -500,6 +573,10 @@ def write_report(out_dir, df: pd.DataFrame, campaign: Campaign, surfaces, *, inf
                 *_detection_sections(v, figs),
                 _isolation_section(v, surfaces, figs),
                 *_delay_and_degree_sections(v, figs)]
+    tables = group_tables(df, campaign)
+    if tables:
+        sections.append(_groups_section(tables))
+        head["groups"] = {k: t.to_dict(orient="records") for k, t in tables.items()}
     if ops:
         sections.append(_zero_false_alarm_section(v, ops, figs))
     if fmu is not None:

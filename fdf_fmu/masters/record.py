@@ -43,13 +43,38 @@ def plant_start_values(sc: Scenario, plant_model, nominal) -> tuple[dict, dict]:
     """The plant FMU's start values for a flight, ``(reals, integers)`` by name, from the
     plant contract (:func:`~fdf_fmu.fmu.interface_plant.plant_parameter_values`):
     ``fault_surface`` numbered as the model's inputs, the perturbed matrix entries of
-    ``plant_model`` that differ from ``nominal`` (the FMU's own start values)."""
-    faulty = sc.fault_surface is not None and sc.fault_degree > 0
+    ``plant_model`` that differ from ``nominal`` (the FMU's own start values), a second
+    fault and the measurement delay per output.  The sensor bias is not set here: it
+    is part of the measurement noise every master adds to the plant's outputs
+    (:func:`~fdf_fmu.flight.plant.scenario_setup`).
+
+    Raises
+    ------
+    ScenarioError
+        The flight has an effect the plant FMU cannot fly (an unmodelled actuator lag,
+        turbulence, more than two damaged surfaces), naming it and its value.
+    """
+    from ..errors import ScenarioError
+    for name in ("actuator_lag", "turbulence_rms"):
+        if getattr(sc, name) > 0:
+            raise ScenarioError(f"the plant FMU cannot fly scenario {name} = "
+                                f"{getattr(sc, name)!r} (it has no such states); fly it in "
+                                "process (fdf_fmu.masters.inprocess)")
+    faults = sc.faults(nominal)
+    if len(faults) > 2:
+        raise ScenarioError(f"the plant FMU flies at most two damaged surfaces, the scenario "
+                            f"has {len(faults)}: {', '.join(f[0] for f in faults)}")
+    main = faults[0] if faults else (None, 0.0, 0.0)
+    second = (nominal.input_index(faults[1][0]) + 1, faults[1][1], faults[1][2]) \
+        if len(faults) == 2 else None
+    delay = sc.delay_steps(nominal)
     values = plant_parameter_values(
-        nominal, plant_model, nominal.input_index(sc.fault_surface) + 1 if faulty else 0,
-        sc.fault_degree if faulty else 0.0, sc.fault_onset if faulty else 0.0)
-    surface = values.pop("fault_surface")
-    return values, {"fault_surface": surface}
+        nominal, plant_model, nominal.input_index(main[0]) + 1 if main[0] else 0,
+        main[1], main[2], second_fault=second,
+        measurement_delay_steps=[int(d) for d in delay] if np.any(delay) else None)
+    integers = {k: values.pop(k) for k in [k for k, v in values.items()
+                                           if isinstance(v, (int, np.integer))]}
+    return values, integers
 
 
 class OutputTable:
