@@ -34,7 +34,8 @@ from .manoeuvres import ManoeuvreError, manoeuvre
 from .flight import Scenario, flight_data
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std", "noise_std_option"]
+__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "default_noise_std",
+           "noise_std_option"]
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
@@ -110,13 +111,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
-    usable = []
-    for mv in manoeuvres:  # the fighter's role-based profiles do not fit other models
-        try:
-            manoeuvre(mv, np.zeros(1), detector.model.input_names)
-            usable.append(mv)
-        except ManoeuvreError:
-            pass
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
     k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
@@ -125,9 +120,9 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
     inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
-    thresholds = thresholds.with_settings(degree_std_inflation=inflation)
-    level, score, fit = _diagnosis_budget(thresholds, h, noise, uncertainty, seeds, usable,
-                                          DIAGNOSIS_AMPLITUDES, duration, safety)
+    thresholds = calibrate_diagnosis(thresholds.with_settings(degree_std_inflation=inflation),
+                                     h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
+                                     manoeuvres=usable, duration=duration, safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
@@ -135,19 +130,55 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         "safety": safety,
         "degree_std_inflation": "RMS z-score of the seed estimator's degree over faulty flights "
                                 "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
-        "model_error_level": "safety x the smallest level that keeps every admissible "
-                             "single-surface evidence of the fault-free manoeuvres (noise and "
-                             "model uncertainty, amplitudes %s) at or below %g"
-                             % (list(DIAGNOSIS_AMPLITUDES), MIN_DIAGNOSIS_THRESHOLD),
-        "diagnosis_threshold": "the larger of %g and safety x the largest diagnosis score of "
-                               "the same flights with the level declared" % MIN_DIAGNOSIS_THRESHOLD,
-        "consistency_budget": "safety x the largest excess of the normalised residual over 1 "
-                              "in the same flights",
     }
-    return thresholds.with_settings(model_error_level=level,
-                                    diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
-                                    consistency_budget=safety * max(fit - 1.0, 0.0),
-                                    calibration=record)
+    record["diagnosis"] = thresholds.settings.calibration["diagnosis"]
+    return thresholds.with_settings(calibration=record)
+
+
+def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
+                        seeds=range(1000, 1008), manoeuvres=CALIBRATION_MANOEUVRES,
+                        amplitudes=None, duration=20.0, safety=1.25) -> Detector:
+    """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
+    ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
+    (:func:`_diagnosis_budget`); the other settings are kept.
+
+    Returns
+    -------
+    Detector
+        With the three settings and a ``calibration["diagnosis"]`` record.
+    """
+    seeds = list(seeds)
+    amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    level, score, fit = _diagnosis_budget(detector, h, noise, uncertainty, seeds, usable,
+                                          amplitudes, duration, safety)
+    record = {
+        "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
+        "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
+        "amplitudes": list(amplitudes), "duration": duration, "safety": safety,
+        "degree_floor": detector.settings.degree_floor,
+        "model_error_level": "safety x the smallest level that keeps every admissible "
+                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}",
+        "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and safety x the "
+                               "largest score of the same flights with the level declared",
+        "consistency_budget": "safety x the largest excess of the normalised residual over 1",
+        "measured": {"largest_score": score, "largest_fit": fit},
+    }
+    calibration = dict(detector.settings.calibration, diagnosis=record)
+    return detector.with_settings(model_error_level=level,
+                                  diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+                                  consistency_budget=safety * max(fit - 1.0, 0.0),
+                                  calibration=calibration)
+
+
+def _usable(mv, model) -> bool:
+    """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
+    every model)."""
+    try:
+        manoeuvre(mv, np.zeros(1), model.input_names)
+        return True
+    except ManoeuvreError:
+        return False
 
 
 #: Amplitudes of the diagnosis's calibration flights: the whole range the campaigns fly.
@@ -192,3 +223,70 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
             if np.isfinite(o.diagnosis_fit).any():
                 fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
     return level, score, fit
+def _bank_columns(det) -> list[int]:
+    """The recorded signals number the surfaces as the model's inputs; the settings hold
+    one value per surface of the bank, in its order: these columns, in bank order."""
+    return [det.model.input_index(s) for s in det.bank.surfaces]
+
+
+def _noise_floor(open_det, h, noise, seeds, duration):
+    """Largest residual measure of noise-only flights per surface (bank order), and the
+    mean windowed noise powers along each direction and in each filter."""
+    q, nf, my = len(open_det.bank.surfaces), len(open_det.bank.filters), open_det.model.n_outputs
+    quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
+                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
+    dirs, surface_filter = open_det.kernel(h).output_directions()
+    cols = _bank_columns(open_det)
+    T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
+    for r in run_batch(quiet, open_det, record=True):
+        T0 = np.maximum(T0, r.signals["residual_measure"][:, cols].max(axis=0))
+        res = r.signals["residual"].reshape(-1, nf, my)
+        p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
+        power_p += (p * p).sum(axis=0)
+        power_r += (res * res).sum(axis=(0, 2))
+        count += res.shape[0]
+    return T0, power_p / count, power_r / count
+
+
+def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
+    """Largest residual measure per unit input measure of noise-free fault-free flights
+    with model uncertainty, per surface (bank order)."""
+    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
+                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
+               for mv in usable for a in amplitudes for s in seeds]
+    cols = _bank_columns(open_det)
+    k = np.zeros(len(cols))
+    for r in run_batch(flights, open_det, record=True):
+        m = r.signals["residual_measure"][:, cols]
+        ub = r.signals["input_measure"]
+        good = ub > 1e-6
+        ratio = m[good] / ub[good, None]
+        if ratio.size:
+            k = np.maximum(k, ratio.max(axis=0))
+    return k
+
+
+def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:
+    """RMS of the degree's z-scores ``(Ẑ - Z) / σ̂`` over faulty calibration flights.
+
+    The least-squares standard error assumes white residual noise; the filter colours it
+    (and model error adds a bias), so ``σ̂`` is too small.  Scaling it by the RMS z-score
+    of flights with known ``Z`` makes ``±2σ`` cover the truth about 95 % of the time under
+    the calibrated conditions (checked on other seeds in the tests)."""
+    flights = [Scenario(manoeuvre=mv, amplitude=1.0, duration=duration, step_size=h,
+                        noise=noise, uncertainty=uncertainty, seed=sd, fault_surface=surf,
+                        fault_degree=Z, fault_onset=4.0, name="cal-degree")
+               for mv in manoeuvres for surf in det.bank.surfaces for Z in (0.15, 0.3)
+               for sd in seeds[:2]]
+    z = []
+    for r in run_batch(flights, det):
+        s = r.summary
+        if s["correctly_isolated"]:
+            for est, std in (("fault_degree_estimate", "fault_degree_std"),
+                             ("fault_degree_estimate_3s", "fault_degree_std_3s")):
+                if s[est] is not None and s[std]:
+                    z.append((s[est] - r.scenario.fault_degree) / s[std])
+    if len(z) < 10:
+        raise ValueError(f"only {len(z)} faulty calibration flights were isolated; cannot "
+                         "calibrate the degree's standard error")
+    return float(np.sqrt(np.mean(np.square(z))))

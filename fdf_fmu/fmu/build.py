@@ -376,14 +376,6 @@ def _entry_script(identifier: str, module: str) -> str:
     return _ENTRY_SCRIPT.format(identifier=identifier, module=module)
 
 
-def _version() -> str:
-    try:
-        from .. import __version__
-        return __version__
-    except ImportError:  # pragma: no cover - building from a partial checkout
-        return "0"
-
-
 def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetectionFilter",
                      kernel_package: Path | str | None = None,
                      kernel_module: str = "runtime") -> Path:
@@ -455,7 +447,7 @@ class _FilterSources:
         self.info = {
             "model_identifier": model_identifier, "bundle_package": bundle_name,
             "kernel_module": kernel_module, "interface_module": self.interface_module,
-            "build_id": build_id, "version": _version(),
+            "build_id": build_id, "version": packaging.package_version(),
             "description": "Beard-Jones fault detection filter bank for aircraft control-"
                            "surface damage (Hu & Liu 2001): detects, isolates and estimates "
                            "the damage degree of a surface from surface commands u and "

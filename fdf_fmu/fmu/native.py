@@ -293,7 +293,6 @@ def _filter_data(des: _Design) -> str:
 # ----------------------------------------------------------------- XML and docs
 
 def _model_description(des: _Design, identifier: str, guid: str, sources) -> bytes:
-    from ..fmu.build import _version
     rows = []
     for v in des.variables:
         start = None
@@ -310,7 +309,7 @@ def _model_description(des: _Design, identifier: str, guid: str, sources) -> byt
                     "damage (Hu & Liu 2001), generated C99 (no Python needed): detects, "
                     "isolates and estimates the damage degree of a surface from surface "
                     "commands u and measurements y",
-        version=_version(), generator_version=_GENERATOR_VERSION,
+        version=packaging.package_version(), generator_version=_GENERATOR_VERSION,
         variable_step="true" if len(des.steps) > 1 else "false",
         source_files=[s for s in sources if s.endswith(".c")], step=repr(des.steps[0]),
         variables=rows, outputs=outputs)

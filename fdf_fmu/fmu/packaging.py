@@ -422,3 +422,12 @@ def documentation_html(title: str, summary: str, sections: Iterable[tuple[str, s
     page = render("documentation.html.j2", title=title, summary=summary, rows=rows,
                   sections=[(h, Markup(b)) for h, b in sections])
     return page.encode("utf-8")
+
+
+def package_version() -> str:
+    """The fdf-fmu version an FMU is built from ("0" from a partial checkout)."""
+    try:
+        from .. import __version__
+        return __version__
+    except ImportError:  # pragma: no cover - building from a partial checkout
+        return "0"

@@ -42,7 +42,6 @@ error from the known noise model.
 from __future__ import annotations
 
 import itertools
-import math
 
 import numpy as np
 import scipy.linalg
@@ -475,7 +474,7 @@ def _model_error_scale(s, energy):
 def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
-    B, q = gram.shape[0], dm.q
+    B = gram.shape[0]
     Ms, ms, rss0 = _eliminate(dm, gram)
     lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
     size = dm.size

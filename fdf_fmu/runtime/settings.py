@@ -205,7 +205,7 @@ class DetectorSettings:
     diagnosis_penalty: float = 10.0
     pair_relative_penalty: float = 0.05
     diagnosis_margin: float = 8.0
-    degree_floor: float = 0.03
+    degree_floor: float = 0.02
     model_error_level: float = 0.0
     consistency_budget: float = 1.0
     diagnosis_window: float = 2.0
