@@ -62,6 +62,8 @@ DIAGNOSIS_NAMES = ("nominal", "single fault", "double fault", "ambiguous", "mode
 #: z-score of the χ² consistency bound (beyond the budget): ``RSS/dof <= 1 + budget +
 #: CONSISTENCY_Z sqrt(2/dof)``.
 CONSISTENCY_Z = 5.0
+#: Model mismatch is adopted after this many times ``isolation_confirm_time``.
+MISMATCH_CONFIRM_FACTOR = 5.0
 #: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
 PAIR_COLLINEARITY = 1e-6
 #: Relative ridge on the nuisance block of a Gram matrix: keeps the elimination defined
@@ -495,10 +497,20 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
     consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
+    # parsimony: a double fault is considered only where no single one fits and scores
+    single_fits = (size == 1) & consistent & (score > s.diagnosis_threshold)
+    any_single = single_fits.any(axis=(1, 2))
+    score = np.where(any_single[:, None, None] & (size == 2), -np.inf, score)
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
-    w = np.argmax(best_score, axis=1)  # deciding window: the GLR over onsets
+    best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
+    # deciding window: the GLR over onsets, among the windows whose best hypothesis fits
+    # (one that began before a strong fault's onset misfits its older samples)
+    fitting = np.where(best_fits, best_score, -np.inf)
+    w = np.argmax(fitting, axis=1)
     r = np.arange(B)
+    unfit = ~np.isfinite(fitting[r, w]) | (fitting[r, w] <= s.diagnosis_threshold)
+    w = np.where(unfit, np.argmax(best_score, axis=1), w)
     sc, hb = score[r, w], best[r, w]
     top = best_score[r, w]
     fault = top > s.diagnosis_threshold
@@ -544,7 +556,10 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     code, hyp = out["code"], out["hyp"]
     same = (code == prev.pend_code) & (hyp == prev.pend_hyp)
     pend_time = np.where(same, prev.pend_time, t)
-    confirmed = (t - pend_time) >= s.isolation_confirm_time - 1e-9 * max(dm.h, 1.0)
+    # model mismatch must persist longer: right after an onset no window fits yet
+    wait = np.where(code == DIAGNOSIS_MISMATCH, MISMATCH_CONFIRM_FACTOR, 1.0) * \
+        s.isolation_confirm_time
+    confirmed = (t - pend_time) >= wait - 1e-9 * max(dm.h, 1.0)
     standing_fault = (prev.code == DIAGNOSIS_SINGLE) | (prev.code == DIAGNOSIS_DOUBLE)
     # a standing fault gives way only to a hypothesis that beats it by the margin in the
     # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it

@@ -210,7 +210,7 @@ class DetectorSettings:
     consistency_budget: float = 1.0
     diagnosis_window: float = 2.0
     diagnosis_window_spacing: float = 0.1
-    diagnosis_min_window: float = 0.3
+    diagnosis_min_window: float = 0.2
     diagnosis_interval: float = 0.05
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
