@@ -191,6 +191,7 @@ def _claim_outputs(args, stem, *, compare=False):
 
 
 def _report_flight(res, args, stem, *, extra_figures=None):
+    from .fmu.interface import DIAGNOSIS_MEANING
     from .plots import animate_flight, plot_flight
     from .results import write_results
     out = Path(args.out)
@@ -218,8 +219,13 @@ def _report_flight(res, args, stem, *, extra_figures=None):
             print(f"  note: {s['fault_surface']} never moved by {SIGNIFICANT_DEFLECTION / DEG:g} "
                   "deg or more after the onset: its damage scales a command that was not "
                   "given, so y carries no trace of it; fly a manoeuvre that moves it")
+        print(f"  diagnosis: {DIAGNOSIS_MEANING[s['diagnosis']]}"
+              + (f", damaged {', '.join(s['damaged'])}" if s["damaged"] else "")
+              + (f", candidates {', '.join(s['candidates'])}" if s["candidates"] else "")
+              + ("".join(f"; {k} Z = {g(v, '.4f')} ± {g(s['degree_stds'][k], '.4f')}"
+                         for k, v in s["degrees"].items())))
         print(f"  isolated: {s['isolated_surface'] or 'none'} at {g(s['isolation_time'])} s")
-        print(f"  degree at the end (corrected): {g(s['fault_degree_estimate'], '.4f')} ± "
+        print(f"  degree at the end: {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
         print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "

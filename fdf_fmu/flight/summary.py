@@ -157,10 +157,11 @@ class FlightSummary:
         faulty = bool(damage)
         det_t = self.named_post[b] if faulty else np.nan
         invalid = int(self.invalid[b])
-        named_free = self.named_pre[b] if faulty else np.nanmin(
-            [self.named_pre[b], self.named_post[b]])
-        mismatch_free = self.mismatch_pre[b] if faulty else np.nanmin(
-            [self.mismatch_pre[b], self.mismatch_post[b]])
+        # fmin ignores a nan (not yet): the first of the two times, nan if neither
+        named_free = self.named_pre[b] if faulty else np.fmin(self.named_pre[b],
+                                                              self.named_post[b])
+        mismatch_free = self.mismatch_pre[b] if faulty else np.fmin(self.mismatch_pre[b],
+                                                                    self.mismatch_post[b])
         seed_pre, seed_post = self.first_alarm_pre[b], self.first_alarm_post[b]
         seed_false = bool(np.isfinite(seed_pre) or (not faulty and np.isfinite(seed_post)))
         names = lambda mask: [self.surfaces[i] for i in np.flatnonzero(mask)]

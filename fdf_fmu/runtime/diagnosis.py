@@ -109,8 +109,8 @@ class DiagnosisModel:
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
-                 interval_steps: int = 1):
-        Phi, Gam, C = _sampled_model(model, h, turbulence_rms, turbulence_time)
+                 interval_steps: int = 1, lag_nuisances: bool = False):
+        Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
         P = scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd, R)
@@ -124,10 +124,20 @@ class DiagnosisModel:
         q = len(input_index)
         self.na, self.my, self.q = na, my, q
         self.input_index = np.asarray(input_index, int)
-        # signature drives: biases (-K e_j, constant) then surfaces (-γ_i u_i per step)
+        # nuisance signatures: output biases (drive -K e_j, constant, direct e_j); with
+        # lag_nuisances also a small lag ε_i of every input (drive Φ b_i (u_i,k-1 - u_i,k):
+        # the first-order effect of a held input arriving ε late) and a small latency ε_j of
+        # every output (direct -ẏ_j e_j, drive K e_j ẏ_j, ẏ predicted by the model);
+        # then the surfaces (drive -γ_i u_i)
+        mu = Gam.shape[1]
+        self.n_lag_in = mu if lag_nuisances else 0
+        self.n_lag_out = my if lag_nuisances else 0
+        self.n_sig_nuisance = my + self.n_lag_in + self.n_lag_out
         self.bias_drive = -K
+        self.lag_in_drive = Phi @ Bc
+        self.Ac, self.Bc = Ac, Bc
         self.surface_gamma = -Gam[:, self.input_index]
-        self.direct = np.hstack([np.eye(my), np.zeros((my, q))])  # bias enters y directly
+        self.lag_out = slice(my + self.n_lag_in, self.n_sig_nuisance)
         self.hyps = hypotheses(q)
         self.pairs = np.array([h for h in self.hyps if len(h) == 2], int).reshape(-1, 2)
         self.members = np.zeros((len(self.hyps), q), bool)  # surfaces of every hypothesis
@@ -136,8 +146,8 @@ class DiagnosisModel:
             self.members[k, list(hyp)] = True
             self.slots[k, :len(hyp)] = hyp
         self.size = self.members[1:].sum(axis=1)  # surfaces per hypothesis after none
-        self.n_nuisance = na + my
-        self.width = na + my + q + 1
+        self.n_nuisance = na + self.n_sig_nuisance
+        self.width = self.n_nuisance + q + 1
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
         # samples are summed in blocks of L steps and the windows updated once per block
@@ -157,18 +167,20 @@ class DiagnosisModel:
 
 
 def _sampled_model(model, h, rms, tau):
-    """``(Φ, Γ, C)`` of the model with the turbulence states appended (when modelled)."""
+    """``(Φ, Γ, C, A, B)`` of the model with the turbulence states appended (when
+    modelled); ``A, B`` continuous."""
     Phi, Gam = zoh(model.A, model.B, h)
     idx = turbulence_states(model) if rms > 0 else []
     if not idx:
-        return Phi, Gam, model.C
+        return Phi, Gam, model.C, model.A, model.B
     A, B, n, nt = model.A, model.B, model.n_states, len(idx)
     Aa = np.zeros((n + nt, n + nt))
     Aa[:n, :n] = A
     Aa[idx, n + np.arange(nt)] = 1.0
     Aa[n:, n:] = -np.eye(nt) / tau
-    Phi, Gam = zoh(Aa, np.vstack([B, np.zeros((nt, B.shape[1]))]), h)
-    return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))])
+    Ba = np.vstack([B, np.zeros((nt, B.shape[1]))])
+    Phi, Gam = zoh(Aa, Ba, h)
+    return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
 
 
 def _turbulence_covariance(model, h, rms, tau):
@@ -217,12 +229,13 @@ class DiagnosisState:
     degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
     energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
         outputs in every window, the estimation window and the current block
+    prev_u : (B, m_u)  the previous step's inputs (for the input-lag signatures)
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
                  "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
-                 "energy", "est_energy", "blk_energy")
+                 "energy", "est_energy", "blk_energy", "prev_u")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -232,7 +245,8 @@ class DiagnosisState:
     def zeros(cls, batch: int, dm: DiagnosisModel) -> "DiagnosisState":
         B, M, na, P1 = batch, dm.n_windows, dm.na, dm.width
         age = -(np.arange(M) * dm.spacing_steps)
-        return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.my + dm.q)),
+        return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.n_sig_nuisance + dm.q)),
+                   prev_u=np.zeros((B, dm.Gam.shape[1])),
                    psi=np.broadcast_to(np.eye(na), (B, M, na, na)).copy(),
                    gram=np.zeros((B, M, P1, P1)), age=np.tile(age, (B, 1)),
                    est_gram=np.zeros((B, P1, P1)), est_psi=np.broadcast_to(
@@ -297,7 +311,8 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     """
     predicted = prev.xh @ dm.C.T + U @ dm.D.T
     eps = Y - predicted  # innovation
-    X = _shared_rows(dm, prev.sig, eps)  # (B, m_y, m_y + q + 1), whitened
+    ydot = (prev.xh @ dm.Ac.T + U @ dm.Bc.T) @ dm.C.T if dm.n_lag_out else None
+    X = _shared_rows(dm, prev.sig, eps, ydot)  # (B, m_y, p_x), whitened
     wy = predicted @ dm.W.T
     j = prev.tick
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
@@ -306,10 +321,8 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
               blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
     # propagate to t_{k+1}
     kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
-    sig = dm.G @ prev.sig
-    sig[:, :, :dm.my] += dm.bias_drive
-    sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
-    kw["sig"] = sig
+    kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot)
+    kw["prev_u"] = U
     new = DiagnosisState(**kw)
     score = fit = None
     complete = new.tick == dm.interval_steps
@@ -398,10 +411,9 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     gain no sample, the decisions hold."""
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
     kw.update(_restart_expired(dm, _flush(dm, prev)))
-    sig = dm.Phi @ prev.sig
-    sig[:, :, dm.my:] += dm.surface_gamma * U[:, None, dm.input_index]
+    sig = _propagated_signatures(dm, dm.Phi, prev, U, None, measured=False)
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ kw["psi"],
-              est_psi=dm.Phi @ kw["est_psi"])
+              est_psi=dm.Phi @ kw["est_psi"], prev_u=U)
     return DiagnosisState(**kw)
 
 
@@ -416,9 +428,30 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
 
 
-def _shared_rows(dm, sig, eps):
-    """Whitened regressor rows shared by every window: ``W [C sig + direct, ε]``."""
-    X = dm.C @ sig + dm.direct  # (B, m_y, m_y + q)
+def _propagated_signatures(dm, G, prev, U, ydot, measured=True):
+    """The signature states at the next step, with the error dynamics ``G`` (``Φ`` over
+    a step without a measurement: no innovation, so no bias or latency drive)."""
+    sig = G @ prev.sig
+    my, nl = dm.my, dm.n_lag_in
+    if measured:
+        sig[:, :, :my] += dm.bias_drive
+        if ydot is not None:
+            sig[:, :, dm.lag_out] += dm.K * ydot[:, None, :]
+    if nl:
+        sig[:, :, my:my + nl] += dm.lag_in_drive * (prev.prev_u - U)[:, None, :]
+    sig[:, :, dm.n_sig_nuisance:] += dm.surface_gamma * U[:, None, dm.input_index]
+    return sig
+
+
+def _shared_rows(dm, sig, eps, ydot):
+    """Whitened regressor rows shared by every window: ``W [C sig + direct, ε]``; the
+    direct terms are a bias's ``e_j`` and a latency's ``-ẏ_j e_j``."""
+    X = dm.C @ sig  # (B, m_y, nuisances + q)
+    my = dm.my
+    X[:, range(my), range(my)] += 1.0
+    if ydot is not None:
+        cols = range(dm.lag_out.start, dm.lag_out.stop)
+        X[:, range(my), cols] -= ydot
     X = np.concatenate([X, eps[:, :, None]], axis=2)
     return dm.W @ X
 
@@ -497,10 +530,6 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
     consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
-    # parsimony: a double fault is considered only where no single one fits and scores
-    single_fits = (size == 1) & consistent & (score > s.diagnosis_threshold)
-    any_single = single_fits.any(axis=(1, 2))
-    score = np.where(any_single[:, None, None] & (size == 2), -np.inf, score)
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
     best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]

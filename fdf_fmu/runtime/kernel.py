@@ -541,7 +541,8 @@ class DetectorKernel:
                                       steps(s.diagnosis_window),
                                       steps(s.diagnosis_window_spacing),
                                       steps(s.diagnosis_min_window),
-                                      steps(s.diagnosis_interval))
+                                      steps(s.diagnosis_interval),
+                                      bool(s.lag_nuisances))
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None
@@ -835,7 +836,7 @@ def _check_fields(f: dict, q: int) -> None:
 def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
     """The diagnosis part of :func:`_check_fields`."""
     for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "dg_blk_fx",
-              "dg_blk_xx", "delay",
+              "dg_blk_xx", "dg_prev_u", "dg_energy", "dg_est_energy", "dg_blk_energy", "delay",
               "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")

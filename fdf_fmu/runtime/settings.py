@@ -126,6 +126,9 @@ TUNABLE = _parameters(
     Parameter("diagnosis_interval", "the diagnosis windows are evaluated this often (they "
               "take every sample)", "s", "Real", 0.0, None, min_exclusive=True,
               calibrated=True),
+    Parameter("lag_nuisances", "1 = the diagnosis also estimates a small lag of every input "
+              "and a small latency of every output as nuisances (unmodelled actuator lag, "
+              "time-constant error, latency), 0 = not", "", "Integer", 0, 1, calibrated=True),
     Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
               "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
               0.0, None, calibrated=True),
@@ -212,6 +215,7 @@ class DetectorSettings:
     diagnosis_window_spacing: float = 0.1
     diagnosis_min_window: float = 0.2
     diagnosis_interval: float = 0.05
+    lag_nuisances: int = 1
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)
