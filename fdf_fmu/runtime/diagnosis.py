@@ -66,8 +66,8 @@ CONSISTENCY_Z = 5.0
 MISMATCH_CONFIRM_FACTOR = 5.0
 #: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
 PAIR_COLLINEARITY = 1e-6
-#: Relative ridge on the nuisance block of a Gram matrix: keeps the elimination defined
-#: while a young window cannot yet separate the free response from the biases.
+#: Ridge on the equilibrated nuisance block of a Gram matrix: keeps the elimination
+#: defined while a young window cannot yet separate the free response from the biases.
 NUISANCE_RIDGE = 1e-10
 
 _TURBULENCE_NAMES = ("alpha", "beta")
@@ -460,10 +460,13 @@ def _eliminate(dm, gram):
     """Nuisances eliminated (Schur complement): ``(M_s, m_s, RSS_0)`` of the signatures."""
     nn = dm.n_nuisance
     Gnn = gram[..., :nn, :nn]
-    scale = np.trace(Gnn, axis1=-2, axis2=-1)[..., None, None] / nn
-    Gnn = Gnn + (NUISANCE_RIDGE * scale + 1e-300) * np.eye(nn)
+    # equilibrated (unit diagonal) before the solve: the nuisances' units differ by orders
+    # of magnitude (a bias, a lag in seconds), and the ridge is then the same for each
+    d = np.sqrt(np.diagonal(Gnn, axis1=-2, axis2=-1))
+    d = np.where(d > 0, d, 1.0)
     rhs = gram[..., :nn, nn:]
-    X = solve_stack(Gnn, rhs)
+    Gs = Gnn / (d[..., :, None] * d[..., None, :]) + NUISANCE_RIDGE * np.eye(nn)
+    X = solve_stack(Gs, rhs / d[..., :, None]) / d[..., :, None]
     Sch = gram[..., nn:, nn:] - np.swapaxes(rhs, -1, -2) @ X
     q = dm.q
     return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
