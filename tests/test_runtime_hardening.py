@@ -436,3 +436,20 @@ def test_variable_steps_near_the_design_reuse_its_gains_and_stay_exact(detector,
     i = list(kern.surface_names).index("left_horizontal_tail")
     assert out.isolated_surface == i + 1 and 5.0 <= out.detection_time <= 5.3
     assert abs(out.fault_degree[i] - 0.2) <= 1e-6  # noise-free: exact to the model
+
+
+def test_kernel_refuses_what_the_runtime_does_not_interpret_yet():
+    """Actuators (commands) and sensor latency are flown by the plant, not yet handled by
+    the filter: a detector on such a model is refused with the reason, never run wrong."""
+    from fdf_fmu.detector import Detector, load_detector
+    from fdf_fmu.errors import FdfError
+    from fdf_fmu.model import model_from_dict
+    det = load_detector()
+    for keys, word in (({"actuators": {"default": {"time_constant": 0.04}},
+                         "inputs_are": "commands"}, "commands"),
+                       ({"measurement_delay": {"alpha": 0.02}}, "alpha 0.02 s")):
+        d = det.model.to_dict()
+        d.update(keys)
+        bad = Detector(model_from_dict(d), det.bank, det.settings)
+        with pytest.raises(FdfError, match=word):
+            bad.kernel(0.01)

@@ -34,7 +34,7 @@ from . import evaluation as evl
 from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEGREE_VALID,
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
 from .settings import TUNABLE, DetectorSettings
-from .spec import SPEC_FORMAT, Discretisation, build_spec, read_spec
+from .spec import SPEC_FORMAT, Discretisation, build_spec, check_supported, read_spec
 from .state import FieldSpec, dump_state, load_state
 
 __all__ = ["DetectorKernel", "StepOutput", "build_spec", "SPEC_FORMAT", "CACHE_SIZE",
@@ -246,6 +246,7 @@ class DetectorKernel:
         h, Phis, Ls = read_spec(spec)
         self.spec = spec
         self.model = model_from_dict(spec["model"])
+        check_supported(self.model)
         self.bank = bank_from_dict(spec["bank"])
         self.settings = DetectorSettings.from_dict(spec["settings"])
         self.settings.validate(len(self.bank.surfaces), self.model.n_outputs)

@@ -18,11 +18,28 @@ from ..errors import KernelInputError
 from ..model import LinearModel, zoh
 from .settings import DetectorSettings
 
-__all__ = ["SPEC_FORMAT", "SPEC_VERSION", "build_spec", "read_spec", "Discretisation",
+__all__ = ["SPEC_FORMAT", "SPEC_VERSION", "build_spec", "check_supported", "read_spec", "Discretisation",
            "ProductLayout"]
 
 SPEC_FORMAT = "fdf-fmu detector spec"
 SPEC_VERSION = 1
+
+
+def check_supported(model: LinearModel) -> None:
+    """Refuse what the model file may declare but this runtime does not yet interpret:
+    the plant and the truth simulation fly actuators and sensor latency, the filter
+    would take commands for positions and pair each y with the wrong u."""
+    delays = [f"{o.name} {d:g} s" for o, d in zip(model.outputs, model.measurement_delays) if d]
+    if model.inputs_are == "commands":
+        raise KernelInputError(f"model {model.name!r} declares inputs_are = 'commands' "
+                               "(actuators): the filter runtime does not model actuators "
+                               "yet; give the filter the airframe model (inputs are surface "
+                               "positions)")
+    if delays:
+        raise KernelInputError(f"model {model.name!r} declares measurement_delay "
+                               f"({', '.join(delays)}): the filter runtime does not align "
+                               "latency yet; give the filter the model without the key and "
+                               "the aligned samples")
 
 
 def build_spec(model: LinearModel, bank: FilterBank, settings: DetectorSettings, h: float) -> dict:
@@ -32,6 +49,7 @@ def build_spec(model: LinearModel, bank: FilterBank, settings: DetectorSettings,
     :meth:`~fdf_fmu.runtime.DetectorKernel.from_spec` reads it back; a JSON round trip
     keeps every float exactly.
     """
+    check_supported(model)
     designs = design_bank(model, bank, h=h)
     filters = []
     for spec, d in zip(bank.filters, designs):
