@@ -48,14 +48,19 @@ __all__ = ["build_native_fmu", "NativeBuildError", "NATIVE_IDENTIFIER", "NATIVE_
 NATIVE_IDENTIFIER = "FaultDetectionFilterNative"
 #: The generic C files, in ``fdf_fmu/fmu/c``.
 NATIVE_SOURCES = ("fmi2_glue.h", "fmi2_glue.c", "fdf_filter.h", "fdf_bank.c",
-                  "fdf_isolation.c", "fdf_estimator.c", "fdf_alignment.c", "fdf_model.c")
+                  "fdf_isolation.c", "fdf_estimator.c", "fdf_diagnosis.c", "fdf_alignment.c",
+                  "fdf_model.c")
 _C_DIR = Path(__file__).resolve().parent / "c"
-_GENERATOR_VERSION = "1"
+_GENERATOR_VERSION = "2"
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 #: The parameters the C knows by name (fdf_filter.h uses FDF_P_<NAME>).
 _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time_constant",
                  "state_weight", "persistence_time", "isolation_confirm_time", "min_purity",
-                 "purity_margin", "degree_std_gate", "degree_std_inflation", "degree_min_time")
+                 "purity_margin", "degree_std_gate", "degree_std_inflation",
+                 "diagnosis_threshold", "diagnosis_penalty", "pair_relative_penalty",
+                 "diagnosis_margin", "degree_floor", "consistency_budget", "diagnosis_window",
+                 "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
+                 "turbulence_rms", "turbulence_time", "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}
 _CAUSALITY = {"input": "GLUE_INPUT", "output": "GLUE_OUTPUT", "parameter": "GLUE_PARAMETER",
@@ -125,6 +130,8 @@ class _Design:
     discretisations: tuple
     alignment: tuple  # (K, beta) per step
     variables: tuple
+    diagnoses: tuple  # the kernel's DiagnosisModel per step
+    delay: object     # the kernel's DelayLine
 
     @property
     def d0(self):
@@ -154,7 +161,9 @@ def _design(spec: dict, steps) -> _Design:
     if tuple(names) != _C_PARAMETERS:
         raise NativeBuildError(f"the kernel's parameters {names} are not those the native "
                                f"C implements {list(_C_PARAMETERS)}: extend fdf_filter.h")
-    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables)
+    diagnoses = tuple(kernel._context(h).dm for h in steps)  # noqa: SLF001 - read only
+    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables, diagnoses,
+                   kernel._delay)  # noqa: SLF001
 
 
 def _first_vrs(variables) -> dict:
@@ -181,11 +190,18 @@ def _filter_config(des: _Design) -> str:
     dims = {"N": d.n, "MU": d.mu, "MY": d.my, "NF": d.nf, "Q": d.q, "V": d.vmax,
             "NSTEPS": len(des.steps), "NPARAM": len(_C_PARAMETERS),
             "DOF_POSITIVE": int(d.dof_positive)}
+    dm = des.diagnoses[0]
+    dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.my + dm.q,
+                 "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
+                 "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
+                 "DG_SPACING_STEPS": dm.spacing_steps, "DLEN": des.delay.length})
     lines += [f"#define FDF_{key} {value}" for key, value in dims.items()]
     for name, vr in first.items():
         lines.append(f"#define FDF_VR_{name.upper()} {vr}")
     lines += [f"#define FDF_P_{name.upper()} {i}" for i, name in enumerate(_C_PARAMETERS)]
     lines += [f"#define FDF_NO_ESTIMATE ({_c_double(NO_ESTIMATE)})",
+              # the kernel counts the diagnosis windows in steps of its design step
+              f"#define FDF_DESIGN_STEP {_c_double(des.kernel.step_size)}",
               f"#define FDF_NOT_DETECTED ({_c_double(NOT_DETECTED)})",
               f"#define FDF_ALIGN_RATIO {_c_double(alignment.RATIO)}",
               f"#define FDF_ALIGN_FLOOR {_c_double(alignment.FLOOR)}",
@@ -247,7 +263,39 @@ def _step_data(des: _Design) -> str:
            _array("double", "fdf_align_K", "[FDF_NSTEPS][FDF_AROWS * FDF_ACOLS]",
                   [K for K, _ in des.alignment]),
            _array("double", "fdf_align_beta", "[FDF_NSTEPS]", [b for _, b in des.alignment])]
+    dms = des.diagnoses
+    for name, dims, values in (
+            ("Phi", "[FDF_NA * FDF_NA]", [dm.Phi for dm in dms]),
+            ("Gam", "[FDF_NA * FDF_MU]", [dm.Gam for dm in dms]),
+            ("K", "[FDF_NA * FDF_MY]", [dm.K for dm in dms]),
+            ("G", "[FDF_NA * FDF_NA]", [dm.G for dm in dms]),
+            ("W", "[FDF_MY * FDF_MY]", [dm.W for dm in dms]),
+            # the kernel's W @ C, the product it forms first (W @ C @ psi)
+            ("WC", "[FDF_MY * FDF_NA]", [dm.W @ dm.C for dm in dms]),
+            ("bias", "[FDF_NA * FDF_MY]", [dm.bias_drive for dm in dms]),
+            ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms])):
+        out.append(_array("double", f"fdf_dg_{name}", "[FDF_NSTEPS]" + dims, values))
     return "".join(out)
+
+
+def _diagnosis_data(des: _Design) -> str:
+    """The step-independent tables of the diagnosis: output matrices, hypotheses (the
+    kernel's own tables, none first), the delay line's lags."""
+    dm = des.diagnoses[0]
+    for other in des.diagnoses[1:]:
+        if not (np.array_equal(other.C, dm.C) and np.array_equal(other.D, dm.D)):
+            raise NativeBuildError("the diagnosis output matrices differ between the "
+                                   "shipped step sizes")
+    return "".join([
+        _array("double", "fdf_dg_C", "[FDF_MY * FDF_NA]", dm.C),
+        _array("double", "fdf_dg_D", "[FDF_MY * FDF_MU]", dm.D),
+        _array("int", "fdf_dg_input_index", "[FDF_Q]", dm.input_index),
+        _array("int", "fdf_dg_pairs", "[2 * FDF_DG_NPAIR + 1]",
+               np.append(np.ravel(dm.pairs), -1)),
+        _array("int", "fdf_dg_members", "[FDF_DG_H * FDF_Q]", dm.members.astype(int)),
+        _array("int", "fdf_dg_slots", "[2 * FDF_DG_H]", dm.slots),
+        _array("int", "fdf_dg_size", "[FDF_DG_H - 1]", dm.size),
+        _array("int", "fdf_delay_lag", "[FDF_MU + FDF_MY]", des.delay.lag)])
 
 
 def _constant_data(des: _Design) -> str:
@@ -287,7 +335,7 @@ def _filter_data(des: _Design) -> str:
             " * names only) -- the kernel's step constants for every shipped step size. */\n"
             "#include <math.h>\n#include \"fmi2_glue.h\"\n#include \"fdf_filter.h\"\n\n"
             + _variable_table(des) + _parameter_table(des) + _step_data(des)
-            + _constant_data(des))
+            + _constant_data(des) + _diagnosis_data(des))
 
 
 # ----------------------------------------------------------------- XML and docs

@@ -18,12 +18,22 @@
 
 void fdf_reset(FdfState *st)
 {
-    int p;
+    int p, w, i;
     memset(st, 0, sizeof *st);
     st->detection_time = NAN;
     st->isolation_time = NAN;
     for (p = 0; p < FDF_NPARAM; p++)
         st->settings[p] = fdf_parameters[p].start;
+    /* the diagnosis (runtime/diagnosis.py DiagnosisState.zeros): window w starts after
+     * w spacings; no decision yet */
+    st->dg_decided_time = st->dg_pend_time = st->dg_detection_time = NAN;
+    for (w = 0; w < FDF_NW; w++) {
+        st->dg_age[w] = -w * FDF_DG_SPACING_STEPS;
+        for (i = 0; i < FDF_NA; i++)
+            st->dg_psi[w][i * FDF_NA + i] = 1.0;
+    }
+    for (i = 0; i < FDF_NA; i++)
+        st->dg_est_psi[i * FDF_NA + i] = 1.0;
 }
 
 /* The moving mean squares S' = beta S + (1 - beta) (squared tail), as the kernel's
@@ -163,6 +173,7 @@ int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, in
         }
         next->est_time = prev->est_time + h;
     }
+    fdf_diagnosis_predict(prev, next, u, design);
     fdf_advance_clock(prev, next, h);
     return finite ? 0 : 1;
 }
@@ -180,6 +191,12 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
                  q->min_exclusive ? ">" : ">=", q->min, value);
     else if (value > q->max)
         snprintf(why, size, "%s must be <= %.17g, got %.17g", q->name, q->max, value);
+    else if ((p == FDF_P_DIAGNOSIS_WINDOW || p == FDF_P_DIAGNOSIS_WINDOW_SPACING
+              || p == FDF_P_TURBULENCE_RMS || p == FDF_P_TURBULENCE_TIME) && value != q->start)
+        /* they size the diagnosis windows or give the observer's Riccati solution */
+        snprintf(why, size, "%s = %.17g: the native FMU was generated for %.17g (it fixes "
+                 "the diagnosis windows and observer at build); rebuild with the new value",
+                 q->name, value, q->start);
     return why[0] != '\0';
 }
 
@@ -233,5 +250,5 @@ int fdf_state_problem(const FdfState *st, char *why, size_t size)
     for (p = 0; p < FDF_NPARAM; p++)
         if (fdf_parameter_problem(p, st->settings[p], why, size))
             return 1;
-    return 0;
+    return fdf_diagnosis_problem(st, why, size);
 }

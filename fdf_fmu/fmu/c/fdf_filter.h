@@ -7,6 +7,7 @@
  *                    (runtime/kernel.py, runtime/evaluation.py: measures, detect);
  *   fdf_isolation.c  the isolation search (runtime/evaluation.py: isolate);
  *   fdf_estimator.c  the fault-degree estimator and its error bar (runtime/estimator.py);
+ *   fdf_diagnosis.c  the hypothesis-tested diagnosis (runtime/diagnosis.py);
  *   fdf_alignment.c  the u/y pairing check (runtime/alignment.py);
  *   fdf_model.c      the stages in order, the FMU variables, parameters and state checks
  *                    (what fdf_fmu/fmu/filter_slave.py adds to the kernel).
@@ -58,6 +59,19 @@ typedef struct {
     double g[FDF_NTH];
     double rr, count, est_time;  /* count = N m_y residual samples */
     double settings[FDF_NPARAM];
+    /* diagnosis (runtime/diagnosis.py DiagnosisState): observer, signatures, windows */
+    double dg_xh[FDF_NA];
+    double dg_sig[FDF_NA * FDF_DG_NSIG];        /* (n_a, m_y + q): biases, surfaces */
+    double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
+    double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
+    double dg_est_gram[FDF_DG_P1 * FDF_DG_P1];  /* the estimation window */
+    double dg_est_psi[FDF_NA * FDF_NA];
+    double dg_decided_time, dg_pend_time, dg_detection_time; /* NAN: never */
+    /* the delay line aligning [u, y] (runtime/latency.py), newest sample first */
+    double delay[FDF_DLEN * (FDF_MU + FDF_MY)];
+    int dg_age[FDF_NW];                         /* samples per window (< 0: not started) */
+    int dg_est_age, dg_hyp, dg_code, dg_pend_hyp, dg_pend_code, dg_detected, dg_tick;
+    int dg_candidate[FDF_Q];
 } FdfState;
 
 /* The u/y pairing check's state (runtime/alignment.py AlignmentMonitor). */
@@ -80,6 +94,9 @@ typedef struct {
     int searching, isolated_now; /* searching: detected, not yet isolated */
     double degree[FDF_Q], degree_std[FDF_Q], degree_paper[FDF_Q];
     int status[FDF_Q];
+    /* the diagnosis: degrees of the damaged surfaces (NAN elsewhere) and their status */
+    double dg_degree[FDF_Q], dg_std[FDF_Q], dg_est_time, dg_score, dg_fit;
+    int dg_status[FDF_Q], damaged[FDF_Q];
     int finite;                  /* every new state value is finite */
 } FdfStep;
 
@@ -94,6 +111,21 @@ extern const double fdf_T[FDF_NSTEPS][FDF_Q][FDF_N * FDF_V];
 extern const double fdf_align_K[FDF_NSTEPS][FDF_AROWS * FDF_ACOLS];
 extern const double fdf_align_beta[FDF_NSTEPS];
 extern const double fdf_C[FDF_MY * FDF_N];
+extern const double fdf_dg_Phi[FDF_NSTEPS][FDF_NA * FDF_NA];
+extern const double fdf_dg_Gam[FDF_NSTEPS][FDF_NA * FDF_MU];
+extern const double fdf_dg_K[FDF_NSTEPS][FDF_NA * FDF_MY];
+extern const double fdf_dg_G[FDF_NSTEPS][FDF_NA * FDF_NA];
+extern const double fdf_dg_W[FDF_NSTEPS][FDF_MY * FDF_MY];
+extern const double fdf_dg_WC[FDF_NSTEPS][FDF_MY * FDF_NA];
+extern const double fdf_dg_bias[FDF_NSTEPS][FDF_NA * FDF_MY];
+extern const double fdf_dg_sgam[FDF_NSTEPS][FDF_NA * FDF_Q];
+extern const double fdf_dg_C[FDF_MY * FDF_NA], fdf_dg_D[FDF_MY * FDF_MU];
+extern const int fdf_dg_input_index[FDF_Q];
+extern const int fdf_dg_pairs[2 * FDF_DG_NPAIR + 1];
+extern const int fdf_dg_members[FDF_DG_H * FDF_Q];
+extern const int fdf_dg_slots[2 * FDF_DG_H];
+extern const int fdf_dg_size[FDF_DG_H - 1];
+extern const int fdf_delay_lag[FDF_MU + FDF_MY];
 extern const int fdf_surface_filter[FDF_Q];
 extern const int fdf_input_index[FDF_Q];
 extern const int fdf_orders[FDF_Q];
@@ -121,6 +153,13 @@ void fdf_estimator(const FdfState *prev, FdfState *next, FdfStep *step, const do
 void fdf_advance_clock(const FdfState *prev, FdfState *next, double h);
 /* a step whose sample is not used: 0 if the prediction is finite */
 int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, int design);
+void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
+                   const double *y);
+void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design);
+int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size);
+/* u and y aligned by the delay line into x (m_u + m_y); the line of next advanced */
+void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const double *y,
+                    double *x);
 int fdf_alignment(FdfAlignment *a, const double *u, const double *y, int design, double h);
 
 /* A parameter value's problem ("" if none) into why. */

@@ -147,29 +147,35 @@ static void sample_problem(const double *u, const double *y, char *why, size_t s
 
 static double or_sentinel(double x, double sentinel) { return x != x ? sentinel : x; }
 
-/* The step's values into the output variables, in the contract's surface numbering. */
+/* The step's values into the output variables, in the contract's surface numbering:
+ * the decisions and degrees from the diagnosis, eq. 20 from the seed's estimator. */
 static void publish(GlueModel *m, const FdfStep *st)
 {
     double *v = m->values, t0 = m->start_time;
-    int k, i;
-    for (k = 0; k < FDF_MU; k++) {
-        int c = fdf_columns[k];
+    const FdfState *k = &m->k;
+    int c, i, single = k->dg_code == 1;
+    for (i = 0; i < FDF_MU; i++) {
+        c = fdf_columns[i];
         if (c < 0)
             continue;  /* not monitored: stays at its start value */
-        v[FDF_VR_RESIDUAL_MEASURE + k] = st->measure[c];
-        v[FDF_VR_THRESHOLD + k] = st->threshold[c];
-        v[FDF_VR_ALARM + k] = st->alarm[c];
-        v[FDF_VR_FAULT_DEGREE + k] = or_sentinel(st->degree[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_FAULT_DEGREE_STATUS + k] = st->status[c];
-        v[FDF_VR_FAULT_DEGREE_STD + k] = or_sentinel(st->degree_std[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_FAULT_DEGREE_PAPER + k] = or_sentinel(st->degree_paper[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_PURITY + k] = st->purity[c];
+        v[FDF_VR_RESIDUAL_MEASURE + i] = st->measure[c];
+        v[FDF_VR_THRESHOLD + i] = st->threshold[c];
+        v[FDF_VR_ALARM + i] = st->alarm[c];
+        v[FDF_VR_FAULT_DEGREE + i] = or_sentinel(st->dg_degree[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_FAULT_DEGREE_STATUS + i] = st->dg_status[c];
+        v[FDF_VR_FAULT_DEGREE_STD + i] = or_sentinel(st->dg_std[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_FAULT_DEGREE_PAPER + i] = or_sentinel(st->degree_paper[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_PURITY + i] = st->purity[c];
+        v[FDF_VR_DAMAGED + i] = st->damaged[c];
+        v[FDF_VR_CANDIDATE + i] = k->dg_candidate[c];
     }
     v[FDF_VR_INPUT_MEASURE] = st->input_measure;
-    v[FDF_VR_ISOLATION_TIME] = m->k.isolated ? t0 + m->k.isolation_time : FDF_NOT_DETECTED;
-    v[FDF_VR_FAULT_DETECTED] = m->k.detected;
-    v[FDF_VR_ISOLATED_SURFACE] = fdf_codes[m->k.isolated];
-    v[FDF_VR_DETECTION_TIME] = m->k.detected ? t0 + m->k.detection_time : FDF_NOT_DETECTED;
+    /* hypotheses 1..q are the single surfaces (bank order) */
+    v[FDF_VR_ISOLATION_TIME] = single ? t0 + k->dg_decided_time : FDF_NOT_DETECTED;
+    v[FDF_VR_FAULT_DETECTED] = k->dg_detected;
+    v[FDF_VR_ISOLATED_SURFACE] = fdf_codes[single ? k->dg_hyp : 0];
+    v[FDF_VR_DETECTION_TIME] = k->dg_detected ? t0 + k->dg_detection_time : FDF_NOT_DETECTED;
+    v[FDF_VR_DIAGNOSIS] = k->dg_code;
     v[FDF_VR_RESIDUAL_TIME] = t0 + st->time;
     for (i = 0; i < FDF_R; i++)
         v[FDF_VR_RESIDUAL + i] = st->prod[FDF_NZ + i];
@@ -197,15 +203,22 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
                        FdfStep *step, char *why, size_t size)
 {
     FdfState next = m->k;
+    double x[FDF_MU + FDF_MY];
     memset(step, 0, sizeof *step);
     step->h = h;
     step->design = design;
     sample_problem(u, y, why, size);
     if (why[0] != '\0')
         return 1;
+    if (FDF_DLEN > 1) {  /* declared latency: every stage sees the aligned sample */
+        fdf_delay_push(&m->k, &next, u, y, x);
+        u = x;
+        y = x + FDF_MU;
+    }
     fdf_bank(&m->k, &next, step, u, y);
     fdf_isolation(&m->k, &next, step);
     fdf_estimator(&m->k, &next, step, u);
+    fdf_diagnosis(&m->k, &next, step, u, y);
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
                  "state non-finite (u and y within range); the state is unchanged", m->k.t);
@@ -226,6 +239,12 @@ static int skip(GlueModel *m, const double *u, double h, int design, char *what,
     int c;
     commands[0] = u;
     commands[1] = m->last_u;
+    if (FDF_DLEN > 1) {  /* as the kernel's skip() */
+        snprintf(what, size, "; the step cannot be skipped either (a sample cannot be skipped "
+                 "with a declared measurement delay (the delay line would lose its "
+                 "alignment); the state is unchanged): the filter stays where it was");
+        return 1;
+    }
     for (c = 0; c < 2; c++) {
         sample_problem(commands[c], fdf_mid_outputs, why, sizeof why);
         if (why[0] == '\0' && fdf_skip(&m->k, &next, commands[c], h, design) == 0) {
