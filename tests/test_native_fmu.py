@@ -26,7 +26,8 @@ from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
-DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status")
+DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status", "diagnosis",
+             "damaged", "candidate")
 
 
 @pytest.fixture(scope="module")

@@ -132,6 +132,7 @@ class _Design:
     variables: tuple
     diagnoses: tuple  # the kernel's DiagnosisModel per step
     delay: object     # the kernel's DelayLine
+    actuators: tuple  # the kernel's ActuatorLine per step (empty: the inputs are positions)
 
     @property
     def d0(self):
@@ -161,9 +162,10 @@ def _design(spec: dict, steps) -> _Design:
     if tuple(names) != _C_PARAMETERS:
         raise NativeBuildError(f"the kernel's parameters {names} are not those the native "
                                f"C implements {list(_C_PARAMETERS)}: extend fdf_filter.h")
-    diagnoses = tuple(kernel._context(h).dm for h in steps)  # noqa: SLF001 - read only
-    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables, diagnoses,
-                   kernel._delay)  # noqa: SLF001
+    contexts = [kernel._context(h) for h in steps]  # noqa: SLF001 - read only
+    actuators = tuple(c.act for c in contexts) if contexts[0].act is not None else ()
+    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables,
+                   tuple(c.dm for c in contexts), kernel._delay, actuators)  # noqa: SLF001
 
 
 def _first_vrs(variables) -> dict:
@@ -194,7 +196,9 @@ def _filter_config(des: _Design) -> str:
     dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.my + dm.q,
                  "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
                  "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
-                 "DG_SPACING_STEPS": dm.spacing_steps, "DLEN": des.delay.length})
+                 "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
+                 "DLEN": des.delay.length, "NACT": des.actuators[0].n if des.actuators else 0,
+                 "ACTUATED": int(bool(des.actuators))})
     lines += [f"#define FDF_{key} {value}" for key, value in dims.items()]
     for name, vr in first.items():
         lines.append(f"#define FDF_VR_{name.upper()} {vr}")
@@ -273,8 +277,28 @@ def _step_data(des: _Design) -> str:
             # the kernel's W @ C, the product it forms first (W @ C @ psi)
             ("WC", "[FDF_MY * FDF_NA]", [dm.W @ dm.C for dm in dms]),
             ("bias", "[FDF_NA * FDF_MY]", [dm.bias_drive for dm in dms]),
-            ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms])):
+            ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms]),
+            ("Gpow", "[(FDF_DG_L + 1) * FDF_NA * FDF_NA]", [dm.G_power for dm in dms]),
+            ("free_rows", "[FDF_DG_L * FDF_MY * FDF_NA]", [dm.free_rows for dm in dms]),
+            ("free_gram", "[FDF_DG_L * FDF_NA * FDF_NA]", [dm.free_gram for dm in dms])):
         out.append(_array("double", f"fdf_dg_{name}", "[FDF_NSTEPS]" + dims, values))
+    na = des.actuators[0].n if des.actuators else 0
+    mu = des.d0.mu
+
+    def pad(a, rows, cols):  # the C arrays hold at least one column and row
+        b = np.zeros((max(rows, 1), max(cols, 1)))
+        b[:a.shape[0], :a.shape[1]] = a
+        return b
+    acts = des.actuators or tuple(None for _ in des.steps)
+    for name, dims, get in (
+            ("Phi", "[FDF_NACT_ALLOC * FDF_NACT_ALLOC]", lambda a: pad(a.Phi, na, na)),
+            ("Gam", "[FDF_NACT_ALLOC * FDF_MU]", lambda a: pad(a.Gam, na, mu)[:max(na, 1), :mu]),
+            ("C", "[FDF_MU * FDF_NACT_ALLOC]", lambda a: pad(a.C, mu, na)),
+            ("D", "[FDF_MU * FDF_MU]", lambda a: a.D)):
+        values = [get(a) if a is not None else np.zeros(np.prod(
+            [{"FDF_NACT_ALLOC": 1, "FDF_MU": mu}[x] for x in dims[1:-1].split(" * ")]))
+            for a in acts]
+        out.append(_array("double", f"fdf_act_{name}", "[FDF_NSTEPS]" + dims, values))
     return "".join(out)
 
 

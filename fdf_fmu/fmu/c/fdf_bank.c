@@ -34,6 +34,8 @@ void fdf_reset(FdfState *st)
     }
     for (i = 0; i < FDF_NA; i++)
         st->dg_est_psi[i * FDF_NA + i] = 1.0;
+    for (i = 0; i < FDF_Q; i++)
+        st->dg_degree[i] = st->dg_std[i] = NAN;
 }
 
 /* The moving mean squares S' = beta S + (1 - beta) (squared tail), as the kernel's
@@ -138,11 +140,14 @@ void fdf_advance_clock(const FdfState *prev, FdfState *next, double h)
 /* A step whose sample is not used (runtime/kernel.py skip): the filters predict over it
  * open loop, the estimator's regressors take the same step, the measures, timers and
  * decisions hold. */
-int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, int design)
+int fdf_skip(const FdfState *prev, FdfState *next, const double *command, double h,
+             int design)
 {
     const double *Phi = fdf_Phi[design], *Gam = fdf_Gam[design];
+    double u[FDF_MU];  /* the bank's inputs: the surface positions */
     int f, i, j, c, finite = 1;
     *next = *prev;
+    fdf_actuator_positions(prev, next, command, design, u);
     for (f = 0; f < FDF_NF; f++)
         for (i = 0; i < FDF_N; i++) {
             double acc = 0.0, bu = 0.0;
@@ -173,7 +178,7 @@ int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, in
         }
         next->est_time = prev->est_time + h;
     }
-    fdf_diagnosis_predict(prev, next, u, design);
+    fdf_diagnosis_predict(prev, next, command, design);
     fdf_advance_clock(prev, next, h);
     return finite ? 0 : 1;
 }
@@ -192,8 +197,10 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
     else if (value > q->max)
         snprintf(why, size, "%s must be <= %.17g, got %.17g", q->name, q->max, value);
     else if ((p == FDF_P_DIAGNOSIS_WINDOW || p == FDF_P_DIAGNOSIS_WINDOW_SPACING
-              || p == FDF_P_TURBULENCE_RMS || p == FDF_P_TURBULENCE_TIME) && value != q->start)
-        /* they size the diagnosis windows or give the observer's Riccati solution */
+              || p == FDF_P_DIAGNOSIS_INTERVAL || p == FDF_P_TURBULENCE_RMS
+              || p == FDF_P_TURBULENCE_TIME) && value != q->start)
+        /* they size the diagnosis windows and blocks, or give the observer's Riccati
+         * solution: the generated tables hold them */
         snprintf(why, size, "%s = %.17g: the native FMU was generated for %.17g (it fixes "
                  "the diagnosis windows and observer at build); rebuild with the new value",
                  q->name, value, q->start);

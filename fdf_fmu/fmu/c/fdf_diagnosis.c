@@ -27,7 +27,7 @@
 
 #define NN FDF_DG_NN                  /* nuisances: free response and biases */
 #define P1 FDF_DG_P1                  /* Gram width: nuisances, signatures, innovation */
-#define NX (FDF_MY + FDF_Q + 1)       /* columns shared by the windows: [C sig + direct, eps] */
+#define NX FDF_DG_NX                  /* columns shared by the windows: [C sig + direct, eps] */
 #define H1 (FDF_DG_H - 1)             /* hypotheses after none */
 
 enum { NOMINAL = 0, SINGLE = 1, DOUBLE = 2, AMBIGUOUS = 3, MISMATCH = 4 };
@@ -258,33 +258,24 @@ static void windows_outcome(const double *s, const double (*gram)[P1 * P1], cons
         out->candidate[k] = out->candidate[k] && out->code == AMBIGUOUS;
 }
 
-/* The oldest window whose fit of the newly adopted hypothesis is statistically as good
- * as the best window's (runtime/diagnosis.py _anchor_window). */
-static int anchor_window(const Outcome *out, int hyp, const int *age)
+/* Where the estimation window of a newly adopted fault starts: the youngest window
+ * that started no later than the first evidence (runtime/diagnosis.py _anchor_window). */
+static int anchor_window(const int *age, double t, double h, double evidence, int fallback)
 {
-    double best = HUGE_VAL, dof[FDF_NW], pick = -1.0;
-    int w, found = -1, h = hyp > 1 ? hyp - 1 : 0;
+    int w, found = -1;
     for (w = 0; w < FDF_NW; w++) {
-        dof[w] = fmax((double)age[w] * FDF_MY - NN - 1, 1.0);
-        if (isfinite(out->ratio[w][h]) && out->ratio[w][h] < best)
-            best = out->ratio[w][h];
-    }
-    for (w = 0; w < FDF_NW; w++) {
-        double r = out->ratio[w][h];
-        if (isfinite(r) && r <= best + 2.0 * sqrt(2.0 / dof[w]) && dof[w] > pick) {
-            pick = dof[w];
+        double start = t - (age[w] - 1) * h;  /* its first sample */
+        if (age[w] > 0 && start <= evidence + 1e-9 * fmax(h, 1.0)
+            && (found < 0 || age[w] < age[found]))
             found = w;
-        }
     }
-    return found >= 0 ? found : out->window;
+    return found >= 0 ? found : fallback;
 }
 
-/* Confirmation and revision: the adopted diagnosis after this step (runtime/diagnosis.py
- * _adopt); next holds prev's decision fields on entry.  gram and psi are the windows'
- * before propagation, age their new ages. */
-static void adopt(const FdfState *prev, FdfState *next, const Outcome *out,
-                  const double (*gram)[P1 * P1], const double (*psi)[FDF_NA * FDF_NA],
-                  const int *age, double t, double h)
+/* Confirmation and revision: the adopted diagnosis after this evaluation
+ * (runtime/diagnosis.py _adopt); next holds the windows and the estimation window as
+ * updated by this block, and prev's decision fields. */
+static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, double t, double h)
 {
     const double *s = prev->settings;
     int code = out->code, hyp = out->hyp, k, same, confirmed, standing, allowed, changed;
@@ -308,10 +299,10 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out,
     if (!(confirmed && allowed && changed))
         return;
     if (hyp > 0) {  /* the estimation window starts with the anchor window */
-        int w = anchor_window(out, hyp, age);
-        memcpy(next->dg_est_gram, gram[w], sizeof next->dg_est_gram);
-        memcpy(next->dg_est_psi, psi[w], sizeof next->dg_est_psi);
-        next->dg_est_age = age[w] - 1;
+        int w = anchor_window(next->dg_age, t, h, pend_time, out->window);
+        memcpy(next->dg_est_gram, next->dg_gram[w], sizeof next->dg_est_gram);
+        memcpy(next->dg_est_psi, next->dg_psi[w], sizeof next->dg_est_psi);
+        next->dg_est_age = next->dg_age[w];
     }
     if (code >= SINGLE && code <= AMBIGUOUS) {
         if (!prev->dg_detected)
@@ -327,8 +318,9 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out,
 
 /* Degrees and standard errors of the adopted hypothesis from the estimation window
  * (runtime/diagnosis.py _degrees); NAN for the other surfaces. */
-static void degrees(const FdfState *next, double *deg, double *std)
+static void degrees(FdfState *next)
 {
+    double *deg = next->dg_degree, *std = next->dg_std;
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, a, b, c, det, z[2], v[2];
     int slot0 = fdf_dg_slots[2 * next->dg_hyp], slot1 = fdf_dg_slots[2 * next->dg_hyp + 1];
     int i = slot0 > 0 ? slot0 : 0, j = slot1 > 0 ? slot1 : 0, k;
@@ -360,8 +352,9 @@ static void degrees(const FdfState *next, double *deg, double *std)
 
 /* A standing fault whose long enough estimation window contradicts it becomes model
  * mismatch (runtime/diagnosis.py _withdrawn). */
-static void withdrawn(FdfState *next, const double *deg, const double *std, double h)
+static void withdrawn(FdfState *next, double h)
 {
+    const double *deg = next->dg_degree, *std = next->dg_std;
     const double *s = next->settings;
     int k, wrong = 0;
     if (!(next->dg_est_age * h >= s[FDF_P_DEGREE_MIN_TIME]) || next->dg_hyp == 0)
@@ -373,41 +366,6 @@ static void withdrawn(FdfState *next, const double *deg, const double *std, doub
         next->dg_code = MISMATCH;
         next->dg_hyp = 0;
     }
-}
-
-/* gram += Phi^T Phi for Phi = [W C psi, rows] (m_y x P1); rows^T rows is shared. */
-static void gram_update(double *gram, const double *WC, const double *psi, const double *rows,
-                        const double *shared)
-{
-    double F[FDF_MY * FDF_NA];
-    int i, a, b, l;
-    for (i = 0; i < FDF_MY; i++)
-        for (a = 0; a < FDF_NA; a++) {
-            double acc = 0.0;
-            for (l = 0; l < FDF_NA; l++)
-                acc += WC[i * FDF_NA + l] * psi[l * FDF_NA + a];
-            F[i * FDF_NA + a] = acc;
-        }
-    for (a = 0; a < FDF_NA; a++) {
-        for (b = a; b < FDF_NA; b++) {
-            double acc = 0.0;
-            for (i = 0; i < FDF_MY; i++)
-                acc += F[i * FDF_NA + a] * F[i * FDF_NA + b];
-            gram[a * P1 + b] += acc;
-            if (b != a)
-                gram[b * P1 + a] += acc;
-        }
-        for (b = 0; b < NX; b++) {
-            double acc = 0.0;
-            for (i = 0; i < FDF_MY; i++)
-                acc += F[i * FDF_NA + a] * rows[i * NX + b];
-            gram[a * P1 + FDF_NA + b] += acc;
-            gram[(FDF_NA + b) * P1 + a] += acc;
-        }
-    }
-    for (a = 0; a < NX; a++)
-        for (b = 0; b < NX; b++)
-            gram[(FDF_NA + a) * P1 + FDF_NA + b] += shared[a * NX + b];
 }
 
 /* X = A B for row-major A (n x m), B (m x p). */
@@ -423,10 +381,10 @@ static void matmul(double *X, const double *A, const double *B, int n, int m, in
         }
 }
 
-/* The innovation and the whitened rows W [C sig + direct, eps] shared by the windows,
- * with their Gram block. */
+/* The innovation and the whitened rows X = W [C sig + direct, eps] shared by the
+ * windows (runtime/diagnosis.py _shared_rows). */
 static void shared_rows(const FdfState *prev, int design, const double *u, const double *y,
-                        double *eps, double *rows, double *shared)
+                        double *eps, double *rows)
 {
     double X[FDF_MY * NX], CS[FDF_MY * FDF_DG_NSIG];
     int i, j, l;
@@ -445,12 +403,103 @@ static void shared_rows(const FdfState *prev, int design, const double *u, const
         X[i * NX + FDF_DG_NSIG] = eps[i];
     }
     matmul(rows, fdf_dg_W[design], X, FDF_MY, FDF_MY, NX);
-    for (i = 0; i < NX; i++)
-        for (j = i; j < NX; j++) {
+}
+
+/* The sample joins the current block: blk_fx += (W C G^j)^T X, blk_xx += X^T X. */
+static void block_sample(const FdfState *prev, FdfState *next, int design, const double *rows)
+{
+    const double *F = fdf_dg_free_rows[design] + prev->dg_tick * FDF_MY * FDF_NA;
+    int a, b, l;
+    for (a = 0; a < FDF_NA; a++)
+        for (b = 0; b < NX; b++) {
             double acc = 0.0;
             for (l = 0; l < FDF_MY; l++)
-                acc += rows[l * NX + i] * rows[l * NX + j];
-            shared[i * NX + j] = shared[j * NX + i] = acc;
+                acc += F[l * FDF_NA + a] * rows[l * NX + b];
+            next->dg_blk_fx[a * NX + b] = prev->dg_blk_fx[a * NX + b] + acc;
+        }
+    for (a = 0; a < NX; a++)
+        for (b = a; b < NX; b++) {
+            double acc = 0.0;
+            for (l = 0; l < FDF_MY; l++)
+                acc += rows[l * NX + a] * rows[l * NX + b];
+            next->dg_blk_xx[a * NX + b] = prev->dg_blk_xx[a * NX + b] + acc;
+            next->dg_blk_xx[b * NX + a] = prev->dg_blk_xx[b * NX + a] + acc;
+        }
+    next->dg_tick = prev->dg_tick + 1;
+}
+
+/* gram += [[psi^T ff psi, psi^T fx], [fx^T psi, xx]] for the block's sums. */
+static void block_update(double *gram, const double *psi, const double *ff, const double *fx,
+                         const double *xx)
+{
+    double T[FDF_NA * FDF_NA];
+    int a, b, l;
+    for (a = 0; a < FDF_NA; a++)  /* T = psi^T ff */
+        for (b = 0; b < FDF_NA; b++) {
+            double acc = 0.0;
+            for (l = 0; l < FDF_NA; l++)
+                acc += psi[l * FDF_NA + a] * ff[l * FDF_NA + b];
+            T[a * FDF_NA + b] = acc;
+        }
+    for (a = 0; a < FDF_NA; a++) {
+        for (b = 0; b < FDF_NA; b++) {
+            double acc = 0.0;
+            for (l = 0; l < FDF_NA; l++)
+                acc += T[a * FDF_NA + l] * psi[l * FDF_NA + b];
+            gram[a * P1 + b] += acc;
+        }
+        for (b = 0; b < NX; b++) {
+            double acc = 0.0;
+            for (l = 0; l < FDF_NA; l++)
+                acc += psi[l * FDF_NA + a] * fx[l * NX + b];
+            gram[a * P1 + FDF_NA + b] += acc;
+            gram[(FDF_NA + b) * P1 + a] += acc;
+        }
+    }
+    for (a = 0; a < NX; a++)
+        for (b = 0; b < NX; b++)
+            gram[(FDF_NA + a) * P1 + FDF_NA + b] += xx[a * NX + b];
+}
+
+/* The current block added to every started window and to the estimation window, their
+ * free-response states advanced by G^n (runtime/diagnosis.py _flush); st in place. */
+static void flush(FdfState *st, int design)
+{
+    int n = st->dg_tick, w;
+    const double *ff, *Gn;
+    double psi[FDF_NA * FDF_NA];
+    if (n <= 0)
+        return;
+    ff = fdf_dg_free_gram[design] + (n - 1) * FDF_NA * FDF_NA;
+    Gn = fdf_dg_Gpow[design] + n * FDF_NA * FDF_NA;
+    for (w = 0; w < FDF_NW; w++) {
+        if (st->dg_age[w] >= 0) {
+            block_update(st->dg_gram[w], st->dg_psi[w], ff, st->dg_blk_fx, st->dg_blk_xx);
+            memcpy(psi, st->dg_psi[w], sizeof psi);
+            matmul(st->dg_psi[w], Gn, psi, FDF_NA, FDF_NA, FDF_NA);
+        }
+        st->dg_age[w] += n;
+    }
+    block_update(st->dg_est_gram, st->dg_est_psi, ff, st->dg_blk_fx, st->dg_blk_xx);
+    memcpy(psi, st->dg_est_psi, sizeof psi);
+    matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
+    st->dg_est_age += n;
+    memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
+    memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
+    st->dg_tick = 0;
+}
+
+/* Windows that have lived window_steps start afresh (after their evaluation). */
+static void restart_expired(FdfState *st)
+{
+    int w, i;
+    for (w = 0; w < FDF_NW; w++)
+        if (st->dg_age[w] >= FDF_DG_WINDOW_STEPS) {
+            st->dg_age[w] = 0;
+            memset(st->dg_gram[w], 0, sizeof st->dg_gram[w]);
+            memset(st->dg_psi[w], 0, sizeof st->dg_psi[w]);
+            for (i = 0; i < FDF_NA; i++)
+                st->dg_psi[w][i * FDF_NA + i] = 1.0;
         }
 }
 
@@ -497,101 +546,79 @@ static int all_finite(const double *x, int n)
     return ok;
 }
 
-/* The windows take this step's sample (next holds a copy of prev's state on entry). */
-static void take_sample(const FdfState *prev, FdfState *next, int design, const double *rows,
-                        const double *shared, double (*psi)[FDF_NA * FDF_NA])
+/* The windows updated by the completed block, evaluated, the outcome confirmed or
+ * revised, the degrees re-estimated (runtime/diagnosis.py _evaluate). */
+static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step, int design)
 {
-    const double *WC = fdf_dg_WC[design];
-    int w;
-    for (w = 0; w < FDF_NW; w++) {
-        memcpy(psi[w], prev->dg_psi[w], sizeof psi[w]);
-        if (prev->dg_age[w] == 0) {  /* a window of age 0 (re)starts now */
-            int i;
-            memset(psi[w], 0, sizeof psi[w]);
-            for (i = 0; i < FDF_NA; i++)
-                psi[w][i * FDF_NA + i] = 1.0;
-            memset(next->dg_gram[w], 0, sizeof next->dg_gram[w]);
-        }
-        if (prev->dg_age[w] >= 0)
-            gram_update(next->dg_gram[w], WC, psi[w], rows, shared);
+    const double *s = prev->settings;
+    Outcome out;
+    flush(next, design);
+    windows_outcome(s, (const double (*)[P1 * P1])next->dg_gram, next->dg_age,
+                    steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), &out);
+    adopt(prev, next, &out, prev->t, step->h);
+    restart_expired(next);
+    if (next->dg_hyp != 0) {
+        degrees(next);
+        withdrawn(next, step->h);
     }
-    gram_update(next->dg_est_gram, WC, prev->dg_est_psi, rows, shared);
+    step->dg_score = out.score;
+    step->dg_fit = out.fit;
 }
 
 void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
                    const double *y)
 {
-    const double *s = prev->settings, *G = fdf_dg_G[step->design];
-    double eps[FDF_MY], rows[FDF_MY * NX], shared[NX * NX], psi[FDF_NW][FDF_NA * FDF_NA];
-    double est_psi[FDF_NA * FDF_NA], t = prev->t, h = step->h;
-    double interval = steps_of(s[FDF_P_DIAGNOSIS_INTERVAL]);
-    int new_age[FDF_NW], w, k, fault;
-    shared_rows(prev, step->design, u, y, eps, rows, shared);
-    take_sample(prev, next, step->design, rows, shared, psi);
-    for (w = 0; w < FDF_NW; w++)
-        new_age[w] = prev->dg_age[w] + 1;
-    step->dg_score = step->dg_fit = NAN;
-    if (prev->dg_tick == 0) {  /* the windows are evaluated */
-        Outcome out;
-        windows_outcome(s, (const double (*)[P1 * P1])next->dg_gram, new_age,
-                        steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), &out);
-        adopt(prev, next, &out, (const double (*)[P1 * P1])next->dg_gram,
-              (const double (*)[FDF_NA * FDF_NA])psi, new_age, t, h);
-        step->dg_score = out.score;
-        step->dg_fit = out.fit;
-    }
+    const double *s = prev->settings;
+    double eps[FDF_MY], rows[FDF_MY * NX];
+    int k, fault, design = step->design;
+    shared_rows(prev, design, u, y, eps, rows);
+    block_sample(prev, next, design, rows);
     /* propagate to t_{k+1} */
-    propagate_observer(prev, next, step->design, u, eps);
-    propagate_signatures(prev, next, G, fdf_dg_sgam[step->design], fdf_dg_bias[step->design],
-                         u);
-    for (w = 0; w < FDF_NW; w++) {
-        if (prev->dg_age[w] >= 0)
-            matmul(next->dg_psi[w], G, psi[w], FDF_NA, FDF_NA, FDF_NA);
-        next->dg_age[w] = new_age[w] >= FDF_DG_WINDOW_STEPS ? 0 : new_age[w];
-    }
-    step->dg_est_time = next->dg_est_age * h;
-    memcpy(est_psi, next->dg_est_psi, sizeof est_psi);
-    matmul(next->dg_est_psi, G, est_psi, FDF_NA, FDF_NA, FDF_NA);
-    next->dg_est_age += 1;
-    next->dg_tick = (int)fmod(prev->dg_tick + 1.0, interval);
-    for (k = 0; k < FDF_Q; k++)
-        step->dg_degree[k] = step->dg_std[k] = NAN;
-    if (next->dg_hyp != 0) {
-        degrees(next, step->dg_degree, step->dg_std);
-        withdrawn(next, step->dg_degree, step->dg_std, h);
-    }
+    propagate_observer(prev, next, design, u, eps);
+    propagate_signatures(prev, next, fdf_dg_G[design], fdf_dg_sgam[design],
+                         fdf_dg_bias[design], u);
+    step->dg_score = step->dg_fit = NAN;
+    if (next->dg_tick == FDF_DG_L)
+        evaluate(prev, next, step, design);
+    step->dg_est_time = next->dg_est_age * step->h;
     fault = next->dg_code == SINGLE || next->dg_code == DOUBLE;
     for (k = 0; k < FDF_Q; k++) {
         int valid, inside;
         step->damaged[k] = fault && fdf_dg_members[next->dg_hyp * FDF_Q + k];
-        if (!step->damaged[k]) {
-            step->dg_degree[k] = step->dg_std[k] = NAN;
-            step->dg_status[k] = FDF_DEGREE_NONE;
-            continue;
-        }
+        step->dg_degree[k] = step->damaged[k] ? next->dg_degree[k] : NAN;
+        step->dg_std[k] = step->damaged[k] ? next->dg_std[k] : NAN;
         valid = step->dg_std[k] <= s[FDF_P_DEGREE_STD_GATE]
                 && step->dg_est_time >= s[FDF_P_DEGREE_MIN_TIME];
         inside = step->dg_degree[k] >= 0 && step->dg_degree[k] <= 1;
-        step->dg_status[k] = valid ? (inside ? FDF_DEGREE_VALID : FDF_DEGREE_OUT_OF_RANGE)
+        step->dg_status[k] = !step->damaged[k] ? FDF_DEGREE_NONE
+                           : valid ? (inside ? FDF_DEGREE_VALID : FDF_DEGREE_OUT_OF_RANGE)
                                    : FDF_DEGREE_ESTIMATING;
     }
     step->finite &= all_finite(next->dg_xh, FDF_NA)
                     && all_finite(next->dg_sig, FDF_NA * FDF_DG_NSIG)
+                    && all_finite(next->dg_blk_fx, FDF_NA * NX)
                     && all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1)
                     && all_finite(next->dg_est_gram, P1 * P1);
 }
 
-/* A step whose sample is not used (runtime/diagnosis.py predict): the observer and the
- * signatures take the open-loop step, the windows gain no sample, the decisions hold. */
+/* A step whose sample is not used (runtime/diagnosis.py predict): the current block goes
+ * to the windows first, then the observer, the signatures and every free-response state
+ * take the open-loop step; the windows gain no sample, the decisions hold. */
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design)
 {
     const double *Phi = fdf_dg_Phi[design];
+    double psi[FDF_NA * FDF_NA];
     int w;
+    flush(next, design);
+    restart_expired(next);
     propagate_observer(prev, next, design, u, NULL);
     propagate_signatures(prev, next, Phi, fdf_dg_sgam[design], NULL, u);
-    for (w = 0; w < FDF_NW; w++)
-        matmul(next->dg_psi[w], Phi, prev->dg_psi[w], FDF_NA, FDF_NA, FDF_NA);
-    matmul(next->dg_est_psi, Phi, prev->dg_est_psi, FDF_NA, FDF_NA, FDF_NA);
+    for (w = 0; w < FDF_NW; w++) {
+        memcpy(psi, next->dg_psi[w], sizeof psi);
+        matmul(next->dg_psi[w], Phi, psi, FDF_NA, FDF_NA, FDF_NA);
+    }
+    memcpy(psi, next->dg_est_psi, sizeof psi);
+    matmul(next->dg_est_psi, Phi, psi, FDF_NA, FDF_NA, FDF_NA);
 }
 
 /* The diagnosis fields of a restored state (runtime/kernel.py _check_diagnosis_fields). */
@@ -604,6 +631,8 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_gram", &st->dg_gram[0][0], FDF_NW * P1 * P1},
         {"dg_est_gram", st->dg_est_gram, P1 * P1},
         {"dg_est_psi", st->dg_est_psi, FDF_NA * FDF_NA},
+        {"dg_blk_fx", st->dg_blk_fx, FDF_NA * NX}, {"dg_blk_xx", st->dg_blk_xx, NX * NX},
+        {"act", st->act, FDF_NACT_ALLOC},
         {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)}};
     const struct { const char *name; int v, hi; } ints[] = {
         {"dg_hyp", st->dg_hyp, FDF_DG_H - 1}, {"dg_pend_hyp", st->dg_pend_hyp, FDF_DG_H - 1},
@@ -631,8 +660,9 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
                             "must be 0 or 1"), 1;
     if (st->dg_est_age < 0)
         return snprintf(why, size, fmt, "dg_est_age", (double)st->dg_est_age, "must be >= 0"), 1;
-    if (st->dg_tick < 0)
-        return snprintf(why, size, fmt, "dg_tick", (double)st->dg_tick, "must be >= 0"), 1;
+    if (st->dg_tick < 0 || st->dg_tick >= FDF_DG_L)
+        return snprintf(why, size, fmt, "dg_tick", (double)st->dg_tick,
+                            "must be a sample count in the block (0..L-1)"), 1;
     for (i = 0; i < sizeof times / sizeof times[0]; i++)
         if (!(isnan(times[i].v) || (isfinite(times[i].v) && times[i].v >= 0)))
             return snprintf(why, size, fmt, times[i].name, times[i].v,
@@ -652,4 +682,33 @@ void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const
     memcpy(next->delay + FDF_MU, y, FDF_MY * sizeof *y);
     for (c = 0; c < W; c++)
         x[c] = next->delay[fdf_delay_lag[c] * W + c];
+}
+
+/* The modelled surface positions when the inputs are commands (runtime/latency.py
+ * ActuatorLine.positions): delta = C_a x_a + D_a u held over the step, x_a' = Phi_a x_a +
+ * Gam_a u; the bank runs on delta, the diagnosis on u.  Without actuators delta = u. */
+void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,
+                            double *delta)
+{
+    int i, l;
+    if (!FDF_ACTUATED) {
+        memcpy(delta, u, FDF_MU * sizeof *u);
+        return;
+    }
+    for (i = 0; i < FDF_MU; i++) {
+        double a = 0.0, b = 0.0;
+        for (l = 0; l < FDF_NACT; l++)
+            a += prev->act[l] * fdf_act_C[design][i * FDF_NACT_ALLOC + l];
+        for (l = 0; l < FDF_MU; l++)
+            b += u[l] * fdf_act_D[design][i * FDF_MU + l];
+        delta[i] = a + b;
+    }
+    for (i = 0; i < FDF_NACT; i++) {
+        double a = 0.0, b = 0.0;
+        for (l = 0; l < FDF_NACT; l++)
+            a += prev->act[l] * fdf_act_Phi[design][i * FDF_NACT_ALLOC + l];
+        for (l = 0; l < FDF_MU; l++)
+            b += u[l] * fdf_act_Gam[design][i * FDF_MU + l];
+        next->act[i] = a + b;
+    }
 }

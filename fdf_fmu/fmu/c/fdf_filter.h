@@ -37,6 +37,8 @@
 #define FDF_AS (3 * FDF_N + FDF_MU + FDF_MY) /* alignment state */
 #define FDF_AROWS (FDF_AS + 3 * FDF_MY)
 #define FDF_ACOLS (FDF_AS + FDF_MU + FDF_MY)
+#define FDF_DG_NX (FDF_MY + FDF_Q + 1)       /* diagnosis rows: [C sig + direct, eps] */
+#define FDF_NACT_ALLOC (FDF_NACT > 0 ? FDF_NACT : 1)
 
 /* fault_degree_status values (runtime/estimator.py) */
 enum { FDF_DEGREE_NONE = 0, FDF_DEGREE_ESTIMATING = 1, FDF_DEGREE_VALID = 2,
@@ -66,7 +68,11 @@ typedef struct {
     double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
     double dg_est_gram[FDF_DG_P1 * FDF_DG_P1];  /* the estimation window */
     double dg_est_psi[FDF_NA * FDF_NA];
+    double dg_blk_fx[FDF_NA * FDF_DG_NX];      /* the current block's sums */
+    double dg_blk_xx[FDF_DG_NX * FDF_DG_NX];
+    double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
     double dg_decided_time, dg_pend_time, dg_detection_time; /* NAN: never */
+    double act[FDF_NACT_ALLOC];                 /* actuator states (inputs: commands) */
     /* the delay line aligning [u, y] (runtime/latency.py), newest sample first */
     double delay[FDF_DLEN * (FDF_MU + FDF_MY)];
     int dg_age[FDF_NW];                         /* samples per window (< 0: not started) */
@@ -119,6 +125,13 @@ extern const double fdf_dg_W[FDF_NSTEPS][FDF_MY * FDF_MY];
 extern const double fdf_dg_WC[FDF_NSTEPS][FDF_MY * FDF_NA];
 extern const double fdf_dg_bias[FDF_NSTEPS][FDF_NA * FDF_MY];
 extern const double fdf_dg_sgam[FDF_NSTEPS][FDF_NA * FDF_Q];
+extern const double fdf_dg_Gpow[FDF_NSTEPS][(FDF_DG_L + 1) * FDF_NA * FDF_NA];
+extern const double fdf_dg_free_rows[FDF_NSTEPS][FDF_DG_L * FDF_MY * FDF_NA];
+extern const double fdf_dg_free_gram[FDF_NSTEPS][FDF_DG_L * FDF_NA * FDF_NA];
+extern const double fdf_act_Phi[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_NACT_ALLOC];
+extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
+extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
+extern const double fdf_act_D[FDF_NSTEPS][FDF_MU * FDF_MU];
 extern const double fdf_dg_C[FDF_MY * FDF_NA], fdf_dg_D[FDF_MY * FDF_MU];
 extern const int fdf_dg_input_index[FDF_Q];
 extern const int fdf_dg_pairs[2 * FDF_DG_NPAIR + 1];
@@ -157,6 +170,8 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                    const double *y);
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design);
 int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size);
+void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,
+                            double *delta);
 /* u and y aligned by the delay line into x (m_u + m_y); the line of next advanced */
 void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const double *y,
                     double *x);

@@ -203,7 +203,7 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
                        FdfStep *step, char *why, size_t size)
 {
     FdfState next = m->k;
-    double x[FDF_MU + FDF_MY];
+    double x[FDF_MU + FDF_MY], delta[FDF_MU];
     memset(step, 0, sizeof *step);
     step->h = h;
     step->design = design;
@@ -215,9 +215,11 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
         u = x;
         y = x + FDF_MU;
     }
-    fdf_bank(&m->k, &next, step, u, y);
+    /* the bank runs on the surface positions, the diagnosis on the inputs */
+    fdf_actuator_positions(&m->k, &next, u, design, delta);
+    fdf_bank(&m->k, &next, step, delta, y);
     fdf_isolation(&m->k, &next, step);
-    fdf_estimator(&m->k, &next, step, u);
+    fdf_estimator(&m->k, &next, step, delta);
     fdf_diagnosis(&m->k, &next, step, u, y);
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
