@@ -127,6 +127,30 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
     assert res.summary["isolated_surface"] == "left_horizontal_tail"
 
 
+#: The degrees and their standard errors are compared where the estimate is reported
+#: valid (status 2 or 3): before, a young estimation window's nuisance block is
+#: conditioned only by the kernel's relative ridge (1e-10), so round-off in the order of
+#: the sums (LAPACK's blocked LU against the C's) is amplified up to 1e10 -- there they
+#: must agree to 1e-6 of their own standard error, far below any statistical meaning.
+DEGREES = ("fault_degree", "fault_degree_std")
+
+
+def _degree_agreement(ref, got):
+    """(worst relative difference of the degrees and stds at valid steps, worst
+    |dZ| / std at every estimated step)."""
+    z, s = np.asarray(ref["fault_degree"]), np.asarray(ref["fault_degree_std"])
+    valid = np.asarray(ref["fault_degree_status"]) >= 2
+    worst = {}
+    for k, r in (("fault_degree", z), ("fault_degree_std", s)):
+        g = getattr(got, k)
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(valid, np.abs(r - g), 0.0)
+        worst[k] = float(d.max()) / max(float(np.max(np.abs(np.where(valid, r, 0.0)))), 1e-300)
+    est = np.isfinite(s)
+    ratio = np.abs(z - got.fault_degree)[est] / s[est]
+    return worst, float(ratio.max()) if ratio.size else 0.0
+
+
 def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     from fdf_fmu.campaign.config import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
@@ -137,18 +161,24 @@ def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     assert len(scenarios) >= 100 and len({sc.fault_surface for sc in scenarios}) == 6
     U, Y, refs = _flights(det, scenarios)
     got, _ = _replay(host, native, U, Y)
-    worst, mismatches = {}, 0
+    worst, mismatches, per_std = {}, 0, 0.0
     for ref, g in zip(refs, got):
         for k in DECISIONS:
             mismatches += int(not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)))
-        for k, v in _worst(ref.signals, g, [k for k in ref.signals if hasattr(g, k)]).items():
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
             worst[k] = max(worst.get(k, 0.0), v)
-    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}")
+    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}; "
+          f"worst |dZ|/std: {per_std:.3g}")
     assert mismatches == 0
     assert max(worst.values()) <= TOL, worst
-    # the flights are not trivial: some detect and isolate, some never alarm
+    assert per_std <= 1e-6
+    # the flights are not trivial: every diagnosis but a double fault, several surfaces
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
     isolated = [int(np.asarray(r.signals["isolated_surface"])[-1]) for r in refs]
-    assert 0 in isolated and len(set(isolated)) >= 4
+    assert {0, 1, 4} <= codes and 0 in isolated and len(set(isolated)) >= 4
 
 
 def test_fmpy_validates_and_simulates_it(native):
