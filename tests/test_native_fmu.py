@@ -181,6 +181,44 @@ def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     assert {0, 1, 4} <= codes and 0 in isolated and len(set(isolated)) >= 4
 
 
+def _realism_flights():
+    """Double faults and truth-plant effects the model does not contain (an actuator
+    lag, an undeclared sample of latency, a sensor bias, turbulence), and one fault-free
+    flight of each: the diagnosis's double-fault, ambiguous and mismatch paths."""
+    from fdf_fmu.flight import paper_scenario
+    pairs = [("left_horizontal_tail", "right_aileron"), ("right_horizontal_tail", "rudder"),
+             ("left_aileron", "rudder"), ("right_horizontal_tail", "left_aileron")]
+    out = [paper_scenario(amplitude=1.0, fault_surface=a, fault_degree=0.3,
+                          extra_faults=((b, 0.3, 5.0),), seed=10 + k, name=f"double{k}")
+           for k, (a, b) in enumerate(pairs)]
+    effects = [{"actuator_lag": 0.02}, {"measurement_delay": 0.01}, {"sensor_bias": 0.004},
+               {"turbulence_rms": 0.03}]
+    for k, e in enumerate(effects):
+        out.append(paper_scenario(seed=20 + k, name=f"effect{k}", **e))
+        out.append(paper_scenario(seed=30 + k, name=f"free{k}", fault_surface=None,
+                                  fault_degree=0.0, **e))
+    return out
+
+
+def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host, detector):
+    scenarios = _realism_flights()
+    U, Y, refs = _flights(detector, scenarios)
+    got, _ = _replay(host, native, U, Y)
+    worst, per_std = {}, 0.0
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print(f"{len(scenarios)} double-fault and effect flights: {worst}; |dZ|/std {per_std:.3g}")
+    assert max(worst.values()) <= TOL and per_std <= 1e-6
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
+    assert 2 in codes, codes  # a double fault was named
+
+
 def test_fmpy_validates_and_simulates_it(native):
     from fmpy.validation import validate_fmu
     assert validate_fmu(str(native["fmu"])) == []
