@@ -219,6 +219,73 @@ def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host
     assert 2 in codes, codes  # a double fault was named
 
 
+@pytest.fixture(scope="module")
+def effects_detector(detector):
+    """The fighter with modelled actuators (inputs are commands: first order, the rudder
+    second order) and a declared latency of 2 samples on every output but p."""
+    from dataclasses import replace
+    from fdf_fmu.model import model_from_dict
+    d = {**detector.model.to_dict(), "inputs_are": "commands",
+         "actuators": {"default": {"time_constant": 0.04},
+                       "rudder": {"natural_frequency": 40.0, "damping": 0.7}},
+         "measurement_delay": {"default": 0.02, "p": 0.0}}
+    return replace(detector, model=model_from_dict(d))
+
+
+@pytest.fixture(scope="module")
+def native_effects(effects_detector, tmp_path_factory):
+    out = tmp_path_factory.mktemp("native_effects")
+    det = effects_detector
+    spec = json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H)))
+    fmu = build_native_fmu(spec, out, platforms=["linux64"])
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(out / "unpacked")
+    md = fmpy.read_model_description(str(fmu))
+    return {"fmu": fmu, "dir": out / "unpacked", "md": md, "guid": md.guid, "out": out}
+
+
+def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, host,
+                                                              effects_detector):
+    """The C's actuator line (the bank on the modelled positions, the diagnosis on the
+    commands) and delay line against the kernel's, on flights whose plant has the same
+    actuators and latency."""
+    from fdf_fmu.flight import paper_scenario
+    delay = tuple(0.0 if n == "p" else 0.02 for n in effects_detector.model.output_names)
+    scenarios = [paper_scenario(measurement_delay=delay, seed=s, fault_surface=f,
+                                fault_degree=0.0 if f is None else 0.25, name=f"fx{s}")
+                 for s, f in ((1, "left_horizontal_tail"), (2, "rudder"), (3, None))]
+    U, Y, refs = _flights(effects_detector, scenarios)
+    got, _ = _replay(host, native_effects, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print("actuators and latency:", worst)
+    assert max(worst.values()) <= TOL, worst
+    assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # a fault was named
+
+
+def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
+    """The delay line cannot skip a sample (as the kernel's skip refuses): fmi2Error."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native_effects)
+    try:
+        u = [inst.vr[f"u[{j}]"] for j in range(1, 6)]
+        y = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", u + y, [0.0] * 10)
+        assert inst.status("doStep", 0.0, H) == OK
+        inst.call("setReal", u + y, [0.0] * 9 + [float("nan")])
+        assert inst.status("doStep", H, H) == ERROR
+        assert "declared measurement delay" in inst.log_text()
+    finally:
+        inst.close()
+
+
 def test_fmpy_validates_and_simulates_it(native):
     from fmpy.validation import validate_fmu
     assert validate_fmu(str(native["fmu"])) == []

@@ -155,7 +155,10 @@ def _design(spec: dict, steps) -> _Design:
         raise NativeBuildError("the shipped step sizes give different sampled-data detection "
                                f"orders ({[d.orders.tolist() for d in discs]}); ship one at a "
                                "time")
-    monitor = AlignmentMonitor(kernel.model.C, kernel.model.D, kernel.output_whitening,
+    # the pairing check runs beside the bank: on the airframe, fed what the bank is fed
+    # (the modelled positions when the inputs are commands, the aligned sample)
+    bank_model = kernel._bank_model  # noqa: SLF001 - read only
+    monitor = AlignmentMonitor(bank_model.C, bank_model.D, kernel.output_whitening,
                                kernel.settings.window_time)
     align = tuple(monitor._product(h, kernel.observer_matrices)[:2] for h in steps)  # noqa: SLF001
     names = [p["name"] for p in kernel.parameter_info]

@@ -103,6 +103,7 @@ typedef struct {
     /* the diagnosis: degrees of the damaged surfaces (NAN elsewhere) and their status */
     double dg_degree[FDF_Q], dg_std[FDF_Q], dg_est_time, dg_score, dg_fit;
     int dg_status[FDF_Q], damaged[FDF_Q];
+    double bank_u[FDF_MU], bank_y[FDF_MY]; /* what the bank took: positions, aligned */
     int finite;                  /* every new state value is finite */
 } FdfStep;
 

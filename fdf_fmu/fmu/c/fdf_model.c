@@ -217,6 +217,8 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
     }
     /* the bank runs on the surface positions, the diagnosis on the inputs */
     fdf_actuator_positions(&m->k, &next, u, design, delta);
+    memcpy(step->bank_u, delta, sizeof delta);
+    memcpy(step->bank_y, y, sizeof step->bank_y);
     fdf_bank(&m->k, &next, step, delta, y);
     fdf_isolation(&m->k, &next, step);
     fdf_estimator(&m->k, &next, step, delta);
@@ -278,7 +280,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     if (!refused) {
         memcpy(m->last_u, u, sizeof u);
         publish(m, &step);
-        check_alignment(m, inst, u, y, design, t, h);
+        check_alignment(m, inst, step.bank_u, step.bank_y, design, t, h);
         return fmi2OK;
     }
     m->values[FDF_VR_REJECTED_SAMPLES] += 1;
