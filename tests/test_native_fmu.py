@@ -374,6 +374,43 @@ def test_forged_state_is_refused(native):
         inst.close()
 
 
+def test_forged_diagnosis_state_is_refused(native):
+    """A diagnosis time no step could have produced is refused by name, as the kernel's
+    _check_diagnosis_fields does; the instance keeps its state."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        # before any evaluation the 2 q degrees and the decided, pending and detection
+        # times are NaN in a row; the last is dg_detection_time
+        nans = struct.pack("<d", float("nan")) * 13
+        at = blob.find(nans)
+        assert at > 0
+        at += 12 * 8
+        forged = blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:]
+        assert inst.status("deSerializeFMUstate", forged) == ERROR
+        assert "dg_detection_time" in inst.log_text() and "-1" in inst.log_text()
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
+    finally:
+        inst.close()
+
+
+def test_diagnosis_structure_is_fixed_at_build(native):
+    """The windows, their blocks and the observer's turbulence model are generated
+    tables: another value is refused naming the built one, even before initialisation."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance, OK
+    inst = FmuInstance(native["fmu"], "native")
+    try:
+        inst.call("setupExperiment", None, 0.0)
+        inst.call("enterInitializationMode")
+        assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
+        assert "diagnosis_window" in inst.log_text() and "rebuild" in inst.log_text()
+        assert inst.status("setReal", [inst.vr["turbulence_rms"]], [0.01]) == ERROR
+        assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [0.5]) == OK
+    finally:
+        inst.close()
+
+
 def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
     spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
     with pytest.raises(NativeBuildError, match="not distinct"):
