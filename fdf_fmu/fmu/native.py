@@ -7,8 +7,9 @@ references, types, units and descriptions as the pythonfmu FMU.
 
 The C is the generic FMI glue ``c/fmi2_glue.{h,c}`` (state machine, value references,
 logging, error state, FMU state) over the filter's model part ``c/fdf_*.c`` (one file
-per kernel stage: bank and evaluation, isolation, estimator, u/y pairing check, and
-the model glue).  Per detector this module writes only data:
+per kernel stage: bank and evaluation, the seed's isolation and estimator, the
+hypothesis-tested diagnosis with the delay and actuator lines, the u/y pairing check,
+and the model glue).  Per detector this module writes only data:
 
 * ``glue_config.h``: identifier, GUID, the number of variables;
 * ``filter_config.h``: the dimensions, the first value reference of every block of
@@ -17,6 +18,15 @@ the model glue).  Per detector this module writes only data:
   size the kernel's own step constants (its ``Discretisation`` for that step: the
   product matrix, the closed loops, the fault directions and detection spaces, the
   pairing check's product), the settings vectors, ranges and names.
+  For the diagnosis: the kernel's ``DiagnosisModel`` of every step (the predictor gain
+  from its Riccati solution, ``G``, the whitening, the signature drives, ``G^j``, the
+  block regressors and their Gram sums, the hypothesis tables), the delay line's lags
+  and the actuator line's matrices.  The C solves only the small nuisance systems (LU
+  with partial pivoting and the kernel's ridge; the kernel calls LAPACK gesv).
+
+The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
+``diagnosis_interval``, ``turbulence_rms``, ``turbulence_time``) are fixed at build: any
+other value is refused with fmi2Error naming the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
@@ -430,6 +440,12 @@ def _documentation(des: _Design, identifier: str) -> bytes:
          "that does not continue, a bad FMU state) returns fmi2Error with a logged message "
          "and puts the instance in the FMI error state until fmi2SetFMUstate or fmi2Reset."
          "</p>"),
+        ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
+         "windows, blocks and observer are generated tables: diagnosis_window, "
+         "diagnosis_window_spacing, diagnosis_interval, turbulence_rms and turbulence_time "
+         "keep their built values (another value is refused with fmi2Error; rebuild to "
+         "change them). With a declared measurement delay a sample that cannot be used "
+         "is fmi2Error (the delay line cannot skip it).</p>"),
     ]
     return packaging.documentation_html(f"{identifier}: fault detection filter FMU (native C)",
                                         "Beard-Jones fault detection filter bank, generated C99.",
