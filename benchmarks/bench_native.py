@@ -42,12 +42,29 @@ def _loop(fmu, names_in, U, Y, outputs, h):
 
 
 def _flops(d) -> int:
-    """Multiply-adds of one step as 2 flops each (product, mean squares, estimator, check)."""
+    """Multiply-adds of one step of the seed's stages as 2 flops each (product, mean
+    squares, estimator, check)."""
     n, mu, my, nf, q, v = d.n, d.mu, d.my, d.nf, d.q, d.vmax
     nrow, ncol = nf * n + nf * my + 2 * q, nf * n + mu + my
     align = (3 * n + mu + 4 * my) * (3 * n + 2 * mu + 2 * my)
     est = my * (n * (v + 2)) + my * (v + 2) ** 2 + n * n * (v + 1)
     return 2 * (nrow * ncol + align + est) + 10 * q
+
+
+def _diagnosis_flops(dm) -> tuple:
+    """Multiply-adds (2 flops each) of the diagnosis: every step (innovation, rows, block
+    sums, observer and signatures), and every evaluation (once per block: the block
+    added to every window and the estimation window, and every window's elimination by
+    LU and its hypotheses), as counted from the C loops."""
+    na, my, q, M, L = dm.na, dm.my, dm.q, dm.n_windows, dm.interval_steps
+    nx, nn = my + q + 1, dm.n_nuisance
+    per_step = (my * (na + dm.D.shape[1]) + my * na * (my + q) + my * my * nx
+                + na * nx * my + nx * (nx + 1) // 2 * my + na * (na + dm.Gam.shape[1] + my)
+                + na * na * (my + q))
+    per_window = 3 * na ** 3 + 2 * na * na * nx + nx * nx
+    solve = nn ** 3 // 3 + nn * nn * (q + 1) + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
+    per_eval = (M + 1) * per_window + M * solve
+    return 2 * per_step, 2 * per_eval, L
 
 
 def main():
@@ -97,8 +114,12 @@ def main():
     print(f"  pythonfmu / native      {per['pythonfmu filter'] / per['native filter']:.1f}x")
     d = det.kernel(h)._cache[h]  # noqa: SLF001 - the dimensions of the shipped design
     fl = _flops(d)
-    print(f"C host, median per step (20 flights): {host_ns / 1e3:.2f} us")
-    print(f"flops per step: {fl} (a 10 GFLOP/s core would need {fl / 10e9 * 1e9:.0f} ns)")
+    step_fl, eval_fl, L = _diagnosis_flops(det.kernel(h)._context(h).dm)  # noqa: SLF001
+    mean_fl = fl + step_fl + eval_fl / L
+    print(f"C host, median over 20 flights of the mean time per step: {host_ns / 1e3:.2f} us")
+    print(f"flops per step: seed stages {fl}, diagnosis {step_fl} every step + {eval_fl} "
+          f"every {L} steps; mean {mean_fl:.0f} (a 10 GFLOP/s core would need "
+          f"{mean_fl / 10e9 * 1e9:.0f} ns)")
 
 
 if __name__ == "__main__":

@@ -156,6 +156,15 @@ static void window_scores(const double *s, const double *gram, int age, int elig
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     int ok[H1], h;
+    if (!eligible) {  /* scores -inf, ratios nan: nothing of it is used (as the kernel's) */
+        for (h = 0; h < H1; h++) {
+            score[h] = -HUGE_VAL;
+            ratio[h] = NAN;
+            consistent[h] = 0;
+        }
+        *rss0 = NAN;
+        return;
+    }
     eliminate(gram, Ms, ms, rss0);
     hypothesis_fits(Ms, ms, lam, Z, V);
     for (h = 0; h < H1; h++) {
@@ -565,6 +574,8 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step, int de
     step->dg_fit = out.fit;
 }
 
+int fdf_diagnosis_evaluates(const FdfState *prev) { return prev->dg_tick + 1 >= FDF_DG_L; }
+
 void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
                    const double *y)
 {
@@ -578,7 +589,7 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     propagate_signatures(prev, next, fdf_dg_G[design], fdf_dg_sgam[design],
                          fdf_dg_bias[design], u);
     step->dg_score = step->dg_fit = NAN;
-    if (next->dg_tick == FDF_DG_L)
+    if (fdf_diagnosis_evaluates(prev))
         evaluate(prev, next, step, design);
     step->dg_est_time = next->dg_est_age * step->h;
     fault = next->dg_code == SINGLE || next->dg_code == DOUBLE;
@@ -594,11 +605,13 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                            : valid ? (inside ? FDF_DEGREE_VALID : FDF_DEGREE_OUT_OF_RANGE)
                                    : FDF_DEGREE_ESTIMATING;
     }
+    /* the windows change only when a block completes (a restored state was checked) */
     step->finite &= all_finite(next->dg_xh, FDF_NA)
                     && all_finite(next->dg_sig, FDF_NA * FDF_DG_NSIG)
                     && all_finite(next->dg_blk_fx, FDF_NA * NX)
-                    && all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1)
-                    && all_finite(next->dg_est_gram, P1 * P1);
+                    && all_finite(next->dg_est_gram, P1 * P1)
+                    && (!fdf_diagnosis_evaluates(prev)
+                        || all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1));
 }
 
 /* A step whose sample is not used (runtime/diagnosis.py predict): the current block goes

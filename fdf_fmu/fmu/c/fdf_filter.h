@@ -64,8 +64,6 @@ typedef struct {
     /* diagnosis (runtime/diagnosis.py DiagnosisState): observer, signatures, windows */
     double dg_xh[FDF_NA];
     double dg_sig[FDF_NA * FDF_DG_NSIG];        /* (n_a, m_y + q): biases, surfaces */
-    double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
-    double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
     double dg_est_gram[FDF_DG_P1 * FDF_DG_P1];  /* the estimation window */
     double dg_est_psi[FDF_NA * FDF_NA];
     double dg_blk_fx[FDF_NA * FDF_DG_NX];      /* the current block's sums */
@@ -78,7 +76,12 @@ typedef struct {
     int dg_age[FDF_NW];                         /* samples per window (< 0: not started) */
     int dg_est_age, dg_hyp, dg_code, dg_pend_hyp, dg_pend_code, dg_detected, dg_tick;
     int dg_candidate[FDF_Q];
+    /* the windows last: they change only when a block completes, so a step that does
+     * not complete one copies the state up to here (FDF_STATE_HEAD) */
+    double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
+    double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
 } FdfState;
+#define FDF_STATE_HEAD offsetof(FdfState, dg_psi)
 
 /* The u/y pairing check's state (runtime/alignment.py AlignmentMonitor). */
 typedef struct {
@@ -169,6 +172,8 @@ void fdf_advance_clock(const FdfState *prev, FdfState *next, double h);
 int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, int design);
 void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
                    const double *y);
+/* the step after prev completes a block (updates and evaluates the windows) */
+int fdf_diagnosis_evaluates(const FdfState *prev);
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design);
 int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size);
 void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,

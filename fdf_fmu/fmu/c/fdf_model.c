@@ -202,14 +202,17 @@ static void check_alignment(GlueModel *m, GlueInstance *inst, const double *u, c
 static int kernel_step(GlueModel *m, const double *u, const double *y, double h, int design,
                        FdfStep *step, char *why, size_t size)
 {
-    FdfState next = m->k;
+    FdfState next;
     double x[FDF_MU + FDF_MY], delta[FDF_MU];
+    /* the windows are copied only when this step updates them */
+    size_t used = fdf_diagnosis_evaluates(&m->k) ? sizeof next : FDF_STATE_HEAD;
     memset(step, 0, sizeof *step);
     step->h = h;
     step->design = design;
     sample_problem(u, y, why, size);
     if (why[0] != '\0')
         return 1;
+    memcpy(&next, &m->k, used);
     if (FDF_DLEN > 1) {  /* declared latency: every stage sees the aligned sample */
         fdf_delay_push(&m->k, &next, u, y, x);
         u = x;
@@ -229,7 +232,7 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
         return 1;
     }
     fdf_advance_clock(&m->k, &next, h);
-    m->k = next;
+    memcpy(&m->k, &next, used);
     return 0;
 }
 
