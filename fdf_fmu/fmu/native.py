@@ -378,7 +378,7 @@ def _filter_data(des: _Design) -> str:
 # ----------------------------------------------------------------- XML and docs
 
 def _model_description(des: _Design, identifier: str, guid: str, sources) -> bytes:
-    from ..fmu.build import _version
+    from .. import __version__
     rows = []
     for v in des.variables:
         start = None
@@ -395,7 +395,7 @@ def _model_description(des: _Design, identifier: str, guid: str, sources) -> byt
                     "damage (Hu & Liu 2001), generated C99 (no Python needed): detects, "
                     "isolates and estimates the damage degree of a surface from surface "
                     "commands u and measurements y",
-        version=_version(), generator_version=_GENERATOR_VERSION,
+        version=__version__, generator_version=_GENERATOR_VERSION,
         variable_step="true" if len(des.steps) > 1 else "false",
         source_files=[s for s in sources if s.endswith(".c")], step=repr(des.steps[0]),
         variables=rows, outputs=outputs)
