@@ -18,7 +18,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from fdf_fmu.fmu.interface import decode_outputs, output_variable_names  # noqa: E402
+from fdf_fmu.fmu.interface import NO_ESTIMATE, decode_outputs, output_variable_names  # noqa: E402
 from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
@@ -372,6 +372,53 @@ def test_forged_state_is_refused(native):
         assert inst.status("setFMUstate", restored) == OK
     finally:
         inst.close()
+
+
+def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
+    """Samples refused by the FMU (fmi2Discard) are predicted over as the kernel's skip()
+    does (the diagnosis's block goes to the windows first, then the open-loop step): the
+    decisions and degrees that follow agree with the kernel's."""
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    from fdf_fmu.runtime import DetectorKernel
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    U, Y = U[0, :750], Y[0, :750]
+    bad = {312, 313, 547}  # one inside a block, one completing it, one alone
+    kernel = DetectorKernel.from_spec(json.loads(json.dumps(
+        build_spec(detector.model, detector.bank, detector.settings, H))))
+    inst = _instance(native)
+    md = {v.name: v for v in inst.md.modelVariables}
+    watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
+             "Integer": [md["diagnosis"], md["isolated_surface"]]}
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    worst, codes = 0.0, set()
+    try:
+        for k in range(len(U)):
+            y = Y[k].copy()
+            if k in bad:
+                y[4] = float("nan")
+            inst.call("setReal", vin, list(U[k]) + list(y))
+            status = inst.status("doStep", k * H, H)
+            if k in bad:
+                assert status == DISCARD
+                kernel.skip(U[k], H)
+                continue
+            assert status == OK
+            ref = kernel.step(U[k], Y[k], H)
+            got = inst.read(watch)
+            assert got["diagnosis"] == int(ref.diagnosis), k
+            codes.add(got["diagnosis"])
+            # the damaged surfaces' degrees (the FMU numbers surfaces as the inputs)
+            z = np.sort([got[f"fault_degree[{j}]"] for j in range(1, 6)
+                         if got[f"fault_degree[{j}]"] != NO_ESTIMATE])
+            zr = np.sort(ref.fault_degree[np.isfinite(ref.fault_degree)])
+            assert z.shape == zr.shape, k
+            if z.size:
+                worst = max(worst, float(np.max(np.abs(z - zr) / np.abs(zr))))
+    finally:
+        inst.close()
+    assert 1 in codes  # the fault was named after the skips
+    assert worst <= TOL, worst
 
 
 def test_forged_diagnosis_state_is_refused(native):
