@@ -34,7 +34,8 @@ from .manoeuvres import ManoeuvreError, manoeuvre
 from .flight import Scenario, flight_data
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std", "noise_std_option"]
+__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "default_noise_std",
+           "noise_std_option"]
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
@@ -110,13 +111,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
-    usable = []
-    for mv in manoeuvres:  # the fighter's role-based profiles do not fit other models
-        try:
-            manoeuvre(mv, np.zeros(1), detector.model.input_names)
-            usable.append(mv)
-        except ManoeuvreError:
-            pass
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
     k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
@@ -125,9 +120,9 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
     inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
-    thresholds = thresholds.with_settings(degree_std_inflation=inflation)
-    score, fit = _diagnosis_budget(thresholds, h, noise, uncertainty, seeds, usable, amplitudes,
-                                   duration)
+    thresholds = calibrate_diagnosis(thresholds.with_settings(degree_std_inflation=inflation),
+                                     h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
+                                     manoeuvres=usable, duration=duration, safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
@@ -135,41 +130,99 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         "safety": safety,
         "degree_std_inflation": "RMS z-score of the seed estimator's degree over faulty flights "
                                 "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
-        "diagnosis_threshold": "safety x the largest diagnosis score of the fault-free "
-                               "manoeuvres with the noise and the model uncertainty",
-        "consistency_budget": "safety x the largest excess of the normalised residual over 1 "
-                              "in the same flights",
     }
-    return thresholds.with_settings(diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
-                                    consistency_budget=safety * max(fit - 1.0, 0.0),
-                                    calibration=record)
+    record["diagnosis"] = thresholds.settings.calibration["diagnosis"]
+    return thresholds.with_settings(calibration=record)
 
+
+def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
+                        seeds=range(1000, 1008), manoeuvres=CALIBRATION_MANOEUVRES,
+                        amplitudes=None, duration=20.0, safety=1.25) -> Detector:
+    """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
+    ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
+    (:func:`_diagnosis_budget`); the other settings are kept.
+
+    Returns
+    -------
+    Detector
+        With the three settings and a ``calibration["diagnosis"]`` record.
+    """
+    seeds = list(seeds)
+    amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    level, score, fit = _diagnosis_budget(detector, h, noise, uncertainty, seeds, usable,
+                                          amplitudes, duration, safety)
+    record = {
+        "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
+        "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
+        "amplitudes": list(amplitudes), "duration": duration, "safety": safety,
+        "degree_floor": detector.settings.degree_floor,
+        "model_error_level": "safety x the smallest level that keeps every admissible "
+                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}",
+        "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and safety x the "
+                               "largest score of the same flights with the level declared",
+        "consistency_budget": "safety x the largest excess of the normalised residual over 1",
+        "measured": {"largest_score": score, "largest_fit": fit},
+    }
+    calibration = dict(detector.settings.calibration, diagnosis=record)
+    return detector.with_settings(model_error_level=level,
+                                  diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+                                  consistency_budget=safety * max(fit - 1.0, 0.0),
+                                  calibration=calibration)
+
+
+def _usable(mv, model) -> bool:
+    """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
+    every model)."""
+    try:
+        manoeuvre(mv, np.zeros(1), model.input_names)
+        return True
+    except ManoeuvreError:
+        return False
+
+
+#: Amplitudes of the diagnosis's calibration flights: the whole range the campaigns fly.
+DIAGNOSIS_AMPLITUDES = (0.25, 0.75, 1.5)
 
 #: The diagnosis threshold never goes below this (chi-square, 1 dof, far tail), whatever
 #: the calibration flights gave.
 MIN_DIAGNOSIS_THRESHOLD = 25.0
 
 
-def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration):
-    """Largest diagnosis score and normalised residual over fault-free flights with the
-    noise and the model uncertainty (the thresholds set very high, so nothing is adopted
-    that would change what is measured)."""
+def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
+                      safety):
+    """``(model_error_level, score, fit)`` from fault-free flights with the noise and the
+    model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
+    single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
+    :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
+    largest score and normalised residual.  The thresholds are out of reach meanwhile,
+    so nothing is adopted that would change what is measured."""
     open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
                         uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
                for mv in usable for a in amplitudes for s in seeds]
-    kernel = open_det.kernel(h, batch=len(flights))
     t, U, X, Y, _ = flight_data(flights, open_det)
+    kernel = open_det.with_settings(model_error_level=0.0).kernel(h, batch=len(flights))
+    need = 0.0
+    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            Z, lam, E, evaluated = kernel.diagnosis_windows()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k2 = (lam / lam0 - 1.0) / E[..., None]
+            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
+            need = max(need, float(np.max(np.where(admissible, k2, 0.0))))
+    level = safety * math.sqrt(need)
+    kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
     score, fit = 0.0, 1.0
     for k in range(len(t)):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
         if np.isfinite(o.diagnosis_score).any():
             score = max(score, float(np.nanmax(o.diagnosis_score)))
-        if np.isfinite(o.diagnosis_fit).any():
-            fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
-    return score, fit
-
-
+            if np.isfinite(o.diagnosis_fit).any():
+                fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
+    return level, score, fit
 def _bank_columns(det) -> list[int]:
     """The recorded signals number the surfaces as the model's inputs; the settings hold
     one value per surface of the bank, in its order: these columns, in bank order."""
