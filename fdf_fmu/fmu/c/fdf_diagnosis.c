@@ -150,11 +150,15 @@ static int argmax(const double *x, int n)
     return best;
 }
 
-/* Score, consistency and RSS/dof of every hypothesis of window w (of age "age"). */
+/* Score, consistency and RSS/expected of every hypothesis of a window of age "age"
+ * whose predicted outputs have the whitened energy "energy" (runtime/diagnosis.py
+ * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
-                          double *score, int *consistent, double *ratio, double *rss0)
+                          double energy, double *score, int *consistent, double *ratio,
+                          double *rss0)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
+    double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
     int ok[H1], h;
     if (!eligible) {  /* scores -inf, ratios nan: nothing of it is used (as the kernel's) */
         for (h = 0; h < H1; h++) {
@@ -171,21 +175,22 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         int c, size = fdf_dg_size[h];
         ok[h] = 1;
         for (c = 0; c < size; c++) {
-            double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0));
+            double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0) * inflate);
             ok[h] &= Z[2 * h + c] >= s[FDF_P_DEGREE_FLOOR] && Z[2 * h + c] <= 1.0 + tol;
         }
-        if (ok[h] && size == 1 && lam[h] > lam1)
-            lam1 = lam[h];
+        if (ok[h] && size == 1 && lam[h] / inflate > lam1)
+            lam1 = lam[h] / inflate;
     }
     for (h = 0; h < H1; h++) {
         int size = fdf_dg_size[h];
         double extra = (s[FDF_P_DIAGNOSIS_PENALTY] + s[FDF_P_PAIR_RELATIVE_PENALTY] * lam1)
                        * (size - 1);
         double dof = fmax((double)age * FDF_MY - NN - size, 1.0);
-        double r = (*rss0 - lam[h]) / dof;
-        score[h] = ok[h] && eligible ? lam[h] - extra : -HUGE_VAL;
+        /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
+        double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
+        score[h] = ok[h] ? lam[h] / inflate - extra : -HUGE_VAL;
         consistent[h] = r <= bound(s, dof);
-        ratio[h] = eligible ? (*rss0 - lam[h]) / dof : NAN;
+        ratio[h] = r;
     }
 }
 
@@ -210,23 +215,39 @@ static int parsimonious(const int *close)
     return -1;
 }
 
-static void windows_outcome(const double *s, const double (*gram)[P1 * P1], const int *age,
-                            double min_steps, Outcome *out)
+static void windows_outcome(const double *s, const FdfState *st, double min_steps,
+                            Outcome *out)
 {
-    double score[FDF_NW][H1], rss0[FDF_NW], best_score[FDF_NW], top, dof0;
+    double score[FDF_NW][H1], rss0[FDF_NW], best_score[FDF_NW], fitting[FDF_NW], top, dof0;
+    double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
     int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
+    int any_single = 0;
+    const int *age = st->dg_age;
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
-        window_scores(s, gram[w], age[w], eligible[w], score[w], consistent[w], out->ratio[w],
-                      &rss0[w]);
+        window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
+                      consistent[w], out->ratio[w], &rss0[w]);
+        for (h = 0; h < FDF_Q; h++)  /* hypotheses 0..q-1 after none are the singles */
+            any_single |= consistent[w][h] && score[w][h] > threshold;
+    }
+    for (w = 0; w < FDF_NW; w++) {
+        /* parsimony: a double fault only where no single one fits and scores */
+        if (any_single)
+            for (h = FDF_Q; h < H1; h++)
+                score[w][h] = -HUGE_VAL;
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
+        fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
     }
-    w = out->window = argmax(best_score, FDF_NW);  /* the GLR over onset times */
+    /* deciding window: the GLR over onsets among the windows whose best hypothesis fits */
+    w = argmax(fitting, FDF_NW);
+    if (!isfinite(fitting[w]) || fitting[w] <= threshold)
+        w = argmax(best_score, FDF_NW);
+    out->window = w;
     hb = best[w];
     top = best_score[w];
-    fault = top > s[FDF_P_DIAGNOSIS_THRESHOLD];
+    fault = top > threshold;
     for (h = 0; h < H1; h++) {
         out->scores[h] = score[w][h];
         close[h] = score[w][h] >= top - s[FDF_P_DIAGNOSIS_MARGIN] && isfinite(score[w][h]);
@@ -252,7 +273,9 @@ static void windows_outcome(const double *s, const double (*gram)[P1 * P1], cons
         if ((eligible[w] ? age[w] : -1) > (eligible[oldest] ? age[oldest] : -1))
             oldest = w;
     dof0 = fmax((double)age[oldest] * FDF_MY - NN, 1.0);
-    nominal_ok = rss0[oldest] / dof0 <= bound(s, dof0) || !eligible[oldest];
+    expected0 = dof0 + (1.0 + s[FDF_P_MODEL_ERROR_LEVEL] * s[FDF_P_MODEL_ERROR_LEVEL]
+                        * st->dg_energy[oldest]) - 1.0;
+    nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0) || !eligible[oldest];
     if (!fault)
         out->code = nominal_ok ? NOMINAL : MISMATCH;
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
@@ -262,7 +285,7 @@ static void windows_outcome(const double *s, const double (*gram)[P1 * P1], cons
     else if (fault)
         out->fit = out->ratio[out->window][hb];
     else
-        out->fit = rss0[oldest] / dof0;
+        out->fit = rss0[oldest] / expected0;
     for (k = 0; k < FDF_Q; k++)
         out->candidate[k] = out->candidate[k] && out->code == AMBIGUOUS;
 }
@@ -291,7 +314,9 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     double pend_time, cur_score;
     same = code == prev->dg_pend_code && hyp == prev->dg_pend_hyp;
     pend_time = same ? prev->dg_pend_time : t;
-    confirmed = (t - pend_time) >= s[FDF_P_ISOLATION_CONFIRM_TIME] - 1e-9 * fmax(h, 1.0);
+    /* model mismatch must persist longer: right after an onset no window fits yet */
+    confirmed = (t - pend_time) >= (code == MISMATCH ? 5.0 : 1.0)  /* MISMATCH_CONFIRM_FACTOR */
+                                   * s[FDF_P_ISOLATION_CONFIRM_TIME] - 1e-9 * fmax(h, 1.0);
     /* a standing fault gives way only to a hypothesis that beats it by the margin in the
      * deciding window (or to a persistent model mismatch) */
     standing = prev->dg_code == SINGLE || prev->dg_code == DOUBLE;
@@ -312,6 +337,7 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
         memcpy(next->dg_est_gram, next->dg_gram[w], sizeof next->dg_est_gram);
         memcpy(next->dg_est_psi, next->dg_psi[w], sizeof next->dg_est_psi);
         next->dg_est_age = next->dg_age[w];
+        next->dg_est_energy = next->dg_energy[w];
     }
     if (code >= SINGLE && code <= AMBIGUOUS) {
         if (!prev->dg_detected)
@@ -393,9 +419,10 @@ static void matmul(double *X, const double *A, const double *B, int n, int m, in
 /* The innovation and the whitened rows X = W [C sig + direct, eps] shared by the
  * windows (runtime/diagnosis.py _shared_rows). */
 static void shared_rows(const FdfState *prev, int design, const double *u, const double *y,
-                        double *eps, double *rows)
+                        double *eps, double *rows, double *energy)
 {
-    double X[FDF_MY * NX], CS[FDF_MY * FDF_DG_NSIG];
+    double X[FDF_MY * NX], CS[FDF_MY * FDF_DG_NSIG], predicted[FDF_MY];
+    const double *W = fdf_dg_W[design];
     int i, j, l;
     for (i = 0; i < FDF_MY; i++) {
         double acc = 0.0, du = 0.0;
@@ -403,7 +430,15 @@ static void shared_rows(const FdfState *prev, int design, const double *u, const
             acc += prev->dg_xh[l] * fdf_dg_C[i * FDF_NA + l];
         for (l = 0; l < FDF_MU; l++)
             du += u[l] * fdf_dg_D[i * FDF_MU + l];
-        eps[i] = y[i] - acc - du;
+        predicted[i] = acc + du;
+        eps[i] = y[i] - predicted[i];
+    }
+    *energy = 0.0;  /* of the whitened predicted outputs */
+    for (i = 0; i < FDF_MY; i++) {
+        double wy = 0.0;
+        for (l = 0; l < FDF_MY; l++)
+            wy += predicted[l] * W[i * FDF_MY + l];
+        *energy += wy * wy;
     }
     matmul(CS, fdf_dg_C, prev->dg_sig, FDF_MY, FDF_NA, FDF_DG_NSIG);
     for (i = 0; i < FDF_MY; i++) {
@@ -483,6 +518,7 @@ static void flush(FdfState *st, int design)
     Gn = fdf_dg_Gpow[design] + n * FDF_NA * FDF_NA;
     for (w = 0; w < FDF_NW; w++) {
         if (st->dg_age[w] >= 0) {
+            st->dg_energy[w] += st->dg_blk_energy;
             block_update(st->dg_gram[w], st->dg_psi[w], ff, st->dg_blk_fx, st->dg_blk_xx);
             memcpy(psi, st->dg_psi[w], sizeof psi);
             matmul(st->dg_psi[w], Gn, psi, FDF_NA, FDF_NA, FDF_NA);
@@ -493,6 +529,8 @@ static void flush(FdfState *st, int design)
     memcpy(psi, st->dg_est_psi, sizeof psi);
     matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
     st->dg_est_age += n;
+    st->dg_est_energy += st->dg_blk_energy;
+    st->dg_blk_energy = 0.0;
     memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
     memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
     st->dg_tick = 0;
@@ -505,6 +543,7 @@ static void restart_expired(FdfState *st)
     for (w = 0; w < FDF_NW; w++)
         if (st->dg_age[w] >= FDF_DG_WINDOW_STEPS) {
             st->dg_age[w] = 0;
+            st->dg_energy[w] = 0.0;
             memset(st->dg_gram[w], 0, sizeof st->dg_gram[w]);
             memset(st->dg_psi[w], 0, sizeof st->dg_psi[w]);
             for (i = 0; i < FDF_NA; i++)
@@ -562,12 +601,15 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step, int de
     const double *s = prev->settings;
     Outcome out;
     flush(next, design);
-    windows_outcome(s, (const double (*)[P1 * P1])next->dg_gram, next->dg_age,
-                    steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), &out);
+    windows_outcome(s, next, steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), &out);
     adopt(prev, next, &out, prev->t, step->h);
     restart_expired(next);
     if (next->dg_hyp != 0) {
+        double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
+        int k;
         degrees(next);
+        for (k = 0; k < FDF_Q; k++)  /* the noise's error, widened by the model error */
+            next->dg_std[k] *= sqrt(1.0 + kappa * kappa * next->dg_est_energy);
         withdrawn(next, step->h);
     }
     step->dg_score = out.score;
@@ -582,8 +624,10 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     const double *s = prev->settings;
     double eps[FDF_MY], rows[FDF_MY * NX];
     int k, fault, design = step->design;
-    shared_rows(prev, design, u, y, eps, rows);
+    double energy;
+    shared_rows(prev, design, u, y, eps, rows, &energy);
     block_sample(prev, next, design, rows);
+    next->dg_blk_energy = prev->dg_blk_energy + energy;
     /* propagate to t_{k+1} */
     propagate_observer(prev, next, design, u, eps);
     propagate_signatures(prev, next, fdf_dg_G[design], fdf_dg_sgam[design],
@@ -646,6 +690,8 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_est_psi", st->dg_est_psi, FDF_NA * FDF_NA},
         {"dg_blk_fx", st->dg_blk_fx, FDF_NA * NX}, {"dg_blk_xx", st->dg_blk_xx, NX * NX},
         {"act", st->act, FDF_NACT_ALLOC},
+        {"dg_energy", st->dg_energy, FDF_NW}, {"dg_est_energy", &st->dg_est_energy, 1},
+        {"dg_blk_energy", &st->dg_blk_energy, 1},
         {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)}};
     const struct { const char *name; int v, hi; } ints[] = {
         {"dg_hyp", st->dg_hyp, FDF_DG_H - 1}, {"dg_pend_hyp", st->dg_pend_hyp, FDF_DG_H - 1},

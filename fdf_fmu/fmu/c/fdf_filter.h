@@ -69,6 +69,7 @@ typedef struct {
     double dg_blk_fx[FDF_NA * FDF_DG_NX];      /* the current block's sums */
     double dg_blk_xx[FDF_DG_NX * FDF_DG_NX];
     double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
+    double dg_est_energy, dg_blk_energy;        /* whitened energy of the predicted y */
     double dg_decided_time, dg_pend_time, dg_detection_time; /* NAN: never */
     double act[FDF_NACT_ALLOC];                 /* actuator states (inputs: commands) */
     /* the delay line aligning [u, y] (runtime/latency.py), newest sample first */
@@ -80,6 +81,7 @@ typedef struct {
      * not complete one copies the state up to here (FDF_STATE_HEAD) */
     double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
     double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
+    double dg_energy[FDF_NW];
 } FdfState;
 #define FDF_STATE_HEAD offsetof(FdfState, dg_psi)
 
