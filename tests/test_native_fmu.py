@@ -428,12 +428,13 @@ def test_forged_diagnosis_state_is_refused(native):
     inst = _instance(native)
     try:
         blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
-        # before any evaluation the 2 q degrees and the decided, pending and detection
-        # times are NaN in a row; the last is dg_detection_time
-        nans = struct.pack("<d", float("nan")) * 13
-        at = blob.find(nans)
+        # fdf_filter.h: before any evaluation the 2 q degrees are NaN, the two energies
+        # 0, then the decided, pending and detection times NaN; the last is
+        # dg_detection_time
+        nan, zero = struct.pack("<d", float("nan")), struct.pack("<d", 0.0)
+        at = blob.find(nan * 10 + zero * 2 + nan * 3)
         assert at > 0
-        at += 12 * 8
+        at += 14 * 8
         forged = blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:]
         assert inst.status("deSerializeFMUstate", forged) == ERROR
         assert "dg_detection_time" in inst.log_text() and "-1" in inst.log_text()
