@@ -135,6 +135,8 @@ class FlightSummary:
         self.first_alarm_post = np.where(~pre & al & np.isnan(self.first_alarm_post), tk,
                                          self.first_alarm_post)
         self.iso, self.iso_time, self.det_time = o.isolated_surface, o.isolation_time, o.detection_time
+        seed = getattr(o, "seed_isolated_surface", None)  # the kernel's diagnostic only
+        self.seed_iso = None if seed is None else np.asarray(seed)
         B = len(self.sc)
         rows = np.arange(B)
         col = np.maximum(self.iso - 1, 0)
@@ -178,6 +180,7 @@ class FlightSummary:
             "first_false_alarm_time": f(named_free),
             "false_mismatch": bool(np.isfinite(mismatch_free)),
             "seed_false_alarm": seed_false,
+            "seed_detection_time": f(seed_post) if faulty else None,
             "max_ratio_fault_free": float(self.max_ratio_pre[b] if faulty
                                           else max(self.max_ratio_pre[b], self.max_ratio_post[b])),
             "detected": bool(faulty and np.isfinite(det_t)),
@@ -195,11 +198,19 @@ class FlightSummary:
             "all_damage_named": bool(faulty and set(damaged) == set(damage)),
             "wrong_surface_valid": bool(self.wrong_valid_ever[b]),
             "isolated_surface": self.surfaces[iso - 1] if iso else None,
+            "seed_isolated_surface": self._seed_isolated(b),
             "isolation_time": f(self.iso_time[b]),
             "correctly_isolated": bool(faulty and iso and self.surfaces[iso - 1] == s.fault_surface),
         }
         out.update(self._degree_summary(b))
         return out
+
+    def _seed_isolated(self, b):
+        """The seed's latched isolation (in-process kernel only; None otherwise)."""
+        seed = getattr(self, "seed_iso", None)
+        if seed is None or not int(seed[b]):
+            return None
+        return self.surfaces[int(seed[b]) - 1]
 
     def _degree_summary(self, b) -> dict:
         f = lambda v: None if not np.isfinite(v) else float(v)

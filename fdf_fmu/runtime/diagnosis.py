@@ -396,6 +396,12 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
             new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
         # the noise's standard error, widened by the declared model error
         new["std"] = std * np.sqrt(_model_error_scale(s, new["est_energy"]))[:, None]
+        # a window younger than the evaluated ones cannot yet separate the nuisances: no
+        # degree from it (it would be ill-conditioned, not an estimate)
+        # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
+        young = (new["est_age"] < dm.min_steps)[:, None] | ~(new["std"] <= 1.0)
+        new["degree"] = np.where(young, np.nan, new["degree"])
+        new["std"] = np.where(young, np.nan, new["std"])
         new = _withdrawn(dm, s, new)
     if not complete.all():
         c = complete
