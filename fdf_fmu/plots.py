@@ -144,10 +144,11 @@ def animate_flight(res: FlightResult, path, frames: int = 60, fps: int = 10) -> 
 
 
 def _verdict(name, res: FlightResult) -> str:
+    """The seed threshold's verdict (the comparison is of thresholds, not diagnoses)."""
     s = res.summary
-    if not s.get("false_alarm"):
+    if not s.get("seed_false_alarm"):
         return f"{name}: no false alarm"
-    t = s.get("first_false_alarm_time")
+    t = s.get("seed_first_false_alarm_time")
     return f"{name}: false alarm" + ("" if t is None else f" at t = {t:.2f} s")
 
 

@@ -183,11 +183,11 @@ def test_comparison_title_states_each_verdict(flights, tmp_path):
     import matplotlib.pyplot as plt
     from fdf_fmu.plots import plot_threshold_comparison, threshold_comparison_figure
     _, adaptive, fixed = flights
-    assert fixed.summary["false_alarm"] and not adaptive.summary["false_alarm"]
+    assert fixed.summary["seed_false_alarm"] and not adaptive.summary["seed_false_alarm"]
     fig = threshold_comparison_figure(adaptive, fixed, title="hard ×1")
     try:
         title = fig._suptitle.get_text()
-        t = fixed.summary["first_false_alarm_time"]
+        t = fixed.summary["seed_first_false_alarm_time"]
         assert title == f"hard ×1\nadaptive: no false alarm / fixed: false alarm at t = {t:.2f} s"
         assert "True" not in title and "False" not in title
         labels = [x.get_text() for x in fig.axes[0].get_legend().get_texts()]

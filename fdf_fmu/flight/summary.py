@@ -181,6 +181,8 @@ class FlightSummary:
             "false_mismatch": bool(np.isfinite(mismatch_free)),
             "seed_false_alarm": seed_false,
             "seed_detection_time": f(seed_post) if faulty else None,
+            "seed_first_false_alarm_time": f(seed_pre) if faulty else f(np.fmin(seed_pre,
+                                                                               seed_post)),
             "max_ratio_fault_free": float(self.max_ratio_pre[b] if faulty
                                           else max(self.max_ratio_pre[b], self.max_ratio_post[b])),
             "detected": bool(faulty and np.isfinite(det_t)),
