@@ -44,6 +44,9 @@ class StepResult:
     purity: np.ndarray
     input_measure: float
     isolation_time: float
+    diagnosis: int = 0
+    damaged: np.ndarray | None = None
+    candidate: np.ndarray | None = None
 
 
 def stand_in_spec(step_size: float = 0.01) -> dict:
@@ -181,9 +184,11 @@ class DetectorKernel:
             degree[k] = min(1.0, float(measure[k]))
             status[k] = 2
         self._t = t + h
+        damaged = np.arange(1, q + 1) == self._isolated  # a single fault, when isolated
         return StepResult(t, r, measure, thr, alarm, degree, status, self._detected,
                           self._isolated, self._t_detect, np.full(q, math.nan), degree.copy(),
-                          np.ones(q), float(np.linalg.norm(u)), self._t_detect)
+                          np.ones(q), float(np.linalg.norm(u)), self._t_detect,
+                          int(self._isolated > 0), damaged, np.zeros(q, bool))
 
     def get_state(self) -> bytes:
         """Complete internal state as bytes (JSON; floats round-trip exactly)."""
