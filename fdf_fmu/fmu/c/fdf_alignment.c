@@ -16,18 +16,10 @@
 
 int fdf_alignment(FdfAlignment *al, const double *u, const double *y, int design, double h)
 {
-    const double *K = fdf_align_K[design], beta = fdf_align_beta[design];
-    double x[FDF_ACOLS], v[FDF_AROWS];
+    const double beta = fdf_align_beta[design];
+    double v[FDF_AROWS];
     int i, j, cand = 0;
-    memcpy(x, al->s, sizeof al->s);
-    memcpy(x + FDF_AS, u, FDF_MU * sizeof *u);
-    memcpy(x + FDF_AS + FDF_MU, y, FDF_MY * sizeof *y);
-    for (i = 0; i < FDF_AROWS; i++) {
-        double acc = 0.0;
-        for (j = 0; j < FDF_ACOLS; j++)
-            acc += K[i * FDF_ACOLS + j] * x[j];
-        v[i] = acc;
-    }
+    fdf_stacked_product(fdf_align_K[design], FDF_AROWS, al->s, FDF_AS, u, y, v);
     memcpy(al->s, v, sizeof al->s);
     for (i = 0; i < 3; i++) {
         double r2 = 0.0;

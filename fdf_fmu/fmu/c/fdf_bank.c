@@ -85,21 +85,29 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
     }
 }
 
+void fdf_stacked_product(const double *M, int rows, const double *s, int ns,
+                         const double *u, const double *y, double *out)
+{
+    const int cols = ns + FDF_MU + FDF_MY;
+    int i, j;
+    for (i = 0; i < rows; i++) {
+        const double *row = M + (size_t)i * cols;
+        double acc = 0.0;
+        for (j = 0; j < ns; j++)
+            acc += row[j] * s[j];
+        for (j = 0; j < FDF_MU; j++)
+            acc += row[ns + j] * u[j];
+        for (j = 0; j < FDF_MY; j++)
+            acc += row[ns + FDF_MU + j] * y[j];
+        out[i] = acc;
+    }
+}
+
 void fdf_bank(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
               const double *y)
 {
-    const double *M = fdf_M[step->design];
-    double x[FDF_NCOL];
-    int i, j, any = 0;
-    memcpy(x, prev->z, sizeof prev->z);
-    memcpy(x + FDF_NZ, u, FDF_MU * sizeof *u);
-    memcpy(x + FDF_NZ + FDF_MU, y, FDF_MY * sizeof *y);
-    for (i = 0; i < FDF_NROW; i++) {
-        double acc = 0.0;
-        for (j = 0; j < FDF_NCOL; j++)
-            acc += M[i * FDF_NCOL + j] * x[j];
-        step->prod[i] = acc;
-    }
+    int i, any = 0;
+    fdf_stacked_product(fdf_M[step->design], FDF_NROW, prev->z, FDF_NZ, u, y, step->prod);
     memcpy(next->z, step->prod, sizeof next->z);
     mean_squares(prev, next, step, u, y);
     evaluate(prev, next, step);

@@ -114,6 +114,10 @@ extern const FdfParameter fdf_parameters[FDF_NPARAM];
 
 /* stages */
 void fdf_reset(FdfState *st);
+/* out = M [s; u; y] with M row-major (rows x (ns + FDF_MU + FDF_MY)): one step's linear
+ * part for the bank and for the pairing check alike */
+void fdf_stacked_product(const double *M, int rows, const double *s, int ns,
+                         const double *u, const double *y, double *out);
 void fdf_bank(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
               const double *y);
 void fdf_isolation(const FdfState *prev, FdfState *next, FdfStep *step);
