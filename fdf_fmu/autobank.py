@@ -425,8 +425,11 @@ def choose_bank(model: LinearModel, surfaces=None, *, h=None, min_margin=0.05,
 
     Notes
     -----
-    The objective and the spectra rule are in the module docstring.
+    The objective and the spectra rule are in the module docstring.  A model with
+    actuators is searched on its airframe (:meth:`LinearModel.aircraft_model`): the
+    runtime runs the actuators open loop beside the bank.
     """
+    model = model.aircraft_model()
     names = list(model.input_names if surfaces is None else surfaces)
     all_idx = [model.input_index(s) for s in names]
     a = base_rate(model.A)

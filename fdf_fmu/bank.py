@@ -220,7 +220,13 @@ def design_bank(model: LinearModel, bank: FilterBank | None = None, *, h: float 
     ------
     DesignError
         With the filter's name prefixed to the reason.
+
+    Notes
+    -----
+    A model with actuators is designed on its airframe
+    (:meth:`LinearModel.aircraft_model`): the runtime runs the actuators open loop.
     """
+    model = model.aircraft_model()
     bank = bank or paper_bank()
     out = []
     for spec in bank.filters:

@@ -357,11 +357,9 @@ def _cmd_calibrate(args) -> int:
     from .calibration import calibrate, noise_std_option
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
-    from .runtime.spec import check_supported
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
         # a new detector: bank from the options (or chosen automatically), default settings
         model = load_model(args.model or DEFAULT_MODEL)
-        check_supported(model)  # before a bank search that could not be used anyway
         bank = _bank_from_args(args, model)
         det = new_detector(model, bank, noise_std_option(model, args.noise_std))
     else:

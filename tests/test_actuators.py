@@ -240,3 +240,20 @@ def test_perturbed_model_perturbs_the_airframe_only():
     assert pm.state_names == m.state_names and not np.array_equal(pm.A, m.A)
     with pytest.raises(ModelError, match="augmented with actuators"):
         m.with_matrices(A=m.A)
+
+
+def test_bank_of_a_commands_model_is_designed_on_its_airframe():
+    """The actuators are run open loop beside the bank: the automatic search and the design
+    of a commands model are those of its airframe (on the augmented model every detection
+    order becomes 2 and the search found no admissible bank)."""
+    from fdf_fmu.autobank import choose_bank
+    from fdf_fmu.bank import design_bank
+    m = model_from_dict({**load_model("f16_lateral_502fts").to_dict(), "inputs_are": "commands",
+                         "actuators": {"default": {"time_constant": 0.05}}})
+    assert m.n_states > m.aircraft_model().n_states
+    chosen = choose_bank(m, h=H)
+    assert chosen.bank == choose_bank(m.aircraft_model(), h=H).bank
+    for d, d_air in zip(design_bank(m, chosen.bank, h=H),
+                        design_bank(m.aircraft_model(), chosen.bank, h=H)):
+        assert d.A.shape == (m.aircraft_model().n_states,) * 2
+        np.testing.assert_array_equal(d.L, d_air.L)

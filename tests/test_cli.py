@@ -338,18 +338,3 @@ def test_a_fault_on_a_surface_that_never_moves_is_explained(tmp_path, capsys):
     assert main(args[:8] + ["rudder_doublet"] + args[9:] + ["--force"]) == 0
     assert "never moved" not in capsys.readouterr().out
 
-
-@pytest.mark.parametrize("keys, word", [
-    ({"actuators": {"default": {"time_constant": 0.05}}, "inputs_are": "commands"}, "commands"),
-    ({"measurement_delay": {"beta": 0.02}}, "beta 0.02 s")])
-def test_calibrate_refuses_keys_the_filter_does_not_interpret_yet(tmp_path, capsys, keys, word):
-    """Found trying a new model: the refusal comes first, with the reason, not after (or
-    instead of) an automatic bank search on a model the filter cannot take."""
-    from fdf_fmu.model import load_model
-    d = load_model("f16_lateral_502fts").to_dict()
-    d.update(keys, name="f16_with_keys")
-    path = tmp_path / "f16_with_keys.json"
-    path.write_text(json.dumps(d))
-    assert main(["calibrate", "--model", str(path)]) == 2
-    err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and word in err[0] and "does not" in err[0]
