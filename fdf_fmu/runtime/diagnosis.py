@@ -67,8 +67,15 @@ MISMATCH_CONFIRM_FACTOR = 5.0
 #: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
 PAIR_COLLINEARITY = 1e-6
 #: Ridge on the equilibrated nuisance block of a Gram matrix: keeps the elimination
-#: defined while a young window cannot yet separate the free response from the biases.
-NUISANCE_RIDGE = 1e-10
+#: defined while a young window cannot yet separate the free response from the biases,
+#: or nuisances are exactly dependent over it (symmetric surfaces commanded alike).  The
+#: round-off along such a direction is amplified by 1 / ridge into the result: 1e-10
+#: made batched and single runs differ by 1e-9 in a degree, 1e-8 by 2e-10; it drops only
+#: directions that explain less than 1e-8 of a nuisance's energy.
+NUISANCE_RIDGE = 1e-8
+#: Whitened energy (sum of squares over a window, in units of one sample's noise
+#: variance) below which a regressor counts as absent: it could change no fit.
+ENERGY_FLOOR = 1e-12
 
 _TURBULENCE_NAMES = ("alpha", "beta")
 
@@ -151,19 +158,14 @@ class DiagnosisModel:
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
         # samples are summed in blocks of L steps and the windows updated once per block
-        # (exact: within a block a window's free-response regressor is W C G^j ψ_start);
-        # window starts and lives are whole blocks
+        # (exact: within a block a window's free-response regressor is W C Π_j ψ_start,
+        # Π_j the product of the block's error transitions so far, whatever their step
+        # sizes); window starts and lives are whole blocks
         L = self.interval_steps = max(1, int(interval_steps))
         self.spacing_steps = L * max(1, int(round(spacing_steps / L)))
         self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
         self.n_windows = self.window_steps // self.spacing_steps
-        G = self.G
-        powers = [np.eye(na)]
-        for _ in range(L):
-            powers.append(G @ powers[-1])
-        self.G_power = np.array(powers)  # G^0 .. G^L
-        self.free_rows = self.W @ C @ self.G_power[:L]  # (L, m_y, na): W C G^j
-        self.free_gram = np.einsum("jmn,jmk->jnk", self.free_rows, self.free_rows).cumsum(axis=0)
+        self.WC = self.W @ C
 
 
 def _sampled_model(model, h, rms, tau):
@@ -224,8 +226,10 @@ class DiagnosisState:
     detection_time : (B,)  when first (nan before)
     tick : (B,) int  samples in the current block (the windows are updated and
         evaluated when it completes)
-    blk_fx, blk_xx : the current block's sums ``Σ_j (W C G^j)ᵀ X_j`` and ``Σ_j X_jᵀ X_j``
-        of the shared regressor rows ``X_j`` (:func:`_shared_rows`)
+    blk_fx, blk_xx, blk_ff : the current block's sums ``Σ_j (W C Π_j)ᵀ X_j``,
+        ``Σ_j X_jᵀ X_j`` and ``Σ_j (W C Π_j)ᵀ (W C Π_j)`` of the shared regressor rows
+        ``X_j`` (:func:`_shared_rows`) and the free-response rows
+    blk_pi : (B, na, na)  ``Π_j``: the error transition from the block's start
     degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
     energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
         outputs in every window, the estimation window and the current block
@@ -235,7 +239,7 @@ class DiagnosisState:
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
                  "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
-                 "energy", "est_energy", "blk_energy", "prev_u")
+                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -258,7 +262,9 @@ class DiagnosisState:
                    detection_time=np.full(B, np.nan), tick=np.zeros(B, int),
                    blk_fx=np.zeros((B, na, P1 - na)), blk_xx=np.zeros((B, P1 - na, P1 - na)),
                    degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
-                   energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B))
+                   energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B),
+                   blk_ff=np.zeros((B, na, na)),
+                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy())
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -314,10 +320,12 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     ydot = (prev.xh @ dm.Ac.T + U @ dm.Bc.T) @ dm.C.T if dm.n_lag_out else None
     X = _shared_rows(dm, prev.sig, eps, ydot)  # (B, m_y, p_x), whitened
     wy = predicted @ dm.W.T
-    j = prev.tick
+    F = dm.WC @ prev.blk_pi  # (B, m_y, na): the free-response rows of this sample
+    Ft = np.swapaxes(F, -1, -2)
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
-    kw.update(blk_fx=prev.blk_fx + np.swapaxes(dm.free_rows[j], -1, -2) @ X,
-              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=j + 1,
+    kw.update(blk_fx=prev.blk_fx + Ft @ X, blk_ff=prev.blk_ff + Ft @ F,
+              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=prev.tick + 1,
+              blk_pi=dm.G @ prev.blk_pi,
               blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
     # propagate to t_{k+1}
     kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
@@ -348,8 +356,7 @@ def _flush(dm, st: DiagnosisState) -> dict:
     n = st.tick  # (B,) samples in the block
     fx, xx = st.blk_fx, st.blk_xx
     psi = np.concatenate([st.psi, st.est_psi[:, None]], axis=1)  # (B, M+1, na, na)
-    ff = dm.free_gram[np.maximum(n - 1, 0)]  # (B, na, na): Σ_j (W C G^j)ᵀ (W C G^j)
-    FF = np.swapaxes(psi, -1, -2) @ ff[:, None] @ psi
+    FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
     FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
     top = np.concatenate([FF, FX], axis=3)
     bottom = np.concatenate([np.swapaxes(FX, -1, -2),
@@ -357,15 +364,16 @@ def _flush(dm, st: DiagnosisState) -> dict:
     update = np.concatenate([top, bottom], axis=2) * (n > 0)[:, None, None, None]
     active = (st.age >= 0)[..., None, None]
     gram = st.gram + np.where(active, update[:, :-1], 0.0)
-    Gn = dm.G_power[n][:, None]  # (B, 1, na, na)
-    new_psi = Gn @ psi
+    new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
     return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
             "age": st.age + n[:, None], "est_gram": st.est_gram + update[:, -1],
             "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
             "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
-            "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n)}
+            "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n),
+            "blk_ff": np.zeros_like(st.blk_ff),
+            "blk_pi": np.broadcast_to(np.eye(dm.na), st.blk_pi.shape).copy()}
 
 
 def _restart_expired(dm, kw: dict) -> dict:
@@ -411,15 +419,13 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
 
 
 def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
-    """Over a step whose sample is not used: the current block goes to the windows
-    first, then the observer, the signatures and every free-response state take the
-    open-loop step (no innovation: ``Φ`` instead of ``G``, no bias drive); the windows
-    gain no sample, the decisions hold."""
+    """Over a step whose sample is not used: the observer, the signatures and the
+    block's free-response transition take the open-loop step (no innovation: ``Φ``
+    instead of ``G``, no bias drive); the windows gain no sample, the decisions hold."""
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
-    kw.update(_restart_expired(dm, _flush(dm, prev)))
     sig = _propagated_signatures(dm, dm.Phi, prev, U, None, measured=False)
-    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, psi=dm.Phi @ kw["psi"],
-              est_psi=dm.Phi @ kw["est_psi"], prev_u=U)
+    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, blk_pi=dm.Phi @ prev.blk_pi,
+              prev_u=U)
     return DiagnosisState(**kw)
 
 
@@ -463,13 +469,19 @@ def _shared_rows(dm, sig, eps, ydot):
 
 
 def _eliminate(dm, gram):
-    """Nuisances eliminated (Schur complement): ``(M_s, m_s, RSS_0)`` of the signatures."""
+    """Nuisances eliminated (Schur complement): ``(M_s, m_s, RSS_0)`` of the signatures.
+
+    A regressor whose whitened energy in the window is below ``ENERGY_FLOOR`` counts as
+    absent: such a column is round-off (a latency regressor of an output the manoeuvre
+    never moves is exactly zero in one summation order and 1e-26 in another), and
+    equilibration would make it a unit regressor of pure round-off."""
     nn = dm.n_nuisance
     Gnn = gram[..., :nn, :nn]
     # equilibrated (unit diagonal) before the solve: the nuisances' units differ by orders
     # of magnitude (a bias, a lag in seconds), and the ridge is then the same for each
-    d = np.sqrt(np.diagonal(Gnn, axis1=-2, axis2=-1))
-    d = np.where(d > 0, d, 1.0)
+    e = np.diagonal(Gnn, axis1=-2, axis2=-1)
+    present = e > ENERGY_FLOOR
+    d = np.where(present, np.sqrt(np.where(present, e, 1.0)), np.inf)  # absent: scaled to 0
     rhs = gram[..., :nn, nn:]
     Gs = Gnn / (d[..., :, None] * d[..., None, :]) + NUISANCE_RIDGE * np.eye(nn)
     X = solve_stack(Gs, rhs / d[..., :, None]) / d[..., :, None]
@@ -482,7 +494,10 @@ def _hypothesis_fits(dm, Ms, ms):
     """Per hypothesis (after none): ``Λ`` (..., H-1), degrees and variances (..., H-1, 2)
     (the second column unused for singles)."""
     dM = np.diagonal(Ms, axis1=-2, axis2=-1)
-    # the caller ignores 0/0 (a surface not excited in a window)
+    # a surface not excited in a window is 0/0, which the caller ignores (round-off
+    # energy counts as none, as for the nuisances)
+    excited = dM > ENERGY_FLOOR
+    dM, ms = np.where(excited, dM, 0.0), np.where(excited, ms, 0.0)
     z1 = ms / dM
     lam1 = ms * z1
     v1 = 1.0 / dM

@@ -836,7 +836,8 @@ def _check_fields(f: dict, q: int) -> None:
 def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
     """The diagnosis part of :func:`_check_fields`."""
     for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "dg_blk_fx",
-              "dg_blk_xx", "dg_prev_u", "dg_energy", "dg_est_energy", "dg_blk_energy", "delay",
+              "dg_blk_xx", "dg_prev_u", "dg_energy", "dg_est_energy", "dg_blk_energy", "dg_blk_ff",
+              "dg_blk_pi", "delay",
               "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
