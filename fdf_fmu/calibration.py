@@ -150,8 +150,8 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
     usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
-    level, score, fit = _diagnosis_budget(detector, h, noise, uncertainty, seeds, usable,
-                                          amplitudes, duration, safety)
+    level, score, fit, degree_level = _diagnosis_budget(detector, h, noise, uncertainty, seeds,
+                                                        usable, amplitudes, duration, safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
         "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
@@ -162,10 +162,13 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
         "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and safety x the "
                                "largest score of the same flights with the level declared",
         "consistency_budget": "safety x the largest excess of the normalised residual over 1",
+        "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
+                                    f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
+                                    "estimation windows of the same flights",
         "measured": {"largest_score": score, "largest_fit": fit},
     }
     calibration = dict(detector.settings.calibration, diagnosis=record)
-    return detector.with_settings(model_error_level=level,
+    return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
                                   diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
                                   consistency_budget=safety * max(fit - 1.0, 0.0),
                                   calibration=calibration)
@@ -181,6 +184,9 @@ def _usable(mv, model) -> bool:
         return False
 
 
+#: Coverage of ±2σ the degree's model-error level is calibrated for.
+DEGREE_COVERAGE = 0.95
+
 #: Amplitudes of the diagnosis's calibration flights: the whole range the campaigns fly.
 DIAGNOSIS_AMPLITUDES = (0.25, 0.75, 1.5)
 
@@ -191,11 +197,14 @@ MIN_DIAGNOSIS_THRESHOLD = 25.0
 
 def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
                       safety):
-    """``(model_error_level, score, fit)`` from fault-free flights with the noise and the
-    model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
+    """``(model_error_level, score, fit, degree_model_error_level)`` from fault-free
+    flights with the noise and the model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
     single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
     :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
-    largest score and normalised residual.  The thresholds are out of reach meanwhile,
+    largest score and normalised residual, and the degree's level ``κ_d``: the
+    :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
+    (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
+    (the apparent degree within 2σ) there.  The thresholds are out of reach meanwhile,
     so nothing is adopted that would change what is measured."""
     open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
@@ -215,14 +224,29 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
             need = max(need, float(np.max(np.where(admissible, k2, 0.0))))
     level = safety * math.sqrt(need)
     kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
-    score, fit = 0.0, 1.0
+    score, fit, need_d = 0.0, 1.0, []
+    second = max(1, int(round(1.0 / h)))
     for k in range(len(t)):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
         if np.isfinite(o.diagnosis_score).any():
             score = max(score, float(np.nanmax(o.diagnosis_score)))
             if np.isfinite(o.diagnosis_fit).any():
                 fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
-    return level, score, fit
+        if (k + 1) % second == 0:
+            need_d.append(_degree_level_need(kernel))
+    need_d = np.concatenate(need_d)
+    degree_level = math.sqrt(max(float(np.quantile(need_d, DEGREE_COVERAGE)), 0.0)) \
+        if need_d.size else 0.0
+    return level, score, fit, degree_level
+
+
+def _degree_level_need(kernel) -> np.ndarray:
+    """``(Λ_i / 4 - 1) / E`` of every flight's and surface's estimation window (where a
+    surface has moved)."""
+    lam, E = kernel.estimation_window_fits()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = (lam / 4.0 - 1.0) / E[:, None]
+    return need[np.isfinite(need)]
 def _bank_columns(det) -> list[int]:
     """The recorded signals number the surfaces as the model's inputs; the settings hold
     one value per surface of the bank, in its order: these columns, in bank order."""

@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from fdf_fmu.flight import paper_scenario
+from agreement import degree_difference
 from fdf_fmu.masters.fmpy_master import FMU_SIGNALS, CosimError, build_fmus, run_cosim
 from fdf_fmu.masters.inprocess import run_scenario
 
@@ -28,7 +29,13 @@ def test_fmu_cosim_equals_kernel(detector, fmus, scenario):
     ref = run_scenario(scenario, detector)
     assert _rel_diff(fmu.y, ref.y) <= 1e-9
     for name in FMU_SIGNALS:
-        assert _rel_diff(fmu.signals[name], ref.signals[name]) <= 1e-9, name
+        if name in ("fault_degree", "fault_degree_std"):
+            valid, estimating = degree_difference(fmu.signals[name], ref.signals[name],
+                                                  ref.signals["fault_degree_status"],
+                                                  ref.signals["fault_degree_std"])
+            assert valid <= 1e-9 and estimating <= 1e-6, (name, valid, estimating)
+        else:
+            assert _rel_diff(fmu.signals[name], ref.signals[name]) <= 1e-9, name
     assert fmu.summary["isolated_surface"] == ref.summary["isolated_surface"] == scenario.fault_surface
     assert fmu.summary["detection_time"] == ref.summary["detection_time"]
 

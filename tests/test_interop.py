@@ -19,6 +19,7 @@ import pytest
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
 
+from agreement import degree_difference  # noqa: E402
 from fdf_fmu.flight import paper_scenario, scenario_setup, simulate_plant  # noqa: E402
 from fdf_fmu.masters.fmpy_master import run_cosim  # noqa: E402
 from fdf_fmu.masters.ssp import SSP_INFO, run_ssp, simulate_ssp_scenario, write_ssp  # noqa: E402
@@ -47,6 +48,17 @@ def _rel(a, b):
     if not ok.any():
         return 0.0
     return float(np.max(np.abs(a[ok] - b[ok])) / max(np.max(np.abs(b[ok])), 1e-300))
+
+
+def _real_difference(r, c, key):
+    """:func:`_rel`, with the degrees compared as :func:`agreement.degree_difference`
+    does: valid steps relative to the scale, estimating ones (``≤ 1e-6``) to the std."""
+    if key not in ("fault_degree", "fault_degree_std"):
+        return _rel(r[key], c[key])
+    valid, estimating = degree_difference(r[key], c[key], c["fault_degree_status"],
+                                          c["fault_degree_std"])
+    assert estimating <= 1e-6, (key, estimating)
+    return valid
 
 
 def _first(mask):
@@ -103,23 +115,45 @@ def test_ssp_package_describes_the_connected_system(ssp_files):
                 assert (f"source.u_sampled[{j}]", f"filter.u[{j}]") in pairs
 
 
+#: Outputs of the hypothesis-tested diagnosis (decided per block of samples, over windows
+#: that start every diagnosis_window_spacing) and the degrees it estimates.
+DIAGNOSED = ("fault_degree", "fault_degree_std", "fault_detected", "isolated_surface",
+             "fault_degree_status")
+
+
 @pytest.mark.parametrize("kind", ["noisy", "clean"])
 def test_fmpy_ssp_matches_run_cosim(kind, ssp_results, reference, detector):
     """Aligned for fmpy.ssp's Jacobi master (lag 1 with the noise stage, 0 without),
-    every filter output equals run_cosim's bit for bit (tolerance 1e-12 relative)."""
+    every per-step filter output equals run_cosim's bit for bit (tolerance 1e-12
+    relative).  The diagnosis's blocks count the filter's own samples, and this master
+    gives it 1 + lag rest samples first: its windows are other windows of the same data,
+    so its outputs agree statistically, not to round-off."""
     res, c = ssp_results[kind], reference[kind]
     r = res.signals
     lag = 1 if kind == "noisy" else 0
     assert len(res.t) == len(c.t)
-    for key in REAL + ("purity",):
-        assert _rel(r[key], c.signals[key]) <= 1e-12, key
-    for key in EXACT:
-        assert np.array_equal(r[key], c.signals[key]), key
+    for key in REAL + ("purity",) + EXACT:
+        if key in DIAGNOSED:
+            continue
+        if key in REAL + ("purity",):
+            assert _rel(r[key], c.signals[key]) <= 1e-12, key
+        else:
+            assert np.array_equal(r[key], c.signals[key]), key
+    _check_diagnosis_consistent(r, c.signals, c.summary, res.summary, (1 + lag) * H, detector)
     _check_paper_properties(r, detector)
-    # the filter's own clock shows the rest step and the lag: run_cosim's times + (1 + lag) h
-    assert res.summary["isolation_time"] == pytest.approx(
-        c.summary["isolation_time"] + (1 + lag) * H, abs=1e-9)
     assert res.summary["isolated_surface"] == c.summary["isolated_surface"]
+
+
+def _check_diagnosis_consistent(r, c, c_summary, r_summary, shift, detector):
+    """Same verdict, detection within one block, and degrees within their standard error
+    wherever both are valid."""
+    block = detector.settings.diagnosis_interval
+    assert abs(r_summary["detection_time"] - shift - c_summary["detection_time"]) <= block + 1e-9
+    assert r["isolated_surface"][-1] == c["isolated_surface"][-1]
+    both = (np.asarray(r["fault_degree_status"]) == 2) & (np.asarray(c["fault_degree_status"]) == 2)
+    assert both.sum() >= 100
+    d = np.abs(r["fault_degree"] - c["fault_degree"])[both] / c["fault_degree_std"][both]
+    assert np.max(d) <= 1.0, np.max(d)  # measured 0.78 (noisy: shifted by 2 samples)
 
 
 @pytest.mark.parametrize("kind", ["noisy", "clean"])
@@ -138,12 +172,14 @@ def test_plain_fmpy_ssp_gives_the_right_answer(kind, ssp_files, detector):
 
 
 def test_fmpy_ssp_raw_rows_show_the_lag(ssp_files, reference):
-    """Unaligned, the first detection comes 1 + lag rows later (rest step + lag)."""
+    """Unaligned, the first alarm comes 1 + lag rows later (rest step + lag).  (The
+    alarm is decided every step; the diagnosis only at the end of its blocks of samples.)"""
     for kind, path in ssp_files.items():
         raw, info = run_ssp(path)
         assert info["filter_lag_steps"] == (1 if kind == "noisy" else 0)
-        k_raw = _first(raw["filter.fault_detected"])
-        k_ref = _first(reference[kind].signals["fault_detected"])
+        alarm = [raw[n] for n in raw.dtype.names if n.startswith("filter.alarm[")]
+        k_raw = _first(np.any(alarm, axis=0))
+        k_ref = _first(np.any(reference[kind].signals["alarm"], axis=1))
         assert k_raw == k_ref + 1 + info["filter_lag_steps"]
 
 
@@ -174,7 +210,7 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
     r = res.signals
     for key in ("residual", "residual_measure", "threshold", "fault_degree", "input_measure",
                 "fault_degree_paper"):
-        assert _rel(r[key], c.signals[key]) <= 1e-11, key
+        assert _real_difference(r, c.signals, key) <= 1e-11, key
     a, b = r["fault_degree_std"], c.signals["fault_degree_std"]
     assert np.array_equal(np.isnan(a), np.isnan(b))
     # a standard deviation in units of Z: noise-free it is itself round-off (~1e-8), so
@@ -198,6 +234,8 @@ def test_libcosim_matches_run_cosim(kind, libcosim_results, reference, detector)
         if isinstance(want, float):  # a noise-free standard error is itself round-off
             tol = 1e-6 if "std" in key else 1e-12
             assert res.summary[key] == pytest.approx(want, rel=1e-9, abs=tol), key
+        elif isinstance(want, dict) and want and all(isinstance(v, float) for v in want.values()):
+            assert res.summary[key] == pytest.approx(want, rel=1e-9), key
         else:
             assert res.summary[key] == want, key
 

@@ -51,8 +51,8 @@ from .estimator import solve_stack
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
-           "DiagnosisStep", "diagnose", "predict", "hypotheses", "turbulence_states",
-           "window_degrees"]
+           "DiagnosisStep", "diagnose", "estimation_window_fits", "predict", "hypotheses",
+           "turbulence_states", "window_degrees"]
 
 #: ``diagnosis`` output values.
 DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
@@ -402,8 +402,9 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
             new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
-        # the noise's standard error, widened by the declared model error
-        new["std"] = std * np.sqrt(_model_error_scale(s, new["est_energy"]))[:, None]
+        # the noise's standard error, widened by the declared model error of a degree
+        k = s.degree_model_error_level
+        new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"])[:, None]
         # a window younger than the evaluated ones cannot yet separate the nuisances: no
         # degree from it (it would be ill-conditioned, not an estimate)
         # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
@@ -427,6 +428,18 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, blk_pi=dm.Phi @ prev.blk_pi,
               prev_u=U)
     return DiagnosisState(**kw)
+
+
+def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
+    """The estimation window's single-surface likelihood ratios ``Λ`` (B, q) and output
+    energy ``E`` (B,): on a fault-free flight (no fault adopted) the window holds the
+    whole flight, and ``Λ_i = Z_i² / var_i`` is the squared z-score of the apparent degree
+    that noise and model error give.  What calibration reads for the degree's model-error
+    level."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _ = _eliminate(dm, st.est_gram)
+        lam, _, _ = _hypothesis_fits(dm, Ms, ms)
+    return lam[..., :dm.q], st.est_energy
 
 
 def window_degrees(dm: DiagnosisModel, st: DiagnosisState):

@@ -458,6 +458,11 @@ class DetectorKernel:
         bank order; for calibration)."""
         return dgn.window_degrees(self._context(self.step_size).dm, self._state.dg)
 
+    def estimation_window_fits(self):
+        """The estimation window's single-surface likelihood ratios and output energy
+        (:func:`~.diagnosis.estimation_window_fits`, bank order; for calibration)."""
+        return dgn.estimation_window_fits(self._context(self.step_size).dm, self._state.dg)
+
     @property
     def output_whitening(self):
         """``1 / noise std`` per output (ones when the settings give no noise)."""

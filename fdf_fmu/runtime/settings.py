@@ -114,6 +114,10 @@ TUNABLE = _parameters(
     Parameter("model_error_level", "relative model error the diagnosis allows for: a window's "
               "evidence is divided by 1 + level² × the whitened energy of its predicted "
               "outputs (calibrated)", "", "Real", 0.0, None),
+    Parameter("degree_model_error_level", "relative model error the degree's standard error "
+              "allows for: the noise's GLS variance times 1 + level² × the whitened energy of "
+              "the estimation window's predicted outputs (calibrated for 95 % coverage)", "",
+              "Real", 0.0, None),
     Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
               "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
               "Real", 0.0, None),
@@ -210,6 +214,7 @@ class DetectorSettings:
     diagnosis_margin: float = 8.0
     degree_floor: float = 0.02
     model_error_level: float = 0.0
+    degree_model_error_level: float = 0.0
     consistency_budget: float = 1.0
     diagnosis_window: float = 2.0
     diagnosis_window_spacing: float = 0.1
