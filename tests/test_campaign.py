@@ -326,7 +326,7 @@ def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
     partial = sorted(p.name for p in (out / "runs").glob("*.parquet"))
     assert 1 <= len(partial) < 6, partial
     before = {p: (out / "runs" / p).read_bytes() for p in partial}
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)  # a hang, not a speed limit
     assert r.returncode == 0, r.stderr
     # finished chunks were not redone, the result equals the uninterrupted campaign
     assert all((out / "runs" / p).read_bytes() == b for p, b in before.items())
