@@ -341,10 +341,12 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     degree = np.where(damaged, new.degree, np.nan)
     std = np.where(damaged, new.std, np.nan)
     B = len(eps)
-    checksum = (np.add.reduce(new.xh, axis=1) + np.add.reduce(sig.reshape(B, -1), axis=1)
-                + np.add.reduce(new.blk_fx.reshape(B, -1), axis=1)
-                + np.add.reduce(new.gram.reshape(B, -1), axis=1)
-                + np.add.reduce(new.est_gram.reshape(B, -1), axis=1))
+    checksum = np.add.reduce(new.xh, axis=1) + np.add.reduce(sig.reshape(B, -1), axis=1)
+    for blk in (new.blk_fx, new.blk_xx, new.blk_ff, new.blk_pi):
+        checksum += np.add.reduce(blk.reshape(B, -1), axis=1)
+    if score is not None:  # the windows change only when evaluated (finite before)
+        checksum += np.add.reduce(new.gram.reshape(B, -1), axis=1)
+        checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
                          score=score, fit=fit, checksum=checksum)
@@ -358,16 +360,21 @@ def _flush(dm, st: DiagnosisState) -> dict:
     psi = np.concatenate([st.psi, st.est_psi[:, None]], axis=1)  # (B, M+1, na, na)
     FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
     FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
-    top = np.concatenate([FF, FX], axis=3)
-    bottom = np.concatenate([np.swapaxes(FX, -1, -2),
-                             np.broadcast_to(xx[:, None], FX.shape[:2] + xx.shape[1:])], axis=3)
-    update = np.concatenate([top, bottom], axis=2) * (n > 0)[:, None, None, None]
     active = (st.age >= 0)[..., None, None]
-    gram = st.gram + np.where(active, update[:, :-1], 0.0)
+    # the block's Gram [[FF, FX], [FXᵀ, xx]] added in place to copies (one full-size
+    # temporary instead of five), to the started windows and the estimation window
+    took = (n > 0)[:, None, None, None]
+    w = np.concatenate([active, np.ones_like(active[:, :1])], axis=1) & took
+    gram = np.concatenate([st.gram, st.est_gram[:, None]], axis=1)
+    na = dm.na
+    gram[..., :na, :na] += w * FF
+    gram[..., :na, na:] += w * FX
+    gram[..., na:, :na] += w * np.swapaxes(FX, -1, -2)
+    gram[..., na:, na:] += w * xx[:, None]
     new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
-    return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
-            "age": st.age + n[:, None], "est_gram": st.est_gram + update[:, -1],
+    return {"gram": gram[:, :-1], "psi": np.where(active, new_psi[:, :-1], st.psi),
+            "age": st.age + n[:, None], "est_gram": gram[:, -1],
             "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
             "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
