@@ -18,7 +18,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from fdf_fmu.fmu.interface import decode_outputs, output_variable_names  # noqa: E402
+from fdf_fmu.fmu.interface import NO_ESTIMATE, decode_outputs, output_variable_names  # noqa: E402
 from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
@@ -26,7 +26,8 @@ from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
-DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status")
+DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status", "diagnosis",
+             "damaged", "candidate")
 
 
 @pytest.fixture(scope="module")
@@ -126,6 +127,30 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
     assert res.summary["isolated_surface"] == "left_horizontal_tail"
 
 
+#: The degrees and their standard errors are compared where the estimate is reported
+#: valid (status 2 or 3): before, a young estimation window's nuisance block is
+#: conditioned only by the kernel's relative ridge (1e-10), so round-off in the order of
+#: the sums (LAPACK's blocked LU against the C's) is amplified up to 1e10 -- there they
+#: must agree to 1e-6 of their own standard error, far below any statistical meaning.
+DEGREES = ("fault_degree", "fault_degree_std")
+
+
+def _degree_agreement(ref, got):
+    """(worst relative difference of the degrees and stds at valid steps, worst
+    |dZ| / std at every estimated step)."""
+    z, s = np.asarray(ref["fault_degree"]), np.asarray(ref["fault_degree_std"])
+    valid = np.asarray(ref["fault_degree_status"]) >= 2
+    worst = {}
+    for k, r in (("fault_degree", z), ("fault_degree_std", s)):
+        g = getattr(got, k)
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(valid, np.abs(r - g), 0.0)
+        worst[k] = float(d.max()) / max(float(np.max(np.abs(np.where(valid, r, 0.0)))), 1e-300)
+    est = np.isfinite(s)
+    ratio = np.abs(z - got.fault_degree)[est] / s[est]
+    return worst, float(ratio.max()) if ratio.size else 0.0
+
+
 def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     from fdf_fmu.campaign.config import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
@@ -136,18 +161,129 @@ def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     assert len(scenarios) >= 100 and len({sc.fault_surface for sc in scenarios}) == 6
     U, Y, refs = _flights(det, scenarios)
     got, _ = _replay(host, native, U, Y)
-    worst, mismatches = {}, 0
+    worst, mismatches, per_std = {}, 0, 0.0
     for ref, g in zip(refs, got):
         for k in DECISIONS:
             mismatches += int(not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)))
-        for k, v in _worst(ref.signals, g, [k for k in ref.signals if hasattr(g, k)]).items():
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
             worst[k] = max(worst.get(k, 0.0), v)
-    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}")
+    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}; "
+          f"worst |dZ|/std: {per_std:.3g}")
     assert mismatches == 0
     assert max(worst.values()) <= TOL, worst
-    # the flights are not trivial: some detect and isolate, some never alarm
+    assert per_std <= 1e-6
+    # the flights are not trivial: every diagnosis but a double fault, several surfaces
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
     isolated = [int(np.asarray(r.signals["isolated_surface"])[-1]) for r in refs]
-    assert 0 in isolated and len(set(isolated)) >= 4
+    assert {0, 1, 4} <= codes and 0 in isolated and len(set(isolated)) >= 4
+
+
+def _realism_flights():
+    """Double faults and truth-plant effects the model does not contain (an actuator
+    lag, an undeclared sample of latency, a sensor bias, turbulence), and one fault-free
+    flight of each: the diagnosis's double-fault, ambiguous and mismatch paths."""
+    from fdf_fmu.flight import paper_scenario
+    pairs = [("left_horizontal_tail", "right_aileron"), ("right_horizontal_tail", "rudder"),
+             ("left_aileron", "rudder"), ("right_horizontal_tail", "left_aileron")]
+    out = [paper_scenario(amplitude=1.0, fault_surface=a, fault_degree=0.3,
+                          extra_faults=((b, 0.3, 5.0),), seed=10 + k, name=f"double{k}")
+           for k, (a, b) in enumerate(pairs)]
+    effects = [{"actuator_lag": 0.02}, {"measurement_delay": 0.01}, {"sensor_bias": 0.004},
+               {"turbulence_rms": 0.03}]
+    for k, e in enumerate(effects):
+        out.append(paper_scenario(seed=20 + k, name=f"effect{k}", **e))
+        out.append(paper_scenario(seed=30 + k, name=f"free{k}", fault_surface=None,
+                                  fault_degree=0.0, **e))
+    return out
+
+
+def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host, detector):
+    scenarios = _realism_flights()
+    U, Y, refs = _flights(detector, scenarios)
+    got, _ = _replay(host, native, U, Y)
+    worst, per_std = {}, 0.0
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print(f"{len(scenarios)} double-fault and effect flights: {worst}; |dZ|/std {per_std:.3g}")
+    assert max(worst.values()) <= TOL and per_std <= 1e-6
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
+    assert 2 in codes, codes  # a double fault was named
+
+
+@pytest.fixture(scope="module")
+def effects_detector(detector):
+    """The fighter with modelled actuators (inputs are commands: first order, the rudder
+    second order) and a declared latency of 2 samples on every output but p."""
+    from dataclasses import replace
+    from fdf_fmu.model import model_from_dict
+    d = {**detector.model.to_dict(), "inputs_are": "commands",
+         "actuators": {"default": {"time_constant": 0.04},
+                       "rudder": {"natural_frequency": 40.0, "damping": 0.7}},
+         "measurement_delay": {"default": 0.02, "p": 0.0}}
+    return replace(detector, model=model_from_dict(d))
+
+
+@pytest.fixture(scope="module")
+def native_effects(effects_detector, tmp_path_factory):
+    out = tmp_path_factory.mktemp("native_effects")
+    det = effects_detector
+    spec = json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H)))
+    fmu = build_native_fmu(spec, out, platforms=["linux64"])
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(out / "unpacked")
+    md = fmpy.read_model_description(str(fmu))
+    return {"fmu": fmu, "dir": out / "unpacked", "md": md, "guid": md.guid, "out": out}
+
+
+def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, host,
+                                                              effects_detector):
+    """The C's actuator line (the bank on the modelled positions, the diagnosis on the
+    commands) and delay line against the kernel's, on flights whose plant has the same
+    actuators and latency."""
+    from fdf_fmu.flight import paper_scenario
+    delay = tuple(0.0 if n == "p" else 0.02 for n in effects_detector.model.output_names)
+    scenarios = [paper_scenario(measurement_delay=delay, seed=s, fault_surface=f,
+                                fault_degree=0.0 if f is None else 0.25, name=f"fx{s}")
+                 for s, f in ((1, "left_horizontal_tail"), (2, "rudder"), (3, None))]
+    U, Y, refs = _flights(effects_detector, scenarios)
+    got, _ = _replay(host, native_effects, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print("actuators and latency:", worst)
+    assert max(worst.values()) <= TOL, worst
+    assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # a fault was named
+
+
+def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
+    """The delay line cannot skip a sample (as the kernel's skip refuses): fmi2Error."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native_effects)
+    try:
+        u = [inst.vr[f"u[{j}]"] for j in range(1, 6)]
+        y = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", u + y, [0.0] * 10)
+        assert inst.status("doStep", 0.0, H) == OK
+        inst.call("setReal", u + y, [0.0] * 9 + [float("nan")])
+        assert inst.status("doStep", H, H) == ERROR
+        assert "declared measurement delay" in inst.log_text()
+    finally:
+        inst.close()
 
 
 def test_fmpy_validates_and_simulates_it(native):
@@ -234,6 +370,91 @@ def test_forged_state_is_refused(native):
         assert "bad header" in inst.log_text()
         restored = inst.call("deSerializeFMUstate", bytes(blob))
         assert inst.status("setFMUstate", restored) == OK
+    finally:
+        inst.close()
+
+
+def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
+    """Samples refused by the FMU (fmi2Discard) are predicted over as the kernel's skip()
+    does (the diagnosis's block goes to the windows first, then the open-loop step): the
+    decisions and degrees that follow agree with the kernel's."""
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    from fdf_fmu.runtime import DetectorKernel
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    U, Y = U[0, :750], Y[0, :750]
+    bad = {312, 313, 547}  # one inside a block, one completing it, one alone
+    kernel = DetectorKernel.from_spec(json.loads(json.dumps(
+        build_spec(detector.model, detector.bank, detector.settings, H))))
+    inst = _instance(native)
+    md = {v.name: v for v in inst.md.modelVariables}
+    watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
+             "Integer": [md["diagnosis"], md["isolated_surface"]]}
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    worst, codes = 0.0, set()
+    try:
+        for k in range(len(U)):
+            y = Y[k].copy()
+            if k in bad:
+                y[4] = float("nan")
+            inst.call("setReal", vin, list(U[k]) + list(y))
+            status = inst.status("doStep", k * H, H)
+            if k in bad:
+                assert status == DISCARD
+                kernel.skip(U[k], H)
+                continue
+            assert status == OK
+            ref = kernel.step(U[k], Y[k], H)
+            got = inst.read(watch)
+            assert got["diagnosis"] == int(ref.diagnosis), k
+            codes.add(got["diagnosis"])
+            # the damaged surfaces' degrees (the FMU numbers surfaces as the inputs)
+            z = np.sort([got[f"fault_degree[{j}]"] for j in range(1, 6)
+                         if got[f"fault_degree[{j}]"] != NO_ESTIMATE])
+            zr = np.sort(ref.fault_degree[np.isfinite(ref.fault_degree)])
+            assert z.shape == zr.shape, k
+            if z.size:
+                worst = max(worst, float(np.max(np.abs(z - zr) / np.abs(zr))))
+    finally:
+        inst.close()
+    assert 1 in codes  # the fault was named after the skips
+    assert worst <= TOL, worst
+
+
+def test_forged_diagnosis_state_is_refused(native):
+    """A diagnosis time no step could have produced is refused by name, as the kernel's
+    _check_diagnosis_fields does; the instance keeps its state."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        # fdf_filter.h: before any evaluation the 2 q degrees are NaN, the two energies
+        # 0, then the decided, pending and detection times NaN; the last is
+        # dg_detection_time
+        nan, zero = struct.pack("<d", float("nan")), struct.pack("<d", 0.0)
+        at = blob.find(nan * 10 + zero * 2 + nan * 3)
+        assert at > 0
+        at += 14 * 8
+        forged = blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:]
+        assert inst.status("deSerializeFMUstate", forged) == ERROR
+        assert "dg_detection_time" in inst.log_text() and "-1" in inst.log_text()
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
+    finally:
+        inst.close()
+
+
+def test_diagnosis_structure_is_fixed_at_build(native):
+    """The windows, their blocks and the observer's turbulence model are generated
+    tables: another value is refused naming the built one, even before initialisation."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance, OK
+    inst = FmuInstance(native["fmu"], "native")
+    try:
+        inst.call("setupExperiment", None, 0.0)
+        inst.call("enterInitializationMode")
+        assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
+        assert "diagnosis_window" in inst.log_text() and "rebuild" in inst.log_text()
+        assert inst.status("setReal", [inst.vr["turbulence_rms"]], [0.01]) == ERROR
+        assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [0.5]) == OK
     finally:
         inst.close()
 
