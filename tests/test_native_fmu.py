@@ -58,8 +58,10 @@ def _vrs(md):
     return inputs, groups
 
 
-def _replay(host, native, U, Y, h=H, library=None, runner=()):
-    """Fly every flight (U, Y: (B, N, m)) through the C host; decoded outputs per flight."""
+def _replay(host, native, U, Y, h=H, library=None, runner=(), probe=False):
+    """Fly every flight (U, Y: (B, N, m)) through the C host; decoded outputs per flight
+    (and with ``probe``, on a library built with -DGLUE_PROBE, the probe's values
+    (B, N, 3): diagnosis score and fit, the seed's latched isolation in bank order)."""
     inputs, groups = _vrs(native["md"])
     B, N = U.shape[:2]
     work = native["out"]
@@ -71,15 +73,20 @@ def _replay(host, native, U, Y, h=H, library=None, runner=()):
     blob += np.ascontiguousarray(np.concatenate((U, Y), axis=2), "<f8").tobytes()
     (work / "flights.bin").write_bytes(blob)
     lib = library or native["dir"] / "binaries/linux64/FaultDetectionFilterNative.so"
-    proc = subprocess.run([*runner, str(host), "replay", str(lib), native["guid"],
+    proc = subprocess.run([*runner, str(host), "probe" if probe else "replay", str(lib),
+                           native["guid"],
                            str(work / "flights.bin"), str(work / "out.bin")],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = [v.name for t in ("Real", "Integer", "Boolean") for v in groups[t]]
-    raw = np.fromfile(work / "out.bin", "<f8").reshape(B, N, 1 + len(names))
+    extra = 3 if probe else 0
+    raw = np.fromfile(work / "out.bin", "<f8").reshape(B, N, 1 + len(names) + extra)
     assert np.all(raw[:, :, 0] == 0), "a doStep did not return fmi2OK"
-    return [decode_outputs({n: raw[b, :, 1 + i] for i, n in enumerate(names)})
-            for b in range(B)], proc.stdout
+    outs = [decode_outputs({n: raw[b, :, 1 + i] for i, n in enumerate(names)})
+            for b in range(B)]
+    if probe:
+        return outs, proc.stdout, raw[:, :, 1 + len(names):]
+    return outs, proc.stdout
 
 
 def _worst(ref: dict, got, names=None) -> dict:
@@ -113,18 +120,28 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
     ref = run_scenario(sc, detector)
     worst = {}
     for k in res.signals:
-        if k in ref.signals:
+        if k in ref.signals and k not in DEGREES:
             r, g = np.asarray(ref.signals[k], float), np.asarray(res.signals[k], float)
             assert np.array_equal(np.isnan(r), np.isnan(g)), k
             if k in DECISIONS:
                 assert np.array_equal(r, g), f"decision {k} differs"
             d = np.where(np.isnan(r), 0, np.abs(r - g))
             worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
-    print("paper flight, worst relative difference per signal:", worst)
+    deg, ratio = _degree_agreement(ref.signals, _Signals(res.signals))
+    worst.update(deg)
+    print("paper flight, worst relative difference per signal:", worst, "|dZ|/std", ratio)
     assert max(worst.values()) <= TOL, worst
+    assert ratio <= 1e-6
     for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
         assert res.summary[key] == ref.summary[key], key
     assert res.summary["isolated_surface"] == "left_horizontal_tail"
+
+
+class _Signals:
+    """Recorded signals (a dict) read as attributes, like decoded outputs."""
+
+    def __init__(self, signals):
+        self.__dict__.update({k: np.asarray(v) for k, v in signals.items()})
 
 
 #: The degrees and their standard errors are compared where the estimate is reported
@@ -183,28 +200,69 @@ def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
 
 def _realism_flights():
     """Double faults and truth-plant effects the model does not contain (an actuator
-    lag, an undeclared sample of latency, a sensor bias, turbulence), and one fault-free
-    flight of each: the diagnosis's double-fault, ambiguous and mismatch paths."""
+    lag, a larger one, an undeclared sample of latency, a sensor bias, turbulence), and
+    one fault-free flight of each, the paper flight and a fault-free one: the
+    diagnosis's nominal, single, double-fault, ambiguous and mismatch paths."""
     from fdf_fmu.flight import paper_scenario
     pairs = [("left_horizontal_tail", "right_aileron"), ("right_horizontal_tail", "rudder"),
              ("left_aileron", "rudder"), ("right_horizontal_tail", "left_aileron")]
     out = [paper_scenario(amplitude=1.0, fault_surface=a, fault_degree=0.3,
                           extra_faults=((b, 0.3, 5.0),), seed=10 + k, name=f"double{k}")
            for k, (a, b) in enumerate(pairs)]
-    effects = [{"actuator_lag": 0.02}, {"measurement_delay": 0.01}, {"sensor_bias": 0.004},
-               {"turbulence_rms": 0.03}]
+    effects = [{"actuator_lag": 0.02}, {"actuator_lag": 0.05}, {"measurement_delay": 0.01},
+               {"sensor_bias": 0.004}, {"turbulence_rms": 0.03}]
     for k, e in enumerate(effects):
         out.append(paper_scenario(seed=20 + k, name=f"effect{k}", **e))
         out.append(paper_scenario(seed=30 + k, name=f"free{k}", fault_surface=None,
                                   fault_degree=0.0, **e))
+    return out + [paper_scenario(name="paper"),
+                  paper_scenario(name="free", fault_surface=None, fault_degree=0.0)]
+
+
+@pytest.fixture(scope="module")
+def probe_library(native):
+    """The native FMU's own sources built with -DGLUE_PROBE (a test build: glue_probe
+    reports the kernel's diagnostics that are no FMU variable)."""
+    src = native["dir"] / "sources"
+    lib = native["out"] / "native_probe.so"
+    subprocess.run(["gcc", "-std=c99", "-shared", "-fPIC", "-O2", "-DGLUE_PROBE", f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))), "-lm", "-o", str(lib)], check=True)
+    return lib
+
+
+def _kernel_diagnostics(detector, U, Y, h=H):
+    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3)."""
+    B, N = U.shape[:2]
+    kernel = detector.kernel(h, batch=B)
+    kernel.reset()
+    out = np.empty((B, N, 3))
+    for k in range(N):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        out[:, k] = np.stack([o.diagnosis_score, o.diagnosis_fit,
+                              o.seed_isolated_surface], axis=1)
     return out
 
 
-def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host, detector):
+def _diagnostics_agreement(ref, got) -> dict:
+    """Worst relative difference of the score and the fit (NaN at the same steps), and
+    the seed's isolation exactly."""
+    assert np.array_equal(ref[..., 2], got[..., 2]), "seed_isolated_surface differs"
+    worst = {}
+    for i, k in enumerate(("diagnosis_score", "diagnosis_fit")):
+        r, g = ref[..., i], got[..., i]
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(np.isnan(r), 0.0, np.abs(r - g))
+        worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
+    return worst
+
+
+def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host, detector,
+                                                                    probe_library):
     scenarios = _realism_flights()
     U, Y, refs = _flights(detector, scenarios)
-    got, _ = _replay(host, native, U, Y)
-    worst, per_std = {}, 0.0
+    got, _, probed = _replay(host, native, U, Y, library=probe_library, probe=True)
+    worst = _diagnostics_agreement(_kernel_diagnostics(detector, U, Y), probed)
+    per_std = 0.0
     for ref, g in zip(refs, got):
         for k in DECISIONS:
             assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
@@ -216,7 +274,9 @@ def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host
     print(f"{len(scenarios)} double-fault and effect flights: {worst}; |dZ|/std {per_std:.3g}")
     assert max(worst.values()) <= TOL and per_std <= 1e-6
     codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
-    assert 2 in codes, codes  # a double fault was named
+    assert {0, 1, 2, 3, 4} <= codes, codes  # every diagnosis, ambiguity and mismatch too
+    assert any(np.asarray(r.signals["candidate"]).any() for r in refs)
+    assert np.isfinite(probed[..., :2]).any() and probed[..., 2].max() > 0
 
 
 @pytest.fixture(scope="module")

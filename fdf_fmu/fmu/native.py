@@ -21,12 +21,13 @@ and the model glue).  Per detector this module writes only data:
   For the diagnosis: the kernel's ``DiagnosisModel`` of every step (the predictor gain
   from its Riccati solution, ``G``, the whitening, the signature drives, ``G^j``, the
   block regressors and their Gram sums, the hypothesis tables), the delay line's lags
-  and the actuator line's matrices.  The C solves only the small nuisance systems (LU
-  with partial pivoting and the kernel's ridge; the kernel calls LAPACK gesv).
+  and the actuator line's matrices.  The C solves only the small nuisance systems (the
+  kernel's equilibrated block and ridge, LU with partial pivoting; the kernel calls
+  LAPACK gesv).
 
 The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
-``diagnosis_interval``, ``turbulence_rms``, ``turbulence_time``) are fixed at build: any
-other value is refused with fmi2Error naming the built one.
+``diagnosis_interval``, ``lag_nuisances``, ``turbulence_rms``, ``turbulence_time``) are
+fixed at build: any other value is refused with fmi2Error naming the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
@@ -71,7 +72,7 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "diagnosis_margin", "degree_floor", "model_error_level", "consistency_budget",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
-                 "turbulence_rms", "turbulence_time", "degree_min_time")
+                 "lag_nuisances", "turbulence_rms", "turbulence_time", "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}
 _CAUSALITY = {"input": "GLUE_INPUT", "output": "GLUE_OUTPUT", "parameter": "GLUE_PARAMETER",
@@ -207,7 +208,9 @@ def _filter_config(des: _Design) -> str:
             "NSTEPS": len(des.steps), "NPARAM": len(_C_PARAMETERS),
             "DOF_POSITIVE": int(d.dof_positive)}
     dm = des.diagnoses[0]
-    dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.my + dm.q,
+    dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.n_sig_nuisance + dm.q,
+                 "DG_NSN": dm.n_sig_nuisance, "DG_NLAG_IN": dm.n_lag_in,
+                 "DG_NLAG_OUT": dm.n_lag_out,
                  "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
                  "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
                  "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
@@ -292,6 +295,8 @@ def _step_data(des: _Design) -> str:
             ("WC", "[FDF_MY * FDF_NA]", [dm.W @ dm.C for dm in dms]),
             ("bias", "[FDF_NA * FDF_MY]", [dm.bias_drive for dm in dms]),
             ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms]),
+            # the input-lag drive Phi B (the continuous B: not per step, but Phi is)
+            ("lag_in", "[FDF_NA * FDF_MU]", [dm.lag_in_drive for dm in dms]),
             ("Gpow", "[(FDF_DG_L + 1) * FDF_NA * FDF_NA]", [dm.G_power for dm in dms]),
             ("free_rows", "[FDF_DG_L * FDF_MY * FDF_NA]", [dm.free_rows for dm in dms]),
             ("free_gram", "[FDF_DG_L * FDF_NA * FDF_NA]", [dm.free_gram for dm in dms])):
@@ -321,12 +326,16 @@ def _diagnosis_data(des: _Design) -> str:
     kernel's own tables, none first), the delay line's lags."""
     dm = des.diagnoses[0]
     for other in des.diagnoses[1:]:
-        if not (np.array_equal(other.C, dm.C) and np.array_equal(other.D, dm.D)):
+        if not all(np.array_equal(getattr(other, k), getattr(dm, k))
+                   for k in ("C", "D", "Ac", "Bc")):
             raise NativeBuildError("the diagnosis output matrices differ between the "
                                    "shipped step sizes")
     return "".join([
         _array("double", "fdf_dg_C", "[FDF_MY * FDF_NA]", dm.C),
         _array("double", "fdf_dg_D", "[FDF_MY * FDF_MU]", dm.D),
+        # the continuous model (the latency signatures' predicted output derivative)
+        _array("double", "fdf_dg_Ac", "[FDF_NA * FDF_NA]", dm.Ac),
+        _array("double", "fdf_dg_Bc", "[FDF_NA * FDF_MU]", dm.Bc),
         _array("int", "fdf_dg_input_index", "[FDF_Q]", dm.input_index),
         _array("int", "fdf_dg_pairs", "[2 * FDF_DG_NPAIR + 1]",
                np.append(np.ravel(dm.pairs), -1)),
@@ -442,7 +451,8 @@ def _documentation(des: _Design, identifier: str) -> bytes:
          "</p>"),
         ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
          "windows, blocks and observer are generated tables: diagnosis_window, "
-         "diagnosis_window_spacing, diagnosis_interval, turbulence_rms and turbulence_time "
+         "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, turbulence_rms and "
+         "turbulence_time "
          "keep their built values (another value is refused with fmi2Error; rebuild to "
          "change them). With a declared measurement delay a sample that cannot be used "
          "is fmi2Error (the delay line cannot skip it).</p>"),

@@ -5,6 +5,7 @@
  * Usage:
  *   native_host replay LIBRARY GUID IN OUT
  *   native_host cycles LIBRARY GUID IN NCYCLES NSTEPS
+ *   native_host probe LIBRARY GUID IN OUT
  *
  * IN (binary, little-endian, written by tests/test_native_fmu.py):
  *   int32 B, N, NIN, NREAL, NINT, NBOOL; double h;
@@ -13,6 +14,9 @@
  * replay: every flight in a fresh instance; OUT gets, per flight and step, doubles
  *   [status, reals..., ints..., bools...] after the doStep; prints the median over the
  *   flights of the processor time per step (set inputs, doStep, get outputs).
+ * probe: as replay on a library built with -DGLUE_PROBE (a test build, never shipped),
+ *   every row followed by the GLUE_PROBE_N = 3 values of glue_probe (the diagnosis score
+ *   and fit, the seed's latched isolation: the kernel's diagnostics, no FMU variable).
  * cycles: NCYCLES times instantiate, NSTEPS steps of flight 0 with a serialized FMU
  *   state round trip half-way, replay of the second half from the restored state,
  *   free; prints "cycle <c> identical <0|1>" (the replay reproduces the outputs bit
@@ -79,6 +83,9 @@ typedef struct {
     fmi2TerminateTYPE *terminate;
 } Api;
 
+typedef void probe_fn(fmi2Component, double *);
+enum { PROBE_N = 3 };
+
 static const fmi2CallbackFunctions callbacks = {host_logger, calloc, free, NULL, NULL};
 
 /* One step: inputs of step k of flight b, doStep, outputs into row (status first). */
@@ -112,9 +119,11 @@ static fmi2Component start(const Api *api, const char *guid)
     return c;
 }
 
-static int replay(const Api *api, const char *guid, const Flights *f, const char *out_path)
+static int replay(const Api *api, const char *guid, const Flights *f, const char *out_path,
+                  probe_fn *probe)
 {
-    int width = 1 + f->nreal + f->nint + f->nbool, b, k;
+    int base = 1 + f->nreal + f->nint + f->nbool, b, k;
+    int width = base + (probe ? PROBE_N : 0);
     double *row = malloc(sizeof(double) * width), *ns = malloc(sizeof(double) * f->B);
     FILE *out = fopen(out_path, "wb");
     if (out == NULL)
@@ -126,6 +135,8 @@ static int replay(const Api *api, const char *guid, const Flights *f, const char
         double t0 = now_ns(), spent = 0.0;
         for (k = 0; k < f->N; k++) {
             step(api, c, f, b, k, row);
+            if (probe)
+                probe(c, row + base);
             spent -= now_ns();  /* the file output is not timed */
             fwrite(row, sizeof(double), width, out);
             spent += now_ns();
@@ -187,9 +198,10 @@ int main(int argc, char **argv)
     Api api;
     lib_handle lib;
     int rc;
-    if (argc < 5 || (strcmp(argv[1], "replay") == 0 ? argc != 6 : argc != 7)) {
-        fprintf(stderr, "usage: %s replay LIB GUID IN OUT | cycles LIB GUID IN NCYCLES NSTEPS\n",
-                argv[0]);
+    int replaying = argc > 1 && (strcmp(argv[1], "replay") == 0 || strcmp(argv[1], "probe") == 0);
+    if (argc < 5 || (replaying ? argc != 6 : argc != 7)) {
+        fprintf(stderr, "usage: %s replay|probe LIB GUID IN OUT | cycles LIB GUID IN NCYCLES "
+                "NSTEPS\n", argv[0]);
         return 2;
     }
     if (read_flights(argv[4], &f)) {
@@ -221,8 +233,16 @@ int main(int argc, char **argv)
                  fmi2SerializeFMUstate, fmi2DeSerializeFMUstate, fmi2Terminate};
         api = a;
     }
-    rc = strcmp(argv[1], "replay") == 0 ? replay(&api, argv[3], &f, argv[5])
-         : cycles(&api, argv[3], &f, atoi(argv[5]), atoi(argv[6]));
+    if (strcmp(argv[1], "probe") == 0) {
+        probe_fn *probe = (probe_fn *)lib_symbol(lib, "glue_probe");
+        if (probe == NULL) {
+            fprintf(stderr, "%s has no glue_probe (build it with -DGLUE_PROBE)\n", argv[2]);
+            return 2;
+        }
+        rc = replay(&api, argv[3], &f, argv[5], probe);
+    } else
+        rc = replaying ? replay(&api, argv[3], &f, argv[5], NULL)
+             : cycles(&api, argv[3], &f, atoi(argv[5]), atoi(argv[6]));
     lib_close(lib);
     free_flights(&f);
     return rc;

@@ -12,8 +12,9 @@
  * the small systems.
  *
  * Numerical approach where it differs from the kernel's: the nuisance elimination solves
- * the (n_a + m_y) x (n_a + m_y) block with the same relative ridge, by LU with partial
- * pivoting written out (the kernel calls LAPACK gesv, which is LU with partial pivoting
+ * the equilibrated nuisance block (free response, biases, and with lag_nuisances the
+ * input lags and output latencies) with the same ridge, by LU with partial pivoting
+ * written out (the kernel calls LAPACK gesv, which is LU with partial pivoting
  * too); a zero pivot gives NaN, as gesv's gufunc does.  The Gram update exploits the
  * symmetry and shares the block of the rows common to all windows; only the summation
  * order of the dot products differs from the kernel's matrix products.
@@ -25,7 +26,9 @@
 
 #include "fdf_filter.h"
 
-#define NN FDF_DG_NN                  /* nuisances: free response and biases */
+#define NN FDF_DG_NN                  /* nuisances: free response, biases, lags */
+#define NSN FDF_DG_NSN                /* nuisance signatures: biases, lags */
+#define LAG_OUT (FDF_MY + FDF_DG_NLAG_IN) /* first output-latency signature */
 #define P1 FDF_DG_P1                  /* Gram width: nuisances, signatures, innovation */
 #define NX FDF_DG_NX                  /* columns shared by the windows: [C sig + direct, eps] */
 #define H1 (FDF_DG_H - 1)             /* hypotheses after none */
@@ -43,18 +46,21 @@ static double steps_of(double x)
 static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
 {
     enum { n = FDF_Q + 1 };
-    double A[NN * NN], X[NN * n], scale = 0.0, ridge;
+    double A[NN * NN], X[NN * n], d[NN];
     int i, j, k, singular = 0;
-    for (i = 0; i < NN; i++)
-        scale += gram[i * P1 + i];
-    scale /= NN;
-    ridge = 1e-10 * scale + 1e-300;  /* diagnosis.NUISANCE_RIDGE, exactly as the kernel */
+    /* equilibrated (unit diagonal) before the solve, then the ridge
+     * (diagnosis.NUISANCE_RIDGE), exactly as the kernel */
+    for (i = 0; i < NN; i++) {
+        d[i] = sqrt(gram[i * P1 + i]);
+        if (!(d[i] > 0))
+            d[i] = 1.0;
+    }
     for (i = 0; i < NN; i++) {
         for (j = 0; j < NN; j++)
-            A[i * NN + j] = gram[i * P1 + j];
-        A[i * NN + i] += ridge;
+            A[i * NN + j] = gram[i * P1 + j] / (d[i] * d[j]);
+        A[i * NN + i] += 1e-10;
         for (j = 0; j < n; j++)
-            X[i * n + j] = gram[i * P1 + NN + j];
+            X[i * n + j] = gram[i * P1 + NN + j] / d[i];
     }
     for (k = 0; k < NN && !singular; k++) {  /* LU, partial pivoting, rhs carried along */
         int piv = k;
@@ -88,6 +94,9 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
                 acc -= A[k * NN + i] * X[i * n + j];
             X[k * n + j] = singular ? NAN : acc / A[k * NN + k];
         }
+    for (k = 0; k < NN; k++)
+        for (j = 0; j < n; j++)
+            X[k * n + j] /= d[k];
     for (i = 0; i < n; i++)
         for (j = i; j < n; j++) {
             double acc = 0.0, v;
@@ -222,20 +231,11 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
     int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
-    int any_single = 0;
     const int *age = st->dg_age;
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
         window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
                       consistent[w], out->ratio[w], &rss0[w]);
-        for (h = 0; h < FDF_Q; h++)  /* hypotheses 0..q-1 after none are the singles */
-            any_single |= consistent[w][h] && score[w][h] > threshold;
-    }
-    for (w = 0; w < FDF_NW; w++) {
-        /* parsimony: a double fault only where no single one fits and scores */
-        if (any_single)
-            for (h = FDF_Q; h < H1; h++)
-                score[w][h] = -HUGE_VAL;
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -419,7 +419,7 @@ static void matmul(double *X, const double *A, const double *B, int n, int m, in
 /* The innovation and the whitened rows X = W [C sig + direct, eps] shared by the
  * windows (runtime/diagnosis.py _shared_rows). */
 static void shared_rows(const FdfState *prev, int design, const double *u, const double *y,
-                        double *eps, double *rows, double *energy)
+                        const double *ydot, double *eps, double *rows, double *energy)
 {
     double X[FDF_MY * NX], CS[FDF_MY * FDF_DG_NSIG], predicted[FDF_MY];
     const double *W = fdf_dg_W[design];
@@ -444,6 +444,8 @@ static void shared_rows(const FdfState *prev, int design, const double *u, const
     for (i = 0; i < FDF_MY; i++) {
         for (j = 0; j < FDF_DG_NSIG; j++)
             X[i * NX + j] = CS[i * FDF_DG_NSIG + j] + (j == i ? 1.0 : 0.0);
+        if (FDF_DG_NLAG_OUT)  /* a latency's direct term -ydot_j e_j */
+            X[i * NX + LAG_OUT + i] -= ydot[i];
         X[i * NX + FDF_DG_NSIG] = eps[i];
     }
     matmul(rows, fdf_dg_W[design], X, FDF_MY, FDF_MY, NX);
@@ -551,19 +553,52 @@ static void restart_expired(FdfState *st)
         }
 }
 
-/* sig' = A sig (+ drives), for A = G (a used sample) or Phi (a skipped one). */
-static void propagate_signatures(const FdfState *prev, FdfState *next, const double *A,
-                                 const double *sgam, const double *bias_drive, const double *u)
+/* sig' = A sig (+ drives), for A = G (a used sample: measured) or Phi (a skipped one: no
+ * innovation, so no bias or latency drive) (runtime/diagnosis.py
+ * _propagated_signatures); ydot only when measured. */
+static void propagate_signatures(const FdfState *prev, FdfState *next, int design,
+                                 int measured, const double *u, const double *ydot)
 {
+    const double *A = measured ? fdf_dg_G[design] : fdf_dg_Phi[design];
+    const double *sgam = fdf_dg_sgam[design], *bias = fdf_dg_bias[design];
+    const double *K = fdf_dg_K[design], *lag = fdf_dg_lag_in[design];
+    double du[FDF_MU];
     int i, j, q;
+    for (j = 0; j < FDF_MU; j++)
+        du[j] = prev->dg_prev_u[j] - u[j];
     matmul(next->dg_sig, A, prev->dg_sig, FDF_NA, FDF_NA, FDF_DG_NSIG);
     for (i = 0; i < FDF_NA; i++) {
-        if (bias_drive)
-            for (j = 0; j < FDF_MY; j++)
-                next->dg_sig[i * FDF_DG_NSIG + j] += bias_drive[i * FDF_MY + j];
+        double *row = next->dg_sig + i * FDF_DG_NSIG;
+        for (j = 0; j < FDF_MY && measured; j++)
+            row[j] += bias[i * FDF_MY + j];
+        for (j = 0; j < FDF_DG_NLAG_OUT && measured; j++)
+            row[LAG_OUT + j] += K[i * FDF_MY + j] * ydot[j];
+        for (j = 0; j < FDF_DG_NLAG_IN; j++)
+            row[FDF_MY + j] += lag[i * FDF_MU + j] * du[j];
         for (q = 0; q < FDF_Q; q++)
-            next->dg_sig[i * FDF_DG_NSIG + FDF_MY + q] += sgam[i * FDF_Q + q]
-                                                          * u[fdf_dg_input_index[q]];
+            row[NSN + q] += sgam[i * FDF_Q + q] * u[fdf_dg_input_index[q]];
+    }
+    memcpy(next->dg_prev_u, u, sizeof next->dg_prev_u);
+}
+
+/* The model's predicted output derivative C (Ac xh + Bc u) (the latency signatures). */
+static void output_rate(const FdfState *prev, const double *u, double *ydot)
+{
+    double xdot[FDF_NA];
+    int i, l;
+    for (i = 0; i < FDF_NA; i++) {
+        double a = 0.0, b = 0.0;
+        for (l = 0; l < FDF_NA; l++)
+            a += prev->dg_xh[l] * fdf_dg_Ac[i * FDF_NA + l];
+        for (l = 0; l < FDF_MU; l++)
+            b += u[l] * fdf_dg_Bc[i * FDF_MU + l];
+        xdot[i] = a + b;
+    }
+    for (i = 0; i < FDF_MY; i++) {
+        double a = 0.0;
+        for (l = 0; l < FDF_NA; l++)
+            a += xdot[l] * fdf_dg_C[i * FDF_NA + l];
+        ydot[i] = a;
     }
 }
 
@@ -599,17 +634,23 @@ static int all_finite(const double *x, int n)
 static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step, int design)
 {
     const double *s = prev->settings;
+    double min_steps = steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]);
     Outcome out;
     flush(next, design);
-    windows_outcome(s, next, steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), &out);
+    windows_outcome(s, next, min_steps, &out);
     adopt(prev, next, &out, prev->t, step->h);
     restart_expired(next);
     if (next->dg_hyp != 0) {
         double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
-        int k;
+        int k, young_window = next->dg_est_age < min_steps;
         degrees(next);
-        for (k = 0; k < FDF_Q; k++)  /* the noise's error, widened by the model error */
+        for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error */
             next->dg_std[k] *= sqrt(1.0 + kappa * kappa * next->dg_est_energy);
+            /* no degree from an estimation window younger than the evaluated ones, nor
+             * while its standard error exceeds 1 (as the kernel) */
+            if (young_window || !(next->dg_std[k] <= 1.0))
+                next->dg_degree[k] = next->dg_std[k] = NAN;
+        }
         withdrawn(next, step->h);
     }
     step->dg_score = out.score;
@@ -622,16 +663,17 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                    const double *y)
 {
     const double *s = prev->settings;
-    double eps[FDF_MY], rows[FDF_MY * NX];
+    double eps[FDF_MY], rows[FDF_MY * NX], ydot[FDF_MY] = {0.0};
     int k, fault, design = step->design;
     double energy;
-    shared_rows(prev, design, u, y, eps, rows, &energy);
+    if (FDF_DG_NLAG_OUT)
+        output_rate(prev, u, ydot);
+    shared_rows(prev, design, u, y, ydot, eps, rows, &energy);
     block_sample(prev, next, design, rows);
     next->dg_blk_energy = prev->dg_blk_energy + energy;
     /* propagate to t_{k+1} */
     propagate_observer(prev, next, design, u, eps);
-    propagate_signatures(prev, next, fdf_dg_G[design], fdf_dg_sgam[design],
-                         fdf_dg_bias[design], u);
+    propagate_signatures(prev, next, design, 1, u, ydot);
     step->dg_score = step->dg_fit = NAN;
     if (fdf_diagnosis_evaluates(prev))
         evaluate(prev, next, step, design);
@@ -652,6 +694,7 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     /* the windows change only when a block completes (a restored state was checked) */
     step->finite &= all_finite(next->dg_xh, FDF_NA)
                     && all_finite(next->dg_sig, FDF_NA * FDF_DG_NSIG)
+                    && all_finite(next->dg_prev_u, FDF_MU)
                     && all_finite(next->dg_blk_fx, FDF_NA * NX)
                     && all_finite(next->dg_est_gram, P1 * P1)
                     && (!fdf_diagnosis_evaluates(prev)
@@ -669,7 +712,7 @@ void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u
     flush(next, design);
     restart_expired(next);
     propagate_observer(prev, next, design, u, NULL);
-    propagate_signatures(prev, next, Phi, fdf_dg_sgam[design], NULL, u);
+    propagate_signatures(prev, next, design, 0, u, NULL);
     for (w = 0; w < FDF_NW; w++) {
         memcpy(psi, next->dg_psi[w], sizeof psi);
         matmul(next->dg_psi[w], Phi, psi, FDF_NA, FDF_NA, FDF_NA);
@@ -689,10 +732,11 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_est_gram", st->dg_est_gram, P1 * P1},
         {"dg_est_psi", st->dg_est_psi, FDF_NA * FDF_NA},
         {"dg_blk_fx", st->dg_blk_fx, FDF_NA * NX}, {"dg_blk_xx", st->dg_blk_xx, NX * NX},
-        {"act", st->act, FDF_NACT_ALLOC},
+        {"dg_prev_u", st->dg_prev_u, FDF_MU},
         {"dg_energy", st->dg_energy, FDF_NW}, {"dg_est_energy", &st->dg_est_energy, 1},
         {"dg_blk_energy", &st->dg_blk_energy, 1},
-        {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)}};
+        {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)},
+        {"act", st->act, FDF_NACT_ALLOC}};
     const struct { const char *name; int v, hi; } ints[] = {
         {"dg_hyp", st->dg_hyp, FDF_DG_H - 1}, {"dg_pend_hyp", st->dg_pend_hyp, FDF_DG_H - 1},
         {"dg_code", st->dg_code, 4}, {"dg_pend_code", st->dg_pend_code, 4},

@@ -37,7 +37,7 @@
 #define FDF_AS (3 * FDF_N + FDF_MU + FDF_MY) /* alignment state */
 #define FDF_AROWS (FDF_AS + 3 * FDF_MY)
 #define FDF_ACOLS (FDF_AS + FDF_MU + FDF_MY)
-#define FDF_DG_NX (FDF_MY + FDF_Q + 1)       /* diagnosis rows: [C sig + direct, eps] */
+#define FDF_DG_NX (FDF_DG_NSIG + 1)          /* diagnosis rows: [C sig + direct, eps] */
 #define FDF_NACT_ALLOC (FDF_NACT > 0 ? FDF_NACT : 1)
 
 /* fault_degree_status values (runtime/estimator.py) */
@@ -63,11 +63,14 @@ typedef struct {
     double settings[FDF_NPARAM];
     /* diagnosis (runtime/diagnosis.py DiagnosisState): observer, signatures, windows */
     double dg_xh[FDF_NA];
-    double dg_sig[FDF_NA * FDF_DG_NSIG];        /* (n_a, m_y + q): biases, surfaces */
+    /* (n_a, nuisances + q): biases, input lags, output latencies (the lags with
+     * lag_nuisances only), surfaces */
+    double dg_sig[FDF_NA * FDF_DG_NSIG];
     double dg_est_gram[FDF_DG_P1 * FDF_DG_P1];  /* the estimation window */
     double dg_est_psi[FDF_NA * FDF_NA];
     double dg_blk_fx[FDF_NA * FDF_DG_NX];      /* the current block's sums */
     double dg_blk_xx[FDF_DG_NX * FDF_DG_NX];
+    double dg_prev_u[FDF_MU];                   /* the previous step's inputs */
     double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
     double dg_est_energy, dg_blk_energy;        /* whitened energy of the predicted y */
     double dg_decided_time, dg_pend_time, dg_detection_time; /* NAN: never */
@@ -131,6 +134,7 @@ extern const double fdf_dg_W[FDF_NSTEPS][FDF_MY * FDF_MY];
 extern const double fdf_dg_WC[FDF_NSTEPS][FDF_MY * FDF_NA];
 extern const double fdf_dg_bias[FDF_NSTEPS][FDF_NA * FDF_MY];
 extern const double fdf_dg_sgam[FDF_NSTEPS][FDF_NA * FDF_Q];
+extern const double fdf_dg_lag_in[FDF_NSTEPS][FDF_NA * FDF_MU];
 extern const double fdf_dg_Gpow[FDF_NSTEPS][(FDF_DG_L + 1) * FDF_NA * FDF_NA];
 extern const double fdf_dg_free_rows[FDF_NSTEPS][FDF_DG_L * FDF_MY * FDF_NA];
 extern const double fdf_dg_free_gram[FDF_NSTEPS][FDF_DG_L * FDF_NA * FDF_NA];
@@ -139,6 +143,7 @@ extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
 extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
 extern const double fdf_act_D[FDF_NSTEPS][FDF_MU * FDF_MU];
 extern const double fdf_dg_C[FDF_MY * FDF_NA], fdf_dg_D[FDF_MY * FDF_MU];
+extern const double fdf_dg_Ac[FDF_NA * FDF_NA], fdf_dg_Bc[FDF_NA * FDF_MU];
 extern const int fdf_dg_input_index[FDF_Q];
 extern const int fdf_dg_pairs[2 * FDF_DG_NPAIR + 1];
 extern const int fdf_dg_members[FDF_DG_H * FDF_Q];

@@ -28,6 +28,9 @@ struct GlueModel {
     double last_u[FDF_MU];            /* the commands of the last used sample */
     int rejected[FDF_NPARAM];         /* a refused parameter value: doStep is refused */
     double rejected_value[FDF_NPARAM];
+#ifdef GLUE_PROBE
+    double probe[GLUE_PROBE_N];       /* test builds only: see glue_model_probe */
+#endif
 };
 
 size_t glue_model_size(void) { return sizeof(GlueModel); }
@@ -283,9 +286,18 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     if (!refused) {
         memcpy(m->last_u, u, sizeof u);
         publish(m, &step);
+#ifdef GLUE_PROBE
+        m->probe[0] = step.dg_score;
+        m->probe[1] = step.dg_fit;
+        m->probe[2] = m->k.isolated;
+#endif
         check_alignment(m, inst, step.bank_u, step.bank_y, design, t, h);
         return fmi2OK;
     }
+#ifdef GLUE_PROBE
+    m->probe[0] = m->probe[1] = NAN;
+    m->probe[2] = m->k.isolated;
+#endif
     m->values[FDF_VR_REJECTED_SAMPLES] += 1;
     if (skip(m, u, h, design, what, sizeof what)) {
         glue_log(inst, fmi2Error, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
@@ -324,3 +336,14 @@ int glue_model_check(const GlueModel *m, char *why, size_t size)
             return snprintf(why, size, "state 'last_u' must be %d finite numbers", FDF_MU), 1;
     return fdf_state_problem(&m->k, why, size) || fdf_alignment_problem(&m->align, why, size);
 }
+
+#ifdef GLUE_PROBE
+/* Test builds only (compiled with -DGLUE_PROBE; the shipped binary has no probe): the
+ * last step's values that are the kernel's diagnostics but no FMU variable -- the
+ * diagnosis score and fit (NAN between evaluations, as the kernel's) and the seed's
+ * latched isolation (bank order, 0 none). */
+void glue_model_probe(const GlueModel *m, double *out)
+{
+    memcpy(out, m->probe, sizeof m->probe);
+}
+#endif

@@ -698,3 +698,12 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     (void)s; (void)value;
     return no_status(c, "fmi2GetStringStatus");
 }
+
+#ifdef GLUE_PROBE
+/* Test builds only (-DGLUE_PROBE): the model's probe values of the last step. */
+FMI2_Export void glue_probe(fmi2Component c, double *out)
+{
+    if (c != NULL && out != NULL)
+        glue_model_probe(((GlueInstance *)c)->model, out);
+}
+#endif

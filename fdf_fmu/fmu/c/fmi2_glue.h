@@ -86,4 +86,11 @@ int glue_model_check(const GlueModel *m, char *why, size_t size);
 /* Whether the model accepts step size h (0: it wrote the allowed ones into why). */
 int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size);
 
+#ifdef GLUE_PROBE
+/* Test builds only: GLUE_PROBE_N values of the last step that are no FMU variable
+ * (exported as glue_probe(component, out)). */
+#define GLUE_PROBE_N 3
+void glue_model_probe(const GlueModel *m, double *out);
+#endif
+
 #endif /* FDF_FMI2_GLUE_H */
