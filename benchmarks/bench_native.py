@@ -57,10 +57,12 @@ def _diagnosis_flops(dm) -> tuple:
     added to every window and the estimation window, and every window's elimination by
     LU and its hypotheses), as counted from the C loops."""
     na, my, q, M, L = dm.na, dm.my, dm.q, dm.n_windows, dm.interval_steps
-    nx, nn = my + q + 1, dm.n_nuisance
-    per_step = (my * (na + dm.D.shape[1]) + my * na * (my + q) + my * my * nx
-                + na * nx * my + nx * (nx + 1) // 2 * my + na * (na + dm.Gam.shape[1] + my)
-                + na * na * (my + q))
+    mu, nsig = dm.Gam.shape[1], dm.n_sig_nuisance + dm.q
+    nx, nn = nsig + 1, dm.n_nuisance
+    lag = (na * (na + mu) + my * na) if dm.n_lag_out else 0  # the predicted output rate
+    per_step = (my * (na + mu) + my * na * nsig + my * my * nx + lag
+                + na * nx * my + nx * (nx + 1) // 2 * my + na * (na + mu + my)
+                + na * na * nsig)
     per_window = 3 * na ** 3 + 2 * na * na * nx + nx * nx
     solve = nn ** 3 // 3 + nn * nn * (q + 1) + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
     per_eval = (M + 1) * per_window + M * solve

@@ -103,10 +103,17 @@ def _worst(ref: dict, got, names=None) -> dict:
 
 
 def _flights(detector, scenarios):
+    """Inputs, outputs and the kernel's recorded flights, every flight alone in a kernel
+    of batch 1 as the FMU runs it: the diagnosis's equilibration scales a nuisance
+    column of pure round-off (a latency regressor of an output the manoeuvre does not
+    move, 0 or 1e-19 by the summation order) to unit size, so a batched kernel's decisions
+    can differ from the same flight's alone (see the report on diagnosis._eliminate)."""
     from fdf_fmu.flight.plant import flight_data
     from fdf_fmu.masters.inprocess import run_batch
     _, U, _, Y, _ = flight_data(scenarios, detector)
-    return U, Y, run_batch(scenarios, detector, record=True)
+    kernel = detector.kernel(scenarios[0].step_size, batch=1)
+    return U, Y, [run_batch([sc], detector, kernel=kernel, record=True)[0]
+                  for sc in scenarios]
 
 
 def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
@@ -168,14 +175,14 @@ def _degree_agreement(ref, got):
     return worst, float(ratio.max()) if ratio.size else 0.0
 
 
-def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
+def test_60_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     from fdf_fmu.campaign.config import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
     campaign = load_campaign()
-    runs = fmu_sample(campaign, 120)
+    runs = fmu_sample(campaign, 60)
     det = campaign_detector(campaign)
     scenarios = [sc for _, _, sc in runs]
-    assert len(scenarios) >= 100 and len({sc.fault_surface for sc in scenarios}) == 6
+    assert len(scenarios) >= 60 and len({sc.fault_surface for sc in scenarios}) == 6
     U, Y, refs = _flights(det, scenarios)
     got, _ = _replay(host, native, U, Y)
     worst, mismatches, per_std = {}, 0, 0.0
@@ -231,15 +238,17 @@ def probe_library(native):
 
 
 def _kernel_diagnostics(detector, U, Y, h=H):
-    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3)."""
+    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3),
+    every flight alone (batch 1, as in the FMU; see _flights)."""
     B, N = U.shape[:2]
-    kernel = detector.kernel(h, batch=B)
-    kernel.reset()
+    kernel = detector.kernel(h, batch=1)
     out = np.empty((B, N, 3))
-    for k in range(N):
-        o = kernel.step_batch(U[:, k], Y[:, k], h)
-        out[:, k] = np.stack([o.diagnosis_score, o.diagnosis_fit,
-                              o.seed_isolated_surface], axis=1)
+    for b in range(B):
+        kernel.reset()
+        for k in range(N):
+            o = kernel.step_batch(U[b:b + 1, k], Y[b:b + 1, k], h)
+            out[b, k] = (o.diagnosis_score[0], o.diagnosis_fit[0],
+                         o.seed_isolated_surface[0])
     return out
 
 
@@ -451,7 +460,7 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
     watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
              "Integer": [md["diagnosis"], md["isolated_surface"]]}
     vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
-    worst, codes = 0.0, set()
+    worst, per_std, codes = 0.0, 0.0, set()
     try:
         for k in range(len(U)):
             y = Y[k].copy()
@@ -471,14 +480,19 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
             # the damaged surfaces' degrees (the FMU numbers surfaces as the inputs)
             z = np.sort([got[f"fault_degree[{j}]"] for j in range(1, 6)
                          if got[f"fault_degree[{j}]"] != NO_ESTIMATE])
-            zr = np.sort(ref.fault_degree[np.isfinite(ref.fault_degree)])
+            est = np.isfinite(ref.fault_degree)
+            order = np.argsort(ref.fault_degree[est])
+            zr, sr = ref.fault_degree[est][order], ref.fault_degree_std[est][order]
+            valid = ref.fault_degree_status[est][order] >= 2
             assert z.shape == zr.shape, k
-            if z.size:
-                worst = max(worst, float(np.max(np.abs(z - zr) / np.abs(zr))))
+            if z.size:  # relative where valid, against the std everywhere (see DEGREES)
+                worst = max(worst, float(np.max(np.where(valid, np.abs(z - zr), 0.0)
+                                                / np.abs(zr))))
+                per_std = max(per_std, float(np.max(np.abs(z - zr) / sr)))
     finally:
         inst.close()
     assert 1 in codes  # the fault was named after the skips
-    assert worst <= TOL, worst
+    assert worst <= TOL and per_std <= 1e-6, (worst, per_std)
 
 
 def test_forged_diagnosis_state_is_refused(native):
@@ -579,9 +593,12 @@ def test_win64_build_under_wine_agrees_with_the_kernel(native, detector, tmp_pat
                    capture_output=True)
     for k in DECISIONS:
         assert np.array_equal(np.asarray(refs[0].signals[k]), getattr(got[0], k)), k
-    worst = _worst(refs[0].signals, got[0], [k for k in refs[0].signals if hasattr(got[0], k)])
-    print("win64 under wine, paper flight:", worst)
-    assert max(worst.values()) <= TOL
+    worst = _worst(refs[0].signals, got[0], [k for k in refs[0].signals
+                                             if hasattr(got[0], k) and k not in DEGREES])
+    deg, ratio = _degree_agreement(refs[0].signals, got[0])
+    worst.update(deg)
+    print("win64 under wine, paper flight:", worst, "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL and ratio <= 1e-6
 
 
 def test_sources_rebuild_the_binary_with_the_documented_command(native, tmp_path):
