@@ -49,16 +49,17 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
     double A[NN * NN], X[NN * n], d[NN];
     int i, j, k, singular = 0;
     /* equilibrated (unit diagonal) before the solve, then the ridge
-     * (diagnosis.NUISANCE_RIDGE), exactly as the kernel */
+     * (diagnosis.NUISANCE_RIDGE), exactly as the kernel; a regressor of round-off energy
+     * (not above diagnosis.ENERGY_FLOOR) counts as absent: d = inf scales its row and
+     * column, its right-hand side and its solution to exactly 0 */
     for (i = 0; i < NN; i++) {
-        d[i] = sqrt(gram[i * P1 + i]);
-        if (!(d[i] > 0))
-            d[i] = 1.0;
+        double e = gram[i * P1 + i];
+        d[i] = e > FDF_DG_ENERGY_FLOOR ? sqrt(e) : HUGE_VAL;
     }
     for (i = 0; i < NN; i++) {
         for (j = 0; j < NN; j++)
             A[i * NN + j] = gram[i * P1 + j] / (d[i] * d[j]);
-        A[i * NN + i] += 1e-10;
+        A[i * NN + i] += FDF_DG_NUISANCE_RIDGE;
         for (j = 0; j < n; j++)
             X[i * n + j] = gram[i * P1 + NN + j] / d[i];
     }
@@ -111,24 +112,32 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
 }
 
 /* The fits of every hypothesis after none from (Ms, ms): Lambda, degrees and variances
- * by slot (runtime/diagnosis.py _hypothesis_fits). */
-static void hypothesis_fits(const double *Ms, const double *ms, double *lam, double *Z,
+ * by slot (runtime/diagnosis.py _hypothesis_fits).  A surface whose energy is not above
+ * diagnosis.ENERGY_FLOOR is not excited: its diagonal and right-hand side count as 0
+ * (0/0, which the caller ignores), for the pairs too (their cross term as it is). */
+static void hypothesis_fits(const double *Ms, const double *ms_in, double *lam, double *Z,
                             double *V)
 {
+    double dM[FDF_Q], ms[FDF_Q];
     int h, p;
     for (h = 0; h < FDF_Q; h++) {
-        double d = Ms[h * FDF_Q + h], z = ms[h] / d;
+        int excited = Ms[h * FDF_Q + h] > FDF_DG_ENERGY_FLOOR;
+        dM[h] = excited ? Ms[h * FDF_Q + h] : 0.0;
+        ms[h] = excited ? ms_in[h] : 0.0;
+    }
+    for (h = 0; h < FDF_Q; h++) {
+        double d = dM[h], z = ms[h] / d;
         lam[h] = ms[h] * z;
         Z[2 * h] = Z[2 * h + 1] = z;
         V[2 * h] = V[2 * h + 1] = 1.0 / d;
     }
     for (p = 0; p < FDF_DG_NPAIR; p++) {
         int i = fdf_dg_pairs[2 * p], j = fdf_dg_pairs[2 * p + 1];
-        double a = Ms[i * FDF_Q + i], b = Ms[j * FDF_Q + j], c = Ms[i * FDF_Q + j];
+        double a = dM[i], b = dM[j], c = Ms[i * FDF_Q + j];
         double det = a * b - c * c, mi = ms[i], mj = ms[j];
         double zi = (b * mi - c * mj) / det, zj = (a * mj - c * mi) / det;
         h = FDF_Q + p;
-        lam[h] = det > 1e-6 * a * b ? mi * zi + mj * zj : -HUGE_VAL;  /* PAIR_COLLINEARITY */
+        lam[h] = det > FDF_DG_PAIR_COLLINEARITY * a * b ? mi * zi + mj * zj : -HUGE_VAL;
         Z[2 * h] = zi;
         Z[2 * h + 1] = zj;
         V[2 * h] = b / det;
@@ -147,7 +156,7 @@ typedef struct {
 
 static double bound(const double *s, double dof)
 {
-    return 1.0 + s[FDF_P_CONSISTENCY_BUDGET] + 5.0 * sqrt(2.0 / dof);  /* CONSISTENCY_Z */
+    return 1.0 + s[FDF_P_CONSISTENCY_BUDGET] + FDF_DG_CONSISTENCY_Z * sqrt(2.0 / dof);
 }
 
 static int argmax(const double *x, int n)
@@ -315,7 +324,7 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     same = code == prev->dg_pend_code && hyp == prev->dg_pend_hyp;
     pend_time = same ? prev->dg_pend_time : t;
     /* model mismatch must persist longer: right after an onset no window fits yet */
-    confirmed = (t - pend_time) >= (code == MISMATCH ? 5.0 : 1.0)  /* MISMATCH_CONFIRM_FACTOR */
+    confirmed = (t - pend_time) >= (code == MISMATCH ? FDF_DG_MISMATCH_CONFIRM_FACTOR : 1.0)
                                    * s[FDF_P_ISOLATION_CONFIRM_TIME] - 1e-9 * fmax(h, 1.0);
     /* a standing fault gives way only to a hypothesis that beats it by the margin in the
      * deciding window (or to a persistent model mismatch) */
@@ -451,18 +460,29 @@ static void shared_rows(const FdfState *prev, int design, const double *u, const
     matmul(rows, fdf_dg_W[design], X, FDF_MY, FDF_MY, NX);
 }
 
-/* The sample joins the current block: blk_fx += (W C G^j)^T X, blk_xx += X^T X. */
+/* The sample joins the current block: with its free-response rows F = W C Pi_j,
+ * blk_fx += F^T X, blk_ff += F^T F, blk_xx += X^T X; then Pi_{j+1} = G Pi_j. */
 static void block_sample(const FdfState *prev, FdfState *next, int design, const double *rows)
 {
-    const double *F = fdf_dg_free_rows[design] + prev->dg_tick * FDF_MY * FDF_NA;
+    double F[FDF_MY * FDF_NA];
     int a, b, l;
-    for (a = 0; a < FDF_NA; a++)
+    matmul(F, fdf_dg_WC[design], prev->dg_blk_pi, FDF_MY, FDF_NA, FDF_NA);
+    for (a = 0; a < FDF_NA; a++) {
         for (b = 0; b < NX; b++) {
             double acc = 0.0;
             for (l = 0; l < FDF_MY; l++)
                 acc += F[l * FDF_NA + a] * rows[l * NX + b];
             next->dg_blk_fx[a * NX + b] = prev->dg_blk_fx[a * NX + b] + acc;
         }
+        for (b = a; b < FDF_NA; b++) {
+            double acc = 0.0;
+            for (l = 0; l < FDF_MY; l++)
+                acc += F[l * FDF_NA + a] * F[l * FDF_NA + b];
+            next->dg_blk_ff[a * FDF_NA + b] = prev->dg_blk_ff[a * FDF_NA + b] + acc;
+            next->dg_blk_ff[b * FDF_NA + a] = prev->dg_blk_ff[b * FDF_NA + a] + acc;
+        }
+    }
+    matmul(next->dg_blk_pi, fdf_dg_G[design], prev->dg_blk_pi, FDF_NA, FDF_NA, FDF_NA);
     for (a = 0; a < NX; a++)
         for (b = a; b < NX; b++) {
             double acc = 0.0;
@@ -508,16 +528,15 @@ static void block_update(double *gram, const double *psi, const double *ff, cons
 }
 
 /* The current block added to every started window and to the estimation window, their
- * free-response states advanced by G^n (runtime/diagnosis.py _flush); st in place. */
-static void flush(FdfState *st, int design)
+ * free-response states advanced by the block's transition Pi (runtime/diagnosis.py
+ * _flush); st in place. */
+static void flush(FdfState *st)
 {
-    int n = st->dg_tick, w;
-    const double *ff, *Gn;
+    int n = st->dg_tick, w, i;
+    const double *ff = st->dg_blk_ff, *Gn = st->dg_blk_pi;
     double psi[FDF_NA * FDF_NA];
     if (n <= 0)
         return;
-    ff = fdf_dg_free_gram[design] + (n - 1) * FDF_NA * FDF_NA;
-    Gn = fdf_dg_Gpow[design] + n * FDF_NA * FDF_NA;
     for (w = 0; w < FDF_NW; w++) {
         if (st->dg_age[w] >= 0) {
             st->dg_energy[w] += st->dg_blk_energy;
@@ -535,6 +554,10 @@ static void flush(FdfState *st, int design)
     st->dg_blk_energy = 0.0;
     memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
     memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
+    memset(st->dg_blk_ff, 0, sizeof st->dg_blk_ff);
+    memset(st->dg_blk_pi, 0, sizeof st->dg_blk_pi);
+    for (i = 0; i < FDF_NA; i++)
+        st->dg_blk_pi[i * FDF_NA + i] = 1.0;
     st->dg_tick = 0;
 }
 
@@ -631,12 +654,12 @@ static int all_finite(const double *x, int n)
 
 /* The windows updated by the completed block, evaluated, the outcome confirmed or
  * revised, the degrees re-estimated (runtime/diagnosis.py _evaluate). */
-static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step, int design)
+static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
 {
     const double *s = prev->settings;
     double min_steps = steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]);
     Outcome out;
-    flush(next, design);
+    flush(next);
     windows_outcome(s, next, min_steps, &out);
     adopt(prev, next, &out, prev->t, step->h);
     restart_expired(next);
@@ -676,7 +699,7 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     propagate_signatures(prev, next, design, 1, u, ydot);
     step->dg_score = step->dg_fit = NAN;
     if (fdf_diagnosis_evaluates(prev))
-        evaluate(prev, next, step, design);
+        evaluate(prev, next, step);
     step->dg_est_time = next->dg_est_age * step->h;
     fault = next->dg_code == SINGLE || next->dg_code == DOUBLE;
     for (k = 0; k < FDF_Q; k++) {
@@ -696,29 +719,22 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                     && all_finite(next->dg_sig, FDF_NA * FDF_DG_NSIG)
                     && all_finite(next->dg_prev_u, FDF_MU)
                     && all_finite(next->dg_blk_fx, FDF_NA * NX)
+                    && all_finite(next->dg_blk_ff, FDF_NA * FDF_NA)
+                    && all_finite(next->dg_blk_pi, FDF_NA * FDF_NA)
                     && all_finite(next->dg_est_gram, P1 * P1)
                     && (!fdf_diagnosis_evaluates(prev)
                         || all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1));
 }
 
-/* A step whose sample is not used (runtime/diagnosis.py predict): the current block goes
- * to the windows first, then the observer, the signatures and every free-response state
- * take the open-loop step; the windows gain no sample, the decisions hold. */
+/* A step whose sample is not used (runtime/diagnosis.py predict): the observer, the
+ * signatures and the block's free-response transition take the open-loop step (Phi, no
+ * innovation); the windows, their states and the block's sums are untouched, the
+ * decisions hold. */
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design)
 {
-    const double *Phi = fdf_dg_Phi[design];
-    double psi[FDF_NA * FDF_NA];
-    int w;
-    flush(next, design);
-    restart_expired(next);
     propagate_observer(prev, next, design, u, NULL);
     propagate_signatures(prev, next, design, 0, u, NULL);
-    for (w = 0; w < FDF_NW; w++) {
-        memcpy(psi, next->dg_psi[w], sizeof psi);
-        matmul(next->dg_psi[w], Phi, psi, FDF_NA, FDF_NA, FDF_NA);
-    }
-    memcpy(psi, next->dg_est_psi, sizeof psi);
-    matmul(next->dg_est_psi, Phi, psi, FDF_NA, FDF_NA, FDF_NA);
+    matmul(next->dg_blk_pi, fdf_dg_Phi[design], prev->dg_blk_pi, FDF_NA, FDF_NA, FDF_NA);
 }
 
 /* The diagnosis fields of a restored state (runtime/kernel.py _check_diagnosis_fields). */
@@ -735,6 +751,8 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_prev_u", st->dg_prev_u, FDF_MU},
         {"dg_energy", st->dg_energy, FDF_NW}, {"dg_est_energy", &st->dg_est_energy, 1},
         {"dg_blk_energy", &st->dg_blk_energy, 1},
+        {"dg_blk_ff", st->dg_blk_ff, FDF_NA * FDF_NA},
+        {"dg_blk_pi", st->dg_blk_pi, FDF_NA * FDF_NA},
         {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)},
         {"act", st->act, FDF_NACT_ALLOC}};
     const struct { const char *name; int v, hi; } ints[] = {

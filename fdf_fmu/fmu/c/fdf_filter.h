@@ -70,6 +70,9 @@ typedef struct {
     double dg_est_psi[FDF_NA * FDF_NA];
     double dg_blk_fx[FDF_NA * FDF_DG_NX];      /* the current block's sums */
     double dg_blk_xx[FDF_DG_NX * FDF_DG_NX];
+    double dg_blk_ff[FDF_NA * FDF_NA];          /* sum of (W C Pi_j)^T (W C Pi_j) */
+    double dg_blk_pi[FDF_NA * FDF_NA];          /* Pi_j: the error transition from the
+                                                 * block's start (identity when empty) */
     double dg_prev_u[FDF_MU];                   /* the previous step's inputs */
     double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
     double dg_est_energy, dg_blk_energy;        /* whitened energy of the predicted y */
@@ -135,9 +138,6 @@ extern const double fdf_dg_WC[FDF_NSTEPS][FDF_MY * FDF_NA];
 extern const double fdf_dg_bias[FDF_NSTEPS][FDF_NA * FDF_MY];
 extern const double fdf_dg_sgam[FDF_NSTEPS][FDF_NA * FDF_Q];
 extern const double fdf_dg_lag_in[FDF_NSTEPS][FDF_NA * FDF_MU];
-extern const double fdf_dg_Gpow[FDF_NSTEPS][(FDF_DG_L + 1) * FDF_NA * FDF_NA];
-extern const double fdf_dg_free_rows[FDF_NSTEPS][FDF_DG_L * FDF_MY * FDF_NA];
-extern const double fdf_dg_free_gram[FDF_NSTEPS][FDF_DG_L * FDF_NA * FDF_NA];
 extern const double fdf_act_Phi[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_NACT_ALLOC];
 extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
 extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
