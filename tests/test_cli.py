@@ -232,7 +232,7 @@ def test_new_model_from_design_to_cosim_without_bank_or_detector(tmp_path, monke
     assert abs(summary["fault_degree_estimate"] - 0.3) < 0.03
     assert main(["build", "--model", model, "--out", "dist"]) == 0
     assert sorted(p.name for p in (tmp_path / "dist").glob("*.fmu")) == [
-        "FaultDetectionFilter.fmu", "LateralTestPlant.fmu"]
+        "FaultDetectionFilter.fmu", "FaultDetectionFilterNative.fmu", "LateralTestPlant.fmu"]
     capsys.readouterr()
     assert main(["cosim", *flight, "--json", "--fmu-dir", "dist"]) == 0
     fmu = json.loads(capsys.readouterr().out)
