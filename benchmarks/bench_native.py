@@ -62,7 +62,9 @@ def _diagnosis_flops(dm) -> tuple:
     lag = (na * (na + mu) + my * na) if dm.n_lag_out else 0  # the predicted output rate
     per_step = (my * (na + mu) + my * na * nsig + my * my * nx + lag
                 + na * nx * my + nx * (nx + 1) // 2 * my + na * (na + mu + my)
-                + na * na * nsig)
+                + na * na * nsig
+                # the block's free-response rows W C Pi, their Gram, Pi' = G Pi
+                + my * na * na + na * (na + 1) // 2 * my + na ** 3)
     per_window = 3 * na ** 3 + 2 * na * na * nx + nx * nx
     solve = nn ** 3 // 3 + nn * nn * (q + 1) + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
     per_eval = (M + 1) * per_window + M * solve
