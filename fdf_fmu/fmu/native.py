@@ -7,8 +7,9 @@ references, types, units and descriptions as the pythonfmu FMU.
 
 The C is the generic FMI glue ``c/fmi2_glue.{h,c}`` (state machine, value references,
 logging, error state, FMU state) over the filter's model part ``c/fdf_*.c`` (one file
-per kernel stage: bank and evaluation, isolation, estimator, u/y pairing check, and
-the model glue).  Per detector this module writes only data:
+per kernel stage: bank and evaluation, the seed's isolation and estimator, the
+hypothesis-tested diagnosis with the delay and actuator lines, the u/y pairing check,
+and the model glue).  Per detector this module writes only data:
 
 * ``glue_config.h``: identifier, GUID, the number of variables;
 * ``filter_config.h``: the dimensions, the first value reference of every block of
@@ -17,6 +18,17 @@ the model glue).  Per detector this module writes only data:
   size the kernel's own step constants (its ``Discretisation`` for that step: the
   product matrix, the closed loops, the fault directions and detection spaces, the
   pairing check's product), the settings vectors, ranges and names.
+  For the diagnosis: the kernel's ``DiagnosisModel`` of every step (the predictor gain
+  from its Riccati solution, ``G``, the whitening and ``W C``, the signature drives, the
+  hypothesis tables; the block's free-response rows ``W C Π_j`` are a running product in
+  the state, as the kernel's), its numerical constants (ridge, energy floor), the delay
+  line's lags and the actuator line's matrices.  The C solves only the small nuisance systems (the
+  kernel's equilibrated block and ridge, LU with partial pivoting; the kernel calls
+  LAPACK gesv).
+
+The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
+``diagnosis_interval``, ``lag_nuisances``, ``turbulence_rms``, ``turbulence_time``) are
+fixed at build: any other value is refused with fmi2Error naming the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
@@ -48,14 +60,20 @@ __all__ = ["build_native_fmu", "NativeBuildError", "NATIVE_IDENTIFIER", "NATIVE_
 NATIVE_IDENTIFIER = "FaultDetectionFilterNative"
 #: The generic C files, in ``fdf_fmu/fmu/c``.
 NATIVE_SOURCES = ("fmi2_glue.h", "fmi2_glue.c", "fdf_filter.h", "fdf_bank.c",
-                  "fdf_isolation.c", "fdf_estimator.c", "fdf_alignment.c", "fdf_model.c")
+                  "fdf_isolation.c", "fdf_estimator.c", "fdf_diagnosis.c", "fdf_alignment.c",
+                  "fdf_model.c")
 _C_DIR = Path(__file__).resolve().parent / "c"
-_GENERATOR_VERSION = "1"
+_GENERATOR_VERSION = "2"
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 #: The parameters the C knows by name (fdf_filter.h uses FDF_P_<NAME>).
 _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time_constant",
                  "state_weight", "persistence_time", "isolation_confirm_time", "min_purity",
-                 "purity_margin", "degree_std_gate", "degree_std_inflation", "degree_min_time")
+                 "purity_margin", "degree_std_gate", "degree_std_inflation",
+                 "diagnosis_threshold", "diagnosis_penalty", "pair_relative_penalty",
+                 "diagnosis_margin", "degree_floor", "model_error_level", "consistency_budget",
+                 "diagnosis_window",
+                 "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
+                 "lag_nuisances", "turbulence_rms", "turbulence_time", "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}
 _CAUSALITY = {"input": "GLUE_INPUT", "output": "GLUE_OUTPUT", "parameter": "GLUE_PARAMETER",
@@ -125,6 +143,9 @@ class _Design:
     discretisations: tuple
     alignment: tuple  # (K, beta) per step
     variables: tuple
+    diagnoses: tuple  # the kernel's DiagnosisModel per step
+    delay: object     # the kernel's DelayLine
+    actuators: tuple  # the kernel's ActuatorLine per step (empty: the inputs are positions)
 
     @property
     def d0(self):
@@ -147,14 +168,20 @@ def _design(spec: dict, steps) -> _Design:
         raise NativeBuildError("the shipped step sizes give different sampled-data detection "
                                f"orders ({[d.orders.tolist() for d in discs]}); ship one at a "
                                "time")
-    monitor = AlignmentMonitor(kernel.model.C, kernel.model.D, kernel.output_whitening,
+    # the pairing check runs beside the bank: on the airframe, fed what the bank is fed
+    # (the modelled positions when the inputs are commands, the aligned sample)
+    bank_model = kernel._bank_model  # noqa: SLF001 - read only
+    monitor = AlignmentMonitor(bank_model.C, bank_model.D, kernel.output_whitening,
                                kernel.settings.window_time)
     align = tuple(monitor._product(h, kernel.observer_matrices)[:2] for h in steps)  # noqa: SLF001
     names = [p["name"] for p in kernel.parameter_info]
     if tuple(names) != _C_PARAMETERS:
         raise NativeBuildError(f"the kernel's parameters {names} are not those the native "
                                f"C implements {list(_C_PARAMETERS)}: extend fdf_filter.h")
-    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables)
+    contexts = [kernel._context(h) for h in steps]  # noqa: SLF001 - read only
+    actuators = tuple(c.act for c in contexts) if contexts[0].act is not None else ()
+    return _Design(kernel, steps, discs, align, filter_interface(kernel).variables,
+                   tuple(c.dm for c in contexts), kernel._delay, actuators)  # noqa: SLF001
 
 
 def _first_vrs(variables) -> dict:
@@ -174,19 +201,37 @@ def _first_vrs(variables) -> dict:
 def _filter_config(des: _Design) -> str:
     d = des.d0
     first = _first_vrs(des.variables)
-    from ..runtime import alignment
+    from ..runtime import alignment, diagnosis
     lines = ["/* Generated by fdf_fmu.fmu.native: dimensions, value-reference blocks and",
              " * parameter indices of this detector (see fdf_filter.h). */",
              "#ifndef FDF_FILTER_CONFIG_H", "#define FDF_FILTER_CONFIG_H"]
     dims = {"N": d.n, "MU": d.mu, "MY": d.my, "NF": d.nf, "Q": d.q, "V": d.vmax,
             "NSTEPS": len(des.steps), "NPARAM": len(_C_PARAMETERS),
             "DOF_POSITIVE": int(d.dof_positive)}
+    dm = des.diagnoses[0]
+    dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.n_sig_nuisance + dm.q,
+                 "DG_NSN": dm.n_sig_nuisance, "DG_NLAG_IN": dm.n_lag_in,
+                 "DG_NLAG_OUT": dm.n_lag_out,
+                 "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
+                 "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
+                 "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
+                 "DLEN": des.delay.length, "NACT": des.actuators[0].n if des.actuators else 0,
+                 "ACTUATED": int(bool(des.actuators))})
     lines += [f"#define FDF_{key} {value}" for key, value in dims.items()]
     for name, vr in first.items():
         lines.append(f"#define FDF_VR_{name.upper()} {vr}")
     lines += [f"#define FDF_P_{name.upper()} {i}" for i, name in enumerate(_C_PARAMETERS)]
     lines += [f"#define FDF_NO_ESTIMATE ({_c_double(NO_ESTIMATE)})",
+              # the kernel counts the diagnosis windows in steps of its design step
+              f"#define FDF_DESIGN_STEP {_c_double(des.kernel.step_size)}",
               f"#define FDF_NOT_DETECTED ({_c_double(NOT_DETECTED)})",
+              # the diagnosis' numerical constants, the kernel's own
+              f"#define FDF_DG_NUISANCE_RIDGE {_c_double(diagnosis.NUISANCE_RIDGE)}",
+              f"#define FDF_DG_ENERGY_FLOOR {_c_double(diagnosis.ENERGY_FLOOR)}",
+              f"#define FDF_DG_PAIR_COLLINEARITY {_c_double(diagnosis.PAIR_COLLINEARITY)}",
+              f"#define FDF_DG_CONSISTENCY_Z {_c_double(diagnosis.CONSISTENCY_Z)}",
+              "#define FDF_DG_MISMATCH_CONFIRM_FACTOR "
+              f"{_c_double(diagnosis.MISMATCH_CONFIRM_FACTOR)}",
               f"#define FDF_ALIGN_RATIO {_c_double(alignment.RATIO)}",
               f"#define FDF_ALIGN_FLOOR {_c_double(alignment.FLOOR)}",
               f"#define FDF_ALIGN_HOLD {_c_double(alignment.HOLD)}",
@@ -247,7 +292,62 @@ def _step_data(des: _Design) -> str:
            _array("double", "fdf_align_K", "[FDF_NSTEPS][FDF_AROWS * FDF_ACOLS]",
                   [K for K, _ in des.alignment]),
            _array("double", "fdf_align_beta", "[FDF_NSTEPS]", [b for _, b in des.alignment])]
+    dms = des.diagnoses
+    for name, dims, values in (
+            ("Phi", "[FDF_NA * FDF_NA]", [dm.Phi for dm in dms]),
+            ("Gam", "[FDF_NA * FDF_MU]", [dm.Gam for dm in dms]),
+            ("K", "[FDF_NA * FDF_MY]", [dm.K for dm in dms]),
+            ("G", "[FDF_NA * FDF_NA]", [dm.G for dm in dms]),
+            ("W", "[FDF_MY * FDF_MY]", [dm.W for dm in dms]),
+            # the kernel's W @ C, the product it forms first (W @ C @ psi)
+            ("WC", "[FDF_MY * FDF_NA]", [dm.WC for dm in dms]),
+            ("bias", "[FDF_NA * FDF_MY]", [dm.bias_drive for dm in dms]),
+            ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms]),
+            # the input-lag drive Phi B (the continuous B: not per step, but Phi is)
+            ("lag_in", "[FDF_NA * FDF_MU]", [dm.lag_in_drive for dm in dms])):
+        out.append(_array("double", f"fdf_dg_{name}", "[FDF_NSTEPS]" + dims, values))
+    na = des.actuators[0].n if des.actuators else 0
+    mu = des.d0.mu
+
+    def pad(a, rows, cols):  # the C arrays hold at least one column and row
+        b = np.zeros((max(rows, 1), max(cols, 1)))
+        b[:a.shape[0], :a.shape[1]] = a
+        return b
+    acts = des.actuators or tuple(None for _ in des.steps)
+    for name, dims, get in (
+            ("Phi", "[FDF_NACT_ALLOC * FDF_NACT_ALLOC]", lambda a: pad(a.Phi, na, na)),
+            ("Gam", "[FDF_NACT_ALLOC * FDF_MU]", lambda a: pad(a.Gam, na, mu)[:max(na, 1), :mu]),
+            ("C", "[FDF_MU * FDF_NACT_ALLOC]", lambda a: pad(a.C, mu, na)),
+            ("D", "[FDF_MU * FDF_MU]", lambda a: a.D)):
+        values = [get(a) if a is not None else np.zeros(np.prod(
+            [{"FDF_NACT_ALLOC": 1, "FDF_MU": mu}[x] for x in dims[1:-1].split(" * ")]))
+            for a in acts]
+        out.append(_array("double", f"fdf_act_{name}", "[FDF_NSTEPS]" + dims, values))
     return "".join(out)
+
+
+def _diagnosis_data(des: _Design) -> str:
+    """The step-independent tables of the diagnosis: output matrices, hypotheses (the
+    kernel's own tables, none first), the delay line's lags."""
+    dm = des.diagnoses[0]
+    for other in des.diagnoses[1:]:
+        if not all(np.array_equal(getattr(other, k), getattr(dm, k))
+                   for k in ("C", "D", "Ac", "Bc")):
+            raise NativeBuildError("the diagnosis output matrices differ between the "
+                                   "shipped step sizes")
+    return "".join([
+        _array("double", "fdf_dg_C", "[FDF_MY * FDF_NA]", dm.C),
+        _array("double", "fdf_dg_D", "[FDF_MY * FDF_MU]", dm.D),
+        # the continuous model (the latency signatures' predicted output derivative)
+        _array("double", "fdf_dg_Ac", "[FDF_NA * FDF_NA]", dm.Ac),
+        _array("double", "fdf_dg_Bc", "[FDF_NA * FDF_MU]", dm.Bc),
+        _array("int", "fdf_dg_input_index", "[FDF_Q]", dm.input_index),
+        _array("int", "fdf_dg_pairs", "[2 * FDF_DG_NPAIR + 1]",
+               np.append(np.ravel(dm.pairs), -1)),
+        _array("int", "fdf_dg_members", "[FDF_DG_H * FDF_Q]", dm.members.astype(int)),
+        _array("int", "fdf_dg_slots", "[2 * FDF_DG_H]", dm.slots),
+        _array("int", "fdf_dg_size", "[FDF_DG_H - 1]", dm.size),
+        _array("int", "fdf_delay_lag", "[FDF_MU + FDF_MY]", des.delay.lag)])
 
 
 def _constant_data(des: _Design) -> str:
@@ -287,7 +387,7 @@ def _filter_data(des: _Design) -> str:
             " * names only) -- the kernel's step constants for every shipped step size. */\n"
             "#include <math.h>\n#include \"fmi2_glue.h\"\n#include \"fdf_filter.h\"\n\n"
             + _variable_table(des) + _parameter_table(des) + _step_data(des)
-            + _constant_data(des))
+            + _constant_data(des) + _diagnosis_data(des))
 
 
 # ----------------------------------------------------------------- XML and docs
@@ -354,6 +454,13 @@ def _documentation(des: _Design, identifier: str) -> bytes:
          "that does not continue, a bad FMU state) returns fmi2Error with a logged message "
          "and puts the instance in the FMI error state until fmi2SetFMUstate or fmi2Reset."
          "</p>"),
+        ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
+         "windows, blocks and observer are generated tables: diagnosis_window, "
+         "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, turbulence_rms and "
+         "turbulence_time "
+         "keep their built values (another value is refused with fmi2Error; rebuild to "
+         "change them). With a declared measurement delay a sample that cannot be used "
+         "is fmi2Error (the delay line cannot skip it).</p>"),
     ]
     return packaging.documentation_html(f"{identifier}: fault detection filter FMU (native C)",
                                         "Beard-Jones fault detection filter bank, generated C99.",

@@ -28,6 +28,9 @@ struct GlueModel {
     double last_u[FDF_MU];            /* the commands of the last used sample */
     int rejected[FDF_NPARAM];         /* a refused parameter value: doStep is refused */
     double rejected_value[FDF_NPARAM];
+#ifdef GLUE_PROBE
+    double probe[GLUE_PROBE_N];       /* test builds only: see glue_model_probe */
+#endif
 };
 
 size_t glue_model_size(void) { return sizeof(GlueModel); }
@@ -147,29 +150,35 @@ static void sample_problem(const double *u, const double *y, char *why, size_t s
 
 static double or_sentinel(double x, double sentinel) { return x != x ? sentinel : x; }
 
-/* The step's values into the output variables, in the contract's surface numbering. */
+/* The step's values into the output variables, in the contract's surface numbering:
+ * the decisions and degrees from the diagnosis, eq. 20 from the seed's estimator. */
 static void publish(GlueModel *m, const FdfStep *st)
 {
     double *v = m->values, t0 = m->start_time;
-    int k, i;
-    for (k = 0; k < FDF_MU; k++) {
-        int c = fdf_columns[k];
+    const FdfState *k = &m->k;
+    int c, i, single = k->dg_code == 1;
+    for (i = 0; i < FDF_MU; i++) {
+        c = fdf_columns[i];
         if (c < 0)
             continue;  /* not monitored: stays at its start value */
-        v[FDF_VR_RESIDUAL_MEASURE + k] = st->measure[c];
-        v[FDF_VR_THRESHOLD + k] = st->threshold[c];
-        v[FDF_VR_ALARM + k] = st->alarm[c];
-        v[FDF_VR_FAULT_DEGREE + k] = or_sentinel(st->degree[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_FAULT_DEGREE_STATUS + k] = st->status[c];
-        v[FDF_VR_FAULT_DEGREE_STD + k] = or_sentinel(st->degree_std[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_FAULT_DEGREE_PAPER + k] = or_sentinel(st->degree_paper[c], FDF_NO_ESTIMATE);
-        v[FDF_VR_PURITY + k] = st->purity[c];
+        v[FDF_VR_RESIDUAL_MEASURE + i] = st->measure[c];
+        v[FDF_VR_THRESHOLD + i] = st->threshold[c];
+        v[FDF_VR_ALARM + i] = st->alarm[c];
+        v[FDF_VR_FAULT_DEGREE + i] = or_sentinel(st->dg_degree[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_FAULT_DEGREE_STATUS + i] = st->dg_status[c];
+        v[FDF_VR_FAULT_DEGREE_STD + i] = or_sentinel(st->dg_std[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_FAULT_DEGREE_PAPER + i] = or_sentinel(st->degree_paper[c], FDF_NO_ESTIMATE);
+        v[FDF_VR_PURITY + i] = st->purity[c];
+        v[FDF_VR_DAMAGED + i] = st->damaged[c];
+        v[FDF_VR_CANDIDATE + i] = k->dg_candidate[c];
     }
     v[FDF_VR_INPUT_MEASURE] = st->input_measure;
-    v[FDF_VR_ISOLATION_TIME] = m->k.isolated ? t0 + m->k.isolation_time : FDF_NOT_DETECTED;
-    v[FDF_VR_FAULT_DETECTED] = m->k.detected;
-    v[FDF_VR_ISOLATED_SURFACE] = fdf_codes[m->k.isolated];
-    v[FDF_VR_DETECTION_TIME] = m->k.detected ? t0 + m->k.detection_time : FDF_NOT_DETECTED;
+    /* hypotheses 1..q are the single surfaces (bank order) */
+    v[FDF_VR_ISOLATION_TIME] = single ? t0 + k->dg_decided_time : FDF_NOT_DETECTED;
+    v[FDF_VR_FAULT_DETECTED] = k->dg_detected;
+    v[FDF_VR_ISOLATED_SURFACE] = fdf_codes[single ? k->dg_hyp : 0];
+    v[FDF_VR_DETECTION_TIME] = k->dg_detected ? t0 + k->dg_detection_time : FDF_NOT_DETECTED;
+    v[FDF_VR_DIAGNOSIS] = k->dg_code;
     v[FDF_VR_RESIDUAL_TIME] = t0 + st->time;
     for (i = 0; i < FDF_R; i++)
         v[FDF_VR_RESIDUAL + i] = st->prod[FDF_NZ + i];
@@ -196,23 +205,37 @@ static void check_alignment(GlueModel *m, GlueInstance *inst, const double *u, c
 static int kernel_step(GlueModel *m, const double *u, const double *y, double h, int design,
                        FdfStep *step, char *why, size_t size)
 {
-    FdfState next = m->k;
+    FdfState next;
+    double x[FDF_MU + FDF_MY], delta[FDF_MU];
+    /* the windows are copied only when this step updates them */
+    size_t used = fdf_diagnosis_evaluates(&m->k) ? sizeof next : FDF_STATE_HEAD;
     memset(step, 0, sizeof *step);
     step->h = h;
     step->design = design;
     sample_problem(u, y, why, size);
     if (why[0] != '\0')
         return 1;
-    fdf_bank(&m->k, &next, step, u, y);
+    memcpy(&next, &m->k, used);
+    if (FDF_DLEN > 1) {  /* declared latency: every stage sees the aligned sample */
+        fdf_delay_push(&m->k, &next, u, y, x);
+        u = x;
+        y = x + FDF_MU;
+    }
+    /* the bank runs on the surface positions, the diagnosis on the inputs */
+    fdf_actuator_positions(&m->k, &next, u, design, delta);
+    memcpy(step->bank_u, delta, sizeof delta);
+    memcpy(step->bank_y, y, sizeof step->bank_y);
+    fdf_bank(&m->k, &next, step, delta, y);
     fdf_isolation(&m->k, &next, step);
-    fdf_estimator(&m->k, &next, step, u);
+    fdf_estimator(&m->k, &next, step, delta);
+    fdf_diagnosis(&m->k, &next, step, u, y);
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
                  "state non-finite (u and y within range); the state is unchanged", m->k.t);
         return 1;
     }
     fdf_advance_clock(&m->k, &next, h);
-    m->k = next;
+    memcpy(&m->k, &next, used);
     return 0;
 }
 
@@ -226,6 +249,12 @@ static int skip(GlueModel *m, const double *u, double h, int design, char *what,
     int c;
     commands[0] = u;
     commands[1] = m->last_u;
+    if (FDF_DLEN > 1) {  /* as the kernel's skip() */
+        snprintf(what, size, "; the step cannot be skipped either (a sample cannot be skipped "
+                 "with a declared measurement delay (the delay line would lose its "
+                 "alignment); the state is unchanged): the filter stays where it was");
+        return 1;
+    }
     for (c = 0; c < 2; c++) {
         sample_problem(commands[c], fdf_mid_outputs, why, sizeof why);
         if (why[0] == '\0' && fdf_skip(&m->k, &next, commands[c], h, design) == 0) {
@@ -257,9 +286,18 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     if (!refused) {
         memcpy(m->last_u, u, sizeof u);
         publish(m, &step);
-        check_alignment(m, inst, u, y, design, t, h);
+#ifdef GLUE_PROBE
+        m->probe[0] = step.dg_score;
+        m->probe[1] = step.dg_fit;
+        m->probe[2] = m->k.isolated;
+#endif
+        check_alignment(m, inst, step.bank_u, step.bank_y, design, t, h);
         return fmi2OK;
     }
+#ifdef GLUE_PROBE
+    m->probe[0] = m->probe[1] = NAN;
+    m->probe[2] = m->k.isolated;
+#endif
     m->values[FDF_VR_REJECTED_SAMPLES] += 1;
     if (skip(m, u, h, design, what, sizeof what)) {
         glue_log(inst, fmi2Error, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
@@ -298,3 +336,14 @@ int glue_model_check(const GlueModel *m, char *why, size_t size)
             return snprintf(why, size, "state 'last_u' must be %d finite numbers", FDF_MU), 1;
     return fdf_state_problem(&m->k, why, size) || fdf_alignment_problem(&m->align, why, size);
 }
+
+#ifdef GLUE_PROBE
+/* Test builds only (compiled with -DGLUE_PROBE; the shipped binary has no probe): the
+ * last step's values that are the kernel's diagnostics but no FMU variable -- the
+ * diagnosis score and fit (NAN between evaluations, as the kernel's) and the seed's
+ * latched isolation (bank order, 0 none). */
+void glue_model_probe(const GlueModel *m, double *out)
+{
+    memcpy(out, m->probe, sizeof m->probe);
+}
+#endif
