@@ -70,7 +70,8 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "state_weight", "persistence_time", "isolation_confirm_time", "min_purity",
                  "purity_margin", "degree_std_gate", "degree_std_inflation",
                  "diagnosis_threshold", "diagnosis_penalty", "pair_relative_penalty",
-                 "diagnosis_margin", "degree_floor", "model_error_level", "consistency_budget",
+                 "diagnosis_margin", "degree_floor", "model_error_level", "degree_model_error_level",
+                 "consistency_budget",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
                  "lag_nuisances", "turbulence_rms", "turbulence_time", "degree_min_time")

@@ -664,10 +664,11 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
     adopt(prev, next, &out, prev->t, step->h);
     restart_expired(next);
     if (next->dg_hyp != 0) {
-        double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
+        double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
         int k, young_window = next->dg_est_age < min_steps;
         degrees(next);
-        for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error */
+        for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error
+                                         * of a degree */
             next->dg_std[k] *= sqrt(1.0 + kappa * kappa * next->dg_est_energy);
             /* no degree from an estimation window younger than the evaluated ones, nor
              * while its standard error exceeds 1 (as the kernel) */
