@@ -68,7 +68,9 @@ def test_theorem_1_residual_linear_in_degree_and_input(detector, what):
 
 def test_paper_scenario(detector):
     """Left horizontal tail loses 20 % at 5 s: detected within 1 s, isolated, Z ± 0.02 by
-    3 s after detection (and from then on)."""
+    3 s after detection (and from then on), its status valid by 4 s after detection (the
+    standard error, with the declared model error of a degree, falls below the 0.02 gate
+    at 3.6 s)."""
     res = run_scenario(paper_scenario(), detector)
     s = res.summary
     assert not s["false_alarm"]
@@ -78,7 +80,8 @@ def test_paper_scenario(detector):
     after = res.t >= s["detection_time"] + 3.0 - 1e-9
     z = res.signals["fault_degree"][after, i]
     assert np.all(np.abs(z - 0.2) <= 0.02), np.abs(z - 0.2).max()
-    assert np.all(res.signals["fault_degree_status"][after, i] == 2)
+    valid = res.t >= s["detection_time"] + 4.0 - 1e-9
+    assert np.all(res.signals["fault_degree_status"][valid, i] == 2)
     assert s["fault_degree_paper_eq20_3s"] is not None  # the baseline is reported beside it
 
 
