@@ -119,17 +119,16 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_direction=tuple(power_p.tolist()),
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
-    inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
-    thresholds = calibrate_diagnosis(thresholds.with_settings(degree_std_inflation=inflation),
-                                     h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
+    thresholds = calibrate_diagnosis(thresholds, h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
                                      manoeuvres=usable, duration=duration, safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
         "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
-        "degree_std_inflation": "RMS z-score of the seed estimator's degree over faulty flights "
-                                "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
+        "degree_std_inflation": "not calibrated (1): it scales the seed estimator's standard "
+                                "error, which is not an output; the reported one is the "
+                                "diagnosis's (degree_model_error_level)",
     }
     record["diagnosis"] = thresholds.settings.calibration["diagnosis"]
     return thresholds.with_settings(calibration=record)
@@ -262,7 +261,7 @@ def _noise_floor(open_det, h, noise, seeds, duration):
     dirs, surface_filter = open_det.kernel(h).output_directions()
     cols = _bank_columns(open_det)
     T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
-    for r in run_batch(quiet, open_det, record=True):
+    for r in run_batch(quiet, open_det, record=True, kernel=_seed_kernel(open_det, h, quiet)):
         T0 = np.maximum(T0, r.signals["residual_measure"][:, cols].max(axis=0))
         res = r.signals["residual"].reshape(-1, nf, my)
         p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
@@ -270,6 +269,14 @@ def _noise_floor(open_det, h, noise, seeds, duration):
         power_r += (res * res).sum(axis=(0, 2))
         count += res.shape[0]
     return T0, power_p / count, power_r / count
+
+
+def _seed_kernel(det, h, flights):
+    """A kernel for the flights with the diagnosis off: the seed's residual measures do
+    not depend on it, and it is most of a step's cost."""
+    kernel = det.kernel(h, batch=len(flights))
+    kernel.diagnosis_enabled = False
+    return kernel
 
 
 def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
@@ -280,7 +287,8 @@ def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
                for mv in usable for a in amplitudes for s in seeds]
     cols = _bank_columns(open_det)
     k = np.zeros(len(cols))
-    for r in run_batch(flights, open_det, record=True):
+    for r in run_batch(flights, open_det, record=True,
+                       kernel=_seed_kernel(open_det, h, flights)):
         m = r.signals["residual_measure"][:, cols]
         ub = r.signals["input_measure"]
         good = ub > 1e-6
@@ -288,29 +296,3 @@ def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
         if ratio.size:
             k = np.maximum(k, ratio.max(axis=0))
     return k
-
-
-def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:
-    """RMS of the degree's z-scores ``(Ẑ - Z) / σ̂`` over faulty calibration flights.
-
-    The least-squares standard error assumes white residual noise; the filter colours it
-    (and model error adds a bias), so ``σ̂`` is too small.  Scaling it by the RMS z-score
-    of flights with known ``Z`` makes ``±2σ`` cover the truth about 95 % of the time under
-    the calibrated conditions (checked on other seeds in the tests)."""
-    flights = [Scenario(manoeuvre=mv, amplitude=1.0, duration=duration, step_size=h,
-                        noise=noise, uncertainty=uncertainty, seed=sd, fault_surface=surf,
-                        fault_degree=Z, fault_onset=4.0, name="cal-degree")
-               for mv in manoeuvres for surf in det.bank.surfaces for Z in (0.15, 0.3)
-               for sd in seeds[:2]]
-    z = []
-    for r in run_batch(flights, det):
-        s = r.summary
-        if s["correctly_isolated"]:
-            for est, std in (("fault_degree_estimate", "fault_degree_std"),
-                             ("fault_degree_estimate_3s", "fault_degree_std_3s")):
-                if s[est] is not None and s[std]:
-                    z.append((s[est] - r.scenario.fault_degree) / s[std])
-    if len(z) < 10:
-        raise ValueError(f"only {len(z)} faulty calibration flights were isolated; cannot "
-                         "calibrate the degree's standard error")
-    return float(np.sqrt(np.mean(np.square(z))))

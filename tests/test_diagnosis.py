@@ -207,3 +207,23 @@ def test_a_latency_off_the_step_grid_is_refused(detector):
     det = _variant(detector, measurement_delay={"alpha": 0.015})
     with pytest.raises(FdfError, match="alpha"):
         det.kernel(0.01)
+
+
+def test_switching_the_diagnosis_off_leaves_the_seed_outputs_unchanged(detector):
+    """The threshold calibration runs with the diagnosis off: the seed's residuals,
+    measures, thresholds, alarms and isolation are bit for bit those of the full kernel,
+    and the diagnosis stays nominal."""
+    sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.3, fault_onset=3.0,
+                  duration=6.0, seed=11)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    on, off = detector.kernel(sc.step_size), detector.kernel(sc.step_size)
+    off.diagnosis_enabled = False
+    seen_fault = False
+    for i in range(len(t)):
+        a, b = on.step(U[0, i], Y[0, i], sc.step_size), off.step(U[0, i], Y[0, i], sc.step_size)
+        for name in ("residual", "residual_measure", "threshold", "alarm", "purity",
+                     "input_measure", "seed_isolated_surface", "fault_degree_paper"):
+            np.testing.assert_array_equal(getattr(a, name), getattr(b, name), err_msg=name)
+        assert b.diagnosis == dg.DIAGNOSIS_NOMINAL and not np.any(b.damaged)
+        seen_fault |= a.diagnosis == dg.DIAGNOSIS_SINGLE
+    assert seen_fault and a.seed_isolated_surface > 0  # the flight does exercise both

@@ -51,7 +51,7 @@ from .estimator import solve_stack
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
-           "DiagnosisStep", "diagnose", "estimation_window_fits", "predict", "hypotheses",
+           "DiagnosisStep", "diagnose", "estimation_window_fits", "idle", "predict", "hypotheses",
            "turbulence_states", "window_degrees"]
 
 #: ``diagnosis`` output values.
@@ -350,6 +350,17 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
                          score=score, fit=fit, checksum=checksum)
+
+
+def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
+    """The step of a kernel whose diagnosis is switched off: the state and the adopted
+    outcome stay as they are (nominal from a reset), nothing is damaged."""
+    B = prev.code.shape[0]
+    none = np.zeros((B, dm.q), bool)
+    return DiagnosisStep(state=prev, code=prev.code, damaged=none, candidate=prev.candidate,
+                         degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
+                         est_time=prev.est_age * dm.h, score=None, fit=None,
+                         checksum=np.zeros(B))
 
 
 def _flush(dm, st: DiagnosisState) -> dict:

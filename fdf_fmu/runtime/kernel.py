@@ -311,6 +311,10 @@ class DetectorKernel:
             raise KernelInputError(f"batch must be a positive integer, got {batch!r}")
         self.batch = batch
         self.step_size = h
+        #: False skips the hypothesis-tested diagnosis (its outputs stay nominal): for runs
+        #: that read only the seed's residuals, measures and thresholds (the threshold
+        #: calibration), which do not depend on it.
+        self.diagnosis_enabled = True
         self._cache = _LRU(CACHE_SIZE, pinned=h)  # step size -> Discretisation
         self._cache[h] = d = Discretisation(self._bank_model, self.bank, h, Phis, Ls)
         m = self.model
@@ -750,7 +754,8 @@ class DetectorKernel:
             degree[:, rows, e.surf] = (e.degree, e.std, e.paper)
             status[rows, e.surf] = e.status
             est = e.state
-        dg = dgn.diagnose(ctx.dm, self.settings, st.dg, U, Y, t)
+        dg = dgn.diagnose(ctx.dm, self.settings, st.dg, U, Y, t) if self.diagnosis_enabled \
+            else dgn.idle(ctx.dm, st.dg)
         checksum += dg.checksum
         # the clock is a compensated (Kahan) sum of the steps, so t_k = k h stays exact to
         # round-off instead of drifting by an ulp per step (5.31 not 5.309999999999931)

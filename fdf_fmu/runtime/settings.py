@@ -96,9 +96,9 @@ TUNABLE = _parameters(
               "Real", 0.0, 1.0),
     Parameter("degree_std_gate", "the fault-degree estimate is reported valid once its standard "
               "error is below this", "", "Real", 0.0, None, min_exclusive=True),
-    Parameter("degree_std_inflation", "factor on the least-squares standard error of the degree "
-              "(the residual noise is coloured by the filter, so the white-noise formula is too "
-              "small; calibrated for coverage)", "", "Real", 0.0, None, min_exclusive=True),
+    Parameter("degree_std_inflation", "factor on the seed estimator's least-squares standard "
+              "error (that estimator's degree is not an output; 1 from calibrate)", "", "Real",
+              0.0, None, min_exclusive=True),
     Parameter("diagnosis_threshold", "score (twice the log-likelihood ratio against no fault, "
               "less the pair penalty) above which a fault hypothesis is declared", "", "Real",
               0.0, None, min_exclusive=True),
