@@ -37,6 +37,7 @@ import numpy as np
 
 from ..errors import ScenarioError
 from ..model import LinearModel, zoh
+from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
 __all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
@@ -146,18 +147,6 @@ def _faults(model: LinearModel, faults, duration: float):
     return out
 
 
-def _onset_step(onset: float, h: float):
-    """``(k_full, split)``: the first fully damaged step, and the undamaged part of the
-    step before it when the onset falls strictly inside that step (else None).  The same
-    comparisons as :func:`fdf_fmu.flight.plant.simulate_plants` and the plant FMU."""
-    k = int(np.floor(onset / h))
-    if k * h >= onset:
-        return k, None
-    if (k + 1) * h <= onset:
-        return k + 1, None
-    return k + 1, onset - k * h
-
-
 def _commands(model: LinearModel, U, h):
     if not (isinstance(h, (int, float)) and not isinstance(h, bool) and np.isfinite(h)
             and h > 0):
@@ -203,7 +192,7 @@ def damage_sensitivities(model: LinearModel, U, h: float, faults) -> np.ndarray:
     fl = _faults(model, faults, N * h)
     idx = np.array([i for i, _ in fl])
     Phi, Gam = zoh(model.A, model.B, h)
-    steps = [_onset_step(onset, h) for _, onset in fl]
+    steps = [onset_step(onset, h) for _, onset in fl]
     k_full = np.array([k for k, _ in steps])
     # damaged part of a split step: the hold over [onset, t_k + h) only
     G_split = np.zeros((model.n_states, len(fl)))

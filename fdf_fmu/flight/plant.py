@@ -32,8 +32,9 @@ def simulate_plant(model: LinearModel, U, h, fault_surface=None, fault_degree=0.
                            None if x0 is None else np.asarray(x0, float)[None])
     return X[0], Y[0]
 
-def _onset_step(onset, h):
-    """(first fully damaged step, split time inside the step before it or None)."""
+def onset_step(onset, h):
+    """``(k_full, split)``: the first fully damaged step, and the undamaged part of the
+    step before it when the onset falls strictly inside that step (else None)."""
     k = int(np.floor(onset / h))
     # same comparison as the plant FMU: step k is damaged once t_k >= onset
     if k * h >= onset:
@@ -51,7 +52,7 @@ def _step_matrices(model, h, fault):
     i = model.input_index(surface)
     Gd = Gam.copy()
     Gd[:, i] *= 1 - Z
-    k_full, split = _onset_step(onset, h)
+    k_full, split = onset_step(onset, h)
     if split is None:
         return Phi, Gam, Gd, k_full, Gam
     P1, G1 = zoh(model.A, model.B, split)
@@ -64,7 +65,7 @@ def _schedule(model, h, faults):
     ``mats[j]`` acting from step ``steps[j]`` (a step holding an onset gets its own
     exactly split matrix)."""
     Phi, Gam = zoh(model.A, model.B, h)
-    acts = [(model.input_index(s), Z, *_onset_step(t, h)) for s, Z, t in faults
+    acts = [(model.input_index(s), Z, *onset_step(t, h)) for s, Z, t in faults
             if s is not None and Z != 0 and np.isfinite(t)]
     events = sorted({k - (split is not None) for *_, k, split in acts} |
                     {k for *_, k, _ in acts})

@@ -418,25 +418,6 @@ def _model_description(des: _Design, identifier: str, guid: str, sources) -> byt
     return final.replace(packaging.GUID_PLACEHOLDER.encode(), guid.encode())
 
 
-def _build_description(identifier: str, sources) -> str:
-    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources if s.endswith(".c"))
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiBuildDescription fmiVersion="3.0">
-  <!-- FMI 3.0 build-description format documenting how to rebuild the FMI 2.0 binary
-       from this folder alone (the FMI 2.0 headers are here):
-         linux64: gcc -shared -fPIC -O2 -std=c99 -I. *.c -lm -o {identifier}.so
-         win64:   x86_64-w64-mingw32-gcc -shared -O2 -std=c99 -I. *.c -static-libgcc -lm -o {identifier}.dll -->
-  <BuildConfiguration modelIdentifier="{identifier}">
-    <SourceFileSet language="C99">
-{files}
-      <IncludeDirectory name="."/>
-    </SourceFileSet>
-    <Library name="m"/>
-  </BuildConfiguration>
-</fmiBuildDescription>
-"""
-
-
 def _documentation(des: _Design, identifier: str) -> bytes:
     steps = ", ".join(f"{h:g}" for h in des.steps)
     sections = [
@@ -543,7 +524,8 @@ def build_native_fmu(spec: dict, out_dir, *, steps=None, model_identifier: str =
     guid = packaging.content_guid({**draft, "generator": _GENERATOR_VERSION.encode()})
     sources = _sources(des, model_identifier, guid)
     files = {f"sources/{n}": b for n, b in sources.items()}
-    files["sources/buildDescription.xml"] = _build_description(model_identifier, names).encode()
+    files["sources/buildDescription.xml"] = packaging.build_description(
+        model_identifier, names).encode()
     files["modelDescription.xml"] = _model_description(des, model_identifier, guid, names)
     files["documentation/index.html"] = _documentation(des, model_identifier)
     with tempfile.TemporaryDirectory(prefix="fdf_native_") as tmp:

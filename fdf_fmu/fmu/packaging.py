@@ -431,3 +431,24 @@ def package_version() -> str:
         return __version__
     except ImportError:  # pragma: no cover - building from a partial checkout
         return "0"
+
+
+def build_description(identifier: str, sources) -> str:
+    """``sources/buildDescription.xml`` of a C FMU: its C files (the headers, the FMI 2.0
+    ones included, are beside them, so "." is the only include directory)."""
+    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources if s.endswith(".c"))
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiBuildDescription fmiVersion="3.0">
+  <!-- FMI 3.0 build-description format, used here to document how to rebuild
+       the FMI 2.0 binary from this folder alone (the FMI 2.0 headers are here):
+         linux64: gcc -shared -fPIC -O2 -std=c99 -I. *.c -lm -o {identifier}.so
+         win64:   x86_64-w64-mingw32-gcc -shared -O2 -std=c99 -I. *.c -static-libgcc -lm -o {identifier}.dll -->
+  <BuildConfiguration modelIdentifier="{identifier}">
+    <SourceFileSet language="C99">
+{files}
+      <IncludeDirectory name="."/>
+    </SourceFileSet>
+    <Library name="m"/>
+  </BuildConfiguration>
+</fmiBuildDescription>
+"""

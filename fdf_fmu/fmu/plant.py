@@ -404,27 +404,6 @@ def _model_description(model: LinearModel, variables, identifier: str, guid: str
         initial_unknowns=_lines(_initial_unknowns(idx)))
 
 
-def _build_description(identifier: str, sources: list[str]) -> str:
-    files = "\n".join(f'      <SourceFile name="{s}"/>' for s in sources)
-    # The FMI 2.0 headers are shipped in sources/ too, so "." is the only include
-    # directory an integrator needs.
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<fmiBuildDescription fmiVersion="3.0">
-  <!-- FMI 3.0 build-description format, used here to document how to rebuild
-       the FMI 2.0 binary from this folder alone (the FMI 2.0 headers are here):
-         linux64: gcc -shared -fPIC -O2 -std=c99 -I. *.c -lm -o {identifier}.so
-         win64:   x86_64-w64-mingw32-gcc -shared -O2 -std=c99 -I. *.c -static-libgcc -lm -o {identifier}.dll -->
-  <BuildConfiguration modelIdentifier="{identifier}">
-    <SourceFileSet language="C99">
-{files}
-      <IncludeDirectory name="."/>
-    </SourceFileSet>
-    <Library name="m"/>
-  </BuildConfiguration>
-</fmiBuildDescription>
-"""
-
-
 def _documentation(model: LinearModel, variables, identifier: str, model_name: str,
                    description: str) -> bytes:
     esc = __import__("html").escape
@@ -633,7 +612,8 @@ class _GeneratedSources:
         text = {_GLUE: self.glue, _INTERFACE: self.interface,
                 "model.c": _model_c(self.model, self.variables),
                 "config.h": _config_h(self.model, self.identifier, guid, self.variables),
-                "buildDescription.xml": _build_description(self.identifier, source_files)}
+                "buildDescription.xml": packaging.build_description(self.identifier,
+                                                                      source_files)}
         files = {f"sources/{name}": t.encode("utf-8") for name, t in text.items()}
         files.update({f"sources/{h}": self.fmi_headers[h] for h in FMI2_HEADERS})
         files["modelDescription.xml"] = _model_description(
