@@ -125,6 +125,19 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
     plant = build_plant_fmu(detector.model, native["out"])
     res = run_cosim(sc, detector, fmus=FMUPaths(plant, native["fmu"]))
     ref = run_scenario(sc, detector)
+    worst, ratio = _run_agreement(res, ref)
+    print("paper flight, worst relative difference per signal:", worst, "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL, worst
+    assert ratio <= 1e-6
+    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
+        assert res.summary[key] == ref.summary[key], key
+    assert res.summary["isolated_surface"] == "left_horizontal_tail"
+
+
+def _run_agreement(res, ref):
+    """A master's flight result against the kernel's (run_scenario): decisions identical
+    (asserted); (worst relative difference per signal, degrees where valid, and the
+    worst |dZ| / std)."""
     worst = {}
     for k in res.signals:
         if k in ref.signals and k not in DEGREES:
@@ -136,12 +149,7 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
             worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
     deg, ratio = _degree_agreement(ref.signals, _Signals(res.signals))
     worst.update(deg)
-    print("paper flight, worst relative difference per signal:", worst, "|dZ|/std", ratio)
-    assert max(worst.values()) <= TOL, worst
-    assert ratio <= 1e-6
-    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
-        assert res.summary[key] == ref.summary[key], key
-    assert res.summary["isolated_surface"] == "left_horizontal_tail"
+    return worst, ratio
 
 
 class _Signals:
@@ -610,3 +618,114 @@ def test_sources_rebuild_the_binary_with_the_documented_command(native, tmp_path
                    cwd=src, check=True)
     assert out.stat().st_size > 0
     assert FMPY_C.is_dir() and C_HOST.is_dir()
+
+
+# --------------------------------------------------------------- FMI Library (FMIL)
+
+def _agreement(refs, got):
+    """Over flights: (decision signals that differ, worst relative difference per
+    signal (degrees where valid, see DEGREES), worst |dZ| / std)."""
+    mismatches, worst, per_std = [], {}, 0.0
+    for ref, g in zip(refs, got, strict=True):
+        mismatches += [k for k in DECISIONS
+                       if not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k))]
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    return mismatches, worst, per_std
+
+
+@pytest.fixture(scope="module")
+def fmil_filter_host(native):
+    """tests/c_host/fmil_filter_host.c compiled against FMIL (built once per machine
+    from ../shared/third_party by tests/fmil.py; skipped with the reason without it)."""
+    import fmil
+    try:
+        prefix = fmil.fmil_install()
+    except fmil.Unavailable as exc:
+        pytest.skip(str(exc))
+    return fmil.compile_host(C_HOST / "fmil_filter_host.c", native["out"] / "fmil_filter_host",
+                             prefix)
+
+
+def _fmil_replay(exe, native, U, Y, name, h=H, state_step=None):
+    """One flight (U, Y: (N, m)) through the FMIL host: the decoded outputs, its stdout.
+    The input columns are named by the model description's inputs (u then y)."""
+    import pandas as pd
+    work = native["out"]
+    names = [v.name for v in native["md"].modelVariables if v.causality == "input"]
+    data = np.concatenate((U, Y), axis=1)
+    assert data.shape[1] == len(names)
+    csv_in, csv_out = work / f"fmil_{name}_in.csv", work / f"fmil_{name}_out.csv"
+    with open(csv_in, "w") as f:
+        f.write(",".join(["time"] + names) + "\n")
+        for k, row in enumerate(data):
+            f.write(",".join([repr(k * h)] + [repr(float(v)) for v in row]) + "\n")
+    args = [str(exe), str(native["fmu"]), str(work / f"fmil_{name}_unzip"), repr(h),
+            str(csv_in), str(csv_out)] + ([] if state_step is None else [str(state_step)])
+    proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = pd.read_csv(csv_out)
+    assert len(table) == len(U) and np.all(table["status"] == 0), "a doStep was not fmi2OK"
+    return decode_outputs({c: table[c].to_numpy() for c in table.columns}), proc.stdout
+
+
+def test_paper_and_double_fault_flights_through_fmil_agree_with_the_kernel(
+        native, fmil_filter_host, detector):
+    """FMI Library (the FMU Compliance Checker's, PyFMI's and OpenModelica's loader)
+    unzips the native FMU, reads its model description and loads the binary; the
+    outputs of the paper flight and of a double-fault flight agree with the kernel's
+    (decisions identical), and an FMU state taken, serialized and deserialized through
+    FMIL mid-flight replays the rest of the flight bit for bit."""
+    from fdf_fmu.flight import paper_scenario
+    scenarios = [paper_scenario(name="paper"),
+                 paper_scenario(amplitude=1.0, fault_surface="left_horizontal_tail",
+                                fault_degree=0.3, extra_faults=(("right_aileron", 0.3, 5.0),),
+                                seed=10, name="double")]
+    U, Y, refs = _flights(detector, scenarios)
+    got, stdout = [], ""
+    for b, sc in enumerate(scenarios):
+        g, out = _fmil_replay(fmil_filter_host, native, U[b], Y[b], sc.name,
+                              state_step=len(U[b]) // 2 if b == 0 else None)
+        got.append(g)
+        stdout += out
+    mismatches, worst, per_std = _agreement(refs, got)
+    print("FMIL, paper and double-fault flights, worst relative difference:", worst,
+          f"worst |dZ|/std {per_std:.3g}; {stdout.strip()}")
+    assert mismatches == []
+    assert max(worst.values()) <= TOL, worst
+    assert per_std <= 1e-6
+    assert f"state_step {len(U[0]) // 2} bytes " in stdout and stdout.rstrip().endswith(
+        "identical 1")
+    # the flights are not trivial: the paper's fault isolated, the double fault named
+    assert int(np.asarray(refs[0].signals["isolated_surface"])[-1]) != 0
+    assert 2 in {int(c) for c in np.asarray(refs[1].signals["diagnosis"])}
+
+
+# ------------------------------------------------------------------------ libcosim
+
+def test_paper_flight_through_libcosim_agrees_with_the_kernel(native, detector):
+    """libcosim (its own master, FMU loading through FMIL, step sizes from integer
+    nanoseconds, 1 ulp off 0.01) runs the plant FMU with the native filter FMU: the
+    flight agrees with the kernel's as through fmpy (decisions identical)."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy (libcosim's Python binding) cannot "
+                                              "be imported here")
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.fmu.plant import build_plant_fmu
+    from fdf_fmu.masters.fmpy_master import FMUPaths
+    from fdf_fmu.masters.inprocess import run_scenario
+    from fdf_fmu.masters.libcosim import run_libcosim
+    sc = paper_scenario()
+    plant = build_plant_fmu(detector.model, native["out"])
+    res = run_libcosim(sc, detector, FMUPaths(plant, native["fmu"]))
+    ref = run_scenario(sc, detector)
+    worst, ratio = _run_agreement(res, ref)
+    print("libcosim, paper flight, worst relative difference per signal:", worst,
+          "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL, worst
+    assert ratio <= 1e-6
+    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
+        assert res.summary[key] == ref.summary[key], key
+    assert res.summary["isolated_surface"] == "left_horizontal_tail"

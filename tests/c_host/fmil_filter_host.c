@@ -9,8 +9,8 @@
  *
  * INPUT_CSV has a header "time,<input name>,..." (e.g. time,u[1],...,y[5], each a
  * Real input of the FMU) and one row per step k: the inputs are set, then
- * doStep(time_k, H).  After every doStep the host reads every variable of causality
- * output (Real, Integer and Boolean) and OUTPUT_CSV gets a header
+ * doStep(time_k, H).  After every doStep the host reads every Real, Integer and Boolean
+ * variable of causality output (String outputs are not read) and OUTPUT_CSV gets a header
  * "status,<output name>,..." (the outputs in the order of the model description) and
  * one row per step: the doStep's fmi2Status, then the outputs (%.17g; Integers and
  * Booleans as integers).  A doStep returning fmi2Discard is recorded and the flight
@@ -97,10 +97,7 @@ static int prepare_outputs(fmi2_import_variable_list_t *list, Outputs *o)
         case fmi2_base_type_real: o->kind[i] = 0; o->at[i] = o->nreal; o->vreal[o->nreal++] = vr; break;
         case fmi2_base_type_int: o->kind[i] = 1; o->at[i] = o->nint; o->vint[o->nint++] = vr; break;
         case fmi2_base_type_bool: o->kind[i] = 2; o->at[i] = o->nbool; o->vbool[o->nbool++] = vr; break;
-        default:
-            fprintf(stderr, "output '%s' is not Real, Integer or Boolean\n",
-                    fmi2_import_get_variable_name(v));
-            return 1;
+        default: o->kind[i] = 3; break; /* a String or Enumeration: not written */
         }
     }
     return 0;
@@ -132,7 +129,8 @@ static int step(fmi2_import_t *fmu, const fmi2_value_reference_t *vin, size_t ni
         return 1;
     for (i = 0; i < o->n; ++i)
         row[1 + i] = o->kind[i] == 0 ? o->real[o->at[i]]
-                     : o->kind[i] == 1 ? (double)o->ints[o->at[i]] : (double)o->bools[o->at[i]];
+                     : o->kind[i] == 1 ? (double)o->ints[o->at[i]]
+                     : o->kind[i] == 2 ? (double)o->bools[o->at[i]] : 0.0;
     return 0;
 }
 
@@ -197,14 +195,15 @@ static int write_outputs(const char *path, fmi2_import_variable_list_t *list, co
     if (out == NULL) { perror(path); return 2; }
     fprintf(out, "status");
     for (i = 0; i < o->n; ++i)
-        fprintf(out, ",%s", fmi2_import_get_variable_name(fmi2_import_get_variable(list, i)));
+        if (o->kind[i] != 3)
+            fprintf(out, ",%s", fmi2_import_get_variable_name(fmi2_import_get_variable(list, i)));
     fprintf(out, "\n");
     for (k = 0; k < nrows; ++k) {
         fprintf(out, "%d", (int)rows[k * w]);
         for (i = 0; i < o->n; ++i) {
             double x = rows[k * w + 1 + i];
             if (o->kind[i] == 0) fprintf(out, ",%.17g", x);
-            else fprintf(out, ",%d", (int)x);
+            else if (o->kind[i] != 3) fprintf(out, ",%d", (int)x);
         }
         fprintf(out, "\n");
     }
