@@ -4,7 +4,8 @@ The kernel is the model, the C the generated code: same inputs, every output com
 (relative to the signal's scale), every decision identical.  Importers: fmpy (FMU2Slave
 through the co-simulation master, simulate_fmu, validate), the plain C host
 ``tests/c_host/native_host.c`` (linux64, and win64 under wine), valgrind and an
-ASan/UBSan build of host and FMU.
+ASan/UBSan build of host and FMU, FMI Library (``tests/c_host/fmil_filter_host.c``,
+built with ``tests/fmil.py``) and libcosim (libcosimpy, with the plant FMU).
 """
 
 import json
@@ -650,10 +651,10 @@ def fmil_filter_host(native):
                              prefix)
 
 
-def _fmil_replay(exe, native, U, Y, name, h=H, state_step=None):
-    """One flight (U, Y: (N, m)) through the FMIL host: the decoded outputs, its stdout.
-    The input columns are named by the model description's inputs (u then y)."""
-    import pandas as pd
+def _fmil_run(exe, native, U, Y, name, h=H, state_step=None, runner=()):
+    """One flight (U, Y: (N, m)) through the FMIL host: the finished process and its
+    output CSV.  The input columns are named by the model description's inputs (u then
+    y)."""
     work = native["out"]
     names = [v.name for v in native["md"].modelVariables if v.causality == "input"]
     data = np.concatenate((U, Y), axis=1)
@@ -663,13 +664,19 @@ def _fmil_replay(exe, native, U, Y, name, h=H, state_step=None):
         f.write(",".join(["time"] + names) + "\n")
         for k, row in enumerate(data):
             f.write(",".join([repr(k * h)] + [repr(float(v)) for v in row]) + "\n")
-    args = [str(exe), str(native["fmu"]), str(work / f"fmil_{name}_unzip"), repr(h),
+    args = [*runner, str(exe), str(native["fmu"]), str(work / f"fmil_{name}_unzip"), repr(h),
             str(csv_in), str(csv_out)] + ([] if state_step is None else [str(state_step)])
-    proc = subprocess.run(args, capture_output=True, text=True, timeout=600)
+    return subprocess.run(args, capture_output=True, text=True, timeout=600), csv_out
+
+
+def _fmil_replay(exe, native, U, Y, name, **options):
+    """As _fmil_run, which must succeed: the decoded outputs and the process."""
+    import pandas as pd
+    proc, csv_out = _fmil_run(exe, native, U, Y, name, **options)
     assert proc.returncode == 0, proc.stderr[-2000:]
     table = pd.read_csv(csv_out)
     assert len(table) == len(U) and np.all(table["status"] == 0), "a doStep was not fmi2OK"
-    return decode_outputs({c: table[c].to_numpy() for c in table.columns}), proc.stdout
+    return decode_outputs({c: table[c].to_numpy() for c in table.columns}), proc
 
 
 def test_paper_and_double_fault_flights_through_fmil_agree_with_the_kernel(
@@ -690,7 +697,7 @@ def test_paper_and_double_fault_flights_through_fmil_agree_with_the_kernel(
         g, out = _fmil_replay(fmil_filter_host, native, U[b], Y[b], sc.name,
                               state_step=len(U[b]) // 2 if b == 0 else None)
         got.append(g)
-        stdout += out
+        stdout += out.stdout
     mismatches, worst, per_std = _agreement(refs, got)
     print("FMIL, paper and double-fault flights, worst relative difference:", worst,
           f"worst |dZ|/std {per_std:.3g}; {stdout.strip()}")
@@ -702,6 +709,27 @@ def test_paper_and_double_fault_flights_through_fmil_agree_with_the_kernel(
     # the flights are not trivial: the paper's fault isolated, the double fault named
     assert int(np.asarray(refs[0].signals["isolated_surface"])[-1]) != 0
     assert 2 in {int(c) for c in np.asarray(refs[1].signals["diagnosis"])}
+
+
+def test_fmil_host_is_memcheck_clean_and_reports_fmi_errors(native, fmil_filter_host,
+                                                           detector):
+    """valgrind: the FMIL host with FMIL and the FMU frees everything, no memory error,
+    through a state round trip; a step size the FMU refuses ends the run with exit 1,
+    the FMU's message (through FMIL's logger) and the failed call on stderr."""
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed (Debian: apt-get install valgrind)")
+    from fdf_fmu.flight import paper_scenario
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    _, proc = _fmil_replay(fmil_filter_host, native, U[0, :200], Y[0, :200], "memcheck",
+                           state_step=100, runner=("valgrind", "--error-exitcode=3",
+                                                   "--leak-check=full"))
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr
+    assert "All heap blocks were freed" in proc.stderr, proc.stderr[-2000:]
+    assert "identical 1" in proc.stdout
+    refused, _ = _fmil_run(fmil_filter_host, native, U[0, :20], Y[0, :20], "refused",
+                           h=0.015)
+    assert refused.returncode == 1
+    assert "fmi2DoStep failed: Error" in refused.stderr and "0.015" in refused.stderr
 
 
 # ------------------------------------------------------------------------ libcosim
