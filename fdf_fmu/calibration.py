@@ -31,10 +31,11 @@ import numpy as np
 from .detector import Detector
 from .errors import ModelError, ScenarioError
 from .manoeuvres import ManoeuvreError, manoeuvre
-from .flight import Scenario
+from .flight import Scenario, flight_data
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "CALIBRATION_MANOEUVRES", "default_noise_std", "noise_std_option"]
+__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "default_noise_std",
+           "noise_std_option"]
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
@@ -110,13 +111,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
-    usable = []
-    for mv in manoeuvres:  # the fighter's role-based profiles do not fit other models
-        try:
-            manoeuvre(mv, np.zeros(1), detector.model.input_names)
-            usable.append(mv)
-        except ManoeuvreError:
-            pass
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
     k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
@@ -124,18 +119,133 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_direction=tuple(power_p.tolist()),
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
-    inflation = _std_inflation(thresholds, h, noise, uncertainty, seeds, usable, duration)
+    thresholds = calibrate_diagnosis(thresholds, h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
+                                     manoeuvres=usable, duration=duration, safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
         "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
-        "degree_std_inflation": "RMS z-score of the degree estimate over faulty flights "
-                                "(Z 0.15 and 0.3, every usable manoeuvre and surface, first 2 seeds)",
+        "degree_std_inflation": "not calibrated (1): it scales the seed estimator's standard "
+                                "error, which is not an output; the reported one is the "
+                                "diagnosis's (degree_model_error_level)",
     }
-    return thresholds.with_settings(degree_std_inflation=inflation, calibration=record)
+    record["diagnosis"] = thresholds.settings.calibration["diagnosis"]
+    return thresholds.with_settings(calibration=record)
 
 
+def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
+                        seeds=range(1000, 1008), manoeuvres=CALIBRATION_MANOEUVRES,
+                        amplitudes=None, duration=20.0, safety=1.25) -> Detector:
+    """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
+    ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
+    (:func:`_diagnosis_budget`); the other settings are kept.
+
+    Returns
+    -------
+    Detector
+        With the three settings and a ``calibration["diagnosis"]`` record.
+    """
+    seeds = list(seeds)
+    amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
+    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    level, score, fit, degree_level = _diagnosis_budget(detector, h, noise, uncertainty, seeds,
+                                                        usable, amplitudes, duration, safety)
+    record = {
+        "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
+        "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
+        "amplitudes": list(amplitudes), "duration": duration, "safety": safety,
+        "degree_floor": detector.settings.degree_floor,
+        "model_error_level": "safety x the smallest level that keeps every admissible "
+                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}",
+        "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and safety x the "
+                               "largest score of the same flights with the level declared",
+        "consistency_budget": "safety x the largest excess of the normalised residual over 1",
+        "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
+                                    f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
+                                    "estimation windows of the same flights",
+        "measured": {"largest_score": score, "largest_fit": fit},
+    }
+    calibration = dict(detector.settings.calibration, diagnosis=record)
+    return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
+                                  diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+                                  consistency_budget=safety * max(fit - 1.0, 0.0),
+                                  calibration=calibration)
+
+
+def _usable(mv, model) -> bool:
+    """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
+    every model)."""
+    try:
+        manoeuvre(mv, np.zeros(1), model.input_names)
+        return True
+    except ManoeuvreError:
+        return False
+
+
+#: Coverage of ±2σ the degree's model-error level is calibrated for.
+DEGREE_COVERAGE = 0.95
+
+#: Amplitudes of the diagnosis's calibration flights: the whole range the campaigns fly.
+DIAGNOSIS_AMPLITUDES = (0.25, 0.75, 1.5)
+
+#: The diagnosis threshold never goes below this (chi-square, 1 dof, far tail), whatever
+#: the calibration flights gave.
+MIN_DIAGNOSIS_THRESHOLD = 25.0
+
+
+def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
+                      safety):
+    """``(model_error_level, score, fit, degree_model_error_level)`` from fault-free
+    flights with the noise and the model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
+    single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
+    :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
+    largest score and normalised residual, and the degree's level ``κ_d``: the
+    :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
+    (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
+    (the apparent degree within 2σ) there.  The thresholds are out of reach meanwhile,
+    so nothing is adopted that would change what is measured."""
+    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
+    flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
+                        uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
+               for mv in usable for a in amplitudes for s in seeds]
+    t, U, X, Y, _ = flight_data(flights, open_det)
+    kernel = open_det.with_settings(model_error_level=0.0).kernel(h, batch=len(flights))
+    need = 0.0
+    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            Z, lam, E, evaluated = kernel.diagnosis_windows()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k2 = (lam / lam0 - 1.0) / E[..., None]
+            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
+            need = max(need, float(np.max(np.where(admissible, k2, 0.0))))
+    level = safety * math.sqrt(need)
+    kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
+    score, fit, need_d = 0.0, 1.0, []
+    second = max(1, int(round(1.0 / h)))
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            score = max(score, float(np.nanmax(o.diagnosis_score)))
+            if np.isfinite(o.diagnosis_fit).any():
+                fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
+        if (k + 1) % second == 0:
+            need_d.append(_degree_level_need(kernel))
+    need_d = np.concatenate(need_d)
+    degree_level = math.sqrt(max(float(np.quantile(need_d, DEGREE_COVERAGE)), 0.0)) \
+        if need_d.size else 0.0
+    return level, score, fit, degree_level
+
+
+def _degree_level_need(kernel) -> np.ndarray:
+    """``(Λ_i / 4 - 1) / E`` of every flight's and surface's estimation window (where a
+    surface has moved)."""
+    lam, E = kernel.estimation_window_fits()
+    with np.errstate(divide="ignore", invalid="ignore"):
+        need = (lam / 4.0 - 1.0) / E[:, None]
+    return need[np.isfinite(need)]
 def _bank_columns(det) -> list[int]:
     """The recorded signals number the surfaces as the model's inputs; the settings hold
     one value per surface of the bank, in its order: these columns, in bank order."""
@@ -151,7 +261,7 @@ def _noise_floor(open_det, h, noise, seeds, duration):
     dirs, surface_filter = open_det.kernel(h).output_directions()
     cols = _bank_columns(open_det)
     T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
-    for r in run_batch(quiet, open_det, record=True):
+    for r in run_batch(quiet, open_det, record=True, kernel=_seed_kernel(open_det, h, quiet)):
         T0 = np.maximum(T0, r.signals["residual_measure"][:, cols].max(axis=0))
         res = r.signals["residual"].reshape(-1, nf, my)
         p = np.einsum("km,tkm->tk", dirs, res[:, surface_filter])
@@ -159,6 +269,14 @@ def _noise_floor(open_det, h, noise, seeds, duration):
         power_r += (res * res).sum(axis=(0, 2))
         count += res.shape[0]
     return T0, power_p / count, power_r / count
+
+
+def _seed_kernel(det, h, flights):
+    """A kernel for the flights with the diagnosis off: the seed's residual measures do
+    not depend on it, and it is most of a step's cost."""
+    kernel = det.kernel(h, batch=len(flights))
+    kernel.diagnosis_enabled = False
+    return kernel
 
 
 def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
@@ -169,7 +287,8 @@ def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
                for mv in usable for a in amplitudes for s in seeds]
     cols = _bank_columns(open_det)
     k = np.zeros(len(cols))
-    for r in run_batch(flights, open_det, record=True):
+    for r in run_batch(flights, open_det, record=True,
+                       kernel=_seed_kernel(open_det, h, flights)):
         m = r.signals["residual_measure"][:, cols]
         ub = r.signals["input_measure"]
         good = ub > 1e-6
@@ -177,29 +296,3 @@ def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
         if ratio.size:
             k = np.maximum(k, ratio.max(axis=0))
     return k
-
-
-def _std_inflation(det, h, noise, uncertainty, seeds, manoeuvres, duration) -> float:
-    """RMS of the degree's z-scores ``(Ẑ - Z) / σ̂`` over faulty calibration flights.
-
-    The least-squares standard error assumes white residual noise; the filter colours it
-    (and model error adds a bias), so ``σ̂`` is too small.  Scaling it by the RMS z-score
-    of flights with known ``Z`` makes ``±2σ`` cover the truth about 95 % of the time under
-    the calibrated conditions (checked on other seeds in the tests)."""
-    flights = [Scenario(manoeuvre=mv, amplitude=1.0, duration=duration, step_size=h,
-                        noise=noise, uncertainty=uncertainty, seed=sd, fault_surface=surf,
-                        fault_degree=Z, fault_onset=4.0, name="cal-degree")
-               for mv in manoeuvres for surf in det.bank.surfaces for Z in (0.15, 0.3)
-               for sd in seeds[:2]]
-    z = []
-    for r in run_batch(flights, det):
-        s = r.summary
-        if s["correctly_isolated"]:
-            for est, std in (("fault_degree_estimate", "fault_degree_std"),
-                             ("fault_degree_estimate_3s", "fault_degree_std_3s")):
-                if s[est] is not None and s[std]:
-                    z.append((s[est] - r.scenario.fault_degree) / s[std])
-    if len(z) < 10:
-        raise ValueError(f"only {len(z)} faulty calibration flights were isolated; cannot "
-                         "calibrate the degree's standard error")
-    return float(np.sqrt(np.mean(np.square(z))))

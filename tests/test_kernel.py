@@ -68,7 +68,9 @@ def test_theorem_1_residual_linear_in_degree_and_input(detector, what):
 
 def test_paper_scenario(detector):
     """Left horizontal tail loses 20 % at 5 s: detected within 1 s, isolated, Z ± 0.02 by
-    3 s after detection (and from then on)."""
+    3 s after detection (and from then on), its status valid by 4 s after detection (the
+    standard error, with the declared model error of a degree, falls below the 0.02 gate
+    at 3.6 s)."""
     res = run_scenario(paper_scenario(), detector)
     s = res.summary
     assert not s["false_alarm"]
@@ -78,7 +80,8 @@ def test_paper_scenario(detector):
     after = res.t >= s["detection_time"] + 3.0 - 1e-9
     z = res.signals["fault_degree"][after, i]
     assert np.all(np.abs(z - 0.2) <= 0.02), np.abs(z - 0.2).max()
-    assert np.all(res.signals["fault_degree_status"][after, i] == 2)
+    valid = res.t >= s["detection_time"] + 4.0 - 1e-9
+    assert np.all(res.signals["fault_degree_status"][valid, i] == 2)
     assert s["fault_degree_paper_eq20_3s"] is not None  # the baseline is reported beside it
 
 
@@ -110,7 +113,10 @@ def test_every_surface_isolated_in_hard_manoeuvre(hard_grid):
         s = r.summary
         assert not s["false_alarm"], r.scenario.name
         assert s["isolated_surface"] == r.scenario.fault_surface, (r.scenario.name, s)
-        assert s["delay_from_excitation"] <= 1.0, r.scenario.name
+        # the diagnosis names a fault once its evidence beats the model error the
+        # excitation itself produces: a weak one takes longer
+        limit = 1.0 if r.scenario.fault_degree >= 0.2 else 2.0
+        assert s["delay_from_excitation"] <= limit, r.scenario.name
 
 
 def test_no_false_alarm_fault_free_hard_manoeuvre(hard_grid):
@@ -128,11 +134,12 @@ def test_fixed_threshold_false_alarms_where_adaptive_does_not(detector):
                        uncertainty=DOC_UNCERTAINTY, seed=300 + i)
               for i, s in enumerate(["right_horizontal_tail", "left_horizontal_tail",
                                      "right_aileron", "left_aileron"])]
-    assert all(r.summary["detected"] and not r.summary["false_alarm"]
+    # the seed's alarms (the diagnosis does not read the thresholds)
+    assert all(r.summary["seed_detection_time"] is not None and not r.summary["seed_false_alarm"]
                for r in run_batch(gentle, fixed))
     hard = [Scenario(manoeuvre="hard", uncertainty=DOC_UNCERTAINTY, seed=400 + k) for k in range(6)]
-    fixed_fa = [r.summary["false_alarm"] for r in run_batch(hard, fixed)]
-    adaptive_fa = [r.summary["false_alarm"] for r in run_batch(hard, detector)]
+    fixed_fa = [r.summary["seed_false_alarm"] for r in run_batch(hard, fixed)]
+    adaptive_fa = [r.summary["seed_false_alarm"] for r in run_batch(hard, detector)]
     assert sum(fixed_fa) >= 2, fixed_fa
     assert not any(adaptive_fa), adaptive_fa
 
@@ -150,10 +157,13 @@ def test_batch_equals_single_runs(detector):
             np.testing.assert_allclose(b.signals[k], v, rtol=0, atol=1e-9 * scale, err_msg=k)
         for key, v in one.summary.items():  # batched BLAS may reorder sums: round-off only
             w = b.summary[key]
-            if isinstance(v, float):
-                assert abs(w - v) <= 1e-10 * max(1.0, abs(v)), key
-            else:
-                assert w == v, key
+            pairs = [(v, w)] if not isinstance(v, dict) else \
+                [(v[k], w[k]) for k in v] if set(v) == set(w) else [(v, w)]
+            for x, z in pairs:
+                if isinstance(x, float):
+                    assert abs(z - x) <= 1e-10 * max(1.0, abs(x)), key
+                else:
+                    assert z == x, key
 
 
 def test_state_save_restore_is_exact(detector):
@@ -281,7 +291,7 @@ def test_isolation_not_captured_by_the_other_filters_first_alarm(fighter, detect
     _, Y = simulate_plant(fighter, U, h, "left_horizontal_tail", 0.2, 3.0)
     k = detector.kernel(h)
     outs = [k.step(U[i], Y[i], h) for i in range(N)]
-    iso = [o.isolated_surface for o in outs]
+    iso = [o.seed_isolated_surface for o in outs]  # the seed's latch-once isolation
     assert max(iso) > 0
     assert set(iso) - {0} == {detector.bank.surfaces.index("left_horizontal_tail") + 1}
 
@@ -292,21 +302,37 @@ def test_unusable_step_size_is_a_kernel_error(detector):
         k.step(np.zeros(5), np.zeros(5), 1e-17)
 
 
-def test_degree_standard_error_covers_the_truth(detector):
-    """±2σ of the (calibrated) standard error covers Z in about 95 % of flights on seeds
-    the calibration did not see, with the documented noise and model uncertainty."""
-    scs = [paper_scenario(seed=2000 + i, uncertainty=DOC_UNCERTAINTY) for i in range(24)]
+def _degree_z_scores(detector, uncertainty):
+    """``(Ẑ - Z) / σ̂`` of flights on seeds the calibration did not see."""
+    scs = [paper_scenario(seed=2000 + i, uncertainty=uncertainty) for i in range(24)]
     scs += [Scenario(manoeuvre="hard", fault_surface=s, fault_degree=Z,
-                     uncertainty=DOC_UNCERTAINTY, seed=3000 + 7 * i + j)
+                     uncertainty=uncertainty, seed=3000 + 7 * i + j)
             for i, s in enumerate(detector.bank.surfaces) for j, Z in enumerate((0.1, 0.3))]
     z = []
     for r in run_batch(scs, detector):
         s = r.summary
         assert s["correctly_isolated"], r.scenario
         z.append((s["fault_degree_estimate"] - r.scenario.fault_degree) / s["fault_degree_std"])
-    z = np.abs(np.array(z))
+    return np.abs(np.array(z))
+
+
+def test_degree_standard_error_is_the_noise_models_on_the_matched_model(detector):
+    """With no model error declared and the matched model, the standard error is the GLS
+    one of the known noise model: ±2σ covers Z in at least 92 % of flights, and the error
+    bar is not absurdly wide either."""
+    z = _degree_z_scores(detector.with_settings(degree_model_error_level=0.0), 0.0)
+    assert np.mean(z <= 2.0) >= 0.92, z
+    assert np.mean(z <= 0.5) < 0.9, z
+
+
+def test_degree_standard_error_covers_the_truth_with_model_uncertainty(detector):
+    """With the documented 0.5 % model uncertainty, on seeds the calibration did not see,
+    ±2σ (the calibrated model-error level of a degree declared) covers Z in 85 % of
+    flights or more (issue target 92-98 %, measured in the campaign), and is not absurdly
+    wide."""
+    z = _degree_z_scores(detector, DOC_UNCERTAINTY)
     assert np.mean(z <= 2.0) >= 0.85, z
-    assert np.mean(z <= 0.5) < 0.9  # and the error bar is not absurdly wide either
+    assert np.mean(z <= 0.5) < 0.9, z
 
 
 @pytest.mark.parametrize("surface, seed", [("left_horizontal_tail", 910002),
@@ -317,9 +343,11 @@ def test_ambiguous_early_residual_waits_instead_of_guessing(detector, surface, s
     With the purity margin the filter waits and isolates the tail."""
     sc = Scenario(manoeuvre="hard", fault_surface=surface, fault_degree=0.1,
                   uncertainty=DOC_UNCERTAINTY, seed=seed, fault_onset=5.0)
-    assert run_scenario(sc, detector).summary["isolated_surface"] == surface
+    s = run_scenario(sc, detector).summary
+    assert s["isolated_surface"] == surface  # the diagnosis
+    assert s["seed_isolated_surface"] == surface  # and the seed's isolation
     loose = detector.with_settings(purity_margin=0.0)
-    assert run_scenario(sc, loose).summary["isolated_surface"] != surface  # the case is real
+    assert run_scenario(sc, loose).summary["seed_isolated_surface"] != surface  # the case is real
 
 
 def test_parameter_info_declares_every_scalar_setting(detector):

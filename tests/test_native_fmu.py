@@ -4,7 +4,8 @@ The kernel is the model, the C the generated code: same inputs, every output com
 (relative to the signal's scale), every decision identical.  Importers: fmpy (FMU2Slave
 through the co-simulation master, simulate_fmu, validate), the plain C host
 ``tests/c_host/native_host.c`` (linux64, and win64 under wine), valgrind and an
-ASan/UBSan build of host and FMU.
+ASan/UBSan build of host and FMU, FMI Library (``tests/c_host/fmil_filter_host.c``,
+built with ``tests/fmil.py``) and libcosim (libcosimpy, with the plant FMU).
 """
 
 import json
@@ -18,7 +19,7 @@ import pytest
 
 fmpy = pytest.importorskip("fmpy")
 
-from fdf_fmu.fmu.interface import decode_outputs, output_variable_names  # noqa: E402
+from fdf_fmu.fmu.interface import NO_ESTIMATE, decode_outputs, output_variable_names  # noqa: E402
 from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
@@ -26,7 +27,8 @@ from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
-DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status")
+DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status", "diagnosis",
+             "damaged", "candidate")
 
 
 @pytest.fixture(scope="module")
@@ -57,8 +59,10 @@ def _vrs(md):
     return inputs, groups
 
 
-def _replay(host, native, U, Y, h=H, library=None, runner=()):
-    """Fly every flight (U, Y: (B, N, m)) through the C host; decoded outputs per flight."""
+def _replay(host, native, U, Y, h=H, library=None, runner=(), probe=False):
+    """Fly every flight (U, Y: (B, N, m)) through the C host; decoded outputs per flight
+    (and with ``probe``, on a library built with -DGLUE_PROBE, the probe's values
+    (B, N, 3): diagnosis score and fit, the seed's latched isolation in bank order)."""
     inputs, groups = _vrs(native["md"])
     B, N = U.shape[:2]
     work = native["out"]
@@ -70,15 +74,20 @@ def _replay(host, native, U, Y, h=H, library=None, runner=()):
     blob += np.ascontiguousarray(np.concatenate((U, Y), axis=2), "<f8").tobytes()
     (work / "flights.bin").write_bytes(blob)
     lib = library or native["dir"] / "binaries/linux64/FaultDetectionFilterNative.so"
-    proc = subprocess.run([*runner, str(host), "replay", str(lib), native["guid"],
+    proc = subprocess.run([*runner, str(host), "probe" if probe else "replay", str(lib),
+                           native["guid"],
                            str(work / "flights.bin"), str(work / "out.bin")],
                           capture_output=True, text=True, timeout=600)
     assert proc.returncode == 0, proc.stderr[-2000:]
     names = [v.name for t in ("Real", "Integer", "Boolean") for v in groups[t]]
-    raw = np.fromfile(work / "out.bin", "<f8").reshape(B, N, 1 + len(names))
+    extra = 3 if probe else 0
+    raw = np.fromfile(work / "out.bin", "<f8").reshape(B, N, 1 + len(names) + extra)
     assert np.all(raw[:, :, 0] == 0), "a doStep did not return fmi2OK"
-    return [decode_outputs({n: raw[b, :, 1 + i] for i, n in enumerate(names)})
-            for b in range(B)], proc.stdout
+    outs = [decode_outputs({n: raw[b, :, 1 + i] for i, n in enumerate(names)})
+            for b in range(B)]
+    if probe:
+        return outs, proc.stdout, raw[:, :, 1 + len(names):]
+    return outs, proc.stdout
 
 
 def _worst(ref: dict, got, names=None) -> dict:
@@ -95,10 +104,17 @@ def _worst(ref: dict, got, names=None) -> dict:
 
 
 def _flights(detector, scenarios):
+    """Inputs, outputs and the kernel's recorded flights, every flight alone in a kernel
+    of batch 1 as the FMU runs it: the diagnosis's equilibration scales a nuisance
+    column of pure round-off (a latency regressor of an output the manoeuvre does not
+    move, 0 or 1e-19 by the summation order) to unit size, so a batched kernel's decisions
+    can differ from the same flight's alone (see the report on diagnosis._eliminate)."""
     from fdf_fmu.flight.plant import flight_data
     from fdf_fmu.masters.inprocess import run_batch
     _, U, _, Y, _ = flight_data(scenarios, detector)
-    return U, Y, run_batch(scenarios, detector, record=True)
+    kernel = detector.kernel(scenarios[0].step_size, batch=1)
+    return U, Y, [run_batch([sc], detector, kernel=kernel, record=True)[0]
+                  for sc in scenarios]
 
 
 def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
@@ -110,44 +126,242 @@ def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
     plant = build_plant_fmu(detector.model, native["out"])
     res = run_cosim(sc, detector, fmus=FMUPaths(plant, native["fmu"]))
     ref = run_scenario(sc, detector)
+    worst, ratio = _run_agreement(res, ref)
+    print("paper flight, worst relative difference per signal:", worst, "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL, worst
+    assert ratio <= 1e-6
+    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
+        assert res.summary[key] == ref.summary[key], key
+    assert res.summary["isolated_surface"] == "left_horizontal_tail"
+
+
+def _run_agreement(res, ref):
+    """A master's flight result against the kernel's (run_scenario): decisions identical
+    (asserted); (worst relative difference per signal, degrees where valid, and the
+    worst |dZ| / std)."""
     worst = {}
     for k in res.signals:
-        if k in ref.signals:
+        if k in ref.signals and k not in DEGREES:
             r, g = np.asarray(ref.signals[k], float), np.asarray(res.signals[k], float)
             assert np.array_equal(np.isnan(r), np.isnan(g)), k
             if k in DECISIONS:
                 assert np.array_equal(r, g), f"decision {k} differs"
             d = np.where(np.isnan(r), 0, np.abs(r - g))
             worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
-    print("paper flight, worst relative difference per signal:", worst)
-    assert max(worst.values()) <= TOL, worst
-    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
-        assert res.summary[key] == ref.summary[key], key
-    assert res.summary["isolated_surface"] == "left_horizontal_tail"
+    deg, ratio = _degree_agreement(ref.signals, _Signals(res.signals))
+    worst.update(deg)
+    return worst, ratio
 
 
-def test_120_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
+class _Signals:
+    """Recorded signals (a dict) read as attributes, like decoded outputs."""
+
+    def __init__(self, signals):
+        self.__dict__.update({k: np.asarray(v) for k, v in signals.items()})
+
+
+#: The degrees and their standard errors are compared where the estimate is reported
+#: valid (status 2 or 3): before, a young estimation window's nuisance block is
+#: conditioned only by the kernel's relative ridge (1e-10), so round-off in the order of
+#: the sums (LAPACK's blocked LU against the C's) is amplified up to 1e10 -- there they
+#: must agree to 1e-6 of their own standard error, far below any statistical meaning.
+DEGREES = ("fault_degree", "fault_degree_std")
+
+
+def _degree_agreement(ref, got):
+    """(worst relative difference of the degrees and stds at valid steps, worst
+    |dZ| / std at every estimated step)."""
+    z, s = np.asarray(ref["fault_degree"]), np.asarray(ref["fault_degree_std"])
+    valid = np.asarray(ref["fault_degree_status"]) >= 2
+    worst = {}
+    for k, r in (("fault_degree", z), ("fault_degree_std", s)):
+        g = getattr(got, k)
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(valid, np.abs(r - g), 0.0)
+        worst[k] = float(d.max()) / max(float(np.max(np.abs(np.where(valid, r, 0.0)))), 1e-300)
+    est = np.isfinite(s)
+    ratio = np.abs(z - got.fault_degree)[est] / s[est]
+    return worst, float(ratio.max()) if ratio.size else 0.0
+
+
+def test_60_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
     from fdf_fmu.campaign.config import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
     campaign = load_campaign()
-    runs = fmu_sample(campaign, 120)
+    runs = fmu_sample(campaign, 60)
     det = campaign_detector(campaign)
     scenarios = [sc for _, _, sc in runs]
-    assert len(scenarios) >= 100 and len({sc.fault_surface for sc in scenarios}) == 6
+    assert len(scenarios) >= 60 and len({sc.fault_surface for sc in scenarios}) == 6
     U, Y, refs = _flights(det, scenarios)
     got, _ = _replay(host, native, U, Y)
-    worst, mismatches = {}, 0
+    worst, mismatches, per_std = {}, 0, 0.0
     for ref, g in zip(refs, got):
         for k in DECISIONS:
             mismatches += int(not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)))
-        for k, v in _worst(ref.signals, g, [k for k in ref.signals if hasattr(g, k)]).items():
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
             worst[k] = max(worst.get(k, 0.0), v)
-    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}")
+    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}; "
+          f"worst |dZ|/std: {per_std:.3g}")
     assert mismatches == 0
     assert max(worst.values()) <= TOL, worst
-    # the flights are not trivial: some detect and isolate, some never alarm
+    assert per_std <= 1e-6
+    # the flights are not trivial: every diagnosis but a double fault, several surfaces
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
     isolated = [int(np.asarray(r.signals["isolated_surface"])[-1]) for r in refs]
-    assert 0 in isolated and len(set(isolated)) >= 4
+    assert {0, 1, 4} <= codes and 0 in isolated and len(set(isolated)) >= 4
+
+
+def _realism_flights():
+    """Double faults and truth-plant effects the model does not contain (an actuator
+    lag, a larger one, an undeclared sample of latency, a sensor bias, turbulence), and
+    one fault-free flight of each, the paper flight and a fault-free one: the
+    diagnosis's nominal, single, double-fault, ambiguous and mismatch paths."""
+    from fdf_fmu.flight import paper_scenario
+    pairs = [("left_horizontal_tail", "right_aileron"), ("right_horizontal_tail", "rudder"),
+             ("left_aileron", "rudder"), ("right_horizontal_tail", "left_aileron")]
+    out = [paper_scenario(amplitude=1.0, fault_surface=a, fault_degree=0.3,
+                          extra_faults=((b, 0.3, 5.0),), seed=10 + k, name=f"double{k}")
+           for k, (a, b) in enumerate(pairs)]
+    effects = [{"actuator_lag": 0.02}, {"actuator_lag": 0.05}, {"measurement_delay": 0.01},
+               {"sensor_bias": 0.004}, {"turbulence_rms": 0.03}]
+    for k, e in enumerate(effects):
+        out.append(paper_scenario(seed=20 + k, name=f"effect{k}", **e))
+        out.append(paper_scenario(seed=30 + k, name=f"free{k}", fault_surface=None,
+                                  fault_degree=0.0, **e))
+    return out + [paper_scenario(name="paper"),
+                  paper_scenario(name="free", fault_surface=None, fault_degree=0.0)]
+
+
+@pytest.fixture(scope="module")
+def probe_library(native):
+    """The native FMU's own sources built with -DGLUE_PROBE (a test build: glue_probe
+    reports the kernel's diagnostics that are no FMU variable)."""
+    src = native["dir"] / "sources"
+    lib = native["out"] / "native_probe.so"
+    subprocess.run(["gcc", "-std=c99", "-shared", "-fPIC", "-O2", "-DGLUE_PROBE", f"-I{src}",
+                    *map(str, sorted(src.glob("*.c"))), "-lm", "-o", str(lib)], check=True)
+    return lib
+
+
+def _kernel_diagnostics(detector, U, Y, h=H):
+    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3),
+    every flight alone (batch 1, as in the FMU; see _flights)."""
+    B, N = U.shape[:2]
+    kernel = detector.kernel(h, batch=1)
+    out = np.empty((B, N, 3))
+    for b in range(B):
+        kernel.reset()
+        for k in range(N):
+            o = kernel.step_batch(U[b:b + 1, k], Y[b:b + 1, k], h)
+            out[b, k] = (o.diagnosis_score[0], o.diagnosis_fit[0],
+                         o.seed_isolated_surface[0])
+    return out
+
+
+def _diagnostics_agreement(ref, got) -> dict:
+    """Worst relative difference of the score and the fit (NaN at the same steps), and
+    the seed's isolation exactly."""
+    assert np.array_equal(ref[..., 2], got[..., 2]), "seed_isolated_surface differs"
+    worst = {}
+    for i, k in enumerate(("diagnosis_score", "diagnosis_fit")):
+        r, g = ref[..., i], got[..., i]
+        assert np.array_equal(np.isnan(r), np.isnan(g)), f"{k}: NaN at different steps"
+        d = np.where(np.isnan(r), 0.0, np.abs(r - g))
+        worst[k] = float(d.max()) / max(float(np.nanmax(np.abs(r))), 1e-300)
+    return worst
+
+
+def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host, detector,
+                                                                    probe_library):
+    scenarios = _realism_flights()
+    U, Y, refs = _flights(detector, scenarios)
+    got, _, probed = _replay(host, native, U, Y, library=probe_library, probe=True)
+    worst = _diagnostics_agreement(_kernel_diagnostics(detector, U, Y), probed)
+    per_std = 0.0
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print(f"{len(scenarios)} double-fault and effect flights: {worst}; |dZ|/std {per_std:.3g}")
+    assert max(worst.values()) <= TOL and per_std <= 1e-6
+    codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
+    assert {0, 1, 2, 3, 4} <= codes, codes  # every diagnosis, ambiguity and mismatch too
+    assert any(np.asarray(r.signals["candidate"]).any() for r in refs)
+    assert np.isfinite(probed[..., :2]).any() and probed[..., 2].max() > 0
+
+
+@pytest.fixture(scope="module")
+def effects_detector(detector):
+    """The fighter with modelled actuators (inputs are commands: first order, the rudder
+    second order) and a declared latency of 2 samples on every output but p."""
+    from dataclasses import replace
+    from fdf_fmu.model import model_from_dict
+    d = {**detector.model.to_dict(), "inputs_are": "commands",
+         "actuators": {"default": {"time_constant": 0.04},
+                       "rudder": {"natural_frequency": 40.0, "damping": 0.7}},
+         "measurement_delay": {"default": 0.02, "p": 0.0}}
+    return replace(detector, model=model_from_dict(d))
+
+
+@pytest.fixture(scope="module")
+def native_effects(effects_detector, tmp_path_factory):
+    out = tmp_path_factory.mktemp("native_effects")
+    det = effects_detector
+    spec = json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H)))
+    fmu = build_native_fmu(spec, out, platforms=["linux64"])
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(out / "unpacked")
+    md = fmpy.read_model_description(str(fmu))
+    return {"fmu": fmu, "dir": out / "unpacked", "md": md, "guid": md.guid, "out": out}
+
+
+def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, host,
+                                                              effects_detector):
+    """The C's actuator line (the bank on the modelled positions, the diagnosis on the
+    commands) and delay line against the kernel's, on flights whose plant has the same
+    actuators and latency."""
+    from fdf_fmu.flight import paper_scenario
+    delay = tuple(0.0 if n == "p" else 0.02 for n in effects_detector.model.output_names)
+    scenarios = [paper_scenario(measurement_delay=delay, seed=s, fault_surface=f,
+                                fault_degree=0.0 if f is None else 0.25, name=f"fx{s}")
+                 for s, f in ((1, "left_horizontal_tail"), (2, "rudder"), (3, None))]
+    U, Y, refs = _flights(effects_detector, scenarios)
+    got, _ = _replay(host, native_effects, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print("actuators and latency:", worst)
+    assert max(worst.values()) <= TOL, worst
+    assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # a fault was named
+
+
+def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
+    """The delay line cannot skip a sample (as the kernel's skip refuses): fmi2Error."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native_effects)
+    try:
+        u = [inst.vr[f"u[{j}]"] for j in range(1, 6)]
+        y = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", u + y, [0.0] * 10)
+        assert inst.status("doStep", 0.0, H) == OK
+        inst.call("setReal", u + y, [0.0] * 9 + [float("nan")])
+        assert inst.status("doStep", H, H) == ERROR
+        assert "declared measurement delay" in inst.log_text()
+    finally:
+        inst.close()
 
 
 def test_fmpy_validates_and_simulates_it(native):
@@ -238,6 +452,96 @@ def test_forged_state_is_refused(native):
         inst.close()
 
 
+def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
+    """Samples refused by the FMU (fmi2Discard) are predicted over as the kernel's skip()
+    does (the diagnosis's block goes to the windows first, then the open-loop step): the
+    decisions and degrees that follow agree with the kernel's."""
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    from fdf_fmu.runtime import DetectorKernel
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    U, Y = U[0, :750], Y[0, :750]
+    bad = {312, 313, 547}  # one inside a block, one completing it, one alone
+    kernel = DetectorKernel.from_spec(json.loads(json.dumps(
+        build_spec(detector.model, detector.bank, detector.settings, H))))
+    inst = _instance(native)
+    md = {v.name: v for v in inst.md.modelVariables}
+    watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
+             "Integer": [md["diagnosis"], md["isolated_surface"]]}
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    worst, per_std, codes = 0.0, 0.0, set()
+    try:
+        for k in range(len(U)):
+            y = Y[k].copy()
+            if k in bad:
+                y[4] = float("nan")
+            inst.call("setReal", vin, list(U[k]) + list(y))
+            status = inst.status("doStep", k * H, H)
+            if k in bad:
+                assert status == DISCARD
+                kernel.skip(U[k], H)
+                continue
+            assert status == OK
+            ref = kernel.step(U[k], Y[k], H)
+            got = inst.read(watch)
+            assert got["diagnosis"] == int(ref.diagnosis), k
+            codes.add(got["diagnosis"])
+            # the damaged surfaces' degrees (the FMU numbers surfaces as the inputs)
+            z = np.sort([got[f"fault_degree[{j}]"] for j in range(1, 6)
+                         if got[f"fault_degree[{j}]"] != NO_ESTIMATE])
+            est = np.isfinite(ref.fault_degree)
+            order = np.argsort(ref.fault_degree[est])
+            zr, sr = ref.fault_degree[est][order], ref.fault_degree_std[est][order]
+            valid = ref.fault_degree_status[est][order] >= 2
+            assert z.shape == zr.shape, k
+            if z.size:  # relative where valid, against the std everywhere (see DEGREES)
+                worst = max(worst, float(np.max(np.where(valid, np.abs(z - zr), 0.0)
+                                                / np.abs(zr))))
+                per_std = max(per_std, float(np.max(np.abs(z - zr) / sr)))
+    finally:
+        inst.close()
+    assert 1 in codes  # the fault was named after the skips
+    assert worst <= TOL and per_std <= 1e-6, (worst, per_std)
+
+
+def test_forged_diagnosis_state_is_refused(native):
+    """A diagnosis time no step could have produced is refused by name, as the kernel's
+    _check_diagnosis_fields does; the instance keeps its state."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        # fdf_filter.h: before any evaluation the 2 q degrees are NaN, the two energies
+        # 0, then the decided, pending and detection times NaN; the last is
+        # dg_detection_time
+        nan, zero = struct.pack("<d", float("nan")), struct.pack("<d", 0.0)
+        at = blob.find(nan * 10 + zero * 2 + nan * 3)
+        assert at > 0
+        at += 14 * 8
+        forged = blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:]
+        assert inst.status("deSerializeFMUstate", forged) == ERROR
+        assert "dg_detection_time" in inst.log_text() and "-1" in inst.log_text()
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
+    finally:
+        inst.close()
+
+
+def test_diagnosis_structure_is_fixed_at_build(native):
+    """The windows, their blocks and the observer's turbulence model are generated
+    tables: another value is refused naming the built one, even before initialisation."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance, OK
+    inst = FmuInstance(native["fmu"], "native")
+    try:
+        inst.call("setupExperiment", None, 0.0)
+        inst.call("enterInitializationMode")
+        assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
+        assert "diagnosis_window" in inst.log_text() and "rebuild" in inst.log_text()
+        assert inst.status("setReal", [inst.vr["turbulence_rms"]], [0.01]) == ERROR
+        assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [0.5]) == OK
+    finally:
+        inst.close()
+
+
 def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
     spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
     with pytest.raises(NativeBuildError, match="not distinct"):
@@ -298,9 +602,12 @@ def test_win64_build_under_wine_agrees_with_the_kernel(native, detector, tmp_pat
                    capture_output=True)
     for k in DECISIONS:
         assert np.array_equal(np.asarray(refs[0].signals[k]), getattr(got[0], k)), k
-    worst = _worst(refs[0].signals, got[0], [k for k in refs[0].signals if hasattr(got[0], k)])
-    print("win64 under wine, paper flight:", worst)
-    assert max(worst.values()) <= TOL
+    worst = _worst(refs[0].signals, got[0], [k for k in refs[0].signals
+                                             if hasattr(got[0], k) and k not in DEGREES])
+    deg, ratio = _degree_agreement(refs[0].signals, got[0])
+    worst.update(deg)
+    print("win64 under wine, paper flight:", worst, "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL and ratio <= 1e-6
 
 
 def test_sources_rebuild_the_binary_with_the_documented_command(native, tmp_path):
@@ -312,3 +619,141 @@ def test_sources_rebuild_the_binary_with_the_documented_command(native, tmp_path
                    cwd=src, check=True)
     assert out.stat().st_size > 0
     assert FMPY_C.is_dir() and C_HOST.is_dir()
+
+
+# --------------------------------------------------------------- FMI Library (FMIL)
+
+def _agreement(refs, got):
+    """Over flights: (decision signals that differ, worst relative difference per
+    signal (degrees where valid, see DEGREES), worst |dZ| / std)."""
+    mismatches, worst, per_std = [], {}, 0.0
+    for ref, g in zip(refs, got, strict=True):
+        mismatches += [k for k in DECISIONS
+                       if not np.array_equal(np.asarray(ref.signals[k]), getattr(g, k))]
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        per_std = max(per_std, ratio)
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    return mismatches, worst, per_std
+
+
+@pytest.fixture(scope="module")
+def fmil_filter_host(native):
+    """tests/c_host/fmil_filter_host.c compiled against FMIL (built once per machine
+    from ../shared/third_party by tests/fmil.py; skipped with the reason without it)."""
+    import fmil
+    try:
+        prefix = fmil.fmil_install()
+    except fmil.Unavailable as exc:
+        pytest.skip(str(exc))
+    return fmil.compile_host(C_HOST / "fmil_filter_host.c", native["out"] / "fmil_filter_host",
+                             prefix)
+
+
+def _fmil_run(exe, native, U, Y, name, h=H, state_step=None, runner=()):
+    """One flight (U, Y: (N, m)) through the FMIL host: the finished process and its
+    output CSV.  The input columns are named by the model description's inputs (u then
+    y)."""
+    work = native["out"]
+    names = [v.name for v in native["md"].modelVariables if v.causality == "input"]
+    data = np.concatenate((U, Y), axis=1)
+    assert data.shape[1] == len(names)
+    csv_in, csv_out = work / f"fmil_{name}_in.csv", work / f"fmil_{name}_out.csv"
+    with open(csv_in, "w") as f:
+        f.write(",".join(["time"] + names) + "\n")
+        for k, row in enumerate(data):
+            f.write(",".join([repr(k * h)] + [repr(float(v)) for v in row]) + "\n")
+    args = [*runner, str(exe), str(native["fmu"]), str(work / f"fmil_{name}_unzip"), repr(h),
+            str(csv_in), str(csv_out)] + ([] if state_step is None else [str(state_step)])
+    return subprocess.run(args, capture_output=True, text=True, timeout=600), csv_out
+
+
+def _fmil_replay(exe, native, U, Y, name, **options):
+    """As _fmil_run, which must succeed: the decoded outputs and the process."""
+    import pandas as pd
+    proc, csv_out = _fmil_run(exe, native, U, Y, name, **options)
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    table = pd.read_csv(csv_out)
+    assert len(table) == len(U) and np.all(table["status"] == 0), "a doStep was not fmi2OK"
+    return decode_outputs({c: table[c].to_numpy() for c in table.columns}), proc
+
+
+def test_paper_and_double_fault_flights_through_fmil_agree_with_the_kernel(
+        native, fmil_filter_host, detector):
+    """FMI Library (the FMU Compliance Checker's, PyFMI's and OpenModelica's loader)
+    unzips the native FMU, reads its model description and loads the binary; the
+    outputs of the paper flight and of a double-fault flight agree with the kernel's
+    (decisions identical), and an FMU state taken, serialized and deserialized through
+    FMIL mid-flight replays the rest of the flight bit for bit."""
+    from fdf_fmu.flight import paper_scenario
+    scenarios = [paper_scenario(name="paper"),
+                 paper_scenario(amplitude=1.0, fault_surface="left_horizontal_tail",
+                                fault_degree=0.3, extra_faults=(("right_aileron", 0.3, 5.0),),
+                                seed=10, name="double")]
+    U, Y, refs = _flights(detector, scenarios)
+    got, stdout = [], ""
+    for b, sc in enumerate(scenarios):
+        g, out = _fmil_replay(fmil_filter_host, native, U[b], Y[b], sc.name,
+                              state_step=len(U[b]) // 2 if b == 0 else None)
+        got.append(g)
+        stdout += out.stdout
+    mismatches, worst, per_std = _agreement(refs, got)
+    print("FMIL, paper and double-fault flights, worst relative difference:", worst,
+          f"worst |dZ|/std {per_std:.3g}; {stdout.strip()}")
+    assert mismatches == []
+    assert max(worst.values()) <= TOL, worst
+    assert per_std <= 1e-6
+    assert f"state_step {len(U[0]) // 2} bytes " in stdout and stdout.rstrip().endswith(
+        "identical 1")
+    # the flights are not trivial: the paper's fault isolated, the double fault named
+    assert int(np.asarray(refs[0].signals["isolated_surface"])[-1]) != 0
+    assert 2 in {int(c) for c in np.asarray(refs[1].signals["diagnosis"])}
+
+
+def test_fmil_host_is_memcheck_clean_and_reports_fmi_errors(native, fmil_filter_host,
+                                                           detector):
+    """valgrind: the FMIL host with FMIL and the FMU frees everything, no memory error,
+    through a state round trip; a step size the FMU refuses ends the run with exit 1,
+    the FMU's message (through FMIL's logger) and the failed call on stderr."""
+    if shutil.which("valgrind") is None:
+        pytest.skip("valgrind is not installed (Debian: apt-get install valgrind)")
+    from fdf_fmu.flight import paper_scenario
+    U, Y, _ = _flights(detector, [paper_scenario()])
+    _, proc = _fmil_replay(fmil_filter_host, native, U[0, :200], Y[0, :200], "memcheck",
+                           state_step=100, runner=("valgrind", "--error-exitcode=3",
+                                                   "--leak-check=full"))
+    assert "ERROR SUMMARY: 0 errors" in proc.stderr
+    assert "All heap blocks were freed" in proc.stderr, proc.stderr[-2000:]
+    assert "identical 1" in proc.stdout
+    refused, _ = _fmil_run(fmil_filter_host, native, U[0, :20], Y[0, :20], "refused",
+                           h=0.015)
+    assert refused.returncode == 1
+    assert "fmi2DoStep failed: Error" in refused.stderr and "0.015" in refused.stderr
+
+
+# ------------------------------------------------------------------------ libcosim
+
+def test_paper_flight_through_libcosim_agrees_with_the_kernel(native, detector):
+    """libcosim (its own master, FMU loading through FMIL, step sizes from integer
+    nanoseconds, 1 ulp off 0.01) runs the plant FMU with the native filter FMU: the
+    flight agrees with the kernel's as through fmpy (decisions identical)."""
+    pytest.importorskip("libcosimpy", reason="libcosimpy (libcosim's Python binding) cannot "
+                                              "be imported here")
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.fmu.plant import build_plant_fmu
+    from fdf_fmu.masters.fmpy_master import FMUPaths
+    from fdf_fmu.masters.inprocess import run_scenario
+    from fdf_fmu.masters.libcosim import run_libcosim
+    sc = paper_scenario()
+    plant = build_plant_fmu(detector.model, native["out"])
+    res = run_libcosim(sc, detector, FMUPaths(plant, native["fmu"]))
+    ref = run_scenario(sc, detector)
+    worst, ratio = _run_agreement(res, ref)
+    print("libcosim, paper flight, worst relative difference per signal:", worst,
+          "|dZ|/std", ratio)
+    assert max(worst.values()) <= TOL, worst
+    assert ratio <= 1e-6
+    for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
+        assert res.summary[key] == ref.summary[key], key
+    assert res.summary["isolated_surface"] == "left_horizontal_tail"

@@ -1,0 +1,732 @@
+"""Hypothesis-tested diagnosis: which surfaces are damaged, by how much, or that the data
+fit no fault (Willsky & Jones 1976; Basseville & Nikiforov 1993, ch. 7), vectorised
+over a batch of flights.
+
+By Theorem 1 every surface's effect on a residual is computable from its input, so the
+innovation of one observer is a linear regression (``docs/theory.md``)::
+
+    ε_k = Σ_i Z_i s_i,k + C G^(k-k0) e_k0 + Σ_j β_j b_j,k + w_k
+
+- the observer is the steady-state Kalman predictor of the sampled model (optionally with
+  first-order Gauss-Markov turbulence states), so ``w`` is white with the *known*
+  covariance ``S = C P Cᵀ + R`` and whitening by ``S^(-1/2)`` makes least squares the
+  generalised (GLS) one, with no empirical factor;
+- ``s_i`` (signature of surface ``i``): the response of the error ``e = x - x̂`` to
+  ``-γ_i u_i``, exact in sampled data; ``b_j``: to a unit constant bias on output ``j``;
+  ``C G^(k-k0)``: the free response from the window start ``k0``, which also absorbs
+  whatever happened before ``k0`` (the signatures are run from ``t = 0``);
+- windows start every ``diagnosis_window_spacing`` and live ``diagnosis_window``; each
+  holds the Gram matrix of ``[free, bias, signatures, ε]``.  The nuisances (free response
+  and biases) are eliminated by a Schur complement, then every hypothesis (none, each
+  surface, each pair) is a 1x1 or 2x2 solve.
+
+Decision (per window, then the window with the best score: the GLR over onset times):
+the log-likelihood ratio of hypothesis ``h`` against none is ``Λ_h / 2`` with
+``Λ_h = RSS_0 - RSS_h`` (χ²_|h| under no fault); its score is ``Λ_h`` for a single
+surface and ``Λ_h - penalty - ρ Λ_1`` for a pair, ``Λ_1`` the best single's (a misfit of a
+large signal, from model error or an onset inside the window, grows with the signal).
+A hypothesis is admissible when every degree in it is at least ``degree_floor`` (a
+smaller damage cannot be told from model uncertainty) and at most 1 (to 3 σ).  The best
+admissible score above ``diagnosis_threshold`` is a fault; it is *ambiguous* when another
+admissible hypothesis scores within ``diagnosis_margin``, and *model mismatch* when its
+normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
+``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
+An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
+revised only by a hypothesis that beats it by the margin in the deciding window.
+
+After adoption the degrees come from an estimation window anchored at the deciding
+window's start that grows while the diagnosis stands: GLS with the nuisances, standard
+error from the known noise model.
+"""
+
+from __future__ import annotations
+
+import itertools
+
+import numpy as np
+import scipy.linalg
+
+from ..model import LinearModel, zoh
+from .estimator import solve_stack
+
+__all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
+           "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
+           "DiagnosisStep", "diagnose", "estimation_window_fits", "idle", "predict", "hypotheses",
+           "turbulence_states", "window_degrees"]
+
+#: ``diagnosis`` output values.
+DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
+    DIAGNOSIS_MISMATCH = 0, 1, 2, 3, 4
+DIAGNOSIS_NAMES = ("nominal", "single fault", "double fault", "ambiguous", "model mismatch")
+
+#: z-score of the χ² consistency bound (beyond the budget): ``RSS/dof <= 1 + budget +
+#: CONSISTENCY_Z sqrt(2/dof)``.
+CONSISTENCY_Z = 5.0
+#: Model mismatch is adopted after this many times ``isolation_confirm_time``.
+MISMATCH_CONFIRM_FACTOR = 5.0
+#: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
+PAIR_COLLINEARITY = 1e-6
+#: Ridge on the equilibrated nuisance block of a Gram matrix: keeps the elimination
+#: defined while a young window cannot yet separate the free response from the biases,
+#: or nuisances are exactly dependent over it (symmetric surfaces commanded alike).  The
+#: round-off along such a direction is amplified by 1 / ridge into the result: 1e-10
+#: made batched and single runs differ by 1e-9 in a degree, 1e-8 by 2e-10; it drops only
+#: directions that explain less than 1e-8 of a nuisance's energy.
+NUISANCE_RIDGE = 1e-8
+#: Whitened energy (sum of squares over a window, in units of one sample's noise
+#: variance) below which a regressor counts as absent: it could change no fit.
+ENERGY_FLOOR = 1e-12
+
+_TURBULENCE_NAMES = ("alpha", "beta")
+
+
+def hypotheses(q: int) -> list[tuple[int, ...]]:
+    """None, each surface, each pair (0-based surfaces, bank order)."""
+    return [()] + [(i,) for i in range(q)] + list(itertools.combinations(range(q), 2))
+
+
+def turbulence_states(model: LinearModel) -> list[int]:
+    """Indices of the states whose derivatives carry the turbulence model (the states
+    named alpha and beta, whichever exist)."""
+    low = [s.lower() for s in model.state_names]
+    return [low.index(n) for n in _TURBULENCE_NAMES if n in low]
+
+
+class DiagnosisModel:
+    """The constant matrices of the diagnosis for one step size.
+
+    Parameters
+    ----------
+    model : LinearModel
+        The (possibly actuator-augmented) model the filter was designed on.
+    input_index : ndarray of int, (q,)
+        Input of every monitored surface (bank order).
+    h : float
+    noise_std : ndarray, (m_y,)
+        Sensor-noise standard deviation per output (the documented noise model).
+    turbulence_rms, turbulence_time : float
+        Gauss-Markov turbulence on the derivatives of :func:`turbulence_states` (rad/s,
+        s); 0 rms: none.
+    window_steps, spacing_steps, min_steps : int
+        Window life, spacing of window starts, least window length evaluated (steps).
+    interval_steps : int
+        The windows are evaluated (and a diagnosis adopted) every this many steps; they
+        take every sample.
+    """
+
+    def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
+                 turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
+                 interval_steps: int = 1, lag_nuisances: bool = False):
+        Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
+        Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
+        R = np.diag(np.asarray(noise_std, float) ** 2)
+        P = scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd, R)
+        S = C @ P @ C.T + R
+        K = Phi @ P @ C.T @ np.linalg.inv(S)  # predictor gain: x̂' = Φ x̂ + Γ u + K ε
+        self.h = h
+        self.Phi, self.Gam, self.C, self.D = Phi, Gam, C, model.D
+        self.K, self.G = K, Phi - K @ C
+        self.W = np.linalg.inv(np.linalg.cholesky(S))  # W S Wᵀ = I
+        na, my = Phi.shape[0], C.shape[0]
+        q = len(input_index)
+        self.na, self.my, self.q = na, my, q
+        self.input_index = np.asarray(input_index, int)
+        # nuisance signatures: output biases (drive -K e_j, constant, direct e_j); with
+        # lag_nuisances also a small lag ε_i of every input (drive Φ b_i (u_i,k-1 - u_i,k):
+        # the first-order effect of a held input arriving ε late) and a small latency ε_j of
+        # every output (direct -ẏ_j e_j, drive K e_j ẏ_j, ẏ predicted by the model);
+        # then the surfaces (drive -γ_i u_i)
+        mu = Gam.shape[1]
+        self.n_lag_in = mu if lag_nuisances else 0
+        self.n_lag_out = my if lag_nuisances else 0
+        self.n_sig_nuisance = my + self.n_lag_in + self.n_lag_out
+        self.bias_drive = -K
+        self.lag_in_drive = Phi @ Bc
+        self.Ac, self.Bc = Ac, Bc
+        self.surface_gamma = -Gam[:, self.input_index]
+        self.lag_out = slice(my + self.n_lag_in, self.n_sig_nuisance)
+        self.hyps = hypotheses(q)
+        self.pairs = np.array([h for h in self.hyps if len(h) == 2], int).reshape(-1, 2)
+        self.members = np.zeros((len(self.hyps), q), bool)  # surfaces of every hypothesis
+        self.slots = np.full((len(self.hyps), 2), -1)  # the same by slot (-1: none)
+        for k, hyp in enumerate(self.hyps):
+            self.members[k, list(hyp)] = True
+            self.slots[k, :len(hyp)] = hyp
+        self.size = self.members[1:].sum(axis=1)  # surfaces per hypothesis after none
+        self.n_nuisance = na + self.n_sig_nuisance
+        self.width = self.n_nuisance + q + 1
+        self.window_steps, self.spacing_steps, self.min_steps = (
+            window_steps, spacing_steps, min_steps)
+        # samples are summed in blocks of L steps and the windows updated once per block
+        # (exact: within a block a window's free-response regressor is W C Π_j ψ_start,
+        # Π_j the product of the block's error transitions so far, whatever their step
+        # sizes); window starts and lives are whole blocks
+        L = self.interval_steps = max(1, int(interval_steps))
+        self.spacing_steps = L * max(1, int(round(spacing_steps / L)))
+        self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
+        self.n_windows = self.window_steps // self.spacing_steps
+        self.WC = self.W @ C
+
+
+def _sampled_model(model, h, rms, tau):
+    """``(Φ, Γ, C, A, B)`` of the model with the turbulence states appended (when
+    modelled); ``A, B`` continuous."""
+    Phi, Gam = zoh(model.A, model.B, h)
+    idx = turbulence_states(model) if rms > 0 else []
+    if not idx:
+        return Phi, Gam, model.C, model.A, model.B
+    A, B, n, nt = model.A, model.B, model.n_states, len(idx)
+    Aa = np.zeros((n + nt, n + nt))
+    Aa[:n, :n] = A
+    Aa[idx, n + np.arange(nt)] = 1.0
+    Aa[n:, n:] = -np.eye(nt) / tau
+    Ba = np.vstack([B, np.zeros((nt, B.shape[1]))])
+    Phi, Gam = zoh(Aa, Ba, h)
+    return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
+
+
+def _turbulence_covariance(model, h, rms, tau):
+    """Exact sampled process-noise covariance of the turbulence (Van Loan), zero without."""
+    idx = turbulence_states(model) if rms > 0 else []
+    n, nt = model.n_states, len(idx)
+    N = n + nt
+    if not idx:
+        return np.zeros((n, n))
+    Aa = np.zeros((N, N))
+    Aa[:n, :n] = model.A
+    Aa[idx, n + np.arange(nt)] = 1.0
+    Aa[n:, n:] = -np.eye(nt) / tau
+    Qc = np.zeros((N, N))
+    Qc[n:, n:] = np.eye(nt) * (2.0 * rms * rms / tau)  # stationary variance rms²
+    M = np.block([[-Aa, Qc], [np.zeros((N, N)), Aa.T]]) * h
+    E = scipy.linalg.expm(M)
+    Phi = E[N:, N:].T
+    Qd = Phi @ E[:N, N:]
+    return 0.5 * (Qd + Qd.T)
+
+
+class DiagnosisState:
+    """The diagnosis state of a batch (never written in place once built).
+
+    Attributes
+    ----------
+    xh : (B, na)  observer state
+    sig : (B, na, m_y + q)  bias and surface signature states
+    psi : (B, M, na, na)  free-response states of the windows
+    gram : (B, M, p+1, p+1)  Gram matrices of the windows
+    age : (B, M) int  samples in each window (< 0: not started)
+    est_gram, est_psi, est_age : the estimation window
+    hyp : (B,) int  adopted hypothesis (index in :func:`hypotheses`; 0 none)
+    code : (B,) int  adopted diagnosis
+    candidate : (B, q) bool
+    decided_time : (B,)  when the adopted diagnosis was adopted (nan: never)
+    pend_hyp, pend_code : (B,) int  the outcome waiting for confirmation
+    pend_time : (B,)  since when
+    detected : (B,) bool  a fault (single, double or ambiguous) was adopted at least once
+    detection_time : (B,)  when first (nan before)
+    tick : (B,) int  samples in the current block (the windows are updated and
+        evaluated when it completes)
+    blk_fx, blk_xx, blk_ff : the current block's sums ``Σ_j (W C Π_j)ᵀ X_j``,
+        ``Σ_j X_jᵀ X_j`` and ``Σ_j (W C Π_j)ᵀ (W C Π_j)`` of the shared regressor rows
+        ``X_j`` (:func:`_shared_rows`) and the free-response rows
+    blk_pi : (B, na, na)  ``Π_j``: the error transition from the block's start
+    degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
+    energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
+        outputs in every window, the estimation window and the current block
+    prev_u : (B, m_u)  the previous step's inputs (for the input-lag signatures)
+    """
+
+    __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
+                 "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
+                 "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
+                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+    @classmethod
+    def zeros(cls, batch: int, dm: DiagnosisModel) -> "DiagnosisState":
+        B, M, na, P1 = batch, dm.n_windows, dm.na, dm.width
+        age = -(np.arange(M) * dm.spacing_steps)
+        return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.n_sig_nuisance + dm.q)),
+                   prev_u=np.zeros((B, dm.Gam.shape[1])),
+                   psi=np.broadcast_to(np.eye(na), (B, M, na, na)).copy(),
+                   gram=np.zeros((B, M, P1, P1)), age=np.tile(age, (B, 1)),
+                   est_gram=np.zeros((B, P1, P1)), est_psi=np.broadcast_to(
+                       np.eye(na), (B, na, na)).copy(), est_age=np.zeros(B, int),
+                   hyp=np.zeros(B, int), code=np.zeros(B, int),
+                   candidate=np.zeros((B, dm.q), bool), decided_time=np.full(B, np.nan),
+                   pend_hyp=np.zeros(B, int), pend_code=np.zeros(B, int),
+                   pend_time=np.full(B, np.nan), detected=np.zeros(B, bool),
+                   detection_time=np.full(B, np.nan), tick=np.zeros(B, int),
+                   blk_fx=np.zeros((B, na, P1 - na)), blk_xx=np.zeros((B, P1 - na, P1 - na)),
+                   degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
+                   energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B),
+                   blk_ff=np.zeros((B, na, na)),
+                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy())
+
+    def fields(self) -> dict:
+        return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
+
+    @classmethod
+    def from_fields(cls, f: dict) -> "DiagnosisState":
+        return cls(**{k: np.array(f[f"dg_{k}"]) for k in cls.__slots__})
+
+    def kept(self, new: "DiagnosisState", keep) -> "DiagnosisState":
+        """``new`` with the flights ``keep`` back at this state."""
+        def pick(a, b):
+            return np.where(keep.reshape((-1,) + (1,) * (a.ndim - 1)), a, b)
+        return DiagnosisState(**{k: pick(getattr(self, k), getattr(new, k))
+                                 for k in self.__slots__})
+
+
+class DiagnosisStep:
+    """One step's diagnosis: the new state and the outputs (bank order).
+
+    Attributes
+    ----------
+    state : DiagnosisState
+    code : (B,) int
+    damaged, candidate : (B, q) bool
+    degree, std : (B, q)  degrees of the damaged surfaces (nan elsewhere)
+    est_time : (B,)  length of the estimation window (s)
+    score : (B,) or None
+        Best admissible score of the deciding window (0 if none), at an evaluation step;
+        None between evaluations.
+    fit : (B,) or None
+        Normalised residual ``RSS/dof`` of the outcome's hypothesis in its window (the
+        oldest window's for no fault; nan before a window is long enough); None between
+        evaluations.
+    checksum : (B,)  finite iff the new state is
+    """
+
+    __slots__ = ("state", "code", "damaged", "candidate", "degree", "std", "est_time",
+                 "score", "fit", "checksum")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+
+def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisStep:
+    """One diagnosis step of a batch on checked ``U`` (B, m_u), ``Y`` (B, m_y) at ``t``.
+
+    ``s`` holds the settings (:class:`~.settings.DetectorSettings`).  The sample joins
+    the current block; when the block completes, the windows take it and are evaluated.
+    """
+    predicted = prev.xh @ dm.C.T + U @ dm.D.T
+    eps = Y - predicted  # innovation
+    ydot = (prev.xh @ dm.Ac.T + U @ dm.Bc.T) @ dm.C.T if dm.n_lag_out else None
+    X = _shared_rows(dm, prev.sig, eps, ydot)  # (B, m_y, p_x), whitened
+    wy = predicted @ dm.W.T
+    F = dm.WC @ prev.blk_pi  # (B, m_y, na): the free-response rows of this sample
+    Ft = np.swapaxes(F, -1, -2)
+    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
+    kw.update(blk_fx=prev.blk_fx + Ft @ X, blk_ff=prev.blk_ff + Ft @ F,
+              blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=prev.tick + 1,
+              blk_pi=dm.G @ prev.blk_pi,
+              blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
+    # propagate to t_{k+1}
+    kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
+    kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot)
+    kw["prev_u"] = U
+    new = DiagnosisState(**kw)
+    score = fit = None
+    complete = new.tick == dm.interval_steps
+    if complete.any():
+        new, score, fit = _evaluate(dm, s, new, complete, t)
+    damaged = dm.members[new.hyp] & ((new.code == DIAGNOSIS_SINGLE)
+                                     | (new.code == DIAGNOSIS_DOUBLE))[:, None]
+    degree = np.where(damaged, new.degree, np.nan)
+    std = np.where(damaged, new.std, np.nan)
+    B = len(eps)
+    checksum = np.add.reduce(new.xh, axis=1) + np.add.reduce(sig.reshape(B, -1), axis=1)
+    for blk in (new.blk_fx, new.blk_xx, new.blk_ff, new.blk_pi):
+        checksum += np.add.reduce(blk.reshape(B, -1), axis=1)
+    if score is not None:  # the windows change only when evaluated (finite before)
+        checksum += np.add.reduce(new.gram.reshape(B, -1), axis=1)
+        checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
+    return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
+                         degree=degree, std=std, est_time=new.est_age * dm.h,
+                         score=score, fit=fit, checksum=checksum)
+
+
+def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
+    """The step of a kernel whose diagnosis is switched off: the state and the adopted
+    outcome stay as they are (nominal from a reset), nothing is damaged."""
+    B = prev.code.shape[0]
+    none = np.zeros((B, dm.q), bool)
+    return DiagnosisStep(state=prev, code=prev.code, damaged=none, candidate=prev.candidate,
+                         degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
+                         est_time=prev.est_age * dm.h, score=None, fit=None,
+                         checksum=np.zeros(B))
+
+
+def _flush(dm, st: DiagnosisState) -> dict:
+    """The current block added to every window and to the estimation window: the new
+    ``gram, psi, age, est_gram, est_psi, est_age`` (windows not started stay empty)."""
+    n = st.tick  # (B,) samples in the block
+    fx, xx = st.blk_fx, st.blk_xx
+    psi = np.concatenate([st.psi, st.est_psi[:, None]], axis=1)  # (B, M+1, na, na)
+    FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
+    FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
+    active = (st.age >= 0)[..., None, None]
+    # the block's Gram [[FF, FX], [FXᵀ, xx]] added in place to copies (one full-size
+    # temporary instead of five), to the started windows and the estimation window
+    took = (n > 0)[:, None, None, None]
+    w = np.concatenate([active, np.ones_like(active[:, :1])], axis=1) & took
+    gram = np.concatenate([st.gram, st.est_gram[:, None]], axis=1)
+    na = dm.na
+    gram[..., :na, :na] += w * FF
+    gram[..., :na, na:] += w * FX
+    gram[..., na:, :na] += w * np.swapaxes(FX, -1, -2)
+    gram[..., na:, na:] += w * xx[:, None]
+    new_psi = st.blk_pi[:, None] @ psi
+    e = st.blk_energy
+    return {"gram": gram[:, :-1], "psi": np.where(active, new_psi[:, :-1], st.psi),
+            "age": st.age + n[:, None], "est_gram": gram[:, -1],
+            "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
+            "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
+            "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
+            "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n),
+            "blk_ff": np.zeros_like(st.blk_ff),
+            "blk_pi": np.broadcast_to(np.eye(dm.na), st.blk_pi.shape).copy()}
+
+
+def _restart_expired(dm, kw: dict) -> dict:
+    """Windows that have lived ``window_steps`` start afresh (after their evaluation)."""
+    expired = kw["age"] >= dm.window_steps
+    if expired.any():
+        kw["age"] = np.where(expired, 0, kw["age"])
+        kw["gram"] = np.where(expired[..., None, None], 0.0, kw["gram"])
+        kw["energy"] = np.where(expired, 0.0, kw["energy"])
+        kw["psi"] = np.where(expired[..., None, None], np.eye(dm.na), kw["psi"])
+    return kw
+
+
+def _evaluate(dm, s, st: DiagnosisState, complete, t):
+    """The flights whose block is ``complete``: windows updated, evaluated, the outcome
+    confirmed or revised, the degrees re-estimated.  Returns ``(state, score, fit)``."""
+    kw = {k: getattr(st, k) for k in DiagnosisState.__slots__}
+    flushed = _flush(dm, st)
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"], flushed["energy"])
+        dec = _adopt(dm, s, st, outcome, flushed, t)
+    new = dict(kw)
+    new.update(flushed)
+    new.update(dec)
+    new = _restart_expired(dm, new)
+    if np.count_nonzero(new["hyp"]):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
+        # the noise's standard error, widened by the declared model error of a degree
+        k = s.degree_model_error_level
+        new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"])[:, None]
+        # a window younger than the evaluated ones cannot yet separate the nuisances: no
+        # degree from it (it would be ill-conditioned, not an estimate)
+        # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
+        young = (new["est_age"] < dm.min_steps)[:, None] | ~(new["std"] <= 1.0)
+        new["degree"] = np.where(young, np.nan, new["degree"])
+        new["std"] = np.where(young, np.nan, new["std"])
+        new = _withdrawn(dm, s, new)
+    if not complete.all():
+        c = complete
+        new = {k: np.where(c.reshape((-1,) + (1,) * (np.ndim(v) - 1)), v, kw[k])
+               for k, v in new.items()}
+    return DiagnosisState(**new), outcome["score"], outcome["fit"]
+
+
+def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
+    """Over a step whose sample is not used: the observer, the signatures and the
+    block's free-response transition take the open-loop step (no innovation: ``Φ``
+    instead of ``G``, no bias drive); the windows gain no sample, the decisions hold."""
+    kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
+    sig = _propagated_signatures(dm, dm.Phi, prev, U, None, measured=False)
+    kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, blk_pi=dm.Phi @ prev.blk_pi,
+              prev_u=U)
+    return DiagnosisState(**kw)
+
+
+def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
+    """The estimation window's single-surface likelihood ratios ``Λ`` (B, q) and output
+    energy ``E`` (B,): on a fault-free flight (no fault adopted) the window holds the
+    whole flight, and ``Λ_i = Z_i² / var_i`` is the squared z-score of the apparent degree
+    that noise and model error give.  What calibration reads for the degree's model-error
+    level."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _ = _eliminate(dm, st.est_gram)
+        lam, _, _ = _hypothesis_fits(dm, Ms, ms)
+    return lam[..., :dm.q], st.est_energy
+
+
+def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
+    """Every window's single-surface degrees and likelihood ratios, its output energy
+    and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
+    (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _ = _eliminate(dm, st.gram)
+        lam, Z, _ = _hypothesis_fits(dm, Ms, ms)
+    q = dm.q
+    return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
+
+
+def _propagated_signatures(dm, G, prev, U, ydot, measured=True):
+    """The signature states at the next step, with the error dynamics ``G`` (``Φ`` over
+    a step without a measurement: no innovation, so no bias or latency drive)."""
+    sig = G @ prev.sig
+    my, nl = dm.my, dm.n_lag_in
+    if measured:
+        sig[:, :, :my] += dm.bias_drive
+        if ydot is not None:
+            sig[:, :, dm.lag_out] += dm.K * ydot[:, None, :]
+    if nl:
+        sig[:, :, my:my + nl] += dm.lag_in_drive * (prev.prev_u - U)[:, None, :]
+    sig[:, :, dm.n_sig_nuisance:] += dm.surface_gamma * U[:, None, dm.input_index]
+    return sig
+
+
+def _shared_rows(dm, sig, eps, ydot):
+    """Whitened regressor rows shared by every window: ``W [C sig + direct, ε]``; the
+    direct terms are a bias's ``e_j`` and a latency's ``-ẏ_j e_j``."""
+    X = dm.C @ sig  # (B, m_y, nuisances + q)
+    my = dm.my
+    X[:, range(my), range(my)] += 1.0
+    if ydot is not None:
+        cols = range(dm.lag_out.start, dm.lag_out.stop)
+        X[:, range(my), cols] -= ydot
+    X = np.concatenate([X, eps[:, :, None]], axis=2)
+    return dm.W @ X
+
+
+def _eliminate(dm, gram):
+    """Nuisances eliminated (Schur complement): ``(M_s, m_s, RSS_0)`` of the signatures.
+
+    A regressor whose whitened energy in the window is below ``ENERGY_FLOOR`` counts as
+    absent: such a column is round-off (a latency regressor of an output the manoeuvre
+    never moves is exactly zero in one summation order and 1e-26 in another), and
+    equilibration would make it a unit regressor of pure round-off."""
+    nn = dm.n_nuisance
+    Gnn = gram[..., :nn, :nn]
+    # equilibrated (unit diagonal) before the solve: the nuisances' units differ by orders
+    # of magnitude (a bias, a lag in seconds), and the ridge is then the same for each
+    e = np.diagonal(Gnn, axis1=-2, axis2=-1)
+    present = e > ENERGY_FLOOR
+    d = np.where(present, np.sqrt(np.where(present, e, 1.0)), np.inf)  # absent: scaled to 0
+    rhs = gram[..., :nn, nn:]
+    Gs = Gnn / (d[..., :, None] * d[..., None, :]) + NUISANCE_RIDGE * np.eye(nn)
+    X = solve_stack(Gs, rhs / d[..., :, None]) / d[..., :, None]
+    Sch = gram[..., nn:, nn:] - np.swapaxes(rhs, -1, -2) @ X
+    q = dm.q
+    return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
+
+
+def _hypothesis_fits(dm, Ms, ms):
+    """Per hypothesis (after none): ``Λ`` (..., H-1), degrees and variances (..., H-1, 2)
+    (the second column unused for singles)."""
+    dM = np.diagonal(Ms, axis1=-2, axis2=-1)
+    # a surface not excited in a window is 0/0, which the caller ignores (round-off
+    # energy counts as none, as for the nuisances)
+    excited = dM > ENERGY_FLOOR
+    dM, ms = np.where(excited, dM, 0.0), np.where(excited, ms, 0.0)
+    z1 = ms / dM
+    lam1 = ms * z1
+    v1 = 1.0 / dM
+    i, j = dm.pairs[:, 0], dm.pairs[:, 1]
+    a, b, c = dM[..., i], dM[..., j], Ms[..., i, j]
+    det = a * b - c * c
+    mi, mj = ms[..., i], ms[..., j]
+    zi, zj = (b * mi - c * mj) / det, (a * mj - c * mi) / det
+    lam2 = mi * zi + mj * zj
+    identifiable = det > PAIR_COLLINEARITY * a * b
+    lam2 = np.where(identifiable, lam2, -np.inf)
+    H1 = dm.size.size
+    Z = np.empty(lam1.shape[:-1] + (H1, 2))
+    V = np.empty_like(Z)
+    q = dm.q
+    Z[..., :q, 0] = Z[..., :q, 1] = z1
+    V[..., :q, 0] = V[..., :q, 1] = v1
+    Z[..., q:, 0], Z[..., q:, 1] = zi, zj
+    V[..., q:, 0], V[..., q:, 1] = b / det, a / det
+    return np.concatenate([lam1, lam2], axis=-1), Z, V
+
+
+def _model_error_scale(s, energy):
+    """``1 + κ² E`` per window: how much the declared model error inflates the residual
+    beside the noise.  ``E`` is the whitened energy of the predicted outputs in the window
+    and ``κ`` (``model_error_level``) the relative model error: by Cauchy-Schwarz the
+    apparent degree it produces on surface ``i`` is at most ``κ √(E / M_ii)``, so its
+    variance is ``κ² E`` times the noise variance ``1 / M_ii`` of the degree."""
+    k = s.model_error_level
+    return 1.0 + k * k * energy
+
+
+def _windows_outcome(dm, s, gram, age, energy) -> dict:
+    """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
+    ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
+    B = gram.shape[0]
+    Ms, ms, rss0 = _eliminate(dm, gram)
+    lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
+    size = dm.size
+    inflate = _model_error_scale(s, energy)  # (B, M)
+    evidence = lam / inflate[..., None]
+    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[..., None, None])
+    ok = (Z >= s.degree_floor) & (Z <= 1.0 + tol)
+    ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
+    # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
+    # a misfit of a large signal (model error, an onset inside the window) grows with it
+    lam1 = np.max(np.where(ok & (size == 1), evidence, 0.0), axis=-1, keepdims=True)
+    extra = (s.diagnosis_penalty + s.pair_relative_penalty * lam1) * (size - 1)
+    score = np.where(ok, evidence - extra, -np.inf)
+    eligible = age >= dm.min_steps
+    score = np.where(eligible[..., None], score, -np.inf)
+    dof = np.maximum(age[..., None] * dm.my - dm.n_nuisance - size, 1)
+    # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
+    expected = dof + (inflate - 1.0)[..., None]
+    ratio = (rss0[..., None] - lam) / expected
+    consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
+    best = np.argmax(score, axis=2)  # (B, M)
+    best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
+    best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
+    # deciding window: the GLR over onsets, among the windows whose best hypothesis fits
+    # (one that began before a strong fault's onset misfits its older samples)
+    fitting = np.where(best_fits, best_score, -np.inf)
+    w = np.argmax(fitting, axis=1)
+    r = np.arange(B)
+    unfit = ~np.isfinite(fitting[r, w]) | (fitting[r, w] <= s.diagnosis_threshold)
+    w = np.where(unfit, np.argmax(best_score, axis=1), w)
+    sc, hb = score[r, w], best[r, w]
+    top = best_score[r, w]
+    fault = top > s.diagnosis_threshold
+    close = (sc >= (top - s.diagnosis_margin)[:, None]) & np.isfinite(sc)
+    candidate = (close[..., None] & dm.members[None, 1:]).any(axis=1) & fault[:, None]
+    hb = _parsimonious(dm, close, hb)
+    ambiguous = (close.sum(axis=1) > 1) & (hb < 0)
+    hb = np.where(hb < 0, best[r, w], hb)
+    cons = consistent[r, w, hb]
+    code = np.where(size[hb] == 2, DIAGNOSIS_DOUBLE, DIAGNOSIS_SINGLE)
+    code = np.where(ambiguous, DIAGNOSIS_AMBIGUOUS, code)
+    code = np.where(cons, code, DIAGNOSIS_MISMATCH)
+    # no fault: nominal if the longest evaluated window fits no fault within the bound
+    oldest = np.argmax(np.where(eligible, age, -1), axis=1)
+    dof0 = np.maximum(age[r, oldest] * dm.my - dm.n_nuisance, 1)
+    expected0 = dof0 + inflate[r, oldest] - 1.0
+    nominal_ok = (rss0[r, oldest] / expected0 <= 1.0 + s.consistency_budget
+                  + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]
+    code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
+    hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
+    rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
+    ratio = np.where(fault, rss[r, w, hb] / expected[r, w, hb], rss0[r, oldest] / expected0)
+    return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
+            "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
+            "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
+
+
+def _parsimonious(dm, close, best):
+    """Among hypotheses that score within the margin (``close``, (B, H-1)): the one
+    that every other contains, if it is among them (a single surface that a pair only
+    extends is that single fault: the second surface is not supported); else -1
+    (ambiguous).  A lone close hypothesis is itself."""
+    members = dm.members[1:]  # (H-1, q)
+    common = np.logical_and.reduce(np.where(close[..., None], members[None], True), axis=1)
+    match = close & np.all(members[None] == common[:, None], axis=2)
+    return np.where(match.any(axis=1), np.argmax(match, axis=1), -1)
+
+
+def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
+    """Confirmation and revision: the adopted diagnosis after this evaluation (the
+    windows and the estimation window as updated by this block, ``flushed``)."""
+    gram, psi, age = flushed["gram"], flushed["psi"], flushed["age"]
+    code, hyp = out["code"], out["hyp"]
+    same = (code == prev.pend_code) & (hyp == prev.pend_hyp)
+    pend_time = np.where(same, prev.pend_time, t)
+    # model mismatch must persist longer: right after an onset no window fits yet
+    wait = np.where(code == DIAGNOSIS_MISMATCH, MISMATCH_CONFIRM_FACTOR, 1.0) * \
+        s.isolation_confirm_time
+    confirmed = (t - pend_time) >= wait - 1e-9 * max(dm.h, 1.0)
+    standing_fault = (prev.code == DIAGNOSIS_SINGLE) | (prev.code == DIAGNOSIS_DOUBLE)
+    # a standing fault gives way only to a hypothesis that beats it by the margin in the
+    # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it
+    r = np.arange(len(code))
+    cur = np.maximum(prev.hyp - 1, 0)
+    cur_score = np.where(prev.hyp > 0, out["scores"][r, cur], -np.inf)
+    beats = out["score"] >= cur_score + s.diagnosis_margin
+    allowed = np.where(standing_fault,
+                       ((code == DIAGNOSIS_SINGLE) | (code == DIAGNOSIS_DOUBLE)) & beats
+                       | (code == DIAGNOSIS_MISMATCH), True)
+    changed = (code != prev.code) | (hyp != prev.hyp) | (
+        (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
+    adopt = confirmed & allowed & changed
+    anchor = adopt & (hyp > 0)
+    w = out["window"]
+    if anchor.any():
+        w = np.where(anchor, _anchor_window(dm, age, t, pend_time, w), w)
+    est_gram = np.where(anchor[:, None, None], gram[r, w], flushed["est_gram"])
+    est_psi = np.where(anchor[:, None, None], psi[r, w], flushed["est_psi"])
+    est_age = np.where(anchor, age[r, w], flushed["est_age"])
+    est_energy = np.where(anchor, flushed["energy"][r, w], flushed["est_energy"])
+    fault = adopt & (code >= DIAGNOSIS_SINGLE) & (code <= DIAGNOSIS_AMBIGUOUS)
+    first = fault & ~prev.detected
+    return {"detected": prev.detected | fault,
+            "detection_time": np.where(first, t, prev.detection_time),
+            "est_gram": est_gram, "est_psi": est_psi, "est_age": est_age,
+            "est_energy": est_energy,
+            "hyp": np.where(adopt, hyp, prev.hyp), "code": np.where(adopt, code, prev.code),
+            "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
+            "decided_time": np.where(adopt, t, prev.decided_time),
+            "pend_hyp": hyp, "pend_code": code, "pend_time": pend_time}
+
+
+def _withdrawn(dm, s, new: dict) -> dict:
+    """A standing fault whose estimation window, once long enough, contradicts it (a
+    degree below the floor or above 1 by more than 3 σ) becomes model mismatch: the data
+    fitted the fault over a short window only.  Never a confident wrong answer."""
+    long_enough = new["est_age"] * dm.h >= s.degree_min_time
+    degree, std, hyp = new["degree"], new["std"], new["hyp"]
+    with np.errstate(invalid="ignore"):
+        bad = (degree + 3 * std < s.degree_floor) | (degree - 3 * std > 1.0)
+    wrong = long_enough & np.any(bad & dm.members[hyp], axis=1) & (hyp > 0)
+    if wrong.any():
+        new = dict(new, code=np.where(wrong, DIAGNOSIS_MISMATCH, new["code"]),
+                   hyp=np.where(wrong, 0, hyp))
+    return new
+
+
+
+def _anchor_window(dm, age, t, evidence_time, fallback):
+    """Where the estimation window of a newly adopted fault starts: the youngest window
+    that started no later than the first evidence of the outcome (``evidence_time``).
+    The fault began before that evidence; a window that began before the onset would
+    misfit its older samples with a constant degree and bias the estimate, so the
+    window nearest the evidence is the safe one (it gives up the data between the onset
+    and the evidence, which the standard error then reflects)."""
+    start = np.reshape(t, (-1, 1)) - (age - 1) * dm.h  # (B, M): first sample of each window
+    ok = (age > 0) & (start <= evidence_time[:, None] + 1e-9 * max(dm.h, 1.0))
+    w = np.argmin(np.where(ok, age, np.iinfo(np.int64).max), axis=1)
+    return np.where(ok.any(axis=1), w, fallback)
+
+
+def _degrees(dm, est_gram, hyp):
+    """Degrees and standard errors (B, q) of the adopted hypothesis from the estimation
+    window (nan where none)."""
+    B, q = est_gram.shape[0], dm.q
+    Ms, ms, _ = _eliminate(dm, est_gram)
+    r = np.arange(B)
+    slots = dm.slots[hyp]  # (B, 2) surface of each slot, -1: none
+    i, j = np.maximum(slots[:, 0], 0), np.maximum(slots[:, 1], 0)
+    a, b, c = Ms[r, i, i], Ms[r, j, j], Ms[r, i, j]
+    mi, mj = ms[r, i], ms[r, j]
+    pair = slots[:, 1] >= 0
+    det = np.where(pair, a * b - c * c, a)
+    zi = np.where(pair, (b * mi - c * mj) / det, mi / a)
+    zj = (a * mj - c * mi) / det
+    vi = np.where(pair, b / det, 1.0 / a)
+    vj = a / det
+    deg = np.full((B, q + 1), np.nan)  # column q collects the unused slots
+    std = np.full((B, q + 1), np.nan)
+    for slot, (z, v) in enumerate(((zi, vi), (zj, vj))):
+        col = np.where(slots[:, slot] >= 0, slots[:, slot], q)
+        deg[r, col] = z
+        std[r, col] = np.sqrt(np.where(v >= 0, v, np.nan))
+    deg[:, q] = std[:, q] = np.nan
+    return deg[:, :q], std[:, :q]
