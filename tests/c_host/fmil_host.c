@@ -22,38 +22,7 @@
  * FMIL or FMI error (the reason on stderr), 2 on a usage error.
  */
 #define _POSIX_C_SOURCE 200809L /* mkdir, stat */
-#include <errno.h>
-#include <stdio.h>
-#include <stdlib.h>
-#include <string.h>
-#include <sys/stat.h>
-
-#include <fmilib.h>
-
-#define MAX_COLS 256
-#define MAX_LINE 65536
-
-static void fmil_logger(jm_callbacks *cb, jm_string module, jm_log_level_enu_t level,
-                        jm_string message)
-{
-    (void)cb;
-    fprintf(stderr, "[FMIL %s] %s: %s\n", jm_log_level_to_string(level), module, message);
-}
-
-/* Split a CSV line in place; returns the number of fields. */
-static int split_csv(char *line, char **fields, int max)
-{
-    int n = 0;
-    char *p = line;
-    line[strcspn(line, "\r\n")] = '\0';
-    while (n < max) {
-        fields[n++] = p;
-        p = strchr(p, ',');
-        if (p == NULL) break;
-        *p++ = '\0';
-    }
-    return n;
-}
+#include "fmil_common.h"
 
 static fmi2_import_variable_t *variable(fmi2_import_t *fmu, const char *name)
 {
@@ -92,31 +61,9 @@ int main(int argc, char **argv)
         return 2;
     }
 
-    if (mkdir(argv[2], 0700) != 0 && errno != EEXIST) {
-        fprintf(stderr, "cannot create %s: %s\n", argv[2], strerror(errno));
-        return 1;
-    }
-
     /* The API sequence of the FMIL documentation. */
-    callbacks.malloc = malloc;
-    callbacks.calloc = calloc;
-    callbacks.realloc = realloc;
-    callbacks.free = free;
-    callbacks.logger = fmil_logger;
-    callbacks.log_level = jm_log_level_warning;
-    callbacks.context = NULL;
-    context = fmi_import_allocate_context(&callbacks);
-    if (context == NULL) { fprintf(stderr, "fmi_import_allocate_context failed\n"); goto fail; }
-    if (fmi_import_get_fmi_version(context, argv[1], argv[2]) != fmi_version_2_0_enu) {
-        fprintf(stderr, "%s is not an FMI 2.0 FMU (or could not be unzipped)\n", argv[1]);
-        goto fail;
-    }
-    fmu = fmi2_import_parse_xml(context, argv[2], NULL);
-    if (fmu == NULL) { fprintf(stderr, "fmi2_import_parse_xml failed\n"); goto fail; }
-    if (!(fmi2_import_get_fmu_kind(fmu) & fmi2_fmu_kind_cs)) {
-        fprintf(stderr, "the FMU has no co-simulation interface\n");
-        goto fail;
-    }
+    fmu = fmil_open(argv[1], argv[2], &callbacks, &context);
+    if (fmu == NULL) goto fail;
     /* NULL: FMIL's default callbacks, its logger forwarding to ours. */
     if (fmi2_import_create_dllfmu(fmu, fmi2_fmu_kind_cs, NULL) != jm_status_success) {
         fprintf(stderr, "fmi2_import_create_dllfmu failed: %s\n", jm_get_last_error(&callbacks));
