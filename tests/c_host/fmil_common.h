@@ -80,4 +80,24 @@ static fmi2_import_t *fmil_open(const char *fmu_path, const char *dir, jm_callba
     return fmu;
 }
 
+/* Load the binary (FMIL's default callbacks: the FMU's log goes to fmil_logger) and
+ * instantiate it for co-simulation; *dll_loaded and *instantiated say what to undo.
+ * Returns 0, or 1 with the reason on stderr. */
+static int fmil_load(fmi2_import_t *fmu, const char *instance, jm_callbacks *cb,
+                     int *dll_loaded, int *instantiated)
+{
+    if (fmi2_import_create_dllfmu(fmu, fmi2_fmu_kind_cs, NULL) != jm_status_success) {
+        fprintf(stderr, "fmi2_import_create_dllfmu failed: %s\n", jm_get_last_error(cb));
+        return 1;
+    }
+    *dll_loaded = 1;
+    if (fmi2_import_instantiate(fmu, instance, fmi2_cosimulation, NULL, fmi2_false) !=
+        jm_status_success) {
+        fprintf(stderr, "fmi2_import_instantiate failed: %s\n", jm_get_last_error(cb));
+        return 1;
+    }
+    *instantiated = 1;
+    return 0;
+}
+
 #endif

@@ -249,18 +249,7 @@ int main(int argc, char **argv)
     rows = malloc(sizeof *rows * nrows * (1 + o.n));
     if (rows == NULL) { fprintf(stderr, "out of memory\n"); goto fail; }
 
-    /* NULL: FMIL's default callbacks, the FMU's log forwarded to our logger. */
-    if (fmi2_import_create_dllfmu(fmu, fmi2_fmu_kind_cs, NULL) != jm_status_success) {
-        fprintf(stderr, "fmi2_import_create_dllfmu failed: %s\n", jm_get_last_error(&callbacks));
-        goto fail;
-    }
-    dll_loaded = 1;
-    if (fmi2_import_instantiate(fmu, "fmil_filter", fmi2_cosimulation, NULL, fmi2_false) !=
-        jm_status_success) {
-        fprintf(stderr, "fmi2_import_instantiate failed: %s\n", jm_get_last_error(&callbacks));
-        goto fail;
-    }
-    instantiated = 1;
+    if (fmil_load(fmu, "fmil_filter", &callbacks, &dll_loaded, &instantiated)) goto fail;
     CHECK(fmi2_import_setup_experiment(fmu, fmi2_false, 0.0, times[0], fmi2_false, 0.0));
     CHECK(fmi2_import_enter_initialization_mode(fmu));
     CHECK(fmi2_import_exit_initialization_mode(fmu));

@@ -64,18 +64,7 @@ int main(int argc, char **argv)
     /* The API sequence of the FMIL documentation. */
     fmu = fmil_open(argv[1], argv[2], &callbacks, &context);
     if (fmu == NULL) goto fail;
-    /* NULL: FMIL's default callbacks, its logger forwarding to ours. */
-    if (fmi2_import_create_dllfmu(fmu, fmi2_fmu_kind_cs, NULL) != jm_status_success) {
-        fprintf(stderr, "fmi2_import_create_dllfmu failed: %s\n", jm_get_last_error(&callbacks));
-        goto fail;
-    }
-    dll_loaded = 1;
-    if (fmi2_import_instantiate(fmu, "fmil_host", fmi2_cosimulation, NULL, fmi2_false) !=
-        jm_status_success) {
-        fprintf(stderr, "fmi2_import_instantiate failed\n");
-        goto fail;
-    }
-    instantiated = 1;
+    if (fmil_load(fmu, "fmil_host", &callbacks, &dll_loaded, &instantiated)) goto fail;
 
     /* Inputs: the CSV header names them. */
     csv = fopen(argv[3], "r");

@@ -425,6 +425,22 @@ static void matmul(double *X, const double *A, const double *B, int n, int m, in
         }
 }
 
+/* out = A x + B u, each product summed in index order, then added (rows of A: nx wide,
+ * of B: nu wide), as numpy's x @ A.T + u @ B.T for one flight. */
+static void affine(const double *A, const double *x, int nx, const double *B, const double *u,
+                   int nu, int rows, double *out)
+{
+    int i, l;
+    for (i = 0; i < rows; i++) {
+        double a = 0.0, b = 0.0;
+        for (l = 0; l < nx; l++)
+            a += x[l] * A[i * nx + l];
+        for (l = 0; l < nu; l++)
+            b += u[l] * B[i * nu + l];
+        out[i] = a + b;
+    }
+}
+
 /* The innovation and the whitened rows X = W [C sig + direct, eps] shared by the
  * windows (runtime/diagnosis.py _shared_rows). */
 static void shared_rows(const FdfState *prev, int design, const double *u, const double *y,
@@ -433,15 +449,9 @@ static void shared_rows(const FdfState *prev, int design, const double *u, const
     double X[FDF_MY * NX], CS[FDF_MY * FDF_DG_NSIG], predicted[FDF_MY];
     const double *W = fdf_dg_W[design];
     int i, j, l;
-    for (i = 0; i < FDF_MY; i++) {
-        double acc = 0.0, du = 0.0;
-        for (l = 0; l < FDF_NA; l++)
-            acc += prev->dg_xh[l] * fdf_dg_C[i * FDF_NA + l];
-        for (l = 0; l < FDF_MU; l++)
-            du += u[l] * fdf_dg_D[i * FDF_MU + l];
-        predicted[i] = acc + du;
+    affine(fdf_dg_C, prev->dg_xh, FDF_NA, fdf_dg_D, u, FDF_MU, FDF_MY, predicted);
+    for (i = 0; i < FDF_MY; i++)
         eps[i] = y[i] - predicted[i];
-    }
     *energy = 0.0;  /* of the whitened predicted outputs */
     for (i = 0; i < FDF_MY; i++) {
         double wy = 0.0;
@@ -609,14 +619,7 @@ static void output_rate(const FdfState *prev, const double *u, double *ydot)
 {
     double xdot[FDF_NA];
     int i, l;
-    for (i = 0; i < FDF_NA; i++) {
-        double a = 0.0, b = 0.0;
-        for (l = 0; l < FDF_NA; l++)
-            a += prev->dg_xh[l] * fdf_dg_Ac[i * FDF_NA + l];
-        for (l = 0; l < FDF_MU; l++)
-            b += u[l] * fdf_dg_Bc[i * FDF_MU + l];
-        xdot[i] = a + b;
-    }
+    affine(fdf_dg_Ac, prev->dg_xh, FDF_NA, fdf_dg_Bc, u, FDF_MU, FDF_NA, xdot);
     for (i = 0; i < FDF_MY; i++) {
         double a = 0.0;
         for (l = 0; l < FDF_NA; l++)
