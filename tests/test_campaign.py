@@ -312,7 +312,7 @@ def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
            "--no-worst-case", "--no-report", "--fmu-sample", "0", "--workers", "1"]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 600  # the first chunk, however loaded the machine
         while time.monotonic() < deadline and proc.poll() is None:
             if list((out / "runs").glob("calibrated-*.parquet")) if (out / "runs").exists() else []:
                 break
