@@ -100,4 +100,14 @@ static int fmil_load(fmi2_import_t *fmu, const char *instance, jm_callbacks *cb,
     return 0;
 }
 
+/* Undo fmil_open and fmil_load, whatever of them succeeded. */
+static void fmil_close(fmi2_import_t *fmu, fmi_import_context_t *context, int dll_loaded,
+                       int instantiated)
+{
+    if (instantiated) fmi2_import_free_instance(fmu);
+    if (dll_loaded) fmi2_import_destroy_dllfmu(fmu);
+    if (fmu) fmi2_import_free(fmu);
+    if (context) fmi_import_free_context(context);
+}
+
 #endif

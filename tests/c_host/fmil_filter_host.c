@@ -290,9 +290,6 @@ fail:
     free(values);
     free_outputs(&o);
     if (outputs) fmi2_import_free_variable_list(outputs);
-    if (instantiated) fmi2_import_free_instance(fmu);
-    if (dll_loaded) fmi2_import_destroy_dllfmu(fmu);
-    if (fmu) fmi2_import_free(fmu);
-    if (context) fmi_import_free_context(context);
+    fmil_close(fmu, context, dll_loaded, instantiated);
     return rc;
 }
