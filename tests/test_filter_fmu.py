@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import shutil
 import struct
 import subprocess
 import sys
@@ -36,6 +35,7 @@ from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK, WARNING, FmuInstance  
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import fmu_stand_in  # noqa: E402
+from fmu_checks import fmutool_check  # noqa: E402
 
 H = 0.01
 
@@ -192,16 +192,9 @@ def _assert_same(got: dict, want: dict, where=""):
 
 def test_validation_and_fmutool(fmus):
     paths, _ = fmus
-    fmutool = shutil.which("fmutool")  # from fmu-manipulation-toolbox (extra 'interop')
     for key in ("filter", "other", "passthrough"):
         assert validate_fmu(str(paths[key])) == [], key
-        if fmutool is None:
-            continue
-        run = subprocess.run([fmutool, "-input", str(paths[key]), "-check"],
-                             capture_output=True, text=True, timeout=60)
-        text = run.stdout + run.stderr
-        assert run.returncode == 0, text
-        assert "No semantic error" in text and "ERROR" not in text, text
+        fmutool_check(paths[key])
 
 
 def test_interface_names_units_descriptions(fmus, detector):

@@ -24,6 +24,7 @@ from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
 from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
+from fmu_checks import fmutool_check  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
@@ -41,7 +42,7 @@ def native(detector, tmp_path_factory):
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(unpacked)
     md = fmpy.read_model_description(str(fmu))
-    return {"fmu": fmu, "dir": unpacked, "md": md, "guid": md.guid, "out": out}
+    return {"fmu": fmu, "dir": unpacked, "md": md, "guid": md.guid, "out": out, "spec": spec}
 
 
 @pytest.fixture(scope="module")
@@ -104,17 +105,12 @@ def _worst(ref: dict, got, names=None) -> dict:
 
 
 def _flights(detector, scenarios):
-    """Inputs, outputs and the kernel's recorded flights, every flight alone in a kernel
-    of batch 1 as the FMU runs it: the diagnosis's equilibration scales a nuisance
-    column of pure round-off (a latency regressor of an output the manoeuvre does not
-    move, 0 or 1e-19 by the summation order) to unit size, so a batched kernel's decisions
-    can differ from the same flight's alone (see the report on diagnosis._eliminate)."""
+    """Inputs, outputs and the kernel's recorded flights (one batch: the kernel's batched
+    and single runs agree, tests/test_kernel.py::test_batch_equals_single_runs)."""
     from fdf_fmu.flight.plant import flight_data
     from fdf_fmu.masters.inprocess import run_batch
     _, U, _, Y, _ = flight_data(scenarios, detector)
-    kernel = detector.kernel(scenarios[0].step_size, batch=1)
-    return U, Y, [run_batch([sc], detector, kernel=kernel, record=True)[0]
-                  for sc in scenarios]
+    return U, Y, run_batch(scenarios, detector, record=True)
 
 
 def test_paper_flight_through_fmpy_agrees_with_the_kernel(native, detector):
@@ -184,16 +180,9 @@ def _degree_agreement(ref, got):
     return worst, float(ratio.max()) if ratio.size else 0.0
 
 
-def test_60_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
-    from fdf_fmu.campaign.config import load_campaign
-    from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
-    campaign = load_campaign()
-    runs = fmu_sample(campaign, 60)
-    det = campaign_detector(campaign)
-    scenarios = [sc for _, _, sc in runs]
-    assert len(scenarios) >= 60 and len({sc.fault_surface for sc in scenarios}) == 6
-    U, Y, refs = _flights(det, scenarios)
-    got, _ = _replay(host, native, U, Y)
+def _back_to_back(refs, got) -> tuple[int, dict, float]:
+    """(decision mismatches, worst relative difference per signal, worst |dZ| / std) of
+    the kernel's flights against the C host's."""
     worst, mismatches, per_std = {}, 0, 0.0
     for ref, g in zip(refs, got):
         for k in DECISIONS:
@@ -203,15 +192,40 @@ def test_60_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host):
         per_std = max(per_std, ratio)
         for k, v in {**_worst(ref.signals, g, names), **deg}.items():
             worst[k] = max(worst.get(k, 0.0), v)
-    print(f"{len(scenarios)} campaign flights, worst relative difference: {worst}; "
-          f"worst |dZ|/std: {per_std:.3g}")
+    return mismatches, worst, per_std
+
+
+#: Campaign flights of the back-to-back comparison: the default campaign's (every
+#: surface, fault-free flights, the seed's grid) and the realism campaign's (double
+#: faults, biases, unmodelled lag, latency and bias), spread evenly over each.
+CAMPAIGN_SAMPLES = (("default", 60), ("realism", 40))
+
+
+@pytest.mark.parametrize("name, k", CAMPAIGN_SAMPLES)
+def test_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host, name, k):
+    from fdf_fmu.campaign.config import default_campaign_path, load_campaign
+    from fdf_fmu.campaign.engine import campaign_detector, fmu_sample
+    campaign = load_campaign(default_campaign_path().parent / f"{name}.toml")
+    runs = fmu_sample(campaign, k)
+    det = campaign_detector(campaign)
+    assert json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H))) == \
+        native["spec"], f"campaign {name}'s detector is not the FMU's"
+    scenarios = [sc for _, _, sc in runs]
+    assert len(scenarios) == k and len({sc.fault_surface for sc in scenarios}) == 6
+    U, Y, refs = _flights(det, scenarios)
+    got, _ = _replay(host, native, U, Y)
+    mismatches, worst, per_std = _back_to_back(refs, got)
+    print(f"{k} flights of campaign {name}: {mismatches} decision mismatches, worst "
+          f"relative difference: {worst}; worst |dZ|/std: {per_std:.3g}")
     assert mismatches == 0
     assert max(worst.values()) <= TOL, worst
     assert per_std <= 1e-6
-    # the flights are not trivial: every diagnosis but a double fault, several surfaces
+    # the flights are not trivial: nominal, single faults, several surfaces isolated
     codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
     isolated = [int(np.asarray(r.signals["isolated_surface"])[-1]) for r in refs]
-    assert {0, 1, 4} <= codes and 0 in isolated and len(set(isolated)) >= 4
+    assert {0, 1} <= codes and 0 in isolated and len(set(isolated)) >= 4, (codes, isolated)
+    if name == "realism":
+        assert any(sc.extra_faults for sc in scenarios) and 2 in codes
 
 
 def _realism_flights():
@@ -247,17 +261,13 @@ def probe_library(native):
 
 
 def _kernel_diagnostics(detector, U, Y, h=H):
-    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3),
-    every flight alone (batch 1, as in the FMU; see _flights)."""
+    """The kernel's diagnosis_score, diagnosis_fit and seed_isolated_surface (B, N, 3)."""
     B, N = U.shape[:2]
-    kernel = detector.kernel(h, batch=1)
+    kernel = detector.kernel(h, batch=B)
     out = np.empty((B, N, 3))
-    for b in range(B):
-        kernel.reset()
-        for k in range(N):
-            o = kernel.step_batch(U[b:b + 1, k], Y[b:b + 1, k], h)
-            out[b, k] = (o.diagnosis_score[0], o.diagnosis_fit[0],
-                         o.seed_isolated_surface[0])
+    for k in range(N):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        out[:, k] = np.stack((o.diagnosis_score, o.diagnosis_fit, o.seed_isolated_surface), 1)
     return out
 
 
@@ -280,16 +290,10 @@ def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host
     U, Y, refs = _flights(detector, scenarios)
     got, _, probed = _replay(host, native, U, Y, library=probe_library, probe=True)
     worst = _diagnostics_agreement(_kernel_diagnostics(detector, U, Y), probed)
-    per_std = 0.0
-    for ref, g in zip(refs, got):
-        for k in DECISIONS:
-            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
-        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
-        deg, ratio = _degree_agreement(ref.signals, g)
-        per_std = max(per_std, ratio)
-        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
-            worst[k] = max(worst.get(k, 0.0), v)
+    mismatches, signals, per_std = _back_to_back(refs, got)
+    worst.update(signals)
     print(f"{len(scenarios)} double-fault and effect flights: {worst}; |dZ|/std {per_std:.3g}")
+    assert mismatches == 0
     assert max(worst.values()) <= TOL and per_std <= 1e-6
     codes = {int(c) for r in refs for c in np.asarray(r.signals["diagnosis"])}
     assert {0, 1, 2, 3, 4} <= codes, codes  # every diagnosis, ambiguity and mismatch too
@@ -364,9 +368,10 @@ def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
         inst.close()
 
 
-def test_fmpy_validates_and_simulates_it(native):
+def test_fmpy_validates_fmutool_checks_and_fmpy_simulates_it(native):
     from fmpy.validation import validate_fmu
     assert validate_fmu(str(native["fmu"])) == []
+    fmutool_check(native["fmu"])
     res = fmpy.simulate_fmu(str(native["fmu"]), stop_time=0.5, output_interval=H,
                             output=["residual_time", "fault_detected", "rejected_samples"])
     assert np.allclose(res["residual_time"][1:], np.arange(len(res) - 1) * H)

@@ -9,7 +9,6 @@ from __future__ import annotations
 import ctypes
 import os
 import subprocess
-import sys
 import zipfile
 from pathlib import Path
 
@@ -28,6 +27,7 @@ from fdf_fmu.model import load_model
 from fdf_fmu.fmu.plant import PlantFMUBuildError, build_plant_fmu, value_references
 
 from c_hosts import compile_c_host
+from fmu_checks import fmutool_check
 
 H = 0.01
 
@@ -252,17 +252,8 @@ def test_missing_compiler_message(fighter, tmp_path, monkeypatch):
 
 
 def test_fmutool_check(fighter, f16):
-    pytest.importorskip("fmu_manipulation_toolbox",
-                        reason="fmu-manipulation-toolbox (fmutool) is not installed")
     for built in (fighter, f16):
-        proc = subprocess.run(
-            [sys.executable, "-c",
-             "import sys; from fmu_manipulation_toolbox.cli.fmutool import fmutool; "
-             "sys.exit(fmutool())", "-input", str(built.path), "-check"],
-            capture_output=True, text=True, timeout=60)
-        out = proc.stdout + proc.stderr
-        assert proc.returncode == 0, out
-        assert "compliant with FMI-2.0" in out and "No semantic error" in out, out
+        fmutool_check(built.path)
 
 
 # --------------------------------------------------------------------------------------
