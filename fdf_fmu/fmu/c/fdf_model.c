@@ -34,6 +34,7 @@ struct GlueModel {
 };
 
 size_t glue_model_size(void) { return sizeof(GlueModel); }
+size_t glue_model_scratch_size(void) { return 0; }
 
 void glue_model_reset(GlueModel *m)
 {
@@ -58,6 +59,16 @@ const char *glue_model_get_string(const GlueModel *m, unsigned vr)
 }
 
 void glue_model_set_input(GlueModel *m, unsigned vr, double value) { m->values[vr] = value; }
+
+/* Every value is taken: doStep checks the sample, glue_model_set_parameter a parameter
+ * (remembering a refused one, so that doStep is refused until it is set again). */
+int glue_model_check_values(const GlueModel *m, const GlueInstance *inst,
+                            const fmi2ValueReference vr[], size_t nvr, const void *values,
+                            GlueType type, char *why, size_t size)
+{
+    (void)m; (void)inst; (void)vr; (void)nvr; (void)values; (void)type; (void)why; (void)size;
+    return 0;
+}
 
 void glue_model_set_message(GlueModel *m, const char *text)
 {

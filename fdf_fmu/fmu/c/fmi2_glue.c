@@ -1,5 +1,6 @@
 /*
- * fmi2_glue.c -- generic FMI 2.0 co-simulation glue over one model (fmi2_glue.h).
+ * fmi2_glue.c -- generic FMI 2.0 glue over one model (fmi2_glue.h): co-simulation, and
+ * model exchange too when glue_config.h defines GLUE_MODEL_EXCHANGE.
  *
  * Nothing here is model specific: the variables come from glue_variables[] (generated
  * from the interface contract), the GUID and identifier from glue_config.h, the
@@ -7,10 +8,10 @@
  *
  * Errors: every refused call returns fmi2Error, is passed to the logger callback
  * (category logStatusError) whatever loggingOn says (FMI 2.0: loggingOn controls
- * debug messages, an error is always reported), changes nothing, and puts the instance
- * in the error state FMI 2.0 prescribes after fmi2Error: every later fmi2DoStep is
- * refused, naming the first failure, until fmi2SetFMUstate restores a state or
- * fmi2Reset starts over.  The FMU never aborts the host.
+ * debug messages, an error is always reported), changes nothing, and (GLUE_ERROR_STATE)
+ * puts the instance in the error state FMI 2.0 prescribes after fmi2Error: every later
+ * fmi2DoStep is refused, naming the first failure, until fmi2SetFMUstate restores a
+ * state or fmi2Reset starts over.  The FMU never aborts the host.
  */
 
 #include <math.h>
@@ -21,9 +22,10 @@
 
 #include "fmi2_glue.h"
 
-/* FMI 2.0 co-simulation states (standard, section 4.2.4). */
+/* FMI 2.0 states (standard, sections 4.2.4 co-simulation, 3.2.3 model exchange), as
+ * bits so that a call names the set of states it is allowed in. */
 enum { MODE_INSTANTIATED = 1, MODE_INITIALIZATION = 2, MODE_STEP_COMPLETE = 4,
-       MODE_TERMINATED = 8 };
+       MODE_TERMINATED = 8, MODE_EVENT = 16, MODE_CONTINUOUS = 32 };
 
 /* What the glue keeps of the simulation: plain data, part of every FMU state. */
 typedef struct {
@@ -36,9 +38,12 @@ typedef struct {
 struct GlueInstance {
     GlueState s;
     GlueModel *model;
+    void *scratch;             /* the model's, no part of a state */
+    fmi2Type type;
     char name[256];
     fmi2CallbackFunctions cb;  /* a copy: the host's struct need not outlive the call */
     int logging_on;
+    char last_message[GLUE_MESSAGE_SIZE]; /* the last warning or error logged */
 };
 
 #define STATE_MAGIC 0x46444653u /* "FDFS" */
@@ -58,8 +63,10 @@ static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_l
                          : status == fmi2Warning ? "logStatusWarning"
                          : status == fmi2Discard ? "logStatusDiscard" : "logEvents";
     vsnprintf(text, sizeof text, format, ap);
-    if (status >= fmi2Warning)
+    if (status >= fmi2Warning) {
         glue_model_set_message(inst->model, text);
+        snprintf(inst->last_message, sizeof inst->last_message, "%s", text);
+    }
     if (inst->cb.logger == NULL || (status < fmi2Warning && !inst->logging_on))
         return;
     /* the logger's message is a printf format that many importers print as it is: the
@@ -94,7 +101,7 @@ static fmi2Status refuse(GlueInstance *inst, const char *format, ...)
     vsnprintf(text, sizeof text, format, ap);
     va_end(ap);
     glue_log(inst, fmi2Error, "%s", text);
-    if (inst->s.failure[0] == '\0')
+    if (GLUE_ERROR_STATE && inst->s.failure[0] == '\0')
         snprintf(inst->s.failure, sizeof inst->s.failure, "%s", text);
     return fmi2Error;
 }
@@ -106,35 +113,60 @@ static const char *mode_name(int mode)
     case MODE_INITIALIZATION: return "initializationMode";
     case MODE_STEP_COMPLETE: return "stepComplete";
     case MODE_TERMINATED: return "terminated";
+    case MODE_EVENT: return "eventMode";
+    case MODE_CONTINUOUS: return "continuousTimeMode";
     default: return "unknown";
     }
 }
 
-static const char *mode_list(int allowed)
+/* The states of a set, as "a, b or c". */
+static const char *mode_list(int allowed, char *text, size_t size)
 {
-    switch (allowed) {
-    case MODE_INSTANTIATED: return "instantiated";
-    case MODE_INITIALIZATION: return "initializationMode";
-    case MODE_STEP_COMPLETE: return "stepComplete";
-    default: return "instantiated, initializationMode, stepComplete or terminated";
+    int bit, left = allowed;
+    size_t used = 0;
+    text[0] = '\0';
+    for (bit = MODE_INSTANTIATED; bit <= MODE_CONTINUOUS && used < size; bit <<= 1) {
+        if (!(allowed & bit))
+            continue;
+        left &= ~bit;
+        used += (size_t)snprintf(text + used, size - used, "%s%s",
+                                 used == 0 ? "" : left ? ", " : " or ", mode_name(bit));
     }
+    return text;
 }
 
 /* The instance if it may make this call now, else NULL (refused and logged). */
 static GlueInstance *allowed(fmi2Component c, const char *call, int modes)
 {
     GlueInstance *inst = (GlueInstance *)c;
+    char list[128];
     if (inst == NULL)
         return NULL;
     if (!(inst->s.mode & modes)) {
         refuse(inst, "%s is not allowed in state %s (FMI 2.0 allows it in %s); ignored", call,
-               mode_name(inst->s.mode), mode_list(modes));
+               mode_name(inst->s.mode), mode_list(modes, list, sizeof list));
         return NULL;
     }
     return inst;
 }
 
-#define ANY_MODE (MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_STEP_COMPLETE | MODE_TERMINATED)
+#ifdef GLUE_MODEL_EXCHANGE
+#define ME_MODES (MODE_EVENT | MODE_CONTINUOUS)
+#else
+#define ME_MODES 0
+#endif
+#define ANY_MODE (MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_STEP_COMPLETE | \
+                  MODE_TERMINATED | ME_MODES)
+
+int glue_is_model_exchange(const GlueInstance *inst) { return inst->type == fmi2ModelExchange; }
+void *glue_scratch(GlueInstance *inst) { return inst->scratch; }
+
+double glue_value(const void *values, GlueType type, size_t i)
+{
+    return type == GLUE_REAL ? ((const fmi2Real *)values)[i]
+         : type == GLUE_INTEGER ? (double)((const fmi2Integer *)values)[i]
+         : (double)(((const fmi2Boolean *)values)[i] != fmi2False);
+}
 
 /* ------------------------------------------------------------ life cycle */
 
@@ -175,20 +207,36 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
 #define EARLY_ERROR(...) do { if (functions->logger) functions->logger( \
         functions->componentEnvironment, name, fmi2Error, "logStatusError", __VA_ARGS__); \
         return NULL; } while (0)
+#ifdef GLUE_MODEL_EXCHANGE
+    if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange)
+        EARLY_ERROR("fmi2Instantiate: unknown FMU type %d", (int)fmuType);
+#else
     if (fmuType != fmi2CoSimulation)
         EARLY_ERROR("fmi2Instantiate: %s is a co-simulation FMU only", GLUE_MODEL_IDENTIFIER);
+#endif
+    if (name[0] == '\0')  /* FMI 2.0: the instance name is not empty */
+        EARLY_ERROR("fmi2Instantiate: the instance name must not be empty");
     if (fmuGUID == NULL || strcmp(fmuGUID, GLUE_GUID) != 0)
         EARLY_ERROR("fmi2Instantiate: GUID %s does not match this binary's %s",
                     fmuGUID ? fmuGUID : "(null)", GLUE_GUID);
     inst = (GlueInstance *)functions->allocateMemory(1, sizeof *inst);
     if (inst == NULL)
         EARLY_ERROR("fmi2Instantiate: out of memory");
+    memset(inst, 0, sizeof *inst);
     inst->model = (GlueModel *)functions->allocateMemory(1, glue_model_size());
-    if (inst->model == NULL) {
+    /* zeroed here: allocateMemory is calloc-like by the standard, not by every host */
+    inst->scratch = functions->allocateMemory(1, glue_model_scratch_size() + 1);
+    if (inst->model == NULL || inst->scratch == NULL) {
+        if (inst->model != NULL)
+            functions->freeMemory(inst->model);
+        if (inst->scratch != NULL)
+            functions->freeMemory(inst->scratch);
         functions->freeMemory(inst);
         EARLY_ERROR("fmi2Instantiate: out of memory");
     }
 #undef EARLY_ERROR
+    memset(inst->scratch, 0, glue_model_scratch_size() + 1);
+    inst->type = fmuType;
     inst->cb = *functions;
     inst->logging_on = loggingOn != fmi2False;
     snprintf(inst->name, sizeof inst->name, "%s", name);
@@ -202,6 +250,7 @@ void fmi2FreeInstance(fmi2Component c)
     if (inst == NULL)
         return;
     inst->cb.freeMemory(inst->model);
+    inst->cb.freeMemory(inst->scratch);
     inst->cb.freeMemory(inst);
 }
 
@@ -209,12 +258,15 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
                                fmi2Real startTime, fmi2Boolean stopTimeDefined, fmi2Real stopTime)
 {
     GlueInstance *inst = allowed(c, "fmi2SetupExperiment", MODE_INSTANTIATED);
-    (void)toleranceDefined; (void)tolerance; (void)stopTimeDefined; (void)stopTime;
+    (void)toleranceDefined; (void)tolerance;
     if (inst == NULL)
         return fmi2Error;
     if (!isfinite(startTime))
         return refuse(inst, "fmi2SetupExperiment: startTime %.17g is not finite; ignored",
                       startTime);
+    if (stopTimeDefined && !(stopTime >= startTime))
+        return refuse(inst, "fmi2SetupExperiment: stopTime %.17g is before startTime %.17g; "
+                      "ignored", stopTime, startTime);
     glue_model_start(inst->model, startTime);
     inst->s.next_time = startTime;
     return fmi2OK;
@@ -234,14 +286,14 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
     GlueInstance *inst = allowed(c, "fmi2ExitInitializationMode", MODE_INITIALIZATION);
     if (inst == NULL)
         return fmi2Error;
-    inst->s.mode = MODE_STEP_COMPLETE;
+    inst->s.mode = inst->type == fmi2ModelExchange ? MODE_EVENT : MODE_STEP_COMPLETE;
     inst->s.has_next = 1;
     return fmi2OK;
 }
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    GlueInstance *inst = allowed(c, "fmi2Terminate", MODE_STEP_COMPLETE);
+    GlueInstance *inst = allowed(c, "fmi2Terminate", MODE_STEP_COMPLETE | ME_MODES);
     if (inst == NULL)
         return fmi2Error;
     inst->s.mode = MODE_TERMINATED;
@@ -287,7 +339,8 @@ static int bad_arrays(GlueInstance *inst, const char *call, const void *vr, size
     return 0;
 }
 
-#define GET_MODES (MODE_INITIALIZATION | MODE_STEP_COMPLETE | MODE_TERMINATED)
+#define GET_MODES ((GLUE_GET_WHEN_INSTANTIATED ? MODE_INSTANTIATED : 0) | MODE_INITIALIZATION | \
+                   MODE_STEP_COMPLETE | MODE_TERMINATED | ME_MODES)
 
 static fmi2Status get_numbers(fmi2Component c, const char *call, const fmi2ValueReference vr[],
                               size_t nvr, GlueType type, void *values)
@@ -355,12 +408,18 @@ static int settable(GlueInstance *inst, const char *call, fmi2ValueReference vr)
         return 1;
     if (v->causality != GLUE_PARAMETER) {
         refuse(inst, "%s: variable %s (%s) cannot be set; ignored", call, v->name,
-               v->causality == GLUE_OUTPUT ? "output" : "calculatedParameter");
+               v->causality == GLUE_OUTPUT ? "output" : v->causality == GLUE_LOCAL ? "local"
+               : "calculatedParameter");
         return 0;
     }
-    if (v->fixed && inst->s.mode == MODE_STEP_COMPLETE) {
+    if (v->fixed && !(inst->s.mode & (MODE_INSTANTIATED | MODE_INITIALIZATION))) {
         refuse(inst, "%s: parameter %s is fixed and cannot be changed after initialisation; "
                "ignored", call, v->name);
+        return 0;
+    }
+    if (!v->fixed && inst->s.mode == MODE_CONTINUOUS) {
+        refuse(inst, "%s: parameter %s is tunable and can be changed in eventMode only, not in "
+               "continuousTimeMode; ignored", call, v->name);
         return 0;
     }
     return 1;
@@ -371,16 +430,18 @@ static fmi2Status set_numbers(fmi2Component c, const char *call, const fmi2Value
 {
     GlueInstance *inst = allowed(c, call, ANY_MODE);
     fmi2Status status = fmi2OK;
+    char why[GLUE_MESSAGE_SIZE];
     size_t i;
     if (inst == NULL || bad_arrays(inst, call, vr, nvr, values))
         return fmi2Error;
     for (i = 0; i < nvr; i++)  /* every reference checked first: a refused call sets nothing */
         if (bad_reference(inst, call, vr[i], type) || !settable(inst, call, vr[i]))
             return fmi2Error;
+    if (nvr > 0 && glue_model_check_values(inst->model, inst, vr, nvr, values, type, why,
+                                           sizeof why))
+        return refuse(inst, "%s: %s", call, why);
     for (i = 0; i < nvr; i++) {
-        double v = type == GLUE_REAL ? ((const fmi2Real *)values)[i]
-                 : type == GLUE_INTEGER ? (double)((const fmi2Integer *)values)[i]
-                 : (double)(((const fmi2Boolean *)values)[i] != fmi2False);
+        double v = glue_value(values, type, i);
         if (glue_variables[vr[i]].causality == GLUE_INPUT)
             glue_model_set_input(inst->model, vr[i], v);
         else if (glue_model_set_parameter(inst->model, inst, vr[i], v) != fmi2OK)
@@ -431,6 +492,14 @@ static void save(const GlueInstance *inst, unsigned char *to)
     memcpy(to + sizeof inst->s, inst->model, glue_model_size());
 }
 
+/* Whether mode is one state of the instance's state machine. */
+static int mode_of(const GlueInstance *inst, int mode)
+{
+    int own = inst->type == fmi2ModelExchange ? ME_MODES : MODE_STEP_COMPLETE;
+    return (mode & (MODE_INSTANTIATED | MODE_INITIALIZATION | MODE_TERMINATED | own)) != 0 &&
+           (mode & (mode - 1)) == 0;
+}
+
 /* Restore from bytes after every field was checked (nothing changes if refused). */
 static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned char *from)
 {
@@ -443,13 +512,14 @@ static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned c
     memcpy(&s, from, sizeof s);
     memcpy(probe, from + sizeof s, glue_model_size());
     why[0] = '\0';
-    if (s.mode != MODE_INSTANTIATED && s.mode != MODE_INITIALIZATION &&
-        s.mode != MODE_STEP_COMPLETE && s.mode != MODE_TERMINATED)
-        snprintf(why, sizeof why, "mode %d is not an FMI state", s.mode);
+    if (!mode_of(inst, s.mode))
+        snprintf(why, sizeof why, "mode %d is not an FMI state of this instance", s.mode);
     else if ((s.has_next != 0 && s.has_next != 1) || !isfinite(s.next_time))
         snprintf(why, sizeof why, "the next communication point is not a finite time");
     else if (memchr(s.failure, '\0', sizeof s.failure) == NULL)
         snprintf(why, sizeof why, "the failure message is not terminated");
+    else if (!GLUE_ERROR_STATE && s.failure[0] != '\0')
+        snprintf(why, sizeof why, "this FMU has no error state to restore");
     bad = why[0] != '\0' || glue_model_check(probe, why, sizeof why);
     if (!bad) {
         inst->s = s;
@@ -643,9 +713,8 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     status = glue_model_do_step(inst->model, inst, currentCommunicationPoint,
                                 communicationStepSize);
     if (status == fmi2Error) {
-        if (inst->s.failure[0] == '\0')
-            snprintf(inst->s.failure, sizeof inst->s.failure, "%s",
-                     glue_model_get_string(inst->model, GLUE_VR_MESSAGE));
+        if (GLUE_ERROR_STATE && inst->s.failure[0] == '\0')
+            snprintf(inst->s.failure, sizeof inst->s.failure, "%s", inst->last_message);
         return fmi2Error;
     }
     inst->s.next_time = currentCommunicationPoint + communicationStepSize;
@@ -698,6 +767,149 @@ fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2Stri
     (void)s; (void)value;
     return no_status(c, "fmi2GetStringStatus");
 }
+
+#ifdef GLUE_MODEL_EXCHANGE
+/* ------------------------------------------------------- model exchange */
+
+/* The instance if it is a model-exchange one and may make this call now, else NULL
+ * (refused and logged). */
+static GlueInstance *me_allowed(fmi2Component c, const char *call, int modes)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    if (inst != NULL && inst->type != fmi2ModelExchange) {
+        refuse(inst, "%s is a model-exchange function, not allowed in state %s of a "
+               "co-simulation instance; ignored", call, mode_name(inst->s.mode));
+        return NULL;
+    }
+    return allowed(c, call, modes);
+}
+
+/* Whether an array of continuous states has the right size (refused and logged if not). */
+static int bad_states(GlueInstance *inst, const char *call, const void *x, size_t nx)
+{
+    if (nx == GLUE_N_STATES && x != NULL)
+        return 0;
+    refuse(inst, "%s: nx = %zu%s, this FMU has %d continuous states", call, nx,
+           x == NULL ? " with a NULL array" : "", GLUE_N_STATES);
+    return 1;
+}
+
+fmi2Status fmi2EnterEventMode(fmi2Component c)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2EnterEventMode", ME_MODES);
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = MODE_EVENT;
+    return fmi2OK;
+}
+
+fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2NewDiscreteStates", MODE_EVENT);
+    int defined = 0;
+    double next = 0.0;
+    if (inst == NULL)
+        return fmi2Error;
+    if (eventInfo == NULL)
+        return refuse(inst, "fmi2NewDiscreteStates: eventInfo is NULL");
+    glue_model_next_time_event(inst->model, inst, &defined, &next);
+    /* no discrete states: one call settles the event; the states stay continuous */
+    eventInfo->newDiscreteStatesNeeded = fmi2False;
+    eventInfo->terminateSimulation = fmi2False;
+    eventInfo->nominalsOfContinuousStatesChanged = fmi2False;
+    eventInfo->valuesOfContinuousStatesChanged = fmi2False;
+    eventInfo->nextEventTimeDefined = defined ? fmi2True : fmi2False;
+    eventInfo->nextEventTime = defined ? next : 0.0;
+    return fmi2OK;
+}
+
+fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2EnterContinuousTimeMode", MODE_EVENT);
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = MODE_CONTINUOUS;
+    return fmi2OK;
+}
+
+fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
+                                       fmi2Boolean *enterEventMode, fmi2Boolean *terminateSimulation)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2CompletedIntegratorStep", MODE_CONTINUOUS);
+    (void)noSetFMUStatePriorToCurrentPoint;
+    if (inst == NULL)
+        return fmi2Error;
+    if (enterEventMode)  /* no step events */
+        *enterEventMode = fmi2False;
+    if (terminateSimulation)
+        *terminateSimulation = fmi2False;
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetTime(fmi2Component c, fmi2Real time)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2SetTime", ME_MODES);
+    if (inst == NULL)
+        return fmi2Error;
+    if (!isfinite(time))
+        return refuse(inst, "fmi2SetTime: time %.17g is not finite; ignored", time);
+    glue_model_set_time(inst->model, time);
+    return fmi2OK;
+}
+
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t nx)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2SetContinuousStates", MODE_CONTINUOUS);
+    char why[GLUE_MESSAGE_SIZE];
+    if (inst == NULL || bad_states(inst, "fmi2SetContinuousStates", x, nx))
+        return fmi2Error;
+    if (glue_model_set_states(inst->model, x, why, sizeof why))
+        return refuse(inst, "fmi2SetContinuousStates: %s", why);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real derivatives[], size_t nx)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2GetDerivatives", MODE_INITIALIZATION | ME_MODES |
+                                    MODE_TERMINATED);
+    char why[GLUE_MESSAGE_SIZE];
+    if (inst == NULL || bad_states(inst, "fmi2GetDerivatives", derivatives, nx))
+        return fmi2Error;
+    if (glue_model_derivatives(inst->model, derivatives, why, sizeof why))
+        return refuse(inst, "fmi2GetDerivatives: %s", why);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real eventIndicators[], size_t ni)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2GetEventIndicators", ANY_MODE);
+    (void)eventIndicators;
+    if (inst == NULL)
+        return fmi2Error;
+    return ni == 0 ? fmi2OK : refuse(inst, "fmi2GetEventIndicators: ni = %zu, this FMU has "
+                                     "no event indicators (only time events)", ni);
+}
+
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t nx)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2GetContinuousStates", ANY_MODE);
+    if (inst == NULL || bad_states(inst, "fmi2GetContinuousStates", x, nx))
+        return fmi2Error;
+    glue_model_get_states(inst->model, x);
+    return fmi2OK;
+}
+
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x_nominal[], size_t nx)
+{
+    GlueInstance *inst = me_allowed(c, "fmi2GetNominalsOfContinuousStates", ANY_MODE);
+    size_t i;
+    if (inst == NULL || bad_states(inst, "fmi2GetNominalsOfContinuousStates", x_nominal, nx))
+        return fmi2Error;
+    for (i = 0; i < nx; i++)
+        x_nominal[i] = 1.0;
+    return fmi2OK;
+}
+#endif /* GLUE_MODEL_EXCHANGE */
 
 #ifdef GLUE_PROBE
 /* Test builds only (-DGLUE_PROBE): the model's probe values of the last step. */
