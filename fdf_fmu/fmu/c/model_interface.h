@@ -1,6 +1,6 @@
 /*
- * model_interface.h -- the contract between the generic FMI 2.0 glue
- * (fmi2_linear_plant.c) and the data of one linear plant
+ * model_interface.h -- the contract between the plant's model part (plant_model.c,
+ * under the generic FMI 2.0 glue fmi2_glue.c) and the data of one linear plant
  *
  *     x' = A x + B_eff(t) u,      y = C x + D u,
  *
@@ -8,11 +8,13 @@
  * (surface damage, seed paper eq. 17: b_i mu_i with mu_i = -Z u_i).
  *
  * The generator (fdf_fmu/fmu/plant.py) writes, per model:
- *   config.h  -- the dimensions, the model identifier, the GUID, the divergence
- *                bound and the first value reference of each block (macros below),
- *                read off the variable records of fdf_fmu/fmu/interface_plant.py;
- *   model.c   -- the nominal matrices, the inputs' ranges and start values and the
- *                signal names as C data (definitions of the arrays below).
+ *   glue_config.h -- what the glue needs: identifier, GUID, sizes (fmi2_glue.h);
+ *   config.h  -- the dimensions, the divergence bound and the first value reference
+ *                of each block (macros below), read off the variable records of
+ *                fdf_fmu/fmu/interface_plant.py;
+ *   model.c   -- the glue's variable table (glue_variables[]), the nominal matrices,
+ *                the inputs' ranges and start values and the signal names as C data
+ *                (definitions of the arrays below).
  * Descriptions and units live only in modelDescription.xml.  No free text of the
  * model file is ever written into C: the signal names are validated identifiers.
  */
@@ -22,8 +24,6 @@
 #include "config.h"
 
 /* config.h must define:
- *   PLANT_MODEL_IDENTIFIER  string, e.g. "FighterPlant"
- *   PLANT_GUID              string, the guid attribute of modelDescription.xml
  *   PLANT_NX, PLANT_NU, PLANT_NY   number of states, inputs, outputs (all >= 1)
  *   PLANT_STATE_BOUND       |x_i| above it (or x_i not finite) is a diverging state
  *   PLANT_VR_U, PLANT_VR_Y, PLANT_VR_X, PLANT_VR_DERX, PLANT_VR_X0,
@@ -33,9 +33,9 @@
  *                           first value reference of each block (layout below)
  *   PLANT_MAX_DELAY_STEPS   largest measurement_delay_steps[j]
  */
-#if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || !defined(PLANT_GUID) || \
+#if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || \
     !defined(PLANT_STATE_BOUND) || !defined(PLANT_VR_U) || !defined(PLANT_VR_FAULT_SURFACE)
-#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY, PLANT_GUID, PLANT_STATE_BOUND and the PLANT_VR_* blocks"
+#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY, PLANT_STATE_BOUND and the PLANT_VR_* blocks"
 #endif
 #if PLANT_NX < 1 || PLANT_NU < 1 || PLANT_NY < 1
 #error "the plant needs at least one state, one input and one output"
@@ -80,7 +80,7 @@ extern const char *const plant_input_names[PLANT_NU];
  *   fault2_surface  second damaged input (0 = none)  parameter, tunable
  *   measurement_delay_steps[1..NY]  output delays   parameter, fixed
  */
-/* The glue addresses the blocks by range (vr < PLANT_VR_Y is an input, ...), so the
+/* The model part addresses the blocks by range (vr < PLANT_VR_Y is an input, ...), so the
  * blocks must be contiguous and in this order: checked at compile time. */
 #define PLANT_VR_REAL_END         (PLANT_VR_FAULT2_ONSET_TIME + 1)
 #define PLANT_VR_INTEGER_END      (PLANT_VR_DELAY_STEPS + PLANT_NY)
