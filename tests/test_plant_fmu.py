@@ -214,7 +214,8 @@ def test_archive_layout_and_identifier(fighter, f16):
     assert fighter.path.name == "FighterPlant.fmu" and f16.path.name == "F16LateralPlant.fmu"
     names = set(zipfile.ZipFile(fighter.path).namelist())
     for f in ("modelDescription.xml", "binaries/linux64/FighterPlant.so",
-              "documentation/index.html", "sources/fmi2_linear_plant.c", "sources/model.c",
+              "documentation/index.html", "sources/fmi2_glue.c", "sources/fmi2_glue.h",
+              "sources/plant_model.c", "sources/model.c", "sources/glue_config.h",
               "sources/config.h", "sources/model_interface.h", "sources/buildDescription.xml"):
         assert f in names
     # Units of the matrix parameters are derived from the signals' units.
@@ -229,8 +230,8 @@ def test_sources_rebuild(fighter, tmp_path):
     inc = Path(os.path.dirname(fmpy.__file__)) / "c-code"
     out = tmp_path / "rebuilt.so"
     subprocess.run(["gcc", "-shared", "-fPIC", "-O2", f"-I{src}", f"-I{inc}",
-                    str(src / "fmi2_linear_plant.c"), str(src / "model.c"), "-lm", "-o",
-                    str(out)], check=True, capture_output=True)
+                    *(str(src / n) for n in ("fmi2_glue.c", "plant_model.c", "model.c")),
+                    "-lm", "-o", str(out)], check=True, capture_output=True)
     assert out.stat().st_size > 0
 
 
@@ -501,7 +502,7 @@ def test_error_paths_return_error_and_log(fighter):
     fmu = slave(fighter, "errors", log=log)  # logging off: errors are logged anyway
     e = lambda call, *frag: expect_error(call, *frag, log=log)
 
-    e(lambda: fmu.doStep(0.0, H), "fmi2DoStep", "instantiated")
+    e(lambda: fmu.doStep(0.0, H), "doStep(t = 0", "instantiated")
     e(lambda: fmu.setReal([vr.fault_degree], [1.5]), "fault_degree = 1.5", "not clipped")
     e(lambda: fmu.setReal([vr.fault_degree], [-0.1]), "fault_degree = -0.1")
     e(lambda: fmu.setInteger([vr.fault_surface], [6]), "fault_surface = 6", "1..5")
@@ -509,10 +510,10 @@ def test_error_paths_return_error_and_log(fighter):
     e(lambda: fmu.setReal([vr.u[0]], [float("nan")]), "u[1] = nan", "not a finite")
     e(lambda: fmu.setReal([int(vr.A[0, 1])], [float("inf")]), "A[1,2] = inf")
     e(lambda: fmu.setReal([vr.fault_onset_time], [float("nan")]), "fault_onset_time")
-    e(lambda: fmu.setReal([vr.n_real + 7], [1.0]), "no Real variable with value reference")
+    e(lambda: fmu.setReal([vr.n_real + 7], [1.0]), "unknown value reference")
     e(lambda: fmu.getReal([10 ** 6]), "value reference 1000000")
     e(lambda: fmu.setReal([vr.y[0]], [1.0]), "y[1]", "cannot be set")
-    e(lambda: fmu.setInteger([0], [1]), "no Integer variable")
+    e(lambda: fmu.setInteger([0], [1]), "u[1]", "not a Integer")
     # a rejected value changed nothing
     assert fmu.getReal([vr.fault_degree, vr.u[0], int(vr.A[0, 1])]) == \
         [0.0, 0.0, fighter.model.A[0, 1]]
@@ -524,13 +525,13 @@ def test_error_paths_return_error_and_log(fighter):
     start(fmu, fighter)
     e(lambda: fmu.doStep(0.0, 0.0), "communicationStepSize = 0", "positive")
     e(lambda: fmu.doStep(0.0, -H), "communicationStepSize = -0.01")
-    e(lambda: fmu.doStep(0.0, float("nan")), "communicationStepSize = nan")
-    e(lambda: fmu.doStep(5.0, H), "currentCommunicationPoint = 5")
-    e(lambda: fmu.setReal([int(vr.A[0, 0])], [1.0]), "A[1,1]", "fixed parameter")
-    e(lambda: fmu.setReal([vr.x0[0]], [1.0]), "x0[1]", "fixed parameter")
+    e(lambda: fmu.doStep(0.0, float("nan")), "h = nan")
+    e(lambda: fmu.doStep(5.0, H), "doStep(t = 5", "at t = 0")
+    e(lambda: fmu.setReal([int(vr.A[0, 0])], [1.0]), "A[1,1]", "is fixed")
+    e(lambda: fmu.setReal([vr.x0[0]], [1.0]), "x0[1]", "is fixed")
     e(lambda: fmu.enterInitializationMode(), "fmi2EnterInitializationMode")
     e(lambda: fmu.getDirectionalDerivative([vr.y[0]], [vr.u[0]], [1.0]),
-      "not supported")
+      "not provided")
     e(lambda: fmu.deSerializeFMUstate(b"\0" * 16), "fmi2DeSerializeFMUstate")
     state = fmu.getFMUstate()
     blob = bytearray(fmu.serializeFMUstate(state))
@@ -543,7 +544,7 @@ def test_error_paths_return_error_and_log(fighter):
     fmu.doStep(0.0, H)
     fmu.terminate()
     e(lambda: fmu.doStep(H, H), "terminated")
-    e(lambda: fmu.setReal([vr.u[0]], [0.0]), "terminated")
+    e(lambda: fmu.setReal([vr.u[0]], [0.0]), "u[1]", "after fmi2Terminate")
     fmu.freeInstance()
     assert all(cat == "logStatusError" for st, cat, _ in log.records if st == 3)
 
@@ -566,8 +567,8 @@ def test_error_paths_model_exchange_and_instantiate(fighter):
     dx = (ctypes.c_double * 5)()
     expect_error(lambda: fmu.getDerivatives(dx, 5), "fmi2GetDerivatives", "instantiated", log=log)
     start(fmu, fighter)
-    expect_error(lambda: fmu.setContinuousStates(dx, 5), "in event mode",
-                 "allowed in: continuous-time mode", log=log)
+    expect_error(lambda: fmu.setContinuousStates(dx, 5), "in state eventMode",
+                 "allows it in continuousTimeMode", log=log)
     expect_error(lambda: fmu.getDerivatives(dx, 4), "nx = 4", log=log)
     fmu.enterContinuousTimeMode()
     expect_error(lambda: fmu.setReal([fighter.vr.fault_degree], [0.1]), "tunable", log=log)
@@ -693,7 +694,7 @@ def test_effect_parameters_are_refused_with_a_message(fighter):
                  "sensor_bias[1] = nan", log=log)
     fmu.exitInitializationMode()
     expect_error(lambda: fmu.setInteger([vr.measurement_delay_steps[0]], [1]),
-                 "measurement_delay_steps[1] is a fixed parameter", log=log)
+                 "parameter measurement_delay_steps[1] is fixed", log=log)
     fmu.terminate()
     fmu.freeInstance()
     me = slave(fighter, "me", log=log, cls=FMU2Model)

@@ -373,28 +373,27 @@ def _cs_cases(built):
     vr = built.vr
     return {
         "doStep before initialization": (
-            "instantiated", lambda f: f.doStep(0.0, H), ("fmi2DoStep", "instantiated")),
+            "instantiated", lambda f: f.doStep(0.0, H), ("doStep(t = 0", "instantiated")),
         "doStep in initialization mode": (
-            "initialization", lambda f: f.doStep(0.0, H), ("fmi2DoStep", "initialization mode")),
+            "initialization", lambda f: f.doStep(0.0, H), ("doStep(t = 0", "initializationMode")),
         "doStep after terminate": (
-            "terminated", lambda f: f.doStep(2 * H, H), ("fmi2DoStep", "terminated")),
+            "terminated", lambda f: f.doStep(2 * H, H), ("doStep(t = 0.02", "terminated")),
         "doStep not continuing (repeat)": (
-            "stepped", lambda f: f.doStep(H, H), ("currentCommunicationPoint = 0.01",
-                                                  "t = 0.02")),
+            "stepped", lambda f: f.doStep(H, H), ("doStep(t = 0.01", "at t = 0.02")),
         "doStep not continuing (gap)": (
-            "stepped", lambda f: f.doStep(3 * H, H), ("currentCommunicationPoint = 0.03",)),
+            "stepped", lambda f: f.doStep(3 * H, H), ("doStep(t = 0.03",)),
         "setReal unknown value reference": (
             "stepped", lambda f: f.setReal([vr.n_real + 100], [0.0]),
-            ("no Real variable", str(vr.n_real + 100))),
+            ("unknown value reference", str(vr.n_real + 100))),
         "getReal unknown value reference": (
-            "stepped", lambda f: f.getReal([vr.n_real]), ("no Real variable", str(vr.n_real))),
+            "stepped", lambda f: f.getReal([vr.n_real]), ("unknown value reference", str(vr.n_real))),
         "setInteger unknown value reference": (
             "stepped", lambda f: f.setInteger([vr.measurement_delay_steps[-1] + 1], [0]),
-            ("no Integer variable",)),
+            ("unknown value reference",)),
         "getInteger unknown value reference": (
-            "stepped", lambda f: f.getInteger([0]), ("no Integer variable",)),
+            "stepped", lambda f: f.getInteger([0]), ("u[1]", "not a Integer")),
         "setBoolean (there are none)": (
-            "stepped", lambda f: f.setBoolean([0], [True]), ("no Boolean variables",)),
+            "stepped", lambda f: f.setBoolean([0], [True]), ("u[1]", "not a Boolean")),
         "setReal on an output": (
             "stepped", lambda f: f.setReal([vr.y[0]], [1.0]), ("y[1]", "cannot be set")),
         "setReal on a local state": (
@@ -403,15 +402,15 @@ def _cs_cases(built):
             "stepped", lambda f: f.setReal([vr.der_x[0]], [1.0]), ("der(x[1])", "cannot be set")),
         "setReal on a fixed A after initialization": (
             "stepped", lambda f: f.setReal([int(vr.A[2, 3])], [1.0]),
-            ("A[3,4]", "fixed parameter")),
+            ("A[3,4]", "is fixed")),
         "setReal on a fixed x0 after initialization": (
-            "stepped", lambda f: f.setReal([vr.x0[0]], [1.0]), ("x0[1]", "fixed parameter")),
+            "stepped", lambda f: f.setReal([vr.x0[0]], [1.0]), ("x0[1]", "is fixed")),
         "setupExperiment after initialization": (
             "stepped", lambda f: f.setupExperiment(startTime=0.0), ("fmi2SetupExperiment",)),
         "exitInitializationMode twice": (
             "stepped", lambda f: f.exitInitializationMode(), ("fmi2ExitInitializationMode",)),
         "setReal after terminate": (
-            "terminated", lambda f: f.setReal([vr.u[0]], [0.0]), ("fmi2SetReal", "terminated")),
+            "terminated", lambda f: f.setReal([vr.u[0]], [0.0]), ("fmi2SetReal", "after fmi2Terminate")),
         "terminate twice": (
             "terminated", lambda f: f.terminate(), ("fmi2Terminate", "terminated")),
         "model-exchange call on a co-simulation instance": (
@@ -444,7 +443,7 @@ def test_cs_state_machine_errors_are_logged_with_logging_off(fighter, case):
     n = len(log.records)
     if case.startswith("model-exchange"):
         assert call(fmu) == 3
-        assert any("fmi2SetTime" in m and "step complete" in m for m in log.messages()[n:])
+        assert any("fmi2SetTime" in m and "stepComplete" in m for m in log.messages()[n:])
     else:
         expect_error(lambda: call(fmu), *fragments, log=log)
     fmu.freeInstance()
@@ -467,8 +466,8 @@ def test_cs_restored_state_sets_the_communication_point(fighter):
     y4 = fmu.getReal(vr.y)
     fmu.doStep(4 * H, H)
     fmu.setFMUstate(state)
-    expect_error(lambda: fmu.doStep(5 * H, H), "currentCommunicationPoint = 0.05",
-                 "t = 0.03", log=log)
+    expect_error(lambda: fmu.doStep(5 * H, H), "doStep(t = 0.05",
+                 "at t = 0.03", log=log)
     fmu.doStep(3 * H, H)
     assert fmu.getReal(vr.y) == y4
     fmu.freeFMUstate(state)
@@ -484,7 +483,7 @@ def test_me_state_machine_errors(fighter):
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
     expect_error(lambda: fmu.setContinuousStates(x, 5), "fmi2SetContinuousStates",
-                 "initialization mode", log=log)
+                 "initializationMode", log=log)
     expect_error(lambda: fmu.enterContinuousTimeMode(), "fmi2EnterContinuousTimeMode", log=log)
     fmu.exitInitializationMode()
     expect_error(lambda: fmu.setReal([vr.x[0]], [1.0]), "x[1]", "cannot be set", log=log)

@@ -56,6 +56,19 @@ typedef struct {
 
 /* ------------------------------------------------------------------ logging */
 
+/* The logger's message is a printf format that many importers print as it is, others
+ * expand: the text itself, every % doubled, reads the same either way. */
+static void escape_percent(const char *text, char *out, size_t size)
+{
+    size_t i, j = 0;
+    for (i = 0; text[i] != '\0' && j + 2 < size; i++) {
+        if (text[i] == '%')
+            out[j++] = '%';
+        out[j++] = text[i];
+    }
+    out[j] = '\0';
+}
+
 static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_list ap)
 {
     char text[GLUE_MESSAGE_SIZE];
@@ -69,19 +82,27 @@ static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_l
     }
     if (inst->cb.logger == NULL || (status < fmi2Warning && !inst->logging_on))
         return;
-    /* the logger's message is a printf format that many importers print as it is: the
-     * text itself, every % doubled */
     {
         char escaped[2 * GLUE_MESSAGE_SIZE];
-        size_t i, j = 0;
-        for (i = 0; text[i] != '\0' && j + 2 < sizeof escaped; i++) {
-            if (text[i] == '%')
-                escaped[j++] = '%';
-            escaped[j++] = text[i];
-        }
-        escaped[j] = '\0';
+        escape_percent(text, escaped, sizeof escaped);
         inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, category, escaped);
     }
+}
+
+/* An error before there is an instance to log through. */
+static void early_error(const fmi2CallbackFunctions *functions, const char *name,
+                        const char *format, ...)
+{
+    char text[GLUE_MESSAGE_SIZE], escaped[2 * GLUE_MESSAGE_SIZE];
+    va_list ap;
+    if (functions->logger == NULL)
+        return;
+    va_start(ap, format);
+    vsnprintf(text, sizeof text, format, ap);
+    va_end(ap);
+    escape_percent(text, escaped, sizeof escaped);
+    functions->logger(functions->componentEnvironment, name, fmi2Error, "logStatusError",
+                      escaped);
 }
 
 void glue_log(GlueInstance *inst, fmi2Status status, const char *format, ...)
@@ -204,9 +225,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     (void)visible;
     if (functions == NULL || functions->allocateMemory == NULL || functions->freeMemory == NULL)
         return NULL; /* nothing to allocate with, nor (maybe) to log through */
-#define EARLY_ERROR(...) do { if (functions->logger) functions->logger( \
-        functions->componentEnvironment, name, fmi2Error, "logStatusError", __VA_ARGS__); \
-        return NULL; } while (0)
+#define EARLY_ERROR(...) do { early_error(functions, name, __VA_ARGS__); return NULL; } while (0)
 #ifdef GLUE_MODEL_EXCHANGE
     if (fmuType != fmi2CoSimulation && fmuType != fmi2ModelExchange)
         EARLY_ERROR("fmi2Instantiate: unknown FMU type %d", (int)fmuType);
