@@ -381,12 +381,12 @@ def _cs_cases(built):
         "doStep not continuing (repeat)": (
             "stepped", lambda f: f.doStep(H, H), ("doStep(t = 0.01", "at t = 0.02")),
         "doStep not continuing (gap)": (
-            "stepped", lambda f: f.doStep(3 * H, H), ("doStep(t = 0.03",)),
+            "stepped", lambda f: f.doStep(3 * H, H), (f"doStep(t = {3 * H:.17g}",)),
         "setReal unknown value reference": (
             "stepped", lambda f: f.setReal([vr.n_real + 100], [0.0]),
             ("unknown value reference", str(vr.n_real + 100))),
         "getReal unknown value reference": (
-            "stepped", lambda f: f.getReal([vr.n_real]), ("unknown value reference", str(vr.n_real))),
+            "stepped", lambda f: f.getReal([vr.n_real]), (f"value reference {vr.n_real}", "not a Real")),
         "setInteger unknown value reference": (
             "stepped", lambda f: f.setInteger([vr.measurement_delay_steps[-1] + 1], [0]),
             ("unknown value reference",)),
@@ -466,8 +466,8 @@ def test_cs_restored_state_sets_the_communication_point(fighter):
     y4 = fmu.getReal(vr.y)
     fmu.doStep(4 * H, H)
     fmu.setFMUstate(state)
-    expect_error(lambda: fmu.doStep(5 * H, H), "doStep(t = 0.05",
-                 "at t = 0.03", log=log)
+    expect_error(lambda: fmu.doStep(5 * H, H), f"doStep(t = {5 * H:.17g}",
+                 f"at t = {2 * H + H:.17g}", log=log)
     fmu.doStep(3 * H, H)
     assert fmu.getReal(vr.y) == y4
     fmu.freeFMUstate(state)
