@@ -13,6 +13,7 @@ import shutil
 import struct
 import subprocess
 import zipfile
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -757,3 +758,35 @@ def test_paper_flight_through_libcosim_agrees_with_the_kernel(native, detector):
     for key in ("detection_time", "isolation_time", "isolated_surface", "fault_degree_status"):
         assert res.summary[key] == ref.summary[key], key
     assert res.summary["isolated_surface"] == "left_horizontal_tail"
+
+
+def test_plant_and_filter_share_one_glue(native, fmus):
+    """Both C FMUs ship the same fmi2_glue.{c,h}, byte for byte, and define no FMI
+    function elsewhere; a call the glue refuses gets the same answer from both."""
+    import re
+
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    glue_dir = Path(__file__).resolve().parents[1] / "fdf_fmu" / "fmu" / "c"
+    with zipfile.ZipFile(fmus.plant) as zf:
+        plant_src = {n[len("sources/"):]: zf.read(n) for n in zf.namelist()
+                     if n.startswith("sources/") and n.endswith((".c", ".h"))}
+    filter_src = {p.name: p.read_bytes() for p in (native["dir"] / "sources").iterdir()
+                  if p.suffix in (".c", ".h")}
+    for name in ("fmi2_glue.c", "fmi2_glue.h"):
+        assert plant_src[name] == filter_src[name] == (glue_dir / name).read_bytes(), name
+    definition = re.compile(rb"^(?:fmi2Status|fmi2Component|void|const char \*)\s*fmi2[A-Z]\w*\(",
+                            re.M)
+    for sources in (plant_src, filter_src):
+        defining = {n for n, text in sources.items() if definition.search(text)}
+        assert defining == {"fmi2_glue.c"}, defining
+    for path in (fmus.plant, native["fmu"]):
+        inst = FmuInstance(path, "shared")
+        try:
+            inst.initialize(0.0)
+            n = len(inst.md.modelVariables)
+            assert inst.status("getReal", [n]) == 3  # fmi2Error
+            assert inst.messages[-1][1:] == (
+                "logStatusError", f"fmi2GetReal: unknown value reference {n} "
+                f"(this FMU has 0..{n - 1})")
+        finally:
+            inst.close()
