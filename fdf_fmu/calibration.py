@@ -38,6 +38,10 @@ __all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "defaul
            "noise_std_option"]
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
+#: Seeds of the calibration flights (noise and model-perturbation streams); no test,
+#: campaign or example flight uses them.
+CALIBRATION_SEEDS = range(1000, 1008)
+
 NOISE_DEG = 0.05
 _UNIT_FACTOR = {"rad": np.pi / 180, "rad/s": np.pi / 180, "deg": 1.0, "deg/s": 1.0}
 
@@ -78,10 +82,11 @@ CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_dou
                           "multisine")
 
 
-def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=range(1000, 1008),
+def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=CALIBRATION_SEEDS,
               manoeuvres=CALIBRATION_MANOEUVRES, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
-              safety=1.25) -> Detector:
-    """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``.
+              safety=1.25, diagnosis=True) -> Detector:
+    """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``, then the
+    diagnosis (:func:`calibrate_diagnosis`).
 
     Parameters
     ----------
@@ -99,6 +104,9 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         Seconds per calibration flight.
     safety : float
         Margin factor on both terms.
+    diagnosis : bool
+        Also calibrate the diagnosis (most of the cost).  False keeps the detector's
+        diagnosis settings and its record of them.
 
     Returns
     -------
@@ -119,8 +127,10 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                         noise_power_direction=tuple(power_p.tolist()),
                                         noise_power_filter=tuple(power_r.tolist()),
                                         degree_std_inflation=1.0)
-    thresholds = calibrate_diagnosis(thresholds, h=h, uncertainty=uncertainty, noise=noise, seeds=seeds,
-                                     manoeuvres=usable, duration=duration, safety=safety)
+    if diagnosis:
+        thresholds = calibrate_diagnosis(thresholds, h=h, uncertainty=uncertainty, noise=noise,
+                                         seeds=seeds, manoeuvres=usable, duration=duration,
+                                         safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
@@ -130,12 +140,13 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                 "error, which is not an output; the reported one is the "
                                 "diagnosis's (degree_model_error_level)",
     }
-    record["diagnosis"] = thresholds.settings.calibration["diagnosis"]
+    record["diagnosis"] = (thresholds.settings.calibration or {}).get(
+        "diagnosis", "not calibrated: the settings' diagnosis values are kept")
     return thresholds.with_settings(calibration=record)
 
 
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
-                        seeds=range(1000, 1008), manoeuvres=CALIBRATION_MANOEUVRES,
+                        seeds=CALIBRATION_SEEDS, manoeuvres=CALIBRATION_MANOEUVRES,
                         amplitudes=None, duration=20.0, safety=1.25) -> Detector:
     """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
     ``consistency_budget`` from fault-free flights with the noise and the model uncertainty

@@ -354,7 +354,7 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import calibrate, noise_std_option
+    from .calibration import CALIBRATION_SEEDS, calibrate, noise_std_option
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
@@ -370,7 +370,17 @@ def _cmd_calibrate(args) -> int:
     if not (math.isfinite(args.step) and args.step > 0):
         raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
     out = Path(args.output) if args.output else detector_write_path(det.model)
-    cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise)
+    if args.seeds < 1:
+        raise ScenarioError(f"--seeds must be at least 1, got {args.seeds!r}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ScenarioError(f"--duration must be a positive finite number of seconds, "
+                            f"got {args.duration!r}")
+    if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
+        raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
+                            "this detector has none: calibrate without --thresholds-only")
+    cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise,
+                    seeds=range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds),
+                    duration=args.duration, diagnosis=not args.thresholds_only)
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings
@@ -624,6 +634,14 @@ def _add_calibrate_parser(sub) -> None:
     p.add_argument("--noise", type=float, default=1.0,
                    help="sensor noise of the calibration flights, as a multiple of --noise-std "
                         "(default: 1)")
+    p.add_argument("--seeds", type=int, default=8,
+                   help="number of calibration seeds (default: 8, the packaged detectors'; fewer "
+                        "is quicker and less conservative)")
+    p.add_argument("--duration", type=float, default=20.0,
+                   help="seconds per calibration flight (default: 20)")
+    p.add_argument("--thresholds-only", action="store_true",
+                   help="calibrate the seed's thresholds only and keep the detector's diagnosis "
+                        "settings (the diagnosis is most of the cost)")
     p.add_argument("--output", help="detector file to write (default: where every command looks, "
                                     "see above)")
     p.set_defaults(func=_cmd_calibrate)

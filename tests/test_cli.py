@@ -53,6 +53,11 @@ def test_simulate_json_summary(tmp_path, capsys):
     assert not list(tmp_path.glob("paper*"))
 
 
+#: A calibration on 2 seeds of 10 s flights (the default is 8 of 20 s): where the test
+#: checks where the detector goes and that it then isolates, not the thresholds' values.
+QUICK_CALIBRATION = ("--seeds", "2", "--duration", "10")
+
+
 def test_paper_main_job(tmp_path, capsys):
     assert main(["paper", "--out", str(tmp_path / "results"), "--fmu-dir", str(tmp_path / "dist"),
                  "--json"]) == 0
@@ -68,7 +73,7 @@ def test_new_model_calibrated_and_flown_end_to_end(tmp_path, capsys):
     calibrate a detector for it, then isolate an aileron fault with it."""
     det = tmp_path / "f16.detector.json"
     assert main(["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
-                 "--spectra", "-2,-2.5;-3;-4", "--output", str(det)]) == 0
+                 "--spectra", "-2,-2.5;-3;-4", "--output", str(det), *QUICK_CALIBRATION]) == 0
     capsys.readouterr()
     assert main(["simulate", "--detector", str(det), "--scenario", "custom", "--manoeuvre",
                  "hard", "--fault", "aileron", "--degree", "0.2", "--uncertainty", "0.005",
@@ -108,7 +113,7 @@ def test_calibrate_writes_where_every_command_looks(tmp_path, capsys, monkeypatc
     plane.parent.mkdir()
     shutil.copy(models_dir() / "f16_lateral_502fts.json", plane)
     assert main(["calibrate", "--model", str(plane), "--faults", "aileron,rudder",
-                 "--spectra", "-2,-2.5;-3;-4"]) == 0
+                 "--spectra", "-2,-2.5;-3;-4", *QUICK_CALIBRATION]) == 0
     out = capsys.readouterr().out
     written = plane.with_name("f16copy.detector.json")
     assert written.is_file() and f"wrote {written}" in out
@@ -125,11 +130,32 @@ def test_calibrate_of_a_packaged_model_goes_to_the_user_folder(tmp_path, capsys,
     monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
     monkeypatch.chdir(tmp_path)
     assert main(["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
-                 "--spectra", "-2,-2.5;-3;-4"]) == 0
+                 "--spectra", "-2,-2.5;-3;-4", *QUICK_CALIBRATION]) == 0
     target = tmp_path / "home" / "detectors" / "f16_lateral_502fts.detector.json"
     assert target.is_file() and str(target) in capsys.readouterr().out
     assert detector_search_path("f16_lateral_502fts")[0] == target
-    assert load_detector("f16_lateral_502fts").source == str(target)
+    loaded = load_detector("f16_lateral_502fts")
+    assert loaded.source == str(target)
+    # the quick calibration's seeds and flight length are on record, for both stages
+    record = loaded.settings.calibration
+    assert record["seeds"] == [1000, 1001] and record["duration"] == 10.0
+    assert record["diagnosis"]["seeds"] == [1000, 1001] and record["diagnosis"]["duration"] == 10.0
+
+
+@pytest.mark.parametrize("options, message", [
+    (["--seeds", "0"], "--seeds must be at least 1, got 0"),
+    (["--duration", "-1"], "--duration must be a positive finite number of seconds, got -1.0"),
+    (["--duration", "nan"], "got nan"),
+    (["--faults", "aileron,rudder", "--spectra", "-2,-2.5;-3;-4", "--thresholds-only"],
+     "this detector has none"),
+])
+def test_calibrate_refuses_bad_options_naming_them(tmp_path, capsys, monkeypatch, options,
+                                                   message):
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    assert main(["calibrate", "--model", "f16_lateral_502fts", *options,
+                 "--output", str(tmp_path / "d.json")]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "d.json").exists()
 
 
 def test_new_detector_default_window_is_the_packaged_detectors(fighter):
@@ -221,7 +247,7 @@ def test_new_model_from_design_to_cosim_without_bank_or_detector(tmp_path, monke
     assert main(["design", "--model", model]) == 0
     out = capsys.readouterr().out
     assert "bank 'auto'" in out and "alternatives" in out  # it says why it chose the bank
-    assert main(["calibrate", "--model", model]) == 0
+    assert main(["calibrate", "--model", model, *QUICK_CALIBRATION]) == 0
     assert (tmp_path / "lateral_test.detector.json").is_file()  # next to the model file
     capsys.readouterr()
     flight = ["--model", model, "--scenario", "custom", "--fault", "rudder", "--degree", "0.3",
@@ -279,10 +305,15 @@ def test_recalibrating_the_fighter_reproduces_its_packaged_thresholds(tmp_path, 
     assert list(packaged.bank.surfaces) != packaged.model.input_names
     out = tmp_path / "recal.detector.json"
     assert main(["calibrate", "--model", str(models_dir() / "fighter_h0.5km_ma0.6.json"),
-                 "--output", str(out)]) == 0
+                 "--thresholds-only", "--output", str(out)]) == 0
     again = json.loads(out.read_text())["settings"]
     for key in ("noise_threshold", "input_gain", "fixed_threshold"):
         assert np.allclose(again[key], getattr(packaged.settings, key), rtol=1e-9, atol=0), key
+    # --thresholds-only keeps the diagnosis's settings and their record as they were
+    for key in ("model_error_level", "degree_model_error_level", "diagnosis_threshold",
+                "consistency_budget"):
+        assert again[key] == getattr(packaged.settings, key), key
+    assert again["calibration"]["diagnosis"] == packaged.settings.calibration["diagnosis"]
 
 
 def test_a_changed_paper_scenario_is_not_labelled_paper(tmp_path, capsys):
