@@ -171,6 +171,15 @@ static GlueInstance *allowed(fmi2Component c, const char *call, int modes)
     return inst;
 }
 
+/* A transition of the state machine, once allowed() (or me_allowed()) let the call in. */
+static fmi2Status enter_mode(GlueInstance *inst, int mode)
+{
+    if (inst == NULL)
+        return fmi2Error;
+    inst->s.mode = mode;
+    return fmi2OK;
+}
+
 #ifdef GLUE_MODEL_EXCHANGE
 #define ME_MODES (MODE_EVENT | MODE_CONTINUOUS)
 #else
@@ -293,11 +302,7 @@ fmi2Status fmi2SetupExperiment(fmi2Component c, fmi2Boolean toleranceDefined, fm
 
 fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 {
-    GlueInstance *inst = allowed(c, "fmi2EnterInitializationMode", MODE_INSTANTIATED);
-    if (inst == NULL)
-        return fmi2Error;
-    inst->s.mode = MODE_INITIALIZATION;
-    return fmi2OK;
+    return enter_mode(allowed(c, "fmi2EnterInitializationMode", MODE_INSTANTIATED), MODE_INITIALIZATION);
 }
 
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
@@ -312,11 +317,7 @@ fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 
 fmi2Status fmi2Terminate(fmi2Component c)
 {
-    GlueInstance *inst = allowed(c, "fmi2Terminate", MODE_STEP_COMPLETE | ME_MODES);
-    if (inst == NULL)
-        return fmi2Error;
-    inst->s.mode = MODE_TERMINATED;
-    return fmi2OK;
+    return enter_mode(allowed(c, "fmi2Terminate", MODE_STEP_COMPLETE | ME_MODES), MODE_TERMINATED);
 }
 
 fmi2Status fmi2Reset(fmi2Component c)
@@ -815,11 +816,7 @@ static int bad_states(GlueInstance *inst, const char *call, const void *x, size_
 
 fmi2Status fmi2EnterEventMode(fmi2Component c)
 {
-    GlueInstance *inst = me_allowed(c, "fmi2EnterEventMode", ME_MODES);
-    if (inst == NULL)
-        return fmi2Error;
-    inst->s.mode = MODE_EVENT;
-    return fmi2OK;
+    return enter_mode(me_allowed(c, "fmi2EnterEventMode", ME_MODES), MODE_EVENT);
 }
 
 fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
@@ -844,11 +841,7 @@ fmi2Status fmi2NewDiscreteStates(fmi2Component c, fmi2EventInfo *eventInfo)
 
 fmi2Status fmi2EnterContinuousTimeMode(fmi2Component c)
 {
-    GlueInstance *inst = me_allowed(c, "fmi2EnterContinuousTimeMode", MODE_EVENT);
-    if (inst == NULL)
-        return fmi2Error;
-    inst->s.mode = MODE_CONTINUOUS;
-    return fmi2OK;
+    return enter_mode(me_allowed(c, "fmi2EnterContinuousTimeMode", MODE_EVENT), MODE_CONTINUOUS);
 }
 
 fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean noSetFMUStatePriorToCurrentPoint,
