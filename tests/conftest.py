@@ -1,10 +1,19 @@
 """Shared fixtures: the default model and detector, loaded once."""
 
-import numpy as np
-import pytest
+import os
 
-from fdf_fmu.detector import load_detector
-from fdf_fmu.model import load_model
+# One BLAS thread per test process, set before numpy loads OpenBLAS: the kernel's
+# matrices are tiny, and with one pytest-xdist worker per core the extra threads only
+# spin against the other workers (benchmarks/bench_blas_threads.py measures it).  The
+# subprocesses the tests start inherit it.
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+os.environ.setdefault("OMP_NUM_THREADS", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from fdf_fmu.detector import load_detector  # noqa: E402
+from fdf_fmu.model import load_model  # noqa: E402
 
 
 @pytest.fixture(scope="session", autouse=True)
