@@ -4,7 +4,10 @@ engine vs FMUs, worst-case search."""
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -32,11 +35,11 @@ first_seed = 70000
 chunk_size = 6
 thresholds = ["adaptive", "fixed"]
 [defaults]
-duration = 10.0
+duration = 4.0
 step_size = 0.01
 noise = 1.0
 uncertainty = 0.005
-fault_onset = {uniform = [2.0, 5.0]}
+fault_onset = {uniform = [1.0, 2.0]}
 amplitude = {uniform = [0.5, 1.0]}
 [[group]]
 name = "fault-free"
@@ -59,7 +62,10 @@ isolation_seeds = [910000, 910002]
 degree_range = [0.01, 0.3]
 degree_points = 4
 refine_steps = 1
+onset = 1.0
 """
+# 4 s flights keep the tests quick; every onset (1…2 s) leaves 2 s of flight in which an
+# excited fault is detected and isolated (test_small_campaign_on_the_local_cluster checks it)
 
 
 def _write(tmp_path, text, name="c.toml"):
@@ -90,7 +96,7 @@ def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):
     faults = [sc for _, g, sc in runs if g == "faults"]
     cells = pd.Series([(s.fault_surface, s.fault_degree, s.manoeuvre) for s in faults]).value_counts()
     assert len(cells) == 12 and set(cells) == {2}
-    assert all(2.0 <= s.fault_onset <= 5.0 for s in faults)
+    assert all(1.0 <= s.fault_onset <= 2.0 for s in faults)
     assert c.scenarios() == runs  # seeded: the same draws every time
     big = c.with_runs(100)
     assert big.runs == 100 and [g.runs for g in big.groups] == [33, 67]
@@ -245,14 +251,33 @@ def client():
     cluster.close()
 
 
+def _made_once(tmp_path_factory, name, make):
+    """A folder ``name`` made by ``make(folder)`` once per test session: the pytest-xdist
+    workers share it (the first to get the lock makes it, the others wait and reuse it)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the session's folder, above the workers' own
+    d = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (d / "made").exists():
+            shutil.rmtree(d, ignore_errors=True)  # a maker that failed half-way
+            d.mkdir()
+            make(d)
+            (d / "made").touch()
+    return d
+
+
 @pytest.fixture(scope="module")
 def small(tmp_path_factory, client):
-    d = tmp_path_factory.mktemp("campaign")
+    def make(d):
+        (d / "small.toml").write_text(SMALL, encoding="utf-8")
+        info = run_campaign(load_campaign(d / "small.toml"), d / "out", client=client,
+                            progress=False, log=lambda *a: None)
+        (d / "info.json").write_text(json.dumps(info), encoding="utf-8")
+    d = _made_once(tmp_path_factory, "small-campaign", make)
     f = d / "small.toml"
-    f.write_text(SMALL, encoding="utf-8")
-    c = load_campaign(f)
-    info = run_campaign(c, d / "out", client=client, progress=False, log=lambda *a: None)
-    return c, f, d / "out", info
+    return load_campaign(f), f, d / "out", json.loads((d / "info.json").read_text(encoding="utf-8"))
 
 
 def test_small_campaign_on_the_local_cluster(small):
@@ -276,6 +301,10 @@ def test_small_campaign_on_the_local_cluster(small):
         assert bool(row["false_alarm"]) == r.summary["false_alarm"]
         assert row["max_ratio_fault_free"] == r.summary["max_ratio_fault_free"]
         assert row["isolated_surface"] == (r.summary["isolated_surface"] or "none")
+    # the 4 s flights are long enough: every excited fault is detected, and isolated at Z = 0.4
+    excited = cal[(cal.fault_surface != "none") & cal.excitation_time.notna()]
+    assert len(excited) >= 24 and excited["detected"].all()
+    assert excited[excited.fault_degree == 0.4]["correctly_isolated"].all()
     # confusion rows sum to the run counts of each true surface
     cm = M.confusion_matrix(a.reset_index(), list(det.bank.surfaces))
     assert cm.to_numpy().sum() == c.runs
@@ -305,11 +334,14 @@ def test_report_is_written(small, tmp_path):
     assert head["modes"]["adaptive"]["fault_free_runs"] == 12
 
 
-def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
+def test_resume_after_kill_gives_the_same_rows(small, client, tmp_path):
     c, f, ref_out, _ = small
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "fdf_fmu.campaign.cli", str(f), "--out", str(out), "--quiet",
-           "--no-worst-case", "--no-report", "--fmu-sample", "0", "--workers", "1"]
+    # both runs on the module's cluster: the process killed is the campaign's client, the
+    # one that writes the chunk files
+    args = [str(f), "--out", str(out), "--quiet", "--no-worst-case", "--no-report",
+            "--fmu-sample", "0", "--scheduler", client.scheduler.address]
+    cmd = [sys.executable, "-m", "fdf_fmu.campaign.cli", *args]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 600  # the first chunk, however loaded the machine
@@ -325,18 +357,21 @@ def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
             os.killpg(proc.pid, signal.SIGKILL)
     partial = sorted(p.name for p in (out / "runs").glob("*.parquet"))
     assert 1 <= len(partial) < 6, partial
-    before = {p: (out / "runs" / p).read_bytes() for p in partial}
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)  # a hang, not a speed limit
-    assert r.returncode == 0, r.stderr
+    def stamp(p):
+        st = (out / "runs" / p).stat()  # a chunk rewritten in place gets a new inode and time
+        return (out / "runs" / p).read_bytes(), st.st_ino, st.st_mtime_ns
+    before = {p: stamp(p) for p in partial}
+    assert campaign_main(args) == 0
     # finished chunks were not redone, the result equals the uninterrupted campaign
-    assert all((out / "runs" / p).read_bytes() == b for p, b in before.items())
+    assert {p: stamp(p) for p in partial} == before
+    stages = json.loads((out / "run_info.json").read_text(encoding="utf-8"))["stages"]
+    assert stages["calibrated"]["computed"] == 6 - len(partial) and stages["zero_fa"]["computed"] == 6
     got, want = load_runs(out), load_runs(ref_out)
     assert not got.duplicated(["stage", "run_id", "threshold_mode"]).any()
     pd.testing.assert_frame_equal(got, want)
     # a different campaign may not resume into this folder
     other = _write(tmp_path, SMALL.replace("seed = 3", "seed = 4"), "other.toml")
-    assert campaign_main([str(other), "--out", str(out), "--quiet", "--no-worst-case", "--no-report",
-                          "--fmu-sample", "0", "--workers", "1"]) == 2
+    assert campaign_main([str(other), *args[1:]]) == 2
 
 
 def test_batch_engine_agrees_with_the_fmus(small):
@@ -368,6 +403,33 @@ def test_worst_case_search(small, client, capsys):
             assert all(g["isolated"] == 1.0 for g in grid if g["z"] >= r["smallest_z"] - 1e-12)
             if r["largest_failing_z"] is not None:
                 assert r["largest_failing_z"] < r["smallest_z"]
+    # the search finds something: a smallest degree bracketed by a failing one, refined
+    # between two grid degrees
+    found = [r for r in w["smallest_degree"].values()
+             if r["smallest_z"] is not None and r["largest_failing_z"] is not None]
+    assert found
+    assert any(r["smallest_z"] not in [g["z"] for g in r["grid"]] or
+               r["largest_failing_z"] not in [g["z"] for g in r["grid"]] for r in found)
+
+
+def test_amplitude_refinement_flies_each_amplitude_once(monkeypatch):
+    """Bounded Brent on a known peak; the best point is not flown again for its verdict."""
+    from types import SimpleNamespace
+
+    from fdf_fmu.campaign import worst_case as W
+    from fdf_fmu.campaign.engine import _detector_key
+    flown = []
+
+    def fake_run_batch(scs, det):
+        flown.extend(sc.amplitude for sc in scs)
+        return [SimpleNamespace(summary={"max_ratio_fault_free": 1.2 - (sc.amplitude - 0.8) ** 2,
+                                         "false_alarm": sc.amplitude > 0.7}) for sc in scs]
+    monkeypatch.setattr(W, "run_batch", fake_run_batch)
+    key = _detector_key(load_campaign(default_campaign_path()))
+    r = W.refine_amplitude(key, "adaptive", "hard", 900000, [0.5, 1.5], 1.0, 0.005, 1.0, 0.01,
+                           {"amplitude": 0.5, "max_ratio": 0.0})
+    assert r["amplitude"] == pytest.approx(0.8, abs=2e-3) and r["false_alarm"] is True
+    assert len(flown) == len(set(flown)) == r["evaluations"]
 
 
 # ---------------------------------------------------------------- issue 10: report and --quiet
@@ -427,7 +489,12 @@ def test_too_few_runs_warn_about_empty_strata(tmp_path, capsys):
         c.with_runs(3)
 
 
-def test_resuming_a_finished_campaign_is_fast_and_reuses_the_checks(client, tmp_path, capsys):
+def _no_cluster(*args, **kwargs):
+    raise AssertionError("a dask cluster or client was opened")
+
+
+def test_resuming_a_finished_campaign_is_fast_and_reuses_the_checks(client, tmp_path, capsys,
+                                                                     monkeypatch):
     """Second run of a finished campaign: no chunk, FMU sample or worst-case search is
     redone (their files are untouched) and no cluster is started."""
     text = SMALL[:SMALL.index("[worst_case]")] + """[worst_case]
@@ -436,18 +503,26 @@ seeds = [900000, 900001]
 isolation_seeds = [910000, 910001]
 degree_points = 2
 refine_steps = 0
-onset = 1.0
+onset = 0.5
 """
-    text = text.replace("runs = 24", "runs = 12").replace("duration = 10.0", "duration = 3.0")
-    f = _write(tmp_path, text.replace("[2.0, 5.0]", "[1.0, 2.0]"), "quick.toml")
+    # 2 s flights; the fault-free runs fly off the reference noise, so the worst-case search
+    # starts its (serial, costly) amplitude refinement from its grid alone
+    quick = {"runs = 24": "runs = 12", "duration = 4.0": "duration = 2.0",
+             "[1.0, 2.0]": "[0.5, 1.0]", 'fault_surface = "none"': 'fault_surface = "none"\nnoise = 0.5'}
+    for old, new in quick.items():
+        assert old in text
+        text = text.replace(old, new)
+    f = _write(tmp_path, text, "quick.toml")
     copy = tmp_path / "finished"
     args = [str(f), "--out", str(copy), "--fmu-sample", "1", "--quiet"]
     assert campaign_main(args + ["--scheduler", client.scheduler.address]) == 0
-    stamps = {n: (copy / n).stat().st_mtime_ns for n in ("fmu_check.json", "worst_case.json")}
+    files = ["fmu_check.json", "worst_case.json", *(f"runs/{p.name}" for p in (copy / "runs").iterdir())]
+    stamps = {n: (copy / n).stat().st_mtime_ns for n in files}
+    assert len(stamps) == 2 + 4 + 2  # 4 calibrated and 2 zero_fa chunks
     capsys.readouterr()
-    t0 = time.perf_counter()
-    assert campaign_main(args) == 0  # no --scheduler: a cluster would take seconds to start
-    assert time.perf_counter() - t0 < 5.0
+    # no --scheduler, and no cluster or client may be opened: nothing is left to compute
+    monkeypatch.setattr("fdf_fmu.campaign.engine.open_client", _no_cluster)
+    assert campaign_main(args) == 0
     assert {n: (copy / n).stat().st_mtime_ns for n in stamps} == stamps
     err = capsys.readouterr().err
     assert "report:" in err and "adaptive: false alarms" in err

@@ -28,11 +28,11 @@ chunk_size = 4
 thresholds = ["adaptive"]
 fmu_sample = 0
 [defaults]
-duration = 6.0
+duration = 3.0
 step_size = 0.01
 noise = 1.0
 uncertainty = 0.005
-fault_onset = 2.0
+fault_onset = 1.0
 amplitude = 1.0
 [[group]]
 name = "fault-free"

@@ -60,11 +60,15 @@ def refine_amplitude(key, mode, manoeuvre, seed, bounds, noise, uncertainty, dur
     and seed; returns the best point found (never worse than ``start``)."""
     from scipy.optimize import minimize_scalar
     det = _detector(key, mode)
+    flown = {}  # amplitude -> summary: the best point is not flown a second time
 
     def ratio(a):
-        sc = Scenario(manoeuvre=manoeuvre, amplitude=float(a), duration=duration, step_size=h,
-                      noise=noise, uncertainty=uncertainty, seed=int(seed), name="worst-refine")
-        return run_batch([sc], det)[0].summary
+        a = float(a)
+        if a not in flown:
+            sc = Scenario(manoeuvre=manoeuvre, amplitude=a, duration=duration, step_size=h,
+                          noise=noise, uncertainty=uncertainty, seed=int(seed), name="worst-refine")
+            flown[a] = run_batch([sc], det)[0].summary
+        return flown[a]
 
     opt = minimize_scalar(lambda a: -ratio(a)["max_ratio_fault_free"], bounds=tuple(bounds),
                           method="bounded", options={"xatol": 1e-3 * (bounds[1] - bounds[0]), "maxiter": 16})
