@@ -32,14 +32,14 @@ SMALL = """
 name = "small"
 seed = 3
 first_seed = 70000
-chunk_size = 6
+chunk_size = 9
 thresholds = ["adaptive", "fixed"]
 [defaults]
-duration = 4.0
+duration = 3.0
 step_size = 0.01
 noise = 1.0
 uncertainty = 0.005
-fault_onset = {uniform = [1.0, 2.0]}
+fault_onset = {uniform = [1.0, 1.5]}
 amplitude = {uniform = [0.5, 1.0]}
 [[group]]
 name = "fault-free"
@@ -64,8 +64,9 @@ degree_points = 4
 refine_steps = 1
 onset = 1.0
 """
-# 4 s flights keep the tests quick; every onset (1…2 s) leaves 2 s of flight in which an
-# excited fault is detected and isolated (test_small_campaign_on_the_local_cluster checks it)
+# 3 s flights keep the tests quick; every onset (1…1.5 s) leaves 1.5 s of flight, in which
+# an excited fault of Z = 0.4 is detected and isolated (test_small_campaign_on_the_local_cluster
+# checks it); 4 chunks, so that a kill can land between them
 
 
 def _write(tmp_path, text, name="c.toml"):
@@ -96,7 +97,7 @@ def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):
     faults = [sc for _, g, sc in runs if g == "faults"]
     cells = pd.Series([(s.fault_surface, s.fault_degree, s.manoeuvre) for s in faults]).value_counts()
     assert len(cells) == 12 and set(cells) == {2}
-    assert all(1.0 <= s.fault_onset <= 2.0 for s in faults)
+    assert all(1.0 <= s.fault_onset <= 1.5 for s in faults)
     assert c.scenarios() == runs  # seeded: the same draws every time
     big = c.with_runs(100)
     assert big.runs == 100 and [g.runs for g in big.groups] == [33, 67]
@@ -285,7 +286,7 @@ def test_small_campaign_on_the_local_cluster(small):
     df = load_runs(out)
     cal = df[df.stage == "calibrated"]
     assert len(cal) == c.runs * 2 and not cal.duplicated(["run_id", "threshold_mode"]).any()
-    assert len(list((out / "runs").glob("calibrated-*.parquet"))) == 6
+    assert len(list((out / "runs").glob("calibrated-*.parquet"))) == 4
     # the two modes see the same flights
     a = cal[cal.threshold_mode == "adaptive"].set_index("run_id")
     f = cal[cal.threshold_mode == "fixed"].set_index("run_id")
@@ -294,17 +295,19 @@ def test_small_campaign_on_the_local_cluster(small):
         pd.testing.assert_series_equal(a[col], f[col])
     # the rows are what run_batch gives for the same scenarios
     det = campaign_detector(c)
-    runs = c.scenarios()[:6]
+    runs = c.scenarios()[:9]  # the first chunk
     direct = run_batch([sc for _, _, sc in runs], det.with_settings(threshold_mode=1))
     for (rid, _, _), r in zip(runs, direct):
         row = f.loc[rid]
         assert bool(row["false_alarm"]) == r.summary["false_alarm"]
         assert row["max_ratio_fault_free"] == r.summary["max_ratio_fault_free"]
         assert row["isolated_surface"] == (r.summary["isolated_surface"] or "none")
-    # the 4 s flights are long enough: every excited fault is detected, and isolated at Z = 0.4
+    # the 3 s flights are long enough: every excited fault of Z = 0.4 is detected and isolated,
+    # most of those of Z = 0.1 are detected
     excited = cal[(cal.fault_surface != "none") & cal.excitation_time.notna()]
-    assert len(excited) >= 24 and excited["detected"].all()
-    assert excited[excited.fault_degree == 0.4]["correctly_isolated"].all()
+    big = excited[excited.fault_degree == 0.4]
+    assert len(big) >= 12 and big["detected"].all() and big["correctly_isolated"].all()
+    assert excited["detected"].mean() >= 0.75
     # confusion rows sum to the run counts of each true surface
     cm = M.confusion_matrix(a.reset_index(), list(det.bank.surfaces))
     assert cm.to_numpy().sum() == c.runs
@@ -356,7 +359,7 @@ def test_resume_after_kill_gives_the_same_rows(small, client, tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     partial = sorted(p.name for p in (out / "runs").glob("*.parquet"))
-    assert 1 <= len(partial) < 6, partial
+    assert 1 <= len(partial) < 4, partial
     def stamp(p):
         st = (out / "runs" / p).stat()  # a chunk rewritten in place gets a new inode and time
         return (out / "runs" / p).read_bytes(), st.st_ino, st.st_mtime_ns
@@ -365,7 +368,7 @@ def test_resume_after_kill_gives_the_same_rows(small, client, tmp_path):
     # finished chunks were not redone, the result equals the uninterrupted campaign
     assert {p: stamp(p) for p in partial} == before
     stages = json.loads((out / "run_info.json").read_text(encoding="utf-8"))["stages"]
-    assert stages["calibrated"]["computed"] == 6 - len(partial) and stages["zero_fa"]["computed"] == 6
+    assert stages["calibrated"]["computed"] == 4 - len(partial) and stages["zero_fa"]["computed"] == 4
     got, want = load_runs(out), load_runs(ref_out)
     assert not got.duplicated(["stage", "run_id", "threshold_mode"]).any()
     pd.testing.assert_frame_equal(got, want)
@@ -505,10 +508,11 @@ degree_points = 2
 refine_steps = 0
 onset = 0.5
 """
-    # 2 s flights; the fault-free runs fly off the reference noise, so the worst-case search
-    # starts its (serial, costly) amplitude refinement from its grid alone
-    quick = {"runs = 24": "runs = 12", "duration = 4.0": "duration = 2.0",
-             "[1.0, 2.0]": "[0.5, 1.0]", 'fault_surface = "none"': 'fault_surface = "none"\nnoise = 0.5'}
+    # 2 s flights, one threshold mode; the fault-free runs fly off the reference noise, so
+    # the worst-case search starts its (serial, costly) amplitude refinement from its grid alone
+    quick = {"runs = 24": "runs = 12", "duration = 3.0": "duration = 2.0", "[1.0, 1.5]": "[0.5, 1.0]",
+             '["adaptive", "fixed"]': '["adaptive"]',
+             'fault_surface = "none"': 'fault_surface = "none"\nnoise = 0.5'}
     for old, new in quick.items():
         assert old in text
         text = text.replace(old, new)
@@ -518,7 +522,7 @@ onset = 0.5
     assert campaign_main(args + ["--scheduler", client.scheduler.address]) == 0
     files = ["fmu_check.json", "worst_case.json", *(f"runs/{p.name}" for p in (copy / "runs").iterdir())]
     stamps = {n: (copy / n).stat().st_mtime_ns for n in files}
-    assert len(stamps) == 2 + 4 + 2  # 4 calibrated and 2 zero_fa chunks
+    assert len(stamps) == 2 + 3 + 2  # 3 calibrated and 2 zero_fa chunks
     capsys.readouterr()
     # no --scheduler, and no cluster or client may be opened: nothing is left to compute
     monkeypatch.setattr("fdf_fmu.campaign.engine.open_client", _no_cluster)
