@@ -43,7 +43,8 @@ fault_onset = {uniform = [1.0, 1.5]}
 amplitude = {uniform = [0.5, 1.0]}
 [[group]]
 name = "fault-free"
-runs = 12
+runs = 9
+duration = 2.0
 fault_surface = "none"
 manoeuvre = ["gentle", "hard", "multisine"]
 grid = ["manoeuvre"]
@@ -62,11 +63,12 @@ isolation_seeds = [910000, 910002]
 degree_range = [0.01, 0.3]
 degree_points = 4
 refine_steps = 1
-onset = 1.0
+onset = 0.5
 """
-# 3 s flights keep the tests quick; every onset (1…1.5 s) leaves 1.5 s of flight, in which
-# an excited fault of Z = 0.4 is detected and isolated (test_small_campaign_on_the_local_cluster
-# checks it); 4 chunks, so that a kill can land between them
+# Short flights keep the tests quick: 3 s with a fault, whose onset (1…1.5 s) leaves 1.5 s in
+# which an excited fault of Z = 0.4 is detected and isolated (test_small_campaign_on_the_local_cluster
+# checks it); 2 s without (the worst-case search flies the first group's duration, its faults
+# from 0.5 s); 4 chunks, so that a kill can land between them
 
 
 def _write(tmp_path, text, name="c.toml"):
@@ -93,14 +95,14 @@ def test_default_campaign_is_packaged_and_large_enough():
 def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):
     c = load_campaign(_write(tmp_path, SMALL))
     runs = c.scenarios()
-    assert [r[0] for r in runs] == list(range(36))
+    assert [r[0] for r in runs] == list(range(33))
     faults = [sc for _, g, sc in runs if g == "faults"]
     cells = pd.Series([(s.fault_surface, s.fault_degree, s.manoeuvre) for s in faults]).value_counts()
     assert len(cells) == 12 and set(cells) == {2}
     assert all(1.0 <= s.fault_onset <= 1.5 for s in faults)
     assert c.scenarios() == runs  # seeded: the same draws every time
     big = c.with_runs(100)
-    assert big.runs == 100 and [g.runs for g in big.groups] == [33, 67]
+    assert big.runs == 100 and [g.runs for g in big.groups] == [27, 73]
 
 
 BAD = [
@@ -322,19 +324,28 @@ def test_small_campaign_on_the_local_cluster(small):
         assert (z[z.threshold_mode == m]["max_ratio_fault_free"] < 1).all()
 
 
-def test_report_is_written(small, tmp_path):
-    from fdf_fmu.campaign.report import write_report
+@pytest.fixture(scope="module")
+def small_report(tmp_path_factory, small):
+    """The small campaign's report (write_report), written once for the report tests."""
+    def make(d):
+        from fdf_fmu.campaign.report import write_report
+        head = write_report(d, load_runs(out), c, list(campaign_detector(c).bank.surfaces),
+                            info=info, ops=info["operating_points"])
+        (d / "returned_head.json").write_text(json.dumps(head, default=str), encoding="utf-8")
     c, _, out, info = small
-    df = load_runs(out)
-    head = write_report(tmp_path, df, c, list(campaign_detector(c).bank.surfaces), info=info,
-                        ops=info["operating_points"])
-    text = (tmp_path / "report.md").read_text(encoding="utf-8")
+    d = _made_once(tmp_path_factory, "small-report", make)
+    return d, json.loads((d / "returned_head.json").read_text(encoding="utf-8"))
+
+
+def test_report_is_written(small_report):
+    d, head = small_report
+    text = (d / "report.md").read_text(encoding="utf-8")
     for title in ("False alarms", "Isolation", "paper eq. 20", "zero false alarms"):
         assert title in text
-    assert (tmp_path / "report.html").stat().st_size > 1000
-    pngs = list((tmp_path / "figures").glob("*.png"))
+    assert (d / "report.html").stat().st_size > 1000
+    pngs = list((d / "figures").glob("*.png"))
     assert len(pngs) >= 6 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
-    assert head["modes"]["adaptive"]["fault_free_runs"] == 12
+    assert head["modes"]["adaptive"]["fault_free_runs"] == 9
 
 
 def test_resume_after_kill_gives_the_same_rows(small, client, tmp_path):
@@ -436,14 +447,14 @@ def test_amplitude_refinement_flies_each_amplitude_once(monkeypatch):
 
 
 # ---------------------------------------------------------------- issue 10: report and --quiet
-def test_html_report_renders_the_markdown_emphasis(small, tmp_path):
-    from fdf_fmu.campaign.report import md_inline_html, write_report
+def test_html_report_renders_the_markdown_emphasis(small_report):
+    from fdf_fmu.campaign.report import md_inline_html
     assert md_inline_html("a *false alarm* is **bad** <b>") == \
         "a <em>false alarm</em> is <strong>bad</strong> &lt;b&gt;"
     assert md_inline_html("2 * 3 * 4") == "2 * 3 * 4"  # products are not emphasis
-    c, _, out, info = small
-    write_report(tmp_path, load_runs(out), c, list(campaign_detector(c).bank.surfaces), info=info)
-    page = (tmp_path / "report.html").read_text(encoding="utf-8")
+    d, _ = small_report
+    assert "*false alarm*" in (d / "report.md").read_text(encoding="utf-8")
+    page = (d / "report.html").read_text(encoding="utf-8")
     assert "<em>false alarm</em>" in page and "*false alarm*" not in page
 
 
@@ -511,6 +522,7 @@ onset = 0.5
     # 2 s flights, one threshold mode; the fault-free runs fly off the reference noise, so
     # the worst-case search starts its (serial, costly) amplitude refinement from its grid alone
     quick = {"runs = 24": "runs = 12", "duration = 3.0": "duration = 2.0", "[1.0, 1.5]": "[0.5, 1.0]",
+             "runs = 9": "runs = 12",
              '["adaptive", "fixed"]': '["adaptive"]',
              'fault_surface = "none"': 'fault_surface = "none"\nnoise = 0.5'}
     for old, new in quick.items():
