@@ -4,7 +4,10 @@ engine vs FMUs, worst-case search."""
 
 from __future__ import annotations
 
+import fcntl
+import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -29,18 +32,19 @@ SMALL = """
 name = "small"
 seed = 3
 first_seed = 70000
-chunk_size = 6
+chunk_size = 9
 thresholds = ["adaptive", "fixed"]
 [defaults]
-duration = 10.0
+duration = 3.0
 step_size = 0.01
 noise = 1.0
 uncertainty = 0.005
-fault_onset = {uniform = [2.0, 5.0]}
+fault_onset = {uniform = [1.0, 1.5]}
 amplitude = {uniform = [0.5, 1.0]}
 [[group]]
 name = "fault-free"
-runs = 12
+runs = 9
+duration = 2.0
 fault_surface = "none"
 manoeuvre = ["gentle", "hard", "multisine"]
 grid = ["manoeuvre"]
@@ -59,7 +63,12 @@ isolation_seeds = [910000, 910002]
 degree_range = [0.01, 0.3]
 degree_points = 4
 refine_steps = 1
+onset = 0.5
 """
+# Short flights keep the tests quick: 3 s with a fault, whose onset (1…1.5 s) leaves 1.5 s in
+# which an excited fault of Z = 0.4 is detected and isolated (test_small_campaign_on_the_local_cluster
+# checks it); 2 s without (the worst-case search flies the first group's duration, its faults
+# from 0.5 s); 4 chunks, so that a kill can land between them
 
 
 def _write(tmp_path, text, name="c.toml"):
@@ -86,14 +95,14 @@ def test_default_campaign_is_packaged_and_large_enough():
 def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):
     c = load_campaign(_write(tmp_path, SMALL))
     runs = c.scenarios()
-    assert [r[0] for r in runs] == list(range(36))
+    assert [r[0] for r in runs] == list(range(33))
     faults = [sc for _, g, sc in runs if g == "faults"]
     cells = pd.Series([(s.fault_surface, s.fault_degree, s.manoeuvre) for s in faults]).value_counts()
     assert len(cells) == 12 and set(cells) == {2}
-    assert all(2.0 <= s.fault_onset <= 5.0 for s in faults)
+    assert all(1.0 <= s.fault_onset <= 1.5 for s in faults)
     assert c.scenarios() == runs  # seeded: the same draws every time
     big = c.with_runs(100)
-    assert big.runs == 100 and [g.runs for g in big.groups] == [33, 67]
+    assert big.runs == 100 and [g.runs for g in big.groups] == [27, 73]
 
 
 BAD = [
@@ -245,14 +254,33 @@ def client():
     cluster.close()
 
 
+def _made_once(tmp_path_factory, name, make):
+    """A folder ``name`` made by ``make(folder)`` once per test session: the pytest-xdist
+    workers share it (the first to get the lock makes it, the others wait and reuse it)."""
+    root = tmp_path_factory.getbasetemp()
+    if os.environ.get("PYTEST_XDIST_WORKER"):
+        root = root.parent  # the session's folder, above the workers' own
+    d = root / name
+    with open(root / f"{name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if not (d / "made").exists():
+            shutil.rmtree(d, ignore_errors=True)  # a maker that failed half-way
+            d.mkdir()
+            make(d)
+            (d / "made").touch()
+    return d
+
+
 @pytest.fixture(scope="module")
 def small(tmp_path_factory, client):
-    d = tmp_path_factory.mktemp("campaign")
+    def make(d):
+        (d / "small.toml").write_text(SMALL, encoding="utf-8")
+        info = run_campaign(load_campaign(d / "small.toml"), d / "out", client=client,
+                            progress=False, log=lambda *a: None)
+        (d / "info.json").write_text(json.dumps(info), encoding="utf-8")
+    d = _made_once(tmp_path_factory, "small-campaign", make)
     f = d / "small.toml"
-    f.write_text(SMALL, encoding="utf-8")
-    c = load_campaign(f)
-    info = run_campaign(c, d / "out", client=client, progress=False, log=lambda *a: None)
-    return c, f, d / "out", info
+    return load_campaign(f), f, d / "out", json.loads((d / "info.json").read_text(encoding="utf-8"))
 
 
 def test_small_campaign_on_the_local_cluster(small):
@@ -260,7 +288,7 @@ def test_small_campaign_on_the_local_cluster(small):
     df = load_runs(out)
     cal = df[df.stage == "calibrated"]
     assert len(cal) == c.runs * 2 and not cal.duplicated(["run_id", "threshold_mode"]).any()
-    assert len(list((out / "runs").glob("calibrated-*.parquet"))) == 6
+    assert len(list((out / "runs").glob("calibrated-*.parquet"))) == 4
     # the two modes see the same flights
     a = cal[cal.threshold_mode == "adaptive"].set_index("run_id")
     f = cal[cal.threshold_mode == "fixed"].set_index("run_id")
@@ -269,13 +297,19 @@ def test_small_campaign_on_the_local_cluster(small):
         pd.testing.assert_series_equal(a[col], f[col])
     # the rows are what run_batch gives for the same scenarios
     det = campaign_detector(c)
-    runs = c.scenarios()[:6]
+    runs = c.scenarios()[:9]  # the first chunk
     direct = run_batch([sc for _, _, sc in runs], det.with_settings(threshold_mode=1))
     for (rid, _, _), r in zip(runs, direct):
         row = f.loc[rid]
         assert bool(row["false_alarm"]) == r.summary["false_alarm"]
         assert row["max_ratio_fault_free"] == r.summary["max_ratio_fault_free"]
         assert row["isolated_surface"] == (r.summary["isolated_surface"] or "none")
+    # the 3 s flights are long enough: every excited fault of Z = 0.4 is detected and isolated,
+    # most of those of Z = 0.1 are detected
+    excited = cal[(cal.fault_surface != "none") & cal.excitation_time.notna()]
+    big = excited[excited.fault_degree == 0.4]
+    assert len(big) >= 12 and big["detected"].all() and big["correctly_isolated"].all()
+    assert excited["detected"].mean() >= 0.75
     # confusion rows sum to the run counts of each true surface
     cm = M.confusion_matrix(a.reset_index(), list(det.bank.surfaces))
     assert cm.to_numpy().sum() == c.runs
@@ -290,26 +324,38 @@ def test_small_campaign_on_the_local_cluster(small):
         assert (z[z.threshold_mode == m]["max_ratio_fault_free"] < 1).all()
 
 
-def test_report_is_written(small, tmp_path):
-    from fdf_fmu.campaign.report import write_report
+@pytest.fixture(scope="module")
+def small_report(tmp_path_factory, small):
+    """The small campaign's report (write_report), written once for the report tests."""
+    def make(d):
+        from fdf_fmu.campaign.report import write_report
+        head = write_report(d, load_runs(out), c, list(campaign_detector(c).bank.surfaces),
+                            info=info, ops=info["operating_points"])
+        (d / "returned_head.json").write_text(json.dumps(head, default=str), encoding="utf-8")
     c, _, out, info = small
-    df = load_runs(out)
-    head = write_report(tmp_path, df, c, list(campaign_detector(c).bank.surfaces), info=info,
-                        ops=info["operating_points"])
-    text = (tmp_path / "report.md").read_text(encoding="utf-8")
+    d = _made_once(tmp_path_factory, "small-report", make)
+    return d, json.loads((d / "returned_head.json").read_text(encoding="utf-8"))
+
+
+def test_report_is_written(small_report):
+    d, head = small_report
+    text = (d / "report.md").read_text(encoding="utf-8")
     for title in ("False alarms", "Isolation", "paper eq. 20", "zero false alarms"):
         assert title in text
-    assert (tmp_path / "report.html").stat().st_size > 1000
-    pngs = list((tmp_path / "figures").glob("*.png"))
+    assert (d / "report.html").stat().st_size > 1000
+    pngs = list((d / "figures").glob("*.png"))
     assert len(pngs) >= 6 and all(p.read_bytes()[:4] == b"\x89PNG" for p in pngs)
-    assert head["modes"]["adaptive"]["fault_free_runs"] == 12
+    assert head["modes"]["adaptive"]["fault_free_runs"] == 9
 
 
-def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
+def test_resume_after_kill_gives_the_same_rows(small, client, tmp_path):
     c, f, ref_out, _ = small
     out = tmp_path / "killed"
-    cmd = [sys.executable, "-m", "fdf_fmu.campaign.cli", str(f), "--out", str(out), "--quiet",
-           "--no-worst-case", "--no-report", "--fmu-sample", "0", "--workers", "1"]
+    # both runs on the module's cluster: the process killed is the campaign's client, the
+    # one that writes the chunk files
+    args = [str(f), "--out", str(out), "--quiet", "--no-worst-case", "--no-report",
+            "--fmu-sample", "0", "--scheduler", client.scheduler.address]
+    cmd = [sys.executable, "-m", "fdf_fmu.campaign.cli", *args]
     proc = subprocess.Popen(cmd, start_new_session=True, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 600  # the first chunk, however loaded the machine
@@ -324,19 +370,22 @@ def test_resume_after_kill_gives_the_same_rows(small, tmp_path):
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     partial = sorted(p.name for p in (out / "runs").glob("*.parquet"))
-    assert 1 <= len(partial) < 6, partial
-    before = {p: (out / "runs" / p).read_bytes() for p in partial}
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=900)  # a hang, not a speed limit
-    assert r.returncode == 0, r.stderr
+    assert 1 <= len(partial) < 4, partial
+    def stamp(p):
+        st = (out / "runs" / p).stat()  # a chunk rewritten in place gets a new inode and time
+        return (out / "runs" / p).read_bytes(), st.st_ino, st.st_mtime_ns
+    before = {p: stamp(p) for p in partial}
+    assert campaign_main(args) == 0
     # finished chunks were not redone, the result equals the uninterrupted campaign
-    assert all((out / "runs" / p).read_bytes() == b for p, b in before.items())
+    assert {p: stamp(p) for p in partial} == before
+    stages = json.loads((out / "run_info.json").read_text(encoding="utf-8"))["stages"]
+    assert stages["calibrated"]["computed"] == 4 - len(partial) and stages["zero_fa"]["computed"] == 4
     got, want = load_runs(out), load_runs(ref_out)
     assert not got.duplicated(["stage", "run_id", "threshold_mode"]).any()
     pd.testing.assert_frame_equal(got, want)
     # a different campaign may not resume into this folder
     other = _write(tmp_path, SMALL.replace("seed = 3", "seed = 4"), "other.toml")
-    assert campaign_main([str(other), "--out", str(out), "--quiet", "--no-worst-case", "--no-report",
-                          "--fmu-sample", "0", "--workers", "1"]) == 2
+    assert campaign_main([str(other), *args[1:]]) == 2
 
 
 def test_batch_engine_agrees_with_the_fmus(small):
@@ -368,17 +417,44 @@ def test_worst_case_search(small, client, capsys):
             assert all(g["isolated"] == 1.0 for g in grid if g["z"] >= r["smallest_z"] - 1e-12)
             if r["largest_failing_z"] is not None:
                 assert r["largest_failing_z"] < r["smallest_z"]
+    # the search finds something: a smallest degree bracketed by a failing one, refined
+    # between two grid degrees
+    found = [r for r in w["smallest_degree"].values()
+             if r["smallest_z"] is not None and r["largest_failing_z"] is not None]
+    assert found
+    assert any(r["smallest_z"] not in [g["z"] for g in r["grid"]] or
+               r["largest_failing_z"] not in [g["z"] for g in r["grid"]] for r in found)
+
+
+def test_amplitude_refinement_flies_each_amplitude_once(monkeypatch):
+    """Bounded Brent on a known peak; the best point is not flown again for its verdict."""
+    from types import SimpleNamespace
+
+    from fdf_fmu.campaign import worst_case as W
+    from fdf_fmu.campaign.engine import _detector_key
+    flown = []
+
+    def fake_run_batch(scs, det):
+        flown.extend(sc.amplitude for sc in scs)
+        return [SimpleNamespace(summary={"max_ratio_fault_free": 1.2 - (sc.amplitude - 0.8) ** 2,
+                                         "false_alarm": sc.amplitude > 0.7}) for sc in scs]
+    monkeypatch.setattr(W, "run_batch", fake_run_batch)
+    key = _detector_key(load_campaign(default_campaign_path()))
+    r = W.refine_amplitude(key, "adaptive", "hard", 900000, [0.5, 1.5], 1.0, 0.005, 1.0, 0.01,
+                           {"amplitude": 0.5, "max_ratio": 0.0})
+    assert r["amplitude"] == pytest.approx(0.8, abs=2e-3) and r["false_alarm"] is True
+    assert len(flown) == len(set(flown)) == r["evaluations"]
 
 
 # ---------------------------------------------------------------- issue 10: report and --quiet
-def test_html_report_renders_the_markdown_emphasis(small, tmp_path):
-    from fdf_fmu.campaign.report import md_inline_html, write_report
+def test_html_report_renders_the_markdown_emphasis(small_report):
+    from fdf_fmu.campaign.report import md_inline_html
     assert md_inline_html("a *false alarm* is **bad** <b>") == \
         "a <em>false alarm</em> is <strong>bad</strong> &lt;b&gt;"
     assert md_inline_html("2 * 3 * 4") == "2 * 3 * 4"  # products are not emphasis
-    c, _, out, info = small
-    write_report(tmp_path, load_runs(out), c, list(campaign_detector(c).bank.surfaces), info=info)
-    page = (tmp_path / "report.html").read_text(encoding="utf-8")
+    d, _ = small_report
+    assert "*false alarm*" in (d / "report.md").read_text(encoding="utf-8")
+    page = (d / "report.html").read_text(encoding="utf-8")
     assert "<em>false alarm</em>" in page and "*false alarm*" not in page
 
 
@@ -427,7 +503,12 @@ def test_too_few_runs_warn_about_empty_strata(tmp_path, capsys):
         c.with_runs(3)
 
 
-def test_resuming_a_finished_campaign_is_fast_and_reuses_the_checks(client, tmp_path, capsys):
+def _no_cluster(*args, **kwargs):
+    raise AssertionError("a dask cluster or client was opened")
+
+
+def test_resuming_a_finished_campaign_is_fast_and_reuses_the_checks(client, tmp_path, capsys,
+                                                                     monkeypatch):
     """Second run of a finished campaign: no chunk, FMU sample or worst-case search is
     redone (their files are untouched) and no cluster is started."""
     text = SMALL[:SMALL.index("[worst_case]")] + """[worst_case]
@@ -436,18 +517,28 @@ seeds = [900000, 900001]
 isolation_seeds = [910000, 910001]
 degree_points = 2
 refine_steps = 0
-onset = 1.0
+onset = 0.5
 """
-    text = text.replace("runs = 24", "runs = 12").replace("duration = 10.0", "duration = 3.0")
-    f = _write(tmp_path, text.replace("[2.0, 5.0]", "[1.0, 2.0]"), "quick.toml")
+    # 2 s flights, one threshold mode; the fault-free runs fly off the reference noise, so
+    # the worst-case search starts its (serial, costly) amplitude refinement from its grid alone
+    quick = {"runs = 24": "runs = 12", "duration = 3.0": "duration = 2.0", "[1.0, 1.5]": "[0.5, 1.0]",
+             "runs = 9": "runs = 12",
+             '["adaptive", "fixed"]': '["adaptive"]',
+             'fault_surface = "none"': 'fault_surface = "none"\nnoise = 0.5'}
+    for old, new in quick.items():
+        assert old in text
+        text = text.replace(old, new)
+    f = _write(tmp_path, text, "quick.toml")
     copy = tmp_path / "finished"
     args = [str(f), "--out", str(copy), "--fmu-sample", "1", "--quiet"]
     assert campaign_main(args + ["--scheduler", client.scheduler.address]) == 0
-    stamps = {n: (copy / n).stat().st_mtime_ns for n in ("fmu_check.json", "worst_case.json")}
+    files = ["fmu_check.json", "worst_case.json", *(f"runs/{p.name}" for p in (copy / "runs").iterdir())]
+    stamps = {n: (copy / n).stat().st_mtime_ns for n in files}
+    assert len(stamps) == 2 + 3 + 2  # 3 calibrated and 2 zero_fa chunks
     capsys.readouterr()
-    t0 = time.perf_counter()
-    assert campaign_main(args) == 0  # no --scheduler: a cluster would take seconds to start
-    assert time.perf_counter() - t0 < 5.0
+    # no --scheduler, and no cluster or client may be opened: nothing is left to compute
+    monkeypatch.setattr("fdf_fmu.campaign.engine.open_client", _no_cluster)
+    assert campaign_main(args) == 0
     assert {n: (copy / n).stat().st_mtime_ns for n in stamps} == stamps
     err = capsys.readouterr().err
     assert "report:" in err and "adaptive: false alarms" in err
