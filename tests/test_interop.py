@@ -32,7 +32,10 @@ EXACT = ("alarm", "isolated_surface", "fault_detected", "fault_degree_status")
 
 @pytest.fixture(scope="module")
 def scenarios():
-    return {"noisy": paper_scenario(), "clean": paper_scenario(noise=0.0)}
+    # the paper's flight to 6 s after its onset: detection, isolation and 2 s of a valid
+    # degree are all there; the remaining 4 s would only repeat steps already compared
+    return {"noisy": paper_scenario(duration=11.0),
+            "clean": paper_scenario(noise=0.0, duration=11.0)}
 
 
 @pytest.fixture(scope="module")
