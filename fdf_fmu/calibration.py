@@ -37,11 +37,11 @@ from .masters.inprocess import run_batch
 __all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "default_noise_std",
            "noise_std_option"]
 
-#: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
 #: campaign or example flight uses them.
 CALIBRATION_SEEDS = range(1000, 1008)
 
+#: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
 _UNIT_FACTOR = {"rad": np.pi / 180, "rad/s": np.pi / 180, "deg": 1.0, "deg/s": 1.0}
 

@@ -126,16 +126,10 @@ def test_no_false_alarm_fault_free_hard_manoeuvre(hard_grid):
         assert r.summary["isolated_surface"] is None
 
 
-def _seed_only(detector, batch, h=0.01):
-    """A kernel with the diagnosis off, for tests of the seed's alarms alone."""
-    kernel = detector.kernel(h, batch=batch)
-    kernel.diagnosis_enabled = False
-    return kernel
-
-
 def test_fixed_threshold_false_alarms_where_adaptive_does_not(detector):
     """The fixed threshold tuned to small faults in gentle flight (= the noise floor T0)
     detects Z = 0.1 there, but false-alarms in the fault-free hard manoeuvre."""
+    from fdf_fmu.calibration import _seed_kernel  # the calibration's kernel, diagnosis off
     fixed = detector.with_settings(threshold_mode=1)
     gentle = [Scenario(manoeuvre="gentle", fault_surface=s, fault_degree=0.1, duration=20.0,
                        uncertainty=DOC_UNCERTAINTY, seed=300 + i)
@@ -144,12 +138,12 @@ def test_fixed_threshold_false_alarms_where_adaptive_does_not(detector):
     # the seed's alarms: the diagnosis does not read the thresholds, and is left off
     # (test_diagnosis checks that switching it off changes none of the seed's outputs)
     assert all(r.summary["seed_detection_time"] is not None and not r.summary["seed_false_alarm"]
-               for r in run_batch(gentle, fixed, kernel=_seed_only(fixed, len(gentle))))
+               for r in run_batch(gentle, fixed, kernel=_seed_kernel(fixed, 0.01, gentle)))
     hard = [Scenario(manoeuvre="hard", uncertainty=DOC_UNCERTAINTY, seed=400 + k) for k in range(6)]
     fixed_fa = [r.summary["seed_false_alarm"]
-                for r in run_batch(hard, fixed, kernel=_seed_only(fixed, len(hard)))]
+                for r in run_batch(hard, fixed, kernel=_seed_kernel(fixed, 0.01, hard))]
     adaptive_fa = [r.summary["seed_false_alarm"]
-                   for r in run_batch(hard, detector, kernel=_seed_only(detector, len(hard)))]
+                   for r in run_batch(hard, detector, kernel=_seed_kernel(detector, 0.01, hard))]
     assert sum(fixed_fa) >= 2, fixed_fa
     assert not any(adaptive_fa), adaptive_fa
 

@@ -33,11 +33,16 @@ DECISIONS = ("alarm", "fault_detected", "isolated_surface", "fault_degree_status
              "damaged", "candidate")
 
 
+def _spec(det, h=H) -> dict:
+    """The detector's build spec as the FMU's resources hold it (through JSON)."""
+    return json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, h)))
+
+
 @pytest.fixture(scope="module")
 def native(detector, tmp_path_factory):
     """The native FMU (designs for 0.01 and 0.02 s), unpacked, with its GUID."""
     out = tmp_path_factory.mktemp("native")
-    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
+    spec = _spec(detector)
     fmu = build_native_fmu(spec, out, steps=[H, 2 * H])
     unpacked = out / "unpacked"
     with zipfile.ZipFile(fmu) as zf:
@@ -209,8 +214,7 @@ def test_campaign_flights_agree_with_the_kernel_in_the_c_host(native, host, name
     campaign = load_campaign(default_campaign_path().parent / f"{name}.toml")
     runs = fmu_sample(campaign, k)
     det = campaign_detector(campaign)
-    assert json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H))) == \
-        native["spec"], f"campaign {name}'s detector is not the FMU's"
+    assert _spec(det) == native["spec"], f"campaign {name}'s detector is not the FMU's"
     scenarios = [sc for _, _, sc in runs]
     assert len(scenarios) == k and len({sc.fault_surface for sc in scenarios}) == 6
     U, Y, refs = _flights(det, scenarios)
@@ -319,7 +323,7 @@ def effects_detector(detector):
 def native_effects(effects_detector, tmp_path_factory):
     out = tmp_path_factory.mktemp("native_effects")
     det = effects_detector
-    spec = json.loads(json.dumps(build_spec(det.model, det.bank, det.settings, H)))
+    spec = _spec(det)
     fmu = build_native_fmu(spec, out, platforms=["linux64"])
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(out / "unpacked")
@@ -468,8 +472,7 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
     U, Y, _ = _flights(detector, [paper_scenario()])
     U, Y = U[0, :750], Y[0, :750]
     bad = {312, 313, 547}  # one inside a block, one completing it, one alone
-    kernel = DetectorKernel.from_spec(json.loads(json.dumps(
-        build_spec(detector.model, detector.bank, detector.settings, H))))
+    kernel = DetectorKernel.from_spec(_spec(detector))
     inst = _instance(native)
     md = {v.name: v for v in inst.md.modelVariables}
     watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
@@ -549,7 +552,7 @@ def test_diagnosis_structure_is_fixed_at_build(native):
 
 
 def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
-    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, H)))
+    spec = _spec(detector)
     with pytest.raises(NativeBuildError, match="not distinct"):
         build_native_fmu(spec, tmp_path, steps=[H, H])
     with pytest.raises(NativeBuildError, match="C identifier"):
