@@ -13,8 +13,6 @@ the code they guard: ``test_runtime_hardening.py`` (kernel), ``test_plant_harden
 
 from __future__ import annotations
 
-import json
-import subprocess
 import sys
 from pathlib import Path
 
@@ -22,6 +20,8 @@ import pytest
 
 pytest.importorskip("fmpy")
 pytest.importorskip("pythonfmu")
+
+from python_hosts import report_exit_crash, run_python_host  # noqa: E402
 
 DRIVER = Path(__file__).resolve().parent / "adversarial_fmu_driver.py"
 OK, DISCARD = 0, 2
@@ -57,23 +57,22 @@ CASES = {
 def outcomes(fmus):
     out = {}
     for case in CASES:
-        run = subprocess.run([sys.executable, str(DRIVER), str(fmus.filter), case],
-                             capture_output=True, text=True, timeout=300)
-        out[case] = (run.returncode, run.stdout, run.stderr)
+        out[case] = run_python_host([sys.executable, str(DRIVER), str(fmus.filter), case],
+                                    timeout=300)
     return out
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_adversarial_fmu_case(case, outcomes):
-    code, stdout, stderr = outcomes[case]
-    assert code == 0, f"the host process died ({code}): {stderr[-2000:]}"
-    res = json.loads(stdout.strip().splitlines()[-1])
+    run = outcomes[case]
+    res = run.result
     expected, words = CASES[case]
     statuses = res["statuses"]
     assert res["finite"], res["outputs"]  # no NaN/inf output, whatever happened
     if expected == "handled":
         assert all(s == OK for s in statuses), (statuses, res["messages"])
         assert res["error_message"] == "" and not any(res["step_messages"])
+        report_exit_crash(run)
         return
     assert any(s != OK for s in statuses), (statuses, res["messages"])
     first = next(m for m in res["messages"] if "refused" in m or "cannot" in m or "unknown" in m)
@@ -86,14 +85,16 @@ def test_adversarial_fmu_case(case, outcomes):
     # a refused step is counted and is never a detection by itself
     assert not res["outputs"]["fault_detected"]
     assert res["outputs"]["rejected_samples"] >= 1
+    report_exit_crash(run)
 
 
 def test_refused_samples_do_not_stop_the_filter(outcomes):
     """After a refused spike, the next valid samples are used (statuses OK again)."""
-    res = json.loads(outcomes["spike_then_valid"][1].strip().splitlines()[-1])
+    res = outcomes["spike_then_valid"].result
     st = res["statuses"]
     assert st[10] == DISCARD and all(s == OK for k, s in enumerate(st) if k != 10)
     assert res["outputs"]["rejected_samples"] == 1
+    report_exit_crash(outcomes["spike_then_valid"])
 
 
 def test_spikes_in_the_paper_flight_change_no_decision(fmus, detector):
@@ -164,3 +165,22 @@ def test_a_one_step_skew_of_y_against_u_is_reported_as_model_mismatch(fmus, dete
     assert "model mismatch" in seen[first] and words in seen[first]
     assert first * sc.step_size < 2.0  # within 2 s of the first motion
     assert any(words in m for m in logged)
+
+
+@pytest.mark.parametrize("script, crash", [
+    ("print('{\"a\": 1}'); sys.stdout.flush(); "
+     "sys.stderr.write('free(): corrupted unsorted chunks\\n'); os.abort()", True),
+    ("print('{\"a\": 1}'); sys.stdout.flush(); os.kill(os.getpid(), signal.SIGSEGV)", None),
+    ("sys.stderr.write('corrupted double-linked list\\n'); os.abort()", None),
+    ("print('{\"a\": 1}')", False),
+])
+def test_only_an_abort_after_the_answer_counts_as_the_exit_crash(script, crash):
+    """The helper that runs the hosts tells pythonfmu's teardown abort (an answer, then
+    glibc's heap message and SIGABRT) from every other death, which fails."""
+    cmd = [sys.executable, "-c", "import os, signal, sys; " + script]
+    if crash is None:
+        with pytest.raises(AssertionError, match="died"):
+            run_python_host(cmd, timeout=60)
+        return
+    run = run_python_host(cmd, timeout=60)
+    assert run.result == {"a": 1} and (run.exit_crash is not None) == crash

@@ -11,7 +11,6 @@ from __future__ import annotations
 import json
 import math
 import struct
-import subprocess
 import sys
 import textwrap
 import uuid
@@ -36,6 +35,7 @@ TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import fmu_stand_in  # noqa: E402
 from fmu_checks import fmutool_check  # noqa: E402
+from python_hosts import report_exit_crash, run_python_host  # noqa: E402
 
 H = 0.01
 
@@ -518,11 +518,10 @@ def test_runs_in_a_host_without_fdf_fmu(fmus, detector, tmp_path):
     (tmp_path / "data.json").write_text(json.dumps({"u": u.tolist(), "y": y.tolist(), "h": hs}))
     (tmp_path / "host.py").write_text(_ISOLATED_HOST)
     # -I: no PYTHONPATH, no user site, no script/cwd on sys.path; the finder blocks the rest.
-    run = subprocess.run([sys.executable, "-I", str(tmp_path / "host.py"), str(paths["filter"]),
-                          str(unzipped["filter"]), str(tmp_path / "data.json")],
-                         capture_output=True, text=True, cwd=tmp_path, timeout=120)
-    assert run.returncode == 0, run.stderr[-3000:]
-    result = json.loads(run.stdout.strip().splitlines()[-1])
+    run = run_python_host([sys.executable, "-I", str(tmp_path / "host.py"), str(paths["filter"]),
+                           str(unzipped["filter"]), str(tmp_path / "data.json")],
+                          cwd=tmp_path, timeout=120)
+    result = run.result
     assert result["leaked"] == []
     assert result["bundled"] and all(f.startswith(str(unzipped["filter"] / "resources"))
                                      for f in result["bundled"])
@@ -530,6 +529,7 @@ def test_runs_in_a_host_without_fdf_fmu(fmus, detector, tmp_path):
         want = {k2: v for k2, v in _expected(kernel, kernel.step(u[k], y[k], hs[k])).items()
                 if k2 in row}
         _assert_same(row, want, f"step {k}")
+    report_exit_crash(run)
 
 
 def test_kernel_nan_is_reported_not_leaked_silently(fmus, monkeypatch):
