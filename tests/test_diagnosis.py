@@ -143,6 +143,44 @@ def test_turbulence_covariance_matches_a_fine_quadrature(detector):
     assert np.allclose(Q, ref, rtol=1e-5, atol=1e-14)
 
 
+def test_the_lag_prior_sits_on_the_lags_only(detector):
+    m = detector.model
+    idx = [m.input_index(nm) for nm in detector.bank.surfaces]
+    std = np.array(detector.settings.output_noise_std)
+    args = (m, idx, 0.01, std, 0.0, 0.5, 200, 20, 30, 5)
+    dm = dg.DiagnosisModel(*args, True, 0.004)
+    lags = m.n_inputs + m.n_outputs
+    assert dm.n_nuisance == m.n_states + m.n_outputs + lags
+    # free response and biases unpenalised; every input lag and output latency 1/σ²
+    assert not dm.nuisance_prior[:m.n_states + m.n_outputs].any()
+    assert np.array_equal(dm.nuisance_prior[-lags:], np.full(lags, 1 / 0.004 ** 2))
+    assert not dg.DiagnosisModel(*args, True, 0.0).nuisance_prior.any()  # unbounded
+    assert not dg.DiagnosisModel(*args, False, 0.004).nuisance_prior.any()  # no lags
+
+
+@pytest.mark.parametrize("lag_std", [0.0, 0.01, 1e-4])
+def test_elimination_is_the_penalised_least_squares(lag_std):
+    # (M_s, m_s, RSS_0) from the Gram matrix against scipy's least squares on the
+    # regression with the prior as pseudo-observations: rows sqrt(P) under the nuisances,
+    # zero under the signatures and the innovation
+    rng = np.random.default_rng(5)
+    n_free, n_lag, q, rows = 4, 3, 3, 200
+    nn = n_free + n_lag
+    X = rng.standard_normal((rows, nn + q + 1))
+    X[:, n_free:nn] *= 30.0  # a lag's regressor is large per second of lag
+    prior = np.r_[np.zeros(n_free), np.full(n_lag, 1 / lag_std ** 2 if lag_std else 0.0)]
+    dm = type("DM", (), {"n_nuisance": nn, "q": q, "nuisance_prior": prior})()
+    Ms, ms, rss0 = dg._eliminate(dm, X.T @ X)
+    aug = np.vstack([X, np.hstack([np.diag(np.sqrt(prior)), np.zeros((nn, q + 1))])])
+    N, rest = aug[:, :nn], aug[:, nn:]
+    coef = scipy.linalg.lstsq(N, rest)[0]
+    R = rest - N @ coef  # signatures and innovation with the nuisances fitted out
+    G = R.T @ R
+    assert np.allclose(Ms, G[:q, :q], rtol=1e-7, atol=1e-7 * np.abs(G).max())
+    assert np.allclose(ms, G[:q, q], rtol=1e-7, atol=1e-7 * np.abs(G).max())
+    assert rss0 == pytest.approx(G[q, q], rel=1e-7)
+
+
 def test_hypotheses_are_none_singles_pairs():
     assert dg.hypotheses(3) == [(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2)]
 

@@ -28,8 +28,8 @@ and the model glue).  Per detector this module writes only data:
   LAPACK gesv).
 
 The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
-``diagnosis_interval``, ``lag_nuisances``, ``turbulence_rms``, ``turbulence_time``) are
-fixed at build: any other value is refused with fmi2Error naming the built one.
+``diagnosis_interval``, ``lag_nuisances``, ``lag_nuisance_std``, ``turbulence_rms``,
+``turbulence_time``) are fixed at build: any other value is refused with fmi2Error naming the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
@@ -75,7 +75,8 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "consistency_budget",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
-                 "lag_nuisances", "turbulence_rms", "turbulence_time", "degree_min_time")
+                 "lag_nuisances", "lag_nuisance_std", "turbulence_rms", "turbulence_time",
+                 "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}
 _CAUSALITY = {"input": "GLUE_INPUT", "output": "GLUE_OUTPUT", "parameter": "GLUE_PARAMETER",
@@ -332,7 +333,7 @@ def _diagnosis_data(des: _Design) -> str:
     dm = des.diagnoses[0]
     for other in des.diagnoses[1:]:
         if not all(np.array_equal(getattr(other, k), getattr(dm, k))
-                   for k in ("C", "D", "Ac", "Bc")):
+                   for k in ("C", "D", "Ac", "Bc", "nuisance_prior")):
             raise NativeBuildError("the diagnosis output matrices differ between the "
                                    "shipped step sizes")
     return "".join([
@@ -341,6 +342,8 @@ def _diagnosis_data(des: _Design) -> str:
         # the continuous model (the latency signatures' predicted output derivative)
         _array("double", "fdf_dg_Ac", "[FDF_NA * FDF_NA]", dm.Ac),
         _array("double", "fdf_dg_Bc", "[FDF_NA * FDF_MU]", dm.Bc),
+        # the lags' prior precision on the nuisance diagonal (0: none)
+        _array("double", "fdf_dg_prior", "[FDF_DG_NN]", dm.nuisance_prior),
         _array("int", "fdf_dg_input_index", "[FDF_Q]", dm.input_index),
         _array("int", "fdf_dg_pairs", "[2 * FDF_DG_NPAIR + 1]",
                np.append(np.ravel(dm.pairs), -1)),
@@ -437,7 +440,8 @@ def _documentation(des: _Design, identifier: str) -> bytes:
          "</p>"),
         ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
          "windows, blocks and observer are generated tables: diagnosis_window, "
-         "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, turbulence_rms and "
+         "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, lag_nuisance_std, "
+         "turbulence_rms and "
          "turbulence_time "
          "keep their built values (another value is refused with fmi2Error; rebuild to "
          "change them). With a declared measurement delay a sample that cannot be used "

@@ -112,11 +112,15 @@ class DiagnosisModel:
     interval_steps : int
         The windows are evaluated (and a diagnosis adopted) every this many steps; they
         take every sample.
+    lag_nuisances : bool
+        Also estimate a small lag of every input and latency of every output.
+    lag_std : float
+        Prior standard deviation (s) of those lags; 0: unbounded.
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
-                 interval_steps: int = 1, lag_nuisances: bool = False):
+                 interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0):
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -154,6 +158,13 @@ class DiagnosisModel:
             self.slots[k, :len(hyp)] = hyp
         self.size = self.members[1:].sum(axis=1)  # surfaces per hypothesis after none
         self.n_nuisance = na + self.n_sig_nuisance
+        # a Gaussian prior N(0, lag_std²) on each lag and latency (seconds, as the
+        # parameters are): its precision adds to their Gram diagonal, so the elimination
+        # is the penalised least squares.  Unbounded, a lag explains away the signature
+        # of a slowly moving surface (a lag's regressor is then nearly another's span)
+        self.nuisance_prior = np.zeros(self.n_nuisance)
+        if lag_nuisances and lag_std > 0:
+            self.nuisance_prior[na + my:] = 1.0 / (lag_std * lag_std)
         self.width = self.n_nuisance + q + 1
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
@@ -505,14 +516,17 @@ def _eliminate(dm, gram):
     A regressor whose whitened energy in the window is below ``ENERGY_FLOOR`` counts as
     absent: such a column is round-off (a latency regressor of an output the manoeuvre
     never moves is exactly zero in one summation order and 1e-26 in another), and
-    equilibration would make it a unit regressor of pure round-off."""
+    equilibration would make it a unit regressor of pure round-off.  The lags' prior
+    precision (``dm.nuisance_prior``) is added to their Gram diagonal: with it the
+    elimination is the least squares penalised by ``Σ ε² / lag_std²``."""
     nn = dm.n_nuisance
-    Gnn = gram[..., :nn, :nn]
+    prior = dm.nuisance_prior
+    Gnn = gram[..., :nn, :nn] + np.diag(prior)
     # equilibrated (unit diagonal) before the solve: the nuisances' units differ by orders
     # of magnitude (a bias, a lag in seconds), and the ridge is then the same for each
-    e = np.diagonal(Gnn, axis1=-2, axis2=-1)
+    e = np.diagonal(gram[..., :nn, :nn], axis1=-2, axis2=-1)
     present = e > ENERGY_FLOOR
-    d = np.where(present, np.sqrt(np.where(present, e, 1.0)), np.inf)  # absent: scaled to 0
+    d = np.where(present, np.sqrt(np.where(present, e + prior, 1.0)), np.inf)  # absent: 0
     rhs = gram[..., :nn, nn:]
     Gs = Gnn / (d[..., :, None] * d[..., None, :]) + NUISANCE_RIDGE * np.eye(nn)
     X = solve_stack(Gs, rhs / d[..., :, None]) / d[..., :, None]

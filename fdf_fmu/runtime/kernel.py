@@ -551,7 +551,7 @@ class DetectorKernel:
                                       steps(s.diagnosis_window_spacing),
                                       steps(s.diagnosis_min_window),
                                       steps(s.diagnosis_interval),
-                                      bool(s.lag_nuisances))
+                                      bool(s.lag_nuisances), s.lag_nuisance_std)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None

@@ -133,6 +133,9 @@ TUNABLE = _parameters(
     Parameter("lag_nuisances", "1 = the diagnosis also estimates a small lag of every input "
               "and a small latency of every output as nuisances (unmodelled actuator lag, "
               "time-constant error, latency), 0 = not", "", "Integer", 0, 1, calibrated=True),
+    Parameter("lag_nuisance_std", "prior standard deviation of those lags and latencies: the "
+              "unmodelled lag the diagnosis allows for (0: unbounded)", "s", "Real", 0.0, None,
+              calibrated=True),
     Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
               "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
               0.0, None, calibrated=True),
@@ -221,6 +224,7 @@ class DetectorSettings:
     diagnosis_min_window: float = 0.2
     diagnosis_interval: float = 0.05
     lag_nuisances: int = 1
+    lag_nuisance_std: float = 0.01
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)

@@ -48,17 +48,19 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
     enum { n = FDF_Q + 1 };
     double A[NN * NN], X[NN * n], d[NN];
     int i, j, k, singular = 0;
-    /* equilibrated (unit diagonal) before the solve, then the ridge
-     * (diagnosis.NUISANCE_RIDGE), exactly as the kernel; a regressor of round-off energy
-     * (not above diagnosis.ENERGY_FLOOR) counts as absent: d = inf scales its row and
-     * column, its right-hand side and its solution to exactly 0 */
+    /* the lags' prior precision on the diagonal (penalised least squares), equilibrated
+     * (unit diagonal) before the solve, then the ridge (diagnosis.NUISANCE_RIDGE), exactly
+     * as the kernel; a regressor of round-off energy (not above diagnosis.ENERGY_FLOOR)
+     * counts as absent: d = inf scales its row and column, its right-hand side and its
+     * solution to exactly 0 */
     for (i = 0; i < NN; i++) {
         double e = gram[i * P1 + i];
-        d[i] = e > FDF_DG_ENERGY_FLOOR ? sqrt(e) : HUGE_VAL;
+        d[i] = e > FDF_DG_ENERGY_FLOOR ? sqrt(e + fdf_dg_prior[i]) : HUGE_VAL;
     }
     for (i = 0; i < NN; i++) {
         for (j = 0; j < NN; j++)
-            A[i * NN + j] = gram[i * P1 + j] / (d[i] * d[j]);
+            A[i * NN + j] = (gram[i * P1 + j] + (i == j ? fdf_dg_prior[i] : 0.0))
+                            / (d[i] * d[j]);
         A[i * NN + i] += FDF_DG_NUISANCE_RIDGE;
         for (j = 0; j < n; j++)
             X[i * n + j] = gram[i * P1 + NN + j] / d[i];

@@ -144,6 +144,7 @@ extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
 extern const double fdf_act_D[FDF_NSTEPS][FDF_MU * FDF_MU];
 extern const double fdf_dg_C[FDF_MY * FDF_NA], fdf_dg_D[FDF_MY * FDF_MU];
 extern const double fdf_dg_Ac[FDF_NA * FDF_NA], fdf_dg_Bc[FDF_NA * FDF_MU];
+extern const double fdf_dg_prior[FDF_DG_NN];
 extern const int fdf_dg_input_index[FDF_Q];
 extern const int fdf_dg_pairs[2 * FDF_DG_NPAIR + 1];
 extern const int fdf_dg_members[FDF_DG_H * FDF_Q];
