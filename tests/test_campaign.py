@@ -8,6 +8,7 @@ import fcntl
 import json
 import os
 import shutil
+import re
 import signal
 import subprocess
 import sys
@@ -762,3 +763,19 @@ def test_plant_fmu_start_values_carry_the_second_fault_and_delay_and_refuse_a_la
     for effect in ({"actuator_lag": 0.005}, {"turbulence_rms": 0.01}):
         with pytest.raises(ScenarioError, match=next(iter(effect))):
             plant_start_values(Scenario(**effect), model, model)
+
+
+def test_verdict_line_bins_degrees_drawn_from_a_range():
+    """The verdict line names each flown degree of a grid, and bins degrees drawn from a
+    range without losing a run: the binned counts add up to the flown ones."""
+    from fdf_fmu.campaign.cli import _missed_text
+    grid = {0.05: {"missed": 3, "excited": 10}, 0.2: {"missed": 0, "excited": 9}}
+    assert _missed_text(grid) == "Z=0.05: 3/10, Z=0.2: 0/9"
+    rng = np.random.default_rng(3)
+    drawn = {float(z): {"missed": int(rng.integers(0, 2)), "excited": 1}
+             for z in np.r_[rng.uniform(0.2, 0.5, 40), 0.05, 1.0]}
+    text = _missed_text(drawn)
+    parts = re.findall(r": (\d+)/(\d+)", text)
+    assert sum(int(m) for m, _ in parts) == sum(v["missed"] for v in drawn.values())
+    assert sum(int(n) for _, n in parts) == len(drawn)
+    assert text.startswith("Z in [0.05, 0.1): ") and re.search(r"Z in \[0\.5, 1\]: \d/1$", text)

@@ -277,14 +277,33 @@ def _report_head(campaign, checks: _Checks, out: Path, log) -> dict:
     return head
 
 
+#: Bin edges of Z for the verdict line when a campaign draws Z from a range.
+_VERDICT_Z_EDGES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
+
+
+def _missed_text(missed_by_degree: dict) -> str:
+    """``Z=0.2: 1/40, …`` per flown degree; binned (``Z in [0.2, 0.3): …``) when the
+    degrees are drawn from a range, so the line stays one line."""
+    items = sorted((float(z), v["missed"], v["excited"]) for z, v in missed_by_degree.items())
+    if len(items) <= len(_VERDICT_Z_EDGES):
+        return ", ".join(f"Z={z:g}: {m}/{n}" for z, m, n in items)
+    parts = []
+    for lo, hi in zip(_VERDICT_Z_EDGES, _VERDICT_Z_EDGES[1:]):
+        last = hi == _VERDICT_Z_EDGES[-1]
+        inside = [(m, n) for z, m, n in items if lo <= z and (z < hi or (last and z <= hi))]
+        if inside:
+            parts.append(f"Z in [{lo:g}, {hi:g}{']' if last else ')'}: "
+                         f"{sum(m for m, _ in inside)}/{sum(n for _, n in inside)}")
+    return ", ".join(parts)
+
+
 def _say_verdicts(head: dict, out: Path, say) -> None:
     """One verdict line per threshold mode, then the report's path."""
     for mode, h in head["modes"].items():
         say(f"{mode}: false alarms {h['false_alarms']}/{h['fault_free_runs']} fault-free runs; "
-            f"missed (excited) " + ", ".join(f"Z={float(z):g}: {v['missed']}/{v['excited']}"
-                                             for z, v in h["missed_by_degree"].items())
-            + f"; numerical failures {h['numerical_failures_all_levels']}/"
-              f"{h['runs_all_levels']}")
+            f"missed (excited) {_missed_text(h['missed_by_degree'])}"
+            f"; numerical failures {h['numerical_failures_all_levels']}/"
+            f"{h['runs_all_levels']}")
     say(f"report: {out / 'report.html'}")
 
 
