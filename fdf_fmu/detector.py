@@ -222,8 +222,12 @@ def load_detector(model=None, path=None) -> Detector:
     else:  # the model the caller names wins over the name recorded in the file
         lm = load_model(model if model is not None else data.get("model", DEFAULT_MODEL))
     bank = bank_from_dict(data["bank"], source=str(p))
+    raw = dict(data["settings"])
+    if "lag_nuisances" in raw and "lag_nuisance_std" not in raw:
+        # a file from before the lag prior: it was calibrated with the lags unbounded
+        raw["lag_nuisance_std"] = 0.0
     try:
-        settings = DetectorSettings.from_dict(data["settings"])
+        settings = DetectorSettings.from_dict(raw)
         settings.validate(len(bank.surfaces), lm.n_outputs)
     except KernelInputError as exc:
         raise KernelInputError(f"{p}: settings: {exc}") from None

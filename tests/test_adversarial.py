@@ -57,14 +57,24 @@ CASES = {
 def outcomes(fmus):
     out = {}
     for case in CASES:
-        out[case] = run_python_host([sys.executable, str(DRIVER), str(fmus.filter), case],
-                                    timeout=300)
+        try:
+            out[case] = run_python_host([sys.executable, str(DRIVER), str(fmus.filter), case],
+                                        timeout=300)
+        except AssertionError as exc:  # fails that case's test, not every case's
+            out[case] = exc
     return out
+
+
+def _outcome(outcomes, case):
+    run = outcomes[case]
+    if isinstance(run, AssertionError):
+        raise run
+    return run
 
 
 @pytest.mark.parametrize("case", sorted(CASES))
 def test_adversarial_fmu_case(case, outcomes):
-    run = outcomes[case]
+    run = _outcome(outcomes, case)
     res = run.result
     expected, words = CASES[case]
     statuses = res["statuses"]
@@ -90,11 +100,12 @@ def test_adversarial_fmu_case(case, outcomes):
 
 def test_refused_samples_do_not_stop_the_filter(outcomes):
     """After a refused spike, the next valid samples are used (statuses OK again)."""
-    res = outcomes["spike_then_valid"].result
+    run = _outcome(outcomes, "spike_then_valid")
+    res = run.result
     st = res["statuses"]
     assert st[10] == DISCARD and all(s == OK for k, s in enumerate(st) if k != 10)
     assert res["outputs"]["rejected_samples"] == 1
-    report_exit_crash(outcomes["spike_then_valid"])
+    report_exit_crash(run)
 
 
 def test_spikes_in_the_paper_flight_change_no_decision(fmus, detector):
@@ -167,20 +178,28 @@ def test_a_one_step_skew_of_y_against_u_is_reported_as_model_mismatch(fmus, dete
     assert any(words in m for m in logged)
 
 
-@pytest.mark.parametrize("script, crash", [
-    ("print('{\"a\": 1}'); sys.stdout.flush(); "
-     "sys.stderr.write('free(): corrupted unsorted chunks\\n'); os.abort()", True),
-    ("print('{\"a\": 1}'); sys.stdout.flush(); os.kill(os.getpid(), signal.SIGSEGV)", None),
-    ("sys.stderr.write('corrupted double-linked list\\n'); os.abort()", None),
-    ("print('{\"a\": 1}')", False),
+_ABORT = "(sys.stderr.write('corrupted double-linked list\\n'), os.abort())"
+_ANSWER = "print('{\"a\": 1}'); sys.stdout.flush(); "
+
+
+@pytest.mark.parametrize("script, outcome", [
+    # the first run aborts at exit, the second is clean: the crash is reported
+    (f"m = pathlib.Path(sys.argv[1]); first = not m.exists(); m.touch(); {_ANSWER}"
+     f"first and {_ABORT}", "crash"),
+    (_ANSWER + _ABORT, "repeated"),  # a crash that repeats is a real corruption
+    (_ANSWER + "os.kill(os.getpid(), signal.SIGSEGV)", "died"),
+    (_ANSWER + "os.abort()", "died"),  # an abort without glibc's message
+    (_ABORT, "died"),  # no answer before the abort
+    (_ANSWER, "clean"),
 ])
-def test_only_an_abort_after_the_answer_counts_as_the_exit_crash(script, crash):
+def test_only_pythonfmus_exit_crash_is_told_apart(script, outcome, tmp_path):
     """The helper that runs the hosts tells pythonfmu's teardown abort (an answer, then
-    glibc's heap message and SIGABRT) from every other death, which fails."""
-    cmd = [sys.executable, "-c", "import os, signal, sys; " + script]
-    if crash is None:
-        with pytest.raises(AssertionError, match="died"):
+    glibc's heap message and SIGABRT, once) from every other death, which fails."""
+    cmd = [sys.executable, "-c", "import os, pathlib, signal, sys; " + script,
+           str(tmp_path / "marker")]
+    if outcome in ("repeated", "died"):
+        with pytest.raises(AssertionError, match=outcome):
             run_python_host(cmd, timeout=60)
         return
     run = run_python_host(cmd, timeout=60)
-    assert run.result == {"a": 1} and (run.exit_crash is not None) == crash
+    assert run.result == {"a": 1} and (run.exit_crash is not None) == (outcome == "crash")

@@ -156,6 +156,20 @@ def test_the_lag_prior_sits_on_the_lags_only(detector):
     assert np.array_equal(dm.nuisance_prior[-lags:], np.full(lags, 1 / 0.004 ** 2))
     assert not dg.DiagnosisModel(*args, True, 0.0).nuisance_prior.any()  # unbounded
     assert not dg.DiagnosisModel(*args, False, 0.004).nuisance_prior.any()  # no lags
+    with pytest.raises(ValueError, match="lag_nuisance_std = 1e-200 s"):
+        dg.DiagnosisModel(*args, True, 1e-200)  # its precision would overflow
+
+
+def test_a_detector_file_from_before_the_lag_prior_keeps_its_lags_unbounded(detector,
+                                                                            tmp_path):
+    import json
+    from fdf_fmu.detector import detector_path, load_detector
+    data = json.loads(detector_path(detector.model.name).read_text())
+    assert data["settings"]["lag_nuisance_std"] == 0.01  # the packaged one has the prior
+    del data["settings"]["lag_nuisance_std"]
+    old = tmp_path / "old.detector.json"
+    old.write_text(json.dumps(data))
+    assert load_detector(detector.model, path=old).settings.lag_nuisance_std == 0.0
 
 
 @pytest.mark.parametrize("lag_std", [0.0, 0.01, 1e-4])
@@ -168,11 +182,12 @@ def test_elimination_is_the_penalised_least_squares(lag_std):
     nn = n_free + n_lag
     X = rng.standard_normal((rows, nn + q + 1))
     X[:, n_free:nn] *= 30.0  # a lag's regressor is large per second of lag
+    X[:, nn - 1] = 0.0  # a lag the manoeuvre never excites: absent, whatever its prior
     prior = np.r_[np.zeros(n_free), np.full(n_lag, 1 / lag_std ** 2 if lag_std else 0.0)]
     dm = type("DM", (), {"n_nuisance": nn, "q": q, "nuisance_prior": prior})()
     Ms, ms, rss0 = dg._eliminate(dm, X.T @ X)
     aug = np.vstack([X, np.hstack([np.diag(np.sqrt(prior)), np.zeros((nn, q + 1))])])
-    N, rest = aug[:, :nn], aug[:, nn:]
+    N, rest = aug[:, :nn - 1], aug[:, nn:]  # the absent lag is no regressor
     coef = scipy.linalg.lstsq(N, rest)[0]
     R = rest - N @ coef  # signatures and innovation with the nuisances fitted out
     G = R.T @ R

@@ -546,6 +546,8 @@ def test_diagnosis_structure_is_fixed_at_build(native):
         assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
         assert "diagnosis_window" in inst.log_text() and "rebuild" in inst.log_text()
         assert inst.status("setReal", [inst.vr["turbulence_rms"]], [0.01]) == ERROR
+        assert inst.status("setReal", [inst.vr["lag_nuisance_std"]], [0.02]) == ERROR
+        assert "lag_nuisance_std = 0.02" in inst.log_text()
         assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [0.5]) == OK
     finally:
         inst.close()

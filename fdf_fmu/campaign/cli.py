@@ -282,8 +282,9 @@ _VERDICT_Z_EDGES = (0.0, 0.05, 0.1, 0.2, 0.3, 0.5, 1.0)
 
 
 def _missed_text(missed_by_degree: dict) -> str:
-    """``Z=0.2: 1/40, …`` per flown degree; binned (``Z in [0.2, 0.3): …``) when the
-    degrees are drawn from a range, so the line stays one line."""
+    """``Z=0.2: 1/40, …`` per flown degree; binned (``Z in [0.2, 0.3): …``) when there
+    are more distinct degrees than bins (degrees drawn from a range), so the line stays
+    one line."""
     items = sorted((float(z), v["missed"], v["excited"]) for z, v in missed_by_degree.items())
     if len(items) <= len(_VERDICT_Z_EDGES):
         return ", ".join(f"Z={z:g}: {m}/{n}" for z, m, n in items)

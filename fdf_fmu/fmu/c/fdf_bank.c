@@ -209,8 +209,8 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
               || p == FDF_P_LAG_NUISANCE_STD
               || p == FDF_P_TURBULENCE_RMS
               || p == FDF_P_TURBULENCE_TIME) && value != q->start)
-        /* they size the diagnosis windows and blocks, or give the observer's Riccati
-         * solution: the generated tables hold them */
+        /* they size the diagnosis windows and blocks, give the observer's Riccati
+         * solution or the lags' prior: the generated tables hold them */
         snprintf(why, size, "%s = %.17g: the native FMU was generated for %.17g (it fixes "
                  "the diagnosis windows and observer at build); rebuild with the new value",
                  q->name, value, q->start);
