@@ -3,8 +3,9 @@
 The script prints one JSON line as its last act, after ``fmi2FreeInstance``.  A process
 that then dies of glibc's heap-corruption abort during interpreter teardown has given its
 answer: that is pythonfmu's known exit crash (NTNU-IHB/PythonFMU #228, "free(): corrupted
-unsorted chunks" after a finished simulation; the README states it).  It is rare here (0 in
-about 300 runs on an idle machine, once in a CI run of the suite's 25 such processes).  So
+unsorted chunks" after a finished simulation; the README states it).  It is rare (0 in 312
+runs of one host on an idle machine; once in each of two loaded runs of the suite's 25 such
+processes).  So
 such a run is flown once more: a clean second run is the answer, checked as any other, and
 the crash is then reported as an expected failure, never as a pass.  A crash that repeats
 (a real corruption), another message or any other death fails the test.
