@@ -7,6 +7,7 @@ import pytest
 import scipy.linalg
 
 from fdf_fmu.detector import load_detector
+from fdf_fmu.errors import KernelInputError
 from fdf_fmu.flight.plant import flight_data
 from fdf_fmu.flight.scenario import Scenario
 from fdf_fmu.runtime import diagnosis as dg
@@ -156,8 +157,10 @@ def test_the_lag_prior_sits_on_the_lags_only(detector):
     assert np.array_equal(dm.nuisance_prior[-lags:], np.full(lags, 1 / 0.004 ** 2))
     assert not dg.DiagnosisModel(*args, True, 0.0).nuisance_prior.any()  # unbounded
     assert not dg.DiagnosisModel(*args, False, 0.004).nuisance_prior.any()  # no lags
-    with pytest.raises(ValueError, match="lag_nuisance_std = 1e-200 s"):
-        dg.DiagnosisModel(*args, True, 1e-200)  # its precision would overflow
+    with pytest.raises(KernelInputError, match="lag_nuisance_std = 1e-200 s"):
+        detector.with_settings(lag_nuisance_std=1e-200)  # its precision would overflow
+    with pytest.raises(KernelInputError, match="lag_nuisance_std = 1e-200 s"):
+        detector.kernel(0.01).set_parameter("lag_nuisance_std", 1e-200)  # the FMUs' path
 
 
 def test_a_detector_file_from_before_the_lag_prior_keeps_its_lags_unbounded(detector,

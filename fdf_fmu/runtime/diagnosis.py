@@ -76,8 +76,6 @@ NUISANCE_RIDGE = 1e-8
 #: Whitened energy (sum of squares over a window, in units of one sample's noise
 #: variance) below which a regressor counts as absent: it could change no fit.
 ENERGY_FLOOR = 1e-12
-#: Least nonzero ``lag_nuisance_std`` (s): a microsecond of lag is no lag on any aircraft.
-MIN_LAG_STD = 1e-6
 
 _TURBULENCE_NAMES = ("alpha", "beta")
 
@@ -117,8 +115,8 @@ class DiagnosisModel:
     lag_nuisances : bool
         Also estimate a small lag of every input and latency of every output.
     lag_std : float
-        Prior standard deviation (s) of those lags; 0: unbounded, else at least
-        :data:`MIN_LAG_STD`.
+        Prior standard deviation (s) of those lags; 0: unbounded (the settings refuse
+        one below :data:`~fdf_fmu.runtime.settings.MIN_LAG_STD`).
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
@@ -166,10 +164,6 @@ class DiagnosisModel:
         # is the penalised least squares.  Unbounded, a lag explains away the signature
         # of a slowly moving surface (a lag's regressor is then nearly another's span)
         self.nuisance_prior = np.zeros(self.n_nuisance)
-        if 0 < lag_std < MIN_LAG_STD:
-            raise ValueError(f"lag_nuisance_std = {lag_std!r} s: use 0 (unbounded) or at least "
-                             f"{MIN_LAG_STD:g} s (a smaller prior pins the lags at zero and "
-                             f"its precision overflows)")
         if lag_nuisances and lag_std > 0:
             self.nuisance_prior[na + my:] = 1.0 / (lag_std * lag_std)
         self.width = self.n_nuisance + q + 1

@@ -68,6 +68,11 @@ class Parameter:
         return value
 
 
+#: Least nonzero ``lag_nuisance_std`` (s): a microsecond of lag is no lag on any aircraft,
+#: and a smaller prior's precision overflows.
+MIN_LAG_STD = 1e-6
+
+
 def _parameters(*items: Parameter) -> dict:
     return {p.name: p for p in items}
 
@@ -282,6 +287,10 @@ class DetectorSettings:
             p.check(getattr(self, name))
         for k in _VECTORS:
             _real_vector(k, getattr(self, k))
+        if 0 < self.lag_nuisance_std < MIN_LAG_STD:
+            raise KernelInputError(f"lag_nuisance_std = {self.lag_nuisance_std!r} s: use 0 "
+                                   f"(unbounded) or at least {MIN_LAG_STD:g} s (a smaller "
+                                   f"prior pins the lags at zero and its precision overflows)")
         if not isinstance(self.calibration, dict):
             raise KernelInputError(f"calibration must be an object, got {self.calibration!r:.80}")
         for k in ("noise_threshold", "input_gain", "fixed_threshold"):
