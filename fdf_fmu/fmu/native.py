@@ -29,7 +29,8 @@ and the model glue).  Per detector this module writes only data:
 
 The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
 ``diagnosis_interval``, ``lag_nuisances``, ``lag_nuisance_std``, ``turbulence_rms``,
-``turbulence_time``) are fixed at build: any other value is refused with fmi2Error naming the built one.
+``turbulence_time``) are fixed at build: any other value is refused with fmi2Error naming
+the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
