@@ -2,7 +2,6 @@
 actuators, measurement delay, sensor bias, turbulence), each against an independent
 construction; with every effect off the flights are those of the code before them."""
 
-import hashlib
 from dataclasses import replace
 from types import SimpleNamespace
 
@@ -36,20 +35,46 @@ def _clean(sc, det):
     return U[0], X[0], Y[0] - noise, noise
 
 
+#: Three seeded random projections (weights uniform in [-1, 1], ``default_rng(20261224)``
+#: drawn in this order) of each flight's (U, X, Y) and plant (A, B), as the code before
+#: the effects existed (commit 82395aa) computes them.  Projections rather than a digest
+#: of the bytes: numpy and scipy releases move the last bit of a simulation (numpy 2.4.6
+#: with scipy 1.17.1 changed the digest of that very commit's flights), while any change
+#: of a sample beyond round-off moves a projection.
+_BEFORE_EFFECTS = {
+    "U": [[-1.5483569336765064, -2.3889571860584553, 0.4533445980782823],
+          [-3.096713867353013, -4.777914372116911, 0.9066891961565646],
+          [-2.1676997071471105, -3.34454006048184, 0.6346824373095952]],
+    "X": [[1.7676145392660576, 13.424182144055813, -0.596321806109958],
+          [9.620125862763242, 25.2876487217008, -2.3850663273544934],
+          [2.88531852018543, 18.670529790211244, -0.7002461968270055]],
+    "Y": [[-16.852480374819127, 1.4971493251406653, 5.472774376742796],
+          [-32.69916992438753, 3.370787638952149, 9.784222156237902],
+          [-24.407565340228754, 2.2044677790769938, 7.787357021425352]],
+    "A": [[18.21431102243762, -21.21186151698753, 25.349899533729698],
+          [18.192299493262393, -21.189502848430195, 25.318855592641675],
+          [18.21431102243762, -21.21186151698753, 25.349899533729698]],
+    "B": [[7.762831049237171, -1.2352275498178296, 7.800684446419728],
+          [7.818011985606953, -1.255730634828968, 7.824762878969247],
+          [7.762831049237171, -1.2352275498178296, 7.800684446419728]],
+}
+
+
 def test_flights_without_effects_are_those_of_the_code_before_them(det):
-    # digest of (t, U, X, Y, the plants' A and B) from the code before the effects existed
-    # (commit 82395aa), for a paper flight, a perturbed off-grid rudder fault and a clean one
+    # a paper flight, a perturbed off-grid rudder fault and a clean one
     scs = [paper_scenario(), Scenario(manoeuvre="hard", uncertainty=0.005, seed=3,
                                       fault_surface="rudder", fault_degree=0.3, fault_onset=4.005),
            Scenario(manoeuvre="hard", amplitude=0.7, seed=5)]
     t, U, X, Y, P = flight_data(scs, det)
-    h = hashlib.sha1()
-    for a in (t, U, X, Y):
-        h.update(np.ascontiguousarray(a).tobytes())
-    for p in P:
-        h.update(p.A.tobytes())
-        h.update(p.B.tobytes())
-    assert h.hexdigest() == "80fdb8310a3b070574ebf41b94b3df669cb69fcb"
+    np.testing.assert_array_equal(t, np.arange(1500) * H)
+    rng = np.random.default_rng(20261224)
+    arrays = {"U": U, "X": X, "Y": Y, "A": np.array([p.A for p in P]),
+              "B": np.array([p.B for p in P])}
+    for name, a in arrays.items():
+        v = a.reshape(len(scs), -1)
+        weights = 2.0 * rng.random((3, v.shape[1])) - 1.0
+        np.testing.assert_allclose(v @ weights.T, _BEFORE_EFFECTS[name], rtol=1e-10,
+                                   atol=0, err_msg=name)
 
 
 def test_effect_path_with_neutral_effects_equals_the_plain_path(det):
