@@ -73,7 +73,7 @@ def test_flights_without_effects_are_those_of_the_code_before_them(det):
     for name, a in arrays.items():
         v = a.reshape(len(scs), -1)
         weights = 2.0 * rng.random((3, v.shape[1])) - 1.0
-        np.testing.assert_allclose(v @ weights.T, _BEFORE_EFFECTS[name], rtol=1e-10,
+        np.testing.assert_allclose(v @ weights.T, _BEFORE_EFFECTS[name], rtol=1e-11,
                                    atol=0, err_msg=name)
 
 
