@@ -47,7 +47,6 @@ import numpy as np
 import scipy.linalg
 
 from ..model import LinearModel, zoh
-from .estimator import solve_stack
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
@@ -76,6 +75,11 @@ NUISANCE_RIDGE = 1e-8
 #: Whitened energy (sum of squares over a window, in units of one sample's noise
 #: variance) below which a regressor counts as absent: it could change no fit.
 ENERGY_FLOOR = 1e-12
+#: Added to the equilibrated (unit-diagonal) signature block before the Cholesky
+#: factorisation that eliminates the nuisances, and taken off after: it costs an absolute
+#: round-off of about 1e-16 in the unit-scaled complement, what its subtraction costs
+#: anyway.
+SCHUR_SHIFT = 1.0
 
 _TURBULENCE_NAMES = ("alpha", "beta")
 
@@ -384,20 +388,27 @@ def _flush(dm, st: DiagnosisState) -> dict:
     FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
     FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
     active = (st.age >= 0)[..., None, None]
-    # the block's Gram [[FF, FX], [FXᵀ, xx]] added in place to copies (one full-size
-    # temporary instead of five), to the started windows and the estimation window
+    # the block's Gram [[FF, FX], [FXᵀ, xx]] added to the started windows (in place in
+    # a fresh copy: the windows' Gram matrices are most of the state's memory traffic)
+    # and to the estimation window
     took = (n > 0)[:, None, None, None]
-    w = np.concatenate([active, np.ones_like(active[:, :1])], axis=1) & took
-    gram = np.concatenate([st.gram, st.est_gram[:, None]], axis=1)
+    gram = st.gram.copy()
     na = dm.na
-    gram[..., :na, :na] += w * FF
-    gram[..., :na, na:] += w * FX
-    gram[..., na:, :na] += w * np.swapaxes(FX, -1, -2)
-    gram[..., na:, na:] += w * xx[:, None]
+    gram[..., :na, :na] += FF[:, :-1]
+    gram[..., :na, na:] += FX[:, :-1]
+    gram[..., na:, :na] += np.swapaxes(FX[:, :-1], -1, -2)
+    gram[..., na:, na:] += xx[:, None]
+    idle = ~(active & took)[..., 0, 0]  # windows not started keep their (empty) Gram
+    if idle.any():
+        gram[idle] = st.gram[idle]
+    est = np.zeros_like(st.est_gram)
+    est[:, :na, :na], est[:, :na, na:] = FF[:, -1], FX[:, -1]
+    est[:, na:, :na], est[:, na:, na:] = np.swapaxes(FX[:, -1], -1, -2), xx
+    est_gram = st.est_gram + np.where(took[:, 0], est, 0.0)
     new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
-    return {"gram": gram[:, :-1], "psi": np.where(active, new_psi[:, :-1], st.psi),
-            "age": st.age + n[:, None], "est_gram": gram[:, -1],
+    return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
+            "age": st.age + n[:, None], "est_gram": est_gram,
             "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
             "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
@@ -411,9 +422,9 @@ def _restart_expired(dm, kw: dict) -> dict:
     expired = kw["age"] >= dm.window_steps
     if expired.any():
         kw["age"] = np.where(expired, 0, kw["age"])
-        kw["gram"] = np.where(expired[..., None, None], 0.0, kw["gram"])
         kw["energy"] = np.where(expired, 0.0, kw["energy"])
         kw["psi"] = np.where(expired[..., None, None], np.eye(dm.na), kw["psi"])
+        kw["gram"][expired] = 0.0  # a fresh array from _flush, in no state yet
     return kw
 
 
@@ -519,21 +530,49 @@ def _eliminate(dm, gram):
     never moves is exactly zero in one summation order and 1e-26 in another), and
     equilibration would make it a unit regressor of pure round-off.  The lags' prior
     precision (``dm.nuisance_prior``) is added to their Gram diagonal: with it the
-    elimination is the least squares penalised by ``Σ ε² / lag_std²``."""
-    nn = dm.n_nuisance
+    elimination is the least squares penalised by ``Σ ε² / lag_std²``.
+
+    One Cholesky factorisation of the whole equilibrated Gram matrix gives the Schur
+    complement as ``L₂₂ L₂₂ᵀ`` (half the work of a solve against the nuisance block);
+    the signature block is shifted by ``SCHUR_SHIFT`` so that the factorisation exists
+    where the complement is singular (a surface not excited), and the shift is taken off
+    after."""
+    nn, q = dm.n_nuisance, dm.q
     prior = dm.nuisance_prior
-    Gnn = gram[..., :nn, :nn] + np.diag(prior)
-    # equilibrated (unit diagonal) before the solve: the nuisances' units differ by orders
-    # of magnitude (a bias, a lag in seconds), and the ridge is then the same for each
-    e = np.diagonal(gram[..., :nn, :nn], axis1=-2, axis2=-1)
-    present = e > ENERGY_FLOOR
-    d = np.where(present, np.sqrt(np.where(present, e + prior, 1.0)), np.inf)  # absent: 0
-    rhs = gram[..., :nn, nn:]
-    Gs = Gnn / (d[..., :, None] * d[..., None, :]) + NUISANCE_RIDGE * np.eye(nn)
-    X = solve_stack(Gs, rhs / d[..., :, None]) / d[..., :, None]
-    Sch = gram[..., nn:, nn:] - np.swapaxes(rhs, -1, -2) @ X
-    q = dm.q
+    # equilibrated (unit diagonal): the nuisances' units differ by orders of magnitude (a
+    # bias, a lag in seconds), and the ridge is then the same for each; absent: scale 0
+    diag = np.diagonal(gram, axis1=-2, axis2=-1)
+    e = diag + np.concatenate([prior, np.zeros(q + 1)])
+    present = diag > ENERGY_FLOOR
+    scale = np.where(present, 1.0 / np.sqrt(np.where(present, e, 1.0)), 0.0)
+    A = gram * scale[..., :, None] * scale[..., None, :]
+    k = np.arange(nn + q + 1)
+    A[..., k[:nn], k[:nn]] += prior * scale[..., :nn] ** 2 + NUISANCE_RIDGE
+    A[..., k[nn:], k[nn:]] += SCHUR_SHIFT
+    L = _cholesky_stack(A)[..., nn:, nn:]
+    Sch = L @ np.swapaxes(L, -1, -2)
+    Sch[..., k[:q + 1], k[:q + 1]] -= SCHUR_SHIFT
+    unscale = np.where(present[..., nn:], np.sqrt(np.where(present[..., nn:], e[..., nn:], 0.0)),
+                       0.0)
+    Sch *= unscale[..., :, None] * unscale[..., None, :]
     return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
+
+
+def _cholesky_stack(A):
+    """Lower Cholesky factors of a stack of matrices; a matrix without one (non-finite
+    after an overflow) gets nan, which the step's checksum reports as a numerical
+    failure, instead of failing the whole batch."""
+    try:
+        return np.linalg.cholesky(A)
+    except np.linalg.LinAlgError:
+        flat = A.reshape((-1,) + A.shape[-2:])
+        L = np.full_like(flat, np.nan)
+        for i, a in enumerate(flat):
+            try:
+                L[i] = np.linalg.cholesky(a)
+            except np.linalg.LinAlgError:
+                pass
+        return L.reshape(A.shape)
 
 
 def _hypothesis_fits(dm, Ms, ms):
