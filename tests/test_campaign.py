@@ -667,6 +667,23 @@ def test_packaged_realism_campaigns_load():
     assert campaign_detector(t).settings.turbulence_rms > 0
 
 
+def test_small_fault_campaigns_fly_the_same_flights_with_other_windows():
+    folder = default_campaign_path().parent
+    two, six = (load_campaign(folder / f) for f in ("small_faults.toml",
+                                                   "small_faults_6s_window.toml"))
+    a, b = two.scenarios(), six.scenarios()
+    assert len(a) == len(b) == 840
+    assert [(g, sc.seed, sc.fault_surface, sc.fault_degree, sc.uncertainty) for _, g, sc in a] \
+        == [(g, sc.seed, sc.fault_surface, sc.fault_degree, sc.uncertainty) for _, g, sc in b]
+    assert {sc.uncertainty for _, g, sc in a if g.endswith("matched")} == {0.0}
+    s2, s6 = campaign_detector(two).settings, campaign_detector(six).settings
+    assert (s2.diagnosis_window, s6.diagnosis_window) == (2.0, 6.0)
+    assert s6.diagnosis_window_spacing == 0.3
+    assert s6.diagnosis_threshold == s2.diagnosis_threshold  # the 2 s calibration, as said
+    cal_seeds = set(s2.calibration["seeds"])
+    assert not cal_seeds & {sc.seed for _, _, sc in a}
+
+
 def _realism_rows():
     """Hand-made rows: two groups, with every case the tables count."""
     base = dict(stage="calibrated", threshold_mode="adaptive", numerical_failure=False,
