@@ -199,6 +199,25 @@ def test_elimination_is_the_penalised_least_squares(lag_std):
     assert rss0 == pytest.approx(G[q, q], rel=1e-7)
 
 
+def test_a_non_finite_window_fails_alone():
+    # an overflowed window (nan in its Gram matrix) gets nan, which the step's checksum
+    # reports; the other windows of the batch keep their exact elimination
+    rng = np.random.default_rng(6)
+    nn, q = 5, 2
+    X = rng.standard_normal((3, 40, nn + q + 1))
+    grams = np.einsum("bri,brj->bij", X, X)
+    grams[1, 0, 0] = np.nan
+    dm = type("DM", (), {"n_nuisance": nn, "q": q, "nuisance_prior": np.zeros(nn)})()
+    Ms, ms, rss0 = dg._eliminate(dm, grams)
+    assert np.isnan(rss0[1]) and np.isnan(Ms[1]).all()
+    for b in (0, 2):
+        alone = dg._eliminate(dm, grams[b])
+        coef = scipy.linalg.lstsq(X[b, :, :nn], X[b, :, nn:])[0]
+        R = X[b, :, nn:] - X[b, :, :nn] @ coef
+        assert np.allclose(Ms[b], (R.T @ R)[:q, :q], rtol=1e-7)  # the ridge's 1e-8
+        assert np.allclose(Ms[b], alone[0], rtol=1e-12) and rss0[b] == pytest.approx(alone[2])
+
+
 def test_hypotheses_are_none_singles_pairs():
     assert dg.hypotheses(3) == [(), (0,), (1,), (2,), (0, 1), (0, 2), (1, 2)]
 
