@@ -188,7 +188,13 @@ def test_elimination_is_the_penalised_least_squares(lag_std):
     X[:, nn - 1] = 0.0  # a lag the manoeuvre never excites: absent, whatever its prior
     prior = np.r_[np.zeros(n_free), np.full(n_lag, 1 / lag_std ** 2 if lag_std else 0.0)]
     dm = type("DM", (), {"n_nuisance": nn, "q": q, "nuisance_prior": prior})()
-    Ms, ms, rss0 = dg._eliminate(dm, X.T @ X)
+    Ms, ms, rss0, n_eff = dg._eliminate(dm, X.T @ X)
+    # the parameters the fit spends: the trace of the nuisances' hat matrix, the absent
+    # lag none
+    G = X[:, :nn - 1].T @ X[:, :nn - 1]
+    assert n_eff == pytest.approx(np.trace(np.linalg.solve(G + np.diag(prior[:nn - 1]), G)),
+                                  rel=1e-7)
+    assert n_eff <= nn - 1
     aug = np.vstack([X, np.hstack([np.diag(np.sqrt(prior)), np.zeros((nn, q + 1))])])
     N, rest = aug[:, :nn - 1], aug[:, nn:]  # the absent lag is no regressor
     coef = scipy.linalg.lstsq(N, rest)[0]
@@ -208,7 +214,7 @@ def test_a_non_finite_window_fails_alone():
     grams = np.einsum("bri,brj->bij", X, X)
     grams[1, 0, 0] = np.nan
     dm = type("DM", (), {"n_nuisance": nn, "q": q, "nuisance_prior": np.zeros(nn)})()
-    Ms, ms, rss0 = dg._eliminate(dm, grams)
+    Ms, ms, rss0, _ = dg._eliminate(dm, grams)
     assert np.isnan(rss0[1]) and np.isnan(Ms[1]).all()
     for b in (0, 2):
         alone = dg._eliminate(dm, grams[b])
@@ -302,3 +308,27 @@ def test_switching_the_diagnosis_off_leaves_the_seed_outputs_unchanged(detector)
         assert b.diagnosis == dg.DIAGNOSIS_NOMINAL and not np.any(b.damaged)
         seen_fault |= a.diagnosis == dg.DIAGNOSIS_SINGLE
     assert seen_fault and a.seed_isolated_surface > 0  # the flight does exercise both
+
+
+def test_normalised_residual_of_noise_is_one_in_young_and_old_windows(detector):
+    # matched model, noise only, no model error declared: RSS_0 / dof of the oldest
+    # evaluated window has mean 1 whatever its length, once the penalised lags count as
+    # the parameters they spend (counted as full ones, the 0.2-0.4 s windows read ~1.1)
+    det = detector.with_settings(model_error_level=0.0, diagnosis_threshold=1e300,
+                                 consistency_budget=1e300)
+    manoeuvres = ("gentle", "pitch_doublet", "roll_doublet", "rudder_doublet", "hard",
+                  "multisine")
+    flights = [Scenario(manoeuvre=manoeuvres[i % 6], amplitude=(0.25, 0.75, 1.5)[i % 3],
+                        duration=2.5, seed=40_000 + i) for i in range(96)]
+    t, U, X, Y, _ = flight_data(flights, det)
+    kernel = det.kernel(0.01, batch=len(flights))
+    young, old = [], []
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], 0.01)
+        if np.isfinite(o.diagnosis_fit).all():  # an evaluation step
+            (young if t[k] < 0.4 else old if t[k] > 2.0 else []).append(o.diagnosis_fit)
+    young, old = np.concatenate(young), np.concatenate(old)
+    assert young.size >= 96 * 3 and old.size >= 96 * 5
+    # standard error of either mean below 0.01 (sqrt(2/dof) per window, 96 flights)
+    assert np.mean(young) == pytest.approx(1.0, abs=0.03)
+    assert np.mean(old) == pytest.approx(1.0, abs=0.02)

@@ -478,7 +478,7 @@ def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
     that noise and model error give.  What calibration reads for the degree's model-error
     level."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _ = _eliminate(dm, st.est_gram)
+        Ms, ms, _, _ = _eliminate(dm, st.est_gram)
         lam, _, _ = _hypothesis_fits(dm, Ms, ms)
     return lam[..., :dm.q], st.est_energy
 
@@ -488,7 +488,7 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
     (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _ = _eliminate(dm, st.gram)
+        Ms, ms, _, _ = _eliminate(dm, st.gram)
         lam, Z, _ = _hypothesis_fits(dm, Ms, ms)
     q = dm.q
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
@@ -536,7 +536,15 @@ def _eliminate(dm, gram):
     complement as ``L₂₂ L₂₂ᵀ`` (half the work of a solve against the nuisance block);
     the signature block is shifted by ``SCHUR_SHIFT`` so that the factorisation exists
     where the complement is singular (a surface not excited), and the shift is taken off
-    after."""
+    after.
+
+    Also returns the effective number of nuisance parameters ``n_eff`` the window's fit
+    spends, the trace of the nuisances' hat matrix ``tr((G + P)⁻¹ G)``: a present
+    unpenalised regressor counts 1, a lag counts less the more its prior outweighs its
+    data, an absent regressor 0.  ``RSS_0 / (n - n_eff)`` then has mean 1 under noise at
+    every window length (``docs/theory.md`` §13).  The penalised nuisances are the
+    trailing ones (the lags), so the diagonal of their block of ``(G + P)⁻¹`` comes from
+    the trailing block ``L_tt`` of the same factor: ``(L_tt L_ttᵀ)⁻¹``."""
     nn, q = dm.n_nuisance, dm.q
     prior = dm.nuisance_prior
     # equilibrated (unit diagonal): the nuisances' units differ by orders of magnitude (a
@@ -549,13 +557,31 @@ def _eliminate(dm, gram):
     k = np.arange(nn + q + 1)
     A[..., k[:nn], k[:nn]] += prior * scale[..., :nn] ** 2 + NUISANCE_RIDGE
     A[..., k[nn:], k[nn:]] += SCHUR_SHIFT
-    L = _cholesky_stack(A)[..., nn:, nn:]
+    L = _cholesky_stack(A)
+    n_eff = np.count_nonzero(present[..., :nn], axis=-1) - _prior_share(prior, scale[..., :nn], L)
+    L = L[..., nn:, nn:]
     Sch = L @ np.swapaxes(L, -1, -2)
     Sch[..., k[:q + 1], k[:q + 1]] -= SCHUR_SHIFT
     unscale = np.where(present[..., nn:], np.sqrt(np.where(present[..., nn:], e[..., nn:], 0.0)),
                        0.0)
     Sch *= unscale[..., :, None] * unscale[..., None, :]
-    return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q]
+    return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q], n_eff
+
+
+def _prior_share(prior, scale, L):
+    """``tr((G + P)⁻¹ P)``: the parameters the lags' prior takes back from the fit, from
+    the Cholesky factor ``L`` of the equilibrated Gram matrix (``scale``: the nuisances'
+    equilibration, 0 for an absent regressor)."""
+    pen = np.flatnonzero(prior > 0)
+    if not pen.size:
+        return 0.0
+    nn = prior.size
+    if not np.array_equal(pen, np.arange(nn - pen.size, nn)):
+        raise ValueError("the penalised nuisances must be the trailing ones")
+    t = slice(nn - pen.size, nn)
+    inv = np.linalg.inv(L[..., t, t])
+    diag = np.einsum("...ij,...ij->...j", inv, inv)  # diagonal of (L_tt L_ttᵀ)⁻¹
+    return np.einsum("...j,...j->...", prior[t] * scale[..., t] ** 2, diag)
 
 
 def _cholesky_stack(A):
@@ -619,7 +645,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
     B = gram.shape[0]
-    Ms, ms, rss0 = _eliminate(dm, gram)
+    Ms, ms, rss0, n_eff = _eliminate(dm, gram)
     lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
     size = dm.size
     inflate = _model_error_scale(s, energy)  # (B, M)
@@ -634,7 +660,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     score = np.where(ok, evidence - extra, -np.inf)
     eligible = age >= dm.min_steps
     score = np.where(eligible[..., None], score, -np.inf)
-    dof = np.maximum(age[..., None] * dm.my - dm.n_nuisance - size, 1)
+    dof = np.maximum(age[..., None] * dm.my - n_eff[..., None] - size, 1)
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
@@ -663,7 +689,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     code = np.where(cons, code, DIAGNOSIS_MISMATCH)
     # no fault: nominal if the longest evaluated window fits no fault within the bound
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
-    dof0 = np.maximum(age[r, oldest] * dm.my - dm.n_nuisance, 1)
+    dof0 = np.maximum(age[r, oldest] * dm.my - n_eff[r, oldest], 1)
     expected0 = dof0 + inflate[r, oldest] - 1.0
     nominal_ok = (rss0[r, oldest] / expected0 <= 1.0 + s.consistency_budget
                   + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]
@@ -764,7 +790,7 @@ def _degrees(dm, est_gram, hyp):
     """Degrees and standard errors (B, q) of the adopted hypothesis from the estimation
     window (nan where none)."""
     B, q = est_gram.shape[0], dm.q
-    Ms, ms, _ = _eliminate(dm, est_gram)
+    Ms, ms, _, _ = _eliminate(dm, est_gram)
     r = np.arange(B)
     slots = dm.slots[hyp]  # (B, 2) surface of each slot, -1: none
     i, j = np.maximum(slots[:, 0], 0), np.maximum(slots[:, 1], 0)

@@ -43,11 +43,14 @@ static double steps_of(double x)
 }
 
 /* Schur complement of the nuisance block of gram: Ms (q x q), ms (q), rss0. */
-static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
+static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, double *n_eff)
 {
-    enum { n = FDF_Q + 1 };
-    double A[NN * NN], X[NN * n], d[NN];
-    int i, j, k, singular = 0;
+    /* right-hand sides: the signatures and the innovation, then a unit vector per lag
+     * (the trailing nuisances), whose solutions give the diagonal of the inverse that
+     * the lags' share of the effective parameter count needs (diagnosis._prior_share) */
+    enum { n = FDF_Q + 1, NPEN = FDF_DG_NLAG_IN + FDF_DG_NLAG_OUT, NR = n + NPEN };
+    double A[NN * NN], X[NN * NR], d[NN], share = 0.0;
+    int i, j, k, singular = 0, present = 0;
     /* the lags' prior precision on the diagonal (penalised least squares), equilibrated
      * (unit diagonal) before the solve, then the ridge (diagnosis.NUISANCE_RIDGE), exactly
      * as the kernel; a regressor of round-off energy (not above diagnosis.ENERGY_FLOOR)
@@ -56,6 +59,7 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
     for (i = 0; i < NN; i++) {
         double e = gram[i * P1 + i];
         d[i] = e > FDF_DG_ENERGY_FLOOR ? sqrt(e + fdf_dg_prior[i]) : HUGE_VAL;
+        present += e > FDF_DG_ENERGY_FLOOR;
     }
     for (i = 0; i < NN; i++) {
         for (j = 0; j < NN; j++)
@@ -63,7 +67,9 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
                             / (d[i] * d[j]);
         A[i * NN + i] += FDF_DG_NUISANCE_RIDGE;
         for (j = 0; j < n; j++)
-            X[i * n + j] = gram[i * P1 + NN + j] / d[i];
+            X[i * NR + j] = gram[i * P1 + NN + j] / d[i];
+        for (j = 0; j < NPEN; j++)
+            X[i * NR + n + j] = i == NN - NPEN + j ? 1.0 : 0.0;
     }
     for (k = 0; k < NN && !singular; k++) {  /* LU, partial pivoting, rhs carried along */
         int piv = k;
@@ -78,33 +84,39 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0)
             for (j = 0; j < NN; j++) {
                 double t = A[k * NN + j]; A[k * NN + j] = A[piv * NN + j]; A[piv * NN + j] = t;
             }
-            for (j = 0; j < n; j++) {
-                double t = X[k * n + j]; X[k * n + j] = X[piv * n + j]; X[piv * n + j] = t;
+            for (j = 0; j < NR; j++) {
+                double t = X[k * NR + j]; X[k * NR + j] = X[piv * NR + j]; X[piv * NR + j] = t;
             }
         }
         for (i = k + 1; i < NN; i++) {
             double l = A[i * NN + k] / A[k * NN + k];
             for (j = k + 1; j < NN; j++)
                 A[i * NN + j] -= l * A[k * NN + j];
-            for (j = 0; j < n; j++)
-                X[i * n + j] -= l * X[k * n + j];
+            for (j = 0; j < NR; j++)
+                X[i * NR + j] -= l * X[k * NR + j];
         }
     }
     for (k = NN - 1; k >= 0; k--)
-        for (j = 0; j < n; j++) {
-            double acc = X[k * n + j];
+        for (j = 0; j < NR; j++) {
+            double acc = X[k * NR + j];
             for (i = k + 1; i < NN; i++)
-                acc -= A[k * NN + i] * X[i * n + j];
-            X[k * n + j] = singular ? NAN : acc / A[k * NN + k];
+                acc -= A[k * NN + i] * X[i * NR + j];
+            X[k * NR + j] = singular ? NAN : acc / A[k * NN + k];
         }
+    /* tr((G + P)^-1 P) over the lags, in the equilibrated units (an absent one: d = inf) */
+    for (j = 0; j < NPEN; j++) {
+        int c = NN - NPEN + j;
+        share += fdf_dg_prior[c] / (d[c] * d[c]) * X[c * NR + n + j];
+    }
+    *n_eff = singular ? NAN : present - share;
     for (k = 0; k < NN; k++)
         for (j = 0; j < n; j++)
-            X[k * n + j] /= d[k];
+            X[k * NR + j] /= d[k];
     for (i = 0; i < n; i++)
         for (j = i; j < n; j++) {
             double acc = 0.0, v;
             for (k = 0; k < NN; k++)
-                acc += gram[k * P1 + NN + i] * X[k * n + j];
+                acc += gram[k * P1 + NN + i] * X[k * NR + j];
             v = gram[(NN + i) * P1 + NN + j] - acc;
             if (j == FDF_Q)
                 (i == FDF_Q ? (void)(*rss0 = v) : (void)(ms[i] = v));
@@ -175,7 +187,7 @@ static int argmax(const double *x, int n)
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
                           double energy, double *score, int *consistent, double *ratio,
-                          double *rss0)
+                          double *rss0, double *n_eff)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
@@ -186,10 +198,10 @@ static void window_scores(const double *s, const double *gram, int age, int elig
             ratio[h] = NAN;
             consistent[h] = 0;
         }
-        *rss0 = NAN;
+        *rss0 = *n_eff = NAN;
         return;
     }
-    eliminate(gram, Ms, ms, rss0);
+    eliminate(gram, Ms, ms, rss0, n_eff);
     hypothesis_fits(Ms, ms, lam, Z, V);
     for (h = 0; h < H1; h++) {
         int c, size = fdf_dg_size[h];
@@ -205,7 +217,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         int size = fdf_dg_size[h];
         double extra = (s[FDF_P_DIAGNOSIS_PENALTY] + s[FDF_P_PAIR_RELATIVE_PENALTY] * lam1)
                        * (size - 1);
-        double dof = fmax((double)age * FDF_MY - NN - size, 1.0);
+        double dof = fmax((double)age * FDF_MY - *n_eff - size, 1.0);
         /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
         score[h] = ok[h] ? lam[h] / inflate - extra : -HUGE_VAL;
@@ -238,7 +250,8 @@ static int parsimonious(const int *close)
 static void windows_outcome(const double *s, const FdfState *st, double min_steps,
                             Outcome *out)
 {
-    double score[FDF_NW][H1], rss0[FDF_NW], best_score[FDF_NW], fitting[FDF_NW], top, dof0;
+    double score[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW], best_score[FDF_NW], top, dof0;
+    double fitting[FDF_NW];
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
     int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
@@ -246,7 +259,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
         window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
-                      consistent[w], out->ratio[w], &rss0[w]);
+                      consistent[w], out->ratio[w], &rss0[w], &n_eff[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -283,7 +296,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     for (w = 1; w < FDF_NW; w++)
         if ((eligible[w] ? age[w] : -1) > (eligible[oldest] ? age[oldest] : -1))
             oldest = w;
-    dof0 = fmax((double)age[oldest] * FDF_MY - NN, 1.0);
+    dof0 = fmax((double)age[oldest] * FDF_MY - n_eff[oldest], 1.0);
     expected0 = dof0 + (1.0 + s[FDF_P_MODEL_ERROR_LEVEL] * s[FDF_P_MODEL_ERROR_LEVEL]
                         * st->dg_energy[oldest]) - 1.0;
     nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0) || !eligible[oldest];
@@ -367,12 +380,12 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
 static void degrees(FdfState *next)
 {
     double *deg = next->dg_degree, *std = next->dg_std;
-    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, a, b, c, det, z[2], v[2];
+    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, a, b, c, det, z[2], v[2];
     int slot0 = fdf_dg_slots[2 * next->dg_hyp], slot1 = fdf_dg_slots[2 * next->dg_hyp + 1];
     int i = slot0 > 0 ? slot0 : 0, j = slot1 > 0 ? slot1 : 0, k;
     for (k = 0; k < FDF_Q; k++)
         deg[k] = std[k] = NAN;
-    eliminate(next->dg_est_gram, Ms, ms, &rss0);
+    eliminate(next->dg_est_gram, Ms, ms, &rss0, &n_eff);
     a = Ms[i * FDF_Q + i];
     b = Ms[j * FDF_Q + j];
     c = Ms[i * FDF_Q + j];
