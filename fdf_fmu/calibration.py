@@ -160,8 +160,8 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
     usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
-    level, score, fit, degree_level = _diagnosis_budget(detector, h, noise, uncertainty, seeds,
-                                                        usable, amplitudes, duration, safety)
+    level, score, fit, degree_level, weights = _diagnosis_budget(
+        detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
         "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
@@ -175,10 +175,13 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
         "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
                                     f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
                                     "estimation windows of the same flights",
+        "degree_model_error_weights": "per surface, its own such level over that one (1 where "
+                                      "the surface never moved)",
         "measured": {"largest_score": score, "largest_fit": fit},
     }
     calibration = dict(detector.settings.calibration, diagnosis=record)
     return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
+                                  degree_model_error_weights=weights,
                                   diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
                                   consistency_budget=safety * max(fit - 1.0, 0.0),
                                   calibration=calibration)
@@ -207,15 +210,16 @@ MIN_DIAGNOSIS_THRESHOLD = 25.0
 
 def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
                       safety):
-    """``(model_error_level, score, fit, degree_model_error_level)`` from fault-free
+    """``(model_error_level, score, fit, degree_model_error_level, weights)`` from fault-free
     flights with the noise and the model uncertainty.  First the level ``κ``: the smallest that keeps every admissible
     single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
     :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
     largest score and normalised residual, and the degree's level ``κ_d``: the
     :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
     (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
-    (the apparent degree within 2σ) there.  The thresholds are out of reach meanwhile,
-    so nothing is adopted that would change what is measured."""
+    (the apparent degree within 2σ) there, over every surface, and each surface's own
+    quantile over it (``degree_model_error_weights``).  The thresholds are out of reach
+    meanwhile, so nothing is adopted that would change what is measured."""
     open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
                         uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
@@ -244,19 +248,29 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
                 fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
         if (k + 1) % second == 0:
             need_d.append(_degree_level_need(kernel))
-    need_d = np.concatenate(need_d)
-    degree_level = math.sqrt(max(float(np.quantile(need_d, DEGREE_COVERAGE)), 0.0)) \
-        if need_d.size else 0.0
-    return level, score, fit, degree_level
+    degree_level, weights = _degree_levels(np.array(need_d))
+    return level, score, fit, degree_level, weights
+
+
+def _degree_levels(need) -> tuple:
+    """``(κ_d, weights)`` from ``need`` (seconds, flights, surfaces): the
+    :data:`DEGREE_COVERAGE` quantile over every finite value, and each surface's own over
+    it (1 for a surface with no value, or when ``κ_d`` is 0)."""
+    def level(v):
+        v = v[np.isfinite(v)]
+        return math.sqrt(max(float(np.quantile(v, DEGREE_COVERAGE)), 0.0)) if v.size else None
+    pooled = level(need) or 0.0
+    own = [level(need[..., j]) for j in range(need.shape[-1])]
+    return pooled, tuple(1.0 if o is None or pooled == 0.0 else o / pooled for o in own)
 
 
 def _degree_level_need(kernel) -> np.ndarray:
-    """``(Λ_i / 4 - 1) / E`` of every flight's and surface's estimation window (where a
-    surface has moved)."""
+    """``(Λ_i / 4 - 1) / E`` (flights, surfaces) of every flight's estimation window (nan
+    where a surface has not moved)."""
     lam, E = kernel.estimation_window_fits()
     with np.errstate(divide="ignore", invalid="ignore"):
         need = (lam / 4.0 - 1.0) / E[:, None]
-    return need[np.isfinite(need)]
+    return np.where(np.isfinite(need), need, np.nan)
 def _bank_columns(det) -> list[int]:
     """The recorded signals number the surfaces as the model's inputs; the settings hold
     one value per surface of the bank, in its order: these columns, in bank order."""

@@ -332,3 +332,37 @@ def test_normalised_residual_of_noise_is_one_in_young_and_old_windows(detector):
     # standard error of either mean below 0.01 (sqrt(2/dof) per window, 96 flights)
     assert np.mean(young) == pytest.approx(1.0, abs=0.03)
     assert np.mean(old) == pytest.approx(1.0, abs=0.02)
+
+
+def test_each_surface_widens_its_own_error_bar_by_its_weight(detector):
+    # the degree's standard error is σ_noise √(1 + (κ_d w_i)² E): weights that all equal w
+    # are the level κ_d w, and one surface's weight moves that surface's error bar only
+    sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.3, fault_onset=1.0,
+                  uncertainty=0.005, seed=8, duration=6.0)
+    q = len(detector.bank.surfaces)
+    kd = 2e-3
+    i = _surface(detector, "rudder")
+
+    def std(level, weights):
+        o = _fly(detector.with_settings(degree_model_error_level=level,
+                                        degree_model_error_weights=weights), sc)
+        assert o.diagnosis == dg.DIAGNOSIS_SINGLE and o.damaged[i]
+        return o.fault_degree_std[i], o.fault_degree[i]
+
+    plain, z = std(kd, ())
+    assert std(kd / 4, (4.0,) * q) == pytest.approx((plain, z), rel=1e-12)
+    noise, z0 = std(0.0, ())
+    wider = std(kd, tuple(3.0 if k == i else 1.0 for k in range(q)))[0]
+    E = ((plain / noise) ** 2 - 1.0) / kd ** 2  # the estimation window's energy
+    assert wider == pytest.approx(noise * np.sqrt(1.0 + (3 * kd) ** 2 * E), rel=1e-9)
+    other = std(kd, tuple(3.0 if k != i else 1.0 for k in range(q)))[0]
+    assert other == pytest.approx(plain, rel=1e-12)  # the others' weights: not its own
+
+
+@pytest.mark.parametrize("weights, message", [
+    ((1.0, -0.5, 1.0, 1.0, 1.0), "degree_model_error_weights must hold finite values >= 0"),
+    ((1.0, 1.0), "degree_model_error_weights has 2 values, expected one per monitored"),
+    ((1.0, float("nan"), 1.0, 1.0, 1.0), "got nan")])
+def test_bad_degree_weights_are_refused_naming_them(detector, weights, message):
+    with pytest.raises(KernelInputError, match=message):
+        detector.with_settings(degree_model_error_weights=weights)

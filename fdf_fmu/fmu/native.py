@@ -374,6 +374,8 @@ def _constant_data(des: _Design) -> str:
         _array("double", "fdf_T0", "[FDF_Q]", arrays.T0),
         _array("double", "fdf_k", "[FDF_Q]", arrays.k),
         _array("double", "fdf_fixed", "[FDF_Q]", arrays.fixed),
+        _array("double", "fdf_dg_degree_weight", "[FDF_Q]",
+               k.settings.degree_model_error_weights or np.ones(d.q)),
         _array("double", "fdf_whiten", "[FDF_MY]", arrays.whiten),
         _array("double", "fdf_align_whiten", "[FDF_MY]", k.output_whitening),
         _array("double", "fdf_noise_p", "[FDF_Q]", arrays.noise_p),

@@ -444,8 +444,8 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
         with np.errstate(divide="ignore", invalid="ignore"):
             new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
         # the noise's standard error, widened by the declared model error of a degree
-        k = s.degree_model_error_level
-        new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"])[:, None]
+        k = degree_error_levels(s, dm.q)
+        new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"][:, None])
         # a window younger than the evaluated ones cannot yet separate the nuisances: no
         # degree from it (it would be ill-conditioned, not an estimate)
         # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
@@ -629,6 +629,13 @@ def _hypothesis_fits(dm, Ms, ms):
     Z[..., q:, 0], Z[..., q:, 1] = zi, zj
     V[..., q:, 0], V[..., q:, 1] = b / det, a / det
     return np.concatenate([lam1, lam2], axis=-1), Z, V
+
+
+def degree_error_levels(s, q: int) -> np.ndarray:
+    """Each surface's model-error level of its degree (bank order): the declared
+    ``degree_model_error_level`` times the surface's calibrated weight (1 without)."""
+    w = np.asarray(s.degree_model_error_weights or np.ones(q), float)
+    return s.degree_model_error_level * w
 
 
 def _model_error_scale(s, energy):

@@ -156,7 +156,7 @@ CALIBRATED = tuple(name for name, p in TUNABLE.items() if p.calibrated)
 
 #: Settings that hold one real number per surface, output or filter (lengths: ``validate``).
 _VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
-            "noise_power_direction", "noise_power_filter")
+            "noise_power_direction", "noise_power_filter", "degree_model_error_weights")
 
 
 def _real_vector(name: str, value) -> tuple:
@@ -195,6 +195,10 @@ class DetectorSettings:
     noise_power_direction, noise_power_filter : tuple of float
         Mean windowed noise power along each surface's direction and in each filter's
         residual (calibrated); subtracted in the purity used for isolation.  Empty: none.
+    degree_model_error_weights : tuple of float
+        Per monitored surface (bank order), the factor on ``degree_model_error_level``
+        that surface's standard error uses (calibrated: each surface's own coverage).
+        Empty: 1 for every surface.
 
     """
 
@@ -204,6 +208,7 @@ class DetectorSettings:
     output_noise_std: tuple = ()
     noise_power_direction: tuple = ()
     noise_power_filter: tuple = ()
+    degree_model_error_weights: tuple = ()
     threshold_mode: int = 0
     threshold_scale: float = 1.0
     window_time: float = 0.2
@@ -305,6 +310,14 @@ class DetectorSettings:
             bad = [v for v in getattr(self, k) if not (math.isfinite(v) and v >= 0)]
             if bad:
                 raise KernelInputError(f"{k} must hold finite values >= 0, got {bad[0]!r}")
+        w = self.degree_model_error_weights
+        bad = [v for v in w if not (math.isfinite(v) and v >= 0)]
+        if bad:
+            raise KernelInputError(f"degree_model_error_weights must hold finite values >= 0, "
+                                   f"got {bad[0]!r}")
+        if n_surfaces is not None and len(w) not in (0, n_surfaces):
+            raise KernelInputError(f"degree_model_error_weights has {len(w)} values, expected "
+                                   f"one per monitored surface ({n_surfaces})")
         if n_surfaces is not None and len(self.noise_power_direction) not in (0, n_surfaces):
             raise KernelInputError(f"noise_power_direction has {len(self.noise_power_direction)} "
                                    f"values, expected one per monitored surface ({n_surfaces})")

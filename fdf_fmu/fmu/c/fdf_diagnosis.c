@@ -687,7 +687,8 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
         degrees(next);
         for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error
                                          * of a degree */
-            next->dg_std[k] *= sqrt(1.0 + kappa * kappa * next->dg_est_energy);
+            double level = kappa * fdf_dg_degree_weight[k];  /* this surface's */
+            next->dg_std[k] *= sqrt(1.0 + level * level * next->dg_est_energy);
             /* no degree from an estimation window younger than the evaluated ones, nor
              * while its standard error exceeds 1 (as the kernel) */
             if (young_window || !(next->dg_std[k] <= 1.0))

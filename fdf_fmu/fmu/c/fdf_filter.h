@@ -156,6 +156,8 @@ extern const int fdf_input_index[FDF_Q];
 extern const int fdf_orders[FDF_Q];
 extern const double fdf_lo[FDF_MU + FDF_MY], fdf_hi[FDF_MU + FDF_MY];
 extern const double fdf_T0[FDF_Q], fdf_k[FDF_Q], fdf_fixed[FDF_Q];
+/* per surface: the factor on degree_model_error_level of its standard error */
+extern const double fdf_dg_degree_weight[FDF_Q];
 extern const double fdf_whiten[FDF_MY], fdf_noise_p[FDF_Q], fdf_noise_r[FDF_Q];
 extern const double fdf_align_whiten[FDF_MY];
 extern const char *const fdf_input_names[FDF_MU];
