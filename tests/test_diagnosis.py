@@ -366,3 +366,33 @@ def test_each_surface_widens_its_own_error_bar_by_its_weight(detector):
 def test_bad_degree_weights_are_refused_naming_them(detector, weights, message):
     with pytest.raises(KernelInputError, match=message):
         detector.with_settings(degree_model_error_weights=weights)
+
+
+def test_a_degree_is_valid_only_once_the_damage_is_established():
+    from types import SimpleNamespace
+    from fdf_fmu.runtime import kernel as K
+    s = SimpleNamespace(degree_std_gate=0.02, degree_min_time=0.5)
+    g = SimpleNamespace(degree=np.array([[0.014, 0.05, -0.002, 0.3, 0.2]]),
+                        std=np.array([[0.015, 0.015, 0.01, 0.03, 0.01]]),
+                        est_time=np.array([1.0]), damaged=np.array([[True] * 4 + [False]]))
+    assert K._degree_status(g, s).tolist() == [[K.DEGREE_ESTIMATING, K.DEGREE_VALID,
+                                                K.DEGREE_OUT_OF_RANGE, K.DEGREE_ESTIMATING,
+                                                K.DEGREE_NONE]]
+
+
+def test_a_revised_wrong_surface_is_never_valid(detector):
+    # default-campaign flight 1991: a left-tail fault first fits the right aileron, whose
+    # degree 0.014 ± 0.015 passed the 0.02 gate for 0.05 s before the revision; an
+    # estimate consistent with no damage is not a valid one
+    from fdf_fmu.campaign import load_campaign
+    from fdf_fmu.masters.inprocess import run_scenario
+    sc = next(s for k, _, s in load_campaign().scenarios() if k == 1991)
+    assert (sc.fault_surface, sc.fault_degree, sc.manoeuvre) == ("left_horizontal_tail", 0.3,
+                                                                 "multisine")
+    r = run_scenario(sc, detector)
+    status, names = r.signals["fault_degree_status"], r.surface_names
+    wrong = [i for i, n in enumerate(names) if n != "left_horizontal_tail"]
+    assert r.signals["damaged"][:, names.index("right_aileron")].any()  # the case is real
+    assert not (status[:, wrong] == 2).any()
+    assert r.summary["degree_statuses"] == {"left_horizontal_tail": 2}
+    assert r.summary["degrees"]["left_horizontal_tail"] == pytest.approx(0.3, abs=0.02)

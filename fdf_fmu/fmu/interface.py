@@ -97,7 +97,8 @@ SURFACE_OUTPUTS = (
      f"intact, 1 surface lost); {NO_ESTIMATE:g} otherwise (see fault_degree_status)"),
     ("fault_degree_status", "Integer", 0, None,
      "Damage estimate status of '{surface}': 0 not estimating, 1 estimating (not enough "
-     "data yet), 2 valid, 3 estimate outside [0, 1]"),
+     "data yet, or the damage not yet 2 standard errors above 0), 2 valid, 3 estimate "
+     "outside [0, 1]"),
     ("fault_degree_std", "Real", NO_ESTIMATE, "1",
      "Standard error of fault_degree for '{surface}' from the known noise model; "
      f"{NO_ESTIMATE:g} when there is no estimate"),

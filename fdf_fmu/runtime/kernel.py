@@ -275,12 +275,22 @@ def _or_nan(a, like):
     return np.full(like.shape, np.nan) if a is None else a
 
 
+#: A damaged surface's degree is valid only once it is this many standard errors above 0:
+#: an estimate consistent with no damage (a revision's first moments) is not a valid one.
+DEGREE_SIGNIFICANCE = 2.0
+
+
 def _degree_status(g, s):
-    """``fault_degree_status`` of every surface from the diagnosis step ``g``."""
-    valid = (g.std <= s.degree_std_gate) & (g.est_time >= s.degree_min_time)[:, None]
+    """``fault_degree_status`` of every surface from the diagnosis step ``g``: valid once
+    the standard error is below the gate and the damage is established (the degree at
+    least :data:`DEGREE_SIGNIFICANCE` standard errors above 0); outside [0, 1] with that
+    precision, out of range; estimating otherwise."""
+    precise = (g.std <= s.degree_std_gate) & (g.est_time >= s.degree_min_time)[:, None]
     inside = (g.degree >= 0) & (g.degree <= 1)
-    status = np.where(valid, np.where(inside, DEGREE_VALID, DEGREE_OUT_OF_RANGE),
-                      DEGREE_ESTIMATING)
+    established = g.degree >= DEGREE_SIGNIFICANCE * g.std
+    status = np.where(precise, np.where(inside, np.where(established, DEGREE_VALID,
+                                                         DEGREE_ESTIMATING),
+                                        DEGREE_OUT_OF_RANGE), DEGREE_ESTIMATING)
     return np.where(g.damaged, status, DEGREE_NONE)
 
 

@@ -723,16 +723,19 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     step->dg_est_time = next->dg_est_age * step->h;
     fault = next->dg_code == SINGLE || next->dg_code == DOUBLE;
     for (k = 0; k < FDF_Q; k++) {
-        int valid, inside;
+        int valid, inside, established;
         step->damaged[k] = fault && fdf_dg_members[next->dg_hyp * FDF_Q + k];
         step->dg_degree[k] = step->damaged[k] ? next->dg_degree[k] : NAN;
         step->dg_std[k] = step->damaged[k] ? next->dg_std[k] : NAN;
         valid = step->dg_std[k] <= s[FDF_P_DEGREE_STD_GATE]
                 && step->dg_est_time >= s[FDF_P_DEGREE_MIN_TIME];
         inside = step->dg_degree[k] >= 0 && step->dg_degree[k] <= 1;
+        /* valid once established: FDF_DEGREE_SIGNIFICANCE standard errors above 0 */
+        established = step->dg_degree[k] >= FDF_DEGREE_SIGNIFICANCE * step->dg_std[k];
         step->dg_status[k] = !step->damaged[k] ? FDF_DEGREE_NONE
-                           : valid ? (inside ? FDF_DEGREE_VALID : FDF_DEGREE_OUT_OF_RANGE)
-                                   : FDF_DEGREE_ESTIMATING;
+                           : !valid ? FDF_DEGREE_ESTIMATING
+                           : !inside ? FDF_DEGREE_OUT_OF_RANGE
+                           : established ? FDF_DEGREE_VALID : FDF_DEGREE_ESTIMATING;
     }
     /* the windows change only when a block completes (a restored state was checked) */
     step->finite &= all_finite(next->dg_xh, FDF_NA)
