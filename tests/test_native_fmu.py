@@ -357,6 +357,36 @@ def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, ho
     assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # a fault was named
 
 
+def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host,
+                                                                 tmp_path):
+    """No lag nuisances (no penalised column: every nuisance a full parameter, the C's
+    unit right-hand sides none) and uneven degree weights: the C against the kernel."""
+    from fdf_fmu.flight import paper_scenario
+    det = detector.with_settings(lag_nuisances=0,
+                                 degree_model_error_weights=(0.5, 1.0, 2.0, 1.5, 0.8))
+    fmu = build_native_fmu(_spec(det), tmp_path, platforms=["linux64"])
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(tmp_path / "unpacked")
+    md = fmpy.read_model_description(str(fmu))
+    built = {"fmu": fmu, "dir": tmp_path / "unpacked", "md": md, "guid": md.guid,
+             "out": tmp_path}
+    scenarios = [paper_scenario(seed=s, fault_surface=f, name=f"nl{s}")
+                 for s, f in ((4, "left_horizontal_tail"), (5, "rudder"))]
+    U, Y, refs = _flights(det, scenarios)
+    got, _ = _replay(host, built, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    assert max(worst.values()) <= TOL, worst
+    assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
+
+
 def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
     """The delay line cannot skip a sample (as the kernel's skip refuses): fmi2Error."""
     from fdf_fmu.masters.fmpy_host import ERROR, OK
