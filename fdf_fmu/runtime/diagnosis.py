@@ -558,12 +558,13 @@ def _eliminate(dm, gram):
     A[..., k[:nn], k[:nn]] += prior * scale[..., :nn] ** 2 + NUISANCE_RIDGE
     A[..., k[nn:], k[nn:]] += SCHUR_SHIFT
     L = _cholesky_stack(A)
-    n_eff = np.count_nonzero(present[..., :nn], axis=-1) - _prior_share(prior, scale[..., :nn], L)
+    n_eff = (np.count_nonzero(present[..., :nn], axis=-1)
+             - _prior_share(prior, scale[..., :nn], L))
     L = L[..., nn:, nn:]
     Sch = L @ np.swapaxes(L, -1, -2)
     Sch[..., k[:q + 1], k[:q + 1]] -= SCHUR_SHIFT
-    unscale = np.where(present[..., nn:], np.sqrt(np.where(present[..., nn:], e[..., nn:], 0.0)),
-                       0.0)
+    sig = present[..., nn:]
+    unscale = np.where(sig, np.sqrt(np.where(sig, e[..., nn:], 0.0)), 0.0)
     Sch *= unscale[..., :, None] * unscale[..., None, :]
     return Sch[..., :q, :q], Sch[..., :q, q], Sch[..., q, q], n_eff
 
