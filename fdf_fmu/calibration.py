@@ -212,8 +212,9 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
                       safety):
     """``(model_error_level, score, fit, degree_model_error_level, weights)`` from
     fault-free flights with the noise and the model uncertainty.  First the level ``κ``: the
-    smallest that keeps every admissible single-surface evidence ``Λ / (1 + κ² E)`` of every evaluated window at or below
-    :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``; then, with it declared, the
+    smallest that keeps every admissible single-surface evidence ``Λ / (1 + κ² E)`` of
+    every evaluated window at or below :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``;
+    then, with it declared, the
     largest score and normalised residual, and the degree's level ``κ_d``: the
     :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
     (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
