@@ -66,7 +66,10 @@ def _diagnosis_flops(dm) -> tuple:
                 # the block's free-response rows W C Pi, their Gram, Pi' = G Pi
                 + my * na * na + na * (na + 1) // 2 * my + na ** 3)
     per_window = 3 * na ** 3 + 2 * na * na * nx + nx * nx
-    solve = nn ** 3 // 3 + nn * nn * (q + 1) + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
+    # the LU carries the signatures, the innovation and a unit vector per lag (for the
+    # lags' share of the effective degrees of freedom) as right-hand sides
+    rhs = q + 1 + dm.n_lag_in + dm.n_lag_out
+    solve = nn ** 3 // 3 + nn * nn * rhs + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
     per_eval = (M + 1) * per_window + M * solve
     return 2 * per_step, 2 * per_eval, L
 
