@@ -42,9 +42,13 @@ class FilterSpec:
     spectra: tuple
 
     def to_dict(self):
+        """The bank-file form; without spectra (the design's defaults) the key is left out,
+        as a bank file may."""
         enc = lambda z: [c.real if c.imag == 0 else [c.real, c.imag] for c in map(complex, z)]
-        return {"name": self.name, "faults": list(self.faults),
-                "spectra": [enc(s) for s in self.spectra]}
+        d = {"name": self.name, "faults": list(self.faults)}
+        if self.spectra is not None:
+            d["spectra"] = [enc(s) for s in self.spectra]
+        return d
 
 
 @dataclass(frozen=True)

@@ -434,11 +434,9 @@ def _cmd_build(args) -> int:
         else:
             print(f"bank {args.bank} monitors other surfaces than the detector: calibrating "
                   "its thresholds (fault-free flights, a few seconds)")
-            q = len(bank.surfaces)
-            det = calibrate(Detector(det.model, bank, replace(
-                det.settings, noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
-                fixed_threshold=(1.0,) * q, noise_power_direction=(),
-                noise_power_filter=())), h=args.step)
+            det = calibrate(Detector(det.model, bank,
+                                     det.settings.for_surfaces(len(bank.surfaces))),
+                            h=args.step)
     fmus = build_fmus(det, args.step, args.out)
     print(f"wrote {fmus.filter}\nwrote {fmus.plant}")
     native = _native_fmu(det, steps, args.out)

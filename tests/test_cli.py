@@ -1,6 +1,7 @@
 """Command line: design report, simulate summary, paper main job, errors."""
 
 import json
+import zipfile
 
 import numpy as np
 
@@ -369,3 +370,31 @@ def test_a_fault_on_a_surface_that_never_moves_is_explained(tmp_path, capsys):
     assert main(args[:8] + ["rudder_doublet"] + args[9:] + ["--force"]) == 0
     assert "never moved" not in capsys.readouterr().out
 
+
+
+def test_build_with_a_bank_of_other_surfaces_recalibrates_every_per_surface_setting(tmp_path):
+    # the packaged F-16 detector's per-surface settings (thresholds, noise powers, degree
+    # weights) are for its two surfaces; a bank of one (without spectra: the design's
+    # defaults) starts them afresh, is calibrated and ships in all three FMUs
+    import fmpy
+    from fdf_fmu.detector import load_detector
+    det = load_detector("f16_lateral_502fts")
+    assert len(det.settings.degree_model_error_weights) == 2
+    s = det.settings.for_surfaces(1)
+    assert (s.noise_threshold, s.input_gain, s.fixed_threshold) == ((1.0,), (0.0,), (1.0,))
+    assert s.noise_power_direction == s.noise_power_filter == s.degree_model_error_weights == ()
+    assert (s.output_noise_std, s.diagnosis_threshold) == (det.settings.output_noise_std,
+                                                          det.settings.diagnosis_threshold)
+    bank = tmp_path / "aileron.json"
+    bank.write_text(json.dumps({"name": "aileron_only",
+                                "filters": [{"name": "aileron", "faults": ["aileron"]}]}))
+    out = tmp_path / "out"
+    assert main(["build", "--model", "f16_lateral_502fts", "--bank", str(bank),
+                 "--out", str(out)]) == 0
+    for fmu in ("FaultDetectionFilter.fmu", "F16LateralPlant.fmu",
+                "FaultDetectionFilterNative.fmu"):
+        md = fmpy.read_model_description(str(out / fmu))
+    # the contract numbers the surfaces as the model's inputs; the native build monitors one
+    assert {"fault_degree[1]", "fault_degree[2]"} <= {v.name for v in md.modelVariables}
+    with zipfile.ZipFile(out / "FaultDetectionFilterNative.fmu") as zf:
+        assert "#define FDF_Q 1\n" in zf.read("sources/filter_config.h").decode()

@@ -387,6 +387,39 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
+def test_a_one_surface_bank_agrees_with_the_kernel(host, tmp_path):
+    """The F-16 with a bank of its aileron alone (q = 1: one-element Gram blocks, no pair
+    hypotheses): the C against the kernel."""
+    from fdf_fmu.bank import FilterBank, FilterSpec
+    from fdf_fmu.detector import Detector, load_detector
+    from fdf_fmu.flight import Scenario
+    f16 = load_detector("f16_lateral_502fts")
+    det = Detector(f16.model, FilterBank((FilterSpec("aileron", ("aileron",), None),)),
+                   f16.settings.for_surfaces(1))
+    fmu = build_native_fmu(_spec(det), tmp_path, platforms=["linux64"])
+    with zipfile.ZipFile(fmu) as zf:
+        zf.extractall(tmp_path / "unpacked")
+    md = fmpy.read_model_description(str(fmu))
+    built = {"fmu": fmu, "dir": tmp_path / "unpacked", "md": md, "guid": md.guid,
+             "out": tmp_path}
+    scenarios = [Scenario(manoeuvre=m, fault_surface=f, fault_degree=0.3, fault_onset=3.0,
+                          duration=8.0, seed=s, name=f"q1-{s}")
+                 for s, m, f in ((6, "hard", "aileron"), (7, "multisine", None))]
+    U, Y, refs = _flights(det, scenarios)
+    got, _ = _replay(host, built, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    assert max(worst.values()) <= TOL, worst
+    assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # the aileron named
+
+
 def test_a_bad_sample_with_declared_latency_is_an_error(native_effects):
     """The delay line cannot skip a sample (as the kernel's skip refuses): fmi2Error."""
     from fdf_fmu.masters.fmpy_host import ERROR, OK

@@ -277,6 +277,14 @@ class DetectorSettings:
         s.validate()
         return s
 
+    def for_surfaces(self, q: int) -> "DetectorSettings":
+        """These settings for a bank of ``q`` other surfaces: every per-surface value back
+        to its uncalibrated start (placeholder thresholds, no noise powers, weight 1), the
+        rest kept, for :func:`fdf_fmu.calibration.calibrate` to set again."""
+        return replace(self, noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
+                       fixed_threshold=(1.0,) * q, noise_power_direction=(),
+                       noise_power_filter=(), degree_model_error_weights=())
+
     def with_value(self, name: str, value) -> "DetectorSettings":
         """A copy with one scalar setting (:data:`TUNABLE`) changed, validated."""
         if name not in TUNABLE:

@@ -120,8 +120,10 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
             v = gram[(NN + i) * P1 + NN + j] - acc;
             if (j == FDF_Q)
                 (i == FDF_Q ? (void)(*rss0 = v) : (void)(ms[i] = v));
-            else
-                Ms[i * FDF_Q + j] = Ms[j * FDF_Q + i] = v;
+            else {  /* two statements: the same element when i == j (one surface) */
+                Ms[i * FDF_Q + j] = v;
+                Ms[j * FDF_Q + i] = v;
+            }
         }
 }
 
