@@ -319,16 +319,37 @@ def effects_detector(detector):
     return replace(detector, model=model_from_dict(d))
 
 
-@pytest.fixture(scope="module")
-def native_effects(effects_detector, tmp_path_factory):
-    out = tmp_path_factory.mktemp("native_effects")
-    det = effects_detector
-    spec = _spec(det)
-    fmu = build_native_fmu(spec, out, platforms=["linux64"])
+def _built_linux64(det, out):
+    """The detector's native FMU for linux64 only, unpacked in ``out``."""
+    fmu = build_native_fmu(_spec(det), out, platforms=["linux64"])
     with zipfile.ZipFile(fmu) as zf:
         zf.extractall(out / "unpacked")
     md = fmpy.read_model_description(str(fmu))
     return {"fmu": fmu, "dir": out / "unpacked", "md": md, "guid": md.guid, "out": out}
+
+
+def _agree(host, built, det, scenarios) -> list:
+    """Replay the flights through the C host: decisions equal to the kernel's, reals
+    within TOL (young windows' degrees by |ΔZ|/std); the kernel's results."""
+    U, Y, refs = _flights(det, scenarios)
+    got, _ = _replay(host, built, U, Y)
+    worst = {}
+    for ref, g in zip(refs, got):
+        for k in DECISIONS:
+            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
+        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
+        deg, ratio = _degree_agreement(ref.signals, g)
+        assert ratio <= 1e-6
+        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
+            worst[k] = max(worst.get(k, 0.0), v)
+    print(worst)
+    assert max(worst.values()) <= TOL, worst
+    return refs
+
+
+@pytest.fixture(scope="module")
+def native_effects(effects_detector, tmp_path_factory):
+    return _built_linux64(effects_detector, tmp_path_factory.mktemp("native_effects"))
 
 
 def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, host,
@@ -341,19 +362,7 @@ def test_actuators_and_declared_latency_agree_with_the_kernel(native_effects, ho
     scenarios = [paper_scenario(measurement_delay=delay, seed=s, fault_surface=f,
                                 fault_degree=0.0 if f is None else 0.25, name=f"fx{s}")
                  for s, f in ((1, "left_horizontal_tail"), (2, "rudder"), (3, None))]
-    U, Y, refs = _flights(effects_detector, scenarios)
-    got, _ = _replay(host, native_effects, U, Y)
-    worst = {}
-    for ref, g in zip(refs, got):
-        for k in DECISIONS:
-            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
-        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
-        deg, ratio = _degree_agreement(ref.signals, g)
-        assert ratio <= 1e-6
-        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
-            worst[k] = max(worst.get(k, 0.0), v)
-    print("actuators and latency:", worst)
-    assert max(worst.values()) <= TOL, worst
+    refs = _agree(host, native_effects, effects_detector, scenarios)
     assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # a fault was named
 
 
@@ -364,26 +373,9 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     from fdf_fmu.flight import paper_scenario
     det = detector.with_settings(lag_nuisances=0,
                                  degree_model_error_weights=(0.5, 1.0, 2.0, 1.5, 0.8))
-    fmu = build_native_fmu(_spec(det), tmp_path, platforms=["linux64"])
-    with zipfile.ZipFile(fmu) as zf:
-        zf.extractall(tmp_path / "unpacked")
-    md = fmpy.read_model_description(str(fmu))
-    built = {"fmu": fmu, "dir": tmp_path / "unpacked", "md": md, "guid": md.guid,
-             "out": tmp_path}
     scenarios = [paper_scenario(seed=s, fault_surface=f, name=f"nl{s}")
                  for s, f in ((4, "left_horizontal_tail"), (5, "rudder"))]
-    U, Y, refs = _flights(det, scenarios)
-    got, _ = _replay(host, built, U, Y)
-    worst = {}
-    for ref, g in zip(refs, got):
-        for k in DECISIONS:
-            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
-        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
-        deg, ratio = _degree_agreement(ref.signals, g)
-        assert ratio <= 1e-6
-        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
-            worst[k] = max(worst.get(k, 0.0), v)
-    assert max(worst.values()) <= TOL, worst
+    refs = _agree(host, _built_linux64(det, tmp_path), det, scenarios)
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
@@ -396,27 +388,10 @@ def test_a_one_surface_bank_agrees_with_the_kernel(host, tmp_path):
     f16 = load_detector("f16_lateral_502fts")
     det = Detector(f16.model, FilterBank((FilterSpec("aileron", ("aileron",), None),)),
                    f16.settings.for_surfaces(1))
-    fmu = build_native_fmu(_spec(det), tmp_path, platforms=["linux64"])
-    with zipfile.ZipFile(fmu) as zf:
-        zf.extractall(tmp_path / "unpacked")
-    md = fmpy.read_model_description(str(fmu))
-    built = {"fmu": fmu, "dir": tmp_path / "unpacked", "md": md, "guid": md.guid,
-             "out": tmp_path}
     scenarios = [Scenario(manoeuvre=m, fault_surface=f, fault_degree=0.3, fault_onset=3.0,
                           duration=8.0, seed=s, name=f"q1-{s}")
                  for s, m, f in ((6, "hard", "aileron"), (7, "multisine", None))]
-    U, Y, refs = _flights(det, scenarios)
-    got, _ = _replay(host, built, U, Y)
-    worst = {}
-    for ref, g in zip(refs, got):
-        for k in DECISIONS:
-            assert np.array_equal(np.asarray(ref.signals[k]), getattr(g, k)), k
-        names = [k for k in ref.signals if hasattr(g, k) and k not in DEGREES]
-        deg, ratio = _degree_agreement(ref.signals, g)
-        assert ratio <= 1e-6
-        for k, v in {**_worst(ref.signals, g, names), **deg}.items():
-            worst[k] = max(worst.get(k, 0.0), v)
-    assert max(worst.values()) <= TOL, worst
+    refs = _agree(host, _built_linux64(det, tmp_path), det, scenarios)
     assert int(np.asarray(refs[0].signals["diagnosis"])[-1]) == 1  # the aileron named
 
 
