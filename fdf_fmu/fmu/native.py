@@ -362,6 +362,7 @@ def _constant_data(des: _Design) -> str:
     lo, hi = k._lo, k._hi  # noqa: SLF001 - the plausible ranges of [u, y]
     my_lo, my_hi = lo[d.mu:], hi[d.mu:]
     mid = np.clip(0.0, my_lo, my_hi)
+    from ..runtime.diagnosis import degree_error_weights
     from .interface import SurfaceOrder
     order = SurfaceOrder(k.surface_names, k.input_names)
     columns = [int(c) if c < d.q else -1 for c in order.columns]
@@ -377,7 +378,7 @@ def _constant_data(des: _Design) -> str:
         _array("double", "fdf_k", "[FDF_Q]", arrays.k),
         _array("double", "fdf_fixed", "[FDF_Q]", arrays.fixed),
         _array("double", "fdf_dg_degree_weight", "[FDF_Q]",
-               k.settings.degree_model_error_weights or np.ones(d.q)),
+               degree_error_weights(k.settings, d.q)),
         _array("double", "fdf_whiten", "[FDF_MY]", arrays.whiten),
         _array("double", "fdf_align_whiten", "[FDF_MY]", k.output_whitening),
         _array("double", "fdf_noise_p", "[FDF_Q]", arrays.noise_p),

@@ -632,11 +632,16 @@ def _hypothesis_fits(dm, Ms, ms):
     return np.concatenate([lam1, lam2], axis=-1), Z, V
 
 
+def degree_error_weights(s, q: int) -> np.ndarray:
+    """Each surface's calibrated weight on ``degree_model_error_level`` (bank order; 1
+    for every surface when the settings hold none)."""
+    return np.asarray(s.degree_model_error_weights or np.ones(q), float)
+
+
 def degree_error_levels(s, q: int) -> np.ndarray:
     """Each surface's model-error level of its degree (bank order): the declared
-    ``degree_model_error_level`` times the surface's calibrated weight (1 without)."""
-    w = np.asarray(s.degree_model_error_weights or np.ones(q), float)
-    return s.degree_model_error_level * w
+    ``degree_model_error_level`` times the surface's weight."""
+    return s.degree_model_error_level * degree_error_weights(s, q)
 
 
 def _model_error_scale(s, energy):

@@ -314,21 +314,15 @@ class DetectorSettings:
             bad = [v for v in vals if not (math.isfinite(v) and v >= 0)]
             if bad:
                 raise KernelInputError(f"{k} must hold finite values >= 0, got {bad[0]!r}")
-        for k in ("noise_power_direction", "noise_power_filter"):
+        for k in ("noise_power_direction", "noise_power_filter", "degree_model_error_weights"):
             bad = [v for v in getattr(self, k) if not (math.isfinite(v) and v >= 0)]
             if bad:
                 raise KernelInputError(f"{k} must hold finite values >= 0, got {bad[0]!r}")
-        w = self.degree_model_error_weights
-        bad = [v for v in w if not (math.isfinite(v) and v >= 0)]
-        if bad:
-            raise KernelInputError(f"degree_model_error_weights must hold finite values >= 0, "
-                                   f"got {bad[0]!r}")
-        if n_surfaces is not None and len(w) not in (0, n_surfaces):
-            raise KernelInputError(f"degree_model_error_weights has {len(w)} values, expected "
-                                   f"one per monitored surface ({n_surfaces})")
-        if n_surfaces is not None and len(self.noise_power_direction) not in (0, n_surfaces):
-            raise KernelInputError(f"noise_power_direction has {len(self.noise_power_direction)} "
-                                   f"values, expected one per monitored surface ({n_surfaces})")
+        for k in ("noise_power_direction", "degree_model_error_weights"):  # empty: none, 1
+            n = len(getattr(self, k))
+            if n_surfaces is not None and n not in (0, n_surfaces):
+                raise KernelInputError(f"{k} has {n} values, expected one per monitored "
+                                       f"surface ({n_surfaces})")
         if n_outputs is not None and len(self.output_noise_std) not in (0, n_outputs):
             raise KernelInputError(f"output_noise_std has {len(self.output_noise_std)} values, "
                                    f"expected {n_outputs}")
