@@ -351,7 +351,7 @@ def test_each_surface_widens_its_own_error_bar_by_its_weight(detector):
 
     plain, z = std(kd, ())
     assert std(kd / 4, (4.0,) * q) == pytest.approx((plain, z), rel=1e-12)
-    noise, z0 = std(0.0, ())
+    noise = std(0.0, ())[0]
     wider = std(kd, tuple(3.0 if k == i else 1.0 for k in range(q)))[0]
     E = ((plain / noise) ** 2 - 1.0) / kd ** 2  # the estimation window's energy
     assert wider == pytest.approx(noise * np.sqrt(1.0 + (3 * kd) ** 2 * E), rel=1e-9)
