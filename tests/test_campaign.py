@@ -796,3 +796,37 @@ def test_verdict_line_bins_degrees_drawn_from_a_range():
     assert sum(int(m) for m, _ in parts) == sum(v["missed"] for v in drawn.values())
     assert sum(int(n) for _, n in parts) == len(drawn)
     assert text.startswith("Z in [0.05, 0.1): ") and re.search(r"Z in \[0\.5, 1\]: \d/1$", text)
+
+
+def test_physical_limit_table_compares_each_run_with_its_own_bound():
+    """Three Z = 0.05 runs of the small-fault campaign, one of them unexcited: the table
+    takes the two excited ones, each bound over its own flight and its own diagnosis
+    window from the excitation time, and the shares count the runs whose 4σ is below Z."""
+    from fdf_fmu.campaign.engine import campaign_detector
+    from fdf_fmu.campaign.report import physical_limit_table
+    from fdf_fmu.flight.information import scenario_degree_bound
+    c = load_campaign(default_campaign_path().parent / "small_faults.toml")
+    det = campaign_detector(c)
+    picked = [(rid, g, sc) for rid, g, sc in c.scenarios()
+              if g == "single-uncertain" and sc.fault_degree == 0.05
+              and sc.manoeuvre in ("gentle", "hard")][:3]
+    rows = [dict(run_id=rid, group=g, fault_surface=sc.fault_surface, fault_degree=0.05,
+                 second_fault_surface="none", uncertainty=sc.uncertainty, detected=det_,
+                 excitation_time=t_exc, numerical_failure=False, diagnosis=1)
+            for (rid, g, sc), det_, t_exc in zip(picked, (True, True, False),
+                                                 (picked[0][2].fault_onset + 0.5, np.nan,
+                                                  picked[2][2].fault_onset))]
+    tab = physical_limit_table(pd.DataFrame(rows), c).set_index("group").loc["single-uncertain"]
+    assert tab["runs"] == 2 and tab["detection_probability"] == 0.5
+    win = []
+    for (_, _, sc), r in zip(picked[::2], rows[::2]):
+        t0 = r["excitation_time"]
+        b = scenario_degree_bound(sc, det, t_start=t0, t_end=t0 + det.settings.diagnosis_window,
+                                  nuisances=("initial_state",), model_uncertainty=0.005)
+        flight = scenario_degree_bound(sc, det, t_start=0.0)
+        win.append(4 * b.std[0])
+        assert 4 * b.std[0] > 4 * flight.std[0]  # a window knows less than the flight
+    assert tab["median_z_min_window_uncertain"] == pytest.approx(np.median(win), rel=1e-12)
+    assert tab["limit_window_uncertain"] == np.mean(np.array(win) <= 0.05)
+    assert tab["median_z_min_window_uncertain"] > tab["median_z_min_window_matched"]
+    assert tab["median_z_min_flight_uncertain"] > tab["median_z_min_flight_matched"]

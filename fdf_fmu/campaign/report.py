@@ -469,10 +469,59 @@ def efficiency_table(df: pd.DataFrame, campaign: Campaign) -> pd.DataFrame:
     return cells
 
 
+def _limits(sc, det, t_window):
+    """``4 σ`` of the bound (the smallest Z detectable at SNR 4) for a flight's own
+    fault: from rest to the end (the flight's data) and over the diagnosis window from
+    ``t_window`` (initial state unknown), each matched and at the flight's uncertainty."""
+    from ..flight.information import scenario_degree_bound
+    end = sc.steps * sc.step_size - sc.step_size
+    t1 = min(t_window + det.settings.diagnosis_window, end)
+    out = {}
+    for tag, level in (("matched", 0.0), ("uncertain", sc.uncertainty)):
+        out[f"flight_{tag}"] = 4 * scenario_degree_bound(
+            sc, det, t_start=0.0, model_uncertainty=level).std[0]
+        out[f"window_{tag}"] = 4 * scenario_degree_bound(
+            sc, det, t_start=t_window, t_end=t1, nuisances=("initial_state",),
+            model_uncertainty=level).std[0]
+    return out
+
+
+def physical_limit_table(df: pd.DataFrame, campaign: Campaign,
+                         degree: float = 0.05) -> pd.DataFrame:
+    """Per group, the excited single faults of ``Z = degree`` (the runs of
+    :func:`metrics.small_fault_table`) against the physical limit: the smallest Z
+    detectable at SNR 4 (:func:`fdf_fmu.flight.information.scenario_degree_bound`, the
+    detector's model and documented noise), from all of the flight's data and from one
+    diagnosis window from the excitation, with the matched model and with the flight's
+    model uncertainty as a prior.  ``limit_*`` is the share of runs where ``degree`` is
+    above that smallest Z, beside the detector's P_D; ``median_z_min_*`` the medians."""
+    from .engine import campaign_detector
+    s = M._single(df)
+    e = s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
+    if not len(e):
+        return pd.DataFrame()
+    det = campaign_detector(campaign)
+    by_id = {rid: sc for rid, _, sc in campaign.scenarios()}
+    rows = []
+    for g, d in e.groupby("group", sort=False):
+        lim = pd.DataFrame([_limits(by_id[r.run_id], det, r.excitation_time)
+                            for r in d.itertuples()])
+        row = {"group": g, "fault_degree": degree, "runs": len(d),
+               "uncertainty": float(d["uncertainty"].max()),
+               "detection_probability": d["detected"].mean()}
+        for c in lim:
+            row[f"limit_{c}"] = float((lim[c] <= degree).mean())
+        for c in lim:
+            row[f"median_z_min_{c}"] = float(lim[c].median())
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def group_tables(df: pd.DataFrame, campaign: Campaign) -> dict:
     """The per-group tables of the issue-11 targets (calibrated stage, the first
     threshold mode): ``false_alarms``, ``single_faults``, ``double_faults``,
-    ``outcomes``, ``coverage``, ``efficiency``, ``small_faults``, ``smallest_isolated``."""
+    ``outcomes``, ``coverage``, ``efficiency``, ``small_faults``, ``physical_limit``,
+    ``smallest_isolated``."""
     d = df[(df["stage"] == "calibrated") & (df["threshold_mode"] == campaign.thresholds[0])]
     if "diagnosis" not in d:
         return {}
@@ -481,6 +530,7 @@ def group_tables(df: pd.DataFrame, campaign: Campaign) -> dict:
             "double_faults": M.double_fault_table(d), "outcomes": M.outcome_table(d),
             "coverage": M.coverage_table(d), "efficiency": efficiency_table(d, campaign),
             "small_faults": M.small_fault_table(d),
+            "physical_limit": physical_limit_table(d, campaign),
             "smallest_isolated": M.smallest_isolated_table(d)}
 
 
@@ -501,6 +551,14 @@ _GROUP_TABLE_TEXT = {
                   "(target ≤ 1.5×).",
     "small_faults": "P_D for Z = 0.05 (excited single faults), beside the group's false alarms: "
                     "at zero false alarms when that count is 0 (target ≥ 0.95).",
+    "physical_limit": "The physical limit of those runs: the share where Z = 0.05 is at least "
+                      "4 Cramér-Rao standard deviations (SNR 4), from all of the flight's data "
+                      "(flight_*) and from one diagnosis window after the excitation with the "
+                      "state there unknown (window_*), with the matched model and with the "
+                      "flight's model uncertainty as a prior on every entry of A and B "
+                      "(*_uncertain); and the median smallest Z at SNR 4. SNR 4 is the issue's "
+                      "yardstick, so the share estimates the P_D of an efficient detector "
+                      "(not a strict ceiling).",
     "smallest_isolated": "The smallest Z from which every flown Z is isolated in all seeds "
                          "(target ≤ 0.02; only the flown grid values can be found).",
 }

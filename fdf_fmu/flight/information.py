@@ -26,6 +26,17 @@ Nuisance parameters unknown too enter linearly as well:
 
 The bound is then the inverse of the Schur complement of the augmented information,
 ``F_ZZ - F_Zν F_νν⁻¹ F_νZ``: the information that remains once the nuisances are fitted.
+
+Model uncertainty enters as random parameters with a prior: every nonzero entry ``θ`` of
+the airframe's ``A`` and ``B`` off by ``ε θ``, ``ε`` of zero mean and variance
+``level²/3`` (the moments of the campaigns' ``U[-level, level]`` perturbation,
+:func:`~fdf_fmu.flight.scenario.perturbed_model`).  To first order in ``ε`` the outputs
+move by ``Σ_θ ε_θ t_θ``, ``t_θ = ∂y/∂θ · θ`` (:func:`parameter_sensitivities`), so
+the model error is a Gaussian-equivalent coloured noise ``T Σ Tᵀ`` beside ``R``, and the
+information left for ``Z`` is ``Sᵀ (R + T Σ Tᵀ)⁻¹ S`` (the Bayesian information of a
+linear-Gaussian model; Van Trees 1968).  Its inverse bounds the error of any estimator
+linear in the data, or of any estimator when the parameter errors are Gaussian: the
+part of the small-fault floor that model uncertainty sets, whatever the detector.
 """
 
 from __future__ import annotations
@@ -41,7 +52,7 @@ from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
 __all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
-           "free_response", "fault_degree_bound", "scenario_degree_bound",
+           "free_response", "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
            "smallest_detectable_degree"]
 
 #: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
@@ -70,9 +81,13 @@ class DegreeBound:
         Sensor noise standard deviation per output (output units).
     nuisances : tuple of str
         The unknowns besides ``Z`` (names from :data:`NUISANCES`).
+    model_uncertainty : float
+        Relative level of the airframe's parameter errors, random with a prior (0: the
+        matched model).
     information : ndarray, (q, q)
         Fisher information of ``Z`` (per unit degree squared); with nuisances, the Schur
-        complement of the augmented information.
+        complement of the augmented information; with model uncertainty, what the
+        parameter errors leave of it.
     std : ndarray, (q,)
         Cramér-Rao bound on ``std(Ẑ_j)``; ``inf`` for a surface the window cannot see.
     """
@@ -84,6 +99,7 @@ class DegreeBound:
     n_samples: int
     noise_std: np.ndarray
     nuisances: tuple
+    model_uncertainty: float
     information: np.ndarray
     std: np.ndarray
 
@@ -106,6 +122,7 @@ class DetectableDegree:
     onset, within : float
         The data are the samples from the onset to ``onset + within`` (s).
     nuisances : tuple of str
+    model_uncertainty : float
     z_min : ndarray, (q,)
         ``snr`` × the bound of each surface's own single-fault window (``inf`` if unseen).
     """
@@ -115,6 +132,7 @@ class DetectableDegree:
     onset: float
     within: float
     nuisances: tuple
+    model_uncertainty: float
     z_min: np.ndarray
 
 
@@ -221,6 +239,80 @@ def free_response(model: LinearModel, h: float, n: int) -> np.ndarray:
     return out
 
 
+def _level(level) -> float:
+    if isinstance(level, bool) or not isinstance(level, (int, float)) or not (
+            np.isfinite(level) and 0 <= level < 1):
+        raise ScenarioError(f"model_uncertainty must be a relative level in [0, 1), got "
+                            f"{level!r}")
+    return float(level)
+
+
+def _parameter_derivatives(model: LinearModel):
+    """``(label, ∂A/∂θ·θ, ∂B/∂θ·θ)`` of the full model for every nonzero entry ``θ`` of
+    the airframe's ``A`` and ``B``.  The full model is linear in the airframe's entries
+    (actuators only append states), so a difference is the exact derivative."""
+    air = model.aircraft_model()
+    out = []
+    for which, M in (("A", air.A), ("B", air.B)):
+        for i, j in zip(*np.nonzero(M)):
+            E = np.zeros_like(M)
+            E[i, j] = M[i, j]
+            moved = model.with_aircraft(air.with_matrices(**{which: M + E}))
+            cols = air.input_names if which == "B" else air.state_names
+            out.append((f"{which}[{air.state_names[i]}, {cols[j]}]", moved.A - model.A,
+                        moved.B - model.B))
+    return out
+
+
+def parameter_sensitivities(model: LinearModel, U, h: float, level: float = 1.0):
+    """``∂y_k/∂ε_θ · σ``: the outputs' sensitivity to a relative error ``ε_θ`` of each
+    nonzero entry ``θ`` of the airframe's ``A`` and ``B``, in units of its prior standard
+    deviation ``σ = level/√3`` (the campaigns' uniform perturbation), along the
+    fault-free flight from rest.
+
+    Parameters
+    ----------
+    model : LinearModel
+    U : (N, m_u) array_like
+        Commands, held over each step.
+    h : float
+        Step (s).
+    level : float
+        Relative uncertainty level, in ``[0, 1)``.
+
+    Returns
+    -------
+    labels : tuple of str
+        ``"A[state, state]"`` or ``"B[state, input]"`` per parameter.
+    T : (N, m_y, p) ndarray
+        Exact in sampled data for the linearised plant: the sensitivity states follow
+        ``Ṡ = A S + ∂A x + ∂B u``, held with the commands (one exponential of the
+        block-triangular system per parameter).
+    """
+    U = _commands(model, U, h)
+    level = _level(level)
+    n = model.n_states
+    params = _parameter_derivatives(model)
+    Phi, Gam = zoh(model.A, model.B, h)
+    # [x; S] with x' = A x + B u, S' = dA x + A S + dB u: Φ_θ and Γ_θ are the lower blocks
+    Phi_t, Gam_t = [], []
+    for _, dA, dB in params:
+        A2 = np.block([[model.A, np.zeros((n, n))], [dA, model.A]])
+        P2, G2 = zoh(A2, np.vstack([model.B, dB]), h)
+        Phi_t.append(P2[n:, :n])
+        Gam_t.append(G2[n:])
+    Phi_t, Gam_t = np.array(Phi_t), np.array(Gam_t)
+    N = U.shape[0]
+    x = np.zeros(n)
+    S = np.zeros((len(params), n))
+    out = np.zeros((N, model.n_outputs, len(params)))
+    for k in range(N):
+        out[k] = model.C @ S.T
+        S = S @ Phi.T + Phi_t @ x + Gam_t @ U[k]
+        x = Phi @ x + Gam @ U[k]
+    return tuple(lab for lab, _, _ in params), out * (level / np.sqrt(3.0))
+
+
 def _noise_std(model: LinearModel, noise_std) -> np.ndarray:
     s = np.asarray(noise_std, float)
     if s.ndim == 0:
@@ -282,7 +374,7 @@ def _bound_std(F: np.ndarray) -> np.ndarray:
 
 
 def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_start=None,
-                       t_end=None, nuisances=()) -> DegreeBound:
+                       t_end=None, nuisances=(), model_uncertainty=0.0) -> DegreeBound:
     """The Cramér-Rao bound on the damage degrees from the samples of a window.
 
     Parameters
@@ -301,6 +393,9 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
         The window (s); default from the earliest onset to the last sample.
     nuisances : sequence of str
         Unknowns besides ``Z``, from :data:`NUISANCES`.
+    model_uncertainty : float
+        Relative level of random errors in the airframe's ``A`` and ``B`` (see the
+        module), in ``[0, 1)``; 0 (default) for the matched model.
 
     Returns
     -------
@@ -321,10 +416,15 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
     onsets = tuple(float(o) for _, o in _faults(model, faults, N * h))
     t0, t1, k0, k1 = _window(t_start, t_end, min(onsets), h, N)
     nuisances = tuple(nuisances)
+    level = _level(model_uncertainty)
     nu = _nuisance_regressors(model, h, nuisances, k1 - k0)
     # whitened and stacked over samples and outputs: R^{-1/2} s
     Sw = (s[k0:k1] / std[None, :, None]).reshape(-1, s.shape[2])
     Nw = (nu / std[None, :, None]).reshape(Sw.shape[0], nu.shape[2])
+    Tw = np.zeros((Sw.shape[0], 0))
+    if level > 0:
+        T = parameter_sensitivities(model, U, h, level)[1][k0:k1]
+        Tw = (T / std[None, :, None]).reshape(Sw.shape[0], T.shape[2])
     if Nw.shape[1]:
         # The Schur complement F_ZZ - F_Zν F_νν⁻¹ F_νZ is the information left in the part
         # of s orthogonal to the nuisance regressors.  Projecting (an SVD of the regressors)
@@ -333,9 +433,16 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
         Q, sv, _ = np.linalg.svd(Nw, full_matrices=False)
         Q = Q[:, sv > sv[0] * max(Nw.shape) * np.finfo(float).eps]
         Sw = Sw - Q @ (Q.T @ Sw)
+        Tw = Tw - Q @ (Q.T @ Tw)
     F = Sw.T @ Sw
+    if Tw.shape[1]:
+        # Sᵀ(I + T Tᵀ)⁻¹S with T = W Σ Vᵀ: (I + T Tᵀ)⁻¹ = I - W diag(σ²/(1+σ²)) Wᵀ
+        W, sv, _ = np.linalg.svd(Tw, full_matrices=False)
+        P = W.T @ Sw
+        F = F - P.T @ (P * (sv ** 2 / (1 + sv ** 2))[:, None])
     names = tuple(model.input_names[i] for i, _ in _faults(model, faults, N * h))
-    return DegreeBound(names, onsets, t0, t1, k1 - k0, std, nuisances, F, _bound_std(F))
+    return DegreeBound(names, onsets, t0, t1, k1 - k0, std, nuisances, level, F,
+                       _bound_std(F))
 
 
 def _scenario_noise(sc: Scenario, detector) -> np.ndarray:
@@ -351,13 +458,13 @@ def _scenario_noise(sc: Scenario, detector) -> np.ndarray:
 
 
 def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None, t_end=None,
-                          nuisances=()) -> DegreeBound:
+                          nuisances=(), model_uncertainty=0.0) -> DegreeBound:
     """:func:`fault_degree_bound` for a scenario's flight.
 
     The commands are the scenario's (:func:`~fdf_fmu.flight.scenario.scenario_inputs`),
     the noise ``sc.noise`` × the detector's ``settings.output_noise_std``, the model the
-    detector's own (matched: the scenario's model uncertainty is a bias, not noise, and
-    is not in the bound).
+    detector's own.  The scenario's model uncertainty is one draw, a bias; it enters the
+    bound only as ``model_uncertainty``, a prior (pass ``sc.uncertainty`` for its level).
 
     Parameters
     ----------
@@ -365,7 +472,7 @@ def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None
     detector : Detector
     surfaces : sequence of str, optional
         Damaged surfaces, each from ``sc.fault_onset``; default the scenario's fault.
-    t_start, t_end, nuisances
+    t_start, t_end, nuisances, model_uncertainty
         As in :func:`fault_degree_bound`.
 
     Returns
@@ -389,12 +496,13 @@ def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None
     std = _scenario_noise(sc, detector)
     _, U = scenario_inputs(sc, model)
     return fault_degree_bound(model, U, sc.step_size, [(s, sc.fault_onset) for s in surfaces],
-                              std, t_start=t_start, t_end=t_end, nuisances=nuisances)
+                              std, t_start=t_start, t_end=t_end, nuisances=nuisances,
+                              model_uncertainty=model_uncertainty)
 
 
 def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,
-                               within: float = 3.0, surfaces=None,
-                               nuisances=()) -> DetectableDegree:
+                               within: float = 3.0, surfaces=None, nuisances=(),
+                               model_uncertainty=0.0) -> DetectableDegree:
     """The smallest ``Z`` of each surface detectable at ``snr`` from the samples within
     ``within`` seconds of the scenario's onset: ``Z_min = snr`` × the bound of that
     surface damaged alone (the others known intact).
@@ -410,7 +518,7 @@ def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,
         Seconds of data after the onset (> 0, inside the flight).
     surfaces : sequence of str, optional
         Default every input of the model.
-    nuisances : sequence of str
+    nuisances, model_uncertainty
         As in :func:`fault_degree_bound`.
 
     Returns
@@ -423,7 +531,9 @@ def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,
         raise ScenarioError(f"within must be a positive number of seconds, got {within!r}")
     names = tuple(detector.model.input_names if surfaces is None else surfaces)
     bounds = [scenario_degree_bound(sc, detector, surfaces=(s,), t_start=sc.fault_onset,
-                                    t_end=sc.fault_onset + within, nuisances=nuisances)
+                                    t_end=sc.fault_onset + within, nuisances=nuisances,
+                                    model_uncertainty=model_uncertainty)
               for s in names]
     return DetectableDegree(names, snr, float(sc.fault_onset), float(within), tuple(nuisances),
+                            _level(model_uncertainty),
                             np.array([snr * b.std[0] for b in bounds]))
