@@ -205,6 +205,131 @@ def test_elimination_is_the_penalised_least_squares(lag_std):
     assert rss0 == pytest.approx(G[q, q], rel=1e-7)
 
 
+def _bias_dm(na=3, my=2, n_lag=2, q=2, lag_prior=4.0):
+    """A stand-in DiagnosisModel for the bias memory: free response, biases, lags."""
+    nn = na + my + n_lag
+    prior = np.r_[np.zeros(na + my), np.full(n_lag, lag_prior)]
+    return type("DM", (), {"na": na, "my": my, "n_nuisance": nn, "q": q, "width": nn + q + 1,
+                           "nuisance_prior": prior, "bias_memory": True})()
+
+
+def _direct_bias_information(dm, X):
+    """J and J b̂ of rows X by lstsq: the free response and the lags (their prior as
+    pseudo-observations) fitted out of the biases and the innovation."""
+    na, my, nn = dm.na, dm.my, dm.n_nuisance
+    elim = np.r_[np.arange(na), np.arange(na + my, nn)]
+    keep = np.r_[np.arange(na, na + my), dm.width - 1]
+    pseudo = np.zeros((nn - na - my, X.shape[1]))
+    pseudo[:, na + my:nn] = np.diag(np.sqrt(dm.nuisance_prior[na + my:]))
+    aug = np.vstack([X, pseudo])
+    R = aug[:, keep] - aug[:, elim] @ scipy.linalg.lstsq(aug[:, elim], aug[:, keep])[0]
+    G = R.T @ R
+    return G[:my, :my], G[:my, my]
+
+
+def test_bias_information_is_the_biases_schur_complement():
+    # J and J b̂ of a flight window against the direct construction (the signatures
+    # ignored: no fault)
+    dm = _bias_dm()
+    rng = np.random.default_rng(11)
+    X = rng.standard_normal((300, dm.width))
+    X[:, dm.na:dm.na + dm.my] += 2.0  # a bias regressor is mostly a constant
+    J, h = dg._bias_information(dm, X.T @ X)
+    Jd, hd = _direct_bias_information(dm, X)
+    assert np.allclose(J, Jd, rtol=1e-7) and np.allclose(h, hd, rtol=1e-7)
+
+
+def test_learnt_biases_enter_every_window_as_pseudo_observations():
+    # the window's fit with the prior N(b̂, J⁻¹ + κ² E J_own⁻¹) is the least squares of
+    # its rows and the rows Lᵀ (b - b̂), L Lᵀ the prior's information: RSS_0 and the
+    # signatures' complement from lstsq on that stack
+    dm = _bias_dm()
+    na, my, nn, P1 = dm.na, dm.my, dm.n_nuisance, dm.width
+    rng = np.random.default_rng(12)
+    F = rng.standard_normal((400, P1))  # the flight window's rows
+    flt = F.T @ F
+    J, h = _direct_bias_information(dm, F)
+    bhat = np.linalg.solve(J, h)
+    X = rng.standard_normal((2, 3, 150, P1))  # (flights, windows, rows, columns)
+    gram = np.einsum("bwri,bwrj->bwij", X, X)
+    energy = np.array([[0.0, 1e6, 4e6], [2e6, 0.0, 1e7]])
+    age = np.array([[150, 150, 0], [150, 150, 150]])  # window (0, 2) not started
+    kappa = 1e-3
+    s = type("S", (), {"model_error_level": kappa})()
+    out, obs = dg._with_bias_prior(dm, s, gram, age, energy, np.stack([flt, flt]))
+    assert obs.tolist() == [my, my]
+    assert np.array_equal(out[0, 2], gram[0, 2])
+    for b, w in ((0, 0), (0, 1), (1, 0), (1, 2)):
+        own = _direct_bias_information(dm, X[b, w])[0]
+        cov = np.linalg.inv(J) + kappa ** 2 * energy[b, w] * np.linalg.inv(own)
+        L = np.linalg.cholesky(np.linalg.inv(cov))
+        pseudo = np.zeros((my, P1))
+        pseudo[:, na:na + my] = L.T
+        pseudo[:, -1] = L.T @ bhat
+        lag = np.zeros((nn - na - my, P1))
+        lag[:, na + my:nn] = np.diag(np.sqrt(dm.nuisance_prior[na + my:]))
+        aug = np.vstack([X[b, w], pseudo, lag])
+        rest = aug[:, nn:]
+        R = rest - aug[:, :nn] @ scipy.linalg.lstsq(aug[:, :nn], rest)[0]
+        G = R.T @ R
+        Ms, ms, rss0, _ = dg._eliminate(dm, out[b, w])
+        assert rss0 == pytest.approx(G[-1, -1], rel=1e-7)
+        assert np.allclose(Ms, G[:dm.q, :dm.q], rtol=1e-7, atol=1e-7 * np.abs(G).max())
+        assert np.allclose(ms, G[:dm.q, dm.q], rtol=1e-7, atol=1e-7 * np.abs(G).max())
+    # a window of more energy trusts the memory less: less information from it
+    lo = np.linalg.eigvalsh(out[1, 0, na:na + my, na:na + my] - gram[1, 0, na:na + my, na:na + my])
+    hi = np.linalg.eigvalsh(out[1, 2, na:na + my, na:na + my] - gram[1, 2, na:na + my, na:na + my])
+    assert lo.min() > 0 and hi.sum() < lo.sum()
+    # without memory, or before the flight window holds a sample: the windows as they are
+    dm.bias_memory = False
+    assert dg._with_bias_prior(dm, s, gram, age, energy, np.stack([flt, flt]))[0] is gram
+    dm.bias_memory = True
+    empty, obs = dg._with_bias_prior(dm, s, gram, age, energy, np.zeros((2, P1, P1)))
+    assert empty is gram and obs.tolist() == [0, 0]
+
+
+def test_flight_window_learns_while_nominal_turns_and_rolls_back(detector):
+    """The bias memory's flight window on a flight with a fault at 6 s: while nominal it
+    takes every block, the older ones weighted down by f = exp(-L h / T); at every turn
+    (each window life) the prior becomes the window as it was at the turn before, aged
+    by the blocks since; at the first evidence of the fault the window and its snapshot
+    go back to the prior, and from then on the window only ages."""
+    T = 30.0
+    det = detector.with_settings(bias_memory_time=T)
+    sc = Scenario(manoeuvre="gentle", fault_surface="rudder", fault_degree=0.3, fault_onset=6.0,
+                  duration=10.0, seed=3)
+    t, U, _, Y, _ = flight_data([sc], det)
+    k = det.kernel(sc.step_size, batch=1)
+    dm = k._context(sc.step_size).dm  # noqa: SLF001 - the constants under test
+    f = np.exp(-dm.interval_steps * sc.step_size / T)
+    per_window = dm.window_steps // dm.interval_steps
+    states = []
+    for i in range(len(t)):
+        k.step(U[0, i], Y[0, i], sc.step_size)
+        d = k._state.dg  # noqa: SLF001
+        states.append({n: np.array(getattr(d, n)[0]) for n in
+                       ("flt_gram", "flt_prior", "flt_snap", "flt_tick", "code", "pend_code")})
+    turns = [i for i in range(1, len(t)) if states[i]["flt_tick"] == 0
+             and states[i - 1]["flt_tick"] > 0]
+    assert len(turns) >= 3
+    nominal = lambda st: st["code"] == 0 and st["pend_code"] == 0
+    first_evidence = next(i for i, st in enumerate(states) if not nominal(st))
+    for a, b in zip(turns, turns[1:]):
+        if b < first_evidence:
+            assert np.allclose(states[b]["flt_prior"], f ** per_window * states[a]["flt_gram"],
+                               rtol=1e-12, atol=0)
+    st = states[first_evidence]
+    assert np.array_equal(st["flt_gram"], st["flt_prior"])
+    assert np.array_equal(st["flt_snap"], st["flt_prior"])
+    assert first_evidence * sc.step_size > sc.fault_onset
+    # a fault stands from then on: no block is learnt, the window only ages
+    later = [i for i in range(first_evidence + 1, len(t))
+             if not np.array_equal(states[i]["flt_gram"], states[i - 1]["flt_gram"])]
+    assert later
+    for i in later:
+        assert np.allclose(states[i]["flt_gram"], f * states[i - 1]["flt_gram"], rtol=1e-12)
+
+
 def test_a_non_finite_window_fails_alone():
     # an overflowed window (nan in its Gram matrix) gets nan, which the step's checksum
     # reports; the other windows of the batch keep their exact elimination
