@@ -39,7 +39,7 @@ __all__ = ["Detector", "load_detector", "detector_path", "save_detector", "DETEC
 #: Settings of a newly made detector (``fdf-fmu calibrate --faults/--bank``) that differ
 #: from the :class:`DetectorSettings` defaults, so that a new detector evaluates its
 #: residual as the packaged default detector does (the one place these live).
-NEW_DETECTOR_SETTINGS = {"window_time": 0.4, "bias_memory_time": 60.0}
+NEW_DETECTOR_SETTINGS = {"window_time": 0.4}
 
 #: Top-level keys of a detector file.
 DETECTOR_KEYS = frozenset({"model", "bank", "settings", "description"})

@@ -379,26 +379,6 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
-def test_bias_memory_agrees_with_the_kernel_where_it_decides(detector, host, tmp_path):
-    """The bias memory (flight window, its turns, the prior in every window, the roll-back
-    at the first evidence) in the C against the kernel, on gentle flights with small
-    faults where the memory changes the diagnosis: the same flights without memory name
-    fewer faults."""
-    from fdf_fmu.flight import Scenario
-    det = detector.with_settings(bias_memory_time=60.0)
-    scenarios = [Scenario(manoeuvre="gentle", fault_surface=f, fault_degree=0.05,
-                          fault_onset=6.0, duration=12.0, seed=s, amplitude=1.1,
-                          name=f"bm{s}")
-                 for s, f in ((11, "right_horizontal_tail"), (12, "left_horizontal_tail"),
-                              (13, "right_aileron"), (14, None))]
-    refs = _agree(host, _built_linux64(det, tmp_path), det, scenarios)
-    _, _, without = _flights(det.with_settings(bias_memory_time=0.0), scenarios)
-    named = [int(np.asarray(r.signals["diagnosis"])[-1]) > 0 for r in refs]
-    named_without = [int(np.asarray(r.signals["diagnosis"])[-1]) > 0 for r in without]
-    assert sum(named) > sum(named_without), (named, named_without)
-    assert not named[-1]  # the fault-free flight stays nominal
-
-
 def test_a_one_surface_bank_agrees_with_the_kernel(host, tmp_path):
     """The F-16 with a bank of its aileron alone (q = 1: one-element Gram blocks, no pair
     hypotheses): the C against the kernel."""

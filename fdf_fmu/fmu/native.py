@@ -76,8 +76,7 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "consistency_budget",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
-                 "lag_nuisances", "lag_nuisance_std", "bias_memory_time", "turbulence_rms",
-                 "turbulence_time",
+                 "lag_nuisances", "lag_nuisance_std", "turbulence_rms", "turbulence_time",
                  "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}

@@ -121,15 +121,11 @@ class DiagnosisModel:
     lag_std : float
         Prior standard deviation (s) of those lags; 0: unbounded (the settings refuse
         one below :data:`~fdf_fmu.runtime.settings.MIN_LAG_STD`).
-    bias_memory_time : float
-        Time constant (s) over which the output biases learnt from past windows are
-        remembered and given to every window as a prior; 0: none.
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
-                 interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0,
-                 bias_memory_time: float = 0.0):
+                 interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0):
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -186,13 +182,6 @@ class DiagnosisModel:
         self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
         self.n_windows = self.window_steps // self.spacing_steps
         self.WC = self.W @ C
-        # the biases are learnt in a flight window that takes the samples while the
-        # diagnosis is nominal, each block's older samples weighted down by bias_forget;
-        # the windows get it as it was one to two window lives ago (so never their own
-        # samples, nor those of a fault not yet seen)
-        self.bias_memory = bias_memory_time > 0
-        self.bias_forget = (float(np.exp(-self.interval_steps * h / bias_memory_time))
-                            if self.bias_memory else 0.0)
 
 
 def _sampled_model(model, h, rms, tau):
@@ -261,20 +250,12 @@ class DiagnosisState:
     energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
         outputs in every window, the estimation window and the current block
     prev_u : (B, m_u)  the previous step's inputs (for the input-lag signatures)
-    flt_gram, flt_psi : the flight window (bias memory): its Gram matrix and
-        free-response state, from the flight's start, over the samples taken while the
-        diagnosis was nominal (zero without bias memory)
-    flt_snap, flt_prior : (B, p+1, p+1)  the flight window's Gram matrix at the last
-        and at the one-but-last turn (every window life); the windows' bias prior comes
-        from ``flt_prior``
-    flt_tick : (B,) int  samples since the last turn
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
                  "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
-                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi",
-                 "flt_gram", "flt_psi", "flt_snap", "flt_prior", "flt_tick")
+                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -299,11 +280,7 @@ class DiagnosisState:
                    degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
                    energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B),
                    blk_ff=np.zeros((B, na, na)),
-                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy(),
-                   flt_gram=np.zeros((B, P1, P1)),
-                   flt_psi=np.broadcast_to(np.eye(na), (B, na, na)).copy(),
-                   flt_snap=np.zeros((B, P1, P1)), flt_prior=np.zeros((B, P1, P1)),
-                   flt_tick=np.zeros(B, int))
+                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy())
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -385,8 +362,6 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
         checksum += np.add.reduce(blk.reshape(B, -1), axis=1)
     if score is not None:  # the windows change only when evaluated (finite before)
         checksum += np.add.reduce(new.gram.reshape(B, -1), axis=1)
-        for g in (new.flt_gram, new.flt_snap, new.flt_prior):
-            checksum += np.add.reduce(g.reshape(B, -1), axis=1)
         checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
@@ -409,8 +384,7 @@ def _flush(dm, st: DiagnosisState) -> dict:
     ``gram, psi, age, est_gram, est_psi, est_age`` (windows not started stay empty)."""
     n = st.tick  # (B,) samples in the block
     fx, xx = st.blk_fx, st.blk_xx
-    # (B, M+2, na, na): the windows, the estimation window, the flight window
-    psi = np.concatenate([st.psi, st.est_psi[:, None], st.flt_psi[:, None]], axis=1)
+    psi = np.concatenate([st.psi, st.est_psi[:, None]], axis=1)  # (B, M+1, na, na)
     FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
     FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
     active = (st.age >= 0)[..., None, None]
@@ -420,65 +394,27 @@ def _flush(dm, st: DiagnosisState) -> dict:
     took = (n > 0)[:, None, None, None]
     gram = st.gram.copy()
     na = dm.na
-    gram[..., :na, :na] += FF[:, :-2]
-    gram[..., :na, na:] += FX[:, :-2]
-    gram[..., na:, :na] += np.swapaxes(FX[:, :-2], -1, -2)
+    gram[..., :na, :na] += FF[:, :-1]
+    gram[..., :na, na:] += FX[:, :-1]
+    gram[..., na:, :na] += np.swapaxes(FX[:, :-1], -1, -2)
     gram[..., na:, na:] += xx[:, None]
     idle = ~(active & took)[..., 0, 0]  # windows not started keep their (empty) Gram
     if idle.any():
         gram[idle] = st.gram[idle]
-    est_gram = st.est_gram + np.where(took[:, 0], _block_gram(FF[:, -2], FX[:, -2], xx), 0.0)
+    est = np.zeros_like(st.est_gram)
+    est[:, :na, :na], est[:, :na, na:] = FF[:, -1], FX[:, -1]
+    est[:, na:, :na], est[:, na:, na:] = np.swapaxes(FX[:, -1], -1, -2), xx
+    est_gram = st.est_gram + np.where(took[:, 0], est, 0.0)
     new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
-    out = {"gram": gram, "psi": np.where(active, new_psi[:, :-2], st.psi),
-           "age": st.age + n[:, None], "est_gram": est_gram,
-           "est_psi": new_psi[:, -2], "est_age": st.est_age + n,
+    return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
+            "age": st.age + n[:, None], "est_gram": est_gram,
+            "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
             "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
             "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n),
             "blk_ff": np.zeros_like(st.blk_ff),
             "blk_pi": np.broadcast_to(np.eye(dm.na), st.blk_pi.shape).copy()}
-    if dm.bias_memory:
-        out.update(_flight_window(dm, st, n, _block_gram(FF[:, -1], FX[:, -1], xx),
-                                  new_psi[:, -1]))
-    return out
-
-
-def _flight_window(dm, st, n, block, psi):
-    """The flight window after a block (``block``: its Gram matrix in the flight window's
-    free response): it takes the block while the diagnosis is and stays nominal; every
-    window life it turns (the prior becomes the last snapshot, the snapshot the window
-    itself); the older samples of all three are weighted down by ``bias_forget``."""
-    learn = ((n > 0) & (st.code == DIAGNOSIS_NOMINAL)
-             & (st.pend_code == DIAGNOSIS_NOMINAL))[:, None, None]
-    f = dm.bias_forget
-    live = f * st.flt_gram + np.where(learn, block, 0.0)
-    tick = st.flt_tick + n
-    turn = (tick >= dm.window_steps)[:, None, None]
-    snap = f * st.flt_snap
-    return {"flt_gram": live, "flt_psi": psi,
-            "flt_prior": np.where(turn, snap, f * st.flt_prior),
-            "flt_snap": np.where(turn, live, snap),
-            "flt_tick": np.where(turn[:, 0, 0], 0, tick)}
-
-
-def _forget_recent(dm, prev, new: dict) -> dict:
-    """At the first evidence of a fault (an outcome other than nominal pending or
-    adopted), the flight window and its snapshot go back to the prior: the samples of
-    the last one to two window lives may hold the fault's beginning."""
-    was = (prev.code == DIAGNOSIS_NOMINAL) & (prev.pend_code == DIAGNOSIS_NOMINAL)
-    now = (new["code"] == DIAGNOSIS_NOMINAL) & (new["pend_code"] == DIAGNOSIS_NOMINAL)
-    back = (was & ~now)[:, None, None]
-    if not back.any():
-        return {}
-    return {"flt_gram": np.where(back, new["flt_prior"], new["flt_gram"]),
-            "flt_snap": np.where(back, new["flt_prior"], new["flt_snap"])}
-
-
-def _block_gram(FF, FX, xx):
-    """``[[FF, FX], [FXᵀ, xx]]``: a block's Gram matrix in one window's free response."""
-    return np.concatenate([np.concatenate([FF, FX], axis=-1),
-                           np.concatenate([np.swapaxes(FX, -1, -2), xx], axis=-1)], axis=-2)
 
 
 def _restart_expired(dm, kw: dict) -> dict:
@@ -498,15 +434,11 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     kw = {k: getattr(st, k) for k in DiagnosisState.__slots__}
     flushed = _flush(dm, st)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        gram, prior_obs = _with_bias_prior(dm, s, flushed["gram"], flushed["age"],
-                                           flushed["energy"], flushed.get("flt_prior"))
-        outcome = _windows_outcome(dm, s, gram, flushed["age"], flushed["energy"], prior_obs)
+        outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"], flushed["energy"])
         dec = _adopt(dm, s, st, outcome, flushed, t)
     new = dict(kw)
     new.update(flushed)
     new.update(dec)
-    if dm.bias_memory:
-        new.update(_forget_recent(dm, st, new))
     new = _restart_expired(dm, new)
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -551,13 +483,12 @@ def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
     return lam[..., :dm.q], st.est_energy
 
 
-def window_degrees(dm: DiagnosisModel, s, st: DiagnosisState):
+def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     """Every window's single-surface degrees and likelihood ratios, its output energy
     and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
     (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
     with np.errstate(divide="ignore", invalid="ignore"):
-        gram = _with_bias_prior(dm, s, st.gram, st.age, st.energy, st.flt_prior)[0]
-        Ms, ms, _, _ = _eliminate(dm, gram)
+        Ms, ms, _, _ = _eliminate(dm, st.gram)
         lam, Z, _ = _hypothesis_fits(dm, Ms, ms)
     q = dm.q
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
@@ -723,75 +654,9 @@ def _model_error_scale(s, energy):
     return 1.0 + k * k * energy
 
 
-def _bias_information(dm, gram):
-    """The biases' information ``J`` and ``J b̂`` (..., m_y, m_y), (..., m_y) that a
-    window's Gram matrix holds under no fault: its free response and lags eliminated
-    (equilibrated, the lags' prior and the ridge as in :func:`_eliminate`)."""
-    na, my, nn = dm.na, dm.my, dm.n_nuisance
-    a = np.r_[np.arange(na), np.arange(na + my, nn)]  # eliminated: free response, lags
-    b = np.arange(na, na + my)
-    e = dm.width - 1
-    d = np.diagonal(gram, axis1=-2, axis2=-1)[..., a]
-    prior = dm.nuisance_prior[a]
-    present = d > ENERGY_FLOOR
-    sc = np.where(present, 1.0 / np.sqrt(np.where(present, d + prior, 1.0)), 0.0)
-    Gaa = gram[..., a[:, None], a[None, :]] * sc[..., :, None] * sc[..., None, :]
-    k = np.arange(a.size)
-    # an absent regressor's row is zero: a unit diagonal keeps the solve defined
-    Gaa[..., k, k] += prior * sc * sc + NUISANCE_RIDGE + ~present
-    rhs = np.concatenate([gram[..., a[:, None], b[None, :]],
-                          gram[..., a, e][..., None]], axis=-1) * sc[..., :, None]
-    X = np.linalg.solve(Gaa, rhs)
-    cross = np.swapaxes(rhs[..., :my], -1, -2) @ X  # G_ba G_aa⁻¹ [G_ab, G_ae]
-    J = gram[..., b[:, None], b[None, :]] - cross[..., :my]
-    return 0.5 * (J + np.swapaxes(J, -1, -2)), gram[..., b, e] - cross[..., my]
-
-
-def _with_bias_prior(dm, s, gram, age, energy, flt_gram):
-    """Every started window's Gram matrix with the biases learnt in ``flt_gram`` (the
-    flight window's prior) as pseudo-observations, and the pseudo-observations per
-    flight (``m_y`` where the flight window holds samples, else 0).  Without bias memory:
-    ``gram`` itself.
-
-    The prior of a window is ``N(b̂, J⁻¹ + κ² E J_own⁻¹)``: the learnt biases' own
-    uncertainty plus the apparent bias that the model error makes over the window, which
-    by the argument of :func:`_model_error_scale` has ``κ² E`` times the covariance of the
-    window's own bias fit from noise (``J_own``: :func:`_bias_information` of the
-    window).  Its information
-    ``J_w`` enters as ``J_w b = J_w b̂``: ``J_w``, ``J_w b̂`` and ``b̂ᵀ J_w b̂`` added to the
-    bias and innovation entries."""
-    B = gram.shape[0]
-    if not dm.bias_memory:
-        return gram, np.zeros(B, int)
-    my, na, e = dm.my, dm.na, dm.width - 1
-    has = flt_gram[:, e, e] > 0
-    if not has.any():
-        return gram, np.zeros(B, int)
-    J, h = _bias_information(dm, np.where(has[:, None, None], flt_gram, np.eye(dm.width)))
-    bhat = np.linalg.solve(J, h[..., None])[..., 0]
-    use = has[:, None] & (age > 0)  # (B, M)
-    own = _bias_information(dm, np.where(use[..., None, None], gram, np.eye(dm.width)))[0]
-    k2E = (s.model_error_level ** 2 * np.where(use, energy, 0.0))[..., None, None]
-    # (J⁻¹ + c J_own⁻¹)⁻¹ = J_own (J_own + c J)⁻¹ J: one solve, defined while the
-    # window cannot yet tell its biases from its free response (J_own singular)
-    Jw = J[:, None] if s.model_error_level == 0 else own @ np.linalg.solve(
-        own + k2E * J[:, None], np.broadcast_to(J[:, None], own.shape))
-    Jw = np.where(use[..., None, None], 0.5 * (Jw + np.swapaxes(Jw, -1, -2)), 0.0)
-    jb = Jw @ bhat[:, None, :, None]
-    b = slice(na, na + my)
-    out = gram.copy()
-    out[..., b, b] += Jw
-    out[..., b, e] += jb[..., 0]
-    out[..., e, b] += jb[..., 0]
-    out[..., e, e] += (bhat[:, None, None, :] @ jb)[..., 0, 0]
-    return out, np.where(has, my, 0)
-
-
-def _windows_outcome(dm, s, gram, age, energy, prior_obs=0) -> dict:
+def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
-    ``window``, ``candidate`` (B, q) and the score of every hypothesis there.
-    ``prior_obs`` (B,): pseudo-observations in every window's Gram matrix (the learnt
-    biases), which the χ² test counts."""
+    ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
     B = gram.shape[0]
     Ms, ms, rss0, n_eff = _eliminate(dm, gram)
     lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
@@ -808,8 +673,7 @@ def _windows_outcome(dm, s, gram, age, energy, prior_obs=0) -> dict:
     score = np.where(ok, evidence - extra, -np.inf)
     eligible = age >= dm.min_steps
     score = np.where(eligible[..., None], score, -np.inf)
-    obs = age * dm.my + np.reshape(prior_obs, (-1, 1))  # (B, M)
-    dof = np.maximum(obs[..., None] - n_eff[..., None] - size, 1)
+    dof = np.maximum(age[..., None] * dm.my - n_eff[..., None] - size, 1)
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
@@ -838,7 +702,7 @@ def _windows_outcome(dm, s, gram, age, energy, prior_obs=0) -> dict:
     code = np.where(cons, code, DIAGNOSIS_MISMATCH)
     # no fault: nominal if the longest evaluated window fits no fault within the bound
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
-    dof0 = np.maximum(obs[r, oldest] - n_eff[r, oldest], 1)
+    dof0 = np.maximum(age[r, oldest] * dm.my - n_eff[r, oldest], 1)
     expected0 = dof0 + inflate[r, oldest] - 1.0
     nominal_ok = (rss0[r, oldest] / expected0 <= 1.0 + s.consistency_budget
                   + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]

@@ -470,7 +470,7 @@ class DetectorKernel:
         """The diagnosis windows' single-surface degrees and likelihood ratios, output
         energies and which windows are evaluated (:func:`~.diagnosis.window_degrees`,
         bank order; for calibration)."""
-        return dgn.window_degrees(self._context(self.step_size).dm, self.settings, self._state.dg)
+        return dgn.window_degrees(self._context(self.step_size).dm, self._state.dg)
 
     def estimation_window_fits(self):
         """The estimation window's single-surface likelihood ratios and output energy
@@ -561,8 +561,7 @@ class DetectorKernel:
                                       steps(s.diagnosis_window_spacing),
                                       steps(s.diagnosis_min_window),
                                       steps(s.diagnosis_interval),
-                                      bool(s.lag_nuisances), s.lag_nuisance_std,
-                                      s.bias_memory_time)
+                                      bool(s.lag_nuisances), s.lag_nuisance_std)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None
@@ -858,7 +857,7 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
     """The diagnosis part of :func:`_check_fields`."""
     for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "dg_blk_fx",
               "dg_blk_xx", "dg_prev_u", "dg_energy", "dg_est_energy", "dg_blk_energy", "dg_blk_ff",
-              "dg_blk_pi", "dg_flt_gram", "dg_flt_snap", "dg_flt_prior", "dg_flt_psi", "delay",
+              "dg_blk_pi", "delay",
               "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
@@ -868,9 +867,8 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
         ok = (f[k] >= 0) & (f[k] <= hi)
         if not np.all(ok):
             bad(k, int(f[k][~ok][0]), f"must be in 0..{hi}")
-    for k in ("dg_est_age", "dg_flt_tick"):
-        if np.any(f[k] < 0):
-            bad(k, int(f[k][f[k] < 0][0]), "must be >= 0")
+    if np.any(f["dg_est_age"] < 0):
+        bad("dg_est_age", int(f["dg_est_age"][f["dg_est_age"] < 0][0]), "must be >= 0")
     for k in ("dg_decided_time", "dg_pend_time", "dg_detection_time"):
         a = f[k]
         ok = np.isnan(a) | (np.isfinite(a) & (a >= 0))

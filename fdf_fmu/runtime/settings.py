@@ -141,10 +141,6 @@ TUNABLE = _parameters(
     Parameter("lag_nuisance_std", "prior standard deviation of those lags and latencies: the "
               "unmodelled lag the diagnosis allows for (0: unbounded)", "s", "Real", 0.0, None,
               calibrated=True),
-    Parameter("bias_memory_time", "the diagnosis learns the output biases from the past "
-              "windows without a standing fault, forgetting with this time constant, and "
-              "gives every window that knowledge as a prior (0: each window estimates its "
-              "biases afresh)", "s", "Real", 0.0, None, calibrated=True),
     Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
               "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
               0.0, None, calibrated=True),
@@ -239,7 +235,6 @@ class DetectorSettings:
     diagnosis_interval: float = 0.05
     lag_nuisances: int = 1
     lag_nuisance_std: float = 0.01
-    bias_memory_time: float = 0.0
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)

@@ -33,8 +33,7 @@ void fdf_reset(FdfState *st)
             st->dg_psi[w][i * FDF_NA + i] = 1.0;
     }
     for (i = 0; i < FDF_NA; i++)
-        st->dg_est_psi[i * FDF_NA + i] = st->dg_blk_pi[i * FDF_NA + i]
-            = st->dg_flt_psi[i * FDF_NA + i] = 1.0;
+        st->dg_est_psi[i * FDF_NA + i] = st->dg_blk_pi[i * FDF_NA + i] = 1.0;
     for (i = 0; i < FDF_Q; i++)
         st->dg_degree[i] = st->dg_std[i] = NAN;
 }

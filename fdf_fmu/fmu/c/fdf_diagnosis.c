@@ -42,47 +42,6 @@ static double steps_of(double x)
     return fmax(1.0, nearbyint(x / FDF_DESIGN_STEP));
 }
 
-/* A X = B in place for n x n A and nr right-hand sides (row-major, rows of nr): LU
- * with partial pivoting, the right-hand sides carried along; X is B's storage.  A zero
- * pivot gives NAN throughout (as the kernel's gesv gufunc); returns 1 then. */
-static int lu_solve(double *A, int n, double *X, int nr)
-{
-    int i, j, k, singular = 0;
-    for (k = 0; k < n && !singular; k++) {
-        int piv = k;
-        for (i = k + 1; i < n; i++)
-            if (fabs(A[i * n + k]) > fabs(A[piv * n + k]))
-                piv = i;
-        if (!(A[piv * n + k] != 0.0)) {
-            singular = 1;
-            break;
-        }
-        if (piv != k) {
-            for (j = 0; j < n; j++) {
-                double t = A[k * n + j]; A[k * n + j] = A[piv * n + j]; A[piv * n + j] = t;
-            }
-            for (j = 0; j < nr; j++) {
-                double t = X[k * nr + j]; X[k * nr + j] = X[piv * nr + j]; X[piv * nr + j] = t;
-            }
-        }
-        for (i = k + 1; i < n; i++) {
-            double l = A[i * n + k] / A[k * n + k];
-            for (j = k + 1; j < n; j++)
-                A[i * n + j] -= l * A[k * n + j];
-            for (j = 0; j < nr; j++)
-                X[i * nr + j] -= l * X[k * nr + j];
-        }
-    }
-    for (k = n - 1; k >= 0; k--)
-        for (j = 0; j < nr; j++) {
-            double acc = X[k * nr + j];
-            for (i = k + 1; i < n; i++)
-                acc -= A[k * n + i] * X[i * nr + j];
-            X[k * nr + j] = singular ? NAN : acc / A[k * n + k];
-        }
-    return singular;
-}
-
 /* Schur complement of the nuisance block of gram: Ms (q x q), ms (q), rss0. */
 static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, double *n_eff)
 {
@@ -91,7 +50,7 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
      * the lags' share of the effective parameter count needs (diagnosis._prior_share) */
     enum { n = FDF_Q + 1, NPEN = FDF_DG_NLAG_IN + FDF_DG_NLAG_OUT, NR = n + NPEN };
     double A[NN * NN], X[NN * NR], d[NN], share = 0.0;
-    int i, j, k, singular, present = 0;
+    int i, j, k, singular = 0, present = 0;
     /* the lags' prior precision on the diagonal (penalised least squares), equilibrated
      * (unit diagonal) before the solve, then the ridge (diagnosis.NUISANCE_RIDGE), exactly
      * as the kernel; a regressor of round-off energy (not above diagnosis.ENERGY_FLOOR)
@@ -112,7 +71,38 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
         for (j = 0; j < NPEN; j++)
             X[i * NR + n + j] = i == NN - NPEN + j ? 1.0 : 0.0;
     }
-    singular = lu_solve(A, NN, X, NR);
+    for (k = 0; k < NN && !singular; k++) {  /* LU, partial pivoting, rhs carried along */
+        int piv = k;
+        for (i = k + 1; i < NN; i++)
+            if (fabs(A[i * NN + k]) > fabs(A[piv * NN + k]))
+                piv = i;
+        if (!(A[piv * NN + k] != 0.0)) {
+            singular = 1;
+            break;
+        }
+        if (piv != k) {
+            for (j = 0; j < NN; j++) {
+                double t = A[k * NN + j]; A[k * NN + j] = A[piv * NN + j]; A[piv * NN + j] = t;
+            }
+            for (j = 0; j < NR; j++) {
+                double t = X[k * NR + j]; X[k * NR + j] = X[piv * NR + j]; X[piv * NR + j] = t;
+            }
+        }
+        for (i = k + 1; i < NN; i++) {
+            double l = A[i * NN + k] / A[k * NN + k];
+            for (j = k + 1; j < NN; j++)
+                A[i * NN + j] -= l * A[k * NN + j];
+            for (j = 0; j < NR; j++)
+                X[i * NR + j] -= l * X[k * NR + j];
+        }
+    }
+    for (k = NN - 1; k >= 0; k--)
+        for (j = 0; j < NR; j++) {
+            double acc = X[k * NR + j];
+            for (i = k + 1; i < NN; i++)
+                acc -= A[k * NN + i] * X[i * NR + j];
+            X[k * NR + j] = singular ? NAN : acc / A[k * NN + k];
+        }
     /* tr((G + P)^-1 P) over the lags, in the equilibrated units (an absent one: d = inf) */
     for (j = 0; j < NPEN; j++) {
         int c = NN - NPEN + j;
@@ -135,118 +125,6 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
                 Ms[j * FDF_Q + i] = v;
             }
         }
-}
-
-/* The biases' information J (m_y x m_y) and J b (m_y) that gram holds under no fault:
- * its free response and lags eliminated, equilibrated with the lags' prior and the
- * ridge as in eliminate, an absent regressor given a unit diagonal
- * (runtime/diagnosis.py _bias_information). */
-enum { NELIM = NN - FDF_MY };  /* the free response and the lags */
-static int elim_index(int k) { return k < FDF_NA ? k : k + FDF_MY; }
-
-static void bias_information(const double *gram, double *J, double *h)
-{
-    enum { NRB = FDF_MY + 1 };
-    double A[NELIM * NELIM], X[NELIM * NRB], sc[NELIM], rhs[NELIM * NRB];
-    int i, j, k;
-    for (i = 0; i < NELIM; i++) {
-        int a = elim_index(i);
-        double e = gram[a * P1 + a];
-        sc[i] = e > FDF_DG_ENERGY_FLOOR ? 1.0 / sqrt(e + fdf_dg_prior[a]) : 0.0;
-    }
-    for (i = 0; i < NELIM; i++) {
-        int a = elim_index(i);
-        for (j = 0; j < NELIM; j++)
-            A[i * NELIM + j] = gram[a * P1 + elim_index(j)] * sc[i] * sc[j];
-        A[i * NELIM + i] += fdf_dg_prior[a] * sc[i] * sc[i] + FDF_DG_NUISANCE_RIDGE
-                            + (sc[i] == 0.0 ? 1.0 : 0.0);
-        for (j = 0; j < FDF_MY; j++)
-            rhs[i * NRB + j] = gram[a * P1 + FDF_NA + j] * sc[i];
-        rhs[i * NRB + FDF_MY] = gram[a * P1 + P1 - 1] * sc[i];
-    }
-    memcpy(X, rhs, sizeof X);
-    lu_solve(A, NELIM, X, NRB);
-    for (i = 0; i < FDF_MY; i++)
-        for (j = 0; j <= FDF_MY; j++) {
-            double acc = 0.0;
-            for (k = 0; k < NELIM; k++)
-                acc += rhs[k * NRB + i] * X[k * NRB + j];
-            if (j < FDF_MY)
-                J[i * FDF_MY + j] = gram[(FDF_NA + i) * P1 + FDF_NA + j] - acc;
-            else
-                h[i] = gram[(FDF_NA + i) * P1 + P1 - 1] - acc;
-        }
-    for (i = 0; i < FDF_MY; i++)
-        for (j = 0; j < i; j++) {
-            double v = 0.5 * (J[i * FDF_MY + j] + J[j * FDF_MY + i]);
-            J[i * FDF_MY + j] = J[j * FDF_MY + i] = v;
-        }
-}
-
-/* The learnt biases the windows get (runtime/diagnosis.py _with_bias_prior): J and b of
- * the flight window's prior; inactive without bias memory or before it holds a sample
- * (then the windows count no pseudo-samples). */
-typedef struct {
-    int active;
-    double J[FDF_MY * FDF_MY], b[FDF_MY];
-} BiasPrior;
-
-static void bias_prior(const FdfState *st, BiasPrior *bp)
-{
-    double A[FDF_MY * FDF_MY];
-    bp->active = st->settings[FDF_P_BIAS_MEMORY_TIME] > 0
-                 && st->dg_flt_prior[P1 * P1 - 1] > 0;
-    if (!bp->active)
-        return;
-    bias_information(st->dg_flt_prior, bp->J, bp->b);
-    memcpy(A, bp->J, sizeof A);
-    lu_solve(A, FDF_MY, bp->b, 1);  /* b = J^-1 (J b) */
-}
-
-/* gram with the prior N(b, J^-1 + k2E J_own^-1) as pseudo-observations J_w x = J_w b,
- * J_w = J_own (J_own + k2E J)^-1 J (J_own: the window's own bias information, k2E:
- * kappa^2 times its energy). */
-static void with_bias_prior(const double *gram, const BiasPrior *bp, double k2E,
-                            double *out)
-{
-    double own[FDF_MY * FDF_MY], unused[FDF_MY], M[FDF_MY * FDF_MY], X[FDF_MY * FDF_MY];
-    double Jw[FDF_MY * FDF_MY], jb[FDF_MY], bJb = 0.0;
-    int i, j, k, e = P1 - 1;
-    if (k2E == 0.0)
-        memcpy(Jw, bp->J, sizeof Jw);
-    else {
-        bias_information(gram, own, unused);
-        for (i = 0; i < FDF_MY * FDF_MY; i++)
-            M[i] = own[i] + k2E * bp->J[i];
-        memcpy(X, bp->J, sizeof X);
-        lu_solve(M, FDF_MY, X, FDF_MY);
-        for (i = 0; i < FDF_MY; i++)
-            for (j = 0; j < FDF_MY; j++) {
-                double acc = 0.0;
-                for (k = 0; k < FDF_MY; k++)
-                    acc += own[i * FDF_MY + k] * X[k * FDF_MY + j];
-                Jw[i * FDF_MY + j] = acc;
-            }
-        for (i = 0; i < FDF_MY; i++)
-            for (j = 0; j < i; j++) {
-                double v = 0.5 * (Jw[i * FDF_MY + j] + Jw[j * FDF_MY + i]);
-                Jw[i * FDF_MY + j] = Jw[j * FDF_MY + i] = v;
-            }
-    }
-    for (i = 0; i < FDF_MY; i++) {
-        jb[i] = 0.0;
-        for (j = 0; j < FDF_MY; j++)
-            jb[i] += Jw[i * FDF_MY + j] * bp->b[j];
-        bJb += bp->b[i] * jb[i];
-    }
-    memcpy(out, gram, sizeof(double) * P1 * P1);
-    for (i = 0; i < FDF_MY; i++) {
-        for (j = 0; j < FDF_MY; j++)
-            out[(FDF_NA + i) * P1 + FDF_NA + j] += Jw[i * FDF_MY + j];
-        out[(FDF_NA + i) * P1 + e] += jb[i];
-        out[e * P1 + FDF_NA + i] += jb[i];
-    }
-    out[e * P1 + e] += bJb;
 }
 
 /* The fits of every hypothesis after none from (Ms, ms): Lambda, degrees and variances
@@ -310,8 +188,8 @@ static int argmax(const double *x, int n)
  * whose predicted outputs have the whitened energy "energy" (runtime/diagnosis.py
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
-                          double energy, int prior_obs, double *score, int *consistent,
-                          double *ratio, double *rss0, double *n_eff)
+                          double energy, double *score, int *consistent, double *ratio,
+                          double *rss0, double *n_eff)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
@@ -341,7 +219,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         int size = fdf_dg_size[h];
         double extra = (s[FDF_P_DIAGNOSIS_PENALTY] + s[FDF_P_PAIR_RELATIVE_PENALTY] * lam1)
                        * (size - 1);
-        double dof = fmax((double)age * FDF_MY + prior_obs - *n_eff - size, 1.0);
+        double dof = fmax((double)age * FDF_MY - *n_eff - size, 1.0);
         /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
         score[h] = ok[h] ? lam[h] / inflate - extra : -HUGE_VAL;
@@ -378,20 +256,11 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     double fitting[FDF_NW];
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
-    int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok, prior_obs;
+    int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
     const int *age = st->dg_age;
-    double kappa = s[FDF_P_MODEL_ERROR_LEVEL], gram[P1 * P1];
-    BiasPrior bp;
-    bias_prior(st, &bp);
-    prior_obs = bp.active ? FDF_MY : 0;
     for (w = 0; w < FDF_NW; w++) {
-        const double *g = st->dg_gram[w];
         eligible[w] = age[w] >= min_steps;
-        if (bp.active && age[w] > 0) {
-            with_bias_prior(g, &bp, kappa * kappa * st->dg_energy[w], gram);
-            g = gram;
-        }
-        window_scores(s, g, age[w], eligible[w], st->dg_energy[w], prior_obs, score[w],
+        window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
                       consistent[w], out->ratio[w], &rss0[w], &n_eff[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
@@ -429,7 +298,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     for (w = 1; w < FDF_NW; w++)
         if ((eligible[w] ? age[w] : -1) > (eligible[oldest] ? age[oldest] : -1))
             oldest = w;
-    dof0 = fmax((double)age[oldest] * FDF_MY + prior_obs - n_eff[oldest], 1.0);
+    dof0 = fmax((double)age[oldest] * FDF_MY - n_eff[oldest], 1.0);
     expected0 = dof0 + (1.0 + s[FDF_P_MODEL_ERROR_LEVEL] * s[FDF_P_MODEL_ERROR_LEVEL]
                         * st->dg_energy[oldest]) - 1.0;
     nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0) || !eligible[oldest];
@@ -685,51 +554,10 @@ static void block_update(double *gram, const double *psi, const double *ff, cons
             gram[(FDF_NA + a) * P1 + FDF_NA + b] += xx[a * NX + b];
 }
 
-/* The flight window after the block (runtime/diagnosis.py _flight_window): it takes the
- * block while the diagnosis is and stays nominal, turns every window life (the prior
- * becomes the snapshot, the snapshot the window), and all three weigh their older samples
- * down by exp(-L h / bias_memory_time); st in place, before the block's sums are
- * cleared. */
-static void flight_window(FdfState *st, double h)
-{
-    double f = exp(-FDF_DG_L * h / st->settings[FDF_P_BIAS_MEMORY_TIME]);
-    double psi[FDF_NA * FDF_NA];
-    int i, turn;
-    for (i = 0; i < P1 * P1; i++)
-        st->dg_flt_gram[i] *= f;
-    if (st->dg_code == NOMINAL && st->dg_pend_code == NOMINAL)
-        block_update(st->dg_flt_gram, st->dg_flt_psi, st->dg_blk_ff, st->dg_blk_fx,
-                     st->dg_blk_xx);
-    memcpy(psi, st->dg_flt_psi, sizeof psi);
-    matmul(st->dg_flt_psi, st->dg_blk_pi, psi, FDF_NA, FDF_NA, FDF_NA);
-    st->dg_flt_tick += st->dg_tick;
-    turn = st->dg_flt_tick >= FDF_DG_WINDOW_STEPS;
-    for (i = 0; i < P1 * P1; i++) {
-        double snap = f * st->dg_flt_snap[i];
-        st->dg_flt_prior[i] = turn ? snap : f * st->dg_flt_prior[i];
-        st->dg_flt_snap[i] = turn ? st->dg_flt_gram[i] : snap;
-    }
-    if (turn)
-        st->dg_flt_tick = 0;
-}
-
-/* At the first evidence of a fault (an outcome other than nominal pending or adopted)
- * the flight window and its snapshot go back to the prior (runtime/diagnosis.py
- * _forget_recent). */
-static void forget_recent(const FdfState *prev, FdfState *next)
-{
-    int was = prev->dg_code == NOMINAL && prev->dg_pend_code == NOMINAL;
-    int now = next->dg_code == NOMINAL && next->dg_pend_code == NOMINAL;
-    if (was && !now) {
-        memcpy(next->dg_flt_gram, next->dg_flt_prior, sizeof next->dg_flt_gram);
-        memcpy(next->dg_flt_snap, next->dg_flt_prior, sizeof next->dg_flt_snap);
-    }
-}
-
 /* The current block added to every started window and to the estimation window, their
  * free-response states advanced by the block's transition Pi (runtime/diagnosis.py
  * _flush); st in place. */
-static void flush(FdfState *st, double h)
+static void flush(FdfState *st)
 {
     int n = st->dg_tick, w, i;
     const double *ff = st->dg_blk_ff, *Gn = st->dg_blk_pi;
@@ -750,8 +578,6 @@ static void flush(FdfState *st, double h)
     matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
     st->dg_est_age += n;
     st->dg_est_energy += st->dg_blk_energy;
-    if (st->settings[FDF_P_BIAS_MEMORY_TIME] > 0)
-        flight_window(st, h);
     st->dg_blk_energy = 0.0;
     memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
     memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
@@ -853,11 +679,9 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
     const double *s = prev->settings;
     double min_steps = steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]);
     Outcome out;
-    flush(next, step->h);
+    flush(next);
     windows_outcome(s, next, min_steps, &out);
     adopt(prev, next, &out, prev->t, step->h);
-    if (s[FDF_P_BIAS_MEMORY_TIME] > 0)
-        forget_recent(prev, next);
     restart_expired(next);
     if (next->dg_hyp != 0) {
         double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
@@ -924,10 +748,7 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                     && all_finite(next->dg_blk_pi, FDF_NA * FDF_NA)
                     && all_finite(next->dg_est_gram, P1 * P1)
                     && (!fdf_diagnosis_evaluates(prev)
-                        || (all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1)
-                            && all_finite(next->dg_flt_gram, P1 * P1)
-                            && all_finite(next->dg_flt_snap, P1 * P1)
-                            && all_finite(next->dg_flt_prior, P1 * P1)));
+                        || all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1));
 }
 
 /* A step whose sample is not used (runtime/diagnosis.py predict): the observer, the
@@ -957,9 +778,6 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_blk_energy", &st->dg_blk_energy, 1},
         {"dg_blk_ff", st->dg_blk_ff, FDF_NA * FDF_NA},
         {"dg_blk_pi", st->dg_blk_pi, FDF_NA * FDF_NA},
-        {"dg_flt_gram", st->dg_flt_gram, P1 * P1}, {"dg_flt_snap", st->dg_flt_snap, P1 * P1},
-        {"dg_flt_prior", st->dg_flt_prior, P1 * P1},
-        {"dg_flt_psi", st->dg_flt_psi, FDF_NA * FDF_NA},
         {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)},
         {"act", st->act, FDF_NACT_ALLOC}};
     const struct { const char *name; int v, hi; } ints[] = {
@@ -988,9 +806,6 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
                             "must be 0 or 1"), 1;
     if (st->dg_est_age < 0)
         return snprintf(why, size, fmt, "dg_est_age", (double)st->dg_est_age, "must be >= 0"), 1;
-    if (st->dg_flt_tick < 0)
-        return snprintf(why, size, fmt, "dg_flt_tick", (double)st->dg_flt_tick,
-                        "must be >= 0"), 1;
     if (st->dg_tick < 0 || st->dg_tick >= FDF_DG_L)
         return snprintf(why, size, fmt, "dg_tick", (double)st->dg_tick,
                             "must be a sample count in the block (0..L-1)"), 1;

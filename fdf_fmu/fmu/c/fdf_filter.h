@@ -88,11 +88,6 @@ typedef struct {
     double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
     double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
     double dg_energy[FDF_NW];
-    /* the bias memory (bias_memory_time > 0): the flight window, its snapshot at the
-     * last turn and the prior the windows get (its snapshot at the one-but-last) */
-    double dg_flt_gram[FDF_DG_P1 * FDF_DG_P1], dg_flt_snap[FDF_DG_P1 * FDF_DG_P1];
-    double dg_flt_prior[FDF_DG_P1 * FDF_DG_P1], dg_flt_psi[FDF_NA * FDF_NA];
-    int dg_flt_tick;                            /* samples since the last turn */
 } FdfState;
 #define FDF_STATE_HEAD offsetof(FdfState, dg_psi)
 
