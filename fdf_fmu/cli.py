@@ -190,10 +190,26 @@ def _claim_outputs(args, stem, *, compare=False):
     check_overwrite(_flight_files(args, stem, compare=compare), getattr(args, "force", False))
 
 
-def _report_flight(res, args, stem, *, extra_figures=None):
+def _add_bounds(res, det) -> None:
+    """The Cramér-Rao bound beside the flight's degree estimate, in its summary
+    (:func:`~fdf_fmu.flight.information.estimate_bounds`; None where there is none)."""
+    import math
+    from .flight.information import estimate_bounds
+    s = res.summary
+    b = estimate_bounds(res.scenario, det, s.get("isolation_time"))
+    std = s.get("fault_degree_std")
+    ratio = std / b["bound_from_isolation"] if std is not None else math.nan
+    for k, v in (("fault_degree_bound", b["bound"]),
+                 ("fault_degree_bound_from_isolation", b["bound_from_isolation"]),
+                 ("fault_degree_std_over_bound", ratio)):
+        s[k] = v if math.isfinite(v) else None
+
+
+def _report_flight(res, args, stem, det, *, extra_figures=None):
     from .fmu.interface import DIAGNOSIS_MEANING
     from .plots import animate_flight, plot_flight
     from .results import write_results
+    _add_bounds(res, det)
     out = Path(args.out)
     paths = write_results(res, out, stem)
     fig = plot_flight(res, out / f"{stem}.png")
@@ -228,6 +244,11 @@ def _report_flight(res, args, stem, *, extra_figures=None):
         print(f"  degree at the end: {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
+        if s["fault_degree_bound"] is not None:
+            print(f"  Cramér-Rao bound (matched model, documented noise): "
+                  f"{g(s['fault_degree_bound'], '.5f')} from the onset, "
+                  f"{g(s['fault_degree_bound_from_isolation'], '.5f')} from the isolation; "
+                  f"reported std {g(s['fault_degree_std_over_bound'], '.1f')} × the latter")
         print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "
               f"{g(s['fault_degree_std_3s'], '.4f')}; paper eq. 20: "
               f"{g(s['fault_degree_paper_eq20_3s'], '.4f')}")
@@ -278,7 +299,7 @@ def _cmd_simulate(args) -> int:
         extra.append(plot_threshold_comparison(
             adaptive, fixed, Path(args.out) / f"{stem}_thresholds.png",
             title=f"{sc.manoeuvre} ×{sc.amplitude:g}"))  # the verdicts are added below it
-    return _report_flight(res, args, stem, extra_figures=extra)
+    return _report_flight(res, args, stem, det, extra_figures=extra)
 
 
 def _cmd_cosim(args) -> int:
@@ -296,7 +317,7 @@ def _cmd_cosim(args) -> int:
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
     _check_flight(det, sc, "cosim", res)
-    return _report_flight(res, args, stem)
+    return _report_flight(res, args, stem, det)
 
 
 def _native_fmu(det, steps, out):
@@ -350,7 +371,7 @@ def _cmd_paper(args) -> int:
         print(f"FMU co-simulation vs in-process kernel: largest relative difference {worst:.2e}")
         print(f"native FMU vs in-process kernel: {worst_native:.2e}; native vs pythonfmu FMU: "
               f"{between:.2e}; decisions {'identical' if same else 'DIFFER'}")
-    return _report_flight(res, args, "paper", extra_figures=None)
+    return _report_flight(res, args, "paper", det, extra_figures=None)
 
 
 def _cmd_calibrate(args) -> int:

@@ -300,11 +300,24 @@ def test_small_campaign_on_the_local_cluster(small):
     det = campaign_detector(c)
     runs = c.scenarios()[:9]  # the first chunk
     direct = run_batch([sc for _, _, sc in runs], det.with_settings(threshold_mode=1))
-    for (rid, _, _), r in zip(runs, direct):
+    from fdf_fmu.flight.information import scenario_degree_bound
+    for (rid, _, sc), r in zip(runs, direct):
         row = f.loc[rid]
         assert bool(row["false_alarm"]) == r.summary["false_alarm"]
         assert row["max_ratio_fault_free"] == r.summary["max_ratio_fault_free"]
         assert row["isolated_surface"] == (r.summary["isolated_surface"] or "none")
+        # the Cramér-Rao bound beside the estimate: the flight's own, nan without a fault
+        if sc.fault_surface is None:
+            assert np.isnan(row["fault_degree_bound"])
+        else:
+            assert row["fault_degree_bound"] == pytest.approx(
+                scenario_degree_bound(sc, det).std[0], rel=1e-12)
+            if np.isfinite(row["fault_degree_bound_from_isolation"]):
+                assert row["fault_degree_std_over_bound"] == pytest.approx(
+                    row["fault_degree_std"] / row["fault_degree_bound_from_isolation"])
+    bounded = cal[cal["fault_degree_bound_from_isolation"].notna()]
+    assert len(bounded) and (bounded["fault_degree_bound_from_isolation"]
+                             >= bounded["fault_degree_bound"]).all()
     # the 3 s flights are long enough: every excited fault of Z = 0.4 is detected and isolated,
     # most of those of Z = 0.1 are detected
     excited = cal[(cal.fault_surface != "none") & cal.excitation_time.notna()]

@@ -11,8 +11,9 @@ import scipy.linalg
 
 from fdf_fmu.errors import ModelError, ScenarioError
 from fdf_fmu.flight import paper_scenario, scenario_inputs, sensor_noise, simulate_plants
-from fdf_fmu.flight.information import (damage_sensitivities, fault_degree_bound,
-                                        scenario_degree_bound, smallest_detectable_degree)
+from fdf_fmu.flight.information import (damage_sensitivities, estimate_bounds,
+                                        fault_degree_bound, scenario_degree_bound,
+                                        smallest_detectable_degree)
 
 LHT, RAIL = "left_horizontal_tail", "right_aileron"
 
@@ -207,3 +208,24 @@ def test_bad_input_is_named(detector, short_flight):
         scenario_degree_bound(replace(sc, fault_surface=None), detector)
     with pytest.raises(ScenarioError, match="signal-to-noise.*-4"):
         smallest_detectable_degree(sc, detector, snr=-4)
+
+
+def test_estimate_bounds_are_the_flights_own(detector):
+    """Beside an estimate: the bound of the flight's fault from the onset and from the
+    isolation (state unknown there); a second fault is unknown too; nan without a fault,
+    without noise, or without an isolation."""
+    sc = paper_scenario()
+    b = estimate_bounds(sc, detector, 5.24)
+    assert b["bound"] == pytest.approx(scenario_degree_bound(sc, detector).std[0], rel=1e-12)
+    assert b["bound_from_isolation"] == pytest.approx(scenario_degree_bound(
+        sc, detector, t_start=5.24, nuisances=("initial_state",)).std[0], rel=1e-12)
+    assert np.isnan(estimate_bounds(sc, detector, None)["bound_from_isolation"])
+    assert np.isnan(estimate_bounds(sc, detector, float("nan"))["bound_from_isolation"])
+    for other in (replace(sc, fault_surface=None), replace(sc, noise=0.0)):
+        assert all(np.isnan(v) for v in estimate_bounds(other, detector, 5.24).values())
+    double = replace(sc, extra_faults=((RAIL, 0.3, 5.0),))
+    joint = fault_degree_bound(detector.model, scenario_inputs(sc, detector.model)[1],
+                               sc.step_size, [(LHT, 5.0), (RAIL, 5.0)],
+                               np.asarray(detector.settings.output_noise_std))
+    assert estimate_bounds(double, detector)["bound"] == pytest.approx(joint.std[0], rel=1e-12)
+    assert joint.std[0] > b["bound"]

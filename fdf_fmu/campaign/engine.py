@@ -101,19 +101,26 @@ _FLOATS = ("amplitude", "duration", "step_size", "fault_degree", "fault_onset", 
            "threshold_scale", "fault_input_rms", "second_fault_degree", "second_fault_onset",
            "actuator_lag", "actuator_scale", "turbulence_rms", "measurement_delay_max",
            "sensor_bias_fraction", "degree_1", "degree_std_1", "degree_2", "degree_std_2",
-           "second_excitation_time")
+           "second_excitation_time", "fault_degree_bound", "fault_degree_bound_from_isolation",
+           "fault_degree_std_over_bound")
 
 
-def scenario_rows(stage, mode, scale, runs, results, input_names, model=None) -> list[dict]:
+def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
+                  detector=None, bounds=None) -> list[dict]:
     """Result rows (one per run) from :func:`run_batch` results.
 
     Besides the scenario fields and the summary, each row holds
     ``fault_input_rms``: the RMS (rad) of the damaged surface's command from the onset to
     the end of the flight (0 for fault-free runs).  By Theorem 1 the fault's residual is
     ``Z`` times a filtered version of that command, so ``Z · fault_input_rms`` is the size
-    of the fault signal the filter has to find.
+    of the fault signal the filter has to find.  With ``detector``, also the Cramér-Rao
+    bound beside the estimate (:func:`~fdf_fmu.flight.information.estimate_bounds`):
+    ``fault_degree_bound``, ``fault_degree_bound_from_isolation`` and
+    ``fault_degree_std_over_bound`` (the reported std over the latter); ``bounds`` (a
+    dict) caches them by run and isolation time across calls.
     """
     rows = []
+    bounds = {} if bounds is None else bounds
     for (run_id, group, sc), res in zip(runs, results):
         row = {"run_id": int(run_id), "group": group, "stage": stage, "threshold_mode": mode,
                "threshold_scale": float(scale)}
@@ -130,9 +137,26 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None) ->
             after = res.t >= sc.fault_onset - 1e-12
             rms = float(np.sqrt(np.mean(col[after] ** 2))) if after.any() else 0.0
         row["fault_input_rms"] = rms
+        if detector is not None:
+            row.update(_bound_columns(run_id, sc, detector, s, bounds))
         row.update(_realism_columns(sc, res, input_names, model))
         rows.append(row)
     return rows
+
+
+def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
+    from ..flight.information import estimate_bounds
+    iso = summary.get("isolation_time")
+    iso = float("nan") if iso is None else float(iso)
+    key = (int(run_id), iso)
+    if key not in cache:
+        cache[key] = estimate_bounds(sc, detector, iso)
+    b = cache[key]
+    std = summary.get("fault_degree_std")
+    ratio = float(std) / b["bound_from_isolation"] if std is not None else float("nan")
+    return {"fault_degree_bound": b["bound"],
+            "fault_degree_bound_from_isolation": b["bound_from_isolation"],
+            "fault_degree_std_over_bound": ratio}
 
 
 #: Diagnosis columns of a row, from :meth:`fdf_fmu.flight.FlightSummary.summary`.
@@ -213,13 +237,13 @@ def evaluate_chunk(task: dict) -> pd.DataFrame:
     by_timing = defaultdict(list)
     for r in runs:
         by_timing[(r[2].step_size, r[2].steps)].append(r)
-    rows = []
+    rows, bounds = [], {}
     for mode, scale in task["modes"].items():
         d = det.with_settings(threshold_mode=THRESHOLD_MODES[mode], threshold_scale=float(scale))
         for batch in by_timing.values():
             results = _run_batch_or_fail(batch, d)
             rows += scenario_rows(task["stage"], mode, scale, batch, results, det.model.input_names,
-                                  det.model)
+                                  det.model, det, bounds)
     df = _frame(rows)
     return df.sort_values(["run_id", "threshold_mode"], kind="stable").reset_index(drop=True)
 

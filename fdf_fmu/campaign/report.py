@@ -452,18 +452,14 @@ def efficiency_table(df: pd.DataFrame, campaign: Campaign) -> pd.DataFrame:
     cells = M.matched_cells(df)
     if not len(cells):
         return cells
-    from ..flight.information import scenario_degree_bound
+    from ..flight.information import estimate_bounds
     from .engine import campaign_detector
     det = campaign_detector(campaign)
     by_id = {rid: sc for rid, _, sc in campaign.scenarios()}
-    b_all, b_iso = [], []
-    for r in cells.itertuples():
-        sc = by_id[r.run_id]
-        b_all.append(float(scenario_degree_bound(sc, det).std[0]))
-        b_iso.append(float(scenario_degree_bound(sc, det, t_start=r.isolation_time,
-                                                 nuisances=("initial_state",)).std[0])
-                     if np.isfinite(r.isolation_time) else np.nan)
-    cells = cells.drop(columns=["run_id"]).assign(bound=b_all, bound_from_isolation=b_iso)
+    bounds = [estimate_bounds(by_id[r.run_id], det, r.isolation_time) for r in cells.itertuples()]
+    cells = cells.drop(columns=["run_id"]).assign(
+        bound=[b["bound"] for b in bounds],
+        bound_from_isolation=[b["bound_from_isolation"] for b in bounds])
     cells["std_over_bound"] = cells["empirical_std"] / cells["bound"]
     cells["std_over_bound_from_isolation"] = cells["empirical_std"] / cells["bound_from_isolation"]
     return cells

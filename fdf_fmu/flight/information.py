@@ -52,7 +52,7 @@ from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
 __all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
-           "free_response", "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
+           "estimate_bounds", "free_response", "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
            "smallest_detectable_degree"]
 
 #: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
@@ -498,6 +498,47 @@ def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None
     return fault_degree_bound(model, U, sc.step_size, [(s, sc.fault_onset) for s in surfaces],
                               std, t_start=t_start, t_end=t_end, nuisances=nuisances,
                               model_uncertainty=model_uncertainty)
+
+
+def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
+    """The Cramér-Rao bound beside a flight's degree estimate (its efficiency): the
+    bound of the scenario's first fault, any second one unknown too, with the detector's
+    matched model and documented noise, from the first onset to the end (``bound``) and
+    from the isolation to the end with the state there unknown (``bound_from_isolation``:
+    the data the estimator has).
+
+    Parameters
+    ----------
+    sc : Scenario
+    detector : Detector
+    isolation_time : float, optional
+        When the fault was isolated (s); None or nan: not isolated.
+
+    Returns
+    -------
+    dict
+        ``{"bound": float, "bound_from_isolation": float}``; nan where the flight has no
+        fault, no noise or the detector documents none, and the second nan where there
+        was no isolation (or it came after the last sample).
+    """
+    out = {"bound": np.nan, "bound_from_isolation": np.nan}
+    if sc.fault_surface is None or sc.fault_degree <= 0 or sc.noise <= 0 \
+            or not detector.settings.output_noise_std:
+        return out
+    model = detector.model
+    sc.validate(model)
+    std = _scenario_noise(sc, detector)
+    _, U = scenario_inputs(sc, model)
+    faults = [(sc.fault_surface, sc.fault_onset)] + [
+        (surface, onset) for surface, degree, onset in sc.extra_faults if degree > 0]
+    bound = lambda **kw: float(fault_degree_bound(model, U, sc.step_size, faults, std,
+                                                  **kw).std[0])
+    out["bound"] = bound(t_start=min(o for _, o in faults))
+    end = (sc.steps - 1) * sc.step_size
+    if isolation_time is not None and np.isfinite(isolation_time) and isolation_time <= end:
+        out["bound_from_isolation"] = bound(t_start=float(isolation_time),
+                                            nuisances=("initial_state",))
+    return out
 
 
 def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,
