@@ -413,6 +413,44 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
+def _cmd_budget(args) -> int:
+    from .budget import budget_breakdown
+    from .calibration import CALIBRATION_SEEDS
+    from .detector import load_detector, settings_line
+    det = load_detector(args.model, path=args.detector)
+    if not (math.isfinite(args.step) and args.step > 0):
+        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    if args.seeds < 1:
+        raise ScenarioError(f"--seeds must be at least 1, got {args.seeds!r}")
+    if not (math.isfinite(args.duration) and args.duration > 0):
+        raise ScenarioError(f"--duration must be a positive finite number of seconds, "
+                            f"got {args.duration!r}")
+    if not (math.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
+        raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
+                            f"{args.uncertainty!r}")
+    _info(args, settings_line(det))
+    b = budget_breakdown(det, h=args.step, uncertainty=args.uncertainty,
+                         seeds=range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds),
+                         duration=args.duration)
+    if args.json:
+        print(json.dumps(b.to_dict(), indent=2))
+        return 0
+    print(f"largest admissible evidence per surface (threshold {b.threshold:.2f}; "
+          f"model_error_level {det.settings.model_error_level:.3g}, turbulence declared "
+          f"{det.settings.turbulence_rms:g} rad/s):")
+    print(f"  {'surface':24s}" + "".join(f"{i:>22s}" for i in b.items) + "  dominant")
+    for j, name in enumerate(b.surfaces):
+        print(f"  {name:24s}" + "".join(f"{b.evidence[i, j]:22.2f}" for i in range(len(b.items)))
+              + f"  {b.dominant[j]}")
+    over = [i for i, item in enumerate(b.items) if b.evidence[i].max() > b.threshold]
+    for i in over:
+        print(f"  {b.items[i]}: above the threshold, outside this detector's budget"
+              + (" (declare turbulence_rms to ride it out)" if b.items[i] == "turbulence" else ""))
+    for item, why in b.not_applicable.items():
+        print(f"  not flown: {item}: {why}")
+    return 0
+
+
 def _needs_new_detector(args) -> bool:
     """A model with no detector anywhere on the search path gets a new one (automatic
     bank) instead of an error."""
@@ -707,6 +745,31 @@ def _add_verify_parser(sub) -> None:
     p.set_defaults(func=_cmd_verify)
 
 
+def _add_budget_parser(sub) -> None:
+    """The ``budget`` sub-command: which calibration budget item dominates, per surface."""
+    p = sub.add_parser("budget", help="which item of the calibration budget dominates, per surface",
+                       description="Fly the calibration's fault-free flights once per budget "
+                                   "item (noise, model uncertainty, actuator model error of "
+                                   "±20 %, one undeclared sample of latency, biases at their "
+                                   "bound, turbulence of 2 deg/s) and print, per surface, the "
+                                   "largest admissible evidence each gives against the "
+                                   "diagnosis threshold, the largest apparent degree, and the "
+                                   "item that dominates.",
+                       epilog=_EXIT_HELP)
+    p.add_argument("--model", default=None, help="model name or JSON file (default: the fighter)")
+    p.add_argument("--detector", default=None, help="detector file (default: the model's)")
+    p.add_argument("--step", type=float, default=0.01, help="step h (s) (default: 0.01)")
+    p.add_argument("--uncertainty", type=float, default=0.005,
+                   help="level of the model-uncertainty item (default: 0.005)")
+    p.add_argument("--seeds", type=int, default=8,
+                   help="calibration seeds per manoeuvre and amplitude (default: 8)")
+    p.add_argument("--duration", type=float, default=20.0,
+                   help="seconds per flight (default: 20)")
+    p.add_argument("--json", action="store_true", help="print the breakdown as JSON")
+    p.add_argument("--quiet", action="store_true", help="no informational lines")
+    p.set_defaults(func=_cmd_budget)
+
+
 def _add_campaign_parser(sub) -> None:
     """The ``campaign`` sub-command, when the campaign package imports."""
     try:
@@ -723,7 +786,7 @@ def build_parser() -> argparse.ArgumentParser:
     Returns
     -------
     argparse.ArgumentParser
-        ``design``, ``simulate``, ``cosim``, ``paper``, ``calibrate``, ``build``,
+        ``design``, ``simulate``, ``cosim``, ``paper``, ``calibrate``, ``budget``, ``build``,
         ``analyse``, ``verify`` and (when its dependencies import) ``campaign``; each
         sets ``func``.
     """
@@ -735,6 +798,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_cosim_parser(sub)
     _add_paper_parser(sub)
     _add_calibrate_parser(sub)
+    _add_budget_parser(sub)
     _add_build_parser(sub)
 
     from .analyse_cli import add_parser as add_analyse
