@@ -70,10 +70,23 @@ class BudgetBreakdown:
         """Per surface, the item with the largest evidence (the first on a tie)."""
         return tuple(self.items[int(i)] for i in np.argmax(self.evidence, axis=0))
 
+    @property
+    def dominant_within_budget(self) -> tuple:
+        """Per surface, the item with the largest evidence among the items that stay at or
+        below the threshold on every surface (those the detector rides out); None if no
+        item does."""
+        inside = np.flatnonzero(self.evidence.max(axis=1) <= self.threshold)
+        if not inside.size:
+            return (None,) * len(self.surfaces)
+        return tuple(self.items[int(inside[i])]
+                     for i in np.argmax(self.evidence[inside], axis=0))
+
     def to_dict(self) -> dict:
         return {"surfaces": list(self.surfaces), "items": list(self.items),
                 "evidence": self.evidence.tolist(),
-                "dominant": list(self.dominant), "threshold": self.threshold,
+                "dominant": list(self.dominant),
+                "dominant_within_budget": list(self.dominant_within_budget),
+                "threshold": self.threshold,
                 "not_applicable": dict(self.not_applicable), "flights": dict(self.flights)}
 
 

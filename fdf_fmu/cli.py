@@ -438,10 +438,11 @@ def _cmd_budget(args) -> int:
     print(f"largest admissible evidence per surface (threshold {b.threshold:.2f}; "
           f"model_error_level {det.settings.model_error_level:.3g}, turbulence declared "
           f"{det.settings.turbulence_rms:g} rad/s):")
-    print(f"  {'surface':24s}" + "".join(f"{i:>22s}" for i in b.items) + "  dominant")
+    print(f"  {'surface':24s}" + "".join(f"{i:>22s}" for i in b.items)
+          + "  dominant (within the budget)")
     for j, name in enumerate(b.surfaces):
         print(f"  {name:24s}" + "".join(f"{b.evidence[i, j]:22.2f}" for i in range(len(b.items)))
-              + f"  {b.dominant[j]}")
+              + f"  {b.dominant[j]} ({b.dominant_within_budget[j]})")
     over = [i for i, item in enumerate(b.items) if b.evidence[i].max() > b.threshold]
     for i in over:
         print(f"  {b.items[i]}: above the threshold, outside this detector's budget"

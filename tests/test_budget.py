@@ -15,6 +15,7 @@ SHORT = dict(seeds=[1000], manoeuvres=("gentle", "hard"), amplitudes=(1.0,), dur
 def test_biases_at_the_bound_leave_the_noises_evidence(detector):
     b = budget_breakdown(detector, items=("noise", "sensor bias"), **SHORT)
     assert b.items == ("noise", "sensor bias")
+    assert set(b.dominant_within_budget) <= {"noise", "sensor bias"}
     assert np.all(b.evidence[0] > 0)
     # estimated as nuisances, a constant bias of any size changes no fit (Λ); the
     # evidence's scale 1 + κ² E reads the predicted outputs, which the observer moves by
@@ -40,6 +41,7 @@ def test_turbulence_is_outside_the_budget_until_declared(detector):
     declared = budget_breakdown(detector.with_settings(turbulence_rms=BUDGET_TURBULENCE),
                                 items=("turbulence",), **SHORT)
     assert quiet.dominant == ("turbulence",) * len(quiet.surfaces)
+    assert quiet.dominant_within_budget == (None,) * len(quiet.surfaces)
     assert quiet.evidence.max() > 10 * quiet.threshold
     assert declared.evidence.max() < quiet.evidence.max() / 10
 
