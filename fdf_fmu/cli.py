@@ -196,9 +196,12 @@ def _add_bounds(res, det) -> None:
     import math
     from .flight.information import estimate_bounds
     s = res.summary
-    b = estimate_bounds(res.scenario, det, s.get("isolation_time"))
-    std = s.get("fault_degree_std")
-    ratio = std / b["bound_from_isolation"] if std is not None else math.nan
+    try:
+        b = estimate_bounds(res.scenario, det, s.get("isolation_time"))
+    except ScenarioError:  # the flight's results are written whatever the bound
+        b = {"bound": math.nan, "bound_from_isolation": math.nan}
+    std, lim = s.get("fault_degree_std"), b["bound_from_isolation"]
+    ratio = std / lim if std is not None and math.isfinite(lim) else math.nan
     for k, v in (("fault_degree_bound", b["bound"]),
                  ("fault_degree_bound_from_isolation", b["bound_from_isolation"]),
                  ("fault_degree_std_over_bound", ratio)):

@@ -312,7 +312,10 @@ def test_small_campaign_on_the_local_cluster(small):
         else:
             assert row["fault_degree_bound"] == pytest.approx(
                 scenario_degree_bound(sc, det).std[0], rel=1e-12)
-            if np.isfinite(row["fault_degree_bound_from_isolation"]):
+            if np.isfinite(row["isolation_time"]) and row["isolation_time"] < sc.duration - sc.step_size:
+                assert row["fault_degree_bound_from_isolation"] == pytest.approx(
+                    scenario_degree_bound(sc, det, t_start=row["isolation_time"],
+                                          nuisances=("initial_state",)).std[0], rel=1e-12)
                 assert row["fault_degree_std_over_bound"] == pytest.approx(
                     row["fault_degree_std"] / row["fault_degree_bound_from_isolation"])
     bounded = cal[cal["fault_degree_bound_from_isolation"].notna()]
@@ -822,24 +825,31 @@ def test_physical_limit_table_compares_each_run_with_its_own_bound():
     det = campaign_detector(c)
     picked = [(rid, g, sc) for rid, g, sc in c.scenarios()
               if g == "single-uncertain" and sc.fault_degree == 0.05
-              and sc.manoeuvre in ("gentle", "hard")][:3]
+              and sc.manoeuvre in ("gentle", "hard")][:4]
+    end = (picked[3][2].steps - 1) * picked[3][2].step_size
+    # excited 0.5 s after the onset; never; at the onset; 3 samples before the end (the
+    # window clipped there holds almost nothing)
+    times = (picked[0][2].fault_onset + 0.5, np.nan, picked[2][2].fault_onset, end - 0.03)
     rows = [dict(run_id=rid, group=g, fault_surface=sc.fault_surface, fault_degree=0.05,
                  second_fault_surface="none", uncertainty=sc.uncertainty, detected=det_,
                  excitation_time=t_exc, numerical_failure=False, diagnosis=1)
-            for (rid, g, sc), det_, t_exc in zip(picked, (True, True, False),
-                                                 (picked[0][2].fault_onset + 0.5, np.nan,
-                                                  picked[2][2].fault_onset))]
+            for (rid, g, sc), det_, t_exc in zip(picked, (True, True, False, True), times)]
     tab = physical_limit_table(pd.DataFrame(rows), c).set_index("group").loc["single-uncertain"]
-    assert tab["runs"] == 2 and tab["detection_probability"] == 0.5
-    win = []
-    for (_, _, sc), r in zip(picked[::2], rows[::2]):
+    assert tab["runs"] == 3 and tab["detection_probability"] == pytest.approx(2 / 3)
+    win, flt = [], []
+    for (_, _, sc), r in zip([picked[0], picked[2], picked[3]], [rows[0], rows[2], rows[3]]):
         t0 = r["excitation_time"]
-        b = scenario_degree_bound(sc, det, t_start=t0, t_end=t0 + det.settings.diagnosis_window,
+        b = scenario_degree_bound(sc, det, t_start=t0,
+                                  t_end=min(t0 + det.settings.diagnosis_window, end),
                                   nuisances=("initial_state",), model_uncertainty=0.005)
-        flight = scenario_degree_bound(sc, det, t_start=0.0)
+        flight = scenario_degree_bound(sc, det, t_start=0.0, model_uncertainty=0.005)
         win.append(4 * b.std[0])
+        flt.append(4 * flight.std[0])
         assert 4 * b.std[0] > 4 * flight.std[0]  # a window knows less than the flight
+    assert win[2] > 0.5 and max(win[:2]) < 0.05  # the clipped window sees no Z = 0.05
     assert tab["median_z_min_window_uncertain"] == pytest.approx(np.median(win), rel=1e-12)
-    assert tab["limit_window_uncertain"] == np.mean(np.array(win) <= 0.05)
+    assert tab["median_z_min_flight_uncertain"] == pytest.approx(np.median(flt), rel=1e-12)
+    assert tab["limit_window_uncertain"] == pytest.approx(2 / 3)
+    assert tab["limit_flight_uncertain"] == 1.0
     assert tab["median_z_min_window_uncertain"] > tab["median_z_min_window_matched"]
     assert tab["median_z_min_flight_uncertain"] > tab["median_z_min_flight_matched"]

@@ -52,7 +52,7 @@ import pandas as pd
 from ..flight import Scenario
 from ..masters.inprocess import run_batch
 from .config import NO_FAULT, THRESHOLD_MODES, Campaign
-from ..errors import CampaignOutputError
+from ..errors import CampaignOutputError, ScenarioError
 
 __all__ = ["run_campaign", "evaluate_chunk", "load_runs", "campaign_detector", "open_client",
            "chunk_tasks", "scenario_rows", "STAGES", "ZERO_FA_MARGIN", "CampaignOutputError"]
@@ -147,13 +147,16 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
 def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
     from ..flight.information import estimate_bounds
     iso = summary.get("isolation_time")
-    iso = float("nan") if iso is None else float(iso)
+    iso = None if iso is None or not np.isfinite(iso) else float(iso)
     key = (int(run_id), iso)
     if key not in cache:
-        cache[key] = estimate_bounds(sc, detector, iso)
+        try:
+            cache[key] = estimate_bounds(sc, detector, iso)
+        except ScenarioError:  # a bound never ends a chunk: none for this run
+            cache[key] = {"bound": np.nan, "bound_from_isolation": np.nan}
     b = cache[key]
-    std = summary.get("fault_degree_std")
-    ratio = float(std) / b["bound_from_isolation"] if std is not None else float("nan")
+    std, lim = summary.get("fault_degree_std"), b["bound_from_isolation"]
+    ratio = float(std) / lim if std is not None and np.isfinite(lim) else float("nan")
     return {"fault_degree_bound": b["bound"],
             "fault_degree_bound_from_isolation": b["bound_from_isolation"],
             "fault_degree_std_over_bound": ratio}

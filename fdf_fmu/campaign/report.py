@@ -468,16 +468,22 @@ def efficiency_table(df: pd.DataFrame, campaign: Campaign) -> pd.DataFrame:
 def _limits(sc, det, t_window):
     """``4 σ`` of the bound (the smallest Z detectable at SNR 4) for a flight's own
     fault: from rest to the end (the flight's data) and over the diagnosis window from
-    ``t_window`` (initial state unknown), each matched and at the flight's uncertainty."""
-    from ..flight.information import scenario_degree_bound
-    end = sc.steps * sc.step_size - sc.step_size
+    ``t_window`` (initial state unknown), each matched and at the flight's uncertainty;
+    the sensor biases unknown too where the flight has them.  None where the bound does
+    not describe the flight (:func:`~fdf_fmu.flight.information.bound_applies`) or the
+    window starts at its last sample."""
+    from ..flight.information import bound_applies, flight_end, scenario_degree_bound
+    end = flight_end(sc)
+    if bound_applies(sc, det) is not None or not t_window < end:
+        return None
     t1 = min(t_window + det.settings.diagnosis_window, end)
+    flat = ("sensor_bias",) if np.any(sc.biases(det.model) != 0) else ()
     out = {}
     for tag, level in (("matched", 0.0), ("uncertain", sc.uncertainty)):
         out[f"flight_{tag}"] = 4 * scenario_degree_bound(
-            sc, det, t_start=0.0, model_uncertainty=level).std[0]
+            sc, det, t_start=0.0, nuisances=flat, model_uncertainty=level).std[0]
         out[f"window_{tag}"] = 4 * scenario_degree_bound(
-            sc, det, t_start=t_window, t_end=t1, nuisances=("initial_state",),
+            sc, det, t_start=t_window, t_end=t1, nuisances=("initial_state",) + flat,
             model_uncertainty=level).std[0]
     return out
 
@@ -490,7 +496,9 @@ def physical_limit_table(df: pd.DataFrame, campaign: Campaign,
     detector's model and documented noise), from all of the flight's data and from one
     diagnosis window from the excitation, with the matched model and with the flight's
     model uncertainty as a prior.  ``limit_*`` is the share of runs where ``degree`` is
-    above that smallest Z, beside the detector's P_D; ``median_z_min_*`` the medians."""
+    above that smallest Z, beside the detector's P_D; ``median_z_min_*`` the medians.
+    Runs the bound does not describe (no noise, turbulence, actuator or latency errors)
+    are left out, and a group with none."""
     from .engine import campaign_detector
     s = M._single(df)
     e = s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
@@ -500,8 +508,11 @@ def physical_limit_table(df: pd.DataFrame, campaign: Campaign,
     by_id = {rid: sc for rid, _, sc in campaign.scenarios()}
     rows = []
     for g, d in e.groupby("group", sort=False):
-        lim = pd.DataFrame([_limits(by_id[r.run_id], det, r.excitation_time)
-                            for r in d.itertuples()])
+        lims = [_limits(by_id[r.run_id], det, r.excitation_time) for r in d.itertuples()]
+        keep = [x is not None for x in lims]
+        if not any(keep):
+            continue
+        d, lim = d[keep], pd.DataFrame([x for x in lims if x is not None])
         row = {"group": g, "fault_degree": degree, "runs": len(d),
                "uncertainty": float(d["uncertainty"].max()),
                "detection_probability": d["detected"].mean()}

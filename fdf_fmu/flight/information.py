@@ -51,8 +51,9 @@ from ..model import LinearModel, zoh
 from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
-__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
-           "estimate_bounds", "free_response", "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
+__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "bound_applies",
+           "damage_sensitivities", "estimate_bounds", "flight_end", "free_response",
+           "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
            "smallest_detectable_degree"]
 
 #: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
@@ -422,8 +423,8 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
     Sw = (s[k0:k1] / std[None, :, None]).reshape(-1, s.shape[2])
     Nw = (nu / std[None, :, None]).reshape(Sw.shape[0], nu.shape[2])
     Tw = np.zeros((Sw.shape[0], 0))
-    if level > 0:
-        T = parameter_sensitivities(model, U, h, level)[1][k0:k1]
+    if level > 0:  # the sensitivities up to the window's last sample only
+        T = parameter_sensitivities(model, U[:k1], h, level)[1][k0:k1]
         Tw = (T / std[None, :, None]).reshape(Sw.shape[0], T.shape[2])
     if Nw.shape[1]:
         # The Schur complement F_ZZ - F_Zν F_νν⁻¹ F_νZ is the information left in the part
@@ -500,12 +501,36 @@ def scenario_degree_bound(sc: Scenario, detector, *, surfaces=None, t_start=None
                               model_uncertainty=model_uncertainty)
 
 
+def flight_end(sc: Scenario) -> float:
+    """Time of a flight's last sample (s)."""
+    return (sc.steps - 1) * sc.step_size
+
+
+def bound_applies(sc: Scenario, detector) -> str | None:
+    """Why the matched bound does not describe the flight's data (None when it does):
+    noise, a documented noise model, and no effect the bound leaves out (turbulence, an
+    unmodelled actuator lag or time constant, a latency other than the declared one).
+    A sensor bias it does describe, as a nuisance (:func:`estimate_bounds`)."""
+    model = detector.model
+    if sc.noise <= 0:
+        return "no sensor noise"
+    if not detector.settings.output_noise_std:
+        return "the detector documents no output_noise_std"
+    if sc.turbulence_rms > 0 or sc.actuator_lag > 0 or sc.actuator_scale != 1.0:
+        return "turbulence or an actuator error the bound does not model"
+    declared = np.asarray(model.measurement_delays or np.zeros(model.n_outputs), float)
+    if not np.allclose(np.broadcast_to(np.asarray(sc.measurement_delay, float),
+                                       declared.shape), declared):
+        return "a latency other than the declared one"
+    return None
+
+
 def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     """The Cramér-Rao bound beside a flight's degree estimate (its efficiency): the
     bound of the scenario's first fault, any second one unknown too, with the detector's
     matched model and documented noise, from the first onset to the end (``bound``) and
     from the isolation to the end with the state there unknown (``bound_from_isolation``:
-    the data the estimator has).
+    the data the estimator has).  A flight with sensor biases has them unknown too.
 
     Parameters
     ----------
@@ -518,26 +543,30 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     -------
     dict
         ``{"bound": float, "bound_from_isolation": float}``; nan where the flight has no
-        fault, no noise or the detector documents none, and the second nan where there
-        was no isolation (or it came after the last sample).
+        fault (or its onset is after the last sample), where :func:`bound_applies` says
+        the bound does not describe its data, and the second nan where there was no
+        isolation (or it came at or after the last sample); ``inf`` for a fault the data
+        do not see.
     """
     out = {"bound": np.nan, "bound_from_isolation": np.nan}
-    if sc.fault_surface is None or sc.fault_degree <= 0 or sc.noise <= 0 \
-            or not detector.settings.output_noise_std:
+    end = flight_end(sc)
+    if sc.fault_surface is None or sc.fault_degree <= 0 or not sc.fault_onset < end \
+            or bound_applies(sc, detector) is not None:
         return out
     model = detector.model
     sc.validate(model)
     std = _scenario_noise(sc, detector)
     _, U = scenario_inputs(sc, model)
     faults = [(sc.fault_surface, sc.fault_onset)] + [
-        (surface, onset) for surface, degree, onset in sc.extra_faults if degree > 0]
-    bound = lambda **kw: float(fault_degree_bound(model, U, sc.step_size, faults, std,
-                                                  **kw).std[0])
-    out["bound"] = bound(t_start=min(o for _, o in faults))
-    end = (sc.steps - 1) * sc.step_size
-    if isolation_time is not None and np.isfinite(isolation_time) and isolation_time <= end:
-        out["bound_from_isolation"] = bound(t_start=float(isolation_time),
-                                            nuisances=("initial_state",))
+        (surface, onset) for surface, degree, onset in sc.extra_faults
+        if degree > 0 and onset < end]
+    flat = ("sensor_bias",) if np.any(sc.biases(model) != 0) else ()
+    bound = lambda t0, nu: float(fault_degree_bound(model, U, sc.step_size, faults, std,
+                                                    t_start=t0, nuisances=nu).std[0])
+    out["bound"] = bound(min(o for _, o in faults), flat)
+    if isolation_time is not None and np.isfinite(isolation_time) \
+            and sc.fault_onset <= isolation_time < end:
+        out["bound_from_isolation"] = bound(float(isolation_time), ("initial_state",) + flat)
     return out
 
 
