@@ -144,6 +144,9 @@ def test_bad_top_level_values_are_rejected(tmp_path):
         ('[[group]]\nruns = 0\n', "runs: must be an integer >= 1, got 0"),
         ('[[group]]\nruns = 2\nduration = 10.005\n', "is not a whole number of steps"),
         ('[[group]]\nruns = 2\nfault_surface = "rudder"\nfault_onset = 20.0\n', "is not inside the flight"),
+        # an onset inside the longest flight but after the shortest
+        ('[[group]]\nruns = 2\nfault_surface = "rudder"\nduration = [2.0, 4.0]\n'
+         'fault_onset = {uniform = [2.5, 3.5]}\n', "2.0 s, the shortest duration"),
         ("name = [", "not valid TOML"),
     ]
     for text, message in cases:

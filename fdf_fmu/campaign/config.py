@@ -802,10 +802,11 @@ def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, d
                 _err(source, f"{where} duration", f"{d} s is not a whole number of steps of {h} s")
     onsets = factors["fault_onset"]
     hi_onset = onsets["range"][1] if onsets["kind"] == "uniform" else max(onsets["values"])
-    if hi_onset >= max(factors["duration"]["values"]) and \
-            any(s != NO_FAULT for s in factors["fault_surface"]["values"]):
+    # every flight: the draws pair any onset with any duration
+    shortest = min(factors["duration"]["values"])
+    if hi_onset >= shortest and any(s != NO_FAULT for s in factors["fault_surface"]["values"]):
         _err(source, f"{where} fault_onset", f"onset up to {hi_onset} s is not inside the "
-                                             f"flight ({max(factors['duration']['values'])} s)")
+                                             f"flight ({shortest} s, the shortest duration)")
 
 
 def _check_group_effects(source, where, factors: dict, det) -> None:
