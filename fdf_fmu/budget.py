@@ -1,8 +1,8 @@
 """Which item of the calibration budget dominates, per surface (issue 11: "it reports
 which one dominates for each surface").
 
-The diagnosis is calibrated to ride out a stated budget: the sensor noise, the model
-uncertainty, an actuator model error (±20 % in τ or ω), one sample of undeclared latency,
+The diagnosis is calibrated to ride out a stated budget on the aircraft it is for (the
+model's declared latency flown): the sensor noise, the model uncertainty, an actuator model error (±20 % in τ or ω), one sample of undeclared latency,
 biases at their declared bound and turbulence up to 2°/s rms.  :func:`budget_breakdown`
 flies the calibration's fault-free flights once per item, the noise with that item alone
 (the model uncertainty with the noise), and reads every evaluated diagnosis window: the
@@ -32,6 +32,9 @@ BUDGET_ITEMS = ("noise", "model uncertainty", "actuator model error", "latency e
 
 #: Turbulence of the budget (rad/s rms on the derivatives of alpha and beta): 2°/s.
 BUDGET_TURBULENCE = float(np.radians(2.0))
+
+#: Relative difference of evidence below which two items tie (the earlier one is named).
+TIE = 1e-3
 
 #: Actuator model error of the budget: truth time constants × these (±20 %), alternately.
 BUDGET_ACTUATOR_SCALES = (1.2, 0.8)
@@ -67,19 +70,24 @@ class BudgetBreakdown:
 
     @property
     def dominant(self) -> tuple:
-        """Per surface, the item with the largest evidence (the first on a tie)."""
-        return tuple(self.items[int(i)] for i in np.argmax(self.evidence, axis=0))
+        """Per surface, the item with the largest evidence; of items within
+        :data:`TIE` of it, the first in :data:`BUDGET_ITEMS` order (a bias, a nuisance,
+        ties with the noise)."""
+        return tuple(self._first_largest(self.evidence[:, j], range(len(self.items)))
+                     for j in range(len(self.surfaces)))
 
     @property
     def dominant_within_budget(self) -> tuple:
-        """Per surface, the item with the largest evidence among the items that stay at or
-        below the threshold on every surface (those the detector rides out); None if no
-        item does."""
-        inside = np.flatnonzero(self.evidence.max(axis=1) <= self.threshold)
-        if not inside.size:
-            return (None,) * len(self.surfaces)
-        return tuple(self.items[int(inside[i])]
-                     for i in np.argmax(self.evidence[inside], axis=0))
+        """Per surface, :attr:`dominant` among the items that stay at or below the
+        threshold on every surface (those the detector rides out); None if none does."""
+        inside = [i for i in range(len(self.items)) if self.evidence[i].max() <= self.threshold]
+        return tuple(self._first_largest(self.evidence[:, j], inside) if inside else None
+                     for j in range(len(self.surfaces)))
+
+    def _first_largest(self, ev, rows):
+        rows = list(rows)
+        top = max(ev[i] for i in rows)
+        return next(self.items[i] for i in rows if ev[i] >= top * (1.0 - TIE))
 
     def to_dict(self) -> dict:
         return {"surfaces": list(self.surfaces), "items": list(self.items),
@@ -97,9 +105,8 @@ def _item_changes(item, det, sc: Scenario, uncertainty: float):
         return {"uncertainty": uncertainty}
     if item == "actuator model error":
         return {"actuator_scale": BUDGET_ACTUATOR_SCALES[sc.seed % 2]}
-    if item == "latency error":
-        declared = np.asarray(model.measurement_delays or np.zeros(model.n_outputs), float)
-        return {"measurement_delay": tuple(float(d) + sc.step_size for d in declared)}
+    if item == "latency error":  # one sample more than declared
+        return {"measurement_delay": tuple(d + sc.step_size for d in model.measurement_delays)}
     if item == "sensor bias":
         signs = np.random.default_rng([sc.seed, 7]).choice([-1.0, 1.0], model.n_outputs)
         return {"sensor_bias": tuple(float(b) for b in signs * np.asarray(model.sensor_bias_bound))}
@@ -173,7 +180,8 @@ def budget_breakdown(detector: Detector, *, h=0.01, uncertainty=0.005, seeds=CAL
     ev = []
     for item in items:
         base = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, seed=s,
-                         name=f"budget-{item}-{mv}")
+                         name=f"budget-{item}-{mv}",
+                         measurement_delay=detector.model.measurement_delays)
                 for mv in usable for a in amplitudes for s in seeds]
         flights = [Scenario(**{**sc.to_dict(), **_item_changes(item, detector, sc, uncertainty)})
                    for sc in base]

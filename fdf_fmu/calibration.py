@@ -19,7 +19,8 @@ The fixed threshold for comparison is ``T0_i``: the most sensitive constant thre
 that noise alone does not cross, i.e. one tuned to small faults in gentle flight.
 
 Calibration flights use their own seeds (``seeds``), distinct from the ones the tests and
-campaigns evaluate, so the verdicts are not on the training data.
+campaigns evaluate, so the verdicts are not on the training data.  They fly the model's
+declared measurement latency: the aircraft the detector is for.
 """
 
 from __future__ import annotations
@@ -223,7 +224,8 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
     meanwhile, so nothing is adopted that would change what is measured."""
     open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
-                        uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}")
+                        uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}",
+                        measurement_delay=det.model.measurement_delays)
                for mv in usable for a in amplitudes for s in seeds]
     t, U, X, Y, _ = flight_data(flights, open_det)
     kernel = open_det.with_settings(model_error_level=0.0).kernel(h, batch=len(flights))
@@ -283,7 +285,8 @@ def _noise_floor(open_det, h, noise, seeds, duration):
     mean windowed noise powers along each direction and in each filter."""
     q, nf, my = len(open_det.bank.surfaces), len(open_det.bank.filters), open_det.model.n_outputs
     quiet = [Scenario(manoeuvre="gentle", amplitude=0.0, duration=duration, step_size=h,
-                      noise=noise, uncertainty=0.0, seed=s, name="noise") for s in seeds]
+                      noise=noise, uncertainty=0.0, seed=s, name="noise",
+                      measurement_delay=open_det.model.measurement_delays) for s in seeds]
     dirs, surface_filter = open_det.kernel(h).output_directions()
     cols = _bank_columns(open_det)
     T0, power_p, power_r, count = np.zeros(q), np.zeros(q), np.zeros(nf), 0
@@ -309,7 +312,8 @@ def _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration):
     """Largest residual measure per unit input measure of noise-free fault-free flights
     with model uncertainty, per surface (bank order)."""
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=0.0,
-                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}")
+                        uncertainty=uncertainty, seed=s, name=f"cal-{mv}",
+                        measurement_delay=open_det.model.measurement_delays)
                for mv in usable for a in amplitudes for s in seeds]
     cols = _bank_columns(open_det)
     k = np.zeros(len(cols))

@@ -15,7 +15,7 @@ SHORT = dict(seeds=[1000], manoeuvres=("gentle", "hard"), amplitudes=(1.0,), dur
 def test_biases_at_the_bound_leave_the_noises_evidence(detector):
     b = budget_breakdown(detector, items=("noise", "sensor bias"), **SHORT)
     assert b.items == ("noise", "sensor bias")
-    assert set(b.dominant_within_budget) <= {"noise", "sensor bias"}
+    assert b.dominant == b.dominant_within_budget == ("noise",) * len(b.surfaces)  # a tie
     assert np.all(b.evidence[0] > 0)
     # estimated as nuisances, a constant bias of any size changes no fit (Λ); the
     # evidence's scale 1 + κ² E reads the predicted outputs, which the observer moves by

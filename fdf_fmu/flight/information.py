@@ -518,7 +518,7 @@ def bound_applies(sc: Scenario, detector) -> str | None:
         return "the detector documents no output_noise_std"
     if sc.turbulence_rms > 0 or sc.actuator_lag > 0 or sc.actuator_scale != 1.0:
         return "turbulence or an actuator error the bound does not model"
-    declared = np.asarray(model.measurement_delays or np.zeros(model.n_outputs), float)
+    declared = np.asarray(model.measurement_delays, float)
     if not np.allclose(np.broadcast_to(np.asarray(sc.measurement_delay, float),
                                        declared.shape), declared):
         return "a latency other than the declared one"
