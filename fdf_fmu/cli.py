@@ -757,8 +757,7 @@ def _add_budget_parser(sub) -> None:
                                    "±20 %, one undeclared sample of latency, biases at their "
                                    "bound, turbulence of 2 deg/s) and print, per surface, the "
                                    "largest admissible evidence each gives against the "
-                                   "diagnosis threshold, the largest apparent degree, and the "
-                                   "item that dominates.",
+                                   "diagnosis threshold and the item that dominates.",
                        epilog=_EXIT_HELP)
     p.add_argument("--model", default=None, help="model name or JSON file (default: the fighter)")
     p.add_argument("--detector", default=None, help="detector file (default: the model's)")
