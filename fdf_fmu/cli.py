@@ -769,7 +769,6 @@ def _add_budget_parser(sub) -> None:
     p.add_argument("--duration", type=float, default=20.0,
                    help="seconds per flight (default: 20)")
     p.add_argument("--json", action="store_true", help="print the breakdown as JSON")
-    p.add_argument("--quiet", action="store_true", help="no informational lines")
     p.set_defaults(func=_cmd_budget)
 
 
