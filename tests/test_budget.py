@@ -53,3 +53,17 @@ def test_what_does_not_apply_is_named_and_unknown_items_refused(detector):
     with pytest.raises(ScenarioError, match="'wind'"):
         budget_breakdown(detector, items=("wind",), **SHORT)
     assert len(BUDGET_ITEMS) == 6
+
+
+def test_with_declared_latency_biases_still_leave_the_noises_evidence():
+    """The fly-by-wire model declares 30 ms and 10 ms of latency: the delay line's first
+    samples are its zeros, in which a bias steps in; the windows start after that fill,
+    so a bias is again a nuisance: the likelihood ratios (the evidence with no model-error
+    scale, κ = 0) are the noise's (before the fix the rudder's went from 4.2 to 7.6 on
+    these flights)."""
+    from fdf_fmu.detector import load_detector
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw").with_settings(model_error_level=0.0)
+    b = budget_breakdown(fbw, items=("noise", "sensor bias"), seeds=[1000, 1001],
+                         manoeuvres=("gentle", "rudder_doublet"), amplitudes=(1.5,),
+                         duration=3.0)
+    assert np.allclose(b.evidence[1], b.evidence[0], rtol=2e-3)

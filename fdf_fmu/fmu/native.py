@@ -220,6 +220,7 @@ def _filter_config(des: _Design) -> str:
                  "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
                  "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
                  "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
+                 "DG_START_STEPS": dm.start_steps,
                  "DLEN": des.delay.length, "NACT": des.actuators[0].n if des.actuators else 0,
                  "ACTUATED": int(bool(des.actuators))})
     lines += [f"#define FDF_{key} {value}" for key, value in dims.items()]

@@ -121,11 +121,16 @@ class DiagnosisModel:
     lag_std : float
         Prior standard deviation (s) of those lags; 0: unbounded (the settings refuse
         one below :data:`~fdf_fmu.runtime.settings.MIN_LAG_STD`).
+    fill_steps : int
+        Samples at the start that are not data: the delay line's fill, which pads the
+        later samples of the slower outputs with its zeros (a bias then steps in).  The
+        windows start after them, rounded up to whole blocks.
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
-                 interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0):
+                 interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0,
+                 fill_steps: int = 0):
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -181,6 +186,7 @@ class DiagnosisModel:
         self.spacing_steps = L * max(1, int(round(spacing_steps / L)))
         self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
         self.n_windows = self.window_steps // self.spacing_steps
+        self.start_steps = L * -(-int(fill_steps) // L)  # whole blocks
         self.WC = self.W @ C
 
 
@@ -264,7 +270,7 @@ class DiagnosisState:
     @classmethod
     def zeros(cls, batch: int, dm: DiagnosisModel) -> "DiagnosisState":
         B, M, na, P1 = batch, dm.n_windows, dm.na, dm.width
-        age = -(np.arange(M) * dm.spacing_steps)
+        age = -(np.arange(M) * dm.spacing_steps) - dm.start_steps
         return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.n_sig_nuisance + dm.q)),
                    prev_u=np.zeros((B, dm.Gam.shape[1])),
                    psi=np.broadcast_to(np.eye(na), (B, M, na, na)).copy(),

@@ -25,10 +25,10 @@ void fdf_reset(FdfState *st)
     for (p = 0; p < FDF_NPARAM; p++)
         st->settings[p] = fdf_parameters[p].start;
     /* the diagnosis (runtime/diagnosis.py DiagnosisState.zeros): window w starts after
-     * w spacings; no decision yet */
+     * the delay line's fill and w spacings; no decision yet */
     st->dg_decided_time = st->dg_pend_time = st->dg_detection_time = NAN;
     for (w = 0; w < FDF_NW; w++) {
-        st->dg_age[w] = -w * FDF_DG_SPACING_STEPS;
+        st->dg_age[w] = -w * FDF_DG_SPACING_STEPS - FDF_DG_START_STEPS;
         for (i = 0; i < FDF_NA; i++)
             st->dg_psi[w][i * FDF_NA + i] = 1.0;
     }
