@@ -14,7 +14,7 @@ it (``turbulence_rms``); an undeclared one shows as far above the threshold.
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -23,6 +23,7 @@ from .detector import Detector
 from .errors import ScenarioError
 from .flight import Scenario, flight_data
 from .flight.scenario import turbulence_states
+from .runtime.diagnosis import model_error_scale
 
 __all__ = ["BUDGET_ITEMS", "BudgetBreakdown", "budget_breakdown"]
 
@@ -137,7 +138,7 @@ def _worst(det, flights, h):
         if not np.isfinite(o.diagnosis_score).any():
             continue
         Z, lam, E, evaluated = kernel.diagnosis_windows()
-        ev = lam / (1.0 + s.model_error_level ** 2 * E[..., None])
+        ev = lam / model_error_scale(s, E)[..., None]
         admissible = (evaluated[..., None] & np.isfinite(ev) & (Z >= s.degree_floor)
                       & (Z <= 1.0))
         evidence = np.maximum(evidence, np.max(np.where(admissible, ev, 0.0), axis=(0, 1)))
@@ -183,8 +184,7 @@ def budget_breakdown(detector: Detector, *, h=0.01, uncertainty=0.005, seeds=CAL
                          name=f"budget-{item}-{mv}",
                          measurement_delay=detector.model.measurement_delays)
                 for mv in usable for a in amplitudes for s in seeds]
-        flights = [Scenario(**{**sc.to_dict(), **_item_changes(item, detector, sc, uncertainty)})
-                   for sc in base]
+        flights = [replace(sc, **_item_changes(item, detector, sc, uncertainty)) for sc in base]
         ev.append(_worst(detector, flights, h))
     return BudgetBreakdown(
         tuple(detector.bank.surfaces), items, np.array(ev),

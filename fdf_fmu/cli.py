@@ -193,18 +193,13 @@ def _claim_outputs(args, stem, *, compare=False):
 def _add_bounds(res, det) -> None:
     """The Cramér-Rao bound beside the flight's degree estimate, in its summary
     (:func:`~fdf_fmu.flight.information.estimate_bounds`; None where there is none)."""
-    import math
-    from .flight.information import estimate_bounds
+    from .flight.information import efficiency_columns, estimate_bounds
     s = res.summary
     try:
         b = estimate_bounds(res.scenario, det, s.get("isolation_time"))
     except ScenarioError:  # the flight's results are written whatever the bound
         b = {"bound": math.nan, "bound_from_isolation": math.nan}
-    std, lim = s.get("fault_degree_std"), b["bound_from_isolation"]
-    ratio = std / lim if std is not None and math.isfinite(lim) else math.nan
-    for k, v in (("fault_degree_bound", b["bound"]),
-                 ("fault_degree_bound_from_isolation", b["bound_from_isolation"]),
-                 ("fault_degree_std_over_bound", ratio)):
+    for k, v in efficiency_columns(b, s.get("fault_degree_std")).items():
         s[k] = v if math.isfinite(v) else None
 
 
@@ -378,7 +373,7 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import CALIBRATION_SEEDS, calibrate, noise_std_option
+    from .calibration import calibrate, noise_std_option
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
@@ -391,20 +386,13 @@ def _cmd_calibrate(args) -> int:
         if args.noise_std:
             det = det.with_settings(output_noise_std=noise_std_option(det.model,
                                                                       args.noise_std))
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    seeds = _calibration_seeds(args)
     out = Path(args.output) if args.output else detector_write_path(det.model)
-    if args.seeds < 1:
-        raise ScenarioError(f"--seeds must be at least 1, got {args.seeds!r}")
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ScenarioError(f"--duration must be a positive finite number of seconds, "
-                            f"got {args.duration!r}")
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise,
-                    seeds=range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds),
-                    duration=args.duration, diagnosis=not args.thresholds_only)
+                    seeds=seeds, duration=args.duration, diagnosis=not args.thresholds_only)
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings
@@ -416,11 +404,10 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
-def _cmd_budget(args) -> int:
-    from .budget import budget_breakdown
+def _calibration_seeds(args) -> range:
+    """The calibration flights' seeds from ``--seeds``, once ``--step``, ``--seeds`` and
+    ``--duration`` are checked (:class:`ScenarioError` naming the option and value)."""
     from .calibration import CALIBRATION_SEEDS
-    from .detector import load_detector, settings_line
-    det = load_detector(args.model, path=args.detector)
     if not (math.isfinite(args.step) and args.step > 0):
         raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
     if args.seeds < 1:
@@ -428,12 +415,19 @@ def _cmd_budget(args) -> int:
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise ScenarioError(f"--duration must be a positive finite number of seconds, "
                             f"got {args.duration!r}")
+    return range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds)
+
+
+def _cmd_budget(args) -> int:
+    from .budget import budget_breakdown
+    from .detector import load_detector, settings_line
+    det = load_detector(args.model, path=args.detector)
+    seeds = _calibration_seeds(args)
     if not (math.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
         raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
                             f"{args.uncertainty!r}")
     _info(args, settings_line(det))
-    b = budget_breakdown(det, h=args.step, uncertainty=args.uncertainty,
-                         seeds=range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds),
+    b = budget_breakdown(det, h=args.step, uncertainty=args.uncertainty, seeds=seeds,
                          duration=args.duration)
     if args.json:
         print(json.dumps(b.to_dict(), indent=2))

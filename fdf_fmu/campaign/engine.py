@@ -145,7 +145,7 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
 
 
 def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
-    from ..flight.information import estimate_bounds
+    from ..flight.information import efficiency_columns, estimate_bounds
     iso = summary.get("isolation_time")
     iso = None if iso is None or not np.isfinite(iso) else float(iso)
     key = (int(run_id), iso)
@@ -154,12 +154,7 @@ def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
             cache[key] = estimate_bounds(sc, detector, iso)
         except ScenarioError:  # a bound never ends a chunk: none for this run
             cache[key] = {"bound": np.nan, "bound_from_isolation": np.nan}
-    b = cache[key]
-    std, lim = summary.get("fault_degree_std"), b["bound_from_isolation"]
-    ratio = float(std) / lim if std is not None and np.isfinite(lim) else float("nan")
-    return {"fault_degree_bound": b["bound"],
-            "fault_degree_bound_from_isolation": b["bound_from_isolation"],
-            "fault_degree_std_over_bound": ratio}
+    return efficiency_columns(cache[key], summary.get("fault_degree_std"))
 
 
 #: Diagnosis columns of a row, from :meth:`fdf_fmu.flight.FlightSummary.summary`.

@@ -43,7 +43,7 @@ __all__ = ["valid_runs", "numerical_failures", "false_alarm_table", "detection_t
            "at_levels", "clopper_pearson_upper", "ESTIMATORS", "DIAGNOSIS_LABELS",
            "group_false_alarm_table", "group_single_fault_table", "double_fault_table",
            "outcome_table", "degree_estimates", "coverage_table", "matched_cells",
-           "small_fault_table", "smallest_isolated_table"]
+           "small_fault_runs", "small_fault_table", "smallest_isolated_table"]
 
 #: estimator label: (column at the end of the flight, column 3 s after isolation)
 ESTIMATORS = {"corrected": ("fault_degree_estimate", "fault_degree_estimate_3s"),
@@ -408,6 +408,12 @@ def matched_cells(df: pd.DataFrame, min_runs: int = 5) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def small_fault_runs(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
+    """The excited single faults of ``Z = degree``: the runs a small-fault P_D counts."""
+    s = _single(df)
+    return s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
+
+
 def small_fault_table(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
     """Per group, excited single faults of ``Z = degree``: ``runs``, ``detected``, P_D
     (``detection_probability``), ``isolated`` and its rate, beside the group's fault
@@ -415,8 +421,7 @@ def small_fault_table(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
     is at zero false alarms when that count is 0."""
     rows = []
     for g, d in df.groupby("group", sort=False):
-        s = _single(d)
-        e = s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
+        e = small_fault_runs(d, degree)
         if not len(e):
             continue
         rows.append({"group": g, "fault_degree": degree, "runs": len(e),

@@ -470,14 +470,15 @@ def _limits(sc, det, t_window):
     fault: from rest to the end (the flight's data) and over the diagnosis window from
     ``t_window`` (initial state unknown), each matched and at the flight's uncertainty;
     the sensor biases unknown too where the flight has them.  None where the bound does
-    not describe the flight (:func:`~fdf_fmu.flight.information.bound_applies`) or the
+    not describe the flight (:func:`~fdf_fmu.flight.information.why_no_bound`) or the
     window starts at its last sample."""
-    from ..flight.information import bound_applies, flight_end, scenario_degree_bound
+    from ..flight.information import (flight_end, flight_nuisances, scenario_degree_bound,
+                                      why_no_bound)
     end = flight_end(sc)
-    if bound_applies(sc, det) is not None or not t_window < end:
+    if why_no_bound(sc, det) is not None or not t_window < end:
         return None
     t1 = min(t_window + det.settings.diagnosis_window, end)
-    flat = ("sensor_bias",) if np.any(sc.biases(det.model) != 0) else ()
+    flat = flight_nuisances(sc, det.model)
     out = {}
     for tag, level in (("matched", 0.0), ("uncertain", sc.uncertainty)):
         out[f"flight_{tag}"] = 4 * scenario_degree_bound(
@@ -500,8 +501,7 @@ def physical_limit_table(df: pd.DataFrame, campaign: Campaign,
     Runs the bound does not describe (no noise, turbulence, actuator or latency errors)
     are left out, and a group with none."""
     from .engine import campaign_detector
-    s = M._single(df)
-    e = s[s["excitation_time"].notna() & np.isclose(s["fault_degree"], degree)]
+    e = M.small_fault_runs(df, degree)
     if not len(e):
         return pd.DataFrame()
     det = campaign_detector(campaign)

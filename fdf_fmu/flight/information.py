@@ -51,9 +51,9 @@ from ..model import LinearModel, zoh
 from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
-__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "bound_applies",
-           "damage_sensitivities", "estimate_bounds", "flight_end", "free_response",
-           "parameter_sensitivities", "fault_degree_bound", "scenario_degree_bound",
+__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
+           "efficiency_columns", "estimate_bounds", "flight_end", "flight_nuisances",
+           "free_response", "parameter_sensitivities", "why_no_bound", "fault_degree_bound", "scenario_degree_bound",
            "smallest_detectable_degree"]
 
 #: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
@@ -506,11 +506,11 @@ def flight_end(sc: Scenario) -> float:
     return (sc.steps - 1) * sc.step_size
 
 
-def bound_applies(sc: Scenario, detector) -> str | None:
+def why_no_bound(sc: Scenario, detector) -> str | None:
     """Why the matched bound does not describe the flight's data (None when it does):
     noise, a documented noise model, and no effect the bound leaves out (turbulence, an
     unmodelled actuator lag or time constant, a latency other than the declared one).
-    A sensor bias it does describe, as a nuisance (:func:`estimate_bounds`)."""
+    A sensor bias it does describe, as a nuisance (:func:`flight_nuisances`)."""
     model = detector.model
     if sc.noise <= 0:
         return "no sensor noise"
@@ -523,6 +523,12 @@ def bound_applies(sc: Scenario, detector) -> str | None:
                                        declared.shape), declared):
         return "a latency other than the declared one"
     return None
+
+
+def flight_nuisances(sc: Scenario, model: LinearModel) -> tuple:
+    """The flat nuisances a flight's data hold besides any initial state: its sensor
+    biases, when it has any."""
+    return ("sensor_bias",) if np.any(sc.biases(model) != 0) else ()
 
 
 def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
@@ -543,7 +549,7 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     -------
     dict
         ``{"bound": float, "bound_from_isolation": float}``; nan where the flight has no
-        fault (or its onset is after the last sample), where :func:`bound_applies` says
+        fault (or its onset is after the last sample), where :func:`why_no_bound` says
         the bound does not describe its data, and the second nan where there was no
         isolation (or it came at or after the last sample); ``inf`` for a fault the data
         do not see.
@@ -551,7 +557,7 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     out = {"bound": np.nan, "bound_from_isolation": np.nan}
     end = flight_end(sc)
     if sc.fault_surface is None or sc.fault_degree <= 0 or not sc.fault_onset < end \
-            or bound_applies(sc, detector) is not None:
+            or why_no_bound(sc, detector) is not None:
         return out
     model = detector.model
     sc.validate(model)
@@ -560,7 +566,7 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     faults = [(sc.fault_surface, sc.fault_onset)] + [
         (surface, onset) for surface, degree, onset in sc.extra_faults
         if degree > 0 and onset < end]
-    flat = ("sensor_bias",) if np.any(sc.biases(model) != 0) else ()
+    flat = flight_nuisances(sc, model)
     bound = lambda t0, nu: float(fault_degree_bound(model, U, sc.step_size, faults, std,
                                                     t_start=t0, nuisances=nu).std[0])
     out["bound"] = bound(min(o for _, o in faults), flat)
@@ -568,6 +574,18 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
             and sc.fault_onset <= isolation_time < end:
         out["bound_from_isolation"] = bound(float(isolation_time), ("initial_state",) + flat)
     return out
+
+
+def efficiency_columns(bounds: dict, reported_std) -> dict:
+    """The columns beside a flight's estimate: ``fault_degree_bound`` and
+    ``fault_degree_bound_from_isolation`` (:func:`estimate_bounds`), and
+    ``fault_degree_std_over_bound``, the reported std over the latter (nan without
+    either, or against an infinite bound)."""
+    lim = bounds["bound_from_isolation"]
+    ratio = float(reported_std) / lim if reported_std is not None and np.isfinite(lim) \
+        else float("nan")
+    return {"fault_degree_bound": bounds["bound"], "fault_degree_bound_from_isolation": lim,
+            "fault_degree_std_over_bound": ratio}
 
 
 def smallest_detectable_degree(sc: Scenario, detector, *, snr: float = 4.0,

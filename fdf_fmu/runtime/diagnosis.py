@@ -50,7 +50,8 @@ from ..model import LinearModel, zoh
 
 __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOSIS_AMBIGUOUS",
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
-           "DiagnosisStep", "diagnose", "estimation_window_fits", "idle", "predict", "hypotheses",
+           "DiagnosisStep", "diagnose", "estimation_window_fits", "idle", "model_error_scale",
+           "predict", "hypotheses",
            "turbulence_states", "window_degrees"]
 
 #: ``diagnosis`` output values.
@@ -650,7 +651,7 @@ def degree_error_levels(s, q: int) -> np.ndarray:
     return s.degree_model_error_level * degree_error_weights(s, q)
 
 
-def _model_error_scale(s, energy):
+def model_error_scale(s, energy):
     """``1 + κ² E`` per window: how much the declared model error inflates the residual
     beside the noise.  ``E`` is the whitened energy of the predicted outputs in the window
     and ``κ`` (``model_error_level``) the relative model error: by Cauchy-Schwarz the
@@ -667,7 +668,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     Ms, ms, rss0, n_eff = _eliminate(dm, gram)
     lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
     size = dm.size
-    inflate = _model_error_scale(s, energy)  # (B, M)
+    inflate = model_error_scale(s, energy)  # (B, M)
     evidence = lam / inflate[..., None]
     tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[..., None, None])
     ok = (Z >= s.degree_floor) & (Z <= 1.0 + tol)
