@@ -147,6 +147,8 @@ def _scenario_from_args(args, model):
             changes[field] = v
     if changes.get("fault_surface") == "none":
         changes["fault_surface"] = None
+    if any(model.measurement_delays):  # the aircraft flies the latency its model declares
+        changes["measurement_delay"] = model.measurement_delays
     sc = replace(base, **changes)
     if sc != base:  # a changed paper scenario is no longer the paper's: say so in every label
         sc = replace(sc, name="custom")
@@ -244,8 +246,8 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
         if s["fault_degree_bound"] is not None:
             print(f"  Cramér-Rao bound (matched model, documented noise): "
-                  f"{g(s['fault_degree_bound'], '.5f')} from the onset, "
-                  f"{g(s['fault_degree_bound_from_isolation'], '.5f')} from the isolation; "
+                  f"{g(s['fault_degree_bound'], '.3g')} from the onset, "
+                  f"{g(s['fault_degree_bound_from_isolation'], '.3g')} from the isolation; "
                   f"reported std {g(s['fault_degree_std_over_bound'], '.1f')} × the latter")
         print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "
               f"{g(s['fault_degree_std_3s'], '.4f')}; paper eq. 20: "

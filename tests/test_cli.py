@@ -54,6 +54,20 @@ def test_simulate_json_summary(tmp_path, capsys):
     assert not list(tmp_path.glob("paper*"))
 
 
+def test_simulate_flies_the_declared_latency_and_reports_the_bound(tmp_path, capsys):
+    """The fly-by-wire model declares 30 ms and 10 ms of latency: the flight flies it
+    (the aircraft the model describes), so the matched bound describes its data."""
+    from fdf_fmu.model import load_model
+    declared = load_model("fighter_h0.5km_ma0.6_fbw").measurement_delays
+    assert any(declared)
+    assert main(["simulate", "--model", "fighter_h0.5km_ma0.6_fbw", "--out", str(tmp_path),
+                 "--json", "--duration", "8"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    written = json.loads(next(tmp_path.glob("*_summary.json")).read_text(encoding="utf-8"))
+    assert tuple(np.atleast_1d(written["scenario"]["measurement_delay"])) == declared
+    assert s["fault_degree_bound"] is not None and s["fault_degree_bound"] > 0
+
+
 #: A calibration on 2 seeds of 10 s flights (the default is 8 of 20 s): where the test
 #: checks where the detector goes and that it then isolates, not the thresholds' values.
 QUICK_CALIBRATION = ("--seeds", "2", "--duration", "10")
