@@ -248,6 +248,19 @@ class LinearModel:
         """
         return self if self.airframe is None else self.airframe
 
+    def actuator_states(self) -> tuple:
+        """Per actuated input of an augmented model (inputs are commands), in input order:
+        ``(input index, slice of its actuator states)``, as :func:`_augment` stacks them
+        under the airframe; empty when the inputs are positions."""
+        if self.airframe is None:
+            return ()
+        out, row = [], self.airframe.n_states
+        for i, act in enumerate(self.actuators):
+            if act is not None:
+                out.append((i, slice(row, row + act.order)))
+                row += act.order
+        return tuple(out)
+
     def with_aircraft(self, aircraft: "LinearModel") -> "LinearModel":
         """The model with its airframe replaced (e.g. a perturbed one) and the same keys:
         re-augmented with the same actuators when the inputs are commands."""

@@ -396,3 +396,84 @@ def test_a_revised_wrong_surface_is_never_valid(detector):
     assert not (status[:, wrong] == 2).any()
     assert r.summary["degree_statuses"] == {"left_horizontal_tail": 2}
     assert r.summary["degrees"]["left_horizontal_tail"] == pytest.approx(0.3, abs=0.02)
+
+
+def _fbw_with_second_order_rudder():
+    from fdf_fmu.model import load_model, model_from_dict
+    d = load_model("fighter_h0.5km_ma0.6_fbw").to_dict()
+    d["actuators"] = {**d["actuators"], "rudder": {"natural_frequency": 30.0, "damping": 0.6}}
+    return model_from_dict(d)
+
+
+@pytest.mark.parametrize("h", [0.01, 0.05])
+def test_actuator_time_scale_drive_is_the_exact_sampled_sensitivity(h):
+    """The drive of an actuator's relative time-scale error, propagated open loop through
+    Φ on the nominal state's rate, equals the central difference of the exact ZOH plant
+    whose actuator is (1 ± ε) times slower: exact in h (a first-order and a second-order
+    actuator, a 50 ms step too), first order in ε only."""
+    m = _fbw_with_second_order_rudder()
+    dm = dg.DiagnosisModel(m, list(range(m.n_inputs)), h, np.full(m.n_outputs, 1e-3), 0.0,
+                           0.5, 200, 20, 30, actuator_std=0.2)
+    assert dm.n_act == m.n_inputs
+    U = np.random.default_rng(3).normal(0, 0.05, (60, m.n_inputs))
+    eps = 1e-5
+    for c, (i, _) in enumerate(m.actuator_states()):
+        def states(scale):
+            acts = list(m.actuators)
+            acts[i] = acts[i].time_scaled(scale)
+            Phi, Gam = dg.zoh(m.with_actuators(acts).A, m.with_actuators(acts).B, h)
+            x, out = np.zeros(m.n_states), []
+            for u in U:
+                out.append(x)
+                x = Phi @ x + Gam @ u
+            return np.array(out)
+        fd = (states(1 + eps) - states(1 - eps)) / (2 * eps)
+        x0, sens, s = states(1.0), [], np.zeros(m.n_states)
+        for x, u in zip(x0, U):
+            sens.append(s)
+            s = dm.Phi @ s + dm.act_drive[c] @ (dm.Ac @ x + dm.Bc @ u)
+        # the airframe's states (what the outputs see): a scaled second-order actuator's
+        # canonical form holds its rate in other units than (A/c, B/c) would
+        n = m.aircraft_model().n_states
+        sens, fd = np.array(sens)[:, :n], fd[:, :n]
+        scale = np.abs(fd).max()
+        assert scale > 0
+        assert np.abs(sens - fd).max() <= 1e-6 * scale, (i, np.abs(sens - fd).max() / scale)
+
+
+def test_the_actuator_prior_sits_on_the_actuator_nuisances_last():
+    m = _fbw_with_second_order_rudder()
+    args = (m, list(range(m.n_inputs)), 0.01, np.full(m.n_outputs, 1e-3), 0.0, 0.5, 200, 20,
+            30, 5)
+    dm = dg.DiagnosisModel(*args, True, 0.004, actuator_std=0.25)
+    assert dm.n_act == m.n_inputs
+    assert np.array_equal(dm.nuisance_prior[-dm.n_act:], np.full(dm.n_act, 1 / 0.25 ** 2))
+    lags = slice(m.n_states + m.n_outputs, dm.n_nuisance - dm.n_act)
+    assert np.array_equal(dm.nuisance_prior[lags], np.full(m.n_inputs + m.n_outputs,
+                                                           1 / 0.004 ** 2))
+    unbounded_lags = dg.DiagnosisModel(*args, True, 0.0, actuator_std=0.25).nuisance_prior
+    assert np.count_nonzero(unbounded_lags) == dm.n_act
+    assert dg.DiagnosisModel(*args, True, 0.004).n_act == 0  # not estimated
+    positions = load_detector().model  # no actuators to be wrong
+    assert dg.DiagnosisModel(positions, [0, 1], 0.01, np.full(positions.n_outputs, 1e-3),
+                             0.0, 0.5, 200, 20, 30, actuator_std=0.2).n_act == 0
+    with pytest.raises(KernelInputError, match="actuator_nuisance_std = 1e-200"):
+        load_detector().with_settings(actuator_nuisance_std=1e-200)
+
+
+def test_a_file_calibrated_without_the_actuator_nuisance_keeps_it_off(tmp_path):
+    """Its threshold was calibrated without the nuisance: loading must not add it; an
+    uncalibrated file gets the default."""
+    import json
+    from fdf_fmu.detector import detector_path
+    data = json.loads(detector_path("fighter_h0.5km_ma0.6_fbw").read_text())
+    data["settings"].pop("actuator_nuisance_std", None)
+    (tmp_path / "old.json").write_text(json.dumps(data))
+    old = load_detector("fighter_h0.5km_ma0.6_fbw", tmp_path / "old.json")
+    assert old.settings.actuator_nuisance_std == 0.0
+    assert old.kernel(0.01)._diagnosis_model(0.01).n_act == 0
+    data["settings"].pop("diagnosis_threshold")
+    (tmp_path / "fresh.json").write_text(json.dumps(data))
+    fresh = load_detector("fighter_h0.5km_ma0.6_fbw", tmp_path / "fresh.json")
+    assert fresh.settings.actuator_nuisance_std == 0.2
+    assert fresh.kernel(0.01)._diagnosis_model(0.01).n_act == 5

@@ -309,14 +309,15 @@ def test_double_faults_and_unmodelled_effects_agree_with_the_kernel(native, host
 @pytest.fixture(scope="module")
 def effects_detector(detector):
     """The fighter with modelled actuators (inputs are commands: first order, the rudder
-    second order) and a declared latency of 2 samples on every output but p."""
+    second order; their time-scale errors estimated as nuisances) and a declared latency
+    of 2 samples on every output but p."""
     from dataclasses import replace
     from fdf_fmu.model import model_from_dict
     d = {**detector.model.to_dict(), "inputs_are": "commands",
          "actuators": {"default": {"time_constant": 0.04},
                        "rudder": {"natural_frequency": 40.0, "damping": 0.7}},
          "measurement_delay": {"default": 0.02, "p": 0.0}}
-    return replace(detector, model=model_from_dict(d))
+    return replace(detector.with_settings(actuator_nuisance_std=0.2), model=model_from_dict(d))
 
 
 def _built_linux64(det, out):

@@ -28,7 +28,8 @@ and the model glue).  Per detector this module writes only data:
   LAPACK gesv).
 
 The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
-``diagnosis_interval``, ``lag_nuisances``, ``lag_nuisance_std``, ``turbulence_rms``,
+``diagnosis_interval``, ``lag_nuisances``, ``lag_nuisance_std``, ``actuator_nuisance_std``,
+``turbulence_rms``,
 ``turbulence_time``) are fixed at build: any other value is refused with fmi2Error naming
 the built one.
 
@@ -76,8 +77,8 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "consistency_budget",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
-                 "lag_nuisances", "lag_nuisance_std", "turbulence_rms", "turbulence_time",
-                 "degree_min_time")
+                 "lag_nuisances", "lag_nuisance_std", "actuator_nuisance_std",
+                 "turbulence_rms", "turbulence_time", "degree_min_time")
 _TYPES = {"Real": "GLUE_REAL", "Integer": "GLUE_INTEGER", "Boolean": "GLUE_BOOLEAN",
           "String": "GLUE_STRING"}
 _CAUSALITY = {"input": "GLUE_INPUT", "output": "GLUE_OUTPUT", "parameter": "GLUE_PARAMETER",
@@ -216,7 +217,7 @@ def _filter_config(des: _Design) -> str:
     dm = des.diagnoses[0]
     dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.n_sig_nuisance + dm.q,
                  "DG_NSN": dm.n_sig_nuisance, "DG_NLAG_IN": dm.n_lag_in,
-                 "DG_NLAG_OUT": dm.n_lag_out,
+                 "DG_NLAG_OUT": dm.n_lag_out, "DG_NACT_SCALE": dm.n_act,
                  "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
                  "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
                  "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
@@ -309,7 +310,10 @@ def _step_data(des: _Design) -> str:
             ("bias", "[FDF_NA * FDF_MY]", [dm.bias_drive for dm in dms]),
             ("sgam", "[FDF_NA * FDF_Q]", [dm.surface_gamma for dm in dms]),
             # the input-lag drive Phi B (the continuous B: not per step, but Phi is)
-            ("lag_in", "[FDF_NA * FDF_MU]", [dm.lag_in_drive for dm in dms])):
+            ("lag_in", "[FDF_NA * FDF_MU]", [dm.lag_in_drive for dm in dms]),
+            # the actuators' time-scale drives (at least one, zero, when there are none)
+            ("act", "[FDF_DG_NACT_SCALE_ALLOC * FDF_NA * FDF_NA]",
+             [dm.act_drive if dm.n_act else np.zeros((1, dm.na, dm.na)) for dm in dms])):
         out.append(_array("double", f"fdf_dg_{name}", "[FDF_NSTEPS]" + dims, values))
     na = des.actuators[0].n if des.actuators else 0
     mu = des.d0.mu
@@ -448,6 +452,7 @@ def _documentation(des: _Design, identifier: str) -> bytes:
         ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
          "windows, blocks and observer are generated tables: diagnosis_window, "
          "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, lag_nuisance_std, "
+         "actuator_nuisance_std, "
          "turbulence_rms and "
          "turbulence_time "
          "keep their built values (another value is refused with fmi2Error; rebuild to "

@@ -122,6 +122,10 @@ class DiagnosisModel:
     lag_std : float
         Prior standard deviation (s) of those lags; 0: unbounded (the settings refuse
         one below :data:`~fdf_fmu.runtime.settings.MIN_LAG_STD`).
+    actuator_std : float
+        Prior standard deviation of the relative error of every modelled actuator's time
+        scale (``τ``, ``1/ω``: the actuator ``G(s (1 + ε))``), estimated as a nuisance
+        when the model's inputs are commands; 0: not estimated.
     fill_steps : int
         Samples at the start that are not data: the delay line's fill, which pads the
         later samples of the slower outputs with its zeros (a bias then steps in).  The
@@ -131,7 +135,7 @@ class DiagnosisModel:
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
                  interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0,
-                 fill_steps: int = 0):
+                 fill_steps: int = 0, actuator_std: float = 0.0):
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -150,16 +154,22 @@ class DiagnosisModel:
         # lag_nuisances also a small lag ε_i of every input (drive Φ b_i (u_i,k-1 - u_i,k):
         # the first-order effect of a held input arriving ε late) and a small latency ε_j of
         # every output (direct -ẏ_j e_j, drive K e_j ẏ_j, ẏ predicted by the model);
-        # then the surfaces (drive -γ_i u_i)
+        # and a relative time-scale error ε of every actuator (drive -N_i ż_i,
+        # :func:`_actuator_scale_drives`); then the surfaces (drive -γ_i u_i)
         mu = Gam.shape[1]
         self.n_lag_in = mu if lag_nuisances else 0
         self.n_lag_out = my if lag_nuisances else 0
-        self.n_sig_nuisance = my + self.n_lag_in + self.n_lag_out
+        self.act_drive = (_actuator_scale_drives(model, Ac, h) if actuator_std > 0
+                          else np.zeros((0, na, na)))
+        self.n_act = len(self.act_drive)
+        n_lags = my + self.n_lag_in + self.n_lag_out
+        self.act = slice(n_lags, n_lags + self.n_act)
+        self.n_sig_nuisance = n_lags + self.n_act
         self.bias_drive = -K
         self.lag_in_drive = Phi @ Bc
         self.Ac, self.Bc = Ac, Bc
         self.surface_gamma = -Gam[:, self.input_index]
-        self.lag_out = slice(my + self.n_lag_in, self.n_sig_nuisance)
+        self.lag_out = slice(my + self.n_lag_in, n_lags)
         self.hyps = hypotheses(q)
         self.pairs = np.array([h for h in self.hyps if len(h) == 2], int).reshape(-1, 2)
         self.members = np.zeros((len(self.hyps), q), bool)  # surfaces of every hypothesis
@@ -173,9 +183,12 @@ class DiagnosisModel:
         # parameters are): its precision adds to their Gram diagonal, so the elimination
         # is the penalised least squares.  Unbounded, a lag explains away the signature
         # of a slowly moving surface (a lag's regressor is then nearly another's span)
+        # (an actuator's time-scale error is dimensionless, a fraction of its scale)
         self.nuisance_prior = np.zeros(self.n_nuisance)
         if lag_nuisances and lag_std > 0:
-            self.nuisance_prior[na + my:] = 1.0 / (lag_std * lag_std)
+            self.nuisance_prior[na + my:na + n_lags] = 1.0 / (lag_std * lag_std)
+        if self.n_act:
+            self.nuisance_prior[na + n_lags:] = 1.0 / (actuator_std * actuator_std)
         self.width = self.n_nuisance + q + 1
         self.window_steps, self.spacing_steps, self.min_steps = (
             window_steps, spacing_steps, min_steps)
@@ -206,6 +219,30 @@ def _sampled_model(model, h, rms, tau):
     Ba = np.vstack([B, np.zeros((nt, B.shape[1]))])
     Phi, Gam = zoh(Aa, Ba, h)
     return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
+
+
+def _actuator_scale_drives(model, Ac, h):
+    """Per actuator of a commands model: the drive of its relative time-scale error
+    ``ε`` over one step, as a matrix ``D_i`` (na, na) on ``ż = A x̂ + B u``.
+
+    An actuator ``(1 + ε)`` times slower has ``z_i' = (A_i z_i + b_i u_i) / (1 + ε)``: to
+    first order a disturbance ``-ε ż_i`` on its own states.  Under the hold ``ż_i(t_k + s)
+    = e^{A_i s} ż_i(t_k)``, so the step's effect on the state is exactly ``-ε N_i ż_i(t_k)``
+    with ``N_i = ∫_0^h e^{A (h - s)} E_i e^{A_i s} ds`` (``E_i`` its states' columns of
+    the identity), the top-right block of one exponential.  ``D_i`` holds ``-N_i`` in
+    the actuator's columns, zero elsewhere."""
+    na = Ac.shape[0]
+    drives = []
+    for _, rows in model.actuator_states():
+        k = rows.stop - rows.start
+        M = np.zeros((na + k, na + k))
+        M[:na, :na] = Ac
+        M[np.arange(rows.start, rows.stop), na + np.arange(k)] = 1.0  # E_i
+        M[na:, na:] = Ac[rows, rows]
+        D = np.zeros((na, na))
+        D[:, rows] = -scipy.linalg.expm(M * h)[:na, na:]
+        drives.append(D)
+    return np.array(drives).reshape(-1, na, na)
 
 
 def _turbulence_covariance(model, h, rms, tau):
@@ -340,7 +377,8 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     """
     predicted = prev.xh @ dm.C.T + U @ dm.D.T
     eps = Y - predicted  # innovation
-    ydot = (prev.xh @ dm.Ac.T + U @ dm.Bc.T) @ dm.C.T if dm.n_lag_out else None
+    xdot = _state_rate(dm, prev, U)
+    ydot = xdot @ dm.C.T if dm.n_lag_out else None
     X = _shared_rows(dm, prev.sig, eps, ydot)  # (B, m_y, p_x), whitened
     wy = predicted @ dm.W.T
     F = dm.WC @ prev.blk_pi  # (B, m_y, na): the free-response rows of this sample
@@ -352,7 +390,7 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
               blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
     # propagate to t_{k+1}
     kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
-    kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot)
+    kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot, xdot)
     kw["prev_u"] = U
     new = DiagnosisState(**kw)
     score = fit = None
@@ -472,7 +510,8 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     block's free-response transition take the open-loop step (no innovation: ``Φ``
     instead of ``G``, no bias drive); the windows gain no sample, the decisions hold."""
     kw = {k: getattr(prev, k) for k in DiagnosisState.__slots__}
-    sig = _propagated_signatures(dm, dm.Phi, prev, U, None, measured=False)
+    sig = _propagated_signatures(dm, dm.Phi, prev, U, None, _state_rate(dm, prev, U),
+                                 measured=False)
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, blk_pi=dm.Phi @ prev.blk_pi,
               prev_u=U)
     return DiagnosisState(**kw)
@@ -501,9 +540,18 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
 
 
-def _propagated_signatures(dm, G, prev, U, ydot, measured=True):
+def _state_rate(dm, prev, U):
+    """The model's state derivative ``A x̂ + B u`` at the step's start (the latency and
+    actuator time-scale signatures' drives), None when neither is estimated."""
+    if not (dm.n_lag_out or dm.n_act):
+        return None
+    return prev.xh @ dm.Ac.T + U @ dm.Bc.T
+
+
+def _propagated_signatures(dm, G, prev, U, ydot, xdot, measured=True):
     """The signature states at the next step, with the error dynamics ``G`` (``Φ`` over
-    a step without a measurement: no innovation, so no bias or latency drive)."""
+    a step without a measurement: no innovation, so no bias or latency drive; an
+    actuator's time-scale error acts on the state either way)."""
     sig = G @ prev.sig
     my, nl = dm.my, dm.n_lag_in
     if measured:
@@ -512,6 +560,8 @@ def _propagated_signatures(dm, G, prev, U, ydot, measured=True):
             sig[:, :, dm.lag_out] += dm.K * ydot[:, None, :]
     if nl:
         sig[:, :, my:my + nl] += dm.lag_in_drive * (prev.prev_u - U)[:, None, :]
+    if dm.n_act:
+        sig[:, :, dm.act] += np.einsum("cij,bj->bic", dm.act_drive, xdot)
     sig[:, :, dm.n_sig_nuisance:] += dm.surface_gamma * U[:, None, dm.input_index]
     return sig
 

@@ -562,7 +562,7 @@ class DetectorKernel:
                                       steps(s.diagnosis_min_window),
                                       steps(s.diagnosis_interval),
                                       bool(s.lag_nuisances), s.lag_nuisance_std,
-                                      self._delay.D)
+                                      self._delay.D, s.actuator_nuisance_std)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None

@@ -68,7 +68,8 @@ class Parameter:
         return value
 
 
-#: Least nonzero ``lag_nuisance_std`` (s): a microsecond of lag is no lag on any aircraft,
+#: Least nonzero ``lag_nuisance_std`` (s) and ``actuator_nuisance_std``: a microsecond of lag (a
+#: millionth of a time scale) is none on any aircraft,
 #: and a smaller prior's precision overflows.
 MIN_LAG_STD = 1e-6
 
@@ -141,6 +142,10 @@ TUNABLE = _parameters(
     Parameter("lag_nuisance_std", "prior standard deviation of those lags and latencies: the "
               "unmodelled lag the diagnosis allows for (0: unbounded)", "s", "Real", 0.0, None,
               calibrated=True),
+    Parameter("actuator_nuisance_std", "prior standard deviation of the relative error of "
+              "every modelled actuator's time scale (time constant, 1/natural frequency), "
+              "which the diagnosis estimates as a nuisance when the inputs are commands "
+              "(0: not estimated)", "", "Real", 0.0, None, calibrated=True),
     Parameter("turbulence_rms", "rms of the Gauss-Markov turbulence on the derivatives of alpha "
               "and beta in the diagnosis observer's noise model (0: none)", "rad/s", "Real",
               0.0, None, calibrated=True),
@@ -235,6 +240,7 @@ class DetectorSettings:
     diagnosis_interval: float = 0.05
     lag_nuisances: int = 1
     lag_nuisance_std: float = 0.01
+    actuator_nuisance_std: float = 0.2
     turbulence_rms: float = 0.0
     turbulence_time: float = 0.5
     calibration: dict = field(default_factory=dict)
@@ -304,6 +310,11 @@ class DetectorSettings:
             raise KernelInputError(f"lag_nuisance_std = {self.lag_nuisance_std!r} s: use 0 "
                                    f"(unbounded) or at least {MIN_LAG_STD:g} s (a smaller "
                                    f"prior pins the lags at zero and its precision overflows)")
+        if 0 < self.actuator_nuisance_std < MIN_LAG_STD:
+            raise KernelInputError(f"actuator_nuisance_std = {self.actuator_nuisance_std!r}: "
+                                   f"use 0 (not estimated) or at least {MIN_LAG_STD:g} (a "
+                                   f"smaller prior pins the error at zero and its precision "
+                                   f"overflows)")
         if not isinstance(self.calibration, dict):
             raise KernelInputError(f"calibration must be an object, got {self.calibration!r:.80}")
         for k in ("noise_threshold", "input_gain", "fixed_threshold"):

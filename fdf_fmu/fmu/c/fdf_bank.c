@@ -206,7 +206,7 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
         snprintf(why, size, "%s must be <= %.17g, got %.17g", q->name, q->max, value);
     else if ((p == FDF_P_DIAGNOSIS_WINDOW || p == FDF_P_DIAGNOSIS_WINDOW_SPACING
               || p == FDF_P_DIAGNOSIS_INTERVAL || p == FDF_P_LAG_NUISANCES
-              || p == FDF_P_LAG_NUISANCE_STD
+              || p == FDF_P_LAG_NUISANCE_STD || p == FDF_P_ACTUATOR_NUISANCE_STD
               || p == FDF_P_TURBULENCE_RMS
               || p == FDF_P_TURBULENCE_TIME) && value != q->start)
         /* they size the diagnosis windows and blocks, give the observer's Riccati

@@ -13,7 +13,7 @@
  *
  * Numerical approach where it differs from the kernel's: the nuisance elimination solves
  * the equilibrated nuisance block (free response, biases, and with lag_nuisances the
- * input lags and output latencies) with the same ridge, by LU with partial pivoting
+ * input lags and output latencies, and the actuators' time-scale errors) with the same ridge, by LU with partial pivoting
  * written out (the kernel calls LAPACK gesv, which is LU with partial pivoting
  * too); a zero pivot gives NaN, as gesv's gufunc does.  The Gram update exploits the
  * symmetry and shares the block of the rows common to all windows; only the summation
@@ -29,6 +29,7 @@
 #define NN FDF_DG_NN                  /* nuisances: free response, biases, lags */
 #define NSN FDF_DG_NSN                /* nuisance signatures: biases, lags */
 #define LAG_OUT (FDF_MY + FDF_DG_NLAG_IN) /* first output-latency signature */
+#define ACT_SCALE (LAG_OUT + FDF_DG_NLAG_OUT) /* first actuator time-scale signature */
 #define P1 FDF_DG_P1                  /* Gram width: nuisances, signatures, innovation */
 #define NX FDF_DG_NX                  /* columns shared by the windows: [C sig + direct, eps] */
 #define H1 (FDF_DG_H - 1)             /* hypotheses after none */
@@ -46,9 +47,11 @@ static double steps_of(double x)
 static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, double *n_eff)
 {
     /* right-hand sides: the signatures and the innovation, then a unit vector per lag
-     * (the trailing nuisances), whose solutions give the diagonal of the inverse that
-     * the lags' share of the effective parameter count needs (diagnosis._prior_share) */
-    enum { n = FDF_Q + 1, NPEN = FDF_DG_NLAG_IN + FDF_DG_NLAG_OUT, NR = n + NPEN };
+     * and actuator time scale (the trailing nuisances), whose solutions give the
+     * diagonal of the inverse that the priors' share of the effective parameter count
+     * needs (diagnosis._prior_share) */
+    enum { n = FDF_Q + 1, NPEN = FDF_DG_NLAG_IN + FDF_DG_NLAG_OUT + FDF_DG_NACT_SCALE,
+           NR = n + NPEN };
     double A[NN * NN], X[NN * NR], d[NN], share = 0.0;
     int i, j, k, singular = 0, present = 0;
     /* the lags' prior precision on the diagonal (penalised least squares), equilibrated
@@ -604,10 +607,11 @@ static void restart_expired(FdfState *st)
 }
 
 /* sig' = A sig (+ drives), for A = G (a used sample: measured) or Phi (a skipped one: no
- * innovation, so no bias or latency drive) (runtime/diagnosis.py
- * _propagated_signatures); ydot only when measured. */
+ * innovation, so no bias or latency drive; an actuator's time-scale error drives either
+ * way) (runtime/diagnosis.py _propagated_signatures); ydot only when measured. */
 static void propagate_signatures(const FdfState *prev, FdfState *next, int design,
-                                 int measured, const double *u, const double *ydot)
+                                 int measured, const double *u, const double *ydot,
+                                 const double *xdot)
 {
     const double *A = measured ? fdf_dg_G[design] : fdf_dg_Phi[design];
     const double *sgam = fdf_dg_sgam[design], *bias = fdf_dg_bias[design];
@@ -625,18 +629,32 @@ static void propagate_signatures(const FdfState *prev, FdfState *next, int desig
             row[LAG_OUT + j] += K[i * FDF_MY + j] * ydot[j];
         for (j = 0; j < FDF_DG_NLAG_IN; j++)
             row[FDF_MY + j] += lag[i * FDF_MU + j] * du[j];
+        for (j = 0; j < FDF_DG_NACT_SCALE; j++) {
+            const double *D = fdf_dg_act[design] + (j * FDF_NA + i) * FDF_NA;
+            double a = 0.0;
+            int l;
+            for (l = 0; l < FDF_NA; l++)
+                a += D[l] * xdot[l];
+            row[ACT_SCALE + j] += a;
+        }
         for (q = 0; q < FDF_Q; q++)
             row[NSN + q] += sgam[i * FDF_Q + q] * u[fdf_dg_input_index[q]];
     }
     memcpy(next->dg_prev_u, u, sizeof next->dg_prev_u);
 }
 
-/* The model's predicted output derivative C (Ac xh + Bc u) (the latency signatures). */
-static void output_rate(const FdfState *prev, const double *u, double *ydot)
+/* The model's state derivative Ac xh + Bc u (the latency and actuator time-scale
+ * signatures' drives, runtime/diagnosis.py _state_rate). */
+static void state_rate(const FdfState *prev, const double *u, double *xdot)
 {
-    double xdot[FDF_NA];
+    if (FDF_DG_NLAG_OUT || FDF_DG_NACT_SCALE)
+        affine(fdf_dg_Ac, prev->dg_xh, FDF_NA, fdf_dg_Bc, u, FDF_MU, FDF_NA, xdot);
+}
+
+/* The model's predicted output derivative C xdot (the latency signatures). */
+static void output_rate(const double *xdot, double *ydot)
+{
     int i, l;
-    affine(fdf_dg_Ac, prev->dg_xh, FDF_NA, fdf_dg_Bc, u, FDF_MU, FDF_NA, xdot);
     for (i = 0; i < FDF_MY; i++) {
         double a = 0.0;
         for (l = 0; l < FDF_NA; l++)
@@ -708,17 +726,18 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                    const double *y)
 {
     const double *s = prev->settings;
-    double eps[FDF_MY], rows[FDF_MY * NX], ydot[FDF_MY] = {0.0};
+    double eps[FDF_MY], rows[FDF_MY * NX], ydot[FDF_MY] = {0.0}, xdot[FDF_NA] = {0.0};
     int k, fault, design = step->design;
     double energy;
+    state_rate(prev, u, xdot);
     if (FDF_DG_NLAG_OUT)
-        output_rate(prev, u, ydot);
+        output_rate(xdot, ydot);
     shared_rows(prev, design, u, y, ydot, eps, rows, &energy);
     block_sample(prev, next, design, rows);
     next->dg_blk_energy = prev->dg_blk_energy + energy;
     /* propagate to t_{k+1} */
     propagate_observer(prev, next, design, u, eps);
-    propagate_signatures(prev, next, design, 1, u, ydot);
+    propagate_signatures(prev, next, design, 1, u, ydot, xdot);
     step->dg_score = step->dg_fit = NAN;
     if (fdf_diagnosis_evaluates(prev))
         evaluate(prev, next, step);
@@ -757,8 +776,10 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
  * decisions hold. */
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design)
 {
+    double xdot[FDF_NA] = {0.0};
+    state_rate(prev, u, xdot);
     propagate_observer(prev, next, design, u, NULL);
-    propagate_signatures(prev, next, design, 0, u, NULL);
+    propagate_signatures(prev, next, design, 0, u, NULL, xdot);
     matmul(next->dg_blk_pi, fdf_dg_Phi[design], prev->dg_blk_pi, FDF_NA, FDF_NA, FDF_NA);
 }
 

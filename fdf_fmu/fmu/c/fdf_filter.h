@@ -138,6 +138,9 @@ extern const double fdf_dg_WC[FDF_NSTEPS][FDF_MY * FDF_NA];
 extern const double fdf_dg_bias[FDF_NSTEPS][FDF_NA * FDF_MY];
 extern const double fdf_dg_sgam[FDF_NSTEPS][FDF_NA * FDF_Q];
 extern const double fdf_dg_lag_in[FDF_NSTEPS][FDF_NA * FDF_MU];
+/* per actuator time-scale nuisance j, its drive D_j (NA x NA) on Ac xh + Bc u */
+#define FDF_DG_NACT_SCALE_ALLOC (FDF_DG_NACT_SCALE > 0 ? FDF_DG_NACT_SCALE : 1)
+extern const double fdf_dg_act[FDF_NSTEPS][FDF_DG_NACT_SCALE_ALLOC * FDF_NA * FDF_NA];
 extern const double fdf_act_Phi[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_NACT_ALLOC];
 extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
 extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
