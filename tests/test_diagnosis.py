@@ -477,3 +477,30 @@ def test_a_file_calibrated_without_the_actuator_nuisance_keeps_it_off(tmp_path):
     fresh = load_detector("fighter_h0.5km_ma0.6_fbw", tmp_path / "fresh.json")
     assert fresh.settings.actuator_nuisance_std == 0.2
     assert fresh.kernel(0.01)._diagnosis_model(0.01).n_act == 5
+
+
+def test_with_declared_latency_the_estimation_window_starts_after_the_fill():
+    """The fly-by-wire model declares 30 ms and 10 ms of latency: the delay line's first
+    samples pad the slower outputs with zeros, in which a constant sensor bias steps in.
+    The estimation window (the whole fault-free flight, what calibration reads for the
+    degree's error bar) starts after that fill, as the windows do, so a bias is a
+    nuisance there too: its likelihood ratios are those of the flight without the bias,
+    exactly when every regressor is independent of the data (no lag or actuator
+    nuisances: theirs are driven by the observer's state, which the bias moves)."""
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw").with_settings(lag_nuisances=0,
+                                                                   actuator_nuisance_std=0.0)
+    delays = fbw.model.measurement_delays
+    sc = Scenario(manoeuvre="gentle", amplitude=1.0, duration=3.0, step_size=0.01, seed=5,
+                  measurement_delay=delays)
+    t, U, _, Y, _ = flight_data([sc], fbw)
+    bias = np.radians([0.5, -0.5, 0.5, 0.5, -0.5])
+    fits = []
+    for Yb in (Y, Y + bias):
+        k = fbw.kernel(0.01, batch=1)
+        for i in range(len(t)):
+            k.step(U[0, i], Yb[0, i], 0.01)
+        fits.append(k.estimation_window_fits())
+    (lam0, _), (lam1, _) = fits
+    assert np.all(np.isfinite(lam0)) and lam0.max() > 0.5  # noise: about χ²₁
+    # to the nuisance ridge's round-off (with the padded samples in: up to 4.6 apart)
+    assert np.allclose(lam1, lam0, rtol=1e-5, atol=1e-4)

@@ -449,14 +449,19 @@ def _flush(dm, st: DiagnosisState) -> dict:
     est = np.zeros_like(st.est_gram)
     est[:, :na, :na], est[:, :na, na:] = FF[:, -1], FX[:, -1]
     est[:, na:, :na], est[:, na:, na:] = np.swapaxes(FX[:, -1], -1, -2), xx
-    est_gram = st.est_gram + np.where(took[:, 0], est, 0.0)
+    # the estimation window, too, starts after the delay line's fill (window 0 starts
+    # first, and once started it only ever restarts)
+    started = st.age[:, 0] >= 0
+    est_gram = st.est_gram + np.where((took[:, 0] & started[:, None, None]), est, 0.0)
     new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
     return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
             "age": st.age + n[:, None], "est_gram": est_gram,
-            "est_psi": new_psi[:, -1], "est_age": st.est_age + n,
+            "est_psi": np.where(started[:, None, None], new_psi[:, -1], st.est_psi),
+            "est_age": st.est_age + np.where(started, n, 0),
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
-            "est_energy": st.est_energy + e, "blk_energy": np.zeros_like(e),
+            "est_energy": st.est_energy + np.where(started, e, 0.0),
+            "blk_energy": np.zeros_like(e),
             "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n),
             "blk_ff": np.zeros_like(st.blk_ff),
             "blk_pi": np.broadcast_to(np.eye(dm.na), st.blk_pi.shape).copy()}

@@ -563,6 +563,9 @@ static void block_update(double *gram, const double *psi, const double *ff, cons
 static void flush(FdfState *st)
 {
     int n = st->dg_tick, w, i;
+    /* the estimation window, too, starts after the delay line's fill (window 0 starts
+     * first, and once started it only ever restarts) */
+    int started = st->dg_age[0] >= 0;
     const double *ff = st->dg_blk_ff, *Gn = st->dg_blk_pi;
     double psi[FDF_NA * FDF_NA];
     if (n <= 0)
@@ -576,11 +579,13 @@ static void flush(FdfState *st)
         }
         st->dg_age[w] += n;
     }
-    block_update(st->dg_est_gram, st->dg_est_psi, ff, st->dg_blk_fx, st->dg_blk_xx);
-    memcpy(psi, st->dg_est_psi, sizeof psi);
-    matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
-    st->dg_est_age += n;
-    st->dg_est_energy += st->dg_blk_energy;
+    if (started) {
+        block_update(st->dg_est_gram, st->dg_est_psi, ff, st->dg_blk_fx, st->dg_blk_xx);
+        memcpy(psi, st->dg_est_psi, sizeof psi);
+        matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
+        st->dg_est_age += n;
+        st->dg_est_energy += st->dg_blk_energy;
+    }
     st->dg_blk_energy = 0.0;
     memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
     memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
