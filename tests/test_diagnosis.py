@@ -504,3 +504,13 @@ def test_with_declared_latency_the_estimation_window_starts_after_the_fill():
     assert np.all(np.isfinite(lam0)) and lam0.max() > 0.5  # noise: about χ²₁
     # to the nuisance ridge's round-off (with the padded samples in: up to 4.6 apart)
     assert np.allclose(lam1, lam0, rtol=1e-5, atol=1e-4)
+
+
+def test_the_inverse_gram_diagonal_is_scipys():
+    """The lags' prior share needs diag((L Lᵀ)⁻¹) of a stack of Cholesky factors."""
+    rng = np.random.default_rng(1)
+    A = rng.normal(size=(7, 3, 10, 10))
+    A = A @ np.swapaxes(A, -1, -2) + 1e-3 * np.eye(10)  # conditioned up to about 1e6
+    got = dg._inverse_gram_diagonal(np.linalg.cholesky(A))
+    ref = np.array([[np.diag(scipy.linalg.inv(a)) for a in row] for row in A])
+    assert np.allclose(got, ref, rtol=1e-9, atol=0)

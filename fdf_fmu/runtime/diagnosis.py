@@ -642,9 +642,22 @@ def _prior_share(prior, scale, L):
     if not np.array_equal(pen, np.arange(nn - pen.size, nn)):
         raise ValueError("the penalised nuisances must be the trailing ones")
     t = slice(nn - pen.size, nn)
-    inv = np.linalg.inv(L[..., t, t])
-    diag = np.einsum("...ij,...ij->...j", inv, inv)  # diagonal of (L_tt L_ttᵀ)⁻¹
+    diag = _inverse_gram_diagonal(L[..., t, t])
     return np.einsum("...j,...j->...", prior[t] * scale[..., t] ** 2, diag)
+
+
+def _inverse_gram_diagonal(L):
+    """The diagonal of ``(L Lᵀ)⁻¹`` for a stack of lower-triangular ``L``: the column
+    sums of squares of ``X = L⁻¹``, by forward substitution row by row (numpy has no
+    batched triangular solve; a general inverse of the stack is 3 times slower)."""
+    n = L.shape[-1]
+    X = np.zeros_like(L)
+    inv_diag = 1.0 / np.diagonal(L, axis1=-2, axis2=-1)
+    for i in range(n):
+        row = -np.einsum("...k,...kj->...j", L[..., i, :i], X[..., :i, :])
+        row[..., i] += 1.0
+        X[..., i, :] = row * inv_diag[..., i, None]
+    return np.einsum("...ij,...ij->...j", X, X)
 
 
 def _cholesky_stack(A):
