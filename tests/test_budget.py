@@ -67,3 +67,22 @@ def test_with_declared_latency_biases_still_leave_the_noises_evidence():
                          manoeuvres=("gentle", "rudder_doublet"), amplitudes=(1.5,),
                          duration=3.0)
     assert np.allclose(b.evidence[1], b.evidence[0], rtol=2e-3)
+
+
+def test_the_actuator_time_scale_nuisance_brings_a_20_percent_error_inside_the_budget():
+    """The fly-by-wire detector estimates each actuator's time-scale error: a ±20 %
+    error of every time constant then leaves evidence below the threshold (and within
+    2 × the noise's on these flights).  Without the nuisance (the same calibration), the
+    lag nuisances alone leave several times the threshold: the error is not a lag."""
+    from fdf_fmu.detector import load_detector
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    assert fbw.settings.actuator_nuisance_std == 0.2
+    short = dict(items=("noise", "actuator model error"), seeds=[1000, 1001],
+                 manoeuvres=("pitch_doublet", "roll_doublet"), amplitudes=(1.5,),
+                 duration=6.0)
+    b = budget_breakdown(fbw, **short)
+    noise, actuator = b.evidence
+    assert actuator.max() < b.threshold
+    assert np.all(actuator <= 2.0 * noise + 1.0)
+    without = budget_breakdown(fbw.with_settings(actuator_nuisance_std=0.0), **short)
+    assert without.evidence[1].max() > 2.0 * b.threshold
