@@ -257,3 +257,31 @@ def test_bank_of_a_commands_model_is_designed_on_its_airframe():
                         design_bank(m.aircraft_model(), chosen.bank, h=H)):
         assert d.A.shape == (m.aircraft_model().n_states,) * 2
         np.testing.assert_array_equal(d.L, d_air.L)
+
+
+def test_a_commands_models_fault_free_residual_is_exact():
+    """The bank runs on the airframe beside the actuators; over a step the airframe sees
+    the surface's continuous motion, not its sample, so every filter's prediction takes
+    the augmented model's exact input term: on a noise-free, matched, fault-free hard
+    manoeuvre the seed's residuals are round-off (4.7e-3 with the held position), for a
+    first-order, a second-order and a biproper actuator."""
+    from dataclasses import replace
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.flight.plant import flight_data
+    from fdf_fmu.flight.scenario import Scenario
+    acts = {"default": {"time_constant": 0.04},
+            "rudder": {"natural_frequency": 40.0, "damping": 0.7},
+            "left_aileron": {"num": [2.0, 10.0], "den": [1.0, 5.0]}}
+    det = replace(load_detector(), model=_commands_model(acts))
+    sc = Scenario(manoeuvre="hard", amplitude=1.0, duration=6.0, step_size=H, seed=1,
+                  noise=0.0, uncertainty=0.0)
+    t, U, _, Y, _ = flight_data([sc], det)
+    k = det.kernel(H, batch=1)
+    worst = 0.0
+    for i in range(len(t)):
+        if i == 300:  # a skipped sample predicts with the same exact input term
+            k.skip(U[0, i], H)
+            continue
+        worst = max(worst, float(np.abs(k.step(U[0, i], Y[0, i], H).residual).max()))
+    assert np.abs(Y).max() > 0.5  # a hard manoeuvre: the outputs move by radians
+    assert worst < 1e-12, worst

@@ -327,10 +327,12 @@ def _step_data(des: _Design) -> str:
             ("Phi", "[FDF_NACT_ALLOC * FDF_NACT_ALLOC]", lambda a: pad(a.Phi, na, na)),
             ("Gam", "[FDF_NACT_ALLOC * FDF_MU]", lambda a: pad(a.Gam, na, mu)[:max(na, 1), :mu]),
             ("C", "[FDF_MU * FDF_NACT_ALLOC]", lambda a: pad(a.C, mu, na)),
-            ("D", "[FDF_MU * FDF_MU]", lambda a: a.D)):
+            ("D", "[FDF_MU * FDF_MU]", lambda a: a.D),
+            ("Ex", "[FDF_N * FDF_NACT_ALLOC]", lambda a: pad(a.Ex, des.d0.n, na)),
+            ("Eu", "[FDF_N * FDF_MU]", lambda a: a.Eu)):
+        sizes = {"FDF_NACT_ALLOC": 1, "FDF_MU": mu, "FDF_N": des.d0.n}
         values = [get(a) if a is not None else np.zeros(np.prod(
-            [{"FDF_NACT_ALLOC": 1, "FDF_MU": mu}[x] for x in dims[1:-1].split(" * ")]))
-            for a in acts]
+            [sizes[x] for x in dims[1:-1].split(" * ")])) for a in acts]
         out.append(_array("double", f"fdf_act_{name}", "[FDF_NSTEPS]" + dims, values))
     return "".join(out)
 

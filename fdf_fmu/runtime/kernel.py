@@ -628,6 +628,8 @@ class DetectorKernel:
         d, st = ctx.d, self._state
         ub = u if ctx.act is None else ctx.act.positions(st.act, u[None])[0][0]
         z = st.z.reshape(d.nf, d.n) @ d.Phi.T + ub @ d.Gam.T
+        if ctx.act is not None:  # the airframe's exact input term (ActuatorLine)
+            z = z + ctx.act.correction(st.act, u[None])
         est = st.est
         if st.isolated[0]:
             est = predict_regressors(ctx, est, int(st.isolated[0]) - 1, ub)
@@ -738,6 +740,8 @@ class DetectorKernel:
         lay = d.layout
         # [z', r, a, p, u, y] = [z, u, y] @ M^T; then every moving mean square at once
         out = np.concatenate((st.z, Ub, Y), axis=1) @ d.MTx
+        if ctx.act is not None:  # every filter's prediction: the airframe's exact input term
+            out[:, lay.z] += np.tile(ctx.act.correction(st.act, U), d.nf)
         r = out[:, lay.r]
         m = evl.measures(ev, st.S, out[:, lay.tail], st.alarm_time, h)
         t = st.t

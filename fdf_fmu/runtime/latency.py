@@ -64,8 +64,12 @@ class ActuatorLine:
     The filter bank is designed on the airframe (inputs: positions); the actuators run
     open loop on the commands beside it, exactly under the zero-order hold:
     ``x_a' = Φ_a x_a + Γ_a u``, ``δ = C_a x_a + D_a u``.  Over a step the airframe sees
-    the continuous position, the bank its sample ``δ_k`` (the seed's residuals are then
-    exact to ``O(h δ̇)``); the diagnosis runs on the augmented model and is exact.
+    the continuous position, not its sample ``δ_k``: its exact input term is the
+    augmented model's ``Φ_xa x_a + Γ_x u``, not ``Γ δ_k``.  :meth:`correction` is the
+    difference, which every filter's prediction adds, so a fault-free residual is exact
+    (round-off without noise).  The estimator's reference signal and the input measure
+    use ``δ_k``, the modelled position; a damage's effect then leaves the detection
+    space by ``O(h δ̇)`` only.  The diagnosis runs on the augmented model and is exact.
 
     Parameters
     ----------
@@ -97,7 +101,18 @@ class ActuatorLine:
         self.Phi, self.Gam = zoh(A, B, h)
         self.C, self.D = C, D
         self.n = A.shape[0]
+        # the airframe rows of the augmented model's exact step, less what Γ δ_k gives
+        n = model.aircraft_model().n_states
+        Phi_aug, Gam_aug = zoh(model.A, model.B, h)
+        Gam0 = zoh(model.aircraft_model().A, model.aircraft_model().B, h)[1]
+        self.Ex = Phi_aug[:n, n:] - Gam0 @ C
+        self.Eu = Gam_aug[:n] - Gam0 @ D
 
     def positions(self, xa, U):
         """``(δ, x_a')``: the positions held over the step and the next actuator state."""
         return xa @ self.C.T + U @ self.D.T, xa @ self.Phi.T + U @ self.Gam.T
+
+    def correction(self, xa, U):
+        """``(B, n)``: what the airframe's exact input term over the step adds to
+        ``Γ δ_k``: ``(Φ_xa - Γ C_a) x_a + (Γ_x - Γ D_a) u``."""
+        return xa @ self.Ex.T + U @ self.Eu.T

@@ -116,11 +116,14 @@ void fdf_stacked_product(const double *M, int rows, const double *s, int ns,
 }
 
 void fdf_bank(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
-              const double *y)
+              const double *y, const double *corr)
 {
-    int i, any = 0;
+    int i, f, any = 0;
     fdf_stacked_product(fdf_M[step->design], FDF_NROW, prev->z, FDF_NZ, u, y, step->prod);
     memcpy(next->z, step->prod, sizeof next->z);
+    for (f = 0; f < FDF_NF; f++)
+        for (i = 0; i < FDF_N; i++)
+            next->z[f * FDF_N + i] += corr[i];
     mean_squares(prev, next, step, u, y);
     evaluate(prev, next, step);
     step->time = prev->t;
@@ -152,10 +155,10 @@ int fdf_skip(const FdfState *prev, FdfState *next, const double *command, double
              int design)
 {
     const double *Phi = fdf_Phi[design], *Gam = fdf_Gam[design];
-    double u[FDF_MU];  /* the bank's inputs: the surface positions */
+    double u[FDF_MU], corr[FDF_N];  /* the bank's inputs: the surface positions */
     int f, i, j, c, finite = 1;
     *next = *prev;
-    fdf_actuator_positions(prev, next, command, design, u);
+    fdf_actuator_positions(prev, next, command, design, u, corr);
     for (f = 0; f < FDF_NF; f++)
         for (i = 0; i < FDF_N; i++) {
             double acc = 0.0, bu = 0.0;
@@ -163,7 +166,7 @@ int fdf_skip(const FdfState *prev, FdfState *next, const double *command, double
                 acc += prev->z[f * FDF_N + j] * Phi[i * FDF_N + j];
             for (j = 0; j < FDF_MU; j++)
                 bu += u[j] * Gam[i * FDF_MU + j];
-            next->z[f * FDF_N + i] = acc + bu;
+            next->z[f * FDF_N + i] = FDF_ACTUATED ? (acc + bu) + corr[i] : acc + bu;
             finite &= isfinite(next->z[f * FDF_N + i]) != 0;
         }
     if (prev->isolated) {

@@ -858,14 +858,25 @@ void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const
 
 /* The modelled surface positions when the inputs are commands (runtime/latency.py
  * ActuatorLine.positions): delta = C_a x_a + D_a u held over the step, x_a' = Phi_a x_a +
- * Gam_a u; the bank runs on delta, the diagnosis on u.  Without actuators delta = u. */
+ * Gam_a u; the bank runs on delta, the diagnosis on u; corr = Ex x_a + Eu u, what the
+ * airframe's exact input term adds to Gam delta (ActuatorLine.correction).  Without
+ * actuators delta = u and corr = 0. */
 void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,
-                            double *delta)
+                            double *delta, double *corr)
 {
     int i, l;
     if (!FDF_ACTUATED) {
         memcpy(delta, u, FDF_MU * sizeof *u);
+        memset(corr, 0, FDF_N * sizeof *corr);
         return;
+    }
+    for (i = 0; i < FDF_N; i++) {
+        double a = 0.0, b = 0.0;
+        for (l = 0; l < FDF_NACT; l++)
+            a += prev->act[l] * fdf_act_Ex[design][i * FDF_NACT_ALLOC + l];
+        for (l = 0; l < FDF_MU; l++)
+            b += u[l] * fdf_act_Eu[design][i * FDF_MU + l];
+        corr[i] = a + b;
     }
     for (i = 0; i < FDF_MU; i++) {
         double a = 0.0, b = 0.0;

@@ -145,6 +145,9 @@ extern const double fdf_act_Phi[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_NACT_ALLOC];
 extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
 extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
 extern const double fdf_act_D[FDF_NSTEPS][FDF_MU * FDF_MU];
+/* the airframe's exact input term over a step less Gam delta (ActuatorLine.correction) */
+extern const double fdf_act_Ex[FDF_NSTEPS][FDF_N * FDF_NACT_ALLOC];
+extern const double fdf_act_Eu[FDF_NSTEPS][FDF_N * FDF_MU];
 extern const double fdf_dg_C[FDF_MY * FDF_NA], fdf_dg_D[FDF_MY * FDF_MU];
 extern const double fdf_dg_Ac[FDF_NA * FDF_NA], fdf_dg_Bc[FDF_NA * FDF_MU];
 extern const double fdf_dg_prior[FDF_DG_NN];
@@ -180,8 +183,9 @@ void fdf_reset(FdfState *st);
  * part for the bank and for the pairing check alike */
 void fdf_stacked_product(const double *M, int rows, const double *s, int ns,
                          const double *u, const double *y, double *out);
+/* corr: added to every filter's prediction (the airframe's exact input term) */
 void fdf_bank(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
-              const double *y);
+              const double *y, const double *corr);
 void fdf_isolation(const FdfState *prev, FdfState *next, FdfStep *step);
 void fdf_estimator(const FdfState *prev, FdfState *next, FdfStep *step, const double *u);
 void fdf_advance_clock(const FdfState *prev, FdfState *next, double h);
@@ -194,7 +198,7 @@ int fdf_diagnosis_evaluates(const FdfState *prev);
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design);
 int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size);
 void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,
-                            double *delta);
+                            double *delta, double *corr);
 /* u and y aligned by the delay line into x (m_u + m_y); the line of next advanced */
 void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const double *y,
                     double *x);

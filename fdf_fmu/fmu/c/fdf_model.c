@@ -217,7 +217,7 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
                        FdfStep *step, char *why, size_t size)
 {
     FdfState next;
-    double x[FDF_MU + FDF_MY], delta[FDF_MU];
+    double x[FDF_MU + FDF_MY], delta[FDF_MU], corr[FDF_N];
     /* the windows are copied only when this step updates them */
     size_t used = fdf_diagnosis_evaluates(&m->k) ? sizeof next : FDF_STATE_HEAD;
     memset(step, 0, sizeof *step);
@@ -233,10 +233,10 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
         y = x + FDF_MU;
     }
     /* the bank runs on the surface positions, the diagnosis on the inputs */
-    fdf_actuator_positions(&m->k, &next, u, design, delta);
+    fdf_actuator_positions(&m->k, &next, u, design, delta, corr);
     memcpy(step->bank_u, delta, sizeof delta);
     memcpy(step->bank_y, y, sizeof step->bank_y);
-    fdf_bank(&m->k, &next, step, delta, y);
+    fdf_bank(&m->k, &next, step, delta, y, corr);
     fdf_isolation(&m->k, &next, step);
     fdf_estimator(&m->k, &next, step, delta);
     fdf_diagnosis(&m->k, &next, step, u, y);
