@@ -856,3 +856,11 @@ def test_physical_limit_table_compares_each_run_with_its_own_bound():
     assert tab["limit_flight_uncertain"] == 1.0
     assert tab["median_z_min_window_uncertain"] > tab["median_z_min_window_matched"]
     assert tab["median_z_min_flight_uncertain"] > tab["median_z_min_flight_matched"]
+    # these flights have no bias: a bias-robust diagnosis gives up the biases' information
+    robust = [4 * scenario_degree_bound(
+        sc, det, t_start=r["excitation_time"],
+        t_end=min(r["excitation_time"] + det.settings.diagnosis_window, end),
+        nuisances=("initial_state", "sensor_bias"), model_uncertainty=0.005).std[0]
+        for (_, _, sc), r in zip([picked[0], picked[2], picked[3]], [rows[0], rows[2], rows[3]])]
+    assert all(b > w for b, w in zip(robust, win))
+    assert tab["median_z_min_window_bias_robust"] == pytest.approx(np.median(robust), rel=1e-12)

@@ -469,9 +469,12 @@ def _limits(sc, det, t_window):
     """``4 σ`` of the bound (the smallest Z detectable at SNR 4) for a flight's own
     fault: from rest to the end (the flight's data) and over the diagnosis window from
     ``t_window`` (initial state unknown), each matched and at the flight's uncertainty;
-    the sensor biases unknown too where the flight has them.  None where the bound does
-    not describe the flight (:func:`~fdf_fmu.flight.information.why_no_bound`) or the
-    window starts at its last sample."""
+    the sensor biases unknown too where the flight has them.  ``window_bias_robust``:
+    the window at the flight's uncertainty with the biases unknown whether or not the
+    flight has any, as a diagnosis that rides out the declared biases must take them (it
+    estimates them in every window).  None where the bound does not describe the flight
+    (:func:`~fdf_fmu.flight.information.why_no_bound`) or the window starts at its last
+    sample."""
     from ..flight.information import (flight_end, flight_nuisances, scenario_degree_bound,
                                       why_no_bound)
     end = flight_end(sc)
@@ -486,6 +489,9 @@ def _limits(sc, det, t_window):
         out[f"window_{tag}"] = 4 * scenario_degree_bound(
             sc, det, t_start=t_window, t_end=t1, nuisances=("initial_state",) + flat,
             model_uncertainty=level).std[0]
+    out["window_bias_robust"] = 4 * scenario_degree_bound(
+        sc, det, t_start=t_window, t_end=t1, nuisances=("initial_state", "sensor_bias"),
+        model_uncertainty=sc.uncertainty).std[0]
     return out
 
 
@@ -563,7 +569,9 @@ _GROUP_TABLE_TEXT = {
                       "(flight_*) and from one diagnosis window after the excitation with the "
                       "state there unknown (window_*), with the matched model and with the "
                       "flight's model uncertainty as a prior on every entry of A and B "
-                      "(*_uncertain); and the median smallest Z at SNR 4. SNR 4 is the issue's "
+                      "(*_uncertain), and in that window with the sensor biases unknown too, "
+                      "as a diagnosis that rides out the declared biases must take them "
+                      "(window_bias_robust); and the median smallest Z at SNR 4. SNR 4 is the issue's "
                       "yardstick, so the share estimates the P_D of an efficient detector "
                       "(not a strict ceiling).",
     "smallest_isolated": "The smallest Z from which every flown Z is isolated in all seeds "
