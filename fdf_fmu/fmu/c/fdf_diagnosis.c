@@ -864,34 +864,14 @@ void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const
 void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *u, int design,
                             double *delta, double *corr)
 {
-    int i, l;
+    const int nx = FDF_NACT_ALLOC;  /* the tables' row width (FDF_NACT when actuated) */
     if (!FDF_ACTUATED) {
         memcpy(delta, u, FDF_MU * sizeof *u);
         memset(corr, 0, FDF_N * sizeof *corr);
         return;
     }
-    for (i = 0; i < FDF_N; i++) {
-        double a = 0.0, b = 0.0;
-        for (l = 0; l < FDF_NACT; l++)
-            a += prev->act[l] * fdf_act_Ex[design][i * FDF_NACT_ALLOC + l];
-        for (l = 0; l < FDF_MU; l++)
-            b += u[l] * fdf_act_Eu[design][i * FDF_MU + l];
-        corr[i] = a + b;
-    }
-    for (i = 0; i < FDF_MU; i++) {
-        double a = 0.0, b = 0.0;
-        for (l = 0; l < FDF_NACT; l++)
-            a += prev->act[l] * fdf_act_C[design][i * FDF_NACT_ALLOC + l];
-        for (l = 0; l < FDF_MU; l++)
-            b += u[l] * fdf_act_D[design][i * FDF_MU + l];
-        delta[i] = a + b;
-    }
-    for (i = 0; i < FDF_NACT; i++) {
-        double a = 0.0, b = 0.0;
-        for (l = 0; l < FDF_NACT; l++)
-            a += prev->act[l] * fdf_act_Phi[design][i * FDF_NACT_ALLOC + l];
-        for (l = 0; l < FDF_MU; l++)
-            b += u[l] * fdf_act_Gam[design][i * FDF_MU + l];
-        next->act[i] = a + b;
-    }
+    affine(fdf_act_Ex[design], prev->act, nx, fdf_act_Eu[design], u, FDF_MU, FDF_N, corr);
+    affine(fdf_act_C[design], prev->act, nx, fdf_act_D[design], u, FDF_MU, FDF_MU, delta);
+    affine(fdf_act_Phi[design], prev->act, nx, fdf_act_Gam[design], u, FDF_MU, FDF_NACT,
+           next->act);
 }
