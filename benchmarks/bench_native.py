@@ -59,16 +59,20 @@ def _diagnosis_flops(dm) -> tuple:
     na, my, q, M, L = dm.na, dm.my, dm.q, dm.n_windows, dm.interval_steps
     mu, nsig = dm.Gam.shape[1], dm.n_sig_nuisance + dm.q
     nx, nn = nsig + 1, dm.n_nuisance
-    lag = (na * (na + mu) + my * na) if dm.n_lag_out else 0  # the predicted output rate
+    # the model's state rate (latencies, actuator time scales), its output rate, and the
+    # actuator time-scale drives
+    lag = (na * (na + mu) if dm.n_lag_out or dm.n_act else 0) + \
+        (my * na if dm.n_lag_out else 0) + dm.n_act * na * na
     per_step = (my * (na + mu) + my * na * nsig + my * my * nx + lag
                 + na * nx * my + nx * (nx + 1) // 2 * my + na * (na + mu + my)
                 + na * na * nsig
                 # the block's free-response rows W C Pi, their Gram, Pi' = G Pi
                 + my * na * na + na * (na + 1) // 2 * my + na ** 3)
     per_window = 3 * na ** 3 + 2 * na * na * nx + nx * nx
-    # the LU carries the signatures, the innovation and a unit vector per lag (for the
-    # lags' share of the effective degrees of freedom) as right-hand sides
-    rhs = q + 1 + dm.n_lag_in + dm.n_lag_out
+    # the LU carries the signatures, the innovation and a unit vector per penalised
+    # nuisance (for the priors' share of the effective degrees of freedom) as right-hand
+    # sides
+    rhs = q + 1 + dm.n_lag_in + dm.n_lag_out + dm.n_act
     solve = nn ** 3 // 3 + nn * nn * rhs + (q + 1) ** 2 * nn + 10 * len(dm.hyps)
     per_eval = (M + 1) * per_window + M * solve
     return 2 * per_step, 2 * per_eval, L

@@ -226,8 +226,10 @@ def load_detector(model=None, path=None) -> Detector:
     if "lag_nuisances" in raw and "lag_nuisance_std" not in raw:
         # a file from before the lag prior: it was calibrated with the lags unbounded
         raw["lag_nuisance_std"] = 0.0
-    if "diagnosis_threshold" in raw and "actuator_nuisance_std" not in raw:
-        # a file calibrated before the actuator time-scale nuisance: without it
+    calibrated = isinstance(raw.get("calibration"), dict) and \
+        isinstance(raw["calibration"].get("diagnosis"), dict)
+    if calibrated and "actuator_nuisance_std" not in raw:
+        # the diagnosis was calibrated before the actuator time-scale nuisance: without it
         raw["actuator_nuisance_std"] = 0.0
     try:
         settings = DetectorSettings.from_dict(raw)

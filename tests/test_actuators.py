@@ -285,3 +285,15 @@ def test_a_commands_models_fault_free_residual_is_exact():
         worst = max(worst, float(np.abs(k.step(U[0, i], Y[0, i], H).residual).max()))
     assert np.abs(Y).max() > 0.5  # a hard manoeuvre: the outputs move by radians
     assert worst < 1e-12, worst
+
+
+def test_replacing_every_actuator_by_none_is_refused():
+    """A model whose inputs are commands needs an actuator (as a model file without one is
+    refused); with_actuators says so instead of failing later in the kernel."""
+    m = _commands_model()
+    with pytest.raises(ModelError, match="at least one an actuator"):
+        m.with_actuators([None] * m.n_inputs)
+    with pytest.raises(ModelError, match="one entry per input"):
+        m.with_actuators(m.actuators[:2])
+    assert m.with_actuators([None] * (m.n_inputs - 1) + [m.actuators[-1]]).n_states == \
+        m.aircraft_model().n_states + m.actuators[-1].order

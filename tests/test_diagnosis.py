@@ -462,8 +462,9 @@ def test_the_actuator_prior_sits_on_the_actuator_nuisances_last():
 
 
 def test_a_file_calibrated_without_the_actuator_nuisance_keeps_it_off(tmp_path):
-    """Its threshold was calibrated without the nuisance: loading must not add it; an
-    uncalibrated file gets the default."""
+    """Its diagnosis was calibrated without the nuisance (the file holds the calibration
+    record): loading must not add it; a file saved before any calibration gets the
+    default."""
     import json
     from fdf_fmu.detector import detector_path
     data = json.loads(detector_path("fighter_h0.5km_ma0.6_fbw").read_text())
@@ -472,7 +473,15 @@ def test_a_file_calibrated_without_the_actuator_nuisance_keeps_it_off(tmp_path):
     old = load_detector("fighter_h0.5km_ma0.6_fbw", tmp_path / "old.json")
     assert old.settings.actuator_nuisance_std == 0.0
     assert old.kernel(0.01)._diagnosis_model(0.01).n_act == 0
-    data["settings"].pop("diagnosis_threshold")
+    # a detector saved before calibration (every setting written, no calibration record)
+    from fdf_fmu.bank import paper_bank
+    from fdf_fmu.calibration import default_noise_std
+    from fdf_fmu.detector import new_detector, save_detector
+    m = old.model
+    save_detector(new_detector(m, paper_bank(), default_noise_std(m)), tmp_path / "new.json")
+    data = json.loads((tmp_path / "new.json").read_text())
+    assert "diagnosis_threshold" in data["settings"]
+    data["settings"].pop("actuator_nuisance_std")
     (tmp_path / "fresh.json").write_text(json.dumps(data))
     fresh = load_detector("fighter_h0.5km_ma0.6_fbw", tmp_path / "fresh.json")
     assert fresh.settings.actuator_nuisance_std == 0.2

@@ -368,3 +368,36 @@ def test_parameter_info_declares_every_scalar_setting(detector):
         v = p["value"]
         assert (p["min"] is None or v >= p["min"]) and (p["max"] is None or v <= p["max"])
         k.set_parameter(p["name"], v)  # its own value is accepted back
+
+
+def test_a_structural_setting_restarts_the_diagnosis_before_the_first_step_only():
+    """lag_nuisances and actuator_nuisance_std change the diagnosis's nuisances (the shape
+    of its state).  Set before the first step, the kernel is the one built with them; set
+    after, it is refused naming the setting, and the flight goes on as if never asked."""
+    from fdf_fmu.detector import load_detector
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    sc = Scenario(manoeuvre="roll_doublet", amplitude=1.0, duration=2.0, step_size=0.01,
+                  seed=3, fault_surface="left_aileron", fault_degree=0.3, fault_onset=0.5,
+                  measurement_delay=fbw.model.measurement_delays)
+    t, U, _, Y, _ = flight_data([sc], fbw)
+
+    def fly(k, steps=range(len(t))):
+        return [k.step(U[0, i], Y[0, i], 0.01) for i in steps]
+
+    late = fbw.kernel(0.01)
+    late.set_parameter("lag_nuisances", 0)
+    late.set_parameter("actuator_nuisance_std", 0.0)
+    built = fbw.with_settings(lag_nuisances=0, actuator_nuisance_std=0.0).kernel(0.01)
+    for a, b in zip(fly(late), fly(built)):
+        assert a.diagnosis == b.diagnosis and np.array_equal(a.fault_degree, b.fault_degree,
+                                                             equal_nan=True)
+    assert int(a.diagnosis) == 1  # the fault was named: the comparison saw decisions
+    asked, never = fbw.kernel(0.01), fbw.kernel(0.01)
+    first = fly(asked, range(50))
+    fly(never, range(50))
+    with pytest.raises(KernelInputError, match="actuator_nuisance_std = 0.0 changes the diagnosis"):
+        asked.set_parameter("actuator_nuisance_std", 0.0)
+    assert asked.settings.actuator_nuisance_std == 0.2 and first
+    for a, b in zip(fly(asked, range(50, len(t))), fly(never, range(50, len(t)))):
+        assert np.array_equal(a.fault_degree, b.fault_degree, equal_nan=True)
+        assert a.diagnosis == b.diagnosis

@@ -506,18 +506,53 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
     does (the diagnosis's block goes to the windows first, then the open-loop step): the
     decisions and degrees that follow agree with the kernel's."""
     from fdf_fmu.flight import paper_scenario
+    codes = _skips_agree(native, detector, paper_scenario())
+    assert 1 in codes  # the fault was named after the skips
+
+
+@pytest.fixture(scope="module")
+def commands_detector(detector):
+    """Inputs are commands, no declared latency (so samples can be skipped): a
+    first-order, a biproper, a second-order actuator and an input without one; the
+    actuators' time-scale errors estimated."""
+    from dataclasses import replace
+    from fdf_fmu.model import model_from_dict
+    d = {**detector.model.to_dict(), "inputs_are": "commands",
+         "actuators": {"right_horizontal_tail": {"time_constant": 0.05},
+                       "left_horizontal_tail": {"time_constant": 0.05},
+                       "right_aileron": {"num": [2.0, 40.0], "den": [1.0, 40.0]},
+                       "rudder": {"natural_frequency": 40.0, "damping": 0.7}}}
+    return replace(detector.with_settings(actuator_nuisance_std=0.2), model=model_from_dict(d))
+
+
+def test_skipped_samples_of_a_commands_model_continue_as_the_kernels_skip(commands_detector,
+                                                                          tmp_path):
+    """The same with the actuator line: over a skipped sample the bank's prediction takes
+    the airframe's exact input term and the diagnosis the actuators' time-scale drives,
+    as the kernel's skip(); the residuals agree too."""
+    from fdf_fmu.flight import paper_scenario
+    built = _built_linux64(commands_detector, tmp_path)
+    codes = _skips_agree(built, commands_detector, paper_scenario(), residuals=True)
+    assert 1 in codes
+
+
+def _skips_agree(built, det, scenario, residuals=False) -> set:
+    """Fly the first 7.5 s of ``scenario`` through the built FMU with three samples
+    refused, against the kernel with skip(); the diagnosis codes seen."""
     from fdf_fmu.masters.fmpy_host import DISCARD, OK
     from fdf_fmu.runtime import DetectorKernel
-    U, Y, _ = _flights(detector, [paper_scenario()])
+    U, Y, _ = _flights(det, [scenario])
     U, Y = U[0, :750], Y[0, :750]
     bad = {312, 313, 547}  # one inside a block, one completing it, one alone
-    kernel = DetectorKernel.from_spec(_spec(detector))
-    inst = _instance(native)
+    kernel = DetectorKernel.from_spec(_spec(det))
+    inst = _instance(built)
     md = {v.name: v for v in inst.md.modelVariables}
-    watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)],
+    n_res = len([v for v in md if v.startswith("residual[")])
+    watch = {"Real": [md[f"fault_degree[{j}]"] for j in range(1, 6)]
+             + [md[f"residual[{j}]"] for j in range(1, n_res + 1)],
              "Integer": [md["diagnosis"], md["isolated_surface"]]}
     vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
-    worst, per_std, codes = 0.0, 0.0, set()
+    worst, per_std, res_err, codes = 0.0, 0.0, 0.0, set()
     try:
         for k in range(len(U)):
             y = Y[k].copy()
@@ -534,6 +569,9 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
             got = inst.read(watch)
             assert got["diagnosis"] == int(ref.diagnosis), k
             codes.add(got["diagnosis"])
+            r = np.array([got[f"residual[{j}]"] for j in range(1, n_res + 1)])
+            res_err = max(res_err, float(np.max(np.abs(r - ref.residual))
+                                         / max(np.max(np.abs(ref.residual)), 1e-300)))
             # the damaged surfaces' degrees (the FMU numbers surfaces as the inputs)
             z = np.sort([got[f"fault_degree[{j}]"] for j in range(1, 6)
                          if got[f"fault_degree[{j}]"] != NO_ESTIMATE])
@@ -548,8 +586,10 @@ def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
                 per_std = max(per_std, float(np.max(np.abs(z - zr) / sr)))
     finally:
         inst.close()
-    assert 1 in codes  # the fault was named after the skips
     assert worst <= TOL and per_std <= 1e-6, (worst, per_std)
+    if residuals:
+        assert res_err <= TOL, res_err
+    return codes
 
 
 def test_forged_diagnosis_state_is_refused(native):

@@ -590,9 +590,9 @@ def _eliminate(dm, gram):
     A regressor whose whitened energy in the window is below ``ENERGY_FLOOR`` counts as
     absent: such a column is round-off (a latency regressor of an output the manoeuvre
     never moves is exactly zero in one summation order and 1e-26 in another), and
-    equilibration would make it a unit regressor of pure round-off.  The lags' prior
-    precision (``dm.nuisance_prior``) is added to their Gram diagonal: with it the
-    elimination is the least squares penalised by ``Σ ε² / lag_std²``.
+    equilibration would make it a unit regressor of pure round-off.  The priors'
+    precisions (``dm.nuisance_prior``: the lags', the actuator time scales') are added to
+    their Gram diagonal: with them the elimination is the penalised least squares.
 
     One Cholesky factorisation of the whole equilibrated Gram matrix gives the Schur
     complement as ``L₂₂ L₂₂ᵀ`` (half the work of a solve against the nuisance block);
@@ -605,8 +605,9 @@ def _eliminate(dm, gram):
     unpenalised regressor counts 1, a lag counts less the more its prior outweighs its
     data, an absent regressor 0.  ``RSS_0 / (n - n_eff)`` then has mean 1 under noise at
     every window length (``docs/theory.md`` §13).  The penalised nuisances are the
-    trailing ones (the lags), so the diagonal of their block of ``(G + P)⁻¹`` comes from
-    the trailing block ``L_tt`` of the same factor: ``(L_tt L_ttᵀ)⁻¹``."""
+    trailing ones (the lags and actuator time scales), so the diagonal of their block of
+    ``(G + P)⁻¹`` comes from the trailing block ``L_tt`` of the same factor:
+    ``(L_tt L_ttᵀ)⁻¹``."""
     nn, q = dm.n_nuisance, dm.q
     prior = dm.nuisance_prior
     # equilibrated (unit diagonal): the nuisances' units differ by orders of magnitude (a
@@ -632,9 +633,9 @@ def _eliminate(dm, gram):
 
 
 def _prior_share(prior, scale, L):
-    """``tr((G + P)⁻¹ P)``: the parameters the lags' prior takes back from the fit, from
-    the Cholesky factor ``L`` of the equilibrated Gram matrix (``scale``: the nuisances'
-    equilibration, 0 for an absent regressor)."""
+    """``tr((G + P)⁻¹ P)``: the parameters the priors (of the lags and actuator time
+    scales) take back from the fit, from the Cholesky factor ``L`` of the equilibrated
+    Gram matrix (``scale``: the nuisances' equilibration, 0 for an absent regressor)."""
     pen = np.flatnonzero(prior > 0)
     if not pen.size:
         return 0.0

@@ -397,9 +397,35 @@ class DetectorKernel:
         return out
 
     def set_parameter(self, name: str, value) -> None:
-        """Change a scalar setting (see :data:`~fdf_fmu.runtime.settings.TUNABLE`)."""
-        self.settings = self.settings.with_value(name, value)
+        """Change a scalar setting (see :data:`~fdf_fmu.runtime.settings.TUNABLE`).
+
+        A setting that changes the diagnosis's structure (its nuisances, windows or
+        observer states: ``lag_nuisances``, ``actuator_nuisance_std`` between 0 and not,
+        the window settings, ``turbulence_rms`` between 0 and not) starts the diagnosis
+        afresh before the first step (and after :meth:`reset`); later it is refused with
+        :class:`KernelInputError` and nothing changes."""
+        old = self.settings
+        self.settings = old.with_value(name, value)
         self._set_arrays()
+        try:
+            fresh = dgn.DiagnosisState.zeros(self.batch, self._context(self.step_size).dm)
+        except KernelInputError:
+            self.settings = old
+            self._set_arrays()
+            raise
+        now = self._state.dg
+        if all(np.shape(getattr(fresh, k)) == np.shape(getattr(now, k))
+               for k in dgn.DiagnosisState.__slots__):
+            return
+        if np.any(self._state.t != 0):
+            self.settings = old
+            self._set_arrays()
+            raise KernelInputError(f"{name} = {value!r} changes the diagnosis's nuisances or "
+                                   "windows (the shape of its state): set it before the first "
+                                   "step or after reset(); the setting is unchanged")
+        st = self._state
+        self._state = KernelState(**{k: getattr(st, k) for k in KernelState.__slots__
+                                     if k != "dg"}, dg=fresh)
 
     # ----------------------------------------------------------------- state
     def reset(self) -> None:

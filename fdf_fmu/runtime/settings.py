@@ -138,7 +138,7 @@ TUNABLE = _parameters(
               calibrated=True),
     Parameter("lag_nuisances", "1 = the diagnosis also estimates a small lag of every input "
               "and a small latency of every output as nuisances (unmodelled actuator lag, "
-              "time-constant error, latency), 0 = not", "", "Integer", 0, 1, calibrated=True),
+              "latency), 0 = not", "", "Integer", 0, 1, calibrated=True),
     Parameter("lag_nuisance_std", "prior standard deviation of those lags and latencies: the "
               "unmodelled lag the diagnosis allows for (0: unbounded)", "s", "Real", 0.0, None,
               calibrated=True),

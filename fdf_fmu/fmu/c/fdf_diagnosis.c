@@ -54,9 +54,9 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
            NR = n + NPEN };
     double A[NN * NN], X[NN * NR], d[NN], share = 0.0;
     int i, j, k, singular = 0, present = 0;
-    /* the lags' prior precision on the diagonal (penalised least squares), equilibrated
-     * (unit diagonal) before the solve, then the ridge (diagnosis.NUISANCE_RIDGE), exactly
-     * as the kernel; a regressor of round-off energy (not above diagnosis.ENERGY_FLOOR)
+    /* the priors' precisions (lags, actuator time scales) on the diagonal (penalised
+     * least squares), equilibrated (unit diagonal) before the solve, then the ridge
+     * (diagnosis.NUISANCE_RIDGE), exactly as the kernel; a regressor of round-off energy (not above diagnosis.ENERGY_FLOOR)
      * counts as absent: d = inf scales its row and column, its right-hand side and its
      * solution to exactly 0 */
     for (i = 0; i < NN; i++) {
