@@ -2,8 +2,9 @@
 which one dominates for each surface").
 
 The diagnosis is calibrated to ride out a stated budget on the aircraft it is for (the
-model's declared latency flown): the sensor noise, the model uncertainty, an actuator model error (±20 % in τ or ω), one sample of undeclared latency,
-biases at their declared bound and turbulence up to 2°/s rms.  :func:`budget_breakdown`
+model's declared latency flown): the sensor noise, the model uncertainty, an actuator
+model error (±20 % in τ or ω, per actuator), one sample of undeclared latency, biases
+at their declared bound and turbulence up to 2°/s rms.  :func:`budget_breakdown`
 flies the calibration's fault-free flights once per item, the noise with that item alone
 (the model uncertainty with the noise), and reads every evaluated diagnosis window: the
 largest admissible single-surface evidence ``Λ_i / (1 + κ² E)``, what the decision
@@ -37,7 +38,8 @@ BUDGET_TURBULENCE = float(np.radians(2.0))
 #: Relative difference of evidence below which two items tie (the earlier one is named).
 TIE = 1e-3
 
-#: Actuator model error of the budget: truth time constants × these (±20 %), alternately.
+#: Actuator model error of the budget: each truth actuator's time scale × one of these
+#: (±20 %), drawn per actuator and flight (seeded), so errors of both signs meet.
 BUDGET_ACTUATOR_SCALES = (1.2, 0.8)
 
 
@@ -105,7 +107,9 @@ def _item_changes(item, det, sc: Scenario, uncertainty: float):
     if item == "model uncertainty":
         return {"uncertainty": uncertainty}
     if item == "actuator model error":
-        return {"actuator_scale": BUDGET_ACTUATOR_SCALES[sc.seed % 2]}
+        pick = np.random.default_rng([sc.seed, 11]).choice(BUDGET_ACTUATOR_SCALES,
+                                                            model.n_inputs)
+        return {"actuator_scale": tuple(float(c) for c in pick)}
     if item == "latency error":  # one sample more than declared
         return {"measurement_delay": tuple(d + sc.step_size for d in model.measurement_delays)}
     if item == "sensor bias":

@@ -166,6 +166,18 @@ def test_actuator_scale_equals_a_model_with_scaled_actuators():
     assert np.max(np.abs(Y - Yref)) <= 1e-11 * np.max(np.abs(Yref))
     _, _, _, Ynom, _ = flight_data([replace(sc, actuator_scale=1.0)], _stand_in(m))
     assert np.max(np.abs(Y - Ynom)) > 1e-3 * np.max(np.abs(Ynom))
+    # one scale per input: the tails and the rudder slower, the ailerons faster
+    mixed = model_from_dict({**base, "inputs_are": "commands",
+                             "actuators": {"default": {"time_constant": 0.05},
+                                           "right_aileron": {"time_constant": 0.032},
+                                           "left_aileron": {"time_constant": 0.032},
+                                           "rudder": {"natural_frequency": 32.0,
+                                                      "damping": 0.7}}})
+    per_input = replace(sc, actuator_scale=(1.25, 1.25, 0.8, 0.8, 1.25))
+    assert per_input.actuator_error and not replace(sc, actuator_scale=(1.0,) * 5).actuator_error
+    _, _, _, Yp, _ = flight_data([per_input], _stand_in(m))
+    _, _, _, Ypref, _ = flight_data([replace(sc, actuator_scale=1.0)], _stand_in(mixed))
+    assert np.max(np.abs(Yp - Ypref)) <= 1e-11 * np.max(np.abs(Ypref))
 
 
 def test_measurement_delay_and_bias_shift_and_offset_the_outputs(det):
@@ -219,7 +231,11 @@ def test_turbulence_has_its_stationary_covariance(det):
     ({"extra_faults": ("rudder",)}, r"extra_faults\[0\] must be \(surface, degree, onset\)"),
     ({"actuator_lag": -0.01}, "actuator_lag must be a finite number >= 0.0, got -0.01"),
     ({"actuator_scale": 1.2}, "actuator_scale = 1.2 needs a model whose inputs are commands"),
-    ({"actuator_scale": 0.0}, "actuator_scale must be a finite number > 0.0"),
+    ({"actuator_scale": 0.0}, "actuator_scale of input 'right_horizontal_tail' must be a "
+                              "finite number > 0, got 0.0"),
+    ({"actuator_scale": (1.0, 1.0, float("nan"), 1.0, 1.0)},
+     "actuator_scale of input 'right_aileron' must be a finite number > 0, got nan"),
+    ({"actuator_scale": (1.1, 0.9)}, "actuator_scale must be one number or one per input"),
     ({"measurement_delay": 0.015}, r"measurement_delay of output 'alpha' = 0.015 s must be >= 0 "
                                    r"and a multiple of the step 0.01 s"),
     ({"measurement_delay": (0.01, 0.02)}, "one number or one per output"),

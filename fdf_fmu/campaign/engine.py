@@ -161,6 +161,13 @@ def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
 _DIAGNOSIS_COLUMNS = ("diagnosis", "false_mismatch", "all_damage_named", "wrong_surface_valid")
 
 
+def _farthest_from_one(scale) -> float:
+    """A flight's actuator time scale for its row: the one farthest from 1 in ratio
+    (one number, or one per input)."""
+    v = np.atleast_1d(np.asarray(scale, float))
+    return float(v[np.argmax(np.abs(np.log(v)))])
+
+
 def _realism_columns(sc, res, input_names, model) -> dict:
     """The realism effects of a flight and its diagnosis, one column each.
 
@@ -177,7 +184,8 @@ def _realism_columns(sc, res, input_names, model) -> dict:
     second = sc.extra_faults[0] if sc.extra_faults else (NO_FAULT, 0.0, float("nan"))
     out = {"second_fault_surface": second[0], "second_fault_degree": float(second[1]),
            "second_fault_onset": float(second[2]), "actuator_lag": float(sc.actuator_lag),
-           "actuator_scale": float(sc.actuator_scale), "turbulence_rms": float(sc.turbulence_rms)}
+           "actuator_scale": _farthest_from_one(sc.actuator_scale),
+           "turbulence_rms": float(sc.turbulence_rms)}
     delay = np.atleast_1d(np.asarray(sc.measurement_delay, float))
     out["measurement_delay_max"] = float(delay.max())
     bias = np.atleast_1d(np.asarray(sc.sensor_bias, float))

@@ -516,7 +516,7 @@ def why_no_bound(sc: Scenario, detector) -> str | None:
         return "no sensor noise"
     if not detector.settings.output_noise_std:
         return "the detector documents no output_noise_std"
-    if sc.turbulence_rms > 0 or sc.actuator_lag > 0 or sc.actuator_scale != 1.0:
+    if sc.turbulence_rms > 0 or sc.actuator_lag > 0 or sc.actuator_error:
         return "turbulence or an actuator error the bound does not model"
     declared = np.asarray(model.measurement_delays, float)
     if not np.allclose(np.broadcast_to(np.asarray(sc.measurement_delay, float),

@@ -221,7 +221,7 @@ def scenario_setup(sc: Scenario, detector):
     bias = sc.biases(model)
     if np.any(bias != 0):
         noise = noise + bias
-    plant = truth_plant(model, sc) if sc.actuator_scale != 1.0 else \
+    plant = truth_plant(model, sc) if sc.actuator_error else \
         perturbed_model(model, sc.uncertainty, sc.seed)
     return t, U, noise, plant
 

@@ -94,9 +94,10 @@ class Scenario:
     actuator_lag : float
         An unmodelled first-order lag ``τ`` (s) between the recorded ``u`` and the
         plant (0 = none).
-    actuator_scale : float
+    actuator_scale : float or tuple of float
         Truth actuators slower (> 1) or faster (< 1) than modelled: time constants
-        times it, natural frequencies divided by it (models whose inputs are commands).
+        times it, natural frequencies divided by it (models whose inputs are commands);
+        one number for every actuator or one per input (:meth:`actuator_scales`).
     measurement_delay : float or tuple of float
         Per output (or one for all), seconds, a multiple of the step:
         ``y_k = y(t_k - d_j)``, the output at rest (0) before ``t = 0``.
@@ -121,7 +122,7 @@ class Scenario:
     name: str = "custom"
     extra_faults: tuple = ()
     actuator_lag: float = 0.0
-    actuator_scale: float = 1.0
+    actuator_scale: float | tuple = 1.0
     measurement_delay: float | tuple = 0.0
     sensor_bias: float | tuple = 0.0
     turbulence_rms: float = 0.0
@@ -164,14 +165,15 @@ class Scenario:
     def _validate_effects(self, model: LinearModel):
         """The truth-plant effects (all off by default)."""
         self.faults(model)
-        for k, lo, strict in (("actuator_lag", 0.0, False), ("actuator_scale", 0.0, True),
-                              ("turbulence_rms", 0.0, False), ("turbulence_time", 0.0, True)):
+        for k, lo, strict in (("actuator_lag", 0.0, False), ("turbulence_rms", 0.0, False),
+                              ("turbulence_time", 0.0, True)):
             v = getattr(self, k)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v) \
                     or v < lo or (strict and v == lo):
                 raise ScenarioError(f"scenario {k} must be a finite number "
                                     f"{'>' if strict else '>='} {lo}, got {v!r}")
-        if self.actuator_scale != 1.0 and model.inputs_are != "commands":
+        self.actuator_scales(model)
+        if self.actuator_error and model.inputs_are != "commands":
             raise ScenarioError(f"scenario actuator_scale = {self.actuator_scale!r} needs a model "
                                 f"whose inputs are commands through actuators; model "
                                 f"{model.name!r} has inputs_are = {model.inputs_are!r}")
@@ -232,6 +234,36 @@ class Scenario:
     def biases(self, model: LinearModel) -> np.ndarray:
         """The sensor bias per output (output's unit)."""
         return self._per_output("sensor_bias", model)
+
+    @property
+    def actuator_error(self) -> bool:
+        """Whether any truth actuator's time scale differs from the model's."""
+        return bool(np.any(np.asarray(self.actuator_scale, float) != 1.0))
+
+    def actuator_scales(self, model: LinearModel) -> np.ndarray:
+        """The truth actuators' time scale per input (relative to the model's).
+
+        Raises
+        ------
+        ScenarioError
+            Not one number or one per input, or a scale that is not finite and > 0,
+            naming the input and the value.
+        """
+        v = self.actuator_scale
+        if isinstance(v, (int, float)) and not isinstance(v, bool):
+            vals = np.full(model.n_inputs, v, float)
+        elif isinstance(v, (tuple, list)) and len(v) == model.n_inputs and not any(
+                isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
+            vals = np.array(v, float)
+        else:
+            raise ScenarioError(f"scenario actuator_scale must be one number or one per input "
+                                f"({model.n_inputs}: {', '.join(model.input_names)}), got "
+                                f"{v!r:.100}")
+        bad = np.flatnonzero(~(np.isfinite(vals) & (vals > 0)))
+        if bad.size:
+            raise ScenarioError(f"scenario actuator_scale of input {model.input_names[bad[0]]!r} "
+                                f"must be a finite number > 0, got {float(vals[bad[0]])!r}")
+        return vals
 
     def delay_steps(self, model: LinearModel) -> np.ndarray:
         """The measurement delay per output, in steps.
@@ -323,11 +355,12 @@ def turbulence_states(model: LinearModel) -> list[int]:
 
 def truth_plant(model: LinearModel, sc: Scenario) -> LinearModel:
     """The plant a flight flies: the perturbed model, its actuators time-scaled by
-    ``sc.actuator_scale`` (same states as the model)."""
+    ``sc.actuator_scales`` (same states as the model)."""
     plant = perturbed_model(model, sc.uncertainty, sc.seed)
-    if sc.actuator_scale != 1.0:
-        plant = plant.with_actuators([None if a is None else a.time_scaled(sc.actuator_scale)
-                                      for a in plant.actuators])
+    if sc.actuator_error:
+        plant = plant.with_actuators([None if a is None else a.time_scaled(float(c))
+                                      for a, c in zip(plant.actuators,
+                                                      sc.actuator_scales(model))])
     return plant
 
 
