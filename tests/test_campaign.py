@@ -635,6 +635,23 @@ def test_sensor_bias_is_a_fraction_of_the_bound_with_seeded_signs():
     assert again == [sc.sensor_bias for _, _, sc in c.scenarios()]
 
 
+def test_actuator_scale_error_has_a_seeded_sign_per_actuator():
+    """Each truth actuator's time scale is 1 ± e with its own seeded sign: both signs
+    meet in one flight, every actuator sees both over the runs, and the same campaign
+    draws the same."""
+    c = load_campaign(default_campaign_path().parent / "actuator_error.toml")
+    scales = np.array([sc.actuator_scale for _, _, sc in c.scenarios()])
+    e = np.abs(scales - 1.0)
+    assert scales.shape == (c.runs, 5)
+    np.testing.assert_allclose(e, e[:, :1] * np.ones((1, 5)), rtol=0, atol=1e-15)
+    assert e.max() <= 0.2 and e.min() >= 0
+    up = scales > 1
+    assert (up.any(axis=1) & (~up).any(axis=1)).mean() > 0.8  # mixed signs in a flight
+    assert (up.any(axis=0) & (~up).any(axis=0)).all()
+    again = load_campaign(default_campaign_path().parent / "actuator_error.toml").scenarios()
+    assert np.array_equal(np.array([sc.actuator_scale for _, _, sc in again]), scales)
+
+
 def test_measurement_delay_per_output_and_effects_reach_the_scenario():
     c = _camp(fault_surface="none", measurement_delay={"alpha": 0.02, "beta": 0.01},
               actuator_lag=0.005, turbulence_rms=0.01)
@@ -667,6 +684,8 @@ def test_measurement_delay_per_output_and_effects_reach_the_scenario():
     ({"measurement_delay": -0.01}, "must be seconds >= 0"),
     ({"actuator_scale": 1.2}, "inputs_are"),
     ({"actuator_scale": 0.0}, "must be > 0"),
+    ({"actuator_scale_error": 0.1}, "inputs_are"),
+    ({"actuator_scale_error": 1.0}, "a relative error in [0, 1)"),
     ({"sensor_bias": -0.5}, "must be >= 0"),
     ({"actuator_lag": "fast"}, "must be a finite number"),
     ({"second_fault_onset": "later", "fault_surface": "rudder", "fault_degree": 0.2},

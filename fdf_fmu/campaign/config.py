@@ -30,6 +30,11 @@ same flights as before they existed):
     An unmodelled first-order lag (s) between the recorded command and the plant.
 ``actuator_scale``
     Truth actuators slower (> 1) than the model's (models whose inputs are commands).
+``actuator_scale_error``
+    A relative time-scale error ``e`` in [0, 1) of every truth actuator with a seeded
+    random sign per input (``numpy.random.default_rng([scenario seed, 13])``): actuator
+    ``i``'s scale is ``actuator_scale × (1 ± e)``, so errors of both signs meet in one
+    flight.
 ``measurement_delay``
     Seconds (every output), ``{output = seconds, ...}`` (the others 0) or
     ``"declared"`` (the model's declared latency); multiples of the step.
@@ -204,6 +209,7 @@ FACTORS = {
     "measurement_delay": ("delay", 0.0),
     "sensor_bias": ("real", 0.0),
     "turbulence_rms": ("real", 0.0),
+    "actuator_scale_error": ("real", 0.0),
 }
 
 _TOP_KEYS = {"name", "description", "model", "detector", "settings", "thresholds", "seed",
@@ -427,7 +433,12 @@ def _effects(values: dict, facts: ModelFacts | None, seed: int, other_rng) -> di
     for name in ("actuator_lag", "turbulence_rms"):
         if values[name] > 0:
             out[name] = float(values[name])
-    if values["actuator_scale"] != 1.0:
+    if values["actuator_scale_error"] > 0:
+        sign = np.random.default_rng([seed, 13]).choice([-1.0, 1.0], len(facts.surfaces))
+        out["actuator_scale"] = tuple(float(values["actuator_scale"]
+                                            * (1.0 + g * values["actuator_scale_error"]))
+                                      for g in sign)
+    elif values["actuator_scale"] != 1.0:
         out["actuator_scale"] = float(values["actuator_scale"])
     delay = values["measurement_delay"]
     if delay == DECLARED:
@@ -640,6 +651,8 @@ def _factor_spec(source, where, name, raw, facts: ModelFacts):
             _err(source, where, f"must be >= 0, got {lo!r}")
         if name == "actuator_scale" and lo <= 0:
             _err(source, where, f"must be > 0 (1 = the modelled actuators), got {lo!r}")
+        if name == "actuator_scale_error" and not (0 <= lo and hi < 1):
+            _err(source, where, f"a relative error in [0, 1), got {hi if hi >= 1 else lo!r}")
         if name in ("duration", "step_size") and lo <= 0:
             _err(source, where, f"must be > 0, got {lo!r}")
     return spec
@@ -832,11 +845,12 @@ def _check_group_effects(source, where, factors: dict, det) -> None:
     if seconds and hi >= max(factors["duration"]["values"]):
         _err(source, f"{where} second_fault_onset", f"onset up to {hi} s is not inside the "
                                                     f"flight ({max(factors['duration']['values'])} s)")
-    if any(v != 1.0 for v in _spec_numbers(factors["actuator_scale"])) and \
-            model.inputs_are != "commands":
-        _err(source, f"{where} actuator_scale", f"needs a model whose inputs are commands through "
-                                                f"actuators; model {model.name!r} has inputs_are = "
-                                                f"{model.inputs_are!r}")
+    for key, off in (("actuator_scale", 1.0), ("actuator_scale_error", 0.0)):
+        if any(v != off for v in _spec_numbers(factors[key])) and \
+                model.inputs_are != "commands":
+            _err(source, f"{where} {key}", f"needs a model whose inputs are commands through "
+                                           f"actuators; model {model.name!r} has inputs_are = "
+                                           f"{model.inputs_are!r}")
     if any(v > 0 for v in _spec_numbers(factors["turbulence_rms"])):
         try:
             turbulence_states(model)
