@@ -31,7 +31,7 @@ import numpy as np
 
 from .detector import Detector
 from .errors import ModelError, ScenarioError
-from .manoeuvres import ManoeuvreError, manoeuvre
+from .manoeuvres import why_unusable
 from .flight import Scenario, flight_data
 from .masters.inprocess import run_batch
 
@@ -191,11 +191,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
 def _usable(mv, model) -> bool:
     """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
     every model)."""
-    try:
-        manoeuvre(mv, np.zeros(1), model.input_names)
-        return True
-    except ManoeuvreError:
-        return False
+    return why_unusable(mv, model.input_names) is None
 
 
 #: Coverage of ±2σ the degree's model-error level is calibrated for.

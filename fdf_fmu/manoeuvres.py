@@ -20,7 +20,7 @@ import numpy as np
 from .errors import ManoeuvreError
 from .model import zoh
 
-__all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError",
+__all__ = ["MANOEUVRES", "manoeuvre", "why_unusable", "load_manoeuvre_csv", "ManoeuvreError",
            "MODEL_MANOEUVRES", "model_manoeuvre", "ManoeuvreInfo", "format_manoeuvre_info",
            "default_envelope", "resolve_envelope", "pulse_train", "schroeder_multisine",
            "crest_factor"]
@@ -133,6 +133,16 @@ def manoeuvre(name: str, t, input_names, amplitude: float = 1.0, input_units=Non
     if input_units is not None:
         U = U * np.array([1.0 / DEG if u == "deg" else 1.0 for u in input_units])
     return U
+
+
+def why_unusable(name: str, input_names) -> str | None:
+    """Why the named manoeuvre cannot drive a model with these inputs (the fighter's
+    role-based profiles need its surfaces), None when it can."""
+    try:
+        manoeuvre(name, np.zeros(1), input_names)
+    except ManoeuvreError as exc:
+        return str(exc)
+    return None
 
 
 def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:

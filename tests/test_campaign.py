@@ -883,3 +883,17 @@ def test_physical_limit_table_compares_each_run_with_its_own_bound():
         for (_, _, sc), r in zip([picked[0], picked[2], picked[3]], [rows[0], rows[2], rows[3]])]
     assert all(b > w for b, w in zip(robust, win))
     assert tab["median_z_min_window_bias_robust"] == pytest.approx(np.median(robust), rel=1e-12)
+
+
+def test_a_manoeuvre_that_does_not_fit_the_model_is_refused_at_load():
+    """The fighter's role-based doublets need its surfaces: on the F-16 lateral model the
+    campaign is refused when it is read, naming the manoeuvre and the model, not in a
+    worker after the runs began."""
+    data = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
+                                "manoeuvre": ["hard", "roll_doublet"]}]}
+    with pytest.raises(CampaignError) as exc:
+        campaign_from_dict(data, model="f16_lateral_502fts")
+    assert "'roll_doublet' does not fit model 'f16_lateral_502fts'" in str(exc.value)
+    ok = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
+                              "manoeuvre": ["hard", "gentle"]}]}
+    assert campaign_from_dict(ok, model="f16_lateral_502fts").runs == 10
