@@ -371,9 +371,10 @@ def test_parameter_info_declares_every_scalar_setting(detector):
 
 
 def test_a_structural_setting_restarts_the_diagnosis_before_the_first_step_only():
-    """lag_nuisances and actuator_nuisance_std change the diagnosis's nuisances (the shape
-    of its state).  Set before the first step, the kernel is the one built with them; set
-    after, it is refused naming the setting, and the flight goes on as if never asked."""
+    """lag_nuisances, actuator_nuisance_std or turbulence_rms fix the diagnosis's
+    nuisances and observer.  Set before the first step, the kernel is the one built with
+    them; a new value after is refused naming the setting and the built value, and the
+    flight goes on as if never asked."""
     from fdf_fmu.detector import load_detector
     fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
     sc = Scenario(manoeuvre="roll_doublet", amplitude=1.0, duration=2.0, step_size=0.01,
@@ -397,7 +398,25 @@ def test_a_structural_setting_restarts_the_diagnosis_before_the_first_step_only(
     fly(never, range(50))
     with pytest.raises(KernelInputError, match="actuator_nuisance_std = 0.0 changes the diagnosis"):
         asked.set_parameter("actuator_nuisance_std", 0.0)
+    # the same shapes, another observer: refused too
+    with pytest.raises(KernelInputError, match=r"turbulence_rms = 0.02 changes .*\(built with 0.0349"):
+        asked.set_parameter("turbulence_rms", 0.02)
+    asked.set_parameter("turbulence_rms", fbw.settings.turbulence_rms)  # no change: fine
+    asked.set_parameter("diagnosis_threshold", fbw.settings.diagnosis_threshold)  # not structural
     assert asked.settings.actuator_nuisance_std == 0.2 and first
     for a, b in zip(fly(asked, range(50, len(t))), fly(never, range(50, len(t)))):
         assert np.array_equal(a.fault_degree, b.fault_degree, equal_nan=True)
         assert a.diagnosis == b.diagnosis
+
+
+def test_the_native_fmu_fixes_the_kernels_structural_settings():
+    """The C refuses at run time exactly the settings the kernel takes before the first
+    step only (one list: settings.DIAGNOSIS_STRUCTURE)."""
+    import re
+    from pathlib import Path
+    import fdf_fmu
+    from fdf_fmu.runtime.settings import DIAGNOSIS_STRUCTURE
+    c = (Path(fdf_fmu.__file__).parent / "fmu" / "c" / "fdf_bank.c").read_text()
+    block = c[c.index("else if ((p == FDF_P_DIAGNOSIS_WINDOW"):c.index("&& value != q->start")]
+    names = {m.lower() for m in re.findall(r"FDF_P_([A-Z_]+)", block)}
+    assert names == set(DIAGNOSIS_STRUCTURE)

@@ -55,6 +55,7 @@ import numpy as np
 
 from ..errors import FdfError
 from . import packaging
+from ..runtime.settings import DIAGNOSIS_STRUCTURE
 from .interface import NO_ESTIMATE, NOT_DETECTED, filter_interface
 
 __all__ = ["build_native_fmu", "NativeBuildError", "NATIVE_IDENTIFIER", "NATIVE_SOURCES",
@@ -452,12 +453,9 @@ def _documentation(des: _Design, identifier: str) -> bytes:
          "and puts the instance in the FMI error state until fmi2SetFMUstate or fmi2Reset."
          "</p>"),
         ("Diagnosis", "<p>The hypothesis-tested diagnosis runs as in the kernel. Its "
-         "windows, blocks and observer are generated tables: diagnosis_window, "
-         "diagnosis_window_spacing, diagnosis_interval, lag_nuisances, lag_nuisance_std, "
-         "actuator_nuisance_std, "
-         "turbulence_rms and "
-         "turbulence_time "
-         "keep their built values (another value is refused with fmi2Error; rebuild to "
+         "windows, blocks and observer are generated tables: "
+         + ", ".join(DIAGNOSIS_STRUCTURE[:-1]) + " and " + DIAGNOSIS_STRUCTURE[-1] +
+         " keep their built values (another value is refused with fmi2Error; rebuild to "
          "change them). With a declared measurement delay a sample that cannot be used "
          "is fmi2Error (the delay line cannot skip it).</p>"),
     ]

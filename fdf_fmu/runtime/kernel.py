@@ -35,7 +35,7 @@ from .estimator import (DEGREE_ESTIMATING, DEGREE_NONE, DEGREE_OUT_OF_RANGE, DEG
                         EstimatorLayout, EstimatorState, estimate, step_matrices, predict_regressors)
 from . import diagnosis as dgn
 from .latency import ActuatorLine, DelayLine
-from .settings import TUNABLE, DetectorSettings
+from .settings import DIAGNOSIS_STRUCTURE, TUNABLE, DetectorSettings
 from .spec import SPEC_FORMAT, Discretisation, build_spec, read_spec
 from .state import FieldSpec, dump_state, load_state
 
@@ -399,30 +399,28 @@ class DetectorKernel:
     def set_parameter(self, name: str, value) -> None:
         """Change a scalar setting (see :data:`~fdf_fmu.runtime.settings.TUNABLE`).
 
-        A setting that changes the diagnosis's structure (its nuisances, windows or
-        observer states: ``lag_nuisances``, ``actuator_nuisance_std`` between 0 and not,
-        the window settings, ``turbulence_rms`` between 0 and not) starts the diagnosis
-        afresh before the first step (and after :meth:`reset`); later it is refused with
+        A setting of :data:`~fdf_fmu.runtime.settings.DIAGNOSIS_STRUCTURE` (the
+        diagnosis's windows, nuisances or observer) starts the diagnosis afresh before
+        the first step (and after :meth:`reset`); later a new value is refused with
         :class:`KernelInputError` and nothing changes."""
         old = self.settings
-        self.settings = old.with_value(name, value)
+        new = old.with_value(name, value)
+        structural = name in DIAGNOSIS_STRUCTURE and getattr(new, name) != getattr(old, name)
+        if structural and np.any(self._state.t != 0):
+            raise KernelInputError(f"{name} = {value!r} changes the diagnosis's windows, "
+                                   f"nuisances or observer (built with {getattr(old, name)!r}): "
+                                   "set it before the first step or after reset(); the setting "
+                                   "is unchanged")
+        self.settings = new
         self._set_arrays()
+        if not structural:
+            return
         try:
             fresh = dgn.DiagnosisState.zeros(self.batch, self._context(self.step_size).dm)
         except KernelInputError:
             self.settings = old
             self._set_arrays()
             raise
-        now = self._state.dg
-        if all(np.shape(getattr(fresh, k)) == np.shape(getattr(now, k))
-               for k in dgn.DiagnosisState.__slots__):
-            return
-        if np.any(self._state.t != 0):
-            self.settings = old
-            self._set_arrays()
-            raise KernelInputError(f"{name} = {value!r} changes the diagnosis's nuisances or "
-                                   "windows (the shape of its state): set it before the first "
-                                   "step or after reset(); the setting is unchanged")
         st = self._state
         self._state = KernelState(**{k: getattr(st, k) for k in KernelState.__slots__
                                      if k != "dg"}, dg=fresh)

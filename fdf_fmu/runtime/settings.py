@@ -159,6 +159,14 @@ TUNABLE = _parameters(
 #: the FMU declares them fixed (settable before initialisation only).
 CALIBRATED = tuple(name for name, p in TUNABLE.items() if p.calibrated)
 
+#: Settings that fix the diagnosis's structure (its windows and blocks, nuisances and
+#: observer): its state means something only under the values it was built with, so the
+#: kernel takes a change before the first step only, and the native FMU fixes them at
+#: build.
+DIAGNOSIS_STRUCTURE = ("diagnosis_window", "diagnosis_window_spacing", "diagnosis_interval",
+                       "lag_nuisances", "lag_nuisance_std", "actuator_nuisance_std",
+                       "turbulence_rms", "turbulence_time")
+
 #: Settings that hold one real number per surface, output or filter (lengths: ``validate``).
 _VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
             "noise_power_direction", "noise_power_filter", "degree_model_error_weights")
