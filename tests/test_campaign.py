@@ -897,3 +897,19 @@ def test_a_manoeuvre_that_does_not_fit_the_model_is_refused_at_load():
     ok = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
                               "manoeuvre": ["hard", "gentle"]}]}
     assert campaign_from_dict(ok, model="f16_lateral_502fts").runs == 10
+
+
+def test_the_worst_case_search_flies_only_manoeuvres_that_fit_the_model():
+    """By default it searches the manoeuvres that can drive the model; one named that
+    cannot is refused when the campaign is read."""
+    data = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
+                                "manoeuvre": "hard"}]}
+    c = campaign_from_dict(data, model="f16_lateral_502fts")
+    assert "hard" in c.worst_case["manoeuvres"]
+    assert "pitch_doublet" not in c.worst_case["manoeuvres"]
+    bad = {**data, "worst_case": {"manoeuvres": ["hard", "pitch_doublet"]}}
+    with pytest.raises(CampaignError) as exc:
+        campaign_from_dict(bad, model="f16_lateral_502fts")
+    assert "worst_case.manoeuvres" in str(exc.value) and "'pitch_doublet'" in str(exc.value)
+    from fdf_fmu.manoeuvres import MANOEUVRES
+    assert campaign_from_dict(data).worst_case["manoeuvres"] == list(MANOEUVRES)  # fighter

@@ -998,7 +998,10 @@ def input_digests(det) -> dict:
 
 
 def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
-    out = {"enabled": True, "manoeuvres": list(MANOEUVRES), "amplitude": [0.25, 1.5],
+    """The worst-case search's settings; ``surfaces``: the model's input names (the
+    default manoeuvres are those that can drive it)."""
+    usable = [m for m in MANOEUVRES if why_unusable(m, surfaces) is None]
+    out = {"enabled": True, "manoeuvres": usable, "amplitude": [0.25, 1.5],
            "seeds": [900_000, 900_016], "onset": 5.0, "degree_range": [0.002, 0.3],
            "degree_points": 16, "isolation_seeds": [910_000, 910_008],
            "isolation_manoeuvre": "hard", "isolation_amplitude": 1.0, "refine_steps": 5}
@@ -1011,6 +1014,12 @@ def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
     if out["isolation_manoeuvre"] not in MANOEUVRES:
         _err(source, "worst_case.isolation_manoeuvre",
              f"unknown manoeuvre {out['isolation_manoeuvre']!r}; known: {', '.join(MANOEUVRES)}")
+    for key, names in (("manoeuvres", out["manoeuvres"]),
+                       ("isolation_manoeuvre", [out["isolation_manoeuvre"]])):
+        for m in names:
+            why = why_unusable(m, surfaces)
+            if why is not None:
+                _err(source, f"worst_case.{key}", f"{m!r} cannot drive this model: {why}")
     for key in ("amplitude", "degree_range"):
         r = out[key]
         if not (isinstance(r, list) and len(r) == 2 and all(_is_number(x) and x >= 0 for x in r) and r[0] < r[1]):
