@@ -279,7 +279,7 @@ class LinearModel:
         if len(actuators) != self.n_inputs or not any(a is not None for a in actuators):
             # as a model file is refused: commands need at least one actuator
             raise ModelError(f"model {self.name!r}: with_actuators needs one entry per input "
-                             f"({self.n_inputs}), at least one an actuator, got "
+                             f"({self.n_inputs}), at least one of them an actuator, got "
                              f"{[None if a is None else a.given for a in actuators]!r}")
         return _augment(self.aircraft_model(), actuators)
 

@@ -291,7 +291,7 @@ def test_replacing_every_actuator_by_none_is_refused():
     """A model whose inputs are commands needs an actuator (as a model file without one is
     refused); with_actuators says so instead of failing later in the kernel."""
     m = _commands_model()
-    with pytest.raises(ModelError, match="at least one an actuator"):
+    with pytest.raises(ModelError, match="at least one of them an actuator"):
         m.with_actuators([None] * m.n_inputs)
     with pytest.raises(ModelError, match="one entry per input"):
         m.with_actuators(m.actuators[:2])

@@ -650,6 +650,15 @@ def test_actuator_scale_error_has_a_seeded_sign_per_actuator():
     assert (up.any(axis=0) & (~up).any(axis=0)).all()
     again = load_campaign(default_campaign_path().parent / "actuator_error.toml").scenarios()
     assert np.array_equal(np.array([sc.actuator_scale for _, _, sc in again]), scales)
+    # a stream of their own: the signs do not follow the biases' (drawn from [seed, 11])
+    bias_up = np.array([np.asarray(sc.sensor_bias) > 0 for _, _, sc in c.scenarios()])
+    assert abs(np.corrcoef(up.ravel(), bias_up.ravel())[0, 1]) < 0.15
+    # the rows record the pattern's extremes and the scale farthest from 1
+    from fdf_fmu.campaign.engine import _actuator_scale_columns
+    assert _actuator_scale_columns((0.9, 1.1, 1.0)) == {
+        "actuator_scale": 0.9, "actuator_scale_min": 0.9, "actuator_scale_max": 1.1}
+    assert _actuator_scale_columns(1.0) == {
+        "actuator_scale": 1.0, "actuator_scale_min": 1.0, "actuator_scale_max": 1.0}
 
 
 def test_measurement_delay_per_output_and_effects_reach_the_scenario():

@@ -401,6 +401,9 @@ def test_a_structural_setting_restarts_the_diagnosis_before_the_first_step_only(
     # the same shapes, another observer: refused too
     with pytest.raises(KernelInputError, match=r"turbulence_rms = 0.02 changes .*\(built with 0.0349"):
         asked.set_parameter("turbulence_rms", 0.02)
+    # another block length mid-block would never complete a block again: refused
+    with pytest.raises(KernelInputError, match="diagnosis_interval = 0.02 changes"):
+        asked.set_parameter("diagnosis_interval", 0.02)
     asked.set_parameter("turbulence_rms", fbw.settings.turbulence_rms)  # no change: fine
     asked.set_parameter("diagnosis_threshold", fbw.settings.diagnosis_threshold)  # not structural
     assert asked.settings.actuator_nuisance_std == 0.2 and first

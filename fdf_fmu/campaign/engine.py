@@ -99,7 +99,8 @@ _FLOATS = ("amplitude", "duration", "step_size", "fault_degree", "fault_onset", 
            "fault_degree_estimate", "fault_degree_std", "fault_degree_paper_eq20",
            "fault_degree_estimate_3s", "fault_degree_std_3s", "fault_degree_paper_eq20_3s",
            "threshold_scale", "fault_input_rms", "second_fault_degree", "second_fault_onset",
-           "actuator_lag", "actuator_scale", "turbulence_rms", "measurement_delay_max",
+           "actuator_lag", "actuator_scale", "actuator_scale_min", "actuator_scale_max",
+           "turbulence_rms", "measurement_delay_max",
            "sensor_bias_fraction", "degree_1", "degree_std_1", "degree_2", "degree_std_2",
            "second_excitation_time", "fault_degree_bound", "fault_degree_bound_from_isolation",
            "fault_degree_std_over_bound")
@@ -161,11 +162,13 @@ def _bound_columns(run_id, sc, detector, summary, cache) -> dict:
 _DIAGNOSIS_COLUMNS = ("diagnosis", "false_mismatch", "all_damage_named", "wrong_surface_valid")
 
 
-def _farthest_from_one(scale) -> float:
-    """A flight's actuator time scale for its row: the one farthest from 1 in ratio
-    (one number, or one per input)."""
+def _actuator_scale_columns(scale) -> dict:
+    """A flight's truth actuator time scales (one number, or one per input) for its row:
+    ``actuator_scale``, the one farthest from 1 in ratio (1 iff every actuator is as
+    modelled), and the smallest and largest."""
     v = np.atleast_1d(np.asarray(scale, float))
-    return float(v[np.argmax(np.abs(np.log(v)))])
+    return {"actuator_scale": float(v[np.argmax(np.abs(np.log(v)))]),
+            "actuator_scale_min": float(v.min()), "actuator_scale_max": float(v.max())}
 
 
 def _realism_columns(sc, res, input_names, model) -> dict:
@@ -184,7 +187,7 @@ def _realism_columns(sc, res, input_names, model) -> dict:
     second = sc.extra_faults[0] if sc.extra_faults else (NO_FAULT, 0.0, float("nan"))
     out = {"second_fault_surface": second[0], "second_fault_degree": float(second[1]),
            "second_fault_onset": float(second[2]), "actuator_lag": float(sc.actuator_lag),
-           "actuator_scale": _farthest_from_one(sc.actuator_scale),
+           **_actuator_scale_columns(sc.actuator_scale),
            "turbulence_rms": float(sc.turbulence_rms)}
     delay = np.atleast_1d(np.asarray(sc.measurement_delay, float))
     out["measurement_delay_max"] = float(delay.max())

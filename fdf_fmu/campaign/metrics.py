@@ -396,6 +396,8 @@ def matched_cells(df: pd.DataFrame, min_runs: int = 5) -> pd.DataFrame:
     m = s[(s["uncertainty"] == 0) & s["correctly_isolated"] & s["degree_1"].notna()]
     for c in effects:
         m = m[m[c] == 0]
+    if "actuator_scale" in m:  # the truth actuators as modelled
+        m = m[m["actuator_scale"] == 1]
     rows = []
     for key, d in m.groupby(list(_SAME_FLIGHT), sort=False):
         if len(d) < min_runs:
