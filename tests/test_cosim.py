@@ -105,3 +105,21 @@ def test_a_cosim_process_leaves_no_temporary_files(tmp_path):
     assert run.returncode == 0, run.stderr[-2000:]
     assert run.stdout.strip() == "False"
     assert sorted(p.name for p in scratch.iterdir()) == []
+
+
+def test_a_commands_model_with_declared_latency_through_the_fmus_equals_the_kernel(tmp_path):
+    """The fly-by-wire detector (commands through actuators, declared latency) in the
+    pythonfmu filter FMU: its u/y pairing check runs beside the bank on what the bank
+    takes (the modelled positions, the aligned sample).  It ran on the augmented model
+    with the raw commands, and the first doStep failed fatally (shape (5,5) into
+    (10,10)); with a declared latency alone the raw pairing is the latency itself."""
+    from fdf_fmu.detector import load_detector
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    sc = paper_scenario(duration=8.0, fault_surface="right_aileron", fault_degree=0.3,
+                        measurement_delay=fbw.model.measurement_delays, manoeuvre="hard")
+    fmu = run_cosim(sc, fbw, fmu_dir=tmp_path)
+    ref = run_scenario(sc, fbw)
+    assert _rel_diff(fmu.y, ref.y) <= 1e-9
+    for name in ("residual", "diagnosis", "isolated_surface", "fault_detected"):
+        assert _rel_diff(fmu.signals[name], ref.signals[name]) <= 1e-9, name
+    assert fmu.summary["isolated_surface"] == ref.summary["isolated_surface"] == "right_aileron"

@@ -452,7 +452,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._next_time = current_time + step_size
                 self._last_u = u
                 if self._publish(out):
-                    self._check_alignment(where, u, y, step_size)
+                    self._check_alignment(where, out, step_size)
                     return True
                 problem = ("produced NaN in residual, residual_measure or threshold (a "
                            "numerical failure the kernel should have refused); the outputs "
@@ -469,20 +469,24 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             alignment = importlib.import_module(f"{package}.runtime.alignment")
         except ImportError:
             return None
-        model = self._kernel.model
+        # beside the bank: on the airframe, fed what the bank takes (the modelled
+        # positions when the inputs are commands, the sample aligned for the latency)
+        model = self._kernel.bank_model
         self._skew_text = alignment.SKEW_TEXT
         return alignment.AlignmentMonitor(model.C, model.D, self._kernel.output_whitening,
                                           self._kernel.settings.window_time)
 
-    def _check_alignment(self, where, u, y, step_size) -> None:
-        """The u/y pairing check (runtime.alignment): a skew is model mismatch, reported
+    def _check_alignment(self, where, out, step_size) -> None:
+        """The u/y pairing check (runtime.alignment) on what the bank took this step
+        (``out.bank_input``, ``out.bank_output``): a skew is model mismatch, reported
         in the log when it appears and kept in ``error_message`` while it lasts; else the
         message is emptied (the last step went through)."""
         if self._align is None:
             self._values[self._vr["error_message"]] = ""
             return
         before = self._align.skew
-        skew = self._align.step(u, y, step_size, self._kernel.observer_matrices)
+        skew = self._align.step(out.bank_input, out.bank_output, step_size,
+                                self._kernel.observer_matrices)
         text = ""
         if skew:
             text = f"model mismatch: {self._skew_text[skew]}"

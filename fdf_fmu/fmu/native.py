@@ -176,7 +176,7 @@ def _design(spec: dict, steps) -> _Design:
                                "time")
     # the pairing check runs beside the bank: on the airframe, fed what the bank is fed
     # (the modelled positions when the inputs are commands, the aligned sample)
-    bank_model = kernel._bank_model  # noqa: SLF001 - read only
+    bank_model = kernel.bank_model
     monitor = AlignmentMonitor(bank_model.C, bank_model.D, kernel.output_whitening,
                                kernel.settings.window_time)
     align = tuple(monitor._product(h, kernel.observer_matrices)[:2] for h in steps)  # noqa: SLF001

@@ -117,6 +117,10 @@ class StepOutput:
         The diagnosis's best admissible score and the normalised residual of its outcome
         at a step that evaluates the windows (nan at the others): what the thresholds
         ``diagnosis_threshold`` and ``consistency_budget`` are compared with.
+    bank_input, bank_output : ndarray, (m_u,), (m_y,)
+        What the bank took this step: the modelled surface positions (the inputs when
+        they are positions) and the measurements aligned for the declared latency; what
+        checks beside the bank, such as the u/y pairing check, are fed.
     rejected : bool
         :meth:`DetectorKernel.step_batch` only: the flight's sample was out of its
         plausible range or its step would have made the state non-finite, so its state
@@ -148,6 +152,8 @@ class StepOutput:
     seed_isolated_surface: int | np.ndarray = 0
     diagnosis_score: float | np.ndarray = np.nan
     diagnosis_fit: float | np.ndarray = np.nan
+    bank_input: np.ndarray | None = None
+    bank_output: np.ndarray | None = None
     rejected: bool | np.ndarray = False
 
 
@@ -243,12 +249,13 @@ class _Step:
     and the values of :class:`StepOutput`."""
 
     __slots__ = ("state", "checksum", "t", "r", "a", "m", "det", "iso", "degree", "status",
-                 "dg", "settings")
+                 "dg", "settings", "bank_u", "bank_y")
 
-    def __init__(self, state, checksum, t, r, a, m, det, iso, degree, status, dg, settings):
+    def __init__(self, state, checksum, t, r, a, m, det, iso, degree, status, dg, settings,
+                 bank_u, bank_y):
         self.state, self.checksum, self.t, self.r, self.a = state, checksum, t, r, a
         self.m, self.det, self.iso, self.degree, self.status = m, det, iso, degree, status
-        self.dg, self.settings = dg, settings
+        self.dg, self.settings, self.bank_u, self.bank_y = dg, settings, bank_u, bank_y
 
     def output(self, b=..., rejected=False) -> StepOutput:
         """The :class:`StepOutput` of flight ``b`` (``...``: the whole batch)."""
@@ -268,7 +275,7 @@ class _Step:
             fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
             candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
             diagnosis_score=_or_nan(g.score, g.code)[b], diagnosis_fit=_or_nan(g.fit, g.code)[b],
-            rejected=rejected)
+            bank_input=self.bank_u[b], bank_output=self.bank_y[b], rejected=rejected)
 
 
 def _or_nan(a, like):
@@ -500,6 +507,12 @@ class DetectorKernel:
         """The estimation window's single-surface likelihood ratios and output energy
         (:func:`~.diagnosis.estimation_window_fits`, bank order; for calibration)."""
         return dgn.estimation_window_fits(self._context(self.step_size).dm, self._state.dg)
+
+    @property
+    def bank_model(self) -> LinearModel:
+        """The model the bank runs on: the airframe (inputs are surface positions), which
+        is the kernel's model unless its inputs are commands."""
+        return self._bank_model
 
     @property
     def output_whitening(self):
@@ -804,7 +817,7 @@ class DetectorKernel:
                           det.detected, det.detection_time, iso.cand, iso.cand_time,
                           iso.isolated, iso.isolation_time, est, dg.state, delay, act)
         return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status, dg,
-                     self.settings)
+                     self.settings, Ub, Y)
 
 
 def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
