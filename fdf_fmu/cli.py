@@ -479,7 +479,6 @@ def _cmd_build(args) -> int:
     from .calibration import calibrate
     from .masters.fmpy_master import build_fmus
     from .detector import Detector
-    from .flight import paper_scenario
     from .masters.ssp import write_ssp
     det = _detector_from_args(args)
     steps = _step_list(args.step)
@@ -500,19 +499,32 @@ def _cmd_build(args) -> int:
     print(f"wrote {fmus.filter}\nwrote {fmus.plant}")
     native = _native_fmu(det, steps, args.out)
     print(f"wrote {native} (designs for h = {', '.join(f'{h:g}' for h in steps)} s)")
-    sc = paper_scenario(step_size=args.step)
-    if sc.fault_surface in det.model.input_names:
-        from .fmu.build import write_native_cross_check
-        from .masters.inprocess import run_scenario
-        flight = run_scenario(sc, det)
-        for fmu in (native, fmus.filter):
-            folder = write_native_cross_check(fmu, args.out, flight.t, flight.u, flight.y,
-                                              description="the paper's flight")
-            print(f"wrote {folder}/")
-    if sc.fault_surface in det.model.input_names:
-        ssp = write_ssp(fmus, det, sc, Path(args.out) / f"{det.model.name}_paper.ssp")
-        print(f"wrote {ssp}")
+    sc, what = _build_scenario(det, args.step)
+    from .fmu.build import write_native_cross_check
+    from .masters.inprocess import run_scenario
+    flight = run_scenario(sc, det)
+    for fmu in (native, fmus.filter):
+        folder = write_native_cross_check(fmu, args.out, flight.t, flight.u, flight.y,
+                                          description=what)
+        print(f"wrote {folder}/")
+    ssp = write_ssp(fmus, det, sc, Path(args.out) / f"{det.model.name}_{sc.name}.ssp")
+    print(f"wrote {ssp} ({what})")
     return 0
+
+
+def _build_scenario(det, h) -> tuple:
+    """``(scenario, description)`` the build's cross-checks and SSP fly, with the model's
+    declared latency: the paper's flight where the model has its damaged surface, else
+    a hard manoeuvre with the bank's first surface losing 20 % at 5 s."""
+    from .flight import Scenario, paper_scenario
+    delay = det.model.measurement_delays
+    sc = paper_scenario(step_size=h, measurement_delay=delay)
+    if sc.fault_surface in det.model.input_names:
+        return sc, "the paper's flight"
+    surface = det.bank.surfaces[0]
+    sc = Scenario(manoeuvre="hard", duration=10.0, step_size=h, fault_surface=surface,
+                  fault_degree=0.2, fault_onset=5.0, measurement_delay=delay, name="hard")
+    return sc, f"a hard manoeuvre, {surface} losing 20 % at 5 s"
 
 
 def _step_list(text) -> list:

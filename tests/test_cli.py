@@ -274,6 +274,11 @@ def test_new_model_from_design_to_cosim_without_bank_or_detector(tmp_path, monke
     assert main(["build", "--model", model, "--out", "dist"]) == 0
     assert sorted(p.name for p in (tmp_path / "dist").glob("*.fmu")) == [
         "FaultDetectionFilter.fmu", "FaultDetectionFilterNative.fmu", "LateralTestPlant.fmu"]
+    # no left horizontal tail for the paper's flight: the cross-checks and the SSP fly a
+    # hard manoeuvre with the bank's first surface damaged, and each replays exactly
+    assert (tmp_path / "dist" / "lateral_test_hard.ssp").is_file()
+    for fmu in ("FaultDetectionFilter", "FaultDetectionFilterNative"):
+        assert main(["verify", str(tmp_path / "dist" / "cross-check" / fmu)]) == 0
     capsys.readouterr()
     assert main(["cosim", *flight, "--json", "--fmu-dir", "dist"]) == 0
     fmu = json.loads(capsys.readouterr().out)
