@@ -107,19 +107,49 @@ def test_a_cosim_process_leaves_no_temporary_files(tmp_path):
     assert sorted(p.name for p in scratch.iterdir()) == []
 
 
-def test_a_commands_model_with_declared_latency_through_the_fmus_equals_the_kernel(tmp_path):
+@pytest.fixture(scope="module")
+def fbw_fmus(tmp_path_factory):
+    from fdf_fmu.detector import load_detector
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    return fbw, build_fmus(fbw, 0.01, tmp_path_factory.mktemp("fbw_fmus"))
+
+
+def test_a_commands_model_with_declared_latency_through_the_fmus_equals_the_kernel(fbw_fmus):
     """The fly-by-wire detector (commands through actuators, declared latency) in the
     pythonfmu filter FMU: its u/y pairing check runs beside the bank on what the bank
     takes (the modelled positions, the aligned sample).  It ran on the augmented model
     with the raw commands, and the first doStep failed fatally (shape (5,5) into
     (10,10)); with a declared latency alone the raw pairing is the latency itself."""
-    from fdf_fmu.detector import load_detector
-    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    fbw, fmus = fbw_fmus
     sc = paper_scenario(duration=8.0, fault_surface="right_aileron", fault_degree=0.3,
                         measurement_delay=fbw.model.measurement_delays, manoeuvre="hard")
-    fmu = run_cosim(sc, fbw, fmu_dir=tmp_path)
+    fmu = run_cosim(sc, fbw, fmus=fmus)
     ref = run_scenario(sc, fbw)
     assert _rel_diff(fmu.y, ref.y) <= 1e-9
     for name in ("residual", "diagnosis", "isolated_surface", "fault_detected"):
         assert _rel_diff(fmu.signals[name], ref.signals[name]) <= 1e-9, name
     assert fmu.summary["isolated_surface"] == ref.summary["isolated_surface"] == "right_aileron"
+
+
+def test_with_declared_latency_a_refused_sample_puts_the_filter_in_the_error_state(fbw_fmus):
+    """The delay line cannot skip a sample: the pythonfmu FMU cannot return fmi2Error, so
+    it discards the step and enters the error state (every later doStep is refused naming
+    why), where the native FMU returns fmi2Error.  It used to discard and stay at the same
+    communication point, refusing every later step as out of order."""
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK, FmuInstance
+    fbw, fmus = fbw_fmus
+    inst = FmuInstance(fmus.filter, "filter")
+    try:
+        inst.initialize(0.0)
+        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", vin, [0.0] * 10)
+        assert inst.status("doStep", 0.0, 0.01) == OK
+        inst.call("setReal", vin, [0.0] * 5 + [1e9] + [0.0] * 4)  # outside alpha's range
+        assert inst.status("doStep", 0.01, 0.01) == DISCARD
+        inst.call("setReal", vin, [0.0] * 10)
+        assert inst.status("doStep", 0.02, 0.01) == DISCARD
+        text = inst.log_text()
+        assert "cannot be skipped" in text and "error state since" in text
+        assert "must continue from" not in text
+    finally:
+        inst.close()

@@ -423,3 +423,18 @@ def test_the_native_fmu_fixes_the_kernels_structural_settings():
     block = c[c.index("else if ((p == FDF_P_DIAGNOSIS_WINDOW"):c.index("&& value != q->start")]
     names = {m.lower() for m in re.findall(r"FDF_P_([A-Z_]+)", block)}
     assert names == set(DIAGNOSIS_STRUCTURE)
+
+
+def test_what_the_bank_took_is_reported_in_arrays_of_its_own_even_beside_a_rejected_flight():
+    from fdf_fmu.detector import load_detector
+    k = load_detector().kernel(0.01, batch=2)
+    U = np.full((2, 5), 0.01)
+    Y = np.zeros((2, 5))
+    Y[1, 0] = 1e9  # outside the plausible range: flight 1 is rejected, flight 0 goes on
+    o = k.step_batch(U, Y, 0.01)
+    assert o.rejected.tolist() == [False, True]
+    np.testing.assert_array_equal(o.bank_input[0], U[0])  # inputs are positions here
+    np.testing.assert_array_equal(o.bank_output[0], Y[0])
+    assert np.isnan(o.bank_input[1]).all() and np.isnan(o.bank_output[1]).all()
+    U[0, 0] = 7.0  # the caller's array moves on; the step's record does not
+    assert o.bank_input[0, 0] == 0.01

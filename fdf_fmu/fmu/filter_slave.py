@@ -28,7 +28,9 @@ and raising is not safe: measured here, a second Python exception in one instanc
 the next call.  So the slave never raises.  A refused ``doStep`` returns
 ``fmi2Discard``: the sample is not used, the filter predicts over the step without it,
 and the instance goes on with the next one (a step that cannot even be predicted over,
-e.g. h <= 0, leaves the communication point where it was).  Any
+e.g. h <= 0, leaves the communication point where it was; one whose sample cannot be
+skipped, with a declared measurement delay, puts the instance in the error state below,
+where the native FMU returns ``fmi2Error``).  Any
 other refused call is logged (status ``fmi2Error``, category ``logStatusError``),
 written to ``error_message``, and puts the instance in the error state that FMI 2.0
 prescribes after ``fmi2Error``: every later ``doStep`` returns ``fmi2Discard`` naming
@@ -438,16 +440,18 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         problem = self._step_problem(current_time, step_size)
         values = self._values
         u, y = values[self._u_slice], values[self._y_slice]
+        skipped = True
         if problem is None and self._rejected:
             # a parameter nobody chose: the sample is not used, the filter predicts over
             # the step so that the master can go on once the parameter is valid
-            problem = ("refused: " + "; ".join(self._rejected.values())
-                       + self._skip(current_time, u, step_size))
+            text, skipped = self._skip(current_time, u, step_size)
+            problem = "refused: " + "; ".join(self._rejected.values()) + text
         elif problem is None:
             try:
                 out = self._kernel.step(u, y, step_size)
             except self._kernel_error as exc:
-                problem = f"refused: {exc}" + self._skip(current_time, u, step_size)
+                text, skipped = self._skip(current_time, u, step_size)
+                problem = f"refused: {exc}" + text
             else:
                 self._next_time = current_time + step_size
                 self._last_u = u
@@ -460,6 +464,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._failure = self._failure or problem  # the state is not to be trusted
         values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
+        if not skipped:  # the flight cannot go on: the error state (the native FMU's fmi2Error)
+            self._failure = self._failure or f"{where} {problem}"
         return False
 
     def _alignment_monitor(self, package: str):
@@ -494,10 +500,11 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._report(f"{where}: {text}", Fmi2Status.warning)
         self._values[self._vr["error_message"]] = text
 
-    def _skip(self, current_time, u, step_size) -> str:
+    def _skip(self, current_time, u, step_size) -> tuple:
         """After a refused sample: predict over the step without it (the kernel's
         ``skip``) with this step's commands, else the last used ones, so that the next
-        sample continues the flight; what happened, for the message."""
+        sample continues the flight; ``(what happened, for the message; whether it was
+        skipped)``."""
         for commands in (u, self._last_u):
             try:
                 self._kernel.skip(commands, step_size)
@@ -507,8 +514,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._next_time = current_time + step_size
             held = "" if commands is u else " with the last valid commands"
             return (f"; the sample is not used: the filter predicted over the step{held} and "
-                    "goes on with the next one")
-        return f"; the step cannot be skipped either ({reason}): the filter stays where it was"
+                    "goes on with the next one"), True
+        return (f"; the step cannot be skipped either ({reason}): the filter stays where it "
+                "was"), False
 
     def _step_problem(self, current_time, step_size):
         """Why this doStep cannot run now, or None."""

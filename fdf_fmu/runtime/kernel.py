@@ -117,10 +117,12 @@ class StepOutput:
         The diagnosis's best admissible score and the normalised residual of its outcome
         at a step that evaluates the windows (nan at the others): what the thresholds
         ``diagnosis_threshold`` and ``consistency_budget`` are compared with.
-    bank_input, bank_output : ndarray, (m_u,), (m_y,)
+    bank_input, bank_output : ndarray, (m_u,), (m_y,) (from :meth:`DetectorKernel.step_batch`
+        (B, m_u), (B, m_y))
         What the bank took this step: the modelled surface positions (the inputs when
         they are positions) and the measurements aligned for the declared latency; what
-        checks beside the bank, such as the u/y pairing check, are fed.
+        checks beside the bank, such as the u/y pairing check, are fed (their own
+        arrays, never the caller's; nan for a rejected flight).
     rejected : bool
         :meth:`DetectorKernel.step_batch` only: the flight's sample was out of its
         plausible range or its step would have made the state non-finite, so its state
@@ -816,8 +818,10 @@ class DetectorKernel:
         new = KernelState(t_next, (t_next - t) - dt, out[:, lay.z], m.S, m.alarm_time,
                           det.detected, det.detection_time, iso.cand, iso.cand_time,
                           iso.isolated, iso.isolation_time, est, dg.state, delay, act)
+        # what the bank took, in arrays of its own (without latency or actuators U and Y
+        # are the caller's)
         return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status, dg,
-                     self.settings, Ub, Y)
+                     self.settings, np.array(Ub), np.array(Y))
 
 
 def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
@@ -861,6 +865,9 @@ def _rejected_output(res: _Step, prev: KernelState, rejected, members) -> StepOu
         damaged=np.where(col, pd_damaged, o.damaged),
         candidate=np.where(col, pd.candidate, o.candidate),
         seed_isolated_surface=np.where(rejected, prev.isolated, o.seed_isolated_surface),
+        diagnosis_score=nan_rows(np.asarray(o.diagnosis_score, float)),
+        diagnosis_fit=nan_rows(np.asarray(o.diagnosis_fit, float)),
+        bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
         rejected=rejected)
 
 
