@@ -514,17 +514,27 @@ def _cmd_build(args) -> int:
 
 def _build_scenario(det, h) -> tuple:
     """``(scenario, description)`` the build's cross-checks and SSP fly, with the model's
-    declared latency: the paper's flight where the model has its damaged surface, else
-    a hard manoeuvre with the bank's first surface losing 20 % at 5 s."""
+    declared latency: the paper's flight where the bank monitors its damaged surface,
+    else a Schroeder multisine generated from the model (half the size its envelope
+    allows, and inside the inputs' ranges) with the bank's first surface losing 20 % at
+    5 s."""
+    import numpy as np
     from .flight import Scenario, paper_scenario
+    from .flight.scenario import scenario_inputs
     delay = det.model.measurement_delays
     sc = paper_scenario(step_size=h, measurement_delay=delay)
-    if sc.fault_surface in det.model.input_names:
+    if sc.fault_surface in det.bank.surfaces:
         return sc, "the paper's flight"
     surface = det.bank.surfaces[0]
-    sc = Scenario(manoeuvre="hard", duration=10.0, step_size=h, fault_surface=surface,
-                  fault_degree=0.2, fault_onset=5.0, measurement_delay=delay, name="hard")
-    return sc, f"a hard manoeuvre, {surface} losing 20 % at 5 s"
+    sc = Scenario(manoeuvre="schroeder", amplitude=0.5, duration=10.0, step_size=h,
+                  fault_surface=surface, fault_degree=0.2, fault_onset=5.0,
+                  measurement_delay=delay, name="multisine")
+    _, U = scenario_inputs(sc, det.model)
+    room = min((min(abs(s.min), abs(s.max)) / peak for s, peak in
+                zip(det.model.inputs, np.abs(U).max(axis=0)) if peak > 0), default=np.inf)
+    if room < 1.0:  # an input's range is narrower than the envelope's size: fit it
+        sc = replace(sc, amplitude=sc.amplitude * 0.9 * room)
+    return sc, f"a multisine, {surface} losing 20 % at 5 s"
 
 
 def _step_list(text) -> list:

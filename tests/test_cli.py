@@ -275,8 +275,9 @@ def test_new_model_from_design_to_cosim_without_bank_or_detector(tmp_path, monke
     assert sorted(p.name for p in (tmp_path / "dist").glob("*.fmu")) == [
         "FaultDetectionFilter.fmu", "FaultDetectionFilterNative.fmu", "LateralTestPlant.fmu"]
     # no left horizontal tail for the paper's flight: the cross-checks and the SSP fly a
-    # hard manoeuvre with the bank's first surface damaged, and each replays exactly
-    assert (tmp_path / "dist" / "lateral_test_hard.ssp").is_file()
+    # multisine generated from the model with the bank's first surface damaged, and each
+    # replays exactly
+    assert (tmp_path / "dist" / "lateral_test_multisine.ssp").is_file()
     for fmu in ("FaultDetectionFilter", "FaultDetectionFilterNative"):
         assert main(["verify", str(tmp_path / "dist" / "cross-check" / fmu)]) == 0
     capsys.readouterr()

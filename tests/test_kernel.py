@@ -438,3 +438,37 @@ def test_what_the_bank_took_is_reported_in_arrays_of_its_own_even_beside_a_rejec
     assert np.isnan(o.bank_input[1]).all() and np.isnan(o.bank_output[1]).all()
     U[0, 0] = 7.0  # the caller's array moves on; the step's record does not
     assert o.bank_input[0, 0] == 0.01
+
+
+def test_the_pairing_check_is_exact_on_a_commands_flight():
+    """The u/y pairing check runs beside the bank, on what the bank takes, with the same
+    exact input term: on a noise-free, matched, correctly paired fly-by-wire flight its
+    aligned observer's residual is round-off and no skew is reported; without the
+    input-term correction its mean square reached 11.5 whitened units (a false 'one step
+    early' on a noisy flight), and on data shifted one step early the check still
+    reports it."""
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.runtime.alignment import AlignmentMonitor
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    sc = paper_scenario(noise=0.0, amplitude=0.5, duration=5.0,
+                        measurement_delay=fbw.model.measurement_delays)
+    t, U, _, Y, _ = flight_data([sc], fbw)
+    k = fbw.kernel(0.01)
+    bm = k.bank_model
+
+    def monitor():
+        return AlignmentMonitor(bm.C, bm.D, k.output_whitening, fbw.settings.window_time)
+    exact, held, early = monitor(), monitor(), monitor()
+    worst, held_worst, skews = 0.0, 0.0, set()
+    outs = [k.step(U[0, i], Y[0, i], 0.01) for i in range(len(t))]
+    for i, o in enumerate(outs):
+        skews.add(exact.step(o.bank_input, o.bank_output, 0.01, k.observer_matrices,
+                             o.bank_correction))
+        held.step(o.bank_input, o.bank_output, 0.01, k.observer_matrices)
+        worst, held_worst = max(worst, exact.E[0]), max(held_worst, held.E[0])
+        if i + 1 < len(outs):  # y one step early: y(t_k+1) with u_k
+            skews_early = early.step(o.bank_input, outs[i + 1].bank_output, 0.01,
+                                     k.observer_matrices, o.bank_correction)
+    assert skews == {0} and worst < 1e-20, worst
+    assert held_worst > 1.0  # the held position alone is not the airframe's input
+    assert skews_early == 1

@@ -464,7 +464,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._failure = self._failure or problem  # the state is not to be trusted
         values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
-        if not skipped:  # the flight cannot go on: the error state (the native FMU's fmi2Error)
+        if not skipped and not getattr(self._kernel, "can_skip", True):
+            # with a declared latency the flight cannot go on: the error state (the native
+            # FMU's fmi2Error); a bad h leaves the communication point for a retry
             self._failure = self._failure or f"{where} {problem}"
         return False
 
@@ -492,7 +494,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             return
         before = self._align.skew
         skew = self._align.step(out.bank_input, out.bank_output, step_size,
-                                self._kernel.observer_matrices)
+                                self._kernel.observer_matrices, out.bank_correction)
         text = ""
         if skew:
             text = f"model mismatch: {self._skew_text[skew]}"

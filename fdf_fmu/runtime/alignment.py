@@ -45,9 +45,13 @@ SKEW_TEXT = {
 class AlignmentMonitor:
     """Shadow observers of the three pairings, for one flight.
 
-    The three observer states and the previous sample are one vector
-    ``s = [z_aligned, z_early, z_late, u_prev, y_prev]``; a step is one product
-    ``[s'; r] = K(h) [s; u; y]`` (``K`` cached per step size), ``r`` the three residuals.
+    The three observer states, the previous sample and the input-term corrections are one
+    vector ``s = [z_aligned, z_early, z_late, u_prev, y_prev, c_prev, c]``; a step is one
+    product ``[s'; r] = K(h) [s; u; y]`` (``K`` cached per step size), ``r`` the three
+    residuals.  ``c`` is what the airframe's exact input term over the step adds to
+    ``Γ u`` when the inputs are modelled positions of actuators (the bank's
+    :meth:`~fdf_fmu.runtime.latency.ActuatorLine.correction`; 0 otherwise): the pairings
+    on ``u_k`` take this step's, the late one on ``u_(k-1)`` the previous step's.
 
     Parameters
     ----------
@@ -65,7 +69,7 @@ class AlignmentMonitor:
         self.window_time = float(window_time)
         n, (my, mu) = self.C.shape[1], self.D.shape
         self.n, self.mu, self.my = n, mu, my
-        self.s = np.zeros(3 * n + mu + my)
+        self.s = np.zeros(5 * n + mu + my)
         self.E = np.zeros(3)
         self.held = 0.0  # how long the current candidate has held
         self.candidate = 0
@@ -81,9 +85,10 @@ class AlignmentMonitor:
             return K
         Phi, Gam, L = matrices(h)
         n, mu, my, C, D = self.n, self.mu, self.my, self.C, self.D
-        S = 3 * n + mu + my
+        S = 5 * n + mu + my
         z = [slice(k * n, (k + 1) * n) for k in range(3)]
-        up, yp = slice(3 * n, 3 * n + mu), slice(3 * n + mu, S)
+        up, yp = slice(3 * n, 3 * n + mu), slice(3 * n + mu, 3 * n + mu + my)
+        cp, cn = slice(S - 2 * n, S - n), slice(S - n, S)
         xu, xy = slice(S, S + mu), slice(S + mu, S + mu + my)
         R = np.zeros((3 * my, S + mu + my))  # the residuals of the three pairings
         for k, (us, ys) in enumerate(((xu, xy), (xu, yp), (up, xy))):
@@ -92,22 +97,26 @@ class AlignmentMonitor:
             R[rows, us] = -D
             R[rows, ys] += np.eye(my)
         M = np.zeros((S, S + mu + my))  # the new state
-        for k, us in enumerate((xu, xu, up)):
+        for k, (us, cs) in enumerate(((xu, cn), (xu, cn), (up, cp))):
             M[z[k], z[k]] = Phi
             M[z[k], us] += Gam
+            M[z[k], cs] += np.eye(n)
             M[z[k]] += L @ R[k * my:(k + 1) * my]
         M[up, xu] = np.eye(mu)
         M[yp, xy] = np.eye(my)
+        M[cp, cn] = np.eye(n)
         K = (np.vstack((M, R)), math.exp(-h / self.window_time), S)
         if len(self._K) < 8:
             self._K[h] = K
         return K
 
-    def step(self, u, y, h: float, matrices) -> int:
+    def step(self, u, y, h: float, matrices, correction=None) -> int:
         """One used sample (``u`` held over the step, ``y`` at its start); ``matrices(h)``
         gives the sampled model ``Φ, Γ`` and an observer gain ``L`` for ``h``
-        (:meth:`fdf_fmu.runtime.DetectorKernel.observer_matrices`).  The skew now."""
+        (:meth:`fdf_fmu.runtime.DetectorKernel.observer_matrices`); ``correction``: this
+        step's input-term correction (None: 0).  The skew now."""
         K, beta, S = self._product(h, matrices)
+        self.s[S - self.n:] = 0.0 if correction is None else correction
         v = K @ np.concatenate((self.s, u, y))
         self.s = v[:S]
         r2 = (v[S:] ** 2 * self._w2).reshape(3, -1).sum(axis=1)

@@ -117,10 +117,11 @@ class StepOutput:
         The diagnosis's best admissible score and the normalised residual of its outcome
         at a step that evaluates the windows (nan at the others): what the thresholds
         ``diagnosis_threshold`` and ``consistency_budget`` are compared with.
-    bank_input, bank_output : ndarray, (m_u,), (m_y,) (from :meth:`DetectorKernel.step_batch`
-        (B, m_u), (B, m_y))
+    bank_input, bank_output, bank_correction : ndarray, (m_u,), (m_y,), (n,) (from
+        :meth:`DetectorKernel.step_batch` (B, ...))
         What the bank took this step: the modelled surface positions (the inputs when
-        they are positions) and the measurements aligned for the declared latency; what
+        they are positions), the measurements aligned for the declared latency, and what
+        the airframe's exact input term adds to ``Γ δ`` (actuators; 0 otherwise): what
         checks beside the bank, such as the u/y pairing check, are fed (their own
         arrays, never the caller's; nan for a rejected flight).
     rejected : bool
@@ -156,6 +157,7 @@ class StepOutput:
     diagnosis_fit: float | np.ndarray = np.nan
     bank_input: np.ndarray | None = None
     bank_output: np.ndarray | None = None
+    bank_correction: np.ndarray | None = None
     rejected: bool | np.ndarray = False
 
 
@@ -251,13 +253,14 @@ class _Step:
     and the values of :class:`StepOutput`."""
 
     __slots__ = ("state", "checksum", "t", "r", "a", "m", "det", "iso", "degree", "status",
-                 "dg", "settings", "bank_u", "bank_y")
+                 "dg", "settings", "bank_u", "bank_y", "bank_c")
 
     def __init__(self, state, checksum, t, r, a, m, det, iso, degree, status, dg, settings,
-                 bank_u, bank_y):
+                 bank_u, bank_y, bank_c):
         self.state, self.checksum, self.t, self.r, self.a = state, checksum, t, r, a
         self.m, self.det, self.iso, self.degree, self.status = m, det, iso, degree, status
         self.dg, self.settings, self.bank_u, self.bank_y = dg, settings, bank_u, bank_y
+        self.bank_c = bank_c
 
     def output(self, b=..., rejected=False) -> StepOutput:
         """The :class:`StepOutput` of flight ``b`` (``...``: the whole batch)."""
@@ -277,7 +280,8 @@ class _Step:
             fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
             candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
             diagnosis_score=_or_nan(g.score, g.code)[b], diagnosis_fit=_or_nan(g.fit, g.code)[b],
-            bank_input=self.bank_u[b], bank_output=self.bank_y[b], rejected=rejected)
+            bank_input=self.bank_u[b], bank_output=self.bank_y[b],
+            bank_correction=self.bank_c[b], rejected=rejected)
 
 
 def _or_nan(a, like):
@@ -509,6 +513,12 @@ class DetectorKernel:
         """The estimation window's single-surface likelihood ratios and output energy
         (:func:`~.diagnosis.estimation_window_fits`, bank order; for calibration)."""
         return dgn.estimation_window_fits(self._context(self.step_size).dm, self._state.dg)
+
+    @property
+    def can_skip(self) -> bool:
+        """Whether :meth:`skip` can predict over a sample: not with a declared
+        measurement delay (the delay line would lose its alignment)."""
+        return not self._delay.active
 
     @property
     def bank_model(self) -> LinearModel:
@@ -779,8 +789,10 @@ class DetectorKernel:
         lay = d.layout
         # [z', r, a, p, u, y] = [z, u, y] @ M^T; then every moving mean square at once
         out = np.concatenate((st.z, Ub, Y), axis=1) @ d.MTx
+        corr = np.zeros((len(U), d.n))
         if ctx.act is not None:  # every filter's prediction: the airframe's exact input term
-            out[:, lay.z] += np.tile(ctx.act.correction(st.act, U), d.nf)
+            corr = ctx.act.correction(st.act, U)
+            out[:, lay.z] += np.tile(corr, d.nf)
         r = out[:, lay.r]
         m = evl.measures(ev, st.S, out[:, lay.tail], st.alarm_time, h)
         t = st.t
@@ -821,7 +833,7 @@ class DetectorKernel:
         # what the bank took, in arrays of its own (without latency or actuators U and Y
         # are the caller's)
         return _Step(new, checksum, t, r, out[:, lay.a], m, det, iso, degree, status, dg,
-                     self.settings, np.array(Ub), np.array(Y))
+                     self.settings, np.array(Ub), np.array(Y), corr)
 
 
 def _kept(prev: KernelState, new: KernelState, keep) -> KernelState:
@@ -868,7 +880,7 @@ def _rejected_output(res: _Step, prev: KernelState, rejected, members) -> StepOu
         diagnosis_score=nan_rows(np.asarray(o.diagnosis_score, float)),
         diagnosis_fit=nan_rows(np.asarray(o.diagnosis_fit, float)),
         bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
-        rejected=rejected)
+        bank_correction=nan_rows(o.bank_correction), rejected=rejected)
 
 
 def _check_fields(f: dict, q: int) -> None:

@@ -14,11 +14,13 @@
 
 #include "fdf_filter.h"
 
-int fdf_alignment(FdfAlignment *al, const double *u, const double *y, int design, double h)
+int fdf_alignment(FdfAlignment *al, const double *u, const double *y, const double *corr,
+                  int design, double h)
 {
     const double beta = fdf_align_beta[design];
     double v[FDF_AROWS];
     int i, j, cand = 0;
+    memcpy(al->s + FDF_AS - FDF_N, corr, FDF_N * sizeof *corr);  /* this step's correction */
     fdf_stacked_product(fdf_align_K[design], FDF_AROWS, al->s, FDF_AS, u, y, v);
     memcpy(al->s, v, sizeof al->s);
     for (i = 0; i < 3; i++) {

@@ -34,7 +34,9 @@
 #define FDF_NCOL (FDF_NZ + FDF_MU + FDF_MY) /* [z, u, y] */
 #define FDF_NS (2 * FDF_Q + 1 + FDF_NF)     /* moving mean squares [Sa, Su, Sp, Sr] */
 #define FDF_NTH (FDF_V + 1)                 /* estimator parameters [a (v), Z] */
-#define FDF_AS (3 * FDF_N + FDF_MU + FDF_MY) /* alignment state */
+/* alignment state: three observers, the previous sample, the previous and this step's
+ * input-term corrections (runtime/alignment.py) */
+#define FDF_AS (5 * FDF_N + FDF_MU + FDF_MY)
 #define FDF_AROWS (FDF_AS + 3 * FDF_MY)
 #define FDF_ACOLS (FDF_AS + FDF_MU + FDF_MY)
 #define FDF_DG_NX (FDF_DG_NSIG + 1)          /* diagnosis rows: [C sig + direct, eps] */
@@ -115,6 +117,7 @@ typedef struct {
     double dg_degree[FDF_Q], dg_std[FDF_Q], dg_est_time, dg_score, dg_fit;
     int dg_status[FDF_Q], damaged[FDF_Q];
     double bank_u[FDF_MU], bank_y[FDF_MY]; /* what the bank took: positions, aligned */
+    double bank_corr[FDF_N];                /* and its input-term correction */
     int finite;                  /* every new state value is finite */
 } FdfStep;
 
@@ -202,7 +205,9 @@ void fdf_actuator_positions(const FdfState *prev, FdfState *next, const double *
 /* u and y aligned by the delay line into x (m_u + m_y); the line of next advanced */
 void fdf_delay_push(const FdfState *prev, FdfState *next, const double *u, const double *y,
                     double *x);
-int fdf_alignment(FdfAlignment *a, const double *u, const double *y, int design, double h);
+/* corr: the bank's input-term correction of this step (FdfStep.bank_corr) */
+int fdf_alignment(FdfAlignment *a, const double *u, const double *y, const double *corr,
+                  int design, double h);
 
 /* A parameter value's problem ("" if none) into why. */
 int fdf_parameter_problem(int p, double value, char *why, size_t size);

@@ -197,10 +197,11 @@ static void publish(GlueModel *m, const FdfStep *st)
 
 /* The u/y pairing check after a used sample: a skew is reported when it appears and
  * kept in error_message while it lasts; else the message is emptied. */
-static void check_alignment(GlueModel *m, GlueInstance *inst, const double *u, const double *y,
+static void check_alignment(GlueModel *m, GlueInstance *inst, const FdfStep *step,
                             int design, double t, double h)
 {
-    int before = m->align.skew, skew = fdf_alignment(&m->align, u, y, design, h);
+    int before = m->align.skew;
+    int skew = fdf_alignment(&m->align, step->bank_u, step->bank_y, step->bank_corr, design, h);
     if (!skew) {
         m->message[0] = '\0';
         return;
@@ -236,6 +237,7 @@ static int kernel_step(GlueModel *m, const double *u, const double *y, double h,
     fdf_actuator_positions(&m->k, &next, u, design, delta, corr);
     memcpy(step->bank_u, delta, sizeof delta);
     memcpy(step->bank_y, y, sizeof step->bank_y);
+    memcpy(step->bank_corr, corr, sizeof step->bank_corr);
     fdf_bank(&m->k, &next, step, delta, y, corr);
     fdf_isolation(&m->k, &next, step);
     fdf_estimator(&m->k, &next, step, delta);
@@ -302,7 +304,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
         m->probe[1] = step.dg_fit;
         m->probe[2] = m->k.isolated;
 #endif
-        check_alignment(m, inst, step.bank_u, step.bank_y, design, t, h);
+        check_alignment(m, inst, &step, design, t, h);
         return fmi2OK;
     }
 #ifdef GLUE_PROBE
