@@ -259,3 +259,20 @@ def test_libcosim_loads_the_ssp(ssp_files):
     from libcosimpy.CosimExecution import CosimExecution
     ex = CosimExecution.from_ssp_file(str(ssp_files["clean"]), step_size=10_000_000)
     assert ex.num_slaves() == 3
+
+
+def test_the_ssp_flies_the_declared_latency_and_a_second_fault(tmp_path):
+    """The fly-by-wire model declares 30 ms and 10 ms of latency: the SSP's plant FMU has
+    them compiled in as start values, with a second damaged surface, so plain fmpy.ssp
+    flies the flight run_cosim flies (noise-free: no acquisition stage, lag 0).  The
+    plant's start values held the first fault only, and the SSP's residual was that of
+    a flight without latency."""
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.masters.fmpy_master import build_fmus
+    fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
+    fmus = build_fmus(fbw, H, tmp_path)
+    sc = paper_scenario(noise=0.0, duration=8.0, measurement_delay=fbw.model.measurement_delays,
+                        extra_faults=(("right_aileron", 0.3, 6.0),))
+    res = simulate_ssp_scenario(write_ssp(fmus, fbw, sc, tmp_path / "fbw.ssp"), fbw)
+    ref = run_cosim(sc, fbw, fmus=fmus)
+    assert _rel(res.signals["residual"], ref.signals["residual"]) <= 1e-12

@@ -131,9 +131,11 @@ def _input_start(s: Signal) -> float:
 
 def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequence[Signal],
              outputs: Sequence[Signal], A: np.ndarray, B: np.ndarray,
-             fault=(0, 0.0, 0.0)) -> tuple[PlantVariable, ...]:
+             starts=None) -> tuple[PlantVariable, ...]:
     out: list[PlantVariable] = []
-    surface, degree, onset = fault
+    starts = starts or {}
+    surface, degree, onset = (starts.get(k, 0) for k in ("fault_surface", "fault_degree",
+                                                          "fault_onset_time"))
 
     def add(name, group, index, description, unit, causality, variability, *, initial=None,
             start=None, minimum=None, maximum=None, signal=None, type_="Real"):
@@ -182,21 +184,23 @@ def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequen
             signal=s.name)
     add("fault2_degree", "fault2_degree", (), "damage degree Z of the second faulty surface "
         "(fault2_surface), as fault_degree", "1", "parameter", "tunable", initial="exact",
-        start=0.0, minimum=0.0, maximum=1.0)
+        start=float(starts.get("fault2_degree", 0.0)), minimum=0.0, maximum=1.0)
     add("fault2_onset_time", "fault2_onset_time", (), "time from which the second damage acts",
-        "s", "parameter", "tunable", initial="exact", start=0.0)
+        "s", "parameter", "tunable", initial="exact",
+        start=float(starts.get("fault2_onset_time", 0.0)))
     names = ", ".join(f"{k + 1} = {s.name}" for k, s in enumerate(inputs))
     add("fault_surface", "fault_surface", (), f"damaged surface: {SURFACE_NUMBERING}: {names}",
         None, "parameter", "tunable", initial="exact", start=surface, minimum=0, maximum=nu,
         type_="Integer")
     add("fault2_surface", "fault2_surface", (), "a second damaged surface (double fault), "
         "not fault_surface: same numbering", None, "parameter", "tunable", initial="exact",
-        start=0, minimum=0, maximum=nu, type_="Integer")
+        start=int(starts.get("fault2_surface", 0)), minimum=0, maximum=nu, type_="Integer")
     for k, s in enumerate(outputs):
         add(f"measurement_delay_steps[{k + 1}]", "measurement_delay_steps", (k,),
             f"delay of the measured {s.name} in communication steps (co-simulation)", None,
-            "parameter", "fixed", initial="exact", start=0, minimum=0, maximum=MAX_DELAY_STEPS,
-            signal=s.name, type_="Integer")
+            "parameter", "fixed", initial="exact",
+            start=int(starts.get(f"measurement_delay_steps[{k + 1}]", 0)), minimum=0,
+            maximum=MAX_DELAY_STEPS, signal=s.name, type_="Integer")
     return tuple(out)
 
 
@@ -233,9 +237,11 @@ def plant_variables(model: LinearModel, fault_start=None) -> tuple[PlantVariable
     ----------
     model : LinearModel
     fault_start : dict, optional
-        Start values of ``fault_surface``, ``fault_degree``, ``fault_onset_time`` (as
-        :func:`plant_parameter_values` gives them; default: no fault), for an FMU that
-        flies one scenario without a master setting parameters (the SSP's plant).
+        Start values of ``fault_surface``, ``fault_degree``, ``fault_onset_time`` and
+        optionally ``fault2_surface``, ``fault2_degree``, ``fault2_onset_time`` and
+        ``measurement_delay_steps[j]`` (as :func:`plant_parameter_values` gives them;
+        default: no fault, no delay), for an FMU that flies one scenario without a master
+        setting parameters (the SSP's plant).
 
     Returns
     -------
@@ -253,14 +259,19 @@ def plant_variables(model: LinearModel, fault_start=None) -> tuple[PlantVariable
     states = _checked_signals(model.states, "states")
     inputs = _checked_signals(model.inputs, "inputs")
     outputs = _checked_signals(model.outputs, "outputs")
-    fault = (0, 0.0, 0.0)
+    starts = {}
     if fault_start:
-        v = plant_parameter_values(model, model, fault_start.get("fault_surface", 0),
-                                   fault_start.get("fault_degree", 0.0),
-                                   fault_start.get("fault_onset_time", 0.0))
-        fault = (v["fault_surface"], v["fault_degree"], v["fault_onset_time"])
+        f = dict(fault_start)
+        second = (f["fault2_surface"], f.get("fault2_degree", 0.0),
+                  f.get("fault2_onset_time", 0.0)) if f.get("fault2_surface") else None
+        keys = [f"measurement_delay_steps[{j + 1}]" for j in range(model.n_outputs)]
+        delays = [f.get(k, 0) for k in keys] if any(k in f for k in keys) else None
+        starts = plant_parameter_values(model, model, f.get("fault_surface", 0),
+                                        f.get("fault_degree", 0.0),
+                                        f.get("fault_onset_time", 0.0), second_fault=second,
+                                        measurement_delay_steps=delays)
     return _records(model.n_states, model.n_inputs, model.n_outputs, states, inputs, outputs,
-                    model.A, model.B, fault)
+                    model.A, model.B, starts)
 
 
 def plant_layout(n_states: int, n_inputs: int, n_outputs: int) -> tuple[PlantVariable, ...]:

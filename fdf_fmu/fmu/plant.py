@@ -279,12 +279,18 @@ def _variable_table(variables) -> str:
 
 
 def _fault_start_c(variables) -> str:
-    """The fault parameters' start values, from the same records as modelDescription.xml."""
-    start = {v.name: v.start for v in variables
-             if v.name in ("fault_surface", "fault_degree", "fault_onset_time")}
+    """The faults' and the measurement delays' start values, from the same records as
+    modelDescription.xml."""
+    start = {v.name: v.start for v in variables}
+    delays = [int(v.start) for v in variables if v.group == "measurement_delay_steps"]
     return (f"const int plant_fault_surface_start = {int(start['fault_surface'])};\n"
             f"const double plant_fault_degree_start = {_c_double(start['fault_degree'])};\n"
-            f"const double plant_fault_onset_start = {_c_double(start['fault_onset_time'])};\n\n")
+            f"const double plant_fault_onset_start = {_c_double(start['fault_onset_time'])};\n"
+            f"const int plant_fault2_surface_start = {int(start['fault2_surface'])};\n"
+            f"const double plant_fault2_degree_start = {_c_double(start['fault2_degree'])};\n"
+            f"const double plant_fault2_onset_start = {_c_double(start['fault2_onset_time'])};\n"
+            "const int plant_delay_steps_start[PLANT_NY] = {"
+            + ", ".join(str(d) for d in delays) + "};\n\n")
 
 
 def _glue_config_h(model: LinearModel, identifier: str, guid: str, variables) -> str:

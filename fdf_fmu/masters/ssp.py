@@ -284,14 +284,17 @@ def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) 
 
 def _fmus_of(scenario, detector, plant_model, U, noise, plant_stem) -> dict:
     """The source FMU (the scenario one step late: its table starts at t = h) and the
-    scenario's plant FMU: the perturbed matrices and the fault, its onset one step late,
-    compiled in as start values."""
+    scenario's plant FMU: the perturbed matrices, the faults (their onsets one step late)
+    and the measurement delays compiled in as start values."""
     from ..fmu.plant import build_plant_fmu
     h = scenario.step_size
     reals, integers = plant_start_values(scenario, plant_model, plant_model)
     start = {**integers, "fault_degree": reals["fault_degree"],
              "fault_onset_time": reals["fault_onset_time"] + h if integers["fault_surface"]
              else 0.0}
+    if integers.get("fault2_surface"):
+        start.update(fault2_degree=reals["fault2_degree"],
+                     fault2_onset_time=reals["fault2_onset_time"] + h)
     with tempfile.TemporaryDirectory(prefix="fdf_fmu_ssp_") as tmp:
         source = build_source_fmu(h, h, U, noise, Path(tmp) / "source")
         plant = build_plant_fmu(replace(plant_model, name=detector.model.name),

@@ -59,6 +59,10 @@ extern const double plant_u_start[PLANT_NU];
 extern const int plant_fault_surface_start;
 extern const double plant_fault_degree_start;
 extern const double plant_fault_onset_start;
+extern const int plant_fault2_surface_start;
+extern const double plant_fault2_degree_start;
+extern const double plant_fault2_onset_start;
+extern const int plant_delay_steps_start[];
 extern const char *const plant_state_names[PLANT_NX];
 extern const char *const plant_input_names[PLANT_NU];
 

@@ -434,6 +434,10 @@ void glue_model_reset(GlueModel *d)
     d->fault_surface = plant_fault_surface_start;
     d->fault_degree = plant_fault_degree_start;
     d->fault_onset_time = plant_fault_onset_start;
+    d->fault2_surface = plant_fault2_surface_start;
+    d->fault2_degree = plant_fault2_degree_start;
+    d->fault2_onset_time = plant_fault2_onset_start;
+    memcpy(d->delay_steps, plant_delay_steps_start, sizeof d->delay_steps);
     /* x0 = 0, time 0 */
 }
 
