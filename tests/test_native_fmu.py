@@ -879,3 +879,35 @@ def test_plant_and_filter_share_one_glue(native, fmus):
                 f"(this FMU has 0..{n - 1})")
         finally:
             inst.close()
+
+
+_SMALL_STACK_HOST = """
+import sys, threading
+from fdf_fmu.masters.fmpy_host import FmuInstance, OK
+done = []
+def run():
+    inst = FmuInstance(sys.argv[1], "native")
+    inst.initialize(0.0)
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    for k in range(300):
+        inst.call("setReal", vin, [0.001] * 10)
+        done.append(inst.status("doStep", k * 0.01, 0.01) == OK)
+    inst.close()
+threading.stack_size(128 * 1024)
+t = threading.Thread(target=run)
+t.start()
+t.join()
+print(sum(done))
+"""
+
+
+def test_a_host_thread_with_a_small_stack_runs_the_native_fmu(native_effects):
+    """The step's new state (with the diagnosis windows' Gram matrices, 268 KB for a
+    fly-by-wire build) lives in the instance's scratch memory, not on the importer's
+    stack: a host thread with a 128 KB stack runs 300 steps (it segfaulted at 256 KB)."""
+    import subprocess
+    import sys
+    run = subprocess.run([sys.executable, "-c", _SMALL_STACK_HOST, str(native_effects["fmu"])],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, (run.returncode, run.stderr[-500:])
+    assert run.stdout.split()[-1] == "300"

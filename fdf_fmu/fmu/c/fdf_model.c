@@ -34,7 +34,9 @@ struct GlueModel {
 };
 
 size_t glue_model_size(void) { return sizeof(GlueModel); }
-size_t glue_model_scratch_size(void) { return 0; }
+/* the scratch holds the step's new state while it is computed (with the windows' Gram
+ * matrices it is too large for an importer's thread stack) */
+size_t glue_model_scratch_size(void) { return sizeof(FdfState); }
 
 void glue_model_reset(GlueModel *m)
 {
@@ -214,51 +216,50 @@ static void check_alignment(GlueModel *m, GlueInstance *inst, const FdfStep *ste
 }
 
 /* One kernel step; 0 and the state committed, or 1 with the reason. */
-static int kernel_step(GlueModel *m, const double *u, const double *y, double h, int design,
-                       FdfStep *step, char *why, size_t size)
+static int kernel_step(GlueModel *m, FdfState *next, const double *u, const double *y,
+                       double h, int design, FdfStep *step, char *why, size_t size)
 {
-    FdfState next;
     double x[FDF_MU + FDF_MY], delta[FDF_MU], corr[FDF_N];
     /* the windows are copied only when this step updates them */
-    size_t used = fdf_diagnosis_evaluates(&m->k) ? sizeof next : FDF_STATE_HEAD;
+    size_t used = fdf_diagnosis_evaluates(&m->k) ? sizeof *next : FDF_STATE_HEAD;
     memset(step, 0, sizeof *step);
     step->h = h;
     step->design = design;
     sample_problem(u, y, why, size);
     if (why[0] != '\0')
         return 1;
-    memcpy(&next, &m->k, used);
+    memcpy(next, &m->k, used);
     if (FDF_DLEN > 1) {  /* declared latency: every stage sees the aligned sample */
-        fdf_delay_push(&m->k, &next, u, y, x);
+        fdf_delay_push(&m->k, next, u, y, x);
         u = x;
         y = x + FDF_MU;
     }
     /* the bank runs on the surface positions, the diagnosis on the inputs */
-    fdf_actuator_positions(&m->k, &next, u, design, delta, corr);
+    fdf_actuator_positions(&m->k, next, u, design, delta, corr);
     memcpy(step->bank_u, delta, sizeof delta);
     memcpy(step->bank_y, y, sizeof step->bank_y);
     memcpy(step->bank_corr, corr, sizeof step->bank_corr);
-    fdf_bank(&m->k, &next, step, delta, y, corr);
-    fdf_isolation(&m->k, &next, step);
-    fdf_estimator(&m->k, &next, step, delta);
-    fdf_diagnosis(&m->k, &next, step, u, y);
+    fdf_bank(&m->k, next, step, delta, y, corr);
+    fdf_isolation(&m->k, next, step);
+    fdf_estimator(&m->k, next, step, delta);
+    fdf_diagnosis(&m->k, next, step, u, y);
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
                  "state non-finite (u and y within range); the state is unchanged", m->k.t);
         return 1;
     }
-    fdf_advance_clock(&m->k, &next, h);
-    memcpy(&m->k, &next, used);
+    fdf_advance_clock(&m->k, next, h);
+    memcpy(&m->k, next, used);
     return 0;
 }
 
 /* After a refused sample: predict over the step without it, with this step's commands,
  * else the last used ones; 0 if one of them could be used. */
-static int skip(GlueModel *m, const double *u, double h, int design, char *what, size_t size)
+static int skip(GlueModel *m, FdfState *next, const double *u, double h, int design,
+                char *what, size_t size)
 {
     char why[GLUE_MESSAGE_SIZE];
     const double *commands[2];
-    FdfState next;
     int c;
     commands[0] = u;
     commands[1] = m->last_u;
@@ -270,8 +271,8 @@ static int skip(GlueModel *m, const double *u, double h, int design, char *what,
     }
     for (c = 0; c < 2; c++) {
         sample_problem(commands[c], fdf_mid_outputs, why, sizeof why);
-        if (why[0] == '\0' && fdf_skip(&m->k, &next, commands[c], h, design) == 0) {
-            m->k = next;
+        if (why[0] == '\0' && fdf_skip(&m->k, next, commands[c], h, design) == 0) {
+            m->k = *next;
             snprintf(what, size, "; the sample is not used: the filter predicted over the "
                      "step%s and goes on with the next one",
                      c ? " with the last valid commands" : "");
@@ -287,6 +288,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     char why[GLUE_MESSAGE_SIZE], what[GLUE_MESSAGE_SIZE];
     double u[FDF_MU], y[FDF_MY];
     FdfStep step;
+    FdfState *next = glue_scratch(inst);  /* the step's new state */
     int design = design_of(h), p, refused;
     memcpy(u, m->values + FDF_VR_U, sizeof u);
     memcpy(y, m->values + FDF_VR_Y, sizeof y);
@@ -295,7 +297,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
         if (m->rejected[p])
             snprintf(why, sizeof why, "parameter %s = %.17g was rejected (set a valid value)",
                      fdf_parameters[p].name, m->rejected_value[p]);
-    refused = why[0] != '\0' || kernel_step(m, u, y, h, design, &step, why, sizeof why);
+    refused = why[0] != '\0' || kernel_step(m, next, u, y, h, design, &step, why, sizeof why);
     if (!refused) {
         memcpy(m->last_u, u, sizeof u);
         publish(m, &step);
@@ -312,7 +314,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     m->probe[2] = m->k.isolated;
 #endif
     m->values[FDF_VR_REJECTED_SAMPLES] += 1;
-    if (skip(m, u, h, design, what, sizeof what)) {
+    if (skip(m, next, u, h, design, what, sizeof what)) {
         glue_log(inst, fmi2Error, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
         return fmi2Error;
     }
