@@ -500,6 +500,9 @@ def _cmd_build(args) -> int:
     native = _native_fmu(det, steps, args.out)
     print(f"wrote {native} (designs for h = {', '.join(f'{h:g}' for h in steps)} s)")
     sc, what = _build_scenario(det, args.step)
+    if sc is None:
+        print(f"no cross-check or SSP written: {what}")
+        return 0
     from .fmu.build import write_native_cross_check
     from .masters.inprocess import run_scenario
     flight = run_scenario(sc, det)
@@ -530,8 +533,15 @@ def _build_scenario(det, h) -> tuple:
                   fault_surface=surface, fault_degree=0.2, fault_onset=5.0,
                   measurement_delay=delay, name="multisine")
     _, U = scenario_inputs(sc, det.model)
+    peaks = np.abs(U).max(axis=0)
+    if not peaks[det.model.input_index(surface)] > 0:
+        # the generated manoeuvre keeps every input inside its range: one that ends at 0
+        # leaves a two-sided multisine no room
+        return None, (f"the multisine generated from model {det.model.name!r} does not move "
+                      f"{surface!r} (an input range ending at 0 leaves a two-sided manoeuvre "
+                      "no room); fly your own scenario through the FMUs (fdf-fmu cosim)")
     room = min((min(abs(s.min), abs(s.max)) / peak for s, peak in
-                zip(det.model.inputs, np.abs(U).max(axis=0)) if peak > 0), default=np.inf)
+                zip(det.model.inputs, peaks) if peak > 0), default=np.inf)
     if room < 1.0:  # an input's range is narrower than the envelope's size: fit it
         sc = replace(sc, amplitude=sc.amplitude * 0.9 * room)
     return sc, f"a multisine, {surface} losing 20 % at 5 s"

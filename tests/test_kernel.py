@@ -458,8 +458,8 @@ def test_the_pairing_check_is_exact_on_a_commands_flight():
 
     def monitor():
         return AlignmentMonitor(bm.C, bm.D, k.output_whitening, fbw.settings.window_time)
-    exact, held, early = monitor(), monitor(), monitor()
-    worst, held_worst, skews = 0.0, 0.0, set()
+    exact, held, early, late = monitor(), monitor(), monitor(), monitor()
+    worst, held_worst, skews, shifted = 0.0, 0.0, set(), {"early": [], "late": []}
     outs = [k.step(U[0, i], Y[0, i], 0.01) for i in range(len(t))]
     for i, o in enumerate(outs):
         skews.add(exact.step(o.bank_input, o.bank_output, 0.01, k.observer_matrices,
@@ -467,8 +467,15 @@ def test_the_pairing_check_is_exact_on_a_commands_flight():
         held.step(o.bank_input, o.bank_output, 0.01, k.observer_matrices)
         worst, held_worst = max(worst, exact.E[0]), max(held_worst, held.E[0])
         if i + 1 < len(outs):  # y one step early: y(t_k+1) with u_k
-            skews_early = early.step(o.bank_input, outs[i + 1].bank_output, 0.01,
-                                     k.observer_matrices, o.bank_correction)
+            shifted["early"].append(early.step(o.bank_input, outs[i + 1].bank_output, 0.01,
+                                               k.observer_matrices, o.bank_correction))
+        if i > 0:  # y one step late: y(t_k-1) with u_k; the late pairing is then exact
+            shifted["late"].append(late.step(o.bank_input, outs[i - 1].bank_output, 0.01,
+                                             k.observer_matrices, o.bank_correction))
+            assert late.E[2] < 1e-20, (i, late.E[2])
+        if i + 1 < len(outs):
+            assert early.E[1] < 1e-20, (i, early.E[1])
     assert skews == {0} and worst < 1e-20, worst
     assert held_worst > 1.0  # the held position alone is not the airframe's input
-    assert skews_early == 1
+    assert shifted["early"][-1] == 1 and shifted["late"][-1] == -1
+    assert set(shifted["early"]) == {0, 1} and set(shifted["late"]) == {0, -1}

@@ -68,10 +68,14 @@ def plant_start_values(sc: Scenario, plant_model, nominal) -> tuple[dict, dict]:
     second = (nominal.input_index(faults[1][0]) + 1, faults[1][1], faults[1][2]) \
         if len(faults) == 2 else None
     delay = sc.delay_steps(nominal)
+    # every fault and delay value explicitly, zeros included: a plant FMU may carry other
+    # start values (the SSP's plant has its scenario's compiled in)
     values = plant_parameter_values(
         nominal, plant_model, nominal.input_index(main[0]) + 1 if main[0] else 0,
         main[1], main[2], second_fault=second,
-        measurement_delay_steps=[int(d) for d in delay] if np.any(delay) else None)
+        measurement_delay_steps=[int(d) for d in delay])
+    for k, v in (("fault2_surface", 0), ("fault2_degree", 0.0), ("fault2_onset_time", 0.0)):
+        values.setdefault(k, v)
     integers = {k: values.pop(k) for k in [k for k, v in values.items()
                                            if isinstance(v, (int, np.integer))]}
     return values, integers

@@ -13,9 +13,10 @@ the package is made for it:
 
 1. **SSD parameter bindings are parsed but not applied.**  So the scenario's fault and
    perturbed plant are not parameters of the package: its plant FMU is generated for
-   the scenario, with the perturbed ``A``, ``B`` as its matrices and the fault
-   compiled in as the start values of ``fault_surface``, ``fault_degree`` and
-   ``fault_onset_time`` (:func:`fdf_fmu.fmu.plant.build_plant_fmu` ``fault_start``).
+   the scenario, with the perturbed ``A``, ``B`` as its matrices and the faults and
+   latency compiled in as the start values of ``fault_surface``, ``fault_degree``,
+   ``fault_onset_time``, the ``fault2_*`` ones and ``measurement_delay_steps[j]``
+   (:func:`fdf_fmu.fmu.plant.build_plant_fmu` ``fault_start``).
 2. **Every connector starts at 0.0 and the FMUs' initial outputs are never read**, and
    **it is a Jacobi scheme**: what a component receives in a step is what its source
    published at the end of the previous one.  So the scenario is replayed one step
