@@ -412,19 +412,6 @@ def test_a_structural_setting_restarts_the_diagnosis_before_the_first_step_only(
         assert a.diagnosis == b.diagnosis
 
 
-def test_the_native_fmu_fixes_the_kernels_structural_settings():
-    """The C refuses at run time exactly the settings the kernel takes before the first
-    step only (one list: settings.DIAGNOSIS_STRUCTURE)."""
-    import re
-    from pathlib import Path
-    import fdf_fmu
-    from fdf_fmu.runtime.settings import DIAGNOSIS_STRUCTURE
-    c = (Path(fdf_fmu.__file__).parent / "fmu" / "c" / "fdf_bank.c").read_text()
-    block = c[c.index("else if ((p == FDF_P_DIAGNOSIS_WINDOW"):c.index("&& value != q->start")]
-    names = {m.lower() for m in re.findall(r"FDF_P_([A-Z_]+)", block)}
-    assert names == set(DIAGNOSIS_STRUCTURE)
-
-
 def test_what_the_bank_took_is_reported_in_arrays_of_its_own_even_beside_a_rejected_flight():
     from fdf_fmu.detector import load_detector
     k = load_detector().kernel(0.01, batch=2)

@@ -632,6 +632,32 @@ def test_diagnosis_structure_is_fixed_at_build(native):
         inst.close()
 
 
+def test_the_native_fmu_fixes_every_structural_setting_the_kernel_does(native):
+    """Every setting the kernel takes before its first step only
+    (settings.DIAGNOSIS_STRUCTURE) is refused at another value by the native FMU, even
+    before initialisation, and its built value is accepted."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance, OK
+    from fdf_fmu.runtime.settings import DIAGNOSIS_STRUCTURE
+    md = {v.name: v for v in native["md"].modelVariables}
+    for name in DIAGNOSIS_STRUCTURE:
+        inst = FmuInstance(native["fmu"], "native")
+        try:
+            v = md[name]
+            start = float(v.start)
+            other = 1.0 - start if v.type == "Integer" else (2.0 * start if start else 0.1)
+            setter = "setInteger" if v.type == "Integer" else "setReal"
+            cast = int if v.type == "Integer" else float
+            assert inst.status(setter, [v.valueReference], [cast(other)]) == ERROR, name
+            assert name in inst.log_text() and "rebuild" in inst.log_text()
+        finally:
+            inst.close()
+        inst = FmuInstance(native["fmu"], "native")
+        try:
+            assert inst.status(setter, [v.valueReference], [cast(start)]) == OK, name
+        finally:
+            inst.close()
+
+
 def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
     spec = _spec(detector)
     with pytest.raises(NativeBuildError, match="not distinct"):

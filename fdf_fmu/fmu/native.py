@@ -27,11 +27,9 @@ and the model glue).  Per detector this module writes only data:
   kernel's equilibrated block and ridge, LU with partial pivoting; the kernel calls
   LAPACK gesv).
 
-The settings that size those tables (``diagnosis_window``, ``diagnosis_window_spacing``,
-``diagnosis_interval``, ``lag_nuisances``, ``lag_nuisance_std``, ``actuator_nuisance_std``,
-``turbulence_rms``,
-``turbulence_time``) are fixed at build: any other value is refused with fmi2Error naming
-the built one.
+The settings that size those tables (:data:`~fdf_fmu.runtime.settings.DIAGNOSIS_STRUCTURE`:
+the diagnosis windows, nuisances and observer) are fixed at build: any other value is
+refused with fmi2Error naming the built one.
 
 Step sizes: the designs of the steps given at build are shipped; any other step is
 refused with ``fmi2Error`` naming the allowed ones, and
@@ -281,7 +279,8 @@ def _parameter_table(des: _Design) -> str:
         from ..runtime.settings import TUNABLE
         rows.append(f"  {{{_c_string(p['name'])}, {_c_double(p['value'])}, {_c_double(lo)}, "
                     f"{_c_double(hi)}, {int(p['type'] == 'Integer')}, "
-                    f"{int(TUNABLE[p['name']].min_exclusive)}}}")
+                    f"{int(TUNABLE[p['name']].min_exclusive)}, "
+                    f"{int(p['name'] in DIAGNOSIS_STRUCTURE)}}}")
     return "const FdfParameter fdf_parameters[FDF_NPARAM] = {\n" + ",\n".join(rows) + "\n};\n"
 
 

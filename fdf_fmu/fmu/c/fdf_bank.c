@@ -207,11 +207,7 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
                  q->min_exclusive ? ">" : ">=", q->min, value);
     else if (value > q->max)
         snprintf(why, size, "%s must be <= %.17g, got %.17g", q->name, q->max, value);
-    else if ((p == FDF_P_DIAGNOSIS_WINDOW || p == FDF_P_DIAGNOSIS_WINDOW_SPACING
-              || p == FDF_P_DIAGNOSIS_INTERVAL || p == FDF_P_LAG_NUISANCES
-              || p == FDF_P_LAG_NUISANCE_STD || p == FDF_P_ACTUATOR_NUISANCE_STD
-              || p == FDF_P_TURBULENCE_RMS
-              || p == FDF_P_TURBULENCE_TIME) && value != q->start)
+    else if (q->built && value != q->start)
         /* they size the diagnosis windows and blocks, give the observer's Riccati
          * solution or the lags' prior: the generated tables hold them */
         snprintf(why, size, "%s = %.17g: the native FMU was generated for %.17g (it fixes "

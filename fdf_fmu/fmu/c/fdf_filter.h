@@ -177,6 +177,7 @@ typedef struct {
     const char *name;
     double start, min, max;      /* min = -HUGE_VAL, max = HUGE_VAL: unbounded */
     unsigned char integer, min_exclusive;
+    unsigned char built;         /* fixed at build (settings.DIAGNOSIS_STRUCTURE) */
 } FdfParameter;
 extern const FdfParameter fdf_parameters[FDF_NPARAM];
 
