@@ -214,22 +214,28 @@ class Scenario:
                 out.append((surface, float(degree), float(onset)))
         return out
 
-    def _per_output(self, key: str, model: LinearModel) -> np.ndarray:
-        v = getattr(self, key)
-        vals = np.full(model.n_outputs, v, float) if isinstance(v, (int, float)) and \
+    def _per_signal(self, key: str, names, kind: str, ok=np.isfinite,
+                    need: str = "finite") -> np.ndarray:
+        """Field ``key`` as one value per signal ``names`` (``kind``: "output" or
+        "input"): one number for all or one each; a value failing ``ok`` is refused as
+        not ``need``, naming the signal and the value."""
+        v, n = getattr(self, key), len(names)
+        vals = np.full(n, v, float) if isinstance(v, (int, float)) and \
             not isinstance(v, bool) else None
         if vals is None:
-            if not isinstance(v, (tuple, list)) or len(v) != model.n_outputs or \
+            if not isinstance(v, (tuple, list)) or len(v) != n or \
                     any(isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-                raise ScenarioError(f"scenario {key} must be one number or one per output "
-                                    f"({model.n_outputs}: {', '.join(model.output_names)}), "
-                                    f"got {v!r:.100}")
+                raise ScenarioError(f"scenario {key} must be one number or one per {kind} "
+                                    f"({n}: {', '.join(names)}), got {v!r:.100}")
             vals = np.array(v, float)
-        bad = np.flatnonzero(~np.isfinite(vals))
+        bad = np.flatnonzero(~ok(vals))
         if bad.size:
-            raise ScenarioError(f"scenario {key} of output {model.output_names[bad[0]]!r} must be "
-                                f"finite, got {float(vals[bad[0]])!r}")
+            raise ScenarioError(f"scenario {key} of {kind} {names[bad[0]]!r} must be "
+                                f"{need}, got {float(vals[bad[0]])!r}")
         return vals
+
+    def _per_output(self, key: str, model: LinearModel) -> np.ndarray:
+        return self._per_signal(key, model.output_names, "output")
 
     def biases(self, model: LinearModel) -> np.ndarray:
         """The sensor bias per output (output's unit)."""
@@ -249,21 +255,8 @@ class Scenario:
             Not one number or one per input, or a scale that is not finite and > 0,
             naming the input and the value.
         """
-        v = self.actuator_scale
-        if isinstance(v, (int, float)) and not isinstance(v, bool):
-            vals = np.full(model.n_inputs, v, float)
-        elif isinstance(v, (tuple, list)) and len(v) == model.n_inputs and not any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) for x in v):
-            vals = np.array(v, float)
-        else:
-            raise ScenarioError(f"scenario actuator_scale must be one number or one per input "
-                                f"({model.n_inputs}: {', '.join(model.input_names)}), got "
-                                f"{v!r:.100}")
-        bad = np.flatnonzero(~(np.isfinite(vals) & (vals > 0)))
-        if bad.size:
-            raise ScenarioError(f"scenario actuator_scale of input {model.input_names[bad[0]]!r} "
-                                f"must be a finite number > 0, got {float(vals[bad[0]])!r}")
-        return vals
+        return self._per_signal("actuator_scale", model.input_names, "input",
+                                lambda v: np.isfinite(v) & (v > 0), "a finite number > 0")
 
     def delay_steps(self, model: LinearModel) -> np.ndarray:
         """The measurement delay per output, in steps.
