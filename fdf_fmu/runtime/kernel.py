@@ -675,7 +675,10 @@ class DetectorKernel:
         self._check_range(np.concatenate((u, self._lo[u.size:])))  # u's ranges only
         ctx = self._context(_step_size(h))
         d, st = ctx.d, self._state
-        ub = u if ctx.act is None else ctx.act.positions(st.act, u[None])[0][0]
+        ub, act = u, st.act  # the bank's inputs: positions
+        if ctx.act is not None:
+            pos, act = ctx.act.positions(st.act, u[None])
+            ub = pos[0]
         z = st.z.reshape(d.nf, d.n) @ d.Phi.T + ub @ d.Gam.T
         if ctx.act is not None:  # the airframe's exact input term (ActuatorLine)
             z = z + ctx.act.correction(st.act, u[None])
@@ -691,8 +694,7 @@ class DetectorKernel:
         self._state = KernelState(t_next, (t_next - st.t) - dt, z.reshape(1, -1), st.S,
                                   st.alarm_time, st.detected, st.detection_time, st.cand,
                                   st.cand_time, st.isolated, st.isolation_time, est,
-                                  dgn.predict(ctx.dm, st.dg, u[None]), st.delay,
-                                  st.act if ctx.act is None else ctx.act.positions(st.act, u[None])[1])
+                                  dgn.predict(ctx.dm, st.dg, u[None]), st.delay, act)
 
     def _sample(self, u, y):
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
