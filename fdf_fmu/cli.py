@@ -518,9 +518,10 @@ def _cmd_build(args) -> int:
 def _build_scenario(det, h) -> tuple:
     """``(scenario, description)`` the build's cross-checks and SSP fly, with the model's
     declared latency: the paper's flight where the bank monitors its damaged surface,
-    else a Schroeder multisine generated from the model (half the size its envelope
-    allows, and inside the inputs' ranges) with the bank's first surface losing 20 % at
-    5 s."""
+    else a Schroeder multisine generated from the model (half the size its envelope and
+    its inputs' ranges allow: :func:`~fdf_fmu.manoeuvres.model_manoeuvre`) with the
+    bank's first surface losing 20 % at 5 s; ``(None, why)`` when that multisine cannot
+    move the surface."""
     import numpy as np
     from .flight import Scenario, paper_scenario
     from .flight.scenario import scenario_inputs
@@ -533,17 +534,12 @@ def _build_scenario(det, h) -> tuple:
                   fault_surface=surface, fault_degree=0.2, fault_onset=5.0,
                   measurement_delay=delay, name="multisine")
     _, U = scenario_inputs(sc, det.model)
-    peaks = np.abs(U).max(axis=0)
-    if not peaks[det.model.input_index(surface)] > 0:
+    if not np.any(U[:, det.model.input_index(surface)]):
         # the generated manoeuvre keeps every input inside its range: one that ends at 0
         # leaves a two-sided multisine no room
         return None, (f"the multisine generated from model {det.model.name!r} does not move "
                       f"{surface!r} (an input range ending at 0 leaves a two-sided manoeuvre "
                       "no room); fly your own scenario through the FMUs (fdf-fmu cosim)")
-    room = min((min(abs(s.min), abs(s.max)) / peak for s, peak in
-                zip(det.model.inputs, peaks) if peak > 0), default=np.inf)
-    if room < 1.0:  # an input's range is narrower than the envelope's size: fit it
-        sc = replace(sc, amplitude=sc.amplitude * 0.9 * room)
     return sc, f"a multisine, {surface} losing 20 % at 5 s"
 
 
@@ -698,6 +694,16 @@ def _add_paper_parser(sub) -> None:
     p.set_defaults(func=_cmd_paper)
 
 
+def _add_calibration_flights(p) -> None:
+    """``--seeds`` and ``--duration`` of the calibration's flights (calibrate, budget;
+    checked by :func:`_calibration_seeds`)."""
+    p.add_argument("--seeds", type=int, default=8,
+                   help="number of calibration seeds (default: 8, the packaged detectors'; fewer "
+                        "is quicker and less conservative)")
+    p.add_argument("--duration", type=float, default=20.0,
+                   help="seconds per calibration flight (default: 20)")
+
+
 def _add_calibrate_parser(sub) -> None:
     """The ``calibrate`` sub-command: thresholds from fault-free flights."""
     p = sub.add_parser("calibrate", help="calibrate the thresholds from fault-free flights",
@@ -723,11 +729,7 @@ def _add_calibrate_parser(sub) -> None:
     p.add_argument("--noise", type=float, default=1.0,
                    help="sensor noise of the calibration flights, as a multiple of --noise-std "
                         "(default: 1)")
-    p.add_argument("--seeds", type=int, default=8,
-                   help="number of calibration seeds (default: 8, the packaged detectors'; fewer "
-                        "is quicker and less conservative)")
-    p.add_argument("--duration", type=float, default=20.0,
-                   help="seconds per calibration flight (default: 20)")
+    _add_calibration_flights(p)
     p.add_argument("--thresholds-only", action="store_true",
                    help="calibrate the seed's thresholds only and keep the detector's diagnosis "
                         "settings (the diagnosis is most of the cost)")
@@ -792,10 +794,7 @@ def _add_budget_parser(sub) -> None:
     p.add_argument("--step", type=float, default=0.01, help="step h (s) (default: 0.01)")
     p.add_argument("--uncertainty", type=float, default=0.005,
                    help="level of the model-uncertainty item (default: 0.005)")
-    p.add_argument("--seeds", type=int, default=8,
-                   help="calibration seeds per manoeuvre and amplitude (default: 8)")
-    p.add_argument("--duration", type=float, default=20.0,
-                   help="seconds per flight (default: 20)")
+    _add_calibration_flights(p)
     p.add_argument("--json", action="store_true", help="print the breakdown as JSON")
     p.set_defaults(func=_cmd_budget)
 
