@@ -386,7 +386,7 @@ class Campaign:
         text = json.dumps(self.fingerprint_parts(), sort_keys=True)
         return hashlib.sha256(text.encode()).hexdigest()[:16]
 
-    def scenarios(self, model_inputs=None) -> list[tuple[int, str, Scenario]]:
+    def scenarios(self) -> list[tuple[int, str, Scenario]]:
         """Every run of the campaign: ``(run_id, group name, Scenario)``, run ids 0…N-1."""
         out = []
         k = 0
