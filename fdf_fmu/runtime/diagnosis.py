@@ -433,26 +433,23 @@ def _flush(dm, st: DiagnosisState) -> dict:
     FF = np.swapaxes(psi, -1, -2) @ st.blk_ff[:, None] @ psi
     FX = np.swapaxes(psi, -1, -2) @ fx[:, None]
     active = (st.age >= 0)[..., None, None]
-    # the block's Gram [[FF, FX], [FXᵀ, xx]] added to the started windows (in place in
-    # a fresh copy: the windows' Gram matrices are most of the state's memory traffic)
-    # and to the estimation window
+    # the block's Gram [[FF, FX], [FXᵀ, xx]] in every window's coordinates (the estimation
+    # window's last), built whole and added in one pass: the windows' Gram matrices are
+    # most of the state's memory traffic, and numpy is slow on their small sub-blocks
+    B, M1, na = psi.shape[0], psi.shape[1], dm.na
+    blk = np.empty((B, M1, dm.width, dm.width))
+    blk[..., :na, :na], blk[..., :na, na:] = FF, FX
+    blk[..., na:, :na] = np.swapaxes(FX, -1, -2)
+    blk[..., na:, na:] = xx[:, None]
     took = (n > 0)[:, None, None, None]
-    gram = st.gram.copy()
-    na = dm.na
-    gram[..., :na, :na] += FF[:, :-1]
-    gram[..., :na, na:] += FX[:, :-1]
-    gram[..., na:, :na] += np.swapaxes(FX[:, :-1], -1, -2)
-    gram[..., na:, na:] += xx[:, None]
+    gram = st.gram + blk[:, :-1]
     idle = ~(active & took)[..., 0, 0]  # windows not started keep their (empty) Gram
     if idle.any():
         gram[idle] = st.gram[idle]
-    est = np.zeros_like(st.est_gram)
-    est[:, :na, :na], est[:, :na, na:] = FF[:, -1], FX[:, -1]
-    est[:, na:, :na], est[:, na:, na:] = np.swapaxes(FX[:, -1], -1, -2), xx
     # the estimation window, too, starts after the delay line's fill (window 0 starts
     # first, and once started it only ever restarts)
     started = st.age[:, 0] >= 0
-    est_gram = st.est_gram + np.where((took[:, 0] & started[:, None, None]), est, 0.0)
+    est_gram = st.est_gram + np.where((took[:, 0] & started[:, None, None]), blk[:, -1], 0.0)
     new_psi = st.blk_pi[:, None] @ psi
     e = st.blk_energy
     return {"gram": gram, "psi": np.where(active, new_psi[:, :-1], st.psi),
@@ -616,7 +613,7 @@ def _eliminate(dm, gram):
     e = diag + np.concatenate([prior, np.zeros(q + 1)])
     present = diag > ENERGY_FLOOR
     scale = np.where(present, 1.0 / np.sqrt(np.where(present, e, 1.0)), 0.0)
-    A = gram * scale[..., :, None] * scale[..., None, :]
+    A = gram * (scale[..., :, None] * scale[..., None, :])  # one pass over the stack
     k = np.arange(nn + q + 1)
     A[..., k[:nn], k[:nn]] += prior * scale[..., :nn] ** 2 + NUISANCE_RIDGE
     A[..., k[nn:], k[nn:]] += SCHUR_SHIFT
