@@ -25,3 +25,24 @@ def fmutool_check(path) -> str:
     assert "compliant with FMI-2.0" in out and "No semantic error" in out, out
     assert "ERROR" not in out, out
     return out
+
+
+# the C glue's serialised state (fmi2_glue.c): magic, version (2 × uint32), payload size,
+# FNV-1a digest of the payload (2 × uint64), GUID (64 bytes), then the payload
+_DIGEST_AT, _PAYLOAD_AT = 16, 88
+
+
+def fnv1a64(data: bytes) -> int:
+    """FNV-1a, 64 bits, written here from its definition (not from the C)."""
+    d = 0xcbf29ce484222325
+    for b in data:
+        d = ((d ^ b) * 0x100000001b3) & 0xFFFFFFFFFFFFFFFF
+    return d
+
+
+def resealed(blob: bytes) -> bytes:
+    """A C FMU's serialised state with its digest recomputed: what a deliberate forger
+    would send, so that the checks behind the digest are the ones under test."""
+    blob = bytes(blob)
+    digest = fnv1a64(blob[_PAYLOAD_AT:]).to_bytes(8, "little")
+    return blob[:_DIGEST_AT] + digest + blob[_DIGEST_AT + 8:]

@@ -153,3 +153,26 @@ def test_with_declared_latency_a_refused_sample_puts_the_filter_in_the_error_sta
         assert "must continue from" not in text
     finally:
         inst.close()
+
+
+def test_with_declared_latency_a_bad_step_size_is_refused_and_can_be_retried(fbw_fmus):
+    """A step other than the design one would change the delay line's delays (30 ms on
+    alpha are 3 samples of 10 ms, 1.5 of 20 ms): the step is refused naming why, nothing
+    changes, and the master may retry the same communication point with the design step
+    (no error state: the sample was never the problem)."""
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK, FmuInstance
+    fbw, fmus = fbw_fmus
+    inst = FmuInstance(fmus.filter, "filter")
+    try:
+        inst.initialize(0.0)
+        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", vin, [0.0] * 10)
+        assert inst.status("doStep", 0.0, 0.01) == OK
+        for h in (0.02, 0.005, 0.0):
+            assert inst.status("doStep", 0.01, h) == DISCARD
+        text = inst.log_text()
+        assert "must be the design step h = 0.01" in text and "alpha 0.03 s" in text
+        assert "positive finite" in text and "error state" not in text
+        assert inst.status("doStep", 0.01, 0.01) == OK
+    finally:
+        inst.close()

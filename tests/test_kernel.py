@@ -466,3 +466,20 @@ def test_the_pairing_check_is_exact_on_a_commands_flight():
     assert held_worst > 1.0  # the held position alone is not the airframe's input
     assert shifted["early"][-1] == 1 and shifted["late"][-1] == -1
     assert set(shifted["early"]) == {0, 1} and set(shifted["late"]) == {0, -1}
+
+
+def test_a_declared_delay_fixes_the_step_size():
+    """The delay line counts samples of the design step: another step, even one the
+    delays are multiples of, would change the delays, so it is refused naming them and
+    nothing changes; the design step (to round-off) goes on."""
+    from fdf_fmu.detector import load_detector
+    k = load_detector("fighter_h0.5km_ma0.6_fbw").kernel(0.01)
+    u, y = np.zeros(5), np.zeros(5)
+    k.step(u, y, 0.01)
+    for h in (0.02, 0.005, 0.0125):
+        with pytest.raises(KernelInputError, match=rf"h = {h}.*beta 0.03 s.*design step h = 0.01"):
+            k.step(u, y, h)
+    assert float(k._state.t[0]) == pytest.approx(0.01)  # the clock did not move
+    k.step(u, y, 0.01 * (1 + 1e-12))
+    k2 = load_detector("fighter_h0.5km_ma0.6").kernel(0.01)  # no delay: any step
+    k2.step(u, y, 0.02)

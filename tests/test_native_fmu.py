@@ -25,7 +25,7 @@ from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
 from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
-from fmu_checks import fmutool_check  # noqa: E402
+from fmu_checks import fmutool_check, resealed  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
@@ -492,11 +492,31 @@ def test_forged_state_is_refused(native):
         assert at > 0
         forged = blob[:at] + struct.pack("<d", 0.95) + blob[at + 8:]
         assert inst.status("deSerializeFMUstate", bytes(forged)) == ERROR
+        assert "digest mismatch" in inst.log_text()  # damaged: refused before any field
+        assert inst.status("deSerializeFMUstate", resealed(forged)) == ERROR
         assert "min_purity" in inst.log_text() and "runs with" in inst.log_text()
         assert inst.status("deSerializeFMUstate", b"XXXX" + bytes(blob[4:])) == ERROR
         assert "bad header" in inst.log_text()
         restored = inst.call("deSerializeFMUstate", bytes(blob))
         assert inst.status("setFMUstate", restored) == OK
+    finally:
+        inst.close()
+
+
+def test_damaged_state_bytes_are_refused(native):
+    """A serialised state with any one byte of its payload changed is refused (digest),
+    whatever the byte: most of a state is floats that every range check would pass."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        rng = np.random.default_rng(20261224)
+        for at in rng.integers(88, len(blob), 40):
+            damaged = bytearray(blob)
+            damaged[at] ^= 1 << int(rng.integers(8))
+            assert inst.status("deSerializeFMUstate", bytes(damaged)) == ERROR, at
+            assert "digest mismatch" in inst.log_text()
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
     finally:
         inst.close()
 
@@ -606,7 +626,7 @@ def test_forged_diagnosis_state_is_refused(native):
         at = blob.find(nan * 10 + zero * 2 + nan * 3)
         assert at > 0
         at += 14 * 8
-        forged = blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:]
+        forged = resealed(blob[:at] + struct.pack("<d", -1.0) + blob[at + 8:])
         assert inst.status("deSerializeFMUstate", forged) == ERROR
         assert "dg_detection_time" in inst.log_text() and "-1" in inst.log_text()
         assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
@@ -664,6 +684,12 @@ def test_build_refuses_what_it_cannot_ship(detector, tmp_path):
         build_native_fmu(spec, tmp_path, steps=[H, H])
     with pytest.raises(NativeBuildError, match="C identifier"):
         build_native_fmu(spec, tmp_path, model_identifier="bad name")
+    # a declared delay is samples of the design step: 30 ms are 1.5 samples of 20 ms
+    from fdf_fmu.detector import load_detector
+    fbw = _spec(load_detector("fighter_h0.5km_ma0.6_fbw"))
+    with pytest.raises(NativeBuildError, match=r"h = 0.02 s: .*alpha 0.03 s.*design step"):
+        build_native_fmu(fbw, tmp_path, steps=[H, 2 * H])
+    assert not list(tmp_path.glob("*.fmu"))
 
 
 def test_valgrind_ten_cycles_clean(native, host, detector):

@@ -35,6 +35,7 @@ from fdf_fmu.fmu.plant import build_plant_fmu, value_references
 from fdf_fmu.model import ModelError, load_model, model_from_dict
 
 from c_hosts import compile_c_host
+from fmu_checks import resealed
 from test_plant_fmu import LogCapture, expect_error, zoh
 
 H = 0.01
@@ -802,7 +803,7 @@ def test_deserializing_a_state_with_a_nan_is_refused(fighter):
     packed = np.float64(marker).tobytes()
     assert blob.count(packed) == 2  # x[3] and x0[3]
     for where in (blob.index(packed), blob.rindex(packed)):
-        bad = blob[:where] + np.float64(np.nan).tobytes() + blob[where + 8:]
+        bad = resealed(blob[:where] + np.float64(np.nan).tobytes() + blob[where + 8:])
         expect_error(lambda: fmu.deSerializeFMUstate(bad), "corrupt", log=log)
     fmu.deSerializeFMUstate(blob)  # the intact bytes are accepted
     fmu.freeFMUstate(state)

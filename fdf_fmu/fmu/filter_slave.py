@@ -440,17 +440,20 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         problem = self._step_problem(current_time, step_size)
         values = self._values
         u, y = values[self._u_slice], values[self._y_slice]
-        skipped = True
+        goes_on = True  # the instance can go on (else: the error state)
         if problem is None and self._rejected:
             # a parameter nobody chose: the sample is not used, the filter predicts over
             # the step so that the master can go on once the parameter is valid
-            text, skipped = self._skip(current_time, u, step_size)
+            text, goes_on = self._skip(current_time, u, step_size)
             problem = "refused: " + "; ".join(self._rejected.values()) + text
+        elif problem is None and (bad_h := self._step_size_problem(step_size)):
+            # nothing changed: the master may retry this communication point with another h
+            problem = bad_h
         elif problem is None:
             try:
                 out = self._kernel.step(u, y, step_size)
             except self._kernel_error as exc:
-                text, skipped = self._skip(current_time, u, step_size)
+                text, goes_on = self._skip(current_time, u, step_size)
                 problem = f"refused: {exc}" + text
             else:
                 self._next_time = current_time + step_size
@@ -464,7 +467,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._failure = self._failure or problem  # the state is not to be trusted
         values[self._vr["rejected_samples"]] += 1
         self._report(f"{where} {problem}")
-        if not skipped and not getattr(self._kernel, "can_skip", True):
+        if not goes_on and not getattr(self._kernel, "can_skip", True):
             # with a declared latency the flight cannot go on: the error state (the native
             # FMU's fmi2Error); a bad h leaves the communication point for a retry
             self._failure = self._failure or f"{where} {problem}"
@@ -519,6 +522,18 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                     "goes on with the next one"), True
         return (f"; the step cannot be skipped either ({reason}): the filter stays where it "
                 "was"), False
+
+    def _step_size_problem(self, step_size):
+        """Why the kernel cannot take a step of this size (None if it can)."""
+        check = getattr(self._kernel, "check_step", None)
+        if check is None:  # a kernel without it (the tests' stand-in)
+            return None
+        try:
+            check(step_size)
+        except self._kernel_error as exc:
+            return (f"refused: {exc}; nothing changed: the communication point stays at "
+                    f"t = {self._next_time!r}")
+        return None
 
     def _step_problem(self, current_time, step_size):
         """Why this doStep cannot run now, or None."""

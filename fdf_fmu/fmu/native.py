@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import FdfError
+from ..errors import FdfError, KernelInputError
 from . import packaging
 from ..runtime.settings import DIAGNOSIS_STRUCTURE
 from .interface import NO_ESTIMATE, NOT_DETECTED, filter_interface
@@ -166,8 +166,13 @@ def _design(spec: dict, steps) -> _Design:
             raise NativeBuildError(f"step size {h!r} must be a positive finite number")
     if len(set(steps)) != len(steps):
         raise NativeBuildError(f"step sizes {list(steps)} are not distinct")
-    # the kernel's own matrices for each step (what its step() would use there)
-    discs = tuple(kernel._discretisation(h) for h in steps)  # noqa: SLF001 - read only
+    # the kernel's own constants for each step (what its step() would use there); a step
+    # it refuses (another than the design step under a declared delay) is not shipped
+    try:
+        contexts = [kernel._context(h) for h in steps]  # noqa: SLF001 - read only
+    except KernelInputError as exc:
+        raise NativeBuildError(f"cannot ship step size(s) {list(steps)}: {exc}") from None
+    discs = tuple(c.d for c in contexts)
     if any(not np.array_equal(d.orders, discs[0].orders) for d in discs):
         raise NativeBuildError("the shipped step sizes give different sampled-data detection "
                                f"orders ({[d.orders.tolist() for d in discs]}); ship one at a "
@@ -182,7 +187,6 @@ def _design(spec: dict, steps) -> _Design:
     if tuple(names) != _C_PARAMETERS:
         raise NativeBuildError(f"the kernel's parameters {names} are not those the native "
                                f"C implements {list(_C_PARAMETERS)}: extend fdf_filter.h")
-    contexts = [kernel._context(h) for h in steps]  # noqa: SLF001 - read only
     actuators = tuple(c.act for c in contexts) if contexts[0].act is not None else ()
     return _Design(kernel, steps, discs, align, filter_interface(kernel).variables,
                    tuple(c.dm for c in contexts), kernel._delay, actuators)  # noqa: SLF001

@@ -589,6 +589,7 @@ class DetectorKernel:
             return last
         ctx = self._contexts.get(h)
         if ctx is None:
+            self._check_delay_step(h)
             d = self._discretisation(h)
             ev = evl.Evaluation(self.settings, self._arrays, d, h, self.batch)
             act = ActuatorLine(self.model, h) if self._actuated else None
@@ -596,6 +597,19 @@ class DetectorKernel:
                                                self._diagnosis_model(h), act)
         self._last_context = ctx
         return ctx
+
+    def _check_delay_step(self, h: float) -> None:
+        """A declared measurement delay is a number of samples of the design step in the
+        delay line: another step would silently change it into another delay."""
+        h0 = self.step_size
+        if not self._delay.active or abs(h - h0) <= SNAP_TOLERANCE * h0:
+            return
+        delays = ", ".join(f"{s.name} {d!r} s" for s, d in
+                           zip(self.model.outputs, self.model.measurement_delays) if d > 0)
+        raise KernelInputError(
+            f"step size h = {h!r} s: with a declared measurement delay ({delays}) the "
+            f"step must be the design step h = {h0!r} s (the delay line counts its "
+            "samples; another step would change the delays)")
 
     def _diagnosis_model(self, h: float) -> dgn.DiagnosisModel:
         """The diagnosis constants for step ``h``.  Its windows are counted in steps of
@@ -641,6 +655,20 @@ class DetectorKernel:
                                    "within range); the state is unchanged")
         self._state = res.state
         return res.output(0)
+
+    def check_step(self, h) -> float:
+        """``h`` as a step size this kernel can take, its constants prepared.
+
+        Raises
+        ------
+        KernelInputError
+            ``h`` is not a positive finite number, is another step than the design one
+            under a declared measurement delay, or the bank cannot be re-discretised for
+            it; nothing changes (a master may retry the step with another ``h``).
+        """
+        h = _step_size(h)
+        self._context(h)
+        return h
 
     def skip(self, u, h) -> None:
         """Advance over a step whose sample is not used (e.g. refused by :meth:`step`).

@@ -118,10 +118,13 @@ int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size
     (void)m;
     if (design_of(h) >= 0)
         return 1;
+    if (!(h > 0)) {
+        snprintf(why, size, "step size h must be a positive finite number, got %.17g", h);
+        return 0;
+    }
     /* 15 digits: the steps as they were given (0.015, not 0.014999999999999999) */
-    used = (size_t)snprintf(why, size, "step size h = %.15g is not one this FMU was built for "
-                            "(canHandleVariableCommunicationStepSize lists no others); allowed:",
-                            h);
+    used = (size_t)snprintf(why, size, "step size h = %.15g is not one this FMU was built for; "
+                            "allowed:", h);
     for (s = 0; s < FDF_NSTEPS && used < size; s++)
         used += (size_t)snprintf(why + used, size - used, "%s %.15g", s ? "," : "", fdf_steps[s]);
     if (used < size)

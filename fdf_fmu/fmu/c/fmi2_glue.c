@@ -47,12 +47,26 @@ struct GlueInstance {
 };
 
 #define STATE_MAGIC 0x46444653u /* "FDFS" */
-#define STATE_VERSION 1u
+#define STATE_VERSION 2u
 typedef struct {
     unsigned magic, version;
     unsigned long long size;   /* bytes after the header */
+    unsigned long long digest; /* FNV-1a of those bytes: a damaged copy is refused */
     char guid[64];
 } StateHeader;
+
+/* FNV-1a, 64 bits: not cryptographic, it detects a damaged or edited copy (a state that
+ * passed every range check could still steer the diagnosis wrongly). */
+static unsigned long long state_digest(const unsigned char *bytes, size_t n)
+{
+    unsigned long long d = 14695981039346656037ull;
+    size_t i;
+    for (i = 0; i < n; i++) {
+        d ^= bytes[i];
+        d *= 1099511628211ull;
+    }
+    return d;
+}
 
 /* ------------------------------------------------------------------ logging */
 
@@ -614,6 +628,7 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
     h.magic = STATE_MAGIC;
     h.version = STATE_VERSION;
     h.size = state_size();
+    h.digest = state_digest((const unsigned char *)FMUstate, state_size());
     snprintf(h.guid, sizeof h.guid, "%s", GLUE_GUID);
     memcpy(bytes, &h, sizeof h);
     memcpy(bytes + sizeof h, FMUstate, state_size());
@@ -641,6 +656,9 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     if (memchr(h.guid, '\0', sizeof h.guid) == NULL || strcmp(h.guid, GLUE_GUID) != 0)
         return refuse(inst, "fmi2DeSerializeFMUstate refused: the state comes from another "
                       "build (GUID is not %s)", GLUE_GUID);
+    if (h.digest != state_digest((const unsigned char *)bytes + sizeof h, state_size()))
+        return refuse(inst, "fmi2DeSerializeFMUstate refused: the bytes differ from the "
+                      "state that was serialised (digest mismatch: damaged or edited)");
     /* checked now, on a probe instance, so a bad state is refused here, not at SetFMUstate */
     probe = *inst;
     probe.model = (GlueModel *)inst->cb.allocateMemory(1, glue_model_size());
