@@ -425,10 +425,18 @@ def test_fmpy_validates_fmutool_checks_and_fmpy_simulates_it(native):
 def test_same_contract_as_the_pythonfmu_filter(native, fmus):
     py = fmpy.read_model_description(str(fmus.filter))
     nat = native["md"]
-    fields = ("name", "valueReference", "type", "causality", "variability", "unit",
-              "description")
+    fields = ("name", "valueReference", "type", "causality", "variability", "initial",
+              "unit", "min", "max", "start", "description")
     assert [tuple(getattr(v, f) for f in fields) for v in nat.modelVariables] == \
         [tuple(getattr(v, f) for f in fields) for v in py.modelVariables]
+    # the start texts are the contract's values exactly (pythonfmu wrote 16 digits:
+    # model_error_level was 1-2 ulp off the value the slave runs with)
+    from fdf_fmu.fmu.interface import filter_interface
+    from fdf_fmu.runtime import DetectorKernel
+    contract = filter_interface(DetectorKernel.from_spec(native["spec"])).variables
+    for v, c in zip(py.modelVariables, contract):
+        if v.type == "Real" and v.start is not None:
+            assert float(v.start) == float(c.start), v.name
     assert nat.coSimulation.canHandleVariableCommunicationStepSize  # two steps shipped
 
 

@@ -254,6 +254,10 @@ def finalize_model_description(xml: bytes, variables: Sequence) -> bytes:
             typed.set("unit", var.unit)
             if var.unit not in units:
                 units.append(var.unit)
+        if var.type == "Real" and typed.get("start") is not None and var.start is not None:
+            # pythonfmu writes 16 digits, 1-2 ulp off some values; the shortest exact
+            # text, as the native FMU's XML has it
+            typed.set("start", repr(float(var.start)))
         if var.type in ("Real", "Integer"):
             conv = _fmt if var.type == "Real" else (lambda x: str(int(x)))
             if var.min is not None:
