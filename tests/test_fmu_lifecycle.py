@@ -191,3 +191,13 @@ def test_forged_state_is_refused_and_nothing_changes(inst, forge):
     inst.call("setFMUstate", good)
     inst.call("freeFMUstate", good)
     assert _step(inst, H) == OK
+
+
+def test_a_stop_time_before_the_start_time_is_refused(inst):
+    """As in the native FMU: logged, ignored, and the instance is in the error state."""
+    inst.call("setupExperiment", None, 1.0, 0.5)  # tolerance, startTime, stopTime
+    assert "stopTime 0.5 is before startTime 1.0" in _errors(inst)[-1]
+    inst.call("enterInitializationMode")
+    inst.call("exitInitializationMode")
+    assert _step(inst, 0.0) == DISCARD
+    assert "error state since: fmi2SetupExperiment" in _errors(inst)[-1]

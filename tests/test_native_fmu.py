@@ -971,3 +971,23 @@ def test_a_host_thread_with_a_small_stack_runs_the_native_fmu(native_effects):
                          capture_output=True, text=True, timeout=120)
     assert run.returncode == 0, (run.returncode, run.stderr[-500:])
     assert run.stdout.split()[-1] == "300"
+
+
+@pytest.mark.parametrize("which", ["native", "pythonfmu"])
+def test_a_set_with_one_bad_reference_sets_nothing(native, fmus, which):
+    """Every reference of a set call is checked before any value is stored, in both
+    filter FMUs: the pythonfmu FMU stored the good values beside the refused one."""
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(native["fmu"] if which == "native" else fmus.filter, which)
+    try:
+        inst.initialize(0.0)
+        good = [inst.vr["min_purity"], inst.vr["u[1]"]]
+        before = inst.call("getReal", good)
+        inst.status("setReal", good + [inst.vr["residual_time"]], [0.95, 0.1, 1.0])
+        assert "residual_time" in inst.log_text() and "cannot be set" in inst.log_text()
+        assert inst.call("getReal", good) == before
+        inst.status("setReal", [good[1], 10 ** 6], [0.2, 0.0])
+        assert "unknown value reference 1000000" in inst.log_text()
+        assert inst.call("getReal", good) == before
+    finally:
+        inst.close()

@@ -272,7 +272,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 variability=_PYFMU_VARIABILITY[var.variability],
                 initial=_PYFMU_INITIAL[var.initial], description=var.description,
                 getter=(lambda vr=vr: self._values[vr]),
-                setter=(lambda x, vr=vr: self._set_value(vr, x))), nested=False)
+                setter=(lambda x, vr=vr: self._set_typed(self._types[vr], [vr], [x]))),
+                nested=False)
         self._n_vars = len(variables)
 
     # ----------------------------------------------------------------- reporting
@@ -310,22 +311,28 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                     f"{self._types[vr]}, not a {vtype}")
         return ""
 
-    def _set_value(self, vr: int, value: Any) -> None:
+    def _set_problem(self, vtype: str, vr) -> str:
+        """Why ``vr`` cannot be set now ('' if it can)."""
+        problem = self._bad_vr(vtype, vr)
+        if problem:
+            return problem
         var = self.interface.variables[vr]
         if self._state == TERMINATED:
-            self._refuse(f"{var.name} cannot be set after fmi2Terminate; ignored")
-        elif var.role in ("u", "y"):
-            self._values[vr] = value
-        elif var.role == "parameter":
+            return f"{var.name} cannot be set after fmi2Terminate"
+        if var.role not in ("u", "y", "parameter"):
+            return f"variable {var.name} ({var.causality}) cannot be set"
+        if var.role == "parameter" and var.variability == "fixed" and self._state == STEPPING:
+            return f"parameter {var.name} is fixed and cannot be changed after initialisation"
+        return ""
+
+    def _set_value(self, vr: int, value: Any) -> None:
+        var = self.interface.variables[vr]
+        if var.role == "parameter":
             self._set_parameter(vr, var, value)
         else:
-            self._refuse(f"variable {var.name} ({var.causality}) cannot be set; ignored")
+            self._values[vr] = value
 
     def _set_parameter(self, vr: int, var, value: Any) -> None:
-        if var.variability == "fixed" and self._state == STEPPING:
-            self._refuse(f"parameter {var.name} is fixed and cannot be changed after "
-                         "initialisation; ignored")
-            return
         try:
             self._kernel.set_parameter(var.name, value)
         except self._kernel_error as exc:
@@ -361,12 +368,14 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             for vr, value in zip(vrs, values):  # the common case: inputs, a plain store
                 stored[vr] = value
             return
-        for vr, value in zip(vrs, values):
-            problem = self._bad_vr(vtype, vr)
+        # every reference checked first: a refused call sets nothing (as the native FMU)
+        for vr in vrs:
+            problem = self._set_problem(vtype, vr)
             if problem:
-                self._refuse(f"fmi2Set{vtype}: {problem}; ignored")
-            else:
-                self._set_value(vr, value)
+                self._refuse(f"fmi2Set{vtype}: {problem}; the call is ignored (nothing set)")
+                return
+        for vr, value in zip(vrs, values):
+            self._set_value(vr, value)
 
     _MISSING = {"Real": math.nan, "Integer": 0, "Boolean": False, "String": ""}
 
@@ -416,6 +425,10 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             return
         if not (isinstance(start_time, (int, float)) and math.isfinite(start_time)):
             self._refuse(f"fmi2SetupExperiment: startTime {start_time!r} is not finite; ignored")
+            return
+        if stop_time is not None and not stop_time >= start_time:  # as the native FMU
+            self._refuse(f"fmi2SetupExperiment: stopTime {stop_time!r} is before startTime "
+                         f"{start_time!r}; ignored")
             return
         # The kernel counts time from 0; the FMU reports it on the importer's clock.
         self._start_time = float(start_time)
