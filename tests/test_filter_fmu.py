@@ -355,7 +355,10 @@ def test_parameter_change_is_rolled_back(fmus, detector):
 
 
 def _errors(inst):
-    return [m for s, c, m in inst.messages if s == ERROR and c == "logStatusError"]
+    """The refusals logged: doStep's as fmi2Discard, others as fmi2Error, each under the
+    category of its status."""
+    return [m for s, c, m in inst.messages
+            if (s, c) in ((ERROR, "logStatusError"), (DISCARD, "logStatusDiscard"))]
 
 
 def test_error_paths_return_discard_with_logged_message(fmus, detector):
@@ -555,6 +558,6 @@ def test_kernel_nan_is_reported_not_leaked_silently(fmus, monkeypatch):
     slave.enter_initialization_mode()
     slave.exit_initialization_mode()
     assert slave.do_step(0.0, H) is False
-    assert "NaN" in slave.log_queue[-1].msg and slave.log_queue[-1].status == ERROR
+    assert "NaN" in slave.log_queue[-1].msg and slave.log_queue[-1].status == DISCARD
     vr = slave.interface.vr("residual_measure[1]")
     assert math.isnan(slave.get_real([vr])[0])

@@ -32,7 +32,8 @@ def inst(fmus):
 
 
 def _errors(inst):
-    return [m for s, _, m in inst.messages if s == ERROR]
+    """The refusals logged (doStep's as fmi2Discard, the others as fmi2Error)."""
+    return [m for s, _, m in inst.messages if s in (DISCARD, ERROR)]
 
 
 def _io(inst):

@@ -438,6 +438,15 @@ def test_same_contract_as_the_pythonfmu_filter(native, fmus):
         if v.type == "Real" and v.start is not None:
             assert float(v.start) == float(c.start), v.name
     assert nat.coSimulation.canHandleVariableCommunicationStepSize  # two steps shipped
+    import xml.etree.ElementTree as ET
+
+    def categories(fmu):
+        with zipfile.ZipFile(fmu) as zf:
+            root = ET.fromstring(zf.read("modelDescription.xml"))
+        return [(c.get("name"), c.get("description")) for c in root.iter("Category")]
+    assert categories(native["fmu"]) == categories(fmus.filter)
+    assert {"logStatusError", "logStatusDiscard", "logEvents"} <= {
+        n for n, _ in categories(native["fmu"])}
 
 
 def _instance(native):

@@ -236,6 +236,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self.default_experiment = DefaultExperiment(start_time=0.0,
                                                     step_size=self._kernel.step_size)
         self.interface = contract.filter_interface(self._kernel)
+        self.log_categories = dict(contract.LOG_CATEGORIES)  # pythonfmu's XML reads them
         self._register(self.interface.variables)
         iface = self.interface
         self._vr = {name: iface.vr(name) for name in (
@@ -283,7 +284,10 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         if status >= Fmi2Status.warning:
             self._values[self._vr["error_message"]] = message
         # The FMI logger's message is a printf format: a literal % must be doubled.
-        self.log(f"[{self.instance_name}] {message}".replace("%", "%%"), status=status)
+        category = (f"logStatus{status.name.capitalize()}" if status >= Fmi2Status.warning
+                    else "logEvents")
+        self.log(f"[{self.instance_name}] {message}".replace("%", "%%"), status=status,
+                 category=category)
 
     def _refuse(self, message: str) -> None:
         """Log a refused call and enter the error state (see the module docstring)."""
@@ -479,7 +483,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                            "show it as NaN")
                 self._failure = self._failure or problem  # the state is not to be trusted
         values[self._vr["rejected_samples"]] += 1
-        self._report(f"{where} {problem}")
+        self._report(f"{where} {problem}", Fmi2Status.discard)  # what doStep returns
         if not goes_on and not getattr(self._kernel, "can_skip", True):
             # with a declared latency the flight cannot go on: the error state (the native
             # FMU's fmi2Error); a bad h leaves the communication point for a retry

@@ -29,13 +29,25 @@ import numpy as np
 
 __all__ = ["InterfaceVariable", "FilterInterface", "FilterOutputs", "SurfaceOrder",
            "filter_interface", "decode_outputs", "output_variable_names", "NO_ESTIMATE",
-           "NOT_DETECTED", "SURFACE_OUTPUTS", "SENTINEL_OUTPUTS", "SCALAR_OUTPUTS"]
+           "NOT_DETECTED", "SURFACE_OUTPUTS", "SENTINEL_OUTPUTS", "SCALAR_OUTPUTS",
+           "LOG_CATEGORIES"]
 
 NO_ESTIMATE = -1.0
 """Value of ``fault_degree[k]``, ``fault_degree_std[k]`` and ``fault_degree_paper[k]``
 when there is no estimate (NaN inside the kernel)."""
 NOT_DETECTED = -1.0
 """Value of ``detection_time`` and ``isolation_time`` before the event (NaN inside)."""
+
+#: The filter FMUs' log categories (both declare these, and log every message under the
+#: one of its status; fmi2OK messages under ``logEvents``).
+LOG_CATEGORIES = {
+    "logStatusWarning": "fmi2Warning: a warning, such as a u/y pairing skew",
+    "logStatusDiscard": "fmi2Discard: a doStep whose sample was not used or that was refused",
+    "logStatusError": "fmi2Error: a refused call (the pythonfmu FMU returns fmi2OK, see "
+                      "its documentation)",
+    "logStatusFatal": "fmi2Fatal: an exception of the pythonfmu runtime",
+    "logEvents": "fmi2OK messages",
+}
 
 
 @dataclass(frozen=True)

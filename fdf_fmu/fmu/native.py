@@ -54,7 +54,7 @@ import numpy as np
 from ..errors import FdfError, KernelInputError
 from . import packaging
 from ..runtime.settings import DIAGNOSIS_STRUCTURE
-from .interface import NO_ESTIMATE, NOT_DETECTED, filter_interface
+from .interface import LOG_CATEGORIES, NO_ESTIMATE, NOT_DETECTED, filter_interface
 
 __all__ = ["build_native_fmu", "NativeBuildError", "NATIVE_IDENTIFIER", "NATIVE_SOURCES",
            "native_platforms"]
@@ -432,7 +432,7 @@ def _model_description(des: _Design, identifier: str, guid: str, sources) -> byt
         version=packaging.package_version(), generator_version=_GENERATOR_VERSION,
         variable_step="true" if len(des.steps) > 1 else "false",
         source_files=[s for s in sources if s.endswith(".c")], step=repr(des.steps[0]),
-        variables=rows, outputs=outputs)
+        variables=rows, outputs=outputs, log_categories=LOG_CATEGORIES)
     final = packaging.finalize_model_description(xml.encode("utf-8"), des.variables)
     return final.replace(packaging.GUID_PLACEHOLDER.encode(), guid.encode())
 
