@@ -198,10 +198,12 @@ def default_envelope(model) -> dict:
     A state in ``rad`` or ``deg`` is an angle: ±5° if its name is ``alpha`` or ``aoa``,
     ±3° if ``beta`` or ``sideslip``, otherwise ±5°.  A state in ``rad/s`` or ``deg/s`` is a
     rate: ±30°/s.  A state in any other unit has no default limit (it is not constrained
-    unless the envelope names it).
+    unless the envelope names it).  A model whose inputs are commands bounds its airframe's
+    states only: the actuators' states are surface positions and rates, which the
+    inputs' ranges bound, not the linearisation.
     """
     env = {}
-    for s in model.states:
+    for s in _airframe(model).states:
         if s.unit in _ANGLE_UNITS:
             env[s.name] = DEFAULT_ANGLE_LIMITS_DEG.get(s.name.lower(), DEFAULT_OTHER_ANGLE_DEG) \
                 * _ANGLE_UNITS[s.unit]
@@ -235,6 +237,12 @@ def _uniform_step(t):
     if not (h > 0 and np.allclose(np.diff(t), h, rtol=1e-9, atol=1e-12)):
         raise ManoeuvreError("t must be uniformly spaced and increasing (one sample per step)")
     return t, float(h)
+
+
+def _airframe(model):
+    """The aircraft without its actuators (the model itself when its inputs are positions):
+    what the envelope and the manoeuvres' time scale are about."""
+    return model.airframe if getattr(model, "airframe", None) is not None else model
 
 
 def _fastest_mode(A) -> float:
@@ -478,7 +486,7 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
         raise ManoeuvreError(f"unknown model manoeuvre {kind!r}; known: {', '.join(MODEL_MANOEUVRES)}")
     t, h = _uniform_step(t)
     env = resolve_envelope(model, envelope)
-    omega = _fastest_mode(model.A)
+    omega = _fastest_mode(_airframe(model).A)  # the aircraft's, not its actuators'
     T_aim = width if width is not None else (2.3 if kind == "doublet" else 1.1) / omega
     surfaces, idx, tgt, signs = _resolve_group(model, group, target, env, T_aim, sign_conventions)
     U1 = np.zeros((t.size, model.n_inputs))

@@ -147,3 +147,29 @@ def test_a_recorded_flight_with_a_non_finite_command_names_the_value_and_its_tim
         load_manoeuvre_csv(p, np.arange(0, 1, 0.01), ["a", "b"])
     msg = str(info.value)
     assert "column 'b'" in msg and "inf at time 0.3" in msg and "2 such row(s)" in msg
+
+
+@pytest.mark.parametrize("actuator", [{"time_constant": 0.03},
+                                      {"natural_frequency": 30.0, "damping": 0.7}])
+def test_a_commands_model_is_bounded_and_timed_by_its_airframe(f16, actuator):
+    """Behind actuators, the envelope bounds the aircraft's states (an actuator's rate
+    state is no flight state: its 30°/s default made a second-order actuator's
+    manoeuvres about 100 times too small), and the pulses are timed by the airframe's
+    modes (the actuator's 30 rad/s pole made a doublet 0.08 s long).  A fast actuator
+    nearly passes the command through, so the manoeuvre is nearly the positions
+    model's."""
+    from fdf_fmu.model import model_from_dict
+    cmd = model_from_dict({**f16.to_dict(), "inputs_are": "commands",
+                           "actuators": {"default": actuator}})
+    assert set(default_envelope(cmd)) == set(default_envelope(f16))
+    for kind in ("doublet", "3211"):
+        U0, i0 = model_manoeuvre(f16, kind, T, group="aileron")
+        U1, i1 = model_manoeuvre(cmd, kind, T, group="aileron")
+        assert i1.pulse_samples == i0.pulse_samples
+        assert i1.limiting in f16.state_names or i1.limiting.startswith("input")
+        assert 0.8 < i1.scale / i0.scale < 1.25, (i1.scale, i0.scale)
+        X = simulate_plant(cmd, U1, 0.01)[0]  # the airframe's states first
+        env = default_envelope(f16)
+        for k, name in enumerate(f16.state_names):
+            if name in env:
+                assert np.abs(X[:, k]).max() <= env[name] * (1 + 1e-6), name
