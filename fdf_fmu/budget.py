@@ -19,7 +19,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .calibration import CALIBRATION_MANOEUVRES, CALIBRATION_SEEDS, DIAGNOSIS_AMPLITUDES, _usable
+from .calibration import CALIBRATION_SEEDS, DIAGNOSIS_AMPLITUDES, calibration_manoeuvres
 from .detector import Detector
 from .errors import ScenarioError
 from .flight import Scenario, flight_data
@@ -150,7 +150,7 @@ def _worst(det, flights, h):
 
 
 def budget_breakdown(detector: Detector, *, h=0.01, uncertainty=0.005, seeds=CALIBRATION_SEEDS,
-                     manoeuvres=CALIBRATION_MANOEUVRES, amplitudes=DIAGNOSIS_AMPLITUDES,
+                     manoeuvres=None, amplitudes=DIAGNOSIS_AMPLITUDES,
                      duration=20.0, items=BUDGET_ITEMS) -> BudgetBreakdown:
     """Fly the calibration's fault-free flights once per budget item and report what each
     item does to each surface's diagnosis windows.
@@ -164,8 +164,8 @@ def budget_breakdown(detector: Detector, *, h=0.01, uncertainty=0.005, seeds=CAL
     uncertainty : float
         Level of the model-uncertainty item.
     seeds, manoeuvres, amplitudes, duration
-        The flights, as :func:`~fdf_fmu.calibration.calibrate_diagnosis` flies them (the
-        manoeuvres that do not fit the model are left out).
+        The flights, as :func:`~fdf_fmu.calibration.calibrate_diagnosis` flies them
+        (manoeuvres default to :func:`~fdf_fmu.calibration.calibration_manoeuvres`).
     items : sequence of str
         The items to fly (default all of :data:`BUDGET_ITEMS`; those that do not apply
         to the model are left out and named in ``not_applicable``).
@@ -175,7 +175,7 @@ def budget_breakdown(detector: Detector, *, h=0.01, uncertainty=0.005, seeds=CAL
     BudgetBreakdown
     """
     seeds = list(seeds)
-    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    usable = calibration_manoeuvres(detector.model, manoeuvres)
     unknown = [i for i in items if i not in BUDGET_ITEMS]
     if unknown:
         raise ScenarioError(f"unknown budget item {unknown[0]!r}; the items are "

@@ -31,11 +31,12 @@ import numpy as np
 
 from .detector import Detector
 from .errors import ModelError, ScenarioError
-from .manoeuvres import why_unusable
 from .flight import Scenario, flight_data
+from .flight.scenario import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES", "default_noise_std",
+__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES",
+           "calibration_manoeuvres", "default_noise_std",
            "noise_std_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
@@ -83,8 +84,19 @@ CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_dou
                           "multisine")
 
 
+def calibration_manoeuvres(model, manoeuvres=None) -> list:
+    """The calibration's manoeuvres for ``model``: those of ``manoeuvres`` that fit it; by
+    default :func:`~fdf_fmu.flight.scenario.default_manoeuvres` (the fighter's
+    :data:`CALIBRATION_MANOEUVRES` on a model with its surfaces, else manoeuvres generated
+    from the model and scaled to its envelope: the fighter's amplitudes may leave another
+    aircraft's envelope many times over)."""
+    if manoeuvres is None:
+        manoeuvres = default_manoeuvres(model.input_names)
+    return [mv for mv in manoeuvres if _usable(mv, model)]
+
+
 def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=CALIBRATION_SEEDS,
-              manoeuvres=CALIBRATION_MANOEUVRES, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
+              manoeuvres=None, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
               safety=1.25, diagnosis=True) -> Detector:
     """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``, then the
     diagnosis (:func:`calibrate_diagnosis`).
@@ -100,7 +112,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     seeds : iterable of int
         Calibration seeds (noise and perturbation streams).
     manoeuvres, amplitudes : sequences
-        Fault-free manoeuvres (and amplitude scales) for the input gain.
+        Fault-free manoeuvres (and amplitude scales) for the input gain; default
+        :func:`calibration_manoeuvres` of the model.
     duration : float
         Seconds per calibration flight.
     safety : float
@@ -120,7 +133,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
-    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    usable = calibration_manoeuvres(detector.model, manoeuvres)
     k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
@@ -147,7 +160,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
 
 
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
-                        seeds=CALIBRATION_SEEDS, manoeuvres=CALIBRATION_MANOEUVRES,
+                        seeds=CALIBRATION_SEEDS, manoeuvres=None,
                         amplitudes=None, duration=20.0, safety=1.25) -> Detector:
     """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
     ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
@@ -160,7 +173,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     """
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
-    usable = [mv for mv in manoeuvres if _usable(mv, detector.model)]
+    usable = calibration_manoeuvres(detector.model, manoeuvres)
     level, score, fit, degree_level, weights = _diagnosis_budget(
         detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety)
     record = {
@@ -190,8 +203,8 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
 
 def _usable(mv, model) -> bool:
     """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
-    every model)."""
-    return why_unusable(mv, model.input_names) is None
+    every model; the generated ones fit any)."""
+    return manoeuvre_problem(mv, model.input_names) is None
 
 
 #: Coverage of ±2σ the degree's model-error level is calibrated for.

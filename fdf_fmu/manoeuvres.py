@@ -49,7 +49,8 @@ def _fighter(names, t, parts):
     missing = [v for v in _ROLES.values() if v not in names]
     if missing:
         raise ManoeuvreError(f"this manoeuvre drives the fighter's surfaces; the model lacks "
-                             f"{missing} (use 'gentle', 'hard', 'multisine' or a CSV)")
+                             f"{missing} (use doublet, 3211 or schroeder, generated from the "
+                             "model and scaled to its envelope, or a CSV)")
     U = np.zeros((t.size, len(names)))
     for role, sig in parts.items():
         U[:, names.index(_ROLES[role])] = sig

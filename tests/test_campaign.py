@@ -902,7 +902,8 @@ def test_a_manoeuvre_that_does_not_fit_the_model_is_refused_at_load():
                                 "manoeuvre": ["hard", "roll_doublet"]}]}
     with pytest.raises(CampaignError) as exc:
         campaign_from_dict(data, model="f16_lateral_502fts")
-    assert "'roll_doublet' does not fit model 'f16_lateral_502fts'" in str(exc.value)
+    assert "'roll_doublet' does not fit the campaign's model" in str(exc.value)
+    assert "right_horizontal_tail" in str(exc.value)
     ok = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
                               "manoeuvre": ["hard", "gentle"]}]}
     assert campaign_from_dict(ok, model="f16_lateral_502fts").runs == 10
@@ -914,11 +915,38 @@ def test_the_worst_case_search_flies_only_manoeuvres_that_fit_the_model():
     data = {**_BASE, "group": [{"name": "g", "runs": 10, "fault_surface": "none",
                                 "manoeuvre": "hard"}]}
     c = campaign_from_dict(data, model="f16_lateral_502fts")
-    assert "hard" in c.worst_case["manoeuvres"]
-    assert "pitch_doublet" not in c.worst_case["manoeuvres"]
+    # not the fighter: the manoeuvres generated from the model, scaled to its envelope
+    assert c.worst_case["manoeuvres"] == ["schroeder", "doublet", "3211"]
+    assert c.worst_case["isolation_manoeuvre"] == "schroeder"
     bad = {**data, "worst_case": {"manoeuvres": ["hard", "pitch_doublet"]}}
     with pytest.raises(CampaignError) as exc:
         campaign_from_dict(bad, model="f16_lateral_502fts")
     assert "worst_case.manoeuvres" in str(exc.value) and "'pitch_doublet'" in str(exc.value)
     from fdf_fmu.manoeuvres import MANOEUVRES
     assert campaign_from_dict(data).worst_case["manoeuvres"] == list(MANOEUVRES)  # fighter
+
+
+def test_a_campaign_flies_manoeuvres_generated_from_its_model():
+    """Another aircraft's campaign names the generated manoeuvres (a group of surfaces
+    too); they fly what the model generates, and a group naming no input is refused at
+    load, naming it."""
+    from fdf_fmu.flight.scenario import scenario_inputs
+    from fdf_fmu.manoeuvres import model_manoeuvre
+    from fdf_fmu.model import load_model
+    f16 = load_model("f16_lateral_502fts")
+    data = {**_BASE, "group": [{"name": "g", "runs": 4, "fault_surface": "none",
+                                "manoeuvre": ["schroeder", "doublet:aileron"],
+                                "amplitude": 0.5, "grid": ["manoeuvre"]}]}
+    c = campaign_from_dict(data, model="f16_lateral_502fts")
+    seen = set()
+    for _, _, sc in c.scenarios():
+        t, U = scenario_inputs(sc, f16)
+        kind, _, group = sc.manoeuvre.partition(":")
+        ref, _ = model_manoeuvre(f16, {"schroeder": "multisine"}.get(kind, kind), t,
+                                 group=group or None)
+        assert np.array_equal(U, 0.5 * ref)
+        seen.add(sc.manoeuvre)
+    assert seen == {"schroeder", "doublet:aileron"}
+    bad = {**data, "group": [{**data["group"][0], "manoeuvre": "doublet:elevator"}]}
+    with pytest.raises(CampaignError, match=r"\['elevator'\], which are not inputs"):
+        campaign_from_dict(bad, model="f16_lateral_502fts")

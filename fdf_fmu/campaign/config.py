@@ -11,7 +11,9 @@ Each group draws its scenarios from *factors*:
 ``fault_onset``
     Seconds.
 ``manoeuvre``, ``amplitude``
-    A name from :data:`fdf_fmu.manoeuvres.MANOEUVRES` and its scale.
+    A fighter manoeuvre of :data:`fdf_fmu.manoeuvres.MANOEUVRES` or a generated one
+    (:data:`fdf_fmu.flight.scenario.GENERATED_MANOEUVRES`, optionally ``name:surface+surface``)
+    and its scale.
 ``noise``
     Sensor noise as a multiple of the detector's documented noise.
 ``uncertainty``
@@ -101,9 +103,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..manoeuvres import MANOEUVRES, why_unusable
 from ..flight import Scenario
-from ..flight.scenario import MAX_STEPS, check_flight_memory
+from ..flight.scenario import MAX_STEPS, check_flight_memory, default_manoeuvres, manoeuvre_problem
 from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
@@ -566,8 +567,11 @@ def _check_value(source, where, kind, v, facts: ModelFacts):
                                 f"{', '.join([NO_FAULT, ANY_OTHER, *surfaces])}")
         return v
     if kind == "manoeuvre":
-        if not isinstance(v, str) or v not in MANOEUVRES:
-            _err(source, where, f"unknown manoeuvre {v!r}; known: {', '.join(MANOEUVRES)}")
+        why = manoeuvre_problem(v, facts.surfaces)
+        if why is not None and not why.startswith("unknown"):
+            why = f"{v!r} does not fit the campaign's model: {why}"
+        if why is not None:
+            _err(source, where, why)
         return v
     if kind == "onset" and v == SAME_ONSET:
         return v
@@ -806,7 +810,7 @@ def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, d
                      f"'fdf-fmu calibrate --step {h!r}'")
     # every manoeuvre drives this model (checked here, not in a worker mid-campaign)
     for mv in factors["manoeuvre"]["values"]:
-        why = why_unusable(mv, det.model.input_names)
+        why = manoeuvre_problem(mv, det.model.input_names)
         if why is not None:
             _err(source, f"{src_of(g, defaults, 'manoeuvre', where)} manoeuvre",
                  f"{mv!r} does not fit model {det.model.name!r}: {why}")
@@ -1000,24 +1004,22 @@ def input_digests(det) -> dict:
 def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
     """The worst-case search's settings; ``surfaces``: the model's input names (the
     default manoeuvres are those that can drive it)."""
-    usable = [m for m in MANOEUVRES if why_unusable(m, surfaces) is None]
+    usable = list(default_manoeuvres(surfaces))
     out = {"enabled": True, "manoeuvres": usable, "amplitude": [0.25, 1.5],
            "seeds": [900_000, 900_016], "onset": 5.0, "degree_range": [0.002, 0.3],
            "degree_points": 16, "isolation_seeds": [910_000, 910_008],
-           "isolation_manoeuvre": "hard", "isolation_amplitude": 1.0, "refine_steps": 5}
+           "isolation_manoeuvre": "hard" if "hard" in usable else usable[0],
+           "isolation_amplitude": 1.0, "refine_steps": 5}
     out.update(wc)
     if not isinstance(out["enabled"], bool):
         _err(source, "worst_case.enabled", f"must be true or false, got {out['enabled']!r}")
-    for m in out["manoeuvres"] if isinstance(out["manoeuvres"], list) else [None]:
-        if m not in MANOEUVRES:
-            _err(source, "worst_case.manoeuvres", f"unknown manoeuvre {m!r}; known: {', '.join(MANOEUVRES)}")
-    if out["isolation_manoeuvre"] not in MANOEUVRES:
-        _err(source, "worst_case.isolation_manoeuvre",
-             f"unknown manoeuvre {out['isolation_manoeuvre']!r}; known: {', '.join(MANOEUVRES)}")
+    if not isinstance(out["manoeuvres"], list) or not out["manoeuvres"]:
+        _err(source, "worst_case.manoeuvres",
+             f"must be a non-empty list of manoeuvres, got {out['manoeuvres']!r}")
     for key, names in (("manoeuvres", out["manoeuvres"]),
                        ("isolation_manoeuvre", [out["isolation_manoeuvre"]])):
         for m in names:
-            why = why_unusable(m, surfaces)
+            why = manoeuvre_problem(m, surfaces)
             if why is not None:
                 _err(source, f"worst_case.{key}", f"{m!r} cannot drive this model: {why}")
     for key in ("amplitude", "degree_range"):
