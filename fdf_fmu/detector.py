@@ -56,7 +56,7 @@ class Detector:
 
     def with_settings(self, **changes) -> "Detector":
         s = replace(self.settings, **changes)
-        s.validate(len(self.bank.surfaces), self.model.n_outputs)
+        s.validate(len(self.bank.surfaces), self.model.n_outputs, len(self.bank.filters))
         return replace(self, settings=s)
 
     def kernel(self, h: float, batch: int = 1):
@@ -233,7 +233,7 @@ def load_detector(model=None, path=None) -> Detector:
         raw["actuator_nuisance_std"] = 0.0
     try:
         settings = DetectorSettings.from_dict(raw)
-        settings.validate(len(bank.surfaces), lm.n_outputs)
+        settings.validate(len(bank.surfaces), lm.n_outputs, len(bank.filters))
     except KernelInputError as exc:
         raise KernelInputError(f"{p}: settings: {exc}") from None
     except (TypeError, ValueError) as exc:  # a value of the wrong type inside 'settings'

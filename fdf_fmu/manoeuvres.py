@@ -148,24 +148,36 @@ def why_unusable(name: str, input_names) -> str | None:
 
 def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
     """Surface commands from a CSV with a ``time`` column and one column per input name
-    (radians), linearly interpolated onto ``t`` (held at the ends)."""
+    (the inputs' units), linearly interpolated onto ``t``.  The CSV must cover ``t``:
+    nothing is extrapolated or held."""
     p = Path(path)
     try:
-        with p.open(newline="", encoding="utf-8") as fh:
-            rows = list(csv.DictReader(fh))
-    except OSError as exc:
+        with p.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is no part of a name
+            reader = csv.DictReader(fh)
+            rows = list(reader)
+            header = reader.fieldnames or []
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
         raise ManoeuvreError(f"{p}: cannot read manoeuvre CSV: {exc}") from None
     if not rows:
         raise ManoeuvreError(f"{p}: manoeuvre CSV has no data rows")
-    cols = set(rows[0])
-    missing = [c for c in ["time", *input_names] if c not in cols]
+    twice = sorted({c for c in header if header.count(c) > 1})
+    if twice:
+        raise ManoeuvreError(f"{p}: manoeuvre CSV names column(s) {twice} more than once")
+    missing = [c for c in ["time", *input_names] if c not in header]
     if missing:
         raise ManoeuvreError(f"{p}: manoeuvre CSV lacks column(s) {missing}; it needs 'time' and "
                              f"{list(input_names)}")
-    try:
-        data = {c: np.array([float(r[c]) for r in rows]) for c in ["time", *input_names]}
-    except ValueError as exc:
-        raise ManoeuvreError(f"{p}: non-numeric value in manoeuvre CSV: {exc}") from None
+    data = {}
+    for c in ["time", *input_names]:
+        col = []
+        for k, r in enumerate(rows, 1):
+            try:
+                col.append(float(r[c]))
+            except (TypeError, ValueError):
+                raise ManoeuvreError(f"{p}: data row {k}, column {c!r}: {r[c]!r} is not a "
+                                     "number" + (" (the row is short)" if r[c] is None else "")
+                                     ) from None
+        data[c] = np.array(col)
     tt = data["time"]
     if np.any(np.diff(tt) <= 0) or not np.all(np.isfinite(tt)):
         raise ManoeuvreError(f"{p}: the 'time' column must be finite and strictly increasing")
@@ -175,6 +187,12 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
             k = int(bad[0])
             raise ManoeuvreError(f"{p}: column {c!r} has a non-finite value {float(data[c][k])!r} at "
                                  f"time {float(tt[k])!r} (data row {k + 1}; {bad.size} such row(s))")
+    t = np.asarray(t, float)
+    tol = 1e-9 * max(1.0, float(np.max(np.abs(t))))
+    if tt[0] > t[0] + tol or tt[-1] < t[-1] - tol:
+        raise ManoeuvreError(f"{p}: the CSV covers t = {tt[0]:g} to {tt[-1]:g} s, the flight "
+                             f"{t[0]:g} to {t[-1]:g} s: nothing is extrapolated (give a "
+                             "--duration the CSV covers)")
     return np.column_stack([np.interp(t, tt, data[c]) for c in input_names])
 
 

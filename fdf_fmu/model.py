@@ -616,7 +616,7 @@ def _model_keys(data: dict, inputs, outputs, source) -> dict:
         raise ModelError(f"{source}: field 'inputs_are' is 'commands' but no input has an "
                          "actuator: give 'actuators' ({input or 'default': ...})")
     delay = _per_signal(data, "measurement_delay", outputs, source, "output", 0.0,
-                        lambda v, where: _non_negative(v, where, "s"))
+                        lambda v, where: _delay(v, where))
     bounds = _per_signal(data, "sensor_bias_bound", outputs, source, "output", None,
                          lambda v, where: _non_negative(v, where, "the output's unit"))
     bounds = tuple(default_sensor_bias_bound(s.unit) if b is None else b
@@ -624,6 +624,19 @@ def _model_keys(data: dict, inputs, outputs, source) -> dict:
     return {"inputs_are": inputs_are, "actuators": actuators if any(actuators) else (),
             "measurement_delay": delay if "measurement_delay" in data else (),
             "sensor_bias_bound": bounds}
+
+
+#: Longest measurement delay a model file may declare (s): sensor latencies are tens of
+#: milliseconds; a longer one is a typo, and the delay line holds every step of it.
+MAX_MEASUREMENT_DELAY = 10.0
+
+
+def _delay(v, where: str) -> float:
+    d = _non_negative(v, where, "s")
+    if d > MAX_MEASUREMENT_DELAY:
+        raise ModelError(f"{where} = {v!r} s is longer than {MAX_MEASUREMENT_DELAY:g} s "
+                         "(MAX_MEASUREMENT_DELAY): no sensor latency is that long")
+    return d
 
 
 def _non_negative(v, where: str, unit: str) -> float:

@@ -339,8 +339,20 @@ def test_flight_summary_counts_non_finite_and_refused_steps():
     assert b["numerical_failure"] and b["invalid_samples"] == 1
 
 
-def test_simulate_numerical_failure_exits_3_with_one_line(tmp_path, capsys):
+def test_commands_outside_their_ranges_are_the_manoeuvre_s_fault_exit_2(tmp_path, capsys):
+    """Not a numerical failure: the commands leave their inputs' declared ranges, so the
+    error names the input, the value, the time and the range."""
     rc = main(["simulate", "--amplitude", "1e300", "--duration", "2", "--at", "1",
+               "--out", str(tmp_path)])
+    err = capsys.readouterr().err
+    assert rc == 2
+    assert "input 'right_horizontal_tail'" in err and "outside its range" in err
+    assert "amplitude 1e+300" in err
+
+
+def test_simulate_numerical_failure_exits_3_with_one_line(tmp_path, capsys):
+    # measurements no sensor gives: every sample is refused, so there is no verdict
+    rc = main(["simulate", "--noise", "1e300", "--duration", "2", "--at", "1",
                "--out", str(tmp_path), "--json"])
     cap = capsys.readouterr()
     assert rc == 3
@@ -508,3 +520,43 @@ def test_simulate_kernel_refusal_exits_3(tmp_path, capsys, monkeypatch):
     assert main(["simulate", "--duration", "1", "--at", "0.5", "--out", str(tmp_path)]) == 3
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "numerical failure" in err and "must be finite" in err
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"duration": 0.01}, "1 step(s): a flight needs at least 2"),
+    ({"fault_onset": 15.0}, "onset 15.0 s is not inside the flight (duration 15.0 s)"),
+    ({"extra_faults": (("rudder", 0.2, 20.0),)}, "'rudder': onset 20.0 s is not inside"),
+    ({"measurement_delay": 15.0}, "is not shorter than the flight"),
+])
+def test_a_scenario_that_cannot_be_the_flight_it_says_is_refused(changes, message):
+    """A fault that never happens reads as a missed detection, a delay as long as the
+    flight leaves an output without any measurement, and one step is no flight."""
+    from fdf_fmu.errors import ScenarioError
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.model import load_model
+    with pytest.raises(ScenarioError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        paper_scenario(**changes).validate(load_model())
+
+
+def test_a_model_file_latency_beyond_any_sensor_is_refused():
+    from fdf_fmu.model import MAX_MEASUREMENT_DELAY, load_model, model_from_dict
+    d = load_model().to_dict()
+    with pytest.raises(ModelError, match=r"measurement_delay\['alpha'\].*longer than 10 s"):
+        model_from_dict({**d, "measurement_delay": {"alpha": 1e5}})
+    assert MAX_MEASUREMENT_DELAY == 10.0
+    model_from_dict({**d, "measurement_delay": {"alpha": 0.04}})
+
+
+@pytest.mark.parametrize("settings, message", [
+    ({"diagnosis_min_window": 3.0}, "diagnosis_min_window = 3.0 s is longer than diagnosis_window"),
+    ({"diagnosis_window_spacing": 1e300}, "diagnosis_window_spacing must be <= 3600"),
+    ({"noise_power_filter": (1e-6,)}, "noise_power_filter has 1 values, expected one per filter"),
+    ({"diagnosis_window": 100.0, "diagnosis_window_spacing": 0.01},
+     "2000 windows, over 1000"),  # the spacing rounds up to whole 0.05 s blocks
+])
+def test_diagnosis_settings_that_could_never_decide_are_refused(detector, settings, message):
+    """Windows that are never evaluated (every flight nominal), sizes that overflow, and
+    one noise power per filter."""
+    from fdf_fmu.errors import KernelInputError
+    with pytest.raises(KernelInputError, match=message):
+        detector.with_settings(**settings).kernel(0.01)

@@ -437,7 +437,7 @@ def test_the_pairing_check_is_exact_on_a_commands_flight():
     from fdf_fmu.detector import load_detector
     from fdf_fmu.runtime.alignment import AlignmentMonitor
     fbw = load_detector("fighter_h0.5km_ma0.6_fbw")
-    sc = paper_scenario(noise=0.0, amplitude=0.5, duration=5.0,
+    sc = paper_scenario(noise=0.0, amplitude=0.5, duration=5.0, fault_surface=None,
                         measurement_delay=fbw.model.measurement_delays)
     t, U, _, Y, _ = flight_data([sc], fbw)
     k = fbw.kernel(0.01)

@@ -149,6 +149,9 @@ class Scenario:
         if abs(self.duration / self.step_size - self.steps) > 1e-6:
             raise ScenarioError(f"duration {self.duration} is not a whole number of steps of "
                                 f"{self.step_size}")
+        if self.steps < 2:
+            raise ScenarioError(f"duration {self.duration!r} s at step {self.step_size!r} s is "
+                                f"{self.steps} step(s): a flight needs at least 2")
         if not 0.0 <= self.fault_degree <= 1.0:
             raise ScenarioError(f"fault_degree Z must be in [0, 1], got {self.fault_degree!r}")
         for k in ("amplitude", "noise", "uncertainty", "fault_onset"):
@@ -177,7 +180,17 @@ class Scenario:
             raise ScenarioError(f"scenario actuator_scale = {self.actuator_scale!r} needs a model "
                                 f"whose inputs are commands through actuators; model "
                                 f"{model.name!r} has inputs_are = {model.inputs_are!r}")
-        self.delay_steps(model)
+        for surface, _, onset in self.faults(model):
+            if onset >= self.duration:
+                raise ScenarioError(f"scenario fault on {surface!r}: onset {onset!r} s is not "
+                                    f"inside the flight (duration {self.duration!r} s)")
+        delays = self.delay_steps(model)
+        if delays.size and delays.max() >= self.steps:
+            j = int(np.argmax(delays))
+            raise ScenarioError(f"scenario measurement_delay of output "
+                                f"{model.output_names[j]!r} ({delays[j] * self.step_size:g} s) is "
+                                f"not shorter than the flight ({self.duration!r} s): that "
+                                "output would hold no measurement")
         self.biases(model)
         if self.turbulence_rms > 0:
             turbulence_states(model)
@@ -345,7 +358,23 @@ def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.nd
                              "ones optionally as name:surface+surface) nor a CSV file")
     else:
         U = sc.amplitude * load_manoeuvre_csv(sc.manoeuvre, t, model.input_names)
+    _check_input_ranges(sc, model, t, U)
     return t, U
+
+
+def _check_input_ranges(sc, model, t, U) -> None:
+    """The commands inside their inputs' declared ranges: the filter would refuse every
+    sample outside, which is the manoeuvre's problem, not a numerical failure."""
+    lo = np.array([s.min for s in model.inputs], float)
+    hi = np.array([s.max for s in model.inputs], float)
+    out = (U < lo) | (U > hi)
+    if out.any():
+        k, i = np.argwhere(out)[0]
+        s = model.inputs[i]
+        raise ManoeuvreError(
+            f"manoeuvre {sc.manoeuvre!r} at amplitude {sc.amplitude!r}: input {s.name!r} is "
+            f"{U[k, i]:.6g} {s.unit} at t = {t[k]:g} s, outside its range [{s.min:g}, "
+            f"{s.max:g}] ({int(out[:, i].sum())} sample(s)); lower the amplitude")
 
 def perturbed_model(model: LinearModel, level: float, seed: int) -> LinearModel:
     """The model with every entry of the airframe's A and B scaled by ``1 + level·ε``,

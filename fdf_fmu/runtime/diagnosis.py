@@ -82,6 +82,9 @@ ENERGY_FLOOR = 1e-12
 #: anyway.
 SCHUR_SHIFT = 1.0
 
+#: Most diagnosis windows a kernel keeps at once (every one holds a Gram matrix per flight).
+MAX_WINDOWS = 1000
+
 _TURBULENCE_NAMES = ("alpha", "beta")
 
 

@@ -326,7 +326,8 @@ class DetectorKernel:
         self.model = model_from_dict(spec["model"])
         self.bank = bank_from_dict(spec["bank"])
         self.settings = DetectorSettings.from_dict(spec["settings"])
-        self.settings.validate(len(self.bank.surfaces), self.model.n_outputs)
+        self.settings.validate(len(self.bank.surfaces), self.model.n_outputs,
+                               len(self.bank.filters))
         # the bank is designed on the airframe; with commands the actuators run open loop
         self._bank_model = self.model.aircraft_model()
         self._actuated = self._bank_model is not self.model
@@ -483,7 +484,7 @@ class DetectorKernel:
         """
         fields, settings = load_state(state, self._field_specs())
         settings = DetectorSettings.from_dict(settings)
-        settings.validate(len(self.surface_names), self.model.n_outputs)
+        settings.validate(len(self.surface_names), self.model.n_outputs, len(self.bank.filters))
         _check_fields(fields, len(self.surface_names))
         S = np.zeros((self.batch, self._S.width))
         lay = self._S
@@ -618,7 +619,7 @@ class DetectorKernel:
         steps = lambda x: max(1, int(round(x / h0)))
         idx = [self.model.input_index(nm) for nm in self.surface_names]
         try:
-            return dgn.DiagnosisModel(self.model, idx, h, 1.0 / self._arrays.whiten,
+            dm = dgn.DiagnosisModel(self.model, idx, h, 1.0 / self._arrays.whiten,
                                       s.turbulence_rms, s.turbulence_time,
                                       steps(s.diagnosis_window),
                                       steps(s.diagnosis_window_spacing),
@@ -629,6 +630,18 @@ class DetectorKernel:
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None
+        if dm.window_steps < dm.min_steps:
+            raise KernelInputError(
+                f"diagnosis_window = {s.diagnosis_window!r} s is {dm.window_steps} step(s) of "
+                f"{h0!r} s in whole blocks of diagnosis_interval, fewer than "
+                f"diagnosis_min_window = {s.diagnosis_min_window!r} s ({dm.min_steps} steps): "
+                "no window would ever be evaluated")
+        if dm.n_windows > dgn.MAX_WINDOWS:
+            raise KernelInputError(
+                f"diagnosis_window / diagnosis_window_spacing = {s.diagnosis_window!r} / "
+                f"{s.diagnosis_window_spacing!r} s gives {dm.n_windows} windows, over "
+                f"{dgn.MAX_WINDOWS} (each holds a Gram matrix)")
+        return dm
 
     # ----------------------------------------------------------------- stepping
     def step(self, u, y, h) -> StepOutput:

@@ -73,6 +73,10 @@ class Parameter:
 #: and a smaller prior's precision overflows.
 MIN_LAG_STD = 1e-6
 
+#: Longest diagnosis window, spacing or interval (s): the windows are counted in steps,
+#: and an hour is beyond any flight manoeuvre's decision.
+MAX_DIAGNOSIS_TIME = 3600.0
+
 
 def _parameters(*items: Parameter) -> dict:
     return {p.name: p for p in items}
@@ -127,14 +131,14 @@ TUNABLE = _parameters(
     Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
               "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
               "Real", 0.0, None),
-    Parameter("diagnosis_window", "life of a diagnosis window", "s", "Real", 0.0, None,
-              min_exclusive=True, calibrated=True),
+    Parameter("diagnosis_window", "life of a diagnosis window", "s", "Real", 0.0,
+              MAX_DIAGNOSIS_TIME, min_exclusive=True, calibrated=True),
     Parameter("diagnosis_window_spacing", "time between diagnosis window starts", "s", "Real",
-              0.0, None, min_exclusive=True, calibrated=True),
+              0.0, MAX_DIAGNOSIS_TIME, min_exclusive=True, calibrated=True),
     Parameter("diagnosis_min_window", "least length of a diagnosis window before it is "
-              "evaluated", "s", "Real", 0.0, None, calibrated=True),
+              "evaluated", "s", "Real", 0.0, MAX_DIAGNOSIS_TIME, calibrated=True),
     Parameter("diagnosis_interval", "the diagnosis windows are evaluated this often (they "
-              "take every sample)", "s", "Real", 0.0, None, min_exclusive=True,
+              "take every sample)", "s", "Real", 0.0, MAX_DIAGNOSIS_TIME, min_exclusive=True,
               calibrated=True),
     Parameter("lag_nuisances", "1 = the diagnosis also estimates a small lag of every input "
               "and a small latency of every output as nuisances (unmodelled actuator lag, "
@@ -308,10 +312,20 @@ class DetectorSettings:
         s.validate()
         return s
 
-    def validate(self, n_surfaces: int | None = None, n_outputs: int | None = None):
+    def validate(self, n_surfaces: int | None = None, n_outputs: int | None = None,
+                 n_filters: int | None = None):
         """Raise :class:`KernelInputError` naming the first invalid setting."""
         for name, p in TUNABLE.items():
             p.check(getattr(self, name))
+        if self.diagnosis_min_window > self.diagnosis_window:
+            raise KernelInputError(
+                f"diagnosis_min_window = {self.diagnosis_min_window!r} s is longer than "
+                f"diagnosis_window = {self.diagnosis_window!r} s: no window would ever be "
+                "evaluated (every flight would stay nominal)")
+        n = len(self.noise_power_filter)
+        if n_filters is not None and n not in (0, n_filters):
+            raise KernelInputError(f"noise_power_filter has {n} values, expected one per "
+                                   f"filter of the bank ({n_filters})")
         for k in _VECTORS:
             _real_vector(k, getattr(self, k))
         if 0 < self.lag_nuisance_std < MIN_LAG_STD:

@@ -45,7 +45,7 @@ def build_spec(model: LinearModel, bank: FilterBank, settings: DetectorSettings,
             "closed_loop_eigenvalues": [[z.real, z.imag] for z in d.closed_loop_eigenvalues],
             "condition_number": d.condition_number,
         })
-    settings.validate(len(bank.surfaces), model.n_outputs)
+    settings.validate(len(bank.surfaces), model.n_outputs, len(bank.filters))
     return {"format": SPEC_FORMAT, "version": SPEC_VERSION, "step_size": float(h),
             "model": model.to_dict(), "bank": bank.to_dict(), "settings": settings.to_dict(),
             "discretisation": {"h": float(h), "filters": filters}}
