@@ -503,11 +503,11 @@ def _cmd_build(args) -> int:
     if sc is None:
         print(f"no cross-check or SSP written: {what}")
         return 0
-    from .fmu.build import write_native_cross_check
+    from .fmu.build import write_filter_cross_check
     from .masters.inprocess import run_scenario
     flight = run_scenario(sc, det)
     for fmu in (native, fmus.filter):
-        folder = write_native_cross_check(fmu, args.out, flight.t, flight.u, flight.y,
+        folder = write_filter_cross_check(fmu, args.out, flight.t, flight.u, flight.y,
                                           description=what)
         print(f"wrote {folder}/")
     ssp = write_ssp(fmus, det, sc, Path(args.out) / f"{det.model.name}_{sc.name}.ssp")
@@ -575,6 +575,9 @@ def _cmd_verify(args) -> int:
         fmu = found[0]
     if not fmu.is_file():
         raise CrossCheckError(f"FMU {str(fmu)!r} does not exist")
+    import zipfile
+    if not zipfile.is_zipfile(fmu):
+        raise CrossCheckError(f"FMU {str(fmu)!r} is not an FMU (not a zip archive)")
     if args.tolerance is not None and not (math.isfinite(args.tolerance)
                                            and args.tolerance >= 0):
         raise CrossCheckError(f"--tolerance must be a finite number >= 0, got {args.tolerance!r}")

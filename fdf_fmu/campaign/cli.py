@@ -183,7 +183,9 @@ def _with_chunk_size(campaign, chunk_size: int):
 
 def _campaign_of(args):
     """The campaign of the command line: the file, scaled by --runs, with --chunk-size."""
-    from .config import load_campaign
+    from .config import CampaignError, load_campaign
+    if args.workers < 1:  # a local cluster without a worker waits for ever
+        raise CampaignError(f"--workers must be >= 1, got {args.workers}")
     campaign = load_campaign(args.file)
     if args.runs is not None:
         campaign = _scaled(campaign, args.runs)

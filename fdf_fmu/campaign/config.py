@@ -893,8 +893,9 @@ def _group(source, gi: int, g: dict, names: set, defaults: dict, det, facts) -> 
         _err(source, f"{where} field {bad[0]!r}", f"unknown field; group fields: "
                                                 f"name, runs, grid, {', '.join(FACTORS)}")
     runs = g.get("runs")
-    if not _is_int(runs) or runs < 1:
-        _err(source, f"{where} runs", f"must be an integer >= 1, got {runs!r}")
+    if not _is_int(runs) or not 1 <= runs <= MAX_RUNS:
+        _err(source, f"{where} runs", f"must be an integer from 1 to {MAX_RUNS} (MAX_RUNS), "
+                                      f"got {runs!r}")
     factors = _group_factors(source, where, g, defaults, facts)
     grid = _group_grid(source, where, g, factors)
     _check_group_flight(source, where, g, defaults, factors, det)
@@ -910,9 +911,14 @@ def _groups(data: dict, source: str, defaults: dict, det, facts) -> list:
     return [_group(source, gi, g, names, defaults, det, facts) for gi, g in enumerate(groups_raw)]
 
 
+#: Most runs of one group: a campaign holds every run's scenario in memory.
+MAX_RUNS = 10_000_000
+
+
 def _check_seed_clash(source, ints: dict, total: int, cal_seeds: set) -> None:
     """The runs' scenario seeds stay clear of the detector's calibration seeds."""
-    clash = sorted(cal_seeds & set(range(ints["first_seed"], ints["first_seed"] + total)))
+    first = ints["first_seed"]
+    clash = sorted(c for c in cal_seeds if first <= c < first + total)  # no set of every run
     if clash:
         _err(source, "first_seed", f"runs would use scenario seeds {ints['first_seed']}…"
                                    f"{ints['first_seed'] + total - 1}, which include the detector's "
@@ -1026,13 +1032,14 @@ def _worst_case_settings(source, wc, surfaces, cal_seeds) -> dict:
         r = out[key]
         if not (isinstance(r, list) and len(r) == 2 and all(_is_number(x) and x >= 0 for x in r) and r[0] < r[1]):
             _err(source, f"worst_case.{key}", f"must be [lo, hi] with 0 <= lo < hi, got {r!r}")
-    if out["degree_range"][1] > 1:
-        _err(source, "worst_case.degree_range", f"Z must lie in [0, 1], got {out['degree_range']!r}")
+    if out["degree_range"][1] > 1 or out["degree_range"][0] <= 0:
+        _err(source, "worst_case.degree_range", f"Z must lie in (0, 1] (the search steps "
+                                                f"geometrically), got {out['degree_range']!r}")
     for key in ("seeds", "isolation_seeds"):
         r = out[key]
         if not (isinstance(r, list) and len(r) == 2 and all(_is_int(x) and x >= 0 for x in r) and r[0] < r[1]):
             _err(source, f"worst_case.{key}", f"must be [first, stop) integer seeds, got {r!r}")
-        clash = cal_seeds & set(range(*r))
+        clash = {c for c in cal_seeds if r[0] <= c < r[1]}
         if clash:
             _err(source, f"worst_case.{key}", f"seeds {r!r} include calibration seeds {sorted(clash)}")
     for key, lo in (("degree_points", 2), ("refine_steps", 0)):

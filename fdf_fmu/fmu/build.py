@@ -35,7 +35,7 @@ from .interface import NO_ESTIMATE, NOT_DETECTED
 from ..errors import BundleError
 
 __all__ = ["build_filter_fmu", "build_passthrough_fmu", "collect_bundle", "BundleError",
-           "ALLOWED_THIRD_PARTY", "build_native_filter_fmu", "write_native_cross_check"]
+           "ALLOWED_THIRD_PARTY", "build_native_filter_fmu", "write_filter_cross_check"]
 
 ALLOWED_THIRD_PARTY = frozenset({"numpy", "scipy"})
 """Third-party packages bundled code may import: the FMU's host must provide them."""
@@ -559,7 +559,7 @@ def build_native_filter_fmu(spec: dict, out_dir, steps=None) -> Path:
     return build_native_fmu(spec, out_dir, steps=steps)
 
 
-def write_native_cross_check(fmu_path, out_dir, t, U, Y, *, description: str = "") -> Path:
+def write_filter_cross_check(fmu_path, out_dir, t, U, Y, *, description: str = "") -> Path:
     """The FMI cross-check artefacts of a flight through an FMU, in
     ``<out_dir>/cross-check/<FMU>/`` (:func:`fdf_fmu.fmu.crosscheck.write_cross_check`):
     ``U`` and ``Y`` (N, m) are the filter's inputs ``u[k]``, ``y[k]`` at the times ``t``."""
@@ -574,4 +574,10 @@ def write_native_cross_check(fmu_path, out_dir, t, U, Y, *, description: str = "
     outputs = [v.name for v in read_model_description(str(fmu_path)).modelVariables
                if v.causality == "output" and v.type != "String"]  # error_message is text
     return write_cross_check(fmu_path, Path(out_dir) / "cross-check", rows, outputs=outputs,
-                             description=description)
+                             description=description, rel_tol=FILTER_REL_TOL)
+
+
+#: ``RelTol`` of a filter FMU's cross-check: the two filter FMUs agree to round-off, except
+#: the degrees of a young estimation window (status 1), whose regression's condition number
+#: reaches 1e10: they agree to 2e-8 relative there (README, the native FMU).
+FILTER_REL_TOL = 1e-7
