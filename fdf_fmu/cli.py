@@ -150,6 +150,10 @@ def _scenario_from_args(args, model):
     if any(model.measurement_delays):  # the aircraft flies the latency its model declares
         changes["measurement_delay"] = model.measurement_delays
     sc = replace(base, **changes)
+    if sc.fault_surface is not None and sc.fault_degree == 0 and args.degree is None:
+        from .errors import ScenarioError
+        raise ScenarioError(f"--fault {sc.fault_surface} needs --degree: the {args.scenario} "
+                            "scenario's degree is 0, no damage at all")
     if sc != base:  # a changed paper scenario is no longer the paper's: say so in every label
         sc = replace(sc, name="custom")
     sc.validate(model)

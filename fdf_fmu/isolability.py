@@ -169,8 +169,9 @@ def isolability(model: LinearModel, U, h, noise_std, *, Z=0.1,
     IsolabilityResult
         Formulas in the module docstring.
     """
-    if not (np.isfinite(Z) and Z > 0):
-        raise ModelError(f"Z must be a positive number, got {Z!r}")
+    if not (np.isfinite(Z) and 0 < Z <= 1):
+        raise ModelError(f"the damage degree Z must be in (0, 1] (a fraction of the surface), "
+                         f"got {Z!r}")
     std = _noise(model, noise_std)
     s = output_sensitivities(model, U, h, onset_index)
     w = s / std[None, :, None]  # whitened: R^{-1/2} s

@@ -424,18 +424,24 @@ def load_model(path_or_name: str | Path = DEFAULT_MODEL) -> LinearModel:
     return model_from_dict(data, source=str(p))
 
 
+#: Largest magnitude of a model matrix entry: a product of two stays finite.
+MAX_MODEL_ENTRY = 1e100
+
 _IDENTITY = re.compile(r"^\s*identity\(\s*(\d+)\s*\)\s*$")
 _ZEROS = re.compile(r"^\s*zeros\(\s*(\d+)\s*,\s*(\d+)\s*\)\s*$")
 
 
 def _matrix(value: Any, field_name: str, shape: tuple[int, int], where: str) -> np.ndarray:
     if isinstance(value, str):
-        m = _IDENTITY.match(value)
-        if m:
-            k = int(m.group(1))
-            out = np.eye(k)
-        elif (m := _ZEROS.match(value)):
-            out = np.zeros((int(m.group(1)), int(m.group(2))))
+        eye = _IDENTITY.match(value)
+        zeros = None if eye else _ZEROS.match(value)
+        if eye or zeros:
+            size = ((int(eye.group(1)),) * 2 if eye
+                    else (int(zeros.group(1)), int(zeros.group(2))))
+            if size != shape:  # before allocating: 'identity(3000000)' is 72 TB
+                raise ModelError(f"{where}: field {field_name!r} has shape {size}, "
+                                 f"expected {shape} ({value!r})")
+            out = np.eye(size[0]) if eye else np.zeros(size)
         else:
             raise ModelError(f"{where}: field {field_name!r} = {value!r} is not a matrix; "
                              "write a list of rows, 'identity(n)' or 'zeros(m,k)'")
@@ -475,6 +481,12 @@ def _matrix(value: Any, field_name: str, shape: tuple[int, int], where: str) -> 
         i, j = bad[0]
         raise ModelError(f"{where}: field {field_name!r} has a non-finite entry "
                          f"[{i}][{j}] = {out[i, j]}")
+    bad = np.argwhere(np.abs(out) > MAX_MODEL_ENTRY)
+    if bad.size:
+        i, j = bad[0]
+        raise ModelError(f"{where}: field {field_name!r} entry [{i}][{j}] = {float(out[i, j])!r} is "
+                         f"beyond {MAX_MODEL_ENTRY:g} (MAX_MODEL_ENTRY): no model coefficient "
+                         "is that large, and products of such entries overflow")
     return out
 
 

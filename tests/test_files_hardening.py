@@ -67,6 +67,10 @@ def _assert_refused(load, path, error, needles):
     (lambda d: d.__setitem__("outputs", 5), ["'outputs'", "5"]),
     (lambda d: d.__setitem__("description", ["a"]), ["'description'", "['a']"]),
     (lambda d: d.__setitem__("A", [1.0] * 5), ["'A'", "2-D"]),
+    # the shape is read from the text before anything is allocated (this one is 72 TB)
+    (lambda d: d.__setitem__("C", "identity(3000000)"), ["'C'", "(3000000, 3000000)", "expected"]),
+    (lambda d: d.__setitem__("D", "zeros(5,4)"), ["'D'", "(5, 4)"]),
+    (lambda d: d["B"][0].__setitem__(1, 1e200), ["'B'", "[0][1]", "1e+200", "MAX_MODEL_ENTRY"]),
 ])
 def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles):
     d = _model_dict()
@@ -442,6 +446,10 @@ def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
       "--noise-std", "0.1,x"], "0.1,x"),
     (["campaign", "/nowhere/c.toml"], "/nowhere/c.toml"),
     (["build", "--step", "nan"], "nan"),
+    # a custom scenario is fault-free: naming a surface without a degree would fly no damage
+    (["simulate", "--scenario", "custom", "--fault", "rudder", "--duration", "1"], "--degree"),
+    (["analyse", "--degree", "2"], "2"),
+    (["analyse", "--degree", "0"], "0"),
 ])
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, capsys, argv, needle):
     rc = main(argv + (["--out", str(tmp_path)] if argv[0] in ("simulate", "build", "campaign") else []))
