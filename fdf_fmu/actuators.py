@@ -97,6 +97,10 @@ class Actuator:
                         {"num": [v / den[0] for v in num], "den": [v / den[0] for v in den]})
 
 
+#: Pole magnitudes an actuator may have (rad/s): time scales from 1 µs to 10^4 s.
+MIN_ACTUATOR_POLE, MAX_ACTUATOR_POLE = 1e-4, 1e6
+
+
 def _positive(entry: dict, key: str, where: str) -> float:
     v = entry[key]
     if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v) or v <= 0:
@@ -176,10 +180,20 @@ def actuator_from_spec(entry, where: str) -> Actuator:
                              "gain is not an actuator (give the inputs as positions instead)")
         num = [c / den[0] for c in num]
         den = [c / den[0] for c in den]
+    if not all(math.isfinite(c) for c in (*num, *den)):  # tau 1e-310, omega 1e200, den[0] 1e-300
+        raise ModelError(f"{where}: the actuator {dict(entry)} overflows: its normalised "
+                         f"coefficients are num {num}, den {den}")
     poles = np.roots(den)
     unstable = [p for p in poles if not p.real < 0]
     if unstable:
         raise ModelError(f"{where}: the actuator {dict(entry)} is not stable: pole(s) "
                          f"{', '.join(f'{complex(p):.6g}' for p in unstable)} not in the open "
                          "left half-plane")
+    odd = [p for p in poles if not MIN_ACTUATOR_POLE <= abs(p) <= MAX_ACTUATOR_POLE]
+    if odd:
+        raise ModelError(f"{where}: the actuator {dict(entry)} has pole(s) "
+                         f"{', '.join(f'{complex(p):.6g}' for p in odd)} outside "
+                         f"{MIN_ACTUATOR_POLE:g}-{MAX_ACTUATOR_POLE:g} rad/s in magnitude "
+                         "(MIN_ACTUATOR_POLE, MAX_ACTUATOR_POLE): no servo is that slow or "
+                         "that fast, and sampling it loses every digit")
     return Actuator(tuple(num), tuple(den), copy.deepcopy(dict(entry)))

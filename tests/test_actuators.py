@@ -70,6 +70,12 @@ def test_time_scaled_actuator_moves_its_poles():
     ({"num": [1.0, float("nan")], "den": [1.0, 2.0]}, r"num\[1\] = nan is not a finite number"),
     ({"num": [0.0], "den": [1.0, 2.0]}, "zero polynomial"),
     (0.02, "an actuator must be an object"),
+    # extremes that overflowed or lost every digit in sampling (exit 3 or an unnamed error)
+    ({"time_constant": 1e-310}, r"overflows: .* den \[1.0, inf\]"),
+    ({"natural_frequency": 1e200, "damping": 0.7}, "overflows"),
+    ({"time_constant": 1e-200}, r"pole\(s\) -1e\+200.* outside 0.0001-1e\+06 rad/s"),
+    ({"num": [1.0], "den": [1e-300, 1.0]}, r"pole\(s\) -1e\+300"),
+    ({"time_constant": 1e5}, r"pole\(s\) -1e-05.* outside"),
 ])
 def test_bad_actuators_are_refused_naming_input_and_value(entry, message):
     d = _fighter_dict(inputs_are="commands", actuators={"rudder": entry})
