@@ -221,6 +221,12 @@ def load_detector(model=None, path=None) -> Detector:
         lm = model
     else:  # the model the caller names wins over the name recorded in the file
         lm = load_model(model if model is not None else data.get("model", DEFAULT_MODEL))
+    recorded = data.get("model")
+    # the file was written for another model than the one it is loaded with: say so in
+    # every refusal, which otherwise names only a count or an input
+    other = (f" (the file was calibrated for model {recorded!r}; it is loaded here with "
+             f"model {lm.name!r})" if recorded is not None
+             and lm.name not in (recorded, Path(recorded).stem) else "")
     bank = bank_from_dict(data["bank"], source=str(p))
     raw = dict(data["settings"])
     if "lag_nuisances" in raw and "lag_nuisance_std" not in raw:
@@ -235,14 +241,14 @@ def load_detector(model=None, path=None) -> Detector:
         settings = DetectorSettings.from_dict(raw)
         settings.validate(len(bank.surfaces), lm.n_outputs, len(bank.filters))
     except KernelInputError as exc:
-        raise KernelInputError(f"{p}: settings: {exc}") from None
+        raise KernelInputError(f"{p}: settings: {exc}{other}") from None
     except (TypeError, ValueError) as exc:  # a value of the wrong type inside 'settings'
         raise KernelInputError(f"{p}: invalid detector settings: {exc}") from None
     for s in bank.surfaces:
         try:
             lm.input_index(s)
         except ModelError as exc:
-            raise DesignError(f"{p}: {exc}") from None
+            raise DesignError(f"{p}: {exc}{other}") from None
     return Detector(lm, bank, settings, source=str(p))
 
 

@@ -20,7 +20,8 @@ import fdf_fmu
 from fdf_fmu.bank import bank_from_dict, load_bank
 from fdf_fmu.cli import main
 from fdf_fmu.detector import load_detector
-from fdf_fmu.errors import (CampaignError, CampaignOutputError, DesignError, FdfError, ModelError,
+from fdf_fmu.errors import (CampaignError, CampaignOutputError, DesignError, FdfError,
+                            KernelInputError, ModelError,
                             ScenarioError)
 from fdf_fmu.model import load_model, model_from_dict, models_dir
 
@@ -569,3 +570,12 @@ def test_diagnosis_settings_that_could_never_decide_are_refused(detector, settin
     from fdf_fmu.errors import KernelInputError
     with pytest.raises(KernelInputError, match=message):
         detector.with_settings(**settings).kernel(0.01)
+
+
+def test_a_detector_loaded_with_another_model_names_both_models():
+    """The caller's model wins over the file's, so a refusal must say the two differ."""
+    with pytest.raises(KernelInputError) as exc:
+        load_detector("f16_lateral_502fts", path=models_dir() / f"{FIGHTER}.detector.json")
+    msg = str(exc.value)
+    assert "output_noise_std has 5 values, expected 3" in msg
+    assert f"calibrated for model {FIGHTER!r}" in msg and "model 'f16_lateral_502fts'" in msg
