@@ -67,6 +67,25 @@ def test_out_of_range_sample_is_refused_and_changes_nothing(detector, paper_data
         assert np.array_equal(a.residual, b.residual)
 
 
+@pytest.mark.parametrize("u, message", [
+    (np.zeros((1, 5, 1)), r"one sample, a vector of 5 values .* shape \(1, 5, 1\)"),
+    (np.zeros(5) + 0j, "must be real, got complex"),  # float() would drop the imaginary part
+    ([0j] * 5, "must be real, got complex"),
+])
+def test_a_sample_of_the_wrong_kind_is_refused_and_changes_nothing(detector, u, message):
+    k = detector.kernel(H)
+    before = k.get_state()
+    with pytest.raises(KernelInputError, match=message):
+        k.step(u, np.zeros(5), H)
+    assert k.get_state() == before
+
+
+@pytest.mark.parametrize("h", [float("nan"), "0.01", True, -0.01])
+def test_a_kernel_for_a_bad_step_is_refused_by_name(detector, h):
+    with pytest.raises(KernelInputError, match="step size h must be a positive finite number"):
+        detector.kernel(h)
+
+
 def test_range_is_inclusive_and_from_the_model(detector):
     """A sample exactly at its bound is valid; one ulp beyond is not."""
     k = detector.kernel(H)

@@ -370,6 +370,7 @@ class DetectorKernel:
     def design(cls, model: LinearModel, bank: FilterBank, settings: DetectorSettings, h: float,
                batch: int = 1) -> "DetectorKernel":
         """Design the sampled-data bank for step ``h`` and build the kernel."""
+        h = _step_size(h)  # named as the kernel's input, before any design work
         return cls(json.loads(json.dumps(build_spec(model, bank, settings, h))), batch)
 
     def _constants(self):
@@ -981,12 +982,15 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
 
 
 def _vector(v, n, name, names):
+    if np.iscomplexobj(v):  # a float conversion would drop the imaginary part
+        raise KernelInputError(f"{name} must be real, got complex values {v!r:.80}")
     try:
         a = np.asarray(v, dtype=float)
     except (TypeError, ValueError):
         raise KernelInputError(f"{name} must be numeric, got {v!r:.80}") from None
-    if a.ndim != 1:
-        a = a.reshape(-1)
+    if a.ndim != 1:  # one sample of one flight; a (1, n, 1) array is a caller's mix-up
+        raise KernelInputError(f"{name} must be one sample, a vector of {n} values "
+                               f"({', '.join(names)}), got an array of shape {a.shape}")
     if a.size != n:
         raise KernelInputError(f"{name} has {a.size} values, expected {n} ({', '.join(names)})")
     return a
