@@ -161,6 +161,9 @@ def bank_from_dict(data, source="<dict>") -> FilterBank:
         if not isinstance(name, str) or not _IDENT.fullmatch(name):
             raise DesignError(f"{where}.name must be an identifier (letters, digits, "
                               f"underscore), got {name!r:.60}")
+        if any(g.name == name for g in filters):  # names label the residuals in the results
+            raise DesignError(f"{where}.name {name!r} is the name of an earlier filter; each "
+                              "filter needs its own name")
         faults = f.get("faults")
         if not isinstance(faults, list) or not faults or not all(isinstance(x, str) for x in faults):
             raise DesignError(f"{where}.faults must be a non-empty list of input names, got {faults!r}")

@@ -165,6 +165,8 @@ def _bank():
     (lambda b: b["filters"][0].__setitem__("faults", ["rudder", 5]), ["filters[0].faults", "5"]),
     (lambda b: b["filters"][0].__setitem__("faults", ["rudder", "left tail"]), ["'left tail'"]),
     (lambda b: b.__setitem__("name", "../x"), ["'name'", "'../x'"]),
+    (lambda b: b["filters"][1].__setitem__("name", b["filters"][0].get("name", "filter1")),
+     ["filters[1].name", "earlier filter"]),
 ])
 def test_bank_file_strictness(tmp_path, edit, needles):
     b = _bank()
