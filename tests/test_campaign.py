@@ -141,7 +141,7 @@ def test_bad_top_level_values_are_rejected(tmp_path):
         ('chunk_size = 0\n[[group]]\nruns = 2\n', "chunk_size: must be an integer >= 1, got 0"),
         ('[settings]\nwindow_time = -1\n[[group]]\nruns = 2\n', "window_time must be > 0"),
         ('name = "x"\n', "needs at least one [[group]] table"),
-        ('[[group]]\nruns = 0\n', "runs: must be an integer >= 1, got 0"),
+        ('[[group]]\nruns = 0\n', "runs: must be an integer from 1 to 10000000 (MAX_RUNS), got 0"),
         ('[[group]]\nruns = 2\nduration = 10.005\n', "is not a whole number of steps"),
         ('[[group]]\nruns = 2\nfault_surface = "rudder"\nfault_onset = 20.0\n', "is not inside the flight"),
         # an onset inside the longest flight but after the shortest

@@ -77,10 +77,19 @@ def test_plant_error_reaches_the_master_with_its_reason(fmus):
         assert "1.5" in str(err.value)
 
 
-def test_filter_refusal_reaches_the_master_with_its_reason(detector, fmus):
-    # commands of 1e300 rad: the filter refuses the sample as outside u's declared range,
-    # and run_cosim's error carries the FMU's reason (fmpy alone says only "status 2")
-    sc = paper_scenario(duration=1.0, amplitude=1e300)
+def test_filter_refusal_reaches_the_master_with_its_reason(detector, fmus, monkeypatch):
+    # commands of 1e300 rad (a scenario refuses them before any FMU, so they are put
+    # into the master's loop directly): an FMU refuses the sample as outside u's declared
+    # range, and run_cosim's error carries the FMU's reason (fmpy alone says "status 2")
+    import fdf_fmu.masters.fmpy_master as master
+    setup = master.scenario_setup
+
+    def huge_commands(sc, det):
+        t, U, noise, plant_model = setup(sc, det)
+        return t, U * 1e300, noise, plant_model
+
+    monkeypatch.setattr(master, "scenario_setup", huge_commands)
+    sc = paper_scenario(duration=1.0, fault_surface=None, fault_degree=0.0)
     with pytest.raises(CosimError) as err:
         run_cosim(sc, detector, fmus=fmus)
     text = str(err.value)
@@ -98,7 +107,7 @@ def test_a_cosim_process_leaves_no_temporary_files(tmp_path):
     code = ("from fdf_fmu.detector import load_detector\n"
             "from fdf_fmu.flight import paper_scenario\n"
             "from fdf_fmu.masters.fmpy_master import run_cosim\n"
-            "r = run_cosim(paper_scenario(duration=1.0), load_detector())\n"
+            "r = run_cosim(paper_scenario(duration=1.0, fault_onset=0.5), load_detector())\n"
             "print(r.summary['false_alarm'])\n")
     run = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          timeout=300, env={**os.environ, "TMPDIR": str(scratch)}, cwd=tmp_path)

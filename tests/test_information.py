@@ -229,13 +229,14 @@ def test_estimate_bounds_are_the_flights_own(detector):
                                np.asarray(detector.settings.output_noise_std))
     assert estimate_bounds(double, detector)["bound"] == pytest.approx(joint.std[0], rel=1e-12)
     assert joint.std[0] > b["bound"]
-    # a second fault of degree 0, or after the last sample, is no unknown
-    for extra in (((RAIL, 0.0, 5.0),), ((RAIL, 0.3, 99.0),)):
-        assert estimate_bounds(replace(sc, extra_faults=extra), detector)["bound"] == \
-            pytest.approx(b["bound"], rel=1e-12)
+    # a second fault of degree 0 is no unknown
+    assert estimate_bounds(replace(sc, extra_faults=((RAIL, 0.0, 5.0),)), detector)["bound"] \
+        == pytest.approx(b["bound"], rel=1e-12)
     end = (sc.steps - 1) * sc.step_size
-    # an onset after the last sample: no fault in the data, no bound (not an error)
-    assert np.isnan(estimate_bounds(replace(sc, duration=4.0), detector, 3.0)["bound"])
+    # an onset after the last sample is refused by name, not answered as a bound of nothing
+    for late in (replace(sc, extra_faults=((RAIL, 0.3, 99.0),)), replace(sc, duration=4.0)):
+        with pytest.raises(ScenarioError, match="is not inside the flight"):
+            estimate_bounds(late, detector)
     # an isolation at the last sample leaves no data
     assert np.isnan(estimate_bounds(sc, detector, end)["bound_from_isolation"])
     # effects the bound does not model: none; sensor biases: unknown too, so larger

@@ -769,16 +769,18 @@ def test_valgrind_clean_error_paths(fighter, tmp_path):
 
 
 def test_non_finite_output_is_an_error(tmp_path):
-    """A bounded state can still overflow an output through a huge C: the step is an
-    error naming the output (one state, u held at its range limit)."""
+    """A bounded state can still overflow an output through the feedthrough D u (every
+    entry within MAX_MODEL_ENTRY, u held at its range limit): the step is an error naming
+    the output."""
     model = model_from_dict({
-        "name": "tiny", "A": [[-1.0]], "B": [[1.0]], "C": [[1e305]],
-        "states": [{"name": "s", "unit": "1"}], "inputs": [{"name": "v", "unit": "1"}],
+        "name": "tiny", "A": [[-1.0]], "B": [[1e-120]], "C": [[1.0]], "D": [[1e100]],
+        "states": [{"name": "s", "unit": "1"}],
+        "inputs": [{"name": "v", "unit": "1", "min": -1e250, "max": 1e250}],
         "outputs": [{"name": "w", "unit": "1", "min": -1e308, "max": 1e308}]})
     built = Built(model, build_plant_fmu(model, tmp_path, model_identifier="TinyPlant"),
                   tmp_path)
     x1 = zoh(model.A, model.B, H)[1][0, 0] * model.inputs[0].max
-    assert abs(x1) < STATE_BOUND and math.isinf(1e305 * float(x1))  # the case under test
+    assert abs(x1) < STATE_BOUND and math.isinf(1e100 * model.inputs[0].max)  # the case
     log = LogCapture()
     fmu = built.instance(log)
     fmu.setupExperiment(startTime=0.0)

@@ -218,7 +218,7 @@ def test_turbulence_has_its_stationary_covariance(det):
     assert np.allclose(np.sqrt(np.diag(emp)), std, rtol=0.12)
     assert abs(np.mean(Xs[:, ia])) < 0.2 * std[ia]
     # independent streams: the noise of a noisy flight does not change with turbulence
-    sc = paper_scenario(duration=3.0)
+    sc = paper_scenario(duration=3.0, fault_onset=1.0)
     calm, windy = _clean(sc, det), _clean(replace(sc, turbulence_rms=rms), det)
     assert np.array_equal(calm[3], windy[3])
     assert np.max(np.abs(calm[1] - windy[1])) > 0

@@ -549,23 +549,22 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     -------
     dict
         ``{"bound": float, "bound_from_isolation": float}``; nan where the flight has no
-        fault (or its onset is after the last sample), where :func:`why_no_bound` says
+        fault, where :func:`why_no_bound` says
         the bound does not describe its data, and the second nan where there was no
         isolation (or it came at or after the last sample); ``inf`` for a fault the data
         do not see.
     """
+    model = detector.model
+    sc.validate(model)  # refuses an onset outside the flight by name
     out = {"bound": np.nan, "bound_from_isolation": np.nan}
     end = flight_end(sc)
-    if sc.fault_surface is None or sc.fault_degree <= 0 or not sc.fault_onset < end \
+    if sc.fault_surface is None or sc.fault_degree <= 0 \
             or why_no_bound(sc, detector) is not None:
         return out
-    model = detector.model
-    sc.validate(model)
     std = _scenario_noise(sc, detector)
     _, U = scenario_inputs(sc, model)
     faults = [(sc.fault_surface, sc.fault_onset)] + [
-        (surface, onset) for surface, degree, onset in sc.extra_faults
-        if degree > 0 and onset < end]
+        (surface, onset) for surface, degree, onset in sc.extra_faults if degree > 0]
     flat = flight_nuisances(sc, model)
     bound = lambda t0, nu: float(fault_degree_bound(model, U, sc.step_size, faults, std,
                                                     t_start=t0, nuisances=nu).std[0])
