@@ -191,8 +191,25 @@ def _flight_files(args, stem, *, compare=False):
     return files
 
 
+def _check_output_folder(path, option: str) -> None:
+    """Refuse, before any work, an output folder that is an existing file (or lies in one)."""
+    for folder in (Path(path), *Path(path).parents):
+        if folder.exists():
+            if not folder.is_dir():
+                raise ScenarioError(f"{option} {path}: {folder} is a file, not a folder")
+            return
+
+
+def _check_output_file(path, option: str) -> None:
+    """Refuse, before any work, an output file that is an existing folder (or lies in a file)."""
+    if Path(path).is_dir():
+        raise ScenarioError(f"{option} {path} is a folder; give a file name")
+    _check_output_folder(Path(path).parent, option)
+
+
 def _claim_outputs(args, stem, *, compare=False):
     from .results import check_overwrite
+    _check_output_folder(args.out, "--out")
     check_overwrite(_flight_files(args, stem, compare=compare), getattr(args, "force", False))
 
 
@@ -314,6 +331,7 @@ def _cmd_cosim(args) -> int:
     _check_step(det, sc.step_size, "cosim")
     stem = f"{flight_stem(sc)}_cosim"
     _claim_outputs(args, stem)
+    _check_output_folder(args.fmu_dir, "--fmu-dir")
     _info(args, f"building the plant and filter FMUs into {args.fmu_dir}/")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     if args.filter == "native":
@@ -354,6 +372,7 @@ def _cmd_paper(args) -> int:
     det = _detector_from_args(args)
     sc = paper_scenario()
     _claim_outputs(args, "paper")
+    _check_output_folder(args.fmu_dir, "--fmu-dir")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir)
     print(f"built {fmus.plant} and {fmus.filter}", file=sys.stderr if args.json else sys.stdout)
     from .masters.fmpy_master import FMUPaths
@@ -394,6 +413,7 @@ def _cmd_calibrate(args) -> int:
                                                                       args.noise_std))
     seeds = _calibration_seeds(args)
     out = Path(args.output) if args.output else detector_write_path(det.model)
+    _check_output_file(out, "--output")
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
@@ -484,6 +504,7 @@ def _cmd_build(args) -> int:
     from .masters.fmpy_master import build_fmus
     from .detector import Detector
     from .masters.ssp import write_ssp
+    _check_output_folder(args.out, "--out")
     det = _detector_from_args(args)
     steps = _step_list(args.step)
     args.step = steps[0]

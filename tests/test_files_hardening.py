@@ -581,3 +581,32 @@ def test_a_detector_loaded_with_another_model_names_both_models():
     msg = str(exc.value)
     assert "output_noise_std has 5 values, expected 3" in msg
     assert f"calibrated for model {FIGHTER!r}" in msg and "model 'f16_lateral_502fts'" in msg
+
+
+def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys, monkeypatch):
+    """An output folder that is a file, or a detector file that is a folder, is refused by
+    name before the flight, build or calibration runs (calibrating took 38 s and then
+    ended in '[Errno 21] Is a directory')."""
+    import fdf_fmu.calibration as calibration
+    a_file = tmp_path / "a_file"
+    a_file.write_text("not a folder", encoding="utf-8")
+
+    def never(*args, **kwargs):
+        raise AssertionError("the work ran before its output path was checked")
+
+    monkeypatch.setattr(calibration, "calibrate", never)
+    cases = [
+        (["simulate", "--duration", "1", "--at", "0.5", "--out", str(a_file)], "is a file"),
+        (["simulate", "--duration", "1", "--at", "0.5", "--out", str(a_file / "sub")],
+         "is a file"),
+        (["build", "--out", str(a_file)], "is a file"),
+        (["cosim", "--duration", "1", "--at", "0.5", "--out", str(tmp_path / "o"),
+          "--fmu-dir", str(a_file)], "is a file"),
+        (["calibrate", "--output", str(tmp_path)], "is a folder"),
+    ]
+    for argv, needle in cases:
+        assert main(argv) == 2, argv
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and needle in err[-1] and str(a_file if needle == "is a file"
+                                                          else tmp_path) in err[-1], (argv, err)
+    assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
