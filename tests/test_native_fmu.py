@@ -380,6 +380,20 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
+def test_an_impersonated_surface_is_ambiguous_in_the_c_too(host, tmp_path):
+    """The ganged plant (tests/ganged_surfaces.py): a double fault that a single surface
+    impersonates, that single itself and one the others cannot impersonate, with the
+    manoeuvre stopping before the end: the C's decisions are the kernel's (ambiguous
+    standing after the motion, the rudder named)."""
+    from ganged_surfaces import ganged_detector, ganged_manoeuvre, ganged_scenario
+    det, csv = ganged_detector(), ganged_manoeuvre(tmp_path)
+    scenarios = [ganged_scenario(csv, (("aileron", 0.3), ("rudder", 0.3)), seed=2),
+                 ganged_scenario(csv, (("spoiler", 0.6),), seed=3),
+                 ganged_scenario(csv, (("rudder", 0.3),), seed=4)]
+    refs = _agree(host, _built_linux64(det, tmp_path), det, scenarios)
+    assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [3, 3, 1]
+
+
 def test_a_one_surface_bank_agrees_with_the_kernel(host, tmp_path):
     """The F-16 with a bank of its aileron alone (q = 1: one-element Gram blocks, no pair
     hypotheses): the C against the kernel."""

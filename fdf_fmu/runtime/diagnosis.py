@@ -28,11 +28,13 @@ large signal, from model error or an onset inside the window, grows with the sig
 A hypothesis is admissible when every degree in it is at least ``degree_floor`` (a
 smaller damage cannot be told from model uncertainty) and at most 1 (to 3 σ).  The best
 admissible score above ``diagnosis_threshold`` is a fault; it is *ambiguous* when another
-admissible hypothesis scores within ``diagnosis_margin``, and *model mismatch* when its
+admissible hypothesis scores within ``diagnosis_margin``, or a winning single is matched
+within the margin by the unpenalised evidence of a pair without it, and *model mismatch* when its
 normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
 ``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
 An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
-revised only by a hypothesis that beats it by the margin in the deciding window.
+revised only by a hypothesis that beats it by the margin in the deciding window, and
+neither it nor a standing ambiguity is undone by an outcome of no fault.
 
 After adoption the degrees come from an estimation window anchored at the deciding
 window's start that grows while the diagnosis stands: GLS with the nuisances, standard
@@ -768,6 +770,13 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     top = best_score[r, w]
     fault = top > s.diagnosis_threshold
     close = (sc >= (top - s.diagnosis_margin)[:, None]) & np.isfinite(sc)
+    # a single that wins only by the pair penalty, over an admissible pair that fits as
+    # well (its evidence within the margin), cannot be told from that pair: a disjoint
+    # one makes it ambiguous (near-collinear or ganged surfaces), one that only extends
+    # it keeps it (parsimony)
+    ev = np.where(ok[r, w] & eligible[r, w, None], evidence[r, w], -np.inf)
+    close |= (size[None] == 2) & (size[hb] == 1)[:, None] & np.isfinite(ev) & (
+        ev >= (top - s.diagnosis_margin)[:, None])
     candidate = (close[..., None] & dm.members[None, 1:]).any(axis=1) & fault[:, None]
     hb = _parsimonious(dm, close, hb)
     ambiguous = (close.sum(axis=1) > 1) & (hb < 0)
@@ -815,14 +824,17 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     confirmed = (t - pend_time) >= wait - 1e-9 * max(dm.h, 1.0)
     standing_fault = (prev.code == DIAGNOSIS_SINGLE) | (prev.code == DIAGNOSIS_DOUBLE)
     # a standing fault gives way only to a hypothesis that beats it by the margin in the
-    # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it
+    # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it,
+    # nor a standing ambiguity (damage does not heal when the manoeuvre stops), which any
+    # other outcome resolves
     r = np.arange(len(code))
     cur = np.maximum(prev.hyp - 1, 0)
     cur_score = np.where(prev.hyp > 0, out["scores"][r, cur], -np.inf)
     beats = out["score"] >= cur_score + s.diagnosis_margin
     allowed = np.where(standing_fault,
                        ((code == DIAGNOSIS_SINGLE) | (code == DIAGNOSIS_DOUBLE)) & beats
-                       | (code == DIAGNOSIS_MISMATCH), True)
+                       | (code == DIAGNOSIS_MISMATCH),
+                       (prev.code != DIAGNOSIS_AMBIGUOUS) | (code != DIAGNOSIS_NOMINAL))
     changed = (code != prev.code) | (hyp != prev.hyp) | (
         (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
     adopt = confirmed & allowed & changed

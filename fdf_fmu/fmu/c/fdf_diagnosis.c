@@ -191,15 +191,15 @@ static int argmax(const double *x, int n)
  * whose predicted outputs have the whitened energy "energy" (runtime/diagnosis.py
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
-                          double energy, double *score, int *consistent, double *ratio,
-                          double *rss0, double *n_eff)
+                          double energy, double *score, double *evidence, int *consistent,
+                          double *ratio, double *rss0, double *n_eff)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
     int ok[H1], h;
     if (!eligible) {  /* scores -inf, ratios nan: nothing of it is used (as the kernel's) */
         for (h = 0; h < H1; h++) {
-            score[h] = -HUGE_VAL;
+            score[h] = evidence[h] = -HUGE_VAL;
             ratio[h] = NAN;
             consistent[h] = 0;
         }
@@ -225,6 +225,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         double dof = fmax((double)age * FDF_MY - *n_eff - size, 1.0);
         /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
+        evidence[h] = ok[h] ? lam[h] / inflate : -HUGE_VAL;  /* admissible, unpenalised */
         score[h] = ok[h] ? lam[h] / inflate - extra : -HUGE_VAL;
         consistent[h] = r <= bound(s, dof);
         ratio[h] = r;
@@ -255,7 +256,8 @@ static int parsimonious(const int *close)
 static void windows_outcome(const double *s, const FdfState *st, double min_steps,
                             Outcome *out)
 {
-    double score[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW], best_score[FDF_NW], top, dof0;
+    double score[FDF_NW][H1], evidence[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW];
+    double best_score[FDF_NW], top, dof0;
     double fitting[FDF_NW];
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
@@ -264,7 +266,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
         window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
-                      consistent[w], out->ratio[w], &rss0[w], &n_eff[w]);
+                      evidence[w], consistent[w], out->ratio[w], &rss0[w], &n_eff[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -280,8 +282,13 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     for (h = 0; h < H1; h++) {
         out->scores[h] = score[w][h];
         close[h] = score[w][h] >= top - s[FDF_P_DIAGNOSIS_MARGIN] && isfinite(score[w][h]);
-        n_close += close[h];
     }
+    /* a single that wins only by the pair penalty, over an admissible pair that fits as
+     * well, cannot be told from that pair: a disjoint one makes it ambiguous */
+    for (h = FDF_Q; h < H1 && fdf_dg_size[hb] == 1; h++)
+        close[h] |= isfinite(evidence[w][h]) && evidence[w][h] >= top - s[FDF_P_DIAGNOSIS_MARGIN];
+    for (h = 0; h < H1; h++)
+        n_close += close[h];
     for (k = 0; k < FDF_Q; k++) {
         out->candidate[k] = 0;
         for (h = 0; h < H1; h++)
@@ -353,6 +360,9 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     allowed = !standing || ((code == SINGLE || code == DOUBLE)
                             && out->score >= cur_score + s[FDF_P_DIAGNOSIS_MARGIN])
               || code == MISMATCH;
+    /* nor does no fault undo a standing ambiguity (damage does not heal) */
+    if (prev->dg_code == AMBIGUOUS && code == NOMINAL)
+        allowed = 0;
     changed = code != prev->dg_code || hyp != prev->dg_hyp;
     for (k = 0; k < FDF_Q && code == AMBIGUOUS; k++)
         changed |= out->candidate[k] != prev->dg_candidate[k];
