@@ -140,19 +140,26 @@ def test_a_commands_model_with_declared_latency_through_the_fmus_equals_the_kern
     assert fmu.summary["isolated_surface"] == ref.summary["isolated_surface"] == "right_aileron"
 
 
+def _filter_after_one_step(fmus):
+    """The fly-by-wire filter FMU initialised and stepped once from zero inputs; its
+    input references (u then y)."""
+    from fdf_fmu.masters.fmpy_host import OK, FmuInstance
+    inst = FmuInstance(fmus.filter, "filter")
+    inst.initialize(0.0)
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    inst.call("setReal", vin, [0.0] * 10)
+    assert inst.status("doStep", 0.0, 0.01) == OK
+    return inst, vin
+
+
 def test_with_declared_latency_a_refused_sample_puts_the_filter_in_the_error_state(fbw_fmus):
     """The delay line cannot skip a sample: the pythonfmu FMU cannot return fmi2Error, so
     it discards the step and enters the error state (every later doStep is refused naming
     why), where the native FMU returns fmi2Error.  It used to discard and stay at the same
     communication point, refusing every later step as out of order."""
-    from fdf_fmu.masters.fmpy_host import DISCARD, OK, FmuInstance
-    fbw, fmus = fbw_fmus
-    inst = FmuInstance(fmus.filter, "filter")
+    from fdf_fmu.masters.fmpy_host import DISCARD
+    inst, vin = _filter_after_one_step(fbw_fmus[1])
     try:
-        inst.initialize(0.0)
-        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
-        inst.call("setReal", vin, [0.0] * 10)
-        assert inst.status("doStep", 0.0, 0.01) == OK
         inst.call("setReal", vin, [0.0] * 5 + [1e9] + [0.0] * 4)  # outside alpha's range
         assert inst.status("doStep", 0.01, 0.01) == DISCARD
         inst.call("setReal", vin, [0.0] * 10)
@@ -169,14 +176,9 @@ def test_with_declared_latency_a_bad_step_size_is_refused_and_can_be_retried(fbw
     alpha are 3 samples of 10 ms, 1.5 of 20 ms): the step is refused naming why, nothing
     changes, and the master may retry the same communication point with the design step
     (no error state: the sample was never the problem)."""
-    from fdf_fmu.masters.fmpy_host import DISCARD, OK, FmuInstance
-    fbw, fmus = fbw_fmus
-    inst = FmuInstance(fmus.filter, "filter")
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    inst, vin = _filter_after_one_step(fbw_fmus[1])
     try:
-        inst.initialize(0.0)
-        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
-        inst.call("setReal", vin, [0.0] * 10)
-        assert inst.status("doStep", 0.0, 0.01) == OK
         for h in (0.02, 0.005, 0.0):
             assert inst.status("doStep", 0.01, h) == DISCARD
         text = inst.log_text()
