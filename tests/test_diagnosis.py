@@ -525,39 +525,48 @@ def test_the_inverse_gram_diagonal_is_scipys():
     assert np.allclose(got, ref, rtol=1e-9, atol=0)
 
 
-@pytest.fixture(scope="module")
-def ganged(tmp_path_factory):
-    from ganged_surfaces import ganged_detector, ganged_manoeuvre
-    return ganged_detector(), ganged_manoeuvre(tmp_path_factory.mktemp("ganged"))
+GANGED_CASES = {
+    # extra input: (two damage cases that fly the same outputs, the candidates, a single
+    # the others cannot impersonate)
+    "spoiler": (((("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)),
+                [True, True, True], ("rudder", 0.3)),
+    "lower_rudder": (((("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)),
+                     [False, True, True], ("aileron", 0.3)),
+}
 
 
-def test_a_surface_two_others_impersonate_is_ambiguous_never_a_confident_single(ganged):
-    """Aileron 0.3 + rudder 0.3 and spoiler 0.6 give the same outputs on the ganged plant
-    (tests/ganged_surfaces.py); the single spoiler wins the penalised score, so without
-    the disjoint-pair rule it was named with a valid 0.601.  Each is ambiguous among
-    the three, never a named single; a single the others cannot impersonate (rudder)
-    is still isolated, and an ambiguity stands after the manoeuvre stops."""
-    from ganged_surfaces import MOTION_END, ganged_scenario
+@pytest.mark.parametrize("extra", sorted(GANGED_CASES))
+def test_a_surface_others_impersonate_is_ambiguous_never_a_confident_single(extra, tmp_path):
+    """On the ganged plants (tests/ganged_surfaces.py) two damage cases fly the same
+    outputs.  The spoiler, whose signature is half the aileron's plus half the rudder's,
+    wins the penalised score over the pair, so without the disjoint-pair rule
+    "aileron 0.3 + rudder 0.3" was the spoiler with a valid 0.601.  The lower rudder is
+    collinear with the rudder: their pair is not identifiable and the lower alone would
+    need Z = 1.4, so without the tie rule "rudder 0.3 + lower 0.4" was the rudder with a
+    valid 0.42.  Each is ambiguous over the surfaces involved, never a named single; a
+    single the others cannot impersonate is still isolated, and an ambiguity stands
+    after the manoeuvre stops."""
+    from ganged_surfaces import MOTION_END, ganged_detector, ganged_manoeuvre, ganged_scenario
     from fdf_fmu.masters.inprocess import run_batch
-    det, csv = ganged
-    flights = [ganged_scenario(csv, (("aileron", 0.3), ("rudder", 0.3))),
-               ganged_scenario(csv, (("spoiler", 0.6),)),
-               ganged_scenario(csv, (("rudder", 0.3),))]
+    (case_a, case_b), candidates, (alone, z) = GANGED_CASES[extra]
+    det, csv = ganged_detector(extra), ganged_manoeuvre(tmp_path, extra)
+    flights = [ganged_scenario(csv, case_a), ganged_scenario(csv, case_b),
+               ganged_scenario(csv, ((alone, z),))]
     _, _, _, Y, _ = flight_data(flights, det)
     # the premise, independently of the filter: the two damage cases fly the same outputs
     assert np.max(np.abs(Y[0] - Y[1])) <= 1e-9 * np.max(np.abs(Y[0]))
     assert np.max(np.abs(Y[0] - Y[2])) > 1e-3 * np.max(np.abs(Y[0]))
-    double, spoiler, rudder = run_batch(flights, det, record=True)
-    t = double.t
+    first, second, single = run_batch(flights, det, record=True)
+    t = first.t
     moving, still = t < MOTION_END, t >= MOTION_END + 1.0
-    for r in (double, spoiler):
+    for r in (first, second):
         code = np.asarray(r.signals["diagnosis"])
         assert not np.any(code == dg.DIAGNOSIS_SINGLE) and not np.any(r.signals["damaged"])
         assert np.any(code[moving] == dg.DIAGNOSIS_AMBIGUOUS)
         assert np.all(code[still] == dg.DIAGNOSIS_AMBIGUOUS)  # no fault does not undo it
-        assert np.all(r.signals["candidate"][-1])
+        assert r.signals["candidate"][-1].tolist() == candidates
         assert not np.any(np.asarray(r.signals["fault_degree_status"]) == 2)
-    code = np.asarray(rudder.signals["diagnosis"])
+    code = np.asarray(single.signals["diagnosis"])
     assert code[-1] == dg.DIAGNOSIS_SINGLE
-    assert rudder.signals["damaged"][-1].tolist() == [False, True, False]
-    assert rudder.summary["degrees"]["rudder"] == pytest.approx(0.3, abs=0.02)
+    assert single.signals["damaged"][-1].tolist() == [n == alone for n in single.surface_names]
+    assert single.summary["degrees"][alone] == pytest.approx(z, abs=0.02)

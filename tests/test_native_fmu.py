@@ -380,16 +380,20 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
-def test_an_impersonated_surface_is_ambiguous_in_the_c_too(host, tmp_path):
-    """The ganged plant (tests/ganged_surfaces.py): a double fault that a single surface
-    impersonates, that single itself and one the others cannot impersonate, with the
-    manoeuvre stopping before the end: the C's decisions are the kernel's (ambiguous
-    standing after the motion, the rudder named)."""
+@pytest.mark.parametrize("extra, cases, single", [
+    ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
+    ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],
+     ("aileron", 0.3))])
+def test_an_impersonated_surface_is_ambiguous_in_the_c_too(host, tmp_path, extra, cases,
+                                                          single):
+    """The ganged plants (tests/ganged_surfaces.py): two damage cases a single surface
+    and a pair (or a tied pair) share, and a single the others cannot impersonate, with
+    the manoeuvre stopping before the end: the C's decisions are the kernel's (ambiguous
+    standing after the motion, the distinct single named)."""
     from ganged_surfaces import ganged_detector, ganged_manoeuvre, ganged_scenario
-    det, csv = ganged_detector(), ganged_manoeuvre(tmp_path)
-    scenarios = [ganged_scenario(csv, (("aileron", 0.3), ("rudder", 0.3)), seed=2),
-                 ganged_scenario(csv, (("spoiler", 0.6),), seed=3),
-                 ganged_scenario(csv, (("rudder", 0.3),), seed=4)]
+    det, csv = ganged_detector(extra), ganged_manoeuvre(tmp_path, extra)
+    scenarios = [ganged_scenario(csv, faults, seed=2 + k)
+                 for k, faults in enumerate(cases + [(single,)])]
     refs = _agree(host, _built_linux64(det, tmp_path), det, scenarios)
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [3, 3, 1]
 

@@ -239,6 +239,7 @@ def _filter_config(des: _Design) -> str:
               f"#define FDF_DG_NUISANCE_RIDGE {_c_double(diagnosis.NUISANCE_RIDGE)}",
               f"#define FDF_DG_ENERGY_FLOOR {_c_double(diagnosis.ENERGY_FLOOR)}",
               f"#define FDF_DG_PAIR_COLLINEARITY {_c_double(diagnosis.PAIR_COLLINEARITY)}",
+              f"#define FDF_DG_TIE_TOLERANCE {_c_double(diagnosis.TIE_TOLERANCE)}",
               f"#define FDF_DEGREE_SIGNIFICANCE {_c_double(DEGREE_SIGNIFICANCE)}",
               f"#define FDF_DG_CONSISTENCY_Z {_c_double(diagnosis.CONSISTENCY_Z)}",
               "#define FDF_DG_MISMATCH_CONFIRM_FACTOR "

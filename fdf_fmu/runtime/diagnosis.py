@@ -29,7 +29,8 @@ A hypothesis is admissible when every degree in it is at least ``degree_floor`` 
 smaller damage cannot be told from model uncertainty) and at most 1 (to 3 σ).  The best
 admissible score above ``diagnosis_threshold`` is a fault; it is *ambiguous* when another
 admissible hypothesis scores within ``diagnosis_margin``, or a winning single is matched
-within the margin by the unpenalised evidence of a pair without it, and *model mismatch* when its
+within the margin by the unpenalised evidence of a pair without it, or tied with an
+excited partner (their pair not identifiable), and *model mismatch* when its
 normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
 ``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
 An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
@@ -68,6 +69,10 @@ CONSISTENCY_Z = 5.0
 MISMATCH_CONFIRM_FACTOR = 5.0
 #: A pair whose two signatures are this collinear (1 - correlation²) is not identifiable.
 PAIR_COLLINEARITY = 1e-6
+#: Scores this close (relative to the top, or absolute below 1) are equal: collinear
+#: surfaces score alike to round-off, and an ambiguous outcome tracks the first of them,
+#: whichever arithmetic (numpy or the native C) computed it.
+TIE_TOLERANCE = 1e-9
 #: Ridge on the equilibrated nuisance block of a Gram matrix: keeps the elimination
 #: defined while a young window cannot yet separate the free response from the biases,
 #: or nuisances are exactly dependent over it (symmetric surfaces commanded alike).  The
@@ -532,7 +537,7 @@ def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
     level."""
     with np.errstate(divide="ignore", invalid="ignore"):
         Ms, ms, _, _ = _eliminate(dm, st.est_gram)
-        lam, _, _ = _hypothesis_fits(dm, Ms, ms)
+        lam = _hypothesis_fits(dm, Ms, ms)[0]
     return lam[..., :dm.q], st.est_energy
 
 
@@ -542,7 +547,7 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
     with np.errstate(divide="ignore", invalid="ignore"):
         Ms, ms, _, _ = _eliminate(dm, st.gram)
-        lam, Z, _ = _hypothesis_fits(dm, Ms, ms)
+        lam, Z = _hypothesis_fits(dm, Ms, ms)[:2]
     q = dm.q
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
 
@@ -682,7 +687,9 @@ def _cholesky_stack(A):
 
 def _hypothesis_fits(dm, Ms, ms):
     """Per hypothesis (after none): ``Λ`` (..., H-1), degrees and variances (..., H-1, 2)
-    (the second column unused for singles)."""
+    (the second column unused for singles), and per pair whether it is *tied* (...,
+    P): both surfaces excited but their signatures collinear, so no data tell their
+    shares of the damage apart."""
     dM = np.diagonal(Ms, axis1=-2, axis2=-1)
     # a surface not excited in a window is 0/0, which the caller ignores (round-off
     # energy counts as none, as for the nuisances)
@@ -699,6 +706,7 @@ def _hypothesis_fits(dm, Ms, ms):
     lam2 = mi * zi + mj * zj
     identifiable = det > PAIR_COLLINEARITY * a * b
     lam2 = np.where(identifiable, lam2, -np.inf)
+    tied = ~identifiable & excited[..., i] & excited[..., j]
     H1 = dm.size.size
     Z = np.empty(lam1.shape[:-1] + (H1, 2))
     V = np.empty_like(Z)
@@ -707,7 +715,7 @@ def _hypothesis_fits(dm, Ms, ms):
     V[..., :q, 0] = V[..., :q, 1] = v1
     Z[..., q:, 0], Z[..., q:, 1] = zi, zj
     V[..., q:, 0], V[..., q:, 1] = b / det, a / det
-    return np.concatenate([lam1, lam2], axis=-1), Z, V
+    return np.concatenate([lam1, lam2], axis=-1), Z, V, tied
 
 
 def degree_error_weights(s, q: int) -> np.ndarray:
@@ -737,7 +745,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
     B = gram.shape[0]
     Ms, ms, rss0, n_eff = _eliminate(dm, gram)
-    lam, Z, V = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1)
+    lam, Z, V, tied = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1), tied (B, M, P)
     size = dm.size
     inflate = model_error_scale(s, energy)  # (B, M)
     evidence = lam / inflate[..., None]
@@ -770,17 +778,17 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     top = best_score[r, w]
     fault = top > s.diagnosis_threshold
     close = (sc >= (top - s.diagnosis_margin)[:, None]) & np.isfinite(sc)
-    # a single that wins only by the pair penalty, over an admissible pair that fits as
-    # well (its evidence within the margin), cannot be told from that pair: a disjoint
-    # one makes it ambiguous (near-collinear or ganged surfaces), one that only extends
-    # it keeps it (parsimony)
     ev = np.where(ok[r, w] & eligible[r, w, None], evidence[r, w], -np.inf)
-    close |= (size[None] == 2) & (size[hb] == 1)[:, None] & np.isfinite(ev) & (
-        ev >= (top - s.diagnosis_margin)[:, None])
+    close |= _rival_pairs(dm, s, ev, hb, top)
     candidate = (close[..., None] & dm.members[None, 1:]).any(axis=1) & fault[:, None]
     hb = _parsimonious(dm, close, hb)
     ambiguous = (close.sum(axis=1) > 1) & (hb < 0)
-    hb = np.where(hb < 0, best[r, w], hb)
+    first_top = np.argmax(sc >= (top - TIE_TOLERANCE * np.maximum(np.abs(top), 1.0))[:, None],
+                          axis=1)
+    hb = np.where(hb < 0, first_top, hb)
+    tie = _ties(dm, tied[r, w], hb)
+    ambiguous |= tie.any(axis=1)
+    candidate |= (tie[..., None] & dm.members[None, 1 + dm.q:]).any(axis=1) & fault[:, None]
     cons = consistent[r, w, hb]
     code = np.where(size[hb] == 2, DIAGNOSIS_DOUBLE, DIAGNOSIS_SINGLE)
     code = np.where(ambiguous, DIAGNOSIS_AMBIGUOUS, code)
@@ -798,6 +806,26 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
+
+
+def _rival_pairs(dm, s, evidence, best, top):
+    """Pairs (B, H-1) as close as the winner when it is a single (``best``): admissible
+    (``evidence`` finite, unpenalised) and within the margin of its score ``top``.  A
+    single that wins only by the pair penalty, over a pair that fits as well, cannot be
+    told from that pair: a disjoint one makes it ambiguous (surfaces that impersonate
+    another, as ganged ones), one that only extends it keeps it (parsimony)."""
+    size = dm.size
+    return (size[None] == 2) & (size[best] == 1)[:, None] & np.isfinite(evidence) & (
+        evidence >= (top - s.diagnosis_margin)[:, None])
+
+
+def _ties(dm, tied, best):
+    """Pairs (B, P) that tie the winner ``best``, a single, with an excited partner
+    (``tied``: their signatures collinear): no data tell the single from any split of
+    its damage with that partner, so the outcome is ambiguous over the two."""
+    pair_members = dm.members[1 + dm.q:]  # (P, q)
+    return tied & (dm.size[best] == 1)[:, None] & \
+        (pair_members[None] & dm.members[1:][best][:, None]).any(axis=2)
 
 
 def _parsimonious(dm, close, best):

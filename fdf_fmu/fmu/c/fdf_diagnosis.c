@@ -131,18 +131,19 @@ static void eliminate(const double *gram, double *Ms, double *ms, double *rss0, 
 }
 
 /* The fits of every hypothesis after none from (Ms, ms): Lambda, degrees and variances
- * by slot (runtime/diagnosis.py _hypothesis_fits).  A surface whose energy is not above
+ * by slot, and per pair whether it is tied: both excited, signatures collinear
+ * (runtime/diagnosis.py _hypothesis_fits).  A surface whose energy is not above
  * diagnosis.ENERGY_FLOOR is not excited: its diagonal and right-hand side count as 0
  * (0/0, which the caller ignores), for the pairs too (their cross term as it is). */
 static void hypothesis_fits(const double *Ms, const double *ms_in, double *lam, double *Z,
-                            double *V)
+                            double *V, int *tied)
 {
     double dM[FDF_Q], ms[FDF_Q];
-    int h, p;
+    int h, p, excited[FDF_Q];
     for (h = 0; h < FDF_Q; h++) {
-        int excited = Ms[h * FDF_Q + h] > FDF_DG_ENERGY_FLOOR;
-        dM[h] = excited ? Ms[h * FDF_Q + h] : 0.0;
-        ms[h] = excited ? ms_in[h] : 0.0;
+        excited[h] = Ms[h * FDF_Q + h] > FDF_DG_ENERGY_FLOOR;
+        dM[h] = excited[h] ? Ms[h * FDF_Q + h] : 0.0;
+        ms[h] = excited[h] ? ms_in[h] : 0.0;
     }
     for (h = 0; h < FDF_Q; h++) {
         double d = dM[h], z = ms[h] / d;
@@ -157,6 +158,7 @@ static void hypothesis_fits(const double *Ms, const double *ms_in, double *lam, 
         double zi = (b * mi - c * mj) / det, zj = (a * mj - c * mi) / det;
         h = FDF_Q + p;
         lam[h] = det > FDF_DG_PAIR_COLLINEARITY * a * b ? mi * zi + mj * zj : -HUGE_VAL;
+        tied[p] = !(det > FDF_DG_PAIR_COLLINEARITY * a * b) && excited[i] && excited[j];
         Z[2 * h] = zi;
         Z[2 * h + 1] = zj;
         V[2 * h] = b / det;
@@ -192,7 +194,7 @@ static int argmax(const double *x, int n)
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
                           double energy, double *score, double *evidence, int *consistent,
-                          double *ratio, double *rss0, double *n_eff)
+                          double *ratio, int *tied, double *rss0, double *n_eff)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
@@ -203,11 +205,13 @@ static void window_scores(const double *s, const double *gram, int age, int elig
             ratio[h] = NAN;
             consistent[h] = 0;
         }
+        for (h = 0; h < FDF_DG_NPAIR; h++)
+            tied[h] = 0;
         *rss0 = *n_eff = NAN;
         return;
     }
     eliminate(gram, Ms, ms, rss0, n_eff);
-    hypothesis_fits(Ms, ms, lam, Z, V);
+    hypothesis_fits(Ms, ms, lam, Z, V, tied);
     for (h = 0; h < H1; h++) {
         int c, size = fdf_dg_size[h];
         ok[h] = 1;
@@ -261,12 +265,14 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     double fitting[FDF_NW];
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
-    int w, h, k, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
+    int tied[FDF_NW][FDF_DG_NPAIR + 1];
+    int w, h, k, p, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
     const int *age = st->dg_age;
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
         window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
-                      evidence[w], consistent[w], out->ratio[w], &rss0[w], &n_eff[w]);
+                      evidence[w], consistent[w], out->ratio[w], tied[w], &rss0[w],
+                      &n_eff[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -296,8 +302,21 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     }
     hb = parsimonious(close);
     ambiguous = n_close > 1 && hb < 0;
-    if (hb < 0)
-        hb = best[w];
+    if (hb < 0) {  /* the first hypothesis at the top to round-off (TIE_TOLERANCE) */
+        double level = top - FDF_DG_TIE_TOLERANCE * fmax(fabs(top), 1.0);
+        for (hb = 0; hb < H1 - 1 && !(score[w][hb] >= level); hb++)
+            ;
+    }
+    /* a single tied with an excited partner cannot be told from any split of its damage
+     * with it: ambiguous over the two (runtime/diagnosis.py _ties) */
+    for (p = 0; p < FDF_DG_NPAIR && fdf_dg_size[hb] == 1; p++) {
+        int i = fdf_dg_pairs[2 * p], j = fdf_dg_pairs[2 * p + 1];
+        if (tied[w][p] && (i == hb || j == hb)) {
+            ambiguous = 1;
+            out->candidate[i] |= fault;
+            out->candidate[j] |= fault;
+        }
+    }
     cons = consistent[w][hb];
     out->code = fdf_dg_size[hb] == 2 ? DOUBLE : SINGLE;
     if (ambiguous)
