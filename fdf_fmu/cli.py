@@ -150,6 +150,7 @@ def _scenario_from_args(args, model):
     if any(model.measurement_delays):  # the aircraft flies the latency its model declares
         changes["measurement_delay"] = model.measurement_delays
     sc = replace(base, **changes)
+    sc = _second_fault(args, sc)
     if sc.fault_surface is not None and sc.fault_degree == 0 and args.degree is None:
         from .errors import ScenarioError
         raise ScenarioError(f"--fault {sc.fault_surface} needs --degree: the {args.scenario} "
@@ -160,6 +161,26 @@ def _scenario_from_args(args, model):
     from .flight.scenario import check_flight_memory
     check_flight_memory(model, sc.steps, 1, record=True, what=f"flight {sc.name!r}")
     return sc
+
+
+def _second_fault(args, sc):
+    """``sc`` with the double fault of ``--fault2``/``--degree2``/``--at2`` (refused by
+    name when incomplete, or beside no first fault)."""
+    fault2, degree2, at2 = (getattr(args, k, None) for k in ("fault2", "degree2", "at2"))
+    if fault2 is None:
+        if degree2 is not None or at2 is not None:
+            raise ScenarioError("--degree2 and --at2 describe a second fault: give --fault2")
+        return sc
+    if degree2 is None:
+        raise ScenarioError(f"--fault2 {fault2} needs --degree2")
+    if sc.fault_surface is None or sc.fault_degree <= 0:
+        raise ScenarioError(f"--fault2 {fault2} is a second fault: the flight has no "
+                            "first one (give --fault and --degree)")
+    if fault2 == sc.fault_surface:
+        raise ScenarioError(f"--fault2 {fault2} is the first fault's surface; a double "
+                            "fault damages two surfaces")
+    onset = sc.fault_onset if at2 is None else at2
+    return replace(sc, extra_faults=((fault2, degree2, onset),))
 
 
 def _info(args, text):
@@ -247,8 +268,10 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
             print(f"scenario {res.scenario.name}: NUMERICAL FAILURE in "
                   f"{s['invalid_samples']} step(s): the verdicts below mean nothing")
         g = lambda v, fmt=".3f": "–" if v is None else format(v, fmt)  # noqa: E731
+        second = "".join(f" + {f} Z = {z:g} at {t0:g} s"
+                         for f, z, t0 in res.scenario.extra_faults if z > 0)
         print(f"scenario {res.scenario.name}: fault {s['fault_surface'] or 'none'} "
-              f"Z = {s['fault_degree']:g}")
+              f"Z = {s['fault_degree']:g}{second}")
         print(f"  detected: {s['detected']}  delay from onset: {g(s['detection_delay'])} s  "
               f"false alarm: {s['false_alarm']}")
         if s["fault_surface"] and s["fault_degree"] > 0 and s["excitation_time"] is None:
@@ -636,6 +659,10 @@ def _add_scenario(p):
     p.add_argument("--fault", help="damaged surface (an input name of the model) or 'none'")
     p.add_argument("--degree", type=float, help="damage degree Z in [0, 1] (fraction of the surface gone)")
     p.add_argument("--at", type=float, help="fault onset time (s)")
+    p.add_argument("--fault2", help="a second damaged surface (a double fault; needs --degree2)")
+    p.add_argument("--degree2", type=float, help="the second surface's damage degree Z in [0, 1]")
+    p.add_argument("--at2", type=float,
+                   help="the second fault's onset time (s; default: the first fault's)")
     p.add_argument("--manoeuvre", help="manoeuvre name (gentle, pitch_doublet, roll_doublet, "
                                        "rudder_doublet, hard, multisine) or CSV file")
     p.add_argument("--amplitude", type=float, help="scale of the manoeuvre (1 = nominal)")

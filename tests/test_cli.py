@@ -418,3 +418,18 @@ def test_build_with_a_bank_of_other_surfaces_recalibrates_every_per_surface_sett
     assert {"fault_degree[1]", "fault_degree[2]"} <= {v.name for v in md.modelVariables}
     with zipfile.ZipFile(out / "FaultDetectionFilterNative.fmu") as zf:
         assert "#define FDF_Q 1\n" in zf.read("sources/filter_config.h").decode()
+
+
+def test_simulate_flies_a_double_fault(tmp_path, capsys):
+    """--fault2/--degree2/--at2 add a second damaged surface: the diagnosis names both,
+    each degree near its truth, and the files carry both in their name."""
+    argv = ["simulate", "--fault", "left_aileron", "--degree", "0.3", "--at", "3",
+            "--fault2", "rudder", "--degree2", "0.25", "--at2", "4", "--duration", "10",
+            "--out", str(tmp_path), "--json"]
+    assert main(argv) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["diagnosis"] == 2
+    assert s["degrees"]["left_aileron"] == pytest.approx(0.3, abs=0.02)
+    assert s["degrees"]["rudder"] == pytest.approx(0.25, abs=0.02)
+    assert [p.name for p in tmp_path.glob("*_summary.json")] == [
+        "left_aileron_Z0.3_rudder_Z0.25_hard_a0.5_seed1_summary.json"]

@@ -453,6 +453,13 @@ def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
     (["simulate", "--scenario", "custom", "--fault", "rudder", "--duration", "1"], "--degree"),
     (["analyse", "--degree", "2"], "2"),
     (["analyse", "--degree", "0"], "0"),
+    # a second fault: complete, beside a first one, on another surface
+    (["simulate", "--fault2", "rudder", "--duration", "1"], "--degree2"),
+    (["simulate", "--degree2", "0.2", "--duration", "1"], "--fault2"),
+    (["simulate", "--scenario", "custom", "--fault2", "rudder", "--degree2", "0.2",
+      "--duration", "1"], "no first one"),
+    (["simulate", "--fault2", "left_horizontal_tail", "--degree2", "0.2"], "first fault's"),
+    (["simulate", "--fault2", "left_wing", "--degree2", "0.2", "--duration", "6"], "left_wing"),
 ])
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, capsys, argv, needle):
     rc = main(argv + (["--out", str(tmp_path)] if argv[0] in ("simulate", "build", "campaign") else []))
