@@ -241,6 +241,11 @@ def design_bank(model: LinearModel, bank: FilterBank | None = None, *, h: float 
             F = model.fault_directions(spec.faults)
         except ModelError as exc:
             raise DesignError(f"filter {spec.name!r}: {exc}") from None
+        still = [nm for nm, col in zip(spec.faults, F.T) if not np.any(col)]
+        if still:
+            raise DesignError(f"filter {spec.name!r}: surface {still[0]!r} has a zero column "
+                              "of B: it moves nothing, so its damage cannot be detected; "
+                              "leave it out of the bank")
         spectra = spec.spectra
         try:
             if spectra is None:

@@ -765,6 +765,11 @@ def _augment(aircraft: LinearModel, actuators: tuple) -> LinearModel:
                    aircraft.source, aircraft.envelope, keys=keys, airframe=airframe)
 
 
+#: The least ``h |λ|_max`` a sampled model keeps information at: below it ``e^(A h)`` is
+#: the identity to round-off and every sampled design degenerates.
+MIN_STEP_RATIO = 1e-12
+
+
 def zoh(A, B, h):
     """Exact zero-order-hold discretisation: ``Φ = e^{A h}``, ``Γ = ∫_0^h e^{A s} ds B``,
     from one exponential of the augmented matrix ``[[A, B], [0, 0]] h``."""
@@ -775,5 +780,19 @@ def zoh(A, B, h):
     n, m = B.shape
     M = np.zeros((n + m, n + m))
     M[:n, :n], M[:n, n:] = A, B
-    E = scipy.linalg.expm(M * h)
-    return E[:n, :n], E[:n, n:]
+    with np.errstate(over="ignore", invalid="ignore"):
+        E = scipy.linalg.expm(M * h)
+    Phi, Gam = E[:n, :n], E[:n, n:]
+    speed = float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0  # 1/s
+    if not np.all(np.isfinite(E)):
+        raise ModelError(f"step size h = {h!r} s: the sampled model overflows (e^(A h) is not "
+                         f"finite; h times the model's largest |eigenvalue| {speed:.3g} 1/s is "
+                         f"{h * speed:.3g}): choose a step within the model's time scales")
+    lost = [j for j in range(m) if np.linalg.norm(Gam[:, j]) == 0 < np.linalg.norm(B[:, j])]
+    if 0 < h * speed < MIN_STEP_RATIO or lost:
+        raise ModelError(f"step size h = {h!r} s is far below the model's time scales (h times "
+                         f"its largest |eigenvalue| {speed:.3g} 1/s is {h * speed:.3g}, below "
+                         f"{MIN_STEP_RATIO:g}): the sampled model is the identity to round-off"
+                         + (f" and input(s) {lost} vanish from it" if lost else "")
+                         + "; choose a larger step")
+    return Phi, Gam

@@ -71,3 +71,31 @@ def test_user_model_file_with_custom_outputs(tmp_path):
     p.write_text(json.dumps(d))
     m = load_model(p)
     assert m.output_names == ["pos"] and m.D.shape == (1, 1) and m.D[0, 0] == 0
+
+
+def test_a_step_outside_the_model_time_scales_is_refused_by_name():
+    """The sampled model at a step that overflows e^(A h), or so small that e^(A h) is the
+    identity to round-off (the design then failed with 'a fault direction is the zero
+    vector' or a NaN in A), is refused naming h; a pure integrator has no time scale, so
+    any step is exact, and a normal step agrees with scipy's zero-order hold."""
+    import scipy.signal
+    from fdf_fmu.bank import design_bank
+    from fdf_fmu.errors import DesignError
+    from fdf_fmu.model import zoh
+    m = load_model("fighter_h0.5km_ma0.6")
+    for h, needle in ((1e300, "overflows"), (1e-300, "far below"), (1e-20, "far below")):
+        with pytest.raises(ModelError, match=needle) as exc:
+            zoh(m.A, m.B, h)
+        assert repr(h) in str(exc.value)
+    Phi, Gam = zoh(np.zeros((2, 2)), np.eye(2), 1e-20)
+    assert np.array_equal(Phi, np.eye(2)) and np.array_equal(Gam, 1e-20 * np.eye(2))
+    ref = scipy.signal.cont2discrete((m.A, m.B, m.C, m.D), 0.01, method="zoh")
+    Phi, Gam = zoh(m.A, m.B, 0.01)
+    assert np.allclose(Phi, ref[0], rtol=1e-12, atol=1e-15)
+    assert np.allclose(Gam, ref[1], rtol=1e-12, atol=1e-15)
+    # a surface whose column of B is zero moves nothing: the bank names it
+    d = json.loads((models_dir() / "fighter_h0.5km_ma0.6.json").read_text(encoding="utf-8"))
+    for row in d["B"]:
+        row[4] = 0.0
+    with pytest.raises(DesignError, match="surface 'rudder' has a zero column of B"):
+        design_bank(model_from_dict(d), h=0.01)
