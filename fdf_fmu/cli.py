@@ -302,10 +302,23 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
         s = res.summary
         print(f"fdf-fmu {args.command}: numerical failure: the residual or threshold went "
               f"non-finite or samples were refused in {s['invalid_samples']} of "
-              f"{res.scenario.steps} steps (amplitude {res.scenario.amplitude:g}, noise "
+              f"{res.scenario.steps} steps, the first at t = {s['first_invalid_time']:g} s "
+              f"({_why_invalid(res, det)}; amplitude {res.scenario.amplitude:g}, noise "
               f"{res.scenario.noise:g}); no verdict", file=sys.stderr)
         return EXIT_NUMERICAL_FAILURE
     return 0
+
+
+def _why_invalid(res, det) -> str:
+    """Why the flight's first invalid step was: the kernel's refusal of its sample, or a
+    non-finite residual or threshold from a sample it accepted."""
+    from .errors import KernelInputError
+    k = int(round(res.summary["first_invalid_time"] / res.scenario.step_size))
+    try:
+        det.kernel(res.scenario.step_size, batch=1).check_sample(res.u[k], res.y[k])
+    except KernelInputError as exc:
+        return " ".join(str(exc).split())
+    return "the sample was within range; the residual or threshold went non-finite"
 
 
 def _fly(run, sc, det, args, **kw):

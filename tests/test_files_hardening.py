@@ -365,8 +365,12 @@ def test_simulate_numerical_failure_exits_3_with_one_line(tmp_path, capsys):
     assert rc == 3
     s = json.loads(cap.out)
     assert s["numerical_failure"] is True and s["invalid_samples"] > 0
+    assert s["first_invalid_time"] == 0.0
     lines = [ln for ln in cap.err.strip().splitlines() if not ln.startswith("detector ")]
     assert len(lines) == 1 and "numerical failure" in lines[0] and "1e+300" in lines[0]
+    # the line names the first refused sample: when, which signal, its value and range
+    assert "the first at t = 0 s" in lines[0] and "y[1] (alpha) is" in lines[0]
+    assert "outside its plausible range" in lines[0]
 
 
 def test_simulate_help_states_exit_code_3(capsys):

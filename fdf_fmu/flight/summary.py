@@ -54,7 +54,7 @@ class FlightSummary:
     A flight is a **numerical failure** when at some step its ``residual_measure`` or
     ``threshold`` is not finite, or the kernel refused its sample (``StepOutput.rejected``,
     read when the kernel provides it).  Its verdicts then say nothing about the detector:
-    :meth:`summary` gives ``numerical_failure`` (bool) and ``invalid_samples`` (the number
+    :meth:`summary` gives ``numerical_failure`` (bool), ``first_invalid_time`` and ``invalid_samples`` (the number
     of such steps), and callers must count the flight as neither detected nor missed,
     neither a false alarm nor a clean run.
     """
@@ -92,6 +92,7 @@ class FlightSummary:
         self.zp_end = np.full(B, np.nan)
         self.status_end = np.zeros(B, int)
         self.invalid = np.zeros(B, np.int64)
+        self.first_invalid = np.full(B, np.nan)
         # first significant deflection of the damaged surface after onset (Theorem 1)
         self.excitation = np.full(B, np.nan)
         self.wrong = np.array([[nm not in d for nm in surfaces] for d in self.damage], bool)
@@ -126,6 +127,7 @@ class FlightSummary:
         if rejected is not None:
             bad |= np.asarray(rejected, bool).reshape(bad.shape)
         self.invalid += bad
+        self.first_invalid = np.where(bad & np.isnan(self.first_invalid), tk, self.first_invalid)
         with np.errstate(invalid="ignore", over="ignore"):
             ratio = np.max(o.residual_measure / np.maximum(o.threshold, 1e-300), axis=1)
         self.max_ratio_pre = np.where(pre, np.maximum(self.max_ratio_pre, ratio), self.max_ratio_pre)
@@ -171,6 +173,7 @@ class FlightSummary:
         out = {
             "numerical_failure": invalid > 0,
             "invalid_samples": invalid,
+            "first_invalid_time": f(self.first_invalid[b]),
             "scenario": s.name,
             "fault_surface": s.fault_surface if faulty else None,
             "fault_degree": s.fault_degree if faulty else 0.0,

@@ -738,6 +738,17 @@ class DetectorKernel:
                                   st.cand_time, st.isolated, st.isolation_time, est,
                                   dgn.predict(ctx.dm, st.dg, u[None]), st.delay, act)
 
+    def check_sample(self, u, y) -> None:
+        """Check one sample as :meth:`step` would, stepping nothing.
+
+        Raises
+        ------
+        KernelInputError
+            Naming the first bad element: a wrong length, a non-finite value or a value
+            outside its plausible range.
+        """
+        self._sample(u, y)
+
     def _sample(self, u, y):
         """``[u, y]`` as a (1, m_u + m_y) float array, checked: lengths, then finite,
         then within range (the message names the first bad element)."""
