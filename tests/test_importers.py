@@ -583,6 +583,49 @@ def test_cross_check_errors(plant, cross_check, tmp_path):
         verify(plant.path, partial)
 
 
+def _edit_line(path, k, edit):
+    lines = path.read_text(encoding="utf-8").splitlines()
+    lines[k] = edit(lines[k])
+    path.write_text("\n".join(lines) + "\n", encoding="utf-8")
+
+
+@pytest.mark.parametrize("suffix, k, edit, needle", [
+    ("_in.csv", 4, lambda ln: ln.rsplit(",", 1)[0], "row 5 has 5 values, the header 6"),
+    ("_in.csv", 5, lambda ln: ln.split(",")[0] + ",abc," + ",".join(ln.split(",")[2:]),
+     "row 6, column 'u[1]': 'abc' is not a number"),
+    ("_in.csv", 6, lambda ln: ln.split(",")[0] + ",nan," + ",".join(ln.split(",")[2:]),
+     "row 7, column 'u[1]': 'nan' is not finite"),
+    ("_in.csv", 0, lambda ln: ln.replace("u[1]", "u[99]"), "['u[99]'] are no input"),
+    ("_in.csv", 0, lambda ln: ln.replace("u[2]", "u[1]"), "name every column once"),
+    ("_ref.csv", 0, lambda ln: ln.replace("y[2]", "x[2]"), "['x[2]'] are no output"),
+    ("_ref.opt", 1, lambda ln: "StopTime, soon", "'StopTime' = ' soon' is not a number"),
+    ("_start.csv", 1, lambda ln: ln + ",extra", "row 2 must be 'name,number'"),
+])
+def test_a_malformed_cross_check_folder_is_refused_naming_file_row_and_column(
+        plant, cross_check, tmp_path, suffix, k, edit, needle):
+    """verify refuses a cross-check file it cannot trust, naming the file, row and column
+    (it raised numpy's 'inhomogeneous shape' or 'could not convert', held a misnamed
+    input at its start value and compared the rest, or passed a NaN to the FMU)."""
+    folder, _ = cross_check
+    bad = tmp_path / folder.name
+    shutil.copytree(folder, bad)
+    path = bad / f"{folder.name}{suffix}"
+    _edit_line(path, k, edit)
+    with pytest.raises(CrossCheckError) as exc:
+        verify(plant.path, bad)
+    assert needle in str(exc.value) and path.name in str(exc.value), str(exc.value)
+
+
+def test_a_reference_without_rows_is_refused(plant, cross_check, tmp_path):
+    folder, _ = cross_check
+    bad = tmp_path / folder.name
+    shutil.copytree(folder, bad)
+    ref = bad / f"{folder.name}_ref.csv"
+    ref.write_text(ref.read_text(encoding="utf-8").splitlines()[0] + "\n", encoding="utf-8")
+    with pytest.raises(CrossCheckError, match="_ref.csv: no data rows"):
+        verify(plant.path, bad)
+
+
 def test_verify_command_exit_codes(plant, cross_check, tmp_path, capsys):
     """``fdf-fmu verify``: 0 on the reference folder, 1 naming the column when a value was
     tampered with, 2 with one line when the folder is missing."""

@@ -110,32 +110,87 @@ def read_csv(path) -> np.ndarray:
         Structured array of float fields named exactly as in the header (``u[1]``
         stays ``u[1]``, unlike ``numpy.genfromtxt``).
     """
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = [r for r in csv.reader(f) if r]
+    rows = _csv_rows(path)
+    if not rows:
+        raise CrossCheckError(f"{path}: empty file; a cross-check CSV needs a header row")
     names = [n.strip() for n in rows[0]]
-    data = np.array([[float(v) for v in r] for r in rows[1:]], dtype=float).reshape(-1, len(names))
+    twice = sorted({n for n in names if names.count(n) > 1})
+    if names[0] != "time" or twice or "" in names:
+        raise CrossCheckError(f"{path}: the header must start with 'time' and name every "
+                              f"column once, got {names!r:.200}")
+    if len(rows) < 2:
+        raise CrossCheckError(f"{path}: no data rows")
+    data = np.empty((len(rows) - 1, len(names)))
+    for i, r in enumerate(rows[1:], start=2):
+        if len(r) != len(names):
+            raise CrossCheckError(f"{path}: row {i} has {len(r)} values, the header "
+                                  f"{len(names)} columns")
+        for j, v in enumerate(r):
+            try:
+                data[i - 2, j] = float(v)
+            except ValueError:
+                raise CrossCheckError(f"{path}: row {i}, column {names[j]!r}: {v!r:.40} is "
+                                      "not a number") from None
+            if not math.isfinite(data[i - 2, j]):
+                raise CrossCheckError(f"{path}: row {i}, column {names[j]!r}: {v!r} is not "
+                                      "finite")
     out = np.empty(len(data), dtype=[(n, float) for n in names])
     for j, n in enumerate(names):
         out[n] = data[:, j]
     return out
 
 
+def _csv_rows(path) -> list:
+    """The non-empty rows of a UTF-8 CSV file (a read error names the file)."""
+    try:
+        with open(path, newline="", encoding="utf-8") as f:
+            return [r for r in csv.reader(f) if r]
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise CrossCheckError(f"{path}: cannot read: {exc}") from None
+
+
 def _read_opt(path: Path) -> dict[str, float]:
     opts = {}
-    for line in path.read_text(encoding="utf-8").splitlines():
-        if "," in line:
-            key, value = line.split(",", 1)
-            opts[key.strip()] = float(value)
+    for key, *value in _csv_rows(path):
+        try:
+            opts[key.strip()] = float(",".join(value))
+        except ValueError:
+            raise CrossCheckError(f"{path}: {key.strip()!r} = {','.join(value)!r:.40} is not "
+                                  "a number") from None
     return opts
 
 
 def _read_start(path: Path) -> dict[str, float | int]:
     if not path.is_file():
         return {}
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = [r for r in csv.reader(f) if r][1:]
-    return {name: (int(value) if value.lstrip("-").isdigit() else float(value))
-            for name, value in rows}
+    out = {}
+    for i, row in enumerate(_csv_rows(path)[1:], start=2):
+        try:
+            name, value = (v.strip() for v in row)
+            out[name] = int(value) if value.lstrip("-").isdigit() else float(value)
+        except ValueError:
+            raise CrossCheckError(f"{path}: row {i} must be 'name,number', got "
+                                  f"{','.join(row)!r:.60}") from None
+    return out
+
+
+def _check_columns(fmu_path: Path, folder: Path, name: str, inputs, ref) -> None:
+    """The input columns must be the FMU's inputs, the reference's its outputs (a missing
+    input would silently be held at its start value)."""
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu_path))
+    causal = {c: {v.name for v in md.modelVariables if v.causality == c}
+              for c in ("input", "output")}
+    for table, suffix, kind in ((inputs, "_in.csv", "input"), (ref, "_ref.csv", "output")):
+        names = set(table.dtype.names[1:])
+        stray = sorted(names - causal[kind])
+        if stray:
+            raise CrossCheckError(f"{folder / (name + suffix)}: column(s) {stray[:5]} are no "
+                                  f"{kind} of {fmu_path.name}")
+    absent = sorted(causal["input"] - set(inputs.dtype.names))
+    if absent:
+        raise CrossCheckError(f"{folder / (name + '_in.csv')}: no column for input(s) "
+                              f"{absent[:5]} of {fmu_path.name}")
 
 
 def _structured_inputs(inputs) -> np.ndarray:
@@ -333,6 +388,7 @@ def verify(fmu_path, folder, *, name: str | None = None,
     inputs = read_csv(folder / f"{name}_in.csv")
     ref = read_csv(folder / f"{name}_ref.csv")
     start_values = _read_start(folder / f"{name}_start.csv")
+    _check_columns(Path(fmu_path), folder, name, inputs, ref)
     outputs = [n for n in ref.dtype.names if n != "time"]
     res = _simulate(Path(fmu_path), inputs, start_values, opts["StartTime"],
                     opts["StopTime"], opts["StepSize"], outputs)
