@@ -90,13 +90,16 @@ def parse_spectra(text: str):
 
 
 def _bank_from_args(args, model):
-    from .bank import FilterBank, FilterSpec, load_bank, paper_bank
+    from .bank import FilterBank, FilterSpec, bank_from_dict, load_bank, paper_bank
     if args.bank:
         return load_bank(args.bank)
     if args.faults:
-        faults = tuple(f.strip() for f in args.faults.split(",") if f.strip())
+        faults = [f.strip() for f in args.faults.split(",") if f.strip()]
+        # the bank file's checks (a surface twice, a bad name) on the one filter
+        spec = bank_from_dict({"name": "command_line", "filters": [
+            {"name": "filter1", "faults": faults}]}, source="--faults").filters[0]
         spectra = parse_spectra(args.spectra) if args.spectra else None
-        return FilterBank((FilterSpec("filter1", faults, spectra),), name="command-line")
+        return FilterBank((FilterSpec(spec.name, spec.faults, spectra),), name="command-line")
     if args.spectra:
         raise DesignError("--spectra needs --faults (which faults the spectra are for)")
     if model.name == DEFAULT_MODEL and not getattr(args, "auto_bank", False):

@@ -449,6 +449,8 @@ def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
     (["simulate", "--step", "-0.01", "--duration", "1"], "-0.01"),
     (["design", "--bank", "/nowhere/bank.toml"], "/nowhere/bank.toml"),
     (["design", "--faults", "rudder", "--spectra", "-3,abc"], "abc"),
+    (["design", "--faults", "rudder,rudder"], "monitored twice"),
+    (["design", "--faults", "rudder,2wing"], "'2wing' is not an input name"),
     (["calibrate", "--model", "f16_lateral_502fts", "--faults", "aileron,rudder",
       "--noise-std", "0.1,x"], "0.1,x"),
     (["campaign", "/nowhere/c.toml"], "/nowhere/c.toml"),
