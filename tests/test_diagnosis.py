@@ -570,3 +570,27 @@ def test_a_surface_others_impersonate_is_ambiguous_never_a_confident_single(extr
     assert code[-1] == dg.DIAGNOSIS_SINGLE
     assert single.signals["damaged"][-1].tolist() == [n == alone for n in single.surface_names]
     assert single.summary["degrees"][alone] == pytest.approx(z, abs=0.02)
+
+
+def test_a_second_fault_adding_little_evidence_is_still_named():
+    """F-16, its Schroeder manoeuvre: aileron 0.44 + rudder 0.29 adds only ~3 % to the
+    aileron's evidence (the two signatures correlate), which the old relative pair
+    penalty of 0.05 hid (the aileron alone was named, with a valid degree).  Both are
+    named at the packaged 0.02, each error bar holding its truth; at 0.05 the rudder is
+    not."""
+    from fdf_fmu.masters.inprocess import run_batch
+    det = load_detector("f16_lateral_502fts")
+    assert det.settings.pair_relative_penalty == 0.02
+    sc = Scenario(manoeuvre="schroeder", duration=15.0, step_size=0.01, fault_surface="aileron",
+                  fault_degree=0.44, fault_onset=3.0, extra_faults=(("rudder", 0.29, 3.0),),
+                  noise=1.0, uncertainty=0.005, seed=100, name="weak_second")
+    now, before = (run_batch([sc], d, record=True)[0] for d in
+                   (det, det.with_settings(pair_relative_penalty=0.05)))
+    assert int(now.signals["diagnosis"][-1]) == dg.DIAGNOSIS_DOUBLE
+    for name, z in (("aileron", 0.44), ("rudder", 0.29)):
+        est, std = now.summary["degrees"][name], now.summary["degree_stds"][name]
+        assert abs(est - z) <= 3 * std  # the error bar holds the truth
+        if now.summary["degree_statuses"][name] == 2:  # a valid degree is a close one
+            assert abs(est - z) <= 0.05
+    assert int(before.signals["diagnosis"][-1]) == dg.DIAGNOSIS_SINGLE
+    assert not before.signals["damaged"][-1, det.model.input_names.index("rudder")]

@@ -240,7 +240,7 @@ class DetectorSettings:
     degree_std_inflation: float = 1.0
     diagnosis_threshold: float = 30.0
     diagnosis_penalty: float = 10.0
-    pair_relative_penalty: float = 0.05
+    pair_relative_penalty: float = 0.02
     diagnosis_margin: float = 8.0
     degree_floor: float = 0.02
     model_error_level: float = 0.0
