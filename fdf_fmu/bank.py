@@ -25,7 +25,8 @@ import numpy as np
 
 from .analysis import DesignError
 from .design import FilterDesign, design_filter
-from .model import MODEL_NAME_PATTERN, LinearModel, ModelError, check_keys, name_from_stem, zoh
+from .model import (MODEL_NAME_PATTERN, LinearModel, ModelError, check_keys, communication_zoh,
+                    name_from_stem, zoh)
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
            "design_bank", "zoh", "default_spectra", "parse_eigenvalue", "BANK_KEYS",
@@ -255,7 +256,7 @@ def design_bank(model: LinearModel, bank: FilterBank | None = None, *, h: float 
             if h is None:
                 out.append(design_filter(model.A, model.C, F, spectra, **kw))
             else:
-                Phi, Gam = zoh(model.A, model.B, h)
+                Phi, Gam = communication_zoh(model.A, model.B, h)
                 Fd = Gam[:, [model.input_index(nm) for nm in spec.faults]]
                 zs = [np.exp(np.asarray(s, dtype=complex) * h) for s in spectra]
                 out.append(design_filter(Phi, model.C, Fd, zs, domain="discrete", **kw))

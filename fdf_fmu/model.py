@@ -765,14 +765,11 @@ def _augment(aircraft: LinearModel, actuators: tuple) -> LinearModel:
                    aircraft.source, aircraft.envelope, keys=keys, airframe=airframe)
 
 
-#: The least ``h |λ|_max`` a sampled model keeps information at: below it ``e^(A h)`` is
-#: the identity to round-off and every sampled design degenerates.
-MIN_STEP_RATIO = 1e-12
-
-
 def zoh(A, B, h):
     """Exact zero-order-hold discretisation: ``Φ = e^{A h}``, ``Γ = ∫_0^h e^{A s} ds B``,
-    from one exponential of the augmented matrix ``[[A, B], [0, 0]] h``."""
+    from one exponential of the augmented matrix ``[[A, B], [0, 0]] h``.  Any ``h > 0``,
+    however small (the sub-steps between an onset and a sample are); a step whose
+    exponential overflows is refused naming it."""
     if not (np.isfinite(h) and h > 0):
         raise ValueError(f"step size h must be a positive finite number, got {h!r}")
     A = np.asarray(A, float)
@@ -782,13 +779,28 @@ def zoh(A, B, h):
     M[:n, :n], M[:n, n:] = A, B
     with np.errstate(over="ignore", invalid="ignore"):
         E = scipy.linalg.expm(M * h)
-    Phi, Gam = E[:n, :n], E[:n, n:]
-    speed = float(np.max(np.abs(np.linalg.eigvals(A)))) if n else 0.0  # 1/s
     if not np.all(np.isfinite(E)):
+        speed = _largest_rate(A)
         raise ModelError(f"step size h = {h!r} s: the sampled model overflows (e^(A h) is not "
                          f"finite; h times the model's largest |eigenvalue| {speed:.3g} 1/s is "
                          f"{h * speed:.3g}): choose a step within the model's time scales")
-    lost = [j for j in range(m) if np.linalg.norm(Gam[:, j]) == 0 < np.linalg.norm(B[:, j])]
+    return E[:n, :n], E[:n, n:]
+
+
+#: The least ``h |λ|_max`` a communication step keeps information at: below it
+#: ``e^(A h)`` is the identity to round-off and every sampled design degenerates.
+MIN_STEP_RATIO = 1e-12
+
+
+def communication_zoh(A, B, h):
+    """:func:`zoh` for a communication step, the one a sampled design runs at: a step so
+    far below the model's time scales that the sampled model is the identity to
+    round-off (or an input vanishes from it) is refused naming it too."""
+    Phi, Gam = zoh(A, B, h)
+    B = np.asarray(B, float).reshape(Phi.shape[0], -1)
+    speed = _largest_rate(A)
+    lost = [j for j in range(B.shape[1])
+            if np.linalg.norm(Gam[:, j]) == 0 < np.linalg.norm(B[:, j])]
     if 0 < h * speed < MIN_STEP_RATIO or lost:
         raise ModelError(f"step size h = {h!r} s is far below the model's time scales (h times "
                          f"its largest |eigenvalue| {speed:.3g} 1/s is {h * speed:.3g}, below "
@@ -796,3 +808,9 @@ def zoh(A, B, h):
                          + (f" and input(s) {lost} vanish from it" if lost else "")
                          + "; choose a larger step")
     return Phi, Gam
+
+
+def _largest_rate(A) -> float:
+    """The largest eigenvalue magnitude of ``A`` (1/s; 0 for no states)."""
+    A = np.asarray(A, float)
+    return float(np.max(np.abs(np.linalg.eigvals(A)))) if A.size else 0.0

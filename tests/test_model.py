@@ -74,20 +74,30 @@ def test_user_model_file_with_custom_outputs(tmp_path):
 
 
 def test_a_step_outside_the_model_time_scales_is_refused_by_name():
-    """The sampled model at a step that overflows e^(A h), or so small that e^(A h) is the
+    """A communication step that overflows e^(A h), or so small that e^(A h) is the
     identity to round-off (the design then failed with 'a fault direction is the zero
-    vector' or a NaN in A), is refused naming h; a pure integrator has no time scale, so
-    any step is exact, and a normal step agrees with scipy's zero-order hold."""
+    vector' or a NaN in A), is refused naming h; the zero-order hold itself stays exact
+    for any small step (the sub-steps between an off-grid onset and a sample are such,
+    and an onset of 0.1 + 0.2 s made one of 5.6e-17 s), a pure integrator has no time
+    scale at all, and a normal step agrees with scipy's zero-order hold."""
     import scipy.signal
     from fdf_fmu.bank import design_bank
     from fdf_fmu.errors import DesignError
-    from fdf_fmu.model import zoh
+    from fdf_fmu.model import communication_zoh, zoh
     m = load_model("fighter_h0.5km_ma0.6")
     for h, needle in ((1e300, "overflows"), (1e-300, "far below"), (1e-20, "far below")):
         with pytest.raises(ModelError, match=needle) as exc:
-            zoh(m.A, m.B, h)
+            communication_zoh(m.A, m.B, h)
         assert repr(h) in str(exc.value)
-    Phi, Gam = zoh(np.zeros((2, 2)), np.eye(2), 1e-20)
+        with pytest.raises(ModelError, match=needle):
+            design_bank(m, h=h)
+    with pytest.raises(ModelError, match="overflows"):
+        zoh(m.A, m.B, 1e300)
+    dt = 5.551115123125783e-17
+    Phi, Gam = zoh(m.A, m.B, dt)  # I + A dt to two ulps of 1, and B dt (entries to 4e-16)
+    assert np.allclose(Phi, np.eye(len(m.A)) + m.A * dt, rtol=0, atol=2 * np.finfo(float).eps)
+    assert np.allclose(Gam, m.B * dt, rtol=0, atol=1e-31)
+    Phi, Gam = communication_zoh(np.zeros((2, 2)), np.eye(2), 1e-20)
     assert np.array_equal(Phi, np.eye(2)) and np.array_equal(Gam, 1e-20 * np.eye(2))
     ref = scipy.signal.cont2discrete((m.A, m.B, m.C, m.D), 0.01, method="zoh")
     Phi, Gam = zoh(m.A, m.B, 0.01)
@@ -99,3 +109,15 @@ def test_a_step_outside_the_model_time_scales_is_refused_by_name():
         row[4] = 0.0
     with pytest.raises(DesignError, match="surface 'rudder' has a zero column of B"):
         design_bank(model_from_dict(d), h=0.01)
+
+
+def test_an_onset_off_the_grid_by_round_off_flies():
+    """An onset of 0.1 + 0.2 s leaves a sub-step of 5.6e-17 s before the next sample: the
+    flight is simulated exactly, not refused as a step far below the time scales."""
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.flight.plant import flight_data
+    from fdf_fmu.detector import load_detector
+    det = load_detector()
+    on, off = (paper_scenario(duration=1.0, fault_onset=t0, noise=0.0) for t0 in (0.3, 0.1 + 0.2))
+    Y_on, Y_off = flight_data([on], det)[3], flight_data([off], det)[3]
+    assert np.allclose(Y_on, Y_off, rtol=0, atol=1e-12 * np.max(np.abs(Y_on)))
