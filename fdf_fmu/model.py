@@ -628,7 +628,7 @@ def _model_keys(data: dict, inputs, outputs, source) -> dict:
         raise ModelError(f"{source}: field 'inputs_are' is 'commands' but no input has an "
                          "actuator: give 'actuators' ({input or 'default': ...})")
     delay = _per_signal(data, "measurement_delay", outputs, source, "output", 0.0,
-                        lambda v, where: _delay(v, where))
+                        _delay)
     bounds = _per_signal(data, "sensor_bias_bound", outputs, source, "output", None,
                          lambda v, where: _non_negative(v, where, "the output's unit"))
     bounds = tuple(default_sensor_bias_bound(s.unit) if b is None else b

@@ -549,8 +549,8 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
     -------
     dict
         ``{"bound": float, "bound_from_isolation": float}``; nan where the flight has no
-        fault, where :func:`why_no_bound` says
-        the bound does not describe its data, and the second nan where there was no
+        fault or :func:`why_no_bound` says the bound does not describe its data, and the
+        second nan where there was no
         isolation (or it came at or after the last sample); ``inf`` for a fault the data
         do not see.
     """

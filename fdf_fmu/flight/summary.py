@@ -54,9 +54,9 @@ class FlightSummary:
     A flight is a **numerical failure** when at some step its ``residual_measure`` or
     ``threshold`` is not finite, or the kernel refused its sample (``StepOutput.rejected``,
     read when the kernel provides it).  Its verdicts then say nothing about the detector:
-    :meth:`summary` gives ``numerical_failure`` (bool), ``first_invalid_time`` and ``invalid_samples`` (the number
-    of such steps), and callers must count the flight as neither detected nor missed,
-    neither a false alarm nor a clean run.
+    :meth:`summary` gives ``numerical_failure`` (bool), ``invalid_samples`` (the number
+    of such steps) and ``first_invalid_time``, and callers must count the flight as
+    neither detected nor missed, neither a false alarm nor a clean run.
     """
 
     def __init__(self, scenarios, surfaces, U, t, input_names):

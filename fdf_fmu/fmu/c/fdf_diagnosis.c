@@ -230,7 +230,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
         evidence[h] = ok[h] ? lam[h] / inflate : -HUGE_VAL;  /* admissible, unpenalised */
-        score[h] = ok[h] ? lam[h] / inflate - extra : -HUGE_VAL;
+        score[h] = ok[h] ? evidence[h] - extra : -HUGE_VAL;
         consistent[h] = r <= bound(s, dof);
         ratio[h] = r;
     }
@@ -304,8 +304,9 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     ambiguous = n_close > 1 && hb < 0;
     if (hb < 0) {  /* the first hypothesis at the top to round-off (TIE_TOLERANCE) */
         double level = top - FDF_DG_TIE_TOLERANCE * fmax(fabs(top), 1.0);
-        for (hb = 0; hb < H1 - 1 && !(score[w][hb] >= level); hb++)
+        for (h = 0; h < H1 && !(score[w][h] >= level); h++)
             ;
+        hb = h < H1 ? h : 0;  /* none (a nan top): the first, as numpy's argmax */
     }
     /* a single tied with an excited partner cannot be told from any split of its damage
      * with it: ambiguous over the two (runtime/diagnosis.py _ties) */
