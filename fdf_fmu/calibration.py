@@ -35,8 +35,7 @@ from .flight import Scenario, flight_data
 from .flight.scenario import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "calibrate_diagnosis", "CALIBRATION_MANOEUVRES",
-           "calibration_manoeuvres", "default_noise_std",
+__all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "default_noise_std",
            "noise_std_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
@@ -80,19 +79,16 @@ def noise_std_option(model, text: str | None) -> tuple:
     return std
 
 
-CALIBRATION_MANOEUVRES = ("gentle", "pitch_doublet", "roll_doublet", "rudder_doublet", "hard",
-                          "multisine")
-
-
 def calibration_manoeuvres(model, manoeuvres=None) -> list:
     """The calibration's manoeuvres for ``model``: those of ``manoeuvres`` that fit it; by
-    default :func:`~fdf_fmu.flight.scenario.default_manoeuvres` (the fighter's
-    :data:`CALIBRATION_MANOEUVRES` on a model with its surfaces, else manoeuvres generated
-    from the model and scaled to its envelope: the fighter's amplitudes may leave another
-    aircraft's envelope many times over)."""
+    default :func:`~fdf_fmu.flight.scenario.default_manoeuvres` (the fighter's own,
+    :data:`fdf_fmu.manoeuvres.MANOEUVRES`, on a model with its surfaces, else manoeuvres
+    generated from the model and scaled to its envelope: the fighter's amplitudes may
+    leave another aircraft's envelope many times over)."""
     if manoeuvres is None:
         manoeuvres = default_manoeuvres(model.input_names)
-    return [mv for mv in manoeuvres if _usable(mv, model)]
+    # the fighter's role-based profiles do not fit every model; the generated ones fit any
+    return [mv for mv in manoeuvres if manoeuvre_problem(mv, model.input_names) is None]
 
 
 def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=CALIBRATION_SEEDS,
@@ -199,12 +195,6 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
                                   diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
                                   consistency_budget=safety * max(fit - 1.0, 0.0),
                                   calibration=calibration)
-
-
-def _usable(mv, model) -> bool:
-    """Whether the manoeuvre fits the model (the fighter's role-based profiles do not fit
-    every model; the generated ones fit any)."""
-    return manoeuvre_problem(mv, model.input_names) is None
 
 
 #: Coverage of ±2σ the degree's model-error level is calibrated for.

@@ -90,7 +90,7 @@ def parse_spectra(text: str):
 
 
 def _bank_from_args(args, model):
-    from .bank import FilterBank, FilterSpec, bank_from_dict, load_bank, paper_bank
+    from .bank import FilterBank, bank_from_dict, load_bank, paper_bank
     if args.bank:
         return load_bank(args.bank)
     if args.faults:
@@ -99,7 +99,7 @@ def _bank_from_args(args, model):
         spec = bank_from_dict({"name": "command_line", "filters": [
             {"name": "filter1", "faults": faults}]}, source="--faults").filters[0]
         spectra = parse_spectra(args.spectra) if args.spectra else None
-        return FilterBank((FilterSpec(spec.name, spec.faults, spectra),), name="command-line")
+        return FilterBank((replace(spec, spectra=spectra),), name="command-line")
     if args.spectra:
         raise DesignError("--spectra needs --faults (which faults the spectra are for)")
     if model.name == DEFAULT_MODEL and not getattr(args, "auto_bank", False):
@@ -155,7 +155,6 @@ def _scenario_from_args(args, model):
     sc = replace(base, **changes)
     sc = _second_fault(args, sc)
     if sc.fault_surface is not None and sc.fault_degree == 0 and args.degree is None:
-        from .errors import ScenarioError
         raise ScenarioError(f"--fault {sc.fault_surface} needs --degree: the {args.scenario} "
                             "scenario's degree is 0, no damage at all")
     if sc != base:  # a changed paper scenario is no longer the paper's: say so in every label
@@ -637,11 +636,6 @@ def _cmd_verify(args) -> int:
             raise CrossCheckError(f"{folder}: expected one .fmu to verify, found "
                                   f"{len(found)}; pass --fmu")
         fmu = found[0]
-    if not fmu.is_file():
-        raise CrossCheckError(f"FMU {str(fmu)!r} does not exist")
-    import zipfile
-    if not zipfile.is_zipfile(fmu):
-        raise CrossCheckError(f"FMU {str(fmu)!r} is not an FMU (not a zip archive)")
     if args.tolerance is not None and not (math.isfinite(args.tolerance)
                                            and args.tolerance >= 0):
         raise CrossCheckError(f"--tolerance must be a finite number >= 0, got {args.tolerance!r}")

@@ -222,7 +222,7 @@ def default_envelope(model) -> dict:
     inputs' ranges bound, not the linearisation.
     """
     env = {}
-    for s in _airframe(model).states:
+    for s in model.aircraft_model().states:
         if s.unit in _ANGLE_UNITS:
             env[s.name] = DEFAULT_ANGLE_LIMITS_DEG.get(s.name.lower(), DEFAULT_OTHER_ANGLE_DEG) \
                 * _ANGLE_UNITS[s.unit]
@@ -256,12 +256,6 @@ def _uniform_step(t):
     if not (h > 0 and np.allclose(np.diff(t), h, rtol=1e-9, atol=1e-12)):
         raise ManoeuvreError("t must be uniformly spaced and increasing (one sample per step)")
     return t, float(h)
-
-
-def _airframe(model):
-    """The aircraft without its actuators (the model itself when its inputs are positions):
-    what the envelope and the manoeuvres' time scale are about."""
-    return model.airframe if getattr(model, "airframe", None) is not None else model
 
 
 def _fastest_mode(A) -> float:
@@ -505,7 +499,7 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
         raise ManoeuvreError(f"unknown model manoeuvre {kind!r}; known: {', '.join(MODEL_MANOEUVRES)}")
     t, h = _uniform_step(t)
     env = resolve_envelope(model, envelope)
-    omega = _fastest_mode(_airframe(model).A)  # the aircraft's, not its actuators'
+    omega = _fastest_mode(model.aircraft_model().A)  # the aircraft's, not its actuators'
     T_aim = width if width is not None else (2.3 if kind == "doublet" else 1.1) / omega
     surfaces, idx, tgt, signs = _resolve_group(model, group, target, env, T_aim, sign_conventions)
     U1 = np.zeros((t.size, model.n_inputs))

@@ -581,6 +581,13 @@ def test_cross_check_errors(plant, cross_check, tmp_path):
     shutil.copy(folder / f"{folder.name}_ref.csv", partial)
     with pytest.raises(CrossCheckError, match="_in.csv is missing"):
         verify(plant.path, partial)
+    # the library's verify, not only the command, refuses what is no FMU
+    text = tmp_path / "notes.fmu"
+    text.write_text("not a zip", encoding="utf-8")
+    with pytest.raises(CrossCheckError, match="is not an FMU \\(not a zip archive\\)"):
+        verify(text, folder)
+    with pytest.raises(CrossCheckError, match="does not exist"):
+        verify(tmp_path / "absent.fmu", folder)
 
 
 def _edit_line(path, k, edit):

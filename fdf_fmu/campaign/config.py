@@ -808,12 +808,6 @@ def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, d
                      f"({cal_h!r} s, settings.calibration.step_size of {det.source}); "
                      f"use step_size = {cal_h!r} or recalibrate with "
                      f"'fdf-fmu calibrate --step {h!r}'")
-    # every manoeuvre drives this model (checked here, not in a worker mid-campaign)
-    for mv in factors["manoeuvre"]["values"]:
-        why = manoeuvre_problem(mv, det.model.input_names)
-        if why is not None:
-            _err(source, f"{src_of(g, defaults, 'manoeuvre', where)} manoeuvre",
-                 f"{mv!r} does not fit model {det.model.name!r}: {why}")
     # whole number of steps, and a size that fits in memory (checked before any run)
     for d in factors["duration"]["values"]:
         for h in factors["step_size"]["values"]:

@@ -167,7 +167,7 @@ class Scenario:
 
     def _validate_effects(self, model: LinearModel):
         """The truth-plant effects (all off by default)."""
-        self.faults(model)
+        faults = self.faults(model)
         for k, lo, strict in (("actuator_lag", 0.0, False), ("turbulence_rms", 0.0, False),
                               ("turbulence_time", 0.0, True)):
             v = getattr(self, k)
@@ -180,7 +180,7 @@ class Scenario:
             raise ScenarioError(f"scenario actuator_scale = {self.actuator_scale!r} needs a model "
                                 f"whose inputs are commands through actuators; model "
                                 f"{model.name!r} has inputs_are = {model.inputs_are!r}")
-        for surface, _, onset in self.faults(model):
+        for surface, _, onset in faults:
             if onset >= self.duration:
                 raise ScenarioError(f"scenario fault on {surface!r}: onset {onset!r} s is not "
                                     f"inside the flight (duration {self.duration!r} s)")

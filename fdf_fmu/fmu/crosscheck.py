@@ -174,11 +174,9 @@ def _read_start(path: Path) -> dict[str, float | int]:
     return out
 
 
-def _check_columns(fmu_path: Path, folder: Path, name: str, inputs, ref) -> None:
-    """The input columns must be the FMU's inputs, the reference's its outputs (a missing
-    input would silently be held at its start value)."""
-    from fmpy import read_model_description
-    md = read_model_description(str(fmu_path))
+def _check_columns(md, fmu_path: Path, folder: Path, name: str, inputs, ref) -> None:
+    """The input columns must be the FMU's inputs (``md``: its model description), the
+    reference's its outputs (a missing input would silently be held at its start value)."""
     causal = {c: {v.name for v in md.modelVariables if v.causality == c}
               for c in ("input", "output")}
     for table, suffix, kind in ((inputs, "_in.csv", "input"), (ref, "_ref.csv", "output")):
@@ -201,12 +199,14 @@ def _structured_inputs(inputs) -> np.ndarray:
     return arr
 
 
-def _simulate(fmu_path: Path, inputs: np.ndarray, start_values, start: float, stop: float,
-              step: float, outputs=None) -> np.ndarray:
+def _simulate(fmu_path: Path, md, inputs: np.ndarray, start_values, start: float,
+              stop: float, step: float, outputs=None) -> np.ndarray:
+    """The FMU (``md``: its model description, read once) over the inputs' grid."""
     from fmpy import simulate_fmu
     return simulate_fmu(str(fmu_path), fmi_type="CoSimulation", start_time=start,
                         stop_time=stop, output_interval=step, step_size=step, input=inputs,
-                        start_values=dict(start_values), output=outputs)
+                        start_values=dict(start_values), output=outputs,
+                        model_description=md)
 
 
 def _step_of(times: np.ndarray) -> float:
@@ -327,7 +327,7 @@ def write_cross_check(fmu_path, out_dir, inputs, start_values: Mapping | None = 
     md = read_model_description(str(fmu_path))
     if outputs is None:
         outputs = [v.name for v in md.modelVariables if v.causality == "output"]
-    result = _simulate(fmu_path, inputs, start_values, grid.start, grid.stop, grid.step,
+    result = _simulate(fmu_path, md, inputs, start_values, grid.start, grid.stop, grid.step,
                        outputs)
 
     folder = Path(out_dir) / name
@@ -368,8 +368,15 @@ def verify(fmu_path, folder, *, name: str | None = None,
     Raises
     ------
     CrossCheckError
-        A file of the folder is missing or the ``.opt`` file lacks a time entry.
+        The FMU is missing or no zip archive, a file of the folder is missing or malformed,
+        or the ``.opt`` file lacks a time entry.
     """
+    import zipfile
+    fmu_path = Path(fmu_path)
+    if not fmu_path.is_file():
+        raise CrossCheckError(f"FMU {str(fmu_path)!r} does not exist")
+    if not zipfile.is_zipfile(fmu_path):
+        raise CrossCheckError(f"FMU {str(fmu_path)!r} is not an FMU (not a zip archive)")
     folder = Path(folder)
     if name is None:
         refs = sorted(folder.glob("*_ref.csv"))
@@ -388,9 +395,11 @@ def verify(fmu_path, folder, *, name: str | None = None,
     inputs = read_csv(folder / f"{name}_in.csv")
     ref = read_csv(folder / f"{name}_ref.csv")
     start_values = _read_start(folder / f"{name}_start.csv")
-    _check_columns(Path(fmu_path), folder, name, inputs, ref)
+    from fmpy import read_model_description
+    md = read_model_description(str(fmu_path))
+    _check_columns(md, fmu_path, folder, name, inputs, ref)
     outputs = [n for n in ref.dtype.names if n != "time"]
-    res = _simulate(Path(fmu_path), inputs, start_values, opts["StartTime"],
+    res = _simulate(fmu_path, md, inputs, start_values, opts["StartTime"],
                     opts["StopTime"], opts["StepSize"], outputs)
 
     diffs: dict[str, float] = {}

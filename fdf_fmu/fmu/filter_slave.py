@@ -463,15 +463,17 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             # the step so that the master can go on once the parameter is valid
             text, goes_on = self._skip(current_time, u, step_size)
             problem = "refused: " + "; ".join(self._rejected.values()) + text
-        elif problem is None and (bad_h := self._step_size_problem(step_size)):
-            # nothing changed: the master may retry this communication point with another h
-            problem = bad_h
         elif problem is None:
             try:
                 out = self._kernel.step(u, y, step_size)
             except self._kernel_error as exc:
-                text, goes_on = self._skip(current_time, u, step_size)
-                problem = f"refused: {exc}" + text
+                # a step size the kernel cannot take changes nothing: the master may retry
+                # this communication point with another h (checked on refusal only: the
+                # kernel's step checks h itself)
+                problem = self._step_size_problem(step_size)
+                if problem is None:
+                    text, goes_on = self._skip(current_time, u, step_size)
+                    problem = f"refused: {exc}" + text
             else:
                 self._next_time = current_time + step_size
                 self._last_u = u
