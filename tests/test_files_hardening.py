@@ -466,6 +466,10 @@ def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
       "--duration", "1"], "no first one"),
     (["simulate", "--fault2", "left_horizontal_tail", "--degree2", "0.2"], "first fault's"),
     (["simulate", "--fault2", "left_wing", "--degree2", "0.2", "--duration", "6"], "left_wing"),
+    (["simulate", "--fault2", "rudder", "--degree2", "1.5", "--duration", "6"],
+     "degree 1.5 must be in [0, 1]"),
+    (["simulate", "--fault2", "rudder", "--degree2", "0.2", "--at2", "-1", "--duration", "6"],
+     "onset -1.0 s must be >= 0"),
 ])
 def test_cli_user_errors_are_one_line_exit_2(tmp_path, capsys, argv, needle):
     rc = main(argv + (["--out", str(tmp_path)] if argv[0] in ("simulate", "build", "campaign") else []))

@@ -216,9 +216,12 @@ class Scenario:
             for nm, v in (("degree", degree), ("onset", onset)):
                 if isinstance(v, bool) or not isinstance(v, (int, float)) or not np.isfinite(v):
                     raise ScenarioError(f"scenario {where} {nm} must be a finite number, got {v!r}")
-            if not 0.0 <= degree <= 1.0 or onset < 0:
+            if not 0.0 <= degree <= 1.0:
                 raise ScenarioError(f"scenario {where} on {surface!r}: degree {degree!r} must be "
-                                    f"in [0, 1] and onset {onset!r} >= 0")
+                                    "in [0, 1]")
+            if onset < 0:
+                raise ScenarioError(f"scenario {where} on {surface!r}: onset {onset!r} s must be "
+                                    ">= 0")
             if surface in seen:
                 raise ScenarioError(f"scenario {where}: surface {surface!r} is damaged twice; "
                                     "each surface has one fault")
