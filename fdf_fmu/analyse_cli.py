@@ -53,19 +53,6 @@ def add_parser(subparsers):
     return p
 
 
-def _commands(model, name: str, t, amplitude: float):
-    """The manoeuvre's commands (N, m_u) and a note of where they come from."""
-    from .manoeuvres import MANOEUVRES, load_manoeuvre_csv, manoeuvre, model_manoeuvre
-    generated = {"doublet": "doublet", "3211": "3211", "schroeder": "multisine"}
-    if name in generated:
-        U, info = model_manoeuvre(model, generated[name], t)
-        return U, f"{name} generated from the model, scaled x{info.scale:.3g} to the envelope"
-    if name in MANOEUVRES:
-        return (manoeuvre(name, t, model.input_names, amplitude, [s.unit for s in model.inputs]),
-                f"{name} x{amplitude:g}")
-    return amplitude * load_manoeuvre_csv(name, t, model.input_names), f"{name} (CSV)"
-
-
 def _noise_std(model, text: str | None, k: float):
     """Sensor noise per output: ``--noise-std`` when given, else the documented 0.05 deg
     for angles and 0.05 deg/s for rates; times ``k``."""
@@ -76,13 +63,14 @@ def _noise_std(model, text: str | None, k: float):
 def run(args) -> int:
     """Run the ``analyse`` command; 0 on success (errors are FdfError, reported by the CLI)."""
     from .isolability import format_isolability, isolability, plot_isolability
+    from .manoeuvres import manoeuvre_commands
     from .model import DEFAULT_MODEL, load_model
     from .model_checks import check_model, format_model_report
     model = load_model(args.model or DEFAULT_MODEL)
     report = check_model(model)
     n = int(round(args.duration / args.step))
     t = np.arange(n) * args.step
-    U, where = _commands(model, args.manoeuvre, t, args.amplitude)
+    U, where = manoeuvre_commands(model, args.manoeuvre, t, args.amplitude)
     iso = isolability(model, U, args.step, _noise_std(model, args.noise_std, args.noise), Z=args.degree)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)

@@ -32,7 +32,7 @@ import numpy as np
 from .detector import Detector
 from .errors import ModelError, ScenarioError
 from .flight import Scenario, flight_data
-from .flight.scenario import default_manoeuvres, manoeuvre_problem
+from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
 
 __all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "default_noise_std",
@@ -81,7 +81,7 @@ def noise_std_option(model, text: str | None) -> tuple:
 
 def calibration_manoeuvres(model, manoeuvres=None) -> list:
     """The calibration's manoeuvres for ``model``: those of ``manoeuvres`` that fit it; by
-    default :func:`~fdf_fmu.flight.scenario.default_manoeuvres` (the fighter's own,
+    default :func:`~fdf_fmu.manoeuvres.default_manoeuvres` (the fighter's own,
     :data:`fdf_fmu.manoeuvres.MANOEUVRES`, on a model with its surfaces, else manoeuvres
     generated from the model and scaled to its envelope: the fighter's amplitudes may
     leave another aircraft's envelope many times over)."""

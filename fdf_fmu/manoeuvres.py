@@ -20,7 +20,8 @@ import numpy as np
 from .errors import ManoeuvreError
 from .model import zoh
 
-__all__ = ["MANOEUVRES", "manoeuvre", "why_unusable", "load_manoeuvre_csv", "ManoeuvreError",
+__all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError",
+           "GENERATED_MANOEUVRES", "manoeuvre_problem", "default_manoeuvres", "manoeuvre_commands",
            "MODEL_MANOEUVRES", "model_manoeuvre", "ManoeuvreInfo", "format_manoeuvre_info",
            "default_envelope", "resolve_envelope", "pulse_train", "schroeder_multisine",
            "crest_factor"]
@@ -134,16 +135,6 @@ def manoeuvre(name: str, t, input_names, amplitude: float = 1.0, input_units=Non
     if input_units is not None:
         U = U * np.array([1.0 / DEG if u == "deg" else 1.0 for u in input_units])
     return U
-
-
-def why_unusable(name: str, input_names) -> str | None:
-    """Why the named manoeuvre cannot drive a model with these inputs (the fighter's
-    role-based profiles need its surfaces), None when it can."""
-    try:
-        manoeuvre(name, np.zeros(1), input_names)
-    except ManoeuvreError as exc:
-        return str(exc)
-    return None
 
 
 def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
@@ -536,3 +527,70 @@ def format_manoeuvre_info(info: ManoeuvreInfo) -> str:
     for s, ks in info.harmonics.items():
         lines.append(f"  {s}: harmonics {list(ks)} of 1/{info.period:g} s")
     return "\n".join(lines)
+
+
+# ------------------------------------------------------------ a manoeuvre by its name
+#
+# One place for what a manoeuvre name means, whichever command reads it: a fighter
+# profile, a manoeuvre generated from the model (optionally on one group of surfaces), or
+# a CSV file.
+
+#: Manoeuvres generated from the model (:func:`model_manoeuvre`), scaled to the model's
+#: envelope: ``name`` or ``name:surface+surface`` for one group.
+GENERATED_MANOEUVRES = {"doublet": "doublet", "3211": "3211", "schroeder": "multisine"}
+
+
+def manoeuvre_problem(name, input_names) -> str | None:
+    """Why the manoeuvre ``name`` cannot drive a model with these inputs (None if it
+    can): a fighter manoeuvre needs the fighter's surfaces, a generated one's group
+    must name inputs; any other name is unknown (CSV files are not checked here)."""
+    if not isinstance(name, str):
+        return f"a manoeuvre is a name, got {name!r}"
+    kind, _, group = name.partition(":")
+    if name in MANOEUVRES:
+        try:
+            manoeuvre(name, np.zeros(1), input_names)
+        except ManoeuvreError as exc:
+            return str(exc)
+        return None
+    if kind in GENERATED_MANOEUVRES:
+        missing = [s for s in group.split("+") if s not in input_names] if group else []
+        return (f"its group names {missing}, which are not inputs of the model "
+                f"({', '.join(input_names)})" if missing else None)
+    return (f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)} (the fighter's) and "
+            f"{', '.join(GENERATED_MANOEUVRES)}[:surface+surface] (generated from the model)")
+
+
+def default_manoeuvres(input_names) -> tuple:
+    """The manoeuvres a model is calibrated and searched with: the fighter's named ones
+    when the model has the fighter's surfaces (every one fits), else the generated ones,
+    scaled to the model's envelope (the fighter's amplitudes mean nothing elsewhere)."""
+    if all(manoeuvre_problem(m, input_names) is None for m in MANOEUVRES):
+        return tuple(MANOEUVRES)
+    return ("schroeder", "doublet", "3211")
+
+
+def manoeuvre_commands(model, name: str, t, amplitude: float = 1.0) -> tuple[np.ndarray, str]:
+    """The commands ``(N, m_u)`` of the manoeuvre ``name`` at the times ``t`` on ``model``,
+    and a note of where they come from.
+
+    ``name`` is a fighter manoeuvre of :data:`MANOEUVRES`, a generated one of
+    :data:`GENERATED_MANOEUVRES` (``name`` or ``name:surface+surface``; amplitude 1 = the
+    largest that keeps the linear states inside the model's envelope), or a CSV file
+    (:func:`load_manoeuvre_csv`); every one is scaled by ``amplitude``.
+    """
+    kind, _, group = name.partition(":")
+    if name in MANOEUVRES:
+        U = manoeuvre(name, t, model.input_names, amplitude, [s.unit for s in model.inputs])
+        return U, f"{name} x{amplitude:g}"
+    if kind in GENERATED_MANOEUVRES:
+        U, info = model_manoeuvre(model, GENERATED_MANOEUVRES[kind], t,
+                                  group=group.split("+") if group else None,
+                                  envelope=model.envelope or None)
+        return (amplitude * U, f"{name} generated from the model, scaled x{info.scale:.3g} to "
+                f"the envelope, x{amplitude:g}")
+    if not Path(name).is_file():
+        raise ManoeuvreError(f"unknown manoeuvre {name!r}: neither a name ("
+                             f"{', '.join([*MANOEUVRES, *GENERATED_MANOEUVRES])}, the generated "
+                             "ones optionally as name:surface+surface) nor a CSV file")
+    return amplitude * load_manoeuvre_csv(name, t, model.input_names), f"{name} (CSV) x{amplitude:g}"

@@ -12,7 +12,7 @@ Each group draws its scenarios from *factors*:
     Seconds.
 ``manoeuvre``, ``amplitude``
     A fighter manoeuvre of :data:`fdf_fmu.manoeuvres.MANOEUVRES` or a generated one
-    (:data:`fdf_fmu.flight.scenario.GENERATED_MANOEUVRES`, optionally ``name:surface+surface``)
+    (:data:`fdf_fmu.manoeuvres.GENERATED_MANOEUVRES`, optionally ``name:surface+surface``)
     and its scale.
 ``noise``
     Sensor noise as a multiple of the detector's documented noise.
@@ -104,7 +104,8 @@ from pathlib import Path
 import numpy as np
 
 from ..flight import Scenario
-from ..flight.scenario import MAX_STEPS, check_flight_memory, default_manoeuvres, manoeuvre_problem
+from ..flight.scenario import MAX_STEPS, check_flight_memory
+from ..manoeuvres import default_manoeuvres, manoeuvre_problem
 from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",

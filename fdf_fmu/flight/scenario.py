@@ -4,18 +4,17 @@ signals it is made of (commands, sensor noise, the perturbed plant)."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from pathlib import Path
 
 import numpy as np
 
 from ..errors import ManoeuvreError, ScenarioError
-from ..manoeuvres import DEG, MANOEUVRES, load_manoeuvre_csv, manoeuvre
+from ..manoeuvres import DEG, manoeuvre_commands
 from ..model import LinearModel
 
 __all__ = ["Scenario", "ScenarioError", "paper_scenario", "scenario_inputs", "perturbed_model",
            "sensor_noise", "SIGNIFICANT_DEFLECTION", "MAX_STEPS", "MAX_FLIGHT_MEMORY",
            "flight_memory_bytes", "check_flight_memory", "turbulence_states",
-           "truth_plant", "GENERATED_MANOEUVRES", "manoeuvre_problem", "default_manoeuvres"]
+           "truth_plant"]
 
 #: A surface deflection counts as "significant" for the excitation-based delay above this.
 SIGNIFICANT_DEFLECTION = 0.25 * DEG
@@ -305,62 +304,15 @@ def paper_scenario(**changes) -> Scenario:
                     noise=1.0, uncertainty=0.0, seed=1, name="paper")
     return replace(base, **changes)
 
-#: Manoeuvres generated from the model (:func:`fdf_fmu.manoeuvres.model_manoeuvre`),
-#: scaled to the model's envelope: ``name`` or ``name:surface+surface`` for one group.
-GENERATED_MANOEUVRES = {"doublet": "doublet", "3211": "3211", "schroeder": "multisine"}
-
-
-def manoeuvre_problem(name, input_names) -> str | None:
-    """Why the manoeuvre ``name`` cannot drive a model with these inputs (None if it
-    can): a fighter manoeuvre needs the fighter's surfaces, a generated one's group
-    must name inputs; any other name is unknown (CSV files are not checked here)."""
-    from ..manoeuvres import why_unusable
-    if not isinstance(name, str):
-        return f"a manoeuvre is a name, got {name!r}"
-    kind, _, group = name.partition(":")
-    if name in MANOEUVRES:
-        return why_unusable(name, input_names)
-    if kind in GENERATED_MANOEUVRES:
-        missing = [s for s in group.split("+") if s not in input_names] if group else []
-        return (f"its group names {missing}, which are not inputs of the model "
-                f"({', '.join(input_names)})" if missing else None)
-    return (f"unknown manoeuvre {name!r}; known: {', '.join(MANOEUVRES)} (the fighter's) and "
-            f"{', '.join(GENERATED_MANOEUVRES)}[:surface+surface] (generated from the model)")
-
-
-def default_manoeuvres(input_names) -> tuple:
-    """The manoeuvres a model is calibrated and searched with: the fighter's named ones
-    when the model has the fighter's surfaces (every one fits), else the generated ones,
-    scaled to the model's envelope (the fighter's amplitudes mean nothing elsewhere)."""
-    if all(manoeuvre_problem(m, input_names) is None for m in MANOEUVRES):
-        return tuple(MANOEUVRES)
-    return ("schroeder", "doublet", "3211")
-
-
 def scenario_inputs(sc: Scenario, model: LinearModel) -> tuple[np.ndarray, np.ndarray]:
     """Times ``t_k = k h`` and surface commands ``u_k`` (steps, m_u).
 
     ``sc.manoeuvre`` is a fighter manoeuvre of :data:`~fdf_fmu.manoeuvres.MANOEUVRES`, a
-    generated one of :data:`GENERATED_MANOEUVRES` (amplitude 1 = the largest that keeps
+    generated one of :data:`~fdf_fmu.manoeuvres.GENERATED_MANOEUVRES` (amplitude 1 = the largest that keeps
     the linear states inside the model's envelope), or a CSV file.
     """
     t = np.arange(sc.steps) * sc.step_size
-    kind, _, group = sc.manoeuvre.partition(":")
-    if sc.manoeuvre in MANOEUVRES:
-        U = manoeuvre(sc.manoeuvre, t, model.input_names, sc.amplitude,
-                      [s.unit for s in model.inputs])
-    elif kind in GENERATED_MANOEUVRES:
-        from ..manoeuvres import model_manoeuvre
-        U, _ = model_manoeuvre(model, GENERATED_MANOEUVRES[kind], t,
-                               group=group.split("+") if group else None,
-                               envelope=model.envelope or None)
-        U = sc.amplitude * U
-    elif not Path(sc.manoeuvre).is_file():
-        raise ManoeuvreError(f"unknown manoeuvre {sc.manoeuvre!r}: neither a name ("
-                             f"{', '.join([*MANOEUVRES, *GENERATED_MANOEUVRES])}, the generated "
-                             "ones optionally as name:surface+surface) nor a CSV file")
-    else:
-        U = sc.amplitude * load_manoeuvre_csv(sc.manoeuvre, t, model.input_names)
+    U, _ = manoeuvre_commands(model, sc.manoeuvre, t, sc.amplitude)
     _check_input_ranges(sc, model, t, U)
     return t, U
 
