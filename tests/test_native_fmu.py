@@ -988,16 +988,37 @@ print(sum(done))
 """
 
 
+def _run_on_a_small_stack(fmu) -> None:
+    import subprocess
+    import sys
+    run = subprocess.run([sys.executable, "-c", _SMALL_STACK_HOST, str(fmu)],
+                         capture_output=True, text=True, timeout=120)
+    assert run.returncode == 0, (run.returncode, run.stderr[-500:])
+    assert run.stdout.split()[-1] == "300"
+
+
 def test_a_host_thread_with_a_small_stack_runs_the_native_fmu(native_effects):
     """The step's new state (with the diagnosis windows' Gram matrices, 268 KB for a
     fly-by-wire build) lives in the instance's scratch memory, not on the importer's
     stack: a host thread with a 128 KB stack runs 300 steps (it segfaulted at 256 KB)."""
-    import subprocess
-    import sys
-    run = subprocess.run([sys.executable, "-c", _SMALL_STACK_HOST, str(native_effects["fmu"])],
-                         capture_output=True, text=True, timeout=120)
-    assert run.returncode == 0, (run.returncode, run.stderr[-500:])
-    assert run.stdout.split()[-1] == "300"
+    _run_on_a_small_stack(native_effects["fmu"])
+
+
+def _first_int_define(built, name: str) -> int:
+    """A dimension of the build, read from the FMU's generated ``filter_config.h``."""
+    import re
+    text = (built["dir"] / "sources" / "filter_config.h").read_text()
+    return int(re.search(rf"^#define {name} (\d+)$", text, re.M).group(1))
+
+
+def test_many_diagnosis_windows_stay_off_the_host_stack(detector, tmp_path):
+    """An evaluation's per-window scores live in the instance's scratch too: a build with
+    400 windows (about 200 KB of scores) runs 300 steps, 60 evaluations, in a host thread
+    with a 128 KB stack (it segfaulted with the scores on the stack)."""
+    det = detector.with_settings(diagnosis_window=20.0, diagnosis_window_spacing=0.05)
+    built = _built_linux64(det, tmp_path)
+    assert _first_int_define(built, "FDF_NW") == 400
+    _run_on_a_small_stack(built["fmu"])
 
 
 @pytest.mark.parametrize("which", ["native", "pythonfmu"])

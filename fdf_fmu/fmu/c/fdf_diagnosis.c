@@ -257,15 +257,29 @@ static int parsimonious(const int *close)
     return -1;
 }
 
-static void windows_outcome(const double *s, const FdfState *st, double min_steps,
-                            Outcome *out)
-{
+/* An evaluation's work space: the outcome and every window's scores.  It lives in the
+ * instance's scratch, not on the importer's stack, because it grows with the windows
+ * (about 0.5 KB per window for five surfaces). */
+struct FdfEvaluationWork {
+    Outcome out;
     double score[FDF_NW][H1], evidence[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW];
-    double best_score[FDF_NW], top, dof0;
-    double fitting[FDF_NW];
-    double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
-    int consistent[FDF_NW][H1], best[FDF_NW], close[H1], eligible[FDF_NW];
+    double best_score[FDF_NW], fitting[FDF_NW];
+    int consistent[FDF_NW][H1], best[FDF_NW], eligible[FDF_NW];
     int tied[FDF_NW][FDF_DG_NPAIR + 1];
+};
+
+size_t fdf_evaluation_work_size(void) { return sizeof(FdfEvaluationWork); }
+
+static void windows_outcome(const double *s, const FdfState *st, double min_steps,
+                            FdfEvaluationWork *work)
+{
+    Outcome *out = &work->out;
+    double (*score)[H1] = work->score, (*evidence)[H1] = work->evidence;
+    double *rss0 = work->rss0, *n_eff = work->n_eff, *best_score = work->best_score;
+    double *fitting = work->fitting, top, dof0;
+    double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
+    int (*consistent)[H1] = work->consistent, *best = work->best, *eligible = work->eligible;
+    int (*tied)[FDF_DG_NPAIR + 1] = work->tied, close[H1];
     int w, h, k, p, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
     const int *age = st->dg_age;
     for (w = 0; w < FDF_NW; w++) {
@@ -727,14 +741,15 @@ static int all_finite(const double *x, int n)
 
 /* The windows updated by the completed block, evaluated, the outcome confirmed or
  * revised, the degrees re-estimated (runtime/diagnosis.py _evaluate). */
-static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
+static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
+                     FdfEvaluationWork *work)
 {
     const double *s = prev->settings;
     double min_steps = steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]);
-    Outcome out;
+    const Outcome *out = &work->out;
     flush(next);
-    windows_outcome(s, next, min_steps, &out);
-    adopt(prev, next, &out, prev->t, step->h);
+    windows_outcome(s, next, min_steps, work);
+    adopt(prev, next, out, prev->t, step->h);
     restart_expired(next);
     if (next->dg_hyp != 0) {
         double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
@@ -751,14 +766,14 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step)
         }
         withdrawn(next, step->h);
     }
-    step->dg_score = out.score;
-    step->dg_fit = out.fit;
+    step->dg_score = out->score;
+    step->dg_fit = out->fit;
 }
 
 int fdf_diagnosis_evaluates(const FdfState *prev) { return prev->dg_tick + 1 >= FDF_DG_L; }
 
 void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
-                   const double *y)
+                   const double *y, FdfEvaluationWork *work)
 {
     const double *s = prev->settings;
     double eps[FDF_MY], rows[FDF_MY * NX], ydot[FDF_MY] = {0.0}, xdot[FDF_NA] = {0.0};
@@ -775,7 +790,7 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
     propagate_signatures(prev, next, design, 1, u, ydot, xdot);
     step->dg_score = step->dg_fit = NAN;
     if (fdf_diagnosis_evaluates(prev))
-        evaluate(prev, next, step);
+        evaluate(prev, next, step, work);
     step->dg_est_time = next->dg_est_age * step->h;
     fault = next->dg_code == SINGLE || next->dg_code == DOUBLE;
     for (k = 0; k < FDF_Q; k++) {

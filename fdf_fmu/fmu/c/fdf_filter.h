@@ -195,8 +195,12 @@ void fdf_estimator(const FdfState *prev, FdfState *next, FdfStep *step, const do
 void fdf_advance_clock(const FdfState *prev, FdfState *next, double h);
 /* a step whose sample is not used: 0 if the prediction is finite */
 int fdf_skip(const FdfState *prev, FdfState *next, const double *u, double h, int design);
+/* An evaluation's work space (fdf_evaluation_work_size() bytes, double-aligned): kept
+ * off the stack, it grows with the windows */
+typedef struct FdfEvaluationWork FdfEvaluationWork;
+size_t fdf_evaluation_work_size(void);
 void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const double *u,
-                   const double *y);
+                   const double *y, FdfEvaluationWork *work);
 /* the step after prev completes a block (updates and evaluates the windows) */
 int fdf_diagnosis_evaluates(const FdfState *prev);
 void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u, int design);

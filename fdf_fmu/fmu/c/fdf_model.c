@@ -34,9 +34,14 @@ struct GlueModel {
 };
 
 size_t glue_model_size(void) { return sizeof(GlueModel); }
-/* the scratch holds the step's new state while it is computed (with the windows' Gram
- * matrices it is too large for an importer's thread stack) */
-size_t glue_model_scratch_size(void) { return sizeof(FdfState); }
+/* the scratch holds the step's new state while it is computed, then the diagnosis's
+ * evaluation work space: with the windows' Gram matrices and scores both are too large
+ * for an importer's thread stack (an FdfState's size keeps the work double-aligned) */
+size_t glue_model_scratch_size(void) { return sizeof(FdfState) + fdf_evaluation_work_size(); }
+static FdfEvaluationWork *evaluation_work(FdfState *next)
+{
+    return (FdfEvaluationWork *)(void *)(next + 1);
+}
 
 void glue_model_reset(GlueModel *m)
 {
@@ -245,7 +250,7 @@ static int kernel_step(GlueModel *m, FdfState *next, const double *u, const doub
     fdf_bank(&m->k, next, step, delta, y, corr);
     fdf_isolation(&m->k, next, step);
     fdf_estimator(&m->k, next, step, delta);
-    fdf_diagnosis(&m->k, next, step, u, y);
+    fdf_diagnosis(&m->k, next, step, u, y, evaluation_work(next));
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
                  "state non-finite (u and y within range); the state is unchanged", m->k.t);
