@@ -798,6 +798,12 @@ def test_group_tables_match_counts_by_hand():
     # 0.46 as a second fault (0.06 > 0.02: not), 0.39 (covered)
     assert cov.loc[("a", "rudder"), ["valid", "covered"]].tolist() == [4, 2]
     assert cov.loc[("a", "left_aileron"), ["estimates", "valid", "covered"]].tolist() == [2, 1, 0]
+    # Clopper-Pearson, 2 of 4: the beta quantiles (scipy.stats.beta: 0.0676, 0.9324);
+    # 0 of 1: [0, 1 - 0.025 ** 1] = [0, 0.975]
+    np.testing.assert_allclose(cov.loc[("a", "rudder"), ["low95", "high95"]].tolist(),
+                               [0.067585986, 0.932414014], rtol=1e-6)
+    np.testing.assert_allclose(cov.loc[("a", "left_aileron"), ["low95", "high95"]].tolist(),
+                               [0.0, 0.975], rtol=1e-12)
     cells = M.matched_cells(df)
     assert len(cells) == 1 and cells["runs"].iloc[0] == 5
     np.testing.assert_allclose(cells["empirical_std"].iloc[0], np.std([0.199, 0.2, 0.201, 0.2, 0.2], ddof=1))

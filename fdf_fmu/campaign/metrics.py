@@ -40,7 +40,7 @@ from .config import NO_FAULT
 
 __all__ = ["valid_runs", "numerical_failures", "false_alarm_table", "detection_table", "confusion_matrix", "isolation_accuracy",
            "delay_table", "degree_error_table", "detection_vs_degree", "isolation_vs_signal",
-           "at_levels", "clopper_pearson_upper", "ESTIMATORS", "DIAGNOSIS_LABELS",
+           "at_levels", "clopper_pearson_upper", "clopper_pearson_interval", "ESTIMATORS", "DIAGNOSIS_LABELS",
            "group_false_alarm_table", "group_single_fault_table", "double_fault_table",
            "outcome_table", "degree_estimates", "coverage_table", "matched_cells",
            "small_fault_runs", "small_fault_table", "smallest_isolated_table"]
@@ -58,6 +58,19 @@ def clopper_pearson_upper(k, n, confidence=0.95):
     with np.errstate(invalid="ignore", divide="ignore"):
         ub = beta.ppf(confidence, k + 1, n - k)
     return np.where(k >= n, 1.0, np.where(n > 0, ub, np.nan))
+
+
+def clopper_pearson_interval(k, n, confidence=0.95):
+    """Two-sided (equal-tailed) confidence interval ``(low, high)`` of a rate from ``k``
+    events in ``n`` trials; nan without trials."""
+    from scipy.stats import beta
+    k, n = np.asarray(k, float), np.asarray(n, float)
+    a = (1.0 - confidence) / 2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        lo = np.where(k > 0, beta.ppf(a, k, n - k + 1), 0.0)
+        hi = np.where(k < n, beta.ppf(1.0 - a, k + 1, n - k), 1.0)
+    none = ~(n > 0)
+    return np.where(none, np.nan, lo), np.where(none, np.nan, hi)
 
 
 def at_levels(df: pd.DataFrame, noise=None, uncertainty=None) -> pd.DataFrame:
@@ -230,11 +243,8 @@ def detection_vs_degree(df: pd.DataFrame) -> pd.DataFrame:
     excited runs: at the zero-false-alarm operating point when ``df`` is the ``zero_fa``
     stage, the ROC-style comparison of the modes."""
     t = detection_table(df)
-    from scipy.stats import beta
     k, n = t["detected"].to_numpy(float), t["excited_runs"].to_numpy(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        lo = np.where(k > 0, beta.ppf(0.025, k, n - k + 1), 0.0)
-        hi = np.where(k < n, beta.ppf(0.975, k + 1, n - k), 1.0)
+    lo, hi = clopper_pearson_interval(k, n)
     return pd.DataFrame({"threshold_mode": t["threshold_mode"], "fault_degree": t["fault_degree"],
                          "runs": t["excited_runs"], "detection_probability": k / np.where(n > 0, n, np.nan),
                          "low95": lo, "high95": hi})
@@ -366,7 +376,9 @@ def degree_estimates(df: pd.DataFrame) -> pd.DataFrame:
 
 def coverage_table(df: pd.DataFrame, valid_status: int = 2) -> pd.DataFrame:
     """±2σ coverage per group and surface: over estimates with status ``valid``
-    (``valid``), ``covered`` (``|Ẑ - Z| <= 2σ``), ``coverage``, the median ``|Ẑ - Z| / σ``
+    (``valid``), ``covered`` (``|Ẑ - Z| <= 2σ``), ``coverage`` with its two-sided 95 %
+    Clopper-Pearson interval (``low95``, ``high95``: a rate measured on some hundred
+    flights is uncertain by a few points), the median ``|Ẑ - Z| / σ``
     (``median_abs_z_score``) and ``estimates`` of any status."""
     e = degree_estimates(df)
     rows = []
@@ -375,6 +387,8 @@ def coverage_table(df: pd.DataFrame, valid_status: int = 2) -> pd.DataFrame:
         cov = (v["estimate"] - v["true"]).abs() <= 2 * v["std"]
         rows.append({"group": g, "surface": s, "estimates": len(d), "valid": len(v),
                      "covered": int(cov.sum()), "coverage": cov.mean() if len(v) else np.nan,
+                     **dict(zip(("low95", "high95"), map(float, clopper_pearson_interval(
+                         int(cov.sum()), len(v))))),
                      "median_abs_z_score": float(((v["estimate"] - v["true"]).abs() / v["std"]).median())
                      if len(v) else np.nan})
     return pd.DataFrame(rows)

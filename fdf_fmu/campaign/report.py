@@ -558,7 +558,8 @@ _GROUP_TABLE_TEXT = {
     "outcomes": "A wrong surface named with a \"valid\" degree at any step (target ≤ 1 % in the "
                 "unmodelled groups), and the final diagnosis of every run.",
     "coverage": "Error bar: ±2σ covers the true Z (estimates with status valid at the end, every "
-                "true damaged surface the diagnosis names; target 92-98 %).",
+                "true damaged surface the diagnosis names; target 92-98 %; low95-high95: its two-sided "
+                "95 % Clopper-Pearson interval).",
     "efficiency": "Efficiency on matched-model flights (no uncertainty, no effect; runs identical "
                   "but for the noise): empirical std of Ẑ at the end against the Cramér-Rao bound "
                   "(target ≤ 1.5×).",
