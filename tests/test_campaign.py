@@ -956,3 +956,51 @@ def test_a_campaign_flies_manoeuvres_generated_from_its_model():
     bad = {**data, "group": [{**data["group"][0], "manoeuvre": "doublet:elevator"}]}
     with pytest.raises(CampaignError, match=r"\['elevator'\], which are not inputs"):
         campaign_from_dict(bad, model="f16_lateral_502fts")
+
+
+def test_the_f16_campaign_flies_what_its_header_says():
+    """models/campaigns/f16.toml: the packaged F-16 and its detector, the generated
+    manoeuvres, faults on the Schroeder multisine (the doublet and 3-2-1-1 are over
+    when a fault could start), seeds of its own clear of the calibration's."""
+    from fdf_fmu.calibration import CALIBRATION_SEEDS
+    from fdf_fmu.campaign.engine import campaign_detector
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.flight.scenario import scenario_inputs
+    from fdf_fmu.model import load_model
+    from pathlib import Path
+    root = Path(__file__).resolve().parent.parent / "models"
+    c = load_campaign(root / "campaigns" / "f16.toml")
+    det = campaign_detector(c)
+    packaged = load_detector("f16_lateral_502fts")
+    assert det.model.name == "f16_lateral_502fts"
+    assert det.settings.to_dict() == packaged.settings.to_dict()
+    assert {g.name: g.runs for g in c.groups} == {"fault-free": 150, "single": 60, "double": 60}
+    runs = c.scenarios()
+    seeds = [sc.seed for _, _, sc in runs]
+    assert len(set(seeds)) == len(seeds) and min(seeds) == 400000 and max(seeds) < 410000
+    assert not set(seeds) & set(CALIBRATION_SEEDS)
+    f16 = load_model("f16_lateral_502fts")
+    manoeuvres = set()
+    for _, group, sc in runs:
+        manoeuvres.add((group, sc.manoeuvre))
+        assert sc.uncertainty == 0.005 and sc.noise == 1.0 and 0.25 <= sc.amplitude <= 1.0
+        if group == "fault-free":
+            assert sc.fault_surface is None
+            continue
+        t, U = scenario_inputs(sc, f16)
+        after = t >= sc.fault_onset
+        surfaces = [sc.fault_surface] + [f[0] for f in sc.extra_faults]
+        for s in surfaces:  # every damaged surface moves after the onset
+            assert np.abs(U[after, f16.input_index(s)]).max() > 0.05 * sc.amplitude
+        if group == "double":
+            assert sorted(surfaces) == ["aileron", "rudder"]
+            assert sc.extra_faults[0][2] == sc.fault_onset
+            assert all(0.2 <= z <= 0.5 for z in (sc.fault_degree, sc.extra_faults[0][1]))
+    assert manoeuvres == {("fault-free", m) for m in ("schroeder", "doublet", "3211")} | {
+        ("single", "schroeder"), ("double", "schroeder")}
+    # what the header says of the pulses: over by the earliest onset (3 s) but for 0.1 s
+    t = np.arange(1500) * 0.01
+    from fdf_fmu.manoeuvres import manoeuvre_commands
+    for name in ("doublet", "3211"):
+        U, _ = manoeuvre_commands(f16, name, t)
+        assert not np.any(U[t >= 3.1])
