@@ -14,7 +14,6 @@ residual at round-off level against an exact ZOH plant, with no ``O(h)`` error.
 
 from __future__ import annotations
 
-import json
 import math
 import re
 import tomllib
@@ -26,6 +25,7 @@ import numpy as np
 from .analysis import DesignError
 from .design import FilterDesign, design_filter
 from .model import (MODEL_NAME_PATTERN, LinearModel, ModelError, check_keys, communication_zoh,
+                    json_loads_unique,
                     name_from_stem, zoh)
 
 __all__ = ["FilterSpec", "FilterBank", "paper_bank", "load_bank", "bank_from_dict",
@@ -202,7 +202,7 @@ def load_bank(path) -> FilterBank:
     p = Path(path)
     try:
         text = p.read_text(encoding="utf-8")
-        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json.loads(text)
+        data = tomllib.loads(text) if p.suffix.lower() == ".toml" else json_loads_unique(text)
     except (OSError, UnicodeDecodeError, ValueError) as exc:  # TOMLDecodeError is a ValueError
         raise DesignError(f"{p}: cannot read bank file: {exc}") from None
     return bank_from_dict(data, source=str(p))

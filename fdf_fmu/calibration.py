@@ -31,6 +31,7 @@ import numpy as np
 
 from .detector import Detector
 from .errors import ModelError, ScenarioError
+from .model import model_digest
 from .flight import Scenario, flight_data
 from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
@@ -125,6 +126,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     """
     seeds = list(seeds)
     q = len(detector.bank.surfaces)
+    _check_duration(detector.model, calibration_manoeuvres(detector.model, manoeuvres), h,
+                    duration)
     open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
@@ -143,6 +146,7 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                          safety=safety)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
+        "model_digest": model_digest(detector.model),
         "step_size": h, "uncertainty": uncertainty, "noise": noise, "seeds": seeds,
         "manoeuvres": usable, "amplitudes": list(amplitudes), "duration": duration,
         "safety": safety,
@@ -153,6 +157,22 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     record["diagnosis"] = (thresholds.settings.calibration or {}).get(
         "diagnosis", "not calibrated: the settings' diagnosis values are kept")
     return thresholds.with_settings(calibration=record)
+
+
+def _check_duration(model, manoeuvres, h, duration) -> None:
+    """Every calibration manoeuvre fits in flights of ``duration``, before any flight:
+    a generated pulse manoeuvre has a length of its own."""
+    from .errors import ManoeuvreError
+    from .manoeuvres import manoeuvre_commands
+    t = np.arange(max(1, int(round(duration / h)))) * h
+    for mv in manoeuvres:
+        try:
+            manoeuvre_commands(model, mv, t)
+        except ManoeuvreError as exc:
+            raise ScenarioError(f"calibration flights of {duration:g} s (--duration) are too "
+                                f"short for the {mv} manoeuvre: "
+                                f"{str(exc).split(': give a longer t')[0]}; give a longer "
+                                "duration (the default is 20 s)") from None
 
 
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,

@@ -150,6 +150,9 @@ def _scenario_from_args(args, model):
             changes[field] = v
     if changes.get("fault_surface") == "none":
         changes["fault_surface"] = None
+        if args.degree is not None or args.at is not None:  # not silently dropped
+            raise ScenarioError("--fault none flies no damage: --degree and --at describe "
+                                "a fault (give --fault SURFACE)")
     if any(model.measurement_delays):  # the aircraft flies the latency its model declares
         changes["measurement_delay"] = model.measurement_delays
     sc = replace(base, **changes)
@@ -367,6 +370,8 @@ def _cmd_cosim(args) -> int:
     det = _detector_from_args(args)
     sc = _scenario_from_args(args, det.model)
     _check_step(det, sc.step_size, "cosim")
+    from .fmu.interface_plant import check_plant_delays
+    check_plant_delays(det.model.output_names, sc.delay_steps(det.model), sc.step_size)
     stem = f"{flight_stem(sc)}_cosim"
     _claim_outputs(args, stem)
     _check_output_folder(args.fmu_dir, "--fmu-dir")
@@ -547,6 +552,9 @@ def _cmd_build(args) -> int:
     steps = _step_list(args.step)
     args.step = steps[0]
     _check_step(det, args.step, "build")
+    from .fmu.interface_plant import check_plant_delays
+    for h in steps:
+        check_plant_delays(det.model.output_names, det.model.measurement_delay_steps(h), h)
     if args.bank:
         from .bank import load_bank
         bank = load_bank(args.bank)
@@ -941,7 +949,7 @@ def main(argv=None) -> int:
     except (FdfError, OSError, ValueError) as exc:
         # ValueError: numpy/scipy refusing a user value (e.g. a step size) that no check
         # of ours caught first; FdfError is the project's own root
-        if os.environ.get("FDF_FMU_DEBUG"):
+        if os.environ.get("FDF_FMU_DEBUG", "") not in ("", "0"):  # "0" means off
             raise
         print(f"fdf-fmu {args.command}: error: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USER_ERROR

@@ -23,18 +23,21 @@ place 2; so what it writes is what the other commands find, without ``--detector
 from __future__ import annotations
 
 import json
+import warnings
 import os
 from dataclasses import dataclass, replace
 from pathlib import Path
 
 from .analysis import DesignError
 from .bank import FilterBank, bank_from_dict
-from .model import DEFAULT_MODEL, LinearModel, ModelError, check_keys, load_model, models_dir
+from .model import (DEFAULT_MODEL, LinearModel, ModelError, check_keys, json_loads_unique,
+                    load_model, model_digest, models_dir)
 from .runtime.settings import DetectorSettings, KernelInputError
 
 __all__ = ["Detector", "load_detector", "detector_path", "save_detector", "DETECTOR_KEYS",
            "resolve_detector_path", "detector_search_path", "detector_write_path",
-           "user_detector_dir", "NEW_DETECTOR_SETTINGS", "new_detector", "settings_line"]
+           "user_detector_dir", "NEW_DETECTOR_SETTINGS", "new_detector", "settings_line",
+           "DetectorWarning"]
 
 #: Settings of a newly made detector (``fdf-fmu calibrate --faults/--bank``) that differ
 #: from the :class:`DetectorSettings` defaults, so that a new detector evaluates its
@@ -195,7 +198,7 @@ def load_detector(model=None, path=None) -> Detector:
         model = load_model(model)  # an unknown model is named as such, not as a missing detector
     p = resolve_detector_path(model, path)
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
+        data = json_loads_unique(p.read_text(encoding="utf-8"))
     except (OSError, ValueError) as exc:
         raise ModelError(f"{p}: cannot read detector file ({exc}); calibrate one with "
                          "'fdf-fmu calibrate --model MODEL --faults a,b --spectra \"…\"' "
@@ -219,8 +222,10 @@ def load_detector(model=None, path=None) -> Detector:
             raise ModelError(f"{p}: field {key!r} must be a string, got {data[key]!r:.80}")
     if isinstance(model, LinearModel):
         lm = model
-    else:  # the model the caller names wins over the name recorded in the file
-        lm = load_model(model if model is not None else data.get("model", DEFAULT_MODEL))
+    elif model is not None:  # the model the caller names wins over the one recorded
+        lm = load_model(model)
+    else:
+        lm = load_model(_beside(data.get("model", DEFAULT_MODEL), p))
     recorded = data.get("model")
     # the file was written for another model than the one it is loaded with: say so in
     # every refusal, which otherwise names only a count or an input
@@ -249,7 +254,27 @@ def load_detector(model=None, path=None) -> Detector:
             lm.input_index(s)
         except ModelError as exc:
             raise DesignError(f"{p}: {exc}{other}") from None
+    digest = (settings.calibration or {}).get("model_digest")
+    if digest is not None and digest != model_digest(lm):
+        warnings.warn(DetectorWarning(
+            f"{p} was calibrated for another version of model {lm.name!r} (digest {digest}, "
+            f"the model loaded now has {model_digest(lm)}): its thresholds and diagnosis "
+            "settings were made for the other one; recalibrate (fdf-fmu calibrate "
+            f"--detector {p})"), stacklevel=2)
     return Detector(lm, bank, settings, source=str(p))
+
+
+def _beside(recorded: str, detector_path: Path):
+    """A recorded model path that no longer exists, found beside the detector file: the
+    folder holding both was moved."""
+    r = Path(recorded)
+    if r.is_absolute() and not r.is_file() and (detector_path.parent / r.name).is_file():
+        return detector_path.parent / r.name
+    return recorded
+
+
+class DetectorWarning(UserWarning):
+    """A detector file loaded with a model that differs from the one it was calibrated on."""
 
 
 def save_detector(det: Detector, path) -> Path:

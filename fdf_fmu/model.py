@@ -42,6 +42,7 @@ The reading is strict, because a typo must not silently change a model:
 from __future__ import annotations
 
 import difflib
+import hashlib
 import json
 import math
 import re
@@ -418,10 +419,36 @@ def load_model(path_or_name: str | Path = DEFAULT_MODEL) -> LinearModel:
                 f"model {str(path_or_name)!r} is neither a file nor a packaged model "
                 f"(packaged: {', '.join(available_models())})")
     try:
-        data = json.loads(p.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        data = json_loads_unique(p.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError) as exc:
         raise ModelError(f"{p}: cannot read model file: {exc}") from None
     return model_from_dict(data, source=str(p))
+
+
+def model_digest(model: "LinearModel") -> str:
+    """A digest of what the model computes with (matrices, signals and their ranges, the
+    realism keys, the envelope), not its descriptive text: what a calibration was made
+    on, so that a detector loaded with an edited model can say so."""
+    d = model.to_dict()
+    d.pop("description", None)
+    d.pop("provenance", None)
+    for key in ("states", "inputs", "outputs"):
+        d[key] = [{k: v for k, v in sig.items() if k != "description"} for sig in d[key]]
+    text = json.dumps(d, sort_keys=True, default=float)
+    return hashlib.sha256(text.encode("utf-8")).hexdigest()[:16]
+
+
+def json_loads_unique(text: str):
+    """``json.loads``, refusing an object that names a key twice (ValueError naming it):
+    json keeps the last silently, so a pasted second ``A`` would replace the first."""
+    def unique(pairs):
+        seen = set()
+        for key, _ in pairs:
+            if key in seen:
+                raise ValueError(f"key {key!r} appears twice in one object")
+            seen.add(key)
+        return dict(pairs)
+    return json.loads(text, object_pairs_hook=unique)
 
 
 #: Largest magnitude of a model matrix entry: a product of two stays finite.

@@ -59,6 +59,20 @@ def test_model_exchange_plant_agrees_to_solver_tolerance(detector, fmus):
     assert abs(me.summary["fault_degree_estimate"] - ref.summary["fault_degree_estimate"]) <= 1e-3
 
 
+def test_model_exchange_plant_flies_a_measurement_delay_as_the_cosimulation_one(detector,
+                                                                              fmus):
+    """The plant FMU's delay in communication steps is a co-simulation parameter (its
+    model-exchange instance refuses it): under model exchange the master delays the
+    outputs itself, the same way (`cosim --plant me` failed with a traceback)."""
+    delay = (0.02, 0.0, 0.03, 0.0, 0.01)
+    bias = (0.001, 0.0, -0.002, 0.0, 0.0005)
+    sc = paper_scenario(noise=0.0, duration=6.0, measurement_delay=delay, sensor_bias=bias)
+    ref = run_scenario(sc, detector)
+    me = run_cosim(sc, detector, fmus=fmus, plant_interface="ModelExchange", rtol=1e-10)
+    assert _rel_diff(me.y, ref.y) <= 1e-6
+    assert np.array_equal(me.y[:2, 0], [bias[0]] * 2)  # 2 steps late: the plant at rest
+
+
 def test_rebuild_gives_identical_model_descriptions(detector, fmus, tmp_path):
     again = build_fmus(detector, 0.01, tmp_path)
     for a, b in ((fmus.plant, again.plant), (fmus.filter, again.filter)):

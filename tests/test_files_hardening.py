@@ -79,6 +79,27 @@ def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles)
     _assert_refused(load_model, _write_json(tmp_path / "bad.json", d), ModelError, needles)
 
 
+def test_a_key_named_twice_in_a_json_file_is_refused(tmp_path):
+    """json keeps the last of two equal keys silently: a model pasted with a second A
+    was designed on it.  Model, bank, detector and campaign files refuse it by name."""
+    from fdf_fmu.campaign.config import load_campaign
+    text = json.dumps(_model_dict())
+    twice = text.replace('"A": ', '"A": [[1.0]], "A": ', 1)
+    (tmp_path / "twice.json").write_text(twice, encoding="utf-8")
+    _assert_refused(load_model, tmp_path / "twice.json", ModelError,
+                    ["key 'A' appears twice"])
+    (tmp_path / "bank.json").write_text('{"name": "b", "name": "c", "filters": []}',
+                                        encoding="utf-8")
+    _assert_refused(load_bank, tmp_path / "bank.json", DesignError, ["key 'name' appears twice"])
+    det = json.dumps(_detector_dict()).replace('"settings": {', '"settings": {"min_purity": 0.5, ', 1)
+    (tmp_path / "d.detector.json").write_text(det, encoding="utf-8")
+    _assert_refused(lambda p: load_detector(FIGHTER, path=p), tmp_path / "d.detector.json",
+                    ModelError, ["key 'min_purity' appears twice"])
+    (tmp_path / "c.json").write_text('{"name": "c", "name": "d"}', encoding="utf-8")
+    _assert_refused(load_campaign, tmp_path / "c.json", CampaignError,
+                    ["key 'name' appears twice"])
+
+
 def test_model_file_reserved_keys_and_descriptive_outputs_are_accepted(tmp_path):
     d = _model_dict()
     assert isinstance(d["outputs"], str)  # the packaged file describes its outputs in words
@@ -457,6 +478,8 @@ def test_campaign_refuses_a_duration_beyond_the_limits(tmp_path):
     (["build", "--step", "nan"], "nan"),
     # a custom scenario is fault-free: naming a surface without a degree would fly no damage
     (["simulate", "--scenario", "custom", "--fault", "rudder", "--duration", "1"], "--degree"),
+    # and no fault with a degree would drop it silently
+    (["simulate", "--fault", "none", "--degree", "0.3", "--duration", "1"], "--fault none"),
     (["analyse", "--degree", "2"], "2"),
     (["analyse", "--degree", "0"], "0"),
     # a second fault: complete, beside a first one, on another surface
@@ -627,3 +650,45 @@ def test_unusable_output_paths_are_refused_before_any_work(tmp_path, capsys, mon
         assert len(err) == 1 and needle in err[-1] and str(a_file if needle == "is a file"
                                                           else tmp_path) in err[-1], (argv, err)
     assert not (tmp_path / "o").exists() or not any((tmp_path / "o").iterdir())
+
+
+def test_calibration_too_short_for_its_manoeuvres_says_so_before_flying(tmp_path, capsys):
+    """A generated pulse manoeuvre has its own length: calibration flights shorter than
+    it were refused naming a 't' and a 'width' the user has no option for."""
+    out = tmp_path / "f16.detector.json"
+    rc = main(["calibrate", "--model", "f16_lateral_502fts", "--duration", "3",
+               "--output", str(out)])
+    err = capsys.readouterr().err
+    assert rc == 2 and not out.exists()
+    assert "calibration flights of 3 s (--duration) are too short for the 3211" in err
+    assert "give a longer duration" in err and "width" not in err
+
+
+
+def test_a_detector_finds_its_moved_model_and_notices_an_edited_one(tmp_path):
+    """A detector file records its model's absolute path: a folder moved with both still
+    loads (the model beside it); a model edited after the calibration is said, since the
+    thresholds were made for the other one."""
+    from fdf_fmu.detector import DetectorWarning
+    from fdf_fmu.model import model_digest
+    model = _model_dict()
+    d = _detector_dict()
+    folder = tmp_path / "moved"
+    folder.mkdir()
+    _write_json(folder / "plane.json", {**model, "name": "plane"})
+    d["model"] = str(tmp_path / "gone" / "plane.json")  # where it was calibrated
+    d["settings"]["calibration"]["model_digest"] = model_digest(load_model(folder / "plane.json"))
+    _write_json(folder / "plane.detector.json", d)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        det = load_detector(path=folder / "plane.detector.json")
+    assert det.model.name == "plane"
+    model["A"][0][0] *= 1.1  # edited after the calibration
+    _write_json(folder / "plane.json", {**model, "name": "plane"})
+    with pytest.warns(DetectorWarning, match="calibrated for another version of model 'plane'"):
+        load_detector(path=folder / "plane.detector.json")
+    # its descriptive text is not what the calibration computed with
+    _write_json(folder / "plane.json", {**_model_dict(), "name": "plane", "description": "renamed"})
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        load_detector(path=folder / "plane.detector.json")

@@ -39,7 +39,7 @@ same flights as before they existed):
     flight.
 ``measurement_delay``
     Seconds (every output), ``{output = seconds, ...}`` (the others 0) or
-    ``"declared"`` (the model's declared latency); multiples of the step.
+    ``"declared"`` (the model's declared latency, the default); multiples of the step.
 ``sensor_bias``
     A fraction of the model's ``sensor_bias_bound``, with a seeded random sign per
     output (``numpy.random.default_rng([scenario seed, 11])``).
@@ -106,6 +106,7 @@ import numpy as np
 from ..flight import Scenario
 from ..flight.scenario import MAX_STEPS, check_flight_memory
 from ..manoeuvres import default_manoeuvres, manoeuvre_problem
+from ..model import json_loads_unique
 from ..errors import CampaignError, ScenarioError
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
@@ -208,7 +209,9 @@ FACTORS = {
     "second_fault_onset": ("onset", SAME_ONSET),
     "actuator_lag": ("real", 0.0),
     "actuator_scale": ("real", 1.0),
-    "measurement_delay": ("delay", 0.0),
+    # the plant the model declares: a model with latency is flown with it unless a
+    # campaign says otherwise
+    "measurement_delay": ("delay", DECLARED),
     "sensor_bias": ("real", 0.0),
     "turbulence_rms": ("real", 0.0),
     "actuator_scale_error": ("real", 0.0),
@@ -498,7 +501,7 @@ def load_campaign(path=None, *, model=None) -> Campaign:
         raise CampaignError(f"{p}: cannot read campaign file: {exc.strerror or exc}") from None
     if p.suffix.lower() == ".json":
         try:
-            data = json.loads(text)
+            data = json_loads_unique(text)
         except ValueError as exc:
             raise CampaignError(f"{p}: not valid JSON: {exc}") from None
     elif p.suffix.lower() == ".toml":

@@ -72,10 +72,18 @@ def _cached_fmus(detector: Detector, h: float) -> FMUPaths:
 
 
 def _plant_outputs_me(path: Path, sc: Scenario, t, U, reals, integers, model, rtol):
-    """Plant outputs at the grid times from the model-exchange plant under CVode."""
+    """Plant outputs at the grid times from the model-exchange plant under CVode.
+
+    A measurement delay in communication steps is the co-simulation plant's parameter;
+    under model exchange the master applies it as that plant does: output ``j`` of the
+    point ``s_j`` steps back (0 before the first: the plant at rest), then its bias."""
     from fmpy import simulate_fmu
-    m = model.n_inputs
+    m, p = model.n_inputs, model.n_outputs
     h = sc.step_size
+    names = [f"measurement_delay_steps[{j + 1}]" for j in range(p)]
+    delay = [int(integers.get(n, 0)) for n in names]
+    integers = {k: v for k, v in integers.items() if k not in names}
+    bias = np.array([float(reals.get(f"sensor_bias[{j + 1}]", 0.0)) for j in range(p)])
     rows = []
     t_end = np.append(t, len(t) * h)
     for k in range(len(t)):  # piecewise constant: both ends of every hold interval
@@ -91,6 +99,11 @@ def _plant_outputs_me(path: Path, sc: Scenario, t, U, reals, integers, model, rt
     for k, tk in enumerate(t):  # at a switching instant take the row after the switch
         idx = np.flatnonzero(np.isclose(res["time"], tk, rtol=0, atol=1e-9 * max(1, h)))
         out[k] = Y[idx[-1]]
+    for j, d in enumerate(delay):
+        if d > 0:
+            clean = out[:, j] - bias[j]
+            out[:, j] = bias[j]
+            out[d:, j] += clean[:-d]
     return out
 
 

@@ -4,7 +4,7 @@
 ``SystemStructure.ssd``, the scenario's plant FMU, the filter FMU and a third, tiny
 pythonfmu FMU ``ScenarioSource`` in ``resources/``, and ``resources/fdf_fmu_ssp.json``
 (what the SSP was made from, and how its result lines up with :func:`run_cosim`).
-``fmpy.ssp.simulate_ssp(ssp, stop_time=T, step_size=h)`` with nothing else gives the
+``fmpy.ssp.simulation.simulate_ssp(ssp, stop_time=T, step_size=h)`` with nothing else gives the
 right detection, isolation and degree; :func:`simulate_ssp_scenario` aligns its rows
 with :func:`~fdf_fmu.masters.fmpy_master.run_cosim` and returns a FlightResult.
 
@@ -229,7 +229,7 @@ def _component(name: str, source: str, connectors: list[str]) -> str:
 
 def write_ssp(fmus: FMUPaths, detector: Detector, scenario: Scenario, out_path) -> Path:
     """Write the connected system (source, plant, filter) as an SSP 1.0 package that
-    plain ``fmpy.ssp.simulate_ssp(ssp, stop_time=T, step_size=h)`` simulates right.
+    plain ``fmpy.ssp.simulation.simulate_ssp(ssp, stop_time=T, step_size=h)`` simulates right.
 
     Parameters
     ----------
