@@ -576,8 +576,9 @@ def test_a_second_fault_adding_little_evidence_is_still_named():
     """F-16, its Schroeder manoeuvre: aileron 0.44 + rudder 0.29 adds only ~3 % to the
     aileron's evidence (the two signatures correlate), which the old relative pair
     penalty of 0.05 hid (the aileron alone was named, with a valid degree).  Both are
-    named at the packaged 0.02, each error bar holding its truth; at 0.05 the rudder is
-    not."""
+    named at the packaged 0.02, each error bar holding its truth; at 0.05 too since a
+    pair, once adopted, is held while its estimation window supports it (before, the
+    next deciding window that preferred the aileron undid it)."""
     from fdf_fmu.masters.inprocess import run_batch
     det = load_detector("f16_lateral_502fts")
     assert det.settings.pair_relative_penalty == 0.02
@@ -592,5 +593,62 @@ def test_a_second_fault_adding_little_evidence_is_still_named():
         assert abs(est - z) <= 3 * std  # the error bar holds the truth
         if now.summary["degree_statuses"][name] == 2:  # a valid degree is a close one
             assert abs(est - z) <= 0.05
-    assert int(before.signals["diagnosis"][-1]) == dg.DIAGNOSIS_SINGLE
-    assert not before.signals["damaged"][-1, det.model.input_names.index("rudder")]
+    assert int(before.signals["diagnosis"][-1]) == dg.DIAGNOSIS_DOUBLE
+    assert before.signals["damaged"][-1, det.model.input_names.index("rudder")]
+
+
+def test_a_relaxed_stability_airframe_with_an_integrator_gets_a_predictor():
+    """An unstable short period beside a pitch-angle integrator (a relaxed-stability
+    longitudinal model): without process noise the predictor's Riccati equation has no
+    solution (the integrator gets none), and calibration failed with scipy's 'symplectic
+    pencil' message.  The predictor is then solved with the stated noise floor on every
+    state: exact for that equation, and a stable error dynamics."""
+    from fdf_fmu.model import model_from_dict, zoh
+    m = model_from_dict({
+        "name": "relaxed", "A": [[-1.2, 1, 0], [2, -1, 0], [0, 1, 0]],
+        "B": [[-0.15, -0.35], [-12, -2], [0, 0]], "C": [[0, 1, 0], [0, 0, 1], [24.5, 0, 0]],
+        "D": [[0, 0], [0, 0], [3.06, 7.14]],
+        "states": [{"name": "alpha", "unit": "rad"}, {"name": "q", "unit": "rad/s"},
+                   {"name": "theta", "unit": "rad"}],
+        "inputs": [{"name": "elevator", "unit": "rad"}, {"name": "flaperon", "unit": "rad"}],
+        "outputs": [{"name": "q_meas", "unit": "rad/s"}, {"name": "theta_meas", "unit": "rad"},
+                    {"name": "nz", "unit": "g", "min": -5, "max": 9}]})
+    h, std = 0.01, np.array([0.000873, 0.000873, 0.005])
+    Phi, _ = zoh(m.A, m.B, h)
+    R = np.diag(std ** 2)
+    with pytest.raises((ValueError, np.linalg.LinAlgError)):
+        scipy.linalg.solve_discrete_are(Phi.T, m.C.T, np.zeros((3, 3)), R)
+    dm = dg.DiagnosisModel(m, [0, 1], h, std, 0.0, 0.5, 200, 20, 30)
+    floor = dg.PROCESS_NOISE_FLOOR * std.min() ** 2 * h
+    assert dm.process_noise_floor == pytest.approx(floor, rel=1e-12)
+    P = scipy.linalg.solve_discrete_are(Phi.T, m.C.T, floor * np.eye(3), R)
+    S = m.C @ P @ m.C.T + R
+    np.testing.assert_allclose(dm.K, Phi @ P @ m.C.T @ np.linalg.inv(S), rtol=1e-9, atol=0)
+    assert np.abs(np.linalg.eigvals(dm.G)).max() < 1.0
+    # a model whose equation is solvable keeps its exact predictor
+    fighter = load_detector().model
+    ok = dg.DiagnosisModel(fighter, [0, 1], h, np.full(5, 1e-3), 0.0, 0.5, 200, 20, 30)
+    assert ok.process_noise_floor == 0.0
+
+
+def test_a_weak_second_fault_is_held_once_adopted():
+    """F-16, rudder 0.23 + aileron 0.42 (models/campaigns/f16.toml, double flight 211):
+    in 2 s windows the rudder adds about as much evidence as model error can, and the
+    diagnosis flipped between the pair and the aileron alone, ending with the aileron
+    and a *valid* Ẑ = 0.374 ± 0.017 for a true 0.415 (2.4 σ off).  A standing pair now
+    gives way to its own surface only when its estimation window no longer supports it:
+    the flight ends a double, both surfaces named."""
+    from pathlib import Path
+    from fdf_fmu.campaign import load_campaign
+    from fdf_fmu.campaign.engine import campaign_detector
+    from fdf_fmu.masters.inprocess import run_batch
+    c = load_campaign(Path(__file__).resolve().parent.parent / "models" / "campaigns" / "f16.toml")
+    sc = next(sc for _, g, sc in c.scenarios() if sc.seed == 400211)
+    assert (sc.fault_surface, round(sc.fault_degree, 3)) == ("rudder", 0.231)
+    assert (sc.extra_faults[0][0], round(sc.extra_faults[0][1], 3)) == ("aileron", 0.415)
+    res = run_batch([sc], campaign_detector(c), record=True)[0]
+    assert int(res.signals["diagnosis"][-1]) == dg.DIAGNOSIS_DOUBLE
+    assert res.signals["damaged"][-1].all()  # aileron and rudder
+    for name, z in (("aileron", sc.extra_faults[0][1]), ("rudder", sc.fault_degree)):
+        est, std = res.summary["degrees"][name], res.summary["degree_stds"][name]
+        assert abs(est - z) <= 3 * std, (name, est, std)

@@ -9,6 +9,7 @@ built with ``tests/fmil.py``) and libcosim (libcosimpy, with the plant FMU).
 """
 
 import json
+import re
 import shutil
 import struct
 import subprocess
@@ -444,9 +445,21 @@ def test_same_contract_as_the_pythonfmu_filter(native, fmus):
     py = fmpy.read_model_description(str(fmus.filter))
     nat = native["md"]
     fields = ("name", "valueReference", "type", "causality", "variability", "initial",
-              "unit", "min", "max", "start", "description")
+              "unit", "min", "max", "start")
     assert [tuple(getattr(v, f) for f in fields) for v in nat.modelVariables] == \
         [tuple(getattr(v, f) for f in fields) for v in py.modelVariables]
+    # the same descriptions, but where the native FMU behaves otherwise: it refuses
+    # another step size and another value of a setting that sizes its tables
+    from fdf_fmu.runtime.settings import DIAGNOSIS_STRUCTURE
+    for n, p in zip(nat.modelVariables, py.modelVariables):
+        if n.name in DIAGNOSIS_STRUCTURE:
+            assert n.description == p.description + (
+                "; fixed when this FMU was built: another value is refused with fmi2Error "
+                "(rebuild to change it)"), n.name
+        elif n.name == "design_step_size":
+            assert "re-discretised" in p.description and "refused" in n.description
+        else:
+            assert n.description == p.description, n.name
     # the start texts are the contract's values exactly (pythonfmu wrote 16 digits:
     # model_error_level was 1-2 ulp off the value the slave runs with)
     from fdf_fmu.fmu.interface import filter_interface
@@ -462,9 +475,15 @@ def test_same_contract_as_the_pythonfmu_filter(native, fmus):
         with zipfile.ZipFile(fmu) as zf:
             root = ET.fromstring(zf.read("modelDescription.xml"))
         return [(c.get("name"), c.get("description")) for c in root.iter("Category")]
-    assert categories(native["fmu"]) == categories(fmus.filter)
-    assert {"logStatusError", "logStatusDiscard", "logEvents"} <= {
-        n for n, _ in categories(native["fmu"])}
+    from fdf_fmu.fmu.interface import GLUE_LOG_CATEGORIES, LOG_CATEGORIES
+    assert categories(native["fmu"]) == list(GLUE_LOG_CATEGORIES.items())
+    assert categories(fmus.filter) == list(LOG_CATEGORIES.items())
+    assert set(GLUE_LOG_CATEGORIES) <= set(LOG_CATEGORIES)
+    # the glue logs under exactly the categories the C FMUs declare
+    from fdf_fmu.fmu.native import _C_DIR
+    glue = (_C_DIR / "fmi2_glue.c").read_text()
+    names = re.search(r"category_names\[N_CATEGORIES\] = \{([^}]*)\}", glue).group(1)
+    assert re.findall(r'"(\w+)"', names) == list(GLUE_LOG_CATEGORIES)
 
 
 def _instance(native):
@@ -1038,4 +1057,126 @@ def test_a_set_with_one_bad_reference_sets_nothing(native, fmus, which):
         assert "unknown value reference 1000000" in inst.log_text()
         assert inst.call("getReal", good) == before
     finally:
+        inst.close()
+
+
+def _single_fault_state(native, detector):
+    """An instance that has flown the paper flight until the diagnosis names a single
+    fault, and its serialised state."""
+    from fdf_fmu.flight import paper_scenario
+    U, Y, _ = _flights(detector, [paper_scenario(duration=7.0)])
+    inst = _instance(native)
+    vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+    for k in range(U.shape[1]):
+        inst.call("setReal", vin, list(U[0, k]) + list(Y[0, k]))
+        inst.call("doStep", k * H, H)
+    assert inst.read({"Integer": [inst.variables["diagnosis"]]})["diagnosis"] == 1
+    return inst, bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+
+
+def test_a_forged_state_whose_hypothesis_contradicts_its_code_is_refused(native, detector):
+    """A resealed state (digest recomputed) naming a single fault with a pair's
+    hypothesis was accepted and read past the end of a table when published; so was a
+    window age no step can reach.  Both are refused, naming the field."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst, blob = _single_fault_state(native, detector)
+    try:
+        # the adopted and pending single (the left tail, hypothesis 2) and detected, as
+        # the state's consecutive ints dg_hyp, dg_code, dg_pend_hyp, dg_pend_code, dg_detected
+        decided = struct.pack("<5i", 2, 1, 2, 1, 1)
+        at = blob.find(decided)
+        assert at > 0 and blob.find(decided, at + 1) < 0
+        pair = blob[:at] + struct.pack("<i", 7) + blob[at + 4:]
+        assert inst.status("deSerializeFMUstate", resealed(pair)) == ERROR
+        assert "'dg_hyp' holds 7" in inst.log_text() and "dg_code 1" in inst.log_text()
+        assert "dg_hyp" in inst.get_string("error_message")
+        inst.call("reset")
+        inst.initialize(0.0)
+        # the window ages precede these ints: the last window's is the int before dg_est_age
+        aged = blob[:at - 8] + struct.pack("<i", 2 ** 31 - 1) + blob[at - 4:]
+        assert inst.status("deSerializeFMUstate", resealed(aged)) == ERROR
+        assert "'dg_age' holds 2147483647" in inst.log_text()
+        inst.call("reset")
+        inst.initialize(0.0)
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", blob)) == OK
+    finally:
+        inst.close()
+
+
+def test_status_queries_after_a_discarded_step_keep_the_filter_usable(native):
+    """FMI 2.0 (4.2.3) lets a master ask fmi2Terminated after a discarded step (the FMU
+    Compliance Checker does on every one): it is answered, a status the FMU does not
+    have is fmi2Discard, and neither puts the filter in the error state."""
+    from fmpy.fmi2 import fmi2DoStepStatus, fmi2PendingStatus, fmi2Terminated
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    inst = _instance(native)
+    try:
+        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        inst.call("setReal", vin, [0.0] * 9 + [float("nan")])
+        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert inst.call("getBooleanStatus", fmi2Terminated) is False
+        assert inst.status("getStatus", fmi2DoStepStatus) == DISCARD
+        assert inst.status("getStringStatus", fmi2PendingStatus) == DISCARD
+        assert inst.call("getRealStatus", 2) == H  # fmi2LastSuccessfulTime
+        inst.call("setReal", vin, [0.0] * 10)
+        assert inst.status("doStep", H, H) == OK
+    finally:
+        inst.close()
+
+
+def test_a_refused_set_sets_none_of_its_values(native):
+    """One bad parameter value in a multi-value set: nothing of the call is set (the
+    good value was stored before), and doStep is refused until it is set validly."""
+    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK
+    inst = _instance(native)
+    try:
+        vrs = [inst.vr["threshold_scale"], inst.vr["min_purity"]]
+        before = inst.call("getReal", vrs)
+        assert inst.status("setReal", vrs, [2.5, 5.0]) == ERROR
+        assert inst.call("getReal", vrs) == before
+        assert "min_purity" in inst.log_text() and "nothing of this call" in inst.log_text()
+        assert inst.status("doStep", 0.0, H) == DISCARD
+        inst.call("setReal", vrs, [2.5, 0.9])
+        assert inst.call("getReal", vrs) == [2.5, 0.9]
+        assert inst.status("doStep", H, H) == OK
+    finally:
+        inst.close()
+
+
+def test_debug_logging_follows_its_categories(native):
+    """fmi2SetDebugLogging (FMI 2.0, 2.1.5): on with categories, only those (fmi2Error
+    messages always); on without, all; an unknown category is refused by name."""
+    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR
+    inst = _instance(native)
+    try:
+        vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        nan = [0.0] * 9 + [float("nan")]
+        inst.call("setDebugLogging", True, ["logStatusError"])
+        inst.call("setReal", vin, nan)
+        n = len(inst.messages)
+        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert len(inst.messages) == n  # the discard not logged
+        assert "y[5]" in inst.get_string("error_message")  # but still said
+        inst.call("setDebugLogging", True, [])
+        assert inst.status("doStep", H, H) == DISCARD
+        assert inst.messages[-1][1] == "logStatusDiscard"
+        assert inst.status("setDebugLogging", True, ["logEverything"]) == ERROR
+        assert inst.messages[-1][1] == "logStatusError" and "'logEverything'" in inst.messages[-1][2]
+    finally:
+        inst.close()
+
+
+def test_a_state_of_another_fmu_is_refused_in_memory_too(native, fmus):
+    """An in-memory state carries the build's header: another FMU's state handed to
+    fmi2SetFMUstate is refused by its header (a plant state read past the end before)."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance
+    inst = _instance(native)
+    plant = FmuInstance(fmus.plant, "plant")
+    try:
+        plant.initialize(0.0)
+        foreign = plant.call("getFMUstate")
+        assert inst.status("setFMUstate", foreign) == ERROR
+        assert "bad header" in inst.log_text() or "another build" in inst.log_text()
+    finally:
+        plant.close()
         inst.close()

@@ -834,3 +834,33 @@ def test_input_start_lies_in_a_range_that_excludes_zero(tmp_path):
     _, G = zoh(model.A, model.B, H)
     assert fmu.getReal(built.vr.y) == pytest.approx([G[0, 0] * 0.1], rel=1e-14)
     fmu.freeInstance()
+
+
+def test_a_delayed_cosimulation_state_is_refused_by_a_model_exchange_instance(fighter):
+    """A delay in communication steps needs co-simulation: setting one on a
+    model-exchange instance is refused, and so is restoring a co-simulation state that
+    carries one (its output stayed at 0 for the whole run)."""
+    log = LogCapture()
+    cs = fighter.instance(log, name="cs_delay")
+    cs.setupExperiment(startTime=0.0)
+    cs.enterInitializationMode()
+    cs.setInteger([fighter.vr.measurement_delay_steps[0]], [3])
+    state = cs.getFMUstate()  # in initializationMode, a state both kinds of instance have
+    me = fighter.instance(log, cls=FMU2Model, name="me_delay")
+    me.setupExperiment(startTime=0.0)
+    me.enterInitializationMode()
+    expect_error(lambda: me.setFMUstate(state), "measurement_delay_steps[1] = 3",
+                 "model-exchange instance", log=log)
+    cs.freeFMUstate(state)
+    me.freeInstance()
+    cs.freeInstance()
+
+
+def test_a_delay_beyond_the_plant_delay_line_is_refused_before_anything_is_built():
+    """`build` wrote three FMUs and two cross-check folders before refusing a 3 s delay;
+    the check is now its own, named by output, and run first (build, cosim)."""
+    from fdf_fmu.fmu.interface_plant import MAX_DELAY_STEPS, check_plant_delays
+    check_plant_delays(["alpha", "q"], [MAX_DELAY_STEPS, 0], 0.01)
+    with pytest.raises(ScenarioError, match=r"output 'q' is declared 300 steps late at "
+                       r"h = 0.01 s \(3 s\): the plant FMU emulates at most 100 steps"):
+        check_plant_delays(["alpha", "q"], [0, 300], 0.01)

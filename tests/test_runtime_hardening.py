@@ -265,6 +265,14 @@ def test_state_round_trip_is_bit_identical(detector, paper_data, isolated_state)
     ("format_version", np.array(1), r"format_version 1 is not supported"),
     ("settings_json", np.frombuffer(b'{"window_time": "0.4"}', np.uint8),
      r"window_time must be a number"),
+    # the diagnosis: a hypothesis its code cannot carry (the state names a single fault),
+    # a window age no step reaches, a count beyond the native FMU's C int, a detection
+    # without its time
+    ("dg_hyp", np.array([7]), r"'dg_hyp' holds 7: with dg_code 1 it must be in 1\.\.5"),
+    ("dg_pend_hyp", np.array([0]), r"'dg_pend_hyp' holds 0: with dg_pend_code 1"),
+    ("dg_age", np.full((1, 20), 2 ** 31 - 1), r"'dg_age' holds 2147483647: window 0's age"),
+    ("dg_est_age", np.array([2 ** 31]), r"'dg_est_age' holds 2147483648"),
+    ("dg_detection_time", np.array([np.nan]), r"'dg_detection_time' holds nan"),
 ])
 def test_forged_state_fields_are_refused(detector, isolated_state, field, value, message):
     k = detector.kernel(H)

@@ -30,7 +30,7 @@ import numpy as np
 __all__ = ["InterfaceVariable", "FilterInterface", "FilterOutputs", "SurfaceOrder",
            "filter_interface", "decode_outputs", "output_variable_names", "NO_ESTIMATE",
            "NOT_DETECTED", "SURFACE_OUTPUTS", "SENTINEL_OUTPUTS", "SCALAR_OUTPUTS",
-           "LOG_CATEGORIES"]
+           "LOG_CATEGORIES", "GLUE_LOG_CATEGORIES"]
 
 NO_ESTIMATE = -1.0
 """Value of ``fault_degree[k]``, ``fault_degree_std[k]`` and ``fault_degree_paper[k]``
@@ -38,15 +38,22 @@ when there is no estimate (NaN inside the kernel)."""
 NOT_DETECTED = -1.0
 """Value of ``detection_time`` and ``isolation_time`` before the event (NaN inside)."""
 
-#: The filter FMUs' log categories (both declare these, and log every message under the
-#: one of its status; fmi2OK messages under ``logEvents``).
-LOG_CATEGORIES = {
+#: The C FMUs' log categories (the native filter and the plant; ``fmi2_glue.c`` logs every
+#: message under the one of its status, fmi2OK messages under ``logEvents``, and always
+#: logs fmi2Error messages).
+GLUE_LOG_CATEGORIES = {
+    "logEvents": "fmi2OK messages (with loggingOn)",
     "logStatusWarning": "fmi2Warning: a warning, such as a u/y pairing skew",
-    "logStatusDiscard": "fmi2Discard: a doStep whose sample was not used or that was refused",
+    "logStatusDiscard": "fmi2Discard: a doStep whose sample was not used, or a status this "
+                        "FMU does not provide",
+    "logStatusError": "fmi2Error: a refused call (always logged)",
+}
+#: The pythonfmu filter FMU's: the same, and pythonfmu's own fatal category.
+LOG_CATEGORIES = {
+    **GLUE_LOG_CATEGORIES,
     "logStatusError": "fmi2Error: a refused call (the pythonfmu FMU returns fmi2OK, see "
                       "its documentation)",
     "logStatusFatal": "fmi2Fatal: an exception of the pythonfmu runtime",
-    "logEvents": "fmi2OK messages",
 }
 
 

@@ -53,7 +53,7 @@ from ..model import LinearModel, Signal
 from .packaging import ratio_unit, xml_text
 
 __all__ = ["PlantVariable", "plant_variables", "plant_layout", "plant_parameter_values",
-           "SURFACE_NUMBERING", "STATE_BOUND", "MAX_DELAY_STEPS"]
+           "SURFACE_NUMBERING", "STATE_BOUND", "MAX_DELAY_STEPS", "check_plant_delays"]
 
 #: Largest ``measurement_delay_steps[j]`` of the plant FMU (its ring buffer's length).
 MAX_DELAY_STEPS = 100
@@ -368,6 +368,18 @@ def plant_parameter_values(nominal: LinearModel, plant: LinearModel, fault_surfa
     values.update(_effect_values(nominal, values, second_fault, measurement_delay_steps,
                                  sensor_bias))
     return values
+
+
+def check_plant_delays(output_names, delay_steps, h: float) -> None:
+    """Measurement delays (per output, in steps of ``h``) that fit the plant FMU's delay
+    line (:data:`MAX_DELAY_STEPS` communication steps), or ScenarioError naming the
+    output: checked before a build or a co-simulation writes anything."""
+    for name, steps in zip(output_names, delay_steps):
+        if steps > MAX_DELAY_STEPS:
+            raise ScenarioError(
+                f"output {name!r} is declared {steps} steps late at h = {h:g} s "
+                f"({steps * h:g} s): the plant FMU emulates at most {MAX_DELAY_STEPS} steps "
+                f"of measurement delay ({MAX_DELAY_STEPS * h:g} s at this step)")
 
 
 def _effect_values(nominal, values, second_fault, delay_steps, bias) -> dict:

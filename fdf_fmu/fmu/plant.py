@@ -82,6 +82,7 @@ import numpy as np
 from ..errors import PlantFMUBuildError
 from ..model import LinearModel
 from . import packaging
+from .interface import GLUE_LOG_CATEGORIES
 from .interface_plant import (MAX_DELAY_STEPS, STATE_BOUND, SURFACE_NUMBERING, PlantVariable,
                               plant_layout, plant_variables)
 
@@ -446,7 +447,7 @@ def _model_description(model: LinearModel, variables, identifier: str, guid: str
         scalar_variables=_lines(_scalar_variables(variables, idx)),
         outputs=_lines(_output_unknowns(model, idx)),
         derivatives=_lines(_derivative_unknowns(idx)),
-        initial_unknowns=_lines(_initial_unknowns(idx)))
+        initial_unknowns=_lines(_initial_unknowns(idx)), log_categories=GLUE_LOG_CATEGORIES)
 
 
 def _documentation(model: LinearModel, variables, identifier: str, model_name: str,

@@ -35,7 +35,10 @@ normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
 ``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
 An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
 revised only by a hypothesis that beats it by the margin in the deciding window, and
-neither it nor a standing ambiguity is undone by an outcome of no fault.
+neither it nor a standing ambiguity is undone by an outcome of no fault.  A standing pair
+gives way to one of its own surfaces only when its estimation window no longer supports
+the second one (:func:`_pair_support`): a 2 s window cannot tell a weak second fault from
+model error, a long one can.
 
 After adoption the degrees come from an estimation window anchored at the deciding
 window's start that grows while the diagnosis stands: GLS with the nuisances, standard
@@ -149,7 +152,7 @@ class DiagnosisModel:
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
-        P = scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd, R)
+        P, self.process_noise_floor = _predictor_covariance(Phi, C, Qd, R, h)
         S = C @ P @ C.T + R
         K = Phi @ P @ C.T @ np.linalg.inv(S)  # predictor gain: x̂' = Φ x̂ + Γ u + K ε
         self.h = h
@@ -212,6 +215,25 @@ class DiagnosisModel:
         self.n_windows = self.window_steps // self.spacing_steps
         self.start_steps = L * -(-int(fill_steps) // L)  # whole blocks
         self.WC = self.W @ C
+
+
+#: With no process noise the predictor's Riccati equation has no solution when a mode on
+#: the unit circle gets none (an integrator such as the pitch angle beside an unstable
+#: short period): then every state gets a random walk of this fraction of the smallest
+#: sensor-noise variance per second, far below anything a flight can tell.
+PROCESS_NOISE_FLOOR = 1e-6
+
+
+def _predictor_covariance(Phi, C, Qd, R, h):
+    """The predictor's steady-state error covariance and the process-noise floor it
+    needed (0: none): ``solve_discrete_are`` as it is, else with
+    :data:`PROCESS_NOISE_FLOOR` added to every state."""
+    try:
+        return scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd, R), 0.0
+    except (ValueError, np.linalg.LinAlgError):
+        floor = PROCESS_NOISE_FLOOR * float(np.min(np.diag(R))) * h
+        P = scipy.linalg.solve_discrete_are(Phi.T, C.T, Qd + floor * np.eye(len(Phi)), R)
+        return P, floor
 
 
 def _sampled_model(model, h, rms, tau):
@@ -497,6 +519,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new.update(flushed)
     new.update(dec)
     new = _restart_expired(dm, new)
+    new = _unsupported_pairs(dm, s, new, t)
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
             new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
@@ -863,6 +886,13 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
                        ((code == DIAGNOSIS_SINGLE) | (code == DIAGNOSIS_DOUBLE)) & beats
                        | (code == DIAGNOSIS_MISMATCH),
                        (prev.code != DIAGNOSIS_AMBIGUOUS) | (code != DIAGNOSIS_NOMINAL))
+    # nor does a deciding window undo a standing pair in favour of one of its own
+    # surfaces while the pair's estimation window supports it (_pair_support)
+    inside = _within_standing_pair(dm, prev, code, hyp)
+    if inside.any():
+        held, _ = _pair_support(dm, s, flushed["est_gram"], flushed["est_energy"],
+                                flushed["est_age"], prev.hyp)
+        allowed &= ~(inside & held)
     changed = (code != prev.code) | (hyp != prev.hyp) | (
         (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
     adopt = confirmed & allowed & changed
@@ -884,6 +914,56 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
             "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
             "decided_time": np.where(adopt, t, prev.decided_time),
             "pend_hyp": hyp, "pend_code": code, "pend_time": pend_time}
+
+
+def _within_standing_pair(dm, prev, code, hyp):
+    """Flights whose standing double would become a single of one of its own surfaces."""
+    inside = ~np.any(dm.members[hyp] & ~dm.members[prev.hyp], axis=1)
+    return (prev.code == DIAGNOSIS_DOUBLE) & (code == DIAGNOSIS_SINGLE) & inside
+
+
+def _pair_support(dm, s, est_gram, est_energy, est_age, hyp):
+    """Whether the estimation window still supports each standing pair ``hyp``: the pair
+    adds at least ``diagnosis_penalty + pair_relative_penalty / 2`` times the better
+    single's evidence (half the adoption's, for hysteresis), or the window is younger
+    than ``diagnosis_min_window``; and that single's hypothesis.  (B,) bool and int; no
+    pair: True."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _, _ = _eliminate(dm, est_gram)
+        lam = _hypothesis_fits(dm, Ms, ms)[0]
+    evidence = lam / model_error_scale(s, est_energy)[:, None]
+    r = np.arange(len(hyp))
+    slots = dm.slots[hyp]
+    i, j = np.maximum(slots[:, 0], 0), np.maximum(slots[:, 1], 0)
+    e_i, e_j, e_pair = evidence[r, i], evidence[r, j], evidence[r, np.maximum(hyp - 1, 0)]
+    e1 = np.maximum(e_i, e_j)
+    adds = e_pair - e1 >= s.diagnosis_penalty + 0.5 * s.pair_relative_penalty * e1
+    held = (slots[:, 1] < 0) | (est_age < dm.min_steps) | adds
+    return held, 1 + np.where(e_i >= e_j, i, j)
+
+
+def _unsupported_pairs(dm, s, new: dict, t) -> dict:
+    """A standing double gives way to the better of its two singles when its estimation
+    window, once a diagnosis window long, no longer supports the second surface
+    (:func:`_pair_support`).  The estimation window is kept: the single is nested in the
+    pair.
+
+    Why the estimation window: in a diagnosis window the free response absorbs much of a
+    slow surface's signature, and model error alone can give a wrong pair a few per cent
+    more evidence than the true single, as much as a true weak second fault adds; in a
+    window from the onset to the end the two are an order of magnitude apart
+    (``docs/theory.md`` §13)."""
+    pair = (new["code"] == DIAGNOSIS_DOUBLE) & (new["est_age"] >= dm.window_steps)
+    if not pair.any():
+        return new
+    held, single = _pair_support(dm, s, new["est_gram"], new["est_energy"], new["est_age"],
+                                 new["hyp"])
+    down = pair & ~held
+    if not down.any():
+        return new
+    return dict(new, hyp=np.where(down, single, new["hyp"]),
+                code=np.where(down, DIAGNOSIS_SINGLE, new["code"]),
+                decided_time=np.where(down, t, new["decided_time"]))
 
 
 def _withdrawn(dm, s, new: dict) -> dict:

@@ -53,6 +53,9 @@ SNAP_TOLERANCE = 1e-9
 #: A new step within this relative distance of a designed one keeps that design's gains
 #: over the exact model of the new step (see ``DetectorKernel._discretisation``).
 REUSE_TOLERANCE = 0.02
+#: Most samples a restored state's diagnosis windows may count (2^30: 124 days at 10 ms;
+#: the native FMU counts them in a C int).
+MAX_STATE_AGE = 2 ** 30
 
 
 @dataclass(eq=False, slots=True)
@@ -487,6 +490,7 @@ class DetectorKernel:
         settings = DetectorSettings.from_dict(settings)
         settings.validate(len(self.surface_names), self.model.n_outputs, len(self.bank.filters))
         _check_fields(fields, len(self.surface_names))
+        _check_window_ages(fields["dg_age"], self._context(self.step_size).dm)
         S = np.zeros((self.batch, self._S.width))
         lay = self._S
         S[:, lay.Sa], S[:, lay.Su], S[:, lay.Sp], S[:, lay.Sr] = (
@@ -983,13 +987,49 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
         ok = (f[k] >= 0) & (f[k] <= hi)
         if not np.all(ok):
             bad(k, int(f[k][~ok][0]), f"must be in 0..{hi}")
-    if np.any(f["dg_est_age"] < 0):
-        bad("dg_est_age", int(f["dg_est_age"][f["dg_est_age"] < 0][0]), "must be >= 0")
+    for code, hyp in (("dg_code", "dg_hyp"), ("dg_pend_code", "dg_pend_hyp")):
+        _check_hypothesis(f[code], f[hyp], code, hyp, q, bad)
+    age = f["dg_est_age"]
+    if np.any((age < 0) | (age > MAX_STATE_AGE)):
+        bad("dg_est_age", int(age[(age < 0) | (age > MAX_STATE_AGE)][0]),
+            "must be a sample count in 0..2^30")
+    t, detected = f["dg_detection_time"], f["dg_detected"].astype(bool)
+    if np.any(detected == np.isnan(t)):
+        bad("dg_detection_time", float(t[detected == np.isnan(t)][0]),
+            "must be nan exactly while no fault was adopted (dg_detected 0)")
     for k in ("dg_decided_time", "dg_pend_time", "dg_detection_time"):
         a = f[k]
         ok = np.isnan(a) | (np.isfinite(a) & (a >= 0))
         if not np.all(ok):
             bad(k, float(a[~ok][0]), "must be nan or finite and >= 0")
+
+
+def _check_hypothesis(code, hyp, code_name, hyp_name, q, bad) -> None:
+    """An adopted (or pending) hypothesis fits its code: nominal and model mismatch carry
+    none, a single fault a surface, a double fault a pair, an ambiguous outcome any (the
+    first at the top)."""
+    n_hyp = 1 + q + q * (q - 1) // 2
+    lo = np.select([code == dgn.DIAGNOSIS_SINGLE, code == dgn.DIAGNOSIS_DOUBLE,
+                    code == dgn.DIAGNOSIS_AMBIGUOUS], [1, q + 1, 1], 0)
+    hi = np.select([code == dgn.DIAGNOSIS_SINGLE, (code == dgn.DIAGNOSIS_DOUBLE)
+                    | (code == dgn.DIAGNOSIS_AMBIGUOUS)], [q, n_hyp - 1], 0)
+    wrong = (hyp < lo) | (hyp > hi)
+    if np.any(wrong):
+        k = np.flatnonzero(wrong)[0]
+        bad(hyp_name, int(hyp[k]), f"with {code_name} {int(code[k])} it must be in "
+            f"{int(lo[k])}..{int(hi[k])}")
+
+
+def _check_window_ages(age, dm) -> None:
+    """Every window's age within its life: a window not started counts down to its
+    start, a started one restarts when it has lived ``window_steps``."""
+    first = -(dm.start_steps + np.arange(dm.n_windows) * dm.spacing_steps)
+    wrong = (age < first) | (age >= dm.window_steps)
+    if np.any(wrong):
+        b, w = np.argwhere(wrong)[0]
+        raise KernelInputError(
+            f"kernel state field 'dg_age' holds {int(age[b, w])!r}: window {w}'s age must be "
+            f"in {int(first[w])}..{dm.window_steps - 1}")
 
 
 def _vector(v, n, name, names):

@@ -374,6 +374,40 @@ static int anchor_window(const int *age, double t, double h, double evidence, in
     return found >= 0 ? found : fallback;
 }
 
+/* Whether the estimation window of st still supports the pair hyp: the pair adds at
+ * least diagnosis_penalty + pair_relative_penalty / 2 times the better single's evidence,
+ * or the window is younger than diagnosis_min_window; that single's hypothesis in
+ * *single (runtime/diagnosis.py _pair_support).  Not a pair: supported. */
+static int pair_supported(const FdfState *st, int hyp, int *single)
+{
+    const double *s = st->settings;
+    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, lam[H1], Z[2 * H1], V[2 * H1];
+    double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate, e_i, e_j, e1, e_pair;
+    int tied[FDF_DG_NPAIR + 1], i = fdf_dg_slots[2 * hyp], j = fdf_dg_slots[2 * hyp + 1];
+    if (j < 0) {
+        *single = hyp;
+        return 1;
+    }
+    eliminate(st->dg_est_gram, Ms, ms, &rss0, &n_eff);
+    hypothesis_fits(Ms, ms, lam, Z, V, tied);
+    inflate = 1.0 + kappa * kappa * st->dg_est_energy;
+    e_i = lam[i] / inflate;
+    e_j = lam[j] / inflate;
+    e_pair = lam[hyp - 1] / inflate;
+    e1 = isnan(e_i) || isnan(e_j) ? NAN : e_i >= e_j ? e_i : e_j;  /* numpy's maximum */
+    *single = 1 + (e_i >= e_j ? i : j);
+    return st->dg_est_age < steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW])
+           || e_pair - e1 >= s[FDF_P_DIAGNOSIS_PENALTY]
+                             + 0.5 * s[FDF_P_PAIR_RELATIVE_PENALTY] * e1;
+}
+
+/* Whether the single hyp is one of the surfaces of the pair pair. */
+static int inside_pair(int hyp, int pair)
+{
+    return hyp >= 1 && hyp <= FDF_Q
+           && (fdf_dg_slots[2 * pair] == hyp - 1 || fdf_dg_slots[2 * pair + 1] == hyp - 1);
+}
+
 /* Confirmation and revision: the adopted diagnosis after this evaluation
  * (runtime/diagnosis.py _adopt); next holds the windows and the estimation window as
  * updated by this block, and prev's decision fields. */
@@ -397,6 +431,13 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     /* nor does no fault undo a standing ambiguity (damage does not heal) */
     if (prev->dg_code == AMBIGUOUS && code == NOMINAL)
         allowed = 0;
+    /* nor does a deciding window undo a standing pair in favour of one of its own surfaces
+     * while the pair's estimation window (next's, updated by this block) supports it */
+    if (prev->dg_code == DOUBLE && code == SINGLE && inside_pair(hyp, prev->dg_hyp)) {
+        int single;
+        if (pair_supported(next, prev->dg_hyp, &single))
+            allowed = 0;
+    }
     changed = code != prev->dg_code || hyp != prev->dg_hyp;
     for (k = 0; k < FDF_Q && code == AMBIGUOUS; k++)
         changed |= out->candidate[k] != prev->dg_candidate[k];
@@ -751,6 +792,16 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     windows_outcome(s, next, min_steps, work);
     adopt(prev, next, out, prev->t, step->h);
     restart_expired(next);
+    /* a standing pair its estimation window, a diagnosis window long, no longer supports
+     * gives way to the better of its singles, the window kept (_unsupported_pairs) */
+    if (next->dg_code == DOUBLE && next->dg_est_age >= FDF_DG_WINDOW_STEPS) {
+        int single;
+        if (!pair_supported(next, next->dg_hyp, &single)) {
+            next->dg_hyp = single;
+            next->dg_code = SINGLE;
+            next->dg_decided_time = prev->t;
+        }
+    }
     if (next->dg_hyp != 0) {
         double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
         int k, young_window = next->dg_est_age < min_steps;
@@ -834,6 +885,21 @@ void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u
 }
 
 /* The diagnosis fields of a restored state (runtime/kernel.py _check_diagnosis_fields). */
+/* Whether an adopted (or pending) hypothesis fits its code (runtime/kernel.py
+ * _check_hypothesis): nominal and model mismatch carry none, a single fault a surface, a
+ * double fault a pair, an ambiguous outcome any (the first at the top). */
+static int hypothesis_problem(int code, int hyp, const char *code_name, const char *hyp_name,
+                              char *why, size_t size)
+{
+    int lo = code == SINGLE ? 1 : code == DOUBLE ? FDF_Q + 1 : code == AMBIGUOUS ? 1 : 0;
+    int hi = code == SINGLE ? FDF_Q : code == DOUBLE || code == AMBIGUOUS ? FDF_DG_H - 1 : 0;
+    if (hyp >= lo && hyp <= hi)
+        return 0;
+    snprintf(why, size, "kernel state field '%s' holds %d: with %s %d it must be in %d..%d",
+             hyp_name, hyp, code_name, code, lo, hi);
+    return 1;
+}
+
 int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
 {
     static const char *const fmt = "kernel state field '%s' holds %.17g: %s";
@@ -875,8 +941,25 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         if (st->dg_candidate[k] != 0 && st->dg_candidate[k] != 1)
             return snprintf(why, size, fmt, "dg_candidate", (double)st->dg_candidate[k],
                             "must be 0 or 1"), 1;
-    if (st->dg_est_age < 0)
-        return snprintf(why, size, fmt, "dg_est_age", (double)st->dg_est_age, "must be >= 0"), 1;
+    if (hypothesis_problem(st->dg_code, st->dg_hyp, "dg_code", "dg_hyp", why, size) ||
+        hypothesis_problem(st->dg_pend_code, st->dg_pend_hyp, "dg_pend_code", "dg_pend_hyp",
+                           why, size))
+        return 1;
+    if (st->dg_est_age < 0 || st->dg_est_age > FDF_DG_MAX_AGE)
+        return snprintf(why, size, fmt, "dg_est_age", (double)st->dg_est_age,
+                        "must be a sample count in 0..2^30"), 1;
+    for (k = 0; k < FDF_NW; k++) {  /* a window not started counts down to its start */
+        int first = -(FDF_DG_START_STEPS + k * FDF_DG_SPACING_STEPS);
+        if (st->dg_age[k] < first || st->dg_age[k] >= FDF_DG_WINDOW_STEPS) {
+            char what[96];
+            snprintf(what, sizeof what, "window %d's age must be in %d..%d", k, first,
+                     FDF_DG_WINDOW_STEPS - 1);
+            return snprintf(why, size, fmt, "dg_age", (double)st->dg_age[k], what), 1;
+        }
+    }
+    if (st->dg_detected != !isnan(st->dg_detection_time))
+        return snprintf(why, size, fmt, "dg_detection_time", st->dg_detection_time,
+                        "must be nan exactly while no fault was adopted (dg_detected 0)"), 1;
     if (st->dg_tick < 0 || st->dg_tick >= FDF_DG_L)
         return snprintf(why, size, fmt, "dg_tick", (double)st->dg_tick,
                             "must be a sample count in the block (0..L-1)"), 1;

@@ -67,14 +67,30 @@ const char *glue_model_get_string(const GlueModel *m, unsigned vr)
 
 void glue_model_set_input(GlueModel *m, unsigned vr, double value) { m->values[vr] = value; }
 
-/* Every value is taken: doStep checks the sample, glue_model_set_parameter a parameter
- * (remembering a refused one, so that doStep is refused until it is set again). */
-int glue_model_check_values(const GlueModel *m, const GlueInstance *inst,
+/* Inputs are taken as they are (doStep checks the sample).  A parameter value the filter
+ * refuses makes the whole call set nothing; it is remembered, so that doStep is refused
+ * until the parameter is set to a valid value, and the instance stays usable. */
+int glue_model_check_values(GlueModel *m, GlueInstance *inst,
                             const fmi2ValueReference vr[], size_t nvr, const void *values,
                             GlueType type, char *why, size_t size)
 {
-    (void)m; (void)inst; (void)vr; (void)nvr; (void)values; (void)type; (void)why; (void)size;
-    return 0;
+    size_t i;
+    int refused = 0;
+    (void)why; (void)size;
+    for (i = 0; i < nvr; i++) {
+        char problem[GLUE_MESSAGE_SIZE];
+        int p = (int)vr[i] - FDF_VR_PARAMETERS;
+        double value = glue_value(values, type, i);
+        if (p < 0 || p >= FDF_NPARAM || !fdf_parameter_problem(p, value, problem, sizeof problem))
+            continue;
+        m->rejected[p] = 1;
+        m->rejected_value[p] = value;
+        glue_log(inst, fmi2Error, "parameter %s = %.17g rejected: %s; nothing of this call is "
+                 "set, and doStep is refused until it is set to a valid value",
+                 fdf_parameters[p].name, value, problem);
+        refused = 1;
+    }
+    return refused ? GLUE_REFUSED_BY_MODEL : 0;
 }
 
 void glue_model_set_message(GlueModel *m, const char *text)
@@ -92,11 +108,9 @@ fmi2Status glue_model_set_parameter(GlueModel *m, GlueInstance *inst, unsigned v
         glue_log(inst, fmi2Error, "variable %s cannot be set; ignored", glue_variables[vr].name);
         return fmi2Error;
     }
-    if (fdf_parameter_problem(p, value, why, sizeof why)) {
-        m->rejected[p] = 1;
-        m->rejected_value[p] = value;
-        glue_log(inst, fmi2Error, "parameter %s = %.17g rejected: %s; doStep is refused until "
-                 "it is set to a valid value", fdf_parameters[p].name, value, why);
+    if (fdf_parameter_problem(p, value, why, sizeof why)) {  /* checked before, kept safe */
+        glue_log(inst, fmi2Error, "parameter %s = %.17g rejected: %s", fdf_parameters[p].name,
+                 value, why);
         return fmi2Error;
     }
     m->rejected[p] = 0;
@@ -330,9 +344,10 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     return fmi2Discard;
 }
 
-int glue_model_check(const GlueModel *m, char *why, size_t size)
+int glue_model_check(const GlueModel *m, const GlueInstance *inst, char *why, size_t size)
 {
     int vr, p;
+    (void)inst;  /* co-simulation only */
     if (memchr(m->message, '\0', sizeof m->message) == NULL)
         return snprintf(why, size, "error_message is not terminated"), 1;
     if (!isfinite(m->start_time))

@@ -35,6 +35,13 @@ typedef struct {
     char failure[GLUE_MESSAGE_SIZE]; /* the first refused call: the error state */
 } GlueState;
 
+/* The log categories every glue FMU declares (fdf_fmu/fmu/interface.py
+ * GLUE_LOG_CATEGORIES), one per status a message is logged with; fmi2Error messages are
+ * always logged, whatever fmi2SetDebugLogging says. */
+enum { CATEGORY_EVENTS, CATEGORY_WARNING, CATEGORY_DISCARD, CATEGORY_ERROR, N_CATEGORIES };
+static const char *const category_names[N_CATEGORIES] = {
+    "logEvents", "logStatusWarning", "logStatusDiscard", "logStatusError"};
+
 struct GlueInstance {
     GlueState s;
     GlueModel *model;
@@ -42,7 +49,7 @@ struct GlueInstance {
     fmi2Type type;
     char name[256];
     fmi2CallbackFunctions cb;  /* a copy: the host's struct need not outlive the call */
-    int logging_on;
+    int category_on[N_CATEGORIES];
     char last_message[GLUE_MESSAGE_SIZE]; /* the last warning or error logged */
 };
 
@@ -86,20 +93,20 @@ static void escape_percent(const char *text, char *out, size_t size)
 static void vlog(GlueInstance *inst, fmi2Status status, const char *format, va_list ap)
 {
     char text[GLUE_MESSAGE_SIZE];
-    const char *category = status == fmi2Error ? "logStatusError"
-                         : status == fmi2Warning ? "logStatusWarning"
-                         : status == fmi2Discard ? "logStatusDiscard" : "logEvents";
+    int category = status >= fmi2Error ? CATEGORY_ERROR : status == fmi2Warning ? CATEGORY_WARNING
+                 : status == fmi2Discard ? CATEGORY_DISCARD : CATEGORY_EVENTS;
     vsnprintf(text, sizeof text, format, ap);
     if (status >= fmi2Warning) {
         glue_model_set_message(inst->model, text);
         snprintf(inst->last_message, sizeof inst->last_message, "%s", text);
     }
-    if (inst->cb.logger == NULL || (status < fmi2Warning && !inst->logging_on))
+    if (inst->cb.logger == NULL || !(category == CATEGORY_ERROR || inst->category_on[category]))
         return;
     {
         char escaped[2 * GLUE_MESSAGE_SIZE];
         escape_percent(text, escaped, sizeof escaped);
-        inst->cb.logger(inst->cb.componentEnvironment, inst->name, status, category, escaped);
+        inst->cb.logger(inst->cb.componentEnvironment, inst->name, status,
+                        category_names[category], escaped);
     }
 }
 
@@ -221,12 +228,27 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
                                const fmi2String categories[])
 {
     GlueInstance *inst = allowed(c, "fmi2SetDebugLogging", ANY_MODE);
-    (void)categories;
+    int on[N_CATEGORIES], k;
+    size_t i;
     if (inst == NULL)
         return fmi2Error;
     if (nCategories > 0 && categories == NULL)
         return refuse(inst, "fmi2SetDebugLogging: %zu categories but no array", nCategories);
-    inst->logging_on = loggingOn != fmi2False;
+    /* FMI 2.0 (2.1.5): off, no messages; on, all of them, or only the listed categories */
+    for (k = 0; k < N_CATEGORIES; k++)
+        on[k] = loggingOn != fmi2False && nCategories == 0;
+    for (i = 0; i < nCategories; i++) {
+        for (k = 0; k < N_CATEGORIES; k++)
+            if (categories[i] != NULL && strcmp(categories[i], category_names[k]) == 0)
+                break;
+        if (k == N_CATEGORIES)
+            return refuse(inst, "fmi2SetDebugLogging: categories[%zu] is %s%.64s%s, not one of "
+                          "logEvents, logStatusWarning, logStatusDiscard or logStatusError; "
+                          "logging unchanged", i, categories[i] ? "'" : "",
+                          categories[i] ? categories[i] : "NULL", categories[i] ? "'" : "");
+        on[k] = loggingOn != fmi2False;
+    }
+    memcpy(inst->category_on, on, sizeof on);
     return fmi2OK;
 }
 
@@ -280,7 +302,10 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
     memset(inst->scratch, 0, glue_model_scratch_size() + 1);
     inst->type = fmuType;
     inst->cb = *functions;
-    inst->logging_on = loggingOn != fmi2False;
+    /* warnings and discards name what was refused: logged unless switched off by
+     * fmi2SetDebugLogging; fmi2OK messages only with loggingOn */
+    inst->category_on[CATEGORY_EVENTS] = loggingOn != fmi2False;
+    inst->category_on[CATEGORY_WARNING] = inst->category_on[CATEGORY_DISCARD] = 1;
     snprintf(inst->name, sizeof inst->name, "%s", name);
     start_over(inst);
     return inst;
@@ -471,9 +496,14 @@ static fmi2Status set_numbers(fmi2Component c, const char *call, const fmi2Value
     for (i = 0; i < nvr; i++)  /* every reference checked first: a refused call sets nothing */
         if (bad_reference(inst, call, vr[i], type) || !settable(inst, call, vr[i]))
             return fmi2Error;
-    if (nvr > 0 && glue_model_check_values(inst->model, inst, vr, nvr, values, type, why,
-                                           sizeof why))
-        return refuse(inst, "%s: %s", call, why);
+    if (nvr > 0) {
+        int refused = glue_model_check_values(inst->model, inst, vr, nvr, values, type, why,
+                                              sizeof why);
+        if (refused == GLUE_REFUSED_BY_MODEL)  /* logged; the model keeps the instance usable */
+            return fmi2Error;
+        if (refused)
+            return refuse(inst, "%s: %s", call, why);
+    }
     for (i = 0; i < nvr; i++) {
         double v = glue_value(values, type, i);
         if (glue_variables[vr[i]].causality == GLUE_INPUT)
@@ -519,6 +549,30 @@ fmi2Status fmi2SetString(fmi2Component c, const fmi2ValueReference vr[], size_t 
 /* ------------------------------------------------------------- FMU state */
 
 static size_t state_size(void) { return sizeof(GlueState) + glue_model_size(); }
+/* A state in memory and serialised alike: the header, then the state (the header's
+ * digest is filled in when serialised; in memory the header tells another FMU's state). */
+static size_t stored_size(void) { return sizeof(StateHeader) + state_size(); }
+
+static void write_header(unsigned char *to)
+{
+    StateHeader h;
+    memset(&h, 0, sizeof h);
+    h.magic = STATE_MAGIC;
+    h.version = STATE_VERSION;
+    h.size = state_size();
+    snprintf(h.guid, sizeof h.guid, "%s", GLUE_GUID);
+    memcpy(to, &h, sizeof h);
+}
+
+/* Why a header is not one of this build's states ("" if it is). */
+static void header_problem(const StateHeader *h, char *why, size_t size)
+{
+    why[0] = '\0';
+    if (h->magic != STATE_MAGIC || h->version != STATE_VERSION || h->size != state_size())
+        snprintf(why, size, "not a state of this FMU version (bad header)");
+    else if (memchr(h->guid, '\0', sizeof h->guid) == NULL || strcmp(h->guid, GLUE_GUID) != 0)
+        snprintf(why, size, "the state comes from another build (GUID is not %s)", GLUE_GUID);
+}
 
 static void save(const GlueInstance *inst, unsigned char *to)
 {
@@ -554,7 +608,7 @@ static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned c
         snprintf(why, sizeof why, "the failure message is not terminated");
     else if (!GLUE_ERROR_STATE && s.failure[0] != '\0')
         snprintf(why, sizeof why, "this FMU has no error state to restore");
-    bad = why[0] != '\0' || glue_model_check(probe, why, sizeof why);
+    bad = why[0] != '\0' || glue_model_check(probe, inst, why, sizeof why);
     if (!bad) {
         inst->s = s;
         memcpy(inst->model, probe, glue_model_size());
@@ -571,10 +625,11 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
         return fmi2Error;
     if (FMUstate == NULL)
         return refuse(inst, "fmi2GetFMUstate: NULL state pointer");
-    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, state_size()));
+    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, stored_size()));
     if (copy == NULL)
         return refuse(inst, "fmi2GetFMUstate: out of memory");
-    save(inst, copy);
+    write_header(copy);
+    save(inst, copy + sizeof(StateHeader));
     *FMUstate = copy;
     return fmi2OK;
 }
@@ -582,11 +637,17 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 fmi2Status fmi2SetFMUstate(fmi2Component c, fmi2FMUstate FMUstate)
 {
     GlueInstance *inst = allowed(c, "fmi2SetFMUstate", ANY_MODE);
+    StateHeader h;
+    char why[GLUE_MESSAGE_SIZE];
     if (inst == NULL)
         return fmi2Error;
     if (FMUstate == NULL)
         return refuse(inst, "fmi2SetFMUstate: NULL state");
-    return restore(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate);
+    memcpy(&h, FMUstate, sizeof h);
+    header_problem(&h, why, sizeof why);
+    if (why[0] != '\0')
+        return refuse(inst, "fmi2SetFMUstate refused: %s", why);
+    return restore(inst, "fmi2SetFMUstate", (const unsigned char *)FMUstate + sizeof h);
 }
 
 fmi2Status fmi2FreeFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
@@ -608,7 +669,7 @@ fmi2Status fmi2SerializedFMUstateSize(fmi2Component c, fmi2FMUstate FMUstate, si
         return fmi2Error;
     if (FMUstate == NULL || size == NULL)
         return refuse(inst, "fmi2SerializedFMUstateSize: NULL argument");
-    *size = sizeof(StateHeader) + state_size();
+    *size = stored_size();
     return fmi2OK;
 }
 
@@ -617,21 +678,21 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate, fmi2Byt
 {
     GlueInstance *inst = allowed(c, "fmi2SerializeFMUstate", ANY_MODE);
     StateHeader h;
+    char why[GLUE_MESSAGE_SIZE];
     if (inst == NULL)
         return fmi2Error;
     if (FMUstate == NULL || bytes == NULL)
         return refuse(inst, "fmi2SerializeFMUstate: NULL argument");
-    if (size < sizeof h + state_size())
+    if (size < stored_size())
         return refuse(inst, "fmi2SerializeFMUstate: %zu bytes given, %zu needed", size,
-                      sizeof h + state_size());
-    memset(&h, 0, sizeof h);
-    h.magic = STATE_MAGIC;
-    h.version = STATE_VERSION;
-    h.size = state_size();
-    h.digest = state_digest((const unsigned char *)FMUstate, state_size());
-    snprintf(h.guid, sizeof h.guid, "%s", GLUE_GUID);
+                      stored_size());
+    memcpy(&h, FMUstate, sizeof h);
+    header_problem(&h, why, sizeof why);
+    if (why[0] != '\0')
+        return refuse(inst, "fmi2SerializeFMUstate refused: %s", why);
+    h.digest = state_digest((const unsigned char *)FMUstate + sizeof h, state_size());
     memcpy(bytes, &h, sizeof h);
-    memcpy(bytes + sizeof h, FMUstate, state_size());
+    memcpy(bytes + sizeof h, (const unsigned char *)FMUstate + sizeof h, state_size());
     return fmi2OK;
 }
 
@@ -641,21 +702,19 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     GlueInstance *inst = allowed(c, "fmi2DeSerializeFMUstate", ANY_MODE);
     StateHeader h;
     GlueInstance probe;
+    char why[GLUE_MESSAGE_SIZE];
     unsigned char *copy;
     if (inst == NULL)
         return fmi2Error;
     if (bytes == NULL || FMUstate == NULL)
         return refuse(inst, "fmi2DeSerializeFMUstate: NULL argument");
-    if (size != sizeof h + state_size())
+    if (size != stored_size())
         return refuse(inst, "fmi2DeSerializeFMUstate refused: %zu bytes, a state of this FMU "
-                      "has %zu", size, sizeof h + state_size());
+                      "has %zu", size, stored_size());
     memcpy(&h, bytes, sizeof h);
-    if (h.magic != STATE_MAGIC || h.version != STATE_VERSION || h.size != state_size())
-        return refuse(inst, "fmi2DeSerializeFMUstate refused: not a state of this FMU version "
-                      "(bad header)");
-    if (memchr(h.guid, '\0', sizeof h.guid) == NULL || strcmp(h.guid, GLUE_GUID) != 0)
-        return refuse(inst, "fmi2DeSerializeFMUstate refused: the state comes from another "
-                      "build (GUID is not %s)", GLUE_GUID);
+    header_problem(&h, why, sizeof why);
+    if (why[0] != '\0')
+        return refuse(inst, "fmi2DeSerializeFMUstate refused: %s", why);
     if (h.digest != state_digest((const unsigned char *)bytes + sizeof h, state_size()))
         return refuse(inst, "fmi2DeSerializeFMUstate refused: the bytes differ from the "
                       "state that was serialised (digest mismatch: damaged or edited)");
@@ -668,15 +727,18 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
     if (restore(&probe, "fmi2DeSerializeFMUstate", (const unsigned char *)bytes + sizeof h)
             != fmi2OK) {
         inst->cb.freeMemory(probe.model);
+        /* the probe logged why; the instance carries it (error_message, error state) */
+        glue_model_set_message(inst->model, probe.last_message);
+        snprintf(inst->last_message, sizeof inst->last_message, "%s", probe.last_message);
         if (inst->s.failure[0] == '\0')
             snprintf(inst->s.failure, sizeof inst->s.failure, "%s", probe.s.failure);
         return fmi2Error;
     }
     inst->cb.freeMemory(probe.model);
-    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, state_size()));
+    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, stored_size()));
     if (copy == NULL)
         return refuse(inst, "fmi2DeSerializeFMUstate: out of memory");
-    memcpy(copy, bytes + sizeof h, state_size());
+    memcpy(copy, bytes, stored_size());
     *FMUstate = copy;
     return fmi2OK;
 }
@@ -765,45 +827,72 @@ fmi2Status fmi2CancelStep(fmi2Component c)
     return inst ? refuse(inst, "fmi2CancelStep: doStep never returns fmi2Pending") : fmi2Error;
 }
 
-static fmi2Status no_status(fmi2Component c, const char *call)
+/* A status this FMU does not have (doStep is synchronous: never fmi2Pending): fmi2Discard,
+ * as the standard lets a master ask after a discarded step, and no error state. */
+static fmi2Status no_status(fmi2Component c, const char *call, fmi2StatusKind s)
 {
     GlueInstance *inst = (GlueInstance *)c;
-    return inst ? refuse(inst, "%s: doStep is synchronous, there is no status to ask for",
-                         call) : fmi2Error;
+    if (inst == NULL)
+        return fmi2Error;
+    glue_log(inst, fmi2Discard, "%s: status kind %d is not provided (doStep is synchronous "
+             "and never returns fmi2Pending)", call, (int)s);
+    return fmi2Discard;
+}
+
+/* The instance if a status query of it can be answered (a NULL value is refused). */
+static GlueInstance *status_query(fmi2Component c, const char *call, const void *value)
+{
+    GlueInstance *inst = (GlueInstance *)c;
+    if (inst != NULL && value == NULL) {
+        refuse(inst, "%s: NULL value pointer", call);
+        return NULL;
+    }
+    return inst;
 }
 
 fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *value)
 {
-    (void)s; (void)value;
-    return no_status(c, "fmi2GetStatus");
+    if (status_query(c, "fmi2GetStatus", value) == NULL)
+        return fmi2Error;
+    return no_status(c, "fmi2GetStatus", s);
 }
 
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
 {
-    GlueInstance *inst = (GlueInstance *)c;
-    if (inst != NULL && s == fmi2LastSuccessfulTime && value != NULL) {
+    GlueInstance *inst = status_query(c, "fmi2GetRealStatus", value);
+    if (inst == NULL)
+        return fmi2Error;
+    if (s == fmi2LastSuccessfulTime) {
         *value = inst->s.next_time;
         return fmi2OK;
     }
-    return no_status(c, "fmi2GetRealStatus");
+    return no_status(c, "fmi2GetRealStatus", s);
 }
 
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value)
 {
-    (void)s; (void)value;
-    return no_status(c, "fmi2GetIntegerStatus");
+    if (status_query(c, "fmi2GetIntegerStatus", value) == NULL)
+        return fmi2Error;
+    return no_status(c, "fmi2GetIntegerStatus", s);
 }
 
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
 {
-    (void)s; (void)value;
-    return no_status(c, "fmi2GetBooleanStatus");
+    GlueInstance *inst = status_query(c, "fmi2GetBooleanStatus", value);
+    if (inst == NULL)
+        return fmi2Error;
+    if (s == fmi2Terminated) {  /* the slave never asks to end the simulation */
+        *value = fmi2False;
+        return fmi2OK;
+    }
+    return no_status(c, "fmi2GetBooleanStatus", s);
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value)
 {
-    (void)s; (void)value;
-    return no_status(c, "fmi2GetStringStatus");
+    if (status_query(c, "fmi2GetStringStatus", value) == NULL)
+        return fmi2Error;
+    return no_status(c, "fmi2GetStringStatus", s);
 }
 
 #ifdef GLUE_MODEL_EXCHANGE

@@ -92,9 +92,11 @@ void glue_model_start(GlueModel *m, double start_time);
 double glue_model_get(const GlueModel *m, unsigned vr);
 const char *glue_model_get_string(const GlueModel *m, unsigned vr);
 /* Whether the model accepts these values (vr and settability already checked by the
- * glue; values read with glue_value): 0, or 1 with the reason in why, and then nothing
- * of the call is set. */
-int glue_model_check_values(const GlueModel *m, const GlueInstance *inst,
+ * glue; values read with glue_value): 0; or 1 with the reason in why, and the glue refuses
+ * the call (the error state); or GLUE_REFUSED_BY_MODEL: the model logged the refusal and
+ * remembers it, and the instance stays usable.  Refused, nothing of the call is set. */
+#define GLUE_REFUSED_BY_MODEL 2
+int glue_model_check_values(GlueModel *m, GlueInstance *inst,
                             const fmi2ValueReference vr[], size_t nvr, const void *values,
                             GlueType type, char *why, size_t size);
 /* An input: stored as it is (doStep checks the sample). */
@@ -112,9 +114,9 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
 /* A doStep the glue refused (wrong mode, error state, discontinuity, step size): the
  * model counts it (rejected_samples). */
 void glue_model_step_refused(GlueModel *m);
-/* 0 if a restored state's data is one the model could have produced, else 1 with the
- * reason in why. */
-int glue_model_check(const GlueModel *m, char *why, size_t size);
+/* 0 if a restored state's data is one the model could have produced in this instance
+ * (its type: glue_is_model_exchange), else 1 with the reason in why. */
+int glue_model_check(const GlueModel *m, const GlueInstance *inst, char *why, size_t size);
 /* Whether the model accepts step size h (0: it wrote the allowed ones into why). */
 int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size);
 

@@ -569,7 +569,7 @@ static int integer_problem(const GlueInstance *inst, unsigned vr, int value, cha
 
 /* Every value checked on a copy, the surfaces once all are set: a call is taken or
  * refused as a whole. */
-int glue_model_check_values(const GlueModel *m, const GlueInstance *inst,
+int glue_model_check_values(GlueModel *m, GlueInstance *inst,
                             const fmi2ValueReference vr[], size_t nvr, const void *values,
                             GlueType type, char *why, size_t size)
 {
@@ -674,7 +674,7 @@ static int bad_degree(double z) { return !(z >= 0.0 && z <= 1.0); }
 
 #define CORRUPT(...) return snprintf(why, size, "the state is corrupt: " __VA_ARGS__), 1
 
-int glue_model_check(const GlueModel *d, char *why, size_t size)
+int glue_model_check(const GlueModel *d, const GlueInstance *inst, char *why, size_t size)
 {
     int k;
     if (bad_surface(d->fault_surface) || bad_surface(d->fault2_surface) ||
@@ -691,6 +691,10 @@ int glue_model_check(const GlueModel *d, char *why, size_t size)
     for (k = 0; k < NY; ++k)
         if (d->delay_steps[k] < 0 || d->delay_steps[k] > PLANT_MAX_DELAY_STEPS)
             CORRUPT("measurement_delay_steps[%d] = %d", k + 1, d->delay_steps[k]);
+    for (k = 0; k < NY; ++k)  /* as a set of the parameter: a delay needs co-simulation */
+        if (d->delay_steps[k] != 0 && glue_is_model_exchange(inst))
+            CORRUPT("measurement_delay_steps[%d] = %d in a model-exchange instance (a delay in "
+                    "communication steps needs co-simulation)", k + 1, d->delay_steps[k]);
     for (k = 0; k < NU; ++k)
         if (!(d->u[k] >= plant_u_min[k] && d->u[k] <= plant_u_max[k]))
             CORRUPT("input u[%d] = %g is outside its range", k + 1, d->u[k]);
