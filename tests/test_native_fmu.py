@@ -1180,3 +1180,20 @@ def test_a_state_of_another_fmu_is_refused_in_memory_too(native, fmus):
     finally:
         plant.close()
         inst.close()
+
+
+def test_a_second_surface_from_the_estimation_window_agrees_in_the_c(host, tmp_path):
+    """The estimation window's revisions (a standing single becoming a pair, a pair its
+    window no longer supports giving way) in the C against the kernel, on the
+    near-collinear ailerons of tests/data/transport_lat4.json."""
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.flight.scenario import Scenario
+    data = Path(__file__).resolve().parent / "data"
+    det = load_detector(data / "transport_lat4.json", path=data / "transport_lat4.detector.json")
+    built = _built_linux64(det, tmp_path)
+    scenarios = [Scenario(manoeuvre="schroeder", duration=15.0, fault_surface="inner_aileron",
+                          fault_degree=0.3, fault_onset=3.0, noise=1.0, uncertainty=0.005,
+                          seed=s, extra_faults=(("outer_aileron", 0.3, 3.0),) if s < 3 else ())
+                 for s in (1, 2, 3)]
+    refs = _agree(host, built, det, scenarios)
+    assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [2, 2, 1]
