@@ -254,14 +254,19 @@ def load_detector(model=None, path=None) -> Detector:
             lm.input_index(s)
         except ModelError as exc:
             raise DesignError(f"{p}: {exc}{other}") from None
+    _check_model_digest(p, settings, lm)
+    return Detector(lm, bank, settings, source=str(p))
+
+
+def _check_model_digest(p, settings, lm) -> None:
+    """Warn when the detector file ``p`` was calibrated on another version of ``lm``."""
     digest = (settings.calibration or {}).get("model_digest")
     if digest is not None and digest != model_digest(lm):
         warnings.warn(DetectorWarning(
             f"{p} was calibrated for another version of model {lm.name!r} (digest {digest}, "
             f"the model loaded now has {model_digest(lm)}): its thresholds and diagnosis "
             "settings were made for the other one; recalibrate (fdf-fmu calibrate "
-            f"--detector {p})"), stacklevel=2)
-    return Detector(lm, bank, settings, source=str(p))
+            f"--detector {p})"), stacklevel=3)
 
 
 def _beside(recorded: str, detector_path: Path):

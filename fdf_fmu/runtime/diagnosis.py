@@ -973,10 +973,11 @@ def _estimation_window_revision(dm, s, new: dict, t) -> dict:
 
 def _second_surfaces(dm, s, new: dict, t) -> dict:
     """A standing single becomes the pair with a second surface that, in its estimation
-    window, scores above the single by ``diagnosis_margin`` and leaves a consistent
-    residual (the best such pair).  In a diagnosis window a surface collinear with the
-    first, or slow, can add too little to tell from model error; over the window since
-    the onset the same damage stands out (an inner and an outer aileron: the pair's
+    window, scores above the single by ``diagnosis_margin``, leaves a consistent residual,
+    has its degrees clear of the floor (:func:`_clear_of_the_floor`) and no rival pair
+    within the margin.  In a diagnosis window a surface collinear with the first, or
+    slow, can add too little to tell from model error; over the window since the onset
+    the same damage stands out (an inner and an outer aileron: the pair's
     evidence 46 % above the single's, its degrees 0.303 and 0.306 for 0.3 and 0.3)."""
     single = (new["code"] == DIAGNOSIS_SINGLE) & (new["est_age"] >= dm.window_steps)
     if not single.any():
@@ -985,15 +986,20 @@ def _second_surfaces(dm, s, new: dict, t) -> dict:
         f = _window_scores(dm, s, new["est_gram"][:, None], new["est_age"][:, None],
                            new["est_energy"][:, None])
     score = f["score"][:, 0]  # (B, H-1)
-    fits = (score > -np.inf) & f["consistent"][:, 0] & _clear_of_the_floor(dm, s, new)
+    fits = (score > -np.inf) & f["consistent"][:, 0]
     r = np.arange(len(single))
     i = np.maximum(new["hyp"] - 1, 0)  # the standing single's column
     extends = dm.members[None, 1:] & dm.members[new["hyp"]][:, None, :]
     pair = (dm.size[None] == 2) & extends.any(axis=2) & fits
-    candidate = np.where(pair, score, -np.inf)
+    candidate = np.where(pair & _clear_of_the_floor(dm, s, new), score, -np.inf)
     best = np.argmax(candidate, axis=1)
     top = candidate[r, best]
-    up = single & np.isfinite(top) & (top >= score[r, i] + s.diagnosis_margin)
+    # and only one second surface does: several pairs within the margin of each other
+    # soak up a misfit the model does not explain (a bias beyond its bound) alike
+    others = np.where(pair & (np.arange(pair.shape[1]) != best[:, None]), score, -np.inf)
+    rival = np.max(others, axis=1)
+    up = single & np.isfinite(top) & (top >= score[r, i] + s.diagnosis_margin) & (
+        ~(rival >= top - s.diagnosis_margin))
     if not up.any():
         return new
     return dict(new, hyp=np.where(up, best + 1, new["hyp"]),
