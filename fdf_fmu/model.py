@@ -121,6 +121,26 @@ DEFAULT_RANGES = {
     "rad": (-math.pi, math.pi), "deg": (-180.0, 180.0),
     "rad/s": (-10.0, 10.0), "deg/s": (-600.0, 600.0),
 }
+#: Other spellings of the units of :data:`DEFAULT_RANGES` (compared in lower case; the
+#: units themselves in another case too), refused naming the one to write: as written they
+#: would get none of its defaults (range, sensor-bias bound, documented noise).
+UNIT_SPELLINGS = {
+    **dict.fromkeys(("radian", "radians", "rads"), "rad"),
+    **dict.fromkeys(("rad/sec", "rad/second", "radian/s", "radians/s", "rad.s-1"), "rad/s"),
+    **dict.fromkeys(("degree", "degrees", "degs", "°"), "deg"),
+    **dict.fromkeys(("deg/sec", "deg/second", "degree/s", "degrees/s", "deg.s-1", "°/s"),
+                    "deg/s"),
+}
+
+
+def _unit_spelling(unit: str) -> str | None:
+    """The unit of :data:`DEFAULT_RANGES` that ``unit`` spells otherwise, or None."""
+    low = unit.lower()
+    if unit in DEFAULT_RANGES:
+        return None
+    return UNIT_SPELLINGS.get(low, low if low in DEFAULT_RANGES else None)
+
+
 #: Range of a signal whose unit has no entry in :data:`DEFAULT_RANGES`.
 FALLBACK_RANGE = (-1e6, 1e6)
 
@@ -540,6 +560,10 @@ def _signals(value: Any, field_name: str, where: str) -> tuple[Signal, ...]:
             raise ModelError(f"{where}: {field_name}[{k}].name = {name!r} is not an "
                              "identifier (letters, digits, underscore)")
         unit = item["unit"].strip()
+        if _unit_spelling(unit):  # another spelling would silently lose its defaults
+            raise ModelError(f"{where}: {field_name}[{k}] ({name}): unit {unit!r} is written "
+                             f"{_unit_spelling(unit)!r} here (the units with a default "
+                             f"range, bias bound and noise: {', '.join(DEFAULT_RANGES)})")
         out.append(Signal(name, desc, unit,
                           *_signal_range(item, unit, f"{where}: {field_name}[{k}] ({name})")))
     names = [s.name for s in out]

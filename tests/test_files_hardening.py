@@ -72,6 +72,10 @@ def _assert_refused(load, path, error, needles):
     (lambda d: d.__setitem__("C", "identity(3000000)"), ["'C'", "(3000000, 3000000)", "expected"]),
     (lambda d: d.__setitem__("D", "zeros(5,4)"), ["'D'", "(5, 4)"]),
     (lambda d: d["B"][0].__setitem__(1, 1e200), ["'B'", "[0][1]", "1e+200", "MAX_MODEL_ENTRY"]),
+    # a known unit spelled otherwise would get none of its defaults (range, bias, noise)
+    (lambda d: d["states"][3].__setitem__("unit", "rad/sec"), ["states[3]", "'rad/sec'", "'rad/s'"]),
+    (lambda d: d["inputs"][0].__setitem__("unit", "Degrees"), ["inputs[0]", "'Degrees'", "'deg'"]),
+    (lambda d: d["states"][0].__setitem__("unit", "RAD"), ["'RAD'", "written 'rad'"]),
 ])
 def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles):
     d = _model_dict()
