@@ -22,13 +22,14 @@ from __future__ import annotations
 
 import copy
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
 from .errors import ModelError
 
-__all__ = ["Actuator", "actuator_from_spec", "ACTUATOR_FORMS"]
+__all__ = ["Actuator", "actuator_from_spec", "ACTUATOR_FORMS", "ActuatorWarning"]
 
 #: The keys of each accepted form of an actuator entry.
 ACTUATOR_FORMS = {"first_order": ("time_constant",),
@@ -196,4 +197,15 @@ def actuator_from_spec(entry, where: str) -> Actuator:
                          f"{MIN_ACTUATOR_POLE:g}-{MAX_ACTUATOR_POLE:g} rad/s in magnitude "
                          "(MIN_ACTUATOR_POLE, MAX_ACTUATOR_POLE): no servo is that slow or "
                          "that fast, and sampling it loses every digit")
-    return Actuator(tuple(num), tuple(den), copy.deepcopy(dict(entry)))
+    act = Actuator(tuple(num), tuple(den), copy.deepcopy(dict(entry)))
+    if not math.isclose(act.dc_gain, 1.0, rel_tol=1e-9):
+        warnings.warn(ActuatorWarning(
+            f"{where}: the actuator {dict(entry)} has a steady-state gain of "
+            f"{act.dc_gain:.6g}: a constant command ends at {act.dc_gain:.6g} times its value "
+            "(a servo ends at the commanded position, gain 1; a gearing belongs in B)"),
+            stacklevel=2)
+    return act
+
+
+class ActuatorWarning(UserWarning):
+    """An actuator whose steady-state gain is not 1 (legitimate, but rarely meant)."""

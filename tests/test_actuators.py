@@ -29,9 +29,9 @@ def _commands_model(actuators=None, **keys):
 @pytest.mark.parametrize("entry, num, den", [
     ({"time_constant": 0.05}, [20.0], [1.0, 20.0]),
     ({"natural_frequency": 30.0, "damping": 0.5}, [900.0], [1.0, 30.0, 900.0]),
-    ({"num": [0.0, 40.0], "den": [2.0, 80.0]}, [20.0], [1.0, 40.0]),
-    ({"num": [1.0, 60.0], "den": [1.0, 30.0, 600.0]}, [1.0, 60.0], [1.0, 30.0, 600.0]),
-    ({"num": [2.0, 10.0], "den": [1.0, 5.0]}, [2.0, 10.0], [1.0, 5.0]),  # biproper
+    ({"num": [0.0, 80.0], "den": [2.0, 80.0]}, [40.0], [1.0, 40.0]),
+    ({"num": [1.0, 600.0], "den": [1.0, 30.0, 600.0]}, [1.0, 600.0], [1.0, 30.0, 600.0]),
+    ({"num": [2.0, 5.0], "den": [1.0, 5.0]}, [2.0, 5.0], [1.0, 5.0]),  # biproper
 ])
 def test_actuator_realisation_is_its_transfer_function(entry, num, den):
     act = actuator_from_spec(entry, "test")
@@ -44,6 +44,22 @@ def test_actuator_realisation_is_its_transfer_function(entry, num, den):
     # the first state is the position of a strictly proper actuator
     if len(num) < len(den):
         assert c.tolist() == [[1.0] + [0.0] * (len(den) - 2)] and d[0, 0] == 0
+
+
+def test_an_actuator_that_does_not_end_at_its_command_is_said():
+    """A transfer function with a steady-state gain other than 1 is legitimate but rarely
+    meant (the trial's {num: [200], den: [1, 100]} ends at twice the command): a warning
+    names the gain; the servo forms are 1 by construction."""
+    from fdf_fmu.actuators import ActuatorWarning
+    with pytest.warns(ActuatorWarning, match=r"steady-state gain of 2: a constant command"):
+        act = actuator_from_spec({"num": [200.0], "den": [1.0, 100.0]}, "rudder")
+    assert act.dc_gain == 2.0
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        for entry in ({"time_constant": 0.03}, {"natural_frequency": 40.0, "damping": 0.6},
+                      {"num": [900.0], "den": [1.0, 42.0, 900.0]}):
+            assert math.isclose(actuator_from_spec(entry, "rudder").dc_gain, 1.0, rel_tol=1e-12)
 
 
 def test_time_scaled_actuator_moves_its_poles():
@@ -277,7 +293,7 @@ def test_a_commands_models_fault_free_residual_is_exact():
     from fdf_fmu.flight.scenario import Scenario
     acts = {"default": {"time_constant": 0.04},
             "rudder": {"natural_frequency": 40.0, "damping": 0.7},
-            "left_aileron": {"num": [2.0, 10.0], "den": [1.0, 5.0]}}
+            "left_aileron": {"num": [2.0, 5.0], "den": [1.0, 5.0]}}
     det = replace(load_detector(), model=_commands_model(acts))
     sc = Scenario(manoeuvre="hard", amplitude=1.0, duration=6.0, step_size=H, seed=1,
                   noise=0.0, uncertainty=0.0)
