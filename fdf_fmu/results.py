@@ -28,14 +28,17 @@ def flight_stem(sc: Scenario) -> str:
     """The file stem of a flight's results: ``paper`` for the paper's scenario exactly,
     else ``<fault>_Z<degree>_<manoeuvre>_a<amplitude>_seed<k>`` (``nofault`` for a
     fault-free flight, ``+<fault>_Z<degree>`` for a second fault; a CSV manoeuvre by its
-    file name)."""
+    file name), then ``_n<noise>`` and ``_u<uncertainty>`` where they are not the
+    scenario's defaults (1 and 0): a matched and an uncertain flight do not collide."""
     if sc == paper_scenario():
         return "paper"
     fault = sc.fault_surface if sc.fault_surface and sc.fault_degree > 0 else None
     man = Path(sc.manoeuvre).stem if sc.manoeuvre.lower().endswith(".csv") else sc.manoeuvre
     head = f"{fault}_Z{sc.fault_degree:g}" if fault else "nofault"
     head += "".join(f"+{s}_Z{z:g}" for s, z, _ in sc.extra_faults if z > 0)
-    return _safe(f"{head}_{man}_a{sc.amplitude:g}_seed{sc.seed}")
+    tail = (f"_n{sc.noise:g}" if sc.noise != 1.0 else "") + (
+        f"_u{sc.uncertainty:g}" if sc.uncertainty != 0.0 else "")
+    return _safe(f"{head}_{man}_a{sc.amplitude:g}_seed{sc.seed}{tail}")
 
 
 def result_files(out_dir, stem: str) -> list[Path]:

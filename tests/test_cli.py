@@ -433,3 +433,15 @@ def test_simulate_flies_a_double_fault(tmp_path, capsys):
     assert s["degrees"]["rudder"] == pytest.approx(0.25, abs=0.02)
     assert [p.name for p in tmp_path.glob("*_summary.json")] == [
         "left_aileron_Z0.3_rudder_Z0.25_hard_a0.5_seed1_summary.json"]
+
+
+def test_a_matched_and_an_uncertain_flight_are_named_apart():
+    """The noise and the model uncertainty name a flight where they are not the defaults:
+    the same flight with and without uncertainty collided (refused, or overwritten)."""
+    from fdf_fmu.flight import Scenario
+    from fdf_fmu.results import flight_stem
+    base = Scenario(fault_surface="rudder", fault_degree=0.3, manoeuvre="hard", seed=2)
+    names = {flight_stem(base), flight_stem(Scenario(**{**base.__dict__, "uncertainty": 0.005})),
+             flight_stem(Scenario(**{**base.__dict__, "noise": 2.0}))}
+    assert names == {"rudder_Z0.3_hard_a1_seed2", "rudder_Z0.3_hard_a1_seed2_u0.005",
+                     "rudder_Z0.3_hard_a1_seed2_n2"}
