@@ -1004,3 +1004,18 @@ def test_the_f16_campaign_flies_what_its_header_says():
     for name in ("doublet", "3211"):
         U, _ = manoeuvre_commands(f16, name, t)
         assert not np.any(U[t >= 3.1])
+
+
+def test_the_f16_sequential_campaign_flies_a_second_fault_after_the_first():
+    """models/campaigns/f16_sequential.toml: every flight a double whose second onset is
+    3-9 s after the first, on seeds of its own."""
+    from pathlib import Path
+    c = load_campaign(Path(__file__).resolve().parent.parent / "models" / "campaigns"
+                      / "f16_sequential.toml")
+    runs = c.scenarios()
+    seeds = [sc.seed for _, _, sc in runs]
+    assert len(runs) == 60 and min(seeds) == 410000 and max(seeds) < 420000
+    for _, group, sc in runs:
+        (second, z2, onset2), = sc.extra_faults
+        assert group == "double" and {sc.fault_surface, second} == {"aileron", "rudder"}
+        assert 3.0 <= onset2 - sc.fault_onset <= 9.0 and 0.2 <= z2 <= 0.5

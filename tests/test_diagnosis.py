@@ -652,36 +652,3 @@ def test_a_weak_second_fault_is_held_once_adopted():
     for name, z in (("aileron", sc.extra_faults[0][1]), ("rudder", sc.fault_degree)):
         est, std = res.summary["degrees"][name], res.summary["degree_stds"][name]
         assert abs(est - z) <= 3 * std, (name, est, std)
-
-
-def _transport():
-    """A transport-like lateral model with near-collinear split surfaces and its detector
-    (tests/data: made up for an independent user trial, calibrated by `fdf-fmu calibrate`)."""
-    from pathlib import Path
-    data = Path(__file__).resolve().parent / "data"
-    return load_detector(data / "transport_lat4.json", path=data / "transport_lat4.detector.json")
-
-
-@pytest.mark.parametrize("seed", [1, 2])
-def test_a_collinear_second_fault_is_named_from_the_estimation_window(seed):
-    """Inner and outer ailerons (B columns at |cos| 0.9998), each losing 0.3, Schroeder
-    manoeuvre: in 2 s windows of this slow airframe the pair adds about 2 % to the outer
-    aileron's evidence, and the outer one was named alone with a *valid* 0.215 ± 0.012
-    (7 σ off).  Over the estimation window since the onset the pair's evidence is about
-    46 % above the single's: the standing single becomes the pair, each degree's error
-    bar holding its truth.  A single fault on the same flight stays single."""
-    from fdf_fmu.masters.inprocess import run_batch
-    det = _transport()
-    double = Scenario(manoeuvre="schroeder", duration=15.0, fault_surface="inner_aileron",
-                      fault_degree=0.3, fault_onset=3.0, extra_faults=(("outer_aileron", 0.3, 3.0),),
-                      noise=1.0, uncertainty=0.005, seed=seed)
-    single = Scenario(manoeuvre="schroeder", duration=15.0, fault_surface="inner_aileron",
-                      fault_degree=0.3, fault_onset=3.0, noise=1.0, uncertainty=0.005, seed=seed)
-    two, one = run_batch([double, single], det, record=True)
-    assert int(two.signals["diagnosis"][-1]) == dg.DIAGNOSIS_DOUBLE
-    for name in ("inner_aileron", "outer_aileron"):
-        est, std = two.summary["degrees"][name], two.summary["degree_stds"][name]
-        assert abs(est - 0.3) <= 3 * std, (name, est, std)
-    assert int(one.signals["diagnosis"][-1]) == dg.DIAGNOSIS_SINGLE
-    est, std = one.summary["degrees"]["inner_aileron"], one.summary["degree_stds"]["inner_aileron"]
-    assert abs(est - 0.3) <= 3 * std

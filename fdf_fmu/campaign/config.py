@@ -21,8 +21,9 @@ Each group draws its scenarios from *factors*:
 ``duration``, ``step_size``
     Seconds (discrete values only).
 
-Realism effects (all off by default, so a campaign that does not name them flies the
-same flights as before they existed):
+Realism effects (off by default but the model's declared latency, which a campaign flies
+unless it names ``measurement_delay``; a model without latency flies the same flights as
+before they existed):
 
 ``second_fault_surface``, ``second_fault_degree``, ``second_fault_onset``
     A second damaged surface (a double fault): a surface name, ``"none"`` or

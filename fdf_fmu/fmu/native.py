@@ -240,7 +240,6 @@ def _filter_config(des: _Design) -> str:
               f"#define FDF_DG_ENERGY_FLOOR {_c_double(diagnosis.ENERGY_FLOOR)}",
               f"#define FDF_DG_PAIR_COLLINEARITY {_c_double(diagnosis.PAIR_COLLINEARITY)}",
               f"#define FDF_DG_TIE_TOLERANCE {_c_double(diagnosis.TIE_TOLERANCE)}",
-              f"#define FDF_DG_FLOOR_SIGNIFICANCE {_c_double(diagnosis.FLOOR_SIGNIFICANCE)}",
               f"#define FDF_DEGREE_SIGNIFICANCE {_c_double(DEGREE_SIGNIFICANCE)}",
               f"#define FDF_DG_MAX_AGE {int(MAX_STATE_AGE)}",
               f"#define FDF_DG_CONSISTENCY_Z {_c_double(diagnosis.CONSISTENCY_Z)}",

@@ -92,10 +92,6 @@ ENERGY_FLOOR = 1e-12
 #: anyway.
 SCHUR_SHIFT = 1.0
 
-#: Standard errors by which every degree of a pair found in the estimation window must
-#: clear ``degree_floor`` (:func:`_clear_of_the_floor`).
-FLOOR_SIGNIFICANCE = 2.0
-
 #: Most diagnosis windows a kernel keeps at once (every one holds a Gram matrix per flight).
 MAX_WINDOWS = 1000
 
@@ -523,7 +519,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new.update(flushed)
     new.update(dec)
     new = _restart_expired(dm, new)
-    new = _estimation_window_revision(dm, s, new, t)
+    new = _unsupported_pairs(dm, s, new, t)
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
             new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
@@ -767,11 +763,10 @@ def model_error_scale(s, energy):
     return 1.0 + k * k * energy
 
 
-def _window_scores(dm, s, gram, age, energy) -> dict:
-    """Every hypothesis's fit in every window (..., M windows): its likelihood ratio
-    ``lam``, ``evidence`` (with the model error allowed for), admissibility ``ok``,
-    penalised ``score`` (-inf: not admissible, or the window too young), ``consistent``
-    residual and what those were made of."""
+def _windows_outcome(dm, s, gram, age, energy) -> dict:
+    """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
+    ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
+    B = gram.shape[0]
     Ms, ms, rss0, n_eff = _eliminate(dm, gram)
     lam, Z, V, tied = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1), tied (B, M, P)
     size = dm.size
@@ -792,19 +787,6 @@ def _window_scores(dm, s, gram, age, energy) -> dict:
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
     consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
-    return {"score": score, "evidence": evidence, "consistent": consistent, "ok": ok,
-            "lam": lam, "tied": tied, "rss0": rss0, "n_eff": n_eff, "inflate": inflate,
-            "eligible": eligible, "expected": expected}
-
-
-def _windows_outcome(dm, s, gram, age, energy) -> dict:
-    """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
-    ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
-    B = gram.shape[0]
-    f = _window_scores(dm, s, gram, age, energy)
-    score, evidence, consistent, ok = f["score"], f["evidence"], f["consistent"], f["ok"]
-    lam, tied, rss0, n_eff, inflate = f["lam"], f["tied"], f["rss0"], f["n_eff"], f["inflate"]
-    eligible, expected, size = f["eligible"], f["expected"], dm.size
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
     best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
@@ -958,69 +940,6 @@ def _pair_support(dm, s, est_gram, est_energy, est_age, hyp):
     adds = e_pair - e1 >= s.diagnosis_penalty + 0.5 * s.pair_relative_penalty * e1
     held = (slots[:, 1] < 0) | (est_age < dm.min_steps) | adds
     return held, 1 + np.where(e_i >= e_j, i, j)
-
-
-def _estimation_window_revision(dm, s, new: dict, t) -> dict:
-    """Revisions between a standing fault and its nested hypotheses that the estimation
-    window decides, once it is a diagnosis window long (the window is kept: both
-    hypotheses fit the same data): a standing pair it no longer supports gives way to the
-    better single (:func:`_unsupported_pairs`); a standing single gives way to a pair
-    with a second surface that beats it there as a deciding window's would have to (by
-    the margin, penalties included, admissible and consistent: :func:`_second_surfaces`).
-    """
-    return _second_surfaces(dm, s, _unsupported_pairs(dm, s, new, t), t)
-
-
-def _second_surfaces(dm, s, new: dict, t) -> dict:
-    """A standing single becomes the pair with a second surface that, in its estimation
-    window, scores above the single by ``diagnosis_margin``, leaves a consistent residual,
-    has its degrees clear of the floor (:func:`_clear_of_the_floor`) and no rival pair
-    within the margin.  In a diagnosis window a surface collinear with the first, or
-    slow, can add too little to tell from model error; over the window since the onset
-    the same damage stands out (an inner and an outer aileron: the pair's
-    evidence 46 % above the single's, its degrees 0.303 and 0.306 for 0.3 and 0.3)."""
-    single = (new["code"] == DIAGNOSIS_SINGLE) & (new["est_age"] >= dm.window_steps)
-    if not single.any():
-        return new
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        f = _window_scores(dm, s, new["est_gram"][:, None], new["est_age"][:, None],
-                           new["est_energy"][:, None])
-    score = f["score"][:, 0]  # (B, H-1)
-    fits = (score > -np.inf) & f["consistent"][:, 0]
-    r = np.arange(len(single))
-    i = np.maximum(new["hyp"] - 1, 0)  # the standing single's column
-    extends = dm.members[None, 1:] & dm.members[new["hyp"]][:, None, :]
-    pair = (dm.size[None] == 2) & extends.any(axis=2) & fits
-    candidate = np.where(pair & _clear_of_the_floor(dm, s, new), score, -np.inf)
-    best = np.argmax(candidate, axis=1)
-    top = candidate[r, best]
-    # and only one second surface does: several pairs within the margin of each other
-    # soak up a misfit the model does not explain (a bias beyond its bound) alike
-    others = np.where(pair & (np.arange(pair.shape[1]) != best[:, None]), score, -np.inf)
-    rival = np.max(others, axis=1)
-    up = single & np.isfinite(top) & (top >= score[r, i] + s.diagnosis_margin) & (
-        ~(rival >= top - s.diagnosis_margin))
-    if not up.any():
-        return new
-    return dict(new, hyp=np.where(up, best + 1, new["hyp"]),
-                code=np.where(up, DIAGNOSIS_DOUBLE, new["code"]),
-                decided_time=np.where(up, t, new["decided_time"]))
-
-
-def _clear_of_the_floor(dm, s, new: dict):
-    """Per hypothesis (B, H-1): every degree of it in the estimation window at least
-    ``FLOOR_SIGNIFICANCE`` standard errors (the reported ones, model error included)
-    above ``degree_floor``.  A second surface found in the estimation window must be
-    damage, not a few per cent that a ±20 % actuator time-scale error can mimic (0.026 ±
-    0.004 beside a rudder fault on a fly-by-wire business jet)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _, _ = _eliminate(dm, new["est_gram"])
-        _, Z, V, _ = _hypothesis_fits(dm, Ms, ms)  # (B, H-1, 2) by slot
-    slots = dm.slots[1:]  # (H-1, 2), -1: none
-    level = np.where(slots >= 0, degree_error_levels(s, dm.q)[np.maximum(slots, 0)], 0.0)
-    std = np.sqrt(np.maximum(V, 0.0) * (1.0 + level ** 2 * new["est_energy"][:, None, None]))
-    clear = (Z - FLOOR_SIGNIFICANCE * std >= s.degree_floor) | (slots < 0)
-    return clear[..., 0] & clear[..., 1]
 
 
 def _unsupported_pairs(dm, s, new: dict, t) -> dict:

@@ -401,45 +401,6 @@ static int pair_supported(const FdfState *st, int hyp, int *single)
                              + 0.5 * s[FDF_P_PAIR_RELATIVE_PENALTY] * e1;
 }
 
-/* The pair a standing single becomes when, in its estimation window, a pair with a
- * second surface scores above it by the margin, leaves a consistent residual, has both
- * degrees clear of the floor and no rival pair within the margin; else 0
- * (runtime/diagnosis.py _second_surfaces). */
-static int second_surface(const FdfState *st)
-{
-    const double *s = st->settings;
-    double score[H1], evidence[H1], ratio[H1], rss0, n_eff, top = -HUGE_VAL, rival = -HUGE_VAL;
-    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
-    double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
-    int consistent[H1], tied[FDF_DG_NPAIR + 1], fits[H1] = {0}, h, best = -1;
-    int i = st->dg_hyp - 1;
-    window_scores(s, st->dg_est_gram, st->dg_est_age,
-                  st->dg_est_age >= steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]), st->dg_est_energy,
-                  score, evidence, consistent, ratio, tied, &rss0, &n_eff);
-    eliminate(st->dg_est_gram, Ms, ms, &rss0, &n_eff);
-    hypothesis_fits(Ms, ms, lam, Z, V, tied);
-    for (h = FDF_Q; h < H1; h++) {  /* the pairs, in the kernel's order */
-        int a = fdf_dg_slots[2 * (h + 1)], b = fdf_dg_slots[2 * (h + 1) + 1], c, clear = 1;
-        for (c = 0; c < 2; c++) {  /* each degree clear of the floor (_clear_of_the_floor) */
-            double level = kappa * fdf_dg_degree_weight[c ? b : a];
-            double sd = sqrt(fmax(V[2 * h + c], 0.0) * (1.0 + level * level * st->dg_est_energy));
-            clear &= Z[2 * h + c] - FDF_DG_FLOOR_SIGNIFICANCE * sd >= s[FDF_P_DEGREE_FLOOR];
-        }
-        fits[h] = (a == i || b == i) && score[h] > -HUGE_VAL && consistent[h];
-        if (fits[h] && clear && score[h] > top) {  /* the first of equal maxima */
-            top = score[h];
-            best = h;
-        }
-    }
-    /* and only one second surface does: no other fitting pair (clear of the floor or
-     * not) within the margin */
-    for (h = FDF_Q; h < H1; h++)
-        if (fits[h] && h != best && score[h] > rival)
-            rival = score[h];
-    return best >= 0 && top >= score[i] + s[FDF_P_DIAGNOSIS_MARGIN]
-           && !(rival >= top - s[FDF_P_DIAGNOSIS_MARGIN]) ? best + 1 : 0;
-}
-
 /* Whether the single hyp is one of the surfaces of the pair pair. */
 static int inside_pair(int hyp, int pair)
 {
@@ -838,16 +799,6 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
         if (!pair_supported(next, next->dg_hyp, &single)) {
             next->dg_hyp = single;
             next->dg_code = SINGLE;
-            next->dg_decided_time = prev->t;
-        }
-    }
-    /* and a standing single whose estimation window shows a second surface becomes the
-     * pair, the window kept (_second_surfaces) */
-    if (next->dg_code == SINGLE && next->dg_est_age >= FDF_DG_WINDOW_STEPS) {
-        int pair = second_surface(next);
-        if (pair > 0) {
-            next->dg_hyp = pair;
-            next->dg_code = DOUBLE;
             next->dg_decided_time = prev->t;
         }
     }
