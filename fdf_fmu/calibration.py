@@ -170,8 +170,7 @@ def _check_duration(model, manoeuvres, h, duration) -> None:
             manoeuvre_commands(model, mv, t)
         except ManoeuvreError as exc:
             raise ScenarioError(f"calibration flights of {duration:g} s (--duration) are too "
-                                f"short for the {mv} manoeuvre: "
-                                f"{str(exc).split(': give a longer t')[0]}; give a longer "
+                                f"short for the {mv} manoeuvre: {exc}; give a longer "
                                 "duration (the default is 20 s)") from None
 
 

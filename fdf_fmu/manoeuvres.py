@@ -503,8 +503,9 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
     else:
         widths, levels = _pulses(kind, h, omega, width)
         if start + sum(widths) * h > t[-1] + 1e-9:
-            raise ManoeuvreError(f"the {kind} ({sum(widths) * h:g} s from {start:g} s) does not "
-                                 f"fit in t (to {t[-1]:g} s): give a longer t or a smaller width")
+            raise ManoeuvreError(f"the {kind} ({sum(widths) * h:g} s from {start:g} s, to "
+                                 f"{start + sum(widths) * h:g} s) does not fit in times to "
+                                 f"{t[-1]:g} s")
         p = pulse_train(t, start, widths, levels)
         for s, i in zip(surfaces, idx):
             U1[:, i] = signs[s] * p

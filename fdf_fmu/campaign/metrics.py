@@ -40,7 +40,8 @@ from .config import NO_FAULT
 
 __all__ = ["valid_runs", "numerical_failures", "false_alarm_table", "detection_table", "confusion_matrix", "isolation_accuracy",
            "delay_table", "degree_error_table", "detection_vs_degree", "isolation_vs_signal",
-           "at_levels", "clopper_pearson_upper", "clopper_pearson_interval", "ESTIMATORS", "DIAGNOSIS_LABELS",
+           "at_levels", "clopper_pearson_upper", "clopper_pearson_interval", "ESTIMATORS",
+           "DIAGNOSIS_LABELS",
            "group_false_alarm_table", "group_single_fault_table", "double_fault_table",
            "outcome_table", "degree_estimates", "coverage_table", "matched_cells",
            "small_fault_runs", "small_fault_table", "smallest_isolated_table"]

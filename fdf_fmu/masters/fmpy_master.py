@@ -28,6 +28,7 @@ import numpy as np
 from ..detector import Detector
 from ..errors import CosimError
 from ..flight import FlightResult, Scenario, scenario_setup
+from ..flight.plant import delayed_outputs
 from .fmpy_host import FmuInstance
 from .record import FMU_SIGNALS, OutputTable, flight_result, plant_start_values, signal_differences
 
@@ -99,11 +100,8 @@ def _plant_outputs_me(path: Path, sc: Scenario, t, U, reals, integers, model, rt
     for k, tk in enumerate(t):  # at a switching instant take the row after the switch
         idx = np.flatnonzero(np.isclose(res["time"], tk, rtol=0, atol=1e-9 * max(1, h)))
         out[k] = Y[idx[-1]]
-    for j, d in enumerate(delay):
-        if d > 0:
-            clean = out[:, j] - bias[j]
-            out[:, j] = bias[j]
-            out[d:, j] += clean[:-d]
+    if any(delay):
+        out = delayed_outputs(out - bias, delay) + bias
     return out
 
 

@@ -214,6 +214,8 @@ class DiagnosisModel:
         self.window_steps = self.spacing_steps * max(1, int(round(window_steps / self.spacing_steps)))
         self.n_windows = self.window_steps // self.spacing_steps
         self.start_steps = L * -(-int(fill_steps) // L)  # whole blocks
+        # every window's age at a reset: it counts down to its start
+        self.first_age = -(self.start_steps + np.arange(self.n_windows) * self.spacing_steps)
         self.WC = self.W @ C
 
 
@@ -340,11 +342,10 @@ class DiagnosisState:
     @classmethod
     def zeros(cls, batch: int, dm: DiagnosisModel) -> "DiagnosisState":
         B, M, na, P1 = batch, dm.n_windows, dm.na, dm.width
-        age = -(np.arange(M) * dm.spacing_steps) - dm.start_steps
         return cls(xh=np.zeros((B, na)), sig=np.zeros((B, na, dm.n_sig_nuisance + dm.q)),
                    prev_u=np.zeros((B, dm.Gam.shape[1])),
                    psi=np.broadcast_to(np.eye(na), (B, M, na, na)).copy(),
-                   gram=np.zeros((B, M, P1, P1)), age=np.tile(age, (B, 1)),
+                   gram=np.zeros((B, M, P1, P1)), age=np.tile(dm.first_age, (B, 1)),
                    est_gram=np.zeros((B, P1, P1)), est_psi=np.broadcast_to(
                        np.eye(na), (B, na, na)).copy(), est_age=np.zeros(B, int),
                    hyp=np.zeros(B, int), code=np.zeros(B, int),

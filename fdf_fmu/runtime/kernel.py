@@ -981,14 +981,14 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
               "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")
-    n_hyp = 1 + q + q * (q - 1) // 2
+    n_hyp = len(dgn.hypotheses(q))
     for k, hi in (("dg_hyp", n_hyp - 1), ("dg_pend_hyp", n_hyp - 1), ("dg_code", 4),
                   ("dg_pend_code", 4)):
         ok = (f[k] >= 0) & (f[k] <= hi)
         if not np.all(ok):
             bad(k, int(f[k][~ok][0]), f"must be in 0..{hi}")
     for code, hyp in (("dg_code", "dg_hyp"), ("dg_pend_code", "dg_pend_hyp")):
-        _check_hypothesis(f[code], f[hyp], code, hyp, q, bad)
+        _check_hypothesis(f[code], f[hyp], code, hyp, q, n_hyp, bad)
     age = f["dg_est_age"]
     if np.any((age < 0) | (age > MAX_STATE_AGE)):
         bad("dg_est_age", int(age[(age < 0) | (age > MAX_STATE_AGE)][0]),
@@ -1004,11 +1004,10 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
             bad(k, float(a[~ok][0]), "must be nan or finite and >= 0")
 
 
-def _check_hypothesis(code, hyp, code_name, hyp_name, q, bad) -> None:
+def _check_hypothesis(code, hyp, code_name, hyp_name, q, n_hyp, bad) -> None:
     """An adopted (or pending) hypothesis fits its code: nominal and model mismatch carry
     none, a single fault a surface, a double fault a pair, an ambiguous outcome any (the
     first at the top)."""
-    n_hyp = 1 + q + q * (q - 1) // 2
     lo = np.select([code == dgn.DIAGNOSIS_SINGLE, code == dgn.DIAGNOSIS_DOUBLE,
                     code == dgn.DIAGNOSIS_AMBIGUOUS], [1, q + 1, 1], 0)
     hi = np.select([code == dgn.DIAGNOSIS_SINGLE, (code == dgn.DIAGNOSIS_DOUBLE)
@@ -1023,7 +1022,7 @@ def _check_hypothesis(code, hyp, code_name, hyp_name, q, bad) -> None:
 def _check_window_ages(age, dm) -> None:
     """Every window's age within its life: a window not started counts down to its
     start, a started one restarts when it has lived ``window_steps``."""
-    first = -(dm.start_steps + np.arange(dm.n_windows) * dm.spacing_steps)
+    first = dm.first_age
     wrong = (age < first) | (age >= dm.window_steps)
     if np.any(wrong):
         b, w = np.argwhere(wrong)[0]

@@ -241,11 +241,17 @@ fmi2Status fmi2SetDebugLogging(fmi2Component c, fmi2Boolean loggingOn, size_t nC
         for (k = 0; k < N_CATEGORIES; k++)
             if (categories[i] != NULL && strcmp(categories[i], category_names[k]) == 0)
                 break;
-        if (k == N_CATEGORIES)
+        if (k == N_CATEGORIES) {
+            char known[128];
+            size_t used = 0;
+            for (k = 0; k < N_CATEGORIES; k++)
+                used += (size_t)snprintf(known + used, sizeof known - used, "%s%s",
+                                         k ? ", " : "", category_names[k]);
             return refuse(inst, "fmi2SetDebugLogging: categories[%zu] is %s%.64s%s, not one of "
-                          "logEvents, logStatusWarning, logStatusDiscard or logStatusError; "
-                          "logging unchanged", i, categories[i] ? "'" : "",
-                          categories[i] ? categories[i] : "NULL", categories[i] ? "'" : "");
+                          "%s; logging unchanged", i, categories[i] ? "'" : "",
+                          categories[i] ? categories[i] : "NULL", categories[i] ? "'" : "",
+                          known);
+        }
         on[k] = loggingOn != fmi2False;
     }
     memcpy(inst->category_on, on, sizeof on);
