@@ -47,6 +47,9 @@ def add_parser(subparsers):
                    "outputs' units (default: 0.05 deg and 0.05 deg/s)")
     p.add_argument("--noise", type=float, default=1.0,
                    help="sensor noise as a multiple of --noise-std (default: 1)")
+    p.add_argument("--window", type=float, default=None,
+                   help="diagnosis window (s) for the per-window bound (default: the model's "
+                        "detector's, else 2 s)")
     p.add_argument("--out", default="results", help="folder for the heat map and the JSON")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=run)
@@ -60,6 +63,40 @@ def _noise_std(model, text: str | None, k: float):
     return k * np.asarray(noise_std_option(model, text), float)
 
 
+def _diagnosis_window(model, seconds):
+    """The window the diagnosis decides on: ``seconds``, else the model's detector's, else
+    the settings' default."""
+    from .detector import load_detector
+    from .errors import FdfError
+    from .runtime.settings import DetectorSettings
+    if seconds is not None:
+        return seconds
+    try:
+        return load_detector(model).settings.diagnosis_window
+    except FdfError:  # no detector for this model yet
+        return DetectorSettings().diagnosis_window
+
+
+def _window_bound(model, U, h, surfaces, noise_std, window, degree) -> dict:
+    """Per surface, the bound on std(Z) and the SNR of ``degree`` in the best diagnosis
+    window of the flight, the state and sensor biases unknown as the diagnosis has them."""
+    from .flight.information import best_window_information
+    info, start = best_window_information(model, U, h, surfaces, noise_std, window)
+    std = 1 / np.sqrt(info)
+    return {"window": window, "surfaces": {
+        s: {"crb_std": float(v), "snr": float(degree / v), "start": float(t0)}
+        for s, v, t0 in zip(surfaces, std, start)}}
+
+
+def _format_window_bound(wb, degree) -> str:
+    lines = [f"in the best {wb['window']:g} s diagnosis window (the diagnosis's evidence: "
+             "state and sensor biases unknown, matched model)"]
+    for name, r in wb["surfaces"].items():
+        lines.append(f"  {name:24s} CRB std(Z) {r['crb_std']:9.3g}   SNR at Z = {degree:g}: "
+                     f"{r['snr']:7.1f}   (window from {r['start']:g} s)")
+    return "\n".join(lines)
+
+
 def run(args) -> int:
     """Run the ``analyse`` command; 0 on success (errors are FdfError, reported by the CLI)."""
     from .isolability import format_isolability, isolability, plot_isolability
@@ -71,22 +108,31 @@ def run(args) -> int:
     n = int(round(args.duration / args.step))
     t = np.arange(n) * args.step
     U, where = manoeuvre_commands(model, args.manoeuvre, t, args.amplitude)
-    iso = isolability(model, U, args.step, _noise_std(model, args.noise_std, args.noise), Z=args.degree)
+    noise = _noise_std(model, args.noise_std, args.noise)
+    iso = isolability(model, U, args.step, noise, Z=args.degree)
+    window = _diagnosis_window(model, args.window)
+    wb = (_window_bound(model, U, args.step, iso.surfaces, noise, window, args.degree)
+          if window < args.duration else None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"isolability_{model.name}_{Path(args.manoeuvre).stem}"
     figure = plot_isolability(iso, out / f"{stem}.png",
                               title=f"{model.name}: {where}, Z = {args.degree:g}")
     (out / f"{stem}.json").write_text(json.dumps(
-        {"model": report.to_dict(), "manoeuvre": where, "isolability": iso.to_dict()},
+        {"model": report.to_dict(), "manoeuvre": where, "isolability": iso.to_dict(),
+         "diagnosis_window": wb},
         indent=2, default=float) + "\n", encoding="utf-8")
     if args.json:
         print(json.dumps({"model": report.to_dict(), "isolability": iso.to_dict(),
-                          "figure": str(figure)}, indent=2, default=float))
+                          "diagnosis_window": wb, "figure": str(figure)}, indent=2,
+                         default=float))
         return 0
     print(format_model_report(report))
     print()
     print(f"Manoeuvre: {where}; {n} samples of h = {args.step:g} s after the onset")
     print(format_isolability(iso))
+    print(_format_window_bound(wb, args.degree) if wb else
+          f"(no diagnosis-window bound: the {window:g} s window does not fit in --duration "
+          f"{args.duration:g} s)")
     print(f"heat map: {figure}")
     return 0

@@ -36,12 +36,16 @@ from .flight import Scenario, flight_data
 from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
 
-__all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "default_noise_std",
+__all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
+           "default_noise_std",
            "noise_std_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
 #: campaign or example flight uses them.
 CALIBRATION_SEEDS = range(1000, 1008)
+
+#: The diagnosis window :data:`CALIBRATION_SEEDS` are enough for (the packaged one, s).
+SEEDS_WINDOW = 2.0
 
 #: Documented sensor noise: 0.05 deg for angles, 0.05 deg/s for rates (white, per sample).
 NOISE_DEG = 0.05
@@ -92,9 +96,19 @@ def calibration_manoeuvres(model, manoeuvres=None) -> list:
     return [mv for mv in manoeuvres if manoeuvre_problem(mv, model.input_names) is None]
 
 
-def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=CALIBRATION_SEEDS,
+def calibration_seeds(diagnosis_window: float) -> range:
+    """The default calibration seeds of a detector whose diagnosis windows live
+    ``diagnosis_window`` seconds: :data:`CALIBRATION_SEEDS` per :data:`SEEDS_WINDOW` of
+    window, begun.  A longer window sums more of a flight's model error into each
+    evidence, so the far tail of the model draws sets its false alarms, and a few draws
+    miss that tail (docs/theory.md §13)."""
+    k = max(1, math.ceil(diagnosis_window / SEEDS_WINDOW - 1e-9))
+    return range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + k * len(CALIBRATION_SEEDS))
+
+
+def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=None,
               manoeuvres=None, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
-              safety=1.25, diagnosis=True) -> Detector:
+              safety=1.25, diagnosis=True, diagnosis_window=None) -> Detector:
     """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``, then the
     diagnosis (:func:`calibrate_diagnosis`).
 
@@ -106,8 +120,9 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         Communication step.
     uncertainty, noise : float
         Model-uncertainty level and noise multiple the thresholds must tolerate.
-    seeds : iterable of int
-        Calibration seeds (noise and perturbation streams).
+    seeds : iterable of int, optional
+        Calibration seeds (noise and perturbation streams); default
+        :func:`calibration_seeds` of the diagnosis window.
     manoeuvres, amplitudes : sequences
         Fault-free manoeuvres (and amplitude scales) for the input gain; default
         :func:`calibration_manoeuvres` of the model.
@@ -118,21 +133,32 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     diagnosis : bool
         Also calibrate the diagnosis (most of the cost).  False keeps the detector's
         diagnosis settings and its record of them.
+    diagnosis_window : None, "auto" or float
+        The diagnosis windows' life: None keeps the detector's; ``"auto"`` chooses it from
+        the model's information (:func:`~fdf_fmu.diagnosis_window.choose_diagnosis_window`);
+        seconds set it.  The
+        windows then start every ``1/WINDOWS_PER_LIFE`` of it; the record says how.
 
     Returns
     -------
     Detector
         With the calibrated settings and a ``calibration`` record of how they were made.
     """
-    seeds = list(seeds)
     q = len(detector.bank.surfaces)
-    _check_duration(detector.model, calibration_manoeuvres(detector.model, manoeuvres), h,
-                    duration)
+    usable = calibration_manoeuvres(detector.model, manoeuvres)
+    _check_duration(detector.model, usable, h, duration)
+    if diagnosis_window is not None and not diagnosis:
+        raise ScenarioError("a diagnosis window changes the diagnosis, which diagnosis=False "
+                            "(--thresholds-only) keeps: give one or the other")
+    detector, window = _with_diagnosis_window(detector, diagnosis_window, h=h,
+                                              duration=duration, uncertainty=uncertainty,
+                                              noise=noise)
+    seeds = list(calibration_seeds(detector.settings.diagnosis_window) if seeds is None
+                 else seeds)
     open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
                                       fixed_threshold=(1.0,) * q, threshold_mode=0)
     T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
     T0 = safety * T0
-    usable = calibration_manoeuvres(detector.model, manoeuvres)
     k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
     thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
                                         input_gain=tuple(k.tolist()),
@@ -156,7 +182,34 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     }
     record["diagnosis"] = (thresholds.settings.calibration or {}).get(
         "diagnosis", "not calibrated: the settings' diagnosis values are kept")
+    if window is not None:
+        record["diagnosis_window"] = window
     return thresholds.with_settings(calibration=record)
+
+
+def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise):
+    """The detector with the diagnosis window ``window`` (see :func:`calibrate`), and the
+    record of how it was set (None: kept)."""
+    from .diagnosis_window import WINDOWS_PER_LIFE, choose_diagnosis_window
+    if window is None:
+        return detector, None
+    if isinstance(window, str) and window == "auto":
+        choice = choose_diagnosis_window(
+            detector.model, detector.bank.surfaces,
+            [noise * v for v in detector.settings.output_noise_std], h=h, duration=duration,
+            uncertainty=uncertainty)
+        record = choice.to_dict()
+        window = choice.window
+    elif (isinstance(window, bool) or not isinstance(window, (int, float))
+          or not (math.isfinite(window) and window > 0)):
+        raise ScenarioError(f"diagnosis_window must be None, 'auto' or a positive number of "
+                            f"seconds, got {window!r}")
+    else:
+        record = {"method": "given", "window": float(window)}
+    spacing = float(window) / WINDOWS_PER_LIFE
+    record["spacing"] = spacing
+    return detector.with_settings(diagnosis_window=float(window),
+                                  diagnosis_window_spacing=spacing), record
 
 
 def _check_duration(model, manoeuvres, h, duration) -> None:

@@ -442,6 +442,7 @@ def _cmd_paper(args) -> int:
 
 def _cmd_calibrate(args) -> int:
     from .calibration import calibrate, noise_std_option
+    from .diagnosis_window import format_window_choice
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
@@ -449,8 +450,9 @@ def _cmd_calibrate(args) -> int:
         model = load_model(args.model or DEFAULT_MODEL)
         bank = _bank_from_args(args, model)
         det = new_detector(model, bank, noise_std_option(model, args.noise_std))
+        new = True
     else:
-        det = load_detector(args.model, path=args.detector)
+        det, new = load_detector(args.model, path=args.detector), False
         if args.noise_std:
             det = det.with_settings(output_noise_std=noise_std_option(det.model,
                                                                       args.noise_std))
@@ -461,7 +463,11 @@ def _cmd_calibrate(args) -> int:
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise,
-                    seeds=seeds, duration=args.duration, diagnosis=not args.thresholds_only)
+                    seeds=seeds, duration=args.duration, diagnosis=not args.thresholds_only,
+                    diagnosis_window=_diagnosis_window_option(args.diagnosis_window, new))
+    window = cal.settings.calibration.get("diagnosis_window")
+    if isinstance(window, dict) and "best_snr" in window:
+        print(format_window_choice(window))
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings
@@ -473,25 +479,46 @@ def _cmd_calibrate(args) -> int:
     return 0
 
 
-def _calibration_seeds(args) -> range:
-    """The calibration flights' seeds from ``--seeds``, once ``--step``, ``--seeds`` and
+def _diagnosis_window_option(text, new: bool):
+    """``--diagnosis-window``: ``auto`` (a new detector's default), seconds, or None (an
+    existing detector keeps its window)."""
+    if text is None:
+        return "auto" if new else None
+    if text == "auto":
+        return text
+    try:
+        window = float(text)
+    except ValueError:
+        window = math.nan
+    if not (math.isfinite(window) and window > 0):
+        raise ScenarioError(f"--diagnosis-window must be 'auto' or a positive number of "
+                            f"seconds, got {text!r}")
+    return window
+
+
+def _calibration_seeds(args) -> range | None:
+    """The calibration flights' seeds from ``--seeds`` (None: the detector's default,
+    :func:`fdf_fmu.calibration.calibration_seeds`), once ``--step``, ``--seeds`` and
     ``--duration`` are checked (:class:`ScenarioError` naming the option and value)."""
     from .calibration import CALIBRATION_SEEDS
     if not (math.isfinite(args.step) and args.step > 0):
         raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
-    if args.seeds < 1:
+    if args.seeds is not None and args.seeds < 1:
         raise ScenarioError(f"--seeds must be at least 1, got {args.seeds!r}")
     if not (math.isfinite(args.duration) and args.duration > 0):
         raise ScenarioError(f"--duration must be a positive finite number of seconds, "
                             f"got {args.duration!r}")
+    if args.seeds is None:
+        return None
     return range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds)
 
 
 def _cmd_budget(args) -> int:
     from .budget import budget_breakdown
     from .detector import load_detector, settings_line
+    from .calibration import calibration_seeds
     det = load_detector(args.model, path=args.detector)
-    seeds = _calibration_seeds(args)
+    seeds = _calibration_seeds(args) or calibration_seeds(det.settings.diagnosis_window)
     if not (math.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
         raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
                             f"{args.uncertainty!r}")
@@ -770,9 +797,10 @@ def _add_paper_parser(sub) -> None:
 def _add_calibration_flights(p) -> None:
     """``--seeds`` and ``--duration`` of the calibration's flights (calibrate, budget;
     checked by :func:`_calibration_seeds`)."""
-    p.add_argument("--seeds", type=int, default=8,
-                   help="number of calibration seeds (default: 8, the packaged detectors'; fewer "
-                        "is quicker and less conservative)")
+    p.add_argument("--seeds", type=int, default=None,
+                   help="number of calibration seeds (default: 8 per 2 s of diagnosis window, "
+                        "begun: 8 for the packaged detectors' 2 s; fewer is quicker and less "
+                        "conservative)")
     p.add_argument("--duration", type=float, default=20.0,
                    help="seconds per calibration flight (default: 20)")
 
@@ -803,6 +831,10 @@ def _add_calibrate_parser(sub) -> None:
                    help="sensor noise of the calibration flights, as a multiple of --noise-std "
                         "(default: 1)")
     _add_calibration_flights(p)
+    p.add_argument("--diagnosis-window", metavar="auto|SECONDS",
+                   help="life of the diagnosis windows: 'auto' chooses it from the model's "
+                        "information (the default for a new detector; an existing one keeps "
+                        "its own), or seconds; windows start every 1/20 of it")
     p.add_argument("--thresholds-only", action="store_true",
                    help="calibrate the seed's thresholds only and keep the detector's diagnosis "
                         "settings (the diagnosis is most of the cost)")

@@ -175,6 +175,7 @@ def settings_line(det: "Detector") -> str:
     return (f"detector {det.source}: {mode} threshold ×{s.threshold_scale:g}, window_time "
             f"{s.window_time:g} s, input_time_constant {s.input_time_constant:g} s, "
             f"persistence_time {s.persistence_time:g} s, min_purity {s.min_purity:g}, "
+            f"diagnosis_window {s.diagnosis_window:g} s, "
             + (f"calibrated at step {cal:g} s" if isinstance(cal, (int, float)) else "not calibrated"))
 
 

@@ -51,7 +51,8 @@ from ..model import LinearModel, zoh
 from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
-__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "damage_sensitivities",
+__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "best_window_information",
+           "damage_sensitivities",
            "efficiency_columns", "estimate_bounds", "flight_end", "flight_nuisances",
            "free_response", "parameter_sensitivities", "why_no_bound", "fault_degree_bound", "scenario_degree_bound",
            "smallest_detectable_degree"]
@@ -374,6 +375,31 @@ def _bound_std(F: np.ndarray) -> np.ndarray:
     return np.where(seen, np.sqrt(np.maximum(np.diag(inv), 0.0)), np.inf)
 
 
+def _information(s, nu, T, std) -> np.ndarray:
+    """Fisher information of ``Z`` over one window's samples: the sensitivities ``s``
+    (n, m_y, q), nuisance regressors ``nu`` (n, m_y, p) and parameter sensitivities ``T``
+    (n, m_y, r) whitened by the noise ``std`` (m_y,)."""
+    Sw = (s / std[None, :, None]).reshape(-1, s.shape[2])
+    Nw = (nu / std[None, :, None]).reshape(Sw.shape[0], nu.shape[2])
+    Tw = (T / std[None, :, None]).reshape(Sw.shape[0], T.shape[2])
+    if Nw.shape[1]:
+        # The Schur complement F_ZZ - F_Zν F_νν⁻¹ F_νZ is the information left in the part
+        # of s orthogonal to the nuisance regressors.  Projecting (an SVD of the regressors)
+        # keeps it accurate where the normal equations would square their conditioning
+        # (a slow mode's free response is nearly a constant bias).
+        Q, sv, _ = np.linalg.svd(Nw, full_matrices=False)
+        Q = Q[:, sv > sv[0] * max(Nw.shape) * np.finfo(float).eps]
+        Sw = Sw - Q @ (Q.T @ Sw)
+        Tw = Tw - Q @ (Q.T @ Tw)
+    F = Sw.T @ Sw
+    if Tw.shape[1]:
+        # Sᵀ(I + T Tᵀ)⁻¹S with T = W Σ Vᵀ: (I + T Tᵀ)⁻¹ = I - W diag(σ²/(1+σ²)) Wᵀ
+        W, sv, _ = np.linalg.svd(Tw, full_matrices=False)
+        P = W.T @ Sw
+        F = F - P.T @ (P * (sv ** 2 / (1 + sv ** 2))[:, None])
+    return F
+
+
 def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_start=None,
                        t_end=None, nuisances=(), model_uncertainty=0.0) -> DegreeBound:
     """The Cramér-Rao bound on the damage degrees from the samples of a window.
@@ -419,31 +445,76 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
     nuisances = tuple(nuisances)
     level = _level(model_uncertainty)
     nu = _nuisance_regressors(model, h, nuisances, k1 - k0)
-    # whitened and stacked over samples and outputs: R^{-1/2} s
-    Sw = (s[k0:k1] / std[None, :, None]).reshape(-1, s.shape[2])
-    Nw = (nu / std[None, :, None]).reshape(Sw.shape[0], nu.shape[2])
-    Tw = np.zeros((Sw.shape[0], 0))
-    if level > 0:  # the sensitivities up to the window's last sample only
-        T = parameter_sensitivities(model, U[:k1], h, level)[1][k0:k1]
-        Tw = (T / std[None, :, None]).reshape(Sw.shape[0], T.shape[2])
-    if Nw.shape[1]:
-        # The Schur complement F_ZZ - F_Zν F_νν⁻¹ F_νZ is the information left in the part
-        # of s orthogonal to the nuisance regressors.  Projecting (an SVD of the regressors)
-        # keeps it accurate where the normal equations would square their conditioning
-        # (a slow mode's free response is nearly a constant bias).
-        Q, sv, _ = np.linalg.svd(Nw, full_matrices=False)
-        Q = Q[:, sv > sv[0] * max(Nw.shape) * np.finfo(float).eps]
-        Sw = Sw - Q @ (Q.T @ Sw)
-        Tw = Tw - Q @ (Q.T @ Tw)
-    F = Sw.T @ Sw
-    if Tw.shape[1]:
-        # Sᵀ(I + T Tᵀ)⁻¹S with T = W Σ Vᵀ: (I + T Tᵀ)⁻¹ = I - W diag(σ²/(1+σ²)) Wᵀ
-        W, sv, _ = np.linalg.svd(Tw, full_matrices=False)
-        P = W.T @ Sw
-        F = F - P.T @ (P * (sv ** 2 / (1 + sv ** 2))[:, None])
+    T = (parameter_sensitivities(model, U[:k1], h, level)[1][k0:k1] if level > 0
+         else np.zeros((k1 - k0, model.n_outputs, 0)))  # up to the window's last sample
+    F = _information(s[k0:k1], nu, T, std)
     names = tuple(model.input_names[i] for i, _ in _faults(model, faults, N * h))
     return DegreeBound(names, onsets, t0, t1, k1 - k0, std, nuisances, level, F,
                        _bound_std(F))
+
+
+def best_window_information(model: LinearModel, U, h: float, surfaces, noise_std,
+                            window: float, *, stride: float = 0.25, nuisances=NUISANCES,
+                            model_uncertainty=0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Each surface's information on its own damage degree in the best window of a flight.
+
+    Every surface is damaged from the first sample; windows of ``window`` seconds start
+    every ``stride`` seconds.  For each surface alone (a single-fault hypothesis), the
+    information of :func:`fault_degree_bound` over each window, with ``nuisances``
+    unknown and the model uncertainty as a prior, and its largest value.
+
+    Parameters
+    ----------
+    model : LinearModel
+    U : (N, m_u) array_like
+        Commands per step.
+    h : float
+        Step (s).
+    surfaces : sequence of str
+        The damaged surfaces (inputs of ``model``).
+    noise_std : float or (m_y,) array_like
+        Sensor noise standard deviation per output and sample.
+    window, stride : float
+        Window length and the spacing of its starts (s).
+    nuisances : sequence of str
+        From :data:`NUISANCES` (default: both, as a diagnosis that estimates the state
+        and the sensor biases in every window).
+    model_uncertainty : float
+        Relative level of the airframe's parameter errors, in ``[0, 1)``.
+
+    Returns
+    -------
+    information : (q,) ndarray
+        The largest single-fault information per surface (per unit degree squared);
+        ``1/√information`` is the bound on ``std(Ẑ)`` in that window.
+    start : (q,) ndarray
+        Where that window starts (s).
+
+    Raises
+    ------
+    ModelError, ScenarioError
+        As :func:`fault_degree_bound`; a window longer than the flight, or a stride that is
+        not a positive number of seconds.
+    """
+    U = _commands(model, U, h)
+    N = U.shape[0]
+    n = int(round(window / h)) + 1
+    if not (isinstance(window, (int, float)) and np.isfinite(window) and 0 < window
+            and n <= N):
+        raise ScenarioError(f"window must be a positive time within the flight "
+                            f"({(N - 1) * h:g} s), got {window!r}")
+    if isinstance(stride, bool) or not (isinstance(stride, (int, float)) and stride > 0):
+        raise ScenarioError(f"stride must be a positive number of seconds, got {stride!r}")
+    std = _noise_std(model, noise_std)
+    s = damage_sensitivities(model, U, h, {name: 0.0 for name in surfaces})
+    level = _level(model_uncertainty)
+    T = (parameter_sensitivities(model, U, h, level)[1] if level > 0
+         else np.zeros((N, model.n_outputs, 0)))  # causal: a window's rows are its own
+    nu = _nuisance_regressors(model, h, tuple(nuisances), n)
+    starts = np.arange(0, N - n + 1, max(1, int(round(stride / h))))
+    info = np.array([np.diag(_information(s[k:k + n], nu, T[k:k + n], std)) for k in starts])
+    best = np.argmax(info, axis=0)
+    return info[best, np.arange(info.shape[1])], starts[best] * h
 
 
 def _scenario_noise(sc: Scenario, detector) -> np.ndarray:
