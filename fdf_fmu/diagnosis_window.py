@@ -179,9 +179,9 @@ def format_window_choice(record: dict) -> str:
         lines.append(f"  {name:{width}s}  " + "  ".join(f"{v:7.1f}" for v in col))
     if not r["reached"]:
         short = [s for s, col in r["best_snr"].items() if col[-1] < r["snr"]]
-        verb = "stays" if len(short) == 1 else "stay"
+        verb, them = ("stays", "it") if len(short) == 1 else ("stay", "them")
         lines.append(f"  warning: {', '.join(short)} {verb} below SNR {r['snr']:g} at "
                      f"Z = {r['degree']:g} in every window up to {r['ladder'][-1]:g} s: "
-                     "faults of that size on them may be missed (fly a stronger manoeuvre; "
+                     f"faults of that size on {them} may be missed (fly a stronger manoeuvre; "
                      "'fdf-fmu analyse' shows what each manoeuvre can isolate)")
     return "\n".join(lines)
