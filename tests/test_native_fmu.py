@@ -1182,15 +1182,19 @@ def test_a_state_of_another_fmu_is_refused_in_memory_too(native, fmus):
         inst.close()
 
 
-def test_near_collinear_surfaces_agree_in_the_c(host, tmp_path):
+@pytest.mark.parametrize("window", [2.0, 6.0])
+def test_near_collinear_surfaces_agree_in_the_c(host, tmp_path, window):
     """The C against the kernel on a transport whose inner and outer ailerons have B
     columns at |cos| 0.9998 (tests/data/transport_lat4.json, from an independent user
-    trial; the kernel's answers there are an open issue, the agreement is not): double and
-    single faults, decisions equal, reals within 1e-9."""
+    trial), with the trial's 2 s diagnosis windows and the 6 s ones a new detector chooses
+    for it: double and single faults, decisions equal, reals within 1e-9."""
     from fdf_fmu.detector import load_detector
+    from fdf_fmu.diagnosis_window import WINDOWS_PER_LIFE
     from fdf_fmu.flight.scenario import Scenario
     data = Path(__file__).resolve().parent / "data"
     det = load_detector(data / "transport_lat4.json", path=data / "transport_lat4.detector.json")
+    det = det.with_settings(diagnosis_window=window,
+                            diagnosis_window_spacing=window / WINDOWS_PER_LIFE)
     built = _built_linux64(det, tmp_path)
     scenarios = [Scenario(manoeuvre="schroeder", duration=15.0, fault_surface="inner_aileron",
                           fault_degree=0.3, fault_onset=3.0, noise=1.0, uncertainty=0.005,
