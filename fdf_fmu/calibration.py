@@ -190,10 +190,11 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
 def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise):
     """The detector with the diagnosis window ``window`` (see :func:`calibrate`), and the
     record of how it was set (None: kept)."""
-    from .diagnosis_window import WINDOWS_PER_LIFE, choose_diagnosis_window
+    from .diagnosis_window import PULSE_MANOEUVRES, WINDOWS_PER_LIFE, choose_diagnosis_window
     if window is None:
         return detector, None
     if isinstance(window, str) and window == "auto":
+        _check_duration(detector.model, PULSE_MANOEUVRES, h, duration)
         choice = choose_diagnosis_window(
             detector.model, detector.bank.surfaces,
             [noise * v for v in detector.settings.output_noise_std], h=h, duration=duration,
