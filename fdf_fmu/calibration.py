@@ -205,6 +205,10 @@ def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise)
           or not (math.isfinite(window) and window > 0)):
         raise ScenarioError(f"diagnosis_window must be None, 'auto' or a positive number of "
                             f"seconds, got {window!r}")
+    elif window >= duration:
+        raise ScenarioError(f"a diagnosis window of {window!r} s is not shorter than the "
+                            f"calibration flights ({duration:g} s, --duration): no window "
+                            "would be calibrated whole")
     else:
         record = {"method": "given", "window": float(window)}
     spacing = float(window) / WINDOWS_PER_LIFE

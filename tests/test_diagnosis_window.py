@@ -137,6 +137,8 @@ def test_calibrate_refuses_a_window_it_would_not_use(transport):
         calibrate(transport, diagnosis=False, diagnosis_window=4.0)
     with pytest.raises(ScenarioError, match="got -3"):
         calibrate(transport, diagnosis_window=-3)
+    with pytest.raises(ScenarioError, match="not shorter than the calibration flights"):
+        calibrate(transport, diagnosis_window=20.0, duration=20.0)
 
 
 def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, capsys):
