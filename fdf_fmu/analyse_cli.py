@@ -70,6 +70,9 @@ def _diagnosis_window(model, seconds):
     from .errors import FdfError
     from .runtime.settings import DetectorSettings
     if seconds is not None:
+        if not (np.isfinite(seconds) and seconds > 0):
+            from .errors import ScenarioError
+            raise ScenarioError(f"--window must be a positive number of seconds, got {seconds!r}")
         return seconds
     try:
         return load_detector(model).settings.diagnosis_window
@@ -82,17 +85,20 @@ def _window_bound(model, U, h, surfaces, noise_std, window, degree) -> dict:
     window of the flight, the state and sensor biases unknown as the diagnosis has them."""
     from .flight.information import best_window_information
     info, start = best_window_information(model, U, h, surfaces, noise_std, window)
-    std = 1 / np.sqrt(info)
+    seen = info > 0  # a surface the manoeuvre never moves: no bound (null), SNR 0
+    std = np.where(seen, 1 / np.sqrt(np.where(seen, info, 1.0)), np.inf)
     return {"window": window, "surfaces": {
-        s: {"crb_std": float(v), "snr": float(degree / v), "start": float(t0)}
-        for s, v, t0 in zip(surfaces, std, start)}}
+        s: {"crb_std": float(v) if ok else None, "snr": float(degree / v),
+            "start": float(t0)}
+        for s, v, ok, t0 in zip(surfaces, std, seen, start)}}
 
 
 def _format_window_bound(wb, degree) -> str:
     lines = [f"in the best {wb['window']:g} s diagnosis window (the diagnosis's evidence: "
              "state and sensor biases unknown, matched model)"]
     for name, r in wb["surfaces"].items():
-        lines.append(f"  {name:24s} CRB std(Z) {r['crb_std']:9.3g}   SNR at Z = {degree:g}: "
+        std = "-" if r["crb_std"] is None else f"{r['crb_std']:.3g}"
+        lines.append(f"  {name:24s} CRB std(Z) {std:>9s}   SNR at Z = {degree:g}: "
                      f"{r['snr']:7.1f}   (window from {r['start']:g} s)")
     return "\n".join(lines)
 
