@@ -375,8 +375,8 @@ def _cmd_cosim(args) -> int:
     stem = f"{flight_stem(sc)}_cosim"
     _claim_outputs(args, stem)
     _check_output_folder(args.fmu_dir, "--fmu-dir")
-    _info(args, f"building the plant and filter FMUs into {args.fmu_dir}/")
-    fmus = build_fmus(det, sc.step_size, args.fmu_dir)
+    fmus = build_fmus(det, sc.step_size, args.fmu_dir, reuse=True,
+                      log=lambda msg: _info(args, msg))
     if args.filter == "native":
         fmus = FMUPaths(fmus.plant, _native_fmu(det, sc.step_size, args.fmu_dir))
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),

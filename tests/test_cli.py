@@ -445,3 +445,23 @@ def test_a_matched_and_an_uncertain_flight_are_named_apart():
              flight_stem(Scenario(**{**base.__dict__, "noise": 2.0}))}
     assert names == {"rudder_Z0.3_hard_a1_seed2", "rudder_Z0.3_hard_a1_seed2_u0.005",
                      "rudder_Z0.3_hard_a1_seed2_n2"}
+
+
+def test_cosim_keeps_the_fmus_a_build_would_reproduce(tmp_path, capsys):
+    """``cosim --fmu-dir D`` builds what D lacks and keeps what a build would reproduce
+    (the file untouched); another step needs another filter FMU, not another plant."""
+    fmu_dir = tmp_path / "d"
+    base = ["cosim", "--fault", "rudder", "--degree", "0.3", "--manoeuvre", "rudder_doublet",
+            "--duration", "2", "--at", "1", "--fmu-dir", str(fmu_dir), "--force"]
+    assert main(base + ["--out", str(tmp_path / "a")]) == 0
+    first = capsys.readouterr().out
+    filt, plant = fmu_dir / "FaultDetectionFilter.fmu", fmu_dir / "FighterPlant.fmu"
+    assert f"building {filt}" in first and f"building {plant}" in first
+    stamps = {p: p.stat().st_mtime_ns for p in (filt, plant)}
+    assert main(base + ["--out", str(tmp_path / "b")]) == 0
+    again = capsys.readouterr().out
+    assert f"using {filt} (up to date)" in again and f"using {plant} (up to date)" in again
+    assert {p: p.stat().st_mtime_ns for p in (filt, plant)} == stamps
+    assert main(base + ["--out", str(tmp_path / "c"), "--step", "0.02"]) == 0
+    other = capsys.readouterr().out
+    assert f"building {filt}" in other and f"using {plant} (up to date)" in other

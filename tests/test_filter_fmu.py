@@ -264,6 +264,25 @@ def test_stable_guid_and_reproducible_build(fmus, detector, tmp_path):
     assert read_model_description(str(other)).guid != md.guid
 
 
+def test_a_filter_fmu_is_current_exactly_when_a_build_would_reproduce_it(fmus, detector,
+                                                                        tmp_path):
+    """``filter_fmu_is_current`` (what ``cosim --fmu-dir`` reuses): the built FMU is, for
+    its own spec; another step's spec, another identifier, another FMU and a file that
+    is no archive are not."""
+    from fdf_fmu.fmu.build import filter_fmu_is_current
+    paths, _ = fmus
+    spec = json.loads(json.dumps(detector.spec))
+    assert filter_fmu_is_current(spec, paths["filter"], **detector.build_kwargs)
+    other_step = dict(spec, step_size=0.02 if spec["step_size"] != 0.02 else 0.01)
+    assert not filter_fmu_is_current(other_step, paths["filter"], **detector.build_kwargs)
+    assert not filter_fmu_is_current(spec, paths["filter"], model_identifier="OtherFilter",
+                                     **detector.build_kwargs)
+    assert not filter_fmu_is_current(spec, paths["passthrough"], **detector.build_kwargs)
+    junk = tmp_path / "junk.fmu"
+    junk.write_text("not a zip")
+    assert not filter_fmu_is_current(spec, junk, **detector.build_kwargs)
+
+
 def test_matches_in_process_kernel_with_step_size_change(fmus, detector):
     paths, unzipped = fmus
     kernel = detector.kernel()

@@ -244,6 +244,29 @@ def test_deterministic_model_description(fighter, tmp_path):
     assert read_model_description(str(other)).guid != fighter.md.guid
 
 
+def test_a_plant_fmu_is_current_exactly_when_a_build_would_reproduce_it(fighter, tmp_path):
+    """``plant_fmu_is_current`` (what ``cosim --fmu-dir`` reuses): the built FMU is; the
+    same FMU for another identifier, a changed airframe, a damaged archive, one without
+    its binary or a missing file are not."""
+    from fdf_fmu.fmu.plant import plant_fmu_is_current
+    model = fighter.model
+    assert plant_fmu_is_current(model, fighter.path)
+    assert not plant_fmu_is_current(model, fighter.path, model_identifier="OtherPlant")
+    air = model.aircraft_model()
+    moved = model.with_aircraft(air.with_matrices(A=air.A * (1 + 1e-12)))
+    assert not plant_fmu_is_current(moved, fighter.path)
+    broken = tmp_path / "broken.fmu"
+    broken.write_bytes(fighter.path.read_bytes()[:1000])
+    assert not plant_fmu_is_current(model, broken)
+    assert not plant_fmu_is_current(model, tmp_path / "missing.fmu")
+    stripped = tmp_path / "stripped.fmu"
+    with zipfile.ZipFile(fighter.path) as zin, zipfile.ZipFile(stripped, "w") as zout:
+        for item in zin.infolist():
+            if not item.filename.startswith("binaries/linux64/"):
+                zout.writestr(item, zin.read(item))
+    assert not plant_fmu_is_current(model, stripped, platforms=("linux64",))
+
+
 def test_missing_compiler_message(fighter, tmp_path, monkeypatch):
     monkeypatch.setenv("PATH", str(tmp_path))  # no gcc here
     with pytest.raises(PlantFMUBuildError, match="'gcc' not found"):

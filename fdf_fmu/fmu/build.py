@@ -376,6 +376,31 @@ def _entry_script(identifier: str, module: str) -> str:
     return _ENTRY_SCRIPT.format(identifier=identifier, module=module)
 
 
+def _staged_filter(spec, model_identifier, kernel_package, kernel_module) -> "_FilterSources":
+    if not _IDENTIFIER.match(model_identifier):
+        raise ValueError(f"model_identifier {model_identifier!r} is not a C identifier")
+    spec_bytes = (json.dumps(spec, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
+    package_dir = Path(kernel_package) if kernel_package is not None else _PACKAGE_DIR
+    return _FilterSources(spec_bytes, model_identifier, kernel_module,
+                          *collect_bundle(package_dir, kernel_module))
+
+
+def filter_fmu_is_current(spec: dict, path, *, model_identifier: str = "FaultDetectionFilter",
+                          kernel_package: Path | str | None = None,
+                          kernel_module: str = "runtime") -> bool:
+    """Whether the FMU at ``path`` is what :func:`build_filter_fmu` would build from these
+    inputs: its build record (the version, and a digest of the spec, the bundled kernel,
+    the slave and the identifier) is this build's.  False for a missing or unreadable
+    file."""
+    staged = _staged_filter(spec, model_identifier, kernel_package, kernel_module)
+    try:
+        with zipfile.ZipFile(path) as zf:
+            record = zf.read(f"resources/{BUILD_INFO_FILE}")
+    except (OSError, KeyError, zipfile.BadZipFile):
+        return False
+    return record == staged.info_bytes()
+
+
 def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetectionFilter",
                      kernel_package: Path | str | None = None,
                      kernel_module: str = "runtime") -> Path:
@@ -409,14 +434,9 @@ def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetec
     BundleError
         If the kernel imports something the FMU host may not have.
     """
-    if not _IDENTIFIER.match(model_identifier):
-        raise ValueError(f"model_identifier {model_identifier!r} is not a C identifier")
+    staged = _staged_filter(spec, model_identifier, kernel_package, kernel_module)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    spec_bytes = (json.dumps(spec, indent=1, sort_keys=True, allow_nan=False) + "\n").encode()
-    package_dir = Path(kernel_package) if kernel_package is not None else _PACKAGE_DIR
-    staged = _FilterSources(spec_bytes, model_identifier, kernel_module,
-                            *collect_bundle(package_dir, kernel_module))
     with tempfile.TemporaryDirectory(prefix="fdf_fmu_build_") as tmp:
         built, variables, kernel = staged.build(Path(tmp))
         entries = packaging.read_fmu(built)
@@ -454,13 +474,17 @@ class _FilterSources:
                            "measurements y",
         }
 
+    def info_bytes(self) -> bytes:
+        """The build record shipped as ``resources/BUILD_INFO_FILE``."""
+        return (json.dumps(self.info, indent=1, sort_keys=True) + "\n").encode()
+
     def _stage(self, tmp: Path) -> tuple[Path, Path]:
         res = tmp / "res"
         _write_tree(res / self.bundle_name, self.bundle)
         (res / SPEC_FILE).write_bytes(self.spec_bytes)
         (res / f"{self.interface_module}.py").write_bytes(self.interface_source)
         (res / f"{self.slave_module}.py").write_bytes(self.slave_source)
-        (res / BUILD_INFO_FILE).write_text(json.dumps(self.info, indent=1, sort_keys=True) + "\n")
+        (res / BUILD_INFO_FILE).write_bytes(self.info_bytes())
         (res / "requirements.txt").write_text(REQUIREMENTS)
         script = tmp / "script" / f"{self.script_name}.py"
         script.parent.mkdir()

@@ -72,6 +72,7 @@ import shutil
 import subprocess
 import sys
 import tempfile
+import zipfile
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -685,6 +686,37 @@ def _compiled_sources(files: dict[str, bytes]) -> dict[str, bytes]:
             if n.startswith("sources/") and n.endswith((".c", ".h"))}
 
 
+def _generated_files(model: LinearModel, model_identifier, fault_start):
+    """The identifier and every member of the plant FMU but its binaries: the generated
+    sources, ``modelDescription.xml`` with its content GUID, and the documentation."""
+    identifier = _checked_identifier(model_identifier or default_model_identifier(model.name))
+    variables = plant_variables(model, fault_start)
+    model_name, description = _xml_names(model)
+    generated = _GeneratedSources(model, variables, identifier, model_name, description,
+                                  *_generic_sources(_fmi2_headers()))
+    files = _members_with_guid(generated)
+    files["documentation/index.html"] = _documentation(model, variables, identifier,
+                                                       model_name, description)
+    return identifier, files
+
+
+def plant_fmu_is_current(model: LinearModel, path, *, model_identifier: str | None = None,
+                         platforms=None, fault_start=None) -> bool:
+    """Whether the FMU at ``path`` is what :func:`build_plant_fmu` would build: the same
+    generated sources, ``modelDescription.xml`` (so the same GUID) and documentation,
+    and a binary for every platform of ``platforms`` (default: those this host builds).
+    False for a missing or unreadable file."""
+    platforms = _checked_platforms(platforms)
+    identifier, files = _generated_files(model, model_identifier, fault_start)
+    try:
+        entries = packaging.read_fmu(Path(path))
+    except (OSError, zipfile.BadZipFile):
+        return False
+    suffix = {"linux64": ".so", "win64": ".dll"}
+    need = [f"binaries/{p}/{identifier}{suffix[p]}" for p in platforms]
+    return all(entries.get(k) == v for k, v in files.items()) and all(k in entries for k in need)
+
+
 def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None = None,
                     compiler: str = "gcc", platforms=None,
                     win64_compiler: str = WIN64_COMPILER, fault_start=None) -> Path:
@@ -740,24 +772,15 @@ def build_plant_fmu(model: LinearModel, out_dir, *, model_identifier: str | None
     and ``buildDescription.xml``: ``cc -shared -fPIC -I. *.c -lm`` in that folder
     rebuilds the binary.
     """
-    identifier = _checked_identifier(model_identifier or default_model_identifier(model.name))
-    variables = plant_variables(model, fault_start)
-    model_name, description = _xml_names(model)
     platforms = _checked_platforms(platforms)
-    headers = _fmi2_headers()
+    identifier, files = _generated_files(model, model_identifier, fault_start)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-
-    generated = _GeneratedSources(model, variables, identifier, model_name, description,
-                                  *_generic_sources(headers))
-    files = _members_with_guid(generated)
     binaries = _platform_binaries(platforms, compiler, win64_compiler, identifier,
                                   _compiled_sources(files))
     if not binaries:
         raise PlantFMUBuildError(f"no binary could be built for platforms {list(platforms)!r}")
     files.update(binaries)
-    files["documentation/index.html"] = _documentation(model, variables, identifier,
-                                                       model_name, description)
     fmu_path = out_dir / f"{identifier}.fmu"
     packaging.write_zip(fmu_path, files)
     return fmu_path

@@ -43,16 +43,33 @@ class FMUPaths:
 
 
 def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
-               filter_identifier="FaultDetectionFilter") -> FMUPaths:
-    """Build the plant FMU (C, ME + CS) and the filter FMU (pythonfmu, CS) for step ``h``."""
+               filter_identifier="FaultDetectionFilter", reuse=False, log=None) -> FMUPaths:
+    """Build the plant FMU (C, ME + CS) and the filter FMU (pythonfmu, CS) for step ``h``.
+
+    With ``reuse``, an FMU already in ``out_dir`` that a build would reproduce
+    (:func:`~fdf_fmu.fmu.plant.plant_fmu_is_current`,
+    :func:`~fdf_fmu.fmu.build.filter_fmu_is_current`) is kept as it is.  ``log`` is
+    told, per FMU, whether it was built or kept."""
     from ..fmu import build_filter_fmu
-    from ..fmu.plant import build_plant_fmu
+    from ..fmu.build import filter_fmu_is_current
+    from ..fmu.plant import build_plant_fmu, default_model_identifier, plant_fmu_is_current
+    from ..runtime import build_spec
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    from ..runtime import build_spec
-    spec = build_spec(detector.model, detector.bank, detector.settings, h)
-    filt = build_filter_fmu(json.loads(json.dumps(spec)), out, model_identifier=filter_identifier)
-    plant = build_plant_fmu(detector.model, out, model_identifier=plant_identifier)
+    say = log or (lambda _msg: None)
+    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, h)))
+    filt = out / f"{filter_identifier}.fmu"
+    if reuse and filter_fmu_is_current(spec, filt, model_identifier=filter_identifier):
+        say(f"using {filt} (up to date)")
+    else:
+        say(f"building {filt}")
+        filt = build_filter_fmu(spec, out, model_identifier=filter_identifier)
+    plant = out / f"{plant_identifier or default_model_identifier(detector.model.name)}.fmu"
+    if reuse and plant_fmu_is_current(detector.model, plant, model_identifier=plant_identifier):
+        say(f"using {plant} (up to date)")
+    else:
+        say(f"building {plant}")
+        plant = build_plant_fmu(detector.model, out, model_identifier=plant_identifier)
     return FMUPaths(Path(plant), Path(filt))
 
 
