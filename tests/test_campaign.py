@@ -1019,3 +1019,31 @@ def test_the_f16_sequential_campaign_flies_a_second_fault_after_the_first():
         (second, z2, onset2), = sc.extra_faults
         assert group == "double" and {sc.fault_surface, second} == {"aileron", "rudder"}
         assert 3.0 <= onset2 - sc.fault_onset <= 9.0 and 0.2 <= z2 <= 0.5
+
+
+def test_the_transport_campaigns_fly_the_same_flights_with_two_windows():
+    """models/campaigns/transport.toml and transport_2s_window.toml: the same flights on
+    the trial's slow transport, with the detector a new detector gets (its window the
+    rule's choice, longer than 2 s, and calibration seeds to match) against the packaged
+    2 s window; seeds of their own, clear of the calibration's."""
+    from dataclasses import replace
+    from pathlib import Path
+    from fdf_fmu.calibration import calibration_seeds
+    from fdf_fmu.diagnosis_window import choose_diagnosis_window
+    root = Path(__file__).resolve().parent.parent / "models" / "campaigns"
+    chosen, short = (load_campaign(root / f) for f in ("transport.toml",
+                                                         "transport_2s_window.toml"))
+    flights = lambda c: [(g, replace(sc, name="")) for _, g, sc in c.scenarios()]
+    assert flights(chosen) == flights(short)
+    assert {g.name: g.runs for g in chosen.groups} == {"fault-free": 240, "single": 144,
+                                                       "double": 48}
+    seeds = [sc.seed for _, _, sc in chosen.scenarios()]
+    assert len(set(seeds)) == len(seeds) and 420000 <= min(seeds) and max(seeds) < 430000
+    det, det2 = campaign_detector(chosen), campaign_detector(short)
+    choice = choose_diagnosis_window(det.model, det.bank.surfaces, det.settings.output_noise_std)
+    assert det.settings.diagnosis_window == choice.window > det2.settings.diagnosis_window == 2.0
+    for d in (det, det2):
+        cal = d.settings.calibration
+        assert cal["seeds"] == list(calibration_seeds(d.settings.diagnosis_window))
+        assert not set(seeds) & set(cal["seeds"])
+    assert det2.bank.to_dict() == det.bank.to_dict()

@@ -23,14 +23,16 @@ from fdf_fmu.errors import ScenarioError
 from fdf_fmu.flight.information import best_window_information, fault_degree_bound
 from fdf_fmu.manoeuvres import manoeuvre_commands
 
-DATA = Path(__file__).resolve().parent / "data"
+MODELS = Path(__file__).resolve().parent.parent / "models"
 H = 0.01
 
 
 @pytest.fixture(scope="module")
 def transport():
-    """A slow transport (lateral modes 0.02-1.06 rad/s; an independent trial's model)."""
-    return load_detector(DATA / "transport_lat4.json", path=DATA / "transport_lat4.detector.json")
+    """A slow transport (lateral modes 0.02-1.06 rad/s; an independent trial's model) with
+    the packaged detectors' 2 s window."""
+    return load_detector(MODELS / "transport_lat4.json",
+                         path=MODELS / "transport_lat4_2s.detector.json")
 
 
 def _choice(det, **kw):
@@ -145,7 +147,7 @@ def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, c
     """``fdf-fmu calibrate`` of a model with no detector chooses the window, prints the
     table and records it; ``--diagnosis-window SECONDS`` sets it; a bad value is named."""
     model = tmp_path / "transport_lat4.json"
-    shutil.copy(DATA / "transport_lat4.json", model)
+    shutil.copy(MODELS / "transport_lat4.json", model)
     quick = ["--seeds", "1", "--duration", "10"]
     assert main(["calibrate", "--model", str(model), *quick]) == 0
     out = capsys.readouterr().out
@@ -170,12 +172,12 @@ def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, c
 def test_analyse_reports_the_bound_in_one_diagnosis_window(tmp_path, capsys):
     """``analyse`` gives, beside the whole flight's bound, the bound in the best window
     the diagnosis decides on; it is the window's own bound, and weaker than the flight's."""
-    model = DATA / "transport_lat4.json"
+    model = MODELS / "transport_lat4.json"
     assert main(["analyse", "--model", str(model), "--manoeuvre", "3211", "--duration", "10",
                  "--window", "2", "--json", "--out", str(tmp_path)]) == 0
     data = json.loads(capsys.readouterr().out)
     wb = data["diagnosis_window"]
-    det = load_detector(model, path=DATA / "transport_lat4.detector.json")
+    det = load_detector(model)
     U, _ = manoeuvre_commands(det.model, "3211", np.arange(1000) * H)
     for k, (name, r) in enumerate(wb["surfaces"].items()):
         b = fault_degree_bound(det.model, U, H, {name: 0.0}, det.settings.output_noise_std,

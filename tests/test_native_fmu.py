@@ -1182,19 +1182,18 @@ def test_a_state_of_another_fmu_is_refused_in_memory_too(native, fmus):
         inst.close()
 
 
-@pytest.mark.parametrize("window", [2.0, 6.0])
-def test_near_collinear_surfaces_agree_in_the_c(host, tmp_path, window):
+@pytest.mark.parametrize("detector_file", ["transport_lat4.detector.json",
+                                           "transport_lat4_2s.detector.json"])
+def test_near_collinear_surfaces_agree_in_the_c(host, tmp_path, detector_file):
     """The C against the kernel on a transport whose inner and outer ailerons have B
-    columns at |cos| 0.9998 (tests/data/transport_lat4.json, from an independent user
-    trial), with the trial's 2 s diagnosis windows and the 6 s ones a new detector chooses
-    for it: double and single faults, decisions equal, reals within 1e-9."""
+    columns at |cos| 0.9998 (models/transport_lat4.json, from an independent user
+    trial), with the 6 s diagnosis windows a new detector chooses for it and with the
+    packaged detectors' 2 s: double and single faults, decisions equal, reals within
+    1e-9."""
     from fdf_fmu.detector import load_detector
-    from fdf_fmu.diagnosis_window import WINDOWS_PER_LIFE
     from fdf_fmu.flight.scenario import Scenario
-    data = Path(__file__).resolve().parent / "data"
-    det = load_detector(data / "transport_lat4.json", path=data / "transport_lat4.detector.json")
-    det = det.with_settings(diagnosis_window=window,
-                            diagnosis_window_spacing=window / WINDOWS_PER_LIFE)
+    models = Path(__file__).resolve().parent.parent / "models"
+    det = load_detector(models / "transport_lat4.json", path=models / detector_file)
     built = _built_linux64(det, tmp_path)
     scenarios = [Scenario(manoeuvre="schroeder", duration=15.0, fault_surface="inner_aileron",
                           fault_degree=0.3, fault_onset=3.0, noise=1.0, uncertainty=0.005,

@@ -243,6 +243,7 @@ def _filter_config(des: _Design) -> str:
               f"#define FDF_DEGREE_SIGNIFICANCE {_c_double(DEGREE_SIGNIFICANCE)}",
               f"#define FDF_DG_MAX_AGE {int(MAX_STATE_AGE)}",
               f"#define FDF_DG_CONSISTENCY_Z {_c_double(diagnosis.CONSISTENCY_Z)}",
+              f"#define FDF_DG_SECOND_SURFACE_Z {_c_double(diagnosis.SECOND_SURFACE_Z)}",
               "#define FDF_DG_MISMATCH_CONFIRM_FACTOR "
               f"{_c_double(diagnosis.MISMATCH_CONFIRM_FACTOR)}",
               f"#define FDF_ALIGN_RATIO {_c_double(alignment.RATIO)}",

@@ -95,6 +95,11 @@ SCHUR_SHIFT = 1.0
 #: Most diagnosis windows a kernel keeps at once (every one holds a Gram matrix per flight).
 MAX_WINDOWS = 1000
 
+#: A second surface counts as seen in a standing single's estimation window when its
+#: degree in the pair stands this many of its standard errors above 0 (far beyond what
+#: the calibrated model error of a degree gives at 2).
+SECOND_SURFACE_Z = 3.0
+
 _TURBULENCE_NAMES = ("alpha", "beta")
 
 
@@ -523,10 +528,12 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new = _unsupported_pairs(dm, s, new, t)
     if np.count_nonzero(new["hyp"]):
         with np.errstate(divide="ignore", invalid="ignore"):
-            new["degree"], std = _degrees(dm, new["est_gram"], new["hyp"])
-        # the noise's standard error, widened by the declared model error of a degree
-        k = degree_error_levels(s, dm.q)
-        new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"][:, None])
+            Ms, ms, _, _ = _eliminate(dm, new["est_gram"])
+            new["degree"], std = _degrees(dm, Ms, ms, new["hyp"])
+            # the noise's standard error, widened by the declared model error of a degree
+            k = degree_error_levels(s, dm.q)
+            new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"][:, None])
+            new["std"] = _second_surface(dm, s, Ms, ms, new)
         # a window younger than the evaluated ones cannot yet separate the nuisances: no
         # degree from it (it would be ill-conditioned, not an estimate)
         # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
@@ -996,11 +1003,48 @@ def _anchor_window(dm, age, t, evidence_time, fallback):
     return np.where(ok.any(axis=1), w, fallback)
 
 
-def _degrees(dm, est_gram, hyp):
+def _second_surface(dm, s, Ms, ms, new: dict):
+    """A standing single's standard errors ``new["std"]`` (B, q), widened where its
+    estimation window holds a second surface the diagnosis windows have not named.
+
+    The single's surface ``i`` with a second surface ``j``: where the pair's degrees are
+    admissible and ``Z_j`` stands :data:`SECOND_SURFACE_Z` of its own standard errors
+    (the model error of a degree included) above 0, some of the damage the single gives
+    ``i`` may be ``j``'s.  Its degree then carries the difference between the two
+    hypotheses' estimates of ``Z_i`` too (the between-hypotheses variance of a model
+    average): on near-collinear surfaces the single's degree absorbs the second fault,
+    biased, with an error bar that knows nothing of it (``docs/theory.md`` §13)."""
+    std = new["std"]
+    q = dm.q
+    single = (new["code"] == DIAGNOSIS_SINGLE) & (new["hyp"] >= 1) & (new["hyp"] <= q) & (
+        new["est_age"] >= dm.min_steps)
+    if not single.any() or not len(dm.pairs):  # (one surface: no pair)
+        return std
+    lam, Z, V, _ = _hypothesis_fits(dm, Ms, ms)
+    inflate = model_error_scale(s, new["est_energy"])
+    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[:, None, None])
+    Zp, Vp = Z[:, q:], V[:, q:]  # (B, P, 2)
+    ok = ((Zp >= s.degree_floor) & (Zp <= 1.0 + tol[:, q:])).all(axis=-1)
+    k = degree_error_levels(s, q)[dm.pairs]  # (P, 2): each slot's surface's level
+    sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2 * new["est_energy"][:, None, None]))
+    r = np.arange(len(single))
+    i = np.where(single, new["hyp"] - 1, 0)  # the single's surface (0 where no single)
+    first = dm.pairs[None, :, 0] == i[:, None]
+    holds = first | (dm.pairs[None, :, 1] == i[:, None])
+    z_other = np.where(first, Zp[..., 1], Zp[..., 0])
+    sd_other = np.where(first, sd[..., 1], sd[..., 0])
+    seen = single[:, None] & holds & ok & (z_other >= SECOND_SURFACE_Z * sd_other)
+    between = (np.where(first, Zp[..., 0], Zp[..., 1]) - new["degree"][r, i][:, None]) ** 2
+    worst = np.fmax.reduce(np.where(seen, between, 0.0), axis=1)
+    out = std.copy()
+    out[r, i] = np.where(seen.any(axis=1), np.sqrt(std[r, i] ** 2 + worst), std[r, i])
+    return out
+
+
+def _degrees(dm, Ms, ms, hyp):
     """Degrees and standard errors (B, q) of the adopted hypothesis from the estimation
-    window (nan where none)."""
-    B, q = est_gram.shape[0], dm.q
-    Ms, ms, _, _ = _eliminate(dm, est_gram)
+    window's eliminated information ``Ms, ms`` (nan where none)."""
+    B, q = Ms.shape[0], dm.q
     r = np.arange(B)
     slots = dm.slots[hyp]  # (B, 2) surface of each slot, -1: none
     i, j = np.maximum(slots[:, 0], 0), np.maximum(slots[:, 1], 0)

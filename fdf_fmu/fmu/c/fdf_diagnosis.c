@@ -499,6 +499,46 @@ static void degrees(FdfState *next)
     }
 }
 
+/* A standing single's error, widened where its estimation window holds a second
+ * surface: a pair with the single's surface whose degrees are admissible and whose other
+ * degree stands FDF_DG_SECOND_SURFACE_Z of its errors (with the model error of a degree)
+ * above 0 adds the difference of the two hypotheses' estimates of the single's degree
+ * (runtime/diagnosis.py _second_surface). */
+static void second_surface(FdfState *next, double min_steps)
+{
+    const double *s = next->settings;
+    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, lam[H1], Z[2 * H1], V[2 * H1];
+    double kappa = s[FDF_P_MODEL_ERROR_LEVEL], kd = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
+    double E = next->dg_est_energy, inflate, worst = 0.0;
+    int tied[FDF_DG_NPAIR + 1], i, p, c, seen = 0;
+    if (next->dg_code != SINGLE || next->dg_hyp < 1 || next->dg_hyp > FDF_Q
+        || next->dg_est_age < min_steps)
+        return;
+    i = next->dg_hyp - 1;
+    eliminate(next->dg_est_gram, Ms, ms, &rss0, &n_eff);
+    hypothesis_fits(Ms, ms, lam, Z, V, tied);
+    inflate = 1.0 + kappa * kappa * E;
+    for (p = 0; p < FDF_DG_NPAIR; p++) {
+        int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1, ok = 1;
+        int other = fdf_dg_pairs[2 * p + 1 - mine];
+        double level = kd * fdf_dg_degree_weight[other], sd, between;
+        if (fdf_dg_pairs[2 * p + mine] != i)
+            continue;
+        for (c = 0; c < 2; c++) {
+            double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0) * inflate);
+            ok &= Z[2 * h + c] >= s[FDF_P_DEGREE_FLOOR] && Z[2 * h + c] <= 1.0 + tol;
+        }
+        sd = sqrt(fmax(V[2 * h + 1 - mine], 0.0) * (1.0 + level * level * E));
+        if (!(ok && Z[2 * h + 1 - mine] >= FDF_DG_SECOND_SURFACE_Z * sd))
+            continue;
+        between = Z[2 * h + mine] - next->dg_degree[i];
+        worst = fmax(worst, between * between);
+        seen = 1;
+    }
+    if (seen)
+        next->dg_std[i] = sqrt(next->dg_std[i] * next->dg_std[i] + worst);
+}
+
 /* A standing fault whose long enough estimation window contradicts it becomes model
  * mismatch (runtime/diagnosis.py _withdrawn). */
 static void withdrawn(FdfState *next, double h)
@@ -810,6 +850,9 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
                                          * of a degree */
             double level = kappa * fdf_dg_degree_weight[k];  /* this surface's */
             next->dg_std[k] *= sqrt(1.0 + level * level * next->dg_est_energy);
+        }
+        second_surface(next, min_steps);
+        for (k = 0; k < FDF_Q; k++) {
             /* no degree from an estimation window younger than the evaluated ones, nor
              * while its standard error exceeds 1 (as the kernel) */
             if (young_window || !(next->dg_std[k] <= 1.0))
