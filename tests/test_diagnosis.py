@@ -652,3 +652,32 @@ def test_a_weak_second_fault_is_held_once_adopted():
     for name, z in (("aileron", sc.extra_faults[0][1]), ("rudder", sc.fault_degree)):
         est, std = res.summary["degrees"][name], res.summary["degree_stds"][name]
         assert abs(est - z) <= 3 * std, (name, est, std)
+
+
+def test_a_second_surface_only_the_estimation_window_sees_voids_a_valid_degree():
+    """Transport with the packaged 2 s windows (models/campaigns/transport_2s_window.toml,
+    double flight 415): lower rudder 0.388 + upper rudder 0.233, surfaces at |cos| 0.9987
+    in the outputs.  The 2 s windows never name the pair, and the lower rudder alone came
+    out with a *valid* Ẑ = 0.236 ± 0.010 (15 σ off: it had absorbed the other fault).  The
+    estimation window sees the upper rudder far above its error, so the degree now carries
+    the two hypotheses' difference: no surface the diagnosis names keeps a valid degree
+    that misses its damage by 3 σ."""
+    from pathlib import Path
+    from fdf_fmu.campaign import load_campaign
+    from fdf_fmu.campaign.engine import campaign_detector
+    from fdf_fmu.masters.inprocess import run_batch
+    from fdf_fmu.runtime import DEGREE_VALID
+    c = load_campaign(Path(__file__).resolve().parent.parent / "models" / "campaigns"
+                      / "transport_2s_window.toml")
+    sc = next(sc for _, g, sc in c.scenarios() if sc.seed == 420415)
+    true = {sc.fault_surface: sc.fault_degree, **{f[0]: f[1] for f in sc.extra_faults}}
+    assert {k: round(v, 3) for k, v in true.items()} == {"lower_rudder": 0.388,
+                                                         "upper_rudder": 0.233}
+    res = run_batch([sc], campaign_detector(c), record=True)[0]
+    named = [k for k, v in res.summary["degrees"].items() if v is not None]
+    assert named and set(named) <= set(true)
+    for k, name in enumerate(res.surface_names):
+        if name in named and res.signals["fault_degree_status"][-1][k] == DEGREE_VALID:
+            est, std = res.summary["degrees"][name], res.summary["degree_stds"][name]
+            assert abs(est - true[name]) <= 3 * std, (name, est, std)
+    assert res.summary["degree_stds"]["lower_rudder"] > 0.03  # was 0.010
