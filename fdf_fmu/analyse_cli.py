@@ -50,6 +50,9 @@ def add_parser(subparsers):
     p.add_argument("--window", type=float, default=None,
                    help="diagnosis window (s) for the per-window bound (default: the model's "
                         "detector's, else 2 s)")
+    p.add_argument("--uncertainty", type=float, default=0.005,
+                   help="relative model uncertainty, a prior in the per-window bound, as "
+                        "calibrate's (default: 0.005; 0 for the matched model)")
     p.add_argument("--out", default="results", help="folder for the heat map and the JSON")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.set_defaults(func=run)
@@ -80,22 +83,27 @@ def _diagnosis_window(model, seconds):
         return DetectorSettings().diagnosis_window
 
 
-def _window_bound(model, U, h, surfaces, noise_std, window, degree) -> dict:
+def _window_bound(model, U, h, surfaces, noise_std, window, degree, uncertainty) -> dict:
     """Per surface, the bound on std(Z) and the SNR of ``degree`` in the best diagnosis
-    window of the flight, the state and sensor biases unknown as the diagnosis has them."""
+    window of the flight, the state and sensor biases unknown as the diagnosis has them,
+    the model ``uncertainty`` a prior (as :func:`fdf_fmu.diagnosis_window.
+    choose_diagnosis_window` has it)."""
     from .flight.information import best_window_information
-    info, start = best_window_information(model, U, h, surfaces, noise_std, window)
+    info, start = best_window_information(model, U, h, surfaces, noise_std, window,
+                                          model_uncertainty=uncertainty)
     seen = info > 0  # a surface the manoeuvre never moves: no bound (null), SNR 0
     std = np.where(seen, 1 / np.sqrt(np.where(seen, info, 1.0)), np.inf)
-    return {"window": window, "surfaces": {
+    return {"window": window, "model_uncertainty": uncertainty, "surfaces": {
         s: {"crb_std": float(v) if ok else None, "snr": float(degree / v),
             "start": float(t0)}
         for s, v, ok, t0 in zip(surfaces, std, seen, start)}}
 
 
 def _format_window_bound(wb, degree) -> str:
+    prior = (f"model uncertainty {wb['model_uncertainty']:g} a prior"
+             if wb["model_uncertainty"] else "matched model")
     lines = [f"in the best {wb['window']:g} s diagnosis window (the diagnosis's evidence: "
-             "state and sensor biases unknown, matched model)"]
+             f"state and sensor biases unknown, {prior})"]
     for name, r in wb["surfaces"].items():
         std = "-" if r["crb_std"] is None else f"{r['crb_std']:.3g}"
         lines.append(f"  {name:24s} CRB std(Z) {std:>9s}   SNR at Z = {degree:g}: "
@@ -117,8 +125,12 @@ def run(args) -> int:
     noise = _noise_std(model, args.noise_std, args.noise)
     iso = isolability(model, U, args.step, noise, Z=args.degree)
     window = _diagnosis_window(model, args.window)
-    wb = (_window_bound(model, U, args.step, iso.surfaces, noise, window, args.degree)
-          if window < args.duration else None)
+    if not (np.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
+        from .errors import ScenarioError
+        raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
+                            f"{args.uncertainty!r}")
+    wb = (_window_bound(model, U, args.step, iso.surfaces, noise, window, args.degree,
+                        args.uncertainty) if window < args.duration else None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"isolability_{model.name}_{Path(args.manoeuvre).stem}"

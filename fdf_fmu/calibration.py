@@ -182,6 +182,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     }
     record["diagnosis"] = (thresholds.settings.calibration or {}).get(
         "diagnosis", "not calibrated: the settings' diagnosis values are kept")
+    if window is None:  # the window is kept, and so is how it was set
+        window = (detector.settings.calibration or {}).get("diagnosis_window")
     if window is not None:
         record["diagnosis_window"] = window
     return thresholds.with_settings(calibration=record)

@@ -459,6 +459,9 @@ def _cmd_calibrate(args) -> int:
     seeds = _calibration_seeds(args)
     out = Path(args.output) if args.output else detector_write_path(det.model)
     _check_output_file(out, "--output")
+    if args.thresholds_only and args.diagnosis_window is not None:
+        raise ScenarioError("--diagnosis-window changes the diagnosis, which --thresholds-only "
+                            "keeps: give one or the other")
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")

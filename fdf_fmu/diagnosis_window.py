@@ -23,7 +23,8 @@ longest gives the weakest surface, and the choice says which surfaces fall short
 
 Pulse manoeuvres, not a multisine: a pulse's information does not depend on how long the
 flight is, a multisine's does (its harmonics are those of the flight's length), and the
-window must not change with the calibration's ``duration``.
+window must not change with the calibration's ``duration`` (but for the rungs that do not
+fit its flights, which are not tried, and the choice says so).
 """
 
 from __future__ import annotations
@@ -173,6 +174,10 @@ def format_window_choice(record: dict) -> str:
             + (f"the shortest with {need}" if r["reached"] else
                f"no window up to {r['ladder'][-1]:g} s has {need}; the shortest that gives "
                f"the weakest surface {NEARLY_ALL:.0%} of the longest's SNR"))
+    dropped = [L for L in WINDOW_LADDER if L not in r["ladder"]]
+    if dropped:
+        head += (f" (windows of {', '.join(f'{L:g}' for L in dropped)} s were not tried: "
+                 "they do not fit the calibration flights, --duration)")
     width = max(len(s) for s in r["best_snr"])
     lines = [head, f"  {'SNR of Z':{width}s}  " + "  ".join(f"{L:>5g} s" for L in r["ladder"])]
     for name, col in r["best_snr"].items():

@@ -171,7 +171,8 @@ def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, c
 
 def test_analyse_reports_the_bound_in_one_diagnosis_window(tmp_path, capsys):
     """``analyse`` gives, beside the whole flight's bound, the bound in the best window
-    the diagnosis decides on; it is the window's own bound, and weaker than the flight's."""
+    the diagnosis decides on, with calibrate's model-uncertainty prior; it is the window's
+    own bound, and weaker than the flight's (matched model)."""
     model = MODELS / "transport_lat4.json"
     assert main(["analyse", "--model", str(model), "--manoeuvre", "3211", "--duration", "10",
                  "--window", "2", "--json", "--out", str(tmp_path)]) == 0
@@ -182,6 +183,22 @@ def test_analyse_reports_the_bound_in_one_diagnosis_window(tmp_path, capsys):
     for k, (name, r) in enumerate(wb["surfaces"].items()):
         b = fault_degree_bound(det.model, U, H, {name: 0.0}, det.settings.output_noise_std,
                                t_start=r["start"], t_end=r["start"] + 2.0,
-                               nuisances=("initial_state", "sensor_bias"))
+                               nuisances=("initial_state", "sensor_bias"),
+                               model_uncertainty=0.005)  # calibrate's prior, the default
         assert r["crb_std"] == pytest.approx(b.std[0], rel=1e-9)
         assert r["crb_std"] > data["isolability"]["crb_std"][k]
+
+
+def test_recalibrating_keeps_the_window_and_how_it_was_set(transport, tmp_path, capsys):
+    """A detector recalibrated with its own window keeps the record of how the window was
+    set; the CLI refuses a window beside --thresholds-only by the options' names."""
+    old = transport.settings.calibration["diagnosis_window"]
+    again = calibrate(transport, seeds=[1000], duration=10.0)
+    assert again.settings.diagnosis_window == transport.settings.diagnosis_window
+    assert again.settings.calibration["diagnosis_window"] == old
+    out = tmp_path / "x.json"
+    assert main(["calibrate", "--model", str(MODELS / "transport_lat4.json"), "--detector",
+                 str(MODELS / "transport_lat4_2s.detector.json"), "--thresholds-only",
+                 "--diagnosis-window", "4", "--output", str(out)]) == 2
+    assert ("--diagnosis-window changes the diagnosis, which --thresholds-only keeps"
+            in capsys.readouterr().err) and not out.exists()
