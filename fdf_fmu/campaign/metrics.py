@@ -110,6 +110,15 @@ def _excited(df):
     return f[f["excitation_time"].notna()]
 
 
+def without_second_fault(df: pd.DataFrame) -> pd.DataFrame:
+    """The rows with at most one damaged surface: the isolation of one surface is what
+    the seed's tables count (``isolated_surface`` is 0 for a double; its diagnosis is in
+    :func:`double_fault_table`)."""
+    if "second_fault_surface" not in df:
+        return df
+    return df[df["second_fault_surface"].isna() | (df["second_fault_surface"] == NO_FAULT)]
+
+
 def false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:
     """False alarms per threshold mode, noise and uncertainty level.
 
@@ -164,7 +173,7 @@ def confusion_matrix(df: pd.DataFrame, surfaces) -> pd.DataFrame:
     """Isolation confusion matrix: rows = true surface (``surfaces`` then ``none``),
     columns = isolated surface (same labels); integer counts of the rows of ``df``
     (pass one threshold mode and stage); numerical failures are left out."""
-    df = valid_runs(df)
+    df = without_second_fault(valid_runs(df))
     labels = [*surfaces, NO_FAULT]
     m = pd.crosstab(pd.Categorical(df["fault_surface"], categories=labels),
                     pd.Categorical(df["isolated_surface"], categories=labels), dropna=False)
@@ -175,8 +184,9 @@ def confusion_matrix(df: pd.DataFrame, surfaces) -> pd.DataFrame:
 
 def isolation_accuracy(df: pd.DataFrame, surfaces) -> pd.DataFrame:
     """Per damaged surface over excited runs: ``runs``, ``correct``, ``wrong_surface``,
-    ``not_isolated``, ``accuracy``, and over all surfaces in the last row (``all``)."""
-    e = _excited(df)
+    ``not_isolated``, ``accuracy``, and over all surfaces in the last row (``all``); single
+    faults only (:func:`without_second_fault`)."""
+    e = without_second_fault(_excited(df))
     rows = []
     for s in [*surfaces, "all"]:
         r = e if s == "all" else e[e["fault_surface"] == s]
@@ -254,8 +264,9 @@ def detection_vs_degree(df: pd.DataFrame) -> pd.DataFrame:
 def isolation_vs_signal(df: pd.DataFrame, edges_deg=(0, 0.1, 0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2, 4)) -> pd.DataFrame:
     """Detection and isolation rates of excited runs against the fault signal
     ``Z · fault_input_rms`` (in degrees), binned: by Theorem 1 the residual a fault
-    leaves is proportional to it, so this is what decides isolation under noise."""
-    e = _excited(df)
+    leaves is proportional to it, so this is what decides isolation under noise; single
+    faults only (:func:`without_second_fault`)."""
+    e = without_second_fault(_excited(df))
     sig = np.degrees(e["fault_degree"] * e["fault_input_rms"])
     edges = list(edges_deg) + [np.inf]
     b = pd.cut(sig, edges, right=False)

@@ -346,8 +346,9 @@ def _isolation_tables(v: _Views, surfaces) -> list:
     d0 = calr[(calr["threshold_mode"] == modes[0])]
     cm_all = M.confusion_matrix(d0[(d0["fault_surface"] == NO_FAULT) | d0["excitation_time"].notna()], surfaces)
     sig = M.isolation_vs_signal(calr)
-    e0 = calr[(calr["threshold_mode"] == modes[0]) & (calr["fault_surface"] != NO_FAULT) &
-              calr["excitation_time"].notna() & (calr["fault_degree"] >= 0.2 - 1e-12)]
+    e0 = M.without_second_fault(
+        calr[(calr["threshold_mode"] == modes[0]) & (calr["fault_surface"] != NO_FAULT) &
+             calr["excitation_time"].notna() & (calr["fault_degree"] >= 0.2 - 1e-12)])
     by_mv = (e0.pivot_table(index="fault_surface", columns="manoeuvre", values="correctly_isolated",
                             aggfunc="mean").reindex([s for s in surfaces if s in set(e0["fault_surface"])]))
     return [pd.concat(iso_tabs, ignore_index=True), cm_all.reset_index(), sig, by_mv.reset_index()]
@@ -356,7 +357,8 @@ def _isolation_tables(v: _Views, surfaces) -> list:
 def _isolation_section(v: _Views, surfaces, figs: dict) -> _Section:
     first = v.modes[0]
     return _Section("Isolation", [
-        "Isolation accuracy over excited runs with Z ≥ 0.2, per damaged surface. wrong_surface = another "
+        "Isolation accuracy over excited single-fault runs with Z ≥ 0.2, per damaged surface (double "
+        "faults are in the Groups tables). wrong_surface = another "
         "surface isolated; not_isolated = no surface isolated by the end of the flight (detection without a "
         "confident direction: purity below min_purity).",
         f"Confusion matrix ({first} threshold, all Z, excited faulty runs and fault-free runs; rows sum to "
