@@ -89,8 +89,9 @@ def _window_bound(model, U, h, surfaces, noise_std, window, degree, uncertainty)
     the model ``uncertainty`` a prior (as :func:`fdf_fmu.diagnosis_window.
     choose_diagnosis_window` has it)."""
     from .flight.information import best_window_information
-    info, start = best_window_information(model, U, h, surfaces, noise_std, window,
-                                          model_uncertainty=uncertainty)
+    w = best_window_information(model, U, h, surfaces, noise_std, window,
+                                model_uncertainty=uncertainty)
+    info, start = w.information, w.start
     seen = info > 0  # a surface the manoeuvre never moves: no bound (null), SNR 0
     std = np.where(seen, 1 / np.sqrt(np.where(seen, info, 1.0)), np.inf)
     return {"window": window, "model_uncertainty": uncertainty, "surfaces": {

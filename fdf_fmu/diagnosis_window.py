@@ -33,7 +33,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["PULSE_MANOEUVRES", "WINDOW_LADDER", "WINDOWS_PER_LIFE", "WindowChoice",
+__all__ = ["ALIKE_SHARE", "PULSE_MANOEUVRES", "WINDOW_LADDER", "WINDOWS_PER_LIFE", "WindowChoice",
            "choose_diagnosis_window", "format_window_choice"]
 
 #: The manoeuvres the information is measured on (generated from any model).
@@ -50,6 +50,10 @@ WINDOWS_PER_LIFE = 20
 #: decision threshold with its penalty.
 DEGREE = 0.2
 SNR = 8.0
+
+#: A pair is moved alike when knowing the other may be damaged leaves a surface less
+#: than this share of its SNR alone (and less than ``SNR``).
+ALIKE_SHARE = 0.5
 
 #: Where no rung reaches ``SNR``, the window is the shortest that gives the weakest surface
 #: this share of the longest rung's SNR: a longer one would add model error, not evidence.
@@ -76,6 +80,11 @@ class WindowChoice:
     degree_snr : ndarray, (len(ladder), q, m)
         ``degree / bound std`` of each surface's single fault, in the best window of each
         manoeuvre, per rung.
+    apart_snr : ndarray, (q, q)
+        In the chosen window, on the manoeuvre that shows it best: ``[i, j]`` the SNR of
+        ``i``'s damage once ``j``'s degree is unknown too (the diagonal: ``i`` alone).  A
+        pair below ``snr`` is moved alike by these manoeuvres, and a fault on either may
+        end ambiguous between them.
     """
 
     window: float
@@ -87,6 +96,7 @@ class WindowChoice:
     surfaces: tuple
     manoeuvres: tuple
     degree_snr: np.ndarray
+    apart_snr: np.ndarray
 
     def best_snr(self) -> np.ndarray:
         """(len(ladder), q): each surface's SNR on the manoeuvre that shows it best."""
@@ -99,7 +109,19 @@ class WindowChoice:
                 "degree": self.degree, "snr": self.snr, "ladder": list(self.ladder),
                 "manoeuvres": list(self.manoeuvres),
                 "best_snr": {s: [round(float(v), 3) for v in col]
-                             for s, col in zip(self.surfaces, self.best_snr().T)}}
+                             for s, col in zip(self.surfaces, self.best_snr().T)},
+                "alike": [[a, b, round(float(min(self.apart_snr[i, j], self.apart_snr[j, i])), 3)]
+                          for (i, j) in self.alike_pairs()
+                          for a, b in [(self.surfaces[i], self.surfaces[j])]]}
+
+    def alike_pairs(self) -> list:
+        """The pairs ``(i, j)`` these manoeuvres move alike: either surface's SNR falls
+        below ``snr`` once the other may be damaged too, and below :data:`ALIKE_SHARE` of
+        its SNR alone (a weak surface alone is :attr:`reached`'s concern)."""
+        A, alone = self.apart_snr, np.diag(self.apart_snr)
+        lost = (A < self.snr) & (A < ALIKE_SHARE * alone[:, None])
+        return [(i, j) for i in range(len(alone)) for j in range(i + 1, len(alone))
+                if lost[i, j] or lost[j, i]]
 
 
 def choose_diagnosis_window(model, surfaces, noise_std, *, manoeuvres=PULSE_MANOEUVRES,
@@ -149,9 +171,11 @@ def choose_diagnosis_window(model, surfaces, noise_std, *, manoeuvres=PULSE_MANO
                             f"{list(ladder)!r}")
     t = np.arange(max(1, int(round(duration / h)))) * h
     commands = [manoeuvre_commands(model, mv, t)[0] for mv in manoeuvres]
-    table = np.array([[degree * np.sqrt(best_window_information(
-        model, U, h, surfaces, noise_std, L, model_uncertainty=uncertainty)[0])
-        for U in commands] for L in ladder]).transpose(0, 2, 1)
+    infos = [[best_window_information(model, U, h, surfaces, noise_std, L,
+                                      model_uncertainty=uncertainty) for U in commands]
+             for L in ladder]
+    table = degree * np.sqrt(np.array([[w.information for w in row] for row in infos]))
+    table = table.transpose(0, 2, 1)
     best = table.max(axis=2)
     clear = (best >= snr).all(axis=1)
     if clear.any():
@@ -159,9 +183,10 @@ def choose_diagnosis_window(model, surfaces, noise_std, *, manoeuvres=PULSE_MANO
     else:  # the shortest that holds nearly all a longest window gives the weakest surface
         weakest = best.min(axis=1)
         rung = int(np.argmax(weakest >= NEARLY_ALL * weakest[-1]))
+    apart = degree * np.sqrt(np.maximum(np.max([w.separated for w in infos[rung]], axis=0), 0))
     return WindowChoice(ladder[rung], ladder[rung] / WINDOWS_PER_LIFE, bool(clear[rung]),
                         float(degree), float(snr), ladder, tuple(surfaces), tuple(manoeuvres),
-                        table)
+                        table, apart)
 
 
 def format_window_choice(record: dict) -> str:
@@ -182,6 +207,12 @@ def format_window_choice(record: dict) -> str:
     lines = [head, f"  {'SNR of Z':{width}s}  " + "  ".join(f"{L:>5g} s" for L in r["ladder"])]
     for name, col in r["best_snr"].items():
         lines.append(f"  {name:{width}s}  " + "  ".join(f"{v:7.1f}" for v in col))
+    for a, b, v in r.get("alike", []):
+        lines.append(f"  warning: {a} and {b} are moved alike by these manoeuvres (Z = "
+                     f"{r['degree']:g} is {v:.1f} bound std clear once the other may be damaged "
+                     "too): a fault on either may end ambiguous between them; a manoeuvre "
+                     f"that moves them apart (doublet:{a}, doublet:{b}, schroeder) tells them "
+                     "apart")
     if not r["reached"]:
         short = [s for s, col in r["best_snr"].items() if col[-1] < r["snr"]]
         verb, them = ("stays", "it") if len(short) == 1 else ("stay", "them")

@@ -46,8 +46,9 @@ def test_the_best_window_bound_is_the_bound_of_that_window(transport):
     m, std = transport.model, np.asarray(transport.settings.output_noise_std)
     t = np.arange(1500) * H
     U, _ = manoeuvre_commands(m, "doublet", t)
-    info, start = best_window_information(m, U, H, transport.bank.surfaces, std, 4.0,
-                                          stride=0.5, model_uncertainty=0.005)
+    w = best_window_information(m, U, H, transport.bank.surfaces, std, 4.0, stride=0.5,
+                                model_uncertainty=0.005)
+    info, start = w.information, w.start
     for name, F, t0 in zip(transport.bank.surfaces, info, start):
         kw = dict(nuisances=("initial_state", "sensor_bias"), model_uncertainty=0.005)
         b = fault_degree_bound(m, U, H, {name: 0.0}, std, t_start=t0, t_end=t0 + 4.0, **kw)
@@ -88,9 +89,9 @@ def test_a_slow_airframe_gets_a_longer_window(transport):
     j = int(np.argmin(best[0]))
     mv = slow.manoeuvres[int(np.argmax(slow.degree_snr[0, j]))]
     U, _ = manoeuvre_commands(transport.model, mv, np.arange(2000) * H)
-    info, _ = best_window_information(transport.model, U, H, [slow.surfaces[j]],
-                                      transport.settings.output_noise_std, 2.0,
-                                      model_uncertainty=0.005)
+    info = best_window_information(transport.model, U, H, [slow.surfaces[j]],
+                                   transport.settings.output_noise_std, 2.0,
+                                   model_uncertainty=0.005).information
     assert best[0, j] == pytest.approx(slow.degree * np.sqrt(info[0]), rel=1e-9)
 
 
@@ -202,3 +203,27 @@ def test_recalibrating_keeps_the_window_and_how_it_was_set(transport, tmp_path, 
                  "--diagnosis-window", "4", "--output", str(out)]) == 2
     assert ("--diagnosis-window changes the diagnosis, which --thresholds-only keeps"
             in capsys.readouterr().err) and not out.exists()
+
+
+def test_the_pair_information_is_the_bound_with_both_degrees_unknown(transport):
+    """``separated[i, j]``: the largest over the windows of the information on Z_i with
+    Z_j unknown too, so at least the two-fault bound's in any one window, at most the
+    single's; the transport's split surfaces, moved alike by the doublet, keep almost
+    none of it, and the choice names exactly those pairs."""
+    m, std = transport.model, np.asarray(transport.settings.output_noise_std)
+    U, _ = manoeuvre_commands(m, "doublet", np.arange(1500) * H)
+    names = transport.bank.surfaces
+    w = best_window_information(m, U, H, names, std, 4.0, stride=0.5)
+    kw = dict(nuisances=("initial_state", "sensor_bias"))
+    for a, i in enumerate(names):
+        for b, j in enumerate(names):
+            if a == b:
+                continue
+            assert w.separated[a, b] <= w.information[a] * (1 + 1e-9)
+            for t0 in (0.0, 2.5, 6.0):
+                both = fault_degree_bound(m, U, H, {i: 0.0, j: 0.0}, std, t_start=t0,
+                                          t_end=t0 + 4.0, **kw)
+                assert w.separated[a, b] >= (1 - 1e-9) / both.std[0] ** 2
+    alike = {frozenset((names[i], names[j])) for i, j in _choice(transport).alike_pairs()}
+    assert alike == {frozenset(("inner_aileron", "outer_aileron")),
+                     frozenset(("upper_rudder", "lower_rudder"))}

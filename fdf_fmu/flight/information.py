@@ -51,7 +51,8 @@ from ..model import LinearModel, zoh
 from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
-__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "best_window_information",
+__all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "WindowInformation",
+           "best_window_information",
            "damage_sensitivities",
            "efficiency_columns", "estimate_bounds", "flight_end", "flight_nuisances",
            "free_response", "parameter_sensitivities", "why_no_bound", "fault_degree_bound", "scenario_degree_bound",
@@ -453,15 +454,43 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
                        _bound_std(F))
 
 
+@dataclass(frozen=True, eq=False)
+class WindowInformation:
+    """The damage degrees' information in the best window of a flight, per surface.
+
+    Attributes
+    ----------
+    surfaces : tuple of str
+    window : float
+        The window's length (s).
+    information : ndarray, (q,)
+        Each surface's largest single-fault information over the windows (per unit degree
+        squared); ``1/√information`` is the bound on ``std(Ẑ)`` in that window.
+    start : ndarray, (q,)
+        Where that window starts (s).
+    separated : ndarray, (q, q)
+        ``[i, j]``: the largest information on ``Z_i`` with ``Z_j`` unknown too,
+        ``F_ii - F_ij² / F_jj`` of one window (``information`` on the diagonal): what is
+        left to tell ``i``'s damage from ``j``'s when both may be damaged.
+    """
+
+    surfaces: tuple
+    window: float
+    information: np.ndarray
+    start: np.ndarray
+    separated: np.ndarray
+
+
 def best_window_information(model: LinearModel, U, h: float, surfaces, noise_std,
                             window: float, *, stride: float = 0.25, nuisances=NUISANCES,
-                            model_uncertainty=0.0) -> tuple[np.ndarray, np.ndarray]:
+                            model_uncertainty=0.0) -> WindowInformation:
     """Each surface's information on its own damage degree in the best window of a flight.
 
     Every surface is damaged from the first sample; windows of ``window`` seconds start
     every ``stride`` seconds.  For each surface alone (a single-fault hypothesis), the
     information of :func:`fault_degree_bound` over each window, with ``nuisances``
-    unknown and the model uncertainty as a prior, and its largest value.
+    unknown and the model uncertainty as a prior, and its largest value; and for each
+    pair, the largest left once the other surface's degree is unknown too.
 
     Parameters
     ----------
@@ -484,11 +513,7 @@ def best_window_information(model: LinearModel, U, h: float, surfaces, noise_std
 
     Returns
     -------
-    information : (q,) ndarray
-        The largest single-fault information per surface (per unit degree squared);
-        ``1/√information`` is the bound on ``std(Ẑ)`` in that window.
-    start : (q,) ndarray
-        Where that window starts (s).
+    WindowInformation
 
     Raises
     ------
@@ -512,9 +537,16 @@ def best_window_information(model: LinearModel, U, h: float, surfaces, noise_std
          else np.zeros((N, model.n_outputs, 0)))  # causal: a window's rows are its own
     nu = _nuisance_regressors(model, h, tuple(nuisances), n)
     starts = np.arange(0, N - n + 1, max(1, int(round(stride / h))))
-    info = np.array([np.diag(_information(s[k:k + n], nu, T[k:k + n], std)) for k in starts])
-    best = np.argmax(info, axis=0)
-    return info[best, np.arange(info.shape[1])], starts[best] * h
+    F = np.array([_information(s[k:k + n], nu, T[k:k + n], std) for k in starts])
+    diag = np.diagonal(F, axis1=1, axis2=2)  # (K, q)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sep = diag[:, :, None] - F ** 2 / diag[:, None, :]
+    sep = np.where(np.isfinite(sep), sep, diag[:, :, None])  # j never moves: nothing to tell
+    q = diag.shape[1]
+    sep[:, np.arange(q), np.arange(q)] = diag
+    best = np.argmax(diag, axis=0)
+    return WindowInformation(tuple(surfaces), float(window), diag[best, np.arange(q)],
+                             starts[best] * h, sep.max(axis=0))
 
 
 def _scenario_noise(sc: Scenario, detector) -> np.ndarray:
