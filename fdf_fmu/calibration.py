@@ -182,8 +182,6 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     }
     record["diagnosis"] = (thresholds.settings.calibration or {}).get(
         "diagnosis", "not calibrated: the settings' diagnosis values are kept")
-    if window is None:  # the window is kept, and so is how it was set
-        window = (detector.settings.calibration or {}).get("diagnosis_window")
     if window is not None:
         record["diagnosis_window"] = window
     return thresholds.with_settings(calibration=record)
@@ -191,10 +189,10 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
 
 def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise):
     """The detector with the diagnosis window ``window`` (see :func:`calibrate`), and the
-    record of how it was set (None: kept)."""
+    record of how it was set (None kept: the detector's record, if any)."""
     from .diagnosis_window import PULSE_MANOEUVRES, WINDOWS_PER_LIFE, choose_diagnosis_window
-    if window is None:
-        return detector, None
+    if window is None:  # the window is kept, and so is how it was set
+        return detector, (detector.settings.calibration or {}).get("diagnosis_window")
     if isinstance(window, str) and window == "auto":
         _check_duration(detector.model, PULSE_MANOEUVRES, h, duration)
         choice = choose_diagnosis_window(
