@@ -130,8 +130,9 @@ def run(args) -> int:
         from .errors import ScenarioError
         raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
                             f"{args.uncertainty!r}")
+    from .flight.information import window_fits
     wb = (_window_bound(model, U, args.step, iso.surfaces, noise, window, args.degree,
-                        args.uncertainty) if window < args.duration else None)
+                        args.uncertainty) if window_fits(window, args.step, n) else None)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     stem = f"isolability_{model.name}_{Path(args.manoeuvre).stem}"

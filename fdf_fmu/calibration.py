@@ -191,6 +191,7 @@ def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise)
     """The detector with the diagnosis window ``window`` (see :func:`calibrate`), and the
     record of how it was set (None kept: the detector's record, if any)."""
     from .diagnosis_window import PULSE_MANOEUVRES, WINDOWS_PER_LIFE, choose_diagnosis_window
+    from .flight.information import window_fits
     if window is None:  # the window is kept, and so is how it was set
         return detector, (detector.settings.calibration or {}).get("diagnosis_window")
     if isinstance(window, str) and window == "auto":
@@ -205,10 +206,14 @@ def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise)
           or not (math.isfinite(window) and window > 0)):
         raise ScenarioError(f"diagnosis_window must be None, 'auto' or a positive number of "
                             f"seconds, got {window!r}")
-    elif window >= duration:
-        raise ScenarioError(f"a diagnosis window of {window!r} s is not shorter than the "
+    elif not window_fits(window, h, max(1, int(round(duration / h)))):
+        raise ScenarioError(f"a diagnosis window of {window!r} s does not fit in the "
                             f"calibration flights ({duration:g} s, --duration): no window "
                             "would be calibrated whole")
+    elif window < detector.settings.diagnosis_min_window:
+        raise ScenarioError(f"a diagnosis window of {window!r} s is shorter than "
+                            f"diagnosis_min_window ({detector.settings.diagnosis_min_window:g} "
+                            "s): no window would ever be evaluated")
     else:
         record = {"method": "given", "window": float(window)}
     spacing = float(window) / WINDOWS_PER_LIFE

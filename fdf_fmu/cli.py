@@ -378,6 +378,7 @@ def _cmd_cosim(args) -> int:
     fmus = build_fmus(det, sc.step_size, args.fmu_dir, reuse=True,
                       log=lambda msg: _info(args, msg))
     if args.filter == "native":
+        _info(args, f"building the native filter FMU into {args.fmu_dir}/")
         fmus = FMUPaths(fmus.plant, _native_fmu(det, sc.step_size, args.fmu_dir))
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
@@ -465,12 +466,12 @@ def _cmd_calibrate(args) -> int:
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
+    choose = _diagnosis_window_option(args.diagnosis_window, new)
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise,
                     seeds=seeds, duration=args.duration, diagnosis=not args.thresholds_only,
-                    diagnosis_window=_diagnosis_window_option(args.diagnosis_window, new))
-    window = cal.settings.calibration.get("diagnosis_window")
-    if isinstance(window, dict) and "best_snr" in window:
-        print(format_window_choice(window))
+                    diagnosis_window=choose)
+    if choose == "auto":  # chosen now (a kept record is not this run's)
+        print(format_window_choice(cal.settings.calibration["diagnosis_window"]))
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings

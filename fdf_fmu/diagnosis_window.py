@@ -158,18 +158,19 @@ def choose_diagnosis_window(model, surfaces, noise_std, *, manoeuvres=PULSE_MANO
         positive number (named with its value).
     """
     from .errors import ScenarioError
-    from .flight.information import best_window_information
+    from .flight.information import best_window_information, window_fits
     from .manoeuvres import manoeuvre_commands
     for name, v in (("degree", degree), ("snr", snr)):
         if isinstance(v, bool) or not (isinstance(v, (int, float)) and np.isfinite(v) and v > 0):
             raise ScenarioError(f"the window requirement {name} must be a positive number, "
                                 f"got {v!r}")
-    ladder = tuple(float(L) for L in ladder if L < duration)  # the rungs that fit a flight
+    n_samples = max(1, int(round(duration / h)))
+    ladder = tuple(float(L) for L in ladder if window_fits(L, h, n_samples))  # that fit
     if not manoeuvres or not ladder or list(ladder) != sorted(ladder):
         raise ScenarioError(f"choosing a diagnosis window needs manoeuvres and a ladder of "
                             f"windows, shortest first; got {list(manoeuvres)!r} and "
                             f"{list(ladder)!r}")
-    t = np.arange(max(1, int(round(duration / h)))) * h
+    t = np.arange(n_samples) * h
     commands = [manoeuvre_commands(model, mv, t)[0] for mv in manoeuvres]
     infos = [[best_window_information(model, U, h, surfaces, noise_std, L,
                                       model_uncertainty=uncertainty) for U in commands]

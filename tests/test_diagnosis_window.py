@@ -1,8 +1,10 @@
 """A new detector's diagnosis window, chosen from the information of the model's flights.
 
-The bound in one window is checked against :func:`fault_degree_bound` (an independent
-computation of the same Cramér-Rao bound, one window at a time); the choice against the
-physics it rests on: nested windows hold more information, a slow airframe needs a
+The bound in one window is checked against :func:`fault_degree_bound`, the same
+Cramér-Rao bound one window at a time (the two share the information kernel, so this
+checks the windows' slicing, starts and search; the kernel has its own tests against
+scipy and simulation in test_information.py); the choice against the physics it rests
+on: nested windows hold more information, a slow airframe needs a
 longer window than a fast one, and the packaged detectors' 2 s window (chosen by hand and
 validated by the campaigns) is what the rule gives their fast airframes.
 """
@@ -79,12 +81,8 @@ def test_a_slow_airframe_gets_a_longer_window(transport):
     best = slow.best_snr()
     rung = slow.ladder.index(slow.window)
     weakest = best.min(axis=1)
-    assert weakest[0] < slow.snr
-    if slow.reached:
-        assert weakest[rung] >= slow.snr > weakest[rung - 1]
-    else:
-        assert (weakest < slow.snr).all()
-        assert weakest[rung] >= NEARLY_ALL * weakest[-1] > weakest[rung - 1]
+    assert not slow.reached and (weakest < slow.snr).all()  # the inner aileron is weak
+    assert weakest[rung] >= NEARLY_ALL * weakest[-1] > weakest[rung - 1]
     # the table against the bound computed for the shortest rung alone
     j = int(np.argmin(best[0]))
     mv = slow.manoeuvres[int(np.argmax(slow.degree_snr[0, j]))]
@@ -140,8 +138,10 @@ def test_calibrate_refuses_a_window_it_would_not_use(transport):
         calibrate(transport, diagnosis=False, diagnosis_window=4.0)
     with pytest.raises(ScenarioError, match="got -3"):
         calibrate(transport, diagnosis_window=-3)
-    with pytest.raises(ScenarioError, match="not shorter than the calibration flights"):
-        calibrate(transport, diagnosis_window=20.0, duration=20.0)
+    with pytest.raises(ScenarioError, match="does not fit in the calibration flights"):
+        calibrate(transport, diagnosis_window=19.996, duration=20.0)  # 2001 samples of 2000
+    with pytest.raises(ScenarioError, match="shorter than diagnosis_min_window"):
+        calibrate(transport, diagnosis_window=0.001)
 
 
 def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, capsys):

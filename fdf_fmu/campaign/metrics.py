@@ -110,13 +110,19 @@ def _excited(df):
     return f[f["excitation_time"].notna()]
 
 
+def _second_fault(df) -> np.ndarray:
+    """Rows with a second damaged surface."""
+    if "second_fault_surface" not in df:
+        return np.zeros(len(df), bool)
+    s = df["second_fault_surface"]
+    return (s.notna() & (s != NO_FAULT)).to_numpy()
+
+
 def without_second_fault(df: pd.DataFrame) -> pd.DataFrame:
     """The rows with at most one damaged surface: the isolation of one surface is what
     the seed's tables count (``isolated_surface`` is 0 for a double; its diagnosis is in
     :func:`double_fault_table`)."""
-    if "second_fault_surface" not in df:
-        return df
-    return df[df["second_fault_surface"].isna() | (df["second_fault_surface"] == NO_FAULT)]
+    return df[~_second_fault(df)]
 
 
 def false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:
@@ -149,12 +155,16 @@ def false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:
 
 def detection_table(df: pd.DataFrame, by=("threshold_mode", "fault_degree")) -> pd.DataFrame:
     """Detection over excited faulty runs: ``excited_runs``, ``detected``, ``missed``,
-    ``missed_rate``, ``missed_upper95``, ``isolated`` (correctly), ``isolation_rate``,
-    ``not_excited_runs`` (faulty runs whose surface never moved significantly) and
-    ``numerical_failures`` (faulty runs that failed numerically: not in the other columns)."""
+    ``missed_rate``, ``missed_upper95``, ``isolated`` (correctly: a double with both
+    surfaces named), ``isolation_rate``, ``not_excited_runs`` (faulty runs whose surface
+    never moved significantly) and ``numerical_failures`` (faulty runs that failed
+    numerically: not in the other columns)."""
     by = list(by)
     f = _faulty(valid_runs(df))
     e = _excited(df)
+    if "all_damage_named" in e:  # a double's isolated_surface is 0 by definition
+        e = e.assign(correctly_isolated=np.where(_second_fault(e), e["all_damage_named"],
+                                                 e["correctly_isolated"]).astype(bool))
     t = e.groupby(by).agg(excited_runs=("run_id", "size"), detected=("detected", "sum"),
                           isolated=("correctly_isolated", "sum"))
     ne = f[f["excitation_time"].isna()].groupby(by).size().rename("not_excited_runs")
@@ -284,14 +294,13 @@ DOUBLE_DEGREE_TOLERANCE = 0.05
 
 def _single(df):
     """Faulty rows with one damaged surface (no second fault)."""
-    f = _faulty(valid_runs(df))
-    return f[f["second_fault_surface"] == NO_FAULT] if "second_fault_surface" in f else f
+    return without_second_fault(_faulty(valid_runs(df)))
 
 
 def _double(df):
     """Valid rows with a second fault."""
     ok = valid_runs(df)
-    return ok[ok["second_fault_surface"] != NO_FAULT]
+    return ok[_second_fault(ok)]
 
 
 def group_false_alarm_table(df: pd.DataFrame) -> pd.DataFrame:

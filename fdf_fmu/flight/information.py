@@ -52,7 +52,7 @@ from .plant import onset_step
 from .scenario import Scenario, scenario_inputs
 
 __all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "WindowInformation",
-           "best_window_information",
+           "best_window_information", "window_fits",
            "damage_sensitivities",
            "efficiency_columns", "estimate_bounds", "flight_end", "flight_nuisances",
            "free_response", "parameter_sensitivities", "why_no_bound", "fault_degree_bound", "scenario_degree_bound",
@@ -454,6 +454,13 @@ def fault_degree_bound(model: LinearModel, U, h: float, faults, noise_std, *, t_
                        _bound_std(F))
 
 
+def window_fits(window, h: float, n_samples: int) -> bool:
+    """Whether a window of ``window`` seconds (its samples at both ends) fits in a flight
+    of ``n_samples`` samples of step ``h``."""
+    return bool(np.isfinite(window) and window > 0
+                and int(round(window / h)) + 1 <= n_samples)
+
+
 @dataclass(frozen=True, eq=False)
 class WindowInformation:
     """The damage degrees' information in the best window of a flight, per surface.
@@ -524,8 +531,7 @@ def best_window_information(model: LinearModel, U, h: float, surfaces, noise_std
     U = _commands(model, U, h)
     N = U.shape[0]
     n = int(round(window / h)) + 1
-    if not (isinstance(window, (int, float)) and np.isfinite(window) and 0 < window
-            and n <= N):
+    if not (isinstance(window, (int, float)) and window_fits(window, h, N)):
         raise ScenarioError(f"window must be a positive time within the flight "
                             f"({(N - 1) * h:g} s), got {window!r}")
     if isinstance(stride, bool) or not (isinstance(stride, (int, float)) and stride > 0):

@@ -376,6 +376,16 @@ def _entry_script(identifier: str, module: str) -> str:
     return _ENTRY_SCRIPT.format(identifier=identifier, module=module)
 
 
+def _builder_digest() -> str:
+    """A digest of what turns the staged sources into the archive: this module and
+    ``packaging`` (entry script, requirements, model description, documentation) and the
+    pythonfmu version (its wrapper binaries)."""
+    import importlib.metadata
+    parts = [(_HERE / "build.py").read_bytes(), (_HERE / "packaging.py").read_bytes(),
+             importlib.metadata.version("pythonfmu").encode()]
+    return hashlib.sha256(b"\0".join(parts)).hexdigest()[:16]
+
+
 def _staged_filter(spec, model_identifier, kernel_package, kernel_module) -> "_FilterSources":
     if not _IDENTIFIER.match(model_identifier):
         raise ValueError(f"model_identifier {model_identifier!r} is not a C identifier")
@@ -389,16 +399,20 @@ def filter_fmu_is_current(spec: dict, path, *, model_identifier: str = "FaultDet
                           kernel_package: Path | str | None = None,
                           kernel_module: str = "runtime") -> bool:
     """Whether the FMU at ``path`` is what :func:`build_filter_fmu` would build from these
-    inputs: its build record (the version, and a digest of the spec, the bundled kernel,
-    the slave and the identifier) is this build's.  False for a missing or unreadable
-    file."""
+    inputs: its build record (the version, a digest of the spec, the bundled kernel, the
+    slave and the identifier, and one of the builder: this module, ``packaging`` and the
+    pythonfmu version) is this build's, and it holds a model description and binaries.
+    False for a missing or unreadable file."""
     staged = _staged_filter(spec, model_identifier, kernel_package, kernel_module)
     try:
         with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
             record = zf.read(f"resources/{BUILD_INFO_FILE}")
     except (OSError, KeyError, zipfile.BadZipFile):
         return False
-    return record == staged.info_bytes()
+    whole = "modelDescription.xml" in names and any(n.startswith("binaries/") and
+                                                    not n.endswith("/") for n in names)
+    return whole and record == staged.info_bytes()
 
 
 def build_filter_fmu(spec: dict, out_dir, *, model_identifier: str = "FaultDetectionFilter",
@@ -468,6 +482,7 @@ class _FilterSources:
             "model_identifier": model_identifier, "bundle_package": bundle_name,
             "kernel_module": kernel_module, "interface_module": self.interface_module,
             "build_id": build_id, "version": packaging.package_version(),
+            "builder": _builder_digest(),
             "description": "Beard-Jones fault detection filter bank for aircraft control-"
                            "surface damage (Hu & Liu 2001): detects, isolates and estimates "
                            "the damage degree of a surface from surface commands u and "

@@ -705,6 +705,7 @@ def plant_fmu_is_current(model: LinearModel, path, *, model_identifier: str | No
     """Whether the FMU at ``path`` is what :func:`build_plant_fmu` would build: the same
     generated sources, ``modelDescription.xml`` (so the same GUID) and documentation,
     and a binary for every platform of ``platforms`` (default: those this host builds).
+    The binaries are not compared: a new compiler or new flags alone keep the old ones.
     False for a missing or unreadable file."""
     platforms = _checked_platforms(platforms)
     identifier, files = _generated_files(model, model_identifier, fault_start)

@@ -1024,7 +1024,8 @@ def _second_surface(dm, s, Ms, ms, new: dict):
     inflate = model_error_scale(s, new["est_energy"])
     tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[:, None, None])
     Zp, Vp = Z[:, q:], V[:, q:]  # (B, P, 2)
-    ok = ((Zp >= s.degree_floor) & (Zp <= 1.0 + tol[:, q:])).all(axis=-1)
+    ok = ((Zp >= s.degree_floor) & (Zp <= 1.0 + tol[:, q:])).all(axis=-1) & (
+        lam[:, q:] > -np.inf)  # identifiable (not collinear to round-off)
     k = degree_error_levels(s, q)[dm.pairs]  # (P, 2): each slot's surface's level
     sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2 * new["est_energy"][:, None, None]))
     r = np.arange(len(single))

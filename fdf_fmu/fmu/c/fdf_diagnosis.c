@@ -519,7 +519,7 @@ static void second_surface(FdfState *next, double min_steps)
     hypothesis_fits(Ms, ms, lam, Z, V, tied);
     inflate = 1.0 + kappa * kappa * E;
     for (p = 0; p < FDF_DG_NPAIR; p++) {
-        int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1, ok = 1;
+        int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1, ok = lam[h] > -HUGE_VAL;
         int other = fdf_dg_pairs[2 * p + 1 - mine];
         double level = kd * fdf_dg_degree_weight[other], sd, between;
         if (fdf_dg_pairs[2 * p + mine] != i)
