@@ -361,6 +361,31 @@ def _partial_margin(scorer, block):
     return scorer.margins[key]
 
 
+def _no_bank_message(ranked, names, idx, cos, collinear_cos, min_margin, max_condition,
+                     shown=3) -> str:
+    """Why no partition is admissible: the distinct reasons of the first candidates (fewest
+    filters first), the collinear pairs that no bank can separate, and what to change."""
+    reasons, seen = [], set()
+    for p, (_ok, _s, _m, _c, why) in ranked:
+        key = why.split(": ", 1)[-1]  # the reason without the failing filter's name
+        if key not in seen:
+            seen.add(key)
+            part = " | ".join(", ".join(names[i] for i in b) for b in p)
+            reasons.append(f"[{part}]: {why}")
+        if len(reasons) == shown:
+            break
+    pairs = [f"{names[i]} and {names[j]} (|cos| {cos[i, j]:.4f})"
+             for x, i in enumerate(idx) for j in idx[x + 1:] if cos[i, j] >= collinear_cos]
+    alike = (f"; {'; '.join(pairs)} are nearly collinear in the outputs: no bank tells them "
+             "apart from these outputs, so monitor one of each such pair or measure more"
+             if pairs else "")
+    return (f"no admissible filter bank for {[names[i] for i in idx]} (margin >= "
+            f"{min_margin:g}, cond(V) <= {max_condition:g}): {len(ranked)} partitions fail, "
+            f"the first with distinct reasons: {'; '.join(reasons)}{alike}; monitor fewer "
+            "surfaces (--faults), or relax min_margin / max_condition "
+            "(fdf_fmu.autobank.choose_bank)")
+
+
 def _rank(evaluated):
     """Admissible first, then fewest filters, then best score."""
     return sorted(evaluated, key=lambda e: (not e[1][0], len(e[0]), -e[1][1], -e[1][2]))
@@ -448,9 +473,8 @@ def choose_bank(model: LinearModel, surfaces=None, *, h=None, min_margin=0.05,
     alts = _verdicts(ranked, model.input_names)
     best, (ok, score, *_r, why) = ranked[0]
     if not ok:
-        raise DesignError(f"no admissible filter bank for {[model.input_names[i] for i in idx]}: "
-                          f"the best candidate fails with {why}; relax min_margin / "
-                          "max_condition or monitor fewer surfaces")
+        raise DesignError(_no_bank_message(ranked, model.input_names, idx, cos, collinear_cos,
+                                           min_margin, max_condition))
     filters = tuple(scorer.score(b) for b in best)
     bank = FilterBank(tuple(FilterSpec(f"filter{k + 1}", tuple(model.input_names[i] for i in b),
                                        f.spectra) for k, (b, f) in enumerate(zip(best, filters))),

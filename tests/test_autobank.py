@@ -183,6 +183,21 @@ def test_no_admissible_bank_is_an_error(fighter):
         choose_bank(fighter, min_margin=1.5)
 
 
+def test_no_bank_for_a_duplicated_surface_names_the_pair_and_the_reasons(fighter):
+    """A surface whose B column is another's: no partition is admissible, and the error
+    gives more than the first candidate's reason: the pair no bank can tell apart, the
+    distinct reasons, and what to change."""
+    B = np.column_stack([fighter.B, fighter.B[:, 1]])
+    m = _model(fighter.A, B, fighter.C)
+    with pytest.raises(DesignError) as err:
+        choose_bank(m, surfaces=[m.input_names[i] for i in (0, 1, 5)], min_margin=1.5)
+    text = str(err.value)
+    assert f"{m.input_names[1]} and {m.input_names[5]} (|cos| 1.0000) are nearly collinear" \
+        in text
+    assert "partitions fail" in text and text.count("]: filter {") >= 2
+    assert "--faults" in text
+
+
 # ------------------------------------------------------------------------- bank schema
 
 def _schema():
