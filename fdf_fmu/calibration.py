@@ -226,15 +226,23 @@ def _check_duration(model, manoeuvres, h, duration) -> None:
     """Every calibration manoeuvre fits in flights of ``duration``, before any flight:
     a generated pulse manoeuvre has a length of its own."""
     from .errors import ManoeuvreError
-    from .manoeuvres import manoeuvre_commands
+    from .manoeuvres import manoeuvre_commands, pulse_manoeuvre_end
     t = np.arange(max(1, int(round(duration / h)))) * h
+    ends = {mv: pulse_manoeuvre_end(model, mv, h) for mv in manoeuvres}
+    late = {mv: end for mv, end in ends.items() if end is not None and end > t[-1] + 1e-9}
+    if late:  # every one at once, and the duration that fits them all
+        names = " and the ".join(f"{mv} manoeuvre (it ends at {end:.4g} s)"
+                                 for mv, end in late.items())
+        need = math.ceil(max(late.values()) + 1.0)
+        raise ScenarioError(f"calibration flights of {duration:g} s (--duration) are too "
+                            f"short for the {names}; give a longer duration, at least "
+                            f"{need:g} s (the default is 20 s)")
     for mv in manoeuvres:
         try:
             manoeuvre_commands(model, mv, t)
         except ManoeuvreError as exc:
-            raise ScenarioError(f"calibration flights of {duration:g} s (--duration) are too "
-                                f"short for the {mv} manoeuvre: {exc}; give a longer "
-                                "duration (the default is 20 s)") from None
+            raise ScenarioError(f"calibration flights of {duration:g} s (--duration) cannot "
+                                f"fly the {mv} manoeuvre: {exc}") from None
 
 
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,

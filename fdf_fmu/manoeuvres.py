@@ -516,6 +516,17 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
     return scale * U1, info
 
 
+def pulse_manoeuvre_end(model, name: str, h: float, start: float = 1.0) -> float | None:
+    """When the generated pulse manoeuvre ``name`` (``doublet`` or ``3211``, optionally
+    ``:group``) of :func:`model_manoeuvre` ends on ``model`` at step ``h`` (s); None for
+    any other manoeuvre (a multisine fills the flight)."""
+    kind = GENERATED_MANOEUVRES.get(str(name).partition(":")[0])
+    if kind not in ("doublet", "3211"):
+        return None
+    widths, _ = _pulses(kind, h, _fastest_mode(model.aircraft_model().A), None)
+    return start + sum(widths) * h
+
+
 def format_manoeuvre_info(info: ManoeuvreInfo) -> str:
     """One paragraph: what moves, how much, and which state limits it."""
     lines = [f"{info.kind} on {', '.join(f'{s} ({info.signs[s]:+g})' for s in info.surfaces)}"

@@ -666,6 +666,18 @@ def test_calibration_too_short_for_its_manoeuvres_says_so_before_flying(tmp_path
     assert rc == 2 and not out.exists()
     assert "calibration flights of 3 s (--duration) are too short for the 3211" in err
     assert "give a longer duration" in err and "width" not in err
+    # every manoeuvre that does not fit at once, and a duration that fits them all
+    from fdf_fmu.manoeuvres import pulse_manoeuvre_end
+    from fdf_fmu.model import load_model, models_dir
+    slow = models_dir() / "transport_lat4.json"
+    rc = main(["calibrate", "--model", str(slow), "--duration", "5", "--output", str(out)])
+    err = capsys.readouterr().err
+    ends = [pulse_manoeuvre_end(load_model(slow), mv, 0.01) for mv in ("doublet", "3211")]
+    assert rc == 2 and min(ends) > 5 and "doublet manoeuvre" in err and "3211 manoeuvre" in err
+    need = float(err.split("at least ")[1].split(" s")[0])
+    assert need >= max(ends)
+    assert main(["calibrate", "--model", str(slow), "--duration", f"{need:g}", "--seeds", "1",
+                 "--output", str(out)]) == 0
 
 
 
