@@ -66,16 +66,17 @@ def _noise_std(model, text: str | None, k: float):
     return k * np.asarray(noise_std_option(model, text), float)
 
 
-def _diagnosis_window(model, seconds):
-    """The window the diagnosis decides on: ``seconds``, else the model's detector's, else
-    the settings' default."""
+def _diagnosis_window(model, seconds, step):
+    """The window the diagnosis decides on: ``seconds`` (at least a ``step``), else the
+    model's detector's, else the settings' default."""
     from .detector import load_detector
     from .errors import FdfError
     from .runtime.settings import DetectorSettings
     if seconds is not None:
-        if not (np.isfinite(seconds) and seconds > 0):
+        if not (np.isfinite(seconds) and seconds >= step):
             from .errors import ScenarioError
-            raise ScenarioError(f"--window must be a positive number of seconds, got {seconds!r}")
+            raise ScenarioError(f"--window must be a number of seconds of at least one step "
+                                f"(--step {step:g}), got {seconds!r}")
         return seconds
     try:
         return load_detector(model).settings.diagnosis_window
@@ -125,7 +126,7 @@ def run(args) -> int:
     U, where = manoeuvre_commands(model, args.manoeuvre, t, args.amplitude)
     noise = _noise_std(model, args.noise_std, args.noise)
     iso = isolability(model, U, args.step, noise, Z=args.degree)
-    window = _diagnosis_window(model, args.window)
+    window = _diagnosis_window(model, args.window, args.step)
     if not (np.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
         from .errors import ScenarioError
         raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "

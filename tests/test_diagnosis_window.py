@@ -188,6 +188,11 @@ def test_analyse_reports_the_bound_in_one_diagnosis_window(tmp_path, capsys):
                                model_uncertainty=0.005)  # calibrate's prior, the default
         assert r["crb_std"] == pytest.approx(b.std[0], rel=1e-9)
         assert r["crb_std"] > data["isolability"]["crb_std"][k]
+    for bad in ("nan", "0", "-1", "0.001", "inf"):  # a window must hold a step at least
+        assert main(["analyse", "--model", str(model), "--window", bad, "--out",
+                     str(tmp_path)]) == 2
+        assert "--window must be a number of seconds of at least one step" in \
+            capsys.readouterr().err
 
 
 def test_recalibrating_keeps_the_window_and_how_it_was_set(transport, tmp_path, capsys):
