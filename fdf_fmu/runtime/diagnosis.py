@@ -525,15 +525,17 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new.update(flushed)
     new.update(dec)
     new = _restart_expired(dm, new)
-    new = _unsupported_pairs(dm, s, new, t)
     if np.count_nonzero(new["hyp"]):
+        # one elimination of the estimation window (kept by the pairs' revision) serves
+        # the revision, the degrees and the second surface
+        Ms, ms, fits = _gram_fits(dm, new["est_gram"])
+        new = _unsupported_pairs(dm, s, new, t, fits[0])
         with np.errstate(divide="ignore", invalid="ignore"):
-            Ms, ms, _, _ = _eliminate(dm, new["est_gram"])
             new["degree"], std = _degrees(dm, Ms, ms, new["hyp"])
             # the noise's standard error, widened by the declared model error of a degree
             k = degree_error_levels(s, dm.q)
             new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"][:, None])
-            new["std"] = _second_surface(dm, s, Ms, ms, new)
+            new["std"] = _second_surface(dm, s, fits, new)
         # a window younger than the evaluated ones cannot yet separate the nuisances: no
         # degree from it (it would be ill-conditioned, not an estimate)
         # (nor while its standard error exceeds 1: it says nothing of a fraction in [0, 1])
@@ -566,9 +568,7 @@ def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
     whole flight, and ``Λ_i = Z_i² / var_i`` is the squared z-score of the apparent degree
     that noise and model error give.  What calibration reads for the degree's model-error
     level."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _, _ = _eliminate(dm, st.est_gram)
-        lam = _hypothesis_fits(dm, Ms, ms)[0]
+    lam = _gram_fits(dm, st.est_gram)[2][0]
     return lam[..., :dm.q], st.est_energy
 
 
@@ -576,11 +576,24 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     """Every window's single-surface degrees and likelihood ratios, its output energy
     and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
     (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _, _ = _eliminate(dm, st.gram)
-        lam, Z = _hypothesis_fits(dm, Ms, ms)[:2]
+    lam, Z = _gram_fits(dm, st.gram)[2][:2]
     q = dm.q
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
+
+
+def _gram_fits(dm, gram):
+    """``(M_s, m_s, fits)`` of a stack of Gram matrices: the nuisances eliminated
+    (:func:`_eliminate`) and every hypothesis fitted (:func:`_hypothesis_fits`)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        Ms, ms, _, _ = _eliminate(dm, gram)
+        return Ms, ms, _hypothesis_fits(dm, Ms, ms)
+
+
+def _admissible(s, Z, V, inflate):
+    """Per hypothesis and slot (..., H-1, 2): the degree lies in ``[degree_floor, 1 +
+    3σ]``, ``σ`` the noise's widened by the window's model-error scale ``inflate``."""
+    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[..., None, None])
+    return (Z >= s.degree_floor) & (Z <= 1.0 + tol)
 
 
 def _state_rate(dm, prev, U):
@@ -780,8 +793,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     size = dm.size
     inflate = model_error_scale(s, energy)  # (B, M)
     evidence = lam / inflate[..., None]
-    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[..., None, None])
-    ok = (Z >= s.degree_floor) & (Z <= 1.0 + tol)
+    ok = _admissible(s, Z, V, inflate)
     ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
     # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
     # a misfit of a large signal (model error, an onset inside the window) grows with it
@@ -898,8 +910,9 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     # surfaces while the pair's estimation window supports it (_pair_support)
     inside = _within_standing_pair(dm, prev, code, hyp)
     if inside.any():
-        held, _ = _pair_support(dm, s, flushed["est_gram"], flushed["est_energy"],
-                                flushed["est_age"], prev.hyp)
+        lam = _gram_fits(dm, flushed["est_gram"])[2][0]
+        held, _ = _pair_support(dm, s, lam, flushed["est_energy"], flushed["est_age"],
+                                prev.hyp)
         allowed &= ~(inside & held)
     changed = (code != prev.code) | (hyp != prev.hyp) | (
         (code == DIAGNOSIS_AMBIGUOUS) & np.any(out["candidate"] != prev.candidate, axis=1))
@@ -930,15 +943,12 @@ def _within_standing_pair(dm, prev, code, hyp):
     return (prev.code == DIAGNOSIS_DOUBLE) & (code == DIAGNOSIS_SINGLE) & inside
 
 
-def _pair_support(dm, s, est_gram, est_energy, est_age, hyp):
-    """Whether the estimation window still supports each standing pair ``hyp``: the pair
-    adds at least ``diagnosis_penalty + pair_relative_penalty / 2`` times the better
-    single's evidence (half the adoption's, for hysteresis), or the window is younger
-    than ``diagnosis_min_window``; and that single's hypothesis.  (B,) bool and int; no
-    pair: True."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        Ms, ms, _, _ = _eliminate(dm, est_gram)
-        lam = _hypothesis_fits(dm, Ms, ms)[0]
+def _pair_support(dm, s, lam, est_energy, est_age, hyp):
+    """Whether the estimation window (its hypotheses' ``Λ``, ``lam``) still supports each
+    standing pair ``hyp``: the pair adds at least ``diagnosis_penalty +
+    pair_relative_penalty / 2`` times the better single's evidence (half the adoption's,
+    for hysteresis), or the window is younger than ``diagnosis_min_window``; and that
+    single's hypothesis.  (B,) bool and int; no pair: True."""
     evidence = lam / model_error_scale(s, est_energy)[:, None]
     r = np.arange(len(hyp))
     slots = dm.slots[hyp]
@@ -950,11 +960,11 @@ def _pair_support(dm, s, est_gram, est_energy, est_age, hyp):
     return held, 1 + np.where(e_i >= e_j, i, j)
 
 
-def _unsupported_pairs(dm, s, new: dict, t) -> dict:
+def _unsupported_pairs(dm, s, new: dict, t, lam) -> dict:
     """A standing double gives way to the better of its two singles when its estimation
     window, once a diagnosis window long, no longer supports the second surface
-    (:func:`_pair_support`).  The estimation window is kept: the single is nested in the
-    pair.
+    (:func:`_pair_support`; ``lam``: the estimation window's ``Λ``).  The estimation
+    window is kept: the single is nested in the pair.
 
     Why the estimation window: in a diagnosis window the free response absorbs much of a
     slow surface's signature, and model error alone can give a wrong pair a few per cent
@@ -964,8 +974,7 @@ def _unsupported_pairs(dm, s, new: dict, t) -> dict:
     pair = (new["code"] == DIAGNOSIS_DOUBLE) & (new["est_age"] >= dm.window_steps)
     if not pair.any():
         return new
-    held, single = _pair_support(dm, s, new["est_gram"], new["est_energy"], new["est_age"],
-                                 new["hyp"])
+    held, single = _pair_support(dm, s, lam, new["est_energy"], new["est_age"], new["hyp"])
     down = pair & ~held
     if not down.any():
         return new
@@ -1003,9 +1012,10 @@ def _anchor_window(dm, age, t, evidence_time, fallback):
     return np.where(ok.any(axis=1), w, fallback)
 
 
-def _second_surface(dm, s, Ms, ms, new: dict):
+def _second_surface(dm, s, fits, new: dict):
     """A standing single's standard errors ``new["std"]`` (B, q), widened where its
-    estimation window holds a second surface the diagnosis windows have not named.
+    estimation window (its hypotheses' ``fits``) holds a second surface the diagnosis
+    windows have not named.
 
     The single's surface ``i`` with a second surface ``j``: where the pair's degrees are
     admissible and ``Z_j`` stands :data:`SECOND_SURFACE_Z` of its own standard errors
@@ -1020,11 +1030,10 @@ def _second_surface(dm, s, Ms, ms, new: dict):
         new["est_age"] >= dm.min_steps)
     if not single.any() or not len(dm.pairs):  # (one surface: no pair)
         return std
-    lam, Z, V, _ = _hypothesis_fits(dm, Ms, ms)
+    lam, Z, V, _ = fits
     inflate = model_error_scale(s, new["est_energy"])
-    tol = 3.0 * np.sqrt(np.maximum(V, 0.0) * inflate[:, None, None])
     Zp, Vp = Z[:, q:], V[:, q:]  # (B, P, 2)
-    ok = ((Zp >= s.degree_floor) & (Zp <= 1.0 + tol[:, q:])).all(axis=-1) & (
+    ok = _admissible(s, Z, V, inflate)[:, q:].all(axis=-1) & (
         lam[:, q:] > -np.inf)  # identifiable (not collinear to round-off)
     k = degree_error_levels(s, q)[dm.pairs]  # (P, 2): each slot's surface's level
     sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2 * new["est_energy"][:, None, None]))

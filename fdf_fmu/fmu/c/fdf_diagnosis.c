@@ -166,6 +166,30 @@ static void hypothesis_fits(const double *Ms, const double *ms_in, double *lam, 
     }
 }
 
+/* Whether hypothesis h's degrees (its size of them) lie in [degree_floor, 1 + 3 sigma],
+ * sigma the noise's widened by the window's model-error scale (diagnosis.py _admissible). */
+static int admissible(const double *s, const double *Z, const double *V, int h, int size,
+                      double inflate)
+{
+    int c, ok = 1;
+    for (c = 0; c < size; c++) {
+        double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0) * inflate);
+        ok &= Z[2 * h + c] >= s[FDF_P_DEGREE_FLOOR] && Z[2 * h + c] <= 1.0 + tol;
+    }
+    return ok;
+}
+
+/* The estimation window's nuisances eliminated and every hypothesis fitted
+ * (runtime/diagnosis.py _gram_fits). */
+static void estimation_fits(const FdfState *st, double *Ms, double *ms, double *lam,
+                            double *Z, double *V)
+{
+    double rss0, n_eff;
+    int tied[FDF_DG_NPAIR + 1];
+    eliminate(st->dg_est_gram, Ms, ms, &rss0, &n_eff);
+    hypothesis_fits(Ms, ms, lam, Z, V, tied);
+}
+
 /* The outcome of the deciding window (runtime/diagnosis.py _windows_outcome). */
 typedef struct {
     int code, hyp, window;
@@ -213,12 +237,8 @@ static void window_scores(const double *s, const double *gram, int age, int elig
     eliminate(gram, Ms, ms, rss0, n_eff);
     hypothesis_fits(Ms, ms, lam, Z, V, tied);
     for (h = 0; h < H1; h++) {
-        int c, size = fdf_dg_size[h];
-        ok[h] = 1;
-        for (c = 0; c < size; c++) {
-            double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0) * inflate);
-            ok[h] &= Z[2 * h + c] >= s[FDF_P_DEGREE_FLOOR] && Z[2 * h + c] <= 1.0 + tol;
-        }
+        int size = fdf_dg_size[h];
+        ok[h] = admissible(s, Z, V, h, size, inflate);
         if (ok[h] && size == 1 && lam[h] / inflate > lam1)
             lam1 = lam[h] / inflate;
     }
@@ -374,22 +394,20 @@ static int anchor_window(const int *age, double t, double h, double evidence, in
     return found >= 0 ? found : fallback;
 }
 
-/* Whether the estimation window of st still supports the pair hyp: the pair adds at
- * least diagnosis_penalty + pair_relative_penalty / 2 times the better single's evidence,
- * or the window is younger than diagnosis_min_window; that single's hypothesis in
- * *single (runtime/diagnosis.py _pair_support).  Not a pair: supported. */
-static int pair_supported(const FdfState *st, int hyp, int *single)
+/* Whether the estimation window of st (its hypotheses' lam) still supports the pair
+ * hyp: the pair adds at least diagnosis_penalty + pair_relative_penalty / 2 times the
+ * better single's evidence, or the window is younger than diagnosis_min_window; that
+ * single's hypothesis in *single (runtime/diagnosis.py _pair_support).  Not a pair:
+ * supported. */
+static int pair_supported(const FdfState *st, int hyp, const double *lam, int *single)
 {
     const double *s = st->settings;
-    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, lam[H1], Z[2 * H1], V[2 * H1];
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate, e_i, e_j, e1, e_pair;
-    int tied[FDF_DG_NPAIR + 1], i = fdf_dg_slots[2 * hyp], j = fdf_dg_slots[2 * hyp + 1];
+    int i = fdf_dg_slots[2 * hyp], j = fdf_dg_slots[2 * hyp + 1];
     if (j < 0) {
         *single = hyp;
         return 1;
     }
-    eliminate(st->dg_est_gram, Ms, ms, &rss0, &n_eff);
-    hypothesis_fits(Ms, ms, lam, Z, V, tied);
     inflate = 1.0 + kappa * kappa * st->dg_est_energy;
     e_i = lam[i] / inflate;
     e_j = lam[j] / inflate;
@@ -434,8 +452,10 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     /* nor does a deciding window undo a standing pair in favour of one of its own surfaces
      * while the pair's estimation window (next's, updated by this block) supports it */
     if (prev->dg_code == DOUBLE && code == SINGLE && inside_pair(hyp, prev->dg_hyp)) {
+        double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
         int single;
-        if (pair_supported(next, prev->dg_hyp, &single))
+        estimation_fits(next, Ms, ms, lam, Z, V);
+        if (pair_supported(next, prev->dg_hyp, lam, &single))
             allowed = 0;
     }
     changed = code != prev->dg_code || hyp != prev->dg_hyp;
@@ -467,15 +487,14 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
 
 /* Degrees and standard errors of the adopted hypothesis from the estimation window
  * (runtime/diagnosis.py _degrees); NAN for the other surfaces. */
-static void degrees(FdfState *next)
+static void degrees(FdfState *next, const double *Ms, const double *ms)
 {
     double *deg = next->dg_degree, *std = next->dg_std;
-    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, a, b, c, det, z[2], v[2];
+    double a, b, c, det, z[2], v[2];
     int slot0 = fdf_dg_slots[2 * next->dg_hyp], slot1 = fdf_dg_slots[2 * next->dg_hyp + 1];
     int i = slot0 > 0 ? slot0 : 0, j = slot1 > 0 ? slot1 : 0, k;
     for (k = 0; k < FDF_Q; k++)
         deg[k] = std[k] = NAN;
-    eliminate(next->dg_est_gram, Ms, ms, &rss0, &n_eff);
     a = Ms[i * FDF_Q + i];
     b = Ms[j * FDF_Q + j];
     c = Ms[i * FDF_Q + j];
@@ -504,30 +523,25 @@ static void degrees(FdfState *next)
  * degree stands FDF_DG_SECOND_SURFACE_Z of its errors (with the model error of a degree)
  * above 0 adds the difference of the two hypotheses' estimates of the single's degree
  * (runtime/diagnosis.py _second_surface). */
-static void second_surface(FdfState *next, double min_steps)
+static void second_surface(FdfState *next, double min_steps, const double *lam,
+                           const double *Z, const double *V)
 {
     const double *s = next->settings;
-    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], rss0, n_eff, lam[H1], Z[2 * H1], V[2 * H1];
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], kd = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
     double E = next->dg_est_energy, inflate, worst = 0.0;
-    int tied[FDF_DG_NPAIR + 1], i, p, c, seen = 0;
+    int i, p, seen = 0;
     if (next->dg_code != SINGLE || next->dg_hyp < 1 || next->dg_hyp > FDF_Q
         || next->dg_est_age < min_steps)
         return;
     i = next->dg_hyp - 1;
-    eliminate(next->dg_est_gram, Ms, ms, &rss0, &n_eff);
-    hypothesis_fits(Ms, ms, lam, Z, V, tied);
     inflate = 1.0 + kappa * kappa * E;
     for (p = 0; p < FDF_DG_NPAIR; p++) {
-        int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1, ok = lam[h] > -HUGE_VAL;
+        int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1;
+        int ok = lam[h] > -HUGE_VAL && admissible(s, Z, V, h, 2, inflate);
         int other = fdf_dg_pairs[2 * p + 1 - mine];
         double level = kd * fdf_dg_degree_weight[other], sd, between;
         if (fdf_dg_pairs[2 * p + mine] != i)
             continue;
-        for (c = 0; c < 2; c++) {
-            double tol = 3.0 * sqrt(fmax(V[2 * h + c], 0.0) * inflate);
-            ok &= Z[2 * h + c] >= s[FDF_P_DEGREE_FLOOR] && Z[2 * h + c] <= 1.0 + tol;
-        }
         sd = sqrt(fmax(V[2 * h + 1 - mine], 0.0) * (1.0 + level * level * E));
         if (!(ok && Z[2 * h + 1 - mine] >= FDF_DG_SECOND_SURFACE_Z * sd))
             continue;
@@ -832,26 +846,31 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     windows_outcome(s, next, min_steps, work);
     adopt(prev, next, out, prev->t, step->h);
     restart_expired(next);
-    /* a standing pair its estimation window, a diagnosis window long, no longer supports
-     * gives way to the better of its singles, the window kept (_unsupported_pairs) */
-    if (next->dg_code == DOUBLE && next->dg_est_age >= FDF_DG_WINDOW_STEPS) {
-        int single;
-        if (!pair_supported(next, next->dg_hyp, &single)) {
-            next->dg_hyp = single;
-            next->dg_code = SINGLE;
-            next->dg_decided_time = prev->t;
-        }
-    }
     if (next->dg_hyp != 0) {
+        /* one elimination of the estimation window (kept by the pairs' revision) serves
+         * the revision, the degrees and the second surface */
         double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
+        double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
         int k, young_window = next->dg_est_age < min_steps;
-        degrees(next);
+        estimation_fits(next, Ms, ms, lam, Z, V);
+        /* a standing pair its estimation window, a diagnosis window long, no longer
+         * supports gives way to the better of its singles, the window kept
+         * (_unsupported_pairs) */
+        if (next->dg_code == DOUBLE && next->dg_est_age >= FDF_DG_WINDOW_STEPS) {
+            int single;
+            if (!pair_supported(next, next->dg_hyp, lam, &single)) {
+                next->dg_hyp = single;
+                next->dg_code = SINGLE;
+                next->dg_decided_time = prev->t;
+            }
+        }
+        degrees(next, Ms, ms);
         for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error
                                          * of a degree */
             double level = kappa * fdf_dg_degree_weight[k];  /* this surface's */
             next->dg_std[k] *= sqrt(1.0 + level * level * next->dg_est_energy);
         }
-        second_surface(next, min_steps);
+        second_surface(next, min_steps, lam, Z, V);
         for (k = 0; k < FDF_Q; k++) {
             /* no degree from an estimation window younger than the evaluated ones, nor
              * while its standard error exceeds 1 (as the kernel) */
