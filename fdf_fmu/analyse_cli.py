@@ -127,10 +127,8 @@ def run(args) -> int:
     noise = _noise_std(model, args.noise_std, args.noise)
     iso = isolability(model, U, args.step, noise, Z=args.degree)
     window = _diagnosis_window(model, args.window, args.step)
-    if not (np.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
-        from .errors import ScenarioError
-        raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
-                            f"{args.uncertainty!r}")
+    from .calibration import uncertainty_option
+    uncertainty_option(args.uncertainty)
     from .flight.information import window_fits
     wb = (_window_bound(model, U, args.step, iso.surfaces, noise, window, args.degree,
                         args.uncertainty) if window_fits(window, args.step, n) else None)

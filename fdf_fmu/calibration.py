@@ -38,7 +38,7 @@ from .masters.inprocess import run_batch
 
 __all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
            "default_noise_std",
-           "noise_std_option"]
+           "noise_std_option", "uncertainty_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
 #: campaign or example flight uses them.
@@ -82,6 +82,14 @@ def noise_std_option(model, text: str | None) -> tuple:
         raise ScenarioError(f"--noise-std has {len(std)} value(s) but model {model.name!r} has "
                             f"{model.n_outputs} outputs ({', '.join(model.output_names)})")
     return std
+
+
+def uncertainty_option(value: float) -> float:
+    """An ``--uncertainty`` value: a relative model-uncertainty level in ``[0, 1)``
+    (:class:`ScenarioError` naming the option and the value otherwise)."""
+    if not (math.isfinite(value) and 0 <= value < 1):
+        raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got {value!r}")
+    return value
 
 
 def calibration_manoeuvres(model, manoeuvres=None) -> list:

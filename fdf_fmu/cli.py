@@ -520,12 +520,10 @@ def _calibration_seeds(args) -> range | None:
 def _cmd_budget(args) -> int:
     from .budget import budget_breakdown
     from .detector import load_detector, settings_line
-    from .calibration import calibration_seeds
+    from .calibration import calibration_seeds, uncertainty_option
     det = load_detector(args.model, path=args.detector)
     seeds = _calibration_seeds(args) or calibration_seeds(det.settings.diagnosis_window)
-    if not (math.isfinite(args.uncertainty) and 0 <= args.uncertainty < 1):
-        raise ScenarioError(f"--uncertainty must be a relative level in [0, 1), got "
-                            f"{args.uncertainty!r}")
+    uncertainty_option(args.uncertainty)
     _info(args, settings_line(det))
     b = budget_breakdown(det, h=args.step, uncertainty=args.uncertainty, seeds=seeds,
                          duration=args.duration)
