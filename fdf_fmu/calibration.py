@@ -15,6 +15,10 @@ that covers each term separately covers them together, with no cross term to gue
 The mean noise powers along each direction and in each filter's residual are measured in
 the same noise-only flights; isolation subtracts them from the energies it compares.
 
+The diagnosis's threshold is set for a stated per-flight false-alarm probability, from
+the tail of fault-free flights that each fly their own model draw
+(:mod:`fdf_fmu.false_alarm`).
+
 The fixed threshold for comparison is ``T0_i``: the most sensitive constant threshold
 that noise alone does not cross, i.e. one tuned to small faults in gentle flight.
 
@@ -31,13 +35,16 @@ import numpy as np
 
 from .detector import Detector
 from .errors import ModelError, ScenarioError
-from .model import model_digest
+from .false_alarm import confirmable_scores, false_alarm_threshold
 from .flight import Scenario, flight_data
 from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
+from .model import model_digest
 
-__all__ = ["calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
+__all__ = ["FALSE_ALARM_PROBABILITY", "calibrate", "calibrate_diagnosis",
+           "calibration_manoeuvres", "calibration_seeds", "confirmable_flight_scores",
            "default_noise_std",
+           "false_alarm_probability_option",
            "noise_std_option", "uncertainty_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
@@ -116,7 +123,8 @@ def calibration_seeds(diagnosis_window: float) -> range:
 
 def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds=None,
               manoeuvres=None, amplitudes=(0.5, 1.0, 1.25), duration=20.0,
-              safety=1.25, diagnosis=True, diagnosis_window=None) -> Detector:
+              safety=1.25, diagnosis=True, diagnosis_window=None,
+              false_alarm_probability=None, tail_flights=None) -> Detector:
     """Calibrate ``noise_threshold``, ``input_gain`` and ``fixed_threshold``, then the
     diagnosis (:func:`calibrate_diagnosis`).
 
@@ -137,7 +145,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     duration : float
         Seconds per calibration flight.
     safety : float
-        Margin factor on both terms.
+        Margin factor on both terms of the adaptive threshold, and on the diagnosis's
+        model-error level and consistency budget.
     diagnosis : bool
         Also calibrate the diagnosis (most of the cost).  False keeps the detector's
         diagnosis settings and its record of them.
@@ -146,13 +155,18 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
         the model's information (:func:`~fdf_fmu.diagnosis_window.choose_diagnosis_window`);
         seconds set it.  The
         windows then start every ``1/WINDOWS_PER_LIFE`` of it; the record says how.
+    false_alarm_probability : float, optional
+        The stated probability that a fault-free flight names a fault, which sets the
+        diagnosis threshold (default :data:`FALSE_ALARM_PROBABILITY`).
+    tail_flights : int, optional
+        Fault-free flights per manoeuvre, each with its own model draw, that threshold is
+        fitted on (default :data:`TAIL_FLIGHTS`).
 
     Returns
     -------
     Detector
         With the calibrated settings and a ``calibration`` record of how they were made.
     """
-    q = len(detector.bank.surfaces)
     usable = calibration_manoeuvres(detector.model, manoeuvres)
     _check_duration(detector.model, usable, h, duration)
     if diagnosis_window is not None and not diagnosis:
@@ -163,21 +177,14 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
                                               noise=noise)
     seeds = list(calibration_seeds(detector.settings.diagnosis_window) if seeds is None
                  else seeds)
-    open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
-                                      fixed_threshold=(1.0,) * q, threshold_mode=0)
-    T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
-    T0 = safety * T0
-    k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
-    thresholds = detector.with_settings(noise_threshold=tuple(T0.tolist()),
-                                        input_gain=tuple(k.tolist()),
-                                        fixed_threshold=tuple(T0.tolist()),
-                                        noise_power_direction=tuple(power_p.tolist()),
-                                        noise_power_filter=tuple(power_r.tolist()),
-                                        degree_std_inflation=1.0)
+    thresholds = _seed_thresholds(detector, h, noise, uncertainty, seeds, usable, amplitudes,
+                                  duration, safety)
     if diagnosis:
         thresholds = calibrate_diagnosis(thresholds, h=h, uncertainty=uncertainty, noise=noise,
                                          seeds=seeds, manoeuvres=usable, duration=duration,
-                                         safety=safety)
+                                         safety=safety,
+                                         false_alarm_probability=false_alarm_probability,
+                                         tail_flights=tail_flights)
     record = {
         "method": "fdf_fmu.calibration.calibrate",
         "model_digest": model_digest(detector.model),
@@ -193,6 +200,24 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     if window is not None:
         record["diagnosis_window"] = window
     return thresholds.with_settings(calibration=record)
+
+
+def _seed_thresholds(detector, h, noise, uncertainty, seeds, usable, amplitudes, duration,
+                     safety) -> Detector:
+    """The detector with the seed's adaptive threshold (``T0``, ``k``, the fixed one) and
+    the noise powers calibrated (the module docstring)."""
+    q = len(detector.bank.surfaces)
+    open_det = detector.with_settings(noise_threshold=(1.0,) * q, input_gain=(0.0,) * q,
+                                      fixed_threshold=(1.0,) * q, threshold_mode=0)
+    T0, power_p, power_r = _noise_floor(open_det, h, noise, seeds, duration)
+    T0 = safety * T0
+    k = safety * _input_gain(open_det, h, uncertainty, seeds, usable, amplitudes, duration)
+    return detector.with_settings(noise_threshold=tuple(T0.tolist()),
+                                  input_gain=tuple(k.tolist()),
+                                  fixed_threshold=tuple(T0.tolist()),
+                                  noise_power_direction=tuple(power_p.tolist()),
+                                  noise_power_filter=tuple(power_r.tolist()),
+                                  degree_std_inflation=1.0)
 
 
 def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise):
@@ -255,10 +280,15 @@ def _check_duration(model, manoeuvres, h, duration) -> None:
 
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
                         seeds=CALIBRATION_SEEDS, manoeuvres=None,
-                        amplitudes=None, duration=20.0, safety=1.25) -> Detector:
+                        amplitudes=None, duration=20.0, safety=1.25,
+                        false_alarm_probability=None, tail_flights=None) -> Detector:
     """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
     ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
-    (:func:`_diagnosis_budget`); the other settings are kept.
+    (:func:`_diagnosis_budget`); the other settings are kept.  The threshold is the one
+    that a fault-free calibration flight crosses with
+    ``false_alarm_probability`` (default :data:`FALSE_ALARM_PROBABILITY`), fitted on
+    ``tail_flights`` (default :data:`TAIL_FLIGHTS`) flights per manoeuvre, each with its own
+    model draw (:func:`_tail_flights`), which the model-error level covers too.
 
     Returns
     -------
@@ -268,17 +298,29 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
     usable = calibration_manoeuvres(detector.model, manoeuvres)
+    probability = false_alarm_probability_option(
+        FALSE_ALARM_PROBABILITY if false_alarm_probability is None else false_alarm_probability)
+    count = TAIL_FLIGHTS if tail_flights is None else tail_flights
+    tail = _tail_flights(detector, h, noise, uncertainty, usable, amplitudes, duration, count)
     level, score, fit, degree_level, weights = _diagnosis_budget(
-        detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety)
+        detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety, tail)
+    threshold = _false_alarm_threshold(detector.with_settings(model_error_level=level), h,
+                                       tail, probability)
     record = {
         "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
         "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
         "amplitudes": list(amplitudes), "duration": duration, "safety": safety,
         "degree_floor": detector.settings.degree_floor,
         "model_error_level": "safety x the smallest level that keeps every admissible "
-                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}",
-        "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and safety x the "
-                               "largest score of the same flights with the level declared",
+                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}, "
+                             "over these flights and the false-alarm tail's",
+        "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and the confirmable "
+                               "score a fault-free flight exceeds with the stated "
+                               "false-alarm probability: the exponential tail of "
+                               f"{count} flights per manoeuvre, each with its own "
+                               f"model draw (seeds from {TAIL_SEEDS.start}), the level "
+                               "declared (fdf_fmu.false_alarm)",
+        "false_alarm": threshold.to_dict(),
         "consistency_budget": "safety x the largest excess of the normalised residual over 1",
         "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
                                     f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
@@ -290,7 +332,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     calibration = dict(detector.settings.calibration, diagnosis=record)
     return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
                                   degree_model_error_weights=weights,
-                                  diagnosis_threshold=max(safety * score, MIN_DIAGNOSIS_THRESHOLD),
+                                  diagnosis_threshold=threshold.threshold,
                                   consistency_budget=safety * max(fit - 1.0, 0.0),
                                   calibration=calibration)
 
@@ -305,14 +347,107 @@ DIAGNOSIS_AMPLITUDES = (0.25, 0.75, 1.5)
 #: the calibration flights gave.
 MIN_DIAGNOSIS_THRESHOLD = 25.0
 
+#: The stated probability that a fault-free flight names a fault, by default: a flight of
+#: the calibration's kind (``duration`` seconds, one manoeuvre, any amplitude of the range).
+FALSE_ALARM_PROBABILITY = 1e-4
+
+#: Fault-free flights per manoeuvre that the false-alarm tail is fitted on, and their
+#: seeds: one model draw each, and no test, campaign or example flies them.
+TAIL_FLIGHTS = 150
+MIN_TAIL_FLIGHTS = 25
+TAIL_SEEDS = range(1_000_000, 2_000_000)
+
+
+def false_alarm_probability_option(value: float) -> float:
+    """A false-alarm probability per flight in ``(0, TAIL_SHARE)`` (:class:`ScenarioError`
+    naming the value otherwise: beyond the fitted tail's share it is not extrapolated)."""
+    from .false_alarm import TAIL_SHARE
+    if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
+                                       and 0 < value < TAIL_SHARE):
+        raise ScenarioError(f"the false-alarm probability per flight must be in "
+                            f"(0, {TAIL_SHARE:g}), got {value!r}")
+    return float(value)
+
+
+def _tail_flights(det, h, noise, uncertainty, usable, amplitudes, duration, count) -> list:
+    """The false-alarm tail's fault-free flights, ``(manoeuvre, t, U, Y)`` per manoeuvre:
+    ``count`` each, amplitudes spread over the range of ``amplitudes``, each with its own
+    seed, so its own model draw (the other calibration flights share the seeds' few)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < MIN_TAIL_FLIGHTS:
+        raise ScenarioError(f"the false-alarm tail needs at least {MIN_TAIL_FLIGHTS} flights "
+                            f"per manoeuvre, got {count!r}")
+    spread = np.linspace(min(amplitudes), max(amplitudes), count)
+    out = []
+    for i, mv in enumerate(usable):
+        flights = [Scenario(manoeuvre=mv, amplitude=float(a), duration=duration, step_size=h,
+                            noise=noise, uncertainty=uncertainty,
+                            seed=TAIL_SEEDS.start + i * count + j, name=f"cal-tail-{mv}",
+                            measurement_delay=det.model.measurement_delays)
+                   for j, a in enumerate(spread)]
+        t, U, _, Y, _ = flight_data(flights, det)
+        out.append((mv, t, U, Y))
+    return out
+
+
+def _model_error_need(det, h, t, U, Y) -> np.ndarray:
+    """Per flight, the largest ``κ²`` that an admissible single-surface evidence of an
+    evaluated window needs to stay at or below :data:`MIN_DIAGNOSIS_THRESHOLD` (0 where
+    none does), ``det`` without a model-error level."""
+    kernel = det.kernel(h, batch=U.shape[0])
+    need = np.zeros(U.shape[0])
+    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            Z, lam, E, evaluated = kernel.diagnosis_windows()
+            with np.errstate(divide="ignore", invalid="ignore"):
+                k2 = (lam / lam0 - 1.0) / E[..., None]
+            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
+            need = np.maximum(need, np.max(np.where(admissible, k2, 0.0), axis=(1, 2)))
+    return need
+
+
+def _false_alarm_threshold(det, h, tail, probability):
+    """The :class:`~fdf_fmu.false_alarm.FalseAlarmThreshold` of ``det`` (its model-error
+    level declared) from the ``tail`` flights (:func:`_tail_flights`), flown with the
+    threshold out of reach: their confirmable scores, every manoeuvre together."""
+    scores = {mv: _confirmable(det, h, t, U, Y) for mv, t, U, Y in tail}
+    return false_alarm_threshold(scores, probability, MIN_DIAGNOSIS_THRESHOLD)
+
+
+def confirmable_flight_scores(det: Detector, scenarios) -> np.ndarray:
+    """Per flight, the largest diagnosis threshold at which ``det`` would name a fault in
+    it (:func:`~fdf_fmu.false_alarm.confirmable_scores`, flown with the threshold out of
+    reach): what a flight's false alarm needs, or its fault's margin.  The flights must
+    share a step and a duration."""
+    h = scenarios[0].step_size
+    t, U, _, Y, _ = flight_data(list(scenarios), det)
+    return _confirmable(det, h, t, U, Y)
+
+
+def _confirmable(det, h, t, U, Y) -> np.ndarray:
+    """The confirmable scores of flights ``U``, ``Y`` (flights, steps, ·) for ``det``."""
+    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
+    kernel = open_det.kernel(h, batch=U.shape[0])
+    times, evaluated = [], []
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            times.append(t[k])
+            evaluated.append(np.array(o.diagnosis_score, float))
+    if not times:
+        return np.zeros(U.shape[0])
+    return confirmable_scores(evaluated, times, det.settings.isolation_confirm_time)
+
 
 def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, duration,
-                      safety):
+                      safety, tail):
     """``(model_error_level, score, fit, degree_model_error_level, weights)`` from
     fault-free flights with the noise and the model uncertainty.  First the level ``κ``: the
     smallest that keeps every admissible single-surface evidence ``Λ / (1 + κ² E)`` of
-    every evaluated window at or below :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``;
-    then, with it declared, the
+    every evaluated window at or below :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``,
+    over these flights and the ``tail`` flights (:func:`_tail_flights`), whose own model
+    draws reach further into that tail than the seeds' few; then, with it declared, the
     largest score and normalised residual, and the degree's level ``κ_d``: the
     :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
     (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
@@ -325,17 +460,10 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
                         measurement_delay=det.model.measurement_delays)
                for mv in usable for a in amplitudes for s in seeds]
     t, U, X, Y, _ = flight_data(flights, open_det)
-    kernel = open_det.with_settings(model_error_level=0.0).kernel(h, batch=len(flights))
-    need = 0.0
-    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
-    for k in range(len(t)):
-        o = kernel.step_batch(U[:, k], Y[:, k], h)
-        if np.isfinite(o.diagnosis_score).any():
-            Z, lam, E, evaluated = kernel.diagnosis_windows()
-            with np.errstate(divide="ignore", invalid="ignore"):
-                k2 = (lam / lam0 - 1.0) / E[..., None]
-            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
-            need = max(need, float(np.max(np.where(admissible, k2, 0.0))))
+    unlevelled = open_det.with_settings(model_error_level=0.0)
+    need = max(float(_model_error_need(unlevelled, h, t, U, Y).max(initial=0.0)),
+               *(float(_model_error_need(unlevelled, h, *f[1:]).max(initial=0.0))
+                 for f in tail))
     level = safety * math.sqrt(need)
     kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
     score, fit, need_d = 0.0, 1.0, []

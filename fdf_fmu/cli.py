@@ -442,8 +442,9 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import calibrate, noise_std_option
+    from .calibration import calibrate, false_alarm_probability_option, noise_std_option
     from .diagnosis_window import format_window_choice
+    from .false_alarm import format_false_alarm
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
@@ -463,15 +464,25 @@ def _cmd_calibrate(args) -> int:
     if args.thresholds_only and args.diagnosis_window is not None:
         raise ScenarioError("--diagnosis-window changes the diagnosis, which --thresholds-only "
                             "keeps: give one or the other")
+    for option, value in (("--false-alarm-probability", args.false_alarm_probability),
+                          ("--tail-flights", args.tail_flights)):
+        if args.thresholds_only and value is not None:
+            raise ScenarioError(f"{option} sets the diagnosis threshold, which "
+                                "--thresholds-only keeps: give one or the other")
+    if args.false_alarm_probability is not None:
+        false_alarm_probability_option(args.false_alarm_probability)  # before any flight
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
     choose = _diagnosis_window_option(args.diagnosis_window, new)
     cal = calibrate(det, h=args.step, uncertainty=args.uncertainty, noise=args.noise,
                     seeds=seeds, duration=args.duration, diagnosis=not args.thresholds_only,
-                    diagnosis_window=choose)
+                    diagnosis_window=choose, false_alarm_probability=args.false_alarm_probability,
+                    tail_flights=args.tail_flights)
     if choose == "auto":  # chosen now (a kept record is not this run's)
         print(format_window_choice(cal.settings.calibration["diagnosis_window"]))
+    if not args.thresholds_only:
+        print(format_false_alarm(cal.settings.calibration["diagnosis"]["false_alarm"]))
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings
@@ -591,7 +602,7 @@ def _cmd_build(args) -> int:
             det = Detector(det.model, bank, det.settings)
         else:
             print(f"bank {args.bank} monitors other surfaces than the detector: calibrating "
-                  "its thresholds (fault-free flights, a few seconds)")
+                  "its thresholds (fault-free flights, a few minutes)")
             det = calibrate(Detector(det.model, bank,
                                      det.settings.for_surfaces(len(bank.surfaces))),
                             h=args.step)
@@ -837,6 +848,12 @@ def _add_calibrate_parser(sub) -> None:
                    help="life of the diagnosis windows: 'auto' chooses it from the model's "
                         "information (the default for a new detector; an existing one keeps "
                         "its own), or seconds; windows start every 1/20 of it")
+    p.add_argument("--false-alarm-probability", type=float, default=None, metavar="P",
+                   help="probability that a fault-free flight names a fault, which sets the "
+                        "diagnosis threshold (default: 1e-4)")
+    p.add_argument("--tail-flights", type=int, default=None, metavar="N",
+                   help="fault-free flights per manoeuvre, each with its own model draw, that "
+                        "the false-alarm tail is fitted on (default: 150)")
     p.add_argument("--thresholds-only", action="store_true",
                    help="calibrate the seed's thresholds only and keep the detector's diagnosis "
                         "settings (the diagnosis is most of the cost)")

@@ -70,7 +70,7 @@ def test_simulate_flies_the_declared_latency_and_reports_the_bound(tmp_path, cap
 
 #: A calibration on 2 seeds of 10 s flights (the default is 8 of 20 s): where the test
 #: checks where the detector goes and that it then isolates, not the thresholds' values.
-QUICK_CALIBRATION = ("--seeds", "2", "--duration", "10")
+QUICK_CALIBRATION = ("--seeds", "2", "--duration", "10", "--tail-flights", "25")
 
 
 def test_paper_main_job(tmp_path, capsys):

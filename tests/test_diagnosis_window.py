@@ -149,7 +149,7 @@ def test_calibrating_a_new_slow_model_chooses_and_records_its_window(tmp_path, c
     table and records it; ``--diagnosis-window SECONDS`` sets it; a bad value is named."""
     model = tmp_path / "transport_lat4.json"
     shutil.copy(MODELS / "transport_lat4.json", model)
-    quick = ["--seeds", "1", "--duration", "10"]
+    quick = ["--seeds", "1", "--duration", "10", "--tail-flights", "25"]
     assert main(["calibrate", "--model", str(model), *quick]) == 0
     out = capsys.readouterr().out
     s = json.loads(model.with_name("transport_lat4.detector.json").read_text())["settings"]
@@ -199,7 +199,7 @@ def test_recalibrating_keeps_the_window_and_how_it_was_set(transport, tmp_path, 
     """A detector recalibrated with its own window keeps the record of how the window was
     set; the CLI refuses a window beside --thresholds-only by the options' names."""
     old = transport.settings.calibration["diagnosis_window"]
-    again = calibrate(transport, seeds=[1000], duration=10.0)
+    again = calibrate(transport, seeds=[1000], duration=10.0, tail_flights=25)
     assert again.settings.diagnosis_window == transport.settings.diagnosis_window
     assert again.settings.calibration["diagnosis_window"] == old
     out = tmp_path / "x.json"

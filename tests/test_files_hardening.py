@@ -677,7 +677,7 @@ def test_calibration_too_short_for_its_manoeuvres_says_so_before_flying(tmp_path
     need = float(err.split("at least ")[1].split(" s")[0])
     assert need >= max(ends)
     assert main(["calibrate", "--model", str(slow), "--duration", f"{need:g}", "--seeds", "1",
-                 "--output", str(out)]) == 0
+                 "--tail-flights", "25", "--output", str(out)]) == 0
 
 
 
