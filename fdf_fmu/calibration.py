@@ -311,9 +311,10 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
         "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
         "amplitudes": list(amplitudes), "duration": duration, "safety": safety,
         "degree_floor": detector.settings.degree_floor,
-        "model_error_level": "safety x the smallest level that keeps every admissible "
-                             f"single-surface evidence at or below {MIN_DIAGNOSIS_THRESHOLD:g}, "
-                             "over these flights and the false-alarm tail's",
+        "model_error_level": "the larger of safety x the smallest level that keeps every "
+                             "admissible single-surface evidence at or below "
+                             f"{MIN_DIAGNOSIS_THRESHOLD:g} on these flights, and that level "
+                             "on the false-alarm tail's",
         "diagnosis_threshold": f"the larger of {MIN_DIAGNOSIS_THRESHOLD:g} and the confirmable "
                                "score a fault-free flight exceeds with the stated "
                                "false-alarm probability: the exponential tail of "
@@ -321,6 +322,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
                                f"model draw (seeds from {TAIL_SEEDS.start}), the level "
                                "declared (fdf_fmu.false_alarm)",
         "false_alarm": threshold.to_dict(),
+        "tail_seeds": [TAIL_SEEDS.start, TAIL_SEEDS.start + count * len(usable)],
         "consistency_budget": "safety x the largest excess of the normalised residual over 1",
         "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
                                     f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
@@ -445,9 +447,10 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
     """``(model_error_level, score, fit, degree_model_error_level, weights)`` from
     fault-free flights with the noise and the model uncertainty.  First the level ``κ``: the
     smallest that keeps every admissible single-surface evidence ``Λ / (1 + κ² E)`` of
-    every evaluated window at or below :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``,
-    over these flights and the ``tail`` flights (:func:`_tail_flights`), whose own model
-    draws reach further into that tail than the seeds' few; then, with it declared, the
+    every evaluated window at or below :data:`MIN_DIAGNOSIS_THRESHOLD`, times ``safety``
+    on these flights, and at least that level on the ``tail`` flights
+    (:func:`_tail_flights`), whose own model draws reach further into that tail than the
+    seeds' few; then, with it declared, the
     largest score and normalised residual, and the degree's level ``κ_d``: the
     :data:`DEGREE_COVERAGE` quantile of ``(Λ_i / 4 - 1) / E`` over the estimation windows
     (then the whole flight so far) every whole second, so that ``Λ_i <= 4 (1 + κ_d² E)``
@@ -461,10 +464,12 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
                for mv in usable for a in amplitudes for s in seeds]
     t, U, X, Y, _ = flight_data(flights, open_det)
     unlevelled = open_det.with_settings(model_error_level=0.0)
-    need = max(float(_model_error_need(unlevelled, h, t, U, Y).max(initial=0.0)),
-               *(float(_model_error_need(unlevelled, h, *f[1:]).max(initial=0.0))
-                 for f in tail))
-    level = safety * math.sqrt(need)
+    need = float(_model_error_need(unlevelled, h, t, U, Y).max(initial=0.0))
+    tail_need = max((float(_model_error_need(unlevelled, h, *f[1:]).max(initial=0.0))
+                     for f in tail), default=0.0)
+    # the seeds' few draws need the margin; the tail flights' own draws are hundreds, and
+    # the threshold fitted on them with this level states the rate
+    level = max(safety * math.sqrt(need), math.sqrt(tail_need))
     kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
     score, fit, need_d = 0.0, 1.0, []
     second = max(1, int(round(1.0 / h)))

@@ -91,6 +91,29 @@ def test_default_campaign_is_packaged_and_large_enough():
     assert {0.05, 0.1, 0.2, 0.3, 0.5} <= {sc.fault_degree for _, _, sc in runs}
     seeds = [sc.seed for _, _, sc in runs]
     assert len(set(seeds)) == len(seeds) and not set(range(1000, 1008)) & set(seeds)
+    tail = range(*campaign_detector(c).settings.calibration["diagnosis"]["tail_seeds"])
+    assert len(tail) == 900 and not set(tail) & set(seeds)
+
+
+def test_runs_on_the_false_alarm_tails_seeds_are_refused(tmp_path):
+    """The calibration's false-alarm tail flew its own seeds (1 000 000 on): a campaign
+    there would evaluate the threshold on the flights that set it."""
+    with pytest.raises(CampaignError, match="include the detector's calibration seeds 1000899"):
+        load_campaign(_write(tmp_path, 'first_seed = 1000899\n[[group]]\nruns = 2\n'))
+    load_campaign(_write(tmp_path, 'first_seed = 1000900\n[[group]]\nruns = 2\n'))
+
+
+def test_a_window_set_alone_gets_the_calibrations_spacing(tmp_path):
+    """settings.diagnosis_window without a spacing: the windows start every 1/20 of it,
+    as calibrate sets them, and the campaign says so; a given spacing is kept."""
+    from fdf_fmu.campaign.config import CampaignWarning
+    with pytest.warns(CampaignWarning, match="every 4.0 / 20 = 0.2 s"):
+        c = load_campaign(_write(tmp_path, '[settings]\ndiagnosis_window = 4.0\n'
+                                           '[[group]]\nruns = 2\n'))
+    assert campaign_detector(c).settings.diagnosis_window_spacing == pytest.approx(0.2)
+    c = load_campaign(_write(tmp_path, '[settings]\ndiagnosis_window = 4.0\n'
+                                       'diagnosis_window_spacing = 0.5\n[[group]]\nruns = 2\n'))
+    assert campaign_detector(c).settings.diagnosis_window_spacing == 0.5
 
 
 def test_grid_is_covered_evenly_and_scaling_keeps_the_total(tmp_path):

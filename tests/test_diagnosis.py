@@ -383,13 +383,18 @@ def test_a_degree_is_valid_only_once_the_damage_is_established():
 def test_a_revised_wrong_surface_is_never_valid(detector):
     # default-campaign flight 1991: a left-tail fault first fits the right aileron, whose
     # degree 0.014 ± 0.015 passed the 0.02 gate for 0.05 s before the revision; an
-    # estimate consistent with no damage is not a valid one
+    # estimate consistent with no damage is not a valid one.  The diagnosis settings are
+    # the packaged ones of before the false-alarm calibration, with which the flight
+    # names the wrong surface first (with today's it never does)
     from fdf_fmu.campaign import load_campaign
     from fdf_fmu.masters.inprocess import run_scenario
     sc = next(s for k, _, s in load_campaign().scenarios() if k == 1991)
     assert (sc.fault_surface, sc.fault_degree, sc.manoeuvre) == ("left_horizontal_tail", 0.3,
                                                                  "multisine")
-    r = run_scenario(sc, detector)
+    before = detector.with_settings(model_error_level=3.0260114785640767e-4,
+                                    diagnosis_threshold=30.03380077707986,
+                                    consistency_budget=0.3765089293868462)
+    r = run_scenario(sc, before)
     status, names = r.signals["fault_degree_status"], r.surface_names
     wrong = [i for i, n in enumerate(names) if n != "left_horizontal_tail"]
     assert r.signals["damaged"][:, names.index("right_aileron")].any()  # the case is real

@@ -700,7 +700,25 @@ def _header(data: dict, source: str) -> _Header:
     if "threshold_mode" in settings:
         _err(source, "settings.threshold_mode", "choose threshold modes with 'thresholds' "
                                                 "(e.g. [\"adaptive\", \"fixed\"]), not in settings")
-    return _Header(name, description, model_name, det_path, settings)
+    return _Header(name, description, model_name, det_path, _with_window_spacing(settings, source))
+
+
+def _with_window_spacing(settings: dict, source: str) -> dict:
+    """``settings`` with ``diagnosis_window_spacing`` derived where only the window is
+    given, as calibrate sets it (a long window would otherwise keep the packaged spacing,
+    and many times the windows alive), and a warning that says so."""
+    window = settings.get("diagnosis_window")
+    if ("diagnosis_window_spacing" in settings or isinstance(window, bool)
+            or not isinstance(window, (int, float)) or not window > 0):
+        return settings  # nothing to derive (a bad window is refused by its check)
+    from ..diagnosis_window import WINDOWS_PER_LIFE
+    import warnings
+    spacing = window / WINDOWS_PER_LIFE
+    warnings.warn(f"{source}: settings.diagnosis_window = {window!r} without "
+                  f"diagnosis_window_spacing: windows start every {window!r} / "
+                  f"{WINDOWS_PER_LIFE} = {spacing:g} s, as calibrate sets them (give "
+                  "diagnosis_window_spacing to choose)", CampaignWarning, stacklevel=4)
+    return dict(settings, diagnosis_window_spacing=spacing)
 
 
 def _header_detector(head: _Header, source: str, model):
@@ -924,6 +942,16 @@ def _check_seed_clash(source, ints: dict, total: int, cal_seeds: set) -> None:
                                    f"calibration seeds {clash[0]}…{clash[-1]}; evaluate on other seeds")
 
 
+def _tail_seeds(cal: dict) -> set:
+    """The seeds of the calibration's false-alarm tail flights ([first, stop) in its
+    diagnosis record; none in a detector calibrated before them)."""
+    diagnosis = cal.get("diagnosis")
+    tail = diagnosis.get("tail_seeds") if isinstance(diagnosis, dict) else None
+    if not (isinstance(tail, list) and len(tail) == 2 and all(_is_int(x) for x in tail)):
+        return set()
+    return set(range(int(tail[0]), int(tail[1])))
+
+
 def _worst_case_of(data: dict, source: str, surfaces, cal_seeds: set) -> dict:
     wc = data.get("worst_case", {})
     if not isinstance(wc, dict):
@@ -972,7 +1000,7 @@ def campaign_from_dict(data, source: str = "<dict>", model=None) -> Campaign:
 
     total = sum(g.runs for g in groups)
     check_campaign_size(groups, ints["chunk_size"], det.model, source)
-    cal_seeds = set(int(s) for s in cal.get("seeds", []))
+    cal_seeds = set(int(s) for s in cal.get("seeds", [])) | _tail_seeds(cal)
     _check_seed_clash(source, ints, total, cal_seeds)
     worst = _worst_case_of(data, source, surfaces, cal_seeds)
 
