@@ -44,7 +44,7 @@ from .model import model_digest
 __all__ = ["FALSE_ALARM_PROBABILITY", "calibrate", "calibrate_diagnosis",
            "calibration_manoeuvres", "calibration_seeds", "confirmable_flight_scores",
            "default_noise_std",
-           "false_alarm_probability_option",
+           "false_alarm_probability_option", "tail_flights_option",
            "noise_std_option", "uncertainty_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
@@ -169,6 +169,10 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     """
     usable = calibration_manoeuvres(detector.model, manoeuvres)
     _check_duration(detector.model, usable, h, duration)
+    if diagnosis:  # before any flight
+        false_alarm_probability_option(FALSE_ALARM_PROBABILITY if false_alarm_probability
+                                       is None else false_alarm_probability)
+        tail_flights_option(TAIL_FLIGHTS if tail_flights is None else tail_flights)
     if diagnosis_window is not None and not diagnosis:
         raise ScenarioError("a diagnosis window changes the diagnosis, which diagnosis=False "
                             "(--thresholds-only) keeps: give one or the other")
@@ -371,13 +375,20 @@ def false_alarm_probability_option(value: float) -> float:
     return float(value)
 
 
+def tail_flights_option(count) -> int:
+    """A number of false-alarm tail flights per manoeuvre: an integer of at least
+    :data:`MIN_TAIL_FLIGHTS` (:class:`ScenarioError` naming the value otherwise)."""
+    if isinstance(count, bool) or not isinstance(count, int) or count < MIN_TAIL_FLIGHTS:
+        raise ScenarioError(f"the false-alarm tail needs at least {MIN_TAIL_FLIGHTS} flights "
+                            f"per manoeuvre, got {count!r}")
+    return count
+
+
 def _tail_flights(det, h, noise, uncertainty, usable, amplitudes, duration, count) -> list:
     """The false-alarm tail's fault-free flights, ``(manoeuvre, t, U, Y)`` per manoeuvre:
     ``count`` each, amplitudes spread over the range of ``amplitudes``, each with its own
     seed, so its own model draw (the other calibration flights share the seeds' few)."""
-    if isinstance(count, bool) or not isinstance(count, int) or count < MIN_TAIL_FLIGHTS:
-        raise ScenarioError(f"the false-alarm tail needs at least {MIN_TAIL_FLIGHTS} flights "
-                            f"per manoeuvre, got {count!r}")
+    tail_flights_option(count)
     spread = np.linspace(min(amplitudes), max(amplitudes), count)
     out = []
     for i, mv in enumerate(usable):

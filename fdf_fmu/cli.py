@@ -442,7 +442,8 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import calibrate, false_alarm_probability_option, noise_std_option
+    from .calibration import (calibrate, false_alarm_probability_option, noise_std_option,
+                              tail_flights_option)
     from .diagnosis_window import format_window_choice
     from .false_alarm import format_false_alarm
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
@@ -469,8 +470,15 @@ def _cmd_calibrate(args) -> int:
         if args.thresholds_only and value is not None:
             raise ScenarioError(f"{option} sets the diagnosis threshold, which "
                                 "--thresholds-only keeps: give one or the other")
-    if args.false_alarm_probability is not None:
-        false_alarm_probability_option(args.false_alarm_probability)  # before any flight
+    for option, value, check in (("--false-alarm-probability", args.false_alarm_probability,
+                                  false_alarm_probability_option),
+                                 ("--tail-flights", args.tail_flights, tail_flights_option)):
+        if value is None:
+            continue
+        try:  # before any flight
+            check(value)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{option}: {exc}") from None
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")

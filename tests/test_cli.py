@@ -163,6 +163,14 @@ def test_calibrate_of_a_packaged_model_goes_to_the_user_folder(tmp_path, capsys,
     (["--duration", "nan"], "got nan"),
     (["--faults", "aileron,rudder", "--spectra", "-2,-2.5;-3;-4", "--thresholds-only"],
      "this detector has none"),
+    (["--false-alarm-probability", "0.5"],
+     "--false-alarm-probability: the false-alarm probability per flight must be in (0, 0.2), "
+     "got 0.5"),
+    (["--false-alarm-probability", "nan"], "got nan"),
+    (["--tail-flights", "3"], "--tail-flights: the false-alarm tail needs at least 25 flights "
+                              "per manoeuvre, got 3"),
+    (["--tail-flights", "25", "--thresholds-only"],
+     "--tail-flights sets the diagnosis threshold, which --thresholds-only keeps"),
 ])
 def test_calibrate_refuses_bad_options_naming_them(tmp_path, capsys, monkeypatch, options,
                                                    message):

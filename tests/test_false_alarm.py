@@ -161,3 +161,21 @@ def test_calibration_states_its_rate_and_its_level_covers_the_tail_flights():
     # at κ / safety the largest is 25 exactly; at κ it is below, 25 / safety² at most far out
     assert largest_evidence <= MIN_DIAGNOSIS_THRESHOLD * (1 + 1e-9)
     assert largest_score == pytest.approx(fa["tail"]["largest"], rel=1e-12)
+
+
+@pytest.mark.parametrize("options, message", [
+    ({"false_alarm_probability": 0.2}, "must be in (0, 0.2), got 0.2"),
+    ({"false_alarm_probability": True}, "got True"),
+    ({"tail_flights": 24}, "at least 25 flights per manoeuvre, got 24"),
+    ({"tail_flights": 30.0}, "got 30.0"),
+])
+def test_calibrate_refuses_a_bad_rate_or_tail_before_any_flight(options, message, monkeypatch):
+    from fdf_fmu import calibration
+    from fdf_fmu.detector import load_detector
+    from fdf_fmu.errors import ScenarioError
+
+    def no_flight(*args, **kwargs):
+        raise AssertionError("a flight was flown before the options were checked")
+    monkeypatch.setattr(calibration, "_seed_thresholds", no_flight)
+    with pytest.raises(ScenarioError, match=message.replace("(", r"\(").replace(")", r"\)")):
+        calibration.calibrate(load_detector("f16_lateral_502fts"), **options)
