@@ -169,13 +169,8 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     """
     usable = calibration_manoeuvres(detector.model, manoeuvres)
     _check_duration(detector.model, usable, h, duration)
-    if diagnosis:  # before any flight
-        false_alarm_probability_option(FALSE_ALARM_PROBABILITY if false_alarm_probability
-                                       is None else false_alarm_probability)
-        tail_flights_option(TAIL_FLIGHTS if tail_flights is None else tail_flights)
-    if diagnosis_window is not None and not diagnosis:
-        raise ScenarioError("a diagnosis window changes the diagnosis, which diagnosis=False "
-                            "(--thresholds-only) keeps: give one or the other")
+    _check_diagnosis_options(diagnosis, diagnosis_window, false_alarm_probability,
+                             tail_flights)
     detector, window = _with_diagnosis_window(detector, diagnosis_window, h=h,
                                               duration=duration, uncertainty=uncertainty,
                                               noise=noise)
@@ -204,6 +199,17 @@ def calibrate(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0, seeds
     if window is not None:
         record["diagnosis_window"] = window
     return thresholds.with_settings(calibration=record)
+
+
+def _check_diagnosis_options(diagnosis, window, probability, tail_flights) -> None:
+    """The diagnosis's options, before any flight (:class:`ScenarioError` naming them)."""
+    if window is not None and not diagnosis:
+        raise ScenarioError("a diagnosis window changes the diagnosis, which diagnosis=False "
+                            "(--thresholds-only) keeps: give one or the other")
+    if diagnosis:
+        false_alarm_probability_option(FALSE_ALARM_PROBABILITY if probability is None
+                                       else probability)
+        tail_flights_option(TAIL_FLIGHTS if tail_flights is None else tail_flights)
 
 
 def _seed_thresholds(detector, h, noise, uncertainty, seeds, usable, amplitudes, duration,
