@@ -66,6 +66,18 @@ def _noise_std(model, text: str | None, k: float):
     return k * np.asarray(noise_std_option(model, text), float)
 
 
+def _samples(duration, step) -> int:
+    """The flight's samples from ``--duration`` and ``--step`` (:class:`ScenarioError`
+    naming the option and the value unless both are finite and the flight holds a step)."""
+    from .errors import ScenarioError
+    if not (np.isfinite(step) and step > 0):
+        raise ScenarioError(f"--step must be a positive number of seconds, got {step!r}")
+    if not (np.isfinite(duration) and duration >= step):
+        raise ScenarioError(f"--duration must be a number of seconds of at least one step "
+                            f"(--step {step:g}), got {duration!r}")
+    return int(round(duration / step))
+
+
 def _diagnosis_window(model, seconds, step):
     """The window the diagnosis decides on: ``seconds`` (at least a ``step``), else the
     model's detector's, else the settings' default."""
@@ -121,7 +133,7 @@ def run(args) -> int:
     from .model_checks import check_model, format_model_report
     model = load_model(args.model or DEFAULT_MODEL)
     report = check_model(model)
-    n = int(round(args.duration / args.step))
+    n = _samples(args.duration, args.step)
     t = np.arange(n) * args.step
     U, where = manoeuvre_commands(model, args.manoeuvre, t, args.amplitude)
     noise = _noise_std(model, args.noise_std, args.noise)
