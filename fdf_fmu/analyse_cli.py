@@ -69,9 +69,9 @@ def _noise_std(model, text: str | None, k: float):
 def _samples(duration, step) -> int:
     """The flight's samples from ``--duration`` and ``--step`` (:class:`ScenarioError`
     naming the option and the value unless both are finite and the flight holds a step)."""
+    from .calibration import seconds_option
     from .errors import ScenarioError
-    if not (np.isfinite(step) and step > 0):
-        raise ScenarioError(f"--step must be a positive number of seconds, got {step!r}")
+    seconds_option("--step", step)
     if not (np.isfinite(duration) and duration >= step):
         raise ScenarioError(f"--duration must be a number of seconds of at least one step "
                             f"(--step {step:g}), got {duration!r}")

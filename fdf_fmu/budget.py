@@ -19,7 +19,8 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from .calibration import CALIBRATION_SEEDS, DIAGNOSIS_AMPLITUDES, calibration_manoeuvres
+from .calibration import (CALIBRATION_SEEDS, DIAGNOSIS_AMPLITUDES, admissible_window_fits,
+                          calibration_manoeuvres, thresholds_out_of_reach)
 from .detector import Detector
 from .errors import ScenarioError
 from .flight import Scenario, flight_data
@@ -131,21 +132,12 @@ def _not_applicable(det: Detector) -> dict:
 
 def _worst(det, flights, h):
     """Largest admissible evidence per surface over the flights' evaluated windows."""
-    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
-    t, U, _, Y, _ = flight_data(flights, open_det)
-    kernel = open_det.kernel(h, batch=len(flights))
-    s = det.settings
-    q = len(det.bank.surfaces)
-    evidence = np.zeros(q)
-    for k in range(len(t)):
-        o = kernel.step_batch(U[:, k], Y[:, k], h)
-        if not np.isfinite(o.diagnosis_score).any():
-            continue
-        Z, lam, E, evaluated = kernel.diagnosis_windows()
-        ev = lam / model_error_scale(s, E)[..., None]
-        admissible = (evaluated[..., None] & np.isfinite(ev) & (Z >= s.degree_floor)
-                      & (Z <= 1.0))
-        evidence = np.maximum(evidence, np.max(np.where(admissible, ev, 0.0), axis=(0, 1)))
+    t, U, _, Y, _ = flight_data(flights, thresholds_out_of_reach(det))
+    evidence = np.zeros(len(det.bank.surfaces))
+    for lam, E, admissible in admissible_window_fits(det, h, t, U, Y):
+        ev = lam / model_error_scale(det.settings, E)[..., None]
+        evidence = np.maximum(evidence, np.max(np.where(admissible & np.isfinite(ev), ev, 0.0),
+                                               axis=(0, 1)))
     return evidence
 
 

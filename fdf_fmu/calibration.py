@@ -41,11 +41,13 @@ from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
 from .model import model_digest
 
-__all__ = ["FALSE_ALARM_PROBABILITY", "calibrate", "calibrate_diagnosis",
-           "calibration_manoeuvres", "calibration_seeds", "confirmable_flight_scores",
+__all__ = ["FALSE_ALARM_PROBABILITY", "admissible_window_fits", "calibrate",
+           "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
+           "confirmable_flight_scores",
            "default_noise_std",
            "false_alarm_probability_option", "tail_flights_option",
-           "noise_std_option", "uncertainty_option"]
+           "thresholds_out_of_reach",
+           "noise_std_option", "seconds_option", "uncertainty_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
 #: campaign or example flight uses them.
@@ -89,6 +91,15 @@ def noise_std_option(model, text: str | None) -> tuple:
         raise ScenarioError(f"--noise-std has {len(std)} value(s) but model {model.name!r} has "
                             f"{model.n_outputs} outputs ({', '.join(model.output_names)})")
     return std
+
+
+def seconds_option(option: str, value: float) -> float:
+    """A positive finite number of seconds for ``option`` (:class:`ScenarioError` naming
+    the option and the value otherwise)."""
+    if not (math.isfinite(value) and value > 0):
+        raise ScenarioError(f"{option} must be a positive finite number of seconds, "
+                            f"got {value!r}")
+    return value
 
 
 def uncertainty_option(value: float) -> float:
@@ -207,9 +218,8 @@ def _check_diagnosis_options(diagnosis, window, probability, tail_flights) -> No
         raise ScenarioError("a diagnosis window changes the diagnosis, which diagnosis=False "
                             "(--thresholds-only) keeps: give one or the other")
     if diagnosis:
-        false_alarm_probability_option(FALSE_ALARM_PROBABILITY if probability is None
-                                       else probability)
-        tail_flights_option(TAIL_FLIGHTS if tail_flights is None else tail_flights)
+        false_alarm_probability_option(probability)
+        tail_flights_option(tail_flights)
 
 
 def _seed_thresholds(detector, h, noise, uncertainty, seeds, usable, amplitudes, duration,
@@ -308,9 +318,8 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
     usable = calibration_manoeuvres(detector.model, manoeuvres)
-    probability = false_alarm_probability_option(
-        FALSE_ALARM_PROBABILITY if false_alarm_probability is None else false_alarm_probability)
-    count = TAIL_FLIGHTS if tail_flights is None else tail_flights
+    probability = false_alarm_probability_option(false_alarm_probability)
+    count = tail_flights_option(tail_flights)
     tail = _tail_flights(detector, h, noise, uncertainty, usable, amplitudes, duration, count)
     level, score, fit, degree_level, weights = _diagnosis_budget(
         detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety, tail)
@@ -370,10 +379,13 @@ MIN_TAIL_FLIGHTS = 25
 TAIL_SEEDS = range(1_000_000, 2_000_000)
 
 
-def false_alarm_probability_option(value: float) -> float:
-    """A false-alarm probability per flight in ``(0, TAIL_SHARE)`` (:class:`ScenarioError`
-    naming the value otherwise: beyond the fitted tail's share it is not extrapolated)."""
+def false_alarm_probability_option(value=None) -> float:
+    """A false-alarm probability per flight in ``(0, TAIL_SHARE)``, or
+    :data:`FALSE_ALARM_PROBABILITY` for None (:class:`ScenarioError` naming the value
+    otherwise: beyond the fitted tail's share it is not extrapolated)."""
     from .false_alarm import TAIL_SHARE
+    if value is None:
+        return FALSE_ALARM_PROBABILITY
     if isinstance(value, bool) or not (isinstance(value, (int, float)) and math.isfinite(value)
                                        and 0 < value < TAIL_SHARE):
         raise ScenarioError(f"the false-alarm probability per flight must be in "
@@ -381,9 +393,12 @@ def false_alarm_probability_option(value: float) -> float:
     return float(value)
 
 
-def tail_flights_option(count) -> int:
+def tail_flights_option(count=None) -> int:
     """A number of false-alarm tail flights per manoeuvre: an integer of at least
-    :data:`MIN_TAIL_FLIGHTS` (:class:`ScenarioError` naming the value otherwise)."""
+    :data:`MIN_TAIL_FLIGHTS`, or :data:`TAIL_FLIGHTS` for None (:class:`ScenarioError`
+    naming the value otherwise)."""
+    if count is None:
+        return TAIL_FLIGHTS
     if isinstance(count, bool) or not isinstance(count, int) or count < MIN_TAIL_FLIGHTS:
         raise ScenarioError(f"the false-alarm tail needs at least {MIN_TAIL_FLIGHTS} flights "
                             f"per manoeuvre, got {count!r}")
@@ -394,7 +409,6 @@ def _tail_flights(det, h, noise, uncertainty, usable, amplitudes, duration, coun
     """The false-alarm tail's fault-free flights, ``(manoeuvre, t, U, Y)`` per manoeuvre:
     ``count`` each, amplitudes spread over the range of ``amplitudes``, each with its own
     seed, so its own model draw (the other calibration flights share the seeds' few)."""
-    tail_flights_option(count)
     spread = np.linspace(min(amplitudes), max(amplitudes), count)
     out = []
     for i, mv in enumerate(usable):
@@ -408,21 +422,43 @@ def _tail_flights(det, h, noise, uncertainty, usable, amplitudes, duration, coun
     return out
 
 
+def thresholds_out_of_reach(det: Detector) -> Detector:
+    """``det`` with a diagnosis threshold and a consistency budget nothing reaches: flown
+    so, nothing is adopted, and what a calibration measures is not changed by it."""
+    return det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
+
+
+def _evaluations(det, h, t, U, Y):
+    """Flights ``U``, ``Y`` (flights, steps, ·) flown through ``det`` with its thresholds
+    out of reach: ``(t_k, step output, kernel)`` at each step the diagnosis evaluates."""
+    kernel = thresholds_out_of_reach(det).kernel(h, batch=U.shape[0])
+    for k in range(len(t)):
+        o = kernel.step_batch(U[:, k], Y[:, k], h)
+        if np.isfinite(o.diagnosis_score).any():
+            yield t[k], o, kernel
+
+
+def admissible_window_fits(det: Detector, h, t, U, Y):
+    """At each evaluation of flights ``U``, ``Y`` through ``det`` (thresholds out of
+    reach): every window's single-surface ``Λ`` (B, M, q), its output energy ``E``
+    (B, M), and which degrees are admissible (B, M, q): the window evaluated and the degree
+    in ``[degree_floor, 1]``."""
+    floor = det.settings.degree_floor
+    for _, _, kernel in _evaluations(det, h, t, U, Y):
+        Z, lam, E, evaluated = kernel.diagnosis_windows()
+        yield lam, E, evaluated[..., None] & (Z >= floor) & (Z <= 1.0)
+
+
 def _model_error_need(det, h, t, U, Y) -> np.ndarray:
     """Per flight, the largest ``κ²`` that an admissible single-surface evidence of an
     evaluated window needs to stay at or below :data:`MIN_DIAGNOSIS_THRESHOLD` (0 where
     none does), ``det`` without a model-error level."""
-    kernel = det.kernel(h, batch=U.shape[0])
     need = np.zeros(U.shape[0])
-    floor, lam0 = det.settings.degree_floor, MIN_DIAGNOSIS_THRESHOLD
-    for k in range(len(t)):
-        o = kernel.step_batch(U[:, k], Y[:, k], h)
-        if np.isfinite(o.diagnosis_score).any():
-            Z, lam, E, evaluated = kernel.diagnosis_windows()
-            with np.errstate(divide="ignore", invalid="ignore"):
-                k2 = (lam / lam0 - 1.0) / E[..., None]
-            admissible = evaluated[..., None] & (Z >= floor) & (Z <= 1.0) & np.isfinite(k2)
-            need = np.maximum(need, np.max(np.where(admissible, k2, 0.0), axis=(1, 2)))
+    for lam, E, admissible in admissible_window_fits(det, h, t, U, Y):
+        with np.errstate(divide="ignore", invalid="ignore"):
+            k2 = (lam / MIN_DIAGNOSIS_THRESHOLD - 1.0) / E[..., None]
+        need = np.maximum(need, np.max(np.where(admissible & np.isfinite(k2), k2, 0.0),
+                                       axis=(1, 2)))
     return need
 
 
@@ -446,14 +482,10 @@ def confirmable_flight_scores(det: Detector, scenarios) -> np.ndarray:
 
 def _confirmable(det, h, t, U, Y) -> np.ndarray:
     """The confirmable scores of flights ``U``, ``Y`` (flights, steps, ·) for ``det``."""
-    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
-    kernel = open_det.kernel(h, batch=U.shape[0])
     times, evaluated = [], []
-    for k in range(len(t)):
-        o = kernel.step_batch(U[:, k], Y[:, k], h)
-        if np.isfinite(o.diagnosis_score).any():
-            times.append(t[k])
-            evaluated.append(np.array(o.diagnosis_score, float))
+    for tk, o, _ in _evaluations(det, h, t, U, Y):
+        times.append(tk)
+        evaluated.append(np.array(o.diagnosis_score, float))
     if not times:
         return np.zeros(U.shape[0])
     return confirmable_scores(evaluated, times, det.settings.isolation_confirm_time)
@@ -474,7 +506,7 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
     (the apparent degree within 2σ) there, over every surface, and each surface's own
     quantile over it (``degree_model_error_weights``).  The thresholds are out of reach
     meanwhile, so nothing is adopted that would change what is measured."""
-    open_det = det.with_settings(diagnosis_threshold=1e300, consistency_budget=1e300)
+    open_det = thresholds_out_of_reach(det)
     flights = [Scenario(manoeuvre=mv, amplitude=a, duration=duration, step_size=h, noise=noise,
                         uncertainty=uncertainty, seed=s, name=f"cal-diagnosis-{mv}",
                         measurement_delay=det.model.measurement_delays)

@@ -523,14 +523,11 @@ def _calibration_seeds(args) -> range | None:
     """The calibration flights' seeds from ``--seeds`` (None: the detector's default,
     :func:`fdf_fmu.calibration.calibration_seeds`), once ``--step``, ``--seeds`` and
     ``--duration`` are checked (:class:`ScenarioError` naming the option and value)."""
-    from .calibration import CALIBRATION_SEEDS
-    if not (math.isfinite(args.step) and args.step > 0):
-        raise ScenarioError(f"--step must be a positive finite number of seconds, got {args.step!r}")
+    from .calibration import CALIBRATION_SEEDS, seconds_option
+    seconds_option("--step", args.step)
     if args.seeds is not None and args.seeds < 1:
         raise ScenarioError(f"--seeds must be at least 1, got {args.seeds!r}")
-    if not (math.isfinite(args.duration) and args.duration > 0):
-        raise ScenarioError(f"--duration must be a positive finite number of seconds, "
-                            f"got {args.duration!r}")
+    seconds_option("--duration", args.duration)
     if args.seeds is None:
         return None
     return range(CALIBRATION_SEEDS.start, CALIBRATION_SEEDS.start + args.seeds)

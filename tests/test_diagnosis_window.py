@@ -197,8 +197,8 @@ def test_analyse_reports_the_bound_in_one_diagnosis_window(tmp_path, capsys):
                                   "seconds of at least one step (--step 0.01), got nan"),
                                  ("--duration", "0.001", "got 0.001"),
                                  ("--duration", "-1", "got -1.0"),
-                                 ("--step", "0", "--step must be a positive number of "
-                                  "seconds, got 0.0")):
+                                 ("--step", "0", "--step must be a positive finite number "
+                                  "of seconds, got 0.0")):
         assert main(["analyse", "--model", str(model), option, bad, "--out",
                      str(tmp_path)]) == 2
         assert message in capsys.readouterr().err, (option, bad)
