@@ -39,11 +39,12 @@ from .false_alarm import confirmable_scores, false_alarm_threshold
 from .flight import Scenario, flight_data
 from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
+from .runtime.diagnosis import chi2_bound
 from .model import model_digest
 
-__all__ = ["FALSE_ALARM_PROBABILITY", "admissible_window_fits", "calibrate",
-           "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
-           "confirmable_flight_scores",
+__all__ = ["CONSISTENCY_EXPONENTS", "FALSE_ALARM_PROBABILITY", "admissible_window_fits",
+           "calibrate", "calibrate_diagnosis", "calibration_manoeuvres", "calibration_seeds",
+           "confirmable_flight_scores", "consistency_budget_shape",
            "default_noise_std",
            "false_alarm_probability_option", "tail_flights_option",
            "thresholds_out_of_reach",
@@ -302,9 +303,13 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
                         seeds=CALIBRATION_SEEDS, manoeuvres=None,
                         amplitudes=None, duration=20.0, safety=1.25,
                         false_alarm_probability=None, tail_flights=None) -> Detector:
-    """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold`` and
-    ``consistency_budget`` from fault-free flights with the noise and the model uncertainty
-    (:func:`_diagnosis_budget`); the other settings are kept.  The threshold is the one
+    """Calibrate the diagnosis's ``model_error_level``, ``diagnosis_threshold``,
+    ``consistency_budget`` and ``consistency_budget_exponent`` from fault-free flights with
+    the noise and the model uncertainty (:func:`_diagnosis_budget`); the other settings are
+    kept.  The budget's curve over a window's life bounds the excess of every window's
+    residual over the χ² bound (:func:`consistency_budget_shape`), on the seeds' flights
+    with ``safety`` and on the tail's as they are, and is at least the tail's quantile at
+    ``false_alarm_probability`` (:func:`_consistency_budget`).  The threshold is the one
     that a fault-free calibration flight crosses with
     ``false_alarm_probability`` (default :data:`FALSE_ALARM_PROBABILITY`), fitted on
     ``tail_flights`` (default :data:`TAIL_FLIGHTS`) flights per manoeuvre, each with its own
@@ -313,7 +318,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     Returns
     -------
     Detector
-        With the three settings and a ``calibration["diagnosis"]`` record.
+        With these settings and a ``calibration["diagnosis"]`` record.
     """
     seeds = list(seeds)
     amplitudes = DIAGNOSIS_AMPLITUDES if amplitudes is None else tuple(amplitudes)
@@ -321,10 +326,13 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     probability = false_alarm_probability_option(false_alarm_probability)
     count = tail_flights_option(tail_flights)
     tail = _tail_flights(detector, h, noise, uncertainty, usable, amplitudes, duration, count)
-    level, score, fit, degree_level, weights = _diagnosis_budget(
+    level, score, fit, degree_level, weights, excess = _diagnosis_budget(
         detector, h, noise, uncertainty, seeds, usable, amplitudes, duration, safety, tail)
+    tail_excess = [{} for _ in tail]
     threshold = _false_alarm_threshold(detector.with_settings(model_error_level=level), h,
-                                       tail, probability)
+                                       tail, probability, tail_excess)
+    budget, exponent, lives, budget_tail = _consistency_budget(excess, tail_excess, safety,
+                                                               probability)
     record = {
         "method": "fdf_fmu.calibration.calibrate_diagnosis", "step_size": h,
         "uncertainty": uncertainty, "noise": noise, "seeds": seeds, "manoeuvres": usable,
@@ -342,19 +350,31 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
                                "declared (fdf_fmu.false_alarm)",
         "false_alarm": threshold.to_dict(),
         "tail_seeds": [TAIL_SEEDS.start, TAIL_SEEDS.start + count * len(usable)],
-        "consistency_budget": "safety x the largest excess of the normalised residual over 1",
+        "consistency_budget": "with consistency_budget_exponent, the curve budget x "
+                              "life^exponent over a window's life (exponent from "
+                              f"{list(CONSISTENCY_EXPONENTS)}: the lowest that bounds the "
+                              "excess of the windows' normalised residual of no fault "
+                              "over the chi-square bound, safety x the seeds' flights' and "
+                              "the tail flights'); budget: the larger of that curve's and "
+                              "the tail flights' exponential tail at the false-alarm "
+                              "probability (a fault-free flight is model mismatch with "
+                              "it at most)",
         "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
                                     f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
                                     "estimation windows of the same flights",
         "degree_model_error_weights": "per surface, its own such level over that one (1 where "
                                       "the surface never moved)",
-        "measured": {"largest_score": score, "largest_fit": fit},
+        "measured": {"largest_score": score, "largest_fit": fit,
+                     "residual_excess": {"lives": lives, "seeds": _envelope(excess, lives),
+                                         "tail": _envelope(tail_excess, lives)},
+                     "consistency_tail": budget_tail.to_dict()},
     }
     calibration = dict(detector.settings.calibration, diagnosis=record)
     return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
                                   degree_model_error_weights=weights,
                                   diagnosis_threshold=threshold.threshold,
-                                  consistency_budget=safety * max(fit - 1.0, 0.0),
+                                  consistency_budget=budget,
+                                  consistency_budget_exponent=exponent,
                                   calibration=calibration)
 
 
@@ -462,11 +482,13 @@ def _model_error_need(det, h, t, U, Y) -> np.ndarray:
     return need
 
 
-def _false_alarm_threshold(det, h, tail, probability):
+def _false_alarm_threshold(det, h, tail, probability, excess=None):
     """The :class:`~fdf_fmu.false_alarm.FalseAlarmThreshold` of ``det`` (its model-error
     level declared) from the ``tail`` flights (:func:`_tail_flights`), flown with the
-    threshold out of reach: their confirmable scores, every manoeuvre together."""
-    scores = {mv: _confirmable(det, h, t, U, Y) for mv, t, U, Y in tail}
+    threshold out of reach: their confirmable scores, every manoeuvre together (and their
+    windows' residual excess into ``excess``, one dict per manoeuvre, if given)."""
+    excess = excess or [None] * len(tail)
+    scores = {mv: _confirmable(det, h, t, U, Y, e) for (mv, t, U, Y), e in zip(tail, excess)}
     return false_alarm_threshold(scores, probability, MIN_DIAGNOSIS_THRESHOLD)
 
 
@@ -480,12 +502,16 @@ def confirmable_flight_scores(det: Detector, scenarios) -> np.ndarray:
     return _confirmable(det, h, t, U, Y)
 
 
-def _confirmable(det, h, t, U, Y) -> np.ndarray:
-    """The confirmable scores of flights ``U``, ``Y`` (flights, steps, ·) for ``det``."""
+def _confirmable(det, h, t, U, Y, excess=None) -> np.ndarray:
+    """The confirmable scores of flights ``U``, ``Y`` (flights, steps, ·) for ``det``
+    (and their windows' residual excess into the dict ``excess``, if given:
+    :func:`_add_residual_excess`)."""
     times, evaluated = [], []
-    for tk, o, _ in _evaluations(det, h, t, U, Y):
+    for tk, o, kernel in _evaluations(det, h, t, U, Y):
         times.append(tk)
         evaluated.append(np.array(o.diagnosis_score, float))
+        if excess is not None:
+            _add_residual_excess(excess, kernel)
     if not times:
         return np.zeros(U.shape[0])
     return confirmable_scores(evaluated, times, det.settings.isolation_confirm_time)
@@ -520,7 +546,7 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
     # the threshold fitted on them with this level states the rate
     level = max(safety * math.sqrt(need), math.sqrt(tail_need))
     kernel = open_det.with_settings(model_error_level=level).kernel(h, batch=len(flights))
-    score, fit, need_d = 0.0, 1.0, []
+    score, fit, need_d, excess = 0.0, 1.0, [], {}
     second = max(1, int(round(1.0 / h)))
     for k in range(len(t)):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
@@ -528,10 +554,80 @@ def _diagnosis_budget(det, h, noise, uncertainty, seeds, usable, amplitudes, dur
             score = max(score, float(np.nanmax(o.diagnosis_score)))
             if np.isfinite(o.diagnosis_fit).any():
                 fit = max(fit, float(np.nanmax(o.diagnosis_fit)))
+            _add_residual_excess(excess, kernel)
         if (k + 1) % second == 0:
             need_d.append(_degree_level_need(kernel))
     degree_level, weights = _degree_levels(np.array(need_d))
-    return level, score, fit, degree_level, weights
+    return level, score, fit, degree_level, weights, excess
+
+
+def _add_residual_excess(excess: dict, kernel) -> None:
+    """Into ``excess`` (window life -> per flight, the largest so far): the excess of every
+    evaluated window's normalised residual of no fault over its χ² bound without a budget
+    (:func:`~fdf_fmu.runtime.diagnosis.consistency_bound`)."""
+    ratio, dof, life, evaluated = kernel.diagnosis_window_residuals()
+    e = np.where(evaluated, ratio - chi2_bound(dof), -np.inf)
+    e = np.where(np.isnan(e), -np.inf, e)
+    for f in np.unique(life[evaluated]).tolist():
+        top = np.max(np.where(life == f, e, -np.inf), axis=1)
+        excess[f] = np.maximum(excess[f], top) if f in excess else top
+
+
+def _envelope(excess, lives) -> list:
+    """The largest excess of each of ``lives`` over every flight of ``excess`` (a dict of
+    :func:`_add_residual_excess`, or a list of them); None where none was evaluated."""
+    parts = excess if isinstance(excess, list) else [excess]
+    out = []
+    for f in lives:
+        v = [float(np.max(d[f])) for d in parts if f in d]
+        out.append(max(v) if v else None)
+    return out
+
+
+def _consistency_budget(seeds: dict, tail: list, safety, probability):
+    """``(budget, exponent, lives, tail fit)``: the shape bounds the seeds' excess with
+    ``safety`` and the tail flights' as they are (:func:`consistency_budget_shape`); the
+    budget is at least each tail flight's own need under that shape, and at least its
+    exponential tail's quantile at ``probability``
+    (:func:`~fdf_fmu.false_alarm.tail_fit`): the same rate as the threshold's."""
+    from .false_alarm import tail_fit
+    lives = sorted(set(seeds).union(*tail))
+    floor = -np.inf
+    seed_env = np.array([safety * v if v is not None else floor
+                         for v in _envelope(seeds, lives)])
+    tail_env = np.array([v if v is not None else floor for v in _envelope(tail, lives)])
+    budget, exponent = consistency_budget_shape(lives, np.maximum(seed_env, tail_env))
+    scale = np.array(lives) ** exponent
+    need = np.concatenate([np.max([d[f] / s for f, s in zip(lives, scale) if f in d], axis=0)
+                           for d in tail])
+    need = np.where(np.isfinite(need), need, np.min(need[np.isfinite(need)]))
+    fit = tail_fit(need, probability)
+    return max(budget, fit.quantile, 0.0), exponent, lives, fit
+
+
+#: The exponents the consistency budget's growth over a window's life is chosen from.
+CONSISTENCY_EXPONENTS = (0.0, 1.0, 2.0, 3.0, 4.0, 6.0, 8.0)
+
+
+def consistency_budget_shape(lives, excess) -> tuple[float, float]:
+    """``(consistency_budget, consistency_budget_exponent)``: the curve ``b f^p`` over a
+    window's life ``f`` in ``(0, 1]`` that bounds every ``excess`` (of the normalised
+    residual over its χ² bound, at ``lives``), with ``p`` from
+    :data:`CONSISTENCY_EXPONENTS`: the one whose curve is lowest on average over the
+    lives (the first of equal ones).  No positive excess gives ``(0, 0)``."""
+    lives = np.asarray(lives, float)
+    excess = np.maximum(np.asarray(excess, float), 0.0)
+    if not lives.size or not excess.any():
+        return 0.0, 0.0
+    if not np.all((lives > 0) & (lives <= 1)):
+        raise ValueError(f"window lives must be in (0, 1], got {lives}")
+    best = None
+    for p in CONSISTENCY_EXPONENTS:
+        b = float(np.max(excess / lives ** p))
+        area = float(np.mean(b * lives ** p))
+        if best is None or area < best[0]:
+            best = (area, b, p)
+    return best[1], best[2]
 
 
 def _degree_levels(need) -> tuple:

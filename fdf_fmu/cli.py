@@ -491,6 +491,8 @@ def _cmd_calibrate(args) -> int:
         print(format_window_choice(cal.settings.calibration["diagnosis_window"]))
     if not args.thresholds_only:
         print(format_false_alarm(cal.settings.calibration["diagnosis"]["false_alarm"]))
+        print(f"consistency budget {cal.settings.consistency_budget:.4g} x (window life)^"
+              f"{cal.settings.consistency_budget_exponent:g}, beyond the chi-square bound")
     save_detector(cal, out)
     cal = replace(cal, source=str(out))
     s = cal.settings

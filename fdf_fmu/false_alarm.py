@@ -61,6 +61,12 @@ class TailFit:
     quantile: float
     interval: tuple
 
+    def to_dict(self) -> dict:
+        """A JSON-ready record."""
+        return {"flights": self.flights, "onset": self.onset, "share": self.share,
+                "scale": self.scale, "largest": self.largest, "quantile": self.quantile,
+                "interval": list(self.interval)}
+
     def exceedance(self, threshold: float) -> float:
         """The fitted probability that a flight crosses ``threshold``."""
         if threshold <= self.onset:
@@ -98,13 +104,10 @@ class FalseAlarmThreshold:
 
     def to_dict(self) -> dict:
         """A JSON-ready record (the calibration's)."""
-        f = self.fit
         return {"probability": self.probability, "threshold": self.threshold,
                 "floor": self.floor, "governed_by": self.governed_by,
-                "tail": {"flights": f.flights, "onset": f.onset, "share": f.share,
-                         "scale": f.scale, "largest": f.largest, "quantile": f.quantile,
-                         "interval": list(f.interval),
-                         "fitted_probability": f.exceedance(self.threshold)},
+                "tail": dict(self.fit.to_dict(),
+                             fitted_probability=self.fit.exceedance(self.threshold)),
                 "manoeuvres": [{"manoeuvre": mv, "flights": n, "largest": top,
                                 "fitted_probability": p}
                                for mv, n, top, p in self.manoeuvres]}

@@ -128,7 +128,9 @@ def test_calibration_states_its_rate_and_its_level_covers_the_tail_flights():
     """A quick calibration of the F-16's diagnosis: the threshold is the recorded tail's,
     and the model-error level keeps every admissible single-surface evidence of every
     tail flight (each with its own model draw) at or below 25, replayed here from the
-    documented seeds through the kernel's raw window fits."""
+    documented seeds through the kernel's raw window fits.  The consistency budget's
+    curve holds every window's residual of those flights, so none of them is ever model
+    mismatch (their windows' χ² excess is recorded life by life, and reproduced)."""
     from fdf_fmu.calibration import (MIN_DIAGNOSIS_THRESHOLD, TAIL_SEEDS, calibrate_diagnosis,
                                      confirmable_flight_scores)
     from fdf_fmu.detector import load_detector
@@ -142,7 +144,8 @@ def test_calibration_states_its_rate_and_its_level_covers_the_tail_flights():
     assert fa["threshold"] >= MIN_DIAGNOSIS_THRESHOLD
     assert fa["tail"]["flights"] == count * len(record["manoeuvres"])
     kappa, floor = det.settings.model_error_level, det.settings.degree_floor
-    largest_evidence, largest_score = 0.0, 0.0
+    budget, exponent = det.settings.consistency_budget, det.settings.consistency_budget_exponent
+    largest_evidence, largest_score, excess, codes = 0.0, 0.0, {}, set()
     for i, mv in enumerate(record["manoeuvres"]):
         flights = [Scenario(manoeuvre=mv, amplitude=float(a), duration=10.0, noise=1.0,
                             uncertainty=0.005, seed=TAIL_SEEDS.start + i * count + j,
@@ -158,9 +161,25 @@ def test_calibration_states_its_rate_and_its_level_covers_the_tail_flights():
                 evidence = lam / (1.0 + kappa ** 2 * E[..., None])
                 ok = evaluated[..., None] & (Z >= floor) & (Z <= 1.0)
                 largest_evidence = max(largest_evidence, float(np.max(np.where(ok, evidence, 0))))
+                ratio, dof, life, evaluated = kernel.diagnosis_window_residuals()
+                c = 2.0 / (9.0 * dof)  # Wilson-Hilferty's χ² quantile 5σ out
+                chi2 = (1.0 - c + 5.0 * np.sqrt(c)) ** 3
+                over = ratio - (chi2 + budget * life ** exponent)
+                assert not np.any(evaluated & (over > 1e-9)), float(np.max(over[evaluated]))
+                for f, e in zip(life[evaluated], (ratio - chi2)[evaluated]):
+                    excess[float(f)] = max(excess.get(float(f), -np.inf), float(e))
+            codes.update(np.unique(o.diagnosis).tolist())
     # at κ / safety the largest is 25 exactly; at κ it is below, 25 / safety² at most far out
     assert largest_evidence <= MIN_DIAGNOSIS_THRESHOLD * (1 + 1e-9)
     assert largest_score == pytest.approx(fa["tail"]["largest"], rel=1e-12)
+    assert codes == {0}  # nominal throughout: no mismatch
+    # the budget holds each tail flight's own need, and the rate its tail states
+    ctail = record["measured"]["consistency_tail"]
+    assert ctail["flights"] == fa["tail"]["flights"]
+    assert budget >= max(ctail["quantile"], ctail["largest"], 0.0)
+    recorded = record["measured"]["residual_excess"]
+    assert sorted(excess) == pytest.approx(recorded["lives"], rel=1e-12)
+    assert [excess[f] for f in sorted(excess)] == pytest.approx(recorded["tail"], rel=1e-9)
 
 
 @pytest.mark.parametrize("options, message", [

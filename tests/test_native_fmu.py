@@ -381,6 +381,21 @@ def test_without_lag_nuisances_and_with_own_degree_weights_agrees(detector, host
     assert [int(np.asarray(r.signals["diagnosis"])[-1]) for r in refs] == [1, 1]
 
 
+def test_a_budget_growing_over_the_window_life_agrees(detector, host, tmp_path):
+    """``consistency_budget_exponent``: young windows get less of the budget than old
+    ones.  On a flight with an unmodelled 50 ms actuator lag that changes the outcome
+    sequence (an ambiguity the flat budget does not give, measured), and the C agrees."""
+    from fdf_fmu.flight import paper_scenario
+    from fdf_fmu.masters.inprocess import run_scenario
+    sc = paper_scenario(seed=21, actuator_lag=0.05, name="lag")
+    det = detector.with_settings(consistency_budget=0.2, consistency_budget_exponent=8.0)
+    flat = run_scenario(sc, detector.with_settings(consistency_budget=0.2))
+    (ref,) = _agree(host, _built_linux64(det, tmp_path), det, [sc])
+    codes = np.asarray(ref.signals["diagnosis"])
+    assert not np.array_equal(codes, np.asarray(flat.signals["diagnosis"]))
+    assert 4 in codes  # a model mismatch among them
+
+
 @pytest.mark.parametrize("extra, cases, single", [
     ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
     ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],

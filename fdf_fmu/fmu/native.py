@@ -73,7 +73,7 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "purity_margin", "degree_std_gate", "degree_std_inflation",
                  "diagnosis_threshold", "diagnosis_penalty", "pair_relative_penalty",
                  "diagnosis_margin", "degree_floor", "model_error_level", "degree_model_error_level",
-                 "consistency_budget",
+                 "consistency_budget", "consistency_budget_exponent",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
                  "lag_nuisances", "lag_nuisance_std", "actuator_nuisance_std",

@@ -32,7 +32,9 @@ admissible hypothesis scores within ``diagnosis_margin``, or a winning single is
 within the margin by the unpenalised evidence of a pair without it, or tied with an
 excited partner (their pair not identifiable), and *model mismatch* when its
 normalised residual ``RSS_h / dof`` exceeds the χ² bound widened by
-``consistency_budget``.  No fault and an inconsistent residual is model mismatch too.
+``consistency_budget · life^consistency_budget_exponent`` (:func:`consistency_bound`:
+``life`` the fraction of ``diagnosis_window`` the window has lived).  No fault and an
+inconsistent residual is model mismatch too.
 An outcome must persist ``isolation_confirm_time`` to be adopted; a standing fault is
 revised only by a hypothesis that beats it by the margin in the deciding window, and
 neither it nor a standing ambiguity is undone by an outcome of no fault.  A standing pair
@@ -65,8 +67,7 @@ DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
     DIAGNOSIS_MISMATCH = 0, 1, 2, 3, 4
 DIAGNOSIS_NAMES = ("nominal", "single fault", "double fault", "ambiguous", "model mismatch")
 
-#: z-score of the χ² consistency bound (beyond the budget): ``RSS/dof <= 1 + budget +
-#: CONSISTENCY_Z sqrt(2/dof)``.
+#: z-score of the χ² consistency bound (beyond the budget): :func:`chi2_bound`.
 CONSISTENCY_Z = 5.0
 #: Model mismatch is adopted after this many times ``isolation_confirm_time``.
 MISMATCH_CONFIRM_FACTOR = 5.0
@@ -581,6 +582,17 @@ def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
     return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
 
 
+def window_residuals(dm: DiagnosisModel, s, st: DiagnosisState):
+    """Every window's normalised residual of no fault ``RSS_0 / (dof + κ² E)``, its
+    degrees of freedom, the fraction of ``diagnosis_window`` it has lived and whether it
+    is evaluated, shapes (B, M) each: what calibration reads for the consistency budget."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        rss0, n_eff = _eliminate(dm, st.gram)[2:]
+        dof = np.maximum(st.age * dm.my - n_eff, 1)
+        ratio = rss0 / (dof + model_error_scale(s, st.energy) - 1.0)
+    return ratio, dof, st.age / dm.window_steps, st.age >= dm.min_steps
+
+
 def _gram_fits(dm, gram):
     """``(M_s, m_s, fits)`` of a stack of Gram matrices: the nuisances eliminated
     (:func:`_eliminate`) and every hypothesis fitted (:func:`_hypothesis_fits`)."""
@@ -784,6 +796,26 @@ def model_error_scale(s, energy):
     return 1.0 + k * k * energy
 
 
+def chi2_bound(dof):
+    """The ``CONSISTENCY_Z``-sigma upper quantile of ``χ²_dof / dof`` (Wilson-Hilferty:
+    ``(χ²/dof)^(1/3)`` is nearly normal; ``1 + z √(2/dof)`` is short by 0.2 at 80 dof,
+    the youngest windows')."""
+    c = 2.0 / (9.0 * dof)
+    r = 1.0 - c + CONSISTENCY_Z * np.sqrt(c)
+    return r * r * r
+
+
+def consistency_bound(s, dof, life):
+    """The largest normalised residual ``RSS / expected`` consistent with the noise and
+    the model error, of a window with ``dof`` degrees of freedom that has lived the
+    fraction ``life`` of ``diagnosis_window``: the χ² bound (:func:`chi2_bound`) widened
+    by ``consistency_budget · life^consistency_budget_exponent``.  A model error the
+    window's free response cannot absorb (a mode's frequency error drifts the response
+    away from any free one) grows steeply with the window's age; exponent 0 is the same
+    budget at every age."""
+    return chi2_bound(dof) + s.consistency_budget * np.power(life, s.consistency_budget_exponent)
+
+
 def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
@@ -806,7 +838,7 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
-    consistent = ratio <= 1.0 + s.consistency_budget + CONSISTENCY_Z * np.sqrt(2.0 / dof)
+    consistent = ratio <= consistency_bound(s, dof, (age / dm.window_steps)[..., None])
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
     best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
@@ -840,8 +872,9 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
     dof0 = np.maximum(age[r, oldest] * dm.my - n_eff[r, oldest], 1)
     expected0 = dof0 + inflate[r, oldest] - 1.0
-    nominal_ok = (rss0[r, oldest] / expected0 <= 1.0 + s.consistency_budget
-                  + CONSISTENCY_Z * np.sqrt(2.0 / dof0)) | ~eligible[r, oldest]
+    nominal_ok = (rss0[r, oldest] / expected0
+                  <= consistency_bound(s, dof0, age[r, oldest] / dm.window_steps)) \
+        | ~eligible[r, oldest]
     code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
     rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)

@@ -515,6 +515,13 @@ class DetectorKernel:
         bank order; for calibration)."""
         return dgn.window_degrees(self._context(self.step_size).dm, self._state.dg)
 
+    def diagnosis_window_residuals(self):
+        """The diagnosis windows' normalised residuals of no fault, degrees of freedom,
+        lives and which are evaluated (:func:`~.diagnosis.window_residuals`; for
+        calibration)."""
+        return dgn.window_residuals(self._context(self.step_size).dm, self.settings,
+                                    self._state.dg)
+
     def estimation_window_fits(self):
         """The estimation window's single-surface likelihood ratios and output energy
         (:func:`~.diagnosis.estimation_window_fits`, bank order; for calibration)."""

@@ -131,6 +131,9 @@ TUNABLE = _parameters(
     Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
               "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
               "Real", 0.0, None),
+    Parameter("consistency_budget_exponent", "the budget of a window that has lived the "
+              "fraction f of diagnosis_window is consistency_budget × f^exponent (0: the "
+              "same at every age)", "", "Real", 0.0, None),
     Parameter("diagnosis_window", "life of a diagnosis window", "s", "Real", 0.0,
               MAX_DIAGNOSIS_TIME, min_exclusive=True, calibrated=True),
     Parameter("diagnosis_window_spacing", "time between diagnosis window starts", "s", "Real",
@@ -246,6 +249,7 @@ class DetectorSettings:
     model_error_level: float = 0.0
     degree_model_error_level: float = 0.0
     consistency_budget: float = 1.0
+    consistency_budget_exponent: float = 0.0
     diagnosis_window: float = 2.0
     diagnosis_window_spacing: float = 0.1
     diagnosis_min_window: float = 0.2

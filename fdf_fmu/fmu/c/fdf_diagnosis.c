@@ -199,9 +199,13 @@ typedef struct {
     double ratio[FDF_NW][H1];    /* RSS/dof of every hypothesis in every window */
 } Outcome;
 
-static double bound(const double *s, double dof)
+/* runtime/diagnosis.py consistency_bound (and chi2_bound): of a window of age samples */
+static double bound(const double *s, double dof, int age)
 {
-    return 1.0 + s[FDF_P_CONSISTENCY_BUDGET] + FDF_DG_CONSISTENCY_Z * sqrt(2.0 / dof);
+    double c = 2.0 / (9.0 * dof), r = 1.0 - c + FDF_DG_CONSISTENCY_Z * sqrt(c);
+    double life = (double)age / FDF_DG_WINDOW_STEPS;
+    return r * r * r
+           + s[FDF_P_CONSISTENCY_BUDGET] * pow(life, s[FDF_P_CONSISTENCY_BUDGET_EXPONENT]);
 }
 
 static int argmax(const double *x, int n)
@@ -251,7 +255,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
         evidence[h] = ok[h] ? lam[h] / inflate : -HUGE_VAL;  /* admissible, unpenalised */
         score[h] = ok[h] ? evidence[h] - extra : -HUGE_VAL;
-        consistent[h] = r <= bound(s, dof);
+        consistent[h] = r <= bound(s, dof, age);
         ratio[h] = r;
     }
 }
@@ -365,7 +369,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     dof0 = fmax((double)age[oldest] * FDF_MY - n_eff[oldest], 1.0);
     expected0 = dof0 + (1.0 + s[FDF_P_MODEL_ERROR_LEVEL] * s[FDF_P_MODEL_ERROR_LEVEL]
                         * st->dg_energy[oldest]) - 1.0;
-    nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0) || !eligible[oldest];
+    nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0, age[oldest]) || !eligible[oldest];
     if (!fault)
         out->code = nominal_ok ? NOMINAL : MISMATCH;
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
