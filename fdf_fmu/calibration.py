@@ -35,7 +35,7 @@ import numpy as np
 
 from .detector import Detector
 from .errors import ModelError, ScenarioError
-from .false_alarm import confirmable_scores, false_alarm_threshold
+from .false_alarm import confirmable_scores, false_alarm_threshold, tail_fit
 from .flight import Scenario, flight_data
 from .manoeuvres import default_manoeuvres, manoeuvre_problem
 from .masters.inprocess import run_batch
@@ -590,7 +590,6 @@ def _consistency_budget(seeds: dict, tail: list, safety, probability):
     budget is at least each tail flight's own need under that shape, and at least its
     exponential tail's quantile at ``probability``
     (:func:`~fdf_fmu.false_alarm.tail_fit`): the same rate as the threshold's."""
-    from .false_alarm import tail_fit
     lives = sorted(set(seeds).union(*tail))
     floor = -np.inf
     seed_env = np.array([safety * v if v is not None else floor
@@ -600,8 +599,11 @@ def _consistency_budget(seeds: dict, tail: list, safety, probability):
     scale = np.array(lives) ** exponent
     need = np.concatenate([np.max([d[f] / s for f, s in zip(lives, scale) if f in d], axis=0)
                            for d in tail])
-    need = np.where(np.isfinite(need), need, np.min(need[np.isfinite(need)]))
-    fit = tail_fit(need, probability)
+    finite = np.isfinite(need)
+    if not finite.any():
+        raise ScenarioError("no false-alarm tail flight lived to an evaluated diagnosis "
+                            "window: the calibration flights are too short")
+    fit = tail_fit(np.where(finite, need, np.min(need[finite])), probability)
     return max(budget, fit.quantile, 0.0), exponent, lives, fit
 
 
@@ -617,10 +619,10 @@ def consistency_budget_shape(lives, excess) -> tuple[float, float]:
     lives (the first of equal ones).  No positive excess gives ``(0, 0)``."""
     lives = np.asarray(lives, float)
     excess = np.maximum(np.asarray(excess, float), 0.0)
-    if not lives.size or not excess.any():
-        return 0.0, 0.0
     if not np.all((lives > 0) & (lives <= 1)):
         raise ValueError(f"window lives must be in (0, 1], got {lives}")
+    if not excess.any():
+        return 0.0, 0.0
     best = None
     for p in CONSISTENCY_EXPONENTS:
         b = float(np.max(excess / lives ** p))
