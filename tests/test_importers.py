@@ -379,6 +379,23 @@ def _windows_path(path: Path) -> str:
     return "Z:" + str(path).replace("/", "\\")  # wine maps Z: to /
 
 
+def _run_under_wine(argv, env):
+    """``wine argv``, which must succeed.  A run that fails with no output at all is
+    wine's, not the program's (the host reports every failure of its own on stderr;
+    measured once in a loaded CI run, not reproduced alone): it runs once more with
+    wine's error channel on, the first failure reported as a warning, and the second
+    one's wine errors in the assertion."""
+    proc = subprocess.run(["wine", *argv], capture_output=True, text=True, timeout=300,
+                          env=env)
+    if proc.returncode != 0 and not proc.stdout and not proc.stderr:
+        warnings.warn(f"wine exited {proc.returncode} with no output; running it again "
+                      "with WINEDEBUG=err+all")
+        proc = subprocess.run(["wine", *argv], capture_output=True, text=True, timeout=300,
+                              env={**env, "WINEDEBUG": "err+all"})
+    assert proc.returncode == 0, (proc.returncode, proc.stdout[-500:], proc.stderr[-3000:])
+    return proc
+
+
 def test_win64_dll_under_wine_equals_linux64(any_plant, wine_env, tmp_path):
     plant = any_plant
     model = plant.model
@@ -388,9 +405,7 @@ def test_win64_dll_under_wine_equals_linux64(any_plant, wine_env, tmp_path):
     linux = tmp_path / "plant_host"
     compile_c_host("plant_host.c", linux)
     args = _host_args(plant, n_steps, fault)
-    win = subprocess.run(["wine", str(exe), _windows_path(plant.binary("win64")), *args],
-                         capture_output=True, text=True, timeout=300, env=wine_env)
-    assert win.returncode == 0, win.stderr[-3000:]
+    win = _run_under_wine([str(exe), _windows_path(plant.binary("win64")), *args], wine_env)
     lin = subprocess.run([str(linux), str(plant.binary("linux64")), *args],
                          capture_output=True, text=True, timeout=60)
     assert lin.returncode == 0, lin.stderr
