@@ -588,9 +588,16 @@ def window_residuals(dm: DiagnosisModel, s, st: DiagnosisState):
     is evaluated, shapes (B, M) each: what calibration reads for the consistency budget."""
     with np.errstate(divide="ignore", invalid="ignore"):
         rss0, n_eff = _eliminate(dm, st.gram)[2:]
-        dof = np.maximum(st.age * dm.my - n_eff, 1)
-        ratio = rss0 / (dof + model_error_scale(s, st.energy) - 1.0)
+        ratio, dof = _nominal_residual(dm, rss0, n_eff, st.age,
+                                       model_error_scale(s, st.energy))
     return ratio, dof, st.age / dm.window_steps, st.age >= dm.min_steps
+
+
+def _nominal_residual(dm, rss0, n_eff, age, inflate):
+    """``(RSS_0 / expected, dof)`` of no fault per window: ``dof = n m_y - n_eff`` (at
+    least 1) and the expected residual ``dof + κ² E`` (``inflate`` is ``1 + κ² E``)."""
+    dof = np.maximum(age * dm.my - n_eff, 1)
+    return rss0 / (dof + inflate - 1.0), dof
 
 
 def _gram_fits(dm, gram):
@@ -838,7 +845,8 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
     ratio = (rss0[..., None] - lam) / expected
-    consistent = ratio <= consistency_bound(s, dof, (age / dm.window_steps)[..., None])
+    life = age / dm.window_steps
+    consistent = ratio <= consistency_bound(s, dof, life[..., None])
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
     best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
@@ -870,15 +878,12 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     code = np.where(cons, code, DIAGNOSIS_MISMATCH)
     # no fault: nominal if the longest evaluated window fits no fault within the bound
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
-    dof0 = np.maximum(age[r, oldest] * dm.my - n_eff[r, oldest], 1)
-    expected0 = dof0 + inflate[r, oldest] - 1.0
-    nominal_ok = (rss0[r, oldest] / expected0
-                  <= consistency_bound(s, dof0, age[r, oldest] / dm.window_steps)) \
-        | ~eligible[r, oldest]
+    ratio0, dof0 = (v[r, oldest] for v in _nominal_residual(dm, rss0, n_eff, age, inflate))
+    nominal_ok = (ratio0 <= consistency_bound(s, dof0, life[r, oldest])) | ~eligible[r, oldest]
     code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
     rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
-    ratio = np.where(fault, rss[r, w, hb] / expected[r, w, hb], rss0[r, oldest] / expected0)
+    ratio = np.where(fault, rss[r, w, hb] / expected[r, w, hb], ratio0)
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
