@@ -686,3 +686,48 @@ def test_a_second_surface_only_the_estimation_window_sees_voids_a_valid_degree()
             est, std = res.summary["degrees"][name], res.summary["degree_stds"][name]
             assert abs(est - true[name]) <= 3 * std, (name, est, std)
     assert res.summary["degree_stds"]["lower_rudder"] > 0.03  # was 0.010
+
+
+def _energy_rich_rudder_flight():
+    """A hard manoeuvre with rudder damage 0.2 and the documented 0.5 % model
+    uncertainty, to a detector that declares 2 deg/s of turbulence (the turbulence
+    campaign's): from about 4 s after the onset the windows hold so much output energy
+    that the fault's evidence, discounted for the model error, is below the threshold,
+    while no fault does not fit them (measured)."""
+    return Scenario(manoeuvre="hard", amplitude=1.2257, duration=15.0, step_size=0.01,
+                    fault_surface="rudder", fault_degree=0.2, fault_onset=7.2386,
+                    noise=1.0, uncertainty=0.005, seed=320142, name="energy_rich")
+
+
+def test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch(detector):
+    """A window too rich in model-error energy for the fault's evidence to count, where
+    no fault does not fit, is no evidence against the standing fault when the fault's
+    own hypothesis fits it: the rudder stays named to the end, its degree's error bar
+    holding the truth.  Before, such windows turned it into a model mismatch from
+    12.5 s (and, in the same flight with turbulence, to the end)."""
+    from fdf_fmu.masters.inprocess import run_batch
+    sc = _energy_rich_rudder_flight()
+    detector = detector.with_settings(turbulence_rms=np.deg2rad(2.0))
+    k = detector.kernel(sc.step_size, batch=1)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    rudder = _surface(detector, "rudder")
+    nominal_rejected = False
+    codes, named = [], []
+    for i in range(len(t)):
+        o = k.step(U[0, i], Y[0, i], sc.step_size)
+        codes.append(int(o.diagnosis))
+        named.append(int(o.isolated_surface))
+        ratio, dof, life, evaluated = k.diagnosis_window_residuals()
+        if t[i] > sc.fault_onset + 4.0 and evaluated[0].any():
+            oldest = np.argmax(np.where(evaluated[0], life[0], -1))
+            bound = dg.consistency_bound(detector.settings, dof[0, oldest], life[0, oldest])
+            nominal_rejected |= bool(ratio[0, oldest] > bound)
+    assert nominal_rejected  # the flight does exercise a window where no fault misfits
+    codes, named = np.asarray(codes), np.asarray(named)
+    first = int(np.argmax(codes == dg.DIAGNOSIS_SINGLE))
+    assert codes[first] == dg.DIAGNOSIS_SINGLE and t[first] < sc.fault_onset + 1.0
+    assert np.all(codes[first:] == dg.DIAGNOSIS_SINGLE), sorted(set(codes[first:]))
+    assert np.all(named[first:] == rudder + 1)
+    res = run_batch([sc], detector)[0].summary
+    z, std = res["degrees"]["rudder"], res["degree_stds"]["rudder"]
+    assert abs(z - 0.2) <= 2 * std, (z, std)

@@ -396,6 +396,20 @@ def test_a_budget_growing_over_the_window_life_agrees(detector, host, tmp_path):
     assert 4 in codes  # a model mismatch among them
 
 
+def test_a_standing_fault_that_still_fits_is_kept_in_the_c_too(detector, host, tmp_path):
+    """A standing fault is not withdrawn to model mismatch by a window whose no-fault
+    residual misfits while the fault's own hypothesis fits it
+    (``test_diagnosis.py::test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch``,
+    whose flight and detector these are): the C takes the same path."""
+    from test_diagnosis import _energy_rich_rudder_flight
+    sc = _energy_rich_rudder_flight()
+    det = detector.with_settings(turbulence_rms=np.deg2rad(2.0))
+    (ref,) = _agree(host, _built_linux64(det, tmp_path), det, [sc])
+    codes = np.asarray(ref.signals["diagnosis"])
+    first = int(np.argmax(codes == 1))
+    assert first > 0 and np.all(codes[first:] == 1)
+
+
 @pytest.mark.parametrize("extra, cases, single", [
     ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
     ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],

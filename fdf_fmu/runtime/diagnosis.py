@@ -884,9 +884,14 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
     rss = np.where(eligible[..., None], rss0[..., None] - lam, np.nan)  # (B, M, H-1)
     ratio = np.where(fault, rss[r, w, hb] / expected[r, w, hb], ratio0)
+    # which hypotheses the window that judged the fit (the deciding one, or the oldest
+    # for no fault) still holds: admissible, evaluated and consistent
+    judged = np.where(fault, w, oldest)
+    holds = consistent[r, judged] & np.isfinite(score[r, judged])
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
-            "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None]}
+            "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None],
+            "holds": holds}
 
 
 def _rival_pairs(dm, s, evidence, best, top):
@@ -933,16 +938,19 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     confirmed = (t - pend_time) >= wait - 1e-9 * max(dm.h, 1.0)
     standing_fault = (prev.code == DIAGNOSIS_SINGLE) | (prev.code == DIAGNOSIS_DOUBLE)
     # a standing fault gives way only to a hypothesis that beats it by the margin in the
-    # deciding window (or to a persistent model mismatch); nominal outcomes do not undo it,
-    # nor a standing ambiguity (damage does not heal when the manoeuvre stops), which any
-    # other outcome resolves
+    # deciding window, or to a persistent model mismatch that it does not fit itself (a
+    # window too rich in model-error energy for its evidence to count, where no fault
+    # does not fit, is no evidence against the standing one); nominal outcomes do not
+    # undo it, nor a standing ambiguity (damage does not heal when the manoeuvre stops),
+    # which any other outcome resolves
     r = np.arange(len(code))
     cur = np.maximum(prev.hyp - 1, 0)
     cur_score = np.where(prev.hyp > 0, out["scores"][r, cur], -np.inf)
     beats = out["score"] >= cur_score + s.diagnosis_margin
+    cur_holds = (prev.hyp > 0) & out["holds"][r, cur]
     allowed = np.where(standing_fault,
                        ((code == DIAGNOSIS_SINGLE) | (code == DIAGNOSIS_DOUBLE)) & beats
-                       | (code == DIAGNOSIS_MISMATCH),
+                       | ((code == DIAGNOSIS_MISMATCH) & ~cur_holds),
                        (prev.code != DIAGNOSIS_AMBIGUOUS) | (code != DIAGNOSIS_NOMINAL))
     # nor does a deciding window undo a standing pair in favour of one of its own
     # surfaces while the pair's estimation window supports it (_pair_support)

@@ -197,6 +197,7 @@ typedef struct {
     int candidate[FDF_Q];
     double scores[H1];           /* every hypothesis' score in the deciding window */
     double ratio[FDF_NW][H1];    /* RSS/dof of every hypothesis in every window */
+    int holds[H1];               /* admissible and consistent in the judging window */
 } Outcome;
 
 /* runtime/diagnosis.py consistency_bound (and chi2_bound): of a window of age samples */
@@ -372,6 +373,12 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0, age[oldest]) || !eligible[oldest];
     if (!fault)
         out->code = nominal_ok ? NOMINAL : MISMATCH;
+    /* the hypotheses the window that judged the fit (the deciding one, or the oldest for
+     * no fault) still holds: admissible, evaluated and consistent */
+    for (h = 0; h < H1; h++) {
+        int judged = fault ? out->window : oldest;
+        out->holds[h] = consistent[judged][h] && isfinite(score[judged][h]);
+    }
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
     out->score = isfinite(top) ? top : 0.0;
     if (!eligible[oldest])
@@ -444,12 +451,12 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     confirmed = (t - pend_time) >= (code == MISMATCH ? FDF_DG_MISMATCH_CONFIRM_FACTOR : 1.0)
                                    * s[FDF_P_ISOLATION_CONFIRM_TIME] - 1e-9 * fmax(h, 1.0);
     /* a standing fault gives way only to a hypothesis that beats it by the margin in the
-     * deciding window (or to a persistent model mismatch) */
+     * deciding window, or to a persistent model mismatch that it does not fit itself */
     standing = prev->dg_code == SINGLE || prev->dg_code == DOUBLE;
     cur_score = prev->dg_hyp > 0 ? out->scores[prev->dg_hyp - 1] : -HUGE_VAL;
     allowed = !standing || ((code == SINGLE || code == DOUBLE)
                             && out->score >= cur_score + s[FDF_P_DIAGNOSIS_MARGIN])
-              || code == MISMATCH;
+              || (code == MISMATCH && !(prev->dg_hyp > 0 && out->holds[prev->dg_hyp - 1]));
     /* nor does no fault undo a standing ambiguity (damage does not heal) */
     if (prev->dg_code == AMBIGUOUS && code == NOMINAL)
         allowed = 0;
