@@ -252,6 +252,23 @@ def _add_bounds(res, det) -> None:
         s[k] = v if math.isfinite(v) else None
 
 
+def _print_detectable(s, g) -> None:
+    """The flight's smallest detectable degree per surface, and a note when a fault
+    was below its own: no diagnosis could have named it from these data."""
+    d = s.get("detectable_degrees") or {}
+    if not d:
+        return
+    since = "from the onset" if s["fault_surface"] else "over the flight"
+    print(f"  detectable degree {since}: "
+          + ", ".join(f"{k} {g(v, '.3g')}" for k, v in d.items()) + " (–: no window moved it)")
+    for k, z in s["true_damage"].items():
+        if d.get(k) is not None and z < d[k]:
+            print(f"  note: {k}'s damage Z = {z:g} is below its detectable degree {d[k]:.3g} "
+                  "on this flight: the sensor biases and the free response explain its "
+                  "signature as well (a surface held at a constant deflection gives a "
+                  "constant offset, as a bias does); no diagnosis can name it from these data")
+
+
 def _report_flight(res, args, stem, det, *, extra_figures=None):
     from .fmu.interface import DIAGNOSIS_MEANING
     from .plots import animate_flight, plot_flight
@@ -290,6 +307,7 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
               + ("".join(f"; {k} Z = {g(v, '.4f')} ± {g(s['degree_stds'][k], '.4f')}"
                          for k, v in s["degrees"].items())))
         print(f"  isolated: {s['isolated_surface'] or 'none'} at {g(s['isolation_time'])} s")
+        _print_detectable(s, g)
         print(f"  degree at the end: {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")

@@ -67,7 +67,8 @@ def check_overwrite(paths, force: bool) -> None:
 
 def write_results(res: FlightResult, out_dir, stem: str) -> dict:
     """Write ``<stem>.npz`` (all signals), ``<stem>.csv`` (time, commands, measurements,
-    per-surface measure/threshold/alarm/degree, decision) and ``<stem>_summary.json``.
+    per-surface measure/threshold/alarm/degree/detectable degree, decision) and
+    ``<stem>_summary.json``.
 
     Returns
     -------
@@ -90,7 +91,7 @@ def write_results(res: FlightResult, out_dir, stem: str) -> dict:
         [f"y{j + 1}" for j in range(res.y.shape[1])]
     blocks = [res.t[:, None], res.u, res.y]
     for name in ("residual_measure", "threshold", "alarm", "fault_degree", "damaged",
-                 "candidate"):
+                 "candidate", "detectable_degree"):
         if name in sig:
             cols += [f"{name}[{s}]" for s in res.surface_names]
             blocks.append(np.asarray(sig[name], float))

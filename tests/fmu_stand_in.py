@@ -47,6 +47,7 @@ class StepResult:
     diagnosis: int = 0
     damaged: np.ndarray | None = None
     candidate: np.ndarray | None = None
+    detectable_degree: np.ndarray | None = None
 
 
 def stand_in_spec(step_size: float = 0.01) -> dict:
@@ -188,7 +189,8 @@ class DetectorKernel:
         return StepResult(t, r, measure, thr, alarm, degree, status, self._detected,
                           self._isolated, self._t_detect, np.full(q, math.nan), degree.copy(),
                           np.ones(q), float(np.linalg.norm(u)), self._t_detect,
-                          int(self._isolated > 0), damaged, np.zeros(q, bool))
+                          int(self._isolated > 0), damaged, np.zeros(q, bool),
+                          np.full(q, math.nan))
 
     def get_state(self) -> bytes:
         """Complete internal state as bytes (JSON; floats round-trip exactly)."""

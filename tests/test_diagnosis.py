@@ -731,3 +731,93 @@ def test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch(detector)
     res = run_batch([sc], detector)[0].summary
     z, std = res["degrees"]["rudder"], res["degree_stds"]["rudder"]
     assert abs(z - 0.2) <= 2 * std, (z, std)
+
+
+def _detectable_over_flight(detector, sc):
+    """The kernel's detectable degrees at every step (bank order), and the times."""
+    t, U, X, Y, _ = flight_data([sc], detector)
+    k = detector.kernel(sc.step_size, batch=1)
+    return t, np.array([k.step(U[0, i], Y[0, i], sc.step_size).detectable_degree
+                        for i in range(len(t))])
+
+
+def test_the_detectable_degree_is_inverse_in_the_input_amplitude(detector):
+    """Noise-free, matched, no model-error allowance and no floor, and no penalised
+    nuisance (a lag's prior does not grow with the input): a surface's signature is
+    linear in ``u`` and the projection onto the unpenalised nuisances (biases, free
+    response) does not depend on it, so its eliminated energy ``M_ii`` grows with the
+    amplitude squared and its detectable degree ``√(threshold / M_ii)`` halves when the
+    amplitude doubles, at every step."""
+    det = detector.with_settings(model_error_level=0.0, degree_floor=1e-9, lag_nuisances=0)
+    base = Scenario(manoeuvre="hard", amplitude=0.3, duration=6.0, step_size=0.01,
+                    noise=0.0, uncertainty=0.0, seed=3, name="lin")
+    from dataclasses import replace
+    _, d1 = _detectable_over_flight(det, base)
+    _, d2 = _detectable_over_flight(det, replace(base, amplitude=0.6))
+    assert np.array_equal(np.isnan(d1), np.isnan(d2)) and np.isfinite(d1).sum() > 1000
+    ok = np.isfinite(d1)
+    np.testing.assert_allclose(d2[ok], d1[ok] / 2.0, rtol=1e-7)
+
+
+def _held_or_moved_tails(tmp_path, moving: bool):
+    """A flight whose horizontal tails step to 0.02 rad at 1 s and are then held (or
+    oscillate about it), the left one losing half of itself at 5 s."""
+    t = np.arange(0, 12.0 + 1e-9, 0.01)
+    tail = np.where(t >= 1.0, 0.02, 0.0)
+    if moving:
+        tail = tail + np.where(t >= 1.0, 0.01 * np.sin(2 * np.pi * 0.7 * t), 0.0)
+    path = tmp_path / ("moving.csv" if moving else "held.csv")
+    rows = ["time,right_horizontal_tail,left_horizontal_tail,right_aileron,left_aileron,rudder"]
+    rows += [f"{a:.2f},{b:.17g},{b:.17g},0,0,0" for a, b in zip(t, tail)]
+    path.write_text("\n".join(rows) + "\n")
+    return Scenario(manoeuvre=str(path), amplitude=1.0, duration=12.0, step_size=0.01,
+                    fault_surface="left_horizontal_tail", fault_degree=0.5, fault_onset=5.0,
+                    noise=1.0, uncertainty=0.0, seed=4, name=path.stem)
+
+
+def test_a_held_surface_reveals_no_damage_and_says_so(detector, tmp_path):
+    """Half of a tail held at a constant deflection is a constant offset of the
+    residual once the step's transient has passed, which a sensor bias explains as
+    well: no damage of it is detectable, and its detectable degree says so (above 1)
+    while the flight stays nominal.  The same tails oscillating reveal damage of a few
+    percent, and the fault is named.  Surfaces that never move have none (nan)."""
+    from fdf_fmu.masters.inprocess import run_scenario
+    left = _surface(detector, "left_horizontal_tail")
+    rudder = _surface(detector, "rudder")
+    for moving in (False, True):
+        sc = _held_or_moved_tails(tmp_path, moving)
+        t, d = _detectable_over_flight(detector, sc)
+        late = t >= 4.0  # every window began after the step's transient
+        res = run_scenario(sc, detector)
+        assert np.all(np.isnan(d[:, rudder]))
+        if moving:
+            assert np.all(d[late, left] < 0.1), np.nanmax(d[late, left])
+            assert res.summary["isolated_surface"] == "left_horizontal_tail"
+        else:
+            assert np.all(d[late, left] > 1.0), np.nanmin(d[late, left])
+            assert not res.summary["detected"]
+            assert res.summary["detectable_degrees"]["left_horizontal_tail"] > 1.0
+
+
+def test_damage_well_above_the_detectable_degree_is_named_and_well_below_is_not(detector):
+    """The detectable degree is the damage whose noise-free evidence reaches the
+    threshold: at three times the flight's own detectable degree the fault is named,
+    at a third of it not (the noise adds a χ²₁ to an evidence of a ninth of the
+    threshold), over seeds and surfaces of a matched gentle flight."""
+    from dataclasses import replace
+    from fdf_fmu.masters.inprocess import run_batch
+    base = Scenario(manoeuvre="gentle", amplitude=0.8, duration=12.0, step_size=0.01,
+                    noise=1.0, uncertainty=0.0, seed=0, name="d")
+    surfaces = ("left_horizontal_tail", "right_aileron", "rudder")
+    probe = run_batch([replace(base, fault_surface=s, fault_degree=0.0, fault_onset=5.0,
+                               seed=40 + k) for k, s in enumerate(surfaces)], detector)
+    flights = []
+    for k, (s, r) in enumerate(zip(surfaces, probe)):
+        d = r.summary["detectable_degrees"][s]
+        assert d is not None and 0.02 <= d < 0.2, (s, d)
+        for factor in (3.0, 1.0 / 3.0):
+            flights.append((factor, replace(base, fault_surface=s, fault_degree=factor * d,
+                                            fault_onset=5.0, seed=40 + k)))
+    out = run_batch([f for _, f in flights], detector)
+    for (factor, sc), r in zip(flights, out):
+        assert r.summary["detected"] == (factor > 1), (sc.fault_surface, sc.fault_degree)

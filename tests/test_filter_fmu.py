@@ -157,7 +157,8 @@ def _expected(kernel, out, t0=0.0) -> dict:
         e[f"threshold[{k}]"] = float(get(out.threshold, 0.0))
         e[f"alarm[{k}]"] = bool(get(out.alarm, False))
         e[f"fault_degree_status[{k}]"] = int(get(out.fault_degree_status, 0))
-        for field in ("fault_degree", "fault_degree_std", "fault_degree_paper"):
+        for field in ("fault_degree", "fault_degree_std", "fault_degree_paper",
+                      "detectable_degree"):
             d = float(get(getattr(out, field), math.nan))
             e[f"{field}[{k}]"] = NO_ESTIMATE if math.isnan(d) else d
         e[f"purity[{k}]"] = float(get(out.purity, 0.0))

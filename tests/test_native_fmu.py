@@ -168,7 +168,8 @@ class _Signals:
 #: conditioned only by the kernel's relative ridge (1e-10), so round-off in the order of
 #: the sums (LAPACK's blocked LU against the C's) is amplified up to 1e10 -- there they
 #: must agree to 1e-6 of their own standard error, far below any statistical meaning.
-DEGREES = ("fault_degree", "fault_degree_std")
+#: The detectable degrees likewise, each to 1e-6 of itself (:func:`_detectable_agreement`).
+DEGREES = ("fault_degree", "fault_degree_std", "detectable_degree")
 
 
 def _degree_agreement(ref, got):
@@ -184,7 +185,21 @@ def _degree_agreement(ref, got):
         worst[k] = float(d.max()) / max(float(np.max(np.abs(np.where(valid, r, 0.0)))), 1e-300)
     est = np.isfinite(s)
     ratio = np.abs(z - got.fault_degree)[est] / s[est]
+    _detectable_agreement(ref, got)
     return worst, float(ratio.max()) if ratio.size else 0.0
+
+
+def _detectable_agreement(ref, got) -> None:
+    """The detectable degrees, each to 1e-6 of itself (NaN at the same steps): a degree
+    is ``√(threshold (1 + κ² E) / M_ii)``, and ``M_ii``, a signature's energy left after
+    the nuisances, is known to round-off over the fraction of its energy left (below
+    1e-8 for a surface a window barely moves, or one whose signature the free response
+    nearly explains), far below any statistical meaning."""
+    r, g = np.asarray(ref["detectable_degree"]), np.asarray(got.detectable_degree)
+    assert np.array_equal(np.isnan(r), np.isnan(g)), "detectable_degree: NaN at different steps"
+    finite = np.isfinite(r)
+    rel = np.abs(r[finite] - g[finite]) / r[finite]
+    assert rel.size == 0 or rel.max() <= 1e-6, float(rel.max())
 
 
 def _back_to_back(refs, got) -> tuple[int, dict, float]:

@@ -103,7 +103,7 @@ _FLOATS = ("amplitude", "duration", "step_size", "fault_degree", "fault_onset", 
            "turbulence_rms", "measurement_delay_max",
            "sensor_bias_fraction", "degree_1", "degree_std_1", "degree_2", "degree_std_2",
            "second_excitation_time", "fault_degree_bound", "fault_degree_bound_from_isolation",
-           "fault_degree_std_over_bound")
+           "fault_degree_std_over_bound", "fault_detectable_degree")
 
 
 def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
@@ -118,7 +118,9 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
     bound beside the estimate (:func:`~fdf_fmu.flight.information.estimate_bounds`):
     ``fault_degree_bound``, ``fault_degree_bound_from_isolation`` and
     ``fault_degree_std_over_bound`` (the reported std over the latter); ``bounds`` (a
-    dict) caches them by run and isolation time across calls.
+    dict) caches them by run and isolation time across calls.  ``fault_detectable_degree``
+    is the filter's own ``detectable_degree`` of the damaged surface, the smallest from
+    the onset on (nan for fault-free runs and an unmoved surface).
     """
     rows = []
     bounds = {} if bounds is None else bounds
@@ -138,11 +140,17 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
             after = res.t >= sc.fault_onset - 1e-12
             rms = float(np.sqrt(np.mean(col[after] ** 2))) if after.any() else 0.0
         row["fault_input_rms"] = rms
+        row["fault_detectable_degree"] = _or_nan(
+            s.get("detectable_degrees", {}).get(sc.fault_surface)) if rms else np.nan
         if detector is not None:
             row.update(_bound_columns(run_id, sc, detector, s, bounds))
         row.update(_realism_columns(sc, res, input_names, model))
         rows.append(row)
     return rows
+
+
+def _or_nan(x):
+    return np.nan if x is None else float(x)
 
 
 def _bound_columns(run_id, sc, detector, summary, cache) -> dict:

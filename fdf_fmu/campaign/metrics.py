@@ -470,6 +470,28 @@ def small_fault_table(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def detectability_table(df: pd.DataFrame) -> pd.DataFrame:
+    """Per group and Z, excited single faults split by the filter's own
+    ``detectable_degree`` of the damaged surface (the smallest from the onset on,
+    ``fault_detectable_degree``): ``Z`` at least that degree (``above``) or below it,
+    with the detected count and rate of each: an honest output detects few of the
+    second."""
+    if "fault_detectable_degree" not in df:
+        return pd.DataFrame()
+    s = _single(df)
+    s = s[s["excitation_time"].notna() & s["fault_detectable_degree"].notna()]
+    rows = []
+    for (g, z), d in s.groupby(["group", "fault_degree"], sort=False):
+        above = d["fault_degree"] >= d["fault_detectable_degree"]
+        row = {"group": g, "fault_degree": z, "runs": len(d)}
+        for tag, part in (("above", d[above]), ("below", d[~above])):
+            row[f"{tag}_runs"] = len(part)
+            row[f"{tag}_detected"] = int(part["detected"].sum())
+            row[f"{tag}_rate"] = part["detected"].mean() if len(part) else np.nan
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def smallest_isolated_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per group and surface, over the single-fault ``Z`` values flown: the smallest
     ``Z`` from which every excited run, at that and every larger ``Z``, is isolated

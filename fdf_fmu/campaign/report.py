@@ -536,6 +536,7 @@ def group_tables(df: pd.DataFrame, campaign: Campaign) -> dict:
     """The per-group tables of the issue-11 targets (calibrated stage, the first
     threshold mode): ``false_alarms``, ``single_faults``, ``double_faults``,
     ``outcomes``, ``coverage``, ``efficiency``, ``small_faults``, ``physical_limit``,
+    ``detectability``,
     ``smallest_isolated``."""
     d = df[(df["stage"] == "calibrated") & (df["threshold_mode"] == campaign.thresholds[0])]
     if "diagnosis" not in d:
@@ -546,6 +547,7 @@ def group_tables(df: pd.DataFrame, campaign: Campaign) -> dict:
             "coverage": M.coverage_table(d), "efficiency": efficiency_table(d, campaign),
             "small_faults": M.small_fault_table(d),
             "physical_limit": physical_limit_table(d, campaign),
+            "detectability": M.detectability_table(d),
             "smallest_isolated": M.smallest_isolated_table(d)}
 
 
@@ -577,6 +579,12 @@ _GROUP_TABLE_TEXT = {
                       "(window_bias_robust); and the median smallest Z at SNR 4. SNR 4 is the issue's "
                       "yardstick, so the share estimates the P_D of an efficient detector "
                       "(not a strict ceiling).",
+    "detectability": "The filter's own detectable_degree output against the truth: excited "
+                     "single faults whose Z is at least the damaged surface's smallest "
+                     "detectable degree from the onset on (above_*) or below it (below_*), "
+                     "and how many of each were detected. The output is the degree whose "
+                     "noise-free evidence reaches the threshold: the edge of the test, "
+                     "seldom detected below it.",
     "smallest_isolated": "The smallest Z from which every flown Z is isolated in all seeds "
                          "(target ≤ 0.02; only the flown grid values can be found).",
 }

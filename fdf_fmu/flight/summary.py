@@ -27,7 +27,7 @@ class FlightResult:
 RECORDED_SIGNALS = ("residual", "residual_coordinate", "residual_measure", "threshold", "alarm",
              "purity", "input_measure", "fault_detected", "isolated_surface", "fault_degree",
              "fault_degree_std", "fault_degree_status", "fault_degree_paper", "diagnosis",
-             "damaged", "candidate")
+             "damaged", "candidate", "detectable_degree")
 
 #: A fault named: single, double or ambiguous (``diagnosis`` 1-3); 4 is model mismatch.
 _NAMED = (1, 2, 3)
@@ -76,6 +76,9 @@ class FlightSummary:
         self.degree_stds = np.full((B, len(surfaces)), np.nan)
         self.statuses = np.zeros((B, len(surfaces)), int)
         self.wrong_valid_ever = np.zeros(B, bool)
+        # the smallest detectable degree of every surface from the first onset on (the
+        # whole flight when fault-free): what damage the flight could have revealed
+        self.detectable = np.full((B, len(surfaces)), np.inf)
         self.first_alarm_pre = np.full(B, np.nan)
         self.first_alarm_post = np.full(B, np.nan)
         self.max_ratio_pre = np.zeros(B)
@@ -117,6 +120,11 @@ class FlightSummary:
         self.degrees, self.degree_stds = o.fault_degree, o.fault_degree_std
         self.statuses = o.fault_degree_status
         self.wrong_valid_ever |= (o.damaged & self.wrong & (o.fault_degree_status == 2)).any(axis=1)
+        d = getattr(o, "detectable_degree", None)  # an older FMU's outputs have none
+        if d is not None:
+            after = (tk >= self.onset) | ~np.isfinite(self.onset)
+            self.detectable = np.where(after[:, None], np.fmin(self.detectable, d),
+                                       self.detectable)
 
     def update(self, k, o):
         tk = self.t[k]
@@ -200,6 +208,8 @@ class FlightSummary:
             "degree_stds": {nm: f(self.degree_stds[b, self.surfaces.index(nm)]) for nm in damaged},
             "degree_statuses": {nm: int(self.statuses[b, self.surfaces.index(nm)])
                                 for nm in damaged},
+            "detectable_degrees": {nm: f(self.detectable[b, i])
+                                   for i, nm in enumerate(self.surfaces)},
             "all_damage_named": bool(faulty and set(damaged) == set(damage)),
             "wrong_surface_valid": bool(self.wrong_valid_ever[b]),
             "isolated_surface": self.surfaces[iso - 1] if iso else None,

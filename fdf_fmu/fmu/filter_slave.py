@@ -141,12 +141,13 @@ class _PublishPlan:
 
     The kernel's per-surface arrays are in bank order; the contract numbers surfaces as
     the model's inputs.  The step's Real outputs are gathered from one float vector
-    ``[measure, threshold, degree, std, paper, purity (bank order), residual, 0, -1]``
+    ``[measure, threshold, degree, std, paper, detectable, purity (bank order), residual,
+    0, -1]``
     (the last two: fill values of unmonitored surfaces) with one index array, and
     written as slices of consecutive value references."""
 
     REAL_SOURCES = ("residual_measure", "threshold", "fault_degree", "fault_degree_std",
-                    "fault_degree_paper", "purity")
+                    "fault_degree_paper", "detectable_degree", "purity")
 
     def __init__(self, interface, q: int, n_residuals: int, no_estimate: float):
         order = interface.order
@@ -170,7 +171,7 @@ class _PublishPlan:
                 self.slices[-1] = (self.slices[-1][0], self.slices[-1][1], pos + 1)
             else:
                 self.slices.append((vr, pos, pos + 1))
-        self.degrees = slice(2 * q, 5 * q)  # NaN -> no_estimate there
+        self.degrees = slice(2 * q, 6 * q)  # NaN -> no_estimate there
         self.no_estimate = no_estimate
         self.fill = np.array([0.0, -1.0])
         self.codes = order.codes.tolist()  # kernel isolated_surface -> the contract's
@@ -190,8 +191,9 @@ class _PublishPlan:
         """The Real outputs in value-reference order, and whether a measure, threshold or
         residual is NaN (a numerical failure the kernel should have refused)."""
         v = np.concatenate((out.residual_measure, out.threshold, out.fault_degree,
-                            out.fault_degree_std, out.fault_degree_paper, out.purity,
-                            out.residual, self.fill), dtype=float)
+                            out.fault_degree_std, out.fault_degree_paper,
+                            out.detectable_degree, out.purity, out.residual, self.fill),
+                           dtype=float)
         d = v[self.degrees]
         d[np.isnan(d)] = self.no_estimate
         reals = v[self.index].tolist()

@@ -133,6 +133,12 @@ SURFACE_OUTPUTS = (
     ("candidate", "Boolean", False, None,
      "True while '{surface}' is among the surfaces an ambiguous diagnosis (3) cannot "
      "tell apart"),
+    ("detectable_degree", "Real", NO_ESTIMATE, "1",
+     "Smallest damage degree of '{surface}' that the data of the diagnosis windows "
+     "would reveal: the degree whose noise-free evidence in the best window reaches the "
+     "diagnosis threshold (smaller damage is seldom named); a nominal diagnosis says "
+     "nothing of smaller damage; "
+     f"{NO_ESTIMATE:g} while no evaluated window has moved the surface"),
 )
 
 #: ``diagnosis`` values.
@@ -141,7 +147,7 @@ DIAGNOSIS_MEANING = ("nominal", "single fault", "double fault", "ambiguous",
 
 #: Outputs whose sentinel is mapped to NaN by :func:`decode_outputs`.
 SENTINEL_OUTPUTS = {"fault_degree": NO_ESTIMATE, "fault_degree_std": NO_ESTIMATE,
-                    "fault_degree_paper": NO_ESTIMATE, "detection_time": NOT_DETECTED,
+                    "fault_degree_paper": NO_ESTIMATE, "detectable_degree": NO_ESTIMATE, "detection_time": NOT_DETECTED,
                     "isolation_time": NOT_DETECTED}
 
 #: Scalar outputs recorded by the masters (``error_message`` is not recorded).
@@ -398,6 +404,7 @@ class FilterOutputs:
     candidate: np.ndarray
     diagnosis: np.ndarray
     rejected_samples: np.ndarray
+    detectable_degree: np.ndarray
 
     def step(self, k: int) -> "FilterOutputs":
         """Step ``k`` with a leading batch axis of one (what a flight summary reads)."""

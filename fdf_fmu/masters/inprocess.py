@@ -23,7 +23,7 @@ def run_scenario(sc: Scenario, detector: Detector) -> FlightResult:
 _FILL = {"residual_coordinate": 0.0, "residual_measure": 0.0, "threshold": 0.0,
          "alarm": False, "purity": 0.0, "fault_degree": np.nan, "fault_degree_std": np.nan,
          "fault_degree_status": 0, "fault_degree_paper": np.nan, "damaged": False,
-         "candidate": False}
+         "candidate": False, "detectable_degree": np.nan}
 
 
 def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=None):

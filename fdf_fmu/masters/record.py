@@ -21,7 +21,8 @@ __all__ = ["FMU_SIGNALS", "RECORDED_TYPES", "recorded_outputs", "flight_result",
 #: Signals every master records and the comparisons check.
 FMU_SIGNALS = ("residual", "residual_measure", "threshold", "alarm", "purity", "input_measure",
                "fault_detected", "isolated_surface", "fault_degree", "fault_degree_std",
-               "fault_degree_status", "fault_degree_paper", "diagnosis", "damaged", "candidate")
+               "fault_degree_status", "fault_degree_paper", "diagnosis", "damaged", "candidate",
+               "detectable_degree")
 
 
 #: The output types a master records every step; ``error_message`` (a String) is read

@@ -331,6 +331,8 @@ class DiagnosisState:
         ``X_j`` (:func:`_shared_rows`) and the free-response rows
     blk_pi : (B, na, na)  ``Π_j``: the error transition from the block's start
     degree, std : (B, q)  the adopted hypothesis's degrees at the last evaluation
+    detectable : (B, q)  each surface's detectable degree at the last evaluation
+        (:func:`detectable_degrees`; nan while no evaluated window has moved it)
     energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
         outputs in every window, the estimation window and the current block
     prev_u : (B, m_u)  the previous step's inputs (for the input-lag signatures)
@@ -339,7 +341,8 @@ class DiagnosisState:
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
                  "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
-                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi")
+                 "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi",
+                 "detectable")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -363,7 +366,8 @@ class DiagnosisState:
                    degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
                    energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B),
                    blk_ff=np.zeros((B, na, na)),
-                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy())
+                   blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy(),
+                   detectable=np.full((B, dm.q), np.nan))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -389,6 +393,7 @@ class DiagnosisStep:
     code : (B,) int
     damaged, candidate : (B, q) bool
     degree, std : (B, q)  degrees of the damaged surfaces (nan elsewhere)
+    detectable : (B, q)  every surface's detectable degree (:func:`detectable_degrees`)
     est_time : (B,)  length of the estimation window (s)
     score : (B,) or None
         Best admissible score of the deciding window (0 if none), at an evaluation step;
@@ -401,7 +406,7 @@ class DiagnosisStep:
     """
 
     __slots__ = ("state", "code", "damaged", "candidate", "degree", "std", "est_time",
-                 "score", "fit", "checksum")
+                 "score", "fit", "checksum", "detectable")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -449,7 +454,7 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
         checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
-                         score=score, fit=fit, checksum=checksum)
+                         score=score, fit=fit, checksum=checksum, detectable=new.detectable)
 
 
 def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
@@ -460,7 +465,7 @@ def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
     return DiagnosisStep(state=prev, code=prev.code, damaged=none, candidate=prev.candidate,
                          degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
                          est_time=prev.est_age * dm.h, score=None, fit=None,
-                         checksum=np.zeros(B))
+                         checksum=np.zeros(B), detectable=np.full((B, dm.q), np.nan))
 
 
 def _flush(dm, st: DiagnosisState) -> dict:
@@ -525,6 +530,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new = dict(kw)
     new.update(flushed)
     new.update(dec)
+    new["detectable"] = outcome["detectable"]
     new = _restart_expired(dm, new)
     if np.count_nonzero(new["hyp"]):
         # one elimination of the estimation window (kept by the pairs' revision) serves
@@ -891,7 +897,23 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None],
-            "holds": holds}
+            "holds": holds, "detectable": detectable_degrees(s, Ms, inflate, eligible)}
+
+
+def detectable_degrees(s, Ms, inflate, eligible):
+    """Each surface's *detectable degree* (B, q): the smallest damage whose evidence in
+    the best evaluated window, without noise, reaches ``diagnosis_threshold``,
+    ``Z² M_ii / (1 + κ² E) = threshold`` (``M_ii``: the surface's signature energy once
+    the nuisances are eliminated), and at least ``degree_floor``, below which no damage
+    is named.  It is the edge of the window's test: a smaller damage is seldom named, a
+    larger one more often the larger it is (the confirmation and the noise decide near
+    it); a flight that has not moved a surface enough says nothing of its smaller
+    damage.  nan where no evaluated window has moved it."""
+    dM = np.diagonal(Ms, axis1=-2, axis2=-1)  # (B, M, q)
+    seen = eligible[..., None] & (dM > ENERGY_FLOOR)
+    z2 = s.diagnosis_threshold * inflate[..., None] / np.where(seen, dM, 1.0)
+    z2 = np.min(np.where(seen, z2, np.inf), axis=1)
+    return np.where(np.isfinite(z2), np.maximum(np.sqrt(z2), s.degree_floor), np.nan)
 
 
 def _rival_pairs(dm, s, evidence, best, top):

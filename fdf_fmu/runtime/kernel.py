@@ -111,6 +111,11 @@ class StepOutput:
     fault_degree_status : ndarray of int, (q,)
         0 not estimating, 1 estimating (not enough data yet), 2 valid, 3 valid
         but outside [0, 1] (the data contradict the damage model).
+    detectable_degree : ndarray, (q,)
+        The smallest damage of each surface that the diagnosis windows' data would reveal
+        (:func:`~.diagnosis.detectable_degrees`), held between evaluations; nan while no
+        evaluated window has moved the surface.  A nominal diagnosis says nothing of a
+        surface's damage below it.
     fault_degree_paper : ndarray, (q,)
         The seed's eq. 20, ``‖r(t) - r(t_df)‖ / ‖r_ref(t)‖``, for the surface the seed's
         latched isolation chose (see ``seed_isolated_surface``), for comparison.
@@ -158,6 +163,7 @@ class StepOutput:
     seed_isolated_surface: int | np.ndarray = 0
     diagnosis_score: float | np.ndarray = np.nan
     diagnosis_fit: float | np.ndarray = np.nan
+    detectable_degree: np.ndarray | None = None
     bank_input: np.ndarray | None = None
     bank_output: np.ndarray | None = None
     bank_correction: np.ndarray | None = None
@@ -283,7 +289,7 @@ class _Step:
             fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
             candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
             diagnosis_score=_or_nan(g.score, g.code)[b], diagnosis_fit=_or_nan(g.fit, g.code)[b],
-            bank_input=self.bank_u[b], bank_output=self.bank_y[b],
+            detectable_degree=g.detectable[b], bank_input=self.bank_u[b], bank_output=self.bank_y[b],
             bank_correction=self.bank_c[b], rejected=rejected)
 
 
@@ -945,7 +951,7 @@ def _rejected_output(res: _Step, prev: KernelState, rejected, members) -> StepOu
         seed_isolated_surface=np.where(rejected, prev.isolated, o.seed_isolated_surface),
         diagnosis_score=nan_rows(np.asarray(o.diagnosis_score, float)),
         diagnosis_fit=nan_rows(np.asarray(o.diagnosis_fit, float)),
-        bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
+        detectable_degree=np.where(col, pd.detectable, o.detectable_degree), bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
         bank_correction=nan_rows(o.bank_correction), rejected=rejected)
 
 
@@ -1009,6 +1015,10 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
         ok = np.isnan(a) | (np.isfinite(a) & (a >= 0))
         if not np.all(ok):
             bad(k, float(a[~ok][0]), "must be nan or finite and >= 0")
+    a = f["dg_detectable"]
+    ok = np.isnan(a) | (np.isfinite(a) & (a > 0))
+    if not np.all(ok):
+        bad("dg_detectable", float(a[~ok][0]), "must be nan or finite and > 0")
 
 
 def _check_hypothesis(code, hyp, code_name, hyp_name, q, n_hyp, bad) -> None:

@@ -35,7 +35,7 @@ void fdf_reset(FdfState *st)
     for (i = 0; i < FDF_NA; i++)
         st->dg_est_psi[i * FDF_NA + i] = st->dg_blk_pi[i * FDF_NA + i] = 1.0;
     for (i = 0; i < FDF_Q; i++)
-        st->dg_degree[i] = st->dg_std[i] = NAN;
+        st->dg_degree[i] = st->dg_std[i] = st->dg_detectable[i] = NAN;
 }
 
 /* The moving mean squares S' = beta S + (1 - beta) (squared tail), as the kernel's

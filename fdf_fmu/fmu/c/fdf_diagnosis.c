@@ -198,6 +198,7 @@ typedef struct {
     double scores[H1];           /* every hypothesis' score in the deciding window */
     double ratio[FDF_NW][H1];    /* RSS/dof of every hypothesis in every window */
     int holds[H1];               /* admissible and consistent in the judging window */
+    double detectable[FDF_Q];    /* detectable degrees (NAN: no window moved it) */
 } Outcome;
 
 /* runtime/diagnosis.py consistency_bound (and chi2_bound): of a window of age samples */
@@ -223,7 +224,7 @@ static int argmax(const double *x, int n)
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
                           double energy, double *score, double *evidence, int *consistent,
-                          double *ratio, int *tied, double *rss0, double *n_eff)
+                          double *ratio, int *tied, double *rss0, double *n_eff, double *dM)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
@@ -236,10 +237,14 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         }
         for (h = 0; h < FDF_DG_NPAIR; h++)
             tied[h] = 0;
+        for (h = 0; h < FDF_Q; h++)
+            dM[h] = 0.0;
         *rss0 = *n_eff = NAN;
         return;
     }
     eliminate(gram, Ms, ms, rss0, n_eff);
+    for (h = 0; h < FDF_Q; h++)
+        dM[h] = Ms[h * FDF_Q + h];
     hypothesis_fits(Ms, ms, lam, Z, V, tied);
     for (h = 0; h < H1; h++) {
         int size = fdf_dg_size[h];
@@ -288,12 +293,30 @@ static int parsimonious(const int *close)
 struct FdfEvaluationWork {
     Outcome out;
     double score[FDF_NW][H1], evidence[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW];
-    double best_score[FDF_NW], fitting[FDF_NW];
+    double best_score[FDF_NW], fitting[FDF_NW], dM[FDF_NW][FDF_Q];
     int consistent[FDF_NW][H1], best[FDF_NW], eligible[FDF_NW];
     int tied[FDF_NW][FDF_DG_NPAIR + 1];
 };
 
 size_t fdf_evaluation_work_size(void) { return sizeof(FdfEvaluationWork); }
+
+/* Each surface's detectable degree: the smallest damage whose noise-free evidence in
+ * the best evaluated window reaches the threshold, at least degree_floor; NAN where no
+ * evaluated window moved the surface (runtime/diagnosis.py detectable_degrees). */
+static void detectable_degrees(const double *s, double (*dM)[FDF_Q], const double *energy,
+                               const int *eligible, double *detectable)
+{
+    double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
+    int w, k;
+    for (k = 0; k < FDF_Q; k++) {
+        double z2 = HUGE_VAL;
+        for (w = 0; w < FDF_NW; w++)
+            if (eligible[w] && dM[w][k] > FDF_DG_ENERGY_FLOOR)
+                z2 = fmin(z2, s[FDF_P_DIAGNOSIS_THRESHOLD]
+                              * (1.0 + kappa * kappa * energy[w]) / dM[w][k]);
+        detectable[k] = isfinite(z2) ? fmax(sqrt(z2), s[FDF_P_DEGREE_FLOOR]) : NAN;
+    }
+}
 
 static void windows_outcome(const double *s, const FdfState *st, double min_steps,
                             FdfEvaluationWork *work)
@@ -311,7 +334,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
         eligible[w] = age[w] >= min_steps;
         window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
                       evidence[w], consistent[w], out->ratio[w], tied[w], &rss0[w],
-                      &n_eff[w]);
+                      &n_eff[w], work->dM[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -381,6 +404,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     }
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
     out->score = isfinite(top) ? top : 0.0;
+    detectable_degrees(s, work->dM, st->dg_energy, eligible, out->detectable);
     if (!eligible[oldest])
         out->fit = NAN;
     else if (fault)
@@ -856,6 +880,7 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     flush(next);
     windows_outcome(s, next, min_steps, work);
     adopt(prev, next, out, prev->t, step->h);
+    memcpy(next->dg_detectable, out->detectable, sizeof next->dg_detectable);
     restart_expired(next);
     if (next->dg_hyp != 0) {
         /* one elimination of the estimation window (kept by the pairs' revision) serves
@@ -1021,6 +1046,11 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
     if (st->dg_est_age < 0 || st->dg_est_age > FDF_DG_MAX_AGE)
         return snprintf(why, size, fmt, "dg_est_age", (double)st->dg_est_age,
                         "must be a sample count in 0..2^30"), 1;
+    for (k = 0; k < FDF_Q; k++)
+        if (!(isnan(st->dg_detectable[k])
+              || (isfinite(st->dg_detectable[k]) && st->dg_detectable[k] > 0)))
+            return snprintf(why, size, fmt, "dg_detectable", st->dg_detectable[k],
+                            "must be nan or finite and > 0"), 1;
     for (k = 0; k < FDF_NW; k++) {  /* a window not started counts down to its start */
         int first = -(FDF_DG_START_STEPS + k * FDF_DG_SPACING_STEPS);
         if (st->dg_age[k] < first || st->dg_age[k] >= FDF_DG_WINDOW_STEPS) {

@@ -77,6 +77,7 @@ typedef struct {
                                                  * block's start (identity when empty) */
     double dg_prev_u[FDF_MU];                   /* the previous step's inputs */
     double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
+    double dg_detectable[FDF_Q];                /* detectable degrees, same (NAN: none) */
     double dg_est_energy, dg_blk_energy;        /* whitened energy of the predicted y */
     double dg_decided_time, dg_pend_time, dg_detection_time; /* NAN: never */
     double act[FDF_NACT_ALLOC];                 /* actuator states (inputs: commands) */

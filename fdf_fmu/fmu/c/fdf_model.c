@@ -206,6 +206,7 @@ static void publish(GlueModel *m, const FdfStep *st)
         v[FDF_VR_PURITY + i] = st->purity[c];
         v[FDF_VR_DAMAGED + i] = st->damaged[c];
         v[FDF_VR_CANDIDATE + i] = k->dg_candidate[c];
+        v[FDF_VR_DETECTABLE_DEGREE + i] = or_sentinel(k->dg_detectable[c], FDF_NO_ESTIMATE);
     }
     v[FDF_VR_INPUT_MEASURE] = st->input_measure;
     /* hypotheses 1..q are the single surfaces (bank order) */
