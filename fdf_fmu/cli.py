@@ -394,10 +394,7 @@ def _cmd_cosim(args) -> int:
     _claim_outputs(args, stem)
     _check_output_folder(args.fmu_dir, "--fmu-dir")
     fmus = build_fmus(det, sc.step_size, args.fmu_dir, reuse=True,
-                      log=lambda msg: _info(args, msg))
-    if args.filter == "native":
-        _info(args, f"building the native filter FMU into {args.fmu_dir}/")
-        fmus = FMUPaths(fmus.plant, _native_fmu(det, sc.step_size, args.fmu_dir))
+                      log=lambda msg: _info(args, msg), native=args.filter == "native")
     res = run_cosim(sc, det, fmus=FMUPaths(fmus.plant, fmus.filter),
                     plant_interface="ModelExchange" if args.plant == "me" else "CoSimulation")
     _check_flight(det, sc, "cosim", res)

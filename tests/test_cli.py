@@ -473,3 +473,23 @@ def test_cosim_keeps_the_fmus_a_build_would_reproduce(tmp_path, capsys):
     assert main(base + ["--out", str(tmp_path / "c"), "--step", "0.02"]) == 0
     other = capsys.readouterr().out
     assert f"building {filt}" in other and f"using {plant} (up to date)" in other
+
+
+def test_cosim_keeps_a_native_build_for_more_steps(tmp_path, capsys):
+    """``cosim --filter native`` keeps a native FMU that ships its step among others
+    (``build --step 0.01,0.02``: a user's build, never downgraded to one step), builds
+    no pythonfmu filter it does not use, and rebuilds a native FMU that lacks the step."""
+    fmu_dir = tmp_path / "d"
+    assert main(["build", "--step", "0.01,0.02", "--out", str(fmu_dir)]) == 0
+    native = fmu_dir / "FaultDetectionFilterNative.fmu"
+    stamp = native.stat().st_mtime_ns
+    capsys.readouterr()
+    base = ["cosim", "--filter", "native", "--fault", "rudder", "--degree", "0.3",
+            "--manoeuvre", "rudder_doublet", "--duration", "2", "--at", "1",
+            "--fmu-dir", str(fmu_dir), "--force"]
+    assert main(base + ["--out", str(tmp_path / "a"), "--step", "0.02"]) == 0
+    out = capsys.readouterr().out
+    assert f"using {native} (up to date)" in out and native.stat().st_mtime_ns == stamp
+    assert "FaultDetectionFilter.fmu" not in out
+    assert main(base + ["--out", str(tmp_path / "b"), "--step", "0.005"]) == 0
+    assert f"building {native}" in capsys.readouterr().out

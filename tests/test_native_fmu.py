@@ -552,17 +552,19 @@ def test_other_step_sizes_are_refused_naming_the_allowed_ones(native):
         inst.close()
 
 
-def test_bad_samples_are_discarded_and_bad_parameters_refused(native):
-    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK
+def test_bad_samples_are_skipped_with_a_warning_and_bad_parameters_refused(native):
+    """A sample it cannot use is skipped (the step done without it) with fmi2Warning, so
+    a master goes on; a refused parameter makes doStep fmi2Discard until it is set."""
+    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK, WARNING
     inst = _instance(native)
     try:
         u = [inst.vr[f"u[{j}]"] for j in range(1, 6)]
         y = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
         inst.call("setReal", u + y, [0.0] * 9 + [float("nan")])
-        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert inst.status("doStep", 0.0, H) == WARNING
         assert "y[5]" in inst.log_text() and "finite" in inst.log_text()
         inst.call("setReal", u + y, [4.0] + [0.0] * 9)  # u[1] outside [-pi, pi]
-        assert inst.status("doStep", H, H) == DISCARD
+        assert inst.status("doStep", H, H) == WARNING
         assert "plausible range" in inst.log_text()
         assert inst.read({"Integer": [v for v in inst.md.modelVariables
                                       if v.name == "rejected_samples"]}) == {"rejected_samples": 2}
@@ -619,8 +621,23 @@ def test_damaged_state_bytes_are_refused(native):
         inst.close()
 
 
+def test_a_minimum_window_longer_than_the_window_is_refused(native):
+    """A start value that would leave every flight nominal (no window ever evaluated):
+    fmi2Error naming it and its value, as the kernel refuses it; a user found it
+    accepted, every step fmi2OK and the fault never named."""
+    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance
+    inst = FmuInstance(native["fmu"], "native")
+    try:
+        inst.call("setupExperiment", None, 0.0)
+        inst.call("enterInitializationMode")
+        assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [3600.0]) == ERROR
+        assert "no window would ever be evaluated" in inst.log_text() and "3600" in inst.log_text()
+    finally:
+        inst.close()
+
+
 def test_skipped_samples_continue_as_the_kernels_skip(native, detector):
-    """Samples refused by the FMU (fmi2Discard) are predicted over as the kernel's skip()
+    """Samples refused by the FMU (fmi2Warning) are predicted over as the kernel's skip()
     does (the diagnosis's block goes to the windows first, then the open-loop step): the
     decisions and degrees that follow agree with the kernel's."""
     from fdf_fmu.flight import paper_scenario
@@ -657,7 +674,7 @@ def test_skipped_samples_of_a_commands_model_continue_as_the_kernels_skip(comman
 def _skips_agree(built, det, scenario, residuals=False) -> set:
     """Fly the first 7.5 s of ``scenario`` through the built FMU with three samples
     refused, against the kernel with skip(); the diagnosis codes seen."""
-    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    from fdf_fmu.masters.fmpy_host import OK, WARNING
     from fdf_fmu.runtime import DetectorKernel
     U, Y, _ = _flights(det, [scenario])
     U, Y = U[0, :750], Y[0, :750]
@@ -679,7 +696,7 @@ def _skips_agree(built, det, scenario, residuals=False) -> set:
             inst.call("setReal", vin, list(U[k]) + list(y))
             status = inst.status("doStep", k * H, H)
             if k in bad:
-                assert status == DISCARD
+                assert status == WARNING
                 kernel.skip(U[k], H)
                 continue
             assert status == OK
@@ -1147,17 +1164,17 @@ def test_a_forged_state_whose_hypothesis_contradicts_its_code_is_refused(native,
         inst.close()
 
 
-def test_status_queries_after_a_discarded_step_keep_the_filter_usable(native):
-    """FMI 2.0 (4.2.3) lets a master ask fmi2Terminated after a discarded step (the FMU
-    Compliance Checker does on every one): it is answered, a status the FMU does not
+def test_status_queries_after_a_refused_step_keep_the_filter_usable(native):
+    """FMI 2.0 (4.2.3) lets a master ask fmi2Terminated after a step that was not OK (the
+    FMU Compliance Checker does on every one): it is answered, a status the FMU does not
     have is fmi2Discard, and neither puts the filter in the error state."""
     from fmpy.fmi2 import fmi2DoStepStatus, fmi2PendingStatus, fmi2Terminated
-    from fdf_fmu.masters.fmpy_host import DISCARD, OK
+    from fdf_fmu.masters.fmpy_host import DISCARD, OK, WARNING
     inst = _instance(native)
     try:
         vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
         inst.call("setReal", vin, [0.0] * 9 + [float("nan")])
-        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert inst.status("doStep", 0.0, H) == WARNING
         assert inst.call("getBooleanStatus", fmi2Terminated) is False
         assert inst.status("getStatus", fmi2DoStepStatus) == DISCARD
         assert inst.status("getStringStatus", fmi2PendingStatus) == DISCARD
@@ -1190,7 +1207,7 @@ def test_a_refused_set_sets_none_of_its_values(native):
 def test_debug_logging_follows_its_categories(native):
     """fmi2SetDebugLogging (FMI 2.0, 2.1.5): on with categories, only those (fmi2Error
     messages always); on without, all; an unknown category is refused by name."""
-    from fdf_fmu.masters.fmpy_host import DISCARD, ERROR
+    from fdf_fmu.masters.fmpy_host import ERROR, WARNING
     inst = _instance(native)
     try:
         vin = [inst.vr[f"u[{j}]"] for j in range(1, 6)] + [inst.vr[f"y[{j}]"] for j in range(1, 6)]
@@ -1198,12 +1215,12 @@ def test_debug_logging_follows_its_categories(native):
         inst.call("setDebugLogging", True, ["logStatusError"])
         inst.call("setReal", vin, nan)
         n = len(inst.messages)
-        assert inst.status("doStep", 0.0, H) == DISCARD
-        assert len(inst.messages) == n  # the discard not logged
+        assert inst.status("doStep", 0.0, H) == WARNING
+        assert len(inst.messages) == n  # the warning not logged
         assert "y[5]" in inst.get_string("error_message")  # but still said
         inst.call("setDebugLogging", True, [])
-        assert inst.status("doStep", H, H) == DISCARD
-        assert inst.messages[-1][1] == "logStatusDiscard"
+        assert inst.status("doStep", H, H) == WARNING
+        assert inst.messages[-1][1] == "logStatusWarning"
         assert inst.status("setDebugLogging", True, ["logEverything"]) == ERROR
         assert inst.messages[-1][1] == "logStatusError" and "'logEverything'" in inst.messages[-1][2]
     finally:

@@ -463,3 +463,16 @@ def test_variable_steps_near_the_design_reuse_its_gains_and_stay_exact(detector,
     i = list(kern.surface_names).index("left_horizontal_tail")
     assert out.isolated_surface == i + 1 and 5.0 <= out.detection_time <= 5.3
     assert abs(out.fault_degree[i] - 0.2) <= 1e-6  # noise-free: exact to the model
+
+
+@pytest.mark.parametrize("name, value, message", [
+    ("diagnosis_min_window", 3600.0, "no window would ever be evaluated"),
+    ("diagnosis_interval", 3.0, "evaluated less often than they restart")])
+def test_settings_that_would_silence_the_diagnosis_are_refused_by_name(name, value, message):
+    """A minimum window or an evaluation interval longer than the diagnosis window
+    would leave every flight nominal (a user found the interval accepted at its
+    declared maximum): refused naming the setting and its value."""
+    from dataclasses import replace
+    s = replace(DetectorSettings(), **{name: value})
+    with pytest.raises(KernelInputError, match=f"{name} = {value!r} s.*{message}"):
+        s.validate()

@@ -46,6 +46,7 @@ import re
 import shutil
 import subprocess
 import tempfile
+import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -56,8 +57,8 @@ from . import packaging
 from ..runtime.settings import DIAGNOSIS_STRUCTURE
 from .interface import GLUE_LOG_CATEGORIES, NO_ESTIMATE, NOT_DETECTED, filter_interface
 
-__all__ = ["build_native_fmu", "NativeBuildError", "NATIVE_IDENTIFIER", "NATIVE_SOURCES",
-           "native_platforms"]
+__all__ = ["build_native_fmu", "native_fmu_is_current", "NativeBuildError",
+           "NATIVE_IDENTIFIER", "NATIVE_SOURCES", "native_platforms"]
 
 NATIVE_IDENTIFIER = "FaultDetectionFilterNative"
 #: The generic C files, in ``fdf_fmu/fmu/c``.
@@ -518,6 +519,48 @@ def _sources(des: _Design, identifier: str, guid: str) -> dict[str, bytes]:
     return files
 
 
+#: The build's own record in the FMU: the shipped step sizes (what a reuse must know).
+BUILD_RECORD = "resources/native_build.json"
+
+
+def _source_names() -> list[str]:
+    return sorted([*NATIVE_SOURCES, "glue_config.h", "filter_config.h", "filter_data.c"])
+
+
+def _guid(des: _Design, model_identifier: str) -> str:
+    """The GUID: a digest of the sources and the model description with the GUID left
+    out, and of the generator's version (what the FMU does, not when it was built)."""
+    placeholder, names = packaging.GUID_PLACEHOLDER, _source_names()
+    draft = {f"sources/{n}": b for n, b in _sources(des, model_identifier, placeholder).items()}
+    draft["modelDescription.xml"] = _model_description(des, model_identifier, placeholder, names)
+    return packaging.content_guid({**draft, "generator": _GENERATOR_VERSION.encode()})
+
+
+def native_fmu_is_current(spec_at, path, *, step_size: float | None = None,
+                          model_identifier: str = NATIVE_IDENTIFIER) -> bool:
+    """Whether the native FMU at ``path`` is what :func:`build_native_fmu` builds for the
+    steps it ships (read from its build record), one of them ``step_size`` when given,
+    with this platform's binary: a build for more steps that include it serves too.
+    ``spec_at(h)`` is the JSON-ready spec designed at step ``h`` (the build's is at its
+    first step).  False for a missing, unreadable or foreign file."""
+    from fmpy import read_model_description
+    try:
+        with zipfile.ZipFile(path) as zf:
+            steps = json.loads(zf.read(BUILD_RECORD))["steps"]
+            has_binary = f"binaries/linux64/{model_identifier}.so" in zf.namelist()
+        guid = read_model_description(str(path)).guid
+    except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile):
+        return False
+    if not (has_binary and isinstance(steps, list) and steps):
+        return False
+    if step_size is not None and not any(np.isclose(h, step_size, rtol=1e-12) for h in steps):
+        return False
+    try:
+        return _guid(_design(spec_at(float(steps[0])), steps), model_identifier) == guid
+    except (NativeBuildError, KernelInputError):
+        return False
+
+
 def build_native_fmu(spec: dict, out_dir, *, steps=None, model_identifier: str = NATIVE_IDENTIFIER,
                      platforms=None) -> Path:
     """Generate, compile and pack the native filter FMU.
@@ -551,17 +594,15 @@ def build_native_fmu(spec: dict, out_dir, *, steps=None, model_identifier: str =
     if unknown:
         raise NativeBuildError(f"platforms {unknown}: choose from linux64, win64")
     des = _design(spec, steps)
-    placeholder = packaging.GUID_PLACEHOLDER
-    names = sorted([*NATIVE_SOURCES, "glue_config.h", "filter_config.h", "filter_data.c"])
-    draft = {f"sources/{n}": b for n, b in _sources(des, model_identifier, placeholder).items()}
-    draft["modelDescription.xml"] = _model_description(des, model_identifier, placeholder, names)
-    guid = packaging.content_guid({**draft, "generator": _GENERATOR_VERSION.encode()})
+    names = _source_names()
+    guid = _guid(des, model_identifier)
     sources = _sources(des, model_identifier, guid)
     files = {f"sources/{n}": b for n, b in sources.items()}
     files["sources/buildDescription.xml"] = packaging.build_description(
         model_identifier, names).encode()
     files["modelDescription.xml"] = _model_description(des, model_identifier, guid, names)
     files["documentation/index.html"] = _documentation(des, model_identifier)
+    files[BUILD_RECORD] = json.dumps({"steps": list(des.steps)}).encode()
     with tempfile.TemporaryDirectory(prefix="fdf_native_") as tmp:
         for name, data in sources.items():
             (Path(tmp) / name).write_bytes(data)

@@ -83,9 +83,13 @@ class FmuInstance:
                              + self.log_text()) from None
 
     def status(self, what: str, *args) -> int:
-        """Call ``FMU2Slave.<what>`` and return its FMI status instead of raising."""
+        """Call ``FMU2Slave.<what>`` and return its FMI status instead of raising
+        (``doStep`` through fmpy's raw ``fmi2DoStep``: its wrapper drops a warning)."""
         from fmpy.fmi1 import FMICallException
+        from fmpy.fmi2 import fmi2True
         try:
+            if what == "doStep":
+                return int(self.fmu.fmi2DoStep(self.fmu.component, *args, fmi2True))
             getattr(self.fmu, what)(*args)
             return OK
         except FMICallException as exc:

@@ -43,13 +43,17 @@ class FMUPaths:
 
 
 def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
-               filter_identifier="FaultDetectionFilter", reuse=False, log=None) -> FMUPaths:
-    """Build the plant FMU (C, ME + CS) and the filter FMU (pythonfmu, CS) for step ``h``.
+               filter_identifier="FaultDetectionFilter", reuse=False, log=None,
+               native=False) -> FMUPaths:
+    """Build the plant FMU (C, ME + CS) and the filter FMU (pythonfmu, CS; with
+    ``native``, the generated-C one) for step ``h``.
 
     With ``reuse``, an FMU already in ``out_dir`` that a build would reproduce
     (:func:`~fdf_fmu.fmu.plant.plant_fmu_is_current`,
-    :func:`~fdf_fmu.fmu.build.filter_fmu_is_current`) is kept as it is.  ``log`` is
-    told, per FMU, whether it was built or kept."""
+    :func:`~fdf_fmu.fmu.build.filter_fmu_is_current`,
+    :func:`~fdf_fmu.fmu.native.native_fmu_is_current`: a native build for more steps,
+    ``h`` among them, serves) is kept as it is.  ``log`` is told, per FMU, whether it
+    was built or kept."""
     from ..fmu import build_filter_fmu
     from ..fmu.build import filter_fmu_is_current
     from ..fmu.plant import build_plant_fmu, default_model_identifier, plant_fmu_is_current
@@ -57,13 +61,19 @@ def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     say = log or (lambda _msg: None)
-    spec = json.loads(json.dumps(build_spec(detector.model, detector.bank, detector.settings, h)))
-    filt = out / f"{filter_identifier}.fmu"
-    if reuse and filter_fmu_is_current(spec, filt, model_identifier=filter_identifier):
-        say(f"using {filt} (up to date)")
+    def spec_at(step):
+        return json.loads(json.dumps(build_spec(detector.model, detector.bank,
+                                                detector.settings, step)))
+    spec = spec_at(h)
+    if native:
+        filt = _native_filter(spec_at, h, out, reuse, say)
     else:
-        say(f"building {filt}")
-        filt = build_filter_fmu(spec, out, model_identifier=filter_identifier)
+        filt = out / f"{filter_identifier}.fmu"
+        if reuse and filter_fmu_is_current(spec, filt, model_identifier=filter_identifier):
+            say(f"using {filt} (up to date)")
+        else:
+            say(f"building {filt}")
+            filt = build_filter_fmu(spec, out, model_identifier=filter_identifier)
     plant = out / f"{plant_identifier or default_model_identifier(detector.model.name)}.fmu"
     if reuse and plant_fmu_is_current(detector.model, plant, model_identifier=plant_identifier):
         say(f"using {plant} (up to date)")
@@ -71,6 +81,16 @@ def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
         say(f"building {plant}")
         plant = build_plant_fmu(detector.model, out, model_identifier=plant_identifier)
     return FMUPaths(Path(plant), Path(filt))
+
+
+def _native_filter(spec_at, h, out, reuse, say) -> Path:
+    from ..fmu.native import NATIVE_IDENTIFIER, build_native_fmu, native_fmu_is_current
+    filt = out / f"{NATIVE_IDENTIFIER}.fmu"
+    if reuse and native_fmu_is_current(spec_at, filt, step_size=h):
+        say(f"using {filt} (up to date)")
+        return filt
+    say(f"building {filt}")
+    return build_native_fmu(spec_at(h), out, steps=[h])
 
 
 _BUILT: dict = {}

@@ -326,6 +326,12 @@ class DetectorSettings:
                 f"diagnosis_min_window = {self.diagnosis_min_window!r} s is longer than "
                 f"diagnosis_window = {self.diagnosis_window!r} s: no window would ever be "
                 "evaluated (every flight would stay nominal)")
+        if self.diagnosis_interval > self.diagnosis_window:
+            raise KernelInputError(
+                f"diagnosis_interval = {self.diagnosis_interval!r} s is longer than "
+                f"diagnosis_window = {self.diagnosis_window!r} s: the windows would be "
+                "evaluated less often than they restart, and the diagnosis would stay where "
+                "it is between evaluations")
         n = len(self.noise_power_filter)
         if n_filters is not None and n not in (0, n_filters):
             raise KernelInputError(f"noise_power_filter has {n} values, expected one per "

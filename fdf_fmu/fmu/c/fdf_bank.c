@@ -213,6 +213,12 @@ int fdf_parameter_problem(int p, double value, char *why, size_t size)
         snprintf(why, size, "%s = %.17g: the native FMU was generated for %.17g (it fixes "
                  "the diagnosis windows and observer at build); rebuild with the new value",
                  q->name, value, q->start);
+    else if (p == FDF_P_DIAGNOSIS_MIN_WINDOW
+             && value > fdf_parameters[FDF_P_DIAGNOSIS_WINDOW].start)
+        /* runtime/settings.py validate: the window is built, so its start is its value */
+        snprintf(why, size, "diagnosis_min_window = %.17g s is longer than diagnosis_window "
+                 "= %.17g s: no window would ever be evaluated (every flight would stay "
+                 "nominal)", value, fdf_parameters[FDF_P_DIAGNOSIS_WINDOW].start);
     return why[0] != '\0';
 }
 

@@ -5,11 +5,14 @@
  * the kernel).
  *
  * A doStep whose sample cannot be used (an input not finite or outside its plausible
- * range, a step that would make the state non-finite, a parameter that was refused and
- * not set again) returns fmi2Discard, as the pythonfmu FMU does: the sample is not used,
- * the filter predicts over the step without it (fdf_skip) and goes on with the next
- * one; rejected_samples counts it and error_message and the logger say why.  Every
- * other refused call is fmi2Error (fmi2_glue.c).
+ * range, a step that would make the state non-finite) returns fmi2Warning: the step is
+ * done without the sample (the filter predicts over it, fdf_skip), so the master goes on
+ * with the next one, as every FMI master does after a warning (fmi2Discard would tell it
+ * the step was not done: fmpy retries it, or stops); rejected_samples counts it and
+ * error_message and the logger say why.  A parameter that was refused and not set again
+ * returns fmi2Discard (the step is predicted over as well, and the master should set
+ * it); a sample that cannot be skipped, fmi2Error.  Every other refused call is
+ * fmi2Error (fmi2_glue.c).
  */
 
 #include <math.h>
@@ -311,8 +314,9 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     char why[GLUE_MESSAGE_SIZE], what[GLUE_MESSAGE_SIZE];
     double u[FDF_MU], y[FDF_MY];
     FdfStep step;
+    fmi2Status status;
     FdfState *next = glue_scratch(inst);  /* the step's new state */
-    int design = design_of(h), p, refused;
+    int design = design_of(h), p, refused, bad_parameter;
     memcpy(u, m->values + FDF_VR_U, sizeof u);
     memcpy(y, m->values + FDF_VR_Y, sizeof y);
     why[0] = '\0';
@@ -320,7 +324,8 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
         if (m->rejected[p])
             snprintf(why, sizeof why, "parameter %s = %.17g was rejected (set a valid value)",
                      fdf_parameters[p].name, m->rejected_value[p]);
-    refused = why[0] != '\0' || kernel_step(m, next, u, y, h, design, &step, why, sizeof why);
+    bad_parameter = why[0] != '\0';
+    refused = bad_parameter || kernel_step(m, next, u, y, h, design, &step, why, sizeof why);
     if (!refused) {
         memcpy(m->last_u, u, sizeof u);
         publish(m, &step);
@@ -341,8 +346,9 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
         glue_log(inst, fmi2Error, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
         return fmi2Error;
     }
-    glue_log(inst, fmi2Discard, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
-    return fmi2Discard;
+    status = bad_parameter ? fmi2Discard : fmi2Warning;
+    glue_log(inst, status, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
+    return status;
 }
 
 int glue_model_check(const GlueModel *m, const GlueInstance *inst, char *why, size_t size)
