@@ -857,7 +857,8 @@ def _add_calibrate_parser(sub) -> None:
                    help="a new detector with the automatic bank (also used when the model has "
                         "no detector yet)")
     p.add_argument("--noise-std", help="sensor-noise std per output, comma-separated, in the "
-                   "outputs' units (default: 0.05 deg and 0.05 deg/s)")
+                   "outputs' units (default: 0.05 deg and 0.05 deg/s; an output of another "
+                   "unit, an airspeed or a load factor, has no default: give all of them)")
     p.add_argument("--step", type=float, default=0.01,
                    help="communication step h (s) the thresholds are calibrated for (default: 0.01)")
     p.add_argument("--uncertainty", type=float, default=0.005,
@@ -875,7 +876,7 @@ def _add_calibrate_parser(sub) -> None:
                         "diagnosis threshold (default: 1e-4)")
     p.add_argument("--tail-flights", type=int, default=None, metavar="N",
                    help="fault-free flights per manoeuvre, each with its own model draw, that "
-                        "the false-alarm tail is fitted on (default: 150)")
+                        "the false-alarm tail is fitted on (default: 150, at least 25)")
     p.add_argument("--thresholds-only", action="store_true",
                    help="calibrate the seed's thresholds only and keep the detector's diagnosis "
                         "settings (the diagnosis is most of the cost)")

@@ -184,6 +184,13 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
         raise ManoeuvreError(f"{p}: the CSV covers t = {tt[0]:g} to {tt[-1]:g} s, the flight "
                              f"{t[0]:g} to {t[-1]:g} s: nothing is extrapolated (give a "
                              "--duration the CSV covers)")
+    inside = int(np.count_nonzero((tt >= t[0] - tol) & (tt <= t[-1] + tol)))
+    if inside < 3 and len(tt) > 3 * inside:
+        # a recording in milliseconds, say: the flight would fly a line between two rows
+        raise ManoeuvreError(f"{p}: the flight ({t[0]:g} to {t[-1]:g} s) spans only {inside} "
+                             f"of the CSV's {len(tt)} rows ({tt[0]:g} to {tt[-1]:g}): is its "
+                             "'time' column in seconds? (cut the CSV to the flight, or give "
+                             "a --duration that spans it)")
     return np.column_stack([np.interp(t, tt, data[c]) for c in input_names])
 
 

@@ -298,7 +298,12 @@ def test_matches_in_process_kernel_with_step_size_change(fmus, detector):
             t += h
     finally:
         inst.close()
-    assert not [m for m in inst.messages if m[0] >= WARNING]
+    # exact at every step, but the thresholds are calibrated for one: a warning, once
+    # for each other step size, naming it
+    warned = [m for m in inst.messages if m[0] >= WARNING]
+    assert kernel.settings.calibration["step_size"] == H and len(warned) == 2, warned
+    for m, h in zip(warned, (2 * H, H / 2)):
+        assert m[0] == WARNING and f"step size {h!r} s is not the step" in m[2]
 
 
 def test_start_time_offset(fmus, detector):

@@ -149,6 +149,30 @@ def test_a_recorded_flight_with_a_non_finite_command_names_the_value_and_its_tim
     assert "column 'b'" in msg and "inf at time 0.3" in msg and "2 such row(s)" in msg
 
 
+def test_a_recording_timed_in_milliseconds_is_refused_not_flown_as_a_line(tmp_path):
+    """A user's CSV with its time in ms: a 15 s flight spans 2 of its 1500 rows and would
+    fly the straight line between them (it named no fault, silently); refused with the
+    spans.  The same rows in seconds, or a coarse CSV of few rows, are flown."""
+    from fdf_fmu.manoeuvres import load_manoeuvre_csv
+    t = np.arange(0, 15.0, 0.01)
+    secs = np.arange(1500) * 0.01
+    cmd = 0.01 * np.sin(2 * np.pi * 0.5 * secs)
+    for scale, ok in ((1000.0, False), (1.0, True)):
+        p = tmp_path / f"x{scale:g}.csv"
+        p.write_text("time,a\n" + "".join(f"{scale * a:.17g},{b:.17g}\n"
+                                           for a, b in zip(secs, cmd)))
+        if ok:
+            np.testing.assert_allclose(load_manoeuvre_csv(p, t[:-1], ["a"])[:, 0], cmd[:-1],
+                                       atol=1e-15)
+            continue
+        with pytest.raises(ManoeuvreError, match=r"spans only 2 of the CSV's 1500 rows.*"
+                                                 r"in seconds"):
+            load_manoeuvre_csv(p, t[:-1], ["a"])
+    coarse = tmp_path / "coarse.csv"  # two rows for a ramp: flown
+    coarse.write_text("time,a\n0,0\n15,0.03\n")
+    assert load_manoeuvre_csv(coarse, t, ["a"])[-1, 0] == pytest.approx(0.03 * t[-1] / 15)
+
+
 @pytest.mark.parametrize("actuator", [{"time_constant": 0.03},
                                       {"natural_frequency": 30.0, "damping": 0.7}])
 def test_a_commands_model_is_bounded_and_timed_by_its_airframe(f16, actuator):

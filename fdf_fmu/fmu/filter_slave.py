@@ -134,6 +134,9 @@ _PYFMU_TYPE = {"Real": Real, "Integer": Integer, "Boolean": Boolean, "String": S
 INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = ("instantiated", "initializationMode",
                                                      "stepComplete", "terminated")
 _STATES = (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)
+#: Step sizes other than the calibration step warned about per instance (a master that
+#: changes h every step gets a few warnings, not one per step).
+MAX_STEP_WARNINGS = 8
 
 
 class _PublishPlan:
@@ -259,6 +262,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._rejected: dict[str, str] = {}
         self._failure = ""  # the first refused call: the FMI error state (module docstring)
         self._last_u = [0.0] * len(iface.vrs("u"))  # the commands of the last used sample
+        self._warned_steps: set = set()  # step sizes off the calibration step, logged
         self._checked: dict = {}  # (type, value references) validated -> (getter, inputs)
 
     def _register(self, variables) -> None:
@@ -481,6 +485,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                 self._last_u = u
                 if self._publish(out):
                     self._check_alignment(where, out, step_size)
+                    self._check_calibrated_step(where, step_size)
                     return True
                 problem = ("produced NaN in residual, residual_measure or threshold (a "
                            "numerical failure the kernel should have refused); the outputs "
@@ -493,6 +498,22 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             # FMU's fmi2Error); a bad h leaves the communication point for a retry
             self._failure = self._failure or f"{where} {problem}"
         return False
+
+    def _check_calibrated_step(self, where, step_size) -> None:
+        """A warning in the log, once per step size (the first few), when ``h`` is not the
+        step the detector was calibrated for: its thresholds do not hold there (the step
+        itself is exact: the bank is discretised for it)."""
+        settings = getattr(self._kernel, "settings", None)  # the stand-in kernel has none
+        cal_h = (getattr(settings, "calibration", None) or {}).get("step_size")
+        if not isinstance(cal_h, (int, float)) or isinstance(cal_h, bool) or \
+                math.isclose(step_size, cal_h, rel_tol=1e-6) or step_size in self._warned_steps:
+            return
+        if len(self._warned_steps) < MAX_STEP_WARNINGS:
+            self._warned_steps.add(step_size)
+            self._report(f"{where}: step size {step_size!r} s is not the step the detector "
+                         f"was calibrated for ({cal_h!r} s): its thresholds do not hold at "
+                         "this step (expect false alarms or missed faults); recalibrate with "
+                         f"'fdf-fmu calibrate --step {step_size:g}'", Fmi2Status.warning)
 
     def _alignment_monitor(self, package: str):
         """The u/y pairing check of the bundled runtime (None for a kernel without it,

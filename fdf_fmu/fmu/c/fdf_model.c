@@ -177,7 +177,7 @@ static void sample_problem(const double *u, const double *y, char *why, size_t s
         if (!(x >= fdf_lo[i] && x <= fdf_hi[i])) {
             int k = i < FDF_MU ? i : i - FDF_MU;
             snprintf(why, size, "%s[%d] (%s) is %.17g, outside its plausible range [%.17g, "
-                     "%.17g]: the sample is refused, the state is unchanged",
+                     "%.17g]: the sample is refused",
                      i < FDF_MU ? "u" : "y", k + 1,
                      i < FDF_MU ? fdf_input_names[k] : fdf_output_names[k], x, fdf_lo[i],
                      fdf_hi[i]);
@@ -271,7 +271,7 @@ static int kernel_step(GlueModel *m, FdfState *next, const double *u, const doub
     fdf_diagnosis(&m->k, next, step, u, y, evaluation_work(next));
     if (!step->finite) {
         snprintf(why, size, "numerical failure at t = %.17g: the step would make the filter "
-                 "state non-finite (u and y within range); the state is unchanged", m->k.t);
+                 "state non-finite (u and y within range)", m->k.t);
         return 1;
     }
     fdf_advance_clock(&m->k, next, h);
