@@ -673,3 +673,24 @@ def test_verify_command_exit_codes(plant, cross_check, tmp_path, capsys):
     assert len(err) == 1 and "absent" in err[0] and "does not exist" in err[0]
     assert main(["verify", str(folder), "--tolerance", "-1"]) == EXIT_USER_ERROR
     assert "--tolerance" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("tamper, needle", [
+    (lambda rows: rows[:10] + [rows[11], rows[10]] + rows[12:], "strictly increasing: row 12"),
+    (lambda rows: rows[::2], "not the StepSize"),
+    (lambda rows: rows[:len(rows) // 5], "the replay StartTime"),
+])
+def test_input_rows_off_the_replay_grid_are_refused_naming_them(plant, cross_check, tmp_path,
+                                                                tamper, needle):
+    """verify replays ``_in.csv`` at the ``_ref.opt`` grid: rows swapped, every other row
+    or a fifth of them were replayed on held or interpolated inputs and failed only as
+    'residual differs' (a user's finding); each is refused naming the rows."""
+    folder, _ = cross_check
+    bad = tmp_path / folder.name
+    shutil.copytree(folder, bad)
+    path = bad / f"{folder.name}_in.csv"
+    header, *rows = path.read_text(encoding="utf-8").splitlines()
+    path.write_text("\n".join([header, *tamper(rows)]) + "\n", encoding="utf-8")
+    with pytest.raises(CrossCheckError) as exc:
+        verify(plant.path, bad)
+    assert needle in str(exc.value) and path.name in str(exc.value), str(exc.value)

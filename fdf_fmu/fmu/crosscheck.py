@@ -191,6 +191,30 @@ def _check_columns(md, fmu_path: Path, folder: Path, name: str, inputs, ref) -> 
                               f"{absent[:5]} of {fmu_path.name}")
 
 
+def _check_input_times(path: Path, times, opts) -> None:
+    """The input rows are the communication points of ``opts``: strictly increasing,
+    ``StepSize`` apart, from ``StartTime`` to the last point before ``StopTime`` (else
+    fmpy would interpolate or hold them silently, and the replay differ for no reason
+    the comparison could name)."""
+    t = np.asarray(times, float)
+    step, start, stop = (float(opts[k]) for k in ("StepSize", "StartTime", "StopTime"))
+    tol = 1e-9 * max(1.0, abs(stop))
+    d = np.diff(t)
+    if not np.all(np.isfinite(t)) or np.any(d <= 0):
+        k = int(np.argmax(~(d > 0))) if len(d) else 0
+        raise CrossCheckError(f"{path}: 'time' must be finite and strictly increasing: row "
+                              f"{k + 2} has {t[k + 1]!r} after {t[k]!r}")
+    off = np.flatnonzero(np.abs(d - step) > tol + 1e-9 * step)
+    if off.size:
+        k = int(off[0])
+        raise CrossCheckError(f"{path}: rows {k + 1} and {k + 2} are {d[k]!r} s apart, not "
+                              f"the StepSize {step!r} s of the _ref.opt (one row per "
+                              "communication point)")
+    if abs(t[0] - start) > tol or t[-1] < stop - step - tol:
+        raise CrossCheckError(f"{path}: the rows cover t = {t[0]!r} to {t[-1]!r} s, the "
+                              f"replay StartTime {start!r} to StopTime {stop!r} s")
+
+
 def _structured_inputs(inputs) -> np.ndarray:
     arr = np.asarray(inputs)
     if arr.dtype.names is None or arr.dtype.names[0] != "time":
@@ -398,6 +422,7 @@ def verify(fmu_path, folder, *, name: str | None = None,
     from fmpy import read_model_description
     md = read_model_description(str(fmu_path))
     _check_columns(md, fmu_path, folder, name, inputs, ref)
+    _check_input_times(folder / f"{name}_in.csv", inputs["time"], opts)
     outputs = [n for n in ref.dtype.names if n != "time"]
     res = _simulate(fmu_path, md, inputs, start_values, opts["StartTime"],
                     opts["StopTime"], opts["StepSize"], outputs)
