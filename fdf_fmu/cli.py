@@ -162,6 +162,12 @@ def _scenario_from_args(args, model):
                             "scenario's degree is 0, no damage at all")
     if sc != base:  # a changed paper scenario is no longer the paper's: say so in every label
         sc = replace(sc, name="custom")
+    if args.scenario == "paper" and sc.fault_surface not in (None, *model.input_names):
+        raise ScenarioError(f"the paper scenario damages the fighter's {sc.fault_surface!r}, "
+                            f"which model {model.name!r} does not have (its inputs: "
+                            f"{', '.join(model.input_names)}): give --scenario custom "
+                            "--fault SURFACE --degree Z and a --manoeuvre of this model "
+                            "(doublet, 3211 or schroeder)")
     sc.validate(model)
     from .flight.scenario import check_flight_memory
     check_flight_memory(model, sc.steps, 1, record=True, what=f"flight {sc.name!r}")
@@ -312,9 +318,11 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
         if s["fault_degree_bound"] is not None:
-            print(f"  Cramér-Rao bound (matched model, documented noise): "
-                  f"{g(s['fault_degree_bound'], '.3g')} from the onset, "
-                  f"{g(s['fault_degree_bound_from_isolation'], '.3g')} from the isolation; "
+            # a bound above 1 says the data hold nothing of Z: say that, not 3e12
+            b = lambda v: g(v, ".3g") if v is None or v <= 1 else "none (not excited)"  # noqa: E731
+            print(f"  Cramér-Rao bound (matched model, documented noise, biases known): "
+                  f"{b(s['fault_degree_bound'])} from the onset, "
+                  f"{b(s['fault_degree_bound_from_isolation'])} from the isolation; "
                   f"reported std {g(s['fault_degree_std_over_bound'], '.1f')} × the latter")
         print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "
               f"{g(s['fault_degree_std_3s'], '.4f')}; paper eq. 20: "

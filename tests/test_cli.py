@@ -493,3 +493,14 @@ def test_cosim_keeps_a_native_build_for_more_steps(tmp_path, capsys):
     assert "FaultDetectionFilter.fmu" not in out
     assert main(base + ["--out", str(tmp_path / "b"), "--step", "0.005"]) == 0
     assert f"building {native}" in capsys.readouterr().out
+
+
+def test_the_paper_scenario_on_another_aircraft_says_what_to_give(capsys):
+    """The paper scenario damages the fighter's left tail: on a model without it the
+    error says so and names what to give (it said only that the model had no such
+    input)."""
+    from fdf_fmu.cli import EXIT_USER_ERROR
+    assert main(["simulate", "--model", "f16_lateral_502fts"]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "paper scenario damages the fighter's 'left_horizontal_tail'" in err
+    assert "--scenario custom --fault SURFACE" in err and "aileron" in err
