@@ -137,6 +137,11 @@ def manoeuvre(name: str, t, input_names, amplitude: float = 1.0, input_units=Non
     return U
 
 
+#: A manoeuvre CSV that lasts this many times the flight, of whose rows the flight spans
+#: fewer than 3, is refused: its time is in other units, or it is another recording.
+MAX_CSV_SPAN_RATIO = 10.0
+
+
 def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
     """Surface commands from a CSV with a ``time`` column and one column per input name
     (the inputs' units), linearly interpolated onto ``t``.  The CSV must cover ``t``:
@@ -185,12 +190,13 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
                              f"{t[0]:g} to {t[-1]:g} s: nothing is extrapolated (give a "
                              "--duration the CSV covers)")
     inside = int(np.count_nonzero((tt >= t[0] - tol) & (tt <= t[-1] + tol)))
-    if inside < 3 and len(tt) > 3 * inside:
+    span = max(float(t[-1] - t[0]), tol)
+    if inside < 3 and (tt[-1] - tt[0]) > MAX_CSV_SPAN_RATIO * span:
         # a recording in milliseconds, say: the flight would fly a line between two rows
         raise ManoeuvreError(f"{p}: the flight ({t[0]:g} to {t[-1]:g} s) spans only {inside} "
-                             f"of the CSV's {len(tt)} rows ({tt[0]:g} to {tt[-1]:g}): is its "
-                             "'time' column in seconds? (cut the CSV to the flight, or give "
-                             "a --duration that spans it)")
+                             f"of the CSV's {len(tt)} rows, which last {tt[-1] - tt[0]:g} "
+                             f"(from {tt[0]:g}): is its 'time' column in seconds? (cut the "
+                             "CSV to the flight, or give a --duration that spans it)")
     return np.column_stack([np.interp(t, tt, data[c]) for c in input_names])
 
 

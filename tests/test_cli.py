@@ -478,7 +478,7 @@ def test_cosim_keeps_the_fmus_a_build_would_reproduce(tmp_path, capsys):
 def test_cosim_keeps_a_native_build_for_more_steps(tmp_path, capsys):
     """``cosim --filter native`` keeps a native FMU that ships its step among others
     (``build --step 0.01,0.02``: a user's build, never downgraded to one step), builds
-    no pythonfmu filter it does not use, and rebuilds a native FMU that lacks the step."""
+    no pythonfmu filter it does not use, and extends one that lacks the step."""
     fmu_dir = tmp_path / "d"
     assert main(["build", "--step", "0.01,0.02", "--out", str(fmu_dir)]) == 0
     native = fmu_dir / "FaultDetectionFilterNative.fmu"
@@ -492,7 +492,9 @@ def test_cosim_keeps_a_native_build_for_more_steps(tmp_path, capsys):
     assert f"using {native} (up to date)" in out and native.stat().st_mtime_ns == stamp
     assert "FaultDetectionFilter.fmu" not in out
     assert main(base + ["--out", str(tmp_path / "b"), "--step", "0.005"]) == 0
-    assert f"building {native}" in capsys.readouterr().out
+    assert f"building {native} (its steps 0.01, 0.02 s and 0.005 s)" in capsys.readouterr().out
+    from fdf_fmu.fmu.native import native_fmu_steps
+    assert native_fmu_steps(native) == (0.01, 0.02, 0.005)  # extended, never cut to one
 
 
 def test_the_paper_scenario_on_another_aircraft_says_what_to_give(capsys):

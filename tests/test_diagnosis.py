@@ -703,8 +703,10 @@ def test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch(detector)
     """A window too rich in model-error energy for the fault's evidence to count, where
     no fault does not fit, is no evidence against the standing fault when the fault's
     own hypothesis fits it: the rudder stays named to the end, its degree's error bar
-    holding the truth.  Before, such windows turned it into a model mismatch from
-    12.5 s (and, in the same flight with turbulence, to the end)."""
+    holding the truth.  Before, such windows turned it into a model mismatch at 12.54 s,
+    then nominal, and the rudder came back at 14.39 s (in the same flight with the
+    turbulence flown, run 142 of the turbulence campaign, the mismatch lasted to the
+    end)."""
     from fdf_fmu.masters.inprocess import run_batch
     sc = _energy_rich_rudder_flight()
     detector = detector.with_settings(turbulence_rms=np.deg2rad(2.0))

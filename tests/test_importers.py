@@ -676,7 +676,7 @@ def test_verify_command_exit_codes(plant, cross_check, tmp_path, capsys):
 
 
 @pytest.mark.parametrize("tamper, needle", [
-    (lambda rows: rows[:10] + [rows[11], rows[10]] + rows[12:], "strictly increasing: row 12"),
+    (lambda rows: rows[:10] + [rows[11], rows[10]] + rows[12:], "never decrease: row 12"),
     (lambda rows: rows[::2], "not the StepSize"),
     (lambda rows: rows[:len(rows) // 5], "the replay StartTime"),
 ])

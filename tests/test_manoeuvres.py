@@ -171,6 +171,9 @@ def test_a_recording_timed_in_milliseconds_is_refused_not_flown_as_a_line(tmp_pa
     coarse = tmp_path / "coarse.csv"  # two rows for a ramp: flown
     coarse.write_text("time,a\n0,0\n15,0.03\n")
     assert load_manoeuvre_csv(coarse, t, ["a"])[-1, 0] == pytest.approx(0.03 * t[-1] / 15)
+    every_10s = tmp_path / "every_10s.csv"  # 2 of 7 rows, but only 4 times the flight
+    every_10s.write_text("time,a\n" + "".join(f"{10 * k},{0.001 * k}\n" for k in range(7)))
+    assert load_manoeuvre_csv(every_10s, t, ["a"])[-1, 0] == pytest.approx(0.0001 * t[-1])
 
 
 @pytest.mark.parametrize("actuator", [{"time_constant": 0.03},

@@ -62,6 +62,7 @@ class FlightSummary:
     def __init__(self, scenarios, surfaces, U, t, input_names):
         B = len(scenarios)
         self.sc, self.surfaces, self.t = scenarios, surfaces, t
+        self.input_names = list(input_names)
         self.damage = [true_damage(s) for s in scenarios]
         self.onset = np.array([min([o for _, o in d.values()], default=np.inf)
                                for d in self.damage])
@@ -120,7 +121,7 @@ class FlightSummary:
         self.degrees, self.degree_stds = o.fault_degree, o.fault_degree_std
         self.statuses = o.fault_degree_status
         self.wrong_valid_ever |= (o.damaged & self.wrong & (o.fault_degree_status == 2)).any(axis=1)
-        d = getattr(o, "detectable_degree", None)  # an older FMU's outputs have none
+        d = getattr(o, "detectable_degree", None)  # None from a kernel without it (a stand-in)
         if d is not None:
             after = (tk >= self.onset) | ~np.isfinite(self.onset)
             self.detectable = np.where(after[:, None], np.fmin(self.detectable, d),
@@ -208,8 +209,10 @@ class FlightSummary:
             "degree_stds": {nm: f(self.degree_stds[b, self.surfaces.index(nm)]) for nm in damaged},
             "degree_statuses": {nm: int(self.statuses[b, self.surfaces.index(nm)])
                                 for nm in damaged},
-            "detectable_degrees": {nm: f(self.detectable[b, i])
-                                   for i, nm in enumerate(self.surfaces)},
+            # every input, as the FMU masters record them (an unmonitored one: None)
+            "detectable_degrees": {nm: f(self.detectable[b, self.surfaces.index(nm)])
+                                   if nm in self.surfaces else None
+                                   for nm in self.input_names},
             "all_damage_named": bool(faulty and set(damaged) == set(damage)),
             "wrong_surface_valid": bool(self.wrong_valid_ever[b]),
             "isolated_surface": self.surfaces[iso - 1] if iso else None,

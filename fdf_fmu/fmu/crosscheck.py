@@ -192,24 +192,26 @@ def _check_columns(md, fmu_path: Path, folder: Path, name: str, inputs, ref) -> 
 
 
 def _check_input_times(path: Path, times, opts) -> None:
-    """The input rows are the communication points of ``opts``: strictly increasing,
-    ``StepSize`` apart, from ``StartTime`` to the last point before ``StopTime`` (else
-    fmpy would interpolate or hold them silently, and the replay differ for no reason
-    the comparison could name)."""
+    """The input rows are the communication points of ``opts``: never decreasing
+    (a repeated time is an event, as FMI cross-check files allow), the distinct times
+    ``StepSize`` apart (the format holds each row over its step, so a coarser grid would
+    be replayed interpolated), from ``StartTime`` to the last point before ``StopTime``:
+    else the replay would differ for no reason the comparison could name."""
     t = np.asarray(times, float)
     step, start, stop = (float(opts[k]) for k in ("StepSize", "StartTime", "StopTime"))
     tol = 1e-9 * max(1.0, abs(stop))
-    d = np.diff(t)
-    if not np.all(np.isfinite(t)) or np.any(d <= 0):
-        k = int(np.argmax(~(d > 0))) if len(d) else 0
-        raise CrossCheckError(f"{path}: 'time' must be finite and strictly increasing: row "
-                              f"{k + 2} has {t[k + 1]!r} after {t[k]!r}")
+    d = np.diff(t)  # finite: read_csv refuses a value that is not
+    if np.any(d < 0):
+        k = int(np.argmax(d < 0))
+        raise CrossCheckError(f"{path}: 'time' must never decrease: row {k + 2} has "
+                              f"{t[k + 1]!r} after {t[k]!r}")
+    d = np.diff(np.unique(t))
     off = np.flatnonzero(np.abs(d - step) > tol + 1e-9 * step)
     if off.size:
-        k = int(off[0])
-        raise CrossCheckError(f"{path}: rows {k + 1} and {k + 2} are {d[k]!r} s apart, not "
-                              f"the StepSize {step!r} s of the _ref.opt (one row per "
-                              "communication point)")
+        k, u = int(off[0]), np.unique(t)
+        raise CrossCheckError(f"{path}: the rows at t = {u[k]!r} and {u[k + 1]!r} s are "
+                              f"{d[k]!r} s apart, not the StepSize {step!r} s of the _ref.opt "
+                              "(one row per communication point)")
     if abs(t[0] - start) > tol or t[-1] < stop - step - tol:
         raise CrossCheckError(f"{path}: the rows cover t = {t[0]!r} to {t[-1]!r} s, the "
                               f"replay StartTime {start!r} to StopTime {stop!r} s")

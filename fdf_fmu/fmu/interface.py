@@ -43,9 +43,11 @@ NOT_DETECTED = -1.0
 #: logs fmi2Error messages).
 GLUE_LOG_CATEGORIES = {
     "logEvents": "fmi2OK messages (with loggingOn)",
-    "logStatusWarning": "fmi2Warning: a warning, such as a u/y pairing skew",
-    "logStatusDiscard": "fmi2Discard: a doStep whose sample was not used, or a status this "
-                        "FMU does not provide",
+    "logStatusWarning": "fmi2Warning: a warning, such as a u/y pairing skew, or (native "
+                        "filter) a doStep whose sample was not used",
+    "logStatusDiscard": "fmi2Discard: a doStep refused while a parameter value is refused "
+                        "(the pythonfmu filter: every doStep whose sample was not used), "
+                        "or a status this FMU does not provide",
     "logStatusError": "fmi2Error: a refused call (always logged)",
 }
 #: The pythonfmu filter FMU's: the same, and pythonfmu's own fatal category.
@@ -256,7 +258,8 @@ def _output_variables(kernel, surfaces: Sequence[str], monitored: set) -> list[I
     v.append(InterfaceVariable(
         "rejected_samples", "Integer", "output", "discrete", "exact",
         "Number of doStep calls refused so far (invalid input, numerical failure, wrong "
-        "call): such a step is not used and the filter state is kept", None, 0, 0, None))
+        "call): such a sample is not used (the filter predicts over the step without it, "
+        "or, when it cannot, stays where it was)", None, 0, 0, None))
     return v
 
 

@@ -57,7 +57,7 @@ from . import packaging
 from ..runtime.settings import DIAGNOSIS_STRUCTURE
 from .interface import GLUE_LOG_CATEGORIES, NO_ESTIMATE, NOT_DETECTED, filter_interface
 
-__all__ = ["build_native_fmu", "native_fmu_is_current", "NativeBuildError",
+__all__ = ["build_native_fmu", "native_fmu_is_current", "native_fmu_steps", "NativeBuildError",
            "NATIVE_IDENTIFIER", "NATIVE_SOURCES", "native_platforms"]
 
 NATIVE_IDENTIFIER = "FaultDetectionFilterNative"
@@ -464,9 +464,11 @@ def _documentation(des: _Design, identifier: str) -> bytes:
         ("Step sizes", f"<p>Designs shipped for h = {steps} s. Any other step returns "
          "fmi2Error naming these.</p>"),
         ("Errors", "<p>A sample that cannot be used (an input not finite or outside its "
-         "[min, max], a step that would make the state non-finite, a refused parameter) "
-         "returns fmi2Discard: the filter predicts over the step without it and goes on; "
-         "<code>rejected_samples</code> counts it and <code>error_message</code> says why. "
+         "[min, max], a step that would make the state non-finite) returns fmi2Warning: "
+         "the step is done without it (the filter predicts over it) and the master goes "
+         "on; after a refused parameter value doStep returns fmi2Discard, the sample not "
+         "used in the same way, until the parameter is set validly; "
+         "<code>rejected_samples</code> counts them and <code>error_message</code> says why. "
          "Every other refused call (wrong state, unknown value reference, a value that may "
          "not be set, a parameter out of range, another step size, a communication point "
          "that does not continue, a bad FMU state) returns fmi2Error with a logged message "
@@ -544,21 +546,30 @@ def native_fmu_is_current(spec_at, path, *, step_size: float | None = None,
     ``spec_at(h)`` is the JSON-ready spec designed at step ``h`` (the build's is at its
     first step).  False for a missing, unreadable or foreign file."""
     from fmpy import read_model_description
+    steps = native_fmu_steps(path, model_identifier)
+    if not steps or (step_size is not None and not any(
+            np.isclose(h, step_size, rtol=1e-12) for h in steps)):
+        return False
+    try:
+        guid = read_model_description(str(path)).guid
+        return _guid(_design(spec_at(steps[0]), steps), model_identifier) == guid
+    except (OSError, ValueError, NativeBuildError, KernelInputError):
+        return False
+
+
+def native_fmu_steps(path, model_identifier: str = NATIVE_IDENTIFIER) -> tuple[float, ...]:
+    """The step sizes the native FMU at ``path`` ships (its build record), () for a
+    missing, unreadable or foreign file, or one without this platform's binary."""
     try:
         with zipfile.ZipFile(path) as zf:
             steps = json.loads(zf.read(BUILD_RECORD))["steps"]
             has_binary = f"binaries/linux64/{model_identifier}.so" in zf.namelist()
-        guid = read_model_description(str(path)).guid
     except (OSError, KeyError, ValueError, TypeError, zipfile.BadZipFile):
-        return False
-    if not (has_binary and isinstance(steps, list) and steps):
-        return False
-    if step_size is not None and not any(np.isclose(h, step_size, rtol=1e-12) for h in steps):
-        return False
-    try:
-        return _guid(_design(spec_at(float(steps[0])), steps), model_identifier) == guid
-    except (NativeBuildError, KernelInputError):
-        return False
+        return ()
+    ok = isinstance(steps, list) and steps and all(
+        isinstance(h, (int, float)) and not isinstance(h, bool) and np.isfinite(h) and h > 0
+        for h in steps)
+    return tuple(float(h) for h in steps) if ok and has_binary else ()
 
 
 def build_native_fmu(spec: dict, out_dir, *, steps=None, model_identifier: str = NATIVE_IDENTIFIER,

@@ -84,11 +84,22 @@ def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
 
 
 def _native_filter(spec_at, h, out, reuse, say) -> Path:
-    from ..fmu.native import NATIVE_IDENTIFIER, build_native_fmu, native_fmu_is_current
+    """The native filter FMU in ``out`` for step ``h``: kept when current and shipping
+    ``h``; a current one for other steps is rebuilt with ``h`` added (a user's build for
+    several steps is extended, never cut to one); else built for ``h``."""
+    from ..fmu.native import (NATIVE_IDENTIFIER, NativeBuildError, build_native_fmu,
+                              native_fmu_is_current, native_fmu_steps)
     filt = out / f"{NATIVE_IDENTIFIER}.fmu"
     if reuse and native_fmu_is_current(spec_at, filt, step_size=h):
         say(f"using {filt} (up to date)")
         return filt
+    shipped = native_fmu_steps(filt) if reuse else ()
+    if shipped and native_fmu_is_current(spec_at, filt):
+        say(f"building {filt} (its steps {', '.join(f'{s:g}' for s in shipped)} s and {h:g} s)")
+        try:
+            return build_native_fmu(spec_at(shipped[0]), out, steps=[*shipped, h])
+        except NativeBuildError:  # a step the design refuses beside the others (a delay)
+            pass
     say(f"building {filt}")
     return build_native_fmu(spec_at(h), out, steps=[h])
 

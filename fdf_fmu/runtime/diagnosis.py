@@ -465,7 +465,7 @@ def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
     return DiagnosisStep(state=prev, code=prev.code, damaged=none, candidate=prev.candidate,
                          degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
                          est_time=prev.est_age * dm.h, score=None, fit=None,
-                         checksum=np.zeros(B), detectable=np.full((B, dm.q), np.nan))
+                         checksum=np.zeros(B), detectable=prev.detectable)
 
 
 def _flush(dm, st: DiagnosisState) -> dict:

@@ -108,8 +108,8 @@ fmi2Status glue_model_set_parameter(GlueModel *m, GlueInstance *inst, unsigned v
 /* The text every warning and error is also shown in (the error_message output). */
 void glue_model_set_message(GlueModel *m, const char *text);
 /* One communication step from t over h (the glue checked mode and continuity):
- * fmi2OK, fmi2Discard (sample refused, the model went on without it) or fmi2Error
- * (the step was refused; the model logged why). */
+ * fmi2OK, fmi2Warning or fmi2Discard (sample refused, the model went on without it:
+ * the step is taken) or fmi2Error (the step was refused; the model logged why). */
 fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double h);
 /* A doStep the glue refused (wrong mode, error state, discontinuity, step size): the
  * model counts it (rejected_samples). */
