@@ -537,6 +537,15 @@ def _instance(native):
     return inst
 
 
+def _initializing(native):
+    """An instance in initialization mode (where start values are set)."""
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(native["fmu"], "native")
+    inst.call("setupExperiment", None, 0.0)
+    inst.call("enterInitializationMode")
+    return inst
+
+
 def test_other_step_sizes_are_refused_naming_the_allowed_ones(native):
     from fdf_fmu.masters.fmpy_host import ERROR, OK
     inst = _instance(native)
@@ -625,11 +634,9 @@ def test_a_minimum_window_longer_than_the_window_is_refused(native):
     """A start value that would leave every flight nominal (no window ever evaluated):
     fmi2Error naming it and its value, as the kernel refuses it; a user found it
     accepted, every step fmi2OK and the fault never named."""
-    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance
-    inst = FmuInstance(native["fmu"], "native")
+    from fdf_fmu.masters.fmpy_host import ERROR
+    inst = _initializing(native)
     try:
-        inst.call("setupExperiment", None, 0.0)
-        inst.call("enterInitializationMode")
         assert inst.status("setReal", [inst.vr["diagnosis_min_window"]], [3600.0]) == ERROR
         assert "no window would ever be evaluated" in inst.log_text() and "3600" in inst.log_text()
     finally:
@@ -752,11 +759,9 @@ def test_forged_diagnosis_state_is_refused(native):
 def test_diagnosis_structure_is_fixed_at_build(native):
     """The windows, their blocks and the observer's turbulence model are generated
     tables: another value is refused naming the built one, even before initialisation."""
-    from fdf_fmu.masters.fmpy_host import ERROR, FmuInstance, OK
-    inst = FmuInstance(native["fmu"], "native")
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _initializing(native)
     try:
-        inst.call("setupExperiment", None, 0.0)
-        inst.call("enterInitializationMode")
         assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
         assert "diagnosis_window" in inst.log_text() and "rebuild" in inst.log_text()
         assert inst.status("setReal", [inst.vr["turbulence_rms"]], [0.01]) == ERROR

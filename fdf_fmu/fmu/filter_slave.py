@@ -135,8 +135,10 @@ INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED = ("instantiated", "initializ
                                                      "stepComplete", "terminated")
 _STATES = (INSTANTIATED, INITIALIZATION, STEPPING, TERMINATED)
 #: Step sizes other than the calibration step warned about per instance (a master that
-#: changes h every step gets a few warnings, not one per step).
+#: changes h every step gets a few warnings, not one per step), and how far off (relative)
+#: a step must be: a master's jitter of a few percent moves the thresholds by less.
 MAX_STEP_WARNINGS = 8
+STEP_WARNING_TOLERANCE = 0.1
 
 
 class _PublishPlan:
@@ -500,13 +502,15 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         return False
 
     def _check_calibrated_step(self, where, step_size) -> None:
-        """A warning in the log, once per step size (the first few), when ``h`` is not the
-        step the detector was calibrated for: its thresholds do not hold there (the step
-        itself is exact: the bank is discretised for it)."""
+        """A warning in the log, once per step size (the first few), when ``h`` is more
+        than :data:`STEP_WARNING_TOLERANCE` off the step the detector was calibrated for:
+        its thresholds do not hold there (the step itself is exact: the bank is
+        discretised for it)."""
         settings = getattr(self._kernel, "settings", None)  # the stand-in kernel has none
         cal_h = (getattr(settings, "calibration", None) or {}).get("step_size")
         if not isinstance(cal_h, (int, float)) or isinstance(cal_h, bool) or \
-                math.isclose(step_size, cal_h, rel_tol=1e-6) or step_size in self._warned_steps:
+                math.isclose(step_size, cal_h, rel_tol=STEP_WARNING_TOLERANCE) or \
+                step_size in self._warned_steps:
             return
         if len(self._warned_steps) < MAX_STEP_WARNINGS:
             self._warned_steps.add(step_size)
