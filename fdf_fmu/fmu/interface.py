@@ -149,7 +149,8 @@ DIAGNOSIS_MEANING = ("nominal", "single fault", "double fault", "ambiguous",
 
 #: Outputs whose sentinel is mapped to NaN by :func:`decode_outputs`.
 SENTINEL_OUTPUTS = {"fault_degree": NO_ESTIMATE, "fault_degree_std": NO_ESTIMATE,
-                    "fault_degree_paper": NO_ESTIMATE, "detectable_degree": NO_ESTIMATE, "detection_time": NOT_DETECTED,
+                    "fault_degree_paper": NO_ESTIMATE, "detectable_degree": NO_ESTIMATE,
+                    "detection_time": NOT_DETECTED,
                     "isolation_time": NOT_DETECTED}
 
 #: Scalar outputs recorded by the masters (``error_message`` is not recorded).

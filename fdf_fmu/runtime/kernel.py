@@ -289,7 +289,8 @@ class _Step:
             fault_degree_paper=paper[b], diagnosis=g.code[b], damaged=g.damaged[b],
             candidate=g.candidate[b], seed_isolated_surface=iso.isolated[b],
             diagnosis_score=_or_nan(g.score, g.code)[b], diagnosis_fit=_or_nan(g.fit, g.code)[b],
-            detectable_degree=g.detectable[b], bank_input=self.bank_u[b], bank_output=self.bank_y[b],
+            detectable_degree=g.detectable[b],
+            bank_input=self.bank_u[b], bank_output=self.bank_y[b],
             bank_correction=self.bank_c[b], rejected=rejected)
 
 
@@ -951,7 +952,8 @@ def _rejected_output(res: _Step, prev: KernelState, rejected, members) -> StepOu
         seed_isolated_surface=np.where(rejected, prev.isolated, o.seed_isolated_surface),
         diagnosis_score=nan_rows(np.asarray(o.diagnosis_score, float)),
         diagnosis_fit=nan_rows(np.asarray(o.diagnosis_fit, float)),
-        detectable_degree=np.where(col, pd.detectable, o.detectable_degree), bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
+        detectable_degree=np.where(col, pd.detectable, o.detectable_degree),
+        bank_input=nan_rows(o.bank_input), bank_output=nan_rows(o.bank_output),
         bank_correction=nan_rows(o.bank_correction), rejected=rejected)
 
 
