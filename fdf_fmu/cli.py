@@ -809,6 +809,59 @@ def _add_simulate_parser(sub) -> None:
     p.set_defaults(func=_cmd_simulate)
 
 
+def _add_diagnose_parser(sub) -> None:
+    """The ``diagnose`` sub-command: a recorded flight through the runtime kernel."""
+    p = sub.add_parser("diagnose", help="diagnose a recorded flight (u and y in a CSV)",
+                       description="Feed a recorded flight to the detector: a CSV with a 'time' "
+                                   "column (s, equally spaced) and one column per model input "
+                                   "and output, named and in units as the model's signals, as "
+                                   "deviations from trim. Writes <out>/<name>_diagnosis."
+                                   "{npz,csv} and <name>_diagnosis_summary.json.",
+                       epilog=_EXIT_HELP)
+    p.add_argument("recording", help="the recording CSV")
+    _add_common(p)
+    p.set_defaults(func=_cmd_diagnose)
+
+
+def _cmd_diagnose(args) -> int:
+    from .masters.recording import diagnose_recording, load_recording
+    from .results import result_files, check_overwrite, write_results
+    det = _detector_from_args(args)
+    if args.threshold == "fixed":
+        det = det.with_settings(threshold_mode=1)
+    rec = load_recording(args.recording, det.model)
+    stem = f"{rec.path.stem}_diagnosis"
+    _check_output_folder(args.out, "--out")
+    check_overwrite(result_files(Path(args.out), stem), args.force)
+    _check_step(det, rec.step_size, "diagnose")
+    res = diagnose_recording(rec, det)
+    source = {"recording": str(rec.path), "model": det.model.name,
+              "detector": args.detector or "(the model's)"}
+    paths = write_results(res, args.out, stem, source=source)
+    s = res.summary
+    if args.json:
+        print(json.dumps(s, indent=2))
+        return EXIT_OK
+    g = lambda v, fmt=".4f": "–" if v is None else format(v, fmt)  # noqa: E731
+    print(f"recording {rec.path}: {s['samples']} samples of {s['step_size']:g} s, "
+          f"{s['samples_not_used']} not used"
+          + (f" (first at t = {s['first_not_used']['time']:g} s: "
+             f"{s['first_not_used']['reason']})" if s["first_not_used"] else ""))
+    print(f"  diagnosis at the end: {s['diagnosis_meaning']}"
+          + (f", damaged {', '.join(s['damaged'])}" if s["damaged"] else "")
+          + (f", candidates {', '.join(s['candidates'])}" if s["candidates"] else "")
+          + "".join(f"; {k} Z = {g(v)} ± {g(s['degree_stds'][k])} (status "
+                    f"{s['degree_statuses'][k]})" for k, v in s["degrees"].items()))
+    print(f"  a fault first named at {g(s['first_fault_named_time'], '.2f')} s; model "
+          f"mismatch first at {g(s['first_mismatch_time'], '.2f')} s")
+    print("  detectable degree (smallest over the recording): "
+          + ", ".join(f"{k} {g(v, '.3g')}" for k, v in s["detectable_degrees"].items())
+          + " (–: no window moved it); a nominal answer says nothing of smaller damage")
+    for p in paths.values():
+        print(f"  wrote {p}")
+    return EXIT_OK
+
+
 def _add_cosim_parser(sub) -> None:
     """The ``cosim`` sub-command: a scenario through the FMUs with fmpy."""
     p = sub.add_parser("cosim", help="run a scenario through the FMUs with fmpy",
@@ -979,6 +1032,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = ap.add_subparsers(dest="command", required=True)
     _add_design_parser(sub)
     _add_simulate_parser(sub)
+    _add_diagnose_parser(sub)
     _add_cosim_parser(sub)
     _add_paper_parser(sub)
     _add_calibrate_parser(sub)

@@ -142,10 +142,12 @@ def manoeuvre(name: str, t, input_names, amplitude: float = 1.0, input_units=Non
 MAX_CSV_SPAN_RATIO = 10.0
 
 
-def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
-    """Surface commands from a CSV with a ``time`` column and one column per input name
-    (the inputs' units), linearly interpolated onto ``t``.  The CSV must cover ``t``:
-    nothing is extrapolated or held."""
+def read_csv_columns(path, columns, what: str = "manoeuvre CSV",
+                     error=ManoeuvreError) -> dict[str, np.ndarray]:
+    """The named numeric ``columns`` of a CSV with a header row (other columns ignored),
+    as float arrays; ``error`` (named ``what``) for an unreadable file, no data rows, a
+    column named twice or missing, or a cell that is not a number (its row and column
+    named).  ``nan`` and ``inf`` cells are numbers: the caller says whether they may be."""
     p = Path(path)
     try:
         with p.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is no part of a name
@@ -153,27 +155,35 @@ def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
             rows = list(reader)
             header = reader.fieldnames or []
     except (OSError, UnicodeDecodeError, csv.Error) as exc:
-        raise ManoeuvreError(f"{p}: cannot read manoeuvre CSV: {exc}") from None
+        raise error(f"{p}: cannot read {what}: {exc}") from None
     if not rows:
-        raise ManoeuvreError(f"{p}: manoeuvre CSV has no data rows")
+        raise error(f"{p}: {what} has no data rows")
     twice = sorted({c for c in header if header.count(c) > 1})
     if twice:
-        raise ManoeuvreError(f"{p}: manoeuvre CSV names column(s) {twice} more than once")
-    missing = [c for c in ["time", *input_names] if c not in header]
+        raise error(f"{p}: {what} names column(s) {twice} more than once")
+    missing = [c for c in columns if c not in header]
     if missing:
-        raise ManoeuvreError(f"{p}: manoeuvre CSV lacks column(s) {missing}; it needs 'time' and "
-                             f"{list(input_names)}")
+        raise error(f"{p}: {what} lacks column(s) {missing}; it needs {list(columns)} "
+                    f"(it has {header[:12]})")
     data = {}
-    for c in ["time", *input_names]:
+    for c in columns:
         col = []
         for k, r in enumerate(rows, 1):
             try:
                 col.append(float(r[c]))
             except (TypeError, ValueError):
-                raise ManoeuvreError(f"{p}: data row {k}, column {c!r}: {r[c]!r} is not a "
-                                     "number" + (" (the row is short)" if r[c] is None else "")
-                                     ) from None
+                raise error(f"{p}: data row {k}, column {c!r}: {r[c]!r} is not a number"
+                            + (" (the row is short)" if r[c] is None else "")) from None
         data[c] = np.array(col)
+    return data
+
+
+def load_manoeuvre_csv(path, t, input_names) -> np.ndarray:
+    """Surface commands from a CSV with a ``time`` column and one column per input name
+    (the inputs' units), linearly interpolated onto ``t``.  The CSV must cover ``t``:
+    nothing is extrapolated or held."""
+    p = Path(path)
+    data = read_csv_columns(p, ["time", *input_names])
     tt = data["time"]
     if np.any(np.diff(tt) <= 0) or not np.all(np.isfinite(tt)):
         raise ManoeuvreError(f"{p}: the 'time' column must be finite and strictly increasing")

@@ -65,10 +65,11 @@ def check_overwrite(paths, force: bool) -> None:
                                 f"{existing[0]} exists; pass --force to overwrite, or --out DIR")
 
 
-def write_results(res: FlightResult, out_dir, stem: str) -> dict:
+def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None = None) -> dict:
     """Write ``<stem>.npz`` (all signals), ``<stem>.csv`` (time, commands, measurements,
     per-surface measure/threshold/alarm/degree/detectable degree, decision) and
-    ``<stem>_summary.json``.
+    ``<stem>_summary.json`` (the summary beside the scenario, or beside ``source`` for a
+    flight no scenario describes, such as a recording).
 
     Returns
     -------
@@ -83,8 +84,9 @@ def write_results(res: FlightResult, out_dir, stem: str) -> dict:
     npz = out / f"{stem}.npz"
     np.savez_compressed(npz, **arrays)
     js = out / f"{stem}_summary.json"
-    js.write_text(json.dumps({"scenario": res.scenario.to_dict(), "summary": res.summary},
-                             indent=2) + "\n", encoding="utf-8")
+    head = {"scenario": res.scenario.to_dict()} if source is None else dict(source)
+    js.write_text(json.dumps({**head, "summary": res.summary}, indent=2) + "\n",
+                  encoding="utf-8")
     cs = out / f"{stem}.csv"
     sig = res.signals
     cols = ["time"] + [f"u{j + 1}" for j in range(res.u.shape[1])] + \

@@ -11,7 +11,7 @@ from ..detector import Detector
 from ..flight import RECORDED_SIGNALS, FlightResult, FlightSummary, Scenario, flight_data
 from ..fmu.interface import SurfaceOrder
 
-__all__ = ["run_scenario", "run_batch"]
+__all__ = ["run_scenario", "run_batch", "contract_order"]
 
 def run_scenario(sc: Scenario, detector: Detector) -> FlightResult:
     """Simulate one flight through the runtime kernel; see :func:`run_batch`."""
@@ -59,7 +59,7 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
         if record:
             for name in RECORDED_SIGNALS:
                 rec[name].append(getattr(o, name))
-    signals = _contract_order(rec, kernel, detector.model.input_names) if record else None
+    signals = contract_order(rec, kernel, detector.model.input_names) if record else None
     results = []
     for b, sc in enumerate(scenarios):
         sig = {name: v[:, b] for name, v in signals.items()} if record else {}
@@ -68,7 +68,7 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
     return results
 
 
-def _contract_order(rec: dict, kernel, input_names) -> dict:
+def contract_order(rec: dict, kernel, input_names) -> dict:
     """Recorded kernel signals (N, B, ...) with the surfaces renumbered as the inputs."""
     order = SurfaceOrder(kernel.surface_names, input_names)
     out = {}
