@@ -25,6 +25,7 @@ import numpy as np
 
 from ..errors import FdfError, KernelInputError
 from ..flight import FlightResult, RECORDED_SIGNALS, Scenario
+from ..flight.scenario import check_flight_memory
 from ..manoeuvres import read_csv_columns
 from .inprocess import contract_order
 
@@ -95,20 +96,22 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
         delay the delay line cannot skip one): named with its time and the kernel's reason.
     """
     h = _step_size(detector, rec.step_size)
+    n = len(rec.t)
+    check_flight_memory(detector.model, n, 1, record=True, what=f"recording {rec.path}")
     kernel = detector.kernel(h, batch=1)
-    outputs, used, reasons = [], np.ones(len(rec.t), bool), []
-    last, last_u = None, None
-    for k in range(len(rec.t)):
+    used, reasons, table = np.ones(n, bool), [], _SignalTable(n)
+    last_u = None
+    for k in range(n):
         try:
-            last = kernel.step(rec.U[k], rec.Y[k], h)
+            table.put(k, kernel.step(rec.U[k], rec.Y[k], h))
             last_u = rec.U[k]
         except KernelInputError as exc:
             used[k] = False
             reasons.append((float(rec.t[k]), str(exc)))
             _skip(kernel, rec, k, h, last_u, exc)
-        outputs.append(last)
+            table.hold(k)
     signals = {k: v[:, 0] for k, v in contract_order(
-        _stacked(outputs), kernel, detector.model.input_names).items()}
+        table.arrays(), kernel, detector.model.input_names).items()}
     sc = Scenario(manoeuvre=str(rec.path), amplitude=1.0, duration=float(len(rec.t) * h),
                   step_size=h, fault_surface=None, fault_degree=0.0, noise=0.0,
                   uncertainty=0.0, seed=0, name=rec.path.stem)
@@ -143,19 +146,36 @@ def _skip(kernel, rec, k, h, last_u, exc) -> None:
                          "recording there")
 
 
-def _stacked(outputs) -> dict:
-    """The recorded signals (N, 1, ...) of a list of step outputs; before the first used
-    sample every signal is at its start (nan, 0 or False)."""
-    first = next((o for o in outputs if o is not None), None)
-    if first is None:
-        raise RecordingError("no sample of the recording could be used")
-    out = {}
-    for name in RECORDED_SIGNALS:
-        ref = np.asarray(getattr(first, name))
-        blank = np.zeros_like(ref) if ref.dtype.kind in "biu" else np.full_like(ref, np.nan)
-        rows = [blank if o is None else np.asarray(getattr(o, name)) for o in outputs]
-        out[name] = np.stack(rows)[:, None]
-    return out
+class _SignalTable:
+    """The recorded signals of ``n`` steps, filled row by row (one array per signal, not
+    one object per step: an hour at 100 Hz is a few hundred MB, not gigabytes).  A row
+    held repeats the previous one; rows before the first used sample stay at the
+    signals' start (nan, 0 or False)."""
+
+    def __init__(self, n: int):
+        self.n, self.data, self.first = n, None, None
+
+    def put(self, k: int, out) -> None:
+        if self.data is None:
+            self.data = {}
+            for name in RECORDED_SIGNALS:
+                ref = np.asarray(getattr(out, name))
+                fill = 0 if ref.dtype.kind in "biu" else np.nan
+                self.data[name] = np.full((self.n,) + ref.shape, fill, dtype=ref.dtype)
+            self.first = k
+        for name, a in self.data.items():
+            a[k] = getattr(out, name)
+
+    def hold(self, k: int) -> None:
+        if self.data is not None and k > 0:
+            for a in self.data.values():
+                a[k] = a[k - 1]
+
+    def arrays(self) -> dict:
+        """``{signal: (n, 1, ...)}``, the layout of a batch of one."""
+        if self.data is None:
+            raise RecordingError("no sample of the recording could be used")
+        return {name: a[:, None] for name, a in self.data.items()}
 
 
 def recording_summary(res: FlightResult, used, reasons) -> dict:
