@@ -1081,6 +1081,11 @@ def main(argv=None) -> int:
             # a user at the command line: each warning is printed once, as our own line
             warnings.filterwarnings("ignore", category=StepSizeWarning)
             warnings.filterwarnings("ignore", category=EnvelopeWarning)
+            # the others (a detector file from another model version, ...) as one line
+            # too, not with the source line that raised them
+            warnings.formatwarning = lambda message, category, *_a, **_k: (
+                f"fdf-fmu {args.command}: warning: {' '.join(str(message).split())} "
+                f"({category.__name__})\n")
         return int(args.func(args) or 0)
     except (FdfError, OSError, ValueError) as exc:
         # ValueError: numpy/scipy refusing a user value (e.g. a step size) that no check
