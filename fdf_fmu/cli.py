@@ -44,9 +44,8 @@ class StepSizeWarning(UserWarning):
 def _check_step(det, h, command) -> None:
     """Warn (Python warning and a printed line) when ``h`` is not the detector's
     calibration step: the thresholds then do not hold (typically false alarms)."""
-    cal_h = (det.settings.calibration or {}).get("step_size")
-    if isinstance(cal_h, (int, float)) and not isinstance(cal_h, bool) and \
-            not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
+    cal_h = det.settings.calibration_step
+    if cal_h is not None and not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
         msg = (f"step size {h:g} s is not the step the detector was calibrated for "
                f"({cal_h:g} s); its thresholds do not hold at this step (expect false alarms). "
                f"Recalibrate with 'fdf-fmu calibrate --step {h:g}'")
@@ -258,15 +257,20 @@ def _add_bounds(res, det) -> None:
         s[k] = v if math.isfinite(v) else None
 
 
-def _print_detectable(s, g) -> None:
+def _detectable_list(d: dict) -> str:
+    """Each surface's detectable degree, one line (– for a surface no window moved)."""
+    return (", ".join(f"{k} {'–' if v is None else format(v, '.3g')}" for k, v in d.items())
+            + " (–: no window moved it)")
+
+
+def _print_detectable(s) -> None:
     """The flight's smallest detectable degree per surface, and a note when a fault
     was below its own: no diagnosis could have named it from these data."""
     d = s.get("detectable_degrees") or {}
     if not d:
         return
     since = "from the onset" if s["fault_surface"] else "over the flight"
-    print(f"  detectable degree {since}: "
-          + ", ".join(f"{k} {g(v, '.3g')}" for k, v in d.items()) + " (–: no window moved it)")
+    print(f"  detectable degree {since}: {_detectable_list(d)}")
     for k, z in s["true_damage"].items():
         if d.get(k) is not None and z < d[k]:
             print(f"  note: {k}'s damage Z = {z:g} is below its detectable degree {d[k]:.3g} "
@@ -313,7 +317,7 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
               + ("".join(f"; {k} Z = {g(v, '.4f')} ± {g(s['degree_stds'][k], '.4f')}"
                          for k, v in s["degrees"].items())))
         print(f"  isolated: {s['isolated_surface'] or 'none'} at {g(s['isolation_time'])} s")
-        _print_detectable(s, g)
+        _print_detectable(s)
         print(f"  degree at the end: {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
               f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
@@ -855,8 +859,8 @@ def _cmd_diagnose(args) -> int:
     print(f"  a fault first named at {g(s['first_fault_named_time'], '.2f')} s; model "
           f"mismatch first at {g(s['first_mismatch_time'], '.2f')} s")
     print("  detectable degree (smallest over the recording): "
-          + ", ".join(f"{k} {g(v, '.3g')}" for k, v in s["detectable_degrees"].items())
-          + " (–: no window moved it); a nominal answer says nothing of smaller damage")
+          f"{_detectable_list(s['detectable_degrees'])}; a nominal answer says nothing of "
+          "smaller damage")
     for p in paths.values():
         print(f"  wrote {p}")
     return EXIT_OK

@@ -170,13 +170,13 @@ def new_detector(model: LinearModel, bank: FilterBank, output_noise_std, **setti
 def settings_line(det: "Detector") -> str:
     """One line naming the detector file and the settings a command runs with."""
     s = det.settings
-    cal = (s.calibration or {}).get("step_size")
+    cal = s.calibration_step
     mode = {0: "adaptive", 1: "fixed"}.get(s.threshold_mode, s.threshold_mode)
     return (f"detector {det.source}: {mode} threshold ×{s.threshold_scale:g}, window_time "
             f"{s.window_time:g} s, input_time_constant {s.input_time_constant:g} s, "
             f"persistence_time {s.persistence_time:g} s, min_purity {s.min_purity:g}, "
             f"diagnosis_window {s.diagnosis_window:g} s, "
-            + (f"calibrated at step {cal:g} s" if isinstance(cal, (int, float)) else "not calibrated"))
+            + (f"calibrated at step {cal:g} s" if cal is not None else "not calibrated"))
 
 
 def load_detector(model=None, path=None) -> Detector:

@@ -822,8 +822,8 @@ def _check_group_flight(source, where, g: dict, defaults: dict, factors: dict, d
     """The group's step sizes, durations and onsets fit the detector and the flight."""
     # the thresholds were calibrated for one step: another step gives false alarms
     # (the moving-RMS windows and the discretised filter change), so refuse it here
-    cal_h = (det.settings.calibration or {}).get("step_size")
-    if _is_number(cal_h):
+    cal_h = det.settings.calibration_step
+    if cal_h is not None:
         for h in factors["step_size"]["values"]:
             if not math.isclose(h, cal_h, rel_tol=1e-9, abs_tol=1e-15):
                 _err(source, f"{src_of(g, defaults, 'step_size', where)} step_size",

@@ -507,9 +507,8 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         its thresholds do not hold there (the step itself is exact: the bank is
         discretised for it)."""
         settings = getattr(self._kernel, "settings", None)  # the stand-in kernel has none
-        cal_h = (getattr(settings, "calibration", None) or {}).get("step_size")
-        if not isinstance(cal_h, (int, float)) or isinstance(cal_h, bool) or \
-                math.isclose(step_size, cal_h, rel_tol=STEP_WARNING_TOLERANCE) or \
+        cal_h = getattr(settings, "calibration_step", None)
+        if cal_h is None or math.isclose(step_size, cal_h, rel_tol=STEP_WARNING_TOLERANCE) or \
                 step_size in self._warned_steps:
             return
         if len(self._warned_steps) < MAX_STEP_WARNINGS:

@@ -64,10 +64,10 @@ def build_fmus(detector: Detector, h: float, out_dir, *, plant_identifier=None,
     def spec_at(step):
         return json.loads(json.dumps(build_spec(detector.model, detector.bank,
                                                 detector.settings, step)))
-    spec = spec_at(h)
     if native:
         filt = _native_filter(spec_at, h, out, reuse, say)
     else:
+        spec = spec_at(h)
         filt = out / f"{filter_identifier}.fmu"
         if reuse and filter_fmu_is_current(spec, filt, model_identifier=filter_identifier):
             say(f"using {filt} (up to date)")

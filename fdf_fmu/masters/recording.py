@@ -124,10 +124,8 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
 def _step_size(detector, h: float) -> float:
     """The recording's step, or the detector's calibration step when they differ only by
     the rounding of the recorded times (the thresholds hold at that one)."""
-    cal = (detector.settings.calibration or {}).get("step_size")
-    if isinstance(cal, (int, float)) and abs(h - cal) <= STEP_TOLERANCE * cal:
-        return float(cal)
-    return h
+    cal = detector.settings.calibration_step
+    return cal if cal is not None and abs(h - cal) <= STEP_TOLERANCE * cal else h
 
 
 def _skip(kernel, rec, k, h, last_u, exc) -> None:

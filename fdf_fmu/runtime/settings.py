@@ -299,6 +299,14 @@ class DetectorSettings:
         s.validate()
         return s
 
+    @property
+    def calibration_step(self) -> float | None:
+        """The step size (s) the thresholds were calibrated for, from the calibration
+        record; None when there is none (or it holds no finite number)."""
+        h = (self.calibration or {}).get("step_size")
+        ok = isinstance(h, (int, float)) and not isinstance(h, bool) and math.isfinite(h)
+        return float(h) if ok else None
+
     def for_surfaces(self, q: int) -> "DetectorSettings":
         """These settings for a bank of ``q`` other surfaces: every per-surface value back
         to its uncalibrated start (placeholder thresholds, no noise powers, weight 1), the
