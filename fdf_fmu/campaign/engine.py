@@ -140,17 +140,14 @@ def scenario_rows(stage, mode, scale, runs, results, input_names, model=None,
             after = res.t >= sc.fault_onset - 1e-12
             rms = float(np.sqrt(np.mean(col[after] ** 2))) if after.any() else 0.0
         row["fault_input_rms"] = rms
-        row["fault_detectable_degree"] = _or_nan(
-            s.get("detectable_degrees", {}).get(sc.fault_surface)) if rms else np.nan
+        # None (no window moved it) becomes nan with the other float columns (_frame)
+        row["fault_detectable_degree"] = (s.get("detectable_degrees", {}).get(sc.fault_surface)
+                                          if rms else None)
         if detector is not None:
             row.update(_bound_columns(run_id, sc, detector, s, bounds))
         row.update(_realism_columns(sc, res, input_names, model))
         rows.append(row)
     return rows
-
-
-def _or_nan(x):
-    return np.nan if x is None else float(x)
 
 
 def _bound_columns(run_id, sc, detector, summary, cache) -> dict:

@@ -57,7 +57,8 @@ from . import packaging
 from ..runtime.settings import DIAGNOSIS_STRUCTURE
 from .interface import GLUE_LOG_CATEGORIES, NO_ESTIMATE, NOT_DETECTED, filter_interface
 
-__all__ = ["build_native_fmu", "native_fmu_is_current", "native_fmu_steps", "NativeBuildError",
+__all__ = ["build_native_fmu", "native_fmu_is_current", "native_fmu_steps", "ships_step",
+           "NativeBuildError",
            "NATIVE_IDENTIFIER", "NATIVE_SOURCES", "native_platforms"]
 
 NATIVE_IDENTIFIER = "FaultDetectionFilterNative"
@@ -538,23 +539,26 @@ def _guid(des: _Design, model_identifier: str) -> str:
     return packaging.content_guid({**draft, "generator": _GENERATOR_VERSION.encode()})
 
 
-def native_fmu_is_current(spec_at, path, *, step_size: float | None = None,
+def native_fmu_is_current(spec_at, path, *,
                           model_identifier: str = NATIVE_IDENTIFIER) -> bool:
     """Whether the native FMU at ``path`` is what :func:`build_native_fmu` builds for the
-    steps it ships (read from its build record), one of them ``step_size`` when given,
-    with this platform's binary: a build for more steps that include it serves too.
+    steps it ships (read from its build record), with this platform's binary.
     ``spec_at(h)`` is the JSON-ready spec designed at step ``h`` (the build's is at its
     first step).  False for a missing, unreadable or foreign file."""
     from fmpy import read_model_description
     steps = native_fmu_steps(path, model_identifier)
-    if not steps or (step_size is not None and not any(
-            np.isclose(h, step_size, rtol=1e-12) for h in steps)):
+    if not steps:
         return False
     try:
         guid = read_model_description(str(path)).guid
         return _guid(_design(spec_at(steps[0]), steps), model_identifier) == guid
     except (OSError, ValueError, NativeBuildError, KernelInputError):
         return False
+
+
+def ships_step(steps, step_size: float) -> bool:
+    """Whether ``step_size`` is one of the shipped ``steps`` (to round-off)."""
+    return any(np.isclose(h, step_size, rtol=1e-12) for h in steps)
 
 
 def native_fmu_steps(path, model_identifier: str = NATIVE_IDENTIFIER) -> tuple[float, ...]:

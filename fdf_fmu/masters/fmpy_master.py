@@ -88,13 +88,15 @@ def _native_filter(spec_at, h, out, reuse, say) -> Path:
     ``h``; a current one for other steps is rebuilt with ``h`` added (a user's build for
     several steps is extended, never cut to one); else built for ``h``."""
     from ..fmu.native import (NATIVE_IDENTIFIER, NativeBuildError, build_native_fmu,
-                              native_fmu_is_current, native_fmu_steps)
+                              native_fmu_is_current, native_fmu_steps, ships_step)
     filt = out / f"{NATIVE_IDENTIFIER}.fmu"
-    if reuse and native_fmu_is_current(spec_at, filt, step_size=h):
+    shipped = native_fmu_steps(filt) if reuse else ()
+    # one regeneration of its sources says whether it is current, for whichever steps
+    current = bool(shipped) and native_fmu_is_current(spec_at, filt)
+    if current and ships_step(shipped, h):
         say(f"using {filt} (up to date)")
         return filt
-    shipped = native_fmu_steps(filt) if reuse else ()
-    if shipped and native_fmu_is_current(spec_at, filt):
+    if current:
         say(f"building {filt} (its steps {', '.join(f'{s:g}' for s in shipped)} s and {h:g} s)")
         try:
             return build_native_fmu(spec_at(shipped[0]), out, steps=[*shipped, h])

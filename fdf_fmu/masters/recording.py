@@ -27,14 +27,14 @@ from ..errors import FdfError, KernelInputError
 from ..flight import FlightResult, RECORDED_SIGNALS, Scenario
 from ..flight.scenario import check_flight_memory
 from ..manoeuvres import read_csv_columns
+from ..runtime.diagnosis import (DIAGNOSIS_AMBIGUOUS, DIAGNOSIS_DOUBLE, DIAGNOSIS_MISMATCH,
+                                 DIAGNOSIS_SINGLE)
 from .inprocess import contract_order
 
 __all__ = ["Recording", "RecordingError", "load_recording", "diagnose_recording"]
 
 #: Relative tolerance on the spacing of a recording's time column.
 STEP_TOLERANCE = 1e-6
-#: The diagnosis codes that name a fault (single, double, ambiguous).
-_NAMED = (1, 2, 3)
 
 
 class RecordingError(FdfError, ValueError):
@@ -181,8 +181,9 @@ def recording_summary(res: FlightResult, used, reasons) -> dict:
     from ..fmu.interface import DIAGNOSIS_MEANING
     sig, t, names = res.signals, res.t, res.surface_names
     code = np.asarray(sig["diagnosis"]).ravel()
-    named = np.flatnonzero(np.isin(code, _NAMED))
-    mismatch = np.flatnonzero(code == 4)
+    named = np.flatnonzero(np.isin(code, (DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE,
+                                          DIAGNOSIS_AMBIGUOUS)))
+    mismatch = np.flatnonzero(code == DIAGNOSIS_MISMATCH)
     end = -1
     damaged = [n for n, d in zip(names, np.asarray(sig["damaged"])[end]) if d]
     f = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
@@ -204,5 +205,4 @@ def recording_summary(res: FlightResult, used, reasons) -> dict:
         "first_fault_named_time": f(t[named[0]]) if named.size else None,
         "first_mismatch_time": f(t[mismatch[0]]) if mismatch.size else None,
         "detectable_degrees": {n: f(smallest[i]) for i, n in enumerate(names)},
-        "numerical_failure": False,
     }

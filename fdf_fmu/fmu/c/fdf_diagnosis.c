@@ -328,7 +328,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     double expected0, threshold = s[FDF_P_DIAGNOSIS_THRESHOLD];
     int (*consistent)[H1] = work->consistent, *best = work->best, *eligible = work->eligible;
     int (*tied)[FDF_DG_NPAIR + 1] = work->tied, close[H1];
-    int w, h, k, p, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok;
+    int w, h, k, p, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok, judged;
     const int *age = st->dg_age;
     for (w = 0; w < FDF_NW; w++) {
         eligible[w] = age[w] >= min_steps;
@@ -398,10 +398,9 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
         out->code = nominal_ok ? NOMINAL : MISMATCH;
     /* the hypotheses the window that judged the fit (the deciding one, or the oldest for
      * no fault) still holds: admissible, evaluated and consistent */
-    for (h = 0; h < H1; h++) {
-        int judged = fault ? out->window : oldest;
+    judged = fault ? out->window : oldest;
+    for (h = 0; h < H1; h++)
         out->holds[h] = consistent[judged][h] && isfinite(score[judged][h]);
-    }
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
     out->score = isfinite(top) ? top : 0.0;
     detectable_degrees(s, work->dM, st->dg_energy, eligible, out->detectable);
