@@ -465,8 +465,8 @@ def admissible_window_fits(det: Detector, h, t, U, Y):
     in ``[degree_floor, 1]``."""
     floor = det.settings.degree_floor
     for _, _, kernel in _evaluations(det, h, t, U, Y):
-        Z, lam, E, evaluated = kernel.diagnosis_windows()
-        yield lam, E, evaluated[..., None] & (Z >= floor) & (Z <= 1.0)
+        w = kernel.window_evidence
+        yield w.evidence, w.energy, w.evaluated[..., None] & (w.degree >= floor) & (w.degree <= 1.0)
 
 
 def _model_error_need(det, h, t, U, Y) -> np.ndarray:
@@ -565,8 +565,9 @@ def _add_residual_excess(excess: dict, kernel) -> None:
     """Into ``excess`` (window life -> per flight, the largest so far): the excess of every
     evaluated window's normalised residual of no fault over its χ² bound without a budget
     (:func:`~fdf_fmu.runtime.diagnosis.consistency_bound`)."""
-    ratio, dof, life, evaluated = kernel.diagnosis_window_residuals()
-    e = np.where(evaluated, ratio - chi2_bound(dof), -np.inf)
+    w = kernel.window_evidence
+    life, evaluated = w.life, w.evaluated
+    e = np.where(evaluated, w.residual - chi2_bound(w.dof), -np.inf)
     e = np.where(np.isnan(e), -np.inf, e)
     for f in np.unique(life[evaluated]).tolist():
         top = np.max(np.where(life == f, e, -np.inf), axis=1)

@@ -47,6 +47,35 @@ def test_noiseless_single_fault_degree_is_exact(detector, surface, Z):
     assert o.fault_degree[i] == pytest.approx(Z, abs=1e-6)
 
 
+def test_the_window_evidence_holds_the_windows_an_evaluation_restarts(detector):
+    """What calibration reads is every window as the evaluation saw it: the windows that
+    had lived ``diagnosis_window``, which judge the fit of no fault, included, before they
+    start afresh.  Noise-free and damaged from t = 0, each evaluated window's rudder
+    degree is exact, the full ones too."""
+    sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.3, fault_onset=0.0,
+                  noise=0.0, duration=1.5 * detector.settings.diagnosis_window + 1.0)
+    t, U, X, Y, _ = flight_data([sc], detector)
+    k = detector.kernel(sc.step_size, batch=1)
+    i = _surface(detector, "rudder")
+    full_degrees, restarted = [], 0
+    for j in range(len(t)):
+        before = k.window_evidence
+        o = k.step(U[0, j], Y[0, j], sc.step_size)
+        w = k.window_evidence
+        if not np.isfinite(o.diagnosis_score).all():
+            assert w is before  # between evaluations the last one's evidence stays
+            continue
+        assert w is not before
+        full = w.evaluated[0] & (w.life[0] == 1.0)
+        full_degrees += w.degree[0, full, i].tolist()
+        if before is not None:  # a full window is young at the next evaluation
+            was_full = before.evaluated[0] & (before.life[0] == 1.0)
+            restarted += int(np.count_nonzero(was_full))
+            assert np.all(w.life[0, was_full] < 0.5)
+    assert len(full_degrees) >= 5 and restarted >= 5
+    assert np.allclose(full_degrees, 0.3, atol=1e-6), full_degrees
+
+
 def test_constant_sensor_bias_is_a_nuisance_exactly(detector):
     # the bias columns absorb a constant bias on every output: same degree to round-off
     sc = Scenario(manoeuvre="hard", fault_surface="rudder", fault_degree=0.25, fault_onset=0.0,
@@ -719,11 +748,11 @@ def test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch(detector)
         o = k.step(U[0, i], Y[0, i], sc.step_size)
         codes.append(int(o.diagnosis))
         named.append(int(o.isolated_surface))
-        ratio, dof, life, evaluated = k.diagnosis_window_residuals()
-        if t[i] > sc.fault_onset + 4.0 and evaluated[0].any():
-            oldest = np.argmax(np.where(evaluated[0], life[0], -1))
-            bound = dg.consistency_bound(detector.settings, dof[0, oldest], life[0, oldest])
-            nominal_rejected |= bool(ratio[0, oldest] > bound)
+        w = k.window_evidence
+        if t[i] > sc.fault_onset + 4.0 and w is not None and w.evaluated[0].any():
+            oldest = np.argmax(np.where(w.evaluated[0], w.life[0], -1))
+            bound = dg.consistency_bound(detector.settings, w.dof[0, oldest], w.life[0, oldest])
+            nominal_rejected |= bool(w.residual[0, oldest] > bound)
     assert nominal_rejected  # the flight does exercise a window where no fault misfits
     codes, named = np.asarray(codes), np.asarray(named)
     first = int(np.argmax(codes == dg.DIAGNOSIS_SINGLE))

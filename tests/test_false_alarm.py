@@ -157,11 +157,11 @@ def test_calibration_states_its_rate_and_its_level_covers_the_tail_flights():
         for k in range(len(t)):
             o = kernel.step_batch(U[:, k], Y[:, k], 0.01)
             if np.isfinite(o.diagnosis_score).any():
-                Z, lam, E, evaluated = kernel.diagnosis_windows()
-                evidence = lam / (1.0 + kappa ** 2 * E[..., None])
-                ok = evaluated[..., None] & (Z >= floor) & (Z <= 1.0)
+                w = kernel.window_evidence
+                evidence = w.evidence / (1.0 + kappa ** 2 * w.energy[..., None])
+                ok = w.evaluated[..., None] & (w.degree >= floor) & (w.degree <= 1.0)
                 largest_evidence = max(largest_evidence, float(np.max(np.where(ok, evidence, 0))))
-                ratio, dof, life, evaluated = kernel.diagnosis_window_residuals()
+                ratio, dof, life, evaluated = w.residual, w.dof, w.life, w.evaluated
                 c = 2.0 / (9.0 * dof)  # Wilson-Hilferty's χ² quantile 5σ out
                 chi2 = (1.0 - c + 5.0 * np.sqrt(c)) ** 3
                 over = ratio - (chi2 + budget * life ** exponent)

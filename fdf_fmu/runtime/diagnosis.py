@@ -60,7 +60,7 @@ __all__ = ["DIAGNOSIS_NOMINAL", "DIAGNOSIS_SINGLE", "DIAGNOSIS_DOUBLE", "DIAGNOS
            "DIAGNOSIS_MISMATCH", "DIAGNOSIS_NAMES", "DiagnosisModel", "DiagnosisState",
            "DiagnosisStep", "diagnose", "estimation_window_fits", "idle", "model_error_scale",
            "predict", "hypotheses",
-           "turbulence_states", "window_degrees"]
+           "turbulence_states", "WindowEvidence"]
 
 #: ``diagnosis`` output values.
 DIAGNOSIS_NOMINAL, DIAGNOSIS_SINGLE, DIAGNOSIS_DOUBLE, DIAGNOSIS_AMBIGUOUS, \
@@ -402,11 +402,13 @@ class DiagnosisStep:
         Normalised residual ``RSS/dof`` of the outcome's hypothesis in its window (the
         oldest window's for no fault; nan before a window is long enough); None between
         evaluations.
+    windows : WindowEvidence or None
+        Every window as this step's evaluation saw it (None between evaluations).
     checksum : (B,)  finite iff the new state is
     """
 
     __slots__ = ("state", "code", "damaged", "candidate", "degree", "std", "est_time",
-                 "score", "fit", "checksum", "detectable")
+                 "score", "fit", "checksum", "detectable", "windows")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -437,10 +439,10 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot, xdot)
     kw["prev_u"] = U
     new = DiagnosisState(**kw)
-    score = fit = None
+    score = fit = windows = None
     complete = new.tick == dm.interval_steps
     if complete.any():
-        new, score, fit = _evaluate(dm, s, new, complete, t)
+        new, score, fit, windows = _evaluate(dm, s, new, complete, t)
     damaged = dm.members[new.hyp] & ((new.code == DIAGNOSIS_SINGLE)
                                      | (new.code == DIAGNOSIS_DOUBLE))[:, None]
     degree = np.where(damaged, new.degree, np.nan)
@@ -454,7 +456,8 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
         checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
-                         score=score, fit=fit, checksum=checksum, detectable=new.detectable)
+                         score=score, fit=fit, checksum=checksum, detectable=new.detectable,
+                         windows=windows)
 
 
 def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
@@ -465,7 +468,7 @@ def idle(dm: DiagnosisModel, prev: DiagnosisState) -> DiagnosisStep:
     return DiagnosisStep(state=prev, code=prev.code, damaged=none, candidate=prev.candidate,
                          degree=np.full((B, dm.q), np.nan), std=np.full((B, dm.q), np.nan),
                          est_time=prev.est_age * dm.h, score=None, fit=None,
-                         checksum=np.zeros(B), detectable=prev.detectable)
+                         checksum=np.zeros(B), detectable=prev.detectable, windows=None)
 
 
 def _flush(dm, st: DiagnosisState) -> dict:
@@ -554,7 +557,8 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
         c = complete
         new = {k: np.where(c.reshape((-1,) + (1,) * (np.ndim(v) - 1)), v, kw[k])
                for k, v in new.items()}
-    return DiagnosisState(**new), outcome["score"], outcome["fit"]
+    windows = outcome["windows"].without(~complete)
+    return DiagnosisState(**new), outcome["score"], outcome["fit"], windows
 
 
 def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
@@ -579,24 +583,33 @@ def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
     return lam[..., :dm.q], st.est_energy
 
 
-def window_degrees(dm: DiagnosisModel, st: DiagnosisState):
-    """Every window's single-surface degrees and likelihood ratios, its output energy
-    and whether it is evaluated: ``(Z, Λ, E, evaluated)``, shapes (B, M, q), (B, M, q),
-    (B, M), (B, M).  What calibration reads to measure the model error the budget makes."""
-    lam, Z = _gram_fits(dm, st.gram)[2][:2]
-    q = dm.q
-    return Z[..., :q, 0], lam[..., :q], st.energy, st.age >= dm.min_steps
+class WindowEvidence:
+    """What an evaluation saw in every diagnosis window, before the windows that had
+    lived ``diagnosis_window`` restart: what calibration reads to measure the model error
+    and the residual excess the budget makes (the full windows included, which the
+    diagnosis judges the fit of no fault by).  Shapes (B, M, q) or (B, M), bank order.
 
+    Attributes
+    ----------
+    degree, evidence : each single surface's degree and likelihood ratio ``Λ``
+    energy : the windows' whitened output energy ``E``
+    residual, dof : the normalised residual of no fault ``RSS_0 / (dof + κ² E)`` and its
+        degrees of freedom
+    life : the fraction of ``diagnosis_window`` each window has lived
+    evaluated : the window was long enough to be evaluated, in a flight that evaluated
+    """
 
-def window_residuals(dm: DiagnosisModel, s, st: DiagnosisState):
-    """Every window's normalised residual of no fault ``RSS_0 / (dof + κ² E)``, its
-    degrees of freedom, the fraction of ``diagnosis_window`` it has lived and whether it
-    is evaluated, shapes (B, M) each: what calibration reads for the consistency budget."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        rss0, n_eff = _eliminate(dm, st.gram)[2:]
-        ratio, dof = _nominal_residual(dm, rss0, n_eff, st.age,
-                                       model_error_scale(s, st.energy))
-    return ratio, dof, st.age / dm.window_steps, st.age >= dm.min_steps
+    __slots__ = ("degree", "evidence", "energy", "residual", "dof", "life", "evaluated")
+
+    def __init__(self, **kw):
+        for k in self.__slots__:
+            setattr(self, k, kw[k])
+
+    def without(self, flights) -> "WindowEvidence":
+        """The same with ``flights`` (B,) bool not evaluated."""
+        kw = {k: getattr(self, k) for k in self.__slots__}
+        kw["evaluated"] = self.evaluated & ~np.asarray(flights, bool)[:, None]
+        return WindowEvidence(**kw)
 
 
 def _nominal_residual(dm, rss0, n_eff, age, inflate):
@@ -884,7 +897,8 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     code = np.where(cons, code, DIAGNOSIS_MISMATCH)
     # no fault: nominal if the longest evaluated window fits no fault within the bound
     oldest = np.argmax(np.where(eligible, age, -1), axis=1)
-    ratio0, dof0 = (v[r, oldest] for v in _nominal_residual(dm, rss0, n_eff, age, inflate))
+    window_ratio0, window_dof0 = _nominal_residual(dm, rss0, n_eff, age, inflate)
+    ratio0, dof0 = window_ratio0[r, oldest], window_dof0[r, oldest]
     nominal_ok = (ratio0 <= consistency_bound(s, dof0, life[r, oldest])) | ~eligible[r, oldest]
     code = np.where(fault, code, np.where(nominal_ok, DIAGNOSIS_NOMINAL, DIAGNOSIS_MISMATCH))
     hyp = np.where(fault & (code != DIAGNOSIS_MISMATCH), hb + 1, 0)
@@ -897,7 +911,10 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     return {"code": code, "hyp": hyp, "score": np.where(np.isfinite(top), top, 0.0),
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None],
-            "holds": holds, "detectable": detectable_degrees(s, Ms, inflate, eligible)}
+            "holds": holds, "detectable": detectable_degrees(s, Ms, inflate, eligible),
+            "windows": WindowEvidence(degree=Z[..., :dm.q, 0], evidence=lam[..., :dm.q],
+                                      energy=energy, residual=window_ratio0, dof=window_dof0,
+                                      life=life, evaluated=eligible)}
 
 
 def detectable_degrees(s, Ms, inflate, eligible):

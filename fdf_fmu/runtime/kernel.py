@@ -453,6 +453,7 @@ class DetectorKernel:
     # ----------------------------------------------------------------- state
     def reset(self) -> None:
         """Back to ``t = 0`` with zero filter states and no decision."""
+        self._window_evidence = None
         B, q = self.batch, len(self.surface_names)
         d = self._cache[self.step_size]
         nan = np.full(B, np.nan)
@@ -507,6 +508,7 @@ class DetectorKernel:
             **{k: fields[k] for k in _PLAIN_FIELDS})
         self.settings = settings
         self._set_arrays()
+        self._window_evidence = None
 
     # ----------------------------------------------------------------- step sizes
     def observer_matrices(self, h: float):
@@ -516,18 +518,13 @@ class DetectorKernel:
         d = self._context(_step_size(h)).d
         return d.Phi, d.Gam, d.Ls[0]
 
-    def diagnosis_windows(self):
-        """The diagnosis windows' single-surface degrees and likelihood ratios, output
-        energies and which windows are evaluated (:func:`~.diagnosis.window_degrees`,
-        bank order; for calibration)."""
-        return dgn.window_degrees(self._context(self.step_size).dm, self._state.dg)
-
-    def diagnosis_window_residuals(self):
-        """The diagnosis windows' normalised residuals of no fault, degrees of freedom,
-        lives and which are evaluated (:func:`~.diagnosis.window_residuals`; for
+    @property
+    def window_evidence(self) -> "dgn.WindowEvidence | None":
+        """Every diagnosis window as the last evaluation saw it, the windows it then
+        restarted included (:class:`~.diagnosis.WindowEvidence`, bank order; None before
+        the first evaluation, after :meth:`reset` or a restored state; for
         calibration)."""
-        return dgn.window_residuals(self._context(self.step_size).dm, self.settings,
-                                    self._state.dg)
+        return self._window_evidence
 
     def estimation_window_fits(self):
         """The estimation window's single-surface likelihood ratios and output energy
@@ -663,6 +660,14 @@ class DetectorKernel:
         return dm
 
     # ----------------------------------------------------------------- stepping
+    def _commit(self, res: "_Step", rejected=None) -> None:
+        """``res`` becomes the state; its windows' evidence (of an evaluation step) the
+        last one, without the ``rejected`` flights."""
+        self._state = res.state
+        w = res.dg.windows
+        if w is not None:
+            self._window_evidence = w if rejected is None else w.without(rejected)
+
     def step(self, u, y, h) -> StepOutput:
         """One communication step of a single flight (batch of 1); see the module doc.
 
@@ -685,7 +690,7 @@ class DetectorKernel:
             raise KernelInputError(f"numerical failure at t = {float(self._state.t[0])!r}: the "
                                    "step would make the filter state non-finite (u and y "
                                    "within range); the state is unchanged")
-        self._state = res.state
+        self._commit(res)
         return res.output(0)
 
     def check_step(self, h) -> float:
@@ -842,9 +847,10 @@ class DetectorKernel:
         res = self._advance(U, Y, h)
         rejected = outside | ~np.isfinite(res.checksum)
         if not rejected.any():
-            self._state = res.state
+            self._commit(res)
             return res.output(rejected=rejected)
         prev = self._state
+        self._commit(res, rejected)
         self._state = _kept(prev, res.state, rejected)
         return _rejected_output(res, prev, rejected, self._context(h).dm.members)
 
