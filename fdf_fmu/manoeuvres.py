@@ -163,8 +163,11 @@ def read_csv_columns(path, columns, what: str = "manoeuvre CSV",
         raise error(f"{p}: {what} names column(s) {twice} more than once")
     missing = [c for c in columns if c not in header]
     if missing:
+        sep = next((c for c in (";", "\t", "|") if len(header) == 1 and c in header[0]), None)
+        hint = (f"; its header is one column holding {sep!r}: the file must be comma-separated"
+                if sep else "")
         raise error(f"{p}: {what} lacks column(s) {missing}; it needs {list(columns)} "
-                    f"(it has {header[:12]})")
+                    f"(it has {header[:12]}){hint}")
     data = {}
     for c in columns:
         col = []

@@ -89,6 +89,7 @@ def test_bad_samples_are_skipped_counted_and_named(detector, paper, tmp_path):
 
 @pytest.mark.parametrize("edit, message", [
     (lambda text: text.replace("rudder,", "rudr,", 1), "lacks column(s) ['rudder']"),
+    (lambda text: text.replace(",", ";"), "holding ';': the file must be comma-separated"),
     (lambda text: "\n".join(ln if k != 6 else "0.055," + ln.split(",", 1)[1]
                             for k, ln in enumerate(text.splitlines())),
      "equally spaced"),
