@@ -46,3 +46,26 @@ def resealed(blob: bytes) -> bytes:
     blob = bytes(blob)
     digest = fnv1a64(blob[_PAYLOAD_AT:]).to_bytes(8, "little")
     return blob[:_DIGEST_AT] + digest + blob[_DIGEST_AT + 8:]
+
+
+#: a rig's clock time (a Unix epoch in seconds) as a start time
+CLOCK_TIME = 1.7e9
+
+
+def assert_continuity_at_clock_time(path, step: float) -> None:
+    """From :data:`CLOCK_TIME` on, communication points computed as ``t0 + k h`` (a few
+    ulps from the FMU's own ``t + h``) step; a repeated one, or one a second back, is
+    refused naming where the last step ended, and nothing is stepped by it."""
+    from fdf_fmu.masters.fmpy_host import OK, FmuInstance
+    for wrong in (0.0, -1.0):
+        inst = FmuInstance(path, "clock")
+        try:
+            inst.initialize(CLOCK_TIME)
+            for k in range(300):
+                assert inst.status("doStep", CLOCK_TIME + k * step, step) == OK, inst.log_text()
+            end = CLOCK_TIME + 299 * step + step
+            assert inst.status("doStep", CLOCK_TIME + 299 * step + wrong, step) != OK
+            assert "continue from the last step" in inst.log_text(), inst.log_text()
+            assert repr(end) in inst.log_text() or f"{end:.17g}" in inst.log_text()
+        finally:
+            inst.close()

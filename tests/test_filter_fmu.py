@@ -34,7 +34,7 @@ from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK, WARNING, FmuInstance  
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import fmu_stand_in  # noqa: E402
-from fmu_checks import fmutool_check  # noqa: E402
+from fmu_checks import assert_continuity_at_clock_time, fmutool_check  # noqa: E402
 from python_hosts import report_exit_crash, run_python_host  # noqa: E402
 
 H = 0.01
@@ -586,3 +586,9 @@ def test_kernel_nan_is_reported_not_leaked_silently(fmus, monkeypatch):
     assert "NaN" in slave.log_queue[-1].msg and slave.log_queue[-1].status == DISCARD
     vr = slave.interface.vr("residual_measure[1]")
     assert math.isnan(slave.get_real([vr])[0])
+
+
+def test_a_repeated_communication_point_is_refused_at_a_rig_clock_time(fmus):
+    """At t0 = 1.7e9 s a relative tolerance of 1e-9 was 1.7 s: a repeated or backwards
+    communication point was filtered as the next sample."""
+    assert_continuity_at_clock_time(fmus[0]["filter"], H)

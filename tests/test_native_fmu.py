@@ -26,7 +26,7 @@ from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
 from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
-from fmu_checks import fmutool_check, resealed  # noqa: E402
+from fmu_checks import assert_continuity_at_clock_time, fmutool_check, resealed  # noqa: E402
 
 H = 0.01
 TOL = 1e-9
@@ -1267,3 +1267,9 @@ def test_near_collinear_surfaces_agree_in_the_c(host, tmp_path, detector_file):
                  for s in (1, 2, 3)]
     refs = _agree(host, built, det, scenarios)
     assert all(int(np.asarray(r.signals["diagnosis"])[-1]) > 0 for r in refs)  # faults named
+
+
+def test_a_repeated_communication_point_is_refused_at_a_rig_clock_time(native):
+    """At t0 = 1.7e9 s a relative tolerance of 1e-9 was 1.7 s: a repeated or backwards
+    communication point was filtered as the next sample."""
+    assert_continuity_at_clock_time(native["fmu"], H)

@@ -35,7 +35,7 @@ from fdf_fmu.fmu.plant import build_plant_fmu, value_references
 from fdf_fmu.model import ModelError, load_model, model_from_dict
 
 from c_hosts import compile_c_host
-from fmu_checks import resealed
+from fmu_checks import assert_continuity_at_clock_time, resealed
 from test_plant_fmu import LogCapture, expect_error, zoh
 
 H = 0.01
@@ -864,3 +864,9 @@ def test_a_delay_beyond_the_plant_delay_line_is_refused_before_anything_is_built
     with pytest.raises(ScenarioError, match=r"output 'q' is declared 300 steps late at "
                        r"h = 0.01 s \(3 s\): the plant FMU emulates at most 100 steps"):
         check_plant_delays(["alpha", "q"], [0, 300], 0.01)
+
+
+def test_a_repeated_communication_point_is_refused_at_a_rig_clock_time(fighter):
+    """At t0 = 1.7e9 s a relative tolerance of 1e-9 was 1.7 s: a repeated or backwards
+    communication point integrated another step."""
+    assert_continuity_at_clock_time(fighter.path, 0.01)

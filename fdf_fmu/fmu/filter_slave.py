@@ -591,7 +591,10 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         expected = self._next_time
         if not (math.isfinite(current_time) and math.isfinite(step_size)):
             return "refused: the communication point and step must be finite"
-        if abs(current_time - expected) > 1e-9 * max(1.0, abs(expected)) + 1e-6 * abs(step_size):
+        # a master's round-off (t0 + k h, a few ulps of t) and a millionth of the step;
+        # never a fraction of t, which at a rig's clock time (1.7e9 s) is whole steps
+        if abs(current_time - expected) > 16 * sys.float_info.epsilon * abs(expected) \
+                + 1e-6 * abs(step_size):
             return (f"refused: the communication point must continue from the last step "
                     f"at t = {expected!r} (or restore a state with fmi2SetFMUstate first)")
         return None

@@ -14,6 +14,7 @@
  * state or fmi2Reset starts over.  The FMU never aborts the host.
  */
 
+#include <float.h>
 #include <math.h>
 #include <stdarg.h>
 #include <stdio.h>
@@ -782,6 +783,14 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
 }
 
 /* The glue's reasons to refuse this doStep ("" if none). */
+/* How far a communication point may be from the last one plus its step: the round-off of
+ * a master that computes t0 + k h instead of adding h (a few ulps of t), and a millionth
+ * of the step; never a fraction of t, which at a rig's clock time (1.7e9 s) is steps. */
+static double continuity_tolerance(double expected, double h)
+{
+    return 16.0 * DBL_EPSILON * fabs(expected) + 1e-6 * fabs(h);
+}
+
 static void step_problem(GlueInstance *inst, double t, double h, char *why, size_t size)
 {
     double expected = inst->s.next_time;
@@ -794,7 +803,7 @@ static void step_problem(GlueInstance *inst, double t, double h, char *why, size
                  "with fmi2SetFMUstate, or fmi2Reset)", inst->s.failure);
     else if (!isfinite(t) || !isfinite(h))
         snprintf(why, size, "the communication point and step must be finite");
-    else if (fabs(t - expected) > 1e-9 * fmax(1.0, fabs(expected)) + 1e-6 * fabs(h))
+    else if (fabs(t - expected) > continuity_tolerance(expected, h))
         snprintf(why, size, "the communication point must continue from the last step at "
                  "t = %.17g (or restore a state with fmi2SetFMUstate first)", expected);
     else
