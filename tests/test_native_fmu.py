@@ -1273,3 +1273,39 @@ def test_a_repeated_communication_point_is_refused_at_a_rig_clock_time(native):
     """At t0 = 1.7e9 s a relative tolerance of 1e-9 was 1.7 s: a repeated or backwards
     communication point was filtered as the next sample."""
     assert_continuity_at_clock_time(native["fmu"], H)
+
+
+def test_a_foreign_state_handed_back_for_reuse_is_not_written_into(native, fmus):
+    """fmi2GetFMUstate and fmi2DeSerializeFMUstate reuse a state of this build handed
+    back to them (fmpy offers it), but another FMU's state, smaller than this one's, is
+    left as it is and a new state is allocated (before, 128 KB were written into the
+    plant's 6 KB one)."""
+    import ctypes
+    from fdf_fmu.masters.fmpy_host import OK, FmuInstance
+    from fmpy.fmi2 import fmi2FMUstate
+    inst = _instance(native)
+    plant = FmuInstance(fmus.plant, "plant")
+    try:
+        plant.initialize(0.0)
+        foreign = plant.call("getFMUstate")
+        size = ctypes.c_size_t()
+        plant.fmu.fmi2SerializedFMUstateSize(plant.fmu.component, foreign, ctypes.byref(size))
+        before = ctypes.string_at(foreign, size.value)
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        own = inst.call("getFMUstate")
+        for call, args in (("fmi2GetFMUstate", ()),
+                           ("fmi2DeSerializeFMUstate", (ctypes.create_string_buffer(
+                               blob, len(blob)), ctypes.c_size_t(len(blob))))):
+            held = fmi2FMUstate(foreign.value)
+            fn = getattr(inst.fmu, call)
+            assert fn(inst.fmu.component, *args, ctypes.byref(held)) == OK, inst.log_text()
+            assert held.value not in (None, foreign.value)
+            assert ctypes.string_at(foreign, size.value) == before
+            again = fmi2FMUstate(own.value)  # this build's own: reused in place
+            assert fn(inst.fmu.component, *args, ctypes.byref(again)) == OK
+            assert again.value == own.value
+            inst.call("freeFMUstate", held)
+        assert plant.status("setFMUstate", foreign) == OK
+    finally:
+        plant.close()
+        inst.close()

@@ -624,6 +624,20 @@ static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned c
     return bad ? refuse(inst, "%s refused: %s", call, why) : fmi2OK;
 }
 
+/* Whether a state the host hands back for reuse (fmi2GetFMUstate, fmi2DeSerializeFMUstate)
+ * is one of this build's, by its header: another FMU's state, or this one's of another
+ * build, is not written into (it may be smaller); a new one is allocated instead. */
+static int own_state(const void *state)
+{
+    StateHeader h;
+    char why[GLUE_MESSAGE_SIZE];
+    if (state == NULL)
+        return 0;
+    memcpy(&h, state, sizeof h);
+    header_problem(&h, why, sizeof why);
+    return why[0] == '\0';
+}
+
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
 {
     GlueInstance *inst = allowed(c, "fmi2GetFMUstate", ANY_MODE);
@@ -632,7 +646,8 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate)
         return fmi2Error;
     if (FMUstate == NULL)
         return refuse(inst, "fmi2GetFMUstate: NULL state pointer");
-    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, stored_size()));
+    copy = (unsigned char *)(own_state(*FMUstate) ? *FMUstate
+                             : inst->cb.allocateMemory(1, stored_size()));
     if (copy == NULL)
         return refuse(inst, "fmi2GetFMUstate: out of memory");
     write_header(copy);
@@ -742,7 +757,10 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
         return fmi2Error;
     }
     inst->cb.freeMemory(probe.model);
-    copy = (unsigned char *)(*FMUstate ? *FMUstate : inst->cb.allocateMemory(1, stored_size()));
+    /* into a state of this build handed back for reuse (as fmpy offers), else a new copy:
+     * what else *FMUstate held is not written through (another FMU's smaller state) */
+    copy = (unsigned char *)(own_state(*FMUstate) ? *FMUstate
+                             : inst->cb.allocateMemory(1, stored_size()));
     if (copy == NULL)
         return refuse(inst, "fmi2DeSerializeFMUstate: out of memory");
     memcpy(copy, bytes, stored_size());
