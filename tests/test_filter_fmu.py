@@ -592,3 +592,22 @@ def test_a_repeated_communication_point_is_refused_at_a_rig_clock_time(fmus):
     """At t0 = 1.7e9 s a relative tolerance of 1e-9 was 1.7 s: a repeated or backwards
     communication point was filtered as the next sample."""
     assert_continuity_at_clock_time(fmus[0]["filter"], H)
+
+
+def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(fmus):
+    """A fixed parameter refused in initialisation mode can never be set again after it:
+    fmi2ExitInitializationMode is refused naming it (the error state: pythonfmu returns
+    fmi2OK, the next doStep names it), not every step refused "until it is set"."""
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(fmus[0]["filter"], "fixed", unzipped=fmus[1]["filter"])
+    try:
+        inst.call("setupExperiment", None, 0.0)
+        inst.call("enterInitializationMode")
+        inst.call("setReal", [inst.vr["diagnosis_window"]], [-1.0])
+        inst.call("exitInitializationMode")
+        assert inst.status("doStep", 0.0, H) == DISCARD
+        text = inst.log_text()
+        assert "fmi2ExitInitializationMode refused: parameter diagnosis_window = -1.0" in text
+        assert "error state" in text and "fixed after initialisation" in text
+    finally:
+        inst.close()

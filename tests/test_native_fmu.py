@@ -1309,3 +1309,33 @@ def test_a_foreign_state_handed_back_for_reuse_is_not_written_into(native, fmus)
     finally:
         plant.close()
         inst.close()
+
+
+def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(native):
+    """A fixed parameter refused in initialisation mode can never be set again after it:
+    fmi2ExitInitializationMode is refused naming it (before, it returned fmi2OK and every
+    later step was refused "until it is set to a valid value", which could not be done).
+    After fmi2Reset a valid value flies."""
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _initializing(native)
+    try:
+        assert inst.status("setReal", [inst.vr["diagnosis_window"]], [3.0]) == ERROR
+        assert inst.status("exitInitializationMode") == ERROR
+        text = inst.log_text()
+        assert "fmi2ExitInitializationMode refused" in text and "diagnosis_window = 3" in text
+        assert "fixed after initialisation" in text
+        assert inst.status("doStep", 0.0, H) == ERROR
+        assert inst.status("reset") == OK
+        inst.initialize(0.0)
+        assert inst.status("doStep", 0.0, H) == OK
+    finally:
+        inst.close()
+    # a tunable one can still be set after initialisation: leaving it is allowed
+    inst = _initializing(native)
+    try:
+        assert inst.status("setReal", [inst.vr["threshold_scale"]], [0.0]) == ERROR
+        assert inst.status("exitInitializationMode") == OK
+        assert inst.status("setReal", [inst.vr["threshold_scale"]], [1.0]) == OK
+        assert inst.status("doStep", 0.0, H) == OK
+    finally:
+        inst.close()

@@ -451,9 +451,15 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             self._state = INITIALIZATION
 
     def exit_initialization_mode(self):
-        if self._allowed("fmi2ExitInitializationMode", INITIALIZATION):
-            self._state = STEPPING
-            self._next_time = self._start_time
+        if not self._allowed("fmi2ExitInitializationMode", INITIALIZATION):
+            return
+        fixed = [why for name, why in self._rejected.items()
+                 if self.interface.variables[self.interface.vr(name)].variability == "fixed"]
+        self._state = STEPPING
+        self._next_time = self._start_time
+        if fixed:  # it could never be set again: the error state, every doStep naming it
+            self._refuse(f"fmi2ExitInitializationMode refused: {fixed[0]}, and the parameter "
+                         "is fixed after initialisation (fmi2Reset, then set a valid one)")
 
     def terminate(self):
         if self._allowed("fmi2Terminate", STEPPING):

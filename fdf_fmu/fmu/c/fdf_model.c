@@ -122,6 +122,19 @@ fmi2Status glue_model_set_parameter(GlueModel *m, GlueInstance *inst, unsigned v
     return fmi2OK;
 }
 
+int glue_model_initialized(const GlueModel *m, char *why, size_t size)
+{
+    int p;
+    for (p = 0; p < FDF_NPARAM; p++)
+        if (m->rejected[p] && glue_variables[FDF_VR_PARAMETERS + p].fixed) {
+            snprintf(why, size, "parameter %s = %.17g was rejected and is fixed after "
+                     "initialisation, so no valid value could be set any more (fmi2Reset, "
+                     "then set a valid one)", fdf_parameters[p].name, m->rejected_value[p]);
+            return 0;
+        }
+    return 1;
+}
+
 /* The shipped design of step h (-1 if none): a step within 1e-9 (relative) of a shipped
  * one is that step, as in the kernel (importers counting integer nanoseconds). */
 static int design_of(double h)

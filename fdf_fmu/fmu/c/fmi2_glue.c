@@ -354,8 +354,12 @@ fmi2Status fmi2EnterInitializationMode(fmi2Component c)
 fmi2Status fmi2ExitInitializationMode(fmi2Component c)
 {
     GlueInstance *inst = allowed(c, "fmi2ExitInitializationMode", MODE_INITIALIZATION);
+    char why[GLUE_MESSAGE_SIZE];
     if (inst == NULL)
         return fmi2Error;
+    why[0] = '\0';
+    if (!glue_model_initialized(inst->model, why, sizeof why))
+        return refuse(inst, "fmi2ExitInitializationMode refused: %s", why);
     inst->s.mode = inst->type == fmi2ModelExchange ? MODE_EVENT : MODE_STEP_COMPLETE;
     inst->s.has_next = 1;
     return fmi2OK;

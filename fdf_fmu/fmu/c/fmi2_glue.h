@@ -119,6 +119,9 @@ void glue_model_step_refused(GlueModel *m);
 int glue_model_check(const GlueModel *m, const GlueInstance *inst, char *why, size_t size);
 /* Whether the model accepts step size h (0: it wrote the allowed ones into why). */
 int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size);
+/* Whether the model can leave initialisation mode (0: why not, in why): a fixed
+ * parameter whose value it refused can no longer be set after it. */
+int glue_model_initialized(const GlueModel *m, char *why, size_t size);
 
 #ifdef GLUE_MODEL_EXCHANGE
 /* Model exchange (the glue checked mode and sizes; GLUE_N_STATES values each). */

@@ -592,6 +592,12 @@ int glue_model_check_values(GlueModel *m, GlueInstance *inst,
 /* Co-simulation                                                            */
 /* ------------------------------------------------------------------------ */
 
+int glue_model_initialized(const GlueModel *m, char *why, size_t size)
+{
+    (void)m; (void)why; (void)size;  /* a refused value is never taken: nothing to wait for */
+    return 1;
+}
+
 int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size)
 {
     (void)m;
