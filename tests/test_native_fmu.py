@@ -1339,3 +1339,31 @@ def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(native
         assert inst.status("doStep", 0.0, H) == OK
     finally:
         inst.close()
+
+
+def test_a_counter_past_the_integer_range_is_refused_not_converted(native):
+    """A state whose rejected_samples is 2^31 - 1 (resealed) passes its checks; one more
+    refused sample puts the counter past fmi2Integer, whose conversion would be undefined
+    behaviour: fmi2GetInteger refuses it naming the value."""
+    import math
+    from fdf_fmu.masters.fmpy_host import ERROR, OK
+    inst = _instance(native)
+    try:
+        vin = [inst.vr[f"y[{j}]"] for j in range(1, 6)]
+        refused = 13
+        for k in range(refused):
+            inst.call("setReal", vin, [math.nan] * 5)
+            inst.status("doStep", k * H, H)
+        counter = inst.variables["rejected_samples"]
+        assert inst.read({"Integer": [counter]})["rejected_samples"] == refused
+        blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
+        at = blob.find(struct.pack("<d", float(refused)))
+        assert at > 0 and blob.find(struct.pack("<d", float(refused)), at + 1) < 0
+        top = blob[:at] + struct.pack("<d", 2.0 ** 31 - 1) + blob[at + 8:]
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", resealed(top))) == OK
+        assert inst.read({"Integer": [counter]})["rejected_samples"] == 2 ** 31 - 1
+        inst.status("doStep", refused * H, H)  # y still NaN: one more refused
+        assert inst.status("getInteger", [counter.valueReference]) == ERROR
+        assert "rejected_samples = 2147483648 does not fit an fmi2Integer" in inst.log_text()
+    finally:
+        inst.close()

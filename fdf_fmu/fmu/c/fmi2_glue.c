@@ -419,9 +419,16 @@ static fmi2Status get_numbers(fmi2Component c, const char *call, const fmi2Value
     size_t i;
     if (inst == NULL || bad_arrays(inst, call, vr, nvr, values))
         return fmi2Error;
-    for (i = 0; i < nvr; i++)
+    for (i = 0; i < nvr; i++) {
+        double v;
         if (bad_reference(inst, call, vr[i], type))
             return fmi2Error;
+        v = glue_model_get(inst->model, vr[i]);
+        /* a counter past 2^31 - 1 would be undefined behaviour to convert: refused */
+        if (type == GLUE_INTEGER && !(v >= -2147483648.0 && v <= 2147483647.0))
+            return refuse(inst, "%s: %s = %.17g does not fit an fmi2Integer", call,
+                          glue_variables[vr[i]].name, v);
+    }
     for (i = 0; i < nvr; i++) {
         double v = glue_model_get(inst->model, vr[i]);
         if (type == GLUE_REAL)
