@@ -69,3 +69,28 @@ def assert_continuity_at_clock_time(path, step: float) -> None:
             assert repr(end) in inst.log_text() or f"{end:.17g}" in inst.log_text()
         finally:
             inst.close()
+
+
+def assert_outputs_current_follows_the_samples(path, step: float, unzipped=None) -> None:
+    """``outputs_current``: false before the first step, true after a sample was used,
+    false while a refused sample (NaN) holds the outputs, true again after the next one,
+    and false in the error state (a communication point that does not continue)."""
+    import math
+    from fdf_fmu.masters.fmpy_host import FmuInstance
+    inst = FmuInstance(path, "current", unzipped=unzipped)
+    try:
+        inst.initialize(0.0)
+        flag = {"Boolean": [inst.variables["outputs_current"]]}
+        current = lambda: bool(inst.read(flag)["outputs_current"])  # noqa: E731
+        y = [inst.vr[v.name] for v in inst.md.modelVariables if v.name.startswith("y[")]
+        assert current() is False
+        seen = []
+        for k, sample in enumerate((0.0, math.nan, 0.0, 0.0)):
+            inst.call("setReal", y, [sample] * len(y))
+            inst.status("doStep", k * step, step)
+            seen.append(current())
+        assert seen == [True, False, True, True], seen
+        inst.status("doStep", 100.0, step)  # refused: the error state (native) or held
+        assert current() is False
+    finally:
+        inst.close()

@@ -34,7 +34,8 @@ from fdf_fmu.masters.fmpy_host import DISCARD, ERROR, OK, WARNING, FmuInstance  
 TESTS = Path(__file__).resolve().parent
 sys.path.insert(0, str(TESTS))
 import fmu_stand_in  # noqa: E402
-from fmu_checks import assert_continuity_at_clock_time, fmutool_check  # noqa: E402
+from fmu_checks import (assert_continuity_at_clock_time, assert_outputs_current_follows_the_samples,  # noqa: E402
+                        fmutool_check)
 from python_hosts import report_exit_crash, run_python_host  # noqa: E402
 
 H = 0.01
@@ -174,6 +175,7 @@ def _expected(kernel, out, t0=0.0) -> dict:
     td = float(out.detection_time)
     e["detection_time"] = NOT_DETECTED if math.isnan(td) else t0 + td
     e["residual_time"] = t0 + float(out.time)
+    e["outputs_current"] = True  # computed from this step's sample
     for i, r in enumerate(out.residual):
         e[f"residual[{i + 1}]"] = float(r)
     return e
@@ -319,7 +321,7 @@ def test_start_time_offset(fmus, detector):
         before = inst.outputs()
         assert inst.step(500.0, H, u[0], y[0]) == DISCARD
         assert "continue from the last step at t = 100.6" in _errors(inst)[-1]
-        assert inst.outputs() == {**before, "rejected_samples": 1}
+        assert inst.outputs() == {**before, "rejected_samples": 1, "outputs_current": False}
         assert inst.step(100.0 + 60 * H, H, u[0], y[0]) == OK
     finally:
         inst.close()
@@ -611,3 +613,7 @@ def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(fmus):
         assert "error state" in text and "fixed after initialisation" in text
     finally:
         inst.close()
+
+
+def test_outputs_current_says_whether_the_outputs_are_this_samples(fmus):
+    assert_outputs_current_follows_the_samples(fmus[0]["filter"], H, fmus[1]["filter"])

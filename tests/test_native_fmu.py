@@ -26,7 +26,8 @@ from fdf_fmu.fmu.native import NativeBuildError, build_native_fmu  # noqa: E402
 from fdf_fmu.runtime import build_spec  # noqa: E402
 
 from c_hosts import C_HOST, FMPY_C, compile_c_host  # noqa: E402
-from fmu_checks import assert_continuity_at_clock_time, fmutool_check, resealed  # noqa: E402
+from fmu_checks import (assert_continuity_at_clock_time, assert_outputs_current_follows_the_samples,  # noqa: E402
+                        fmutool_check, resealed)
 
 H = 0.01
 TOL = 1e-9
@@ -1367,3 +1368,7 @@ def test_a_counter_past_the_integer_range_is_refused_not_converted(native):
         assert "rejected_samples = 2147483648 does not fit an fmi2Integer" in inst.log_text()
     finally:
         inst.close()
+
+
+def test_outputs_current_says_whether_the_outputs_are_this_samples(native):
+    assert_outputs_current_follows_the_samples(native["fmu"], H)

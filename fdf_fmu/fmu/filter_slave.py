@@ -249,7 +249,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         self._vr = {name: iface.vr(name) for name in (
             "fault_detected", "isolated_surface", "detection_time", "residual_time",
             "error_message", "input_measure", "isolation_time", "rejected_samples",
-            "diagnosis")}
+            "diagnosis", "outputs_current")}
         self._u_slice = _as_slice(iface.vrs("u"))
         self._y_slice = _as_slice(iface.vrs("y"))
         self._plan = _PublishPlan(iface, len(self._kernel.surface_names),
@@ -500,6 +500,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                            "show it as NaN")
                 self._failure = self._failure or problem  # the state is not to be trusted
         values[self._vr["rejected_samples"]] += 1
+        values[self._vr["outputs_current"]] = False
         self._report(f"{where} {problem}", Fmi2Status.discard)  # what doStep returns
         if not goes_on and not getattr(self._kernel, "can_skip", True):
             # with a declared latency the flight cannot go on: the error state (the native
@@ -630,6 +631,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         td = float(out.detection_time)
         values[vr["detection_time"]] = self._not_detected if td != td else t0 + td
         values[vr["residual_time"]] = t0 + float(out.time)
+        values[vr["outputs_current"]] = not failed
         return not failed
 
     # --------------------------------------------------------------- FMU state

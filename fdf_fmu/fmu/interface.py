@@ -261,6 +261,11 @@ def _output_variables(kernel, surfaces: Sequence[str], monitored: set) -> list[I
         "Number of doStep calls refused so far (invalid input, numerical failure, wrong "
         "call): such a sample is not used (the filter predicts over the step without it, "
         "or, when it cannot, stays where it was)", None, 0, 0, None))
+    v.append(InterfaceVariable(
+        "outputs_current", "Boolean", "output", "discrete", "exact",
+        "True when the outputs were computed from the last doStep's sample; false before "
+        "the first step, while a refused sample holds them and in the error state (a held "
+        "diagnosis is not a current one)", None, False))
     return v
 
 

@@ -101,7 +101,12 @@ void glue_model_set_message(GlueModel *m, const char *text)
     snprintf(m->message, sizeof m->message, "%s", text);
 }
 
-void glue_model_step_refused(GlueModel *m) { m->values[FDF_VR_REJECTED_SAMPLES] += 1; }
+/* A refused sample: counted, and the outputs it holds are not current. */
+void glue_model_step_refused(GlueModel *m)
+{
+    m->values[FDF_VR_REJECTED_SAMPLES] += 1;
+    m->values[FDF_VR_OUTPUTS_CURRENT] = 0.0;
+}
 
 fmi2Status glue_model_set_parameter(GlueModel *m, GlueInstance *inst, unsigned vr, double value)
 {
@@ -232,6 +237,7 @@ static void publish(GlueModel *m, const FdfStep *st)
     v[FDF_VR_DETECTION_TIME] = k->dg_detected ? t0 + k->dg_detection_time : FDF_NOT_DETECTED;
     v[FDF_VR_DIAGNOSIS] = k->dg_code;
     v[FDF_VR_RESIDUAL_TIME] = t0 + st->time;
+    v[FDF_VR_OUTPUTS_CURRENT] = 1.0;
     for (i = 0; i < FDF_R; i++)
         v[FDF_VR_RESIDUAL + i] = st->prod[FDF_NZ + i];
 }
@@ -354,7 +360,7 @@ fmi2Status glue_model_do_step(GlueModel *m, GlueInstance *inst, double t, double
     m->probe[0] = m->probe[1] = NAN;
     m->probe[2] = m->k.isolated;
 #endif
-    m->values[FDF_VR_REJECTED_SAMPLES] += 1;
+    glue_model_step_refused(m);
     if (skip(m, next, u, h, design, what, sizeof what)) {
         glue_log(inst, fmi2Error, "doStep(t = %.17g, h = %.17g) refused: %s%s", t, h, why, what);
         return fmi2Error;
