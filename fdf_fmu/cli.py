@@ -823,8 +823,23 @@ def _add_diagnose_parser(sub) -> None:
                                    "{npz,csv} and <name>_diagnosis_summary.json.",
                        epilog=_EXIT_HELP)
     p.add_argument("recording", help="the recording CSV")
+    p.add_argument("--max-not-used", type=_fraction, default=0.01, metavar="FRACTION",
+                   help="the largest share of samples the kernel may refuse (not used) for "
+                        "the diagnosis to count as a verdict (default 0.01); more exits 3: "
+                        "a signal in the wrong units is refused for most of a flight")
     _add_common(p)
     p.set_defaults(func=_cmd_diagnose)
+
+
+def _fraction(text: str) -> float:
+    """A number in [0, 1] (argparse type)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"must be a number in [0, 1], got {text!r}") from None
+    if not 0.0 <= v <= 1.0:
+        raise argparse.ArgumentTypeError(f"must be in [0, 1], got {text!r}")
+    return v
 
 
 def _cmd_diagnose(args) -> int:
@@ -863,6 +878,12 @@ def _cmd_diagnose(args) -> int:
           "smaller damage")
     for p in paths.values():
         print(f"  wrote {p}")
+    share = s["samples_not_used"] / s["samples"]
+    if share > args.max_not_used:
+        print(f"fdf-fmu diagnose: no verdict: {s['samples_not_used']} of {s['samples']} samples "
+              f"({share:.1%}) were not used, more than --max-not-used {args.max_not_used:g} "
+              "(are the signals in the model's units?)", file=sys.stderr)
+        return EXIT_NUMERICAL_FAILURE
     return EXIT_OK
 
 

@@ -94,6 +94,14 @@ def test_bad_samples_are_skipped_counted_and_named(detector, paper, tmp_path):
                             for k, ln in enumerate(text.splitlines())),
      "equally spaced"),
     (lambda text: "\n".join(text.splitlines()[:2]), "at least two rows"),
+    # a gap of ten rows: the rows around it named, not the first two
+    (lambda text: "\n".join(ln for k, ln in enumerate(text.splitlines()) if not 20 <= k < 30),
+     "data rows 19 and 20 are at 0.18 and 0.29 s"),
+    # a time column in milliseconds: 10 "s" per row cannot resolve the aircraft
+    (lambda text: "\n".join(ln if k == 0 else
+                            str(round(float(ln.split(",")[0]) * 1000.0, 6)) + "," + ln.split(",", 1)[1]
+                            for k, ln in enumerate(text.splitlines())),
+     "is the time column in seconds?"),
     (lambda text: "\n".join(ln if k != 3 else ln.replace(ln.split(",")[2], "abc", 1)
                             for k, ln in enumerate(text.splitlines())),
      "data row 3, column 'left_horizontal_tail': 'abc' is not a number"),
@@ -140,3 +148,27 @@ def test_diagnose_command_writes_the_results_and_says_what_it_found(detector, pa
         EXIT_USER_ERROR
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "absent.csv" in err[0]
+
+
+def test_a_recording_mostly_refused_is_no_verdict(detector, paper, tmp_path, capsys):
+    """A roll rate recorded in degrees per second is outside its plausible range for
+    much of a manoeuvre: what is left says nominal, so the command exits 3 (no verdict)
+    naming the share, unless --max-not-used allows it."""
+    from fdf_fmu.cli import EXIT_NUMERICAL_FAILURE
+    _, t, U, Y = paper
+    Y = Y.copy()
+    p = detector.model.output_names.index("p")
+    Y[:, p] = np.rad2deg(Y[:, p])
+    path = _write(tmp_path / "deg.csv", detector.model, t, U, Y)
+    res = diagnose_recording(load_recording(path, detector.model), detector)
+    share = res.summary["samples_not_used"] / res.summary["samples"]
+    assert share > 0.01, share
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "a")]) == EXIT_NUMERICAL_FAILURE
+    err = capsys.readouterr().err
+    assert "no verdict" in err and f"{share:.1%}" in err and "--max-not-used" in err
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "b"),
+                 "--max-not-used", f"{min(1.0, share + 0.01):g}"]) == EXIT_OK
+    with pytest.raises(SystemExit) as exc:  # argparse's own exit for a bad option
+        main(["diagnose", str(path), "--max-not-used", "2"])
+    assert exc.value.code == EXIT_USER_ERROR
+    assert "must be in [0, 1], got '2'" in capsys.readouterr().err

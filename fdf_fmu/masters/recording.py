@@ -18,6 +18,7 @@ and the samples not used.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -26,7 +27,7 @@ import numpy as np
 from ..errors import FdfError, KernelInputError
 from ..flight import FlightResult, RECORDED_SIGNALS, Scenario
 from ..flight.scenario import check_flight_memory
-from ..manoeuvres import read_csv_columns
+from ..manoeuvres import fastest_mode, read_csv_columns
 from ..runtime.diagnosis import (DIAGNOSIS_AMBIGUOUS, DIAGNOSIS_DOUBLE, DIAGNOSIS_MISMATCH,
                                  DIAGNOSIS_SINGLE)
 from .inprocess import contract_order
@@ -74,13 +75,21 @@ def load_recording(path, model) -> Recording:
         raise RecordingError(f"{p}: data row {int(bad[0]) + 1}: time {float(t[bad[0]])!r} "
                              "is not finite")
     d = np.diff(t)
-    h = float((t[-1] - t[0]) / (len(t) - 1))
-    off = np.flatnonzero(~(np.abs(d - h) <= STEP_TOLERANCE * abs(h)))
-    if not h > 0 or off.size:
+    step = float(np.median(d))  # the rows' own step: a gap or a jump does not move it
+    off = np.flatnonzero(~(np.abs(d - step) <= STEP_TOLERANCE * abs(step)))
+    if not step > 0 or off.size:
         k = int(off[0]) if off.size else 0
         raise RecordingError(f"{p}: the time column must be equally spaced (one row per "
-                             f"communication step of {h!r} s): data rows {k + 1} and {k + 2} "
-                             f"are at {float(t[k])!r} and {float(t[k + 1])!r} s")
+                             f"communication step of {step!r} s): data rows {k + 1} and "
+                             f"{k + 2} are at {float(t[k])!r} and {float(t[k + 1])!r} s"
+                             + (f" ({off.size} such step(s))" if off.size > 1 else ""))
+    h = float((t[-1] - t[0]) / (len(t) - 1))
+    omega = fastest_mode(model.aircraft_model().A)
+    if h * omega > math.pi:
+        raise RecordingError(
+            f"{p}: the step {h!r} s cannot resolve the aircraft's fastest mode ({omega:.3g} "
+            f"rad/s: at most {math.pi / omega:.3g} s per sample); is the time column in "
+            "seconds?")
     U = np.column_stack([data[n] for n in model.input_names])
     Y = np.column_stack([data[n] for n in model.output_names])
     return Recording(p, t, U, Y, h)
@@ -189,8 +198,7 @@ def recording_summary(res: FlightResult, used, reasons) -> dict:
     f = lambda v: None if not np.isfinite(v) else float(v)  # noqa: E731
     col = {n: i for i, n in enumerate(names)}
     det = np.asarray(sig["detectable_degree"], float)
-    with np.errstate(all="ignore"):
-        smallest = np.where(np.isnan(det).all(axis=0), np.nan, np.nanmin(det, axis=0))
+    smallest = np.fmin.reduce(det, axis=0)  # nan only where no sample gave one
     return {
         "recording": str(res.scenario.manoeuvre), "step_size": res.scenario.step_size,
         "samples": int(len(t)), "samples_not_used": int(np.count_nonzero(~used)),
