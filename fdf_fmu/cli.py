@@ -285,7 +285,7 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
     from .results import write_results
     _add_bounds(res, det)
     out = Path(args.out)
-    paths = write_results(res, out, stem)
+    paths = write_results(res, out, stem, output_names=det.model.output_names)
     fig = plot_flight(res, out / f"{stem}.png")
     written = [paths["npz"], paths["csv"], paths["summary"], fig]
     if getattr(args, "animate", False):
@@ -856,7 +856,8 @@ def _cmd_diagnose(args) -> int:
     res = diagnose_recording(rec, det)
     source = {"recording": str(rec.path), "model": det.model.name,
               "detector": args.detector or "(the model's)"}
-    paths = write_results(res, args.out, stem, source=source)
+    paths = write_results(res, args.out, stem, source=source,
+                          output_names=det.model.output_names)
     s = res.summary
     if args.json:
         print(json.dumps(s, indent=2))

@@ -65,11 +65,16 @@ def check_overwrite(paths, force: bool) -> None:
                                 f"{existing[0]} exists; pass --force to overwrite, or --out DIR")
 
 
-def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None = None) -> dict:
+def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None = None,
+                  output_names=None) -> dict:
     """Write ``<stem>.npz`` (all signals), ``<stem>.csv`` (time, commands, measurements,
     per-surface measure/threshold/alarm/degree/detectable degree, decision) and
     ``<stem>_summary.json`` (the summary beside the scenario, or beside ``source`` for a
     flight no scenario describes, such as a recording).
+
+    The CSV names the commands by the model's inputs (``res.surface_names``) and the
+    measurements by ``output_names`` (``y1, y2, ...`` without them): so named, it is a
+    recording ``fdf-fmu diagnose`` reads back.
 
     Returns
     -------
@@ -89,8 +94,9 @@ def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None 
                   encoding="utf-8")
     cs = out / f"{stem}.csv"
     sig = res.signals
-    cols = ["time"] + [f"u{j + 1}" for j in range(res.u.shape[1])] + \
+    outputs = list(output_names) if output_names is not None else \
         [f"y{j + 1}" for j in range(res.y.shape[1])]
+    cols = ["time"] + list(res.surface_names) + outputs
     blocks = [res.t[:, None], res.u, res.y]
     for name in ("residual_measure", "threshold", "alarm", "fault_degree", "damaged",
                  "candidate", "detectable_degree"):

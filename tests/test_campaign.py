@@ -1070,3 +1070,16 @@ def test_the_transport_campaigns_fly_the_same_flights_with_two_windows():
         assert cal["seeds"] == list(calibration_seeds(d.settings.diagnosis_window))
         assert not set(seeds) & set(cal["seeds"])
     assert det2.bank.to_dict() == det.bank.to_dict()
+
+
+def test_the_bias_fraction_of_an_output_without_a_bound_is_not_nan():
+    """An output in m/s has no default bias bound (0): no bias on it counts 0, a bias on
+    it is beyond its bound (inf); before, 0 / 0 made the column nan with a warning."""
+    from fdf_fmu.campaign.engine import sensor_bias_fraction
+    import warnings
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert sensor_bias_fraction([0.004, 0.0], [0.0087, 0.0]) == pytest.approx(0.004 / 0.0087)
+        assert sensor_bias_fraction([0.0, 0.0], [0.0087, 0.0]) == 0.0
+        assert sensor_bias_fraction([0.0, 0.3], [0.0087, 0.0]) == np.inf
+        assert sensor_bias_fraction(0.0, [0.0087, 0.0]) == 0.0

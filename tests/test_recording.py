@@ -172,3 +172,21 @@ def test_a_recording_mostly_refused_is_no_verdict(detector, paper, tmp_path, cap
         main(["diagnose", str(path), "--max-not-used", "2"])
     assert exc.value.code == EXIT_USER_ERROR
     assert "must be in [0, 1], got '2'" in capsys.readouterr().err
+
+
+def test_a_simulated_flights_csv_is_a_recording_diagnose_reads_back(tmp_path, capsys):
+    """simulate's CSV names the commands and measurements as the model does: fed back to
+    diagnose it is the same flight, with the same diagnosis (before, its u1.../y1...
+    columns were refused)."""
+    out = tmp_path / "sim"
+    assert main(["simulate", "--out", str(out), "--duration", "8"]) == EXIT_OK
+    csv = next(out.glob("*.csv"))
+    sim = json.loads(next(out.glob("*_summary.json")).read_text())["summary"]
+    capsys.readouterr()
+    assert main(["diagnose", str(csv), "--out", str(tmp_path / "diag")]) == EXIT_OK
+    text = capsys.readouterr().out
+    assert "diagnosis at the end: single fault, damaged left_horizontal_tail" in text
+    again = json.loads(next((tmp_path / "diag").glob("*_summary.json")).read_text())["summary"]
+    assert again["diagnosis"] == sim["diagnosis"] == 1
+    assert again["degrees"]["left_horizontal_tail"] == pytest.approx(
+        sim["degrees"]["left_horizontal_tail"], abs=1e-9)

@@ -196,9 +196,8 @@ def _realism_columns(sc, res, input_names, model) -> dict:
            "turbulence_rms": float(sc.turbulence_rms)}
     delay = np.atleast_1d(np.asarray(sc.measurement_delay, float))
     out["measurement_delay_max"] = float(delay.max())
-    bias = np.atleast_1d(np.asarray(sc.sensor_bias, float))
-    bound = np.asarray(model.sensor_bias_bound, float) if model is not None else np.ones(1)
-    out["sensor_bias_fraction"] = float(np.max(np.abs(bias) / bound)) if bias.any() else 0.0
+    bound = model.sensor_bias_bound if model is not None else (1.0,)
+    out["sensor_bias_fraction"] = sensor_bias_fraction(sc.sensor_bias, bound)
     for k in _DIAGNOSIS_COLUMNS:
         out[k] = s.get(k)
     out["damaged"] = "+".join(s.get("damaged") or []) or NO_FAULT
@@ -215,6 +214,19 @@ def _realism_columns(sc, res, input_names, model) -> dict:
         if idx.size:
             out["second_excitation_time"] = float(res.t[idx[0]])
     return out
+
+
+def sensor_bias_fraction(bias, bound) -> float:
+    """The largest ``|bias_j| / bound_j`` (0 without a bias).  An output without a bound
+    (0: a unit other than angles and rates) has none to be within: a bias on it is
+    ``inf``, none is 0 (not 0 / 0)."""
+    bias, bound = np.broadcast_arrays(np.abs(np.atleast_1d(np.asarray(bias, float))),
+                                      np.asarray(bound, float))
+    if not bias.any():
+        return 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        fraction = np.where(bound > 0, bias / bound, np.where(bias > 0, np.inf, 0.0))
+    return float(np.max(fraction))
 
 
 def _frame(rows) -> pd.DataFrame:
