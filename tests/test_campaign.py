@@ -163,6 +163,9 @@ def test_bad_top_level_values_are_rejected(tmp_path):
         ('thresholds = ["adaptive", "smart"]\n[[group]]\nruns = 2\n', "unknown threshold mode 'smart'"),
         ('chunk_size = 0\n[[group]]\nruns = 2\n', "chunk_size: must be an integer >= 1, got 0"),
         ('[settings]\nwindow_time = -1\n[[group]]\nruns = 2\n', "window_time must be > 0"),
+        ('[settings]\ndiagnosis_treshold = 30\n[[group]]\nruns = 2\n',
+         "settings.diagnosis_treshold: is not a detector setting; did you mean "
+         "'diagnosis_threshold'?"),
         ('name = "x"\n', "needs at least one [[group]] table"),
         ('[[group]]\nruns = 0\n', "runs: must be an integer from 1 to 10000000 (MAX_RUNS), got 0"),
         ('[[group]]\nruns = 2\nduration = 10.005\n', "is not a whole number of steps"),

@@ -99,7 +99,7 @@ import hashlib
 import json
 import math
 import tomllib
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from pathlib import Path
 
 import numpy as np
@@ -107,8 +107,9 @@ import numpy as np
 from ..flight import Scenario
 from ..flight.scenario import MAX_STEPS, check_flight_memory
 from ..manoeuvres import default_manoeuvres, manoeuvre_problem
-from ..model import json_loads_unique
+from ..model import did_you_mean, json_loads_unique
 from ..errors import CampaignError, ScenarioError
+from ..runtime.settings import DetectorSettings
 
 __all__ = ["CampaignError", "Campaign", "Group", "load_campaign", "campaign_from_dict",
            "default_campaign_path", "THRESHOLD_MODES", "FACTORS", "NO_FAULT",
@@ -697,6 +698,10 @@ def _header(data: dict, source: str) -> _Header:
     settings = data.get("settings", {})
     if not isinstance(settings, dict):
         _err(source, "settings", f"must be a table of detector settings, got {settings!r}")
+    known = [f.name for f in fields(DetectorSettings)]
+    for key in settings:
+        if key not in known:
+            _err(source, f"settings.{key}", "is not a detector setting" + did_you_mean(key, known))
     if "threshold_mode" in settings:
         _err(source, "settings.threshold_mode", "choose threshold modes with 'thresholds' "
                                                 "(e.g. [\"adaptive\", \"fixed\"]), not in settings")
