@@ -153,15 +153,15 @@ def _console(args) -> _Console:
 
 
 def _scaled(campaign, runs: int):
-    """``campaign.with_runs(runs)``, its warnings also printed on the terminal."""
+    """``campaign.with_runs(runs)``, each of its warnings raised once more where Python's
+    filters would hide a repeat (the command line prints each as one line)."""
     import warnings
 
     from .config import CampaignWarning
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always", CampaignWarning)
         campaign = campaign.with_runs(runs)
-    for w in caught:  # shown on the terminal even when Python hides warnings
-        print(f"fdf-fmu campaign: warning: {w.message}", file=sys.stderr)
+    for w in caught:
         warnings.warn_explicit(w.message, w.category, w.filename, w.lineno)
     return campaign
 
