@@ -269,7 +269,7 @@ def _print_detectable(s) -> None:
     d = s.get("detectable_degrees") or {}
     if not d:
         return
-    since = "from the onset" if s["fault_surface"] else "over the flight"
+    since = "from a diagnosis window after the onset" if s["fault_surface"] else "over the flight"
     print(f"  detectable degree {since}: {_detectable_list(d)}")
     for k, z in s["true_damage"].items():
         if d.get(k) is not None and z < d[k]:

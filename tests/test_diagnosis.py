@@ -852,3 +852,26 @@ def test_damage_well_above_the_detectable_degree_is_named_and_well_below_is_not(
     out = run_batch([f for _, f in flights], detector)
     for (factor, sc), r in zip(flights, out):
         assert r.summary["detected"] == (factor > 1), (sc.fault_surface, sc.fault_degree)
+
+
+def test_the_detectable_degree_of_a_flight_counts_no_excitation_from_before_the_onset(
+        detector):
+    """The summary's detectable degree is taken from a diagnosis window after the onset
+    on, when every window began after it: damage that comes as the pitch doublet ends is
+    not revealed, and the flight says so (before, windows reaching back over the doublet
+    gave the floor, 0.02, and the miss looked like one the data could have avoided)."""
+    from fdf_fmu.manoeuvres import manoeuvre_commands
+    from fdf_fmu.masters.inprocess import run_batch
+    t = np.arange(0.0, 10.0, 0.01)
+    U = np.asarray(manoeuvre_commands(detector.model, "pitch_doublet", t)[0])
+    moving = np.flatnonzero(np.abs(U[:, detector.model.input_index("left_horizontal_tail")]) > 0)
+    end = float(t[moving[-1]])
+    flights = [Scenario(manoeuvre="pitch_doublet", duration=10.0, noise=1.0, seed=7,
+                        fault_surface="left_horizontal_tail", fault_degree=0.3,
+                        fault_onset=round(end + d, 2), name=f"late{d}")
+               for d in (-0.3, 0.0, 0.2)]
+    during, at_end, after = (r.summary for r in run_batch(flights, detector))
+    assert during["detected"] and during["detectable_degrees"]["left_horizontal_tail"] <= 0.3
+    for s in (at_end, after):
+        d = s["detectable_degrees"]["left_horizontal_tail"]
+        assert not s["detected"] and (d is None or d > 0.3), d

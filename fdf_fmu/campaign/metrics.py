@@ -472,7 +472,8 @@ def small_fault_table(df: pd.DataFrame, degree: float = 0.05) -> pd.DataFrame:
 
 def detectability_table(df: pd.DataFrame) -> pd.DataFrame:
     """Per group and Z, excited single faults split by the filter's own
-    ``detectable_degree`` of the damaged surface (the smallest from the onset on,
+    ``detectable_degree`` of the damaged surface (the smallest from a diagnosis window
+    after the onset on,
     ``fault_detectable_degree``): ``Z`` at least that degree (``above``) or below it,
     with the detected count and rate of each: an honest output detects few of the
     second."""

@@ -59,7 +59,7 @@ class FlightSummary:
     neither detected nor missed, neither a false alarm nor a clean run.
     """
 
-    def __init__(self, scenarios, surfaces, U, t, input_names):
+    def __init__(self, scenarios, surfaces, U, t, input_names, *, diagnosis_window=0.0):
         B = len(scenarios)
         self.sc, self.surfaces, self.t = scenarios, surfaces, t
         self.input_names = list(input_names)
@@ -77,9 +77,12 @@ class FlightSummary:
         self.degree_stds = np.full((B, len(surfaces)), np.nan)
         self.statuses = np.zeros((B, len(surfaces)), int)
         self.wrong_valid_ever = np.zeros(B, bool)
-        # the smallest detectable degree of every surface from the first onset on (the
-        # whole flight when fault-free): what damage the flight could have revealed
+        # the smallest detectable degree of every surface from a diagnosis window after
+        # the first onset on, when every window began after it (the whole flight when
+        # fault-free): what damage the flight could have revealed (a window reaching back
+        # before the onset counts excitation the fault never saw)
         self.detectable = np.full((B, len(surfaces)), np.inf)
+        self.detectable_from = self.onset + diagnosis_window
         self.first_alarm_pre = np.full(B, np.nan)
         self.first_alarm_post = np.full(B, np.nan)
         self.max_ratio_pre = np.zeros(B)
@@ -123,7 +126,7 @@ class FlightSummary:
         self.wrong_valid_ever |= (o.damaged & self.wrong & (o.fault_degree_status == 2)).any(axis=1)
         d = getattr(o, "detectable_degree", None)  # None from a kernel without it (a stand-in)
         if d is not None:
-            after = (tk >= self.onset) | ~np.isfinite(self.onset)
+            after = (tk >= self.detectable_from - 1e-9) | ~np.isfinite(self.onset)
             self.detectable = np.where(after[:, None], np.fmin(self.detectable, d),
                                        self.detectable)
 

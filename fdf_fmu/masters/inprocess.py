@@ -52,7 +52,8 @@ def run_batch(scenarios, detector: Detector, *, record: bool = False, kernel=Non
         kernel = detector.kernel(h, batch=B)
     kernel.reset()
     rec = {k: [] for k in RECORDED_SIGNALS} if record else None
-    acc = FlightSummary(scenarios, kernel.surface_names, U, t, detector.model.input_names)
+    acc = FlightSummary(scenarios, kernel.surface_names, U, t, detector.model.input_names,
+                        diagnosis_window=detector.settings.diagnosis_window)
     for k in range(N):
         o = kernel.step_batch(U[:, k], Y[:, k], h)
         acc.update(k, o)

@@ -119,7 +119,8 @@ def flight_result(sc: Scenario, detector, t, U, Y, values, *, x=None) -> FlightR
     out = values if isinstance(values, FilterOutputs) else decode_outputs(values)
     model = detector.model
     N = len(t)
-    summary = FlightSummary([sc], model.input_names, np.asarray(U)[None], t, model.input_names)
+    summary = FlightSummary([sc], model.input_names, np.asarray(U)[None], t, model.input_names,
+                            diagnosis_window=detector.settings.diagnosis_window)
     for k in range(N):
         summary.update(k, out.step(k))
     X = np.full((N, model.n_states), np.nan) if x is None else x
