@@ -854,20 +854,36 @@ def _cmd_diagnose(args) -> int:
     check_overwrite(result_files(Path(args.out), stem), args.force)
     _check_step(det, rec.step_size, "diagnose")
     res = diagnose_recording(rec, det)
+    s = res.summary
+    # too many samples refused: what is left says something, but it is no verdict
+    s["samples_not_used_share"] = s["samples_not_used"] / s["samples"]
+    s["max_not_used"] = args.max_not_used
+    s["verdict"] = s["samples_not_used_share"] <= args.max_not_used
     source = {"recording": str(rec.path), "model": det.model.name,
               "detector": args.detector or "(the model's)"}
     paths = write_results(res, args.out, stem, source=source,
                           output_names=det.model.output_names)
-    s = res.summary
     if args.json:
         print(json.dumps(s, indent=2))
-        return EXIT_OK
+    else:
+        _print_recording_summary(rec, s, paths)
+    if not s["verdict"]:
+        print(f"fdf-fmu diagnose: no verdict: {s['samples_not_used']} of {s['samples']} samples "
+              f"({s['samples_not_used_share']:.1%}) were not used, more than --max-not-used "
+              f"{args.max_not_used:g} (are the signals in the model's units?)", file=sys.stderr)
+        return EXIT_NUMERICAL_FAILURE
+    return EXIT_OK
+
+
+def _print_recording_summary(rec, s, paths) -> None:
+    """What ``diagnose`` prints of a recording's summary ``s``."""
     g = lambda v, fmt=".4f": "–" if v is None else format(v, fmt)  # noqa: E731
     print(f"recording {rec.path}: {s['samples']} samples of {s['step_size']:g} s, "
           f"{s['samples_not_used']} not used"
           + (f" (first at t = {s['first_not_used']['time']:g} s: "
              f"{s['first_not_used']['reason']})" if s["first_not_used"] else ""))
-    print(f"  diagnosis at the end: {s['diagnosis_meaning']}"
+    print(f"  diagnosis at the end{'' if s['verdict'] else ' (no verdict: too many samples not used)'}: "
+          f"{s['diagnosis_meaning']}"
           + (f", damaged {', '.join(s['damaged'])}" if s["damaged"] else "")
           + (f", candidates {', '.join(s['candidates'])}" if s["candidates"] else "")
           + "".join(f"; {k} Z = {g(v)} ± {g(s['degree_stds'][k])} (status "
@@ -879,13 +895,6 @@ def _cmd_diagnose(args) -> int:
           "smaller damage")
     for p in paths.values():
         print(f"  wrote {p}")
-    share = s["samples_not_used"] / s["samples"]
-    if share > args.max_not_used:
-        print(f"fdf-fmu diagnose: no verdict: {s['samples_not_used']} of {s['samples']} samples "
-              f"({share:.1%}) were not used, more than --max-not-used {args.max_not_used:g} "
-              "(are the signals in the model's units?)", file=sys.stderr)
-        return EXIT_NUMERICAL_FAILURE
-    return EXIT_OK
 
 
 def _add_cosim_parser(sub) -> None:

@@ -24,7 +24,7 @@ __all__ = ["MANOEUVRES", "manoeuvre", "load_manoeuvre_csv", "ManoeuvreError",
            "GENERATED_MANOEUVRES", "manoeuvre_problem", "default_manoeuvres", "manoeuvre_commands",
            "MODEL_MANOEUVRES", "model_manoeuvre", "ManoeuvreInfo", "format_manoeuvre_info",
            "default_envelope", "resolve_envelope", "pulse_train", "schroeder_multisine",
-           "crest_factor", "fastest_mode"]
+           "crest_factor"]
 
 DEG = np.pi / 180.0
 
@@ -275,7 +275,7 @@ def _uniform_step(t):
     return t, float(h)
 
 
-def fastest_mode(A) -> float:
+def _fastest_mode(A) -> float:
     """Largest natural frequency |λ| of ``A`` (rad/s), 1 rad/s if there is none."""
     w = float(np.max(np.abs(np.linalg.eigvals(A))))
     return w if w > 1e-6 else 1.0
@@ -516,7 +516,7 @@ def model_manoeuvre(model, kind, t, *, group=None, target=None, envelope=None,
         raise ManoeuvreError(f"unknown model manoeuvre {kind!r}; known: {', '.join(MODEL_MANOEUVRES)}")
     t, h = _uniform_step(t)
     env = resolve_envelope(model, envelope)
-    omega = fastest_mode(model.aircraft_model().A)  # the aircraft's, not its actuators'
+    omega = _fastest_mode(model.aircraft_model().A)  # the aircraft's, not its actuators'
     T_aim = width if width is not None else (2.3 if kind == "doublet" else 1.1) / omega
     surfaces, idx, tgt, signs = _resolve_group(model, group, target, env, T_aim, sign_conventions)
     U1 = np.zeros((t.size, model.n_inputs))
@@ -549,7 +549,7 @@ def pulse_manoeuvre_end(model, name: str, h: float, start: float = 1.0) -> float
     kind = GENERATED_MANOEUVRES.get(str(name).partition(":")[0])
     if kind not in ("doublet", "3211"):
         return None
-    widths, _ = _pulses(kind, h, fastest_mode(model.aircraft_model().A), None)
+    widths, _ = _pulses(kind, h, _fastest_mode(model.aircraft_model().A), None)
     return start + sum(widths) * h
 
 

@@ -73,8 +73,10 @@ def assert_continuity_at_clock_time(path, step: float) -> None:
 
 def assert_outputs_current_follows_the_samples(path, step: float, unzipped=None) -> None:
     """``outputs_current``: false before the first step, true after a sample was used,
-    false while a refused sample (NaN) holds the outputs, true again after the next one,
-    and false in the error state (a communication point that does not continue)."""
+    false while a refused sample (NaN) or a refused step (a communication point that does
+    not continue) holds the outputs, true again after the next sample, and false once
+    the instance is in the error state, whatever call put it there (an unknown value
+    reference read)."""
     import math
     from fdf_fmu.masters.fmpy_host import FmuInstance
     inst = FmuInstance(path, "current", unzipped=unzipped)
@@ -92,5 +94,15 @@ def assert_outputs_current_follows_the_samples(path, step: float, unzipped=None)
         assert seen == [True, False, True, True], seen
         inst.status("doStep", 100.0, step)  # refused: the error state (native) or held
         assert current() is False
+    finally:
+        inst.close()
+    inst = FmuInstance(path, "current", unzipped=unzipped)
+    try:
+        inst.initialize(0.0)
+        flag = {"Boolean": [inst.variables["outputs_current"]]}
+        inst.status("doStep", 0.0, step)
+        assert bool(inst.read(flag)["outputs_current"]) is True
+        inst.status("getReal", [4294967216])  # refused: the error state
+        assert bool(inst.read(flag)["outputs_current"]) is False
     finally:
         inst.close()

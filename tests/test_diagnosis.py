@@ -875,3 +875,26 @@ def test_the_detectable_degree_of_a_flight_counts_no_excitation_from_before_the_
     for s in (at_end, after):
         d = s["detectable_degrees"]["left_horizontal_tail"]
         assert not s["detected"] and (d is None or d > 0.3), d
+
+
+def test_flights_out_of_step_in_a_batch_report_only_their_own_evaluations(detector):
+    """A sample refused to one flight of a batch puts its block out of step with the
+    other's: at each evaluation only the flights whose block completed have a score, a
+    fit and evaluated windows in the evidence (the others' flush is not committed)."""
+    from fdf_fmu.flight import paper_scenario
+    t, U, X, Y, _ = flight_data([paper_scenario(duration=4.0, fault_surface=None,
+                                                fault_degree=0.0)], detector)
+    U2, Y2 = np.repeat(U, 2, axis=0), np.repeat(Y, 2, axis=0)
+    Y2[1, 100, 0] = 1e3  # outside the plausible range: refused to flight 1 only
+    k = detector.kernel(0.01, batch=2)
+    apart = 0
+    for j in range(len(t)):
+        o = k.step_batch(U2[:, j], Y2[:, j], 0.01)
+        assert bool(o.rejected[1]) == (j == 100) and not o.rejected[0]
+        scored = np.isfinite(o.diagnosis_score)
+        if scored.any():
+            evaluated = k.window_evidence.evaluated.any(axis=1)
+            assert not np.any(evaluated & ~scored), j
+            assert not np.any(np.isfinite(o.diagnosis_fit) & ~scored), j
+            apart += int(scored[0] != scored[1] and evaluated.any())
+    assert apart >= 10  # the flights did evaluate at different steps

@@ -1342,10 +1342,10 @@ def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(native
         inst.close()
 
 
-def test_a_counter_past_the_integer_range_is_refused_not_converted(native):
-    """A state whose rejected_samples is 2^31 - 1 (resealed) passes its checks; one more
-    refused sample puts the counter past fmi2Integer, whose conversion would be undefined
-    behaviour: fmi2GetInteger refuses it naming the value."""
+def test_the_refused_sample_counter_stays_at_the_integer_range(native):
+    """A state whose rejected_samples is 2^31 - 1 (resealed) is restored; one more refused
+    sample leaves the count there (converting 2^31 to an fmi2Integer would be undefined
+    behaviour), and a state holding 2^31 is refused naming the field."""
     import math
     from fdf_fmu.masters.fmpy_host import ERROR, OK
     inst = _instance(native)
@@ -1360,12 +1360,13 @@ def test_a_counter_past_the_integer_range_is_refused_not_converted(native):
         blob = bytes(inst.call("serializeFMUstate", inst.call("getFMUstate")))
         at = blob.find(struct.pack("<d", float(refused)))
         assert at > 0 and blob.find(struct.pack("<d", float(refused)), at + 1) < 0
-        top = blob[:at] + struct.pack("<d", 2.0 ** 31 - 1) + blob[at + 8:]
-        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", resealed(top))) == OK
-        assert inst.read({"Integer": [counter]})["rejected_samples"] == 2 ** 31 - 1
+        forged = lambda v: resealed(blob[:at] + struct.pack("<d", v) + blob[at + 8:])  # noqa: E731
+        top = 2.0 ** 31 - 1
+        assert inst.status("setFMUstate", inst.call("deSerializeFMUstate", forged(top))) == OK
         inst.status("doStep", refused * H, H)  # y still NaN: one more refused
-        assert inst.status("getInteger", [counter.valueReference]) == ERROR
-        assert "rejected_samples = 2147483648 does not fit an fmi2Integer" in inst.log_text()
+        assert inst.read({"Integer": [counter]})["rejected_samples"] == 2 ** 31 - 1
+        assert inst.status("deSerializeFMUstate", forged(top + 1)) == ERROR
+        assert "rejected_samples is 2147483648, not a Integer" in inst.log_text()
     finally:
         inst.close()
 

@@ -164,8 +164,14 @@ def test_a_recording_mostly_refused_is_no_verdict(detector, paper, tmp_path, cap
     share = res.summary["samples_not_used"] / res.summary["samples"]
     assert share > 0.01, share
     assert main(["diagnose", str(path), "--out", str(tmp_path / "a")]) == EXIT_NUMERICAL_FAILURE
-    err = capsys.readouterr().err
-    assert "no verdict" in err and f"{share:.1%}" in err and "--max-not-used" in err
+    out = capsys.readouterr()
+    assert "no verdict" in out.err and f"{share:.1%}" in out.err and "--max-not-used" in out.err
+    assert "diagnosis at the end (no verdict" in out.out
+    written = json.loads(next((tmp_path / "a").glob("*_summary.json")).read_text())["summary"]
+    assert written["verdict"] is False and written["samples_not_used_share"] == share
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "j"), "--json"]) == \
+        EXIT_NUMERICAL_FAILURE  # the JSON output too
+    assert json.loads(capsys.readouterr().out)["verdict"] is False
     assert main(["diagnose", str(path), "--out", str(tmp_path / "b"),
                  "--max-not-used", f"{min(1.0, share + 0.01):g}"]) == EXIT_OK
     with pytest.raises(SystemExit) as exc:  # argparse's own exit for a bad option

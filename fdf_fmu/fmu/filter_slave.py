@@ -64,6 +64,9 @@ SPEC_FILE = "detector.json"
 """Name of the detector spec in ``resources``."""
 
 STATE_MAGIC = b"FDF-FMU-STATE\x02"
+
+#: The range of an fmi2Integer (int32).
+INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 """First bytes of a serialised FMU state (the trailing byte is the format version)."""
 STATE_HEADER_LIMIT = 1 << 20
 """Largest JSON header of a serialised FMU state accepted (bytes)."""
@@ -298,10 +301,13 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                  category=category)
 
     def _refuse(self, message: str) -> None:
-        """Log a refused call and enter the error state (see the module docstring)."""
+        """Log a refused call and enter the error state (see the module docstring): the
+        outputs are no longer current."""
         self._report(message)
         if not self._failure:
             self._failure = message
+        if hasattr(self, "_vr"):  # (not while the variables are being registered)
+            self._values[self._vr["outputs_current"]] = False
 
     def _allowed(self, call: str, *allowed: str) -> bool:
         if self._state in allowed:
@@ -455,11 +461,12 @@ class FaultDetectionFilterSlave(Fmi2Slave):
             return
         fixed = [why for name, why in self._rejected.items()
                  if self.interface.variables[self.interface.vr(name)].variability == "fixed"]
-        self._state = STEPPING
-        self._next_time = self._start_time
         if fixed:  # it could never be set again: the error state, every doStep naming it
             self._refuse(f"fmi2ExitInitializationMode refused: {fixed[0]}, and the parameter "
                          "is fixed after initialisation (fmi2Reset, then set a valid one)")
+            return
+        self._state = STEPPING
+        self._next_time = self._start_time
 
     def terminate(self):
         if self._allowed("fmi2Terminate", STEPPING):
@@ -499,7 +506,9 @@ class FaultDetectionFilterSlave(Fmi2Slave):
                            "numerical failure the kernel should have refused); the outputs "
                            "show it as NaN")
                 self._failure = self._failure or problem  # the state is not to be trusted
-        values[self._vr["rejected_samples"]] += 1
+        # counted up to the largest fmi2Integer, where the count stays
+        values[self._vr["rejected_samples"]] = min(values[self._vr["rejected_samples"]] + 1,
+                                                   INT32_MAX)
         values[self._vr["outputs_current"]] = False
         self._report(f"{where} {problem}", Fmi2Status.discard)  # what doStep returns
         if not goes_on and not getattr(self._kernel, "can_skip", True):
@@ -589,12 +598,12 @@ class FaultDetectionFilterSlave(Fmi2Slave):
 
     def _step_problem(self, current_time, step_size):
         """Why this doStep cannot run now, or None."""
+        if self._failure:  # first: it says why the instance may be in no stepping state
+            return (f"refused: the instance is in the error state since: {self._failure} "
+                    "(restore a state with fmi2SetFMUstate, or fmi2Reset)")
         if self._state != STEPPING:
             return (f"refused: doStep is not allowed in state {self._state} (only after "
                     "fmi2ExitInitializationMode and before fmi2Terminate)")
-        if self._failure:
-            return (f"refused: the instance is in the error state since: {self._failure} "
-                    "(restore a state with fmi2SetFMUstate, or fmi2Reset)")
         expected = self._next_time
         if not (math.isfinite(current_time) and math.isfinite(step_size)):
             return "refused: the communication point and step must be finite"
@@ -631,7 +640,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         td = float(out.detection_time)
         values[vr["detection_time"]] = self._not_detected if td != td else t0 + td
         values[vr["residual_time"]] = t0 + float(out.time)
-        values[vr["outputs_current"]] = not failed
+        values[vr["outputs_current"]] = True  # a refusal below clears it
         return not failed
 
     # --------------------------------------------------------------- FMU state
@@ -731,6 +740,7 @@ class FaultDetectionFilterSlave(Fmi2Slave):
         kinds = {"Real": (int, float), "Integer": (int,), "Boolean": (bool,), "String": (str,)}
         for vr, (value, vtype) in enumerate(zip(values, self._types)):
             ok = isinstance(value, kinds[vtype]) and (vtype == "Boolean" or not isinstance(value, bool))
+            ok = ok and (vtype != "Integer" or INT32_MIN <= value <= INT32_MAX)
             if not ok:
                 raise ValueError(f"state value of {self.interface.variables[vr].name} is "
                                  f"{value!r}, not a {vtype}")

@@ -27,7 +27,7 @@ import numpy as np
 from ..errors import FdfError, KernelInputError
 from ..flight import FlightResult, RECORDED_SIGNALS, Scenario
 from ..flight.scenario import check_flight_memory
-from ..manoeuvres import fastest_mode, read_csv_columns
+from ..manoeuvres import read_csv_columns
 from ..runtime.diagnosis import (DIAGNOSIS_AMBIGUOUS, DIAGNOSIS_DOUBLE, DIAGNOSIS_MISMATCH,
                                  DIAGNOSIS_SINGLE)
 from .inprocess import contract_order
@@ -83,13 +83,16 @@ def load_recording(path, model) -> Recording:
                              f"communication step of {step!r} s): data rows {k + 1} and "
                              f"{k + 2} are at {float(t[k])!r} and {float(t[k + 1])!r} s"
                              + (f" ({off.size} such step(s))" if off.size > 1 else ""))
+    # the step to use: the mean, exact for equally spaced rows (the median only found them)
     h = float((t[-1] - t[0]) / (len(t) - 1))
-    omega = fastest_mode(model.aircraft_model().A)
+    # an oscillation needs two samples a period (a real pole none: the hold is exact)
+    omega = float(np.max(np.abs(np.linalg.eigvals(model.aircraft_model().A).imag),
+                         initial=0.0))
     if h * omega > math.pi:
         raise RecordingError(
-            f"{p}: the step {h!r} s cannot resolve the aircraft's fastest mode ({omega:.3g} "
-            f"rad/s: at most {math.pi / omega:.3g} s per sample); is the time column in "
-            "seconds?")
+            f"{p}: the step {h!r} s cannot resolve the aircraft's fastest oscillation "
+            f"({omega:.3g} rad/s: at most {math.pi / omega:.3g} s per sample); is the time "
+            "column in seconds?")
     U = np.column_stack([data[n] for n in model.input_names])
     Y = np.column_stack([data[n] for n in model.output_names])
     return Recording(p, t, U, Y, h)

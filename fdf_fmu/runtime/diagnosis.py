@@ -524,7 +524,9 @@ def _restart_expired(dm, kw: dict) -> dict:
 
 def _evaluate(dm, s, st: DiagnosisState, complete, t):
     """The flights whose block is ``complete``: windows updated, evaluated, the outcome
-    confirmed or revised, the degrees re-estimated.  Returns ``(state, score, fit)``."""
+    confirmed or revised, the degrees re-estimated.  Returns ``(state, score, fit,
+    windows)``, the score and fit nan and the windows not evaluated for the other flights
+    (their flush is not committed)."""
     kw = {k: getattr(st, k) for k in DiagnosisState.__slots__}
     flushed = _flush(dm, st)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
@@ -558,7 +560,8 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
         new = {k: np.where(c.reshape((-1,) + (1,) * (np.ndim(v) - 1)), v, kw[k])
                for k, v in new.items()}
     windows = outcome["windows"].without(~complete)
-    return DiagnosisState(**new), outcome["score"], outcome["fit"], windows
+    score, fit = (np.where(complete, outcome[k], np.nan) for k in ("score", "fit"))
+    return DiagnosisState(**new), score, fit, windows
 
 
 def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:

@@ -660,10 +660,9 @@ class DetectorKernel:
         return dm
 
     # ----------------------------------------------------------------- stepping
-    def _commit(self, res: "_Step", rejected=None) -> None:
-        """``res`` becomes the state; its windows' evidence (of an evaluation step) the
-        last one, without the ``rejected`` flights."""
-        self._state = res.state
+    def _note_evidence(self, res: "_Step", rejected=None) -> None:
+        """The windows' evidence of ``res`` (an evaluation step's) becomes the last one,
+        without the ``rejected`` flights."""
         w = res.dg.windows
         if w is not None:
             self._window_evidence = w if rejected is None else w.without(rejected)
@@ -690,7 +689,8 @@ class DetectorKernel:
             raise KernelInputError(f"numerical failure at t = {float(self._state.t[0])!r}: the "
                                    "step would make the filter state non-finite (u and y "
                                    "within range); the state is unchanged")
-        self._commit(res)
+        self._state = res.state
+        self._note_evidence(res)
         return res.output(0)
 
     def check_step(self, h) -> float:
@@ -846,11 +846,11 @@ class DetectorKernel:
             Y = np.where(outside[:, None], 0.0, Y)
         res = self._advance(U, Y, h)
         rejected = outside | ~np.isfinite(res.checksum)
+        self._note_evidence(res, rejected)
         if not rejected.any():
-            self._commit(res)
+            self._state = res.state
             return res.output(rejected=rejected)
         prev = self._state
-        self._commit(res, rejected)
         self._state = _kept(prev, res.state, rejected)
         return _rejected_output(res, prev, rejected, self._context(h).dm.members)
 

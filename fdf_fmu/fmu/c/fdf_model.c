@@ -101,12 +101,16 @@ void glue_model_set_message(GlueModel *m, const char *text)
     snprintf(m->message, sizeof m->message, "%s", text);
 }
 
-/* A refused sample: counted, and the outputs it holds are not current. */
+/* A refused sample: counted (up to the largest fmi2Integer, where the count stays), and
+ * the outputs it holds are not current. */
 void glue_model_step_refused(GlueModel *m)
 {
-    m->values[FDF_VR_REJECTED_SAMPLES] += 1;
+    if (m->values[FDF_VR_REJECTED_SAMPLES] < 2147483647.0)
+        m->values[FDF_VR_REJECTED_SAMPLES] += 1;
     m->values[FDF_VR_OUTPUTS_CURRENT] = 0.0;
 }
+
+void glue_model_failed(GlueModel *m) { m->values[FDF_VR_OUTPUTS_CURRENT] = 0.0; }
 
 fmi2Status glue_model_set_parameter(GlueModel *m, GlueInstance *inst, unsigned vr, double value)
 {

@@ -136,6 +136,17 @@ void glue_log(GlueInstance *inst, fmi2Status status, const char *format, ...)
 }
 
 /* Log a refused call, enter the error state, return fmi2Error. */
+/* The FMI error state (GLUE_ERROR_STATE), its first failure named; the model hears of
+ * it (its outputs are no longer current). */
+static void enter_error_state(GlueInstance *inst, const char *failure)
+{
+    if (!GLUE_ERROR_STATE || failure[0] == '\0')
+        return;
+    if (inst->s.failure[0] == '\0')
+        snprintf(inst->s.failure, sizeof inst->s.failure, "%s", failure);
+    glue_model_failed(inst->model);
+}
+
 static fmi2Status refuse(GlueInstance *inst, const char *format, ...)
 {
     char text[GLUE_MESSAGE_SIZE];
@@ -144,8 +155,7 @@ static fmi2Status refuse(GlueInstance *inst, const char *format, ...)
     vsnprintf(text, sizeof text, format, ap);
     va_end(ap);
     glue_log(inst, fmi2Error, "%s", text);
-    if (GLUE_ERROR_STATE && inst->s.failure[0] == '\0')
-        snprintf(inst->s.failure, sizeof inst->s.failure, "%s", text);
+    enter_error_state(inst, text);
     return fmi2Error;
 }
 
@@ -419,16 +429,9 @@ static fmi2Status get_numbers(fmi2Component c, const char *call, const fmi2Value
     size_t i;
     if (inst == NULL || bad_arrays(inst, call, vr, nvr, values))
         return fmi2Error;
-    for (i = 0; i < nvr; i++) {
-        double v;
+    for (i = 0; i < nvr; i++)
         if (bad_reference(inst, call, vr[i], type))
             return fmi2Error;
-        v = glue_model_get(inst->model, vr[i]);
-        /* a counter past 2^31 - 1 would be undefined behaviour to convert: refused */
-        if (type == GLUE_INTEGER && !(v >= -2147483648.0 && v <= 2147483647.0))
-            return refuse(inst, "%s: %s = %.17g does not fit an fmi2Integer", call,
-                          glue_variables[vr[i]].name, v);
-    }
     for (i = 0; i < nvr; i++) {
         double v = glue_model_get(inst->model, vr[i]);
         if (type == GLUE_REAL)
@@ -637,7 +640,8 @@ static fmi2Status restore(GlueInstance *inst, const char *call, const unsigned c
 
 /* Whether a state the host hands back for reuse (fmi2GetFMUstate, fmi2DeSerializeFMUstate)
  * is one of this build's, by its header: another FMU's state, or this one's of another
- * build, is not written into (it may be smaller); a new one is allocated instead. */
+ * build, is not written into (it may be smaller); a new one is allocated instead.  The
+ * header is read: FMI 2.0 allows only a state an FMU returned here, so at least that. */
 static int own_state(const void *state)
 {
     StateHeader h;
@@ -763,8 +767,7 @@ fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte bytes[], size
         /* the probe logged why; the instance carries it (error_message, error state) */
         glue_model_set_message(inst->model, probe.last_message);
         snprintf(inst->last_message, sizeof inst->last_message, "%s", probe.last_message);
-        if (inst->s.failure[0] == '\0')
-            snprintf(inst->s.failure, sizeof inst->s.failure, "%s", probe.s.failure);
+        enter_error_state(inst, probe.s.failure);
         return fmi2Error;
     }
     inst->cb.freeMemory(probe.model);
@@ -811,7 +814,6 @@ fmi2Status fmi2GetRealOutputDerivatives(fmi2Component c, const fmi2ValueReferenc
                 : fmi2Error;
 }
 
-/* The glue's reasons to refuse this doStep ("" if none). */
 /* How far a communication point may be from the last one plus its step: the round-off of
  * a master that computes t0 + k h instead of adding h (a few ulps of t), and a millionth
  * of the step; never a fraction of t, which at a rig's clock time (1.7e9 s) is steps. */
@@ -820,6 +822,7 @@ static double continuity_tolerance(double expected, double h)
     return 16.0 * DBL_EPSILON * fabs(expected) + 1e-6 * fabs(h);
 }
 
+/* The glue's reasons to refuse this doStep ("" if none). */
 static void step_problem(GlueInstance *inst, double t, double h, char *why, size_t size)
 {
     double expected = inst->s.next_time;
@@ -857,8 +860,7 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
     status = glue_model_do_step(inst->model, inst, currentCommunicationPoint,
                                 communicationStepSize);
     if (status == fmi2Error) {
-        if (GLUE_ERROR_STATE && inst->s.failure[0] == '\0')
-            snprintf(inst->s.failure, sizeof inst->s.failure, "%s", inst->last_message);
+        enter_error_state(inst, inst->last_message);
         return fmi2Error;
     }
     inst->s.next_time = currentCommunicationPoint + communicationStepSize;

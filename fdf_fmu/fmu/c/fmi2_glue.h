@@ -119,6 +119,8 @@ void glue_model_step_refused(GlueModel *m);
 int glue_model_check(const GlueModel *m, const GlueInstance *inst, char *why, size_t size);
 /* Whether the model accepts step size h (0: it wrote the allowed ones into why). */
 int glue_model_step_allowed(const GlueModel *m, double h, char *why, size_t size);
+/* The instance entered the FMI error state (the model's outputs are no longer current). */
+void glue_model_failed(GlueModel *m);
 /* Whether the model can leave initialisation mode (0: why not, in why): a fixed
  * parameter whose value it refused can no longer be set after it. */
 int glue_model_initialized(const GlueModel *m, char *why, size_t size);

@@ -592,6 +592,8 @@ int glue_model_check_values(GlueModel *m, GlueInstance *inst,
 /* Co-simulation                                                            */
 /* ------------------------------------------------------------------------ */
 
+void glue_model_failed(GlueModel *m) { (void)m; }  /* GLUE_ERROR_STATE 0: never */
+
 int glue_model_initialized(const GlueModel *m, char *why, size_t size)
 {
     (void)m; (void)why; (void)size;  /* a refused value is never taken: nothing to wait for */
