@@ -607,10 +607,10 @@ def test_leaving_initialisation_with_a_refused_fixed_parameter_is_refused(fmus):
         inst.call("enterInitializationMode")
         inst.call("setReal", [inst.vr["diagnosis_window"]], [-1.0])
         inst.call("exitInitializationMode")
-        assert inst.status("doStep", 0.0, H) == DISCARD
+        assert inst.status("doStep", 0.0, H) == DISCARD  # still in initialisation mode
         text = inst.log_text()
         assert "fmi2ExitInitializationMode refused: parameter diagnosis_window = -1.0" in text
-        assert "error state" in text and "fixed after initialisation" in text
+        assert "fixed after initialisation" in text and "initializationMode" in text
     finally:
         inst.close()
 

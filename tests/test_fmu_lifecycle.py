@@ -186,7 +186,8 @@ def test_forged_state_is_refused_and_nothing_changes(inst, forge):
     inst.call("freeFMUstate", forged)
     assert "fmi2SetFMUstate refused" in _errors(inst)[-1]
     after = inst.read(inst.outputs_by_type())
-    assert after == before
+    # nothing restored; the error state makes the outputs no longer current
+    assert after == {**before, "outputs_current": False}
     assert _step(inst, H) == DISCARD  # the error state, until a good state is restored
     good = inst.call("deSerializeFMUstate", blob)
     inst.call("setFMUstate", good)

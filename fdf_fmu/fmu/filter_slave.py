@@ -598,12 +598,12 @@ class FaultDetectionFilterSlave(Fmi2Slave):
 
     def _step_problem(self, current_time, step_size):
         """Why this doStep cannot run now, or None."""
-        if self._failure:  # first: it says why the instance may be in no stepping state
-            return (f"refused: the instance is in the error state since: {self._failure} "
-                    "(restore a state with fmi2SetFMUstate, or fmi2Reset)")
         if self._state != STEPPING:
             return (f"refused: doStep is not allowed in state {self._state} (only after "
                     "fmi2ExitInitializationMode and before fmi2Terminate)")
+        if self._failure:
+            return (f"refused: the instance is in the error state since: {self._failure} "
+                    "(restore a state with fmi2SetFMUstate, or fmi2Reset)")
         expected = self._next_time
         if not (math.isfinite(current_time) and math.isfinite(step_size)):
             return "refused: the communication point and step must be finite"
