@@ -135,7 +135,6 @@ void glue_log(GlueInstance *inst, fmi2Status status, const char *format, ...)
     va_end(ap);
 }
 
-/* Log a refused call, enter the error state, return fmi2Error. */
 /* The FMI error state (GLUE_ERROR_STATE), its first failure named; the model hears of
  * it (its outputs are no longer current). */
 static void enter_error_state(GlueInstance *inst, const char *failure)
@@ -147,6 +146,7 @@ static void enter_error_state(GlueInstance *inst, const char *failure)
     glue_model_failed(inst->model);
 }
 
+/* Log a refused call, enter the error state, return fmi2Error. */
 static fmi2Status refuse(GlueInstance *inst, const char *format, ...)
 {
     char text[GLUE_MESSAGE_SIZE];
