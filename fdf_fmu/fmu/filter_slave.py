@@ -64,12 +64,11 @@ SPEC_FILE = "detector.json"
 """Name of the detector spec in ``resources``."""
 
 STATE_MAGIC = b"FDF-FMU-STATE\x02"
-
-#: The range of an fmi2Integer (int32).
-INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
 """First bytes of a serialised FMU state (the trailing byte is the format version)."""
 STATE_HEADER_LIMIT = 1 << 20
 """Largest JSON header of a serialised FMU state accepted (bytes)."""
+INT32_MIN, INT32_MAX = -(2 ** 31), 2 ** 31 - 1
+"""The range of an fmi2Integer."""
 
 
 _BUILD_NAMES = {"bundle_package": r"fdf_fmu_bundle_[0-9a-f]{12}",
