@@ -898,3 +898,31 @@ def test_flights_out_of_step_in_a_batch_report_only_their_own_evaluations(detect
             assert not np.any(np.isfinite(o.diagnosis_fit) & ~scored), j
             apart += int(scored[0] != scored[1] and evaluated.any())
     assert apart >= 10  # the flights did evaluate at different steps
+
+
+def _late_pitch_doublet_flights(seeds=(7, 8)):
+    """Pitch doublets (every 5 s) whose left tail loses 30 % of itself 0.3 s before the
+    last doublet ends (7.99 s): the diagnosis names it about 0.2 s after the surfaces
+    stopped, when no later sample adds anything of the degree."""
+    return [Scenario(manoeuvre="pitch_doublet", duration=10.0, noise=1.0, seed=s,
+                     fault_surface="left_horizontal_tail", fault_degree=0.3,
+                     fault_onset=7.69, name=f"late{s}") for s in seeds]
+
+
+def test_a_fault_named_after_the_surfaces_stopped_still_gets_its_degree(detector):
+    """The estimation window begins at the first evidence; on these flights that is after
+    the doublet ended, so it holds no excitation and the degree was never given (it
+    stayed none to the end).  The older window that holds the evidence, the doublet's
+    samples with it, is taken over when it restarts: the degree is given, with a standard
+    error that is the data's (wide: a tenth of a second of damaged doublet), and it covers
+    the truth."""
+    from fdf_fmu.masters.inprocess import run_batch
+    i = _surface(detector, "left_horizontal_tail")
+    for r in run_batch(_late_pitch_doublet_flights(), detector, record=True):
+        s = r.summary
+        assert s["isolated_surface"] == "left_horizontal_tail"
+        assert s["isolation_time"] > 7.99  # named once the surfaces had stopped
+        z, sd = s["degrees"]["left_horizontal_tail"], s["degree_stds"]["left_horizontal_tail"]
+        assert z is not None and 0.0 < sd <= 1.0, (z, sd)
+        assert abs(z - 0.3) <= 2.0 * sd, (z, sd)
+        assert np.isfinite(np.asarray(r.signals["fault_degree"])[-1, i])  # the output too

@@ -426,6 +426,18 @@ def test_a_standing_fault_that_still_fits_is_kept_in_the_c_too(detector, host, t
     assert first > 0 and np.all(codes[first:] == 1)
 
 
+def test_a_fault_named_after_the_surfaces_stopped_gets_its_degree_in_the_c_too(native, host,
+                                                                              detector):
+    """The estimation window's takeover of an older window that holds the evidence
+    (``test_diagnosis.py::test_a_fault_named_after_the_surfaces_stopped_still_gets_its_degree``,
+    whose flights these are): the C takes it at the same evaluation."""
+    from test_diagnosis import _late_pitch_doublet_flights
+    refs = _agree(host, native, detector, _late_pitch_doublet_flights())
+    i = detector.model.input_index("left_horizontal_tail")
+    for ref in refs:
+        assert np.isfinite(np.asarray(ref.signals["fault_degree"])[-1, i])
+
+
 @pytest.mark.parametrize("extra, cases, single", [
     ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
     ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],

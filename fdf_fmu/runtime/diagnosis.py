@@ -536,6 +536,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     new.update(flushed)
     new.update(dec)
     new["detectable"] = outcome["detectable"]
+    new = _take_over_silent(dm, s, new, outcome["evidence"])  # before the windows restart
     new = _restart_expired(dm, new)
     if np.count_nonzero(new["hyp"]):
         # one elimination of the estimation window (kept by the pairs' revision) serves
@@ -915,6 +916,10 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
             "fit": np.where(eligible[r, oldest], ratio, np.nan), "window": w,
             "scores": sc, "candidate": candidate & (code == DIAGNOSIS_AMBIGUOUS)[:, None],
             "holds": holds, "detectable": detectable_degrees(s, Ms, inflate, eligible),
+            # every window's evidence per hypothesis where it is admissible and fits (-inf
+            # elsewhere and where not evaluated), for the estimation window's takeover
+            # (_take_over_silent)
+            "evidence": np.where(ok & consistent & eligible[..., None], evidence, -np.inf),
             "windows": WindowEvidence(degree=Z[..., :dm.q, 0], evidence=lam[..., :dm.q],
                                       energy=energy, residual=window_ratio0, dof=window_dof0,
                                       life=life, evaluated=eligible)}
@@ -1098,6 +1103,49 @@ def _anchor_window(dm, age, t, evidence_time, fallback):
     ok = (age > 0) & (start <= evidence_time[:, None] + 1e-9 * max(dm.h, 1.0))
     w = np.argmin(np.where(ok, age, np.iinfo(np.int64).max), axis=1)
     return np.where(ok.any(axis=1), w, fallback)
+
+
+def _take_over_silent(dm, s, new: dict, evidence) -> dict:
+    """The estimation window of a standing fault that says nothing of its degree (the
+    standard error of an adopted surface above 1, or none) takes over the youngest
+    diagnosis window that began before it and holds the fault's evidence (the adopted
+    hypothesis admissible and consistent there, its evidence, ``evidence`` (B, M, H-1),
+    at least ``diagnosis_threshold``) when that window restarts, once the estimation
+    window has lived ``degree_min_time``.
+
+    The estimation window begins at the first evidence (:func:`_anchor_window`).  When
+    the surfaces stopped moving before it (a pulse manoeuvre whose response carries the
+    evidence after the stick is back), the samples that hold the degree lie before the
+    window and no later sample adds any: the degree would never be given.  They stay in
+    the older windows until those restart.  Taken over then, not at the adoption, a flight
+    whose surfaces move again within a window's life keeps its own window, which holds no
+    sample from before the onset; the youngest window holding the evidence holds the
+    fewest (a constant degree misfits them and biases the estimate)."""
+    hyp = new["hyp"]
+    if not np.any(hyp > 0):
+        return new
+    r = np.arange(len(hyp))
+    age = new["age"]
+    ev = evidence[r, :, np.maximum(hyp - 1, 0)]  # (B, M): the adopted hypothesis's
+    held = (hyp > 0)[:, None] & (age > new["est_age"][:, None]) & (ev >= s.diagnosis_threshold)
+    w = np.argmin(np.where(held, age, np.iinfo(np.int64).max), axis=1)
+    due = held.any(axis=1) & (age[r, w] >= dm.window_steps) & (
+        new["est_age"] * dm.h >= s.degree_min_time)
+    if not due.any():
+        return new
+    Ms, ms, _ = _gram_fits(dm, new["est_gram"])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        std = _degrees(dm, Ms, ms, hyp)[1] * np.sqrt(
+            1.0 + degree_error_levels(s, dm.q) ** 2 * new["est_energy"][:, None])
+    take = due & ~np.all((std <= 1.0) | ~dm.members[hyp], axis=1)
+    if not take.any():
+        return new
+    out = dict(new)
+    for k, src in (("est_gram", "gram"), ("est_psi", "psi"), ("est_age", "age"),
+                   ("est_energy", "energy")):
+        a = new[src][r, w]
+        out[k] = np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), a, new[k])
+    return out
 
 
 def _second_surface(dm, s, fits, new: dict):

@@ -519,13 +519,13 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
     next->dg_decided_time = t;
 }
 
-/* Degrees and standard errors of the adopted hypothesis from the estimation window
- * (runtime/diagnosis.py _degrees); NAN for the other surfaces. */
-static void degrees(FdfState *next, const double *Ms, const double *ms)
+/* Degrees and standard errors (deg, std) of the hypothesis hyp from the estimation
+ * window's eliminated information (runtime/diagnosis.py _degrees); NAN for the other
+ * surfaces. */
+static void degrees(int hyp, const double *Ms, const double *ms, double *deg, double *std)
 {
-    double *deg = next->dg_degree, *std = next->dg_std;
     double a, b, c, det, z[2], v[2];
-    int slot0 = fdf_dg_slots[2 * next->dg_hyp], slot1 = fdf_dg_slots[2 * next->dg_hyp + 1];
+    int slot0 = fdf_dg_slots[2 * hyp], slot1 = fdf_dg_slots[2 * hyp + 1];
     int i = slot0 > 0 ? slot0 : 0, j = slot1 > 0 ? slot1 : 0, k;
     for (k = 0; k < FDF_Q; k++)
         deg[k] = std[k] = NAN;
@@ -550,6 +550,51 @@ static void degrees(FdfState *next, const double *Ms, const double *ms)
         deg[surf] = z[k];
         std[surf] = sqrt(v[k] >= 0 ? v[k] : NAN);
     }
+}
+
+/* Whether the estimation window of st says nothing of the degree of a surface of its
+ * hypothesis: its standard error, widened by the model error of a degree, above 1 or
+ * none (the degrees' gate in evaluate). */
+static int silent_degree(const FdfState *st)
+{
+    const double kd = st->settings[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
+    double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
+    double deg[FDF_Q], std[FDF_Q];
+    int k, silent = 0;
+    estimation_fits(st, Ms, ms, lam, Z, V);
+    degrees(st->dg_hyp, Ms, ms, deg, std);
+    for (k = 0; k < FDF_Q; k++) {
+        double level = kd * fdf_dg_degree_weight[k];
+        silent |= fdf_dg_members[st->dg_hyp * FDF_Q + k]
+                  && !(std[k] * sqrt(1.0 + level * level * st->dg_est_energy) <= 1.0);
+    }
+    return silent;
+}
+
+/* The estimation window of a standing fault that says nothing of its degree takes over
+ * the youngest diagnosis window that began before it and holds the fault's evidence (the
+ * hypothesis admissible and consistent there, its evidence at least the threshold) when
+ * that window restarts, once the estimation window has lived degree_min_time
+ * (runtime/diagnosis.py _take_over_silent); before restart_expired. */
+static void take_over_silent(FdfState *next, const FdfEvaluationWork *work, double h)
+{
+    const double *s = next->settings;
+    int w, found = -1, hyp = next->dg_hyp;
+    if (hyp <= 0)
+        return;
+    for (w = 0; w < FDF_NW; w++) {
+        int held = next->dg_age[w] > next->dg_est_age && work->consistent[w][hyp - 1]
+                   && work->evidence[w][hyp - 1] >= s[FDF_P_DIAGNOSIS_THRESHOLD];
+        if (held && (found < 0 || next->dg_age[w] < next->dg_age[found]))
+            found = w;  /* the youngest; the first of equal ages, as numpy's argmin */
+    }
+    if (found < 0 || next->dg_age[found] < FDF_DG_WINDOW_STEPS
+        || !(next->dg_est_age * h >= s[FDF_P_DEGREE_MIN_TIME]) || !silent_degree(next))
+        return;
+    memcpy(next->dg_est_gram, next->dg_gram[found], sizeof next->dg_est_gram);
+    memcpy(next->dg_est_psi, next->dg_psi[found], sizeof next->dg_est_psi);
+    next->dg_est_age = next->dg_age[found];
+    next->dg_est_energy = next->dg_energy[found];
 }
 
 /* A standing single's error, widened where its estimation window holds a second
@@ -880,6 +925,7 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     windows_outcome(s, next, min_steps, work);
     adopt(prev, next, out, prev->t, step->h);
     memcpy(next->dg_detectable, out->detectable, sizeof next->dg_detectable);
+    take_over_silent(next, work, step->h);  /* before the windows restart */
     restart_expired(next);
     if (next->dg_hyp != 0) {
         /* one elimination of the estimation window (kept by the pairs' revision) serves
@@ -899,7 +945,7 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
                 next->dg_decided_time = prev->t;
             }
         }
-        degrees(next, Ms, ms);
+        degrees(next->dg_hyp, Ms, ms, next->dg_degree, next->dg_std);
         for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error
                                          * of a degree */
             double level = kappa * fdf_dg_degree_weight[k];  /* this surface's */
