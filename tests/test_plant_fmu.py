@@ -569,7 +569,8 @@ def test_overflowing_step_is_an_error_not_garbage(fighter):
     A = fighter.model.A.copy()
     A[0, 0] = 10.0  # an unstable plant: e^{A h} overflows for h = 1000 s
     start(fmu, fighter, A=A, x0=np.full(5, 0.1))
-    expect_error(lambda: fmu.doStep(0.0, 1000.0), "overflowed", "h = 1000", log=log)
+    expect_error(lambda: fmu.doStep(0.0, 1000.0), "overflow", "h = 1000", "A[1,1] = 10",
+                 log=log)
     assert fmu.getReal(fighter.vr.x) == [0.1] * 5  # state untouched
     fmu.doStep(0.0, H)  # and a sane step still works
     fmu.freeInstance()

@@ -322,20 +322,25 @@ def test_ranges_are_declared_on_inputs_and_outputs(fighter):
             assert float(v.min) == s.min and float(v.max) == s.max, v.name
 
 
-def test_me_diverging_state_and_derivative_are_errors(fighter):
+def test_me_diverging_state_and_derivative_are_errors(unbounded):
+    """A derivative that overflows (B[2,1] = 1e100, the largest entry a plant matrix may
+    hold, times an input of 1e250 the unbounded model allows) is an fmi2Error naming the
+    time, the derivative and its largest term; a state beyond the bound is refused."""
     log = LogCapture()
-    fmu = fighter.instance(log, cls=FMU2Model, name="me_div")
-    vr = fighter.vr
+    fmu = unbounded.instance(log, cls=FMU2Model, name="me_div")
+    vr = unbounded.vr
     fmu.setupExperiment(startTime=0.0)
     fmu.enterInitializationMode()
-    fmu.setReal([int(vr.A[1, 1])], [1e300])
+    fmu.setReal([int(vr.B[1, 0])], [1e100])
     fmu.setReal([vr.x0[1]], [1e10])
     fmu.exitInitializationMode()
     fmu.enterContinuousTimeMode()
     fmu.setTime(0.25)
+    fmu.setReal([vr.u[0]], [1e250])
     dx = (ctypes.c_double * 5)()
-    expect_error(lambda: fmu.getDerivatives(dx, 5), "fmi2GetDerivatives", "diverges",
-                 "t = 0.25 s", "der(x[2])", "x[2] (q) = 10000000000", log=log)
+    expect_error(lambda: fmu.getDerivatives(dx, 5), "fmi2GetDerivatives", "not finite",
+                 "t = 0.25 s", "der(x[2]) (of q)", "B[2,1] = 1e+100",
+                 f"u[1] (right_horizontal_tail) = {1e250:.16g}", log=log)
     big = (ctypes.c_double * 5)(0.0, 0.0, 2e150, 0.0, 0.0)
     expect_error(lambda: fmu.setContinuousStates(big, 5), "diverges", "t = 0.25 s",
                  "x[3] (beta) = 2e+150", log=log)
@@ -365,6 +370,192 @@ def test_x0_beyond_the_state_bound_is_refused(fighter):
     fmu.enterInitializationMode()
     expect_error(lambda: fmu.setReal([fighter.vr.x0[3]], [1e151]), "x0[4]", "initial value of p", "1e+151",
                  log=log)
+    fmu.freeInstance()
+
+
+# ---- absurd plant-matrix entries, non-finite values read back ------------------------
+
+#: The largest magnitude of a plant-matrix entry (``MAX_MODEL_ENTRY``, model files' limit).
+MAX_ENTRY = 1e100
+
+
+@pytest.mark.parametrize("cls", [FMU2Slave, FMU2Model])
+@pytest.mark.parametrize("entry, bad", [("A", 1e300), ("A", -1e307),
+                                        ("A", float(np.nextafter(MAX_ENTRY, np.inf))),
+                                        ("B", 1e120), ("B", -1e300)])
+def test_an_absurd_matrix_entry_is_refused_naming_it(fighter, cls, entry, bad):
+    """A[2,2] = 1e300 was taken with fmi2OK and der(x[2]) came back inf with fmi2OK: an
+    entry beyond MAX_MODEL_ENTRY is refused, the message names the entry, the value and
+    the bound, and the entry keeps its value (the plant still computes)."""
+    log = LogCapture()
+    fmu = fighter.instance(log, cls=cls, name="absurd")
+    vr = fighter.vr
+    i, j = (1, 1) if entry == "A" else (2, 0)
+    ref = int(getattr(vr, entry)[i, j])
+    nominal = float(getattr(fighter.model, entry)[i, j])
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    message = expect_error(lambda: fmu.setReal([ref], [bad]), "fmi2SetReal",
+                           f"{entry}[{i + 1},{j + 1}] = {bad:.16g}", "1e+100", log=log)
+    assert "rejected" in message
+    assert fmu.getReal([ref]) == [nominal]
+    fmu.setReal([vr.x0[1]], [1.0])
+    assert np.all(np.isfinite(fmu.getReal(vr.der_x)))
+    fmu.exitInitializationMode()
+    if cls is FMU2Slave:
+        fmu.doStep(0.0, H)
+        assert np.all(np.isfinite(fmu.getReal(vr.y)))
+    fmu.freeInstance()
+
+
+def test_large_real_matrix_entries_are_accepted(fighter):
+    """A fast actuator lag (A = -2e4 1/s, B = 2e4) is a real model and steps exactly
+    (scipy); the bound itself is accepted; the modelDescription declares it as min/max."""
+    log = LogCapture()
+    fmu = fighter.instance(log)
+    vr = fighter.vr
+    A, B = fighter.model.A.copy(), fighter.model.B.copy()
+    A[0, 0], B[0, 0] = -2e4, 2e4
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([int(vr.A[4, 4]), int(vr.B[4, 4])], [-MAX_ENTRY, MAX_ENTRY])  # the limit
+    fmu.setReal([int(vr.A[4, 4]), int(vr.B[4, 4])],
+                [float(fighter.model.A[4, 4]), float(fighter.model.B[4, 4])])
+    fmu.setReal([int(vr.A[0, 0]), int(vr.B[0, 0])], [-2e4, 2e4])
+    fmu.exitInitializationMode()
+    u = np.array([0.01, -0.02, 0.03, 0.0, 0.01])
+    fmu.setReal(vr.u, list(u))
+    Phi, G = zoh(A, B, H)
+    x = np.zeros(5)
+    for k in range(20):
+        fmu.doStep(k * H, H)
+        x = Phi @ x + G @ u
+    assert np.max(np.abs(np.array(fmu.getReal(vr.x)) - x)) <= 1e-12 * np.max(np.abs(x))
+    fmu.freeInstance()
+    md = {v.name: v for v in fighter.md.modelVariables}
+    for name in ("A[1,1]", "A[5,3]", "B[1,1]", "B[5,5]"):
+        assert (float(md[name].min), float(md[name].max)) == (-MAX_ENTRY, MAX_ENTRY), name
+
+
+@pytest.mark.parametrize("entry", ["A", "B"])
+def test_a_model_with_an_entry_beyond_the_bound_is_not_built(tmp_path, entry):
+    """A LinearModel built directly is not checked as a model file is: its A or B entry
+    beyond MAX_MODEL_ENTRY would be a start value the FMU refuses (and beyond its max)."""
+    model = load_model("fighter_h0.5km_ma0.6")
+    M = getattr(model, entry).copy()
+    M[2, 1] = -1e120
+    with pytest.raises(PlantFMUBuildError,
+                       match=rf"{entry}\[3,2\] = -1e\+120 .*MAX_MODEL_ENTRY"):
+        build_plant_fmu(dataclasses.replace(model, **{entry: M}), tmp_path)
+    assert not list(tmp_path.glob("*.fmu"))
+
+
+@pytest.mark.parametrize("cls", [FMU2Slave, FMU2Model])
+def test_getreal_of_a_non_finite_derivative_is_an_error(unbounded, cls):
+    """der(x[2]) = B[2,1] u[1] overflows (B[2,1] = 1e100 within the bound, u[1] = 1e250
+    on an unbounded input): fmi2GetReal returned inf with fmi2OK; now an fmi2Error that
+    names the derivative and its largest term, and the instance goes on."""
+    log = LogCapture()
+    fmu = unbounded.instance(log, cls=cls, name="der_inf")
+    vr = unbounded.vr
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([int(vr.B[1, 0])], [1e100])
+    fmu.exitInitializationMode()
+    fmu.setReal([vr.u[0]], [1e250])
+    expect_error(lambda: fmu.getReal([vr.der_x[1]]), "fmi2GetReal", "der(x[2]) (of q) = inf",
+                 "not finite", "B[2,1] = 1e+100", f"u[1] (right_horizontal_tail) = {1e250:.16g}",
+                 log=log)
+    fmu.setReal([vr.u[0]], [0.01])  # a usable instance: the derivative is finite again
+    assert math.isfinite(fmu.getReal([vr.der_x[1]])[0])
+    fmu.freeInstance()
+
+
+@pytest.fixture(scope="module")
+def feedthrough(tmp_path_factory):
+    """One state, an output with a feedthrough D = 1e100 and an input up to 1e250."""
+    tmp = tmp_path_factory.mktemp("hard_feedthrough")
+    model = model_from_dict({
+        "name": "tiny", "A": [[-1.0]], "B": [[1e-120]], "C": [[1.0]], "D": [[1e100]],
+        "states": [{"name": "s", "unit": "1"}],
+        "inputs": [{"name": "v", "unit": "1", "min": -1e250, "max": 1e250}],
+        "outputs": [{"name": "w", "unit": "1", "min": -1e308, "max": 1e308}]})
+    return Built(model, build_plant_fmu(model, tmp, model_identifier="TinyPlant"), tmp)
+
+
+@pytest.mark.parametrize("cls", [FMU2Slave, FMU2Model])
+def test_getreal_of_a_non_finite_output_is_an_error(feedthrough, cls):
+    """y[1] = D u overflows: fmi2GetReal returned inf with fmi2OK; now an fmi2Error naming
+    the output and the term (D[1,1] times u[1])."""
+    log = LogCapture()
+    fmu = feedthrough.instance(log, cls=cls, name="y_inf")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.setReal(feedthrough.vr.u, [1e250])
+    expect_error(lambda: fmu.getReal(feedthrough.vr.y), "fmi2GetReal", "y[1] = inf",
+                 "not finite", "D[1,1] = 1e+100", f"u[1] (v) = {1e250:.16g}", log=log)
+    fmu.setReal(feedthrough.vr.u, [2.0])
+    assert fmu.getReal(feedthrough.vr.y) == [2e100]
+    fmu.freeInstance()
+
+
+def test_a_refused_step_leaves_a_state_that_can_be_restored(feedthrough):
+    """The step refused for its non-finite output stored that output in the delay line
+    first: the instance's own FMU state was then refused as corrupt."""
+    log = LogCapture()
+    fmu = feedthrough.instance(log, name="refused_step")
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.exitInitializationMode()
+    fmu.setReal(feedthrough.vr.u, [1e250])
+    expect_error(lambda: fmu.doStep(0.0, H), "output y[1]", "not finite", log=log)
+    fmu.setReal(feedthrough.vr.u, [1.0])
+    state = fmu.getFMUstate()
+    fmu.setFMUstate(state)
+    fmu.deSerializeFMUstate(fmu.serializeFMUstate(state))
+    fmu.doStep(0.0, H)
+    fmu.freeFMUstate(state)
+    fmu.freeInstance()
+
+
+@pytest.mark.parametrize("a11", [1e5, MAX_ENTRY])
+def test_overflowing_step_matrices_name_the_matrix(fighter, a11):
+    """e^{A h} overflows for A[1,1] = +1e5 1/s (a legitimate value, an unstable plant too
+    fast for h) or the bound 1e100: the message named h alone; now it names the largest
+    entry of A, the norm of A and h."""
+    log = LogCapture()
+    fmu = fighter.instance(log)
+    vr = fighter.vr
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([int(vr.A[0, 0])], [a11])
+    fmu.exitInitializationMode()
+    norm = np.abs(fighter.model.A.copy()).sum(axis=0)
+    norm[0] += abs(a11) - abs(fighter.model.A[0, 0])
+    expect_error(lambda: fmu.doStep(0.0, H), "fmi2DoStep", f"A[1,1] = {a11:.16g}",
+                 f"h = {H:.16g} s", f"||A||_1 = {norm.max():.6g}", log=log)
+    assert fmu.getReal(vr.x) == [0.0] * 5
+    fmu.freeInstance()
+
+
+def test_a_state_with_an_absurd_matrix_entry_is_refused(fighter):
+    """A serialized state whose A[1,1] was forged to 1e300 is refused as corrupt."""
+    log = LogCapture()
+    fmu = fighter.instance(log)
+    marker = -0.987654321012345
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([int(fighter.vr.A[0, 0])], [marker])
+    state = fmu.getFMUstate()
+    blob = bytes(fmu.serializeFMUstate(state))
+    packed = np.float64(marker).tobytes()
+    assert blob.count(packed) == 1
+    where = blob.index(packed)
+    bad = resealed(blob[:where] + np.float64(1e300).tobytes() + blob[where + 8:])
+    expect_error(lambda: fmu.deSerializeFMUstate(bad), "corrupt", "A[1,1] = 1e+300", log=log)
+    fmu.deSerializeFMUstate(blob)
+    fmu.freeFMUstate(state)
     fmu.freeInstance()
 
 

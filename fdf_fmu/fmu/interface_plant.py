@@ -49,7 +49,7 @@ from typing import Sequence
 import numpy as np
 
 from ..errors import PlantFMUBuildError, ScenarioError
-from ..model import LinearModel, Signal
+from ..model import MAX_MODEL_ENTRY, LinearModel, Signal
 from .packaging import ratio_unit, xml_text
 
 __all__ = ["PlantVariable", "plant_variables", "plant_layout", "plant_parameter_values",
@@ -68,6 +68,12 @@ SURFACE_NUMBERING = "0 = no fault, i = input u[i] (the i-th input of the model)"
 STATE_BOUND = 1e150
 
 _IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+#: ``min``/``max`` of every ``A[i,j]``, ``B[i,j]``: the limit of a model file's entries
+#: (:data:`~fdf_fmu.model.MAX_MODEL_ENTRY`), which the plant FMU enforces on fmi2SetReal.
+#: Far beyond any aircraft's coefficient (fast actuator poles are ~1e4 1/s), and with it
+#: ``A x`` stays finite for every state within :data:`STATE_BOUND`.
+_ENTRY_RANGE = {"minimum": -MAX_MODEL_ENTRY, "maximum": MAX_MODEL_ENTRY}
 
 
 @dataclass(frozen=True)
@@ -171,13 +177,13 @@ def _records(nx: int, nu: int, ny: int, states: Sequence[Signal], inputs: Sequen
             add(f"A[{i + 1},{j + 1}]", "A", (i, j),
                 f"plant matrix A: effect of {states[j].name} on der({states[i].name})",
                 ratio_unit(states[i].unit, states[j].unit), "parameter", "fixed",
-                initial="exact", start=float(A[i, j]))
+                initial="exact", start=float(A[i, j]), **_ENTRY_RANGE)
     for i in range(nx):
         for j in range(nu):
             add(f"B[{i + 1},{j + 1}]", "B", (i, j),
                 f"plant matrix B: effect of {inputs[j].name} on der({states[i].name})",
                 ratio_unit(states[i].unit, inputs[j].unit), "parameter", "fixed",
-                initial="exact", start=float(B[i, j]))
+                initial="exact", start=float(B[i, j]), **_ENTRY_RANGE)
     for k, s in enumerate(outputs):
         add(f"sensor_bias[{k + 1}]", "sensor_bias", (k,), f"constant bias added to the "
             f"measured {s.name}", s.unit, "parameter", "fixed", initial="exact", start=0.0,
@@ -230,6 +236,19 @@ def _checked_signals(seq: Sequence[Signal], field: str) -> tuple[Signal, ...]:
     return tuple(out)
 
 
+def _check_matrix_entries(model: LinearModel):
+    """A and B within their declared range (a LinearModel built directly is not checked
+    as a model file is): the FMU would refuse its own start values."""
+    for name, M in (("A", model.A), ("B", model.B)):
+        bad = np.argwhere(~(np.abs(np.asarray(M, float)) <= MAX_MODEL_ENTRY))
+        if bad.size:
+            i, j = bad[0]
+            raise PlantFMUBuildError(f"{name}[{i + 1},{j + 1}] = {float(M[i, j])!r} is not a "
+                                     f"finite number within +-{MAX_MODEL_ENTRY:g} "
+                                     "(MAX_MODEL_ENTRY), the range of the plant FMU's matrix "
+                                     "entries")
+
+
 def plant_variables(model: LinearModel, fault_start=None) -> tuple[PlantVariable, ...]:
     """The plant FMU's variables for a model, in value-reference order.
 
@@ -253,9 +272,11 @@ def plant_variables(model: LinearModel, fault_start=None) -> tuple[PlantVariable
     PlantFMUBuildError
         A signal name is not an identifier, a unit or description holds a character
         that XML 1.0 cannot hold (descriptions: line breaks and tabs become spaces;
-        units: refused), or a range is not ``min < max``.  The message names the
-        signal and the value.
+        units: refused), a range is not ``min < max``, or an entry of ``A`` or ``B``
+        is not finite or beyond :data:`~fdf_fmu.model.MAX_MODEL_ENTRY`.  The message
+        names the signal or the entry and the value.
     """
+    _check_matrix_entries(model)
     states = _checked_signals(model.states, "states")
     inputs = _checked_signals(model.inputs, "inputs")
     outputs = _checked_signals(model.outputs, "outputs")

@@ -22,6 +22,14 @@ Honesty of the FMU (what the generated C refuses, each with ``fmi2Error``):
 * an input outside its declared plausible range (``min``/``max`` of the model's
   signal, written on ``u[k]`` and ``y[k]`` in the modelDescription), naming the input,
   the value and the range;
+* a plant-matrix entry ``A[i,j]``, ``B[i,j]`` beyond
+  :data:`~fdf_fmu.model.MAX_MODEL_ENTRY` in magnitude (the limit of a model file's
+  entries, declared as their ``min``/``max``), naming the entry and the value; a
+  co-simulation step whose ``e^{A h}`` overflows, naming the largest entry of ``A``,
+  ``||A||_1`` and ``h``;
+* reading (``fmi2GetReal``) a derivative or an output that is not finite (``B u`` or
+  ``D u`` overflowing for a huge input of an unbounded range), naming it and its
+  largest term;
 * a co-simulation step or a model-exchange state whose state is not finite or exceeds
   :data:`~fdf_fmu.fmu.interface_plant.STATE_BOUND` in magnitude (diverging), naming the
   time and the state; the rejected step leaves the state where it was;
@@ -81,7 +89,7 @@ from xml.sax.saxutils import quoteattr
 import numpy as np
 
 from ..errors import PlantFMUBuildError
-from ..model import LinearModel
+from ..model import MAX_MODEL_ENTRY, LinearModel
 from . import packaging
 from .interface import GLUE_LOG_CATEGORIES
 from .interface_plant import (MAX_DELAY_STEPS, STATE_BOUND, SURFACE_NUMBERING, PlantVariable,
@@ -297,8 +305,8 @@ def _fault_start_c(variables) -> str:
 
 def _glue_config_h(model: LinearModel, identifier: str, guid: str, variables) -> str:
     """What the shared glue needs (fmi2_glue.h): a model-exchange FMU too, whose refused
-    calls change nothing (no FMI error state) and whose values can be read before
-    initialisation."""
+    calls change nothing (no FMI error state), whose values can be read before
+    initialisation and are vetted before they are returned (no inf as a value)."""
     if not _IDENTIFIER.fullmatch(identifier):  # re-checked: it is pasted into C
         raise PlantFMUBuildError(f"model_identifier {identifier!r} is not a C identifier")
     if not re.fullmatch(r"\{[0-9a-f-]{36}\}", guid):
@@ -312,7 +320,8 @@ def _glue_config_h(model: LinearModel, identifier: str, guid: str, variables) ->
             "#define GLUE_MODEL_EXCHANGE 1\n"
             f"#define GLUE_N_STATES {model.n_states}\n"
             "#define GLUE_ERROR_STATE 0\n"
-            "#define GLUE_GET_WHEN_INSTANTIATED 1\n#endif\n")
+            "#define GLUE_GET_WHEN_INSTANTIATED 1\n"
+            "#define GLUE_CHECKED_GET 1\n#endif\n")
 
 
 def _config_h(model: LinearModel, variables) -> str:
@@ -334,6 +343,7 @@ def _config_h(model: LinearModel, variables) -> str:
             f"#define PLANT_NU {model.n_inputs}\n"
             f"#define PLANT_NY {model.n_outputs}\n"
             f"#define PLANT_STATE_BOUND {STATE_BOUND!r}\n"
+            f"#define PLANT_MAX_MATRIX_ENTRY {MAX_MODEL_ENTRY!r}\n"
             f"#define PLANT_MAX_DELAY_STEPS {MAX_DELAY_STEPS}\n"
             + vr_macros + "#endif\n")
 
@@ -474,7 +484,8 @@ studies; <code>x0[k]</code> is the initial state. No noise is added.</p>"""),
         ("Errors", f"""<p>Every error returns <code>fmi2Error</code> and is passed to the
 logger (category <code>logStatusError</code>) whatever <code>loggingOn</code>; a rejected call
 changes nothing. Refused: an input outside its [min, max] (the plausible range of the model
-signal); a state that is not finite or exceeds {STATE_BOUND:g} in magnitude (diverging plant:
+signal); an entry of <code>A</code> or <code>B</code> beyond {MAX_MODEL_ENTRY:g} in magnitude
+(their min/max); reading a derivative or an output that is not finite; a state that is not finite or exceeds {STATE_BOUND:g} in magnitude (diverging plant:
 the step is rejected, the message names the time and the state); calls outside the FMI 2.0
 state machine; a <code>doStep</code> whose <code>currentCommunicationPoint</code> does not
 continue from the last step or a restored FMU state; unknown value references; setting an

@@ -434,6 +434,11 @@ static fmi2Status get_numbers(fmi2Component c, const char *call, const fmi2Value
             return fmi2Error;
     for (i = 0; i < nvr; i++) {
         double v = glue_model_get(inst->model, vr[i]);
+#if GLUE_CHECKED_GET
+        char why[GLUE_MESSAGE_SIZE];
+        if (glue_model_check_get(inst->model, vr[i], v, why, sizeof why))
+            return refuse(inst, "%s: %s", call, why);
+#endif
         if (type == GLUE_REAL)
             ((fmi2Real *)values)[i] = v;
         else if (type == GLUE_INTEGER)

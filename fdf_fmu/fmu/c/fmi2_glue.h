@@ -40,6 +40,8 @@
  *   GLUE_ERROR_STATE 0                 a refused call changes nothing and the instance
  *                                      goes on (default 1: the FMI 2.0 error state)
  *   GLUE_GET_WHEN_INSTANTIATED 1       values may be read before initialisation
+ *   GLUE_CHECKED_GET 1                 the model vets every value fmi2Get* is about to
+ *                                      return (glue_model_check_get; default 0: none)
  */
 #if !defined(GLUE_GUID) || !defined(GLUE_N_VARIABLES) || !defined(GLUE_MESSAGE_SIZE)
 #error "glue_config.h must define GLUE_GUID, GLUE_N_VARIABLES and GLUE_MESSAGE_SIZE"
@@ -49,6 +51,9 @@
 #endif
 #ifndef GLUE_GET_WHEN_INSTANTIATED
 #define GLUE_GET_WHEN_INSTANTIATED 0
+#endif
+#ifndef GLUE_CHECKED_GET
+#define GLUE_CHECKED_GET 0
 #endif
 #if defined(GLUE_MODEL_EXCHANGE) && (!defined(GLUE_N_STATES) || GLUE_N_STATES < 1)
 #error "a model-exchange glue_config.h must define GLUE_N_STATES >= 1"
@@ -91,6 +96,12 @@ void glue_model_start(GlueModel *m, double start_time);
 /* Real, Integer and Boolean values as doubles (exact for the integers). */
 double glue_model_get(const GlueModel *m, unsigned vr);
 const char *glue_model_get_string(const GlueModel *m, unsigned vr);
+#if GLUE_CHECKED_GET
+/* Whether value v of vr (from glue_model_get) may be returned by fmi2GetReal, -Integer or
+ * -Boolean: 0; or 1 with the reason in why, and the glue refuses the call (fmi2Error,
+ * logged; the error state unless GLUE_ERROR_STATE is 0) without writing v. */
+int glue_model_check_get(const GlueModel *m, unsigned vr, double v, char *why, size_t size);
+#endif
 /* Whether the model accepts these values (vr and settability already checked by the
  * glue; values read with glue_value): 0; or 1 with the reason in why, and the glue refuses
  * the call (the error state); or GLUE_REFUSED_BY_MODEL: the model logged the refusal and

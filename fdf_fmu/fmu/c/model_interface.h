@@ -9,9 +9,9 @@
  *
  * The generator (fdf_fmu/fmu/plant.py) writes, per model:
  *   glue_config.h -- what the glue needs: identifier, GUID, sizes (fmi2_glue.h);
- *   config.h  -- the dimensions, the divergence bound and the first value reference
- *                of each block (macros below), read off the variable records of
- *                fdf_fmu/fmu/interface_plant.py;
+ *   config.h  -- the dimensions, the divergence and matrix-entry bounds and the first
+ *                value reference of each block (macros below), read off the variable
+ *                records of fdf_fmu/fmu/interface_plant.py;
  *   model.c   -- the glue's variable table (glue_variables[]), the nominal matrices,
  *                the inputs' ranges and start values and the signal names as C data
  *                (definitions of the arrays below).
@@ -26,6 +26,7 @@
 /* config.h must define:
  *   PLANT_NX, PLANT_NU, PLANT_NY   number of states, inputs, outputs (all >= 1)
  *   PLANT_STATE_BOUND       |x_i| above it (or x_i not finite) is a diverging state
+ *   PLANT_MAX_MATRIX_ENTRY  largest |A[i,j]|, |B[i,j]| (their min/max; model files' limit)
  *   PLANT_VR_U, PLANT_VR_Y, PLANT_VR_X, PLANT_VR_DERX, PLANT_VR_X0,
  *   PLANT_VR_FAULT_DEGREE, PLANT_VR_FAULT_ONSET_TIME, PLANT_VR_A, PLANT_VR_B,
  *   PLANT_VR_SENSOR_BIAS, PLANT_VR_FAULT2_DEGREE, PLANT_VR_FAULT2_ONSET_TIME,
@@ -34,8 +35,9 @@
  *   PLANT_MAX_DELAY_STEPS   largest measurement_delay_steps[j]
  */
 #if !defined(PLANT_NX) || !defined(PLANT_NU) || !defined(PLANT_NY) || \
-    !defined(PLANT_STATE_BOUND) || !defined(PLANT_VR_U) || !defined(PLANT_VR_FAULT_SURFACE)
-#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY, PLANT_STATE_BOUND and the PLANT_VR_* blocks"
+    !defined(PLANT_STATE_BOUND) || !defined(PLANT_MAX_MATRIX_ENTRY) || !defined(PLANT_VR_U) || \
+    !defined(PLANT_VR_FAULT_SURFACE)
+#error "config.h must define PLANT_NX, PLANT_NU, PLANT_NY, PLANT_STATE_BOUND, PLANT_MAX_MATRIX_ENTRY and the PLANT_VR_* blocks"
 #endif
 #if PLANT_NX < 1 || PLANT_NU < 1 || PLANT_NY < 1
 #error "the plant needs at least one state, one input and one output"

@@ -38,13 +38,22 @@
  *
  * Refused (fmi2Error, logged by the glue or here): a value that is not finite, Z
  * outside [0, 1], a surface out of range or twice the same, an input outside its
- * plausible range plant_u_min..plant_u_max, a delay out of range (or any delay in
+ * plausible range plant_u_min..plant_u_max, an entry of A or B beyond
+ * PLANT_MAX_MATRIX_ENTRY in magnitude, a delay out of range (or any delay in
  * model exchange), and a diverging state: one with a non-finite component or a
  * component larger than PLANT_STATE_BOUND in magnitude.  A co-simulation step
  * that would produce one is rejected (the state stays at the start of the step),
  * model exchange refuses such states and non-finite derivatives, so an unstable
  * or overdriven plant is reported when it diverges instead of returning inf and
- * nan as values.
+ * nan as values.  fmi2GetReal refuses to return a derivative or an output that is
+ * not finite (glue_model_check_get), naming its largest term.
+ *
+ * The matrix-entry bound (PLANT_MAX_MATRIX_ENTRY = MAX_MODEL_ENTRY = 1e100, the limit
+ * of a model file's entries, declared as the min/max of A[i,j] and B[i,j]): no
+ * aircraft's coefficient comes near it (fast actuator poles are ~1e4 1/s, a rate of
+ * 1e100 1/s is a time constant of 1e-100 s), and within it every term A_ij x_j of a
+ * state within PLANT_STATE_BOUND = 1e150 is at most 1e250, so A x is finite for every
+ * state the plant accepts; an FMU accepts exactly the matrices a model file can hold.
  */
 
 #include <float.h>
@@ -221,12 +230,13 @@ static void mat_mul(const double *X, const double *Y, double *Z, int n)
     }
 }
 
-static double norm1(const double *X, int n)
+/* The 1-norm (largest column sum) of a rows x cols matrix. */
+static double norm1(const double *X, int rows, int cols)
 {
     double best = 0.0;
-    for (int j = 0; j < n; ++j) {
+    for (int j = 0; j < cols; ++j) {
         double s = 0.0;
-        for (int i = 0; i < n; ++i) s += fabs(X[i * n + j]);
+        for (int i = 0; i < rows; ++i) s += fabs(X[i * cols + j]);
         if (s > best) best = s;
     }
     return best;
@@ -279,7 +289,7 @@ static int expm_pade13(ExpmWork *w, double *M, double *E, int n)
         1323241920.0, 40840800.0, 960960.0, 16380.0, 182.0, 1.0};
     const double theta13 = 5.371920351148152;
     const int nn = n * n;
-    double norm = norm1(M, n);
+    double norm = norm1(M, n, n);
     int s = 0;
 
     if (!isfinite(norm)) return 0;
@@ -325,6 +335,17 @@ static int expm_pade13(ExpmWork *w, double *M, double *E, int n)
 }
 
 
+/* The index of the entry of v[0..n) largest in magnitude (a NaN first). */
+static int largest_entry(const double *v, int n)
+{
+    int best = 0;
+    for (int k = 0; k < n; ++k) {
+        if (isnan(v[k])) return k;
+        if (fabs(v[k]) > fabs(v[best])) best = k;
+    }
+    return best;
+}
+
 /* Phi = e^{A h}, Gamma = int_0^h e^{A s} ds B from the exponential of the
  * augmented matrix.  Returns 0 (and logs) on failure. */
 static int zoh_matrices(GlueInstance *inst, const GlueModel *d, double h, double *Phi,
@@ -337,8 +358,17 @@ static int zoh_matrices(GlueInstance *inst, const GlueModel *d, double h, double
         for (int j = 0; j < NU; ++j) w->M[i * NAUG + NX + j] = d->B[i * NU + j] * h;
     }
     if (!expm_pade13(w, w->M, w->E, NAUG)) {
-        glue_log(inst, fmi2Error, "fmi2DoStep: the step matrices e^{A h} for h = %.16g s "
-                 "overflowed or could not be computed; use a smaller communication step", h);
+        int k = largest_entry(d->A, NX * NX), g = 0;
+        double norm_a = norm1(d->A, NX, NX);
+        for (int i = 1; i < NX; ++i)
+            if (d->A[i * NX + i] > d->A[g * NX + g]) g = i;
+        glue_log(inst, fmi2Error, "fmi2DoStep: the step matrices e^{A h} overflow (or cannot "
+                 "be computed) for h = %.16g s: ||A||_1 = %.6g 1/s (its largest entry A[%d,%d] "
+                 "= %.16g, its most positive diagonal entry A[%d,%d] = %.16g), ||A||_1 h = "
+                 "%.6g, ||B||_1 = %.6g: a mode of A grows beyond the range of a double over "
+                 "one step; check A (an absurd or unstable entry) or use a smaller "
+                 "communication step", h, norm_a, k / NX + 1, k % NX + 1, d->A[k], g + 1, g + 1,
+                 d->A[g * NX + g], norm_a * h, norm1(d->B, NX, NU));
         return 0;
     }
     for (int i = 0; i < NX; ++i) {
@@ -494,6 +524,74 @@ const char *glue_model_get_string(const GlueModel *m, unsigned vr)
     return "";
 }
 
+/* The term of row `row` of M v (n columns) largest in magnitude, as "M[i,j] = m times
+ * v[j] (name) = value" into text; returns its magnitude. */
+static double largest_term(const char *m_name, const double *M, int row, int n,
+                           const char *v_name, const double *v, const char *const *names,
+                           char *text, size_t size)
+{
+    int best = 0;
+    for (int j = 1; j < n; ++j)
+        if (fabs(M[row * n + j] * v[j]) > fabs(M[row * n + best] * v[best])) best = j;
+    snprintf(text, size, "%s[%d,%d] = %.16g times %s[%d] (%s) = %.16g", m_name, row + 1,
+             best + 1, M[row * n + best], v_name, best + 1, names[best], v[best]);
+    return fabs(M[row * n + best] * v[best]);
+}
+
+/* The largest term of row `row` of M x + N u (M: NX columns, N: NU columns). */
+static void largest_row_term(const GlueModel *d, const char *m_name, const double *M,
+                             const char *n_name, const double *N, int row, char *text,
+                             size_t size)
+{
+    char by_x[256], by_u[256];
+    double tx = largest_term(m_name, M, row, NX, "x", d->x, plant_state_names, by_x,
+                             sizeof by_x);
+    double tu = largest_term(n_name, N, row, NU, "u", d->u, plant_input_names, by_u,
+                             sizeof by_u);
+    snprintf(text, size, "%s", tu > tx ? by_u : by_x);
+}
+
+/* Why der(x[i]) = value (not finite) is refused: its largest term. */
+static int derivative_problem(const GlueModel *d, int i, double value, char *why, size_t size)
+{
+    char term[512];
+    largest_row_term(d, "A", d->A, "B", d->B, i, term, sizeof term);
+    return snprintf(why, size, "der(x[%d]) (of %s) = %g is not finite at t = %.16g s: A x + "
+                    "B u overflows, its largest term is %s; the value is not returned", i + 1,
+                    plant_state_names[i], value, d->time, term), 1;
+}
+
+/* Why the measured output y[k] = value (not finite) is refused. */
+static int output_problem(const GlueModel *d, int k, double value, char *why, size_t size)
+{
+    char term[512];
+    double y[NY];
+    compute_outputs(d, y);
+    if (d->delay_steps[k] > 0 || isfinite(y[k]))  /* the sum with the bias overflows */
+        return snprintf(why, size, "y[%d] = %g is not finite at t = %.16g s: the output (%d "
+                        "communication steps back) plus sensor_bias[%d] = %.16g overflows; "
+                        "the value is not returned", k + 1, value, d->time,
+                        d->delay_steps[k], k + 1, d->sensor_bias[k]), 1;
+    largest_row_term(d, "C", plant_C, "D", plant_D, k, term, sizeof term);
+    return snprintf(why, size, "y[%d] = %g is not finite at t = %.16g s: C x + D u overflows, "
+                    "its largest term is %s; the value is not returned", k + 1, value,
+                    d->time, term), 1;
+}
+
+/* No derivative or output that is not finite leaves the FMU (every stored Real is
+ * finite: refused when set). */
+int glue_model_check_get(const GlueModel *m, unsigned vr, double v, char *why, size_t size)
+{
+    if (isfinite(v) || vr >= PLANT_VR_REAL_END)
+        return 0;
+    if (vr >= PLANT_VR_Y && vr < PLANT_VR_X)
+        return output_problem(m, (int)(vr - PLANT_VR_Y), v, why, size);
+    if (vr >= PLANT_VR_DERX && vr < PLANT_VR_X0)
+        return derivative_problem(m, (int)(vr - PLANT_VR_DERX), v, why, size);
+    return snprintf(why, size, "%s = %g is not finite; the value is not returned",
+                    glue_variables[vr].name, v), 1;
+}
+
 /* Store a value the plant accepted. */
 static void set_value(GlueModel *d, unsigned vr, double value)
 {
@@ -533,6 +631,13 @@ static int real_problem(unsigned vr, double value, char *why, size_t size)
                         "[%.16g, %.16g] (min/max in modelDescription.xml); the value is "
                         "rejected", name, plant_input_names[vr], value, plant_u_min[vr],
                         plant_u_max[vr]), 1;
+    if (vr >= PLANT_VR_A && vr < PLANT_VR_SENSOR_BIAS && fabs(value) > PLANT_MAX_MATRIX_ENTRY)
+        return snprintf(why, size, "%s = %.16g is beyond %g in magnitude, the range of a "
+                        "plant-matrix entry (min/max in modelDescription.xml, the limit of a "
+                        "model file's entries): no aircraft's coefficient comes near it (fast "
+                        "actuator poles are ~1e4 1/s), and within it A x stays finite for "
+                        "every state within the bound %g; the value is rejected", name, value,
+                        PLANT_MAX_MATRIX_ENTRY, PLANT_STATE_BOUND), 1;
     if (vr >= PLANT_VR_X0 && vr < PLANT_VR_FAULT_DEGREE && fabs(value) > PLANT_STATE_BOUND)
         return snprintf(why, size, "%s (initial value of %s) = %.16g exceeds the state bound "
                         "%g of a non-diverging state; the value is rejected", name,
@@ -652,14 +757,15 @@ fmi2Status glue_model_do_step(GlueModel *d, GlueInstance *inst, double t, double
 {
     double t_end = t + h, x_saved[NX], y_now[NY];
     memcpy(x_saved, d->x, sizeof x_saved);
-    /* the output of this communication point, for the delayed measurements; the slot it
-     * takes held an output older than the longest delay */
+    /* the output of this communication point, for the delayed measurements, stored once
+     * the step is taken (a refused step's may be non-finite: it would make the state
+     * corrupt); the slot it takes held an output older than the longest delay */
     compute_outputs(d, y_now);
-    memcpy(&d->y_hist[(d->steps_done % RING) * NY], y_now, sizeof y_now);
     if (!integrate_step(inst, d, t, t_end, h) || !step_result_ok(inst, d, t, t_end)) {
         memcpy(d->x, x_saved, sizeof x_saved);
         return fmi2Error;
     }
+    memcpy(&d->y_hist[(d->steps_done % RING) * NY], y_now, sizeof y_now);
     d->time = t_end;
     d->steps_done += 1;
     return fmi2OK;
@@ -709,6 +815,12 @@ int glue_model_check(const GlueModel *d, const GlueInstance *inst, char *why, si
     if (not_finite(d->sensor_bias, NY) >= 0 || not_finite(d->y_hist, RING * NY) >= 0 ||
         not_finite(d->A, NX * NX) >= 0 || not_finite(d->B, NX * NU) >= 0)
         CORRUPT("a bias, a delayed output or a plant matrix is not finite");
+    if (fabs(d->A[k = largest_entry(d->A, NX * NX)]) > PLANT_MAX_MATRIX_ENTRY)
+        CORRUPT("A[%d,%d] = %g is beyond the matrix-entry bound %g", k / NX + 1, k % NX + 1,
+                d->A[k], PLANT_MAX_MATRIX_ENTRY);
+    if (fabs(d->B[k = largest_entry(d->B, NX * NU)]) > PLANT_MAX_MATRIX_ENTRY)
+        CORRUPT("B[%d,%d] = %g is beyond the matrix-entry bound %g", k / NU + 1, k % NU + 1,
+                d->B[k], PLANT_MAX_MATRIX_ENTRY);
     return 0;
 }
 
@@ -738,15 +850,10 @@ int glue_model_set_states(GlueModel *d, const double *x, char *why, size_t size)
 
 int glue_model_derivatives(const GlueModel *d, double *dx, char *why, size_t size)
 {
-    int i, k;
+    int i;
     compute_derivatives(d, dx);
     i = not_finite(dx, NX);
-    if (i < 0)
-        return 0;
-    k = diverging_state(d->x) >= 0 ? diverging_state(d->x) : i;
-    return snprintf(why, size, "the plant diverges: at t = %.16g s der(x[%d]) (of %s) = %g is "
-                    "not finite; the state x[%d] (%s) = %.16g", d->time, i + 1,
-                    plant_state_names[i], dx[i], k + 1, plant_state_names[k], d->x[k]), 1;
+    return i < 0 ? 0 : derivative_problem(d, i, dx[i], why, size);
 }
 
 /* An onset makes der(x) jump: the next one while it lies ahead. */
