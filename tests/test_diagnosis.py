@@ -926,3 +926,33 @@ def test_a_fault_named_after_the_surfaces_stopped_still_gets_its_degree(detector
         assert z is not None and 0.0 < sd <= 1.0, (z, sd)
         assert abs(z - 0.3) <= 2.0 * sd, (z, sd)
         assert np.isfinite(np.asarray(r.signals["fault_degree"])[-1, i])  # the output too
+
+
+def _gentle_tail_in_turbulence():
+    """The turbulence campaign's weakest faulty flight (run 174: Z·rms(u) 0.08°, its
+    detectable degree 0.18): gentle sines move the right tail and the right aileron alike
+    in the only 2 s window that reaches the threshold (their eliminated signatures
+    correlate at +0.92 there), and no later 2 s window holds enough evidence alone."""
+    sc = Scenario(manoeuvre="gentle", amplitude=0.5766543220370585, duration=15.0,
+                  fault_surface="right_horizontal_tail", fault_degree=0.2,
+                  fault_onset=3.7020110313252608, noise=1.0, uncertainty=0.005, seed=320174,
+                  turbulence_rms=0.01435078220922796, turbulence_time=0.5, name="run174")
+    return sc, load_detector().with_settings(turbulence_rms=np.deg2rad(2.0))
+
+
+def test_an_ambiguity_its_estimation_window_resolves_becomes_the_single():
+    """A standing ambiguity could be resolved only by a 2 s window's outcome, so it stayed
+    ambiguous to the end.  Its estimation window, judged by the same rules (threshold,
+    margin, consistency) once a diagnosis window long, names the right tail alone: that
+    is adopted, within the ambiguity's candidates."""
+    from fdf_fmu.masters.inprocess import run_batch
+    sc, det = _gentle_tail_in_turbulence()
+    (r,) = run_batch([sc], det, record=True)
+    codes = np.asarray(r.signals["diagnosis"])
+    first = int(np.argmax(codes == dg.DIAGNOSIS_AMBIGUOUS))
+    assert codes[first] == dg.DIAGNOSIS_AMBIGUOUS  # ambiguous first ...
+    assert codes[-1] == dg.DIAGNOSIS_SINGLE and set(codes[first:]) == {3, 1}  # ... then single
+    s = r.summary
+    assert s["isolated_surface"] == "right_horizontal_tail" and not s["false_alarm"]
+    z, sd = s["degrees"]["right_horizontal_tail"], s["degree_stds"]["right_horizontal_tail"]
+    assert abs(z - 0.2) <= 2.0 * sd, (z, sd)

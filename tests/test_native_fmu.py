@@ -438,6 +438,17 @@ def test_a_fault_named_after_the_surfaces_stopped_gets_its_degree_in_the_c_too(n
         assert np.isfinite(np.asarray(ref.signals["fault_degree"])[-1, i])
 
 
+def test_an_ambiguity_its_estimation_window_resolves_is_resolved_in_the_c_too(host, tmp_path):
+    """The estimation window judged as a diagnosis window
+    (``test_diagnosis.py::test_an_ambiguity_its_estimation_window_resolves_becomes_the_single``,
+    whose flight and detector these are): the C resolves it at the same evaluation."""
+    from test_diagnosis import _gentle_tail_in_turbulence
+    sc, det = _gentle_tail_in_turbulence()
+    (ref,) = _agree(host, _built_linux64(det, tmp_path), det, [sc])
+    codes = np.asarray(ref.signals["diagnosis"])
+    assert 3 in codes and codes[-1] == 1
+
+
 @pytest.mark.parametrize("extra, cases, single", [
     ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
     ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],

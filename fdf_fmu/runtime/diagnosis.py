@@ -541,6 +541,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     if np.count_nonzero(new["hyp"]):
         # one elimination of the estimation window (kept by the pairs' revision) serves
         # the revision, the degrees and the second surface
+        new = _resolved_ambiguities(dm, s, new, t)
         Ms, ms, fits = _gram_fits(dm, new["est_gram"])
         new = _unsupported_pairs(dm, s, new, t, fits[0])
         with np.errstate(divide="ignore", invalid="ignore"):
@@ -1074,6 +1075,35 @@ def _unsupported_pairs(dm, s, new: dict, t, lam) -> dict:
     return dict(new, hyp=np.where(down, single, new["hyp"]),
                 code=np.where(down, DIAGNOSIS_SINGLE, new["code"]),
                 decided_time=np.where(down, t, new["decided_time"]))
+
+
+def _resolved_ambiguities(dm, s, new: dict, t) -> dict:
+    """A standing ambiguity is resolved by its estimation window once that window is a
+    diagnosis window long: when the window, judged by the very rules of a diagnosis window
+    (:func:`_windows_outcome`: above ``diagnosis_threshold``, consistent, beating every
+    other admissible hypothesis and every rival pair by ``diagnosis_margin``), names a
+    single or a double whose surfaces are all among the ambiguity's candidates, that is
+    adopted.  The estimation window is kept (it holds the evidence).
+
+    Why: a 2 s window in which two surfaces move alike (slow sines in phase) cannot tell
+    them apart, and the windows that later move them differently may each hold too
+    little evidence to reach the threshold alone; the growing window holds both."""
+    amb = (new["code"] == DIAGNOSIS_AMBIGUOUS) & (new["hyp"] > 0) & (
+        new["est_age"] >= dm.window_steps)
+    if not amb.any():
+        return new
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        o = _windows_outcome(dm, s, new["est_gram"][:, None], new["est_age"][:, None],
+                             new["est_energy"][:, None])
+    named = (o["code"] == DIAGNOSIS_SINGLE) | (o["code"] == DIAGNOSIS_DOUBLE)
+    inside = ~np.any(dm.members[o["hyp"]] & ~new["candidate"], axis=1)
+    go = amb & named & (o["hyp"] > 0) & inside
+    if not go.any():
+        return new
+    return dict(new, hyp=np.where(go, o["hyp"], new["hyp"]),
+                code=np.where(go, o["code"], new["code"]),
+                candidate=np.where(go[:, None], False, new["candidate"]),
+                decided_time=np.where(go, t, new["decided_time"]))
 
 
 def _withdrawn(dm, s, new: dict) -> dict:

@@ -201,6 +201,15 @@ typedef struct {
     double detectable[FDF_Q];    /* detectable degrees (NAN: no window moved it) */
 } Outcome;
 
+/* Windows to judge: n Gram matrices with their ages and predicted-output energies (the
+ * diagnosis windows, or the estimation window alone). */
+typedef struct {
+    const double (*gram)[P1 * P1];
+    const int *age;
+    const double *energy;
+    int n;
+} WindowSet;
+
 /* runtime/diagnosis.py consistency_bound (and chi2_bound): of a window of age samples */
 static double bound(const double *s, double dof, int age)
 {
@@ -304,13 +313,13 @@ size_t fdf_evaluation_work_size(void) { return sizeof(FdfEvaluationWork); }
  * the best evaluated window reaches the threshold, at least degree_floor; NAN where no
  * evaluated window moved the surface (runtime/diagnosis.py detectable_degrees). */
 static void detectable_degrees(const double *s, double (*dM)[FDF_Q], const double *energy,
-                               const int *eligible, double *detectable)
+                               const int *eligible, int nw, double *detectable)
 {
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
     int w, k;
     for (k = 0; k < FDF_Q; k++) {
         double z2 = HUGE_VAL;
-        for (w = 0; w < FDF_NW; w++)
+        for (w = 0; w < nw; w++)
             if (eligible[w] && dM[w][k] > FDF_DG_ENERGY_FLOOR)
                 z2 = fmin(z2, s[FDF_P_DIAGNOSIS_THRESHOLD]
                               * (1.0 + kappa * kappa * energy[w]) / dM[w][k]);
@@ -318,7 +327,7 @@ static void detectable_degrees(const double *s, double (*dM)[FDF_Q], const doubl
     }
 }
 
-static void windows_outcome(const double *s, const FdfState *st, double min_steps,
+static void windows_outcome(const double *s, const WindowSet *ws, double min_steps,
                             FdfEvaluationWork *work)
 {
     Outcome *out = &work->out;
@@ -329,10 +338,10 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     int (*consistent)[H1] = work->consistent, *best = work->best, *eligible = work->eligible;
     int (*tied)[FDF_DG_NPAIR + 1] = work->tied, close[H1];
     int w, h, k, p, hb, n_close = 0, fault, ambiguous, cons, oldest = 0, nominal_ok, judged;
-    const int *age = st->dg_age;
-    for (w = 0; w < FDF_NW; w++) {
+    const int *age = ws->age;
+    for (w = 0; w < ws->n; w++) {
         eligible[w] = age[w] >= min_steps;
-        window_scores(s, st->dg_gram[w], age[w], eligible[w], st->dg_energy[w], score[w],
+        window_scores(s, ws->gram[w], age[w], eligible[w], ws->energy[w], score[w],
                       evidence[w], consistent[w], out->ratio[w], tied[w], &rss0[w],
                       &n_eff[w], work->dM[w]);
         best[w] = argmax(score[w], H1);
@@ -340,9 +349,9 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
     }
     /* deciding window: the GLR over onsets among the windows whose best hypothesis fits */
-    w = argmax(fitting, FDF_NW);
+    w = argmax(fitting, ws->n);
     if (!isfinite(fitting[w]) || fitting[w] <= threshold)
-        w = argmax(best_score, FDF_NW);
+        w = argmax(best_score, ws->n);
     out->window = w;
     hb = best[w];
     top = best_score[w];
@@ -387,12 +396,12 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
     if (!cons)
         out->code = MISMATCH;
     /* no fault: nominal if the longest evaluated window fits no fault within the bound */
-    for (w = 1; w < FDF_NW; w++)
+    for (w = 1; w < ws->n; w++)
         if ((eligible[w] ? age[w] : -1) > (eligible[oldest] ? age[oldest] : -1))
             oldest = w;
     dof0 = fmax((double)age[oldest] * FDF_MY - n_eff[oldest], 1.0);
     expected0 = dof0 + (1.0 + s[FDF_P_MODEL_ERROR_LEVEL] * s[FDF_P_MODEL_ERROR_LEVEL]
-                        * st->dg_energy[oldest]) - 1.0;
+                        * ws->energy[oldest]) - 1.0;
     nominal_ok = rss0[oldest] / expected0 <= bound(s, dof0, age[oldest]) || !eligible[oldest];
     if (!fault)
         out->code = nominal_ok ? NOMINAL : MISMATCH;
@@ -403,7 +412,7 @@ static void windows_outcome(const double *s, const FdfState *st, double min_step
         out->holds[h] = consistent[judged][h] && isfinite(score[judged][h]);
     out->hyp = fault && out->code != MISMATCH ? hb + 1 : 0;
     out->score = isfinite(top) ? top : 0.0;
-    detectable_degrees(s, work->dM, st->dg_energy, eligible, out->detectable);
+    detectable_degrees(s, work->dM, ws->energy, eligible, ws->n, out->detectable);
     if (!eligible[oldest])
         out->fit = NAN;
     else if (fault)
@@ -595,6 +604,34 @@ static void take_over_silent(FdfState *next, const FdfEvaluationWork *work, doub
     memcpy(next->dg_est_psi, next->dg_psi[found], sizeof next->dg_est_psi);
     next->dg_est_age = next->dg_age[found];
     next->dg_est_energy = next->dg_energy[found];
+}
+
+/* A standing ambiguity its estimation window, a diagnosis window long and judged by the
+ * rules of a diagnosis window, resolves into a single or a double of its candidates: that
+ * is adopted and the window kept (runtime/diagnosis.py _resolved_ambiguities).  work is
+ * reused for the window's outcome. */
+static void resolve_ambiguity(FdfState *next, double min_steps, double t,
+                              FdfEvaluationWork *work)
+{
+    const WindowSet est = {(const double (*)[P1 * P1])next->dg_est_gram, &next->dg_est_age,
+                           &next->dg_est_energy, 1};
+    const Outcome *out = &work->out;
+    int k, inside = 1;
+    if (next->dg_code != AMBIGUOUS || next->dg_hyp <= 0
+        || next->dg_est_age < FDF_DG_WINDOW_STEPS)
+        return;
+    windows_outcome(next->settings, &est, min_steps, work);
+    if (!(out->code == SINGLE || out->code == DOUBLE) || out->hyp <= 0)
+        return;
+    for (k = 0; k < FDF_Q; k++)
+        inside &= !(fdf_dg_members[out->hyp * FDF_Q + k] && !next->dg_candidate[k]);
+    if (!inside)
+        return;
+    next->dg_hyp = out->hyp;
+    next->dg_code = out->code;
+    for (k = 0; k < FDF_Q; k++)
+        next->dg_candidate[k] = 0;
+    next->dg_decided_time = t;
 }
 
 /* A standing single's error, widened where its estimation window holds a second
@@ -921,18 +958,23 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     const double *s = prev->settings;
     double min_steps = steps_of(s[FDF_P_DIAGNOSIS_MIN_WINDOW]);
     const Outcome *out = &work->out;
+    const WindowSet windows = {(const double (*)[P1 * P1])next->dg_gram, next->dg_age,
+                               next->dg_energy, FDF_NW};
     flush(next);
-    windows_outcome(s, next, min_steps, work);
+    windows_outcome(s, &windows, min_steps, work);
     adopt(prev, next, out, prev->t, step->h);
     memcpy(next->dg_detectable, out->detectable, sizeof next->dg_detectable);
     take_over_silent(next, work, step->h);  /* before the windows restart */
     restart_expired(next);
+    step->dg_score = out->score;  /* before the estimation window reuses the work */
+    step->dg_fit = out->fit;
     if (next->dg_hyp != 0) {
         /* one elimination of the estimation window (kept by the pairs' revision) serves
          * the revision, the degrees and the second surface */
         double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
         double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
         int k, young_window = next->dg_est_age < min_steps;
+        resolve_ambiguity(next, min_steps, prev->t, work);
         estimation_fits(next, Ms, ms, lam, Z, V);
         /* a standing pair its estimation window, a diagnosis window long, no longer
          * supports gives way to the better of its singles, the window kept
@@ -960,8 +1002,6 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
         }
         withdrawn(next, step->h);
     }
-    step->dg_score = out->score;
-    step->dg_fit = out->fit;
 }
 
 int fdf_diagnosis_evaluates(const FdfState *prev) { return prev->dg_tick + 1 >= FDF_DG_L; }
