@@ -299,6 +299,15 @@ def _check_duration(model, manoeuvres, h, duration) -> None:
                                 f"fly the {mv} manoeuvre: {exc}") from None
 
 
+#: What the calibration record says of the degree's error-bar settings.
+_DEGREE_NOTES = {
+    "degree_model_error_weights": "per surface, its own such level over that one (1 where "
+                                  "the surface never moved)",
+    "degree_model_uncertainty": "the model uncertainty of these flights, propagated to first "
+                                "order into every degree's standard error in place of "
+                                "degree_model_error_level (which serves with 0 only)"}
+
+
 def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=1.0,
                         seeds=CALIBRATION_SEEDS, manoeuvres=None,
                         amplitudes=None, duration=20.0, safety=1.25,
@@ -314,6 +323,8 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     ``false_alarm_probability`` (default :data:`FALSE_ALARM_PROBABILITY`), fitted on
     ``tail_flights`` (default :data:`TAIL_FLIGHTS`) flights per manoeuvre, each with its own
     model draw (:func:`_tail_flights`), which the model-error level covers too.
+    ``degree_model_uncertainty`` is set to ``uncertainty``: the degrees' standard errors
+    propagate it (``degree_model_error_level`` is fitted too, for a detector set to 0).
 
     Returns
     -------
@@ -362,8 +373,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
         "degree_model_error_level": "the level at which ±2σ covers the apparent degree of "
                                     f"{DEGREE_COVERAGE:.0%} of (flight, surface, whole-second) "
                                     "estimation windows of the same flights",
-        "degree_model_error_weights": "per surface, its own such level over that one (1 where "
-                                      "the surface never moved)",
+        **_DEGREE_NOTES,
         "measured": {"largest_score": score, "largest_fit": fit,
                      "residual_excess": {"lives": lives, "seeds": _envelope(excess, lives),
                                          "tail": _envelope(tail_excess, lives)},
@@ -372,6 +382,7 @@ def calibrate_diagnosis(detector: Detector, *, h=0.01, uncertainty=0.005, noise=
     calibration = dict(detector.settings.calibration, diagnosis=record)
     return detector.with_settings(model_error_level=level, degree_model_error_level=degree_level,
                                   degree_model_error_weights=weights,
+                                  degree_model_uncertainty=uncertainty,
                                   diagnosis_threshold=threshold.threshold,
                                   consistency_budget=budget,
                                   consistency_budget_exponent=exponent,

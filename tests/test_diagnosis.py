@@ -956,3 +956,80 @@ def test_an_ambiguity_its_estimation_window_resolves_becomes_the_single():
     assert s["isolated_surface"] == "right_horizontal_tail" and not s["false_alarm"]
     z, sd = s["degrees"]["right_horizontal_tail"], s["degree_stds"]["right_horizontal_tail"]
     assert abs(z - 0.2) <= 2.0 * sd, (z, sd)
+
+
+def _zoh_plant(A, B, h):
+    """An independent zero-order hold of ``(A, B)`` over ``h`` (one exponential)."""
+    n, m = B.shape
+    M = np.zeros((n + m, n + m))
+    M[:n, :n], M[:n, n:] = A, B
+    E = scipy.linalg.expm(M * h)
+    return E[:n, :n], E[:n, n:]
+
+
+def test_the_uncertainty_sensitivity_is_the_first_order_change_of_the_innovation(detector):
+    """``usig_p`` is the derivative of the predictor's innovation with respect to airframe
+    entry ``p`` (a relative change): a plant whose entry is ``θ_p (1 + δ)`` gives
+    innovations that differ from the matched plant's by ``δ C usig_p + O(δ²)``.  The
+    plants are simulated here by an exponential of their own; the A entry and the B entry
+    of the largest effect, over a noise-free hard manoeuvre."""
+    det = detector.with_settings(degree_model_uncertainty=0.005)
+    sc = Scenario(manoeuvre="hard", duration=4.0, noise=0.0, uncertainty=0.0, name="s")
+    t, U, X, Y, _ = flight_data([sc], det)
+    m, h, delta = det.model, sc.step_size, 1e-6
+    entries = [("A", idx) for idx in zip(*np.nonzero(m.A))] + [
+        ("B", idx) for idx in zip(*np.nonzero(m.B))]
+
+    def innovations(Yp):
+        k = det.kernel(h, batch=1)
+        eps, usig = [], []
+        for j in range(len(t)):
+            dg = k._state.dg
+            eps.append(Yp[j] - dg.xh[0] @ m.C.T - U[0, j] @ m.D.T)
+            usig.append(dg.usig[0] @ m.C.T)  # (P, m_y): C usig_p
+            k.step(U[0, j], Yp[j], h)
+        return np.array(eps), np.array(usig)
+
+    eps0, Cusig = innovations(Y[0])
+    assert Cusig.shape[1] == len(entries)
+    big = np.abs(Cusig).max(axis=(0, 2))
+    for key in ("A", "B"):
+        p = max((i for i, (kk, _) in enumerate(entries) if kk == key), key=lambda i: big[i])
+        A, B = m.A.copy(), m.B.copy()
+        (A if key == "A" else B)[entries[p][1]] *= 1.0 + delta
+        Phi, Gam = _zoh_plant(A, B, h)
+        x, Yp = np.zeros(m.n_states), []
+        for j in range(len(t)):
+            Yp.append(m.C @ x + m.D @ U[0, j])
+            x = Phi @ x + Gam @ U[0, j]
+        eps, _ = innovations(np.array(Yp))
+        d = (eps - eps0) / delta
+        assert np.abs(d - Cusig[:, p]).max() <= 1e-5 * np.abs(Cusig[:, p]).max(), key
+
+
+def test_the_propagated_model_uncertainty_covers_each_flights_own_model_error(detector):
+    """With the declared 0.5 % propagated (no fitted factor: ``degree_model_error_level``
+    0), ±2σ covers the damage of flights that each fly their own 0.5 % model draw; the
+    noise's error bar alone does not (the model draw's error is many times the noise's)."""
+    from fdf_fmu.masters.inprocess import run_batch
+    rng = np.random.default_rng(11)
+    surfaces = list(detector.bank.surfaces)
+    flights = [Scenario(manoeuvre=man, amplitude=float(rng.uniform(0.5, 1.0)), duration=12.0,
+                        fault_surface=surfaces[j % len(surfaces)],
+                        fault_degree=float(rng.uniform(0.2, 0.5)),
+                        fault_onset=float(rng.uniform(2, 5)), noise=1.0, uncertainty=0.005,
+                        seed=640000 + j, name=f"c{j}")
+               for j, man in enumerate(["hard", "gentle"] * 10)]
+    noise_only = detector.with_settings(degree_model_error_level=0.0)
+    covered = {}
+    for label, det in (("noise", noise_only),
+                       ("propagated", noise_only.with_settings(degree_model_uncertainty=0.005))):
+        z = []
+        for sc, r in zip(flights, run_batch(flights, det)):
+            s = r.summary
+            if s["isolated_surface"] == sc.fault_surface:
+                z.append((s["degrees"][sc.fault_surface] - sc.fault_degree)
+                         / s["degree_stds"][sc.fault_surface])
+        assert len(z) >= 18, label
+        covered[label] = np.mean(np.abs(z) <= 2.0)
+    assert covered["propagated"] >= 0.9 and covered["noise"] <= 0.6, covered

@@ -449,6 +449,33 @@ def test_an_ambiguity_its_estimation_window_resolves_is_resolved_in_the_c_too(ho
     assert 3 in codes and codes[-1] == 1
 
 
+def test_the_propagated_model_uncertainty_agrees_in_the_c(host, tmp_path, detector):
+    """``degree_model_uncertainty``: the sensitivities, their sums per window and the
+    degrees' standard errors in the C against the kernel's, on single and double faults
+    with their own model draws, and a late pitch doublet (the estimation window's
+    takeover); the standard errors are the propagated ones, not the noise's alone."""
+    from dataclasses import replace
+    from fdf_fmu.flight import Scenario, paper_scenario
+    from test_diagnosis import _late_pitch_doublet_flights
+    det = detector.with_settings(degree_model_error_level=0.0, degree_model_uncertainty=0.005)
+    flights = [replace(paper_scenario(seed=31, name="paper"), duration=10.0),
+               Scenario(manoeuvre="hard", duration=10.0, fault_surface="rudder",
+                        fault_degree=0.3, fault_onset=2.0,
+                        extra_faults=(("left_aileron", 0.3, 2.0),), noise=1.0,
+                        uncertainty=0.005, seed=5, name="double")] + _late_pitch_doublet_flights((7,))
+    refs = _agree(host, _built_linux64(det, tmp_path), det, flights)
+    plain = detector.with_settings(degree_model_error_level=0.0)
+    from fdf_fmu.masters.inprocess import run_scenario
+    wider = []
+    for sc, ref in zip(flights, refs):
+        std = np.asarray(ref.signals["fault_degree_std"])
+        noise = np.asarray(run_scenario(sc, plain).signals["fault_degree_std"])
+        both = np.isfinite(std) & np.isfinite(noise)
+        assert both.any() and np.all(std[both] >= noise[both]), sc.name
+        wider.append(bool(np.any(std[both] > 2.0 * noise[both])))
+    assert wider[:2] == [True, True], wider  # the hard manoeuvres' model error dominates
+
+
 @pytest.mark.parametrize("extra, cases, single", [
     ("spoiler", [(("aileron", 0.3), ("rudder", 0.3)), (("spoiler", 0.6),)], ("rudder", 0.3)),
     ("lower_rudder", [(("rudder", 0.3), ("lower_rudder", 0.4)), (("rudder", 0.42),)],

@@ -75,7 +75,7 @@ _C_PARAMETERS = ("threshold_mode", "threshold_scale", "window_time", "input_time
                  "purity_margin", "degree_std_gate", "degree_std_inflation",
                  "diagnosis_threshold", "diagnosis_penalty", "pair_relative_penalty",
                  "diagnosis_margin", "degree_floor", "model_error_level", "degree_model_error_level",
-                 "consistency_budget", "consistency_budget_exponent",
+                 "degree_model_uncertainty", "consistency_budget", "consistency_budget_exponent",
                  "diagnosis_window",
                  "diagnosis_window_spacing", "diagnosis_min_window", "diagnosis_interval",
                  "lag_nuisances", "lag_nuisance_std", "actuator_nuisance_std",
@@ -222,7 +222,7 @@ def _filter_config(des: _Design) -> str:
     dm = des.diagnoses[0]
     dims.update({"NA": dm.na, "NW": dm.n_windows, "DG_NSIG": dm.n_sig_nuisance + dm.q,
                  "DG_NSN": dm.n_sig_nuisance, "DG_NLAG_IN": dm.n_lag_in,
-                 "DG_NLAG_OUT": dm.n_lag_out, "DG_NACT_SCALE": dm.n_act,
+                 "DG_NLAG_OUT": dm.n_lag_out, "DG_NACT_SCALE": dm.n_act, "DG_NUNC": dm.n_unc,
                  "DG_NN": dm.n_nuisance, "DG_P1": dm.width, "DG_H": len(dm.hyps),
                  "DG_NPAIR": len(dm.pairs), "DG_WINDOW_STEPS": dm.window_steps,
                  "DG_SPACING_STEPS": dm.spacing_steps, "DG_L": dm.interval_steps,
@@ -322,7 +322,13 @@ def _step_data(des: _Design) -> str:
             ("lag_in", "[FDF_NA * FDF_MU]", [dm.lag_in_drive for dm in dms]),
             # the actuators' time-scale drives (at least one, zero, when there are none)
             ("act", "[FDF_DG_NACT_SCALE_ALLOC * FDF_NA * FDF_NA]",
-             [dm.act_drive if dm.n_act else np.zeros((1, dm.na, dm.na)) for dm in dms])):
+             [dm.act_drive if dm.n_act else np.zeros((1, dm.na, dm.na)) for dm in dms]),
+            # the uncertain airframe entries' drives (at least one, zero, when none)
+            ("unc_x", "[FDF_DG_NUNC_ALLOC * FDF_NA * FDF_NA]",
+             [dm.unc_state_drive if dm.n_unc else np.zeros((1, dm.na, dm.na)) for dm in dms]),
+            ("unc_u", "[FDF_DG_NUNC_ALLOC * FDF_NA * FDF_MU]",
+             [dm.unc_input_drive if dm.n_unc else np.zeros((1, dm.na, dm.Gam.shape[1]))
+              for dm in dms])):
         out.append(_array("double", f"fdf_dg_{name}", "[FDF_NSTEPS]" + dims, values))
     na = des.actuators[0].n if des.actuators else 0
     mu = des.d0.mu

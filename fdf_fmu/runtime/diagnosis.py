@@ -149,12 +149,17 @@ class DiagnosisModel:
         Samples at the start that are not data: the delay line's fill, which pads the
         later samples of the slower outputs with its zeros (a bias then steps in).  The
         windows start after them, rounded up to whole blocks.
+    model_uncertainty : float
+        Declared relative uncertainty of every nonzero airframe entry of ``A`` and ``B``
+        (uniform within ± it), propagated to first order into the degrees' standard
+        errors (:func:`_uncertainty_drives`); 0: not propagated.
     """
 
     def __init__(self, model: LinearModel, input_index, h: float, noise_std, turbulence_rms,
                  turbulence_time, window_steps: int, spacing_steps: int, min_steps: int,
                  interval_steps: int = 1, lag_nuisances: bool = False, lag_std: float = 0.0,
-                 fill_steps: int = 0, actuator_std: float = 0.0):
+                 fill_steps: int = 0, actuator_std: float = 0.0,
+                 model_uncertainty: float = 0.0):
         Phi, Gam, C, Ac, Bc = _sampled_model(model, h, turbulence_rms, turbulence_time)
         Qd = _turbulence_covariance(model, h, turbulence_rms, turbulence_time)
         R = np.diag(np.asarray(noise_std, float) ** 2)
@@ -198,6 +203,11 @@ class DiagnosisModel:
             self.slots[k, :len(hyp)] = hyp
         self.size = self.members[1:].sum(axis=1)  # surfaces per hypothesis after none
         self.n_nuisance = na + self.n_sig_nuisance
+        self.unc_level = float(model_uncertainty)
+        self.unc_state_drive, self.unc_input_drive = (
+            _uncertainty_drives(model, h, turbulence_rms, turbulence_time, Ac, Bc)
+            if model_uncertainty > 0 else (np.zeros((0, na, na)), np.zeros((0, na, mu))))
+        self.n_unc = len(self.unc_state_drive)
         # a Gaussian prior N(0, lag_std²) on each lag and latency (seconds, as the
         # parameters are): its precision adds to their Gram diagonal, so the elimination
         # is the penalised least squares.  Unbounded, a lag explains away the signature
@@ -259,6 +269,35 @@ def _sampled_model(model, h, rms, tau):
     Ba = np.vstack([B, np.zeros((nt, B.shape[1]))])
     Phi, Gam = zoh(Aa, Ba, h)
     return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
+
+
+def _uncertainty_drives(model, h, rms, tau, Ac, Bc):
+    """Per nonzero airframe entry ``θ_p`` (``A``'s row by row, then ``B``'s): the exact
+    first-order change of the sampled ``(Φ, Γ)`` when the entry changes by itself (a
+    relative change of 1), ``(P, na, na)`` and ``(P, na, m_u)``.
+
+    A plant whose entry is ``θ_p (1 + ε_p)`` steps ``x' = (Φ + ε_p ∂Φ_p) x + (Γ + ε_p ∂Γ_p) u``;
+    the model's predictor error then gains ``ε_p (∂Φ_p x + ∂Γ_p u)`` per step, which these
+    drive.  ``∂Φ_p, ∂Γ_p`` are the Fréchet derivative of ``exp([[A, B], [0, 0]] h)`` in the
+    entry's direction, through the actuators and turbulence states as the model holds them
+    (the augmentation is linear in the airframe)."""
+    air = model.aircraft_model()
+    na, mu = Bc.shape
+    M = np.zeros((na + mu, na + mu))
+    M[:na, :na], M[:na, na:] = Ac, Bc
+    state, inputs = [], []
+    for key, mat in (("A", air.A), ("B", air.B)):
+        for idx in zip(*np.nonzero(mat)):
+            E = np.zeros_like(mat)
+            E[idx] = mat[idx]
+            changed = model.with_aircraft(air.with_matrices(**{key: mat + E}))
+            Ap, Bp = _sampled_model(changed, h, rms, tau)[3:]
+            D = np.zeros_like(M)
+            D[:na, :na], D[:na, na:] = Ap - Ac, Bp - Bc
+            F = scipy.linalg.expm_frechet(M * h, D * h, compute_expm=False)
+            state.append(F[:na, :na])
+            inputs.append(F[:na, na:])
+    return np.array(state).reshape(-1, na, na), np.array(inputs).reshape(-1, na, mu)
 
 
 def _actuator_scale_drives(model, Ac, h):
@@ -336,13 +375,18 @@ class DiagnosisState:
     energy : (B, M), est_energy, blk_energy : (B,)  whitened energy of the predicted
         outputs in every window, the estimation window and the current block
     prev_u : (B, m_u)  the previous step's inputs (for the input-lag signatures)
+    usig : (B, P, na)  the predictor error's sensitivity to each uncertain airframe entry
+        (``dm.n_unc``; :func:`_uncertainty_drives`)
+    unc : (B, M, q, P), est_unc, blk_unc : (B, q, P)  ``Σ σ_iᵀ W C usig_p`` of the
+        surfaces' whitened signature rows ``σ_i`` in every window, the estimation window and
+        the current block
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
                  "code", "candidate", "decided_time", "pend_hyp", "pend_code", "pend_time",
                  "detected", "detection_time", "tick", "blk_fx", "blk_xx", "degree", "std",
                  "energy", "est_energy", "blk_energy", "prev_u", "blk_ff", "blk_pi",
-                 "detectable")
+                 "detectable", "usig", "unc", "est_unc", "blk_unc")
 
     def __init__(self, **kw):
         for k in self.__slots__:
@@ -367,7 +411,10 @@ class DiagnosisState:
                    energy=np.zeros((B, M)), est_energy=np.zeros(B), blk_energy=np.zeros(B),
                    blk_ff=np.zeros((B, na, na)),
                    blk_pi=np.broadcast_to(np.eye(na), (B, na, na)).copy(),
-                   detectable=np.full((B, dm.q), np.nan))
+                   detectable=np.full((B, dm.q), np.nan),
+                   usig=np.zeros((B, dm.n_unc, na)), unc=np.zeros((B, M, dm.q, dm.n_unc)),
+                   est_unc=np.zeros((B, dm.q, dm.n_unc)),
+                   blk_unc=np.zeros((B, dm.q, dm.n_unc)))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -434,6 +481,11 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
               blk_xx=prev.blk_xx + np.swapaxes(X, -1, -2) @ X, tick=prev.tick + 1,
               blk_pi=dm.G @ prev.blk_pi,
               blk_energy=prev.blk_energy + np.einsum("bm,bm->b", wy, wy))
+    if dm.n_unc:
+        surfaces = X[:, :, dm.n_sig_nuisance:dm.n_sig_nuisance + dm.q]  # (B, m_y, q)
+        kw["blk_unc"] = prev.blk_unc + np.einsum("bmq,bpm->bqp", surfaces,
+                                                 prev.usig @ dm.WC.T)
+    kw["usig"] = _propagated_sensitivities(dm, dm.G, prev, U)
     # propagate to t_{k+1}
     kw["xh"] = prev.xh @ dm.Phi.T + U @ dm.Gam.T + eps @ dm.K.T
     kw["sig"] = sig = _propagated_signatures(dm, dm.G, prev, U, ydot, xdot)
@@ -449,11 +501,11 @@ def diagnose(dm: DiagnosisModel, s, prev: DiagnosisState, U, Y, t) -> DiagnosisS
     std = np.where(damaged, new.std, np.nan)
     B = len(eps)
     checksum = np.add.reduce(new.xh, axis=1) + np.add.reduce(sig.reshape(B, -1), axis=1)
-    for blk in (new.blk_fx, new.blk_xx, new.blk_ff, new.blk_pi):
+    for blk in (new.blk_fx, new.blk_xx, new.blk_ff, new.blk_pi, new.usig, new.blk_unc):
         checksum += np.add.reduce(blk.reshape(B, -1), axis=1)
     if score is not None:  # the windows change only when evaluated (finite before)
-        checksum += np.add.reduce(new.gram.reshape(B, -1), axis=1)
-        checksum += np.add.reduce(new.est_gram.reshape(B, -1), axis=1)
+        for win in (new.gram, new.est_gram, new.unc, new.est_unc):
+            checksum += np.add.reduce(win.reshape(B, -1), axis=1)
     return DiagnosisStep(state=new, code=new.code, damaged=damaged, candidate=new.candidate,
                          degree=degree, std=std, est_time=new.est_age * dm.h,
                          score=score, fit=fit, checksum=checksum, detectable=new.detectable,
@@ -506,6 +558,9 @@ def _flush(dm, st: DiagnosisState) -> dict:
             "energy": st.energy + np.where(active[..., 0, 0], e[:, None], 0.0),
             "est_energy": st.est_energy + np.where(started, e, 0.0),
             "blk_energy": np.zeros_like(e),
+            "unc": st.unc + np.where(active, st.blk_unc[:, None], 0.0),
+            "est_unc": st.est_unc + np.where(started[:, None, None], st.blk_unc, 0.0),
+            "blk_unc": np.zeros_like(st.blk_unc),
             "blk_fx": np.zeros_like(fx), "blk_xx": np.zeros_like(xx), "tick": np.zeros_like(n),
             "blk_ff": np.zeros_like(st.blk_ff),
             "blk_pi": np.broadcast_to(np.eye(dm.na), st.blk_pi.shape).copy()}
@@ -517,6 +572,7 @@ def _restart_expired(dm, kw: dict) -> dict:
     if expired.any():
         kw["age"] = np.where(expired, 0, kw["age"])
         kw["energy"] = np.where(expired, 0.0, kw["energy"])
+        kw["unc"] = np.where(expired[..., None, None], 0.0, kw["unc"])
         kw["psi"] = np.where(expired[..., None, None], np.eye(dm.na), kw["psi"])
         kw["gram"][expired] = 0.0  # a fresh array from _flush, in no state yet
     return kw
@@ -546,9 +602,8 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
         new = _unsupported_pairs(dm, s, new, t, fits[0])
         with np.errstate(divide="ignore", invalid="ignore"):
             new["degree"], std = _degrees(dm, Ms, ms, new["hyp"])
-            # the noise's standard error, widened by the declared model error of a degree
-            k = degree_error_levels(s, dm.q)
-            new["std"] = std * np.sqrt(1.0 + k * k * new["est_energy"][:, None])
+            new["std"] = degree_std(dm, s, std, new["est_energy"], new["est_gram"],
+                                    new["est_unc"])
             new["std"] = _second_surface(dm, s, fits, new)
         # a window younger than the evaluated ones cannot yet separate the nuisances: no
         # degree from it (it would be ill-conditioned, not an estimate)
@@ -574,8 +629,43 @@ def predict(dm: DiagnosisModel, prev: DiagnosisState, U) -> DiagnosisState:
     sig = _propagated_signatures(dm, dm.Phi, prev, U, None, _state_rate(dm, prev, U),
                                  measured=False)
     kw.update(xh=prev.xh @ dm.Phi.T + U @ dm.Gam.T, sig=sig, blk_pi=dm.Phi @ prev.blk_pi,
-              prev_u=U)
+              prev_u=U, usig=_propagated_sensitivities(dm, dm.Phi, prev, U))
     return DiagnosisState(**kw)
+
+
+def _propagated_sensitivities(dm, A, prev: DiagnosisState, U):
+    """``usig' = A usig + ∂Φ_p x̂ + ∂Γ_p u`` (``A``: ``G`` for a used sample, ``Φ`` for a
+    skipped one, as the signatures): the predictor error a plant whose entry ``p`` is off
+    by its own value would add, the predicted state standing in for the plant's."""
+    if not dm.n_unc:
+        return prev.usig
+    return (prev.usig @ A.T + np.einsum("pij,bj->bpi", dm.unc_state_drive, prev.xh)
+            + np.einsum("pij,bj->bpi", dm.unc_input_drive, U))
+
+
+def degree_uncertainty_variance(dm, est_gram, est_unc):
+    """First-order variance (B, q) of each surface's degree over the declared model
+    uncertainty: ``(ρ²/3) Σ_p J_p²`` with ``J_p = Σ σ_iᵀ W C usig_p / Σ σ_iᵀ σ_i`` the
+    change of the degree per relative change of entry ``p`` (uniform draws within ± ρ
+    have variance ρ²/3).  The sums are the estimation window's, raw: the nuisances'
+    elimination, which the degree itself has, is left out (within 10-30 % on the
+    measured flights, ``docs/theory.md``).  Infinite for a surface that has not moved."""
+    c = dm.n_nuisance + np.arange(dm.q)
+    energy = est_gram[:, c, c]  # (B, q): Σ σ_iᵀ σ_i
+    with np.errstate(divide="ignore", invalid="ignore"):
+        J = est_unc / energy[..., None]
+        var = dm.unc_level ** 2 / 3.0 * np.einsum("bqp,bqp->bq", J, J)
+    return np.where(energy > ENERGY_FLOOR, var, np.inf)
+
+
+def degree_std(dm, s, noise_std, est_energy, est_gram, est_unc):
+    """Each surface's standard error (B, q) from the noise's GLS one: with the declared
+    model uncertainty propagated (:func:`degree_uncertainty_variance`), or widened by the
+    calibrated model error of a degree, ``√(1 + κ_d² E)``."""
+    if dm.n_unc:
+        return np.sqrt(noise_std ** 2 + degree_uncertainty_variance(dm, est_gram, est_unc))
+    k = degree_error_levels(s, dm.q)
+    return noise_std * np.sqrt(1.0 + k * k * est_energy[:, None])
 
 
 def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
@@ -1019,12 +1109,13 @@ def _adopt(dm, s, prev, out, flushed: dict, t) -> dict:
     est_psi = np.where(anchor[:, None, None], psi[r, w], flushed["est_psi"])
     est_age = np.where(anchor, age[r, w], flushed["est_age"])
     est_energy = np.where(anchor, flushed["energy"][r, w], flushed["est_energy"])
+    est_unc = np.where(anchor[:, None, None], flushed["unc"][r, w], flushed["est_unc"])
     fault = adopt & (code >= DIAGNOSIS_SINGLE) & (code <= DIAGNOSIS_AMBIGUOUS)
     first = fault & ~prev.detected
     return {"detected": prev.detected | fault,
             "detection_time": np.where(first, t, prev.detection_time),
             "est_gram": est_gram, "est_psi": est_psi, "est_age": est_age,
-            "est_energy": est_energy,
+            "est_energy": est_energy, "est_unc": est_unc,
             "hyp": np.where(adopt, hyp, prev.hyp), "code": np.where(adopt, code, prev.code),
             "candidate": np.where(adopt[:, None], out["candidate"], prev.candidate),
             "decided_time": np.where(adopt, t, prev.decided_time),
@@ -1165,14 +1256,14 @@ def _take_over_silent(dm, s, new: dict, evidence) -> dict:
         return new
     Ms, ms, _ = _gram_fits(dm, new["est_gram"])
     with np.errstate(divide="ignore", invalid="ignore"):
-        std = _degrees(dm, Ms, ms, hyp)[1] * np.sqrt(
-            1.0 + degree_error_levels(s, dm.q) ** 2 * new["est_energy"][:, None])
+        std = degree_std(dm, s, _degrees(dm, Ms, ms, hyp)[1], new["est_energy"],
+                         new["est_gram"], new["est_unc"])
     take = due & ~np.all((std <= 1.0) | ~dm.members[hyp], axis=1)
     if not take.any():
         return new
     out = dict(new)
     for k, src in (("est_gram", "gram"), ("est_psi", "psi"), ("est_age", "age"),
-                   ("est_energy", "energy")):
+                   ("est_energy", "energy"), ("est_unc", "unc")):
         a = new[src][r, w]
         out[k] = np.where(take.reshape((-1,) + (1,) * (a.ndim - 1)), a, new[k])
     return out
@@ -1201,8 +1292,13 @@ def _second_surface(dm, s, fits, new: dict):
     Zp, Vp = Z[:, q:], V[:, q:]  # (B, P, 2)
     ok = _admissible(s, Z, V, inflate)[:, q:].all(axis=-1) & (
         lam[:, q:] > -np.inf)  # identifiable (not collinear to round-off)
-    k = degree_error_levels(s, q)[dm.pairs]  # (P, 2): each slot's surface's level
-    sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2 * new["est_energy"][:, None, None]))
+    if dm.n_unc:  # each slot's surface's propagated model uncertainty
+        unc = degree_uncertainty_variance(dm, new["est_gram"], new["est_unc"])[:, dm.pairs]
+        sd = np.sqrt(np.maximum(Vp, 0.0) + unc)
+    else:  # each slot's surface's level
+        k = degree_error_levels(s, q)[dm.pairs]  # (P, 2)
+        sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2
+                                            * new["est_energy"][:, None, None]))
     r = np.arange(len(single))
     i = np.where(single, new["hyp"] - 1, 0)  # the single's surface (0 where no single)
     first = dm.pairs[None, :, 0] == i[:, None]

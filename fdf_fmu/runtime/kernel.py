@@ -642,7 +642,8 @@ class DetectorKernel:
                                       steps(s.diagnosis_min_window),
                                       steps(s.diagnosis_interval),
                                       bool(s.lag_nuisances), s.lag_nuisance_std,
-                                      self._delay.D, s.actuator_nuisance_std)
+                                      self._delay.D, s.actuator_nuisance_std,
+                                      s.degree_model_uncertainty)
         except (ValueError, np.linalg.LinAlgError) as exc:
             raise KernelInputError(f"cannot build the diagnosis observer for step size "
                                    f"h = {h!r}: {exc}") from None
@@ -998,7 +999,7 @@ def _check_diagnosis_fields(f: dict, q: int, bad) -> None:
     """The diagnosis part of :func:`_check_fields`."""
     for k in ("dg_xh", "dg_sig", "dg_psi", "dg_gram", "dg_est_gram", "dg_est_psi", "dg_blk_fx",
               "dg_blk_xx", "dg_prev_u", "dg_energy", "dg_est_energy", "dg_blk_energy", "dg_blk_ff",
-              "dg_blk_pi", "delay",
+              "dg_blk_pi", "dg_usig", "dg_unc", "dg_est_unc", "dg_blk_unc", "delay",
               "act"):
         if not np.all(np.isfinite(f[k])):
             bad(k, f[k][~np.isfinite(f[k])][0], "must be finite")

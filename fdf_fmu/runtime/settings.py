@@ -128,6 +128,10 @@ TUNABLE = _parameters(
               "allows for: the noise's GLS variance times 1 + level² × the whitened energy of "
               "the estimation window's predicted outputs (calibrated for 95 % coverage)", "",
               "Real", 0.0, None),
+    Parameter("degree_model_uncertainty", "declared relative uncertainty of every airframe "
+              "entry of A and B (each uniform within ± this): propagated to first order into "
+              "each degree's standard error, in place of degree_model_error_level (0: not "
+              "propagated)", "", "Real", 0.0, 1.0, calibrated=True),
     Parameter("consistency_budget", "allowed excess of the normalised residual RSS/dof over "
               "1 (model uncertainty, actuator and latency errors) before model mismatch", "",
               "Real", 0.0, None),
@@ -172,7 +176,7 @@ CALIBRATED = tuple(name for name, p in TUNABLE.items() if p.calibrated)
 #: build.
 DIAGNOSIS_STRUCTURE = ("diagnosis_window", "diagnosis_window_spacing", "diagnosis_interval",
                        "lag_nuisances", "lag_nuisance_std", "actuator_nuisance_std",
-                       "turbulence_rms", "turbulence_time")
+                       "turbulence_rms", "turbulence_time", "degree_model_uncertainty")
 
 #: Settings that hold one real number per surface, output or filter (lengths: ``validate``).
 _VECTORS = ("noise_threshold", "input_gain", "fixed_threshold", "output_noise_std",
@@ -248,6 +252,7 @@ class DetectorSettings:
     degree_floor: float = 0.02
     model_error_level: float = 0.0
     degree_model_error_level: float = 0.0
+    degree_model_uncertainty: float = 0.0
     consistency_budget: float = 1.0
     consistency_budget_exponent: float = 0.0
     diagnosis_window: float = 2.0

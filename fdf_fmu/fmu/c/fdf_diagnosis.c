@@ -515,6 +515,7 @@ static void adopt(const FdfState *prev, FdfState *next, const Outcome *out, doub
         memcpy(next->dg_est_psi, next->dg_psi[w], sizeof next->dg_est_psi);
         next->dg_est_age = next->dg_age[w];
         next->dg_est_energy = next->dg_energy[w];
+        memcpy(next->dg_est_unc, next->dg_unc[w], sizeof next->dg_est_unc);
     }
     if (code >= SINGLE && code <= AMBIGUOUS) {
         if (!prev->dg_detected)
@@ -561,22 +562,57 @@ static void degrees(int hyp, const double *Ms, const double *ms, double *deg, do
     }
 }
 
+/* Each surface's first-order variance over the declared model uncertainty, (rho^2 / 3)
+ * sum_p J_p^2 with J_p the raw regression of the sensitivity on the surface's signature
+ * over the estimation window; HUGE_VAL for a surface that has not moved
+ * (runtime/diagnosis.py degree_uncertainty_variance). */
+static void uncertainty_variance(const FdfState *st, double *var)
+{
+    double rho = st->settings[FDF_P_DEGREE_MODEL_UNCERTAINTY];
+    int k, p;
+    for (k = 0; k < FDF_Q; k++) {
+        double energy = st->dg_est_gram[(NN + k) * P1 + NN + k], sum = 0.0;
+        for (p = 0; p < FDF_DG_NUNC; p++) {
+            double J = st->dg_est_unc[k * FDF_DG_NUNC_ALLOC + p] / energy;
+            sum += J * J;
+        }
+        var[k] = energy > FDF_DG_ENERGY_FLOOR ? rho * rho / 3.0 * sum : HUGE_VAL;
+    }
+}
+
+/* Each surface's standard error from the noise's GLS one, std (in place): with the
+ * declared model uncertainty propagated, sqrt(std^2 + its variance), else widened by the
+ * model error of a degree, sqrt(1 + kd^2 E) (runtime/diagnosis.py degree_std). */
+static void degree_std(const FdfState *st, double *std)
+{
+    const double *s = st->settings;
+    double var[FDF_Q];
+    int k;
+    if (FDF_DG_NUNC)
+        uncertainty_variance(st, var);
+    for (k = 0; k < FDF_Q; k++) {
+        if (FDF_DG_NUNC) {
+            std[k] = sqrt(std[k] * std[k] + var[k]);
+        } else {
+            double level = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL] * fdf_dg_degree_weight[k];
+            std[k] *= sqrt(1.0 + level * level * st->dg_est_energy);
+        }
+    }
+}
+
 /* Whether the estimation window of st says nothing of the degree of a surface of its
  * hypothesis: its standard error, widened by the model error of a degree, above 1 or
  * none (the degrees' gate in evaluate). */
 static int silent_degree(const FdfState *st)
 {
-    const double kd = st->settings[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
     double deg[FDF_Q], std[FDF_Q];
     int k, silent = 0;
     estimation_fits(st, Ms, ms, lam, Z, V);
     degrees(st->dg_hyp, Ms, ms, deg, std);
-    for (k = 0; k < FDF_Q; k++) {
-        double level = kd * fdf_dg_degree_weight[k];
-        silent |= fdf_dg_members[st->dg_hyp * FDF_Q + k]
-                  && !(std[k] * sqrt(1.0 + level * level * st->dg_est_energy) <= 1.0);
-    }
+    degree_std(st, std);
+    for (k = 0; k < FDF_Q; k++)
+        silent |= fdf_dg_members[st->dg_hyp * FDF_Q + k] && !(std[k] <= 1.0);
     return silent;
 }
 
@@ -604,6 +640,7 @@ static void take_over_silent(FdfState *next, const FdfEvaluationWork *work, doub
     memcpy(next->dg_est_psi, next->dg_psi[found], sizeof next->dg_est_psi);
     next->dg_est_age = next->dg_age[found];
     next->dg_est_energy = next->dg_energy[found];
+    memcpy(next->dg_est_unc, next->dg_unc[found], sizeof next->dg_est_unc);
 }
 
 /* A standing ambiguity its estimation window, a diagnosis window long and judged by the
@@ -644,11 +681,13 @@ static void second_surface(FdfState *next, double min_steps, const double *lam,
 {
     const double *s = next->settings;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], kd = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
-    double E = next->dg_est_energy, inflate, worst = 0.0;
+    double E = next->dg_est_energy, inflate, worst = 0.0, unc[FDF_Q];
     int i, p, seen = 0;
     if (next->dg_code != SINGLE || next->dg_hyp < 1 || next->dg_hyp > FDF_Q
         || next->dg_est_age < min_steps)
         return;
+    if (FDF_DG_NUNC)
+        uncertainty_variance(next, unc);
     i = next->dg_hyp - 1;
     inflate = 1.0 + kappa * kappa * E;
     for (p = 0; p < FDF_DG_NPAIR; p++) {
@@ -658,7 +697,8 @@ static void second_surface(FdfState *next, double min_steps, const double *lam,
         double level = kd * fdf_dg_degree_weight[other], sd, between;
         if (fdf_dg_pairs[2 * p + mine] != i)
             continue;
-        sd = sqrt(fmax(V[2 * h + 1 - mine], 0.0) * (1.0 + level * level * E));
+        sd = FDF_DG_NUNC ? sqrt(fmax(V[2 * h + 1 - mine], 0.0) + unc[other])
+                         : sqrt(fmax(V[2 * h + 1 - mine], 0.0) * (1.0 + level * level * E));
         if (!(ok && Z[2 * h + 1 - mine] >= FDF_DG_SECOND_SURFACE_Z * sd))
             continue;
         between = Z[2 * h + mine] - next->dg_degree[i];
@@ -779,6 +819,55 @@ static void block_sample(const FdfState *prev, FdfState *next, int design, const
     next->dg_tick = prev->dg_tick + 1;
 }
 
+/* The sample's surface signature rows times the whitened sensitivities W C usig_p join
+ * the block: blk_unc[i][p] += sum_m rows[m][NSN + i] (W C usig_p)[m]. */
+static void uncertainty_sample(const FdfState *prev, FdfState *next, int design,
+                               const double *rows)
+{
+    const double *WC = fdf_dg_WC[design];
+    int i, p, m, l;
+    for (p = 0; p < FDF_DG_NUNC; p++) {
+        double wu[FDF_MY];
+        for (m = 0; m < FDF_MY; m++) {
+            double a = 0.0;
+            for (l = 0; l < FDF_NA; l++)
+                a += WC[m * FDF_NA + l] * prev->dg_usig[p * FDF_NA + l];
+            wu[m] = a;
+        }
+        for (i = 0; i < FDF_Q; i++) {
+            double a = 0.0;
+            for (m = 0; m < FDF_MY; m++)
+                a += rows[m * NX + NSN + i] * wu[m];
+            next->dg_blk_unc[i * FDF_DG_NUNC_ALLOC + p]
+                = prev->dg_blk_unc[i * FDF_DG_NUNC_ALLOC + p] + a;
+        }
+    }
+}
+
+/* usig_p' = A usig_p + dPhi_p xh + dGam_p u, A = G (a used sample) or Phi (a skipped one)
+ * (runtime/diagnosis.py _propagated_sensitivities). */
+static void propagate_sensitivities(const FdfState *prev, FdfState *next, int design,
+                                    int measured, const double *u)
+{
+    const double *A = measured ? fdf_dg_G[design] : fdf_dg_Phi[design];
+    int p, i, l;
+    for (p = 0; p < FDF_DG_NUNC; p++) {
+        const double *Dx = fdf_dg_unc_x[design] + p * FDF_NA * FDF_NA;
+        const double *Du = fdf_dg_unc_u[design] + p * FDF_NA * FDF_MU;
+        const double *v = prev->dg_usig + p * FDF_NA;
+        for (i = 0; i < FDF_NA; i++) {
+            double a = 0.0, b = 0.0, c = 0.0;
+            for (l = 0; l < FDF_NA; l++) {
+                a += A[i * FDF_NA + l] * v[l];
+                b += Dx[i * FDF_NA + l] * prev->dg_xh[l];
+            }
+            for (l = 0; l < FDF_MU; l++)
+                c += Du[i * FDF_MU + l] * u[l];
+            next->dg_usig[p * FDF_NA + i] = a + b + c;
+        }
+    }
+}
+
 /* gram += [[psi^T ff psi, psi^T fx], [fx^T psi, xx]] for the block's sums. */
 static void block_update(double *gram, const double *psi, const double *ff, const double *fx,
                          const double *xx)
@@ -828,6 +917,8 @@ static void flush(FdfState *st)
     for (w = 0; w < FDF_NW; w++) {
         if (st->dg_age[w] >= 0) {
             st->dg_energy[w] += st->dg_blk_energy;
+            for (i = 0; i < FDF_Q * FDF_DG_NUNC_ALLOC; i++)
+                st->dg_unc[w][i] += st->dg_blk_unc[i];
             block_update(st->dg_gram[w], st->dg_psi[w], ff, st->dg_blk_fx, st->dg_blk_xx);
             memcpy(psi, st->dg_psi[w], sizeof psi);
             matmul(st->dg_psi[w], Gn, psi, FDF_NA, FDF_NA, FDF_NA);
@@ -840,8 +931,11 @@ static void flush(FdfState *st)
         matmul(st->dg_est_psi, Gn, psi, FDF_NA, FDF_NA, FDF_NA);
         st->dg_est_age += n;
         st->dg_est_energy += st->dg_blk_energy;
+        for (i = 0; i < FDF_Q * FDF_DG_NUNC_ALLOC; i++)
+            st->dg_est_unc[i] += st->dg_blk_unc[i];
     }
     st->dg_blk_energy = 0.0;
+    memset(st->dg_blk_unc, 0, sizeof st->dg_blk_unc);
     memset(st->dg_blk_fx, 0, sizeof st->dg_blk_fx);
     memset(st->dg_blk_xx, 0, sizeof st->dg_blk_xx);
     memset(st->dg_blk_ff, 0, sizeof st->dg_blk_ff);
@@ -859,6 +953,7 @@ static void restart_expired(FdfState *st)
         if (st->dg_age[w] >= FDF_DG_WINDOW_STEPS) {
             st->dg_age[w] = 0;
             st->dg_energy[w] = 0.0;
+            memset(st->dg_unc[w], 0, sizeof st->dg_unc[w]);
             memset(st->dg_gram[w], 0, sizeof st->dg_gram[w]);
             memset(st->dg_psi[w], 0, sizeof st->dg_psi[w]);
             for (i = 0; i < FDF_NA; i++)
@@ -971,7 +1066,6 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
     if (next->dg_hyp != 0) {
         /* one elimination of the estimation window (kept by the pairs' revision) serves
          * the revision, the degrees and the second surface */
-        double kappa = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
         double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1];
         int k, young_window = next->dg_est_age < min_steps;
         resolve_ambiguity(next, min_steps, prev->t, work);
@@ -988,11 +1082,7 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
             }
         }
         degrees(next->dg_hyp, Ms, ms, next->dg_degree, next->dg_std);
-        for (k = 0; k < FDF_Q; k++) {  /* the noise's error, widened by the model error
-                                         * of a degree */
-            double level = kappa * fdf_dg_degree_weight[k];  /* this surface's */
-            next->dg_std[k] *= sqrt(1.0 + level * level * next->dg_est_energy);
-        }
+        degree_std(next, next->dg_std);
         second_surface(next, min_steps, lam, Z, V);
         for (k = 0; k < FDF_Q; k++) {
             /* no degree from an estimation window younger than the evaluated ones, nor
@@ -1018,10 +1108,12 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
         output_rate(xdot, ydot);
     shared_rows(prev, design, u, y, ydot, eps, rows, &energy);
     block_sample(prev, next, design, rows);
+    uncertainty_sample(prev, next, design, rows);
     next->dg_blk_energy = prev->dg_blk_energy + energy;
     /* propagate to t_{k+1} */
     propagate_observer(prev, next, design, u, eps);
     propagate_signatures(prev, next, design, 1, u, ydot, xdot);
+    propagate_sensitivities(prev, next, design, 1, u);
     step->dg_score = step->dg_fit = NAN;
     if (fdf_diagnosis_evaluates(prev))
         evaluate(prev, next, step, work);
@@ -1050,8 +1142,13 @@ void fdf_diagnosis(const FdfState *prev, FdfState *next, FdfStep *step, const do
                     && all_finite(next->dg_blk_ff, FDF_NA * FDF_NA)
                     && all_finite(next->dg_blk_pi, FDF_NA * FDF_NA)
                     && all_finite(next->dg_est_gram, P1 * P1)
+                    && all_finite(next->dg_usig, FDF_DG_NUNC_ALLOC * FDF_NA)
+                    && all_finite(next->dg_blk_unc, FDF_Q * FDF_DG_NUNC_ALLOC)
+                    && all_finite(next->dg_est_unc, FDF_Q * FDF_DG_NUNC_ALLOC)
                     && (!fdf_diagnosis_evaluates(prev)
-                        || all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1));
+                        || (all_finite(&next->dg_gram[0][0], FDF_NW * P1 * P1)
+                            && all_finite(&next->dg_unc[0][0],
+                                          FDF_NW * FDF_Q * FDF_DG_NUNC_ALLOC)));
 }
 
 /* A step whose sample is not used (runtime/diagnosis.py predict): the observer, the
@@ -1064,6 +1161,7 @@ void fdf_diagnosis_predict(const FdfState *prev, FdfState *next, const double *u
     state_rate(prev, u, xdot);
     propagate_observer(prev, next, design, u, NULL);
     propagate_signatures(prev, next, design, 0, u, NULL, xdot);
+    propagate_sensitivities(prev, next, design, 0, u);
     matmul(next->dg_blk_pi, fdf_dg_Phi[design], prev->dg_blk_pi, FDF_NA, FDF_NA, FDF_NA);
 }
 
@@ -1098,6 +1196,10 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
         {"dg_blk_energy", &st->dg_blk_energy, 1},
         {"dg_blk_ff", st->dg_blk_ff, FDF_NA * FDF_NA},
         {"dg_blk_pi", st->dg_blk_pi, FDF_NA * FDF_NA},
+        {"dg_usig", st->dg_usig, FDF_DG_NUNC_ALLOC * FDF_NA},
+        {"dg_unc", &st->dg_unc[0][0], FDF_NW * FDF_Q * FDF_DG_NUNC_ALLOC},
+        {"dg_est_unc", st->dg_est_unc, FDF_Q * FDF_DG_NUNC_ALLOC},
+        {"dg_blk_unc", st->dg_blk_unc, FDF_Q * FDF_DG_NUNC_ALLOC},
         {"delay", st->delay, FDF_DLEN * (FDF_MU + FDF_MY)},
         {"act", st->act, FDF_NACT_ALLOC}};
     const struct { const char *name; int v, hi; } ints[] = {

@@ -41,6 +41,8 @@
 #define FDF_ACOLS (FDF_AS + FDF_MU + FDF_MY)
 #define FDF_DG_NX (FDF_DG_NSIG + 1)          /* diagnosis rows: [C sig + direct, eps] */
 #define FDF_NACT_ALLOC (FDF_NACT > 0 ? FDF_NACT : 1)
+/* uncertain airframe entries propagated into the degrees' errors (at least one slot) */
+#define FDF_DG_NUNC_ALLOC (FDF_DG_NUNC > 0 ? FDF_DG_NUNC : 1)
 
 /* fault_degree_status values (runtime/estimator.py) */
 enum { FDF_DEGREE_NONE = 0, FDF_DEGREE_ESTIMATING = 1, FDF_DEGREE_VALID = 2,
@@ -76,6 +78,11 @@ typedef struct {
     double dg_blk_pi[FDF_NA * FDF_NA];          /* Pi_j: the error transition from the
                                                  * block's start (identity when empty) */
     double dg_prev_u[FDF_MU];                   /* the previous step's inputs */
+    /* the predictor error's sensitivity to each uncertain airframe entry (P x n_a), and
+     * the surfaces' signature rows times it summed over the estimation window and the
+     * current block (q x P) */
+    double dg_usig[FDF_DG_NUNC_ALLOC * FDF_NA];
+    double dg_est_unc[FDF_Q * FDF_DG_NUNC_ALLOC], dg_blk_unc[FDF_Q * FDF_DG_NUNC_ALLOC];
     double dg_degree[FDF_Q], dg_std[FDF_Q];     /* at the last evaluation */
     double dg_detectable[FDF_Q];                /* detectable degrees, same (NAN: none) */
     double dg_est_energy, dg_blk_energy;        /* whitened energy of the predicted y */
@@ -91,6 +98,7 @@ typedef struct {
     double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
     double dg_gram[FDF_NW][FDF_DG_P1 * FDF_DG_P1];
     double dg_energy[FDF_NW];
+    double dg_unc[FDF_NW][FDF_Q * FDF_DG_NUNC_ALLOC];
 } FdfState;
 #define FDF_STATE_HEAD offsetof(FdfState, dg_psi)
 
@@ -145,6 +153,9 @@ extern const double fdf_dg_lag_in[FDF_NSTEPS][FDF_NA * FDF_MU];
 /* per actuator time-scale nuisance j, its drive D_j (NA x NA) on Ac xh + Bc u */
 #define FDF_DG_NACT_SCALE_ALLOC (FDF_DG_NACT_SCALE > 0 ? FDF_DG_NACT_SCALE : 1)
 extern const double fdf_dg_act[FDF_NSTEPS][FDF_DG_NACT_SCALE_ALLOC * FDF_NA * FDF_NA];
+/* per uncertain airframe entry p, the first-order change of the sampled Phi and Gam */
+extern const double fdf_dg_unc_x[FDF_NSTEPS][FDF_DG_NUNC_ALLOC * FDF_NA * FDF_NA];
+extern const double fdf_dg_unc_u[FDF_NSTEPS][FDF_DG_NUNC_ALLOC * FDF_NA * FDF_MU];
 extern const double fdf_act_Phi[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_NACT_ALLOC];
 extern const double fdf_act_Gam[FDF_NSTEPS][FDF_NACT_ALLOC * FDF_MU];
 extern const double fdf_act_C[FDF_NSTEPS][FDF_MU * FDF_NACT_ALLOC];
