@@ -130,10 +130,11 @@ def run(args) -> int:
     from .isolability import format_isolability, isolability, plot_isolability
     from .manoeuvres import manoeuvre_commands
     from .model import DEFAULT_MODEL, load_model
-    from .model_checks import check_model, format_model_report
+    from .model_checks import check_model, check_time_scales, format_model_report
     model = load_model(args.model or DEFAULT_MODEL)
-    report = check_model(model)
     n = _samples(args.duration, args.step)
+    check_time_scales(model, args.step)  # before any flight: a mode the step cannot follow
+    report = check_model(model)
     t = np.arange(n) * args.step
     U, where = manoeuvre_commands(model, args.manoeuvre, t, args.amplitude)
     noise = _noise_std(model, args.noise_std, args.noise)

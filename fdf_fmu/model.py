@@ -61,7 +61,7 @@ __all__ = ["LinearModel", "ModelError", "load_model", "model_from_dict", "models
            "default_range", "DEFAULT_RANGES", "FALLBACK_RANGE", "MODEL_KEYS",
            "RESERVED_MODEL_KEYS", "SIGNAL_KEYS", "MODEL_NAME_PATTERN", "name_from_stem",
            "did_you_mean", "check_keys", "INPUTS_ARE", "default_sensor_bias_bound",
-           "Actuator"]
+           "Actuator", "unit_suggestion"]
 
 DEFAULT_MODEL = "fighter_h0.5km_ma0.6"
 
@@ -133,12 +133,46 @@ UNIT_SPELLINGS = {
 }
 
 
+#: Words for an angle and for a second that a rate unit may be built of: ``degree/sec``,
+#: ``degrees per second`` and ``rad / s`` are the units of :data:`DEFAULT_RANGES` too.
+_ANGLE_WORDS = {**dict.fromkeys(("rad", "rads", "radian", "radians"), "rad"),
+                **dict.fromkeys(("deg", "degs", "degree", "degrees", "°"), "deg")}
+_SECOND_WORDS = frozenset({"s", "sec", "secs", "second", "seconds"})
+_RATE_SPLIT = re.compile(r"\s*/\s*|\s+per\s+")
+
+
 def _unit_spelling(unit: str) -> str | None:
-    """The unit of :data:`DEFAULT_RANGES` that ``unit`` spells otherwise, or None."""
+    """The unit of :data:`DEFAULT_RANGES` that ``unit`` spells otherwise, or None: one of
+    :data:`UNIT_SPELLINGS`, a known unit in another case, or an angle word over a second
+    word (``degree/sec``, ``Radians per second``)."""
     low = unit.lower()
     if unit in DEFAULT_RANGES:
         return None
-    return UNIT_SPELLINGS.get(low, low if low in DEFAULT_RANGES else None)
+    known = UNIT_SPELLINGS.get(low, low if low in DEFAULT_RANGES else None)
+    if known:
+        return known
+    parts = _RATE_SPLIT.split(low.strip())
+    if len(parts) == 2 and parts[0] in _ANGLE_WORDS and parts[1] in _SECOND_WORDS:
+        return f"{_ANGLE_WORDS[parts[0]]}/s"
+    return None
+
+
+#: Units near a known one that are other units, not typos of it: a power (``deg/s^2``,
+#: ``rad/s2``), a prefix (``mrad``), a temperature (``degC``), another time (``deg/min``).
+_OTHER_UNITS = re.compile(r".*(\d|²|³)|[mukµn](rad|deg)(/s)?|deg\s*[cfk]|.*/\s*(min|h|hr|hour|ms)")
+
+
+def unit_suggestion(unit: str) -> str:
+    """``"; did you mean 'deg/s'?"`` for a unit that looks like a typo of one of
+    :data:`DEFAULT_RANGES` (as written it gets none of that unit's defaults: range,
+    sensor-bias bound, documented noise), or ``""``.  A spelling :func:`load_model`
+    refuses, a known unit and a unit of :data:`_OTHER_UNITS` get none."""
+    low = unit.strip().lower()
+    if unit in DEFAULT_RANGES or _unit_spelling(unit) or _OTHER_UNITS.fullmatch(low):
+        return ""
+    close = difflib.get_close_matches(low, sorted({*DEFAULT_RANGES, *UNIT_SPELLINGS}), n=1,
+                                      cutoff=0.75)
+    return f"; did you mean {UNIT_SPELLINGS.get(close[0], close[0])!r}?" if close else ""
 
 
 #: Range of a signal whose unit has no entry in :data:`DEFAULT_RANGES`.

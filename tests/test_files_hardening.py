@@ -76,6 +76,11 @@ def _assert_refused(load, path, error, needles):
     (lambda d: d["states"][3].__setitem__("unit", "rad/sec"), ["states[3]", "'rad/sec'", "'rad/s'"]),
     (lambda d: d["inputs"][0].__setitem__("unit", "Degrees"), ["inputs[0]", "'Degrees'", "'deg'"]),
     (lambda d: d["states"][0].__setitem__("unit", "RAD"), ["'RAD'", "written 'rad'"]),
+    # an angle word over a second word is a rate spelled otherwise too
+    (lambda d: d["states"][1].__setitem__("unit", "degree/sec"), ["states[1] (q)",
+                                                                  "'degree/sec'", "'deg/s'"]),
+    (lambda d: d["states"][3].__setitem__("unit", "Radians per second"), ["'rad/s'"]),
+    (lambda d: d["states"][4].__setitem__("unit", "°/sec"), ["'°/sec'", "written 'deg/s'"]),
 ])
 def test_model_file_strictness_names_file_key_and_value(tmp_path, edit, needles):
     d = _model_dict()
@@ -505,6 +510,22 @@ def test_cli_user_errors_are_one_line_exit_2(tmp_path, capsys, argv, needle):
     lines = err.strip().splitlines()
     assert len(lines) == 1, err
     assert "Traceback" not in err and needle in lines[0] and lines[0].startswith(f"fdf-fmu {argv[0]}")
+
+
+def test_analyse_of_a_mode_no_step_can_follow_is_one_line_naming_the_entry(tmp_path, capsys):
+    """An A entry of 1e12 (a slip of the exponent) made analyse print numpy's overflow
+    warnings and "SVD did not converge"; it is refused before any flight, naming the
+    entry, its value and why no step resolves the mode it makes."""
+    d = _model_dict()
+    d["A"][3][2] = 1e12
+    p = _write_json(tmp_path / "huge.json", d)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        rc = main(["analyse", "--model", str(p), "--out", str(tmp_path / "o")])
+    err = capsys.readouterr().err.strip()
+    assert rc == 2 and len(err.splitlines()) == 1 and not caught, (err, caught)
+    assert f"{p}: A[3][2] = 1e+12 (dp/dt per beta)" in err and "h = 0.01 s" in err
+    assert "oscillates at" in err and "SVD" not in err and not (tmp_path / "o").exists()
 
 
 def test_cli_bad_model_file_is_one_line(tmp_path, capsys):

@@ -109,3 +109,103 @@ def test_observability_conditioning_is_scale_free(fighter):
     rep = check_model(_model(A, np.eye(2), [[1.0, 0.0]]))
     assert rep.observability_condition > 1e8
     assert "observability_conditioning" in _codes(rep)
+
+
+def _fighter_dict():
+    from fdf_fmu.model import models_dir
+    return json.loads((models_dir() / "fighter_h0.5km_ma0.6.json").read_text(encoding="utf-8"))
+
+
+def test_an_unobservable_mode_is_an_error_naming_its_states_and_no_filter_is_designed(fighter):
+    """The fighter measuring only its lateral states: the short period (alpha, q) never
+    reaches the outputs.  It stays an eigenvalue of A - L C for every L, so the design,
+    which assigns all n eigenvalues, always fails: an error, not a warning."""
+    from fdf_fmu.design import design_filter
+    from fdf_fmu.errors import DesignError
+    d = _fighter_dict()
+    d["C"], d["D"] = np.eye(5)[2:].tolist(), "zeros(3,5)"  # beta, p, r
+    model = model_from_dict(d)
+    rep = check_model(model)
+    [f] = [f for f in rep.findings if f.code == "unobservable"]
+    assert f.severity == "error" and f in rep.errors and f not in rep.warnings
+    short = np.linalg.eigvals(fighter.A[:2, :2])
+    assert np.allclose(sorted(rep.unobservable_modes, key=abs), [short[short.imag > 0][0]])
+    assert f"{short.real[0]:.4g}±{abs(short.imag[0]):.4g}j" in f.message
+    assert "(moving alpha, q)" in f.message and "design and calibrate refuse it" in f.message
+    assert "error: observability rank 3 < n = 5" in format_model_report(rep)
+    data = json.loads(json.dumps(rep.to_dict()))
+    assert np.allclose(data["unobservable_modes"], [[rep.unobservable_modes[0].real,
+                                                     rep.unobservable_modes[0].imag]])
+    assert {"code": "unobservable", "severity": "error", "message": f.message} in data["findings"]
+    lateral = model.fault_directions(["right_aileron", "rudder"])
+    with pytest.raises(DesignError):
+        design_filter(model.A, model.C, lateral, [[-2, -3, -4], [-5], [-6]])
+    assert check_model(fighter).errors == ()
+
+
+def test_an_output_that_measures_nothing_and_units_that_c_does_not_convert():
+    d = _fighter_dict()
+    d["C"] = np.eye(5).tolist()
+    d["outputs"] = [{"name": s["name"] + "_m", "unit": s["unit"]} for s in d["states"]]
+    d["C"][4] = [0.0] * 5  # r_m: zero rows of C and D
+    d["outputs"][1]["unit"] = "deg/s"  # q_m in deg/s reads q in rad/s with C = 1
+    d["outputs"][3]["unit"] = "deg"  # p_m an angle reading the rate p
+    codes = {(f.code, f.message.split(" ")[1]): f for f in check_model(model_from_dict(d)).findings}
+    dead = codes["dead_output", "r_m:"]
+    assert dead.severity == "warning" and "rows of C and D are zero" in dead.message
+    q = codes["unit_mismatch", "q_m"]
+    assert "reads state q (rad/s) alone, C = 1" in q.message and "57.2958 deg/s" in q.message
+    assert "C should be 57.2958" in q.message and "57.3 times off" in q.message
+    assert "an angle cannot be a multiple of a rate" in codes["unit_mismatch", "p_m"].message
+    # the conversion written into C, or a gain between equal units: no warning
+    d["C"][1][1], d["outputs"][3]["unit"] = 180 / np.pi, "rad/s"
+    d["C"][0][0] = 2.0
+    left = [f.code for f in check_model(model_from_dict(d)).findings]
+    assert "unit_mismatch" not in left and "dead_output" in left
+
+
+@pytest.mark.parametrize("unit, hint", [("dge/s", "deg/s"), ("degre/s", "deg/s"),
+                                        ("radd", "rad"), ("deg/s^2", None), ("mrad", None),
+                                        ("m/s", None), ("degC", None), ("deg/min", None)])
+def test_a_unit_that_looks_like_a_typo_gets_a_did_you_mean(unit, hint):
+    d = _fighter_dict()
+    d["states"][1]["unit"] = unit
+    found = [f for f in check_model(model_from_dict(d)).findings
+             if f.code == "unit" and f.message.startswith("state")]  # and output q
+    if hint is None:
+        assert found == []
+    else:
+        [f] = found
+        assert f.message.startswith(f"state q: unit {unit!r}")
+        assert f"did you mean {hint!r}?" in f.message and "fallback range" in f.message
+
+
+def test_an_unstable_model_says_how_fast_and_what_it_does_to_generated_manoeuvres():
+    A = np.diag([0.5, -1.0])
+    [f] = [f for f in check_model(_model(A, np.eye(2), np.eye(2))).findings if f.code == "unstable"]
+    assert f"doubles every {np.log(2) / 0.5:.3g} s" in f.message
+    assert "generated from the model" in f.message and f"x{np.exp(5):.2g} over 10 s" in f.message
+
+
+def test_a_mode_faster_than_the_step_is_refused_naming_the_entry(fighter):
+    from fdf_fmu.errors import ModelError
+    from fdf_fmu.model import available_models
+    from fdf_fmu.model_checks import check_time_scales
+    for name in available_models():
+        check_time_scales(load_model(name), 0.05)
+    d = _fighter_dict()
+    d["A"][3][2] = 1e12  # dp/dt per beta, an exponent slip
+    with pytest.raises(ModelError) as exc:
+        check_time_scales(model_from_dict(d, source="plane.json"), 0.01)
+    msg = str(exc.value)
+    assert msg.startswith("plane.json: A[3][2] = 1e+12 (dp/dt per beta)")
+    assert "h = 0.01 s" in msg and "No aircraft mode is that fast" in msg
+    # an oscillation with fewer than two samples a period, and an unstable mode that
+    # more than doubles in a step; a fast stable real mode is exact under the hold
+    osc = _model([[0.0, 400.0], [-400.0, 0.0]], np.eye(2), np.eye(2))
+    with pytest.raises(ModelError, match=r"A\[0\]\[1\] = 400 .*oscillates at 400 rad/s"):
+        check_time_scales(osc, 0.01)
+    check_time_scales(osc, 0.005)
+    with pytest.raises(ModelError, match="doubles every"):
+        check_time_scales(_model([[100.0]], [[1.0]], [[1.0]]), 0.01)
+    check_time_scales(_model([[-1e6]], [[1.0]], [[1.0]]), 0.01)
