@@ -30,6 +30,7 @@ declared measurement latency: the aircraft the detector is for.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 
@@ -47,7 +48,7 @@ __all__ = ["CONSISTENCY_EXPONENTS", "FALSE_ALARM_PROBABILITY", "admissible_windo
            "confirmable_flight_scores", "consistency_budget_shape",
            "default_noise_std",
            "false_alarm_probability_option", "tail_flights_option",
-           "thresholds_out_of_reach",
+           "thresholds_out_of_reach", "UnstableModelWarning", "unstable_manoeuvre_note",
            "noise_std_option", "seconds_option", "uncertainty_option"]
 
 #: Seeds of the calibration flights (noise and model-perturbation streams); no test,
@@ -256,6 +257,10 @@ def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise)
             uncertainty=uncertainty)
         record = choice.to_dict()
         window = choice.window
+        note = None if choice.reached else unstable_manoeuvre_note(
+            detector.model, PULSE_MANOEUVRES, h, duration)
+        if note:  # why no window is clear: the manoeuvres, not the window
+            warnings.warn(note, UnstableModelWarning, stacklevel=3)
     elif (isinstance(window, bool) or not isinstance(window, (int, float))
           or not (math.isfinite(window) and window > 0)):
         raise ScenarioError(f"diagnosis_window must be None, 'auto' or a positive number of "
@@ -274,6 +279,39 @@ def _with_diagnosis_window(detector, window, *, h, duration, uncertainty, noise)
     record["spacing"] = spacing
     return detector.with_settings(diagnosis_window=float(window),
                                   diagnosis_window_spacing=spacing), record
+
+
+class UnstableModelWarning(UserWarning):
+    """The model is unstable, so the manoeuvres generated from it are tiny and so is every
+    SNR calibrated on them."""
+
+
+def unstable_manoeuvre_note(model, manoeuvres, h, duration) -> str | None:
+    """Why the generated ``manoeuvres`` of ``duration``-second flights are small on an
+    unstable ``model`` (None for a stable one): :func:`~fdf_fmu.manoeuvres.model_manoeuvre`
+    keeps the linear states inside the envelope to the end of the flight, which the
+    unstable mode grows by ``e^(Re λ T)``."""
+    from .manoeuvres import manoeuvre_commands
+    A = model.aircraft_model().A
+    lam = np.linalg.eigvals(A) if A.size else np.zeros(0)
+    tol = 1e-9 * max(1.0, float(np.linalg.norm(A, 2)) if A.size else 1.0)
+    if not np.any(lam.real > tol):
+        return None
+    z = lam[int(np.argmax(lam.real))]
+    t = np.arange(max(3, int(round(duration / h)))) * h
+    peaks = [f"{mv} {np.max(np.abs(manoeuvre_commands(model, mv, t)[0])):.3g}"
+             for mv in manoeuvres]
+    mode = f"{z.real:.4g}" + (f"±{abs(z.imag):.4g}j" if z.imag else "")
+    grow = z.real * duration
+    return (f"model {model.name!r} is unstable: its mode λ = {mode} 1/s doubles every "
+            f"{math.log(2) / z.real:.3g} s. The manoeuvres generated from it keep the linear "
+            f"states inside the envelope to the end of the {duration:g} s flights, which that "
+            f"mode grows by up to e^({z.real:.3g} x {duration:g}) = "
+            f"{math.exp(grow) if grow < 700 else math.inf:.3g}, so they are tiny (peak "
+            f"commands, in the inputs' units: {', '.join(peaks)}) and so is every SNR "
+            "calibrated on them: the weak surfaces are the unstable model's, not the "
+            "aircraft's. Calibrate on shorter flights (--duration) or on a model with its "
+            "flight-control loop closed (stable)")
 
 
 def _check_duration(model, manoeuvres, h, duration) -> None:

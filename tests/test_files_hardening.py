@@ -729,3 +729,36 @@ def test_a_detector_finds_its_moved_model_and_notices_an_edited_one(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_detector(path=folder / "plane.detector.json")
+
+
+def test_calibrating_an_unstable_model_says_why_its_manoeuvres_are_small(monkeypatch):
+    """On an unstable model the generated manoeuvres are scaled to keep the linear states in
+    the envelope to the end of the flight, so they come out tiny and no diagnosis window is
+    clear; the calibration said only "fly a stronger manoeuvre".  It names the mode."""
+    from fdf_fmu import calibration, diagnosis_window
+    d = _model_dict()
+    d["A"][0][0] = 1.5  # alpha diverges: the short period becomes unstable
+    model = model_from_dict(d)
+    lam = np.linalg.eigvals(model.A)
+    fast = lam[np.argmax(lam.real)]
+    assert fast.real > 0
+
+    def unclear(model, surfaces, noise, **kw):
+        return SimpleNamespace(reached=False, window=2.0, to_dict=lambda: {"window": 2.0})
+
+    monkeypatch.setattr(diagnosis_window, "choose_diagnosis_window", unclear)
+    det = SimpleNamespace(model=model, bank=SimpleNamespace(surfaces=model.input_names),
+                          settings=SimpleNamespace(output_noise_std=[0.001] * 5),
+                          with_settings=lambda **kw: kw)
+    with pytest.warns(calibration.UnstableModelWarning) as caught:
+        calibration._with_diagnosis_window(det, "auto", h=0.01, duration=10.0,
+                                           uncertainty=0.005, noise=1.0)
+    msg = str(caught[0].message)
+    assert f"λ = {fast.real:.4g}" in msg and f"doubles every {np.log(2) / fast.real:.3g} s" in msg
+    assert "doublet" in msg and "3211" in msg and "--duration" in msg
+    # a stable model: nothing to say
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        calibration._with_diagnosis_window(
+            SimpleNamespace(**{**vars(det), "model": load_model(FIGHTER)}), "auto", h=0.01,
+            duration=10.0, uncertainty=0.005, noise=1.0)
