@@ -1033,3 +1033,22 @@ def test_the_propagated_model_uncertainty_covers_each_flights_own_model_error(de
         assert len(z) >= 18, label
         covered[label] = np.mean(np.abs(z) <= 2.0)
     assert covered["propagated"] >= 0.9 and covered["noise"] <= 0.6, covered
+
+
+def test_the_declared_turbulence_is_in_rad_per_second_whatever_the_state_unit(detector):
+    """``turbulence_rms`` is rad/s (as the truth plant flies it and the budget declares it):
+    the same airframe with its states in degrees (A unchanged under a uniform scaling) has
+    the turbulence covariance (180/π)² times the radian one's.  Before, the degree model
+    took 2°/s written in rad/s as 0.035°/s, and turbulent flights ended in model mismatch."""
+    from dataclasses import replace
+    m = detector.model
+    deg = replace(m, states=tuple(replace(s, unit=s.unit.replace("rad", "deg"))
+                                  for s in m.states))
+    rad_q = dg._turbulence_covariance(m, 0.01, np.deg2rad(2.0), 0.5)
+    deg_q = dg._turbulence_covariance(deg, 0.01, np.deg2rad(2.0), 0.5)
+    assert np.abs(rad_q).max() > 0
+    assert np.allclose(deg_q, (180.0 / np.pi) ** 2 * rad_q, rtol=1e-12, atol=0.0)
+    other = replace(m, states=tuple(replace(s, unit="m") if s.name == "beta" else s
+                                    for s in m.states))
+    with pytest.raises(ValueError, match="'beta', whose unit 'm' is not rad or deg"):
+        dg._turbulence_covariance(other, 0.01, 0.01, 0.5)

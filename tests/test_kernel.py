@@ -324,16 +324,16 @@ def test_degree_standard_error_is_the_noise_models_on_the_matched_model(detector
     """With no model error declared and the matched model, the standard error is the GLS
     one of the known noise model: ±2σ covers Z in at least 92 % of flights, and the error
     bar is not absurdly wide either."""
-    z = _degree_z_scores(detector.with_settings(degree_model_error_level=0.0), 0.0)
+    z = _degree_z_scores(detector.with_settings(degree_model_error_level=0.0,
+                                                degree_model_uncertainty=0.0), 0.0)
     assert np.mean(z <= 2.0) >= 0.92, z
     assert np.mean(z <= 0.5) < 0.9, z
 
 
 def test_degree_standard_error_covers_the_truth_with_model_uncertainty(detector):
     """With the documented 0.5 % model uncertainty, on seeds the calibration did not see,
-    ±2σ (the calibrated model-error level of a degree declared) covers Z in 85 % of
-    flights or more (issue target 92-98 %, measured in the campaign), and is not absurdly
-    wide."""
+    ±2σ (the declared uncertainty propagated into it) covers Z in 85 % of flights or more
+    (issue target 92-98 %, measured in the campaign), and is not absurdly wide."""
     z = _degree_z_scores(detector, DOC_UNCERTAINTY)
     assert np.mean(z <= 2.0) >= 0.85, z
     assert np.mean(z <= 0.5) < 0.9, z

@@ -324,8 +324,23 @@ def _actuator_scale_drives(model, Ac, h):
     return np.array(drives).reshape(-1, na, na)
 
 
+def turbulence_unit_scale(model: LinearModel, idx) -> np.ndarray:
+    """Per turbulence state, its unit per radian: ``turbulence_rms`` is in rad/s on the
+    derivative of a state in rad or deg (the truth plant's convention,
+    :func:`fdf_fmu.flight.plant.turbulence_response`); ValueError for another unit."""
+    scale = []
+    for i in idx:
+        unit = model.states[i].unit
+        if unit not in ("rad", "deg"):
+            raise ValueError(f"turbulence_rms is in rad/s on the derivative of state "
+                             f"{model.states[i].name!r}, whose unit {unit!r} is not rad or deg")
+        scale.append(1.0 if unit == "rad" else 180.0 / np.pi)
+    return np.array(scale)
+
+
 def _turbulence_covariance(model, h, rms, tau):
-    """Exact sampled process-noise covariance of the turbulence (Van Loan), zero without."""
+    """Exact sampled process-noise covariance of the turbulence (Van Loan), zero without;
+    ``rms`` in rad/s, converted to each state's unit."""
     idx = turbulence_states(model) if rms > 0 else []
     n, nt = model.n_states, len(idx)
     N = n + nt
@@ -336,7 +351,8 @@ def _turbulence_covariance(model, h, rms, tau):
     Aa[idx, n + np.arange(nt)] = 1.0
     Aa[n:, n:] = -np.eye(nt) / tau
     Qc = np.zeros((N, N))
-    Qc[n:, n:] = np.eye(nt) * (2.0 * rms * rms / tau)  # stationary variance rms²
+    sigma = rms * turbulence_unit_scale(model, idx)  # stationary rms, the state's unit/s
+    Qc[n:, n:] = np.diag(2.0 * sigma * sigma / tau)
     M = np.block([[-Aa, Qc], [np.zeros((N, N)), Aa.T]]) * h
     E = scipy.linalg.expm(M)
     Phi = E[N:, N:].T
