@@ -13,7 +13,7 @@ from fdf_fmu.errors import ModelError, ScenarioError
 from fdf_fmu.flight import paper_scenario, scenario_inputs, sensor_noise, simulate_plants
 from fdf_fmu.flight.information import (damage_sensitivities, estimate_bounds,
                                         fault_degree_bound, scenario_degree_bound,
-                                        smallest_detectable_degree)
+                                        smallest_detectable_degree, why_not_a_bound)
 
 LHT, RAIL = "left_horizontal_tail", "right_aileron"
 
@@ -147,6 +147,34 @@ def test_a_surface_that_never_moves_has_no_bound(detector, short_flight):
     assert np.isinf(pair.std[1])
     assert pair.std[0] == pytest.approx(alone.std[0], rel=1e-9)
     assert np.isinf(fault_degree_bound(model, still, h, {RAIL: 5.0}, std).std[0])
+
+
+def test_damage_the_unknown_state_explains_has_no_bound(detector):
+    """A surface that stopped moving before the window: with the state at the window's
+    start unknown, what its damage did is a free response the state explains, so the
+    window holds no information on Z and the bound is infinite (it was the round-off of
+    the projection, about 1e-28, giving a 'bound' of 4e13)."""
+    model, h = detector.model, 0.01
+    std = np.asarray(detector.settings.output_noise_std)
+    U = np.zeros((800, model.n_inputs))
+    U[100:120, model.input_index(LHT)], U[120:140, model.input_index(LHT)] = 0.05, -0.05
+    assert np.isfinite(fault_degree_bound(model, U, h, {LHT: 0.5}, std, t_start=1.5).std[0])
+    for nuisances in (("initial_state",), ("initial_state", "sensor_bias")):
+        b = fault_degree_bound(model, U, h, {LHT: 0.5}, std, t_start=1.5, nuisances=nuisances)
+        assert np.isinf(b.std[0]) and b.information[0, 0] == 0.0, (nuisances, b.std)
+    # a window the surface still moves in keeps its bound
+    moving = fault_degree_bound(model, U, h, {LHT: 0.5}, std, t_start=1.2,
+                                nuisances=("initial_state",))
+    assert 0 < moving.std[0] < 0.1
+
+
+def test_a_bound_that_says_nothing_of_the_degree_is_named():
+    """A bound on std(Z) is one where it is finite and at most 1 (a degree lies in
+    [0, 1]); else why not; nan (none computed) is left to the caller."""
+    assert why_not_a_bound(0.0014) is None and why_not_a_bound(1.0) is None
+    assert why_not_a_bound(float("nan")) is None
+    assert "not excited" in why_not_a_bound(float("inf"))
+    assert "above 1" in why_not_a_bound(3.4e12)
 
 
 def test_agrees_with_the_isolability_module(detector, short_flight):

@@ -55,15 +55,20 @@ __all__ = ["NUISANCES", "DegreeBound", "DetectableDegree", "WindowInformation",
            "best_window_information", "window_fits",
            "damage_sensitivities",
            "efficiency_columns", "estimate_bounds", "flight_end", "flight_nuisances",
-           "free_response", "parameter_sensitivities", "why_no_bound", "fault_degree_bound", "scenario_degree_bound",
-           "smallest_detectable_degree"]
+           "free_response", "parameter_sensitivities", "why_no_bound", "why_not_a_bound",
+           "fault_degree_bound", "scenario_degree_bound", "smallest_detectable_degree"]
 
 #: The nuisance parameters :func:`fault_degree_bound` can treat as unknown.
 NUISANCES = ("initial_state", "sensor_bias")
 
 # Relative size below which an eigenvalue of the information counts as zero: a direction
 # of Z the data do not see (a surface that never moves) has an infinite bound, not 1e16.
+# So does a degree whose information the nuisances take (below this fraction of what it
+# had before them): the round-off of the projection is no information.
 _NULL_TOL = 1e-12
+
+#: The largest bound on std(Ẑ) that says something of a degree in [0, 1].
+MEANINGFUL_BOUND = 1.0
 
 
 @dataclass(frozen=True, eq=False)
@@ -398,6 +403,14 @@ def _information(s, nu, T, std) -> np.ndarray:
         W, sv, _ = np.linalg.svd(Tw, full_matrices=False)
         P = W.T @ Sw
         F = F - P.T @ (P * (sv ** 2 / (1 + sv ** 2))[:, None])
+    # a degree the nuisances explain entirely (a surface that stopped before the window,
+    # the state there unknown) keeps only the projection's round-off: no information
+    raw = np.einsum("kij,kij->j", s / std[None, :, None], s / std[None, :, None])
+    lost = ~(np.diagonal(F) > _NULL_TOL * raw)
+    if lost.any():
+        F = F.copy()
+        F[lost, :] = 0.0
+        F[:, lost] = 0.0
     return F
 
 
@@ -682,6 +695,22 @@ def estimate_bounds(sc: Scenario, detector, isolation_time=None) -> dict:
             and sc.fault_onset <= isolation_time < end:
         out["bound_from_isolation"] = bound(float(isolation_time), ("initial_state",) + flat)
     return out
+
+
+def why_not_a_bound(value) -> str | None:
+    """Why a Cramér-Rao bound on ``std(Ẑ)`` says nothing of the degree (None when it
+    does, or for nan: no bound computed, which its caller knows the reason of): an
+    infinite one, data that do not see the damage (no information left once the
+    nuisances are fitted: :data:`_NULL_TOL`), or one above :data:`MEANINGFUL_BOUND`, for
+    a degree in [0, 1]."""
+    v = float(value)
+    if np.isnan(v) or v <= MEANINGFUL_BOUND:
+        return None
+    if np.isinf(v):
+        return ("not excited: nothing in these data shows the damage, or what does the "
+                "unknown state explains as well")
+    return (f"above {MEANINGFUL_BOUND:g} ({v:.3g}): the data hold nothing of a degree in "
+            "[0, 1]")
 
 
 def efficiency_columns(bounds: dict, reported_std) -> dict:
