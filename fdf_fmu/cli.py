@@ -246,15 +246,31 @@ def _claim_outputs(args, stem, *, compare=False):
 
 def _add_bounds(res, det) -> None:
     """The Cramér-Rao bound beside the flight's degree estimate, in its summary
-    (:func:`~fdf_fmu.flight.information.estimate_bounds`; None where there is none)."""
-    from .flight.information import efficiency_columns, estimate_bounds
-    s = res.summary
+    (:func:`~fdf_fmu.flight.information.estimate_bounds`): ``fault_degree_bound`` and
+    ``fault_degree_bound_from_isolation`` where they say something of the degree, else
+    None with why in ``<key>_why_none`` (the text prints the same); the reported std over
+    the latter only beside a bound."""
+    from .flight.information import (efficiency_columns, estimate_bounds, why_no_bound,
+                                     why_not_a_bound)
+    s, sc = res.summary, res.scenario
     try:
-        b = estimate_bounds(res.scenario, det, s.get("isolation_time"))
-    except ScenarioError:  # the flight's results are written whatever the bound
+        b = estimate_bounds(sc, det, s.get("isolation_time"))
+        unbounded = why_no_bound(sc, det) if s.get("fault_surface") else "no fault"
+    except ScenarioError as exc:  # the flight's results are written whatever the bound
         b = {"bound": math.nan, "bound_from_isolation": math.nan}
-    for k, v in efficiency_columns(b, s.get("fault_degree_std")).items():
+        unbounded = " ".join(str(exc).split())
+    unbounded = unbounded or "none computed"
+    reason = lambda v, missing: why_not_a_bound(v) or (missing if math.isnan(v)  # noqa: E731
+                                                       else None)
+    why = {"bound": reason(b["bound"], unbounded),
+           "bound_from_isolation": reason(b["bound_from_isolation"], unbounded
+                                          if math.isnan(b["bound"])
+                                          else "not isolated before the last sample")}
+    kept = {k: (math.nan if why[k] else v) for k, v in b.items()}
+    for k, v in efficiency_columns(kept, s.get("fault_degree_std")).items():
         s[k] = v if math.isfinite(v) else None
+    for k in ("bound", "bound_from_isolation"):
+        s[f"fault_degree_{k}_why_none"] = why[k]
 
 
 def _detectable_list(d: dict) -> str:
@@ -320,17 +336,11 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
         _print_detectable(s)
         print(f"  degree at the end: {g(s['fault_degree_estimate'], '.4f')} ± "
               f"{g(s['fault_degree_std'], '.4f')} (status {s['fault_degree_status']}); paper "
-              f"eq. 20: {g(s['fault_degree_paper_eq20'], '.4f')}")
-        if s["fault_degree_bound"] is not None:
-            # a bound above 1 says the data hold nothing of Z: say that, not 3e12
-            b = lambda v: g(v, ".3g") if v is None or v <= 1 else "none (not excited)"  # noqa: E731
-            print(f"  Cramér-Rao bound (matched model, documented noise, biases known): "
-                  f"{b(s['fault_degree_bound'])} from the onset, "
-                  f"{b(s['fault_degree_bound_from_isolation'])} from the isolation; "
-                  f"reported std {g(s['fault_degree_std_over_bound'], '.1f')} × the latter")
+              f"eq. 20: {_eq20_text(s['fault_degree_paper_eq20'])}")
+        _print_bound(s)
         print(f"  degree 3 s after isolation: {g(s['fault_degree_estimate_3s'], '.4f')} ± "
               f"{g(s['fault_degree_std_3s'], '.4f')}; paper eq. 20: "
-              f"{g(s['fault_degree_paper_eq20_3s'], '.4f')}")
+              f"{_eq20_text(s['fault_degree_paper_eq20_3s'])}")
         for p in written:
             print(f"  wrote {p}")
     if failed:
@@ -342,6 +352,29 @@ def _report_flight(res, args, stem, det, *, extra_figures=None):
               f"{res.scenario.noise:g}); no verdict", file=sys.stderr)
         return EXIT_NUMERICAL_FAILURE
     return 0
+
+
+def _eq20_text(v) -> str:
+    """The paper's eq. 20 degree: four decimals as the estimate beside it, four
+    significant digits once it is absurd (it divides by a quantity that goes to 0)."""
+    if v is None:
+        return "–"
+    return format(v, ".4f") if abs(v) < 1e3 else format(v, ".4g")
+
+
+def _print_bound(s) -> None:
+    """The Cramér-Rao line of a faulty flight: each bound, or none with why (as the
+    summary's ``*_why_none``), and the reported std over the bound from the isolation
+    only when there is one."""
+    if not s["fault_surface"]:
+        return
+    text = lambda k: (f"none ({s[f'fault_degree_{k}_why_none']})"  # noqa: E731
+                      if s[f"fault_degree_{k}"] is None else format(s[f"fault_degree_{k}"],
+                                                                    ".3g"))
+    ratio = s["fault_degree_std_over_bound"]
+    print("  Cramér-Rao bound (matched model, documented noise, biases known): "
+          f"{text('bound')} from the onset, {text('bound_from_isolation')} from the isolation"
+          + ("" if ratio is None else f"; reported std {ratio:.1f} × the latter"))
 
 
 def _why_invalid(res, det) -> str:
@@ -469,12 +502,12 @@ def _cmd_paper(args) -> int:
 
 
 def _cmd_calibrate(args) -> int:
-    from .calibration import (calibrate, false_alarm_probability_option, noise_std_option,
-                              tail_flights_option)
+    from .calibration import calibrate, noise_std_option
     from .diagnosis_window import format_window_choice
     from .false_alarm import format_false_alarm
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
+    seeds = _check_calibrate_options(args)  # before any work (a bank search, a detector)
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
         # a new detector: bank from the options (or chosen automatically), default settings
         model = load_model(args.model or DEFAULT_MODEL)
@@ -486,26 +519,8 @@ def _cmd_calibrate(args) -> int:
         if args.noise_std:
             det = det.with_settings(output_noise_std=noise_std_option(det.model,
                                                                       args.noise_std))
-    seeds = _calibration_seeds(args)
     out = Path(args.output) if args.output else detector_write_path(det.model)
     _check_output_file(out, "--output")
-    if args.thresholds_only and args.diagnosis_window is not None:
-        raise ScenarioError("--diagnosis-window changes the diagnosis, which --thresholds-only "
-                            "keeps: give one or the other")
-    for option, value in (("--false-alarm-probability", args.false_alarm_probability),
-                          ("--tail-flights", args.tail_flights)):
-        if args.thresholds_only and value is not None:
-            raise ScenarioError(f"{option} sets the diagnosis threshold, which "
-                                "--thresholds-only keeps: give one or the other")
-    for option, value, check in (("--false-alarm-probability", args.false_alarm_probability,
-                                  false_alarm_probability_option),
-                                 ("--tail-flights", args.tail_flights, tail_flights_option)):
-        if value is None:
-            continue
-        try:  # before any flight
-            check(value)
-        except ScenarioError as exc:
-            raise ScenarioError(f"{option}: {exc}") from None
     if args.thresholds_only and "diagnosis" not in (det.settings.calibration or {}):
         raise ScenarioError("--thresholds-only keeps the detector's calibrated diagnosis, and "
                             "this detector has none: calibrate without --thresholds-only")
@@ -529,6 +544,34 @@ def _cmd_calibrate(args) -> int:
     found = args.output is None or _found_without_option(cal.model, out)
     print(f"wrote {out}" + ("" if found else f" (not on the search path: pass --detector {out})"))
     return 0
+
+
+def _check_calibrate_options(args) -> range | None:
+    """Every ``calibrate`` option that can be checked without the model, before any work
+    (:class:`ScenarioError` naming the option and value); the calibration seeds."""
+    from .calibration import false_alarm_probability_option, tail_flights_option
+    seeds = _calibration_seeds(args)
+    if args.output:
+        _check_output_file(args.output, "--output")
+    if args.thresholds_only and args.diagnosis_window is not None:
+        raise ScenarioError("--diagnosis-window changes the diagnosis, which --thresholds-only "
+                            "keeps: give one or the other")
+    _diagnosis_window_option(args.diagnosis_window, False)  # its value
+    for option, value in (("--false-alarm-probability", args.false_alarm_probability),
+                          ("--tail-flights", args.tail_flights)):
+        if args.thresholds_only and value is not None:
+            raise ScenarioError(f"{option} sets the diagnosis threshold, which "
+                                "--thresholds-only keeps: give one or the other")
+    for option, value, check in (("--false-alarm-probability", args.false_alarm_probability,
+                                  false_alarm_probability_option),
+                                 ("--tail-flights", args.tail_flights, tail_flights_option)):
+        if value is None:
+            continue
+        try:
+            check(value)
+        except ScenarioError as exc:
+            raise ScenarioError(f"{option}: {exc}") from None
+    return seeds
 
 
 def _diagnosis_window_option(text, new: bool):
@@ -819,14 +862,21 @@ def _add_diagnose_parser(sub) -> None:
                        description="Feed a recorded flight to the detector: a CSV with a 'time' "
                                    "column (s, equally spaced) and one column per model input "
                                    "and output, named and in units as the model's signals, as "
-                                   "deviations from trim. Writes <out>/<name>_diagnosis."
-                                   "{npz,csv} and <name>_diagnosis_summary.json.",
+                                   "deviations from trim. A missing sample, a nan or an empty "
+                                   "cell (the missing value pandas and spreadsheets write), is "
+                                   "not used, as a value the kernel refuses: the filter "
+                                   "predicts over it, and it counts against --max-not-used. "
+                                   "Without --model the packaged fighter is used. Writes "
+                                   "<out>/<name>_diagnosis.{npz,csv} and "
+                                   "<name>_diagnosis_summary.json.",
                        epilog=_EXIT_HELP)
     p.add_argument("recording", help="the recording CSV")
     p.add_argument("--max-not-used", type=_fraction, default=0.01, metavar="FRACTION",
-                   help="the largest share of samples the kernel may refuse (not used) for "
-                        "the diagnosis to count as a verdict (default 0.01); more exits 3: "
-                        "a signal in the wrong units is refused for most of a flight")
+                   help="the largest share of samples not used (refused by the kernel, or "
+                        "missing: a nan or an empty cell) for the diagnosis to count as a "
+                        "verdict (default 0.01); more exits 3: a signal in the wrong units is "
+                        "refused for most of a flight. A recording too short for any "
+                        "diagnosis window to be evaluated (diagnosis_min_window) exits 3 too")
     _add_common(p)
     p.set_defaults(func=_cmd_diagnose)
 
@@ -843,36 +893,70 @@ def _fraction(text: str) -> float:
 
 
 def _cmd_diagnose(args) -> int:
-    from .masters.recording import diagnose_recording, load_recording
+    from .masters.recording import diagnose_recording
     from .results import result_files, check_overwrite, write_results
     det = _detector_from_args(args)
     if args.threshold == "fixed":
         det = det.with_settings(threshold_mode=1)
-    rec = load_recording(args.recording, det.model)
+    rec = _load_recording(args, det)
     stem = f"{rec.path.stem}_diagnosis"
     _check_output_folder(args.out, "--out")
     check_overwrite(result_files(Path(args.out), stem), args.force)
     _check_step(det, rec.step_size, "diagnose")
     res = diagnose_recording(rec, det)
     s = res.summary
-    # too many samples refused: what is left says something, but it is no verdict
-    s["samples_not_used_share"] = s["samples_not_used"] / s["samples"]
-    s["max_not_used"] = args.max_not_used
-    s["verdict"] = s["samples_not_used_share"] <= args.max_not_used
+    _recording_verdict(s, args.max_not_used)
     source = {"recording": str(rec.path), "model": det.model.name,
               "detector": args.detector or "(the model's)"}
     paths = write_results(res, args.out, stem, source=source,
                           output_names=det.model.output_names)
+    for text in s["warnings"]:
+        print(f"fdf-fmu diagnose: warning: {text}", file=sys.stderr)
     if args.json:
         print(json.dumps(s, indent=2))
     else:
         _print_recording_summary(rec, s, paths)
     if not s["verdict"]:
-        print(f"fdf-fmu diagnose: no verdict: {s['samples_not_used']} of {s['samples']} samples "
-              f"({s['samples_not_used_share']:.1%}) were not used, more than --max-not-used "
-              f"{args.max_not_used:g} (are the signals in the model's units?)", file=sys.stderr)
+        print(f"fdf-fmu diagnose: no verdict: {s['no_verdict_reason']}", file=sys.stderr)
         return EXIT_NUMERICAL_FAILURE
     return EXIT_OK
+
+
+def _load_recording(args, det):
+    """The recording of ``diagnose`` for ``det``'s model; a recording lacking the
+    model's columns when no model was given says the packaged one was used."""
+    from .masters.recording import RecordingError, load_recording
+    try:
+        return load_recording(args.recording, det.model)
+    except RecordingError as exc:
+        if getattr(exc, "missing", None) and args.model is None and args.detector is None:
+            raise RecordingError(f"{exc}; no --model was given: the packaged model "
+                                 f"{det.model.name!r} was used; give --model MODEL (a model "
+                                 "name or your aircraft's JSON file) for the aircraft the "
+                                 "recording is of") from None
+        raise
+
+
+def _recording_verdict(s: dict, max_not_used: float) -> None:
+    """Whether a recording's summary ``s`` is a verdict (``verdict``, and why not in
+    ``no_verdict_reason``): no diagnosis window evaluated (too short a recording) is
+    none, nor are too many samples refused (what is left says something, but a signal
+    in the wrong units is refused for most of a flight)."""
+    s["samples_not_used_share"] = s["samples_not_used"] / s["samples"]
+    s["max_not_used"] = max_not_used
+    reason = None
+    if not s["windows_evaluated"]:
+        h = s["step_size"]
+        reason = (f"no diagnosis window was evaluated: the recording has {s['samples']} "
+                  f"samples ({s['samples'] * h:.6g} s, {s['samples'] - s['samples_not_used']} "
+                  f"used), and a window is judged once it is diagnosis_min_window = "
+                  f"{s['diagnosis_min_window']:g} s old ({s['samples_needed']} samples of "
+                  f"{h:.6g} s): record a longer flight")
+    elif s["samples_not_used_share"] > max_not_used:
+        reason = (f"{s['samples_not_used']} of {s['samples']} samples "
+                  f"({s['samples_not_used_share']:.1%}) were not used, more than "
+                  f"--max-not-used {max_not_used:g} (are the signals in the model's units?)")
+    s["verdict"], s["no_verdict_reason"] = reason is None, reason
 
 
 def _print_recording_summary(rec, s, paths) -> None:
@@ -882,7 +966,9 @@ def _print_recording_summary(rec, s, paths) -> None:
           f"{s['samples_not_used']} not used"
           + (f" (first at t = {s['first_not_used']['time']:g} s: "
              f"{s['first_not_used']['reason']})" if s["first_not_used"] else ""))
-    print(f"  diagnosis at the end{'' if s['verdict'] else ' (no verdict: too many samples not used)'}: "
+    why = "" if s["verdict"] else (" (no verdict: too short)" if not s["windows_evaluated"]
+                                   else " (no verdict: too many samples not used)")
+    print(f"  diagnosis at the end{why}: "
           f"{s['diagnosis_meaning']}"
           + (f", damaged {', '.join(s['damaged'])}" if s["damaged"] else "")
           + (f", candidates {', '.join(s['candidates'])}" if s["candidates"] else "")
@@ -893,6 +979,8 @@ def _print_recording_summary(rec, s, paths) -> None:
     print("  detectable degree (smallest over the recording): "
           f"{_detectable_list(s['detectable_degrees'])}; a nominal answer says nothing of "
           "smaller damage")
+    for text in s["warnings"]:
+        print(f"  warning: {text}")
     for p in paths.values():
         print(f"  wrote {p}")
 

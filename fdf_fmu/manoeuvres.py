@@ -13,6 +13,7 @@ taken from the model's ``B`` and the size from an envelope on the states
 from __future__ import annotations
 
 import csv
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -143,11 +144,15 @@ MAX_CSV_SPAN_RATIO = 10.0
 
 
 def read_csv_columns(path, columns, what: str = "manoeuvre CSV",
-                     error=ManoeuvreError) -> dict[str, np.ndarray]:
+                     error=ManoeuvreError, *, empty_is_missing: bool = False
+                     ) -> dict[str, np.ndarray]:
     """The named numeric ``columns`` of a CSV with a header row (other columns ignored),
     as float arrays; ``error`` (named ``what``) for an unreadable file, no data rows, a
-    column named twice or missing, or a cell that is not a number (its row and column
-    named).  ``nan`` and ``inf`` cells are numbers: the caller says whether they may be."""
+    column named twice or missing (the error's ``missing`` attribute lists the missing
+    columns), or a cell that is not a number (its row and column named).  ``nan`` and
+    ``inf`` cells are numbers: the caller says whether they may be; with
+    ``empty_is_missing`` an empty cell (pandas' and spreadsheets' missing value) is a
+    ``nan`` too (a short row is still refused)."""
     p = Path(path)
     try:
         with p.open(newline="", encoding="utf-8-sig") as fh:  # a BOM is no part of a name
@@ -166,14 +171,17 @@ def read_csv_columns(path, columns, what: str = "manoeuvre CSV",
         sep = next((c for c in (";", "\t", "|") if len(header) == 1 and c in header[0]), None)
         hint = (f"; its header is one column holding {sep!r}: the file must be comma-separated"
                 if sep else "")
-        raise error(f"{p}: {what} lacks column(s) {missing}; it needs {list(columns)} "
+        exc = error(f"{p}: {what} lacks column(s) {missing}; it needs {list(columns)} "
                     f"(it has {header[:12]}){hint}")
+        exc.missing = missing
+        raise exc
     data = {}
     for c in columns:
         col = []
         for k, r in enumerate(rows, 1):
             try:
-                col.append(float(r[c]))
+                col.append(math.nan if empty_is_missing and r[c] is not None
+                           and not r[c].strip() else float(r[c]))
             except (TypeError, ValueError):
                 raise error(f"{p}: data row {k}, column {c!r}: {r[c]!r} is not a number"
                             + (" (the row is short)" if r[c] is None else "")) from None

@@ -68,7 +68,9 @@ def check_overwrite(paths, force: bool) -> None:
 def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None = None,
                   output_names=None) -> dict:
     """Write ``<stem>.npz`` (all signals), ``<stem>.csv`` (time, commands, measurements,
-    per-surface measure/threshold/alarm/degree/detectable degree, decision) and
+    per-surface measure/threshold/alarm/degree with its std and status (the FMU's
+    ``fault_degree_std[k]``, ``fault_degree_status[k]``: 2 where the degree is valid)/
+    damaged/candidate/detectable degree, decision) and
     ``<stem>_summary.json`` (the summary beside the scenario, or beside ``source`` for a
     flight no scenario describes, such as a recording).
 
@@ -98,8 +100,8 @@ def write_results(res: FlightResult, out_dir, stem: str, *, source: dict | None 
         [f"y{j + 1}" for j in range(res.y.shape[1])]
     cols = ["time"] + list(res.surface_names) + outputs
     blocks = [res.t[:, None], res.u, res.y]
-    for name in ("residual_measure", "threshold", "alarm", "fault_degree", "damaged",
-                 "candidate", "detectable_degree"):
+    for name in ("residual_measure", "threshold", "alarm", "fault_degree", "fault_degree_std",
+                 "fault_degree_status", "damaged", "candidate", "detectable_degree"):
         if name in sig:
             cols += [f"{name}[{s}]" for s in res.surface_names]
             blocks.append(np.asarray(sig[name], float))

@@ -506,3 +506,53 @@ def test_the_paper_scenario_on_another_aircraft_says_what_to_give(capsys):
     err = capsys.readouterr().err
     assert "paper scenario damages the fighter's 'left_horizontal_tail'" in err
     assert "--scenario custom --fault SURFACE" in err and "aileron" in err
+
+
+def test_a_bound_the_data_do_not_give_is_none_in_the_text_and_the_json(tmp_path, capsys):
+    """The right aileron losing 10 % in the fighter's doublet (over at 3.41 s) is isolated
+    at about 6 s: from there the data hold nothing of Z beyond the unknown state, so there
+    is no bound from the isolation: null in the JSON (it was 3.8e12, std_over_bound
+    4e-15), 'none (why)' in the text with no 'reported std 0.0 ×'; the paper's eq. 20
+    (3.7e10 here) in four significant digits, not sixteen."""
+    import re
+    args = ["simulate", "--scenario", "custom", "--fault", "right_aileron", "--degree", "0.1",
+            "--manoeuvre", "doublet", "--duration", "8", "--at", "0.5", "--out", str(tmp_path)]
+    assert main(args + ["--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["isolation_time"] is not None and s["isolation_time"] > 3.41
+    assert 0 < s["fault_degree_bound"] < 1 and s["fault_degree_bound_why_none"] is None
+    assert s["fault_degree_bound_from_isolation"] is None
+    assert s["fault_degree_std_over_bound"] is None
+    assert "not excited" in s["fault_degree_bound_from_isolation_why_none"]
+    assert main(args + ["--force"]) == 0
+    text = capsys.readouterr().out
+    (line,) = [ln for ln in text.splitlines() if "Cramér-Rao" in ln]
+    assert "none (not excited" in line and "from the isolation" in line
+    assert "×" not in line and "reported std" not in text
+    eq20 = re.findall(r"paper eq\. 20: ([^\s;]+)", text)
+    assert len(eq20) == 2 and all(len(v) <= 10 for v in eq20), eq20
+
+
+def test_calibrate_checks_its_options_before_any_work(tmp_path, capsys, monkeypatch):
+    """A bad --tail-flights (or another bad value) is refused before the bank search
+    or any detector is made (it was refused once the search had printed)."""
+    import fdf_fmu.autobank
+    import fdf_fmu.detector
+
+    def no_work(*args, **kwargs):
+        raise AssertionError("work began before the options were checked")
+
+    for module, name in ((fdf_fmu.autobank, "choose_bank"), (fdf_fmu.detector, "new_detector"),
+                         (fdf_fmu.detector, "load_detector")):
+        monkeypatch.setattr(module, name, no_work)
+    monkeypatch.setenv("FDF_FMU_HOME", str(tmp_path / "home"))
+    for options, message in ((["--tail-flights", "20"], "--tail-flights: the false-alarm tail"),
+                             (["--false-alarm-probability", "0.5"], "--false-alarm-probability"),
+                             (["--seeds", "0"], "--seeds must be at least 1"),
+                             (["--diagnosis-window", "soon"], "--diagnosis-window must be"),
+                             (["--thresholds-only", "--tail-flights", "25"],
+                              "--thresholds-only keeps")):
+        assert main(["calibrate", "--model", "f16_lateral_502fts", "--auto-bank", *options,
+                     "--output", str(tmp_path / "d.json")]) == 2, options
+        out = capsys.readouterr()
+        assert message in out.err and out.out == "", (options, out)

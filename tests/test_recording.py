@@ -8,7 +8,7 @@ import json
 import numpy as np
 import pytest
 
-from fdf_fmu.cli import EXIT_OK, EXIT_USER_ERROR, main
+from fdf_fmu.cli import EXIT_NUMERICAL_FAILURE, EXIT_OK, EXIT_USER_ERROR, main
 from fdf_fmu.detector import load_detector
 from fdf_fmu.flight import flight_data, paper_scenario
 from fdf_fmu.masters.inprocess import run_scenario
@@ -57,6 +57,7 @@ def test_a_recorded_flight_gives_the_simulated_flights_answer(detector, paper, t
     assert s["degrees"] == ref.summary["degrees"] and s["samples_not_used"] == 0
     assert s["first_fault_named_time"] == pytest.approx(ref.summary["detection_time"])
     assert set(s["detectable_degrees"]) == set(detector.model.input_names)
+    assert s["measurement_skew"] is None and s["warnings"] == [] and s["windows_evaluated"]
 
 
 def test_bad_samples_are_skipped_counted_and_named(detector, paper, tmp_path):
@@ -105,6 +106,18 @@ def test_bad_samples_are_skipped_counted_and_named(detector, paper, tmp_path):
     (lambda text: "\n".join(ln if k != 3 else ln.replace(ln.split(",")[2], "abc", 1)
                             for k, ln in enumerate(text.splitlines())),
      "data row 3, column 'left_horizontal_tail': 'abc' is not a number"),
+    # the step in a few digits (it was 0.009999999999999787 s), the times too
+    (lambda text: "\n".join(ln if k == 0 else repr(1000.0 + float(ln.split(",")[0])) + ","
+                            + ln.split(",", 1)[1] for k, ln in enumerate(text.splitlines())
+                            if not 20 <= k < 30),
+     "one row per communication step of 0.01 s): data rows 19 and 20 are at 1000.18 and "
+     "1000.29 s"),
+    # a clock that jitters by a few % of the step: said so, and how to fix it
+    (lambda text: "\n".join(ln if k in (0, 1, 50) else
+                            repr(float(ln.split(",")[0]) + 3e-4 * (-1) ** k) + ","
+                            + ln.split(",", 1)[1] for k, ln in enumerate(text.splitlines())),
+     "its spacing jitters by up to 6% of the mean step 0.01 s (0.0094 to 0.0106 s): "
+     "resample the recording onto a uniform grid"),
 ])
 def test_a_bad_recording_is_refused_naming_what_is_wrong(detector, paper, tmp_path, edit,
                                                          message):
@@ -196,3 +209,111 @@ def test_a_simulated_flights_csv_is_a_recording_diagnose_reads_back(tmp_path, ca
     assert again["diagnosis"] == sim["diagnosis"] == 1
     assert again["degrees"]["left_horizontal_tail"] == pytest.approx(
         sim["degrees"]["left_horizontal_tail"], abs=1e-9)
+
+
+def test_an_empty_cell_is_a_missing_sample_like_nan(detector, paper, tmp_path, capsys):
+    """An empty cell, a missing value as pandas and spreadsheets write it, is a sample
+    not used exactly as a literal nan (it stopped diagnose with "'' is not a number"),
+    counted against --max-not-used; the help says so."""
+    sc, t, U, Y = paper
+    cells = {300: 1 + len(U[0]) + 4, 700: 1}  # y[5] at 3 s, u[1] at 7 s
+
+    def edit(text):
+        return lambda k, row: [text if (k in cells and j == cells[k]) else v
+                               for j, v in enumerate(row)]
+
+    empty = _write(tmp_path / "empty.csv", detector.model, t, U, Y, edit(""))
+    nan = _write(tmp_path / "nan.csv", detector.model, t, U, Y, edit("nan"))
+    a = diagnose_recording(load_recording(empty, detector.model), detector)
+    b = diagnose_recording(load_recording(nan, detector.model), detector)
+    assert a.summary["samples_not_used"] == b.summary["samples_not_used"] == 2
+    assert a.summary["first_not_used"] == b.summary["first_not_used"]
+    for k, v in b.signals.items():
+        assert np.array_equal(np.asarray(a.signals[k]), np.asarray(v), equal_nan=True), k
+    # counted against --max-not-used as nan is
+    assert main(["diagnose", str(empty), "--out", str(tmp_path / "o"),
+                 "--max-not-used", "0.001"]) == EXIT_NUMERICAL_FAILURE
+    assert "2 of 1500 samples" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["diagnose", "--help"])
+    assert "an empty cell" in " ".join(capsys.readouterr().out.split())
+
+
+def test_measurements_one_step_late_are_warned_of(detector, paper, tmp_path, capsys):
+    """y one step behind u (an undeclared latency of a sample): the FMUs' alignment
+    monitor says so, and diagnose now says it too, in the summary and as a warning
+    (before: a plain diagnosis, no word of it)."""
+    _, t, U, Y = paper
+    late = np.vstack([Y[:1], Y[:-1]])
+    path = _write(tmp_path / "late.csv", detector.model, t, U, late)
+    s = diagnose_recording(load_recording(path, detector.model), detector).summary
+    assert s["measurement_skew"]["skew"] == -1
+    assert 0 < s["measurement_skew"]["first_time"] < 1.0
+    assert len(s["warnings"]) == 1 and "one step late" in s["warnings"][0]
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o")]) == EXIT_OK
+    out = capsys.readouterr()
+    assert "fdf-fmu diagnose: warning: model mismatch: the measurements arrive one step " \
+           "late" in out.err
+    assert "warning: model mismatch" in out.out  # in the printed summary too
+    written = json.loads(next((tmp_path / "o").glob("*_summary.json")).read_text())
+    assert written["summary"]["measurement_skew"]["skew"] == -1
+
+
+@pytest.mark.parametrize("rows", [3, 15])
+def test_a_recording_too_short_for_any_window_is_no_verdict(detector, paper, tmp_path,
+                                                             capsys, rows):
+    """Three rows (or fewer than diagnosis_min_window's samples) evaluate no diagnosis
+    window: 'nominal' there means nothing, so it is no verdict (exit 3), naming the
+    recording's length and what is needed (it was nominal, exit 0)."""
+    _, t, U, Y = paper
+    path = _write(tmp_path / "short.csv", detector.model, t[:rows], U[:rows], Y[:rows])
+    s = diagnose_recording(load_recording(path, detector.model), detector).summary
+    assert s["windows_evaluated"] is False
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o")]) == \
+        EXIT_NUMERICAL_FAILURE
+    out = capsys.readouterr()
+    need = round(detector.settings.diagnosis_min_window / 0.01)
+    assert f"{rows} samples" in out.err and "no verdict" in out.err
+    assert "diagnosis_min_window" in out.err and f"{need} samples" in out.err
+    assert "no verdict" in out.out
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "j"), "--json"]) == \
+        EXIT_NUMERICAL_FAILURE
+    j = json.loads(capsys.readouterr().out)
+    assert j["verdict"] is False and "diagnosis_min_window" in j["no_verdict_reason"]
+
+
+def test_a_recording_of_another_aircraft_without_model_says_which_model_was_used(
+        paper, tmp_path, capsys):
+    """Without --model the packaged fighter is used: a recording of another aircraft
+    then lacks the fighter's columns; the error says the default model was used and to
+    give --model (it only listed the fighter's columns)."""
+    from fdf_fmu.model import DEFAULT_MODEL, load_model
+    other = load_model("f16_lateral_502fts")
+    t = paper[1][:50]
+    path = _write(tmp_path / "f16.csv", other, t, np.zeros((50, other.n_inputs)),
+                  np.zeros((50, other.n_outputs)))
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o")]) == EXIT_USER_ERROR
+    err = capsys.readouterr().err
+    assert "lacks column(s)" in err and f"no --model was given: the packaged model " \
+        f"{DEFAULT_MODEL!r} was used" in err and "give --model" in err
+    # with the model given, the columns match (and no such note)
+    main(["diagnose", str(path), "--model", "f16_lateral_502fts", "--out", str(tmp_path / "o")])
+    assert "no --model" not in capsys.readouterr().err
+
+
+def test_the_results_csv_has_each_degrees_std_and_status(detector, paper, tmp_path):
+    """The diagnosis CSV carries fault_degree_std[k] and fault_degree_status[k] beside
+    fault_degree[k] (the FMU's outputs): when a degree is valid shows there."""
+    _, t, U, Y = paper
+    path = _write(tmp_path / "flight.csv", detector.model, t, U, Y)
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o")]) == EXIT_OK
+    with open(tmp_path / "o" / "flight_diagnosis.csv", newline="") as fh:
+        rows = list(csv.DictReader(fh))
+    res = diagnose_recording(load_recording(path, detector.model), detector)
+    for j, name in enumerate(detector.model.input_names):
+        std = np.array([float(r[f"fault_degree_std[{name}]"]) for r in rows])
+        status = np.array([float(r[f"fault_degree_status[{name}]"]) for r in rows])
+        assert np.array_equal(std, np.asarray(res.signals["fault_degree_std"])[:, j],
+                              equal_nan=True)
+        assert np.array_equal(status, np.asarray(res.signals["fault_degree_status"])[:, j])
+    assert float(rows[-1]["fault_degree_status[left_horizontal_tail]"]) == 2

@@ -5,9 +5,17 @@ truth to compare against.
 The CSV has a ``time`` column (seconds, equally spaced: one row per communication step)
 and one column per model input and output, named as the model's signals and in its units,
 as deviations from the trim the model was linearised at.  A sample the kernel refuses (a
-``nan``, an ``inf``, a value outside its signal's plausible range) is not used, as in the
-FMUs: the filter predicts over its step (:meth:`~fdf_fmu.runtime.DetectorKernel.skip`) and
-every output holds its last value there; the summary counts such samples.
+``nan`` or an empty cell, the missing value of pandas and spreadsheets, an ``inf``, a
+value outside its signal's plausible range) is not used, as in the FMUs: the filter
+predicts over its step (:meth:`~fdf_fmu.runtime.DetectorKernel.skip`) and every output
+holds its last value there; the summary counts such samples.
+
+Beside the kernel runs the FMUs' check of the ``u``/``y`` pairing
+(:class:`~fdf_fmu.runtime.alignment.AlignmentMonitor`): measurements one step early or
+late are model mismatch, named in the summary's ``measurement_skew`` and ``warnings``.
+The summary also says whether any diagnosis window was evaluated (``windows_evaluated``;
+a recording shorter than ``diagnosis_min_window`` evaluates none, and its answer means
+nothing).
 
 :func:`diagnose_recording` returns a :class:`~fdf_fmu.flight.FlightResult` whose signals
 are those of every other master (the surfaces numbered as the model's inputs) and whose
@@ -36,6 +44,9 @@ __all__ = ["Recording", "RecordingError", "load_recording", "diagnose_recording"
 
 #: Relative tolerance on the spacing of a recording's time column.
 STEP_TOLERANCE = 1e-6
+#: Spacing within this fraction of the mean step everywhere (but not within
+#: :data:`STEP_TOLERANCE`) is a jittering clock: resampling onto a uniform grid fixes it.
+JITTER_FRACTION = 0.25
 
 
 class RecordingError(FdfError, ValueError):
@@ -60,29 +71,23 @@ def load_recording(path, model) -> Recording:
     Raises
     ------
     RecordingError
-        The file cannot be read, lacks a column, has a cell that is not a number, fewer
+        The file cannot be read, lacks a column (the error's ``missing`` lists them), has
+        a cell that is not a number (an empty cell is a missing sample, a nan), fewer
         than two rows, or a time column that is not finite, increasing and equally
-        spaced (the rows named).
+        spaced (the rows named; a jittering clock said to be one).
     """
     p = Path(path)
     names = ["time", *model.input_names, *model.output_names]
-    data = read_csv_columns(p, names, what="recording", error=RecordingError)
+    data = read_csv_columns(p, names, what="recording", error=RecordingError,
+                            empty_is_missing=True)
     t = data["time"]
     if len(t) < 2:
         raise RecordingError(f"{p}: a recording needs at least two rows, it has {len(t)}")
     bad = np.flatnonzero(~np.isfinite(t))
     if bad.size:
         raise RecordingError(f"{p}: data row {int(bad[0]) + 1}: time {float(t[bad[0]])!r} "
-                             "is not finite")
-    d = np.diff(t)
-    step = float(np.median(d))  # the rows' own step: a gap or a jump does not move it
-    off = np.flatnonzero(~(np.abs(d - step) <= STEP_TOLERANCE * abs(step)))
-    if not step > 0 or off.size:
-        k = int(off[0]) if off.size else 0
-        raise RecordingError(f"{p}: the time column must be equally spaced (one row per "
-                             f"communication step of {step!r} s): data rows {k + 1} and "
-                             f"{k + 2} are at {float(t[k])!r} and {float(t[k + 1])!r} s"
-                             + (f" ({off.size} such step(s))" if off.size > 1 else ""))
+                             "is not finite (every row needs its time)")
+    _check_spacing(p, t)
     # the step to use: the mean, exact for equally spaced rows (the median only found them)
     h = float((t[-1] - t[0]) / (len(t) - 1))
     # an oscillation needs two samples a period (a real pole none: the hold is exact)
@@ -90,12 +95,38 @@ def load_recording(path, model) -> Recording:
                          initial=0.0))
     if h * omega > math.pi:
         raise RecordingError(
-            f"{p}: the step {h!r} s cannot resolve the aircraft's fastest oscillation "
+            f"{p}: the step {h:.6g} s cannot resolve the aircraft's fastest oscillation "
             f"({omega:.3g} rad/s: at most {math.pi / omega:.3g} s per sample); is the time "
             "column in seconds?")
     U = np.column_stack([data[n] for n in model.input_names])
     Y = np.column_stack([data[n] for n in model.output_names])
     return Recording(p, t, U, Y, h)
+
+
+def _check_spacing(p: Path, t: np.ndarray) -> None:
+    """Refuse a time column that is not equally spaced: naming the first rows off the
+    rows' own step (the median: a gap or a jump does not move it), or, when every step is
+    within :data:`JITTER_FRACTION` of the mean, saying the clock jitters and to resample."""
+    d = np.diff(t)
+    step = float(np.median(d))
+    off = np.flatnonzero(~(np.abs(d - step) <= STEP_TOLERANCE * abs(step)))
+    if step > 0 and not off.size:
+        return
+    mean = float((t[-1] - t[0]) / (len(t) - 1))
+    spread = float(np.max(np.abs(d - mean))) / mean if mean > 0 else math.inf
+    if spread <= JITTER_FRACTION and np.all(d > 0):
+        raise RecordingError(
+            f"{p}: the time column must be equally spaced (one row per communication "
+            f"step): its spacing jitters by up to {100 * spread:.2g}% of the mean step "
+            f"{mean:.4g} s ({float(d.min()):.4g} to {float(d.max()):.4g} s): resample the "
+            f"recording onto a uniform grid of {mean:.4g} s (interpolate u and y at time = "
+            f"t0 + k h; {off.size} of {len(d)} steps are off by more than "
+            f"{STEP_TOLERANCE:g} of the step)")
+    k = int(off[0]) if off.size else 0
+    raise RecordingError(f"{p}: the time column must be equally spaced (one row per "
+                         f"communication step of {step:.6g} s): data rows {k + 1} and "
+                         f"{k + 2} are at {float(t[k]):.10g} and {float(t[k + 1]):.10g} s"
+                         + (f" ({off.size} such step(s))" if off.size > 1 else ""))
 
 
 def diagnose_recording(rec: Recording, detector) -> FlightResult:
@@ -112,16 +143,21 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
     check_flight_memory(detector.model, n, 1, record=True, what=f"recording {rec.path}")
     kernel = detector.kernel(h, batch=1)
     used, reasons, table = np.ones(n, bool), [], _SignalTable(n)
+    watch, evaluated = _AlignmentWatch(kernel), False
     last_u = None
     for k in range(n):
         try:
-            table.put(k, kernel.step(rec.U[k], rec.Y[k], h))
-            last_u = rec.U[k]
+            out = kernel.step(rec.U[k], rec.Y[k], h)
         except KernelInputError as exc:
             used[k] = False
             reasons.append((float(rec.t[k]), str(exc)))
             _skip(kernel, rec, k, h, last_u, exc)
             table.hold(k)
+            continue
+        table.put(k, out)
+        last_u = rec.U[k]
+        watch.step(float(rec.t[k]), out, h)
+        evaluated = evaluated or _evaluated(kernel)
     signals = {k: v[:, 0] for k, v in contract_order(
         table.arrays(), kernel, detector.model.input_names).items()}
     sc = Scenario(manoeuvre=str(rec.path), amplitude=1.0, duration=float(len(rec.t) * h),
@@ -130,7 +166,56 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
     res = FlightResult(sc, list(detector.model.input_names), rec.t, rec.U,
                        np.zeros((len(rec.t), 0)), rec.Y, signals, {})
     res.summary = recording_summary(res, used, reasons)
+    s = res.summary
+    s["windows_evaluated"] = bool(evaluated)
+    s["diagnosis_min_window"] = float(detector.settings.diagnosis_min_window)
+    s["samples_needed"] = max(1, int(round(detector.settings.diagnosis_min_window / h)))
+    s["measurement_skew"] = watch.summary()
+    s["warnings"] = [] if s["measurement_skew"] is None else [s["measurement_skew"]["message"]]
     return res
+
+
+def _evaluated(kernel) -> bool:
+    """Whether the kernel's last evaluation judged a diagnosis window (one at least
+    ``diagnosis_min_window`` old)."""
+    w = kernel.window_evidence
+    return w is not None and bool(np.any(w.evaluated))
+
+
+class _AlignmentWatch:
+    """The FMUs' check of the u/y pairing (:mod:`fdf_fmu.runtime.alignment`) beside the
+    kernel, fed what the bank took at each used sample, as the filter FMUs feed it."""
+
+    def __init__(self, kernel):
+        from ..runtime.alignment import SKEW_TEXT, AlignmentMonitor
+        m = kernel.bank_model
+        self.kernel, self.text = kernel, SKEW_TEXT
+        self.monitor = AlignmentMonitor(m.C, m.D, kernel.output_whitening,
+                                        kernel.settings.window_time)
+        self.first, self.samples, self.used = None, 0, 0
+
+    def step(self, tk: float, out, h: float) -> None:
+        if getattr(out, "bank_input", None) is None:  # a kernel without it
+            return
+        self.used += 1
+        skew = self.monitor.step(np.ravel(out.bank_input), np.ravel(out.bank_output), h,
+                                 self.kernel.observer_matrices,
+                                 None if out.bank_correction is None
+                                 else np.ravel(out.bank_correction))
+        if skew:
+            self.samples += 1
+            if self.first is None:
+                self.first = (tk, int(skew))
+
+    def summary(self) -> dict | None:
+        """``{"skew", "first_time", "samples", "message"}`` of the first skew the
+        monitor reported (+1 early, -1 late), or None."""
+        if self.first is None:
+            return None
+        t0, skew = self.first
+        return {"skew": skew, "first_time": t0, "samples": self.samples,
+                "message": f"model mismatch: {self.text[skew]} (reported from t = {t0:g} s, "
+                           f"in {self.samples} of {self.used} used samples)"}
 
 
 def _step_size(detector, h: float) -> float:
