@@ -409,12 +409,13 @@ def test_a_degree_is_valid_only_once_the_damage_is_established():
                                                 K.DEGREE_NONE]]
 
 
-def test_a_revised_wrong_surface_is_never_valid(detector):
-    # default-campaign flight 1991: a left-tail fault first fits the right aileron, whose
-    # degree 0.014 ± 0.015 passed the 0.02 gate for 0.05 s before the revision; an
-    # estimate consistent with no damage is not a valid one.  The diagnosis settings are
-    # the packaged ones of before the false-alarm calibration, with which the flight
-    # names the wrong surface first (with today's it never does)
+def test_a_wrong_surface_fitted_first_is_never_named(detector):
+    # default-campaign flight 1991: a left-tail fault first fitted the right aileron, whose
+    # degree 0.014 ± 0.015 passed the 0.02 gate for 0.05 s before the revision.  With the
+    # diagnosis settings of before the false-alarm calibration the flight named the wrong
+    # surface first; the fit that is not damage (the tail's signature better explained by
+    # a degree outside [floor, 1]) now makes those windows model mismatch, unconfirmed,
+    # and the aileron is never named
     from fdf_fmu.campaign import load_campaign
     from fdf_fmu.masters.inprocess import run_scenario
     sc = next(s for k, _, s in load_campaign().scenarios() if k == 1991)
@@ -426,7 +427,7 @@ def test_a_revised_wrong_surface_is_never_valid(detector):
     r = run_scenario(sc, before)
     status, names = r.signals["fault_degree_status"], r.surface_names
     wrong = [i for i, n in enumerate(names) if n != "left_horizontal_tail"]
-    assert r.signals["damaged"][:, names.index("right_aileron")].any()  # the case is real
+    assert not r.signals["damaged"][:, wrong].any()
     assert not (status[:, wrong] == 2).any()
     assert r.summary["degree_statuses"] == {"left_horizontal_tail": 2}
     assert r.summary["degrees"]["left_horizontal_tail"] == pytest.approx(0.3, abs=0.02)
@@ -1020,7 +1021,8 @@ def test_the_propagated_model_uncertainty_covers_each_flights_own_model_error(de
                         fault_onset=float(rng.uniform(2, 5)), noise=1.0, uncertainty=0.005,
                         seed=640000 + j, name=f"c{j}")
                for j, man in enumerate(["hard", "gentle"] * 10)]
-    noise_only = detector.with_settings(degree_model_error_level=0.0)
+    noise_only = detector.with_settings(degree_model_error_level=0.0,
+                                        degree_model_uncertainty=0.0)
     covered = {}
     for label, det in (("noise", noise_only),
                        ("propagated", noise_only.with_settings(degree_model_uncertainty=0.005))):
@@ -1052,3 +1054,39 @@ def test_the_declared_turbulence_is_in_rad_per_second_whatever_the_state_unit(de
                                     for s in m.states))
     with pytest.raises(ValueError, match="'beta', whose unit 'm' is not rad or deg"):
         dg._turbulence_covariance(other, 0.01, 0.01, 0.5)
+
+
+def test_a_surface_more_effective_than_the_model_is_never_another_surfaces_damage(detector):
+    """A surface 20 % more effective than the model (the rudder ×1.2 of a user trial, here
+    each surface in turn) is no damage: its best fit is a negative degree, which the
+    hypotheses that name damage cannot hold, and the nearest admissible one (another
+    surface, or a pair) then fits only by absorbing it.  When the fit that is not damage
+    beats the best damage by the margin, the window is model mismatch.  Measured on these
+    15 flights: before, 10 ended naming damage (a single or a double of other surfaces);
+    now none does."""
+    surfaces = detector.model.input_names
+    t = U = None
+    rows, cases = [], []
+    for man in ("hard", "gentle", "multisine"):
+        sc = Scenario(manoeuvre=man, duration=12.0, noise=1.0, uncertainty=0.0, seed=3,
+                      name=man)
+        t, U, X, Y, _ = flight_data([sc], detector)
+        m = detector.model
+        noise = Y[0] - X[0] @ m.C.T - U[0] @ m.D.T
+        for surface in surfaces:
+            B = m.B.copy()
+            B[:, m.input_index(surface)] *= 1.2
+            Phi, Gam = _zoh_plant(m.A, B, sc.step_size)
+            x, Yp = np.zeros(m.n_states), []
+            for j in range(len(t)):
+                Yp.append(m.C @ x + m.D @ U[0, j])
+                x = Phi @ x + Gam @ U[0, j]
+            rows.append((U[0], np.array(Yp) + noise))
+            cases.append((man, surface))
+    Ub, Yb = np.array([u for u, _ in rows]), np.array([y for _, y in rows])
+    k = detector.kernel(0.01, batch=len(rows))
+    for j in range(Ub.shape[1]):
+        o = k.step_batch(Ub[:, j], Yb[:, j], 0.01)
+    ends = {case: int(c) for case, c in zip(cases, np.ravel(o.diagnosis))}
+    assert all(c in (dg.DIAGNOSIS_NOMINAL, dg.DIAGNOSIS_MISMATCH) for c in ends.values()), ends
+    assert sum(c == dg.DIAGNOSIS_MISMATCH for c in ends.values()) >= 8, ends

@@ -464,7 +464,7 @@ def test_the_propagated_model_uncertainty_agrees_in_the_c(host, tmp_path, detect
                         extra_faults=(("left_aileron", 0.3, 2.0),), noise=1.0,
                         uncertainty=0.005, seed=5, name="double")] + _late_pitch_doublet_flights((7,))
     refs = _agree(host, _built_linux64(det, tmp_path), det, flights)
-    plain = detector.with_settings(degree_model_error_level=0.0)
+    plain = detector.with_settings(degree_model_error_level=0.0, degree_model_uncertainty=0.0)
     from fdf_fmu.masters.inprocess import run_scenario
     wider = []
     for sc, ref in zip(flights, refs):

@@ -971,6 +971,10 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     score = np.where(ok, evidence - extra, -np.inf)
     eligible = age >= dm.min_steps
     score = np.where(eligible[..., None], score, -np.inf)
+    # the best fit that is not damage: a degree below the floor (a surface more effective
+    # than the model says) or above 1 (one reversed), scored as a fault would be
+    not_damage = np.max(np.where(~ok & np.isfinite(evidence) & eligible[..., None],
+                                 evidence - extra, -np.inf), axis=2)  # (B, M)
     dof = np.maximum(age[..., None] * dm.my - n_eff[..., None] - size, 1)
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
@@ -1003,6 +1007,9 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     ambiguous |= tie.any(axis=1)
     candidate |= (tie[..., None] & dm.members[None, 1 + dm.q:]).any(axis=1) & fault[:, None]
     cons = consistent[r, w, hb]
+    # a fault that a change the model cannot call damage explains better by the margin
+    # is model mismatch: never a confident wrong surface
+    cons &= ~(not_damage[r, w] >= top + s.diagnosis_margin)
     code = np.where(size[hb] == 2, DIAGNOSIS_DOUBLE, DIAGNOSIS_SINGLE)
     code = np.where(ambiguous, DIAGNOSIS_AMBIGUOUS, code)
     code = np.where(cons, code, DIAGNOSIS_MISMATCH)

@@ -233,7 +233,8 @@ static int argmax(const double *x, int n)
  * _windows_outcome, one window). */
 static void window_scores(const double *s, const double *gram, int age, int eligible,
                           double energy, double *score, double *evidence, int *consistent,
-                          double *ratio, int *tied, double *rss0, double *n_eff, double *dM)
+                          double *ratio, int *tied, double *rss0, double *n_eff, double *dM,
+                          double *not_damage)
 {
     double Ms[FDF_Q * FDF_Q], ms[FDF_Q], lam[H1], Z[2 * H1], V[2 * H1], lam1 = 0.0;
     double kappa = s[FDF_P_MODEL_ERROR_LEVEL], inflate = 1.0 + kappa * kappa * energy;
@@ -249,6 +250,7 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         for (h = 0; h < FDF_Q; h++)
             dM[h] = 0.0;
         *rss0 = *n_eff = NAN;
+        *not_damage = -HUGE_VAL;
         return;
     }
     eliminate(gram, Ms, ms, rss0, n_eff);
@@ -261,10 +263,15 @@ static void window_scores(const double *s, const double *gram, int age, int elig
         if (ok[h] && size == 1 && lam[h] / inflate > lam1)
             lam1 = lam[h] / inflate;
     }
+    *not_damage = -HUGE_VAL;
     for (h = 0; h < H1; h++) {
         int size = fdf_dg_size[h];
         double extra = (s[FDF_P_DIAGNOSIS_PENALTY] + s[FDF_P_PAIR_RELATIVE_PENALTY] * lam1)
                        * (size - 1);
+        /* the best fit that is not damage: a degree below the floor or above 1, scored as
+         * a fault would be (runtime/diagnosis.py _windows_outcome) */
+        if (!ok[h] && isfinite(lam[h] / inflate))
+            *not_damage = fmax(*not_damage, lam[h] / inflate - extra);
         double dof = fmax((double)age * FDF_MY - *n_eff - size, 1.0);
         /* the residual a hypothesis leaves: noise (dof) plus at most the model error */
         double r = (*rss0 - lam[h]) / (dof + (inflate - 1.0));
@@ -302,7 +309,7 @@ static int parsimonious(const int *close)
 struct FdfEvaluationWork {
     Outcome out;
     double score[FDF_NW][H1], evidence[FDF_NW][H1], rss0[FDF_NW], n_eff[FDF_NW];
-    double best_score[FDF_NW], fitting[FDF_NW], dM[FDF_NW][FDF_Q];
+    double best_score[FDF_NW], fitting[FDF_NW], dM[FDF_NW][FDF_Q], not_damage[FDF_NW];
     int consistent[FDF_NW][H1], best[FDF_NW], eligible[FDF_NW];
     int tied[FDF_NW][FDF_DG_NPAIR + 1];
 };
@@ -343,7 +350,7 @@ static void windows_outcome(const double *s, const WindowSet *ws, double min_ste
         eligible[w] = age[w] >= min_steps;
         window_scores(s, ws->gram[w], age[w], eligible[w], ws->energy[w], score[w],
                       evidence[w], consistent[w], out->ratio[w], tied[w], &rss0[w],
-                      &n_eff[w], work->dM[w]);
+                      &n_eff[w], work->dM[w], &work->not_damage[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
         fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
@@ -389,7 +396,9 @@ static void windows_outcome(const double *s, const WindowSet *ws, double min_ste
             out->candidate[j] |= fault;
         }
     }
-    cons = consistent[w][hb];
+    /* a fault that a change the model cannot call damage explains better by the margin
+     * is model mismatch */
+    cons = consistent[w][hb] && !(work->not_damage[w] >= top + s[FDF_P_DIAGNOSIS_MARGIN]);
     out->code = fdf_dg_size[hb] == 2 ? DOUBLE : SINGLE;
     if (ambiguous)
         out->code = AMBIGUOUS;
