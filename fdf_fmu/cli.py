@@ -118,7 +118,10 @@ def _cmd_design(args) -> int:
     from .bank import design_bank
     from .design_report import design_report, format_design_report
     from .model import load_model
+    from .model_checks import check_time_scales
     model = load_model(args.model)
+    # a mode the step (the commands' default without one) cannot follow: refused up front
+    check_time_scales(model, args.step or 0.01)
     bank = _bank_from_args(args, model)
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
@@ -507,10 +510,12 @@ def _cmd_calibrate(args) -> int:
     from .false_alarm import format_false_alarm
     from .detector import detector_write_path, load_detector, new_detector, save_detector, settings_line
     from .model import load_model
+    from .model_checks import check_time_scales
     seeds = _check_calibrate_options(args)  # before any work (a bank search, a detector)
     if args.bank or args.faults or args.auto_bank or _needs_new_detector(args):
         # a new detector: bank from the options (or chosen automatically), default settings
         model = load_model(args.model or DEFAULT_MODEL)
+        check_time_scales(model, args.step)  # a mode the step cannot follow: refused up front
         bank = _bank_from_args(args, model)
         det = new_detector(model, bank, noise_std_option(model, args.noise_std))
         new = True

@@ -556,3 +556,24 @@ def test_calibrate_checks_its_options_before_any_work(tmp_path, capsys, monkeypa
                      "--output", str(tmp_path / "d.json")]) == 2, options
         out = capsys.readouterr()
         assert message in out.err and out.out == "", (options, out)
+
+
+@pytest.mark.parametrize("command", [["design"], ["calibrate", "--seeds", "1"]])
+def test_design_and_calibrate_refuse_a_mode_no_step_can_follow_up_front(command, tmp_path,
+                                                                       capsys):
+    """An exponent slip in A (1e12) is refused before any design or flight, naming the
+    entry, as ``analyse`` refuses it (before, design printed numpy overflow warnings and
+    "SVD did not converge")."""
+    import warnings
+    from fdf_fmu.model import load_model
+    from pathlib import Path
+    d = json.loads(Path(load_model("fighter_h0.5km_ma0.6").source).read_text())
+    d["A"][3][2] = 1e12
+    path = tmp_path / "slip.json"
+    path.write_text(json.dumps(d))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert main(command + ["--model", str(path), "--output", str(tmp_path / "d.json")]
+                    if command[0] == "calibrate" else command + ["--model", str(path)]) == 2
+    err = capsys.readouterr().err
+    assert "A[3][2] = 1e+12" in err and "No aircraft mode is that fast" in err, err
