@@ -953,6 +953,27 @@ def consistency_bound(s, dof, life):
     return chi2_bound(dof) + s.consistency_budget * np.power(life, s.consistency_budget_exponent)
 
 
+def _scores(dm, s, lam, Z, V, inflate, eligible):
+    """Every window's hypotheses (B, M, H-1): the evidence ``Λ / (1 + κ² E)``, whether
+    admissible, the score (admissible and evaluated: the evidence less the pair
+    penalty; -inf elsewhere); and per window (B, M) the best score of a fit that is not
+    damage."""
+    size = dm.size
+    evidence = lam / inflate[..., None]
+    ok = _admissible(s, Z, V, inflate)
+    ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
+    # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
+    # a misfit of a large signal (model error, an onset inside the window) grows with it
+    lam1 = np.max(np.where(ok & (size == 1), evidence, 0.0), axis=-1, keepdims=True)
+    extra = (s.diagnosis_penalty + s.pair_relative_penalty * lam1) * (size - 1)
+    score = np.where(ok & eligible[..., None], evidence - extra, -np.inf)
+    # the best fit that is not damage: a degree below the floor (a surface more effective
+    # than the model says) or above 1 (one reversed), scored as a fault would be
+    not_damage = np.max(np.where(~ok & np.isfinite(evidence) & eligible[..., None],
+                                 evidence - extra, -np.inf), axis=2)
+    return evidence, ok, score, not_damage
+
+
 def _windows_outcome(dm, s, gram, age, energy) -> dict:
     """The outcome of the deciding window of every flight: ``code``, ``hyp``, ``score``,
     ``window``, ``candidate`` (B, q) and the score of every hypothesis there."""
@@ -961,20 +982,8 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     lam, Z, V, tied = _hypothesis_fits(dm, Ms, ms)  # (B, M, H-1), tied (B, M, P)
     size = dm.size
     inflate = model_error_scale(s, energy)  # (B, M)
-    evidence = lam / inflate[..., None]
-    ok = _admissible(s, Z, V, inflate)
-    ok = ok[..., 0] & np.where(size == 2, ok[..., 1], True)
-    # a pair must beat the best single by the penalty plus a fraction of that single's Λ:
-    # a misfit of a large signal (model error, an onset inside the window) grows with it
-    lam1 = np.max(np.where(ok & (size == 1), evidence, 0.0), axis=-1, keepdims=True)
-    extra = (s.diagnosis_penalty + s.pair_relative_penalty * lam1) * (size - 1)
-    score = np.where(ok, evidence - extra, -np.inf)
     eligible = age >= dm.min_steps
-    score = np.where(eligible[..., None], score, -np.inf)
-    # the best fit that is not damage: a degree below the floor (a surface more effective
-    # than the model says) or above 1 (one reversed), scored as a fault would be
-    not_damage = np.max(np.where(~ok & np.isfinite(evidence) & eligible[..., None],
-                                 evidence - extra, -np.inf), axis=2)  # (B, M)
+    evidence, ok, score, not_damage = _scores(dm, s, lam, Z, V, inflate, eligible)
     dof = np.maximum(age[..., None] * dm.my - n_eff[..., None] - size, 1)
     # the residual a hypothesis leaves: noise (dof) plus at most the model error κ² E
     expected = dof + (inflate - 1.0)[..., None]
