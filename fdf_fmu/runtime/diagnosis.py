@@ -992,7 +992,9 @@ def _windows_outcome(dm, s, gram, age, energy) -> dict:
     consistent = ratio <= consistency_bound(s, dof, life[..., None])
     best = np.argmax(score, axis=2)  # (B, M)
     best_score = np.take_along_axis(score, best[..., None], 2)[..., 0]
-    best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0]
+    # a window whose best damage a fit that is not damage beats by the margin does not fit
+    best_fits = np.take_along_axis(consistent, best[..., None], 2)[..., 0] & ~(
+        not_damage >= best_score + s.diagnosis_margin)
     # deciding window: the GLR over onsets, among the windows whose best hypothesis fits
     # (one that began before a strong fault's onset misfits its older samples)
     fitting = np.where(best_fits, best_score, -np.inf)

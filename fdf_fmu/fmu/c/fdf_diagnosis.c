@@ -353,7 +353,11 @@ static void windows_outcome(const double *s, const WindowSet *ws, double min_ste
                       &n_eff[w], work->dM[w], &work->not_damage[w]);
         best[w] = argmax(score[w], H1);
         best_score[w] = score[w][best[w]];
-        fitting[w] = consistent[w][best[w]] ? best_score[w] : -HUGE_VAL;
+        /* a window whose best damage a fit that is not damage beats by the margin does
+         * not fit */
+        fitting[w] = consistent[w][best[w]]
+                     && !(work->not_damage[w] >= best_score[w] + s[FDF_P_DIAGNOSIS_MARGIN])
+                     ? best_score[w] : -HUGE_VAL;
     }
     /* deciding window: the GLR over onsets among the windows whose best hypothesis fits */
     w = argmax(fitting, ws->n);
