@@ -1056,6 +1056,26 @@ def test_the_declared_turbulence_is_in_rad_per_second_whatever_the_state_unit(de
         dg._turbulence_covariance(other, 0.01, 0.01, 0.5)
 
 
+def test_declared_turbulence_on_a_model_without_alpha_or_beta_is_refused(detector):
+    """``turbulence_rms`` drives the derivatives of the states named alpha and beta; a
+    model with neither cannot carry it, and the kernel refuses it naming the setting and
+    the states (before, the diagnosis observer silently had no turbulence, as if 0 had
+    been declared, where a scenario's turbulence on the same model is refused)."""
+    from dataclasses import replace
+    m = detector.model
+    names = {"alpha": "aoa", "beta": "sideslip"}
+    renamed = replace(m, states=tuple(replace(s, name=names.get(s.name, s.name))
+                                      for s in m.states))
+    det = replace(detector, model=renamed)
+    with pytest.raises(KernelInputError, match=r"turbulence_rms = 0.02 .*alpha and beta.*"
+                                               r"neither \(states: aoa, q, sideslip"):
+        det.with_settings(turbulence_rms=0.02).kernel(0.01)
+    k = det.kernel(0.01)
+    with pytest.raises(KernelInputError, match=r"turbulence_rms = 0.02 .*neither"):
+        k.set_parameter("turbulence_rms", 0.02)
+    assert k.settings.turbulence_rms == 0.0
+
+
 def test_a_surface_more_effective_than_the_model_is_never_another_surfaces_damage(detector):
     """A surface 20 % more effective than the model (the rudder ×1.2 of a user trial, here
     each surface in turn) is no damage: its best fit is a negative degree, which the

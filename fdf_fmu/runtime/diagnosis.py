@@ -259,6 +259,10 @@ def _sampled_model(model, h, rms, tau):
     modelled); ``A, B`` continuous."""
     Phi, Gam = zoh(model.A, model.B, h)
     idx = turbulence_states(model) if rms > 0 else []
+    if rms > 0 and not idx:  # it would silently be none
+        raise ValueError(f"turbulence_rms = {rms!r} rad/s drives the derivatives of the "
+                         f"states named alpha and beta, and model {model.name!r} has "
+                         f"neither (states: {', '.join(model.state_names)}); declare 0")
     if not idx:
         return Phi, Gam, model.C, model.A, model.B
     A, B, n, nt = model.A, model.B, model.n_states, len(idx)
