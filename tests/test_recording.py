@@ -143,6 +143,27 @@ def test_a_sample_that_cannot_be_skipped_is_an_error_naming_its_time(tmp_path):
         diagnose_recording(load_recording(path, m), det)
 
 
+def test_a_recording_with_no_usable_sample_names_the_file_and_why(detector, paper,
+                                                                    tmp_path, capsys):
+    """A column refused at every sample (here the roll rate in millidegrees, or all its
+    cells empty) leaves no sample to diagnose on: the error names the recording, how many
+    samples were refused and the first one's reason (it said only 'no sample of the
+    recording could be used')."""
+    _, t, U, Y = paper
+    p = 1 + detector.model.n_inputs + detector.model.output_names.index("p")
+    for name, cell, why in (("huge.csv", "1e10", "y[4] (p) is 10000000000.0, outside"),
+                            ("empty.csv", "", "y[4] (p) is nan")):
+        path = _write(tmp_path / name, detector.model, t[:50], U[:50], Y[:50],
+                      lambda k, row: row[:p] + [cell] + row[p + 1:])
+        with pytest.raises(RecordingError) as exc:
+            diagnose_recording(load_recording(path, detector.model), detector)
+        text = str(exc.value)
+        assert name in text and "all 50 samples were refused" in text, text
+        assert "first at t = 0 s" in text and why in text, text
+        assert main(["diagnose", str(path), "--out", str(tmp_path / name)]) == EXIT_USER_ERROR
+        assert name in capsys.readouterr().err
+
+
 def test_diagnose_command_writes_the_results_and_says_what_it_found(detector, paper,
                                                                   tmp_path, capsys):
     _, t, U, Y = paper

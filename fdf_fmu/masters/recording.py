@@ -158,6 +158,10 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
         last_u = rec.U[k]
         watch.step(float(rec.t[k]), out, h)
         evaluated = evaluated or _evaluated(kernel)
+    if not used.any():
+        raise RecordingError(f"{rec.path}: no sample of the recording could be used: all {n} "
+                             f"samples were refused (the first at t = {reasons[0][0]:g} s: "
+                             f"{reasons[0][1]})")
     signals = {k: v[:, 0] for k, v in contract_order(
         table.arrays(), kernel, detector.model.input_names).items()}
     sc = Scenario(manoeuvre=str(rec.path), amplitude=1.0, duration=float(len(rec.t) * h),
