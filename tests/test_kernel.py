@@ -188,6 +188,40 @@ def test_state_save_restore_is_exact(detector):
         k.set_state(b"garbage")
 
 
+def test_a_state_is_checked_against_the_settings_it_was_saved_with(detector):
+    """A state carries its settings, which set_state adopts: its windows' ages are
+    checked against the windows of those settings, not of the kernel's before.  A state
+    of 4 s windows 0.2 s apart (20 windows, as the default 2 s and 0.1 s) was refused by a
+    default kernel ("'dg_age' holds 350: window 0's age must be in 0..199"), and one whose
+    ages no step under its own settings could give was taken by a 4 s kernel."""
+    sc = paper_scenario()
+    t, U, X, Y, _ = flight_data([sc], detector)
+    long = detector.with_settings(diagnosis_window=4.0, diagnosis_window_spacing=0.2)
+    a = long.kernel(0.01)
+    for i in range(350):
+        a.step(U[0, i], Y[0, i], 0.01)
+    saved = a.get_state()
+    first = [a.step(U[0, i], Y[0, i], 0.01) for i in range(350, 500)]
+    b = detector.kernel(0.01)
+    b.set_state(saved)
+    assert b.settings.diagnosis_window == 4.0
+    again = [b.step(U[0, i], Y[0, i], 0.01) for i in range(350, 500)]
+    for x, y in zip(first, again):
+        assert np.array_equal(x.fault_degree, y.fault_degree, equal_nan=True)
+        assert x.diagnosis == y.diagnosis
+    # the default kernel's state with a forged age of 350 (its windows live 200 steps)
+    from fdf_fmu.runtime.state import dump_state, load_state
+    c = detector.kernel(0.01)
+    fields, settings = load_state(c.get_state(), c._field_specs())
+    fields["dg_age"] = np.full_like(fields["dg_age"], 350)
+    forged = dump_state(fields, settings)
+    d = long.kernel(0.01)
+    with pytest.raises(KernelInputError, match=r"'dg_age' holds 350: window 0's age must be "
+                                               r"in 0\.\.199"):
+        d.set_state(forged)
+    assert d.settings.diagnosis_window == 4.0  # unchanged
+
+
 def test_step_size_change_re_discretises_exactly(fighter, detector):
     """Mixed step sizes, exact ZOH plant: the fault-free residual stays at round-off."""
     steps = [0.01] * 200 + [0.02] * 100 + [0.005] * 200

@@ -498,16 +498,23 @@ class DetectorKernel:
         settings = DetectorSettings.from_dict(settings)
         settings.validate(len(self.surface_names), self.model.n_outputs, len(self.bank.filters))
         _check_fields(fields, len(self.surface_names))
-        _check_window_ages(fields["dg_age"], self._context(self.step_size).dm)
-        S = np.zeros((self.batch, self._S.width))
-        lay = self._S
-        S[:, lay.Sa], S[:, lay.Su], S[:, lay.Sp], S[:, lay.Sr] = (
-            fields["Sa"], fields["Su"], fields["Sp"], fields["Sr"])
-        self._state = KernelState(S=S, est=EstimatorState.from_fields(
-            fields, self._layout, self.model.n_outputs), dg=dgn.DiagnosisState.from_fields(fields),
-            **{k: fields[k] for k in _PLAIN_FIELDS})
-        self.settings = settings
+        old = self.settings
+        self.settings = settings  # the windows the state's ages count in are its settings'
         self._set_arrays()
+        try:
+            _check_window_ages(fields["dg_age"], self._context(self.step_size).dm)
+            S = np.zeros((self.batch, self._S.width))
+            lay = self._S
+            S[:, lay.Sa], S[:, lay.Su], S[:, lay.Sp], S[:, lay.Sr] = (
+                fields["Sa"], fields["Su"], fields["Sp"], fields["Sr"])
+            self._state = KernelState(S=S, est=EstimatorState.from_fields(
+                fields, self._layout, self.model.n_outputs),
+                dg=dgn.DiagnosisState.from_fields(fields),
+                **{k: fields[k] for k in _PLAIN_FIELDS})
+        except KernelInputError:
+            self.settings = old
+            self._set_arrays()
+            raise
         self._window_evidence = None
 
     # ----------------------------------------------------------------- step sizes
