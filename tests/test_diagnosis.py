@@ -765,6 +765,59 @@ def test_a_standing_fault_that_still_fits_is_not_withdrawn_to_mismatch(detector)
     assert abs(z - 0.2) <= 2 * std, (z, std)
 
 
+def _roll_rate_in_the_wrong_unit(detector, seed=0):
+    """A fault-free hard manoeuvre whose roll rate is recorded 57.3 times too small (as
+    if in rad/s for a model in deg/s): the commands ``U`` and measurements ``Y``."""
+    sc = Scenario(manoeuvre="hard", duration=10.0, noise=1.0, seed=seed, name="p_unit")
+    t, U, X, Y, _ = flight_data([sc], detector)
+    Y = Y.copy()
+    Y[..., detector.model.output_names.index("p")] /= np.rad2deg(1.0)
+    return sc, U, Y
+
+
+def test_a_surface_whose_damage_the_data_contradicted_is_not_named_again(detector):
+    """A roll rate in the wrong unit: the ailerons' damage fits a short window, is
+    adopted, and its estimation window then puts the degrees far outside [0, 1], so it
+    is withdrawn to model mismatch.  Those surfaces are refuted: no later window names
+    them again, and the flight ends model mismatch with no surface damaged.  Before, the
+    diagnosis cycled between a double fault of the ailerons (degrees 0.3-2.9, once
+    'valid') and model mismatch to the end, and ended on the double fault."""
+    sc, U, Y = _roll_rate_in_the_wrong_unit(detector)
+    k = detector.kernel(sc.step_size, batch=1)
+    codes, damaged = [], []
+    for i in range(U.shape[1]):
+        o = k.step(U[0, i], Y[0, i], sc.step_size)
+        codes.append(int(o.diagnosis))
+        damaged.append(np.array(o.damaged, bool))
+    codes, damaged = np.asarray(codes), np.asarray(damaged)
+    named = (codes == dg.DIAGNOSIS_SINGLE) | (codes == dg.DIAGNOSIS_DOUBLE)
+    assert named.any()  # the misfit does fit a short window: the rule is exercised
+    first_mismatch = int(np.argmax(codes == dg.DIAGNOSIS_MISMATCH))
+    assert codes[first_mismatch] == dg.DIAGNOSIS_MISMATCH and first_mismatch > np.argmax(named)
+    refuted = damaged[:first_mismatch].any(axis=0)
+    assert not damaged[first_mismatch:][:, refuted].any(), np.flatnonzero(
+        damaged[first_mismatch:].any(axis=1))[:5]
+    assert codes[-1] == dg.DIAGNOSIS_MISMATCH and not damaged[-1].any()
+
+
+def test_a_refuted_surface_is_state_and_reset_clears_it(detector):
+    """The refutation is part of the kernel's state: it survives a get_state/set_state
+    round trip into a fresh kernel (the same decisions from there on), and reset() ends
+    it (the flight flown again from the start gives the same decisions as the first
+    time)."""
+    sc, U, Y = _roll_rate_in_the_wrong_unit(detector)
+    h, n = sc.step_size, U.shape[1]
+    k = detector.kernel(h, batch=1)
+    first = [int(k.step(U[0, i], Y[0, i], h).diagnosis) for i in range(n // 2)]
+    saved = k.get_state()
+    rest = [int(k.step(U[0, i], Y[0, i], h).diagnosis) for i in range(n // 2, n)]
+    other = detector.kernel(h, batch=1)
+    other.set_state(saved)
+    assert [int(other.step(U[0, i], Y[0, i], h).diagnosis) for i in range(n // 2, n)] == rest
+    k.reset()
+    assert [int(k.step(U[0, i], Y[0, i], h).diagnosis) for i in range(n // 2)] == first
+
+
 def _detectable_over_flight(detector, sc):
     """The kernel's detectable degrees at every step (bank order), and the times."""
     t, U, X, Y, _ = flight_data([sc], detector)

@@ -426,6 +426,26 @@ def test_a_standing_fault_that_still_fits_is_kept_in_the_c_too(detector, host, t
     assert first > 0 and np.all(codes[first:] == 1)
 
 
+def test_a_refuted_surface_is_not_named_again_in_the_c_too(native, host, detector):
+    """The refutation of a withdrawn fault's surfaces
+    (``test_diagnosis.py::test_a_surface_whose_damage_the_data_contradicted_is_not_named_again``,
+    whose recording this is): the C's diagnosis and damaged flags step for step as the
+    kernel's, ending model mismatch."""
+    from test_diagnosis import _roll_rate_in_the_wrong_unit
+    sc, U, Y = _roll_rate_in_the_wrong_unit(detector)
+    (got,), _ = _replay(host, native, U, Y)
+    k = detector.kernel(sc.step_size, batch=1)
+    outs = [k.step(U[0, i], Y[0, i], sc.step_size) for i in range(U.shape[1])]
+    codes = np.array([int(o.diagnosis) for o in outs])
+    assert 2 in codes or 1 in codes
+    assert codes[-1] == 4
+    assert np.array_equal(np.asarray(got.diagnosis), codes)
+    damaged = np.zeros((len(outs), detector.model.n_inputs), bool)  # bank -> input order
+    for j, name in enumerate(detector.bank.surfaces):
+        damaged[:, detector.model.input_index(name)] = [o.damaged[j] for o in outs]
+    assert damaged.any() and np.array_equal(np.asarray(got.damaged, bool), damaged)
+
+
 def test_a_fault_named_after_the_surfaces_stopped_gets_its_degree_in_the_c_too(native, host,
                                                                               detector):
     """The estimation window's takeover of an older window that holds the evidence
