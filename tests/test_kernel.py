@@ -222,6 +222,22 @@ def test_a_state_is_checked_against_the_settings_it_was_saved_with(detector):
     assert d.settings.diagnosis_window == 4.0  # unchanged
 
 
+def test_a_state_of_another_structure_is_refused_naming_the_setting(detector):
+    """A state saved under another value of a setting that shapes the diagnosis's state
+    (here the propagated model uncertainty switched off: no sensitivity states) is
+    refused, naming the field and that setting with both values; the kernel keeps its
+    state and settings."""
+    off = detector.with_settings(degree_model_uncertainty=0.0).kernel(0.01)
+    saved = off.get_state()
+    k = detector.kernel(0.01)
+    assert k.settings.degree_model_uncertainty > 0
+    before = k.get_state()
+    with pytest.raises(KernelInputError, match=r"'dg_usig'.*saved with degree_model_uncertainty"
+                                               r" = 0\.0 \(this kernel: 0\.005\)"):
+        k.set_state(saved)
+    assert k.get_state() == before
+
+
 def test_step_size_change_re_discretises_exactly(fighter, detector):
     """Mixed step sizes, exact ZOH plant: the fault-free residual stays at round-off."""
     steps = [0.01] * 200 + [0.02] * 100 + [0.005] * 200

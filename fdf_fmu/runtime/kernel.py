@@ -494,7 +494,7 @@ class DetectorKernel:
             The bytes are not a state of this kernel, or a field is out of its range (the
             message names the field and the value); the current state is then kept.
         """
-        fields, settings = load_state(state, self._field_specs())
+        fields, settings = load_state(state, self._field_specs(), self._structure_differences)
         settings = DetectorSettings.from_dict(settings)
         settings.validate(len(self.surface_names), self.model.n_outputs, len(self.bank.filters))
         _check_fields(fields, len(self.surface_names))
@@ -516,6 +516,20 @@ class DetectorKernel:
             self._set_arrays()
             raise
         self._window_evidence = None
+
+    def _structure_differences(self, saved: dict) -> str:
+        """The settings of :data:`~fdf_fmu.runtime.settings.DIAGNOSIS_STRUCTURE` in which
+        a state's ``saved`` settings differ from this kernel's (they fix the state's
+        shapes), as a sentence to append to a message; '' when none does."""
+        if not isinstance(saved, dict):
+            return ""
+        diff = [f"{k} = {saved[k]!r:.40} (this kernel: {getattr(self.settings, k)!r})"
+                for k in DIAGNOSIS_STRUCTURE
+                if k in saved and saved[k] != getattr(self.settings, k)]
+        if not diff:
+            return ""
+        return ("; the state was saved with " + ", ".join(diff) + ", which shape the "
+                "diagnosis's state: set them so before restoring it")
 
     # ----------------------------------------------------------------- step sizes
     def observer_matrices(self, h: float):

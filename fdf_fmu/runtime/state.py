@@ -61,7 +61,7 @@ def dump_state(fields: dict, settings: dict) -> bytes:
     return buf.getvalue()
 
 
-def load_state(blob, expected: dict) -> tuple[dict, dict]:
+def load_state(blob, expected: dict, explain=None) -> tuple[dict, dict]:
     """The fields and the settings dict of a state from :func:`dump_state`.
 
     Parameters
@@ -69,6 +69,9 @@ def load_state(blob, expected: dict) -> tuple[dict, dict]:
     blob : bytes
     expected : dict of str -> FieldSpec
         Every field the kernel needs, with its dtype and shape.
+    explain : callable, optional
+        ``explain(settings) -> str``, appended to the message of a field that does not
+        fit (why the state's shapes may differ: the settings it was saved with).
 
     Raises
     ------
@@ -88,11 +91,17 @@ def load_state(blob, expected: dict) -> tuple[dict, dict]:
             raise KernelInputError(f"kernel state format_version {int(version)} is not "
                                    f"supported (this kernel reads {STATE_VERSION})")
         settings_raw = _read_member(zf, members["settings_json"], "settings_json", None)
-        out = {k: _read_member(zf, members[k], k, spec) for k, spec in expected.items()}
-    try:
-        settings = json.loads(settings_raw.tobytes().decode("utf-8"))
-    except (UnicodeDecodeError, ValueError) as exc:
-        raise KernelInputError(f"kernel state field 'settings_json' is not JSON: {exc}") from None
+        try:
+            settings = json.loads(settings_raw.tobytes().decode("utf-8"))
+        except (UnicodeDecodeError, ValueError) as exc:
+            raise KernelInputError(
+                f"kernel state field 'settings_json' is not JSON: {exc}") from None
+        try:
+            out = {k: _read_member(zf, members[k], k, spec) for k, spec in expected.items()}
+        except KernelInputError as exc:
+            if explain is None:
+                raise
+            raise KernelInputError(f"{exc}{explain(settings)}") from None
     return out, settings
 
 
