@@ -949,18 +949,23 @@ def _recording_verdict(s: dict, max_not_used: float) -> None:
     in the wrong units is refused for most of a flight)."""
     s["samples_not_used_share"] = s["samples_not_used"] / s["samples"]
     s["max_not_used"] = max_not_used
-    reason = None
-    if not s["windows_evaluated"]:
+    reason = s["no_verdict_kind"] = None
+    # refused samples first: they may be why no window was evaluated in a long recording
+    if s["samples_not_used_share"] > max_not_used:
+        reason = (f"{s['samples_not_used']} of {s['samples']} samples "
+                  f"({s['samples_not_used_share']:.1%}) were not used, more than "
+                  f"--max-not-used {max_not_used:g} (are the signals in the model's units?)"
+                  + ("" if s["windows_evaluated"] else
+                     ", so no diagnosis window was evaluated"))
+        s["no_verdict_kind"] = "too many samples not used"
+    elif not s["windows_evaluated"]:
         h = s["step_size"]
         reason = (f"no diagnosis window was evaluated: the recording has {s['samples']} "
                   f"samples ({s['samples'] * h:.6g} s, {s['samples'] - s['samples_not_used']} "
                   f"used), and a window is judged once it is diagnosis_min_window = "
                   f"{s['diagnosis_min_window']:g} s old ({s['samples_needed']} samples of "
                   f"{h:.6g} s): record a longer flight")
-    elif s["samples_not_used_share"] > max_not_used:
-        reason = (f"{s['samples_not_used']} of {s['samples']} samples "
-                  f"({s['samples_not_used_share']:.1%}) were not used, more than "
-                  f"--max-not-used {max_not_used:g} (are the signals in the model's units?)")
+        s["no_verdict_kind"] = "too short"
     s["verdict"], s["no_verdict_reason"] = reason is None, reason
 
 
@@ -971,8 +976,7 @@ def _print_recording_summary(rec, s, paths) -> None:
           f"{s['samples_not_used']} not used"
           + (f" (first at t = {s['first_not_used']['time']:g} s: "
              f"{s['first_not_used']['reason']})" if s["first_not_used"] else ""))
-    why = "" if s["verdict"] else (" (no verdict: too short)" if not s["windows_evaluated"]
-                                   else " (no verdict: too many samples not used)")
+    why = "" if s["verdict"] else f" (no verdict: {s['no_verdict_kind']})"
     print(f"  diagnosis at the end{why}: "
           f"{s['diagnosis_meaning']}"
           + (f", damaged {', '.join(s['damaged'])}" if s["damaged"] else "")

@@ -303,6 +303,26 @@ def test_a_recording_too_short_for_any_window_is_no_verdict(detector, paper, tmp
     assert j["verdict"] is False and "diagnosis_min_window" in j["no_verdict_reason"]
 
 
+def test_a_long_recording_mostly_refused_says_so_not_that_it_is_too_short(detector, paper,
+                                                                         tmp_path, capsys):
+    """A recording whose outputs are in the wrong units from its 16th sample on: the
+    samples refused are why no diagnosis window was evaluated, and the no-verdict reason
+    says so (it said the recording was too short and to record a longer flight)."""
+    _, t, U, Y = paper
+    n = 400
+    Y = np.array(Y[:n], float)
+    Y[15:] *= 1e3  # far outside every output's plausible range
+    path = _write(tmp_path / "units.csv", detector.model, t[:n], U[:n], Y)
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "j"), "--json"]) == \
+        EXIT_NUMERICAL_FAILURE
+    j = json.loads(capsys.readouterr().out)
+    assert j["verdict"] is False and j["windows_evaluated"] is False
+    assert f"{n - 15} of {n} samples" in j["no_verdict_reason"]
+    assert "units" in j["no_verdict_reason"] and "longer" not in j["no_verdict_reason"]
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "o")]) == EXIT_NUMERICAL_FAILURE
+    assert "(no verdict: too many samples not used)" in capsys.readouterr().out
+
+
 def test_a_recording_of_another_aircraft_without_model_says_which_model_was_used(
         paper, tmp_path, capsys):
     """Without --model the packaged fighter is used: a recording of another aircraft
