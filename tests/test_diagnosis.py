@@ -775,32 +775,65 @@ def _roll_rate_in_the_wrong_unit(detector, seed=0):
     return sc, U, Y
 
 
-def test_a_surface_whose_damage_the_data_contradicted_is_not_named_again(detector):
+def _episodes(codes, damaged):
+    """The named episodes of a flight: (first step, damaged set) of every run of steps
+    with a single or double fault on one set of surfaces."""
+    out, prev = [], None
+    for i, (c, d) in enumerate(zip(codes, damaged)):
+        key = tuple(np.flatnonzero(d)) if c in (dg.DIAGNOSIS_SINGLE, dg.DIAGNOSIS_DOUBLE) else None
+        if key is not None and key != prev:
+            out.append((i, key))
+        prev = key
+    return out
+
+
+def _flown(detector, U, Y, h):
+    k = detector.kernel(h, batch=1)
+    outs = [k.step(U[0, i], Y[0, i], h) for i in range(U.shape[1])]
+    return (np.array([int(o.diagnosis) for o in outs]),
+            np.array([np.array(o.damaged, bool) for o in outs]))
+
+
+def test_a_hypothesis_the_data_contradicted_is_not_adopted_again(detector):
     """A roll rate in the wrong unit: the ailerons' damage fits a short window, is
     adopted, and its estimation window then puts the degrees far outside [0, 1], so it
-    is withdrawn to model mismatch.  Those surfaces are refuted: no later window names
-    them again, and the flight ends model mismatch with no surface damaged.  Before, the
-    diagnosis cycled between a double fault of the ailerons (degrees 0.3-2.9, once
-    'valid') and model mismatch to the end, and ended on the double fault."""
+    is withdrawn to model mismatch.  That hypothesis is refuted: no later window adopts
+    it again, and the flight ends model mismatch with no surface damaged.  Before, the
+    diagnosis cycled between the ailerons' double fault (degrees 0.3-2.9, once 'valid')
+    and model mismatch to the end (13 episodes, half the flight), and ended on it."""
     sc, U, Y = _roll_rate_in_the_wrong_unit(detector)
-    k = detector.kernel(sc.step_size, batch=1)
-    codes, damaged = [], []
-    for i in range(U.shape[1]):
-        o = k.step(U[0, i], Y[0, i], sc.step_size)
-        codes.append(int(o.diagnosis))
-        damaged.append(np.array(o.damaged, bool))
-    codes, damaged = np.asarray(codes), np.asarray(damaged)
-    named = (codes == dg.DIAGNOSIS_SINGLE) | (codes == dg.DIAGNOSIS_DOUBLE)
-    assert named.any()  # the misfit does fit a short window: the rule is exercised
-    first_mismatch = int(np.argmax(codes == dg.DIAGNOSIS_MISMATCH))
-    assert codes[first_mismatch] == dg.DIAGNOSIS_MISMATCH and first_mismatch > np.argmax(named)
-    refuted = damaged[:first_mismatch].any(axis=0)
-    assert not damaged[first_mismatch:][:, refuted].any(), np.flatnonzero(
-        damaged[first_mismatch:].any(axis=1))[:5]
+    codes, damaged = _flown(detector, U, Y, sc.step_size)
+    episodes = _episodes(codes, damaged)
+    assert episodes  # the misfit does fit a short window: the rule is exercised
+    named = [key for _, key in episodes]
+    assert len(named) == len(set(named)), episodes  # no hypothesis named twice
     assert codes[-1] == dg.DIAGNOSIS_MISMATCH and not damaged[-1].any()
 
 
-def test_a_refuted_surface_is_state_and_reset_clears_it(detector):
+def test_a_wrong_pair_withdrawn_leaves_the_right_pair_open(detector):
+    """A double fault (right tail 0.45, left aileron 0.35) first named as a wrong pair
+    that holds one damaged surface (the right tail with the right aileron): the wrong
+    partner pushes the damaged surface's degree out of range, so the pair is withdrawn.
+    Only that pair is refuted, not its surfaces: the right pair is named after it and
+    ends the flight (run 680 of the realism campaign, which ended model mismatch when
+    the withdrawn pair's surfaces were refuted)."""
+    sc = Scenario(manoeuvre="hard", amplitude=0.959256015785855, duration=15.0,
+                  fault_surface="right_horizontal_tail", fault_degree=0.4469036518607067,
+                  fault_onset=4.7374138905266285, noise=1.0, uncertainty=0.005, seed=300680,
+                  extra_faults=(("left_aileron", 0.35230987898517097, 4.7374138905266285),),
+                  name="wrong_pair")
+    t, U, X, Y, _ = flight_data([sc], detector)
+    codes, damaged = _flown(detector, U, Y, sc.step_size)
+    truth = (_surface(detector, "right_horizontal_tail"), _surface(detector, "left_aileron"))
+    wrong = (_surface(detector, "right_horizontal_tail"), _surface(detector, "right_aileron"))
+    episodes = _episodes(codes, damaged)
+    i_wrong = next(i for i, key in episodes if key == wrong)
+    i_truth = next(i for i, key in episodes if key == truth)
+    assert i_wrong < i_truth and dg.DIAGNOSIS_MISMATCH in codes[i_wrong:i_truth]
+    assert codes[-1] == dg.DIAGNOSIS_DOUBLE and tuple(np.flatnonzero(damaged[-1])) == truth
+
+
+def test_a_refuted_hypothesis_is_state_and_reset_clears_it(detector):
     """The refutation is part of the kernel's state: it survives a get_state/set_state
     round trip into a fresh kernel (the same decisions from there on), and reset() ends
     it (the flight flown again from the start gives the same decisions as the first

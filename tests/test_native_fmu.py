@@ -426,9 +426,9 @@ def test_a_standing_fault_that_still_fits_is_kept_in_the_c_too(detector, host, t
     assert first > 0 and np.all(codes[first:] == 1)
 
 
-def test_a_refuted_surface_is_not_named_again_in_the_c_too(native, host, detector):
-    """The refutation of a withdrawn fault's surfaces
-    (``test_diagnosis.py::test_a_surface_whose_damage_the_data_contradicted_is_not_named_again``,
+def test_a_refuted_hypothesis_is_not_adopted_again_in_the_c_too(native, host, detector):
+    """The refutation of a withdrawn fault
+    (``test_diagnosis.py::test_a_hypothesis_the_data_contradicted_is_not_adopted_again``,
     whose recording this is): the C's diagnosis and damaged flags step for step as the
     kernel's, ending model mismatch."""
     from test_diagnosis import _roll_rate_in_the_wrong_unit

@@ -400,8 +400,8 @@ class DiagnosisState:
     unc : (B, M, q, P), est_unc, blk_unc : (B, q, P)  ``Σ σ_iᵀ W C usig_p`` of the
         surfaces' whitened signature rows ``σ_i`` in every window, the estimation window and
         the current block
-    refuted : (B, q) bool  surfaces whose damage the flight's data contradicted (a
-        standing fault withdrawn on their degree, :func:`_withdrawn`): never named again
+    refuted : (B, H) bool  hypotheses the flight's data contradicted (a standing fault
+        withdrawn on its degrees, :func:`_withdrawn`): never adopted again
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
@@ -436,7 +436,7 @@ class DiagnosisState:
                    detectable=np.full((B, dm.q), np.nan),
                    usig=np.zeros((B, dm.n_unc, na)), unc=np.zeros((B, M, dm.q, dm.n_unc)),
                    est_unc=np.zeros((B, dm.q, dm.n_unc)),
-                   blk_unc=np.zeros((B, dm.q, dm.n_unc)), refuted=np.zeros((B, dm.q), bool))
+                   blk_unc=np.zeros((B, dm.q, dm.n_unc)), refuted=np.zeros((B, len(dm.size) + 1), bool))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -1228,7 +1228,8 @@ def _resolved_ambiguities(dm, s, new: dict, t) -> dict:
         o = _windows_outcome(dm, s, new["est_gram"][:, None], new["est_age"][:, None],
                              new["est_energy"][:, None])
     named = (o["code"] == DIAGNOSIS_SINGLE) | (o["code"] == DIAGNOSIS_DOUBLE)
-    inside = ~np.any(dm.members[o["hyp"]] & (~new["candidate"] | new["refuted"]), axis=1)
+    inside = ~np.any(dm.members[o["hyp"]] & ~new["candidate"], axis=1)
+    inside &= ~new["refuted"][np.arange(len(amb)), o["hyp"]]
     go = amb & named & (o["hyp"] > 0) & inside
     if not go.any():
         return new
@@ -1242,31 +1243,34 @@ def _withdrawn(dm, s, new: dict) -> dict:
     """A standing fault whose estimation window, once long enough, contradicts it (a
     degree below the floor or above 1 by more than 3 σ) becomes model mismatch: the data
     fitted the fault over a short window only.  Never a confident wrong answer.  The
-    surfaces whose degree contradicted it are refuted for the rest of the flight
-    (:func:`_refuted_as_mismatch`)."""
+    hypothesis is refuted for the rest of the flight (:func:`_refuted_as_mismatch`)."""
     long_enough = new["est_age"] * dm.h >= s.degree_min_time
     degree, std, hyp = new["degree"], new["std"], new["hyp"]
     with np.errstate(invalid="ignore"):
         bad = (degree + 3 * std < s.degree_floor) | (degree - 3 * std > 1.0)
-    bad &= dm.members[hyp] & (long_enough & (hyp > 0))[:, None]
-    wrong = np.any(bad, axis=1)
+    wrong = long_enough & np.any(bad & dm.members[hyp], axis=1) & (hyp > 0)
     if wrong.any():
+        refuted = new["refuted"].copy()
+        refuted[np.flatnonzero(wrong), hyp[wrong]] = True
         new = dict(new, code=np.where(wrong, DIAGNOSIS_MISMATCH, new["code"]),
-                   hyp=np.where(wrong, 0, hyp), refuted=new["refuted"] | bad)
+                   hyp=np.where(wrong, 0, hyp), refuted=refuted)
     return new
 
 
 def _refuted_as_mismatch(dm, refuted, out: dict) -> dict:
-    """A deciding window's single or double fault on a refuted surface is model mismatch.
+    """A deciding window's single or double fault that was refuted is model mismatch.
 
-    Why: a surface is refuted when its damage was adopted and then its estimation window,
-    a degree's worth of data long, put the degree outside [floor, 1] by 3 σ: a model that
-    does not fit the flight (a signal in the wrong units, a wrong sign), not damage.  The
-    same misfit then fits the same surface again in the next short window, whose error
-    bar is wide enough to admit it, and the answer would cycle between that fault and
-    model mismatch for the rest of the flight; damage on another surface is still named."""
+    Why: a hypothesis is refuted when it was adopted and then its estimation window, a
+    degree's worth of data long, put a degree outside [floor, 1] by 3 σ: a model that
+    does not fit the flight (a signal in the wrong units, a wrong sign), not that damage.
+    The same misfit then fits the same hypothesis again in the next short window, whose
+    error bar is wide enough to admit it, and the answer would cycle between it and model
+    mismatch for the rest of the flight.  Only the hypothesis is refuted, not its
+    surfaces: a wrong pair with one damaged surface (the other's signature pushing the
+    damaged one's degree out of range) is withdrawn too, and the right pair must stay
+    open (three double faults of the realism campaign)."""
     named = (out["code"] == DIAGNOSIS_SINGLE) | (out["code"] == DIAGNOSIS_DOUBLE)
-    hit = named & np.any(dm.members[out["hyp"]] & refuted, axis=1)
+    hit = named & refuted[np.arange(len(named)), out["hyp"]]
     if not hit.any():
         return out
     return dict(out, code=np.where(hit, DIAGNOSIS_MISMATCH, out["code"]),

@@ -674,8 +674,8 @@ static void resolve_ambiguity(FdfState *next, double min_steps, double t,
     if (!(out->code == SINGLE || out->code == DOUBLE) || out->hyp <= 0)
         return;
     for (k = 0; k < FDF_Q; k++)
-        inside &= !(fdf_dg_members[out->hyp * FDF_Q + k]
-                    && (!next->dg_candidate[k] || next->dg_refuted[k]));
+        inside &= !(fdf_dg_members[out->hyp * FDF_Q + k] && !next->dg_candidate[k]);
+    inside &= !next->dg_refuted[out->hyp];
     if (!inside)
         return;
     next->dg_hyp = out->hyp;
@@ -724,38 +724,29 @@ static void second_surface(FdfState *next, double min_steps, const double *lam,
 }
 
 /* A standing fault whose long enough estimation window contradicts it becomes model
- * mismatch, the surfaces whose degree contradicted it refuted (runtime/diagnosis.py
- * _withdrawn). */
+ * mismatch, the hypothesis refuted (runtime/diagnosis.py _withdrawn). */
 static void withdrawn(FdfState *next, double h)
 {
     const double *deg = next->dg_degree, *std = next->dg_std;
     const double *s = next->settings;
-    int k, bad[FDF_Q], wrong = 0;
+    int k, wrong = 0;
     if (!(next->dg_est_age * h >= s[FDF_P_DEGREE_MIN_TIME]) || next->dg_hyp == 0)
         return;
-    for (k = 0; k < FDF_Q; k++) {
-        bad[k] = fdf_dg_members[next->dg_hyp * FDF_Q + k]
+    for (k = 0; k < FDF_Q; k++)
+        wrong |= fdf_dg_members[next->dg_hyp * FDF_Q + k]
                  && (deg[k] + 3 * std[k] < s[FDF_P_DEGREE_FLOOR] || deg[k] - 3 * std[k] > 1.0);
-        wrong |= bad[k];
-    }
     if (wrong) {
+        next->dg_refuted[next->dg_hyp] = 1;
         next->dg_code = MISMATCH;
         next->dg_hyp = 0;
-        for (k = 0; k < FDF_Q; k++)
-            next->dg_refuted[k] |= bad[k];
     }
 }
 
-/* A deciding window's single or double fault on a refuted surface is model mismatch
+/* A deciding window's single or double fault that was refuted is model mismatch
  * (runtime/diagnosis.py _refuted_as_mismatch). */
 static void refuted_as_mismatch(const FdfState *prev, Outcome *out)
 {
-    int k, hit = 0;
-    if (!(out->code == SINGLE || out->code == DOUBLE))
-        return;
-    for (k = 0; k < FDF_Q; k++)
-        hit |= fdf_dg_members[out->hyp * FDF_Q + k] && prev->dg_refuted[k];
-    if (hit) {
+    if ((out->code == SINGLE || out->code == DOUBLE) && prev->dg_refuted[out->hyp]) {
         out->code = MISMATCH;
         out->hyp = 0;
     }
@@ -1257,14 +1248,14 @@ int fdf_diagnosis_problem(const FdfState *st, char *why, size_t size)
             snprintf(what, sizeof what, "must be in 0..%d", ints[i].hi);
             return snprintf(why, size, fmt, ints[i].name, (double)ints[i].v, what), 1;
         }
-    for (k = 0; k < FDF_Q; k++) {
+    for (k = 0; k < FDF_Q; k++)
         if (st->dg_candidate[k] != 0 && st->dg_candidate[k] != 1)
             return snprintf(why, size, fmt, "dg_candidate", (double)st->dg_candidate[k],
                             "must be 0 or 1"), 1;
+    for (k = 0; k < FDF_DG_H; k++)
         if (st->dg_refuted[k] != 0 && st->dg_refuted[k] != 1)
             return snprintf(why, size, fmt, "dg_refuted", (double)st->dg_refuted[k],
                             "must be 0 or 1"), 1;
-    }
     if (hypothesis_problem(st->dg_code, st->dg_hyp, "dg_code", "dg_hyp", why, size) ||
         hypothesis_problem(st->dg_pend_code, st->dg_pend_hyp, "dg_pend_code", "dg_pend_hyp",
                            why, size))

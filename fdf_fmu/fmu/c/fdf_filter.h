@@ -93,7 +93,7 @@ typedef struct {
     int dg_age[FDF_NW];                         /* samples per window (< 0: not started) */
     int dg_est_age, dg_hyp, dg_code, dg_pend_hyp, dg_pend_code, dg_detected, dg_tick;
     int dg_candidate[FDF_Q];
-    int dg_refuted[FDF_Q];                      /* damage contradicted: never named again */
+    int dg_refuted[FDF_DG_H];                   /* hypotheses contradicted: not adopted again */
     /* the windows last: they change only when a block completes, so a step that does
      * not complete one copies the state up to here (FDF_STATE_HEAD) */
     double dg_psi[FDF_NW][FDF_NA * FDF_NA];     /* free-response states of the windows */
