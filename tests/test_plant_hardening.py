@@ -322,18 +322,26 @@ def test_ranges_are_declared_on_inputs_and_outputs(fighter):
             assert float(v.min) == s.min and float(v.max) == s.max, v.name
 
 
+def _initialised_with_b21_1e100(unbounded, log, cls, name, q0=None):
+    """An instance of the unbounded plant initialised with B[2,1] = 1e100, the largest
+    entry a plant matrix may hold (and q's initial state ``q0``), and its references."""
+    fmu = unbounded.instance(log, cls=cls, name=name)
+    vr = unbounded.vr
+    fmu.setupExperiment(startTime=0.0)
+    fmu.enterInitializationMode()
+    fmu.setReal([int(vr.B[1, 0])], [1e100])
+    if q0 is not None:
+        fmu.setReal([vr.x0[1]], [q0])
+    fmu.exitInitializationMode()
+    return fmu, vr
+
+
 def test_me_diverging_state_and_derivative_are_errors(unbounded):
     """A derivative that overflows (B[2,1] = 1e100, the largest entry a plant matrix may
     hold, times an input of 1e250 the unbounded model allows) is an fmi2Error naming the
     time, the derivative and its largest term; a state beyond the bound is refused."""
     log = LogCapture()
-    fmu = unbounded.instance(log, cls=FMU2Model, name="me_div")
-    vr = unbounded.vr
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setReal([int(vr.B[1, 0])], [1e100])
-    fmu.setReal([vr.x0[1]], [1e10])
-    fmu.exitInitializationMode()
+    fmu, vr = _initialised_with_b21_1e100(unbounded, log, FMU2Model, "me_div", q0=1e10)
     fmu.enterContinuousTimeMode()
     fmu.setTime(0.25)
     fmu.setReal([vr.u[0]], [1e250])
@@ -456,12 +464,7 @@ def test_getreal_of_a_non_finite_derivative_is_an_error(unbounded, cls):
     on an unbounded input): fmi2GetReal returned inf with fmi2OK; now an fmi2Error that
     names the derivative and its largest term, and the instance goes on."""
     log = LogCapture()
-    fmu = unbounded.instance(log, cls=cls, name="der_inf")
-    vr = unbounded.vr
-    fmu.setupExperiment(startTime=0.0)
-    fmu.enterInitializationMode()
-    fmu.setReal([int(vr.B[1, 0])], [1e100])
-    fmu.exitInitializationMode()
+    fmu, vr = _initialised_with_b21_1e100(unbounded, log, cls, "der_inf")
     fmu.setReal([vr.u[0]], [1e250])
     expect_error(lambda: fmu.getReal([vr.der_x[1]]), "fmi2GetReal", "der(x[2]) (of q) = inf",
                  "not finite", "B[2,1] = 1e+100", f"u[1] (right_horizontal_tail) = {1e250:.16g}",
