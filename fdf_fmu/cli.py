@@ -952,11 +952,14 @@ def _recording_verdict(s: dict, max_not_used: float) -> None:
     reason = s["no_verdict_kind"] = None
     # refused samples first: they may be why no window was evaluated in a long recording
     if s["samples_not_used_share"] > max_not_used:
+        long_enough = s["samples"] >= s["samples_needed"]
         reason = (f"{s['samples_not_used']} of {s['samples']} samples "
                   f"({s['samples_not_used_share']:.1%}) were not used, more than "
                   f"--max-not-used {max_not_used:g} (are the signals in the model's units?)"
                   + ("" if s["windows_evaluated"] else
-                     ", so no diagnosis window was evaluated"))
+                     ", so no diagnosis window was evaluated" if long_enough else
+                     f"; the recording is also shorter than a diagnosis window needs "
+                     f"({s['samples_needed']} samples): record a longer flight"))
         s["no_verdict_kind"] = "too many samples not used"
     elif not s["windows_evaluated"]:
         h = s["step_size"]

@@ -833,6 +833,29 @@ def test_a_wrong_pair_withdrawn_leaves_the_right_pair_open(detector):
     assert codes[-1] == dg.DIAGNOSIS_DOUBLE and tuple(np.flatnonzero(damaged[-1])) == truth
 
 
+def test_a_pair_its_window_no_longer_supports_gives_way_to_mismatch_not_a_refuted_single(
+        detector):
+    """A standing pair whose estimation window no longer supports its second surface gives
+    way to the better of its singles (_unsupported_pairs), unless that single was
+    refuted: then to model mismatch (it was adopted again that way before)."""
+    k = detector.kernel(0.01)
+    dm, s = k._context(0.01).dm, k.settings
+    pair = len(dm.hyps) - 1
+    i, j = dm.slots[pair]
+    lam = np.zeros((1, len(dm.hyps) - 1))
+    lam[0, i], lam[0, j], lam[0, pair - 1] = 100.0, 1.0, 100.5  # the pair adds ~nothing to i
+    st = dg.DiagnosisState.zeros(1, dm)
+    new = {key: getattr(st, key) for key in dg.DiagnosisState.__slots__}
+    new.update(code=np.array([dg.DIAGNOSIS_DOUBLE]), hyp=np.array([pair]),
+               est_age=np.array([dm.window_steps]), est_energy=np.array([1.0]))
+    out = dg._unsupported_pairs(dm, s, new, 5.0, lam)
+    assert out["code"][0] == dg.DIAGNOSIS_SINGLE and out["hyp"][0] == 1 + i
+    new["refuted"] = new["refuted"].copy()
+    new["refuted"][0, 1 + i] = True
+    out = dg._unsupported_pairs(dm, s, new, 5.0, lam)
+    assert out["code"][0] == dg.DIAGNOSIS_MISMATCH and out["hyp"][0] == 0
+
+
 def test_a_refuted_hypothesis_is_state_and_reset_clears_it(detector):
     """The refutation is part of the kernel's state: it survives a get_state/set_state
     round trip into a fresh kernel (the same decisions from there on), and reset() ends

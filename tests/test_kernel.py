@@ -236,6 +236,11 @@ def test_a_state_of_another_structure_is_refused_naming_the_setting(detector):
                                                r" = 0\.0 \(this kernel: 0\.005\)"):
         k.set_state(saved)
     assert k.get_state() == before
+    # a field those settings do not shape (the batch's) is not blamed on them
+    long = detector.with_settings(diagnosis_window=4.0).kernel(0.01)
+    with pytest.raises(KernelInputError, match=r"'t' has shape") as err:
+        detector.kernel(0.01, batch=2).set_state(long.get_state())
+    assert "saved with" not in str(err.value)
 
 
 def test_step_size_change_re_discretises_exactly(fighter, detector):

@@ -323,6 +323,21 @@ def test_a_long_recording_mostly_refused_says_so_not_that_it_is_too_short(detect
     assert "(no verdict: too many samples not used)" in capsys.readouterr().out
 
 
+def test_a_short_recording_with_a_refused_sample_names_both_causes(detector, paper, tmp_path,
+                                                                   capsys):
+    """15 samples (20 needed for a window) with one refused: the refused share is above
+    --max-not-used, but a longer flight is needed anyway, and the reason says both."""
+    _, t, U, Y = paper
+    Y = np.array(Y[:15], float)
+    Y[10] *= 1e3
+    path = _write(tmp_path / "short_glitch.csv", detector.model, t[:15], U[:15], Y)
+    assert main(["diagnose", str(path), "--out", str(tmp_path / "j"), "--json"]) == \
+        EXIT_NUMERICAL_FAILURE
+    j = json.loads(capsys.readouterr().out)
+    assert "1 of 15 samples" in j["no_verdict_reason"]
+    assert "record a longer flight" in j["no_verdict_reason"]
+
+
 def test_a_recording_of_another_aircraft_without_model_says_which_model_was_used(
         paper, tmp_path, capsys):
     """Without --model the packaged fighter is used: a recording of another aircraft

@@ -401,7 +401,8 @@ class DiagnosisState:
         surfaces' whitened signature rows ``σ_i`` in every window, the estimation window and
         the current block
     refuted : (B, H) bool  hypotheses the flight's data contradicted (a standing fault
-        withdrawn on its degrees, :func:`_withdrawn`): never adopted again
+        withdrawn on its degrees, :func:`_withdrawn`): not adopted again as a single or
+        double fault
     """
 
     __slots__ = ("xh", "sig", "psi", "gram", "age", "est_gram", "est_psi", "est_age", "hyp",
@@ -436,7 +437,8 @@ class DiagnosisState:
                    detectable=np.full((B, dm.q), np.nan),
                    usig=np.zeros((B, dm.n_unc, na)), unc=np.zeros((B, M, dm.q, dm.n_unc)),
                    est_unc=np.zeros((B, dm.q, dm.n_unc)),
-                   blk_unc=np.zeros((B, dm.q, dm.n_unc)), refuted=np.zeros((B, len(dm.size) + 1), bool))
+                   blk_unc=np.zeros((B, dm.q, dm.n_unc)),
+                   refuted=np.zeros((B, len(dm.hyps)), bool))
 
     def fields(self) -> dict:
         return {f"dg_{k}": getattr(self, k) for k in self.__slots__}
@@ -609,7 +611,7 @@ def _evaluate(dm, s, st: DiagnosisState, complete, t):
     flushed = _flush(dm, st)
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         outcome = _windows_outcome(dm, s, flushed["gram"], flushed["age"], flushed["energy"])
-        outcome = _refuted_as_mismatch(dm, st.refuted, outcome)
+        outcome = _refuted_as_mismatch(st.refuted, outcome)
         dec = _adopt(dm, s, st, outcome, flushed, t)
     new = dict(kw)
     new.update(flushed)
@@ -1204,8 +1206,11 @@ def _unsupported_pairs(dm, s, new: dict, t, lam) -> dict:
     down = pair & ~held
     if not down.any():
         return new
-    return dict(new, hyp=np.where(down, single, new["hyp"]),
-                code=np.where(down, DIAGNOSIS_SINGLE, new["code"]),
+    # a refuted single is not adopted this way either: the pair gives way to mismatch
+    refuted = new["refuted"][np.arange(len(down)), single]
+    return dict(new, hyp=np.where(down, np.where(refuted, 0, single), new["hyp"]),
+                code=np.where(down, np.where(refuted, DIAGNOSIS_MISMATCH, DIAGNOSIS_SINGLE),
+                              new["code"]),
                 decided_time=np.where(down, t, new["decided_time"]))
 
 
@@ -1257,7 +1262,7 @@ def _withdrawn(dm, s, new: dict) -> dict:
     return new
 
 
-def _refuted_as_mismatch(dm, refuted, out: dict) -> dict:
+def _refuted_as_mismatch(refuted, out: dict) -> dict:
     """A deciding window's single or double fault that was refuted is model mismatch.
 
     Why: a hypothesis is refuted when it was adopted and then its estimation window, a

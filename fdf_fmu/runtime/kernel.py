@@ -517,11 +517,12 @@ class DetectorKernel:
             raise
         self._window_evidence = None
 
-    def _structure_differences(self, saved: dict) -> str:
+    def _structure_differences(self, saved: dict, field: str) -> str:
         """The settings of :data:`~fdf_fmu.runtime.settings.DIAGNOSIS_STRUCTURE` in which
-        a state's ``saved`` settings differ from this kernel's (they fix the state's
-        shapes), as a sentence to append to a message; '' when none does."""
-        if not isinstance(saved, dict):
+        a state's ``saved`` settings differ from this kernel's (they fix the diagnosis
+        fields' shapes), as a sentence to append to the message of ``field``; '' when
+        none does or the field is not the diagnosis's."""
+        if not isinstance(saved, dict) or not field.startswith("dg_"):
             return ""
         diff = [f"{k} = {saved[k]!r:.40} (this kernel: {getattr(self.settings, k)!r})"
                 for k in DIAGNOSIS_STRUCTURE

@@ -70,8 +70,8 @@ def load_state(blob, expected: dict, explain=None) -> tuple[dict, dict]:
     expected : dict of str -> FieldSpec
         Every field the kernel needs, with its dtype and shape.
     explain : callable, optional
-        ``explain(settings) -> str``, appended to the message of a field that does not
-        fit (why the state's shapes may differ: the settings it was saved with).
+        ``explain(settings, field) -> str``, appended to the message of a field that does
+        not fit (why its shape may differ: the settings the state was saved with).
 
     Raises
     ------
@@ -96,12 +96,14 @@ def load_state(blob, expected: dict, explain=None) -> tuple[dict, dict]:
         except (UnicodeDecodeError, ValueError) as exc:
             raise KernelInputError(
                 f"kernel state field 'settings_json' is not JSON: {exc}") from None
-        try:
-            out = {k: _read_member(zf, members[k], k, spec) for k, spec in expected.items()}
-        except KernelInputError as exc:
-            if explain is None:
-                raise
-            raise KernelInputError(f"{exc}{explain(settings)}") from None
+        out = {}
+        for k, spec in expected.items():
+            try:
+                out[k] = _read_member(zf, members[k], k, spec)
+            except KernelInputError as exc:
+                if explain is None:
+                    raise
+                raise KernelInputError(f"{exc}{explain(settings, k)}") from None
     return out, settings
 
 

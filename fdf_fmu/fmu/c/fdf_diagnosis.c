@@ -1102,8 +1102,9 @@ static void evaluate(const FdfState *prev, FdfState *next, FdfStep *step,
         if (next->dg_code == DOUBLE && next->dg_est_age >= FDF_DG_WINDOW_STEPS) {
             int single;
             if (!pair_supported(next, next->dg_hyp, lam, &single)) {
-                next->dg_hyp = single;
-                next->dg_code = SINGLE;
+                /* a refuted single is not adopted this way either: mismatch */
+                next->dg_hyp = next->dg_refuted[single] ? 0 : single;
+                next->dg_code = next->dg_refuted[single] ? MISMATCH : SINGLE;
                 next->dg_decided_time = prev->t;
             }
         }
