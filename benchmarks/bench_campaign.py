@@ -9,6 +9,10 @@ The batch engine (:func:`fdf_fmu.masters.inprocess.run_batch`, one process, no d
 first ``--fmu-runs`` of the same scenarios one after another (FMU build excluded: it is
 done once before timing).  Both use the adaptive threshold.  The ratio is of runs per
 second, i.e. of the time per flight.
+
+``--propagation-cost`` also flies the batch with ``degree_model_uncertainty = 0`` (the
+declared model uncertainty not propagated into the error bars: the fitted level instead),
+alternating with the detector's own setting, and prints the ratio of the two.
 """
 
 from __future__ import annotations
@@ -23,6 +27,8 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--runs", type=int, default=200)
     ap.add_argument("--fmu-runs", type=int, default=6)
+    ap.add_argument("--propagation-cost", action="store_true",
+                    help="also time the batch without the model uncertainty's propagation")
     args = ap.parse_args(argv)
     from fdf_fmu.campaign import load_campaign
     from fdf_fmu.campaign.engine import campaign_detector
@@ -50,7 +56,25 @@ def main(argv=None) -> int:
     print(f"batch engine : {args.runs:5d} runs in {t_batch:7.2f} s -> {rb:8.1f} runs/s (one process)")
     print(f"FMU loop     : {args.fmu_runs:5d} runs in {t_fmu:7.2f} s -> {rf:8.2f} runs/s")
     print(f"ratio        : {rb / rf:.0f}x  (goal >= 50x); FMU decisions equal to batch: {same}")
+    if args.propagation_cost:
+        _propagation_cost(scs, det, run_batch)
     return 0
+
+
+def _propagation_cost(scs, det, run_batch, repeats=2):
+    """Batch time with the detector's ``degree_model_uncertainty`` against 0, alternating
+    (so a machine that slows down weighs on both), best of ``repeats``."""
+    rho = det.settings.degree_model_uncertainty
+    off = det.with_settings(degree_model_uncertainty=0.0)
+    times = {rho: [], 0.0: []}
+    for _ in range(repeats):
+        for value, d in ((rho, det), (0.0, off)):
+            t0 = time.perf_counter()
+            run_batch(scs, d)
+            times[value].append(time.perf_counter() - t0)
+    t_on, t_off = min(times[rho]), min(times[0.0])
+    print(f"propagation  : degree_model_uncertainty {rho}: {len(scs) / t_on:7.1f} runs/s, "
+          f"0: {len(scs) / t_off:7.1f} runs/s -> the propagation costs {t_on / t_off:.2f}x")
 
 
 if __name__ == "__main__":
