@@ -338,6 +338,50 @@ def test_a_short_recording_with_a_refused_sample_names_both_causes(detector, pap
     assert "record a longer flight" in j["no_verdict_reason"]
 
 
+def test_an_output_in_the_wrong_unit_is_named(detector, tmp_path, capsys):
+    """The roll rate recorded 57.3 times too small (rad against deg), on a model drawn
+    with 0.5 % uncertainty: diagnose warns that 'p' is 57.3 times smaller than the
+    model's response to the recorded inputs and names the deg/rad factor; no other
+    output is named."""
+    from fdf_fmu.flight.scenario import Scenario
+    sc = Scenario(manoeuvre="hard", duration=10.0, noise=1.0, uncertainty=0.005, seed=4)
+    t, U, _, Y, _ = flight_data([sc], detector)
+    Y = Y[0].copy()
+    Y[:, detector.model.output_names.index("p")] /= np.rad2deg(1.0)
+    path = _write(tmp_path / "p_rad.csv", detector.model, t, U[0], Y)
+    main(["diagnose", str(path), "--out", str(tmp_path / "o"), "--json"])
+    j = json.loads(capsys.readouterr().out)
+    assert [f["output"] for f in j["output_scale"]] == ["p"]
+    f = j["output_scale"][0]
+    assert f["scale"] == pytest.approx(1 / np.rad2deg(1.0), rel=0.1) and f["fit"] > 0.9
+    assert any("'p' is 57" in w and "times smaller" in w and "deg against rad" in w
+               for w in j["warnings"]), j["warnings"]
+
+
+def test_damage_and_model_error_are_not_taken_for_a_unit(detector):
+    """A double fault of half of the rudder and the right aileron on a model drawn with
+    2 % uncertainty (four times the declared), and the paper's flight: no output's scale
+    is flagged (damage shrinks a response by a fraction, never by a factor of 5).  A
+    model with a growing mode is not checked at all."""
+    from fdf_fmu.flight.scenario import Scenario
+    from fdf_fmu.masters.signal_scale import output_scale_findings
+    flights = [Scenario(manoeuvre=m, duration=10.0, noise=1.0, uncertainty=0.02, seed=s,
+                        fault_surface="rudder", fault_degree=0.5, fault_onset=2.0,
+                        extra_faults=(("right_aileron", 0.5, 2.0),))
+               for s, m in ((1, "hard"), (2, "gentle"), (3, "multisine"))]
+    h = flights[0].step_size
+    for batch in (flights, [paper_scenario()]):
+        t, U, _, Y, _ = flight_data(batch, detector)
+        used = np.ones(U.shape[1], bool)
+        for b in range(len(batch)):
+            assert output_scale_findings(detector.model, U[b], Y[b], used, h) == []
+    m = detector.model
+    growing = m.with_matrices(A=m.A + 1.5 * np.eye(m.n_states))  # every mode grows
+    Y = Y[0] / 57.3
+    assert output_scale_findings(m, U[0], Y, used, h) != []
+    assert output_scale_findings(growing, U[0], Y, used, h) == []
+
+
 def test_a_recording_of_another_aircraft_without_model_says_which_model_was_used(
         paper, tmp_path, capsys):
     """Without --model the packaged fighter is used: a recording of another aircraft

@@ -12,7 +12,9 @@ holds its last value there; the summary counts such samples.
 
 Beside the kernel runs the FMUs' check of the ``u``/``y`` pairing
 (:class:`~fdf_fmu.runtime.alignment.AlignmentMonitor`): measurements one step early or
-late are model mismatch, named in the summary's ``measurement_skew`` and ``warnings``.
+late are model mismatch, named in the summary's ``measurement_skew`` and ``warnings``; so
+is an output whose scale is not the model's (a unit slip: ``output_scale``,
+:mod:`~fdf_fmu.masters.signal_scale`).
 The summary also says whether any diagnosis window was evaluated (``windows_evaluated``;
 a recording shorter than ``diagnosis_min_window`` evaluates none, and its answer means
 nothing).
@@ -39,6 +41,7 @@ from ..manoeuvres import read_csv_columns
 from ..runtime.diagnosis import (DIAGNOSIS_AMBIGUOUS, DIAGNOSIS_DOUBLE, DIAGNOSIS_MISMATCH,
                                  DIAGNOSIS_SINGLE)
 from .inprocess import contract_order
+from .signal_scale import output_scale_findings
 
 __all__ = ["Recording", "RecordingError", "load_recording", "diagnose_recording"]
 
@@ -176,6 +179,8 @@ def diagnose_recording(rec: Recording, detector) -> FlightResult:
     s["samples_needed"] = max(1, int(round(detector.settings.diagnosis_min_window / h)))
     s["measurement_skew"] = watch.summary()
     s["warnings"] = [] if s["measurement_skew"] is None else [s["measurement_skew"]["message"]]
+    s["output_scale"] = output_scale_findings(detector.model, rec.U, rec.Y, used, h)
+    s["warnings"] += [f["message"] for f in s["output_scale"]]
     return res
 
 
