@@ -376,6 +376,12 @@ def test_damage_and_model_error_are_not_taken_for_a_unit(detector):
         for b in range(len(batch)):
             assert output_scale_findings(detector.model, U[b], Y[b], used, h) == []
     m = detector.model
+    # a reversed yaw-rate sensor is named as a sign, not a unit
+    Yr = Y[0].copy()
+    Yr[:, m.output_names.index("r")] *= -1.0
+    (f,) = output_scale_findings(m, U[0], Yr, used, h)
+    assert f["output"] == "r" and f["scale"] < 0 and "the negative of" in f["message"]
+    assert "sign" in f["message"]
     growing = m.with_matrices(A=m.A + 1.5 * np.eye(m.n_states))  # every mode grows
     Y = Y[0] / 57.3
     assert output_scale_findings(m, U[0], Y, used, h) != []

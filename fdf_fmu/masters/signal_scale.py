@@ -26,8 +26,8 @@ KNOWN_FACTORS = {180.0 / np.pi: "deg against rad", 1000.0: "milli", 60.0: "per m
 
 def output_scale_findings(model, U, Y, used, h: float) -> list[dict]:
     """Outputs whose recording is the model's response scaled by more than
-    :data:`FACTOR` either way, the scaled response explaining at least :data:`MIN_FIT`
-    of their variance.
+    :data:`FACTOR` either way, or by a negative factor (a reversed sign), the scaled
+    response explaining at least :data:`MIN_FIT` of their variance.
 
     Parameters
     ----------
@@ -92,11 +92,19 @@ def _scale_fit(p, y):
 
 
 def _message(sig, scale, fit):
-    big = max(scale, 1.0 / scale) if scale > 0 else np.inf
+    """What a finding says: the factor (named when it is a common slip), and the sign
+    when the recording is the negative of the response (a reversed sensor)."""
+    size = abs(scale)
+    big = max(size, 1.0 / size)
     name = next((what for f, what in KNOWN_FACTORS.items() if abs(big / f - 1.0) < 0.2), None)
-    how = f"{big:.3g} times {'larger' if scale > 1 else 'smaller'} than"
-    if scale < 0:
-        how = f"{-scale:.3g} times the negative of"
+    if 1.0 / FACTOR <= size <= FACTOR:  # only the sign is off
+        how, ask = "the negative of", f"is its sign the model's (unit {sig.unit})?"
+    else:
+        how = f"{big:.3g} times {'larger' if size > 1 else 'smaller'} than"
+        ask = f"is it in the model's unit ({sig.unit})?"
+        if scale < 0:
+            how, ask = f"{how}, and of the opposite sign to,", \
+                f"is it in the model's unit ({sig.unit}), and its sign the model's?"
     return (f"output {sig.name!r} is {how} the model's response to the recorded inputs "
-            f"(the scaled response explains {fit:.0%} of it): is it in the model's unit "
-            f"({sig.unit})?" + (f" The factor is that of {name}." if name else ""))
+            f"(the scaled response explains {fit:.0%} of it): {ask}"
+            + (f" The factor is that of {name}." if name else ""))
