@@ -254,25 +254,40 @@ def _predictor_covariance(Phi, C, Qd, R, h):
         return P, floor
 
 
-def _sampled_model(model, h, rms, tau):
-    """``(Φ, Γ, C, A, B)`` of the model with the turbulence states appended (when
-    modelled); ``A, B`` continuous."""
-    Phi, Gam = zoh(model.A, model.B, h)
-    idx = turbulence_states(model) if rms > 0 else []
-    if rms > 0 and not idx:  # it would silently be none
+def _turbulence_indices(model, rms) -> list[int]:
+    """:func:`turbulence_states` of a model flown with turbulence ``rms`` ([] for 0);
+    ValueError for a model that has none (the turbulence would silently be none)."""
+    if not rms > 0:
+        return []
+    idx = turbulence_states(model)
+    if not idx:
         raise ValueError(f"turbulence_rms = {rms!r} rad/s drives the derivatives of the "
                          f"states named alpha and beta, and model {model.name!r} has "
                          f"neither (states: {', '.join(model.state_names)}); declare 0")
+    return idx
+
+
+def _augmented_model(model, rms, tau):
+    """``(C, A, B)`` continuous, of the model with the turbulence states appended (when
+    modelled)."""
+    idx = _turbulence_indices(model, rms)
     if not idx:
-        return Phi, Gam, model.C, model.A, model.B
+        return model.C, model.A, model.B
     A, B, n, nt = model.A, model.B, model.n_states, len(idx)
     Aa = np.zeros((n + nt, n + nt))
     Aa[:n, :n] = A
     Aa[idx, n + np.arange(nt)] = 1.0
     Aa[n:, n:] = -np.eye(nt) / tau
     Ba = np.vstack([B, np.zeros((nt, B.shape[1]))])
-    Phi, Gam = zoh(Aa, Ba, h)
-    return Phi, Gam, np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
+    return np.hstack([model.C, np.zeros((model.C.shape[0], nt))]), Aa, Ba
+
+
+def _sampled_model(model, h, rms, tau):
+    """``(Φ, Γ, C, A, B)`` of the model with the turbulence states appended (when
+    modelled); ``A, B`` continuous."""
+    C, A, B = _augmented_model(model, rms, tau)
+    Phi, Gam = zoh(A, B, h)
+    return Phi, Gam, C, A, B
 
 
 def _uncertainty_drives(model, h, rms, tau, Ac, Bc):
@@ -295,7 +310,7 @@ def _uncertainty_drives(model, h, rms, tau, Ac, Bc):
             E = np.zeros_like(mat)
             E[idx] = mat[idx]
             changed = model.with_aircraft(air.with_matrices(**{key: mat + E}))
-            Ap, Bp = _sampled_model(changed, h, rms, tau)[3:]
+            Ap, Bp = _augmented_model(changed, rms, tau)[1:]
             D = np.zeros_like(M)
             D[:na, :na], D[:na, na:] = Ap - Ac, Bp - Bc
             F = scipy.linalg.expm_frechet(M * h, D * h, compute_expm=False)
@@ -345,7 +360,7 @@ def turbulence_unit_scale(model: LinearModel, idx) -> np.ndarray:
 def _turbulence_covariance(model, h, rms, tau):
     """Exact sampled process-noise covariance of the turbulence (Van Loan), zero without;
     ``rms`` in rad/s, converted to each state's unit."""
-    idx = turbulence_states(model) if rms > 0 else []
+    idx = _turbulence_indices(model, rms)
     n, nt = model.n_states, len(idx)
     N = n + nt
     if not idx:
