@@ -698,14 +698,23 @@ def degree_uncertainty_variance(dm, est_gram, est_unc):
     return np.where(energy > ENERGY_FLOOR, var, np.inf)
 
 
-def degree_std(dm, s, noise_std, est_energy, est_gram, est_unc):
-    """Each surface's standard error (B, q) from the noise's GLS one: with the declared
-    model uncertainty propagated (:func:`degree_uncertainty_variance`), or widened by the
-    calibrated model error of a degree, ``√(1 + κ_d² E)``."""
+def degree_variance(dm, s, noise_var, est_energy, est_gram, est_unc, surfaces=None):
+    """The variance of a degree from the noise's GLS one ``noise_var`` (B, ...) of the
+    surfaces ``surfaces`` (an index array into the q, its shape the trailing ones; all q
+    in bank order by default): plus the declared model uncertainty propagated
+    (:func:`degree_uncertainty_variance`), or times the calibrated model error of a
+    degree, ``1 + κ_d² E``, of the estimation window."""
+    idx = np.arange(dm.q) if surfaces is None else np.asarray(surfaces)
     if dm.n_unc:
-        return np.sqrt(noise_std ** 2 + degree_uncertainty_variance(dm, est_gram, est_unc))
-    k = degree_error_levels(s, dm.q)
-    return noise_std * np.sqrt(1.0 + k * k * est_energy[:, None])
+        return noise_var + degree_uncertainty_variance(dm, est_gram, est_unc)[:, idx]
+    k = degree_error_levels(s, dm.q)[idx]
+    return noise_var * (1.0 + k * k * est_energy.reshape((-1,) + (1,) * idx.ndim))
+
+
+def degree_std(dm, s, noise_std, est_energy, est_gram, est_unc):
+    """Each surface's standard error (B, q) from the noise's GLS one
+    (:func:`degree_variance`)."""
+    return np.sqrt(degree_variance(dm, s, noise_std ** 2, est_energy, est_gram, est_unc))
 
 
 def estimation_window_fits(dm: DiagnosisModel, st: DiagnosisState):
@@ -1377,13 +1386,8 @@ def _second_surface(dm, s, fits, new: dict):
     Zp, Vp = Z[:, q:], V[:, q:]  # (B, P, 2)
     ok = _admissible(s, Z, V, inflate)[:, q:].all(axis=-1) & (
         lam[:, q:] > -np.inf)  # identifiable (not collinear to round-off)
-    if dm.n_unc:  # each slot's surface's propagated model uncertainty
-        unc = degree_uncertainty_variance(dm, new["est_gram"], new["est_unc"])[:, dm.pairs]
-        sd = np.sqrt(np.maximum(Vp, 0.0) + unc)
-    else:  # each slot's surface's level
-        k = degree_error_levels(s, q)[dm.pairs]  # (P, 2)
-        sd = np.sqrt(np.maximum(Vp, 0.0) * (1.0 + k[None] ** 2
-                                            * new["est_energy"][:, None, None]))
+    sd = np.sqrt(degree_variance(dm, s, np.maximum(Vp, 0.0), new["est_energy"],
+                                 new["est_gram"], new["est_unc"], dm.pairs))  # each slot's
     r = np.arange(len(single))
     i = np.where(single, new["hyp"] - 1, 0)  # the single's surface (0 where no single)
     first = dm.pairs[None, :, 0] == i[:, None]

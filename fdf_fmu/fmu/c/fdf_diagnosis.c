@@ -593,24 +593,26 @@ static void uncertainty_variance(const FdfState *st, double *var)
     }
 }
 
-/* Each surface's standard error from the noise's GLS one, std (in place): with the
- * declared model uncertainty propagated, sqrt(std^2 + its variance), else widened by the
- * model error of a degree, sqrt(1 + kd^2 E) (runtime/diagnosis.py degree_std). */
+/* The variance of surface k's degree from the noise's GLS one: plus its propagated model
+ * uncertainty unc[k] (uncertainty_variance), else times the model error of a degree,
+ * 1 + kd^2 E (runtime/diagnosis.py degree_variance). */
+static double degree_variance(const FdfState *st, double noise_var, int k, const double *unc)
+{
+    double level = st->settings[FDF_P_DEGREE_MODEL_ERROR_LEVEL] * fdf_dg_degree_weight[k];
+    return FDF_DG_NUNC ? noise_var + unc[k]
+                       : noise_var * (1.0 + level * level * st->dg_est_energy);
+}
+
+/* Each surface's standard error from the noise's GLS one, std (in place)
+ * (runtime/diagnosis.py degree_std). */
 static void degree_std(const FdfState *st, double *std)
 {
-    const double *s = st->settings;
     double var[FDF_Q];
     int k;
     if (FDF_DG_NUNC)
         uncertainty_variance(st, var);
-    for (k = 0; k < FDF_Q; k++) {
-        if (FDF_DG_NUNC) {
-            std[k] = sqrt(std[k] * std[k] + var[k]);
-        } else {
-            double level = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL] * fdf_dg_degree_weight[k];
-            std[k] *= sqrt(1.0 + level * level * st->dg_est_energy);
-        }
-    }
+    for (k = 0; k < FDF_Q; k++)
+        std[k] = sqrt(degree_variance(st, std[k] * std[k], k, var));
 }
 
 /* Whether the estimation window of st says nothing of the degree of a surface of its
@@ -694,7 +696,7 @@ static void second_surface(FdfState *next, double min_steps, const double *lam,
                            const double *Z, const double *V)
 {
     const double *s = next->settings;
-    double kappa = s[FDF_P_MODEL_ERROR_LEVEL], kd = s[FDF_P_DEGREE_MODEL_ERROR_LEVEL];
+    double kappa = s[FDF_P_MODEL_ERROR_LEVEL];
     double E = next->dg_est_energy, inflate, worst = 0.0, unc[FDF_Q];
     int i, p, seen = 0;
     if (next->dg_code != SINGLE || next->dg_hyp < 1 || next->dg_hyp > FDF_Q
@@ -708,11 +710,10 @@ static void second_surface(FdfState *next, double min_steps, const double *lam,
         int h = FDF_Q + p, mine = fdf_dg_pairs[2 * p] == i ? 0 : 1;
         int ok = lam[h] > -HUGE_VAL && admissible(s, Z, V, h, 2, inflate);
         int other = fdf_dg_pairs[2 * p + 1 - mine];
-        double level = kd * fdf_dg_degree_weight[other], sd, between;
+        double sd, between;
         if (fdf_dg_pairs[2 * p + mine] != i)
             continue;
-        sd = FDF_DG_NUNC ? sqrt(fmax(V[2 * h + 1 - mine], 0.0) + unc[other])
-                         : sqrt(fmax(V[2 * h + 1 - mine], 0.0) * (1.0 + level * level * E));
+        sd = sqrt(degree_variance(next, fmax(V[2 * h + 1 - mine], 0.0), other, unc));
         if (!(ok && Z[2 * h + 1 - mine] >= FDF_DG_SECOND_SURFACE_Z * sd))
             continue;
         between = Z[2 * h + mine] - next->dg_degree[i];
